@@ -1,0 +1,57 @@
+"""The `aircap` command line. Each subcommand lives in its own module under pipeline.stages,
+which provides `add_arguments(parser)` and `run(args) -> int`.
+
+Exit status for every command: 0 all good; 1 ran, but some input files were rejected or only
+partly recovered; 2 could not run (bad parameters, unreadable inputs, a lock held, disk full).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from pipeline import __version__
+from pipeline.errors import AircapError
+
+EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("pipeline.stages.simulate", "run the paper's model as a virtual rig; write MCAP logs"),
+    "emulate": ("pipeline.stages.emulate", "write the synthetic sample logs shipped in raw/"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aircap", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="Exit status: 0 all good, 1 some files rejected or "
+                                            "partly recovered, 2 could not run.")
+    parser.add_argument("--version", action="version", version=f"aircap {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=module.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return EXIT_FAILED
+    try:
+        return int(args._run(args))
+    except AircapError as exc:
+        print(f"aircap {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as exc:
+        print(f"aircap {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"aircap {args.command}: interrupted", file=sys.stderr)
+        return EXIT_FAILED

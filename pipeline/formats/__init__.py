@@ -1,0 +1,1 @@
+"""File formats at the edges: rig logs (MCAP block and sample layouts, PLC CSV), Parquet."""

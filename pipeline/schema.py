@@ -1,0 +1,125 @@
+"""Every column of the normalized tables, named once with its unit and dtype.
+
+A normalized run is a table of samples (`SAMPLE_COLUMNS`) plus its run metadata
+(`RUN_METADATA_KEYS`). Pressures inside aircap are absolute, in Pa; gauge values appear only
+at the edges, under names ending in ``_gauge_pa``.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import SchemaError
+
+P_ATM_DEFAULT_PA = 101325.0
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    dtype: str
+    unit: str
+    description: str
+    nullable: bool = False
+
+
+SAMPLE_COLUMNS: tuple[Column, ...] = (
+    Column("t_s", "float64", "s", "time since the run's first sample"),
+    Column("x_m", "float64", "m", "piston position from the retracted end", nullable=True),
+    Column("p_a_pa", "float64", "Pa abs", "chamber A pressure", nullable=True),
+    Column("p_b_pa", "float64", "Pa abs", "chamber B pressure", nullable=True),
+    Column("p_r_pa", "float64", "Pa abs", "reservoir pressure (NaN when not fitted)", nullable=True),
+    Column("p_s_pa", "float64", "Pa abs", "supply pressure", nullable=True),
+    Column("valve", "int8", "1", "command: 1 = extend (A supplied), 0 = retract (B supplied)"),
+)
+SAMPLE_COLUMN_NAMES = tuple(c.name for c in SAMPLE_COLUMNS)
+SIGNAL_COLUMN_NAMES = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
+
+RUN_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+EXPERIMENTS = ("cyclic", "step")
+EXHAUSTS = ("atmosphere", "reservoir")
+SOURCES = ("rig", "sim", "emulated")
+REQUIRED_METADATA = ("run_id", "experiment", "exhaust", "supply_gauge_pa")
+RUN_METADATA_KEYS = (
+    "rig_id", "run_id", "started_at", "experiment", "exhaust", "supply_gauge_pa",
+    "reservoir_initial_gauge_pa", "reservoir_volume_m3", "stroke_m", "bore_m", "p_atm_pa",
+    "source", "operator", "notes",
+)
+
+
+def check_run_id(run_id: str) -> str:
+    """Return `run_id` if it is a plain name (letters, digits, '-', '_', '.'); raise otherwise.
+
+    Rejects path separators, '..' and empty names, so a run id can never escape an output folder.
+    """
+    if not isinstance(run_id, str) or not RUN_ID_RE.match(run_id) or ".." in run_id:
+        raise SchemaError(f"run_id {run_id!r} is not a plain name (letters, digits, '-', '_', '.')")
+    return run_id
+
+
+def check_metadata(meta: dict[str, str]) -> dict[str, str]:
+    """Check the required run metadata keys and their allowed values; return `meta` unchanged.
+
+    Raises SchemaError naming the first missing key or bad value.
+    """
+    missing = [k for k in REQUIRED_METADATA if not str(meta.get(k, "")).strip()]
+    if (meta.get("experiment") == "step" and meta.get("exhaust") == "reservoir"
+            and not str(meta.get("reservoir_initial_gauge_pa", "")).strip()):
+        missing.append("reservoir_initial_gauge_pa")
+    if missing:
+        raise SchemaError(f"missing required run metadata: {', '.join(missing)}")
+    check_run_id(meta["run_id"])
+    if meta["experiment"] not in EXPERIMENTS:
+        raise SchemaError(f"experiment={meta['experiment']!r}; expected one of {EXPERIMENTS}")
+    if meta["exhaust"] not in EXHAUSTS:
+        raise SchemaError(f"exhaust={meta['exhaust']!r}; expected one of {EXHAUSTS}")
+    if "source" in meta and meta["source"] not in SOURCES:
+        raise SchemaError(f"source={meta['source']!r}; expected one of {SOURCES}")
+    for key in ("supply_gauge_pa", "reservoir_initial_gauge_pa", "reservoir_volume_m3",
+                "stroke_m", "bore_m", "p_atm_pa"):
+        if str(meta.get(key, "")).strip():
+            try:
+                value = float(meta[key])
+            except ValueError:
+                raise SchemaError(f"{key}={meta[key]!r} is not a number") from None
+            if not np.isfinite(value):
+                raise SchemaError(f"{key}={meta[key]!r} is not finite")
+    return meta
+
+
+def validate_samples(df: pd.DataFrame, *, where: str = "samples") -> pd.DataFrame:
+    """Check a sample table against `SAMPLE_COLUMNS`; return it unchanged.
+
+    Checks column set and order, dtypes, that `t_s` is finite and strictly increasing, that
+    non-nullable columns have no NaN and that `valve` is 0 or 1. Raises SchemaError naming
+    `where`, the column and the problem.
+    """
+    names = tuple(df.columns)
+    if names != SAMPLE_COLUMN_NAMES:
+        raise SchemaError(f"{where}: columns {names}; expected {SAMPLE_COLUMN_NAMES}")
+    for col in SAMPLE_COLUMNS:
+        if str(df[col.name].dtype) != col.dtype:
+            raise SchemaError(f"{where}: column {col.name} has dtype {df[col.name].dtype}; "
+                              f"expected {col.dtype}")
+        if not col.nullable and df[col.name].isna().any():
+            raise SchemaError(f"{where}: column {col.name} has missing values")
+    t = df["t_s"].to_numpy()
+    if not np.all(np.isfinite(t)):
+        raise SchemaError(f"{where}: column t_s has non-finite values")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise SchemaError(f"{where}: column t_s is not strictly increasing")
+    v = df["valve"].to_numpy()
+    if v.size and not np.isin(v, (0, 1)).all():
+        raise SchemaError(f"{where}: column valve has values other than 0 and 1")
+    return df
+
+
+def samples_frame(t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve) -> pd.DataFrame:
+    """Build a sample table with the schema's column order and dtypes from 1-D arrays."""
+    arrays = {"t_s": t_s, "x_m": x_m, "p_a_pa": p_a_pa, "p_b_pa": p_b_pa, "p_r_pa": p_r_pa,
+              "p_s_pa": p_s_pa, "valve": valve}
+    return pd.DataFrame({c.name: np.asarray(arrays[c.name]).astype(c.dtype, copy=False)
+                         for c in SAMPLE_COLUMNS})
