@@ -6,11 +6,14 @@ The reader (`read_plc_csv`) returns the same normalized columns as the MCAP read
 """
 from __future__ import annotations
 
-from typing import TextIO
+import re
+from typing import BinaryIO, TextIO
 
 import numpy as np
 import pandas as pd
 
+from pipeline.errors import InputFileError
+from pipeline.formats.logrun import SIGNALS, LogRun, p_atm_from_meta
 from pipeline.schema import P_ATM_DEFAULT_PA
 
 # logical column -> header name in the PLC export
@@ -94,3 +97,145 @@ def write_plc_csv(text_stream: TextIO, meta: dict[str, str], columns: dict[str, 
     frame.to_csv(text_stream, sep=sep, decimal=decimal, index=False, lineterminator="\n",
                  na_rep="")
     return n
+
+
+# --------------------------------------------------------------------------- reading
+
+_HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*(?:\[\s*([^\]]*?)\s*\])?\s*$")
+_NAME_TO_COLUMN = {v.lower(): k for k, v in HEADER_NAMES.items()}
+REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
+PROBE_BYTES = 1 << 16
+
+
+def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
+    """Read a PLC CSV export from a binary stream into a `LogRun` (SI units, absolute Pa).
+
+    Detects the separator (``;`` or ``,``) from the header row and the decimal mark from the
+    data; accepts the columns in any order and the units of rig-log-format.md section 3; pR
+    may be absent (then p_r_pa is NaN). Time is from the run's first sample (``t_absolute``
+    False). Gauge pressures become absolute with meta ``p_atm_pa`` (default 101325 Pa).
+
+    Raises InputFileError naming the file and the problem: not UTF-8, no header row, a missing
+    or repeated column, a missing or unknown unit, rows that do not parse as numbers, empty
+    time or valve fields.
+    """
+    head = stream.read(PROBE_BYTES)
+    if head.startswith(b"\xef\xbb\xbf"):
+        head = head[3:]
+        bom = 3
+    else:
+        bom = 0
+    lines = head.split(b"\n")
+    meta: dict[str, str] = {}
+    notes: list[str] = []
+    skip = 0
+    header = None
+    for i, raw in enumerate(lines[:-1] if len(lines) > 1 else lines):
+        try:
+            line = raw.decode("utf-8").rstrip("\r")
+        except UnicodeDecodeError:
+            raise InputFileError(path, f"line {i + 1} is not UTF-8 text") from None
+        if line.startswith("#"):
+            body = line[1:].strip()
+            if "=" in body:
+                key, value = body.split("=", 1)
+                key, value = key.strip(), value.strip()
+                if key in meta:
+                    notes.append(f"metadata key {key!r} repeated on line {i + 1}; the first is used")
+                else:
+                    meta[key] = value
+            elif body:
+                notes.append(f"comment line {i + 1} without key=value ignored")
+            skip += 1
+            continue
+        if not line.strip():
+            skip += 1
+            continue
+        header = (i, line)
+        break
+    if header is None:
+        raise InputFileError(path, "no header row (only metadata lines, or the first "
+                                   f"{PROBE_BYTES} bytes hold no complete line)")
+    header_line_no, header_text = header
+    sep = ";" if ";" in header_text else ","
+    cells = header_text.split(sep)
+    usecols, names, factors = [], [], {}
+    for j, cell in enumerate(cells):
+        m = _HEADER_CELL.match(cell)
+        if not m:
+            raise InputFileError(path, f"header row (line {header_line_no + 1}): column {j + 1} "
+                                       f"{cell!r} is not 'Name [unit]'")
+        name, unit = m.group(1), m.group(2)
+        col = _NAME_TO_COLUMN.get(name.lower())
+        if col is None:
+            notes.append(f"column {name!r} is not a rig column; ignored")
+            continue
+        if col in names:
+            raise InputFileError(path, f"header row: column {name!r} appears twice")
+        table = (TIME_UNITS if col == "t_ns" else POSITION_UNITS if col == "x_m"
+                 else PRESSURE_UNITS if col in PRESSURE_COLUMNS else None)
+        if table is not None:
+            if not unit:
+                raise InputFileError(path, f"header row: column {name!r} has no unit "
+                                           f"(expected one of {', '.join(table)})")
+            if unit not in table:
+                raise InputFileError(path, f"header row: column {name!r} has unknown unit "
+                                           f"[{unit}] (expected one of {', '.join(table)})")
+            factors[col] = (unit, table[unit])
+        usecols.append(j)
+        names.append(col)
+    missing = [HEADER_NAMES[c] for c in REQUIRED if c not in names]
+    if missing:
+        raise InputFileError(path, f"header row: missing column(s) {', '.join(missing)} "
+                                   f"(found {header_text.strip()!r})")
+    decimal = "."
+    if sep == ";":
+        sample = b"\n".join(lines[header_line_no + 1:-1])
+        if b"," in sample:
+            decimal = ","
+    try:
+        stream.seek(0)
+    except (AttributeError, OSError):
+        raise InputFileError(path, "CSV stream is not seekable") from None
+    if bom:
+        stream.read(bom)
+    try:
+        frame = pd.read_csv(stream, sep=sep, decimal=decimal, skiprows=skip, header=0,
+                            usecols=usecols, dtype=np.float64, encoding="utf-8",
+                            engine="c", skip_blank_lines=True)
+    except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputFileError(path, f"data rows do not parse as numbers "
+                                   f"(sep={sep!r}, decimal={decimal!r}): {problem}") from None
+    by_position = dict(zip(usecols, names))
+    arrays = {by_position[usecols[k]]: frame.iloc[:, k].to_numpy(dtype=np.float64)
+              for k in range(len(usecols))}
+    first_data_line = header_line_no + 2
+    for col in ("t_ns", "valve"):
+        bad = ~np.isfinite(arrays[col])
+        if bad.any():
+            first = int(np.flatnonzero(bad)[0])
+            raise InputFileError(path, f"column {HEADER_NAMES[col]}: {int(bad.sum())} empty or "
+                                       f"non-numeric value(s), first on data row {first + 1} "
+                                       f"(line {first_data_line + first} if no blank lines)")
+    t_unit = factors["t_ns"][0]
+    t_raw = arrays["t_ns"]
+    t_ns = np.rint(t_raw * (1e6 if t_unit == "ms" else 1e9)).astype(np.int64)
+    p_atm = p_atm_from_meta(meta, path)
+    signals = {}
+    x_unit = factors["x_m"][0]
+    signals["x_m"] = arrays["x_m"] / 1000.0 if x_unit == "mm" else arrays["x_m"]
+    for col in PRESSURE_COLUMNS:
+        if col in arrays:
+            signals[col] = arrays[col] * factors[col][1] + p_atm
+        else:
+            signals[col] = np.full(t_ns.size, np.nan)
+    valve = arrays["valve"]
+    if not np.all(valve == np.rint(valve)):
+        first = int(np.flatnonzero(valve != np.rint(valve))[0])
+        raise InputFileError(path, f"column Valve: value {valve[first]!r} on data row "
+                                   f"{first + 1} is not an integer")
+    return LogRun(format="plc-csv", meta=meta, t_ns=t_ns, t_absolute=False,
+                  signals={k: signals[k] for k in SIGNALS}, valve=valve.astype(np.int64),
+                  notes=notes)
+

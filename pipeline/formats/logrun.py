@@ -1,0 +1,74 @@
+"""`LogRun`: what every rig-log reader returns, before ingest checks and normalizes it.
+
+One representation for all formats: run metadata (str -> str), sample times in integer ns,
+the signal columns in SI units with absolute pressures (NaN = no value), the valve command, and
+what the reader had to do to get them (damage found, fraction recovered).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.errors import InputFileError
+from pipeline.schema import P_ATM_DEFAULT_PA
+
+SIGNALS = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
+
+
+@dataclass
+class LogRun:
+    """One run as read from a log file.
+
+    Attributes
+    ----------
+    format : 'mcap-block', 'mcap-sample' or 'plc-csv'.
+    meta : run metadata as found in the file (values are strings).
+    t_ns : int64 sample times in file order, ns; since the Unix epoch when `t_absolute`,
+        otherwise from the run's first sample (CSV exports).
+    signals : float64 arrays keyed by SIGNALS: x_m in m, pressures absolute in Pa; NaN where
+        the file holds no value (a dropout, or no reservoir sensor).
+    valve : int64 command values as found (ingest checks that they are 0 or 1).
+    damage : one line per damaged or missing part of the file that was skipped.
+    samples_lost_estimate : samples estimated to be in the damaged parts (0 if none).
+    notes : other remarks from the reader (unknown channels, extra fields, ...).
+    """
+
+    format: str
+    meta: dict[str, str]
+    t_ns: np.ndarray
+    t_absolute: bool
+    signals: dict[str, np.ndarray]
+    valve: np.ndarray
+    damage: list[str] = field(default_factory=list)
+    samples_lost_estimate: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t_ns.size)
+
+    @property
+    def recovered_fraction(self) -> float:
+        """Samples read / (samples read + estimated samples in damaged parts); 1.0 if intact."""
+        total = self.n_samples + self.samples_lost_estimate
+        if not self.damage:
+            return 1.0
+        return self.n_samples / total if total else 0.0
+
+
+def p_atm_from_meta(meta: dict[str, str], path: str) -> float:
+    """Ambient pressure in Pa from run metadata ``p_atm_pa`` (default 101325 Pa).
+
+    Raises InputFileError naming `path` if the value is not a number in 50..120 kPa.
+    """
+    raw = str(meta.get("p_atm_pa", "")).strip()
+    if not raw:
+        return P_ATM_DEFAULT_PA
+    try:
+        value = float(raw)
+    except ValueError:
+        raise InputFileError(path, f"metadata p_atm_pa={raw!r} is not a number") from None
+    if not 50_000 <= value <= 120_000:
+        raise InputFileError(path, f"metadata p_atm_pa={raw!r} Pa is not an ambient pressure")
+    return value

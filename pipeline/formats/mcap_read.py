@@ -1,0 +1,636 @@
+"""Reading rig logs in MCAP (block and sample layouts) into a `LogRun`, with salvage.
+
+The MCAP framing is parsed here directly rather than through mcap's readers because:
+
+- a truncated or partly written file must give back every complete chunk before the damage
+  (mcap 1.6's seeking reader and its time-ordered non-seeking reader recover nothing; its plain
+  record stream ends with `EndOfFile` or a bare `struct.error`);
+- chunk CRCs must be checked, and a chunk that fails its CRC (or does not decompress) is
+  skipped and reported while the chunks around it are kept;
+- the block layout's packed fixed-width protobuf fields can be taken as arrays directly and
+  chunks decompressed in parallel threads, which is what makes ingest fast.
+
+Records are read in file order (not log-time order), so that backward or repeated time stamps
+stay visible to the checks in pipeline.ingest.
+
+Raises `InputFileError` (naming the file and the problem) when nothing usable can be read:
+not an MCAP file, no rig channel, an unknown schema, a malformed block message.
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import struct
+import threading
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import BinaryIO
+
+import numpy as np
+
+from pipeline.errors import InputFileError
+from pipeline.formats import mcap_sample, rigblock
+from pipeline.formats.logrun import SIGNALS, LogRun, p_atm_from_meta
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
+OP_NAMES = {0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel", 0x05: "Message",
+            0x06: "Chunk", 0x07: "MessageIndex", 0x08: "ChunkIndex", 0x09: "Attachment",
+            0x0A: "AttachmentIndex", 0x0B: "Statistics", 0x0C: "Metadata",
+            0x0D: "MetadataIndex", 0x0E: "SummaryOffset", 0x0F: "DataEnd"}
+_U64 = struct.Struct("<Q")
+_U32 = struct.Struct("<I")
+_REC = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")      # start, end, uncompressed size, uncompressed crc
+_MSG_HEAD = struct.Struct("<HIQQ")        # channel id, sequence, log time, publish time
+_BLOCK_DTYPES = {number: np.dtype(dt) for number, _, dt, _ in rigblock.FIELDS if dt != "varint"}
+_BLOCK_NAMES = {number: name for number, name, _, _ in rigblock.FIELDS}
+_VALVE_FIELD = 7
+DEFAULT_THREADS = 2
+
+
+class _Malformed(Exception):
+    """A record's content does not parse (internal; turned into damage or InputFileError)."""
+
+
+@dataclass
+class _Chunk:
+    offset: int
+    start_ns: int
+    uncompressed_size: int
+    crc: int
+    compression: str
+    data: memoryview
+
+
+# --------------------------------------------------------------------------- primitives
+
+def _string(buf, pos: int, end: int) -> tuple[str, int]:
+    if pos + 4 > end:
+        raise _Malformed("string length past the record end")
+    n = _U32.unpack_from(buf, pos)[0]
+    pos += 4
+    if pos + n > end:
+        raise _Malformed("string past the record end")
+    try:
+        return bytes(buf[pos:pos + n]).decode("utf-8"), pos + n
+    except UnicodeDecodeError:
+        raise _Malformed("string is not UTF-8") from None
+
+
+def _string_map(buf, pos: int, end: int) -> tuple[dict[str, str], int]:
+    if pos + 4 > end:
+        raise _Malformed("map length past the record end")
+    n = _U32.unpack_from(buf, pos)[0]
+    pos += 4
+    stop = pos + n
+    if stop > end:
+        raise _Malformed("map past the record end")
+    out = {}
+    while pos < stop:
+        k, pos = _string(buf, pos, stop)
+        v, pos = _string(buf, pos, stop)
+        out[k] = v
+    return out, pos
+
+
+def _schema_record(buf, pos, end):
+    if pos + 2 > end:
+        raise _Malformed("schema record too short")
+    sid = struct.unpack_from("<H", buf, pos)[0]
+    name, pos = _string(buf, pos + 2, end)
+    encoding, pos = _string(buf, pos, end)
+    return sid, (name, encoding)
+
+
+def _channel_record(buf, pos, end):
+    if pos + 4 > end:
+        raise _Malformed("channel record too short")
+    cid, sid = struct.unpack_from("<HH", buf, pos)
+    topic, pos = _string(buf, pos + 4, end)
+    encoding, pos = _string(buf, pos, end)
+    metadata, pos = _string_map(buf, pos, end)
+    return cid, (sid, topic, encoding, metadata)
+
+
+def _read_varint(buf, pos: int, end: int) -> tuple[int, int]:
+    result = shift = 0
+    while True:
+        if pos >= end:
+            raise _Malformed("varint past the end")
+        b = buf[pos]
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return result, pos
+        shift += 7
+        if shift > 63:
+            raise _Malformed("varint longer than 10 bytes")
+
+
+def _packed_varints(payload: memoryview) -> np.ndarray:
+    arr = np.frombuffer(payload, dtype=np.uint8)
+    if arr.size == 0 or arr.max() < 0x80:
+        return arr.astype(np.int64)
+    values, pos, end = [], 0, len(payload)
+    while pos < end:
+        v, pos = _read_varint(payload, pos, end)
+        if v >= 1 << 63:
+            v -= 1 << 64
+        values.append(v)
+    return np.asarray(values, dtype=np.int64)
+
+
+def decode_block(data) -> dict[str, np.ndarray]:
+    """Decode one serialized aircap.RigBlock into arrays keyed by rigblock.FIELD_NAMES.
+
+    Fast path for the packed encoding the format prescribes: each fixed-width field's bytes are
+    taken as an array (a view of `data`, no per-sample work). Unpacked encodings (legal
+    protobuf) fall back to the protobuf library. Returns t_ns int64, float64 signals, valve
+    int64. Raises ValueError if the message does not parse or its fields differ in length.
+    """
+    view = memoryview(data)
+    end = len(view)
+    parts: dict[int, list] = {}
+    pos = 0
+    try:
+        while pos < end:
+            tag, pos = _read_varint(view, pos, end)
+            number, wire = tag >> 3, tag & 7
+            if wire == 2:
+                n, pos = _read_varint(view, pos, end)
+                if pos + n > end:
+                    raise _Malformed(f"field {number} runs past the message end")
+                payload = view[pos:pos + n]
+                pos += n
+                if number in _BLOCK_DTYPES:
+                    if n % 8:
+                        raise _Malformed(f"field {_BLOCK_NAMES[number]} has {n} bytes, "
+                                         "not a multiple of 8")
+                    parts.setdefault(number, []).append(
+                        np.frombuffer(payload, dtype=_BLOCK_DTYPES[number]))
+                elif number == _VALVE_FIELD:
+                    parts.setdefault(number, []).append(_packed_varints(payload))
+            elif number in _BLOCK_NAMES:
+                return _decode_block_protobuf(bytes(view))
+            elif wire == 0:
+                _, pos = _read_varint(view, pos, end)
+            elif wire == 1:
+                pos += 8
+            elif wire == 5:
+                pos += 4
+            else:
+                raise _Malformed(f"wire type {wire} of field {number}")
+        if pos != end:
+            raise _Malformed("message ends inside a field")
+    except _Malformed as exc:
+        raise ValueError(f"RigBlock does not parse: {exc}") from None
+    out = {}
+    for number, name in _BLOCK_NAMES.items():
+        chunks = parts.get(number, [])
+        if len(chunks) == 1:
+            out[name] = chunks[0]
+        elif chunks:
+            out[name] = np.concatenate(chunks)
+        else:
+            out[name] = np.empty(0, dtype=np.int64 if number in (1, 7) else np.float64)
+    _check_block_lengths(out)
+    return out
+
+
+def _decode_block_protobuf(data: bytes) -> dict[str, np.ndarray]:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in descriptor_pb2.FileDescriptorSet.FromString(rigblock.file_descriptor_set()).file:
+        pool.Add(fdp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(rigblock.SCHEMA_NAME))
+    try:
+        msg = cls.FromString(data)
+    except Exception as exc:  # protobuf's DecodeError has no stable import path
+        raise ValueError(f"RigBlock does not parse: {exc}") from None
+    out = {}
+    for number, name, dtype, _ in rigblock.FIELDS:
+        values = getattr(msg, name)
+        out[name] = np.asarray(values, dtype=np.int64 if dtype in ("<i8", "varint") else np.float64)
+    _check_block_lengths(out)
+    return out
+
+
+def _check_block_lengths(out: dict[str, np.ndarray]) -> None:
+    n = out["t_ns"].size
+    bad = [f"{k}={v.size}" for k, v in out.items() if v.size != n]
+    if bad:
+        raise ValueError(f"RigBlock fields differ in length: t_ns={n}, {', '.join(bad)}")
+
+
+# --------------------------------------------------------------------------- the file walk
+
+class _Walk:
+    """State of one pass over an MCAP file's records, in file order."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.meta: dict[str, str] | None = None
+        self.meta_records = 0
+        self.schemas: dict[int, tuple[str, str]] = {}
+        self.channels: dict[int, tuple[int, str, str, dict[str, str]]] = {}
+        self.chunks: list[_Chunk] = []
+        self.loose_messages: list[tuple[int, int, memoryview]] = []  # (channel, log_time, data)
+        self.damage: list[str] = []
+        self.lost_bytes = 0          # file bytes of damaged parts with no declared size
+        self.lost_uncompressed = 0   # declared uncompressed size of damaged chunks
+        self.complete = False        # footer and closing magic found
+        self.crc_missing = 0
+
+
+def _resync(buf, pos: int, end: int) -> int | None:
+    """Find the next offset >= pos that starts a plausible Chunk record, or None."""
+    while True:
+        pos = buf.find(b"\x06", pos, end)
+        if pos < 0 or pos + 9 + 40 > end:
+            return None
+        length = _U64.unpack_from(buf, pos + 1)[0]
+        body = pos + 9
+        if body + length <= end and length >= 40:
+            try:
+                comp, p = _string(buf, body + _CHUNK_HEAD.size, body + length)
+                if comp in ("", "zstd", "lz4"):
+                    n = _U64.unpack_from(buf, p)[0]
+                    if p + 8 + n == body + length:
+                        return pos
+            except _Malformed:
+                pass
+        pos += 1
+
+
+def _walk(buf, path: str) -> _Walk:
+    w = _Walk(path)
+    end = len(buf)
+    if end < len(MAGIC) or bytes(buf[:len(MAGIC)]) != MAGIC:
+        raise InputFileError(path, "not an MCAP file (the first 8 bytes are not the MCAP magic)")
+    pos = len(MAGIC)
+    in_summary = False
+    while pos < end:
+        if pos + 9 > end:
+            w.damage.append(f"truncated at byte {end}: {end - pos} byte(s) of a record header")
+            w.lost_bytes += end - pos
+            break
+        op, length = _REC.unpack_from(buf, pos)
+        body, stop = pos + 9, pos + 9 + length
+        if op not in OP_NAMES or stop > end:
+            nxt = _resync(buf, pos + 1, end)
+            if op == OP_CHUNK and body + _CHUNK_HEAD.size <= end:
+                w.lost_uncompressed += _CHUNK_HEAD.unpack_from(buf, body)[2]
+            elif op not in OP_NAMES or op == OP_CHUNK:
+                # unknown bytes may have held chunks; a cut index or summary record held none
+                w.lost_bytes += (end if nxt is None else nxt) - pos
+            what = OP_NAMES.get(op, f"unknown opcode 0x{op:02x}")
+            if nxt is None:
+                if stop > end and op in OP_NAMES:
+                    w.damage.append(f"truncated at byte {end} inside a {what} record that "
+                                    f"starts at byte {pos} and needs {length} bytes")
+                else:
+                    w.damage.append(f"unreadable data from byte {pos} to the end ({what})")
+                break
+            w.damage.append(f"unreadable data at bytes {pos}..{nxt} ({what}); resumed at the "
+                            "next chunk")
+            pos = nxt
+            continue
+        try:
+            if op == OP_CHUNK:
+                start_ns, _, usize, crc = _CHUNK_HEAD.unpack_from(buf, body)
+                comp, p = _string(buf, body + _CHUNK_HEAD.size, stop)
+                n = _U64.unpack_from(buf, p)[0]
+                if p + 8 + n != stop:
+                    raise _Malformed("records length does not match the chunk length")
+                if not in_summary:
+                    w.chunks.append(_Chunk(pos, start_ns, usize, crc, comp,
+                                           memoryview(buf)[p + 8:stop]))
+            elif op == OP_METADATA and not in_summary:
+                name, p = _string(buf, body, stop)
+                if name == "run":
+                    data, _ = _string_map(buf, p, stop)
+                    w.meta_records += 1
+                    if w.meta is None:
+                        w.meta = data
+            elif op == OP_SCHEMA:
+                sid, val = _schema_record(buf, body, stop)
+                w.schemas.setdefault(sid, val)
+            elif op == OP_CHANNEL:
+                cid, val = _channel_record(buf, body, stop)
+                w.channels.setdefault(cid, val)
+            elif op == OP_MESSAGE and not in_summary:
+                cid, _, log_time, _ = _MSG_HEAD.unpack_from(buf, body)
+                w.loose_messages.append((cid, log_time, memoryview(buf)[body + 22:stop]))
+            elif op == OP_DATA_END:
+                in_summary = True
+            elif op == OP_FOOTER:
+                if bytes(buf[stop:stop + len(MAGIC)]) == MAGIC:
+                    w.complete = True
+                else:
+                    w.damage.append(f"footer at byte {pos} is not followed by the closing magic")
+                break
+        except (_Malformed, struct.error) as exc:
+            w.damage.append(f"malformed {OP_NAMES[op]} record at byte {pos}: {exc}")
+            w.lost_bytes += stop - pos
+        pos = stop
+    if not w.complete and not w.damage:
+        w.damage.append(f"file ends at byte {end} without a footer (truncated or still being "
+                        "written)")
+    return w
+
+
+# --------------------------------------------------------------------------- chunks
+
+_local = threading.local()
+
+
+def _decompress(chunk: _Chunk) -> tuple[bytes | memoryview | None, str | None]:
+    """Decompress and CRC-check one chunk; return (records, None) or (None, problem)."""
+    try:
+        if chunk.compression == "zstd":
+            import zstandard
+            dctx = getattr(_local, "zstd", None)
+            if dctx is None:
+                dctx = _local.zstd = zstandard.ZstdDecompressor()
+            out = dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+            out = lz4.frame.decompress(bytes(chunk.data))
+        elif chunk.compression == "":
+            out = chunk.data
+        else:
+            return None, f"unknown chunk compression {chunk.compression!r}"
+    except Exception as exc:  # zstandard.ZstdError / lz4 RuntimeError: a damaged chunk
+        return None, f"does not decompress ({type(exc).__name__}: {exc})"
+    if len(out) != chunk.uncompressed_size:
+        return None, (f"decompresses to {len(out)} bytes; the chunk header says "
+                      f"{chunk.uncompressed_size}")
+    if chunk.crc and zlib.crc32(out) != chunk.crc:
+        return None, "fails its CRC check"
+    return out, None
+
+
+def _chunk_records(records, w: _Walk, chunk_pos: int):
+    """Yield (channel id, log_time, data) of the messages of one decompressed chunk."""
+    end = len(records)
+    pos = 0
+    unpack_rec, unpack_msg = _REC.unpack_from, _MSG_HEAD.unpack_from
+    while pos < end:
+        op, length = unpack_rec(records, pos)
+        body, stop = pos + 9, pos + 9 + length
+        if stop > end:
+            raise _Malformed(f"record at offset {pos} of the chunk at byte {chunk_pos} runs past "
+                             "the chunk end")
+        if op == OP_MESSAGE:
+            cid, _, log_time, _ = unpack_msg(records, body)
+            yield cid, log_time, records[body + 22:stop]
+        elif op == OP_SCHEMA:
+            sid, val = _schema_record(records, body, stop)
+            w.schemas.setdefault(sid, val)
+        elif op == OP_CHANNEL:
+            cid, val = _channel_record(records, body, stop)
+            w.channels.setdefault(cid, val)
+        pos = stop
+
+
+def _chunk_messages(records, w: _Walk, chunk_pos: int) -> list[tuple[int, int, memoryview]]:
+    return list(_chunk_records(memoryview(records), w, chunk_pos))
+
+
+# --------------------------------------------------------------------------- layouts
+
+def _layout(w: _Walk) -> tuple[str, int]:
+    """Pick the rig channel; return (layout, channel id). Raises InputFileError."""
+    found = {cid: ch for cid, ch in w.channels.items()
+             if ch[1] in (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)}
+    if not found:
+        topics = sorted({ch[1] for ch in w.channels.values()})
+        if not w.channels and w.damage:
+            raise InputFileError(w.path, "no readable channel records (" + "; ".join(w.damage)
+                                 + ")")
+        raise InputFileError(w.path, f"no {rigblock.CHANNEL_TOPIC} or {mcap_sample.CHANNEL_TOPIC}"
+                                     f" channel (topics found: {topics or 'none'})")
+    if len(found) > 1:
+        raise InputFileError(w.path, "more than one rig channel: "
+                                     + ", ".join(ch[1] for ch in found.values()))
+    cid, (sid, topic, encoding, _) = next(iter(found.items()))
+    schema = w.schemas.get(sid)
+    if topic == rigblock.CHANNEL_TOPIC:
+        if encoding != "protobuf" or schema is None or schema[0] != rigblock.SCHEMA_NAME:
+            raise InputFileError(w.path, f"channel {topic} has message encoding {encoding!r} and "
+                                         f"schema {schema and schema[0]!r}; expected protobuf "
+                                         f"{rigblock.SCHEMA_NAME}")
+        return "mcap-block", cid
+    if encoding != "json" or schema is None or schema[0] != mcap_sample.SCHEMA_NAME:
+        raise InputFileError(w.path, f"channel {topic} has message encoding {encoding!r} and "
+                                     f"schema {schema and schema[0]!r}; expected json "
+                                     f"{mcap_sample.SCHEMA_NAME}")
+    return "mcap-sample", cid
+
+
+def _decode_chunks(w: _Walk, threads: int):
+    """Yield (chunk, messages) per good chunk in file order; damaged chunks go to w.damage."""
+    if threads > 1 and len(w.chunks) > 1:
+        pool = ThreadPoolExecutor(threads)
+        results = pool.map(_decompress, w.chunks)
+    else:
+        pool = None
+        results = map(_decompress, w.chunks)
+    try:
+        for chunk, (records, problem) in zip(w.chunks, results):
+            if problem is None:
+                try:
+                    msgs = _chunk_messages(records, w, chunk.offset)
+                except (_Malformed, struct.error) as exc:
+                    problem = f"holds malformed records ({exc})"
+            if problem is not None:
+                w.damage.append(f"chunk at byte {chunk.offset} {problem}; skipped")
+                w.lost_uncompressed += chunk.uncompressed_size
+                continue
+            if not chunk.crc:
+                w.crc_missing += 1
+            yield chunk, msgs
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+
+
+def _block_arrays(w: _Walk, cid: int, good):
+    parts = {name: [] for name in rigblock.FIELD_NAMES}
+    good_uncompressed = 0
+    k = 0
+
+    def take(data, where):
+        nonlocal k
+        try:
+            block = decode_block(data)
+        except ValueError as exc:
+            raise InputFileError(w.path, f"block message {k} ({where}): {exc}") from None
+        for name in rigblock.FIELD_NAMES:
+            parts[name].append(block[name])
+        k += 1
+
+    for chunk, msgs in good:
+        good_uncompressed += chunk.uncompressed_size
+        for c, _, data in msgs:
+            if c == cid:
+                take(data, f"chunk at byte {chunk.offset}")
+    for c, _, data in w.loose_messages:
+        if c == cid:
+            take(data, "outside chunks")
+    cols = {name: (np.concatenate(v) if v else np.empty(0)) for name, v in parts.items()}
+    n = cols["t_ns"].size
+    return cols, n, good_uncompressed
+
+
+def _sample_arrays(w: _Walk, cid: int, good):
+    import pyarrow as pa
+    import pyarrow.json as pj
+
+    fields = [pa.field(name, pa.float64()) for name in SIGNALS] + [pa.field("valve", pa.int64())]
+    schema = pa.schema(fields)
+    parse = pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="ignore",
+                            newlines_in_values=False)
+    times, tables = [], []
+    good_uncompressed = 0
+
+    def flush(batch_t, batch_data, where):
+        if not batch_t:
+            return
+        blob = b"\n".join(batch_data)
+        try:
+            table = pj.read_json(pa.py_buffer(blob), parse_options=parse,
+                                 read_options=pj.ReadOptions(use_threads=True,
+                                                             block_size=max(1 << 20, len(blob) + 1)))
+            if table.num_rows != len(batch_t):
+                raise ValueError(f"{table.num_rows} rows for {len(batch_t)} messages")
+        except (pa.ArrowInvalid, ValueError) as exc:
+            bad = _first_bad_json(batch_data)
+            raise InputFileError(w.path, f"sample message {bad + sum(map(len, times))} ({where}) "
+                                         f"is not a valid RigSample JSON object ({exc})") from None
+        times.append(np.asarray(batch_t, dtype=np.uint64).view(np.int64))
+        tables.append(table)
+
+    for chunk, msgs in good:
+        good_uncompressed += chunk.uncompressed_size
+        flush([m[1] for m in msgs if m[0] == cid], [bytes(m[2]) for m in msgs if m[0] == cid],
+              f"chunk at byte {chunk.offset}")
+    flush([m[1] for m in w.loose_messages if m[0] == cid],
+          [bytes(m[2]) for m in w.loose_messages if m[0] == cid], "outside chunks")
+    t_ns = np.concatenate(times) if times else np.empty(0, dtype=np.int64)
+    cols = {"t_ns": t_ns}
+    for f in fields:
+        if tables:
+            arr = pa.chunked_array([t.column(f.name) for t in tables])
+            if f.name == "valve":
+                if arr.null_count:
+                    first = int(np.flatnonzero(arr.is_null().to_numpy(zero_copy_only=False))[0])
+                    raise InputFileError(w.path, f"sample message {first} has no valve value")
+                cols[f.name] = arr.to_numpy().astype(np.int64, copy=False)
+            else:
+                cols[f.name] = arr.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+        else:
+            cols[f.name] = np.empty(0, dtype=np.int64 if f.name == "valve" else np.float64)
+    return cols, t_ns.size, good_uncompressed
+
+
+def _first_bad_json(batch: list[bytes]) -> int:
+    for i, data in enumerate(batch):
+        try:
+            obj = json.loads(data)
+        except ValueError:
+            return i
+        if not isinstance(obj, dict):
+            return i
+    return 0
+
+
+def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAULT_THREADS) -> LogRun:
+    """Read an MCAP rig log (block or sample layout) from a binary stream into a `LogRun`.
+
+    Complete chunks are kept even when the file is truncated or a chunk is damaged; every
+    skipped part is listed in `LogRun.damage` and sized in `samples_lost_estimate`. Pressures
+    of a sample-layout file with ``pressure_reference=gauge`` are converted to absolute with
+    meta ``p_atm_pa`` (default 101325 Pa). `path` is only used in messages.
+
+    Raises InputFileError if the stream is not MCAP, holds no rig channel, has an unknown
+    schema, a malformed block/sample message, or an unknown pressure reference.
+    """
+    buf = _buffer(stream)
+    try:
+        return _read(buf, path, threads)
+    finally:
+        if isinstance(buf, mmap.mmap):
+            try:
+                buf.close()
+            except BufferError:
+                pass  # arrays still view the map; it is closed when they go
+
+
+def _buffer(stream: BinaryIO):
+    try:
+        fileno = stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        fileno = None
+    if fileno is not None:
+        import os
+        size = os.fstat(fileno).st_size
+        if size > 0:
+            return mmap.mmap(fileno, 0, access=mmap.ACCESS_READ)
+        return b""
+    return stream.read()
+
+
+def _read(buf, path: str, threads: int) -> LogRun:
+    w = _walk(buf, path)
+    good = list(_decode_chunks(w, threads))  # also collects the schemas and channels inside
+    layout, cid = _layout(w)
+    if layout == "mcap-block":
+        cols, n, good_uncompressed = _block_arrays(w, cid, good)
+    else:
+        cols, n, good_uncompressed = _sample_arrays(w, cid, good)
+    del good
+    notes = []
+    meta = dict(w.meta or {})
+    if w.meta is None:
+        notes.append("no 'run' metadata record")
+    if w.meta_records > 1:
+        notes.append(f"{w.meta_records} 'run' metadata records; the first is used")
+    if w.crc_missing:
+        notes.append(f"{w.crc_missing} chunk(s) without CRC: bit errors there cannot be detected")
+    other = sorted({ch[1] for c, ch in w.channels.items() if c != cid})
+    if other:
+        notes.append(f"other channels ignored: {', '.join(other)}")
+    signals = {name: cols[name].astype(np.float64, copy=False) for name in SIGNALS}
+    if layout == "mcap-sample":
+        reference = w.channels[cid][3].get("pressure_reference", "")
+        if reference not in mcap_sample.PRESSURE_REFERENCES:
+            raise InputFileError(path, f"channel {mcap_sample.CHANNEL_TOPIC} has "
+                                       f"pressure_reference={reference!r}; expected 'absolute' "
+                                       "or 'gauge'")
+        if reference == "gauge":
+            p_atm = p_atm_from_meta(meta, path)
+            for name in mcap_sample.PRESSURE_FIELDS:
+                signals[name] = signals[name] + p_atm
+            notes.append(f"gauge pressures converted with p_atm_pa={p_atm:g}")
+    lost = 0
+    if w.damage:
+        # Estimate the samples in the damaged parts from the good chunks' bytes per sample.
+        # Compression ratio over all chunks found (file bytes per uncompressed byte).
+        per_sample = good_uncompressed / n if n and good_uncompressed else None
+        if per_sample:
+            file_bytes = sum(len(c.data) for c in w.chunks) or 1
+            declared = sum(c.uncompressed_size for c in w.chunks) or 1
+            unsized = w.lost_bytes * declared / file_bytes
+            lost = int(round((w.lost_uncompressed + unsized) / per_sample))
+        else:
+            lost = 1  # nothing readable to size the damage with: at least one sample lost
+    return LogRun(format=layout, meta=meta, t_ns=cols["t_ns"].astype(np.int64, copy=False),
+                  t_absolute=True, signals=signals,
+                  valve=cols["valve"].astype(np.int64, copy=False), damage=w.damage,
+                  samples_lost_estimate=lost, notes=notes)
+
