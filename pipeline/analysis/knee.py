@@ -303,3 +303,57 @@ def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = 1.4) -> C
                c_re_hi=(knee.knee_hi_pa - p_atm_pa) / ps_g, c_re_abs=knee.knee_pa / p_s_pa,
                c_re_abs_lo=lo_abs, c_re_abs_hi=hi_abs, c_r=cr,
                c_r_in_interval=bool(lo_abs <= cr <= hi_abs))
+
+
+# --- steps table -> knee table -------------------------------------------------------------
+
+KNEE_COLUMNS = (
+    "p_s_gauge_pa", "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa", "c_re", "c_re_lo",
+    "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r", "c_re_abs_minus_c_r",
+    "c_r_in_interval", "status", "reason", "n_runs", "n_used", "n_levels", "p_value", "sup_f",
+    "knee_candidate_gauge_pa", "knee_se_wald_pa", "tau_at_knee_s", "slope_below_s_pa",
+    "slope_above_s_pa", "interval_open", "p_atm_pa", "confidence",
+)
+
+
+def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
+    """One knee row per nominal supply pressure from a steps table (as fit_step_run rows).
+
+    Uses only rows with status "ok" (every other row is counted in n_runs - n_used and keeps
+    its own reason in the steps table). Columns: KNEE_COLUMNS; pressures gauge Pa as the paper
+    speaks. Each supply gets its own rng, numpy.random.default_rng([seed, supply in Pa]), so a
+    group's result does not depend on which other groups are present.
+    """
+    import pandas as pd
+
+    need = {"p_s_gauge_pa", "p_r0_gauge_pa", "p_atm_pa", "tau_c_s", "se_tau_c_s", "status"}
+    missing = sorted(need - set(steps.columns))
+    if missing:
+        raise AnalysisError(f"steps table lacks column(s) {', '.join(missing)}")
+    rows = []
+    for p_s_g, grp in steps.groupby("p_s_gauge_pa", sort=True):
+        use = grp[grp["status"] == STATUS_OK]
+        p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else 101325.0
+        row = {c: math.nan for c in KNEE_COLUMNS}
+        row.update(p_s_gauge_pa=float(p_s_g), n_runs=len(grp), n_used=len(use), p_atm_pa=p_atm,
+                   confidence=params.confidence, c_r=critical_pressure_ratio(kappa),
+                   c_r_in_interval=False, interval_open=False)
+        rng = np.random.default_rng([seed, int(round(float(p_s_g)))])
+        p_abs = use["p_r0_gauge_pa"].to_numpy(float) + use["p_atm_pa"].to_numpy(float)
+        fit = fit_knee(p_abs, use["tau_c_s"].to_numpy(float), use["se_tau_c_s"].to_numpy(float),
+                       params, rng)
+        row.update(status=fit.status, reason=fit.reason, n_levels=fit.n_levels,
+                   p_value=fit.p_value, sup_f=fit.sup_f,
+                   knee_candidate_gauge_pa=fit.knee_candidate_pa - p_atm,
+                   knee_se_wald_pa=fit.knee_se_wald_pa, tau_at_knee_s=fit.tau_at_knee_s,
+                   slope_below_s_pa=fit.slope_below_s_pa, slope_above_s_pa=fit.slope_above_s_pa,
+                   interval_open=fit.interval_open)
+        if fit.ok:
+            c = c_re(fit, float(p_s_g) + p_atm, p_atm, kappa)
+            row.update(knee_gauge_pa=fit.knee_pa - p_atm, knee_lo_gauge_pa=fit.knee_lo_pa - p_atm,
+                       knee_hi_gauge_pa=fit.knee_hi_pa - p_atm, c_re=c.c_re, c_re_lo=c.c_re_lo,
+                       c_re_hi=c.c_re_hi, c_re_abs=c.c_re_abs, c_re_abs_lo=c.c_re_abs_lo,
+                       c_re_abs_hi=c.c_re_abs_hi, c_re_abs_minus_c_r=c.c_re_abs_minus_c_r,
+                       c_r_in_interval=c.c_r_in_interval)
+        rows.append(row)
+    return pd.DataFrame(rows, columns=list(KNEE_COLUMNS))

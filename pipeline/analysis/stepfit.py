@@ -448,3 +448,59 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
             reason = (f"fitted tau_c = {tau_c:.4g} s and data t63 = {t63:.4g} s differ by "
                       f"{diff:.3g} s > {tol:.3g} s")
     return StepFit(status=status, reason=reason, flags=tuple(flags), **base)
+
+
+# --- one normalized run -> one row of steps.csv --------------------------------------------
+
+def _meta_float(meta: dict, key: str, default: float | None = None) -> float:
+    raw = str(meta.get(key, "")).strip()
+    if not raw:
+        if default is None:
+            raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key} is missing")
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
+                            f"number") from None
+    if not math.isfinite(value):
+        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not finite")
+    return value
+
+
+def step_run_conditions(meta: dict) -> dict[str, float]:
+    """Supply, initial reservoir and ambient pressure of a step run from its metadata.
+
+    Returns p_s_gauge_pa, p_r0_gauge_pa (0 for exhaust=atmosphere: the reference run),
+    p_atm_pa (default 101325) and stroke_m (NaN if absent). Raises AnalysisError naming the
+    run and key for a missing or non-numeric value.
+    """
+    p_atm = _meta_float(meta, "p_atm_pa", 101325.0)
+    p_s = _meta_float(meta, "supply_gauge_pa")
+    if meta.get("exhaust") == "atmosphere":
+        p_r0 = 0.0
+    else:
+        p_r0 = _meta_float(meta, "reservoir_initial_gauge_pa")
+    return {"p_s_gauge_pa": p_s, "p_r0_gauge_pa": p_r0, "p_atm_pa": p_atm,
+            "stroke_m": _meta_float(meta, "stroke_m", math.nan)}
+
+
+def fit_step_run(meta: dict, samples, params: StepFitParams) -> dict:
+    """Fit one normalized step run (metadata + sample table of pipeline.schema).
+
+    Returns a flat dict: run_id, exhaust, the run's pressures (gauge, as the rig speaks),
+    every StepFit field and status/reason. A run without a step edge gets status "no_step".
+    Raises AnalysisError for missing or bad metadata.
+    """
+    cond = step_run_conditions(meta)
+    row = {"run_id": meta.get("run_id", ""), "source": meta.get("source", ""),
+           "exhaust": meta.get("exhaust", ""), **cond}
+    t = samples["t_s"].to_numpy(dtype=float)
+    try:
+        t_step = find_step_time(t, samples["valve"].to_numpy())
+    except AnalysisError as exc:
+        return {**row, **StepFit(status=STATUS_NO_STEP, reason=str(exc)).as_row(),
+                "t_step_s": math.nan}
+    stroke = cond["stroke_m"] if math.isfinite(cond["stroke_m"]) else None
+    fit = fit_step(t, samples["x_m"].to_numpy(dtype=float), t_step, params, stroke_m=stroke)
+    return {**row, "t_step_s": t_step, **fit.as_row()}

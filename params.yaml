@@ -1,0 +1,25 @@
+fit:
+  # step-response fits (pipeline/analysis/stepfit.py); times s, positions m
+  step:
+    pre_step_s: 0.05         # samples this long before the step enter the fit (pin x0)
+    window_s: 0.0            # fit window after the step; 0 = to the end of the run
+    theta_max_s: 1.0         # bounds of dead time and time constant
+    tau_min_s: 0.001
+    tau_max_s: 10.0
+    confidence: 0.95
+    phi_max: 0.999           # clip of the residual lag-1 autocorrelation
+    t63_tolerance_s: 0.02    # flag |tau_c - t63| above both of these
+    t63_tolerance_rel: 0.15
+    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end
+    settle_s: 0.1            # the last settle_s must move slower than settle_speed_m_s
+    settle_speed_m_s: 0.01
+    r2_min: 0.95
+  # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
+  knee:
+    min_points: 5            # distinct p_r0 levels a curve needs
+    grid_step_pa: 1000.0     # profile resolution over the knee location
+    confidence: 0.95
+    test_alpha: 0.05         # knee-existence (sup-F) test level
+    null_draws: 999          # Monte Carlo draws of the test's null
+    seed: 20261213
+  kappa: 1.4                 # heat capacity ratio for C_r of eq. 2

@@ -1,0 +1,146 @@
+"""aircap fit INGEST_DIR --out DIR: first-order fits of every step run, the knee of tau_c(p_r0)
+and C_re per supply pressure.
+
+Reads INGEST_DIR/inventory.csv and INGEST_DIR/runs/<run_id>.parquet (as `aircap ingest` writes
+them) and the `fit:` block of params.yaml. Writes DIR/steps.csv (one row per step run, with
+status and reason; only "ok" rows enter the knee) and DIR/knee.csv (one row per nominal supply
+pressure). Exit 0: every step run was fitted and used; 1: some runs were unreadable, rejected
+at ingest or excluded from the knee (see their status); 2: could not run.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from pipeline.analysis.knee import KneeParams, knee_table
+from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
+from pipeline.errors import AircapError, InputFileError, ParamsError
+from pipeline.formats.atomic import atomic_open
+from pipeline.formats.parquet import read_run
+from pipeline.params import apply_overrides, block, build, load_params
+
+EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
+STATUS_UNREADABLE = "unreadable"
+STATUS_INGEST_REJECTED = "ingest_rejected"
+
+STEP_COLUMNS_FIRST = ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
+                      "tau_c_hi_s", "t63_s", "status", "reason")
+
+
+@dataclass(frozen=True)
+class FitParams:
+    """The `fit:` block of params.yaml: `step` (StepFitParams), `knee` (KneeParams) and the
+    heat capacity ratio `kappa` used for the critical pressure ratio of eq. 2."""
+
+    step: StepFitParams = field(default_factory=StepFitParams)
+    knee: KneeParams = field(default_factory=KneeParams)
+    kappa: float = 1.4
+
+    def check(self, where: str) -> None:
+        if not (math.isfinite(self.kappa) and self.kappa > 1):
+            raise ParamsError(f"{where}.kappa = {self.kappa} must be above 1")
+
+
+def fit_params(params: dict[str, Any]) -> FitParams:
+    """FitParams from a params.yaml mapping (its `fit` block). Raises ParamsError."""
+    return build(FitParams, block(params, "fit"), "fit")
+
+
+def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
+    path = ingest_dir / "inventory.csv"
+    try:
+        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except FileNotFoundError:
+        raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputFileError(path, f"not a readable inventory CSV ({exc})") from None
+    missing = [c for c in ("run_id", "status") if c not in inv.columns]
+    if missing:
+        raise InputFileError(path, f"inventory lacks column(s) {', '.join(missing)}")
+    return inv
+
+
+def fit_ingest_dir(ingest_dir: str | Path, params: FitParams) -> tuple[pd.DataFrame,
+                                                                       pd.DataFrame, int]:
+    """Fit every step run of an ingest output folder; return (steps, knee, n_problems).
+
+    steps has one row per step run (and per inventory row that could not be read, with status
+    "unreadable" or "ingest_rejected"); knee has one row per nominal supply pressure.
+    n_problems counts rows whose status is not "ok". Raises InputFileError if the inventory
+    is missing or unreadable. For `aircap analyze`, which chains ingest -> kinematics -> fits.
+    """
+    ingest_dir = Path(ingest_dir)
+    inv = _read_inventory(ingest_dir)
+    rows: list[dict] = []
+    for rec in inv.to_dict("records"):
+        run_id = rec["run_id"]
+        if rec.get("experiment", "step") not in ("step", ""):
+            continue
+        if rec["status"] == "rejected":
+            if rec.get("experiment") == "step":
+                rows.append({"run_id": run_id, **StepFit(
+                    status=STATUS_INGEST_REJECTED,
+                    reason=f"rejected at ingest: {rec.get('reason', '')}").as_row()})
+            continue
+        path = ingest_dir / "runs" / f"{run_id}.parquet"
+        try:
+            meta, samples = read_run(path)
+            if meta.get("experiment") != "step":
+                continue
+            row = fit_step_run(meta, samples, params.step)
+        except AircapError as exc:
+            rows.append({"run_id": run_id, **StepFit(status=STATUS_UNREADABLE,
+                                                     reason=str(exc)).as_row()})
+            continue
+        row["ingest_status"] = rec["status"]
+        rows.append(row)
+    steps = pd.DataFrame(rows)
+    if steps.empty:
+        steps = pd.DataFrame(columns=list(STEP_COLUMNS_FIRST))
+    for col in ("p_s_gauge_pa", "p_r0_gauge_pa", "p_atm_pa"):
+        if col not in steps.columns:
+            steps[col] = math.nan
+    first = [c for c in STEP_COLUMNS_FIRST if c in steps.columns]
+    steps = steps[first + [c for c in steps.columns if c not in first]]
+    fitted = steps[steps["p_s_gauge_pa"].notna()] if len(steps) else steps
+    knee = knee_table(fitted, params.knee, params.knee.seed, params.kappa)
+    n_problems = int((steps["status"] != STATUS_OK).sum()) if len(steps) else 0
+    return steps, knee, n_problems
+
+
+def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -> None:
+    """Write DIR/steps.csv and DIR/knee.csv atomically."""
+    out_dir = Path(out_dir)
+    for name, table in (("steps.csv", steps), ("knee.csv", knee)):
+        with atomic_open(out_dir / name, "w", encoding="utf-8", newline="") as fh:
+            table.to_csv(fh, index=False)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("ingest_dir", metavar="INGEST_DIR", help="output folder of aircap ingest")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for steps.csv, knee.csv")
+    parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a parameter, e.g. fit.knee.confidence=0.9")
+
+
+def run(args: argparse.Namespace) -> int:
+    params = fit_params(apply_overrides(load_params(args.params), args.set))
+    steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params)
+    write_tables(args.out, steps, knee)
+    n_ok = len(steps) - n_problems
+    print(f"aircap fit: {len(steps)} step runs, {n_ok} fitted and used, {n_problems} excluded; "
+          f"{int((knee['status'] == 'ok').sum())} of {len(knee)} supply pressures with a knee "
+          f"-> {args.out}", file=sys.stderr)
+    for rec in steps[steps["status"] != STATUS_OK].to_dict("records"):
+        print(f"  {rec['run_id']}: {rec['status']}: {rec['reason']}", file=sys.stderr)
+    for rec in knee[knee["status"] != "ok"].to_dict("records"):
+        print(f"  supply {rec['p_s_gauge_pa']:.0f} Pa gauge: {rec['status']}: {rec['reason']}",
+              file=sys.stderr)
+    return EXIT_PARTIAL if n_problems else EXIT_OK
