@@ -8,6 +8,7 @@ fit:
     tau_max_s: 10.0
     confidence: 0.95
     phi_max: 0.999           # clip of the residual lag-1 autocorrelation
+    phi_systematic: 0.995    # raw lag-1 autocorrelation above this flags systematic_residuals
     t63_tolerance_s: 0.02    # flag |tau_c - t63| above both of these
     t63_tolerance_rel: 0.15
     reach_fraction: 0.9      # travel / stroke below which a run did not reach the end
@@ -23,3 +24,15 @@ fit:
     null_draws: 999          # Monte Carlo draws of the test's null
     seed: 20261213
   kappa: 1.4                 # heat capacity ratio for C_r of eq. 2
+
+ingest:
+  # checks of pipeline/ingest (see docs/ingest.md); positions m, pressures absolute Pa, times s
+  position_tolerance_m: 0.01   # x_m may lie this far outside [0, stroke_m]
+  position_limit_m: 2.0        # |x_m| limit when a run has no stroke_m
+  max_abs_pressure_pa: 5.0e+6  # absolute pressure above this is impossible (wrong unit?)
+  gauge_check_fraction: 0.5    # vented chamber median below this x p_atm: gauge taken as absolute
+  gap_factor: 3.0              # an interval > gap_factor x median interval is a gap
+  max_dropout_fraction: 0.05   # more missing values than this in a signal column: rejected
+  min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
+  min_duration_s: 0.5
+  threads: 2                   # MCAP chunk decompression threads

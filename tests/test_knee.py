@@ -160,3 +160,123 @@ def test_bad_inputs_raise():
 def test_params_are_validated(key, value, match):
     with pytest.raises(ParamsError, match=match):
         build(kn.KneeParams, {key: value}, "fit.knee")
+
+
+# --- the stage: aircap fit INGEST_DIR --out DIR ----------------------------------------------
+
+def _write_ingest_dir(root, rng, *, problems: bool):
+    """An ingest output folder of synthetic step runs whose tau_c follows a known hinge."""
+    import pandas as pd
+
+    from pipeline.analysis.stepfit import fopdt
+    from pipeline.formats.parquet import write_run
+    from pipeline.schema import samples_frame
+
+    inv = []
+    knees = {4e5: 1.6e5, 6e5: 2.7e5}
+    for p_s, knee_g in knees.items():
+        for p_r0 in np.arange(9) * 0.5e5:
+            tau_c = float(kn.hinge(p_r0, knee_g, 0.25, 0.0, 0.2 / 1e5))
+            theta = 0.04
+            run_id = f"syn_ps{p_s / 1e5:g}_pr{p_r0 / 1e5:g}"
+            t = np.arange(0.0, 3.0, 2e-3)
+            x = fopdt(t, 0.0, 0.35, theta, tau_c - theta, t_step_s=0.2)
+            x = x + rng.normal(0, 2e-4, t.size)
+            n = t.size
+            valve = (t >= 0.2).astype(np.int8)
+            meta = {"run_id": run_id, "experiment": "step",
+                    "exhaust": "atmosphere" if p_r0 == 0 else "reservoir",
+                    "supply_gauge_pa": f"{p_s:g}", "reservoir_initial_gauge_pa": f"{p_r0:g}",
+                    "stroke_m": "0.35", "p_atm_pa": "101325", "source": "emulated"}
+            write_run(root / "runs" / f"{run_id}.parquet", meta,
+                      samples_frame(t, x, np.full(n, 2e5), np.full(n, 2e5), np.full(n, 2e5),
+                                    np.full(n, p_s + 101325), valve))
+            inv.append({"file": f"raw/{run_id}.mcap", "run_id": run_id, "status": "ok",
+                        "reason": "", "experiment": "step", "exhaust": meta["exhaust"]})
+    if problems:
+        t = np.arange(0.0, 3.0, 2e-3)
+        x = fopdt(t, 0.0, 0.10, 0.04, 0.3, t_step_s=0.2)        # stalls at 0.10 of 0.35 m
+        n = t.size
+        meta = {"run_id": "syn_stalled", "experiment": "step", "exhaust": "reservoir",
+                "supply_gauge_pa": "400000", "reservoir_initial_gauge_pa": "380000",
+                "stroke_m": "0.35"}
+        write_run(root / "runs" / "syn_stalled.parquet", meta,
+                  samples_frame(t, x, *(np.full(n, 2e5),) * 4, (t >= 0.2).astype(np.int8)))
+        inv += [{"file": "raw/syn_stalled.mcap", "run_id": "syn_stalled", "status": "ok",
+                 "reason": "", "experiment": "step", "exhaust": "reservoir"},
+                {"file": "raw/bad.csv", "run_id": "bad", "status": "rejected",
+                 "reason": "unknown unit [psi]", "experiment": "step", "exhaust": "reservoir"},
+                {"file": "raw/gone.mcap", "run_id": "gone", "status": "ok", "reason": "",
+                 "experiment": "step", "exhaust": "reservoir"},
+                {"file": "raw/cyc.mcap", "run_id": "cyc", "status": "ok", "reason": "",
+                 "experiment": "cyclic", "exhaust": "reservoir"}]
+    pd.DataFrame(inv).to_csv(root / "inventory.csv", index=False)
+    return knees
+
+
+def _run_stage(ingest, out, *overrides):
+    import argparse
+
+    from pipeline.stages import fit as stage
+
+    parser = argparse.ArgumentParser()
+    stage.add_arguments(parser)
+    args = parser.parse_args([str(ingest), "--out", str(out), "--params", _params_file(out),
+                              *[a for o in overrides for a in ("--set", o)]])
+    return stage.run(args)
+
+
+def _params_file(root):
+    import yaml
+
+    root.mkdir(parents=True, exist_ok=True)
+    path = root.parent / "params.yaml"
+    path.write_text(yaml.safe_dump({"fit": {"step": {}, "knee": {"null_draws": 199}}}))
+    return str(path)
+
+
+def test_stage_writes_steps_and_knee(tmp_path):
+    import pandas as pd
+
+    ingest, out = tmp_path / "ingest", tmp_path / "fit"
+    (ingest / "runs").mkdir(parents=True)
+    knees = _write_ingest_dir(ingest, np.random.default_rng(21), problems=True)
+    assert _run_stage(ingest, out) == 1                  # some runs excluded
+    steps = pd.read_csv(out / "steps.csv")
+    knee = pd.read_csv(out / "knee.csv")
+    for col in ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
+                "tau_c_hi_s", "t63_s", "status"):
+        assert col in steps.columns
+    by_id = steps.set_index("run_id")
+    assert by_id.loc["syn_stalled", "status"] == "stalled"
+    assert by_id.loc["bad", "status"] == "ingest_rejected"
+    assert "unknown unit" in by_id.loc["bad", "reason"]
+    assert by_id.loc["gone", "status"] == "unreadable"
+    assert "cyc" not in by_id.index
+    ok = steps[steps["status"] == "ok"]
+    assert len(ok) == 18
+    true_tc = kn.hinge(ok["p_r0_gauge_pa"], ok["p_s_gauge_pa"].map(knees), 0.25, 0.0, 0.2 / 1e5)
+    np.testing.assert_allclose(ok["tau_c_s"], true_tc, rtol=0.01)
+    assert list(knee["p_s_gauge_pa"]) == [4e5, 6e5]
+    assert list(knee["status"]) == ["ok", "ok"]
+    for rec in knee.to_dict("records"):
+        true = knees[rec["p_s_gauge_pa"]]
+        assert abs(rec["knee_gauge_pa"] - true) < 0.25e5
+        assert rec["knee_lo_gauge_pa"] <= true <= rec["knee_hi_gauge_pa"]
+        assert rec["c_re"] == pytest.approx(rec["knee_gauge_pa"] / rec["p_s_gauge_pa"])
+        assert rec["c_re_abs"] == pytest.approx((rec["knee_gauge_pa"] + P_ATM)
+                                                / (rec["p_s_gauge_pa"] + P_ATM))
+    assert knee.loc[0, "n_runs"] == 10 and knee.loc[0, "n_used"] == 9   # stalled run excluded
+
+
+def test_stage_clean_exit_and_errors(tmp_path):
+    from pipeline.errors import InputFileError
+
+    ingest, out = tmp_path / "ingest", tmp_path / "fit"
+    (ingest / "runs").mkdir(parents=True)
+    _write_ingest_dir(ingest, np.random.default_rng(22), problems=False)
+    assert _run_stage(ingest, out) == 0
+    with pytest.raises(ParamsError, match="fit.knee.confidence"):
+        _run_stage(ingest, out, "fit.knee.confidence=2")
+    with pytest.raises(InputFileError, match="no inventory"):
+        _run_stage(tmp_path / "nowhere", out)

@@ -41,6 +41,7 @@ STATUS_INCOMPLETE = "incomplete"
 STATUS_FIT_FAILED = "fit_failed"
 STATUS_POOR_FIT = "poor_fit"
 STATUS_T63_DISAGREES = "t63_disagrees"
+FLAG_SYSTEMATIC = "systematic_residuals"   # a flag only: the run still enters the knee
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,8 @@ class StepFitParams:
     theta_max_s, tau_min_s, tau_max_s: bounds of the dead time and the time constant.
     confidence: level of the reported intervals (e.g. 0.95).
     phi_max: upper clip of the residual lag-1 autocorrelation used in the covariance.
+    phi_systematic: a raw lag-1 autocorrelation above this flags "systematic_residuals": the
+        residual is model misfit rather than noise, and the interval is wide by design.
     t63_tolerance_s, t63_tolerance_rel: |tau_c - t63| above both flags the run.
     reach_fraction: travel / stroke below which the run did not reach the end.
     settle_s, settle_speed_m_s: the run's last settle_s must move slower than this, else it
@@ -66,6 +69,7 @@ class StepFitParams:
     tau_max_s: float = 10.0
     confidence: float = 0.95
     phi_max: float = 0.999
+    phi_systematic: float = 0.995
     t63_tolerance_s: float = 0.02
     t63_tolerance_rel: float = 0.15
     reach_fraction: float = 0.9
@@ -85,8 +89,9 @@ class StepFitParams:
                               f"({self.tau_max_s})")
         if not 0.5 < self.confidence < 1:
             raise ParamsError(f"{where}.confidence = {self.confidence} must lie in (0.5, 1)")
-        if not 0 < self.phi_max < 1:
-            raise ParamsError(f"{where}.phi_max = {self.phi_max} must lie in (0, 1)")
+        for name in ("phi_max", "phi_systematic"):
+            if not 0 < getattr(self, name) < 1:
+                raise ParamsError(f"{where}.{name} = {getattr(self, name)} must lie in (0, 1)")
         if not 0 < self.reach_fraction <= 1:
             raise ParamsError(f"{where}.reach_fraction = {self.reach_fraction} must lie in (0, 1]")
         if not 0 <= self.r2_min < 1:
@@ -435,6 +440,8 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
     if fit_reason:
         return StepFit(status=STATUS_FIT_FAILED, reason=fit_reason,
                        flags=tuple(flags + [STATUS_FIT_FAILED]), **base)
+    if phi_raw > params.phi_systematic:
+        flags.append(FLAG_SYSTEMATIC)
     if math.isfinite(r2) and r2 < params.r2_min:
         flags.append(STATUS_POOR_FIT)
         if status == STATUS_OK:
