@@ -19,6 +19,7 @@ EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("pipeline.stages.simulate", "run the paper's model as a virtual rig; write MCAP logs"),
     "emulate": ("pipeline.stages.emulate", "write the synthetic sample logs shipped in raw/"),
+    "ingest": ("pipeline.stages.ingest", "read rig logs (MCAP, PLC CSV) into validated runs + inventory"),
     "fit": ("pipeline.stages.fit", "first-order fits of step runs; knee of tau_c(p_r0) and C_re"),
 }
 

@@ -1,0 +1,340 @@
+"""Ingest as a library: files and folders in, normalized runs and the inventory out.
+
+`ingest_paths(paths, out_dir, params, cache_dir=None)` is what `aircap ingest` (and the DVC
+stage, and `aircap analyze`) call. Layout of `out_dir`:
+
+    out_dir/inventory.csv          one row per input file (pipeline.ingest.inventory)
+    out_dir/runs/<run_id>.parquet  one normalized run (pipeline.formats.parquet.write_run)
+
+Inputs are only ever opened read-only. With `cache_dir`, results are kept by content hash
+(sha256 of the file + a fingerprint of the ingest parameters and of the ingest/format code), so
+an unchanged file costs a stat, a small JSON read and a hard link; the cache can live outside
+DVC's outputs so that it survives `dvc repro` deleting them.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.errors import InputFileError
+from pipeline.formats.atomic import atomic_write_text
+from pipeline.formats.parquet import read_run, write_run
+from pipeline.formats.sniff import LOG_SUFFIXES, read_log
+from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
+from pipeline.ingest.inventory import (inventory_frame, meta_fields, read_inventory,
+                                       write_inventory)
+from pipeline.ingest.params import IngestParams
+
+INVENTORY_NAME = "inventory.csv"
+RUNS_DIR = "runs"
+EXIT_OK, EXIT_PARTIAL = 0, 1
+_CODE_DIRS = ("formats", "ingest")
+
+
+@dataclass
+class IngestSummary:
+    """What one ingest produced. `inventory` has one row per input file."""
+
+    out_dir: Path
+    inventory: pd.DataFrame
+    ignored: list[str] = field(default_factory=list)
+    cache_hits: int = 0
+    seconds: float = 0.0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {s: int((self.inventory["status"] == s).sum()) for s in (OK, RECOVERED, REJECTED)}
+
+    @property
+    def exit_status(self) -> int:
+        """0 if every file is ok, 1 if any was rejected or only partly recovered."""
+        c = self.counts
+        return EXIT_OK if c[RECOVERED] == 0 and c[REJECTED] == 0 else EXIT_PARTIAL
+
+    def run_paths(self) -> dict[str, Path]:
+        """run_id -> normalized Parquet file, for the ok and recovered runs."""
+        inv = self.inventory[self.inventory["status"] != REJECTED]
+        return {r: self.out_dir / f for r, f in zip(inv["run_id"], inv["run_file"])}
+
+
+# --------------------------------------------------------------------------- inputs
+
+def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
+    """Expand files and folders into the list of inputs, in a stable order.
+
+    A file given by name is always an input. Under a folder, files (and directories, which
+    are then rejected as such) whose name ends in .mcap or .csv (any case) are inputs, sorted
+    by path; hidden entries and other names are returned in the second list as ignored.
+    A path that does not exist is an input (rejected with "cannot be opened").
+    """
+    inputs: list[Path] = []
+    ignored: list[str] = []
+    for given in paths:
+        p = Path(given)
+        if not p.is_dir():
+            inputs.append(p)
+            continue
+        for root, dirs, files in os.walk(p):
+            dirs.sort()
+            keep_dirs = []
+            for d in dirs:
+                if d.startswith("."):
+                    ignored.append(str(Path(root) / d) + "/ (hidden)")
+                elif d.lower().endswith(LOG_SUFFIXES):
+                    inputs.append(Path(root) / d)
+                else:
+                    keep_dirs.append(d)
+            dirs[:] = keep_dirs
+            for name in sorted(files):
+                full = Path(root) / name
+                if name.startswith("."):
+                    ignored.append(f"{full} (hidden)")
+                elif name.lower().endswith(LOG_SUFFIXES):
+                    inputs.append(full)
+                else:
+                    ignored.append(f"{full} (not .mcap/.csv)")
+    return inputs, ignored
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def code_fingerprint() -> str:
+    """Hash of the source of pipeline/formats and pipeline/ingest (cache invalidation)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for sub in _CODE_DIRS:
+        for f in sorted((root / sub).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- cache
+
+class _Cache:
+    """Content-addressed results: entries/<sha256>-<fingerprint>.{json,parquet}."""
+
+    def __init__(self, root: Path | None, fingerprint: str):
+        self.root = root
+        self.fingerprint = fingerprint
+        self.stat_index: dict[str, list] = {}
+        self.dirty = False
+        if root is not None:
+            (root / "entries").mkdir(parents=True, exist_ok=True)
+            try:
+                self.stat_index = json.loads((root / "stat-index.json").read_text())
+            except (OSError, ValueError):
+                self.stat_index = {}
+
+    def sha256(self, path: Path) -> str:
+        """sha256 of `path`, reused from the stat index when size, mtime and inode match."""
+        st = path.stat()
+        key = str(path.resolve())
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        hit = self.stat_index.get(key)
+        if self.root is not None and hit and hit[:3] == sig:
+            return hit[3]
+        digest = file_sha256(path)
+        if self.root is not None:
+            self.stat_index[key] = sig + [digest]
+            self.dirty = True
+        return digest
+
+    def _entry(self, sha: str) -> Path:
+        return self.root / "entries" / f"{sha}-{self.fingerprint}"
+
+    def get(self, sha: str) -> tuple[dict, Path | None] | None:
+        if self.root is None:
+            return None
+        entry = self._entry(sha)
+        try:
+            row = json.loads(entry.with_suffix(".json").read_text())
+        except (OSError, ValueError):
+            return None
+        run = entry.with_suffix(".parquet")
+        if row["status"] != REJECTED and not run.is_file():
+            return None
+        return row, (run if row["status"] != REJECTED else None)
+
+    def put(self, sha: str, row: dict, meta, samples) -> Path | None:
+        if self.root is None:
+            return None
+        entry = self._entry(sha)
+        run = None
+        if samples is not None:
+            run = entry.with_suffix(".parquet")
+            write_run(run, meta, samples)
+        atomic_write_text(entry.with_suffix(".json"), json.dumps(row, sort_keys=True))
+        return run
+
+    def save(self) -> None:
+        if self.root is not None and self.dirty:
+            atomic_write_text(self.root / "stat-index.json", json.dumps(self.stat_index))
+
+
+def _place(src: Path, dst: Path) -> None:
+    """Put `src` at `dst` atomically: a hard link when possible, else a copy."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(OSError):
+        if os.path.samefile(src, dst):
+            return  # already that file (rename between two links of one inode is a no-op)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+    os.close(fd)
+    os.unlink(tmp)
+    try:
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+# --------------------------------------------------------------------------- one file
+
+def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
+    """Read and check one file. Returns (row, meta, samples); meta/samples None if rejected.
+
+    Never raises for a bad file: the problem is in row['status'] and row['reason'].
+    """
+    shown = shown or str(path)
+    row: dict = {"file": shown, "status": REJECTED, "format": "unknown",
+                 "recovered_fraction": 0.0, "n_samples": 0}
+    try:
+        run = read_log(path, threads=params.threads)
+    except InputFileError as exc:
+        row["reason"] = exc.problem
+        return row, None, None
+    except MemoryError:
+        row["reason"] = "file too large to read into memory"
+        return row, None, None
+    row["format"] = run.format
+    result = normalize(run, params, shown)
+    meta = result.meta if result.meta is not None else dict(run.meta)
+    f = result.findings
+    row.update({
+        "run_id": str(meta.get("run_id", "")),
+        "status": result.status,
+        "reason": "; ".join(result.reasons),
+        "recovered_fraction": f["recovered_fraction"] if result.status != REJECTED else 0.0,
+        "source": str(meta.get("source", "")),
+        "experiment": str(meta.get("experiment", "")),
+        "exhaust": str(meta.get("exhaust", "")),
+        "n_samples": f["n_samples"] if result.status != REJECTED else 0,
+        "t0_ns": f["t0_ns"],
+        "duration_s": f.get("duration_s"),
+        "sample_rate_hz": f.get("sample_rate_hz"),
+        "dt_jitter_s": f.get("dt_jitter_s"),
+        "n_gaps": f.get("n_gaps", 0),
+        "longest_gap_s": f.get("longest_gap_s", 0.0),
+        "n_dropouts": f.get("n_dropouts", 0),
+        "n_duplicates_removed": f.get("n_duplicates_removed", 0),
+        "notes": "; ".join(result.notes),
+        **meta_fields(meta),
+    })
+    if result.status == REJECTED:
+        return row, None, None
+    run_meta = dict(meta)
+    run_meta.update({"ingest_status": result.status, "ingest_format": run.format,
+                     "ingest_recovered_fraction": repr(float(f["recovered_fraction"]))})
+    if f["t0_ns"] is not None:
+        run_meta["t0_ns"] = str(f["t0_ns"])
+    return row, run_meta, result.samples
+
+
+# --------------------------------------------------------------------------- many files
+
+def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestParams, *,
+                 cache_dir: str | Path | None = None) -> IngestSummary:
+    """Ingest files and folders into `out_dir`; return the summary (see module docstring).
+
+    A bad file never stops the others: it gets a rejected row with the reason. A run_id that
+    an earlier file (in input order) already used is rejected. Run files in out_dir/runs that
+    this ingest did not produce are removed, so the folder always matches the inventory.
+    Raises OSError only if out_dir or cache_dir cannot be written.
+    """
+    t_start = time.perf_counter()
+    out_dir = Path(out_dir)
+    runs_dir = out_dir / RUNS_DIR
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    cache = _Cache(Path(cache_dir) if cache_dir is not None else None,
+                   f"{params.fingerprint()}{code_fingerprint()}"[:24])
+    inputs, ignored = find_inputs(paths)
+    rows, seen, produced = [], {}, set()
+    hits = 0
+    for path in inputs:
+        shown = str(path)
+        sha, size = "", 0
+        cached = None
+        if path.is_file():
+            try:
+                size = path.stat().st_size
+                sha = cache.sha256(path)
+                cached = cache.get(sha)
+            except OSError:
+                sha = ""  # unreadable: read_log reports it below
+        if cached is not None:
+            hits += 1
+            row, src = dict(cached[0]), cached[1]
+            row["file"] = shown
+            meta = samples = None
+        else:
+            row, meta, samples = ingest_file(path, params, shown=shown)
+            src = None
+            if sha:
+                cache_row = {k: v for k, v in row.items() if k != "file"}
+                src = cache.put(sha, cache_row, meta, samples)
+        row["sha256"], row["size_bytes"] = sha, size
+        run_id = row.get("run_id", "")
+        if row["status"] != REJECTED:
+            if run_id in seen:
+                row.update(status=REJECTED, n_samples=0, recovered_fraction=0.0,
+                           reason=f"run_id {run_id!r} is already used by {seen[run_id]}")
+            else:
+                seen[run_id] = shown
+                dst = runs_dir / f"{run_id}.parquet"
+                if src is not None:
+                    _place(src, dst)
+                else:
+                    write_run(dst, meta, samples)
+                row["run_file"] = f"{RUNS_DIR}/{run_id}.parquet"
+                produced.add(dst.name)
+        rows.append(row)
+    for stale in runs_dir.glob("*.parquet"):
+        if stale.name not in produced:
+            stale.unlink()
+    cache.save()
+    inventory = inventory_frame(rows)
+    write_inventory(out_dir / INVENTORY_NAME, inventory)
+    return IngestSummary(out_dir, inventory, ignored, hits, time.perf_counter() - t_start)
+
+
+def load_runs(out_dir: str | Path, *, statuses: tuple[str, ...] = (OK, RECOVERED)):
+    """Yield (inventory row as dict, run metadata, sample table) for the runs of an ingest.
+
+    Reads out_dir/inventory.csv and the run files it lists with the given statuses.
+    Raises InputFileError / SchemaError if the inventory or a run file is not as written.
+    """
+    out_dir = Path(out_dir)
+    inventory = read_inventory(out_dir / INVENTORY_NAME)
+    for row in inventory[inventory["status"].isin(statuses)].to_dict("records"):
+        meta, samples = read_run(out_dir / row["run_file"])
+        yield row, meta, samples

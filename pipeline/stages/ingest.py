@@ -1,0 +1,45 @@
+"""Read rig logs (MCAP block/sample layouts, PLC CSV; files or folders) into normalized runs.
+
+Writes OUT/inventory.csv (one row per input file: status ok/recovered/rejected and the reason)
+and OUT/runs/<run_id>.parquet. Exit status: 0 every file ok; 1 some files rejected or only
+partly recovered (0 with --exit-zero, for dvc repro); 2 could not run.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pipeline.ingest import IngestParams, ingest_paths
+from pipeline.params import block, build, load_params
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="log files or folders")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output folder (inventory.csv, runs/)")
+    parser.add_argument("--params", default="params.yaml", metavar="FILE",
+                        help="parameters file; its 'ingest' block is used (default params.yaml)")
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="content-hash cache folder: unchanged files are not read again")
+    parser.add_argument("--exit-zero", action="store_true",
+                        help="exit 0 even if files were rejected or partly recovered "
+                             "(they are still listed in the inventory)")
+
+
+def run(args: argparse.Namespace) -> int:
+    params = build(IngestParams, block(load_params(args.params), "ingest"), "ingest")
+    summary = ingest_paths(args.paths, args.out, params, cache_dir=args.cache)
+    inv = summary.inventory
+    if inv.empty:
+        print(f"aircap ingest: error: no .mcap or .csv files under {' '.join(args.paths)}",
+              file=sys.stderr)
+        return 2
+    for row in inv[inv["status"] != "ok"].itertuples():
+        print(f"{row.status}: {row.file}: {row.reason}", file=sys.stderr)
+    for item in summary.ignored:
+        print(f"ignored: {item}", file=sys.stderr)
+    c = summary.counts
+    print(f"aircap ingest: {len(inv)} file(s): {c['ok']} ok, {c['recovered']} recovered, "
+          f"{c['rejected']} rejected; {summary.cache_hits} from cache; "
+          f"{summary.seconds:.2f} s -> {summary.out_dir}", file=sys.stderr)
+    return 0 if args.exit_zero else summary.exit_status
