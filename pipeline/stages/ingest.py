@@ -9,8 +9,21 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pipeline.ingest import IngestParams, ingest_paths
+from pipeline.ingest import IngestParams, IngestSummary, ingest_paths, load_runs
 from pipeline.params import block, build, load_params
+
+__all__ = ["add_arguments", "run", "ingest", "ingest_paths", "load_runs", "IngestParams"]
+
+
+def ingest(paths, out_dir, params: dict, *, cache_dir=None) -> IngestSummary:
+    """Library entry for other commands (`aircap analyze`): ingest with params.yaml's block.
+
+    params: the whole params.yaml mapping (its `ingest` block is used). Returns the
+    IngestSummary (inventory DataFrame, exit_status, run_paths()). Raises ParamsError for a
+    bad `ingest` block, OSError if out_dir cannot be written; bad input files never raise.
+    """
+    return ingest_paths(paths, out_dir, build(IngestParams, block(params, "ingest"), "ingest"),
+                        cache_dir=cache_dir)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,8 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = build(IngestParams, block(load_params(args.params), "ingest"), "ingest")
-    summary = ingest_paths(args.paths, args.out, params, cache_dir=args.cache)
+    summary = ingest(args.paths, args.out, load_params(args.params), cache_dir=args.cache)
     inv = summary.inventory
     if inv.empty:
         print(f"aircap ingest: error: no .mcap or .csv files under {' '.join(args.paths)}",
