@@ -392,10 +392,9 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
     if not out.success or not np.all(np.isfinite(est)) or not np.all(np.isfinite(r)):
         fit_reason = f"lmfit did not converge ({out.message})"
     else:
-        at = [name for name in ("theta", "tau")
-              if out.params[name].max is not None and np.isclose(v[name], out.params[name].max,
-                                                                 rtol=1e-6)]
-        if np.isclose(v["tau"], params.tau_min_s, rtol=1e-6):
+        at = [name for name, top in (("theta", theta_max), ("tau", params.tau_max_s))
+              if math.isclose(v[name], top, rel_tol=1e-6)]
+        if math.isclose(v["tau"], params.tau_min_s, rel_tol=1e-6):
             at.append("tau (lower)")
         if at:
             fit_reason = f"fit ended at the bound of {', '.join(at)}"
