@@ -1,0 +1,534 @@
+"""Velocity from sampled position: differentiators, gap handling and the velocity noise floor.
+
+Every differentiator of the comparison has the same signature, after PyNumDiff and
+scipy.signal::
+
+    f(t_s, x_m, <settings in s or Hz>) -> (x_hat_m, v_hat_m_s)
+
+with `t_s` (s) and `x_m` (m) 1-D arrays of equal length, equally spaced and finite, and both
+results the same shape as `x_m`. Settings are given in seconds or hertz, never in samples, so
+the same setting means the same thing at 100 Hz and at 1 kHz; a setting that is shorter than
+the method allows at the data's sample rate, or longer than the data, raises ParamsError.
+
+The method the pipeline uses (`segmented_velocity`, chosen by measurement, see
+docs/kinematics.md and bench/compare_differentiators.py) is a zero-phase low-pass (Butterworth,
+forward and backward) applied piecewise:
+
+1. the run is cut into segments at gaps (a time step longer than `gap_factor` x the median
+   step) and at dropouts (NaN in x_m); velocity is never computed across a cut;
+2. each segment is cut again at *velocity breaks*: samples where the slope of a straight line
+   fitted over `break_window_s` after the sample differs from the one fitted before it by more
+   than `break_jump_m_s` (end-stop impacts, where velocity drops to zero within a few ms, and
+   the sharpest stroke starts); a smoother that runs across such a corner smears it over its
+   whole window;
+3. each piece is padded at both ends with the straight line fitted over its first/last
+   `edge_fit_s`, filtered forward and backward, and differentiated by central differences.
+
+Samples within `gap_margin_s` of a gap or dropout are flagged FLAG_NEAR_GAP. The noise floor is
+the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` for at least
+`still_min_s`, in which the true velocity is zero).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+from scipy.linalg import solve_discrete_are
+
+from pipeline.errors import AnalysisError, ParamsError
+
+# Bits of the `flags` column of a velocity table (uint8).
+FLAG_DROPOUT = 1    # x_m is NaN at this sample (sensor dropout): no estimate
+FLAG_NEAR_GAP = 2   # within gap_margin_s of a gap or dropout: estimate from one side only
+FLAG_BREAK = 4      # a detected velocity break (end-stop impact, sharp start) is at this sample
+FLAG_STILL = 8      # part of a still period used for the noise floor
+FLAG_SHORT = 16     # segment between gaps too short to differentiate: no estimate
+
+PAD_TAU = 8.0       # pad length in filter time constants (see _segmented_filtfilt)
+METHOD_NAME = "segmented zero-phase Butterworth low-pass + central difference"
+
+
+# --------------------------------------------------------------------------------------------
+# settings
+
+@dataclass(frozen=True)
+class VelocityParams:
+    """Settings of `segmented_velocity` (params.yaml `kinematics.velocity`). Units in names."""
+
+    cutoff_hz: float = 8.0          # -3 dB frequency of the forward-backward low-pass
+    filter_order: int = 2           # Butterworth order of one pass (1..4)
+    break_window_s: float = 0.04    # one-sided line fits for break detection
+    break_jump_m_s: float = 0.15    # slope difference that makes a break
+    edge_fit_s: float = 0.03        # line fitted at each piece end for padding
+    gap_factor: float = 1.5         # a time step > gap_factor x median step is a gap
+    gap_margin_s: float = 0.05      # samples this close to a gap are flagged
+    still_v_m_s: float = 0.02       # |v| below this ...
+    still_min_s: float = 0.2        # ... for at least this long is a still period
+
+    def check(self, where: str = "kinematics.velocity") -> None:
+        """Check values that do not depend on the data. Raises ParamsError naming the key."""
+        positive = ("cutoff_hz", "break_window_s", "break_jump_m_s", "edge_fit_s",
+                    "still_v_m_s", "still_min_s")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
+        if not 1 <= self.filter_order <= 4:
+            raise ParamsError(f"{where}.filter_order = {self.filter_order!r} must be 1..4")
+        if not (math.isfinite(self.gap_factor) and self.gap_factor > 1.0):
+            raise ParamsError(f"{where}.gap_factor = {self.gap_factor!r} must be > 1")
+        if not (math.isfinite(self.gap_margin_s) and self.gap_margin_s >= 0):
+            raise ParamsError(f"{where}.gap_margin_s = {self.gap_margin_s!r} must be >= 0")
+
+    def check_for(self, dt_s: float, duration_s: float,
+                  where: str = "kinematics.velocity") -> None:
+        """Check the settings against a run's sample step and duration (s).
+
+        Raises ParamsError if a window is shorter than the method needs (3 samples for a line
+        fit; a cutoff at or above a quarter of the sample rate) or longer than the run.
+        """
+        fs = 1.0 / dt_s
+        if self.cutoff_hz >= fs / 4.0:
+            raise ParamsError(f"{where}.cutoff_hz = {self.cutoff_hz:g} Hz is not below a "
+                              f"quarter of the sample rate {fs:g} Hz")
+        if self.cutoff_hz * duration_s < 1.0:
+            raise ParamsError(f"{where}.cutoff_hz = {self.cutoff_hz:g} Hz: one period "
+                              f"(1/cutoff) is longer than the run ({duration_s:g} s)")
+        for name in ("break_window_s", "edge_fit_s"):
+            _window_samples(getattr(self, name), dt_s, duration_s, f"{where}.{name}", minimum=3)
+
+
+def _window_samples(window_s: float, dt_s: float, duration_s: float, where: str,
+                    minimum: int) -> int:
+    """Window in samples (rounded); ParamsError if below `minimum` or above the run."""
+    if window_s > duration_s:
+        raise ParamsError(f"{where} = {window_s:g} s is longer than the run ({duration_s:g} s)")
+    n = int(round(window_s / dt_s))
+    if n < minimum:
+        raise ParamsError(f"{where} = {window_s:g} s is {n} sample(s) at {1.0 / dt_s:g} Hz; "
+                          f"the method needs at least {minimum} ({minimum * dt_s:g} s)")
+    return n
+
+
+def _uniform(t_s, x_m, what: str) -> tuple[np.ndarray, np.ndarray, float]:
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x_m, dtype=float)
+    if t.ndim != 1 or t.shape != x.shape:
+        raise AnalysisError(f"{what}: t_s and x_m must be 1-D of equal length, got "
+                            f"{t.shape} and {x.shape}")
+    if t.size < 3:
+        raise AnalysisError(f"{what}: needs at least 3 samples, got {t.size}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
+        raise AnalysisError(f"{what}: t_s and x_m must be finite (split at gaps and NaN first, "
+                            f"or use segmented_velocity)")
+    d = np.diff(t)
+    dt = float(np.median(d))
+    if not dt > 0 or np.max(np.abs(d - dt)) > 0.01 * dt:
+        raise AnalysisError(f"{what}: t_s is not equally spaced (median step {dt:g} s, "
+                            f"range {d.min():g}..{d.max():g} s)")
+    return t, x, dt
+
+
+# --------------------------------------------------------------------------------------------
+# the comparison family: f(t_s, x_m, ...) -> (x_hat_m, v_hat_m_s)
+
+def gradient_diff(t_s, x_m) -> tuple[np.ndarray, np.ndarray]:
+    """numpy.gradient (second-order central differences); x_hat is x_m itself."""
+    t, x, _ = _uniform(t_s, x_m, "gradient_diff")
+    return x.copy(), np.gradient(x, t)
+
+
+def savgol_diff(t_s, x_m, window_s: float, polyorder: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Savitzky-Golay smoothing and first derivative over `window_s` (s, odd sample count).
+
+    Raises ParamsError if the window is shorter than polyorder + 2 samples or longer than
+    the data.
+    """
+    t, x, dt = _uniform(t_s, x_m, "savgol_diff")
+    n = _window_samples(window_s, dt, t[-1] - t[0] + dt, "savgol window_s",
+                        minimum=polyorder + 2)
+    n += 1 - n % 2
+    if n > x.size:
+        raise ParamsError(f"savgol window_s = {window_s:g} s exceeds the {x.size} samples")
+    x_hat = signal.savgol_filter(x, n, polyorder)
+    v_hat = signal.savgol_filter(x, n, polyorder, deriv=1, delta=dt)
+    return x_hat, v_hat
+
+
+def butter_diff(t_s, x_m, cutoff_hz: float, order: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-phase Butterworth low-pass (scipy sosfiltfilt, odd padding) then numpy.gradient.
+
+    Raises ParamsError if `cutoff_hz` is not below a quarter of the sample rate.
+    """
+    t, x, dt = _uniform(t_s, x_m, "butter_diff")
+    if not 0 < cutoff_hz < 0.25 / dt:
+        raise ParamsError(f"cutoff_hz = {cutoff_hz:g} Hz must be in (0, {0.25 / dt:g}) Hz")
+    sos = signal.butter(order, cutoff_hz, fs=1.0 / dt, output="sos")
+    x_hat = signal.sosfiltfilt(sos, x)
+    return x_hat, np.gradient(x_hat, t)
+
+
+def rts_diff(t_s, x_m, cutoff_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state Kalman filter + Rauch-Tung-Striebel smoother, vectorized.
+
+    Model: constant velocity driven by white acceleration noise of spectral density q, position
+    measured with noise variance r. Only q/r matters for the estimate; it is set from
+    `cutoff_hz` (Hz) as q/r = (2 pi cutoff)^4 dt, which puts the smoother's -3 dB point near
+    `cutoff_hz` at every sample rate. The gains are the steady-state ones (discrete Riccati
+    equation), so both passes are linear time-invariant filters run by scipy.signal.lfilter;
+    the filter starts and ends at rest at the first/last sample (the runs do).
+    """
+    t, x, dt = _uniform(t_s, x_m, "rts_diff")
+    if not 0 < cutoff_hz < 0.25 / dt:
+        raise ParamsError(f"cutoff_hz = {cutoff_hz:g} Hz must be in (0, {0.25 / dt:g}) Hz")
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    H = np.array([[1.0, 0.0]])
+    q = (2.0 * np.pi * cutoff_hz) ** 4 * dt
+    Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+    R = np.array([[1.0]])
+    P_pred = solve_discrete_are(F.T, H.T, Q, R)
+    K = P_pred @ H.T / (H @ P_pred @ H.T + R)
+    A = (np.eye(2) - K @ H) @ F
+    P_filt = (np.eye(2) - K @ H) @ P_pred
+    C = P_filt @ F.T @ np.linalg.inv(P_pred)
+    # forward: s_k = A s_{k-1} + K z_k, output s_k
+    num_f, den_f = signal.ss2tf(A, K, A, K)
+    xf = np.empty((2, x.size))
+    for i in range(2):
+        zi = signal.lfilter_zi(num_f[i], den_f) * x[0] if i == 0 else np.zeros(len(den_f) - 1)
+        xf[i] = signal.lfilter(num_f[i], den_f, x, zi=zi)[0]
+    # backward in reversed time: r_j = C r_{j-1} + (I - C F) u_j, u = reversed xf
+    B = np.eye(2) - C @ F
+    u = xf[:, ::-1]
+    xs = np.zeros((2, x.size))
+    for j in range(2):
+        num_b, den_b = signal.ss2tf(C, B, C, B, input=j)
+        for i in range(2):
+            zi = signal.lfilter_zi(num_b[i], den_b) * u[j, 0]
+            xs[i] += signal.lfilter(num_b[i], den_b, u[j], zi=zi)[0]
+    xs = xs[:, ::-1]
+    return xs[0], xs[1]
+
+
+def tv_diff(t_s, x_m, weight_m_s: float, iterations: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+    """Total-variation-denoised derivative: argmin_v 1/2 |v - dx/dt|^2 + weight_m_s * TV(v).
+
+    dx/dt is the forward difference (m/s); the problem is solved by Chambolle's projected
+    iteration on the dual (vectorized, `iterations` fixed, so slow: for the comparison only).
+    x_hat is the cumulative integral of v_hat from x_m[0]. Piecewise-constant velocity is its
+    prior: it keeps corners sharp and turns ramps into staircases.
+    """
+    t, x, dt = _uniform(t_s, x_m, "tv_diff")
+    if not weight_m_s > 0:
+        raise ParamsError(f"weight_m_s = {weight_m_s!r} must be positive")
+    g = np.diff(x) / dt
+    p = np.zeros(g.size - 1)
+    tau = 0.25
+    for _ in range(iterations):
+        v = g.copy()
+        v[:-1] += p
+        v[1:] -= p
+        p = np.clip(p - tau * np.diff(v), -weight_m_s, weight_m_s)
+    v = g.copy()
+    v[:-1] += p
+    v[1:] -= p
+    # velocity at samples: average of the adjacent intervals
+    v_hat = np.empty(x.size)
+    v_hat[0], v_hat[-1] = v[0], v[-1]
+    v_hat[1:-1] = 0.5 * (v[:-1] + v[1:])
+    x_hat = x[0] + np.concatenate([[0.0], np.cumsum(v) * dt])
+    return x_hat, v_hat
+
+
+# --------------------------------------------------------------------------------------------
+# the chosen method
+
+@dataclass(frozen=True)
+class VelocityResult:
+    """Output of `segmented_velocity`; arrays have the input's length.
+
+    x_hat_m (m), v_m_s (m/s; NaN at dropouts and in too-short segments), flags (uint8, FLAG_*),
+    breaks (indices of detected velocity breaks), gaps (number of gaps and dropout runs),
+    dt_s (median sample step, s), noise_floor_m_s (RMS of v over still periods; NaN if none),
+    still_s (total still time used, s), x_noise_m (RMS of x_m - x_hat_m over still periods).
+    """
+
+    x_hat_m: np.ndarray
+    v_m_s: np.ndarray
+    flags: np.ndarray
+    breaks: np.ndarray
+    gaps: int
+    dt_s: float
+    noise_floor_m_s: float
+    still_s: float
+    x_noise_m: float
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) indices of the runs of True in a boolean array."""
+    change = np.flatnonzero(mask[1:] != mask[:-1]) + 1
+    bounds = np.concatenate([[0], change, [mask.size]])
+    first_true = bool(mask[0]) if mask.size else False
+    starts = bounds[0 if first_true else 1:-1:2]
+    ends = bounds[1 if first_true else 2::2]
+    return starts, ends
+
+
+def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Slope change (per sample) at samples i = 2h, 2h + stride, ..., from four block means.
+
+    J_i = ((B4 - B3) - (B2 - B1)) / h^2 with B1 = mean x[i-2h:i-h], B2 = mean x[i-h:i],
+    B3 = mean x[i+1:i+1+h], B4 = mean x[i+1+h:i+1+2h]: for a corner at i between lines of
+    slopes s1 and s2 (per sample) it is exactly s2 - s1, and it stays so for corners within
+    +-h of i, which is why a stride up to h still finds every corner. Returns (i, J_i).
+    """
+    n = x.size
+    if n < 4 * h + 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    s0 = np.empty(n + 1)
+    s0[0] = 0.0
+    np.cumsum(x - x[0], out=s0[1:])
+    i = np.arange(2 * h, n - 2 * h - 1, stride)
+    b1 = s0[i - h] - s0[i - 2 * h]
+    b2 = s0[i] - s0[i - h]
+    b3 = s0[i + 1 + h] - s0[i + 1]
+    b4 = s0[i + 1 + 2 * h] - s0[i + 1 + h]
+    return i, ((b4 - b3) - (b2 - b1)) / (h * h)
+
+
+def _masked_lines(x: np.ndarray, a: np.ndarray, length: np.ndarray, m: int):
+    """LS lines through x[a_i : a_i + min(m, length_i)] for many windows at once.
+
+    Returns (mean, slope per sample, centre index) per window; slope 0 for 1-sample windows.
+    """
+    mm = np.minimum(m, length)
+    j = np.arange(m)[None, :]
+    valid = j < mm[:, None]
+    idx = np.minimum(a[:, None] + j, x.size - 1)
+    vals = np.where(valid, x[idx], 0.0)
+    cnt = mm.astype(float)
+    mean = vals.sum(axis=1) / cnt
+    jbar = (cnt - 1) / 2.0
+    dj = np.where(valid, j - jbar[:, None], 0.0)
+    sxx = (dj * dj).sum(axis=1)
+    sxy = (dj * (vals - mean[:, None])).sum(axis=1)
+    slope = np.divide(sxy, sxx, out=np.zeros_like(sxy), where=sxx > 0)
+    return mean, slope, a + jbar
+
+
+def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.ndarray:
+    """Velocity breaks of x: the index of the last sample before each corner.
+
+    |J| (`_block_jump`, blocks of h = w/2 samples, evaluated every h/2 samples) above `jump`
+    (per sample) marks a candidate; candidates whose blocks would cross one of `cuts` (a cut
+    after that index) are dropped, and of candidates closer than 2 w the larger is kept. The
+    corner is placed where the line fitted over w samples before the candidate meets the line
+    fitted over w samples after it (both clear of the +-h samples where J cannot tell the
+    corner apart), so that a corner between two samples is assigned to the correct side.
+    """
+    h = max(2, w // 2)
+    stride = max(1, h // 2)
+    i, jv = _block_jump(x, h, stride)
+    d = np.abs(jv)
+    over = d > jump
+    if not over.any():
+        return np.zeros(0, dtype=np.int64)
+    ci, cd = i[over], d[over]
+    if cuts.size:
+        # drop candidates whose blocks span a cut: cut c lies in [i - 2h, i + 2h]
+        k = np.searchsorted(cuts, ci - 2 * h)
+        hit = (k < cuts.size) & (cuts[np.minimum(k, cuts.size - 1)] <= ci + 2 * h)
+        ci, cd = ci[~hit], cd[~hit]
+    kept_i: list[int] = []
+    kept_d: list[float] = []
+    for c, dc in zip(ci.tolist(), cd.tolist()):
+        if kept_i and c - kept_i[-1] < 2 * w:
+            if dc > kept_d[-1]:
+                kept_i[-1], kept_d[-1] = c, dc
+            continue
+        kept_i.append(c)
+        kept_d.append(dc)
+    c = np.asarray(kept_i, dtype=np.int64)
+    # J is flat within +-h of a corner: fit lines clear of that zone and intersect them
+    ok = (c - w - h >= 0) & (c + h + 1 + w <= x.size)
+    cc = c[ok]
+    if cc.size:
+        full = np.full(cc.size, w)
+        ml, sl, kl = _masked_lines(x, cc - h - w, full, w)
+        mr, sr, kr = _masked_lines(x, cc + h + 1, full, w)
+        # intersection: ml + sl (k - kl) = mr + sr (k - kr)
+        den = sl - sr
+        kc = np.divide(mr - ml + sl * kl - sr * kr, den, out=cc.astype(float), where=den != 0)
+        c[ok] = np.clip(np.floor(kc), cc - h - 1, cc + h).astype(np.int64)
+    return c
+
+
+def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, sos: np.ndarray,
+                        pad: int, m: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Forward-backward filter each piece [starts[i], ends[i]) of x separately.
+
+    Pieces are laid out in one array, each between `pad` samples of the straight line fitted
+    over its first/last `m` samples, so that one sosfilt pass each way serves all of them.
+    Returns (x_hat, v_hat) for the samples of x; v_hat by central differences with step dt
+    (at a piece end the neighbour is the pad sample, i.e. the fitted line).
+    """
+    nseg = starts.size
+    lengths = ends - starts
+    mean_l, sl, kl = _masked_lines(x, starts, lengths, m)
+    a_r = ends - np.minimum(m, lengths)
+    mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
+    x0 = mean_l + sl * (starts - kl)
+    x1 = mean_r + sr * (ends - 1 - kr)
+    kk = np.arange(1, pad + 1, dtype=float)
+    left_vals = x0[:, None] - sl[:, None] * kk[::-1][None, :]
+    right_vals = x1[:, None] + sr[:, None] * kk[None, :]
+    parts = []
+    for k in range(nseg):
+        parts += [left_vals[k], x[starts[k]:ends[k]], right_vals[k]]
+    y = np.concatenate(parts)
+    # start each pass in the steady state of the first value, so the first pad need not settle
+    zi = signal.sosfilt_zi(sos)
+    y = signal.sosfilt(sos, y, zi=zi * y[0])[0]
+    y = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])[0][::-1]
+    v = np.empty_like(y)
+    np.subtract(y[2:], y[:-2], out=v[1:-1])
+    v *= 0.5 / dt
+    offset = starts + (2 * np.arange(nseg) + 1) * pad
+    if nseg == 1:
+        sl_ = slice(offset[0], offset[0] + lengths[0])
+        return y[sl_].copy(), v[sl_].copy()
+    xs = np.concatenate([y[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
+    vs = np.concatenate([v[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
+    return xs, vs
+
+
+def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
+    """Velocity of a run: split at gaps, dropouts and velocity breaks, filter each piece.
+
+    Parameters
+    ----------
+    t_s : 1-D array, s, strictly increasing (gaps allowed: a step > gap_factor x median step)
+    x_m : 1-D array, m, NaN where the sensor dropped out
+    params : VelocityParams (settings in s, Hz, m/s)
+
+    The filter assumes equal steps inside a segment (the median step dt; jitter below
+    gap_factor is ignored). Returns a VelocityResult (see there). Raises AnalysisError if t_s
+    is not strictly increasing or has fewer than 3 finite positions, and ParamsError if a
+    setting does not fit the run's sample rate or duration (VelocityParams.check_for).
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x_m, dtype=float)
+    if t.ndim != 1 or t.shape != x.shape:
+        raise AnalysisError(f"segmented_velocity: t_s and x_m must be 1-D of equal length, "
+                            f"got {t.shape} and {x.shape}")
+    n = t.size
+    if n < 3:
+        raise AnalysisError(f"segmented_velocity: needs at least 3 samples, got {n}")
+    steps = np.diff(t)
+    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and steps.min() > 0):
+        raise AnalysisError("segmented_velocity: t_s must be finite and strictly increasing")
+    # median step; from a subsample of at most ~200k steps (gaps are rare, so this is robust)
+    dt = float(np.median(steps[:: max(1, steps.size // 200_000)]))
+    duration = float(t[-1] - t[0] + dt)
+    params.check_for(dt, duration)
+    flags = np.zeros(n, dtype=np.uint8)
+    valid = np.isfinite(x)
+    all_valid = bool(valid.all())
+    if all_valid:
+        idx = None
+        xv = x
+        cut = steps > params.gap_factor * dt
+    else:
+        if valid.sum() < 3:
+            raise AnalysisError(f"segmented_velocity: only {int(valid.sum())} finite positions")
+        flags[~valid] |= FLAG_DROPOUT
+        idx = np.flatnonzero(valid)                   # compressed -> original index
+        xv = x[idx]
+        # a cut between consecutive valid samples if a gap or a dropout lies between them
+        cut = (np.diff(idx) > 1) | (steps > params.gap_factor * dt)[idx[:-1]]
+    cuts = np.flatnonzero(cut)                        # cut after compressed index c
+    n_gaps = int(cuts.size)
+    seg_starts = np.concatenate([[0], cuts + 1])
+    seg_ends = np.concatenate([cuts + 1, [xv.size]])
+    if n_gaps:
+        orig = (lambda j: j) if idx is None else (lambda j: idx[j])
+        lo = np.searchsorted(t, t[orig(cuts)] - params.gap_margin_s, side="left")
+        hi = np.searchsorted(t, t[orig(cuts + 1)] + params.gap_margin_s, side="right")
+        for a, b in zip(lo.tolist(), hi.tolist()):
+            flags[a:b] |= FLAG_NEAR_GAP
+
+    w = int(round(params.break_window_s / dt))
+    breaks_c = _find_breaks(xv, w, params.break_jump_m_s * dt, cuts)
+    # a break at compressed index i ends a piece after i (the corner belongs to the left piece)
+    piece_starts = np.unique(np.concatenate([seg_starts, breaks_c + 1]))
+    piece_starts = piece_starts[piece_starts < xv.size]
+    piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
+
+    sos = signal.butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt, output="sos")
+    # pads long enough for the junction transient (a jump of <= v * pad) to decay below 1e-5
+    tau_s = 1.0 / (2.0 * np.pi * params.cutoff_hz * math.sin(math.pi / (2 * params.filter_order)))
+    pad = int(math.ceil(PAD_TAU * tau_s / dt))
+    m = int(round(params.edge_fit_s / dt))
+    xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, sos, pad, m, dt)
+    seg_len = seg_ends - seg_starts
+    if (seg_len < 3).any():
+        short = np.repeat(seg_len < 3, seg_len)
+        vh[short] = np.nan
+    if idx is None:
+        x_hat, v_full = xh, vh
+        breaks = breaks_c
+    else:
+        x_hat = np.full(n, np.nan)
+        v_full = np.full(n, np.nan)
+        x_hat[idx] = xh
+        v_full[idx] = vh
+        breaks = idx[breaks_c]
+    if (seg_len < 3).any():
+        flags[np.isfinite(x) & np.isnan(v_full)] |= FLAG_SHORT
+    flags[breaks] |= FLAG_BREAK
+
+    floor, still_s, x_noise = noise_floor(t, x, x_hat, v_full, params.still_v_m_s,
+                                          params.still_min_s, flags, dt_s=dt)
+    return VelocityResult(x_hat_m=x_hat, v_m_s=v_full, flags=flags, breaks=breaks, gaps=n_gaps,
+                          dt_s=dt, noise_floor_m_s=floor, still_s=still_s, x_noise_m=x_noise)
+
+
+def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float,
+                flags: np.ndarray | None = None, dt_s: float | None = None
+                ) -> tuple[float, float, float]:
+    """Velocity noise floor from still periods.
+
+    A still period is a run of samples with |v| < still_v_m_s (m/s) lasting at least
+    still_min_s (s), not flagged near a gap; its first and last quarter are dropped so that the
+    approach to rest is not counted. Returns (RMS of v over still periods in m/s, total still
+    time in s, RMS of x_m - x_hat_m there in m); (NaN, 0.0, NaN) when the run has no still
+    period. Sets FLAG_STILL in `flags` (modified in place, if given).
+    """
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(v_m_s, dtype=float)
+    x = np.asarray(x_m, dtype=float)
+    xh = np.asarray(x_hat_m, dtype=float)
+    slow = np.abs(v) < still_v_m_s                       # NaN -> False
+    if flags is not None:
+        slow &= (flags & (FLAG_NEAR_GAP | FLAG_DROPOUT)) == 0
+    a, b = _runs(slow)
+    keep = t[np.maximum(b - 1, 0)] - t[a] >= still_min_s
+    a, b = a[keep], b[keep]
+    if a.size == 0:
+        return math.nan, 0.0, math.nan
+    q = (b - a) // 4
+    a, b = a + q, b - q
+    dt = float(np.median(np.diff(t))) if dt_s is None else dt_s
+    sv = sx = 0.0
+    cnt = 0
+    for lo, hi in zip(a.tolist(), b.tolist()):
+        vs = v[lo:hi]
+        rs = x[lo:hi] - xh[lo:hi]
+        sv += float(vs @ vs)
+        sx += float(rs @ rs)
+        cnt += hi - lo
+        if flags is not None:
+            flags[lo:hi] |= FLAG_STILL
+    return math.sqrt(sv / cnt), cnt * dt, math.sqrt(sx / cnt)
