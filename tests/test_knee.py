@@ -280,3 +280,58 @@ def test_stage_clean_exit_and_errors(tmp_path):
         _run_stage(ingest, out, "fit.knee.confidence=2")
     with pytest.raises(InputFileError, match="no inventory"):
         _run_stage(tmp_path / "nowhere", out)
+
+
+# --- the simulator's step sweeps ----------------------------------------------------------------
+
+def test_simulator_step_sweep_knee_and_c_re():
+    """The paper's model, scenario step-sweep (27 runs at 500 Hz): a knee and C_re for 4, 5, 6 bar."""
+    from pathlib import Path
+
+    import pandas as pd
+
+    from pipeline.analysis.stepfit import fit_step_run
+    from pipeline.model.params import model_params
+    from pipeline.model.scenarios import scenario_specs
+    from pipeline.model.simulate import simulate
+    from pipeline.params import load_params
+    from pipeline.schema import samples_frame
+    from pipeline.stages.fit import fit_params
+
+    params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
+    model = model_params(params)
+    fp = fit_params(params)
+    rows = []
+    for spec in scenario_specs(params, "step-sweep"):
+        sim = simulate(model, spec, sample_rate_hz=500.0)
+        samples = samples_frame(sim.t_s, sim.x_m, sim.p_a_pa, sim.p_b_pa, sim.p_r_pa, sim.p_s_pa,
+                                sim.valve)
+        rows.append(fit_step_run(sim.meta, samples, fp.step))
+    steps = pd.DataFrame(rows)
+    assert len(steps) == 27
+    ok = steps[steps["status"] == "ok"]
+    # every run that enters the knee is a full stroke whose fitted tau_c agrees with t63
+    assert (ok["travel_m"] > 0.9 * model.stroke_m).all()
+    assert ((ok["tau_c_s"] - ok["t63_s"]).abs() <= 0.15 * ok["tau_c_s"]).all()
+    # a run whose piston never moves is "stalled", never a fit
+    assert steps.set_index("run_id").loc["sim_step-sweep_ps4bar_pr4bar", "status"] == "stalled"
+    # tau_c rises with p_r0; intervals contain the estimate
+    for p_s, grp in ok.groupby("p_s_gauge_pa"):
+        grp = grp.sort_values("p_r0_gauge_pa")
+        assert grp["tau_c_s"].iloc[-1] > 1.1 * grp["tau_c_s"].iloc[0]
+        assert grp["tau_c_lo_s"].le(grp["tau_c_s"]).all() and grp["tau_c_hi_s"].ge(grp["tau_c_s"]).all()
+    knee = kn.knee_table(steps, fp.knee, fp.knee.seed, fp.kappa)
+    assert list(knee["p_s_gauge_pa"]) == [4e5, 5e5, 6e5]
+    assert list(knee["status"]) == ["ok"] * 3, knee[["status", "reason"]].to_string()
+    for rec in knee.to_dict("records"):
+        assert rec["knee_lo_gauge_pa"] <= rec["knee_gauge_pa"] <= rec["knee_hi_gauge_pa"]
+        assert 0 < rec["knee_gauge_pa"] < 4e5
+        assert rec["c_re_lo"] <= rec["c_re"] <= rec["c_re_hi"]
+        assert 0.25 < rec["c_re"] < 0.75
+        # beside it the absolute ratio and its distance to eq. 2's critical ratio
+        assert rec["c_re_abs"] == pytest.approx((rec["knee_gauge_pa"] + P_ATM)
+                                                / (rec["p_s_gauge_pa"] + P_ATM))
+        assert rec["c_r"] == pytest.approx(0.528282, abs=1e-6)
+        assert rec["c_re_abs_minus_c_r"] == pytest.approx(rec["c_re_abs"] - rec["c_r"])
+        assert 0.3 < rec["c_re_abs"] < 0.9
+        assert rec["p_value"] <= fp.knee.test_alpha

@@ -31,6 +31,7 @@ from pipeline.errors import AnalysisError, ParamsError
 
 ONE_MINUS_INV_E = 1.0 - math.exp(-1.0)   # 0.632...
 PARAM_NAMES = ("x0", "k", "theta", "tau")
+MIN_TRAVEL_M = 1e-6   # below this the piston did not move at all (round-off of a simulator)
 
 # step-run statuses; only STATUS_OK enters the knee
 STATUS_OK = "ok"
@@ -355,8 +356,10 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
         reason = f"record ends while still moving ({speed:.3g} m/s)"
     if status != STATUS_OK:
         flags.append(status)
-    if abs(travel) <= 0 or not math.isfinite(travel):
-        return _fail(STATUS_NO_DATA, "no displacement after the step", n=int(t.size),
+    if not abs(travel) > MIN_TRAVEL_M:
+        # the piston did not move: nothing to fit (stalled if we know the stroke)
+        return _fail(status if status != STATUS_OK else STATUS_NO_DATA,
+                     f"no displacement after the step (travel {travel:.3g} m)", n=int(t.size),
                      travel_m=travel, flags=tuple(flags))
 
     t63 = model_free_t63(tr, x, 0.0, x0_g, xf)
