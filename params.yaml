@@ -1,3 +1,40 @@
+model:
+  # The paper's model (pipeline/model). Every parameter, its default and its reason: docs/model.md.
+  # Pressures in Pa; supply pressures are read as gauge (supply_reference). Sets inherit from `base`.
+  parameter_set: paper-figures     # the set `aircap simulate` uses unless told otherwise
+  sets:
+    table1: {}                     # Table 1 literally; the open choices at their minimal values
+    paper-figures:                 # reproduces the paper's simulation figures (docs/model.md)
+      base: table1
+      supply_Av_m2: 6.0e-6         # supply path wider than Table 1's expiration (exhaust) area
+      dead_volume_a_m3: 3.0e-5     # cushion + port + valve hose, each chamber
+      dead_volume_b_m3: 3.0e-5
+      hose_volume_r_m3: 2.0e-4     # non-return valves, fittings and hose to the reservoir
+    emulated:                      # the synthetic "experiment" in raw/: friction and asymmetry
+      base: paper-figures
+      exhaust_Av_b_m2: 2.1e-6      # extending ~0.34 m/s, retracting ~0.30 m/s (paper, Fig. 10)
+      exhaust_Av_a_m2: 1.85e-6
+      coulomb_extend_n: 12.0
+      coulomb_retract_n: 22.0
+      static_extend_n: 20.0
+      static_retract_n: 32.0
+      stribeck_velocity_m_s: 0.02
+      valve_delay_s: 0.002         # MHE2 fast-switching valves: 2 ms (paper, section 3)
+
+simulate:
+  sample_rate_hz: 1000.0           # the virtual rig's logging rate
+  started_at: "2026-12-01T08:00:00+00:00"   # fixed start of simulated runs (deterministic files)
+  samples_per_block: 1000          # samples per RigBlock message
+  scenarios:
+    cyclic-atmosphere: {experiment: cyclic, exhaust: atmosphere, period_s: 6.0, t_end_s: 36.0}
+    cyclic-reservoir: {experiment: cyclic, exhaust: reservoir, period_s: 6.0, t_end_s: 36.0}
+    step-sweep:
+      experiment: step
+      exhaust: reservoir
+      t_end_s: 3.0
+      supply_gauge_pa: [4.0e+5, 5.0e+5, 6.0e+5]
+      reservoir_initial_gauge_pa: [0.0, 0.5e+5, 1.0e+5, 1.5e+5, 2.0e+5, 2.5e+5, 3.0e+5, 3.5e+5, 4.0e+5]
+
 fit:
   # step-response fits (pipeline/analysis/stepfit.py); times s, positions m
   step:

@@ -1,0 +1,145 @@
+"""Model parameters: the frozen `ModelParams` and the named parameter sets of params.yaml.
+
+A named set may name a `base` set and override some of its values, so the literal Table 1 set
+stays available while the default set changes only what the paper leaves open. See
+docs/model.md for every parameter, its default and the reason for it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from pipeline.errors import ParamsError
+from pipeline.params import block, build
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """One parameter set of the model. Pressures absolute unless the name says gauge."""
+
+    name: str
+    # Table 1 of the paper
+    R_J_kgK: float = 287.0
+    T_K: float = 293.0
+    Cr: float = 0.528
+    Av_m2: float = 2.5e-6
+    A_m2: float = 8.0e-4
+    M_kg: float = 0.790
+    Ps_pa: float = 5.0e5            # Table 1 "working pressure"; see supply_reference
+    Vr_m3: float = 2.0e-3
+    B_kg_s: float = 20.0
+    Cf: float = 0.65
+    k: float = 1.4
+    # what the paper leaves open (docs/model.md)
+    supply_reference: str = "gauge"       # how Ps_pa (and scenario supply) is read: gauge|absolute
+    p_atm_pa: float = 101325.0
+    stroke_m: float = 0.35
+    dead_volume_a_m3: float = 1.0e-5      # chamber A volume at x = 0 (cushion + port + hose)
+    dead_volume_b_m3: float = 1.0e-5      # chamber B volume at x = stroke
+    hose_volume_r_m3: float = 0.0         # reservoir-side hose volume, added to Vr
+    supply_Av_m2: float = -1.0            # supply-path effective area; < 0 means Av_m2
+    exhaust_Av_a_m2: float = -1.0         # chamber A's exhaust path (retracting); < 0: Av_m2
+    exhaust_Av_b_m2: float = -1.0         # chamber B's exhaust path (extending); < 0: Av_m2
+    check_valve_cracking_pa: float = 0.0  # non-return valve opening pressure difference
+    # optional refinements (off by default)
+    coulomb_extend_n: float = 0.0         # kinetic (Coulomb) friction, extending (v > 0)
+    coulomb_retract_n: float = 0.0        # kinetic (Coulomb) friction, retracting (v < 0)
+    static_extend_n: float = 0.0          # breakaway (static) friction, extending
+    static_retract_n: float = 0.0         # breakaway (static) friction, retracting
+    stribeck_velocity_m_s: float = 0.01   # Stribeck decay velocity of static -> Coulomb
+    polytropic_n: float = 1.0             # 1 = isothermal chambers (eq. 5)
+    valve_delay_s: float = 0.0            # command edge -> valve switch
+    # numerics
+    orifice_linear_ratio: float = 0.999   # p_d/p_u above which eq. 1 is linearized in p_u - p_d
+    rtol: float = 1e-5
+    atol_x_m: float = 1e-7
+    max_step_s: float = 0.5
+
+    def check(self, where: str) -> None:
+        positive = ("R_J_kgK", "T_K", "Av_m2", "A_m2", "M_kg", "Ps_pa", "Vr_m3", "Cf", "p_atm_pa",
+                    "stroke_m", "dead_volume_a_m3", "dead_volume_b_m3", "rtol", "atol_x_m", "max_step_s",
+                    "stribeck_velocity_m_s")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
+        non_negative = ("B_kg_s", "hose_volume_r_m3", "check_valve_cracking_pa",
+                        "coulomb_extend_n", "coulomb_retract_n", "static_extend_n",
+                        "static_retract_n", "valve_delay_s")
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ParamsError(f"{where}.{name} = {value!r} must be zero or positive")
+        if self.k <= 1:
+            raise ParamsError(f"{where}.k = {self.k} must be above 1")
+        if not 0 < self.Cr < 1:
+            raise ParamsError(f"{where}.Cr = {self.Cr} must lie between 0 and 1")
+        if not 1.0 <= self.polytropic_n <= self.k:
+            raise ParamsError(f"{where}.polytropic_n = {self.polytropic_n} must lie in [1, k]")
+        if not self.Cr < self.orifice_linear_ratio < 1:
+            raise ParamsError(f"{where}.orifice_linear_ratio = {self.orifice_linear_ratio} "
+                              f"must lie between Cr and 1")
+        if self.supply_reference not in ("gauge", "absolute"):
+            raise ParamsError(f"{where}.supply_reference = {self.supply_reference!r}; "
+                              f"expected gauge or absolute")
+        for side in ("extend", "retract"):
+            c, s = getattr(self, f"coulomb_{side}_n"), getattr(self, f"static_{side}_n")
+            if s and s < c:
+                raise ParamsError(f"{where}.static_{side}_n = {s} is below "
+                                  f"coulomb_{side}_n = {c}")
+
+    @property
+    def friction(self) -> bool:
+        return any((self.coulomb_extend_n, self.coulomb_retract_n, self.static_extend_n,
+                    self.static_retract_n))
+
+    @property
+    def supply_area_m2(self) -> float:
+        return self.Av_m2 if self.supply_Av_m2 < 0 else self.supply_Av_m2
+
+    def exhaust_area_m2(self, chamber: str) -> float:
+        value = self.exhaust_Av_a_m2 if chamber == "a" else self.exhaust_Av_b_m2
+        return self.Av_m2 if value < 0 else value
+
+    @property
+    def reservoir_volume_m3(self) -> float:
+        return self.Vr_m3 + self.hose_volume_r_m3
+
+    def supply_abs_pa(self, supply_pa: float | None = None) -> float:
+        """Absolute supply pressure for a nominal value read per `supply_reference`."""
+        value = self.Ps_pa if supply_pa is None else supply_pa
+        return value + self.p_atm_pa if self.supply_reference == "gauge" else value
+
+    def replace(self, **changes: Any) -> "ModelParams":
+        new = dataclasses.replace(self, **changes)
+        new.check(f"model.{self.name}")
+        return new
+
+
+def model_params(params: dict[str, Any], name: str | None = None) -> ModelParams:
+    """The parameter set `name` (default: model.parameter_set) of a params.yaml mapping.
+
+    Sets inherit from their `base` set; cycles and unknown names raise ParamsError.
+    """
+    model = block(params, "model")
+    sets = model.get("sets")
+    if not isinstance(sets, dict) or not sets:
+        raise ParamsError("params.yaml model.sets must name at least one parameter set")
+    name = name or model.get("parameter_set")
+    if name not in sets:
+        raise ParamsError(f"model parameter set {name!r} is not in model.sets "
+                          f"(known: {', '.join(sets)})")
+    chain, merged, current = [], {}, name
+    while current is not None:
+        if current in chain:
+            raise ParamsError(f"model.sets: base cycle {' -> '.join(chain + [current])}")
+        if current not in sets:
+            raise ParamsError(f"model.sets.{chain[-1]}.base = {current!r} is not a set")
+        chain.append(current)
+        entry = dict(sets[current] or {})
+        base = entry.pop("base", None)
+        merged = {**entry, **merged}
+        current = base
+    return build(ModelParams, {"name": name, **merged}, f"model.sets.{name}")

@@ -1,0 +1,366 @@
+"""The paper's model (eq. 1-9) integrated piece by piece between command edges.
+
+State y = [x_m, v_m_s, m_a_kg, m_b_kg, m_r_kg, m_supplied_kg, m_vented_kg] (+ [p_a_pa, p_b_pa]
+when polytropic_n != 1). Chamber pressures follow from the masses, p = m R T / V (eq. 4): for an
+isothermal chamber this is eq. 5 integrated exactly, and it makes the air mass balance
+(supplied = chambers + reservoir + vented) hold to round-off, since every flow enters two states
+with opposite signs and Runge-Kutta steps keep linear invariants.
+
+The piston follows the force balance of eq. 6, M x'' + B x' = p_a A_a - p_b A_b (+ friction when
+enabled). Eqs. 7-8 as printed differentiate the right-hand side only (x'' against pressure
+*derivatives*), which is dimensionally inconsistent (N/s on one side, N on the other); we
+integrate eq. 6 itself, as the paper's own Fig. 1 block diagram does.
+
+End stops are hard and inelastic: the piston stops at x = 0 and x = stroke and stays there while
+the pressure force pushes it into the stop. With static friction the piston sticks when its
+velocity reaches zero and the pressure force stays below breakaway. Each mode change is an event
+located within the step, so no stiff contact spring or smoothed friction is needed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.errors import ModelError
+from pipeline.model.integrate import integrate_piece
+from pipeline.model.params import ModelParams
+from pipeline.model.physics import OrificeFlow
+from pipeline.model.scenarios import RunSpec
+
+# piston modes: sliding forward / backward (friction direction fixed within the mode, so the
+# right-hand side stays smooth and v = 0 is an event), resting at an end stop, stuck mid-stroke
+FREE_POS, FREE_NEG, STOP_LO, STOP_HI, STUCK = "free+", "free-", "stop_lo", "stop_hi", "stuck"
+MOVING = (FREE_POS, FREE_NEG)
+IX, IV, IMA, IMB, IMR, ISUP, IVENT, IPA, IPB = range(9)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """A simulated run sampled at the spec's sample rate. Pressures absolute, Pa."""
+
+    spec: RunSpec
+    model: ModelParams
+    t_s: np.ndarray
+    x_m: np.ndarray
+    v_m_s: np.ndarray
+    p_a_pa: np.ndarray
+    p_b_pa: np.ndarray
+    p_r_pa: np.ndarray
+    p_s_pa: np.ndarray
+    valve: np.ndarray
+    stuck: np.ndarray
+    m_a_kg: np.ndarray
+    m_b_kg: np.ndarray
+    m_r_kg: np.ndarray
+    m_supplied_kg: np.ndarray
+    m_vented_kg: np.ndarray
+    stats: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def mass_balance_error(self) -> float:
+        """max |supplied - (chambers + reservoir + vented - initial)| / supplied total."""
+        held = self.m_a_kg + self.m_b_kg + self.m_r_kg + self.m_vented_kg
+        residual = (held - held[0]) - (self.m_supplied_kg - self.m_supplied_kg[0])
+        scale = max(abs(self.m_supplied_kg[-1] - self.m_supplied_kg[0]), 1e-30)
+        return float(np.max(np.abs(residual)) / scale)
+
+
+class Dynamics:
+    """Right-hand sides of the model for one parameter set and run (pure scalar maths)."""
+
+    def __init__(self, model: ModelParams, spec: RunSpec, *, regularized: bool = True):
+        self.model = model
+        self.spec = spec
+        self.p_s = model.supply_abs_pa(spec.supply_gauge_pa)
+        self.p_atm = model.p_atm_pa
+        self.RT = model.R_J_kgK * model.T_K
+        self.Vr = model.reservoir_volume_m3
+        ratio = model.orifice_linear_ratio if regularized else 1.0
+        # Table 1's A_v is the "surface expiration": the exhaust path. The supply path defaults
+        # to the same area (one valve type) unless supply_Av_m2 says otherwise.
+        self.valve_flow = OrificeFlow(model.Cf, model.supply_area_m2, model.R_J_kgK, model.T_K,
+                                      model.k, model.Cr, ratio)
+        self.exhaust_flow = {c: OrificeFlow(model.Cf, model.exhaust_area_m2(c), model.R_J_kgK,
+                                            model.T_K, model.k, model.Cr, ratio) for c in "ab"}
+        self.polytropic = model.polytropic_n != 1.0
+        self.n_states = 9 if self.polytropic else 7
+
+    def initial_state(self) -> list[float]:
+        m = self.model
+        Va, Vb = m.dead_volume_a_m3, m.A_m2 * m.stroke_m + m.dead_volume_b_m3
+        p_r0 = self.p_atm + self.spec.reservoir_initial_gauge_pa
+        y = [0.0, 0.0, self.p_atm * Va / self.RT, self.p_s * Vb / self.RT,
+             p_r0 * self.Vr / self.RT, 0.0, 0.0]
+        if self.polytropic:
+            y += [self.p_atm, self.p_s]
+        return y
+
+    def pressures(self, y):
+        """(p_a, p_b, p_r) in Pa abs from a state vector or an (n, states) array of them."""
+        y = np.asarray(y)
+        m = self.model
+        x = y[..., IX]
+        if self.polytropic:
+            p_a, p_b = y[..., IPA], y[..., IPB]
+        else:
+            p_a = y[..., IMA] * self.RT / (m.A_m2 * x + m.dead_volume_a_m3)
+            p_b = y[..., IMB] * self.RT / (m.A_m2 * (m.stroke_m - x) + m.dead_volume_b_m3)
+        return p_a, p_b, y[..., IMR] * self.RT / self.Vr
+
+    def pressure_force(self, y):
+        """(p_a - p_b) A in N, for a state vector or an array of them."""
+        p_a, p_b, _ = self.pressures(y)
+        return (p_a - p_b) * self.model.A_m2
+
+    def rhs_factory(self, valve: int, mode: str):
+        """Return f(t, y) -> dy/dt for valve state `valve` (1: A supplied) and piston `mode`."""
+        m = self.model
+        A, M, B, L = m.A_m2, m.M_kg, m.B_kg_s, m.stroke_m
+        Vda, Vdb = m.dead_volume_a_m3, m.dead_volume_b_m3
+        RT, Vr, p_s, p_atm = self.RT, self.Vr, self.p_s, self.p_atm
+        crack = m.check_valve_cracking_pa
+        to_reservoir = self.spec.exhaust == "reservoir"
+        polytropic, n_poly = self.polytropic, m.polytropic_n
+        fv, fe = self.valve_flow, self.exhaust_flow["b" if valve else "a"]
+        # inline the orifice for speed: choked coefficient, subsonic coefficient, exponents
+        cv, sv = fv.choked_coeff, fv.subsonic_coeff
+        ce, se = fe.choked_coeff, fe.subsonic_coeff
+        Cr, rl = m.Cr, fv.linear_ratio
+        e1, e2 = (m.k - 1.0) / m.k, 1.0 / m.k
+        g_lin = math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0
+        moving = mode in MOVING
+        sliding_pos = mode == FREE_POS
+        fric = m.friction
+        fc_e, fc_r = m.coulomb_extend_n, m.coulomb_retract_n
+        fs_e, fs_r = m.static_extend_n, m.static_retract_n
+        vs = m.stribeck_velocity_m_s
+
+        def orifice(c_choked, c_sub, p_u, p_d):
+            r = p_d / p_u
+            if r <= Cr:
+                return c_choked * p_u
+            if r <= rl:
+                return c_sub * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
+            return c_sub * p_u * g_lin * (1.0 - r)
+
+        def rhs(t, y):
+            if polytropic:
+                x, v, _, _, m_r, _, _, p_a, p_b = y.tolist()
+            else:
+                x, v, m_a, m_b, m_r, _, _ = y.tolist()
+            # beyond an end stop only while an impact event is being located: keep volumes sane
+            xc = 0.0 if x < 0.0 else (L if x > L else x)
+            if not polytropic:
+                p_a = m_a * RT / (A * xc + Vda)
+                p_b = m_b * RT / (A * (L - xc) + Vdb)
+            p_r = m_r * RT / Vr
+            # supply side
+            if valve:
+                p_sup_c, p_exh_c = p_a, p_b
+            else:
+                p_sup_c, p_exh_c = p_b, p_a
+            if p_s >= p_sup_c:
+                q_sup = orifice(cv, sv, p_s, p_sup_c)
+            else:
+                q_sup = -orifice(cv, sv, p_sup_c, p_s)
+            # exhaust side: non-return valves into the reservoir, or the atmosphere
+            q_res = 0.0
+            q_vent = 0.0
+            if to_reservoir:
+                p_open = p_r + crack
+                if p_exh_c > p_open:
+                    q_res = orifice(ce, se, p_exh_c, p_open)
+            elif p_exh_c >= p_atm:
+                q_vent = orifice(ce, se, p_exh_c, p_atm)
+            else:
+                q_vent = -orifice(ce, se, p_atm, p_exh_c)
+            q_out = q_res + q_vent
+            if valve:
+                dma, dmb = q_sup, -q_out
+            else:
+                dma, dmb = -q_out, q_sup
+            if moving:
+                force = (p_a - p_b) * A - B * v
+                if fric:  # Stribeck: static at v = 0 decaying to Coulomb, per direction
+                    if sliding_pos:
+                        force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
+                    else:
+                        force += fc_r + (fs_r - fc_r) * math.exp(-(v / vs) ** 2)
+                dx, dv = v, force / M
+            else:
+                dx, dv = 0.0, 0.0
+            out = [dx, dv, dma, dmb, q_res, q_sup, q_vent]
+            if polytropic:
+                out.append(n_poly * (RT * dma - p_a * A * dx) / (A * xc + Vda))
+                out.append(n_poly * (RT * dmb + p_b * A * dx) / (A * (L - xc) + Vdb))
+            return out
+
+        return rhs
+
+    def events(self, mode: str):
+        """Event functions for `mode`: (name, g, direction), g vectorized over state rows."""
+        m = self.model
+        L = m.stroke_m
+        if mode in MOVING:
+            ev = [("hit_lo", lambda Y: Y[:, IX], -1), ("hit_hi", lambda Y: Y[:, IX] - L, +1)]
+            if m.friction:
+                ev.append(("v_zero", lambda Y: Y[:, IV], -1 if mode == FREE_POS else +1))
+            return ev
+        fs_e, fs_r = m.static_extend_n, m.static_retract_n
+        force = self.pressure_force
+        if mode == STOP_LO:
+            return [("leave", lambda Y: force(Y) - fs_e, +1)]
+        if mode == STOP_HI:
+            return [("leave", lambda Y: force(Y) + fs_r, -1)]
+        return [("break_e", lambda Y: force(Y) - fs_e, +1),  # STUCK
+                ("break_r", lambda Y: force(Y) + fs_r, -1)]
+
+    def next_mode(self, event: str, y) -> tuple[str, list[float]]:
+        """Mode after `event` and the state with the impact or sticking applied."""
+        y = np.array(y, dtype=float)
+        m = self.model
+        if event == "hit_lo":
+            y[IX], y[IV] = 0.0, 0.0
+            return STOP_LO, y
+        if event == "hit_hi":
+            y[IX], y[IV] = m.stroke_m, 0.0
+            return STOP_HI, y
+        y[IV] = 0.0
+        if event in ("leave", "break_e", "break_r"):
+            # the event is the pressure force crossing breakaway: the direction is known
+            return (FREE_POS if event == "break_e" or (event == "leave" and y[IX] < m.stroke_m / 2)
+                    else FREE_NEG), y
+        return self._rest_or_slide(y), y
+
+    def _rest_or_slide(self, y) -> str:
+        """Mode of a piston with v = 0 at y[IX], from the pressure force and static friction."""
+        m = self.model
+        fp = self.pressure_force(y)
+        if y[IX] <= 0.0 and fp <= m.static_extend_n:
+            return STOP_LO
+        if y[IX] >= m.stroke_m and fp >= -m.static_retract_n:
+            return STOP_HI
+        if fp > m.static_extend_n:
+            return FREE_POS
+        if fp < -m.static_retract_n:
+            return FREE_NEG
+        # |fp| within breakaway: stuck with friction; frictionless, fp = 0 exactly: either way
+        return STUCK if m.friction else (FREE_POS if fp >= 0 else FREE_NEG)
+
+    def start_mode(self, y, valve: int) -> str:
+        """Mode at the start of a piece (t = 0 or a command edge) for state y."""
+        if y[IV] > 0.0:
+            return FREE_POS
+        if y[IV] < 0.0:
+            return FREE_NEG
+        return self._rest_or_slide(y)
+
+
+def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None = None,
+             regularized: bool = True, max_events: int = 10000) -> SimResult:
+    """Simulate one run; return it sampled at `sample_rate_hz` (default: the spec's).
+
+    Integrates piece by piece between command edges (shifted by valve_delay_s), with events for
+    end stops and, with friction, sticking. Deterministic: no randomness, fixed tolerances.
+    Raises ModelError if the integration fails.
+    """
+    dyn = Dynamics(model, spec, regularized=regularized)
+    fs = float(sample_rate_hz or spec.sample_rate_hz)
+    n = int(math.floor(spec.t_end_s * fs + 1e-9)) + 1
+    t_out = np.arange(n) / fs
+    edges = [(t + model.valve_delay_s, u) for t, u in spec.command_edges()]
+    # time boundaries of pieces with a constant valve state
+    bounds = [0.0] + [t for t, _ in edges if t < spec.t_end_s] + [spec.t_end_s]
+    states = [0] + [u for t, u in edges if t < spec.t_end_s]
+    y = np.array(dyn.initial_state())
+    mode = dyn.start_mode(y, 0)
+    y_out = np.empty((n, dyn.n_states))
+    stuck_out = np.zeros(n, dtype=bool)
+    mode_out = []
+    stats = {"steps": 0, "rhs_calls": 0, "events": 0}
+    k_out = 0
+    for i, valve in enumerate(states):
+        t0, t1 = bounds[i], bounds[i + 1]
+        if i > 0:
+            mode = dyn.start_mode(y, valve)
+        t = t0
+        while True:
+            rhs = dyn.rhs_factory(valve, mode)
+            events = dyn.events(mode)
+            k_end = int(np.searchsorted(t_out, t1, side="left" if i < len(states) - 1 else "right"))
+            res = integrate_piece(rhs, t, t1, y, events, t_out[k_out:k_end],
+                                  rtol=model.rtol, atol=_atol(model, dyn), max_step=model.max_step_s)
+            stats["steps"] += res.steps
+            stats["rhs_calls"] += res.rhs_calls
+            if res.n_out:
+                y_out[k_out:k_out + res.n_out] = res.y_out
+            stuck_out[k_out:k_out + res.n_out] = mode == STUCK
+            mode_out.append((t, mode))
+            k_out += res.n_out
+            t, y = res.t_end, res.y_end
+            if res.event is None:
+                break
+            stats["events"] += 1
+            if stats["events"] > max_events:
+                raise ModelError(f"{spec.run_id}: more than {max_events} mode changes; "
+                                 f"the piston chatters (check friction parameters)")
+            mode, y = dyn.next_mode(res.event, y)
+    if k_out != n:
+        raise ModelError(f"{spec.run_id}: integration produced {k_out} of {n} samples")
+    x = y_out[:, IX]
+    if dyn.polytropic:
+        p_a, p_b = y_out[:, IPA], y_out[:, IPB]
+    else:
+        p_a = y_out[:, IMA] * dyn.RT / (model.A_m2 * x + model.dead_volume_a_m3)
+        p_b = y_out[:, IMB] * dyn.RT / (model.A_m2 * (model.stroke_m - x) + model.dead_volume_b_m3)
+    if spec.exhaust == "reservoir":
+        p_r = y_out[:, IMR] * dyn.RT / dyn.Vr
+    else:
+        p_r = np.full(n, np.nan)
+    valve_out = np.zeros(n, dtype=np.int8)
+    for t_edge, u in spec.command_edges():  # the logged command, not the delayed valve
+        valve_out[t_out >= t_edge] = u
+    return SimResult(
+        spec=spec, model=model, t_s=t_out, x_m=x, v_m_s=y_out[:, IV], p_a_pa=p_a, p_b_pa=p_b,
+        p_r_pa=p_r, p_s_pa=np.full(n, dyn.p_s), valve=valve_out, stuck=stuck_out,
+        m_a_kg=y_out[:, IMA], m_b_kg=y_out[:, IMB], m_r_kg=y_out[:, IMR],
+        m_supplied_kg=y_out[:, ISUP], m_vented_kg=y_out[:, IVENT], stats=stats,
+        meta=run_metadata(model, spec, dyn.p_s))
+
+
+def _atol(model: ModelParams, dyn: Dynamics) -> np.ndarray:
+    m_scale = dyn.p_s * model.A_m2 * model.stroke_m / dyn.RT  # a chamber full at supply, kg
+    # accumulators (supplied, vented) feed nothing back: loose tolerance, exact bookkeeping
+    atol = [model.atol_x_m, model.atol_x_m * 10, m_scale * 1e-7, m_scale * 1e-7,
+            m_scale * 1e-7, 1.0, 1.0]
+    if dyn.polytropic:
+        atol += [1.0, 1.0]
+    return np.array(atol)
+
+
+def run_metadata(model: ModelParams, spec: RunSpec, p_s_abs_pa: float) -> dict[str, str]:
+    """Run metadata of the rig-log spec for a simulated run (values are strings)."""
+    meta = {
+        "rig_id": "sim",
+        "run_id": spec.run_id,
+        "experiment": spec.experiment,
+        "exhaust": spec.exhaust,
+        "supply_gauge_pa": f"{p_s_abs_pa - model.p_atm_pa:.6g}",
+        "reservoir_volume_m3": f"{model.reservoir_volume_m3:.6g}",
+        "stroke_m": f"{model.stroke_m:.6g}",
+        "bore_m": f"{math.sqrt(4 * model.A_m2 / math.pi):.6g}",
+        "p_atm_pa": f"{model.p_atm_pa:.6g}",
+        "source": "sim",
+        "model_parameter_set": model.name,
+        "scenario": spec.scenario,
+        "sample_rate_hz": f"{spec.sample_rate_hz:g}",
+        "first_edge_s": f"{spec.t_first_edge_s:g}",
+    }
+    if spec.experiment == "cyclic":
+        meta["period_s"] = f"{spec.period_s:g}"
+    if spec.exhaust == "reservoir":
+        meta["reservoir_initial_gauge_pa"] = f"{spec.reservoir_initial_gauge_pa:.6g}"
+    meta.update(dict(spec.extra))
+    return meta
