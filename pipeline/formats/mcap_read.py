@@ -374,11 +374,15 @@ def _decompress(chunk: _Chunk) -> tuple[bytes | memoryview | None, str | None]:
     return out, None
 
 
-def _chunk_records(records, w: _Walk, chunk_pos: int):
-    """Yield (channel id, log_time, data) of the messages of one decompressed chunk."""
+def _index_chunk(records, chunk_pos: int):
+    """Messages, schemas and channels of one decompressed chunk (no shared state: runs in a
+    worker thread). Returns (messages as (channel id, log_time, start, stop), schemas, channels).
+    """
     end = len(records)
     pos = 0
+    msgs, schemas, channels = [], {}, {}
     unpack_rec, unpack_msg = _REC.unpack_from, _MSG_HEAD.unpack_from
+    append = msgs.append
     while pos < end:
         op, length = unpack_rec(records, pos)
         body, stop = pos + 9, pos + 9 + length
@@ -387,21 +391,37 @@ def _chunk_records(records, w: _Walk, chunk_pos: int):
                              "the chunk end")
         if op == OP_MESSAGE:
             cid, _, log_time, _ = unpack_msg(records, body)
-            yield cid, log_time, records[body + 22:stop]
+            append((cid, log_time, body + 22, stop))
         elif op == OP_SCHEMA:
             sid, val = _schema_record(records, body, stop)
-            w.schemas.setdefault(sid, val)
+            schemas.setdefault(sid, val)
         elif op == OP_CHANNEL:
             cid, val = _channel_record(records, body, stop)
-            w.channels.setdefault(cid, val)
+            channels.setdefault(cid, val)
         pos = stop
+    return msgs, schemas, channels
 
 
-def _chunk_messages(records, w: _Walk, chunk_pos: int) -> list[tuple[int, int, memoryview]]:
-    return list(_chunk_records(memoryview(records), w, chunk_pos))
+def _process_chunk(chunk: _Chunk):
+    """Worker: decompress, CRC-check and index one chunk. Returns (records, index, problem)."""
+    records, problem = _decompress(chunk)
+    if problem is not None:
+        return None, None, problem
+    try:
+        return records, _index_chunk(records, chunk.offset), None
+    except (_Malformed, struct.error) as exc:
+        return None, None, f"holds malformed records ({exc})"
 
 
 # --------------------------------------------------------------------------- layouts
+
+RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
+
+
+def _make_sink(w: _Walk):
+    layout, cid = _layout(w)
+    return _BlockSink(w, cid) if layout == "mcap-block" else _SampleSink(w, cid)
+
 
 def _layout(w: _Walk) -> tuple[str, int]:
     """Pick the rig channel; return (layout, channel id). Raises InputFileError."""
@@ -432,110 +452,215 @@ def _layout(w: _Walk) -> tuple[str, int]:
     return "mcap-sample", cid
 
 
-def _decode_chunks(w: _Walk, threads: int):
-    """Yield (chunk, messages) per good chunk in file order; damaged chunks go to w.damage."""
-    if threads > 1 and len(w.chunks) > 1:
-        pool = ThreadPoolExecutor(threads)
-        results = pool.map(_decompress, w.chunks)
-    else:
-        pool = None
-        results = map(_decompress, w.chunks)
+def _stream_chunks(w: _Walk, threads: int):
+    """Yield (chunk, records, messages) for the good chunks in file order.
+
+    Worker threads decompress, CRC-check and index up to 2 x threads chunks ahead of the
+    consumer (bounded memory); damaged chunks go to w.damage. Schemas and channels found in a
+    chunk are registered in w before the chunk is yielded.
+    """
+    pool = ThreadPoolExecutor(threads) if threads > 1 and len(w.chunks) > 1 else None
+    ahead = 2 * threads
     try:
-        for chunk, (records, problem) in zip(w.chunks, results):
-            if problem is None:
-                try:
-                    msgs = _chunk_messages(records, w, chunk.offset)
-                except (_Malformed, struct.error) as exc:
-                    problem = f"holds malformed records ({exc})"
+        futures = []
+        for i, chunk in enumerate(w.chunks):
+            if pool is None:
+                result = _process_chunk(chunk)
+            else:
+                while len(futures) < ahead and i + len(futures) < len(w.chunks):
+                    futures.append(pool.submit(_process_chunk, w.chunks[i + len(futures)]))
+                result = futures.pop(0).result()
+            records, index, problem = result
             if problem is not None:
                 w.damage.append(f"chunk at byte {chunk.offset} {problem}; skipped")
                 w.lost_uncompressed += chunk.uncompressed_size
                 continue
+            msgs, schemas, channels = index
+            for sid, val in schemas.items():
+                w.schemas.setdefault(sid, val)
+            for cid, val in channels.items():
+                w.channels.setdefault(cid, val)
             if not chunk.crc:
                 w.crc_missing += 1
-            yield chunk, msgs
+            yield chunk, records, msgs
     finally:
         if pool is not None:
-            pool.shutdown(wait=True)
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _block_arrays(w: _Walk, cid: int, good):
-    parts = {name: [] for name in rigblock.FIELD_NAMES}
-    good_uncompressed = 0
-    k = 0
-
-    def take(data, where):
-        nonlocal k
-        try:
-            block = decode_block(data)
-        except ValueError as exc:
-            raise InputFileError(w.path, f"block message {k} ({where}): {exc}") from None
-        for name in rigblock.FIELD_NAMES:
-            parts[name].append(block[name])
-        k += 1
-
-    for chunk, msgs in good:
-        good_uncompressed += chunk.uncompressed_size
-        for c, _, data in msgs:
-            if c == cid:
-                take(data, f"chunk at byte {chunk.offset}")
-    for c, _, data in w.loose_messages:
-        if c == cid:
-            take(data, "outside chunks")
-    cols = {name: (np.concatenate(v) if v else np.empty(0)) for name, v in parts.items()}
-    n = cols["t_ns"].size
-    return cols, n, good_uncompressed
+def _packed_fields(buf, start: int, stop: int):
+    """[(field number, offset, nbytes)] of a message made only of length-delimited fields with
+    one-byte tags (what encode_block writes), or None if anything else appears."""
+    out = []
+    pos = start
+    while pos < stop:
+        tag = buf[pos]
+        if tag & 0x80 or tag & 7 != 2 or pos + 1 >= stop:
+            return None
+        b = buf[pos + 1]
+        pos += 2
+        n = b & 0x7F
+        shift = 7
+        while b & 0x80:
+            if pos >= stop:
+                return None
+            b = buf[pos]
+            pos += 1
+            n |= (b & 0x7F) << shift
+            shift += 7
+        out.append((tag >> 3, pos, n))
+        pos += n
+    return out if pos == stop else None
 
 
-def _sample_arrays(w: _Walk, cid: int, good):
-    import pyarrow as pa
-    import pyarrow.json as pj
+_OUT_DTYPES = {1: np.dtype("<i8"), 2: np.dtype("<f8"), 3: np.dtype("<f8"), 4: np.dtype("<f8"),
+               5: np.dtype("<f8"), 6: np.dtype("<f8"), 7: np.dtype(np.int64)}
+_FIELD_ORDER = [1, 2, 3, 4, 5, 6, 7]
+_MIN_BLOCK_BYTES_PER_SAMPLE = 6 * 8 + 1
 
-    fields = [pa.field(name, pa.float64()) for name in SIGNALS] + [pa.field("valve", pa.int64())]
-    schema = pa.schema(fields)
-    parse = pj.ParseOptions(explicit_schema=schema, unexpected_field_behavior="ignore",
-                            newlines_in_values=False)
-    times, tables = [], []
-    good_uncompressed = 0
 
-    def flush(batch_t, batch_data, where):
-        if not batch_t:
+class _BlockSink:
+    """Copies each block message's packed fields once, straight into the output columns.
+
+    The outputs are allocated for an upper bound of the sample count (every sample takes at
+    least 49 bytes of a chunk); pages never written are never touched, so this costs no memory.
+    """
+
+    def __init__(self, w: _Walk, cid: int):
+        self.w, self.cid = w, cid
+        bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) for m in
+                                                                 w.loose_messages)
+        self.capacity = bound // _MIN_BLOCK_BYTES_PER_SAMPLE + 1
+        self.out = {number: np.empty(self.capacity, dtype=_OUT_DTYPES[number])
+                    for number in _FIELD_ORDER}
+        self.pos = 0
+        self.k = 0
+        self.good_uncompressed = 0
+
+    def add(self, records, msgs, usize: int, where: str) -> None:
+        self.good_uncompressed += usize
+        cid, out = self.cid, self.out
+        for msg in msgs:
+            if msg[0] != cid:
+                continue
+            if records is None:
+                buf, start, stop = msg[2], 0, len(msg[2])
+            else:
+                buf, start, stop = records, msg[2], msg[3]
+            fields = _packed_fields(buf, start, stop)
+            pos = self.pos
+            if (fields is not None and len(fields) == 7
+                    and [f[0] for f in fields] == _FIELD_ORDER and fields[0][2] % 8 == 0):
+                n = fields[0][2] // 8
+                if all(f[2] == 8 * n for f in fields[1:6]) and fields[6][2] == n:
+                    self._grow(pos + n)
+                    for number, off, _ in fields[:6]:
+                        out[number][pos:pos + n] = np.frombuffer(
+                            buf, dtype=_OUT_DTYPES[number], count=n, offset=off)
+                    valve = np.frombuffer(buf, dtype=np.uint8, count=n, offset=fields[6][1])
+                    if n and valve.max() >= 0x80:  # multi-byte varints after all
+                        valve = _packed_varints(memoryview(buf)[fields[6][1]:fields[6][1] + n])
+                        if valve.size != n:
+                            fields = None
+                    if fields is not None:
+                        out[7][pos:pos + n] = valve
+                        self.pos += n
+                        self.k += 1
+                        continue
+            try:  # any other legal encoding: the general decoder
+                block = decode_block(memoryview(buf)[start:stop])
+            except ValueError as exc:
+                raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
+                                                  f"{exc}") from None
+            n = block["t_ns"].size
+            self._grow(pos + n)
+            for number, name in _BLOCK_NAMES.items():
+                out[number][pos:pos + n] = block[name]
+            self.pos += n
+            self.k += 1
+
+    def _grow(self, need: int) -> None:
+        if need > self.capacity:  # only for encodings larger than the packed one: never smaller
+            self.capacity = max(need, 2 * self.capacity)
+            for number in _FIELD_ORDER:
+                grown = np.empty(self.capacity, dtype=_OUT_DTYPES[number])
+                grown[:self.pos] = self.out[number][:self.pos]
+                self.out[number] = grown
+
+    def finish(self) -> dict[str, np.ndarray]:
+        n = self.pos
+        return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
+
+
+class _SampleSink:
+    """Parses the JSON messages of each chunk in one pyarrow call (newline-delimited JSON)."""
+
+    def __init__(self, w: _Walk, cid: int):
+        import pyarrow as pa
+        import pyarrow.json as pj
+
+        self.pa, self.pj = pa, pj
+        self.w, self.cid = w, cid
+        self.fields = [pa.field(name, pa.float64()) for name in SIGNALS] + [
+            pa.field("valve", pa.int64())]
+        self.parse = pj.ParseOptions(explicit_schema=pa.schema(self.fields),
+                                     unexpected_field_behavior="ignore",
+                                     newlines_in_values=False)
+        self.times, self.tables = [], []
+        self.count = 0
+        self.good_uncompressed = 0
+
+    def add(self, records, msgs, usize: int, where: str) -> None:
+        self.good_uncompressed += usize
+        cid = self.cid
+        if records is None:
+            mine = [(m[1], m[2]) for m in msgs if m[0] == cid]
+        else:
+            mine = [(m[1], records[m[2]:m[3]]) for m in msgs if m[0] == cid]
+        if not mine:
             return
-        blob = b"\n".join(batch_data)
+        batch = [m[1] for m in mine]
+        blob = b"\n".join(batch)
+        pa, pj = self.pa, self.pj
         try:
-            table = pj.read_json(pa.py_buffer(blob), parse_options=parse,
-                                 read_options=pj.ReadOptions(use_threads=True,
-                                                             block_size=max(1 << 20, len(blob) + 1)))
-            if table.num_rows != len(batch_t):
-                raise ValueError(f"{table.num_rows} rows for {len(batch_t)} messages")
+            if b"\n" in blob.replace(b"\n", b"", len(batch) - 1) or b"\r" in blob:
+                raise ValueError("a message holds a line break")
+            table = pj.read_json(pa.py_buffer(blob), parse_options=self.parse,
+                                 read_options=pj.ReadOptions(use_threads=False,
+                                                             block_size=len(blob) + 1))
+            if table.num_rows != len(batch):
+                raise ValueError(f"{table.num_rows} rows for {len(batch)} messages")
         except (pa.ArrowInvalid, ValueError) as exc:
-            bad = _first_bad_json(batch_data)
-            raise InputFileError(w.path, f"sample message {bad + sum(map(len, times))} ({where}) "
-                                         f"is not a valid RigSample JSON object ({exc})") from None
-        times.append(np.asarray(batch_t, dtype=np.uint64).view(np.int64))
-        tables.append(table)
+            bad = _first_bad_json(batch)
+            raise InputFileError(self.w.path, f"sample message {bad + self.count} ({where}) "
+                                              f"is not a valid RigSample JSON object "
+                                              f"({exc})") from None
+        self.times.append(np.fromiter((m[0] for m in mine), dtype=np.uint64,
+                                      count=len(mine)).view(np.int64))
+        self.tables.append(table)
+        self.count += len(batch)
 
-    for chunk, msgs in good:
-        good_uncompressed += chunk.uncompressed_size
-        flush([m[1] for m in msgs if m[0] == cid], [bytes(m[2]) for m in msgs if m[0] == cid],
-              f"chunk at byte {chunk.offset}")
-    flush([m[1] for m in w.loose_messages if m[0] == cid],
-          [bytes(m[2]) for m in w.loose_messages if m[0] == cid], "outside chunks")
-    t_ns = np.concatenate(times) if times else np.empty(0, dtype=np.int64)
-    cols = {"t_ns": t_ns}
-    for f in fields:
-        if tables:
-            arr = pa.chunked_array([t.column(f.name) for t in tables])
+    def finish(self) -> dict[str, np.ndarray]:
+        pa = self.pa
+        t_ns = np.concatenate(self.times) if self.times else np.empty(0, dtype=np.int64)
+        cols = {"t_ns": t_ns}
+        for f in self.fields:
+            if not self.tables:
+                cols[f.name] = np.empty(0, dtype=np.int64 if f.name == "valve" else np.float64)
+                continue
+            arr = pa.chunked_array([t.column(f.name) for t in self.tables])
             if f.name == "valve":
                 if arr.null_count:
-                    first = int(np.flatnonzero(arr.is_null().to_numpy(zero_copy_only=False))[0])
-                    raise InputFileError(w.path, f"sample message {first} has no valve value")
+                    nulls = np.concatenate([c.is_null().to_numpy(zero_copy_only=False)
+                                            for c in arr.chunks])
+                    raise InputFileError(self.w.path, f"sample message "
+                                                      f"{int(np.flatnonzero(nulls)[0])} has no "
+                                                      "valve value")
                 cols[f.name] = arr.to_numpy().astype(np.int64, copy=False)
             else:
                 cols[f.name] = arr.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
-        else:
-            cols[f.name] = np.empty(0, dtype=np.int64 if f.name == "valve" else np.float64)
-    return cols, t_ns.size, good_uncompressed
+        self.tables = []
+        return cols
 
 
 def _first_bad_json(batch: list[bytes]) -> int:
@@ -587,13 +712,32 @@ def _buffer(stream: BinaryIO):
 
 def _read(buf, path: str, threads: int) -> LogRun:
     w = _walk(buf, path)
-    good = list(_decode_chunks(w, threads))  # also collects the schemas and channels inside
-    layout, cid = _layout(w)
-    if layout == "mcap-block":
-        cols, n, good_uncompressed = _block_arrays(w, cid, good)
-    else:
-        cols, n, good_uncompressed = _sample_arrays(w, cid, good)
-    del good
+    sink, pending = None, []
+    sources = _stream_chunks(w, threads)
+    loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
+    w.loose_messages = []
+    for chunk, records, msgs in sources:
+        item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}")
+        if sink is None:
+            if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
+                pending.append(item)  # channel record not seen yet
+                continue
+            sink = _make_sink(w)
+            for p in pending:
+                sink.add(p[1], p[2], p[0], p[3])
+            pending = []
+        sink.add(records, msgs, item[0], item[3])
+    if sink is None:
+        sink = _make_sink(w)  # raises if there is no rig channel
+        for p in pending:
+            sink.add(p[1], p[2], p[0], p[3])
+    for usize, records, msgs, where in loose:
+        sink.add(records, msgs, usize, where)
+    layout = "mcap-block" if isinstance(sink, _BlockSink) else "mcap-sample"
+    cid = sink.cid
+    cols = sink.finish()
+    n, good_uncompressed = cols["t_ns"].size, sink.good_uncompressed
+    del sink, pending, sources
     notes = []
     meta = dict(w.meta or {})
     if w.meta is None:
