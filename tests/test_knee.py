@@ -335,3 +335,12 @@ def test_simulator_step_sweep_knee_and_c_re():
         assert rec["c_re_abs_minus_c_r"] == pytest.approx(rec["c_re_abs"] - rec["c_r"])
         assert 0.3 < rec["c_re_abs"] < 0.9
         assert rec["p_value"] <= fp.knee.test_alpha
+
+
+def test_kneedle_cross_check():
+    p = np.arange(9) * 0.5e5
+    y = kn.hinge(p, 2.0e5, 0.2, 0.0, 1e-6)
+    assert kn.kneedle(p, y) == 2.0e5                    # exact on a noiseless hinge
+    assert kn.kneedle(p[:6], y[:6]) == 2.0e5
+    assert math.isnan(kn.kneedle(p, -y))                # falling: no knee
+    assert math.isnan(kn.kneedle(p[:2], y[:2]))

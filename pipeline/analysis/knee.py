@@ -285,6 +285,27 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
                    knee_hi_pa=to_pa(hi_k), interval_open=interval_open, **base, **fit)
 
 
+def kneedle(p_pa, tau_c_s) -> float:
+    """Kneedle knee (Satopaa et al. 2011) of an increasing convex curve, as a cross-check only.
+
+    Means per distinct pressure, both axes scaled to [0, 1]; the knee is the level where the
+    curve lies farthest below the diagonal. No interval, and it moves with the pressure range:
+    never used for C_re. Returns NaN for fewer than 3 levels or a curve that does not rise.
+    """
+    p = np.asarray(p_pa, dtype=float)
+    y = np.asarray(tau_c_s, dtype=float)
+    levels, inv = np.unique(p, return_inverse=True)
+    if levels.size < 3:
+        return math.nan
+    means = np.bincount(inv, weights=y) / np.bincount(inv)
+    span_y = means.max() - means.min()
+    if not span_y > 0 or means[-1] <= means[0]:
+        return math.nan
+    xn = (levels - levels[0]) / (levels[-1] - levels[0])
+    yn = (means - means.min()) / span_y
+    return float(levels[int(np.argmax(xn - yn))])
+
+
 def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = 1.4) -> CRe:
     """C_re of a knee (absolute Pa) at absolute supply `p_s_pa` and ambient `p_atm_pa`.
 
@@ -312,7 +333,7 @@ KNEE_COLUMNS = (
     "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r", "c_re_abs_minus_c_r",
     "c_r_in_interval", "status", "reason", "n_runs", "n_used", "n_levels", "p_value", "sup_f",
     "knee_candidate_gauge_pa", "knee_se_wald_pa", "tau_at_knee_s", "slope_below_s_pa",
-    "slope_above_s_pa", "interval_open", "p_atm_pa", "confidence",
+    "slope_above_s_pa", "interval_open", "knee_kneedle_gauge_pa", "p_atm_pa", "confidence",
 )
 
 
@@ -347,7 +368,8 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
                    knee_candidate_gauge_pa=fit.knee_candidate_pa - p_atm,
                    knee_se_wald_pa=fit.knee_se_wald_pa, tau_at_knee_s=fit.tau_at_knee_s,
                    slope_below_s_pa=fit.slope_below_s_pa, slope_above_s_pa=fit.slope_above_s_pa,
-                   interval_open=fit.interval_open)
+                   interval_open=fit.interval_open,
+                   knee_kneedle_gauge_pa=kneedle(p_abs, use["tau_c_s"].to_numpy(float)) - p_atm)
         if fit.ok:
             c = c_re(fit, float(p_s_g) + p_atm, p_atm, kappa)
             row.update(knee_gauge_pa=fit.knee_pa - p_atm, knee_lo_gauge_pa=fit.knee_lo_pa - p_atm,
