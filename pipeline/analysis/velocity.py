@@ -323,7 +323,8 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
 
     |J| (`_block_jump`, blocks of h = w/2 samples, evaluated every h/2 samples) above `jump`
     (per sample) marks a candidate; candidates whose blocks would cross one of `cuts` (a cut
-    after that index) are dropped, and of candidates closer than 2 w the larger is kept. The
+    after that index) are dropped; of candidates of one sign closer than 2 w (or of any sign
+    closer than 2 h) the larger is kept. The
     corner is placed where the line fitted over w samples before the candidate meets the line
     fitted over w samples after it (both clear of the +-h samples where J cannot tell the
     corner apart), so that a corner between two samples is assigned to the correct side.
@@ -335,29 +336,40 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
     over = d > jump
     if not over.any():
         return np.zeros(0, dtype=np.int64)
-    ci, cd = i[over], d[over]
+    ci, cj = i[over], jv[over]
     if cuts.size:
         # drop candidates whose blocks span a cut: cut c lies in [i - 2h, i + 2h]
         k = np.searchsorted(cuts, ci - 2 * h)
         hit = (k < cuts.size) & (cuts[np.minimum(k, cuts.size - 1)] <= ci + 2 * h)
-        ci, cd = ci[~hit], cd[~hit]
+        ci, cj = ci[~hit], cj[~hit]
+    # merge candidates of the same sign closer than 2 w (one corner seen from several
+    # samples); corners of opposite sign (a stop and a restart) stay apart if more than 2 h
     kept_i: list[int] = []
-    kept_d: list[float] = []
-    for c, dc in zip(ci.tolist(), cd.tolist()):
-        if kept_i and c - kept_i[-1] < 2 * w:
-            if dc > kept_d[-1]:
-                kept_i[-1], kept_d[-1] = c, dc
-            continue
+    kept_j: list[float] = []
+    for c, jc in zip(ci.tolist(), cj.tolist()):
+        if kept_i:
+            gap = c - kept_i[-1]
+            same = (jc > 0) == (kept_j[-1] > 0)
+            if (same and gap < 2 * w) or gap <= 2 * h:
+                if abs(jc) > abs(kept_j[-1]):
+                    kept_i[-1], kept_j[-1] = c, jc
+                continue
         kept_i.append(c)
-        kept_d.append(dc)
+        kept_j.append(jc)
     c = np.asarray(kept_i, dtype=np.int64)
-    # J is flat within +-h of a corner: fit lines clear of that zone and intersect them
-    ok = (c - w - h >= 0) & (c + h + 1 + w <= x.size)
+    # J is flat within +-h of a corner: fit lines clear of that zone and intersect them; the
+    # lines stop short of the neighbouring corners (a short stick has two corners close by)
+    prev = np.concatenate([[-h - 1], c[:-1]])
+    nxt = np.concatenate([c[1:], [x.size + h]])
+    l_start = np.maximum(c - h - w, prev + h + 1)
+    l_len = c - h - l_start
+    r_start = c + h + 1
+    r_len = np.minimum(c + h + 1 + w, nxt - h) - r_start
+    ok = (l_start >= 0) & (l_len >= 3) & (r_len >= 3) & (r_start + r_len <= x.size)
     cc = c[ok]
     if cc.size:
-        full = np.full(cc.size, w)
-        ml, sl, kl = _masked_lines(x, cc - h - w, full, w)
-        mr, sr, kr = _masked_lines(x, cc + h + 1, full, w)
+        ml, sl, kl = _masked_lines(x, l_start[ok], l_len[ok], w)
+        mr, sr, kr = _masked_lines(x, r_start[ok], r_len[ok], w)
         # intersection: ml + sl (k - kl) = mr + sr (k - kr)
         den = sl - sr
         kc = np.divide(mr - ml + sl * kl - sr * kr, den, out=cc.astype(float), where=den != 0)

@@ -1,0 +1,124 @@
+"""Kinematics of one run: velocity, strokes, stick-slip. Pure; the library entry for stages.
+
+    from pipeline.analysis.kinematics import kinematics_params, kinematics_for_run
+    kp = kinematics_params(params_dict)            # params.yaml block `kinematics`
+    rk = kinematics_for_run(meta, samples, kp)     # -> RunKinematics
+
+`meta` is the run metadata (strings, pipeline/schema.py), `samples` the normalized sample table.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.analysis.stickslip import StickSlipParams, per_stroke_totals, stick_slip_events
+from pipeline.analysis.strokes import StrokeParams, stroke_table
+from pipeline.analysis.velocity import METHOD_NAME, VelocityParams, segmented_velocity
+from pipeline.errors import AnalysisError
+from pipeline.params import block, build
+
+RUN_COLUMNS = ("run_id", "source", "experiment", "exhaust", "samples", "sample_rate_hz",
+               "duration_s", "gaps", "dropouts", "breaks", "method", "v_noise_floor_m_s",
+               "x_noise_m", "still_s", "strokes", "full_strokes", "stalled_strokes",
+               "stick_slip_events", "stick_slip_s", "stall_events", "peak_v_extend_m_s",
+               "peak_v_retract_m_s", "threshold_m_s")
+
+
+@dataclass(frozen=True)
+class KinematicsParams:
+    """params.yaml `kinematics`: three sub-blocks."""
+
+    velocity: VelocityParams = field(default_factory=VelocityParams)
+    strokes: StrokeParams = field(default_factory=StrokeParams)
+    stick_slip: StickSlipParams = field(default_factory=StickSlipParams)
+
+
+def kinematics_params(params: dict[str, Any]) -> KinematicsParams:
+    """Build and check the `kinematics` block of a params.yaml mapping (ParamsError if bad)."""
+    return build(KinematicsParams, block(params, "kinematics"), "kinematics")
+
+
+@dataclass(frozen=True)
+class RunKinematics:
+    """Result of `kinematics_for_run`.
+
+    velocity: DataFrame t_s, x_hat_m, v_m_s, flags (uint8, velocity.FLAG_*);
+    strokes: the stroke table (strokes.STROKE_COLUMNS + stick_slip_n, stick_slip_s,
+    stall_event); events: stick-slip/stall events (stickslip.EVENT_COLUMNS);
+    summary: one row of runs.csv as a dict (RUN_COLUMNS).
+    """
+
+    run_id: str
+    velocity: pd.DataFrame
+    strokes: pd.DataFrame
+    events: pd.DataFrame
+    summary: dict
+
+
+def _meta_float(meta: dict[str, str], key: str) -> float:
+    raw = str(meta.get(key, "")).strip()
+    if not raw:
+        return math.nan
+    try:
+        return float(raw)
+    except ValueError:
+        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
+                            f"number") from None
+
+
+def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
+                       params: KinematicsParams) -> RunKinematics:
+    """Velocity, strokes and stick-slip events of one normalized run.
+
+    Needs metadata stroke_m (m); reservoir_volume_m3 is optional (m_captured_kg NaN without).
+    Raises AnalysisError (no stroke_m, too few samples) or ParamsError (a window that does not
+    fit the run's sample rate or duration).
+    """
+    run_id = str(meta.get("run_id", ""))
+    stroke_m = _meta_float(meta, "stroke_m")
+    if not (math.isfinite(stroke_m) and stroke_m > 0):
+        raise AnalysisError(f"run {run_id}: metadata stroke_m is missing or not positive "
+                            f"({meta.get('stroke_m')!r}); strokes cannot be judged")
+    v_r = _meta_float(meta, "reservoir_volume_m3")
+    t = samples["t_s"].to_numpy(dtype=float)
+    x = samples["x_m"].to_numpy(dtype=float)
+    valve = samples["valve"].to_numpy()
+    p_r = samples["p_r_pa"].to_numpy(dtype=float)
+    vel = segmented_velocity(t, x, params.velocity)
+    params.stick_slip.check_for(vel.dt_s, float(t[-1] - t[0] + vel.dt_s))
+    strokes = stroke_table(t, vel.x_hat_m, vel.v_m_s, valve, p_r, stroke_m=stroke_m,
+                           reservoir_volume_m3=v_r, params=params.strokes, run_id=run_id)
+    events = stick_slip_events(t, vel.x_hat_m, vel.v_m_s, strokes, stroke_m=stroke_m,
+                               params=params.stick_slip, run_id=run_id)
+    totals = per_stroke_totals(events, len(strokes))
+    strokes = strokes.merge(totals, on="stroke", how="left")
+    ss = events[events["kind"] == "stick-slip"]
+
+    def peak(direction: str) -> float:
+        sel = strokes.loc[strokes["direction"] == direction, "peak_v_m_s"]
+        return float(sel.max()) if sel.notna().any() else math.nan
+
+    summary = {
+        "run_id": run_id, "source": meta.get("source", ""),
+        "experiment": meta.get("experiment", ""), "exhaust": meta.get("exhaust", ""),
+        "samples": int(t.size), "sample_rate_hz": 1.0 / vel.dt_s,
+        "duration_s": float(t[-1] - t[0]), "gaps": vel.gaps,
+        "dropouts": int(np.isnan(x).sum()), "breaks": int(vel.breaks.size),
+        "method": f"{METHOD_NAME} (cutoff {params.velocity.cutoff_hz:g} Hz)",
+        "v_noise_floor_m_s": vel.noise_floor_m_s, "x_noise_m": vel.x_noise_m,
+        "still_s": vel.still_s, "strokes": int(len(strokes)),
+        "full_strokes": int(strokes["full"].sum()),
+        "stalled_strokes": int(strokes["stalled"].sum()),
+        "stick_slip_events": int(len(ss)), "stick_slip_s": float(ss["duration_s"].sum()),
+        "stall_events": int((events["kind"] == "stall").sum()),
+        "peak_v_extend_m_s": peak("extend"), "peak_v_retract_m_s": peak("retract"),
+        "threshold_m_s": params.stick_slip.threshold_m_s,
+    }
+    velocity = pd.DataFrame({"t_s": t, "x_hat_m": vel.x_hat_m, "v_m_s": vel.v_m_s,
+                             "flags": vel.flags})
+    return RunKinematics(run_id=run_id, velocity=velocity, strokes=strokes, events=events,
+                         summary=summary)

@@ -1,0 +1,149 @@
+"""Stick-slip and stalls inside commanded strokes.
+
+Definition (also in docs/kinematics.md; the paper: "stick-slip motion, when the piston velocity
+is less than 0.07 m/s, is observed"). Within one stroke (command edge to next edge), with the
+position as a fraction f of the stroke in the commanded direction (f = x/stroke_m extending,
+1 - x/stroke_m retracting):
+
+1. Only the part of the stroke with band[0] <= f <= band[1] is judged, and only from the first
+   sample in the band at which the piston moves faster than threshold + hysteresis in the
+   commanded direction: the acceleration after the edge is not stick-slip, nor is the braking
+   into the end stop (f > band[1]).
+2. A Schmitt trigger on |v|: the piston becomes *slow* when |v| < threshold_m_s and stays
+   slow until |v| > threshold_m_s + hysteresis_m_s, so noise around the threshold gives one
+   event, not fifty. NaN velocity (dropouts) keeps the state.
+3. A slow interval inside the band lasting at least min_duration_s is an event. It ends when
+   the piston is fast again or leaves the band.
+4. kind = "stick-slip" if it ends before the stroke does (motion resumes); "stall" if the
+   piston is still slow and inside the band when the next edge (or the end of the run) comes.
+
+Events carry: stroke, kind, t_start_s, t_end_s, duration_s, v_min_m_s (smallest |v|), x_m and
+f (position at the start of the event).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.analysis.strokes import check_band
+from pipeline.errors import AnalysisError, ParamsError
+
+EVENT_COLUMNS = ("run_id", "stroke", "kind", "t_start_s", "t_end_s", "duration_s", "v_min_m_s",
+                 "x_m", "fraction")
+
+
+@dataclass(frozen=True)
+class StickSlipParams:
+    """params.yaml `kinematics.stick_slip`."""
+
+    threshold_m_s: float = 0.07        # paper, section 4
+    hysteresis_m_s: float = 0.02       # fast again above threshold + hysteresis
+    min_duration_s: float = 0.02       # shortest event
+    band: tuple[float, float] = (0.05, 0.95)
+
+    def check(self, where: str = "kinematics.stick_slip") -> None:
+        """Raises ParamsError naming the key if a value is out of range."""
+        for name in ("threshold_m_s", "min_duration_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
+        if not (math.isfinite(self.hysteresis_m_s) and self.hysteresis_m_s >= 0):
+            raise ParamsError(f"{where}.hysteresis_m_s = {self.hysteresis_m_s!r} must be >= 0")
+        check_band(self.band, f"{where}.band")
+
+    def check_for(self, dt_s: float, duration_s: float,
+                  where: str = "kinematics.stick_slip") -> None:
+        """min_duration_s must span at least 2 samples and not exceed the run."""
+        if self.min_duration_s < 2 * dt_s:
+            raise ParamsError(f"{where}.min_duration_s = {self.min_duration_s:g} s is shorter "
+                              f"than 2 samples at {1.0 / dt_s:g} Hz")
+        if self.min_duration_s > duration_s:
+            raise ParamsError(f"{where}.min_duration_s = {self.min_duration_s:g} s is longer "
+                              f"than the run ({duration_s:g} s)")
+
+
+def schmitt_slow(speed: np.ndarray, low: float, high: float, initial: bool = False) -> np.ndarray:
+    """Hysteresis state of |v|: True ("slow") from a sample below `low` until one above `high`.
+
+    speed: |v| (m/s, NaN keeps the previous state); `initial` is the state before the first
+    decisive sample. Vectorized (forward fill of the last decisive sample).
+    """
+    s = np.asarray(speed, dtype=float)
+    lo = s < low
+    hi = s > high
+    decisive = lo | hi
+    last = np.where(decisive, np.arange(s.size), -1)
+    np.maximum.accumulate(last, out=last)
+    state = np.where(last >= 0, lo[np.maximum(last, 0)], initial)
+    return state
+
+
+def stroke_events(t_s, x_m, v_m_s, i_start: int, i_end: int, direction: int, *,
+                  stroke_m: float, params: StickSlipParams, stroke: int = 0,
+                  run_id: str = "") -> list[tuple]:
+    """Events of one stroke (rows in EVENT_COLUMNS order); direction +1 extend, -1 retract."""
+    t = np.asarray(t_s, dtype=float)[i_start:i_end]
+    x = np.asarray(x_m, dtype=float)[i_start:i_end]
+    v = np.asarray(v_m_s, dtype=float)[i_start:i_end]
+    if t.size < 2:
+        return []
+    frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m
+    in_band = (frac >= params.band[0]) & (frac <= params.band[1])      # NaN -> False
+    high = params.threshold_m_s + params.hysteresis_m_s
+    armed = np.flatnonzero(in_band & (direction * v > high))
+    if armed.size == 0:
+        return []
+    a0 = int(armed[0])
+    slow = schmitt_slow(np.abs(v[a0:]), params.threshold_m_s, high)
+    cand = slow & in_band[a0:]
+    if not cand.any():
+        return []
+    change = np.flatnonzero(cand[1:] != cand[:-1]) + 1
+    bounds = np.concatenate([[0], change, [cand.size]])
+    starts = bounds[:-1][cand[bounds[:-1]]]
+    ends = bounds[1:][cand[bounds[:-1]]]
+    rows = []
+    for s, e in zip((starts + a0).tolist(), (ends + a0).tolist()):
+        t0 = float(t[s])
+        t1 = float(t[e]) if e < t.size else float(t[-1])
+        if t1 - t0 < params.min_duration_s:
+            continue
+        kind = "stall" if e >= t.size else "stick-slip"
+        seg = np.abs(v[s:e])
+        vmin = float(np.nanmin(seg)) if np.isfinite(seg).any() else math.nan
+        rows.append((run_id, stroke, kind, t0, t1, t1 - t0, vmin, float(x[s]), float(frac[s])))
+    return rows
+
+
+def stick_slip_events(t_s, x_m, v_m_s, strokes: pd.DataFrame, *, stroke_m: float,
+                      params: StickSlipParams, run_id: str = "") -> pd.DataFrame:
+    """Events of every stroke of a run (columns EVENT_COLUMNS).
+
+    `strokes` is a stroke table (pipeline.analysis.strokes.stroke_table) with its i_start,
+    i_end and direction columns; x_m the smoothed position (m), v_m_s velocity (m/s).
+    Raises AnalysisError if stroke_m is not positive.
+    """
+    if not (math.isfinite(stroke_m) and stroke_m > 0):
+        raise AnalysisError(f"stick_slip_events: stroke_m = {stroke_m!r} must be positive")
+    rows = []
+    for r in strokes.itertuples(index=False):
+        d = 1 if r.direction == "extend" else -1
+        rows += stroke_events(t_s, x_m, v_m_s, int(r.i_start), int(r.i_end), d,
+                              stroke_m=stroke_m, params=params, stroke=int(r.stroke),
+                              run_id=run_id)
+    df = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
+    return df.astype({"stroke": "int64"})
+
+
+def per_stroke_totals(events: pd.DataFrame, n_strokes: int) -> pd.DataFrame:
+    """Per stroke: stick_slip_n, stick_slip_s (events of kind stick-slip) and stall_event."""
+    out = pd.DataFrame({"stroke": np.arange(n_strokes, dtype=np.int64)})
+    ss = events[events["kind"] == "stick-slip"].groupby("stroke")["duration_s"]
+    out["stick_slip_n"] = out["stroke"].map(ss.count()).fillna(0).astype("int64")
+    out["stick_slip_s"] = out["stroke"].map(ss.sum()).fillna(0.0).astype(float)
+    stalls = set(events.loc[events["kind"] == "stall", "stroke"].tolist())
+    out["stall_event"] = out["stroke"].isin(stalls)
+    return out

@@ -1,0 +1,165 @@
+"""Strokes: a run cut at its command edges, one row per stroke.
+
+Definitions (also in docs/kinematics.md). Positions are measured from the retracted end; the
+end stops are x = 0 and x = stroke_m. A stroke starts at a command edge (the first sample with
+the new valve state) and ends at the next edge or the end of the run. The samples before the
+first edge are a stroke only if the piston is not already at the end they command (a run
+logged from the first edge: the rig-log contract). Per stroke:
+
+- direction: "extend" (valve 1, towards x = stroke_m) or "retract" (valve 0, towards 0);
+- travel_m: displacement in the commanded direction, x_end - x_start (signed by direction);
+- full: travel_m >= full_fraction x stroke_m;
+- reached_end: x came within end_tolerance_fraction x stroke_m of the commanded end;
+  stalled = not reached_end (the piston never reached the end before the next edge);
+- peak_v_m_s: largest velocity in the commanded direction;
+- mean_v_m_s: mean velocity in the commanded direction over the samples between
+  band[0] and band[1] of the stroke (the part stick-slip is judged on), before the end is reached;
+- t90_s: time from the edge until x has covered 90 % of the way from x_start to the commanded
+  end (NaN if never, or if the piston started at that end);
+- p_r_start_pa / p_r_end_pa: median reservoir pressure (absolute) over pressure_window_s before
+  the stroke's start edge / before its end; p_r_rise_pa their difference;
+- m_captured_kg: air mass pushed into the reservoir, isothermal: V_r dp_r / (R T).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import AnalysisError, ParamsError
+
+STROKE_COLUMNS = ("run_id", "stroke", "direction", "t_start_s", "t_end_s", "x_start_m",
+                  "x_end_m", "travel_m", "full", "reached_end", "stalled", "peak_v_m_s",
+                  "mean_v_m_s", "t90_s", "p_r_start_pa", "p_r_end_pa", "p_r_rise_pa",
+                  "m_captured_kg", "i_start", "i_end")
+
+
+@dataclass(frozen=True)
+class StrokeParams:
+    """params.yaml `kinematics.strokes`."""
+
+    full_fraction: float = 0.9             # travel / stroke_m for a full stroke
+    end_tolerance_fraction: float = 0.03   # "reached the end": within this x stroke_m of it
+    band: tuple[float, float] = (0.05, 0.95)   # mid-stroke band (fractions of the stroke)
+    pressure_window_s: float = 0.02        # p_r start/end: median over this window
+    gas_constant_j_kg_k: float = 287.0     # R of air (paper, Table 1)
+    temperature_k: float = 293.0           # T (paper, Table 1)
+
+    def check(self, where: str = "kinematics.strokes") -> None:
+        """Raises ParamsError naming the key if a value is out of range."""
+        if not 0 < self.full_fraction <= 1:
+            raise ParamsError(f"{where}.full_fraction = {self.full_fraction!r} must be in (0, 1]")
+        if not 0 <= self.end_tolerance_fraction < 0.5:
+            raise ParamsError(f"{where}.end_tolerance_fraction = "
+                              f"{self.end_tolerance_fraction!r} must be in [0, 0.5)")
+        check_band(self.band, f"{where}.band")
+        for name in ("pressure_window_s", "gas_constant_j_kg_k", "temperature_k"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
+
+
+def check_band(band, where: str) -> None:
+    """A band is two fractions 0 <= lo < hi <= 1; raises ParamsError naming `where`."""
+    if len(band) != 2 or not 0 <= band[0] < band[1] <= 1:
+        raise ParamsError(f"{where} = {list(band)!r} must be [lo, hi] with 0 <= lo < hi <= 1")
+
+
+def stroke_bounds(valve: np.ndarray, x_m: np.ndarray, stroke_m: float,
+                  end_tolerance_fraction: float) -> list[tuple[int, int]]:
+    """Sample ranges [i_start, i_end) of the strokes of a run (see the module docstring).
+
+    valve: int array of 0/1; x_m: position (m, NaN allowed). Raises AnalysisError if the
+    valve column is empty.
+    """
+    valve = np.asarray(valve)
+    if valve.size == 0:
+        raise AnalysisError("stroke_bounds: the run has no samples")
+    edges = (np.flatnonzero(valve[1:] != valve[:-1]) + 1).tolist()
+    bounds = list(zip(edges, edges[1:] + [valve.size]))
+    first_end = edges[0] if edges else valve.size
+    x0 = _first_finite(np.asarray(x_m, dtype=float)[:first_end])
+    target = stroke_m if valve[0] == 1 else 0.0
+    if first_end > 1 and math.isfinite(x0) and abs(x0 - target) > end_tolerance_fraction * stroke_m:
+        bounds.insert(0, (0, first_end))
+    return bounds
+
+
+def _first_finite(a: np.ndarray) -> float:
+    i = np.flatnonzero(np.isfinite(a))
+    return float(a[i[0]]) if i.size else math.nan
+
+
+def _last_finite(a: np.ndarray) -> float:
+    i = np.flatnonzero(np.isfinite(a))
+    return float(a[i[-1]]) if i.size else math.nan
+
+
+def _window_median(p: np.ndarray, t: np.ndarray, t_end: float, window_s: float) -> float:
+    """Median of the finite p with t in (t_end - window_s, t_end]; NaN if there is none."""
+    lo = int(np.searchsorted(t, t_end - window_s, side="right"))
+    hi = int(np.searchsorted(t, t_end, side="right"))
+    seg = p[lo:max(hi, lo + 1)]
+    seg = seg[np.isfinite(seg)]
+    return float(np.median(seg)) if seg.size else math.nan
+
+
+def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
+                 reservoir_volume_m3: float, params: StrokeParams,
+                 run_id: str = "") -> pd.DataFrame:
+    """One row per stroke (columns STROKE_COLUMNS; definitions in the module docstring).
+
+    t_s (s), x_m (m, the smoothed position), v_m_s (m/s), valve (0/1), p_r_pa (Pa absolute,
+    NaN when no reservoir) are equal-length arrays; reservoir_volume_m3 may be NaN (then
+    m_captured_kg is NaN). Raises AnalysisError if stroke_m is not positive or the arrays
+    differ in length.
+    """
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(x_m, dtype=float)
+    v = np.asarray(v_m_s, dtype=float)
+    valve = np.asarray(valve)
+    p = np.asarray(p_r_pa, dtype=float)
+    if not (t.shape == x.shape == v.shape == valve.shape == p.shape):
+        raise AnalysisError("stroke_table: t_s, x_m, v_m_s, valve and p_r_pa differ in length")
+    if not (math.isfinite(stroke_m) and stroke_m > 0):
+        raise AnalysisError(f"stroke_table: stroke_m = {stroke_m!r} must be positive")
+    L = stroke_m
+    tol = params.end_tolerance_fraction * L
+    rt = params.gas_constant_j_kg_k * params.temperature_k
+    rows = []
+    for k, (a, b) in enumerate(stroke_bounds(valve, x, L, params.end_tolerance_fraction)):
+        d = 1.0 if valve[a] == 1 else -1.0
+        target = L if d > 0 else 0.0
+        xs, vs, ts = x[a:b], v[a:b], t[a:b]
+        x_start, x_end = _first_finite(xs), _last_finite(xs)
+        travel = (x_end - x_start) * d
+        near = np.flatnonzero(d * (xs - target) >= -tol)          # NaN -> False
+        reached = near.size > 0
+        i_reach = int(near[0]) if reached else b - a
+        dv = d * vs
+        peak = float(np.nanmax(dv)) if np.isfinite(dv).any() else math.nan
+        frac = xs / L if d > 0 else 1.0 - xs / L
+        inb = (frac >= params.band[0]) & (frac <= params.band[1])
+        inb[i_reach:] = False
+        inb &= np.isfinite(dv)
+        mean_v = float(np.mean(dv[inb])) if inb.any() else math.nan
+        way = d * (target - x_start)
+        t90 = math.nan
+        if way > tol:
+            hit = np.flatnonzero(d * (xs - x_start) >= 0.9 * way)
+            if hit.size:
+                t90 = float(ts[hit[0]] - t[a])
+        t_end = float(t[b]) if b < t.size else float(t[-1])
+        p0 = _window_median(p, t, float(t[a]), params.pressure_window_s)
+        p1 = _window_median(p, t, float(t[b - 1]), params.pressure_window_s)
+        rise = p1 - p0
+        m_cap = (rise * reservoir_volume_m3 / rt
+                 if math.isfinite(reservoir_volume_m3) else math.nan)
+        rows.append((run_id, k, "extend" if d > 0 else "retract", float(t[a]), t_end, x_start,
+                     x_end, travel, bool(travel >= params.full_fraction * L), bool(reached),
+                     not reached, peak, mean_v, t90, p0, p1, rise, m_cap, a, b))
+    df = pd.DataFrame(rows, columns=list(STROKE_COLUMNS))
+    return df.astype({"stroke": "int64", "i_start": "int64", "i_end": "int64",
+                      "full": "bool", "reached_end": "bool", "stalled": "bool"})
