@@ -666,7 +666,7 @@ class _SampleSink:
 def _first_bad_json(batch: list[bytes]) -> int:
     for i, data in enumerate(batch):
         try:
-            obj = json.loads(data)
+            obj = json.loads(bytes(data))
         except ValueError:
             return i
         if not isinstance(obj, dict):

@@ -1,0 +1,272 @@
+"""MCAP block and sample layouts: exact round trips, salvage of truncated and corrupted files."""
+from __future__ import annotations
+
+import io
+import json
+import struct
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from pipeline.errors import InputFileError
+from pipeline.formats import rigblock
+from pipeline.formats.mcap_read import MAGIC, decode_block, read_mcap
+from pipeline.formats.mcap_sample import write_sample_mcap
+from test_ingest_support import P_ATM, block_bytes, synthetic_run
+
+SIGNALS = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
+
+
+def _assert_same(run, cols, n=None, start=0):
+    n = cols["t_ns"].size if n is None else n
+    sl = slice(start, start + n)
+    assert np.array_equal(run.t_ns, cols["t_ns"][sl])
+    for name in SIGNALS:
+        assert np.array_equal(run.signals[name], cols[name][sl], equal_nan=True), name
+    assert np.array_equal(run.valve, cols["valve"][sl])
+
+
+def _chunk_offsets(data: bytes) -> list[tuple[int, int]]:
+    """(start, end) byte offsets of every Chunk record, found by walking the records."""
+    pos, out = len(MAGIC), []
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        if op == 0x06:
+            out.append((pos, pos + 9 + length))
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+@pytest.mark.parametrize("per_block", [1, 7, 1000])
+def test_block_layout_round_trip_is_exact(compression, per_block):
+    meta, cols = synthetic_run(1500, rng=np.random.default_rng(per_block))
+    cols["x_m"][10] = np.nan  # a dropout survives as NaN
+    data = block_bytes(meta, cols, samples_per_block=per_block, chunk_size=20_000,
+                       compression=compression)
+    run = read_mcap(io.BytesIO(data), threads=2)
+    assert run.format == "mcap-block" and run.t_absolute
+    assert run.meta == meta and run.damage == [] and run.recovered_fraction == 1.0
+    _assert_same(run, cols)
+
+
+def test_block_layout_reads_a_real_file_through_mmap(tmp_path):
+    meta, cols = synthetic_run(3000, reservoir=False)
+    path = tmp_path / "run.mcap"
+    path.write_bytes(block_bytes(meta, cols, chunk_size=10_000))
+    with open(path, "rb") as fh:
+        run = read_mcap(fh, str(path), threads=1)
+    _assert_same(run, cols)
+    assert np.isnan(run.signals["p_r_pa"]).all()
+
+
+def _rigblock_class():
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in descriptor_pb2.FileDescriptorSet.FromString(rigblock.file_descriptor_set()).file:
+        pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(rigblock.SCHEMA_NAME))
+
+
+def test_decode_block_agrees_with_the_protobuf_library():
+    _, cols = synthetic_run(257, rng=np.random.default_rng(3))
+    block = {name: cols[name] for name in rigblock.FIELD_NAMES}
+    fast = decode_block(rigblock.encode_block(block))
+    msg = _rigblock_class().FromString(rigblock.encode_block(block))
+    for name in rigblock.FIELD_NAMES:
+        assert np.array_equal(fast[name], np.asarray(getattr(msg, name)), equal_nan=True)
+    # A message serialized by the protobuf library itself (with a multi-byte valve varint and
+    # an unknown field appended) decodes to the same values through the general path.
+    cls = _rigblock_class()
+    m = cls(t_ns=[1, 2, 3], x_m=[0.1, 0.2, 0.3], p_a_pa=[1e5] * 3, p_b_pa=[2e5] * 3,
+            p_r_pa=[float("nan")] * 3, p_s_pa=[6e5] * 3, valve=[0, 1, 300])
+    out = decode_block(m.SerializeToString() + b"\x48\x05")  # field 9, varint 5
+    assert out["t_ns"].tolist() == [1, 2, 3] and out["valve"].tolist() == [0, 1, 300]
+    with pytest.raises(ValueError, match="differ in length"):
+        decode_block(cls(t_ns=[1, 2], x_m=[0.1]).SerializeToString())
+
+
+def test_sample_layout_round_trip_absolute_is_exact_and_dropouts_are_nan():
+    meta, cols = synthetic_run(1200, rng=np.random.default_rng(5))
+    cols["p_b_pa"][[3, 500]] = np.nan
+    buf = io.BytesIO()
+    assert write_sample_mcap(buf, meta, cols, chunk_size=8_000) == 1200
+    run = read_mcap(io.BytesIO(buf.getvalue()))
+    assert run.format == "mcap-sample" and run.meta == meta
+    _assert_same(run, cols)
+
+
+def test_sample_layout_gauge_pressures_come_back_absolute():
+    meta, cols = synthetic_run(600, reservoir=False)
+    meta["p_atm_pa"] = "98000"
+    buf = io.BytesIO()
+    write_sample_mcap(buf, meta, cols, pressure_reference="gauge", compression="none")
+    raw = buf.getvalue()
+    _, channel, message = next(make_reader(io.BytesIO(raw)).iter_messages())
+    assert channel.metadata == {"pressure_reference": "gauge"}
+    first = json.loads(message.data)
+    assert first["p_s_pa"] == pytest.approx(cols["p_s_pa"][0] - 98000.0, abs=1e-9)
+    run = read_mcap(io.BytesIO(raw))
+    for name in ("p_a_pa", "p_b_pa", "p_s_pa"):
+        np.testing.assert_allclose(run.signals[name], cols[name], rtol=0, atol=1e-9)
+    assert np.isnan(run.signals["p_r_pa"]).all()
+    assert any("gauge pressures converted with p_atm_pa=98000" in n for n in run.notes)
+
+
+def test_truncation_at_many_offsets_recovers_a_prefix_never_more():
+    meta, cols = synthetic_run(6000, rng=np.random.default_rng(7))
+    data = block_bytes(meta, cols, samples_per_block=250, chunk_size=30_000)
+    chunks = _chunk_offsets(data)
+    assert len(chunks) >= 5
+    first_chunk_end = chunks[0][1]
+    offsets = sorted(set(list(range(0, len(data), max(1, len(data) // 151)))
+                         + [s for s, _ in chunks] + [e for _, e in chunks]
+                         + [e - 1 for _, e in chunks] + [len(data) - 1]))
+    for cut in offsets:
+        try:
+            run = read_mcap(io.BytesIO(data[:cut]))
+        except InputFileError as exc:
+            assert cut < first_chunk_end, f"cut at {cut}: {exc}"
+            continue
+        n = run.n_samples
+        assert n <= 6000
+        _assert_same(run, cols, n)  # what is recovered is exactly the written prefix
+        if cut >= first_chunk_end:
+            assert n > 0, cut
+        assert run.damage, f"cut at {cut} of {len(data)} not reported"
+        assert 0.0 <= run.recovered_fraction <= 1.0
+
+
+def test_a_flipped_bit_in_any_chunk_loses_that_chunk_only():
+    meta, cols = synthetic_run(4000, rng=np.random.default_rng(8))
+    data = block_bytes(meta, cols, samples_per_block=500, chunk_size=20_000)
+    chunks = _chunk_offsets(data)
+    per_chunk = []
+    for start, end in chunks:
+        bad = bytearray(data)
+        bad[(start + end) // 2] ^= 0x20
+        run = read_mcap(io.BytesIO(bytes(bad)))
+        assert len(run.damage) == 1 and f"chunk at byte {start}" in run.damage[0]
+        assert "CRC" in run.damage[0] or "decompress" in run.damage[0]
+        kept = set(run.t_ns.tolist())
+        assert kept < set(cols["t_ns"].tolist())
+        per_chunk.append(4000 - run.n_samples)
+        # the samples kept are exactly the written ones
+        idx = np.searchsorted(cols["t_ns"], run.t_ns)
+        assert np.array_equal(run.signals["p_a_pa"], cols["p_a_pa"][idx])
+        assert 0.0 < run.recovered_fraction < 1.0
+        assert abs(run.recovered_fraction - run.n_samples / 4000) < 0.02
+    assert sum(per_chunk) == 4000  # every sample belongs to exactly one chunk
+
+
+def _uncompressed_block_file_without_crc(meta, cols) -> bytes:
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=10_000, compression=CompressionType.NONE, enable_crcs=False)
+    w.start(profile="", library="test")
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    for s in range(0, cols["t_ns"].size, 100):
+        block = {k: cols[k][s:s + 100] for k in rigblock.FIELD_NAMES}
+        w.add_message(channel_id=cid, log_time=int(block["t_ns"][0]),
+                      publish_time=int(block["t_ns"][0]), data=rigblock.encode_block(block))
+    w.finish()
+    return buf.getvalue()
+
+
+def test_without_chunk_crcs_a_flipped_bit_passes_and_the_reader_says_so():
+    meta, cols = synthetic_run(1000)
+    data = bytearray(_uncompressed_block_file_without_crc(meta, cols))
+    target = data.index(np.float64(cols["p_a_pa"][500]).tobytes())
+    data[target + 7] ^= 0x01
+    run = read_mcap(io.BytesIO(bytes(data)))
+    assert run.damage == [] and run.n_samples == 1000
+    assert run.signals["p_a_pa"][500] != cols["p_a_pa"][500]
+    assert any("without CRC" in n for n in run.notes)
+
+
+def test_garbage_and_foreign_files_raise_input_file_error_only():
+    rng = np.random.default_rng(11)
+    for i in range(60):
+        blob = MAGIC + rng.integers(0, 256, int(rng.integers(0, 3000)), dtype=np.uint8).tobytes()
+        try:
+            run = read_mcap(io.BytesIO(blob), f"junk{i}.mcap")
+        except InputFileError as exc:
+            assert f"junk{i}.mcap" in str(exc)
+        else:  # pragma: no cover - random data that happens to be a rig log
+            assert run.n_samples >= 0
+    with pytest.raises(InputFileError, match="not an MCAP file"):
+        read_mcap(io.BytesIO(b"PK\x03\x04 zip"), "a.mcap")
+    with pytest.raises(InputFileError, match="not an MCAP file"):
+        read_mcap(io.BytesIO(b""), "empty.mcap")
+
+
+def test_a_file_without_a_rig_channel_is_named_as_such():
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    sid = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/camera", message_encoding="json", schema_id=sid)
+    w.add_message(channel_id=cid, log_time=1, publish_time=1, data=b"{}")
+    w.finish()
+    with pytest.raises(InputFileError, match=r"no /rig/block or /rig/sample channel.*/camera"):
+        read_mcap(io.BytesIO(buf.getvalue()), "cam.mcap")
+
+
+def test_block_channel_with_a_foreign_schema_is_rejected():
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    sid = w.register_schema(name="other.Msg", encoding="protobuf", data=b"")
+    cid = w.register_channel(topic="/rig/block", message_encoding="protobuf", schema_id=sid)
+    w.add_message(channel_id=cid, log_time=1, publish_time=1, data=b"")
+    w.finish()
+    with pytest.raises(InputFileError, match="expected protobuf aircap.RigBlock"):
+        read_mcap(io.BytesIO(buf.getvalue()), "f.mcap")
+
+
+def test_sample_message_that_is_not_json_is_named():
+    meta, cols = synthetic_run(100)
+    buf = io.BytesIO()
+    w = Writer(buf, compression=CompressionType.NONE)
+    w.start()
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name="aircap.RigSample", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/rig/sample", message_encoding="json", schema_id=sid,
+                             metadata={"pressure_reference": "absolute"})
+    for i in range(5):
+        w.add_message(channel_id=cid, log_time=i, publish_time=i,
+                      data=b'{"x_m": 0.1, "valve": 1}' if i != 3 else b'{"x_m": oops}')
+    w.finish()
+    with pytest.raises(InputFileError, match=r"sample message 3 .*not a valid RigSample"):
+        read_mcap(io.BytesIO(buf.getvalue()), "s.mcap")
+
+
+def test_sample_layout_needs_a_pressure_reference():
+    meta, cols = synthetic_run(100)
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name="aircap.RigSample", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/rig/sample", message_encoding="json", schema_id=sid)
+    w.add_message(channel_id=cid, log_time=1, publish_time=1, data=b'{"valve": 1}')
+    w.finish()
+    with pytest.raises(InputFileError, match="pressure_reference=''"):
+        read_mcap(io.BytesIO(buf.getvalue()), "s.mcap")
+
+
+def test_writers_refuse_bad_inputs():
+    meta, cols = synthetic_run(10)
+    with pytest.raises(ValueError, match="pressure_reference"):
+        write_sample_mcap(io.BytesIO(), meta, cols, pressure_reference="relative")
+    bad = dict(cols, t_ns=cols["t_ns"][::-1].copy())
+    with pytest.raises(ValueError, match="strictly increasing"):
+        write_sample_mcap(io.BytesIO(), meta, bad)
+    assert P_ATM == 101325.0
