@@ -73,3 +73,26 @@ ingest:
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
   threads: 2                   # MCAP chunk decompression threads
+
+emulate:
+  # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:
+  # simulator with friction + sensor noise, source=emulated). Changing this block changes what
+  # the command writes, not raw/ itself: raw/ is input and only a person replaces it.
+  parameter_set: emulated
+  seed: 20261212
+  rig_id: emu-01
+  started_at: "2026-12-12T03:00:00+01:00"
+  sensor:
+    position_noise_m: 0.2e-3          # potentiometer noise, rms (issue 2)
+    position_full_scale_m: 0.35       # potentiometer range = stroke
+    pressure_noise_pa: 300.0          # transducer noise, rms
+    pressure_full_scale_gauge_pa: 1.0e+6
+    adc_counts: 6000                  # CP1W-MAD11 resolution, 1/6000 of full scale
+  runs:
+    - {scenario: cyclic-atmosphere, format: mcap-block, sample_rate_hz: 500.0}
+    - {scenario: cyclic-reservoir, format: mcap-sample, sample_rate_hz: 200.0}
+    - {scenario: step-sweep, supply_gauge_pa: 4.0e+5, format: mcap-block, sample_rate_hz: 500.0}
+    - {scenario: step-sweep, supply_gauge_pa: 5.0e+5, format: plc-csv, sample_rate_hz: 500.0}
+    - {scenario: step-sweep, supply_gauge_pa: 6.0e+5, format: mcap-sample, sample_rate_hz: 500.0}
+    - {scenario: cyclic-reservoir, format: mcap-block, sample_rate_hz: 1000.0, damage: truncate}
+    - {scenario: cyclic-atmosphere, format: plc-csv, sample_rate_hz: 100.0, damage: unknown-unit}

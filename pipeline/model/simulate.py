@@ -59,6 +59,12 @@ class SimResult:
     stats: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
 
+    def log_columns(self, start_ns: int) -> dict[str, np.ndarray]:
+        """The rig-log columns (t_ns since the epoch from `start_ns`, SI, absolute)."""
+        return {"t_ns": start_ns + np.round(self.t_s * 1e9).astype(np.int64), "x_m": self.x_m,
+                "p_a_pa": self.p_a_pa, "p_b_pa": self.p_b_pa, "p_r_pa": self.p_r_pa,
+                "p_s_pa": self.p_s_pa, "valve": self.valve}
+
     def mass_balance_error(self) -> float:
         """max |supplied - (chambers + reservoir + vented - initial)| / supplied total."""
         held = self.m_a_kg + self.m_b_kg + self.m_r_kg + self.m_vented_kg
