@@ -1,0 +1,135 @@
+"""aircap kinematics INGEST_DIR --out DIR: velocity, strokes and stick-slip of every run.
+
+Reads INGEST_DIR/inventory.csv and INGEST_DIR/runs/<run_id>.parquet (as `aircap ingest` writes
+them) and the `kinematics:` block of params.yaml. Writes, atomically:
+  DIR/strokes.csv     one row per stroke (direction, full, stalled, peak/mean velocity, t90,
+                      reservoir pressure rise, captured air mass, stick-slip seconds)
+  DIR/stick_slip.csv  one row per stick-slip or stall event
+  DIR/runs.csv        one row per inventory run: status, sample rate, velocity noise floor,
+                      totals, method (status "ok", or why the run has no kinematics)
+  DIR/velocity/<run_id>.parquet   t_s, x_hat_m, v_m_s, flags (for the report's figures)
+Definitions: docs/kinematics.md. Exit 0: every run analysed; 1: some runs were rejected at
+ingest, unreadable or could not be analysed (see runs.csv); 2: could not run.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.analysis.kinematics import (RUN_COLUMNS, KinematicsParams, RunKinematics,
+                                          kinematics_for_run, kinematics_params)
+from pipeline.analysis.stickslip import EVENT_COLUMNS
+from pipeline.analysis.strokes import STROKE_COLUMNS
+from pipeline.errors import AircapError, InputFileError
+from pipeline.formats.atomic import atomic_open, atomic_write_bytes
+from pipeline.formats.parquet import read_run
+from pipeline.params import apply_overrides, load_params
+from pipeline.schema import check_run_id
+
+EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
+STROKE_CSV_COLUMNS = STROKE_COLUMNS + ("stick_slip_n", "stick_slip_s", "stall_event")
+
+__all__ = ["add_arguments", "run", "kinematics_for_run", "kinematics_params",
+           "kinematics_ingest_dir", "write_velocity"]
+
+
+def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
+    path = ingest_dir / "inventory.csv"
+    try:
+        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except FileNotFoundError:
+        raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputFileError(path, f"not a readable inventory CSV ({exc})") from None
+    missing = [c for c in ("run_id", "status") if c not in inv.columns]
+    if missing:
+        raise InputFileError(path, f"inventory lacks column(s) {', '.join(missing)}")
+    return inv
+
+
+def write_velocity(path: str | Path, rk: RunKinematics) -> None:
+    """Write a run's velocity table (t_s, x_hat_m, v_m_s, flags) as Parquet, atomically."""
+    table = pa.Table.from_pandas(rk.velocity, preserve_index=False)
+    table = table.replace_schema_metadata({
+        **(table.schema.metadata or {}),
+        b"aircap.kinematics": json.dumps({k: str(v) for k, v in rk.summary.items()},
+                                         sort_keys=True).encode()})
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
+                          params: KinematicsParams) -> tuple[pd.DataFrame, pd.DataFrame,
+                                                             pd.DataFrame, int]:
+    """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
+
+    Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
+    kinematics (rejected at ingest, unreadable, or AnalysisError/ParamsError for that run:
+    their runs.csv row says why). Raises InputFileError if the inventory is missing.
+    """
+    ingest_dir, out_dir = Path(ingest_dir), Path(out_dir)
+    inv = _read_inventory(ingest_dir)
+    strokes, events, runs = [], [], []
+    for rec in inv.to_dict("records"):
+        run_id = rec["run_id"]
+        base = {"run_id": run_id, "ingest_status": rec["status"]}
+        if rec["status"] == "rejected":
+            runs.append({**base, "status": "ingest_rejected",
+                         "reason": f"rejected at ingest: {rec.get('reason', '')}"})
+            continue
+        try:
+            check_run_id(run_id)
+            meta, samples = read_run(ingest_dir / "runs" / f"{run_id}.parquet")
+            rk = kinematics_for_run(meta, samples, params)
+        except AircapError as exc:
+            runs.append({**base, "status": "failed", "reason": str(exc)})
+            continue
+        write_velocity(out_dir / "velocity" / f"{run_id}.parquet", rk)
+        strokes.append(rk.strokes)
+        events.append(rk.events)
+        runs.append({**rk.summary, **base, "status": "ok", "reason": ""})
+    strokes_df = (pd.concat(strokes, ignore_index=True) if strokes
+                  else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
+    events_df = (pd.concat(events, ignore_index=True) if events
+                 else pd.DataFrame(columns=list(EVENT_COLUMNS)))
+    first = ["run_id", "status", "reason", "ingest_status"]
+    runs_df = pd.DataFrame(runs, columns=first + [c for c in RUN_COLUMNS if c != "run_id"])
+    n_problems = int((runs_df["status"] != "ok").sum())
+    return strokes_df[list(STROKE_CSV_COLUMNS)], events_df[list(EVENT_COLUMNS)], runs_df, \
+        n_problems
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("ingest_dir", metavar="INGEST_DIR", help="output folder of aircap ingest")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="folder for strokes.csv, stick_slip.csv, runs.csv, velocity/")
+    parser.add_argument("--params", default="params.yaml",
+                        help="parameters file; its 'kinematics' block is used "
+                             "(default: %(default)s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a parameter, e.g. kinematics.velocity.cutoff_hz=10")
+
+
+def run(args: argparse.Namespace) -> int:
+    params = kinematics_params(apply_overrides(load_params(args.params), args.set))
+    strokes, events, runs, n_problems = kinematics_ingest_dir(args.ingest_dir, args.out, params)
+    out = Path(args.out)
+    for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
+                        ("runs.csv", runs)):
+        with atomic_open(out / name, "w", encoding="utf-8", newline="") as fh:
+            table.to_csv(fh, index=False)
+    n_ok = len(runs) - n_problems
+    print(f"aircap kinematics: {len(runs)} run(s), {n_ok} analysed, {n_problems} without "
+          f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "
+          f"-> {out}", file=sys.stderr)
+    for rec in runs[runs["status"] != "ok"].to_dict("records"):
+        print(f"  {rec['run_id']}: {rec['status']}: {rec['reason']}", file=sys.stderr)
+    return EXIT_PARTIAL if n_problems else EXIT_OK
