@@ -344,3 +344,23 @@ def test_kneedle_cross_check():
     assert kn.kneedle(p[:6], y[:6]) == 2.0e5
     assert math.isnan(kn.kneedle(p, -y))                # falling: no knee
     assert math.isnan(kn.kneedle(p[:2], y[:2]))
+
+
+def test_knee_table_keeps_sources_apart():
+    """The same supply on two sources (different cylinders) gives two curves, two knees."""
+    import pandas as pd
+
+    rows = []
+    for source, knee_g in (("sim", 1.5e5), ("rig", 3.0e5)):
+        for p_r0 in np.arange(9) * 0.5e5:
+            tau = float(kn.hinge(p_r0, knee_g, 0.3, 0.0, 2e-6)) + 1e-4 * (-1) ** int(p_r0 / 0.5e5)
+            rows.append({"source": source, "rig_id": "r1", "p_s_gauge_pa": 5e5,
+                         "p_r0_gauge_pa": p_r0, "p_atm_pa": P_ATM, "tau_c_s": tau,
+                         "se_tau_c_s": 1e-3, "status": "ok"})
+    rows.append({**rows[0], "status": "stalled", "tau_c_s": 99.0})    # never enters
+    table = kn.knee_table(pd.DataFrame(rows), FAST, seed=1)
+    assert list(table["source"]) == ["rig", "sim"]
+    assert list(table["status"]) == ["ok", "ok"]
+    assert table["knee_gauge_pa"].tolist() == [pytest.approx(3.0e5, abs=0.1e5),
+                                               pytest.approx(1.5e5, abs=0.1e5)]
+    assert table.loc[1, "n_runs"] == 10 and table.loc[1, "n_used"] == 9

@@ -328,8 +328,9 @@ def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = 1.4) -> C
 
 # --- steps table -> knee table -------------------------------------------------------------
 
+GROUP_COLUMNS = ("source", "rig_id", "p_s_gauge_pa")
 KNEE_COLUMNS = (
-    "p_s_gauge_pa", "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa", "c_re", "c_re_lo",
+    "source", "rig_id", "p_s_gauge_pa", "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa", "c_re", "c_re_lo",
     "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r", "c_re_abs_minus_c_r",
     "c_r_in_interval", "status", "reason", "n_runs", "n_used", "n_levels", "p_value", "sup_f",
     "knee_candidate_gauge_pa", "knee_se_wald_pa", "tau_at_knee_s", "slope_below_s_pa",
@@ -338,11 +339,15 @@ KNEE_COLUMNS = (
 
 
 def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
-    """One knee row per nominal supply pressure from a steps table (as fit_step_run rows).
+    """One knee row per (source, rig_id, nominal supply pressure) from a steps table.
+
+    Rows are as `fit_step_run` returns them; runs of different sources (rig, sim, emulated) or
+    rigs are different cylinders and never share a curve (missing source/rig_id columns count
+    as one value).
 
     Uses only rows with status "ok" (every other row is counted in n_runs - n_used and keeps
     its own reason in the steps table). Columns: KNEE_COLUMNS; pressures gauge Pa as the paper
-    speaks. Each supply gets its own rng, numpy.random.default_rng([seed, supply in Pa]), so a
+    speaks. Each group gets its own rng, numpy.random.default_rng([seed, supply in Pa]), so a
     group's result does not depend on which other groups are present.
     """
     import pandas as pd
@@ -351,12 +356,15 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
     missing = sorted(need - set(steps.columns))
     if missing:
         raise AnalysisError(f"steps table lacks column(s) {', '.join(missing)}")
+    steps = steps.copy()
+    for col in ("source", "rig_id"):
+        steps[col] = steps[col].fillna("").astype(str) if col in steps.columns else ""
     rows = []
-    for p_s_g, grp in steps.groupby("p_s_gauge_pa", sort=True):
+    for (source, rig_id, p_s_g), grp in steps.groupby(list(GROUP_COLUMNS), sort=True):
         use = grp[grp["status"] == STATUS_OK]
         p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else 101325.0
         row = {c: math.nan for c in KNEE_COLUMNS}
-        row.update(p_s_gauge_pa=float(p_s_g), n_runs=len(grp), n_used=len(use), p_atm_pa=p_atm,
+        row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp), n_used=len(use), p_atm_pa=p_atm,
                    confidence=params.confidence, c_r=critical_pressure_ratio(kappa),
                    c_r_in_interval=False, interval_open=False)
         rng = np.random.default_rng([seed, int(round(float(p_s_g)))])

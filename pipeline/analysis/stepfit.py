@@ -497,13 +497,13 @@ def step_run_conditions(meta: dict) -> dict[str, float]:
 def fit_step_run(meta: dict, samples, params: StepFitParams) -> dict:
     """Fit one normalized step run (metadata + sample table of pipeline.schema).
 
-    Returns a flat dict: run_id, exhaust, the run's pressures (gauge, as the rig speaks),
+    Returns a flat dict: run_id, source, rig_id, exhaust, the run's pressures (gauge, as the rig speaks),
     every StepFit field and status/reason. A run without a step edge gets status "no_step".
     Raises AnalysisError for missing or bad metadata.
     """
     cond = step_run_conditions(meta)
     row = {"run_id": meta.get("run_id", ""), "source": meta.get("source", ""),
-           "exhaust": meta.get("exhaust", ""), **cond}
+           "rig_id": meta.get("rig_id", ""), "exhaust": meta.get("exhaust", ""), **cond}
     t = samples["t_s"].to_numpy(dtype=float)
     try:
         t_step = find_step_time(t, samples["valve"].to_numpy())

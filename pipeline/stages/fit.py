@@ -79,25 +79,27 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams) -> tuple[pd.DataFr
     inv = _read_inventory(ingest_dir)
     rows: list[dict] = []
     for rec in inv.to_dict("records"):
-        run_id = rec["run_id"]
-        if rec.get("experiment", "step") not in ("step", ""):
+        run_id = rec["run_id"] or rec.get("file", "")
+        experiment = rec.get("experiment", "")
+        if experiment not in ("step", ""):
             continue
         if rec["status"] == "rejected":
-            if rec.get("experiment") == "step":
-                rows.append({"run_id": run_id, **StepFit(
-                    status=STATUS_INGEST_REJECTED,
-                    reason=f"rejected at ingest: {rec.get('reason', '')}").as_row()})
+            # a rejected file whose experiment is unknown may have been a step run: keep a record
+            rows.append({"run_id": run_id, "file": rec.get("file", ""), **StepFit(
+                status=STATUS_INGEST_REJECTED,
+                reason=f"rejected at ingest: {rec.get('reason', '')}").as_row()})
             continue
-        path = ingest_dir / "runs" / f"{run_id}.parquet"
+        run_file = rec.get("run_file", "") or f"runs/{run_id}.parquet"
         try:
-            meta, samples = read_run(path)
+            meta, samples = read_run(ingest_dir / run_file)
             if meta.get("experiment") != "step":
                 continue
             row = fit_step_run(meta, samples, params.step)
         except AircapError as exc:
-            rows.append({"run_id": run_id, **StepFit(status=STATUS_UNREADABLE,
-                                                     reason=str(exc)).as_row()})
+            rows.append({"run_id": run_id, "file": rec.get("file", ""),
+                         **StepFit(status=STATUS_UNREADABLE, reason=str(exc)).as_row()})
             continue
+        row["file"] = rec.get("file", "")
         row["ingest_status"] = rec["status"]
         rows.append(row)
     steps = pd.DataFrame(rows)
