@@ -6,6 +6,7 @@ The reader (`read_plc_csv`) returns the same normalized columns as the MCAP read
 """
 from __future__ import annotations
 
+import io
 import re
 from typing import BinaryIO, TextIO
 
@@ -119,12 +120,10 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
     or repeated column, a missing or unknown unit, rows that do not parse as numbers, empty
     time or valve fields.
     """
-    head = stream.read(PROBE_BYTES)
-    if head.startswith(b"\xef\xbb\xbf"):
-        head = head[3:]
-        bom = 3
-    else:
-        bom = 0
+    data = stream.read()
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    head = data[:PROBE_BYTES]
     lines = head.split(b"\n")
     meta: dict[str, str] = {}
     notes: list[str] = []
@@ -193,14 +192,11 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
         sample = b"\n".join(lines[header_line_no + 1:-1])
         if b"," in sample:
             decimal = ","
+    body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1])
+    body_end, damage = _check_field_counts(data, body_start, sep, header_text.count(sep),
+                                           header_line_no + 2, path)
     try:
-        stream.seek(0)
-    except (AttributeError, OSError):
-        raise InputFileError(path, "CSV stream is not seekable") from None
-    if bom:
-        stream.read(bom)
-    try:
-        frame = pd.read_csv(stream, sep=sep, decimal=decimal, skiprows=skip, header=0,
+        frame = pd.read_csv(io.BytesIO(data[:body_end]), sep=sep, decimal=decimal, skiprows=skip, header=0,
                             usecols=usecols, dtype=np.float64, encoding="utf-8",
                             engine="c", skip_blank_lines=True)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
@@ -233,9 +229,46 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
     valve = arrays["valve"]
     if not np.all(valve == np.rint(valve)):
         first = int(np.flatnonzero(valve != np.rint(valve))[0])
-        raise InputFileError(path, f"column Valve: value {valve[first]!r} on data row "
+        raise InputFileError(path, f"column Valve: value {float(valve[first])!r} on data row "
                                    f"{first + 1} is not an integer")
     return LogRun(format="plc-csv", meta=meta, t_ns=t_ns, t_absolute=False,
                   signals={k: signals[k] for k in SIGNALS}, valve=valve.astype(np.int64),
-                  notes=notes)
+                  notes=notes, damage=damage, samples_lost_estimate=len(damage))
+
+
+def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_line: int,
+                        path: str) -> tuple[int, list[str]]:
+    """Check that every data row has the header's number of fields (pandas would silently
+    drop extra fields with `usecols` and pad short rows with NaN).
+
+    Returns (end of the data to parse, damage). A short last row without a line end (a file
+    cut while being written) is dropped and reported as damage; any other row with the wrong
+    field count raises InputFileError naming its line.
+    """
+    arr = np.frombuffer(data, dtype=np.uint8)[start:]
+    if arr.size == 0:
+        return len(data), []
+    newlines = np.flatnonzero(arr == 10)
+    starts = np.concatenate(([0], newlines + 1))
+    ends = np.concatenate((newlines, [arr.size]))
+    if starts[-1] == arr.size:  # the file ends with a line break
+        starts, ends = starts[:-1], ends[:-1]
+    counts = np.add.reduceat((arr == ord(sep)).view(np.uint8), starts, dtype=np.int64)
+    lengths = ends - starts
+    cr = arr[np.maximum(ends - 1, 0)] == 13
+    lengths = lengths - (cr & (lengths > 0))
+    bad = (counts != n_seps) & (lengths > 0)
+    if not bad.any():
+        return len(data), []
+    where = np.flatnonzero(bad)
+    last = starts.size - 1
+    cut_last = where[0] == last and ends[last] == arr.size
+    if cut_last:
+        return start + int(starts[last]), [
+            f"last line {first_line + last} is cut short ({int(counts[last]) + 1} of "
+            f"{n_seps + 1} fields, no line end): dropped"]
+    k = int(where[0])
+    raise InputFileError(path, f"line {first_line + k} has {int(counts[k]) + 1} field(s); the "
+                               f"header row has {n_seps + 1} (separator {sep!r})"
+                               + (f"; {where.size} such line(s)" if where.size > 1 else ""))
 
