@@ -199,7 +199,7 @@ def _write_ingest_dir(root, rng, *, problems: bool):
         n = t.size
         meta = {"run_id": "syn_stalled", "experiment": "step", "exhaust": "reservoir",
                 "supply_gauge_pa": "400000", "reservoir_initial_gauge_pa": "380000",
-                "stroke_m": "0.35"}
+                "stroke_m": "0.35", "source": "emulated"}
         write_run(root / "runs" / "syn_stalled.parquet", meta,
                   samples_frame(t, x, *(np.full(n, 2e5),) * 4, (t >= 0.2).astype(np.int8)))
         inv += [{"file": "raw/syn_stalled.mcap", "run_id": "syn_stalled", "status": "ok",
