@@ -113,9 +113,9 @@ class ModelParams:
         return value + self.p_atm_pa if self.supply_reference == "gauge" else value
 
     def replace(self, **changes: Any) -> "ModelParams":
-        new = dataclasses.replace(self, **changes)
-        new.check(f"model.{self.name}")
-        return new
+        """A copy with `changes`, checked like params.yaml (unknown keys and bad values raise)."""
+        return build(ModelParams, {**dataclasses.asdict(self), **changes},
+                     f"model.sets.{self.name}")
 
 
 def model_params(params: dict[str, Any], name: str | None = None) -> ModelParams:

@@ -1,0 +1,259 @@
+"""The paper's model: what issue 2 says it must show, with the default parameter set."""
+import hashlib
+import io
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.errors import ModelError, ParamsError
+from pipeline.model.params import model_params
+from pipeline.model.physics import OrificeFlow, critical_ratio
+from pipeline.model.scenarios import scenario_specs
+from pipeline.model.simulate import simulate
+from pipeline.model.truth import full_strokes_before_stop, truth_strokes
+
+P_ATM = 101325.0
+
+
+@pytest.fixture(scope="module")
+def default(params):
+    return model_params(params)
+
+
+@pytest.fixture(scope="module")
+def atm_run(params, default):
+    return simulate(default, scenario_specs(params, "cyclic-atmosphere")[0])
+
+
+@pytest.fixture(scope="module")
+def res_run(params, default):
+    return simulate(default, scenario_specs(params, "cyclic-reservoir")[0])
+
+
+# --- eq. 1-2 ----------------------------------------------------------------------------------
+
+def flow(ratio=0.999):
+    return OrificeFlow(Cf=0.65, area_m2=2.5e-6, R_J_kgK=287.0, T_K=293.0, k=1.4, Cr=0.528,
+                       linear_ratio=ratio)
+
+
+def test_critical_ratio_of_air():
+    assert critical_ratio(1.4) == pytest.approx(0.5283, abs=1e-4)
+
+
+def test_orifice_choked_flow_is_linear_in_upstream_pressure():
+    f = flow()
+    assert f.flow(6e5, 1e5) == pytest.approx(2 * f.flow(3e5, 0.5e5), rel=1e-12)
+    # Table 1 values: sqrt(k/RT (2/(k+1))^((k+1)/(k-1))) Cf Av p_u
+    expected = math.sqrt(1.4 / (287 * 293) * (2 / 2.4) ** 6) * 0.65 * 2.5e-6 * 6e5
+    assert f.flow(6e5, 1e5) == pytest.approx(expected, rel=1e-12)
+
+
+def test_orifice_is_continuous_at_the_regime_changes_and_zero_at_equal_pressure():
+    f = flow()
+    p_u = 6e5
+    below, above = f.flow(p_u, 0.528 * p_u * (1 - 1e-12)), f.flow(p_u, 0.528 * p_u * (1 + 1e-12))
+    assert above == pytest.approx(below, rel=1e-4)  # Table 1's Cr = 0.528 vs eq. 2's 0.52828
+    lo, hi = f.flow(p_u, 0.999 * p_u * (1 - 1e-12)), f.flow(p_u, 0.999 * p_u * (1 + 1e-12))
+    assert hi == pytest.approx(lo, rel=1e-9)
+    assert f.flow(p_u, p_u) == 0.0
+    # regularized slope is finite; the exact one grows without bound near p_d = p_u
+    assert f.flow(p_u, p_u * (1 - 1e-6)) < f.flow_exact(p_u, p_u * (1 - 1e-6))
+
+
+# --- without capture ------------------------------------------------------------------------
+
+def test_without_capture_the_piston_keeps_cycling_at_0_40_m_s(atm_run):
+    strokes = truth_strokes(atm_run)
+    assert len(strokes) == 12 and strokes["full"].all()
+    assert strokes["peak_v_m_s"].max() == pytest.approx(0.40, abs=0.02)
+    assert strokes["peak_v_m_s"].min() == pytest.approx(strokes["peak_v_m_s"].max(), rel=0.01)
+    assert np.isnan(atm_run.p_r_pa).all()
+
+
+def test_end_stops_are_hard(atm_run, res_run):
+    for run in (atm_run, res_run):
+        assert run.x_m.min() >= -1e-9 and run.x_m.max() <= run.model.stroke_m + 1e-9
+
+
+# --- with capture ---------------------------------------------------------------------------
+
+def test_with_capture_speed_holds_below_half_supply_then_falls(res_run, atm_run):
+    strokes = truth_strokes(res_run)
+    v_ref = truth_strokes(atm_run)["peak_v_m_s"].max()
+    p_s_gauge = res_run.p_s_pa[0] - P_ATM
+    ratio = (strokes["p_r_at_peak_pa"] - P_ATM) / p_s_gauge
+    held = strokes[ratio < 0.5]
+    assert len(held) >= 3
+    assert (held["peak_v_m_s"] >= 0.95 * v_ref).all()
+    beyond = strokes[(ratio > 0.6) & (ratio < 0.95)]
+    assert len(beyond) >= 2
+    assert (beyond["peak_v_m_s"] < 0.9 * v_ref).all()
+    assert np.all(np.diff(beyond["peak_v_m_s"]) < 0)
+
+
+def test_with_capture_full_strokes_end_after_8_plus_minus_2(res_run):
+    n = full_strokes_before_stop(truth_strokes(res_run))
+    assert 6 <= n <= 10
+
+
+def test_with_capture_reservoir_near_2_6_bar_gauge_at_8_s(res_run):
+    k = np.searchsorted(res_run.t_s, 8.0)
+    assert (res_run.p_r_pa[k] - P_ATM) / 1e5 == pytest.approx(2.6, abs=0.3)
+
+
+def test_with_capture_the_piston_stops_when_the_reservoir_reaches_supply(res_run):
+    end = res_run.t_s > 30.0
+    assert np.abs(res_run.v_m_s[end]).max() < 1e-3
+    assert res_run.p_r_pa[-1] == pytest.approx(res_run.p_s_pa[-1], rel=0.01)
+
+
+def test_literal_table1_set_gives_the_numbers_docs_model_md_states(params):
+    """docs/model.md: literal Table 1 gives 5 full strokes (paper: 8) and 2.57 bar at 8 s."""
+    literal = model_params(params, "table1")
+    run = simulate(literal, scenario_specs(params, "cyclic-reservoir")[0])
+    strokes = truth_strokes(run)
+    assert full_strokes_before_stop(strokes) == 5
+    k = np.searchsorted(run.t_s, 8.0)
+    assert (run.p_r_pa[k] - P_ATM) / 1e5 == pytest.approx(2.57, abs=0.02)
+    assert strokes["peak_v_m_s"].max() == pytest.approx(0.403, abs=0.002)
+
+
+# --- mass --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("set_name", ["table1", "paper-figures", "emulated"])
+@pytest.mark.parametrize("scenario", ["cyclic-atmosphere", "cyclic-reservoir"])
+def test_air_mass_is_conserved(params, set_name, scenario):
+    run = simulate(model_params(params, set_name), scenario_specs(params, scenario)[0],
+                   sample_rate_hz=200)
+    assert run.mass_balance_error() < 1e-6
+    # and independently of the state bookkeeping: chamber masses from the logged pressures
+    m = run.model
+    RT = m.R_J_kgK * m.T_K
+    m_a = run.p_a_pa * (m.A_m2 * run.x_m + m.dead_volume_a_m3) / RT
+    np.testing.assert_allclose(m_a, run.m_a_kg, rtol=1e-12)
+    if scenario == "cyclic-reservoir":
+        captured = run.m_r_kg[-1] - run.m_r_kg[0]
+        assert captured == pytest.approx((run.p_r_pa[-1] - run.p_r_pa[0]) * m.reservoir_volume_m3 / RT,
+                                         rel=1e-12)
+        assert abs(run.m_vented_kg).max() == 0.0
+    else:
+        assert run.m_vented_kg[-1] > 0
+
+
+def test_polytropic_refinement_conserves_mass_and_changes_dynamics(params, default):
+    spec = scenario_specs(params, "cyclic-reservoir")[0]
+    iso = simulate(default, spec, sample_rate_hz=200)
+    poly = simulate(default.replace(polytropic_n=1.2), spec, sample_rate_hz=200)
+    assert poly.mass_balance_error() < 1e-6
+    assert np.max(np.abs(poly.x_m - iso.x_m)) > 1e-3
+
+
+# --- step responses -------------------------------------------------------------------------
+
+def t63(run):
+    x, t = run.x_m, run.t_s
+    final = x[-1]
+    if final < 0.5 * run.model.stroke_m:
+        return math.inf
+    k = int(np.argmax(x >= 0.632 * final))
+    return t[k] - run.spec.t_first_edge_s
+
+
+def test_step_t63_is_flat_for_small_preset_and_rises_beyond_half_supply(params, default):
+    by_supply = {}
+    for spec in scenario_specs(params, "step-sweep"):
+        run = simulate(default, spec, sample_rate_hz=1000)
+        by_supply.setdefault(spec.supply_gauge_pa, []).append(
+            (spec.reservoir_initial_gauge_pa, t63(run)))
+    assert sorted(by_supply) == [4e5, 5e5, 6e5]
+    for p_s, rows in by_supply.items():
+        rows = dict(rows)
+        base = rows[0.0]
+        assert 0.3 < base < 1.5
+        for p_r0, value in rows.items():
+            if p_r0 <= 0.3 * p_s:
+                assert value == pytest.approx(base, rel=0.02), (p_s, p_r0)
+        beyond = [v for p_r0, v in rows.items() if p_r0 >= 0.65 * p_s]
+        assert beyond and min(beyond) > 1.15 * base, (p_s, rows)
+        assert all(np.diff([rows[k] for k in sorted(rows)]) >= -1e-3)  # monotone
+
+
+# --- numerics -----------------------------------------------------------------------------------
+
+def test_regularization_effect_is_negligible(params, default):
+    spec = scenario_specs(params, "cyclic-reservoir")[0]
+    fine = simulate(default.replace(orifice_linear_ratio=0.99999, rtol=1e-7), spec,
+                    sample_rate_hz=200)
+    ours = simulate(default, spec, sample_rate_hz=200)
+    a, b = truth_strokes(fine), truth_strokes(ours)
+    np.testing.assert_allclose(b["peak_v_m_s"], a["peak_v_m_s"], atol=2e-3)
+    np.testing.assert_allclose(b["p_r_end_pa"], a["p_r_end_pa"], rtol=2e-3)
+    assert full_strokes_before_stop(a) == full_strokes_before_stop(b)
+
+
+def test_simulation_is_deterministic(params, default):
+    spec = scenario_specs(params, "step-sweep")[5]
+    a, b = simulate(default, spec), simulate(default, spec)
+    for name in ("x_m", "v_m_s", "p_a_pa", "p_b_pa", "p_r_pa"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_unregularized_orifice_still_integrates(params, default):
+    spec = scenario_specs(params, "step-sweep")[0]
+    run = simulate(default, spec, regularized=False)
+    assert run.x_m[-1] == pytest.approx(default.stroke_m)
+
+
+# --- refinements ------------------------------------------------------------------------------
+
+def test_friction_asymmetry_gives_the_experiment_peak_speeds(params):
+    emu = model_params(params, "emulated")
+    run = simulate(emu, scenario_specs(params, "cyclic-atmosphere")[0], sample_rate_hz=500)
+    s = truth_strokes(run)
+    assert s[s.direction > 0]["peak_v_m_s"].mean() == pytest.approx(0.34, abs=0.01)
+    assert s[s.direction < 0]["peak_v_m_s"].mean() == pytest.approx(0.30, abs=0.01)
+    assert not run.stuck[(run.x_m > 0.02) & (run.x_m < 0.33)].any()
+
+
+def test_static_friction_sticks_mid_stroke_under_capture(params):
+    emu = model_params(params, "emulated")
+    run = simulate(emu, scenario_specs(params, "cyclic-reservoir")[0], sample_rate_hz=500)
+    mid = (run.x_m > 0.05 * 0.35) & (run.x_m < 0.95 * 0.35)
+    assert (run.stuck & mid).any()
+    # a stuck piston does not move
+    assert np.abs(run.v_m_s[run.stuck]).max() == 0.0
+
+
+def test_valve_delay_shifts_the_motion(params, default):
+    spec = scenario_specs(params, "step-sweep")[0]
+    a = simulate(default, spec, sample_rate_hz=10000)
+    b = simulate(default.replace(valve_delay_s=0.01), spec, sample_rate_hz=10000)
+    onset = lambda r: r.t_s[np.argmax(r.x_m > 1e-4)]
+    assert onset(b) - onset(a) == pytest.approx(0.01, abs=2e-4)
+    np.testing.assert_array_equal(a.valve, b.valve)  # the log holds the command, not the valve
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+def test_parameter_errors_are_specific(params):
+    bad = {**params, "model": {**params["model"], "sets": {"x": {"dead_volume_a_m3": -1.0}}}}
+    with pytest.raises(ParamsError, match=r"model.sets.x.dead_volume_a_m3 = -1.0 must be a positive"):
+        model_params(bad, "x")
+    with pytest.raises(ParamsError, match="parameter set 'nope' is not in model.sets"):
+        model_params(params, "nope")
+    loop = {**params, "model": {"sets": {"a": {"base": "b"}, "b": {"base": "a"}}}}
+    with pytest.raises(ParamsError, match="base cycle a -> b -> a"):
+        model_params(loop, "a")
+    with pytest.raises(ParamsError, match="unknown parameter"):
+        model_params({**params, "model": {"sets": {"y": {"B_kg": 3}}}}, "y")
+    with pytest.raises(ParamsError, match="unknown scenario 'nope'"):
+        scenario_specs(params, "nope")
+
+
+def test_table1_set_holds_table1(params):
+    t1 = model_params(params, "table1")
+    assert (t1.R_J_kgK, t1.T_K, t1.Cr, t1.Av_m2, t1.A_m2, t1.M_kg, t1.Ps_pa, t1.Vr_m3, t1.B_kg_s,
+            t1.Cf, t1.k) == (287, 293, 0.528, 2.5e-6, 8e-4, 0.790, 5e5, 2e-3, 20, 0.65, 1.4)
+    assert t1.supply_area_m2 == t1.Av_m2 and t1.hose_volume_r_m3 == 0 and not t1.friction
