@@ -22,8 +22,10 @@ def synthetic_run(n: int = 4000, *, rate_hz: float = 1000.0, stroke_m: float = 0
     t_s = k / rate_hz
     phase = 2 * np.pi * t_s / 2.0
     x = 0.5 * stroke_m * (1 - np.cos(phase)) + rng.normal(0, 1e-5, n)
-    p_a = 3.5e5 + 2.0e5 * np.sin(phase) + np.round(rng.normal(0, 300, n), 1)
-    p_b = 3.5e5 - 2.0e5 * np.sin(phase) + np.round(rng.normal(0, 300, n), 1)
+    # the supplied chamber near supply, the vented one near ambient, switching with the valve
+    fill = 0.5 + 0.5 * np.tanh(6 * np.sin(phase))
+    p_a = 1.05e5 + 4.8e5 * fill + np.round(rng.normal(0, 300, n), 1)
+    p_b = 1.05e5 + 4.8e5 * (1 - fill) + np.round(rng.normal(0, 300, n), 1)
     p_r = (2.0e5 + 1.0e3 * t_s + rng.normal(0, 200, n)) if reservoir else np.full(n, np.nan)
     p_s = 6.01325e5 + rng.normal(0, 300, n)
     columns = {"t_ns": T0_NS + np.rint(k * (1e9 / rate_hz)).astype(np.int64),

@@ -83,6 +83,7 @@ def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
         if not p.is_dir():
             inputs.append(p)
             continue
+        found: list[Path] = []
         for root, dirs, files in os.walk(p):
             dirs.sort()
             keep_dirs = []
@@ -90,7 +91,7 @@ def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
                 if d.startswith("."):
                     ignored.append(str(Path(root) / d) + "/ (hidden)")
                 elif d.lower().endswith(LOG_SUFFIXES):
-                    inputs.append(Path(root) / d)
+                    found.append(Path(root) / d)
                 else:
                     keep_dirs.append(d)
             dirs[:] = keep_dirs
@@ -99,9 +100,10 @@ def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
                 if name.startswith("."):
                     ignored.append(f"{full} (hidden)")
                 elif name.lower().endswith(LOG_SUFFIXES):
-                    inputs.append(full)
+                    found.append(full)
                 else:
                     ignored.append(f"{full} (not .mcap/.csv)")
+        inputs.extend(sorted(found, key=lambda q: q.parts))
     return inputs, ignored
 
 
