@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ingest": ("pipeline.stages.ingest", "read rig logs (MCAP, PLC CSV) into validated runs + inventory"),
     "fit": ("pipeline.stages.fit", "first-order fits of step runs; knee of tau_c(p_r0) and C_re"),
     "kinematics": ("pipeline.stages.kinematics", "velocity, strokes and stick-slip of every run"),
+    "analyze": ("pipeline.stages.analyze", "ingest, kinematics and fits on any logs, outside DVC"),
 }
 
 

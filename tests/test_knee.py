@@ -364,3 +364,43 @@ def test_knee_table_keeps_sources_apart():
     assert table["knee_gauge_pa"].tolist() == [pytest.approx(3.0e5, abs=0.1e5),
                                                pytest.approx(1.5e5, abs=0.1e5)]
     assert table.loc[1, "n_runs"] == 10 and table.loc[1, "n_used"] == 9
+
+
+# --- aircap analyze PATH... --out DIR -------------------------------------------------------------
+
+def test_analyze_chains_ingest_kinematics_fit(tmp_path):
+    """The shipped synthetic logs (raw/emulated): the 5 bar step sweep (PLC CSV), one cyclic
+    MCAP and one CSV with an unknown unit -> all tables, one knee, exit 1 (a file rejected)."""
+    import argparse
+    from pathlib import Path
+
+    import pandas as pd
+
+    from pipeline.stages import analyze
+
+    root = Path(__file__).resolve().parents[1]
+    raw = root / "raw" / "emulated"
+    files = sorted(raw.glob("emu-01_*_step_ps5_*.csv"))
+    assert len(files) == 9
+    files += [raw / "emu-01_20261212T0300_cyclic_atmosphere.mcap",
+              raw / "emu-01_20261212T0400_cyclic_atmosphere_unknown-unit.csv"]
+    parser = argparse.ArgumentParser()
+    analyze.add_arguments(parser)
+    out = tmp_path / "an"
+    args = parser.parse_args([*map(str, files), "--out", str(out),
+                              "--params", str(root / "params.yaml"),
+                              "--set", "fit.knee.null_draws=199"])
+    assert analyze.run(args) == 1
+    inv = pd.read_csv(out / "inventory.csv")
+    assert len(inv) == 11 and (inv["status"] == "rejected").sum() == 1
+    strokes = pd.read_csv(out / "strokes.csv")
+    for col in ("run_id", "stroke", "direction", "full", "peak_v_m_s", "stick_slip_s", "stalled"):
+        assert col in strokes.columns
+    assert strokes["run_id"].str.contains("cyclic_atmosphere").sum() >= 10
+    steps = pd.read_csv(out / "steps.csv")
+    assert (steps["status"] == "ingest_rejected").sum() == 1
+    assert len(steps[steps["p_s_gauge_pa"] == 5e5]) == 9
+    knee = pd.read_csv(out / "knee.csv")
+    assert list(knee["p_s_gauge_pa"]) == [5e5] and knee.loc[0, "status"] == "ok"
+    assert 0.3 < knee.loc[0, "c_re"] < 0.8
+    assert knee.loc[0, "c_re_lo"] <= knee.loc[0, "c_re"] <= knee.loc[0, "c_re_hi"]
