@@ -214,7 +214,7 @@ def _write_ingest_dir(root, rng, *, problems: bool):
     return knees
 
 
-def _run_stage(ingest, out, *overrides):
+def _run_stage(ingest, out, *overrides, exit_zero=False):
     import argparse
 
     from pipeline.stages import fit as stage
@@ -222,7 +222,8 @@ def _run_stage(ingest, out, *overrides):
     parser = argparse.ArgumentParser()
     stage.add_arguments(parser)
     args = parser.parse_args([str(ingest), "--out", str(out), "--params", _params_file(out),
-                              *[a for o in overrides for a in ("--set", o)]])
+                              *[a for o in overrides for a in ("--set", o)],
+                              *(["--exit-zero"] if exit_zero else [])])
     return stage.run(args)
 
 
@@ -242,6 +243,7 @@ def test_stage_writes_steps_and_knee(tmp_path):
     (ingest / "runs").mkdir(parents=True)
     knees = _write_ingest_dir(ingest, np.random.default_rng(21), problems=True)
     assert _run_stage(ingest, out) == 1                  # some runs excluded
+    assert _run_stage(ingest, out, exit_zero=True) == 0
     steps = pd.read_csv(out / "steps.csv")
     knee = pd.read_csv(out / "knee.csv")
     for col in ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",

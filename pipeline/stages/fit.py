@@ -5,7 +5,8 @@ Reads INGEST_DIR/inventory.csv and INGEST_DIR/runs/<run_id>.parquet (as `aircap 
 them) and the `fit:` block of params.yaml. Writes DIR/steps.csv (one row per step run, with
 status and reason; only "ok" rows enter the knee) and DIR/knee.csv (one row per nominal supply
 pressure). Exit 0: every step run was fitted and used; 1: some runs were unreadable, rejected
-at ingest or excluded from the knee (see their status); 2: could not run.
+at ingest or excluded from the knee (see their status; 0 with --exit-zero, for dvc repro);
+2: could not run.
 """
 from __future__ import annotations
 
@@ -130,6 +131,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. fit.knee.confidence=0.9")
+    parser.add_argument("--exit-zero", action="store_true",
+                        help="exit 0 even if some step runs were excluded (they are still "
+                             "listed in steps.csv with their reason), for dvc repro")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,4 +149,4 @@ def run(args: argparse.Namespace) -> int:
     for rec in knee[knee["status"] != "ok"].to_dict("records"):
         print(f"  supply {rec['p_s_gauge_pa']:.0f} Pa gauge: {rec['status']}: {rec['reason']}",
               file=sys.stderr)
-    return EXIT_PARTIAL if n_problems else EXIT_OK
+    return EXIT_PARTIAL if n_problems and not args.exit_zero else EXIT_OK
