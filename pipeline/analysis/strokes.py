@@ -11,7 +11,9 @@ logged from the first edge: the rig-log contract). Per stroke:
 - full: travel_m >= full_fraction x stroke_m;
 - reached_end: x came within end_tolerance_fraction x stroke_m of the commanded end;
   stalled = not reached_end (the piston never reached the end before the next edge);
-- peak_v_m_s: largest velocity in the commanded direction;
+- peak_v_m_s: largest velocity in the commanded direction while the piston is within the band
+  (the whole stroke if it never enters it): the samples at the end-stop impact, where the
+  estimate is least certain, do not set it;
 - mean_v_m_s: mean velocity in the commanded direction over the samples between
   band[0] and band[1] of the stroke (the part stick-slip is judged on), before the end is reached;
 - t90_s: time from the edge until x has covered 90 % of the way from x_start to the commanded
@@ -139,9 +141,12 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
         reached = near.size > 0
         i_reach = int(near[0]) if reached else b - a
         dv = d * vs
-        peak = float(np.nanmax(dv)) if np.isfinite(dv).any() else math.nan
         frac = xs / L if d > 0 else 1.0 - xs / L
         inb = (frac >= params.band[0]) & (frac <= params.band[1])
+        pk = dv[inb & np.isfinite(dv)]
+        if pk.size == 0:
+            pk = dv[np.isfinite(dv)]
+        peak = float(pk.max()) if pk.size else math.nan
         inb[i_reach:] = False
         inb &= np.isfinite(dv)
         mean_v = float(np.mean(dv[inb])) if inb.any() else math.nan

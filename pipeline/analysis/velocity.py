@@ -61,7 +61,7 @@ class VelocityParams:
     filter_order: int = 2           # Butterworth order of one pass (1..4)
     break_window_s: float = 0.04    # one-sided line fits for break detection
     break_jump_m_s: float = 0.15    # slope difference that makes a break
-    edge_fit_s: float = 0.03        # line fitted at each piece end for padding
+    edge_fit_s: float = 0.05        # line fitted at each piece end for padding
     gap_factor: float = 1.5         # a time step > gap_factor x median step is a gap
     gap_margin_s: float = 0.05      # samples this close to a gap are flagged
     still_v_m_s: float = 0.02       # |v| below this ...
@@ -230,7 +230,7 @@ def tv_diff(t_s, x_m, weight_m_s: float, iterations: int = 3000) -> tuple[np.nda
         v = g.copy()
         v[:-1] += p
         v[1:] -= p
-        p = np.clip(p - tau * np.diff(v), -weight_m_s, weight_m_s)
+        p = np.clip(p + tau * np.diff(v), -weight_m_s, weight_m_s)
     v = g.copy()
     v[:-1] += p
     v[1:] -= p
@@ -377,12 +377,26 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
     return c
 
 
-def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, sos: np.ndarray,
+def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarray:
+    """lfilter state for a filter (DC gain 1) that has seen the ramp u_k = u0 + slope k forever.
+
+    Its output then is the ramp delayed by the group delay at DC, D = sum(k b_k)/sum(b_k) -
+    sum(k a_k)/sum(a_k) samples.
+    """
+    k = np.arange(max(len(a), len(b)))
+    d = float((k[:len(b)] * b).sum() / b.sum() - (k[:len(a)] * a).sum() / a.sum())
+    j = np.arange(1, max(len(a), len(b)))
+    u_past = u0 - slope * j
+    return signal.lfiltic(b, a, u_past - slope * d, u_past)
+
+
+def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
                         pad: int, m: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Forward-backward filter each piece [starts[i], ends[i]) of x separately.
 
     Pieces are laid out in one array, each between `pad` samples of the straight line fitted
-    over its first/last `m` samples, so that one sosfilt pass each way serves all of them.
+    over its first/last `m` samples, so that one lfilter pass each way serves all of them
+    (`ba`: the (b, a) coefficients of one pass).
     Returns (x_hat, v_hat) for the samples of x; v_hat by central differences with step dt
     (at a piece end the neighbour is the pad sample, i.e. the fitted line).
     """
@@ -400,10 +414,11 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, sos
     for k in range(nseg):
         parts += [left_vals[k], x[starts[k]:ends[k]], right_vals[k]]
     y = np.concatenate(parts)
-    # start each pass in the steady state of the first value, so the first pad need not settle
-    zi = signal.sosfilt_zi(sos)
-    y = signal.sosfilt(sos, y, zi=zi * y[0])[0]
-    y = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])[0][::-1]
+    # start each pass in its steady state for the ramp that the outer pad is, so that a
+    # straight line passes through exactly
+    b, a = ba
+    y = signal.lfilter(b, a, y, zi=_ramp_zi(b, a, y[0], float(sl[0])))[0]
+    y = signal.lfilter(b, a, y[::-1], zi=_ramp_zi(b, a, y[-1], -float(sr[-1])))[0][::-1]
     v = np.empty_like(y)
     np.subtract(y[2:], y[:-2], out=v[1:-1])
     v *= 0.5 / dt
@@ -478,12 +493,25 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
     piece_starts = piece_starts[piece_starts < xv.size]
     piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
 
-    sos = signal.butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt, output="sos")
+    ba = signal.butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
     # pads long enough for the junction transient (a jump of <= v * pad) to decay below 1e-5
     tau_s = 1.0 / (2.0 * np.pi * params.cutoff_hz * math.sin(math.pi / (2 * params.filter_order)))
     pad = int(math.ceil(PAD_TAU * tau_s / dt))
     m = int(round(params.edge_fit_s / dt))
-    xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, sos, pad, m, dt)
+    # each gap-free segment is filtered on its own, so nothing crosses a gap or dropout
+    if n_gaps == 0:
+        xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, pad, m, dt)
+    else:
+        xh = np.empty(xv.size)
+        vh = np.empty(xv.size)
+        lo = np.searchsorted(piece_starts, seg_starts)
+        hi = np.searchsorted(piece_starts, seg_ends)
+        for a, b, s0, s1 in zip(lo.tolist(), hi.tolist(), seg_starts.tolist(),
+                                seg_ends.tolist()):
+            xs_, vs_ = _segmented_filtfilt(xv[s0:s1], piece_starts[a:b] - s0,
+                                           piece_ends[a:b] - s0, ba, pad, m, dt)
+            xh[s0:s1] = xs_
+            vh[s0:s1] = vs_
     seg_len = seg_ends - seg_starts
     if (seg_len < 3).any():
         short = np.repeat(seg_len < 3, seg_len)

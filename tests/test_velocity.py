@@ -1,0 +1,208 @@
+"""Velocity from position: exact on polynomials, bounded against synthetic and simulated truth."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.analysis import velocity as V
+from pipeline.analysis.kinematics_synth import measure_position, synthetic_run
+from pipeline.errors import AnalysisError, ParamsError
+from pipeline.params import build
+
+P = V.VelocityParams()
+
+
+def _mid(x_m, stroke_m=0.35):
+    f = np.asarray(x_m) / stroke_m
+    return (f > 0.05) & (f < 0.95)
+
+
+def _rmse(e):
+    return float(np.sqrt(np.nanmean(np.asarray(e) ** 2)))
+
+
+def _impacts(v_true):
+    return np.flatnonzero((v_true[:-1] != 0) & (v_true[1:] == 0))
+
+
+# ---------------------------------------------------------------- exact checks
+
+@pytest.mark.parametrize("fs", [100.0, 1000.0])
+def test_linear_motion_is_exact(fs):
+    t = np.arange(0, 3.0, 1 / fs)
+    x = 0.01 + 0.123 * t
+    r = V.segmented_velocity(t, x, P)
+    assert r.breaks.size == 0
+    np.testing.assert_allclose(r.v_m_s, 0.123, atol=1e-6)
+    np.testing.assert_allclose(r.x_hat_m, x, atol=1e-7)
+
+
+def test_quadratic_interior_velocity_is_exact():
+    fs = 1000.0
+    t = np.arange(0, 4.0, 1 / fs)
+    x = 0.02 + 0.05 * t + 0.01 * t ** 2          # a = 0.02 m/s^2, far below any break
+    r = V.segmented_velocity(t, x, P)
+    inner = (t > 1.0) & (t < 3.0)
+    np.testing.assert_allclose(r.v_m_s[inner], (0.05 + 0.02 * t)[inner], atol=1e-6)
+
+
+def test_comparison_family_exact_on_polynomials():
+    t = np.arange(0, 2.0, 1e-3)
+    x = 0.1 + 0.2 * t
+    for f, kw in ((V.gradient_diff, {}), (V.savgol_diff, {"window_s": 0.05}),
+                  (V.butter_diff, {"cutoff_hz": 10.0}), (V.rts_diff, {"cutoff_hz": 10.0})):
+        x_hat, v_hat = f(t, x, **kw)
+        assert x_hat.shape == v_hat.shape == x.shape
+        inner = slice(500, 1500)
+        np.testing.assert_allclose(v_hat[inner], 0.2, atol=1e-6, err_msg=f.__name__)
+    xq = 0.1 + 0.2 * t + 0.3 * t ** 2
+    _, v_sg = V.savgol_diff(t, xq, 0.05, polyorder=2)
+    np.testing.assert_allclose(v_sg, 0.2 + 0.6 * t, atol=1e-9)
+    _, v_tv = V.tv_diff(t[:200], x[:200], weight_m_s=1e-3, iterations=50)
+    np.testing.assert_allclose(v_tv, 0.2, atol=1e-9)
+
+
+def test_single_corner_is_found_and_kept_sharp():
+    fs = 1000.0
+    t = np.arange(0, 2.0, 1 / fs)
+    t_c = 1.0004                                   # corner between two samples
+    x = np.where(t < t_c, 0.3 * t, 0.3 * t_c)
+    r = V.segmented_velocity(t, x, P)
+    assert r.breaks.tolist() == [int(np.searchsorted(t, t_c)) - 1]
+    v_true = np.where(t < t_c, 0.3, 0.0)
+    # the pads of the two pieces meet 8 filter time constants away: their junction leaves
+    # less than 5e-4 m/s at the corner
+    np.testing.assert_allclose(r.v_m_s, v_true, atol=5e-4)
+
+
+# ---------------------------------------------------------------- bounds against truth
+
+@pytest.mark.parametrize("fs, full_max, mid_max", [(1000.0, 0.010, 0.003), (100.0, 0.020, 0.006)])
+def test_synthetic_cyclic_run_error_bounds(fs, full_max, mid_max):
+    run = synthetic_run(fs, n_strokes=8)
+    x = measure_position(run.x_m, np.random.default_rng(11))
+    r = V.segmented_velocity(run.t_s, x, P)
+    e = r.v_m_s - run.v_m_s
+    assert _rmse(e) <= full_max
+    assert _rmse(e[_mid(run.x_m)]) <= mid_max
+    # peak velocity of each (full) stroke within 3 % (estimate over the 5-95 % band, as the
+    # stroke table takes it; truth over the whole stroke)
+    edges = np.flatnonzero(np.diff(run.valve)) + 1
+    mid = _mid(r.x_hat_m)
+    for a, b in zip(edges, list(edges[1:]) + [run.t_s.size]):
+        true_peak = np.max(np.abs(run.v_m_s[a:b]))
+        est_peak = np.max(np.abs(r.v_m_s[a:b][mid[a:b]]))
+        assert abs(est_peak / true_peak - 1) <= 0.03
+    # end-stop impacts, reported separately: every impact is a break (within 1 sample)
+    imp = _impacts(run.v_m_s)
+    assert imp.size == 8
+    for i in imp:
+        assert np.min(np.abs(r.breaks - i)) <= 1
+
+
+def _sim(name, fs):
+    yaml = pytest.importorskip("yaml")
+    from pipeline.model.emulate import SensorParams, measure
+    from pipeline.model.params import model_params
+    from pipeline.model.scenarios import scenario_specs
+    from pipeline.model.simulate import simulate
+    from pathlib import Path
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    spec = scenario_specs(params, name)[0]
+    sim = simulate(model_params(params, "emulated"), spec, sample_rate_hz=fs)
+    return sim, measure(sim, SensorParams(), np.random.default_rng(5))
+
+
+@pytest.mark.parametrize("scenario", ["cyclic-atmosphere", "cyclic-reservoir"])
+@pytest.mark.parametrize("fs, full_max, mid_max", [(1000.0, 0.010, 0.003), (100.0, 0.020, 0.006)])
+def test_emulated_runs_error_bounds(scenario, fs, full_max, mid_max):
+    sim, meas = _sim(scenario, fs)
+    r = V.segmented_velocity(sim.t_s, meas["x_m"], P)
+    e = r.v_m_s - sim.v_m_s
+    moving_mid = _mid(sim.x_m) & (sim.v_m_s != 0)
+    assert _rmse(e) <= full_max
+    assert _rmse(e[moving_mid]) <= mid_max
+    edges = np.flatnonzero(np.diff(sim.valve)) + 1
+    mid = _mid(r.x_hat_m)
+    n_full = 0
+    for a, b in zip(edges, list(edges[1:]) + [sim.t_s.size]):
+        if abs(sim.x_m[b - 1] - sim.x_m[a]) >= 0.9 * 0.35:          # full strokes
+            n_full += 1
+            true_peak = np.max(np.abs(sim.v_m_s[a:b]))
+            est_peak = np.nanmax(np.abs(r.v_m_s[a:b][mid[a:b]]))
+            assert abs(est_peak / true_peak - 1) <= 0.03
+    assert n_full >= 5
+    # end-stop impacts, reported separately (docs/kinematics.md): within +-3 samples of each
+    # impact the error is larger, but bounded
+    imp = _impacts(sim.v_m_s)
+    near = np.zeros(sim.t_s.size, dtype=bool)
+    for i in imp:
+        near[max(0, i - 3):i + 4] = True
+    assert _rmse(e[near]) <= 0.1
+
+
+# ---------------------------------------------------------------- gaps, dropouts, noise floor
+
+def test_no_velocity_across_a_gap_and_dropouts_marked():
+    fs = 1000.0
+    run = synthetic_run(fs, n_strokes=4)
+    x = measure_position(run.x_m, np.random.default_rng(3))
+    keep = np.ones(x.size, dtype=bool)
+    keep[2500:2800] = False                         # 0.3 s of missing samples (time jump)
+    t, x = run.t_s[keep], x[keep].copy()
+    x[4000:4005] = np.nan                           # sensor dropout
+    r = V.segmented_velocity(t, x, P)
+    assert r.gaps == 2
+    assert np.all(np.isnan(r.v_m_s[4000:4005]))
+    assert np.all(r.flags[4000:4005] & V.FLAG_DROPOUT)
+    assert np.isfinite(r.v_m_s[np.isfinite(x)]).all()
+    near = (r.flags & V.FLAG_NEAR_GAP) != 0
+    assert near[2500 - 50:2500 + 50].all() and near[3995:4010].all()
+    assert not near[1000:2400].any()
+    # the samples before the gap do not depend on the samples after it
+    x2 = x.copy()
+    x2[2500:] += 0.05
+    r2 = V.segmented_velocity(t, x2, P)
+    np.testing.assert_array_equal(r2.v_m_s[:2500], r.v_m_s[:2500])
+
+
+def test_noise_floor_from_still_periods():
+    run = synthetic_run(1000.0, n_strokes=6)
+    x = measure_position(run.x_m, np.random.default_rng(8))
+    r = V.segmented_velocity(run.t_s, x, P)
+    still = (r.flags & V.FLAG_STILL) != 0
+    assert r.still_s > 1.0
+    assert np.all(run.v_m_s[still] == 0.0)          # still periods are truly at rest
+    assert 0.0 < r.noise_floor_m_s < 0.005
+    assert r.noise_floor_m_s == pytest.approx(_rmse(r.v_m_s[still]), rel=1e-9)
+    assert 1e-4 < r.x_noise_m < 3e-4                # the 0.2 mm rms sensor noise
+    # a run that never rests has no noise floor
+    t = np.arange(0, 5.0, 1e-3)
+    r2 = V.segmented_velocity(t, 0.1 + 0.05 * np.sin(2 * np.pi * 0.5 * t) + 0.2 * t, P)
+    assert math.isnan(r2.noise_floor_m_s) and r2.still_s == 0.0
+
+
+# ---------------------------------------------------------------- settings
+
+def test_settings_are_validated_against_the_run():
+    t100 = np.arange(0, 2.0, 0.01)
+    x = 0.1 * t100
+    with pytest.raises(ParamsError, match=r"kinematics.velocity.break_window_s = 0.02 s is 2 "
+                                          r"sample\(s\) at 100 Hz"):
+        V.segmented_velocity(t100, x, V.VelocityParams(break_window_s=0.02))
+    with pytest.raises(ParamsError, match=r"edge_fit_s = 5 s is longer than the run"):
+        V.segmented_velocity(t100, x, V.VelocityParams(edge_fit_s=5.0))
+    with pytest.raises(ParamsError, match=r"cutoff_hz = 30 Hz is not below a quarter"):
+        V.segmented_velocity(t100, x, V.VelocityParams(cutoff_hz=30.0))
+    with pytest.raises(ParamsError, match=r"savgol window_s = 0.02 s is 2 sample"):
+        V.savgol_diff(t100, x, 0.02)
+    with pytest.raises(ParamsError, match=r"kinematics.velocity.cutoff_hz = -1"):
+        build(V.VelocityParams, {"cutoff_hz": -1}, "kinematics.velocity")
+    with pytest.raises(ParamsError, match=r"filter_order = 7 must be 1..4"):
+        build(V.VelocityParams, {"filter_order": 7}, "kinematics.velocity")
+    with pytest.raises(AnalysisError, match="strictly increasing"):
+        V.segmented_velocity(t100[::-1], x, P)
+    with pytest.raises(AnalysisError, match="not equally spaced"):
+        V.gradient_diff(np.r_[t100[:50], t100[60:]], np.r_[x[:50], x[60:]])
