@@ -48,15 +48,18 @@ def _crossed(a: np.ndarray, b: np.ndarray, direction: int) -> np.ndarray:
 
 def integrate_piece(rhs, t0: float, t1: float, y0, events, t_samples: np.ndarray, *,
                     rtol: float, atol: np.ndarray, max_step: float,
-                    check_dt_s: float = 1e-3, first_chunk_s: float = 0.05) -> PieceResult:
+                    check_dt_s: float = 1e-3, first_chunk_s: float = 0.05,
+                    next_chunk=None) -> PieceResult:
     """Integrate dy/dt = rhs(t, y) from t0 to t1, or to the first event, with LSODA.
 
     events: list of (name, g, direction) with g(Y) vectorized over rows of states; an event
     fires where g changes sign in `direction` (+1 rising, -1 falling, 0 either).
     t_samples: the sample times in [t0, t1] to return. Returns the samples before the event
     (or all, through t1), the state at the end or at the event, and solver counts.
-    The piece is integrated in chunks that double in length (from `first_chunk_s`), so little
-    work is spent past an event. Raises ModelError if LSODA reports failure.
+    The piece is integrated in chunks that double in length from `first_chunk_s`, or last as
+    long as `next_chunk(y)` predicts (when it returns a number), so little work is spent past an
+    event: each LSODA restart costs some 30 right-hand-side calls, each second past an event
+    several hundred. Raises ModelError if LSODA reports failure.
     """
     t_samples = np.asarray(t_samples, dtype=float)
     outs, steps, calls = [], 0, 0
@@ -71,7 +74,9 @@ def integrate_piece(rhs, t0: float, t1: float, y0, events, t_samples: np.ndarray
         if res.event is not None or last:
             y_out = np.concatenate(outs) if outs else np.empty((0, len(y)))
             return PieceResult(y_out, len(y_out), res.t_end, res.y_end, res.event, steps, calls)
-        t, y, chunk = tc, res.y_end, chunk * 2
+        t, y = tc, res.y_end
+        predicted = next_chunk(y) if next_chunk is not None else None
+        chunk = predicted if predicted is not None else chunk * 2
 
 
 def _chunk(rhs, t0, t1, y0, events, t_samples, rtol, atol, max_step, check_dt_s):

@@ -167,21 +167,39 @@ class Dynamics:
                 p_sup_c, p_exh_c = p_a, p_b
             else:
                 p_sup_c, p_exh_c = p_b, p_a
+            # eq. 1 inlined (see `orifice` above; this is the hot loop of the simulator)
             if p_s >= p_sup_c:
-                q_sup = orifice(cv, sv, p_s, p_sup_c)
+                p_u, p_d, sign = p_s, p_sup_c, 1.0
             else:
-                q_sup = -orifice(cv, sv, p_sup_c, p_s)
+                p_u, p_d, sign = p_sup_c, p_s, -1.0
+            r = p_d / p_u
+            if r <= Cr:
+                q_sup = sign * cv * p_u
+            elif r <= rl:
+                q_sup = sign * sv * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
+            else:
+                q_sup = sign * sv * p_u * g_lin * (1.0 - r)
             # exhaust side: non-return valves into the reservoir, or the atmosphere
             q_res = 0.0
             q_vent = 0.0
             if to_reservoir:
-                p_open = p_r + crack
-                if p_exh_c > p_open:
-                    q_res = orifice(ce, se, p_exh_c, p_open)
+                p_u, p_d, sign = p_exh_c, p_r + crack, 1.0
             elif p_exh_c >= p_atm:
-                q_vent = orifice(ce, se, p_exh_c, p_atm)
+                p_u, p_d, sign = p_exh_c, p_atm, 1.0
             else:
-                q_vent = -orifice(ce, se, p_atm, p_exh_c)
+                p_u, p_d, sign = p_atm, p_exh_c, -1.0
+            if p_u > p_d:
+                r = p_d / p_u
+                if r <= Cr:
+                    q = sign * ce * p_u
+                elif r <= rl:
+                    q = sign * se * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
+                else:
+                    q = sign * se * p_u * g_lin * (1.0 - r)
+                if to_reservoir:
+                    q_res = q
+                else:
+                    q_vent = q
             q_out = q_res + q_vent
             if valve:
                 dma, dmb = q_sup, -q_out
@@ -204,6 +222,18 @@ class Dynamics:
             return out
 
         return rhs
+
+    def impact_horizon(self, y) -> float | None:
+        """A chunk length that just covers the coming end-stop impact of a sliding piston.
+
+        From the current position and velocity (the piston moves at a nearly constant speed
+        once under way); None while it is still too slow to tell.
+        """
+        x, v = float(y[IX]), float(y[IV])
+        if abs(v) < 0.05:
+            return None
+        distance = (self.model.stroke_m - x) if v > 0 else x
+        return min(1.0, 1.1 * distance / abs(v) + 0.02)
 
     def events(self, mode: str):
         """Event functions for `mode`: (name, g, direction), g vectorized over state rows."""
@@ -297,7 +327,8 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
             events = dyn.events(mode)
             k_end = int(np.searchsorted(t_out, t1, side="left" if i < len(states) - 1 else "right"))
             res = integrate_piece(rhs, t, t1, y, events, t_out[k_out:k_end],
-                                  rtol=model.rtol, atol=_atol(model, dyn), max_step=model.max_step_s)
+                                  rtol=model.rtol, atol=_atol(model, dyn), max_step=model.max_step_s,
+                                  next_chunk=dyn.impact_horizon if mode in MOVING else None)
             stats["steps"] += res.steps
             stats["rhs_calls"] += res.rhs_calls
             if res.n_out:
