@@ -14,11 +14,13 @@ from pipeline.params import build
 PARAMS = sf.StepFitParams()
 TRUTH = dict(x0_m=0.002, k_m=0.30, theta_s=0.03, tau_s=0.20)
 TAU_C = TRUTH["theta_s"] + TRUTH["tau_s"]
-SIGMA_X_M = 2e-4   # position noise of the rig's potentiometer chain, m (marginal sd)
+SIGMA_X_M = 2e-4   # the rig's position noise, m rms (params.yaml emulate sensor block)
+X_STEP_M = 0.35 / 6000   # ... and its quantization: 0.35 m full scale over 6000 ADC counts
 
 
 def synthetic_step(rng, fs_hz, phi=0.0, sigma_m=SIGMA_X_M, t_end_s=2.0, pre_s=0.1, **truth):
-    """(t_s, noisy x_m, true x_m): FOPDT truth plus stationary AR(1) noise (phi=0: white)."""
+    """(t_s, noisy x_m, true x_m): FOPDT truth plus stationary AR(1) noise (phi=0: white),
+    quantized like the rig's position channel."""
     tr = {**TRUTH, **truth}
     t = np.arange(-pre_s, t_end_s, 1.0 / fs_hz)
     x = sf.fopdt(t, tr["x0_m"], tr["k_m"], tr["theta_s"], tr["tau_s"])
@@ -28,7 +30,7 @@ def synthetic_step(rng, fs_hz, phi=0.0, sigma_m=SIGMA_X_M, t_end_s=2.0, pre_s=0.
         noise = signal.lfilter([1.0], [1.0, -phi], e, zi=zi)[0]
     else:
         noise = rng.normal(0.0, sigma_m, t.size)
-    return t, x + noise, x
+    return t, np.round((x + noise) / X_STEP_M) * X_STEP_M, x
 
 
 def test_fopdt_exact_values():

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import lmfit
 import numpy as np
-from scipy import signal, stats
+from scipy import signal, special
 
 from pipeline.errors import AnalysisError, ParamsError
 
@@ -281,6 +281,43 @@ def ar1_phi(resid: np.ndarray) -> float:
     return float(np.dot(r[1:], r[:-1]) / den) if den > 0 else 0.0
 
 
+def _debias(rho: float, n: int, p: int) -> float:
+    # the lag-k estimate from residuals of a p-parameter fit is biased low by about
+    # (1 + 3 rho) / n + p (1 + rho) / n; solve for rho
+    return (rho + (1 + p) / n) / (1 - (3 + p) / n)
+
+
+def ar1_plus_white(resid: np.ndarray, p: int, phi_max: float) -> tuple[float, float]:
+    """(phi, c): residual autocorrelation modelled as c phi^k for lags k >= 1 (AR(1) plus
+    white noise such as quantization); phi from rho(2) / rho(1), both bias-corrected for a
+    p-parameter fit. Returns (0, 0) when rho(1) is not significant (white residuals)."""
+    r = np.asarray(resid, dtype=float)
+    r = r - r.mean()
+    n = r.size
+    den = float(r @ r)
+    if den <= 0 or n < 10:
+        return 0.0, 0.0
+    rho1 = float(r[1:] @ r[:-1]) / den
+    rho2 = float(r[2:] @ r[:-2]) / den
+    if rho1 < 2.0 / math.sqrt(n):
+        return 0.0, 0.0
+    rho1c = min(_debias(rho1, n, p), phi_max)
+    if rho2 <= 0:
+        return rho1c, 1.0
+    phi = min(max(_debias(rho2 / rho1, n, p), rho1c), phi_max)
+    return phi, min(rho1c / phi, 1.0)
+
+
+def ar1_meat(jac: np.ndarray, phi: float) -> np.ndarray:
+    """J' R J for the AR(1) correlation matrix R_ij = phi^|i-j|, in O(n p^2) by filtering."""
+    jtj = jac.T @ jac
+    if phi == 0.0:
+        return jtj
+    g = signal.lfilter([1.0], [1.0, -phi], jac, axis=0)   # g_t = sum_{s<=t} phi^(t-s) J_s
+    m = jac.T @ g
+    return m + m.T - jtj
+
+
 def ar1_sandwich(jac: np.ndarray, sigma2: float, phi: float) -> np.ndarray:
     """Covariance of OLS estimates when residuals are AR(1) with variance sigma2, lag-1 phi.
 
@@ -373,13 +410,32 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
     pars.add("tau", value=min(max(g["tau"], params.tau_min_s * 1.001), params.tau_max_s * 0.999),
              min=params.tau_min_s, max=params.tau_max_s)
 
+    cache: dict = {}
+
+    def _shape(theta, tau):
+        # exp(-(t - theta) / tau) after the dead time (0 before), shared by residual and Jacobian
+        key = (theta, tau)
+        if cache.get("key") != key:
+            u = tr - theta
+            uu = np.maximum(u, 0.0)
+            cache.update(key=key, uu=uu, e=np.where(u > 0, np.exp(-uu / tau), 1.0))
+        return cache["uu"], cache["e"]
+
     def resid(p):
         v = p.valuesdict()
-        return fopdt(tr, v["x0"], v["k"], v["theta"], v["tau"]) - x
+        _, e = _shape(v["theta"], v["tau"])
+        return v["x0"] + v["k"] * (1.0 - e) - x
 
     def jac(p):
         v = p.valuesdict()
-        return fopdt_jacobian(tr, v["x0"], v["k"], v["theta"], v["tau"])
+        uu, e = _shape(v["theta"], v["tau"])
+        on_e = np.where(uu > 0, e, 0.0)
+        out = np.empty((tr.size, 4))
+        out[:, 0] = 1.0
+        out[:, 1] = 1.0 - e
+        out[:, 2] = -v["k"] / v["tau"] * on_e
+        out[:, 3] = -v["k"] * uu / v["tau"] ** 2 * on_e
+        return out
 
     base = dict(n=int(t.size), t63_s=t63, travel_m=travel, confidence=params.confidence)
     try:
@@ -403,18 +459,17 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
             fit_reason = f"fit ended at the bound of {', '.join(at)}"
     j = fopdt_jacobian(tr, *est)
     rss = float(r @ r)
-    sigma2 = rss / max(n - p, 1)
     phi_raw = ar1_phi(r)
-    phi = phi_raw
-    if phi > 0:
-        # small-sample bias of the lag-1 estimate of a fitted series (Kendall: (1 + 3 phi)/n,
-        # applied on the effective length of the series)
-        phi = min(phi + (1 + 3 * phi) / n + p / n, params.phi_max)
-    else:
-        phi = 0.0
+    phi, c_ar = ar1_plus_white(r, p, params.phi_max)
     try:
-        cov = ar1_sandwich(j, sigma2, phi)
-        cov_nom = sigma2 * np.linalg.inv(j.T @ j)
+        jtj = j.T @ j
+        jtj_inv = np.linalg.inv(jtj)
+        meat = (1 - c_ar) * jtj + c_ar * ar1_meat(j, phi)
+        # E[RSS] = s^2 (n - tr(H R)) for correlation matrix R: the unbiased residual variance
+        tr_hr = float(np.trace(jtj_inv @ meat))
+        sigma2 = rss / max(n - tr_hr, 1.0)
+        cov = sigma2 * jtj_inv @ meat @ jtj_inv
+        cov_nom = rss / max(n - p, 1) * jtj_inv
     except np.linalg.LinAlgError:
         cov = cov_nom = np.full((p, p), np.nan)
         fit_reason = fit_reason or "singular Jacobian (parameters not identifiable)"
@@ -422,8 +477,9 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
     c = np.array([0.0, 0.0, 1.0, 1.0])
     se_tc = float(math.sqrt(max(c @ cov @ c, 0.0)))
     se_tc_nom = float(math.sqrt(max(c @ cov_nom @ c, 0.0)))
-    dof = max(n * (1 - phi) / (1 + phi) - p, 1.0)
-    q = float(stats.t.ppf(0.5 + params.confidence / 2, dof))
+    # Student t on the effective number of observations less the parameters, at least 2
+    dof = max(n * (1 - phi) / (1 + phi) - p, 2.0)
+    q = float(special.stdtrit(dof, 0.5 + params.confidence / 2))
     tau_c = v["theta"] + v["tau"]
     ss_tot = float(np.sum((x - x.mean()) ** 2))
     r2 = 1.0 - rss / ss_tot if ss_tot > 0 else math.nan
