@@ -648,7 +648,9 @@ class _SampleSink:
             if not self.tables:
                 cols[f.name] = np.empty(0, dtype=np.int64 if f.name == "valve" else np.float64)
                 continue
-            arr = pa.chunked_array([t.column(f.name) for t in self.tables])
+            # the chunks, not the ChunkedArrays: pyarrow would iterate those value by value
+            arr = pa.chunked_array([c for t in self.tables for c in t.column(f.name).chunks],
+                                   type=f.type)
             if f.name == "valve":
                 if arr.null_count:
                     nulls = np.concatenate([c.is_null().to_numpy(zero_copy_only=False)

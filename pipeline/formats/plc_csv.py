@@ -108,7 +108,8 @@ REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
 PROBE_BYTES = 1 << 16
 
 
-def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
+def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
+                 file_path: str | None = None) -> LogRun:
     """Read a PLC CSV export from a binary stream into a `LogRun` (SI units, absolute Pa).
 
     Detects the separator (``;`` or ``,``) from the header row and the decimal mark from the
@@ -116,12 +117,16 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
     may be absent (then p_r_pa is NaN). Time is from the run's first sample (``t_absolute``
     False). Gauge pressures become absolute with meta ``p_atm_pa`` (default 101325 Pa).
 
+    `path` is used in messages. `file_path`, if given, is the file `stream` reads (opened by
+    the caller): pandas then parses from the path, which is faster than from a Python stream.
+
     Raises InputFileError naming the file and the problem: not UTF-8, no header row, a missing
     or repeated column, a missing or unknown unit, rows that do not parse as numbers, empty
     time or valve fields.
     """
     data = stream.read()
-    if data.startswith(b"\xef\xbb\xbf"):
+    bom = data.startswith(b"\xef\xbb\xbf")
+    if bom:
         data = data[3:]
     head = data[:PROBE_BYTES]
     lines = head.split(b"\n")
@@ -193,16 +198,30 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
         if b"," in sample:
             decimal = ","
     body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1])
-    body_end, damage = _check_field_counts(data, body_start, sep, header_text.count(sep),
-                                           header_line_no + 2, path)
+    n_seps = header_text.count(sep)
+    # With every column read, pandas itself refuses rows with too many fields; with unknown
+    # columns left out (usecols) it would drop extra fields silently, so check every row then.
+    all_columns = len(usecols) == len(cells)
+    body_end, damage = _check_field_counts(data, body_start, sep, n_seps, header_line_no + 2,
+                                           path, exact=not all_columns)
     try:
-        frame = pd.read_csv(io.BytesIO(data[:body_end]), sep=sep, decimal=decimal, skiprows=skip, header=0,
-                            usecols=usecols, dtype=np.float64, encoding="utf-8",
-                            engine="c", skip_blank_lines=True)
+        if body_end < len(data):
+            source = io.BytesIO(data[:body_end])
+        elif file_path is not None and not bom:
+            source = file_path
+        else:
+            source = io.BytesIO(data)
+        frame = pd.read_csv(source,
+                            sep=sep, decimal=decimal, skiprows=skip, header=0,
+                            usecols=None if all_columns else usecols, dtype=np.float64,
+                            encoding="utf-8", engine="c", skip_blank_lines=True)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        _check_field_counts(data, body_start, sep, n_seps, header_line_no + 2, path, exact=True)
         problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputFileError(path, f"data rows do not parse as numbers "
                                    f"(sep={sep!r}, decimal={decimal!r}): {problem}") from None
+    if all_columns:
+        frame = frame.iloc[:, usecols]
     by_position = dict(zip(usecols, names))
     arrays = {by_position[usecols[k]]: frame.iloc[:, k].to_numpy(dtype=np.float64)
               for k in range(len(usecols))}
@@ -237,7 +256,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>") -> LogRun:
 
 
 def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_line: int,
-                        path: str) -> tuple[int, list[str]]:
+                        path: str, *, exact: bool) -> tuple[int, list[str]]:
     """Check that every data row has the header's number of fields (pandas would silently
     drop extra fields with `usecols` and pad short rows with NaN).
 
@@ -245,6 +264,13 @@ def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_li
     cut while being written) is dropped and reported as damage; any other row with the wrong
     field count raises InputFileError naming its line.
     """
+    if not exact and len(data) > start:
+        # Fast path: the separators add up to the header's count on every line (two passes of
+        # bytes.count). Only a long row can hide a short one, and pandas rejects long rows.
+        body = np.frombuffer(data, dtype=np.uint8, offset=start)
+        n_lines = int(np.count_nonzero(body == 10)) + (0 if data.endswith(b"\n") else 1)
+        if int(np.count_nonzero(body == ord(sep))) == n_lines * n_seps:
+            return len(data), []
     arr = np.frombuffer(data, dtype=np.uint8)[start:]
     if arr.size == 0:
         return len(data), []
