@@ -177,3 +177,27 @@ def test_shape_mismatch_raises():
 def test_params_are_validated(key, value, match):
     with pytest.raises(ParamsError, match=match):
         build(sf.StepFitParams, {key: value}, "fit.step")
+
+
+def test_ar1_meat_matches_dense_matrix():
+    rng = np.random.default_rng(5)
+    jac = rng.normal(size=(60, 4))
+    for phi in (0.0, 0.5, 0.98):
+        idx = np.arange(60)
+        r = phi ** np.abs(idx[:, None] - idx[None, :])
+        np.testing.assert_allclose(sf.ar1_meat(jac, phi), jac.T @ r @ jac, rtol=1e-12, atol=1e-12)
+
+
+def test_ar1_plus_white_recovers_phi_through_white_noise():
+    """AR(1) phi = 0.95 plus white noise of equal innovation size: the lag-1 estimate is pulled
+    down, rho(2)/rho(1) is not."""
+    rng = np.random.default_rng(6)
+    n = 20000
+    ar = signal.lfilter([1.0], [1.0, -0.95], rng.normal(size=n))
+    white = rng.normal(scale=np.std(ar) * 0.3, size=n)
+    r = ar + white
+    phi, c = sf.ar1_plus_white(r, 0, 0.999)
+    assert sf.ar1_phi(r) < 0.90
+    assert phi == pytest.approx(0.95, abs=0.01)
+    assert c == pytest.approx(1 / 1.09, abs=0.02)            # AR share of the variance
+    assert sf.ar1_plus_white(rng.normal(size=n), 4, 0.999) == (0.0, 0.0)

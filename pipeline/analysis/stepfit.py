@@ -11,9 +11,10 @@ after the step (the paper's time constant). The fit is ordinary least squares (l
 Levenberg-Marquardt with the analytic Jacobian). Its nominal covariance assumes white residuals;
 a cylinder is not exactly first order, so residuals are strongly autocorrelated and the nominal
 standard errors are far too small. The covariance reported here is the sandwich
-``(J'J)^-1 J' S J (J'J)^-1`` with S the covariance of a stationary AR(1) process fitted to the
-residuals (lag-1 autocorrelation phi, bias-corrected for the short series), and the interval
-uses Student's t with the effective degrees of freedom n (1 - phi) / (1 + phi) - p.
+``s^2 (J'J)^-1 J' R J (J'J)^-1`` with R the correlation of a stationary AR(1) process plus
+white noise fitted to the residuals (phi from rho(2) / rho(1), bias-corrected for the short
+fitted series), s^2 = RSS / (n - tr(H R)), and the interval uses Student's t with the effective
+degrees of freedom n (1 - phi) / (1 + phi) - p (at least 2).
 See docs/fits.md for the definitions and the measured coverage.
 
 Pure computation: arrays in, frozen results out; nothing here opens a file.
@@ -316,22 +317,6 @@ def ar1_meat(jac: np.ndarray, phi: float) -> np.ndarray:
     g = signal.lfilter([1.0], [1.0, -phi], jac, axis=0)   # g_t = sum_{s<=t} phi^(t-s) J_s
     m = jac.T @ g
     return m + m.T - jtj
-
-
-def ar1_sandwich(jac: np.ndarray, sigma2: float, phi: float) -> np.ndarray:
-    """Covariance of OLS estimates when residuals are AR(1) with variance sigma2, lag-1 phi.
-
-    (J'J)^-1 J' S J (J'J)^-1 with S_ij = sigma2 phi^|i-j|, computed in O(n p^2) by filtering.
-    Raises numpy.linalg.LinAlgError if J'J is singular.
-    """
-    jtj = jac.T @ jac
-    inv = np.linalg.inv(jtj)
-    if phi == 0.0:
-        return sigma2 * inv
-    g = signal.lfilter([1.0], [1.0, -phi], jac, axis=0)   # g_t = sum_{s<=t} phi^(t-s) J_s
-    m = jac.T @ g
-    meat = m + m.T - jtj
-    return sigma2 * inv @ meat @ inv
 
 
 def _fail(status: str, reason: str, **kw) -> StepFit:
