@@ -398,7 +398,7 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams,
     cache: dict = {}
 
     def _shape(theta, tau):
-        # exp(-(t - theta) / tau) after the dead time (0 before), shared by residual and Jacobian
+        # exp(-(t - theta) / tau) after the dead time (1 before), shared by residual and Jacobian
         key = (theta, tau)
         if cache.get("key") != key:
             u = tr - theta
