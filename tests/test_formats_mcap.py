@@ -270,3 +270,25 @@ def test_writers_refuse_bad_inputs():
     with pytest.raises(ValueError, match="strictly increasing"):
         write_sample_mcap(io.BytesIO(), meta, bad)
     assert P_ATM == 101325.0
+
+
+def test_valve_values_that_do_not_fit_a_byte_come_through_as_found():
+    cls = _rigblock_class()
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    meta, _ = synthetic_run(10)
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    for first, valve in ((0, [0, 1, 1]), (3, [1, 300, 0])):
+        msg = cls(t_ns=[first, first + 1, first + 2], x_m=[0.1] * 3, p_a_pa=[1e5] * 3,
+                  p_b_pa=[1e5] * 3, p_r_pa=[1e5] * 3, p_s_pa=[6e5] * 3, valve=valve)
+        w.add_message(channel_id=cid, log_time=first, publish_time=first,
+                      data=msg.SerializeToString())
+    w.finish()
+    run = read_mcap(io.BytesIO(buf.getvalue()))
+    assert run.valve.tolist() == [0, 1, 1, 1, 300, 0]
+    assert run.t_ns.tolist() == [0, 1, 2, 3, 4, 5]

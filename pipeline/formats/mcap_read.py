@@ -514,7 +514,7 @@ def _packed_fields(buf, start: int, stop: int):
 
 
 _OUT_DTYPES = {1: np.dtype("<i8"), 2: np.dtype("<f8"), 3: np.dtype("<f8"), 4: np.dtype("<f8"),
-               5: np.dtype("<f8"), 6: np.dtype("<f8"), 7: np.dtype(np.int64)}
+               5: np.dtype("<f8"), 6: np.dtype("<f8"), 7: np.dtype(np.uint8)}
 _FIELD_ORDER = [1, 2, 3, 4, 5, 6, 7]
 _MIN_BLOCK_BYTES_PER_SAMPLE = 6 * 8 + 1
 
@@ -563,7 +563,7 @@ class _BlockSink:
                         if valve.size != n:
                             fields = None
                     if fields is not None:
-                        out[7][pos:pos + n] = valve
+                        self._put_valve(pos, valve)
                         self.pos += n
                         self.k += 1
                         continue
@@ -575,15 +575,29 @@ class _BlockSink:
             n = block["t_ns"].size
             self._grow(pos + n)
             for number, name in _BLOCK_NAMES.items():
-                out[number][pos:pos + n] = block[name]
+                if number == _VALVE_FIELD:
+                    self._put_valve(pos, block[name])
+                else:
+                    out[number][pos:pos + n] = block[name]
             self.pos += n
             self.k += 1
+
+    def _put_valve(self, pos: int, values: np.ndarray) -> None:
+        """Store valve values; the column is uint8 until a value does not fit (then int64, so
+        that ingest can report the value as found)."""
+        col = self.out[7]
+        if col.dtype == np.uint8 and values.size and values.dtype != np.uint8 and (
+                values.min() < 0 or values.max() > 255):
+            wide = np.empty(self.capacity, dtype=np.int64)
+            wide[:self.pos] = col[:self.pos]
+            self.out[7] = col = wide
+        col[pos:pos + values.size] = values
 
     def _grow(self, need: int) -> None:
         if need > self.capacity:  # only for encodings larger than the packed one: never smaller
             self.capacity = max(need, 2 * self.capacity)
             for number in _FIELD_ORDER:
-                grown = np.empty(self.capacity, dtype=_OUT_DTYPES[number])
+                grown = np.empty(self.capacity, dtype=self.out[number].dtype)
                 grown[:self.pos] = self.out[number][:self.pos]
                 self.out[number] = grown
 
@@ -606,7 +620,14 @@ class _SampleSink:
         self.parse = pj.ParseOptions(explicit_schema=pa.schema(self.fields),
                                      unexpected_field_behavior="ignore",
                                      newlines_in_values=False)
-        self.times, self.tables = [], []
+        # Columns allocated for an upper bound of the message count (a message record takes
+        # at least 31 + 2 bytes); untouched pages cost no memory.
+        bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) + 33 for m in
+                                                                 w.loose_messages)
+        self.capacity = bound // 33 + 1
+        self.out = {"t_ns": np.empty(self.capacity, dtype=np.int64),
+                    **{name: np.empty(self.capacity, dtype=np.float64) for name in SIGNALS},
+                    "valve": np.empty(self.capacity, dtype=np.int64)}
         self.count = 0
         self.good_uncompressed = 0
 
@@ -635,34 +656,35 @@ class _SampleSink:
             raise InputFileError(self.w.path, f"sample message {bad + self.count} ({where}) "
                                               f"is not a valid RigSample JSON object "
                                               f"({exc})") from None
-        self.times.append(np.fromiter((m[0] for m in mine), dtype=np.uint64,
-                                      count=len(mine)).view(np.int64))
-        self.tables.append(table)
-        self.count += len(batch)
+        k = len(batch)
+        self._grow(self.count + k)
+        sl = slice(self.count, self.count + k)
+        self.out["t_ns"][sl] = np.fromiter((m[0] for m in mine), dtype=np.uint64,
+                                           count=k).view(np.int64)
+        for i, f in enumerate(self.fields):
+            col = table.column(i)
+            if f.name == "valve":
+                if col.null_count:
+                    nulls = np.concatenate([c.is_null().to_numpy(zero_copy_only=False)
+                                            for c in col.chunks])
+                    raise InputFileError(self.w.path, f"sample message "
+                                                      f"{self.count + int(np.flatnonzero(nulls)[0])}"
+                                                      " has no valve value")
+                self.out["valve"][sl] = col.to_numpy()
+            else:
+                self.out[f.name][sl] = col.to_numpy()  # nulls (dropouts) become NaN
+        self.count += k
+
+    def _grow(self, need: int) -> None:
+        if need > self.capacity:
+            self.capacity = max(need, 2 * self.capacity)
+            for name, col in self.out.items():
+                grown = np.empty(self.capacity, dtype=col.dtype)
+                grown[:self.count] = col[:self.count]
+                self.out[name] = grown
 
     def finish(self) -> dict[str, np.ndarray]:
-        pa = self.pa
-        t_ns = np.concatenate(self.times) if self.times else np.empty(0, dtype=np.int64)
-        cols = {"t_ns": t_ns}
-        for f in self.fields:
-            if not self.tables:
-                cols[f.name] = np.empty(0, dtype=np.int64 if f.name == "valve" else np.float64)
-                continue
-            # the chunks, not the ChunkedArrays: pyarrow would iterate those value by value
-            arr = pa.chunked_array([c for t in self.tables for c in t.column(f.name).chunks],
-                                   type=f.type)
-            if f.name == "valve":
-                if arr.null_count:
-                    nulls = np.concatenate([c.is_null().to_numpy(zero_copy_only=False)
-                                            for c in arr.chunks])
-                    raise InputFileError(self.w.path, f"sample message "
-                                                      f"{int(np.flatnonzero(nulls)[0])} has no "
-                                                      "valve value")
-                cols[f.name] = arr.to_numpy().astype(np.int64, copy=False)
-            else:
-                cols[f.name] = arr.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
-        self.tables = []
-        return cols
+        return {name: col[:self.count] for name, col in self.out.items()}
 
 
 def _first_bad_json(batch: list[bytes]) -> int:
