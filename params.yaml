@@ -96,3 +96,29 @@ emulate:
     - {scenario: step-sweep, supply_gauge_pa: 6.0e+5, format: mcap-sample, sample_rate_hz: 500.0}
     - {scenario: cyclic-reservoir, format: mcap-block, sample_rate_hz: 1000.0, damage: truncate}
     - {scenario: cyclic-atmosphere, format: plc-csv, sample_rate_hz: 100.0, damage: unknown-unit}
+
+kinematics:
+  # velocity, strokes, stick-slip (pipeline/analysis/{velocity,strokes,stickslip}.py; definitions
+  # and the measured choice of method: docs/kinematics.md). Times s, frequencies Hz, speeds m/s.
+  velocity:
+    cutoff_hz: 8.0           # -3 dB point of the zero-phase Butterworth low-pass
+    filter_order: 2          # order of one pass (forward + backward doubles it)
+    break_window_s: 0.04     # line fits either side of a candidate velocity break
+    break_jump_m_s: 0.15     # slope change that makes a break (end-stop impacts, sticks)
+    edge_fit_s: 0.05         # line fitted at each piece end to pad it
+    gap_factor: 1.5          # a time step > gap_factor x median step is a gap
+    gap_margin_s: 0.05       # samples this close to a gap or dropout are flagged
+    still_v_m_s: 0.02        # still period: |v| below this ...
+    still_min_s: 0.2         # ... for at least this long (velocity noise floor)
+  strokes:
+    full_fraction: 0.9       # full stroke: travel >= 90 % of stroke_m
+    end_tolerance_fraction: 0.03   # reached the end: within 3 % of stroke_m of it
+    band: [0.05, 0.95]       # mid-stroke band (mean velocity)
+    pressure_window_s: 0.02  # p_r at stroke start/end: median over this window
+    gas_constant_j_kg_k: 287.0     # captured mass, isothermal: V_r dp_r / (R T)
+    temperature_k: 293.0
+  stick_slip:
+    threshold_m_s: 0.07      # paper: "stick-slip motion, when the piston velocity is less than 0.07 m/s"
+    hysteresis_m_s: 0.02     # slow until |v| > threshold + hysteresis
+    min_duration_s: 0.02     # shortest event
+    band: [0.05, 0.95]       # judged only between 5 % and 95 % of the stroke

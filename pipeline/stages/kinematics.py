@@ -1,7 +1,7 @@
 """aircap kinematics INGEST_DIR --out DIR: velocity, strokes and stick-slip of every run.
 
-Reads INGEST_DIR/inventory.csv and INGEST_DIR/runs/<run_id>.parquet (as `aircap ingest` writes
-them) and the `kinematics:` block of params.yaml. Writes, atomically:
+Reads INGEST_DIR/inventory.csv and the runs it lists (its run_file column, else
+INGEST_DIR/runs/<run_id>.parquet, as `aircap ingest` writes them) and the `kinematics:` block of params.yaml. Writes, atomically:
   DIR/strokes.csv     one row per stroke (direction, full, stalled, peak/mean velocity, t90,
                       reservoir pressure rise, captured air mass, stick-slip seconds)
   DIR/stick_slip.csv  one row per stick-slip or stall event
@@ -80,14 +80,15 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
     strokes, events, runs = [], [], []
     for rec in inv.to_dict("records"):
         run_id = rec["run_id"]
-        base = {"run_id": run_id, "ingest_status": rec["status"]}
+        base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
         if rec["status"] == "rejected":
             runs.append({**base, "status": "ingest_rejected",
                          "reason": f"rejected at ingest: {rec.get('reason', '')}"})
             continue
         try:
             check_run_id(run_id)
-            meta, samples = read_run(ingest_dir / "runs" / f"{run_id}.parquet")
+            rel = rec.get("run_file") or f"runs/{run_id}.parquet"
+            meta, samples = read_run(ingest_dir / rel)
             rk = kinematics_for_run(meta, samples, params)
         except AircapError as exc:
             runs.append({**base, "status": "failed", "reason": str(exc)})
@@ -100,8 +101,11 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                   else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
     events_df = (pd.concat(events, ignore_index=True) if events
                  else pd.DataFrame(columns=list(EVENT_COLUMNS)))
-    first = ["run_id", "status", "reason", "ingest_status"]
+    first = ["run_id", "file", "status", "reason", "ingest_status"]
     runs_df = pd.DataFrame(runs, columns=first + [c for c in RUN_COLUMNS if c != "run_id"])
+    ints = ["samples", "gaps", "dropouts", "breaks", "strokes", "full_strokes",
+            "stalled_strokes", "stick_slip_events", "stall_events"]
+    runs_df = runs_df.astype({c: "Int64" for c in ints})
     n_problems = int((runs_df["status"] != "ok").sum())
     return strokes_df[list(STROKE_CSV_COLUMNS)], events_df[list(EVENT_COLUMNS)], runs_df, \
         n_problems
