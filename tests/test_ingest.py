@@ -346,6 +346,9 @@ def test_unreadable_and_missing_files_are_rejected_with_the_os_reason(tmp_path, 
     assert reasons[str(tmp_path / "dangling.mcap")] == "cannot be opened (No such file or directory)"
     assert reasons[str(tmp_path / "absent.csv")] == "cannot be opened (No such file or directory)"
     assert (summary.inventory["status"] == "rejected").all()
+    (tmp_path / "given.mcap").mkdir()
+    summary = ingest_paths([tmp_path / "given.mcap"], tmp_path / "out2", PARAMS)
+    assert summary.inventory["reason"].tolist() == ["is a directory, not a log file"]
 
 
 # --------------------------------------------------------------------------- command

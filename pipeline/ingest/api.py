@@ -71,17 +71,18 @@ class IngestSummary:
 def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
     """Expand files and folders into the list of inputs, in a stable order.
 
-    A file given by name is always an input. Under a folder, files (and directories, which
-    are then rejected as such) whose name ends in .mcap or .csv (any case) are inputs, sorted
-    by path; hidden entries and other names are returned in the second list as ignored.
+    A file given by name is always an input. A folder is searched, unless its name ends in
+    .mcap or .csv (then it is an input, rejected as a directory). Under a folder, files (and
+    directories) whose name ends in .mcap or .csv (any case) are inputs, sorted by path;
+    hidden entries and other names are returned in the second list as ignored.
     A path that does not exist is an input (rejected with "cannot be opened").
     """
     inputs: list[Path] = []
     ignored: list[str] = []
     for given in paths:
         p = Path(given)
-        if not p.is_dir():
-            inputs.append(p)
+        if not p.is_dir() or p.name.lower().endswith(LOG_SUFFIXES):
+            inputs.append(p)  # a directory named like a log is rejected as such
             continue
         found: list[Path] = []
         for root, dirs, files in os.walk(p):
