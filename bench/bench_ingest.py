@@ -20,7 +20,6 @@ Prints medians and ratios. The machine is shared: look at the spread, not only t
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import statistics

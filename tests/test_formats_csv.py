@@ -143,3 +143,17 @@ def test_a_last_row_cut_short_is_dropped_and_reported():
     run = read_plc_csv(io.BytesIO(cut), "cut.csv")
     assert run.n_samples == 299 and len(run.damage) == 1
     assert "is cut short" in run.damage[0] and run.recovered_fraction == pytest.approx(299 / 300)
+
+
+@pytest.mark.parametrize("rows, match", [
+    ("0;1;1;1;1;0\n1;1;1;1;1;0;7;8\n2;1;1;1;1;0\n", r"line 4 has 8 field\(s\)"),
+    ("0;1;1;1;1;0\n1;1;x;1;1;0\n", r"could not convert string to float: 'x'"),
+])
+def test_files_parsed_from_their_path_report_the_same_errors(tmp_path, rows, match):
+    from pipeline.formats.sniff import read_log
+    path = tmp_path / "f.csv"
+    path.write_text(HEADER + rows, encoding="utf-8")
+    with pytest.raises(InputFileError, match=match):
+        read_log(path)
+    path.write_text(HEADER + "0;1;1;1;1;0\n1;2;1;1;1;1\n", encoding="utf-8")
+    assert read_log(path).signals["x_m"].tolist() == [0.001, 0.002]

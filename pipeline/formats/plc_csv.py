@@ -209,6 +209,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
             source = io.BytesIO(data[:body_end])
         elif file_path is not None and not bom:
             source = file_path
+            data = None  # pandas reads the file itself: free the copy before it parses
         else:
             source = io.BytesIO(data)
         frame = pd.read_csv(source,
@@ -216,6 +217,9 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
                             usecols=None if all_columns else usecols, dtype=np.float64,
                             encoding="utf-8", engine="c", skip_blank_lines=True)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        if data is None:
+            with open(file_path, "rb") as fh:
+                data = fh.read()
         _check_field_counts(data, body_start, sep, n_seps, header_line_no + 2, path, exact=True)
         problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputFileError(path, f"data rows do not parse as numbers "
