@@ -77,7 +77,8 @@ class KneeFit:
 
     knee_pa and its interval are set only when status is "ok"; knee_candidate_pa is the best
     hinge location whatever the status (for diagnosis, never for C_re). sup_f and p_value are
-    the knee-existence test, p_value_wald-free. slope_below/above are s1, s2 of the best hinge.
+    the knee-existence test; knee_se_wald_pa is lmfit's standard error of the knee (comparison
+    only); slope_below/above are s1, s2 of the best hinge.
     """
 
     status: str
