@@ -247,8 +247,13 @@ def test_stage_writes_steps_and_knee(tmp_path):
     steps = pd.read_csv(out / "steps.csv")
     knee = pd.read_csv(out / "knee.csv")
     for col in ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
-                "tau_c_hi_s", "t63_s", "status"):
-        assert col in steps.columns
+                "tau_c_hi_s", "t63_s", "status", "reason", "flags", "k_m", "se_k_m", "k_lo_m",
+                "k_hi_m", "theta_s", "se_theta_s", "theta_lo_s", "theta_hi_s", "tau_s",
+                "se_tau_s", "tau_lo_s", "tau_hi_s", "se_tau_c_s", "se_tau_c_nominal_s", "phi",
+                "rms_m", "r2", "travel_m"):
+        assert col in steps.columns, col
+    for col in kn.KNEE_COLUMNS:
+        assert col in knee.columns, col
     by_id = steps.set_index("run_id")
     assert by_id.loc["syn_stalled", "status"] == "stalled"
     assert by_id.loc["bad", "status"] == "ingest_rejected"
