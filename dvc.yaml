@@ -30,12 +30,14 @@ stages:
           persist: true
           cache: false
   fit:
-    cmd: aircap fit processed/ingest --out processed/fit
+    cmd: aircap fit processed/ingest --out processed/fit --exit-zero
     deps:
       - processed/ingest
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/knee.py
       - pipeline/stages/fit.py
+      - pipeline/formats/parquet.py
+      - pipeline/params.py
     params:
       - fit
     outs:
