@@ -1,0 +1,70 @@
+"""aircap nightly --drop DIR: the scheduled job. Takes new logs from the drop folder into
+raw/nightly/<night>/, runs the pipeline with `dvc repro`, and writes reports/nightly.json and
+the trends per rig (processed/history/trends.csv) with drift alarms.
+
+A log still being written (modified within nightly.min_age_minutes, or an MCAP without its
+footer) waits for the next night. Only one job runs at a time (lock file); interrupting it
+anywhere (SIGTERM, kill -9) leaves no partial file under processed/ or reports/, and the next
+job produces the same results. Operations (systemd timer, cron, recovery): docs/nightly.md.
+
+Exit status: 0 every file analysed; 1 some files rejected or only partly recovered;
+2 the job could not run (lock held by another job, bad parameters, drop folder missing,
+unreadable drop files, disk full, dvc repro failed).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from pipeline.nightly.job import EXIT_FAILED, run_night
+from pipeline.nightly.progress import Progress
+from pipeline.params import apply_overrides, load_params
+
+__all__ = ["add_arguments", "run", "run_night"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--drop", required=True, metavar="DIR",
+                        help="drop folder the rigs' logs land in")
+    parser.add_argument("--project", default=".", metavar="DIR",
+                        help="project folder holding dvc.yaml and params.yaml (default: .)")
+    parser.add_argument("--params", default=None, metavar="FILE",
+                        help="parameters file (default: PROJECT/params.yaml)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a parameter, e.g. nightly.min_age_minutes=0")
+    parser.add_argument("--night", default=None, metavar="YYYY-MM-DD",
+                        help="label of the night (default: from the clock and "
+                             "nightly.night_rollover_hour)")
+    parser.add_argument("--no-dvc", action="store_true",
+                        help="intake and summary only; do not run dvc repro")
+    parser.add_argument("--progress", choices=("auto", "bars", "lines"), default="auto",
+                        help="bars on a terminal, log lines otherwise (default: auto)")
+
+
+def run(args: argparse.Namespace) -> int:
+    project = Path(args.project)
+    params_path = Path(args.params) if args.params else project / "params.yaml"
+    params = apply_overrides(load_params(params_path), args.set)
+    bars = {"auto": None, "bars": True, "lines": False}[args.progress]
+    progress = Progress(sys.stderr, bars=bars)
+    result = run_night(project, Path(args.drop), params, night=args.night,
+                       progress=progress, run_dvc=not args.no_dvc)
+    s = result.summary
+    if s is not None and s.get("counts"):
+        c = s["counts"]
+        print(f"aircap nightly: night {s['night']}: {c['taken_in']} taken in, {c['new']} new, "
+              f"{c['analysed']} analysed, {c['recovered']} recovered, {c['rejected']} "
+              f"rejected, {c['waiting']} waiting; {c['alarms']} drift alarm(s); "
+              f"{s.get('seconds', 0):.1f} s -> {result.paths.get('summary', '')}",
+              file=sys.stderr)
+        for a in s.get("alarms", []):
+            print(f"  ALARM {a['source']}/{a['rig_id']} {a['quantity']} {a['condition']}: "
+                  f"{a['value']:.4g} vs baseline {a['baseline']:.4g} "
+                  f"({a['drift_rel']:+.1%}, limit {a['limit_rel']:.0%})", file=sys.stderr)
+    stream = sys.stderr
+    prefix = "aircap nightly: error: " if result.exit_status == EXIT_FAILED else \
+        "aircap nightly: "
+    print(f"{prefix}{result.message}", file=stream)
+    return result.exit_status
