@@ -151,13 +151,16 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     # --- values
     if n:
-        if not np.isin(valve, (0, 1)).all():
-            k = _first(~np.isin(valve, (0, 1)))
-            rejected.append(f"column valve: {int((~np.isin(valve, (0, 1))).sum())} value(s) "
-                            f"other than 0/1, first at sample {k} (value {int(valve[k])})")
+        if valve.min() < 0 or valve.max() > 1:
+            bad = (valve < 0) | (valve > 1)
+            k = _first(bad)
+            rejected.append(f"column valve: {int(bad.sum())} value(s) other than 0/1, first at "
+                            f"sample {k} (value {int(valve[k])})")
         n_dropouts = 0
         for name in SIGNALS:
             col = signals[name]
+            if np.isfinite(col).all():  # the common case: one pass
+                continue
             inf = np.isinf(col)
             if inf.any():
                 k = _first(inf)
@@ -187,9 +190,8 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
         rejected.extend(_physical_checks(signals, meta, params))
 
     # --- length
-    tf = time_findings(t_ns, params.gap_factor) if not any(r.startswith("time not") for r in
-                                                           rejected) else time_findings(
-        np.sort(t_ns), params.gap_factor)
+    time_ok = not any(r.startswith("time not") for r in rejected)
+    tf = time_findings(t_ns if time_ok else np.sort(t_ns), params.gap_factor)
     findings.update(tf)
     if n and (n < params.min_samples or tf["duration_s"] < params.min_duration_s):
         rejected.append(f"run too short: {n} sample(s) over {tf['duration_s']:.3g} s; at least "
@@ -215,12 +217,24 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
     return Normalized(RECOVERED if recovered else OK, recovered, notes, findings, meta, samples)
 
 
+_MEDIAN_SAMPLES = 100_000
+
+
+def _subsample(col: np.ndarray) -> np.ndarray:
+    """Every k-th value, at most about 100 000: enough for the medians of the gauge checks."""
+    step = max(1, col.size // _MEDIAN_SAMPLES)
+    return col[::step]
+
+
 def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
                      params: IngestParams) -> list[str]:
     """Impossible values and gauge/absolute confusion; one message per problem found."""
     out = []
     for name in PRESSURES:
         col = signals[name]
+        # fmin/fmax reductions skip NaN: one cheap pass each, masks only when needed
+        if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):
+            continue
         with np.errstate(invalid="ignore"):
             neg = col < 0
             high = col > params.max_abs_pressure_pa
@@ -236,7 +250,7 @@ def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
     p_atm = _float_meta(meta, "p_atm_pa") or P_ATM_DEFAULT_PA
     # Gauge/absolute: the supply sensor should read the nominal supply + p_atm.
     supply_gauge = _float_meta(meta, "supply_gauge_pa")
-    p_s = signals["p_s_pa"]
+    p_s = _subsample(signals["p_s_pa"])
     if supply_gauge is not None and np.isfinite(p_s).any():
         med = float(np.nanmedian(p_s))
         expected = supply_gauge + p_atm
@@ -248,7 +262,7 @@ def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
             out.append(f"column p_s_pa: median {med:.6g} Pa is near nominal supply + 2 p_atm "
                        f"({expected + p_atm:.6g} Pa): absolute values labelled gauge")
     # The lower chamber is vented to atmosphere (or the reservoir): never near 0 Pa absolute.
-    low = np.fmin(signals["p_a_pa"], signals["p_b_pa"])
+    low = np.fmin(_subsample(signals["p_a_pa"]), _subsample(signals["p_b_pa"]))
     if np.isfinite(low).any():
         med_low = float(np.nanmedian(low))
         if med_low < params.gauge_check_fraction * p_atm:
@@ -260,12 +274,12 @@ def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
     tol = params.position_tolerance_m
     lo, hi = (-tol, stroke + tol) if stroke is not None else (-params.position_limit_m,
                                                               params.position_limit_m)
-    with np.errstate(invalid="ignore"):
-        outside = (x < lo) | (x > hi)
-    if outside.any():
+    if x.size and (np.fmin.reduce(x) < lo or np.fmax.reduce(x) > hi):
+        with np.errstate(invalid="ignore"):
+            outside = (x < lo) | (x > hi)
         k = _first(outside)
         what = (f"[0, stroke_m={stroke:g}] +- {tol:g} m" if stroke is not None
                 else f"+-position_limit_m={params.position_limit_m:g} m (no stroke_m)")
-        out.append(f"column x_m: {int(outside.sum())} value(s) outside {what}, first at sample "
-                   f"{k} ({x[k]:.6g} m): wrong unit or sensor fault?")
+        out.append(f"column x_m: {int(outside.sum())} value(s) outside {what}, first at "
+                   f"sample {k} ({x[k]:.6g} m): wrong unit or sensor fault?")
     return out
