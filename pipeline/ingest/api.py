@@ -186,8 +186,17 @@ class _Cache:
         return run
 
     def save(self) -> None:
-        if self.root is not None and self.dirty:
-            atomic_write_text(self.root / "stat-index.json", json.dumps(self.stat_index))
+        """Write the stat index, merged with what other processes (nightly warm-up workers)
+        wrote meanwhile; a lost entry only costs hashing that file again."""
+        if self.root is None or not self.dirty:
+            return
+        path = self.root / "stat-index.json"
+        try:
+            current = json.loads(path.read_text())
+        except (OSError, ValueError):
+            current = {}
+        current.update(self.stat_index)
+        atomic_write_text(path, json.dumps(current))
 
 
 def _place(src: Path, dst: Path) -> None:
