@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("pipeline.stages.fit", "first-order fits of step runs; knee of tau_c(p_r0) and C_re"),
     "kinematics": ("pipeline.stages.kinematics", "velocity, strokes and stick-slip of every run"),
     "analyze": ("pipeline.stages.analyze", "ingest, kinematics and fits on any logs, outside DVC"),
+    "validate": ("pipeline.stages.validate", "simulation vs experiment vs the paper; model calibration"),
     "report": ("pipeline.stages.report", "HTML and PDF report for reviewers, from one template"),
     "nightly": ("pipeline.stages.nightly", "scheduled job: drop folder -> raw/, dvc repro, trends, summary"),
 }

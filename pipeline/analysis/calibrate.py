@@ -1,0 +1,360 @@
+"""Calibration of the model's uncertain parameters on experiment runs (lmfit), with uncertainty,
+correlations and identifiability; what-if predictions of C_re.
+
+    from pipeline.analysis.calibrate import CalibrationParams, calibration_run, calibrate
+    runs = [calibration_run(meta, samples, spec, p.sample_rate_hz) for ...]   # resampled once
+    result = calibrate(start_model, runs, p)        # -> CalibrationResult
+    model = result.model                            # the calibrated ModelParams
+
+Pure: takes run metadata, sample tables, RunSpecs and frozen parameter objects; never opens a
+file or reads params.yaml. Definitions and measured behaviour: docs/validation.md.
+
+What is fitted ("knobs"): any float field of ModelParams by its name (Cf, hose_volume_r_m3,
+B_kg_s, coulomb_extend_n, ...), plus two derived knobs:
+- dead_volume_m3: both chambers' dead volumes (dead_volume_a_m3 = dead_volume_b_m3);
+- exhaust_asymmetry: exhaust_Av_a_m2 / exhaust_Av_b_m2 (chamber A's exhaust path, used while
+  retracting, relative to B's; B's stays at the start model's value).
+With `static_over_coulomb` > 0 the static (breakaway) friction of each direction follows its
+Coulomb friction: static = static_over_coulomb x coulomb.
+
+Residuals: simulated minus measured position (scaled by x_scale_m) and chamber / reservoir
+pressures (scaled by p_scale_pa), on the simulation grid of `sample_rate_hz`. Uncertainty: the
+covariance s^2 (J'J)^-1 from a central-difference Jacobian at the optimum (s^2 = RSS / dof);
+a parameter with a component along a (numerically) singular direction of J'J gets an infinite
+standard error. "identifiable" = finite interval whose half-width is at most
+`identifiable_rel_halfwidth` of the estimate and the estimate is not at a bound.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import lmfit
+import numpy as np
+from scipy import stats
+
+from pipeline.errors import AnalysisError, ModelError, ParamsError
+from pipeline.model.params import ModelParams
+from pipeline.model.scenarios import RunSpec
+from pipeline.model.simulate import simulate
+
+DERIVED_KNOBS = ("dead_volume_m3", "exhaust_asymmetry")
+FIT_FAILED_RESIDUAL = 100.0   # residual of every point when the simulator fails for a trial set
+_MODEL_FLOATS = {f.name for f in dataclasses.fields(ModelParams) if f.type in (float, "float")}
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One fitted knob: start value (None: the start model's value), lower and upper bound."""
+
+    min: float
+    max: float
+    initial: float | None = None
+
+    def check(self, where: str) -> None:
+        if not (math.isfinite(self.min) and math.isfinite(self.max) and self.min < self.max):
+            raise ParamsError(f"{where}: bounds [{self.min}, {self.max}] must be finite with "
+                              f"min < max")
+        if self.initial is not None and not self.min <= self.initial <= self.max:
+            raise ParamsError(f"{where}.initial = {self.initial} lies outside "
+                              f"[{self.min}, {self.max}]")
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    """params.yaml `validate.calibration`."""
+
+    parameters: dict[str, Bound] = field(default_factory=dict)
+    static_over_coulomb: float = 0.0     # > 0: static friction = this x Coulomb friction
+    sample_rate_hz: float = 100.0        # simulation grid of the fit (reduced for speed; the
+                                         # caller passes it to calibration_run)
+    max_nfev: int = 60                   # bound on least-squares iterations (function evals)
+    diff_step: float = 1e-3              # relative finite-difference step of the optimizer
+    tolerance: float = 1e-6              # ftol = xtol of the optimizer (the simulator's rtol is 1e-5)
+    jacobian_rel_step: float = 1e-3      # central-difference step / bound range, for the covariance
+    x_scale_m: float = 1.0e-3            # residual scale of position
+    p_scale_pa: float = 5.0e3            # residual scale of pressures
+    channels: tuple[str, ...] = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa")
+    confidence: float = 0.95
+    identifiable_rel_halfwidth: float = 0.10
+    high_correlation: float = 0.95       # |r| above this is reported as a high correlation
+    max_duration_s: float = 0.0          # > 0: fit only the first max_duration_s of each run
+    experiments: tuple[str, ...] = ("cyclic",)   # which experiment types enter the fit
+    step_p_r0_gauge_pa: tuple[float, ...] = ()   # and which step runs (p_r0 levels), if any
+
+    def check(self, where: str) -> None:
+        for name in self.parameters:
+            if name not in _MODEL_FLOATS and name not in DERIVED_KNOBS:
+                raise ParamsError(f"{where}.parameters.{name}: not a model parameter (known: "
+                                  f"{', '.join(sorted(_MODEL_FLOATS | set(DERIVED_KNOBS)))})")
+        for name in ("sample_rate_hz", "diff_step", "tolerance", "jacobian_rel_step", "x_scale_m",
+                     "p_scale_pa", "identifiable_rel_halfwidth"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParamsError(f"{where}.{name} = {v!r} must be positive")
+        if not (math.isfinite(self.max_duration_s) and self.max_duration_s >= 0):
+            raise ParamsError(f"{where}.max_duration_s = {self.max_duration_s!r} must be >= 0")
+        if self.static_over_coulomb and self.static_over_coulomb < 1:
+            raise ParamsError(f"{where}.static_over_coulomb = {self.static_over_coulomb} must be "
+                              f"0 (off) or at least 1")
+        if self.max_nfev < 1:
+            raise ParamsError(f"{where}.max_nfev = {self.max_nfev} must be at least 1")
+        if not 0 < self.confidence < 1:
+            raise ParamsError(f"{where}.confidence = {self.confidence} must lie in (0, 1)")
+        if not 0 < self.high_correlation < 1:
+            raise ParamsError(f"{where}.high_correlation = {self.high_correlation} must lie "
+                              f"in (0, 1)")
+        bad = [c for c in self.channels if c not in ("x_m", "p_a_pa", "p_b_pa", "p_r_pa")]
+        if bad or not self.channels:
+            raise ParamsError(f"{where}.channels = {list(self.channels)}: choose from x_m, "
+                              f"p_a_pa, p_b_pa, p_r_pa")
+
+
+@dataclass(frozen=True)
+class CalRun:
+    """One experiment run prepared for calibration: its RunSpec and the measured channels
+    resampled onto the simulation grid t_s = k / sample_rate_hz (NaN where not measured)."""
+
+    run_id: str
+    spec: RunSpec
+    sample_rate_hz: float
+    t_s: np.ndarray
+    channels: dict
+    synthetic: bool
+
+
+def calibration_run(meta: dict, samples, spec: RunSpec, sample_rate_hz: float,
+                    max_duration_s: float = 0.0) -> CalRun:
+    """Resample one experiment run onto the simulation grid of `spec` at `sample_rate_hz`
+    (with max_duration_s > 0: only its first max_duration_s; the spec is shortened to match).
+
+    Times outside the measured range are NaN (excluded). Raises AnalysisError if the run has
+    fewer than two finite samples.
+    """
+    t = samples["t_s"].to_numpy(float)
+    if t.size < 2:
+        raise AnalysisError(f"run {meta.get('run_id', '?')}: fewer than two samples")
+    if max_duration_s and spec.t_end_s > max_duration_s:
+        spec = dataclasses.replace(spec, t_end_s=float(max_duration_s))
+    n = int(math.floor(spec.t_end_s * sample_rate_hz + 1e-9)) + 1
+    grid = np.arange(n) / sample_rate_hz
+    inside = (grid >= t[0]) & (grid <= t[-1])
+    chans = {}
+    for name in ("x_m", "p_a_pa", "p_b_pa", "p_r_pa"):
+        y = samples[name].to_numpy(float)
+        ok = np.isfinite(y)
+        if ok.sum() < 2:
+            chans[name] = np.full(n, np.nan)
+            continue
+        chans[name] = np.where(inside, np.interp(grid, t[ok], y[ok]), np.nan)
+    return CalRun(run_id=str(meta.get("run_id", spec.run_id)), spec=spec,
+                  sample_rate_hz=float(sample_rate_hz), t_s=grid,
+                  channels=chans, synthetic=meta.get("source") == "emulated")
+
+
+def apply_knobs(model: ModelParams, values: dict[str, float], static_over_coulomb: float = 0.0,
+                base: ModelParams | None = None) -> ModelParams:
+    """`model` with the knob values set (derived knobs expanded; see the module docstring).
+
+    base: the model whose exhaust_Av_b_m2 the exhaust_asymmetry multiplies (default `model`).
+    Raises ParamsError for a value the model rejects.
+    """
+    base = base or model
+    changes: dict[str, Any] = {}
+    for name, v in values.items():
+        if name == "dead_volume_m3":
+            changes["dead_volume_a_m3"] = changes["dead_volume_b_m3"] = float(v)
+        elif name == "exhaust_asymmetry":
+            b = base.exhaust_area_m2("b")
+            changes["exhaust_Av_b_m2"] = b
+            changes["exhaust_Av_a_m2"] = float(v) * b
+        else:
+            changes[name] = float(v)
+    if static_over_coulomb:
+        for side in ("extend", "retract"):
+            c = changes.get(f"coulomb_{side}_n", getattr(model, f"coulomb_{side}_n"))
+            changes[f"static_{side}_n"] = static_over_coulomb * c
+    return model.replace(**changes)
+
+
+def knob_value(model: ModelParams, name: str) -> float:
+    """The current value of knob `name` in `model`."""
+    if name == "dead_volume_m3":
+        return 0.5 * (model.dead_volume_a_m3 + model.dead_volume_b_m3)
+    if name == "exhaust_asymmetry":
+        return model.exhaust_area_m2("a") / model.exhaust_area_m2("b")
+    return float(getattr(model, name))
+
+
+def residuals(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> np.ndarray:
+    """Scaled residuals (simulated - measured) of every run and channel, NaN points dropped.
+
+    Raises ModelError if the simulator fails."""
+    out = []
+    for run in runs:
+        sim = simulate(model, run.spec, sample_rate_hz=run.sample_rate_hz)
+        for name in params.channels:
+            meas = run.channels[name]
+            simv = getattr(sim, name)
+            scale = params.x_scale_m if name == "x_m" else params.p_scale_pa
+            r = (simv - meas) / scale
+            out.append(r[np.isfinite(r)])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Result of `calibrate`. estimates: one dict per knob (name, value, stderr, lo, hi, initial,
+    min, max, at_bound, identifiable, reason); correlation: knob -> knob -> r (NaN where
+    undefined); model: the calibrated ModelParams."""
+
+    model: ModelParams
+    start_model: ModelParams
+    estimates: list[dict]
+    correlation: dict
+    rms_before: float
+    rms_after: float
+    n_points: int
+    nfev: int
+    success: bool
+    message: str
+    runs: tuple[str, ...]
+    synthetic: bool
+    seconds: float
+
+    def summary(self) -> dict:
+        return {"start_model": self.start_model.name, "runs": list(self.runs),
+                "synthetic": self.synthetic, "n_points": self.n_points, "nfev": self.nfev,
+                "success": self.success, "message": self.message,
+                "rms_scaled_before": self.rms_before, "rms_scaled_after": self.rms_after,
+                "seconds": self.seconds, "estimates": self.estimates,
+                "correlation": self.correlation}
+
+
+def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
+               rcond: float = 1e-10) -> np.ndarray:
+    """s^2 (J'J)^-1 with s^2 = rss / dof, computed on range-scaled columns.
+
+    Directions of J'J with eigenvalue below rcond x the largest are singular: every parameter
+    with a component above 0.05 along one gets an infinite variance (and NaN covariances).
+    """
+    js = jac * ranges[None, :]
+    jtj = js.T @ js
+    s2 = rss / max(dof, 1)
+    w, v = np.linalg.eigh(jtj)
+    wmax = float(w.max()) if w.size else 0.0
+    good = w > rcond * wmax if wmax > 0 else np.zeros_like(w, dtype=bool)
+    inv = (v[:, good] / w[good]) @ v[:, good].T
+    cov = s2 * inv * ranges[:, None] * ranges[None, :]
+    bad = np.zeros(w.size, dtype=bool)
+    for k in np.flatnonzero(~good):
+        bad |= np.abs(v[:, k]) > 0.05
+    cov[bad, :] = np.nan
+    cov[:, bad] = np.nan
+    cov[bad, bad] = np.inf
+    return cov
+
+
+def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams) -> CalibrationResult:
+    """Fit the knobs of `params.parameters` to `runs`, starting from `start`.
+
+    Returns a CalibrationResult. Raises AnalysisError if there is nothing to fit (no knobs,
+    no runs, fewer residual points than knobs) or the start model itself cannot be simulated.
+    """
+    if not params.parameters:
+        raise AnalysisError("calibration: no parameters to fit (validate.calibration.parameters)")
+    if not runs:
+        raise AnalysisError("calibration: no experiment runs to fit")
+    t0 = time.perf_counter()
+    names = list(params.parameters)
+    init = {n: (b.initial if b.initial is not None else knob_value(start, n))
+            for n, b in params.parameters.items()}
+    for n, b in params.parameters.items():
+        init[n] = min(max(init[n], b.min), b.max)
+    lp = lmfit.Parameters()
+    for n in names:
+        b = params.parameters[n]
+        lp.add(n, value=init[n], min=b.min, max=b.max)
+
+    def model_for(values: dict[str, float]) -> ModelParams:
+        return apply_knobs(start, values, params.static_over_coulomb, base=start)
+
+    try:
+        r0 = residuals(model_for(init), runs, params)
+    except ModelError as exc:
+        raise AnalysisError(f"calibration: the start model fails on the runs: {exc}") from None
+    if r0.size <= len(names):
+        raise AnalysisError(f"calibration: {r0.size} residual points for {len(names)} parameters")
+
+    def fcn(p: lmfit.Parameters) -> np.ndarray:
+        try:
+            return residuals(model_for({n: p[n].value for n in names}), runs, params)
+        except (ModelError, ParamsError):
+            return np.full(r0.size, FIT_FAILED_RESIDUAL)
+
+    res = lmfit.minimize(fcn, lp, method="least_squares", max_nfev=params.max_nfev,
+                         diff_step=params.diff_step, x_scale="jac",
+                         ftol=params.tolerance, xtol=params.tolerance)
+    best = {n: float(res.params[n].value) for n in names}
+    model = model_for(best)
+    r1 = residuals(model, runs, params)
+    lo_b = np.array([params.parameters[n].min for n in names])
+    hi_b = np.array([params.parameters[n].max for n in names])
+    ranges = hi_b - lo_b
+    # central-difference Jacobian at the optimum, steps inside the bounds
+    jac = np.empty((r1.size, len(names)))
+    x = np.array([best[n] for n in names])
+    for j, n in enumerate(names):
+        h = params.jacobian_rel_step * ranges[j]
+        xp, xm = x.copy(), x.copy()
+        xp[j] = min(x[j] + h, hi_b[j])
+        xm[j] = max(x[j] - h, lo_b[j])
+        rp = residuals(model_for(dict(zip(names, xp))), runs, params)
+        rm = residuals(model_for(dict(zip(names, xm))), runs, params)
+        jac[:, j] = (rp - rm) / (xp[j] - xm[j])
+    rss = float(r1 @ r1)
+    dof = r1.size - len(names)
+    cov = covariance(jac, rss, dof, ranges)
+    tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
+    se = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    estimates = []
+    for j, n in enumerate(names):
+        b = params.parameters[n]
+        at_bound = bool(min(x[j] - b.min, b.max - x[j]) <= 1e-6 * ranges[j])
+        half = tq * se[j]
+        scale = max(abs(x[j]), 1e-3 * ranges[j])
+        high = [(names[k], float(corr[j, k])) for k in range(len(names))
+                if k != j and np.isfinite(corr[j, k]) and abs(corr[j, k]) > params.high_correlation]
+        if not res.success:
+            ident, reason = False, f"fit did not converge ({res.message}): interval not reliable"
+        elif not np.isfinite(se[j]):
+            ident, reason = False, "not identifiable: singular direction of J'J (no information)"
+        elif at_bound:
+            ident, reason = False, f"at its bound ({b.min:g} .. {b.max:g}): interval not meaningful"
+        elif half > params.identifiable_rel_halfwidth * scale:
+            ident, reason = False, (f"not identifiable: {params.confidence:.0%} half-width "
+                                    f"{half:.3g} is {half / scale:.0%} of the estimate")
+        else:
+            ident, reason = True, f"{params.confidence:.0%} half-width {half / scale:.1%} of the estimate"
+        if high:
+            reason += "; high correlation with " + ", ".join(f"{k} (r = {r:+.3f})" for k, r in high)
+        estimates.append({
+            "name": n, "value": float(x[j]), "stderr": float(se[j]),
+            "lo": float(x[j] - half), "hi": float(x[j] + half), "initial": float(init[n]),
+            "min": b.min, "max": b.max, "at_bound": at_bound, "identifiable": ident,
+            "reason": reason,
+        })
+    correlation = {n: {m: (float(corr[j, k]) if np.isfinite(corr[j, k]) else None)
+                       for k, m in enumerate(names)} for j, n in enumerate(names)}
+    return CalibrationResult(
+        model=dataclasses.replace(model, name=f"calibrated({start.name})"), start_model=start,
+        estimates=estimates, correlation=correlation,
+        rms_before=float(np.sqrt(np.mean(r0 ** 2))), rms_after=float(np.sqrt(np.mean(r1 ** 2))),
+        n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),
+        message=str(res.message), runs=tuple(r.run_id for r in runs),
+        synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0)

@@ -1,0 +1,245 @@
+"""Validation (pipeline/analysis/validate.py): the simulator against itself (exactly zero
+error), an emulated rig against the simulator (deviations equal to ones computed here
+independently), alignment at command edges, matching, on-demand simulation, tolerances, the
+paper table."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.analysis.kinematics import KinematicsParams
+from pipeline.analysis.validate import (Run, Tolerance, ValidateParams, align_at_edges,
+                                        command_edges, compare_variant, deviation, match_runs,
+                                        paper_table, sim_run, spec_for_run, trace_comparison,
+                                        verdict_counts)
+from pipeline.analysis.velocity import segmented_velocity
+from pipeline.errors import AnalysisError, ParamsError
+from pipeline.model.emulate import SensorParams, measure
+from pipeline.model.params import model_params
+from pipeline.model.scenarios import RunSpec, scenario_specs
+from pipeline.model.simulate import simulate
+from pipeline.params import build, load_params
+from pipeline.stages.fit import FitParams
+
+PARAMS = load_params("params.yaml")
+KIN = KinematicsParams()
+FIT = FitParams()
+
+
+def vparams(**changes) -> ValidateParams:
+    block = dict(PARAMS["validate"])
+    block.update(changes)
+    return build(ValidateParams, block, "validate")
+
+
+VP = vparams()
+
+
+def cyclic_spec(exhaust: str, t_end_s: float, fs: float) -> RunSpec:
+    spec = scenario_specs(PARAMS, f"cyclic-{exhaust}")[0]
+    return dataclasses.replace(spec, t_end_s=t_end_s, sample_rate_hz=fs)
+
+
+def as_experiment(meta: dict, source: str = "rig") -> dict:
+    out = dict(meta)
+    out["source"] = source
+    out["run_id"] = f"exp_{meta['run_id']}"
+    out.pop("model_parameter_set", None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reservoir_pair():
+    """Truth (emulated set) at 500 Hz, its noisy measurement, and paper-figures at 1000 Hz."""
+    spec = cyclic_spec("reservoir", 15.0, 500.0)
+    truth = simulate(model_params(PARAMS, "emulated"), spec)
+    cols = measure(truth, SensorParams(), np.random.default_rng(20261213))
+    exp = pd.DataFrame({"t_s": truth.t_s, **cols})
+    meta_e = as_experiment(truth.meta, "emulated")
+    meta_s, sim = sim_run(model_params(PARAMS, "paper-figures"),
+                          dataclasses.replace(spec, sample_rate_hz=1000.0))
+    return truth, meta_e, exp, meta_s, sim
+
+
+def test_simulator_against_its_own_output_is_exactly_zero():
+    model = model_params(PARAMS, "paper-figures")
+    runs = []
+    for ex in ("reservoir", "atmosphere"):
+        meta, samples = sim_run(model, cyclic_spec(ex, 15.0, 500.0))
+        runs.append((meta, samples))
+    for pr0 in (0.0, 1e5, 2e5, 3e5, 4e5):
+        spec = RunSpec(run_id=f"s{pr0:g}", scenario="step-sweep", experiment="step",
+                       exhaust="reservoir", supply_gauge_pa=5e5, reservoir_initial_gauge_pa=pr0,
+                       t_end_s=3.0, sample_rate_hz=500.0)
+        runs.append(sim_run(model, spec))
+    exps = [Run(as_experiment(m), s.copy()) for m, s in runs]
+    sims = [Run(m, s) for m, s in runs]
+    res = compare_variant(exps, sims, params=VP, kin=KIN, fit=FIT, variant="self")
+    assert len(res["traces"]) == 3 + 2 + 5 * 3   # x, v (and p_r with a reservoir) per run
+    for r in res["traces"]:
+        assert r["rmse"] == 0.0 and r["max_abs_dev"] == 0.0 and r["verdict"] == "pass", r
+    assert len(res["scalars"]) == 5 + 2
+    for r in res["scalars"] + res["steps"]:
+        assert r["difference"] == 0.0 and r["verdict"] == "pass", r
+    assert len(res["steps"]) == 5
+    for r in res["knees"]:
+        assert r["verdict"] in ("pass", "n/a")
+        if r["verdict"] == "pass":
+            assert r["difference"] == 0.0
+    assert verdict_counts(res["traces"] + res["scalars"] + res["steps"])["fail"] == 0
+
+
+def test_emulated_deviations_match_independent_computation(reservoir_pair):
+    truth, meta_e, exp, meta_s, sim = reservoir_pair
+    rows, table = trace_comparison(meta_e, exp, sim, KIN)
+    by = {r["quantity"]: r for r in rows}
+    # independent: both runs' edges sit at the same times, so alignment is plain interpolation
+    t_e, t_s = exp["t_s"].to_numpy(), sim["t_s"].to_numpy()
+    np.testing.assert_allclose(command_edges(t_e, exp["valve"]), command_edges(t_s, sim["valve"]))
+    v_e = segmented_velocity(t_e, exp["x_m"].to_numpy(), KIN.velocity).v_m_s
+    v_s = segmented_velocity(t_s, sim["x_m"].to_numpy(), KIN.velocity).v_m_s
+    for q, ye, ys in (("x_m", exp["x_m"].to_numpy(), sim["x_m"].to_numpy()),
+                      ("v_m_s", v_e, v_s),
+                      ("p_r_pa", exp["p_r_pa"].to_numpy(), sim["p_r_pa"].to_numpy())):
+        d = np.interp(t_e, t_s, ys) - ye
+        rmse = math.sqrt(np.mean(d ** 2))
+        i = int(np.argmax(np.abs(d)))
+        assert by[q]["rmse"] == pytest.approx(rmse, rel=1e-9)
+        assert by[q]["nrmse"] == pytest.approx(rmse / (ye.max() - ye.min()), rel=1e-9)
+        assert by[q]["max_abs_dev"] == pytest.approx(abs(d[i]), rel=1e-9)
+        assert by[q]["t_max_dev_s"] == pytest.approx(t_e[i], abs=1e-12)
+        assert by[q]["stroke_at_max_dev"] == int(np.searchsorted(command_edges(t_e, exp["valve"]),
+                                                                 t_e[i], side="right")) - 1
+    # friction and asymmetry make the model differ by far more than the sensor noise
+    assert by["x_m"]["nrmse"] > 0.02
+    assert by["v_m_s"]["max_abs_dev"] > 0.05
+    np.testing.assert_allclose(table["x_sim_m"], np.interp(t_e, t_s, sim["x_m"]), rtol=0, atol=1e-15)
+
+
+def test_measurement_against_its_own_truth_is_the_sensor_noise(reservoir_pair):
+    truth, meta_e, exp, _, _ = reservoir_pair
+    truth_df = pd.DataFrame({"t_s": truth.t_s, "x_m": truth.x_m, "p_a_pa": truth.p_a_pa,
+                             "p_b_pa": truth.p_b_pa, "p_r_pa": truth.p_r_pa,
+                             "p_s_pa": truth.p_s_pa, "valve": truth.valve})
+    rows, _ = trace_comparison(meta_e, exp, truth_df, KIN)
+    by = {r["quantity"]: r for r in rows}
+    q = SensorParams().position_step_m
+    expected_x = math.sqrt(0.2e-3 ** 2 + q ** 2 / 12)          # noise + quantization, rms
+    assert 0.8 * expected_x < by["x_m"]["rmse"] < 1.2 * expected_x
+    expected_p = math.sqrt(300.0 ** 2 + SensorParams().pressure_step_pa ** 2 / 12)
+    assert 0.8 * expected_p < by["p_r_pa"]["rmse"] < 1.2 * expected_p
+
+
+def test_alignment_at_edges_undoes_a_shift_per_edge():
+    t_ref = np.arange(0, 10.0, 0.01)
+    edges_ref = np.array([1.0, 4.0, 7.0])
+    shifts = np.array([0.05, -0.02, 0.10])   # the other run's edges come at other times
+    edges_other = edges_ref + shifts
+    t_other = np.arange(0, 12.0, 0.001)
+    # a piecewise-linear signal: slope 1 after every edge, measured from the edge
+    def signal(t, edges):
+        k = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 1)
+        return 10 * k + (t - edges[k])
+    y = align_at_edges(t_ref, edges_ref, t_other, signal(t_other, edges_other), edges_other)
+    want = signal(t_ref, edges_ref)
+    # interval 0 of the other run is 0.07 s shorter: those reference samples have no partner
+    gap = (t_ref >= 4.0 - 0.07 - 1e-9) & (t_ref < 4.0)
+    assert np.isnan(y[gap]).all() and gap.sum() == 7
+    np.testing.assert_allclose(y[~gap], want[~gap], atol=1e-12)
+    with pytest.raises(AnalysisError, match="at least one command edge"):
+        align_at_edges(t_ref, [], t_other, t_other, edges_other)
+
+
+def test_deviation_exact_and_empty():
+    t = np.arange(5.0)
+    r = deviation(t, [0, 1, 2, 3, 4], [0, 1, 5, 3, 4], name="x_m", unit="m")
+    assert r["rmse"] == pytest.approx(math.sqrt(9 / 5)) and r["max_abs_dev"] == 3.0
+    assert r["t_max_dev_s"] == 2.0 and r["nrmse"] == pytest.approx(math.sqrt(9 / 5) / 4)
+    r = deviation(t, [np.nan] * 5, [0] * 5, name="x_m", unit="m")
+    assert r["n"] == 0 and math.isnan(r["rmse"])
+
+
+def _meta(**kw):
+    base = {"run_id": "r", "experiment": "step", "exhaust": "reservoir",
+            "supply_gauge_pa": "500000", "reservoir_initial_gauge_pa": "100000",
+            "reservoir_volume_m3": "0.0022", "source": "emulated"}
+    base.update(kw)
+    return base
+
+
+def test_matching_on_scenario_and_model_set():
+    exps = [_meta(run_id="a"), _meta(run_id="b", reservoir_initial_gauge_pa="150000"),
+            _meta(run_id="c", reservoir_volume_m3="0.004"),
+            _meta(run_id="d", experiment="cyclic", exhaust="atmosphere", source="rig")]
+    sims = [_meta(run_id="s1", source="sim", model_parameter_set="paper-figures",
+                  reservoir_initial_gauge_pa="101000"),
+            _meta(run_id="s2", source="sim", model_parameter_set="table1",
+                  reservoir_initial_gauge_pa="150000"),
+            _meta(run_id="s3", source="sim", model_parameter_set="paper-figures",
+                  experiment="cyclic", exhaust="atmosphere", reservoir_volume_m3="0.002")]
+    m = {r["run_id"]: r for r in match_runs(exps, sims, VP)}
+    assert m["a"]["sim_run_id"] == "s1"            # 1 kPa apart: within match_pressure_pa
+    assert m["b"]["sim_run_id"] is None            # only table1 has 1.5 bar
+    assert m["c"]["sim_run_id"] is None            # other reservoir volume
+    assert m["d"]["sim_run_id"] == "s3"            # atmosphere: the volume does not matter
+    assert m["a"]["synthetic"] is True and m["d"]["synthetic"] is False
+    m1 = {r["run_id"]: r for r in match_runs(exps, sims, VP, model_set="table1")}
+    assert m1["b"]["sim_run_id"] == "s2" and m1["a"]["sim_run_id"] is None
+
+
+def test_on_demand_spec_reproduces_the_simulated_run():
+    model = model_params(PARAMS, "paper-figures")
+    spec = cyclic_spec("reservoir", 9.0, 200.0)
+    meta, samples = sim_run(model, spec)
+    spec2 = spec_for_run(meta, samples)
+    assert spec2.t_first_edge_s == pytest.approx(0.2) and spec2.period_s == pytest.approx(6.0)
+    assert spec2.t_end_s == pytest.approx(9.0) and spec2.sample_rate_hz == 200.0
+    _, again = sim_run(model, spec2)
+    assert np.max(np.abs(again["x_m"].to_numpy() - samples["x_m"].to_numpy())) < 1e-9
+    flat = samples.assign(valve=np.zeros(len(samples), dtype=np.int8))
+    with pytest.raises(AnalysisError, match="valve never changes"):
+        spec_for_run(meta, flat)
+
+
+def test_tolerance_verdicts_and_parameter_errors():
+    tol = Tolerance(abs=0.02, rel=0.1)
+    assert tol.verdict(0.3, 0.35) == "pass"        # allowed 0.02 + 0.03 = 0.05
+    assert tol.verdict(0.3, 0.351) == "fail"
+    assert tol.verdict(math.nan, 0.3) == "n/a"
+    with pytest.raises(ParamsError, match=r"validate.tolerances: missing \['c_re'\]"):
+        tols = dict(PARAMS["validate"]["tolerances"])
+        tols.pop("c_re")
+        vparams(tolerances=tols)
+    with pytest.raises(ParamsError, match=r"tolerances.x_nrmse.abs = -1"):
+        vparams(tolerances={**PARAMS["validate"]["tolerances"], "x_nrmse": {"abs": -1}})
+    with pytest.raises(ParamsError, match="speed_drop_fraction"):
+        vparams(speed_drop_fraction=1.5)
+
+
+def test_paper_table_verdicts_with_numbers():
+    ref = {"simulation": {"table1": {"Cf": 0.65}, "reservoir": {"strokes_before_stop": 8,
+                                                                "peak_speed_m_s": 0.4}},
+           "experiment": {"reservoir": {"strokes_before_stop": [7, 8],
+                                        "tank_rise_per_stroke_bar": 0.5}}}
+    sim = {"reservoir": {"full_strokes_before_stop": 6, "peak_v_extend_m_s": 0.403,
+                         "peak_v_retract_m_s": 0.401, "rise_per_stroke_pa": 0.82e5}}
+    exp = {"reservoir": {"full_strokes_before_stop": 7, "rise_per_stroke_pa": 0.52e5}}
+    rows = {r["key"]: r for r in paper_table(
+        ref, sim=sim, sim_table1={}, exp=exp, knees={}, steps_levels={},
+        table1=model_params(PARAMS, "table1"), params=VP, sim_variant="paper-figures",
+        exp_synthetic=True)}
+    assert rows["simulation.table1.Cf"]["simulation"] == 0.65
+    assert rows["simulation.table1.Cf"]["verdict_simulation"] == "pass"
+    r = rows["simulation.reservoir.strokes_before_stop"]
+    assert (r["paper"], r["simulation"], r["verdict_simulation"]) == (8, 6, "fail")  # 2 > 1 allowed
+    assert rows["simulation.reservoir.peak_speed_m_s"]["verdict_simulation"] == "pass"
+    r = rows["experiment.reservoir.strokes_before_stop"]
+    assert r["verdict_experiment"] == "pass" and r["verdict_simulation"] == "pass"  # 6 is 1 below 7
+    r = rows["experiment.reservoir.tank_rise_per_stroke_bar"]
+    assert r["experiment"] == pytest.approx(0.52) and r["verdict_experiment"] == "pass"
+    assert r["simulation"] == pytest.approx(0.82) and r["verdict_simulation"] == "fail"
+    assert r["experiment_synthetic"] is True
