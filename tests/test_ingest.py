@@ -384,3 +384,40 @@ def test_command_exit_status(tmp_path, capsys):
     params.write_text("other: {}\n")
     with pytest.raises(ParamsError, match="no block 'ingest'"):
         stage.run(_args(raw, "--out", tmp_path / "o6", "--params", params))
+
+
+def test_random_damage_never_raises_out_of_ingest(tmp_path):
+    """Cuts, bit flips and overwritten spans, in both MCAP layouts and CSV: always a row."""
+    from pipeline.ingest.api import ingest_file
+
+    meta, cols = synthetic_run(1200, rng=np.random.default_rng(4))
+    sources = {"block.mcap": block_bytes(meta, cols, samples_per_block=100, chunk_size=8_000)}
+    buf = io.BytesIO()
+    write_sample_mcap(buf, meta, cols, chunk_size=8_000)
+    sources["sample.mcap"] = buf.getvalue()
+    s = io.StringIO()
+    write_plc_csv(s, meta, cols)
+    sources["plc.csv"] = s.getvalue().encode()
+    rng = np.random.default_rng(12)
+    for name, data in sources.items():
+        for trial in range(40):
+            bad = bytearray(data)
+            kind = trial % 3
+            if kind == 0:
+                bad = bad[: int(rng.integers(0, len(bad)))]
+            elif kind == 1:
+                for pos in rng.integers(0, len(bad), 3):
+                    bad[pos] ^= 1 << int(rng.integers(0, 8))
+            else:
+                start = int(rng.integers(0, len(bad)))
+                span = rng.integers(0, 256, 64, dtype=np.uint8).tobytes()
+                bad[start:start + 64] = span
+            path = tmp_path / f"{trial}_{name}"
+            path.write_bytes(bytes(bad))
+            row, meta_out, samples = ingest_file(path, PARAMS)
+            assert row["status"] in ("ok", "recovered", "rejected")
+            assert (samples is None) == (row["status"] == "rejected")
+            if samples is not None:
+                assert len(samples) <= 1200
+            else:
+                assert row["reason"]
