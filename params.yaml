@@ -104,7 +104,7 @@ kinematics:
     cutoff_hz: 8.0           # -3 dB point of the zero-phase Butterworth low-pass
     filter_order: 2          # order of one pass (forward + backward doubles it)
     break_window_s: 0.04     # line fits either side of a candidate velocity break
-    break_jump_m_s: 0.15     # slope change that makes a break (end-stop impacts, sticks)
+    break_jump_m_s: 0.12     # slope change that makes a break (end-stop impacts, sticks)
     edge_fit_s: 0.05         # line fitted at each piece end to pad it
     gap_factor: 1.5          # a time step > gap_factor x median step is a gap
     gap_margin_s: 0.05       # samples this close to a gap or dropout are flagged
@@ -122,6 +122,45 @@ kinematics:
     hysteresis_m_s: 0.02     # slow until |v| > threshold + hysteresis
     min_duration_s: 0.02     # shortest event
     band: [0.05, 0.95]       # judged only between 5 % and 95 % of the stroke
+
+report:
+  # the reviewers' report (pipeline/report, docs/reports.md): layout only, no analysis choices
+  title: "aircap: capture of cylinder exhaust air: analysis report"
+  page_size: A4                  # A4, A3, letter, legal
+  figure_width_in: 6.5           # fits A4 with 13 mm margins
+  figure_height_in: 3.0
+  font_size_pt: 9.0
+  max_trace_points: 2000         # traces decimated to this many points per line (SVG size)
+  step_supply_gauge_pa: 5.0e+5   # supply pressure of the step-response figure (gauge)
+  run_figures: true              # a small position/velocity figure per run
+  generated_by: aircap report
+  gas_constant_j_kg_k: 287.0     # R, T of the supplied-air estimate (paper, Table 1)
+  temperature_k: 293.0
+
+nightly:
+  # the scheduled job (pipeline/nightly, docs/nightly.md); times as named, paths in the project
+  raw_subdir: raw/nightly          # logs are moved to raw/nightly/<night>/<name>
+  min_age_minutes: 10.0            # modified more recently: still being written, next night
+  footer_grace_hours: 24.0         # MCAP without footer older than this: taken in (crashed logger)
+  suffixes: [.mcap, .csv]
+  history_dir: processed/history   # ledger, nights, trends.csv, dvc logs: not a DVC out
+  summary_json: reports/nightly.json
+  lock_file: .aircap-nightly.lock
+  ingest_dir: processed/ingest     # where dvc.yaml's stages write (read after dvc repro)
+  ingest_cache: processed/cache/ingest
+  fit_dir: processed/fit
+  kinematics_dir: processed/kinematics
+  prewarm_workers: 2               # processes reading new logs into the ingest cache
+  dvc_timeout_s: 21600.0           # stop dvc repro after 6 h
+  night_rollover_hour: 12          # a job started before noon belongs to the previous night
+  baseline_nights: 3               # first nights of a rig's series = its baseline
+  p0_tolerance_pa: 1000.0          # |p_r0 gauge| below this counts as p_r0 = 0
+  drift_limits_rel:                # alarm when |value - baseline| / |baseline| exceeds
+    tau_c_p0_s: 0.15
+    knee_gauge_pa: 0.15
+    c_re: 0.15
+    peak_v_m_s: 0.15
+    strokes_to_stall: 0.25
 
 validate:
   # validation and calibration (pipeline/analysis/validate.py, calibrate.py; docs/validation.md).

@@ -21,8 +21,9 @@ forward and backward) applied piecewise:
    than `break_jump_m_s` (end-stop impacts, where velocity drops to zero within a few ms, and
    the sharpest stroke starts); a smoother that runs across such a corner smears it over its
    whole window;
-3. each piece is padded at both ends with the straight line fitted over its first/last
-   `edge_fit_s`, filtered forward and backward, and differentiated by central differences.
+3. each piece is padded at both ends with the tangent, at its end sample, of the quadratic
+   fitted over its first/last `edge_fit_s` (a straight line where that is fewer than 6
+   samples), filtered forward and backward, and differentiated by central differences.
 
 Samples within `gap_margin_s` of a gap or dropout are flagged FLAG_NEAR_GAP. The noise floor is
 the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` for at least
@@ -60,7 +61,7 @@ class VelocityParams:
     cutoff_hz: float = 8.0          # -3 dB frequency of the forward-backward low-pass
     filter_order: int = 2           # Butterworth order of one pass (1..4)
     break_window_s: float = 0.04    # one-sided line fits for break detection
-    break_jump_m_s: float = 0.15    # slope difference that makes a break
+    break_jump_m_s: float = 0.12    # slope difference that makes a break
     edge_fit_s: float = 0.05        # line fitted at each piece end for padding
     gap_factor: float = 1.5         # a time step > gap_factor x median step is a gap
     gap_margin_s: float = 0.05      # samples this close to a gap are flagged
@@ -325,9 +326,10 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
     (per sample) marks a candidate; candidates whose blocks would cross one of `cuts` (a cut
     after that index) are dropped; of candidates of one sign closer than 2 w (or of any sign
     closer than 2 h) the larger is kept. The
-    corner is placed where the line fitted over w samples before the candidate meets the line
-    fitted over w samples after it (both clear of the +-h samples where J cannot tell the
-    corner apart), so that a corner between two samples is assigned to the correct side.
+    corner is placed where the line fitted over w samples before the candidate (at least 8
+    where the speed drops) meets the line fitted over as many after it (both clear of the +-h
+    samples where J cannot tell the corner apart, and of neighbouring corners), so that a
+    corner between two samples is assigned to the correct side.
     """
     h = max(2, w // 2)
     stride = max(1, h // 2)
@@ -361,20 +363,69 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
     # lines stop short of the neighbouring corners (a short stick has two corners close by)
     prev = np.concatenate([[-h - 1], c[:-1]])
     nxt = np.concatenate([c[1:], [x.size + h]])
-    l_start = np.maximum(c - h - w, prev + h + 1)
+    # where the speed drops (an impact, a stick) both sides are straight: fit over at least
+    # 8 samples (w is only 4 at 100 Hz); where it rises (a start) the far side curves: w only
+    jc = np.asarray(kept_j)
+    l0 = np.maximum(c - h - w, 0)
+    _, s_before, _ = _masked_lines(x, l0, np.maximum(c - h - l0, 1), w)
+    wl = np.where(np.abs(s_before + jc) < np.abs(s_before), max(w, 8), w)
+    l_start = np.maximum(c - h - wl, prev + h + 1)
     l_len = c - h - l_start
     r_start = c + h + 1
-    r_len = np.minimum(c + h + 1 + w, nxt - h) - r_start
+    r_len = np.minimum(c + h + 1 + wl, nxt - h) - r_start
     ok = (l_start >= 0) & (l_len >= 3) & (r_len >= 3) & (r_start + r_len <= x.size)
     cc = c[ok]
     if cc.size:
-        ml, sl, kl = _masked_lines(x, l_start[ok], l_len[ok], w)
-        mr, sr, kr = _masked_lines(x, r_start[ok], r_len[ok], w)
+        ml, sl, kl = _masked_lines(x, l_start[ok], l_len[ok], max(w, 8))
+        mr, sr, kr = _masked_lines(x, r_start[ok], r_len[ok], max(w, 8))
         # intersection: ml + sl (k - kl) = mr + sr (k - kr)
         den = sl - sr
         kc = np.divide(mr - ml + sl * kl - sr * kr, den, out=cc.astype(float), where=den != 0)
         c[ok] = np.clip(np.floor(kc), cc - h - 1, cc + h).astype(np.int64)
     return c
+
+
+EDGE_QUADRATIC = True   # pad with the tangent of a quadratic fit (a line where < 6 samples)
+
+
+def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, left: bool):
+    """Value and slope (per sample) at a piece end from a LS quadratic over its min(m, len)
+    end samples (a line where fewer than 6). `edge` is the piece start (left) or end (right,
+    exclusive)."""
+    mm = np.minimum(m, length)
+    j = np.arange(m)[None, :]
+    valid = j < mm[:, None]
+    if left:
+        idx = edge[:, None] + j                     # j = 0 is the end sample
+    else:
+        idx = edge[:, None] - 1 - j
+    vals = np.where(valid, x[np.clip(idx, 0, x.size - 1)], 0.0)
+    u = np.where(valid, j.astype(float), 0.0)      # distance from the end, samples
+    w = valid.astype(float)
+    quad = mm >= 6
+    # weighted normal equations for a + b u + c u^2 (c = 0 where not quad)
+    s0 = w.sum(1); s1 = (w * u).sum(1); s2 = (w * u * u).sum(1)
+    s3 = (w * u ** 3).sum(1); s4 = (w * u ** 4).sum(1)
+    t0 = (w * vals).sum(1); t1 = (w * u * vals).sum(1); t2 = (w * u * u * vals).sum(1)
+    a = np.empty(edge.size); b = np.empty(edge.size)
+    for q in (True, False):
+        sel = quad == q
+        if not sel.any():
+            continue
+        if q:
+            M = np.stack([np.stack([s0, s1, s2], -1), np.stack([s1, s2, s3], -1),
+                          np.stack([s2, s3, s4], -1)], -2)[sel]
+            rhs = np.stack([t0, t1, t2], -1)[sel]
+        else:
+            M = np.stack([np.stack([s0, s1], -1), np.stack([s1, s2], -1)], -2)[sel]
+            rhs = np.stack([t0, t1], -1)[sel]
+            one = s0[sel] == 1
+            M[one] = np.array([[1.0, 0.0], [0.0, 1.0]])
+        coef = np.linalg.solve(M, rhs[..., None])[..., 0]
+        a[sel], b[sel] = coef[:, 0], coef[:, 1]
+    # slope along increasing index: u runs inward at the left end, outward... at the right
+    # end u counts backwards, so d/dk = -d/du
+    return a, (b if left else -b)
 
 
 def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarray:
@@ -402,11 +453,15 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
     """
     nseg = starts.size
     lengths = ends - starts
-    mean_l, sl, kl = _masked_lines(x, starts, lengths, m)
-    a_r = ends - np.minimum(m, lengths)
-    mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
-    x0 = mean_l + sl * (starts - kl)
-    x1 = mean_r + sr * (ends - 1 - kr)
+    if EDGE_QUADRATIC:
+        x0, sl = _edge_tangent(x, starts, lengths, m, left=True)
+        x1, sr = _edge_tangent(x, ends, lengths, m, left=False)
+    else:
+        mean_l, sl, kl = _masked_lines(x, starts, lengths, m)
+        a_r = ends - np.minimum(m, lengths)
+        mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
+        x0 = mean_l + sl * (starts - kl)
+        x1 = mean_r + sr * (ends - 1 - kr)
     kk = np.arange(1, pad + 1, dtype=float)
     left_vals = x0[:, None] - sl[:, None] * kk[::-1][None, :]
     right_vals = x1[:, None] + sr[:, None] * kk[None, :]
