@@ -260,6 +260,7 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
     for p in ik.clean_partials(project / np_.raw_subdir):
         progress.log(f"removed a partial copy left by a killed job: {p}")
     clean_prewarm(project / np_.ingest_cache)
+    _clean_atomic_leftovers(project, np_)
 
     # 3. intake
     try:
@@ -347,6 +348,18 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
             return fail(f"disk full writing the summary: {exc}")
         raise
+
+
+def _clean_atomic_leftovers(project: Path, np_: NightlyParams) -> None:
+    """Remove temporary files of atomic writes this job makes, left by a kill -9."""
+    history = project / np_.history_dir
+    if history.is_dir():
+        for p in history.rglob(".*.tmp"):
+            p.unlink(missing_ok=True)
+    summary = project / np_.summary_json
+    if summary.parent.is_dir():
+        for p in summary.parent.glob(f".{summary.name}.*.tmp"):
+            p.unlink(missing_ok=True)
 
 
 def _unreported_raw(project: Path, np_: NightlyParams, ledger: dict) -> list[Path]:
