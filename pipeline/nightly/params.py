@@ -14,7 +14,7 @@ from pipeline.params import block, build
 DEFAULT_DRIFT_LIMITS = {
     "tau_c_p0_s": 0.15,          # step time constant at p_r0 = 0
     "knee_gauge_pa": 0.15,       # knee of tau_c(p_r0)
-    "c_re": 0.15,                # knee / supply, absolute-pressure ratio
+    "c_re": 0.15,                # knee / supply, gauge ratio (the paper's C_re)
     "peak_v_m_s": 0.15,          # median peak speed of full strokes, per direction
     "strokes_to_stall": 0.25,    # full strokes before the first stalled stroke (reservoir)
 }

@@ -6,7 +6,7 @@ night) the trend table has one row per quantity and condition:
 
   tau_c_p0_s        median fitted tau_c of ok step runs with p_r0 = 0, per supply [s]
   knee_gauge_pa     knee of tau_c(p_r0) from that night's step runs, per supply [Pa gauge]
-  c_re              C_re of that knee (knee / supply, absolute pressures) [-]
+  c_re              C_re of that knee (knee / supply, gauge, as the paper) [-]
   peak_v_m_s        median |peak speed| of full strokes, per experiment, exhaust, supply and
                     direction [m/s]
   strokes_to_stall  median count of full strokes before the first stalled stroke of runs
