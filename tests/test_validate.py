@@ -243,3 +243,42 @@ def test_paper_table_verdicts_with_numbers():
     assert r["experiment"] == pytest.approx(0.52) and r["verdict_experiment"] == "pass"
     assert r["simulation"] == pytest.approx(0.82) and r["verdict_simulation"] == "fail"
     assert r["experiment_synthetic"] is True
+
+
+def test_validate_command_end_to_end(tmp_path):
+    """aircap validate on shipped synthetic logs (no simulated runs: every partner simulated on
+    demand), with a short calibration; outputs written, labelled synthetic, exit 0."""
+    import json
+    from pathlib import Path
+
+    from pipeline.cli import main
+    from pipeline.stages.ingest import ingest
+
+    raw = Path("raw/emulated")
+    files = [raw / "emu-01_20261212T0302_cyclic_reservoir.mcap"] + sorted(raw.glob("*_step_ps6_*.mcap"))
+    ingest(files, tmp_path / "ingest", PARAMS)
+    rc = main(["validate", str(tmp_path / "ingest"), "--out", str(tmp_path / "val"),
+               "--set", "validate.calibration.max_nfev=3",
+               "--set", "validate.calibration.max_duration_s=6.0",
+               "--set", "validate.whatif.supply_gauge_pa=[]",
+               "--set", "validate.whatif.reservoir_volume_m3=[]"])
+    assert rc == 0
+    v = json.loads((tmp_path / "val" / "validation.json").read_text())
+    assert v["synthetic"] is True and "SYNTHETIC" in v["synthetic_note"]
+    assert len(v["matches"]) == 10 and all(m["on_demand"] for m in v["matches"])
+    before = v["comparisons"]["before"]
+    assert all(r["synthetic"] for r in before["traces"] + before["scalars"] + before["tau_c"])
+    assert {r["model_variant"] for r in before["traces"]} == {"paper-figures"}
+    assert {r["model_variant"] for r in v["comparisons"]["after"]["traces"]} == {"calibrated(paper-figures)"}
+    assert len(before["tau_c"]) == 9 and before["knee"][0]["quantity"] == "knee_gauge_pa"
+    keys = {r["key"] for r in v["paper"]["before"]}
+    assert "experiment.step.c_re.ps6bar" in keys and "simulation.table1.Cf" in keys
+    assert v["calibration"]["nfev"] <= 3 + 1 and not v["calibration"]["success"]
+    assert all(not e["identifiable"] for e in v["calibration"]["estimates"])   # did not converge
+    m = json.loads((tmp_path / "val" / "metrics.json").read_text())
+    assert m["synthetic"] is True and m["before"]["pass"] == before["counts"]["pass"]
+    tau = pd.read_csv(tmp_path / "val" / "plots" / "tau_c.csv")
+    assert set(tau["source"]) == {"experiment (SYNTHETIC)", "sim paper-figures",
+                                  "sim calibrated(paper-figures)"}
+    tr = pd.read_csv(tmp_path / "val" / "plots" / "traces_reservoir.csv")
+    assert tr["run"].str.contains("SYNTHETIC").all() and len(tr) <= VP.trace_max_points + 1

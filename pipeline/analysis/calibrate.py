@@ -21,7 +21,9 @@ Residuals: simulated minus measured position (scaled by x_scale_m) and chamber /
 pressures (scaled by p_scale_pa), on the simulation grid of `sample_rate_hz`. Uncertainty: the
 covariance s^2 (J'J)^-1 from a central-difference Jacobian at the optimum (s^2 = RSS / dof);
 a parameter with a component along a (numerically) singular direction of J'J gets an infinite
-standard error. "identifiable" = finite interval whose half-width is at most
+standard error. Residuals that are correlated in time (model error rather than sensor noise)
+carry less information than their number says: the covariance is multiplied by
+(1 + phi) / (1 - phi), phi the pooled lag-1 autocorrelation of the residuals (ar1_inflation). "identifiable" = finite interval whose half-width is at most
 `identifiable_rel_halfwidth` of the estimate and the estimate is not at a bound.
 """
 from __future__ import annotations
@@ -78,6 +80,9 @@ class CalibrationParams:
     x_scale_m: float = 1.0e-3            # residual scale of position
     p_scale_pa: float = 5.0e3            # residual scale of pressures
     channels: tuple[str, ...] = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa")
+    ar1_inflation: bool = True           # inflate the covariance by (1 + phi) / (1 - phi) for
+                                         # residuals correlated in time (lag-1 phi, model error)
+    phi_max: float = 0.999
     confidence: float = 0.95
     identifiable_rel_halfwidth: float = 0.10
     high_correlation: float = 0.95       # |r| above this is reported as a high correlation
@@ -102,6 +107,8 @@ class CalibrationParams:
                               f"0 (off) or at least 1")
         if self.max_nfev < 1:
             raise ParamsError(f"{where}.max_nfev = {self.max_nfev} must be at least 1")
+        if not 0 <= self.phi_max < 1:
+            raise ParamsError(f"{where}.phi_max = {self.phi_max} must lie in [0, 1)")
         if not 0 < self.confidence < 1:
             raise ParamsError(f"{where}.confidence = {self.confidence} must lie in (0, 1)")
         if not 0 < self.high_correlation < 1:
@@ -189,6 +196,29 @@ def knob_value(model: ModelParams, name: str) -> float:
     return float(getattr(model, name))
 
 
+def lag1_phi(pieces: list[np.ndarray]) -> float:
+    """Pooled lag-1 autocorrelation of residual pieces (each a contiguous time series)."""
+    num = den = 0.0
+    for r in pieces:
+        if r.size > 1:
+            c = r - r.mean()
+            num += float(c[1:] @ c[:-1])
+            den += float(c @ c)
+    return num / den if den > 0 else 0.0
+
+
+def residual_pieces(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> list[np.ndarray]:
+    """The scaled residuals of `residuals`, one array per run and channel."""
+    out = []
+    for run in runs:
+        sim = simulate(model, run.spec, sample_rate_hz=run.sample_rate_hz)
+        for name in params.channels:
+            scale = params.x_scale_m if name == "x_m" else params.p_scale_pa
+            r = (getattr(sim, name) - run.channels[name]) / scale
+            out.append(r[np.isfinite(r)])
+    return out
+
+
 def residuals(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> np.ndarray:
     """Scaled residuals (simulated - measured) of every run and channel, NaN points dropped.
 
@@ -224,6 +254,8 @@ class CalibrationResult:
     runs: tuple[str, ...]
     synthetic: bool
     seconds: float
+    phi: float = 0.0
+    inflation: float = 1.0
 
     def summary(self) -> dict:
         return {"start_model": self.start_model.name, "runs": list(self.runs),
@@ -231,7 +263,8 @@ class CalibrationResult:
                 "success": self.success, "message": self.message,
                 "rms_scaled_before": self.rms_before, "rms_scaled_after": self.rms_after,
                 "seconds": self.seconds, "estimates": self.estimates,
-                "correlation": self.correlation}
+                "correlation": self.correlation, "residual_phi": self.phi,
+                "variance_inflation": self.inflation}
 
 
 def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
@@ -317,7 +350,9 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         jac[:, j] = (rp - rm) / (xp[j] - xm[j])
     rss = float(r1 @ r1)
     dof = r1.size - len(names)
-    cov = covariance(jac, rss, dof, ranges)
+    phi = min(max(lag1_phi(residual_pieces(model, runs, params)), 0.0), params.phi_max)
+    inflation = (1 + phi) / (1 - phi) if params.ar1_inflation else 1.0
+    cov = covariance(jac, rss, dof, ranges) * inflation
     tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
     se = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -357,4 +392,5 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         rms_before=float(np.sqrt(np.mean(r0 ** 2))), rms_after=float(np.sqrt(np.mean(r1 ** 2))),
         n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),
         message=str(res.message), runs=tuple(r.run_id for r in runs),
-        synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0)
+        synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
+        phi=phi, inflation=inflation)

@@ -239,26 +239,31 @@ def _plots(before, after, exps, partners, after_partners, vp, cal_name) -> dict:
                          "series": f"{tag}{' (SYNTHETIC)' if synth else ''} {rec['p_s_gauge_pa'] / PA_PER_BAR:g} bar",
                          "status": rec.get("status")})
     tau = pd.DataFrame(rows)
-    traces = []
+    wide = pd.DataFrame()
+    if len(tau):
+        wide = tau.pivot_table(index="p_r0_gauge_bar", columns="series", values="tau_c_s",
+                               aggfunc="first").reset_index()
+        wide.columns.name = None
+    traces = {}
     for e in _longest([e for e in exps if e.meta.get("experiment") == "cyclic"]):
         rid = e.meta.get("run_id", "")
         a, b = before["aligned"].get(rid), after["aligned"].get(rid)
         if a is None:
             continue
-        step = max(1, len(a) // vp.trace_max_points)
+        step = max(1, math.ceil(len(a) / vp.trace_max_points))
         sub = a.iloc[::step]
         subb = b.iloc[::step] if b is not None else None
-        traces.append(pd.DataFrame({
-            "t_s": sub["t_s"].to_numpy(), "run": f"{scenario_key(e.meta)['exhaust']}"
-            + (" (SYNTHETIC)" if is_synthetic(e.meta) else ""),
+        ex = scenario_key(e.meta)["exhaust"]
+        p_atm = float(e.meta.get("p_atm_pa") or 101325.0)   # gauge for the plot, as the rig shows
+        traces[f"traces_{ex}.csv"] = pd.DataFrame({
+            "t_s": sub["t_s"].to_numpy(), "run": rid + (" (SYNTHETIC)" if is_synthetic(e.meta) else ""),
             "x_exp_m": sub["x_exp_m"].to_numpy(), "x_sim_m": sub["x_sim_m"].to_numpy(),
             "x_cal_m": subb["x_sim_m"].to_numpy() if subb is not None else np.nan,
-            "p_r_exp_bar": (sub["p_r_exp_pa"].to_numpy() - 101325.0) / PA_PER_BAR,
-            "p_r_sim_bar": (sub["p_r_sim_pa"].to_numpy() - 101325.0) / PA_PER_BAR,
-            "p_r_cal_bar": ((subb["p_r_sim_pa"].to_numpy() - 101325.0) / PA_PER_BAR) if subb is not None else np.nan,
-        }))
-    tr = pd.concat(traces, ignore_index=True) if traces else pd.DataFrame()
-    return {"tau_c.csv": tau, "traces.csv": tr}
+            "p_r_exp_bar": (sub["p_r_exp_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_sim_bar": (sub["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_cal_bar": ((subb["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR) if subb is not None else np.nan,
+        })
+    return {"tau_c.csv": tau, "tau_c_by_series.csv": wide, **traces}
 
 
 def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: dict) -> None:

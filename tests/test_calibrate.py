@@ -1,0 +1,121 @@
+"""Calibration (pipeline/analysis/calibrate.py): recovery of known parameters from emulated
+data generated with them, unidentifiable parameters reported as such, the covariance, knobs."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.analysis.calibrate import (CalibrationParams, apply_knobs, calibrate,
+                                         calibration_run, covariance, knob_value)
+from pipeline.analysis.validate import spec_for_run
+from pipeline.errors import AnalysisError, ParamsError
+from pipeline.model.emulate import SensorParams, measure
+from pipeline.model.params import model_params
+from pipeline.model.scenarios import scenario_specs
+from pipeline.model.simulate import simulate
+from pipeline.params import build, load_params
+
+PARAMS = load_params("params.yaml")
+START = model_params(PARAMS, "paper-figures")
+TRUTH_KNOBS = {"Cf": 0.55, "hose_volume_r_m3": 4.0e-4, "dead_volume_m3": 2.0e-5,
+               "coulomb_extend_n": 15.0, "B_kg_s": 20.0}
+
+
+def emulated_runs(model, rng, t_end_s=12.0, fs_fit=50.0):
+    spec = dataclasses.replace(scenario_specs(PARAMS, "cyclic-reservoir")[0], t_end_s=t_end_s,
+                               sample_rate_hz=200.0)
+    sim = simulate(model, spec)
+    samples = pd.DataFrame({"t_s": sim.t_s, **measure(sim, SensorParams(), rng)})
+    meta = {**sim.meta, "source": "emulated", "run_id": "emu_cal"}
+    return [calibration_run(meta, samples, spec_for_run(meta, samples), fs_fit)]
+
+
+@pytest.fixture(scope="module")
+def recovery():
+    truth = apply_knobs(START, TRUTH_KNOBS)
+    runs = emulated_runs(truth, np.random.default_rng(20261213))
+    cp = build(CalibrationParams, {
+        "parameters": {
+            "Cf": {"min": 0.3, "max": 1.0, "initial": 0.65},
+            "hose_volume_r_m3": {"min": 0.0, "max": 2.0e-3, "initial": 2.0e-4},
+            "dead_volume_m3": {"min": 2.0e-6, "max": 1.0e-4, "initial": 3.0e-5},
+            "coulomb_extend_n": {"min": 0.0, "max": 100.0, "initial": 5.0},
+            "B_kg_s": {"min": 0.0, "max": 200.0, "initial": 50.0},
+            # the Stribeck velocity: little information in this run
+            "stribeck_velocity_m_s": {"min": 0.005, "max": 0.1, "initial": 0.02},
+        },
+        "channels": ["x_m", "p_r_pa"], "max_nfev": 200}, "validate.calibration")
+    return calibrate(START, runs, cp)
+
+
+def test_calibration_recovers_identifiable_parameters_within_10_percent(recovery):
+    est = {e["name"]: e for e in recovery.estimates}
+    assert recovery.success, recovery.message
+    assert recovery.synthetic is True
+    for name, truth in TRUTH_KNOBS.items():
+        e = est[name]
+        assert e["identifiable"], (name, e)
+        assert abs(e["value"] - truth) <= 0.10 * truth, (name, e["value"], truth)
+    # the fit is down to the sensor noise: rms of scaled residuals (x 0.2 mm / 1 mm, p 300 Pa /
+    # 5 kPa, half of the points each) against its start
+    assert recovery.rms_after < 0.2 < recovery.rms_before
+    assert recovery.model.reservoir_volume_m3 == pytest.approx(
+        START.Vr_m3 + est["hose_volume_r_m3"]["value"])
+
+
+def test_calibration_reports_unidentifiable_parameters_as_such(recovery):
+    est = {e["name"]: e for e in recovery.estimates}
+    s = est["stribeck_velocity_m_s"]
+    # it only shapes the friction at |v| < a few cm/s, seen during a few ms per stroke
+    assert not s["identifiable"] and "not identifiable" in s["reason"]
+    assert s["hi"] - s["value"] > 0.10 * s["value"]          # a wide interval, not a number
+    # hose and dead volume both set how fast the reservoir fills: strongly correlated, reported
+    r = recovery.correlation["hose_volume_r_m3"]["dead_volume_m3"]
+    assert abs(r) > 0.9
+    assert recovery.correlation["Cf"]["Cf"] == pytest.approx(1.0)
+
+
+def test_covariance_exact_for_a_linear_model_and_infinite_for_no_information():
+    rng = np.random.default_rng(7)
+    jac = rng.normal(size=(50, 3))
+    ranges = np.array([1.0, 10.0, 0.01])
+    cov = covariance(jac, rss=94.0, dof=47, ranges=ranges)
+    np.testing.assert_allclose(cov, 2.0 * np.linalg.inv(jac.T @ jac), rtol=1e-10)
+    jac[:, 2] = 0.0                               # parameter 3 has no effect at all
+    cov = covariance(jac, rss=94.0, dof=47, ranges=ranges)
+    assert cov[2, 2] == np.inf and np.isnan(cov[0, 2])
+    np.testing.assert_allclose(cov[:2, :2], 2.0 * np.linalg.inv(jac[:, :2].T @ jac[:, :2]),
+                               rtol=1e-10)
+
+
+def test_knobs_expand_and_read_back():
+    m = apply_knobs(START, {"dead_volume_m3": 2.5e-5, "exhaust_asymmetry": 0.9,
+                            "coulomb_extend_n": 10.0, "coulomb_retract_n": 20.0},
+                    static_over_coulomb=1.5)
+    assert m.dead_volume_a_m3 == m.dead_volume_b_m3 == 2.5e-5
+    assert m.exhaust_Av_b_m2 == START.exhaust_area_m2("b")
+    assert m.exhaust_Av_a_m2 == pytest.approx(0.9 * START.exhaust_area_m2("b"))
+    assert (m.static_extend_n, m.static_retract_n) == (15.0, 30.0)
+    assert knob_value(m, "exhaust_asymmetry") == pytest.approx(0.9)
+    assert knob_value(m, "dead_volume_m3") == 2.5e-5
+    with pytest.raises(ParamsError, match="coulomb_extend_n = -1.0 must be zero or positive"):
+        apply_knobs(START, {"coulomb_extend_n": -1.0})
+
+
+def test_calibration_parameter_errors():
+    with pytest.raises(ParamsError, match=r"parameters.wheel_m: not a model parameter"):
+        build(CalibrationParams, {"parameters": {"wheel_m": {"min": 0, "max": 1}}}, "validate.calibration")
+    with pytest.raises(ParamsError, match=r"parameters.Cf: bounds \[1.0, 0.5\]"):
+        build(CalibrationParams, {"parameters": {"Cf": {"min": 1.0, "max": 0.5}}}, "validate.calibration")
+    with pytest.raises(ParamsError, match=r"Cf.initial = 2.0 lies outside"):
+        build(CalibrationParams, {"parameters": {"Cf": {"min": 0.1, "max": 1.0, "initial": 2.0}}},
+              "validate.calibration")
+    with pytest.raises(ParamsError, match="channels"):
+        build(CalibrationParams, {"channels": ["v_m_s"]}, "validate.calibration")
+    with pytest.raises(AnalysisError, match="no parameters to fit"):
+        calibrate(START, [], CalibrationParams())
+    with pytest.raises(AnalysisError, match="no experiment runs"):
+        calibrate(START, [], build(CalibrationParams, {"parameters": {"Cf": {"min": 0.3, "max": 1}}}, "c"))
