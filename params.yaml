@@ -205,65 +205,6 @@ validate:
     confidence: 0.95
     identifiable_rel_halfwidth: 0.10 # identifiable: interval half-width <= 10 % of the estimate
     high_correlation: 0.95
-    static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
-    parameters:                      # bounds; initial = start value (default: model_set's)
-      Cf: {min: 0.3, max: 1.0}                       # discharge coefficient (all flow paths)
-      exhaust_asymmetry: {min: 0.6, max: 1.4}        # exhaust A / exhaust B effective area
-      hose_volume_r_m3: {min: 0.0, max: 3.0e-3}      # effective reservoir = Vr + this
-      dead_volume_m3: {min: 2.0e-6, max: 1.5e-4}     # each chamber's dead volume
-      coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
-      coulomb_retract_n: {min: 0.0, max: 150.0, initial: 5.0}
-      B_kg_s: {min: 0.0, max: 200.0}                 # viscous coefficient
-  whatif:                      # calibrated model: C_re for supplies / volumes not measured
-    supply_gauge_pa: [3.0e+5, 7.0e+5]
-    reservoir_volume_m3: [1.0e-3, 4.0e-3]
-    p_r0_step_gauge_pa: 0.5e+5
-    t_end_s: 3.0
-    sample_rate_hz: 500.0
-
-validate:
-  # validation and calibration (pipeline/analysis/validate.py, calibrate.py; docs/validation.md).
-  # Pressures Pa (gauge where named), speeds m/s, times s, volumes m^3.
-  model_set: paper-figures     # model variant of processed/sim, compared "before" calibration
-  match_pressure_pa: 2000.0    # supply and p_r0 of a simulated run agree within this
-  match_volume_rel: 0.02       # reservoir volumes agree within this fraction
-  speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
-  trace_max_points: 2000       # points per run in plots/traces.csv
-  tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
-    x_nrmse: {abs: 0.05}             # position RMSE / stroke range
-    v_nrmse: {abs: 0.10}             # velocity RMSE / velocity range
-    p_r_nrmse: {abs: 0.05}           # reservoir pressure RMSE / its range
-    peak_v_m_s: {abs: 0.02}          # peak speed per direction
-    full_strokes: {abs: 1.0}         # full strokes before the stop
-    rise_per_stroke_pa: {abs: 5000.0, rel: 0.05}
-    speed_fall_ratio: {abs: 0.10}    # p_r / P_s (gauge) where the speed starts to fall
-    tau_c_s: {abs: 0.02, rel: 0.05}
-    c_re: {abs: 0.10}
-    knee_gauge_pa: {abs: 50000.0}
-  paper:                       # tolerances against the paper's (rounded) numbers
-    speed_m_s: {abs: 0.02}
-    pressure_bar: {abs: 0.3}
-    count: {abs: 1.0}
-    ratio: {abs: 0.10}
-    time_s: {abs: 3.0}               # one stroke at the 6 s period
-    volume_m3: {rel: 0.15}           # our effective volume includes the hoses
-    parameter: {rel: 1.0e-9}         # Table 1 values: the literal set must equal them
-  calibration:
-    # lmfit least squares on the experiment's cyclic runs, simulated at a reduced rate
-    experiments: [cyclic]
-    step_p_r0_gauge_pa: []
-    sample_rate_hz: 50.0
-    max_nfev: 200                    # bound on function evaluations (keeps dvc repro short)
-    tolerance: 1.0e-6                # ftol = xtol (the simulator's own rtol is 1e-5)
-    max_duration_s: 18.0             # first 18 s of each run: the strokes up to the stop
-    diff_step: 1.0e-3
-    jacobian_rel_step: 1.0e-3        # covariance Jacobian step, fraction of the bound range
-    x_scale_m: 1.0e-3                # residual scales: position, pressures
-    p_scale_pa: 5.0e+3
-    channels: [x_m, p_a_pa, p_b_pa, p_r_pa]
-    confidence: 0.95
-    identifiable_rel_halfwidth: 0.10 # identifiable: interval half-width <= 10 % of the estimate
-    high_correlation: 0.95
     ar1_inflation: true              # covariance x (1 + phi) / (1 - phi): residuals correlated in time
     phi_max: 0.999
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
