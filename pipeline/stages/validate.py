@@ -226,8 +226,9 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
 
 def _plots(before, after, exps, partners, after_partners, vp, cal_name) -> dict:
     rows = []
-    for tag, steps in (("experiment", before["exp_steps"]), (f"sim {vp.model_set}", before["sim_steps"]),
-                       (f"sim {cal_name}", after["sim_steps"])):
+    for tag, short, steps in (("experiment", "experiment", before["exp_steps"]),
+                              (f"sim {vp.model_set}", "simulation", before["sim_steps"]),
+                              (f"sim {cal_name}", "calibrated", after["sim_steps"])):
         if steps is None or steps.empty:
             continue
         for rec in steps.to_dict("records"):
@@ -236,7 +237,7 @@ def _plots(before, after, exps, partners, after_partners, vp, cal_name) -> dict:
                          "tau_c_s": rec["tau_c_s"] if rec.get("status") == "ok" else math.nan,
                          "source": tag + (" (SYNTHETIC)" if synth else ""),
                          "supply_gauge_bar": rec["p_s_gauge_pa"] / PA_PER_BAR,
-                         "series": f"{tag}{' (SYNTHETIC)' if synth else ''} {rec['p_s_gauge_pa'] / PA_PER_BAR:g} bar",
+                         "series": f"{short}_{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar",
                          "status": rec.get("status")})
     tau = pd.DataFrame(rows)
     wide = pd.DataFrame()
