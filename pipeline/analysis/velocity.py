@@ -290,7 +290,7 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     s0 = np.empty(n + 1)
     s0[0] = 0.0
-    np.cumsum(x - x[0], out=s0[1:])
+    np.cumsum(x, out=s0[1:])
     i = np.arange(2 * h, n - 2 * h - 1, stride)
     b1 = s0[i - h] - s0[i - 2 * h]
     b2 = s0[i] - s0[i - h]
@@ -344,6 +344,15 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
         k = np.searchsorted(cuts, ci - 2 * h)
         hit = (k < cuts.size) & (cuts[np.minimum(k, cuts.size - 1)] <= ci + 2 * h)
         ci, cj = ci[~hit], cj[~hit]
+    # one candidate per run of neighbouring same-sign exceedances: its largest |J|
+    if ci.size > 1:
+        pos = cj > 0
+        newc = np.ones(ci.size, dtype=bool)
+        newc[1:] = (np.diff(ci) > stride) | (pos[1:] != pos[:-1])
+        cid = np.cumsum(newc) - 1
+        order = np.lexsort((-np.abs(cj), cid))
+        firsts = order[np.concatenate([[0], np.flatnonzero(np.diff(cid[order])) + 1])]
+        ci, cj = ci[firsts], cj[firsts]
     # merge candidates of the same sign closer than 2 w (one corner seen from several
     # samples); corners of opposite sign (a stop and a restart) stay apart if more than 2 h
     kept_i: list[int] = []
@@ -394,6 +403,20 @@ def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, l
     exclusive)."""
     mm = np.minimum(m, length)
     j = np.arange(m)[None, :]
+    full = mm == m
+    if m >= 6 and full.any() and not full.all():
+        a = np.empty(edge.size)
+        b = np.empty(edge.size)
+        a[full], b[full] = _edge_tangent(x, edge[full], length[full], m, left)
+        a[~full], b[~full] = _edge_tangent(x, edge[~full], length[~full], m, left)
+        return a, b
+    if m >= 6 and full.all():
+        # full windows share one normal matrix: one matrix product
+        idx = edge[:, None] + j if left else edge[:, None] - 1 - j
+        u = np.arange(m, dtype=float)
+        V = np.stack([np.ones(m), u, u * u], axis=1)            # (m, 3)
+        coef = x[idx] @ (V @ np.linalg.inv(V.T @ V))             # (n, 3)
+        return coef[:, 0], (coef[:, 1] if left else -coef[:, 1])
     valid = j < mm[:, None]
     if left:
         idx = edge[:, None] + j                     # j = 0 is the end sample
@@ -474,15 +497,19 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
     b, a = ba
     y = signal.lfilter(b, a, y, zi=_ramp_zi(b, a, y[0], float(sl[0])))[0]
     y = signal.lfilter(b, a, y[::-1], zi=_ramp_zi(b, a, y[-1], -float(sr[-1])))[0][::-1]
-    v = np.empty_like(y)
-    np.subtract(y[2:], y[:-2], out=v[1:-1])
-    v *= 0.5 / dt
     offset = starts + (2 * np.arange(nseg) + 1) * pad
     if nseg == 1:
-        sl_ = slice(offset[0], offset[0] + lengths[0])
-        return y[sl_].copy(), v[sl_].copy()
-    xs = np.concatenate([y[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
-    vs = np.concatenate([v[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
+        xs = y[offset[0]:offset[0] + lengths[0]].copy()
+    else:
+        xs = np.concatenate([y[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
+    # central differences inside pieces; at each piece end the neighbour is its pad sample
+    vs = np.empty(xs.size)
+    np.subtract(xs[2:], xs[:-2], out=vs[1:-1])
+    first = starts
+    last = ends - 1
+    vs[first] = y[offset + 1] - y[offset - 1]
+    vs[last] = y[offset + lengths] - y[offset + lengths - 2]
+    vs *= 0.5 / dt
     return xs, vs
 
 
@@ -585,28 +612,30 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
     flags[breaks] |= FLAG_BREAK
 
     floor, still_s, x_noise = noise_floor(t, x, x_hat, v_full, params.still_v_m_s,
-                                          params.still_min_s, flags, dt_s=dt)
+                                          params.still_min_s, flags, dt_s=dt,
+                                          exclude_flagged=not (all_valid and n_gaps == 0))
     return VelocityResult(x_hat_m=x_hat, v_m_s=v_full, flags=flags, breaks=breaks, gaps=n_gaps,
                           dt_s=dt, noise_floor_m_s=floor, still_s=still_s, x_noise_m=x_noise)
 
 
 def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float,
-                flags: np.ndarray | None = None, dt_s: float | None = None
-                ) -> tuple[float, float, float]:
+                flags: np.ndarray | None = None, dt_s: float | None = None,
+                exclude_flagged: bool = True) -> tuple[float, float, float]:
     """Velocity noise floor from still periods.
 
     A still period is a run of samples with |v| < still_v_m_s (m/s) lasting at least
     still_min_s (s), not flagged near a gap; its first and last quarter are dropped so that the
     approach to rest is not counted. Returns (RMS of v over still periods in m/s, total still
     time in s, RMS of x_m - x_hat_m there in m); (NaN, 0.0, NaN) when the run has no still
-    period. Sets FLAG_STILL in `flags` (modified in place, if given).
+    period. Sets FLAG_STILL in `flags` (modified in place, if given); with exclude_flagged,
+    samples flagged near a gap or dropout are not still.
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(v_m_s, dtype=float)
     x = np.asarray(x_m, dtype=float)
     xh = np.asarray(x_hat_m, dtype=float)
     slow = np.abs(v) < still_v_m_s                       # NaN -> False
-    if flags is not None:
+    if flags is not None and exclude_flagged:
         slow &= (flags & (FLAG_NEAR_GAP | FLAG_DROPOUT)) == 0
     a, b = _runs(slow)
     keep = t[np.maximum(b - 1, 0)] - t[a] >= still_min_s
@@ -616,14 +645,20 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     q = (b - a) // 4
     a, b = a + q, b - q
     dt = float(np.median(np.diff(t))) if dt_s is None else dt_s
-    sv = sx = 0.0
-    cnt = 0
-    for lo, hi in zip(a.tolist(), b.tolist()):
-        vs = v[lo:hi]
-        rs = x[lo:hi] - xh[lo:hi]
-        sv += float(vs @ vs)
-        sx += float(rs @ rs)
-        cnt += hi - lo
-        if flags is not None:
-            flags[lo:hi] |= FLAG_STILL
-    return math.sqrt(sv / cnt), cnt * dt, math.sqrt(sx / cnt)
+    keep = b > a
+    a, b = a[keep], b[keep]
+    if a.size == 0:
+        return math.nan, 0.0, math.nan
+    bounds = np.stack([a, b], axis=1).ravel()
+    if bounds[-1] == t.size:                  # reduceat needs indices < size
+        bounds = bounds[:-1]
+    vv = np.add.reduceat(v * v, bounds)[::2]
+    r = x - xh
+    rr = np.add.reduceat(r * r, bounds)[::2]
+    cnt = int((b - a).sum())
+    if flags is not None:
+        mark = np.zeros(t.size + 1, dtype=np.int8)
+        mark[a] = 1
+        mark[b] = -1
+        flags[np.cumsum(mark[:-1], dtype=np.int8).astype(bool)] |= FLAG_STILL
+    return math.sqrt(float(vv.sum()) / cnt), cnt * dt, math.sqrt(float(rr.sum()) / cnt)
