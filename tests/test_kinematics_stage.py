@@ -66,6 +66,8 @@ def test_stage_writes_tables_and_velocity(tmp_path):
     vel = pq.read_table(out / "velocity" / "syn-100.parquet").to_pandas()
     assert list(vel.columns) == ["t_s", "x_hat_m", "v_m_s", "flags"]
     assert vel["v_m_s"].isna().sum() == 3 and (vel["flags"][50:53] & FLAG_DROPOUT).all()
+    assert main(["kinematics", str(ingest), "--out", str(out), "--params", str(params),
+                 "--exit-zero"]) == 0
     # a bad parameter override: could not run
     rc = main(["kinematics", str(ingest), "--out", str(out), "--params", str(params),
                "--set", "kinematics.velocity.cutoff_hz=-2"])

@@ -9,7 +9,8 @@ INGEST_DIR/runs/<run_id>.parquet, as `aircap ingest` writes them) and the `kinem
                       totals, method (status "ok", or why the run has no kinematics)
   DIR/velocity/<run_id>.parquet   t_s, x_hat_m, v_m_s, flags (for the report's figures)
 Definitions: docs/kinematics.md. Exit 0: every run analysed; 1: some runs were rejected at
-ingest, unreadable or could not be analysed (see runs.csv); 2: could not run.
+ingest, unreadable or could not be analysed (see runs.csv; 0 with --exit-zero, for dvc repro);
+2: could not run.
 """
 from __future__ import annotations
 
@@ -120,6 +121,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. kinematics.velocity.cutoff_hz=10")
+    parser.add_argument("--exit-zero", action="store_true",
+                        help="exit 0 even if some runs have no kinematics (they are still "
+                             "listed in runs.csv with the reason), for dvc repro")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -136,4 +140,4 @@ def run(args: argparse.Namespace) -> int:
           f"-> {out}", file=sys.stderr)
     for rec in runs[runs["status"] != "ok"].to_dict("records"):
         print(f"  {rec['run_id']}: {rec['status']}: {rec['reason']}", file=sys.stderr)
-    return EXIT_PARTIAL if n_problems else EXIT_OK
+    return EXIT_PARTIAL if n_problems and not args.exit_zero else EXIT_OK
