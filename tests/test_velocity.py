@@ -194,6 +194,8 @@ def test_settings_are_validated_against_the_run():
         V.segmented_velocity(t100, x, V.VelocityParams(break_window_s=0.02))
     with pytest.raises(ParamsError, match=r"edge_fit_s = 5 s is longer than the run"):
         V.segmented_velocity(t100, x, V.VelocityParams(edge_fit_s=5.0))
+    with pytest.raises(ParamsError, match=r"still_min_s = 3 s is longer than the run"):
+        V.segmented_velocity(t100, x, V.VelocityParams(still_min_s=3.0))
     with pytest.raises(ParamsError, match=r"cutoff_hz = 30 Hz is not below a quarter"):
         V.segmented_velocity(t100, x, V.VelocityParams(cutoff_hz=30.0))
     with pytest.raises(ParamsError, match=r"savgol window_s = 0.02 s is 2 sample"):

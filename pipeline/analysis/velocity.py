@@ -87,8 +87,9 @@ class VelocityParams:
                   where: str = "kinematics.velocity") -> None:
         """Check the settings against a run's sample step and duration (s).
 
-        Raises ParamsError if a window is shorter than the method needs (3 samples for a line
-        fit; a cutoff at or above a quarter of the sample rate) or longer than the run.
+        Raises ParamsError if a window (break_window_s, edge_fit_s, still_min_s) is shorter
+        than the method needs (3 samples for a line fit, 2 for a still period; a cutoff at or
+        above a quarter of the sample rate, or below one period per run) or longer than the run.
         """
         fs = 1.0 / dt_s
         if self.cutoff_hz >= fs / 4.0:
@@ -99,6 +100,7 @@ class VelocityParams:
                               f"(1/cutoff) is longer than the run ({duration_s:g} s)")
         for name in ("break_window_s", "edge_fit_s"):
             _window_samples(getattr(self, name), dt_s, duration_s, f"{where}.{name}", minimum=3)
+        _window_samples(self.still_min_s, dt_s, duration_s, f"{where}.still_min_s", minimum=2)
 
 
 def _window_samples(window_s: float, dt_s: float, duration_s: float, where: str,
