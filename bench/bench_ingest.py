@@ -126,6 +126,18 @@ def baseline_fromfile(path):
     return np.fromfile(path, dtype=np.float64)
 
 
+def floor_zstd(path):
+    """Only the zstd decompression of every chunk, one thread: the floor of any reader."""
+    import zstandard
+
+    from pipeline.formats.mcap_read import _walk
+    with open(path, "rb") as fh:
+        buf = fh.read()
+    dctx = zstandard.ZstdDecompressor()
+    for chunk in _walk(buf, str(path)).chunks:
+        dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+
+
 def baseline_mcap_json(path):
     from mcap.decoder import DecoderFactory
     from mcap.reader import make_reader
@@ -164,21 +176,42 @@ def ours_ingest(path):
 
 
 def memory_child(path: str) -> None:
-    import resource
-    before_kb = _rss_kb()
+    # warm up on a tiny file first, so that lazy imports are not counted as ingest memory
+    with tempfile.TemporaryDirectory() as d:
+        small = Path(d) / ("w" + Path(path).suffix)
+        cols = make_columns(2000)
+        if small.suffix == ".csv":
+            with open(small, "w", encoding="utf-8", newline="") as fh:
+                write_plc_csv(fh, META, cols)
+        else:
+            with open(small, "wb") as fh:
+                write_sample_mcap(fh, META, cols) if "sample" in path else write_block_mcap(
+                    fh, META, cols)
+        ours_ingest(small)
+    before_kb = _status_kb("VmRSS")
+    _reset_peak()
     samples = ours_ingest(path)
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak_kb = _status_kb("VmHWM")  # per address space (ru_maxrss would include the parent's)
     table = int(samples.memory_usage(index=False, deep=True).sum())
     print(json.dumps({"before_mb": before_kb / 1024, "peak_mb": peak_kb / 1024,
                       "table_mb": table / 2**20}))
 
 
-def _rss_kb() -> int:
+def _status_kb(key: str) -> int:
     with open("/proc/self/status") as fh:
         for line in fh:
-            if line.startswith("VmRSS:"):
+            if line.startswith(key + ":"):
                 return int(line.split()[1])
     return 0
+
+
+def _reset_peak() -> None:
+    """Reset VmHWM to the current RSS (Linux >= 4.0: write 5 to clear_refs)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        pass
 
 
 def memory(path: Path) -> dict:
@@ -224,11 +257,14 @@ def main() -> int:
             "ours: full ingest (read + checks + table)": lambda: ours_ingest(paths["block"]),
             "pyarrow.parquet.read_table (uncompressed)": lambda: baseline_parquet(paths["parquet"]),
             "numpy.fromfile (raw float64)": lambda: baseline_fromfile(paths["raw"]),
+            "(floor) zstd decompression only, 1 thread": lambda: floor_zstd(paths["block"]),
         }, args.repeat)
         r, f = med["ours: read_mcap -> arrays"], med["ours: full ingest (read + checks + table)"]
         pq_, ff = med["pyarrow.parquet.read_table (uncompressed)"], med["numpy.fromfile (raw float64)"]
+        zs = med["(floor) zstd decompression only, 1 thread"]
         print(f"  ratio read/pyarrow {r / pq_:.2f}x (target <= 2), read/fromfile {r / ff:.2f}x "
-              f"(target <= 5); full ingest/pyarrow {f / pq_:.2f}x, /fromfile {f / ff:.2f}x")
+              f"(target <= 5); full ingest/pyarrow {f / pq_:.2f}x, /fromfile {f / ff:.2f}x; "
+              f"zstd alone/fromfile {zs / ff:.2f}x, read/zstd alone {r / zs:.2f}x")
     if "sample" in only:
         med = compare("sample-layout MCAP (JSON per sample) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["sample"]),

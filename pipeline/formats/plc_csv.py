@@ -106,6 +106,7 @@ _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*(?:\[\s*([^\]]*?)\s
 _NAME_TO_COLUMN = {v.lower(): k for k, v in HEADER_NAMES.items()}
 REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
 PROBE_BYTES = 1 << 16
+CSV_SLICE_ROWS = 1 << 18
 
 
 def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
@@ -124,8 +125,8 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     or repeated column, a missing or unknown unit, rows that do not parse as numbers, empty
     time or valve fields.
     """
-    data = stream.read()
-    bom = data.startswith(b"\xef\xbb\xbf")
+    data = _contents(stream)
+    bom = data[:3] == b"\xef\xbb\xbf"
     if bom:
         data = data[3:]
     head = data[:PROBE_BYTES]
@@ -202,20 +203,37 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     # With every column read, pandas itself refuses rows with too many fields; with unknown
     # columns left out (usecols) it would drop extra fields silently, so check every row then.
     all_columns = len(usecols) == len(cells)
-    body_end, damage = _check_field_counts(data, body_start, sep, n_seps, header_line_no + 2,
-                                           path, exact=not all_columns)
+    body_end, damage, n_rows = _check_field_counts(data, body_start, sep, n_seps,
+                                                   header_line_no + 2, path,
+                                                   exact=not all_columns)
+    if body_end < len(data):
+        source = io.BytesIO(data[:body_end])
+    elif file_path is not None and not bom:
+        source = file_path
+        data = None  # pandas reads the file itself: free the copy before it parses
+    else:
+        source = io.BytesIO(data)
+    # Parsed in slices straight into preallocated columns: pandas' parser needs about three
+    # times its output while it works, so one slice at a time keeps the peak near 1x.
+    arrays = {c: np.empty(n_rows, dtype=np.float64) for c in names}
+    pos = 0
     try:
-        if body_end < len(data):
-            source = io.BytesIO(data[:body_end])
-        elif file_path is not None and not bom:
-            source = file_path
-            data = None  # pandas reads the file itself: free the copy before it parses
-        else:
-            source = io.BytesIO(data)
-        frame = pd.read_csv(source,
-                            sep=sep, decimal=decimal, skiprows=skip, header=0,
-                            usecols=None if all_columns else usecols, dtype=np.float64,
-                            encoding="utf-8", engine="c", skip_blank_lines=True)
+        with pd.read_csv(source, sep=sep, decimal=decimal, skiprows=skip, header=0,
+                         usecols=None if all_columns else usecols, dtype=np.float64,
+                         encoding="utf-8", engine="c", skip_blank_lines=True,
+                         chunksize=CSV_SLICE_ROWS) as reader:
+            for part in reader:
+                if all_columns:
+                    part = part.iloc[:, usecols]
+                k = len(part)
+                if pos + k > n_rows:  # cannot happen when the line count is right; be safe
+                    grown = max(pos + k, 2 * n_rows)
+                    arrays = {c: np.concatenate([a[:pos], np.empty(grown - pos)])
+                              for c, a in arrays.items()}
+                    n_rows = grown
+                for j, c in enumerate(names):
+                    arrays[c][pos:pos + k] = part.iloc[:, j].to_numpy(dtype=np.float64)
+                pos += k
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         if data is None:
             with open(file_path, "rb") as fh:
@@ -224,11 +242,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
         problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputFileError(path, f"data rows do not parse as numbers "
                                    f"(sep={sep!r}, decimal={decimal!r}): {problem}") from None
-    if all_columns:
-        frame = frame.iloc[:, usecols]
-    by_position = dict(zip(usecols, names))
-    arrays = {by_position[usecols[k]]: frame.iloc[:, k].to_numpy(dtype=np.float64)
-              for k in range(len(usecols))}
+    arrays = {c: a[:pos] for c, a in arrays.items()}
     first_data_line = header_line_no + 2
     for col in ("t_ns", "valve"):
         bad = ~np.isfinite(arrays[col])
@@ -239,45 +253,71 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
                                        f"(line {first_data_line + first} if no blank lines)")
     t_unit = factors["t_ns"][0]
     t_raw = arrays["t_ns"]
-    t_ns = np.rint(t_raw * (1e6 if t_unit == "ms" else 1e9)).astype(np.int64)
+    np.multiply(t_raw, 1e6 if t_unit == "ms" else 1e9, out=t_raw)
+    t_ns = np.rint(t_raw, out=t_raw).astype(np.int64)
     p_atm = p_atm_from_meta(meta, path)
     signals = {}
     x_unit = factors["x_m"][0]
-    signals["x_m"] = arrays["x_m"] / 1000.0 if x_unit == "mm" else arrays["x_m"]
+    signals["x_m"] = arrays["x_m"]
+    if x_unit == "mm":
+        np.divide(signals["x_m"], 1000.0, out=signals["x_m"])  # our own arrays: in place
     for col in PRESSURE_COLUMNS:
         if col in arrays:
-            signals[col] = arrays[col] * factors[col][1] + p_atm
+            signals[col] = arrays[col]
+            np.multiply(signals[col], factors[col][1], out=signals[col])
+            np.add(signals[col], p_atm, out=signals[col])
         else:
             signals[col] = np.full(t_ns.size, np.nan)
     valve = arrays["valve"]
-    if not np.all(valve == np.rint(valve)):
-        first = int(np.flatnonzero(valve != np.rint(valve))[0])
+    valve_int = valve.astype(np.int64)
+    if not np.array_equal(valve_int, valve):
+        first = int(np.flatnonzero(valve_int != valve)[0])
         raise InputFileError(path, f"column Valve: value {float(valve[first])!r} on data row "
                                    f"{first + 1} is not an integer")
     return LogRun(format="plc-csv", meta=meta, t_ns=t_ns, t_absolute=False,
-                  signals={k: signals[k] for k in SIGNALS}, valve=valve.astype(np.int64),
+                  signals={k: signals[k] for k in SIGNALS}, valve=valve_int,
                   notes=notes, damage=damage, samples_lost_estimate=len(damage))
 
 
+def _contents(stream: BinaryIO):
+    """The stream's bytes: a read-only memory map for a real file (no copy), else read()."""
+    import mmap
+    import os
+    try:
+        fileno = stream.fileno()
+        if os.fstat(fileno).st_size > 0:
+            return mmap.mmap(fileno, 0, access=mmap.ACCESS_READ)
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        pass
+    return stream.read()
+
+
 def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_line: int,
-                        path: str, *, exact: bool) -> tuple[int, list[str]]:
+                        path: str, *, exact: bool) -> tuple[int, list[str], int]:
     """Check that every data row has the header's number of fields (pandas would silently
     drop extra fields with `usecols` and pad short rows with NaN).
 
-    Returns (end of the data to parse, damage). A short last row without a line end (a file
+    Returns (end of the data to parse, damage, number of data rows). A short last row without a line end (a file
     cut while being written) is dropped and reported as damage; any other row with the wrong
     field count raises InputFileError naming its line.
     """
-    if not exact and len(data) > start:
-        # Fast path: the separators add up to the header's count on every line (two passes of
-        # bytes.count). Only a long row can hide a short one, and pandas rejects long rows.
-        body = np.frombuffer(data, dtype=np.uint8, offset=start)
-        n_lines = int(np.count_nonzero(body == 10)) + (0 if data.endswith(b"\n") else 1)
-        if int(np.count_nonzero(body == ord(sep))) == n_lines * n_seps:
-            return len(data), []
+    if len(data) <= start:
+        return len(data), [], 0
+    if not exact:
+        # Fast path: the separators add up to the header's count on every line. Only a long
+        # row can hide a short one, and pandas rejects long rows. Counted in slices, so no
+        # temporary the size of the file.
+        n_newlines = n_sep_total = 0
+        sep_code = ord(sep)
+        for lo in range(start, len(data), 1 << 24):
+            block = np.frombuffer(data, dtype=np.uint8, count=min(1 << 24, len(data) - lo),
+                                  offset=lo)
+            n_newlines += int(np.count_nonzero(block == 10))
+            n_sep_total += int(np.count_nonzero(block == sep_code))
+        n_lines = n_newlines + (0 if data[-1:] == b"\n" else 1)
+        if n_sep_total == n_lines * n_seps:
+            return len(data), [], n_lines
     arr = np.frombuffer(data, dtype=np.uint8)[start:]
-    if arr.size == 0:
-        return len(data), []
     newlines = np.flatnonzero(arr == 10)
     starts = np.concatenate(([0], newlines + 1))
     ends = np.concatenate((newlines, [arr.size]))
@@ -287,18 +327,18 @@ def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_li
     lengths = ends - starts
     cr = arr[np.maximum(ends - 1, 0)] == 13
     lengths = lengths - (cr & (lengths > 0))
-    bad = (counts != n_seps) & (lengths > 0)
+    nonblank = lengths > 0
+    bad = (counts != n_seps) & nonblank
     if not bad.any():
-        return len(data), []
+        return len(data), [], int(nonblank.sum())
     where = np.flatnonzero(bad)
     last = starts.size - 1
     cut_last = where[0] == last and ends[last] == arr.size
     if cut_last:
         return start + int(starts[last]), [
             f"last line {first_line + last} is cut short ({int(counts[last]) + 1} of "
-            f"{n_seps + 1} fields, no line end): dropped"]
+            f"{n_seps + 1} fields, no line end): dropped"], int(nonblank.sum()) - 1
     k = int(where[0])
     raise InputFileError(path, f"line {first_line + k} has {int(counts[k]) + 1} field(s); the "
                                f"header row has {n_seps + 1} (separator {sep!r})"
                                + (f"; {where.size} such line(s)" if where.size > 1 else ""))
-
