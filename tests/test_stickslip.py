@@ -161,6 +161,7 @@ def test_per_stroke_totals_and_errors():
     with pytest.raises(ParamsError, match=r"min_duration_s = 0.01 s is shorter than 2 samples "
                                           r"at 100 Hz"):
         StickSlipParams(min_duration_s=0.01).check_for(0.01, 10.0)
+    StickSlipParams(min_duration_s=0.02).check_for(0.010000000000000009, 10.0)   # 2 samples
     with pytest.raises(AnalysisError, match=r"stroke_m = nan"):
         stick_slip_events(np.zeros(3), np.zeros(3), np.zeros(3), ev, stroke_m=float("nan"),
                           params=SSP)

@@ -57,7 +57,7 @@ class StickSlipParams:
     def check_for(self, dt_s: float, duration_s: float,
                   where: str = "kinematics.stick_slip") -> None:
         """min_duration_s must span at least 2 samples and not exceed the run."""
-        if self.min_duration_s < 2 * dt_s:
+        if self.min_duration_s < 2 * dt_s * (1 - 1e-6):          # tolerate rounding of dt
             raise ParamsError(f"{where}.min_duration_s = {self.min_duration_s:g} s is shorter "
                               f"than 2 samples at {1.0 / dt_s:g} Hz")
         if self.min_duration_s > duration_s:
