@@ -139,5 +139,6 @@ def run(args: argparse.Namespace) -> int:
           f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "
           f"-> {out}", file=sys.stderr)
     for rec in runs[runs["status"] != "ok"].to_dict("records"):
-        print(f"  {rec['run_id']}: {rec['status']}: {rec['reason']}", file=sys.stderr)
+        print(f"  {rec['run_id'] or rec['file']}: {rec['status']}: {rec['reason']}",
+              file=sys.stderr)
     return EXIT_PARTIAL if n_problems and not args.exit_zero else EXIT_OK
