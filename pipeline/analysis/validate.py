@@ -1,7 +1,10 @@
 """Validation: simulation against experiment and against the paper. Pure.
 
     from pipeline.analysis.validate import (ValidateParams, match_runs, spec_for_run,
-        sim_run, trace_comparison, run_scalars, compare_scalars, paper_table)
+        sim_run, trace_comparison, run_scalars, compare_variant, paper_table,
+        validation_report)
+    validation, metrics, plots = validation_report(runs, vp=..., kin=..., fit=..., start=...,
+                                                   table1=..., table1_specs=..., reference=...)
 
 Every function here takes run metadata (dicts of strings, pipeline/schema.py), sample tables
 (t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve; absolute Pa) and frozen parameter objects,
@@ -13,7 +16,6 @@ simulated runs are source "sim".
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,10 +23,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.analysis.calibrate import CalibrationParams
+from pipeline.analysis.calibrate import CalibrationParams, calibrate, calibration_run
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
 from pipeline.analysis.velocity import segmented_velocity
-from pipeline.errors import AnalysisError, ParamsError
+from pipeline.errors import AircapError, AnalysisError, ParamsError
 from pipeline.model.params import ModelParams
 from pipeline.model.scenarios import RunSpec
 from pipeline.model.simulate import simulate
@@ -854,3 +856,215 @@ def whatif_c_re(model: ModelParams, whatif: WhatIfParams, fit, *, measured_suppl
                          "status": r.get("status"), "reason": r.get("reason", ""),
                          "n_levels": int(levels.size), "model": model.name})
     return rows
+
+
+# --- the report: everything of one validation run ------------------------------------------
+
+def _rows(df: pd.DataFrame, cols: list[str]) -> list[dict]:
+    return [] if df is None or df.empty else df[[c for c in cols if c in df.columns]].to_dict("records")
+
+
+def _longest(runs: list[Run]) -> list[Run]:
+    """One run per scenario key: the longest in time (a truncated copy drops out)."""
+    best: dict = {}
+
+    def span(r: Run) -> float:
+        t = r.samples["t_s"].to_numpy(float)
+        return float(t[-1] - t[0]) if t.size else 0.0
+    for r in runs:
+        k = tuple(str(v) for v in scenario_key(r.meta).values())
+        if k not in best or span(r) > span(best[k]):
+            best[k] = r
+    return list(best.values())
+
+
+def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
+    for r in runs:
+        k = scenario_key(r.meta)
+        if k["experiment"] == "cyclic" and k["exhaust"] == exhaust and abs(k["supply_gauge_pa"] - 5e5) < 2e3:
+            rid = r.meta.get("run_id", "")
+            if rid in scalars:
+                return scalars[rid]
+    return {}
+
+
+def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
+                      start: ModelParams, table1: ModelParams, table1_specs: dict,
+                      reference: dict) -> tuple[dict, dict, dict]:
+    """The whole validation of one set of runs: matching (simulating on demand), comparisons
+    with `start` (the model_set, "before"), calibration, comparisons with the calibrated model
+    ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
+    RunSpec, "reservoir": RunSpec}), the what-if table.
+
+    fit: FitParams of pipeline.stages.fit. Returns (validation dict, metrics dict, plot tables
+    {file name: DataFrame}), JSON-safe (NaN -> None). Raises AnalysisError if the calibration
+    has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
+    """
+    exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
+    sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
+    by_id = {r.meta.get("run_id"): r for r in sims}
+    matches = match_runs([r.meta for r in exps], [r.meta for r in sims], vp)
+    skipped, partners, used = [], [], []
+    for e, m in zip(exps, matches):
+        try:
+            if m["sim_run_id"]:
+                partners.append(by_id[m["sim_run_id"]])
+                m["on_demand"] = False
+            else:
+                mm = model_for_run(start, e.meta)
+                meta, samples = sim_run(mm, spec_for_run(e.meta, e.samples))
+                partners.append(Run(meta, samples))
+                m["on_demand"] = True
+                m["sim_run_id"] = meta["run_id"]
+            used.append(e)
+        except AircapError as exc:
+            skipped.append({"run_id": e.meta.get("run_id"), "reason": str(exc)})
+            m["on_demand"] = None
+    before = compare_variant(used, partners, params=vp, kin=kin, fit=fit, variant=vp.model_set)
+
+    # calibration on the selected experiment runs (one per scenario)
+    cp = vp.calibration
+    sel = [e for e in used if e.meta.get("experiment") in cp.experiments
+           or (e.meta.get("experiment") == "step"
+               and any(abs(scenario_key(e.meta)["p_r0_gauge_pa"] - p) < vp.match_pressure_pa
+                       for p in cp.step_p_r0_gauge_pa))]
+    sel = _longest(sel)
+    cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
+                                cp.sample_rate_hz, cp.max_duration_s) for e in sel]
+    cal = calibrate(model_for_run(start, sel[0].meta) if sel else start, cal_runs, cp)
+    after_partners = []
+    for e in used:
+        meta, samples = sim_run(model_for_run(cal.model, e.meta), spec_for_run(e.meta, e.samples))
+        after_partners.append(Run(meta, samples))
+    after = compare_variant(used, after_partners, params=vp, kin=kin, fit=fit,
+                            variant=cal.model.name)
+
+    # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
+    t1 = {}
+    for ex in ("atmosphere", "reservoir"):
+        meta, samples = sim_run(table1, table1_specs[ex])
+        t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
+    exp_long = _longest([e for e in used if e.meta.get("experiment") == "cyclic"])
+    sim_s = {ex: _five_bar_cyclic(exp_long, before["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    exp_s = {ex: _five_bar_cyclic(exp_long, before["exp_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    cal_s = {ex: _five_bar_cyclic(exp_long, after["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    synthetic = any(is_synthetic(e.meta) for e in used)
+
+    def levels(steps):
+        if steps is None or steps.empty:
+            return ([], [])
+        return (sorted({round(v / PA_PER_BAR, 3) for v in steps["p_r0_gauge_pa"]}),
+                sorted({round(v / PA_PER_BAR, 3) for v in steps["p_s_gauge_pa"]}))
+    paper = paper_table(reference, sim=sim_s, sim_table1=t1, exp=exp_s,
+                        knees={"simulation": before["sim_knee"], "experiment": before["exp_knee"]},
+                        steps_levels={"simulation": levels(before["sim_steps"]),
+                                      "experiment": levels(before["exp_steps"])},
+                        table1=table1, params=vp, sim_variant=vp.model_set,
+                        exp_synthetic=synthetic)
+    paper_cal = paper_table(reference, sim=cal_s, sim_table1=t1, exp=exp_s,
+                            knees={"simulation": after["sim_knee"], "experiment": after["exp_knee"]},
+                            steps_levels={"simulation": levels(after["sim_steps"]),
+                                          "experiment": levels(after["exp_steps"])},
+                            table1=table1, params=vp, sim_variant=cal.model.name,
+                            exp_synthetic=synthetic)
+    measured_supplies = tuple(sorted({float(v) for v in before["exp_steps"]["p_s_gauge_pa"]})) \
+        if len(before["exp_steps"]) else ()
+    vol = next((float(e.meta.get("reservoir_volume_m3")) for e in used
+                if e.meta.get("exhaust") == "reservoir" and e.meta.get("reservoir_volume_m3")),
+               cal.model.reservoir_volume_m3)
+    whatif = whatif_c_re(cal.model, vp.whatif, fit, measured_supply_gauge_pa=measured_supplies,
+                         measured_volume_m3=vol)
+
+    def section(res: dict) -> dict:
+        rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
+        return {"counts": verdict_counts(rows), "traces": res["traces"], "scalars": res["scalars"],
+                "tau_c": res["steps"], "knee": res["knees"],
+                "experiment_knee": _rows(res["exp_knee"], ["source", "p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"]),
+                "simulation_knee": _rows(res["sim_knee"], ["p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"])}
+    sec_before, sec_after = section(before), section(after)
+    validation = {
+        "synthetic": synthetic,
+        "synthetic_note": ("experiment runs of source emulated are SYNTHETIC (simulator + sensor "
+                           "noise), not measurements" if synthetic else ""),
+        "model_variant_before": vp.model_set, "model_variant_after": cal.model.name,
+        "matches": matches, "skipped": skipped,
+        "comparisons": {"before": sec_before, "after": sec_after},
+        "paper": {"before": paper, "after": paper_cal,
+                  "counts_before": {k: verdict_counts(paper, f"verdict_{k}") for k in ("simulation", "simulation_table1", "experiment")},
+                  "counts_after": {k: verdict_counts(paper_cal, f"verdict_{k}") for k in ("simulation", "experiment")}},
+        "calibration": {**cal.summary(), "static_over_coulomb": cp.static_over_coulomb,
+                        "effective_reservoir_volume_m3": cal.model.reservoir_volume_m3,
+                        "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
+        "whatif": whatif,
+    }
+    metrics = _metrics(validation, before, after, cal)
+    plots = _plots(before, after, used, partners, after_partners, vp, cal.model.name)
+    return clean(validation), clean(metrics), plots
+
+
+def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
+    def nrmse(res, exhaust):
+        vals = [r["nrmse"] for r in res["traces"] if r["quantity"] == "x_m" and f"cyclic-{exhaust}" in r["scenario"]]
+        return float(np.nanmax(vals)) if vals else math.nan
+    m = {"synthetic": v["synthetic"],
+         "before": {**v["comparisons"]["before"]["counts"],
+                    "x_nrmse_cyclic_reservoir": nrmse(before, "reservoir"),
+                    "x_nrmse_cyclic_atmosphere": nrmse(before, "atmosphere")},
+         "after": {**v["comparisons"]["after"]["counts"],
+                   "x_nrmse_cyclic_reservoir": nrmse(after, "reservoir"),
+                   "x_nrmse_cyclic_atmosphere": nrmse(after, "atmosphere")},
+         "paper_simulation": v["paper"]["counts_before"]["simulation"],
+         "paper_experiment": v["paper"]["counts_before"]["experiment"],
+         "calibration": {"rms_scaled_before": cal.rms_before, "rms_scaled_after": cal.rms_after,
+                         "nfev": cal.nfev, "success": cal.success,
+                         **{e["name"]: e["value"] for e in cal.estimates},
+                         "identifiable": sum(e["identifiable"] for e in cal.estimates)}}
+    for tag, tab in (("experiment", before["exp_knee"]), ("simulation", before["sim_knee"]),
+                     ("calibrated", after["sim_knee"])):
+        if tab is not None and len(tab):
+            for rec in tab.to_dict("records"):
+                m.setdefault("c_re", {})[f"{tag}_ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar"] = rec.get("c_re")
+    return m
+
+
+def _plots(before, after, exps, partners, after_partners, vp, cal_name) -> dict:
+    rows = []
+    for tag, short, steps in (("experiment", "experiment", before["exp_steps"]),
+                              (f"sim {vp.model_set}", "simulation", before["sim_steps"]),
+                              (f"sim {cal_name}", "calibrated", after["sim_steps"])):
+        if steps is None or steps.empty:
+            continue
+        for rec in steps.to_dict("records"):
+            synth = tag == "experiment" and str(rec.get("source")) == "emulated"
+            rows.append({"p_r0_gauge_bar": rec["p_r0_gauge_pa"] / PA_PER_BAR,
+                         "tau_c_s": rec["tau_c_s"] if rec.get("status") == "ok" else math.nan,
+                         "source": tag + (" (SYNTHETIC)" if synth else ""),
+                         "supply_gauge_bar": rec["p_s_gauge_pa"] / PA_PER_BAR,
+                         "series": f"{short}_{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar",
+                         "status": rec.get("status")})
+    tau = pd.DataFrame(rows)
+    wide = pd.DataFrame()
+    if len(tau):
+        wide = tau.pivot_table(index="p_r0_gauge_bar", columns="series", values="tau_c_s",
+                               aggfunc="first").reset_index()
+        wide.columns.name = None
+    traces = {}
+    for e in _longest([e for e in exps if e.meta.get("experiment") == "cyclic"]):
+        rid = e.meta.get("run_id", "")
+        a, b = before["aligned"].get(rid), after["aligned"].get(rid)
+        if a is None:
+            continue
+        step = max(1, math.ceil(len(a) / vp.trace_max_points))
+        sub = a.iloc[::step]
+        subb = b.iloc[::step] if b is not None else None
+        ex = scenario_key(e.meta)["exhaust"]
+        p_atm = float(e.meta.get("p_atm_pa") or 101325.0)   # gauge for the plot, as the rig shows
+        traces[f"traces_{ex}.csv"] = pd.DataFrame({
+            "t_s": sub["t_s"].to_numpy(), "run": rid + (" (SYNTHETIC)" if is_synthetic(e.meta) else ""),
+            "x_exp_m": sub["x_exp_m"].to_numpy(), "x_sim_m": sub["x_sim_m"].to_numpy(),
+            "x_cal_m": subb["x_sim_m"].to_numpy() if subb is not None else np.nan,
+            "p_r_exp_bar": (sub["p_r_exp_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_sim_bar": (sub["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_cal_bar": ((subb["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR) if subb is not None else np.nan,
+        })
+    return {"tau_c.csv": tau, "tau_c_by_series.csv": wide, **traces}
