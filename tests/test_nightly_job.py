@@ -165,6 +165,11 @@ def test_first_night_takes_in_analyses_and_reports(reference):
     assert tau["value"].item() == pytest.approx(p0["tau_c_s"].median(), rel=1e-12)
     assert "aircap nightly: intake: 7/7" in done.stderr and "dvc repro (stages): 2/2" in \
         done.stderr
+    # the DVC-stage form computes the same trends from processed/ alone
+    only = nightly(proj, drop, "--trends-only", "--out", str(proj / "processed/trends"))
+    assert only.returncode == 0, only.stderr
+    assert (proj / "processed/trends/trends.csv").read_bytes() == \
+        (proj / "processed/history/trends.csv").read_bytes()
     # a second job while none runs and nothing is new: dvc skips every stage, exit 0
     again = nightly(proj, drop)
     assert again.returncode == 0, again.stderr

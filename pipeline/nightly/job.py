@@ -133,11 +133,12 @@ def _read_csv(path: Path) -> pd.DataFrame | None:
         raise AircapError(f"{path}: not a readable table ({exc})") from None
 
 
-def run_nights(inventory: pd.DataFrame, raw_subdir: str, ledger: dict) -> pd.DataFrame:
+def run_nights(inventory: pd.DataFrame, raw_subdir: str) -> pd.DataFrame:
     """RUN_INFO table of pipeline.nightly.trends: night of every run of the inventory.
 
-    Night: the <night> folder of `raw_subdir/<night>/...`; else the night the ledger recorded;
-    else the date of the run's started_at metadata; else "unknown".
+    Night: the <night> folder of `raw_subdir/<night>/...`; else the date of the run's
+    started_at metadata; else "unknown". Depends on the inventory only, so the trends of a
+    nightly job and of a manual `dvc repro` (the `--trends-only` stage) are the same.
     """
     prefix = raw_subdir.rstrip("/") + "/"
     nights = []
@@ -147,8 +148,6 @@ def run_nights(inventory: pd.DataFrame, raw_subdir: str, ledger: dict) -> pd.Dat
         if prefix in file or file.startswith(prefix):
             part = file.split(prefix, 1)[1].split("/", 1)[0]
             night = part if _NIGHT.match(part) else ""
-        if not night and str(rec.get("sha256", "")) in ledger:
-            night = ledger[str(rec["sha256"])].get("night", "")
         if not night:
             started = str(rec.get("meta_started_at", "") or "")
             night = started[:10] if _NIGHT.match(started[:10]) else "unknown"
@@ -377,12 +376,11 @@ def _unreported_raw(project: Path, np_: NightlyParams, ledger: dict) -> list[Pat
     return out
 
 
-def _report(project, params, np_, night, summary, paths, items, taken, ledger, ledger_path,
-            progress, t0) -> NightResult:
-    from pipeline.analysis.knee import KneeParams
-    from pipeline.params import build
+def read_tables(project: Path, np_: NightlyParams) -> dict[str, pd.DataFrame | None]:
+    """The pipeline's tables the summary and trends use (None: that stage has not run).
 
-    progress.step("trends and summary", 3)
+    Raises AircapError if there is no inventory or a table cannot be parsed.
+    """
     inv = _read_csv(project / np_.ingest_dir / "inventory.csv")
     if inv is None:
         raise AircapError(f"{project / np_.ingest_dir / 'inventory.csv'} does not exist: "
@@ -392,20 +390,41 @@ def _report(project, params, np_, night, summary, paths, items, taken, ledger, l
         if col not in inv.columns:
             inv[col] = ""
         inv[col] = inv[col].fillna("").astype(str)
-    steps = _read_csv(project / np_.fit_dir / "steps.csv")
-    knee = _read_csv(project / np_.fit_dir / "knee.csv")
-    strokes = _read_csv(project / np_.kinematics_dir / "strokes.csv")
-    runs_k = _read_csv(project / np_.kinematics_dir / "runs.csv")
-    progress.advance("tables read")
+    return {"inventory": inv,
+            "steps": _read_csv(project / np_.fit_dir / "steps.csv"),
+            "knee": _read_csv(project / np_.fit_dir / "knee.csv"),
+            "strokes": _read_csv(project / np_.kinematics_dir / "strokes.csv"),
+            "runs_k": _read_csv(project / np_.kinematics_dir / "runs.csv")}
 
-    info = run_nights(inv, np_.raw_subdir, ledger)
+
+def compute_trends(tables: dict, params: dict, np_: NightlyParams) -> pd.DataFrame:
+    """The trend table from `read_tables` output; knee settings from params.yaml `fit`."""
+    from pipeline.analysis.knee import KneeParams
+    from pipeline.params import build
+
     fit_block = params.get("fit") or {}
     knee_params = build(KneeParams, dict(fit_block.get("knee", {})), "fit.knee")
     kappa = float(fit_block.get("kappa", 1.4))
-    trends = trend_table(info, steps, strokes, np_, knee_params, kappa, knee_params.seed)
-    with atomic_open(project / np_.history_dir / "trends.csv", "w", encoding="utf-8",
-                     newline="") as fh:
+    info = run_nights(tables["inventory"], np_.raw_subdir)
+    return trend_table(info, tables["steps"], tables["strokes"], np_, knee_params, kappa,
+                       knee_params.seed)
+
+
+def write_trends(path: Path, trends: pd.DataFrame) -> None:
+    """Write the trend table as CSV atomically."""
+    with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
         trends.to_csv(fh, index=False)
+
+
+def _report(project, params, np_, night, summary, paths, items, taken, ledger, ledger_path,
+            progress, t0) -> NightResult:
+    progress.step("trends and summary", 3)
+    tables = read_tables(project, np_)
+    inv, steps, knee, runs_k = tables["inventory"], tables["steps"], tables["knee"], \
+        tables["runs_k"]
+    progress.advance("tables read")
+    trends = compute_trends(tables, params, np_)
+    write_trends(project / np_.history_dir / "trends.csv", trends)
     progress.advance("trends.csv")
 
     # which inventory rows are new: content hashes no finished night has reported

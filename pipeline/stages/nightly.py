@@ -7,6 +7,10 @@ footer) waits for the next night. Only one job runs at a time (lock file); inter
 anywhere (SIGTERM, kill -9) leaves no partial file under processed/ or reports/, and the next
 job produces the same results. Operations (systemd timer, cron, recovery): docs/nightly.md.
 
+`aircap nightly --trends-only --out DIR` only recomputes DIR/trends.csv from processed/ (no
+lock, no intake, no dvc): the command for a DVC `trends` stage, so that the report, which runs
+inside `dvc repro`, shows tonight's trends.
+
 Exit status: 0 every file analysed; 1 some files rejected or only partly recovered;
 2 the job could not run (lock held by another job, bad parameters, drop folder missing,
 unreadable drop files, disk full, dvc repro failed).
@@ -18,7 +22,9 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline.nightly.job import EXIT_FAILED, run_night
+from pipeline.nightly.job import (EXIT_FAILED, compute_trends, read_tables, run_night,
+                                  write_trends)
+from pipeline.nightly.params import nightly_params
 from pipeline.nightly.progress import Progress
 from pipeline.params import apply_overrides, load_params
 
@@ -26,8 +32,11 @@ __all__ = ["add_arguments", "run", "run_night"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--drop", required=True, metavar="DIR",
-                        help="drop folder the rigs' logs land in")
+    parser.add_argument("--drop", metavar="DIR",
+                        help="drop folder the rigs' logs land in (required unless --trends-only)")
+    parser.add_argument("--trends-only", action="store_true",
+                        help="only write OUT/trends.csv from processed/ (for a DVC stage)")
+    parser.add_argument("--out", metavar="DIR", help="with --trends-only: output folder")
     parser.add_argument("--project", default=".", metavar="DIR",
                         help="project folder holding dvc.yaml and params.yaml (default: .)")
     parser.add_argument("--params", default=None, metavar="FILE",
@@ -43,10 +52,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bars on a terminal, log lines otherwise (default: auto)")
 
 
+def _trends_only(project: Path, params: dict, out: str | None) -> int:
+    if not out:
+        print("aircap nightly: error: --trends-only needs --out DIR", file=sys.stderr)
+        return EXIT_FAILED
+    np_ = nightly_params(params)
+    trends = compute_trends(read_tables(project, np_), params, np_)
+    write_trends(Path(out) / "trends.csv", trends)
+    print(f"aircap nightly: {len(trends)} trend row(s), {int(trends['alarm'].sum())} alarm(s) "
+          f"-> {Path(out) / 'trends.csv'}", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     project = Path(args.project)
     params_path = Path(args.params) if args.params else project / "params.yaml"
     params = apply_overrides(load_params(params_path), args.set)
+    if args.trends_only:
+        return _trends_only(project, params, args.out)
+    if not args.drop:
+        print("aircap nightly: error: --drop DIR is required", file=sys.stderr)
+        return EXIT_FAILED
     bars = {"auto": None, "bars": True, "lines": False}[args.progress]
     progress = Progress(sys.stderr, bars=bars)
     result = run_night(project, Path(args.drop), params, night=args.night,
