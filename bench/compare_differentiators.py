@@ -114,8 +114,9 @@ def methods(quick: bool):
             rows.append(("PyNumDiff rtsdiff (order 1, fwd-bwd)", f"log q/r {lq:g}",
                          lambda t, x, lq=lq: ks.rtsdiff(x, t[1] - t[0], 1, lq, True)[1]))
         if not quick:
-            rows.append(("PyNumDiff iterative_velocity (TVRegDiff)", "10 it, gamma 0.1",
-                         lambda t, x: tvr.iterative_velocity(x, t[1] - t[0], 10, 0.1)[1]))
+            rows.append(("PyNumDiff iterative_velocity (TVRegDiff)", "5 it, gamma 0.1",
+                         lambda t, x: tvr.iterative_velocity(x, t[1] - t[0], 5, 0.1,
+                                                             cg_maxiter=100)[1]))
     except ImportError:
         print("pynumdiff not installed: its rows are skipped "
               "(install with `.venv/bin/pip install pynumdiff`)")
@@ -155,7 +156,7 @@ def main() -> None:
             f(t1k, x1k)
             reps.append(time.perf_counter() - t0)
         speed = t1k.size / np.median(reps) / 1e6
-        line = f"| {family} | {setting} | " + " | ".join(cells) + f" | {speed:.1f} |"
+        line = f"| {family} | {setting} | " + " | ".join(cells) + f" | {speed:.3g} |"
         print(line, flush=True)
         lines.append(line)
     if args.out:
