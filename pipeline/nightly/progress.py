@@ -4,6 +4,7 @@ Nothing here decides anything; the job calls `step(name, total)` and `advance(te
 """
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from typing import TextIO
@@ -39,8 +40,9 @@ class Progress:
             from tqdm import tqdm
 
             tqdm.monitor_interval = 0          # no monitor thread (the job forks workers)
+            cols = shutil.get_terminal_size((100, 20)).columns   # 0-width ptys: fallback
             self._bar = tqdm(total=total, desc=name, unit="item", file=self.stream,
-                             dynamic_ncols=True, leave=True)
+                             ncols=max(cols, 60), leave=True)
         else:
             self.log(f"{name}: start ({total if total is not None else '?'} item(s))")
 
