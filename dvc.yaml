@@ -29,6 +29,21 @@ stages:
       - processed/cache/ingest:
           persist: true
           cache: false
+  kinematics:
+    cmd: aircap kinematics processed/ingest --out processed/kinematics --exit-zero
+    deps:
+      - processed/ingest
+      - pipeline/analysis/kinematics.py
+      - pipeline/analysis/velocity.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/stages/kinematics.py
+      - pipeline/formats/parquet.py
+      - pipeline/params.py
+    params:
+      - kinematics
+    outs:
+      - processed/kinematics
   fit:
     cmd: aircap fit processed/ingest --out processed/fit --exit-zero
     deps:
@@ -42,3 +57,61 @@ stages:
       - fit
     outs:
       - processed/fit
+  validate:
+    cmd: aircap validate processed/ingest --out processed/validation --reference reference/paper-reference.yaml
+    deps:
+      - processed/ingest
+      - reference/paper-reference.yaml
+      - pipeline/analysis/validate.py
+      - pipeline/analysis/calibrate.py
+      - pipeline/analysis/kinematics.py
+      - pipeline/analysis/velocity.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/knee.py
+      - pipeline/model
+      - pipeline/stages/validate.py
+      - pipeline/stages/fit.py
+      - pipeline/params.py
+    params:
+      - validate
+      - model
+      - simulate
+      - kinematics
+      - fit
+    outs:
+      - processed/validation/validation.json
+      - processed/validation/plots:
+          cache: false
+    metrics:
+      - processed/validation/metrics.json:
+          cache: false
+
+plots:
+  - tau_c_vs_p_r0:
+      title: "tau_c vs p_r0 per supply: experiment (source emulated = SYNTHETIC), simulation, calibrated"
+      template: linear
+      x: p_r0_gauge_bar
+      y:
+        processed/validation/plots/tau_c_by_series.csv: [experiment_4bar, simulation_4bar, calibrated_4bar, experiment_5bar, simulation_5bar, calibrated_5bar, experiment_6bar, simulation_6bar, calibrated_6bar]
+      x_label: "p_r0 (bar gauge)"
+      y_label: "tau_c (s)"
+  - position_cyclic_reservoir:
+      title: "position (m), cyclic run with reservoir: experiment (SYNTHETIC if emulated) vs simulation vs calibrated"
+      template: linear
+      x: t_s
+      y:
+        processed/validation/plots/traces_reservoir.csv: [x_exp_m, x_sim_m, x_cal_m]
+  - reservoir_pressure_cyclic:
+      title: "reservoir pressure (bar gauge), cyclic run: experiment (SYNTHETIC if emulated) vs simulation vs calibrated"
+      template: linear
+      x: t_s
+      y:
+        processed/validation/plots/traces_reservoir.csv: [p_r_exp_bar, p_r_sim_bar, p_r_cal_bar]
+  - position_cyclic_atmosphere:
+      title: "position (m), cyclic run to atmosphere: experiment (SYNTHETIC if emulated) vs simulation vs calibrated"
+      template: linear
+      x: t_s
+      y:
+        processed/validation/plots/traces_atmosphere.csv: [x_exp_m, x_sim_m, x_cal_m]
