@@ -418,9 +418,9 @@ def _process_chunk(chunk: _Chunk):
 RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
 
 
-def _make_sink(w: _Walk):
+def _make_sink(w: _Walk, threads: int):
     layout, cid = _layout(w)
-    return _BlockSink(w, cid) if layout == "mcap-block" else _SampleSink(w, cid)
+    return _BlockSink(w, cid, threads) if layout == "mcap-block" else _SampleSink(w, cid)
 
 
 def _layout(w: _Walk) -> tuple[str, int]:
@@ -519,14 +519,26 @@ _FIELD_ORDER = [1, 2, 3, 4, 5, 6, 7]
 _MIN_BLOCK_BYTES_PER_SAMPLE = 6 * 8 + 1
 
 
+def _copy_blocks(out: dict, batch: list) -> None:
+    """Copy the packed fields of a batch of block messages into the output columns (numpy
+    releases the GIL for these copies, so batches of different chunks run in parallel)."""
+    for buf, fields, pos, n in batch:
+        for number, off, _ in fields[:6]:
+            out[number][pos:pos + n] = np.frombuffer(buf, dtype=_OUT_DTYPES[number], count=n,
+                                                     offset=off)
+        out[7][pos:pos + n] = np.frombuffer(buf, dtype=np.uint8, count=n, offset=fields[6][1])
+
+
 class _BlockSink:
     """Copies each block message's packed fields once, straight into the output columns.
 
     The outputs are allocated for an upper bound of the sample count (every sample takes at
-    least 49 bytes of a chunk); pages never written are never touched, so this costs no memory.
+    least 49 bytes of a chunk in any encoding); pages never written are never touched, so this
+    costs no memory. Positions are assigned in file order by the caller's thread; the copies
+    of a chunk run in a worker thread while the next chunks are decompressed.
     """
 
-    def __init__(self, w: _Walk, cid: int):
+    def __init__(self, w: _Walk, cid: int, threads: int = 1):
         self.w, self.cid = w, cid
         bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) for m in
                                                                  w.loose_messages)
@@ -536,10 +548,14 @@ class _BlockSink:
         self.pos = 0
         self.k = 0
         self.good_uncompressed = 0
+        self.threads = threads
+        self.pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self.pending = []
 
     def add(self, records, msgs, usize: int, where: str) -> None:
         self.good_uncompressed += usize
-        cid, out = self.cid, self.out
+        cid = self.cid
+        batch = []
         for msg in msgs:
             if msg[0] != cid:
                 continue
@@ -548,39 +564,52 @@ class _BlockSink:
             else:
                 buf, start, stop = records, msg[2], msg[3]
             fields = _packed_fields(buf, start, stop)
-            pos = self.pos
             if (fields is not None and len(fields) == 7
                     and [f[0] for f in fields] == _FIELD_ORDER and fields[0][2] % 8 == 0):
                 n = fields[0][2] // 8
-                if all(f[2] == 8 * n for f in fields[1:6]) and fields[6][2] == n:
-                    self._grow(pos + n)
-                    for number, off, _ in fields[:6]:
-                        out[number][pos:pos + n] = np.frombuffer(
-                            buf, dtype=_OUT_DTYPES[number], count=n, offset=off)
-                    valve = np.frombuffer(buf, dtype=np.uint8, count=n, offset=fields[6][1])
-                    if n and valve.max() >= 0x80:  # multi-byte varints after all
-                        valve = _packed_varints(memoryview(buf)[fields[6][1]:fields[6][1] + n])
-                        if valve.size != n:
-                            fields = None
-                    if fields is not None:
-                        self._put_valve(pos, valve)
-                        self.pos += n
-                        self.k += 1
-                        continue
-            try:  # any other legal encoding: the general decoder
+                if (all(f[2] == 8 * n for f in fields[1:6]) and fields[6][2] == n
+                        and (n == 0 or np.frombuffer(buf, dtype=np.uint8, count=n,
+                                                     offset=fields[6][1]).max() < 0x80)):
+                    self._grow(self.pos + n)
+                    batch.append((buf, fields, self.pos, n))
+                    self.pos += n
+                    self.k += 1
+                    continue
+            # any other legal encoding (multi-byte valve varints, unpacked fields, other order)
+            try:
                 block = decode_block(memoryview(buf)[start:stop])
             except ValueError as exc:
+                self.close()
                 raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
                                                   f"{exc}") from None
             n = block["t_ns"].size
-            self._grow(pos + n)
+            self._grow(self.pos + n)
+            self._drain()  # the general path may replace the valve column: copies first
             for number, name in _BLOCK_NAMES.items():
                 if number == _VALVE_FIELD:
-                    self._put_valve(pos, block[name])
+                    self._put_valve(self.pos, block[name])
                 else:
-                    out[number][pos:pos + n] = block[name]
+                    self.out[number][self.pos:self.pos + n] = block[name]
             self.pos += n
             self.k += 1
+        if batch:
+            if self.pool is None:
+                _copy_blocks(self.out, batch)
+            else:
+                if len(self.pending) >= 2 * self.threads:
+                    self.pending.pop(0).result()
+                self.pending.append(self.pool.submit(_copy_blocks, self.out, batch))
+
+    def _drain(self) -> None:
+        for f in self.pending:
+            f.result()
+        self.pending = []
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self._drain()
+            self.pool.shutdown(wait=True)
+            self.pool = None
 
     def _put_valve(self, pos: int, values: np.ndarray) -> None:
         """Store valve values; the column is uint8 until a value does not fit (then int64, so
@@ -594,7 +623,8 @@ class _BlockSink:
         col[pos:pos + values.size] = values
 
     def _grow(self, need: int) -> None:
-        if need > self.capacity:  # only for encodings larger than the packed one: never smaller
+        if need > self.capacity:  # not for a valid file: the bound holds for every encoding
+            self._drain()
             self.capacity = max(need, 2 * self.capacity)
             for number in _FIELD_ORDER:
                 grown = np.empty(self.capacity, dtype=self.out[number].dtype)
@@ -602,6 +632,7 @@ class _BlockSink:
                 self.out[number] = grown
 
     def finish(self) -> dict[str, np.ndarray]:
+        self.close()
         n = self.pos
         return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
 
@@ -675,6 +706,9 @@ class _SampleSink:
                 self.out[f.name][sl] = col.to_numpy()  # nulls (dropouts) become NaN
         self.count += k
 
+    def close(self) -> None:
+        pass
+
     def _grow(self, need: int) -> None:
         if need > self.capacity:
             self.capacity = max(need, 2 * self.capacity)
@@ -740,23 +774,28 @@ def _read(buf, path: str, threads: int) -> LogRun:
     sources = _stream_chunks(w, threads)
     loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
     w.loose_messages = []
-    for chunk, records, msgs in sources:
-        item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}")
+    try:
+        for chunk, records, msgs in sources:
+            item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}")
+            if sink is None:
+                if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
+                    pending.append(item)  # channel record not seen yet
+                    continue
+                sink = _make_sink(w, threads)
+                for p in pending:
+                    sink.add(p[1], p[2], p[0], p[3])
+                pending = []
+            sink.add(records, msgs, item[0], item[3])
         if sink is None:
-            if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
-                pending.append(item)  # channel record not seen yet
-                continue
-            sink = _make_sink(w)
+            sink = _make_sink(w, threads)  # raises if there is no rig channel
             for p in pending:
                 sink.add(p[1], p[2], p[0], p[3])
-            pending = []
-        sink.add(records, msgs, item[0], item[3])
-    if sink is None:
-        sink = _make_sink(w)  # raises if there is no rig channel
-        for p in pending:
-            sink.add(p[1], p[2], p[0], p[3])
-    for usize, records, msgs, where in loose:
-        sink.add(records, msgs, usize, where)
+        for usize, records, msgs, where in loose:
+            sink.add(records, msgs, usize, where)
+    except BaseException:
+        if isinstance(sink, _BlockSink):
+            sink.close()
+        raise
     layout = "mcap-block" if isinstance(sink, _BlockSink) else "mcap-sample"
     cid = sink.cid
     cols = sink.finish()
