@@ -28,7 +28,7 @@ class LogRun:
         otherwise from the run's first sample (CSV exports).
     signals : float64 arrays keyed by SIGNALS: x_m in m, pressures absolute in Pa; NaN where
         the file holds no value (a dropout, or no reservoir sensor).
-    valve : int64 command values as found (ingest checks that they are 0 or 1).
+    valve : integer command values as found (uint8 or int64; ingest checks they are 0 or 1).
     damage : one line per damaged or missing part of the file that was skipped.
     samples_lost_estimate : samples estimated to be in the damaged parts (0 if none).
     notes : other remarks from the reader (unknown channels, extra fields, ...).
