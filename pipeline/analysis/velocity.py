@@ -491,8 +491,8 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
     left_vals = x0[:, None] - sl[:, None] * kk[::-1][None, :]
     right_vals = x1[:, None] + sr[:, None] * kk[None, :]
     parts = []
-    for k in range(nseg):
-        parts += [left_vals[k], x[starts[k]:ends[k]], right_vals[k]]
+    for k, (a_, b_) in enumerate(zip(starts.tolist(), ends.tolist())):
+        parts += [left_vals[k], x[a_:b_], right_vals[k]]
     y = np.concatenate(parts)
     # start each pass in its steady state for the ramp that the outer pad is, so that a
     # straight line passes through exactly
