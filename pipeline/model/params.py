@@ -56,10 +56,13 @@ class ModelParams:
     rtol: float = 1e-5
     atol_x_m: float = 1e-7
     max_step_s: float = 0.5
+    first_chunk_s: float = 0.05          # first LSODA chunk of a piece (events are found per chunk)
+    event_check_dt_s: float = 1e-3       # grid on which event functions are checked
 
     def check(self, where: str) -> None:
         positive = ("R_J_kgK", "T_K", "Av_m2", "A_m2", "M_kg", "Ps_pa", "Vr_m3", "Cf", "p_atm_pa",
                     "stroke_m", "dead_volume_a_m3", "dead_volume_b_m3", "rtol", "atol_x_m", "max_step_s",
+                    "first_chunk_s", "event_check_dt_s",
                     "stribeck_velocity_m_s")
         for name in positive:
             value = getattr(self, name)

@@ -223,6 +223,19 @@ class Dynamics:
 
         return rhs
 
+    def next_chunk(self, mode: str):
+        """How long the next integration chunk of `mode` should be (None: double the last).
+
+        Sliding: just past the predicted impact. At an end stop the only event, leaving it,
+        comes within the first tenths of a second after an edge or not at all: the rest of the
+        piece in one chunk. Stuck: breakaway may come at any time, so chunks double.
+        """
+        if mode in MOVING:
+            return self.impact_horizon
+        if mode in (STOP_LO, STOP_HI):
+            return lambda y: float("inf")
+        return None
+
     def impact_horizon(self, y) -> float | None:
         """A chunk length that just covers the coming end-stop impact of a sliding piston.
 
@@ -328,7 +341,9 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
             k_end = int(np.searchsorted(t_out, t1, side="left" if i < len(states) - 1 else "right"))
             res = integrate_piece(rhs, t, t1, y, events, t_out[k_out:k_end],
                                   rtol=model.rtol, atol=_atol(model, dyn), max_step=model.max_step_s,
-                                  next_chunk=dyn.impact_horizon if mode in MOVING else None)
+                                  first_chunk_s=model.first_chunk_s,
+                                  check_dt_s=model.event_check_dt_s,
+                                  next_chunk=dyn.next_chunk(mode))
             stats["steps"] += res.steps
             stats["rhs_calls"] += res.rhs_calls
             if res.n_out:
