@@ -75,6 +75,8 @@ def make_project(base: Path, *, dvc: bool = True) -> tuple[Path, Path]:
     (proj / "dvc.yaml").write_text(DVC_YAML)
     text = (ROOT / "params.yaml").read_text()
     text = text.replace("prewarm_workers: 2 ", "prewarm_workers: 0 ")   # on where tested
+    text = text.replace("null_draws: 999 ", "null_draws: 99 ")          # a faster knee test
+    assert "prewarm_workers: 0 " in text and "null_draws: 99 " in text
     (proj / "params.yaml").write_text(text)
     if dvc:
         subprocess.run([str(BIN / "dvc"), "init", "--no-scm", "-q"], cwd=proj, check=True)
@@ -188,11 +190,12 @@ def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
     done = nightly(proj, drop, "--set", "nightly.prewarm_workers=1")
     assert done.returncode == 0, done.stderr
     s = json.loads((proj / "reports/nightly.json").read_text())
-    assert s["counts"]["new"] == 1 and s["files"][0]["run_id"].endswith("step_ps5_pr3")
-    assert s["files"][0]["fitted"] is True
     log = (proj / s["dvc"]["log"]).read_text()
-    assert "aircap ingest: 8 file(s): 7 ok, 0 recovered, 1 rejected; 8 from cache" in log
-    assert "warm-up (ingest cache): 1/1 n1_step_ps5_pr3.csv ok" in done.stderr
+    why = f"{done.stderr}\n--- dvc log ---\n{log}\n--- summary ---\n{s}"
+    assert s["counts"]["new"] == 1 and s["files"][0]["run_id"].endswith("step_ps5_pr3"), why
+    assert s["files"][0]["fitted"] is True, why
+    assert "aircap ingest: 8 file(s): 7 ok, 0 recovered, 1 rejected; 8 from cache" in log, why
+    assert "warm-up (ingest cache): 1/1 n1_step_ps5_pr3.csv ok" in done.stderr, why
 
 
 def test_second_job_exits_2_without_touching_anything(tmp_path):

@@ -321,7 +321,7 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             res = run_dvc_repro(project, args=dvc_args, timeout_s=np_.dvc_timeout_s,
                                 on_child=lock.set_child,
                                 on_stage=lambda name, ran: progress.advance(
-                                    f"{name} {'run' if ran else 'unchanged'}"))
+                                    f"{name} {'running' if ran else 'unchanged'}"))
         except FileNotFoundError as exc:
             return fail(f"cannot start dvc: {exc}")
         progress.close()
