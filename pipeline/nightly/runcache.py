@@ -1,0 +1,108 @@
+"""Per-run result cache by content hash, for the stages after ingest (proposed for
+`aircap kinematics` and `aircap fit`, whose owners decide; see docs/nightly.md).
+
+    cache = RunCache(root, fingerprint(params_obj, [Path(pipeline/analysis/velocity.py), ...]))
+    key = cache.key(run_parquet_path)            # sha256 of the run file (+ fingerprint)
+    hit = cache.get_json(key, "summary")         # None on a miss
+    if hit is None:
+        result = compute(...)
+        cache.put_file(key, "velocity.parquet", velocity_bytes)
+        cache.put_json(key, "summary", row)      # JSON last: it marks the entry complete
+    else:
+        cache.link_file(key, "velocity.parquet", out_dir / "velocity" / f"{run_id}.parquet")
+
+Layout: root/<key[:2]>/<key>.<name>; every file is written atomically, and an entry is used
+only when its JSON part exists, so a kill -9 half-way through writing an entry is a miss.
+The cache folder must survive `dvc repro`: `persist: true, cache: false` in dvc.yaml, as
+processed/cache/ingest. Nothing here reads params.yaml.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable
+
+from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
+
+
+def fingerprint(params: Any, code_files: Iterable[Path]) -> str:
+    """16 hex digits over a frozen params dataclass (or JSON-able value) and source files.
+
+    Any change of a parameter value or of the code that computes a result changes it, so
+    old entries are no longer found (they stay until the folder is cleaned).
+    """
+    h = hashlib.sha256()
+    value = dataclasses.asdict(params) if dataclasses.is_dataclass(params) else params
+    h.update(json.dumps(value, sort_keys=True, default=str).encode())
+    for f in sorted(Path(p) for p in code_files):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+class RunCache:
+    """Results of one stage keyed by (run file content, stage fingerprint)."""
+
+    def __init__(self, root: str | Path, fingerprint: str):
+        self.root = Path(root)
+        self.fingerprint = fingerprint
+
+    def key(self, run_file: str | Path) -> str:
+        """sha256 of the run file's bytes + '-' + fingerprint. Raises OSError."""
+        h = hashlib.sha256()
+        with open(run_file, "rb") as fh:
+            while chunk := fh.read(1 << 20):
+                h.update(chunk)
+        return f"{h.hexdigest()}-{self.fingerprint}"
+
+    def _path(self, key: str, name: str) -> Path:
+        return self.root / key[:2] / f"{key}.{name}"
+
+    def get_json(self, key: str, name: str = "result") -> Any | None:
+        """The JSON part `name` of an entry, or None if the entry is missing or damaged."""
+        try:
+            return json.loads(self._path(key, name + ".json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    def put_json(self, key: str, value: Any, name: str = "result") -> None:
+        """Store the JSON part (write it after the entry's files: it marks it complete)."""
+        atomic_write_text(self._path(key, name + ".json"),
+                          json.dumps(value, sort_keys=True, default=str))
+
+    def put_file(self, key: str, name: str, data: bytes) -> Path:
+        path = self._path(key, name)
+        atomic_write_bytes(path, data)
+        return path
+
+    def file(self, key: str, name: str) -> Path | None:
+        path = self._path(key, name)
+        return path if path.is_file() else None
+
+    def link_file(self, key: str, name: str, dst: str | Path) -> bool:
+        """Place the cached file at `dst` atomically (hard link, else copy). False on a miss."""
+        src = self.file(key, name)
+        if src is None:
+            return False
+        dst = Path(dst)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+        os.close(fd)
+        os.unlink(tmp)
+        try:
+            try:
+                os.link(src, tmp)
+            except OSError:
+                shutil.copyfile(src, tmp)
+            os.replace(tmp, dst)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+        return True
