@@ -55,7 +55,8 @@ class NightlyParams:
             raise ParamsError(f"{where}.footer_grace_hours = {self.footer_grace_hours} "
                               f"must be >= 0")
         if not self.suffixes or any(not re.fullmatch(r"\.[A-Za-z0-9]+", s) for s in self.suffixes):
-            raise ParamsError(f"{where}.suffixes = {list(self.suffixes)}: each must look like '.mcap'")
+            raise ParamsError(f"{where}.suffixes = {list(self.suffixes)}: each must look "
+                              f"like '.mcap'")
         if self.prewarm_workers < 0:
             raise ParamsError(f"{where}.prewarm_workers = {self.prewarm_workers} must be >= 0")
         if not (self.dvc_timeout_s > 0):

@@ -18,7 +18,6 @@ unreadable drop files, disk full, dvc repro failed).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
