@@ -138,6 +138,7 @@ def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
     try:
         with open(src, "rb") as fin, open(tmp, "xb") as fout:
             shutil.copyfileobj(fin, fout, 1 << 20)
+            shutil.copymode(src, tmp)
             fout.flush()
             os.fsync(fout.fileno())
         if sha256_file(tmp) != sha:

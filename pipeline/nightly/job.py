@@ -275,8 +275,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
                            on_file=lambda it: progress.advance(
                                f"{Path(it.drop_path).name} {it.action}"))
     except ik.DiskFullError as exc:
-        return fail(f"disk full: {exc.strerror}; files not yet moved are still in {drop}, "
-                    f"nothing in raw/ was changed")
+        return fail(f"disk full: {exc.strerror}; no partial copy was left in raw/, files "
+                    f"already moved are complete there, the others are still in {drop}")
     except OSError as exc:
         return fail(f"intake failed: {exc}")
     progress.close()
@@ -347,6 +347,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
             return fail(f"disk full writing the summary: {exc}")
         raise
+    except AircapError as exc:
+        return fail(f"cannot summarize the pipeline's results: {exc}")
 
 
 def _clean_atomic_leftovers(project: Path, np_: NightlyParams) -> None:
