@@ -132,7 +132,7 @@ report:
   font_size_pt: 9.0
   max_trace_points: 2000         # traces decimated to this many points per line (SVG size)
   step_supply_gauge_pa: 5.0e+5   # supply pressure of the step-response figure (gauge)
-  run_figures: true              # a small position/velocity figure per run
+  run_figures: true              # a small position/velocity figure per cyclic run
   generated_by: aircap report
   gas_constant_j_kg_k: 287.0     # R, T of the supplied-air estimate (paper, Table 1)
   temperature_k: 293.0

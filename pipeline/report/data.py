@@ -1,0 +1,172 @@
+"""Read the processed tables into one `Inputs` object (the report's only file access besides
+writing its outputs). Every input may be absent or unreadable: then its field holds an
+`Absent` with the reason, and the report shows "not available: <reason>" in its place.
+
+Layout read (as the stages write it):
+  INGEST/inventory.csv, INGEST/runs/<run_id>.parquet          aircap ingest
+  KINEMATICS/runs.csv, strokes.csv, stick_slip.csv, velocity/<run_id>.parquet   aircap kinematics
+  FIT/steps.csv, knee.csv                                      aircap fit
+  VALIDATION/validation.json, metrics.json                     validation (issue 6)
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.errors import AircapError
+from pipeline.formats.parquet import read_run
+
+
+@dataclass(frozen=True)
+class Absent:
+    """An input the report could not use, and why (shown as "not available: <reason>")."""
+
+    reason: str
+
+    def __bool__(self) -> bool:  # `if inputs.steps:` reads as "is it there"
+        return False
+
+
+@dataclass
+class Inputs:
+    """Everything the report shows, as read from disk. Tables are DataFrames or Absent.
+
+    samples / velocity / meta: run_id -> sample table (schema columns), velocity table
+    (t_s, x_hat_m, v_m_s, flags) and run metadata, for the runs whose files could be read;
+    run_problems: run_id -> why its samples or velocity are missing.
+    files: (path as given, sha256, size_bytes) of every file read, in reading order.
+    """
+
+    inventory: pd.DataFrame | Absent
+    kin_runs: pd.DataFrame | Absent
+    strokes: pd.DataFrame | Absent
+    stick_slip: pd.DataFrame | Absent
+    steps: pd.DataFrame | Absent
+    knee: pd.DataFrame | Absent
+    validation: dict | Absent
+    metrics: dict | Absent
+    samples: dict[str, pd.DataFrame] = field(default_factory=dict)
+    velocity: dict[str, pd.DataFrame] = field(default_factory=dict)
+    meta: dict[str, dict] = field(default_factory=dict)
+    run_problems: dict[str, str] = field(default_factory=dict)
+    files: list[tuple[str, str, int]] = field(default_factory=list)
+
+
+def _sha256(path: Path) -> tuple[str, int]:
+    data = path.read_bytes()
+    return hashlib.sha256(data).hexdigest(), len(data)
+
+
+class _Reader:
+    def __init__(self):
+        self.files: list[tuple[str, str, int]] = []
+
+    def _record(self, path: Path) -> None:
+        sha, size = _sha256(path)
+        self.files.append((str(path), sha, size))
+
+    def csv(self, path: Path, made_by: str, required: tuple[str, ...] = ()) -> pd.DataFrame | Absent:
+        if not path.is_file():
+            return Absent(f"{path} does not exist (run `{made_by}` first)")
+        try:
+            df = pd.read_csv(path, keep_default_na=True)
+        except pd.errors.EmptyDataError:
+            return Absent(f"{path} is empty")
+        except (OSError, UnicodeDecodeError, pd.errors.ParserError) as exc:
+            return Absent(f"{path} is not a readable CSV file ({exc})")
+        missing = [c for c in required if c not in df.columns]
+        if missing:
+            return Absent(f"{path} lacks column(s) {', '.join(missing)}")
+        self._record(path)
+        return df
+
+    def json(self, path: Path, made_by: str) -> dict | Absent:
+        if not path.is_file():
+            return Absent(f"{path} does not exist (run `{made_by}` first)")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            return Absent(f"{path} is not readable JSON ({exc})")
+        if not isinstance(data, dict):
+            return Absent(f"{path}: expected a JSON object at the top level, got "
+                          f"{type(data).__name__}")
+        self._record(path)
+        return data
+
+
+def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None,
+                fit_dir: str | Path | None, validation_dir: str | Path | None) -> Inputs:
+    """Read every input the report uses. A folder given as None is reported as not given.
+
+    Never raises for a missing or malformed input (its field becomes Absent with the reason);
+    raises OSError only for failures of the file system itself while hashing a file it read.
+    """
+    r = _Reader()
+
+    def folder(d, what):
+        return None if d is None else Path(d)
+
+    ing, kin, fit, val = (folder(d, n) for d, n in ((ingest_dir, "ingest"),
+                                                   (kinematics_dir, "kinematics"),
+                                                   (fit_dir, "fit"),
+                                                   (validation_dir, "validation")))
+
+    def not_given(name):
+        return Absent(f"no {name} folder was given to `aircap report`")
+
+    inventory = (r.csv(ing / "inventory.csv", "aircap ingest",
+                       ("file", "run_id", "status", "reason", "source"))
+                 if ing else not_given("ingest"))
+    kin_runs = (r.csv(kin / "runs.csv", "aircap kinematics", ("run_id", "status"))
+                if kin else not_given("kinematics"))
+    strokes = (r.csv(kin / "strokes.csv", "aircap kinematics",
+                     ("run_id", "stroke", "direction", "peak_v_m_s"))
+               if kin else not_given("kinematics"))
+    stick_slip = (r.csv(kin / "stick_slip.csv", "aircap kinematics",
+                        ("run_id", "kind", "t_start_s", "t_end_s"))
+                  if kin else not_given("kinematics"))
+    steps = (r.csv(fit / "steps.csv", "aircap fit", ("run_id", "tau_c_s", "status"))
+             if fit else not_given("fit"))
+    knee = (r.csv(fit / "knee.csv", "aircap fit", ("p_s_gauge_pa", "status"))
+            if fit else not_given("fit"))
+    validation = (r.json(val / "validation.json", "the validation stage (issue 6)")
+                  if val else not_given("validation"))
+    metrics = (r.json(val / "metrics.json", "the validation stage (issue 6)")
+               if val else not_given("validation"))
+    inputs = Inputs(inventory, kin_runs, strokes, stick_slip, steps, knee, validation,
+                    metrics)
+    if isinstance(inventory, pd.DataFrame):
+        for rec in inventory.to_dict("records"):
+            run_id = rec.get("run_id")
+            if rec.get("status") == "rejected" or not isinstance(run_id, str):
+                continue
+            run_file = rec.get("run_file")
+            if not isinstance(run_file, str) or not run_file:
+                run_file = f"runs/{run_id}.parquet"
+            path = ing / run_file
+            try:
+                meta, samples = read_run(path)
+            except AircapError as exc:
+                inputs.run_problems[run_id] = f"samples not readable: {exc}"
+                continue
+            r._record(path)
+            inputs.meta[run_id], inputs.samples[run_id] = meta, samples
+    if kin is not None and isinstance(kin_runs, pd.DataFrame):
+        for run_id in sorted(inputs.samples):
+            path = kin / "velocity" / f"{run_id}.parquet"
+            if not path.is_file():
+                inputs.run_problems.setdefault(run_id, f"no velocity table {path}")
+                continue
+            try:
+                inputs.velocity[run_id] = pd.read_parquet(path)
+            except (OSError, ValueError) as exc:
+                inputs.run_problems.setdefault(run_id, f"velocity table {path} unreadable "
+                                                       f"({exc})")
+                continue
+            r._record(path)
+    inputs.files = r.files
+    return inputs

@@ -1,0 +1,69 @@
+"""The `report:` block of params.yaml as a typed, frozen object."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from pipeline.errors import ParamsError
+from pipeline.params import block, build
+
+PAGE_SIZES = ("A4", "A3", "letter", "legal")
+
+
+@dataclass(frozen=True)
+class ReportParams:
+    """Layout and content choices of the report (no analysis parameters live here).
+
+    title : heading of the report and the PDF's title.
+    page_size : CSS page size of the PDF (one of PAGE_SIZES), portrait.
+    figure_width_in, figure_height_in : size of a figure (inches; 6.5 fits A4 with margins).
+    font_size_pt : base font size of figure text (ticks one point smaller).
+    max_trace_points : traces are decimated to at most this many points per line (SVG size).
+    step_supply_gauge_pa : supply pressure (gauge, Pa) of the step-response figure.
+    run_figures : draw a small position/velocity figure in the detail section of each cyclic
+        run (step runs are all drawn in the step-response figure).
+    generated_by : text naming who or what makes the report (shown in provenance).
+    gas_constant_j_kg_k, temperature_k : R and T (paper, Table 1) of the isothermal estimate
+        of the air supplied per stroke (the captured air comes from aircap kinematics).
+    """
+
+    title: str = "aircap: capture of cylinder exhaust air: analysis report"
+    page_size: str = "A4"
+    figure_width_in: float = 6.5
+    figure_height_in: float = 3.0
+    font_size_pt: float = 9.0
+    max_trace_points: int = 2000
+    step_supply_gauge_pa: float = 5.0e5
+    run_figures: bool = True
+    generated_by: str = "aircap report"
+    gas_constant_j_kg_k: float = 287.0
+    temperature_k: float = 293.0
+
+    def check(self, where: str) -> None:
+        """Raises ParamsError naming the key if a value is out of range."""
+        if self.page_size not in PAGE_SIZES:
+            raise ParamsError(f"{where}.page_size = {self.page_size!r}: expected one of "
+                              f"{', '.join(PAGE_SIZES)}")
+        for name, lo, hi in (("figure_width_in", 2.0, 12.0), ("figure_height_in", 1.5, 10.0),
+                             ("font_size_pt", 5.0, 16.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ParamsError(f"{where}.{name} = {v!r} must lie in [{lo}, {hi}]")
+        if self.max_trace_points < 100:
+            raise ParamsError(f"{where}.max_trace_points = {self.max_trace_points} must be "
+                              f"at least 100")
+        if not (math.isfinite(self.step_supply_gauge_pa) and self.step_supply_gauge_pa > 0):
+            raise ParamsError(f"{where}.step_supply_gauge_pa = {self.step_supply_gauge_pa!r} "
+                              f"must be positive")
+        for name in ("gas_constant_j_kg_k", "temperature_k"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParamsError(f"{where}.{name} = {v!r} must be positive")
+        if not self.title.strip():
+            raise ParamsError(f"{where}.title must not be empty")
+
+
+def report_params(params: dict[str, Any]) -> ReportParams:
+    """ReportParams from a params.yaml mapping (its `report` block). Raises ParamsError."""
+    return build(ReportParams, block(params, "report"), "report")

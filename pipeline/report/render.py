@@ -1,0 +1,76 @@
+"""HTML from the one jinja2 template (autoescaped; figures inline as SVG, no external
+resources), and PDF from that same HTML with WeasyPrint. Both deterministic: same context,
+same bytes (the PDF has no clock date, its /ID is derived from the HTML)."""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import re
+
+import jinja2
+from markupsafe import Markup, escape
+
+TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+TEMPLATE = "report.html.j2"
+
+
+_BREAK_AFTER = re.compile(r"(?<=[/_;,])(?=\S)")
+_LONG_RUN = re.compile(r"(?<=[0-9A-Za-z]{16})(?=[0-9A-Za-z]{8})")
+
+
+def breakable(value) -> Markup:
+    """Escape `value` and allow line breaks (<wbr>) after / _ ; , and inside long letter/digit
+    runs (hashes), so paths, run names and hashes wrap inside narrow table cells; cheap for
+    the PDF layout, unlike CSS overflow-wrap: anywhere."""
+    raw = str(value)
+    if len(raw) < 12:
+        return escape(raw)
+    pieces = []
+    for part in _BREAK_AFTER.split(raw):
+        pieces.extend(_split_long(part))
+    return Markup("<wbr>").join(escape(p) for p in pieces)
+
+
+def _split_long(part: str) -> list[str]:
+    out, last = [], 0
+    for m in re.finditer(r"[0-9A-Za-z]{24,}", part):
+        for i in range(m.start() + 16, m.end() - 4, 16):
+            out.append(part[last:i])
+            last = i
+    out.append(part[last:])
+    return out
+
+
+def environment() -> jinja2.Environment:
+    """The report's jinja2 environment: autoescape on for every template, undefined names
+    are errors (a misspelt field fails loudly instead of rendering empty)."""
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+                              autoescape=True, undefined=jinja2.StrictUndefined,
+                              trim_blocks=False, lstrip_blocks=False, keep_trailing_newline=True)
+    env.filters["breakable"] = breakable
+    return env
+
+
+def render_html(context: dict) -> str:
+    """The report as one self-contained HTML document (str)."""
+    ctx = dict(context)
+    prov = dict(ctx.get("provenance", {}))
+    built = prov.get("built", "")
+    prov.setdefault("built_w3c", built if built[:4].isdigit() else "")
+    ctx["provenance"] = prov
+    return environment().get_template(TEMPLATE).render(**ctx)
+
+
+def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
+    """PDF bytes of `html` rendered by WeasyPrint (print media; page size from the CSS).
+
+    No network access is needed: the HTML references nothing external. The document's
+    identifier is the sha256 of the HTML, so identical HTML gives an identical PDF.
+    """
+    import weasyprint
+
+    ident = hashlib.sha256(html.encode("utf-8")).hexdigest()[:32].encode()
+    doc = weasyprint.HTML(string=html, base_url=base_url or str(TEMPLATE_DIR),
+                          media_type="print")
+    return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False)

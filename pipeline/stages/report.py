@@ -1,0 +1,94 @@
+"""aircap report: the reviewers' report, HTML and PDF from one template.
+
+    aircap report --ingest processed/ingest --kinematics processed/kinematics \\
+        --fit processed/fit --validation processed/validation \\
+        --html reports/report.html --pdf reports/report.pdf
+
+Reads the processed tables (any of them may be missing: its section then says "not
+available: <why>"), reference/paper-reference.yaml and the `report:` block of params.yaml
+(params.yaml is also hashed and compared with the code's defaults for the provenance).
+Writes the HTML (self-contained, figures inline as SVG) and the PDF (WeasyPrint, from the
+same HTML) atomically. Same inputs, same bytes. Exit 0: every input was there; 1: the report
+was written but some inputs were not available (0 with --exit-zero, for dvc repro); 2: could
+not run (bad parameters, unwritable output).
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
+from pipeline.params import apply_overrides, load_params, params_sha256
+from pipeline.report import provenance as prov
+from pipeline.report.build import build_context
+from pipeline.report.data import Absent, load_inputs
+from pipeline.report.params import report_params
+from pipeline.report.render import render_html, render_pdf
+
+EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
+REPO_DIR = Path(__file__).resolve().parent.parent.parent
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--ingest", metavar="DIR", help="output folder of aircap ingest")
+    parser.add_argument("--kinematics", metavar="DIR", help="output folder of aircap kinematics")
+    parser.add_argument("--fit", metavar="DIR", help="output folder of aircap fit")
+    parser.add_argument("--validation", metavar="DIR",
+                        help="folder with validation.json and metrics.json")
+    parser.add_argument("--reference", default="reference/paper-reference.yaml", metavar="YAML",
+                        help="the paper's reference numbers (default: %(default)s)")
+    parser.add_argument("--html", required=True, metavar="FILE", help="HTML report to write")
+    parser.add_argument("--pdf", metavar="FILE", help="PDF report to write (from the same HTML)")
+    parser.add_argument("--params", default="params.yaml",
+                        help="parameters file; its 'report' block is used (default: %(default)s)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a parameter, e.g. report.page_size=letter")
+    parser.add_argument("--exit-zero", action="store_true",
+                        help="exit 0 even when some inputs were not available (for dvc repro)")
+
+
+def read_reference(path: str | Path) -> tuple[dict, str | None]:
+    """The paper's numbers as a mapping, or ({}, why not)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        return {}, f"cannot read {path}: {exc.strerror}"
+    except yaml.YAMLError as exc:
+        return {}, f"{path} is not valid YAML: {exc}"
+    if not isinstance(data, dict):
+        return {}, f"{path}: expected a mapping"
+    return data, None
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    raw = apply_overrides(load_params(args.params), args.set)
+    params = report_params(raw)
+    reference, ref_problem = read_reference(args.reference)
+    inputs = load_inputs(args.ingest, args.kinematics, args.fit, args.validation)
+    inv = inputs.inventory if not isinstance(inputs.inventory, Absent) else None
+    command = "aircap report " + " ".join(
+        shlex.quote(a) for a in (sys.argv[2:] if len(sys.argv) > 2 and
+                                 sys.argv[1] == "report" else []))
+    provenance = prov.collect(repo_dir=REPO_DIR, params_path=args.params, params=raw,
+                              params_sha256=params_sha256(args.params), files=inputs.files,
+                              inventory=inv, command=command.strip())
+    context = build_context(inputs, params, provenance, reference)
+    html = render_html(context)
+    atomic_write_text(args.html, html)
+    if args.pdf:
+        atomic_write_bytes(args.pdf, render_pdf(html))
+    missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items() if isinstance(v, Absent)]
+    if ref_problem:
+        missing.append(f"reference: {ref_problem}")
+    print(f"aircap report: {args.html}" + (f", {args.pdf}" if args.pdf else "") +
+          f" in {time.perf_counter() - t0:.1f} s; {len(missing)} input(s) not available",
+          file=sys.stderr)
+    for m in missing:
+        print(f"  not available: {m}", file=sys.stderr)
+    return EXIT_OK if not missing or args.exit_zero else EXIT_PARTIAL
