@@ -229,7 +229,7 @@ def svg_text(fig: Figure, prefix: str) -> str:
         fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
     text = buf.getvalue()
     start = text.index("<svg")
-    text = text[start:]
+    text = re.sub(r"<metadata>.*?</metadata>\s*", "", text[start:], flags=re.S)
     text = _ID_RE.sub(lambda m: f"{m.group(1)}{prefix}-{m.group(2)}{m.group(3)}", text)
     text = _REF_RE.sub(lambda m: f"{m.group(1)}{prefix}-{m.group(2)}", text)
     return text

@@ -1,0 +1,279 @@
+"""Reports (issue 7): the HTML has the sections, tables and figures with the analysis' numbers,
+escapes untrusted metadata, says "not available" for missing inputs; the PDF opens with the
+headline numbers in its text; HTML, SVG and PDF are byte-identical across renders."""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.errors import ParamsError
+from pipeline.params import build
+from pipeline.report import figures as F
+from pipeline.report.build import build_context, fmt, fmt_interval
+from pipeline.report.data import Absent, load_inputs
+from pipeline.report.params import ReportParams
+from pipeline.report.provenance import param_differences
+from pipeline.report.render import breakable, render_html, render_pdf
+
+ROOT = Path(__file__).resolve().parents[1]
+RAW = ROOT / "raw" / "emulated"
+EVIL = "<script>alert(1)</script>"
+# a cyclic reservoir run, a rejected file and the 6 bar step sweep (9 levels: a knee)
+FILES = ["emu-01_20261212T0302_cyclic_reservoir.mcap",
+         "emu-01_20261212T0400_cyclic_atmosphere_unknown-unit.csv"] + [
+    f"emu-01_20261212T03{m}_step_ps6_pr{p}.mcap" for m, p in
+    (("40", "0"), ("42", "0.5"), ("44", "1"), ("46", "1.5"), ("48", "2"), ("50", "2.5"),
+     ("52", "3"), ("54", "3.5"), ("56", "4"))]
+
+RP = ReportParams(step_supply_gauge_pa=6.0e5)    # the sweep of FILES
+PROVENANCE = {"commit": "0123456789abcdef" * 2 + "01234567", "dirty": False,
+              "built": "2026-12-13T00:00:00Z", "built_from": "test", "data_span": "test",
+              "command": "pytest", "platform": "test", "params_path": "params.yaml",
+              "params_sha256": "ab" * 32, "params_diffs": [("fit.kappa", "1.3", "1.4")],
+              "params_other_blocks": ["model"], "files": [("a.csv", "cd" * 32, 12)],
+              "raw_files": [], "packages": [("numpy", np.__version__)]}
+
+VALIDATION = {
+    "synthetic": True, "model_variant_before": "paper-figures",
+    "model_variant_after": "calibrated(paper-figures)",
+    "comparisons": {
+        "before": {"counts": {"pass": 1, "fail": 1, "n/a": 0},
+                   "scalars": [{"quantity": "peak_v_extend_m_s", "scenario": "cyclic-reservoir",
+                                "difference": 0.06, "allowed": 0.02, "verdict": "fail"}]},
+        "after": {"counts": {"pass": 2, "fail": 0, "n/a": 0},
+                  "scalars": [{"quantity": "peak_v_extend_m_s", "scenario": "cyclic-reservoir",
+                               "difference": -0.01, "allowed": 0.02, "verdict": "pass"}],
+                  "tau_c": [{"quantity": "tau_c_s", "scenario": "step ps6bar pr0bar",
+                             "difference": 0.004, "allowed": 0.05, "verdict": "pass"}]}},
+    "paper": {"after": [{"key": "experiment.step.c_re", "paper": 0.5, "simulation": 0.4775,
+                         "experiment": 0.4783, "verdict_simulation": "pass",
+                         "verdict_experiment": "pass", "allowed": 0.1, "note": EVIL}],
+              "counts_after": {"experiment": {"pass": 1, "fail": 0, "n/a": 0}}},
+    "calibration": {"runs": ["emu-01_20261212T0302_cyclic_reservoir"], "synthetic": True,
+                    "start_model": "paper-figures", "rms_scaled_before": 22.4,
+                    "rms_scaled_after": 0.43,
+                    "estimates": [{"name": "coulomb_retract_n", "value": 22.709, "stderr": 0.197,
+                                   "lo": 22.32, "hi": 23.10, "initial": 5.0, "min": 0.0,
+                                   "max": 150.0, "at_bound": False, "identifiable": True,
+                                   "reason": "ok"}]},
+}
+
+
+class _Collect(HTMLParser):
+    """ids, tag counts, and the rows of each table (by the id of its enclosing block)."""
+
+    def __init__(self):
+        super().__init__()
+        self.ids, self.svgs_in, self.rows = set(), {}, {}
+        self._stack: list[str] = []
+        self._block = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if "id" in a:
+            self.ids.add(a["id"])
+            if a["id"].startswith(("tab-", "fig-")) and tag in ("div", "figure"):
+                self._block = a["id"]
+        if tag == "svg" and self._block:
+            self.svgs_in[self._block] = self.svgs_in.get(self._block, 0) + 1
+        if tag == "tr" and self._block:
+            self.rows[self._block] = self.rows.get(self._block, 0) + 1
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory, params):
+    """ingest -> kinematics -> fit of a few shipped (SYNTHETIC) logs, and a validation.json."""
+    from pipeline.ingest.api import ingest_paths
+    from pipeline.ingest.params import IngestParams
+    from pipeline.stages.fit import fit_ingest_dir, fit_params, write_tables
+    from pipeline.stages.kinematics import kinematics_ingest_dir, kinematics_params
+
+    root = tmp_path_factory.mktemp("processed")
+    ing, kin, fit, val = (root / n for n in ("ingest", "kinematics", "fit", "validation"))
+    ingest_paths([RAW / f for f in FILES], ing, build(IngestParams, params["ingest"], "ingest"))
+    inv = pd.read_csv(ing / "inventory.csv", dtype=str, keep_default_na=False)
+    inv.loc[0, "meta_notes"] = EVIL          # untrusted metadata must appear as text
+    inv.to_csv(ing / "inventory.csv", index=False)
+    strokes, events, runs, _ = kinematics_ingest_dir(ing, kin, kinematics_params(params))
+    for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
+                        ("runs.csv", runs)):
+        table.to_csv(kin / name, index=False)
+    steps, knee, _ = fit_ingest_dir(ing, fit_params(params))
+    write_tables(fit, steps, knee)
+    val.mkdir()
+    (val / "validation.json").write_text(json.dumps(VALIDATION))
+    return {"ingest": ing, "kinematics": kin, "fit": fit, "validation": val,
+            "knee": knee, "steps": steps, "inventory": inv}
+
+
+def _reference():
+    import yaml
+
+    return yaml.safe_load((ROOT / "reference" / "paper-reference.yaml").read_text())
+
+
+@pytest.fixture(scope="module")
+def rendered(processed):
+    p = processed
+    inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
+    ctx = build_context(inputs, RP, PROVENANCE, _reference())
+    html = render_html(ctx)
+    return inputs, ctx, html
+
+
+def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered):
+    inputs, ctx, html = rendered
+    c = _Collect()
+    c.feed(html)
+    for sec in ("summary", "inputs", "figures", "results", "runs", "provenance", "contents"):
+        assert sec in c.ids
+    # every figure that has data is an inline SVG (no <img>, no external reference)
+    for fig in ("fig-cmd-res", "fig-chambers", "fig-reservoir", "fig-v-res", "fig-peak-speed",
+                "fig-steps", "fig-tau", "fig-validation"):
+        assert c.svgs_in.get(fig) == 1, fig
+    assert "<img" not in html and "<link" not in html and "<metadata>" not in html
+    assert re.findall(r'(?:src|href)="(?!#)', html) == []       # only links inside the page
+    assert "not available: no readable cyclic atmosphere run" in html   # not in this subset
+    # inventory: header + one row per file; rejected table names the unknown unit
+    assert c.rows["tab-inventory"] == 1 + len(FILES)
+    assert "column &#39;pA&#39; has unknown unit [psig]" in html
+    # every run has a detail section reachable from the inventory
+    for rid in processed["inventory"]["run_id"]:
+        if rid:
+            assert f'id="run-{rid}"' in html and f'href="#run-{rid}"' in html
+    # knee / C_re numbers of the fit appear as computed (not placeholders)
+    knee = processed["knee"]
+    row = knee[(knee["status"] == "ok")].iloc[0]
+    c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"], ".3f")
+    assert c_re in html and re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", c_re)
+    steps = processed["steps"]
+    assert c.rows["tab-steps"] == 1 + len(steps)
+    for tau in steps["tau_c_s"].dropna():
+        assert fmt(tau, ".3f") in html
+    # strokes of the cyclic run, stick-slip events, validation and calibration tables
+    st = pd.read_csv(processed["kinematics"] / "strokes.csv")
+    assert c.rows["tab-strokes"] == 1 + len(st)
+    assert c.rows["tab-validation"] == 2 and "22.71 [22.32, 23.1]" in html
+    assert "PASS" in html                                   # 3 pass, 0 fail after calibration
+    # synthetic data labelled in the summary, tables and legends
+    assert "SYNTHETIC DATA." in html and "emulated (SYNTHETIC)" in html
+    assert "emulated experiment (SYNTHETIC)" in html        # figure legend text (SVG text)
+
+
+def test_untrusted_metadata_is_escaped(rendered):
+    _, _, html = rendered
+    assert EVIL not in html
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html.replace("<wbr>", "")
+    assert str(breakable("a/b_" + EVIL)) == "a/<wbr>b_<wbr>&lt;script&gt;alert(1)&lt;/<wbr>script&gt;"
+
+
+def test_missing_inputs_are_shown_not_available(processed, tmp_path):
+    inputs = load_inputs(processed["ingest"], processed["kinematics"], tmp_path / "nofit", None)
+    assert isinstance(inputs.steps, Absent) and not inputs.steps
+    html = render_html(build_context(inputs, ReportParams(), PROVENANCE, {}))
+    assert f"not available: {tmp_path / 'nofit' / 'steps.csv'} does not exist" in html
+    assert "not available: no validation folder was given to `aircap report`" in html
+    c = _Collect()
+    c.feed(html)
+    assert "fig-tau" in c.ids and "fig-tau" not in c.svgs_in
+    # a malformed CSV is a reason, not a crash
+    bad = tmp_path / "badfit"
+    bad.mkdir()
+    (bad / "steps.csv").write_text("run_id,oops\nx,1\n")
+    (bad / "knee.csv").write_bytes(b"")
+    inputs = load_inputs(None, None, bad, None)
+    assert "lacks column(s) tau_c_s, status" in inputs.steps.reason
+    assert inputs.knee.reason.endswith("knee.csv is empty")
+    html = render_html(build_context(inputs, ReportParams(), PROVENANCE, {}))
+    assert "not available: no ingest folder was given" in html
+
+
+def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, rendered):
+    import io
+
+    import pypdf
+
+    _, ctx, html = rendered
+    pdf = render_pdf(html)
+    assert pdf == render_pdf(html)
+    reader = pypdf.PdfReader(io.BytesIO(pdf))
+    assert 8 <= len(reader.pages) <= 40
+    text = " ".join(p.extract_text() for p in reader.pages)
+    text = re.sub(r"\s+", " ", text)
+    knee = processed["knee"]
+    row = knee[knee["status"] == "ok"].iloc[0]
+    assert f"{row['c_re']:.3f}" in text
+    assert "SYNTHETIC" in text and "page 1 of" in text
+    assert "CreationDate" not in reader.metadata if reader.metadata else True
+
+
+def test_html_and_svg_are_byte_identical_across_builds(processed, rendered):
+    p = processed
+    inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
+    html2 = render_html(build_context(inputs, RP, PROVENANCE, _reference()))
+    assert html2 == rendered[2]
+    svgs = []
+    for _ in range(2):
+        fig = F.new_figure(4, 3, 9)
+        ax = fig.subplots()
+        F.plot_traces(ax, [F.Trace("a", np.arange(5.0), np.arange(5.0) ** 2, "sim")],
+                      xlabel="t (s)", ylabel="x (m)")
+        svgs.append(F.svg_text(fig, "f1"))
+    assert svgs[0] == svgs[1] and svgs[0].startswith("<svg")
+    assert "<dc:date>" not in svgs[0] and 'id="f1-' in svgs[0]
+
+
+def test_decimate_keeps_ends_and_bound():
+    x = np.arange(10001.0)
+    xd, yd = F.decimate(x, x * 2, 1000)
+    assert xd[0] == 0 and xd[-1] == 10000 and len(xd) <= 1001 and np.all(yd == 2 * xd)
+
+
+def test_report_params_check():
+    assert build(ReportParams, {}, "report") == ReportParams()
+    with pytest.raises(ParamsError, match=r"report.page_size = 'A5': expected one of"):
+        build(ReportParams, {"page_size": "A5"}, "report")
+    with pytest.raises(ParamsError, match=r"report.max_trace_points = 10 must be at least 100"):
+        build(ReportParams, {"max_trace_points": 10}, "report")
+    with pytest.raises(ParamsError, match=r"report.temperature_k = 0.0 must be positive"):
+        build(ReportParams, {"temperature_k": 0.0}, "report")
+
+
+def test_param_differences_against_code_defaults():
+    diffs, others = param_differences(
+        {"report": {"page_size": "letter", "font_size_pt": 9.0}, "model": {}},
+        {"report": ReportParams, "fit": ReportParams})
+    assert diffs == [("fit", "(block missing)", "defaults"),
+                     ("report.page_size", "'letter'", "'A4'")]
+    assert others == ["model"]
+
+
+def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
+    import yaml
+
+    from pipeline.stages import report as stage
+
+    params_path = tmp_path / "params.yaml"
+    params_path.write_text(yaml.safe_dump({**params, "report": {"run_figures": False}}))
+    args = argparse.Namespace(ingest=str(processed["ingest"]), kinematics=None,
+                              fit=str(processed["fit"]), validation=None,
+                              reference=str(ROOT / "reference" / "paper-reference.yaml"),
+                              html=str(tmp_path / "out" / "r.html"), pdf=None,
+                              params=str(params_path), set=[], exit_zero=False)
+    assert stage.run(args) == 1                   # kinematics and validation not given
+    html = (tmp_path / "out" / "r.html").read_text()
+    assert "report.run_figures" in html           # differs from the default (true)
+    assert "not available: no kinematics folder was given" in html
+    args.exit_zero = True
+    assert stage.run(args) == 0
+    args.set = ["report.page_size=A5"]
+    with pytest.raises(ParamsError, match="page_size"):
+        stage.run(args)
