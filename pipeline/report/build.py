@@ -617,10 +617,10 @@ def status_cls(status: str) -> str | None:
 
 
 def inventory_table(inputs: Inputs) -> Table:
-    t = Table("tab-inventory", "Run inventory", ["#", "file", "run", "source", "experiment",
-                                                   "exhaust", "format", "status", "samples",
-                                                   "rate (Hz)", "duration (s)", "sha256"],
-              compact=True, widths=[3, 26, 22, 9, 6, 7, 7, 7, 6, 5, 6, 12],
+    t = Table("tab-inventory", "Run inventory", ["#", "file", "run", "source", "kind",
+                                                   "exhaust", "format", "status", "n",
+                                                   "Hz", "s", "sha256"],
+              compact=True, widths=[3, 24, 21, 10, 5, 7, 7, 7, 5, 4, 3, 11],
               note="Every input file, in ingest order. SYNTHETIC marks emulated data (not a "
                    "measurement). The run name links to its detail section; sha256 shows the "
                    "first 16 hex digits (full hashes in the provenance section).")
@@ -646,7 +646,7 @@ def inventory_table(inputs: Inputs) -> Table:
 
 def rejected_table(inputs: Inputs) -> Table:
     t = Table("tab-rejected", "Rejected and partly recovered files, with reasons",
-              ["#", "file", "status", "recovered", "reason"], widths=[3, 30, 8, 8, 51],
+              ["#", "file", "status", "kept", "reason"], widths=[3, 30, 9, 7, 51],
               note="Files rejected at ingest are not analysed; recovered files are analysed "
                    "on the samples that could be read.")
     inv = frame_or(inputs.inventory)
@@ -670,13 +670,14 @@ def rejected_table(inputs: Inputs) -> Table:
 
 def strokes_table(inputs: Inputs, run_id: str | None = None) -> Table:
     t = Table("tab-strokes" if run_id is None else f"tab-strokes-{run_id}",
-              "Per-stroke table", ["run", "stroke", "direction", "t start (s)", "t end (s)",
-                                   "travel (m)", "full", "stalled", "peak |v| (m/s)",
-                                   "mean |v| (m/s)", "t90 (s)", "p_r start (bar)",
-                                   "Δp_r (bar)", "captured (g)", "stick-slip (s)"],
+              "Per-stroke table", ["run", "#", "dir.", "t0 (s)", "t1 (s)",
+                                   "travel (m)", "full", "stall", "peak |v| (m/s)",
+                                   "mean |v| (m/s)", "t90 (s)", "p_r0 (bar)",
+                                   "Δp_r (bar)", "air (g)", "slip (s)"],
               compact=True, widths=[22, 5, 7, 6, 6, 6, 4, 5, 6, 6, 5, 6, 6, 6, 6],
-              note="From aircap kinematics (docs/kinematics.md). Pressures gauge in bar; "
-                   "captured air: isothermal V_r Δp_r / (R T).")
+              note="From aircap kinematics (docs/kinematics.md). #: stroke number; t0, t1: "
+                   "start and end; p_r0: reservoir gauge pressure at the start (bar); air: "
+                   "captured, isothermal V_r Δp_r / (R T); slip: time in stick-slip.")
     st = frame_or(inputs.strokes)
     if st is None:
         t.absent = inputs.strokes.reason

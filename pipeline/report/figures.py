@@ -123,7 +123,8 @@ def plot_velocity(ax, traces: list[Trace], threshold_m_s: float,
     for sign in (1, -1):
         ax.axhline(sign * threshold_m_s, color="#555555", linewidth=0.8, linestyle=":",
                    label=f"stick-slip threshold ±{threshold_m_s:g} m/s" if sign > 0 else None)
-    ax.legend(fontsize=font_size_pt - 1.5, loc="lower left", framealpha=0.85, ncol=2)
+    ax.legend(fontsize=font_size_pt - 1.5, loc="upper center", bbox_to_anchor=(0.5, -0.2),
+              ncol=3, frameon=False)
 
 
 def plot_tau_curve(ax, points: list[dict], hinges: list[dict], *, font_size_pt: float = 9,
