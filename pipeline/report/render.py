@@ -16,7 +16,6 @@ TEMPLATE = "report.html.j2"
 
 
 _BREAK_AFTER = re.compile(r"(?<=[/_;,])(?=\S)")
-_LONG_RUN = re.compile(r"(?<=[0-9A-Za-z]{16})(?=[0-9A-Za-z]{8})")
 
 
 def breakable(value) -> Markup:
