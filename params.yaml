@@ -150,7 +150,8 @@ nightly:
   ingest_cache: processed/cache/ingest
   fit_dir: processed/fit
   kinematics_dir: processed/kinematics
-  prewarm_workers: 2               # processes reading new logs into the ingest cache
+  prewarm_workers: 0               # processes reading new logs into the ingest cache first;
+                                   # 0: no gain measured on 2 cores (docs/nightly.md)
   dvc_timeout_s: 21600.0           # stop dvc repro after 6 h
   night_rollover_hour: 12          # a job started before noon belongs to the previous night
   baseline_nights: 3               # first nights of a rig's series = its baseline

@@ -39,7 +39,8 @@ class NightlyParams:
     ingest_cache: str = "processed/cache/ingest"
     fit_dir: str = "processed/fit"
     kinematics_dir: str = "processed/kinematics"
-    prewarm_workers: int = 2             # processes reading new files into the ingest cache
+    prewarm_workers: int = 0             # processes reading new files into the ingest cache
+                                         # before dvc (0: none; no gain measured on 2 cores)
     dvc_timeout_s: float = 21600.0       # a dvc repro running longer than this is stopped
     night_rollover_hour: int = 12        # a job started before this local hour belongs to
                                          # the previous day's night
