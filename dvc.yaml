@@ -87,6 +87,26 @@ stages:
     metrics:
       - processed/validation/metrics.json:
           cache: false
+  report:
+    cmd: >-
+      aircap report --ingest processed/ingest --kinematics processed/kinematics
+      --fit processed/fit --validation processed/validation
+      --reference reference/paper-reference.yaml
+      --html reports/report.html --pdf reports/report.pdf --exit-zero
+    deps:
+      - processed/ingest
+      - processed/kinematics
+      - processed/fit
+      - processed/validation
+      - reference/paper-reference.yaml
+      - params.yaml            # the report shows its hash and the values that differ from defaults
+      - pipeline/report
+      - pipeline/stages/report.py
+    params:
+      - report
+    outs:
+      - reports/report.html
+      - reports/report.pdf
 
 plots:
   - tau_c_vs_p_r0:
