@@ -411,3 +411,12 @@ def test_analyze_chains_ingest_kinematics_fit(tmp_path):
     assert list(knee["p_s_gauge_pa"]) == [5e5] and knee.loc[0, "status"] == "ok"
     assert 0.3 < knee.loc[0, "c_re"] < 0.8
     assert knee.loc[0, "c_re_lo"] <= knee.loc[0, "c_re"] <= knee.loc[0, "c_re_hi"]
+
+
+def test_knee_table_of_no_step_runs_is_empty_not_an_error():
+    import pandas as pd
+
+    from pipeline.analysis.knee import KNEE_COLUMNS, KneeParams, knee_table
+
+    out = knee_table(pd.DataFrame(), KneeParams(), seed=1)
+    assert out.empty and list(out.columns) == list(KNEE_COLUMNS)

@@ -353,6 +353,8 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
     """
     import pandas as pd
 
+    if len(steps) == 0:  # no step runs at all (a night of cyclic runs): an empty table
+        return pd.DataFrame(columns=list(KNEE_COLUMNS))
     need = {"p_s_gauge_pa", "p_r0_gauge_pa", "p_atm_pa", "tau_c_s", "se_tau_c_s", "status"}
     missing = sorted(need - set(steps.columns))
     if missing:
