@@ -45,18 +45,22 @@ stages:
     outs:
       - processed/kinematics
   fit:
-    cmd: aircap fit processed/ingest --out processed/fit --exit-zero
+    cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
     deps:
       - processed/ingest
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/knee.py
       - pipeline/stages/fit.py
       - pipeline/formats/parquet.py
+      - pipeline/nightly/runcache.py
       - pipeline/params.py
     params:
       - fit
     outs:
       - processed/fit
+      - processed/cache/fit:
+          persist: true
+          cache: false
   validate:
     cmd: aircap validate processed/ingest --out processed/validation --reference reference/paper-reference.yaml
     deps:

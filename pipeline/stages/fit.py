@@ -67,8 +67,30 @@ def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
     return inv
 
 
-def fit_ingest_dir(ingest_dir: str | Path, params: FitParams) -> tuple[pd.DataFrame,
-                                                                       pd.DataFrame, int]:
+def _cached_fit(cache, run_path: Path, params: FitParams):
+    """fit_step_run for the run file at `run_path`, from `cache` when its content was fitted
+    before with the same parameters and code (per-run caching for the nightly job)."""
+    import io
+
+    key = cache.key(run_path) if cache is not None else None
+    if key is not None and cache.get_json(key, "done") is not None:
+        hit = cache.file(key, "row.parquet")
+        if hit is not None:
+            return pd.read_parquet(hit).to_dict("records")[0]
+    meta, samples = read_run(run_path)
+    if meta.get("experiment") != "step":
+        return None
+    row = fit_step_run(meta, samples, params.step)
+    if key is not None:
+        buf = io.BytesIO()
+        pd.DataFrame([row]).to_parquet(buf, index=False)
+        cache.put_file(key, "row.parquet", buf.getvalue())
+        cache.put_json(key, {"run_id": row.get("run_id", "")}, "done")  # last: entry complete
+    return row
+
+
+def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
+                   cache_dir: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame, int]:
     """Fit every step run of an ingest output folder; return (steps, knee, n_problems).
 
     steps has one row per step run (and per inventory row that could not be read, with status
@@ -78,6 +100,14 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams) -> tuple[pd.DataFr
     """
     ingest_dir = Path(ingest_dir)
     inv = _read_inventory(ingest_dir)
+    cache = None
+    if cache_dir is not None:
+        from pipeline.nightly.runcache import RunCache, fingerprint
+
+        here = Path(__file__).resolve().parents[1]
+        cache = RunCache(cache_dir, fingerprint(params.step, [
+            here / "analysis" / "stepfit.py", here / "stages" / "fit.py",
+            here / "formats" / "parquet.py"]))
     rows: list[dict] = []
     for rec in inv.to_dict("records"):
         run_id = rec["run_id"] or rec.get("file", "")
@@ -92,11 +122,10 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams) -> tuple[pd.DataFr
             continue
         run_file = rec.get("run_file", "") or f"runs/{run_id}.parquet"
         try:
-            meta, samples = read_run(ingest_dir / run_file)
-            if meta.get("experiment") != "step":
+            row = _cached_fit(cache, ingest_dir / run_file, params)
+            if row is None:
                 continue
-            row = fit_step_run(meta, samples, params.step)
-        except AircapError as exc:
+        except (AircapError, OSError) as exc:
             rows.append({"run_id": run_id, "file": rec.get("file", ""),
                          **StepFit(status=STATUS_UNREADABLE, reason=str(exc)).as_row()})
             continue
@@ -131,6 +160,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. fit.knee.confidence=0.9")
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="per-run result cache: a run whose file, parameters and code are "
+                             "unchanged is not fitted again")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some step runs were excluded (they are still "
                              "listed in steps.csv with their reason), for dvc repro")
@@ -138,7 +170,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params = fit_params(apply_overrides(load_params(args.params), args.set))
-    steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params)
+    steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params, cache_dir=args.cache)
     write_tables(args.out, steps, knee)
     n_ok = len(steps) - n_problems
     print(f"aircap fit: {len(steps)} step runs, {n_ok} fitted and used, {n_problems} excluded; "
