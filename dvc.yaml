@@ -30,7 +30,7 @@ stages:
           persist: true
           cache: false
   kinematics:
-    cmd: aircap kinematics processed/ingest --out processed/kinematics --exit-zero
+    cmd: aircap kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
     deps:
       - processed/ingest
       - pipeline/analysis/kinematics.py
@@ -39,11 +39,15 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/stages/kinematics.py
       - pipeline/formats/parquet.py
+      - pipeline/nightly/runcache.py
       - pipeline/params.py
     params:
       - kinematics
     outs:
       - processed/kinematics
+      - processed/cache/kinematics:
+          persist: true
+          cache: false
   fit:
     cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
     deps:

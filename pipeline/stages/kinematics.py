@@ -67,9 +67,50 @@ def write_velocity(path: str | Path, rk: RunKinematics) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _parquet_bytes(df: pd.DataFrame) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    return buf.getvalue()
+
+
+def _run_cache(cache_dir, params: KinematicsParams):
+    if cache_dir is None:
+        return None
+    from pipeline.nightly.runcache import RunCache, fingerprint
+
+    here = Path(__file__).resolve().parents[1]
+    code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "strokes",
+                                                     "stickslip")]
+    return RunCache(cache_dir, fingerprint(params, code + [Path(__file__).resolve()]))
+
+
+def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsParams):
+    """(strokes, events, summary) of one run file, writing its velocity file; from `cache` when
+    the run file, the parameters and the code are unchanged (per-run caching, nightly job)."""
+    key = cache.key(run_path) if cache is not None else None
+    if key is not None and cache.get_json(key, "done") is not None:
+        parts = [cache.file(key, n) for n in ("strokes.parquet", "events.parquet",
+                                               "summary.parquet")]
+        if all(parts) and cache.link_file(key, "velocity.parquet", velocity_path):
+            strokes, events, summary = (pd.read_parquet(p) for p in parts)
+            return strokes, events, summary.to_dict("records")[0]
+    meta, samples = read_run(run_path)
+    rk = kinematics_for_run(meta, samples, params)
+    write_velocity(velocity_path, rk)
+    if key is not None:
+        cache.put_file(key, "velocity.parquet", velocity_path.read_bytes())
+        cache.put_file(key, "strokes.parquet", _parquet_bytes(rk.strokes))
+        cache.put_file(key, "events.parquet", _parquet_bytes(rk.events))
+        cache.put_file(key, "summary.parquet", _parquet_bytes(pd.DataFrame([rk.summary])))
+        cache.put_json(key, {"run_id": rk.run_id}, "done")  # last: the entry is complete
+    return rk.strokes, rk.events, rk.summary
+
+
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
-                          params: KinematicsParams) -> tuple[pd.DataFrame, pd.DataFrame,
-                                                             pd.DataFrame, int]:
+                          params: KinematicsParams, *, cache_dir: str | Path | None = None
+                          ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, int]:
     """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
 
     Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
@@ -78,6 +119,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
     """
     ingest_dir, out_dir = Path(ingest_dir), Path(out_dir)
     inv = _read_inventory(ingest_dir)
+    cache = _run_cache(cache_dir, params)
     strokes, events, runs = [], [], []
     for rec in inv.to_dict("records"):
         run_id = rec["run_id"]
@@ -89,15 +131,14 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
         try:
             check_run_id(run_id)
             rel = rec.get("run_file") or f"runs/{run_id}.parquet"
-            meta, samples = read_run(ingest_dir / rel)
-            rk = kinematics_for_run(meta, samples, params)
-        except AircapError as exc:
+            st, ev, summary = _cached_run(cache, ingest_dir / rel,
+                                          out_dir / "velocity" / f"{run_id}.parquet", params)
+        except (AircapError, OSError) as exc:
             runs.append({**base, "status": "failed", "reason": str(exc)})
             continue
-        write_velocity(out_dir / "velocity" / f"{run_id}.parquet", rk)
-        strokes.append(rk.strokes)
-        events.append(rk.events)
-        runs.append({**rk.summary, **base, "status": "ok", "reason": ""})
+        strokes.append(st)
+        events.append(ev)
+        runs.append({**summary, **base, "status": "ok", "reason": ""})
     strokes_df = (pd.concat(strokes, ignore_index=True) if strokes
                   else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
     events_df = (pd.concat(events, ignore_index=True) if events
@@ -121,6 +162,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. kinematics.velocity.cutoff_hz=10")
+    parser.add_argument("--cache", default=None, metavar="DIR",
+                        help="per-run result cache: a run whose file, parameters and code are "
+                             "unchanged is not analysed again")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some runs have no kinematics (they are still "
                              "listed in runs.csv with the reason), for dvc repro")
@@ -128,7 +172,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params = kinematics_params(apply_overrides(load_params(args.params), args.set))
-    strokes, events, runs, n_problems = kinematics_ingest_dir(args.ingest_dir, args.out, params)
+    strokes, events, runs, n_problems = kinematics_ingest_dir(args.ingest_dir, args.out, params,
+                                                              cache_dir=args.cache)
     out = Path(args.out)
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
