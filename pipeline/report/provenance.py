@@ -108,7 +108,9 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
     repo = Path(repo_dir)
     commit = _git(repo, "rev-parse", "HEAD")
     commit_time = _git(repo, "show", "-s", "--format=%ct", "HEAD")
-    dirty = _git(repo, "status", "--porcelain", "--untracked-files=no")
+    # dvc.lock is rewritten by the very `dvc repro` that builds this report: not a change
+    dirty = _git(repo, "status", "--porcelain", "--untracked-files=no", "--", ".",
+                 ":(exclude)dvc.lock")
     sde = os.environ.get("SOURCE_DATE_EPOCH")
     if sde and sde.strip().isdigit():
         built, built_from = _iso(int(sde)), "SOURCE_DATE_EPOCH"
