@@ -1,5 +1,5 @@
-"""Per-run result cache by content hash, for the stages after ingest (proposed for
-`aircap kinematics` and `aircap fit`, whose owners decide; see docs/nightly.md).
+"""Per-run result cache by content hash, for the stages after ingest (`aircap kinematics
+--cache`, `aircap fit --cache`; see docs/nightly.md).
 
     cache = RunCache(root, fingerprint(params_obj, [Path(pipeline/analysis/velocity.py), ...]))
     key = cache.key(run_parquet_path)            # sha256 of the run file (+ fingerprint)
