@@ -222,3 +222,23 @@ def test_leftover_child_group_of_a_killed_job_is_stopped(tmp_path):
         if orphan.poll() is None:
             orphan.kill()
             orphan.wait()
+
+
+def test_stale_dvc_rwlock_of_dead_processes_is_removed_and_a_live_one_kept(tmp_path):
+    import json
+    import os
+    import subprocess
+
+    from pipeline.nightly.job import clear_stale_dvc_rwlock
+
+    lock = tmp_path / ".dvc" / "tmp" / "rwlock"
+    lock.parent.mkdir(parents=True)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    lock.write_text(json.dumps({"read": {"raw": [{"pid": dead.pid, "cmd": "dvc repro"}]},
+                                "write": {"processed/ingest": {"pid": dead.pid}}}))
+    assert clear_stale_dvc_rwlock(tmp_path) and not lock.exists()
+    lock.write_text(json.dumps({"read": {"raw": [{"pid": os.getpid(), "cmd": "dvc repro"}]},
+                                "write": {}}))
+    assert not clear_stale_dvc_rwlock(tmp_path) and lock.exists()
+    assert not clear_stale_dvc_rwlock(tmp_path / "nowhere")

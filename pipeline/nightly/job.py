@@ -17,6 +17,7 @@ new and produces what an uninterrupted job would have.
 from __future__ import annotations
 
 import contextlib
+import json
 import datetime as dt
 import errno
 import os
@@ -260,6 +261,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         progress.log(f"removed a partial copy left by a killed job: {p}")
     clean_prewarm(project / np_.ingest_cache)
     _clean_atomic_leftovers(project, np_)
+    if clear_stale_dvc_rwlock(project):
+        progress.log("removed dvc's lock file left by a killed job's dvc (its processes are gone)")
 
     # 3. intake
     try:
@@ -349,6 +352,40 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         raise
     except AircapError as exc:
         return fail(f"cannot summarize the pipeline's results: {exc}")
+
+
+def _pid_dead(pid: int) -> bool:
+    """True if `pid` is gone or a zombie (a killed job's dvc that nobody reaps: on machines
+    whose PID 1 does not reap orphans, dvc would take the zombie for a live holder)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] in ("Z", "X")
+
+
+def clear_stale_dvc_rwlock(project: Path) -> bool:
+    """Remove .dvc/tmp/rwlock when every process it names is dead; return whether removed.
+
+    Called while the nightly lock is held, so no other nightly dvc runs; a live `dvc repro`
+    started by hand keeps its lock (its PID is alive).
+    """
+    path = project / ".dvc" / "tmp" / "rwlock"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    pids = set()
+    for mode in data.values():
+        for holders in (mode or {}).values():
+            for h in holders if isinstance(holders, list) else [holders]:
+                if isinstance(h, dict) and "pid" in h:
+                    pids.add(int(h["pid"]))
+    if not pids or not all(_pid_dead(pid) for pid in pids):
+        return False
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+    return True
 
 
 def _clean_atomic_leftovers(project: Path, np_: NightlyParams) -> None:
