@@ -113,3 +113,25 @@ def read_inventory(path) -> pd.DataFrame:
         elif c.dtype == "int64":
             df[c.name] = df[c.name].fillna(0).astype(np.int64)
     return validate_inventory(df, where=str(path))
+
+
+def read_inventory_table(ingest_dir) -> pd.DataFrame:
+    """The inventory of an ingest output folder as strings, for the stages after ingest.
+
+    Raises InputFileError naming the file if it is missing, unreadable or lacks run_id/status.
+    """
+    from pathlib import Path
+
+    from pipeline.errors import InputFileError
+
+    path = Path(ingest_dir) / "inventory.csv"
+    try:
+        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except FileNotFoundError:
+        raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise InputFileError(path, f"not a readable inventory CSV ({exc})") from None
+    missing = [c for c in ("run_id", "status") if c not in inv.columns]
+    if missing:
+        raise InputFileError(path, f"inventory lacks column(s) {', '.join(missing)}")
+    return inv

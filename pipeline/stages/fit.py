@@ -19,9 +19,10 @@ from typing import Any
 
 import pandas as pd
 
+from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.knee import KneeParams, knee_table
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
-from pipeline.errors import AircapError, InputFileError, ParamsError
+from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run
 from pipeline.params import apply_overrides, block, build, load_params
@@ -54,17 +55,7 @@ def fit_params(params: dict[str, Any]) -> FitParams:
 
 
 def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
-    path = ingest_dir / "inventory.csv"
-    try:
-        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except FileNotFoundError:
-        raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise InputFileError(path, f"not a readable inventory CSV ({exc})") from None
-    missing = [c for c in ("run_id", "status") if c not in inv.columns]
-    if missing:
-        raise InputFileError(path, f"inventory lacks column(s) {', '.join(missing)}")
-    return inv
+    return read_inventory_table(ingest_dir)
 
 
 def _cached_fit(cache, run_path: Path, params: FitParams):

@@ -24,11 +24,12 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.kinematics import (RUN_COLUMNS, KinematicsParams, RunKinematics,
                                           kinematics_for_run, kinematics_params)
 from pipeline.analysis.stickslip import EVENT_COLUMNS
 from pipeline.analysis.strokes import STROKE_COLUMNS
-from pipeline.errors import AircapError, InputFileError
+from pipeline.errors import AircapError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
 from pipeline.formats.parquet import read_run
 from pipeline.params import apply_overrides, load_params
@@ -42,17 +43,7 @@ __all__ = ["add_arguments", "run", "kinematics_for_run", "kinematics_params",
 
 
 def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
-    path = ingest_dir / "inventory.csv"
-    try:
-        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except FileNotFoundError:
-        raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise InputFileError(path, f"not a readable inventory CSV ({exc})") from None
-    missing = [c for c in ("run_id", "status") if c not in inv.columns]
-    if missing:
-        raise InputFileError(path, f"inventory lacks column(s) {', '.join(missing)}")
-    return inv
+    return read_inventory_table(ingest_dir)
 
 
 def write_velocity(path: str | Path, rk: RunKinematics) -> None:
