@@ -95,10 +95,25 @@ stages:
     metrics:
       - processed/validation/metrics.json:
           cache: false
+  trends:
+    cmd: aircap nightly --trends-only --out processed/trends
+    deps:
+      - processed/ingest
+      - processed/fit
+      - processed/kinematics
+      - pipeline/nightly
+      - pipeline/stages/nightly.py
+      - pipeline/analysis/knee.py
+    params:
+      - nightly
+      - fit.knee
+      - fit.kappa
+    outs:
+      - processed/trends
   report:
     cmd: >-
       aircap report --ingest processed/ingest --kinematics processed/kinematics
-      --fit processed/fit --validation processed/validation
+      --fit processed/fit --validation processed/validation --trends processed/trends
       --reference reference/paper-reference.yaml
       --html reports/report.html --pdf reports/report.pdf --exit-zero
     deps:
@@ -106,6 +121,7 @@ stages:
       - processed/kinematics
       - processed/fit
       - processed/validation
+      - processed/trends
       - reference/paper-reference.yaml
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/report

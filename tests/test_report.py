@@ -276,3 +276,27 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
     args.set = ["report.page_size=A5"]
     with pytest.raises(ParamsError, match="page_size"):
         stage.run(args)
+
+
+def test_trends_table_shows_drift_alarms_and_synthetic_labels(tmp_path):
+    import pandas as pd
+
+    from pipeline.report.build import trends_table
+    from pipeline.report.data import load_inputs
+
+    rows = [dict(night=f"2026-12-{d:02d}", source="emulated", rig_id="emu-01", synthetic=True,
+                 quantity="c_re", unit="1", condition="p_s=5bar", p_s_gauge_pa=5e5,
+                 direction="", value=v, n_runs=9, baseline=0.55 if d > 3 else None,
+                 drift_rel=(v - 0.55) / 0.55 if d > 3 else None, limit_rel=0.15,
+                 alarm=d > 3 and abs(v - 0.55) / 0.55 > 0.15, note="")
+            for d, v in ((1, 0.55), (2, 0.56), (3, 0.54), (4, 0.40))]
+    (tmp_path / "trends").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "trends" / "trends.csv", index=False)
+    inputs = load_inputs(None, None, None, None, tmp_path / "trends")
+    table = trends_table(inputs)
+    assert table.absent is None and len(table.rows) == 4
+    last = [c.text for c in table.rows[-1]]
+    assert "ALARM" in last and "-27.3 %" in last and "SYNTHETIC" in last[0]
+    assert table.note.startswith("1 alarm(s)")
+    missing = trends_table(load_inputs(None, None, None, None, tmp_path / "nope"))
+    assert missing.absent and "trends.csv" in missing.absent

@@ -879,6 +879,52 @@ def calibration_table(inputs: Inputs) -> Table:
     return t
 
 
+TREND_QUANTITIES = {"tau_c_p0_s": ("tau_c at p_r0 = 0", "s", ".3f"),
+                    "knee_gauge_pa": ("knee p_r0", "bar", ".2f"),
+                    "c_re": ("C_re", "", ".3f"),
+                    "peak_v_m_s": ("peak speed", "m/s", ".3f"),
+                    "strokes_to_stall": ("full strokes to stall", "", ".1f")}
+
+
+def trends_table(inputs: Inputs) -> Table:
+    """Trends across nights per rig (aircap nightly), with the drift alarms."""
+    t = Table("tab-trends", "Trends across nights, per rig",
+              ["rig", "quantity", "condition", "night", "value", "baseline", "drift",
+               "limit", "alarm", "runs", "note"], compact=True,
+              widths=[12, 13, 15, 9, 8, 8, 6, 6, 6, 4, 13])
+    tr = inputs.trends
+    if not isinstance(tr, pd.DataFrame):
+        t.absent = absent_reason(tr)
+        return t
+    alarms = 0
+    order = {q: i for i, q in enumerate(TREND_QUANTITIES)}
+    tr = tr.assign(_q=tr["quantity"].map(order).fillna(99)).sort_values(
+        ["source", "rig_id", "_q", "condition", "night"], kind="stable")
+    for rec in tr.to_dict("records"):
+        label, unit, spec = TREND_QUANTITIES.get(rec.get("quantity"), (text(rec.get("quantity")), "", ".4g"))
+        scale = 1e-5 if rec.get("quantity") == "knee_gauge_pa" else 1.0
+        num = lambda v: (fmt(float(v) * scale, spec) if is_num(v) else "–")
+        alarm = str(rec.get("alarm")).lower() == "true"
+        alarms += alarm
+        synthetic = str(rec.get("synthetic")).lower() == "true"
+        rig = f"{text(rec.get('rig_id'))} ({text(rec.get('source'))}{', SYNTHETIC' if synthetic else ''})"
+        drift = rec.get("drift_rel")
+        t.rows.append(_cells([rig, f"{label}" + (f" [{unit}]" if unit else ""),
+                              text(rec.get("condition")), text(rec.get("night")),
+                              num(rec.get("value")), num(rec.get("baseline")),
+                              fmt(float(drift) * 100, "+.1f") + " %" if is_num(drift) else "–",
+                              fmt(float(rec.get("limit_rel")) * 100, ".0f") + " %"
+                              if is_num(rec.get("limit_rel")) else "–",
+                              "ALARM" if alarm else "", text(rec.get("n_runs")),
+                              _short(rec.get("note"))],
+                             cls={8: "bad" if alarm else None}))
+    t.note = (f"{alarms} alarm(s). Baseline: median of a series' first nights; an alarm when a "
+              "value drifts beyond its limit (nightly.drift_limits_rel): a leak shows as a "
+              "falling knee, C_re and strokes to stall, rising friction as falling peak speeds "
+              "and a rising tau_c at p_r0 = 0. Written by `aircap nightly`.")
+    return t
+
+
 def supplied_mass_kg(samples: pd.DataFrame, meta: dict, i_start: int, i_end: int,
                      direction: str, R: float, T: float) -> float:
     """Isothermal estimate of the air supplied in one stroke (kg): the driving chamber's
@@ -1181,6 +1227,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
         "knee": knee_table(inputs),
         "validation": validation_table(inputs),
         "calibration": calibration_table(inputs),
+        "trends": trends_table(inputs),
         "air": air,
     }
     inv = frame_or(inputs.inventory)

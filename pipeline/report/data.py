@@ -49,6 +49,8 @@ class Inputs:
     knee: pd.DataFrame | Absent
     validation: dict | Absent
     metrics: dict | Absent
+    trends: pd.DataFrame | Absent = field(
+        default_factory=lambda: Absent("no trends folder was given to `aircap report`"))
     samples: dict[str, pd.DataFrame] = field(default_factory=dict)
     velocity: dict[str, pd.DataFrame] = field(default_factory=dict)
     meta: dict[str, dict] = field(default_factory=dict)
@@ -99,7 +101,8 @@ class _Reader:
 
 
 def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None,
-                fit_dir: str | Path | None, validation_dir: str | Path | None) -> Inputs:
+                fit_dir: str | Path | None, validation_dir: str | Path | None,
+                trends_dir: str | Path | None = None) -> Inputs:
     """Read every input the report uses. A folder given as None is reported as not given.
 
     Never raises for a missing or malformed input (its field becomes Absent with the reason);
@@ -139,6 +142,10 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
                if val else not_given("validation"))
     inputs = Inputs(inventory, kin_runs, strokes, stick_slip, steps, knee, validation,
                     metrics)
+    if trends_dir is not None:
+        inputs.trends = r.csv(Path(trends_dir) / "trends.csv", "aircap nightly --trends-only",
+                              ("night", "source", "rig_id", "quantity", "condition", "value",
+                               "alarm"))
     if isinstance(inventory, pd.DataFrame):
         for rec in inventory.to_dict("records"):
             run_id = rec.get("run_id")

@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit", metavar="DIR", help="output folder of aircap fit")
     parser.add_argument("--validation", metavar="DIR",
                         help="folder with validation.json and metrics.json")
+    parser.add_argument("--trends", metavar="DIR",
+                        help="folder with trends.csv (aircap nightly --trends-only)")
     parser.add_argument("--reference", default="reference/paper-reference.yaml", metavar="YAML",
                         help="the paper's reference numbers (default: %(default)s)")
     parser.add_argument("--html", required=True, metavar="FILE", help="HTML report to write")
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     raw = apply_overrides(load_params(args.params), args.set)
     params = report_params(raw)
     reference, ref_problem = read_reference(args.reference)
-    inputs = load_inputs(args.ingest, args.kinematics, args.fit, args.validation)
+    inputs = load_inputs(args.ingest, args.kinematics, args.fit, args.validation, args.trends)
     inv = inputs.inventory if not isinstance(inputs.inventory, Absent) else None
     command = "aircap report " + " ".join(
         shlex.quote(a) for a in (sys.argv[2:] if len(sys.argv) > 2 and
