@@ -282,3 +282,22 @@ def test_validate_command_end_to_end(tmp_path):
                                   "sim calibrated(paper-figures)"}
     tr = pd.read_csv(tmp_path / "val" / "plots" / "traces_reservoir.csv")
     assert tr["run"].str.contains("SYNTHETIC").all() and len(tr) <= VP.trace_max_points + 1
+
+
+def test_a_folder_without_calibration_runs_is_validated_not_failed(tmp_path):
+    """A night of step runs only: no cyclic run to calibrate on; the stage still runs."""
+    import json
+    from pathlib import Path
+
+    from pipeline.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    logs = [root / "raw" / "emulated" / n for n in (
+        "emu-01_20261212T0340_step_ps6_pr0.mcap", "emu-01_20261212T0346_step_ps6_pr1.5.mcap")]
+    params = ["--params", str(root / "params.yaml")]
+    assert main(["ingest", *map(str, logs), "--out", str(tmp_path / "ing"), *params]) == 0
+    assert main(["validate", str(tmp_path / "ing"), "--out", str(tmp_path / "val"),
+                 "--reference", str(root / "reference" / "paper-reference.yaml"), *params]) == 0
+    v = json.loads((tmp_path / "val" / "validation.json").read_text())
+    assert v["calibration"]["message"].startswith("not calibrated")
+    assert v["calibration"]["estimates"] == []

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.analysis.calibrate import CalibrationParams, calibrate, calibration_run
+from pipeline.analysis.calibrate import (CalibrationParams, CalibrationResult, calibrate,
+                                         calibration_run)
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
 from pipeline.analysis.velocity import segmented_velocity
 from pipeline.errors import AircapError, AnalysisError, ParamsError
@@ -931,7 +932,18 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     sel = _longest(sel)
     cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
                                 cp.sample_rate_hz, cp.max_duration_s) for e in sel]
-    cal = calibrate(model_for_run(start, sel[0].meta) if sel else start, cal_runs, cp)
+    if cal_runs:
+        cal = calibrate(model_for_run(start, sel[0].meta), cal_runs, cp)
+    else:
+        # a night (or folder) without the runs calibration uses: validate against the start
+        # model and say so, instead of failing the whole pipeline
+        cal = CalibrationResult(
+            model=start, start_model=start, estimates=[], correlation={},
+            rms_before=math.nan, rms_after=math.nan, n_points=0, nfev=0, success=False,
+            message=("not calibrated: no experiment run of the kinds calibration uses "
+                     f"(experiments {list(cp.experiments)}, step presets "
+                     f"{list(cp.step_p_r0_gauge_pa)} Pa); the start model is compared instead"),
+            runs=(), synthetic=False, seconds=0.0)
     after_partners = []
     for e in used:
         meta, samples = sim_run(model_for_run(cal.model, e.meta), spec_for_run(e.meta, e.samples))
