@@ -13,12 +13,9 @@ DVC's outputs so that it survives `dvc repro` deleting them.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from pipeline.errors import InputFileError
-from pipeline.formats.atomic import atomic_write_text
+from pipeline.formats.atomic import place_file, atomic_write_text
 from pipeline.formats.parquet import read_run, write_run
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
@@ -199,27 +196,6 @@ class _Cache:
         atomic_write_text(path, json.dumps(current))
 
 
-def _place(src: Path, dst: Path) -> None:
-    """Put `src` at `dst` atomically: a hard link when possible, else a copy."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(OSError):
-        if os.path.samefile(src, dst):
-            return  # already that file (rename between two links of one inode is a no-op)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
-    os.close(fd)
-    os.unlink(tmp)
-    try:
-        try:
-            os.link(src, tmp)
-        except OSError:
-            shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 # --------------------------------------------------------------------------- one file
 
 def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
@@ -324,7 +300,7 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
                 seen[run_id] = shown
                 dst = runs_dir / f"{run_id}.parquet"
                 if src is not None:
-                    _place(src, dst)
+                    place_file(src, dst)
                 else:
                     write_run(dst, meta, samples)
                 row["run_file"] = f"{RUNS_DIR}/{run_id}.parquet"

@@ -18,17 +18,13 @@ processed/cache/ingest. Nothing here reads params.yaml.
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
-from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
+from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text, place_file
 
 
 def fingerprint(params: Any, code_files: Iterable[Path]) -> str:
@@ -90,19 +86,5 @@ class RunCache:
         src = self.file(key, name)
         if src is None:
             return False
-        dst = Path(dst)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
-        os.close(fd)
-        os.unlink(tmp)
-        try:
-            try:
-                os.link(src, tmp)
-            except OSError:
-                shutil.copyfile(src, tmp)
-            os.replace(tmp, dst)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
+        place_file(src, dst)
         return True
