@@ -263,7 +263,7 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
     params_path = tmp_path / "params.yaml"
     params_path.write_text(yaml.safe_dump({**params, "report": {"run_figures": False}}))
     args = argparse.Namespace(ingest=str(processed["ingest"]), kinematics=None,
-                              fit=str(processed["fit"]), validation=None,
+                              fit=str(processed["fit"]), validation=None, trends=None,
                               reference=str(ROOT / "reference" / "paper-reference.yaml"),
                               html=str(tmp_path / "out" / "r.html"), pdf=None,
                               params=str(params_path), set=[], exit_zero=False)
