@@ -292,3 +292,152 @@ def test_valve_values_that_do_not_fit_a_byte_come_through_as_found():
     run = read_mcap(io.BytesIO(buf.getvalue()))
     assert run.valve.tolist() == [0, 1, 1, 1, 300, 0]
     assert run.t_ns.tolist() == [0, 1, 2, 3, 4, 5]
+
+
+# --------------------------------------------------------------------------- the fast paths
+
+def _block_file(payloads: list[bytes], *, chunk_size: int = 1 << 20,
+                compression=CompressionType.ZSTD) -> bytes:
+    """An MCAP block-layout file holding the given RigBlock payloads as messages, in order."""
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=chunk_size, compression=compression)
+    w.start(profile="", library="test")
+    w.add_metadata("run", synthetic_run(10)[0])
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    for i, payload in enumerate(payloads):
+        w.add_message(channel_id=cid, log_time=i, publish_time=i, data=payload, sequence=i)
+    w.finish()
+    return buf.getvalue()
+
+
+def _swapped(block: dict) -> bytes:
+    """A canonical-length RigBlock with fields 2 and 3 written in the other order (legal
+    protobuf, same length as encode_block's output, different tag bytes)."""
+    data = rigblock.encode_block(block)
+    fields, pos = [], 0
+    while pos < len(data):
+        start = pos
+        pos += 1
+        n, shift = 0, 0
+        while True:
+            b = data[pos]
+            pos += 1
+            n |= (b & 0x7F) << shift
+            shift += 7
+            if not b & 0x80:
+                break
+        pos += n
+        fields.append(data[start:pos])
+    fields[1], fields[2] = fields[2], fields[1]
+    return b"".join(fields)
+
+
+def test_runs_of_equal_blocks_and_odd_messages_between_them_read_exactly():
+    """Within one chunk: runs of equally laid out messages (copied per run), a message of the
+    same length but another field order, one from the protobuf library with a multi-byte
+    valve varint, and a short last block all give back exactly what was written."""
+    meta, cols = synthetic_run(1500, rng=np.random.default_rng(21))
+    cols["valve"] = cols["valve"].astype(np.int64)
+    cols["valve"][1140] = 300
+    cuts = [0, 100, 200, 300, 400, 500, 600, 700, 800, 900, 1000, 1100, 1200, 1463, 1500]
+    payloads = []
+    for i, (a, b) in enumerate(zip(cuts, cuts[1:])):
+        block = {k: cols[k][a:b] for k in rigblock.FIELD_NAMES}
+        if i == 4 or i == 8:
+            payloads.append(_swapped(block))
+        elif a <= 1140 < b:
+            payloads.append(_rigblock_class()(**{k: v.tolist() for k, v in block.items()})
+                            .SerializeToString())
+        else:
+            payloads.append(rigblock.encode_block(block))
+    assert len(payloads[4]) == len(payloads[3]) and payloads[4] != payloads[3]
+    for threads in (1, 2):
+        for chunk_size in (1 << 20, 9_000):
+            run = read_mcap(io.BytesIO(_block_file(payloads, chunk_size=chunk_size)),
+                            threads=threads)
+            assert run.damage == []
+            _assert_same(run, cols)
+            assert run.valve.dtype == np.int64  # widened for the value 300, as found
+
+
+def test_a_valve_byte_that_starts_a_longer_varint_in_a_run_is_not_taken_as_a_sample():
+    meta, cols = synthetic_run(500, rng=np.random.default_rng(22))
+    payloads = [rigblock.encode_block({k: cols[k][a:a + 100] for k in rigblock.FIELD_NAMES})
+                for a in range(0, 500, 100)]
+    bad = bytearray(payloads[2])
+    bad[-2:] = b"\x81\x01"  # the last two valve bytes become one varint (129): 99 values
+    payloads[2] = bytes(bad)
+    with pytest.raises(InputFileError, match=r"block message 2 .*differ in length: t_ns=100"):
+        read_mcap(io.BytesIO(_block_file(payloads)), "odd.mcap")
+
+
+def _rewrite_chunks(data: bytes, fn) -> bytes:
+    """Replace every Chunk record's body with fn(start_time, end_time, usize, crc, compression,
+    records) -> (usize, crc, compression, records), records being what the chunk holds."""
+    out, pos = bytearray(data[:len(MAGIC)]), len(MAGIC)
+    while pos < len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        body = data[pos + 9:pos + 9 + length]
+        if op == 0x06:
+            t0, t1, usize, crc = struct.unpack_from("<QQQI", body, 0)
+            n = struct.unpack_from("<I", body, 28)[0]
+            comp = body[32:32 + n].decode()
+            records = body[32 + n + 8:]
+            usize, crc, comp, records = fn(t0, t1, usize, crc, comp, records)
+            body = (struct.pack("<QQQI", t0, t1, usize, crc) + struct.pack("<I", len(comp))
+                    + comp.encode() + struct.pack("<Q", len(records)) + records)
+        out += struct.pack("<BQ", op, len(body)) + body
+        pos += 9 + length
+        if op == 0x02:
+            out += data[pos:]
+            break
+    return bytes(out)
+
+
+def test_zstd_frames_without_a_content_size_and_wrong_declared_sizes():
+    import zstandard
+
+    meta, cols = synthetic_run(3000, rng=np.random.default_rng(23))
+    plain = block_bytes(meta, cols, samples_per_block=250, chunk_size=20_000,
+                        compression="none")
+    bare = zstandard.ZstdCompressor(write_content_size=False)
+    no_size = _rewrite_chunks(plain, lambda t0, t1, usize, crc, comp, rec:
+                              (usize, crc, "zstd", bare.compress(rec)))
+    assert zstandard.frame_content_size(bare.compress(b"x" * 100)) == -1
+    _assert_same(read_mcap(io.BytesIO(no_size)), cols)
+
+    count = [0]
+
+    def second_chunk_says_more(t0, t1, usize, crc, comp, rec):
+        count[0] += 1
+        return (usize + 8 if count[0] == 2 else usize), crc, "zstd", zstandard.compress(rec)
+
+    run = read_mcap(io.BytesIO(_rewrite_chunks(plain, second_chunk_says_more)))
+    assert len(run.damage) == 1 and "the chunk header says" in run.damage[0]
+    assert 0 < run.n_samples < 3000
+    idx = np.searchsorted(cols["t_ns"], run.t_ns)
+    assert np.array_equal(cols["t_ns"][idx], run.t_ns)
+    assert np.array_equal(run.signals["p_s_pa"], cols["p_s_pa"][idx])
+
+
+def test_pooled_chunk_buffers_never_leak_one_chunk_into_another():
+    """Many chunks of different sizes through 2 worker threads and reused buffers, with a
+    damaged chunk in the middle: every sample kept is the one written at its time."""
+    meta, cols = synthetic_run(20_000, rng=np.random.default_rng(24))
+    data = bytearray(block_bytes(meta, cols, samples_per_block=333, chunk_size=40_000))
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) > 15
+    start, end = chunks[len(chunks) // 2]
+    data[(start + end) // 2] ^= 0x04
+    for threads in (1, 2, 3):
+        run = read_mcap(io.BytesIO(bytes(data)), threads=threads)
+        assert len(run.damage) == 1 and f"chunk at byte {start}" in run.damage[0]
+        idx = np.searchsorted(cols["t_ns"], run.t_ns)
+        assert np.array_equal(cols["t_ns"][idx], run.t_ns)
+        for name in SIGNALS:
+            assert np.array_equal(run.signals[name], cols[name][idx], equal_nan=True), name
+        assert np.array_equal(run.valve, cols["valve"][idx])
+        assert 20_000 - 2 * 333 * 3 < run.n_samples < 20_000

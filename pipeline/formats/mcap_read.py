@@ -348,30 +348,98 @@ def _walk(buf, path: str) -> _Walk:
 _local = threading.local()
 
 
-def _decompress(chunk: _Chunk) -> tuple[bytes | memoryview | None, str | None]:
-    """Decompress and CRC-check one chunk; return (records, None) or (None, problem)."""
+class _BufferPool:
+    """Reusable buffers for decompressed chunks, shared by the worker threads.
+
+    Decompressing every chunk into a fresh `bytes` object costs an allocation and first-touch
+    page faults for every byte of the file (168 MiB for an hour at 1 kHz); a few reused
+    buffers of a chunk's size stay mapped and mostly in cache, so the CRC and the copies into
+    the columns that follow read hot memory. A buffer is taken by the worker that decompresses
+    a chunk and given back by the consumer once the chunk's samples are copied out; `get`
+    never blocks (an empty pool allocates), so there is no deadlock, and the number of buffers
+    is bounded by the chunks in flight.
+    """
+
+    def __init__(self):
+        self._free: list[np.ndarray] = []
+        self._lock = threading.Lock()
+
+    def get(self, size: int) -> np.ndarray:
+        with self._lock:
+            for i, b in enumerate(self._free):
+                if b.size >= size:
+                    return self._free.pop(i)
+        return np.empty(size, dtype=np.uint8)
+
+    def put(self, buf) -> None:
+        if isinstance(buf, np.ndarray):
+            with self._lock:
+                self._free.append(buf)
+
+
+def _zstd_into(chunk: _Chunk, dctx, pool: _BufferPool):
+    """Decompress a zstd chunk into a pooled buffer; return (records, buffer, problem).
+
+    The frame header's content size must equal the chunk's declared uncompressed size (the
+    buffer is sized from it); frames without a content size go through `decompress`.
+    """
+    import zstandard
+
+    declared = zstandard.frame_content_size(chunk.data)  # ZstdError: not a zstd frame
+    usize = chunk.uncompressed_size
+    if declared < 0:  # content size not in the frame header
+        out = dctx.decompress(chunk.data, max_output_size=usize)
+        return out, None, None
+    if declared != usize:
+        return None, None, f"decompresses to {declared} bytes; the chunk header says {usize}"
+    buf = pool.get(usize + 1)  # one spare byte: a frame that holds more is seen, not cut
+    try:
+        n = dctx.stream_reader(chunk.data).readinto(memoryview(buf)[:usize + 1])
+    except BaseException:
+        pool.put(buf)
+        raise
+    if n != usize:
+        pool.put(buf)
+        return None, None, f"decompresses to {n} bytes; the chunk header says {usize}"
+    return memoryview(buf)[:usize], buf, None
+
+
+def _decompress(chunk: _Chunk, pool: _BufferPool | None = None):
+    """Decompress and CRC-check one chunk.
+
+    Returns (records, buffer, None) or (None, None, problem); `buffer` is the pooled buffer
+    that `records` views (give it back with pool.put when done), or None.
+    """
+    buf = None
     try:
         if chunk.compression == "zstd":
             import zstandard
             dctx = getattr(_local, "zstd", None)
             if dctx is None:
                 dctx = _local.zstd = zstandard.ZstdDecompressor()
-            out = dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            if pool is None:
+                out = dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            else:
+                out, buf, problem = _zstd_into(chunk, dctx, pool)
+                if problem is not None:
+                    return None, None, problem
         elif chunk.compression == "lz4":
             import lz4.frame
             out = lz4.frame.decompress(bytes(chunk.data))
         elif chunk.compression == "":
             out = chunk.data
         else:
-            return None, f"unknown chunk compression {chunk.compression!r}"
+            return None, None, f"unknown chunk compression {chunk.compression!r}"
     except Exception as exc:  # zstandard.ZstdError / lz4 RuntimeError: a damaged chunk
-        return None, f"does not decompress ({type(exc).__name__}: {exc})"
+        return None, None, f"does not decompress ({type(exc).__name__}: {exc})"
     if len(out) != chunk.uncompressed_size:
-        return None, (f"decompresses to {len(out)} bytes; the chunk header says "
-                      f"{chunk.uncompressed_size}")
-    if chunk.crc and zlib.crc32(out) != chunk.crc:
-        return None, "fails its CRC check"
-    return out, None
+        return None, None, (f"decompresses to {len(out)} bytes; the chunk header says "
+                            f"{chunk.uncompressed_size}")
+    if chunk.crc and zlib.crc32(out) != chunk.crc:  # zlib releases the GIL for the CRC
+        if pool is not None:
+            pool.put(buf)
+        return None, None, "fails its CRC check"
+    return out, buf, None
 
 
 def _index_chunk(records, chunk_pos: int):
@@ -402,15 +470,21 @@ def _index_chunk(records, chunk_pos: int):
     return msgs, schemas, channels
 
 
-def _process_chunk(chunk: _Chunk):
-    """Worker: decompress, CRC-check and index one chunk. Returns (records, index, problem)."""
-    records, problem = _decompress(chunk)
+def _process_chunk(chunk: _Chunk, pool: _BufferPool | None = None):
+    """Worker: decompress, CRC-check and index one chunk.
+
+    Returns (records, index, problem, buffer): `buffer` is the pooled buffer `records` views
+    (or None), to be given back once the records are used.
+    """
+    records, buf, problem = _decompress(chunk, pool)
     if problem is not None:
-        return None, None, problem
+        return None, None, problem, None
     try:
-        return records, _index_chunk(records, chunk.offset), None
+        return records, _index_chunk(records, chunk.offset), None, buf
     except (_Malformed, struct.error) as exc:
-        return None, None, f"holds malformed records ({exc})"
+        if pool is not None:
+            pool.put(buf)
+        return None, None, f"holds malformed records ({exc})", None
 
 
 # --------------------------------------------------------------------------- layouts
@@ -452,12 +526,14 @@ def _layout(w: _Walk) -> tuple[str, int]:
     return "mcap-sample", cid
 
 
-def _stream_chunks(w: _Walk, threads: int):
-    """Yield (chunk, records, messages) for the good chunks in file order.
+def _stream_chunks(w: _Walk, threads: int, buffers: _BufferPool | None = None):
+    """Yield (chunk, records, messages, buffer) for the good chunks in file order.
 
     Worker threads decompress, CRC-check and index up to 2 x threads chunks ahead of the
     consumer (bounded memory); damaged chunks go to w.damage. Schemas and channels found in a
-    chunk are registered in w before the chunk is yielded.
+    chunk are registered in w before the chunk is yielded. With `buffers`, zstd chunks are
+    decompressed into its reused buffers: the consumer gives `buffer` back (buffers.put) when
+    it no longer needs `records`.
     """
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(w.chunks) > 1 else None
     ahead = 2 * threads
@@ -465,12 +541,13 @@ def _stream_chunks(w: _Walk, threads: int):
         futures = []
         for i, chunk in enumerate(w.chunks):
             if pool is None:
-                result = _process_chunk(chunk)
+                result = _process_chunk(chunk, buffers)
             else:
                 while len(futures) < ahead and i + len(futures) < len(w.chunks):
-                    futures.append(pool.submit(_process_chunk, w.chunks[i + len(futures)]))
+                    futures.append(pool.submit(_process_chunk, w.chunks[i + len(futures)],
+                                               buffers))
                 result = futures.pop(0).result()
-            records, index, problem = result
+            records, index, problem, buf = result
             if problem is not None:
                 w.damage.append(f"chunk at byte {chunk.offset} {problem}; skipped")
                 w.lost_uncompressed += chunk.uncompressed_size
@@ -482,7 +559,7 @@ def _stream_chunks(w: _Walk, threads: int):
                 w.channels.setdefault(cid, val)
             if not chunk.crc:
                 w.crc_missing += 1
-            yield chunk, records, msgs
+            yield chunk, records, msgs, buf
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -519,14 +596,30 @@ _FIELD_ORDER = [1, 2, 3, 4, 5, 6, 7]
 _MIN_BLOCK_BYTES_PER_SAMPLE = 6 * 8 + 1
 
 
-def _copy_blocks(out: dict, batch: list) -> None:
-    """Copy the packed fields of a batch of block messages into the output columns (numpy
-    releases the GIL for these copies, so batches of different chunks run in parallel)."""
-    for buf, fields, pos, n in batch:
-        for number, off, _ in fields[:6]:
-            out[number][pos:pos + n] = np.frombuffer(buf, dtype=_OUT_DTYPES[number], count=n,
-                                                     offset=off)
-        out[7][pos:pos + n] = np.frombuffer(buf, dtype=np.uint8, count=n, offset=fields[6][1])
+def _canonical_fields(buf, start: int, stop: int):
+    """(fields, n) if the message is in the canonical packed encoding (what encode_block
+    writes: fields 1..7 in order, one-byte tags, six fixed-width fields of n values and n
+    valve bytes), else None. The valve bytes are not checked here (< 0x80: one-byte varints)."""
+    fields = _packed_fields(buf, start, stop)
+    if fields is None or len(fields) != 7 or fields[0][2] % 8:
+        return None
+    if [f[0] for f in fields] != _FIELD_ORDER:
+        return None
+    n = fields[0][2] // 8
+    if n == 0 or fields[6][2] != n or any(f[2] != 8 * n for f in fields[1:6]):
+        return None
+    return fields, n
+
+
+def _header_offsets(fields, start: int, stop: int) -> np.ndarray:
+    """Offsets (from the message start) of every byte that is not field payload: the tags and
+    length varints. Two messages of the same length whose bytes agree there parse alike."""
+    parts, prev = [], start
+    for _, off, nbytes in fields:
+        parts.append(np.arange(prev - start, off - start))
+        prev = off + nbytes
+    parts.append(np.arange(prev - start, stop - start))
+    return np.concatenate(parts)
 
 
 class _BlockSink:
@@ -534,8 +627,14 @@ class _BlockSink:
 
     The outputs are allocated for an upper bound of the sample count (every sample takes at
     least 49 bytes of a chunk in any encoding); pages never written are never touched, so this
-    costs no memory. Positions are assigned in file order by the caller's thread; the copies
-    of a chunk run in a worker thread while the next chunks are decompressed.
+    costs no memory. Positions are assigned in file order.
+
+    Fast path: a run of consecutive messages of a chunk in the canonical encoding, equally
+    long and equally spaced (what every writer of fixed-size blocks produces), whose tag and
+    length bytes all agree with the first one's, is copied with one strided numpy copy per
+    field for the whole run (numpy releases the GIL for these copies, so they overlap the
+    decompression of the next chunks in the worker threads). Anything else (multi-byte valve
+    varints, unpacked fields, other order, a malformed message) goes through `decode_block`.
     """
 
     def __init__(self, w: _Walk, cid: int, threads: int = 1):
@@ -548,68 +647,76 @@ class _BlockSink:
         self.pos = 0
         self.k = 0
         self.good_uncompressed = 0
-        self.threads = threads
-        self.pool = ThreadPoolExecutor(threads) if threads > 1 else None
-        self.pending = []
 
     def add(self, records, msgs, usize: int, where: str) -> None:
         self.good_uncompressed += usize
         cid = self.cid
-        batch = []
-        for msg in msgs:
-            if msg[0] != cid:
+        if records is None:  # loose messages: each holds its own bytes
+            for msg in msgs:
+                if msg[0] == cid:
+                    self._one(msg[2], 0, len(msg[2]), where)
+            return
+        mine = [(m[2], m[3]) for m in msgs if m[0] == cid]
+        i, count = 0, len(mine)
+        while i < count:
+            start, stop = mine[i]
+            canon = _canonical_fields(records, start, stop)
+            if canon is None:
+                self._one(records, start, stop, where)
+                i += 1
                 continue
-            if records is None:
-                buf, start, stop = msg[2], 0, len(msg[2])
-            else:
-                buf, start, stop = records, msg[2], msg[3]
-            fields = _packed_fields(buf, start, stop)
-            if (fields is not None and len(fields) == 7
-                    and [f[0] for f in fields] == _FIELD_ORDER and fields[0][2] % 8 == 0):
-                n = fields[0][2] // 8
-                if (all(f[2] == 8 * n for f in fields[1:6]) and fields[6][2] == n
-                        and (n == 0 or np.frombuffer(buf, dtype=np.uint8, count=n,
-                                                     offset=fields[6][1]).max() < 0x80)):
-                    self._grow(self.pos + n)
-                    batch.append((buf, fields, self.pos, n))
-                    self.pos += n
-                    self.k += 1
-                    continue
-            # any other legal encoding (multi-byte valve varints, unpacked fields, other order)
-            try:
-                block = decode_block(memoryview(buf)[start:stop])
-            except ValueError as exc:
-                self.close()
-                raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
-                                                  f"{exc}") from None
-            n = block["t_ns"].size
-            self._grow(self.pos + n)
-            self._drain()  # the general path may replace the valve column: copies first
-            for number, name in _BLOCK_NAMES.items():
-                if number == _VALVE_FIELD:
-                    self._put_valve(self.pos, block[name])
-                else:
-                    self.out[number][self.pos:self.pos + n] = block[name]
-            self.pos += n
-            self.k += 1
-        if batch:
-            if self.pool is None:
-                _copy_blocks(self.out, batch)
-            else:
-                if len(self.pending) >= 2 * self.threads:
-                    self.pending.pop(0).result()
-                self.pending.append(self.pool.submit(_copy_blocks, self.out, batch))
+            fields, n = canon
+            length, j, stride = stop - start, i + 1, stop - start
+            if j < count and mine[j][1] - mine[j][0] == length and mine[j][0] >= stop:
+                stride = mine[j][0] - start
+                while (j < count and mine[j][1] - mine[j][0] == length
+                       and mine[j][0] - mine[j - 1][0] == stride):
+                    j += 1
+            k = j - i
+            if k > 1:
+                heads = np.ndarray((k, length), dtype=np.uint8, buffer=records, offset=start,
+                                   strides=(stride, 1))
+                idx = _header_offsets(fields, start, stop)
+                differs = (heads[1:, idx] != heads[0, idx]).any(axis=1)
+                if differs.any():  # the run ends before the first message laid out otherwise
+                    k = 1 + int(np.argmax(differs))
+            valve = np.ndarray((k, n), dtype=np.uint8, buffer=records, offset=fields[6][1],
+                               strides=(stride, 1))
+            if valve.max() >= 0x80:  # multi-byte varints somewhere: the general path
+                for start_, stop_ in mine[i:i + k]:
+                    self._one(records, start_, stop_, where)
+                i += k
+                continue
+            self._grow(self.pos + k * n)
+            sl = slice(self.pos, self.pos + k * n)
+            for number, off, _ in fields[:6]:
+                src = np.ndarray((k, n), dtype=_OUT_DTYPES[number], buffer=records, offset=off,
+                                 strides=(stride, 8))
+                self.out[number][sl].reshape(k, n)[...] = src
+            self.out[7][sl].reshape(k, n)[...] = valve
+            self.pos += k * n
+            self.k += k
+            i += k
 
-    def _drain(self) -> None:
-        for f in self.pending:
-            f.result()
-        self.pending = []
+    def _one(self, buf, start: int, stop: int, where: str) -> None:
+        """One message through the general decoder (any legal protobuf encoding)."""
+        try:
+            block = decode_block(memoryview(buf)[start:stop])
+        except ValueError as exc:
+            raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
+                                              f"{exc}") from None
+        n = block["t_ns"].size
+        self._grow(self.pos + n)
+        for number, name in _BLOCK_NAMES.items():
+            if number == _VALVE_FIELD:
+                self._put_valve(self.pos, block[name])
+            else:
+                self.out[number][self.pos:self.pos + n] = block[name]
+        self.pos += n
+        self.k += 1
 
     def close(self) -> None:
-        if self.pool is not None:
-            self._drain()
-            self.pool.shutdown(wait=True)
-            self.pool = None
+        pass
 
     def _put_valve(self, pos: int, values: np.ndarray) -> None:
         """Store valve values; the column is uint8 until a value does not fit (then int64, so
@@ -624,7 +731,6 @@ class _BlockSink:
 
     def _grow(self, need: int) -> None:
         if need > self.capacity:  # not for a valid file: the bound holds for every encoding
-            self._drain()
             self.capacity = max(need, 2 * self.capacity)
             for number in _FIELD_ORDER:
                 grown = np.empty(self.capacity, dtype=self.out[number].dtype)
@@ -632,7 +738,6 @@ class _BlockSink:
                 self.out[number] = grown
 
     def finish(self) -> dict[str, np.ndarray]:
-        self.close()
         n = self.pos
         return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
 
@@ -771,31 +876,32 @@ def _buffer(stream: BinaryIO):
 def _read(buf, path: str, threads: int) -> LogRun:
     w = _walk(buf, path)
     sink, pending = None, []
-    sources = _stream_chunks(w, threads)
+    buffers = _BufferPool()
+    sources = _stream_chunks(w, threads, buffers)
     loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
     w.loose_messages = []
     try:
-        for chunk, records, msgs in sources:
-            item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}")
+        for chunk, records, msgs, held in sources:
+            item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}", held)
             if sink is None:
                 if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
-                    pending.append(item)  # channel record not seen yet
+                    pending.append(item)  # channel record not seen yet: keep its buffer
                     continue
                 sink = _make_sink(w, threads)
                 for p in pending:
                     sink.add(p[1], p[2], p[0], p[3])
+                    buffers.put(p[4])
                 pending = []
             sink.add(records, msgs, item[0], item[3])
+            buffers.put(held)  # the sink has copied what it needs out of the records
         if sink is None:
             sink = _make_sink(w, threads)  # raises if there is no rig channel
             for p in pending:
                 sink.add(p[1], p[2], p[0], p[3])
         for usize, records, msgs, where in loose:
             sink.add(records, msgs, usize, where)
-    except BaseException:
-        if isinstance(sink, _BlockSink):
-            sink.close()
-        raise
+    finally:
+        sources.close()  # joins the worker threads
     layout = "mcap-block" if isinstance(sink, _BlockSink) else "mcap-sample"
     cid = sink.cid
     cols = sink.finish()
@@ -838,6 +944,6 @@ def _read(buf, path: str, threads: int) -> LogRun:
             lost = 1  # nothing readable to size the damage with: at least one sample lost
     return LogRun(format=layout, meta=meta, t_ns=cols["t_ns"].astype(np.int64, copy=False),
                   t_absolute=True, signals=signals,
-                  valve=cols["valve"].astype(np.int64, copy=False), damage=w.damage,
+                  valve=cols["valve"], damage=w.damage,
                   samples_lost_estimate=lost, notes=notes)
 
