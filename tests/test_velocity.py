@@ -208,3 +208,55 @@ def test_settings_are_validated_against_the_run():
         V.segmented_velocity(t100[::-1], x, P)
     with pytest.raises(AnalysisError, match="not equally spaced"):
         V.gradient_diff(np.r_[t100[:50], t100[60:]], np.r_[x[:50], x[60:]])
+
+
+# ---------------------------------------------------------------- split (threaded) passes
+
+def _long_run(n, seed):
+    run = synthetic_run(1000.0, n_strokes=20)
+    i0 = 200
+    cycle = run.x_m[i0:i0 + 30_000]                     # 10 whole cycles
+    x = np.tile(cycle, -(-n // cycle.size))[:n]
+    return np.arange(n) / 1000.0, measure_position(x, np.random.default_rng(seed))
+
+
+def test_split_passes_equal_the_single_pass(monkeypatch):
+    # long enough (> SPLIT_MIN laid-out samples) for the passes to be cut into spans; a gap
+    # and a dropout make the per-segment path split as well
+    t, x = _long_run(420_000, 21)
+    keep = np.ones(t.size, dtype=bool)
+    keep[100_000:100_400] = False
+    t, x = t[keep], x[keep].copy()
+    x[300_000:300_004] = np.nan
+    one = V.segmented_velocity(t, x, P, workers=1)
+    for w in (2, 3):
+        many = V.segmented_velocity(t, x, P, workers=w)
+        np.testing.assert_array_equal(many.breaks, one.breaks)
+        np.testing.assert_array_equal(many.flags, one.flags)
+        # equal to far less than the 1/6000-of-full-scale quantization step (~6e-5 m)
+        np.testing.assert_allclose(many.x_hat_m, one.x_hat_m, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(many.v_m_s, one.v_m_s, atol=1e-9, rtol=0)
+        assert many.noise_floor_m_s == pytest.approx(one.noise_floor_m_s, rel=1e-9)
+    # the spans of a short run are cut too when split_min allows: same equality, and the
+    # spans really are more than one (a piece boundary near the middle)
+    run = synthetic_run(1000.0, n_strokes=6)
+    xm = measure_position(run.x_m, np.random.default_rng(4))
+    r = V.segmented_velocity(run.t_s, xm, P, workers=1)
+    starts = np.unique(np.concatenate([[0], r.breaks + 1]))
+    ends = np.concatenate([starts[1:], [xm.size]])
+    dt = float(np.median(np.diff(run.t_s)))
+    ba = V.signal.butter(P.filter_order, P.cutoff_hz, fs=1.0 / dt)
+    spans = []
+    span = V._filtfilt_span
+    monkeypatch.setattr(V, "_filtfilt_span", lambda y, lo, hi, *a: spans.append((lo, hi))
+                        or span(y, lo, hi, *a))
+    xs1, vs1 = V._segmented_filtfilt(xm, starts, ends, ba, 226, 50, dt, workers=1)
+    assert len(spans) == 1
+    xs2, vs2 = V._segmented_filtfilt(xm, starts, ends, ba, 226, 50, dt, workers=2,
+                                     split_min=0)
+    assert len(spans) == 3 and spans[1][1] == spans[2][0] > 0
+    np.testing.assert_array_equal(xs1, r.x_hat_m)
+    np.testing.assert_allclose(xs2, xs1, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(vs2, vs1, atol=1e-9, rtol=0)
+    with pytest.raises(ParamsError, match=r"workers = 0 must be >= 1"):
+        V.segmented_velocity(run.t_s, xm, P, workers=0)

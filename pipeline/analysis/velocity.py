@@ -32,6 +32,8 @@ the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` fo
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -286,6 +288,7 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     B3 = mean x[i+1:i+1+h], B4 = mean x[i+1+h:i+1+2h]: for a corner at i between lines of
     slopes s1 and s2 (per sample) it is exactly s2 - s1, and it stays so for corners within
     +-h of i, which is why a stride up to h still finds every corner. Returns (i, J_i).
+    The block sums are differences of one prefix sum read as strided views (no gathers).
     """
     n = x.size
     if n < 4 * h + 2:
@@ -294,10 +297,15 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     s0[0] = 0.0
     np.cumsum(x, out=s0[1:])
     i = np.arange(2 * h, n - 2 * h - 1, stride)
-    b1 = s0[i - h] - s0[i - 2 * h]
-    b2 = s0[i] - s0[i - h]
-    b3 = s0[i + 1 + h] - s0[i + 1]
-    b4 = s0[i + 1 + 2 * h] - s0[i + 1 + h]
+    k = i.size
+
+    def at(j: int) -> np.ndarray:                 # s0[i + j] for all i
+        return s0[2 * h + j: 2 * h + j + stride * (k - 1) + 1: stride]
+
+    b1 = at(-h) - at(-2 * h)
+    b2 = at(0) - at(-h)
+    b3 = at(1 + h) - at(1)
+    b4 = at(1 + 2 * h) - at(1 + h)
     return i, ((b4 - b3) - (b2 - b1)) / (h * h)
 
 
@@ -466,15 +474,53 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
     return signal.lfiltic(b, a, u_past - slope * d, u_past)
 
 
+SPLIT_MIN = 400_000     # padded samples below which both passes run as one call each
+OVERLAP_TAU = 40.0      # overlap of split passes in filter time constants (e^-40 ~ 4e-18)
+
+
+def default_workers() -> int:
+    """Threads for the filter passes: 2 where the machine has 2 or more cores, else 1."""
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+def _filtfilt_span(y: np.ndarray, lo: int, hi: int, ba, zi_first: np.ndarray,
+                   slope_last: float, overlap: int) -> np.ndarray:
+    """The forward-backward pass over all of y, on y[lo:hi] only (a view of a new array).
+
+    At the ends of y each pass starts as `_segmented_filtfilt` starts it (in its steady state
+    for the outer pad's ramp: `zi_first`, and the ramp of slope `slope_last` per sample). At an
+    inner end the pass starts `overlap` samples further out, in the steady state for the
+    value found there, and runs over the neighbour's samples into y[lo:hi]: the start's error
+    decays as exp(-overlap / tau), so with `overlap` of OVERLAP_TAU time constants the result
+    equals the unsplit pass to rounding (tests/test_velocity.py checks it).
+    scipy's lfilter releases the GIL, so spans can run in threads.
+    """
+    b, a = ba
+    lo_e = 0 if lo == 0 else max(0, lo - overlap)
+    hi_e = y.size if hi == y.size else min(y.size, hi + overlap)
+    zi = zi_first if lo_e == 0 else signal.lfilter_zi(b, a) * y[lo_e]
+    f = signal.lfilter(b, a, y[lo_e:hi_e], zi=zi)[0]
+    if hi_e == y.size:
+        zb = _ramp_zi(b, a, f[-1], -slope_last)
+    else:
+        zb = signal.lfilter_zi(b, a) * f[-1]
+    r = signal.lfilter(b, a, f[::-1], zi=zb)[0][::-1]
+    return r[lo - lo_e:hi - lo_e]
+
+
 def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
-                        pad: int, m: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+                        pad: int, m: int, dt: float, workers: int = 1,
+                        split_min: int = SPLIT_MIN) -> tuple[np.ndarray, np.ndarray]:
     """Forward-backward filter each piece [starts[i], ends[i]) of x separately.
 
-    Pieces are laid out in one array, each between `pad` samples of the straight line fitted
-    over its first/last `m` samples, so that one lfilter pass each way serves all of them
-    (`ba`: the (b, a) coefficients of one pass).
+    Pieces are laid out in one array, each between `pad` samples of the tangent at its first/
+    last sample (of the quadratic fitted over its first/last `m` samples), so that one lfilter
+    pass each way serves all of them (`ba`: the (b, a) coefficients of one pass). With
+    `workers` > 1 and at least `split_min` laid-out samples, the array is cut into `workers`
+    spans at pad starts and the spans are filtered in threads (`_filtfilt_span`: equal to the
+    single pass to rounding).
     Returns (x_hat, v_hat) for the samples of x; v_hat by central differences with step dt
-    (at a piece end the neighbour is the pad sample, i.e. the fitted line).
+    (at a piece end the neighbour is the pad sample, i.e. the fitted tangent).
     """
     nseg = starts.size
     lengths = ends - starts
@@ -487,35 +533,61 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
         mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
         x0 = mean_l + sl * (starts - kl)
         x1 = mean_r + sr * (ends - 1 - kr)
+    offset = starts + (2 * np.arange(nseg) + 1) * pad      # piece k's first sample in y
+    y = np.empty(x.size + 2 * pad * nseg)
+    # the pads: piece k's left pad ends at offset_k, its right pad starts at offset_k + len_k
     kk = np.arange(1, pad + 1, dtype=float)
-    left_vals = x0[:, None] - sl[:, None] * kk[::-1][None, :]
-    right_vals = x1[:, None] + sr[:, None] * kk[None, :]
-    parts = []
-    for k, (a_, b_) in enumerate(zip(starts.tolist(), ends.tolist())):
-        parts += [left_vals[k], x[a_:b_], right_vals[k]]
-    y = np.concatenate(parts)
-    # start each pass in its steady state for the ramp that the outer pad is, so that a
-    # straight line passes through exactly
+    jl = (offset - pad)[:, None] + np.arange(pad)[None, :]
+    y[jl] = x0[:, None] - sl[:, None] * kk[::-1][None, :]
+    y[jl + (lengths + pad)[:, None]] = x1[:, None] + sr[:, None] * kk[None, :]
+    for o_, a_, b_ in zip(offset.tolist(), starts.tolist(), ends.tolist()):
+        y[o_:o_ + b_ - a_] = x[a_:b_]
     b, a = ba
-    y = signal.lfilter(b, a, y, zi=_ramp_zi(b, a, y[0], float(sl[0])))[0]
-    y = signal.lfilter(b, a, y[::-1], zi=_ramp_zi(b, a, y[-1], -float(sr[-1])))[0][::-1]
-    offset = starts + (2 * np.arange(nseg) + 1) * pad
-    if nseg == 1:
-        xs = y[offset[0]:offset[0] + lengths[0]].copy()
+    zi_first = _ramp_zi(b, a, y[0], float(sl[0]))
+    tau = 1.0 / (-math.log(float(np.max(np.abs(np.roots(a))))))    # samples
+    overlap = int(math.ceil(OVERLAP_TAU * tau))
+    # spans cut at left-pad starts near equal shares of y (span 0 from 0)
+    nspan = max(1, min(int(workers), nseg)) if y.size >= split_min else 1
+    if nspan > 1:
+        first_piece = np.unique(np.searchsorted(offset - pad,
+                                                np.arange(nspan) * (y.size / nspan)))
+        first_piece[0] = 0
+        first_piece = np.unique(first_piece[first_piece < nseg])
     else:
-        xs = np.concatenate([y[o:o + n_] for o, n_ in zip(offset.tolist(), lengths.tolist())])
+        first_piece = np.zeros(1, dtype=np.int64)
+    span_piece = np.concatenate([first_piece, [nseg]])
+    span_lo = np.concatenate([offset[first_piece] - pad, [y.size]])
+    span_lo[0] = 0
+    xs = np.empty(x.size)
+    near = np.empty((nseg, 4))                  # y at offset -1, +1, +len-2, +len
+
+    def run_span(s: int) -> None:
+        lo, hi = int(span_lo[s]), int(span_lo[s + 1])
+        r = _filtfilt_span(y, lo, hi, ba, zi_first, float(sr[-1]), overlap)
+        k0, k1 = int(span_piece[s]), int(span_piece[s + 1])
+        o = offset[k0:k1] - lo
+        n_ = lengths[k0:k1]
+        for oo, aa, ll in zip(o.tolist(), starts[k0:k1].tolist(), n_.tolist()):
+            xs[aa:aa + ll] = r[oo:oo + ll]
+        near[k0:k1] = r[np.stack([o - 1, o + 1, o + n_ - 2, o + n_], axis=1)]
+
+    if first_piece.size == 1:
+        run_span(0)
+    else:
+        with ThreadPoolExecutor(max_workers=first_piece.size) as pool:
+            for job in [pool.submit(run_span, s) for s in range(first_piece.size)]:
+                job.result()
     # central differences inside pieces; at each piece end the neighbour is its pad sample
     vs = np.empty(xs.size)
     np.subtract(xs[2:], xs[:-2], out=vs[1:-1])
-    first = starts
-    last = ends - 1
-    vs[first] = y[offset + 1] - y[offset - 1]
-    vs[last] = y[offset + lengths] - y[offset + lengths - 2]
+    vs[starts] = near[:, 1] - near[:, 0]
+    vs[ends - 1] = near[:, 3] - near[:, 2]
     vs *= 0.5 / dt
     return xs, vs
 
 
-def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
+def segmented_velocity(t_s, x_m, params: VelocityParams,
+                       workers: int | None = None) -> VelocityResult:
     """Velocity of a run: split at gaps, dropouts and velocity breaks, filter each piece.
 
     Parameters
@@ -523,6 +595,8 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
     t_s : 1-D array, s, strictly increasing (gaps allowed: a step > gap_factor x median step)
     x_m : 1-D array, m, NaN where the sensor dropped out
     params : VelocityParams (settings in s, Hz, m/s)
+    workers : threads for the filter passes of long runs (None: `default_workers()`); the
+        result does not depend on it beyond rounding (the spans overlap, `_filtfilt_span`)
 
     The filter assumes equal steps inside a segment (the median step dt; jitter below
     gap_factor is ignored). Returns a VelocityResult (see there). Raises AnalysisError if t_s
@@ -544,6 +618,9 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
     dt = float(np.median(steps[:: max(1, steps.size // 200_000)]))
     duration = float(t[-1] - t[0] + dt)
     params.check_for(dt, duration)
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ParamsError(f"segmented_velocity: workers = {workers} must be >= 1")
     flags = np.zeros(n, dtype=np.uint8)
     valid = np.isfinite(x)
     all_valid = bool(valid.all())
@@ -584,7 +661,7 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
     m = int(round(params.edge_fit_s / dt))
     # each gap-free segment is filtered on its own, so nothing crosses a gap or dropout
     if n_gaps == 0:
-        xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, pad, m, dt)
+        xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, pad, m, dt, workers)
     else:
         xh = np.empty(xv.size)
         vh = np.empty(xv.size)
@@ -593,7 +670,7 @@ def segmented_velocity(t_s, x_m, params: VelocityParams) -> VelocityResult:
         for a, b, s0, s1 in zip(lo.tolist(), hi.tolist(), seg_starts.tolist(),
                                 seg_ends.tolist()):
             xs_, vs_ = _segmented_filtfilt(xv[s0:s1], piece_starts[a:b] - s0,
-                                           piece_ends[a:b] - s0, ba, pad, m, dt)
+                                           piece_ends[a:b] - s0, ba, pad, m, dt, workers)
             xh[s0:s1] = xs_
             vh[s0:s1] = vs_
     seg_len = seg_ends - seg_starts
@@ -651,16 +728,13 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     a, b = a[keep], b[keep]
     if a.size == 0:
         return math.nan, 0.0, math.nan
-    bounds = np.stack([a, b], axis=1).ravel()
-    if bounds[-1] == t.size:                  # reduceat needs indices < size
-        bounds = bounds[:-1]
-    vv = np.add.reduceat(v * v, bounds)[::2]
-    r = x - xh
-    rr = np.add.reduceat(r * r, bounds)[::2]
-    cnt = int((b - a).sum())
+    # the still samples as one mask: alternating runs of not-still / still samples
+    bounds = np.concatenate([[0], np.stack([a, b], axis=1).ravel(), [t.size]])
+    runs = np.diff(bounds)
+    mask = np.repeat(np.tile(np.array([False, True]), a.size + 1)[:runs.size], runs)
+    vs = v[mask]
+    r = x[mask] - xh[mask]
+    cnt = int(vs.size)
     if flags is not None:
-        mark = np.zeros(t.size + 1, dtype=np.int8)
-        mark[a] = 1
-        mark[b] = -1
-        flags[np.cumsum(mark[:-1], dtype=np.int8).astype(bool)] |= FLAG_STILL
-    return math.sqrt(float(vv.sum()) / cnt), cnt * dt, math.sqrt(float(rr.sum()) / cnt)
+        np.bitwise_or(flags, FLAG_STILL, out=flags, where=mask)
+    return math.sqrt(float(vs @ vs) / cnt), cnt * dt, math.sqrt(float(r @ r) / cnt)
