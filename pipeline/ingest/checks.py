@@ -52,26 +52,29 @@ def _float_meta(meta: dict[str, str], key: str) -> float | None:
     return value if np.isfinite(value) else None
 
 
-def time_findings(t_ns: np.ndarray, gap_factor: float) -> dict:
+def time_findings(t_ns: np.ndarray, gap_factor: float, *, dt: np.ndarray | None = None) -> dict:
     """Sample-interval statistics of strictly increasing int64 times (ns).
 
     Returns sample_rate_hz (1 / median interval), dt_jitter_s (standard deviation of the
     intervals that are not gaps), n_gaps (intervals > gap_factor x median), longest_gap_s and
-    duration_s. Empty values (NaN, 0) for fewer than two samples.
+    duration_s. Empty values (NaN, 0) for fewer than two samples. `dt` may pass in
+    np.diff(t_ns) when the caller has it already (it is not modified).
     """
     out = {"duration_s": 0.0, "sample_rate_hz": float("nan"), "dt_jitter_s": float("nan"),
            "n_gaps": 0, "longest_gap_s": 0.0}
     if t_ns.size < 2:
         return out
-    dt = np.diff(t_ns)
+    if dt is None:
+        dt = np.diff(t_ns)
     med = float(np.median(dt))
     gaps = dt > gap_factor * med
-    regular = dt[~gaps]
+    n_gaps = int(np.count_nonzero(gaps))
+    regular = dt[~gaps] if n_gaps else dt  # no copy in the common case without gaps
     out["duration_s"] = (int(t_ns[-1]) - int(t_ns[0])) / 1e9
     out["sample_rate_hz"] = 1e9 / med if med > 0 else float("nan")
     out["dt_jitter_s"] = float(np.std(regular)) / 1e9 if regular.size else float("nan")
-    out["n_gaps"] = int(gaps.sum())
-    out["longest_gap_s"] = float(dt[gaps].max()) / 1e9 if gaps.any() else 0.0
+    out["n_gaps"] = n_gaps
+    out["longest_gap_s"] = float(dt[gaps].max()) / 1e9 if n_gaps else 0.0
     return out
 
 
@@ -126,6 +129,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     t_ns, signals, valve = run.t_ns, dict(run.signals), run.valve
     n = t_ns.size
+    dt = None  # np.diff of the final t_ns, reused by time_findings
     if n == 0:
         rejected.append("no samples")
     # --- time: duplicates, order
@@ -159,7 +163,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
         n_dropouts = 0
         for name in SIGNALS:
             col = signals[name]
-            if np.isfinite(col).all():  # the common case: one pass
+            if np.isfinite(np.add.reduce(col)):  # all finite (NaN/inf make the sum so): one pass
                 continue
             inf = np.isinf(col)
             if inf.any():
@@ -191,7 +195,8 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     # --- length
     time_ok = not any(r.startswith("time not") for r in rejected)
-    tf = time_findings(t_ns if time_ok else np.sort(t_ns), params.gap_factor)
+    tf = (time_findings(t_ns, params.gap_factor, dt=dt) if time_ok
+          else time_findings(np.sort(t_ns), params.gap_factor))
     findings.update(tf)
     if n and (n < params.min_samples or tf["duration_s"] < params.min_duration_s):
         rejected.append(f"run too short: {n} sample(s) over {tf['duration_s']:.3g} s; at least "
@@ -206,7 +211,9 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     if rejected:
         return Normalized(REJECTED, rejected + recovered, notes, findings)
-    t_rel = (t_ns - t_ns[0]).astype(np.float64) / 1e9
+    t_rel = np.empty(n, dtype=np.float64)  # (t_ns - t_ns[0]) / 1e9, exact int64 difference
+    np.subtract(t_ns, t_ns[0], out=t_rel, casting="unsafe")
+    t_rel /= 1e9
     cols = {"t_s": t_rel, **signals, "valve": valve}
     samples = pd.DataFrame({c.name: np.asarray(cols[c.name]).astype(c.dtype, copy=False)
                             for c in SAMPLE_COLUMNS}, copy=False)
