@@ -210,7 +210,7 @@ def test_settings_are_validated_against_the_run():
         V.gradient_diff(np.r_[t100[:50], t100[60:]], np.r_[x[:50], x[60:]])
 
 
-# ---------------------------------------------------------------- split (threaded) passes
+# ---------------------------------------------------------------- pieces, rows and threads
 
 def _long_run(n, seed):
     run = synthetic_run(1000.0, n_strokes=20)
@@ -220,43 +220,51 @@ def _long_run(n, seed):
     return np.arange(n) / 1000.0, measure_position(x, np.random.default_rng(seed))
 
 
-def test_split_passes_equal_the_single_pass(monkeypatch):
-    # long enough (> SPLIT_MIN laid-out samples) for the passes to be cut into spans; a gap
-    # and a dropout make the per-segment path split as well
-    t, x = _long_run(420_000, 21)
+def test_threads_do_not_change_the_result():
+    # long enough (> SPLIT_MIN samples) for the row groups to be shared out to threads; a gap
+    # and a dropout add pieces. Each row is computed alone, so the result is bit-identical.
+    t, x = _long_run(V.SPLIT_MIN + 30_000, 21)
     keep = np.ones(t.size, dtype=bool)
     keep[100_000:100_400] = False
     t, x = t[keep], x[keep].copy()
-    x[300_000:300_004] = np.nan
+    x[150_000:150_004] = np.nan
     one = V.segmented_velocity(t, x, P, workers=1)
+    assert one.gaps == 2 and one.breaks.size > 100
     for w in (2, 3):
         many = V.segmented_velocity(t, x, P, workers=w)
         np.testing.assert_array_equal(many.breaks, one.breaks)
         np.testing.assert_array_equal(many.flags, one.flags)
-        # equal to far less than the 1/6000-of-full-scale quantization step (~6e-5 m)
-        np.testing.assert_allclose(many.x_hat_m, one.x_hat_m, atol=1e-12, rtol=0)
-        np.testing.assert_allclose(many.v_m_s, one.v_m_s, atol=1e-9, rtol=0)
-        assert many.noise_floor_m_s == pytest.approx(one.noise_floor_m_s, rel=1e-9)
-    # the spans of a short run are cut too when split_min allows: same equality, and the
-    # spans really are more than one (a piece boundary near the middle)
-    run = synthetic_run(1000.0, n_strokes=6)
-    xm = measure_position(run.x_m, np.random.default_rng(4))
-    r = V.segmented_velocity(run.t_s, xm, P, workers=1)
-    starts = np.unique(np.concatenate([[0], r.breaks + 1]))
-    ends = np.concatenate([starts[1:], [xm.size]])
-    dt = float(np.median(np.diff(run.t_s)))
-    ba = V.signal.butter(P.filter_order, P.cutoff_hz, fs=1.0 / dt)
-    spans = []
-    span = V._filtfilt_span
-    monkeypatch.setattr(V, "_filtfilt_span", lambda y, lo, hi, *a: spans.append((lo, hi))
-                        or span(y, lo, hi, *a))
-    xs1, vs1 = V._segmented_filtfilt(xm, starts, ends, ba, 226, 50, dt, workers=1)
-    assert len(spans) == 1
-    xs2, vs2 = V._segmented_filtfilt(xm, starts, ends, ba, 226, 50, dt, workers=2,
-                                     split_min=0)
-    assert len(spans) == 3 and spans[1][1] == spans[2][0] > 0
-    np.testing.assert_array_equal(xs1, r.x_hat_m)
-    np.testing.assert_allclose(xs2, xs1, atol=1e-12, rtol=0)
-    np.testing.assert_allclose(vs2, vs1, atol=1e-9, rtol=0)
+        np.testing.assert_array_equal(many.x_hat_m, one.x_hat_m)
+        np.testing.assert_array_equal(many.v_m_s, one.v_m_s)
+        assert many.noise_floor_m_s == one.noise_floor_m_s
     with pytest.raises(ParamsError, match=r"workers = 0 must be >= 1"):
-        V.segmented_velocity(run.t_s, xm, P, workers=0)
+        V.segmented_velocity(t[:5000], x[:5000], P, workers=0)
+
+
+def test_pieces_are_filtered_as_if_between_endless_pads():
+    # reference: each piece laid out alone between 60 filter time constants of its end
+    # tangents, filtered forward and backward from the ramp steady states (the layout of
+    # the method before the pads became implicit): equal to 1e-12 m
+    run = synthetic_run(1000.0, n_strokes=6)
+    x = measure_position(run.x_m, np.random.default_rng(4))
+    r = V.segmented_velocity(run.t_s, x, P, workers=1)
+    starts = np.unique(np.concatenate([[0], r.breaks + 1]))
+    ends = np.concatenate([starts[1:], [x.size]])
+    lengths = ends - starts
+    assert starts.size > 10 and np.unique(np.floor(np.log(lengths) / np.log(1.1))).size > 3
+    dt = float(np.median(np.diff(run.t_s)))
+    b, a = V.signal.butter(P.filter_order, P.cutoff_hz, fs=1.0 / dt)
+    tau = 1.0 / (2 * np.pi * P.cutoff_hz * math.sin(math.pi / 4) * dt)     # samples
+    pad = int(60 * tau)
+    k = np.arange(1, pad + 1, dtype=float)
+    m = int(round(P.edge_fit_s / dt))
+    x0, sl = V._edge_tangent(x, starts, lengths, m, left=True)
+    x1, sr = V._edge_tangent(x, ends, lengths, m, left=False)
+    for i, (s0, s1) in enumerate(zip(starts, ends)):
+        y = np.concatenate([x0[i] - sl[i] * k[::-1], x[s0:s1], x1[i] + sr[i] * k])
+        f = V.signal.lfilter(b, a, y, zi=V._ramp_zi(b, a, y[0], sl[i]))[0]
+        yy = V.signal.lfilter(b, a, f[::-1], zi=V._ramp_zi(b, a, f[-1], -sr[i]))[0][::-1]
+        np.testing.assert_allclose(r.x_hat_m[s0:s1], yy[pad:pad + s1 - s0], atol=1e-12,
+                                   rtol=0)
+        v_ref = np.gradient(yy, dt)[pad:pad + s1 - s0]
+        np.testing.assert_allclose(r.v_m_s[s0:s1], v_ref, atol=1e-9, rtol=0)

@@ -23,7 +23,10 @@ forward and backward) applied piecewise:
    whole window;
 3. each piece is padded at both ends with the tangent, at its end sample, of the quadratic
    fitted over its first/last `edge_fit_s` (a straight line where that is fewer than 6
-   samples), filtered forward and backward, and differentiated by central differences.
+   samples), filtered forward and backward, and differentiated by central differences. The
+   pads are endless: each pass starts in the steady state that an endless ramp leaves, so no
+   pad is laid out and the pieces are filtered independently, as the rows of a few 2-D
+   lfilter calls (pieces of similar length together), shared out to threads on long runs.
 
 Samples within `gap_margin_s` of a gap or dropout are flagged FLAG_NEAR_GAP. The noise floor is
 the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` for at least
@@ -49,7 +52,6 @@ FLAG_BREAK = 4      # a detected velocity break (end-stop impact, sharp start) i
 FLAG_STILL = 8      # part of a still period used for the noise floor
 FLAG_SHORT = 16     # segment between gaps too short to differentiate: no estimate
 
-PAD_TAU = 8.0       # pad length in filter time constants (see _segmented_filtfilt)
 METHOD_NAME = "segmented zero-phase Butterworth low-pass + central difference"
 
 
@@ -474,8 +476,9 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
     return signal.lfiltic(b, a, u_past - slope * d, u_past)
 
 
-SPLIT_MIN = 400_000     # padded samples below which both passes run as one call each
-OVERLAP_TAU = 40.0      # overlap of split passes in filter time constants (e^-40 ~ 4e-18)
+GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
+SPLIT_MIN = 200_000     # samples below which the rows are not shared out to threads
+TAIL_TAU = 60.0         # length of the explicit ramp behind the tail map, time constants
 
 
 def default_workers() -> int:
@@ -483,46 +486,94 @@ def default_workers() -> int:
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
-def _filtfilt_span(y: np.ndarray, lo: int, hi: int, ba, zi_first: np.ndarray,
-                   slope_last: float, overlap: int) -> np.ndarray:
-    """The forward-backward pass over all of y, on y[lo:hi] only (a view of a new array).
+def _ramp_basis(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Z_value, Z_slope): the lfilter state of the ramp steady state (`_ramp_zi`) at a
+    sample of value u0 and slope s (per sample) is u0 Z_value + s Z_slope (it is linear)."""
+    return _ramp_zi(b, a, 1.0, 0.0), _ramp_zi(b, a, 0.0, 1.0)
 
-    At the ends of y each pass starts as `_segmented_filtfilt` starts it (in its steady state
-    for the outer pad's ramp: `zi_first`, and the ramp of slope `slope_last` per sample). At an
-    inner end the pass starts `overlap` samples further out, in the steady state for the
-    value found there, and runs over the neighbour's samples into y[lo:hi]: the start's error
-    decays as exp(-overlap / tau), so with `overlap` of OVERLAP_TAU time constants the result
-    equals the unsplit pass to rounding (tests/test_velocity.py checks it).
-    scipy's lfilter releases the GIL, so spans can run in threads.
+
+def _tail_map(b: np.ndarray, a: np.ndarray, tau: float) -> np.ndarray:
+    """Matrix G (order x (order + 2)) of the backward pass's start over an endless right pad.
+
+    A row ends with its first right pad sample (value x1 + s at position len, x1 the tangent's
+    value at the last data sample, s its slope per sample); the pad goes on as x1 + s (1 + i)
+    for ever. The backward pass's state before that last sample, having run from far out in
+    the steady state of the (delayed) ramp the forward pass makes of the pad, is linear in
+    [forward state after the last sample, x1, s]: G times that vector. G is found by running
+    the four unit cases over TAIL_TAU time constants of explicit pad (its error decays as
+    exp(-TAIL_TAU)).
+    """
+    nz = max(len(a), len(b)) - 1
+    length = int(math.ceil(TAIL_TAU * tau)) + 2
+    i = np.arange(1, length + 1, dtype=float)
+    G = np.empty((nz, nz + 2))
+    for col in range(nz + 2):
+        zf = np.zeros(nz)
+        x1 = s = 0.0
+        if col < nz:
+            zf[col] = 1.0
+        elif col == nz:
+            x1 = 1.0
+        else:
+            s = 1.0
+        f = signal.lfilter(b, a, x1 + s * (1.0 + i), zi=zf)[0]
+        G[:, col] = signal.lfilter(b, a, f[::-1], zi=_ramp_zi(b, a, f[-1], -s))[1]
+    return G
+
+
+def _filter_rows(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray, x0: np.ndarray,
+                 sl: np.ndarray, x1: np.ndarray, sr: np.ndarray, ba, basis, G: np.ndarray,
+                 xs: np.ndarray, near: np.ndarray) -> None:
+    """Forward-backward filter the pieces [starts, starts + lengths) of x as the rows of one
+    2-D lfilter call each way (rows right-aligned: width W = max length + 2).
+
+    Row k is [left pad ramp x0 - sl (lead - j) for j < lead, the piece, one right pad sample
+    x1 + sr], lead = W - 1 - len >= 1. The forward pass starts in the ramp's steady state
+    (`basis`), which the ramp keeps exactly up to the piece, as if the pad were endless; the
+    backward pass starts in the state an endless right pad gives (`G`, `_tail_map`). Writes
+    the piece's x_hat into xs and y at the piece positions (-1, +1, len - 2, len) into near
+    (a (rows, 4) view); a thread can run this for its rows (lfilter releases the GIL).
     """
     b, a = ba
-    lo_e = 0 if lo == 0 else max(0, lo - overlap)
-    hi_e = y.size if hi == y.size else min(y.size, hi + overlap)
-    zi = zi_first if lo_e == 0 else signal.lfilter_zi(b, a) * y[lo_e]
-    f = signal.lfilter(b, a, y[lo_e:hi_e], zi=zi)[0]
-    if hi_e == y.size:
-        zb = _ramp_zi(b, a, f[-1], -slope_last)
-    else:
-        zb = signal.lfilter_zi(b, a) * f[-1]
-    r = signal.lfilter(b, a, f[::-1], zi=zb)[0][::-1]
-    return r[lo - lo_e:hi - lo_e]
+    W = int(lengths.max()) + 2
+    lead = W - 1 - lengths
+    rows = np.empty((lengths.size, W))
+    ml = int(lead.max())
+    jj = np.arange(ml, dtype=float)
+    rows[:, :ml] = x0[:, None] - sl[:, None] * (lead[:, None] - jj[None, :])
+    for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
+        rows[r, p:p + n_] = x[q:q + n_]
+    rows[:, W - 1] = x1 + sr
+    zv, zs = basis
+    zi = rows[:, :1] * zv[None, :] + sl[:, None] * zs[None, :]
+    f, zf = signal.lfilter(b, a, rows, axis=1, zi=zi)
+    nz = zf.shape[1]
+    zb = zf @ G[:, :nz].T + x1[:, None] * G[None, :, nz] + sr[:, None] * G[None, :, nz + 1]
+    out = signal.lfilter(b, a, f[:, ::-1], axis=1, zi=zb)[0][:, ::-1]
+    for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
+        xs[q:q + n_] = out[r, p:p + n_]
+    ar = np.arange(lengths.size)
+    near[:, 0] = out[ar, lead - 1]
+    near[:, 1] = out[ar, lead + 1]
+    near[:, 2] = out[ar, W - 3]
+    near[:, 3] = out[ar, W - 1]
 
 
 def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
-                        pad: int, m: int, dt: float, workers: int = 1,
+                        m: int, dt: float, workers: int = 1,
                         split_min: int = SPLIT_MIN) -> tuple[np.ndarray, np.ndarray]:
     """Forward-backward filter each piece [starts[i], ends[i]) of x separately.
 
-    Pieces are laid out in one array, each between `pad` samples of the tangent at its first/
-    last sample (of the quadratic fitted over its first/last `m` samples), so that one lfilter
-    pass each way serves all of them (`ba`: the (b, a) coefficients of one pass). With
-    `workers` > 1 and at least `split_min` laid-out samples, the array is cut into `workers`
-    spans at pad starts and the spans are filtered in threads (`_filtfilt_span`: equal to the
-    single pass to rounding).
+    Each piece is filtered as if it lay between endless pads of the tangent at its first/last
+    sample (of the quadratic fitted over its first/last `m` samples; a line where fewer than
+    6): the passes start in the steady state such a pad leaves (exactly, `_filter_rows`), so
+    no pad is laid out and nothing of one piece reaches another. Pieces of similar length
+    (within GROUP_RATIO) are the rows of one lfilter call each way (`ba`: the (b, a)
+    coefficients of one pass); with `workers` > 1 and at least `split_min` samples, the groups
+    are shared out to threads (the result does not depend on it: each row is computed alone).
     Returns (x_hat, v_hat) for the samples of x; v_hat by central differences with step dt
     (at a piece end the neighbour is the pad sample, i.e. the fitted tangent).
     """
-    nseg = starts.size
     lengths = ends - starts
     if EDGE_QUADRATIC:
         x0, sl = _edge_tangent(x, starts, lengths, m, left=True)
@@ -533,49 +584,39 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
         mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
         x0 = mean_l + sl * (starts - kl)
         x1 = mean_r + sr * (ends - 1 - kr)
-    offset = starts + (2 * np.arange(nseg) + 1) * pad      # piece k's first sample in y
-    y = np.empty(x.size + 2 * pad * nseg)
-    # the pads: piece k's left pad ends at offset_k, its right pad starts at offset_k + len_k
-    kk = np.arange(1, pad + 1, dtype=float)
-    jl = (offset - pad)[:, None] + np.arange(pad)[None, :]
-    y[jl] = x0[:, None] - sl[:, None] * kk[::-1][None, :]
-    y[jl + (lengths + pad)[:, None]] = x1[:, None] + sr[:, None] * kk[None, :]
-    for o_, a_, b_ in zip(offset.tolist(), starts.tolist(), ends.tolist()):
-        y[o_:o_ + b_ - a_] = x[a_:b_]
     b, a = ba
-    zi_first = _ramp_zi(b, a, y[0], float(sl[0]))
     tau = 1.0 / (-math.log(float(np.max(np.abs(np.roots(a))))))    # samples
-    overlap = int(math.ceil(OVERLAP_TAU * tau))
-    # spans cut at left-pad starts near equal shares of y (span 0 from 0)
-    nspan = max(1, min(int(workers), nseg)) if y.size >= split_min else 1
-    if nspan > 1:
-        first_piece = np.unique(np.searchsorted(offset - pad,
-                                                np.arange(nspan) * (y.size / nspan)))
-        first_piece[0] = 0
-        first_piece = np.unique(first_piece[first_piece < nseg])
-    else:
-        first_piece = np.zeros(1, dtype=np.int64)
-    span_piece = np.concatenate([first_piece, [nseg]])
-    span_lo = np.concatenate([offset[first_piece] - pad, [y.size]])
-    span_lo[0] = 0
+    basis = _ramp_basis(b, a)
+    G = _tail_map(b, a, tau)
+    # groups of pieces whose lengths differ by less than GROUP_RATIO
+    key = np.floor(np.log(lengths) / math.log(GROUP_RATIO)).astype(np.int64)
+    order = np.argsort(key, kind="stable")
+    cut = np.flatnonzero(np.diff(key[order])) + 1
+    groups = np.split(order, cut)
     xs = np.empty(x.size)
-    near = np.empty((nseg, 4))                  # y at offset -1, +1, +len-2, +len
+    near = np.empty((starts.size, 4))                # y at piece positions -1, +1, len-2, len
 
-    def run_span(s: int) -> None:
-        lo, hi = int(span_lo[s]), int(span_lo[s + 1])
-        r = _filtfilt_span(y, lo, hi, ba, zi_first, float(sr[-1]), overlap)
-        k0, k1 = int(span_piece[s]), int(span_piece[s + 1])
-        o = offset[k0:k1] - lo
-        n_ = lengths[k0:k1]
-        for oo, aa, ll in zip(o.tolist(), starts[k0:k1].tolist(), n_.tolist()):
-            xs[aa:aa + ll] = r[oo:oo + ll]
-        near[k0:k1] = r[np.stack([o - 1, o + 1, o + n_ - 2, o + n_], axis=1)]
+    def run(group_list) -> None:
+        for g in group_list:
+            nr = np.empty((g.size, 4))
+            _filter_rows(x, starts[g], lengths[g], x0[g], sl[g], x1[g], sr[g], ba, basis, G,
+                         xs, nr)
+            near[g] = nr
 
-    if first_piece.size == 1:
-        run_span(0)
+    nw = max(1, min(int(workers), len(groups))) if x.size >= split_min else 1
+    if nw == 1:
+        run(groups)
     else:
-        with ThreadPoolExecutor(max_workers=first_piece.size) as pool:
-            for job in [pool.submit(run_span, s) for s in range(first_piece.size)]:
+        # share the groups out, largest first, to the least loaded thread
+        cost = np.array([g.size * (int(lengths[g].max()) + 2) for g in groups])
+        shares: list[list] = [[] for _ in range(nw)]
+        load = np.zeros(nw)
+        for gi in np.argsort(-cost, kind="stable").tolist():
+            w = int(np.argmin(load))
+            shares[w].append(groups[gi])
+            load[w] += cost[gi]
+        with ThreadPoolExecutor(max_workers=nw) as pool:
+            for job in [pool.submit(run, s) for s in shares]:
                 job.result()
     # central differences inside pieces; at each piece end the neighbour is its pad sample
     vs = np.empty(xs.size)
@@ -655,24 +696,10 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
 
     ba = signal.butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
-    # pads long enough for the junction transient (a jump of <= v * pad) to decay below 1e-5
-    tau_s = 1.0 / (2.0 * np.pi * params.cutoff_hz * math.sin(math.pi / (2 * params.filter_order)))
-    pad = int(math.ceil(PAD_TAU * tau_s / dt))
     m = int(round(params.edge_fit_s / dt))
-    # each gap-free segment is filtered on its own, so nothing crosses a gap or dropout
-    if n_gaps == 0:
-        xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, pad, m, dt, workers)
-    else:
-        xh = np.empty(xv.size)
-        vh = np.empty(xv.size)
-        lo = np.searchsorted(piece_starts, seg_starts)
-        hi = np.searchsorted(piece_starts, seg_ends)
-        for a, b, s0, s1 in zip(lo.tolist(), hi.tolist(), seg_starts.tolist(),
-                                seg_ends.tolist()):
-            xs_, vs_ = _segmented_filtfilt(xv[s0:s1], piece_starts[a:b] - s0,
-                                           piece_ends[a:b] - s0, ba, pad, m, dt, workers)
-            xh[s0:s1] = xs_
-            vh[s0:s1] = vs_
+    # every piece is filtered on its own (pieces end at gaps and dropouts too), so nothing
+    # crosses a gap, a dropout or a break
+    xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, m, dt, workers)
     seg_len = seg_ends - seg_starts
     if (seg_len < 3).any():
         short = np.repeat(seg_len < 3, seg_len)
