@@ -1,21 +1,26 @@
 """Benchmark of ingest against its baselines, in one process, on the same data.
 
-    .venv/bin/python bench/bench_ingest.py [--minutes 60] [--repeat 3] [--dir DIR] [--only ...]
+    .venv/bin/python bench/bench_ingest.py [--minutes 60] [--repeat 5] [--dir DIR] [--only ...]
 
 One run of `--minutes` of 1 kHz data (default one hour: 3.6 M samples, 6 channels + time) is
 written once per format into DIR (default: a temporary folder; pass --dir to keep the files).
 Then, repeated `--repeat` times in alternation, the median wall time of:
 
   block   pipeline.formats.mcap_read.read_mcap (zstd block layout -> arrays), and the full ingest
-          of the file (read + checks + schema DataFrame) against pyarrow reading the same
-          samples from an uncompressed Parquet file and numpy.fromfile of the raw float64 bytes;
+          of the file (pipeline.ingest.api.ingest_file: read + checks + schema DataFrame, what
+          the ingest stage does per file) against pyarrow reading the same samples from an
+          uncompressed Parquet file and numpy.fromfile of the raw float64 bytes; and, to show
+          where the floor is, the components alone: zstd decompression of every chunk (1 and 2
+          threads, into reused buffers as the reader does) and zlib.crc32 of the decompressed
+          records (the chunk CRC check);
   sample  read_mcap of the sample layout (one JSON message per sample) against mcap's
           iter_decoded_messages with json.loads per message;
   csv     pipeline.formats.plc_csv.read_plc_csv against pandas.read_csv of the same file;
   memory  peak resident memory of a fresh process doing the full ingest of one file, minus its
           resident memory before, over the size of the normalized table.
 
-Prints medians and ratios. The machine is shared: look at the spread, not only the medians.
+Prints medians and ratios, and the load average before and after each comparison. The
+machine is shared: look at the spread and the load, not only the medians.
 """
 from __future__ import annotations
 
@@ -126,16 +131,51 @@ def baseline_fromfile(path):
     return np.fromfile(path, dtype=np.float64)
 
 
-def floor_zstd(path):
-    """Only the zstd decompression of every chunk, one thread: the floor of any reader."""
+def floor_zstd(path, threads: int = 1):
+    """Only the zstd decompression of every chunk (file read included), each chunk into a
+    reused buffer per thread as the reader does: the floor of any reader of this file."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    import zstandard
+
+    from pipeline.formats.mcap_read import _walk
+    with open(path, "rb") as fh:
+        buf = fh.read()
+    chunks = _walk(buf, str(path)).chunks
+    size = max(c.uncompressed_size for c in chunks)
+    local = threading.local()
+
+    def one(chunk):
+        if not hasattr(local, "buf"):
+            local.buf, local.dctx = np.empty(size, dtype=np.uint8), zstandard.ZstdDecompressor()
+        n = local.dctx.stream_reader(chunk.data).readinto(local.buf)
+        assert n == chunk.uncompressed_size
+
+    if threads == 1:
+        for chunk in chunks:
+            one(chunk)
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, chunks))
+
+
+def crc_records(records: list[bytes]):
+    """zlib.crc32 of every chunk's decompressed records (one thread)."""
+    import zlib
+    for r in records:
+        zlib.crc32(r)
+
+
+def decompressed_records(path) -> list[bytes]:
     import zstandard
 
     from pipeline.formats.mcap_read import _walk
     with open(path, "rb") as fh:
         buf = fh.read()
     dctx = zstandard.ZstdDecompressor()
-    for chunk in _walk(buf, str(path)).chunks:
-        dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    return [dctx.decompress(c.data, max_output_size=c.uncompressed_size)
+            for c in _walk(buf, str(path)).chunks]
 
 
 def baseline_mcap_json(path):
@@ -220,10 +260,14 @@ def memory(path: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=60.0)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--dir", default=None, help="keep generated inputs here (reused if present)")
     ap.add_argument("--only", nargs="*", default=["block", "sample", "csv", "memory"],
                     choices=["block", "sample", "csv", "memory"])
@@ -252,19 +296,29 @@ def main() -> int:
             p.read_bytes()
 
     if "block" in only:
+        records = decompressed_records(paths["block"])
+        print(f"\nload average before: {_load()}")
         med = compare("block-layout MCAP (zstd) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["block"]),
             "ours: full ingest (read + checks + table)": lambda: ours_ingest(paths["block"]),
             "pyarrow.parquet.read_table (uncompressed)": lambda: baseline_parquet(paths["parquet"]),
             "numpy.fromfile (raw float64)": lambda: baseline_fromfile(paths["raw"]),
             "(floor) zstd decompression only, 1 thread": lambda: floor_zstd(paths["block"]),
+            "(floor) zstd decompression only, 2 threads": lambda: floor_zstd(paths["block"], 2),
+            "(part) zlib.crc32 of the records, 1 thread": lambda: crc_records(records),
         }, args.repeat)
+        print(f"  load average after: {_load()}")
         r, f = med["ours: read_mcap -> arrays"], med["ours: full ingest (read + checks + table)"]
         pq_, ff = med["pyarrow.parquet.read_table (uncompressed)"], med["numpy.fromfile (raw float64)"]
         zs = med["(floor) zstd decompression only, 1 thread"]
-        print(f"  ratio read/pyarrow {r / pq_:.2f}x (target <= 2), read/fromfile {r / ff:.2f}x "
-              f"(target <= 5); full ingest/pyarrow {f / pq_:.2f}x, /fromfile {f / ff:.2f}x; "
-              f"zstd alone/fromfile {zs / ff:.2f}x, read/zstd alone {r / zs:.2f}x")
+        z2 = med["(floor) zstd decompression only, 2 threads"]
+        crc = med["(part) zlib.crc32 of the records, 1 thread"]
+        print(f"  read_mcap: {r / pq_:.2f}x pyarrow (target <= 2), {r / ff:.2f}x fromfile "
+              f"(target <= 5)\n"
+              f"  full ingest: {f / pq_:.2f}x pyarrow, {f / ff:.2f}x fromfile\n"
+              f"  components / fromfile: zstd 1 thread {zs / ff:.2f}x, zstd 2 threads "
+              f"{z2 / ff:.2f}x, crc32 1 thread {crc / ff:.2f}x; read_mcap / zstd 2 threads "
+              f"{r / z2:.2f}x")
     if "sample" in only:
         med = compare("sample-layout MCAP (JSON per sample) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["sample"]),

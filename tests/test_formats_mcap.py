@@ -441,3 +441,21 @@ def test_pooled_chunk_buffers_never_leak_one_chunk_into_another():
             assert np.array_equal(run.signals[name], cols[name][idx], equal_nan=True), name
         assert np.array_equal(run.valve, cols["valve"][idx])
         assert 20_000 - 2 * 333 * 3 < run.n_samples < 20_000
+
+
+def test_columns_grown_while_copies_are_pending_hold_every_sample(monkeypatch):
+    """The output columns are sized from a bound that holds for every valid file; if they ever
+    had to grow (here: a bound made far too small), the copies still running in the worker
+    threads and those planned for the chunk at hand land before the columns are replaced."""
+    from pipeline.formats import mcap_read
+
+    meta, cols = synthetic_run(12_000, rng=np.random.default_rng(25))
+    cuts = np.cumsum(np.tile([0, 60, 60, 23, 60, 17], 500))  # several runs in every chunk
+    cuts = cuts[cuts <= 12_000]
+    payloads = [rigblock.encode_block({k: cols[k][a:b] for k in rigblock.FIELD_NAMES})
+                for a, b in zip(cuts, cuts[1:])]
+    n = int(cuts[-1])
+    data = _block_file(payloads, chunk_size=30_000)
+    monkeypatch.setattr(mcap_read, "_MIN_BLOCK_BYTES_PER_SAMPLE", 10**7)  # capacity 1
+    for threads in (1, 2):
+        _assert_same(read_mcap(io.BytesIO(data), threads=threads), cols, n)

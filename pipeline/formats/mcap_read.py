@@ -49,6 +49,7 @@ _BLOCK_DTYPES = {number: np.dtype(dt) for number, _, dt, _ in rigblock.FIELDS if
 _BLOCK_NAMES = {number: name for number, name, _, _ in rigblock.FIELDS}
 _VALVE_FIELD = 7
 DEFAULT_THREADS = 2
+_AHEAD_PER_THREAD = 2  # chunks in flight per worker thread (each holds one chunk buffer)
 
 
 class _Malformed(Exception):
@@ -492,9 +493,11 @@ def _process_chunk(chunk: _Chunk, pool: _BufferPool | None = None):
 RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
 
 
-def _make_sink(w: _Walk, threads: int):
+def _make_sink(w: _Walk, pool: ThreadPoolExecutor | None, buffers: _BufferPool):
     layout, cid = _layout(w)
-    return _BlockSink(w, cid, threads) if layout == "mcap-block" else _SampleSink(w, cid)
+    if layout == "mcap-block":
+        return _BlockSink(w, cid, pool, buffers)
+    return _SampleSink(w, cid, buffers)
 
 
 def _layout(w: _Walk) -> tuple[str, int]:
@@ -526,19 +529,20 @@ def _layout(w: _Walk) -> tuple[str, int]:
     return "mcap-sample", cid
 
 
-def _stream_chunks(w: _Walk, threads: int, buffers: _BufferPool | None = None):
+def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
+                   buffers: _BufferPool | None = None):
     """Yield (chunk, records, messages, buffer) for the good chunks in file order.
 
-    Worker threads decompress, CRC-check and index up to 2 x threads chunks ahead of the
-    consumer (bounded memory); damaged chunks go to w.damage. Schemas and channels found in a
-    chunk are registered in w before the chunk is yielded. With `buffers`, zstd chunks are
+    The `pool`'s worker threads decompress, CRC-check and index up to
+    _AHEAD_PER_THREAD x threads chunks ahead of the consumer (bounded memory); without a pool
+    this is done here. Damaged chunks go to w.damage. Schemas and channels found in a chunk
+    are registered in w before the chunk is yielded. With `buffers`, zstd chunks are
     decompressed into its reused buffers: the consumer gives `buffer` back (buffers.put) when
     it no longer needs `records`.
     """
-    pool = ThreadPoolExecutor(threads) if threads > 1 and len(w.chunks) > 1 else None
-    ahead = 2 * threads
+    ahead = _AHEAD_PER_THREAD * threads
+    futures = []
     try:
-        futures = []
         for i, chunk in enumerate(w.chunks):
             if pool is None:
                 result = _process_chunk(chunk, buffers)
@@ -561,8 +565,8 @@ def _stream_chunks(w: _Walk, threads: int, buffers: _BufferPool | None = None):
                 w.crc_missing += 1
             yield chunk, records, msgs, buf
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        for f in futures:  # abandoned look-ahead (an error downstream): let it finish
+            f.cancel()
 
 
 def _packed_fields(buf, start: int, stop: int):
@@ -632,13 +636,19 @@ class _BlockSink:
     Fast path: a run of consecutive messages of a chunk in the canonical encoding, equally
     long and equally spaced (what every writer of fixed-size blocks produces), whose tag and
     length bytes all agree with the first one's, is copied with one strided numpy copy per
-    field for the whole run (numpy releases the GIL for these copies, so they overlap the
-    decompression of the next chunks in the worker threads). Anything else (multi-byte valve
-    varints, unpacked fields, other order, a malformed message) goes through `decode_block`.
+    field for the whole run. With a `pool`, a chunk's copies run in its worker threads (numpy
+    releases the GIL for them) while the caller's thread goes on parsing the next chunk, and
+    the chunk's buffer goes back to `buffers` when they are done. Anything else (multi-byte
+    valve varints, unpacked fields, other order, a malformed message) goes through
+    `decode_block`, in the caller's thread.
     """
 
-    def __init__(self, w: _Walk, cid: int, threads: int = 1):
+    def __init__(self, w: _Walk, cid: int, pool: ThreadPoolExecutor | None = None,
+                 buffers: _BufferPool | None = None):
         self.w, self.cid = w, cid
+        self.pool, self.buffers = pool, buffers
+        self.pending: list = []  # copy tasks not yet known to be done, in submission order
+        self.ops: list = []      # copies planned for the chunk being parsed
         bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) for m in
                                                                  w.loose_messages)
         self.capacity = bound // _MIN_BLOCK_BYTES_PER_SAMPLE + 1
@@ -648,7 +658,10 @@ class _BlockSink:
         self.k = 0
         self.good_uncompressed = 0
 
-    def add(self, records, msgs, usize: int, where: str) -> None:
+    def add(self, records, msgs, usize: int, where: str, held=None) -> None:
+        """Take the rig channel's messages of one chunk (`records` its bytes, `msgs` its
+        message index) or of loose messages (records None); `held` is the pooled buffer behind
+        `records`, given back to the pool once everything is copied out of it."""
         self.good_uncompressed += usize
         cid = self.cid
         if records is None:  # loose messages: each holds its own bytes
@@ -656,7 +669,22 @@ class _BlockSink:
                 if msg[0] == cid:
                     self._one(msg[2], 0, len(msg[2]), where)
             return
-        mine = [(m[2], m[3]) for m in msgs if m[0] == cid]
+        self.ops = ops = []
+        try:
+            self._plan(records, [(m[2], m[3]) for m in msgs if m[0] == cid], where, ops)
+        except BaseException:
+            self.drain()
+            raise
+        if self.pool is None or not ops:
+            _run_copies(ops, self.buffers, held)
+            return
+        if len(self.pending) >= 2 * self.pool._max_workers:
+            self.pending.pop(0).result()
+        self.pending.append(self.pool.submit(_run_copies, ops, self.buffers, held))
+
+    def _plan(self, records, mine: list, where: str, ops: list) -> None:
+        """Assign positions to the messages of a chunk; append the fast-path copies to `ops`
+        as (destination view, source view); store general-path messages at once."""
         i, count = 0, len(mine)
         while i < count:
             start, stop = mine[i]
@@ -692,8 +720,8 @@ class _BlockSink:
             for number, off, _ in fields[:6]:
                 src = np.ndarray((k, n), dtype=_OUT_DTYPES[number], buffer=records, offset=off,
                                  strides=(stride, 8))
-                self.out[number][sl].reshape(k, n)[...] = src
-            self.out[7][sl].reshape(k, n)[...] = valve
+                ops.append((self.out[number][sl].reshape(k, n), src))
+            ops.append((self.out[7][sl].reshape(k, n), valve))
             self.pos += k * n
             self.k += k
             i += k
@@ -715,8 +743,15 @@ class _BlockSink:
         self.pos += n
         self.k += 1
 
-    def close(self) -> None:
-        pass
+    def drain(self) -> None:
+        """Wait for the pending copies (raises what one of them raised), and do the copies
+        planned so far for the chunk at hand: after this the columns hold every sample
+        placed, so they may be replaced."""
+        pending, self.pending = self.pending, []
+        for f in pending:
+            f.result()
+        _run_copies(self.ops, None, None)
+        self.ops.clear()  # the same list the chunk's plan appends to: these copies are done
 
     def _put_valve(self, pos: int, values: np.ndarray) -> None:
         """Store valve values; the column is uint8 until a value does not fit (then int64, so
@@ -724,6 +759,7 @@ class _BlockSink:
         col = self.out[7]
         if col.dtype == np.uint8 and values.size and values.dtype != np.uint8 and (
                 values.min() < 0 or values.max() > 255):
+            self.drain()  # pending copies write into the column about to be replaced
             wide = np.empty(self.capacity, dtype=np.int64)
             wide[:self.pos] = col[:self.pos]
             self.out[7] = col = wide
@@ -731,6 +767,7 @@ class _BlockSink:
 
     def _grow(self, need: int) -> None:
         if need > self.capacity:  # not for a valid file: the bound holds for every encoding
+            self.drain()
             self.capacity = max(need, 2 * self.capacity)
             for number in _FIELD_ORDER:
                 grown = np.empty(self.capacity, dtype=self.out[number].dtype)
@@ -738,14 +775,23 @@ class _BlockSink:
                 self.out[number] = grown
 
     def finish(self) -> dict[str, np.ndarray]:
+        self.drain()
         n = self.pos
         return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
+
+
+def _run_copies(ops: list, buffers: _BufferPool | None, held) -> None:
+    """Do a chunk's copies into the output columns, then give its buffer back."""
+    for dst, src in ops:
+        dst[...] = src
+    if buffers is not None:
+        buffers.put(held)
 
 
 class _SampleSink:
     """Parses the JSON messages of each chunk in one pyarrow call (newline-delimited JSON)."""
 
-    def __init__(self, w: _Walk, cid: int):
+    def __init__(self, w: _Walk, cid: int, buffers: _BufferPool | None = None):
         import pyarrow as pa
         import pyarrow.json as pj
 
@@ -766,8 +812,20 @@ class _SampleSink:
                     "valve": np.empty(self.capacity, dtype=np.int64)}
         self.count = 0
         self.good_uncompressed = 0
+        self.buffers = buffers
 
-    def add(self, records, msgs, usize: int, where: str) -> None:
+    def add(self, records, msgs, usize: int, where: str, held=None) -> None:
+        """As _BlockSink.add; the messages are parsed and copied before it returns."""
+        try:
+            self._add(records, msgs, usize, where)
+        finally:
+            if self.buffers is not None:
+                self.buffers.put(held)
+
+    def drain(self) -> None:
+        pass
+
+    def _add(self, records, msgs, usize: int, where: str) -> None:
         self.good_uncompressed += usize
         cid = self.cid
         if records is None:
@@ -810,9 +868,6 @@ class _SampleSink:
             else:
                 self.out[f.name][sl] = col.to_numpy()  # nulls (dropouts) become NaN
         self.count += k
-
-    def close(self) -> None:
-        pass
 
     def _grow(self, need: int) -> None:
         if need > self.capacity:
@@ -877,7 +932,8 @@ def _read(buf, path: str, threads: int) -> LogRun:
     w = _walk(buf, path)
     sink, pending = None, []
     buffers = _BufferPool()
-    sources = _stream_chunks(w, threads, buffers)
+    pool = ThreadPoolExecutor(threads) if threads > 1 and len(w.chunks) > 1 else None
+    sources = _stream_chunks(w, pool, threads, buffers)
     loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
     w.loose_messages = []
     try:
@@ -887,24 +943,24 @@ def _read(buf, path: str, threads: int) -> LogRun:
                 if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
                     pending.append(item)  # channel record not seen yet: keep its buffer
                     continue
-                sink = _make_sink(w, threads)
+                sink = _make_sink(w, pool, buffers)
                 for p in pending:
-                    sink.add(p[1], p[2], p[0], p[3])
-                    buffers.put(p[4])
+                    sink.add(p[1], p[2], p[0], p[3], p[4])
                 pending = []
-            sink.add(records, msgs, item[0], item[3])
-            buffers.put(held)  # the sink has copied what it needs out of the records
+            sink.add(records, msgs, item[0], item[3], held)  # gives `held` back when done
         if sink is None:
-            sink = _make_sink(w, threads)  # raises if there is no rig channel
+            sink = _make_sink(w, pool, buffers)  # raises if there is no rig channel
             for p in pending:
-                sink.add(p[1], p[2], p[0], p[3])
+                sink.add(p[1], p[2], p[0], p[3], p[4])
         for usize, records, msgs, where in loose:
             sink.add(records, msgs, usize, where)
+        cols = sink.finish()  # waits for the copies still running
     finally:
-        sources.close()  # joins the worker threads
+        sources.close()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     layout = "mcap-block" if isinstance(sink, _BlockSink) else "mcap-sample"
     cid = sink.cid
-    cols = sink.finish()
     n, good_uncompressed = cols["t_ns"].size, sink.good_uncompressed
     del sink, pending, sources
     notes = []
