@@ -6,6 +6,7 @@ import hashlib
 import io
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +216,8 @@ def _mutated(fn, n=1000, **kw):
     (lambda m, c: c["p_a_pa"].__setitem__(3, np.inf), "rejected",
      r"column p_a_pa: 1 infinite value\(s\), first at sample 3"),
     (lambda m, c: c["p_b_pa"].__setitem__(slice(0, 10), np.nan), "ok", None),
+    (lambda m, c: c["p_a_pa"].__setitem__([3, 4], [np.inf, -np.inf]), "rejected",
+     r"column p_a_pa: 2 infinite value\(s\), first at sample 3"),
     (lambda m, c: c["p_b_pa"].__setitem__(slice(0, 100), np.nan), "rejected",
      r"column p_b_pa: 100 missing value\(s\) \(10.00%\).*max_dropout_fraction"),
     (lambda m, c: c["x_m"].__setitem__(slice(None), np.nan), "rejected",
@@ -247,6 +250,19 @@ def test_checks(mutate, status, pattern):
         assert result.samples is None
     else:
         assert result.samples is not None and len(result.samples) == 1000
+
+
+def test_finite_values_whose_sum_overflows_are_neither_infinite_nor_missing():
+    def huge(meta, cols):
+        cols["p_r_pa"][[7, 8]] = 1.7e308
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning either
+        result = _mutated(huge)
+    assert result.findings["n_dropouts"] == 0
+    assert [r for r in result.reasons if "p_r_pa" in r] == [
+        "column p_r_pa: 2 value(s) above max_abs_pressure_pa=5e+06, first at sample 7 "
+        "(1.7e+308 Pa): wrong unit?"]
 
 
 def test_exact_duplicates_are_removed_and_the_run_is_marked_recovered():

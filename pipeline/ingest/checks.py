@@ -163,8 +163,10 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
         n_dropouts = 0
         for name in SIGNALS:
             col = signals[name]
-            if np.isfinite(np.add.reduce(col)):  # all finite (NaN/inf make the sum so): one pass
-                continue
+            with np.errstate(over="ignore", invalid="ignore"):
+                total = np.add.reduce(col)
+            if np.isfinite(total):  # the common case, one pass: NaN or inf make the sum so
+                continue  # (a sum that overflows falls through to the exact checks below)
             inf = np.isinf(col)
             if inf.any():
                 k = _first(inf)
