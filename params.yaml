@@ -20,6 +20,15 @@ model:
       static_retract_n: 32.0
       stribeck_velocity_m_s: 0.02
       valve_delay_s: 0.002         # MHE2 fast-switching valves: 2 ms (paper, section 3)
+    emulated-stickslip:            # resumed stick-slip before the stall (docs/model.md): tests only
+      base: emulated
+      supply_Av_m2: 1.5e-6         # supply path narrower than the exhaust ("meter-in")
+      B_kg_s: 5.0                  # less viscous friction than Table 1's 20 kg/s
+      coulomb_extend_n: 20.0
+      coulomb_retract_n: 36.0
+      static_extend_n: 30.0        # breakaway 1.5 x Coulomb
+      static_retract_n: 54.0
+      stribeck_velocity_m_s: 0.005
 
 simulate:
   sample_rate_hz: 1000.0           # the virtual rig's logging rate

@@ -165,3 +165,58 @@ def test_per_stroke_totals_and_errors():
     with pytest.raises(AnalysisError, match=r"stroke_m = nan"):
         stick_slip_events(np.zeros(3), np.zeros(3), np.zeros(3), ev, stroke_m=float("nan"),
                           params=SSP)
+
+
+def test_emulated_capture_run_with_stick_slip_recall_and_precision():
+    """The `emulated-stickslip` set (docs/model.md): the piston sticks mid-stroke and breaks
+    away again as the reservoir fills, before the final stall. Emulated with the rig's sensor
+    noise, analysed with the params.yaml settings, against the simulator's true velocity judged
+    by the same definition (5-95 % of stroke, |v| < 0.07 m/s for >= 20 ms, motion resumes)."""
+    from pipeline.analysis.kinematics import kinematics_params
+    from pipeline.analysis.kinematics_synth import match_events, truth_events
+    from pipeline.model.emulate import SensorParams, measure
+    from pipeline.model.params import model_params
+    from pipeline.model.scenarios import scenario_specs
+    from pipeline.model.simulate import simulate
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    kp = kinematics_params(params)
+    model = model_params(params, "emulated-stickslip")
+    results = {}
+    for scenario in ("cyclic-reservoir", "cyclic-atmosphere"):
+        sim = simulate(model, scenario_specs(params, scenario)[0], sample_rate_hz=1000.0)
+        meas = measure(sim, SensorParams(), np.random.default_rng(31))
+        frame = samples_frame(sim.t_s, meas["x_m"], meas["p_a_pa"], meas["p_b_pa"],
+                              meas["p_r_pa"], meas["p_s_pa"], meas["valve"])
+        rk = kinematics_for_run({**META, "exhaust": scenario.split("-")[1]}, frame, kp)
+        truth = truth_events(sim.t_s, sim.x_m, sim.v_m_s, sim.spec.command_edges(),
+                             sim.spec.t_end_s, stroke_m=model.stroke_m, params=kp.stick_slip)
+        results[scenario] = (sim, rk, truth)
+    sim, rk, truth = results["cyclic-reservoir"]
+    t_ss = [(r[3], r[4]) for r in truth if r[2] == "stick-slip"]
+    t_stall = [(r[3], r[4]) for r in truth if r[2] == "stall"]
+    # the truth really has resumed sticks: the simulator's piston is stuck mid-stroke and
+    # moves again within the same stroke, several times, before it stalls
+    assert len(t_ss) >= 5 and len(t_stall) >= 1
+    st = sim.stuck.astype(np.int8)
+    resumed = np.flatnonzero(np.diff(st) == -1) + 1
+    edges = np.array([t for t, _ in sim.spec.command_edges()])
+    mid = [i for i in resumed if sim.t_s[i] - edges[edges <= sim.t_s[i]][-1] > 0.05]
+    assert len(mid) >= len(t_ss)
+    ev = rk.events
+    f_ss = list(zip(ev.loc[ev["kind"] == "stick-slip", "t_start_s"],
+                    ev.loc[ev["kind"] == "stick-slip", "t_end_s"]))
+    f_stall = list(zip(ev.loc[ev["kind"] == "stall", "t_start_s"],
+                       ev.loc[ev["kind"] == "stall", "t_end_s"]))
+    hits = match_events(t_ss, f_ss)
+    recall, precision = hits / len(t_ss), hits / max(len(f_ss), 1)
+    # measured (seed 31, 1 kHz): 7 of 7 truth events found, 7 found, all true
+    assert recall >= 0.95, (hits, len(t_ss), len(f_ss))
+    assert precision >= 0.9, (hits, len(t_ss), len(f_ss))
+    # stalls are reported as stalls (and the stalled strokes as stalled)
+    assert match_events(t_stall, f_stall) == len(t_stall)
+    stall_strokes = {r[1] for r in truth if r[2] == "stall"}
+    assert set(ev.loc[ev["kind"] == "stall", "stroke"]) == stall_strokes
+    assert rk.strokes.set_index("stroke").loc[sorted(stall_strokes), "stalled"].all()
+    # the same cylinder venting to the atmosphere: clean, no event in truth or analysis
+    sim, rk, truth = results["cyclic-atmosphere"]
+    assert truth == [] and rk.events.empty and not sim.stuck.any()

@@ -123,3 +123,43 @@ def measure_position(x_m: np.ndarray, rng: np.random.Generator, noise_m: float =
     """The rig's position sensor: Gaussian noise (rms `noise_m`) then quantization (m)."""
     noisy = np.asarray(x_m, dtype=float) + rng.normal(0.0, noise_m, size=np.shape(x_m))
     return np.round(noisy / quantum_m) * quantum_m
+
+
+def truth_events(t_s, x_m, v_m_s, edges, t_end_s: float, *, stroke_m: float,
+                 params) -> list[tuple]:
+    """Stick-slip and stall events of a run's *true* motion, by the analysis' own definition.
+
+    t_s (s), x_m (m), v_m_s (m/s): the true trajectory (a simulator's exact velocity, not a
+    derivative); edges: [(t_edge_s, valve)] command edges (valve 1 extends), each starting a
+    stroke that lasts to the next edge or `t_end_s`; params: a StickSlipParams (threshold,
+    hysteresis, minimum duration, band). Rows as stickslip.EVENT_COLUMNS (run_id empty).
+    """
+    from pipeline.analysis.stickslip import stroke_events   # analysis code, truth by it
+
+    t = np.asarray(t_s, dtype=float)
+    bounds = [float(te) for te, _ in edges] + [float(t_end_s)]
+    rows: list[tuple] = []
+    for k, (t_edge, u) in enumerate(edges):
+        a = int(np.searchsorted(t, t_edge))
+        b = int(np.searchsorted(t, bounds[k + 1]))
+        rows += stroke_events(t, x_m, v_m_s, a, b, 1 if u == 1 else -1, stroke_m=stroke_m,
+                              params=params, stroke=k)
+    return rows
+
+
+def match_events(truth: list[tuple[float, float]], found: list[tuple[float, float]]) -> int:
+    """Number of one-to-one matches of (t_start_s, t_end_s) intervals that overlap in time.
+
+    Both lists in time order; each found interval matches at most one truth interval (the
+    first unmatched one it overlaps), so one long found event covering two truth events counts
+    once.
+    """
+    used = [False] * len(found)
+    n = 0
+    for a0, a1 in truth:
+        for j, (b0, b1) in enumerate(found):
+            if not used[j] and min(a1, b1) > max(a0, b0):
+                used[j] = True
+                n += 1
+                break
+    return n
