@@ -66,7 +66,9 @@ stages:
           persist: true
           cache: false
   validate:
-    cmd: aircap validate processed/ingest --out processed/validation --reference reference/paper-reference.yaml
+    cmd: >-
+      aircap validate processed/ingest --out processed/validation
+      --reference reference/paper-reference.yaml --cache processed/cache/validate
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
@@ -81,6 +83,8 @@ stages:
       - pipeline/model
       - pipeline/stages/validate.py
       - pipeline/stages/fit.py
+      - pipeline/memo.py
+      - pipeline/nightly/runcache.py
       - pipeline/params.py
     params:
       - validate
@@ -91,6 +95,9 @@ stages:
     outs:
       - processed/validation/validation.json
       - processed/validation/plots:
+          cache: false
+      - processed/cache/validate:
+          persist: true
           cache: false
     metrics:
       - processed/validation/metrics.json:
@@ -116,6 +123,7 @@ stages:
       --fit processed/fit --validation processed/validation --trends processed/trends
       --reference reference/paper-reference.yaml
       --html reports/report.html --pdf reports/report.pdf --exit-zero
+      --cache processed/cache/report
     deps:
       - processed/ingest
       - processed/kinematics
@@ -126,11 +134,16 @@ stages:
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/report
       - pipeline/stages/report.py
+      - pipeline/memo.py
+      - pipeline/nightly/runcache.py
     params:
       - report
     outs:
       - reports/report.html
       - reports/report.pdf
+      - processed/cache/report:
+          persist: true
+          cache: false
 
 plots:
   - tau_c_vs_p_r0:

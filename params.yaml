@@ -145,6 +145,8 @@ report:
   generated_by: aircap report
   gas_constant_j_kg_k: 287.0     # R, T of the supplied-air estimate (paper, Table 1)
   temperature_k: 293.0
+  pdf_max_table_rows: 60         # the PDF's longest table (flagged rows first; HTML: all rows)
+  pdf_max_run_sections: 20       # run detail sections in the PDF (problems first; HTML: all)
 
 nightly:
   # the scheduled job (pipeline/nightly, docs/nightly.md); times as named, paths in the project

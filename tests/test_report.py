@@ -266,7 +266,7 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
                               fit=str(processed["fit"]), validation=None, trends=None,
                               reference=str(ROOT / "reference" / "paper-reference.yaml"),
                               html=str(tmp_path / "out" / "r.html"), pdf=None,
-                              params=str(params_path), set=[], exit_zero=False)
+                              params=str(params_path), set=[], exit_zero=False, cache=None)
     assert stage.run(args) == 1                   # kinematics and validation not given
     html = (tmp_path / "out" / "r.html").read_text()
     assert "report.run_figures" in html           # differs from the default (true)
@@ -300,3 +300,57 @@ def test_trends_table_shows_drift_alarms_and_synthetic_labels(tmp_path):
     assert table.note.startswith("1 alarm(s)")
     missing = trends_table(load_inputs(None, None, None, None, tmp_path / "nope"))
     assert missing.absent and "trends.csv" in missing.absent
+
+
+def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
+    """The PDF's view: long tables keep flagged rows first and say what is left out; run
+    sections are chosen by priority (the rejected file first), links to sections not in the
+    PDF are dropped; the HTML's context is untouched."""
+    import copy
+
+    from pipeline.report.build import pdf_view
+
+    _, ctx, html = rendered
+    before = copy.deepcopy(ctx["tables"]["steps"])
+    p = build(ReportParams, {"step_supply_gauge_pa": 6.0e5, "pdf_max_table_rows": 6,
+                             "pdf_max_run_sections": 2}, "report")
+    view = pdf_view(ctx, p)
+    assert ctx["tables"]["steps"] == before and view["medium"] == "pdf"
+    steps = ctx["tables"]["steps"].rows
+    assert len(steps) == 10      # 9 step runs + the rejected file's row
+    cut = view["tables"]["steps"]
+    assert len(cut.rows) == 6 and "PDF: 6 of 10 rows (flagged rows first" in cut.note
+    texts = [[c.text for c in r] for r in steps]       # (links may be dropped: see below)
+    kept_rows = [texts.index([c.text for c in r]) for r in cut.rows]
+    flagged = [i for i, r in enumerate(steps) if any(c.cls in ("bad", "warn") for c in r)]
+    assert 0 < len(flagged) < 6 and set(flagged) <= set(kept_rows)
+    assert kept_rows == sorted(kept_rows)
+    # run sections: 11 files, 2 kept; the rejected CSV is one of them, in inventory order
+    assert len(ctx["runs"]) == len(FILES) and len(view["runs"]) == 2
+    assert "rejected" in [r["status"] for r in view["runs"]]
+    assert "2 of 11 input files" in view["runs_note"]
+    kept = {f"#{r['anchor']}" for r in view["runs"]}
+    links = {c.href for row in view["tables"]["inventory"].rows for c in row if c.href}
+    assert links and links <= kept
+    pdf_html = render_html(view)
+    assert "2 of 11 input files" in pdf_html and "2 of 11 input files" not in html
+    assert pdf_html.count('<section class="run"') == 2 and html.count('<section class="run"') == 11
+    # bounds that cut nothing change nothing but the medium
+    same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5))
+    assert same["tables"] == ctx["tables"] and same["runs"] == ctx["runs"]
+    with pytest.raises(ParamsError, match="pdf_max_table_rows"):
+        build(ReportParams, {"pdf_max_table_rows": 3}, "report")
+    with pytest.raises(ParamsError, match="pdf_max_run_sections"):
+        build(ReportParams, {"pdf_max_run_sections": 1.5}, "report")
+
+
+def test_run_figures_from_the_cache_are_identical(processed, rendered, tmp_path):
+    from pipeline.stages.report import report_memo
+
+    p = processed
+    inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
+    memo = report_memo(tmp_path / "cache")
+    first = render_html(build_context(inputs, RP, PROVENANCE, _reference(), memo))
+    assert memo.misses == {"fig_run": 1} and not memo.hits      # one cyclic run in FILES
+    again = render_html(build_context(inputs, RP, PROVENANCE, _reference(), memo))
+    assert memo.hits == {"fig_run": 1} and first == again == rendered[2]

@@ -301,3 +301,77 @@ def test_a_folder_without_calibration_runs_is_validated_not_failed(tmp_path):
     v = json.loads((tmp_path / "val" / "validation.json").read_text())
     assert v["calibration"]["message"].startswith("not calibrated")
     assert v["calibration"]["estimates"] == []
+
+
+def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
+    """--cache: the second validation of the same runs is all hits and byte-identical; a new
+    run costs misses for that run only; a damaged entry is recomputed, not trusted."""
+    import json
+    from pathlib import Path
+
+    from pipeline.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    emu = root / "raw" / "emulated"
+    names = ["emu-01_20261212T0340_step_ps6_pr0.mcap", "emu-01_20261212T0346_step_ps6_pr1.5.mcap",
+             "emu-01_20261212T0350_step_ps6_pr2.5.mcap"]
+    params = ["--params", str(root / "params.yaml")]
+    ref = ["--reference", str(root / "reference" / "paper-reference.yaml")]
+    cache = tmp_path / "cache"
+
+    def validate(n_logs: int, out: str, use_cache: bool = True) -> tuple[str, str]:
+        ing = tmp_path / f"ing{n_logs}"
+        if not ing.exists():
+            assert main(["ingest", *(str(emu / n) for n in names[:n_logs]), "--out", str(ing),
+                         *params]) == 0
+        capsys.readouterr()
+        extra = ["--cache", str(cache)] if use_cache else []
+        assert main(["validate", str(ing), "--out", str(tmp_path / out), *ref, *params,
+                     *extra]) == 0
+        return (tmp_path / out / "validation.json").read_text(), capsys.readouterr().err
+
+    def counts(log: str) -> dict[str, tuple[int, int]]:
+        """{name: (hits, calls)} from the stage's cache line."""
+        inner = log.rsplit("(", 1)[1].split(")")[0]
+        return {n: tuple(int(x) for x in hc.split("/"))
+                for n, hc in (item.split() for item in inner.split(", "))}
+
+    first, log1 = validate(2, "v1")
+    # within one validation, the calibrated model is the start model here (nothing to
+    # calibrate), so the second variant's simulations and fits are already hits
+    assert counts(log1) == {"fit_step_run": (4, 8), "sim_run": (2, 6),
+                            "trace_comparison": (2, 4), "whatif_c_re": (0, 1)}
+    again, log2 = validate(2, "v2")
+    assert again == first and all(h == n for h, n in counts(log2).values())
+    plain, _ = validate(2, "v3", use_cache=False)
+    assert plain == first
+    grown, log3 = validate(3, "v4")
+    # the new run only: one on-demand simulation, one trace comparison, two step fits (it
+    # and its partner); the what-if table (same supply and volume) is reused
+    assert {n: c - h for n, (h, c) in counts(log3).items()} == {
+        "fit_step_run": 2, "sim_run": 1, "trace_comparison": 1, "whatif_c_re": 0}
+    assert json.loads(grown)["matches"][2]["run_id"] == names[2][:-5]
+    for entry in (cache / "sim_run").rglob("*.pkl"):
+        entry.write_bytes(b"not a pickle")
+    damaged, log4 = validate(3, "v5")
+    assert damaged == grown
+    # the five distinct simulations (three runs, two table1 runs) are recomputed; the second
+    # variant's lookups of the three runs then hit the rewritten entries
+    assert counts(log4)["sim_run"] == (3, 8)
+
+
+def test_content_key_is_exact_and_refuses_what_it_cannot_hash():
+    from pipeline.memo import content_key
+    from pipeline.model.scenarios import RunSpec
+
+    df = pd.DataFrame({"t_s": [0.0, 0.001], "x_m": [0.0, 1e-5]})
+    assert content_key(df, {"a": 1}) == content_key(df.copy(), {"a": 1})
+    bumped = df.copy()
+    bumped.loc[1, "x_m"] = np.nextafter(1e-5, 1.0)
+    assert content_key(bumped) != content_key(df)
+    assert content_key([1, 2]) != content_key([[1], 2]) and content_key(1) != content_key(1.0)
+    spec = RunSpec(run_id="r", scenario="s", experiment="step", exhaust="reservoir",
+                   supply_gauge_pa=5e5)
+    assert content_key(spec) != content_key(dataclasses.replace(spec, t_end_s=35.0))
+    with pytest.raises(TypeError, match="cannot hash a object"):
+        content_key(object())

@@ -28,6 +28,7 @@ from pipeline.analysis.calibrate import (CalibrationParams, CalibrationResult, c
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
 from pipeline.analysis.velocity import segmented_velocity
 from pipeline.errors import AircapError, AnalysisError, ParamsError
+from pipeline.memo import Memo, content_key, no_memo
 from pipeline.model.params import ModelParams
 from pipeline.model.scenarios import RunSpec
 from pipeline.model.simulate import simulate
@@ -758,9 +759,30 @@ class Run:
     samples: pd.DataFrame
 
 
-def _steps_table(runs: list[Run], step_params) -> pd.DataFrame:
+class Digests:
+    """Content keys of runs (metadata + samples), each computed once per validation."""
+
+    def __init__(self) -> None:
+        self._by_id: dict[int, tuple[str, pd.DataFrame]] = {}
+
+    def __call__(self, run: Run) -> str:
+        k = id(run.samples)
+        if k not in self._by_id:      # the frame is kept, so its id is not reused meanwhile
+            self._by_id[k] = (content_key(run.meta, run.samples), run.samples)
+        return self._by_id[k][0]
+
+
+def memo_sim_run(memo: Memo, model: ModelParams, spec: RunSpec) -> tuple[dict, pd.DataFrame]:
+    """sim_run(model, spec), through `memo` (a simulation depends on nothing else)."""
+    return memo("sim_run", (model, spec), lambda: sim_run(model, spec))
+
+
+def _steps_table(runs: list[Run], step_params, memo: Memo = no_memo,
+                 digest: Digests | None = None) -> pd.DataFrame:
     from pipeline.analysis.stepfit import fit_step_run
-    rows = [fit_step_run(r.meta, r.samples, step_params) for r in runs]
+    digest = digest or Digests()
+    rows = [memo("fit_step_run", (digest(r), step_params),
+                 lambda r=r: fit_step_run(r.meta, r.samples, step_params)) for r in runs]
     return pd.DataFrame(rows)
 
 
@@ -772,26 +794,33 @@ def _knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
 
 
 def compare_variant(exps: list[Run], sims: list[Run], *, params: ValidateParams,
-                    kin: KinematicsParams, fit, variant: str) -> dict:
+                    kin: KinematicsParams, fit, variant: str, memo: Memo = no_memo,
+                    digest: Digests | None = None) -> dict:
     """All comparisons of experiment runs `exps` against their simulated partners `sims`
     (same order). fit: FitParams of pipeline.stages.fit (step fits and knee). Returns
     {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps": DataFrame,
     "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame, "aligned": {run_id:
-    DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id: dict}}."""
+    DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id: dict}}.
+    memo: caches the per-run work (pipeline.memo); `digest`: the runs' content keys."""
+    digest = digest or Digests()
     traces, scalars, aligned, es, ss = [], [], {}, {}, {}
     step_e, step_s = [], []
     for e, s in zip(exps, sims):
         key = scenario_key(e.meta)
         synth = is_synthetic(e.meta)
-        rows, table = trace_comparison(e.meta, e.samples, s.samples, kin)
+        rows, table = memo("trace_comparison", (digest(e), digest(s), kin),
+                           lambda: trace_comparison(e.meta, e.samples, s.samples, kin))
+        rows = [dict(r) for r in rows]
         for r in rows:
             r["run_id"] = e.meta.get("run_id", "")
             r["sim_run_id"] = s.meta.get("run_id", "")
         traces += compare_traces(rows, key, params, variant, synth)
         aligned[e.meta.get("run_id", "")] = table
         if key["experiment"] == "cyclic":
-            a = run_scalars(e.meta, e.samples, kin, params.speed_drop_fraction)
-            b = run_scalars(s.meta, s.samples, kin, params.speed_drop_fraction)
+            a, b = (dict(memo("run_scalars", (digest(r), kin, params.speed_drop_fraction),
+                              lambda r=r: run_scalars(r.meta, r.samples, kin,
+                                                      params.speed_drop_fraction)))
+                    for r in (e, s))
             es[a["run_id"]], ss[a["run_id"]] = a, b
             for row in compare_scalars(a, b, params, variant):
                 row["run_id"] = a["run_id"]
@@ -799,8 +828,8 @@ def compare_variant(exps: list[Run], sims: list[Run], *, params: ValidateParams,
         else:
             step_e.append(e)
             step_s.append(s)
-    exp_steps = _steps_table(step_e, fit.step)
-    sim_steps = _steps_table(step_s, fit.step)
+    exp_steps = _steps_table(step_e, fit.step, memo, digest)
+    sim_steps = _steps_table(step_s, fit.step, memo, digest)
     if len(sim_steps):
         sim_steps["source"] = SIM_SOURCE       # one curve per side, whatever the partner run
         sim_steps["rig_id"] = variant
@@ -891,7 +920,7 @@ def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
 
 def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
                       start: ModelParams, table1: ModelParams, table1_specs: dict,
-                      reference: dict) -> tuple[dict, dict, dict]:
+                      reference: dict, memo: Memo = no_memo) -> tuple[dict, dict, dict]:
     """The whole validation of one set of runs: matching (simulating on demand), comparisons
     with `start` (the model_set, "before"), calibration, comparisons with the calibrated model
     ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
@@ -900,7 +929,12 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     fit: FitParams of pipeline.stages.fit. Returns (validation dict, metrics dict, plot tables
     {file name: DataFrame}), JSON-safe (NaN -> None). Raises AnalysisError if the calibration
     has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
+
+    memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
+    calibration are cached by content (pipeline.memo; default: nothing cached). The result
+    is the same with or without it.
     """
+    digest = Digests()
     exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
     sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
     by_id = {r.meta.get("run_id"): r for r in sims}
@@ -913,7 +947,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                 m["on_demand"] = False
             else:
                 mm = model_for_run(start, e.meta)
-                meta, samples = sim_run(mm, spec_for_run(e.meta, e.samples))
+                meta, samples = memo_sim_run(memo, mm, spec_for_run(e.meta, e.samples))
                 partners.append(Run(meta, samples))
                 m["on_demand"] = True
                 m["sim_run_id"] = meta["run_id"]
@@ -921,7 +955,8 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         except AircapError as exc:
             skipped.append({"run_id": e.meta.get("run_id"), "reason": str(exc)})
             m["on_demand"] = None
-    before = compare_variant(used, partners, params=vp, kin=kin, fit=fit, variant=vp.model_set)
+    before = compare_variant(used, partners, params=vp, kin=kin, fit=fit, variant=vp.model_set,
+                             memo=memo, digest=digest)
 
     # calibration on the selected experiment runs (one per scenario)
     cp = vp.calibration
@@ -933,7 +968,9 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
                                 cp.sample_rate_hz, cp.max_duration_s) for e in sel]
     if cal_runs:
-        cal = calibrate(model_for_run(start, sel[0].meta), cal_runs, cp)
+        cal_start = model_for_run(start, sel[0].meta)
+        cal = memo("calibrate", (cal_start, cal_runs, cp),
+                   lambda: calibrate(cal_start, cal_runs, cp))
     else:
         # a night (or folder) without the runs calibration uses: validate against the start
         # model and say so, instead of failing the whole pipeline
@@ -946,15 +983,16 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
             runs=(), synthetic=False, seconds=0.0)
     after_partners = []
     for e in used:
-        meta, samples = sim_run(model_for_run(cal.model, e.meta), spec_for_run(e.meta, e.samples))
+        meta, samples = memo_sim_run(memo, model_for_run(cal.model, e.meta),
+                                     spec_for_run(e.meta, e.samples))
         after_partners.append(Run(meta, samples))
     after = compare_variant(used, after_partners, params=vp, kin=kin, fit=fit,
-                            variant=cal.model.name)
+                            variant=cal.model.name, memo=memo, digest=digest)
 
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
     t1 = {}
     for ex in ("atmosphere", "reservoir"):
-        meta, samples = sim_run(table1, table1_specs[ex])
+        meta, samples = memo_sim_run(memo, table1, table1_specs[ex])
         t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
     exp_long = _longest([e for e in used if e.meta.get("experiment") == "cyclic"])
     sim_s = {ex: _five_bar_cyclic(exp_long, before["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
@@ -984,8 +1022,10 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     vol = next((float(e.meta.get("reservoir_volume_m3")) for e in used
                 if e.meta.get("exhaust") == "reservoir" and e.meta.get("reservoir_volume_m3")),
                cal.model.reservoir_volume_m3)
-    whatif = whatif_c_re(cal.model, vp.whatif, fit, measured_supply_gauge_pa=measured_supplies,
-                         measured_volume_m3=vol)
+    whatif = memo("whatif_c_re", (cal.model, vp.whatif, fit, measured_supplies, vol),
+                  lambda: whatif_c_re(cal.model, vp.whatif, fit,
+                                      measured_supply_gauge_pa=measured_supplies,
+                                      measured_volume_m3=vol))
 
     def section(res: dict) -> dict:
         rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]

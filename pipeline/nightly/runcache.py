@@ -88,3 +88,54 @@ class RunCache:
             return False
         place_file(src, dst)
         return True
+
+
+class DiskMemo:
+    """A pipeline.memo.Memo that keeps results on disk, keyed by content.
+
+        memo = DiskMemo(root, fingerprint({}, code_files))
+        validation_report(..., memo=memo)
+        memo.hits, memo.misses                      # per result name
+
+    A result is stored as a pickle under root/<name>/<key[:2]>/<key>.pkl (written atomically:
+    an interrupted write leaves no entry). A damaged or unreadable entry is recomputed and
+    rewritten, never trusted. The key covers the fingerprint (parameters and code), the
+    result's name and its key parts (pipeline.memo.content_key). Only this program writes the
+    folder; it is not meant to be shared with untrusted users (pickle).
+    """
+
+    def __init__(self, root: str | Path, fingerprint: str):
+        self.root = Path(root)
+        self.fingerprint = fingerprint
+        self.hits: dict[str, int] = {}
+        self.misses: dict[str, int] = {}
+
+    def __call__(self, name: str, key: tuple, compute):
+        import pickle
+
+        from pipeline.memo import content_key
+
+        digest = content_key(self.fingerprint, name, key)
+        path = self.root / name / digest[:2] / f"{digest}.pkl"
+        try:
+            with open(path, "rb") as fh:
+                value = pickle.load(fh)
+        except FileNotFoundError:
+            pass
+        except Exception:           # damaged entry (kill -9 cannot leave one, a disk error can)
+            pass
+        else:
+            self.hits[name] = self.hits.get(name, 0) + 1
+            return value
+        value = compute()
+        atomic_write_bytes(path, pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+        self.misses[name] = self.misses.get(name, 0) + 1
+        return value
+
+    def counts(self) -> str:
+        """'N hits, M misses (name hits/total, ...)' for a log line."""
+        names = sorted(set(self.hits) | set(self.misses))
+        h, m = sum(self.hits.values()), sum(self.misses.values())
+        per = ", ".join(f"{n} {self.hits.get(n, 0)}/{self.hits.get(n, 0) + self.misses.get(n, 0)}"
+                        for n in names)
+        return f"{h} hit(s), {m} miss(es)" + (f" ({per})" if per else "")

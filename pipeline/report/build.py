@@ -7,6 +7,7 @@ times s; speeds m/s; masses g where labelled "(g)".
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.memo import Memo, no_memo
 from pipeline.report import figures as F
 from pipeline.report.data import Absent, Inputs
 from pipeline.report.params import ReportParams
@@ -573,13 +575,24 @@ def fig_residuals(inputs: Inputs, params: ReportParams) -> FigureOut:
     return FigureOut(fig_id, title, caption, svg=F.svg_text(fig, fig_id))
 
 
-def fig_run(inputs: Inputs, params: ReportParams, run_id: str, n: int) -> str | None:
-    """Small position (+ velocity) figure of one run, or None without samples."""
+def fig_run(inputs: Inputs, params: ReportParams, run_id: str, n: int,
+            memo: Memo = no_memo) -> str | None:
+    """Small position (+ velocity) figure of one run, or None without samples. Through `memo`
+    (pipeline.memo), keyed by everything it draws: known runs are not drawn again."""
     if run_id not in inputs.samples:
         return None
     s = inputs.samples[run_id]
     src = run_source(inputs, run_id)
-    has_v = run_id in inputs.velocity
+    v = inputs.velocity.get(run_id)
+    events = _events(inputs, run_id)
+    thr = threshold_m_s(inputs)
+    return memo("fig_run", (params, run_id, n, src, s[["t_s", "x_m"]],
+                            None if v is None else v[["t_s", "v_m_s"]], events, thr),
+                lambda: _draw_run(params, n, s, src, v, events, thr))
+
+
+def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, events, thr) -> str:
+    has_v = v is not None
     fig = F.new_figure(params.figure_width_in, params.figure_height_in * 0.7,
                        params.font_size_pt)
     axes = fig.subplots(1, 2 if has_v else 1, squeeze=False)
@@ -588,10 +601,9 @@ def fig_run(inputs: Inputs, params: ReportParams, run_id: str, n: int) -> str | 
                   xlabel="time t (s)", ylabel="position x (m)", legend=False,
                   font_size_pt=params.font_size_pt, max_points=params.max_trace_points // 2)
     if has_v:
-        v = inputs.velocity[run_id]
         F.plot_velocity(axes[0, 1], [F.Trace(F.source_label(src), v["t_s"].to_numpy(),
                                              v["v_m_s"].to_numpy(), src)],
-                        threshold_m_s(inputs), {src: _events(inputs, run_id)},
+                        thr, {src: events},
                         font_size_pt=params.font_size_pt,
                         max_points=params.max_trace_points // 4)
         axes[0, 1].get_legend().remove()
@@ -1156,7 +1168,7 @@ def validation_summary(inputs: Inputs) -> dict:
 
 # --------------------------------------------------------------------------- per run
 
-def run_sections(inputs: Inputs, params: ReportParams) -> list[dict]:
+def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo) -> list[dict]:
     """One detail section per inventory row (rejected files included)."""
     inv = frame_or(inputs.inventory)
     if inv is None:
@@ -1182,7 +1194,7 @@ def run_sections(inputs: Inputs, params: ReportParams) -> list[dict]:
                "problem": inputs.run_problems.get(rid, ""), "figure": None, "tables": []}
         if rid and rec.get("status") != "rejected":
             if params.run_figures and text(rec.get("experiment")) != "step":
-                sec["figure"] = fig_run(inputs, params, rid, i)
+                sec["figure"] = fig_run(inputs, params, rid, i, memo)
             if text(rec.get("experiment")) == "step":
                 sec["tables"].append(steps_table(inputs, rid))
             else:
@@ -1198,11 +1210,12 @@ def run_sections(inputs: Inputs, params: ReportParams) -> list[dict]:
 # --------------------------------------------------------------------------- all of it
 
 def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
-                  reference: dict) -> dict:
+                  reference: dict, memo: Memo = no_memo) -> dict:
     """The template context: title, summary, figures, tables, runs, provenance.
 
     `provenance` is the mapping provenance.collect() returns; `reference` the paper's
-    numbers (reference/paper-reference.yaml as a mapping, may be empty).
+    numbers (reference/paper-reference.yaml as a mapping, may be empty); `memo` caches the
+    per-run figures (pipeline.memo; the result is the same without it).
     """
     ratio = _ref(reference, "experiment", "reservoir", "speed_independent_until_ratio")
     air, air_summary = air_table(inputs, params)
@@ -1239,5 +1252,83 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     return {"title": params.title, "page_size": params.page_size,
             "synthetic_note": synthetic_note,
             "summary": summary(inputs, reference, air_summary),
-            "figures": figures, "tables": tables, "runs": run_sections(inputs, params),
-            "provenance": provenance}
+            "figures": figures, "tables": tables, "runs": run_sections(inputs, params, memo),
+            "provenance": provenance, "medium": "html", "runs_total": len(inv) if inv is not None
+            else 0, "runs_note": ""}
+
+
+# --------------------------------------------------------------------------- the PDF's view
+
+def _run_priority(sec: dict) -> int:
+    """0 rejected / recovered, 1 a problem reading it, 2 a flagged row (excluded fit, stalled
+    stroke, ...), 3 stick-slip or stall events, 4 the rest."""
+    if sec["status"] in ("rejected", "recovered"):
+        return 0
+    if sec["problem"]:
+        return 1
+    if any(c.cls in ("bad", "warn") for tab in sec["tables"] for row in tab.rows for c in row):
+        return 2
+    if any(tab.id.startswith("tab-stickslip") for tab in sec["tables"]):
+        return 3
+    return 4
+
+
+def _trim_table(tab: Table, max_rows: int) -> Table:
+    """At most `max_rows` rows: the flagged ones (cells of class bad / warn) first, then the
+    others in order; the rows kept stay in their order, and the note says what is left out."""
+    if tab.absent or len(tab.rows) <= max_rows:
+        return tab
+    flagged = [i for i, row in enumerate(tab.rows) if any(c.cls in ("bad", "warn") for c in row)]
+    rest = [i for i in range(len(tab.rows)) if i not in set(flagged)]
+    keep = sorted((flagged + rest)[:max_rows])
+    note = (f"PDF: {len(keep)} of {len(tab.rows)} rows ({'flagged rows first, then ' if flagged else ''}"
+            f"in order); every row is in the HTML report of the same build.")
+    return dataclasses.replace(tab, rows=[tab.rows[i] for i in keep],
+                               note=f"{tab.note} {note}".strip())
+
+
+def pdf_view(context: dict, params: ReportParams) -> dict:
+    """The context of the PDF: the same report with its length bounded, so the PDF stays
+    readable (and its rendering cost fixed) however many runs the project holds.
+
+    Tables longer than params.pdf_max_table_rows keep their flagged rows first; run detail
+    sections are kept for at most params.pdf_max_run_sections runs, by priority (rejected or
+    recovered, problems, flagged rows, stick-slip events, then the most recent in inventory
+    order); file lists of the provenance likewise. Every cut is said where it is made; the
+    HTML (`context` itself) keeps everything.
+    """
+    k = params.pdf_max_table_rows
+    ctx = dict(context)
+    ctx["medium"] = "pdf"
+    ctx["tables"] = {name: _trim_table(tab, k) for name, tab in context["tables"].items()}
+    runs = context["runs"]
+    n_max = params.pdf_max_run_sections
+    if len(runs) > n_max:
+        order = sorted(range(len(runs)), key=lambda i: (_run_priority(runs[i]), -i))
+        kept = sorted(order[:n_max])
+        ctx["runs"] = [runs[i] for i in kept]
+        ctx["runs_note"] = (
+            f"The PDF shows the detail sections of {len(kept)} of {len(runs)} input files: "
+            "first those rejected or partly recovered, with a problem, with a flagged fit or "
+            "stroke, or with stick-slip or stall events, then the most recent. Every file has "
+            "its section in the HTML report of the same build.")
+        anchors = {r["anchor"] for r in ctx["runs"]}
+        ctx["tables"] = {name: _unlink(tab, anchors) for name, tab in ctx["tables"].items()}
+    prov = dict(context["provenance"])
+    for key in ("files", "raw_files"):
+        items = list(prov.get(key, []))
+        if len(items) > k:
+            prov[key] = items[:k]
+            prov[f"{key}_note"] = (f"PDF: the first {k} of {len(items)} files; every file and "
+                                   "its sha256 is in the HTML report of the same build.")
+    ctx["provenance"] = prov
+    return ctx
+
+
+def _unlink(tab: Table, anchors: set[str]) -> Table:
+    """Drop links to run sections the PDF does not hold."""
+    def cell(c: Cell) -> Cell:
+        if c.href and c.href.startswith(("#run-", "#file-")) and c.href[1:] not in anchors:
+            return dataclasses.replace(c, href=None)
+        return c
+    return dataclasses.replace(tab, rows=[[cell(c) for c in row] for row in tab.rows])

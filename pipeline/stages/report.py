@@ -7,8 +7,11 @@
 Reads the processed tables (any of them may be missing: its section then says "not
 available: <why>"), reference/paper-reference.yaml and the `report:` block of params.yaml
 (params.yaml is also hashed and compared with the code's defaults for the provenance).
-Writes the HTML (self-contained, figures inline as SVG) and the PDF (WeasyPrint, from the
-same HTML) atomically. Same inputs, same bytes. Exit 0: every input was there; 1: the report
+Writes the HTML (self-contained, figures inline as SVG, everything) and the PDF
+(WeasyPrint, from the same template; its long tables and run sections are bounded by
+report.pdf_max_table_rows / pdf_max_run_sections, flagged rows and problem runs first, and it
+says so where it cuts) atomically. With --cache DIR the per-run figures are kept by content.
+Same inputs, same bytes. Exit 0: every input was there; 1: the report
 was written but some inputs were not available (0 with --exit-zero, for dvc repro); 2: could
 not run (bad parameters, unwritable output).
 """
@@ -25,7 +28,8 @@ import yaml
 from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
 from pipeline.params import apply_overrides, load_params, params_sha256
 from pipeline.report import provenance as prov
-from pipeline.report.build import build_context
+from pipeline.memo import no_memo
+from pipeline.report.build import build_context, pdf_view
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import report_params
 from pipeline.report.render import render_html, render_pdf
@@ -50,8 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parameters file; its 'report' block is used (default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. report.page_size=letter")
+    parser.add_argument("--cache", metavar="DIR",
+                        help="keep the per-run figures here, keyed by content, so known runs "
+                             "are not drawn again (the nightly job)")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even when some inputs were not available (for dvc repro)")
+
+
+def report_memo(cache_dir: str | Path):
+    """The on-disk memo of the report's per-run figures (fingerprint: the report's code)."""
+    from pipeline.nightly.runcache import DiskMemo, fingerprint
+
+    pkg = Path(__file__).resolve().parents[1]
+    code = sorted([*(pkg / "report").glob("*.py"), pkg / "memo.py"])
+    return DiskMemo(cache_dir, fingerprint({"stage": "report"}, code))
 
 
 def read_reference(path: str | Path) -> tuple[dict, str | None]:
@@ -80,11 +96,12 @@ def run(args: argparse.Namespace) -> int:
     provenance = prov.collect(repo_dir=REPO_DIR, params_path=args.params, params=raw,
                               params_sha256=params_sha256(args.params), files=inputs.files,
                               inventory=inv, command=command.strip())
-    context = build_context(inputs, params, provenance, reference)
+    memo = report_memo(args.cache) if args.cache else no_memo
+    context = build_context(inputs, params, provenance, reference, memo)
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:
-        atomic_write_bytes(args.pdf, render_pdf(html))
+        atomic_write_bytes(args.pdf, render_pdf(render_html(pdf_view(context, params))))
     missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items() if isinstance(v, Absent)]
     if ref_problem:
         missing.append(f"reference: {ref_problem}")
@@ -93,4 +110,6 @@ def run(args: argparse.Namespace) -> int:
           file=sys.stderr)
     for m in missing:
         print(f"  not available: {m}", file=sys.stderr)
+    if args.cache:
+        print(f"  cache {args.cache}: {memo.counts()}", file=sys.stderr)
     return EXIT_OK if not missing or args.exit_zero else EXIT_PARTIAL

@@ -28,6 +28,7 @@ from pipeline.analysis.validate import EXPERIMENT_SOURCES, Run, ValidateParams, 
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_open, atomic_write_text
 from pipeline.ingest.api import load_runs
+from pipeline.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.params import apply_overrides, block, build, load_params
@@ -64,6 +65,17 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
             table.to_csv(fh, index=False)
 
 
+def validation_memo(cache_dir: str | Path):
+    """The on-disk memo of validate: keyed by content, with a fingerprint of the analysis and
+    model code (the parameters are part of every key)."""
+    from pipeline.nightly.runcache import DiskMemo, fingerprint
+
+    pkg = Path(__file__).resolve().parents[1]
+    code = sorted([*(pkg / "analysis").glob("*.py"), *(pkg / "model").glob("*.py"),
+                   pkg / "memo.py"])
+    return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("ingest_dir", metavar="INGEST_DIR", help="output folder of aircap ingest")
     parser.add_argument("--out", required=True, metavar="DIR",
@@ -73,6 +85,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. validate.calibration.max_nfev=20")
+    parser.add_argument("--cache", metavar="DIR",
+                        help="keep the per-run work (simulations, comparisons, step fits) and "
+                             "the calibration here, keyed by content, parameters and code, so "
+                             "known runs are not worked again (the nightly job)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,20 +99,24 @@ def run(args: argparse.Namespace) -> int:
     if not any(r.meta.get("source") in EXPERIMENT_SOURCES for r in runs):
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
+    memo = validation_memo(args.cache) if args.cache else no_memo
     validation, metrics, plots = validation_report(
         runs, vp=vp, kin=kinematics_params(params), fit=fit_params(params),
         start=model_params(params, vp.model_set), table1=model_params(params, "table1"),
         table1_specs={ex: scenario_specs(params, f"cyclic-{ex}")[0]
                       for ex in ("atmosphere", "reservoir")},
-        reference=reference)
+        reference=reference, memo=memo)
     write_outputs(args.out, validation, metrics, plots)
     b, a = validation["comparisons"]["before"]["counts"], validation["comparisons"]["after"]["counts"]
     cal = validation["calibration"]
     print(f"aircap validate: {len(validation['matches'])} experiment runs"
           f"{' (SYNTHETIC)' if validation['synthetic'] else ''}; {vp.model_set}: {b['pass']} pass, "
           f"{b['fail']} fail, {b['n/a']} n/a; calibrated: {a['pass']} pass, {a['fail']} fail, "
-          f"{a['n/a']} n/a; calibration {cal['nfev']} evaluations in {cal['seconds']:.1f} s "
+          f"{a['n/a']} n/a; calibration {cal['nfev']} evaluations in {cal['seconds']:.1f} s"
+          f"{' (from the cache)' if args.cache and memo.hits.get('calibrate') else ''} "
           f"-> {args.out}", file=sys.stderr)
+    if args.cache:
+        print(f"  cache {args.cache}: {memo.counts()}", file=sys.stderr)
     for s in validation["skipped"]:
         print(f"  {s['run_id']}: not compared: {s['reason']}", file=sys.stderr)
     return EXIT_PARTIAL if validation["skipped"] else EXIT_OK
