@@ -41,7 +41,9 @@ def logs_for_day(params: dict, day: int, runs=None) -> list[tuple[str, bytes]]:
 
 def night(project: Path, drop: Path, name: str) -> tuple[float, float]:
     """Run one night; return (wall seconds, seconds of the report stage from its log line)."""
-    env = {**os.environ, "PATH": f"{ROOT / '.venv' / 'bin'}:{os.environ['PATH']}"}
+    # the clone's own code, not the (editable) checkout's working tree, which may change
+    env = {**os.environ, "PATH": f"{ROOT / '.venv' / 'bin'}:{os.environ['PATH']}",
+           "PYTHONPATH": str(project)}
     t0 = time.perf_counter()
     res = subprocess.run([str(ROOT / ".venv" / "bin" / "aircap"), "nightly", "--drop", str(drop),
                           "--night", name, "--set", "nightly.min_age_minutes=0"],

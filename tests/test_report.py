@@ -354,3 +354,26 @@ def test_run_figures_from_the_cache_are_identical(processed, rendered, tmp_path)
     assert memo.misses == {"fig_run": 1} and not memo.hits      # one cyclic run in FILES
     again = render_html(build_context(inputs, RP, PROVENANCE, _reference(), memo))
     assert memo.hits == {"fig_run": 1} and first == again == rendered[2]
+
+
+def test_lazy_frames_read_on_use_and_keep_only_a_few(tmp_path):
+    from pipeline.report.data import LazyFrames
+
+    reads = []
+
+    def loader(path):
+        reads.append(path.name)
+        return pd.DataFrame({"x": [len(reads)]})
+    lf = LazyFrames(loader, keep=2)
+    for k in "abc":
+        lf.add(k, tmp_path / f"{k}.parquet")
+    assert "a" in lf and "z" not in lf and sorted(lf) == ["a", "b", "c"] and len(lf) == 3
+    assert reads == []                           # membership and keys read nothing
+    lf["a"], lf["b"], lf["a"]
+    assert reads == ["a.parquet", "b.parquet"]   # "a" kept
+    lf["c"]                                      # evicts "b", the least recently used
+    lf["a"], lf["b"]
+    assert reads == ["a.parquet", "b.parquet", "c.parquet", "b.parquet"]
+    assert lf.get("z") is None
+    with pytest.raises(KeyError):
+        lf["z"]

@@ -760,15 +760,18 @@ class Run:
 
 
 class Digests:
-    """Content keys of runs (metadata + samples), each computed once per validation."""
+    """Content keys of runs (metadata + samples), each computed once per validation.
+
+    Keyed by the run object, which is kept (so its id is not reused): pass runs whose samples
+    are read on access (the stage's stored runs) or are held anyway, not one-off partners."""
 
     def __init__(self) -> None:
-        self._by_id: dict[int, tuple[str, pd.DataFrame]] = {}
+        self._by_id: dict[int, tuple[str, Any]] = {}
 
-    def __call__(self, run: Run) -> str:
-        k = id(run.samples)
-        if k not in self._by_id:      # the frame is kept, so its id is not reused meanwhile
-            self._by_id[k] = (content_key(run.meta, run.samples), run.samples)
+    def __call__(self, run) -> str:
+        k = id(run)
+        if k not in self._by_id:
+            self._by_id[k] = (content_key(run.meta, run.samples), run)
         return self._by_id[k][0]
 
 
@@ -777,13 +780,15 @@ def memo_sim_run(memo: Memo, model: ModelParams, spec: RunSpec) -> tuple[dict, p
     return memo("sim_run", (model, spec), lambda: sim_run(model, spec))
 
 
-def _steps_table(runs: list[Run], step_params, memo: Memo = no_memo,
-                 digest: Digests | None = None) -> pd.DataFrame:
+def _fit_row(memo: Memo, run, run_key: str, step_params) -> dict:
     from pipeline.analysis.stepfit import fit_step_run
-    digest = digest or Digests()
-    rows = [memo("fit_step_run", (digest(r), step_params),
-                 lambda r=r: fit_step_run(r.meta, r.samples, step_params)) for r in runs]
-    return pd.DataFrame(rows)
+    return dict(memo("fit_step_run", (run_key, step_params),
+                     lambda: fit_step_run(run.meta, run.samples, step_params)))
+
+
+def _steps_table(runs: list[Run], step_params, memo: Memo = no_memo) -> pd.DataFrame:
+    return pd.DataFrame([_fit_row(memo, r, content_key(r.meta, r.samples), step_params)
+                         for r in runs])
 
 
 def _knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
@@ -793,43 +798,66 @@ def _knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
     return knee_table(steps, fit.knee, fit.knee.seed, fit.kappa)
 
 
-def compare_variant(exps: list[Run], sims: list[Run], *, params: ValidateParams,
+def compare_variant(exps: list, partners, *, params: ValidateParams,
                     kin: KinematicsParams, fit, variant: str, memo: Memo = no_memo,
-                    digest: Digests | None = None) -> dict:
-    """All comparisons of experiment runs `exps` against their simulated partners `sims`
-    (same order). fit: FitParams of pipeline.stages.fit (step fits and knee). Returns
-    {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps": DataFrame,
-    "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame, "aligned": {run_id:
-    DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id: dict}}.
-    memo: caches the per-run work (pipeline.memo); `digest`: the runs' content keys."""
+                    digest: Digests | None = None, keep_aligned=None) -> dict:
+    """All comparisons of experiment runs `exps` against their simulated partners.
+
+    partners: a list (same order as exps) or a function run -> partner run that raises
+    AircapError when it cannot give one (the run is then listed in "skipped"). Pairs are
+    compared one at a time and let go, so memory holds one pair (plus what the caller holds):
+    the aligned trace tables are kept only for run ids in `keep_aligned` (None: all).
+    fit: FitParams of pipeline.stages.fit (step fits and knee). memo: caches the per-run work
+    (pipeline.memo); `digest`: content keys of the experiment runs.
+    Returns {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps":
+    DataFrame, "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame,
+    "aligned": {run_id: DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id:
+    dict}, "used": experiment runs compared, "skipped": [{run_id, reason}]}."""
     digest = digest or Digests()
-    traces, scalars, aligned, es, ss = [], [], {}, {}, {}
+    if callable(partners):
+        partner_of = partners
+    else:
+        by_id = dict(zip(map(id, exps), partners))
+
+        def partner_of(e):
+            return by_id[id(e)]
+    traces, scalars, aligned, es, ss, used, skipped = [], [], {}, {}, {}, [], []
     step_e, step_s = [], []
-    for e, s in zip(exps, sims):
+    for e in exps:
+        rid = e.meta.get("run_id", "")
+        try:
+            s = partner_of(e)
+        except AircapError as exc:
+            skipped.append({"run_id": rid, "reason": str(exc)})
+            continue
+        used.append(e)
+        de, ds = digest(e), content_key(s.meta, s.samples)
         key = scenario_key(e.meta)
         synth = is_synthetic(e.meta)
-        rows, table = memo("trace_comparison", (digest(e), digest(s), kin),
+        rows, table = memo("trace_comparison", (de, ds, kin),
                            lambda: trace_comparison(e.meta, e.samples, s.samples, kin))
         rows = [dict(r) for r in rows]
         for r in rows:
-            r["run_id"] = e.meta.get("run_id", "")
+            r["run_id"] = rid
             r["sim_run_id"] = s.meta.get("run_id", "")
         traces += compare_traces(rows, key, params, variant, synth)
-        aligned[e.meta.get("run_id", "")] = table
+        if keep_aligned is None or rid in keep_aligned:
+            aligned[rid] = table
+        del table
         if key["experiment"] == "cyclic":
-            a, b = (dict(memo("run_scalars", (digest(r), kin, params.speed_drop_fraction),
+            a, b = (dict(memo("run_scalars", (k, kin, params.speed_drop_fraction),
                               lambda r=r: run_scalars(r.meta, r.samples, kin,
                                                       params.speed_drop_fraction)))
-                    for r in (e, s))
+                    for r, k in ((e, de), (s, ds)))
             es[a["run_id"]], ss[a["run_id"]] = a, b
             for row in compare_scalars(a, b, params, variant):
                 row["run_id"] = a["run_id"]
                 scalars.append(row)
         else:
-            step_e.append(e)
-            step_s.append(s)
-    exp_steps = _steps_table(step_e, fit.step, memo, digest)
-    sim_steps = _steps_table(step_s, fit.step, memo, digest)
+            step_e.append(_fit_row(memo, e, de, fit.step))
+            step_s.append(_fit_row(memo, s, ds, fit.step))
+        del s
+    exp_steps, sim_steps = pd.DataFrame(step_e), pd.DataFrame(step_s)
     if len(sim_steps):
         sim_steps["source"] = SIM_SOURCE       # one curve per side, whatever the partner run
         sim_steps["rig_id"] = variant
@@ -838,7 +866,8 @@ def compare_variant(exps: list[Run], sims: list[Run], *, params: ValidateParams,
     knees = compare_knees(exp_knee, sim_knee, params, variant) if len(exp_knee) else []
     return {"traces": traces, "scalars": scalars, "steps": steps, "knees": knees,
             "exp_steps": exp_steps, "sim_steps": sim_steps, "exp_knee": exp_knee,
-            "sim_knee": sim_knee, "aligned": aligned, "exp_scalars": es, "sim_scalars": ss}
+            "sim_knee": sim_knee, "aligned": aligned, "exp_scalars": es, "sim_scalars": ss,
+            "used": used, "skipped": skipped}
 
 
 def verdict_counts(rows: list[dict], key: str = "verdict") -> dict:
@@ -939,24 +968,26 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
     by_id = {r.meta.get("run_id"): r for r in sims}
     matches = match_runs([r.meta for r in exps], [r.meta for r in sims], vp)
-    skipped, partners, used = [], [], []
-    for e, m in zip(exps, matches):
-        try:
-            if m["sim_run_id"]:
-                partners.append(by_id[m["sim_run_id"]])
-                m["on_demand"] = False
-            else:
-                mm = model_for_run(start, e.meta)
-                meta, samples = memo_sim_run(memo, mm, spec_for_run(e.meta, e.samples))
-                partners.append(Run(meta, samples))
-                m["on_demand"] = True
-                m["sim_run_id"] = meta["run_id"]
-            used.append(e)
-        except AircapError as exc:
-            skipped.append({"run_id": e.meta.get("run_id"), "reason": str(exc)})
-            m["on_demand"] = None
-    before = compare_variant(used, partners, params=vp, kin=kin, fit=fit, variant=vp.model_set,
-                             memo=memo, digest=digest)
+    match_of = {id(e): m for e, m in zip(exps, matches)}
+    # the aligned traces are kept for the plots only: the longest cyclic run per scenario
+    plotted = {e.meta.get("run_id", "") for e in
+               _longest([e for e in exps if e.meta.get("experiment") == "cyclic"])}
+
+    def before_partner(e):
+        m = match_of[id(e)]
+        if m["sim_run_id"]:
+            m["on_demand"] = False
+            return by_id[m["sim_run_id"]]
+        m["on_demand"] = None                     # stays so if the simulation fails
+        meta, samples = memo_sim_run(memo, model_for_run(start, e.meta),
+                                     spec_for_run(e.meta, e.samples))
+        m["on_demand"], m["sim_run_id"] = True, meta["run_id"]
+        return Run(meta, samples)
+
+    before = compare_variant(exps, before_partner, params=vp, kin=kin, fit=fit,
+                             variant=vp.model_set, memo=memo, digest=digest,
+                             keep_aligned=plotted)
+    used, skipped = before["used"], list(before["skipped"])
 
     # calibration on the selected experiment runs (one per scenario)
     cp = vp.calibration
@@ -981,13 +1012,14 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                      f"(experiments {list(cp.experiments)}, step presets "
                      f"{list(cp.step_p_r0_gauge_pa)} Pa); the start model is compared instead"),
             runs=(), synthetic=False, seconds=0.0)
-    after_partners = []
-    for e in used:
-        meta, samples = memo_sim_run(memo, model_for_run(cal.model, e.meta),
-                                     spec_for_run(e.meta, e.samples))
-        after_partners.append(Run(meta, samples))
-    after = compare_variant(used, after_partners, params=vp, kin=kin, fit=fit,
-                            variant=cal.model.name, memo=memo, digest=digest)
+    def after_partner(e):
+        return Run(*memo_sim_run(memo, model_for_run(cal.model, e.meta),
+                                 spec_for_run(e.meta, e.samples)))
+
+    after = compare_variant(used, after_partner, params=vp, kin=kin, fit=fit,
+                            variant=cal.model.name, memo=memo, digest=digest,
+                            keep_aligned=plotted)
+    skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
 
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
     t1 = {}
@@ -1050,7 +1082,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         "whatif": whatif,
     }
     metrics = _metrics(validation, before, after, cal)
-    plots = _plots(before, after, used, partners, after_partners, vp, cal.model.name)
+    plots = _plots(before, after, used, vp, cal.model.name)
     return clean(validation), clean(metrics), plots
 
 
@@ -1079,7 +1111,7 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
     return m
 
 
-def _plots(before, after, exps, partners, after_partners, vp, cal_name) -> dict:
+def _plots(before, after, exps, vp, cal_name) -> dict:
     rows = []
     for tag, short, steps in (("experiment", "experiment", before["exp_steps"]),
                               (f"sim {vp.model_set}", "simulation", before["sim_steps"]),

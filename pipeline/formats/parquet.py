@@ -46,3 +46,16 @@ def read_run(path: str | Path) -> tuple[dict[str, str], pd.DataFrame]:
     meta = json.loads(raw)
     samples = table.to_pandas()
     return meta, validate_samples(samples, where=str(path))
+
+
+def read_run_meta(path: str | Path) -> dict[str, str]:
+    """Only the run metadata of a file written by `write_run` (reads the footer, not the
+    samples). Raises InputFileError if the file is not such a Parquet file."""
+    try:
+        schema = pq.read_schema(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
+    raw = (schema.metadata or {}).get(META_KEY)
+    if raw is None:
+        raise InputFileError(path, "Parquet file has no aircap run metadata")
+    return json.loads(raw)

@@ -24,7 +24,7 @@ import pandas as pd
 
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import place_file, atomic_write_text
-from pipeline.formats.parquet import read_run, write_run
+from pipeline.formats.parquet import read_run, read_run_meta, write_run
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
 from pipeline.ingest.inventory import (inventory_frame, meta_fields, read_inventory,
@@ -313,6 +313,31 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
     inventory = inventory_frame(rows)
     write_inventory(out_dir / INVENTORY_NAME, inventory)
     return IngestSummary(out_dir, inventory, ignored, hits, time.perf_counter() - t_start)
+
+
+class StoredRun:
+    """An ingested run whose samples are read from its Parquet file at each access and not
+    kept, so that a list of many long runs costs only their metadata in memory."""
+
+    def __init__(self, path: str | Path, meta: dict[str, str]):
+        self.path = Path(path)
+        self.meta = meta
+
+    @property
+    def samples(self) -> pd.DataFrame:
+        """The validated sample table (read now). Raises InputFileError / SchemaError."""
+        return read_run(self.path)[1]
+
+
+def stored_runs(out_dir: str | Path, *, statuses: tuple[str, ...] = (OK, RECOVERED)
+                ) -> list[StoredRun]:
+    """The runs of an ingest with the given statuses, in inventory order, as StoredRun
+    (metadata read now, samples on access). Raises InputFileError if the inventory or a run
+    file's metadata cannot be read."""
+    out_dir = Path(out_dir)
+    inventory = read_inventory(out_dir / INVENTORY_NAME)
+    return [StoredRun(out_dir / row["run_file"], read_run_meta(out_dir / row["run_file"]))
+            for row in inventory[inventory["status"].isin(statuses)].to_dict("records")]
 
 
 def load_runs(out_dir: str | Path, *, statuses: tuple[str, ...] = (OK, RECOVERED)):

@@ -12,13 +12,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Iterator
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from pipeline.errors import AircapError
-from pipeline.formats.parquet import read_run
+from pipeline.formats.parquet import read_run, read_run_meta
 
 
 @dataclass(frozen=True)
@@ -36,7 +41,8 @@ class Inputs:
     """Everything the report shows, as read from disk. Tables are DataFrames or Absent.
 
     samples / velocity / meta: run_id -> sample table (schema columns), velocity table
-    (t_s, x_hat_m, v_m_s, flags) and run metadata, for the runs whose files could be read;
+    (t_s, x_hat_m, v_m_s, flags) and run metadata, for the runs whose files could be read
+    (load_inputs gives LazyFrames: a table is read when it is used, a few are kept);
     run_problems: run_id -> why its samples or velocity are missing.
     files: (path as given, sha256, size_bytes) of every file read, in reading order.
     """
@@ -51,16 +57,54 @@ class Inputs:
     metrics: dict | Absent
     trends: pd.DataFrame | Absent = field(
         default_factory=lambda: Absent("no trends folder was given to `aircap report`"))
-    samples: dict[str, pd.DataFrame] = field(default_factory=dict)
-    velocity: dict[str, pd.DataFrame] = field(default_factory=dict)
+    samples: Mapping[str, pd.DataFrame] = field(default_factory=dict)   # LazyFrames when read
+    velocity: Mapping[str, pd.DataFrame] = field(default_factory=dict)
     meta: dict[str, dict] = field(default_factory=dict)
     run_problems: dict[str, str] = field(default_factory=dict)
     files: list[tuple[str, str, int]] = field(default_factory=list)
 
 
 def _sha256(path: Path) -> tuple[str, int]:
-    data = path.read_bytes()
-    return hashlib.sha256(data).hexdigest(), len(data)
+    h, size = hashlib.sha256(), 0
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return h.hexdigest(), size
+
+
+class LazyFrames(Mapping):
+    """run_id -> DataFrame, read from its file when asked; only the `keep` most recently used
+    are held, so the report keeps a few runs in memory however many the project has.
+    Membership (`in`, keys) does not read anything."""
+
+    def __init__(self, loader: Callable[[Path], pd.DataFrame], keep: int = 2):
+        self._paths: dict[str, Path] = {}
+        self._loader = loader
+        self._keep = keep
+        self._recent: OrderedDict[str, pd.DataFrame] = OrderedDict()
+
+    def add(self, key: str, path: Path) -> None:
+        self._paths[key] = path
+
+    def __getitem__(self, key: str) -> pd.DataFrame:
+        if key in self._recent:
+            self._recent.move_to_end(key)
+            return self._recent[key]
+        df = self._loader(self._paths[key])
+        self._recent[key] = df
+        while len(self._recent) > self._keep:
+            self._recent.popitem(last=False)
+        return df
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._paths
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._paths)
+
+    def __len__(self) -> int:
+        return len(self._paths)
 
 
 class _Reader:
@@ -146,6 +190,9 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
         inputs.trends = r.csv(Path(trends_dir) / "trends.csv", "aircap nightly --trends-only",
                               ("night", "source", "rig_id", "quantity", "condition", "value",
                                "alarm"))
+    samples = LazyFrames(lambda path: read_run(path)[1])
+    velocity = LazyFrames(pd.read_parquet)
+    inputs.samples, inputs.velocity = samples, velocity
     if isinstance(inventory, pd.DataFrame):
         for rec in inventory.to_dict("records"):
             run_id = rec.get("run_id")
@@ -156,12 +203,13 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
                 run_file = f"runs/{run_id}.parquet"
             path = ing / run_file
             try:
-                meta, samples = read_run(path)
+                meta = read_run_meta(path)      # the samples are read when a figure needs them
             except AircapError as exc:
                 inputs.run_problems[run_id] = f"samples not readable: {exc}"
                 continue
             r._record(path)
-            inputs.meta[run_id], inputs.samples[run_id] = meta, samples
+            inputs.meta[run_id] = meta
+            samples.add(run_id, path)
     if kin is not None and isinstance(kin_runs, pd.DataFrame):
         for run_id in sorted(inputs.samples):
             path = kin / "velocity" / f"{run_id}.parquet"
@@ -169,11 +217,12 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
                 inputs.run_problems.setdefault(run_id, f"no velocity table {path}")
                 continue
             try:
-                inputs.velocity[run_id] = pd.read_parquet(path)
-            except (OSError, ValueError) as exc:
+                pq.read_schema(path)
+            except (OSError, ValueError, pa.ArrowException) as exc:
                 inputs.run_problems.setdefault(run_id, f"velocity table {path} unreadable "
                                                        f"({exc})")
                 continue
             r._record(path)
+            velocity.add(run_id, path)
     inputs.files = r.files
     return inputs

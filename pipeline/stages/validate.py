@@ -24,10 +24,10 @@ from typing import Any
 import yaml
 
 from pipeline.analysis.kinematics import kinematics_params
-from pipeline.analysis.validate import EXPERIMENT_SOURCES, Run, ValidateParams, validation_report
+from pipeline.analysis.validate import EXPERIMENT_SOURCES, ValidateParams, validation_report
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_open, atomic_write_text
-from pipeline.ingest.api import load_runs
+from pipeline.ingest.api import stored_runs
 from pipeline.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
     params = apply_overrides(load_params(args.params), args.set)
     vp = validate_params(params)
     reference = read_reference(args.reference)
-    runs = [Run(meta, samples) for _row, meta, samples in load_runs(args.ingest_dir)]
+    runs = stored_runs(args.ingest_dir)     # samples read when used, not held: memory stays
+                                            # about one run pair, however many runs there are
     if not any(r.meta.get("source") in EXPERIMENT_SOURCES for r in runs):
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
