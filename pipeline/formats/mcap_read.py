@@ -49,7 +49,12 @@ _BLOCK_DTYPES = {number: np.dtype(dt) for number, _, dt, _ in rigblock.FIELDS if
 _BLOCK_NAMES = {number: name for number, name, _, _ in rigblock.FIELDS}
 _VALVE_FIELD = 7
 DEFAULT_THREADS = 2
-_AHEAD_PER_THREAD = 2  # chunks in flight per worker thread (each holds one chunk buffer)
+# Look-ahead of the worker threads: chunks decompressed ahead of the consumer, each holding
+# one chunk buffer. A deeper queue keeps both cores busy when the consumer's thread waits for
+# a core on a loaded machine (measured: 8 per thread about 10 % faster than 2 at load 3-4);
+# bounded by _AHEAD_BYTES of decompressed chunks, but never below 2 per thread.
+_AHEAD_PER_THREAD = 8
+_AHEAD_BYTES = 32 * 2**20
 
 
 class _Malformed(Exception):
@@ -493,10 +498,10 @@ def _process_chunk(chunk: _Chunk, pool: _BufferPool | None = None):
 RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
 
 
-def _make_sink(w: _Walk, pool: ThreadPoolExecutor | None, buffers: _BufferPool):
+def _make_sink(w: _Walk, pool: ThreadPoolExecutor | None, buffers: _BufferPool, threads: int):
     layout, cid = _layout(w)
     if layout == "mcap-block":
-        return _BlockSink(w, cid, pool, buffers)
+        return _BlockSink(w, cid, pool, buffers, threads)
     return _SampleSink(w, cid, buffers)
 
 
@@ -529,18 +534,24 @@ def _layout(w: _Walk) -> tuple[str, int]:
     return "mcap-sample", cid
 
 
+def _look_ahead(w: _Walk, threads: int) -> int:
+    """Chunks in flight: _AHEAD_PER_THREAD per thread, fewer for big chunks (_AHEAD_BYTES)."""
+    biggest = max((c.uncompressed_size for c in w.chunks), default=1) or 1
+    return max(2 * threads, min(_AHEAD_PER_THREAD * threads, _AHEAD_BYTES // biggest))
+
+
 def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
                    buffers: _BufferPool | None = None):
     """Yield (chunk, records, messages, buffer) for the good chunks in file order.
 
     The `pool`'s worker threads decompress, CRC-check and index up to
-    _AHEAD_PER_THREAD x threads chunks ahead of the consumer (bounded memory); without a pool
+    _look_ahead(w, threads) chunks ahead of the consumer (bounded memory); without a pool
     this is done here. Damaged chunks go to w.damage. Schemas and channels found in a chunk
     are registered in w before the chunk is yielded. With `buffers`, zstd chunks are
     decompressed into its reused buffers: the consumer gives `buffer` back (buffers.put) when
     it no longer needs `records`.
     """
-    ahead = _AHEAD_PER_THREAD * threads
+    ahead = _look_ahead(w, threads)
     futures = []
     try:
         for i, chunk in enumerate(w.chunks):
@@ -644,9 +655,10 @@ class _BlockSink:
     """
 
     def __init__(self, w: _Walk, cid: int, pool: ThreadPoolExecutor | None = None,
-                 buffers: _BufferPool | None = None):
+                 buffers: _BufferPool | None = None, threads: int = 1):
         self.w, self.cid = w, cid
         self.pool, self.buffers = pool, buffers
+        self.max_pending = 2 * threads  # copy tasks queued at most
         self.pending: list = []  # copy tasks not yet known to be done, in submission order
         self.ops: list = []      # copies planned for the chunk being parsed
         bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) for m in
@@ -678,7 +690,7 @@ class _BlockSink:
         if self.pool is None or not ops:
             _run_copies(ops, self.buffers, held)
             return
-        if len(self.pending) >= 2 * self.pool._max_workers:
+        if len(self.pending) >= self.max_pending:
             self.pending.pop(0).result()
         self.pending.append(self.pool.submit(_run_copies, ops, self.buffers, held))
 
@@ -943,13 +955,13 @@ def _read(buf, path: str, threads: int) -> LogRun:
                 if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
                     pending.append(item)  # channel record not seen yet: keep its buffer
                     continue
-                sink = _make_sink(w, pool, buffers)
+                sink = _make_sink(w, pool, buffers, threads)
                 for p in pending:
                     sink.add(p[1], p[2], p[0], p[3], p[4])
                 pending = []
             sink.add(records, msgs, item[0], item[3], held)  # gives `held` back when done
         if sink is None:
-            sink = _make_sink(w, pool, buffers)  # raises if there is no rig channel
+            sink = _make_sink(w, pool, buffers, threads)  # raises if there is no rig channel
             for p in pending:
                 sink.add(p[1], p[2], p[0], p[3], p[4])
         for usize, records, msgs, where in loose:
