@@ -1,7 +1,7 @@
 """Benchmark of one nightly job on many long logs: total time, peak memory, parallel speed-up.
 
     .venv/bin/python bench/bench_nightly.py [--files 100] [--hours 1] [--rate-hz 1000]
-        [--repeat 1] [--workers 2] [--kinematics] [--dir DIR]
+        [--repeat 1] [--workers 2] [--kinematics | --full] [--no-baseline] [--dir DIR]
 
 `--files` one-hour (`--hours`) logs at `--rate-hz` (default 100 x 1 h x 1 kHz, 3.6 M samples
 each, MCAP block layout, zstd) are written once into DIR/generated. They are SYNTHETIC: the
@@ -9,8 +9,9 @@ shipped emulated cyclic run (raw/emulated, source=emulated) resampled to the rat
 with quantized sensor noise from numpy.random.default_rng([seed, i]) so that every file has
 its own content (and content hash). For each repeat, in alternation, a fresh scratch project
 (dvc.yaml with the real ingest and fit stage commands, and the kinematics stage with
---kinematics; params.yaml of this checkout) gets the logs in its drop folder and runs
-`aircap nightly` in a child process:
+--kinematics; params.yaml of this checkout; with --full instead a clone of this repository
+without raw/emulated, so every stage of its dvc.yaml runs, validate and report included)
+gets the logs in its drop folder and runs `aircap nightly` in a child process:
 
   baseline  nightly.prewarm_workers=0: the DVC ingest stage reads the files one at a time
   project   nightly.prewarm_workers=W (--workers): the job's warm-up reads them in W worker
@@ -25,7 +26,9 @@ spread (min..max), not only the medians.
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -114,16 +117,25 @@ def make_logs(out: Path, n_files: int, hours: float, rate_hz: float) -> list[Pat
     return paths
 
 
-def make_project(base: Path, logs: list[Path], workers: int, kinematics: bool) -> tuple:
+def make_project(base: Path, logs: list[Path], workers: int, kinematics: bool,
+                 full: bool = False) -> tuple:
     if base.exists():
         shutil.rmtree(base)
     proj, drop = base / "proj", base / "drop"
-    (proj / "raw").mkdir(parents=True)
-    drop.mkdir()
-    (proj / "dvc.yaml").write_text(DVC_YAML + (KINEMATICS if kinematics else ""))
-    text = (ROOT / "params.yaml").read_text()
-    (proj / "params.yaml").write_text(text)
-    subprocess.run([str(BIN / "dvc"), "init", "--no-scm", "-q"], cwd=proj, check=True)
+    if full:
+        # a clone of this repository (its dvc.yaml: every stage, simulator included) without
+        # the shipped logs; the job runs the clone's own code (PYTHONPATH in run_job)
+        base.mkdir(parents=True)
+        subprocess.run(["git", "clone", "-q", str(ROOT), str(proj)], check=True)
+        shutil.rmtree(proj / "raw" / "emulated")
+        drop.mkdir()
+    else:
+        (proj / "raw").mkdir(parents=True)
+        drop.mkdir()
+        (proj / "dvc.yaml").write_text(DVC_YAML + (KINEMATICS if kinematics else ""))
+        text = (ROOT / "params.yaml").read_text()
+        (proj / "params.yaml").write_text(text)
+        subprocess.run([str(BIN / "dvc"), "init", "--no-scm", "-q"], cwd=proj, check=True)
     old = time.time() - 7200
     # one shipped step run too: `aircap fit` stops with status 2 when there is no step run
     for p in list(logs) + [STEP_RUN]:
@@ -151,7 +163,8 @@ def _tree_rss(pid: int) -> int:
 
 def run_job(proj: Path, drop: Path, workers: int) -> dict:
     """Run aircap nightly once; wall time, peak RSS (largest process, and tree sum)."""
-    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+               PYTHONPATH=str(proj))
     code = ("import resource, subprocess, sys; "
             "r = subprocess.run(sys.argv[1:]).returncode; "
             "print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, r)")
@@ -179,8 +192,14 @@ def run_job(proj: Path, drop: Path, workers: int) -> dict:
     code_rc = int(line[2])
     if code_rc not in (0, 1):
         raise SystemExit(f"aircap nightly failed ({code_rc}):\n{err[-3000:]}")
+    report_s = math.nan
+    for log in sorted((proj / "processed" / "history" / "logs").glob("*-dvc.log")):
+        for ln in log.read_text(errors="replace").splitlines():
+            m = re.match(r"aircap report: .* in ([0-9.]+) s;", ln)
+            if m:
+                report_s = float(m.group(1))
     return {"wall_s": wall, "max_process_mb": int(line[1]) / 1024, "tree_peak_mb": peak[0] / 2**20,
-            "status": code_rc, "last": err.strip().splitlines()[-2]}
+            "status": code_rc, "last": err.strip().splitlines()[-2], "report_s": report_s}
 
 
 def main(argv=None) -> int:
@@ -192,6 +211,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--kinematics", action="store_true",
                     help="add the kinematics stage (not in dvc.yaml yet)")
+    ap.add_argument("--full", action="store_true",
+                    help="the whole pipeline of this repository's dvc.yaml (simulate, ingest, "
+                         "kinematics, fit, validate, trends, report) in a clone of it")
     ap.add_argument("--no-baseline", action="store_true", help="skip the sequential baseline")
     ap.add_argument("--dir", type=Path, default=None,
                     help="work folder (default: a temporary folder under /tmp, removed)")
@@ -209,14 +231,16 @@ def main(argv=None) -> int:
     for r in range(args.repeat):
         order = configs if r % 2 == 0 else configs[::-1]
         for name, workers in order:
-            proj, drop = make_project(work / "run", logs, workers, args.kinematics)
+            proj, drop = make_project(work / "run", logs, workers, args.kinematics, args.full)
             res = run_job(proj, drop, workers)
             results[name].append(res)
-            print(f"  repeat {r + 1} {name:8s} (workers {workers}): {res['wall_s']:.1f} s, "
+            print(f"  repeat {r + 1} {name:8s} (workers {workers}): {res['wall_s']:.1f} s "
+                  f"(report stage {res['report_s']:.1f} s), "
                   f"largest process {res['max_process_mb']:.0f} MB, job tree peak "
                   f"{res['tree_peak_mb']:.0f} MB | {res['last']}", flush=True)
     half = max(args.files // 2, 1)
-    proj, drop = make_project(work / "run", logs[:half], args.workers, args.kinematics)
+    proj, drop = make_project(work / "run", logs[:half], args.workers, args.kinematics,
+                              args.full)
     res_half = run_job(proj, drop, args.workers)
     print()
     print(f"{'config':10s} {'median s':>9s} {'min..max s':>14s} {'s/file':>7s} "
