@@ -182,6 +182,7 @@ validate:
   match_volume_rel: 0.02       # reservoir volumes agree within this fraction
   speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
   trace_max_points: 2000       # points per run in plots/traces.csv
+  workers: 2                   # processes for the per-run simulations and comparisons (1: none)
   tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
     x_nrmse: {abs: 0.05}             # position RMSE / stroke range
     v_nrmse: {abs: 0.10}             # velocity RMSE / velocity range

@@ -105,6 +105,7 @@ class ValidateParams:
     match_volume_rel: float = 0.02            # reservoir volumes agree within this fraction
     speed_drop_fraction: float = 0.05         # the speed "starts to fall" 5 % below the first strokes
     trace_max_points: int = 2000              # points per run in plots/traces.csv
+    workers: int = 2                          # processes for the per-run pairs (1: in-process)
     tolerances: dict[str, Tolerance] = field(default_factory=dict)
     paper: dict[str, Tolerance] = field(default_factory=dict)
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
@@ -123,6 +124,8 @@ class ValidateParams:
                               f"lie in (0, 1)")
         if not (self.match_pressure_pa > 0 and self.match_volume_rel > 0):
             raise ParamsError(f"{where}: match_pressure_pa and match_volume_rel must be positive")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= 64:
+            raise ParamsError(f"{where}.workers = {self.workers!r} must be an integer in [1, 64]")
         if self.trace_max_points < 10:
             raise ParamsError(f"{where}.trace_max_points = {self.trace_max_points} must be >= 10")
 
@@ -759,22 +762,6 @@ class Run:
     samples: pd.DataFrame
 
 
-class Digests:
-    """Content keys of runs (metadata + samples), each computed once per validation.
-
-    Keyed by the run object, which is kept (so its id is not reused): pass runs whose samples
-    are read on access (the stage's stored runs) or are held anyway, not one-off partners."""
-
-    def __init__(self) -> None:
-        self._by_id: dict[int, tuple[str, Any]] = {}
-
-    def __call__(self, run) -> str:
-        k = id(run)
-        if k not in self._by_id:
-            self._by_id[k] = (content_key(run.meta, run.samples), run)
-        return self._by_id[k][0]
-
-
 def memo_sim_run(memo: Memo, model: ModelParams, spec: RunSpec) -> tuple[dict, pd.DataFrame]:
     """sim_run(model, spec), through `memo` (a simulation depends on nothing else)."""
     return memo("sim_run", (model, spec), lambda: sim_run(model, spec))
@@ -798,65 +785,111 @@ def _knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
     return knee_table(steps, fit.knee, fit.knee.seed, fit.kappa)
 
 
+@dataclass(frozen=True)
+class OnDemand:
+    """A partner to simulate: the experiment run's scenario with model_for_run(model, meta)."""
+
+    model: ModelParams
+
+
+def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
+              memo: Memo, keep_aligned) -> dict:
+    """The per-run work of one experiment run and its partner (a run, or OnDemand: simulated
+    here from the experiment's spec): trace comparison, cyclic-run scalars or step fits.
+
+    task = (experiment run, partner). A top-level function of picklable arguments, so that
+    compare_variant can hand pairs to worker processes. Returns {"partner_meta", "rows",
+    "table" (None unless the run is in keep_aligned), "scalars": (exp, sim) or None, "fits":
+    (exp row, sim row) or None, "error": None or the AircapError text, "memo": (hits,
+    misses) of this pair, when the memo counts them}."""
+    e, partner = task
+    # a memo that counts is copied, so that the counts of this pair come back (also from a
+    # worker process) and the caller adds them up
+    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    out = {"partner_meta": None, "rows": [], "table": None, "scalars": None, "fits": None,
+           "error": None}
+    try:
+        if isinstance(partner, OnDemand):
+            partner = Run(*memo_sim_run(memo, model_for_run(partner.model, e.meta),
+                                        spec_for_run(e.meta, e.samples)))
+        s = partner
+        out["partner_meta"] = dict(s.meta)
+        e_samples, s_samples = e.samples, s.samples         # read once here
+        de, ds = content_key(e.meta, e_samples), content_key(s.meta, s_samples)
+        rows, table = memo("trace_comparison", (de, ds, kin),
+                           lambda: trace_comparison(e.meta, e_samples, s_samples, kin))
+        out["rows"] = [dict(r) for r in rows]
+        rid = e.meta.get("run_id", "")
+        if keep_aligned is None or rid in keep_aligned:
+            out["table"] = table
+        del table
+        if scenario_key(e.meta)["experiment"] == "cyclic":
+            out["scalars"] = tuple(
+                dict(memo("run_scalars", (k, kin, drop_fraction),
+                          lambda m=m, x=x: run_scalars(m, x, kin, drop_fraction)))
+                for m, x, k in ((e.meta, e_samples, de), (s.meta, s_samples, ds)))
+        else:
+            out["fits"] = (_fit_row(memo, Run(e.meta, e_samples), de, step_params),
+                           _fit_row(memo, Run(s.meta, s_samples), ds, step_params))
+    except AircapError as exc:
+        out["error"] = str(exc)
+    out["memo"] = (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))
+    return out
+
+
 def compare_variant(exps: list, partners, *, params: ValidateParams,
                     kin: KinematicsParams, fit, variant: str, memo: Memo = no_memo,
-                    digest: Digests | None = None, keep_aligned=None) -> dict:
+                    keep_aligned=None, mapper=map) -> dict:
     """All comparisons of experiment runs `exps` against their simulated partners.
 
-    partners: a list (same order as exps) or a function run -> partner run that raises
-    AircapError when it cannot give one (the run is then listed in "skipped"). Pairs are
-    compared one at a time and let go, so memory holds one pair (plus what the caller holds):
-    the aligned trace tables are kept only for run ids in `keep_aligned` (None: all).
-    fit: FitParams of pipeline.stages.fit (step fits and knee). memo: caches the per-run work
-    (pipeline.memo); `digest`: content keys of the experiment runs.
+    partners: a list, same order as exps, of runs or OnDemand (simulate the experiment's
+    scenario with that model); a partner that cannot be simulated (AircapError) puts its run
+    in "skipped". The per-run work (pair_work) goes through `mapper` (map, or a process pool's
+    map: the pairs are independent), and each pair is let go after its results are taken, so
+    memory holds about one pair per worker: the aligned trace tables are kept only for run ids
+    in `keep_aligned` (None: all). fit: FitParams of pipeline.stages.fit (step fits and knee).
+    memo: caches the per-run work (pipeline.memo).
     Returns {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps":
     DataFrame, "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame,
     "aligned": {run_id: DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id:
-    dict}, "used": experiment runs compared, "skipped": [{run_id, reason}]}."""
-    digest = digest or Digests()
-    if callable(partners):
-        partner_of = partners
-    else:
-        by_id = dict(zip(map(id, exps), partners))
+    dict}, "used": experiment runs compared, "skipped": [{run_id, reason}],
+    "partner_meta": {run_id: metadata of its partner}}."""
+    import functools
 
-        def partner_of(e):
-            return by_id[id(e)]
+    work = functools.partial(pair_work, drop_fraction=params.speed_drop_fraction, kin=kin,
+                             step_params=fit.step, memo=memo, keep_aligned=keep_aligned)
     traces, scalars, aligned, es, ss, used, skipped = [], [], {}, {}, {}, [], []
-    step_e, step_s = [], []
-    for e in exps:
+    step_e, step_s, partner_meta = [], [], {}
+    for e, res in zip(exps, mapper(work, zip(exps, partners))):
+        for counts, into in zip(res["memo"], (getattr(memo, "hits", None),
+                                              getattr(memo, "misses", None))):
+            if into is not None:
+                for k, v in counts.items():
+                    into[k] = into.get(k, 0) + v
         rid = e.meta.get("run_id", "")
-        try:
-            s = partner_of(e)
-        except AircapError as exc:
-            skipped.append({"run_id": rid, "reason": str(exc)})
+        if res["error"] is not None:
+            skipped.append({"run_id": rid, "reason": res["error"]})
             continue
         used.append(e)
-        de, ds = digest(e), content_key(s.meta, s.samples)
+        sm = res["partner_meta"]
+        partner_meta[rid] = sm
         key = scenario_key(e.meta)
-        synth = is_synthetic(e.meta)
-        rows, table = memo("trace_comparison", (de, ds, kin),
-                           lambda: trace_comparison(e.meta, e.samples, s.samples, kin))
-        rows = [dict(r) for r in rows]
+        rows = res["rows"]
         for r in rows:
             r["run_id"] = rid
-            r["sim_run_id"] = s.meta.get("run_id", "")
-        traces += compare_traces(rows, key, params, variant, synth)
-        if keep_aligned is None or rid in keep_aligned:
-            aligned[rid] = table
-        del table
-        if key["experiment"] == "cyclic":
-            a, b = (dict(memo("run_scalars", (k, kin, params.speed_drop_fraction),
-                              lambda r=r: run_scalars(r.meta, r.samples, kin,
-                                                      params.speed_drop_fraction)))
-                    for r, k in ((e, de), (s, ds)))
+            r["sim_run_id"] = sm.get("run_id", "")
+        traces += compare_traces(rows, key, params, variant, is_synthetic(e.meta))
+        if res["table"] is not None:
+            aligned[rid] = res["table"]
+        if res["scalars"] is not None:
+            a, b = res["scalars"]
             es[a["run_id"]], ss[a["run_id"]] = a, b
             for row in compare_scalars(a, b, params, variant):
                 row["run_id"] = a["run_id"]
                 scalars.append(row)
-        else:
-            step_e.append(_fit_row(memo, e, de, fit.step))
-            step_s.append(_fit_row(memo, s, ds, fit.step))
-        del s
+        if res["fits"] is not None:
+            step_e.append(res["fits"][0])
+            step_s.append(res["fits"][1])
     exp_steps, sim_steps = pd.DataFrame(step_e), pd.DataFrame(step_s)
     if len(sim_steps):
         sim_steps["source"] = SIM_SOURCE       # one curve per side, whatever the partner run
@@ -867,7 +900,7 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     return {"traces": traces, "scalars": scalars, "steps": steps, "knees": knees,
             "exp_steps": exp_steps, "sim_steps": sim_steps, "exp_knee": exp_knee,
             "sim_knee": sim_knee, "aligned": aligned, "exp_scalars": es, "sim_scalars": ss,
-            "used": used, "skipped": skipped}
+            "used": used, "skipped": skipped, "partner_meta": partner_meta}
 
 
 def verdict_counts(rows: list[dict], key: str = "verdict") -> dict:
@@ -949,7 +982,8 @@ def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
 
 def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
                       start: ModelParams, table1: ModelParams, table1_specs: dict,
-                      reference: dict, memo: Memo = no_memo) -> tuple[dict, dict, dict]:
+                      reference: dict, memo: Memo = no_memo, mapper=map
+                      ) -> tuple[dict, dict, dict]:
     """The whole validation of one set of runs: matching (simulating on demand), comparisons
     with `start` (the model_set, "before"), calibration, comparisons with the calibrated model
     ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
@@ -960,33 +994,28 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
 
     memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
-    calibration are cached by content (pipeline.memo; default: nothing cached). The result
-    is the same with or without it.
+    calibration are cached by content (pipeline.memo; default: nothing cached). mapper: how
+    the independent per-run pairs are worked (map, or a process pool's map, for
+    pipeline.stages.validate's `validate.workers`). The result is the same either way.
     """
-    digest = Digests()
     exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
     sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
     by_id = {r.meta.get("run_id"): r for r in sims}
     matches = match_runs([r.meta for r in exps], [r.meta for r in sims], vp)
-    match_of = {id(e): m for e, m in zip(exps, matches)}
     # the aligned traces are kept for the plots only: the longest cyclic run per scenario
     plotted = {e.meta.get("run_id", "") for e in
                _longest([e for e in exps if e.meta.get("experiment") == "cyclic"])}
-
-    def before_partner(e):
-        m = match_of[id(e)]
+    partners = [by_id[m["sim_run_id"]] if m["sim_run_id"] else OnDemand(start) for m in matches]
+    before = compare_variant(exps, partners, params=vp, kin=kin, fit=fit,
+                             variant=vp.model_set, memo=memo, keep_aligned=plotted,
+                             mapper=mapper)
+    for e, m in zip(exps, matches):
         if m["sim_run_id"]:
             m["on_demand"] = False
-            return by_id[m["sim_run_id"]]
-        m["on_demand"] = None                     # stays so if the simulation fails
-        meta, samples = memo_sim_run(memo, model_for_run(start, e.meta),
-                                     spec_for_run(e.meta, e.samples))
-        m["on_demand"], m["sim_run_id"] = True, meta["run_id"]
-        return Run(meta, samples)
-
-    before = compare_variant(exps, before_partner, params=vp, kin=kin, fit=fit,
-                             variant=vp.model_set, memo=memo, digest=digest,
-                             keep_aligned=plotted)
+        else:                                     # None: the simulation failed (skipped)
+            pm = before["partner_meta"].get(e.meta.get("run_id", ""))
+            m["on_demand"] = None if pm is None else True
+            m["sim_run_id"] = None if pm is None else pm["run_id"]
     used, skipped = before["used"], list(before["skipped"])
 
     # calibration on the selected experiment runs (one per scenario)
@@ -1012,13 +1041,9 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                      f"(experiments {list(cp.experiments)}, step presets "
                      f"{list(cp.step_p_r0_gauge_pa)} Pa); the start model is compared instead"),
             runs=(), synthetic=False, seconds=0.0)
-    def after_partner(e):
-        return Run(*memo_sim_run(memo, model_for_run(cal.model, e.meta),
-                                 spec_for_run(e.meta, e.samples)))
-
-    after = compare_variant(used, after_partner, params=vp, kin=kin, fit=fit,
-                            variant=cal.model.name, memo=memo, digest=digest,
-                            keep_aligned=plotted)
+    after = compare_variant(used, [OnDemand(cal.model)] * len(used), params=vp, kin=kin,
+                            fit=fit, variant=cal.model.name, memo=memo, keep_aligned=plotted,
+                            mapper=mapper)
     skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
 
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment

@@ -132,6 +132,11 @@ class DiskMemo:
         self.misses[name] = self.misses.get(name, 0) + 1
         return value
 
+    def worker_copy(self) -> "DiskMemo":
+        """The same cache with counts of its own (for one piece of work, maybe in another
+        process; the caller adds the counts up)."""
+        return DiskMemo(self.root, self.fingerprint)
+
     def counts(self) -> str:
         """'N hits, M misses (name hits/total, ...)' for a log line."""
         names = sorted(set(self.hits) | set(self.misses))

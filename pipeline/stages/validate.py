@@ -16,6 +16,7 @@ not be compared (listed in validation.json "skipped"); 2: could not run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -65,6 +66,21 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
             table.to_csv(fh, index=False)
 
 
+@contextlib.contextmanager
+def pair_mapper(workers: int, n_runs: int):
+    """map over `workers` processes (the per-run pairs are independent; results in order), or
+    the builtin map for one worker or one run. The pool is shut down on leaving, also on
+    an error or an interrupt."""
+    if workers <= 1 or n_runs <= 1:
+        yield map
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        yield pool.map
+
+
 def validation_memo(cache_dir: str | Path):
     """The on-disk memo of validate: keyed by content, with a fingerprint of the analysis and
     model code (the parameters are part of every key)."""
@@ -101,12 +117,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
     memo = validation_memo(args.cache) if args.cache else no_memo
-    validation, metrics, plots = validation_report(
-        runs, vp=vp, kin=kinematics_params(params), fit=fit_params(params),
-        start=model_params(params, vp.model_set), table1=model_params(params, "table1"),
-        table1_specs={ex: scenario_specs(params, f"cyclic-{ex}")[0]
-                      for ex in ("atmosphere", "reservoir")},
-        reference=reference, memo=memo)
+    with pair_mapper(vp.workers, len(runs)) as mapper:
+        validation, metrics, plots = validation_report(
+            runs, vp=vp, kin=kinematics_params(params), fit=fit_params(params),
+            start=model_params(params, vp.model_set), table1=model_params(params, "table1"),
+            table1_specs={ex: scenario_specs(params, f"cyclic-{ex}")[0]
+                          for ex in ("atmosphere", "reservoir")},
+            reference=reference, memo=memo, mapper=mapper)
     write_outputs(args.out, validation, metrics, plots)
     b, a = validation["comparisons"]["before"]["counts"], validation["comparisons"]["after"]["counts"]
     cal = validation["calibration"]
