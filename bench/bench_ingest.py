@@ -106,8 +106,12 @@ def timed(fn) -> float:
     return time.perf_counter() - t
 
 
-def compare(label: str, cases: dict, repeat: int) -> dict[str, float]:
-    """Run the cases alternately `repeat` times; print and return their medians."""
+def compare(label: str, cases: dict, repeat: int, rounds: dict | None = None) -> dict[str, float]:
+    """Run the cases alternately `repeat` times; print and return their medians.
+
+    With `rounds` (a dict), it receives the times of every round: {case: [s, ...]}, for ratios
+    paired within a round (cases of one round ran seconds apart, under about the same load).
+    """
     times = {k: [] for k in cases}
     for _ in range(repeat):
         for k, fn in cases.items():
@@ -116,7 +120,18 @@ def compare(label: str, cases: dict, repeat: int) -> dict[str, float]:
     print(f"\n[{label}]")
     for k, v in times.items():
         print(f"  {k:<44s} median {med[k]:8.3f} s   (min {min(v):.3f}, max {max(v):.3f})")
+    if rounds is not None:
+        rounds.update(times)
     return med
+
+
+def ratios(times: dict, a: str, b: str) -> str:
+    """a / b as: ratio of the medians; median of the ratios paired by round; ratio of the
+    minima. On a shared machine the three differ: quote them together."""
+    ta, tb = times[a], times[b]
+    paired = statistics.median(x / y for x, y in zip(ta, tb))
+    return (f"{statistics.median(ta) / statistics.median(tb):.2f}x (paired {paired:.2f}x, "
+            f"minima {min(ta) / min(tb):.2f}x)")
 
 
 # --------------------------------------------------------------------------- baselines
@@ -298,6 +313,7 @@ def main() -> int:
     if "block" in only:
         records = decompressed_records(paths["block"])
         print(f"\nload average before: {_load()}")
+        rounds: dict = {}
         med = compare("block-layout MCAP (zstd) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["block"]),
             "ours: full ingest (read + checks + table)": lambda: ours_ingest(paths["block"]),
@@ -306,19 +322,21 @@ def main() -> int:
             "(floor) zstd decompression only, 1 thread": lambda: floor_zstd(paths["block"]),
             "(floor) zstd decompression only, 2 threads": lambda: floor_zstd(paths["block"], 2),
             "(part) zlib.crc32 of the records, 1 thread": lambda: crc_records(records),
-        }, args.repeat)
+        }, args.repeat, rounds)
         print(f"  load average after: {_load()}")
-        r, f = med["ours: read_mcap -> arrays"], med["ours: full ingest (read + checks + table)"]
-        pq_, ff = med["pyarrow.parquet.read_table (uncompressed)"], med["numpy.fromfile (raw float64)"]
-        zs = med["(floor) zstd decompression only, 1 thread"]
-        z2 = med["(floor) zstd decompression only, 2 threads"]
-        crc = med["(part) zlib.crc32 of the records, 1 thread"]
-        print(f"  read_mcap: {r / pq_:.2f}x pyarrow (target <= 2), {r / ff:.2f}x fromfile "
-              f"(target <= 5)\n"
-              f"  full ingest: {f / pq_:.2f}x pyarrow, {f / ff:.2f}x fromfile\n"
-              f"  components / fromfile: zstd 1 thread {zs / ff:.2f}x, zstd 2 threads "
-              f"{z2 / ff:.2f}x, crc32 1 thread {crc / ff:.2f}x; read_mcap / zstd 2 threads "
-              f"{r / z2:.2f}x")
+        read, full = "ours: read_mcap -> arrays", "ours: full ingest (read + checks + table)"
+        pq_, ff = "pyarrow.parquet.read_table (uncompressed)", "numpy.fromfile (raw float64)"
+        zs = "(floor) zstd decompression only, 1 thread"
+        z2 = "(floor) zstd decompression only, 2 threads"
+        crc = "(part) zlib.crc32 of the records, 1 thread"
+        print(f"  read_mcap / pyarrow:   {ratios(rounds, read, pq_)}  target <= 2\n"
+              f"  read_mcap / fromfile:  {ratios(rounds, read, ff)}  target <= 5\n"
+              f"  full ingest / pyarrow: {ratios(rounds, full, pq_)}\n"
+              f"  full ingest / fromfile: {ratios(rounds, full, ff)}\n"
+              f"  zstd 1 thread / fromfile:  {ratios(rounds, zs, ff)}\n"
+              f"  zstd 2 threads / fromfile: {ratios(rounds, z2, ff)}\n"
+              f"  crc32 1 thread / fromfile: {ratios(rounds, crc, ff)}\n"
+              f"  read_mcap / zstd 2 threads: {ratios(rounds, read, z2)}")
     if "sample" in only:
         med = compare("sample-layout MCAP (JSON per sample) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["sample"]),
