@@ -290,7 +290,9 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     B3 = mean x[i+1:i+1+h], B4 = mean x[i+1+h:i+1+2h]: for a corner at i between lines of
     slopes s1 and s2 (per sample) it is exactly s2 - s1, and it stays so for corners within
     +-h of i, which is why a stride up to h still finds every corner. Returns (i, J_i).
-    The block sums are differences of one prefix sum read as strided views (no gathers).
+    The block sums are differences of one prefix sum s0, read at the few residues modulo
+    `stride` that i - 2h, ..., i + 1 + 2h fall on: each residue is copied out once (one sweep
+    over s0 instead of six strided ones; the same values, so the same J to the bit).
     """
     n = x.size
     if n < 4 * h + 2:
@@ -300,9 +302,13 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     np.cumsum(x, out=s0[1:])
     i = np.arange(2 * h, n - 2 * h - 1, stride)
     k = i.size
+    offsets = (-2 * h, -h, 0, 1, 1 + h, 1 + 2 * h)
+    residues = {(2 * h + j) % stride for j in offsets}
+    compact = {r: (s0 if stride == 1 else s0[r::stride].copy()) for r in residues}
 
     def at(j: int) -> np.ndarray:                 # s0[i + j] for all i
-        return s0[2 * h + j: 2 * h + j + stride * (k - 1) + 1: stride]
+        q = 2 * h + j
+        return compact[q % stride][q // stride: q // stride + k]
 
     b1 = at(-h) - at(-2 * h)
     b2 = at(0) - at(-h)
@@ -740,7 +746,7 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     v = np.asarray(v_m_s, dtype=float)
     x = np.asarray(x_m, dtype=float)
     xh = np.asarray(x_hat_m, dtype=float)
-    slow = np.abs(v) < still_v_m_s                       # NaN -> False
+    slow = (v < still_v_m_s) & (v > -still_v_m_s)        # |v| < still_v_m_s; NaN -> False
     if flags is not None and exclude_flagged:
         slow &= (flags & (FLAG_NEAR_GAP | FLAG_DROPOUT)) == 0
     a, b = _runs(slow)
