@@ -2,8 +2,8 @@
 
 Run: .venv/bin/python bench/bench_velocity.py [--repeats 7] [--samples 3600000] [--profile]
 
-Baseline (numpy.gradient) and project (segmented_velocity with 1 thread and with the default
-threads) run in the same process on the same data, alternating, `--repeats` times (>= 5);
+Baseline (numpy.gradient) and project (segmented_velocity with 1 thread, the default, and with
+2 threads) run in the same process on the same data, alternating, `--repeats` times (>= 5);
 medians, the ratio to numpy.gradient and the machine's load average before and after are
 printed. Target (issue 4): at least 20 M samples/s. The data are whole cycles of the analytic
 synthetic run (full strokes with end-stop impacts), with the rig's sensor noise, tiled to the
@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from pipeline.analysis.kinematics_synth import measure_position, synthetic_run
-from pipeline.analysis.velocity import VelocityParams, default_workers, segmented_velocity
+from pipeline.analysis.velocity import VelocityParams, segmented_velocity
 
 
 def make_data(n: int, fs: float = 1000.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +54,7 @@ def main() -> None:
         prof.runcall(segmented_velocity, t, x, params, workers=1)
         pstats.Stats(prof).sort_stats("tottime").print_stats(15)
         return
-    nw = default_workers()
+    nw = 2
     load0 = load()
     segmented_velocity(t, x, params)                    # warm-up
     times: dict[str, list[float]] = {"gradient": [], "1 thread": [], f"{nw} threads": []}

@@ -26,7 +26,8 @@ forward and backward) applied piecewise:
    samples), filtered forward and backward, and differentiated by central differences. The
    pads are endless: each pass starts in the steady state that an endless ramp leaves, so no
    pad is laid out and the pieces are filtered independently, as the rows of a few 2-D
-   lfilter calls (pieces of similar length together), shared out to threads on long runs.
+   lfilter calls (pieces of similar length together), shared out to threads on long runs
+   if asked (`workers`).
 
 Samples within `gap_margin_s` of a gap or dropout are flagged FLAG_NEAR_GAP. The noise floor is
 the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` for at least
@@ -35,7 +36,6 @@ the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` fo
 from __future__ import annotations
 
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -487,11 +487,6 @@ SPLIT_MIN = 200_000     # samples below which the rows are not shared out to thr
 TAIL_TAU = 60.0         # length of the explicit ramp behind the tail map, time constants
 
 
-def default_workers() -> int:
-    """Threads for the filter passes: 2 where the machine has 2 or more cores, else 1."""
-    return 2 if (os.cpu_count() or 1) >= 2 else 1
-
-
 def _ramp_basis(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(Z_value, Z_slope): the lfilter state of the ramp steady state (`_ramp_zi`) at a
     sample of value u0 and slope s (per sample) is u0 Z_value + s Z_slope (it is linear)."""
@@ -634,7 +629,7 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
 
 
 def segmented_velocity(t_s, x_m, params: VelocityParams,
-                       workers: int | None = None) -> VelocityResult:
+                       workers: int = 1) -> VelocityResult:
     """Velocity of a run: split at gaps, dropouts and velocity breaks, filter each piece.
 
     Parameters
@@ -642,8 +637,10 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     t_s : 1-D array, s, strictly increasing (gaps allowed: a step > gap_factor x median step)
     x_m : 1-D array, m, NaN where the sensor dropped out
     params : VelocityParams (settings in s, Hz, m/s)
-    workers : threads for the filter passes of long runs (None: `default_workers()`); the
-        result does not depend on it beyond rounding (the spans overlap, `_filtfilt_span`)
+    workers : threads for the filter passes of runs of SPLIT_MIN samples or more (default 1:
+        on the shared 2-core machine 2 threads gained 2-6 % with a core free and mostly lost
+        7-17 % with both busy, docs/kinematics.md); the result is the same to the bit (each piece is
+        filtered alone, whichever thread takes it)
 
     The filter assumes equal steps inside a segment (the median step dt; jitter below
     gap_factor is ignored). Returns a VelocityResult (see there). Raises AnalysisError if t_s
@@ -665,7 +662,7 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     dt = float(np.median(steps[:: max(1, steps.size // 200_000)]))
     duration = float(t[-1] - t[0] + dt)
     params.check_for(dt, duration)
-    workers = default_workers() if workers is None else int(workers)
+    workers = int(workers)
     if workers < 1:
         raise ParamsError(f"segmented_velocity: workers = {workers} must be >= 1")
     flags = np.zeros(n, dtype=np.uint8)
