@@ -843,6 +843,7 @@ class _SampleSink:
         if records is None:
             mine = [(m[1], m[2]) for m in msgs if m[0] == cid]
         else:
+            records = bytes(records)  # slices of bytes are cheaper than of a memoryview
             mine = [(m[1], records[m[2]:m[3]]) for m in msgs if m[0] == cid]
         if not mine:
             return
