@@ -337,27 +337,28 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
                 for n, hc in (item.split() for item in inner.split(", "))}
 
     first, log1 = validate(2, "v1")
-    # within one validation, the calibrated model is the start model here (nothing to
-    # calibrate), so the second variant's simulations and fits are already hits
-    assert counts(log1) == {"fit_step_run": (4, 8), "sim_run": (2, 6),
-                            "trace_comparison": (2, 4), "whatif_c_re": (0, 1)}
+    # one entry per (experiment run, partner) pair; within one validation the calibrated model
+    # is the start model here (nothing to calibrate), so the second variant's pairs are hits;
+    # sim_run: the two table1 runs of the paper table
+    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif_c_re": (0, 1)}
     again, log2 = validate(2, "v2")
     assert again == first and all(h == n for h, n in counts(log2).values())
     plain, _ = validate(2, "v3", use_cache=False)
     assert plain == first
     grown, log3 = validate(3, "v4")
-    # the new run only: one on-demand simulation, one trace comparison, two step fits (it
-    # and its partner); the what-if table (same supply and volume) is reused
+    # the new run only: its pair (simulated on demand once); the what-if table (same supply
+    # and volume) and the table1 runs are reused
     assert {n: c - h for n, (h, c) in counts(log3).items()} == {
-        "fit_step_run": 2, "sim_run": 1, "trace_comparison": 1, "whatif_c_re": 0}
+        "pair": 1, "sim_run": 0, "whatif_c_re": 0}
     assert json.loads(grown)["matches"][2]["run_id"] == names[2][:-5]
-    for entry in (cache / "sim_run").rglob("*.pkl"):
+    for entry in (cache / "pair").rglob("*.pkl"):
         entry.write_bytes(b"not a pickle")
     damaged, log4 = validate(3, "v5")
     assert damaged == grown
-    # the five distinct simulations (three runs, two table1 runs) are recomputed; the second
-    # variant's lookups of the three runs then hit the rewritten entries
-    assert counts(log4)["sim_run"] == (3, 8)
+    # the three damaged pairs are recomputed, the second variant's lookups of them then hit
+    assert counts(log4)["pair"] == (3, 6)
+    # the cache holds results, not samples: a few kB per pair
+    assert sum(f.stat().st_size for f in (cache / "pair").rglob("*.pkl")) < 3 * 200_000
 
 
 def test_content_key_is_exact_and_refuses_what_it_cannot_hash():

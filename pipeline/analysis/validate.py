@@ -792,47 +792,73 @@ class OnDemand:
     model: ModelParams
 
 
+def _decimated(table: pd.DataFrame, max_points: int) -> pd.DataFrame:
+    """Every k-th row, k = ceil(rows / max_points): what the trace plots keep (idempotent)."""
+    step = max(1, math.ceil(len(table) / max_points))
+    return table.iloc[::step].reset_index(drop=True) if step > 1 else table
+
+
+def _pair_results(e_meta: dict, e_samples: pd.DataFrame, s_meta: dict, s_samples: pd.DataFrame,
+                  *, drop_fraction: float, kin: KinematicsParams, step_params,
+                  trace_max_points: int) -> dict:
+    rows, table = trace_comparison(e_meta, e_samples, s_samples, kin)
+    out = {"partner_meta": dict(s_meta), "rows": rows,
+           "table": _decimated(table, trace_max_points), "scalars": None, "fits": None}
+    del table
+    if scenario_key(e_meta)["experiment"] == "cyclic":
+        out["scalars"] = (run_scalars(e_meta, e_samples, kin, drop_fraction),
+                          run_scalars(s_meta, s_samples, kin, drop_fraction))
+    else:
+        from pipeline.analysis.stepfit import fit_step_run
+        out["fits"] = (fit_step_run(e_meta, e_samples, step_params),
+                       fit_step_run(s_meta, s_samples, step_params))
+    return out
+
+
 def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
-              memo: Memo, keep_aligned) -> dict:
+              trace_max_points: int, memo: Memo) -> dict:
     """The per-run work of one experiment run and its partner (a run, or OnDemand: simulated
-    here from the experiment's spec): trace comparison, cyclic-run scalars or step fits.
+    here from the experiment's spec): trace comparison (with the aligned traces decimated as
+    the plots use them), cyclic-run scalars or step fits.
 
     task = (experiment run, partner). A top-level function of picklable arguments, so that
-    compare_variant can hand pairs to worker processes. Returns {"partner_meta", "rows",
-    "table" (None unless the run is in keep_aligned), "scalars": (exp, sim) or None, "fits":
-    (exp row, sim row) or None, "error": None or the AircapError text, "memo": (hits,
-    misses) of this pair, when the memo counts them}."""
+    compare_variant can hand pairs to worker processes. Through `memo` as one entry per pair,
+    keyed by the experiment run's content and the partner's: its content, or for OnDemand the
+    model and spec it is simulated from, so that a known pair costs no simulation and the
+    cache holds no samples (only results: rows, scalars, fits, a decimated table). Returns
+    {"partner_meta", "rows", "table", "scalars": (exp, sim) or None, "fits": (exp row, sim row)
+    or None, "error": None or the AircapError text, "memo": (hits, misses) of this pair}."""
     e, partner = task
     # a memo that counts is copied, so that the counts of this pair come back (also from a
     # worker process) and the caller adds them up
     memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
-    out = {"partner_meta": None, "rows": [], "table": None, "scalars": None, "fits": None,
-           "error": None}
     try:
+        e_samples = e.samples                                 # read once here
+        de = content_key(e.meta, e_samples)
         if isinstance(partner, OnDemand):
-            partner = Run(*memo_sim_run(memo, model_for_run(partner.model, e.meta),
-                                        spec_for_run(e.meta, e.samples)))
-        s = partner
-        out["partner_meta"] = dict(s.meta)
-        e_samples, s_samples = e.samples, s.samples         # read once here
-        de, ds = content_key(e.meta, e_samples), content_key(s.meta, s_samples)
-        rows, table = memo("trace_comparison", (de, ds, kin),
-                           lambda: trace_comparison(e.meta, e_samples, s_samples, kin))
-        out["rows"] = [dict(r) for r in rows]
-        rid = e.meta.get("run_id", "")
-        if keep_aligned is None or rid in keep_aligned:
-            out["table"] = table
-        del table
-        if scenario_key(e.meta)["experiment"] == "cyclic":
-            out["scalars"] = tuple(
-                dict(memo("run_scalars", (k, kin, drop_fraction),
-                          lambda m=m, x=x: run_scalars(m, x, kin, drop_fraction)))
-                for m, x, k in ((e.meta, e_samples, de), (s.meta, s_samples, ds)))
+            model = model_for_run(partner.model, e.meta)
+            spec = spec_for_run(e.meta, e_samples)
+            ds = content_key("simulated on demand", model, spec)
+
+            def partner_data():
+                return sim_run(model, spec)
         else:
-            out["fits"] = (_fit_row(memo, Run(e.meta, e_samples), de, step_params),
-                           _fit_row(memo, Run(s.meta, s_samples), ds, step_params))
+            s_samples = partner.samples
+            ds = content_key(partner.meta, s_samples)
+
+            def partner_data():
+                return partner.meta, s_samples
+        params = (drop_fraction, kin, step_params, trace_max_points)
+
+        def compute():
+            s_meta, s_samples = partner_data()
+            return _pair_results(e.meta, e_samples, s_meta, s_samples, drop_fraction=drop_fraction,
+                                 kin=kin, step_params=step_params,
+                                 trace_max_points=trace_max_points)
+        out = dict(memo("pair", (de, ds, params), compute))
+        out["error"] = None
     except AircapError as exc:
-        out["error"] = str(exc)
+        out = {"error": str(exc)}
     out["memo"] = (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))
     return out
 
@@ -846,8 +872,9 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     scenario with that model); a partner that cannot be simulated (AircapError) puts its run
     in "skipped". The per-run work (pair_work) goes through `mapper` (map, or a process pool's
     map: the pairs are independent), and each pair is let go after its results are taken, so
-    memory holds about one pair per worker: the aligned trace tables are kept only for run ids
-    in `keep_aligned` (None: all). fit: FitParams of pipeline.stages.fit (step fits and knee).
+    memory holds about one pair per worker: the aligned trace tables, decimated to at most
+    params.trace_max_points rows as the plots use them, are kept only for run ids in
+    `keep_aligned` (None: all). fit: FitParams of pipeline.stages.fit (step fits and knee).
     memo: caches the per-run work (pipeline.memo).
     Returns {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps":
     DataFrame, "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame,
@@ -857,7 +884,8 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     import functools
 
     work = functools.partial(pair_work, drop_fraction=params.speed_drop_fraction, kin=kin,
-                             step_params=fit.step, memo=memo, keep_aligned=keep_aligned)
+                             step_params=fit.step, trace_max_points=params.trace_max_points,
+                             memo=memo)
     traces, scalars, aligned, es, ss, used, skipped = [], [], {}, {}, {}, [], []
     step_e, step_s, partner_meta = [], [], {}
     for e, res in zip(exps, mapper(work, zip(exps, partners))):
@@ -874,22 +902,22 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
         sm = res["partner_meta"]
         partner_meta[rid] = sm
         key = scenario_key(e.meta)
-        rows = res["rows"]
+        rows = [dict(r) for r in res["rows"]]
         for r in rows:
             r["run_id"] = rid
             r["sim_run_id"] = sm.get("run_id", "")
         traces += compare_traces(rows, key, params, variant, is_synthetic(e.meta))
-        if res["table"] is not None:
+        if keep_aligned is None or rid in keep_aligned:
             aligned[rid] = res["table"]
         if res["scalars"] is not None:
-            a, b = res["scalars"]
+            a, b = (dict(x) for x in res["scalars"])
             es[a["run_id"]], ss[a["run_id"]] = a, b
             for row in compare_scalars(a, b, params, variant):
                 row["run_id"] = a["run_id"]
                 scalars.append(row)
         if res["fits"] is not None:
-            step_e.append(res["fits"][0])
-            step_s.append(res["fits"][1])
+            step_e.append(dict(res["fits"][0]))
+            step_s.append(dict(res["fits"][1]))
     exp_steps, sim_steps = pd.DataFrame(step_e), pd.DataFrame(step_s)
     if len(sim_steps):
         sim_steps["source"] = SIM_SOURCE       # one curve per side, whatever the partner run
