@@ -28,10 +28,11 @@ def test_cached_kinematics_gives_the_same_outputs_without_recomputing(ingested, 
     original = kin_stage.kinematics_for_run
     monkeypatch.setattr(kin_stage, "kinematics_for_run",
                         lambda *a, **k: calls.append(1) or original(*a, **k))
-    assert main(args + ["--out", str(tmp_path / "b")]) == 0
+    # "a" ran in two worker processes (the default); counting calls needs one process
+    assert main(args + ["--out", str(tmp_path / "b"), "--workers", "1"]) == 0
     assert calls == []
     assert main(["kinematics", str(ingested), "--out", str(tmp_path / "c"), "--params",
-                 str(ROOT / "params.yaml")]) == 0
+                 str(ROOT / "params.yaml"), "--workers", "1"]) == 0
     assert len(calls) == len(list((ingested / "runs").glob("*.parquet")))
     for name in ("strokes.csv", "stick_slip.csv", "runs.csv"):
         a = (tmp_path / "a" / name).read_bytes()

@@ -78,3 +78,22 @@ def test_stage_missing_inventory_is_exit_2(tmp_path, capsys):
     rc = main(["kinematics", str(tmp_path), "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "no inventory" in capsys.readouterr().err
+
+
+def test_worker_processes_give_the_same_tables(tmp_path):
+    """--workers 2 (the default: runs in two processes) and --workers 1: identical outputs."""
+    ingest = _ingest_dir(tmp_path)
+    params = tmp_path / "params.yaml"
+    repo_params = yaml.safe_load(open("params.yaml", encoding="utf-8"))
+    params.write_text(yaml.safe_dump({"kinematics": repo_params["kinematics"]}))
+    outs = {}
+    for w in (1, 2):
+        out = tmp_path / f"kin{w}"
+        assert main(["kinematics", str(ingest), "--out", str(out), "--params", str(params),
+                     "--workers", str(w), "--exit-zero"]) == 0
+        outs[w] = out
+    for name in ("strokes.csv", "stick_slip.csv", "runs.csv", "velocity/syn-100.parquet",
+                 "velocity/syn-500.parquet"):
+        assert (outs[1] / name).read_bytes() == (outs[2] / name).read_bytes(), name
+    assert main(["kinematics", str(ingest), "--out", str(tmp_path / "k0"), "--params",
+                 str(params), "--workers", "0"]) == 2

@@ -15,6 +15,7 @@ ingest, unreadable or could not be analysed (see runs.csv; 0 with --exit-zero, f
 from __future__ import annotations
 
 import argparse
+import contextlib
 import io
 import json
 import sys
@@ -29,7 +30,7 @@ from pipeline.analysis.kinematics import (RUN_COLUMNS, KinematicsParams, RunKine
                                           kinematics_for_run, kinematics_params)
 from pipeline.analysis.stickslip import EVENT_COLUMNS
 from pipeline.analysis.strokes import STROKE_COLUMNS
-from pipeline.errors import AircapError
+from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
 from pipeline.formats.parquet import read_run
 from pipeline.params import apply_overrides, load_params
@@ -99,11 +100,38 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
     return rk.strokes, rk.events, rk.summary
 
 
+@contextlib.contextmanager
+def _mapper(workers: int, n_tasks: int):
+    """A process pool's map over `workers` processes, or map for one worker or one task."""
+    if workers <= 1 or n_tasks <= 1:
+        yield map
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, n_tasks),
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        yield pool.map
+
+
+def _run_task(task: tuple) -> tuple:
+    """One run, for a worker process: (strokes, events, summary) or (None, None, why)."""
+    cache, run_id, run_path, velocity_path, params = task
+    try:
+        check_run_id(run_id)
+        return _cached_run(cache, run_path, velocity_path, params)
+    except (AircapError, OSError) as exc:
+        return None, None, str(exc)
+
+
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
-                          params: KinematicsParams, *, cache_dir: str | Path | None = None
+                          params: KinematicsParams, *, cache_dir: str | Path | None = None,
+                          workers: int = 1
                           ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, int]:
     """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
 
+    The runs are independent: with workers > 1 they are analysed in that many processes
+    (results in inventory order, the same tables as with one).
     Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
     kinematics (rejected at ingest, unreadable, or AnalysisError/ParamsError for that run:
     their runs.csv row says why). Raises InputFileError if the inventory is missing.
@@ -111,25 +139,28 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
     ingest_dir, out_dir = Path(ingest_dir), Path(out_dir)
     inv = _read_inventory(ingest_dir)
     cache = _run_cache(cache_dir, params)
-    strokes, events, runs = [], [], []
-    for rec in inv.to_dict("records"):
-        run_id = rec["run_id"]
-        base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
-        if rec["status"] == "rejected":
-            runs.append({**base, "status": "ingest_rejected",
-                         "reason": f"rejected at ingest: {rec.get('reason', '')}"})
-            continue
-        try:
-            check_run_id(run_id)
-            rel = rec.get("run_file") or f"runs/{run_id}.parquet"
-            st, ev, summary = _cached_run(cache, ingest_dir / rel,
-                                          out_dir / "velocity" / f"{run_id}.parquet", params)
-        except (AircapError, OSError) as exc:
-            runs.append({**base, "status": "failed", "reason": str(exc)})
-            continue
-        strokes.append(st)
-        events.append(ev)
-        runs.append({**summary, **base, "status": "ok", "reason": ""})
+    records = inv.to_dict("records")
+    tasks = [(cache, rec["run_id"], ingest_dir / (rec.get("run_file") or
+                                                  f"runs/{rec['run_id']}.parquet"),
+              out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
+             for rec in records if rec["status"] != "rejected"]
+    with _mapper(workers, len(tasks)) as mapper:
+        results = iter(mapper(_run_task, tasks))
+        strokes, events, runs = [], [], []
+        for rec in records:
+            run_id = rec["run_id"]
+            base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
+            if rec["status"] == "rejected":
+                runs.append({**base, "status": "ingest_rejected",
+                             "reason": f"rejected at ingest: {rec.get('reason', '')}"})
+                continue
+            st, ev, summary = next(results)
+            if st is None:
+                runs.append({**base, "status": "failed", "reason": summary})
+                continue
+            strokes.append(st)
+            events.append(ev)
+            runs.append({**summary, **base, "status": "ok", "reason": ""})
     strokes_df = (pd.concat(strokes, ignore_index=True) if strokes
                   else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
     events_df = (pd.concat(events, ignore_index=True) if events
@@ -156,6 +187,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="per-run result cache: a run whose file, parameters and code are "
                              "unchanged is not analysed again")
+    parser.add_argument("--workers", type=int, default=2, metavar="N",
+                        help="processes for the runs (default: %(default)s; 1: none)")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some runs have no kinematics (they are still "
                              "listed in runs.csv with the reason), for dvc repro")
@@ -163,8 +196,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     params = kinematics_params(apply_overrides(load_params(args.params), args.set))
+    if args.workers < 1:
+        raise ParamsError(f"--workers {args.workers}: must be at least 1")
     strokes, events, runs, n_problems = kinematics_ingest_dir(args.ingest_dir, args.out, params,
-                                                              cache_dir=args.cache)
+                                                              cache_dir=args.cache,
+                                                              workers=args.workers)
     out = Path(args.out)
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
