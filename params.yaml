@@ -105,6 +105,10 @@ emulate:
     - {scenario: step-sweep, supply_gauge_pa: 6.0e+5, format: mcap-sample, sample_rate_hz: 500.0}
     - {scenario: cyclic-reservoir, format: mcap-block, sample_rate_hz: 1000.0, damage: truncate}
     - {scenario: cyclic-atmosphere, format: plc-csv, sample_rate_hz: 100.0, damage: unknown-unit}
+    # a second rig whose supply line is restricted (model set emulated-stickslip, docs/model.md):
+    # the capture run slows, sticks and slips 7 times, then stalls
+    - {scenario: cyclic-reservoir, format: mcap-block, sample_rate_hz: 1000.0,
+       parameter_set: emulated-stickslip, rig_id: emu-02}
 
 kinematics:
   # velocity, strokes, stick-slip (pipeline/analysis/{velocity,strokes,stickslip}.py; definitions

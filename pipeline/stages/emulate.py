@@ -40,6 +40,8 @@ class EmulatedRun:
     sample_rate_hz: float
     supply_gauge_pa: float | None = None   # pick one supply of a sweep scenario
     damage: str = ""                       # "", "truncate", "unknown-unit"
+    parameter_set: str | None = None       # another model set for this run (default: the block's)
+    rig_id: str | None = None              # another rig for this run (default: the block's)
 
     def check(self, where: str) -> None:
         if self.format not in FORMATS:
@@ -77,9 +79,10 @@ def _run_id(rig_id: str, started_at: str, spec) -> str:
 def emulated_logs(params: dict) -> list[tuple[str, bytes]]:
     """(file name, file bytes) of every emulated log, in a fixed order."""
     cfg = build(EmulateParams, block(params, "emulate"), "emulate")
-    model = model_params(params, cfg.parameter_set)
     files, k = [], 0
     for i, entry in enumerate(cfg.runs):
+        model = model_params(params, entry.parameter_set or cfg.parameter_set)
+        rig_id = entry.rig_id or cfg.rig_id
         specs = scenario_specs(params, entry.scenario)
         if entry.supply_gauge_pa is not None:
             specs = [s for s in specs if s.supply_gauge_pa == entry.supply_gauge_pa]
@@ -91,10 +94,10 @@ def emulated_logs(params: dict) -> list[tuple[str, bytes]]:
             sim = simulate(model, spec, sample_rate_hz=entry.sample_rate_hz)
             start_ns, started_at = start_time(cfg.started_at, 120.0 * k)
             k += 1
-            run_id = _run_id(cfg.rig_id, started_at, spec)
+            run_id = _run_id(rig_id, started_at, spec)
             if entry.damage:
                 run_id += f"_{entry.damage}"
-            meta = {**sim.meta, "rig_id": cfg.rig_id, "run_id": run_id, "source": "emulated",
+            meta = {**sim.meta, "rig_id": rig_id, "run_id": run_id, "source": "emulated",
                     "started_at": started_at, "operator": "aircap emulate",
                     "sample_rate_hz": f"{entry.sample_rate_hz:g}",
                     "notes": f"SYNTHETIC: simulator (parameter set {model.name}) + sensor noise "
