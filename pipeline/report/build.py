@@ -1246,8 +1246,12 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     inv = frame_or(inputs.inventory)
     synthetic_note = ""
     if inv is not None and inv["source"].isin(SYNTHETIC_SOURCES).any():
+        sets = sorted({str(m.get("emulated_parameter_set")) for m in inputs.meta.values()
+                       if m.get("source") in SYNTHETIC_SOURCES and m.get("emulated_parameter_set")})
+        named = (f"parameter set{'s' if len(sets) > 1 else ''} {', '.join(sets)}" if sets
+                 else "its emulated parameter sets")
         synthetic_note = ("The experiment data in this report are SYNTHETIC: source=emulated runs "
-                          "were made by the simulator (parameter set emulated) with sensor noise "
+                          f"were made by the simulator ({named}) with sensor noise "
                           "and quantization (`aircap emulate`); they are not measurements.")
     return {"title": params.title, "page_size": params.page_size,
             "synthetic_note": synthetic_note,
