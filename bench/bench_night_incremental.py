@@ -39,6 +39,14 @@ def logs_for_day(params: dict, day: int, runs=None) -> list[tuple[str, bytes]]:
     return emulated_logs(p)
 
 
+def drop_folder(folder: Path, logs: list[tuple[str, bytes]]) -> Path:
+    """A new drop folder holding `logs` ((file name, bytes) pairs)."""
+    folder.mkdir()
+    for name, data in logs:
+        (folder / name).write_bytes(data)
+    return folder
+
+
 def night(project: Path, drop: Path, name: str) -> tuple[float, float]:
     """Run one night; return (wall seconds, seconds of the report stage from its log line)."""
     # the clone's own code, not the (editable) checkout's working tree, which may change
@@ -76,13 +84,8 @@ def main() -> None:
     shutil.rmtree(w, ignore_errors=True)
     w.mkdir(parents=True)
     params = load_params(ROOT / "params.yaml")
-    many = w / "many"
-    many.mkdir()
-    n = 0
-    for b in range(args.batches):
-        for name, data in logs_for_day(params, 1 + b):
-            (many / name).write_bytes(data)
-            n += 1
+    first = [log for b in range(args.batches) for log in logs_for_day(params, 1 + b)]
+    many, n = drop_folder(w / "many", first), len(first)
     step5 = [dict(params["emulate"]["runs"][3])]  # the 5 bar step sweep: one new file a night
     new_logs = logs_for_day(params, 28, step5)
     big = w / "project_many"
@@ -92,21 +95,15 @@ def main() -> None:
     t1, _ = night(big, many, "2026-12-20")
     inc, inc_rep, single, single_rep = [], [], [], []
     for k in range(args.repeat):
-        name, data = new_logs[(4 + k) % len(new_logs)]
-        one = w / f"one{k}"
-        one.mkdir()
-        (one / name).write_bytes(data)
-        t, r = night(big, one, f"2026-12-{21 + k}")
+        log = new_logs[(4 + k) % len(new_logs)]
+        t, r = night(big, drop_folder(w / f"one{k}", [log]), f"2026-12-{21 + k}")
         inc.append(t)
         inc_rep.append(r)
         # the same log alone in a fresh project (no raw/emulated): the single-run night
         small = w / f"project_single{k}"
         subprocess.run(["git", "clone", "-q", str(ROOT), str(small)], check=True)
         shutil.rmtree(small / "raw" / "emulated")
-        solo = w / f"single{k}"
-        solo.mkdir()
-        (solo / name).write_bytes(data)
-        t, r = night(small, solo, f"2026-12-{21 + k}")
+        t, r = night(small, drop_folder(w / f"single{k}", [log]), f"2026-12-{21 + k}")
         single.append(t)
         single_rep.append(r)
         shutil.rmtree(small)

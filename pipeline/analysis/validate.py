@@ -762,20 +762,10 @@ class Run:
     samples: pd.DataFrame
 
 
-def memo_sim_run(memo: Memo, model: ModelParams, spec: RunSpec) -> tuple[dict, pd.DataFrame]:
-    """sim_run(model, spec), through `memo` (a simulation depends on nothing else)."""
-    return memo("sim_run", (model, spec), lambda: sim_run(model, spec))
-
-
-def _fit_row(memo: Memo, run, run_key: str, step_params) -> dict:
+def _steps_table(runs: list[Run], step_params) -> pd.DataFrame:
     from pipeline.analysis.stepfit import fit_step_run
-    return dict(memo("fit_step_run", (run_key, step_params),
-                     lambda: fit_step_run(run.meta, run.samples, step_params)))
-
-
-def _steps_table(runs: list[Run], step_params, memo: Memo = no_memo) -> pd.DataFrame:
-    return pd.DataFrame([_fit_row(memo, r, content_key(r.meta, r.samples), step_params)
-                         for r in runs])
+    rows = [fit_step_run(r.meta, r.samples, step_params) for r in runs]
+    return pd.DataFrame(rows)
 
 
 def _knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
@@ -1077,7 +1067,8 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
     t1 = {}
     for ex in ("atmosphere", "reservoir"):
-        meta, samples = memo_sim_run(memo, table1, table1_specs[ex])
+        meta, samples = memo("sim_run", (table1, table1_specs[ex]),
+                             lambda ex=ex: sim_run(table1, table1_specs[ex]))
         t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
     exp_long = _longest([e for e in used if e.meta.get("experiment") == "cyclic"])
     sim_s = {ex: _five_bar_cyclic(exp_long, before["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}

@@ -120,9 +120,7 @@ class DiskMemo:
         try:
             with open(path, "rb") as fh:
                 value = pickle.load(fh)
-        except FileNotFoundError:
-            pass
-        except Exception:           # damaged entry (kill -9 cannot leave one, a disk error can)
+        except Exception:   # missing, or damaged (kill -9 cannot leave one, a disk error can)
             pass
         else:
             self.hits[name] = self.hits.get(name, 0) + 1

@@ -15,7 +15,6 @@ ingest, unreadable or could not be analysed (see runs.csv; 0 with --exit-zero, f
 from __future__ import annotations
 
 import argparse
-import contextlib
 import io
 import json
 import sys
@@ -33,6 +32,7 @@ from pipeline.analysis.strokes import STROKE_COLUMNS
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
 from pipeline.formats.parquet import read_run
+from pipeline.parallel import process_map
 from pipeline.params import apply_overrides, load_params
 from pipeline.schema import check_run_id
 
@@ -100,20 +100,6 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
     return rk.strokes, rk.events, rk.summary
 
 
-@contextlib.contextmanager
-def _mapper(workers: int, n_tasks: int):
-    """A process pool's map over `workers` processes, or map for one worker or one task."""
-    if workers <= 1 or n_tasks <= 1:
-        yield map
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(min(workers, n_tasks),
-                             mp_context=multiprocessing.get_context("fork")) as pool:
-        yield pool.map
-
-
 def _run_task(task: tuple) -> tuple:
     """One run, for a worker process: (strokes, events, summary) or (None, None, why)."""
     cache, run_id, run_path, velocity_path, params = task
@@ -144,7 +130,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                                                   f"runs/{rec['run_id']}.parquet"),
               out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
              for rec in records if rec["status"] != "rejected"]
-    with _mapper(workers, len(tasks)) as mapper:
+    with process_map(workers, len(tasks)) as mapper:
         results = iter(mapper(_run_task, tasks))
         strokes, events, runs = [], [], []
         for rec in records:

@@ -16,7 +16,6 @@ not be compared (listed in validation.json "skipped"); 2: could not run.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 from pathlib import Path
@@ -32,6 +31,7 @@ from pipeline.ingest.api import stored_runs
 from pipeline.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
+from pipeline.parallel import process_map
 from pipeline.params import apply_overrides, block, build, load_params
 from pipeline.stages.fit import fit_params
 
@@ -64,21 +64,6 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
     for name, table in plots.items():
         with atomic_open(out / "plots" / name, "w", encoding="utf-8", newline="") as fh:
             table.to_csv(fh, index=False)
-
-
-@contextlib.contextmanager
-def pair_mapper(workers: int, n_runs: int):
-    """map over `workers` processes (the per-run pairs are independent; results in order), or
-    the builtin map for one worker or one run. The pool is shut down on leaving, also on
-    an error or an interrupt."""
-    if workers <= 1 or n_runs <= 1:
-        yield map
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        yield pool.map
 
 
 def validation_memo(cache_dir: str | Path):
@@ -117,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
     memo = validation_memo(args.cache) if args.cache else no_memo
-    with pair_mapper(vp.workers, len(runs)) as mapper:
+    with process_map(vp.workers, len(runs)) as mapper:
         validation, metrics, plots = validation_report(
             runs, vp=vp, kin=kinematics_params(params), fit=fit_params(params),
             start=model_params(params, vp.model_set), table1=model_params(params, "table1"),
