@@ -219,7 +219,7 @@ def baseline_read_csv(path, skip):
 def ours_read(path):
     with open(path, "rb") as fh:
         if str(path).endswith(".csv"):
-            return read_plc_csv(fh, str(path), file_path=str(path))
+            return read_plc_csv(fh, str(path))
         return read_mcap(fh, str(path))
 
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.errors import InputFileError
-from pipeline.formats.plc_csv import DEFAULT_ORDER, read_plc_csv, write_plc_csv
+from pipeline.formats.plc_csv import DEFAULT_ORDER, SLICE_BYTES, read_plc_csv, write_plc_csv
 from pipeline.formats.sniff import sniff
 from test_ingest_support import synthetic_run
 
@@ -68,8 +68,10 @@ def test_every_csv_variant_parses_to_the_same_table(v):
     assert sniff(data[:4096]) == "plc-csv"
     run = read_plc_csv(io.BytesIO(data), "v.csv")
     _check(run, meta, cols)
-    if not v["reservoir"]:
-        assert b"pR" not in data
+    if not v["reservoir"]:  # no pR column in the header row (metadata may say anything)
+        header = next(line for line in data.removeprefix(b"\xef\xbb\xbf").split(b"\n")
+                      if not line.startswith(b"#"))
+        assert b"pR" not in header
 
 
 def test_the_spec_example_parses():
@@ -107,9 +109,11 @@ HEADER = "# run_id=r\nTime [ms];Position [mm];pA [bar];pB [bar];pS [bar];Valve\n
     ("# run_id=r\n# only metadata\n", r"no header row"),
     ("# run_id=r\n# p_atm_pa=1 bar\n" + HEADER[11:] + "0;1;1;1;1;0\n", r"p_atm_pa='1 bar'"),
 ])
-def test_bad_exports_are_named(text, match):
+@pytest.mark.parametrize("slice_bytes", [SLICE_BYTES, 1, 17])
+def test_bad_exports_are_named(text, match, slice_bytes):
+    # slice_bytes=1: every line is parsed on its own; 17: slices of one or two lines
     with pytest.raises(InputFileError, match=match) as info:
-        read_plc_csv(io.BytesIO(text.encode()), "bad.csv")
+        read_plc_csv(io.BytesIO(text.encode()), "bad.csv", slice_bytes=slice_bytes)
     assert str(info.value).startswith("bad.csv: ")
 
 
@@ -157,3 +161,76 @@ def test_files_parsed_from_their_path_report_the_same_errors(tmp_path, rows, mat
         read_log(path)
     path.write_text(HEADER + "0;1;1;1;1;0\n1;2;1;1;1;1\n", encoding="utf-8")
     assert read_log(path).signals["x_m"].tolist() == [0.001, 0.002]
+
+
+# ----------------------------------------------------------------------- slices and threads
+# The data rows are parsed in slices of whole lines, in threads. Whatever the slicing, the
+# table and every error message must be the same as for one slice.
+
+ROWS = [f"{i};{i % 7};1,{i};2;3;{i % 2}" for i in range(40)]
+
+
+def _read_text(text: str, slice_bytes: int, threads: int = 2):
+    return read_plc_csv(io.BytesIO(text.encode()), "s.csv", slice_bytes=slice_bytes,
+                        threads=threads)
+
+
+def _same_run(a, b):
+    assert np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.valve, b.valve)
+    for name in SIGNALS:
+        np.testing.assert_array_equal(a.signals[name], b.signals[name])
+    assert a.damage == b.damage and a.notes == b.notes
+
+
+@settings(max_examples=40, deadline=None)
+@given(slice_bytes=st.integers(1, 400), threads=st.sampled_from([1, 2, 3]),
+       blank_after=st.sets(st.integers(0, 39), max_size=4), crlf=st.booleans(),
+       cut=st.booleans(), extra_column=st.booleans())
+def test_any_slicing_gives_the_table_of_one_slice(slice_bytes, threads, blank_after, crlf, cut,
+                                                  extra_column):
+    header = "Time [ms];Position [mm];pA [bar];pB [bar];pS [bar];Valve"
+    rows = list(ROWS)
+    if extra_column:  # a column that is not a rig column: read with usecols, checked exactly
+        header += ";Comment"
+        rows = [r + ";ok" for r in rows]
+    lines = []
+    for i, r in enumerate(rows):
+        lines.append(r)
+        if i in blank_after:
+            lines.append("")
+    text = "# run_id=r\n" + header + "\n" + "\n".join(lines) + "\n"
+    if cut:  # the last row loses its last fields and its line end
+        text = text.rstrip("\n")
+        text = text[:text.rindex(";")]
+    if crlf:
+        text = text.replace("\n", "\r\n")
+    whole = _read_text(text, SLICE_BYTES, threads=1)
+    assert whole.n_samples == 40 - cut
+    _same_run(_read_text(text, slice_bytes, threads), whole)
+
+
+@pytest.mark.parametrize("slice_bytes", [SLICE_BYTES, 1, 30, 100])
+@pytest.mark.parametrize("bad, match", [
+    (lambda r: r[:25] + ["25;1;1;1;1;0;9"] + r[26:], r"^s.csv: line 28 has 7 field\(s\)"),
+    # a long row that makes up for a short one in the same slice is still found
+    (lambda r: r[:25] + ["25;1;1;1;1;0;9", "26;1;1;1;0"] + r[27:],
+     r"line 28 has 7 field\(s\); the header row has 6 \(separator ';'\); 2 such line"),
+    (lambda r: r[:30] + ["30;1;x;1;1;0"] + r[31:], r"not a number|first on line 33: 'x'"),
+    (lambda r: r[:30] + [";1;1;1;1;0"] + r[31:], r"column Time: 1 empty .* data row 31"),
+    (lambda r: r[:33] + ["33;1;1;1;1;2,5"] + r[34:], r"column Valve: value 2.5 on data row 34"),
+])
+def test_errors_name_the_line_in_the_file_whatever_the_slicing(slice_bytes, bad, match):
+    header = "# run_id=r\nTime [ms];Position [mm];pA [bar];pB [bar];pS [bar];Valve\n"
+    rows = [f"{i};1;1;1;1;{i % 2}" for i in range(40)]
+    with pytest.raises(InputFileError, match=match):
+        _read_text(header + "\n".join(bad(rows)) + "\n", slice_bytes)
+
+
+def test_a_non_number_is_named_with_its_line_from_a_file(tmp_path):
+    from pipeline.formats.sniff import read_log
+    rows = [f"{i};1;1;1;1;0" for i in range(9000)]
+    rows[8321] = "8321;1;1;1.5x;1;0"  # past the first 64 KiB, where the decimal mark is sniffed
+    path = tmp_path / "big.csv"
+    path.write_text(HEADER + "\n".join(rows) + "\n", encoding="utf-8")
+    with pytest.raises(InputFileError, match=r"decimal='\.'\): could not convert .* first on line 8324: '1\.5x'$"):
+        read_log(path)

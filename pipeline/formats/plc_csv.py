@@ -6,8 +6,12 @@ The reader (`read_plc_csv`) returns the same normalized columns as the MCAP read
 """
 from __future__ import annotations
 
+import csv
 import io
+import mmap
 import re
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from typing import BinaryIO, TextIO
 
 import numpy as np
@@ -106,11 +110,12 @@ _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*(?:\[\s*([^\]]*?)\s
 _NAME_TO_COLUMN = {v.lower(): k for k, v in HEADER_NAMES.items()}
 REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
 PROBE_BYTES = 1 << 16
-CSV_SLICE_ROWS = 1 << 18
+SLICE_BYTES = 16 << 20  # data rows parsed per pandas call
+DEFAULT_THREADS = 2
 
 
 def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
-                 file_path: str | None = None) -> LogRun:
+                 threads: int = DEFAULT_THREADS, slice_bytes: int = SLICE_BYTES) -> LogRun:
     """Read a PLC CSV export from a binary stream into a `LogRun` (SI units, absolute Pa).
 
     Detects the separator (``;`` or ``,``) from the header row and the decimal mark from the
@@ -118,8 +123,8 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     may be absent (then p_r_pa is NaN). Time is from the run's first sample (``t_absolute``
     False). Gauge pressures become absolute with meta ``p_atm_pa`` (default 101325 Pa).
 
-    `path` is used in messages. `file_path`, if given, is the file `stream` reads (opened by
-    the caller): pandas then parses from the path, which is faster than from a Python stream.
+    `path` is used in messages. A real file is memory-mapped, not copied; its data rows are
+    parsed in slices of about `slice_bytes` in `threads` threads (see `_Body`).
 
     Raises InputFileError naming the file and the problem: not UTF-8, no header row, a missing
     or repeated column, a missing or unknown unit, rows that do not parse as numbers, empty
@@ -127,9 +132,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     """
     data = _contents(stream)
     bom = data[:3] == b"\xef\xbb\xbf"
-    if bom:
-        data = data[3:]
-    head = data[:PROBE_BYTES]
+    head = data[3 if bom else 0:PROBE_BYTES]
     lines = head.split(b"\n")
     meta: dict[str, str] = {}
     notes: list[str] = []
@@ -198,90 +201,28 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
         sample = b"\n".join(lines[header_line_no + 1:-1])
         if b"," in sample:
             decimal = ","
-    body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1])
-    n_seps = header_text.count(sep)
-    # With every column read, pandas itself refuses rows with too many fields; with unknown
-    # columns left out (usecols) it would drop extra fields silently, so check every row then.
-    all_columns = len(usecols) == len(cells)
-    body_end, damage, n_rows = _check_field_counts(data, body_start, sep, n_seps,
-                                                   header_line_no + 2, path,
-                                                   exact=not all_columns)
-    if body_end < len(data):
-        source = io.BytesIO(data[:body_end])
-    elif file_path is not None and not bom:
-        source = file_path
-        data = None  # pandas reads the file itself: free the copy before it parses
-    else:
-        source = io.BytesIO(data)
-    # Parsed in slices straight into preallocated columns: pandas' parser needs about three
-    # times its output while it works, so one slice at a time keeps the peak near 1x.
-    arrays = {c: np.empty(n_rows, dtype=np.float64) for c in names}
-    pos = 0
-    try:
-        with pd.read_csv(source, sep=sep, decimal=decimal, skiprows=skip, header=0,
-                         usecols=None if all_columns else usecols, dtype=np.float64,
-                         encoding="utf-8", engine="c", skip_blank_lines=True,
-                         chunksize=CSV_SLICE_ROWS) as reader:
-            for part in reader:
-                if all_columns:
-                    part = part.iloc[:, usecols]
-                k = len(part)
-                if pos + k > n_rows:  # cannot happen when the line count is right; be safe
-                    grown = max(pos + k, 2 * n_rows)
-                    arrays = {c: np.concatenate([a[:pos], np.empty(grown - pos)])
-                              for c, a in arrays.items()}
-                    n_rows = grown
-                for j, c in enumerate(names):
-                    arrays[c][pos:pos + k] = part.iloc[:, j].to_numpy(dtype=np.float64)
-                pos += k
-    except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
-        if data is None:
-            with open(file_path, "rb") as fh:
-                data = fh.read()
-        _check_field_counts(data, body_start, sep, n_seps, header_line_no + 2, path, exact=True)
-        problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputFileError(path, f"data rows do not parse as numbers "
-                                   f"(sep={sep!r}, decimal={decimal!r}): {problem}") from None
-    arrays = {c: a[:pos] for c, a in arrays.items()}
-    first_data_line = header_line_no + 2
-    for col in ("t_ns", "valve"):
-        bad = ~np.isfinite(arrays[col])
-        if bad.any():
-            first = int(np.flatnonzero(bad)[0])
-            raise InputFileError(path, f"column {HEADER_NAMES[col]}: {int(bad.sum())} empty or "
-                                       f"non-numeric value(s), first on data row {first + 1} "
-                                       f"(line {first_data_line + first} if no blank lines)")
-    t_unit = factors["t_ns"][0]
-    t_raw = arrays["t_ns"]
-    np.multiply(t_raw, 1e6 if t_unit == "ms" else 1e9, out=t_raw)
-    t_ns = np.rint(t_raw, out=t_raw).astype(np.int64)
+    body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1]) + (3 if bom else 0)
     p_atm = p_atm_from_meta(meta, path)
-    signals = {}
-    x_unit = factors["x_m"][0]
-    signals["x_m"] = arrays["x_m"]
-    if x_unit == "mm":
-        np.divide(signals["x_m"], 1000.0, out=signals["x_m"])  # our own arrays: in place
-    for col in PRESSURE_COLUMNS:
-        if col in arrays:
-            signals[col] = arrays[col]
-            np.multiply(signals[col], factors[col][1], out=signals[col])
-            np.add(signals[col], p_atm, out=signals[col])
-        else:
-            signals[col] = np.full(t_ns.size, np.nan)
-    valve = arrays["valve"]
-    valve_int = valve.astype(np.int64)
-    if not np.array_equal(valve_int, valve):
-        first = int(np.flatnonzero(valve_int != valve)[0])
-        raise InputFileError(path, f"column Valve: value {float(valve[first])!r} on data row "
-                                   f"{first + 1} is not an integer")
-    return LogRun(format="plc-csv", meta=meta, t_ns=t_ns, t_absolute=False,
-                  signals={k: signals[k] for k in SIGNALS}, valve=valve_int,
+    # file units -> SI: (multiply by, divide by, add); time to integer ns
+    units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else 1e9, 1.0, 0.0),
+             "x_m": (1.0, 1000.0 if factors["x_m"][0] == "mm" else 1.0, 0.0),
+             "valve": (1.0, 1.0, 0.0),
+             **{col: (factors[col][1], 1.0, p_atm) for col in PRESSURE_COLUMNS if col in names}}
+    body = _Body(data, body_start, sep=sep, decimal=decimal, n_seps=header_text.count(sep),
+                 usecols=usecols, first_line=header_line_no + 2, path=path)
+    # With every column read, pandas refuses rows with too many fields; with unknown columns
+    # left out (usecols) it would drop extra fields silently, so check every row then.
+    arrays, damage = body.parse(names, units, exact=len(usecols) != len(cells),
+                                threads=threads, slice_bytes=slice_bytes)
+    n = arrays["t_ns"].size
+    signals = {col: arrays[col] if col in arrays else np.full(n, np.nan) for col in SIGNALS}
+    return LogRun(format="plc-csv", meta=meta, t_ns=arrays["t_ns"], t_absolute=False,
+                  signals=signals, valve=arrays["valve"],
                   notes=notes, damage=damage, samples_lost_estimate=len(damage))
 
 
 def _contents(stream: BinaryIO):
     """The stream's bytes: a read-only memory map for a real file (no copy), else read()."""
-    import mmap
     import os
     try:
         fileno = stream.fileno()
@@ -292,53 +233,266 @@ def _contents(stream: BinaryIO):
     return stream.read()
 
 
-def _check_field_counts(data: bytes, start: int, sep: str, n_seps: int, first_line: int,
-                        path: str, *, exact: bool) -> tuple[int, list[str], int]:
-    """Check that every data row has the header's number of fields (pandas would silently
-    drop extra fields with `usecols` and pad short rows with NaN).
+@dataclass
+class _Rows:
+    """What one slice of the data rows holds, counted from its bytes."""
+    lo: int            # slice start (byte offset in the file)
+    hi: int            # slice end; after a dropped cut-short last line, that line's start
+    lines: int         # physical lines (line ends, plus a last line without one)
+    rows: int | None   # non-blank rows; None: the quick count did not settle it
+    bad: list = field(default_factory=list)   # (line index in the slice, fields) of bad lines
+    n_bad: int = 0
+    cut_last: str | None = None  # damage note when the last line is cut short and dropped
 
-    Returns (end of the data to parse, damage, number of data rows). A short last row without a line end (a file
-    cut while being written) is dropped and reported as damage; any other row with the wrong
-    field count raises InputFileError naming its line.
+
+class _Body:
+    """The data rows of one export, data[start:], parsed by pandas in slices of whole lines.
+
+    Slices are counted, then parsed, in `threads` threads (pandas' C tokenizer and number
+    conversion release the GIL), each straight into its rows of preallocated columns: peak
+    memory stays near the output, and a bad row is named by its line in the file.
     """
-    if len(data) <= start:
-        return len(data), [], 0
-    if not exact:
-        # Fast path: the separators add up to the header's count on every line. Only a long
-        # row can hide a short one, and pandas rejects long rows. Counted in slices, so no
-        # temporary the size of the file.
-        n_newlines = n_sep_total = 0
-        sep_code = ord(sep)
-        for lo in range(start, len(data), 1 << 24):
-            block = np.frombuffer(data, dtype=np.uint8, count=min(1 << 24, len(data) - lo),
-                                  offset=lo)
-            n_newlines += int(np.count_nonzero(block == 10))
-            n_sep_total += int(np.count_nonzero(block == sep_code))
-        n_lines = n_newlines + (0 if data[-1:] == b"\n" else 1)
-        if n_sep_total == n_lines * n_seps:
-            return len(data), [], n_lines
-    arr = np.frombuffer(data, dtype=np.uint8)[start:]
-    newlines = np.flatnonzero(arr == 10)
-    starts = np.concatenate(([0], newlines + 1))
-    ends = np.concatenate((newlines, [arr.size]))
-    if starts[-1] == arr.size:  # the file ends with a line break
-        starts, ends = starts[:-1], ends[:-1]
-    counts = np.add.reduceat((arr == ord(sep)).view(np.uint8), starts, dtype=np.int64)
-    lengths = ends - starts
-    cr = arr[np.maximum(ends - 1, 0)] == 13
-    lengths = lengths - (cr & (lengths > 0))
-    nonblank = lengths > 0
-    bad = (counts != n_seps) & nonblank
-    if not bad.any():
-        return len(data), [], int(nonblank.sum())
-    where = np.flatnonzero(bad)
-    last = starts.size - 1
-    cut_last = where[0] == last and ends[last] == arr.size
-    if cut_last:
-        return start + int(starts[last]), [
-            f"last line {first_line + last} is cut short ({int(counts[last]) + 1} of "
-            f"{n_seps + 1} fields, no line end): dropped"], int(nonblank.sum()) - 1
-    k = int(where[0])
-    raise InputFileError(path, f"line {first_line + k} has {int(counts[k]) + 1} field(s); the "
-                               f"header row has {n_seps + 1} (separator {sep!r})"
-                               + (f"; {where.size} such line(s)" if where.size > 1 else ""))
+
+    def __init__(self, data, start: int, *, sep: str, decimal: str, n_seps: int,
+                 usecols: list[int], first_line: int, path: str):
+        self.data, self.start = data, start
+        self.sep, self.decimal, self.n_seps = sep, decimal, n_seps
+        self.usecols, self.first_line, self.path = usecols, first_line, path
+
+    def parse(self, names: list[str], units: dict[str, tuple[float, float, float]], *,
+              exact: bool, threads: int = DEFAULT_THREADS, slice_bytes: int = SLICE_BYTES
+              ) -> tuple[dict[str, np.ndarray], list[str]]:
+        """Columns keyed by `names`, converted by `units` (name: multiply by, divide by, add),
+        and damage notes. ``t_ns`` comes out as int64 (rounded), ``valve`` as int64, the
+        others as float64.
+
+        exact: check every line's field count (needed when pandas reads only some columns:
+        it then drops extra fields silently); else a quick count per slice, and the exact one
+        only where the quick one does not add up (blank lines, short or long rows).
+        Raises InputFileError for a row with the wrong number of fields (other than a last
+        row cut short, which is dropped and reported), a value that is not a number, an
+        empty time or valve field, a valve value that is not an integer.
+        """
+        slices = _slices(self.data, self.start, len(self.data), slice_bytes)
+        counts = _pmap(lambda s: self._count(s, exact), slices, threads)
+        counts = [c if c.rows is not None else self._count((c.lo, c.hi), True) for c in counts]
+        self._raise_bad_lines(counts)
+        damage = [c.cut_last for c in counts if c.cut_last]
+        at = np.concatenate(([0], np.cumsum([c.rows for c in counts], dtype=np.int64)))
+        out = {name: np.empty(int(at[-1]), dtype=np.int64 if name in ("t_ns", "valve")
+                              else np.float64) for name in names}
+        jobs = [(c, int(at[i])) for i, c in enumerate(counts) if c.rows]
+        try:
+            found = _pmap(lambda job: self._parse_into(job[0], job[1], names, units, out),
+                          jobs, threads)
+        except _SliceError as err:
+            self._raise_value_error(err, counts)
+        self._raise_bad_values(found)
+        return out, damage
+
+    def _release(self, lo: int, hi: int) -> None:
+        """Unmap the pages of data[lo:hi] once read (a memory-mapped file only): they stay in
+        the page cache but leave this process's resident memory, which would otherwise grow
+        by the size of the file."""
+        if isinstance(self.data, mmap.mmap):
+            lo -= lo % mmap.PAGESIZE
+            self.data.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
+    # ------------------------------------------------------------------ counting
+
+    def _count(self, s: tuple[int, int], exact: bool) -> _Rows:
+        try:
+            return self._count_lines(*s, exact)
+        finally:
+            self._release(*s)
+
+    def _count_lines(self, lo: int, hi: int, exact: bool) -> _Rows:
+        block = np.frombuffer(self.data, dtype=np.uint8, count=hi - lo, offset=lo)
+        is_nl = block == 10
+        n_nl = int(np.count_nonzero(is_nl))
+        lines = n_nl + (0 if block[-1] == 10 else 1)
+        if not exact:
+            first_end = self.data.find(b"\n", lo, hi)
+            first_end = hi if first_end < 0 else first_end
+            seps = block == ord(self.sep)
+            if (int(np.count_nonzero(seps)) == lines * self.n_seps
+                    and int(np.count_nonzero(seps[:first_end - lo])) == self.n_seps):
+                # Every line has the header's field count, unless a long row makes up for a
+                # short one; pandas rejects the long row (it is not the first: checked).
+                return _Rows(lo, hi, lines, lines)
+            return _Rows(lo, hi, lines, None)
+        newlines = np.flatnonzero(is_nl)
+        starts = np.concatenate(([0], newlines + 1))
+        ends = np.concatenate((newlines, [block.size]))
+        if starts[-1] == block.size:  # the slice ends with a line end
+            starts, ends = starts[:-1], ends[:-1]
+        counts = np.add.reduceat((block == ord(self.sep)).view(np.uint8), starts, dtype=np.int64)
+        lengths = ends - starts
+        cr = block[np.maximum(ends - 1, 0)] == 13
+        lengths = lengths - (cr & (lengths > 0))
+        nonblank = lengths > 0
+        bad = np.flatnonzero((counts != self.n_seps) & nonblank)
+        rows = _Rows(lo, hi, lines, int(nonblank.sum()))
+        last = starts.size - 1
+        if bad.size and bad[-1] == last and hi == len(self.data) and ends[last] == block.size:
+            # the file's last line, without a line end: a file cut while being written
+            rows.cut_last = (f"{int(counts[last]) + 1} of {self.n_seps + 1} fields, no line end")
+            rows.hi, rows.rows, bad = lo + int(starts[last]), rows.rows - 1, bad[:-1]
+        rows.bad = [(int(k), int(counts[k]) + 1) for k in bad[:1]]
+        rows.n_bad = int(bad.size)
+        return rows
+
+    def _raise_bad_lines(self, counts: list[_Rows]) -> None:
+        line0 = self.first_line
+        for c in counts:
+            if c.cut_last:
+                c.cut_last = f"last line {line0 + c.lines - 1} is cut short ({c.cut_last}): dropped"
+            line0 += c.lines
+        n_bad = sum(c.n_bad for c in counts)
+        if not n_bad:
+            return
+        line0 = self.first_line
+        for c in counts:
+            if c.bad:
+                k, fields = c.bad[0]
+                raise InputFileError(self.path, f"line {line0 + k} has {fields} field(s); the "
+                                                f"header row has {self.n_seps + 1} (separator "
+                                                f"{self.sep!r})" + (f"; {n_bad} such line(s)"
+                                                                    if n_bad > 1 else ""))
+            line0 += c.lines
+
+    # ------------------------------------------------------------------ parsing
+
+    def _read(self, c: _Rows, **kw) -> pd.DataFrame:
+        # every column is parsed when all are rig columns: pandas then refuses long rows
+        all_columns = len(self.usecols) == self.n_seps + 1
+        return pd.read_csv(_SliceReader(memoryview(self.data)[c.lo:c.hi]), sep=self.sep,
+                           decimal=self.decimal, header=None, index_col=False,
+                           usecols=None if all_columns else self.usecols, encoding="utf-8",
+                           engine="c", skip_blank_lines=True, quoting=csv.QUOTE_NONE, **kw)
+
+    def _parse_into(self, c: _Rows, at: int, names: list[str], units: dict, out: dict) -> list:
+        """Parse slice `c` into rows at.. of `out`, converted; return the bad values found:
+        [(data row, column, what, count)] (time and valve must be finite, valve integer)."""
+        try:
+            part = self._read(c, dtype=np.float64)
+        except (ValueError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+            raise _SliceError(c, exc) from None
+        finally:
+            self._release(c.lo, c.hi)
+        if len(part) != c.rows:
+            raise InputFileError(self.path, f"bytes {c.lo}-{c.hi}: pandas read {len(part)} "
+                                            f"rows where {c.rows} lines were counted")
+        found = []
+        order = self.usecols if part.shape[1] > len(names) else range(len(names))
+        for name, j in zip(names, order):
+            values = part.iloc[:, j].to_numpy(dtype=np.float64)
+            dst = out[name][at:at + c.rows]
+            mul, div, add = units[name]
+            if name in ("t_ns", "valve"):
+                bad = ~np.isfinite(values)
+                if bad.any():
+                    found.append((at + int(np.flatnonzero(bad)[0]), name, None, int(bad.sum())))
+                    continue
+                if name == "t_ns":
+                    dst[:] = np.rint(values * mul)
+                    continue
+                dst[:] = values
+                off = np.flatnonzero(dst != values)
+                if off.size:
+                    found.append((at + int(off[0]), name, float(values[off[0]]), off.size))
+                continue
+            np.multiply(values, mul, out=dst) if mul != 1.0 else np.copyto(dst, values)
+            if div != 1.0:
+                np.divide(dst, div, out=dst)
+            if add:
+                np.add(dst, add, out=dst)
+        return found
+
+    def _raise_bad_values(self, found: list[list]) -> None:
+        problems = sorted(p for part in found for p in part)
+        if not problems:
+            return
+        row, name, value, _ = problems[0]
+        if value is None:
+            total = sum(p[3] for p in problems if p[1] == name and p[2] is None)
+            raise InputFileError(self.path, f"column {HEADER_NAMES[name]}: {total} empty or "
+                                            f"non-numeric value(s), first on data row {row + 1} "
+                                            f"(line {self.first_line + row} if no blank lines)")
+        raise InputFileError(self.path, f"column {HEADER_NAMES[name]}: value {value!r} on data "
+                                        f"row {row + 1} is not an integer")
+
+    def _raise_value_error(self, err: "_SliceError", counts: list[_Rows]):
+        # a long row that the quick count let through (it made up for a short one)
+        recount = [self._count((c.lo, c.hi), True) if c is err.rows else c for c in counts]
+        self._raise_bad_lines(recount)
+        problem = (str(err.exc).strip().splitlines() or [type(err.exc).__name__])[0]
+        where = ""
+        line0 = self.first_line + sum(c.lines for c in counts if c.lo < err.rows.lo)
+        try:
+            text = self._read(err.rows, dtype=str)
+            for j, col in enumerate(text.columns):
+                values = text[col]
+                numbers = pd.to_numeric(values.str.replace(",", ".") if self.decimal == ","
+                                        else values, errors="coerce")
+                bad = numbers.isna() & values.notna()
+                if bad.any():
+                    k = int(np.flatnonzero(bad.to_numpy())[0])
+                    line = self._line_of_row(err.rows, k)
+                    where = f"; first on line {line0 + line}: {values.iloc[k]!r}"
+                    break
+        except (ValueError, pd.errors.ParserError, UnicodeDecodeError):
+            pass
+        raise InputFileError(self.path, f"data rows do not parse as numbers (sep={self.sep!r}, "
+                                        f"decimal={self.decimal!r}): {problem}{where}")
+
+    def _line_of_row(self, c: _Rows, k: int) -> int:
+        """Line index in the slice of its k-th non-blank row."""
+        block = np.frombuffer(self.data, dtype=np.uint8, count=c.hi - c.lo, offset=c.lo)
+        starts = np.concatenate(([0], np.flatnonzero(block == 10) + 1))
+        ends = np.append(starts[1:] - 1, block.size)
+        nonblank = np.flatnonzero(ends - starts - (block[np.maximum(ends - 1, 0)] == 13) > 0)
+        return int(nonblank[k]) if k < nonblank.size else k
+
+
+class _SliceReader:
+    """A file-like view of bytes for pandas: copies only what each read() asks for (the C
+    tokenizer reads 256 KiB at a time), where io.BytesIO would copy the whole slice first."""
+
+    def __init__(self, view: memoryview):
+        self.view, self.pos = view, 0
+
+    def read(self, n: int = -1) -> bytes:
+        end = len(self.view) if n is None or n < 0 else min(self.pos + n, len(self.view))
+        out = self.view[self.pos:end].tobytes()
+        self.pos = end
+        return out
+
+    def __iter__(self):  # pandas counts an object as a file when it has read and __iter__
+        return iter(self.view.tobytes().splitlines(keepends=True))
+
+
+class _SliceError(Exception):
+    def __init__(self, rows: _Rows, exc: Exception):
+        super().__init__(str(exc))
+        self.rows, self.exc = rows, exc
+
+
+def _slices(data, lo: int, hi: int, size: int) -> list[tuple[int, int]]:
+    """[lo, hi) cut into pieces of about `size` bytes, each ending after a line end."""
+    out = []
+    while lo < hi:
+        cut = min(lo + max(size, 1), hi)
+        if cut < hi:
+            nl = data.find(b"\n", cut - 1, hi)
+            cut = hi if nl < 0 else nl + 1
+        out.append((lo, cut))
+        lo = cut
+    return out
+
+
+def _pmap(fn, items: list, threads: int) -> list:
+    if threads <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(min(threads, len(items))) as pool:
+        return list(pool.map(fn, items))

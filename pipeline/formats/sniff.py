@@ -64,6 +64,6 @@ def read_log(path: str | Path, *, threads: int = 2) -> LogRun:
         if kind == "mcap":
             return read_mcap(fh, shown, threads=threads)
         if kind == "plc-csv":
-            return read_plc_csv(fh, shown, file_path=str(path))
+            return read_plc_csv(fh, shown, threads=threads)
         raise InputFileError(shown, "is neither MCAP (no MCAP magic) nor a PLC CSV export "
                                     "(no 'Time [unit]' header row)")
