@@ -81,7 +81,7 @@ ingest:
   max_dropout_fraction: 0.05   # more missing values than this in a signal column: rejected
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
-  threads: 2                   # MCAP chunk decompression threads
+  threads: 2                   # threads per file: MCAP chunk decompression, PLC CSV slices
 
 emulate:
   # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:

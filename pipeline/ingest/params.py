@@ -24,7 +24,7 @@ class IngestParams:
         is allowed except for x_m).
     min_samples, min_duration_s : a run shorter than this is rejected ("shorter than one
         stroke": at the paper's 0.3-0.4 m/s a full stroke takes about a second).
-    threads : threads for decompressing MCAP chunks.
+    threads : threads for decompressing MCAP chunks and for parsing the slices of a PLC CSV.
     """
 
     position_tolerance_m: float = 0.01
