@@ -234,3 +234,16 @@ def test_a_non_number_is_named_with_its_line_from_a_file(tmp_path):
     path.write_text(HEADER + "\n".join(rows) + "\n", encoding="utf-8")
     with pytest.raises(InputFileError, match=r"decimal='\.'\): could not convert .* first on line 8324: '1\.5x'$"):
         read_log(path)
+
+
+def test_a_file_read_through_its_memory_map_in_small_slices_gives_the_same_table(tmp_path):
+    # The file's pages are released (madvise) slice by slice; slices of one page or less
+    # start and end inside pages, and the two threads release neighbouring pages.
+    data = _csv(META, COLS)
+    path = tmp_path / "m.csv"
+    path.write_bytes(data)
+    whole = read_plc_csv(io.BytesIO(data), "m.csv")
+    for slice_bytes in (100, 4096, 5000):
+        with open(path, "rb") as fh:
+            _same_run(read_plc_csv(fh, "m.csv", slice_bytes=slice_bytes, threads=2), whole)
+    _check(whole, META, COLS)
