@@ -964,7 +964,10 @@ def air_table(inputs: Inputs, params: ReportParams) -> tuple[Table, list[dict]]:
                    "isothermal estimate p V/(R T) of the driving chamber's swept volume at the "
                    "stroke's end minus its start (piston area from bore_m; dead volumes and "
                    f"rod neglected, R = {params.gas_constant_j_kg_k:g} J/(kg K), "
-                   f"T = {params.temperature_k:g} K), so the share is an upper-side estimate.")
+                   f"T = {params.temperature_k:g} K), so the share is an upper-side estimate. All "
+                   "exhausted air goes to the reservoir (the non-return valves keep the rest in "
+                   "the chamber), so about 100 % is expected; a share above 100 % is the bias "
+                   "of the supplied-air estimate, not air from nowhere.")
     st = frame_or(inputs.strokes)
     if st is None:
         t.absent = inputs.strokes.reason
@@ -1130,7 +1133,9 @@ def summary(inputs: Inputs, reference: dict, air: list[dict]) -> dict:
     for a in air:
         heads.append(Headline("air captured per cycle before the stall", source_text(a["source"]),
                               f"{a['captured_g']:.2f} g, {a['share']:.0%} of the supplied air",
-                              DASH, f"mean over {a['n_cycles']} cycles (supplied air estimated)"))
+                              DASH, f"run {a['run_id']}: mean over {a['n_cycles']} cycles; "
+                                    "supplied air estimated without dead volumes (about "
+                                    "100 % expected: all exhaust air is captured)"))
     # validation
     validation = validation_summary(inputs)
     return {"headlines": heads, "counts": counts, "validation": validation}
