@@ -21,6 +21,7 @@ stages:
       - pipeline/ingest
       - pipeline/formats
       - pipeline/schema.py
+      - pipeline/cachedir.py
       - pipeline/stages/ingest.py
     params:
       - ingest
@@ -40,6 +41,7 @@ stages:
       - pipeline/stages/kinematics.py
       - pipeline/formats/parquet.py
       - pipeline/nightly/runcache.py
+      - pipeline/cachedir.py
       - pipeline/params.py
     params:
       - kinematics
@@ -57,6 +59,7 @@ stages:
       - pipeline/stages/fit.py
       - pipeline/formats/parquet.py
       - pipeline/nightly/runcache.py
+      - pipeline/cachedir.py
       - pipeline/params.py
     params:
       - fit
@@ -85,6 +88,7 @@ stages:
       - pipeline/stages/fit.py
       - pipeline/memo.py
       - pipeline/nightly/runcache.py
+      - pipeline/cachedir.py
       - pipeline/params.py
     params:
       - validate
@@ -136,6 +140,7 @@ stages:
       - pipeline/stages/report.py
       - pipeline/memo.py
       - pipeline/nightly/runcache.py
+      - pipeline/cachedir.py
     params:
       - report
     outs:

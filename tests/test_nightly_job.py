@@ -198,6 +198,35 @@ def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
     assert "warm-up (ingest cache): 1/1 n1_step_ps5_pr3.csv ok" in done.stderr, why
 
 
+def test_a_good_night_prunes_what_the_stages_that_ran_did_not_use(reference, tmp_path):
+    proj = tmp_path / "proj"
+    shutil.copytree(reference[0], proj, symlinks=True)
+    drop = tmp_path / "drop"
+    drop.mkdir()
+    relabel(EMU / "emu-01_20261212T0334_step_ps5_pr3.csv", drop / "n1_step_ps5_pr3.csv",
+            "emu-n1", "20261221T2200")
+    long_ago = time.time() - 60 * 86400
+    entries = proj / "processed/cache/ingest/entries"
+    current = sorted(p.name for p in entries.iterdir())
+    stale = [entries / ("0" * 64 + "-" + "f" * 24 + ext) for ext in (".json", ".parquet")]
+    idle = proj / "processed/cache/kinematics" / "ab" / "ab-old.summary.json"
+    idle.parent.mkdir(parents=True)
+    for p in stale + [idle]:
+        p.write_text("{}")
+    for p in list(entries.iterdir()) + [idle]:   # everything looks 60 days unused
+        os.utime(p, (long_ago, long_ago))
+    done = nightly(proj, drop)
+    assert done.returncode == 0, done.stderr
+    s = json.loads((proj / "reports/nightly.json").read_text())
+    assert s["dvc"]["stages_run"] == ["ingest", "fit"], s["dvc"]
+    assert s["cache_pruned"]["entries"] == 1 and s["cache_pruned"]["files"] == 2, s
+    left = sorted(p.name for p in entries.iterdir())
+    assert not any(p.exists() for p in stale)
+    assert set(current) <= set(left) and len(left) == len(current) + 2   # + the new file's
+    assert idle.exists()            # no kinematics stage ran: its cache is left alone
+    assert "cache: removed 1 entr(y/ies) not used for 30 days" in done.stderr
+
+
 def test_second_job_exits_2_without_touching_anything(tmp_path):
     proj, drop = make_project(tmp_path, dvc=False)
     before = sorted(p.name for p in drop.iterdir())

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from pipeline.cachedir import touch
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import place_file, atomic_write_text
 from pipeline.formats.parquet import read_run, read_run_meta, write_run
@@ -166,6 +167,7 @@ class _Cache:
             row = json.loads(entry.with_suffix(".json").read_text())
         except (OSError, ValueError):
             return None
+        touch(entry.with_suffix(".json"))  # last use, for pruning (nightly.cache_max_age_days)
         run = entry.with_suffix(".parquet")
         if row["status"] != REJECTED and not run.is_file():
             return None

@@ -93,7 +93,6 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
     outside the stroke, valve other than 0/1, a run shorter than min_samples/min_duration_s.
     Recovered: damage skipped by the reader, or exact duplicate samples removed.
     """
-    reasons: list[str] = []
     notes: list[str] = list(run.notes)
     rejected: list[str] = []
     recovered: list[str] = []

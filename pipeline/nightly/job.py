@@ -32,6 +32,7 @@ from typing import Any
 
 import pandas as pd
 
+from pipeline.cachedir import Pruned, prune_cache
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_text
 from pipeline.nightly import intake as ik
@@ -341,6 +342,23 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             why = "disk full" if disk else ("timed out" if res.timed_out else "failed")
             return fail(f"dvc repro {why} (exit {res.returncode}); last lines:\n"
                         f"{res.tail(8)}\nfull output: {log_path}")
+
+        # The caches of the stages that ran (cache_root/<stage>): a stage that ran has just
+        # used every entry the current data needs, so what it has not used for
+        # cache_max_age_days only serves older data or parameters. A skipped stage read
+        # nothing: its cache is left as it is, however old.
+        if np_.cache_max_age_days > 0 and res.stages_run:
+            pruned = Pruned()
+            try:
+                for stage in res.stages_run:
+                    pruned.add(prune_cache(project / np_.cache_root / stage,
+                                           np_.cache_max_age_days * 86400.0, now.timestamp()))
+            except OSError as exc:
+                progress.log(f"cache pruning stopped: {exc}")
+            summary["cache_pruned"] = pruned.as_dict()
+            if pruned.entries:
+                progress.log(f"cache: removed {pruned.entries} entr(y/ies) not used for "
+                             f"{np_.cache_max_age_days:g} days ({pruned.bytes / 2**20:.1f} MiB)")
 
     # 6. tables, trends, summary, ledger
     try:

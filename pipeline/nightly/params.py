@@ -37,6 +37,9 @@ class NightlyParams:
     lock_file: str = ".aircap-nightly.lock"
     ingest_dir: str = "processed/ingest"            # where the DVC pipeline puts its tables
     ingest_cache: str = "processed/cache/ingest"
+    cache_root: str = "processed/cache"             # the stages' content-hash caches
+    cache_max_age_days: float = 30.0     # after a good night, cache entries not used for
+                                         # this long are removed (0: never)
     fit_dir: str = "processed/fit"
     kinematics_dir: str = "processed/kinematics"
     prewarm_workers: int = 0             # processes reading new files into the ingest cache
@@ -58,6 +61,9 @@ class NightlyParams:
         if not self.suffixes or any(not re.fullmatch(r"\.[A-Za-z0-9]+", s) for s in self.suffixes):
             raise ParamsError(f"{where}.suffixes = {list(self.suffixes)}: each must look "
                               f"like '.mcap'")
+        if not (math.isfinite(self.cache_max_age_days) and self.cache_max_age_days >= 0):
+            raise ParamsError(f"{where}.cache_max_age_days = {self.cache_max_age_days} must be "
+                              f">= 0 (0: never remove cache entries)")
         if self.prewarm_workers < 0:
             raise ParamsError(f"{where}.prewarm_workers = {self.prewarm_workers} must be >= 0")
         if not (self.dvc_timeout_s > 0):
@@ -70,7 +76,7 @@ class NightlyParams:
         if not (self.p0_tolerance_pa >= 0):
             raise ParamsError(f"{where}.p0_tolerance_pa = {self.p0_tolerance_pa} must be >= 0")
         for name in ("raw_subdir", "history_dir", "summary_json", "lock_file", "ingest_dir",
-                     "ingest_cache", "fit_dir", "kinematics_dir"):
+                     "ingest_cache", "cache_root", "fit_dir", "kinematics_dir"):
             value = getattr(self, name)
             if not value or value.startswith("/") or ".." in value.split("/"):
                 raise ParamsError(f"{where}.{name} = {value!r} must be a relative path "

@@ -13,6 +13,9 @@
 
 Layout: root/<key[:2]>/<key>.<name>; every file is written atomically, and an entry is used
 only when its JSON part exists, so a kill -9 half-way through writing an entry is a miss.
+Using an entry refreshes the modification time of its JSON part (`touch`): `prune_cache`
+removes the entries of a cache folder not used for a given time (the nightly job does, see
+`nightly.cache_max_age_days`).
 The cache folder must survive `dvc repro`: `persist: true, cache: false` in dvc.yaml, as
 processed/cache/ingest. Nothing here reads params.yaml.
 """
@@ -24,6 +27,7 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
+from pipeline.cachedir import touch
 from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text, place_file
 
 
@@ -62,10 +66,13 @@ class RunCache:
 
     def get_json(self, key: str, name: str = "result") -> Any | None:
         """The JSON part `name` of an entry, or None if the entry is missing or damaged."""
+        path = self._path(key, name + ".json")
         try:
-            return json.loads(self._path(key, name + ".json").read_text(encoding="utf-8"))
+            value = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             return None
+        touch(path)
+        return value
 
     def put_json(self, key: str, value: Any, name: str = "result") -> None:
         """Store the JSON part (write it after the entry's files: it marks it complete)."""
@@ -123,6 +130,7 @@ class DiskMemo:
         except Exception:   # missing, or damaged (kill -9 cannot leave one, a disk error can)
             pass
         else:
+            touch(path)
             self.hits[name] = self.hits.get(name, 0) + 1
             return value
         value = compute()
@@ -142,3 +150,4 @@ class DiskMemo:
         per = ", ".join(f"{n} {self.hits.get(n, 0)}/{self.hits.get(n, 0) + self.misses.get(n, 0)}"
                         for n in names)
         return f"{h} hit(s), {m} miss(es)" + (f" ({per})" if per else "")
+
