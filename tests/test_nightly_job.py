@@ -180,13 +180,20 @@ def test_first_night_takes_in_analyses_and_reports(reference):
     assert s2["counts"]["runs_total"] == 6
 
 
-def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
+def _reference_plus_one_new_log(reference, tmp_path) -> tuple[Path, Path]:
+    """A copy of the reference project after its first night, and a drop folder holding one
+    new log."""
     proj = tmp_path / "proj"
     shutil.copytree(reference[0], proj, symlinks=True)
     drop = tmp_path / "drop"
     drop.mkdir()
     relabel(EMU / "emu-01_20261212T0334_step_ps5_pr3.csv", drop / "n1_step_ps5_pr3.csv",
             "emu-n1", "20261221T2200")
+    return proj, drop
+
+
+def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
+    proj, drop = _reference_plus_one_new_log(reference, tmp_path)
     done = nightly(proj, drop, "--set", "nightly.prewarm_workers=1")
     assert done.returncode == 0, done.stderr
     s = json.loads((proj / "reports/nightly.json").read_text())
@@ -199,12 +206,7 @@ def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
 
 
 def test_a_good_night_prunes_what_the_stages_that_ran_did_not_use(reference, tmp_path):
-    proj = tmp_path / "proj"
-    shutil.copytree(reference[0], proj, symlinks=True)
-    drop = tmp_path / "drop"
-    drop.mkdir()
-    relabel(EMU / "emu-01_20261212T0334_step_ps5_pr3.csv", drop / "n1_step_ps5_pr3.csv",
-            "emu-n1", "20261221T2200")
+    proj, drop = _reference_plus_one_new_log(reference, tmp_path)
     long_ago = time.time() - 60 * 86400
     entries = proj / "processed/cache/ingest/entries"
     current = sorted(p.name for p in entries.iterdir())
