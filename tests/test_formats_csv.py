@@ -218,6 +218,13 @@ def test_any_slicing_gives_the_table_of_one_slice(slice_bytes, threads, blank_af
     (lambda r: r[:30] + ["30;1;x;1;1;0"] + r[31:], r"not a number|first on line 33: 'x'"),
     (lambda r: r[:30] + [";1;1;1;1;0"] + r[31:], r"column Time: 1 empty .* data row 31"),
     (lambda r: r[:33] + ["33;1;1;1;1;2,5"] + r[34:], r"column Valve: value 2.5 on data row 34"),
+    (lambda r: r[:33] + ["33;1;1;1;1;1e30"] + r[34:],
+     r"column Valve: value 1e\+30 on data row 34 is out of range"),
+    (lambda r: r[:20] + ["1e20;1;1;1;1;0"] + r[21:],
+     r"column Time: value 1e\+20 on data row 21 is out of range"),
+    # the earliest bad row is named, whatever its column
+    (lambda r: r[:30] + ["30;1;1;1;1;0", "31;1;1;1;1;0", "32;1;1;x;1;0", "33;y;1;1;1;0"] + r[34:],
+     r"first on line 35: 'x' \(could not convert string to float: '[xy]'\)$"),
 ])
 def test_errors_name_the_line_in_the_file_whatever_the_slicing(slice_bytes, bad, match):
     header = "# run_id=r\nTime [ms];Position [mm];pA [bar];pB [bar];pS [bar];Valve\n"
@@ -232,7 +239,8 @@ def test_a_non_number_is_named_with_its_line_from_a_file(tmp_path):
     rows[8321] = "8321;1;1;1.5x;1;0"  # past the first 64 KiB, where the decimal mark is sniffed
     path = tmp_path / "big.csv"
     path.write_text(HEADER + "\n".join(rows) + "\n", encoding="utf-8")
-    with pytest.raises(InputFileError, match=r"decimal='\.'\): could not convert .* first on line 8324: '1\.5x'$"):
+    with pytest.raises(InputFileError,
+                       match=r"decimal='\.'\): first on line 8324: '1\.5x' \(could not convert"):
         read_log(path)
 
 

@@ -110,6 +110,7 @@ _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*(?:\[\s*([^\]]*?)\s
 _NAME_TO_COLUMN = {v.lower(): k for k, v in HEADER_NAMES.items()}
 REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
 PROBE_BYTES = 1 << 16
+_INT_LIMIT = 2.0 ** 62   # |time in ns| and |valve| beyond this do not fit int64 safely
 SLICE_BYTES = 16 << 20  # data rows parsed per pandas call
 DEFAULT_THREADS = 2
 
@@ -294,9 +295,12 @@ class _Body:
         """Unmap the pages of data[lo:hi] once read (a memory-mapped file only): they stay in
         the page cache but leave this process's resident memory, which would otherwise grow
         by the size of the file."""
-        if isinstance(self.data, mmap.mmap):
+        if isinstance(self.data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED"):
             lo -= lo % mmap.PAGESIZE
-            self.data.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+            try:
+                self.data.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+            except OSError:
+                pass  # only memory is at stake
 
     # ------------------------------------------------------------------ counting
 
@@ -390,17 +394,22 @@ class _Body:
             dst = out[name][at:at + c.rows]
             mul, div, add = units[name]
             if name in ("t_ns", "valve"):
-                bad = ~np.isfinite(values)
-                if bad.any():
-                    found.append((at + int(np.flatnonzero(bad)[0]), name, None, int(bad.sum())))
-                    continue
-                if name == "t_ns":
-                    dst[:] = np.rint(values * mul)
-                    continue
-                dst[:] = values
-                off = np.flatnonzero(dst != values)
-                if off.size:
-                    found.append((at + int(off[0]), name, float(values[off[0]]), off.size))
+                scaled = values * mul if mul != 1.0 else values
+                for kind, bad in (("empty", ~np.isfinite(values)),
+                                  ("out of range", ~(np.abs(scaled) <= _INT_LIMIT))):
+                    if bad.any():
+                        k = np.flatnonzero(bad)
+                        found.append((at + int(k[0]), name, kind, float(values[k[0]]), k.size))
+                        break
+                else:
+                    if name == "t_ns":
+                        dst[:] = np.rint(scaled)
+                        continue
+                    dst[:] = values
+                    k = np.flatnonzero(dst != values)
+                    if k.size:
+                        found.append((at + int(k[0]), name, "not an integer",
+                                      float(values[k[0]]), k.size))
                 continue
             np.multiply(values, mul, out=dst) if mul != 1.0 else np.copyto(dst, values)
             if div != 1.0:
@@ -413,14 +422,15 @@ class _Body:
         problems = sorted(p for part in found for p in part)
         if not problems:
             return
-        row, name, value, _ = problems[0]
-        if value is None:
-            total = sum(p[3] for p in problems if p[1] == name and p[2] is None)
-            raise InputFileError(self.path, f"column {HEADER_NAMES[name]}: {total} empty or "
-                                            f"non-numeric value(s), first on data row {row + 1} "
-                                            f"(line {self.first_line + row} if no blank lines)")
-        raise InputFileError(self.path, f"column {HEADER_NAMES[name]}: value {value!r} on data "
-                                        f"row {row + 1} is not an integer")
+        row, name, kind, value, _ = problems[0]
+        column = HEADER_NAMES[name]
+        if kind == "empty":
+            total = sum(p[4] for p in problems if p[1] == name and p[2] == kind)
+            raise InputFileError(self.path, f"column {column}: {total} empty or non-numeric "
+                                            f"value(s), first on data row {row + 1} (line "
+                                            f"{self.first_line + row} if no blank lines)")
+        raise InputFileError(self.path, f"column {column}: value {value!r} on data row "
+                                        f"{row + 1} is {kind}")
 
     def _raise_value_error(self, err: "_SliceError", counts: list[_Rows]):
         # a long row that the quick count let through (it made up for a short one)
@@ -431,20 +441,22 @@ class _Body:
         line0 = self.first_line + sum(c.lines for c in counts if c.lo < err.rows.lo)
         try:
             text = self._read(err.rows, dtype=str)
-            for j, col in enumerate(text.columns):
+            first = []  # (row, value) of the first non-number of each column
+            for col in text.columns:
                 values = text[col]
                 numbers = pd.to_numeric(values.str.replace(",", ".") if self.decimal == ","
                                         else values, errors="coerce")
-                bad = numbers.isna() & values.notna()
-                if bad.any():
-                    k = int(np.flatnonzero(bad.to_numpy())[0])
-                    line = self._line_of_row(err.rows, k)
-                    where = f"; first on line {line0 + line}: {values.iloc[k]!r}"
-                    break
+                bad = np.flatnonzero((numbers.isna() & values.notna()).to_numpy())
+                if bad.size:
+                    first.append((int(bad[0]), values.iloc[bad[0]]))
+            if first:
+                k, value = min(first)
+                where = f"first on line {line0 + self._line_of_row(err.rows, k)}: {value!r}"
         except (ValueError, pd.errors.ParserError, UnicodeDecodeError):
             pass
         raise InputFileError(self.path, f"data rows do not parse as numbers (sep={self.sep!r}, "
-                                        f"decimal={self.decimal!r}): {problem}{where}")
+                                        f"decimal={self.decimal!r}): "
+                                        + (f"{where} ({problem})" if where else problem))
 
     def _line_of_row(self, c: _Rows, k: int) -> int:
         """Line index in the slice of its k-th non-blank row."""
