@@ -1,12 +1,10 @@
 """The paper's model: what issue 2 says it must show, with the default parameter set."""
-import hashlib
-import io
 import math
 
 import numpy as np
 import pytest
 
-from pipeline.errors import ModelError, ParamsError
+from pipeline.errors import ParamsError
 from pipeline.model.params import model_params
 from pipeline.model.physics import OrificeFlow, critical_ratio
 from pipeline.model.scenarios import scenario_specs
