@@ -72,7 +72,7 @@ def test_ready_files_move_and_still_written_ones_wait(tmp_path):
     assert res["notes.txt"].action == ik.IGNORED and res[".hidden.csv"].action == ik.IGNORED
     for name in ("young.mcap", "growing.mcap", "notes.txt", ".hidden.csv"):
         assert (drop / name).is_file(), name
-    assert res["a.mcap"].sha256 == ik.sha256_file(dest / "a.mcap")
+    assert res["a.mcap"].sha256 == ik.file_sha256(dest / "a.mcap")
 
 
 def test_identical_file_is_removed_from_drop_and_a_clash_is_left(tmp_path):
@@ -134,14 +134,14 @@ def test_unreadable_file_is_reported_and_left(tmp_path, monkeypatch):
     drop, dest = tmp_path / "drop", tmp_path / "raw"
     _put(MCAP, drop / "locked.mcap")
     _put(CSV, drop / "b.csv")
-    real = ik.sha256_file
+    real = ik.file_sha256
 
     def sha(path):
         if Path(path).name == "locked.mcap":
             raise PermissionError(errno.EACCES, "Permission denied", str(path))
         return real(path)
 
-    monkeypatch.setattr(ik, "sha256_file", sha)
+    monkeypatch.setattr(ik, "file_sha256", sha)
     res = _take(drop, dest)
     assert res["locked.mcap"].action == ik.UNREADABLE
     assert res["locked.mcap"].reason == "cannot read or move: Permission denied"

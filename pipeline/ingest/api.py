@@ -24,7 +24,7 @@ import pandas as pd
 
 from pipeline.cachedir import touch
 from pipeline.errors import InputFileError
-from pipeline.formats.atomic import place_file, atomic_write_text
+from pipeline.formats.atomic import atomic_write_text, file_sha256, place_file
 from pipeline.formats.parquet import read_run, read_run_meta, write_run
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
@@ -104,14 +104,6 @@ def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
                     ignored.append(f"{full} (not .mcap/.csv)")
         inputs.extend(sorted(found, key=lambda q: q.parts))
     return inputs, ignored
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()
 
 
 def code_fingerprint() -> str:

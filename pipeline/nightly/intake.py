@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import hashlib
 import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from pipeline.formats.atomic import file_sha256
 from pipeline.formats.mcap_read import MAGIC
 
 #: MCAP footer record (opcode 0x02, 8-byte length 20, 20 bytes) followed by the closing magic
@@ -58,15 +58,6 @@ class DropFile:
 
     def as_dict(self) -> dict:
         return asdict(self)
-
-
-def sha256_file(path: Path) -> str:
-    """sha256 hex digest of a file, read in 1 MiB blocks. Raises OSError."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def has_mcap_footer(path: Path) -> bool:
@@ -141,7 +132,7 @@ def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
             shutil.copymode(src, tmp)
             fout.flush()
             os.fsync(fout.fileno())
-        if sha256_file(tmp) != sha:
+        if file_sha256(tmp) != sha:
             raise OSError(errno.EIO, "copy differs from the original (sha256)", str(tmp))
     except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
@@ -211,12 +202,12 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
             else:
                 before = src.stat()
                 item.size_bytes = before.st_size
-                item.sha256 = sha256_file(src)
+                item.sha256 = file_sha256(src)
                 after = src.stat()
                 if (after.st_size, after.st_mtime_ns) != (before.st_size, before.st_mtime_ns):
                     item.reason = "changed while being read: still being written"
                 elif dst.exists():
-                    if dst.is_file() and sha256_file(dst) == item.sha256:
+                    if dst.is_file() and file_sha256(dst) == item.sha256:
                         src.unlink()
                         item.action, item.raw_path = DUPLICATE, str(dst)
                         item.reason = f"identical to {dst} already in raw/; drop copy removed"

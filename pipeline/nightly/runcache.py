@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from pipeline.cachedir import touch
-from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text, place_file
+from pipeline.formats.atomic import (atomic_write_bytes, atomic_write_text, file_sha256,
+                                     place_file)
 
 
 def fingerprint(params: Any, code_files: Iterable[Path]) -> str:
@@ -55,11 +56,7 @@ class RunCache:
 
     def key(self, run_file: str | Path) -> str:
         """sha256 of the run file's bytes + '-' + fingerprint. Raises OSError."""
-        h = hashlib.sha256()
-        with open(run_file, "rb") as fh:
-            while chunk := fh.read(1 << 20):
-                h.update(chunk)
-        return f"{h.hexdigest()}-{self.fingerprint}"
+        return f"{file_sha256(run_file)}-{self.fingerprint}"
 
     def _path(self, key: str, name: str) -> Path:
         return self.root / key[:2] / f"{key}.{name}"
