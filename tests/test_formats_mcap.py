@@ -459,3 +459,62 @@ def test_columns_grown_while_copies_are_pending_hold_every_sample(monkeypatch):
     monkeypatch.setattr(mcap_read, "_MIN_BLOCK_BYTES_PER_SAMPLE", 10**7)  # capacity 1
     for threads in (1, 2):
         _assert_same(read_mcap(io.BytesIO(data), threads=threads), cols, n)
+
+
+def _late_channel_file(cols, n_blocks: int, *, bad_block: int | None = None) -> bytes:
+    """Chunks of another topic first, then the rig channel (its channel record in a later
+    chunk); optionally one rig message that is not a RigBlock."""
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=20_000, compression=CompressionType.ZSTD)
+    w.start(profile="", library="test")
+    w.add_metadata("run", synthetic_run(10)[0])
+    other = w.register_channel(topic="/camera/notes", message_encoding="json", schema_id=0)
+    for i in range(300):
+        w.add_message(channel_id=other, log_time=i, publish_time=i, data=b'{"n": %d}' % i)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    per = len(cols["t_ns"]) // n_blocks
+    for b in range(n_blocks):
+        block = {k: cols[k][b * per:(b + 1) * per] for k in rigblock.FIELD_NAMES}
+        data = b"\x0a\xff" if b == bad_block else rigblock.encode_block(block)
+        w.add_message(channel_id=cid, log_time=int(block["t_ns"][0]),
+                      publish_time=int(block["t_ns"][0]), data=data, sequence=b)
+    w.finish()
+    return buf.getvalue()
+
+
+def test_chunks_read_before_the_rig_channel_is_known_and_errors_in_worker_threads():
+    """Worker threads hand each chunk's copies back and forth with the reader: chunks that
+    come before the rig channel's record, and an error that stops the read half-way, must
+    neither lose samples nor leave a worker waiting (the read would then never return)."""
+    import threading
+
+    meta, cols = synthetic_run(6000, rng=np.random.default_rng(26))
+    data = _late_channel_file(cols, 40)
+    assert len(_chunk_offsets(data)) > 10
+    # without the summary section (cut after the last chunk) no channel is known up front
+    summary_cut = data[:_chunk_offsets(data)[-1][1]]
+    for threads in (1, 2, 3):
+        for file in (data, summary_cut):
+            run = read_mcap(io.BytesIO(file), threads=threads)
+            _assert_same(run, cols, 6000)
+            assert any("other channels ignored: /camera/notes" in n for n in run.notes)
+    bad = _late_channel_file(cols, 40, bad_block=25)
+    bad = bad[:_chunk_offsets(bad)[-1][1]]
+    for threads in (1, 2, 3):
+        outcome = []
+
+        def read():
+            try:
+                read_mcap(io.BytesIO(bad), threads=threads)
+            except InputFileError as exc:
+                outcome.append(str(exc))
+
+        t = threading.Thread(target=read, daemon=True)
+        t.start()
+        t.join(60)
+        assert not t.is_alive(), f"threads={threads}: the read hangs"
+        assert outcome and "block message 25" in outcome[0], outcome
+    assert threading.active_count() < 10

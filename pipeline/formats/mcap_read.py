@@ -493,6 +493,68 @@ def _process_chunk(chunk: _Chunk, pool: _BufferPool | None = None):
         return None, None, f"holds malformed records ({exc})", None
 
 
+class _Handoff:
+    """One chunk between the worker thread that reads it and the consumer.
+
+    The worker decompresses, checks and indexes the chunk and publishes the result (`take`),
+    then waits for the consumer's verdict (`give`): the copies of the chunk's samples into the
+    output columns, which it runs at once, while the decompressed records are still in its
+    core's cache, before giving the buffer back; or None (nothing to copy, or the consumer
+    copies later itself and keeps the buffer). Every handoff must be given exactly once, or its
+    worker waits for ever: `_stream_chunks` gives None to all the consumer left (an error).
+    """
+
+    def __init__(self, chunk: _Chunk, buffers: _BufferPool | None):
+        self.chunk, self.buffers = chunk, buffers
+        self._ready, self._plan, self._done = (threading.Event(), threading.Event(),
+                                               threading.Event())
+        self.result = self.error = self.copy_error = None
+        self.ops = self.held = None
+        self.given = False
+
+    def run(self) -> None:
+        """In a worker thread."""
+        try:
+            self.result = _process_chunk(self.chunk, self.buffers)
+        except BaseException as exc:  # handed to the consumer by take()
+            self.error = exc
+            self._ready.set()
+            self._done.set()
+            return
+        self._ready.set()
+        self._plan.wait()
+        try:
+            if self.ops is not None:
+                _run_copies(self.ops, self.buffers, self.held)
+        except BaseException as exc:  # raised in the consumer by wait_done()
+            self.copy_error = exc
+        finally:
+            self.ops = self.held = None
+            self._done.set()
+
+    def take(self):
+        """(records, index, problem, buffer) of the chunk, as _process_chunk returns them."""
+        self._ready.wait()
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+    def give(self, ops: list | None, held=None) -> None:
+        """Let the worker run `ops` and give `held` back (None: it has nothing to do)."""
+        if not self.given:
+            self.given = True
+            self.ops, self.held = ops, held
+            self._plan.set()
+
+    def is_done(self) -> bool:
+        return self._done.is_set()
+
+    def wait_done(self) -> None:
+        self._done.wait()
+        if self.copy_error is not None:
+            raise self.copy_error
+
+
 # --------------------------------------------------------------------------- layouts
 
 RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
@@ -542,28 +604,36 @@ def _look_ahead(w: _Walk, threads: int) -> int:
 
 def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
                    buffers: _BufferPool | None = None):
-    """Yield (chunk, records, messages, buffer) for the good chunks in file order.
+    """Yield (chunk, records, messages, buffer, handoff) for the good chunks in file order.
 
     The `pool`'s worker threads decompress, CRC-check and index up to
     _look_ahead(w, threads) chunks ahead of the consumer (bounded memory); without a pool
-    this is done here. Damaged chunks go to w.damage. Schemas and channels found in a chunk
-    are registered in w before the chunk is yielded. With `buffers`, zstd chunks are
-    decompressed into its reused buffers: the consumer gives `buffer` back (buffers.put) when
-    it no longer needs `records`.
+    this is done here and `handoff` is None. Damaged chunks go to w.damage. Schemas and
+    channels found in a chunk are registered in w before the chunk is yielded. With
+    `buffers`, zstd chunks are decompressed into its reused buffers: the consumer gives
+    `buffer` back (buffers.put) when it no longer needs `records`, or hands it with the
+    chunk's copies to the worker (`handoff.give`), which must be given exactly once.
     """
     ahead = _look_ahead(w, threads)
-    futures = []
+    queued: list[_Handoff] = []
+    made: list[_Handoff] = []
     try:
         for i, chunk in enumerate(w.chunks):
+            handoff = None
             if pool is None:
                 result = _process_chunk(chunk, buffers)
             else:
-                while len(futures) < ahead and i + len(futures) < len(w.chunks):
-                    futures.append(pool.submit(_process_chunk, w.chunks[i + len(futures)],
-                                               buffers))
-                result = futures.pop(0).result()
+                while len(queued) < ahead and i + len(queued) < len(w.chunks):
+                    h = _Handoff(w.chunks[i + len(queued)], buffers)
+                    made.append(h)
+                    pool.submit(h.run)
+                    queued.append(h)
+                handoff = queued.pop(0)
+                result = handoff.take()
             records, index, problem, buf = result
             if problem is not None:
+                if handoff is not None:
+                    handoff.give(None)
                 w.damage.append(f"chunk at byte {chunk.offset} {problem}; skipped")
                 w.lost_uncompressed += chunk.uncompressed_size
                 continue
@@ -574,10 +644,11 @@ def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
                 w.channels.setdefault(cid, val)
             if not chunk.crc:
                 w.crc_missing += 1
-            yield chunk, records, msgs, buf
+            yield chunk, records, msgs, buf, handoff
+            made = [h for h in made if not h.given]
     finally:
-        for f in futures:  # abandoned look-ahead (an error downstream): let it finish
-            f.cancel()
+        for h in made:  # abandoned (an error downstream): let every worker go
+            h.give(None)
 
 
 def _packed_fields(buf, start: int, stop: int):
@@ -670,10 +741,12 @@ class _BlockSink:
         self.k = 0
         self.good_uncompressed = 0
 
-    def add(self, records, msgs, usize: int, where: str, held=None) -> None:
+    def add(self, records, msgs, usize: int, where: str, held=None,
+            handoff: "_Handoff | None" = None) -> None:
         """Take the rig channel's messages of one chunk (`records` its bytes, `msgs` its
         message index) or of loose messages (records None); `held` is the pooled buffer behind
-        `records`, given back to the pool once everything is copied out of it."""
+        `records`, given back to the pool once everything is copied out of it. With the
+        chunk's `handoff`, the copies run in the worker thread that read the chunk."""
         self.good_uncompressed += usize
         cid = self.cid
         if records is None:  # loose messages: each holds its own bytes
@@ -689,9 +762,17 @@ class _BlockSink:
             raise
         if self.pool is None or not ops:
             _run_copies(ops, self.buffers, held)
+            if handoff is not None:
+                handoff.give(None)
+            return
+        self.ops = []  # the copies are the worker's now (drain must not run them again)
+        self.pending = [p for p in self.pending if not _copies_done(p)]
+        if handoff is not None:
+            handoff.give(ops, held)
+            self.pending.append(handoff)
             return
         if len(self.pending) >= self.max_pending:
-            self.pending.pop(0).result()
+            _wait_copies(self.pending.pop(0))
         self.pending.append(self.pool.submit(_run_copies, ops, self.buffers, held))
 
     def _plan(self, records, mine: list, where: str, ops: list) -> None:
@@ -760,8 +841,8 @@ class _BlockSink:
         planned so far for the chunk at hand: after this the columns hold every sample
         placed, so they may be replaced."""
         pending, self.pending = self.pending, []
-        for f in pending:
-            f.result()
+        for p in pending:
+            _wait_copies(p)
         _run_copies(self.ops, None, None)
         self.ops.clear()  # the same list the chunk's plan appends to: these copies are done
 
@@ -790,6 +871,18 @@ class _BlockSink:
         self.drain()
         n = self.pos
         return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
+
+
+def _copies_done(p) -> bool:
+    return p.is_done() if isinstance(p, _Handoff) else p.done()
+
+
+def _wait_copies(p) -> None:
+    """Wait for copies running in a worker (a _Handoff or a Future); raise what they raised."""
+    if isinstance(p, _Handoff):
+        p.wait_done()
+    else:
+        p.result()
 
 
 def _run_copies(ops: list, buffers: _BufferPool | None, held) -> None:
@@ -826,8 +919,11 @@ class _SampleSink:
         self.good_uncompressed = 0
         self.buffers = buffers
 
-    def add(self, records, msgs, usize: int, where: str, held=None) -> None:
+    def add(self, records, msgs, usize: int, where: str, held=None,
+            handoff: "_Handoff | None" = None) -> None:
         """As _BlockSink.add; the messages are parsed and copied before it returns."""
+        if handoff is not None:
+            handoff.give(None)
         try:
             self._add(records, msgs, usize, where)
         finally:
@@ -950,17 +1046,20 @@ def _read(buf, path: str, threads: int) -> LogRun:
     loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
     w.loose_messages = []
     try:
-        for chunk, records, msgs, held in sources:
+        for chunk, records, msgs, held, handoff in sources:
             item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}", held)
             if sink is None:
                 if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
+                    if handoff is not None:
+                        handoff.give(None)  # copied here later: the buffer stays with us
                     pending.append(item)  # channel record not seen yet: keep its buffer
                     continue
                 sink = _make_sink(w, pool, buffers, threads)
                 for p in pending:
                     sink.add(p[1], p[2], p[0], p[3], p[4])
                 pending = []
-            sink.add(records, msgs, item[0], item[3], held)  # gives `held` back when done
+            # gives `held` back when done; with the handoff, the chunk's worker copies
+            sink.add(records, msgs, item[0], item[3], held, handoff)
         if sink is None:
             sink = _make_sink(w, pool, buffers, threads)  # raises if there is no rig channel
             for p in pending:
