@@ -346,12 +346,15 @@ def main() -> int:
               "(target >= 3)")
     if "csv" in only:
         skip = len(META)  # one '# key=value' line per metadata key
-        med = compare("PLC CSV -> arrays", {
+        rounds = {}
+        print(f"\nload average before: {_load()}")
+        compare("PLC CSV -> arrays", {
             "ours: read_plc_csv -> arrays": lambda: ours_read(paths["csv"]),
             "pandas.read_csv": lambda: baseline_read_csv(paths["csv"], skip),
-        }, args.repeat)
-        print(f"  ratio {med['ours: read_plc_csv -> arrays'] / med['pandas.read_csv']:.2f}x "
-              "(target <= 1.5)")
+        }, args.repeat, rounds)
+        print(f"  load average after: {_load()}")
+        print(f"  read_plc_csv / pandas.read_csv: "
+              f"{ratios(rounds, 'ours: read_plc_csv -> arrays', 'pandas.read_csv')}  target <= 1.5")
     if "memory" in only:
         print("\n[peak memory of a full ingest, fresh process]")
         for key in ("block", "sample", "csv"):
