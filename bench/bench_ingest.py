@@ -11,8 +11,9 @@ Then, repeated `--repeat` times in alternation, the median wall time of:
           the ingest stage does per file) against pyarrow reading the same samples from an
           uncompressed Parquet file and numpy.fromfile of the raw float64 bytes; and, to show
           where the floor is, the components alone: zstd decompression of every chunk (1 and 2
-          threads, into reused buffers as the reader does) and zlib.crc32 of the decompressed
-          records (the chunk CRC check);
+          threads, into reused buffers, with the reader's decompressor: the system libzstd
+          one-shot when found, else python-zstandard) and the reader's CRC32 (zlib-ng) of the
+          decompressed records (the chunk CRC check);
   sample  read_mcap of the sample layout (one JSON message per sample) against mcap's
           iter_decoded_messages with json.loads per message;
   csv     pipeline.formats.plc_csv.read_plc_csv against pandas.read_csv of the same file;
@@ -154,17 +155,22 @@ def floor_zstd(path, threads: int = 1):
 
     import zstandard
 
-    from pipeline.formats.mcap_read import _walk
+    from pipeline.formats.mcap_read import _LibZstd, _walk
     with open(path, "rb") as fh:
         buf = fh.read()
     chunks = _walk(buf, str(path)).chunks
     size = max(c.uncompressed_size for c in chunks)
     local = threading.local()
+    lib = _LibZstd.load()  # the decompressor the reader uses
 
     def one(chunk):
         if not hasattr(local, "buf"):
             local.buf, local.dctx = np.empty(size, dtype=np.uint8), zstandard.ZstdDecompressor()
-        n = local.dctx.stream_reader(chunk.data).readinto(local.buf)
+            local.lib = _LibZstd(lib) if lib is not None else None
+        if local.lib is not None:
+            n = local.lib.into(chunk.data, local.buf)
+        else:
+            n = local.dctx.stream_reader(chunk.data).readinto(local.buf)
         assert n == chunk.uncompressed_size
 
     if threads == 1:
@@ -176,10 +182,10 @@ def floor_zstd(path, threads: int = 1):
 
 
 def crc_records(records: list[bytes]):
-    """zlib.crc32 of every chunk's decompressed records (one thread)."""
-    import zlib
+    """The reader's CRC32 (zlib-ng's, else zlib's) of every chunk's records (one thread)."""
+    from pipeline.formats.mcap_read import _crc32
     for r in records:
-        zlib.crc32(r)
+        _crc32(r)
 
 
 def decompressed_records(path) -> list[bytes]:
@@ -321,14 +327,14 @@ def main() -> int:
             "numpy.fromfile (raw float64)": lambda: baseline_fromfile(paths["raw"]),
             "(floor) zstd decompression only, 1 thread": lambda: floor_zstd(paths["block"]),
             "(floor) zstd decompression only, 2 threads": lambda: floor_zstd(paths["block"], 2),
-            "(part) zlib.crc32 of the records, 1 thread": lambda: crc_records(records),
+            "(part) CRC32 of the records, 1 thread": lambda: crc_records(records),
         }, args.repeat, rounds)
         print(f"  load average after: {_load()}")
         read, full = "ours: read_mcap -> arrays", "ours: full ingest (read + checks + table)"
         pq_, ff = "pyarrow.parquet.read_table (uncompressed)", "numpy.fromfile (raw float64)"
         zs = "(floor) zstd decompression only, 1 thread"
         z2 = "(floor) zstd decompression only, 2 threads"
-        crc = "(part) zlib.crc32 of the records, 1 thread"
+        crc = "(part) CRC32 of the records, 1 thread"
         print(f"  read_mcap / pyarrow:   {ratios(rounds, read, pq_)}  target <= 2\n"
               f"  read_mcap / fromfile:  {ratios(rounds, read, ff)}  target <= 5\n"
               f"  full ingest / pyarrow: {ratios(rounds, full, pq_)}\n"

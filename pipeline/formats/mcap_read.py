@@ -353,6 +353,73 @@ def _walk(buf, path: str) -> _Walk:
 
 _local = threading.local()
 
+try:  # zlib-ng's CRC32 (SIMD): 3.7x zlib's here, the same values; zlib if it is missing
+    from zlib_ng.zlib_ng import crc32 as _crc32
+except ImportError:  # pragma: no cover - zlib-ng is a dependency
+    _crc32 = zlib.crc32
+
+
+class _LibZstd:
+    """libzstd's one-shot ZSTD_decompressDCtx through ctypes, into a buffer we own.
+
+    python-zstandard offers one-shot decompression only into a new bytes object (an
+    allocation and page faults per chunk) and a streaming reader into a buffer; the one-shot
+    call of the system's libzstd (Debian: libzstd1, which apt itself needs) into a reused
+    buffer is about 8 % faster here. `load()` is None when the library is missing or older
+    than 1.4; the reader then uses python-zstandard. ctypes releases the GIL for the call.
+    """
+
+    _lib = None
+    _tried = False
+
+    @classmethod
+    def load(cls):
+        if not cls._tried:
+            cls._tried = True
+            import ctypes
+            import ctypes.util
+            try:
+                lib = ctypes.CDLL(ctypes.util.find_library("zstd") or "libzstd.so.1")
+                lib.ZSTD_versionNumber.restype = ctypes.c_uint
+                if lib.ZSTD_versionNumber() < 10400:
+                    return None
+                lib.ZSTD_createDCtx.restype = ctypes.c_void_p
+                lib.ZSTD_freeDCtx.argtypes = [ctypes.c_void_p]
+                lib.ZSTD_decompressDCtx.restype = ctypes.c_size_t
+                lib.ZSTD_decompressDCtx.argtypes = [ctypes.c_void_p, ctypes.c_void_p,
+                                                    ctypes.c_size_t, ctypes.c_void_p,
+                                                    ctypes.c_size_t]
+                lib.ZSTD_isError.restype = ctypes.c_uint
+                lib.ZSTD_isError.argtypes = [ctypes.c_size_t]
+                lib.ZSTD_getErrorName.restype = ctypes.c_char_p
+                lib.ZSTD_getErrorName.argtypes = [ctypes.c_size_t]
+            except (OSError, AttributeError):
+                return None
+            cls._lib = lib
+        return cls._lib
+
+    def __init__(self, lib):
+        self.lib = lib
+        self.dctx = lib.ZSTD_createDCtx()
+        if not self.dctx:
+            raise MemoryError("ZSTD_createDCtx failed")
+
+    def __del__(self):
+        if getattr(self, "dctx", None):
+            self.lib.ZSTD_freeDCtx(self.dctx)
+            self.dctx = None
+
+    def into(self, src, dst: np.ndarray) -> int:
+        """Decompress all of `src` (one frame: the chunk's records) into `dst`; the number of
+        bytes written. Raises ValueError with libzstd's reason if it fails (damaged data, or
+        more data than `dst` holds)."""
+        src_arr = np.frombuffer(src, dtype=np.uint8)
+        n = self.lib.ZSTD_decompressDCtx(self.dctx, dst.ctypes.data, dst.size,
+                                         src_arr.ctypes.data, src_arr.size)
+        if self.lib.ZSTD_isError(n):
+            raise ValueError(self.lib.ZSTD_getErrorName(n).decode("ascii", "replace"))
+        return int(n)
+
 
 class _BufferPool:
     """Reusable buffers for decompressed chunks, shared by the worker threads.
@@ -400,7 +467,14 @@ def _zstd_into(chunk: _Chunk, dctx, pool: _BufferPool):
         return None, None, f"decompresses to {declared} bytes; the chunk header says {usize}"
     buf = pool.get(usize + 1)  # one spare byte: a frame that holds more is seen, not cut
     try:
-        n = dctx.stream_reader(chunk.data).readinto(memoryview(buf)[:usize + 1])
+        lib = _LibZstd.load()
+        if lib is not None:
+            one_shot = getattr(_local, "libzstd", None)
+            if one_shot is None:
+                one_shot = _local.libzstd = _LibZstd(lib)  # freed with its thread
+            n = one_shot.into(chunk.data, buf[:usize + 1])
+        else:
+            n = dctx.stream_reader(chunk.data).readinto(memoryview(buf)[:usize + 1])
     except BaseException:
         pool.put(buf)
         raise
@@ -441,7 +515,7 @@ def _decompress(chunk: _Chunk, pool: _BufferPool | None = None):
     if len(out) != chunk.uncompressed_size:
         return None, None, (f"decompresses to {len(out)} bytes; the chunk header says "
                             f"{chunk.uncompressed_size}")
-    if chunk.crc and zlib.crc32(out) != chunk.crc:  # zlib releases the GIL for the CRC
+    if chunk.crc and _crc32(out) != chunk.crc:  # releases the GIL for the CRC
         if pool is not None:
             pool.put(buf)
         return None, None, "fails its CRC check"
