@@ -782,6 +782,67 @@ def _header_offsets(fields, start: int, stop: int) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _run_at(records, mine: list, i: int):
+    """The run of messages starting at mine[i] (a chunk's (start, stop) message spans) that
+    the fast path copies: consecutive messages in the canonical encoding, equally long and
+    equally spaced, whose tag and length bytes agree with the first one's and whose valve bytes
+    are one-byte varints. Returns (fields, n, k, stride, valve view) for k messages of n
+    samples, or (None, k) for k messages that need the general decoder."""
+    start, stop = mine[i]
+    canon = _canonical_fields(records, start, stop)
+    if canon is None:
+        return None, 1
+    fields, n = canon
+    count = len(mine)
+    length, j, stride = stop - start, i + 1, stop - start
+    if j < count and mine[j][1] - mine[j][0] == length and mine[j][0] >= stop:
+        stride = mine[j][0] - start
+        while (j < count and mine[j][1] - mine[j][0] == length
+               and mine[j][0] - mine[j - 1][0] == stride):
+            j += 1
+    k = j - i
+    if k > 1:
+        heads = np.ndarray((k, length), dtype=np.uint8, buffer=records, offset=start,
+                           strides=(stride, 1))
+        idx = _header_offsets(fields, start, stop)
+        differs = (heads[1:, idx] != heads[0, idx]).any(axis=1)
+        if differs.any():  # the run ends before the first message laid out otherwise
+            k = 1 + int(np.argmax(differs))
+    valve = np.ndarray((k, n), dtype=np.uint8, buffer=records, offset=fields[6][1],
+                       strides=(stride, 1))
+    if valve.max() >= 0x80:  # multi-byte varints somewhere: the general path
+        return None, k
+    return fields, n, k, stride, valve
+
+
+def _run_copies_at(out: dict, pos: int, records, run) -> list:
+    """(destination, source) views copying `run` (from _run_at) to rows pos.. of `out`."""
+    fields, n, k, stride, valve = run
+    sl = slice(pos, pos + k * n)
+    ops = []
+    for number, off, _ in fields[:6]:
+        src = np.ndarray((k, n), dtype=_OUT_DTYPES[number], buffer=records, offset=off,
+                         strides=(stride, 8))
+        ops.append((out[number][sl].reshape(k, n), src))
+    ops.append((out[7][sl].reshape(k, n), valve))
+    return ops
+
+
+def _local_plan(records, mine: list):
+    """The runs of a chunk whose messages all take the fast path, with their sample and
+    message totals: (runs, n, k); None if any message needs the general decoder."""
+    runs, n_total, k_total, i = [], 0, 0, 0
+    while i < len(mine):
+        run = _run_at(records, mine, i)
+        if run[0] is None:
+            return None
+        runs.append(run)
+        n_total += run[1] * run[2]
+        k_total += run[2]
+        i += run[2]
+    return runs, n_total, k_total
+
+
 class _BlockSink:
     """Copies each block message's packed fields once, straight into the output columns.
 
@@ -854,41 +915,15 @@ class _BlockSink:
         as (destination view, source view); store general-path messages at once."""
         i, count = 0, len(mine)
         while i < count:
-            start, stop = mine[i]
-            canon = _canonical_fields(records, start, stop)
-            if canon is None:
-                self._one(records, start, stop, where)
-                i += 1
-                continue
-            fields, n = canon
-            length, j, stride = stop - start, i + 1, stop - start
-            if j < count and mine[j][1] - mine[j][0] == length and mine[j][0] >= stop:
-                stride = mine[j][0] - start
-                while (j < count and mine[j][1] - mine[j][0] == length
-                       and mine[j][0] - mine[j - 1][0] == stride):
-                    j += 1
-            k = j - i
-            if k > 1:
-                heads = np.ndarray((k, length), dtype=np.uint8, buffer=records, offset=start,
-                                   strides=(stride, 1))
-                idx = _header_offsets(fields, start, stop)
-                differs = (heads[1:, idx] != heads[0, idx]).any(axis=1)
-                if differs.any():  # the run ends before the first message laid out otherwise
-                    k = 1 + int(np.argmax(differs))
-            valve = np.ndarray((k, n), dtype=np.uint8, buffer=records, offset=fields[6][1],
-                               strides=(stride, 1))
-            if valve.max() >= 0x80:  # multi-byte varints somewhere: the general path
-                for start_, stop_ in mine[i:i + k]:
+            run = _run_at(records, mine, i)
+            if run[0] is None:  # general path for these messages
+                for start_, stop_ in mine[i:i + run[1]]:
                     self._one(records, start_, stop_, where)
-                i += k
+                i += run[1]
                 continue
+            fields, n, k, stride, valve = run
             self._grow(self.pos + k * n)
-            sl = slice(self.pos, self.pos + k * n)
-            for number, off, _ in fields[:6]:
-                src = np.ndarray((k, n), dtype=_OUT_DTYPES[number], buffer=records, offset=off,
-                                 strides=(stride, 8))
-                ops.append((self.out[number][sl].reshape(k, n), src))
-            ops.append((self.out[7][sl].reshape(k, n), valve))
+            ops.extend(_run_copies_at(self.out, self.pos, records, run))
             self.pos += k * n
             self.k += k
             i += k
