@@ -544,3 +544,45 @@ def test_the_reader_gives_the_same_run_with_and_without_the_system_libzstd(monke
         for name in SIGNALS:
             assert np.array_equal(run.signals[name], a.signals[name], equal_nan=True)
     assert 8000 - 2 * 250 * 4 < runs[True][0].n_samples < 8000
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_chunks_placed_by_workers_and_by_the_reader_interleave_exactly(seed):
+    """Worker threads place the chunks whose messages all take the fast path; the reader
+    places the others (odd encodings, a valve value that widens the column, a damaged chunk)
+    in between. Whatever the mix and the number of threads, every sample lands where a
+    one-thread read puts it."""
+    rng = np.random.default_rng(seed)
+    meta, cols = synthetic_run(24_000, rng=rng)
+    cols["valve"] = cols["valve"].astype(np.int64)
+    cuts = np.arange(0, 24_001, 200)
+    wide = int(rng.integers(5_000, 20_000))
+    cols["valve"][wide] = 300
+    payloads = []
+    for a, b in zip(cuts, cuts[1:]):
+        block = {k: cols[k][a:b] for k in rigblock.FIELD_NAMES}
+        r = rng.random()
+        if a <= wide < b:
+            payloads.append(_rigblock_class()(**{k: v.tolist() for k, v in block.items()})
+                            .SerializeToString())
+        elif r < 0.05:
+            payloads.append(_swapped(block))
+        else:
+            payloads.append(rigblock.encode_block(block))
+    data = bytearray(_block_file(payloads, chunk_size=int(rng.integers(12_000, 40_000))))
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) > 20
+    start, end = chunks[int(rng.integers(1, len(chunks) - 1))]
+    data[(start + end) // 2] ^= 0x20  # one damaged chunk: skipped, the rest kept
+    one = read_mcap(io.BytesIO(bytes(data)), threads=1)
+    assert len(one.damage) == 1 and one.valve.dtype == np.int64
+    idx = np.searchsorted(cols["t_ns"], one.t_ns)
+    assert np.array_equal(cols["t_ns"][idx], one.t_ns)
+    for name in SIGNALS:
+        assert np.array_equal(one.signals[name], cols[name][idx], equal_nan=True)
+    for threads in (2, 3):
+        run = read_mcap(io.BytesIO(bytes(data)), threads=threads)
+        assert run.damage == one.damage and run.n_samples == one.n_samples
+        assert np.array_equal(run.t_ns, one.t_ns) and np.array_equal(run.valve, one.valve)
+        for name in SIGNALS:
+            assert np.array_equal(run.signals[name], one.signals[name], equal_nan=True)

@@ -436,16 +436,26 @@ class _BufferPool:
     def __init__(self):
         self._free: list[np.ndarray] = []
         self._lock = threading.Lock()
+        self._hot = threading.local()  # the buffer this thread gave back last (`hot`)
 
     def get(self, size: int) -> np.ndarray:
+        b = getattr(self._hot, "buf", None)
+        if b is not None and b.size >= size:
+            self._hot.buf = None
+            return b
         with self._lock:
             for i, b in enumerate(self._free):
                 if b.size >= size:
                     return self._free.pop(i)
         return np.empty(size, dtype=np.uint8)
 
-    def put(self, buf) -> None:
+    def put(self, buf, hot: bool = False) -> None:
+        """Give a buffer back; `hot`: by the worker thread that just wrote and read it, which
+        takes it again next (still in its core's cache) instead of another one."""
         if isinstance(buf, np.ndarray):
+            if hot and getattr(self._hot, "buf", None) is None:
+                self._hot.buf = buf
+                return
             with self._lock:
                 self._free.append(buf)
 
@@ -567,6 +577,52 @@ def _process_chunk(chunk: _Chunk, pool: _BufferPool | None = None):
         return None, None, f"holds malformed records ({exc})", None
 
 
+class _Chain:
+    """Where each chunk's samples go in the output columns: chunk i starts where chunk i-1
+    ends (file order). Each chunk's sample count is set once, by whoever places the chunk (its
+    worker thread on the fast path, else the reader; 0 for a damaged chunk); a start is known
+    once every count before it is."""
+
+    def __init__(self, n_chunks: int):
+        self.counts: list[int | None] = [None] * n_chunks
+        self.starts: list[int | None] = [0] + [None] * n_chunks
+        self.known = 0  # starts[0..known] are known
+        self.aborted = False
+        self._cv = threading.Condition()
+
+    def set_count(self, i: int, n: int) -> None:
+        with self._cv:
+            if self.counts[i] is not None:
+                raise RuntimeError(f"chunk {i} placed twice")  # a bug, never bad input
+            self.counts[i] = n
+            while self.known < len(self.counts) and self.counts[self.known] is not None:
+                self.starts[self.known + 1] = self.starts[self.known] + self.counts[self.known]
+                self.known += 1
+            self._cv.notify_all()
+
+    def start(self, i: int) -> int | None:
+        """The first output row of chunk i, once known (None if the read was abandoned)."""
+        with self._cv:
+            while self.known < i and not self.aborted:
+                self._cv.wait()
+            return self.starts[i] if self.known >= i else None
+
+    def abort(self) -> None:
+        with self._cv:
+            self.aborted = True
+            self._cv.notify_all()
+
+
+class _FastPath:
+    """What the worker threads need to place a chunk themselves: the chain, and the block
+    sink once the reader has made it and placed every chunk held back before it (None until
+    then, and for the sample layout)."""
+
+    def __init__(self, n_chunks: int):
+        self.chain = _Chain(n_chunks)
+        self.sink: "_BlockSink | None" = None
+
+
 class _Handoff:
     """One chunk between the worker thread that reads it and the consumer.
 
@@ -578,32 +634,71 @@ class _Handoff:
     worker waits for ever: `_stream_chunks` gives None to all the consumer left (an error).
     """
 
-    def __init__(self, chunk: _Chunk, buffers: _BufferPool | None):
-        self.chunk, self.buffers = chunk, buffers
+    def __init__(self, chunk: _Chunk, buffers: _BufferPool | None, index: int = 0,
+                 fast: "_FastPath | None" = None):
+        self.chunk, self.buffers, self.index, self.fast = chunk, buffers, index, fast
         self._ready, self._plan, self._done = (threading.Event(), threading.Event(),
                                                threading.Event())
         self.result = self.error = self.copy_error = None
         self.ops = self.held = None
         self.given = False
+        self.placed = None  # (start, samples, messages) when the worker placed the chunk
 
     def run(self) -> None:
         """In a worker thread."""
         try:
             self.result = _process_chunk(self.chunk, self.buffers)
+            local = self._local_plan()
         except BaseException as exc:  # handed to the consumer by take()
             self.error = exc
             self._ready.set()
             self._done.set()
             return
+        if local is not None:  # the chunk is ours: its count is set, the reader skips it
+            self.fast.chain.set_count(self.index, local[1])
+            self.placed = (None, local[1], local[2])
         self._ready.set()
+        if local is not None:
+            self._place(local)
+            return
         self._plan.wait()
         try:
             if self.ops is not None:
-                _run_copies(self.ops, self.buffers, self.held)
+                _run_copies(self.ops, self.buffers, self.held, hot=True)
         except BaseException as exc:  # raised in the consumer by wait_done()
             self.copy_error = exc
         finally:
             self.ops = self.held = None
+            self._done.set()
+
+    def _local_plan(self):
+        """(runs, samples, messages) if this worker places the chunk itself: the block sink is
+        ready for it, and every rig message of the chunk takes the fast path."""
+        sink = self.fast.sink if self.fast is not None else None
+        records, index, problem, _ = self.result
+        if sink is None or problem is not None:
+            return None
+        local = _local_plan(records, [(m[2], m[3]) for m in index[0] if m[0] == sink.cid])
+        return local if local is not None and local[1] > 0 else None
+
+    def _place(self, local) -> None:
+        """Copy the chunk's runs to its rows once the chain says where they start."""
+        records, _, _, buf = self.result
+        try:
+            start = self.fast.chain.start(self.index)
+            if start is None:  # the read was abandoned
+                return
+            self.placed = (start, local[1], local[2])
+            out, pos, ops = self.fast.sink.out, start, []
+            if start + local[1] > out[1].size:  # cannot happen: the sink checked the bound
+                raise RuntimeError(f"chunk {self.index} does not fit the output columns")
+            for run in local[0]:
+                ops.extend(_run_copies_at(out, pos, records, run))
+                pos += run[1] * run[2]
+            _run_copies(ops, self.buffers, buf, hot=True)
+        except BaseException as exc:  # raised in the consumer by wait_done()
+            self.copy_error = exc
+        finally:
             self._done.set()
 
     def take(self):
@@ -677,7 +772,7 @@ def _look_ahead(w: _Walk, threads: int) -> int:
 
 
 def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
-                   buffers: _BufferPool | None = None):
+                   buffers: _BufferPool | None = None, fast: _FastPath | None = None):
     """Yield (chunk, records, messages, buffer, handoff) for the good chunks in file order.
 
     The `pool`'s worker threads decompress, CRC-check and index up to
@@ -698,7 +793,7 @@ def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
                 result = _process_chunk(chunk, buffers)
             else:
                 while len(queued) < ahead and i + len(queued) < len(w.chunks):
-                    h = _Handoff(w.chunks[i + len(queued)], buffers)
+                    h = _Handoff(w.chunks[i + len(queued)], buffers, i + len(queued), fast)
                     made.append(h)
                     pool.submit(h.run)
                     queued.append(h)
@@ -708,6 +803,8 @@ def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
             if problem is not None:
                 if handoff is not None:
                     handoff.give(None)
+                if fast is not None:
+                    fast.chain.set_count(i, 0)
                 w.damage.append(f"chunk at byte {chunk.offset} {problem}; skipped")
                 w.lost_uncompressed += chunk.uncompressed_size
                 continue
@@ -719,8 +816,10 @@ def _stream_chunks(w: _Walk, pool: ThreadPoolExecutor | None, threads: int,
             if not chunk.crc:
                 w.crc_missing += 1
             yield chunk, records, msgs, buf, handoff
-            made = [h for h in made if not h.given]
+            made = [h for h in made if not h.given and h.placed is None]
     finally:
+        if fast is not None:
+            fast.chain.abort()  # harmless after a complete read: every start is known
         for h in made:  # abandoned (an error downstream): let every worker go
             h.give(None)
 
@@ -872,6 +971,9 @@ class _BlockSink:
         self.capacity = bound // _MIN_BLOCK_BYTES_PER_SAMPLE + 1
         self.out = {number: np.empty(self.capacity, dtype=_OUT_DTYPES[number])
                     for number in _FIELD_ORDER}
+        # Worker threads may place chunks themselves only while the columns cannot need to
+        # grow: every sample takes at least 49 bytes in any encoding.
+        self.fast_ok = self.capacity >= bound // 49 + 1
         self.pos = 0
         self.k = 0
         self.good_uncompressed = 0
@@ -909,6 +1011,15 @@ class _BlockSink:
         if len(self.pending) >= self.max_pending:
             _wait_copies(self.pending.pop(0))
         self.pending.append(self.pool.submit(_run_copies, ops, self.buffers, held))
+
+    def take_placed(self, handoff: "_Handoff", usize: int) -> None:
+        """Count a chunk that its worker thread places and copies itself (_Handoff.placed);
+        drain() waits for those copies like for the others."""
+        self.good_uncompressed += usize
+        self.k += handoff.placed[2]
+        handoff.given = True  # it waits for nothing from us
+        self.pending = [p for p in self.pending if not _copies_done(p)]
+        self.pending.append(handoff)
 
     def _plan(self, records, mine: list, where: str, ops: list) -> None:
         """Assign positions to the messages of a chunk; append the fast-path copies to `ops`
@@ -994,12 +1105,13 @@ def _wait_copies(p) -> None:
         p.result()
 
 
-def _run_copies(ops: list, buffers: _BufferPool | None, held) -> None:
-    """Do a chunk's copies into the output columns, then give its buffer back."""
+def _run_copies(ops: list, buffers: _BufferPool | None, held, hot: bool = False) -> None:
+    """Do a chunk's copies into the output columns, then give its buffer back (`hot`: in
+    the worker thread that decompressed the chunk)."""
     for dst, src in ops:
         dst[...] = src
     if buffers is not None:
-        buffers.put(held)
+        buffers.put(held, hot)
 
 
 class _SampleSink:
@@ -1151,12 +1263,29 @@ def _read(buf, path: str, threads: int) -> LogRun:
     sink, pending = None, []
     buffers = _BufferPool()
     pool = ThreadPoolExecutor(threads) if threads > 1 and len(w.chunks) > 1 else None
-    sources = _stream_chunks(w, pool, threads, buffers)
+    fast = _FastPath(len(w.chunks)) if pool is not None else None
+    sources = _stream_chunks(w, pool, threads, buffers, fast)
     loose = [(0, None, [(c, t, bytes(d)) for c, t, d in w.loose_messages], "outside chunks")]
     w.loose_messages = []
+
+    def place(sink, item, handoff=None):
+        """Add a chunk's messages at its place in the chain (block layout with workers)."""
+        usize, records, msgs, where, held, index = item
+        if fast is None or not isinstance(sink, _BlockSink) or index is None:
+            sink.add(records, msgs, usize, where, held, handoff)
+            return
+        sink.pos = start = fast.chain.start(index)
+        sink.add(records, msgs, usize, where, held, handoff)
+        fast.chain.set_count(index, sink.pos - start)
+
     try:
         for chunk, records, msgs, held, handoff in sources:
-            item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}", held)
+            index = handoff.index if handoff is not None else None
+            if handoff is not None and handoff.placed is not None:
+                sink.take_placed(handoff, chunk.uncompressed_size)  # its worker copies it
+                continue
+            item = (chunk.uncompressed_size, records, msgs, f"chunk at byte {chunk.offset}",
+                    held, index)
             if sink is None:
                 if not any(ch[1] in RIG_TOPICS for ch in w.channels.values()):
                     if handoff is not None:
@@ -1165,14 +1294,18 @@ def _read(buf, path: str, threads: int) -> LogRun:
                     continue
                 sink = _make_sink(w, pool, buffers, threads)
                 for p in pending:
-                    sink.add(p[1], p[2], p[0], p[3], p[4])
+                    place(sink, p)
                 pending = []
+                if fast is not None and isinstance(sink, _BlockSink) and sink.fast_ok:
+                    fast.sink = sink  # from now on, workers place the chunks they can
             # gives `held` back when done; with the handoff, the chunk's worker copies
-            sink.add(records, msgs, item[0], item[3], held, handoff)
+            place(sink, item, handoff)
         if sink is None:
             sink = _make_sink(w, pool, buffers, threads)  # raises if there is no rig channel
             for p in pending:
-                sink.add(p[1], p[2], p[0], p[3], p[4])
+                place(sink, p)
+        if fast is not None and isinstance(sink, _BlockSink):
+            sink.pos = fast.chain.start(len(w.chunks))  # every chunk is placed
         for usize, records, msgs, where in loose:
             sink.add(records, msgs, usize, where)
         cols = sink.finish()  # waits for the copies still running
