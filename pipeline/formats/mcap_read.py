@@ -18,6 +18,7 @@ not an MCAP file, no rig channel, an unknown schema, a malformed block message.
 """
 from __future__ import annotations
 
+import functools
 import json
 import mmap
 import struct
@@ -873,12 +874,22 @@ def _canonical_fields(buf, start: int, stop: int):
 def _header_offsets(fields, start: int, stop: int) -> np.ndarray:
     """Offsets (from the message start) of every byte that is not field payload: the tags and
     length varints. Two messages of the same length whose bytes agree there parse alike."""
-    parts, prev = [], start
-    for _, off, nbytes in fields:
-        parts.append(np.arange(prev - start, off - start))
+    return _header_offsets_of(tuple((off - start, nbytes) for _, off, nbytes in fields),
+                              stop - start)
+
+
+@functools.lru_cache(maxsize=64)
+def _header_offsets_of(fields: tuple, length: int) -> np.ndarray:
+    """_header_offsets for fields as (offset from the message start, bytes); the same few
+    layouts recur in every chunk of a file. The array is shared: read it, never write it."""
+    parts, prev = [], 0
+    for off, nbytes in fields:
+        parts.append(np.arange(prev, off))
         prev = off + nbytes
-    parts.append(np.arange(prev - start, stop - start))
-    return np.concatenate(parts)
+    parts.append(np.arange(prev, length))
+    out = np.concatenate(parts)
+    out.flags.writeable = False
+    return out
 
 
 def _run_at(records, mine: list, i: int):
