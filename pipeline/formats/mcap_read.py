@@ -372,32 +372,40 @@ class _LibZstd:
 
     _lib = None
     _tried = False
+    _lock = threading.Lock()
 
     @classmethod
     def load(cls):
-        if not cls._tried:
-            cls._tried = True
-            import ctypes
-            import ctypes.util
-            try:
-                lib = ctypes.CDLL(ctypes.util.find_library("zstd") or "libzstd.so.1")
-                lib.ZSTD_versionNumber.restype = ctypes.c_uint
-                if lib.ZSTD_versionNumber() < 10400:
-                    return None
-                lib.ZSTD_createDCtx.restype = ctypes.c_void_p
-                lib.ZSTD_freeDCtx.argtypes = [ctypes.c_void_p]
-                lib.ZSTD_decompressDCtx.restype = ctypes.c_size_t
-                lib.ZSTD_decompressDCtx.argtypes = [ctypes.c_void_p, ctypes.c_void_p,
-                                                    ctypes.c_size_t, ctypes.c_void_p,
-                                                    ctypes.c_size_t]
-                lib.ZSTD_isError.restype = ctypes.c_uint
-                lib.ZSTD_isError.argtypes = [ctypes.c_size_t]
-                lib.ZSTD_getErrorName.restype = ctypes.c_char_p
-                lib.ZSTD_getErrorName.argtypes = [ctypes.c_size_t]
-            except (OSError, AttributeError):
-                return None
-            cls._lib = lib
+        if cls._tried:
+            return cls._lib
+        with cls._lock:  # the first chunks of a read ask from several threads at once
+            if not cls._tried:
+                cls._lib = cls._load()
+                cls._tried = True
         return cls._lib
+
+    @staticmethod
+    def _load():
+        import ctypes
+        import ctypes.util
+        try:
+            lib = ctypes.CDLL(ctypes.util.find_library("zstd") or "libzstd.so.1")
+            lib.ZSTD_versionNumber.restype = ctypes.c_uint
+            if lib.ZSTD_versionNumber() < 10400:
+                return None
+            lib.ZSTD_createDCtx.restype = ctypes.c_void_p
+            lib.ZSTD_freeDCtx.argtypes = [ctypes.c_void_p]
+            lib.ZSTD_decompressDCtx.restype = ctypes.c_size_t
+            lib.ZSTD_decompressDCtx.argtypes = [ctypes.c_void_p, ctypes.c_void_p,
+                                                ctypes.c_size_t, ctypes.c_void_p,
+                                                ctypes.c_size_t]
+            lib.ZSTD_isError.restype = ctypes.c_uint
+            lib.ZSTD_isError.argtypes = [ctypes.c_size_t]
+            lib.ZSTD_getErrorName.restype = ctypes.c_char_p
+            lib.ZSTD_getErrorName.argtypes = [ctypes.c_size_t]
+        except (OSError, AttributeError):
+            return None
+        return lib
 
     def __init__(self, lib):
         self.lib = lib
