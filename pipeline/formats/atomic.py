@@ -1,6 +1,7 @@
 """Atomic output: write to a temporary name in the target folder, fsync, then rename.
 
 A reader (or a process killed half-way) never sees a partial file under the final name.
+Also `file_sha256`, the one content hash of whole files (ingest, nightly intake, caches).
 """
 from __future__ import annotations
 

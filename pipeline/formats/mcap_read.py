@@ -651,7 +651,7 @@ class _Handoff:
         self.result = self.error = self.copy_error = None
         self.ops = self.held = None
         self.given = False
-        self.placed = None  # (start, samples, messages) when the worker placed the chunk
+        self.placed = None  # (samples, messages) when the worker places the chunk itself
 
     def run(self) -> None:
         """In a worker thread."""
@@ -665,7 +665,7 @@ class _Handoff:
             return
         if local is not None:  # the chunk is ours: its count is set, the reader skips it
             self.fast.chain.set_count(self.index, local[1])
-            self.placed = (None, local[1], local[2])
+            self.placed = (local[1], local[2])
         self._ready.set()
         if local is not None:
             self._place(local)
@@ -697,7 +697,6 @@ class _Handoff:
             start = self.fast.chain.start(self.index)
             if start is None:  # the read was abandoned
                 return
-            self.placed = (start, local[1], local[2])
             out, pos, ops = self.fast.sink.out, start, []
             if start + local[1] > out[1].size:  # cannot happen: the sink checked the bound
                 raise RuntimeError(f"chunk {self.index} does not fit the output columns")
@@ -738,10 +737,10 @@ class _Handoff:
 RIG_TOPICS = (rigblock.CHANNEL_TOPIC, mcap_sample.CHANNEL_TOPIC)
 
 
-def _make_sink(w: _Walk, pool: ThreadPoolExecutor | None, buffers: _BufferPool, threads: int):
+def _make_sink(w: _Walk, buffers: _BufferPool):
     layout, cid = _layout(w)
     if layout == "mcap-block":
-        return _BlockSink(w, cid, pool, buffers, threads)
+        return _BlockSink(w, cid, buffers)
     return _SampleSink(w, cid, buffers)
 
 
@@ -971,19 +970,17 @@ class _BlockSink:
     Fast path: a run of consecutive messages of a chunk in the canonical encoding, equally
     long and equally spaced (what every writer of fixed-size blocks produces), whose tag and
     length bytes all agree with the first one's, is copied with one strided numpy copy per
-    field for the whole run. With a `pool`, a chunk's copies run in its worker threads (numpy
-    releases the GIL for them) while the caller's thread goes on parsing the next chunk, and
-    the chunk's buffer goes back to `buffers` when they are done. Anything else (multi-byte
-    valve varints, unpacked fields, other order, a malformed message) goes through
-    `decode_block`, in the caller's thread.
+    field for the whole run. With worker threads, a chunk's copies run in the worker that
+    decompressed it (its `_Handoff`), which gives the chunk's buffer back to `buffers` when
+    they are done; a chunk made only of such runs the worker places itself (`take_placed`).
+    Anything else (multi-byte valve varints, unpacked fields, other order, a malformed
+    message) goes through `decode_block`, in the caller's thread.
     """
 
-    def __init__(self, w: _Walk, cid: int, pool: ThreadPoolExecutor | None = None,
-                 buffers: _BufferPool | None = None, threads: int = 1):
+    def __init__(self, w: _Walk, cid: int, buffers: _BufferPool | None = None):
         self.w, self.cid = w, cid
-        self.pool, self.buffers = pool, buffers
-        self.max_pending = 2 * threads  # copy tasks queued at most
-        self.pending: list = []  # copy tasks not yet known to be done, in submission order
+        self.buffers = buffers
+        self.pending: list[_Handoff] = []  # chunks whose copies run in their worker thread
         self.ops: list = []      # copies planned for the chunk being parsed
         bound = sum(c.uncompressed_size for c in w.chunks) + sum(len(m[2]) for m in
                                                                  w.loose_messages)
@@ -1016,28 +1013,25 @@ class _BlockSink:
         except BaseException:
             self.drain()
             raise
-        if self.pool is None or not ops:
+        if handoff is None or not ops:  # here (one thread, chunks held back, loose messages)
             _run_copies(ops, self.buffers, held)
             if handoff is not None:
                 handoff.give(None)
             return
         self.ops = []  # the copies are the worker's now (drain must not run them again)
-        self.pending = [p for p in self.pending if not _copies_done(p)]
-        if handoff is not None:
-            handoff.give(ops, held)
-            self.pending.append(handoff)
-            return
-        if len(self.pending) >= self.max_pending:
-            _wait_copies(self.pending.pop(0))
-        self.pending.append(self.pool.submit(_run_copies, ops, self.buffers, held))
+        handoff.give(ops, held)
+        self._pend(handoff)
 
     def take_placed(self, handoff: "_Handoff", usize: int) -> None:
         """Count a chunk that its worker thread places and copies itself (_Handoff.placed);
         drain() waits for those copies like for the others."""
         self.good_uncompressed += usize
-        self.k += handoff.placed[2]
+        self.k += handoff.placed[1]
         handoff.given = True  # it waits for nothing from us
-        self.pending = [p for p in self.pending if not _copies_done(p)]
+        self._pend(handoff)
+
+    def _pend(self, handoff: "_Handoff") -> None:
+        self.pending = [p for p in self.pending if not p.is_done()]
         self.pending.append(handoff)
 
     def _plan(self, records, mine: list, where: str, ops: list) -> None:
@@ -1081,7 +1075,7 @@ class _BlockSink:
         placed, so they may be replaced."""
         pending, self.pending = self.pending, []
         for p in pending:
-            _wait_copies(p)
+            p.wait_done()
         _run_copies(self.ops, None, None)
         self.ops.clear()  # the same list the chunk's plan appends to: these copies are done
 
@@ -1110,18 +1104,6 @@ class _BlockSink:
         self.drain()
         n = self.pos
         return {name: self.out[number][:n] for number, name in _BLOCK_NAMES.items()}
-
-
-def _copies_done(p) -> bool:
-    return p.is_done() if isinstance(p, _Handoff) else p.done()
-
-
-def _wait_copies(p) -> None:
-    """Wait for copies running in a worker (a _Handoff or a Future); raise what they raised."""
-    if isinstance(p, _Handoff):
-        p.wait_done()
-    else:
-        p.result()
 
 
 def _run_copies(ops: list, buffers: _BufferPool | None, held, hot: bool = False) -> None:
@@ -1311,7 +1293,7 @@ def _read(buf, path: str, threads: int) -> LogRun:
                         handoff.give(None)  # copied here later: the buffer stays with us
                     pending.append(item)  # channel record not seen yet: keep its buffer
                     continue
-                sink = _make_sink(w, pool, buffers, threads)
+                sink = _make_sink(w, buffers)
                 for p in pending:
                     place(sink, p)
                 pending = []
@@ -1320,7 +1302,7 @@ def _read(buf, path: str, threads: int) -> LogRun:
             # gives `held` back when done; with the handoff, the chunk's worker copies
             place(sink, item, handoff)
         if sink is None:
-            sink = _make_sink(w, pool, buffers, threads)  # raises if there is no rig channel
+            sink = _make_sink(w, buffers)  # raises if there is no rig channel
             for p in pending:
                 place(sink, p)
         if fast is not None and isinstance(sink, _BlockSink):

@@ -325,16 +325,8 @@ class _Body:
                 # short one; pandas rejects the long row (it is not the first: checked).
                 return _Rows(lo, hi, lines, lines)
             return _Rows(lo, hi, lines, None)
-        newlines = np.flatnonzero(is_nl)
-        starts = np.concatenate(([0], newlines + 1))
-        ends = np.concatenate((newlines, [block.size]))
-        if starts[-1] == block.size:  # the slice ends with a line end
-            starts, ends = starts[:-1], ends[:-1]
+        starts, ends, nonblank = _lines(block, is_nl)
         counts = np.add.reduceat((block == ord(self.sep)).view(np.uint8), starts, dtype=np.int64)
-        lengths = ends - starts
-        cr = block[np.maximum(ends - 1, 0)] == 13
-        lengths = lengths - (cr & (lengths > 0))
-        nonblank = lengths > 0
         bad = np.flatnonzero((counts != self.n_seps) & nonblank)
         rows = _Rows(lo, hi, lines, int(nonblank.sum()))
         last = starts.size - 1
@@ -461,9 +453,7 @@ class _Body:
     def _line_of_row(self, c: _Rows, k: int) -> int:
         """Line index in the slice of its k-th non-blank row."""
         block = np.frombuffer(self.data, dtype=np.uint8, count=c.hi - c.lo, offset=c.lo)
-        starts = np.concatenate(([0], np.flatnonzero(block == 10) + 1))
-        ends = np.append(starts[1:] - 1, block.size)
-        nonblank = np.flatnonzero(ends - starts - (block[np.maximum(ends - 1, 0)] == 13) > 0)
+        nonblank = np.flatnonzero(_lines(block, block == 10)[2])
         return int(nonblank[k]) if k < nonblank.size else k
 
 
@@ -488,6 +478,19 @@ class _SliceError(Exception):
     def __init__(self, rows: _Rows, exc: Exception):
         super().__init__(str(exc))
         self.rows, self.exc = rows, exc
+
+
+def _lines(block: np.ndarray, is_nl: np.ndarray):
+    """(starts, ends, nonblank) of the lines of a byte block: start and end offsets (the end
+    excludes the line end) and whether the line holds anything but a CR."""
+    newlines = np.flatnonzero(is_nl)
+    starts = np.concatenate(([0], newlines + 1))
+    ends = np.concatenate((newlines, [block.size]))
+    if starts[-1] == block.size:  # the block ends with a line end
+        starts, ends = starts[:-1], ends[:-1]
+    lengths = ends - starts
+    cr = block[np.maximum(ends - 1, 0)] == 13
+    return starts, ends, (lengths - (cr & (lengths > 0))) > 0
 
 
 def _slices(data, lo: int, hi: int, size: int) -> list[tuple[int, int]]:
