@@ -1,5 +1,6 @@
 # aircap pipeline. Paths live here and are passed to the stages; parameters live in params.yaml.
-# Each stage lists its own code as a dependency and reads only its own params block.
+# Each stage lists its own code as a dependency and reads only its own params block (and the
+# blocks listed with it; `parallel` says where per-run work runs, never what it computes).
 stages:
   simulate:
     cmd: aircap simulate --all --out processed/sim
@@ -39,12 +40,14 @@ stages:
       - pipeline/analysis/strokes.py
       - pipeline/analysis/stickslip.py
       - pipeline/stages/kinematics.py
+      - pipeline/executor.py
       - pipeline/formats/parquet.py
       - pipeline/nightly/runcache.py
       - pipeline/cachedir.py
       - pipeline/params.py
     params:
       - kinematics
+      - parallel
     outs:
       - processed/kinematics
       - processed/cache/kinematics:
@@ -61,8 +64,10 @@ stages:
       - pipeline/nightly/runcache.py
       - pipeline/cachedir.py
       - pipeline/params.py
+      - pipeline/executor.py
     params:
       - fit
+      - parallel
     outs:
       - processed/fit
       - processed/cache/fit:
@@ -86,6 +91,7 @@ stages:
       - pipeline/model
       - pipeline/stages/validate.py
       - pipeline/stages/fit.py
+      - pipeline/executor.py
       - pipeline/memo.py
       - pipeline/nightly/runcache.py
       - pipeline/cachedir.py
@@ -96,6 +102,7 @@ stages:
       - simulate
       - kinematics
       - fit
+      - parallel
     outs:
       - processed/validation/validation.json
       - processed/validation/plots:

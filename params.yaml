@@ -180,6 +180,22 @@ nightly:
     peak_v_m_s: 0.15
     strokes_to_stall: 0.25
 
+parallel:
+  # where the stages' independent per-run work runs (kinematics, fit, validate pairs):
+  # pipeline/executor.py, docs/nightly.md "On a cluster". It never changes a result (the outputs
+  # are byte-identical whichever runs them, tested), only the wall time.
+  scheduler: processes         # processes: a pool of `workers` processes here (1: in-process);
+                               # local-cluster: a dask LocalCluster of `workers` processes;
+                               # tcp://HOST:8786: a dask scheduler (--scheduler overrides)
+  workers: 2                   # local processes: this machine has 2 cores
+  retries: 2                   # dask: a task that raises runs again this often (analysis
+                               # errors are caught in the task and come back as that run's
+                               # error; left: e.g. a read error on a shared file system)
+  allowed_failures: 3          # local-cluster: a task whose worker dies moves on this often,
+                               # then its stage fails (dask's default; a remote scheduler uses
+                               # its own distributed.scheduler.allowed-failures)
+  connect_timeout_s: 30.0      # dask: the scheduler and one worker must answer within this
+
 validate:
   # validation and calibration (pipeline/analysis/validate.py, calibrate.py; docs/validation.md).
   # Pressures Pa (gauge where named), speeds m/s, times s, volumes m^3.
@@ -188,7 +204,6 @@ validate:
   match_volume_rel: 0.02       # reservoir volumes agree within this fraction
   speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
   trace_max_points: 2000       # points per run in plots/traces.csv
-  workers: 2                   # processes for the per-run simulations and comparisons (1: none)
   tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
     x_nrmse: {abs: 0.05}             # position RMSE / stroke range
     v_nrmse: {abs: 0.10}             # velocity RMSE / velocity range

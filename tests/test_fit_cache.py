@@ -22,7 +22,7 @@ def ingested(tmp_path_factory):
 
 def test_cached_fit_gives_the_same_tables_without_fitting_again(ingested, tmp_path, monkeypatch):
     args = ["fit", str(ingested), "--params", str(ROOT / "params.yaml"), "--cache",
-            str(tmp_path / "cache")]
+            str(tmp_path / "cache"), "--set", "parallel.workers=1"]   # calls counted here
     assert main(args + ["--out", str(tmp_path / "a")]) == 0
     calls = []
     original = fit_stage.fit_step_run

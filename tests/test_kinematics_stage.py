@@ -43,7 +43,8 @@ def test_stage_writes_tables_and_velocity(tmp_path):
     out = tmp_path / "kin"
     params = tmp_path / "params.yaml"
     repo_params = yaml.safe_load(open("params.yaml", encoding="utf-8"))
-    params.write_text(yaml.safe_dump({"kinematics": repo_params["kinematics"]}))
+    params.write_text(yaml.safe_dump({"kinematics": repo_params["kinematics"],
+                                     "parallel": repo_params["parallel"]}))
     rc = main(["kinematics", str(ingest), "--out", str(out), "--params", str(params)])
     assert rc == 1                                          # one run was rejected at ingest
     strokes = pd.read_csv(out / "strokes.csv")
@@ -85,7 +86,8 @@ def test_worker_processes_give_the_same_tables(tmp_path):
     ingest = _ingest_dir(tmp_path)
     params = tmp_path / "params.yaml"
     repo_params = yaml.safe_load(open("params.yaml", encoding="utf-8"))
-    params.write_text(yaml.safe_dump({"kinematics": repo_params["kinematics"]}))
+    params.write_text(yaml.safe_dump({"kinematics": repo_params["kinematics"],
+                                     "parallel": repo_params["parallel"]}))
     outs = {}
     for w in (1, 2):
         out = tmp_path / f"kin{w}"

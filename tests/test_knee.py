@@ -232,7 +232,9 @@ def _params_file(root):
 
     root.mkdir(parents=True, exist_ok=True)
     path = root.parent / "params.yaml"
-    path.write_text(yaml.safe_dump({"fit": {"step": {}, "knee": {"null_draws": 199}}}))
+    parallel = yaml.safe_load(open("params.yaml", encoding="utf-8"))["parallel"]
+    path.write_text(yaml.safe_dump({"fit": {"step": {}, "knee": {"null_draws": 199}},
+                                    "parallel": parallel}))
     return str(path)
 
 

@@ -105,7 +105,6 @@ class ValidateParams:
     match_volume_rel: float = 0.02            # reservoir volumes agree within this fraction
     speed_drop_fraction: float = 0.05         # the speed "starts to fall" 5 % below the first strokes
     trace_max_points: int = 2000              # points per run in plots/traces.csv
-    workers: int = 2                          # processes for the per-run pairs (1: in-process)
     tolerances: dict[str, Tolerance] = field(default_factory=dict)
     paper: dict[str, Tolerance] = field(default_factory=dict)
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
@@ -124,8 +123,6 @@ class ValidateParams:
                               f"lie in (0, 1)")
         if not (self.match_pressure_pa > 0 and self.match_volume_rel > 0):
             raise ParamsError(f"{where}: match_pressure_pa and match_volume_rel must be positive")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= 64:
-            raise ParamsError(f"{where}.workers = {self.workers!r} must be an integer in [1, 64]")
         if self.trace_max_points < 10:
             raise ParamsError(f"{where}.trace_max_points = {self.trace_max_points} must be >= 10")
 
@@ -1014,7 +1011,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
     calibration are cached by content (pipeline.memo; default: nothing cached). mapper: how
     the independent per-run pairs are worked (map, or a process pool's map, for
-    pipeline.stages.validate's `validate.workers`). The result is the same either way.
+    pipeline.stages.validate's `parallel:` block). The result is the same either way.
     """
     exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
     sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]

@@ -19,6 +19,7 @@ from typing import Any
 
 import pandas as pd
 
+from pipeline import executor
 from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.knee import KneeParams, knee_table
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
@@ -80,14 +81,25 @@ def _cached_fit(cache, run_path: Path, params: FitParams):
     return row
 
 
+def _fit_task(task: tuple) -> tuple:
+    """One run, for a worker: (row or None when not a step run, None) or (None, why)."""
+    cache, run_path, params = task
+    try:
+        return _cached_fit(cache, run_path, params), None
+    except (AircapError, OSError) as exc:
+        return None, str(exc)
+
+
 def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
-                   cache_dir: str | Path | None = None) -> tuple[pd.DataFrame, pd.DataFrame, int]:
+                   cache_dir: str | Path | None = None,
+                   mapper=map) -> tuple[pd.DataFrame, pd.DataFrame, int]:
     """Fit every step run of an ingest output folder; return (steps, knee, n_problems).
 
     steps has one row per step run (and per inventory row that could not be read, with status
     "unreadable" or "ingest_rejected"); knee has one row per nominal supply pressure.
     n_problems counts rows whose status is not "ok". Raises InputFileError if the inventory
     is missing or unreadable. For `aircap analyze`, which chains ingest -> kinematics -> fits.
+    The runs go through `mapper` (map, or a pipeline.executor Executor; the same rows).
     """
     ingest_dir = Path(ingest_dir)
     inv = _read_inventory(ingest_dir)
@@ -99,26 +111,26 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
         cache = RunCache(cache_dir, fingerprint(params.step, [
             here / "analysis" / "stepfit.py", here / "stages" / "fit.py",
             here / "formats" / "parquet.py"]))
+    records = [rec for rec in inv.to_dict("records") if rec.get("experiment", "") in ("step", "")]
+    tasks = [(cache, ingest_dir / (rec.get("run_file", "") or
+                                   f"runs/{rec['run_id'] or rec.get('file', '')}.parquet"), params)
+             for rec in records if rec["status"] != "rejected"]
+    results = iter(mapper(_fit_task, tasks))
     rows: list[dict] = []
-    for rec in inv.to_dict("records"):
+    for rec in records:
         run_id = rec["run_id"] or rec.get("file", "")
-        experiment = rec.get("experiment", "")
-        if experiment not in ("step", ""):
-            continue
         if rec["status"] == "rejected":
             # a rejected file whose experiment is unknown may have been a step run: keep a record
             rows.append({"run_id": run_id, "file": rec.get("file", ""), **StepFit(
                 status=STATUS_INGEST_REJECTED,
                 reason=f"rejected at ingest: {rec.get('reason', '')}").as_row()})
             continue
-        run_file = rec.get("run_file", "") or f"runs/{run_id}.parquet"
-        try:
-            row = _cached_fit(cache, ingest_dir / run_file, params)
-            if row is None:
-                continue
-        except (AircapError, OSError) as exc:
+        row, why = next(results)
+        if why is not None:
             rows.append({"run_id": run_id, "file": rec.get("file", ""),
-                         **StepFit(status=STATUS_UNREADABLE, reason=str(exc)).as_row()})
+                         **StepFit(status=STATUS_UNREADABLE, reason=why).as_row()})
+            continue
+        if row is None:
             continue
         row["file"] = rec.get("file", "")
         row["ingest_status"] = rec["status"]
@@ -154,14 +166,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="per-run result cache: a run whose file, parameters and code are "
                              "unchanged is not fitted again")
+    executor.add_arguments(parser)
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some step runs were excluded (they are still "
                              "listed in steps.csv with their reason), for dvc repro")
 
 
 def run(args: argparse.Namespace) -> int:
-    params = fit_params(apply_overrides(load_params(args.params), args.set))
-    steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params, cache_dir=args.cache)
+    raw = apply_overrides(load_params(args.params), args.set)
+    params = fit_params(raw)
+    with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
+        steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params, cache_dir=args.cache,
+                                                 mapper=mapper)
     write_tables(args.out, steps, knee)
     n_ok = len(steps) - n_problems
     print(f"aircap fit: {len(steps)} step runs, {n_ok} fitted and used, {n_problems} excluded; "

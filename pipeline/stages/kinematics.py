@@ -15,6 +15,7 @@ ingest, unreadable or could not be analysed (see runs.csv; 0 with --exit-zero, f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import json
 import sys
@@ -32,7 +33,7 @@ from pipeline.analysis.strokes import STROKE_COLUMNS
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
 from pipeline.formats.parquet import read_run
-from pipeline.parallel import process_map
+from pipeline import executor
 from pipeline.params import apply_overrides, load_params
 from pipeline.schema import check_run_id
 
@@ -112,12 +113,12 @@ def _run_task(task: tuple) -> tuple:
 
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                           params: KinematicsParams, *, cache_dir: str | Path | None = None,
-                          workers: int = 1
+                          mapper=map
                           ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, int]:
     """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
 
-    The runs are independent: with workers > 1 they are analysed in that many processes
-    (results in inventory order, the same tables as with one).
+    The runs are independent: they go through `mapper` (map, or a pipeline.executor
+    Executor: processes or a dask cluster; results in inventory order, the same tables).
     Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
     kinematics (rejected at ingest, unreadable, or AnalysisError/ParamsError for that run:
     their runs.csv row says why). Raises InputFileError if the inventory is missing.
@@ -130,23 +131,22 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                                                   f"runs/{rec['run_id']}.parquet"),
               out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
              for rec in records if rec["status"] != "rejected"]
-    with process_map(workers, len(tasks)) as mapper:
-        results = iter(mapper(_run_task, tasks))
-        strokes, events, runs = [], [], []
-        for rec in records:
-            run_id = rec["run_id"]
-            base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
-            if rec["status"] == "rejected":
-                runs.append({**base, "status": "ingest_rejected",
-                             "reason": f"rejected at ingest: {rec.get('reason', '')}"})
-                continue
-            st, ev, summary = next(results)
-            if st is None:
-                runs.append({**base, "status": "failed", "reason": summary})
-                continue
-            strokes.append(st)
-            events.append(ev)
-            runs.append({**summary, **base, "status": "ok", "reason": ""})
+    results = iter(mapper(_run_task, tasks))
+    strokes, events, runs = [], [], []
+    for rec in records:
+        run_id = rec["run_id"]
+        base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
+        if rec["status"] == "rejected":
+            runs.append({**base, "status": "ingest_rejected",
+                         "reason": f"rejected at ingest: {rec.get('reason', '')}"})
+            continue
+        st, ev, summary = next(results)
+        if st is None:
+            runs.append({**base, "status": "failed", "reason": summary})
+            continue
+        strokes.append(st)
+        events.append(ev)
+        runs.append({**summary, **base, "status": "ok", "reason": ""})
     strokes_df = (pd.concat(strokes, ignore_index=True) if strokes
                   else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
     events_df = (pd.concat(events, ignore_index=True) if events
@@ -173,20 +173,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="per-run result cache: a run whose file, parameters and code are "
                              "unchanged is not analysed again")
-    parser.add_argument("--workers", type=int, default=2, metavar="N",
-                        help="processes for the runs (default: %(default)s; 1: none)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="local processes for the runs (default: parallel.workers; 1: none)")
+    executor.add_arguments(parser)
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some runs have no kinematics (they are still "
                              "listed in runs.csv with the reason), for dvc repro")
 
 
 def run(args: argparse.Namespace) -> int:
-    params = kinematics_params(apply_overrides(load_params(args.params), args.set))
-    if args.workers < 1:
-        raise ParamsError(f"--workers {args.workers}: must be at least 1")
-    strokes, events, runs, n_problems = kinematics_ingest_dir(args.ingest_dir, args.out, params,
-                                                              cache_dir=args.cache,
-                                                              workers=args.workers)
+    raw = apply_overrides(load_params(args.params), args.set)
+    params, pp = kinematics_params(raw), executor.parallel_params(raw)
+    if args.workers is not None:
+        if args.workers < 1:
+            raise ParamsError(f"--workers {args.workers}: must be at least 1")
+        pp = dataclasses.replace(pp, workers=args.workers)
+    with executor.open_executor(pp, scheduler=args.scheduler) as mapper:
+        strokes, events, runs, n_problems = kinematics_ingest_dir(
+            args.ingest_dir, args.out, params, cache_dir=args.cache, mapper=mapper)
     out = Path(args.out)
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):

@@ -18,9 +18,11 @@ unreadable drop files, disk full, dvc repro failed).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
+from pipeline import executor
 from pipeline.nightly.job import (EXIT_FAILED, compute_trends, read_tables, run_night,
                                   write_trends)
 from pipeline.nightly.params import nightly_params
@@ -49,6 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="intake and summary only; do not run dvc repro")
     parser.add_argument("--progress", choices=("auto", "bars", "lines"), default="auto",
                         help="bars on a terminal, log lines otherwise (default: auto)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="where the stages that dvc repro runs do their per-run work: "
+                             "processes, local-cluster or a dask scheduler tcp://HOST:8786 "
+                             "(default: parallel.scheduler of params.yaml; docs/nightly.md)")
 
 
 def _trends_only(project: Path, params: dict, out: str | None) -> int:
@@ -72,6 +78,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.drop:
         print("aircap nightly: error: --drop DIR is required", file=sys.stderr)
         return EXIT_FAILED
+    if args.scheduler:
+        # for the stage commands dvc repro starts (pipeline.executor reads it): not a change
+        # of params.yaml, so dvc re-runs nothing for it, as the outputs are the same anyway
+        os.environ[executor.SCHEDULER_ENV] = executor.check_scheduler(args.scheduler,
+                                                                      "--scheduler")
     bars = {"auto": None, "bars": True, "lines": False}[args.progress]
     progress = Progress(sys.stderr, bars=bars)
     result = run_night(project, Path(args.drop), params, night=args.night,

@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from pipeline import executor
 from pipeline.analysis.kinematics import kinematics_params
 from pipeline.analysis.validate import EXPERIMENT_SOURCES, ValidateParams, validation_report
 from pipeline.errors import InputFileError
@@ -31,7 +32,6 @@ from pipeline.ingest.api import stored_runs
 from pipeline.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
-from pipeline.parallel import process_map
 from pipeline.params import apply_overrides, block, build, load_params
 from pipeline.stages.fit import fit_params
 
@@ -90,6 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep the per-run work (simulations, comparisons, step fits) and "
                              "the calibration here, keyed by content, parameters and code, so "
                              "known runs are not worked again (the nightly job)")
+    executor.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
     memo = validation_memo(args.cache) if args.cache else no_memo
-    with process_map(vp.workers, len(runs)) as mapper:
+    with executor.open_executor(executor.parallel_params(params),
+                                scheduler=args.scheduler) as mapper:
         validation, metrics, plots = validation_report(
             runs, vp=vp, kin=kinematics_params(params), fit=fit_params(params),
             start=model_params(params, vp.model_set), table1=model_params(params, "table1"),
