@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_nightly.py [--files 100] [--hours 1] [--rate-hz 1000]
         [--repeat 1] [--workers 2] [--kinematics | --full] [--no-baseline] [--dir DIR]
+    .venv/bin/python bench/bench_nightly.py --against [COMMIT] --files 20 --hours 1 [--repeat 1]
 
 `--files` one-hour (`--hours`) logs at `--rate-hz` (default 100 x 1 h x 1 kHz, 3.6 M samples
 each, MCAP block layout, zstd) are written once into DIR/generated. They are SYNTHETIC: the
@@ -22,6 +23,15 @@ Printed per configuration: median wall time of the whole job, seconds per file, 
 baseline/project ratio. A last run of the project configuration on half the files shows
 whether peak memory grows with the number of files. The machine is shared: look at the
 spread (min..max), not only the medians.
+
+`--against COMMIT` (default 286c700, the code before issue 18) compares code, not
+configurations: the same night (the same generated logs, --full: every stage of dvc.yaml) runs
+once with the code of COMMIT and once with this checkout's HEAD (committed code only), each
+in a fresh clone of this repository checked out at that commit (its own dvc.yaml, params.yaml
+and pipeline/, imported through PYTHONPATH; the same virtual environment), alternating the
+order over --repeat, in the same session on the same machine. Printed: seconds per log-hour
+(wall / (files x hours)) of both and their ratio, and peak memory of both at --files and at
+half of it (memory flat in the number of logs: about the same peak at both sizes).
 """
 from __future__ import annotations
 
@@ -42,6 +52,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+OLD_COMMIT = "286c700"      # main before issue 18 (numba simulator, validate caching, dask)
 TEMPLATE = ROOT / "raw" / "emulated" / "emu-01_20261212T0300_cyclic_atmosphere.mcap"
 STEP_RUN = ROOT / "raw" / "emulated" / "emu-01_20261212T0304_step_ps4_pr0.mcap"
 NIGHT = "2026-12-14"
@@ -118,7 +129,7 @@ def make_logs(out: Path, n_files: int, hours: float, rate_hz: float) -> list[Pat
 
 
 def make_project(base: Path, logs: list[Path], workers: int, kinematics: bool,
-                 full: bool = False) -> tuple:
+                 full: bool = False, commit: str | None = None) -> tuple:
     if base.exists():
         shutil.rmtree(base)
     proj, drop = base / "proj", base / "drop"
@@ -127,6 +138,9 @@ def make_project(base: Path, logs: list[Path], workers: int, kinematics: bool,
         # the shipped logs; the job runs the clone's own code (PYTHONPATH in run_job)
         base.mkdir(parents=True)
         subprocess.run(["git", "clone", "-q", str(ROOT), str(proj)], check=True)
+        if commit is not None:
+            subprocess.run(["git", "-C", str(proj), "checkout", "-q", "--detach", commit],
+                           check=True)
         shutil.rmtree(proj / "raw" / "emulated")
         drop.mkdir()
     else:
@@ -202,6 +216,67 @@ def run_job(proj: Path, drop: Path, workers: int) -> dict:
             "status": code_rc, "last": err.strip().splitlines()[-2], "report_s": report_s}
 
 
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True,
+                          text=True).stdout.strip()
+
+
+def compare_commits(args, work: Path) -> int:
+    """--against: the same night with the code of args.against and of HEAD (module doc)."""
+    old = _git("rev-parse", "--verify", f"{args.against}^{{commit}}")
+    head = _git("rev-parse", "HEAD")
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    log_hours = args.files * args.hours
+    print(f"aircap nightly, old code vs current: {args.files} x {args.hours:g} h at "
+          f"{args.rate_hz:g} Hz (SYNTHETIC logs, {log_hours:g} log-hours), whole pipeline; "
+          f"old {old[:9]}, current HEAD {head[:9]}; {os.cpu_count()} cores, load "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; work folder {work}", flush=True)
+    if dirty:
+        print("  note: uncommitted changes in this checkout are not measured (HEAD is cloned)",
+              flush=True)
+    t0 = time.perf_counter()
+    logs = make_logs(work / "generated", args.files, args.hours, args.rate_hz)
+    print(f"logs ready: {sum(p.stat().st_size for p in logs) / 2**30:.2f} GiB in "
+          f"{time.perf_counter() - t0:.0f} s (not part of the timings)", flush=True)
+    codes = [("old", old), ("current", head)]
+    results: dict[str, list[dict]] = {name: [] for name, _ in codes}
+    for r in range(args.repeat):
+        for name, commit in (codes if r % 2 == 0 else codes[::-1]):
+            proj, drop = make_project(work / "run", logs, args.workers, False, True, commit)
+            res = run_job(proj, drop, args.workers)
+            results[name].append(res)
+            print(f"  repeat {r + 1} {name:7s} {commit[:9]}: {res['wall_s']:.1f} s = "
+                  f"{res['wall_s'] / log_hours:.1f} s per log-hour (report stage "
+                  f"{res['report_s']:.1f} s), largest process {res['max_process_mb']:.0f} MB, "
+                  f"job tree peak {res['tree_peak_mb']:.0f} MB, load "
+                  f"{os.getloadavg()[0]:.2f} | {res['last']}", flush=True)
+    half = max(args.files // 2, 1)
+    halves = {}
+    for name, commit in codes:
+        proj, drop = make_project(work / "run", logs[:half], args.workers, False, True, commit)
+        halves[name] = run_job(proj, drop, args.workers)
+        print(f"  {half} files {name:7s}: {halves[name]['wall_s']:.1f} s, job tree peak "
+              f"{halves[name]['tree_peak_mb']:.0f} MB", flush=True)
+    print()
+    print(f"{'code':8s} {'commit':9s} {'median s':>9s} {'min..max s':>14s} {'s/log-h':>8s} "
+          f"{'largest MB':>10s} {f'tree MB ({args.files})':>14s} {f'tree MB ({half})':>13s}")
+    per_h = {}
+    for name, commit in codes:
+        rs = results[name]
+        walls = [x["wall_s"] for x in rs]
+        med = statistics.median(walls)
+        per_h[name] = med / log_hours
+        print(f"{name:8s} {commit[:9]:9s} {med:9.1f} {min(walls):6.1f}..{max(walls):<7.1f} "
+              f"{per_h[name]:8.2f} {max(x['max_process_mb'] for x in rs):10.0f} "
+              f"{max(x['tree_peak_mb'] for x in rs):14.0f} {halves[name]['tree_peak_mb']:13.0f}")
+    print(f"old / current = {per_h['old'] / per_h['current']:.2f}x per log-hour "
+          f"({per_h['old']:.2f} s vs {per_h['current']:.2f} s; target >= 4x); load now "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if args.dir is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--files", type=int, default=100)
@@ -217,8 +292,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-baseline", action="store_true", help="skip the sequential baseline")
     ap.add_argument("--dir", type=Path, default=None,
                     help="work folder (default: a temporary folder under /tmp, removed)")
+    ap.add_argument("--against", nargs="?", const=OLD_COMMIT, default=None, metavar="COMMIT",
+                    help="compare the code of COMMIT (default %(const)s) with HEAD on the same "
+                         "night (implies --full)")
     args = ap.parse_args(argv)
     work = args.dir or Path(tempfile.mkdtemp(prefix="aircap-bench-nightly-"))
+    if args.against:
+        return compare_commits(args, work)
     print(f"aircap nightly benchmark: {args.files} x {args.hours:g} h at {args.rate_hz:g} Hz "
           f"(SYNTHETIC logs), {os.cpu_count()} cores, work folder {work}", flush=True)
     t0 = time.perf_counter()
