@@ -29,6 +29,7 @@ import functools
 import hashlib
 import os
 from collections import deque
+from concurrent.futures import CancelledError
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,6 +235,9 @@ class Executor:
                     raise ExecutorError(
                         f"task {i} of {len(tasks)} killed {self.pp.allowed_failures + 1} "
                         f"dask workers ({exc}); the run it works on is not analysed") from None
+                except CancelledError as exc:          # the scheduler went away, or was reset
+                    raise ExecutorError(f"task {i} of {len(tasks)} was cancelled by the dask "
+                                        f"scheduler {self.scheduler} ({exc})") from None
                 finally:
                     fut.release()
                 submit_next()

@@ -207,3 +207,27 @@ def test_an_unreachable_scheduler_fails_within_the_timeout():
         with pytest.raises(E.ExecutorError, match="no scheduler"):
             list(ex(_square, range(3)))
     assert time.monotonic() - t0 < 15
+
+
+def test_nightly_passes_its_scheduler_to_the_stage_commands(tmp_path, monkeypatch, capsys):
+    import types
+
+    import pipeline.stages.nightly as stage
+    from pipeline.nightly.dvcrun import child_env
+
+    seen = []
+
+    def fake_run_night(project, drop, params, **kw):      # where dvc repro would start
+        seen.append(child_env().get(E.SCHEDULER_ENV))
+        return types.SimpleNamespace(summary=None, paths={}, exit_status=0, message="ok")
+
+    monkeypatch.setattr(stage, "run_night", fake_run_night)
+    monkeypatch.setenv(E.SCHEDULER_ENV, "")     # so that the job's setting is undone after
+    monkeypatch.delenv(E.SCHEDULER_ENV)
+    args = ["nightly", "--drop", str(tmp_path), "--project", str(ROOT)]
+    assert main(args) == 0
+    assert main(args + ["--scheduler", "tcp://sched:8786"]) == 0
+    assert seen == [None, "tcp://sched:8786"]
+    assert main(args + ["--scheduler", "sched:8786"]) == 2             # before anything runs
+    assert len(seen) == 2 and "expected processes, local-cluster" in capsys.readouterr().err
+    assert os.environ.get(E.SCHEDULER_ENV) == "tcp://sched:8786"   # (undone after the test)
