@@ -21,6 +21,12 @@ back to the stage as if it had been raised here. Workers of a remote cluster mus
 same aircap code (checked: a fingerprint of the pipeline package's source, per task) and
 see the project directory at the same absolute path (tasks run with it as working
 directory, since the stages pass paths relative to it).
+
+Every process that runs per-run work (the stage's own, pool workers, dask workers) runs
+BLAS (numpy's and scipy's OpenBLAS) on one thread: the last bits of some results (least-squares
+noise floors, fits) depend on the number of BLAS threads, which differs between a stage process
+(one per core by default), a dask worker (dask sets one) and machines with other core counts.
+One thread everywhere makes the bytes the same; the parallelism is over runs, not inside BLAS.
 """
 from __future__ import annotations
 
@@ -106,6 +112,18 @@ def resolve_scheduler(pp: ParallelParams, option: str | None = None) -> str:
 
 # --------------------------------------------------------------------------- worker side
 
+_BLAS_PINNED = False
+
+
+def pin_blas_threads() -> None:
+    """Run BLAS on one thread in this process from now on (module docstring); idempotent."""
+    global _BLAS_PINNED
+    if not _BLAS_PINNED:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+        _BLAS_PINNED = True
+
 @functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """sha256 of the pipeline package's Python source (paths and contents): a worker whose
@@ -118,7 +136,8 @@ def code_fingerprint() -> str:
 
 
 def _remote_call(fn: Callable, arg: Any, cwd: str, fingerprint: str) -> Any:
-    """Run fn(arg) on a dask worker: same code as the client, in the project directory."""
+    """Run fn(arg) on a dask worker: same code as the client, in the project directory,
+    BLAS on one thread."""
     mine = code_fingerprint()
     if mine != fingerprint:
         import socket
@@ -135,6 +154,7 @@ def _remote_call(fn: Callable, arg: Any, cwd: str, fingerprint: str) -> Any:
             raise ExecutorError(f"dask worker on {socket.gethostname()} cannot enter the "
                                 f"project directory {cwd} ({exc.strerror}): the workers need "
                                 "it at the same path (a shared file system)") from None
+    pin_blas_threads()
     return fn(arg)
 
 
@@ -146,6 +166,7 @@ class Executor:
 
     def __init__(self, pp: ParallelParams, scheduler: str):
         self.pp, self.scheduler = pp, scheduler
+        pin_blas_threads()           # here (serial work, forked pool workers inherit it)
         self._pool = None
         self._client = None
         self._cluster = None
@@ -172,7 +193,8 @@ class Executor:
             from concurrent.futures import ProcessPoolExecutor
 
             self._pool = self._stack.enter_context(ProcessPoolExecutor(
-                min(self.pp.workers, len(tasks)), mp_context=multiprocessing.get_context("fork")))
+                min(self.pp.workers, len(tasks)), mp_context=multiprocessing.get_context("fork"),
+                initializer=pin_blas_threads))
         results = self._pool.map(fn, tasks)
         try:
             yield from results

@@ -34,12 +34,14 @@ def cluster():
 
 @pytest.fixture(scope="module")
 def ingested(tmp_path_factory):
-    """Step runs (fit and validate) and two cyclic runs (kinematics)."""
+    """Step runs (fit and validate) and two cyclic runs (kinematics), 500 Hz and 1 kHz."""
     out = tmp_path_factory.mktemp("ing")
     raw = ROOT / "raw" / "emulated"
-    files = [raw / f"emu-01_20261212T{name}.mcap" for name in (
-        "0340_step_ps6_pr0", "0342_step_ps6_pr0.5", "0344_step_ps6_pr1",
-        "0300_cyclic_atmosphere", "0302_cyclic_reservoir")]
+    files = [raw / f"emu-0{name}.mcap" for name in (
+        "1_20261212T0340_step_ps6_pr0", "1_20261212T0342_step_ps6_pr0.5",
+        "1_20261212T0344_step_ps6_pr1", "1_20261212T0300_cyclic_atmosphere",
+        # at 1 kHz: its noise floor differs in the last bit with other BLAS thread counts
+        "2_20261212T0402_cyclic_reservoir")]
     assert main(["ingest", *map(str, files), "--out", str(out), "--params",
                  str(ROOT / "params.yaml")]) == 0
     return out
