@@ -46,6 +46,7 @@ from pipeline.errors import AircapError, ParamsError
 SCHEDULER_ENV = "AIRCAP_SCHEDULER"
 PROCESSES, LOCAL_CLUSTER = "processes", "local-cluster"
 _SCHEMES = ("tcp://", "tls://", "ws://", "wss://")
+WINDOW_MIN = 32        # dask tasks in flight at least (arguments and results are small)
 
 
 class ExecutorError(AircapError):
@@ -234,8 +235,9 @@ class Executor:
         client = self._connect()
         cwd, fingerprint = os.getcwd(), code_fingerprint()
         # a window of tasks in flight (not all at once): the scheduler holds a bounded number
-        # of task arguments and results, however many runs a night has
-        window = max(2, 2 * sum(client.nthreads().values()))
+        # of task arguments and results, however many runs a night has; wide enough that no
+        # worker waits for the next task while a result travels back to here
+        window = max(WINDOW_MIN, 4 * sum(client.nthreads().values()))
         todo, pending = iter(enumerate(tasks)), deque()
 
         def submit_next() -> None:
