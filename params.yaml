@@ -29,6 +29,13 @@ model:
       static_extend_n: 30.0        # breakaway 1.5 x Coulomb
       static_retract_n: 54.0
       stribeck_velocity_m_s: 0.005
+    emulated-structural:           # a rig the model family does not contain (docs/model.md): tests only
+      base: emulated
+      energy_balance: true         # chamber and reservoir temperatures as states, not isothermal
+      chamber_heat_w_k: 0.5        # ~0.02 m2 of cylinder wall x ~25 W/(m2 K) forced convection
+      reservoir_heat_w_k: 1.0      # 2 L steel tank, ~0.09 m2 x ~10 W/(m2 K)
+      check_valve_cracking_pa: 2.0e+4   # non-return valves that open at 0.2 bar
+      rod_diameter_m: 0.012        # single rod on chamber B's side: annulus 6.9e-4 m2
 
 simulate:
   sample_rate_hz: 1000.0           # the virtual rig's logging rate

@@ -255,3 +255,159 @@ def test_table1_set_holds_table1(params):
     assert (t1.R_J_kgK, t1.T_K, t1.Cr, t1.Av_m2, t1.A_m2, t1.M_kg, t1.Ps_pa, t1.Vr_m3, t1.B_kg_s,
             t1.Cf, t1.k) == (287, 293, 0.528, 2.5e-6, 8e-4, 0.790, 5e5, 2e-3, 20, 0.65, 1.4)
     assert t1.supply_area_m2 == t1.Av_m2 and t1.hose_volume_r_m3 == 0 and not t1.friction
+
+
+# --- issue 15 part 5: rod annulus, energy balance, cracking pressure --------------------------
+
+def _reservoir_at_edges(run):
+    """Reservoir gauge pressure (bar) at each command edge: the rise of each stroke between."""
+    k = np.searchsorted(run.t_s, [t for t, _ in run.spec.command_edges()])
+    return (run.p_r_pa[k] - run.model.p_atm_pa) / 1e5
+
+
+def test_rod_annulus_is_chamber_b_area_in_volume_and_force(params, default):
+    from pipeline.model.simulate import Dynamics
+    spec = scenario_specs(params, "cyclic-reservoir")[0]
+    rod = default.replace(rod_diameter_m=0.012)
+    a_b = 8.0e-4 - math.pi / 4 * 0.012 ** 2
+    assert rod.area_b_m2 == pytest.approx(a_b, rel=1e-15) and default.area_b_m2 == 8.0e-4
+    dyn = Dynamics(rod, spec)
+    y = np.array(dyn.initial_state())
+    y[0] = 0.1
+    p_a, p_b, _ = dyn.pressures(y)
+    assert p_b == pytest.approx(y[3] * dyn.RT / (a_b * (0.35 - 0.1) + rod.dead_volume_b_m3), rel=1e-14)
+    assert dyn.pressure_force(y) == pytest.approx(p_a * 8.0e-4 - p_b * a_b, rel=1e-12)
+    # the rod side holds less air: the strokes that exhaust chamber B (extending, the 1st,
+    # 3rd, ...) raise the reservoir by about A_b / A of what the bore side's strokes do
+    run = simulate(rod, spec, sample_rate_hz=200)
+    rise = np.diff(_reservoir_at_edges(run))[:4]
+    assert rise[0] / rise[1] == pytest.approx(a_b / 8.0e-4, abs=0.03)
+    assert run.mass_balance_error() < 1e-12
+    ref = np.diff(_reservoir_at_edges(simulate(default, spec, sample_rate_hz=200)))[:4]
+    assert rise[1] == pytest.approx(ref[1], abs=0.02) and rise[0] < ref[0] - 0.08
+
+
+def test_rod_that_leaves_no_annulus_fails(default):
+    with pytest.raises(ParamsError, match="rod_diameter_m"):
+        default.replace(rod_diameter_m=0.033)
+
+
+def _closed_chamber_run(default, params, t_end_s):
+    """The energy-balance right-hand side with every valve path shut (areas 1e-30 m2), no
+    viscous or wall losses, the piston launched at 4 m/s from mid-stroke,
+    both chambers at 1 bar abs: both chambers are
+    closed, so each must follow p V^k = const and the air + piston energy must stay."""
+    from pipeline.model.integrate import integrate_piece
+    from pipeline.model.simulate import FREE_POS, Dynamics
+    shut = default.replace(energy_balance=True, supply_Av_m2=1e-30, exhaust_Av_a_m2=1e-30,
+                           exhaust_Av_b_m2=1e-30, B_kg_s=0.0)
+    dyn = Dynamics(shut, scenario_specs(params, "cyclic-atmosphere")[0])
+    y0 = np.array(dyn.initial_state())
+    y0[0], y0[1] = 0.175, 4.0
+    y0[2] = 1e5 * (shut.A_m2 * 0.175 + shut.dead_volume_a_m3) / (shut.R_J_kgK * shut.T_K)
+    y0[3] = 1e5 * (shut.area_b_m2 * 0.175 + shut.dead_volume_b_m3) / (shut.R_J_kgK * shut.T_K)
+    t = np.linspace(0.0, t_end_s, 201)
+    res = integrate_piece(dyn.rhs_factory(1, FREE_POS), 0.0, t_end_s, y0, [], t, rtol=1e-10,
+                          atol=np.full(14, 1e-13), max_step=1e-3)
+    return shut, dyn, res.y_out
+
+
+def test_energy_balance_closed_chamber_compression_is_adiabatic(default, params):
+    shut, dyn, Y = _closed_chamber_run(default, params, 0.05)
+    k = shut.k
+    x = Y[:, 0]
+    V_a = shut.A_m2 * x + shut.dead_volume_a_m3
+    V_b = shut.area_b_m2 * (shut.stroke_m - x) + shut.dead_volume_b_m3
+    p_a, p_b, _ = dyn.pressures(Y)
+    assert V_b.min() < 0.8 * V_b[0]  # chamber B is compressed by over 20 %
+    np.testing.assert_allclose(p_b * V_b ** k, p_b[0] * V_b[0] ** k, rtol=1e-7)
+    np.testing.assert_allclose(p_a * V_a ** k, p_a[0] * V_a[0] ** k, rtol=1e-7)
+    np.testing.assert_allclose(Y[:, 8] * V_b ** (k - 1), Y[0, 8] * V_b[0] ** (k - 1), rtol=1e-7)
+    # isothermal compression would give p V = const: far from it
+    assert abs(p_b[-1] * V_b[-1] / (p_b[0] * V_b[0]) - 1) > 0.1 or abs(
+        p_b[np.argmin(V_b)] * V_b.min() / (p_b[0] * V_b[0]) - 1) > 0.1
+    # energy: internal energy of the air + kinetic energy of the piston is constant
+    cv = shut.R_J_kgK / (k - 1)
+    U = cv * (Y[:, 2] * Y[:, 7] + Y[:, 3] * Y[:, 8])
+    E = U + 0.5 * shut.M_kg * Y[:, 1] ** 2
+    np.testing.assert_allclose(E, E[0], rtol=1e-8)
+    np.testing.assert_allclose(Y[:, 12], -(U - U[0]), rtol=1e-6, atol=1e-9)  # work = -dU
+
+
+@pytest.mark.parametrize("scenario", ["cyclic-atmosphere", "cyclic-reservoir"])
+def test_energy_balance_run_holds_mass_and_energy(params, scenario):
+    model = model_params(params, "emulated-structural")
+    run = simulate(model, scenario_specs(params, scenario)[0], sample_rate_hz=200)
+    assert run.mass_balance_error() < 1e-12
+    assert run.energy_balance_error() < 1e-4
+    R = model.R_J_kgK
+    V_a = model.A_m2 * run.x_m + model.dead_volume_a_m3
+    np.testing.assert_allclose(run.p_a_pa, run.m_a_kg * R * run.T_a_K / V_a, rtol=1e-12)
+    # the exhausting chamber cools as it expands out, the supplied one heats as it fills
+    assert run.T_a_K.max() > model.T_K + 30 and run.T_a_K.min() < model.T_K - 20
+    if scenario == "cyclic-reservoir":
+        assert run.T_r_K.max() > model.T_K + 20      # hot air captured, then the tank cools
+        assert run.T_r_K[-1] < run.T_r_K.max() - 5
+    else:
+        assert run.m_vented_kg[-1] > 0 and np.all(run.T_r_K == model.T_K)
+
+
+def test_energy_balance_with_strong_wall_heat_tends_to_the_isothermal_model(params, default):
+    spec = scenario_specs(params, "cyclic-reservoir")[0]
+    iso = simulate(default, spec, sample_rate_hz=200)
+    adiabatic = simulate(default.replace(energy_balance=True), spec, sample_rate_hz=200)
+    walled = simulate(default.replace(energy_balance=True, chamber_heat_w_k=30.0,
+                                      reservoir_heat_w_k=30.0), spec, sample_rate_hz=200)
+    d_adiabatic = np.max(np.abs(adiabatic.p_r_pa - iso.p_r_pa))
+    d_walled = np.max(np.abs(walled.p_r_pa - iso.p_r_pa))
+    assert d_adiabatic > 0.5e5 and d_walled < 0.1 * d_adiabatic
+    assert np.max(np.abs(walled.T_r_K - default.T_K)) < 10.0 < np.max(adiabatic.T_r_K - default.T_K)
+
+
+def test_energy_balance_and_polytropic_are_exclusive(default):
+    with pytest.raises(ParamsError, match="two chamber models"):
+        default.replace(energy_balance=True, polytropic_n=1.3)
+    with pytest.raises(ParamsError, match="need energy_balance"):
+        default.replace(chamber_heat_w_k=1.0)
+
+
+def test_check_valve_cracking_pressure_holds_reservoir_below_supply(params, default):
+    spec = scenario_specs(params, "cyclic-reservoir")[0]
+    ideal = simulate(default, spec, sample_rate_hz=200)
+    cracking = simulate(default.replace(check_valve_cracking_pa=0.2e5), spec, sample_rate_hz=200)
+    p_s = default.supply_abs_pa()
+    assert ideal.p_r_pa[-1] == pytest.approx(p_s, abs=500)
+    assert cracking.p_r_pa[-1] == pytest.approx(p_s - 0.2e5, abs=500)
+    assert cracking.mass_balance_error() < 1e-12
+
+
+def test_emulated_structural_set_differs_from_emulated_in_structure(params):
+    em, st = model_params(params, "emulated"), model_params(params, "emulated-structural")
+    assert not em.energy_balance and em.rod_diameter_m == 0 and em.check_valve_cracking_pa == 0
+    assert st.energy_balance and st.rod_diameter_m > 0 and st.check_valve_cracking_pa == 0.2e5
+    assert st.exhaust_Av_b_m2 == em.exhaust_Av_b_m2 and st.static_extend_n == em.static_extend_n
+
+
+def test_energy_balance_inflow_at_supply_and_outflow_at_chamber_temperature(default, params):
+    """Piston held at x = 0, chamber A filling from the supply, chamber B blowing down to the
+    atmosphere, no wall heat. Closed-form checks of an adiabatic rigid volume:
+    filling from T_s: m - m0 = (p - p0) V / (k R T_s) (the inflow brings c_p T_s);
+    blowdown with outflow at the chamber's own T: T / T0 = (p / p0)^((k-1)/k) (isentropic)."""
+    from pipeline.model.integrate import integrate_piece
+    from pipeline.model.simulate import STOP_LO, Dynamics
+    model = default.replace(energy_balance=True)
+    dyn = Dynamics(model, scenario_specs(params, "cyclic-atmosphere")[0])
+    y0 = np.array(dyn.initial_state())
+    t = np.linspace(0.0, 1.5, 151)
+    Y = integrate_piece(dyn.rhs_factory(1, STOP_LO), 0.0, 1.5, y0, [], t, rtol=1e-10,
+                        atol=np.full(14, 1e-14), max_step=1e-3).y_out
+    p_a, p_b, _ = dyn.pressures(Y)
+    k, R, T0 = model.k, model.R_J_kgK, model.T_K
+    V_a, V_b = model.dead_volume_a_m3, model.area_b_m2 * model.stroke_m + model.dead_volume_b_m3
+    assert p_a[-1] > 0.99 * dyn.p_s and Y[-1, 7] > T0 + 50        # filled, and hot
+    np.testing.assert_allclose(Y[:, 2] - Y[0, 2], (p_a - p_a[0]) * V_a / (k * R * T0),
+                               rtol=1e-6, atol=1e-12)
+    blowing = p_b > 1.3 * model.p_atm_pa
+    assert blowing.sum() > 10 and p_b[blowing].min() < 0.5 * p_b[0]
+    np.testing.assert_allclose(Y[blowing, 8], T0 * (p_b[blowing] / p_b[0]) ** ((k - 1) / k),
+                               rtol=1e-6)

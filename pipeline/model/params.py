@@ -43,6 +43,7 @@ class ModelParams:
     exhaust_Av_a_m2: float = -1.0         # chamber A's exhaust path (retracting); < 0: Av_m2
     exhaust_Av_b_m2: float = -1.0         # chamber B's exhaust path (extending); < 0: Av_m2
     check_valve_cracking_pa: float = 0.0  # non-return valve opening pressure difference
+    rod_diameter_m: float = 0.0           # piston rod on chamber B's side; 0: through rod, A_b = A
     # optional refinements (off by default)
     coulomb_extend_n: float = 0.0         # kinetic (Coulomb) friction, extending (v > 0)
     coulomb_retract_n: float = 0.0        # kinetic (Coulomb) friction, retracting (v < 0)
@@ -50,6 +51,9 @@ class ModelParams:
     static_retract_n: float = 0.0         # breakaway (static) friction, retracting
     stribeck_velocity_m_s: float = 0.01   # Stribeck decay velocity of static -> Coulomb
     polytropic_n: float = 1.0             # 1 = isothermal chambers (eq. 5)
+    energy_balance: bool = False          # chamber and reservoir temperatures as states
+    chamber_heat_w_k: float = 0.0         # with energy_balance: wall heat conductance per chamber
+    reservoir_heat_w_k: float = 0.0       # with energy_balance: the reservoir's wall conductance
     valve_delay_s: float = 0.0            # command edge -> valve switch
     # numerics
     orifice_linear_ratio: float = 0.999   # p_d/p_u above which eq. 1 is linearized in p_u - p_d
@@ -68,7 +72,8 @@ class ModelParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
-        non_negative = ("B_kg_s", "hose_volume_r_m3", "check_valve_cracking_pa",
+        non_negative = ("B_kg_s", "hose_volume_r_m3", "check_valve_cracking_pa", "rod_diameter_m",
+                        "chamber_heat_w_k", "reservoir_heat_w_k",
                         "coulomb_extend_n", "coulomb_retract_n", "static_extend_n",
                         "static_retract_n", "valve_delay_s")
         for name in non_negative:
@@ -81,6 +86,15 @@ class ModelParams:
             raise ParamsError(f"{where}.Cr = {self.Cr} must lie between 0 and 1")
         if not 1.0 <= self.polytropic_n <= self.k:
             raise ParamsError(f"{where}.polytropic_n = {self.polytropic_n} must lie in [1, k]")
+        if self.energy_balance and self.polytropic_n != 1.0:
+            raise ParamsError(f"{where}: energy_balance and polytropic_n = {self.polytropic_n} "
+                              f"are two chamber models; choose one (polytropic_n = 1 with it)")
+        if not self.energy_balance and (self.chamber_heat_w_k or self.reservoir_heat_w_k):
+            raise ParamsError(f"{where}: chamber_heat_w_k / reservoir_heat_w_k need "
+                              f"energy_balance: true")
+        if not self.area_b_m2 > 0:
+            raise ParamsError(f"{where}.rod_diameter_m = {self.rod_diameter_m} leaves no annulus "
+                              f"(bore area A_m2 = {self.A_m2})")
         if not self.Cr < self.orifice_linear_ratio < 1:
             raise ParamsError(f"{where}.orifice_linear_ratio = {self.orifice_linear_ratio} "
                               f"must lie between Cr and 1")
@@ -97,6 +111,11 @@ class ModelParams:
     def friction(self) -> bool:
         return any((self.coulomb_extend_n, self.coulomb_retract_n, self.static_extend_n,
                     self.static_retract_n))
+
+    @property
+    def area_b_m2(self) -> float:
+        """Chamber B's piston area: the annulus A - pi/4 d_rod^2 (= A with a through rod)."""
+        return self.A_m2 - math.pi / 4.0 * self.rod_diameter_m * self.rod_diameter_m
 
     @property
     def supply_area_m2(self) -> float:

@@ -34,6 +34,9 @@ from pipeline.model.scenarios import RunSpec
 FREE_POS, FREE_NEG, STOP_LO, STOP_HI, STUCK = "free+", "free-", "stop_lo", "stop_hi", "stuck"
 MOVING = (FREE_POS, FREE_NEG)
 IX, IV, IMA, IMB, IMR, ISUP, IVENT, IPA, IPB = range(9)
+# energy balance (energy_balance: true): temperatures, then energy accumulators (J): enthalpy in
+# from the supply, enthalpy out to the atmosphere, work done by the air on the piston, wall heat in
+ITA, ITB, ITR, IHSUP, IHVENT, IWORK, IHEAT = range(7, 14)
 
 
 @dataclass(frozen=True)
@@ -58,12 +61,31 @@ class SimResult:
     m_vented_kg: np.ndarray
     stats: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    # energy_balance only (else None): temperatures, K, and the energy accumulators, J
+    T_a_K: np.ndarray | None = None
+    T_b_K: np.ndarray | None = None
+    T_r_K: np.ndarray | None = None
+    energy_J: dict | None = None
 
     def log_columns(self, start_ns: int) -> dict[str, np.ndarray]:
         """The rig-log columns (t_ns since the epoch from `start_ns`, SI, absolute)."""
         return {"t_ns": start_ns + np.round(self.t_s * 1e9).astype(np.int64), "x_m": self.x_m,
                 "p_a_pa": self.p_a_pa, "p_b_pa": self.p_b_pa, "p_r_pa": self.p_r_pa,
                 "p_s_pa": self.p_s_pa, "valve": self.valve}
+
+    def energy_balance_error(self) -> float:
+        """max |U - U0 - (H_supplied - H_vented - W_piston + Q_wall)| / H_supplied total.
+
+        energy_balance runs only: U = c_v (m_a T_a + m_b T_b + m_r T_r) the air's internal energy.
+        """
+        if self.energy_J is None:
+            raise ModelError("energy_balance_error needs a run with energy_balance: true")
+        m = self.model
+        cv = m.R_J_kgK / (m.k - 1.0)
+        U = cv * (self.m_a_kg * self.T_a_K + self.m_b_kg * self.T_b_K + self.m_r_kg * self.T_r_K)
+        e = self.energy_J
+        residual = (U - U[0]) - (e["h_supplied"] - e["h_vented"] - e["work_piston"] + e["heat_in"])
+        return float(np.max(np.abs(residual)) / max(abs(e["h_supplied"][-1]), 1e-30))
 
     def mass_balance_error(self) -> float:
         """max |supplied - (chambers + reservoir + vented - initial)| / supplied total."""
@@ -91,16 +113,23 @@ class Dynamics:
         self.exhaust_flow = {c: OrificeFlow(model.Cf, model.exhaust_area_m2(c), model.R_J_kgK,
                                             model.T_K, model.k, model.Cr, ratio) for c in "ab"}
         self.polytropic = model.polytropic_n != 1.0
-        self.n_states = 9 if self.polytropic else 7
+        self.energy = model.energy_balance
+        self.n_states = 14 if self.energy else (9 if self.polytropic else 7)
+        self.A_b = model.area_b_m2
+        # p_b A_b = beta p_b A: beta = 1.0 exactly with a through rod, so the force is computed
+        # with the same floating-point operations as before the rod existed
+        self.beta = self.A_b / model.A_m2
 
     def initial_state(self) -> list[float]:
         m = self.model
-        Va, Vb = m.dead_volume_a_m3, m.A_m2 * m.stroke_m + m.dead_volume_b_m3
+        Va, Vb = m.dead_volume_a_m3, self.A_b * m.stroke_m + m.dead_volume_b_m3
         p_r0 = self.p_atm + self.spec.reservoir_initial_gauge_pa
         y = [0.0, 0.0, self.p_atm * Va / self.RT, self.p_s * Vb / self.RT,
              p_r0 * self.Vr / self.RT, 0.0, 0.0]
         if self.polytropic:
             y += [self.p_atm, self.p_s]
+        if self.energy:
+            y += [m.T_K, m.T_K, m.T_K, 0.0, 0.0, 0.0, 0.0]
         return y
 
     def pressures(self, y):
@@ -110,19 +139,27 @@ class Dynamics:
         x = y[..., IX]
         if self.polytropic:
             p_a, p_b = y[..., IPA], y[..., IPB]
+        elif self.energy:
+            R = m.R_J_kgK
+            p_a = y[..., IMA] * (R * y[..., ITA]) / (m.A_m2 * x + m.dead_volume_a_m3)
+            p_b = y[..., IMB] * (R * y[..., ITB]) / (self.A_b * (m.stroke_m - x) + m.dead_volume_b_m3)
+            return p_a, p_b, y[..., IMR] * (R * y[..., ITR]) / self.Vr
         else:
             p_a = y[..., IMA] * self.RT / (m.A_m2 * x + m.dead_volume_a_m3)
-            p_b = y[..., IMB] * self.RT / (m.A_m2 * (m.stroke_m - x) + m.dead_volume_b_m3)
+            p_b = y[..., IMB] * self.RT / (self.A_b * (m.stroke_m - x) + m.dead_volume_b_m3)
         return p_a, p_b, y[..., IMR] * self.RT / self.Vr
 
     def pressure_force(self, y):
-        """(p_a - p_b) A in N, for a state vector or an array of them."""
+        """p_a A - p_b A_b in N, for a state vector or an array of them."""
         p_a, p_b, _ = self.pressures(y)
-        return (p_a - p_b) * self.model.A_m2
+        return (p_a - self.beta * p_b) * self.model.A_m2
 
     def rhs_factory(self, valve: int, mode: str):
         """Return f(t, y) -> dy/dt for valve state `valve` (1: A supplied) and piston `mode`."""
+        if self.energy:
+            return self._energy_rhs_factory(valve, mode)
         m = self.model
+        Ab, beta = self.A_b, self.beta
         A, M, B, L = m.A_m2, m.M_kg, m.B_kg_s, m.stroke_m
         Vda, Vdb = m.dead_volume_a_m3, m.dead_volume_b_m3
         RT, Vr, p_s, p_atm = self.RT, self.Vr, self.p_s, self.p_atm
@@ -160,7 +197,7 @@ class Dynamics:
             xc = 0.0 if x < 0.0 else (L if x > L else x)
             if not polytropic:
                 p_a = m_a * RT / (A * xc + Vda)
-                p_b = m_b * RT / (A * (L - xc) + Vdb)
+                p_b = m_b * RT / (Ab * (L - xc) + Vdb)
             p_r = m_r * RT / Vr
             # supply side
             if valve:
@@ -206,7 +243,7 @@ class Dynamics:
             else:
                 dma, dmb = -q_out, q_sup
             if moving:
-                force = (p_a - p_b) * A - B * v
+                force = (p_a - beta * p_b) * A - B * v
                 if fric:  # Stribeck: static at v = 0 decaying to Coulomb, per direction
                     if sliding_pos:
                         force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
@@ -218,8 +255,114 @@ class Dynamics:
             out = [dx, dv, dma, dmb, q_res, q_sup, q_vent]
             if polytropic:
                 out.append(n_poly * (RT * dma - p_a * A * dx) / (A * xc + Vda))
-                out.append(n_poly * (RT * dmb + p_b * A * dx) / (A * (L - xc) + Vdb))
+                out.append(n_poly * (RT * dmb + p_b * Ab * dx) / (Ab * (L - xc) + Vdb))
             return out
+
+        return rhs
+
+    def _energy_rhs_factory(self, valve: int, mode: str):
+        """f(t, y) -> dy/dt with the chambers' and the reservoir's energy balance.
+
+        Each control volume (chamber a, chamber b, reservoir) has mass m and temperature T, ideal
+        gas p = m R T / V, no kinetic energy of the air, a wall at T_K with conductance h (W/K):
+            dm/dt = sum(q_in) - sum(q_out)
+            m c_v dT/dt = sum(q_in (c_p T_in - c_v T)) - sum(q_out) R T - p dV/dt + h (T_K - T)
+        which is dU/dt = sum(q_in c_p T_in) - sum(q_out) c_p T - p dV/dt + Q for U = m c_v T.
+        Inflow arrives at its source's temperature (supply and atmosphere at T_K, the reservoir's
+        inflow at the exhausting chamber's temperature); outflow leaves at the volume's own
+        temperature. Eq. 1's mass flow uses the upstream temperature: its coefficients scale
+        with sqrt(T_K / T_u).
+        """
+        m = self.model
+        A, Ab, beta, M, B, L = m.A_m2, self.A_b, self.beta, m.M_kg, m.B_kg_s, m.stroke_m
+        Vda, Vdb = m.dead_volume_a_m3, m.dead_volume_b_m3
+        R, T0, Vr, p_s, p_atm = m.R_J_kgK, m.T_K, self.Vr, self.p_s, self.p_atm
+        cv, cp = R / (m.k - 1.0), m.k * R / (m.k - 1.0)
+        h_c, h_r = m.chamber_heat_w_k, m.reservoir_heat_w_k
+        crack = m.check_valve_cracking_pa
+        to_reservoir = self.spec.exhaust == "reservoir"
+        fv, fe = self.valve_flow, self.exhaust_flow["b" if valve else "a"]
+        cv_s, sv_s = fv.choked_coeff, fv.subsonic_coeff
+        ce_s, se_s = fe.choked_coeff, fe.subsonic_coeff
+        Cr, rl = m.Cr, fv.linear_ratio
+        e1, e2 = (m.k - 1.0) / m.k, 1.0 / m.k
+        g_lin = math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0
+        moving = mode in MOVING
+        sliding_pos = mode == FREE_POS
+        fric = m.friction
+        fc_e, fc_r = m.coulomb_extend_n, m.coulomb_retract_n
+        fs_e, fs_r = m.static_extend_n, m.static_retract_n
+        vs = m.stribeck_velocity_m_s
+
+        def orifice(c_choked, c_sub, p_u, p_d, T_u):
+            """Eq. 1 (regularized) from p_u at T_u to p_d, kg/s >= 0."""
+            if p_u <= p_d:
+                return 0.0
+            r = p_d / p_u
+            if r <= Cr:
+                q = c_choked * p_u
+            elif r <= rl:
+                q = c_sub * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
+            else:
+                q = c_sub * p_u * g_lin * (1.0 - r)
+            return q * math.sqrt(T0 / T_u)
+
+        def rhs(t, y):
+            x, v, m_a, m_b, m_r, _, _, T_a, T_b, T_r = y.tolist()[:10]
+            xc = 0.0 if x < 0.0 else (L if x > L else x)
+            Va, Vb = A * xc + Vda, Ab * (L - xc) + Vdb
+            p_a, p_b, p_r = m_a * R * T_a / Va, m_b * R * T_b / Vb, m_r * R * T_r / Vr
+            dx = v if moving else 0.0
+            dVa, dVb = A * dx, -Ab * dx
+            if valve:
+                p_sc, T_sc, p_ec, T_ec = p_a, T_a, p_b, T_b
+            else:
+                p_sc, T_sc, p_ec, T_ec = p_b, T_b, p_a, T_a
+            # supply path, either way: into the chamber at T_K, back out at the chamber's T
+            q_in_s = orifice(cv_s, sv_s, p_s, p_sc, T0)
+            q_out_s = orifice(cv_s, sv_s, p_sc, p_s, T_sc)
+            # exhaust path: non-return valve into the reservoir, or the atmosphere either way
+            q_res = q_vent_out = q_vent_in = 0.0
+            if to_reservoir:
+                q_res = orifice(ce_s, se_s, p_ec, p_r + crack, T_ec)
+            else:
+                q_vent_out = orifice(ce_s, se_s, p_ec, p_atm, T_ec)
+                q_vent_in = orifice(ce_s, se_s, p_atm, p_ec, T0)
+            # supplied chamber (s) and exhausting chamber (e): mass and temperature rates
+            Q_s = h_c * (T0 - T_sc)
+            Q_e = h_c * (T0 - T_ec)
+            dV_s, dV_e, m_sc, m_ec = (dVa, dVb, m_a, m_b) if valve else (dVb, dVa, m_b, m_a)
+            dm_s = q_in_s - q_out_s
+            dT_s = (q_in_s * (cp * T0 - cv * T_sc) - q_out_s * R * T_sc - p_sc * dV_s + Q_s) / (m_sc * cv)
+            dm_e = q_vent_in - q_res - q_vent_out
+            dT_e = (q_vent_in * (cp * T0 - cv * T_ec) - (q_res + q_vent_out) * R * T_ec
+                    - p_ec * dV_e + Q_e) / (m_ec * cv)
+            Q_r = h_r * (T0 - T_r)
+            dm_r = q_res
+            dT_r = (q_res * (cp * T_ec - cv * T_r) + Q_r) / (m_r * cv)
+            if valve:
+                dma, dTa, dmb, dTb = dm_s, dT_s, dm_e, dT_e
+            else:
+                dma, dTa, dmb, dTb = dm_e, dT_e, dm_s, dT_s
+            if moving:
+                force = (p_a - beta * p_b) * A - B * v
+                if fric:
+                    if sliding_pos:
+                        force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
+                    else:
+                        force += fc_r + (fs_r - fc_r) * math.exp(-(v / vs) ** 2)
+                dv = force / M
+            else:
+                dv = 0.0
+            q_sup = q_in_s - q_out_s
+            q_vent = q_vent_out - q_vent_in
+            h_sup = cp * (q_in_s * T0 - q_out_s * T_sc)
+            h_vent = cp * (q_vent_out * T_ec - q_vent_in * T0)
+            work = p_a * dVa + p_b * dVb
+            heat = Q_s + Q_e + (Q_r if to_reservoir else 0.0)
+            if not to_reservoir:
+                dT_r = 0.0  # the reservoir is not connected: it keeps its state
+            return [dx, dv, dma, dmb, dm_r, q_sup, q_vent, dTa, dTb, dT_r, h_sup, h_vent, work, heat]
 
         return rhs
 
@@ -362,15 +505,23 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     if k_out != n:
         raise ModelError(f"{spec.run_id}: integration produced {k_out} of {n} samples")
     x = y_out[:, IX]
+    energy = {}
     if dyn.polytropic:
         p_a, p_b = y_out[:, IPA], y_out[:, IPB]
+    elif dyn.energy:
+        p_a, p_b, p_r_e = dyn.pressures(y_out)
+        energy = {"T_a_K": y_out[:, ITA], "T_b_K": y_out[:, ITB], "T_r_K": y_out[:, ITR],
+                  "energy_J": {"h_supplied": y_out[:, IHSUP], "h_vented": y_out[:, IHVENT],
+                               "work_piston": y_out[:, IWORK], "heat_in": y_out[:, IHEAT]}}
     else:
         p_a = y_out[:, IMA] * dyn.RT / (model.A_m2 * x + model.dead_volume_a_m3)
-        p_b = y_out[:, IMB] * dyn.RT / (model.A_m2 * (model.stroke_m - x) + model.dead_volume_b_m3)
-    if spec.exhaust == "reservoir":
-        p_r = y_out[:, IMR] * dyn.RT / dyn.Vr
-    else:
+        p_b = y_out[:, IMB] * dyn.RT / (dyn.A_b * (model.stroke_m - x) + model.dead_volume_b_m3)
+    if spec.exhaust != "reservoir":
         p_r = np.full(n, np.nan)
+    elif dyn.energy:
+        p_r = p_r_e
+    else:
+        p_r = y_out[:, IMR] * dyn.RT / dyn.Vr
     valve_out = np.zeros(n, dtype=np.int8)
     for t_edge, u in spec.command_edges():  # the logged command, not the delayed valve
         valve_out[t_out >= t_edge] = u
@@ -379,7 +530,7 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         p_r_pa=p_r, p_s_pa=np.full(n, dyn.p_s), valve=valve_out, stuck=stuck_out,
         m_a_kg=y_out[:, IMA], m_b_kg=y_out[:, IMB], m_r_kg=y_out[:, IMR],
         m_supplied_kg=y_out[:, ISUP], m_vented_kg=y_out[:, IVENT], stats=stats,
-        meta=run_metadata(model, spec, dyn.p_s))
+        meta=run_metadata(model, spec, dyn.p_s), **energy)
 
 
 def _atol(model: ModelParams, dyn: Dynamics) -> np.ndarray:
@@ -389,6 +540,10 @@ def _atol(model: ModelParams, dyn: Dynamics) -> np.ndarray:
             m_scale * 1e-7, 1.0, 1.0]
     if dyn.polytropic:
         atol += [1.0, 1.0]
+    if dyn.energy:
+        # temperatures feed back (1e-4 K); the accumulators do not, but the energy balance check
+        # reads them, so they are held to 1 mJ (a stroke moves some 100 J)
+        atol += [1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-3]
     return np.array(atol)
 
 
