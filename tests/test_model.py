@@ -300,7 +300,7 @@ def _closed_chamber_run(default, params, t_end_s):
     from pipeline.model.integrate import integrate_piece
     from pipeline.model.simulate import FREE_POS, Dynamics
     shut = default.replace(energy_balance=True, supply_Av_m2=1e-30, exhaust_Av_a_m2=1e-30,
-                           exhaust_Av_b_m2=1e-30, B_kg_s=0.0)
+                           exhaust_Av_b_m2=1e-30, B_kg_s=0.0, rod_diameter_m=0.012)
     dyn = Dynamics(shut, scenario_specs(params, "cyclic-atmosphere")[0])
     y0 = np.array(dyn.initial_state())
     y0[0], y0[1] = 0.175, 4.0
@@ -343,6 +343,8 @@ def test_energy_balance_run_holds_mass_and_energy(params, scenario):
     R = model.R_J_kgK
     V_a = model.A_m2 * run.x_m + model.dead_volume_a_m3
     np.testing.assert_allclose(run.p_a_pa, run.m_a_kg * R * run.T_a_K / V_a, rtol=1e-12)
+    V_b = model.area_b_m2 * (model.stroke_m - run.x_m) + model.dead_volume_b_m3
+    np.testing.assert_allclose(run.p_b_pa, run.m_b_kg * R * run.T_b_K / V_b, rtol=1e-12)
     # the exhausting chamber cools as it expands out, the supplied one heats as it fills
     assert run.T_a_K.max() > model.T_K + 30 and run.T_a_K.min() < model.T_K - 20
     if scenario == "cyclic-reservoir":
