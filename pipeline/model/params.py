@@ -15,6 +15,11 @@ from pipeline.errors import ParamsError
 from pipeline.params import block, build
 
 
+# lsoda: scipy's LSODA with the Python right-hand side (the shipped data's integrator);
+# dopri5: Dormand-Prince 5(4) compiled with numba; dopri5-python: the same code uncompiled
+SOLVERS = ("lsoda", "dopri5", "dopri5-python")
+
+
 @dataclass(frozen=True)
 class ModelParams:
     """One parameter set of the model. Pressures absolute unless the name says gauge."""
@@ -56,6 +61,7 @@ class ModelParams:
     reservoir_heat_w_k: float = 0.0       # with energy_balance: the reservoir's wall conductance
     valve_delay_s: float = 0.0            # command edge -> valve switch
     # numerics
+    solver: str = "lsoda"                 # lsoda | dopri5 (numba-compiled) | dopri5-python
     orifice_linear_ratio: float = 0.999   # p_d/p_u above which eq. 1 is linearized in p_u - p_d
     rtol: float = 1e-5
     atol_x_m: float = 1e-7
@@ -98,6 +104,9 @@ class ModelParams:
         if not self.Cr < self.orifice_linear_ratio < 1:
             raise ParamsError(f"{where}.orifice_linear_ratio = {self.orifice_linear_ratio} "
                               f"must lie between Cr and 1")
+        if self.solver not in SOLVERS:
+            raise ParamsError(f"{where}.solver = {self.solver!r}; expected one of "
+                              f"{', '.join(SOLVERS)}")
         if self.supply_reference not in ("gauge", "absolute"):
             raise ParamsError(f"{where}.supply_reference = {self.supply_reference!r}; "
                               f"expected gauge or absolute")

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.errors import ModelError
-from pipeline.model.integrate import integrate_piece
+from pipeline.model.integrate import PieceResult, integrate_piece
 from pipeline.model.params import ModelParams
 from pipeline.model.physics import OrificeFlow
 from pipeline.model.scenarios import RunSpec
@@ -459,6 +459,12 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     Raises ModelError if the integration fails.
     """
     dyn = Dynamics(model, spec, regularized=regularized)
+    # the compiled kernel has no energy balance: such runs take the reference path, LSODA
+    solver = "lsoda" if dyn.energy else model.solver
+    if solver != "lsoda":
+        from pipeline.model.compiled import kernel, pack
+        rk, P = kernel(solver == "dopri5"), pack(dyn)
+    atol = _atol(model, dyn)
     fs = float(sample_rate_hz or spec.sample_rate_hz)
     n = int(math.floor(spec.t_end_s * fs + 1e-9)) + 1
     t_out = np.arange(n) / fs
@@ -471,7 +477,7 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     y_out = np.empty((n, dyn.n_states))
     stuck_out = np.zeros(n, dtype=bool)
     mode_out = []
-    stats = {"steps": 0, "rhs_calls": 0, "events": 0}
+    stats = {"steps": 0, "rhs_calls": 0, "events": 0, "solver": solver}
     k_out = 0
     for i, valve in enumerate(states):
         t0, t1 = bounds[i], bounds[i + 1]
@@ -479,17 +485,19 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
             mode = dyn.start_mode(y, valve)
         t = t0
         while True:
-            rhs = dyn.rhs_factory(valve, mode)
-            events = dyn.events(mode)
             k_end = int(np.searchsorted(t_out, t1, side="left" if i < len(states) - 1 else "right"))
-            res = integrate_piece(rhs, t, t1, y, events, t_out[k_out:k_end],
-                                  rtol=model.rtol, atol=_atol(model, dyn), max_step=model.max_step_s,
-                                  first_chunk_s=model.first_chunk_s,
-                                  check_dt_s=model.event_check_dt_s,
-                                  next_chunk=dyn.next_chunk(mode))
+            if solver == "lsoda":
+                res = integrate_piece(dyn.rhs_factory(valve, mode), t, t1, y, dyn.events(mode),
+                                      t_out[k_out:k_end], rtol=model.rtol, atol=atol,
+                                      max_step=model.max_step_s, first_chunk_s=model.first_chunk_s,
+                                      check_dt_s=model.event_check_dt_s,
+                                      next_chunk=dyn.next_chunk(mode))
+            else:  # writes its samples straight into y_out
+                res = _rk_piece(rk, P, valve, mode, t, t1, y, t_out, k_out, k_end, y_out, atol,
+                                model, spec.run_id)
             stats["steps"] += res.steps
             stats["rhs_calls"] += res.rhs_calls
-            if res.n_out:
+            if res.n_out and res.y_out is not None:
                 y_out[k_out:k_out + res.n_out] = res.y_out
             stuck_out[k_out:k_out + res.n_out] = mode == STUCK
             mode_out.append((t, mode))
@@ -531,6 +539,28 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         m_a_kg=y_out[:, IMA], m_b_kg=y_out[:, IMB], m_r_kg=y_out[:, IMR],
         m_supplied_kg=y_out[:, ISUP], m_vented_kg=y_out[:, IVENT], stats=stats,
         meta=run_metadata(model, spec, dyn.p_s), **energy)
+
+
+_MODE_CODES = {FREE_POS: 0, FREE_NEG: 1, STOP_LO: 2, STOP_HI: 3, STUCK: 4}
+_EVENT_NAMES = ("hit_lo", "hit_hi", "v_zero", "leave", "break_e", "break_r")
+RK_FIRST_STEP_S = 1e-5  # first trial step of each piece (a command edge changes every flow)
+
+
+def _rk_piece(rk, P, valve, mode, t0, t1, y0, t_out, k0, k_end, y_out, atol, model,
+              run_id) -> PieceResult:
+    """One piece by the Dormand-Prince kernel (rk_kernel.piece), as integrate_piece returns it,
+    except that the samples t_out[k0:k_end] go straight into the rows of y_out (y_out=None)."""
+    y_end = np.empty(y_out.shape[1])
+    counts = np.zeros(2, dtype=np.int64)
+    k, t_end, event, _ = rk.piece(float(t0), float(t1), np.asarray(y0, dtype=float), valve,
+                                  _MODE_CODES[mode], P, atol, model.rtol, model.max_step_s,
+                                  RK_FIRST_STEP_S, t_out, k0, k_end, y_out, y_end, counts)
+    if k < 0:
+        raise ModelError(f"{run_id}: Dormand-Prince step size underflow at t = {t_end:.6g} s "
+                         f"(mode {mode})")
+    name = _EVENT_NAMES[event] if event >= 0 else None
+    return PieceResult(None, int(k - k0), float(t_end), y_end, name, int(counts[0]),
+                       int(counts[1]))
 
 
 def _atol(model: ModelParams, dyn: Dynamics) -> np.ndarray:
