@@ -2,6 +2,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -91,3 +92,15 @@ def test_shipped_raw_logs_are_what_aircap_emulate_writes(tmp_path):
             same = (xa == xb) | (np.isnan(xa) & np.isnan(xb))
             assert same.mean() >= 0.99, (a.name, name, same.mean())
             assert (np.abs(xa - xb)[~same] <= step * 1.01).all(), (a.name, name)
+
+
+def test_solver_switch_runs_the_compiled_path_and_stays_close(tmp_path):
+    args = ["simulate", "--scenario", "cyclic-reservoir", "--params", str(ROOT / "params.yaml")]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--solver", "dopri5"]) == 0
+    _, a = read_blocks(next((tmp_path / "a").glob("*.mcap")))
+    _, b = read_blocks(next((tmp_path / "b").glob("*.mcap")))
+    assert not np.array_equal(a["x_m"], b["x_m"])          # another integrator ran
+    assert np.max(np.abs(a["x_m"] - b["x_m"])) < 5e-5
+    with pytest.raises(SystemExit):
+        main(args + ["--out", str(tmp_path / "c"), "--solver", "euler"])

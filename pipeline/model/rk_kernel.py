@@ -199,6 +199,15 @@ def dense(y_old, Q, h, theta, out):
 
 
 @JIT
+def dense_row(y_old, Q, h, theta, out, k):
+    """`dense` into row k of the 2-d array out (no row view: those cost reference counting)."""
+    n = y_old.shape[0]
+    for i in range(n):
+        out[k, i] = y_old[i] + h * theta * (Q[i, 0] + theta * (Q[i, 1] + theta * (
+            Q[i, 2] + theta * Q[i, 3])))
+
+
+@JIT
 def piece(t0, t1, y0, valve, mode, P, atol, rtol, max_step, h0, t_samples, k0, n_s, y_out,
           y_end, stats):
     """Integrate from t0 to t1 or to the first event of `mode`.
@@ -228,7 +237,8 @@ def piece(t0, t1, y0, valve, mode, P, atol, rtol, max_step, h0, t_samples, k0, n
     steps = 0
     n_ev = events(y, mode, P, g_old, ids, dirs)
     while k_out < n_s and t_samples[k_out] <= t:  # samples at the start of the piece
-        y_out[k_out, :] = y
+        for i in range(n):
+            y_out[k_out, i] = y[i]
         k_out += 1
     if t1 - t0 <= 0.0:
         y_end[:] = y
@@ -292,7 +302,7 @@ def piece(t0, t1, y0, valve, mode, P, atol, rtol, max_step, h0, t_samples, k0, n
                         hit, t_hit = k, t + hi * h
         # samples up to the end of the step (or before the event)
         while k_out < n_s and (t_samples[k_out] < t_hit if hit >= 0 else t_samples[k_out] <= t_new):
-            dense(y, Q, h, (t_samples[k_out] - t) / h, y_out[k_out])
+            dense_row(y, Q, h, (t_samples[k_out] - t) / h, y_out, k_out)
             k_out += 1
         if hit >= 0:
             dense(y, Q, h, (t_hit - t) / h, y_end)
@@ -310,3 +320,10 @@ def piece(t0, t1, y0, valve, mode, P, atol, rtol, max_step, h0, t_samples, k0, n
             stats[1] += calls
             return k_out, t, E_NONE, h
         h = min(max_step, h * min(10.0, 0.9 * err ** -0.2) if err > 0.0 else h * 10.0)
+
+
+@JIT
+def outputs(y_out, P, p_a, p_b, p_r):
+    """Chamber and reservoir pressures of every sample row of y_out (as `pressures`)."""
+    for k in range(y_out.shape[0]):
+        p_a[k], p_b[k], p_r[k] = pressures(y_out[k], P)

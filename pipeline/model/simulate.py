@@ -514,7 +514,12 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         raise ModelError(f"{spec.run_id}: integration produced {k_out} of {n} samples")
     x = y_out[:, IX]
     energy = {}
-    if dyn.polytropic:
+    if solver != "lsoda":  # the kernel's own pressures, in one compiled loop
+        p_a, p_b, p_r = np.empty(n), np.empty(n), np.empty(n)
+        rk.outputs(y_out, P, p_a, p_b, p_r)
+        if spec.exhaust != "reservoir":
+            p_r[:] = np.nan
+    elif dyn.polytropic:
         p_a, p_b = y_out[:, IPA], y_out[:, IPB]
     elif dyn.energy:
         p_a, p_b, p_r_e = dyn.pressures(y_out)
@@ -524,7 +529,9 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     else:
         p_a = y_out[:, IMA] * dyn.RT / (model.A_m2 * x + model.dead_volume_a_m3)
         p_b = y_out[:, IMB] * dyn.RT / (dyn.A_b * (model.stroke_m - x) + model.dead_volume_b_m3)
-    if spec.exhaust != "reservoir":
+    if solver != "lsoda":
+        pass
+    elif spec.exhaust != "reservoir":
         p_r = np.full(n, np.nan)
     elif dyn.energy:
         p_r = p_r_e

@@ -2,7 +2,8 @@
 
 Writes one MCAP file per run (block layout, source=sim) into --out. The parameter set comes from
 params.yaml (model.parameter_set) unless --parameter-set names another; --model-param KEY=VALUE
-overrides single values of that set (e.g. --model-param B_kg_s=25).
+overrides single values of that set (e.g. --model-param B_kg_s=25); --solver picks the integrator
+(docs/model.md: lsoda, the default; dopri5, compiled with numba; dopri5-python, its reference).
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 from pipeline.errors import ParamsError
 from pipeline.formats.atomic import atomic_write_bytes
 from pipeline.formats.mcap_block import write_block_mcap
-from pipeline.model.params import model_params
+from pipeline.model.params import SOLVERS, model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
 from pipeline.params import apply_overrides, block, load_params
@@ -31,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parameter-set", metavar="NAME", help="model parameter set (model.sets)")
     p.add_argument("--model-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the chosen parameter set")
+    p.add_argument("--solver", choices=SOLVERS,
+                   help="integrator (default: the parameter set's `solver`, lsoda): dopri5 is the "
+                        "numba-compiled one, dopri5-python the same code uncompiled")
     p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override any params.yaml value (dotted path)")
 
@@ -81,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     model = model_params(params, args.parameter_set)
     if args.model_param:
         model = model.replace(**parse_model_overrides(args.model_param))
+    if args.solver:
+        model = model.replace(solver=args.solver)
     per_block = int(sim_block.get("samples_per_block", 1000))
     k = 0
     for name in names:
