@@ -413,3 +413,27 @@ def test_energy_balance_inflow_at_supply_and_outflow_at_chamber_temperature(defa
     assert blowing.sum() > 10 and p_b[blowing].min() < 0.5 * p_b[0]
     np.testing.assert_allclose(Y[blowing, 8], T0 * (p_b[blowing] / p_b[0]) ** ((k - 1) / k),
                                rtol=1e-6)
+
+
+# sha256 (first 16 hex digits) of x, v, p_a, p_b, p_r, m_r at 100 Hz, computed with the model as
+# it was before the rod, energy balance and solver options (main at 286c700, this machine kind:
+# numpy 2.4.6, scipy 1.17.1); with every new option off the results must be those, bit for bit
+FINGERPRINTS_BEFORE_ISSUE_15 = {
+    ("paper-figures", "cyclic-atmosphere"): "6e54f32828e4cdd5",
+    ("paper-figures", "cyclic-reservoir"): "90f7d51b708057c1",
+    ("emulated", "cyclic-atmosphere"): "32a801bdf4245304",
+    ("emulated", "cyclic-reservoir"): "6ff48201d68dc2b3",
+}
+
+
+@pytest.mark.parametrize("key", sorted(FINGERPRINTS_BEFORE_ISSUE_15))
+def test_with_the_new_options_off_the_results_are_bit_for_bit_the_old_ones(params, key):
+    import hashlib
+    set_name, scenario = key
+    model = model_params(params, set_name).replace(rod_diameter_m=0.0, energy_balance=False,
+                                                  solver="lsoda")
+    run = simulate(model, scenario_specs(params, scenario)[0], sample_rate_hz=100)
+    h = hashlib.sha256()
+    for f in ("x_m", "v_m_s", "p_a_pa", "p_b_pa", "p_r_pa", "m_r_kg"):
+        h.update(np.ascontiguousarray(getattr(run, f)).tobytes())
+    assert h.hexdigest()[:16] == FINGERPRINTS_BEFORE_ISSUE_15[key]
