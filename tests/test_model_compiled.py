@@ -75,13 +75,21 @@ def test_dopri5_agrees_with_lsoda_within_the_tolerance(params, set_name, scenari
     assert rk.mass_balance_error() < 1e-12
 
 
-def test_energy_balance_falls_back_to_lsoda_and_says_so(params):
-    model = model_params(params, "emulated-structural").replace(solver="dopri5")
-    spec = dataclasses.replace(scenario_specs(params, "cyclic-reservoir")[0], t_end_s=4.0)
-    run = simulate(model, spec, sample_rate_hz=100)
-    assert run.stats["solver"] == "lsoda"
-    ref = simulate(model.replace(solver="lsoda"), spec, sample_rate_hz=100)
-    np.testing.assert_array_equal(run.x_m, ref.x_m)
+def test_energy_balance_compiled_equals_reference_and_is_near_lsoda(params):
+    model = model_params(params, "emulated-structural")
+    spec = dataclasses.replace(scenario_specs(params, "cyclic-reservoir")[0], t_end_s=7.0)
+    fast = simulate(model.replace(solver="dopri5"), spec, sample_rate_hz=100)
+    ref = simulate(model.replace(solver="dopri5-python"), spec, sample_rate_hz=100)
+    assert fast.stats["solver"] == "dopri5" and fast.stats["steps"] == ref.stats["steps"]
+    for field in FIELDS + ("T_a_K", "T_b_K", "T_r_K"):
+        assert _max_rel(fast, ref, field) <= 1e-9, field
+    for key in ("h_supplied", "h_vented", "work_piston", "heat_in"):
+        np.testing.assert_allclose(fast.energy_J[key], ref.energy_J[key], rtol=1e-9, atol=1e-12)
+    assert fast.energy_balance_error() < 1e-4 and fast.mass_balance_error() < 1e-12
+    ls = simulate(model, spec, sample_rate_hz=100)
+    assert np.max(np.abs(fast.x_m - ls.x_m)) < 5e-5
+    assert np.max(np.abs(fast.p_r_pa - ls.p_r_pa)) < 50.0
+    assert np.max(np.abs(fast.T_r_K - ls.T_r_K)) < 0.2
 
 
 def test_unknown_solver_fails(params):

@@ -81,6 +81,9 @@ def pack(dyn) -> np.ndarray:
         k.P_FRIC: 1.0 if m.friction else 0.0,
         k.P_FCE: m.coulomb_extend_n, k.P_FCR: m.coulomb_retract_n,
         k.P_FSE: m.static_extend_n, k.P_FSR: m.static_retract_n, k.P_VS: m.stribeck_velocity_m_s,
+        k.P_ENERGY: 1.0 if dyn.energy else 0.0, k.P_R: m.R_J_kgK, k.P_T0: m.T_K,
+        k.P_CVH: m.R_J_kgK / (m.k - 1.0), k.P_CPH: m.k * m.R_J_kgK / (m.k - 1.0),
+        k.P_HC: m.chamber_heat_w_k, k.P_HR: m.reservoir_heat_w_k,
     }
     for i, v in values.items():
         P[i] = v

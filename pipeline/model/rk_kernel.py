@@ -28,7 +28,9 @@ except NameError:
 P_A, P_AB, P_BETA, P_M, P_B, P_L, P_VDA, P_VDB, P_RT, P_VR, P_PS, P_PATM, P_CRACK = range(13)
 P_TO_RES, P_POLY, P_NPOLY, P_CV, P_SV, P_CEA, P_SEA, P_CEB, P_SEB = range(13, 22)
 P_CR, P_RL, P_E1, P_E2, P_GLIN, P_FRIC, P_FCE, P_FCR, P_FSE, P_FSR, P_VS = range(22, 33)
-N_P = 33
+# energy balance (simulate.Dynamics._energy_rhs_factory has the equations)
+P_ENERGY, P_R, P_T0, P_CVH, P_CPH, P_HC, P_HR = range(33, 40)
+N_P = 40
 # piston modes (simulate.py names them free+, free-, stop_lo, stop_hi, stuck)
 M_FREE_POS, M_FREE_NEG, M_STOP_LO, M_STOP_HI, M_STUCK = range(5)
 # events
@@ -74,6 +76,11 @@ def pressures(y, P):
     x = y[0]
     L = P[P_L]
     xc = 0.0 if x < 0.0 else (L if x > L else x)
+    if P[P_ENERGY] != 0.0:
+        R = P[P_R]
+        return (y[2] * (R * y[7]) / (P[P_A] * xc + P[P_VDA]),
+                y[3] * (R * y[8]) / (P[P_AB] * (L - xc) + P[P_VDB]),
+                y[4] * (R * y[9]) / P[P_VR])
     if P[P_POLY] != 0.0:
         p_a, p_b = y[7], y[8]
     else:
@@ -83,8 +90,89 @@ def pressures(y, P):
 
 
 @JIT
+def orifice_t(c_choked, c_sub, p_u, p_d, T_u, P):
+    """Eq. 1 from p_u at temperature T_u to p_d, 0 unless p_u > p_d (energy balance)."""
+    if p_u <= p_d:
+        return 0.0
+    q = orifice(c_choked, c_sub, p_u, p_d, P[P_CR], P[P_RL], P[P_E1], P[P_E2], P[P_GLIN])
+    return q * math.sqrt(P[P_T0] / T_u)
+
+
+@JIT
+def rhs_energy(y, valve, mode, P, dy):
+    """dy/dt with temperature states: simulate.Dynamics._energy_rhs_factory, in kernel form."""
+    A, Ab, beta, M, B, L = P[P_A], P[P_AB], P[P_BETA], P[P_M], P[P_B], P[P_L]
+    R, T0, p_s, p_atm, crack = P[P_R], P[P_T0], P[P_PS], P[P_PATM], P[P_CRACK]
+    cv, cp, h_c, h_r = P[P_CVH], P[P_CPH], P[P_HC], P[P_HR]
+    to_reservoir = P[P_TO_RES] != 0.0
+    moving = mode == M_FREE_POS or mode == M_FREE_NEG
+    m_a, m_b, m_r, T_a, T_b, T_r = y[2], y[3], y[4], y[7], y[8], y[9]
+    p_a, p_b, p_r = pressures(y, P)
+    v = y[1]
+    dx = v if moving else 0.0
+    dVa, dVb = A * dx, -Ab * dx
+    if valve:
+        p_sc, T_sc, p_ec, T_ec = p_a, T_a, p_b, T_b
+        ce, se = P[P_CEB], P[P_SEB]
+    else:
+        p_sc, T_sc, p_ec, T_ec = p_b, T_b, p_a, T_a
+        ce, se = P[P_CEA], P[P_SEA]
+    q_in_s = orifice_t(P[P_CV], P[P_SV], p_s, p_sc, T0, P)
+    q_out_s = orifice_t(P[P_CV], P[P_SV], p_sc, p_s, T_sc, P)
+    q_res = 0.0
+    q_vent_out = 0.0
+    q_vent_in = 0.0
+    if to_reservoir:
+        q_res = orifice_t(ce, se, p_ec, p_r + crack, T_ec, P)
+    else:
+        q_vent_out = orifice_t(ce, se, p_ec, p_atm, T_ec, P)
+        q_vent_in = orifice_t(ce, se, p_atm, p_ec, T0, P)
+    Q_s = h_c * (T0 - T_sc)
+    Q_e = h_c * (T0 - T_ec)
+    if valve:
+        dV_s, dV_e, m_sc, m_ec = dVa, dVb, m_a, m_b
+    else:
+        dV_s, dV_e, m_sc, m_ec = dVb, dVa, m_b, m_a
+    dm_s = q_in_s - q_out_s
+    dT_s = (q_in_s * (cp * T0 - cv * T_sc) - q_out_s * R * T_sc - p_sc * dV_s + Q_s) / (m_sc * cv)
+    dm_e = q_vent_in - q_res - q_vent_out
+    dT_e = (q_vent_in * (cp * T0 - cv * T_ec) - (q_res + q_vent_out) * R * T_ec
+            - p_ec * dV_e + Q_e) / (m_ec * cv)
+    Q_r = h_r * (T0 - T_r)
+    dT_r = (q_res * (cp * T_ec - cv * T_r) + Q_r) / (m_r * cv) if to_reservoir else 0.0
+    if moving:
+        force = (p_a - beta * p_b) * A - B * v
+        if P[P_FRIC] != 0.0:
+            fc_e, fc_r, fs_e, fs_r, vs = P[P_FCE], P[P_FCR], P[P_FSE], P[P_FSR], P[P_VS]
+            if mode == M_FREE_POS:
+                force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
+            else:
+                force += fc_r + (fs_r - fc_r) * math.exp(-(v / vs) ** 2)
+        dv = force / M
+    else:
+        dv = 0.0
+    dy[0] = dx
+    dy[1] = dv
+    if valve:
+        dy[2], dy[7], dy[3], dy[8] = dm_s, dT_s, dm_e, dT_e
+    else:
+        dy[2], dy[7], dy[3], dy[8] = dm_e, dT_e, dm_s, dT_s
+    dy[4] = q_res
+    dy[5] = q_in_s - q_out_s
+    dy[6] = q_vent_out - q_vent_in
+    dy[9] = dT_r
+    dy[10] = cp * (q_in_s * T0 - q_out_s * T_sc)
+    dy[11] = cp * (q_vent_out * T_ec - q_vent_in * T0)
+    dy[12] = p_a * dVa + p_b * dVb
+    dy[13] = Q_s + Q_e + (Q_r if to_reservoir else 0.0)
+
+
+@JIT
 def rhs(y, valve, mode, P, dy):
     """dy/dt into dy for valve state `valve` (1: A supplied) and piston mode `mode`."""
+    if P[P_ENERGY] != 0.0:
+        rhs_energy(y, valve, mode, P, dy)
+        return
     A, Ab, beta, M, B, L = P[P_A], P[P_AB], P[P_BETA], P[P_M], P[P_B], P[P_L]
     Vda, Vdb, RT = P[P_VDA], P[P_VDB], P[P_RT]
     p_s, p_atm, crack = P[P_PS], P[P_PATM], P[P_CRACK]

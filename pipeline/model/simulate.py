@@ -1,13 +1,15 @@
 """The paper's model (eq. 1-9) integrated piece by piece between command edges.
 
 State y = [x_m, v_m_s, m_a_kg, m_b_kg, m_r_kg, m_supplied_kg, m_vented_kg] (+ [p_a_pa, p_b_pa]
-when polytropic_n != 1). Chamber pressures follow from the masses, p = m R T / V (eq. 4): for an
+when polytropic_n != 1; + [T_a_K, T_b_K, T_r_K] and four energy accumulators, J, with
+energy_balance). `model.solver` picks the integrator: LSODA pieces (integrate.py, the default)
+or the Dormand-Prince kernel (rk_kernel.py, compiled with numba or not; docs/model.md). Chamber pressures follow from the masses, p = m R T / V (eq. 4): for an
 isothermal chamber this is eq. 5 integrated exactly, and it makes the air mass balance
 (supplied = chambers + reservoir + vented) hold to round-off, since every flow enters two states
 with opposite signs and Runge-Kutta steps keep linear invariants.
 
 The piston follows the force balance of eq. 6, M x'' + B x' = p_a A_a - p_b A_b (+ friction when
-enabled). Eqs. 7-8 as printed differentiate the right-hand side only (x'' against pressure
+enabled), A_a = A and A_b = A - pi/4 d_rod^2 (= A with a through rod, rod_diameter_m = 0). Eqs. 7-8 as printed differentiate the right-hand side only (x'' against pressure
 *derivatives*), which is dimensionally inconsistent (N/s on one side, N on the other); we
 integrate eq. 6 itself, as the paper's own Fig. 1 block diagram does.
 
@@ -459,8 +461,7 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     Raises ModelError if the integration fails.
     """
     dyn = Dynamics(model, spec, regularized=regularized)
-    # the compiled kernel has no energy balance: such runs take the reference path, LSODA
-    solver = "lsoda" if dyn.energy else model.solver
+    solver = model.solver
     if solver != "lsoda":
         from pipeline.model.compiled import kernel, pack
         rk, P = kernel(solver == "dopri5"), pack(dyn)
@@ -514,6 +515,10 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         raise ModelError(f"{spec.run_id}: integration produced {k_out} of {n} samples")
     x = y_out[:, IX]
     energy = {}
+    if dyn.energy:
+        energy = {"T_a_K": y_out[:, ITA], "T_b_K": y_out[:, ITB], "T_r_K": y_out[:, ITR],
+                  "energy_J": {"h_supplied": y_out[:, IHSUP], "h_vented": y_out[:, IHVENT],
+                               "work_piston": y_out[:, IWORK], "heat_in": y_out[:, IHEAT]}}
     if solver != "lsoda":  # the kernel's own pressures, in one compiled loop
         p_a, p_b, p_r = np.empty(n), np.empty(n), np.empty(n)
         rk.outputs(y_out, P, p_a, p_b, p_r)
@@ -523,9 +528,6 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         p_a, p_b = y_out[:, IPA], y_out[:, IPB]
     elif dyn.energy:
         p_a, p_b, p_r_e = dyn.pressures(y_out)
-        energy = {"T_a_K": y_out[:, ITA], "T_b_K": y_out[:, ITB], "T_r_K": y_out[:, ITR],
-                  "energy_J": {"h_supplied": y_out[:, IHSUP], "h_vented": y_out[:, IHVENT],
-                               "work_piston": y_out[:, IWORK], "heat_in": y_out[:, IHEAT]}}
     else:
         p_a = y_out[:, IMA] * dyn.RT / (model.A_m2 * x + model.dead_volume_a_m3)
         p_b = y_out[:, IMB] * dyn.RT / (dyn.A_b * (model.stroke_m - x) + model.dead_volume_b_m3)
