@@ -412,6 +412,22 @@ def piece(t0, t1, y0, valve, mode, P, atol, rtol, max_step, h0, t_samples, k0, n
 
 @JIT
 def outputs(y_out, P, p_a, p_b, p_r):
-    """Chamber and reservoir pressures of every sample row of y_out (as `pressures`)."""
+    """Chamber and reservoir pressures of every sample row of y_out, as `pressures` computes
+    them (written out: a row view per sample costs reference counting)."""
+    A, Ab, L, Vda, Vdb, Vr, RT, R = P[P_A], P[P_AB], P[P_L], P[P_VDA], P[P_VDB], P[P_VR], \
+        P[P_RT], P[P_R]
+    energy, poly = P[P_ENERGY] != 0.0, P[P_POLY] != 0.0
     for k in range(y_out.shape[0]):
-        p_a[k], p_b[k], p_r[k] = pressures(y_out[k], P)
+        x = y_out[k, 0]
+        xc = 0.0 if x < 0.0 else (L if x > L else x)
+        if energy:
+            p_a[k] = y_out[k, 2] * (R * y_out[k, 7]) / (A * xc + Vda)
+            p_b[k] = y_out[k, 3] * (R * y_out[k, 8]) / (Ab * (L - xc) + Vdb)
+            p_r[k] = y_out[k, 4] * (R * y_out[k, 9]) / Vr
+            continue
+        if poly:
+            p_a[k], p_b[k] = y_out[k, 7], y_out[k, 8]
+        else:
+            p_a[k] = y_out[k, 2] * RT / (A * xc + Vda)
+            p_b[k] = y_out[k, 3] * RT / (Ab * (L - xc) + Vdb)
+        p_r[k] = y_out[k, 4] * RT / Vr
