@@ -55,6 +55,7 @@ stages:
     deps:
       - processed/ingest
       - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/knee.py
       - pipeline/stages/fit.py
       - pipeline/formats/parquet.py
@@ -82,6 +83,7 @@ stages:
       - pipeline/analysis/strokes.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/knee.py
       - pipeline/model
       - pipeline/stages/validate.py

@@ -45,24 +45,31 @@ simulate:
       reservoir_initial_gauge_pa: [0.0, 0.5e+5, 1.0e+5, 1.5e+5, 2.0e+5, 2.5e+5, 3.0e+5, 3.5e+5, 4.0e+5]
 
 fit:
-  # step-response fits (pipeline/analysis/stepfit.py); times s, positions m
+  # one step run (pipeline/analysis/stepfit.py, stepmeasure.py; docs/fits.md); times s, m
   step:
-    pre_step_s: 0.05         # samples this long before the step enter the fit (pin x0)
-    window_s: 0.0            # fit window after the step; 0 = to the end of the run
-    theta_max_s: 1.0         # bounds of dead time and time constant
-    tau_min_s: 0.001
-    tau_max_s: 10.0
-    confidence: 0.95
-    phi_max: 0.999           # clip of the residual lag-1 autocorrelation
-    phi_systematic: 0.995    # raw lag-1 autocorrelation above this flags systematic_residuals
-    t63_tolerance_s: 0.02    # flag |tau_c - t63| above both of these
-    t63_tolerance_rel: 0.15
-    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end
+    pre_step_s: 0.05         # samples this long before the step enter the model fit (pin x0)
+    rest_s: 0.2              # rest before the step whose median is x0 (20 samples at 100 Hz)
+    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end stop
     settle_s: 0.1            # the last settle_s must move slower than settle_speed_m_s
-    settle_speed_m_s: 0.01
-    r2_min: 0.95
+    settle_speed_m_s: 0.01   #   (least-squares slope: 0.2 mm noise alone gives ~1 mm/s)
+    crossing_window_fraction: 0.15  # local fit spans +-15 % of the travel around a crossing
+    crossing_degree: 3       # cubic: coverage 0.95 / 0.94 at 1 kHz / 100 Hz (quadratic 0.91)
+    crossing_min_samples: 8  # at least this many samples in a crossing window
+    bootstrap_draws: 200     # residual-bootstrap draws per run (interval of tau_c)
+    bootstrap_seed: 20261216 # with the run's sample count: reproducible intervals
+    confidence: 0.95
+    model_tail_s: 0.1        # model window ends this long after arrival at the end stop
+    model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
+    model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
   knee:
+    # C_re's knee: the p_r0 where tau_c first exceeds its flat-region level by rise_fraction
+    # (docs/fits.md: chosen by measurement; the hinge and Kneedle are cross-checks)
+    flat_fraction_of_supply: 0.3   # levels p_r0 <= 0.3 P_s form the flat region (paper: flat
+                                   #   to about P_s / 2; 0.3 keeps two levels clear of the knee)
+    rise_fraction: 0.05      # 5 % above the flat level: 10x the tau_c noise of a run, and the
+                             #   emulated 5 bar curve is still within 1 % at 2 bar
+    interval_draws: 400      # Monte Carlo draws of the level values for the knee interval
     min_points: 5            # distinct p_r0 levels a curve needs
     grid_step_pa: 1000.0     # profile resolution over the knee location
     confidence: 0.95

@@ -37,5 +37,5 @@ def test_cached_fit_gives_the_same_tables_without_fitting_again(ingested, tmp_pa
     assert (tmp_path / "a" / "steps.csv").read_bytes() == (tmp_path / "c" / "steps.csv").read_bytes()
     # a changed parameter misses the cache
     calls.clear()
-    assert main(args + ["--out", str(tmp_path / "d"), "--set", "fit.step.r2_min=0.9"]) == 0
+    assert main(args + ["--out", str(tmp_path / "d"), "--set", "fit.step.model_misfit_ratio_max=1.9"]) == 0
     assert len(calls) == len(pd.read_csv(tmp_path / "a" / "steps.csv"))

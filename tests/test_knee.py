@@ -179,7 +179,7 @@ def _write_ingest_dir(root, rng, *, problems: bool):
             tau_c = float(kn.hinge(p_r0, knee_g, 0.25, 0.0, 0.2 / 1e5))
             theta = 0.04
             run_id = f"syn_ps{p_s / 1e5:g}_pr{p_r0 / 1e5:g}"
-            t = np.arange(0.0, 3.0, 2e-3)
+            t = np.arange(0.0, 6.0, 2e-3)     # settled at the end stop (14 tau_c)
             x = fopdt(t, 0.0, 0.35, theta, tau_c - theta, t_step_s=0.2)
             x = x + rng.normal(0, 2e-4, t.size)
             n = t.size
@@ -247,15 +247,19 @@ def test_stage_writes_steps_and_knee(tmp_path):
     steps = pd.read_csv(out / "steps.csv")
     knee = pd.read_csv(out / "knee.csv")
     for col in ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
-                "tau_c_hi_s", "t63_s", "status", "reason", "flags", "k_m", "se_k_m", "k_lo_m",
-                "k_hi_m", "theta_s", "se_theta_s", "theta_lo_s", "theta_hi_s", "tau_s",
-                "se_tau_s", "tau_lo_s", "tau_hi_s", "se_tau_c_s", "se_tau_c_nominal_s", "phi",
-                "rms_m", "r2", "travel_m"):
+                "tau_c_hi_s", "se_tau_c_s", "tau_c_method", "interval_method", "tau_c_censored",
+                "tau_c_lower_bound_s", "knee_role", "t63_s", "t10_s", "t90_s", "rise_10_90_s",
+                "cruise_speed_m_s", "noise_m", "x0_m", "x_stop_m", "stop_source",
+                "model_tau_c_s", "model_theta_s", "model_tau_s", "model_v_m_s",
+                "model_decel_m_s2", "model_rms_m", "model_misfit_ratio", "model_t63_rel_diff",
+                "r2", "status", "reason", "flags", "travel_m"):
         assert col in steps.columns, col
     for col in kn.KNEE_COLUMNS:
         assert col in knee.columns, col
     by_id = steps.set_index("run_id")
     assert by_id.loc["syn_stalled", "status"] == "stalled"
+    assert by_id.loc["syn_stalled", "knee_role"] == "censored"      # tau_c above the record
+    assert by_id.loc["syn_stalled", "tau_c_lower_bound_s"] > 2.5
     assert by_id.loc["bad", "status"] == "ingest_rejected"
     assert "unknown unit" in by_id.loc["bad", "reason"]
     assert by_id.loc["gone", "status"] == "unreadable"
@@ -264,16 +268,25 @@ def test_stage_writes_steps_and_knee(tmp_path):
     assert len(ok) == 18
     true_tc = kn.hinge(ok["p_r0_gauge_pa"], ok["p_s_gauge_pa"].map(knees), 0.25, 0.0, 0.2 / 1e5)
     np.testing.assert_allclose(ok["tau_c_s"], true_tc, rtol=0.01)
+    assert (ok["tau_c_lo_s"] > 0).all()
     assert list(knee["p_s_gauge_pa"]) == [4e5, 6e5]
     assert list(knee["status"]) == ["ok", "ok"]
     for rec in knee.to_dict("records"):
-        true = knees[rec["p_s_gauge_pa"]]
-        assert abs(rec["knee_gauge_pa"] - true) < 0.25e5
-        assert rec["knee_lo_gauge_pa"] <= true <= rec["knee_hi_gauge_pa"]
+        # the threshold knee: where the levels' true tau_c, linearly interpolated, first
+        # exceeds 1.05 x the flat 0.25 s
+        lv = np.arange(9) * 0.5e5
+        tt = kn.hinge(lv, knees[rec["p_s_gauge_pa"]], 0.25, 0.0, 0.2 / 1e5)
+        j = int(np.argmax(tt > 0.2625))
+        true = lv[j - 1] + (0.2625 - tt[j - 1]) / (tt[j] - tt[j - 1]) * 0.5e5
+        assert abs(rec["knee_gauge_pa"] - true) < 0.05e5
+        assert rec["knee_lo_gauge_pa"] - 0.02e5 <= true <= rec["knee_hi_gauge_pa"] + 0.02e5
+        assert abs(rec["knee_hinge_gauge_pa"] - knees[rec["p_s_gauge_pa"]]) < 0.3e5
         assert rec["c_re"] == pytest.approx(rec["knee_gauge_pa"] / rec["p_s_gauge_pa"])
         assert rec["c_re_abs"] == pytest.approx((rec["knee_gauge_pa"] + P_ATM)
                                                 / (rec["p_s_gauge_pa"] + P_ATM))
-    assert knee.loc[0, "n_runs"] == 10 and knee.loc[0, "n_used"] == 9   # stalled run excluded
+    # the stalled run stays in the curve as censored; the others are listed with their reason
+    assert knee.loc[0, "n_runs"] == 10 and knee.loc[0, "n_used"] == 10
+    assert knee.loc[0, "n_censored"] == 1
 
 
 def test_stage_clean_exit_and_errors(tmp_path):
@@ -317,24 +330,28 @@ def test_simulator_step_sweep_knee_and_c_re():
     steps = pd.DataFrame(rows)
     assert len(steps) == 27
     ok = steps[steps["status"] == "ok"]
-    # every run that enters the knee is a full stroke whose fitted tau_c agrees with t63
+    # every ok run is a full stroke whose model tau_c agrees with the measured t63 (5 %)
     assert (ok["travel_m"] > 0.9 * model.stroke_m).all()
-    assert ((ok["tau_c_s"] - ok["t63_s"]).abs() <= 0.15 * ok["tau_c_s"]).all()
-    # a run whose piston never moves is "stalled", never a fit
-    assert steps.set_index("run_id").loc["sim_step-sweep_ps4bar_pr4bar", "status"] == "stalled"
-    # tau_c rises with p_r0; intervals contain the estimate
+    assert ((ok["model_tau_c_s"] - ok["tau_c_s"]).abs() <= 0.05 * ok["tau_c_s"]).all()
+    # a run whose piston never moves is "stalled": censored, tau_c above the record
+    rec = steps.set_index("run_id").loc["sim_step-sweep_ps4bar_pr4bar"]
+    assert rec["status"] == "stalled" and rec["knee_role"] == "censored"
+    # deterministic runs carry no sampling interval, and say why
+    assert steps["tau_c_lo_s"].isna().all()
+    assert steps.loc[steps["knee_role"] == "measured", "interval_method"].str.contains(
+        "deterministic").all()
     for p_s, grp in ok.groupby("p_s_gauge_pa"):
         grp = grp.sort_values("p_r0_gauge_pa")
         assert grp["tau_c_s"].iloc[-1] > 1.1 * grp["tau_c_s"].iloc[0]
-        assert grp["tau_c_lo_s"].le(grp["tau_c_s"]).all() and grp["tau_c_hi_s"].ge(grp["tau_c_s"]).all()
     knee = kn.knee_table(steps, fp.knee, fp.knee.seed, fp.kappa)
     assert list(knee["p_s_gauge_pa"]) == [4e5, 5e5, 6e5]
     assert list(knee["status"]) == ["ok"] * 3, knee[["status", "reason"]].to_string()
+    # C_re by the threshold: rises with the supply as the 6 bar curve lies below the 5 bar one
+    assert list(knee["c_re"]) == sorted(knee["c_re"])
     for rec in knee.to_dict("records"):
-        assert rec["knee_lo_gauge_pa"] <= rec["knee_gauge_pa"] <= rec["knee_hi_gauge_pa"]
+        assert math.isnan(rec["knee_lo_gauge_pa"]) and "deterministic" in rec["interval_method"]
         assert 0 < rec["knee_gauge_pa"] < 4e5
-        assert rec["c_re_lo"] <= rec["c_re"] <= rec["c_re_hi"]
-        assert 0.25 < rec["c_re"] < 0.75
+        assert 0.4 < rec["c_re"] < 0.6
         # beside it the absolute ratio and its distance to eq. 2's critical ratio
         assert rec["c_re_abs"] == pytest.approx((rec["knee_gauge_pa"] + P_ATM)
                                                 / (rec["p_s_gauge_pa"] + P_ATM))
@@ -420,3 +437,128 @@ def test_knee_table_of_no_step_runs_is_empty_not_an_error():
 
     out = knee_table(pd.DataFrame(), KneeParams(), seed=1)
     assert out.empty and list(out.columns) == list(KNEE_COLUMNS)
+
+
+# --- the threshold knee (C_re's definition) ------------------------------------------------------
+
+def _levels(p_pa, tau_s, se_s=None, censored=None):
+    p = np.asarray(p_pa, float)
+    se = np.zeros(p.size) if se_s is None else np.asarray(se_s, float)
+    cen = np.zeros(p.size, bool) if censored is None else np.asarray(censored, bool)
+    return kn.levels_of(p, np.asarray(tau_s, float), se, cen)
+
+
+def _tk(lv, p_s=4e5, deterministic=True, params=FAST):
+    return kn.threshold_knee(lv, p_s, params, np.random.default_rng(1),
+                             deterministic=deterministic)
+
+
+def test_params_block_has_every_knee_field():
+    from pathlib import Path
+
+    from pipeline.params import load_params
+
+    block = load_params(Path(__file__).resolve().parents[1] / "params.yaml")["fit"]["knee"]
+    assert set(block) == set(kn.KneeParams.__dataclass_fields__)
+
+
+def test_threshold_knee_interpolates_between_levels():
+    p = np.arange(9) * 0.5e5
+    tau = np.array([0.6, 0.6, 0.6, 0.6, 0.61, 0.65, 0.75, 0.9, 1.2])
+    tk = _tk(_levels(p, tau))
+    assert tk.status == kn.STATUS_OK
+    assert tk.tau_flat_s == pytest.approx(0.6) and tk.tau_threshold_s == pytest.approx(0.63)
+    # 0.63 s lies between 2.0 bar (0.61) and 2.5 bar (0.65): halfway
+    assert tk.knee_pa == pytest.approx(2.25e5)
+
+
+def test_straight_line_flat_curve_and_overlapping_points_have_no_knee():
+    p = np.arange(9) * 0.5e5
+    rng = np.random.default_rng(4)
+    line = 0.2 + 0.1 * p / 1e5 + rng.normal(0, 0.005, p.size)
+    assert _tk(_levels(p, line, np.full(9, 0.005)), deterministic=False).status \
+        == kn.STATUS_RISE_FROM_FIRST
+    flat = 0.2 + rng.normal(0, 0.001, p.size)
+    assert _tk(_levels(p, flat, np.full(9, 0.001)), deterministic=False).status \
+        == kn.STATUS_NO_RISE
+    # a 6 % rise at the top, but every point's interval (+-5 %) overlaps the flat level:
+    # no knee is quoted from points that do not differ
+    tau = np.array([0.6] * 8 + [0.64])
+    tk = _tk(_levels(p, tau, np.full(9, 0.03)), deterministic=False)
+    assert tk.status == kn.STATUS_WITHIN_NOISE
+
+
+def test_censored_levels_stay_in_the_curve():
+    p = np.arange(9) * 0.5e5
+    tau = np.array([0.6, 0.6, 0.6, 0.6, 0.61, 0.62, 0.62, 3.0, 3.0])
+    cen = np.array([False] * 7 + [True, True])        # stalled: tau_c above 3 s
+    tk = _tk(_levels(p, tau, np.full(9, 1e-3), cen), deterministic=False)
+    assert tk.status == kn.STATUS_OK and tk.from_censored and tk.interval_open
+    assert 3.0e5 < tk.knee_pa < 3.5e5 and tk.n_censored_levels == 2
+    # without them the curve never passes the threshold
+    keep = ~cen
+    assert _tk(_levels(p[keep], tau[keep]), deterministic=True).status == kn.STATUS_NO_RISE
+
+
+def test_repeated_levels_use_the_spread_of_repeats():
+    lv = kn.levels_of(np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.60, 0.62, 0.64, 0.7]),
+                      np.array([1e-4, 1e-4, 1e-4, 1e-4]), np.zeros(4, bool))
+    assert lv.value_s[0] == pytest.approx(0.62) and lv.n[0] == 3
+    assert lv.se_s[0] == pytest.approx(0.02 / math.sqrt(3))     # spread, not the runs' 0.1 ms
+
+
+def test_emulated_sweep_c_re_is_stable_under_cut_refinement_and_flags():
+    """Emulated 5 bar and 4 bar sweeps (seeded noise): C_re moves <= 0.02 when the top is cut
+    from 4.0 to 3.5 bar, when the step is refined from 0.5 to 0.25 bar, and when the flagged
+    (not ok) runs are left out; the hinge cross-check is reported beside it."""
+    import pandas as pd
+
+    from pipeline.analysis import steptrials as st
+    from pipeline.stages.fit import fit_params
+    from pathlib import Path
+    from pipeline.params import load_params
+
+    fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
+    kp = build(kn.KneeParams, {"null_draws": 199}, "fit.knee")
+
+    def c_re(steps):
+        rec = kn.knee_table(steps, kp, 1).iloc[0]
+        assert rec["status"] == "ok", rec["reason"]
+        return rec["c_re"]
+
+    for p_s in (4e5, 5e5):
+        coarse = st.sweep_steps("emulated", p_s, np.arange(9) * 0.5e5, 500.0, fp.step, 11)
+        fine = st.sweep_steps("emulated", p_s, np.arange(17) * 0.25e5, 500.0, fp.step, 12)
+        base = c_re(coarse)
+        assert abs(c_re(coarse[coarse["p_r0_gauge_pa"] <= 3.5e5]) - base) <= 0.02
+        assert abs(c_re(fine) - base) <= 0.02
+        flagged = coarse["status"] != "ok"
+        if p_s == 4e5:
+            assert flagged.sum() >= 1          # the stalled runs at the top
+        assert abs(c_re(coarse[~flagged]) - base) <= 0.02
+        assert abs(c_re(pd.concat([coarse, coarse[flagged]])) - base) <= 0.02
+        assert 0.4 < base < 0.6
+
+
+def test_emulated_knee_interval_covers_the_noise_free_truth():
+    """20 seeded emulated 5 bar sweeps (bench/trials_fit.py runs 100+): the C_re interval
+    covers the same definition on the noise-free runs in >= 90 %."""
+    from pathlib import Path
+
+    from pipeline.analysis import steptrials as st
+    from pipeline.params import load_params
+    from pipeline.stages.fit import fit_params
+
+    fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
+    kp = build(kn.KneeParams, {"null_draws": 99}, "fit.knee")
+    levels = np.arange(9) * 0.5e5
+    truth = kn.knee_table(st.sweep_steps("emulated", 5e5, levels, 500.0, fp.step, None), kp,
+                          1).iloc[0]
+    assert truth["status"] == "ok" and math.isnan(truth["c_re_lo"])   # deterministic
+    hits = 0
+    for seed in range(20):
+        rec = kn.knee_table(st.sweep_steps("emulated", 5e5, levels, 500.0, fp.step, 500 + seed),
+                            kp, 1).iloc[0]
+        assert rec["status"] == "ok"
+        hits += rec["c_re_lo"] <= truth["c_re"] <= rec["c_re_hi"]
+    assert hits >= 18, hits

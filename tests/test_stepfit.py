@@ -1,203 +1,222 @@
-"""FOPDT step fits: exact on noiseless data, bounded and covering on seeded noisy data."""
+"""One step run: the measured 63.2 % time, its bootstrap interval, the censored cases, the
+first-order model beside it, and the checks of the valve command."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
-from scipy import signal
 
 from pipeline.analysis import stepfit as sf
+from pipeline.analysis import stepmeasure as sm
+from pipeline.analysis import steptrials as st
 from pipeline.errors import AnalysisError, ParamsError
-from pipeline.params import build
+from pipeline.params import build, load_params
+from pipeline.stages.fit import fit_params
 
-PARAMS = sf.StepFitParams()
-TRUTH = dict(x0_m=0.002, k_m=0.30, theta_s=0.03, tau_s=0.20)
-TAU_C = TRUTH["theta_s"] + TRUTH["tau_s"]
-SIGMA_X_M = 2e-4   # the rig's position noise, m rms (params.yaml emulate sensor block)
-X_STEP_M = 0.35 / 6000   # ... and its quantization: 0.35 m full scale over 6000 ADC counts
+from pathlib import Path
 
-
-def synthetic_step(rng, fs_hz, phi=0.0, sigma_m=SIGMA_X_M, t_end_s=2.0, pre_s=0.1, **truth):
-    """(t_s, noisy x_m, true x_m): FOPDT truth plus stationary AR(1) noise (phi=0: white),
-    quantized like the rig's position channel."""
-    tr = {**TRUTH, **truth}
-    t = np.arange(-pre_s, t_end_s, 1.0 / fs_hz)
-    x = sf.fopdt(t, tr["x0_m"], tr["k_m"], tr["theta_s"], tr["tau_s"])
-    if phi:
-        e = rng.normal(0.0, sigma_m * math.sqrt(1 - phi ** 2), t.size)
-        zi = np.array([phi * rng.normal(0.0, sigma_m)])
-        noise = signal.lfilter([1.0], [1.0, -phi], e, zi=zi)[0]
-    else:
-        noise = rng.normal(0.0, sigma_m, t.size)
-    return t, np.round((x + noise) / X_STEP_M) * X_STEP_M, x
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = fit_params(load_params(ROOT / "params.yaml")).step
+STROKE_M = 0.35
 
 
-def test_fopdt_exact_values():
-    t = np.array([-1.0, 0.0, 0.03, 0.23, 10.0])
-    x = sf.fopdt(t, 0.002, 0.30, 0.03, 0.20)
-    assert x[0] == x[1] == x[2] == 0.002
-    assert x[3] == pytest.approx(0.002 + 0.30 * (1 - math.exp(-1)), rel=1e-12)
-    assert x[4] == pytest.approx(0.302, rel=1e-12)
-    assert sf.t63_from_fopdt(0.03, 0.20) == pytest.approx(0.23)
+def ramp_run(t_end_s=1.5, fs_hz=1000.0, v_m_s=0.4, dead_s=0.05, stroke_m=STROKE_M):
+    """Constant-speed stroke after a dead time, stopping at the end stop."""
+    t = np.arange(-0.2, t_end_s, 1.0 / fs_hz)
+    x = np.clip((t - dead_s) * v_m_s, 0.0, stroke_m)
+    return t, x
 
 
-def test_jacobian_matches_finite_differences():
-    t = np.linspace(0.05, 1.5, 50)   # away from the kink at theta
-    p = np.array([0.002, 0.30, 0.03, 0.20])
-    jac = sf.fopdt_jacobian(t, *p)
-    for i in range(4):
-        h = 1e-7 * max(abs(p[i]), 1e-3)
-        dp = np.zeros(4)
-        dp[i] = h
-        num = (sf.fopdt(t, *(p + dp)) - sf.fopdt(t, *(p - dp))) / (2 * h)
-        np.testing.assert_allclose(jac[:, i], num, rtol=1e-5, atol=1e-9)
+def test_params_block_matches_the_dataclass():
+    # every field of the dataclass is set in params.yaml (no second default in code)
+    block = load_params(ROOT / "params.yaml")["fit"]["step"]
+    assert set(block) == set(sf.StepFitParams.__dataclass_fields__)
 
 
-def test_find_step_time_and_missing_edge():
-    t = np.arange(10) * 0.01
-    valve = np.array([0, 0, 0, 1, 1, 1, 0, 1, 1, 1], dtype=np.int8)
-    assert sf.find_step_time(t, valve) == pytest.approx(0.03)
-    with pytest.raises(AnalysisError, match="no 0 -> 1 edge"):
-        sf.find_step_time(t, np.ones(10, dtype=np.int8))
+def test_measured_t63_exact_on_a_ramp_to_the_end_stop():
+    t, x = ramp_run()
+    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M, deterministic=True)
+    assert f.status == sf.STATUS_OK and f.knee_role == sf.ROLE_MEASURED
+    truth = 0.05 + (1 - math.exp(-1)) * STROKE_M / 0.4
+    assert f.tau_c_s == pytest.approx(truth, abs=1e-9)
+    assert f.t63_s == f.tau_c_s and f.tau_c_method == sf.TAU_C_METHOD
+    assert f.t10_s == pytest.approx(0.05 + 0.1 * STROKE_M / 0.4, abs=1e-9)
+    assert f.rise_10_90_s == pytest.approx(0.8 * STROKE_M / 0.4, abs=1e-9)
+    assert f.cruise_speed_m_s == pytest.approx(0.4, rel=1e-9)
+    assert f.x_stop_m == pytest.approx(STROKE_M) and f.stop_source == "measured"
+    # deterministic: no sampling interval, and the table says why
+    assert math.isnan(f.tau_c_lo_s) and math.isnan(f.tau_c_hi_s)
+    assert "deterministic" in f.interval_method
 
 
-def test_model_free_t63_exact_on_ramp():
-    t = np.linspace(0.0, 2.0, 201)
-    x = np.clip(t, 0.0, 1.0)          # reaches 0.632 at t = 0.632, linear between samples
-    assert sf.model_free_t63(t, x, 0.0, 0.0, 1.0) == pytest.approx(1 - math.exp(-1), abs=1e-12)
-    assert math.isnan(sf.model_free_t63(t, x * 0.5, 0.0, 0.0, 1.0))
-
-
-def test_guess_close_on_noiseless_data():
-    t, _, x = synthetic_step(np.random.default_rng(0), 1000.0)
-    g = sf.guess(t, x, 0.0)
-    assert g["x0"] == pytest.approx(TRUTH["x0_m"], abs=1e-9)
-    assert g["k"] == pytest.approx(TRUTH["k_m"], rel=1e-3)
-    assert g["theta"] + g["tau"] == pytest.approx(TAU_C, rel=0.01)
-    assert g["tau"] == pytest.approx(TRUTH["tau_s"], rel=0.05)
-
-
-def test_lmfit_model_guess():
-    t, _, x = synthetic_step(np.random.default_rng(0), 1000.0)
-    model = sf.FopdtModel()
-    pars = model.guess(x, t_s=t, t_step_s=0.0)
-    res = model.fit(x, pars, t_s=t, t_step_s=0.0)
-    assert res.params["tau"].value == pytest.approx(TRUTH["tau_s"], rel=1e-6)
-
-
-def test_noiseless_fit_is_exact():
-    t, _, x = synthetic_step(np.random.default_rng(0), 1000.0)
-    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=0.30)
-    assert f.status == sf.STATUS_OK, f.reason
-    assert f.tau_s == pytest.approx(TRUTH["tau_s"], rel=1e-7)
-    assert f.theta_s == pytest.approx(TRUTH["theta_s"], rel=1e-6)
-    assert f.k_m == pytest.approx(TRUTH["k_m"], rel=1e-9)
-    assert f.tau_c_s == pytest.approx(TAU_C, rel=1e-7)
-    assert f.r2 == pytest.approx(1.0, abs=1e-12)
-    assert f.t63_s == pytest.approx(TAU_C, abs=1e-4)   # interpolation between 1 ms samples
+def test_tau_c_does_not_depend_on_the_record_length_after_settling():
+    out = []
+    for t_end in (1.2, 1.6, 2.0, 2.8):
+        t, x = ramp_run(t_end_s=t_end)
+        x = x + np.random.default_rng(7).normal(0, 2e-4, x.size)
+        f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M)
+        out.append((f.tau_c_s, f.model_tau_c_s))
+    tau = np.array(out)
+    # same noise on the shared samples; the crossing window never reaches the settled part
+    assert np.ptp(tau[:, 0]) < 2e-4
+    assert np.ptp(tau[:, 1]) / tau[0, 1] < 0.005
 
 
 @pytest.mark.parametrize("fs_hz", [100.0, 1000.0])
-@pytest.mark.parametrize("phi", [0.0, 0.98])
-def test_tau_c_accuracy_and_coverage_200_trials(fs_hz, phi):
-    """tau_c within 2 % in every trial; the 95 % interval covers the truth >= 90 % of 200."""
-    rng = np.random.default_rng(1000 + int(fs_hz) + int(phi * 100))
-    n, covered, covered_nominal, worst = 200, 0, 0, 0.0
-    q = 1.959964
-    for _ in range(n):
-        t, x, _ = synthetic_step(rng, fs_hz, phi)
-        f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=0.30)
-        assert f.status == sf.STATUS_OK, f.reason
-        worst = max(worst, abs(f.tau_c_s - TAU_C) / TAU_C)
-        covered += f.tau_c_lo_s <= TAU_C <= f.tau_c_hi_s
-        covered_nominal += abs(f.tau_c_s - TAU_C) <= q * f.se_tau_c_nominal_s
-    assert worst < 0.02
-    assert covered / n >= 0.90
-    if phi:
-        # the white-noise (lmfit) standard error would have failed: that is the point
-        assert covered_nominal / n < 0.5
-        assert f.phi > 0.85 and f.inflation > 2
-    else:
-        assert abs(f.phi) < 0.2 and f.inflation == pytest.approx(1.0, abs=0.05)
+def test_interval_coverage_and_half_width_on_emulated_runs(fs_hz):
+    """>= 200 seeded emulated trials per rate over slow and fast levels of the 5 bar sweep:
+    the interval covers the true t63 (noise-free response, same definition) in >= 90 %, is
+    strictly positive, and is at most 5 ms wide either side at 1 kHz."""
+    levels = (0.0, 2.5e5, 3.5e5, 4.0e5)
+    hits = n = 0
+    half = []
+    for j, p_r0 in enumerate(levels):
+        truth = st.truth_run("emulated", 5e5, p_r0)
+        for seed in range(50):
+            t, x = st.noisy_trial(truth, fs_hz, np.random.default_rng([seed, j, int(fs_hz)]))
+            f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M,
+                            rng=np.random.default_rng([seed, j, 99]))
+            assert f.status == sf.STATUS_OK, f.reason
+            assert 0 < f.tau_c_lo_s <= f.tau_c_s <= f.tau_c_hi_s
+            hits += f.tau_c_lo_s <= truth.t63_s <= f.tau_c_hi_s
+            half.append(0.5 * (f.tau_c_hi_s - f.tau_c_lo_s))
+            n += 1
+    assert n >= 200
+    assert hits / n >= 0.90, hits / n
+    if fs_hz == 1000.0:
+        assert max(half) <= 5e-3
 
 
-def test_stalled_run_is_flagged():
-    t = np.arange(-0.1, 2.0, 1e-3)
-    x = sf.fopdt(t, 0.0, 0.15, 0.03, 0.2)     # stops at half of a 0.30 m stroke
-    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=0.30)
-    assert f.status == sf.STATUS_STALLED
-    assert "below 0.9 of stroke" in f.reason
+def test_model_fits_to_the_noise_and_agrees_with_t63():
+    """The first-order model (dead time + velocity lag + deceleration + end stop) fits emulated
+    runs to within 2x the sensor noise; its tau_c agrees with the measured t63 within 5 %,
+    slowed runs included."""
+    for j, p_r0 in enumerate((0.0, 3.0e5, 4.0e5)):
+        truth = st.truth_run("emulated", 5e5, p_r0)
+        t, x = st.noisy_trial(truth, 500.0, np.random.default_rng(j))
+        f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M)
+        assert f.model_rms_m <= 2 * 2e-4, (p_r0, f.model_rms_m)
+        assert abs(f.model_tau_c_s / f.tau_c_s - 1) <= 0.05
+        assert sf.FLAG_MODEL_MISFIT not in f.flags and sf.FLAG_MODEL_T63 not in f.flags
 
 
-def test_record_ending_while_moving_is_incomplete():
-    t = np.arange(-0.1, 0.3, 1e-3)             # cut at 1.35 tau: still moving at 0.3 m/s
-    x = sf.fopdt(t, 0.0, 0.30, 0.03, 0.2)
-    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=0.30)
-    assert f.status == sf.STATUS_INCOMPLETE
-    assert "still moving" in f.reason
+def test_model_time_to_level_and_model_shape():
+    tt = np.linspace(0, 2, 20001)
+    x = sf.lag_stop(tt, 0.0, 0.35, 0.05, 0.03, 0.34, 0.02)
+    assert x.max() == pytest.approx(0.35) and np.all(np.diff(x) >= 0)   # held at the stop
+    t63 = sf.model_time_to(0.632 * 0.35, 0.05, 0.03, 0.34, 0.02)
+    assert np.interp(t63, tt, x) == pytest.approx(0.632 * 0.35, abs=1e-6)
+    # a model that peaks below the level never reaches it
+    assert math.isnan(sf.model_time_to(0.35, 0.05, 0.03, 0.34, 2.0))
 
 
-def test_fit_at_bound_is_a_failure_with_reason():
-    t, x, _ = synthetic_step(np.random.default_rng(3), 1000.0)
-    p = build(sf.StepFitParams, {"tau_max_s": 0.05}, "fit.step")
-    f = sf.fit_step(t, x, 0.0, p, stroke_m=0.30)
-    assert f.status == sf.STATUS_FIT_FAILED
-    assert "bound of tau" in f.reason
+def test_stall_after_the_crossing_is_measured_before_it_censored():
+    t = np.arange(-0.2, 2.0, 1e-3)
+    x = np.clip(t * 0.4, 0, 0.28)      # stops at 80 % of the stroke: past 63.2 % of the stop
+    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M, deterministic=True)
+    assert f.status == sf.STATUS_STALLED and f.knee_role == sf.ROLE_MEASURED
+    assert f.stop_source == "stroke"
+    assert f.tau_c_s == pytest.approx((1 - math.exp(-1)) * STROKE_M / 0.4, abs=1e-9)
+    x = np.clip(t * 0.4, 0, 0.15)      # stops below 63.2 %: tau_c above the record
+    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M, deterministic=True)
+    assert f.status == sf.STATUS_STALLED and f.knee_role == sf.ROLE_CENSORED
+    assert f.tau_c_censored and math.isnan(f.tau_c_s)
+    assert f.tau_c_lower_bound_s == pytest.approx(t[-1], abs=1e-9)
+    assert "tau_c above" in f.reason and "below 0.9 of stroke" in f.reason
 
 
-def test_t63_disagreement_is_flagged():
-    t = np.arange(-0.1, 2.0, 1e-3)
-    x = np.clip((t - 0.02) / 0.6, 0, 1) * 0.30   # constant-speed stroke: not first order
-    p = build(sf.StepFitParams, {"t63_tolerance_s": 0.0, "t63_tolerance_rel": 0.001,
-                                 "r2_min": 0.0}, "fit.step")
-    f = sf.fit_step(t, x, 0.0, p, stroke_m=0.30)
-    assert f.status == sf.STATUS_T63_DISAGREES
-    assert f.t63_s == pytest.approx(0.02 + 0.6 * (1 - math.exp(-1)), abs=1e-6)
-    assert "differ by" in f.reason
+def test_record_ending_while_moving_is_incomplete_and_censored():
+    t = np.arange(-0.2, 0.4, 1e-3)
+    x = np.clip(t * 0.4, 0, None)      # 0.16 m when the record ends, still moving
+    f = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M)
+    assert f.status == sf.STATUS_INCOMPLETE and "still moving" in f.reason
+    assert f.tau_c_censored and f.tau_c_lower_bound_s == pytest.approx(t[-1])
 
 
-def test_too_few_samples():
+def test_no_stroke_and_not_settled_names_the_missing_end_stop():
+    t = np.arange(-0.2, 0.4, 1e-3)
+    f = sf.fit_step(t, np.clip(t * 0.4, 0, None), 0.0, PARAMS)
+    assert f.status == sf.STATUS_INCOMPLETE and "end stop" in f.reason
+    assert f.knee_role == sf.ROLE_EXCLUDED
+
+
+def test_noise_does_not_make_a_settled_run_look_moving():
+    t, x = ramp_run(fs_hz=1000.0)
+    x = x + np.random.default_rng(3).normal(0, 2e-4, x.size)
+    assert sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M).status == sf.STATUS_OK
+
+
+def test_too_few_samples_and_shape_mismatch():
     t = np.arange(-0.05, 0.01, 1e-3)
     f = sf.fit_step(t, np.zeros_like(t), 0.0, PARAMS)
     assert f.status == sf.STATUS_NO_DATA and "samples after the step" in f.reason
-
-
-def test_shape_mismatch_raises():
     with pytest.raises(AnalysisError, match="one length"):
         sf.fit_step(np.zeros(5), np.zeros(4), 0.0, PARAMS)
 
 
+def test_find_step_time_and_missing_edge():
+    t = np.arange(10) * 0.01
+    assert sf.find_step_time(t, np.array([0, 0, 0, 1, 1, 1, 1, 1, 1, 1])) == pytest.approx(0.03)
+    with pytest.raises(AnalysisError, match="no 0 -> 1 edge"):
+        sf.find_step_time(t, np.zeros(10, dtype=np.int8))
+
+
+def _run(valve):
+    t = np.arange(-0.2, 1.5, 1e-3) + 0.2
+    x = np.clip((t - 0.25) * 0.4, 0, STROKE_M)
+    meta = {"run_id": "r1", "source": "emulated", "rig_id": "emu", "exhaust": "reservoir",
+            "supply_gauge_pa": "5e5", "reservoir_initial_gauge_pa": "0", "stroke_m": "0.35"}
+    samples = pd.DataFrame({"t_s": t, "x_m": x, "valve": valve(t)})
+    return sf.fit_step_run(meta, samples, PARAMS)
+
+
+def test_a_valve_toggling_every_sample_is_rejected_with_a_reason():
+    # issue 13: "a valve toggling every sample still gives an ok step fit"
+    row = _run(lambda t: (np.arange(t.size) % 2).astype(np.int8))
+    assert row["status"] == sf.STATUS_BAD_COMMAND
+    assert "not one clean step" in row["reason"] and row["knee_role"] == sf.ROLE_EXCLUDED
+    # a command that drops back once is rejected too; a clean step is ok
+    row = _run(lambda t: ((t >= 0.2) & (t < 0.9)).astype(np.int8))
+    assert row["status"] == sf.STATUS_BAD_COMMAND and "back to 0" in row["reason"]
+    row = _run(lambda t: (t >= 0.2).astype(np.int8))
+    assert row["status"] == sf.STATUS_OK and row["knee_role"] == sf.ROLE_MEASURED
+
+
+def test_simulated_runs_carry_no_interval_and_say_why():
+    truth = st.truth_run("emulated", 5e5, 0.0)
+    meta = dict(truth.meta)
+    t = truth.t_s[::10] + truth.t_step_s
+    samples = pd.DataFrame({"t_s": t, "x_m": truth.x_m[::10],
+                            "valve": (t >= truth.t_step_s).astype(np.int8)})
+    row = sf.fit_step_run(meta, samples, PARAMS)
+    assert meta["source"] == "sim" and row["status"] == sf.STATUS_OK
+    assert math.isnan(row["tau_c_lo_s"]) and "deterministic" in row["interval_method"]
+    assert row["tau_c_s"] == pytest.approx(truth.t63_s, abs=2e-5)
+
+
+def test_bootstrap_crossing_draws_match_a_direct_refit():
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 1, 1e-3)
+    x = 0.3 * t + 0.1 * t ** 2 + rng.normal(0, 1e-4, t.size)
+    c = sm.local_crossing(t, x, 0.2, 0.03, 3, 8)
+    assert c is not None
+    draws = sm.crossing_draws(t, x, c, np.full(200, 0.2), 3, np.random.default_rng(1))
+    assert np.all(np.isfinite(draws))
+    # centred on the estimate, spread of the order of noise / speed / sqrt(n)
+    assert abs(np.median(draws) - c.t_s) < 1e-4
+    assert 0.2 * 1e-4 / 0.35 / math.sqrt(c.n) < np.std(draws) < 5 * 1e-4 / 0.35 / math.sqrt(c.n)
+
+
 @pytest.mark.parametrize("key,value,match", [
     ("confidence", 1.5, "confidence"),
-    ("tau_min_s", 0.0, "tau_min_s"),
     ("reach_fraction", 0.0, "reach_fraction"),
-    ("window_s", -1.0, "window_s"),
+    ("crossing_degree", 5, "crossing_degree"),
+    ("bootstrap_draws", 10, "bootstrap_draws"),
+    ("rest_s", -1.0, "rest_s"),
 ])
 def test_params_are_validated(key, value, match):
     with pytest.raises(ParamsError, match=match):
         build(sf.StepFitParams, {key: value}, "fit.step")
-
-
-def test_ar1_meat_matches_dense_matrix():
-    rng = np.random.default_rng(5)
-    jac = rng.normal(size=(60, 4))
-    for phi in (0.0, 0.5, 0.98):
-        idx = np.arange(60)
-        r = phi ** np.abs(idx[:, None] - idx[None, :])
-        np.testing.assert_allclose(sf.ar1_meat(jac, phi), jac.T @ r @ jac, rtol=1e-12, atol=1e-12)
-
-
-def test_ar1_plus_white_recovers_phi_through_white_noise():
-    """AR(1) phi = 0.95 plus white noise of equal innovation size: the lag-1 estimate is pulled
-    down, rho(2)/rho(1) is not."""
-    rng = np.random.default_rng(6)
-    n = 20000
-    ar = signal.lfilter([1.0], [1.0, -0.95], rng.normal(size=n))
-    white = rng.normal(scale=np.std(ar) * 0.3, size=n)
-    r = ar + white
-    phi, c = sf.ar1_plus_white(r, 0, 0.999)
-    assert sf.ar1_phi(r) < 0.90
-    assert phi == pytest.approx(0.95, abs=0.01)
-    assert c == pytest.approx(1 / 1.09, abs=0.02)            # AR share of the variance
-    assert sf.ar1_plus_white(rng.normal(size=n), 4, 0.999) == (0.0, 0.0)

@@ -41,6 +41,10 @@ PA_PER_BAR = 1e5
 class KneeParams:
     """The `fit.knee` block of params.yaml.
 
+    flat_fraction_of_supply: levels with p_r0 (gauge) at most this times P_s form the flat
+        region whose mean tau_c is the reference level.
+    rise_fraction: the knee is where tau_c first exceeds the flat level by this fraction.
+    interval_draws: Monte Carlo draws of the level values for the knee's interval.
     min_points: fewest distinct p_r0 values a curve needs (at least 5: four parameters + 1).
     grid_step_pa: resolution of the profile over the knee location (Pa).
     confidence: level of the knee interval.
@@ -49,6 +53,9 @@ class KneeParams:
     seed: seed of the test's random generator (the stage makes the rng from it).
     """
 
+    flat_fraction_of_supply: float = 0.3
+    rise_fraction: float = 0.05
+    interval_draws: int = 400
     min_points: int = 5
     grid_step_pa: float = 1000.0
     confidence: float = 0.95
@@ -57,6 +64,14 @@ class KneeParams:
     seed: int = 20261213
 
     def check(self, where: str) -> None:
+        if not 0 < self.flat_fraction_of_supply < 1:
+            raise ParamsError(f"{where}.flat_fraction_of_supply = "
+                              f"{self.flat_fraction_of_supply} must lie in (0, 1)")
+        if not 0 < self.rise_fraction < 1:
+            raise ParamsError(f"{where}.rise_fraction = {self.rise_fraction} must lie in (0, 1)")
+        if self.interval_draws < 100:
+            raise ParamsError(f"{where}.interval_draws = {self.interval_draws} must be at least "
+                              f"100")
         if self.min_points < 5:
             raise ParamsError(f"{where}.min_points = {self.min_points} must be at least 5")
         if not (math.isfinite(self.grid_step_pa) and self.grid_step_pa > 0):
@@ -331,12 +346,26 @@ def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = 1.4) -> C
 
 GROUP_COLUMNS = ("source", "rig_id", "p_s_gauge_pa")
 KNEE_COLUMNS = (
-    "source", "rig_id", "p_s_gauge_pa", "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa", "c_re", "c_re_lo",
-    "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r", "c_re_abs_minus_c_r",
-    "c_r_in_interval", "status", "reason", "n_runs", "n_used", "n_levels", "p_value", "sup_f",
-    "knee_candidate_gauge_pa", "knee_se_wald_pa", "tau_at_knee_s", "slope_below_s_pa",
-    "slope_above_s_pa", "interval_open", "knee_kneedle_gauge_pa", "p_atm_pa", "confidence",
+    "source", "rig_id", "p_s_gauge_pa", "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa",
+    "c_re", "c_re_lo", "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r",
+    "c_re_abs_minus_c_r", "c_r_in_interval", "status", "reason", "knee_method",
+    "interval_method", "n_runs", "n_used", "n_censored", "n_levels", "tau_flat_s",
+    "tau_threshold_s", "knee_from_censored", "interval_open", "tau_at_knee_s",
+    "slope_below_s_pa", "slope_above_s_pa", "knee_hinge_gauge_pa", "knee_hinge_lo_gauge_pa",
+    "knee_hinge_hi_gauge_pa", "hinge_status", "c_re_hinge", "p_value", "sup_f",
+    "knee_candidate_gauge_pa", "knee_se_wald_pa", "knee_kneedle_gauge_pa", "c_re_kneedle",
+    "p_atm_pa", "confidence", "excluded",
 )
+KNEE_METHOD = "threshold"   # first p_r0 where tau_c exceeds its flat level by rise_fraction
+SE_FLOOR_S = 1e-4   # hinge cross-check weights: deterministic runs (se 0) count equally
+
+
+def _roles(steps):
+    """knee_role per row: 'measured', 'censored' or 'excluded' (tables written before the
+    role existed: status ok is measured)."""
+    if "knee_role" in steps.columns:
+        return steps["knee_role"].fillna("excluded").astype(str)
+    return steps["status"].map(lambda st: "measured" if st == STATUS_OK else "excluded")
 
 
 def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
@@ -344,12 +373,12 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
 
     Rows are as `fit_step_run` returns them; runs of different sources (rig, sim, emulated) or
     rigs are different cylinders and never share a curve (missing source/rig_id columns count
-    as one value).
-
-    Uses only rows with status "ok" (every other row is counted in n_runs - n_used and keeps
-    its own reason in the steps table). Columns: KNEE_COLUMNS; pressures gauge Pa as the paper
-    speaks. Each group gets its own rng, numpy.random.default_rng([seed, supply in Pa]), so a
-    group's result does not depend on which other groups are present.
+    as one value). Runs whose knee_role is "measured" or "censored" enter the curve (censored:
+    tau_c above its lower bound); every excluded run is listed in `excluded` with its status.
+    The knee is `threshold_knee` (column knee_method); the hinge fit (knee_hinge_*, p_value)
+    and Kneedle are cross-checks. Runs with source=sim are deterministic: no interval.
+    Columns: KNEE_COLUMNS; pressures gauge Pa. Each group gets its own rng,
+    numpy.random.default_rng([seed, supply in Pa]).
     """
     import pandas as pd
 
@@ -362,31 +391,203 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
     steps = steps.copy()
     for col in ("source", "rig_id"):
         steps[col] = steps[col].fillna("").astype(str) if col in steps.columns else ""
+    steps["_role"] = _roles(steps)
+    if "tau_c_lower_bound_s" not in steps.columns:
+        steps["tau_c_lower_bound_s"] = math.nan
     rows = []
     for (source, rig_id, p_s_g), grp in steps.groupby(list(GROUP_COLUMNS), sort=True):
-        use = grp[grp["status"] == STATUS_OK]
+        use = grp[grp["_role"].isin(["measured", "censored"])]
+        cen = (use["_role"] == "censored").to_numpy()
+        excl = grp[~grp["_role"].isin(["measured", "censored"])]
         p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else 101325.0
+        deterministic = source == "sim"
         row = {c: math.nan for c in KNEE_COLUMNS}
-        row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp), n_used=len(use), p_atm_pa=p_atm,
+        row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp),
+                   n_used=len(use), n_censored=int(cen.sum()), p_atm_pa=p_atm,
                    confidence=params.confidence, c_r=critical_pressure_ratio(kappa),
-                   c_r_in_interval=False, interval_open=False)
+                   c_r_in_interval=False, interval_open=False, knee_method=KNEE_METHOD,
+                   knee_from_censored=False,
+                   interval_method=("none: deterministic simulation" if deterministic else
+                                    "monte_carlo_levels"),
+                   excluded="; ".join(f"{r.get('run_id', '')}: {r['status']}" for r in
+                                      excl.to_dict("records")))
         rng = np.random.default_rng([seed, int(round(float(p_s_g)))])
-        p_abs = use["p_r0_gauge_pa"].to_numpy(float) + use["p_atm_pa"].to_numpy(float)
-        fit = fit_knee(p_abs, use["tau_c_s"].to_numpy(float), use["se_tau_c_s"].to_numpy(float),
-                       params, rng)
-        row.update(status=fit.status, reason=fit.reason, n_levels=fit.n_levels,
-                   p_value=fit.p_value, sup_f=fit.sup_f,
-                   knee_candidate_gauge_pa=fit.knee_candidate_pa - p_atm,
-                   knee_se_wald_pa=fit.knee_se_wald_pa, tau_at_knee_s=fit.tau_at_knee_s,
-                   slope_below_s_pa=fit.slope_below_s_pa, slope_above_s_pa=fit.slope_above_s_pa,
-                   interval_open=fit.interval_open,
-                   knee_kneedle_gauge_pa=kneedle(p_abs, use["tau_c_s"].to_numpy(float)) - p_atm)
-        if fit.ok:
+        p_g = use["p_r0_gauge_pa"].to_numpy(float)
+        tau = np.where(cen, use["tau_c_lower_bound_s"].to_numpy(float),
+                       use["tau_c_s"].to_numpy(float))
+        se = use["se_tau_c_s"].to_numpy(float)
+        lv = levels_of(p_g, tau, se, cen)
+        tk = threshold_knee(lv, float(p_s_g), params, rng, deterministic=deterministic)
+        row.update(status=tk.status, reason=tk.reason, n_levels=int(lv.p_pa.size),
+                   tau_flat_s=tk.tau_flat_s, tau_threshold_s=tk.tau_threshold_s,
+                   knee_from_censored=tk.from_censored, interval_open=tk.interval_open)
+        # the hinge cross-check (its own rng stream) on the measured levels (a hinge has no
+        # place for a lower bound)
+        meas = ~lv.censored
+        if meas.sum() >= 2:
+            se_h = np.maximum(lv.se_s[meas], SE_FLOOR_S)
+            hf = fit_knee(lv.p_pa[meas] + p_atm, lv.value_s[meas], se_h, params,
+                          np.random.default_rng([seed, int(round(float(p_s_g))), 1]))
+            row.update(hinge_status=hf.status, p_value=hf.p_value, sup_f=hf.sup_f,
+                       knee_candidate_gauge_pa=hf.knee_candidate_pa - p_atm,
+                       knee_se_wald_pa=hf.knee_se_wald_pa)
+            if hf.ok:
+                row.update(knee_hinge_gauge_pa=hf.knee_pa - p_atm,
+                           knee_hinge_lo_gauge_pa=hf.knee_lo_pa - p_atm,
+                           knee_hinge_hi_gauge_pa=hf.knee_hi_pa - p_atm,
+                           c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
+            kd = kneedle(lv.p_pa[~lv.censored] + p_atm, lv.value_s[~lv.censored]) - p_atm
+            row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
+        if tk.status == STATUS_OK:
+            knee_abs = tk.knee_pa + p_atm
+            lo_abs = (tk.knee_lo_pa if math.isfinite(tk.knee_lo_pa) else math.nan) + p_atm
+            hi_abs = (tk.knee_hi_pa if math.isfinite(tk.knee_hi_pa) else math.nan) + p_atm
+            fit = KneeFit(STATUS_OK, "", n_points=len(use), n_levels=int(lv.p_pa.size),
+                          knee_pa=knee_abs, knee_lo_pa=lo_abs, knee_hi_pa=hi_abs)
             c = c_re(fit, float(p_s_g) + p_atm, p_atm, kappa)
-            row.update(knee_gauge_pa=fit.knee_pa - p_atm, knee_lo_gauge_pa=fit.knee_lo_pa - p_atm,
-                       knee_hi_gauge_pa=fit.knee_hi_pa - p_atm, c_re=c.c_re, c_re_lo=c.c_re_lo,
+            # a curve to draw: flat level to the knee, then to the last level
+            top = int(np.argmax(lv.p_pa))
+            s1 = (tk.tau_threshold_s - tk.tau_flat_s) / max(tk.knee_pa - float(lv.p_pa[0]), 1.0)
+            s2 = ((lv.value_s[top] - tk.tau_threshold_s) / max(float(lv.p_pa[top]) - tk.knee_pa,
+                                                                1.0))
+            row.update(knee_gauge_pa=tk.knee_pa, knee_lo_gauge_pa=tk.knee_lo_pa,
+                       knee_hi_gauge_pa=tk.knee_hi_pa, c_re=c.c_re, c_re_lo=c.c_re_lo,
                        c_re_hi=c.c_re_hi, c_re_abs=c.c_re_abs, c_re_abs_lo=c.c_re_abs_lo,
                        c_re_abs_hi=c.c_re_abs_hi, c_re_abs_minus_c_r=c.c_re_abs_minus_c_r,
-                       c_r_in_interval=c.c_r_in_interval)
+                       c_r_in_interval=(c.c_r_in_interval if not deterministic else
+                                        bool(abs(c.c_re_abs - c.c_r) < 1e-12)),
+                       tau_at_knee_s=tk.tau_threshold_s, slope_below_s_pa=s1,
+                       slope_above_s_pa=s2)
         rows.append(row)
     return pd.DataFrame(rows, columns=list(KNEE_COLUMNS))
+
+
+# --- the knee by threshold: where tau_c first exceeds its flat level --------------------------
+
+STATUS_NO_FLAT = "no_flat_region"
+STATUS_WITHIN_NOISE = "rise_within_intervals"
+
+
+@dataclass(frozen=True)
+class Levels:
+    """tau_c per distinct p_r0 of one curve (gauge Pa, s). value: mean of the measured runs or,
+    where every run at a level is censored, the smallest lower bound (censored True); se: the
+    level's standard error (the larger of the runs' own and the spread of repeats), 0 when
+    deterministic; n: runs."""
+
+    p_pa: np.ndarray
+    value_s: np.ndarray
+    se_s: np.ndarray
+    censored: np.ndarray
+    n: np.ndarray
+
+
+def levels_of(p_r0_pa, tau_s, se_s, censored) -> Levels:
+    """Aggregate runs into levels. Repeated measured runs: mean, se = max(rms(se) / sqrt(n),
+    sd / sqrt(n)) (the spread of repeats where it is larger than the runs' own intervals)."""
+    p = np.asarray(p_r0_pa, float)
+    y = np.asarray(tau_s, float)
+    se = np.nan_to_num(np.asarray(se_s, float), nan=0.0)
+    cen = np.asarray(censored, bool)
+    lv = np.unique(p)
+    val, sev, cv, nv = [], [], [], []
+    for q in lv:
+        at = p == q
+        meas = at & ~cen & np.isfinite(y)
+        if meas.any():
+            yy, ss = y[meas], se[meas]
+            k = yy.size
+            own = math.sqrt(float(np.mean(ss ** 2)) / k)
+            spread = float(np.std(yy, ddof=1)) / math.sqrt(k) if k > 1 else 0.0
+            val.append(float(yy.mean()))
+            sev.append(max(own, spread))
+            cv.append(False)
+        else:
+            val.append(float(np.min(y[at])))
+            sev.append(0.0)
+            cv.append(True)
+        nv.append(int(at.sum()))
+    return Levels(lv, np.array(val), np.array(sev), np.array(cv), np.array(nv))
+
+
+def _threshold_crossing(p, v, cen, flat, rise_fraction):
+    """(knee, j, thr) for one set of level values: the first level j above flat (1 + f),
+    knee linearly interpolated between j - 1 and j (a censored j uses its lower bound: the
+    knee is then an upper bound). knee NaN if no level exceeds the threshold."""
+    flat_lvl = float(np.mean(v[flat]))
+    thr = flat_lvl * (1.0 + rise_fraction)
+    above = v > thr
+    if not above.any():
+        return math.nan, -1, thr, flat_lvl
+    j = int(np.argmax(above))
+    if j == 0:
+        return float(p[0]), 0, thr, flat_lvl
+    frac = (thr - v[j - 1]) / (v[j] - v[j - 1])
+    return float(p[j - 1] + frac * (p[j] - p[j - 1])), j, thr, flat_lvl
+
+
+@dataclass(frozen=True)
+class ThresholdKnee:
+    status: str
+    reason: str
+    knee_pa: float = math.nan
+    knee_lo_pa: float = math.nan
+    knee_hi_pa: float = math.nan
+    tau_flat_s: float = math.nan
+    tau_threshold_s: float = math.nan
+    from_censored: bool = False
+    interval_open: bool = False
+    n_censored_levels: int = 0
+
+
+def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
+                   rng: np.random.Generator, *, deterministic: bool = False) -> ThresholdKnee:
+    """The knee of one curve: the p_r0 (gauge) at which tau_c first exceeds the mean of the
+    flat region (p_r0 <= flat_fraction_of_supply P_s) by rise_fraction, linearly interpolated
+    between levels; censored levels count with their lower bound. Interval: percentiles of the
+    knee over `interval_draws` draws of the measured levels from N(value, se) (none when
+    deterministic). Status "ok", "too_few_points", "no_flat_region" (fewer than two measured
+    levels in it, or tau_c already above the threshold there: rise_from_first_point),
+    "no_rise" (no level above the threshold) or "rise_within_intervals" (no level above the
+    threshold by more than its own and the flat level's interval)."""
+    p, v, se, cen = levels.p_pa, levels.value_s, levels.se_s, levels.censored
+    n_cen = int(cen.sum())
+    if p.size < params.min_points:
+        return ThresholdKnee(STATUS_TOO_FEW, f"{p.size} distinct p_r0 levels; need at least "
+                                             f"{params.min_points}", n_censored_levels=n_cen)
+    flat = (p <= params.flat_fraction_of_supply * p_s_gauge_pa) & ~cen
+    if flat.sum() < 2:
+        return ThresholdKnee(STATUS_NO_FLAT, f"{int(flat.sum())} measured level(s) at p_r0 <= "
+                             f"{params.flat_fraction_of_supply:g} P_s; need 2 for the flat "
+                             f"level", n_censored_levels=n_cen)
+    knee, j, thr, flat_lvl = _threshold_crossing(p, v, cen, flat, params.rise_fraction)
+    base = dict(tau_flat_s=flat_lvl, tau_threshold_s=thr, n_censored_levels=n_cen)
+    if j < 0:
+        return ThresholdKnee(STATUS_NO_RISE, f"no level exceeds the flat tau_c {flat_lvl:.4g} s "
+                             f"by {params.rise_fraction:g} (threshold {thr:.4g} s)", **base)
+    if flat[j] or j == 0:
+        return ThresholdKnee(STATUS_RISE_FROM_FIRST, f"tau_c exceeds the threshold {thr:.4g} s "
+                             f"already at p_r0 = {p[j]:.4g} Pa, inside the flat region: no flat "
+                             f"part", **base)
+    z = float(stats.norm.ppf(0.5 + params.confidence / 2))
+    se_flat = math.sqrt(float(np.sum(se[flat] ** 2))) / int(flat.sum())
+    thr_hi = (flat_lvl + z * se_flat) * (1 + params.rise_fraction)
+    lower = np.where(cen, v, v - z * se)
+    if not np.any(lower[j:] > thr_hi):
+        return ThresholdKnee(STATUS_WITHIN_NOISE, f"tau_c passes the threshold {thr:.4g} s, but "
+                             f"no level lies above it by more than the intervals", **base)
+    lo = hi = math.nan
+    interval_open = False
+    if not deterministic:
+        draws = rng.standard_normal((params.interval_draws, p.size)) * se + v
+        draws[:, cen] = v[cen]
+        ks = np.array([_threshold_crossing(p, d, cen, flat, params.rise_fraction)[0]
+                       for d in draws])
+        missing = ~np.isfinite(ks)
+        ks = np.where(missing, p[-1], ks)          # no crossing in range: above the top level
+        a = 1.0 - params.confidence
+        lo, hi = (float(q) for q in np.quantile(ks, [a / 2, 1 - a / 2]))
+        lo, hi = min(lo, knee), max(hi, knee)
+        interval_open = bool(missing.mean() > a / 2 or bool(cen[j]))
+    return ThresholdKnee(STATUS_OK, "", knee_pa=knee, knee_lo_pa=lo, knee_hi_pa=hi,
+                         from_censored=bool(cen[j]), interval_open=interval_open, **base)

@@ -32,7 +32,8 @@ STATUS_UNREADABLE = "unreadable"
 STATUS_INGEST_REJECTED = "ingest_rejected"
 
 STEP_COLUMNS_FIRST = ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
-                      "tau_c_hi_s", "t63_s", "status", "reason")
+                      "tau_c_hi_s", "tau_c_method", "tau_c_censored", "tau_c_lower_bound_s",
+                      "knee_role", "status", "reason", "interval_method")
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
 
     steps has one row per step run (and per inventory row that could not be read, with status
     "unreadable" or "ingest_rejected"); knee has one row per nominal supply pressure.
-    n_problems counts rows whose status is not "ok". Raises InputFileError if the inventory
+    n_problems counts rows whose status is not "ok" (stalled and censored runs included: they
+    still enter the knee, with knee_role "measured" or "censored"). Raises InputFileError if the inventory
     is missing or unreadable. For `aircap analyze`, which chains ingest -> kinematics -> fits.
     """
     ingest_dir = Path(ingest_dir)
@@ -97,7 +99,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
 
         here = Path(__file__).resolve().parents[1]
         cache = RunCache(cache_dir, fingerprint(params.step, [
-            here / "analysis" / "stepfit.py", here / "stages" / "fit.py",
+            here / "analysis" / "stepfit.py", here / "analysis" / "stepmeasure.py",
+            here / "stages" / "fit.py",
             here / "formats" / "parquet.py"]))
     rows: list[dict] = []
     for rec in inv.to_dict("records"):
