@@ -59,6 +59,8 @@ fit:
     bootstrap_seed: 20261216 # with the run's sample count: reproducible intervals
     confidence: 0.95
     model_tail_s: 0.1        # model window ends this long after arrival at the end stop
+    model_max_samples: 600   # the model is fitted on at most this many samples (thinned): 2x
+                             #   faster at 1 kHz, its tau_c moves < 0.1 ms
     model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
     model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)

@@ -1,17 +1,20 @@
-"""Benchmark: FOPDT step fits per second on 2 s, 1 kHz step responses (AR(1) noise, phi 0.98).
+"""Benchmark: step analyses per second on emulated 1 kHz step responses, beside bare curve_fit.
 
-Project: pipeline.analysis.stepfit.fit_step (lmfit, analytic Jacobian, AR(1)-sandwich standard
-errors, model-free t63, flags). Baseline: a bare scipy.optimize.curve_fit of the same model
-from the same initial guess (nominal covariance only). Same data, same process; each is
-repeated several times and the medians are printed with their ratio. Also knee fits per second
-(9-point hinge with profile interval and the Monte Carlo knee test).
+Project: pipeline.analysis.stepfit.fit_step: the measured 63.2 % time (local cubic fit), its
+residual-bootstrap interval (200 draws), t10 / t90 / cruise speed, and the dead-time +
+velocity-lag + end-stop model fitted beside it. Baseline: a bare scipy.optimize.curve_fit of
+the classic FOPDT model (nominal covariance only) on the same responses. Same data, same
+process; each is repeated and the medians are printed with their ratio, then the coverage of
+the project's interval on these responses. Also knee tables per second (9 levels).
+
+The responses: the simulator's emulated 5 bar sweep (p_r0 0..4 bar, 3 s records), each level
+simulated once, then seeded rig noise (0.2 mm rms) and 1/6000 quantization per response.
 
     .venv/bin/python bench/bench_fit.py [--runs 200] [--repeats 5]
 """
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
 import time
@@ -19,43 +22,43 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.analysis import knee as kn  # noqa: E402
 from pipeline.analysis import stepfit as sf  # noqa: E402
+from pipeline.analysis import steptrials as st  # noqa: E402
+from pipeline.params import load_params  # noqa: E402
+from pipeline.stages.fit import fit_params  # noqa: E402
+
+LEVELS = np.arange(9) * 0.5e5
 
 
 def responses(n_runs: int, seed: int = 1):
-    rng = np.random.default_rng(seed)
-    t = np.arange(-0.05, 1.95, 1e-3)   # 2 s at 1 kHz, step at t = 0
     out = []
-    for _ in range(n_runs):
-        tau = rng.uniform(0.1, 0.4)
-        theta = rng.uniform(0.01, 0.06)
-        e = rng.normal(0, 2e-4 * math.sqrt(1 - 0.98 ** 2), t.size)
-        noise = signal.lfilter([1.0], [1.0, -0.98], e)
-        out.append((sf.fopdt(t, 0.001, 0.3, theta, tau) + noise, theta + tau))
-    return t, out
+    for i in range(n_runs):
+        truth = st.truth_run("emulated", 5e5, float(LEVELS[i % LEVELS.size]))
+        t, x = st.noisy_trial(truth, 1000.0, np.random.default_rng([seed, i]))
+        out.append((t, x, truth.t63_s))
+    return out
 
 
-def bench_project(t, data, params):
+def bench_project(data, params):
     ok = 0
-    for x, _ in data:
-        f = sf.fit_step(t, x, 0.0, params, stroke_m=0.3)
-        ok += math.isfinite(f.se_tau_c_s)
+    for t, x, _ in data:
+        f = sf.fit_step(t, x, 0.0, params, stroke_m=0.35)
+        ok += f.tau_c_lo_s > 0
     return ok
 
 
-def bench_curve_fit(t, data):
+def bench_curve_fit(data):
     ok = 0
     model = lambda tt, x0, k, th, tau: sf.fopdt(tt, x0, k, th, tau)  # noqa: E731
-    for x, _ in data:
-        g = sf.guess(t, x, 0.0)
+    for t, x, t63 in data:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            p, cov = optimize.curve_fit(model, t, x, p0=[g["x0"], g["k"], g["theta"], g["tau"]])
+            p, cov = optimize.curve_fit(model, t, x, p0=[0.0, 0.35, 0.05, t63])
         ok += bool(np.all(np.isfinite(np.diag(cov))))
     return ok
 
@@ -65,41 +68,43 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    t, data = responses(args.runs)
-    params = sf.StepFitParams()
+    fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
+    data = responses(args.runs)
     rates = {"project fit_step": [], "bare curve_fit": []}
     for _ in range(args.repeats):
-        for name, fn in (("project fit_step", lambda: bench_project(t, data, params)),
-                         ("bare curve_fit", lambda: bench_curve_fit(t, data))):
+        for name, fn in (("project fit_step", lambda: bench_project(data, fp.step)),
+                         ("bare curve_fit", lambda: bench_curve_fit(data))):
             t0 = time.perf_counter()
             n_ok = fn()
             dt = time.perf_counter() - t0
-            assert n_ok == len(data), f"{name}: {len(data) - n_ok} fits without standard errors"
+            assert n_ok == len(data), f"{name}: {len(data) - n_ok} analyses without a result"
             rates[name].append(len(data) / dt)
     med = {k: statistics.median(v) for k, v in rates.items()}
-    print(f"step fits, {args.runs} responses of 2 s at 1 kHz, {args.repeats} repeats (median):")
+    print(f"step analyses, {args.runs} emulated responses of 3 s at 1 kHz, {args.repeats} "
+          f"repeats (median):")
     for k, v in med.items():
-        print(f"  {k:18s} {v:8.0f} fits/s   (min {min(rates[k]):.0f}, max {max(rates[k]):.0f})")
+        print(f"  {k:18s} {v:8.0f} /s   (min {min(rates[k]):.0f}, max {max(rates[k]):.0f})")
     print(f"  ratio project / curve_fit: {med['project fit_step'] / med['bare curve_fit']:.2f}")
-    # accuracy beside speed: coverage of the project's interval on these responses
     cover = sum(f.tau_c_lo_s <= tc <= f.tau_c_hi_s for f, tc in
-                ((sf.fit_step(t, x, 0.0, params, stroke_m=0.3), tc) for x, tc in data))
-    print(f"  project 95 % interval covered the true tau_c in {cover}/{len(data)} responses")
+                ((sf.fit_step(t, x, 0.0, fp.step, stroke_m=0.35), tc) for t, x, tc in data))
+    print(f"  project 95 % interval covered the true t63 in {cover}/{len(data)} responses")
+    # knee tables of 9-level sweeps built from the same analyses
+    import pandas as pd
 
-    # knee fits
-    rng = np.random.default_rng(2)
-    p = 101325.0 + np.arange(9) * 0.5e5
-    curves = [kn.hinge(p, 101325.0 + 2.2e5, 0.2, 5e-8, 1.5e-6) + rng.normal(0, 0.005, 9)
-              for _ in range(50)]
-    kp = kn.KneeParams()
+    rows = [{"run_id": f"r{i}", "source": "emulated", "rig_id": "b", "p_s_gauge_pa": 5e5,
+             "p_r0_gauge_pa": float(LEVELS[i % 9]), "p_atm_pa": 101325.0,
+             **sf.fit_step(t, x, 0.0, fp.step, stroke_m=0.35).as_row()}
+            for i, (t, x, _) in enumerate(data[:9 * 10])]
+    sweeps = [pd.DataFrame(rows[9 * k:9 * k + 9]) for k in range(len(rows) // 9)]
     krates = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        for y in curves:
-            kn.fit_knee(p, y, np.full(9, 0.005), kp, rng)
-        krates.append(len(curves) / (time.perf_counter() - t0))
-    print(f"knee fits (9 points, {kp.null_draws} null draws): {statistics.median(krates):.0f} "
-          f"fits/s (median of {args.repeats})")
+        for s in sweeps:
+            kn.knee_table(s, fp.knee, fp.knee.seed, fp.kappa)
+        krates.append(len(sweeps) / (time.perf_counter() - t0))
+    print(f"knee tables (9 levels, threshold knee with {fp.knee.interval_draws} draws + hinge "
+          f"with {fp.knee.null_draws} null draws): {statistics.median(krates):.0f} /s "
+          f"(median of {args.repeats})")
     return 0
 
 

@@ -75,6 +75,7 @@ class StepFitParams:
     bootstrap_seed: int = 20261216
     confidence: float = 0.95
     model_tail_s: float = 0.1
+    model_max_samples: int = 600
     model_misfit_ratio_max: float = 2.0
     model_t63_tolerance_rel: float = 0.05
 
@@ -101,6 +102,9 @@ class StepFitParams:
             raise ParamsError(f"{where}.bootstrap_seed must be zero or positive")
         if not 0.5 < self.confidence < 1:
             raise ParamsError(f"{where}.confidence = {self.confidence} must lie in (0.5, 1)")
+        if self.model_max_samples < 50:
+            raise ParamsError(f"{where}.model_max_samples = {self.model_max_samples} must be at "
+                              f"least 50")
         for name in ("model_misfit_ratio_max", "model_t63_tolerance_rel"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ParamsError(f"{where}.{name} must be positive")
@@ -398,12 +402,13 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
     t_rec = float(tr[-1])
     half = params.crossing_window_fraction * span
     ta, ya = tr[after], y[after]
+    env = sm.envelope(ya)
 
     def cross(frac):
         # near rest or the stop the window shrinks to half the distance (no kink inside)
         hw = min(half, 0.5 * frac * span, 0.5 * (1.0 - frac) * span)
         return sm.local_crossing(ta, ya, frac * span, hw, params.crossing_degree,
-                                 params.crossing_min_samples)
+                                 params.crossing_min_samples, env)
 
     c63 = cross(ONE_MINUS_INV_E)
     if c63 is None:
@@ -451,9 +456,13 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
     base.update(res)
     # the first-order model beside it, on a window the response defines
     t_hit = c90.t_s if c90 else tau_c
-    t_stop = cross(0.98).t_s if reached and cross(0.98) else t_hit
+    c98 = cross(0.98) if reached else None
+    t_stop = c98.t_s if c98 else t_hit
     w_end = (t_stop + params.model_tail_s) if reached else t_rec
-    win = (tr >= -params.pre_step_s) & (tr <= w_end)
+    win = np.flatnonzero((tr >= -params.pre_step_s) & (tr <= w_end))
+    # at most model_max_samples, evenly thinned (speed; the model is a description, the
+    # primary tau_c uses every sample)
+    win = win[::max(1, int(math.ceil(win.size / params.model_max_samples)))]
     fit = fit_lag_stop(tr[win], y[win], 0.0, span, tau_c)
     if fit is None:
         flags.append(FLAG_MODEL_FAILED)

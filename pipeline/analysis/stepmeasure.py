@@ -43,55 +43,64 @@ class Crossing:
     i_hi: int
 
 
-def _first_estimate(t: np.ndarray, x: np.ndarray, level: float) -> float:
-    """Midpoint between the first sample at or above `level` and the last one below it before
-    that region ends: brackets the noisy crossing of a rising response. NaN if never reached."""
-    above = x >= level
-    if not above.any():
+def envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(running max from the start, running min from the end) of x: both non-decreasing, so
+    the first sample at or above a level and the last one below it are binary searches."""
+    return np.maximum.accumulate(x), np.minimum.accumulate(x[::-1])[::-1]
+
+
+def _first_estimate(t: np.ndarray, env, level: float) -> float:
+    """Midpoint between the sample before the first one at or above `level` and the sample
+    after the last one below it: brackets the noisy crossing of a rising response. NaN if the
+    level is never reached."""
+    run_max, rev_min = env
+    i_first = int(np.searchsorted(run_max, level, side="left"))
+    if i_first >= t.size:
         return math.nan
-    i_first = int(np.argmax(above))
-    below = np.flatnonzero(~above)
-    # the last sample below the level among those before the response stays above it for good
-    later = below[below > i_first]
-    i_last = int(later[-1]) if later.size else i_first - 1
-    i_last = max(i_last, i_first - 1)
+    i_last = max(int(np.searchsorted(rev_min, level, side="left")) - 1, i_first - 1)
     a = t[i_first - 1] if i_first > 0 else t[0]
     b = t[min(i_last + 1, t.size - 1)]
     return float(0.5 * (a + b))
 
 
 def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
-                   degree: int, min_samples: int) -> Crossing | None:
+                   degree: int, min_samples: int, env=None) -> Crossing | None:
     """Crossing of `level` by a rising response from a local polynomial fit.
 
     The window: samples within half_width_m / (local speed) of a first estimate, widened to at
-    least `min_samples`. Returns None if the level is never reached or the fit does not rise.
+    least `min_samples`. env: `envelope(x)` when several levels of one response are measured.
+    Returns None if the level is never reached or the fit does not rise.
     """
-    t0 = _first_estimate(t, x, level)
+    env = envelope(x) if env is None else env
+    t0 = _first_estimate(t, env, level)
     if not math.isfinite(t0):
         return None
     n = t.size
     # local speed from the data: travel across +-half_width_m around the level
-    lo_t = _first_estimate(t, x, level - half_width_m)
-    hi_t = _first_estimate(t, x, level + half_width_m)
+    lo_t = _first_estimate(t, env, level - half_width_m)
+    hi_t = _first_estimate(t, env, level + half_width_m)
     lo_t = lo_t if math.isfinite(lo_t) else float(t[0])
     hi_t = hi_t if math.isfinite(hi_t) else float(t[-1])
     lo_t, hi_t = min(lo_t, t0), max(hi_t, t0)
     i_lo = int(np.searchsorted(t, lo_t, side="left"))
     i_hi = int(np.searchsorted(t, hi_t, side="right"))
     i0 = int(np.searchsorted(t, t0))
-    while i_hi - i_lo < min_samples and (i_lo > 0 or i_hi < n):
-        i_lo, i_hi = max(i_lo - 1, 0), min(i_hi + 1, n)
+    if i_hi - i_lo < min_samples:
+        grow = (min_samples - (i_hi - i_lo) + 1) // 2
+        i_lo, i_hi = max(i_lo - grow, 0), min(i_hi + grow, n)
     i_lo, i_hi = min(i_lo, i0), max(i_hi, i0 + 1)
     if i_hi - i_lo < degree + 2:
         return None
     s = t[i_lo:i_hi] - t0
     xx = x[i_lo:i_hi]
-    coef = np.polyfit(s, xx, degree)
+    scale = max(float(np.max(np.abs(s))), 1e-12)
+    vander = np.vander(s / scale, degree + 1)
+    coef_u, *_ = np.linalg.lstsq(vander, xx, rcond=None)
+    coef = coef_u / scale ** np.arange(degree, -1, -1)
     root = _root_near_zero(coef, level, float(s[0]), float(s[-1]))
     if root is None:
         return None
-    resid = xx - np.polyval(coef, s)
+    resid = xx - vander @ coef_u
     dof = max(s.size - degree - 1, 1)
     speed = float(np.polyval(np.polyder(coef), root))
     return Crossing(t_s=t0 + root, speed_m_s=speed,
@@ -100,37 +109,59 @@ def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: flo
 
 
 def _root_near_zero(coef: np.ndarray, level: float, s_lo: float, s_hi: float) -> float | None:
+    """The rising root of polyval(coef, s) = level in [s_lo, s_hi] nearest 0 (Newton from the
+    secant through the window's ends; the window spans one monotone crossing)."""
     c = np.array(coef, dtype=float)
     c[-1] -= level
-    roots = np.roots(c)
-    real = roots[np.abs(roots.imag) < 1e-12 * max(1.0, abs(s_hi - s_lo))].real
-    deriv = np.polyder(c)
-    ok = [r for r in real if s_lo <= r <= s_hi and np.polyval(deriv, r) > 0]
-    if not ok:
+    d = np.polyder(c)
+    f_lo, f_hi = np.polyval(c, s_lo), np.polyval(c, s_hi)
+    if not (f_lo < 0 < f_hi):
         return None
-    return float(min(ok, key=abs))
+    r = s_lo - f_lo * (s_hi - s_lo) / (f_hi - f_lo)
+    for _ in range(50):
+        g = np.polyval(d, r)
+        if not g > 0:
+            break
+        step = np.polyval(c, r) / g
+        r -= step
+        if abs(step) < 1e-13 * max(1.0, abs(s_hi - s_lo)):
+            break
+    if not (s_lo <= r <= s_hi and np.polyval(d, r) > 0 and abs(np.polyval(c, r)) <
+            1e-9 * max(1.0, float(np.max(np.abs(c))))):
+        # Newton left the window: bisection on the bracket
+        a, b = s_lo, s_hi
+        for _ in range(200):
+            mid = 0.5 * (a + b)
+            if np.polyval(c, mid) < 0:
+                a = mid
+            else:
+                b = mid
+        r = 0.5 * (a + b)
+    return float(r)
 
 
 def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.ndarray,
                    degree: int, rng: np.random.Generator) -> np.ndarray:
     """Bootstrap crossing times (s) of `levels` (one per draw, shape (B,)) for the window of
-    `cross`: the window's residuals resampled with replacement onto its fitted polynomial,
-    refitted for every draw at once. Draws without a rising root within the window are NaN."""
+    `cross`: a noise-model bootstrap. The window's fitted polynomial plus white noise of the
+    residuals' variance (leverage-corrected) is refitted for every draw; the fit is linear, so
+    the refitted coefficients are the fitted ones plus N(0, s^2 (V'V)^-1) and are drawn
+    directly. Draws without a rising root within the window are NaN."""
     i_lo, i_hi = cross.i_lo, cross.i_hi
     t0 = cross.t_s
     s = t[i_lo:i_hi] - t0
     xx = x[i_lo:i_hi]
     vander = np.vander(s, degree + 1)                     # highest power first, like polyfit
-    pinv = np.linalg.pinv(vander)
-    coef = pinv @ xx
-    fitted = vander @ coef
-    resid = xx - fitted
-    # residuals of a p-parameter fit are smaller than the noise: rescale (leverage correction)
-    resid = resid * math.sqrt(s.size / max(s.size - degree - 1, 1))
+    coef, *_ = np.linalg.lstsq(vander, xx, rcond=None)
+    resid = xx - vander @ coef
+    s2 = float(resid @ resid) / max(s.size - degree - 1, 1)
     b = levels.size
-    idx = rng.integers(0, s.size, size=(s.size, b))
-    ystar = fitted[:, None] + resid[idx]
-    cstar = pinv @ ystar                                   # (degree + 1, B)
+    gram_inv = np.linalg.inv(vander.T @ vander)
+    try:
+        chol = np.linalg.cholesky(s2 * gram_inv)
+    except np.linalg.LinAlgError:
+        chol = np.zeros((degree + 1, degree + 1))
+    cstar = coef[:, None] + chol @ rng.standard_normal((degree + 1, b))
     # the rising root nearest the first estimate: Newton from the fitted curve's own root,
     # vectorized over the draws (the polynomial is monotone across a crossing window)
     c = cstar.copy()
@@ -159,9 +190,12 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
 
 
 def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator) -> np.ndarray:
-    """Bootstrap medians of `values` (resampled with replacement), shape (n_draws,)."""
-    v = np.asarray(values, dtype=float)
+    """Bootstrap medians of `values`, shape (n_draws,): the median of a resample of n values is
+    the empirical quantile at the median of n uniforms, which is Beta(m, m) with m = (n + 1) / 2
+    distributed; so one sort and n_draws Beta draws replace n_draws resamples of n values."""
+    v = np.sort(np.asarray(values, dtype=float))
     if v.size == 0:
         return np.full(n_draws, np.nan)
-    idx = rng.integers(0, v.size, size=(n_draws, v.size))
-    return np.median(v[idx], axis=1)
+    m = (v.size + 1) / 2.0
+    u = rng.beta(m, m, size=n_draws)
+    return v[np.minimum((u * v.size).astype(int), v.size - 1)]

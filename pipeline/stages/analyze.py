@@ -65,7 +65,11 @@ def run(args: argparse.Namespace) -> int:
     status = max(status, _kinematics(out, args.params, args.set))
     steps, knee, n_problems = fit_ingest_dir(out, fp)
     write_tables(out, steps, knee)
-    print(f"aircap analyze: fit: {len(steps)} step run(s), {len(steps) - n_problems} used; "
+    roles = steps["knee_role"] if "knee_role" in steps.columns else steps["status"]
+    n_meas = int((roles == "measured").sum())
+    n_cens = int((roles == "censored").sum())
+    print(f"aircap analyze: fit: {len(steps)} step run(s), {len(steps) - n_problems} ok, "
+          f"{n_meas} measured + {n_cens} censored in the knee curves; "
           f"{int((knee['status'] == 'ok').sum())} of {len(knee)} curve(s) with a knee -> {out}",
           file=sys.stderr)
     return max(status, EXIT_PARTIAL if n_problems else EXIT_OK)

@@ -167,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
     steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params, cache_dir=args.cache)
     write_tables(args.out, steps, knee)
     n_ok = len(steps) - n_problems
-    print(f"aircap fit: {len(steps)} step runs, {n_ok} fitted and used, {n_problems} excluded; "
+    roles = steps["knee_role"] if "knee_role" in steps.columns else steps["status"]
+    print(f"aircap fit: {len(steps)} step runs, {n_ok} ok, {n_problems} not ok; in the knee "
+          f"curves {int((roles == 'measured').sum())} measured, "
+          f"{int((roles == 'censored').sum())} censored (tau_c above T); "
           f"{int((knee['status'] == 'ok').sum())} of {len(knee)} supply pressures with a knee "
           f"-> {args.out}", file=sys.stderr)
     for rec in steps[steps["status"] != STATUS_OK].to_dict("records"):
