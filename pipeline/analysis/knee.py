@@ -350,7 +350,7 @@ KNEE_COLUMNS = (
     "c_re", "c_re_lo", "c_re_hi", "c_re_abs", "c_re_abs_lo", "c_re_abs_hi", "c_r",
     "c_re_abs_minus_c_r", "c_r_in_interval", "status", "reason", "knee_method",
     "interval_method", "n_runs", "n_used", "n_censored", "n_levels", "tau_flat_s",
-    "tau_threshold_s", "knee_from_censored", "interval_open", "tau_at_knee_s",
+    "tau_threshold_s", "knee_from_censored", "interval_open", "se_scale_flat", "tau_at_knee_s",
     "slope_below_s_pa", "slope_above_s_pa", "knee_hinge_gauge_pa", "knee_hinge_lo_gauge_pa",
     "knee_hinge_hi_gauge_pa", "hinge_status", "c_re_hinge", "p_value", "sup_f",
     "knee_candidate_gauge_pa", "knee_se_wald_pa", "knee_kneedle_gauge_pa", "c_re_kneedle",
@@ -420,7 +420,8 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
         tk = threshold_knee(lv, float(p_s_g), params, rng, deterministic=deterministic)
         row.update(status=tk.status, reason=tk.reason, n_levels=int(lv.p_pa.size),
                    tau_flat_s=tk.tau_flat_s, tau_threshold_s=tk.tau_threshold_s,
-                   knee_from_censored=tk.from_censored, interval_open=tk.interval_open)
+                   knee_from_censored=tk.from_censored, interval_open=tk.interval_open,
+                   se_scale_flat=tk.se_scale)
         # the hinge cross-check (its own rng stream) on the measured levels (a hinge has no
         # place for a lower bound)
         meas = ~lv.censored
@@ -538,6 +539,7 @@ class ThresholdKnee:
     from_censored: bool = False
     interval_open: bool = False
     n_censored_levels: int = 0
+    se_scale: float = math.nan
 
 
 def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
@@ -578,8 +580,15 @@ def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
                              f"no level lies above it by more than the intervals", **base)
     lo = hi = math.nan
     interval_open = False
+    scale = 1.0
     if not deterministic:
-        draws = rng.standard_normal((params.interval_draws, p.size)) * se + v
+        # the flat levels are repeats of one physical response: where their scatter exceeds
+        # what their intervals say (Birge ratio above 1), every level's se is scaled by it
+        fv, fs = v[flat], se[flat]
+        if fv.size >= 2 and np.all(fs > 0):
+            chi2 = float(np.sum(((fv - fv.mean()) / fs) ** 2))
+            scale = max(1.0, math.sqrt(chi2 / (fv.size - 1)))
+        draws = rng.standard_normal((params.interval_draws, p.size)) * se * scale + v
         draws[:, cen] = v[cen]
         ks = np.array([_threshold_crossing(p, d, cen, flat, params.rise_fraction)[0]
                        for d in draws])
@@ -590,4 +599,5 @@ def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
         lo, hi = min(lo, knee), max(hi, knee)
         interval_open = bool(missing.mean() > a / 2 or bool(cen[j]))
     return ThresholdKnee(STATUS_OK, "", knee_pa=knee, knee_lo_pa=lo, knee_hi_pa=hi,
-                         from_censored=bool(cen[j]), interval_open=interval_open, **base)
+                         from_censored=bool(cen[j]), interval_open=interval_open,
+                         se_scale=scale, **base)
