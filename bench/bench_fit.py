@@ -71,19 +71,23 @@ def main() -> int:
     fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
     data = responses(args.runs)
     rates = {"project fit_step": [], "bare curve_fit": []}
+    cpu_rates = {k: [] for k in rates}
     for _ in range(args.repeats):
         for name, fn in (("project fit_step", lambda: bench_project(data, fp.step)),
                          ("bare curve_fit", lambda: bench_curve_fit(data))):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             n_ok = fn()
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             assert n_ok == len(data), f"{name}: {len(data) - n_ok} analyses without a result"
             rates[name].append(len(data) / dt)
+            cpu_rates[name].append(len(data) / dc)
     med = {k: statistics.median(v) for k, v in rates.items()}
     print(f"step analyses, {args.runs} emulated responses of 3 s at 1 kHz, {args.repeats} "
-          f"repeats (median):")
+          f"repeats (median; per CPU-second of this process beside it, which a shared "
+          f"machine's load moves less):")
     for k, v in med.items():
-        print(f"  {k:18s} {v:8.0f} /s   (min {min(rates[k]):.0f}, max {max(rates[k]):.0f})")
+        print(f"  {k:18s} {v:8.0f} /s   (min {min(rates[k]):.0f}, max {max(rates[k]):.0f}); "
+              f"{statistics.median(cpu_rates[k]):.0f} per CPU-s")
     print(f"  ratio project / curve_fit: {med['project fit_step'] / med['bare curve_fit']:.2f}")
     cover = sum(f.tau_c_lo_s <= tc <= f.tau_c_hi_s for f, tc in
                 ((sf.fit_step(t, x, 0.0, fp.step, stroke_m=0.35), tc) for t, x, tc in data))

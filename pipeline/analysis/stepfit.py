@@ -253,15 +253,16 @@ def fit_lag_stop(tr: np.ndarray, x: np.ndarray, x0: float, x_stop: float,
         return _lag_jac(w, held, max(tau, 1e-12), v, a)
 
     try:
-        out = optimize.least_squares(resid, p0, jac=jac, method="lm", x_scale="jac",
-                                     max_nfev=200)
-    except (ValueError, np.linalg.LinAlgError):
+        # MINPACK lmder directly (scipy's least_squares wrapper costs more than the fit here)
+        sol, _, info, _, ier = optimize.leastsq(resid, p0, Dfun=jac, full_output=True,
+                                                maxfev=200)
+    except (ValueError, np.linalg.LinAlgError, TypeError):
         return None
-    th, tau, v, a = out.x
-    if not (out.success and tau > 0 and v > 0 and np.all(np.isfinite(out.x))):
+    th, tau, v, a = sol
+    if not (ier in (1, 2, 3, 4) and tau > 0 and v > 0 and np.all(np.isfinite(sol))):
         return None
     return {"theta_s": float(th), "tau_s": float(tau), "v_m_s": float(v),
-            "decel_m_s2": float(a), "resid": out.fun, "nfev": int(out.nfev)}
+            "decel_m_s2": float(a), "resid": info["fvec"], "nfev": int(info["nfev"])}
 
 
 # --- step command and data checks ---------------------------------------------------------
