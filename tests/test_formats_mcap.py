@@ -520,30 +520,22 @@ def test_chunks_read_before_the_rig_channel_is_known_and_errors_in_worker_thread
     assert threading.active_count() < 10
 
 
-def test_the_reader_gives_the_same_run_with_and_without_the_system_libzstd(monkeypatch):
-    """Chunks are decompressed by the system's libzstd (ctypes) when it is there, else by
-    python-zstandard; damaged chunks are found either way."""
-    from pipeline.formats import mcap_read
-
+def test_the_reader_gives_the_same_run_with_one_and_two_threads():
+    """Chunks are decompressed in worker threads or in the reader's; damaged chunks are found
+    either way. (Was: with and without the system libzstd, whose ctypes binding is gone.)"""
     meta, cols = synthetic_run(8000, rng=np.random.default_rng(27))
     data = bytearray(block_bytes(meta, cols, samples_per_block=250, chunk_size=30_000))
     chunks = _chunk_offsets(bytes(data))
     start, end = chunks[3]
     data[(start + end) // 2] ^= 0x10
-    runs = {}
-    for libzstd in (True, False):  # (on Debian libzstd1 is always there: apt needs it)
-        if not libzstd:
-            monkeypatch.setattr(mcap_read._LibZstd, "_tried", True)
-            monkeypatch.setattr(mcap_read._LibZstd, "_lib", None)
-            assert mcap_read._LibZstd.load() is None
-        runs[libzstd] = [read_mcap(io.BytesIO(bytes(data)), threads=t) for t in (1, 2)]
-    a = runs[False][0]
-    for run in runs[True] + runs[False]:
+    runs = [read_mcap(io.BytesIO(bytes(data)), threads=t) for t in (1, 2, 3)]
+    a = runs[0]
+    for run in runs:
         assert len(run.damage) == 1 and f"chunk at byte {start}" in run.damage[0]
         assert np.array_equal(run.t_ns, a.t_ns) and np.array_equal(run.valve, a.valve)
         for name in SIGNALS:
             assert np.array_equal(run.signals[name], a.signals[name], equal_nan=True)
-    assert 8000 - 2 * 250 * 4 < runs[True][0].n_samples < 8000
+    assert 8000 - 2 * 250 * 4 < runs[0].n_samples < 8000
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])

@@ -7,6 +7,8 @@ suite checks that the protobuf library decodes it to the same values.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from google.protobuf import descriptor_pb2
 
@@ -71,3 +73,147 @@ def encode_block(columns: dict[str, np.ndarray]) -> bytes:
             payload = arr.astype(dtype, copy=False).tobytes()
         parts.append(_varint((number << 3) | 2) + _varint(len(payload)) + payload)
     return b"".join(parts)
+
+
+# --------------------------------------------------------------------------- decoding
+
+_T = descriptor_pb2.FieldDescriptorProto
+# Types a file's descriptor may give each field and still be read exactly: t_ns as any 8-byte
+# integer, the signals as double, valve as a plain (not zigzag) varint.
+_ACCEPTED_TYPES = {"t_ns": (_T.TYPE_SFIXED64, _T.TYPE_FIXED64),
+                   "valve": (_T.TYPE_INT32, _T.TYPE_INT64, _T.TYPE_UINT32, _T.TYPE_UINT64)}
+_WIDTH_DTYPES = {name: np.dtype(dt) for _, name, dt, _ in FIELDS if dt != "varint"}
+
+
+def field_numbers(descriptor_set: bytes) -> dict[int, str]:
+    """{field number: name in FIELD_NAMES} as a file's own FileDescriptorSet numbers the fields
+    of aircap.RigBlock, so that files numbering them otherwise are read by their descriptor.
+
+    Raises ValueError naming the mismatch: not a FileDescriptorSet, no aircap.RigBlock in it,
+    a field missing, not repeated, or of a type that is not read exactly (a float signal).
+    """
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(bytes(descriptor_set))
+    except Exception as exc:  # protobuf's DecodeError has no stable import path
+        raise ValueError(f"schema data is not a protobuf FileDescriptorSet ({exc})") from None
+    found = [m for f in fds.file for m in f.message_type
+             if (f"{f.package}.{m.name}" if f.package else m.name) == SCHEMA_NAME]
+    if not found:
+        raise ValueError(f"schema's FileDescriptorSet has no message {SCHEMA_NAME}")
+    by_name = {f.name: f for f in found[0].field}
+    out = {}
+    for _, name, _, _ in FIELDS:
+        f = by_name.get(name)
+        if f is None:
+            raise ValueError(f"schema {SCHEMA_NAME} has no field {name}")
+        accepted = _ACCEPTED_TYPES.get(name, (_T.TYPE_DOUBLE,))
+        if f.type not in accepted or f.label != _T.LABEL_REPEATED:
+            raise ValueError(f"schema {SCHEMA_NAME} field {name} (number {f.number}) is "
+                             f"{_T.Label.Name(f.label)} {_T.Type.Name(f.type)}; expected "
+                             f"repeated {' or '.join(_T.Type.Name(t) for t in accepted)}")
+        out[f.number] = name
+    return out
+
+
+CANONICAL_NUMBERS = {number: name for number, name, _, _ in FIELDS}
+
+
+def _read_varint(buf, pos: int, end: int) -> tuple[int, int]:
+    result = shift = 0
+    while pos < end and shift < 70:
+        b = buf[pos]
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return result, pos
+        shift += 7
+    raise ValueError("a varint runs past the message end or over 10 bytes")
+
+
+def _packed_varints(payload: memoryview) -> np.ndarray:
+    arr = np.frombuffer(payload, dtype=np.uint8)
+    if arr.size == 0 or arr.max() < 0x80:
+        return arr  # one-byte varints: the bytes are the values
+    values, pos, end = [], 0, len(payload)
+    while pos < end:
+        v, pos = _read_varint(payload, pos, end)
+        values.append(v - (1 << 64) if v >= 1 << 63 else v)
+    return np.asarray(values, dtype=np.int64)
+
+
+def decode_block(data, numbers: dict[int, str] = CANONICAL_NUMBERS,
+                 descriptor_set: bytes | None = None) -> dict[str, np.ndarray]:
+    """Decode one serialized aircap.RigBlock into arrays keyed by FIELD_NAMES.
+
+    `numbers` maps field numbers to names (field_numbers of the file's schema). Packed fields,
+    what the format prescribes, are taken as arrays viewing `data` (no per-sample work; valve
+    uint8 when every value is a one-byte varint, else int64). Unpacked encodings (legal
+    protobuf) go through the protobuf library with `descriptor_set`. Raises ValueError if the
+    message does not parse or its fields differ in length.
+    """
+    view = memoryview(data)
+    end, pos = len(view), 0
+    parts: dict[str, list] = {}
+    try:
+        while pos < end:
+            tag, pos = _read_varint(view, pos, end)
+            number, wire = tag >> 3, tag & 7
+            name = numbers.get(number)
+            if wire == 2:
+                n, pos = _read_varint(view, pos, end)
+                if pos + n > end:
+                    raise ValueError(f"field {number} runs past the message end")
+                payload, pos = view[pos:pos + n], pos + n
+                if name == "valve":
+                    parts.setdefault(name, []).append(_packed_varints(payload))
+                elif name is not None:
+                    if n % 8:
+                        raise ValueError(f"field {name} has {n} bytes, not a multiple of 8")
+                    parts.setdefault(name, []).append(np.frombuffer(payload, _WIDTH_DTYPES[name]))
+            elif name is not None:  # an unpacked repeated field
+                return _decode_with_protobuf(bytes(view), descriptor_set or file_descriptor_set())
+            elif wire == 0:
+                _, pos = _read_varint(view, pos, end)
+            elif wire in (1, 5):
+                pos += 8 if wire == 1 else 4
+            else:
+                raise ValueError(f"wire type {wire} of field {number}")
+        if pos != end:
+            raise ValueError("message ends inside a field")
+    except ValueError as exc:
+        raise ValueError(f"RigBlock does not parse: {exc}") from None
+    out = {}
+    for name in FIELD_NAMES:
+        got = parts.get(name, [])
+        out[name] = (got[0] if len(got) == 1 else np.concatenate(got) if got else
+                     np.empty(0, np.uint8 if name == "valve" else _WIDTH_DTYPES[name]))
+    _check_lengths(out)
+    return out
+
+
+def _decode_with_protobuf(data: bytes, descriptor_set: bytes) -> dict[str, np.ndarray]:
+    try:
+        msg = _message_class(descriptor_set).FromString(data)
+    except Exception as exc:  # protobuf's DecodeError has no stable import path
+        raise ValueError(f"RigBlock does not parse: {exc}") from None
+    out = {name: np.asarray(getattr(msg, name), dtype=np.int64 if dtype in ("<i8", "varint")
+                            else np.float64) for _, name, dtype, _ in FIELDS}
+    _check_lengths(out)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _message_class(descriptor_set: bytes):
+    from google.protobuf import descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
+        pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(SCHEMA_NAME))
+
+
+def _check_lengths(out: dict[str, np.ndarray]) -> None:
+    n = out["t_ns"].size
+    bad = [f"{k}={v.size}" for k, v in out.items() if v.size != n]
+    if bad:
+        raise ValueError(f"RigBlock fields differ in length: t_ns={n}, {', '.join(bad)}")
