@@ -82,6 +82,12 @@ ingest:
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
   threads: 2                   # threads per file: MCAP chunk decompression, PLC CSV slices
+  # Bounds on MCAP decompression (a zstd bomb must not take the memory; docs/ingest.md). A chunk
+  # over a bound is skipped as damage, the rest of the file is read.
+  mcap_max_chunk_bytes: 67108864     # 64 MiB declared uncompressed per chunk: writers close chunks
+                                     # at about 1 MiB (mcap's Python writer, ours); 64x headroom
+  mcap_max_decompressed_ratio: 50.0  # all chunks together at most 50x the file's size: rig logs
+                                     # decompress to 3-5x, a constant (degenerate) run to 17x
 
 emulate:
   # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:

@@ -325,29 +325,35 @@ def _result(entry):
 
 
 def _index(records: bytes, w: _Walk):
-    """(channel id, log time, start, stop) of every message in a chunk's records; schemas
-    and channels found there go into w (the spec puts them before the messages using them)."""
-    end, pos, msgs = len(records), 0, []
-    unpack_rec, unpack_msg, append = _REC.unpack_from, _MSG_HEAD.unpack_from, msgs.append
+    """(channel ids, log times, starts, stops) of the messages in a chunk's records, as
+    arrays; schemas and channels found there go into w (the spec puts them before the
+    messages that use them). One loop over the record headers; the message headers are
+    gathered with numpy."""
+    end, pos, at = len(records), 0, []
+    unpack, append, message = _REC.unpack_from, at.append, Opcode.MESSAGE
     while pos < end:
-        op, length = unpack_rec(records, pos)
-        body, stop = pos + 9, pos + 9 + length
-        if stop > end:
-            raise _Malformed(f"a record at offset {pos} runs past the chunk end")
-        if op == Opcode.MESSAGE:
+        op, length = unpack(records, pos)
+        if op == message:
             if length < _MSG_HEAD.size:
                 raise _Malformed(f"a message at offset {pos} is shorter than its header")
-            cid, _, log_time, _ = unpack_msg(records, body)
-            append((cid, log_time, body + _MSG_HEAD.size, stop))
+            append(pos)
         elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-            stream = ReadDataStream(io.BytesIO(records[body:stop]))
+            stream = ReadDataStream(io.BytesIO(records[pos + 9:pos + 9 + length]))
             try:
                 rec = _PARSED[op](stream)
             except (EndOfFile, struct.error, ValueError) as exc:
                 raise _Malformed(f"{_NAMES[op]} at offset {pos}: {exc or type(exc).__name__}")
             (w.schemas if op == Opcode.SCHEMA else w.channels).setdefault(rec.id, rec)
-        pos = stop
-    return msgs
+        pos += 9 + length
+    if pos != end:
+        raise _Malformed(f"the last record runs {pos - end} bytes past the chunk end")
+    at = np.asarray(at, np.int64)
+    raw = np.frombuffer(records, np.uint8)
+    head = raw[at[:, None] + np.arange(1, 9 + _MSG_HEAD.size)]  # length, then message header
+    lengths = head[:, :8].copy().view("<u8")[:, 0].astype(np.int64)
+    cids = head[:, 8:10].copy().view("<u2")[:, 0]
+    logs = head[:, 14:22].copy().view("<u8")[:, 0]
+    return cids, logs, at + 9 + _MSG_HEAD.size, at + 9 + lengths
 
 
 # --------------------------------------------------------------------------- layouts
@@ -403,7 +409,7 @@ class _Sink:
         self.out = {"t_ns": np.empty(capacity, np.int64),
                     **{name: np.empty(capacity, np.float64) for name in SIGNALS},
                     "valve": np.empty(capacity, valve_dtype)}
-        self.log_times: list = []    # per message: its log time and its rows
+        self.log_times: list = []    # arrays: every message's log time, and its rows
         self.counts: list = []
 
     def _grow(self, need: int) -> None:
@@ -420,10 +426,10 @@ class _Sink:
         cols = {name: col[:self.count] for name, col in self.out.items()}
         if not self.log_times:
             return cols
-        log = np.asarray(self.log_times, np.uint64)
+        log = np.concatenate(self.log_times)
         if log.size < 2 or np.all(log[1:] >= log[:-1]):
             return cols
-        counts = np.asarray(self.counts, np.int64)
+        counts = np.concatenate(self.counts)
         order = np.argsort(log, kind="stable")
         starts = np.cumsum(counts) - counts
         lengths = counts[order]
@@ -440,11 +446,15 @@ class _BlockSink(_Sink):
         self.numbers, self.descriptor_set = numbers, descriptor_set
         self.layout = "mcap-block"
 
-    def add(self, messages: list, where: str) -> None:
-        """messages: (log time, bytes-like) of the rig channel, in file order."""
-        for log_time, data in messages:
+    def add(self, records, logs: np.ndarray, starts: np.ndarray, stops: np.ndarray,
+            where: str) -> None:
+        """The rig channel's messages of one chunk (or a loose one): records[start:stop],
+        in file order, with their log times."""
+        view, counts = memoryview(records), np.empty(logs.size, np.int64)
+        for i, (start, stop) in enumerate(zip(starts.tolist(), stops.tolist())):
             try:
-                block = rigblock.decode_block(data, self.numbers, self.descriptor_set)
+                block = rigblock.decode_block(view[start:stop], self.numbers,
+                                              self.descriptor_set)
             except ValueError as exc:
                 raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
                                                   f"{exc}") from None
@@ -458,8 +468,9 @@ class _BlockSink(_Sink):
                     self.out[name][sl] = block[name]
             self.count += n
             self.k += 1
-            self.log_times.append(log_time)
-            self.counts.append(n)
+            counts[i] = n
+        self.log_times.append(logs)
+        self.counts.append(counts)
 
     def _put_valve(self, sl: slice, values: np.ndarray) -> None:
         """The column stays uint8 until a value does not fit (then int64: as found)."""
@@ -485,10 +496,11 @@ class _SampleSink(_Sink):
                                      unexpected_field_behavior="ignore")
         self.layout = "mcap-sample"
 
-    def add(self, messages: list, where: str) -> None:
-        if not messages:
+    def add(self, records, logs: np.ndarray, starts: np.ndarray, stops: np.ndarray,
+            where: str) -> None:
+        if not logs.size:
             return
-        batch = [m[1] for m in messages]
+        batch = [records[a:b] for a, b in zip(starts.tolist(), stops.tolist())]
         blob = b"\n".join(batch)
         if blob.count(b"\n") != len(batch) - 1 or b"\r" in blob:
             # JSON has no raw line breaks inside strings: outside them they are whitespace
@@ -507,8 +519,7 @@ class _SampleSink(_Sink):
         k = len(batch)
         self._grow(self.count + k)
         sl = slice(self.count, self.count + k)
-        t = np.fromiter((m[0] for m in messages), dtype=np.uint64, count=k)
-        self.out["t_ns"][sl] = t.view(np.int64)
+        self.out["t_ns"][sl] = logs.view(np.int64)
         for i, f in enumerate(self.fields):
             col = table.column(i)
             if f.name == "valve" and col.null_count:
@@ -520,8 +531,8 @@ class _SampleSink(_Sink):
             self.out[f.name][sl] = col.to_numpy()  # nulls (dropouts) become NaN
         self.count += k
         self.k += k
-        self.log_times.extend(m[0] for m in messages)
-        self.counts.extend([1] * k)
+        self.log_times.append(logs)
+        self.counts.append(np.ones(k, np.int64))
 
 
 def _first_bad(batch: list[bytes]) -> int:
@@ -557,7 +568,8 @@ def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAUL
     for offset, item, records, problem in _opened(w, limits, threads):
         if isinstance(item, Message):
             if sink is not None and item.channel_id == sink.cid:
-                sink.add([(item.log_time, item.data)], f"message at byte {offset}")
+                sink.add(item.data, np.array([item.log_time], np.uint64), np.zeros(1, np.int64),
+                         np.array([len(item.data)]), f"message at byte {offset}")
             continue
         where = f"chunk at byte {offset}"
         msgs = None
@@ -580,7 +592,8 @@ def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAUL
             sink = _layout(w, cid)
         if sink is not None:
             sink.good_uncompressed += len(records)
-            sink.add([(m[1], records[m[2]:m[3]]) for m in msgs if m[0] == sink.cid], where)
+            mine = msgs[0] == sink.cid
+            sink.add(records, msgs[1][mine], msgs[2][mine], msgs[3][mine], where)
     if sink is None:
         topics = sorted({ch.topic for ch in w.channels.values()})
         if not w.channels and w.damage:

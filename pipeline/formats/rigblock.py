@@ -156,7 +156,8 @@ def decode_block(data, numbers: dict[int, str] = CANONICAL_NUMBERS,
     parts: dict[str, list] = {}
     try:
         while pos < end:
-            tag, pos = _read_varint(view, pos, end)
+            tag = view[pos]  # one-byte tags (fields 1..15) without a call
+            tag, pos = (tag, pos + 1) if tag < 0x80 else _read_varint(view, pos, end)
             number, wire = tag >> 3, tag & 7
             name = numbers.get(number)
             if wire == 2:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from pipeline.errors import InputFileError
 from pipeline.formats.logrun import LogRun
-from pipeline.formats.mcap_read import MAGIC, read_mcap
+from pipeline.formats.mcap_read import MAGIC, McapLimits, read_mcap
 from pipeline.formats.plc_csv import read_plc_csv
 
 LOG_SUFFIXES = (".mcap", ".csv")
@@ -37,7 +37,8 @@ def sniff(head: bytes) -> str | None:
     return None
 
 
-def read_log(path: str | Path, *, threads: int = 2) -> LogRun:
+def read_log(path: str | Path, *, threads: int = 2,
+             mcap_limits: McapLimits | None = None) -> LogRun:
     """Open `path` read-only, sniff its format and read it into a `LogRun`.
 
     Raises InputFileError for a directory, an unreadable or empty file, an unknown format, or
@@ -62,7 +63,7 @@ def read_log(path: str | Path, *, threads: int = 2) -> LogRun:
             raise InputFileError(shown, "is empty (0 bytes)")
         kind = sniff(head)
         if kind == "mcap":
-            return read_mcap(fh, shown, threads=threads)
+            return read_mcap(fh, shown, threads=threads, limits=mcap_limits)
         if kind == "plc-csv":
             return read_plc_csv(fh, shown, threads=threads)
         raise InputFileError(shown, "is neither MCAP (no MCAP magic) nor a PLC CSV export "

@@ -201,7 +201,7 @@ def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
     row: dict = {"file": shown, "status": REJECTED, "format": "unknown",
                  "recovered_fraction": 0.0, "n_samples": 0}
     try:
-        run = read_log(path, threads=params.threads)
+        run = read_log(path, threads=params.threads, mcap_limits=params.mcap_limits())
     except InputFileError as exc:
         row["reason"] = exc.problem
         return row, None, None

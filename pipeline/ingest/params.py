@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass
 
 from pipeline.errors import ParamsError
+from pipeline.formats.mcap_read import McapLimits
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,8 @@ class IngestParams:
     min_samples, min_duration_s : a run shorter than this is rejected ("shorter than one
         stroke": at the paper's 0.3-0.4 m/s a full stroke takes about a second).
     threads : threads for decompressing MCAP chunks and for parsing the slices of a PLC CSV.
+    mcap_max_chunk_bytes, mcap_max_decompressed_ratio : bounds of MCAP decompression
+        (pipeline.formats.mcap_read.McapLimits, which holds their defaults).
     """
 
     position_tolerance_m: float = 0.01
@@ -36,6 +39,8 @@ class IngestParams:
     min_samples: int = 50
     min_duration_s: float = 0.5
     threads: int = 2
+    mcap_max_chunk_bytes: int = McapLimits.max_chunk_bytes
+    mcap_max_decompressed_ratio: float = McapLimits.max_decompressed_ratio
 
     def check(self, where: str) -> None:
         """Raise ParamsError naming the parameter if a value is out of its range."""
@@ -60,6 +65,13 @@ class IngestParams:
             raise ParamsError(f"{where}.min_duration_s={self.min_duration_s!r} must be >= 0")
         if not 1 <= self.threads <= 64:
             raise ParamsError(f"{where}.threads={self.threads!r} must be in 1..64")
+        if self.mcap_max_chunk_bytes < 1 or not self.mcap_max_decompressed_ratio >= 1:
+            raise ParamsError(f"{where}.mcap_max_chunk_bytes={self.mcap_max_chunk_bytes!r} must "
+                              f"be >= 1 and .mcap_max_decompressed_ratio="
+                              f"{self.mcap_max_decompressed_ratio!r} >= 1")
+
+    def mcap_limits(self) -> McapLimits:
+        return McapLimits(self.mcap_max_chunk_bytes, self.mcap_max_decompressed_ratio)
 
     def fingerprint(self) -> str:
         """Hex digest of the values that change ingest results (threads excluded)."""
