@@ -578,3 +578,325 @@ def test_chunks_placed_by_workers_and_by_the_reader_interleave_exactly(seed):
         assert np.array_equal(run.t_ns, one.t_ns) and np.array_equal(run.valve, one.valve)
         for name in SIGNALS:
             assert np.array_equal(run.signals[name], one.signals[name], equal_nan=True)
+
+
+# --------------------------------------------------------------------------- spec cases (issue 17)
+
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, start, end) of every top-level record, magic excluded."""
+    pos, out = len(MAGIC), []
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos, pos + 9 + length))
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+def _raw_record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _official_block_columns(data: bytes) -> dict[str, np.ndarray]:
+    """The official reader (log-time order) + rigblock.decode_block of each message."""
+    got = {k: [] for k in rigblock.FIELD_NAMES}
+    for _, _, message in make_reader(io.BytesIO(data)).iter_messages(
+            topics=[rigblock.CHANNEL_TOPIC], log_time_order=True):
+        block = decode_block(message.data)
+        for k in got:
+            got[k].append(block[k])
+    return {k: np.concatenate(v) for k, v in got.items()}
+
+
+def _blocks(cols, per: int) -> list[dict]:
+    n = cols["t_ns"].size
+    return [{k: cols[k][a:a + per] for k in rigblock.FIELD_NAMES} for a in range(0, n, per)]
+
+
+@pytest.mark.parametrize("where", ["between chunks", "before the metadata", "unchunked"])
+def test_private_opcodes_are_skipped_not_damage(where):
+    meta, cols = synthetic_run(3000, rng=np.random.default_rng(31))
+    if where == "unchunked":
+        buf = io.BytesIO()
+        w = Writer(buf, use_chunking=False)
+        w.start(profile="", library="test")
+        w.add_metadata("run", meta)
+        sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                                data=rigblock.file_descriptor_set())
+        cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                                 schema_id=sid)
+        for b in _blocks(cols, 250):
+            w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]),
+                          publish_time=int(b["t_ns"][0]), data=rigblock.encode_block(b))
+        w.finish()
+        data = buf.getvalue()
+        at = [s for op, s, _ in _records(data) if op == 0x05][0]  # before the first message
+    else:
+        data = block_bytes(meta, cols, samples_per_block=250, chunk_size=20_000)
+        recs = _records(data)
+        at = ([s for op, s, _ in recs if op == 0x06][2] if where == "between chunks"
+              else [s for op, s, _ in recs if op == 0x0C][0])
+    private = _raw_record(0x80, b"vendor data \x06\x00\xff" * 5) + _raw_record(0xFF, b"")
+    run = read_mcap(io.BytesIO(data[:at] + private + data[at:]), "p.mcap")
+    assert run.damage == [] and run.recovered_fraction == 1.0 and run.meta == meta
+    _assert_same(run, cols)
+
+
+def test_json_messages_with_line_breaks_are_read():
+    meta, cols = synthetic_run(600, rng=np.random.default_rng(32))
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=8_000)
+    w.start()
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name="aircap.RigSample", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/rig/sample", message_encoding="json", schema_id=sid,
+                             metadata={"pressure_reference": "absolute"})
+    for i in range(600):
+        msg = {k: float(cols[k][i]) for k in SIGNALS} | {"valve": int(cols["valve"][i])}
+        text = (json.dumps(msg, indent=2) if i % 3 == 0 else json.dumps(msg) + "\n" if i % 3 == 1
+                else json.dumps(msg).replace(", ", ",\r\n"))
+        w.add_message(channel_id=cid, log_time=int(cols["t_ns"][i]),
+                      publish_time=int(cols["t_ns"][i]), data=text.encode())
+    w.finish()
+    run = read_mcap(io.BytesIO(buf.getvalue()))
+    assert run.damage == []
+    _assert_same(run, cols)
+
+
+@pytest.mark.parametrize("layout", ["block", "sample"])
+def test_messages_out_of_log_time_order_in_a_chunk_come_out_in_log_time_order(layout):
+    meta, cols = synthetic_run(2000, rng=np.random.default_rng(33))
+    rng = np.random.default_rng(34)
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=30_000)
+    w.start()
+    w.add_metadata("run", meta)
+    if layout == "block":
+        sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                                data=rigblock.file_descriptor_set())
+        cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                                 schema_id=sid)
+        msgs = [(int(b["t_ns"][0]), rigblock.encode_block(b)) for b in _blocks(cols, 50)]
+    else:
+        sid = w.register_schema(name="aircap.RigSample", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="/rig/sample", message_encoding="json", schema_id=sid,
+                                 metadata={"pressure_reference": "absolute"})
+        msgs = [(int(cols["t_ns"][i]), json.dumps(
+            {k: float(cols[k][i]) for k in SIGNALS} | {"valve": int(cols["valve"][i])}).encode())
+            for i in range(2000)]
+    for group in range(0, len(msgs), 8):  # shuffled within groups that share a chunk
+        part = msgs[group:group + 8]
+        for j in rng.permutation(len(part)):
+            w.add_message(channel_id=cid, log_time=part[j][0], publish_time=part[j][0],
+                          data=part[j][1])
+    w.finish()
+    data = buf.getvalue()
+    run = read_mcap(io.BytesIO(data))
+    assert run.damage == []
+    _assert_same(run, cols)
+    if layout == "block":  # as the official reader gives them, bit for bit
+        official = _official_block_columns(data)
+        for k in rigblock.FIELD_NAMES:
+            got = run.t_ns if k == "t_ns" else run.valve if k == "valve" else run.signals[k]
+            assert np.array_equal(got, official[k], equal_nan=True), k
+
+
+def test_loose_messages_followed_by_chunks_stay_in_file_and_log_order():
+    meta, cols = synthetic_run(3000, rng=np.random.default_rng(35))
+    blocks = _blocks(cols, 100)
+
+    def file(use_chunking, part):
+        buf = io.BytesIO()
+        w = Writer(buf, use_chunking=use_chunking, chunk_size=10_000)
+        w.start()
+        w.add_metadata("run", meta)
+        sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                                data=rigblock.file_descriptor_set())
+        cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                                 schema_id=sid)
+        for b in part:
+            w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]),
+                          publish_time=int(b["t_ns"][0]), data=rigblock.encode_block(b))
+        w.finish()
+        return buf.getvalue()
+
+    loose, chunked = file(False, blocks[:10]), file(True, blocks[10:])
+    head = [r for r in _records(loose) if r[0] == 0x0F][0][1]  # up to the loose DataEnd
+    tail = [r for r in _records(chunked) if r[0] == 0x06]
+    data = (loose[:head] + b"".join(chunked[s:e] for _, s, e in tail)
+            + _raw_record(0x0F, b"\x00" * 4) + _raw_record(0x02, b"\x00" * 20) + MAGIC)
+    run = read_mcap(io.BytesIO(data))
+    assert run.damage == []
+    _assert_same(run, cols)
+
+
+def _descriptor(numbers: dict[str, int], types: dict[str, int] | None = None) -> bytes:
+    fdp = descriptor_pb2.FileDescriptorProto(name="other/rig.proto", package="aircap",
+                                             syntax="proto3")
+    msg = fdp.message_type.add(name="RigBlock")
+    for _, name, _, ftype in rigblock.FIELDS:
+        if name in numbers:
+            msg.field.add(name=name, number=numbers[name], type=(types or {}).get(name, ftype),
+                          label=descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED)
+    return descriptor_pb2.FileDescriptorSet(file=[fdp]).SerializeToString()
+
+
+def _file_with_descriptor(meta, cols, fds: bytes) -> bytes:
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in descriptor_pb2.FileDescriptorSet.FromString(fds).file:
+        pool.Add(fdp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(rigblock.SCHEMA_NAME))
+    names = {f.name for f in cls.DESCRIPTOR.fields}
+    buf = io.BytesIO()
+    w = Writer(buf)
+    w.start()
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf", data=fds)
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    for b in _blocks(cols, 200):
+        msg = cls(**{k: v.tolist() for k, v in b.items() if k in names})
+        w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]), publish_time=int(b["t_ns"][0]),
+                      data=msg.SerializeToString())
+    w.finish()
+    return buf.getvalue()
+
+
+def test_schema_is_read_by_the_files_own_field_numbers_or_rejected_naming_the_mismatch():
+    meta, cols = synthetic_run(1000, rng=np.random.default_rng(36))
+    numbers = {name: number for number, name, _, _ in rigblock.FIELDS}
+    swapped = dict(numbers, x_m=3, p_a_pa=2, valve=12)
+    run = read_mcap(io.BytesIO(_file_with_descriptor(meta, cols, _descriptor(swapped))))
+    _assert_same(run, cols)
+    T = descriptor_pb2.FieldDescriptorProto
+    as_float = _descriptor(numbers, {"x_m": T.TYPE_FLOAT})
+    with pytest.raises(InputFileError, match=r"field x_m \(number 2\) is LABEL_REPEATED "
+                                             r"TYPE_FLOAT; expected repeated TYPE_DOUBLE"):
+        read_mcap(io.BytesIO(_file_with_descriptor(meta, cols, as_float)), "f.mcap")
+    no_valve = _descriptor({k: v for k, v in numbers.items() if k != "valve"})
+    with pytest.raises(InputFileError, match="schema aircap.RigBlock has no field valve"):
+        read_mcap(io.BytesIO(_file_with_descriptor(meta, cols, no_valve)), "f.mcap")
+
+
+def test_chunks_with_extra_trailing_fields_and_of_two_zstd_frames_are_read():
+    import zstandard
+
+    meta, cols = synthetic_run(3000, rng=np.random.default_rng(37))
+    plain = block_bytes(meta, cols, samples_per_block=250, chunk_size=20_000, compression="none")
+
+    def rewrite(data, fn, extra=b""):
+        out = bytearray(data[:len(MAGIC)])
+        for op, s, e in _records(data):
+            body = data[s + 9:e]
+            if op == 0x06:
+                t0, t1, usize, crc = struct.unpack_from("<QQQI", body, 0)
+                records = body[32 + struct.unpack_from("<I", body, 28)[0] + 8:]
+                comp, packed = fn(records)
+                body = (struct.pack("<QQQI", t0, t1, usize, crc) + struct.pack("<I", len(comp))
+                        + comp.encode() + struct.pack("<Q", len(packed)) + packed + extra)
+            out += _raw_record(op, body)
+        return bytes(out + MAGIC)
+
+    def two_frames(rec):
+        half = len(rec) // 2
+        return "zstd", zstandard.compress(rec[:half]) + zstandard.compress(rec[half:])
+
+    for data in (rewrite(plain, lambda rec: ("zstd", zstandard.compress(rec)), b"\x01" * 13),
+                 rewrite(plain, two_frames)):
+        run = read_mcap(io.BytesIO(data))
+        assert run.damage == [], run.damage
+        _assert_same(run, cols)
+
+
+def test_conformance_style_files_with_other_topics_are_rejected_cleanly():
+    buf = io.BytesIO()
+    w = Writer(buf, chunk_size=100)
+    w.start(profile="ros1", library="conformance")
+    sid = w.register_schema(name="Example", encoding="c", data=b"\x01\x02")
+    cid = w.register_channel(topic="example", message_encoding="a", schema_id=sid,
+                             metadata={"foo": "bar"})
+    w.add_attachment(log_time=2, create_time=1, name="myFile", media_type="app", data=b"\x01")
+    w.add_metadata("myMetadata", {"foo": "bar"})
+    for i in range(3):
+        w.add_message(channel_id=cid, log_time=i, publish_time=i, data=b"\x01\x02\x03", sequence=i)
+    w.finish()
+    with pytest.raises(InputFileError, match=r"no /rig/block or /rig/sample channel .*example"):
+        read_mcap(io.BytesIO(buf.getvalue()), "conf.mcap")
+
+
+# --------------------------------------------------------------------------- hostile input (issue 13)
+
+def _zeros_frame(n: int, *, content_size: bool = True) -> bytes:
+    """A zstd frame of n zero bytes, compressed without holding them."""
+    import zstandard
+
+    cobj = zstandard.ZstdCompressor(write_content_size=content_size).compressobj(
+        size=n if content_size else -1)
+    zeros, out = bytes(2**20), []
+    for _ in range(n // len(zeros)):
+        out.append(cobj.compress(zeros))
+    return b"".join(out) + cobj.compress(bytes(n % len(zeros))) + cobj.flush()
+
+
+def _bomb_file(cols, meta, bombs: dict[int, tuple[int, bytes]]) -> bytes:
+    """A block file whose chunk i is replaced by (declared uncompressed size, zstd data)."""
+    data = block_bytes(meta, cols, samples_per_block=250, chunk_size=20_000)
+    count = [-1]
+
+    def fn(t0, t1, usize, crc, comp, rec):
+        count[0] += 1
+        return bombs[count[0]] if count[0] in bombs else (usize, crc, comp, rec)
+
+    return _rewrite_chunks(data, lambda t0, t1, usize, crc, comp, rec: (
+        lambda r: (r[0], crc if len(r) == 4 else 0, "zstd", r[-1]))(fn(t0, t1, usize, crc, comp, rec)))
+
+
+def test_one_chunk_with_a_huge_declared_size_is_skipped_not_the_file():
+    meta, cols = synthetic_run(5000, rng=np.random.default_rng(38))
+    data = _bomb_file(cols, meta, {2: (2**40, b"\x28\xb5\x2f\xfd" + bytes(20))})
+    run = read_mcap(io.BytesIO(data), "huge.mcap")
+    assert len(run.damage) == 1 and "mcap_max_chunk_bytes" in run.damage[0]
+    assert 3000 < run.n_samples < 5000
+    idx = np.searchsorted(cols["t_ns"], run.t_ns)
+    assert np.array_equal(run.signals["p_a_pa"], cols["p_a_pa"][idx])
+    assert 0.5 < run.recovered_fraction < 1.0  # sized by its bytes, not by 2**40
+
+
+def test_zstd_bombs_stay_within_the_limits():
+    import tracemalloc
+
+    from pipeline.formats.mcap_read import McapLimits
+
+    meta, cols = synthetic_run(5000, rng=np.random.default_rng(39))
+    big = 256 * 2**20
+    bombs = {1: (big, _zeros_frame(big)),                        # honest header, over the limit
+             2: (1000, _zeros_frame(big)),                       # the frame says more
+             3: (1000, _zeros_frame(big, content_size=False))}   # no size in the frame
+    data = _bomb_file(cols, meta, bombs)
+    assert len(data) < 200_000
+    tracemalloc.start()
+    run = read_mcap(io.BytesIO(data), "bomb.mcap", threads=2)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 32 * 2**20, peak
+    assert len(run.damage) == 3 and "mcap_max_chunk_bytes" in run.damage[0]
+    assert all("the chunk header says 1000" in d for d in run.damage[1:])
+    # chunks within the per-chunk limit still stop at the total allowed for the file
+    ratio = _bomb_file(cols, meta, {i: (8 * 2**20, _zeros_frame(8 * 2**20)) for i in (1, 2, 3)})
+    limits = McapLimits(max_chunk_bytes=16 * 2**20, max_decompressed_ratio=100.0)
+    run = read_mcap(io.BytesIO(ratio), "ratio.mcap", limits=limits)
+    assert sum("mcap_max_decompressed_ratio=100" in d for d in run.damage) >= 2
+    assert run.n_samples > 0
+
+
+def test_garbage_that_looks_like_a_chunk_costs_only_its_bytes():
+    meta, cols = synthetic_run(1501, rng=np.random.default_rng(40))
+    data = block_bytes(meta, cols, samples_per_block=100, chunk_size=10_000)
+    at = _chunk_offsets(data)[2][0]
+    fake = b"\x06" + struct.pack("<Q", 10**12) + struct.pack("<QQQI", 0, 0, 2**50, 7) + b"\x00" * 8
+    run = read_mcap(io.BytesIO(data[:at] + fake + data[at:]), "fake.mcap")
+    assert len(run.damage) == 1 and "unreadable data" in run.damage[0]
+    assert run.n_samples == 1501
+    _assert_same(run, cols)
+    assert run.recovered_fraction > 0.99

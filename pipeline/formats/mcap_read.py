@@ -100,8 +100,9 @@ class _Walk:
     damage: list[str] = field(default_factory=list)
     lost_bytes: int = 0          # file bytes of damaged parts with no plausible declared size
     lost_uncompressed: int = 0   # declared uncompressed size of damaged chunks
-    chunk_bytes: int = 0         # compressed and declared bytes of every chunk found
-    chunk_declared: int = 0
+    chunk_bytes: int = 0         # compressed and declared bytes of the chunks found whose
+    chunk_declared: int = 0      # declared size is within the limits
+    bound: float = 0.0           # decompressed bytes allowed (limits x file size)
     crc_missing: int = 0
     other_channels: set = field(default_factory=set)
 
@@ -164,7 +165,7 @@ def _damaged(w: _Walk, buf, pos: int, op: int, length: int, limits: McapLimits) 
 def _walk(buf: bytes, path: str, limits: McapLimits) -> _Walk:
     if not buf.startswith(MAGIC):
         raise InputFileError(path, "not an MCAP file (the first 8 bytes are not the MCAP magic)")
-    w = _Walk(path, len(buf))
+    w = _Walk(path, len(buf), bound=limits.max_decompressed_ratio * len(buf))
     end, pos, in_summary, complete = len(buf), len(MAGIC), False, False
     bio = io.BytesIO(buf)
     while pos < end:
@@ -214,8 +215,9 @@ def _walk(buf: bytes, path: str, limits: McapLimits) -> _Walk:
             pass  # chunks, messages and metadata belong to the data section
         elif isinstance(record, Chunk):
             w.items.append((pos, record))
-            w.chunk_bytes += len(record.data)
-            w.chunk_declared += record.uncompressed_size
+            if record.uncompressed_size <= limits.max_chunk_bytes:  # a plausible size
+                w.chunk_bytes += len(record.data)
+                w.chunk_declared += record.uncompressed_size
         elif isinstance(record, Message):
             w.items.append((pos, record))
         elif isinstance(record, Metadata) and record.name == "run":
@@ -396,7 +398,7 @@ def _rig_channel(w: _Walk) -> int | None:
 def _bound(w: _Walk, per_sample: int) -> int:
     """Samples the file can hold at most: the output columns' capacity."""
     loose = sum(len(i.data) + _MSG_HEAD.size for _, i in w.items if isinstance(i, Message))
-    return (w.chunk_declared + loose) // per_sample + 1
+    return int(min(w.chunk_declared, w.bound) + loose) // per_sample + 1
 
 
 class _Sink:
