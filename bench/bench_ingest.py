@@ -6,14 +6,13 @@ One run of `--minutes` of 1 kHz data (default one hour: 3.6 M samples, 6 channel
 written once per format into DIR (default: a temporary folder; pass --dir to keep the files).
 Then, repeated `--repeat` times in alternation, the median wall time of:
 
-  block   pipeline.formats.mcap_read.read_mcap (zstd block layout -> arrays), and the full ingest
-          of the file (pipeline.ingest.api.ingest_file: read + checks + schema DataFrame, what
-          the ingest stage does per file) against pyarrow reading the same samples from an
-          uncompressed Parquet file and numpy.fromfile of the raw float64 bytes; and, to show
-          where the floor is, the components alone: zstd decompression of every chunk (1 and 2
-          threads, into reused buffers, with the reader's decompressor: the system libzstd
-          one-shot when found, else python-zstandard) and the reader's CRC32 (zlib-ng) of the
-          decompressed records (the chunk CRC check);
+  block   pipeline.formats.mcap_read.read_mcap (zstd block layout -> arrays; 1 and 2 threads)
+          against the peer path: mcap's official reader (make_reader().iter_messages) + the
+          numpy decode of each RigBlock message (target: ours no slower); the full ingest of
+          the file (pipeline.ingest.api.ingest_file: read + checks + schema DataFrame); for
+          information, pyarrow reading the same samples from an uncompressed Parquet file,
+          numpy.fromfile of the raw float64 bytes, and zstandard.decompress of every chunk
+          (the floor of any reader of this file);
   sample  read_mcap of the sample layout (one JSON message per sample) against mcap's
           iter_decoded_messages with json.loads per message;
   csv     pipeline.formats.plc_csv.read_plc_csv against pandas.read_csv of the same file;
@@ -101,9 +100,13 @@ def write_inputs(d: Path, n: int, only: set[str]) -> dict[str, Path]:
     return paths
 
 
-def timed(fn) -> float:
-    t = time.perf_counter()
+_CPU: dict = {}  # case -> CPU seconds of the process per round (all threads)
+
+
+def timed(fn, case: str = "") -> float:
+    t, c = time.perf_counter(), time.process_time()
     fn()
+    _CPU.setdefault(case, []).append(time.process_time() - c)
     return time.perf_counter() - t
 
 
@@ -116,11 +119,14 @@ def compare(label: str, cases: dict, repeat: int, rounds: dict | None = None) ->
     times = {k: [] for k in cases}
     for _ in range(repeat):
         for k, fn in cases.items():
-            times[k].append(timed(fn))
+            times[k].append(timed(fn, k))
     med = {k: statistics.median(v) for k, v in times.items()}
-    print(f"\n[{label}]")
+    print(f"\n[{label}]  wall time; CPU time of the process (all threads; under load the "
+          "steadier figure)")
     for k, v in times.items():
-        print(f"  {k:<44s} median {med[k]:8.3f} s   (min {min(v):.3f}, max {max(v):.3f})")
+        cpu = _CPU[k][-len(v):]
+        print(f"  {k:<44s} median {med[k]:8.3f} s   (min {min(v):.3f}, max {max(v):.3f})   "
+              f"CPU median {statistics.median(cpu):.3f} s")
     if rounds is not None:
         rounds.update(times)
     return med
@@ -147,56 +153,33 @@ def baseline_fromfile(path):
     return np.fromfile(path, dtype=np.float64)
 
 
-def floor_zstd(path, threads: int = 1):
-    """Only the zstd decompression of every chunk (file read included), each chunk into a
-    reused buffer per thread as the reader does: the floor of any reader of this file."""
-    import threading
-    from concurrent.futures import ThreadPoolExecutor
+def peer_official_block(path):
+    """The peer path: mcap's official reader (make_reader: the seeking reader, log-time
+    order, no CRC checks by default) and the numpy decode of each RigBlock message
+    (rigblock.decode_block, the same decode as ours), concatenated per field."""
+    from mcap.reader import make_reader
 
-    import zstandard
-
-    from pipeline.formats.mcap_read import _LibZstd, _walk
+    from pipeline.formats import rigblock
+    parts = {name: [] for name in rigblock.FIELD_NAMES}
     with open(path, "rb") as fh:
-        buf = fh.read()
-    chunks = _walk(buf, str(path)).chunks
-    size = max(c.uncompressed_size for c in chunks)
-    local = threading.local()
-    lib = _LibZstd.load()  # the decompressor the reader uses
-
-    def one(chunk):
-        if not hasattr(local, "buf"):
-            local.buf, local.dctx = np.empty(size, dtype=np.uint8), zstandard.ZstdDecompressor()
-            local.lib = _LibZstd(lib) if lib is not None else None
-        if local.lib is not None:
-            n = local.lib.into(chunk.data, local.buf)
-        else:
-            n = local.dctx.stream_reader(chunk.data).readinto(local.buf)
-        assert n == chunk.uncompressed_size
-
-    if threads == 1:
-        for chunk in chunks:
-            one(chunk)
-    else:
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(one, chunks))
+        for _, _, message in make_reader(fh).iter_messages(topics=[rigblock.CHANNEL_TOPIC]):
+            block = rigblock.decode_block(message.data)
+            for name, values in parts.items():
+                values.append(block[name])
+    return {name: np.concatenate(values) for name, values in parts.items()}
 
 
-def crc_records(records: list[bytes]):
-    """The reader's CRC32 (zlib-ng's, else zlib's) of every chunk's records (one thread)."""
-    from pipeline.formats.mcap_read import _crc32
-    for r in records:
-        _crc32(r)
-
-
-def decompressed_records(path) -> list[bytes]:
+def floor_zstd(path):
+    """Only the zstd decompression of every chunk, as mcap does it (zstandard.decompress),
+    the chunks found by mcap's StreamReader: the floor of any reader of this file."""
     import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
 
-    from pipeline.formats.mcap_read import _walk
     with open(path, "rb") as fh:
-        buf = fh.read()
-    dctx = zstandard.ZstdDecompressor()
-    return [dctx.decompress(c.data, max_output_size=c.uncompressed_size)
-            for c in _walk(buf, str(path)).chunks]
+        for record in StreamReader(fh, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                zstandard.decompress(record.data, record.uncompressed_size)
 
 
 def baseline_mcap_json(path):
@@ -222,11 +205,11 @@ def baseline_read_csv(path, skip):
     return pd.read_csv(path, sep=";", decimal=",", skiprows=skip)
 
 
-def ours_read(path):
+def ours_read(path, threads: int = 2):
     with open(path, "rb") as fh:
         if str(path).endswith(".csv"):
             return read_plc_csv(fh, str(path))
-        return read_mcap(fh, str(path))
+        return read_mcap(fh, str(path), threads=threads)
 
 
 def ours_ingest(path):
@@ -317,32 +300,34 @@ def main() -> int:
             p.read_bytes()
 
     if "block" in only:
-        records = decompressed_records(paths["block"])
         print(f"\nload average before: {_load()}")
         rounds: dict = {}
-        med = compare("block-layout MCAP (zstd) -> arrays", {
-            "ours: read_mcap -> arrays": lambda: ours_read(paths["block"]),
-            "ours: full ingest (read + checks + table)": lambda: ours_ingest(paths["block"]),
-            "pyarrow.parquet.read_table (uncompressed)": lambda: baseline_parquet(paths["parquet"]),
-            "numpy.fromfile (raw float64)": lambda: baseline_fromfile(paths["raw"]),
-            "(floor) zstd decompression only, 1 thread": lambda: floor_zstd(paths["block"]),
-            "(floor) zstd decompression only, 2 threads": lambda: floor_zstd(paths["block"], 2),
-            "(part) CRC32 of the records, 1 thread": lambda: crc_records(records),
+        read1, read2 = "ours: read_mcap -> arrays, 1 thread", "ours: read_mcap -> arrays, 2 threads"
+        peer = "peer: mcap make_reader + numpy decode"
+        full = "ours: full ingest (read + checks + table)"
+        pq_, ff = "pyarrow.parquet.read_table (uncompressed)", "numpy.fromfile (raw float64)"
+        zs = "(floor) zstandard.decompress of every chunk"
+        compare("block-layout MCAP (zstd) -> arrays", {
+            read1: lambda: ours_read(paths["block"], 1),
+            read2: lambda: ours_read(paths["block"], 2),
+            peer: lambda: peer_official_block(paths["block"]),
+            full: lambda: ours_ingest(paths["block"]),
+            pq_: lambda: baseline_parquet(paths["parquet"]),
+            ff: lambda: baseline_fromfile(paths["raw"]),
+            zs: lambda: floor_zstd(paths["block"]),
         }, args.repeat, rounds)
         print(f"  load average after: {_load()}")
-        read, full = "ours: read_mcap -> arrays", "ours: full ingest (read + checks + table)"
-        pq_, ff = "pyarrow.parquet.read_table (uncompressed)", "numpy.fromfile (raw float64)"
-        zs = "(floor) zstd decompression only, 1 thread"
-        z2 = "(floor) zstd decompression only, 2 threads"
-        crc = "(part) CRC32 of the records, 1 thread"
-        print(f"  read_mcap / pyarrow:   {ratios(rounds, read, pq_)}  target <= 2\n"
-              f"  read_mcap / fromfile:  {ratios(rounds, read, ff)}  target <= 5\n"
-              f"  full ingest / pyarrow: {ratios(rounds, full, pq_)}\n"
-              f"  full ingest / fromfile: {ratios(rounds, full, ff)}\n"
-              f"  zstd 1 thread / fromfile:  {ratios(rounds, zs, ff)}\n"
-              f"  zstd 2 threads / fromfile: {ratios(rounds, z2, ff)}\n"
-              f"  crc32 1 thread / fromfile: {ratios(rounds, crc, ff)}\n"
-              f"  read_mcap / zstd 2 threads: {ratios(rounds, read, z2)}")
+        cpu = {k: _CPU[k][-args.repeat:] for k in (read1, read2, peer)}
+        print(f"  read_mcap 1 thread / peer:   {ratios(rounds, read1, peer)}  target <= 1\n"
+              f"  CPU time, 1 thread / peer:   {ratios(cpu, read1, peer)}\n"
+              f"  CPU time, 2 threads / peer:  {ratios(cpu, read2, peer)}\n"
+              f"  read_mcap 2 threads / peer:  {ratios(rounds, read2, peer)}  target <= 1\n"
+              f"  read_mcap 2 / 1 thread:      {ratios(rounds, read2, read1)}  "
+              "(threads pay if < 1)\n"
+              f"  (info) read_mcap 2 threads / pyarrow:  {ratios(rounds, read2, pq_)}\n"
+              f"  (info) read_mcap 2 threads / fromfile: {ratios(rounds, read2, ff)}\n"
+              f"  (info) full ingest / pyarrow:  {ratios(rounds, full, pq_)}\n"
+              f"  (info) read_mcap 1 thread / zstd floor: {ratios(rounds, read1, zs)}")
     if "sample" in only:
         med = compare("sample-layout MCAP (JSON per sample) -> arrays", {
             "ours: read_mcap -> arrays": lambda: ours_read(paths["sample"]),

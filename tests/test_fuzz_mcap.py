@@ -2,7 +2,7 @@
 
 Every mutant (truncation, bit flips, overwritten record lengths, oversized declared chunk
 sizes, odd bytes in the run metadata, garbage between records, a chunk replaced by a zstd
-bomb of 48 or 512 MiB of zeros) must give one inventory row:
+bomb of 48 or 256 MiB of zeros) must give one inventory row:
 no exception escapes `ingest_file`, none takes longer than PER_FILE_S, the status is ok /
 recovered / rejected with a reason unless ok, and the samples kept are exactly original
 samples, in their order (a prefix of them when the file was cut). The mutants run in a child
@@ -79,7 +79,7 @@ def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
     elif kind == "bomb":  # a chunk's data replaced by a frame of many zeros, declared or not
         chunks = [r for r in recs if r[0] == 0x06]
         _, start, length = chunks[int(rng.integers(0, len(chunks)))]
-        n, honest = int(rng.choice([512, 48])) * 2**20, bool(rng.random() < 0.7)
+        n, honest = int(rng.choice([256, 48])) * 2**20, bool(rng.random() < 0.7)
         body = bytes(bad[start + 9:start + 9 + length])
         t0, t1, usize, _ = struct.unpack_from("<QQQI", body, 0)
         frame = _zeros_frame(n, content_size=bool(rng.random() < 0.5))

@@ -33,7 +33,7 @@ import struct
 import threading
 import zlib
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
@@ -104,7 +104,6 @@ class _Walk:
     chunk_declared: int = 0      # declared size is within the limits
     bound: float = 0.0           # decompressed bytes allowed (limits x file size)
     crc_missing: int = 0
-    other_channels: set = field(default_factory=set)
 
 
 # --------------------------------------------------------------------------- the record walk
@@ -286,44 +285,36 @@ def _within_limits(w: _Walk, chunk: Chunk, limits: McapLimits, total: int) -> st
 
 def _opened(w: _Walk, limits: McapLimits, threads: int):
     """Yield (offset, item, records, problem) for every chunk and loose message, in file
-    order; with threads > 1, chunks are decompressed ahead in a thread pool (bounded by
-    _AHEAD_BYTES of declared sizes)."""
-    total, queue = 0, deque()
-
-    def admitted(offset, item, submit):
-        nonlocal total
-        if isinstance(item, Message):
-            return offset, item, None, None
-        problem = _within_limits(w, item, limits, total)
-        if problem is not None:
-            return offset, item, None, problem
-        total += item.uncompressed_size
-        return offset, item, submit(item), None
-
-    if threads <= 1 or sum(isinstance(i, Chunk) for _, i in w.items) < 2:
+    order; with threads > 1, chunks are decompressed ahead in a thread pool (at most
+    4 x threads chunks and _AHEAD_BYTES of declared sizes in flight)."""
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    total = ahead = 0
+    queue: deque = deque()
+    try:
         for offset, item in w.items:
-            offset, item, opened, problem = admitted(offset, item, _open_chunk)
-            yield (offset, item, *(opened or (None, problem)))
-        return
-    with ThreadPoolExecutor(threads) as pool:
-        try:
-            ahead = 0
-            for offset, item in w.items:
-                queue.append(admitted(offset, item, lambda c: pool.submit(_open_chunk, c)))
-                ahead += getattr(item, "uncompressed_size", 0)
-                while queue and (ahead > _AHEAD_BYTES or len(queue) > 4 * threads):
-                    head = queue.popleft()
-                    ahead -= getattr(head[1], "uncompressed_size", 0)
-                    yield _result(head)
-            while queue:
+            work = problem = None
+            if isinstance(item, Chunk):
+                problem = _within_limits(w, item, limits, total)
+                if problem is None:
+                    total += item.uncompressed_size
+                    ahead += item.uncompressed_size
+                    work = pool.submit(_open_chunk, item) if pool else _open_chunk(item)
+            queue.append((offset, item, work, problem))
+            while queue and (pool is None or ahead > _AHEAD_BYTES or len(queue) > 4 * threads):
                 yield _result(queue.popleft())
-        finally:
+                ahead = sum(q[1].uncompressed_size for q in queue if q[2] is not None)
+        while queue:
+            yield _result(queue.popleft())
+    finally:
+        if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _result(entry):
-    offset, item, future, problem = entry
-    return (offset, item, *(future.result() if future is not None else (None, problem)))
+    offset, item, work, problem = entry
+    if work is None:
+        return offset, item, None, problem
+    return (offset, item, *(work.result() if isinstance(work, Future) else work))
 
 
 def _index(records: bytes, w: _Walk):
