@@ -882,12 +882,14 @@ def test_zstd_bombs_stay_within_the_limits():
     assert peak < 32 * 2**20, peak
     assert len(run.damage) == 3 and "mcap_max_chunk_bytes" in run.damage[0]
     assert all("the chunk header says 1000" in d for d in run.damage[1:])
+    assert run.recovered_fraction > 0.5  # the bomb over the limits is sized by its bytes
     # chunks within the per-chunk limit still stop at the total allowed for the file
     ratio = _bomb_file(cols, meta, {i: (8 * 2**20, _zeros_frame(8 * 2**20)) for i in (1, 2, 3)})
-    limits = McapLimits(max_chunk_bytes=16 * 2**20, max_decompressed_ratio=100.0)
+    limits = McapLimits(max_chunk_bytes=16 * 2**20, max_decompressed_ratio=20.0)
     run = read_mcap(io.BytesIO(ratio), "ratio.mcap", limits=limits)
-    assert sum("mcap_max_decompressed_ratio=100" in d for d in run.damage) >= 2
-    assert run.n_samples > 0
+    assert sum("mcap_max_decompressed_ratio=20" in d for d in run.damage) == 3
+    assert 3000 <= run.n_samples < 5000
+    assert run.recovered_fraction > 0.5  # sized by their bytes, not by what they declare
 
 
 def test_garbage_that_looks_like_a_chunk_costs_only_its_bytes():

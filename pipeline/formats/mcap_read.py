@@ -100,8 +100,7 @@ class _Walk:
     damage: list[str] = field(default_factory=list)
     lost_bytes: int = 0          # file bytes of damaged parts with no plausible declared size
     lost_uncompressed: int = 0   # declared uncompressed size of damaged chunks
-    chunk_bytes: int = 0         # compressed and declared bytes of the chunks found whose
-    chunk_declared: int = 0      # declared size is within the limits
+    chunk_declared: int = 0      # declared bytes of the chunks whose size is within the limits
     bound: float = 0.0           # decompressed bytes allowed (limits x file size)
     crc_missing: int = 0
 
@@ -215,7 +214,6 @@ def _walk(buf: bytes, path: str, limits: McapLimits) -> _Walk:
         elif isinstance(record, Chunk):
             w.items.append((pos, record))
             if record.uncompressed_size <= limits.max_chunk_bytes:  # a plausible size
-                w.chunk_bytes += len(record.data)
                 w.chunk_declared += record.uncompressed_size
         elif isinstance(record, Message):
             w.items.append((pos, record))
@@ -271,13 +269,16 @@ def _open_chunk(chunk: Chunk) -> tuple[bytes | None, str | None]:
     return out, None
 
 
+_OVER_LIMITS = "is over the limits: it "
+
+
 def _within_limits(w: _Walk, chunk: Chunk, limits: McapLimits, total: int) -> str | None:
     usize = chunk.uncompressed_size
     if usize > limits.max_chunk_bytes:
-        return (f"declares {usize} bytes uncompressed, more than "
+        return (f"{_OVER_LIMITS}declares {usize} bytes uncompressed, more than "
                 f"ingest.mcap_max_chunk_bytes={limits.max_chunk_bytes}")
     if total + usize > limits.max_decompressed_ratio * w.size:
-        return (f"would bring the decompressed total to {total + usize} bytes, more than "
+        return (f"{_OVER_LIMITS}would bring the decompressed total to {total + usize} bytes, more than "
                 f"ingest.mcap_max_decompressed_ratio={limits.max_decompressed_ratio:g} x the "
                 f"file's {w.size} bytes")
     return None
@@ -286,7 +287,8 @@ def _within_limits(w: _Walk, chunk: Chunk, limits: McapLimits, total: int) -> st
 def _opened(w: _Walk, limits: McapLimits, threads: int):
     """Yield (offset, item, records, problem) for every chunk and loose message, in file
     order; with threads > 1, chunks are decompressed ahead in a thread pool (at most
-    4 x threads chunks and _AHEAD_BYTES of declared sizes in flight)."""
+    4 x threads chunks and _AHEAD_BYTES of declared sizes in flight). A chunk over the limits
+    is not decompressed; its problem starts with _OVER_LIMITS."""
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     total = ahead = 0
     queue: deque = deque()
@@ -398,7 +400,9 @@ class _Sink:
 
     def __init__(self, w: _Walk, cid: int, capacity: int, valve_dtype):
         self.w, self.cid, self.count, self.k = w, cid, 0, 0
-        self.good_uncompressed = 0   # bytes of the chunks read (for the lost-sample estimate)
+        # compressed and uncompressed bytes of the chunks that held rig messages: the bytes
+        # per sample and compression ratio of the lost-sample estimate
+        self.good_compressed = self.good_uncompressed = 0
         self.out = {"t_ns": np.empty(capacity, np.int64),
                     **{name: np.empty(capacity, np.float64) for name in SIGNALS},
                     "valve": np.empty(capacity, valve_dtype)}
@@ -573,19 +577,18 @@ def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAUL
                 problem = f"holds malformed records ({exc})"
         if problem is not None:
             w.damage.append(f"{where} {problem}; skipped")
-            usize = item.uncompressed_size
-            if usize <= limits.max_chunk_bytes:
-                w.lost_uncompressed += usize
-            else:  # an implausible declared size: sized by its bytes instead
+            if problem.startswith(_OVER_LIMITS):  # a size not trusted: sized by its bytes
                 w.lost_bytes += len(item.data)
+            else:
+                w.lost_uncompressed += item.uncompressed_size
             continue
         if not item.uncompressed_crc:
             w.crc_missing += 1
         if sink is None and (cid := _rig_channel(w)) is not None:
             sink = _layout(w, cid)
-        if sink is not None:
+        if sink is not None and (mine := msgs[0] == sink.cid).any():
             sink.good_uncompressed += len(records)
-            mine = msgs[0] == sink.cid
+            sink.good_compressed += len(item.data)
             sink.add(records, msgs[1][mine], msgs[2][mine], msgs[3][mine], where)
     if sink is None:
         topics = sorted({ch.topic for ch in w.channels.values()})
@@ -620,18 +623,18 @@ def _logrun(w: _Walk, sink: _Sink) -> LogRun:
         notes.append(f"gauge pressures converted with p_atm_pa={p_atm:g}")
     return LogRun(format=sink.layout, meta=meta, t_ns=cols["t_ns"], t_absolute=True,
                   signals=signals, valve=cols["valve"], damage=w.damage,
-                  samples_lost_estimate=_lost_samples(w, n, sink.good_uncompressed),
+                  samples_lost_estimate=_lost_samples(w, n, sink),
                   notes=notes)
 
 
-def _lost_samples(w: _Walk, n: int, good_uncompressed: int) -> int:
-    """Samples estimated to be in the damaged parts, at the good chunks' bytes per sample:
-    damaged chunks by their declared uncompressed size, other damaged bytes at the file's
-    compression ratio. What a crashed logger never wrote cannot be counted."""
+def _lost_samples(w: _Walk, n: int, sink: _Sink) -> int:
+    """Samples estimated to be in the damaged parts, at the bytes per sample of the chunks
+    read: damaged chunks by their declared uncompressed size, other damaged bytes at those
+    chunks' compression ratio. What a crashed logger never wrote cannot be counted."""
     if not w.damage:
         return 0
-    if not n or not good_uncompressed:
+    if not n or not sink.good_uncompressed:
         return 1  # nothing readable to size the damage with: at least one sample lost
-    per_sample = good_uncompressed / n
-    unsized = w.lost_bytes * (w.chunk_declared or 1) / (w.chunk_bytes or 1)
+    per_sample = sink.good_uncompressed / n
+    unsized = w.lost_bytes * sink.good_uncompressed / (sink.good_compressed or 1)
     return int(round((w.lost_uncompressed + unsized) / per_sample))
