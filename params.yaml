@@ -2,6 +2,8 @@ model:
   # The paper's model (pipeline/model). Every parameter, its default and its reason: docs/model.md.
   # Pressures in Pa; supply pressures are read as gauge (supply_reference). Sets inherit from `base`.
   parameter_set: paper-figures     # the set `aircap simulate` uses unless told otherwise
+  # Each set may name its `solver`: lsoda (the default; the shipped data are made with it),
+  # dopri5 (compiled with numba, ~5x faster) or dopri5-python (its uncompiled reference); docs/model.md.
   sets:
     table1: {}                     # Table 1 literally; the open choices at their minimal values
     paper-figures:                 # reproduces the paper's simulation figures (docs/model.md)
@@ -29,6 +31,13 @@ model:
       static_extend_n: 30.0        # breakaway 1.5 x Coulomb
       static_retract_n: 54.0
       stribeck_velocity_m_s: 0.005
+    emulated-structural:           # a rig the model family does not contain (docs/model.md): tests only
+      base: emulated
+      energy_balance: true         # chamber and reservoir temperatures as states, not isothermal
+      chamber_heat_w_k: 0.5        # ~0.02 m2 of cylinder wall x ~25 W/(m2 K) forced convection
+      reservoir_heat_w_k: 1.0      # 2 L steel tank, ~0.09 m2 x ~10 W/(m2 K)
+      check_valve_cracking_pa: 2.0e+4   # non-return valves that open at 0.2 bar
+      rod_diameter_m: 0.012        # single rod on chamber B's side: annulus 6.9e-4 m2
 
 simulate:
   sample_rate_hz: 1000.0           # the virtual rig's logging rate
@@ -45,24 +54,33 @@ simulate:
       reservoir_initial_gauge_pa: [0.0, 0.5e+5, 1.0e+5, 1.5e+5, 2.0e+5, 2.5e+5, 3.0e+5, 3.5e+5, 4.0e+5]
 
 fit:
-  # step-response fits (pipeline/analysis/stepfit.py); times s, positions m
+  # one step run (pipeline/analysis/stepfit.py, stepmeasure.py; docs/fits.md); times s, m
   step:
-    pre_step_s: 0.05         # samples this long before the step enter the fit (pin x0)
-    window_s: 0.0            # fit window after the step; 0 = to the end of the run
-    theta_max_s: 1.0         # bounds of dead time and time constant
-    tau_min_s: 0.001
-    tau_max_s: 10.0
-    confidence: 0.95
-    phi_max: 0.999           # clip of the residual lag-1 autocorrelation
-    phi_systematic: 0.995    # raw lag-1 autocorrelation above this flags systematic_residuals
-    t63_tolerance_s: 0.02    # flag |tau_c - t63| above both of these
-    t63_tolerance_rel: 0.15
-    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end
+    pre_step_s: 0.05         # samples this long before the step enter the model fit (pin x0)
+    rest_s: 0.2              # rest before the step whose median is x0 (20 samples at 100 Hz)
+    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end stop
     settle_s: 0.1            # the last settle_s must move slower than settle_speed_m_s
-    settle_speed_m_s: 0.01
-    r2_min: 0.95
+    settle_speed_m_s: 0.01   #   (least-squares slope: 0.2 mm noise alone gives ~1 mm/s)
+    crossing_window_fraction: 0.15  # local fit spans +-15 % of the travel around a crossing
+    crossing_degree: 3       # cubic: coverage 0.95 / 0.94 at 1 kHz / 100 Hz (quadratic 0.91)
+    crossing_min_samples: 8  # at least this many samples in a crossing window
+    bootstrap_draws: 200     # residual-bootstrap draws per run (interval of tau_c)
+    bootstrap_seed: 20261216 # with the run's sample count: reproducible intervals
+    confidence: 0.95
+    model_tail_s: 0.1        # model window ends this long after arrival at the end stop
+    model_max_samples: 600   # the model is fitted on at most this many samples (thinned): 2x
+                             #   faster at 1 kHz, its tau_c moves < 0.1 ms
+    model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
+    model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
   knee:
+    # C_re's knee: the p_r0 where tau_c first exceeds its flat-region level by rise_fraction
+    # (docs/fits.md: chosen by measurement; the hinge and Kneedle are cross-checks)
+    flat_fraction_of_supply: 0.3   # levels p_r0 <= 0.3 P_s form the flat region (paper: flat
+                                   #   to about P_s / 2; 0.3 keeps two levels clear of the knee)
+    rise_fraction: 0.05      # 5 % above the flat level: 10x the tau_c noise of a run, and the
+                             #   emulated 5 bar curve is still within 1 % at 2 bar
+    interval_draws: 400      # Monte Carlo draws of the level values for the knee interval
     min_points: 5            # distinct p_r0 levels a curve needs
     grid_step_pa: 1000.0     # profile resolution over the knee location
     confidence: 0.95
@@ -82,6 +100,12 @@ ingest:
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
   threads: 2                   # threads per file: MCAP chunk decompression, PLC CSV slices
+  # Bounds on MCAP decompression (a zstd bomb must not take the memory; docs/ingest.md). A chunk
+  # over a bound is skipped as damage, the rest of the file is read.
+  mcap_max_chunk_bytes: 67108864     # 64 MiB declared uncompressed per chunk: writers close chunks
+                                     # at about 1 MiB (mcap's Python writer, ours); 64x headroom
+  mcap_max_decompressed_ratio: 50.0  # all chunks together at most 50x the file's size: rig logs
+                                     # decompress to 3-5x, a constant (degenerate) run to 17x
 
 emulate:
   # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:

@@ -33,7 +33,8 @@ STATUS_UNREADABLE = "unreadable"
 STATUS_INGEST_REJECTED = "ingest_rejected"
 
 STEP_COLUMNS_FIRST = ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
-                      "tau_c_hi_s", "t63_s", "status", "reason")
+                      "tau_c_hi_s", "tau_c_method", "tau_c_censored", "tau_c_lower_bound_s",
+                      "knee_role", "status", "reason", "interval_method")
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
 
     steps has one row per step run (and per inventory row that could not be read, with status
     "unreadable" or "ingest_rejected"); knee has one row per nominal supply pressure.
-    n_problems counts rows whose status is not "ok". Raises InputFileError if the inventory
+    n_problems counts rows whose status is not "ok" (stalled and censored runs included: they
+    still enter the knee, with knee_role "measured" or "censored"). Raises InputFileError if the inventory
     is missing or unreadable. For `aircap analyze`, which chains ingest -> kinematics -> fits.
     The runs go through `mapper` (map, or a pipeline.executor Executor; the same rows).
     """
@@ -109,7 +111,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
 
         here = Path(__file__).resolve().parents[1]
         cache = RunCache(cache_dir, fingerprint(params.step, [
-            here / "analysis" / "stepfit.py", here / "stages" / "fit.py",
+            here / "analysis" / "stepfit.py", here / "analysis" / "stepmeasure.py",
+            here / "stages" / "fit.py",
             here / "formats" / "parquet.py"]))
     records = [rec for rec in inv.to_dict("records") if rec.get("experiment", "") in ("step", "")]
     tasks = [(cache, ingest_dir / (rec.get("run_file", "") or
@@ -180,7 +183,10 @@ def run(args: argparse.Namespace) -> int:
                                                  mapper=mapper)
     write_tables(args.out, steps, knee)
     n_ok = len(steps) - n_problems
-    print(f"aircap fit: {len(steps)} step runs, {n_ok} fitted and used, {n_problems} excluded; "
+    roles = steps["knee_role"] if "knee_role" in steps.columns else steps["status"]
+    print(f"aircap fit: {len(steps)} step runs, {n_ok} ok, {n_problems} not ok; in the knee "
+          f"curves {int((roles == 'measured').sum())} measured, "
+          f"{int((roles == 'censored').sum())} censored (tau_c above T); "
           f"{int((knee['status'] == 'ok').sum())} of {len(knee)} supply pressures with a knee "
           f"-> {args.out}", file=sys.stderr)
     for rec in steps[steps["status"] != STATUS_OK].to_dict("records"):
