@@ -257,8 +257,8 @@ class Executor:
                     res = fut.result()
                 except KilledWorker as exc:
                     raise ExecutorError(
-                        f"task {i} of {len(tasks)} killed {self.pp.allowed_failures + 1} "
-                        f"dask workers ({exc}); the run it works on is not analysed") from None
+                        f"task {i} of {len(tasks)} killed every dask worker that ran it, as "
+                        f"many as the scheduler allows ({exc}); the stage stops") from None
                 except CancelledError as exc:          # the scheduler went away, or was reset
                     raise ExecutorError(f"task {i} of {len(tasks)} was cancelled by the dask "
                                         f"scheduler {self.scheduler} ({exc})") from None
