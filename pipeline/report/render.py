@@ -61,15 +61,48 @@ def render_html(context: dict) -> str:
     return environment().get_template(TEMPLATE).render(**ctx)
 
 
+_CREATED = re.compile(r"""<meta\s+name=["']dcterms\.created["']\s+content=["']"""
+                      r"""(\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2})Z["']""")
+_EPOCH_2000 = 946684800
+_SPAN_S = 20 * 365 * 86400
+
+
+def pdf_source_date_epoch(html: str) -> int:
+    """The time (s since 1970) stamped into the PDF's fonts: the report's build time from the
+    HTML's provenance (``dcterms.created``: SOURCE_DATE_EPOCH or the commit time of HEAD),
+    else a fixed time in 2000..2020 derived from the sha256 of the HTML. Never the clock."""
+    import datetime as dt
+
+    m = _CREATED.search(html)
+    if m:
+        stamp = dt.datetime.fromisoformat(m.group(1)).replace(tzinfo=dt.timezone.utc)
+        return int(stamp.timestamp())
+    digest = hashlib.sha256(html.encode("utf-8")).digest()
+    return _EPOCH_2000 + int.from_bytes(digest[:8], "big") % _SPAN_S
+
+
 def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     """PDF bytes of `html` rendered by WeasyPrint (print media; page size from the CSS).
 
     No network access is needed: the HTML references nothing external. The document's
-    identifier is the sha256 of the HTML, so identical HTML gives an identical PDF.
+    identifier is the sha256 of the HTML, so identical HTML gives an identical PDF. Fonts
+    subset by fontTools (when the HarfBuzz subset library is missing) carry a time in their
+    `head` table: SOURCE_DATE_EPOCH is set to `pdf_source_date_epoch(html)` while rendering
+    (and restored after), so that time is the report's, not the clock's.
     """
+    import os
+
     import weasyprint
 
     ident = hashlib.sha256(html.encode("utf-8")).hexdigest()[:32].encode()
     doc = weasyprint.HTML(string=html, base_url=base_url or str(TEMPLATE_DIR),
                           media_type="print")
-    return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False)
+    before = os.environ.get("SOURCE_DATE_EPOCH")
+    os.environ["SOURCE_DATE_EPOCH"] = str(pdf_source_date_epoch(html))
+    try:
+        return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False)
+    finally:
+        if before is None:
+            del os.environ["SOURCE_DATE_EPOCH"]
+        else:
+            os.environ["SOURCE_DATE_EPOCH"] = before
