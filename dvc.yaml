@@ -4,10 +4,22 @@ stages:
   simulate:
     cmd: aircap simulate --all --out processed/sim
     deps:
-      - pipeline/model
-      - pipeline/stages/simulate.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/formats/__init__.py
+      - pipeline/formats/atomic.py
       - pipeline/formats/mcap_block.py
       - pipeline/formats/rigblock.py
+      - pipeline/model/__init__.py
+      - pipeline/model/integrate.py
+      - pipeline/model/params.py
+      - pipeline/model/physics.py
+      - pipeline/model/scenarios.py
+      - pipeline/model/simulate.py
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/simulate.py
     params:
       - model
       - simulate
@@ -18,10 +30,14 @@ stages:
     deps:
       - raw
       - processed/sim
-      - pipeline/ingest
-      - pipeline/formats
-      - pipeline/schema.py
+      - pipeline/__init__.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
       - pipeline/stages/ingest.py
     params:
       - ingest
@@ -34,15 +50,24 @@ stages:
     cmd: aircap kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
     deps:
       - processed/ingest
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/kinematics.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/strokes.py
       - pipeline/analysis/stickslip.py
-      - pipeline/stages/kinematics.py
-      - pipeline/formats/parquet.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/parallel.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/kinematics.py
     params:
       - kinematics
     outs:
@@ -54,13 +79,21 @@ stages:
     cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
     deps:
       - processed/ingest
-      - pipeline/analysis/stepfit.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
-      - pipeline/stages/fit.py
-      - pipeline/formats/parquet.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/stepfit.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
     params:
       - fit
     outs:
@@ -75,21 +108,35 @@ stages:
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
-      - pipeline/analysis/validate.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/calibrate.py
       - pipeline/analysis/kinematics.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/strokes.py
-      - pipeline/analysis/stickslip.py
-      - pipeline/analysis/stepfit.py
       - pipeline/analysis/knee.py
-      - pipeline/model
-      - pipeline/stages/validate.py
-      - pipeline/stages/fit.py
-      - pipeline/memo.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/validate.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/model/__init__.py
+      - pipeline/model/integrate.py
+      - pipeline/model/params.py
+      - pipeline/model/physics.py
+      - pipeline/model/scenarios.py
+      - pipeline/model/simulate.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/parallel.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
+      - pipeline/stages/validate.py
     params:
       - validate
       - model
@@ -112,9 +159,26 @@ stages:
       - processed/ingest
       - processed/fit
       - processed/kinematics
-      - pipeline/nightly
-      - pipeline/stages/nightly.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
+      - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/dvcrun.py
+      - pipeline/nightly/intake.py
+      - pipeline/nightly/job.py
+      - pipeline/nightly/lock.py
+      - pipeline/nightly/params.py
+      - pipeline/nightly/progress.py
+      - pipeline/nightly/summary.py
+      - pipeline/nightly/trends.py
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/nightly.py
     params:
       - nightly
       - fit.knee
@@ -136,11 +200,27 @@ stages:
       - processed/trends
       - reference/paper-reference.yaml
       - params.yaml            # the report shows its hash and the values that differ from defaults
-      - pipeline/report
-      - pipeline/stages/report.py
-      - pipeline/memo.py
-      - pipeline/nightly/runcache.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
+      - pipeline/analysis/kinematics.py
+      - pipeline/analysis/knee.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/params.py
+      - pipeline/report
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
+      - pipeline/stages/report.py
     params:
       - report
     outs:
