@@ -82,6 +82,12 @@ ingest:
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
   threads: 2                   # threads per file: MCAP chunk decompression, PLC CSV slices
+  max_run_id_chars: 128        # runs/<run_id>.parquet + temporary names fit 255-byte file names
+  max_duration_s: 86400.0      # a run spanning more than a day has a wrong timestamp (2^63-1 ns)
+  min_supply_gauge_pa: 5.0e+4  # metadata supply below 0.5 bar: nothing moves (wrong unit?)
+  max_supply_gauge_pa: 1.2e+6  # above 12 bar: beyond the rated pressure of rig components
+  metadata_pressure_tolerance_pa: 2.0e+4   # metadata p_s / p_r0 vs measured before the step:
+  metadata_pressure_tolerance_rel: 0.1     #   sensor accuracy ~1 % of 10 bar + regulator set
 
 emulate:
   # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:

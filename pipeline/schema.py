@@ -38,7 +38,11 @@ SAMPLE_COLUMNS: tuple[Column, ...] = (
 SAMPLE_COLUMN_NAMES = tuple(c.name for c in SAMPLE_COLUMNS)
 SIGNAL_COLUMN_NAMES = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
 
-RUN_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")   # matched whole (fullmatch)
+#: a run_id names files (runs/<run_id>.parquet and temporary names beside it): file names are
+#: at most 255 bytes on common filesystems; params.yaml ingest.max_run_id_chars is the limit
+#: applied to logs, this the bound that limit must stay under
+RUN_ID_MAX_CHARS = 200
 EXPERIMENTS = ("cyclic", "step")
 EXHAUSTS = ("atmosphere", "reservoir")
 SOURCES = ("rig", "sim", "emulated")
@@ -50,17 +54,24 @@ RUN_METADATA_KEYS = (
 )
 
 
-def check_run_id(run_id: str) -> str:
-    """Return `run_id` if it is a plain name (letters, digits, '-', '_', '.'); raise otherwise.
+def check_run_id(run_id: str, max_chars: int = RUN_ID_MAX_CHARS) -> str:
+    """Return `run_id` if it is a plain name (letters, digits, '-', '_', '.') of at most
+    `max_chars` characters; raise SchemaError otherwise.
 
-    Rejects path separators, '..' and empty names, so a run id can never escape an output folder.
+    Rejects path separators, '..', control characters (a trailing newline included) and empty
+    names, so a run id can never escape an output folder, and over-long names, so that the
+    file names made from it fit the filesystem.
     """
-    if not isinstance(run_id, str) or not RUN_ID_RE.match(run_id) or ".." in run_id:
+    if not isinstance(run_id, str) or not RUN_ID_RE.fullmatch(run_id) or ".." in run_id:
         raise SchemaError(f"run_id {run_id!r} is not a plain name (letters, digits, '-', '_', '.')")
+    if len(run_id) > min(max_chars, RUN_ID_MAX_CHARS):
+        raise SchemaError(f"run_id has {len(run_id)} characters (first 40: {run_id[:40]!r}); "
+                          f"at most {min(max_chars, RUN_ID_MAX_CHARS)} allowed (file names)")
     return run_id
 
 
-def check_metadata(meta: dict[str, str]) -> dict[str, str]:
+def check_metadata(meta: dict[str, str], *, max_run_id_chars: int = RUN_ID_MAX_CHARS
+                   ) -> dict[str, str]:
     """Check the required run metadata keys and their allowed values; return `meta` unchanged.
 
     Raises SchemaError naming the first missing key or bad value.
@@ -71,7 +82,7 @@ def check_metadata(meta: dict[str, str]) -> dict[str, str]:
         missing.append("reservoir_initial_gauge_pa")
     if missing:
         raise SchemaError(f"missing required run metadata: {', '.join(missing)}")
-    check_run_id(meta["run_id"])
+    check_run_id(meta["run_id"], max_run_id_chars)
     if meta["experiment"] not in EXPERIMENTS:
         raise SchemaError(f"experiment={meta['experiment']!r}; expected one of {EXPERIMENTS}")
     if meta["exhaust"] not in EXHAUSTS:

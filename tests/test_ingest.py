@@ -344,17 +344,14 @@ def test_unreadable_and_missing_files_are_rejected_with_the_os_reason(tmp_path, 
     meta, cols = synthetic_run(1000)
     good = _write(tmp_path / "locked.mcap", "block", meta, cols)
     os.symlink(tmp_path / "nowhere.mcap", tmp_path / "dangling.mcap")
-    import builtins
+    real_open = os.open
 
-    import pipeline.formats.sniff as sniff
-    real_open = builtins.open
-
-    def no_permission(path, *a, **k):
+    def no_permission(path, *a, **k):  # root may open anything: the refusal is simulated
         if str(path).endswith("locked.mcap"):
             raise PermissionError(13, "Permission denied", str(path))
         return real_open(path, *a, **k)
 
-    monkeypatch.setattr(sniff, "open", no_permission, raising=False)
+    monkeypatch.setattr(os, "open", no_permission)
     summary = ingest_paths([good, tmp_path / "dangling.mcap", tmp_path / "absent.csv"],
                            tmp_path / "out", PARAMS)
     reasons = dict(zip(summary.inventory["file"], summary.inventory["reason"]))

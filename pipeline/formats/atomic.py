@@ -22,7 +22,7 @@ def atomic_open(path: str | Path, mode: str = "wb", **kwargs) -> Iterator[IO]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path.name), suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; outputs are ordinary files
         with os.fdopen(fd, mode, **kwargs) as fh:
@@ -34,6 +34,16 @@ def atomic_open(path: str | Path, mode: str = "wb", **kwargs) -> Iterator[IO]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+#: characters of the final name kept in a temporary name: ".<name>.XXXXXXXX.tmp" then stays
+#: under the 255-byte limit of file names for any final name that fits itself
+_TMP_NAME_CHARS = 120
+
+
+def _tmp_prefix(name: str) -> str:
+    """Prefix of the temporary name beside `name` (hidden, recognizable, never too long)."""
+    return f".{name[:_TMP_NAME_CHARS]}."
 
 
 def _umask() -> int:
@@ -59,7 +69,7 @@ def place_file(src: str | Path, dst: str | Path) -> None:
     with contextlib.suppress(OSError):
         if os.path.samefile(src, dst):
             return  # already that file (rename between two links of one inode is a no-op)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(dst.name), suffix=".tmp", dir=dst.parent)
     os.close(fd)
     os.unlink(tmp)
     try:

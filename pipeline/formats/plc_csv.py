@@ -109,7 +109,9 @@ def write_plc_csv(text_stream: TextIO, meta: dict[str, str], columns: dict[str, 
 _HEADER_CELL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*(?:\[\s*([^\]]*?)\s*\])?\s*$")
 _NAME_TO_COLUMN = {v.lower(): k for k, v in HEADER_NAMES.items()}
 REQUIRED = ("t_ns", "x_m", "p_a_pa", "p_b_pa", "p_s_pa", "valve")
-PROBE_BYTES = 1 << 16
+#: the metadata block and header row are searched this far: notes are free text and may be
+#: long, but not without bound (a file of comment lines is not a log)
+HEADER_BYTES = 1 << 20
 _INT_LIMIT = 2.0 ** 62   # |time in ns| and |valve| beyond this do not fit int64 safely
 SLICE_BYTES = 16 << 20  # data rows parsed per pandas call
 DEFAULT_THREADS = 2
@@ -133,7 +135,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     """
     data = _contents(stream)
     bom = data[:3] == b"\xef\xbb\xbf"
-    head = data[3 if bom else 0:PROBE_BYTES]
+    head = data[3 if bom else 0:HEADER_BYTES]
     lines = head.split(b"\n")
     meta: dict[str, str] = {}
     notes: list[str] = []
@@ -144,6 +146,8 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
             line = raw.decode("utf-8").rstrip("\r")
         except UnicodeDecodeError:
             raise InputFileError(path, f"line {i + 1} is not UTF-8 text") from None
+        if "\x00" in line:
+            raise InputFileError(path, f"line {i + 1} holds a NUL byte: not a text line")
         if line.startswith("#"):
             body = line[1:].strip()
             if "=" in body:
@@ -164,7 +168,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
         break
     if header is None:
         raise InputFileError(path, "no header row (only metadata lines, or the first "
-                                   f"{PROBE_BYTES} bytes hold no complete line)")
+                                   f"{HEADER_BYTES} bytes hold no complete line)")
     header_line_no, header_text = header
     sep = ";" if ";" in header_text else ","
     cells = header_text.split(sep)
@@ -197,12 +201,10 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     if missing:
         raise InputFileError(path, f"header row: missing column(s) {', '.join(missing)} "
                                    f"(found {header_text.strip()!r})")
-    decimal = "."
-    if sep == ";":
-        sample = b"\n".join(lines[header_line_no + 1:-1])
-        if b"," in sample:
-            decimal = ","
     body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1]) + (3 if bom else 0)
+    decimal = "."
+    if sep == ";" and data.find(b",", body_start) >= 0:
+        decimal = ","  # anywhere in the data rows: it may first appear late in the file
     p_atm = p_atm_from_meta(meta, path)
     # file units -> SI: (multiply by, divide by, add); time to integer ns
     units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else 1e9, 1.0, 0.0),
@@ -365,7 +367,10 @@ class _Body:
         return pd.read_csv(_SliceReader(memoryview(self.data)[c.lo:c.hi]), sep=self.sep,
                            decimal=self.decimal, header=None, index_col=False,
                            usecols=None if all_columns else self.usecols, encoding="utf-8",
-                           engine="c", skip_blank_lines=True, quoting=csv.QUOTE_NONE, **kw)
+                           engine="c", skip_blank_lines=True, quoting=csv.QUOTE_NONE,
+                           # only an empty field is a dropout: 'NA', 'null', '#N/A' ... are
+                           # not numbers and reject the file (pandas would read them as NaN)
+                           keep_default_na=False, na_values=[""], **kw)
 
     def _parse_into(self, c: _Rows, at: int, names: list[str], units: dict, out: dict) -> list:
         """Parse slice `c` into rows at.. of `out`, converted; return the bad values found:

@@ -13,9 +13,11 @@ DVC's outputs so that it survives `dvc repro` deleting them.
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import stat
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,44 +68,62 @@ class IngestSummary:
 
 # --------------------------------------------------------------------------- inputs
 
-def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str]]:
+def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str], dict[str, str]]:
     """Expand files and folders into the list of inputs, in a stable order.
 
     A file given by name is always an input. A folder is searched, unless its name ends in
     .mcap or .csv (then it is an input, rejected as a directory). Under a folder, files (and
     directories) whose name ends in .mcap or .csv (any case) are inputs, sorted by path;
-    hidden entries and other names are returned in the second list as ignored.
-    A path that does not exist is an input (rejected with "cannot be opened").
+    hidden entries and other names are returned in the second list as ignored. Symbolic
+    links to folders are followed (a folder reached twice, e.g. by a link loop, is searched
+    once). A path that does not exist is an input (rejected with "cannot be opened").
+
+    Nothing is skipped silently: a folder that cannot be listed is an input too, and the
+    third value maps it (as str) to the reason, so that it gets a rejected inventory row.
     """
     inputs: list[Path] = []
     ignored: list[str] = []
+    problems: dict[str, str] = {}
     for given in paths:
         p = Path(given)
         if not p.is_dir() or p.name.lower().endswith(LOG_SUFFIXES):
             inputs.append(p)  # a directory named like a log is rejected as such
             continue
         found: list[Path] = []
-        for root, dirs, files in os.walk(p):
-            dirs.sort()
-            keep_dirs = []
-            for d in dirs:
-                if d.startswith("."):
-                    ignored.append(str(Path(root) / d) + "/ (hidden)")
-                elif d.lower().endswith(LOG_SUFFIXES):
-                    found.append(Path(root) / d)
-                else:
-                    keep_dirs.append(d)
-            dirs[:] = keep_dirs
-            for name in sorted(files):
-                full = Path(root) / name
-                if name.startswith("."):
-                    ignored.append(f"{full} (hidden)")
-                elif name.lower().endswith(LOG_SUFFIXES):
-                    found.append(full)
-                else:
-                    ignored.append(f"{full} (not .mcap/.csv)")
+        _walk(p, found, ignored, problems, set())
         inputs.extend(sorted(found, key=lambda q: q.parts))
-    return inputs, ignored
+    return inputs, ignored, problems
+
+
+def _walk(folder: Path, found: list[Path], ignored: list[str], problems: dict[str, str],
+          seen: set[tuple[int, int]]) -> None:
+    try:
+        st = folder.stat()
+        if (st.st_dev, st.st_ino) in seen:
+            ignored.append(f"{folder}/ (a folder already searched: symbolic link loop?)")
+            return
+        seen.add((st.st_dev, st.st_ino))
+        with os.scandir(folder) as it:
+            entries = sorted(it, key=lambda e: e.name)
+    except OSError as exc:
+        found.append(folder)
+        problems[str(folder)] = (f"folder cannot be listed ({exc.strerror or exc}): "
+                                 "the logs in it are not read")
+        return
+    for e in entries:
+        full = Path(e.path)
+        try:
+            is_dir = e.is_dir()  # follows a symbolic link
+        except OSError:
+            is_dir = False
+        if e.name.startswith("."):
+            ignored.append(f"{full}{'/' if is_dir else ''} (hidden)")
+        elif e.name.lower().endswith(LOG_SUFFIXES):
+            found.append(full)  # a file, or a directory named like a log (rejected as such)
+        elif is_dir:
+            _walk(full, found, ignored, problems, seen)
+        else:
+            ignored.append(f"{full} (not .mcap/.csv)")
 
 
 def code_fingerprint() -> str:
@@ -135,13 +155,15 @@ class _Cache:
                 self.stat_index = {}
 
     def sha256(self, path: Path) -> str:
-        """sha256 of `path`, reused from the stat index when size, mtime and inode match."""
+        """sha256 of `path`, reused from the stat index when size, mtime, inode and ctime
+        match (ctime too: an in-place rewrite can keep size, mtime and inode, but every
+        write and utime moves the ctime, which no user call can set back)."""
         st = path.stat()
         key = str(path.resolve())
-        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
         hit = self.stat_index.get(key)
-        if self.root is not None and hit and hit[:3] == sig:
-            return hit[3]
+        if self.root is not None and hit and len(hit) == 5 and hit[:4] == sig:
+            return hit[4]
         digest = file_sha256(path)
         if self.root is not None:
             self.stat_index[key] = sig + [digest]
@@ -244,6 +266,15 @@ def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
 
 # --------------------------------------------------------------------------- many files
 
+def _regular_file(path: Path) -> bool:
+    """True for a regular file (after symbolic links); False for a FIFO, socket, device,
+    folder or a missing path, which must not be opened for hashing (a FIFO blocks)."""
+    try:
+        return stat.S_ISREG(path.stat().st_mode)
+    except OSError:
+        return False
+
+
 def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestParams, *,
                  cache_dir: str | Path | None = None) -> IngestSummary:
     """Ingest files and folders into `out_dir`; return the summary (see module docstring).
@@ -259,14 +290,19 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
     runs_dir.mkdir(parents=True, exist_ok=True)
     cache = _Cache(Path(cache_dir) if cache_dir is not None else None,
                    f"{params.fingerprint()}{code_fingerprint()}"[:24])
-    inputs, ignored = find_inputs(paths)
+    inputs, ignored, problems = find_inputs(paths)
     rows, seen, produced = [], {}, set()
     hits = 0
     for path in inputs:
         shown = str(path)
         sha, size = "", 0
         cached = None
-        if path.is_file():
+        if shown in problems:
+            rows.append({"file": shown, "status": REJECTED, "format": "unknown",
+                         "recovered_fraction": 0.0, "n_samples": 0,
+                         "reason": problems[shown], "sha256": "", "size_bytes": 0})
+            continue
+        if _regular_file(path):
             try:
                 size = path.stat().st_size
                 sha = cache.sha256(path)
@@ -291,14 +327,22 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
                 row.update(status=REJECTED, n_samples=0, recovered_fraction=0.0,
                            reason=f"run_id {run_id!r} is already used by {seen[run_id]}")
             else:
-                seen[run_id] = shown
                 dst = runs_dir / f"{run_id}.parquet"
-                if src is not None:
-                    place_file(src, dst)
+                try:
+                    if src is not None:
+                        place_file(src, dst)
+                    else:
+                        write_run(dst, meta, samples)
+                except OSError as exc:
+                    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                        raise  # the output cannot be written: the whole ingest cannot run
+                    row.update(status=REJECTED, n_samples=0, recovered_fraction=0.0,
+                               reason=f"its run file {dst.name!r} cannot be written "
+                                      f"({exc.strerror or exc})")
                 else:
-                    write_run(dst, meta, samples)
-                row["run_file"] = f"{RUNS_DIR}/{run_id}.parquet"
-                produced.add(dst.name)
+                    seen[run_id] = shown
+                    row["run_file"] = f"{RUNS_DIR}/{run_id}.parquet"
+                    produced.add(dst.name)
         rows.append(row)
     for stale in runs_dir.glob("*.parquet"):
         if stale.name not in produced:

@@ -103,9 +103,10 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     # --- metadata
     try:
-        check_metadata(meta)
+        check_metadata(meta, max_run_id_chars=params.max_run_id_chars)
     except SchemaError as exc:
         rejected.append(f"metadata: {exc}")
+    rejected.extend(_metadata_ranges(meta, params))
     if not str(meta.get("source", "")).strip():
         notes.append("metadata has no source; assumed 'rig'")
         meta["source"] = "rig"
@@ -131,8 +132,18 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
     dt = None  # np.diff of the final t_ns, reused by time_findings
     if n == 0:
         rejected.append("no samples")
-    # --- time: duplicates, order
+    # --- time: span first (python ints: np.diff could overflow int64 beyond it), then order
+    span_ok = True
     if n > 1:
+        lo, hi = int(t_ns.min()), int(t_ns.max())
+        if hi - lo > params.max_duration_s * 1e9:
+            span_ok = False
+            k = int(np.argmax(t_ns)) if hi - int(t_ns[0]) >= int(t_ns[0]) - lo else \
+                int(np.argmin(t_ns))
+            rejected.append(f"time spans {(hi - lo) / 1e9:.6g} s, more than max_duration_s="
+                            f"{params.max_duration_s:g}: a wrong timestamp (sample {k}, t_ns "
+                            f"{int(t_ns[k])})")
+    if n > 1 and span_ok:
         dt = np.diff(t_ns)
         if not np.all(dt > 0):
             dup = _duplicates(run)
@@ -170,7 +181,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
             if inf.any():
                 k = _first(inf)
                 rejected.append(f"column {name}: {int(inf.sum())} infinite value(s), first at "
-                                f"sample {k} ({col[k]!r})")
+                                f"sample {k} ({float(col[k])})")
             nan = np.isnan(col)
             n_nan = int(nan.sum())
             if n_nan == n:
@@ -192,12 +203,13 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
                 else:
                     notes.append(msg)
         findings["n_dropouts"] = n_dropouts
-        rejected.extend(_physical_checks(signals, meta, params))
+        rejected.extend(_physical_checks(signals, meta, params, valve))
 
     # --- length
     time_ok = not any(r.startswith("time not") for r in rejected)
-    tf = (time_findings(t_ns, params.gap_factor, dt=dt) if time_ok
-          else time_findings(np.sort(t_ns), params.gap_factor))
+    tf = (time_findings(t_ns, params.gap_factor, dt=dt) if time_ok and span_ok
+          else time_findings(np.sort(t_ns), params.gap_factor) if span_ok
+          else time_findings(t_ns[:1], params.gap_factor))
     findings.update(tf)
     if n and (n < params.min_samples or tf["duration_s"] < params.min_duration_s):
         rejected.append(f"run too short: {n} sample(s) over {tf['duration_s']:.3g} s; at least "
@@ -228,6 +240,59 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 _MEDIAN_SAMPLES = 100_000
 
 
+def _metadata_ranges(meta: dict[str, str], params: IngestParams) -> list[str]:
+    """Metadata pressures that cannot be right whatever was measured."""
+    out = []
+    supply = _float_meta(meta, "supply_gauge_pa")
+    if supply is not None and not (params.min_supply_gauge_pa <= supply
+                                   <= params.max_supply_gauge_pa):
+        out.append(f"metadata: supply_gauge_pa={supply:.6g} Pa is outside "
+                   f"[{params.min_supply_gauge_pa:g}, {params.max_supply_gauge_pa:g}] Pa "
+                   "(min/max_supply_gauge_pa): wrong unit?")
+    p_r0 = _float_meta(meta, "reservoir_initial_gauge_pa")
+    if p_r0 is not None:
+        tol = params.metadata_pressure_tolerance_pa
+        top = (supply if supply is not None else params.max_supply_gauge_pa) + tol
+        if not -tol <= p_r0 <= top:
+            out.append(f"metadata: reservoir_initial_gauge_pa={p_r0:.6g} Pa is outside "
+                       f"[{-tol:g}, {top:.6g}] Pa (between atmosphere and the supply, "
+                       "+- metadata_pressure_tolerance_pa): wrong unit?")
+    return out
+
+
+def _before_step(valve: np.ndarray) -> slice:
+    """The samples before the first valve change (the step), at least the first one."""
+    if valve.size == 0:
+        return slice(0, 0)
+    change = np.flatnonzero(valve != valve[0])
+    end = int(change[0]) if change.size else valve.size
+    return slice(max(0, end - _MEDIAN_SAMPLES), max(end, 1))
+
+
+def _metadata_vs_measured(signals: dict[str, np.ndarray], valve: np.ndarray,
+                          meta: dict[str, str], params: IngestParams, p_atm: float,
+                          skip: set[str]) -> list[str]:
+    """Metadata supply and initial reservoir pressure against the sensors before the step."""
+    out = []
+    window = _before_step(valve)
+    for key, col in (("supply_gauge_pa", "p_s_pa"), ("reservoir_initial_gauge_pa", "p_r_pa")):
+        nominal = _float_meta(meta, key)
+        if nominal is None or col in skip:
+            continue
+        values = signals[col][window]
+        if not np.isfinite(values).any():
+            continue  # no sensor (or only dropouts) there: nothing to compare with
+        measured = float(np.nanmedian(values)) - p_atm
+        tol = (params.metadata_pressure_tolerance_pa
+               + params.metadata_pressure_tolerance_rel * abs(nominal))
+        if abs(measured - nominal) > tol:
+            out.append(f"metadata {key}={nominal:.6g} Pa disagrees with the measured {col} "
+                       f"before the step ({measured:.6g} Pa gauge, median of samples "
+                       f"{window.start}-{window.stop - 1}) by more than {tol:.6g} Pa "
+                       "(metadata_pressure_tolerance_pa/_rel)")
+    return out
+
+
 def _subsample(col: np.ndarray) -> np.ndarray:
     """Every k-th value, at most about 100 000: enough for the medians of the gauge checks."""
     step = max(1, col.size // _MEDIAN_SAMPLES)
@@ -235,7 +300,7 @@ def _subsample(col: np.ndarray) -> np.ndarray:
 
 
 def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
-                     params: IngestParams) -> list[str]:
+                     params: IngestParams, valve: np.ndarray) -> list[str]:
     """Impossible values and gauge/absolute confusion; one message per problem found."""
     out = []
     for name in PRESSURES:
@@ -269,6 +334,9 @@ def _physical_checks(signals: dict[str, np.ndarray], meta: dict[str, str],
         elif abs(med - (expected + p_atm)) < abs(med - expected):
             out.append(f"column p_s_pa: median {med:.6g} Pa is near nominal supply + 2 p_atm "
                        f"({expected + p_atm:.6g} Pa): absolute values labelled gauge")
+    flagged = {name for name in PRESSURES if any(m.startswith(f"column {name}") for m in out)}
+    if not any(m.startswith("metadata") for m in _metadata_ranges(meta, params)):
+        out.extend(_metadata_vs_measured(signals, valve, meta, params, p_atm, flagged))
     # The lower chamber is vented to atmosphere (or the reservoir): never near 0 Pa absolute.
     low = np.fmin(_subsample(signals["p_a_pa"]), _subsample(signals["p_b_pa"]))
     if np.isfinite(low).any():

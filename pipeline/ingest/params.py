@@ -25,6 +25,17 @@ class IngestParams:
     min_samples, min_duration_s : a run shorter than this is rejected ("shorter than one
         stroke": at the paper's 0.3-0.4 m/s a full stroke takes about a second).
     threads : threads for decompressing MCAP chunks and for parsing the slices of a PLC CSV.
+    max_run_id_chars : longer run ids are rejected (runs/<run_id>.parquet and the temporary
+        names beside it must fit the filesystem's 255-byte names; at most
+        pipeline.schema.RUN_ID_MAX_CHARS).
+    max_duration_s : a run whose times span more than this is rejected (a wrong timestamp,
+        e.g. 2^63-1 ns, not a pause); it also bounds the interval arithmetic in int64.
+    min_supply_gauge_pa, max_supply_gauge_pa : metadata supply_gauge_pa outside this range
+        is rejected as implausible (wrong unit, 1e308).
+    metadata_pressure_tolerance_pa, metadata_pressure_tolerance_rel : metadata
+        supply_gauge_pa and reservoir_initial_gauge_pa must agree with the measured p_s / p_r
+        before the first valve change (the step) within tolerance_pa + tolerance_rel x the
+        value, or the run is rejected naming both values (bar written as Pa, 3.5 for 3.5e5).
     """
 
     position_tolerance_m: float = 0.01
@@ -36,6 +47,12 @@ class IngestParams:
     min_samples: int = 50
     min_duration_s: float = 0.5
     threads: int = 2
+    max_run_id_chars: int = 128
+    max_duration_s: float = 86400.0
+    min_supply_gauge_pa: float = 0.5e5
+    max_supply_gauge_pa: float = 1.2e6
+    metadata_pressure_tolerance_pa: float = 0.2e5
+    metadata_pressure_tolerance_rel: float = 0.1
 
     def check(self, where: str) -> None:
         """Raise ParamsError naming the parameter if a value is out of its range."""
@@ -58,6 +75,20 @@ class IngestParams:
             raise ParamsError(f"{where}.min_samples={self.min_samples!r} must be >= 2")
         if self.min_duration_s < 0:
             raise ParamsError(f"{where}.min_duration_s={self.min_duration_s!r} must be >= 0")
+        from pipeline.schema import RUN_ID_MAX_CHARS
+
+        if not 1 <= self.max_run_id_chars <= RUN_ID_MAX_CHARS:
+            raise ParamsError(f"{where}.max_run_id_chars={self.max_run_id_chars!r} must be in "
+                              f"1..{RUN_ID_MAX_CHARS} (file names)")
+        if not 0 < self.max_duration_s <= 9.0e9:  # int64 ns hold +-292 years
+            raise ParamsError(f"{where}.max_duration_s={self.max_duration_s!r} must be in "
+                              "(0, 9e9]")
+        if not 0 <= self.min_supply_gauge_pa < self.max_supply_gauge_pa:
+            raise ParamsError(f"{where}: min_supply_gauge_pa={self.min_supply_gauge_pa!r} and "
+                              f"max_supply_gauge_pa={self.max_supply_gauge_pa!r} must satisfy "
+                              "0 <= min < max")
+        if self.metadata_pressure_tolerance_pa < 0 or self.metadata_pressure_tolerance_rel < 0:
+            raise ParamsError(f"{where}.metadata_pressure_tolerance_pa/_rel must be >= 0")
         if not 1 <= self.threads <= 64:
             raise ParamsError(f"{where}.threads={self.threads!r} must be in 1..64")
 

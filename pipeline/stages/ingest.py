@@ -2,11 +2,13 @@
 
 Writes OUT/inventory.csv (one row per input file: status ok/recovered/rejected and the reason)
 and OUT/runs/<run_id>.parquet. Exit status: 0 every file ok; 1 some files rejected or only
-partly recovered (0 with --exit-zero, for dvc repro); 2 could not run.
+partly recovered (0 with --exit-zero, for dvc repro); 2 could not run (a given path does
+not exist, bad parameters, the output cannot be written).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from pipeline.ingest import IngestParams, IngestSummary, ingest_paths, load_runs
@@ -40,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    missing = [p for p in args.paths if not os.path.exists(p)]
+    if missing:  # a mistyped path: could not run (2), rather than one rejected row (1)
+        print(f"aircap ingest: error: no such file or folder: {', '.join(missing)}",
+              file=sys.stderr)
+        return 2
     summary = ingest(args.paths, args.out, load_params(args.params), cache_dir=args.cache)
     inv = summary.inventory
     if inv.empty:
