@@ -90,7 +90,7 @@ def test_identical_file_is_removed_from_drop_and_a_clash_is_left(tmp_path):
     assert (drop / "clash.csv").is_file() and (dest / "clash.csv").read_bytes() == before
 
 
-def test_cross_filesystem_copy_is_verified_and_leaves_no_partial(tmp_path, monkeypatch):
+def test_every_intake_is_a_verified_copy_linked_under_its_final_name(tmp_path, monkeypatch):
     drop, dest = tmp_path / "drop", tmp_path / "raw"
     _put(MCAP, drop / "a.mcap")
     real_link = os.link
@@ -98,14 +98,12 @@ def test_cross_filesystem_copy_is_verified_and_leaves_no_partial(tmp_path, monke
 
     def link(src, dst, *a, **k):
         calls.append(Path(src).name)
-        if Path(src).parent == drop:             # drop -> raw: another filesystem
-            raise OSError(errno.EXDEV, "Invalid cross-device link")
         return real_link(src, dst, *a, **k)
 
     monkeypatch.setattr(os, "link", link)
     res = _take(drop, dest)
-    assert res["a.mcap"].action == ik.TAKEN_IN and calls[0] == "a.mcap"
-    assert calls[1].startswith(ik.TMP_PREFIX)    # the verified copy is linked, never renamed over
+    assert res["a.mcap"].action == ik.TAKEN_IN
+    assert len(calls) == 1 and calls[0].startswith(ik.TMP_PREFIX)  # never the drop inode
     assert (dest / "a.mcap").read_bytes() == MCAP.read_bytes()
     assert sorted(p.name for p in dest.iterdir()) == ["a.mcap"]
     assert not (drop / "a.mcap").exists()

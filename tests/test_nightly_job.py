@@ -289,7 +289,9 @@ def test_runs_killed_at_several_points_leave_no_partial_file_and_the_next_comple
     out = _kill_at(proj, drop, signal.SIGTERM, "warm-up", "--set", "nightly.prewarm_workers=1")
     assert "aircap nightly: interrupted" in out
     assert_no_partial_files(proj)
-    assert not (proj / "reports/nightly.json").exists()
+    interrupted = json.loads((proj / "reports/nightly.json").read_text())
+    assert interrupted["status"] == "interrupted" and interrupted["exit_status"] == 2
+    assert not (proj / "processed/history/ledger.json").exists()
     # kill -9 just after dvc started the ingest stage (the lock names dvc's process group)
     _kill_at(proj, drop, signal.SIGKILL, "ingest")
     assert_no_partial_files(proj)

@@ -1,4 +1,4 @@
-"""Drop-folder intake: decide which logs are ready and move them atomically into raw/.
+"""Drop-folder intake: decide which logs are ready and copy them atomically into raw/.
 
 A file in the drop folder is *ready* when it has not been modified for `min_age_minutes` and,
 for MCAP, ends with a footer record and the closing magic (a logger still writing has neither
@@ -6,12 +6,20 @@ yet). An MCAP without a footer that is older than `footer_grace_hours` is taken 
 (a logger that crashed: ingest recovers what it can and says so). Everything else waits for
 the next night, untouched.
 
-A ready file is moved to ``<raw_subdir>/<night>/<relative path>``: on one filesystem by a hard
-link under the final name (which never overwrites) and then removing the drop entry; across
-filesystems by a copy to a hidden temporary name in the target folder, fsync, sha256 check,
-the same no-clobber link, then removal from the drop folder. At every instant the file exists
-complete in the drop folder, in raw/, or in both; never half anywhere under a visible name.
-Both copies existing (a job killed between link and unlink) is finished by the next night.
+A ready file is copied to a hidden temporary name in ``<raw_subdir>/<night>/<relative
+path>``'s folder, fsynced, its sha256 checked against the drop file's, then hard-linked under
+the final name (which never overwrites) and removed from the drop folder. Always a copy, never
+a link to the drop file's inode: a logger that still holds the file open (its mtime looking
+old) keeps writing to its own inode, not to raw/. A file that changes while it is copied
+waits for the next night. At every instant the file exists complete in the drop folder, in
+raw/, or in both; never half anywhere under a visible name. Both copies existing (a job
+killed between link and unlink) is finished by the next night.
+
+Only regular files are taken in: symbolic links (whose target could be anything, anywhere)
+and FIFOs, sockets or devices (a FIFO blocks a reader) are rejected and left where they are;
+a subfolder that cannot be listed is reported unreadable and the rest is taken in. A file
+whose content is already in raw/ (under any name, per `known`) is a duplicate: the drop copy
+is removed and nothing is added.
 Nothing here reads params.yaml; the paths and limits are passed in.
 """
 from __future__ import annotations
@@ -20,6 +28,7 @@ import contextlib
 import errno
 import os
 import shutil
+import stat
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -90,30 +99,63 @@ def readiness(path: Path, now_s: float, min_age_s: float, footer_grace_s: float)
 
 
 def scan_drop(drop: Path, suffixes: tuple[str, ...]) -> tuple[list[Path], list[DropFile]]:
-    """Candidate logs under `drop` (recursive, sorted) and the ignored entries.
+    """Candidate logs under `drop` (recursive, sorted) and the entries that are not.
 
-    Hidden names (starting with '.') and other suffixes are ignored. Raises OSError if
-    `drop` cannot be listed.
+    The second list holds the ignored entries (hidden names, other suffixes), the rejected
+    ones (symbolic links, FIFOs, sockets, devices: never opened) and the subfolders that
+    cannot be listed (unreadable; the rest is still scanned). Raises OSError if `drop`
+    itself cannot be listed.
     """
     if not drop.is_dir():
         raise FileNotFoundError(errno.ENOENT, "drop folder does not exist", str(drop))
-    found, ignored = [], []
+    found: list[Path] = []
+    others: list[DropFile] = []
     low = tuple(s.lower() for s in suffixes)
+    _scan(drop, low, suffixes, found, others, top=True)
+    return found, others
 
-    def onerror(exc: OSError) -> None:
-        raise exc
 
-    for root, dirs, files in os.walk(drop, onerror=onerror):
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-        for name in sorted(files):
-            p = Path(root) / name
-            if name.startswith("."):
-                ignored.append(DropFile(str(p), IGNORED, "hidden"))
-            elif not name.lower().endswith(low):
-                ignored.append(DropFile(str(p), IGNORED, f"not one of {', '.join(suffixes)}"))
-            else:
-                found.append(p)
-    return found, ignored
+def _scan(folder: Path, low: tuple[str, ...], suffixes: tuple[str, ...], found: list[Path],
+          others: list[DropFile], top: bool = False) -> None:
+    try:
+        with os.scandir(folder) as it:
+            entries = sorted(it, key=lambda e: e.name)
+    except OSError as exc:
+        if top:
+            raise
+        others.append(DropFile(str(folder), UNREADABLE,
+                               f"folder cannot be listed: {exc.strerror or exc}"))
+        return
+    for e in entries:
+        p = Path(e.path)
+        if e.name.startswith("."):
+            others.append(DropFile(str(p), IGNORED, "hidden"))
+            continue
+        try:
+            st = os.lstat(p)
+        except OSError as exc:
+            others.append(DropFile(str(p), UNREADABLE, f"cannot read: {exc.strerror or exc}"))
+            continue
+        if stat.S_ISLNK(st.st_mode):
+            others.append(DropFile(str(p), REJECTED, "is a symbolic link: not followed; put "
+                                                     "the file itself in the drop folder"))
+        elif stat.S_ISDIR(st.st_mode):
+            _scan(p, low, suffixes, found, others)
+        elif not e.name.lower().endswith(low):
+            others.append(DropFile(str(p), IGNORED, f"not one of {', '.join(suffixes)}"))
+        elif not stat.S_ISREG(st.st_mode):
+            others.append(DropFile(str(p), REJECTED, f"is not a regular file "
+                                                     f"({_kind(st.st_mode)}): left there"))
+        else:
+            found.append(p)
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return name
+    return "not a plain file"
 
 
 def _fsync_dir(path: Path) -> None:
@@ -124,8 +166,16 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+class ChangedWhileCopied(Exception):
+    """The drop file's bytes changed while being copied (a logger still writing)."""
+
+
 def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
-    """Copy src to tmp, fsync, and check the copy's sha256. Removes tmp on any failure."""
+    """Copy src to tmp, fsync, and check the copy's sha256. Removes tmp on any failure.
+
+    Raises ChangedWhileCopied if the copy's sha256 is not `sha` (src changed meanwhile),
+    DiskFullError on ENOSPC / EDQUOT, OSError otherwise.
+    """
     try:
         with open(src, "rb") as fin, open(tmp, "xb") as fout:
             shutil.copyfileobj(fin, fout, 1 << 20)
@@ -133,7 +183,7 @@ def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
             fout.flush()
             os.fsync(fout.fileno())
         if file_sha256(tmp) != sha:
-            raise OSError(errno.EIO, "copy differs from the original (sha256)", str(tmp))
+            raise ChangedWhileCopied(str(src))
     except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
@@ -143,24 +193,26 @@ def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
         raise
 
 
-def move_into(src: Path, dst: Path, sha: str) -> None:
-    """Move `src` to `dst` without ever overwriting and without a partial `dst`.
+def _tmp_name(dst: Path) -> Path:
+    # the final name cut short: the temporary name must fit where the final one fits
+    return dst.parent / f"{TMP_PREFIX}{os.getpid()}-{dst.name[:100]}{TMP_SUFFIX}"
 
-    Raises FileExistsError if `dst` exists, DiskFullError on ENOSPC (src untouched), OSError.
+
+def move_into(src: Path, dst: Path, sha: str) -> None:
+    """Copy `src` to `dst` (a new inode), then remove `src`; never overwriting, never a
+    partial `dst`.
+
+    Raises FileExistsError if `dst` exists, ChangedWhileCopied if src changed while copied
+    (src untouched), DiskFullError on ENOSPC (src untouched), OSError.
     """
     dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(dst)
+    _copy_verified(src, tmp, sha)
     try:
-        os.link(src, dst)                      # same filesystem: atomic, no clobber
-    except OSError as exc:
-        if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
-            raise
-        tmp = dst.parent / f"{TMP_PREFIX}{os.getpid()}-{dst.name}{TMP_SUFFIX}"
-        _copy_verified(src, tmp, sha)
-        try:
-            os.link(tmp, dst)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+        os.link(tmp, dst)                      # atomic, no clobber
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
     _fsync_dir(dst.parent)
     src.unlink()
     _fsync_dir(src.parent)
@@ -179,17 +231,21 @@ def clean_partials(root: Path) -> list[str]:
 
 def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s: float,
             footer_grace_s: float, now_s: float | None = None,
-            on_file=None) -> list[DropFile]:
-    """Move every ready log from `drop` into `raw_dest` (keeping its path below `drop`).
+            known: dict[str, str] | None = None, on_file=None) -> list[DropFile]:
+    """Copy every ready log from `drop` into `raw_dest` (keeping its path below `drop`) and
+    remove it from `drop`.
 
-    Returns one DropFile per drop entry (ignored ones included). A file that is not ready
-    waits, an unreadable one is reported and left, a name already used in `raw_dest` by a
-    different file is rejected and left; an identical one is removed from the drop folder
-    (the copy in raw/ is the same bytes). `on_file(DropFile)` is called after each file.
-    Raises OSError if `drop` cannot be listed, DiskFullError if raw/ is full (files already
-    moved stay moved; the rest stay in the drop folder).
+    Returns one DropFile per drop entry (ignored, rejected and unreadable ones included). A
+    file that is not ready waits; an unreadable one is reported and left; a name already used
+    in `raw_dest` by a different file is rejected and left; a file identical to one already
+    in raw/ (the same name in `raw_dest`, or a sha256 in `known`: sha256 -> where it is, or
+    a file taken in earlier tonight) is removed from the drop folder as a duplicate.
+    `on_file(DropFile)` is called after each file. Raises OSError if `drop` cannot be
+    listed, DiskFullError if raw/ is full (files already moved stay moved; the rest stay in
+    the drop folder).
     """
     now_s = time.time() if now_s is None else now_s
+    known = dict(known or {})
     found, results = scan_drop(drop, suffixes)
     for src in found:
         rel = src.relative_to(drop)
@@ -215,11 +271,19 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
                         item.action = REJECTED
                         item.reason = (f"{dst} already exists with different content; "
                                        f"rename the file in the drop folder")
+                elif item.sha256 in known:
+                    src.unlink()
+                    item.action, item.raw_path = DUPLICATE, known[item.sha256]
+                    item.reason = (f"same content as {known[item.sha256]} already in raw/; "
+                                   "drop copy removed")
                 else:
                     move_into(src, dst, item.sha256)
                     item.action, item.raw_path = TAKEN_IN, str(dst)
+                    known[item.sha256] = str(dst)
         except DiskFullError:
             raise
+        except ChangedWhileCopied:
+            item.reason = "changed while being copied: still being written"
         except OSError as exc:
             if exc.errno in (errno.ENOSPC, errno.EDQUOT):
                 raise DiskFullError(exc.errno, f"no space left moving {src} into {dst.parent}",

@@ -255,121 +255,178 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             write_json(project / np_.summary_json, summary)
         return NightResult(EXIT_FAILED, message, summary, paths)
 
-    if lock.leftover_processes:
-        progress.log(f"stopped {lock.leftover_processes} process(es) left by a killed job")
-    raw_dest = project / np_.raw_subdir / night
-    for p in ik.clean_partials(project / np_.raw_subdir):
-        progress.log(f"removed a partial copy left by a killed job: {p}")
-    clean_prewarm(project / np_.ingest_cache)
-    _clean_atomic_leftovers(project, np_)
-    if clear_stale_dvc_rwlock(project):
-        progress.log("removed dvc's lock file left by a killed job's dvc (its processes are gone)")
+    def steps() -> NightResult:
+        where = _drop_overlaps(project, drop)
+        if where:
+            return fail(f"the drop folder {drop} {where}: it must be outside the project "
+                        f"{project} (intake would move the project's own files)")
+        if lock.leftover_processes:
+            progress.log(f"stopped {lock.leftover_processes} process(es) left by a killed job")
+        raw_dest = project / np_.raw_subdir / night
+        for p in ik.clean_partials(project / np_.raw_subdir):
+            progress.log(f"removed a partial copy left by a killed job: {p}")
+        clean_prewarm(project / np_.ingest_cache)
+        _clean_atomic_leftovers(project, np_)
+        if clear_stale_dvc_rwlock(project):
+            progress.log("removed dvc's lock file left by a killed job's dvc (its processes are gone)")
 
-    # 3. intake
-    try:
-        found, _ = ik.scan_drop(drop, np_.suffixes)
-    except OSError as exc:
-        return fail(f"cannot read the drop folder {drop}: {exc.strerror or exc}")
-    progress.step("intake", len(found))
-    try:
-        items = ik.take_in(drop, raw_dest, suffixes=np_.suffixes,
-                           min_age_s=np_.min_age_minutes * 60.0,
-                           footer_grace_s=np_.footer_grace_hours * 3600.0,
-                           now_s=now.timestamp(),
-                           on_file=lambda it: progress.advance(
-                               f"{Path(it.drop_path).name} {it.action}"))
-    except ik.DiskFullError as exc:
-        return fail(f"disk full: {exc.strerror}; no partial copy was left in raw/, files "
-                    f"already moved are complete there, the others are still in {drop}")
-    except OSError as exc:
-        return fail(f"intake failed: {exc}")
-    progress.close()
-    by_action: dict[str, list[ik.DropFile]] = {}
-    for it in items:
-        by_action.setdefault(it.action, []).append(it)
-    summary["waiting"] = [it.as_dict() for it in by_action.get(ik.WAITING, [])]
-    summary["ignored"] = [it.as_dict() for it in by_action.get(ik.IGNORED, [])]
-    summary["intake_problems"] = [it.as_dict() for it in items
-                                  if it.action in (ik.REJECTED, ik.UNREADABLE, ik.DUPLICATE)]
-    taken = [it for it in items if it.action == ik.TAKEN_IN]
-    for it in summary["intake_problems"]:
-        progress.log(f"{it['action']}: {it['drop_path']}: {it['reason']}")
-
-    # 4. warm-up of the ingest cache, in parallel
-    ledger_path = history / "ledger.json"
-    try:
-        ledger = read_json(ledger_path, {})
-    except ValueError as exc:
-        return fail(str(exc))
-    if run_dvc and np_.prewarm_workers > 0 and "ingest" in params:
-        fresh = [str(p) for p in _unreported_raw(project, np_, ledger)]
-        if fresh:
-            try:
-                prewarm(fresh, params["ingest"], project / np_.ingest_cache,
-                        np_.prewarm_workers, progress)
-            except OSError as exc:
-                if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-                    return fail(f"disk full while reading new logs into the ingest cache: "
-                                f"{exc}; raw/ and the drop folder are unchanged")
-                progress.log(f"warm-up skipped ({exc}); dvc repro reads the files itself")
-            except AircapError as exc:
-                progress.log(f"warm-up skipped ({exc}); dvc repro reads the files itself")
-            finally:
-                clean_prewarm(project / np_.ingest_cache)
-
-    # 5. the pipeline
-    if run_dvc:
-        names = stage_names(project)
-        progress.step("dvc repro (stages)", len(names) or None)
+        # 3. intake
         try:
-            res = run_dvc_repro(project, args=dvc_args, timeout_s=np_.dvc_timeout_s,
-                                on_child=lock.set_child,
-                                on_stage=lambda name, ran: progress.advance(
-                                    f"{name} {'running' if ran else 'unchanged'}"))
-        except FileNotFoundError as exc:
-            return fail(f"cannot start dvc: {exc}")
+            found, _ = ik.scan_drop(drop, np_.suffixes)
+        except OSError as exc:
+            return fail(f"cannot read the drop folder {drop}: {exc.strerror or exc}")
+        progress.step("intake", len(found))
+        try:
+            items = ik.take_in(drop, raw_dest, suffixes=np_.suffixes,
+                               known=_known_content(project, np_),
+                               min_age_s=np_.min_age_minutes * 60.0,
+                               footer_grace_s=np_.footer_grace_hours * 3600.0,
+                               now_s=now.timestamp(),
+                               on_file=lambda it: progress.advance(
+                                   f"{Path(it.drop_path).name} {it.action}"))
+        except ik.DiskFullError as exc:
+            return fail(f"disk full: {exc.strerror}; no partial copy was left in raw/, files "
+                        f"already moved are complete there, the others are still in {drop}")
+        except OSError as exc:
+            return fail(f"intake failed: {exc}")
         progress.close()
-        stamp = time.strftime("%H%M%S")
-        log_path = history / "logs" / f"{night}-{stamp}-dvc.log"
-        with contextlib.suppress(OSError):
-            atomic_write_text(log_path, "\n".join(res.lines) + "\n")
-        summary["dvc"] = {"returncode": res.returncode, "stages_run": res.stages_run,
-                          "stages_skipped": res.stages_skipped,
-                          "seconds": round(res.seconds, 3), "timed_out": res.timed_out,
-                          "log": str(log_path.relative_to(project))}
-        if res.returncode != 0:
-            disk = any("No space left" in line for line in res.lines)
-            why = "disk full" if disk else ("timed out" if res.timed_out else "failed")
-            return fail(f"dvc repro {why} (exit {res.returncode}); last lines:\n"
-                        f"{res.tail(8)}\nfull output: {log_path}")
+        by_action: dict[str, list[ik.DropFile]] = {}
+        for it in items:
+            by_action.setdefault(it.action, []).append(it)
+        summary["waiting"] = [it.as_dict() for it in by_action.get(ik.WAITING, [])]
+        summary["ignored"] = [it.as_dict() for it in by_action.get(ik.IGNORED, [])]
+        summary["intake_problems"] = [it.as_dict() for it in items
+                                      if it.action in (ik.REJECTED, ik.UNREADABLE, ik.DUPLICATE)]
+        taken = [it for it in items if it.action == ik.TAKEN_IN]
+        for it in summary["intake_problems"]:
+            progress.log(f"{it['action']}: {it['drop_path']}: {it['reason']}")
 
-        # The caches of the stages that ran (cache_root/<stage>): a stage that ran has just
-        # used every entry the current data needs, so what it has not used for
-        # cache_max_age_days only serves older data or parameters. A skipped stage read
-        # nothing: its cache is left as it is, however old.
-        if np_.cache_max_age_days > 0 and res.stages_run:
-            pruned = Pruned()
+        # 4. warm-up of the ingest cache, in parallel
+        ledger_path = history / "ledger.json"
+        try:
+            ledger = read_json(ledger_path, {})
+        except ValueError as exc:
+            return fail(str(exc))
+        if run_dvc and np_.prewarm_workers > 0 and "ingest" in params:
+            fresh = [str(p) for p in _unreported_raw(project, np_, ledger)]
+            if fresh:
+                try:
+                    prewarm(fresh, params["ingest"], project / np_.ingest_cache,
+                            np_.prewarm_workers, progress)
+                except OSError as exc:
+                    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                        return fail(f"disk full while reading new logs into the ingest cache: "
+                                    f"{exc}; raw/ and the drop folder are unchanged")
+                    progress.log(f"warm-up skipped ({exc}); dvc repro reads the files itself")
+                except AircapError as exc:
+                    progress.log(f"warm-up skipped ({exc}); dvc repro reads the files itself")
+                finally:
+                    clean_prewarm(project / np_.ingest_cache)
+
+        # 5. the pipeline
+        if run_dvc:
+            names = stage_names(project)
+            progress.step("dvc repro (stages)", len(names) or None)
             try:
-                for stage in res.stages_run:
-                    pruned.add(prune_cache(project / np_.cache_root / stage,
-                                           np_.cache_max_age_days * 86400.0, now.timestamp()))
-            except OSError as exc:
-                progress.log(f"cache pruning stopped: {exc}")
-            summary["cache_pruned"] = pruned.as_dict()
-            if pruned.entries:
-                progress.log(f"cache: removed {pruned.entries} entr(y/ies) not used for "
-                             f"{np_.cache_max_age_days:g} days ({pruned.bytes / 2**20:.1f} MiB)")
+                res = run_dvc_repro(project, args=dvc_args, timeout_s=np_.dvc_timeout_s,
+                                    on_child=lock.set_child,
+                                    on_stage=lambda name, ran: progress.advance(
+                                        f"{name} {'running' if ran else 'unchanged'}"))
+            except FileNotFoundError as exc:
+                return fail(f"cannot start dvc: {exc}")
+            progress.close()
+            stamp = time.strftime("%H%M%S")
+            log_path = history / "logs" / f"{night}-{stamp}-dvc.log"
+            with contextlib.suppress(OSError):
+                atomic_write_text(log_path, "\n".join(res.lines) + "\n")
+            summary["dvc"] = {"returncode": res.returncode, "stages_run": res.stages_run,
+                              "stages_skipped": res.stages_skipped,
+                              "seconds": round(res.seconds, 3), "timed_out": res.timed_out,
+                              "log": str(log_path.relative_to(project))}
+            if res.returncode != 0:
+                disk = any("No space left" in line for line in res.lines)
+                why = "disk full" if disk else ("timed out" if res.timed_out else "failed")
+                return fail(f"dvc repro {why} (exit {res.returncode}); last lines:\n"
+                            f"{res.tail(8)}\nfull output: {log_path}")
 
-    # 6. tables, trends, summary, ledger
+            # The caches of the stages that ran (cache_root/<stage>): a stage that ran has just
+            # used every entry the current data needs, so what it has not used for
+            # cache_max_age_days only serves older data or parameters. A skipped stage read
+            # nothing: its cache is left as it is, however old.
+            if np_.cache_max_age_days > 0 and res.stages_run:
+                pruned = Pruned()
+                try:
+                    for stage in res.stages_run:
+                        pruned.add(prune_cache(project / np_.cache_root / stage,
+                                               np_.cache_max_age_days * 86400.0, now.timestamp()))
+                except OSError as exc:
+                    progress.log(f"cache pruning stopped: {exc}")
+                summary["cache_pruned"] = pruned.as_dict()
+                if pruned.entries:
+                    progress.log(f"cache: removed {pruned.entries} entr(y/ies) not used for "
+                                 f"{np_.cache_max_age_days:g} days ({pruned.bytes / 2**20:.1f} MiB)")
+
+        # 6. tables, trends, summary, ledger
+        try:
+            return _report(project, params, np_, night, summary, paths, items, taken, ledger,
+                           ledger_path, progress, t0)
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                return fail(f"disk full writing the summary: {exc}")
+            raise
+        except AircapError as exc:
+            return fail(f"cannot summarize the pipeline's results: {exc}")
+
     try:
-        return _report(project, params, np_, night, summary, paths, items, taken, ledger,
-                       ledger_path, progress, t0)
-    except OSError as exc:
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            return fail(f"disk full writing the summary: {exc}")
+        return steps()
+    except KeyboardInterrupt as exc:  # JobInterrupted (SIGTERM) or Ctrl-C: say so, then stop
+        why = str(exc) or "Ctrl-C"
+        summary.update(status="interrupted", exit_status=EXIT_FAILED,
+                       message=f"interrupted ({why}); the next job redoes what this one did "
+                               "not finish", seconds=round(time.monotonic() - t0, 3))
+        with contextlib.suppress(OSError):
+            write_json(project / np_.summary_json, summary)
         raise
-    except AircapError as exc:
-        return fail(f"cannot summarize the pipeline's results: {exc}")
+
+
+def _drop_overlaps(project: Path, drop: Path) -> str:
+    """'' if the drop folder lies outside the project, else how they overlap."""
+    d = Path(os.path.realpath(drop))
+    if d == project:
+        return "is the project folder"
+    if project in d.parents:
+        return "is inside the project"
+    if d in project.parents:
+        return "holds the project"
+    return ""
+
+
+def _known_content(project: Path, np_: NightlyParams) -> dict[str, str]:
+    """sha256 -> file (relative to the project) of every log already in raw/, as the last
+    ingest listed it (only files still there with that size), and of the ledger's entries:
+    a drop file with one of these contents is a duplicate, not a new file."""
+    known: dict[str, str] = {}
+    try:
+        ledger = read_json(project / np_.history_dir / "ledger.json", {})
+    except ValueError:
+        ledger = {}
+    for sha, entry in ledger.items():
+        f = str(entry.get("file", "")) if isinstance(entry, dict) else ""
+        if f and (project / f).is_file():
+            known[sha] = f
+    try:
+        inv = pd.read_csv(project / np_.ingest_dir / "inventory.csv", dtype=str,
+                          keep_default_na=False, usecols=["file", "sha256", "size_bytes"])
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return known
+    for f, sha, size in zip(inv["file"], inv["sha256"], inv["size_bytes"]):
+        path = project / f
+        try:
+            if sha and path.is_file() and str(path.stat().st_size) == size:
+                known.setdefault(sha, f)
+        except OSError:
+            continue
+    return known
 
 
 def _pid_dead(pid: int) -> bool:
@@ -485,7 +542,9 @@ def _report(project, params, np_, night, summary, paths, items, taken, ledger, l
     progress.advance("trends.csv")
 
     # which inventory rows are new: content hashes no finished night has reported
-    new = inv[(inv["sha256"] != "") & ~inv["sha256"].isin(set(ledger))]
+    tonight = {os.path.relpath(it.raw_path, project) for it in taken}
+    new = inv[((inv["sha256"] != "") & ~inv["sha256"].isin(set(ledger)))
+              | inv["file"].isin(tonight)]
     fitted = set(steps.loc[steps["status"] == "ok", "run_id"]) if steps is not None else set()
     kin_ok = (set(runs_k.loc[runs_k["status"] == "ok", "run_id"]) if runs_k is not None
               else set())
