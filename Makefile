@@ -11,7 +11,10 @@ STAMP := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml constraints.txt
+sysdeps:
+	@bash scripts/ensure-system-deps.sh
+
+$(STAMP): pyproject.toml constraints.txt scripts/ensure-system-deps.sh
 	@bash scripts/ensure-system-deps.sh
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==26.3"

@@ -1,0 +1,67 @@
+"""`python -m bench` (`make bench`): every benchmark of bench/, in its quick form.
+
+    .venv/bin/python -m bench [--full] [--only NAME ...] [--list]
+
+Each benchmark runs in its own process (bench/<name>.py with the arguments below) so that one
+does not warm the caches or the memory of the next; their output is printed as it comes. The
+quick forms take a few minutes in all on 2 cores and show that the benchmarks still run;
+numbers worth quoting come from `--full` (each script's own defaults, much longer) or from the
+scripts run by hand with more repeats (see each script's docstring). Exit status 1 if any
+benchmark failed, naming it.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+# name -> arguments of the quick form (small inputs, one repeat)
+QUICK: dict[str, list[str]] = {
+    "bench_simulate": ["--repeats", "1", "--baseline-repeats", "1"],
+    "bench_velocity": ["--repeats", "5", "--samples", "100000"],
+    "bench_fit": ["--runs", "20", "--repeats", "1"],
+    "bench_ingest": ["--minutes", "1", "--repeat", "1"],
+    "bench_nightly": ["--files", "4", "--hours", "0.01", "--repeat", "1", "--no-baseline"],
+    "bench_night_incremental": ["--batches", "2", "--repeat", "1", "--workdir", "{tmp}"],
+    "compare_differentiators": ["--quick"],
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--full", action="store_true", help="each script with its own defaults")
+    ap.add_argument("--only", nargs="*", default=None, choices=sorted(QUICK), metavar="NAME")
+    ap.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    args = ap.parse_args(argv)
+    if args.list:
+        for name, quick in QUICK.items():
+            print(f"{name}: bench/{name}.py {' '.join(quick)}")
+        return 0
+    failed = []
+    with tempfile.TemporaryDirectory(prefix="aircap-bench-") as tmp:
+        for name, quick in QUICK.items():
+            if args.only is not None and name not in args.only:
+                continue
+            extra = [] if args.full else [a.replace("{tmp}", str(Path(tmp) / name))
+                                          for a in quick]
+            cmd = [sys.executable, str(HERE / f"{name}.py"), *extra]
+            print(f"== {name}: {' '.join(cmd[1:])}  (load {os.getloadavg()[0]:.2f})", flush=True)
+            t0 = time.perf_counter()
+            rc = subprocess.run(cmd, cwd=HERE.parent).returncode
+            print(f"== {name}: exit {rc}, {time.perf_counter() - t0:.1f} s", flush=True)
+            if rc != 0:
+                failed.append(name)
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
