@@ -28,9 +28,12 @@ QUICK: dict[str, list[str]] = {
     "bench_fit": ["--runs", "20", "--repeats", "1"],
     "bench_ingest": ["--minutes", "1", "--repeat", "1"],
     "bench_nightly": ["--files", "4", "--hours", "0.01", "--repeat", "1", "--no-baseline"],
-    "bench_night_incremental": ["--batches", "2", "--repeat", "1", "--workdir", "{tmp}"],
+    # whole pipelines in scratch clones: 5 min even with one batch here; with --full or --only
+    "bench_night_incremental": ["--batches", "1", "--repeat", "1", "--workdir", "{tmp}"],
     "compare_differentiators": ["--quick"],
 }
+
+SLOW = {"bench_night_incremental"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="aircap-bench-") as tmp:
         for name, quick in QUICK.items():
             if args.only is not None and name not in args.only:
+                continue
+            if args.only is None and not args.full and name in SLOW:
+                print(f"== {name}: skipped in the quick form (--only {name} or --full)")
                 continue
             extra = [] if args.full else [a.replace("{tmp}", str(Path(tmp) / name))
                                           for a in quick]
