@@ -503,7 +503,7 @@ def read_tables(project: Path, np_: NightlyParams) -> dict[str, pd.DataFrame | N
                 "exhaust"):
         if col not in inv.columns:
             inv[col] = ""
-        inv[col] = inv[col].fillna("").astype(str)
+        inv[col] = inv[col].astype(object).fillna("").astype(str)  # an all-empty column reads as float
     return {"inventory": inv,
             "steps": _read_csv(project / np_.fit_dir / "steps.csv"),
             "knee": _read_csv(project / np_.fit_dir / "knee.csv"),
