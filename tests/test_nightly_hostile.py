@@ -146,7 +146,7 @@ def test_content_already_in_raw_under_another_name_is_a_duplicate(tmp_path):
     sha = ik.file_sha256(CSV)
     res = _take(drop, dest, known={sha: "raw/emulated/x.csv"})
     assert res["renamed.csv"].action == ik.DUPLICATE
-    assert res["renamed.csv"].reason == ("same content as raw/emulated/x.csv already in raw/; "
+    assert res["renamed.csv"].reason == ("same content as raw/emulated/x.csv, already ingested; "
                                          "drop copy removed")
     assert res["a.mcap"].action == ik.TAKEN_IN
     assert res["b_same_as_a.mcap"].action == ik.DUPLICATE

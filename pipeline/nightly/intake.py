@@ -274,7 +274,7 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
                 elif item.sha256 in known:
                     src.unlink()
                     item.action, item.raw_path = DUPLICATE, known[item.sha256]
-                    item.reason = (f"same content as {known[item.sha256]} already in raw/; "
+                    item.reason = (f"same content as {known[item.sha256]}, already ingested; "
                                    "drop copy removed")
                 else:
                     move_into(src, dst, item.sha256)
