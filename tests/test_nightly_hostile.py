@@ -215,3 +215,13 @@ def test_known_content_dropped_under_a_new_name_is_a_duplicate_of_the_night(tmp_
     dup = s["intake_problems"][0]
     assert dup["action"] == "duplicate" and "raw/rig/first.csv" in dup["reason"]
     assert not (proj / "raw" / "nightly").exists() and not any(drop.iterdir())
+
+
+def test_a_fifo_put_into_raw_by_hand_fails_the_night_before_dvc_blocks_on_it(tmp_path):
+    proj, drop, params = _project(tmp_path)
+    drop.mkdir()
+    os.mkfifo(proj / "raw" / "stuck.csv")
+    with time_limit(60):
+        res = run_night(proj, drop, params, night="2026-12-20", run_dvc=True)
+    assert res.exit_status == 2
+    assert "dvc would block hashing them" in res.message and "raw/stuck.csv" in res.message

@@ -325,6 +325,11 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
 
         # 5. the pipeline
         if run_dvc:
+            special = _special_files(project / "raw")
+            if special:
+                return fail(f"{len(special)} entr(y/ies) under raw/ are not regular files or "
+                            f"folders, and dvc would block hashing them (a FIFO waits for a "
+                            f"writer forever); remove them: {', '.join(special[:5])}")
             names = stage_names(project)
             progress.step("dvc repro (stages)", len(names) or None)
             try:
@@ -387,6 +392,24 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         with contextlib.suppress(OSError):
             write_json(project / np_.summary_json, summary)
         raise
+
+
+def _special_files(root: Path) -> list[str]:
+    """FIFOs, sockets and devices under `root` (not following links), sorted."""
+    import stat as st_
+
+    out = []
+    for folder, dirs, files in os.walk(root):
+        for name in sorted(files):
+            p = Path(folder) / name
+            try:
+                mode = os.lstat(p).st_mode
+            except OSError:
+                continue
+            if not (st_.S_ISREG(mode) or st_.S_ISLNK(mode)):
+                out.append(str(p))
+        dirs.sort()
+    return sorted(out)
 
 
 def _drop_overlaps(project: Path, drop: Path) -> str:
