@@ -75,7 +75,8 @@ stages:
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
-      - pipeline/analysis/validate.py
+      - pipeline/analysis/validate
+      - pipeline/schema.py
       - pipeline/analysis/calibrate.py
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/velocity.py

@@ -123,3 +123,35 @@ def samples_frame(t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve) -> pd.DataFra
               "p_s_pa": p_s_pa, "valve": valve}
     return pd.DataFrame({c.name: np.asarray(arrays[c.name]).astype(c.dtype, copy=False)
                          for c in SAMPLE_COLUMNS})
+
+
+# --- units, sources and metadata numbers: one home for every stage ---------------------------
+
+PA_PER_BAR = 1e5                          # 1 bar = 1e5 Pa (bar-to-Pa everywhere)
+EXPERIMENT_SOURCES = ("rig", "emulated")  # sources compared with the model
+SYNTHETIC_SOURCES = ("emulated",)         # experiment sources that are SYNTHETIC (simulator + noise)
+SIM_SOURCE = "sim"
+
+
+def is_synthetic(meta: dict) -> bool:
+    """True for runs of a synthetic experiment source: they must be labelled wherever shown."""
+    return str(meta.get("source", "")) in SYNTHETIC_SOURCES
+
+
+def meta_float(meta: dict, key: str, default: float = float("nan")) -> float:
+    """Metadata value `key` as a number (`default` when absent or empty).
+
+    Raises SchemaError naming the run and key when the value is not a number."""
+    raw = str(meta.get(key, "")).strip()
+    if not raw:
+        return default
+    try:
+        return float(raw)
+    except ValueError:
+        raise SchemaError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
+                          f"number") from None
+
+
+def p_atm_pa(meta: dict) -> float:
+    """The run's ambient pressure (Pa; P_ATM_DEFAULT_PA when the metadata has none)."""
+    return meta_float(meta, "p_atm_pa", P_ATM_DEFAULT_PA) or P_ATM_DEFAULT_PA

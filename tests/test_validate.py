@@ -376,3 +376,23 @@ def test_content_key_is_exact_and_refuses_what_it_cannot_hash():
     assert content_key(spec) != content_key(dataclasses.replace(spec, t_end_s=35.0))
     with pytest.raises(TypeError, match="cannot hash a object"):
         content_key(object())
+
+
+def test_cyclic_extras_speed_fall_time_is_the_end_of_the_last_full_stroke_before_the_stop():
+    """Strokes full, full, short, full, short (constant speed): the speed was constant up to
+    the first short stroke, so the time is the end of stroke 2 (6.0 s), not the start of the
+    next full stroke after the short one (9.0 s, the former strokes.iloc[len(full)])."""
+    from pipeline.analysis.validate import cyclic_extras
+
+    full = [True, True, False, True, False]
+    strokes = pd.DataFrame({
+        "direction": ["extend", "retract"] * 2 + ["extend"], "full": full,
+        "t_start_s": [0.0, 3.0, 6.0, 9.0, 12.0], "t_end_s": [3.0, 6.0, 9.0, 12.0, 15.0],
+        "peak_v_m_s": [0.4, 0.38, 0.1, 0.4, 0.05]})
+    out = cyclic_extras({"exhaust": "reservoir"}, strokes, 0.05, 0.07)
+    assert out["speed_fall_time_s"] == 6.0
+    # a stroke 5 % slower than the first of its direction: its start, whatever follows
+    slow = strokes.assign(peak_v_m_s=[0.4, 0.38, 0.1, 0.35, 0.05])
+    assert cyclic_extras({"exhaust": "reservoir"}, slow, 0.05, 0.07)["speed_fall_time_s"] == 9.0
+    # to atmosphere there is no reservoir to stop at
+    assert math.isnan(cyclic_extras({"exhaust": "atmosphere"}, strokes, 0.05, 0.07)["speed_fall_time_s"])

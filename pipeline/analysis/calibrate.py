@@ -42,6 +42,7 @@ from pipeline.errors import AnalysisError, ModelError, ParamsError
 from pipeline.model.params import ModelParams
 from pipeline.model.scenarios import RunSpec
 from pipeline.model.simulate import simulate
+from pipeline.schema import is_synthetic
 
 DERIVED_KNOBS = ("dead_volume_m3", "exhaust_asymmetry")
 FIT_FAILED_RESIDUAL = 100.0   # residual of every point when the simulator fails for a trial set
@@ -159,7 +160,7 @@ def calibration_run(meta: dict, samples, spec: RunSpec, sample_rate_hz: float,
         chans[name] = np.where(inside, np.interp(grid, t[ok], y[ok]), np.nan)
     return CalRun(run_id=str(meta.get("run_id", spec.run_id)), spec=spec,
                   sample_rate_hz=float(sample_rate_hz), t_s=grid,
-                  channels=chans, synthetic=meta.get("source") == "emulated")
+                  channels=chans, synthetic=is_synthetic(meta))
 
 
 def apply_knobs(model: ModelParams, values: dict[str, float], static_over_coulomb: float = 0.0,

@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from pipeline.analysis.kinematics import kinematics_params
-from pipeline.analysis.validate import EXPERIMENT_SOURCES, ValidateParams, validation_report
+from pipeline.analysis.validate import ValidateParams, validation_report
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_open, atomic_write_text
 from pipeline.ingest.api import stored_runs
@@ -33,6 +33,7 @@ from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.parallel import process_map
 from pipeline.params import apply_overrides, block, build, load_params
+from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
@@ -72,8 +73,8 @@ def validation_memo(cache_dir: str | Path):
     from pipeline.nightly.runcache import DiskMemo, fingerprint
 
     pkg = Path(__file__).resolve().parents[1]
-    code = sorted([*(pkg / "analysis").glob("*.py"), *(pkg / "model").glob("*.py"),
-                   pkg / "memo.py"])
+    code = sorted([*(pkg / "analysis").rglob("*.py"), *(pkg / "model").glob("*.py"),
+                   pkg / "memo.py", pkg / "schema.py"])
     return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code))
 
 

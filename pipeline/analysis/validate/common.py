@@ -1,0 +1,55 @@
+"""Small pieces every part of validation uses: finiteness, JSON-safe copies, verdict counts,
+the Run record."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+
+def finite(v: Any) -> bool:
+    """Whether `v` is (or reads as, e.g. YAML's "5.0e5") a finite number."""
+    try:
+        return v is not None and math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def clean(value: Any) -> Any:
+    """JSON-safe copy: numpy scalars to Python, NaN/inf to None, recursively."""
+    if isinstance(value, dict):
+        return {str(k): clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean(v) for v in value]
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def verdict_counts(rows: list[dict], key: str = "verdict") -> dict:
+    """{"pass", "fail", "n/a"} counts of `rows` (any other verdict counts as n/a)."""
+    out = {"pass": 0, "fail": 0, "n/a": 0}
+    for r in rows:
+        v = r.get(key)
+        out[v if v in out else "n/a"] += 1
+    return out
+
+
+def records(df: pd.DataFrame | None, cols: list[str]) -> list[dict]:
+    """The rows of `df` as dicts, only `cols` (those present)."""
+    return [] if df is None or df.empty else df[[c for c in cols if c in df.columns]].to_dict("records")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One normalized run: metadata (strings) and its sample table."""
+
+    meta: dict
+    samples: pd.DataFrame

@@ -1,0 +1,97 @@
+"""params.yaml `validate:` as frozen objects, checked on construction (ParamsError)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pipeline.analysis.calibrate import CalibrationParams
+from pipeline.analysis.validate.common import finite
+from pipeline.errors import ParamsError
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Pass if |simulation - experiment| <= abs + rel x |experiment| (units of the quantity)."""
+
+    abs: float = 0.0
+    rel: float = 0.0
+
+    def check(self, where: str) -> None:
+        for name in ("abs", "rel"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ParamsError(f"{where}.{name} = {v!r} must be zero or positive")
+
+    def allowed(self, reference: float) -> float:
+        return self.abs + self.rel * abs(reference)
+
+    def verdict(self, reference: float, value: float) -> str:
+        """'pass', 'fail' or 'n/a' (either side missing)."""
+        if not (finite(reference) and finite(value)):
+            return "n/a"
+        return "pass" if abs(value - reference) <= self.allowed(reference) * (1 + 1e-12) else "fail"
+
+
+@dataclass(frozen=True)
+class WhatIfParams:
+    """params.yaml `validate.whatif`: C_re predicted by the calibrated model for supplies and
+    reservoir volumes that were not measured (gauge Pa, m^3; the volume is the effective one,
+    hoses included)."""
+
+    supply_gauge_pa: tuple[float, ...] = ()
+    reservoir_volume_m3: tuple[float, ...] = ()
+    p_r0_step_gauge_pa: float = 0.5e5     # step sweep p_r0 = 0, step, ... below the supply
+    t_end_s: float = 3.0
+    sample_rate_hz: float = 500.0
+
+    def check(self, where: str) -> None:
+        for v in self.supply_gauge_pa:
+            if not (math.isfinite(v) and v > 0):
+                raise ParamsError(f"{where}.supply_gauge_pa: {v!r} must be positive")
+        for v in self.reservoir_volume_m3:
+            if not (math.isfinite(v) and v > 0):
+                raise ParamsError(f"{where}.reservoir_volume_m3: {v!r} must be positive")
+        for name in ("p_r0_step_gauge_pa", "t_end_s", "sample_rate_hz"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParamsError(f"{where}.{name} = {v!r} must be positive")
+
+
+TOLERANCE_KEYS = ("x_nrmse", "v_nrmse", "p_r_nrmse", "peak_v_m_s", "full_strokes",
+                  "rise_per_stroke_pa", "speed_fall_ratio", "tau_c_s", "c_re", "knee_gauge_pa")
+PAPER_KEYS = ("speed_m_s", "pressure_bar", "count", "ratio", "time_s", "volume_m3", "parameter")
+
+
+@dataclass(frozen=True)
+class ValidateParams:
+    """params.yaml `validate:`. Tolerances per comparison (TOLERANCE_KEYS) and per kind of paper
+    number (PAPER_KEYS)."""
+
+    model_set: str = "paper-figures"          # model variant of processed/sim, compared "before"
+    match_pressure_pa: float = 2000.0         # supply and p_r0 agree within this (Pa)
+    match_volume_rel: float = 0.02            # reservoir volumes agree within this fraction
+    speed_drop_fraction: float = 0.05         # the speed "starts to fall" 5 % below the first strokes
+    trace_max_points: int = 2000              # points per run in plots/traces.csv
+    workers: int = 2                          # processes for the per-run pairs (1: in-process)
+    tolerances: dict[str, Tolerance] = field(default_factory=dict)
+    paper: dict[str, Tolerance] = field(default_factory=dict)
+    calibration: CalibrationParams = field(default_factory=CalibrationParams)
+    whatif: WhatIfParams = field(default_factory=WhatIfParams)
+
+    def check(self, where: str) -> None:
+        for name, keys in (("tolerances", TOLERANCE_KEYS), ("paper", PAPER_KEYS)):
+            given = getattr(self, name)
+            missing = [k for k in keys if k not in given]
+            unknown = [k for k in given if k not in keys]
+            if missing or unknown:
+                raise ParamsError(f"{where}.{name}: missing {missing or 'none'}, unknown "
+                                  f"{unknown or 'none'} (expected {', '.join(keys)})")
+        if not 0 < self.speed_drop_fraction < 1:
+            raise ParamsError(f"{where}.speed_drop_fraction = {self.speed_drop_fraction} must "
+                              f"lie in (0, 1)")
+        if not (self.match_pressure_pa > 0 and self.match_volume_rel > 0):
+            raise ParamsError(f"{where}: match_pressure_pa and match_volume_rel must be positive")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= 64:
+            raise ParamsError(f"{where}.workers = {self.workers!r} must be an integer in [1, 64]")
+        if self.trace_max_points < 10:
+            raise ParamsError(f"{where}.trace_max_points = {self.trace_max_points} must be >= 10")
+

@@ -1,0 +1,231 @@
+"""Orchestration: the whole validation of one set of runs (matching, comparisons before and
+after calibration, the paper table, the what-if table), its metrics and plot tables."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from pipeline.analysis.calibrate import CalibrationResult, calibrate, calibration_run
+from pipeline.analysis.kinematics import KinematicsParams
+from pipeline.analysis.validate.common import Run, clean, records, verdict_counts
+from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
+                                                 scenario_key, sim_run, spec_for_run)
+from pipeline.analysis.validate.pairs import OnDemand, compare_variant
+from pipeline.analysis.validate.paper import paper_table
+from pipeline.analysis.validate.params import ValidateParams
+from pipeline.analysis.validate.scalars import run_scalars
+from pipeline.analysis.validate.whatif import whatif_c_re
+from pipeline.memo import Memo, no_memo
+from pipeline.model.params import ModelParams
+from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
+
+def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
+    for r in runs:
+        k = scenario_key(r.meta)
+        if k["experiment"] == "cyclic" and k["exhaust"] == exhaust and abs(k["supply_gauge_pa"] - 5e5) < 2e3:
+            rid = r.meta.get("run_id", "")
+            if rid in scalars:
+                return scalars[rid]
+    return {}
+
+
+def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
+                      start: ModelParams, table1: ModelParams, table1_specs: dict,
+                      reference: dict, memo: Memo = no_memo, mapper=map
+                      ) -> tuple[dict, dict, dict]:
+    """The whole validation of one set of runs: matching (simulating on demand), comparisons
+    with `start` (the model_set, "before"), calibration, comparisons with the calibrated model
+    ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
+    RunSpec, "reservoir": RunSpec}), the what-if table.
+
+    fit: FitParams of pipeline.stages.fit. Returns (validation dict, metrics dict, plot tables
+    {file name: DataFrame}), JSON-safe (NaN -> None). Raises AnalysisError if the calibration
+    has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
+
+    memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
+    calibration are cached by content (pipeline.memo; default: nothing cached). mapper: how
+    the independent per-run pairs are worked (map, or a process pool's map, for
+    pipeline.stages.validate's `validate.workers`). The result is the same either way.
+    """
+    exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
+    sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
+    by_id = {r.meta.get("run_id"): r for r in sims}
+    matches = match_runs([r.meta for r in exps], [r.meta for r in sims], vp)
+    # the aligned traces are kept for the plots only: the longest cyclic run per scenario
+    plotted = {e.meta.get("run_id", "") for e in
+               longest([e for e in exps if e.meta.get("experiment") == "cyclic"])}
+    partners = [by_id[m["sim_run_id"]] if m["sim_run_id"] else OnDemand(start) for m in matches]
+    before = compare_variant(exps, partners, params=vp, kin=kin, fit=fit,
+                             variant=vp.model_set, memo=memo, keep_aligned=plotted,
+                             mapper=mapper)
+    for e, m in zip(exps, matches):
+        if m["sim_run_id"]:
+            m["on_demand"] = False
+        else:                                     # None: the simulation failed (skipped)
+            pm = before["partner_meta"].get(e.meta.get("run_id", ""))
+            m["on_demand"] = None if pm is None else True
+            m["sim_run_id"] = None if pm is None else pm["run_id"]
+    used, skipped = before["used"], list(before["skipped"])
+
+    # calibration on the selected experiment runs (one per scenario)
+    cp = vp.calibration
+    sel = [e for e in used if e.meta.get("experiment") in cp.experiments
+           or (e.meta.get("experiment") == "step"
+               and any(abs(scenario_key(e.meta)["p_r0_gauge_pa"] - p) < vp.match_pressure_pa
+                       for p in cp.step_p_r0_gauge_pa))]
+    sel = longest(sel)
+    cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
+                                cp.sample_rate_hz, cp.max_duration_s) for e in sel]
+    if cal_runs:
+        cal_start = model_for_run(start, sel[0].meta)
+        cal = memo("calibrate", (cal_start, cal_runs, cp),
+                   lambda: calibrate(cal_start, cal_runs, cp))
+    else:
+        # a night (or folder) without the runs calibration uses: validate against the start
+        # model and say so, instead of failing the whole pipeline
+        cal = CalibrationResult(
+            model=start, start_model=start, estimates=[], correlation={},
+            rms_before=math.nan, rms_after=math.nan, n_points=0, nfev=0, success=False,
+            message=("not calibrated: no experiment run of the kinds calibration uses "
+                     f"(experiments {list(cp.experiments)}, step presets "
+                     f"{list(cp.step_p_r0_gauge_pa)} Pa); the start model is compared instead"),
+            runs=(), synthetic=False, seconds=0.0)
+    after = compare_variant(used, [OnDemand(cal.model)] * len(used), params=vp, kin=kin,
+                            fit=fit, variant=cal.model.name, memo=memo, keep_aligned=plotted,
+                            mapper=mapper)
+    skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
+
+    # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
+    t1 = {}
+    for ex in ("atmosphere", "reservoir"):
+        meta, samples = memo("sim_run", (table1, table1_specs[ex]),
+                             lambda ex=ex: sim_run(table1, table1_specs[ex]))
+        t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
+    exp_long = longest([e for e in used if e.meta.get("experiment") == "cyclic"])
+    sim_s = {ex: _five_bar_cyclic(exp_long, before["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    exp_s = {ex: _five_bar_cyclic(exp_long, before["exp_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    cal_s = {ex: _five_bar_cyclic(exp_long, after["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    synthetic = any(is_synthetic(e.meta) for e in used)
+
+    def levels(steps):
+        if steps is None or steps.empty:
+            return ([], [])
+        return (sorted({round(v / PA_PER_BAR, 3) for v in steps["p_r0_gauge_pa"]}),
+                sorted({round(v / PA_PER_BAR, 3) for v in steps["p_s_gauge_pa"]}))
+    paper = paper_table(reference, sim=sim_s, sim_table1=t1, exp=exp_s,
+                        knees={"simulation": before["sim_knee"], "experiment": before["exp_knee"]},
+                        steps_levels={"simulation": levels(before["sim_steps"]),
+                                      "experiment": levels(before["exp_steps"])},
+                        table1=table1, params=vp, sim_variant=vp.model_set,
+                        exp_synthetic=synthetic)
+    paper_cal = paper_table(reference, sim=cal_s, sim_table1=t1, exp=exp_s,
+                            knees={"simulation": after["sim_knee"], "experiment": after["exp_knee"]},
+                            steps_levels={"simulation": levels(after["sim_steps"]),
+                                          "experiment": levels(after["exp_steps"])},
+                            table1=table1, params=vp, sim_variant=cal.model.name,
+                            exp_synthetic=synthetic)
+    measured_supplies = tuple(sorted({float(v) for v in before["exp_steps"]["p_s_gauge_pa"]})) \
+        if len(before["exp_steps"]) else ()
+    vol = next((float(e.meta.get("reservoir_volume_m3")) for e in used
+                if e.meta.get("exhaust") == "reservoir" and e.meta.get("reservoir_volume_m3")),
+               cal.model.reservoir_volume_m3)
+    whatif = memo("whatif_c_re", (cal.model, vp.whatif, fit, measured_supplies, vol),
+                  lambda: whatif_c_re(cal.model, vp.whatif, fit,
+                                      measured_supply_gauge_pa=measured_supplies,
+                                      measured_volume_m3=vol))
+
+    def section(res: dict) -> dict:
+        rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
+        return {"counts": verdict_counts(rows), "traces": res["traces"], "scalars": res["scalars"],
+                "tau_c": res["steps"], "knee": res["knees"],
+                "experiment_knee": records(res["exp_knee"], ["source", "p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"]),
+                "simulation_knee": records(res["sim_knee"], ["p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"])}
+    sec_before, sec_after = section(before), section(after)
+    validation = {
+        "synthetic": synthetic,
+        "synthetic_note": ("experiment runs of source emulated are SYNTHETIC (simulator + sensor "
+                           "noise), not measurements" if synthetic else ""),
+        "model_variant_before": vp.model_set, "model_variant_after": cal.model.name,
+        "matches": matches, "skipped": skipped,
+        "comparisons": {"before": sec_before, "after": sec_after},
+        "paper": {"before": paper, "after": paper_cal,
+                  "counts_before": {k: verdict_counts(paper, f"verdict_{k}") for k in ("simulation", "simulation_table1", "experiment")},
+                  "counts_after": {k: verdict_counts(paper_cal, f"verdict_{k}") for k in ("simulation", "experiment")}},
+        "calibration": {**cal.summary(), "static_over_coulomb": cp.static_over_coulomb,
+                        "effective_reservoir_volume_m3": cal.model.reservoir_volume_m3,
+                        "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
+        "whatif": whatif,
+    }
+    metrics = _metrics(validation, before, after, cal)
+    plots = _plots(before, after, used, vp, cal.model.name)
+    return clean(validation), clean(metrics), plots
+
+
+def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
+    def nrmse(res, exhaust):
+        vals = [r["nrmse"] for r in res["traces"] if r["quantity"] == "x_m" and f"cyclic-{exhaust}" in r["scenario"]]
+        return float(np.nanmax(vals)) if vals else math.nan
+    m = {"synthetic": v["synthetic"],
+         "before": {**v["comparisons"]["before"]["counts"],
+                    "x_nrmse_cyclic_reservoir": nrmse(before, "reservoir"),
+                    "x_nrmse_cyclic_atmosphere": nrmse(before, "atmosphere")},
+         "after": {**v["comparisons"]["after"]["counts"],
+                   "x_nrmse_cyclic_reservoir": nrmse(after, "reservoir"),
+                   "x_nrmse_cyclic_atmosphere": nrmse(after, "atmosphere")},
+         "paper_simulation": v["paper"]["counts_before"]["simulation"],
+         "paper_experiment": v["paper"]["counts_before"]["experiment"],
+         "calibration": {"rms_scaled_before": cal.rms_before, "rms_scaled_after": cal.rms_after,
+                         "nfev": cal.nfev, "success": cal.success,
+                         **{e["name"]: e["value"] for e in cal.estimates},
+                         "identifiable": sum(e["identifiable"] for e in cal.estimates)}}
+    for tag, tab in (("experiment", before["exp_knee"]), ("simulation", before["sim_knee"]),
+                     ("calibrated", after["sim_knee"])):
+        if tab is not None and len(tab):
+            for rec in tab.to_dict("records"):
+                m.setdefault("c_re", {})[f"{tag}_ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar"] = rec.get("c_re")
+    return m
+
+
+def _plots(before, after, exps, vp, cal_name) -> dict:
+    rows = []
+    for tag, short, steps in (("experiment", "experiment", before["exp_steps"]),
+                              (f"sim {vp.model_set}", "simulation", before["sim_steps"]),
+                              (f"sim {cal_name}", "calibrated", after["sim_steps"])):
+        if steps is None or steps.empty:
+            continue
+        for rec in steps.to_dict("records"):
+            synth = tag == "experiment" and str(rec.get("source")) == "emulated"
+            rows.append({"p_r0_gauge_bar": rec["p_r0_gauge_pa"] / PA_PER_BAR,
+                         "tau_c_s": rec["tau_c_s"] if rec.get("status") == "ok" else math.nan,
+                         "source": tag + (" (SYNTHETIC)" if synth else ""),
+                         "supply_gauge_bar": rec["p_s_gauge_pa"] / PA_PER_BAR,
+                         "series": f"{short}_{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar",
+                         "status": rec.get("status")})
+    tau = pd.DataFrame(rows)
+    wide = pd.DataFrame()
+    if len(tau):
+        wide = tau.pivot_table(index="p_r0_gauge_bar", columns="series", values="tau_c_s",
+                               aggfunc="first").reset_index()
+        wide.columns.name = None
+    traces = {}
+    for e in longest([e for e in exps if e.meta.get("experiment") == "cyclic"]):
+        rid = e.meta.get("run_id", "")
+        a, b = before["aligned"].get(rid), after["aligned"].get(rid)
+        if a is None:
+            continue
+        step = max(1, math.ceil(len(a) / vp.trace_max_points))
+        sub = a.iloc[::step]
+        subb = b.iloc[::step] if b is not None else None
+        ex = scenario_key(e.meta)["exhaust"]
+        p_atm = p_atm_pa(e.meta)   # gauge for the plot, as the rig shows
+        traces[f"traces_{ex}.csv"] = pd.DataFrame({
+            "t_s": sub["t_s"].to_numpy(), "run": rid + (" (SYNTHETIC)" if is_synthetic(e.meta) else ""),
+            "x_exp_m": sub["x_exp_m"].to_numpy(), "x_sim_m": sub["x_sim_m"].to_numpy(),
+            "x_cal_m": subb["x_sim_m"].to_numpy() if subb is not None else np.nan,
+            "p_r_exp_bar": (sub["p_r_exp_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_sim_bar": (sub["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_cal_bar": ((subb["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR) if subb is not None else np.nan,
+        })
+    return {"tau_c.csv": tau, "tau_c_by_series.csv": wide, **traces}
