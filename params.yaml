@@ -235,6 +235,31 @@ validate:
       coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
       coulomb_retract_n: {min: 0.0, max: 150.0, initial: 5.0}
       B_kg_s: {min: 0.0, max: 200.0}                 # viscous coefficient
+  loso:                        # leave one supply out: calibrate on the step runs of the other
+    # supplies (a few p_r0 levels each: the fit costs ~5 ms per run and evaluation), starting
+    # from model_set, then predict the held-out supply's tau_c curve and C_re
+    experiments: []
+    step_p_r0_gauge_pa: [0.0, 1.0e+5, 2.0e+5, 3.0e+5]   # levels below and around the knee
+    sample_rate_hz: 100.0            # step responses last ~0.5 s: 100 Hz keeps the rise
+    max_nfev: 60                     # a few knobs: converges in well under this
+    tolerance: 1.0e-6
+    max_duration_s: 0.0
+    diff_step: 1.0e-3
+    jacobian_rel_step: 1.0e-3
+    x_scale_m: 1.0e-3
+    p_scale_pa: 5.0e+3
+    channels: [x_m, p_a_pa, p_b_pa, p_r_pa]
+    confidence: 0.95
+    identifiable_rel_halfwidth: 0.10
+    high_correlation: 0.95
+    ar1_inflation: true
+    phi_max: 0.999
+    static_over_coulomb: 1.5         # as the main calibration
+    parameters:                      # what sets the speed of an extending stroke
+      Cf: {min: 0.3, max: 1.0}
+      dead_volume_m3: {min: 2.0e-6, max: 1.5e-4}
+      hose_volume_r_m3: {min: 0.0, max: 3.0e-3}
+      coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
   whatif:                      # calibrated model: C_re for supplies / volumes not measured
     supply_gauge_pa: [3.0e+5, 7.0e+5]
     reservoir_volume_m3: [1.0e-3, 4.0e-3]

@@ -273,6 +273,20 @@ def test_validate_command_end_to_end(tmp_path):
     assert len(before["tau_c"]) == 9 and before["knee"][0]["quantity"] == "knee_gauge_pa"
     keys = {r["key"] for r in v["paper"]["before"]}
     assert "experiment.step.c_re.ps6bar" in keys and "simulation.table1.Cf" in keys
+    # in / out of sample: the cyclic run is the calibration's, the step runs are not
+    after = v["comparisons"]["after"]
+    rows = after["traces"] + after["scalars"] + after["tau_c"] + after["knee"]
+    assert all(isinstance(r["in_sample"], bool) for r in rows + before["traces"])
+    assert not any(r["in_sample"] for r in before["traces"] + before["tau_c"])
+    cyc = "emu-01_20261212T0302_cyclic_reservoir"
+    assert {r["in_sample"] for r in after["traces"] if r["run_id"] == cyc} == {True}
+    assert {r["in_sample"] for r in after["traces"] + after["tau_c"] if r["run_id"] != cyc} == {False}
+    out = [r for r in rows if not r["in_sample"]]
+    assert after["counts"]["pass"] == sum(r["verdict"] == "pass" for r in out)
+    assert after["counts_in_sample"]["pass"] + after["counts_in_sample"]["fail"] + \
+        after["counts_in_sample"]["n/a"] == len(rows) - len(out) > 0
+    assert v["calibrations"]["emu-01"]["runs"] == [cyc]
+    assert v["leave_one_supply_out"]["folds"] == []       # one supply only
     assert v["calibration"]["nfev"] <= 3 + 1 and not v["calibration"]["success"]
     assert all(not e["identifiable"] for e in v["calibration"]["estimates"])   # did not converge
     m = json.loads((tmp_path / "val" / "metrics.json").read_text())
@@ -396,3 +410,34 @@ def test_cyclic_extras_speed_fall_time_is_the_end_of_the_last_full_stroke_before
     assert cyclic_extras({"exhaust": "reservoir"}, slow, 0.05, 0.07)["speed_fall_time_s"] == 9.0
     # to atmosphere there is no reservoir to stop at
     assert math.isnan(cyclic_extras({"exhaust": "atmosphere"}, strokes, 0.05, 0.07)["speed_fall_time_s"])
+
+
+def test_leave_one_supply_out_never_trains_on_the_held_out_supply():
+    """Step sweeps at 4, 5 and 6 bar (simulated, emulated set): each fold's calibration runs
+    are of the other two supplies only; a rig with two supplies gets no fold."""
+    from pipeline.analysis.validate.insample import by_rig, calibrate_tasks, loso_tasks
+
+    model = model_params(PARAMS, "emulated")
+    runs = []
+    for ps in (4e5, 5e5, 6e5):
+        for pr0 in (0.0, 1e5, 2e5):
+            spec = RunSpec(run_id=f"s{ps:g}_{pr0:g}", scenario="step-sweep", experiment="step",
+                           exhaust="reservoir", supply_gauge_pa=ps,
+                           reservoir_initial_gauge_pa=pr0, t_end_s=1.5, sample_rate_hz=200.0)
+            meta, samples = sim_run(model, spec)
+            meta = as_experiment(meta, "emulated")
+            meta["rig_id"] = "emu-x"
+            runs.append(Run(meta, samples))
+    vp = vparams(loso={**PARAMS["validate"]["loso"], "max_nfev": 2})
+    tasks = loso_tasks(by_rig(runs), model_params(PARAMS, "paper-figures"), vp)
+    assert sorted(tasks) == [("emu-x", 4e5), ("emu-x", 5e5), ("emu-x", 6e5)]
+    for (_, held), (_, cal_runs, cp) in tasks.items():
+        assert all(abs(r.spec.supply_gauge_pa - held) > 1.0 for r in cal_runs)
+        assert {r.spec.supply_gauge_pa for r in cal_runs} == {4e5, 5e5, 6e5} - {held}
+        assert {r.spec.reservoir_initial_gauge_pa for r in cal_runs} == {0.0, 1e5, 2e5}
+    two = [r for r in runs if float(r.meta["supply_gauge_pa"]) != 6e5]
+    assert len(two) == 6 and loso_tasks(by_rig(two), model, vp) == {}
+    res = calibrate_tasks({k: tasks[k] for k in [("emu-x", 5e5)]}, memo=lambda n, k, f: f(),
+                          mapper=map)
+    assert len(res[("emu-x", 5e5)].runs) == 6
+    assert not any(r.startswith("exp_s500000") for r in res[("emu-x", 5e5)].runs)

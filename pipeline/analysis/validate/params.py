@@ -75,6 +75,7 @@ class ValidateParams:
     tolerances: dict[str, Tolerance] = field(default_factory=dict)
     paper: dict[str, Tolerance] = field(default_factory=dict)
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
+    loso: CalibrationParams = field(default_factory=CalibrationParams)   # leave-one-supply-out
     whatif: WhatIfParams = field(default_factory=WhatIfParams)
 
     def check(self, where: str) -> None:

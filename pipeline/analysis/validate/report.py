@@ -7,9 +7,12 @@ import math
 import numpy as np
 import pandas as pd
 
-from pipeline.analysis.calibrate import CalibrationResult, calibrate, calibration_run
 from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, records, verdict_counts
+from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
+                                                 calibration_task, fold_record, loso_section,
+                                                 loso_tasks, mark_in_sample, merge_results,
+                                                 not_calibrated, split_counts, step_supplies)
 from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
                                                  scenario_key, sim_run, spec_for_run)
 from pipeline.analysis.validate.pairs import OnDemand, compare_variant
@@ -69,33 +72,51 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
             m["sim_run_id"] = None if pm is None else pm["run_id"]
     used, skipped = before["used"], list(before["skipped"])
 
-    # calibration on the selected experiment runs (one per scenario)
+    for r in before["traces"] + before["scalars"] + before["steps"] + before["knees"]:
+        r["in_sample"] = False                   # the uncalibrated model saw no run
+
+    # calibration per rig (its selected runs, one per scenario); the rigs' fits are
+    # independent and go through the mapper like the pairs
     cp = vp.calibration
-    sel = [e for e in used if e.meta.get("experiment") in cp.experiments
-           or (e.meta.get("experiment") == "step"
-               and any(abs(scenario_key(e.meta)["p_r0_gauge_pa"] - p) < vp.match_pressure_pa
-                       for p in cp.step_p_r0_gauge_pa))]
-    sel = longest(sel)
-    cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
-                                cp.sample_rate_hz, cp.max_duration_s) for e in sel]
-    if cal_runs:
-        cal_start = model_for_run(start, sel[0].meta)
-        cal = memo("calibrate", (cal_start, cal_runs, cp),
-                   lambda: calibrate(cal_start, cal_runs, cp))
-    else:
-        # a night (or folder) without the runs calibration uses: validate against the start
-        # model and say so, instead of failing the whole pipeline
-        cal = CalibrationResult(
-            model=start, start_model=start, estimates=[], correlation={},
-            rms_before=math.nan, rms_after=math.nan, n_points=0, nfev=0, success=False,
-            message=("not calibrated: no experiment run of the kinds calibration uses "
-                     f"(experiments {list(cp.experiments)}, step presets "
-                     f"{list(cp.step_p_r0_gauge_pa)} Pa); the start model is compared instead"),
-            runs=(), synthetic=False, seconds=0.0)
-    after = compare_variant(used, [OnDemand(cal.model)] * len(used), params=vp, kin=kin,
-                            fit=fit, variant=cal.model.name, memo=memo, keep_aligned=plotted,
-                            mapper=mapper)
+    rigs = by_rig(used)
+    sel = {rig: calibration_selection(rr, cp, vp.match_pressure_pa) for rig, rr in rigs.items()}
+    cals = calibrate_tasks({rig: calibration_task(start, s, cp) for rig, s in sel.items() if s},
+                           memo=memo, mapper=mapper)
+    for rig in rigs:
+        if rig not in cals:
+            # a night (or folder) without the runs calibration uses: validate against the
+            # start model and say so, instead of failing the whole pipeline
+            cals[rig] = not_calibrated(start, cp, "no experiment run of the kinds calibration "
+                                                  f"uses on rig {rig}")
+    parts = []
+    for rig, rr in rigs.items():
+        res = compare_variant(rr, [OnDemand(cals[rig].model)] * len(rr), params=vp, kin=kin,
+                              fit=fit, variant=cals[rig].model.name, memo=memo,
+                              keep_aligned=plotted, mapper=mapper)
+        ids = set(cals[rig].runs)
+        knee_ps = {scenario_key(e.meta)["supply_gauge_pa"] for e in sel[rig]
+                   if e.meta.get("run_id", "") in ids and e.meta.get("experiment") == "step"}
+        mark_in_sample(res, ids, knee_ps, vp.match_pressure_pa, rig)
+        parts.append(res)
+    after = merge_results(parts) if parts else compare_variant(
+        [], [], params=vp, kin=kin, fit=fit, variant=start.name, memo=memo, mapper=mapper)
     skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
+    main_rig = max(rigs, key=lambda g: (len(cals[g].runs), len(rigs[g]), g)) if rigs else ""
+    cal = cals[main_rig] if rigs else not_calibrated(start, cp, "no experiment run")
+
+    # leave one supply out on the step sweeps: calibrate on the others, predict the held-out one
+    lt = loso_tasks(rigs, start, vp)
+    lcal = calibrate_tasks(lt, memo=memo, mapper=mapper)
+    folds = []
+    for (rig, held), lc in lcal.items():
+        test = [e for e in rigs[rig] if e.meta.get("experiment") == "step"
+                and abs(scenario_key(e.meta)["supply_gauge_pa"] - held) <= vp.match_pressure_pa]
+        res = compare_variant(test, [OnDemand(lc.model)] * len(test), params=vp, kin=kin,
+                              fit=fit, variant=f"{lc.model.name} without {held / PA_PER_BAR:g} bar",
+                              memo=memo, keep_aligned=set(), mapper=mapper)
+        train = tuple(s for s in step_supplies(rigs[rig]) if s != held)
+        folds.append(fold_record(rig, held, train, lc, res))
+    loso = loso_section(folds)
 
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
     t1 = {}
@@ -138,7 +159,12 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
 
     def section(res: dict) -> dict:
         rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
-        return {"counts": verdict_counts(rows), "traces": res["traces"], "scalars": res["scalars"],
+        split = split_counts(rows)
+        return {"counts": split["out_of_sample"], "counts_in_sample": split["in_sample"],
+                "counts_note": ("counts: out-of-sample rows only (the headline); "
+                                "counts_in_sample: rows of runs the calibration was fitted to "
+                                "(fit quality, not validation)"),
+                "traces": res["traces"], "scalars": res["scalars"],
                 "tau_c": res["steps"], "knee": res["knees"],
                 "experiment_knee": records(res["exp_knee"], ["source", "p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"]),
                 "simulation_knee": records(res["sim_knee"], ["p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"])}
@@ -153,14 +179,20 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         "paper": {"before": paper, "after": paper_cal,
                   "counts_before": {k: verdict_counts(paper, f"verdict_{k}") for k in ("simulation", "simulation_table1", "experiment")},
                   "counts_after": {k: verdict_counts(paper_cal, f"verdict_{k}") for k in ("simulation", "experiment")}},
-        "calibration": {**cal.summary(), "static_over_coulomb": cp.static_over_coulomb,
-                        "effective_reservoir_volume_m3": cal.model.reservoir_volume_m3,
+        "calibration": {**cal_summary(cal, main_rig), "static_over_coulomb": cp.static_over_coulomb,
                         "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
+        "calibrations": {rig: cal_summary(c, rig) for rig, c in cals.items()},
+        "leave_one_supply_out": loso,
         "whatif": whatif,
     }
     metrics = _metrics(validation, before, after, cal)
     plots = _plots(before, after, used, vp, cal.model.name)
     return clean(validation), clean(metrics), plots
+
+
+def cal_summary(cal, rig: str) -> dict:
+    return {**cal.summary(), "rig_id": rig,
+            "effective_reservoir_volume_m3": cal.model.reservoir_volume_m3}
 
 
 def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
@@ -174,6 +206,12 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
          "after": {**v["comparisons"]["after"]["counts"],
                    "x_nrmse_cyclic_reservoir": nrmse(after, "reservoir"),
                    "x_nrmse_cyclic_atmosphere": nrmse(after, "atmosphere")},
+         "after_in_sample": v["comparisons"]["after"]["counts_in_sample"],
+         "leave_one_supply_out": {
+             **v["leave_one_supply_out"]["counts"],
+             **{f"{f['rig_id']}_c_re_ps{f['held_out_supply_gauge_pa'] / PA_PER_BAR:g}bar_{side}": r[side]
+                for f in v["leave_one_supply_out"]["folds"] for r in f["knee"]
+                if r["quantity"] == "c_re" for side in ("experiment", "simulation")}},
          "paper_simulation": v["paper"]["counts_before"]["simulation"],
          "paper_experiment": v["paper"]["counts_before"]["experiment"],
          "calibration": {"rms_scaled_before": cal.rms_before, "rms_scaled_after": cal.rms_after,

@@ -169,9 +169,12 @@ def compare_steps(exp_steps: pd.DataFrame, sim_steps: pd.DataFrame, params: Vali
         note = "" if (rec.get("status") == "ok" and s.get("status") == "ok") else \
             f"experiment {rec.get('status')}, simulation {s.get('status', 'missing')}"
         label = f"step-reservoir ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar pr0{rec['p_r0_gauge_pa'] / PA_PER_BAR:g}bar"
-        rows.append(compare("tau_c_s", label, e_tau, s_tau, tol, "tau_c_s", variant=variant,
-                            synthetic=str(rec.get("source", "")) in SYNTHETIC_SOURCES,
-                            unit="s", note=note))
+        row = compare("tau_c_s", label, e_tau, s_tau, tol, "tau_c_s", variant=variant,
+                      synthetic=str(rec.get("source", "")) in SYNTHETIC_SOURCES,
+                      unit="s", note=note)
+        row["run_id"] = rec.get("run_id", "")
+        row["p_s_gauge_pa"] = float(rec["p_s_gauge_pa"])
+        rows.append(row)
     return rows
 
 
@@ -188,9 +191,12 @@ def compare_knees(exp_knee: pd.DataFrame, sim_knee: pd.DataFrame, params: Valida
         label = f"step-reservoir ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar"
         synth = str(rec.get("source", "")) in SYNTHETIC_SOURCES
         for q, tk, unit in (("knee_gauge_pa", "knee_gauge_pa", "Pa"), ("c_re", "c_re", "-")):
-            rows.append(compare(q, label, float(rec.get(q, math.nan)), float(s.get(q, math.nan)),
-                                params.tolerances[tk], tk, variant=variant, synthetic=synth,
-                                unit=unit, note=note))
+            row = compare(q, label, float(rec.get(q, math.nan)), float(s.get(q, math.nan)),
+                          params.tolerances[tk], tk, variant=variant, synthetic=synth,
+                          unit=unit, note=note)
+            row["rig_id"] = str(rec.get("rig_id", ""))
+            row["p_s_gauge_pa"] = float(rec["p_s_gauge_pa"])
+            rows.append(row)
     return rows
 
 
