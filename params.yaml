@@ -200,14 +200,25 @@ validate:
     tau_c_s: {abs: 0.02, rel: 0.05}
     c_re: {abs: 0.10}
     knee_gauge_pa: {abs: 50000.0}
-  paper:                       # tolerances against the paper's (rounded) numbers
-    speed_m_s: {abs: 0.02}
-    pressure_bar: {abs: 0.3}
-    count: {abs: 1.0}
-    ratio: {abs: 0.10}
-    time_s: {abs: 3.0}               # one stroke at the 6 s period
-    volume_m3: {rel: 0.15}           # our effective volume includes the hoses
-    parameter: {rel: 1.0e-9}         # Table 1 values: the literal set must equal them
+  paper:                       # one tolerance per numeric claim of reference/paper-reference.yaml
+    # Rule (docs/validation.md): half a unit of the last digit the paper quotes; where our
+    # measurement is quantized coarser (whole strokes, a stroke start every 3 s), half that
+    # quantum. Yes/no claims are exact; inputs, definitions and duplicates are not judged.
+    simulation.reservoir.strokes_before_stop: {abs: 0.5, reason: "a count of strokes: exact (half a stroke rounds)"}
+    simulation.reservoir.stop_time_s: {abs: 1.5, reason: "the stop is read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.peak_speed_m_s: {abs: 0.05, reason: "'about 0.4 m/s': one digit quoted"}
+    simulation.reservoir.constant_speed_until_s: {abs: 1.5, reason: "read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.tank_pressure_at_constant_speed_end_bar: {abs: 0.05, reason: "'2.6 bar': one decimal quoted"}
+    simulation.reservoir.stop_cause: {abs: 0.05, reason: "'equalizes' read as final p_r / P_s = 1; 0.05: the second digit of a ratio of two quoted one-decimal pressures"}
+    experiment.atmosphere.peak_speed_m_s.one_direction: {abs: 0.005, reason: "'about 0.34 m/s': two decimals quoted"}
+    experiment.atmosphere.peak_speed_m_s.other_direction: {abs: 0.05, reason: "'about 0.3 m/s': one decimal quoted"}
+    experiment.reservoir.tank_rise_per_stroke_bar: {abs: 0.05, reason: "'approximately 0.5 bar': one decimal quoted"}
+    experiment.reservoir.strokes_before_stop: {abs: 0.0, reason: "'7 to 8 displacements': a range of whole strokes"}
+    experiment.reservoir.residual_oscillation_cycles: {abs: 0.5, reason: "'two next cycles': whole cycles; half a cycle is one stroke"}
+    experiment.reservoir.peak_speed_m_s.low: {abs: 0.005, reason: "0.30 m/s: two decimals quoted"}
+    experiment.reservoir.peak_speed_m_s.high: {abs: 0.005, reason: "0.34 m/s: two decimals quoted"}
+    experiment.reservoir.speed_independent_until_ratio: {abs: 0.005, reason: "'approximately 0.50': two decimals quoted"}
+    experiment.step.c_re: {abs: 0.005, reason: "'C_re = 0.50': two decimals quoted; our knee interval is added"}
   calibration:
     # lmfit least squares on the experiment's cyclic runs, simulated at a reduced rate
     experiments: [cyclic]

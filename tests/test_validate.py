@@ -221,28 +221,47 @@ def test_tolerance_verdicts_and_parameter_errors():
 
 
 def test_paper_table_verdicts_with_numbers():
+    """Inputs listed, not counted; duplicates not counted; a simulation claim judged against
+    the uncalibrated model, an experiment claim against the experiment; one tolerance per
+    claim from params.yaml (0.8 bar rise per stroke fails against 'approximately 0.5')."""
+    from pipeline.analysis.validate import paper_summary
+
     ref = {"simulation": {"table1": {"Cf": 0.65}, "reservoir": {"strokes_before_stop": 8,
+                                                                "full_cycles_before_stop": 4,
                                                                 "peak_speed_m_s": 0.4}},
            "experiment": {"reservoir": {"strokes_before_stop": [7, 8],
-                                        "tank_rise_per_stroke_bar": 0.5}}}
-    sim = {"reservoir": {"full_strokes_before_stop": 6, "peak_v_extend_m_s": 0.403,
+                                        "tank_rise_per_stroke_bar": 0.5},
+                          "step": {"c_re": 0.5, "tau_c_flat_until_ratio": 0.5}}}
+    sim = {"reservoir": {"full_strokes_before_stop": 8, "peak_v_extend_m_s": 0.403,
                          "peak_v_retract_m_s": 0.401, "rise_per_stroke_pa": 0.82e5}}
-    exp = {"reservoir": {"full_strokes_before_stop": 7, "rise_per_stroke_pa": 0.52e5}}
-    rows = {r["key"]: r for r in paper_table(
-        ref, sim=sim, sim_table1={}, exp=exp, knees={}, steps_levels={},
-        table1=model_params(PARAMS, "table1"), params=VP, sim_variant="paper-figures",
-        exp_synthetic=True)}
-    assert rows["simulation.table1.Cf"]["simulation"] == 0.65
-    assert rows["simulation.table1.Cf"]["verdict_simulation"] == "pass"
-    r = rows["simulation.reservoir.strokes_before_stop"]
-    assert (r["paper"], r["simulation"], r["verdict_simulation"]) == (8, 6, "fail")  # 2 > 1 allowed
-    assert rows["simulation.reservoir.peak_speed_m_s"]["verdict_simulation"] == "pass"
-    r = rows["experiment.reservoir.strokes_before_stop"]
-    assert r["verdict_experiment"] == "pass" and r["verdict_simulation"] == "pass"  # 6 is 1 below 7
-    r = rows["experiment.reservoir.tank_rise_per_stroke_bar"]
-    assert r["experiment"] == pytest.approx(0.52) and r["verdict_experiment"] == "pass"
-    assert r["simulation"] == pytest.approx(0.82) and r["verdict_simulation"] == "fail"
-    assert r["experiment_synthetic"] is True
+    cal = {"reservoir": {"full_strokes_before_stop": 5, "peak_v_extend_m_s": 0.3,
+                         "peak_v_retract_m_s": 0.3, "rise_per_stroke_pa": 0.5e5}}
+    exp = {"reservoir": {"full_strokes_before_stop": 7, "rise_per_stroke_pa": 0.795e5}}
+    knee = pd.DataFrame({"p_s_gauge_pa": [5e5], "status": ["ok"], "c_re": [0.55],
+                         "c_re_lo": [0.46], "c_re_hi": [0.60]})
+    rows = paper_table(ref, sides={"simulation": sim, "calibrated": cal, "experiment": exp},
+                       knees={"experiment": knee}, steps_levels={},
+                       table1=model_params(PARAMS, "table1"), tolerances=VP.paper,
+                       sim_variant="paper-figures", exp_synthetic=True)
+    by = {r["key"]: r for r in rows}
+    assert by["simulation.table1.Cf"]["kind"] == "input" and by["simulation.table1.Cf"]["verdict"] == "input"
+    r = by["simulation.reservoir.strokes_before_stop"]
+    # judged against the uncalibrated model (8: pass), not the calibrated one (5: fail)
+    assert (r["verdict"], r["verdict_simulation"], r["verdict_calibrated"]) == ("pass", "pass", "fail")
+    assert r["experiment"] is None
+    assert by["simulation.reservoir.full_cycles_before_stop"]["kind"] == "duplicate"
+    r = by["experiment.reservoir.tank_rise_per_stroke_bar"]
+    assert r["experiment"] == pytest.approx(0.795) and r["verdict"] == "fail"   # 0.5 +- 0.05
+    assert r["verdict_calibrated"] == "pass" and r["tolerance_reason"]
+    assert by["experiment.reservoir.strokes_before_stop"]["verdict"] == "pass"   # 7 in [7, 8]
+    # C_re 0.55 [0.46, 0.60] holds 0.50: pass; the flat-until ratio is the same number
+    assert by["experiment.step.c_re.ps5bar"]["verdict"] == "pass"
+    assert by["experiment.step.tau_c_flat_until_ratio"]["kind"] == "duplicate"
+    s = paper_summary(rows)
+    assert s["claims"] == 5 and (s["pass"], s["fail"]) == (4, 1)
+    assert s["not_counted"] == {"input": 1, "definition": 0, "duplicate": 2}
+    with pytest.raises(ParamsError, match="without a reason"):
+        vparams(paper={**PARAMS["validate"]["paper"], "experiment.step.c_re": {"abs": 0.01}})
 
 
 def test_validate_command_end_to_end(tmp_path):
@@ -271,7 +290,7 @@ def test_validate_command_end_to_end(tmp_path):
     assert {r["model_variant"] for r in before["traces"]} == {"paper-figures"}
     assert {r["model_variant"] for r in v["comparisons"]["after"]["traces"]} == {"calibrated(paper-figures)"}
     assert len(before["tau_c"]) == 9 and before["knee"][0]["quantity"] == "knee_gauge_pa"
-    keys = {r["key"] for r in v["paper"]["before"]}
+    keys = {r["key"] for r in v["paper"]["rows"]}
     assert "experiment.step.c_re.ps6bar" in keys and "simulation.table1.Cf" in keys
     # in / out of sample: the cyclic run is the calibration's, the step runs are not
     after = v["comparisons"]["after"]
@@ -291,6 +310,7 @@ def test_validate_command_end_to_end(tmp_path):
     assert all(not e["identifiable"] for e in v["calibration"]["estimates"])   # did not converge
     m = json.loads((tmp_path / "val" / "metrics.json").read_text())
     assert m["synthetic"] is True and m["before"]["pass"] == before["counts"]["pass"]
+    assert m["paper_summary"] == v["paper_summary"] and v["paper_summary"]["claims"] > 0
     tau = pd.read_csv(tmp_path / "val" / "plots" / "tau_c.csv")
     assert set(tau["source"]) == {"experiment (SYNTHETIC)", "sim paper-figures",
                                   "sim calibrated(paper-figures)"}

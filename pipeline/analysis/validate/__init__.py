@@ -27,8 +27,8 @@ from pipeline.analysis.validate.matching import (command_edges, longest, match_r
                                                  model_for_run, same_scenario, scenario_key,
                                                  scenario_label, sim_run, spec_for_run)
 from pipeline.analysis.validate.pairs import OnDemand, compare_variant, knees, pair_work, steps_table
-from pipeline.analysis.validate.paper import paper_table
-from pipeline.analysis.validate.params import (PAPER_KEYS, TOLERANCE_KEYS, Tolerance,
+from pipeline.analysis.validate.paper import PAPER_SPECS, paper_summary, paper_table
+from pipeline.analysis.validate.params import (TOLERANCE_KEYS, Tolerance,
                                                ValidateParams, WhatIfParams)
 from pipeline.analysis.validate.report import validation_report
 from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, compare_steps,

@@ -169,7 +169,8 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     exp_steps, sim_steps = pd.DataFrame(step_e), pd.DataFrame(step_s)
     if len(sim_steps):
         sim_steps["source"] = SIM_SOURCE       # one curve per side, whatever the partner run
-        sim_steps["rig_id"] = variant
+        # the partner of each experiment run stands for that run's rig
+        sim_steps["rig_id"] = exp_steps["rig_id"].to_numpy() if "rig_id" in exp_steps else variant
     steps = compare_steps(exp_steps, sim_steps, params, variant) if len(exp_steps) else []
     exp_knee, sim_knee = knees(exp_steps, fit), knees(sim_steps, fit)
     knee_rows = compare_knees(exp_knee, sim_knee, params, variant) if len(exp_knee) else []

@@ -1,215 +1,293 @@
-"""The paper table: every number of reference/paper-reference.yaml against our simulation and
-experiment."""
+"""The paper table: every number of reference/paper-reference.yaml, driven by PAPER_SPECS.
+
+Each quoted number is one row of one kind:
+- "claim": a result the paper reports. A claim of the paper's *simulation* is judged against
+  the uncalibrated model (validate.model_set: the paper's model with its open choices); a
+  claim of its *experiment* against the experiment runs. Only that verdict (`verdict`) counts;
+  the other columns (the literal Table 1 set, the calibrated model, the model for an experiment
+  claim) are shown with their own verdicts for information.
+- "input": a number the paper gives as an input (Table 1, the reservoir volume, the step
+  plan): listed with our value, never counted as a pass.
+- "definition": how a quantity is defined: listed, not counted.
+- "duplicate": the same number as another row (named in `duplicate_of`): listed, not counted.
+
+Every claim has its own tolerance (params.yaml validate.paper, keyed by the reference key, with
+the reason: the paper's quoted precision or the quantum of the measurement; docs/validation.md).
+"""
 from __future__ import annotations
 
 import math
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import pandas as pd
 
 from pipeline.analysis.validate.common import finite
-from pipeline.analysis.validate.params import Tolerance, ValidateParams
+from pipeline.analysis.validate.params import Tolerance
 from pipeline.model.params import ModelParams
 from pipeline.schema import PA_PER_BAR
 
-def _paper_row(key: str, quote_kind: str, paper: Any, sim: Any, exp: Any, tol: Tolerance | None,
-               *, sim_variant: str, synthetic: bool, note: str = "", sim_table1: Any = None) -> dict:
-    def verdict(v):
-        if isinstance(paper, bool) or isinstance(v, bool):
-            if v is None or (isinstance(v, float) and math.isnan(v)):
-                return "n/a"
-            return "pass" if bool(v) == bool(paper) else "fail"
-        if isinstance(paper, (list, tuple)) and len(paper) == 2 and all(finite(p) for p in paper):
-            if not finite(v):
-                return "n/a"
-            lo, hi = min(paper), max(paper)
-            a = tol.allowed(hi) if tol else 0.0
-            return "pass" if lo - a <= v <= hi + a else "fail"
-        if tol is None or not (finite(paper) and finite(v)):
-            return "n/a"
-        return tol.verdict(float(paper), float(v))
-    return {"key": key, "kind": quote_kind, "paper": paper, "simulation": sim,
-            "simulation_table1": sim_table1, "experiment": exp,
-            "verdict_simulation": verdict(sim), "verdict_simulation_table1": verdict(sim_table1),
-            "verdict_experiment": verdict(exp),
-            "allowed": tol.allowed(paper if finite(paper) else 0.0) if tol and not isinstance(paper, (bool, list, str)) else (tol.abs if tol else None),
-            "simulation_variant": sim_variant, "experiment_synthetic": synthetic, "note": note}
+SIDES = ("simulation", "simulation_table1", "calibrated", "experiment")
+TABLE1_FIELDS = {"R": "R_J_kgK", "T": "T_K", "Cr": "Cr", "Av_m2": "Av_m2", "A_m2": "A_m2",
+                 "M_kg": "M_kg", "Ps_pa": "Ps_pa", "Vr_m3": "Vr_m3", "B_kg_s": "B_kg_s",
+                 "Cf": "Cf", "k": "k"}
 
 
-def paper_table(reference: dict, *, sim: dict, sim_table1: dict, exp: dict, knees: dict,
-                steps_levels: dict, table1: ModelParams, params: ValidateParams,
-                sim_variant: str, exp_synthetic: bool) -> list[dict]:
-    """Every number of reference/paper-reference.yaml against our simulation and experiment.
+def _g(side: dict, part: str, q: str) -> Any:
+    return (side.get(part) or {}).get(q, math.nan)
 
-    sim / sim_table1 / exp: {"atmosphere": run_scalars(...), "reservoir": run_scalars(...)}
-    of the cyclic 5 bar runs (missing keys give n/a). knees: {"simulation"|"experiment":
-    knee table DataFrame}. steps_levels: {"simulation"|"experiment": (sorted p_r0 levels in
-    bar, sorted supplies in bar)}. table1: the literal Table 1 parameter set. Returns rows:
-    key, kind, paper, simulation, simulation_table1, experiment, verdicts, note.
+
+def _half(v: Any) -> float:
+    return v / 2 if finite(v) else math.nan
+
+
+def _bar(v: Any) -> float:
+    return v / PA_PER_BAR if finite(v) else math.nan
+
+
+def _stop_ratio(side: dict) -> float:
+    pr, ps = _g(side, "reservoir", "p_r_final_gauge_pa"), _g(side, "reservoir", "supply_gauge_pa")
+    return pr / ps if finite(pr) and finite(ps) and ps else math.nan
+
+
+def _peak(side: dict) -> float:
+    a, b = _g(side, "reservoir", "peak_v_extend_m_s"), _g(side, "reservoir", "peak_v_retract_m_s")
+    vals = [v for v in (a, b) if finite(v)]
+    return max(vals) if vals else math.nan
+
+
+def _peak_low_high(side: dict, i: int) -> float:
+    vals = sorted(v for v in (_g(side, "reservoir", "peak_v_extend_m_s"),
+                              _g(side, "reservoir", "peak_v_retract_m_s")) if finite(v))
+    return vals[i] if len(vals) == 2 else math.nan
+
+
+@dataclass(frozen=True)
+class PaperSpec:
+    """One row kind of the paper table: reference key, whose claim, kind, our value of a side
+    (a function of {"atmosphere", "reservoir": run_scalars dicts}), what we measure."""
+
+    key: str
+    claim_of: str                      # "simulation" | "experiment"
+    kind: str                          # "claim" | "input" | "definition" | "duplicate"
+    value: Callable[[dict], Any] | None
+    note: str
+    duplicate_of: str = ""
+
+
+PAPER_SPECS: tuple[PaperSpec, ...] = (
+    PaperSpec("simulation.atmosphere.keeps_cycling", "simulation", "claim",
+              lambda d: _g(d, "atmosphere", "all_strokes_full"),
+              "every commanded stroke of the 36 s run is full"),
+    PaperSpec("simulation.reservoir.strokes_before_stop", "simulation", "claim",
+              lambda d: _g(d, "reservoir", "full_strokes_before_stop"),
+              "full strokes before the first short one"),
+    PaperSpec("simulation.reservoir.full_cycles_before_stop", "simulation", "duplicate",
+              lambda d: _half(_g(d, "reservoir", "full_strokes_before_stop")),
+              "full strokes before the first short one, / 2",
+              duplicate_of="simulation.reservoir.strokes_before_stop"),
+    PaperSpec("simulation.reservoir.stop_time_s", "simulation", "claim",
+              lambda d: _g(d, "reservoir", "stop_time_s"),
+              "start of the first stroke that is not full"),
+    PaperSpec("simulation.reservoir.peak_speed_m_s", "simulation", "claim", _peak,
+              "largest peak speed of the first strokes"),
+    PaperSpec("simulation.reservoir.constant_speed_until_s", "simulation", "claim",
+              lambda d: _g(d, "reservoir", "speed_fall_time_s"),
+              "start of the first stroke 5 % slower than the first of its direction (or the "
+              "end of the last full stroke before the stop)"),
+    PaperSpec("simulation.reservoir.tank_pressure_at_constant_speed_end_bar", "simulation",
+              "claim", lambda d: _bar(_g(d, "reservoir", "p_r_at_8s_gauge_pa")),
+              "reservoir gauge pressure at t = 8 s"),
+    PaperSpec("simulation.reservoir.stop_cause", "simulation", "claim", _stop_ratio,
+              "compared as final p_r / P_s (gauge) against 1 (pressure equalized)"),
+    PaperSpec("experiment.atmosphere.peak_speed_m_s.one_direction", "experiment", "claim",
+              lambda d: _g(d, "atmosphere", "peak_v_extend_m_s"),
+              "peak_v_extend_m_s (the faster direction is extending)"),
+    PaperSpec("experiment.atmosphere.peak_speed_m_s.other_direction", "experiment", "claim",
+              lambda d: _g(d, "atmosphere", "peak_v_retract_m_s"), "peak_v_retract_m_s"),
+    PaperSpec("experiment.atmosphere.speed_constant_over_cycles", "experiment", "claim",
+              lambda d: (d.get("atmosphere") or {}).get("speed_constant", math.nan),
+              "peak speeds of all full strokes within 5 % of their direction's mean"),
+    PaperSpec("experiment.reservoir.reservoir_volume_m3", "experiment", "input",
+              lambda d: _g(d, "reservoir", "reservoir_volume_m3"),
+              "a rig input: our effective volume includes the hoses"),
+    PaperSpec("experiment.reservoir.tank_rise_per_stroke_bar", "experiment", "claim",
+              lambda d: _bar(_g(d, "reservoir", "rise_per_stroke_pa")),
+              "median reservoir rise per full stroke"),
+    PaperSpec("experiment.reservoir.strokes_before_stop", "experiment", "claim",
+              lambda d: _g(d, "reservoir", "full_strokes_before_stop"),
+              "full strokes before the first short one"),
+    PaperSpec("experiment.reservoir.residual_oscillation_cycles", "experiment", "claim",
+              lambda d: _half(_g(d, "reservoir", "moving_strokes_after_stop")),
+              "strokes after the stop that move > 1 % of the stroke, / 2"),
+    PaperSpec("experiment.reservoir.stick_slip_below_m_s", "experiment", "definition",
+              lambda d: _g(d, "reservoir", "threshold_m_s"),
+              "the kinematics stick-slip threshold we use"),
+    PaperSpec("experiment.reservoir.peak_speed_m_s.low", "experiment", "claim",
+              lambda d: _peak_low_high(d, 0), "the slower direction's first-stroke peak"),
+    PaperSpec("experiment.reservoir.peak_speed_m_s.high", "experiment", "claim",
+              lambda d: _peak_low_high(d, 1), "the faster direction's first-stroke peak"),
+    PaperSpec("experiment.reservoir.speed_independent_until_ratio", "experiment", "claim",
+              lambda d: _g(d, "reservoir", "speed_fall_ratio"),
+              "p_r / P_s (gauge) at the start of the first stroke 5 % slower than the first"),
+    PaperSpec("experiment.step.p_r0_bar", "experiment", "input", None,
+              "the step plan: p_r0 levels present among the step runs (bar gauge)"),
+    PaperSpec("experiment.step.supply_bar", "experiment", "input", None,
+              "the step plan: supplies present among the step runs (bar gauge)"),
+    PaperSpec("experiment.step.tau_c_definition", "experiment", "definition", None,
+              "tau_c = theta + tau of the first-order-plus-dead-time fit = time to 63.2 % "
+              "(pipeline/analysis/stepfit.py)"),
+    PaperSpec("experiment.step.c_re_definition", "experiment", "definition", None,
+              "knee of the hinge fit of tau_c(p_r0) / P_s, gauge (pipeline/analysis/knee.py)"),
+    PaperSpec("experiment.step.tau_c_flat_until_ratio", "experiment", "duplicate", None,
+              "tau_c flat up to the knee: the same number as C_re",
+              duplicate_of="experiment.step.c_re"),
+    PaperSpec("experiment.step.c_re", "experiment", "claim", None,
+              "knee / P_s per supply; pass if the paper's value lies in our knee interval "
+              "widened by the tolerance"),
+)
+# the claims that need a tolerance (params.yaml validate.paper): all but the yes/no ones
+NUMERIC_CLAIM_KEYS = tuple(s.key for s in PAPER_SPECS if s.kind == "claim" and s.key not in (
+    "simulation.atmosphere.keeps_cycling", "experiment.atmosphere.speed_constant_over_cycles"))
+
+
+def reference_value(reference: dict, key: str) -> Any:
+    """The value at a dotted key of the reference (None when absent); list values of peak
+    speed split into .low / .high, dicts into their keys."""
+    node: Any = reference
+    parts = key.split(".")
+    for i, p in enumerate(parts):
+        if isinstance(node, list) and p in ("low", "high") and len(node) == 2:
+            return sorted(node)[0 if p == "low" else 1]
+        if not isinstance(node, dict) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def judge(paper: Any, value: Any, tol: Tolerance | None, interval: tuple | None = None) -> str:
+    """pass / fail / n/a of one value against the paper: yes/no exactly; a range [lo, hi]
+    widened by the tolerance; a number within the tolerance, or (with our interval) the
+    paper's number inside our interval widened by the tolerance."""
+    if isinstance(paper, bool):
+        if isinstance(value, (bool,)) or (finite(value) and not isinstance(value, str)):
+            return "pass" if bool(value) == paper else "fail"
+        return "n/a"
+    if not finite(value) or tol is None:
+        return "n/a"
+    v = float(value)
+    if isinstance(paper, (list, tuple)) and len(paper) == 2:
+        lo, hi = min(paper), max(paper)
+        return "pass" if lo - tol.allowed(lo) <= v <= hi + tol.allowed(hi) + 1e-12 else "fail"
+    if not finite(paper):
+        return "n/a"
+    p = float(paper)
+    if interval is not None and all(finite(x) for x in interval):
+        lo, hi = min(interval), max(interval)
+        return "pass" if lo - tol.allowed(p) <= p <= hi + tol.allowed(p) else "fail"
+    return tol.verdict(p, v)
+
+
+def paper_table(reference: dict, *, sides: dict, knees: dict, steps_levels: dict,
+                table1: ModelParams, tolerances: dict[str, Tolerance], sim_variant: str,
+                exp_synthetic: bool) -> list[dict]:
+    """Every number of the reference file as one row (module docstring).
+
+    sides: {"simulation" (model_set, uncalibrated), "simulation_table1", "calibrated",
+    "experiment": {"atmosphere": run_scalars, "reservoir": run_scalars} of the 5 bar cyclic
+    runs}; knees: {side: knee table DataFrame} (simulation, calibrated, experiment);
+    steps_levels: {"experiment": (p_r0 levels bar, supplies bar)}; tolerances: per claim key.
+    Rows: key, kind, claim_of, judged_against, paper, one value and verdict per side,
+    verdict (the one counted), tolerance, allowed, tolerance_reason, duplicate_of, note.
     """
-    P = params.paper
     rows: list[dict] = []
-    v = sim_variant
 
-    def g(d: dict, part: str, q: str):
-        r = d.get(part) or {}
-        return r.get(q, math.nan)
+    def row(spec_key: str, kind: str, claim_of: str, paper: Any, values: dict, note: str,
+            duplicate_of: str = "", intervals: dict | None = None) -> dict:
+        tol = tolerances.get(spec_key.split(".ps")[0]) if kind == "claim" else None
+        r = {"key": spec_key, "kind": kind, "claim_of": claim_of, "paper": paper,
+             "judged_against": claim_of if kind == "claim" else None,
+             "simulation_variant": sim_variant, "experiment_synthetic": exp_synthetic,
+             "duplicate_of": duplicate_of, "note": note,
+             "tolerance_abs": tol.abs if tol else None, "tolerance_rel": tol.rel if tol else None,
+             "tolerance_reason": tol.reason if tol else "",
+             "allowed": (tol.allowed(paper if finite(paper) else 0.0) if tol and not isinstance(paper, bool) else None)}
+        for side in SIDES:
+            v = values.get(side)
+            r[side] = v
+            r[f"verdict_{side}"] = judge(paper, v, tol, (intervals or {}).get(side)) \
+                if kind == "claim" else kind
+        r["verdict"] = r[f"verdict_{claim_of}"] if kind == "claim" else kind
+        rows.append(r)
+        return r
 
-    # simulation.table1: the model's literal set uses these values
-    names = {"R": "R_J_kgK", "T": "T_K", "Cr": "Cr", "Av_m2": "Av_m2", "A_m2": "A_m2",
-             "M_kg": "M_kg", "Ps_pa": "Ps_pa", "Vr_m3": "Vr_m3", "B_kg_s": "B_kg_s", "Cf": "Cf",
-             "k": "k"}
-    for k, val in (reference.get("simulation", {}).get("table1") or {}).items():
-        ours = getattr(table1, names[k]) if k in names else math.nan
-        rows.append(_paper_row(f"simulation.table1.{k}", "parameter", val, ours, math.nan,
-                               P["parameter"], sim_variant="table1", synthetic=False,
-                               note="model input: the literal set table1 (experiment: n/a)"))
-    sa = reference.get("simulation", {}).get("atmosphere", {})
-    if "keeps_cycling" in sa:
-        rows.append(_paper_row("simulation.atmosphere.keeps_cycling", "bool", sa["keeps_cycling"],
-                               g(sim, "atmosphere", "all_strokes_full"),
-                               g(exp, "atmosphere", "all_strokes_full"), None, sim_variant=v,
-                               synthetic=exp_synthetic, sim_table1=g(sim_table1, "atmosphere", "all_strokes_full"),
-                               note="every commanded stroke of the 36 s run is full"))
-    sr = reference.get("simulation", {}).get("reservoir", {})
-    spec = {
-        "full_cycles_before_stop": ("count", lambda d: g(d, "reservoir", "full_strokes_before_stop") / 2,
-                                    "full strokes before the first short one, / 2"),
-        "strokes_before_stop": ("count", lambda d: g(d, "reservoir", "full_strokes_before_stop"),
-                                "full strokes before the first short one"),
-        "stop_time_s": ("time_s", lambda d: g(d, "reservoir", "stop_time_s"),
-                        "start of the first stroke that is not full (6 s period: 3 s per stroke)"),
-        "peak_speed_m_s": ("speed_m_s", lambda d: max(g(d, "reservoir", "peak_v_extend_m_s"),
-                                                      g(d, "reservoir", "peak_v_retract_m_s")),
-                           "largest peak speed of the first strokes"),
-        "constant_speed_until_s": ("time_s", lambda d: _speed_fall_time(d),
-                                   "start of the first stroke 5 % slower than the first ones"),
-        "tank_pressure_at_constant_speed_end_bar": (
-            "pressure_bar", lambda d: g(d, "reservoir", "p_r_at_8s_gauge_pa") / PA_PER_BAR,
-            "reservoir gauge pressure at t = 8 s"),
-    }
-    for k, (kind, fn, note) in spec.items():
-        if k in sr:
-            rows.append(_paper_row(f"simulation.reservoir.{k}", kind, sr[k], fn(sim), math.nan,
-                                   P[kind], sim_variant=v, synthetic=exp_synthetic,
-                                   sim_table1=fn(sim_table1),
-                                   note=note + " (the paper's simulation: experiment n/a)"))
-    if "stop_cause" in sr:
-        def cause(d):
-            pr, ps = g(d, "reservoir", "p_r_final_gauge_pa"), g(d, "reservoir", "supply_gauge_pa")
-            return pr / ps if finite(pr) and finite(ps) else math.nan
-        rows.append(_paper_row("simulation.reservoir.stop_cause", "ratio", 1.0, cause(sim),
-                               cause(exp), P["ratio"], sim_variant=v, synthetic=exp_synthetic,
-                               sim_table1=cause(sim_table1),
-                               note=f"paper: {sr['stop_cause']!r}; compared as final p_r / P_s "
-                                    f"(gauge) against 1"))
-    ea = reference.get("experiment", {}).get("atmosphere", {})
-    if "peak_speed_m_s" in ea:
-        ps = ea["peak_speed_m_s"]
-        for which, q in (("one_direction", "peak_v_extend_m_s"), ("other_direction", "peak_v_retract_m_s")):
-            if which in ps:
-                rows.append(_paper_row(f"experiment.atmosphere.peak_speed_m_s.{which}", "speed_m_s",
-                                       ps[which], g(sim, "atmosphere", q), g(exp, "atmosphere", q),
-                                       P["speed_m_s"], sim_variant=v, synthetic=exp_synthetic,
-                                       sim_table1=g(sim_table1, "atmosphere", q),
-                                       note=f"ours: {q} (the faster direction is extending)"))
-    if "speed_constant_over_cycles" in ea:
-        rows.append(_paper_row("experiment.atmosphere.speed_constant_over_cycles", "bool",
-                               ea["speed_constant_over_cycles"],
-                               _speed_constant(sim), _speed_constant(exp), None, sim_variant=v,
-                               synthetic=exp_synthetic, sim_table1=_speed_constant(sim_table1),
-                               note="peak speeds of all strokes within 5 % of their direction's mean"))
-    er = reference.get("experiment", {}).get("reservoir", {})
-    er_spec = {
-        "reservoir_volume_m3": ("volume_m3", lambda d: g(d, "reservoir", "reservoir_volume_m3"),
-                                "effective reservoir volume of the runs (hoses included)"),
-        "tank_rise_per_stroke_bar": ("pressure_bar", lambda d: g(d, "reservoir", "rise_per_stroke_pa") / PA_PER_BAR,
-                                     "median reservoir rise per full stroke"),
-        "strokes_before_stop": ("count", lambda d: g(d, "reservoir", "full_strokes_before_stop"),
-                                "full strokes before the first short one"),
-        "residual_oscillation_cycles": ("count", lambda d: g(d, "reservoir", "moving_strokes_after_stop") / 2,
-                                        "strokes after the stop that move > 1 % of the stroke, / 2"),
-        "stick_slip_below_m_s": ("speed_m_s", lambda d: params_threshold(d),
-                                 "a definition: the kinematics stick-slip threshold we use"),
-        "peak_speed_m_s": ("speed_m_s", lambda d: [g(d, "reservoir", "peak_v_retract_m_s"),
-                                                   g(d, "reservoir", "peak_v_extend_m_s")],
-                           "first strokes' peak speeds, retracting and extending"),
-        "speed_independent_until_ratio": ("ratio", lambda d: g(d, "reservoir", "speed_fall_ratio"),
-                                          "p_r / P_s (gauge) where the speed starts to fall"),
-    }
-    for k, (kind, fn, note) in er_spec.items():
-        if k not in er:
+    for k, val in ((reference.get("simulation") or {}).get("table1") or {}).items():
+        ours = getattr(table1, TABLE1_FIELDS[k]) if k in TABLE1_FIELDS else math.nan
+        row(f"simulation.table1.{k}", "input", "simulation", val, {"simulation_table1": ours},
+            "Table 1 input: the literal set table1 holds it (not a result, not counted)")
+    for spec in PAPER_SPECS:
+        paper = reference_value(reference, spec.key)
+        if paper is None:
             continue
-        sv, ev, tv = fn(sim), fn(exp), fn(sim_table1)
-        if k == "peak_speed_m_s":
-            for i, nm in enumerate(("low", "high")):
-                rows.append(_paper_row(f"experiment.reservoir.peak_speed_m_s.{nm}", kind, er[k][i],
-                                       sv[i], ev[i], P[kind], sim_variant=v, synthetic=exp_synthetic,
-                                       sim_table1=tv[i], note=note))
+        if spec.key in ("experiment.step.p_r0_bar", "experiment.step.supply_bar"):
+            i = 0 if spec.key.endswith("p_r0_bar") else 1
+            ours = list((steps_levels.get("experiment") or ([], []))[i])
+            row(spec.key, "input", "experiment", [float(x) for x in paper], {"experiment": ours},
+                spec.note)
             continue
-        rows.append(_paper_row(f"experiment.reservoir.{k}", kind, er[k], sv, ev, P[kind],
-                               sim_variant=v, synthetic=exp_synthetic, sim_table1=tv, note=note))
-    es = reference.get("experiment", {}).get("step", {})
-    for k in ("p_r0_bar", "supply_bar"):
-        if k in es:
-            i = 0 if k == "p_r0_bar" else 1
-            sim_l = list(steps_levels.get("simulation", ([], []))[i])
-            exp_l = list(steps_levels.get("experiment", ([], []))[i])
-            want = [float(x) for x in es[k]]
-            rows.append({"key": f"experiment.step.{k}", "kind": "levels", "paper": want,
-                         "simulation": sim_l, "simulation_table1": None, "experiment": exp_l,
-                         "verdict_simulation": "pass" if _same_levels(want, sim_l) else "fail",
-                         "verdict_simulation_table1": "n/a",
-                         "verdict_experiment": "pass" if _same_levels(want, exp_l) else "fail",
-                         "allowed": 0.01, "simulation_variant": v,
-                         "experiment_synthetic": exp_synthetic,
-                         "note": "levels present among the step runs (bar gauge)"})
-    for k in ("tau_c_definition", "c_re_definition"):
-        if k in es:
-            ours = ("tau_c = theta + tau of the first-order-plus-dead-time fit = time to 63.2 % "
-                    "(pipeline/analysis/stepfit.py)" if k == "tau_c_definition" else
-                    "knee of the hinge fit of tau_c(p_r0) / P_s, gauge (pipeline/analysis/knee.py)")
-            rows.append({"key": f"experiment.step.{k}", "kind": "definition", "paper": es[k],
-                         "simulation": ours, "simulation_table1": None, "experiment": ours,
-                         "verdict_simulation": "same definition", "verdict_simulation_table1": "n/a",
-                         "verdict_experiment": "same definition", "allowed": None,
-                         "simulation_variant": v, "experiment_synthetic": exp_synthetic,
-                         "note": "a definition, not a number"})
-    for k, q in (("tau_c_flat_until_ratio", "c_re"), ("c_re", "c_re")):
-        if k not in es:
+        if spec.key == "experiment.step.c_re":
+            supplies = sorted({float(p) for t in knees.values() if t is not None and len(t)
+                               for p in t["p_s_gauge_pa"]})
+            for ps in supplies:
+                vals, ivs, status = {}, {}, []
+                for side, tab in knees.items():
+                    m = tab[abs(tab["p_s_gauge_pa"] - ps) < 1.0] if tab is not None and len(tab) else tab
+                    if m is None or not len(m):
+                        status.append(f"{side} missing")
+                        continue
+                    rec = m.iloc[0]
+                    ok = rec["status"] == "ok"
+                    vals[side] = float(rec["c_re"]) if ok else math.nan
+                    ivs[side] = (float(rec.get("c_re_lo", math.nan)), float(rec.get("c_re_hi", math.nan))) \
+                        if ok else None
+                    status.append(f"{side} {rec['status']}")
+                row(f"{spec.key}.ps{ps / PA_PER_BAR:g}bar", "claim", "experiment", paper, vals,
+                    f"{spec.note}; {', '.join(status)}", intervals=ivs)
             continue
-        sk, ek = knees.get("simulation"), knees.get("experiment")
-        supplies = sorted((set(sk["p_s_gauge_pa"]) if sk is not None else set())
-                          | (set(ek["p_s_gauge_pa"]) if ek is not None else set()))
-        for ps in supplies:
-            def pick(tab):
-                if tab is None:
-                    return math.nan, "missing"
-                m = tab[abs(tab["p_s_gauge_pa"] - ps) < 1.0]
-                if not len(m):
-                    return math.nan, "missing"
-                r = m.iloc[0]
-                return (float(r[q]) if r["status"] == "ok" else math.nan), f"{r['status']}"
-            (sv, sst), (ev, est) = pick(sk), pick(ek)
-            rows.append(_paper_row(f"experiment.step.{k}.ps{ps / PA_PER_BAR:g}bar", "ratio", es[k],
-                                   sv, ev, P["ratio"], sim_variant=v, synthetic=exp_synthetic,
-                                   note=f"knee / P_s per supply; simulation {sst}, experiment {est}"))
+        note = spec.note
+        if spec.key == "simulation.reservoir.stop_cause":
+            note, paper = f"paper: {paper!r}; {note}", 1.0
+        values = {side: spec.value(sides.get(side) or {}) for side in SIDES} \
+            if spec.value else {}
+        if spec.kind == "input":
+            values = {"experiment": values.get("experiment")}
+        elif spec.claim_of == "simulation":
+            values.pop("experiment", None)   # a claim about the paper's model, not the rig
+        row(spec.key, spec.kind, spec.claim_of, paper, values, note, spec.duplicate_of)
     return rows
 
 
-def _same_levels(a: list, b: list) -> bool:
-    return len(a) == len(b) and all(abs(x - y) < 0.01 for x, y in zip(sorted(a), sorted(b)))
+def paper_summary(rows: list[dict]) -> dict:
+    """THE count of the paper table (the same object in validation.json `paper_summary` and
+    metrics.json): claims judged (pass / fail / n/a, each claim once, against its own side),
+    and how many rows are listed without being counted (inputs, definitions, duplicates)."""
+    claims = [r for r in rows if r["kind"] == "claim"]
+    out = {"claims": len(claims), "pass": 0, "fail": 0, "n/a": 0}
+    for r in claims:
+        out[r["verdict"] if r["verdict"] in ("pass", "fail") else "n/a"] += 1
+    for side in ("simulation", "experiment"):
+        sub = [r for r in claims if r["claim_of"] == side]
+        out[f"{side}_claims"] = {"pass": sum(r["verdict"] == "pass" for r in sub),
+                                 "fail": sum(r["verdict"] == "fail" for r in sub),
+                                 "n/a": sum(r["verdict"] not in ("pass", "fail") for r in sub)}
+    out["not_counted"] = {k: sum(r["kind"] == k for r in rows)
+                          for k in ("input", "definition", "duplicate")}
+    return out
 
 
-def params_threshold(d: dict) -> float:
-    return (d.get("reservoir") or {}).get("threshold_m_s", math.nan)
-
-
-def _speed_fall_time(d: dict) -> float:
-    r = d.get("reservoir") or {}
-    return r.get("speed_fall_time_s", math.nan)
-
-
-def _speed_constant(d: dict):
-    r = d.get("atmosphere") or {}
-    return r.get("speed_constant", math.nan)
-
-
+def levels_of(steps: pd.DataFrame | None) -> tuple[list, list]:
+    """(sorted p_r0 levels, sorted supplies) of a step-fit table, bar gauge."""
+    if steps is None or steps.empty:
+        return ([], [])
+    return (sorted({round(v / PA_PER_BAR, 3) for v in steps["p_r0_gauge_pa"]}),
+            sorted({round(v / PA_PER_BAR, 3) for v in steps["p_s_gauge_pa"]}))

@@ -14,6 +14,7 @@ class Tolerance:
 
     abs: float = 0.0
     rel: float = 0.0
+    reason: str = ""         # why this tolerance (required for the paper's numbers)
 
     def check(self, where: str) -> None:
         for name in ("abs", "rel"):
@@ -58,13 +59,12 @@ class WhatIfParams:
 
 TOLERANCE_KEYS = ("x_nrmse", "v_nrmse", "p_r_nrmse", "peak_v_m_s", "full_strokes",
                   "rise_per_stroke_pa", "speed_fall_ratio", "tau_c_s", "c_re", "knee_gauge_pa")
-PAPER_KEYS = ("speed_m_s", "pressure_bar", "count", "ratio", "time_s", "volume_m3", "parameter")
 
 
 @dataclass(frozen=True)
 class ValidateParams:
-    """params.yaml `validate:`. Tolerances per comparison (TOLERANCE_KEYS) and per kind of paper
-    number (PAPER_KEYS)."""
+    """params.yaml `validate:`. Tolerances per comparison (TOLERANCE_KEYS) and one per numeric
+    claim of the paper (paper.NUMERIC_CLAIM_KEYS, each with its reason)."""
 
     model_set: str = "paper-figures"          # model variant of processed/sim, compared "before"
     match_pressure_pa: float = 2000.0         # supply and p_r0 agree within this (Pa)
@@ -79,13 +79,19 @@ class ValidateParams:
     whatif: WhatIfParams = field(default_factory=WhatIfParams)
 
     def check(self, where: str) -> None:
-        for name, keys in (("tolerances", TOLERANCE_KEYS), ("paper", PAPER_KEYS)):
+        from pipeline.analysis.validate.paper import NUMERIC_CLAIM_KEYS
+
+        for name, keys in (("tolerances", TOLERANCE_KEYS), ("paper", NUMERIC_CLAIM_KEYS)):
             given = getattr(self, name)
             missing = [k for k in keys if k not in given]
             unknown = [k for k in given if k not in keys]
             if missing or unknown:
                 raise ParamsError(f"{where}.{name}: missing {missing or 'none'}, unknown "
                                   f"{unknown or 'none'} (expected {', '.join(keys)})")
+        no_reason = [k for k, t in self.paper.items() if not t.reason.strip()]
+        if no_reason:
+            raise ParamsError(f"{where}.paper: {', '.join(no_reason)} without a reason (each "
+                              f"tolerance against the paper says why it is what it is)")
         if not 0 < self.speed_drop_fraction < 1:
             raise ParamsError(f"{where}.speed_drop_fraction = {self.speed_drop_fraction} must "
                               f"lie in (0, 1)")

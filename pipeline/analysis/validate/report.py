@@ -16,7 +16,7 @@ from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibr
 from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
                                                  scenario_key, sim_run, spec_for_run)
 from pipeline.analysis.validate.pairs import OnDemand, compare_variant
-from pipeline.analysis.validate.paper import paper_table
+from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
 from pipeline.analysis.validate.whatif import whatif_c_re
@@ -124,29 +124,26 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         meta, samples = memo("sim_run", (table1, table1_specs[ex]),
                              lambda ex=ex: sim_run(table1, table1_specs[ex]))
         t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
-    exp_long = longest([e for e in used if e.meta.get("experiment") == "cyclic"])
-    sim_s = {ex: _five_bar_cyclic(exp_long, before["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
-    exp_s = {ex: _five_bar_cyclic(exp_long, before["exp_scalars"], ex) for ex in ("atmosphere", "reservoir")}
-    cal_s = {ex: _five_bar_cyclic(exp_long, after["sim_scalars"], ex) for ex in ("atmosphere", "reservoir")}
+    # the paper's experiment is one rig: the paper table uses the main rig's runs
+    exp_long = longest([e for e in rigs.get(main_rig, []) if e.meta.get("experiment") == "cyclic"])
+    sides = {"simulation": before["sim_scalars"], "calibrated": after["sim_scalars"],
+             "experiment": before["exp_scalars"]}
+    sides = {k: {ex: _five_bar_cyclic(exp_long, v, ex) for ex in ("atmosphere", "reservoir")}
+             for k, v in sides.items()}
+    sides["simulation_table1"] = t1
     synthetic = any(is_synthetic(e.meta) for e in used)
 
-    def levels(steps):
-        if steps is None or steps.empty:
-            return ([], [])
-        return (sorted({round(v / PA_PER_BAR, 3) for v in steps["p_r0_gauge_pa"]}),
-                sorted({round(v / PA_PER_BAR, 3) for v in steps["p_s_gauge_pa"]}))
-    paper = paper_table(reference, sim=sim_s, sim_table1=t1, exp=exp_s,
-                        knees={"simulation": before["sim_knee"], "experiment": before["exp_knee"]},
-                        steps_levels={"simulation": levels(before["sim_steps"]),
-                                      "experiment": levels(before["exp_steps"])},
-                        table1=table1, params=vp, sim_variant=vp.model_set,
+    def rig_knee(tab):
+        return tab[tab["rig_id"] == main_rig] if tab is not None and len(tab) and \
+            "rig_id" in tab else tab
+    paper = paper_table(reference, sides=sides,
+                        knees={"simulation": rig_knee(before["sim_knee"]),
+                               "calibrated": rig_knee(after["sim_knee"]),
+                               "experiment": rig_knee(before["exp_knee"])},
+                        steps_levels={"experiment": levels_of(rig_knee(before["exp_steps"]))},
+                        table1=table1, tolerances=vp.paper, sim_variant=vp.model_set,
                         exp_synthetic=synthetic)
-    paper_cal = paper_table(reference, sim=cal_s, sim_table1=t1, exp=exp_s,
-                            knees={"simulation": after["sim_knee"], "experiment": after["exp_knee"]},
-                            steps_levels={"simulation": levels(after["sim_steps"]),
-                                          "experiment": levels(after["exp_steps"])},
-                            table1=table1, params=vp, sim_variant=cal.model.name,
-                            exp_synthetic=synthetic)
+    summary = paper_summary(paper)
     measured_supplies = tuple(sorted({float(v) for v in before["exp_steps"]["p_s_gauge_pa"]})) \
         if len(before["exp_steps"]) else ()
     vol = next((float(e.meta.get("reservoir_volume_m3")) for e in used
@@ -176,9 +173,12 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         "model_variant_before": vp.model_set, "model_variant_after": cal.model.name,
         "matches": matches, "skipped": skipped,
         "comparisons": {"before": sec_before, "after": sec_after},
-        "paper": {"before": paper, "after": paper_cal,
-                  "counts_before": {k: verdict_counts(paper, f"verdict_{k}") for k in ("simulation", "simulation_table1", "experiment")},
-                  "counts_after": {k: verdict_counts(paper_cal, f"verdict_{k}") for k in ("simulation", "experiment")}},
+        "paper": {"rows": paper, "rig_id": main_rig,
+                  "note": ("simulation claims judged against the uncalibrated model "
+                           f"{vp.model_set}, experiment claims against the experiment (rig "
+                           f"{main_rig}); inputs, definitions and duplicates listed, not counted; "
+                           "the count is paper_summary")},
+        "paper_summary": summary,
         "calibration": {**cal_summary(cal, main_rig), "static_over_coulomb": cp.static_over_coulomb,
                         "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
         "calibrations": {rig: cal_summary(c, rig) for rig, c in cals.items()},
@@ -212,8 +212,7 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
              **{f"{f['rig_id']}_c_re_ps{f['held_out_supply_gauge_pa'] / PA_PER_BAR:g}bar_{side}": r[side]
                 for f in v["leave_one_supply_out"]["folds"] for r in f["knee"]
                 if r["quantity"] == "c_re" for side in ("experiment", "simulation")}},
-         "paper_simulation": v["paper"]["counts_before"]["simulation"],
-         "paper_experiment": v["paper"]["counts_before"]["experiment"],
+         "paper_summary": v["paper_summary"],
          "calibration": {"rms_scaled_before": cal.rms_before, "rms_scaled_after": cal.rms_after,
                          "nfev": cal.nfev, "success": cal.success,
                          **{e["name"]: e["value"] for e in cal.estimates},

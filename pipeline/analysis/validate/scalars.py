@@ -184,7 +184,10 @@ def compare_knees(exp_knee: pd.DataFrame, sim_knee: pd.DataFrame, params: Valida
     `knee_table` returns them); a supply without a knee on either side is n/a with the status."""
     rows = []
     for rec in exp_knee.to_dict("records"):
-        m = sim_knee[abs(sim_knee["p_s_gauge_pa"] - rec["p_s_gauge_pa"]) <= params.match_pressure_pa]
+        same = abs(sim_knee["p_s_gauge_pa"] - rec["p_s_gauge_pa"]) <= params.match_pressure_pa
+        if "rig_id" in sim_knee and "rig_id" in rec:
+            same &= sim_knee["rig_id"].astype(str) == str(rec["rig_id"])
+        m = sim_knee[same]
         s = m.iloc[0].to_dict() if len(m) else {}
         note = f"experiment {rec.get('status')}: {rec.get('reason', '')}; simulation " \
                f"{s.get('status', 'missing')}: {s.get('reason', '')}"
