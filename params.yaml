@@ -271,9 +271,12 @@ validate:
       dead_volume_m3: {min: 2.0e-6, max: 1.5e-4}
       hose_volume_r_m3: {min: 0.0, max: 3.0e-3}
       coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
-  whatif:                      # calibrated model: C_re for supplies / volumes not measured
-    supply_gauge_pa: [3.0e+5, 7.0e+5]
-    reservoir_volume_m3: [1.0e-3, 4.0e-3]
-    p_r0_step_gauge_pa: 0.5e+5
+  decision:                    # where to stop capturing, per rig and supply (calibrated model)
+    sample_rate_hz: 200.0            # grid of the cyclic simulations (strokes last ~1 s)
+    peak_speed_tolerance: 0.05       # a run stopped there: every stroke within 5 % of the first
+    mass_balance_tolerance: 1.0e-6   # the simulator keeps the balance to round-off (docs/model.md)
+    whatif_volumes_m3: [1.0e-3, 2.0e-3, 3.0e-3, 4.0e-3]   # effective reservoir volumes, 1-4 L
+    whatif_supply_area_factors: [0.5, 2.0]               # x the calibrated supply path area
+    p_r0_step_gauge_pa: 0.5e+5       # what-if step sweeps: p_r0 = 0, 0.5, ... bar below P_s
     t_end_s: 3.0
-    sample_rate_hz: 500.0
+    step_sample_rate_hz: 500.0

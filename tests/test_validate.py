@@ -279,8 +279,8 @@ def test_validate_command_end_to_end(tmp_path):
     rc = main(["validate", str(tmp_path / "ingest"), "--out", str(tmp_path / "val"),
                "--set", "validate.calibration.max_nfev=3",
                "--set", "validate.calibration.max_duration_s=6.0",
-               "--set", "validate.whatif.supply_gauge_pa=[]",
-               "--set", "validate.whatif.reservoir_volume_m3=[]"])
+               "--set", "validate.decision.whatif_volumes_m3=[]",
+               "--set", "validate.decision.whatif_supply_area_factors=[]"])
     assert rc == 0
     v = json.loads((tmp_path / "val" / "validation.json").read_text())
     assert v["synthetic"] is True and "SYNTHETIC" in v["synthetic_note"]
@@ -374,7 +374,7 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
     # one entry per (experiment run, partner) pair; within one validation the calibrated model
     # is the start model here (nothing to calibrate), so the second variant's pairs are hits;
     # sim_run: the two table1 runs of the paper table
-    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif_c_re": (0, 1)}
+    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif": (0, 1)}
     again, log2 = validate(2, "v2")
     assert again == first and all(h == n for h, n in counts(log2).values())
     plain, _ = validate(2, "v3", use_cache=False)
@@ -383,7 +383,7 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
     # the new run only: its pair (simulated on demand once); the what-if table (same supply
     # and volume) and the table1 runs are reused
     assert {n: c - h for n, (h, c) in counts(log3).items()} == {
-        "pair": 1, "sim_run": 0, "whatif_c_re": 0}
+        "pair": 1, "sim_run": 0, "whatif": 0}
     assert json.loads(grown)["matches"][2]["run_id"] == names[2][:-5]
     for entry in (cache / "pair").rglob("*.pkl"):
         entry.write_bytes(b"not a pickle")
@@ -461,3 +461,33 @@ def test_leave_one_supply_out_never_trains_on_the_held_out_supply():
                           mapper=map)
     assert len(res[("emu-x", 5e5)].runs) == 6
     assert not any(r.startswith("exp_s500000") for r in res[("emu-x", 5e5)].runs)
+
+
+def test_capture_stopped_at_the_knee_keeps_every_stroke_s_speed():
+    """The decision: the knee of a simulated step sweep (emulated set, 5 bar) is where to stop
+    capturing; a cyclic run stopped there keeps every stroke's peak within 5 % of the first,
+    stores a share of the supplied exergy in (0, 1) and keeps the mass balance; capturing on
+    to 90 % of the supply fails the speed check (the check can fail)."""
+    from pipeline.analysis.validate import c_re_sweep, capture_stop_run, closed_exergy_j, stop_pressure
+
+    model = model_params(PARAMS, "emulated")
+    dp = VP.decision
+    sweep = c_re_sweep(model, 5e5, dp, FIT, "t")
+    assert sweep["status"] == "ok" and 0.3 < sweep["c_re"] < 0.7
+    knee_row = {"status": "ok", "knee_gauge_pa": sweep["knee_gauge_pa"],
+                "knee_lo_gauge_pa": sweep["c_re_lo"] * 5e5, "knee_hi_gauge_pa": sweep["c_re_hi"] * 5e5}
+    stop = stop_pressure(knee_row, None)
+    assert stop["stop_source"].startswith("knee")
+    spec = cyclic_spec("reservoir", 24.0, 200.0)
+    out = capture_stop_run(model, spec, stop["stop_gauge_pa"], KIN, dp,
+                           (stop["stop_lo_gauge_pa"], stop["stop_hi_gauge_pa"]))
+    assert out["stop_reached"] and out["strokes_captured"] >= 2 and out["strokes"] >= 7
+    assert out["peak_speed_check"] == "pass" and out["peak_speed_worst_drop"] <= 0.05
+    assert 0 < out["exergy_stored_share_lo"] <= out["exergy_stored_share"] <= out["exergy_stored_share_hi"] < 1
+    assert out["mass_balance_check"] == "pass"
+    late = capture_stop_run(model, spec, 0.9 * 5e5, KIN, dp)
+    assert late["peak_speed_check"] == "fail" and late["peak_speed_worst_drop"] > 0.05
+    assert closed_exergy_j(101325.0, 1e-3, 101325.0) == 0.0
+    # 2 L at 3 bar gauge: p V (ln(p/p0) + p0/p - 1)
+    p = 401325.0
+    assert closed_exergy_j(p, 2e-3, 101325.0) == pytest.approx(p * 2e-3 * (math.log(p / 101325.0) + 101325.0 / p - 1))

@@ -15,7 +15,8 @@ The package, by job:
 - scalars.py: cyclic-run scalars (the speed-fall loop), scalar / tau_c / knee comparisons;
 - pairs.py: the per-run work of one model variant (memo, mapper);
 - paper.py: the paper table, driven by its spec table;
-- whatif.py: what-if predictions of the calibrated model;
+- decision.py: where to stop capturing, stored exergy, what-if C_re (calibrated model);
+- insample.py: calibration per rig, in-sample marks, leave-one-supply-out;
 - report.py: orchestration, metrics.json and the plot tables.
 
 Sources: experiment runs are source "rig" or "emulated" (SYNTHETIC: the simulator with friction
@@ -29,14 +30,15 @@ from pipeline.analysis.validate.matching import (command_edges, longest, match_r
 from pipeline.analysis.validate.pairs import OnDemand, compare_variant, knees, pair_work, steps_table
 from pipeline.analysis.validate.paper import PAPER_SPECS, paper_summary, paper_table
 from pipeline.analysis.validate.params import (TOLERANCE_KEYS, Tolerance,
-                                               ValidateParams, WhatIfParams)
+                                               ValidateParams)
 from pipeline.analysis.validate.report import validation_report
 from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, compare_steps,
                                                 cyclic_extras, first_slow_stroke, run_scalars,
                                                 speed_fall)
 from pipeline.analysis.validate.traces import (align_at_edges, compare_traces, deviation,
                                                trace_comparison)
-from pipeline.analysis.validate.whatif import whatif_c_re
+from pipeline.analysis.validate.decision import (DecisionParams, c_re_sweep, capture_stop_run,
+                                                 closed_exergy_j, stop_pressure, whatif_table)
 from pipeline.schema import EXPERIMENT_SOURCES, SIM_SOURCE, SYNTHETIC_SOURCES, is_synthetic
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -33,28 +33,28 @@ class Tolerance:
 
 
 @dataclass(frozen=True)
-class WhatIfParams:
-    """params.yaml `validate.whatif`: C_re predicted by the calibrated model for supplies and
-    reservoir volumes that were not measured (gauge Pa, m^3; the volume is the effective one,
-    hoses included)."""
+class DecisionParams:
+    """params.yaml `validate.decision`."""
 
-    supply_gauge_pa: tuple[float, ...] = ()
-    reservoir_volume_m3: tuple[float, ...] = ()
-    p_r0_step_gauge_pa: float = 0.5e5     # step sweep p_r0 = 0, step, ... below the supply
+    sample_rate_hz: float = 200.0            # grid of the decision's cyclic simulations
+    peak_speed_tolerance: float = 0.05       # every stroke's peak within this of the first
+    mass_balance_tolerance: float = 1e-6     # |supplied - held| / supplied of the simulation
+    whatif_volumes_m3: tuple[float, ...] = ()          # effective reservoir volumes
+    whatif_supply_area_factors: tuple[float, ...] = ()  # x the calibrated supply path area
+    p_r0_step_gauge_pa: float = 0.5e5        # what-if step sweeps: p_r0 = 0, step, ... < P_s
     t_end_s: float = 3.0
-    sample_rate_hz: float = 500.0
+    step_sample_rate_hz: float = 500.0
 
     def check(self, where: str) -> None:
-        for v in self.supply_gauge_pa:
-            if not (math.isfinite(v) and v > 0):
-                raise ParamsError(f"{where}.supply_gauge_pa: {v!r} must be positive")
-        for v in self.reservoir_volume_m3:
-            if not (math.isfinite(v) and v > 0):
-                raise ParamsError(f"{where}.reservoir_volume_m3: {v!r} must be positive")
-        for name in ("p_r0_step_gauge_pa", "t_end_s", "sample_rate_hz"):
+        for name in ("sample_rate_hz", "peak_speed_tolerance", "mass_balance_tolerance",
+                     "p_r0_step_gauge_pa", "t_end_s", "step_sample_rate_hz"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParamsError(f"{where}.{name} = {v!r} must be positive")
+        for name in ("whatif_volumes_m3", "whatif_supply_area_factors"):
+            for v in getattr(self, name):
+                if not (math.isfinite(v) and v > 0):
+                    raise ParamsError(f"{where}.{name}: {v!r} must be positive")
 
 
 TOLERANCE_KEYS = ("x_nrmse", "v_nrmse", "p_r_nrmse", "peak_v_m_s", "full_strokes",
@@ -76,7 +76,7 @@ class ValidateParams:
     paper: dict[str, Tolerance] = field(default_factory=dict)
     calibration: CalibrationParams = field(default_factory=CalibrationParams)
     loso: CalibrationParams = field(default_factory=CalibrationParams)   # leave-one-supply-out
-    whatif: WhatIfParams = field(default_factory=WhatIfParams)
+    decision: DecisionParams = field(default_factory=DecisionParams)
 
     def check(self, where: str) -> None:
         from pipeline.analysis.validate.paper import NUMERIC_CLAIM_KEYS

@@ -2,13 +2,14 @@
 after calibration, the paper table, the what-if table), its metrics and plot tables."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
-from pipeline.analysis.validate.common import Run, clean, records, verdict_counts
+from pipeline.analysis.validate.common import Run, clean, finite, records, verdict_counts
 from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
                                                  calibration_task, fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
@@ -19,7 +20,7 @@ from pipeline.analysis.validate.pairs import OnDemand, compare_variant
 from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
-from pipeline.analysis.validate.whatif import whatif_c_re
+from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
 from pipeline.memo import Memo, no_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
@@ -144,15 +145,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                         table1=table1, tolerances=vp.paper, sim_variant=vp.model_set,
                         exp_synthetic=synthetic)
     summary = paper_summary(paper)
-    measured_supplies = tuple(sorted({float(v) for v in before["exp_steps"]["p_s_gauge_pa"]})) \
-        if len(before["exp_steps"]) else ()
-    vol = next((float(e.meta.get("reservoir_volume_m3")) for e in used
-                if e.meta.get("exhaust") == "reservoir" and e.meta.get("reservoir_volume_m3")),
-               cal.model.reservoir_volume_m3)
-    whatif = memo("whatif_c_re", (cal.model, vp.whatif, fit, measured_supplies, vol),
-                  lambda: whatif_c_re(cal.model, vp.whatif, fit,
-                                      measured_supply_gauge_pa=measured_supplies,
-                                      measured_volume_m3=vol))
+    decision, whatif = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs, memo)
 
     def section(res: dict) -> dict:
         rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
@@ -183,11 +176,60 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                         "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
         "calibrations": {rig: cal_summary(c, rig) for rig, c in cals.items()},
         "leave_one_supply_out": loso,
+        "decision": decision,
         "whatif": whatif,
     }
     metrics = _metrics(validation, before, after, cal)
     plots = _plots(before, after, used, vp, cal.model.name)
     return clean(validation), clean(metrics), plots
+
+
+def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin, fit,
+                  table1_specs: dict, memo: Memo) -> tuple[list[dict], list[dict]]:
+    """Per rig and supply pressure: where to stop capturing (knee, else the cyclic run's
+    speed drop), the stored exergy share and the checks of a run stopped there (calibrated
+    model of the rig), and the what-if C_re table. Returns (decision rows, what-if rows)."""
+    dp = vp.decision
+    exp_knee = before["exp_knee"]
+    out, whatif = [], []
+    for rig, runs in rigs.items():
+        res_runs = [e for e in runs if e.meta.get("exhaust") == "reservoir"]
+        if not res_runs:
+            continue
+        cyclic = {}
+        for e in longest([e for e in res_runs if e.meta.get("experiment") == "cyclic"]):
+            rid = e.meta.get("run_id", "")
+            if rid in before["exp_scalars"]:
+                cyclic[scenario_key(e.meta)["supply_gauge_pa"]] = (e, before["exp_scalars"][rid])
+        knee_rows = {} if exp_knee is None or not len(exp_knee) else {
+            float(r["p_s_gauge_pa"]): r for r in exp_knee.to_dict("records")
+            if str(r.get("rig_id", "")) == rig}
+        supplies = sorted(set(knee_rows) | set(cyclic))
+        model = model_for_run(cals[rig].model, res_runs[0].meta)
+        for ps in supplies:
+            cyc_run, cyc = cyclic.get(ps, (None, None))
+            stop = stop_pressure(knee_rows.get(ps), cyc)
+            if cyc_run is not None:
+                spec = spec_for_run(cyc_run.meta, cyc_run.samples)
+            else:
+                spec = dataclasses.replace(table1_specs["reservoir"], supply_gauge_pa=float(ps),
+                                           run_id=f"decision_{rig}_ps{ps / PA_PER_BAR:g}")
+            row = {"rig_id": rig, "p_s_gauge_pa": float(ps), "model": model.name,
+                   "calibrated": bool(cals[rig].runs), **stop,
+                   "stop_gauge_bar": stop["stop_gauge_pa"] / PA_PER_BAR,
+                   "stop_lo_gauge_bar": stop["stop_lo_gauge_pa"] / PA_PER_BAR,
+                   "stop_hi_gauge_bar": stop["stop_hi_gauge_pa"] / PA_PER_BAR,
+                   "stop_over_supply": stop["stop_gauge_pa"] / ps,
+                   "scenario": f"cyclic {spec.t_end_s:g} s, period {spec.period_s:g} s"}
+            if finite(stop["stop_gauge_pa"]):
+                iv = (stop["stop_lo_gauge_pa"], stop["stop_hi_gauge_pa"])
+                row.update(memo("capture_stop", (model, spec, stop["stop_gauge_pa"], iv, kin, dp),
+                                lambda: capture_stop_run(model, spec, stop["stop_gauge_pa"], kin,
+                                                         dp, iv)))
+            out.append(row)
+            whatif += memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, rig),
+                           lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit, rig))
+    return out, whatif
 
 
 def cal_summary(cal, rig: str) -> dict:

@@ -45,14 +45,19 @@ def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
     stroke whose peak speed is more than drop_fraction below the first stroke of the same
     direction. Returns p_r gauge (Pa) and its ratio to the supply (gauge/gauge, the paper's
     reading); NaN if it never falls or there is no reservoir."""
-    nan = {"speed_fall_p_r_gauge_pa": math.nan, "speed_fall_ratio": math.nan}
+    nan = {"speed_fall_p_r_gauge_pa": math.nan, "speed_fall_ratio": math.nan,
+           "speed_fall_p_r_before_gauge_pa": math.nan}
     if strokes.empty or strokes["p_r_start_pa"].isna().all():
         return nan
     rec = first_slow_stroke(strokes, drop_fraction)
     if rec is None:
         return nan
     p = float(rec["p_r_start_pa"]) - p_atm
-    return {"speed_fall_p_r_gauge_pa": p, "speed_fall_ratio": p / supply_gauge_pa}
+    # the stroke before it still kept its speed: the fall lies between the two start pressures
+    i = list(strokes["t_start_s"]).index(rec["t_start_s"])
+    before = float(strokes["p_r_start_pa"].iloc[i - 1]) - p_atm if i > 0 else math.nan
+    return {"speed_fall_p_r_gauge_pa": p, "speed_fall_ratio": p / supply_gauge_pa,
+            "speed_fall_p_r_before_gauge_pa": before}
 
 
 def run_scalars(meta: dict, samples: pd.DataFrame, kin: KinematicsParams,
