@@ -134,12 +134,16 @@ SCALAR_TOLERANCE = {"peak_v_extend_m_s": "peak_v_m_s", "peak_v_retract_m_s": "pe
                     "speed_fall_ratio": "speed_fall_ratio"}
 def compare(quantity: str, scenario: str, experiment: float, simulation: float, tol: Tolerance,
             tol_key: str, *, variant: str, synthetic: bool, unit: str, note: str = "") -> dict:
-    """One comparison row with its verdict."""
+    """One comparison row with its verdict (and, for a fail, the reason in words)."""
+    verdict = tol.verdict(experiment, simulation)
+    allowed = tol.allowed(experiment) if finite(experiment) else math.nan
+    diff = (simulation - experiment) if finite(experiment) and finite(simulation) else math.nan
+    reason = (f"{quantity}: simulation {simulation:.4g} - experiment {experiment:.4g} = "
+              f"{diff:+.3g} {unit}, beyond the allowed {allowed:.3g} ({tol_key})"
+              if verdict == "fail" else "")
     return {"quantity": quantity, "scenario": scenario, "unit": unit, "experiment": experiment,
-            "simulation": simulation,
-            "difference": (simulation - experiment) if finite(experiment) and finite(simulation) else math.nan,
-            "tolerance": tol_key, "allowed": tol.allowed(experiment) if finite(experiment) else math.nan,
-            "verdict": tol.verdict(experiment, simulation), "model_variant": variant,
+            "simulation": simulation, "difference": diff, "tolerance": tol_key,
+            "allowed": allowed, "verdict": verdict, "reason": reason, "model_variant": variant,
             "synthetic": synthetic, "note": note}
 
 

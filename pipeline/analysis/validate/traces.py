@@ -104,7 +104,12 @@ def compare_traces(trace_rows: list[dict], key: dict, params: ValidateParams, va
         tol = params.tolerances[tk]
         verdict = "n/a" if not finite(r["nrmse"]) else (
             "pass" if r["nrmse"] <= tol.abs * (1 + 1e-12) else "fail")
+        reason = (f"{r['quantity']}: normalized RMSE {r['nrmse']:.3g} above the allowed "
+                  f"{tol.abs:.3g} ({tk}); largest deviation {r['max_dev_signed']:+.3g} "
+                  f"{r['unit']} at t = {r['t_max_dev_s']:.2f} s (stroke "
+                  f"{r.get('stroke_at_max_dev', -1)})" if verdict == "fail" else "")
         out.append({**r, "scenario": scenario_label(key), "tolerance": tk, "allowed": tol.abs,
-                    "verdict": verdict, "model_variant": variant, "synthetic": synthetic})
+                    "verdict": verdict, "reason": reason, "model_variant": variant,
+                    "synthetic": synthetic})
     return out
 
