@@ -237,6 +237,9 @@ validate:
     high_correlation: 0.95
     ar1_inflation: true              # covariance x (1 + phi) / (1 - phi): residuals correlated in time
     phi_max: 0.999
+    interval_method: block_bootstrap # intervals from strokes resampled (bench/bench_calibration_coverage.py)
+    bootstrap_draws: 1000            # replicates; also the draws propagated to C_re
+    bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
     parameters:                      # bounds; initial = start value (default: model_set's)
       Cf: {min: 0.3, max: 1.0}                       # discharge coefficient (all flow paths)
@@ -265,6 +268,9 @@ validate:
     high_correlation: 0.95
     ar1_inflation: true
     phi_max: 0.999
+    interval_method: block_bootstrap
+    bootstrap_draws: 1000
+    bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # as the main calibration
     parameters:                      # what sets the speed of an extending stroke
       Cf: {min: 0.3, max: 1.0}
@@ -280,3 +286,5 @@ validate:
     p_r0_step_gauge_pa: 0.5e+5       # what-if step sweeps: p_r0 = 0, 0.5, ... bar below P_s
     t_end_s: 3.0
     step_sample_rate_hz: 500.0
+    c_re_draws: 200                  # calibration draws propagated to the predicted C_re
+    c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range

@@ -88,6 +88,9 @@ class CalibrationParams:
     identifiable_rel_halfwidth: float = 0.10
     high_correlation: float = 0.95       # |r| above this is reported as a high correlation
     max_duration_s: float = 0.0          # > 0: fit only the first max_duration_s of each run
+    interval_method: str = "block_bootstrap"   # or "covariance" (s^2 (J'J)^-1, AR(1)-inflated)
+    bootstrap_draws: int = 1000          # block bootstrap replicates (strokes resampled)
+    bootstrap_seed: int = 20261216
     experiments: tuple[str, ...] = ("cyclic",)   # which experiment types enter the fit
     step_p_r0_gauge_pa: tuple[float, ...] = ()   # and which step runs (p_r0 levels), if any
 
@@ -115,6 +118,12 @@ class CalibrationParams:
         if not 0 < self.high_correlation < 1:
             raise ParamsError(f"{where}.high_correlation = {self.high_correlation} must lie "
                               f"in (0, 1)")
+        if self.interval_method not in ("block_bootstrap", "covariance"):
+            raise ParamsError(f"{where}.interval_method = {self.interval_method!r}: expected "
+                              f"block_bootstrap or covariance")
+        if self.bootstrap_draws < 200:
+            raise ParamsError(f"{where}.bootstrap_draws = {self.bootstrap_draws} must be at "
+                              f"least 200")
         bad = [c for c in self.channels if c not in ("x_m", "p_a_pa", "p_b_pa", "p_r_pa")]
         if bad or not self.channels:
             raise ParamsError(f"{where}.channels = {list(self.channels)}: choose from x_m, "
@@ -220,6 +229,53 @@ def residual_pieces(model: ModelParams, runs: list[CalRun], params: CalibrationP
     return out
 
 
+def residual_blocks(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> np.ndarray:
+    """The block (run, stroke) of every point of `residuals`, in its order: a stroke runs
+    from one command edge to the next (before the first edge: block 0 of the run). All
+    channels of one stroke share its block (their model errors are correlated)."""
+    out = []
+    for i, run in enumerate(runs):
+        sim = simulate(model, run.spec, sample_rate_hz=run.sample_rate_hz)
+        edges = np.array([t for t, _ in run.spec.command_edges()], float)
+        stroke = np.searchsorted(edges, run.t_s, side="right")
+        for name in params.channels:
+            r = getattr(sim, name) - run.channels[name]
+            out.append(i * 100000 + stroke[np.isfinite(r)])
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
+def block_bootstrap(jac: np.ndarray, r: np.ndarray, blocks: np.ndarray, ranges: np.ndarray,
+                    n_draws: int, rng: np.random.Generator, rcond: float = 1e-10) -> np.ndarray:
+    """Linearized block bootstrap of a least-squares estimate: (n_draws, k) parameter shifts.
+
+    Each replicate resamples the blocks (strokes) with replacement within their stratum
+    (run and direction; multinomial counts w_b)
+    and takes the Gauss-Newton step of the reweighted problem from the estimate,
+    delta = -(J' W J)^+ J' W r, W the counts of each point's block. Within-stroke correlation
+    of the residuals (model error) is kept, so the spread is not that of independent points.
+    Directions of J'WJ below rcond x its largest eigenvalue get no step (pseudo-inverse)."""
+    js = jac * ranges[None, :]
+    ub, inv = np.unique(blocks, return_inverse=True)
+    nb, k = ub.size, js.shape[1]
+    # strata: the run and the command state of the stroke (rest before the first edge,
+    # extending, retracting); blocks are resampled within their stratum, so that every
+    # replicate keeps strokes of both directions (each direction has its own friction)
+    stroke = ub % 100000
+    strata = (ub // 100000) * 10 + np.where(stroke == 0, 0, 1 + (stroke - 1) % 2)
+    groups = [np.flatnonzero(strata == s) for s in np.unique(strata)]
+    a = np.zeros((nb, k, k))
+    g = np.zeros((nb, k))
+    np.add.at(a, inv, js[:, :, None] * js[:, None, :])
+    np.add.at(g, inv, js * r[:, None])
+    out = np.empty((n_draws, k))
+    for d in range(n_draws):
+        w = np.zeros(nb)
+        for grp in groups:
+            w[grp] = rng.multinomial(grp.size, np.full(grp.size, 1.0 / grp.size))
+        out[d] = -np.linalg.pinv(np.tensordot(w, a, axes=1), rcond=rcond, hermitian=True) @ (w @ g)
+    return out * ranges[None, :]
+
+
 def residuals(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> np.ndarray:
     """Scaled residuals (simulated - measured) of every run and channel, NaN points dropped.
 
@@ -257,6 +313,10 @@ class CalibrationResult:
     seconds: float
     phi: float = 0.0
     inflation: float = 1.0
+    draws: np.ndarray | None = None      # (n, k) bootstrap parameter draws, knob order
+    knobs: tuple[str, ...] = ()
+    interval_method: str = "covariance"
+    n_blocks: int = 0
 
     def summary(self) -> dict:
         return {"start_model": self.start_model.name, "runs": list(self.runs),
@@ -265,7 +325,9 @@ class CalibrationResult:
                 "rms_scaled_before": self.rms_before, "rms_scaled_after": self.rms_after,
                 "seconds": self.seconds, "estimates": self.estimates,
                 "correlation": self.correlation, "residual_phi": self.phi,
-                "variance_inflation": self.inflation}
+                "variance_inflation": self.inflation, "interval_method": self.interval_method,
+                "bootstrap_blocks": self.n_blocks,
+                "bootstrap_draws": 0 if self.draws is None else int(len(self.draws))}
 
 
 def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
@@ -356,13 +418,25 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     cov = covariance(jac, rss, dof, ranges) * inflation
     tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
     se = np.sqrt(np.diag(cov))
+    draws, n_blocks = None, 0
+    if params.interval_method == "block_bootstrap":
+        blocks = residual_blocks(model, runs, params)
+        n_blocks = int(np.unique(blocks).size)
+        draws = x[None, :] + block_bootstrap(jac, r1, blocks, ranges, params.bootstrap_draws,
+                                             np.random.default_rng(params.bootstrap_seed))
+        q = (0.5 - params.confidence / 2, 0.5 + params.confidence / 2)
+        boot_lo, boot_hi = np.quantile(draws, q[0], axis=0), np.quantile(draws, q[1], axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
     estimates = []
     for j, n in enumerate(names):
         b = params.parameters[n]
         at_bound = bool(min(x[j] - b.min, b.max - x[j]) <= 1e-6 * ranges[j])
-        half = tq * se[j]
+        if draws is not None:
+            lo, hi = float(min(boot_lo[j], x[j])), float(max(boot_hi[j], x[j]))
+        else:
+            lo, hi = float(x[j] - tq * se[j]), float(x[j] + tq * se[j])
+        half = 0.5 * (hi - lo) if np.isfinite(se[j]) else math.inf
         scale = max(abs(x[j]), 1e-3 * ranges[j])
         high = [(names[k], float(corr[j, k])) for k in range(len(names))
                 if k != j and np.isfinite(corr[j, k]) and abs(corr[j, k]) > params.high_correlation]
@@ -379,9 +453,13 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
             ident, reason = True, f"{params.confidence:.0%} half-width {half / scale:.1%} of the estimate"
         if high:
             reason += "; high correlation with " + ", ".join(f"{k} (r = {r:+.3f})" for k, r in high)
+        if not ident:
+            # never a narrow interval for what the data do not determine: the bounds
+            lo, hi = float(b.min), float(b.max)
+            reason += "; interval shown: the bounds"
         estimates.append({
             "name": n, "value": float(x[j]), "stderr": float(se[j]),
-            "lo": float(x[j] - half), "hi": float(x[j] + half), "initial": float(init[n]),
+            "lo": lo, "hi": hi, "initial": float(init[n]),
             "min": b.min, "max": b.max, "at_bound": at_bound, "identifiable": ident,
             "reason": reason,
         })
@@ -394,4 +472,5 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),
         message=str(res.message), runs=tuple(r.run_id for r in runs),
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
-        phi=phi, inflation=inflation)
+        phi=phi, inflation=inflation, draws=draws, knobs=tuple(names),
+        interval_method=params.interval_method, n_blocks=n_blocks)

@@ -181,3 +181,78 @@ def whatif_table(model: ModelParams, supply_gauge_pa: float, measured_volume_m3:
                      "supply_area_m2": m.supply_area_m2, "model": model.name,
                      **c_re_sweep(m, supply_gauge_pa, dp, fit, tag)})
     return rows
+
+
+def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
+                    rel_step: float, static_over_coulomb: float) -> dict:
+    """C_re predicted by a calibration with its interval from `n_draws` of the calibration
+    (the block-bootstrap parameter draws of `cal`).
+
+    tau_c at each p_r0 level of a noise-free step sweep is linearized in the knobs around
+    the estimate (one-sided differences, step rel_step x the knob's bound range); for each
+    draw the knee is fitted to the shifted tau_c curve exactly (pipeline.analysis.knee.fit_knee)
+    and C_re taken. Returns c_re (of the estimate), c_re_lo / c_re_hi (the confidence quantiles
+    of the draws), draws used and failed; NaN with a reason when the calibration has no draws."""
+    from pipeline.analysis.calibrate import apply_knobs
+    from pipeline.analysis.knee import c_re as c_re_of, fit_knee
+
+    base = {"p_s_gauge_pa": float(supply_gauge_pa), "c_re": math.nan, "c_re_lo": math.nan,
+            "c_re_hi": math.nan, "draws": 0, "draws_failed": 0}
+    if cal.draws is None or not len(cal.draws) or not cal.knobs:
+        return {**base, "reason": "the calibration has no parameter draws"}
+    names = list(cal.knobs)
+    x = np.array([next(e["value"] for e in cal.estimates if e["name"] == n) for n in names])
+    ranges = np.array([next(e["max"] - e["min"] for e in cal.estimates if e["name"] == n)
+                       for n in names])
+    p_atm = cal.model.p_atm_pa
+    levels = np.arange(0.0, supply_gauge_pa, dp.p_r0_step_gauge_pa)
+
+    def curve(model) -> tuple[np.ndarray, np.ndarray]:
+        runs = []
+        for pr0 in levels:
+            spec = RunSpec(run_id=f"cre_pr{pr0 / PA_PER_BAR:g}", scenario="whatif",
+                           experiment="step", exhaust="reservoir",
+                           supply_gauge_pa=float(supply_gauge_pa),
+                           reservoir_initial_gauge_pa=float(pr0), t_end_s=dp.t_end_s,
+                           sample_rate_hz=dp.step_sample_rate_hz)
+            meta, samples = sim_run(model, spec)
+            runs.append(Run(meta, samples))
+        st = steps_table(runs, fit.step)
+        ok = (st["status"] == "ok").to_numpy()
+        tau = np.where(ok, st["tau_c_s"].to_numpy(float), np.nan)
+        se = np.where(ok, st["se_tau_c_s"].to_numpy(float), np.nan)
+        return tau, se
+    start = cal.start_model
+    opts = dict(static_over_coulomb=static_over_coulomb)
+    tau0, se0 = curve(cal.model)
+    jac = np.empty((levels.size, len(names)))
+    for j, n in enumerate(names):
+        xp = x.copy()
+        xp[j] = x[j] + rel_step * ranges[j]
+        vals = dict(zip(names, xp))
+        m = apply_knobs(cal.model, vals, **opts, base=start)
+        tau_j, _ = curve(m)
+        jac[:, j] = (tau_j - tau0) / (xp[j] - x[j])
+    use = np.isfinite(tau0) & np.isfinite(se0) & np.all(np.isfinite(jac), axis=1)
+    kp = dataclasses.replace(fit.knee, null_draws=99)
+    p_abs = levels[use] + p_atm
+    ps_abs = supply_gauge_pa + p_atm
+    k0 = fit_knee(p_abs, tau0[use], se0[use], fit.knee, np.random.default_rng(fit.knee.seed))
+    if not k0.ok:
+        return {**base, "reason": f"knee of the estimate: {k0.status}: {k0.reason}"}
+    point = c_re_of(k0, ps_abs, p_atm, fit.kappa).c_re
+    rng = np.random.default_rng(fit.knee.seed)
+    vals, failed = [], 0
+    for d in cal.draws[:n_draws]:
+        tau = tau0[use] + jac[use] @ (d - x)
+        k = fit_knee(p_abs, tau, se0[use], kp, rng)
+        if k.ok:
+            vals.append(c_re_of(k, ps_abs, p_atm, fit.kappa).c_re)
+        else:
+            failed += 1
+    q = (1 - fit.knee.confidence) / 2
+    lo, hi = (float(np.quantile(vals, q)), float(np.quantile(vals, 1 - q))) if vals else (math.nan, math.nan)
+    return {**base, "c_re": point, "c_re_lo": lo, "c_re_hi": hi, "draws": len(vals),
+            "draws_failed": failed,
+            "reason": ("tau_c linearized in the knobs at the estimate; knee fitted per draw; "
+                       "a draw whose knee is not found is counted in draws_failed")}

@@ -44,10 +44,14 @@ class DecisionParams:
     p_r0_step_gauge_pa: float = 0.5e5        # what-if step sweeps: p_r0 = 0, step, ... < P_s
     t_end_s: float = 3.0
     step_sample_rate_hz: float = 500.0
+    c_re_draws: int = 200                    # calibration draws propagated to C_re
+    c_re_rel_step: float = 1e-2              # tau_c linearization step / knob bound range
 
     def check(self, where: str) -> None:
+        if self.c_re_draws < 200:
+            raise ParamsError(f"{where}.c_re_draws = {self.c_re_draws} must be at least 200")
         for name in ("sample_rate_hz", "peak_speed_tolerance", "mass_balance_tolerance",
-                     "p_r0_step_gauge_pa", "t_end_s", "step_sample_rate_hz"):
+                     "p_r0_step_gauge_pa", "t_end_s", "step_sample_rate_hz", "c_re_rel_step"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParamsError(f"{where}.{name} = {v!r} must be positive")

@@ -10,7 +10,7 @@ import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records, verdict_counts
-from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
+from pipeline.analysis.validate.insample import (add_memo_counts, by_rig, calibrate_tasks, calibration_selection,
                                                  calibration_task, fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
                                                  not_calibrated, split_counts, step_supplies)
@@ -20,7 +20,8 @@ from pipeline.analysis.validate.pairs import OnDemand, compare_variant
 from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
-from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
+from pipeline.analysis.validate.decision import (c_re_from_draws, capture_stop_run, stop_pressure,
+                                                 whatif_table)
 from pipeline.memo import Memo, no_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
@@ -145,7 +146,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                         table1=table1, tolerances=vp.paper, sim_variant=vp.model_set,
                         exp_synthetic=synthetic)
     summary = paper_summary(paper)
-    decision, whatif = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs, memo)
+    decision, whatif = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs, memo, mapper)
 
     def section(res: dict) -> dict:
         rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
@@ -184,14 +185,40 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     return clean(validation), clean(metrics), plots
 
 
+def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
+    """One (rig, supply) of the decision through `memo`: the capture-stop run, the what-if
+    rows and (at the supply the rig was calibrated at) C_re from the calibration's draws. A
+    top-level function for a process pool's map. Returns {"row", "whatif", "memo"}."""
+    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    row, model, spec, cal, kin, fit, dp, cp, draws_here = task
+    row = dict(row)
+    if finite(row["stop_gauge_pa"]):
+        iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
+        row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
+                        lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp, iv)))
+    ps = row["p_s_gauge_pa"]
+    whatif = memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, row["rig_id"]),
+                  lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit, row["rig_id"]))
+    if draws_here:
+        pred = memo("c_re_draws", (cal.model, cal.estimates, cal.draws, ps, dp, fit, cp),
+                    lambda: c_re_from_draws(cal, ps, dp, fit, n_draws=dp.c_re_draws,
+                                            rel_step=dp.c_re_rel_step,
+                                            static_over_coulomb=cp.static_over_coulomb))
+        row["c_re_predicted"] = pred
+    return {"row": row, "whatif": whatif,
+            "memo": (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))}
+
+
 def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin, fit,
-                  table1_specs: dict, memo: Memo) -> tuple[list[dict], list[dict]]:
+                  table1_specs: dict, memo: Memo, mapper=map) -> tuple[list[dict], list[dict]]:
     """Per rig and supply pressure: where to stop capturing (knee, else the cyclic run's
     speed drop), the stored exergy share and the checks of a run stopped there (calibrated
-    model of the rig), and the what-if C_re table. Returns (decision rows, what-if rows)."""
-    dp = vp.decision
+    model of the rig), the what-if C_re table, and C_re predicted with its interval from the
+    calibration's draws at the supply of the calibration runs. Returns (rows, what-if rows)."""
+    import functools
+
     exp_knee = before["exp_knee"]
-    out, whatif = [], []
+    tasks = []
     for rig, runs in rigs.items():
         res_runs = [e for e in runs if e.meta.get("exhaust") == "reservoir"]
         if not res_runs:
@@ -204,9 +231,11 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
         knee_rows = {} if exp_knee is None or not len(exp_knee) else {
             float(r["p_s_gauge_pa"]): r for r in exp_knee.to_dict("records")
             if str(r.get("rig_id", "")) == rig}
-        supplies = sorted(set(knee_rows) | set(cyclic))
-        model = model_for_run(cals[rig].model, res_runs[0].meta)
-        for ps in supplies:
+        cal = cals[rig]
+        cal_supplies = {scenario_key(e.meta)["supply_gauge_pa"] for e in runs
+                        if e.meta.get("run_id", "") in set(cal.runs)}
+        model = model_for_run(cal.model, res_runs[0].meta)
+        for ps in sorted(set(knee_rows) | set(cyclic)):
             cyc_run, cyc = cyclic.get(ps, (None, None))
             stop = stop_pressure(knee_rows.get(ps), cyc)
             if cyc_run is not None:
@@ -215,20 +244,23 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
                 spec = dataclasses.replace(table1_specs["reservoir"], supply_gauge_pa=float(ps),
                                            run_id=f"decision_{rig}_ps{ps / PA_PER_BAR:g}")
             row = {"rig_id": rig, "p_s_gauge_pa": float(ps), "model": model.name,
-                   "calibrated": bool(cals[rig].runs), **stop,
+                   "calibrated": bool(cal.runs), **stop,
                    "stop_gauge_bar": stop["stop_gauge_pa"] / PA_PER_BAR,
                    "stop_lo_gauge_bar": stop["stop_lo_gauge_pa"] / PA_PER_BAR,
                    "stop_hi_gauge_bar": stop["stop_hi_gauge_pa"] / PA_PER_BAR,
                    "stop_over_supply": stop["stop_gauge_pa"] / ps,
+                   "experiment_c_re": float(knee_rows[ps]["c_re"]) if ps in knee_rows else math.nan,
                    "scenario": f"cyclic {spec.t_end_s:g} s, period {spec.period_s:g} s"}
-            if finite(stop["stop_gauge_pa"]):
-                iv = (stop["stop_lo_gauge_pa"], stop["stop_hi_gauge_pa"])
-                row.update(memo("capture_stop", (model, spec, stop["stop_gauge_pa"], iv, kin, dp),
-                                lambda: capture_stop_run(model, spec, stop["stop_gauge_pa"], kin,
-                                                         dp, iv)))
-            out.append(row)
-            whatif += memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, rig),
-                           lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit, rig))
+            draws_here = bool(cal.runs) and any(abs(ps - c) <= vp.match_pressure_pa
+                                                for c in cal_supplies)
+            # plain dicts: params.build freezes mappings, which cannot be pickled to a worker
+            cp = dataclasses.replace(vp.calibration, parameters=dict(vp.calibration.parameters))
+            tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, draws_here))
+    out, whatif = [], []
+    for res in mapper(functools.partial(decision_work, memo=memo), tasks):
+        add_memo_counts(memo, res["memo"])
+        out.append(res["row"])
+        whatif += res["whatif"]
     return out, whatif
 
 

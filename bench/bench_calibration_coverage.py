@@ -1,0 +1,90 @@
+"""Coverage of the calibration's intervals (issue 15, part 3): over seeded emulations, how
+often each identifiable parameter's 95 % interval holds the truth (target >= 90 %).
+
+    .venv/bin/python bench/bench_calibration_coverage.py [--trials 20] [--method block_bootstrap]
+
+Each trial: the paper-figures model with known knobs (TRUTH), a 12 s cyclic capture run at
+200 Hz, measured with the rig's sensor noise (seed = trial), calibrated from paper-figures
+with the knobs' bounds as in tests/test_calibrate.py (x and p_r channels, 50 Hz grid). Prints
+per trial the estimates and whether each interval covers, then per knob the coverage among
+the trials where it was reported identifiable, and exits 1 if any is below --target.
+Not a test (about 8 s per trial here); tests/test_calibrate.py checks the mechanism.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.analysis.calibrate import (CalibrationParams, apply_knobs, calibrate,  # noqa: E402
+                                         calibration_run)
+from pipeline.analysis.validate import spec_for_run  # noqa: E402
+from pipeline.model.emulate import SensorParams, measure  # noqa: E402
+from pipeline.model.params import model_params  # noqa: E402
+from pipeline.model.scenarios import scenario_specs  # noqa: E402
+from pipeline.model.simulate import simulate  # noqa: E402
+from pipeline.params import build, load_params  # noqa: E402
+
+TRUTH = {"Cf": 0.55, "hose_volume_r_m3": 4.0e-4, "dead_volume_m3": 2.0e-5,
+         "coulomb_extend_n": 15.0, "B_kg_s": 20.0}
+BOUNDS = {"Cf": {"min": 0.3, "max": 1.0, "initial": 0.65},
+          "hose_volume_r_m3": {"min": 0.0, "max": 2.0e-3, "initial": 2.0e-4},
+          "dead_volume_m3": {"min": 2.0e-6, "max": 1.0e-4, "initial": 3.0e-5},
+          "coulomb_extend_n": {"min": 0.0, "max": 100.0, "initial": 5.0},
+          "B_kg_s": {"min": 0.0, "max": 200.0, "initial": 50.0}}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--method", default="block_bootstrap", choices=["block_bootstrap", "covariance"])
+    ap.add_argument("--target", type=float, default=0.90)
+    ap.add_argument("--t-end", type=float, default=12.0)
+    args = ap.parse_args()
+    params = load_params(ROOT / "params.yaml")
+    start = model_params(params, "paper-figures")
+    truth = apply_knobs(start, TRUTH)
+    spec = dataclasses.replace(scenario_specs(params, "cyclic-reservoir")[0], t_end_s=args.t_end,
+                               sample_rate_hz=200.0)
+    sim = simulate(truth, spec)
+    cp = build(CalibrationParams, {"parameters": BOUNDS, "channels": ["x_m", "p_r_pa"],
+                                   "max_nfev": 200, "interval_method": args.method},
+               "bench.calibration")
+    hits: dict[str, list[bool]] = {k: [] for k in TRUTH}
+    t0 = time.perf_counter()
+    for trial in range(args.trials):
+        samples = pd.DataFrame({"t_s": sim.t_s, **measure(sim, SensorParams(),
+                                                          np.random.default_rng(trial))})
+        meta = {**sim.meta, "source": "emulated", "run_id": f"trial{trial}"}
+        run = calibration_run(meta, samples, spec_for_run(meta, samples), 50.0)
+        res = calibrate(start, [run], cp)
+        line = []
+        for e in res.estimates:
+            cover = e["lo"] <= TRUTH[e["name"]] <= e["hi"]
+            if e["identifiable"]:
+                hits[e["name"]].append(cover)
+            line.append(f"{e['name']} {e['value']:.4g} [{e['lo']:.4g}, {e['hi']:.4g}]"
+                        f"{'' if e['identifiable'] else ' (not identifiable)'}"
+                        f"{' covers' if cover else ' MISSES'}")
+        print(f"trial {trial:2d} ({res.nfev} evaluations, {res.seconds:.1f} s): " + "; ".join(line),
+              flush=True)
+    print(f"\n{args.trials} trials, {args.method}, {time.perf_counter() - t0:.0f} s")
+    ok = True
+    for name, h in hits.items():
+        cov = float(np.mean(h)) if h else float("nan")
+        ok &= bool(h) and cov >= args.target
+        print(f"  {name:18s} identifiable in {len(h):2d}/{args.trials}, coverage "
+              f"{cov:.0%} (target {args.target:.0%})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
