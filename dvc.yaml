@@ -178,3 +178,31 @@ plots:
       x: t_s
       y:
         processed/validation/plots/traces_atmosphere.csv: [x_exp_m, x_sim_m, x_cal_m]
+  - verdicts_in_out_of_sample:
+      title: "verdict counts: out of sample (validation) vs in sample (fit quality), leave one supply out, paper claims (SYNTHETIC data if emulated)"
+      template: bar_horizontal
+      x: fail
+      y:
+        processed/validation/plots/verdicts.csv: comparison
+  - leave_one_supply_out_tau_c:
+      title: "leave one supply out: tau_c of the held-out supply, experiment vs predicted (calibrated on the other supplies)"
+      template: linear
+      x: p_r0_gauge_bar
+      y:
+        processed/validation/plots/loso_tau_c.csv: [experiment_emu-01_4bar, predicted_emu-01_4bar, experiment_emu-01_5bar, predicted_emu-01_5bar, experiment_emu-01_6bar, predicted_emu-01_6bar]
+      x_label: "p_r0 (bar gauge)"
+      y_label: "tau_c (s)"
+  - decision_stop_pressure:
+      title: "where to stop capturing (bar gauge) per rig and supply (interval: stop_lo/hi_gauge_bar in decision.csv)"
+      template: bar_horizontal
+      x: stop_gauge_bar
+      y:
+        processed/validation/plots/decision.csv: rig_supply
+  - whatif_c_re_volume:
+      title: "what-if: C_re of the calibrated model against the effective reservoir volume (intervals in whatif_c_re_long.csv)"
+      template: linear
+      x: reservoir_volume_l
+      y:
+        processed/validation/plots/whatif_c_re.csv: [c_re_emu-01_4bar, c_re_emu-01_5bar, c_re_emu-01_6bar, c_re_emu-02_5bar]
+      x_label: "effective reservoir volume (L)"
+      y_label: "C_re"

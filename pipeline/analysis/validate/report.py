@@ -182,6 +182,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     }
     metrics = _metrics(validation, before, after, cal)
     plots = _plots(before, after, used, vp, cal.model.name)
+    plots.update(_decision_plots(validation))
     return clean(validation), clean(metrics), plots
 
 
@@ -274,6 +275,7 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
         vals = [r["nrmse"] for r in res["traces"] if r["quantity"] == "x_m" and f"cyclic-{exhaust}" in r["scenario"]]
         return float(np.nanmax(vals)) if vals else math.nan
     m = {"synthetic": v["synthetic"],
+         "counts_note": "before/after: out-of-sample rows only; after_in_sample: fit quality",
          "before": {**v["comparisons"]["before"]["counts"],
                     "x_nrmse_cyclic_reservoir": nrmse(before, "reservoir"),
                     "x_nrmse_cyclic_atmosphere": nrmse(before, "atmosphere")},
@@ -291,12 +293,67 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
                          "nfev": cal.nfev, "success": cal.success,
                          **{e["name"]: e["value"] for e in cal.estimates},
                          "identifiable": sum(e["identifiable"] for e in cal.estimates)}}
+    for r in v["decision"]:
+        tag = f"{r['rig_id']}_ps{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar"
+        d = {k: r.get(k) for k in ("stop_gauge_bar", "stop_lo_gauge_bar", "stop_hi_gauge_bar",
+                                   "exergy_stored_share", "exergy_stored_share_lo",
+                                   "exergy_stored_share_hi", "peak_speed_check",
+                                   "mass_balance_check")}
+        pred = r.get("c_re_predicted") or {}
+        d.update({f"c_re_predicted{s}": pred.get(f"c_re{s}") for s in ("", "_lo", "_hi")} if pred else {})
+        m.setdefault("decision", {})[tag] = d
+    for r in v["whatif"]:
+        key = (f"{r['rig_id']}_ps{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar_v{r['reservoir_volume_m3'] * 1e3:g}L"
+               f"_area{r['supply_area_factor']:g}")
+        m.setdefault("whatif_c_re", {})[key] = r["c_re"]
     for tag, tab in (("experiment", before["exp_knee"]), ("simulation", before["sim_knee"]),
                      ("calibrated", after["sim_knee"])):
         if tab is not None and len(tab):
             for rec in tab.to_dict("records"):
                 m.setdefault("c_re", {})[f"{tag}_ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar"] = rec.get("c_re")
     return m
+
+
+def _wide(rows: list[dict], x: str, series: str, y: str) -> pd.DataFrame:
+    if not rows:
+        return pd.DataFrame()
+    w = pd.DataFrame(rows).pivot_table(index=x, columns=series, values=y, aggfunc="first").reset_index()
+    w.columns.name = None
+    return w
+
+
+def _decision_plots(v: dict) -> dict:
+    """plots/: verdict counts in and out of sample, the leave-one-supply-out tau_c curves,
+    the decision per rig and supply, and the what-if C_re against volume."""
+    counts = []
+    for name, sec in (("uncalibrated", v["comparisons"]["before"]),
+                      ("calibrated", v["comparisons"]["after"])):
+        for which, c in (("out of sample", sec["counts"]), ("in sample (fit)", sec["counts_in_sample"])):
+            counts.append({"comparison": f"{name}, {which}", **c})
+    lo = v["leave_one_supply_out"]["counts"]
+    counts.append({"comparison": "leave one supply out", **lo})
+    counts.append({"comparison": "paper claims", **{k: v["paper_summary"][k] for k in ("pass", "fail", "n/a")}})
+    loso = []
+    for f in v["leave_one_supply_out"]["folds"]:
+        for r in f["tau_c"]:
+            tag = f"{f['rig_id']}_{f['held_out_supply_gauge_pa'] / PA_PER_BAR:g}bar"
+            loso.append({"p_r0_gauge_bar": r["p_r0_gauge_pa"] / PA_PER_BAR, "series": f"experiment_{tag}",
+                         "tau_c_s": r["experiment"]})
+            loso.append({"p_r0_gauge_bar": r["p_r0_gauge_pa"] / PA_PER_BAR, "series": f"predicted_{tag}",
+                         "tau_c_s": r["simulation"]})
+    dec = [{"rig_supply": f"{r['rig_id']} {r['p_s_gauge_pa'] / PA_PER_BAR:g} bar",
+            **{k: r.get(k) for k in ("stop_gauge_bar", "stop_lo_gauge_bar", "stop_hi_gauge_bar",
+                                     "exergy_stored_share", "exergy_stored_share_lo",
+                                     "exergy_stored_share_hi", "peak_speed_worst_drop",
+                                     "stop_source")}} for r in v["decision"]]
+    wi = [{"reservoir_volume_l": r["reservoir_volume_m3"] * 1e3,
+           "series": f"c_re_{r['rig_id']}_{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar", "c_re": r["c_re"]}
+          for r in v["whatif"] if r["supply_area_factor"] == 1.0]
+    return {"verdicts.csv": pd.DataFrame(counts),
+            "loso_tau_c.csv": _wide(loso, "p_r0_gauge_bar", "series", "tau_c_s"),
+            "decision.csv": pd.DataFrame(dec),
+            "whatif_c_re.csv": _wide(wi, "reservoir_volume_l", "series", "c_re"),
+            "whatif_c_re_long.csv": pd.DataFrame(v["whatif"])}
 
 
 def _plots(before, after, exps, vp, cal_name) -> dict:

@@ -183,6 +183,7 @@ def compare_steps(exp_steps: pd.DataFrame, sim_steps: pd.DataFrame, params: Vali
                       unit="s", note=note)
         row["run_id"] = rec.get("run_id", "")
         row["p_s_gauge_pa"] = float(rec["p_s_gauge_pa"])
+        row["p_r0_gauge_pa"] = float(rec["p_r0_gauge_pa"])
         rows.append(row)
     return rows
 
