@@ -119,3 +119,34 @@ def test_calibration_parameter_errors():
         calibrate(START, [], CalibrationParams())
     with pytest.raises(AnalysisError, match="no experiment runs"):
         calibrate(START, [], build(CalibrationParams, {"parameters": {"Cf": {"min": 0.3, "max": 1}}}, "c"))
+
+
+def test_block_bootstrap_spread_follows_correlated_residuals_not_their_number():
+    """A linear model whose errors share an offset per stroke: the block bootstrap's spread of
+    the estimate matches the exact one (within 25 %), where s^2 (J'J)^-1 of independent points
+    is several times too narrow; blocks are resampled within their direction."""
+    from pipeline.analysis.calibrate import block_bootstrap
+
+    rng = np.random.default_rng(5)
+    n_blocks, per = 40, 50
+    stroke = np.repeat(np.arange(1, n_blocks + 1), per)            # block ids (one run)
+    jac = np.column_stack([1.0 + 0.1 * rng.normal(size=stroke.size),
+                           np.repeat(rng.normal(size=n_blocks), per)])
+    cov_e = np.kron(np.eye(n_blocks), np.ones((per, per))) + 0.01 * np.eye(stroke.size)
+    h = np.linalg.solve(jac.T @ jac, jac.T)
+    exact = np.sqrt(np.diag(h @ cov_e @ h.T))
+    e = np.repeat(rng.normal(size=n_blocks), per) + 0.1 * rng.normal(size=stroke.size)
+    r = e - jac @ (h @ e)                                           # residuals at the LS fit
+    draws = block_bootstrap(jac, r, stroke, np.ones(2), 2000, np.random.default_rng(1))
+    boot = draws.std(axis=0)
+    naive = np.sqrt(np.diag(r @ r / (r.size - 2) * np.linalg.inv(jac.T @ jac)))
+    np.testing.assert_allclose(boot, exact, rtol=0.25)
+    assert np.all(naive < 0.35 * exact)
+    assert abs(draws.mean(axis=0)).max() < 0.2 * exact.max()        # centred on the estimate
+
+
+def test_not_identifiable_knobs_get_their_bounds_as_interval(recovery):
+    for e in recovery.estimates:
+        if not e["identifiable"]:
+            assert (e["lo"], e["hi"]) == (e["min"], e["max"]) and "the bounds" in e["reason"]
+    assert recovery.interval_method == "block_bootstrap" and recovery.draws.shape == (1000, 6)

@@ -253,7 +253,8 @@ def block_bootstrap(jac: np.ndarray, r: np.ndarray, blocks: np.ndarray, ranges: 
     and takes the Gauss-Newton step of the reweighted problem from the estimate,
     delta = -(J' W J)^+ J' W r, W the counts of each point's block. Within-stroke correlation
     of the residuals (model error) is kept, so the spread is not that of independent points.
-    Directions of J'WJ below rcond x its largest eigenvalue get no step (pseudo-inverse)."""
+    Directions of J'WJ below rcond x its largest eigenvalue get no step (pseudo-inverse).
+    The shifts are scaled by sqrt(blocks / (blocks - strata)) (small-sample correction)."""
     js = jac * ranges[None, :]
     ub, inv = np.unique(blocks, return_inverse=True)
     nb, k = ub.size, js.shape[1]
@@ -273,6 +274,11 @@ def block_bootstrap(jac: np.ndarray, r: np.ndarray, blocks: np.ndarray, ranges: 
         for grp in groups:
             w[grp] = rng.multinomial(grp.size, np.full(grp.size, 1.0 / grp.size))
         out[d] = -np.linalg.pinv(np.tensordot(w, a, axes=1), rcond=rcond, hermitian=True) @ (w @ g)
+    # small-sample correction (as the CR1 cluster-robust covariance): resampling n blocks of
+    # a stratum reproduces (n - 1) / n of their variance; with few strokes per stratum the
+    # spread is scaled by sqrt(blocks / (blocks - strata))
+    if nb > len(groups):
+        out *= math.sqrt(nb / (nb - len(groups)))
     return out * ranges[None, :]
 
 
