@@ -188,6 +188,9 @@ validate:
   match_volume_rel: 0.02       # reservoir volumes agree within this fraction
   speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
   trace_max_points: 2000       # points per run in plots/traces.csv
+  compare_max_duration_s: 120.0  # a long cyclic run repeats its cycles: compare (and simulate
+                               # on demand) its first 120 s = 20 cycles at 6 s, which hold the
+                               # capture, the stop and steady cycling (docs/validation.md)
   workers: 2                   # processes for the per-run simulations and comparisons (1: none)
   tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
     x_nrmse: {abs: 0.05}             # position RMSE / stroke range

@@ -491,3 +491,22 @@ def test_capture_stopped_at_the_knee_keeps_every_stroke_s_speed():
     # 2 L at 3 bar gauge: p V (ln(p/p0) + p0/p - 1)
     p = 401325.0
     assert closed_exergy_j(p, 2e-3, 101325.0) == pytest.approx(p * 2e-3 * (math.log(p / 101325.0) + 101325.0 / p - 1))
+
+
+def test_a_long_run_is_compared_and_simulated_over_its_first_window_only():
+    """compare_max_duration_s: a 60 s cyclic run is compared over its first 12 s; the
+    on-demand partner is simulated for those 12 s, not for the whole run."""
+    from pipeline.analysis.validate import OnDemand
+
+    model = model_params(PARAMS, "paper-figures")
+    meta, samples = sim_run(model, cyclic_spec("atmosphere", 60.0, 100.0))
+    exp = Run(as_experiment(meta), samples)
+    res = compare_variant([exp], [OnDemand(model)], params=vparams(compare_max_duration_s=12.0),
+                          kin=KIN, fit=FIT, variant="w")
+    x = next(r for r in res["traces"] if r["quantity"] == "x_m")
+    assert x["n"] == 1201 and x["rmse"] == 0.0
+    assert res["exp_scalars"][exp.meta["run_id"]]["strokes"] == 4
+    from pipeline.analysis.validate.pairs import compared_window
+    window = compared_window(samples, 12.0)
+    assert spec_for_run(exp.meta, window).t_end_s == pytest.approx(12.0)   # what is simulated
+    assert compared_window(samples, 100.0) is samples

@@ -7,6 +7,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
@@ -65,8 +66,17 @@ def _pair_results(e_meta: dict, e_samples: pd.DataFrame, s_meta: dict, s_samples
     return out
 
 
+def compared_window(samples: pd.DataFrame, max_duration_s: float) -> pd.DataFrame:
+    """The part of a run the comparison uses: its first max_duration_s (a long cyclic run
+    repeats its cycles; the capture and the stop happen early). The whole run if shorter."""
+    t = samples["t_s"].to_numpy(float)
+    if not t.size or t[-1] - t[0] <= max_duration_s:
+        return samples
+    return samples.iloc[:int(np.searchsorted(t, t[0] + max_duration_s, side="right"))]
+
+
 def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
-              trace_max_points: int, memo: Memo) -> dict:
+              trace_max_points: int, max_duration_s: float, memo: Memo) -> dict:
     """The per-run work of one experiment run and its partner (a run, or OnDemand: simulated
     here from the experiment's spec): trace comparison (with the aligned traces decimated as
     the plots use them), cyclic-run scalars or step fits.
@@ -75,7 +85,9 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
     compare_variant can hand pairs to worker processes. Through `memo` as one entry per pair,
     keyed by the experiment run's content and the partner's: its content, or for OnDemand the
     model and spec it is simulated from, so that a known pair costs no simulation and the
-    cache holds no samples (only results: rows, scalars, fits, a decimated table). Returns
+    cache holds no samples (only results: rows, scalars, fits, a decimated table). Both runs
+    are compared over their first max_duration_s only (compared_window): an on-demand partner
+    is simulated for that window, not for the whole of a long run. Returns
     {"partner_meta", "rows", "table", "scalars": (exp, sim) or None, "fits": (exp row, sim row)
     or None, "error": None or the AircapError text, "memo": (hits, misses) of this pair}."""
     e, partner = task
@@ -83,7 +95,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
     # worker process) and the caller adds them up
     memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
     try:
-        e_samples = e.samples                                 # read once here
+        e_samples = compared_window(e.samples, max_duration_s)   # read once here
         de = content_key(e.meta, e_samples)
         if isinstance(partner, OnDemand):
             model = model_for_run(partner.model, e.meta)
@@ -93,7 +105,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
             def partner_data():
                 return sim_run(model, spec)
         else:
-            s_samples = partner.samples
+            s_samples = compared_window(partner.samples, max_duration_s)
             ds = content_key(partner.meta, s_samples)
 
             def partner_data():
@@ -133,6 +145,7 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     "partner_meta": {run_id: metadata of its partner}}."""
     work = functools.partial(pair_work, drop_fraction=params.speed_drop_fraction, kin=kin,
                              step_params=fit.step, trace_max_points=params.trace_max_points,
+                             max_duration_s=params.compare_max_duration_s,
                              memo=memo)
     traces, scalars, aligned, es, ss, used, skipped = [], [], {}, {}, {}, [], []
     step_e, step_s, partner_meta = [], [], {}

@@ -75,6 +75,7 @@ class ValidateParams:
     match_volume_rel: float = 0.02            # reservoir volumes agree within this fraction
     speed_drop_fraction: float = 0.05         # the speed "starts to fall" 5 % below the first strokes
     trace_max_points: int = 2000              # points per run in plots/traces.csv
+    compare_max_duration_s: float = 120.0     # runs are compared over their first this long
     workers: int = 2                          # processes for the per-run pairs (1: in-process)
     tolerances: dict[str, Tolerance] = field(default_factory=dict)
     paper: dict[str, Tolerance] = field(default_factory=dict)
@@ -103,6 +104,9 @@ class ValidateParams:
             raise ParamsError(f"{where}: match_pressure_pa and match_volume_rel must be positive")
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or not 1 <= self.workers <= 64:
             raise ParamsError(f"{where}.workers = {self.workers!r} must be an integer in [1, 64]")
+        if not (math.isfinite(self.compare_max_duration_s) and self.compare_max_duration_s > 0):
+            raise ParamsError(f"{where}.compare_max_duration_s = {self.compare_max_duration_s!r} "
+                              f"must be positive")
         if self.trace_max_points < 10:
             raise ParamsError(f"{where}.trace_max_points = {self.trace_max_points} must be >= 10")
 
