@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
-from pipeline.analysis.validate.common import Run, clean, finite, records, verdict_counts
+from pipeline.analysis.validate.common import Run, clean, finite, records
 from pipeline.analysis.validate.insample import (add_memo_counts, by_rig, calibrate_tasks, calibration_selection,
                                                  calibration_task, fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
