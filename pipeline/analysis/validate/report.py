@@ -82,8 +82,13 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     cp = vp.calibration
     rigs = by_rig(used)
     sel = {rig: calibration_selection(rr, cp, vp.match_pressure_pa) for rig, rr in rigs.items()}
-    cals = calibrate_tasks({rig: calibration_task(start, s, cp) for rig, s in sel.items() if s},
-                           memo=memo, mapper=mapper)
+    # the rigs' calibrations and the leave-one-supply-out folds in one map: the long fits
+    # and the short ones share the workers
+    tasks = {("rig", rig): calibration_task(start, s, cp) for rig, s in sel.items() if s}
+    tasks.update({("loso", *k): t for k, t in loso_tasks(rigs, start, vp).items()})
+    fitted = calibrate_tasks(tasks, memo=memo, mapper=mapper)
+    cals = {k[1]: c for k, c in fitted.items() if k[0] == "rig"}
+    lcal = {(k[1], k[2]): c for k, c in fitted.items() if k[0] == "loso"}
     for rig in rigs:
         if rig not in cals:
             # a night (or folder) without the runs calibration uses: validate against the
@@ -107,8 +112,6 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     cal = cals[main_rig] if rigs else not_calibrated(start, cp, "no experiment run")
 
     # leave one supply out on the step sweeps: calibrate on the others, predict the held-out one
-    lt = loso_tasks(rigs, start, vp)
-    lcal = calibrate_tasks(lt, memo=memo, mapper=mapper)
     folds = []
     for (rig, held), lc in lcal.items():
         test = [e for e in rigs[rig] if e.meta.get("experiment") == "step"
@@ -191,16 +194,19 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     rows and (at the supply the rig was calibrated at) C_re from the calibration's draws. A
     top-level function for a process pool's map. Returns {"row", "whatif", "memo"}."""
     memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
-    row, model, spec, cal, kin, fit, dp, cp, draws_here = task
+    row, model, spec, cal, kin, fit, dp, cp, part = task
     row = dict(row)
-    if finite(row["stop_gauge_pa"]):
+    whatif: list = []
+    if part == "run" and finite(row["stop_gauge_pa"]):
         iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
         row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
                         lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp, iv)))
     ps = row["p_s_gauge_pa"]
-    whatif = memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, row["rig_id"]),
-                  lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit, row["rig_id"]))
-    if draws_here:
+    if part == "run":
+        whatif = memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, row["rig_id"]),
+                      lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit,
+                                           row["rig_id"]))
+    if part == "draws":
         pred = memo("c_re_draws", (cal.model, cal.estimates, cal.draws, ps, dp, fit, cp),
                     lambda: c_re_from_draws(cal, ps, dp, fit, n_draws=dp.c_re_draws,
                                             rel_step=dp.c_re_rel_step,
@@ -256,11 +262,16 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
                                                 for c in cal_supplies)
             # plain dicts: params.build freezes mappings, which cannot be pickled to a worker
             cp = dataclasses.replace(vp.calibration, parameters=dict(vp.calibration.parameters))
-            tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, draws_here))
+            tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "run"))
+            if draws_here:      # the costliest part: its own task, so the workers share it
+                tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "draws"))
     out, whatif = [], []
-    for res in mapper(functools.partial(decision_work, memo=memo), tasks):
+    for task, res in zip(tasks, mapper(functools.partial(decision_work, memo=memo), tasks)):
         add_memo_counts(memo, res["memo"])
-        out.append(res["row"])
+        if task[-1] == "run":
+            out.append(res["row"])
+        else:
+            out[-1]["c_re_predicted"] = res["row"]["c_re_predicted"]
         whatif += res["whatif"]
     return out, whatif
 
