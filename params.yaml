@@ -218,6 +218,9 @@ validate:
   match_volume_rel: 0.02       # reservoir volumes agree within this fraction
   speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
   trace_max_points: 2000       # points per run in plots/traces.csv
+  compare_max_duration_s: 120.0  # a long cyclic run repeats its cycles: compare (and simulate
+                               # on demand) its first 120 s = 20 cycles at 6 s, which hold the
+                               # capture, the stop and steady cycling (docs/validation.md)
   workers: 2                   # processes for the per-run simulations and comparisons (1: none)
   tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
     x_nrmse: {abs: 0.05}             # position RMSE / stroke range
@@ -230,14 +233,25 @@ validate:
     tau_c_s: {abs: 0.02, rel: 0.05}
     c_re: {abs: 0.10}
     knee_gauge_pa: {abs: 50000.0}
-  paper:                       # tolerances against the paper's (rounded) numbers
-    speed_m_s: {abs: 0.02}
-    pressure_bar: {abs: 0.3}
-    count: {abs: 1.0}
-    ratio: {abs: 0.10}
-    time_s: {abs: 3.0}               # one stroke at the 6 s period
-    volume_m3: {rel: 0.15}           # our effective volume includes the hoses
-    parameter: {rel: 1.0e-9}         # Table 1 values: the literal set must equal them
+  paper:                       # one tolerance per numeric claim of reference/paper-reference.yaml
+    # Rule (docs/validation.md): half a unit of the last digit the paper quotes; where our
+    # measurement is quantized coarser (whole strokes, a stroke start every 3 s), half that
+    # quantum. Yes/no claims are exact; inputs, definitions and duplicates are not judged.
+    simulation.reservoir.strokes_before_stop: {abs: 0.5, reason: "a count of strokes: exact (half a stroke rounds)"}
+    simulation.reservoir.stop_time_s: {abs: 1.5, reason: "the stop is read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.peak_speed_m_s: {abs: 0.05, reason: "'about 0.4 m/s': one digit quoted"}
+    simulation.reservoir.constant_speed_until_s: {abs: 1.5, reason: "read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.tank_pressure_at_constant_speed_end_bar: {abs: 0.05, reason: "'2.6 bar': one decimal quoted"}
+    simulation.reservoir.stop_cause: {abs: 0.05, reason: "'equalizes' read as final p_r / P_s = 1; 0.05: the second digit of a ratio of two quoted one-decimal pressures"}
+    experiment.atmosphere.peak_speed_m_s.one_direction: {abs: 0.005, reason: "'about 0.34 m/s': two decimals quoted"}
+    experiment.atmosphere.peak_speed_m_s.other_direction: {abs: 0.05, reason: "'about 0.3 m/s': one decimal quoted"}
+    experiment.reservoir.tank_rise_per_stroke_bar: {abs: 0.05, reason: "'approximately 0.5 bar': one decimal quoted"}
+    experiment.reservoir.strokes_before_stop: {abs: 0.0, reason: "'7 to 8 displacements': a range of whole strokes"}
+    experiment.reservoir.residual_oscillation_cycles: {abs: 0.5, reason: "'two next cycles': whole cycles; half a cycle is one stroke"}
+    experiment.reservoir.peak_speed_m_s.low: {abs: 0.005, reason: "0.30 m/s: two decimals quoted"}
+    experiment.reservoir.peak_speed_m_s.high: {abs: 0.005, reason: "0.34 m/s: two decimals quoted"}
+    experiment.reservoir.speed_independent_until_ratio: {abs: 0.005, reason: "'approximately 0.50': two decimals quoted"}
+    experiment.step.c_re: {abs: 0.005, reason: "'C_re = 0.50': two decimals quoted; our knee interval is added"}
   calibration:
     # lmfit least squares on the experiment's cyclic runs, simulated at a reduced rate
     experiments: [cyclic]
@@ -256,6 +270,9 @@ validate:
     high_correlation: 0.95
     ar1_inflation: true              # covariance x (1 + phi) / (1 - phi): residuals correlated in time
     phi_max: 0.999
+    interval_method: block_bootstrap # intervals from strokes resampled (bench/bench_calibration_coverage.py)
+    bootstrap_draws: 1000            # replicates; also the draws propagated to C_re
+    bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
     parameters:                      # bounds; initial = start value (default: model_set's)
       Cf: {min: 0.3, max: 1.0}                       # discharge coefficient (all flow paths)
@@ -265,9 +282,42 @@ validate:
       coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
       coulomb_retract_n: {min: 0.0, max: 150.0, initial: 5.0}
       B_kg_s: {min: 0.0, max: 200.0}                 # viscous coefficient
-  whatif:                      # calibrated model: C_re for supplies / volumes not measured
-    supply_gauge_pa: [3.0e+5, 7.0e+5]
-    reservoir_volume_m3: [1.0e-3, 4.0e-3]
-    p_r0_step_gauge_pa: 0.5e+5
+  loso:                        # leave one supply out: calibrate on the step runs of the other
+    # supplies (a few p_r0 levels each: the fit costs ~5 ms per run and evaluation), starting
+    # from model_set, then predict the held-out supply's tau_c curve and C_re
+    experiments: []
+    step_p_r0_gauge_pa: [0.0, 1.0e+5, 2.0e+5, 3.0e+5]   # levels below and around the knee
+    sample_rate_hz: 100.0            # step responses last ~0.5 s: 100 Hz keeps the rise
+    max_nfev: 60                     # a few knobs: converges in well under this
+    tolerance: 1.0e-6
+    max_duration_s: 0.0
+    diff_step: 1.0e-3
+    jacobian_rel_step: 1.0e-3
+    x_scale_m: 1.0e-3
+    p_scale_pa: 5.0e+3
+    channels: [x_m, p_a_pa, p_b_pa, p_r_pa]
+    confidence: 0.95
+    identifiable_rel_halfwidth: 0.10
+    high_correlation: 0.95
+    ar1_inflation: true
+    phi_max: 0.999
+    interval_method: block_bootstrap
+    bootstrap_draws: 1000
+    bootstrap_seed: 20261216
+    static_over_coulomb: 1.5         # as the main calibration
+    parameters:                      # what sets the speed of an extending stroke
+      Cf: {min: 0.3, max: 1.0}
+      dead_volume_m3: {min: 2.0e-6, max: 1.5e-4}
+      hose_volume_r_m3: {min: 0.0, max: 3.0e-3}
+      coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
+  decision:                    # where to stop capturing, per rig and supply (calibrated model)
+    sample_rate_hz: 200.0            # grid of the cyclic simulations (strokes last ~1 s)
+    peak_speed_tolerance: 0.05       # a run stopped there: every stroke within 5 % of the first
+    mass_balance_tolerance: 1.0e-6   # the simulator keeps the balance to round-off (docs/model.md)
+    whatif_volumes_m3: [1.0e-3, 2.0e-3, 3.0e-3, 4.0e-3]   # effective reservoir volumes, 1-4 L
+    whatif_supply_area_factors: [0.5, 2.0]               # x the calibrated supply path area
+    p_r0_step_gauge_pa: 0.5e+5       # what-if step sweeps: p_r0 = 0, 0.5, ... bar below P_s
     t_end_s: 3.0
-    sample_rate_hz: 500.0
+    step_sample_rate_hz: 500.0
+    c_re_draws: 200                  # calibration draws propagated to the predicted C_re
+    c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range

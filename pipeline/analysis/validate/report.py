@@ -1,0 +1,410 @@
+"""Orchestration: the whole validation of one set of runs (matching, comparisons before and
+after calibration, the paper table, the what-if table), its metrics and plot tables."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pandas as pd
+
+from pipeline.analysis.kinematics import KinematicsParams
+from pipeline.analysis.validate.common import Run, clean, finite, records
+from pipeline.analysis.validate.insample import (add_memo_counts, by_rig, calibrate_tasks, calibration_selection,
+                                                 calibration_task, fold_record, loso_section,
+                                                 loso_tasks, mark_in_sample, merge_results,
+                                                 not_calibrated, split_counts, step_supplies)
+from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
+                                                 scenario_key, sim_run, spec_for_run)
+from pipeline.analysis.validate.pairs import OnDemand, compare_variant
+from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
+from pipeline.analysis.validate.params import ValidateParams
+from pipeline.analysis.validate.scalars import run_scalars
+from pipeline.analysis.validate.decision import (c_re_from_draws, capture_stop_run, stop_pressure,
+                                                 whatif_table)
+from pipeline.memo import Memo, no_memo
+from pipeline.model.params import ModelParams
+from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
+
+def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
+    for r in runs:
+        k = scenario_key(r.meta)
+        if k["experiment"] == "cyclic" and k["exhaust"] == exhaust and abs(k["supply_gauge_pa"] - 5e5) < 2e3:
+            rid = r.meta.get("run_id", "")
+            if rid in scalars:
+                return scalars[rid]
+    return {}
+
+
+def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
+                      start: ModelParams, table1: ModelParams, table1_specs: dict,
+                      reference: dict, memo: Memo = no_memo, mapper=map
+                      ) -> tuple[dict, dict, dict]:
+    """The whole validation of one set of runs: matching (simulating on demand), comparisons
+    with `start` (the model_set, "before"), calibration, comparisons with the calibrated model
+    ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
+    RunSpec, "reservoir": RunSpec}), the what-if table.
+
+    fit: FitParams of pipeline.stages.fit. Returns (validation dict, metrics dict, plot tables
+    {file name: DataFrame}), JSON-safe (NaN -> None). Raises AnalysisError if the calibration
+    has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
+
+    memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
+    calibration are cached by content (pipeline.memo; default: nothing cached). mapper: how
+    the independent per-run pairs are worked (map, or a process pool's map, for
+    pipeline.stages.validate's `validate.workers`). The result is the same either way.
+    """
+    exps = [r for r in runs if r.meta.get("source") in EXPERIMENT_SOURCES]
+    sims = [r for r in runs if r.meta.get("source") == SIM_SOURCE]
+    by_id = {r.meta.get("run_id"): r for r in sims}
+    matches = match_runs([r.meta for r in exps], [r.meta for r in sims], vp)
+    # the aligned traces are kept for the plots only: the longest cyclic run per scenario
+    plotted = {e.meta.get("run_id", "") for e in
+               longest([e for e in exps if e.meta.get("experiment") == "cyclic"])}
+    partners = [by_id[m["sim_run_id"]] if m["sim_run_id"] else OnDemand(start) for m in matches]
+    before = compare_variant(exps, partners, params=vp, kin=kin, fit=fit,
+                             variant=vp.model_set, memo=memo, keep_aligned=plotted,
+                             mapper=mapper)
+    for e, m in zip(exps, matches):
+        if m["sim_run_id"]:
+            m["on_demand"] = False
+        else:                                     # None: the simulation failed (skipped)
+            pm = before["partner_meta"].get(e.meta.get("run_id", ""))
+            m["on_demand"] = None if pm is None else True
+            m["sim_run_id"] = None if pm is None else pm["run_id"]
+    used, skipped = before["used"], list(before["skipped"])
+
+    for r in before["traces"] + before["scalars"] + before["steps"] + before["knees"]:
+        r["in_sample"] = False                   # the uncalibrated model saw no run
+
+    # calibration per rig (its selected runs, one per scenario); the rigs' fits are
+    # independent and go through the mapper like the pairs
+    cp = vp.calibration
+    rigs = by_rig(used)
+    sel = {rig: calibration_selection(rr, cp, vp.match_pressure_pa) for rig, rr in rigs.items()}
+    # the rigs' calibrations and the leave-one-supply-out folds in one map: the long fits
+    # and the short ones share the workers
+    tasks = {("rig", rig): calibration_task(start, s, cp) for rig, s in sel.items() if s}
+    tasks.update({("loso", *k): t for k, t in loso_tasks(rigs, start, vp).items()})
+    fitted = calibrate_tasks(tasks, memo=memo, mapper=mapper)
+    cals = {k[1]: c for k, c in fitted.items() if k[0] == "rig"}
+    lcal = {(k[1], k[2]): c for k, c in fitted.items() if k[0] == "loso"}
+    for rig in rigs:
+        if rig not in cals:
+            # a night (or folder) without the runs calibration uses: validate against the
+            # start model and say so, instead of failing the whole pipeline
+            cals[rig] = not_calibrated(start, cp, "no experiment run of the kinds calibration "
+                                                  f"uses on rig {rig}")
+    parts = []
+    for rig, rr in rigs.items():
+        res = compare_variant(rr, [OnDemand(cals[rig].model)] * len(rr), params=vp, kin=kin,
+                              fit=fit, variant=cals[rig].model.name, memo=memo,
+                              keep_aligned=plotted, mapper=mapper)
+        ids = set(cals[rig].runs)
+        knee_ps = {scenario_key(e.meta)["supply_gauge_pa"] for e in sel[rig]
+                   if e.meta.get("run_id", "") in ids and e.meta.get("experiment") == "step"}
+        mark_in_sample(res, ids, knee_ps, vp.match_pressure_pa, rig)
+        parts.append(res)
+    after = merge_results(parts) if parts else compare_variant(
+        [], [], params=vp, kin=kin, fit=fit, variant=start.name, memo=memo, mapper=mapper)
+    skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
+    main_rig = max(rigs, key=lambda g: (len(cals[g].runs), len(rigs[g]), g)) if rigs else ""
+    cal = cals[main_rig] if rigs else not_calibrated(start, cp, "no experiment run")
+
+    # leave one supply out on the step sweeps: calibrate on the others, predict the held-out one
+    folds = []
+    for (rig, held), lc in lcal.items():
+        test = [e for e in rigs[rig] if e.meta.get("experiment") == "step"
+                and abs(scenario_key(e.meta)["supply_gauge_pa"] - held) <= vp.match_pressure_pa]
+        res = compare_variant(test, [OnDemand(lc.model)] * len(test), params=vp, kin=kin,
+                              fit=fit, variant=f"{lc.model.name} without {held / PA_PER_BAR:g} bar",
+                              memo=memo, keep_aligned=set(), mapper=mapper)
+        train = tuple(s for s in step_supplies(rigs[rig]) if s != held)
+        folds.append(fold_record(rig, held, train, lc, res))
+    loso = loso_section(folds)
+
+    # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
+    t1 = {}
+    for ex in ("atmosphere", "reservoir"):
+        meta, samples = memo("sim_run", (table1, table1_specs[ex]),
+                             lambda ex=ex: sim_run(table1, table1_specs[ex]))
+        t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
+    # the paper's experiment is one rig: the paper table uses the main rig's runs
+    exp_long = longest([e for e in rigs.get(main_rig, []) if e.meta.get("experiment") == "cyclic"])
+    sides = {"simulation": before["sim_scalars"], "calibrated": after["sim_scalars"],
+             "experiment": before["exp_scalars"]}
+    sides = {k: {ex: _five_bar_cyclic(exp_long, v, ex) for ex in ("atmosphere", "reservoir")}
+             for k, v in sides.items()}
+    sides["simulation_table1"] = t1
+    synthetic = any(is_synthetic(e.meta) for e in used)
+
+    def rig_knee(tab):
+        return tab[tab["rig_id"] == main_rig] if tab is not None and len(tab) and \
+            "rig_id" in tab else tab
+    paper = paper_table(reference, sides=sides,
+                        knees={"simulation": rig_knee(before["sim_knee"]),
+                               "calibrated": rig_knee(after["sim_knee"]),
+                               "experiment": rig_knee(before["exp_knee"])},
+                        steps_levels={"experiment": levels_of(rig_knee(before["exp_steps"]))},
+                        table1=table1, tolerances=vp.paper, sim_variant=vp.model_set,
+                        exp_synthetic=synthetic)
+    summary = paper_summary(paper)
+    decision, whatif = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs, memo, mapper)
+
+    def section(res: dict) -> dict:
+        rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
+        split = split_counts(rows)
+        return {"counts": split["out_of_sample"], "counts_in_sample": split["in_sample"],
+                "counts_note": ("counts: out-of-sample rows only (the headline); "
+                                "counts_in_sample: rows of runs the calibration was fitted to "
+                                "(fit quality, not validation)"),
+                "traces": res["traces"], "scalars": res["scalars"],
+                "tau_c": res["steps"], "knee": res["knees"],
+                "experiment_knee": records(res["exp_knee"], ["source", "p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"]),
+                "simulation_knee": records(res["sim_knee"], ["p_s_gauge_pa", "status", "reason", "knee_gauge_pa", "c_re", "c_re_lo", "c_re_hi"])}
+    sec_before, sec_after = section(before), section(after)
+    validation = {
+        "synthetic": synthetic,
+        "synthetic_note": ("experiment runs of source emulated are SYNTHETIC (simulator + sensor "
+                           "noise), not measurements" if synthetic else ""),
+        "model_variant_before": vp.model_set, "model_variant_after": cal.model.name,
+        "matches": matches, "skipped": skipped,
+        "comparisons": {"before": sec_before, "after": sec_after},
+        "paper": {"rows": paper, "rig_id": main_rig,
+                  "note": ("simulation claims judged against the uncalibrated model "
+                           f"{vp.model_set}, experiment claims against the experiment (rig "
+                           f"{main_rig}); inputs, definitions and duplicates listed, not counted; "
+                           "the count is paper_summary")},
+        "paper_summary": summary,
+        "calibration": {**cal_summary(cal, main_rig), "static_over_coulomb": cp.static_over_coulomb,
+                        "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
+        "calibrations": {rig: cal_summary(c, rig) for rig, c in cals.items()},
+        "leave_one_supply_out": loso,
+        "decision": decision,
+        "whatif": whatif,
+    }
+    metrics = _metrics(validation, before, after, cal)
+    plots = _plots(before, after, used, vp, cal.model.name)
+    plots.update(_decision_plots(validation))
+    return clean(validation), clean(metrics), plots
+
+
+def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
+    """One (rig, supply) of the decision through `memo`: the capture-stop run, the what-if
+    rows and (at the supply the rig was calibrated at) C_re from the calibration's draws. A
+    top-level function for a process pool's map. Returns {"row", "whatif", "memo"}."""
+    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    row, model, spec, cal, kin, fit, dp, cp, part = task
+    row = dict(row)
+    whatif: list = []
+    if part == "run" and finite(row["stop_gauge_pa"]):
+        iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
+        row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
+                        lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp, iv)))
+    ps = row["p_s_gauge_pa"]
+    if part == "run":
+        whatif = memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, row["rig_id"]),
+                      lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit,
+                                           row["rig_id"]))
+    if part == "draws":
+        pred = memo("c_re_draws", (cal.model, cal.estimates, cal.draws, ps, dp, fit, cp),
+                    lambda: c_re_from_draws(cal, ps, dp, fit, n_draws=dp.c_re_draws,
+                                            rel_step=dp.c_re_rel_step,
+                                            static_over_coulomb=cp.static_over_coulomb))
+        row["c_re_predicted"] = pred
+    return {"row": row, "whatif": whatif,
+            "memo": (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))}
+
+
+def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin, fit,
+                  table1_specs: dict, memo: Memo, mapper=map) -> tuple[list[dict], list[dict]]:
+    """Per rig and supply pressure: where to stop capturing (knee, else the cyclic run's
+    speed drop), the stored exergy share and the checks of a run stopped there (calibrated
+    model of the rig), the what-if C_re table, and C_re predicted with its interval from the
+    calibration's draws at the supply of the calibration runs. Returns (rows, what-if rows)."""
+    import functools
+
+    exp_knee = before["exp_knee"]
+    tasks = []
+    for rig, runs in rigs.items():
+        res_runs = [e for e in runs if e.meta.get("exhaust") == "reservoir"]
+        if not res_runs:
+            continue
+        cyclic = {}
+        for e in longest([e for e in res_runs if e.meta.get("experiment") == "cyclic"]):
+            rid = e.meta.get("run_id", "")
+            if rid in before["exp_scalars"]:
+                cyclic[scenario_key(e.meta)["supply_gauge_pa"]] = (e, before["exp_scalars"][rid])
+        knee_rows = {} if exp_knee is None or not len(exp_knee) else {
+            float(r["p_s_gauge_pa"]): r for r in exp_knee.to_dict("records")
+            if str(r.get("rig_id", "")) == rig}
+        cal = cals[rig]
+        cal_supplies = {scenario_key(e.meta)["supply_gauge_pa"] for e in runs
+                        if e.meta.get("run_id", "") in set(cal.runs)}
+        model = model_for_run(cal.model, res_runs[0].meta)
+        for ps in sorted(set(knee_rows) | set(cyclic)):
+            cyc_run, cyc = cyclic.get(ps, (None, None))
+            stop = stop_pressure(knee_rows.get(ps), cyc)
+            if cyc_run is not None:
+                spec = spec_for_run(cyc_run.meta, cyc_run.samples)
+            else:
+                spec = dataclasses.replace(table1_specs["reservoir"], supply_gauge_pa=float(ps),
+                                           run_id=f"decision_{rig}_ps{ps / PA_PER_BAR:g}")
+            row = {"rig_id": rig, "p_s_gauge_pa": float(ps), "model": model.name,
+                   "calibrated": bool(cal.runs), **stop,
+                   "stop_gauge_bar": stop["stop_gauge_pa"] / PA_PER_BAR,
+                   "stop_lo_gauge_bar": stop["stop_lo_gauge_pa"] / PA_PER_BAR,
+                   "stop_hi_gauge_bar": stop["stop_hi_gauge_pa"] / PA_PER_BAR,
+                   "stop_over_supply": stop["stop_gauge_pa"] / ps,
+                   "experiment_c_re": float(knee_rows[ps]["c_re"]) if ps in knee_rows else math.nan,
+                   "scenario": f"cyclic {spec.t_end_s:g} s, period {spec.period_s:g} s"}
+            draws_here = bool(cal.runs) and any(abs(ps - c) <= vp.match_pressure_pa
+                                                for c in cal_supplies)
+            # plain dicts: params.build freezes mappings, which cannot be pickled to a worker
+            cp = dataclasses.replace(vp.calibration, parameters=dict(vp.calibration.parameters))
+            tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "run"))
+            if draws_here:      # the costliest part: its own task, so the workers share it
+                tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "draws"))
+    out, whatif = [], []
+    for task, res in zip(tasks, mapper(functools.partial(decision_work, memo=memo), tasks)):
+        add_memo_counts(memo, res["memo"])
+        if task[-1] == "run":
+            out.append(res["row"])
+        else:
+            out[-1]["c_re_predicted"] = res["row"]["c_re_predicted"]
+        whatif += res["whatif"]
+    return out, whatif
+
+
+def cal_summary(cal, rig: str) -> dict:
+    return {**cal.summary(), "rig_id": rig,
+            "effective_reservoir_volume_m3": cal.model.reservoir_volume_m3}
+
+
+def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
+    def nrmse(res, exhaust):
+        vals = [r["nrmse"] for r in res["traces"] if r["quantity"] == "x_m" and f"cyclic-{exhaust}" in r["scenario"]]
+        return float(np.nanmax(vals)) if vals else math.nan
+    m = {"synthetic": v["synthetic"],
+         "counts_note": "before/after: out-of-sample rows only; after_in_sample: fit quality",
+         "before": {**v["comparisons"]["before"]["counts"],
+                    "x_nrmse_cyclic_reservoir": nrmse(before, "reservoir"),
+                    "x_nrmse_cyclic_atmosphere": nrmse(before, "atmosphere")},
+         "after": {**v["comparisons"]["after"]["counts"],
+                   "x_nrmse_cyclic_reservoir": nrmse(after, "reservoir"),
+                   "x_nrmse_cyclic_atmosphere": nrmse(after, "atmosphere")},
+         "after_in_sample": v["comparisons"]["after"]["counts_in_sample"],
+         "leave_one_supply_out": {
+             **v["leave_one_supply_out"]["counts"],
+             **{f"{f['rig_id']}_c_re_ps{f['held_out_supply_gauge_pa'] / PA_PER_BAR:g}bar_{side}": r[side]
+                for f in v["leave_one_supply_out"]["folds"] for r in f["knee"]
+                if r["quantity"] == "c_re" for side in ("experiment", "simulation")}},
+         "paper_summary": v["paper_summary"],
+         "calibration": {"rms_scaled_before": cal.rms_before, "rms_scaled_after": cal.rms_after,
+                         "nfev": cal.nfev, "success": cal.success,
+                         **{e["name"]: e["value"] for e in cal.estimates},
+                         "identifiable": sum(e["identifiable"] for e in cal.estimates)}}
+    for r in v["decision"]:
+        tag = f"{r['rig_id']}_ps{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar"
+        d = {k: r.get(k) for k in ("stop_gauge_bar", "stop_lo_gauge_bar", "stop_hi_gauge_bar",
+                                   "exergy_stored_share", "exergy_stored_share_lo",
+                                   "exergy_stored_share_hi", "peak_speed_check",
+                                   "mass_balance_check")}
+        pred = r.get("c_re_predicted") or {}
+        d.update({f"c_re_predicted{s}": pred.get(f"c_re{s}") for s in ("", "_lo", "_hi")} if pred else {})
+        m.setdefault("decision", {})[tag] = d
+    for r in v["whatif"]:
+        key = (f"{r['rig_id']}_ps{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar_v{r['reservoir_volume_m3'] * 1e3:g}L"
+               f"_area{r['supply_area_factor']:g}")
+        m.setdefault("whatif_c_re", {})[key] = r["c_re"]
+    for tag, tab in (("experiment", before["exp_knee"]), ("simulation", before["sim_knee"]),
+                     ("calibrated", after["sim_knee"])):
+        if tab is not None and len(tab):
+            for rec in tab.to_dict("records"):
+                m.setdefault("c_re", {})[f"{tag}_ps{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar"] = rec.get("c_re")
+    return m
+
+
+def _wide(rows: list[dict], x: str, series: str, y: str) -> pd.DataFrame:
+    if not rows:
+        return pd.DataFrame()
+    w = pd.DataFrame(rows).pivot_table(index=x, columns=series, values=y, aggfunc="first").reset_index()
+    w.columns.name = None
+    return w
+
+
+def _decision_plots(v: dict) -> dict:
+    """plots/: verdict counts in and out of sample, the leave-one-supply-out tau_c curves,
+    the decision per rig and supply, and the what-if C_re against volume."""
+    counts = []
+    for name, sec in (("uncalibrated", v["comparisons"]["before"]),
+                      ("calibrated", v["comparisons"]["after"])):
+        for which, c in (("out of sample", sec["counts"]), ("in sample (fit)", sec["counts_in_sample"])):
+            counts.append({"comparison": f"{name}, {which}", **c})
+    lo = v["leave_one_supply_out"]["counts"]
+    counts.append({"comparison": "leave one supply out", **lo})
+    counts.append({"comparison": "paper claims", **{k: v["paper_summary"][k] for k in ("pass", "fail", "n/a")}})
+    loso = []
+    for f in v["leave_one_supply_out"]["folds"]:
+        for r in f["tau_c"]:
+            tag = f"{f['rig_id']}_{f['held_out_supply_gauge_pa'] / PA_PER_BAR:g}bar"
+            loso.append({"p_r0_gauge_bar": r["p_r0_gauge_pa"] / PA_PER_BAR, "series": f"experiment_{tag}",
+                         "tau_c_s": r["experiment"]})
+            loso.append({"p_r0_gauge_bar": r["p_r0_gauge_pa"] / PA_PER_BAR, "series": f"predicted_{tag}",
+                         "tau_c_s": r["simulation"]})
+    dec = [{"rig_supply": f"{r['rig_id']} {r['p_s_gauge_pa'] / PA_PER_BAR:g} bar",
+            **{k: r.get(k) for k in ("stop_gauge_bar", "stop_lo_gauge_bar", "stop_hi_gauge_bar",
+                                     "exergy_stored_share", "exergy_stored_share_lo",
+                                     "exergy_stored_share_hi", "peak_speed_worst_drop",
+                                     "stop_source")}} for r in v["decision"]]
+    wi = [{"reservoir_volume_l": r["reservoir_volume_m3"] * 1e3,
+           "series": f"c_re_{r['rig_id']}_{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar", "c_re": r["c_re"]}
+          for r in v["whatif"] if r["supply_area_factor"] == 1.0]
+    return {"verdicts.csv": pd.DataFrame(counts),
+            "loso_tau_c.csv": _wide(loso, "p_r0_gauge_bar", "series", "tau_c_s"),
+            "decision.csv": pd.DataFrame(dec),
+            "whatif_c_re.csv": _wide(wi, "reservoir_volume_l", "series", "c_re"),
+            "whatif_c_re_long.csv": pd.DataFrame(v["whatif"])}
+
+
+def _plots(before, after, exps, vp, cal_name) -> dict:
+    rows = []
+    for tag, short, steps in (("experiment", "experiment", before["exp_steps"]),
+                              (f"sim {vp.model_set}", "simulation", before["sim_steps"]),
+                              (f"sim {cal_name}", "calibrated", after["sim_steps"])):
+        if steps is None or steps.empty:
+            continue
+        for rec in steps.to_dict("records"):
+            synth = tag == "experiment" and str(rec.get("source")) == "emulated"
+            rows.append({"p_r0_gauge_bar": rec["p_r0_gauge_pa"] / PA_PER_BAR,
+                         "tau_c_s": rec["tau_c_s"] if rec.get("status") == "ok" else math.nan,
+                         "source": tag + (" (SYNTHETIC)" if synth else ""),
+                         "supply_gauge_bar": rec["p_s_gauge_pa"] / PA_PER_BAR,
+                         "series": f"{short}_{rec['p_s_gauge_pa'] / PA_PER_BAR:g}bar",
+                         "status": rec.get("status")})
+    tau = pd.DataFrame(rows)
+    wide = pd.DataFrame()
+    if len(tau):
+        wide = tau.pivot_table(index="p_r0_gauge_bar", columns="series", values="tau_c_s",
+                               aggfunc="first").reset_index()
+        wide.columns.name = None
+    traces = {}
+    for e in longest([e for e in exps if e.meta.get("experiment") == "cyclic"]):
+        rid = e.meta.get("run_id", "")
+        a, b = before["aligned"].get(rid), after["aligned"].get(rid)
+        if a is None:
+            continue
+        step = max(1, math.ceil(len(a) / vp.trace_max_points))
+        sub = a.iloc[::step]
+        subb = b.iloc[::step] if b is not None else None
+        ex = scenario_key(e.meta)["exhaust"]
+        p_atm = p_atm_pa(e.meta)   # gauge for the plot, as the rig shows
+        traces[f"traces_{ex}.csv"] = pd.DataFrame({
+            "t_s": sub["t_s"].to_numpy(), "run": rid + (" (SYNTHETIC)" if is_synthetic(e.meta) else ""),
+            "x_exp_m": sub["x_exp_m"].to_numpy(), "x_sim_m": sub["x_sim_m"].to_numpy(),
+            "x_cal_m": subb["x_sim_m"].to_numpy() if subb is not None else np.nan,
+            "p_r_exp_bar": (sub["p_r_exp_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_sim_bar": (sub["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR,
+            "p_r_cal_bar": ((subb["p_r_sim_pa"].to_numpy() - p_atm) / PA_PER_BAR) if subb is not None else np.nan,
+        })
+    return {"tau_c.csv": tau, "tau_c_by_series.csv": wide, **traces}
