@@ -474,8 +474,11 @@ def test_capture_stopped_at_the_knee_keeps_every_stroke_s_speed():
     dp = VP.decision
     sweep = c_re_sweep(model, 5e5, dp, FIT, "t")
     assert sweep["status"] == "ok" and 0.3 < sweep["c_re"] < 0.7
+    # a noise-free sweep has no sampling interval (docs/fits.md): stand in +-0.1 bar for the
+    # interval a measured knee carries, so the interval path is exercised too
     knee_row = {"status": "ok", "knee_gauge_pa": sweep["knee_gauge_pa"],
-                "knee_lo_gauge_pa": sweep["c_re_lo"] * 5e5, "knee_hi_gauge_pa": sweep["c_re_hi"] * 5e5}
+                "knee_lo_gauge_pa": sweep["knee_gauge_pa"] - 0.1e5,
+                "knee_hi_gauge_pa": sweep["knee_gauge_pa"] + 0.1e5}
     stop = stop_pressure(knee_row, None)
     assert stop["stop_source"].startswith("knee")
     spec = cyclic_spec("reservoir", 24.0, 200.0)
