@@ -10,12 +10,7 @@ stages:
       - pipeline/formats/atomic.py
       - pipeline/formats/mcap_block.py
       - pipeline/formats/rigblock.py
-      - pipeline/model/__init__.py
-      - pipeline/model/integrate.py
-      - pipeline/model/params.py
-      - pipeline/model/physics.py
-      - pipeline/model/scenarios.py
-      - pipeline/model/simulate.py
+      - pipeline/model
       - pipeline/params.py
       - pipeline/schema.py
       - pipeline/stages/__init__.py
@@ -83,6 +78,7 @@ stages:
       - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/cachedir.py
       - pipeline/errors.py
       - pipeline/formats
@@ -116,6 +112,7 @@ stages:
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
@@ -124,12 +121,7 @@ stages:
       - pipeline/formats
       - pipeline/ingest
       - pipeline/memo.py
-      - pipeline/model/__init__.py
-      - pipeline/model/integrate.py
-      - pipeline/model/params.py
-      - pipeline/model/physics.py
-      - pipeline/model/scenarios.py
-      - pipeline/model/simulate.py
+      - pipeline/model
       - pipeline/nightly/__init__.py
       - pipeline/nightly/runcache.py
       - pipeline/parallel.py
@@ -206,6 +198,7 @@ stages:
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
