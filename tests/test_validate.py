@@ -221,28 +221,47 @@ def test_tolerance_verdicts_and_parameter_errors():
 
 
 def test_paper_table_verdicts_with_numbers():
+    """Inputs listed, not counted; duplicates not counted; a simulation claim judged against
+    the uncalibrated model, an experiment claim against the experiment; one tolerance per
+    claim from params.yaml (0.8 bar rise per stroke fails against 'approximately 0.5')."""
+    from pipeline.analysis.validate import paper_summary
+
     ref = {"simulation": {"table1": {"Cf": 0.65}, "reservoir": {"strokes_before_stop": 8,
+                                                                "full_cycles_before_stop": 4,
                                                                 "peak_speed_m_s": 0.4}},
            "experiment": {"reservoir": {"strokes_before_stop": [7, 8],
-                                        "tank_rise_per_stroke_bar": 0.5}}}
-    sim = {"reservoir": {"full_strokes_before_stop": 6, "peak_v_extend_m_s": 0.403,
+                                        "tank_rise_per_stroke_bar": 0.5},
+                          "step": {"c_re": 0.5, "tau_c_flat_until_ratio": 0.5}}}
+    sim = {"reservoir": {"full_strokes_before_stop": 8, "peak_v_extend_m_s": 0.403,
                          "peak_v_retract_m_s": 0.401, "rise_per_stroke_pa": 0.82e5}}
-    exp = {"reservoir": {"full_strokes_before_stop": 7, "rise_per_stroke_pa": 0.52e5}}
-    rows = {r["key"]: r for r in paper_table(
-        ref, sim=sim, sim_table1={}, exp=exp, knees={}, steps_levels={},
-        table1=model_params(PARAMS, "table1"), params=VP, sim_variant="paper-figures",
-        exp_synthetic=True)}
-    assert rows["simulation.table1.Cf"]["simulation"] == 0.65
-    assert rows["simulation.table1.Cf"]["verdict_simulation"] == "pass"
-    r = rows["simulation.reservoir.strokes_before_stop"]
-    assert (r["paper"], r["simulation"], r["verdict_simulation"]) == (8, 6, "fail")  # 2 > 1 allowed
-    assert rows["simulation.reservoir.peak_speed_m_s"]["verdict_simulation"] == "pass"
-    r = rows["experiment.reservoir.strokes_before_stop"]
-    assert r["verdict_experiment"] == "pass" and r["verdict_simulation"] == "pass"  # 6 is 1 below 7
-    r = rows["experiment.reservoir.tank_rise_per_stroke_bar"]
-    assert r["experiment"] == pytest.approx(0.52) and r["verdict_experiment"] == "pass"
-    assert r["simulation"] == pytest.approx(0.82) and r["verdict_simulation"] == "fail"
-    assert r["experiment_synthetic"] is True
+    cal = {"reservoir": {"full_strokes_before_stop": 5, "peak_v_extend_m_s": 0.3,
+                         "peak_v_retract_m_s": 0.3, "rise_per_stroke_pa": 0.5e5}}
+    exp = {"reservoir": {"full_strokes_before_stop": 7, "rise_per_stroke_pa": 0.795e5}}
+    knee = pd.DataFrame({"p_s_gauge_pa": [5e5], "status": ["ok"], "c_re": [0.55],
+                         "c_re_lo": [0.46], "c_re_hi": [0.60]})
+    rows = paper_table(ref, sides={"simulation": sim, "calibrated": cal, "experiment": exp},
+                       knees={"experiment": knee}, steps_levels={},
+                       table1=model_params(PARAMS, "table1"), tolerances=VP.paper,
+                       sim_variant="paper-figures", exp_synthetic=True)
+    by = {r["key"]: r for r in rows}
+    assert by["simulation.table1.Cf"]["kind"] == "input" and by["simulation.table1.Cf"]["verdict"] == "input"
+    r = by["simulation.reservoir.strokes_before_stop"]
+    # judged against the uncalibrated model (8: pass), not the calibrated one (5: fail)
+    assert (r["verdict"], r["verdict_simulation"], r["verdict_calibrated"]) == ("pass", "pass", "fail")
+    assert r["experiment"] is None
+    assert by["simulation.reservoir.full_cycles_before_stop"]["kind"] == "duplicate"
+    r = by["experiment.reservoir.tank_rise_per_stroke_bar"]
+    assert r["experiment"] == pytest.approx(0.795) and r["verdict"] == "fail"   # 0.5 +- 0.05
+    assert r["verdict_calibrated"] == "pass" and r["tolerance_reason"]
+    assert by["experiment.reservoir.strokes_before_stop"]["verdict"] == "pass"   # 7 in [7, 8]
+    # C_re 0.55 [0.46, 0.60] holds 0.50: pass; the flat-until ratio is the same number
+    assert by["experiment.step.c_re.ps5bar"]["verdict"] == "pass"
+    assert by["experiment.step.tau_c_flat_until_ratio"]["kind"] == "duplicate"
+    s = paper_summary(rows)
+    assert s["claims"] == 5 and (s["pass"], s["fail"]) == (4, 1)
+    assert s["not_counted"] == {"input": 1, "definition": 0, "duplicate": 2}
+    with pytest.raises(ParamsError, match="without a reason"):
+        vparams(paper={**PARAMS["validate"]["paper"], "experiment.step.c_re": {"abs": 0.01}})
 
 
 def test_validate_command_end_to_end(tmp_path):
@@ -260,8 +279,8 @@ def test_validate_command_end_to_end(tmp_path):
     rc = main(["validate", str(tmp_path / "ingest"), "--out", str(tmp_path / "val"),
                "--set", "validate.calibration.max_nfev=3",
                "--set", "validate.calibration.max_duration_s=6.0",
-               "--set", "validate.whatif.supply_gauge_pa=[]",
-               "--set", "validate.whatif.reservoir_volume_m3=[]"])
+               "--set", "validate.decision.whatif_volumes_m3=[]",
+               "--set", "validate.decision.whatif_supply_area_factors=[]"])
     assert rc == 0
     v = json.loads((tmp_path / "val" / "validation.json").read_text())
     assert v["synthetic"] is True and "SYNTHETIC" in v["synthetic_note"]
@@ -271,12 +290,27 @@ def test_validate_command_end_to_end(tmp_path):
     assert {r["model_variant"] for r in before["traces"]} == {"paper-figures"}
     assert {r["model_variant"] for r in v["comparisons"]["after"]["traces"]} == {"calibrated(paper-figures)"}
     assert len(before["tau_c"]) == 9 and before["knee"][0]["quantity"] == "knee_gauge_pa"
-    keys = {r["key"] for r in v["paper"]["before"]}
+    keys = {r["key"] for r in v["paper"]["rows"]}
     assert "experiment.step.c_re.ps6bar" in keys and "simulation.table1.Cf" in keys
+    # in / out of sample: the cyclic run is the calibration's, the step runs are not
+    after = v["comparisons"]["after"]
+    rows = after["traces"] + after["scalars"] + after["tau_c"] + after["knee"]
+    assert all(isinstance(r["in_sample"], bool) for r in rows + before["traces"])
+    assert not any(r["in_sample"] for r in before["traces"] + before["tau_c"])
+    cyc = "emu-01_20261212T0302_cyclic_reservoir"
+    assert {r["in_sample"] for r in after["traces"] if r["run_id"] == cyc} == {True}
+    assert {r["in_sample"] for r in after["traces"] + after["tau_c"] if r["run_id"] != cyc} == {False}
+    out = [r for r in rows if not r["in_sample"]]
+    assert after["counts"]["pass"] == sum(r["verdict"] == "pass" for r in out)
+    assert after["counts_in_sample"]["pass"] + after["counts_in_sample"]["fail"] + \
+        after["counts_in_sample"]["n/a"] == len(rows) - len(out) > 0
+    assert v["calibrations"]["emu-01"]["runs"] == [cyc]
+    assert v["leave_one_supply_out"]["folds"] == []       # one supply only
     assert v["calibration"]["nfev"] <= 3 + 1 and not v["calibration"]["success"]
     assert all(not e["identifiable"] for e in v["calibration"]["estimates"])   # did not converge
     m = json.loads((tmp_path / "val" / "metrics.json").read_text())
     assert m["synthetic"] is True and m["before"]["pass"] == before["counts"]["pass"]
+    assert m["paper_summary"] == v["paper_summary"] and v["paper_summary"]["claims"] > 0
     tau = pd.read_csv(tmp_path / "val" / "plots" / "tau_c.csv")
     assert set(tau["source"]) == {"experiment (SYNTHETIC)", "sim paper-figures",
                                   "sim calibrated(paper-figures)"}
@@ -340,7 +374,7 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
     # one entry per (experiment run, partner) pair; within one validation the calibrated model
     # is the start model here (nothing to calibrate), so the second variant's pairs are hits;
     # sim_run: the two table1 runs of the paper table
-    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif_c_re": (0, 1)}
+    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif": (0, 1)}
     again, log2 = validate(2, "v2")
     assert again == first and all(h == n for h, n in counts(log2).values())
     plain, _ = validate(2, "v3", use_cache=False)
@@ -349,7 +383,7 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
     # the new run only: its pair (simulated on demand once); the what-if table (same supply
     # and volume) and the table1 runs are reused
     assert {n: c - h for n, (h, c) in counts(log3).items()} == {
-        "pair": 1, "sim_run": 0, "whatif_c_re": 0}
+        "pair": 1, "sim_run": 0, "whatif": 0}
     assert json.loads(grown)["matches"][2]["run_id"] == names[2][:-5]
     for entry in (cache / "pair").rglob("*.pkl"):
         entry.write_bytes(b"not a pickle")
@@ -376,3 +410,106 @@ def test_content_key_is_exact_and_refuses_what_it_cannot_hash():
     assert content_key(spec) != content_key(dataclasses.replace(spec, t_end_s=35.0))
     with pytest.raises(TypeError, match="cannot hash a object"):
         content_key(object())
+
+
+def test_cyclic_extras_speed_fall_time_is_the_end_of_the_last_full_stroke_before_the_stop():
+    """Strokes full, full, short, full, short (constant speed): the speed was constant up to
+    the first short stroke, so the time is the end of stroke 2 (6.0 s), not the start of the
+    next full stroke after the short one (9.0 s, the former strokes.iloc[len(full)])."""
+    from pipeline.analysis.validate import cyclic_extras
+
+    full = [True, True, False, True, False]
+    strokes = pd.DataFrame({
+        "direction": ["extend", "retract"] * 2 + ["extend"], "full": full,
+        "t_start_s": [0.0, 3.0, 6.0, 9.0, 12.0], "t_end_s": [3.0, 6.0, 9.0, 12.0, 15.0],
+        "peak_v_m_s": [0.4, 0.38, 0.1, 0.4, 0.05]})
+    out = cyclic_extras({"exhaust": "reservoir"}, strokes, 0.05, 0.07)
+    assert out["speed_fall_time_s"] == 6.0
+    # a stroke 5 % slower than the first of its direction: its start, whatever follows
+    slow = strokes.assign(peak_v_m_s=[0.4, 0.38, 0.1, 0.35, 0.05])
+    assert cyclic_extras({"exhaust": "reservoir"}, slow, 0.05, 0.07)["speed_fall_time_s"] == 9.0
+    # to atmosphere there is no reservoir to stop at
+    assert math.isnan(cyclic_extras({"exhaust": "atmosphere"}, strokes, 0.05, 0.07)["speed_fall_time_s"])
+
+
+def test_leave_one_supply_out_never_trains_on_the_held_out_supply():
+    """Step sweeps at 4, 5 and 6 bar (simulated, emulated set): each fold's calibration runs
+    are of the other two supplies only; a rig with two supplies gets no fold."""
+    from pipeline.analysis.validate.insample import by_rig, calibrate_tasks, loso_tasks
+
+    model = model_params(PARAMS, "emulated")
+    runs = []
+    for ps in (4e5, 5e5, 6e5):
+        for pr0 in (0.0, 1e5, 2e5):
+            spec = RunSpec(run_id=f"s{ps:g}_{pr0:g}", scenario="step-sweep", experiment="step",
+                           exhaust="reservoir", supply_gauge_pa=ps,
+                           reservoir_initial_gauge_pa=pr0, t_end_s=1.5, sample_rate_hz=200.0)
+            meta, samples = sim_run(model, spec)
+            meta = as_experiment(meta, "emulated")
+            meta["rig_id"] = "emu-x"
+            runs.append(Run(meta, samples))
+    vp = vparams(loso={**PARAMS["validate"]["loso"], "max_nfev": 2})
+    tasks = loso_tasks(by_rig(runs), model_params(PARAMS, "paper-figures"), vp)
+    assert sorted(tasks) == [("emu-x", 4e5), ("emu-x", 5e5), ("emu-x", 6e5)]
+    for (_, held), (_, cal_runs, cp) in tasks.items():
+        assert all(abs(r.spec.supply_gauge_pa - held) > 1.0 for r in cal_runs)
+        assert {r.spec.supply_gauge_pa for r in cal_runs} == {4e5, 5e5, 6e5} - {held}
+        assert {r.spec.reservoir_initial_gauge_pa for r in cal_runs} == {0.0, 1e5, 2e5}
+    two = [r for r in runs if float(r.meta["supply_gauge_pa"]) != 6e5]
+    assert len(two) == 6 and loso_tasks(by_rig(two), model, vp) == {}
+    res = calibrate_tasks({k: tasks[k] for k in [("emu-x", 5e5)]}, memo=lambda n, k, f: f(),
+                          mapper=map)
+    assert len(res[("emu-x", 5e5)].runs) == 6
+    assert not any(r.startswith("exp_s500000") for r in res[("emu-x", 5e5)].runs)
+
+
+def test_capture_stopped_at_the_knee_keeps_every_stroke_s_speed():
+    """The decision: the knee of a simulated step sweep (emulated set, 5 bar) is where to stop
+    capturing; a cyclic run stopped there keeps every stroke's peak within 5 % of the first,
+    stores a share of the supplied exergy in (0, 1) and keeps the mass balance; capturing on
+    to 90 % of the supply fails the speed check (the check can fail)."""
+    from pipeline.analysis.validate import c_re_sweep, capture_stop_run, closed_exergy_j, stop_pressure
+
+    model = model_params(PARAMS, "emulated")
+    dp = VP.decision
+    sweep = c_re_sweep(model, 5e5, dp, FIT, "t")
+    assert sweep["status"] == "ok" and 0.3 < sweep["c_re"] < 0.7
+    # a noise-free sweep has no sampling interval (docs/fits.md): stand in +-0.1 bar for the
+    # interval a measured knee carries, so the interval path is exercised too
+    knee_row = {"status": "ok", "knee_gauge_pa": sweep["knee_gauge_pa"],
+                "knee_lo_gauge_pa": sweep["knee_gauge_pa"] - 0.1e5,
+                "knee_hi_gauge_pa": sweep["knee_gauge_pa"] + 0.1e5}
+    stop = stop_pressure(knee_row, None)
+    assert stop["stop_source"].startswith("knee")
+    spec = cyclic_spec("reservoir", 24.0, 200.0)
+    out = capture_stop_run(model, spec, stop["stop_gauge_pa"], KIN, dp,
+                           (stop["stop_lo_gauge_pa"], stop["stop_hi_gauge_pa"]))
+    assert out["stop_reached"] and out["strokes_captured"] >= 2 and out["strokes"] >= 7
+    assert out["peak_speed_check"] == "pass" and out["peak_speed_worst_drop"] <= 0.05
+    assert 0 < out["exergy_stored_share_lo"] <= out["exergy_stored_share"] <= out["exergy_stored_share_hi"] < 1
+    assert out["mass_balance_check"] == "pass"
+    late = capture_stop_run(model, spec, 0.9 * 5e5, KIN, dp)
+    assert late["peak_speed_check"] == "fail" and late["peak_speed_worst_drop"] > 0.05
+    assert closed_exergy_j(101325.0, 1e-3, 101325.0) == 0.0
+    # 2 L at 3 bar gauge: p V (ln(p/p0) + p0/p - 1)
+    p = 401325.0
+    assert closed_exergy_j(p, 2e-3, 101325.0) == pytest.approx(p * 2e-3 * (math.log(p / 101325.0) + 101325.0 / p - 1))
+
+
+def test_a_long_run_is_compared_and_simulated_over_its_first_window_only():
+    """compare_max_duration_s: a 60 s cyclic run is compared over its first 12 s; the
+    on-demand partner is simulated for those 12 s, not for the whole run."""
+    from pipeline.analysis.validate import OnDemand
+
+    model = model_params(PARAMS, "paper-figures")
+    meta, samples = sim_run(model, cyclic_spec("atmosphere", 60.0, 100.0))
+    exp = Run(as_experiment(meta), samples)
+    res = compare_variant([exp], [OnDemand(model)], params=vparams(compare_max_duration_s=12.0),
+                          kin=KIN, fit=FIT, variant="w")
+    x = next(r for r in res["traces"] if r["quantity"] == "x_m")
+    assert x["n"] == 1201 and x["rmse"] == 0.0
+    assert res["exp_scalars"][exp.meta["run_id"]]["strokes"] == 4
+    from pipeline.analysis.validate.pairs import compared_window
+    window = compared_window(samples, 12.0)
+    assert spec_for_run(exp.meta, window).t_end_s == pytest.approx(12.0)   # what is simulated
+    assert compared_window(samples, 100.0) is samples
