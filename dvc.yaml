@@ -161,6 +161,7 @@ stages:
       - pipeline/analysis/knee.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
       - pipeline/nightly/__init__.py
@@ -208,6 +209,7 @@ stages:
       - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
       - pipeline/memo.py
