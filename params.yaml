@@ -149,8 +149,11 @@ report:
   generated_by: aircap report
   gas_constant_j_kg_k: 287.0     # R, T of the supplied-air estimate (paper, Table 1)
   temperature_k: 293.0
-  pdf_max_table_rows: 60         # the PDF's longest table (flagged rows first; HTML: all rows)
-  pdf_max_run_sections: 20       # run detail sections in the PDF (problems first; HTML: all)
+  air_balance_tolerance_rel: 0.15  # captured/supplied within 1 +- this: the supplied-air estimate
+                                   # neglects dead volumes and the rod (biased low)
+  pdf_max_table_rows: 40         # the PDF appendix's longest table (flagged rows first; HTML: all)
+  pdf_max_run_sections: 6        # run detail sections in the PDF appendix (problems first; HTML: all)
+  pdf_max_hash_rows: 10          # file hashes per provenance list in the PDF (HTML: all)
 
 nightly:
   # the scheduled job (pipeline/nightly, docs/nightly.md); times as named, paths in the project

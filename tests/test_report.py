@@ -16,7 +16,8 @@ import pytest
 from pipeline.errors import ParamsError
 from pipeline.params import build
 from pipeline.report import figures as F
-from pipeline.report.build import build_context, fmt, fmt_interval
+from pipeline.report.build import build_context
+from pipeline.report.cells import fmt, fmt_interval
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import ReportParams
 from pipeline.report.provenance import param_differences
@@ -132,15 +133,27 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     inputs, ctx, html = rendered
     c = _Collect()
     c.feed(html)
-    for sec in ("summary", "inputs", "figures", "results", "runs", "provenance", "contents"):
+    for sec in ("findings", "methods", "results", "appendix", "runs", "provenance", "contents"):
         assert sec in c.ids
+    # page 1 / first screen: the findings come before the contents, the methods and the rest
+    order = [html.index(f'id="{s}"') for s in ("findings", "tab-findings", "fig-tau", "contents",
+                                               "methods", "results", "appendix")]
+    assert order == sorted(order)
     # every figure that has data is an inline SVG (no <img>, no external reference)
-    for fig in ("fig-cmd-res", "fig-chambers", "fig-reservoir", "fig-v-res", "fig-peak-speed",
-                "fig-steps", "fig-tau", "fig-validation"):
+    for fig in ("fig-overlay", "fig-chambers", "fig-cycle", "fig-peak-speed",
+                "fig-steps", "fig-tau", "fig-fit", "fig-validation"):
         assert c.svgs_in.get(fig) == 1, fig
+    assert c.svgs_in.get("fig-v-res", 0) >= 1   # (the run sections' figures follow it)
+    # figures and tables are numbered in body order; the text refers to them by number
+    nums = [int(n) for n in re.findall(r"<b>Figure (\d+)\. ", html)]
+    assert nums == sorted(nums) and nums[0] == 1
+    assert '<a href="#fig-tau">Figure 1</a>' in html and "Table 1. " in html
+    # the appendix is collapsed in the HTML
+    assert html.index("<details") < html.index('id="tab-inventory"') < html.index("</details>")
     assert "<img" not in html and "<link" not in html and "<metadata>" not in html
     assert re.findall(r'(?:src|href)="(?!#)', html) == []       # only links inside the page
     assert "not available: no readable cyclic atmosphere run" in html   # not in this subset
+    assert "fig-stickslip" in c.ids      # the subset has no stick-slip run: said, not drawn
     # inventory: header + one row per file; rejected table names the unknown unit
     assert c.rows["tab-inventory"] == 1 + len(FILES)
     assert "column &#39;pA&#39; has unknown unit [psig]" in html
@@ -151,19 +164,28 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     # knee / C_re numbers of the fit appear as computed (not placeholders)
     knee = processed["knee"]
     row = knee[(knee["status"] == "ok")].iloc[0]
-    c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"], ".3f")
-    assert c_re in html and re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", c_re)
+    c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"])
+    assert c_re in html and re.search(r"\d\.\d{2,3} \[\d\.\d{2,3}, \d\.\d{2,3}\]", c_re)
+    # the step table: no row for the rejected file, rows in numeric p_r0 order, tau rounded
+    # to its interval
     steps = processed["steps"]
-    assert c.rows["tab-steps"] == 1 + len(steps)
-    for tau in steps["tau_c_s"].dropna():
-        assert fmt(tau, ".3f") in html
+    read = steps[steps["status"] != "ingest_rejected"]
+    assert len(read) == len(steps) - 1
+    assert c.rows["tab-steps"] == 1 + len(read)
+    step_rows = ctx["tables"]["steps"].rows
+    p_r0 = [float(r[3].text) for r in step_rows]
+    assert p_r0 == sorted(p_r0) and p_r0[:3] == [0.0, 0.5, 1.0]
+    for rec in read.to_dict("records"):
+        assert fmt_interval(rec["tau_c_s"], rec["tau_c_lo_s"], rec["tau_c_hi_s"]) in html
     # strokes of the cyclic run, stick-slip events, validation and calibration tables
     st = pd.read_csv(processed["kinematics"] / "strokes.csv")
     assert c.rows["tab-strokes"] == 1 + len(st)
-    assert c.rows["tab-validation"] == 2 and "22.71 [22.32, 23.1]" in html
+    assert c.rows["tab-validation"] == 2 and "22.71 [22.32, 23.10]" in html
     assert "PASS" in html                                   # 3 pass, 0 fail after calibration
+    # no share above 100 % as a result: the air balance is a check with its tolerance
+    assert "of the supplied air" not in html and "Air balance check" in html
     # synthetic data labelled in the summary, tables and legends
-    assert "SYNTHETIC DATA." in html and "emulated (SYNTHETIC)" in html
+    assert "emulated (SYNTHETIC)" in html and 'class="tag-synthetic">SYNTHETIC' in html
     assert "emulated experiment (SYNTHETIC)" in html        # figure legend text (SVG text)
 
 
@@ -281,7 +303,7 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
 def test_trends_table_shows_drift_alarms_and_synthetic_labels(tmp_path):
     import pandas as pd
 
-    from pipeline.report.build import trends_table
+    from pipeline.report.tables import trends_table
     from pipeline.report.data import load_inputs
 
     rows = [dict(night=f"2026-12-{d:02d}", source="emulated", rig_id="emu-01", synthetic=True,
@@ -308,22 +330,24 @@ def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
     PDF are dropped; the HTML's context is untouched."""
     import copy
 
-    from pipeline.report.build import pdf_view
+    from pipeline.report.pdfview import pdf_view
 
     _, ctx, html = rendered
     before = copy.deepcopy(ctx["tables"]["steps"])
-    p = build(ReportParams, {"step_supply_gauge_pa": 6.0e5, "pdf_max_table_rows": 6,
+    p = build(ReportParams, {"step_supply_gauge_pa": 6.0e5, "pdf_max_table_rows": 8,
                              "pdf_max_run_sections": 2}, "report")
     view = pdf_view(ctx, p)
     assert ctx["tables"]["steps"] == before and view["medium"] == "pdf"
-    steps = ctx["tables"]["steps"].rows
-    assert len(steps) == 10      # 9 step runs + the rejected file's row
-    cut = view["tables"]["steps"]
-    assert len(cut.rows) == 6 and "PDF: 6 of 10 rows (flagged rows first" in cut.note
-    texts = [[c.text for c in r] for r in steps]       # (links may be dropped: see below)
+    assert len(ctx["tables"]["steps"].rows) == 9   # 9 step runs (the rejected file: no row)
+    assert "PDF: 8 of 9 rows (in order)" in view["tables"]["steps"].note
+    strokes = ctx["tables"]["strokes"].rows        # 21 strokes (12 + step runs), stalls flagged
+    assert len(strokes) == 21
+    cut = view["tables"]["strokes"]
+    assert len(cut.rows) == 8 and "PDF: 8 of 21 rows (flagged rows first" in cut.note
+    texts = [[c.text for c in r] for r in strokes]     # (links may be dropped: see below)
     kept_rows = [texts.index([c.text for c in r]) for r in cut.rows]
-    flagged = [i for i, r in enumerate(steps) if any(c.cls in ("bad", "warn") for c in r)]
-    assert 0 < len(flagged) < 6 and set(flagged) <= set(kept_rows)
+    flagged = [i for i, r in enumerate(strokes) if any(c.cls in ("bad", "warn") for c in r)]
+    assert 0 < len(flagged) < 8 and set(flagged) <= set(kept_rows)
     assert kept_rows == sorted(kept_rows)
     # run sections: 11 files, 2 kept; the rejected CSV is one of them, in inventory order
     assert len(ctx["runs"]) == len(FILES) and len(view["runs"]) == 2
@@ -336,7 +360,8 @@ def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
     assert "2 of 11 input files" in pdf_html and "2 of 11 input files" not in html
     assert pdf_html.count('<section class="run"') == 2 and html.count('<section class="run"') == 11
     # bounds that cut nothing change nothing but the medium
-    same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5))
+    same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5, pdf_max_run_sections=20,
+                                      pdf_max_table_rows=60))
     assert same["tables"] == ctx["tables"] and same["runs"] == ctx["runs"]
     with pytest.raises(ParamsError, match="pdf_max_table_rows"):
         build(ReportParams, {"pdf_max_table_rows": 3}, "report")

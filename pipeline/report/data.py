@@ -226,3 +226,55 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
             velocity.add(run_id, path)
     inputs.files = r.files
     return inputs
+
+
+# --------------------------------------------------------------------------- views
+# The few places where the report depends on the exact columns and keys of the stage outputs.
+# New columns of steps.csv / knee.csv / validation.json are wired in here: the optional ones
+# are added as NaN when a stage does not write them (yet), and the report says "not
+# available" for them instead of inventing a number.
+
+STEP_OPTIONAL_COLUMNS = ("censored", "tau_c_model_free_s", "confidence", "t63_s", "r2",
+                         "flags", "reason", "source", "rig_id", "ingest_status")
+
+
+def step_table(inputs: Inputs) -> pd.DataFrame | Absent:
+    """steps.csv of the runs that were read (rows of files rejected at ingest dropped: they
+    are in the rejected-files table), with every optional column present, in numeric order
+    of origin (simulation first), supply pressure and p_r0."""
+    s = inputs.steps
+    if isinstance(s, Absent):
+        return s
+    s = s.copy()
+    for c in STEP_OPTIONAL_COLUMNS:
+        if c not in s.columns:
+            s[c] = float("nan")
+    bad = (s["status"] == "ingest_rejected") | (s["ingest_status"].astype(str) == "rejected")
+    s = s[~bad]
+    for c in ("p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s", "tau_c_hi_s"):
+        if c in s.columns:
+            s[c] = pd.to_numeric(s[c], errors="coerce")
+        else:
+            s[c] = float("nan")
+    s["_sim"] = (s["source"] != "sim").astype(int)
+    s = s.sort_values(["_sim", "source", "rig_id", "p_s_gauge_pa", "p_r0_gauge_pa", "run_id"],
+                      kind="stable", na_position="last").drop(columns="_sim")
+    return s.reset_index(drop=True)
+
+
+def paper_rows(inputs: Inputs) -> dict[str, dict]:
+    """validation.json's paper table (paper.after), key -> row ({} when not available)."""
+    v = inputs.validation
+    if not isinstance(v, dict) or not isinstance(v.get("paper"), dict):
+        return {}
+    rows = v["paper"].get("after")
+    if not isinstance(rows, list):
+        return {}
+    return {str(r.get("key")): r for r in rows if isinstance(r, dict) and r.get("key")}
+
+
+def validation_extra(inputs: Inputs, key: str):
+    """An optional top-level section of validation.json (e.g. "decision", "out_of_sample"),
+    or None: the report shows "not available yet" for what the validation does not write."""
+    v = inputs.validation
+    return v.get(key) if isinstance(v, dict) else None

@@ -19,12 +19,19 @@ from matplotlib.figure import Figure  # noqa: E402
 
 PA_PER_BAR = 1e5
 # colour per origin of the data: simulation, synthetic emulated "experiment", real rig
+# Okabe-Ito colours (distinguishable with the common colour-vision deficiencies), and line
+# styles that tell the origins apart in grey print too
+OKABE_ITO = {"orange": "#E69F00", "sky": "#56B4E9", "green": "#009E73", "yellow": "#F0E442",
+             "blue": "#0072B2", "vermillion": "#D55E00", "purple": "#CC79A7",
+             "grey": "#555555"}
 SOURCE_STYLE = {
-    "sim": {"color": "#1f77b4", "linestyle": "--"},
-    "emulated": {"color": "#d62728", "linestyle": "-"},
+    "sim": {"color": OKABE_ITO["blue"], "linestyle": "--"},
+    "emulated": {"color": OKABE_ITO["vermillion"], "linestyle": "-"},
 }
-OTHER_STYLE = {"color": "#2ca02c", "linestyle": "-"}
-SUPPLY_COLORS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02")
+OTHER_STYLE = {"color": OKABE_ITO["green"], "linestyle": "-"}
+SUPPLY_COLORS = (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["green"],
+                 OKABE_ITO["purple"], OKABE_ITO["blue"], OKABE_ITO["vermillion"])
+SOURCE_MARKER = {"sim": "s", "emulated": "o"}
 
 
 def source_label(source: str) -> str:
@@ -78,8 +85,9 @@ def style_axes(ax, font_size_pt: float) -> None:
 
 
 def plot_traces(ax, traces: list[Trace], *, xlabel: str, ylabel: str, font_size_pt: float = 9,
-                max_points: int = 2000, legend: bool = True, drawstyle: str = "default") -> None:
-    """Lines of `traces` on ax; legend in the upper right unless legend=False."""
+                max_points: int = 2000, legend: bool = False, drawstyle: str = "default") -> None:
+    """Lines of `traces` on ax; with legend=True a legend right of the axes (outside the
+    data); figures usually call `legend_below` once for the whole figure instead."""
     for tr in traces:
         st = source_style(tr.source)
         if tr.color:
@@ -92,7 +100,22 @@ def plot_traces(ax, traces: list[Trace], *, xlabel: str, ylabel: str, font_size_
     ax.set_ylabel(ylabel)
     style_axes(ax, font_size_pt)
     if legend and traces:
-        ax.legend(fontsize=font_size_pt - 1.5, loc="best", framealpha=0.85)
+        ax.legend(fontsize=font_size_pt - 1.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  frameon=False)
+
+
+def legend_below(fig, axes, *, font_size_pt: float = 9, ncol: int = 3, title: str | None = None):
+    """One legend for the figure, below the axes (outside every data area), with the unique
+    labels of `axes` in order of appearance. Constrained layout makes room for it."""
+    seen = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab and not lab.startswith("_"):
+                seen.setdefault(lab, h)
+    if seen:
+        fig.legend(list(seen.values()), list(seen.keys()), loc="outside lower center",
+                   ncol=min(ncol, len(seen)), fontsize=font_size_pt - 1.5, frameon=False,
+                   title=title, title_fontsize=font_size_pt - 1.5)
 
 
 def shade_events(ax, events: list[tuple[float, float, str]], *, color: str,
@@ -103,7 +126,7 @@ def shade_events(ax, events: list[tuple[float, float, str]], *, color: str,
         lab = None
         if kind not in first:
             first[kind] = True
-            lab = f"{label}: {kind.replace('_', '-')}"
+            lab = f"{kind.replace('_', '-')} event ({label})"
         ax.axvspan(t0, t1, color=color, alpha=0.18 if kind != "stall" else 0.10,
                    hatch=None if kind != "stall" else "///", linewidth=0, label=lab)
 
@@ -120,58 +143,94 @@ def plot_velocity(ax, traces: list[Trace], threshold_m_s: float,
             shade_events(ax, ev, color=source_style(src)["color"], label=source_label(src))
     plot_traces(ax, traces, xlabel="time t (s)", ylabel="piston velocity v (m/s)",
                 font_size_pt=font_size_pt, max_points=max_points, legend=False)
-    for sign in (1, -1):
-        ax.axhline(sign * threshold_m_s, color="#555555", linewidth=0.8, linestyle=":",
-                   label=f"stick-slip threshold ±{threshold_m_s:g} m/s" if sign > 0 else None)
-    ax.legend(fontsize=font_size_pt - 1.5, loc="upper center", bbox_to_anchor=(0.5, -0.2),
-              ncol=3, frameon=False)
+    ax.axhspan(-threshold_m_s, threshold_m_s, color="#999999", alpha=0.18, linewidth=0,
+               label=f"stick-slip band |v| < {threshold_m_s:g} m/s")
 
 
-def plot_tau_curve(ax, points: list[dict], hinges: list[dict], *, font_size_pt: float = 9,
-                   title: str = "") -> None:
-    """tau_c against p_r0 per supply pressure, with the fitted hinge, knee band and C_re.
+def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: str = "",
+                   paper_ratio: float | None = None, supply_bar: float | None = None) -> None:
+    """tau_c against p_r0 for one supply pressure (one facet), one series per data origin.
 
-    points: [{supply_bar, p_r0_bar (array), tau_c_s, lo_s, hi_s (arrays), used (bool array)}]
-    hinges: [{supply_bar, p_bar (array), tau_s (array) or None, knee_bar, knee_lo_bar,
-              knee_hi_bar, label}] -- knee_* NaN when there is no knee.
-    Points used in the fit are filled, excluded ones open.
+    series: [{source, label, p_r0_bar, tau_c_s, lo_s, hi_s (arrays), used, censored (bool
+    arrays), hinge_p_bar, hinge_tau_s (arrays or None), knee_bar, knee_lo_bar, knee_hi_bar}]
+    Filled markers: used in the knee fit; open: excluded; triangles: censored (a lower
+    bound). The knee and its interval are drawn as a marker with a horizontal bar above the
+    data, one row per origin (bands of several origins would overlap).
     """
-    colors = {}
-    for i, pt in enumerate(points):
-        c = SUPPLY_COLORS[i % len(SUPPLY_COLORS)]
-        colors[pt["supply_bar"]] = c
-        y = np.asarray(pt["tau_c_s"], dtype=float)
-        lo = np.asarray(pt["lo_s"], dtype=float)
-        hi = np.asarray(pt["hi_s"], dtype=float)
-        x = np.asarray(pt["p_r0_bar"], dtype=float)
-        used = np.asarray(pt["used"], dtype=bool)
+    from matplotlib.transforms import blended_transform_factory
+
+    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    for j, s in enumerate(series):
+        st = source_style(s["source"])
+        c, mk = st["color"], SOURCE_MARKER.get(s["source"], "D")
+        x = np.asarray(s["p_r0_bar"], dtype=float)
+        y = np.asarray(s["tau_c_s"], dtype=float)
+        lo = np.asarray(s["lo_s"], dtype=float)
+        hi = np.asarray(s["hi_s"], dtype=float)
+        used = np.asarray(s["used"], dtype=bool)
+        cens = np.asarray(s["censored"], dtype=bool)
         yerr = np.vstack([np.clip(y - lo, 0, None), np.clip(hi - y, 0, None)])
         yerr = np.where(np.isfinite(yerr), yerr, 0.0)
-        ax.errorbar(x[used], y[used], yerr=yerr[:, used], fmt="o", color=c, markersize=4,
-                    capsize=2, linewidth=0.8, label=f"P_s = {pt['supply_bar']:g} bar")
-        if (~used).any():
-            ax.errorbar(x[~used], y[~used], yerr=yerr[:, ~used], fmt="o", color=c,
+        dx = (j - (len(series) - 1) / 2) * 0.06      # dodge: intervals side by side
+        m = used & ~cens
+        ax.errorbar(x[m] + dx, y[m], yerr=yerr[:, m], fmt=mk, color=c, markersize=4,
+                    capsize=2, linewidth=0.8, label=f"{s['label']}: τ_c used in the knee fit")
+        m = ~used & ~cens
+        if m.any():
+            ax.errorbar(x[m] + dx, y[m], yerr=yerr[:, m], fmt=mk, color=c,
                         markerfacecolor="white", markersize=4, capsize=2, linewidth=0.6,
-                        alpha=0.8)
-    for h in hinges:
-        c = colors.get(h["supply_bar"], "#333333")
-        if np.isfinite(h["knee_lo_bar"]) and np.isfinite(h["knee_hi_bar"]):
-            ax.axvspan(h["knee_lo_bar"], h["knee_hi_bar"], color=c, alpha=0.15, linewidth=0)
-        if h.get("tau_s") is not None:
-            ax.plot(h["p_bar"], h["tau_s"], color=c, linewidth=1.2)
-        if np.isfinite(h["knee_bar"]):
-            ax.axvline(h["knee_bar"], color=c, linewidth=0.8, linestyle=":")
+                        label=f"{s['label']}: excluded from the fit")
+        if cens.any():
+            ax.plot(x[cens] + dx, y[cens], "^", color=c, markersize=5, markerfacecolor="white",
+                    linestyle="none", label=f"{s['label']}: censored (lower bound)")
+        if s.get("hinge_tau_s") is not None:
+            ax.plot(s["hinge_p_bar"], s["hinge_tau_s"], color=c, linewidth=1.1,
+                    linestyle=st["linestyle"], label=f"{s['label']}: fitted hinge")
+        if np.isfinite(s.get("knee_bar", np.nan)):
+            yk = 0.93 - 0.07 * j
+            klo, khi = s["knee_lo_bar"], s["knee_hi_bar"]
+            if np.isfinite(klo) and np.isfinite(khi):
+                ax.plot([klo, khi], [yk, yk], color=c, linewidth=2.2, transform=trans,
+                        solid_capstyle="butt")
+            ax.plot([s["knee_bar"]], [yk], "|", color=c, markersize=9, markeredgewidth=1.8,
+                    transform=trans, label=f"{s['label']}: knee and its interval")
+    if paper_ratio is not None and supply_bar is not None:
+        ax.axvline(paper_ratio * supply_bar, color=OKABE_ITO["grey"], linestyle=":",
+                   linewidth=0.9, label=f"paper: knee at {paper_ratio:g} P_s")
     ax.set_xlabel("initial reservoir pressure p_r0 (bar gauge)")
     ax.set_ylabel("time constant τ_c (s)")
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=font_size_pt)
     style_axes(ax, font_size_pt)
-    lines = [h["label"] for h in hinges if h.get("label")]
-    if lines:
-        ax.text(0.02, 0.97, "\n".join(lines), transform=ax.transAxes, va="top", ha="left",
-                fontsize=font_size_pt - 2,
-                bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "#cccccc"})
-    ax.legend(fontsize=font_size_pt - 1.5, loc="lower right", framealpha=0.85)
+
+
+def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
+               font_size_pt: float = 9) -> None:
+    """The legend of the τ_c facets below them: one colour per origin, then the meaning of
+    marker fill, triangle, line and bar in black (short, whatever the number of origins)."""
+    from matplotlib.lines import Line2D
+
+    h, lab = [], []
+    for src in sources:
+        st = source_style(src)
+        h.append(Line2D([], [], color=st["color"], linestyle=st["linestyle"],
+                        marker=SOURCE_MARKER.get(src, "D"), markersize=4))
+        lab.append(source_label(src))
+    k = "#333333"
+    h += [Line2D([], [], color=k, marker="o", linestyle="none", markersize=4),
+          Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
+                 markersize=4),
+          Line2D([], [], color=k, marker="^", markerfacecolor="white", linestyle="none",
+                 markersize=5),
+          Line2D([], [], color=k, linewidth=1.1),
+          Line2D([], [], color=k, linewidth=2.2, marker="|", markersize=9)]
+    lab += ["τ_c ± 95 % (in the fit)", "excluded from the fit", "censored (lower bound)",
+            "fitted hinge", "knee ± 95 %"]
+    if paper_ratio is not None:
+        h.append(Line2D([], [], color=OKABE_ITO["grey"], linestyle=":", linewidth=0.9))
+        lab.append(f"paper: knee at {paper_ratio:g} P_s")
+    fig.legend(h, lab, loc="outside lower center", ncol=3, fontsize=font_size_pt - 1.5,
+               frameon=False)
 
 
 def plot_peak_speeds(ax, series: list[dict], *, ratio_paper: float | None,
@@ -192,23 +251,18 @@ def plot_peak_speeds(ax, series: list[dict], *, ratio_paper: float | None,
     if ratio_paper is not None:
         ax.axvline(ratio_paper, color="#555555", linestyle=":", linewidth=0.8,
                    label=f"paper: speed independent up to p_r/P_s ≈ {ratio_paper:g}")
-    ax.set_xlabel("reservoir pressure at stroke start / supply pressure (gauge ratio)")
+    ax.set_xlabel("reservoir pressure at the stroke's start / supply pressure, p_r/P_s (gauge)")
     ax.set_ylabel("peak speed |v| (m/s)")
     ax.set_ylim(bottom=0)
     style_axes(ax, font_size_pt)
-    handles, labels = ax.get_legend_handles_labels()
-    seen = {}
-    for hd, lb in zip(handles, labels):
-        seen.setdefault(lb, hd)
-    ax.legend(seen.values(), seen.keys(), fontsize=font_size_pt - 1.5, loc="lower left",
-              framealpha=0.85)
 
 
 def plot_residuals(ax, names: list[str], residuals: np.ndarray, passed: list[bool | None], *,
                    font_size_pt: float = 9, xlabel: str = "relative residual") -> None:
     """Horizontal bars of validation residuals, green when the check passed, red when not."""
     y = np.arange(len(names))
-    colors = ["#2ca02c" if p else ("#d62728" if p is False else "#7f7f7f") for p in passed]
+    colors = [OKABE_ITO["green"] if p else (OKABE_ITO["vermillion"] if p is False else "#999999")
+              for p in passed]
     ax.barh(y, residuals, color=colors, height=0.6)
     ax.axvline(0, color="black", linewidth=0.8)
     ax.set_yticks(y, names)

@@ -26,10 +26,13 @@ class ReportParams:
     generated_by : text naming who or what makes the report (shown in provenance).
     gas_constant_j_kg_k, temperature_k : R and T (paper, Table 1) of the isothermal estimate
         of the air supplied per stroke (the captured air comes from aircap kinematics).
+    air_balance_tolerance_rel : the air-balance check passes when captured / supplied lies
+        within 1 ± this (the supplied-air estimate neglects dead volumes).
     pdf_max_table_rows : longest table of the PDF (flagged rows first; the HTML has them all).
     pdf_max_run_sections : most run detail sections in the PDF (problems first, then the most
         recent; the HTML has one per input file). Both keep the PDF readable, and its
         rendering time bounded, however many runs the project holds.
+    pdf_max_hash_rows : file hashes listed per provenance list in the PDF (HTML: all).
     """
 
     title: str = "aircap: capture of cylinder exhaust air: analysis report"
@@ -43,8 +46,10 @@ class ReportParams:
     generated_by: str = "aircap report"
     gas_constant_j_kg_k: float = 287.0
     temperature_k: float = 293.0
-    pdf_max_table_rows: int = 60
-    pdf_max_run_sections: int = 20
+    air_balance_tolerance_rel: float = 0.15
+    pdf_max_table_rows: int = 40
+    pdf_max_run_sections: int = 6
+    pdf_max_hash_rows: int = 10
 
     def check(self, where: str) -> None:
         """Raises ParamsError naming the key if a value is out of range."""
@@ -62,11 +67,12 @@ class ReportParams:
         if not (math.isfinite(self.step_supply_gauge_pa) and self.step_supply_gauge_pa > 0):
             raise ParamsError(f"{where}.step_supply_gauge_pa = {self.step_supply_gauge_pa!r} "
                               f"must be positive")
-        for name in ("gas_constant_j_kg_k", "temperature_k"):
+        for name in ("gas_constant_j_kg_k", "temperature_k", "air_balance_tolerance_rel"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParamsError(f"{where}.{name} = {v!r} must be positive")
-        for name, lo in (("pdf_max_table_rows", 5), ("pdf_max_run_sections", 0)):
+        for name, lo in (("pdf_max_table_rows", 5), ("pdf_max_run_sections", 0),
+                         ("pdf_max_hash_rows", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ParamsError(f"{where}.{name} = {v!r} must be an integer of at least {lo}")

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
                               params_sha256=params_sha256(args.params), files=inputs.files,
                               inventory=inv, command=command.strip())
     memo = report_memo(args.cache) if args.cache else no_memo
-    context = build_context(inputs, params, provenance, reference, memo)
+    context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw)
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:

@@ -1,0 +1,208 @@
+"""Cells and formatting of the report: `Cell`, `Table`, `FigureOut` and the functions that turn
+numbers into the text a reader sees (rounded to their uncertainty, en dash for missing).
+No data access and no figures here."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+PA_PER_BAR = 1e5
+DASH = "–"
+SYNTHETIC_SOURCES = ("emulated",)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One table cell: text (escaped by the template), optional link and CSS class
+    (ok / bad / warn: a verdict; synthetic: data origin, not an error; num: a number)."""
+
+    text: str
+    href: str | None = None
+    cls: str | None = None
+
+
+@dataclass
+class Table:
+    """A table of the report. `absent` holds "not available" reasons instead of rows.
+    `number` is set by the report (Table 1, 2, ... in body order)."""
+
+    id: str
+    title: str
+    columns: list[str]
+    rows: list[list[Cell]] = field(default_factory=list)
+    note: str = ""
+    absent: str | None = None
+    compact: bool = False
+    widths: list[float] | None = None   # relative column widths -> fixed table layout
+    number: int | None = None
+
+    @property
+    def col_percent(self) -> list[str]:
+        """Column widths in percent (fixed layout, cheap in the PDF), or [] for auto layout."""
+        if not self.widths:
+            return []
+        total = float(sum(self.widths))
+        return [f"{100 * w / total:.1f}%" for w in self.widths]
+
+
+@dataclass
+class FigureOut:
+    """A drawn figure: its registry id, title, caption, the SVG (or why it is absent) and
+    its number in the report (set in body order)."""
+
+    id: str
+    title: str
+    caption: str
+    svg: str | None = None
+    absent: str | None = None
+    number: int | None = None
+
+
+def is_num(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
+        and math.isfinite(float(v))
+
+
+def num(v: Any) -> float:
+    """A number from a CSV / JSON field, NaN when it is missing or not a number."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return math.nan
+    return f if math.isfinite(f) else math.nan
+
+
+def fmt(v: Any, spec: str = ".4g", scale: float = 1.0) -> str:
+    """Number as text with `spec` after dividing by `scale`; missing / NaN -> an en dash.
+    A result that rounds to zero is shown without its sign ("-0.0000" -> "0.0000")."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return DASH
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if is_num(v):
+        s = format(float(v) / scale, spec)
+        if s.startswith("-") and not any(c in "123456789" for c in s.split("e")[0]):
+            s = s[1:]
+        return s
+    if isinstance(v, str):
+        return v if v else DASH
+    try:
+        if pd.isna(v):
+            return DASH
+    except (TypeError, ValueError):
+        pass
+    return str(v)
+
+
+def decimals_for(uncertainty: float, digits: int = 2, most: int = 6) -> int:
+    """Decimals that show `uncertainty` with `digits` significant digits (0 .. most)."""
+    if not (is_num(uncertainty) and uncertainty > 0):
+        return 3
+    d = digits - 1 - int(math.floor(math.log10(uncertainty)))
+    return max(0, min(most, d))
+
+
+def fmt_interval(v, lo, hi, spec: str | None = None, scale: float = 1.0) -> str:
+    """'v [lo, hi]' rounded to the interval: the half-width gets two significant digits
+    (so 0.712 [0.146, 1.279] s reads "0.71 [0.15, 1.28]"); `spec` forces a format instead.
+    An interval of zero width is shown as the value alone; missing bounds likewise."""
+    if not is_num(v):
+        return DASH
+    have = is_num(lo) and is_num(hi)
+    width = (float(hi) - float(lo)) / 2 / scale if have else math.nan
+    if spec is None:
+        spec = f".{decimals_for(abs(width)) if have and width > 0 else 3}f"
+    s = fmt(v, spec, scale)
+    if have:
+        a, b = fmt(lo, spec, scale), fmt(hi, spec, scale)
+        if not (a == s == b):
+            s += f" [{a}, {b}]"
+    return s
+
+
+def fmt_pm(v, u, scale: float = 1.0) -> str:
+    """'v ± u' with u at two significant digits and v rounded to match."""
+    if not is_num(v):
+        return DASH
+    if not is_num(u) or u <= 0:
+        return fmt(v, ".3g", scale)
+    d = decimals_for(abs(float(u)) / scale)
+    return f"{fmt(v, f'.{d}f', scale)} ± {fmt(u, f'.{d}f', scale)}"
+
+
+def text(v: Any) -> str:
+    """A string field from a CSV (NaN for empty) as text."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return str(v)
+
+
+def source_text(source: str) -> str:
+    """Source name as shown in tables: emulated data is marked SYNTHETIC."""
+    if source == "sim":
+        return "simulation"
+    if source in SYNTHETIC_SOURCES:
+        return f"{source} (SYNTHETIC)"
+    return source or DASH
+
+
+def source_cls(source: str) -> str | None:
+    return "synthetic" if source in SYNTHETIC_SOURCES else None
+
+
+def bar(pa: Any, spec: str = ".3g") -> str:
+    """A pressure difference in Pa as bar text ("4 bar" for 4e5)."""
+    return fmt(pa, spec, PA_PER_BAR)
+
+
+def run_anchor(run_id: str) -> str:
+    return f"run-{run_id}"
+
+
+def file_anchor(i: int) -> str:
+    return f"file-{i}"
+
+
+def frame_or(df) -> pd.DataFrame | None:
+    return df if isinstance(df, pd.DataFrame) else None
+
+
+def absent_reason(*items) -> str:
+    from pipeline.report.data import Absent
+
+    return "; ".join(x.reason for x in items if isinstance(x, Absent))
+
+
+def cells(values: list, hrefs: dict[int, str] | None = None,
+          cls: dict[int, str | None] | None = None) -> list[Cell]:
+    """A table row: strings kept, numbers through fmt, links and classes by column index."""
+    hrefs, cls = hrefs or {}, cls or {}
+    return [Cell(v if isinstance(v, str) else fmt(v), hrefs.get(i), cls.get(i))
+            for i, v in enumerate(values)]
+
+
+def status_cls(status: str) -> str | None:
+    if status in ("ok",):
+        return "ok"
+    if status in ("rejected", "failed", "unreadable", "ingest_rejected"):
+        return "bad"
+    return "warn" if status else None
+
+
+def status_cls_verdict(verdict: str) -> str | None:
+    return {"pass": "ok", "fail": "bad"}.get(verdict)
+
+
+def short(v: Any, limit: int = 160) -> str:
+    """A value as at most `limit` characters of text (lists and mappings abbreviated)."""
+    if isinstance(v, float):
+        t = fmt(v, ".4g")
+    elif isinstance(v, list) and all(is_num(x) for x in v):
+        t = "[" + ", ".join(fmt(x, ".4g") for x in v) + "]"
+    else:
+        t = fmt(v) if not isinstance(v, (dict, list)) else str(v)
+    return t if len(t) <= limit else t[:limit - 1] + "…"

@@ -1,0 +1,523 @@
+"""The report's figures as a registry: one `FigureSpec` per figure (id, title, caption, where
+it goes, builder). A builder draws from `Inputs` and returns the matplotlib Figure (and an
+optional sentence appended to the caption), or raises `NotAvailable(reason)`; `draw_all`
+numbers the figures in registry order and turns them into `FigureOut`s (inline SVG).
+
+Adding a figure: write `def build_x(inputs, params, reference) -> Figure | (Figure, str)` here
+and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/reports.md).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import matplotlib
+import numpy as np
+import pandas as pd
+
+from pipeline.memo import Memo, no_memo
+from pipeline.report import figures as F
+from pipeline.report.cells import PA_PER_BAR, FigureOut, fmt, fmt_interval, frame_or, is_num, num
+from pipeline.report.data import Absent, Inputs, paper_rows, step_table
+from pipeline.report.params import ReportParams
+from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
+                                    p_atm, pair, ref, residual_rows, run_source, step_runs,
+                                    threshold_m_s)
+
+
+class NotAvailable(Exception):
+    """A figure cannot be drawn from these inputs; the message says why."""
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    id: str
+    title: str
+    caption: str                       # what to see; the builder may append a sentence
+    build: Callable
+    section: str = "main"              # "main" (results) or "appendix"
+
+
+def _fig(params: ReportParams, height_scale: float = 1.0, nrows: int = 1, ncols: int = 1,
+         **kw):
+    fig = F.new_figure(params.figure_width_in, params.figure_height_in * height_scale,
+                       params.font_size_pt)
+    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    return fig, axes
+
+
+def _bar(samples: pd.DataFrame, col: str, pa0: float) -> np.ndarray:
+    return (samples[col].to_numpy(dtype=float) - pa0) / PA_PER_BAR
+
+
+def _knee_of(inputs: Inputs, source: str, supply_pa: float):
+    k = knee_rows(inputs)
+    if k is None or not is_num(supply_pa):
+        return None
+    m = (k["source"].fillna("") == source) & np.isclose(pd.to_numeric(k["p_s_gauge_pa"],
+                                                                      errors="coerce"), supply_pa)
+    m &= k["status"] == "ok"
+    return k[m].iloc[0] if m.any() else None
+
+
+# --------------------------------------------------------------------------- builders
+
+def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
+    steps = step_table(inputs)
+    if isinstance(steps, Absent):
+        raise NotAvailable(steps.reason)
+    steps = steps[steps["p_s_gauge_pa"].notna() & steps["tau_c_s"].notna()]
+    if steps.empty:
+        raise NotAvailable("steps.csv has no fitted step run")
+    from pipeline.analysis.knee import hinge
+
+    supplies = sorted(steps["p_s_gauge_pa"].unique())
+    ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
+    fig, axes = _fig(params, 0.8, 1, len(supplies), sharey=True)
+    sources = sorted(steps["source"].fillna("").unique(), key=lambda s: (s != "sim", s))
+    for ax, ps in zip(axes[0], supplies):
+        series = []
+        for src in sources:
+            g = steps[(steps["source"].fillna("") == src) & (steps["p_s_gauge_pa"] == ps)]
+            if g.empty:
+                continue
+            cens = g["censored"].astype(str).str.lower().isin(["true", "1", "yes"]).to_numpy()
+            s = {"source": src, "label": F.source_label(src),
+                 "p_r0_bar": g["p_r0_gauge_pa"].to_numpy() / PA_PER_BAR,
+                 "tau_c_s": g["tau_c_s"].to_numpy(), "lo_s": g["tau_c_lo_s"].to_numpy(),
+                 "hi_s": g["tau_c_hi_s"].to_numpy(), "used": (g["status"] == "ok").to_numpy(),
+                 "censored": cens, "hinge_tau_s": None, "knee_bar": math.nan}
+            k = _knee_of(inputs, src, ps)
+            if k is not None and is_num(num(k.get("knee_gauge_pa"))):
+                p = np.linspace(0, g["p_r0_gauge_pa"].max(), 200)
+                s.update(knee_bar=num(k["knee_gauge_pa"]) / PA_PER_BAR,
+                         knee_lo_bar=num(k.get("knee_lo_gauge_pa")) / PA_PER_BAR,
+                         knee_hi_bar=num(k.get("knee_hi_gauge_pa")) / PA_PER_BAR,
+                         hinge_p_bar=p / PA_PER_BAR,
+                         hinge_tau_s=hinge(p, num(k["knee_gauge_pa"]), num(k["tau_at_knee_s"]),
+                                           num(k["slope_below_s_pa"]), num(k["slope_above_s_pa"])))
+            series.append(s)
+        F.plot_tau_facet(ax, series, font_size_pt=params.font_size_pt,
+                         title=f"supply P_s = {ps / PA_PER_BAR:g} bar", paper_ratio=ratio,
+                         supply_bar=ps / PA_PER_BAR)
+        if ax is not axes[0, len(supplies) // 2]:
+            ax.set_xlabel("")
+        else:
+            ax.set_xlabel("initial reservoir pressure p_r0 (bar gauge)")
+        if ax is not axes[0, 0]:
+            ax.set_ylabel("")
+    F.tau_legend(fig, sources, paper_ratio=ratio, font_size_pt=params.font_size_pt)
+    has_cens = steps["censored"].astype(str).str.lower().isin(["true", "1", "yes"]).any()
+    note = ("" if has_cens or steps["censored"].notna().any() else
+            " Censored points: not available yet (steps.csv has no censored column).")
+    return fig, note
+
+
+def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
+    runs = pair(inputs, "cyclic", "reservoir")
+    if not runs:
+        raise NotAvailable(no_runs("cyclic reservoir"))
+    fig, axes = _fig(params, 1.5, 2, 1, sharex=True, height_ratios=[1.2, 1])
+    ax_p, ax_v = axes[0, 0], axes[1, 0]
+    notes = []
+    for r in runs:
+        s, src = inputs.samples[r], run_source(inputs, r)
+        meta = inputs.meta[r]
+        pa0, ps = p_atm(meta), meta_float(meta, "supply_gauge_pa")
+        st = F.source_style(src)
+        t = s["t_s"].to_numpy()
+        x, y = F.decimate(t, _bar(s, "p_r_pa", pa0), params.max_trace_points)
+        ax_p.plot(x, y, label=f"reservoir p_r, {F.source_label(src)}", linewidth=1.0, **st)
+        if r in inputs.velocity:
+            v = inputs.velocity[r]
+            x, y = F.decimate(v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), params.max_trace_points)
+            ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {F.source_label(src)}", **st)
+        k = _knee_of(inputs, "emulated" if src != "sim" else "sim", ps)
+        if k is not None:
+            kb = num(k["knee_gauge_pa"]) / PA_PER_BAR
+            ax_p.axhline(kb, color=st["color"], linestyle="-.", linewidth=0.9,
+                         label=f"knee p_r0 from the step fits, {F.source_label(src)}")
+            y_pr = _bar(s, "p_r_pa", pa0)
+            above = np.nonzero(y_pr >= kb)[0]
+            if above.size:
+                tk = float(t[above[0]])
+                for ax in (ax_p, ax_v):
+                    ax.axvline(tk, color=st["color"], linestyle="-.", linewidth=0.7)
+                notes.append(f"{F.source_label(src)} reaches its knee at t = {tk:.1f} s")
+    ps_all = {meta_float(inputs.meta[r], "supply_gauge_pa") for r in runs}
+    for ps in sorted(p for p in ps_all if is_num(p)):
+        ax_p.axhline(0.5 * ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":",
+                     linewidth=1.0, label=f"0.5 P_s = {0.5 * ps / PA_PER_BAR:g} bar (paper's limit)")
+    ax_p.set_ylabel("p_r (bar gauge)")
+    ax_v.set_ylabel("velocity v (m/s)")
+    ax_v.set_xlabel("time t (s)")
+    for ax in (ax_p, ax_v):
+        F.style_axes(ax, params.font_size_pt)
+    F.legend_below(fig, [ax_p, ax_v], font_size_pt=params.font_size_pt, ncol=2)
+    return fig, (" " + "; ".join(notes) + "." if notes else "")
+
+
+def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
+    rid = most_events_run(inputs)
+    if rid is None:
+        raise NotAvailable("no cyclic run with stick-slip events (stick_slip.csv)")
+    s, v, src = inputs.samples[rid], inputs.velocity[rid], run_source(inputs, rid)
+    ev = events(inputs, rid)
+    thr = threshold_m_s(inputs)
+    fig, axes = _fig(params, 1.6, 2, 1, height_ratios=[1, 1.2])
+    ax_all, ax_z = axes[0, 0], axes[1, 0]
+    tr = [F.Trace(f"velocity, {F.source_label(src)}", v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
+                  src)]
+    F.plot_velocity(ax_all, tr, thr, {src: ev}, font_size_pt=params.font_size_pt,
+                    max_points=params.max_trace_points)
+    ss = [(t0, t1) for t0, t1, k in ev if k != "stall"]
+    lo = min(t0 for t0, _ in ss) - 0.4 if ss else float(v["t_s"].min())
+    hi = max(t1 for _, t1 in ss) + 0.4 if ss else float(v["t_s"].max())
+    vz = v[(v["t_s"] >= lo) & (v["t_s"] <= hi)]
+    F.plot_velocity(ax_z, [F.Trace(tr[0].label, vz["t_s"].to_numpy(), vz["v_m_s"].to_numpy(),
+                                   src)], thr, {src: [e for e in ev if e[1] >= lo and e[0] <= hi]},
+                    font_size_pt=params.font_size_pt, max_points=params.max_trace_points)
+    ax_z.set_xlim(lo, hi)
+    ax_all.axvspan(lo, hi, facecolor="none", edgecolor="#333333", linewidth=0.8,
+                   linestyle="--", label="zoomed below")
+    ax_all.set_xlabel("time t (s)")
+    ax_z.set_xlabel("time t (s), zoom on the stick-slip events")
+    ymax = float(np.nanmax(np.abs(vz["v_m_s"].to_numpy()))) if len(vz) else thr
+    n_ss = 0
+    for t0, t1, kind in ev:
+        if kind == "stall" or t1 < lo or t0 > hi:
+            continue
+        n_ss += 1
+        ax_z.text((t0 + t1) / 2, 1.02 * ymax, str(n_ss), ha="center", va="bottom",
+                  fontsize=params.font_size_pt - 2)
+    ax_z.set_ylim(top=1.2 * max(ymax, thr))
+    F.legend_below(fig, [ax_all, ax_z], font_size_pt=params.font_size_pt, ncol=2)
+    n_stall = sum(k == "stall" for *_, k in ev)
+    rig = inputs.meta[rid].get("rig_id", "")
+    return fig, (f" Run {rid} (rig {rig}): {n_ss} stick-slip events (numbered) and "
+                 f"{n_stall} stall(s).")
+
+
+def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
+    st = frame_or(inputs.strokes)
+    if st is None:
+        raise NotAvailable(inputs.strokes.reason)
+    runs = [r for r in pair(inputs, "cyclic", "reservoir") if (st["run_id"] == r).any()]
+    if not runs:
+        raise NotAvailable(no_runs("cyclic reservoir") + " with strokes")
+    series = []
+    for r in runs:
+        sub = st[st["run_id"] == r]
+        meta = inputs.meta[r]
+        ratio = (pd.to_numeric(sub["p_r_start_pa"], errors="coerce") - p_atm(meta)) / \
+            meta_float(meta, "supply_gauge_pa")
+        src = run_source(inputs, r)
+        series.append({"label": F.source_label(src), "source": src, "ratio": ratio.to_numpy(),
+                       "peak_v_m_s": sub["peak_v_m_s"].abs().to_numpy(),
+                       "stalled": sub["stalled"].astype(bool).to_numpy()})
+    fig, axes = _fig(params, 1.1)
+    ax = axes[0, 0]
+    F.plot_peak_speeds(ax, series, ratio_paper=ref(reference, "experiment", "reservoir",
+                                                     "speed_independent_until_ratio"),
+                       font_size_pt=params.font_size_pt)
+    row = paper_rows(inputs).get("experiment.reservoir.speed_independent_until_ratio")
+    if row and is_num(num(row.get("experiment"))):
+        ax.axvline(num(row["experiment"]), color=F.SOURCE_STYLE["emulated"]["color"],
+                   linestyle="-.", linewidth=0.9,
+                   label=f"speed starts to fall (experiment): {num(row['experiment']):.2f}")
+    F.legend_below(fig, [ax], font_size_pt=params.font_size_pt, ncol=2)
+    return fig
+
+
+def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
+    ps = params.step_supply_gauge_pa
+    groups = [(sim, step_runs(inputs, sim, ps)) for sim in (True, False)]
+    groups = [(sim, g) for sim, g in groups if g]
+    if not groups:
+        raise NotAvailable(f"no readable step run at supply {ps / PA_PER_BAR:g} bar gauge "
+                           "(report.step_supply_gauge_pa)")
+    fig, axes = _fig(params, 1.15, 1, len(groups), sharey=True)
+    cmap = matplotlib.colormaps["viridis"]
+    levels = sorted({p for _, g in groups for p, _ in g})
+    for ax, (sim, g) in zip(axes[0], groups):
+        for pr0, rid in g:
+            s = inputs.samples[rid]
+            c = matplotlib.colors.to_hex(cmap(levels.index(pr0) / max(len(levels) - 1, 1) * 0.9))
+            x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
+                              params.max_trace_points)
+            ax.plot(x, y, color=c, linewidth=1.0, label=f"{pr0 / PA_PER_BAR:g} bar")
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel("position x (mm)" if ax is axes[0, 0] else "")
+        src = "sim" if sim else run_source(inputs, g[0][1])
+        ax.set_title(F.source_label(src), fontsize=params.font_size_pt)
+        F.style_axes(ax, params.font_size_pt)
+    F.legend_below(fig, [axes[0, -1]], font_size_pt=params.font_size_pt, ncol=5,
+                   title="initial reservoir pressure p_r0 (gauge)")
+    return fig
+
+
+def _fit_runs(inputs: Inputs, params: ReportParams) -> list[dict]:
+    """The fit diagnostic's runs: experiment step runs at report.step_supply_gauge_pa, the
+    lowest and the highest p_r0 with a model fit."""
+    s = step_table(inputs)
+    if isinstance(s, Absent):
+        raise NotAvailable(s.reason)
+    need = ("x0_m", "k_m", "theta_s", "tau_s", "t_step_s")
+    if any(c not in s.columns for c in need):
+        raise NotAvailable("steps.csv lacks the model columns " + ", ".join(need))
+    g = s[(s["source"] != "sim") & np.isclose(s["p_s_gauge_pa"], params.step_supply_gauge_pa)
+          & s["tau_s"].notna() & s["run_id"].isin(list(inputs.samples))]
+    if g.empty:
+        g = s[s["tau_s"].notna() & s["run_id"].isin(list(inputs.samples))]
+    if g.empty:
+        raise NotAvailable("no step run with a first-order fit and readable samples")
+    g = g.sort_values("p_r0_gauge_pa", kind="stable")
+    picks = [g.iloc[0]] + ([g.iloc[-1]] if len(g) > 1 else [])
+    return [r.to_dict() for r in picks]
+
+
+def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
+    from pipeline.analysis.stepfit import fopdt
+
+    picks = _fit_runs(inputs, params)
+    fig, axes = _fig(params, 1.5, 2, len(picks), sharex="col", height_ratios=[2, 1])
+    for j, rec in enumerate(picks):
+        s = inputs.samples[rec["run_id"]]
+        t, x = s["t_s"].to_numpy(), s["x_m"].to_numpy()
+        ts = num(rec["t_step_s"])
+        m = (t >= ts - 0.1) & np.isfinite(x)
+        tt, xx = t[m] - ts, x[m]
+        model = fopdt(t[m], num(rec["x0_m"]), num(rec["k_m"]), num(rec["theta_s"]),
+                      num(rec["tau_s"]), ts)
+        ax, axr = axes[0, j], axes[1, j]
+        a, b = F.decimate(tt, xx * 1e3, params.max_trace_points)
+        ax.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"], label="measured position")
+        ax.plot(tt, model * 1e3, color=F.OKABE_ITO["vermillion"], linewidth=1.2,
+                label="first-order fit (with dead time)")
+        t63 = num(rec.get("t63_s"))
+        tc = num(rec["tau_c_s"])
+        if is_num(tc):
+            ax.axvline(tc, color=F.OKABE_ITO["blue"], linestyle="--", linewidth=0.9,
+                       label="τ_c of the fit (θ + τ)")
+        if is_num(t63):
+            ax.axvline(t63, color=F.OKABE_ITO["green"], linestyle=":", linewidth=1.1,
+                       label="t63 read from the data")
+        x0, k = num(rec["x0_m"]), num(rec["k_m"])
+        ax.axhline((x0 + 0.632 * k) * 1e3, color="#999999", linewidth=0.6, linestyle=":",
+                   label="63.2 % of the fitted travel")
+        ax.set_title(f"p_r0 = {num(rec['p_r0_gauge_pa']) / PA_PER_BAR:g} bar, "
+                     f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",
+                     fontsize=params.font_size_pt)
+        a, b = F.decimate(tt, (xx - model) * 1e3, params.max_trace_points)
+        axr.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"])
+        axr.axhline(0, color="black", linewidth=0.6)
+        axr.set_xlabel("time after the valve step (s)")
+        if j == 0:
+            ax.set_ylabel("position x (mm)")
+            axr.set_ylabel("residual (mm)")
+        for a_ in (ax, axr):
+            F.style_axes(a_, params.font_size_pt)
+    F.legend_below(fig, list(axes[0]), font_size_pt=params.font_size_pt, ncol=3)
+    runs = ", ".join(r["run_id"] for r in picks)
+    return fig, f" Runs: {runs}."
+
+
+def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
+    rows = [(ex, pair(inputs, "cyclic", ex)) for ex in ("atmosphere", "reservoir")]
+    rows = [(ex, r) for ex, r in rows if r]
+    if not rows:
+        raise NotAvailable(no_runs("cyclic"))
+    fig, axes = _fig(params, 0.75 * len(rows) + 0.5, len(rows), 1, sharex=True)
+    for ax, (ex, runs) in zip(axes[:, 0], rows):
+        for r in runs:
+            s, src = inputs.samples[r], run_source(inputs, r)
+            x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
+                              params.max_trace_points)
+            ax.plot(x, y, linewidth=1.0, label=F.source_label(src), **F.source_style(src))
+        ax.set_ylabel("position x (mm)")
+        ax.set_title(f"exhaust to {ex}", fontsize=params.font_size_pt, loc="left")
+        F.style_axes(ax, params.font_size_pt)
+    axes[-1, 0].set_xlabel("time t (s)")
+    F.legend_below(fig, list(axes[:, 0]), font_size_pt=params.font_size_pt)
+    return fig
+
+
+def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
+    runs = pair(inputs, "cyclic", "reservoir")
+    if not runs:
+        raise NotAvailable(no_runs("cyclic reservoir"))
+    fig, axes = _fig(params, 1.4, len(runs), 1, sharex=True, sharey=True)
+    for ax, r in zip(axes[:, 0], runs):
+        s, src = inputs.samples[r], run_source(inputs, r)
+        pa0 = p_atm(inputs.meta[r])
+        t = s["t_s"].to_numpy()
+        for col, name, c in (("p_a_pa", "chamber A", F.OKABE_ITO["blue"]),
+                             ("p_b_pa", "chamber B", F.OKABE_ITO["orange"]),
+                             ("p_r_pa", "reservoir", F.OKABE_ITO["green"])):
+            x, y = F.decimate(t, _bar(s, col, pa0), params.max_trace_points)
+            ax.plot(x, y, color=c, linewidth=0.9, label=name)
+        ax.set_title(F.source_label(src), loc="left", fontsize=params.font_size_pt)
+        ax.set_ylabel("pressure (bar gauge)")
+        F.style_axes(ax, params.font_size_pt)
+    axes[-1, 0].set_xlabel("time t (s)")
+    F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
+    return fig
+
+
+def _build_velocity(exhaust: str):
+    def build(inputs: Inputs, params: ReportParams, reference: dict):
+        if isinstance(inputs.kin_runs, Absent):
+            raise NotAvailable(inputs.kin_runs.reason)
+        runs = [r for r in pair(inputs, "cyclic", exhaust) if r in inputs.velocity]
+        if not runs:
+            raise NotAvailable(no_runs(f"cyclic {exhaust}") + " with a velocity table")
+        thr = threshold_m_s(inputs)
+        fig, axes = _fig(params, 1.1)
+        tr, ev = [], {}
+        for r in runs:
+            v, src = inputs.velocity[r], run_source(inputs, r)
+            tr.append(F.Trace(F.source_label(src), v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
+                              src))
+            ev[src] = events(inputs, r)
+        F.plot_velocity(axes[0, 0], tr, thr, ev, font_size_pt=params.font_size_pt,
+                        max_points=params.max_trace_points)
+        F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
+        return fig, " Events: " + ", ".join(f"{F.source_label(s)} {len(e)}"
+                                            for s, e in ev.items()) + "."
+    return build
+
+
+def build_validation(inputs: Inputs, params: ReportParams, reference: dict):
+    if isinstance(inputs.validation, Absent):
+        raise NotAvailable(inputs.validation.reason)
+    rows = [r for r in residual_rows(inputs.validation) if is_num(r["z_after"])]
+    if not rows:
+        raise NotAvailable("validation.json has no comparison with a numeric difference and "
+                           "allowed tolerance")
+    fig, axes = _fig(params, max(1.0, (0.12 * len(rows) + 1.0) / params.figure_height_in))
+    ax = axes[0, 0]
+    labels = [r["label"].replace("_", " ")[:55] for r in rows]
+    F.plot_residuals(ax, labels, np.array([r["z_after"] for r in rows]),
+                     [None if r["verdict"] not in ("pass", "fail") else r["verdict"] == "pass"
+                      for r in rows], font_size_pt=params.font_size_pt,
+                     xlabel="(model − experiment) / allowed tolerance")
+    zb = np.array([r["z_before"] for r in rows])
+    y = np.arange(len(rows))
+    ok = np.isfinite(zb)
+    ax.plot(np.clip(zb[ok], -3, 3), y[ok], "o", markerfacecolor="white", markeredgecolor="black",
+            markersize=3, label="before calibration (clipped to ±3)", linestyle="none")
+    for xv in (-1, 1):
+        ax.axvline(xv, color="#555555", linestyle=":", linewidth=0.8)
+    ax.tick_params(axis="y", labelsize=params.font_size_pt - 3)
+    ax.set_xlim(-3.2, 3.2)
+    F.legend_below(fig, [ax], font_size_pt=params.font_size_pt)
+    return fig
+
+
+# --------------------------------------------------------------------------- the registry
+
+FIGURES: list[FigureSpec] = [
+    FigureSpec("fig-tau", "Time constant τ_c against the initial reservoir pressure p_r0 "
+               "(cf. the paper's Fig. 14)",
+               "τ_c stays flat while the reservoir is low and rises beyond the knee, where "
+               "capture should stop (bar at the top: the knee's 95 % interval). One panel per "
+               "supply pressure; simulation and experiment side by side.", build_tau),
+    FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
+               "(cf. Figs. 5, 6)",
+               "The reservoir rises stroke by stroke; while it stays below the knee "
+               "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
+               "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
+    FigureSpec("fig-stickslip", "The stick-slip run: position and velocity (cf. the paper's "
+               "Fig. 12)",
+               "Grey band: |v| below the stick-slip threshold; shaded spans: stick-slip "
+               "events (numbered) and stalls found by aircap kinematics.", build_stickslip),
+    FigureSpec("fig-peak-speed", "Peak speed per stroke against p_r/P_s",
+               "Does the cylinder keep its speed while capturing? Each marker is one stroke of "
+               "a cyclic capture run; crosses mark stalled strokes. Dotted: the paper's limit; "
+               "dash-dotted: where our experiment's speed starts to fall (validation).",
+               build_peak_speed),
+    FigureSpec("fig-steps", "Position step responses against p_r0 (cf. the paper's Fig. 13)",
+               "The higher the initial reservoir pressure, the later and slower the piston "
+               "moves after the valve step; colour: p_r0.", build_steps),
+    FigureSpec("fig-fit", "Fit diagnostic: data, the first-order fit and its residuals",
+               "Two step runs of the experiment (lowest and highest p_r0): the first-order "
+               "model with dead time, its τ_c = θ + τ, the t63 read from the data, and the "
+               "residuals (bottom). Structure in the residuals is why the intervals are "
+               "widened for autocorrelation (docs/fits.md).", build_fit),
+    FigureSpec("fig-overlay", "Simulation against experiment: piston position in the cyclic "
+               "runs (cf. Figs. 2, 3, 9, 11)",
+               "Simulation dashed, experiment solid. With the exhaust to the atmosphere the "
+               "piston keeps cycling; with capture it stops after a few strokes.",
+               build_overlay),
+    FigureSpec("fig-validation", "Validation residuals: experiment against the model",
+               "Bars: calibrated model against the experiment (green pass, vermillion fail, "
+               "grey no verdict); open circles: before calibration. Dotted: ±1 tolerance.",
+               build_validation),
+    FigureSpec("fig-chambers", "Chamber and reservoir pressures, cyclic capture run (cf. Fig. 4)",
+               "Gauge pressures of chambers A, B and the reservoir; top: simulation, bottom: "
+               "experiment.", build_chambers, section="appendix"),
+    FigureSpec("fig-v-atm", "Velocity, exhaust to the atmosphere (cf. Fig. 10)",
+               "Piston velocity of simulation and experiment; grey band: the stick-slip "
+               "threshold.", _build_velocity("atmosphere"), section="appendix"),
+    FigureSpec("fig-v-res", "Velocity, exhaust to the reservoir (cf. Figs. 6, 12)",
+               "Piston velocity of simulation and experiment, events shaded.",
+               _build_velocity("reservoir"), section="appendix"),
+]
+
+
+def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict) -> FigureOut:
+    """One registry entry drawn: SVG and caption, or "not available" with the reason."""
+    try:
+        out = spec.build(inputs, params, reference)
+    except NotAvailable as exc:
+        return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc))
+    fig, extra = out if isinstance(out, tuple) else (out, "")
+    return FigureOut(spec.id, spec.title, spec.caption + extra, svg=F.svg_text(fig, spec.id))
+
+
+def draw_all(inputs: Inputs, params: ReportParams, reference: dict,
+             specs: list[FigureSpec] | None = None) -> list[tuple[FigureSpec, FigureOut]]:
+    """Every figure of the registry, numbered 1, 2, ... in registry (= body) order."""
+    out = []
+    for i, spec in enumerate(specs if specs is not None else FIGURES, start=1):
+        f = draw(spec, inputs, params, reference)
+        f.number = i
+        out.append((spec, f))
+    return out
+
+
+# --------------------------------------------------------------------------- per-run figure
+
+def fig_run(inputs: Inputs, params: ReportParams, run_id: str, n: int,
+            memo: Memo = no_memo) -> str | None:
+    """Small position (+ velocity) figure of one run, or None without samples. Through `memo`
+    (pipeline.memo), keyed by everything it draws: known runs are not drawn again."""
+    if run_id not in inputs.samples:
+        return None
+    s = inputs.samples[run_id]
+    src = run_source(inputs, run_id)
+    v = inputs.velocity.get(run_id)
+    ev = events(inputs, run_id)
+    thr = threshold_m_s(inputs)
+    return memo("fig_run", (params, run_id, n, src, s[["t_s", "x_m"]],
+                            None if v is None else v[["t_s", "v_m_s"]], ev, thr),
+                lambda: _draw_run(params, n, s, src, v, ev, thr))
+
+
+def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr) -> str:
+    has_v = v is not None
+    fig = F.new_figure(params.figure_width_in, params.figure_height_in * 0.7,
+                       params.font_size_pt)
+    axes = fig.subplots(1, 2 if has_v else 1, squeeze=False)
+    F.plot_traces(axes[0, 0], [F.Trace(F.source_label(src), s["t_s"].to_numpy(),
+                                       s["x_m"].to_numpy(), src)],
+                  xlabel="time t (s)", ylabel="position x (m)",
+                  font_size_pt=params.font_size_pt, max_points=params.max_trace_points // 2)
+    if has_v:
+        F.plot_velocity(axes[0, 1], [F.Trace(F.source_label(src), v["t_s"].to_numpy(),
+                                             v["v_m_s"].to_numpy(), src)],
+                        thr, {src: ev}, font_size_pt=params.font_size_pt,
+                        max_points=params.max_trace_points // 4)
+    fig.suptitle(F.source_label(src), fontsize=params.font_size_pt)
+    return F.svg_text(fig, f"fig-run{n}")

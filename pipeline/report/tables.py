@@ -1,0 +1,408 @@
+"""The report's tables, each a function of `Inputs` returning a `Table` of `Cell`s: inventory,
+rejected files, step fits, knee, strokes, stick-slip events, the air-balance check, the
+validation paper table, calibration and trends. Rows in numeric order (a sweep reads 0, 0.5,
+1, ... bar), numbers rounded to their uncertainty, no code names as headers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from pipeline.analysis.airbalance import balance_check, cycle_balance
+from pipeline.report.cells import (DASH, PA_PER_BAR, Table, absent_reason, bar, cells, fmt,
+                                   fmt_interval, frame_or, is_num, num, run_anchor, file_anchor,
+                                   short, source_cls, source_text, status_cls,
+                                   status_cls_verdict, text)
+from pipeline.report.data import Absent, Inputs, step_table
+from pipeline.report.params import ReportParams
+from pipeline.report.selection import (knee_rows, meta_float, p_atm, run_index, run_source,
+                                    threshold_m_s, validation_checks, check_name, check_passed,
+                                    check_value, check_reference)
+
+STATUS_TEXT = {"ok": "ok", "recovered": "recovered", "rejected": "rejected",
+               "ingest_rejected": "rejected at ingest", "t63_disagrees": "t63 disagrees",
+               "too_few_points": "too few points", "no_knee": "no knee"}
+
+
+def status_text(status: str) -> str:
+    return STATUS_TEXT.get(status, status.replace("_", " "))
+
+
+def inventory_table(inputs: Inputs) -> Table:
+    t = Table("tab-inventory", "Run inventory: every input file",
+              ["#", "file", "run", "origin", "kind", "exhaust", "format", "status",
+               "samples", "rate (Hz)", "length (s)", "sha256 (first 12)"],
+              compact=True, widths=[3, 25, 21, 11, 5, 8, 7, 7, 6, 5, 5, 9],
+              note="Every input file, in ingest order. SYNTHETIC marks emulated data (not a "
+                   "measurement), not an error. The run name links to its detail section; "
+                   "full hashes are in the provenance.")
+    inv = frame_or(inputs.inventory)
+    if inv is None:
+        t.absent = inputs.inventory.reason
+        return t
+    for i, rec in enumerate(inv.to_dict("records")):
+        rid = text(rec.get("run_id"))
+        anchor = run_anchor(rid) if rid else file_anchor(i)
+        st = text(rec.get("status"))
+        src = text(rec.get("source"))
+        t.rows.append(cells([str(i + 1), text(rec.get("file")), rid or "(no run id)",
+                             source_text(src), text(rec.get("experiment")),
+                             text(rec.get("exhaust")), text(rec.get("format")), st,
+                             fmt(rec.get("n_samples"), ".0f"),
+                             fmt(rec.get("sample_rate_hz"), ".0f"),
+                             fmt(rec.get("duration_s"), ".1f"),
+                             text(rec.get("sha256"))[:12] or DASH],
+                            hrefs={2: f"#{anchor}"},
+                            cls={7: status_cls(st), 3: source_cls(src), 0: "num", 8: "num",
+                                 9: "num", 10: "num"}))
+    return t
+
+
+def rejected_table(inputs: Inputs) -> Table:
+    t = Table("tab-rejected", "Rejected and partly recovered files, with reasons",
+              ["#", "file", "status", "kept", "reason"], widths=[3, 30, 9, 7, 51],
+              note="Files rejected at ingest are not analysed (and appear in no result "
+                   "table); recovered files are analysed on the samples that could be read.")
+    inv = frame_or(inputs.inventory)
+    if inv is None:
+        t.absent = inputs.inventory.reason
+        return t
+    for i, rec in enumerate(inv.to_dict("records")):
+        st = text(rec.get("status"))
+        if st == "ok":
+            continue
+        rid = text(rec.get("run_id"))
+        t.rows.append(cells([str(i + 1), text(rec.get("file")), st,
+                             fmt(rec.get("recovered_fraction"), ".1%"),
+                             text(rec.get("reason"))],
+                            hrefs={1: f"#{run_anchor(rid) if rid else file_anchor(i)}"},
+                            cls={2: status_cls(st)}))
+    if not t.rows:
+        t.note = "Every input file was read completely."
+    return t
+
+
+def strokes_table(inputs: Inputs, run_id: str | None = None) -> Table:
+    t = Table("tab-strokes" if run_id is None else f"tab-strokes-{run_id}",
+              "Per-stroke table", ["run", "#", "direction", "start (s)", "end (s)",
+                                   "travel (mm)", "full", "stall", "peak |v| (m/s)",
+                                   "mean |v| (m/s)", "t90 (s)", "p_r at start (bar)",
+                                   "Δp_r (bar)", "air (g)", "slip (s)"],
+              compact=True, widths=[22, 4, 7, 6, 6, 6, 4, 5, 6, 6, 5, 7, 6, 5, 5],
+              note="From aircap kinematics (docs/kinematics.md). #: stroke number; p_r at "
+                   "start: reservoir gauge pressure; air: captured, isothermal V_r Δp_r / (R T); "
+                   "slip: time in stick-slip.")
+    st = frame_or(inputs.strokes)
+    if st is None:
+        t.absent = inputs.strokes.reason
+        return t
+    if run_id is not None:
+        st = st[st["run_id"] == run_id]
+    for rec in st.to_dict("records"):
+        rid = text(rec["run_id"])
+        pa0 = p_atm(inputs.meta.get(rid, {}))
+        pv, mv = num(rec["peak_v_m_s"]), num(rec["mean_v_m_s"])
+        t.rows.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["direction"]),
+                             fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
+                             fmt(rec["travel_m"], ".1f", 1e-3), bool(rec["full"]),
+                             bool(rec["stalled"]), fmt(abs(pv), ".3f"), fmt(abs(mv), ".3f"),
+                             fmt(rec["t90_s"], ".2f"),
+                             fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
+                             fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
+                             fmt(rec["m_captured_kg"], ".2f", 1e-3),
+                             fmt(rec.get("stick_slip_s"), ".2f")],
+                            hrefs={0: f"#{run_anchor(rid)}"} if run_id is None else None,
+                            cls={7: "warn" if rec["stalled"] else None}))
+    if not t.rows:
+        t.note = "No strokes."
+    return t
+
+
+def stick_slip_table(inputs: Inputs, run_id: str | None = None) -> Table:
+    t = Table("tab-stickslip" if run_id is None else f"tab-stickslip-{run_id}",
+              "Stick-slip and stall events",
+              ["run", "stroke", "kind", "start (s)", "end (s)", "duration (s)",
+               "min |v| (m/s)", "position (mm)", "share of stroke"],
+              widths=[26, 6, 9, 8, 8, 9, 9, 9, 9],
+              note=f"Events where |v| fell below the threshold ({threshold_m_s(inputs):g} m/s) "
+                   "inside the stroke's band (aircap kinematics).")
+    ev = frame_or(inputs.stick_slip)
+    if ev is None:
+        t.absent = inputs.stick_slip.reason
+        return t
+    if run_id is not None:
+        ev = ev[ev["run_id"] == run_id]
+    for rec in ev.to_dict("records"):
+        rid = text(rec["run_id"])
+        t.rows.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["kind"]).replace("_", "-"),
+                             fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
+                             fmt(rec["duration_s"], ".2f"), fmt(rec["v_min_m_s"], ".3f"),
+                             fmt(rec["x_m"], ".0f", 1e-3), fmt(rec["fraction"], ".2f")],
+                            hrefs={0: f"#{run_anchor(rid)}"} if run_id is None else None))
+    if not t.rows:
+        t.note += " None found."
+    return t
+
+
+def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
+    """Step fits of the runs that were read (a file rejected at ingest is in the rejected
+    table, not here), in numeric order of origin, supply and p_r0."""
+    t = Table("tab-steps" if run_id is None else f"tab-steps-{run_id}",
+              "Step-response fits: τ_c with intervals and flags",
+              ["run", "origin", "P_s (bar)", "p_r0 (bar)", "τ_c (s) [interval]", "t63 (s)",
+               "R²", "censored", "status", "flags", "reason"], compact=True,
+              widths=[20, 9, 5, 5, 12, 5, 5, 6, 7, 11, 15])
+    s = step_table(inputs)
+    if isinstance(s, Absent):
+        t.absent = s.reason
+        return t
+    conf = num(s["confidence"].dropna().iloc[0]) if "confidence" in s and s["confidence"].notna().any() else math.nan
+    t.note = ("First-order fits of aircap fit (docs/fits.md); only status ok enters the knee. "
+              f"Intervals: {fmt(conf, '.0%') if is_num(conf) else 'the'} confidence level of "
+              "fit.step.confidence. Censored: " + (
+                  "the response did not reach 63 % inside the record (τ_c is a lower bound)."
+                  if s["censored"].notna().any() else
+                  "not available yet (steps.csv has no censored column)."))
+    if run_id is not None:
+        s = s[s["run_id"] == run_id]
+    for rec in s.to_dict("records"):
+        rid = text(rec["run_id"])
+        st = text(rec["status"])
+        href = f"#{run_anchor(rid)}" if rid in inputs.meta and run_id is None else None
+        src = text(rec.get("source"))
+        cens = rec.get("censored")
+        t.rows.append(cells([rid, source_text(src), bar(rec.get("p_s_gauge_pa")),
+                             bar(rec.get("p_r0_gauge_pa")),
+                             fmt_interval(rec.get("tau_c_s"), rec.get("tau_c_lo_s"),
+                                          rec.get("tau_c_hi_s")),
+                             fmt(rec.get("t63_s"), ".2f"), fmt(rec.get("r2"), ".3f"),
+                             DASH if cens is None or (isinstance(cens, float) and math.isnan(cens))
+                             else ("yes" if str(cens).lower() in ("true", "1", "yes") else "no"),
+                             status_text(st), text(rec.get("flags")).replace(";", ", ").replace("_", " "),
+                             text(rec.get("reason"))],
+                            hrefs={0: href} if href else None,
+                            cls={8: status_cls(st), 1: source_cls(src)}))
+    return t
+
+
+def knee_table(inputs: Inputs) -> Table:
+    t = Table("tab-knee", "Knee of τ_c(p_r0) and C_re per rig and supply pressure",
+              ["origin", "rig", "P_s (bar)", "status", "knee p_r0 (bar) [interval]",
+               "C_re [interval]", "C_re, absolute pressures [interval]", "critical ratio C_r",
+               "runs used / levels", "p-value of the knee", "reason"],
+              widths=[10, 7, 5, 6, 12, 12, 12, 7, 7, 7, 15],
+              note="Hinge regression with a profile-likelihood knee interval (docs/fits.md). "
+                   "C_re = p_r0(knee) / P_s, both gauge (paper eq. 10); the absolute-pressure "
+                   "ratio is compared with the critical ratio C_r of eq. 2. p-value: sup-F "
+                   "test of a knee against a straight line.")
+    k = knee_rows(inputs)
+    if k is None:
+        t.absent = inputs.knee.reason
+        return t
+    k = k.sort_values(["source", "p_s_gauge_pa"], kind="stable")
+    for rec in k.to_dict("records"):
+        st = text(rec["status"])
+        src = text(rec.get("source"))
+        t.rows.append(cells([source_text(src), text(rec.get("rig_id")) or DASH,
+                             bar(rec["p_s_gauge_pa"]), status_text(st),
+                             fmt_interval(rec.get("knee_gauge_pa"), rec.get("knee_lo_gauge_pa"),
+                                          rec.get("knee_hi_gauge_pa"), scale=PA_PER_BAR),
+                             fmt_interval(rec.get("c_re"), rec.get("c_re_lo"), rec.get("c_re_hi")),
+                             fmt_interval(rec.get("c_re_abs"), rec.get("c_re_abs_lo"),
+                                          rec.get("c_re_abs_hi")),
+                             fmt(rec.get("c_r"), ".3f"),
+                             f"{fmt(rec.get('n_used'), '.0f')} / {fmt(rec.get('n_levels'), '.0f')}",
+                             fmt(rec.get("p_value"), ".2g"), text(rec.get("reason"))],
+                            cls={3: status_cls(st), 0: source_cls(src)}))
+    return t
+
+
+def validation_table(inputs: Inputs) -> Table:
+    """The paper table of validation.json (paper.after): each reference number against the
+    simulation and the experiment, with verdicts. Falls back to a generic list of checks."""
+    t = Table("tab-validation", "Validation table: the paper's numbers against simulation and "
+              "experiment", ["paper's quantity", "paper", "simulation", "verdict", "experiment",
+                             "verdict", "allowed", "note"], compact=True,
+              widths=[22, 9, 10, 8, 10, 8, 7, 26])
+    if isinstance(inputs.validation, Absent):
+        t.absent = inputs.validation.reason
+        return t
+    v = inputs.validation
+    paper = v.get("paper") if isinstance(v.get("paper"), dict) else None
+    rows = paper.get("after") if paper else None
+    if isinstance(rows, list) and rows:
+        t.note = (f"From validation.json (paper.after): simulation model "
+                  f"{v.get('model_variant_after', '')}. Experiment values of source=emulated "
+                  "runs are SYNTHETIC.")
+        for r in rows:
+            if not isinstance(r, dict):
+                continue
+            vs, ve = text(r.get("verdict_simulation")), text(r.get("verdict_experiment"))
+            t.rows.append(cells([paper_key_text(text(r.get("key"))), short(r.get("paper"), 60),
+                                 short(r.get("simulation"), 60), vs,
+                                 short(r.get("experiment"), 60), ve, short(r.get("allowed")),
+                                 short(r.get("note"))],
+                                cls={3: status_cls_verdict(vs), 5: status_cls_verdict(ve)}))
+        return t
+    checks = validation_checks(v)
+    if not checks:
+        t.absent = "validation.json holds neither a paper table nor checks"
+        return t
+    t.columns, t.widths = ["check", "value", "reference", "passed", "details"], [20, 12, 12, 8, 48]
+    for i, c in enumerate(checks):
+        p = check_passed(c)
+        rest = {k: x for k, x in c.items() if k not in ("name", "id", "check", "quantity",
+                                                         "value", "reference", "passed",
+                                                         "status")}
+        details = "; ".join(f"{k}: {short(x, 60)}" for k, x in sorted(rest.items()))
+        t.rows.append(cells([check_name(c, i), short(check_value(c)), short(check_reference(c)),
+                             DASH if p is None else ("pass" if p else "FAIL"),
+                             short(details, 300)],
+                            cls={3: None if p is None else ("ok" if p else "bad")}))
+    return t
+
+
+def paper_key_text(key: str) -> str:
+    """'experiment.reservoir.strokes_before_stop' -> 'experiment, reservoir: strokes before
+    stop' (a reader's label for the paper-reference key)."""
+    parts = key.split(".")
+    if len(parts) < 2:
+        return key.replace("_", " ")
+    return ", ".join(p.replace("_", " ") for p in parts[:-1]) + ": " + parts[-1].replace("_", " ")
+
+
+def calibration_table(inputs: Inputs) -> Table:
+    t = Table("tab-calibration", "Calibration estimates",
+              ["parameter", "estimate [interval]", "std. error", "start", "bounds",
+               "at bound", "identifiable", "reason"], compact=True,
+              widths=[16, 20, 9, 8, 12, 6, 8, 21])
+    cal = inputs.validation.get("calibration") if isinstance(inputs.validation, dict) else None
+    if not isinstance(cal, dict) or not isinstance(cal.get("estimates"), list):
+        t.absent = (absent_reason(inputs.validation) or
+                    "validation.json has no calibration.estimates")
+        return t
+    t.note = (f"Model parameters fitted to the experiment runs {', '.join(map(str, cal.get('runs', [])))} "
+              f"starting from {cal.get('start_model', '?')} (validation stage); scaled rms "
+              f"{fmt(cal.get('rms_scaled_before'), '.3g')} before, "
+              f"{fmt(cal.get('rms_scaled_after'), '.3g')} after"
+              + ("; the runs are SYNTHETIC" if cal.get("synthetic") else "") + ".")
+    for e in cal["estimates"]:
+        if not isinstance(e, dict):
+            continue
+        t.rows.append(cells([text(e.get("name")).replace("_", " "),
+                             fmt_interval(e.get("value"), e.get("lo"), e.get("hi")),
+                             fmt(e.get("stderr"), ".2g"), fmt(e.get("initial"), ".4g"),
+                             f"[{fmt(e.get('min'), '.3g')}, {fmt(e.get('max'), '.3g')}]",
+                             fmt(e.get("at_bound")), fmt(e.get("identifiable")),
+                             short(e.get("reason"))],
+                            cls={6: None if e.get("identifiable") else "warn"}))
+    return t
+
+
+TREND_QUANTITIES = {"tau_c_p0_s": ("τ_c at p_r0 = 0", "s", ".3f"),
+                    "knee_gauge_pa": ("knee p_r0", "bar", ".2f"),
+                    "c_re": ("C_re", "", ".3f"),
+                    "peak_v_m_s": ("peak speed", "m/s", ".3f"),
+                    "strokes_to_stall": ("full strokes to stall", "", ".1f")}
+
+
+def trends_table(inputs: Inputs) -> Table:
+    """Trends across nights per rig (aircap nightly), with the drift alarms; shown only once
+    there are at least two nights (a single night has no trend and no baseline)."""
+    t = Table("tab-trends", "Trends across nights, per rig",
+              ["rig", "quantity", "condition", "night", "value", "baseline", "drift",
+               "limit", "alarm", "runs", "note"], compact=True,
+              widths=[12, 13, 15, 9, 8, 8, 6, 6, 6, 4, 13])
+    tr = inputs.trends
+    if not isinstance(tr, pd.DataFrame):
+        t.absent = absent_reason(tr)
+        return t
+    nights = sorted(tr["night"].dropna().astype(str).unique())
+    if len(nights) < 2:
+        t.absent = (f"trends need at least two nights; the data hold {len(nights)} "
+                    f"({', '.join(nights) or 'none'})")
+        return t
+    alarms = 0
+    order = {q: i for i, q in enumerate(TREND_QUANTITIES)}
+    tr = tr.assign(_q=tr["quantity"].map(order).fillna(99)).sort_values(
+        ["source", "rig_id", "_q", "condition", "night"], kind="stable")
+    for rec in tr.to_dict("records"):
+        label, unit, spec = TREND_QUANTITIES.get(rec.get("quantity"),
+                                                 (text(rec.get("quantity")).replace("_", " "), "", ".4g"))
+        scale = 1e-5 if rec.get("quantity") == "knee_gauge_pa" else 1.0
+
+        def numtxt(v):
+            return fmt(float(v) * scale, spec) if is_num(v) else DASH
+        alarm = str(rec.get("alarm")).lower() == "true"
+        alarms += alarm
+        synthetic = str(rec.get("synthetic")).lower() == "true"
+        rig = f"{text(rec.get('rig_id'))} ({text(rec.get('source'))}{', SYNTHETIC' if synthetic else ''})"
+        drift = rec.get("drift_rel")
+        t.rows.append(cells([rig, f"{label}" + (f" ({unit})" if unit else ""),
+                             text(rec.get("condition")), text(rec.get("night")),
+                             numtxt(rec.get("value")), numtxt(rec.get("baseline")),
+                             fmt(float(drift) * 100, "+.1f") + " %" if is_num(drift) else DASH,
+                             fmt(float(rec.get("limit_rel")) * 100, ".0f") + " %"
+                             if is_num(rec.get("limit_rel")) else DASH,
+                             "ALARM" if alarm else "", text(rec.get("n_runs")),
+                             short(rec.get("note"))],
+                            cls={8: "bad" if alarm else None,
+                                 0: "synthetic" if synthetic else None}))
+    t.note = (f"{alarms} alarm(s). Baseline: median of a series' first nights; an alarm when a "
+              "value drifts beyond its limit (nightly.drift_limits_rel): a leak shows as a "
+              "falling knee, C_re and strokes to stall, rising friction as falling peak speeds "
+              "and a rising τ_c at p_r0 = 0. Written by `aircap nightly`.")
+    return t
+
+
+def air_balance(inputs: Inputs, params: ReportParams) -> tuple[Table, list[dict]]:
+    """The air balance per cycle of the capture runs as a check (pipeline.analysis.airbalance):
+    captured against the estimated supplied air, and per run whether the mean ratio lies
+    within 1 ± report.air_balance_tolerance_rel."""
+    tol = params.air_balance_tolerance_rel
+    t = Table("tab-air", "Air balance check: captured against estimated supplied air, per cycle",
+              ["run", "origin", "cycle", "strokes", "captured (g)", "supplied, estimate (g)",
+               "captured / supplied", "p_r at end (bar)"], widths=[30, 12, 6, 8, 10, 12, 10, 10],
+              note="A consistency check, not a result: every exhausted stroke goes through the "
+                   "non-return valves into the reservoir, so captured ≈ supplied is expected. "
+                   "Captured: Σ V_r Δp_r/(R T) (aircap kinematics). Supplied: isothermal "
+                   "p V/(R T) of the driving chamber's swept volume (dead volumes and rod "
+                   f"neglected, R = {params.gas_constant_j_kg_k:g} J/(kg K), "
+                   f"T = {params.temperature_k:g} K), which underestimates the supply; the "
+                   f"check passes when the mean ratio over unstalled cycles lies within "
+                   f"1 ± {tol:g} (report.air_balance_tolerance_rel).")
+    st = frame_or(inputs.strokes)
+    if st is None:
+        t.absent = inputs.strokes.reason
+        return t, []
+    inv = run_index(inputs)
+    res_runs = [r for r in inv.loc[(inv["exhaust"] == "reservoir") &
+                                   (inv["experiment"] == "cyclic"), "run_id"]
+                if isinstance(r, str) and r in inputs.samples]
+    checks = []
+    for rid in res_runs:
+        sub = st[st["run_id"] == rid]
+        if sub.empty:
+            continue
+        samples, meta = inputs.samples[rid], inputs.meta[rid]
+        pa0 = p_atm(meta)
+        cyc = cycle_balance(sub, samples["x_m"].to_numpy(), samples["p_a_pa"].to_numpy(),
+                            samples["p_b_pa"].to_numpy(), meta_float(meta, "bore_m"),
+                            meta_float(meta, "stroke_m"), params.gas_constant_j_kg_k,
+                            params.temperature_k)
+        src = run_source(inputs, rid)
+        for c in cyc:
+            t.rows.append(cells([rid, source_text(src), str(c.cycle),
+                                 ", ".join(str(s) for s in c.strokes),
+                                 fmt(c.captured_kg, ".2f", 1e-3), fmt(c.supplied_kg, ".2f", 1e-3),
+                                 fmt(c.ratio, ".2f"), fmt(c.p_r_end_pa - pa0, ".2f", PA_PER_BAR)],
+                                hrefs={0: f"#{run_anchor(rid)}"},
+                                cls={1: source_cls(src),
+                                     6: "warn" if c.stalled else None}))
+        chk = balance_check(cyc, tol)
+        chk.update(run_id=rid, source=src)
+        checks.append(chk)
+    if not t.rows:
+        t.absent = "no cyclic reservoir run with strokes"
+    return t, checks
