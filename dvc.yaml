@@ -137,6 +137,9 @@ stages:
       - reference/paper-reference.yaml
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/report
+      - pipeline/analysis/airbalance.py   # the air-balance check the report shows
+      - pipeline/analysis/knee.py         # hinge() draws the fitted knee in Fig. 1
+      - pipeline/analysis/stepfit.py      # fopdt() draws the fit diagnostic
       - pipeline/stages/report.py
       - pipeline/memo.py
       - pipeline/nightly/runcache.py

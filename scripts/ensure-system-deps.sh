@@ -4,6 +4,7 @@
 #   libpango-1.0-0 (WeasyPrint renders the PDF report with Pango)
 #   poppler-utils  (pdftotext/pdftoppm: the report tests read the PDF as a person would)
 #   fonts-dejavu-core (a font for the PDF, so text never falls back to boxes)
+#   chromium-headless-shell (the report's browser layout test renders the HTML in it)
 # Needs root (or passwordless sudo) only when something is missing.
 set -euo pipefail
 py=${PY:-$(command -v python3.11 || command -v python3)}
@@ -12,6 +13,7 @@ need=()
 ldconfig -p 2>/dev/null | grep -q 'libpango-1.0.so' || need+=(libpango-1.0-0 libpangoft2-1.0-0)
 command -v pdftotext >/dev/null 2>&1 || need+=(poppler-utils)
 fc-list 2>/dev/null | grep -qi dejavu || need+=(fonts-dejavu-core fontconfig)
+command -v chromium-headless-shell >/dev/null 2>&1 || command -v chromium >/dev/null 2>&1 || need+=(chromium-headless-shell)
 [ ${#need[@]} -eq 0 ] && exit 0
 echo "aircap: installing system packages: ${need[*]}"
 sudo=""

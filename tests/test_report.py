@@ -402,3 +402,49 @@ def test_lazy_frames_read_on_use_and_keep_only_a_few(tmp_path):
     assert lf.get("z") is None
     with pytest.raises(KeyError):
         lf["z"]
+
+
+# --------------------------------------------------------------------------- layout, as seen
+
+def _narrow_inventory_column(html: str, col: int = 8, width: str = "0.5%") -> str:
+    """The HTML with one column of the inventory table squeezed (a layout regression)."""
+    start = html.index('id="tab-inventory"')
+    cg = html.index("<colgroup>", start)
+    end = html.index("</colgroup>", cg)
+    cols = re.findall(r'<col style="width: [0-9.]+%">', html[cg:end])
+    cols[col] = f'<col style="width: {width}">'
+    return html[:cg] + "<colgroup>" + "".join(cols) + html[end:]
+
+
+def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
+    """The HTML in headless Chromium at 1400 px: no table cell whose content overflows it,
+    no figure text (legend, label) outside its SVG, no console error, no network request.
+    The same check on a copy with one narrowed column, an error and an outside image must
+    report each of them (the check can fail)."""
+    from pipeline.report.layoutcheck import browser_check, problems
+
+    _, _, html = rendered
+    found = problems(browser_check(html))
+    assert found == [], "\n".join(found[:20])
+    bad = _narrow_inventory_column(html).replace(
+        "</body>", '<img src="http://example.invalid/x.png"><script>console.error("boom")'
+                   "</script></body>")
+    r = browser_check(bad)
+    assert any(c["where"] == "tab-inventory" for c in r["cells"]), r["cells"][:3]
+    assert any("boom" in m for m in r["console"]) and r["network"], r
+
+
+def test_pdf_pages_have_no_ink_outside_the_margins(rendered, tmp_path):
+    """PDF pages rasterised with pdftoppm: no ink in the outer bands of the margins; a line
+    that cannot wrap runs into the right margin and is found."""
+    from pipeline.report.layoutcheck import pdf_margin_ink
+
+    _, ctx, _ = rendered
+    from pipeline.report.pdfview import pdf_view
+
+    pdf = render_pdf(render_html(pdf_view(ctx, RP)))
+    assert pdf_margin_ink(pdf) == []
+    wide = render_pdf('<html><head><style>@page { size: A4; margin: 16mm 13mm }</style></head>'
+                      '<body><p style="white-space: nowrap">' + "overflowing " * 60 +
+                      "</p></body></html>")
+    assert pdf_margin_ink(wide) == ["page 1: ink in the right margin"]

@@ -113,8 +113,13 @@ def legend_below(fig, axes, *, font_size_pt: float = 9, ncol: int = 3, title: st
             if lab and not lab.startswith("_"):
                 seen.setdefault(lab, h)
     if seen:
+        # columns that fit the figure's width: about 1.9 characters per point of width at
+        # this font size, plus the handle; long labels get fewer columns
+        chars = fig.get_figwidth() * 72 / ((font_size_pt - 1.5) * 0.62)
+        longest = max(len(k) for k in seen) + 6
+        ncol = max(1, min(ncol, len(seen), int(chars // longest)))
         fig.legend(list(seen.values()), list(seen.keys()), loc="outside lower center",
-                   ncol=min(ncol, len(seen)), fontsize=font_size_pt - 1.5, frameon=False,
+                   ncol=ncol, fontsize=font_size_pt - 1.5, frameon=False,
                    title=title, title_fontsize=font_size_pt - 1.5)
 
 

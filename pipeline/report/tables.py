@@ -32,8 +32,8 @@ def status_text(status: str) -> str:
 def inventory_table(inputs: Inputs) -> Table:
     t = Table("tab-inventory", "Run inventory: every input file",
               ["#", "file", "run", "origin", "kind", "exhaust", "format", "status",
-               "samples", "rate (Hz)", "length (s)", "sha256 (first 12)"],
-              compact=True, widths=[3, 25, 21, 11, 5, 8, 7, 7, 6, 5, 5, 9],
+               "samples", "rate (Hz)", "length (s)", "sha256, first 12"],
+              compact=True, widths=[3, 22, 20, 11, 5, 8, 7, 7, 7, 5, 5, 11],
               note="Every input file, in ingest order. SYNTHETIC marks emulated data (not a "
                    "measurement), not an error. The run name links to its detail section; "
                    "full hashes are in the provenance.")
@@ -152,7 +152,7 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
               "Step-response fits: τ_c with intervals and flags",
               ["run", "origin", "P_s (bar)", "p_r0 (bar)", "τ_c (s) [interval]", "t63 (s)",
                "R²", "censored", "status", "flags", "reason"], compact=True,
-              widths=[20, 9, 5, 5, 12, 5, 5, 6, 7, 11, 15])
+              widths=[20, 9, 5, 5, 12, 5, 5, 7, 7, 11, 14])
     s = step_table(inputs)
     if isinstance(s, Absent):
         t.absent = s.reason
