@@ -328,7 +328,7 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
     rows = [(ex, r) for ex, r in rows if r]
     if not rows:
         raise NotAvailable(no_runs("cyclic"))
-    fig, axes = _fig(params, 0.75 * len(rows) + 0.5, len(rows), 1, sharex=True)
+    fig, axes = _fig(params, 0.55 * len(rows) + 0.3, len(rows), 1, sharex=True)
     for ax, (ex, runs) in zip(axes[:, 0], rows):
         for r in runs:
             s, src = inputs.samples[r], run_source(inputs, r)
@@ -388,6 +388,25 @@ def _build_velocity(exhaust: str):
     return build
 
 
+QUANTITY_LABELS = {"tau_c_s": "τ_c", "peak_v_extend_m_s": "peak speed, extend",
+                   "peak_v_retract_m_s": "peak speed, retract", "knee_gauge_pa": "knee p_r0",
+                   "c_re": "C_re", "strokes_before_stop": "full strokes before the stall",
+                   "full_strokes_before_stop": "full strokes before the stall"}
+
+
+def comparison_label(label: str) -> str:
+    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'."""
+    import re
+
+    q, _, scen = label.partition(" · ")
+    q = QUANTITY_LABELS.get(q, re.sub(r"_(m_s|s|pa|bar)$", "", q).replace("_", " "))
+    scen = (scen.replace("cyclic-atmosphere", "cyclic, vented")
+            .replace("cyclic-reservoir", "cyclic, capture").replace("step-reservoir", "step"))
+    scen = re.sub(r"\s*ps([0-9.]+)bar", r", P_s \1 bar", scen)
+    scen = re.sub(r"\s*pr([0-9.]+)bar", r", p_r0 \1 bar", scen)
+    return f"{q} · {scen.strip(', ')}" if scen else q
+
+
 def build_validation(inputs: Inputs, params: ReportParams, reference: dict):
     if isinstance(inputs.validation, Absent):
         raise NotAvailable(inputs.validation.reason)
@@ -397,7 +416,7 @@ def build_validation(inputs: Inputs, params: ReportParams, reference: dict):
                            "allowed tolerance")
     fig, axes = _fig(params, max(1.0, (0.12 * len(rows) + 1.0) / params.figure_height_in))
     ax = axes[0, 0]
-    labels = [r["label"].replace("_", " ")[:55] for r in rows]
+    labels = [comparison_label(r["label"])[:60] for r in rows]
     F.plot_residuals(ax, labels, np.array([r["z_after"] for r in rows]),
                      [None if r["verdict"] not in ("pass", "fail") else r["verdict"] == "pass"
                       for r in rows], font_size_pt=params.font_size_pt,
@@ -428,7 +447,7 @@ FIGURES: list[FigureSpec] = [
                "The reservoir rises stroke by stroke; while it stays below the knee "
                "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
                "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
-    FigureSpec("fig-stickslip", "The stick-slip run: position and velocity (cf. the paper's "
+    FigureSpec("fig-stickslip", "The stick-slip run: velocity, and a zoom on the events (cf. the paper's "
                "Fig. 12)",
                "Grey band: |v| below the stick-slip threshold; shaded spans: stick-slip "
                "events (numbered) and stalls found by aircap kinematics.", build_stickslip),

@@ -243,6 +243,15 @@ def validation_findings(inputs: Inputs) -> list[Finding]:
     return out
 
 
+def _say(origin: str) -> str:
+    """'emu-01 emulated (SYNTHETIC)' -> 'the emulated rig emu-01 (SYNTHETIC)'."""
+    if origin == "simulation" or " " not in origin:
+        return f"the {origin}"
+    rig, what = origin.split(" ", 1)
+    syn = " (SYNTHETIC)" if "SYNTHETIC" in what else ""
+    return f"the {what.replace(' (SYNTHETIC)', '')} rig {rig}{syn}"
+
+
 def abstract(findings: list[Finding], inputs: Inputs) -> str:
     """Two or three sentences from the findings (no number that is not in Table 1)."""
     parts = []
@@ -252,17 +261,19 @@ def abstract(findings: list[Finding], inputs: Inputs) -> str:
         vals = ", ".join(f.value.split(" [")[0] for f in exp)
         conds = ", ".join(f.where.replace("P_s ", "").replace(" bar", "") for f in exp)
         n_ag = sum(f.cls == "agree" for f in exp)
-        parts.append(f"In the experiment ({exp[0].origin}) the knee of τ_c(p_r0) gives C_re = "
+        parts.append(f"On {_say(exp[0].origin)} the knee of τ_c(p_r0) gives C_re = "
                      f"{vals} at P_s = {conds} bar (paper ≈ {exp[0].paper.split(';')[0].strip('≈ ')}); "
                      f"the paper's value lies inside the 95 % interval at {n_ag} of {len(exp)} "
                      "supply pressures.")
     s = [f for f in findings if f.quantity == "full strokes before the stall"]
     if s:
         parts.append("With capture the piston stalls after " + "; ".join(
-            f"{f.value} full strokes in the {f.origin} (paper {f.paper})" for f in s) + ".")
+            f"{f.value} full strokes {'in' if f.origin == 'simulation' else 'on'} "
+            f"{_say(f.origin)} (paper {f.paper})" for f in s) + ".")
     r = [f for f in findings if f.quantity.startswith("speed constant") and f.origin != "simulation"]
     if r:
-        parts.append(f"Its speed holds up to p_r/P_s = {r[0].value} (paper {r[0].paper}): "
+        parts.append(f"On {_say(r[0].origin)} the speed holds up to p_r/P_s = {r[0].value} "
+                     f"(paper {r[0].paper}): "
                      + ("as in the paper." if r[0].cls == "agree" else
                         "the limit differs from the paper's."))
     return " ".join(parts)
