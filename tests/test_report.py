@@ -448,3 +448,65 @@ def test_pdf_pages_have_no_ink_outside_the_margins(rendered, tmp_path):
                       '<body><p style="white-space: nowrap">' + "overflowing " * 60 +
                       "</p></body></html>")
     assert pdf_margin_ink(wide) == ["page 1: ink in the right margin"]
+
+
+def test_numbers_are_rounded_to_their_uncertainty():
+    assert fmt_interval(0.7123, 0.1461, 1.2787) == "0.71 [0.15, 1.28]"     # ±0.57 s: 2 digits
+    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.454 [0.425, 0.478]"  # ±0.027
+    assert fmt_interval(0.403, 0.403, 0.403) == "0.403"                    # no spread: no [a, a]
+    assert fmt_interval(181602.0, 170000.0, 191000.0, scale=1e5) == "1.82 [1.70, 1.91]"
+    assert fmt(-0.00001, ".4f") == "0.0000" and fmt(-0.5, ".1f") == "-0.5"
+
+
+def test_verdict_against_the_paper():
+    from pipeline.report.summary import verdict
+
+    assert verdict(0.454, 0.5, lo=0.425, hi=0.4775) == ("differs: -0.05 (-9%)", "differ")
+    assert verdict(0.551, 0.5, lo=0.454, hi=0.582) == ("agrees", "agree")
+    assert verdict(5.0, 7.0, 8.0, spec=".0f", unit=" strokes") == \
+        ("differs: -2 strokes (-29%)", "differ")
+    assert verdict(7.5, 7.0, 8.0) == ("agrees", "agree")                     # inside the range
+    assert verdict(0.3401, 0.34) == ("agrees (to the digits shown)", "agree")
+    assert verdict(0.645, 0.5, allowed=0.1)[1] == "differ"
+    assert verdict(0.341, 0.34, allowed=0.02) == ("agrees (±0.02)", "agree")
+    assert verdict(float("nan"), 0.5) == ("no verdict", "warn")
+
+
+def test_findings_table_sets_each_number_beside_the_paper(rendered):
+    _, ctx, html = rendered
+    s = ctx["summary"]
+    assert s["finding_origins"][0] == "simulation" or len(s["finding_origins"]) == 1
+    quantities = {r.quantity for r in s["finding_rows"]}
+    assert {"C_re; knee p_r0 (bar)", "stop capture at p_r (bar)",
+            "full strokes before the stall", "speed constant up to p_r/P_s"} <= quantities
+    for r in s["finding_rows"]:
+        for c in r.cells:
+            if c is not None and c.cls in ("agree", "differ"):
+                assert c.paper not in ("", "–") and ("agrees" in c.verdict or
+                                                     "differs: " in c.verdict)
+                assert "differs: +0.00" not in c.verdict and "differs: -0.00" not in c.verdict
+    # the 6 bar knee of the fixture, with its interval, beside the paper's 0.50
+    row = [r for r in s["finding_rows"] if r.quantity.startswith("C_re") and "6 bar" in r.condition]
+    assert row and row[0].paper.startswith("≈ 0.50")
+    assert "in the simulation" in s["abstract"] or "on the emulated" in s["abstract"]
+
+
+def test_air_balance_is_a_check_not_a_share():
+    import pandas as pd
+
+    from pipeline.analysis.airbalance import balance_check, cycle_balance, supplied_mass_kg
+
+    x = np.array([0.0, 0.1, 0.2])
+    p = np.array([2e5, 3e5, 4e5])
+    area = np.pi * 0.05 ** 2 / 4
+    m = supplied_mass_kg(x, p, 0, 2, "extend", 0.05, 0.2, 287.0, 293.0)
+    assert m == pytest.approx(4e5 * area * 0.2 / (287.0 * 293.0))
+    assert np.isnan(supplied_mass_kg(x, p, 0, 2, "extend", float("nan"), 0.2, 287.0, 293.0))
+    strokes = pd.DataFrame({"stroke": [0], "direction": ["extend"], "i_start": [0],
+                            "i_end": [2], "stalled": [False], "m_captured_kg": [1.05 * m],
+                            "p_r_end_pa": [2e5]})
+    cyc = cycle_balance(strokes, x, p, p, 0.05, 0.2, 287.0, 293.0)
+    assert len(cyc) == 1 and cyc[0].ratio == pytest.approx(1.05)
+    chk = balance_check(cyc, 0.15)
+    assert chk["passed"] is True and chk["ratio"] == pytest.approx(1.05)
+    assert balance_check(cyc, 0.01)["passed"] is False

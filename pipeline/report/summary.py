@@ -48,6 +48,8 @@ def verdict(value: float, paper_lo: float, paper_hi: float | None = None, *,
         return "agrees", "agree"
     if is_num(allowed) and abs(d) <= allowed:
         return f"agrees (±{fmt(allowed, '.3g')})", "agree"
+    if float(format(d, spec)) == 0:
+        return "agrees (to the digits shown)", "agree"
     rel = f" ({d / nearest:+.0%})" if nearest else ""
     return f"differs: {format(d, '+' + spec)}{unit}{rel}", "differ"
 
@@ -66,15 +68,17 @@ def pivot(findings: list[Finding]) -> tuple[list[str], list[FindingRow]]:
     when they differ between origins ("0.34 (simulation: 0.40)")."""
     origins: list[str] = []
     for f in findings:
-        if f.origin not in origins:
+        if f.origin not in origins and f.origin != DASH:
             origins.append(f.origin)
     origins.sort(key=lambda o: (o != "simulation", o))
+    origins = origins or [DASH]
     rows: dict[tuple[str, str], FindingRow] = {}
     for f in findings:
         key = (f.quantity, f.where)
         if key not in rows:
             rows[key] = FindingRow(f.quantity, f.where, "", [None] * len(origins))
-        rows[key].cells[origins.index(f.origin)] = f
+        # a finding of no origin ("not available") goes in the first column
+        rows[key].cells[origins.index(f.origin) if f.origin in origins else 0] = f
     for r in rows.values():
         papers = [(origins[i], c.paper) for i, c in enumerate(r.cells) if c is not None]
         main = [p for o, p in papers if o != "simulation"] or [p for _, p in papers]
