@@ -217,13 +217,21 @@ def test_missing_inputs_are_shown_not_available(processed, tmp_path):
     assert "not available: no ingest folder was given" in html
 
 
-def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, rendered):
+@pytest.fixture(scope="module")
+def pdf_html(rendered):
+    """The PDF's HTML (pdf_view, as the stage renders it) and the PDF, rendered once."""
+    from pipeline.report.pdfview import pdf_view
+
+    html = render_html(pdf_view(rendered[1], RP))
+    return html, render_pdf(html)
+
+
+def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_html):
     import io
 
     import pypdf
 
-    _, ctx, html = rendered
-    pdf = render_pdf(html)
+    html, pdf = pdf_html
     assert pdf == render_pdf(html)
     reader = pypdf.PdfReader(io.BytesIO(pdf))
     assert 8 <= len(reader.pages) <= 40
@@ -434,16 +442,23 @@ def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
     assert any("boom" in m for m in r["console"]) and r["network"], r
 
 
-def test_pdf_pages_have_no_ink_outside_the_margins(rendered, tmp_path):
+def test_pdf_pages_have_no_ink_outside_the_margins(pdf_html):
     """PDF pages rasterised with pdftoppm: no ink in the outer bands of the margins; a line
     that cannot wrap runs into the right margin and is found."""
     from pipeline.report.layoutcheck import pdf_margin_ink
 
-    _, ctx, _ = rendered
-    from pipeline.report.pdfview import pdf_view
-
-    pdf = render_pdf(render_html(pdf_view(ctx, RP)))
+    pdf = pdf_html[1]
     assert pdf_margin_ink(pdf) == []
+    # page 1 holds the findings (Table 1 and Figure 1); the main body is at most 12 pages
+    import io
+
+    import pypdf
+
+    pages = [re.sub(r"\s+", " ", p.extract_text()) for p in pypdf.PdfReader(io.BytesIO(pdf)).pages]
+    assert "Findings" in pages[0] and "Table 1. Our numbers against the paper" in pages[0]
+    assert "Figure 1. Time constant" in pages[0]
+    first_appendix = next(i for i, t in enumerate(pages) if "Appendix: inventory" in t[:400])
+    assert first_appendix <= 12, f"main body has {first_appendix} pages"
     wide = render_pdf('<html><head><style>@page { size: A4; margin: 16mm 13mm }</style></head>'
                       '<body><p style="white-space: nowrap">' + "overflowing " * 60 +
                       "</p></body></html>")

@@ -12,7 +12,7 @@ from pipeline.memo import Memo, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    short, source_text, status_cls, text)
 from pipeline.report.data import Inputs, validation_extra
-from pipeline.report.figlist import FIGURES, draw_all, fig_run
+from pipeline.report.figlist import draw_all, fig_run
 from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_view  # noqa: F401  (the stage imports it from here)
 from pipeline.report.summary import summary

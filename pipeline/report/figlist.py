@@ -18,7 +18,7 @@ import pandas as pd
 
 from pipeline.memo import Memo, no_memo
 from pipeline.report import figures as F
-from pipeline.report.cells import PA_PER_BAR, FigureOut, fmt, fmt_interval, frame_or, is_num, num
+from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, num
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
@@ -277,6 +277,9 @@ def _fit_runs(inputs: Inputs, params: ReportParams) -> list[dict]:
     return [r.to_dict() for r in picks]
 
 
+FIT_MARKERS = 250
+
+
 def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
     from pipeline.analysis.stepfit import fopdt
 
@@ -291,7 +294,8 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
         model = fopdt(t[m], num(rec["x0_m"]), num(rec["k_m"]), num(rec["theta_s"]),
                       num(rec["tau_s"]), ts)
         ax, axr = axes[0, j], axes[1, j]
-        a, b = F.decimate(tt, xx * 1e3, params.max_trace_points)
+        # markers are costly in the PDF (one SVG <use> each): at most FIT_MARKERS per series
+        a, b = F.decimate(tt, xx * 1e3, FIT_MARKERS)
         ax.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"], label="measured position")
         ax.plot(tt, model * 1e3, color=F.OKABE_ITO["vermillion"], linewidth=1.2,
                 label="first-order fit (with dead time)")
@@ -310,7 +314,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
                      f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",
                      fontsize=params.font_size_pt)
         a, b = F.decimate(tt, (xx - model) * 1e3, params.max_trace_points)
-        axr.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"])
+        axr.plot(a, b, color=F.OKABE_ITO["grey"], linewidth=0.8)
         axr.axhline(0, color="black", linewidth=0.6)
         axr.set_xlabel("time after the valve step (s)")
         if j == 0:
