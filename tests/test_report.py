@@ -432,8 +432,9 @@ def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
     from pipeline.report.layoutcheck import browser_check, problems
 
     _, _, html = rendered
-    found = problems(browser_check(html))
-    assert found == [], "\n".join(found[:20])
+    for width in (1400, 720):      # a wide screen, and about the PDF's text width (184 mm)
+        found = problems(browser_check(html, width_px=width))
+        assert found == [], f"{width} px:\n" + "\n".join(found[:20])
     bad = _narrow_inventory_column(html).replace(
         "</body>", '<img src="http://example.invalid/x.png"><script>console.error("boom")'
                    "</script></body>")

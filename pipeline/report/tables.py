@@ -31,11 +31,11 @@ def status_text(status: str) -> str:
 def inventory_table(inputs: Inputs) -> Table:
     t = Table("tab-inventory", "Run inventory: every input file",
               ["#", "file", "run", "origin", "kind", "exhaust", "format", "status",
-               "samples", "rate (Hz)", "length (s)", "sha256, first 12"],
-              compact=True, widths=[3, 22, 20, 11, 5, 8, 7, 7, 7, 5, 5, 11],
+               "samples", "rate (Hz)", "length (s)", "sha256, first 8"],
+              compact=True, widths=[3, 19, 17, 11, 5, 10, 8, 9, 8, 5, 6, 9],
               note="Every input file, in ingest order. SYNTHETIC marks emulated data (not a "
                    "measurement), not an error. The run name links to its detail section; "
-                   "full hashes are in the provenance.")
+                   "sha256: the first 8 hex digits (the full hashes are in the provenance).")
     inv = frame_or(inputs.inventory)
     if inv is None:
         t.absent = inputs.inventory.reason
@@ -51,7 +51,7 @@ def inventory_table(inputs: Inputs) -> Table:
                              fmt(rec.get("n_samples"), ".0f"),
                              fmt(rec.get("sample_rate_hz"), ".0f"),
                              fmt(rec.get("duration_s"), ".1f"),
-                             text(rec.get("sha256"))[:12] or DASH],
+                             text(rec.get("sha256"))[:8] or DASH],
                             hrefs={2: f"#{anchor}"},
                             cls={7: status_cls(st), 3: source_cls(src), 0: "num", 8: "num",
                                  9: "num", 10: "num"}))
@@ -88,7 +88,7 @@ def strokes_table(inputs: Inputs, run_id: str | None = None) -> Table:
                                    "travel (mm)", "full", "stall", "peak |v| (m/s)",
                                    "mean |v| (m/s)", "t90 (s)", "p_r at start (bar)",
                                    "Δp_r (bar)", "air (g)", "slip (s)"],
-              compact=True, widths=[22, 4, 7, 6, 6, 6, 4, 5, 6, 6, 5, 7, 6, 5, 5],
+              compact=True, widths=[21, 4, 8, 6, 6, 6, 4, 5, 6, 6, 5, 7, 6, 5, 5],
               note="From aircap kinematics (docs/kinematics.md). #: stroke number; p_r at "
                    "start: reservoir gauge pressure; air: captured, isothermal V_r Δp_r / (R T); "
                    "slip: time in stick-slip.")
@@ -151,7 +151,7 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
               "Step-response fits: τ_c with intervals and flags",
               ["run", "origin", "P_s (bar)", "p_r0 (bar)", "τ_c (s) [interval]", "t63 (s)",
                "R²", "censored", "status", "flags", "reason"], compact=True,
-              widths=[20, 9, 5, 5, 12, 5, 5, 7, 7, 11, 14])
+              widths=[17, 12, 5, 5, 12, 5, 5, 8, 9, 10, 12])
     s = step_table(inputs)
     if isinstance(s, Absent):
         t.absent = s.reason
@@ -190,7 +190,7 @@ def knee_table(inputs: Inputs) -> Table:
               ["origin", "rig", "P_s (bar)", "status", "knee p_r0 (bar) [interval]",
                "C_re [interval]", "C_re, absolute pressures [interval]", "critical ratio C_r",
                "runs used / levels", "p-value of the knee", "reason"],
-              widths=[10, 7, 5, 6, 12, 12, 12, 7, 7, 7, 15],
+              widths=[12, 7, 5, 6, 12, 12, 12, 7, 7, 7, 13],
               note="Hinge regression with a profile-likelihood knee interval (docs/fits.md). "
                    "C_re = p_r0(knee) / P_s, both gauge (paper eq. 10); the absolute-pressure "
                    "ratio is compared with the critical ratio C_r of eq. 2. p-value: sup-F "
@@ -275,7 +275,7 @@ def calibration_table(inputs: Inputs) -> Table:
     t = Table("tab-calibration", "Calibration estimates",
               ["parameter", "estimate [interval]", "std. error", "start", "bounds",
                "at bound", "identifiable", "reason"], compact=True,
-              widths=[16, 20, 9, 8, 12, 6, 8, 21])
+              widths=[16, 20, 9, 8, 12, 6, 10, 19])
     cal = inputs.validation.get("calibration") if isinstance(inputs.validation, dict) else None
     if not isinstance(cal, dict) or not isinstance(cal.get("estimates"), list):
         t.absent = (absent_reason(inputs.validation) or
