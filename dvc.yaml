@@ -4,10 +4,17 @@ stages:
   simulate:
     cmd: aircap simulate --all --out processed/sim
     deps:
-      - pipeline/model
-      - pipeline/stages/simulate.py
+      - pipeline/__init__.py
+      - pipeline/errors.py
+      - pipeline/formats/__init__.py
+      - pipeline/formats/atomic.py
       - pipeline/formats/mcap_block.py
       - pipeline/formats/rigblock.py
+      - pipeline/model
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/simulate.py
     params:
       - model
       - simulate
@@ -18,10 +25,14 @@ stages:
     deps:
       - raw
       - processed/sim
-      - pipeline/ingest
-      - pipeline/formats
-      - pipeline/schema.py
+      - pipeline/__init__.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
       - pipeline/stages/ingest.py
     params:
       - ingest
@@ -34,15 +45,24 @@ stages:
     cmd: aircap kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
     deps:
       - processed/ingest
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/kinematics.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/strokes.py
       - pipeline/analysis/stickslip.py
-      - pipeline/stages/kinematics.py
-      - pipeline/formats/parquet.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/parallel.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/kinematics.py
     params:
       - kinematics
     outs:
@@ -54,13 +74,22 @@ stages:
     cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
     deps:
       - processed/ingest
-      - pipeline/analysis/stepfit.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
-      - pipeline/stages/fit.py
-      - pipeline/formats/parquet.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
     params:
       - fit
     outs:
@@ -75,21 +104,32 @@ stages:
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
-      - pipeline/analysis/validate.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
+      - pipeline/analysis/validate
+      - pipeline/schema.py
       - pipeline/analysis/calibrate.py
       - pipeline/analysis/kinematics.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/strokes.py
-      - pipeline/analysis/stickslip.py
-      - pipeline/analysis/stepfit.py
       - pipeline/analysis/knee.py
-      - pipeline/model
-      - pipeline/stages/validate.py
-      - pipeline/stages/fit.py
-      - pipeline/memo.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/model
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/parallel.py
       - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
+      - pipeline/stages/validate.py
     params:
       - validate
       - model
@@ -112,9 +152,26 @@ stages:
       - processed/ingest
       - processed/fit
       - processed/kinematics
-      - pipeline/nightly
-      - pipeline/stages/nightly.py
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
+      - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/dvcrun.py
+      - pipeline/nightly/intake.py
+      - pipeline/nightly/job.py
+      - pipeline/nightly/lock.py
+      - pipeline/nightly/params.py
+      - pipeline/nightly/progress.py
+      - pipeline/nightly/summary.py
+      - pipeline/nightly/trends.py
+      - pipeline/params.py
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/nightly.py
     params:
       - nightly
       - fit.knee
@@ -136,14 +193,29 @@ stages:
       - processed/trends
       - reference/paper-reference.yaml
       - params.yaml            # the report shows its hash and the values that differ from defaults
-      - pipeline/report
+      - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
-      - pipeline/analysis/knee.py         # hinge() draws the fitted knee in Fig. 1
-      - pipeline/analysis/stepfit.py      # fopdt() draws the fit diagnostic
-      - pipeline/stages/report.py
-      - pipeline/memo.py
-      - pipeline/nightly/runcache.py
+      - pipeline/analysis/kinematics.py
+      - pipeline/analysis/knee.py
+      - pipeline/analysis/stepfit.py
+      - pipeline/analysis/stepmeasure.py
+      - pipeline/analysis/stickslip.py
+      - pipeline/analysis/strokes.py
+      - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
+      - pipeline/errors.py
+      - pipeline/formats
+      - pipeline/ingest
+      - pipeline/memo.py
+      - pipeline/nightly/__init__.py
+      - pipeline/nightly/runcache.py
+      - pipeline/params.py
+      - pipeline/report
+      - pipeline/schema.py
+      - pipeline/stages/__init__.py
+      - pipeline/stages/fit.py
+      - pipeline/stages/report.py
     params:
       - report
     outs:
@@ -180,3 +252,31 @@ plots:
       x: t_s
       y:
         processed/validation/plots/traces_atmosphere.csv: [x_exp_m, x_sim_m, x_cal_m]
+  - verdicts_in_out_of_sample:
+      title: "verdict counts: out of sample (validation) vs in sample (fit quality), leave one supply out, paper claims (SYNTHETIC data if emulated)"
+      template: bar_horizontal
+      x: fail
+      y:
+        processed/validation/plots/verdicts.csv: comparison
+  - leave_one_supply_out_tau_c:
+      title: "leave one supply out: tau_c of the held-out supply, experiment vs predicted (calibrated on the other supplies)"
+      template: linear
+      x: p_r0_gauge_bar
+      y:
+        processed/validation/plots/loso_tau_c.csv: [experiment_emu-01_4bar, predicted_emu-01_4bar, experiment_emu-01_5bar, predicted_emu-01_5bar, experiment_emu-01_6bar, predicted_emu-01_6bar]
+      x_label: "p_r0 (bar gauge)"
+      y_label: "tau_c (s)"
+  - decision_stop_pressure:
+      title: "where to stop capturing (bar gauge) per rig and supply (interval: stop_lo/hi_gauge_bar in decision.csv)"
+      template: bar_horizontal
+      x: stop_gauge_bar
+      y:
+        processed/validation/plots/decision.csv: rig_supply
+  - whatif_c_re_volume:
+      title: "what-if: C_re of the calibrated model against the effective reservoir volume (intervals in whatif_c_re_long.csv)"
+      template: linear
+      x: reservoir_volume_l
+      y:
+        processed/validation/plots/whatif_c_re.csv: [c_re_emu-01_4bar, c_re_emu-01_5bar, c_re_emu-01_6bar, c_re_emu-02_5bar]
+      x_label: "effective reservoir volume (L)"
+      y_label: "C_re"

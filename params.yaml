@@ -2,6 +2,8 @@ model:
   # The paper's model (pipeline/model). Every parameter, its default and its reason: docs/model.md.
   # Pressures in Pa; supply pressures are read as gauge (supply_reference). Sets inherit from `base`.
   parameter_set: paper-figures     # the set `aircap simulate` uses unless told otherwise
+  # Each set may name its `solver`: lsoda (the default; the shipped data are made with it),
+  # dopri5 (compiled with numba, ~5x faster) or dopri5-python (its uncompiled reference); docs/model.md.
   sets:
     table1: {}                     # Table 1 literally; the open choices at their minimal values
     paper-figures:                 # reproduces the paper's simulation figures (docs/model.md)
@@ -29,6 +31,13 @@ model:
       static_extend_n: 30.0        # breakaway 1.5 x Coulomb
       static_retract_n: 54.0
       stribeck_velocity_m_s: 0.005
+    emulated-structural:           # a rig the model family does not contain (docs/model.md): tests only
+      base: emulated
+      energy_balance: true         # chamber and reservoir temperatures as states, not isothermal
+      chamber_heat_w_k: 0.5        # ~0.02 m2 of cylinder wall x ~25 W/(m2 K) forced convection
+      reservoir_heat_w_k: 1.0      # 2 L steel tank, ~0.09 m2 x ~10 W/(m2 K)
+      check_valve_cracking_pa: 2.0e+4   # non-return valves that open at 0.2 bar
+      rod_diameter_m: 0.012        # single rod on chamber B's side: annulus 6.9e-4 m2
 
 simulate:
   sample_rate_hz: 1000.0           # the virtual rig's logging rate
@@ -45,24 +54,33 @@ simulate:
       reservoir_initial_gauge_pa: [0.0, 0.5e+5, 1.0e+5, 1.5e+5, 2.0e+5, 2.5e+5, 3.0e+5, 3.5e+5, 4.0e+5]
 
 fit:
-  # step-response fits (pipeline/analysis/stepfit.py); times s, positions m
+  # one step run (pipeline/analysis/stepfit.py, stepmeasure.py; docs/fits.md); times s, m
   step:
-    pre_step_s: 0.05         # samples this long before the step enter the fit (pin x0)
-    window_s: 0.0            # fit window after the step; 0 = to the end of the run
-    theta_max_s: 1.0         # bounds of dead time and time constant
-    tau_min_s: 0.001
-    tau_max_s: 10.0
-    confidence: 0.95
-    phi_max: 0.999           # clip of the residual lag-1 autocorrelation
-    phi_systematic: 0.995    # raw lag-1 autocorrelation above this flags systematic_residuals
-    t63_tolerance_s: 0.02    # flag |tau_c - t63| above both of these
-    t63_tolerance_rel: 0.15
-    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end
+    pre_step_s: 0.05         # samples this long before the step enter the model fit (pin x0)
+    rest_s: 0.2              # rest before the step whose median is x0 (20 samples at 100 Hz)
+    reach_fraction: 0.9      # travel / stroke below which a run did not reach the end stop
     settle_s: 0.1            # the last settle_s must move slower than settle_speed_m_s
-    settle_speed_m_s: 0.01
-    r2_min: 0.95
+    settle_speed_m_s: 0.01   #   (least-squares slope: 0.2 mm noise alone gives ~1 mm/s)
+    crossing_window_fraction: 0.15  # local fit spans +-15 % of the travel around a crossing
+    crossing_degree: 3       # cubic: coverage 0.95 / 0.94 at 1 kHz / 100 Hz (quadratic 0.91)
+    crossing_min_samples: 8  # at least this many samples in a crossing window
+    bootstrap_draws: 200     # residual-bootstrap draws per run (interval of tau_c)
+    bootstrap_seed: 20261216 # with the run's sample count: reproducible intervals
+    confidence: 0.95
+    model_tail_s: 0.1        # model window ends this long after arrival at the end stop
+    model_max_samples: 600   # the model is fitted on at most this many samples (thinned): 2x
+                             #   faster at 1 kHz, its tau_c moves < 0.1 ms
+    model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
+    model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
   knee:
+    # C_re's knee: the p_r0 where tau_c first exceeds its flat-region level by rise_fraction
+    # (docs/fits.md: chosen by measurement; the hinge and Kneedle are cross-checks)
+    flat_fraction_of_supply: 0.3   # levels p_r0 <= 0.3 P_s form the flat region (paper: flat
+                                   #   to about P_s / 2; 0.3 keeps two levels clear of the knee)
+    rise_fraction: 0.05      # 5 % above the flat level: 10x the tau_c noise of a run, and the
+                             #   emulated 5 bar curve is still within 1 % at 2 bar
+    interval_draws: 400      # Monte Carlo draws of the level values for the knee interval
     min_points: 5            # distinct p_r0 levels a curve needs
     grid_step_pa: 1000.0     # profile resolution over the knee location
     confidence: 0.95
@@ -82,6 +100,18 @@ ingest:
   min_samples: 50              # shorter runs are rejected ("shorter than one stroke")
   min_duration_s: 0.5
   threads: 2                   # threads per file: MCAP chunk decompression, PLC CSV slices
+  # Bounds on MCAP decompression (a zstd bomb must not take the memory; docs/ingest.md). A chunk
+  # over a bound is skipped as damage, the rest of the file is read.
+  mcap_max_chunk_bytes: 67108864     # 64 MiB declared uncompressed per chunk: writers close chunks
+                                     # at about 1 MiB (mcap's Python writer, ours); 64x headroom
+  mcap_max_decompressed_ratio: 50.0  # all chunks together at most 50x the file's size: rig logs
+                                     # decompress to 3-5x, a constant (degenerate) run to 17x
+  max_run_id_chars: 128        # runs/<run_id>.parquet + temporary names fit 255-byte file names
+  max_duration_s: 86400.0      # a run spanning more than a day has a wrong timestamp (2^63-1 ns)
+  min_supply_gauge_pa: 5.0e+4  # metadata supply below 0.5 bar: nothing moves (wrong unit?)
+  max_supply_gauge_pa: 1.2e+6  # above 12 bar: beyond the rated pressure of rig components
+  metadata_pressure_tolerance_pa: 2.0e+4   # metadata p_s / p_r0 vs measured before the step:
+  metadata_pressure_tolerance_rel: 0.1     #   sensor accuracy ~1 % of 10 bar + regulator set
 
 emulate:
   # `aircap emulate --out raw/emulated` wrote the synthetic experiment logs in raw/ (SYNTHETIC:
@@ -191,6 +221,9 @@ validate:
   match_volume_rel: 0.02       # reservoir volumes agree within this fraction
   speed_drop_fraction: 0.05    # the speed "starts to fall": a stroke 5 % slower than the first
   trace_max_points: 2000       # points per run in plots/traces.csv
+  compare_max_duration_s: 120.0  # a long cyclic run repeats its cycles: compare (and simulate
+                               # on demand) its first 120 s = 20 cycles at 6 s, which hold the
+                               # capture, the stop and steady cycling (docs/validation.md)
   workers: 2                   # processes for the per-run simulations and comparisons (1: none)
   tolerances:                  # pass if |sim - exp| <= abs + rel x |exp| (nrmse: <= abs)
     x_nrmse: {abs: 0.05}             # position RMSE / stroke range
@@ -203,14 +236,25 @@ validate:
     tau_c_s: {abs: 0.02, rel: 0.05}
     c_re: {abs: 0.10}
     knee_gauge_pa: {abs: 50000.0}
-  paper:                       # tolerances against the paper's (rounded) numbers
-    speed_m_s: {abs: 0.02}
-    pressure_bar: {abs: 0.3}
-    count: {abs: 1.0}
-    ratio: {abs: 0.10}
-    time_s: {abs: 3.0}               # one stroke at the 6 s period
-    volume_m3: {rel: 0.15}           # our effective volume includes the hoses
-    parameter: {rel: 1.0e-9}         # Table 1 values: the literal set must equal them
+  paper:                       # one tolerance per numeric claim of reference/paper-reference.yaml
+    # Rule (docs/validation.md): half a unit of the last digit the paper quotes; where our
+    # measurement is quantized coarser (whole strokes, a stroke start every 3 s), half that
+    # quantum. Yes/no claims are exact; inputs, definitions and duplicates are not judged.
+    simulation.reservoir.strokes_before_stop: {abs: 0.5, reason: "a count of strokes: exact (half a stroke rounds)"}
+    simulation.reservoir.stop_time_s: {abs: 1.5, reason: "the stop is read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.peak_speed_m_s: {abs: 0.05, reason: "'about 0.4 m/s': one digit quoted"}
+    simulation.reservoir.constant_speed_until_s: {abs: 1.5, reason: "read at a stroke start, every 3 s: half a stroke"}
+    simulation.reservoir.tank_pressure_at_constant_speed_end_bar: {abs: 0.05, reason: "'2.6 bar': one decimal quoted"}
+    simulation.reservoir.stop_cause: {abs: 0.05, reason: "'equalizes' read as final p_r / P_s = 1; 0.05: the second digit of a ratio of two quoted one-decimal pressures"}
+    experiment.atmosphere.peak_speed_m_s.one_direction: {abs: 0.005, reason: "'about 0.34 m/s': two decimals quoted"}
+    experiment.atmosphere.peak_speed_m_s.other_direction: {abs: 0.05, reason: "'about 0.3 m/s': one decimal quoted"}
+    experiment.reservoir.tank_rise_per_stroke_bar: {abs: 0.05, reason: "'approximately 0.5 bar': one decimal quoted"}
+    experiment.reservoir.strokes_before_stop: {abs: 0.0, reason: "'7 to 8 displacements': a range of whole strokes"}
+    experiment.reservoir.residual_oscillation_cycles: {abs: 0.5, reason: "'two next cycles': whole cycles; half a cycle is one stroke"}
+    experiment.reservoir.peak_speed_m_s.low: {abs: 0.005, reason: "0.30 m/s: two decimals quoted"}
+    experiment.reservoir.peak_speed_m_s.high: {abs: 0.005, reason: "0.34 m/s: two decimals quoted"}
+    experiment.reservoir.speed_independent_until_ratio: {abs: 0.005, reason: "'approximately 0.50': two decimals quoted"}
+    experiment.step.c_re: {abs: 0.005, reason: "'C_re = 0.50': two decimals quoted; our knee interval is added"}
   calibration:
     # lmfit least squares on the experiment's cyclic runs, simulated at a reduced rate
     experiments: [cyclic]
@@ -229,6 +273,9 @@ validate:
     high_correlation: 0.95
     ar1_inflation: true              # covariance x (1 + phi) / (1 - phi): residuals correlated in time
     phi_max: 0.999
+    interval_method: block_bootstrap # intervals from strokes resampled (bench/bench_calibration_coverage.py)
+    bootstrap_draws: 1000            # replicates; also the draws propagated to C_re
+    bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
     parameters:                      # bounds; initial = start value (default: model_set's)
       Cf: {min: 0.3, max: 1.0}                       # discharge coefficient (all flow paths)
@@ -238,9 +285,42 @@ validate:
       coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
       coulomb_retract_n: {min: 0.0, max: 150.0, initial: 5.0}
       B_kg_s: {min: 0.0, max: 200.0}                 # viscous coefficient
-  whatif:                      # calibrated model: C_re for supplies / volumes not measured
-    supply_gauge_pa: [3.0e+5, 7.0e+5]
-    reservoir_volume_m3: [1.0e-3, 4.0e-3]
-    p_r0_step_gauge_pa: 0.5e+5
+  loso:                        # leave one supply out: calibrate on the step runs of the other
+    # supplies (a few p_r0 levels each: the fit costs ~5 ms per run and evaluation), starting
+    # from model_set, then predict the held-out supply's tau_c curve and C_re
+    experiments: []
+    step_p_r0_gauge_pa: [0.0, 1.0e+5, 2.0e+5, 3.0e+5]   # levels below and around the knee
+    sample_rate_hz: 100.0            # step responses last ~0.5 s: 100 Hz keeps the rise
+    max_nfev: 60                     # a few knobs: converges in well under this
+    tolerance: 1.0e-6
+    max_duration_s: 0.0
+    diff_step: 1.0e-3
+    jacobian_rel_step: 1.0e-3
+    x_scale_m: 1.0e-3
+    p_scale_pa: 5.0e+3
+    channels: [x_m, p_a_pa, p_b_pa, p_r_pa]
+    confidence: 0.95
+    identifiable_rel_halfwidth: 0.10
+    high_correlation: 0.95
+    ar1_inflation: true
+    phi_max: 0.999
+    interval_method: block_bootstrap
+    bootstrap_draws: 1000
+    bootstrap_seed: 20261216
+    static_over_coulomb: 1.5         # as the main calibration
+    parameters:                      # what sets the speed of an extending stroke
+      Cf: {min: 0.3, max: 1.0}
+      dead_volume_m3: {min: 2.0e-6, max: 1.5e-4}
+      hose_volume_r_m3: {min: 0.0, max: 3.0e-3}
+      coulomb_extend_n: {min: 0.0, max: 150.0, initial: 5.0}
+  decision:                    # where to stop capturing, per rig and supply (calibrated model)
+    sample_rate_hz: 200.0            # grid of the cyclic simulations (strokes last ~1 s)
+    peak_speed_tolerance: 0.05       # a run stopped there: every stroke within 5 % of the first
+    mass_balance_tolerance: 1.0e-6   # the simulator keeps the balance to round-off (docs/model.md)
+    whatif_volumes_m3: [1.0e-3, 2.0e-3, 3.0e-3, 4.0e-3]   # effective reservoir volumes, 1-4 L
+    whatif_supply_area_factors: [0.5, 2.0]               # x the calibrated supply path area
+    p_r0_step_gauge_pa: 0.5e+5       # what-if step sweeps: p_r0 = 0, 0.5, ... bar below P_s
     t_end_s: 3.0
-    sample_rate_hz: 500.0
+    step_sample_rate_hz: 500.0
+    c_re_draws: 200                  # calibration draws propagated to the predicted C_re
+    c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range

@@ -1,0 +1,201 @@
+"""Model-free step-response times: tau_c as the paper defines it, measured from the data.
+
+tau_c is the time after the step at which the position reaches 1 - 1/e = 63.2 % of the way
+from its rest value x0 to the asymptote, and the asymptote of a cylinder's step response is
+its end stop (paper, section 5: the time constant of the step response). So
+
+    level = x0 + 0.632 (x_stop - x0)
+
+with x0 the median of the samples before the step and x_stop the median of the settled samples
+at the end stop (or the stroke end from the metadata when the run never got there). The
+crossing time is read off a least-squares polynomial (degree `crossing_degree`) fitted to the
+samples in a time window around a first estimate of the crossing (the window spans
+`crossing_window_fraction` of the travel on either side), so the estimate is interpolated
+between samples and averages the sensor noise instead of following it.
+
+The interval comes from the noise that is there: a residual bootstrap. The window's residuals
+(white sensor noise plus quantization for a rig's potentiometer) are resampled onto the fitted
+polynomial, the rest and end-stop samples are resampled for their medians, and the crossing
+is found again for every draw (all draws at once: the fit is linear). Model misfit of any
+first-order model plays no part in it.
+
+Pure computation: arrays in, frozen results out.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+ONE_MINUS_INV_E = 1.0 - math.exp(-1.0)
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """A level crossing measured by a local polynomial fit. Times in s from the step."""
+
+    t_s: float
+    speed_m_s: float          # slope of the local fit at the crossing
+    resid_sd_m: float         # residual sd of the local fit (sensor noise + local misfit)
+    n: int                    # samples in the window
+    i_lo: int                 # window [i_lo, i_hi) into the arrays given
+    i_hi: int
+
+
+def envelope(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(running max from the start, running min from the end) of x: both non-decreasing, so
+    the first sample at or above a level and the last one below it are binary searches."""
+    return np.maximum.accumulate(x), np.minimum.accumulate(x[::-1])[::-1]
+
+
+def _first_estimate(t: np.ndarray, env, level: float) -> float:
+    """Midpoint between the sample before the first one at or above `level` and the sample
+    after the last one below it: brackets the noisy crossing of a rising response. NaN if the
+    level is never reached."""
+    run_max, rev_min = env
+    i_first = int(np.searchsorted(run_max, level, side="left"))
+    if i_first >= t.size:
+        return math.nan
+    i_last = max(int(np.searchsorted(rev_min, level, side="left")) - 1, i_first - 1)
+    a = t[i_first - 1] if i_first > 0 else t[0]
+    b = t[min(i_last + 1, t.size - 1)]
+    return float(0.5 * (a + b))
+
+
+def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
+                   degree: int, min_samples: int, env=None) -> Crossing | None:
+    """Crossing of `level` by a rising response from a local polynomial fit.
+
+    The window: samples within half_width_m / (local speed) of a first estimate, widened to at
+    least `min_samples`. env: `envelope(x)` when several levels of one response are measured.
+    Returns None if the level is never reached or the fit does not rise.
+    """
+    env = envelope(x) if env is None else env
+    t0 = _first_estimate(t, env, level)
+    if not math.isfinite(t0):
+        return None
+    n = t.size
+    # local speed from the data: travel across +-half_width_m around the level
+    lo_t = _first_estimate(t, env, level - half_width_m)
+    hi_t = _first_estimate(t, env, level + half_width_m)
+    lo_t = lo_t if math.isfinite(lo_t) else float(t[0])
+    hi_t = hi_t if math.isfinite(hi_t) else float(t[-1])
+    lo_t, hi_t = min(lo_t, t0), max(hi_t, t0)
+    i_lo = int(np.searchsorted(t, lo_t, side="left"))
+    i_hi = int(np.searchsorted(t, hi_t, side="right"))
+    i0 = int(np.searchsorted(t, t0))
+    if i_hi - i_lo < min_samples:
+        grow = (min_samples - (i_hi - i_lo) + 1) // 2
+        i_lo, i_hi = max(i_lo - grow, 0), min(i_hi + grow, n)
+    i_lo, i_hi = min(i_lo, i0), max(i_hi, i0 + 1)
+    if i_hi - i_lo < degree + 2:
+        return None
+    s = t[i_lo:i_hi] - t0
+    xx = x[i_lo:i_hi]
+    scale = max(float(np.max(np.abs(s))), 1e-12)
+    vander = np.vander(s / scale, degree + 1)
+    coef_u, *_ = np.linalg.lstsq(vander, xx, rcond=None)
+    coef = coef_u / scale ** np.arange(degree, -1, -1)
+    root = _root_near_zero(coef, level, float(s[0]), float(s[-1]))
+    if root is None:
+        return None
+    resid = xx - vander @ coef_u
+    dof = max(s.size - degree - 1, 1)
+    speed = float(np.polyval(np.polyder(coef), root))
+    return Crossing(t_s=t0 + root, speed_m_s=speed,
+                    resid_sd_m=float(math.sqrt(resid @ resid / dof)), n=int(s.size),
+                    i_lo=i_lo, i_hi=i_hi)
+
+
+def _root_near_zero(coef: np.ndarray, level: float, s_lo: float, s_hi: float) -> float | None:
+    """The rising root of polyval(coef, s) = level in [s_lo, s_hi] nearest 0 (Newton from the
+    secant through the window's ends; the window spans one monotone crossing)."""
+    c = np.array(coef, dtype=float)
+    c[-1] -= level
+    d = np.polyder(c)
+    f_lo, f_hi = np.polyval(c, s_lo), np.polyval(c, s_hi)
+    if not (f_lo < 0 < f_hi):
+        return None
+    r = s_lo - f_lo * (s_hi - s_lo) / (f_hi - f_lo)
+    for _ in range(50):
+        g = np.polyval(d, r)
+        if not g > 0:
+            break
+        step = np.polyval(c, r) / g
+        r -= step
+        if abs(step) < 1e-13 * max(1.0, abs(s_hi - s_lo)):
+            break
+    if not (s_lo <= r <= s_hi and np.polyval(d, r) > 0 and abs(np.polyval(c, r)) <
+            1e-9 * max(1.0, float(np.max(np.abs(c))))):
+        # Newton left the window: bisection on the bracket
+        a, b = s_lo, s_hi
+        for _ in range(200):
+            mid = 0.5 * (a + b)
+            if np.polyval(c, mid) < 0:
+                a = mid
+            else:
+                b = mid
+        r = 0.5 * (a + b)
+    return float(r)
+
+
+def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.ndarray,
+                   degree: int, rng: np.random.Generator) -> np.ndarray:
+    """Bootstrap crossing times (s) of `levels` (one per draw, shape (B,)) for the window of
+    `cross`: a noise-model bootstrap. The window's fitted polynomial plus white noise of the
+    residuals' variance (leverage-corrected) is refitted for every draw; the fit is linear, so
+    the refitted coefficients are the fitted ones plus N(0, s^2 (V'V)^-1) and are drawn
+    directly. Draws without a rising root within the window are NaN."""
+    i_lo, i_hi = cross.i_lo, cross.i_hi
+    t0 = cross.t_s
+    s = t[i_lo:i_hi] - t0
+    xx = x[i_lo:i_hi]
+    vander = np.vander(s, degree + 1)                     # highest power first, like polyfit
+    coef, *_ = np.linalg.lstsq(vander, xx, rcond=None)
+    resid = xx - vander @ coef
+    s2 = float(resid @ resid) / max(s.size - degree - 1, 1)
+    b = levels.size
+    gram_inv = np.linalg.inv(vander.T @ vander)
+    try:
+        chol = np.linalg.cholesky(s2 * gram_inv)
+    except np.linalg.LinAlgError:
+        chol = np.zeros((degree + 1, degree + 1))
+    cstar = coef[:, None] + chol @ rng.standard_normal((degree + 1, b))
+    # the rising root nearest the first estimate: Newton from the fitted curve's own root,
+    # vectorized over the draws (the polynomial is monotone across a crossing window)
+    c = cstar.copy()
+    c[-1] -= levels
+    d = (np.arange(degree, 0, -1)[:, None] * c[:-1])          # derivative coefficients
+    root0 = cross.t_s - t0
+    r = np.full(b, root0)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(20):
+            f = np.zeros(b)
+            for k in range(degree + 1):
+                f = f * r + c[k]
+            g = np.zeros(b)
+            for k in range(degree):
+                g = g * r + d[k]
+            step = f / g
+            r = r - step
+            if np.nanmax(np.abs(step)) < 1e-12:
+                break
+        g = np.zeros(b)
+        for k in range(degree):
+            g = g * r + d[k]
+    good = np.isfinite(r) & (r >= s[0]) & (r <= s[-1]) & (g > 0)
+    out = np.where(good, r, np.nan)
+    return t0 + out
+
+
+def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator) -> np.ndarray:
+    """Bootstrap medians of `values`, shape (n_draws,): the median of a resample of n values is
+    the empirical quantile at the median of n uniforms, which is Beta(m, m) with m = (n + 1) / 2
+    distributed; so one sort and n_draws Beta draws replace n_draws resamples of n values."""
+    v = np.sort(np.asarray(values, dtype=float))
+    if v.size == 0:
+        return np.full(n_draws, np.nan)
+    m = (v.size + 1) / 2.0
+    u = rng.beta(m, m, size=n_draws)
+    return v[np.minimum((u * v.size).astype(int), v.size - 1)]
