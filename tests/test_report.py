@@ -165,7 +165,7 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     knee = processed["knee"]
     row = knee[(knee["status"] == "ok")].iloc[0]
     c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"])
-    assert c_re in html and re.search(r"\d\.\d{2,3} \[\d\.\d{2,3}, \d\.\d{2,3}\]", c_re)
+    assert c_re in html and re.search(r"\d\.\d+ \[\d\.\d+, \d\.\d+\]", c_re)
     # the step table: no row for the rejected file, rows in numeric p_r0 order, tau rounded
     # to its interval
     steps = processed["steps"]

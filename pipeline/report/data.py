@@ -234,8 +234,13 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
 # are added as NaN when a stage does not write them (yet), and the report says "not
 # available" for them instead of inventing a number.
 
-STEP_OPTIONAL_COLUMNS = ("censored", "tau_c_model_free_s", "confidence", "t63_s", "r2",
-                         "flags", "reason", "source", "rig_id", "ingest_status")
+STEP_OPTIONAL_COLUMNS = ("tau_c_censored", "tau_c_lower_bound_s", "tau_c_method", "knee_role",
+                         "confidence", "t63_s", "r2", "flags", "reason", "source", "rig_id",
+                         "ingest_status")
+
+
+def _truthy(v) -> bool:
+    return str(v).strip().lower() in ("true", "1", "yes")
 
 
 def step_table(inputs: Inputs) -> pd.DataFrame | Absent:
@@ -246,6 +251,8 @@ def step_table(inputs: Inputs) -> pd.DataFrame | Absent:
     if isinstance(s, Absent):
         return s
     s = s.copy()
+    has_censored = "tau_c_censored" in s.columns
+    has_role = "knee_role" in s.columns
     for c in STEP_OPTIONAL_COLUMNS:
         if c not in s.columns:
             s[c] = float("nan")
@@ -256,6 +263,13 @@ def step_table(inputs: Inputs) -> pd.DataFrame | Absent:
             s[c] = pd.to_numeric(s[c], errors="coerce")
         else:
             s[c] = float("nan")
+    # derived, for the figures and tables: censored (NaN when steps.csv does not say), the
+    # value to draw (a censored run's lower bound T), whether the run enters the knee
+    s["censored"] = s["tau_c_censored"].map(_truthy) if has_censored else float("nan")
+    lb = pd.to_numeric(s["tau_c_lower_bound_s"], errors="coerce")
+    s["tau_c_plot_s"] = s["tau_c_s"].where(~(s["censored"] == True), lb)  # noqa: E712
+    s["in_knee"] = (s["knee_role"].isin(["measured", "censored"]) if has_role
+                    else s["status"] == "ok")
     s["_sim"] = (s["source"] != "sim").astype(int)
     s = s.sort_values(["_sim", "source", "rig_id", "p_s_gauge_pa", "p_r0_gauge_pa", "run_id"],
                       kind="stable", na_position="last").drop(columns="_sim")

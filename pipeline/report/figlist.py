@@ -67,7 +67,7 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
     steps = step_table(inputs)
     if isinstance(steps, Absent):
         raise NotAvailable(steps.reason)
-    steps = steps[steps["p_s_gauge_pa"].notna() & steps["tau_c_s"].notna()]
+    steps = steps[steps["p_s_gauge_pa"].notna() & steps["tau_c_plot_s"].notna()]
     if steps.empty:
         raise NotAvailable("steps.csv has no fitted step run")
     from pipeline.analysis.knee import hinge
@@ -82,11 +82,11 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
             g = steps[(steps["source"].fillna("") == src) & (steps["p_s_gauge_pa"] == ps)]
             if g.empty:
                 continue
-            cens = g["censored"].astype(str).str.lower().isin(["true", "1", "yes"]).to_numpy()
+            cens = (g["censored"] == True).to_numpy()  # noqa: E712
             s = {"source": src, "label": F.source_label(src),
                  "p_r0_bar": g["p_r0_gauge_pa"].to_numpy() / PA_PER_BAR,
-                 "tau_c_s": g["tau_c_s"].to_numpy(), "lo_s": g["tau_c_lo_s"].to_numpy(),
-                 "hi_s": g["tau_c_hi_s"].to_numpy(), "used": (g["status"] == "ok").to_numpy(),
+                 "tau_c_s": g["tau_c_plot_s"].to_numpy(), "lo_s": g["tau_c_lo_s"].to_numpy(),
+                 "hi_s": g["tau_c_hi_s"].to_numpy(), "used": g["in_knee"].to_numpy(dtype=bool),
                  "censored": cens, "hinge_tau_s": None, "knee_bar": math.nan}
             k = _knee_of(inputs, src, ps)
             if k is not None and is_num(num(k.get("knee_gauge_pa"))):
@@ -108,9 +108,10 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
         if ax is not axes[0, 0]:
             ax.set_ylabel("")
     F.tau_legend(fig, sources, paper_ratio=ratio, font_size_pt=params.font_size_pt)
-    has_cens = steps["censored"].astype(str).str.lower().isin(["true", "1", "yes"]).any()
-    note = ("" if has_cens or steps["censored"].notna().any() else
-            " Censored points: not available yet (steps.csv has no censored column).")
+    n_cens = int((steps["censored"] == True).sum())  # noqa: E712
+    note = (f" {n_cens} censored point(s): τ_c above the record, drawn at its lower bound."
+            if steps["censored"].notna().any() else
+            " Censored points: not available yet (steps.csv has no tau_c_censored column).")
     return fig, note
 
 
@@ -257,33 +258,48 @@ def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
     return fig
 
 
-def _fit_runs(inputs: Inputs, params: ReportParams) -> list[dict]:
+LAG_STOP = ("x0_m", "x_stop_m", "model_theta_s", "model_tau_s", "model_v_m_s",
+            "model_decel_m_s2", "t_step_s")           # steps.csv of the model-free fit stage
+FOPDT = ("x0_m", "k_m", "theta_s", "tau_s", "t_step_s")  # steps.csv of the earlier fit stage
+
+
+def _model_of(s: pd.DataFrame):
+    """(columns, model function name) of the first-order model steps.csv describes."""
+    if all(c in s.columns for c in LAG_STOP):
+        return LAG_STOP, "lag_stop"
+    if all(c in s.columns for c in FOPDT):
+        return FOPDT, "fopdt"
+    raise NotAvailable("steps.csv lacks the model columns (" + ", ".join(LAG_STOP) + ")")
+
+
+def _fit_runs(inputs: Inputs, params: ReportParams) -> tuple[list[dict], str]:
     """The fit diagnostic's runs: experiment step runs at report.step_supply_gauge_pa, the
     lowest and the highest p_r0 with a model fit."""
     s = step_table(inputs)
     if isinstance(s, Absent):
         raise NotAvailable(s.reason)
-    need = ("x0_m", "k_m", "theta_s", "tau_s", "t_step_s")
-    if any(c not in s.columns for c in need):
-        raise NotAvailable("steps.csv lacks the model columns " + ", ".join(need))
-    g = s[(s["source"] != "sim") & np.isclose(s["p_s_gauge_pa"], params.step_supply_gauge_pa)
-          & s["tau_s"].notna() & s["run_id"].isin(list(inputs.samples))]
+    cols, kind = _model_of(s)
+    ok = np.ones(len(s), dtype=bool)
+    for c in cols:
+        ok &= pd.to_numeric(s[c], errors="coerce").notna().to_numpy()
+    s = s[ok & s["run_id"].isin(list(inputs.samples)).to_numpy()]
+    g = s[(s["source"] != "sim") & np.isclose(s["p_s_gauge_pa"], params.step_supply_gauge_pa)]
     if g.empty:
-        g = s[s["tau_s"].notna() & s["run_id"].isin(list(inputs.samples))]
+        g = s
     if g.empty:
         raise NotAvailable("no step run with a first-order fit and readable samples")
     g = g.sort_values("p_r0_gauge_pa", kind="stable")
     picks = [g.iloc[0]] + ([g.iloc[-1]] if len(g) > 1 else [])
-    return [r.to_dict() for r in picks]
+    return [r.to_dict() for r in picks], kind
 
 
 FIT_MARKERS = 250
 
 
 def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
-    from pipeline.analysis.stepfit import fopdt
+    from pipeline.analysis import stepfit
 
-    picks = _fit_runs(inputs, params)
+    picks, kind = _fit_runs(inputs, params)
     fig, axes = _fig(params, 1.5, 2, len(picks), sharex="col", height_ratios=[2, 1])
     for j, rec in enumerate(picks):
         s = inputs.samples[rec["run_id"]]
@@ -291,25 +307,34 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
         ts = num(rec["t_step_s"])
         m = (t >= ts - 0.1) & np.isfinite(x)
         tt, xx = t[m] - ts, x[m]
-        model = fopdt(t[m], num(rec["x0_m"]), num(rec["k_m"]), num(rec["theta_s"]),
-                      num(rec["tau_s"]), ts)
+        x0 = num(rec["x0_m"])
+        if kind == "lag_stop":
+            model = stepfit.lag_stop(t[m], x0, num(rec["x_stop_m"]), num(rec["model_theta_s"]),
+                                     num(rec["model_tau_s"]), num(rec["model_v_m_s"]),
+                                     num(rec["model_decel_m_s2"]), ts)
+            x_end = num(rec["x_stop_m"])
+            t_model = num(rec.get("model_tau_c_s"))
+        else:
+            model = stepfit.fopdt(t[m], x0, num(rec["k_m"]), num(rec["theta_s"]),
+                                  num(rec["tau_s"]), ts)
+            x_end = x0 + num(rec["k_m"])
+            t_model = num(rec["theta_s"]) + num(rec["tau_s"])
         ax, axr = axes[0, j], axes[1, j]
         # markers are costly in the PDF (one SVG <use> each): at most FIT_MARKERS per series
         a, b = F.decimate(tt, xx * 1e3, FIT_MARKERS)
         ax.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"], label="measured position")
         ax.plot(tt, model * 1e3, color=F.OKABE_ITO["vermillion"], linewidth=1.2,
-                label="first-order fit (with dead time)")
-        t63 = num(rec.get("t63_s"))
-        tc = num(rec["tau_c_s"])
+                label="first-order model with dead time")
+        tc = num(rec.get("tau_c_s"))
         if is_num(tc):
-            ax.axvline(tc, color=F.OKABE_ITO["blue"], linestyle="--", linewidth=0.9,
-                       label="τ_c of the fit (θ + τ)")
-        if is_num(t63):
-            ax.axvline(t63, color=F.OKABE_ITO["green"], linestyle=":", linewidth=1.1,
-                       label="t63 read from the data")
-        x0, k = num(rec["x0_m"]), num(rec["k_m"])
-        ax.axhline((x0 + 0.632 * k) * 1e3, color="#999999", linewidth=0.6, linestyle=":",
-                   label="63.2 % of the fitted travel")
+            ax.axvline(tc, color=F.OKABE_ITO["green"], linestyle=":", linewidth=1.1,
+                       label="τ_c: 63.2 % crossing of the data")
+        if is_num(t_model):
+            ax.axvline(t_model, color=F.OKABE_ITO["blue"], linestyle="--", linewidth=0.9,
+                       label="t63 of the model")
+        if is_num(x0) and is_num(x_end):
+            ax.axhline((x0 + 0.632 * (x_end - x0)) * 1e3, color="#999999", linewidth=0.6,
+                       linestyle=":", label="63.2 % of the travel")
         ax.set_title(f"p_r0 = {num(rec['p_r0_gauge_pa']) / PA_PER_BAR:g} bar, "
                      f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",
                      fontsize=params.font_size_pt)
@@ -464,10 +489,10 @@ FIGURES: list[FigureSpec] = [
                "The higher the initial reservoir pressure, the later and slower the piston "
                "moves after the valve step; colour: p_r0.", build_steps),
     FigureSpec("fig-fit", "Fit diagnostic: data, the first-order fit and its residuals",
-               "Two step runs of the experiment (lowest and highest p_r0): the first-order "
-               "model with dead time, its τ_c = θ + τ, the t63 read from the data, and the "
-               "residuals (bottom). Structure in the residuals is why the intervals are "
-               "widened for autocorrelation (docs/fits.md).", build_fit),
+               "Two step runs of the experiment (lowest and highest p_r0): the data, the "
+               "first-order model with dead time, τ_c read from the data (63.2 % crossing), "
+               "the model's t63, and the model's residuals (bottom) (docs/fits.md).",
+               build_fit),
     FigureSpec("fig-overlay", "Simulation against experiment: piston position in the cyclic "
                "runs (cf. Figs. 2, 3, 9, 11)",
                "Simulation dashed, experiment solid. With the exhaust to the atmosphere the "

@@ -160,9 +160,10 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
     t.note = ("First-order fits of aircap fit (docs/fits.md); only status ok enters the knee. "
               f"Intervals: {fmt(conf, '.0%') if is_num(conf) else 'the'} confidence level of "
               "fit.step.confidence. Censored: " + (
-                  "the response did not reach 63 % inside the record (τ_c is a lower bound)."
+                  "the response did not reach 63 % inside the record: τ_c is above the "
+                  "lower bound shown (≥ T)."
                   if s["censored"].notna().any() else
-                  "not available yet (steps.csv has no censored column)."))
+                  "not available yet (steps.csv has no tau_c_censored column)."))
     if run_id is not None:
         s = s[s["run_id"] == run_id]
     for rec in s.to_dict("records"):
@@ -171,13 +172,12 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
         href = f"#{run_anchor(rid)}" if rid in inputs.meta and run_id is None else None
         src = text(rec.get("source"))
         cens = rec.get("censored")
+        tau = (f"≥ {fmt(rec.get('tau_c_lower_bound_s'), '.2f')}" if str(cens) == "True" else
+               fmt_interval(rec.get("tau_c_s"), rec.get("tau_c_lo_s"), rec.get("tau_c_hi_s")))
         t.rows.append(cells([rid, source_text(src), bar(rec.get("p_s_gauge_pa")),
-                             bar(rec.get("p_r0_gauge_pa")),
-                             fmt_interval(rec.get("tau_c_s"), rec.get("tau_c_lo_s"),
-                                          rec.get("tau_c_hi_s")),
+                             bar(rec.get("p_r0_gauge_pa")), tau,
                              fmt(rec.get("t63_s"), ".2f"), fmt(rec.get("r2"), ".3f"),
-                             DASH if cens is None or (isinstance(cens, float) and math.isnan(cens))
-                             else ("yes" if str(cens).lower() in ("true", "1", "yes") else "no"),
+                             {"True": "yes", "False": "no"}.get(str(cens), DASH),
                              status_text(st), text(rec.get("flags")).replace(";", ", ").replace("_", " "),
                              text(rec.get("reason"))],
                             hrefs={0: href} if href else None,
