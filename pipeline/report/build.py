@@ -146,7 +146,8 @@ def methods_params(raw: dict, reference: dict) -> dict:
             "knee_draws": get("fit", "knee", "null_draws")}
 
 
-VALIDATION_EXTRA_KEYS = ("in_sample", "out_of_sample", "decision", "decision_table")
+VALIDATION_EXTRA_KEYS = ("in_sample", "out_of_sample", "leave_one_supply_out", "decision",
+                         "decision_table")
 
 
 def validation_extra_rows(inputs: Inputs) -> list[tuple[str, str]]:

@@ -277,11 +277,12 @@ def step_table(inputs: Inputs) -> pd.DataFrame | Absent:
 
 
 def paper_rows(inputs: Inputs) -> dict[str, dict]:
-    """validation.json's paper table (paper.after), key -> row ({} when not available)."""
+    """validation.json's paper table (paper.rows, earlier paper.after), key -> row ({} when
+    not available)."""
     v = inputs.validation
     if not isinstance(v, dict) or not isinstance(v.get("paper"), dict):
         return {}
-    rows = v["paper"].get("after")
+    rows = v["paper"].get("rows", v["paper"].get("after"))     # layout of issue 17 / before
     if not isinstance(rows, list):
         return {}
     return {str(r.get("key")): r for r in rows if isinstance(r, dict) and r.get("key")}

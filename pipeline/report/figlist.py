@@ -74,7 +74,7 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
 
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
-    fig, axes = _fig(params, 0.8, 1, len(supplies), sharey=True)
+    fig, axes = _fig(params, 0.75, 1, len(supplies), sharey=True)
     sources = sorted(steps["source"].fillna("").unique(), key=lambda s: (s != "sim", s))
     for ax, ps in zip(axes[0], supplies):
         series = []

@@ -229,7 +229,7 @@ def validation_table(inputs: Inputs) -> Table:
         return t
     v = inputs.validation
     paper = v.get("paper") if isinstance(v.get("paper"), dict) else None
-    rows = paper.get("after") if paper else None
+    rows = paper.get("rows", paper.get("after")) if paper else None
     if isinstance(rows, list) and rows:
         t.note = (f"From validation.json (paper.after): simulation model "
                   f"{v.get('model_variant_after', '')}. Experiment values of source=emulated "
