@@ -200,6 +200,7 @@ stages:
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/stepfit.py

@@ -6,6 +6,7 @@
 #   fonts-dejavu-core (a font for the PDF, so text never falls back to boxes)
 #   libharfbuzz-subset0 (WeasyPrint subsets the PDF's fonts with it; without it fontTools
 #                  does, which is slower; the renderer sets SOURCE_DATE_EPOCH either way)
+#   chromium-headless-shell (the report's browser layout test renders the HTML in it)
 # Needs root (or passwordless sudo) only when something is missing.
 set -euo pipefail
 py=${PY:-$(command -v python3.11 || command -v python3)}
@@ -15,6 +16,7 @@ ldconfig -p 2>/dev/null | grep -q 'libpango-1.0.so' || need+=(libpango-1.0-0 lib
 command -v pdftotext >/dev/null 2>&1 || need+=(poppler-utils)
 fc-list 2>/dev/null | grep -qi dejavu || need+=(fonts-dejavu-core fontconfig)
 ldconfig -p 2>/dev/null | grep -q 'libharfbuzz-subset.so.0' || need+=(libharfbuzz-subset0)
+command -v chromium-headless-shell >/dev/null 2>&1 || command -v chromium >/dev/null 2>&1 || need+=(chromium-headless-shell)
 [ ${#need[@]} -eq 0 ] && exit 0
 echo "aircap: installing system packages: ${need[*]}"
 sudo=""

@@ -16,7 +16,8 @@ import pytest
 from pipeline.errors import ParamsError
 from pipeline.params import build
 from pipeline.report import figures as F
-from pipeline.report.build import build_context, fmt, fmt_interval
+from pipeline.report.build import build_context
+from pipeline.report.cells import fmt, fmt_interval
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import ReportParams
 from pipeline.report.provenance import param_differences
@@ -132,15 +133,27 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     inputs, ctx, html = rendered
     c = _Collect()
     c.feed(html)
-    for sec in ("summary", "inputs", "figures", "results", "runs", "provenance", "contents"):
+    for sec in ("findings", "methods", "results", "appendix", "runs", "provenance", "contents"):
         assert sec in c.ids
+    # page 1 / first screen: the findings come before the contents, the methods and the rest
+    order = [html.index(f'id="{s}"') for s in ("findings", "tab-findings", "fig-tau", "contents",
+                                               "methods", "results", "appendix")]
+    assert order == sorted(order)
     # every figure that has data is an inline SVG (no <img>, no external reference)
-    for fig in ("fig-cmd-res", "fig-chambers", "fig-reservoir", "fig-v-res", "fig-peak-speed",
-                "fig-steps", "fig-tau", "fig-validation"):
+    for fig in ("fig-overlay", "fig-chambers", "fig-cycle", "fig-peak-speed",
+                "fig-steps", "fig-tau", "fig-fit", "fig-validation"):
         assert c.svgs_in.get(fig) == 1, fig
+    assert c.svgs_in.get("fig-v-res", 0) >= 1   # (the run sections' figures follow it)
+    # figures and tables are numbered in body order; the text refers to them by number
+    nums = [int(n) for n in re.findall(r"<b>Figure (\d+)\. ", html)]
+    assert nums == sorted(nums) and nums[0] == 1
+    assert '<a href="#fig-tau">Figure 1</a>' in html and "Table 1. " in html
+    # the appendix is collapsed in the HTML
+    assert html.index("<details") < html.index('id="tab-inventory"') < html.index("</details>")
     assert "<img" not in html and "<link" not in html and "<metadata>" not in html
     assert re.findall(r'(?:src|href)="(?!#)', html) == []       # only links inside the page
     assert "not available: no readable cyclic atmosphere run" in html   # not in this subset
+    assert "fig-stickslip" in c.ids      # the subset has no stick-slip run: said, not drawn
     # inventory: header + one row per file; rejected table names the unknown unit
     assert c.rows["tab-inventory"] == 1 + len(FILES)
     assert "column &#39;pA&#39; has unknown unit [psig]" in html
@@ -151,19 +164,28 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     # knee / C_re numbers of the fit appear as computed (not placeholders)
     knee = processed["knee"]
     row = knee[(knee["status"] == "ok")].iloc[0]
-    c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"], ".3f")
-    assert c_re in html and re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", c_re)
+    c_re = fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"])
+    assert c_re in html and re.search(r"\d\.\d+ \[\d\.\d+, \d\.\d+\]", c_re)
+    # the step table: no row for the rejected file, rows in numeric p_r0 order, tau rounded
+    # to its interval
     steps = processed["steps"]
-    assert c.rows["tab-steps"] == 1 + len(steps)
-    for tau in steps["tau_c_s"].dropna():
-        assert fmt(tau, ".3f") in html
+    read = steps[steps["status"] != "ingest_rejected"]
+    assert len(read) == len(steps) - 1
+    assert c.rows["tab-steps"] == 1 + len(read)
+    step_rows = ctx["tables"]["steps"].rows
+    p_r0 = [float(r[3].text) for r in step_rows]
+    assert p_r0 == sorted(p_r0) and p_r0[:3] == [0.0, 0.5, 1.0]
+    for rec in read.to_dict("records"):
+        assert fmt_interval(rec["tau_c_s"], rec["tau_c_lo_s"], rec["tau_c_hi_s"]) in html
     # strokes of the cyclic run, stick-slip events, validation and calibration tables
     st = pd.read_csv(processed["kinematics"] / "strokes.csv")
     assert c.rows["tab-strokes"] == 1 + len(st)
-    assert c.rows["tab-validation"] == 2 and "22.71 [22.32, 23.1]" in html
+    assert c.rows["tab-validation"] == 2 and "22.71 [22.32, 23.10]" in html
     assert "PASS" in html                                   # 3 pass, 0 fail after calibration
+    # no share above 100 % as a result: the air balance is a check with its tolerance
+    assert "of the supplied air" not in html and "Air balance check" in html
     # synthetic data labelled in the summary, tables and legends
-    assert "SYNTHETIC DATA." in html and "emulated (SYNTHETIC)" in html
+    assert "emulated (SYNTHETIC)" in html and 'class="tag-synthetic">SYNTHETIC' in html
     assert "emulated experiment (SYNTHETIC)" in html        # figure legend text (SVG text)
 
 
@@ -195,13 +217,21 @@ def test_missing_inputs_are_shown_not_available(processed, tmp_path):
     assert "not available: no ingest folder was given" in html
 
 
-def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, rendered):
+@pytest.fixture(scope="module")
+def pdf_html(rendered):
+    """The PDF's HTML (pdf_view, as the stage renders it) and the PDF, rendered once."""
+    from pipeline.report.pdfview import pdf_view
+
+    html = render_html(pdf_view(rendered[1], RP))
+    return html, render_pdf(html)
+
+
+def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_html):
     import io
 
     import pypdf
 
-    _, ctx, html = rendered
-    pdf = render_pdf(html)
+    html, pdf = pdf_html
     assert pdf == render_pdf(html)
     reader = pypdf.PdfReader(io.BytesIO(pdf))
     assert 8 <= len(reader.pages) <= 40
@@ -281,7 +311,7 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
 def test_trends_table_shows_drift_alarms_and_synthetic_labels(tmp_path):
     import pandas as pd
 
-    from pipeline.report.build import trends_table
+    from pipeline.report.tables import trends_table
     from pipeline.report.data import load_inputs
 
     rows = [dict(night=f"2026-12-{d:02d}", source="emulated", rig_id="emu-01", synthetic=True,
@@ -308,22 +338,24 @@ def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
     PDF are dropped; the HTML's context is untouched."""
     import copy
 
-    from pipeline.report.build import pdf_view
+    from pipeline.report.pdfview import pdf_view
 
     _, ctx, html = rendered
     before = copy.deepcopy(ctx["tables"]["steps"])
-    p = build(ReportParams, {"step_supply_gauge_pa": 6.0e5, "pdf_max_table_rows": 6,
+    p = build(ReportParams, {"step_supply_gauge_pa": 6.0e5, "pdf_max_table_rows": 8,
                              "pdf_max_run_sections": 2}, "report")
     view = pdf_view(ctx, p)
     assert ctx["tables"]["steps"] == before and view["medium"] == "pdf"
-    steps = ctx["tables"]["steps"].rows
-    assert len(steps) == 10      # 9 step runs + the rejected file's row
-    cut = view["tables"]["steps"]
-    assert len(cut.rows) == 6 and "PDF: 6 of 10 rows (flagged rows first" in cut.note
-    texts = [[c.text for c in r] for r in steps]       # (links may be dropped: see below)
+    assert len(ctx["tables"]["steps"].rows) == 9   # 9 step runs (the rejected file: no row)
+    assert "PDF: 8 of 9 rows (in order)" in view["tables"]["steps"].note
+    strokes = ctx["tables"]["strokes"].rows        # 21 strokes (12 + step runs), stalls flagged
+    assert len(strokes) == 21
+    cut = view["tables"]["strokes"]
+    assert len(cut.rows) == 8 and "PDF: 8 of 21 rows (flagged rows first" in cut.note
+    texts = [[c.text for c in r] for r in strokes]     # (links may be dropped: see below)
     kept_rows = [texts.index([c.text for c in r]) for r in cut.rows]
-    flagged = [i for i, r in enumerate(steps) if any(c.cls in ("bad", "warn") for c in r)]
-    assert 0 < len(flagged) < 6 and set(flagged) <= set(kept_rows)
+    flagged = [i for i, r in enumerate(strokes) if any(c.cls in ("bad", "warn") for c in r)]
+    assert 0 < len(flagged) < 8 and set(flagged) <= set(kept_rows)
     assert kept_rows == sorted(kept_rows)
     # run sections: 11 files, 2 kept; the rejected CSV is one of them, in inventory order
     assert len(ctx["runs"]) == len(FILES) and len(view["runs"]) == 2
@@ -336,7 +368,8 @@ def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
     assert "2 of 11 input files" in pdf_html and "2 of 11 input files" not in html
     assert pdf_html.count('<section class="run"') == 2 and html.count('<section class="run"') == 11
     # bounds that cut nothing change nothing but the medium
-    same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5))
+    same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5, pdf_max_run_sections=20,
+                                      pdf_max_table_rows=60))
     assert same["tables"] == ctx["tables"] and same["runs"] == ctx["runs"]
     with pytest.raises(ParamsError, match="pdf_max_table_rows"):
         build(ReportParams, {"pdf_max_table_rows": 3}, "report")
@@ -377,3 +410,119 @@ def test_lazy_frames_read_on_use_and_keep_only_a_few(tmp_path):
     assert lf.get("z") is None
     with pytest.raises(KeyError):
         lf["z"]
+
+
+# --------------------------------------------------------------------------- layout, as seen
+
+def _narrow_inventory_column(html: str, col: int = 8, width: str = "0.5%") -> str:
+    """The HTML with one column of the inventory table squeezed (a layout regression)."""
+    start = html.index('id="tab-inventory"')
+    cg = html.index("<colgroup>", start)
+    end = html.index("</colgroup>", cg)
+    cols = re.findall(r'<col style="width: [0-9.]+%">', html[cg:end])
+    cols[col] = f'<col style="width: {width}">'
+    return html[:cg] + "<colgroup>" + "".join(cols) + html[end:]
+
+
+def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
+    """The HTML in headless Chromium at 1400 px: no table cell whose content overflows it,
+    no figure text (legend, label) outside its SVG, no console error, no network request.
+    The same check on a copy with one narrowed column, an error and an outside image must
+    report each of them (the check can fail)."""
+    from pipeline.report.layoutcheck import browser_check, problems
+
+    _, _, html = rendered
+    for width in (1400, 720):      # a wide screen, and about the PDF's text width (184 mm)
+        found = problems(browser_check(html, width_px=width))
+        assert found == [], f"{width} px:\n" + "\n".join(found[:20])
+    bad = _narrow_inventory_column(html).replace(
+        "</body>", '<img src="http://example.invalid/x.png"><script>console.error("boom")'
+                   "</script></body>")
+    r = browser_check(bad)
+    assert any(c["where"] == "tab-inventory" for c in r["cells"]), r["cells"][:3]
+    assert any("boom" in m for m in r["console"]) and r["network"], r
+
+
+def test_pdf_pages_have_no_ink_outside_the_margins(pdf_html):
+    """PDF pages rasterised with pdftoppm: no ink in the outer bands of the margins; a line
+    that cannot wrap runs into the right margin and is found."""
+    from pipeline.report.layoutcheck import pdf_margin_ink
+
+    pdf = pdf_html[1]
+    assert pdf_margin_ink(pdf) == []
+    # page 1 holds the findings (Table 1 and Figure 1); the main body is at most 12 pages
+    import io
+
+    import pypdf
+
+    pages = [re.sub(r"\s+", " ", p.extract_text()) for p in pypdf.PdfReader(io.BytesIO(pdf)).pages]
+    assert "Findings" in pages[0] and "Table 1. Our numbers against the paper" in pages[0]
+    assert "Figure 1. Time constant" in pages[0]
+    first_appendix = next(i for i, t in enumerate(pages) if "Appendix: inventory" in t[:400])
+    assert first_appendix <= 12, f"main body has {first_appendix} pages"
+    wide = render_pdf('<html><head><style>@page { size: A4; margin: 16mm 13mm }</style></head>'
+                      '<body><p style="white-space: nowrap">' + "overflowing " * 60 +
+                      "</p></body></html>")
+    assert pdf_margin_ink(wide) == ["page 1: ink in the right margin"]
+
+
+def test_numbers_are_rounded_to_their_uncertainty():
+    assert fmt_interval(0.7123, 0.1461, 1.2787) == "0.71 [0.15, 1.28]"     # ±0.57 s: 2 digits
+    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.454 [0.425, 0.478]"  # ±0.027
+    assert fmt_interval(0.403, 0.403, 0.403) == "0.403"                    # no spread: no [a, a]
+    assert fmt_interval(181602.0, 170000.0, 191000.0, scale=1e5) == "1.82 [1.70, 1.91]"
+    assert fmt(-0.00001, ".4f") == "0.0000" and fmt(-0.5, ".1f") == "-0.5"
+
+
+def test_verdict_against_the_paper():
+    from pipeline.report.summary import verdict
+
+    assert verdict(0.454, 0.5, lo=0.425, hi=0.4775) == ("differs: -0.05 (-9%)", "differ")
+    assert verdict(0.551, 0.5, lo=0.454, hi=0.582) == ("agrees", "agree")
+    assert verdict(5.0, 7.0, 8.0, spec=".0f", unit=" strokes") == \
+        ("differs: -2 strokes (-29%)", "differ")
+    assert verdict(7.5, 7.0, 8.0) == ("agrees", "agree")                     # inside the range
+    assert verdict(0.3401, 0.34) == ("agrees (to the digits shown)", "agree")
+    assert verdict(0.645, 0.5, allowed=0.1)[1] == "differ"
+    assert verdict(0.341, 0.34, allowed=0.02) == ("agrees (±0.02)", "agree")
+    assert verdict(float("nan"), 0.5) == ("no verdict", "warn")
+
+
+def test_findings_table_sets_each_number_beside_the_paper(rendered):
+    _, ctx, html = rendered
+    s = ctx["summary"]
+    assert s["finding_origins"][0] == "simulation" or len(s["finding_origins"]) == 1
+    quantities = {r.quantity for r in s["finding_rows"]}
+    assert {"C_re; knee p_r0 (bar)", "stop capture at p_r (bar)",
+            "full strokes before the stall", "speed constant up to p_r/P_s"} <= quantities
+    for r in s["finding_rows"]:
+        for c in r.cells:
+            if c is not None and c.cls in ("agree", "differ"):
+                assert c.paper not in ("", "–") and ("agrees" in c.verdict or
+                                                     "differs: " in c.verdict)
+                assert "differs: +0.00" not in c.verdict and "differs: -0.00" not in c.verdict
+    # the 6 bar knee of the fixture, with its interval, beside the paper's 0.50
+    row = [r for r in s["finding_rows"] if r.quantity.startswith("C_re") and "6 bar" in r.condition]
+    assert row and row[0].paper.startswith("≈ 0.50")
+    assert "in the simulation" in s["abstract"] or "on the emulated" in s["abstract"]
+
+
+def test_air_balance_is_a_check_not_a_share():
+    import pandas as pd
+
+    from pipeline.analysis.airbalance import balance_check, cycle_balance, supplied_mass_kg
+
+    x = np.array([0.0, 0.1, 0.2])
+    p = np.array([2e5, 3e5, 4e5])
+    area = np.pi * 0.05 ** 2 / 4
+    m = supplied_mass_kg(x, p, 0, 2, "extend", 0.05, 0.2, 287.0, 293.0)
+    assert m == pytest.approx(4e5 * area * 0.2 / (287.0 * 293.0))
+    assert np.isnan(supplied_mass_kg(x, p, 0, 2, "extend", float("nan"), 0.2, 287.0, 293.0))
+    strokes = pd.DataFrame({"stroke": [0], "direction": ["extend"], "i_start": [0],
+                            "i_end": [2], "stalled": [False], "m_captured_kg": [1.05 * m],
+                            "p_r_end_pa": [2e5]})
+    cyc = cycle_balance(strokes, x, p, p, 0.05, 0.2, 287.0, 293.0)
+    assert len(cyc) == 1 and cyc[0].ratio == pytest.approx(1.05)
+    chk = balance_check(cyc, 0.15)
+    assert chk["passed"] is True and chk["ratio"] == pytest.approx(1.05)
+    assert balance_check(cyc, 0.01)["passed"] is False
