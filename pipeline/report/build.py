@@ -143,7 +143,10 @@ def methods_params(raw: dict, reference: dict) -> dict:
             "knee_grid_pa": get("fit", "knee", "grid_step_pa"),
             "knee_confidence": get("fit", "knee", "confidence"),
             "knee_alpha": get("fit", "knee", "test_alpha"),
-            "knee_draws": get("fit", "knee", "null_draws")}
+            "knee_draws": get("fit", "knee", "null_draws"),
+            "knee_rise_fraction": get("fit", "knee", "rise_fraction"),
+            "knee_flat_fraction": get("fit", "knee", "flat_fraction_of_supply"),
+            "knee_interval_draws": get("fit", "knee", "interval_draws")}
 
 
 VALIDATION_EXTRA_KEYS = ("in_sample", "out_of_sample", "leave_one_supply_out", "decision",

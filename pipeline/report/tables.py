@@ -189,12 +189,14 @@ def knee_table(inputs: Inputs) -> Table:
     t = Table("tab-knee", "Knee of τ_c(p_r0) and C_re per rig and supply pressure",
               ["origin", "rig", "P_s (bar)", "status", "knee p_r0 (bar) [interval]",
                "C_re [interval]", "C_re, absolute pressures [interval]", "critical ratio C_r",
-               "runs used / levels", "p-value of the knee", "reason"],
-              widths=[12, 7, 5, 6, 12, 12, 12, 7, 7, 7, 13],
-              note="Hinge regression with a profile-likelihood knee interval (docs/fits.md). "
-                   "C_re = p_r0(knee) / P_s, both gauge (paper eq. 10); the absolute-pressure "
-                   "ratio is compared with the critical ratio C_r of eq. 2. p-value: sup-F "
-                   "test of a knee against a straight line.")
+               "runs used / levels", "C_re hinge / Kneedle", "reason"],
+              widths=[12, 7, 5, 6, 12, 12, 12, 7, 7, 9, 11],
+              note="Knee: the p_r0 at which the measured τ_c first exceeds its flat-region "
+                   "level by the set fraction, interpolated between levels, censored runs "
+                   "counted; interval by Monte Carlo over the levels' τ_c intervals (none for "
+                   "the deterministic simulation; docs/fits.md). C_re = p_r0(knee) / P_s, both "
+                   "gauge (paper eq. 10); the absolute-pressure ratio is compared with the "
+                   "critical ratio C_r of eq. 2. Hinge regression and Kneedle are cross-checks.")
     k = knee_rows(inputs)
     if k is None:
         t.absent = inputs.knee.reason
@@ -212,7 +214,8 @@ def knee_table(inputs: Inputs) -> Table:
                                           rec.get("c_re_abs_hi")),
                              fmt(rec.get("c_r"), ".3f"),
                              f"{fmt(rec.get('n_used'), '.0f')} / {fmt(rec.get('n_levels'), '.0f')}",
-                             fmt(rec.get("p_value"), ".2g"), text(rec.get("reason"))],
+                             f"{fmt(rec.get('c_re_hinge'), '.3f')} / {fmt(rec.get('c_re_kneedle'), '.3f')}",
+                             text(rec.get("reason"))],
                             cls={3: status_cls(st), 0: source_cls(src)}))
     return t
 

@@ -135,10 +135,11 @@ PAPER_SPECS: tuple[PaperSpec, ...] = (
     PaperSpec("experiment.step.supply_bar", "experiment", "input", None,
               "the step plan: supplies present among the step runs (bar gauge)"),
     PaperSpec("experiment.step.tau_c_definition", "experiment", "definition", None,
-              "tau_c = theta + tau of the first-order-plus-dead-time fit = time to 63.2 % "
-              "(pipeline/analysis/stepfit.py)"),
+              "tau_c = measured time to 63.2 % of the travel to the end stop, model-free "
+              "(pipeline/analysis/stepmeasure.py)"),
     PaperSpec("experiment.step.c_re_definition", "experiment", "definition", None,
-              "knee of the hinge fit of tau_c(p_r0) / P_s, gauge (pipeline/analysis/knee.py)"),
+              "p_r0 where tau_c first exceeds its flat level by fit.knee.rise_fraction, / P_s, "
+              "gauge (pipeline/analysis/knee.py)"),
     PaperSpec("experiment.step.tau_c_flat_until_ratio", "experiment", "duplicate", None,
               "tau_c flat up to the knee: the same number as C_re",
               duplicate_of="experiment.step.c_re"),
