@@ -38,9 +38,6 @@ stages:
       - ingest
     outs:
       - processed/ingest
-      - processed/cache/ingest:
-          persist: true
-          cache: false
   kinematics:
     cmd: aircap kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
     deps:
@@ -68,9 +65,6 @@ stages:
       - parallel
     outs:
       - processed/kinematics
-      - processed/cache/kinematics:
-          persist: true
-          cache: false
   fit:
     cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
     deps:
@@ -97,9 +91,6 @@ stages:
       - parallel
     outs:
       - processed/fit
-      - processed/cache/fit:
-          persist: true
-          cache: false
   validate:
     cmd: >-
       aircap validate processed/ingest --out processed/validation
@@ -143,9 +134,6 @@ stages:
     outs:
       - processed/validation/validation.json
       - processed/validation/plots:
-          cache: false
-      - processed/cache/validate:
-          persist: true
           cache: false
     metrics:
       - processed/validation/metrics.json:
@@ -227,9 +215,6 @@ stages:
     outs:
       - reports/report.html
       - reports/report.pdf
-      - processed/cache/report:
-          persist: true
-          cache: false
 
 plots:
   - tau_c_vs_p_r0:

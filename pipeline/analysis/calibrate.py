@@ -329,7 +329,7 @@ class CalibrationResult:
                 "synthetic": self.synthetic, "n_points": self.n_points, "nfev": self.nfev,
                 "success": self.success, "message": self.message,
                 "rms_scaled_before": self.rms_before, "rms_scaled_after": self.rms_after,
-                "seconds": self.seconds, "estimates": self.estimates,
+                "estimates": self.estimates,
                 "correlation": self.correlation, "residual_phi": self.phi,
                 "variance_inflation": self.inflation, "interval_method": self.interval_method,
                 "bootstrap_blocks": self.n_blocks,

@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"aircap validate: {len(validation['matches'])} experiment runs"
           f"{' (SYNTHETIC)' if validation['synthetic'] else ''}; {vp.model_set}: {b['pass']} pass, "
           f"{b['fail']} fail, {b['n/a']} n/a; calibrated: {a['pass']} pass, {a['fail']} fail, "
-          f"{a['n/a']} n/a; calibration {cal['nfev']} evaluations in {cal['seconds']:.1f} s"
+          f"{a['n/a']} n/a; calibration {cal['nfev']} evaluations"
           f"{' (from the cache)' if args.cache and memo.hits.get('calibrate') else ''} "
           f"-> {args.out}", file=sys.stderr)
     if args.cache:
