@@ -2,7 +2,7 @@
 code's defaults, input file hashes, package versions, and when / on what it ran.
 
 The time shown never comes from the clock: it is SOURCE_DATE_EPOCH when set (the reproducible
-builds convention), else the commit time of HEAD; the data's own times come from the runs'
+builds convention), else the commit time of the newest commit that changed more than dvc.lock; the data's own times come from the runs'
 `started_at` metadata. `collect` runs `git` (read-only); everything else here is pure.
 """
 from __future__ import annotations
@@ -106,8 +106,10 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
             inventory: pd.DataFrame | None, command: str) -> dict:
     """Everything the provenance section shows, as plain values (strings and lists)."""
     repo = Path(repo_dir)
-    commit = _git(repo, "rev-parse", "HEAD")
-    commit_time = _git(repo, "show", "-s", "--format=%ct", "HEAD")
+    # the newest commit that changed anything but dvc.lock: committing the dvc.lock that this
+    # very build produced must not change the report (else no committed dvc.lock can match)
+    code_commit = _git(repo, "log", "-1", "--format=%H %ct", "--", ".", ":(exclude)dvc.lock")
+    commit, commit_time = (code_commit.split() + ["", ""])[:2] if code_commit else ("", "")
     # dvc.lock is rewritten by the very `dvc repro` that builds this report: not a change
     dirty = _git(repo, "status", "--porcelain", "--untracked-files=no", "--", ".",
                  ":(exclude)dvc.lock")
@@ -115,7 +117,7 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
     if sde and sde.strip().isdigit():
         built, built_from = _iso(int(sde)), "SOURCE_DATE_EPOCH"
     elif commit_time and commit_time.isdigit():
-        built, built_from = _iso(int(commit_time)), "commit time of HEAD"
+        built, built_from = _iso(int(commit_time)), "commit time of the newest commit outside dvc.lock"
     else:
         built, built_from = "unknown", "no SOURCE_DATE_EPOCH and no git commit"
     diffs, others = param_differences(params, default_classes())
