@@ -1,15 +1,14 @@
 """Run `dvc repro` as a child process with the virtual environment's bin first on PATH.
 
 The child starts a new session (its own process group, recorded in the job lock) and gets
-SIGTERM if the job dies (Linux PR_SET_PDEATHSIG), so no stage outlives a killed job for long;
+SIGTERM if the job dies (Linux PR_SET_PDEATHSIG through util-linux setpriv), so no stage outlives a killed job for long;
 whatever still runs is stopped by the next job (pipeline.nightly.lock).
 """
 from __future__ import annotations
 
-import ctypes
 import os
 import re
-import signal
+import shutil
 import subprocess
 import sys
 import threading
@@ -22,7 +21,6 @@ from pipeline.nightly.lock import stop_group
 
 _RUNNING = re.compile(r"^Running stage '([^']+)'")
 _SKIPPED = re.compile(r"^Stage '([^']+)' didn't change, skipping")
-_PR_SET_PDEATHSIG = 1
 
 
 @dataclass
@@ -54,9 +52,12 @@ def child_env(extra_path: Path | None = None) -> dict[str, str]:
     return env
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    with_libc = ctypes.CDLL(None, use_errno=True)
-    with_libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+def dying_with_parent(argv: list[str]) -> list[str]:
+    """`argv` run through util-linux `setpriv --pdeathsig TERM` (Linux PR_SET_PDEATHSIG, set
+    in the child and kept across exec), so the command gets SIGTERM when this process dies;
+    `argv` unchanged where setpriv is missing (the next job then stops what is left, lock.py)."""
+    setpriv = shutil.which("setpriv")
+    return [setpriv, "--pdeathsig", "TERM", "--", *argv] if setpriv else list(argv)
 
 
 def stage_names(project: Path) -> list[str]:
@@ -84,10 +85,10 @@ def run_dvc_repro(project: Path, *, args: tuple[str, ...] = (), timeout_s: float
     dvc = venv_bin() / "dvc"
     exe = str(dvc) if dvc.exists() else "dvc"
     t0 = time.monotonic()
-    proc = subprocess.Popen([exe, "repro", *args], cwd=project, env=child_env(),
+    proc = subprocess.Popen(dying_with_parent([exe, "repro", *args]), cwd=project, env=child_env(),
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, bufsize=1,
-                            start_new_session=True, preexec_fn=_die_with_parent)
+                            start_new_session=True)
     result = DvcResult(returncode=-1)
     lines: deque[str] = deque(maxlen=max_lines)
     timer = threading.Timer(timeout_s, lambda: (setattr(result, "timed_out", True),
