@@ -526,3 +526,42 @@ def test_air_balance_is_a_check_not_a_share():
     chk = balance_check(cyc, 0.15)
     assert chk["passed"] is True and chk["ratio"] == pytest.approx(1.05)
     assert balance_check(cyc, 0.01)["passed"] is False
+
+
+def test_decision_and_leave_one_supply_out_tables_show_validation_json():
+    """The decision and leave-one-supply-out sections of validation.json become report tables
+    with their intervals, checks and verdicts; without them the tables say why they are empty."""
+    from pipeline.report.data import Absent, Inputs
+    from pipeline.report.tables import decision_table, loso_table
+
+    def inputs(validation):
+        a = Absent("not given")
+        return Inputs(inventory=a, kin_runs=a, strokes=a, stick_slip=a, steps=a, knee=a,
+                      validation=validation, metrics=a)
+
+    decision = [{"rig_id": "emu-01", "p_s_gauge_pa": 5e5, "stop_gauge_pa": 2.55e5,
+                 "stop_lo_gauge_pa": 2.50e5, "stop_hi_gauge_pa": 2.60e5,
+                 "stop_source": "knee of tau_c(p_r0) (step sweep)", "exergy_stored_share": 0.4256,
+                 "exergy_stored_share_lo": 0.42, "exergy_stored_share_hi": 0.43,
+                 "strokes_captured": 4, "strokes": 12, "peak_speed_worst_drop": 0.017,
+                 "peak_speed_tolerance": 0.05, "peak_speed_check": "pass",
+                 "mass_balance_error": 3.4e-15, "mass_balance_tolerance": 1e-6,
+                 "mass_balance_check": "fail"}]
+    folds = [{"rig_id": "emu-01", "held_out_supply_gauge_pa": 4e5,
+              "trained_on_supply_gauge_pa": [5e5, 6e5],
+              "knee": [{"quantity": "c_re", "experiment": 0.4817, "simulation": 0.4862,
+                        "difference": 0.0046, "allowed": 0.1, "verdict": "fail"}],
+              "tau_c": [{"verdict": "pass"}, {"verdict": "pass"}, {"verdict": "n/a"}]}]
+    v = {"decision": decision, "leave_one_supply_out": {"folds": folds, "note": "n"},
+         "comparisons": {"after": {"counts": {"pass": 7, "fail": 1, "n/a": 0},
+                                   "counts_in_sample": {"pass": 3, "fail": 0, "n/a": 0}}}}
+    d = decision_table(inputs(v))
+    row = [c.text for c in d.rows[0]]
+    assert row[:3] == ["emu-01", "5", "2.550 [2.500, 2.600]"]
+    assert "1.7 %" in row[6] and row[6].endswith("pass") and row[7].endswith("fail")
+    assert d.rows[0][7].cls == "bad" and "out of sample: 7 pass, 1 fail" in d.note
+    assert "in sample (fit quality, not validation): 3 pass" in d.note
+    lo = [c.text for c in loso_table(inputs(v)).rows[0]]
+    assert lo == ["emu-01", "4", "5, 6", "0.482", "0.486", "+0.005 (±0.10)", "fail",
+                  "2 pass, 0 fail, 1 n/a"]
+    assert decision_table(inputs({})).absent and loso_table(inputs({})).absent

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pipeline.memo import Memo, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    short, source_text, status_cls, text)
-from pipeline.report.data import Inputs, validation_extra
+from pipeline.report.data import Inputs
 from pipeline.report.figlist import draw_all, fig_run
 from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_view  # noqa: F401  (the stage imports it from here)
@@ -19,7 +19,7 @@ from pipeline.report.summary import summary
 from pipeline.report import tables as T
 
 # body order of the tables: their numbers follow it (main body first, then the appendix)
-MAIN_TABLES = ("knee",)
+MAIN_TABLES = ("knee", "decision", "loso")
 APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "air",
                    "validation", "calibration", "trends")
 
@@ -95,6 +95,8 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
         "stick_slip": T.stick_slip_table(inputs),
         "steps": T.steps_table(inputs),
         "knee": T.knee_table(inputs),
+        "decision": T.decision_table(inputs),
+        "loso": T.loso_table(inputs),
         "validation": T.validation_table(inputs),
         "calibration": T.calibration_table(inputs),
         "trends": T.trends_table(inputs),
@@ -113,7 +115,6 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
             "tables": tables, "main_tables": list(MAIN_TABLES),
             "appendix_tables": list(APPENDIX_TABLES),
             "methods": methods_params(analysis_params or {}, reference),
-            "validation_extra": validation_extra_rows(inputs),
             "runs": run_sections(inputs, params, memo),
             "provenance": provenance, "medium": "html",
             "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
@@ -147,18 +148,3 @@ def methods_params(raw: dict, reference: dict) -> dict:
             "knee_rise_fraction": get("fit", "knee", "rise_fraction"),
             "knee_flat_fraction": get("fit", "knee", "flat_fraction_of_supply"),
             "knee_interval_draws": get("fit", "knee", "interval_draws")}
-
-
-VALIDATION_EXTRA_KEYS = ("in_sample", "out_of_sample", "leave_one_supply_out", "decision",
-                         "decision_table")
-
-
-def validation_extra_rows(inputs: Inputs) -> list[tuple[str, str]]:
-    """Sections of validation.json the validation issue adds (in/out of sample, decision
-    table), as key / value text; [] while the validation stage does not write them."""
-    out = []
-    for key in VALIDATION_EXTRA_KEYS:
-        v = validation_extra(inputs, key)
-        if v is not None:
-            out.append((key.replace("_", " "), short(v, 400)))
-    return out

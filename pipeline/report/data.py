@@ -286,10 +286,3 @@ def paper_rows(inputs: Inputs) -> dict[str, dict]:
     if not isinstance(rows, list):
         return {}
     return {str(r.get("key")): r for r in rows if isinstance(r, dict) and r.get("key")}
-
-
-def validation_extra(inputs: Inputs, key: str):
-    """An optional top-level section of validation.json (e.g. "decision", "out_of_sample"),
-    or None: the report shows "not available yet" for what the validation does not write."""
-    v = inputs.validation
-    return v.get(key) if isinstance(v, dict) else None

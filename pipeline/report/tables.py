@@ -408,3 +408,83 @@ def air_balance(inputs: Inputs, params: ReportParams) -> tuple[Table, list[dict]
     if not t.rows:
         t.absent = "no cyclic reservoir run with strokes"
     return t, checks
+
+
+def _verdict_counts(c) -> str:
+    if not isinstance(c, dict):
+        return DASH
+    return f"{c.get('pass', 0)} pass, {c.get('fail', 0)} fail, {c.get('n/a', 0)} n/a"
+
+
+def decision_table(inputs: Inputs) -> Table:
+    """validation.json `decision`: per rig and supply where to stop capturing, the stored
+    share of the supplied air's exergy there, and the checks of a run stopped there."""
+    t = Table("tab-decision", "Decision: where to stop capturing, per rig and supply pressure",
+              ["rig", "P_s (bar)", "stop capture at p_r (bar gauge) [interval]", "from",
+               "stored exergy share [interval]", "strokes captured / run",
+               "worst peak-speed drop (check)", "mass balance error (check)"],
+              widths=[8, 6, 17, 17, 15, 9, 14, 14])
+    v = inputs.validation
+    rows = v.get("decision") if isinstance(v, dict) else None
+    if not isinstance(rows, list) or not rows:
+        t.absent = (inputs.validation.reason if isinstance(v, Absent)
+                    else "validation.json holds no decision rows")
+        return t
+    for r in sorted((r for r in rows if isinstance(r, dict)),
+                    key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")))):
+        sc, mc = text(r.get("peak_speed_check")), text(r.get("mass_balance_check"))
+        drop = (f"{fmt(100 * num(r.get('peak_speed_worst_drop')), '.1f')} % of the first "
+                f"(≤ {fmt(100 * num(r.get('peak_speed_tolerance')), '.0f')} %): {sc or DASH}")
+        mass = (f"{fmt(r.get('mass_balance_error'), '.1e')} (≤ "
+                f"{fmt(r.get('mass_balance_tolerance'), '.0e')}): {mc or DASH}")
+        t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
+                             fmt_interval(r.get("stop_gauge_pa"), r.get("stop_lo_gauge_pa"),
+                                          r.get("stop_hi_gauge_pa"), scale=PA_PER_BAR),
+                             text(r.get("stop_source")) or DASH,
+                             fmt_interval(r.get("exergy_stored_share"),
+                                          r.get("exergy_stored_share_lo"),
+                                          r.get("exergy_stored_share_hi")),
+                             f"{fmt(r.get('strokes_captured'), '.0f')} / {fmt(r.get('strokes'), '.0f')}",
+                             drop, mass],
+                            cls={6: status_cls_verdict(sc), 7: status_cls_verdict(mc)}))
+    after = (v.get("comparisons") or {}).get("after") or {}
+    t.note = ("Simulated with each rig's calibrated model: a cyclic run that captures until the "
+              "stop pressure, then vents. Exergy relative to the atmosphere, as a share of the "
+              "supplied air's flow exergy. Validation verdicts after calibration, out of sample: "
+              f"{_verdict_counts(after.get('counts'))}; in sample (fit quality, not validation): "
+              f"{_verdict_counts(after.get('counts_in_sample'))}. Experiment values of "
+              "source=emulated runs are SYNTHETIC.")
+    return t
+
+
+def loso_table(inputs: Inputs) -> Table:
+    """validation.json `leave_one_supply_out`: calibrate on two supplies, predict the third's
+    knee and C_re (every row out of sample)."""
+    t = Table("tab-loso", "Leave one supply out: C_re of a supply the calibration never saw",
+              ["rig", "held-out P_s (bar)", "calibrated on (bar)", "C_re experiment",
+               "C_re predicted", "difference (allowed)", "verdict", "τ_c of the held-out runs"],
+              widths=[8, 9, 11, 11, 11, 16, 8, 26])
+    v = inputs.validation
+    loso = v.get("leave_one_supply_out") if isinstance(v, dict) else None
+    folds = loso.get("folds") if isinstance(loso, dict) else None
+    if not isinstance(folds, list) or not folds:
+        t.absent = (inputs.validation.reason if isinstance(v, Absent)
+                    else "validation.json holds no leave-one-supply-out folds (it needs step "
+                         "sweeps at three or more supplies on one rig)")
+        return t
+    for f in folds:
+        if not isinstance(f, dict):
+            continue
+        c = next((k for k in f.get("knee") or [] if k.get("quantity") == "c_re"), {})
+        taus = [x for x in f.get("tau_c") or [] if isinstance(x, dict)]
+        tc = {k: sum(1 for x in taus if x.get("verdict") == k) for k in ("pass", "fail", "n/a")}
+        vd = text(c.get("verdict"))
+        t.rows.append(cells([text(f.get("rig_id")) or DASH,
+                             bar(f.get("held_out_supply_gauge_pa")),
+                             ", ".join(bar(p) for p in f.get("trained_on_supply_gauge_pa") or []),
+                             fmt(c.get("experiment"), ".3f"), fmt(c.get("simulation"), ".3f"),
+                             f"{fmt(c.get('difference'), '+.3f')} (±{fmt(c.get('allowed'), '.2f')})",
+                             vd or DASH, _verdict_counts(tc)],
+                            cls={6: status_cls_verdict(vd)}))
+    t.note = text(loso.get("note")) if isinstance(loso, dict) else ""
+    return t
