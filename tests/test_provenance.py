@@ -1,5 +1,6 @@
-"""The report's provenance names the newest commit outside dvc.lock, so committing the
-dvc.lock that a `dvc repro` wrote leaves the report (and so that dvc.lock) unchanged."""
+"""The report's provenance names the newest commit that changed code, parameters or inputs,
+so committing the dvc.lock that a `dvc repro` wrote (or docs) leaves the report, and so that
+dvc.lock, unchanged."""
 import subprocess
 
 from pipeline.report.provenance import collect
@@ -17,23 +18,25 @@ def _head(repo):
                           text=True, check=True).stdout.strip()
 
 
-def test_a_commit_of_dvc_lock_alone_does_not_change_the_commit_shown(tmp_path, monkeypatch):
+def test_a_commit_of_dvc_lock_or_docs_does_not_change_the_commit_shown(tmp_path, monkeypatch):
     monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
     _git(tmp_path, "init", "-q")
-    (tmp_path / "code.py").write_text("x = 1\n")
-    _git(tmp_path, "add", "code.py")
+    (tmp_path / "pipeline").mkdir()
+    (tmp_path / "pipeline" / "code.py").write_text("x = 1\n")
+    _git(tmp_path, "add", "pipeline/code.py")
     _git(tmp_path, "commit", "-q", "-m", "code")
     code = _head(tmp_path)
     kw = dict(repo_dir=tmp_path, params_path="params.yaml", params={}, params_sha256="0",
               files=[], inventory=None, command="aircap report")
     first = collect(**kw)
     (tmp_path / "dvc.lock").write_text("stages: {}\n")
-    _git(tmp_path, "add", "dvc.lock")
+    (tmp_path / "README.md").write_text("docs\n")
+    _git(tmp_path, "add", "dvc.lock", "README.md")
     _git(tmp_path, "commit", "-q", "-m", "lock")
     assert _head(tmp_path) != code
     second = collect(**kw)
     assert first["commit"] == second["commit"] == code
     assert first["built"] == second["built"] == "2026-12-01T00:00:00Z"
-    (tmp_path / "code.py").write_text("x = 2\n")
+    (tmp_path / "pipeline" / "code.py").write_text("x = 2\n")
     _git(tmp_path, "commit", "-q", "-am", "more code")
     assert collect(**kw)["commit"] == _head(tmp_path)

@@ -2,7 +2,7 @@
 code's defaults, input file hashes, package versions, and when / on what it ran.
 
 The time shown never comes from the clock: it is SOURCE_DATE_EPOCH when set (the reproducible
-builds convention), else the commit time of the newest commit that changed more than dvc.lock; the data's own times come from the runs'
+builds convention), else the commit time of the newest commit that changed code, parameters or inputs; the data's own times come from the runs'
 `started_at` metadata. `collect` runs `git` (read-only); everything else here is pure.
 """
 from __future__ import annotations
@@ -97,6 +97,12 @@ def package_versions(names=PACKAGES) -> list[tuple[str, str]]:
     return out
 
 
+# what the results are made of; a commit touching only other files (dvc.lock, README, docs,
+# tests, bench) is not shown as the report's commit
+RESULT_PATHS = ("pipeline", "params.yaml", "dvc.yaml", "reference", "raw", "pyproject.toml",
+                "constraints.txt", "Makefile", "scripts")
+
+
 def _iso(ts: float) -> str:
     return dt.datetime.fromtimestamp(ts, tz=dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
@@ -106,9 +112,10 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
             inventory: pd.DataFrame | None, command: str) -> dict:
     """Everything the provenance section shows, as plain values (strings and lists)."""
     repo = Path(repo_dir)
-    # the newest commit that changed anything but dvc.lock: committing the dvc.lock that this
-    # very build produced must not change the report (else no committed dvc.lock can match)
-    code_commit = _git(repo, "log", "-1", "--format=%H %ct", "--", ".", ":(exclude)dvc.lock")
+    # the newest commit that changed what the results are made of (code, parameters, inputs,
+    # set-up): committing the dvc.lock this very build wrote, or docs, must not change the
+    # report, else no committed dvc.lock can match a fresh clone's `make run`
+    code_commit = _git(repo, "log", "-1", "--format=%H %ct", "--", *RESULT_PATHS)
     commit, commit_time = (code_commit.split() + ["", ""])[:2] if code_commit else ("", "")
     # dvc.lock is rewritten by the very `dvc repro` that builds this report: not a change
     dirty = _git(repo, "status", "--porcelain", "--untracked-files=no", "--", ".",
@@ -117,7 +124,7 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
     if sde and sde.strip().isdigit():
         built, built_from = _iso(int(sde)), "SOURCE_DATE_EPOCH"
     elif commit_time and commit_time.isdigit():
-        built, built_from = _iso(int(commit_time)), "commit time of the newest commit outside dvc.lock"
+        built, built_from = _iso(int(commit_time)), "commit time of the newest change to code, parameters or inputs"
     else:
         built, built_from = "unknown", "no SOURCE_DATE_EPOCH and no git commit"
     diffs, others = param_differences(params, default_classes())

@@ -69,7 +69,7 @@ _SPAN_S = 20 * 365 * 86400
 
 def pdf_source_date_epoch(html: str) -> int:
     """The time (s since 1970) stamped into the PDF's fonts: the report's build time from the
-    HTML's provenance (``dcterms.created``: SOURCE_DATE_EPOCH or the time of the newest commit outside dvc.lock),
+    HTML's provenance (``dcterms.created``: SOURCE_DATE_EPOCH or the time of the newest commit to code, parameters or inputs),
     else a fixed time in 2000..2020 derived from the sha256 of the HTML. Never the clock."""
     import datetime as dt
 
