@@ -565,3 +565,11 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
     assert lo == ["emu-01", "4", "5, 6", "0.482", "0.486", "+0.005 (±0.10)", "fail",
                   "2 pass, 0 fail, 1 n/a"]
     assert decision_table(inputs({})).absent and loso_table(inputs({})).absent
+    from pipeline.report.tables import whatif_table
+
+    w = [{"rig_id": "emu-01", "p_s_gauge_pa": 5e5, "reservoir_volume_m3": 0.002,
+          "supply_area_factor": 0.5, "supply_area_m2": 3e-6, "c_re": 0.4737, "c_re_lo": None,
+          "c_re_hi": None, "knee_gauge_pa": 2.37e5, "status": "ok"}]
+    assert [c.text for c in whatif_table(inputs({"whatif": w})).rows[0]] == [
+        "emu-01", "5", "2", "3", "0.5", "0.474", "2.37", "ok"]
+    assert whatif_table(inputs({})).absent
