@@ -28,13 +28,26 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _comm(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/comm") as f:
+            return f.read().strip()
+    except FileNotFoundError:
+        return ""
+
+
 @pytest.mark.skipif(shutil.which("setpriv") is None, reason="util-linux setpriv not installed")
 def test_the_child_gets_sigterm_when_the_job_is_killed():
     parent = subprocess.Popen([sys.executable, "-c", PARENT], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True)
     pid = int(parent.stdout.readline())
     try:
-        assert _alive(pid)
+        # setpriv sets the death signal and then execs the command: kill the parent only once
+        # the command runs (a parent that dies before the prctl leaves no signal to send)
+        deadline = time.monotonic() + 10
+        while _comm(pid) != "sleep" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert _comm(pid) == "sleep"
         parent.kill()
         parent.wait()
         deadline = time.monotonic() + 5
