@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pipeline.memo import Memo, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
-                                   short, source_text, status_cls, text)
+                                   source_text, status_cls, text)
 from pipeline.report.data import Inputs
 from pipeline.report.figlist import draw_all, fig_run
 from pipeline.report.params import ReportParams

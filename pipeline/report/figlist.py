@@ -163,7 +163,7 @@ def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
     rid = most_events_run(inputs)
     if rid is None:
         raise NotAvailable("no cyclic run with stick-slip events (stick_slip.csv)")
-    s, v, src = inputs.samples[rid], inputs.velocity[rid], run_source(inputs, rid)
+    v, src = inputs.velocity[rid], run_source(inputs, rid)
     ev = events(inputs, rid)
     thr = threshold_m_s(inputs)
     fig, axes = _fig(params, 1.6, 2, 1, height_ratios=[1, 1.2])

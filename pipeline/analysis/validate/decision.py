@@ -140,13 +140,11 @@ def with_volume(model: ModelParams, volume_m3: float) -> ModelParams:
     return model.replace(Vr_m3=volume_m3, hose_volume_r_m3=0.0)
 
 
-def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
-               tag: str) -> dict:
-    """C_re of `model` at one supply: a noise-free step sweep p_r0 = 0, step, ... below the
-    supply, fitted and knee-fitted as the fit stage does (interval: the knee fit's)."""
-    levels = np.arange(0.0, supply_gauge_pa, dp.p_r0_step_gauge_pa)
+def sweep_runs(model, supply_gauge_pa: float, dp, tag: str) -> list:
+    """A noise-free simulated step sweep at one supply: p_r0 = 0, step, ... below the supply
+    (validate.decision.p_r0_step_gauge_pa), as Runs the fit stage's code can analyse."""
     runs = []
-    for pr0 in levels:
+    for pr0 in np.arange(0.0, supply_gauge_pa, dp.p_r0_step_gauge_pa):
         spec = RunSpec(run_id=f"{tag}_pr{pr0 / PA_PER_BAR:g}", scenario="whatif",
                        experiment="step", exhaust="reservoir",
                        supply_gauge_pa=float(supply_gauge_pa),
@@ -154,14 +152,21 @@ def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, f
                        sample_rate_hz=dp.step_sample_rate_hz)
         meta, samples = sim_run(model, spec)
         runs.append(Run(meta, samples))
-    steps = steps_table(runs, fit.step)
+    return runs
+
+
+def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
+               tag: str) -> dict:
+    """C_re of `model` at one supply: a noise-free step sweep p_r0 = 0, step, ... below the
+    supply, fitted and knee-fitted as the fit stage does (interval: the knee fit's)."""
+    steps = steps_table(sweep_runs(model, supply_gauge_pa, dp, tag), fit.step)
     steps["source"] = SIM_SOURCE
     steps["rig_id"] = "whatif"
     k = knees(steps, fit)
     r = k.iloc[0].to_dict() if len(k) else {"status": "no_data", "reason": "no runs"}
     return {"c_re": r.get("c_re", math.nan), "c_re_lo": r.get("c_re_lo", math.nan),
             "c_re_hi": r.get("c_re_hi", math.nan), "knee_gauge_pa": r.get("knee_gauge_pa", math.nan),
-            "status": r.get("status"), "reason": r.get("reason", ""), "n_levels": int(levels.size)}
+            "status": r.get("status"), "reason": r.get("reason", ""), "n_levels": int(len(steps))}
 
 
 def whatif_table(model: ModelParams, supply_gauge_pa: float, measured_volume_m3: float,
@@ -208,16 +213,7 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     levels = np.arange(0.0, supply_gauge_pa, dp.p_r0_step_gauge_pa)
 
     def curve(model) -> tuple[np.ndarray, np.ndarray]:
-        runs = []
-        for pr0 in levels:
-            spec = RunSpec(run_id=f"cre_pr{pr0 / PA_PER_BAR:g}", scenario="whatif",
-                           experiment="step", exhaust="reservoir",
-                           supply_gauge_pa=float(supply_gauge_pa),
-                           reservoir_initial_gauge_pa=float(pr0), t_end_s=dp.t_end_s,
-                           sample_rate_hz=dp.step_sample_rate_hz)
-            meta, samples = sim_run(model, spec)
-            runs.append(Run(meta, samples))
-        st = steps_table(runs, fit.step)
+        st = steps_table(sweep_runs(model, supply_gauge_pa, dp, "cre"), fit.step)
         ok = (st["status"] == "ok").to_numpy()
         tau = np.where(ok, st["tau_c_s"].to_numpy(float), np.nan)
         se = np.where(ok, st["se_tau_c_s"].to_numpy(float), np.nan)
