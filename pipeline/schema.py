@@ -128,6 +128,15 @@ def validate_samples(df: pd.DataFrame, *, where: str = "samples") -> pd.DataFram
     return df
 
 
+def first_seconds(samples: pd.DataFrame, duration_s: float) -> pd.DataFrame:
+    """The first `duration_s` of a sample table (t_s increasing): the rows with
+    t_s <= t_s[0] + duration_s; the table itself when it is no longer than that."""
+    t = samples["t_s"].to_numpy(float)
+    if not t.size or t[-1] - t[0] <= duration_s:
+        return samples
+    return samples.iloc[:int(np.searchsorted(t, t[0] + duration_s, side="right"))]
+
+
 def samples_frame(t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve) -> pd.DataFrame:
     """Build a sample table with the schema's column order and dtypes from 1-D arrays."""
     arrays = {"t_s": t_s, "x_m": x_m, "p_a_pa": p_a_pa, "p_b_pa": p_b_pa, "p_r_pa": p_r_pa,

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_bytes
-from pipeline.schema import validate_samples
+from pipeline.schema import first_seconds, validate_samples
 
 META_KEY = b"aircap.run"
 
@@ -46,6 +46,67 @@ def read_run(path: str | Path) -> tuple[dict[str, str], pd.DataFrame]:
     meta = json.loads(raw)
     samples = table.to_pandas()
     return meta, validate_samples(samples, where=str(path))
+
+
+def _opened(path: str | Path) -> pq.ParquetFile:
+    try:
+        return pq.ParquetFile(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
+
+
+def _t_stats(pf: pq.ParquetFile) -> list[tuple[float, float]] | None:
+    """(min, max) of t_s per row group from the footer's statistics; None where any is
+    missing (a file written without statistics: the caller reads the column)."""
+    md = pf.metadata
+    names = [md.schema.column(i).name for i in range(md.num_columns)]
+    if "t_s" not in names:
+        return None
+    col = names.index("t_s")
+    out = []
+    for g in range(md.num_row_groups):
+        st = md.row_group(g).column(col).statistics
+        if st is None or not st.has_min_max:
+            return None
+        out.append((float(st.min), float(st.max)))
+    return out
+
+
+def read_run_span_s(path: str | Path) -> float:
+    """t_s[-1] - t_s[0] of a run written by `write_run`, from the footer's row-group statistics
+    (t_s increases: write_run validates it), without reading the samples; from the t_s
+    column where the statistics are missing. Raises InputFileError for an unreadable file."""
+    pf = _opened(path)
+    stats = _t_stats(pf)
+    if stats is None:
+        try:
+            t = pf.read(columns=["t_s"]).column("t_s").to_numpy()
+        except (OSError, KeyError, pa.ArrowException) as exc:
+            raise InputFileError(path, f"no readable t_s column ({exc})") from None
+        return float(t[-1] - t[0]) if t.size else 0.0
+    return stats[-1][1] - stats[0][0] if stats else 0.0
+
+
+def read_run_head(path: str | Path, duration_s: float) -> tuple[dict[str, str], pd.DataFrame]:
+    """Like `read_run`, but only the first `duration_s` of the run (schema.first_seconds):
+    only the row groups that hold it are read and decompressed (footer statistics of t_s).
+    A long run's comparison window costs a fraction of the file. Raises InputFileError."""
+    pf = _opened(path)
+    raw = (pf.schema_arrow.metadata or {}).get(META_KEY)
+    if raw is None:
+        raise InputFileError(path, "Parquet file has no aircap run metadata")
+    stats = _t_stats(pf)
+    try:
+        if stats:
+            end = stats[0][0] + duration_s
+            n = next((g + 1 for g, (_, hi) in enumerate(stats) if hi >= end), len(stats))
+            table = pf.read_row_groups(list(range(n)))
+        else:
+            table = pf.read()
+    except (OSError, pa.ArrowException) as exc:
+        raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
+    samples = first_seconds(table.to_pandas(), duration_s)
+    return json.loads(raw), validate_samples(samples, where=str(path))
 
 
 def read_run_meta(path: str | Path) -> dict[str, str]:

@@ -27,7 +27,8 @@ import pandas as pd
 from pipeline.cachedir import touch
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_text, file_sha256, place_file
-from pipeline.formats.parquet import read_run, read_run_meta, write_run
+from pipeline.formats.parquet import (read_run, read_run_head, read_run_meta, read_run_span_s,
+                                     write_run)
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
 from pipeline.ingest.inventory import (inventory_frame, meta_fields, read_inventory,
@@ -365,6 +366,15 @@ class StoredRun:
     def samples(self) -> pd.DataFrame:
         """The validated sample table (read now). Raises InputFileError / SchemaError."""
         return read_run(self.path)[1]
+
+    def span_s(self) -> float:
+        """t_s[-1] - t_s[0] from the file's footer (the samples are not read)."""
+        return read_run_span_s(self.path)
+
+    def head(self, duration_s: float) -> pd.DataFrame:
+        """The first duration_s of the samples (schema.first_seconds), reading only the
+        row groups that hold them."""
+        return read_run_head(self.path, duration_s)[1]
 
 
 def stored_runs(out_dir: str | Path, *, statuses: tuple[str, ...] = (OK, RECOVERED)

@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.schema import first_seconds
+
 
 def finite(v: Any) -> bool:
     """Whether `v` is (or reads as, e.g. YAML's "5.0e5") a finite number."""
@@ -53,3 +55,12 @@ class Run:
 
     meta: dict
     samples: pd.DataFrame
+
+    def span_s(self) -> float:
+        """t_s[-1] - t_s[0] (0 for an empty table)."""
+        t = self.samples["t_s"].to_numpy(float)
+        return float(t[-1] - t[0]) if t.size else 0.0
+
+    def head(self, duration_s: float) -> pd.DataFrame:
+        """The first duration_s of the samples (schema.first_seconds)."""
+        return first_seconds(self.samples, duration_s)

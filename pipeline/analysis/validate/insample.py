@@ -63,8 +63,12 @@ def not_calibrated(start: ModelParams, cp: CalibrationParams, why: str) -> Calib
 def calibration_task(start: ModelParams, sel: list[Run], cp: CalibrationParams) -> tuple:
     """(start model for the rig, resampled calibration runs, params): what calibrate needs,
     picklable, small (the runs are resampled to cp.sample_rate_hz)."""
-    cal_runs = [calibration_run(e.meta, e.samples, spec_for_run(e.meta, e.samples),
-                                cp.sample_rate_hz, cp.max_duration_s) for e in sel]
+    cal_runs = []
+    for e in sel:
+        # with max_duration_s only that much of a run is fitted: only that much is read
+        samples = e.head(cp.max_duration_s) if cp.max_duration_s else e.samples
+        cal_runs.append(calibration_run(e.meta, samples, spec_for_run(e.meta, samples),
+                                        cp.sample_rate_hz, cp.max_duration_s))
     # bounds as a plain dict: params.build freezes mappings (mappingproxy cannot be pickled to
     # a worker process); equal content, so the same memo key
     plain = dataclasses.replace(cp, parameters=dict(cp.parameters))

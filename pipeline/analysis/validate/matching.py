@@ -125,15 +125,12 @@ def sim_run(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None =
 def longest(runs: list[Run]) -> list[Run]:
     """One run per scenario key: the longest in time (a truncated copy drops out)."""
     best: dict = {}
-
-    def span(r: Run) -> float:
-        t = r.samples["t_s"].to_numpy(float)
-        return float(t[-1] - t[0]) if t.size else 0.0
     for r in runs:
         k = tuple(str(v) for v in scenario_key(r.meta).values())
-        if k not in best or span(r) > span(best[k]):
-            best[k] = r
-    return list(best.values())
+        span = r.span_s()       # a stored run answers from its file's footer
+        if k not in best or span > best[k][1]:
+            best[k] = (r, span)
+    return [r for r, _ in best.values()]
 
 
 def scenario_label(key: dict) -> str:

@@ -22,7 +22,7 @@ from pipeline.analysis.validate.traces import compare_traces, trace_comparison
 from pipeline.errors import AircapError
 from pipeline.memo import Memo, content_key, no_memo
 from pipeline.model.params import ModelParams
-from pipeline.schema import SIM_SOURCE, is_synthetic
+from pipeline.schema import SIM_SOURCE, first_seconds, is_synthetic
 
 
 def steps_table(runs: list[Run], step_params) -> pd.DataFrame:
@@ -68,11 +68,9 @@ def _pair_results(e_meta: dict, e_samples: pd.DataFrame, s_meta: dict, s_samples
 
 def compared_window(samples: pd.DataFrame, max_duration_s: float) -> pd.DataFrame:
     """The part of a run the comparison uses: its first max_duration_s (a long cyclic run
-    repeats its cycles; the capture and the stop happen early). The whole run if shorter."""
-    t = samples["t_s"].to_numpy(float)
-    if not t.size or t[-1] - t[0] <= max_duration_s:
-        return samples
-    return samples.iloc[:int(np.searchsorted(t, t[0] + max_duration_s, side="right"))]
+    repeats its cycles; the capture and the stop happen early). The whole run if shorter.
+    A run read from the ingest reads only that part (Run.head / StoredRun.head)."""
+    return first_seconds(samples, max_duration_s)
 
 
 def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
@@ -95,7 +93,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
     # worker process) and the caller adds them up
     memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
     try:
-        e_samples = compared_window(e.samples, max_duration_s)   # read once here
+        e_samples = e.head(max_duration_s)   # read once here, only the window
         de = content_key(e.meta, e_samples)
         if isinstance(partner, OnDemand):
             model = model_for_run(partner.model, e.meta)
@@ -105,7 +103,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
             def partner_data():
                 return sim_run(model, spec)
         else:
-            s_samples = compared_window(partner.samples, max_duration_s)
+            s_samples = partner.head(max_duration_s)
             ds = content_key(partner.meta, s_samples)
 
             def partner_data():

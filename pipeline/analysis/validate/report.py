@@ -246,7 +246,8 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
             cyc_run, cyc = cyclic.get(ps, (None, None))
             stop = stop_pressure(knee_rows.get(ps), cyc)
             if cyc_run is not None:
-                spec = spec_for_run(cyc_run.meta, cyc_run.samples)
+                # a long run repeats its cycles: its first compare_max_duration_s, as compared
+                spec = spec_for_run(cyc_run.meta, cyc_run.head(vp.compare_max_duration_s))
             else:
                 spec = dataclasses.replace(table1_specs["reservoir"], supply_gauge_pa=float(ps),
                                            run_id=f"decision_{rig}_ps{ps / PA_PER_BAR:g}")
