@@ -212,8 +212,22 @@ def run_job(proj: Path, drop: Path, workers: int) -> dict:
             m = re.match(r"aircap report: .* in ([0-9.]+) s;", ln)
             if m:
                 report_s = float(m.group(1))
+    stages = {}
+    try:      # seconds per stage (nightly.json dvc.stage_seconds; not written by older code)
+        import json
+        stages = json.loads((proj / "reports" / "nightly.json").read_text())["dvc"].get(
+            "stage_seconds", {})
+    except (OSError, ValueError, KeyError):
+        pass
     return {"wall_s": wall, "max_process_mb": int(line[1]) / 1024, "tree_peak_mb": peak[0] / 2**20,
-            "status": code_rc, "last": err.strip().splitlines()[-2], "report_s": report_s}
+            "status": code_rc, "last": err.strip().splitlines()[-2], "report_s": report_s,
+            "stages": stages}
+
+
+def stage_text(res: dict) -> str:
+    """"stages: ingest 12.1, kinematics 9.8, ..." in dvc's order of the night ("" if unknown)."""
+    st = res.get("stages") or {}
+    return ("; stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in st.items())) if st else ""
 
 
 def _git(*args: str) -> str:
@@ -249,7 +263,7 @@ def compare_commits(args, work: Path) -> int:
                   f"{res['wall_s'] / log_hours:.1f} s per log-hour (report stage "
                   f"{res['report_s']:.1f} s), largest process {res['max_process_mb']:.0f} MB, "
                   f"job tree peak {res['tree_peak_mb']:.0f} MB, load "
-                  f"{os.getloadavg()[0]:.2f} | {res['last']}", flush=True)
+                  f"{os.getloadavg()[0]:.2f} | {res['last']}{stage_text(res)}", flush=True)
     half = max(args.files // 2, 1)
     halves = {}
     for name, commit in codes:

@@ -157,6 +157,8 @@ def test_first_night_takes_in_analyses_and_reports(reference):
     assert len(bad) == 1 and "unknown unit [psig]" in bad[0]["reason"]
     assert all(f["synthetic"] for f in s["files"] if f["status"] == "ok")
     assert s["dvc"]["stages_run"] == ["ingest", "fit"] and s["dvc"]["returncode"] == 0
+    st = s["dvc"]["stage_seconds"]          # where the night went, stage by stage
+    assert sorted(st) == ["fit", "ingest"] and all(0 < v <= s["dvc"]["seconds"] for v in st.values())
     assert list(drop.iterdir()) == []
     assert len(list((proj / "raw/nightly" / NIGHT).glob("*.csv"))) == 7
     trends = pd.read_csv(proj / "processed/history/trends.csv")
@@ -177,6 +179,7 @@ def test_first_night_takes_in_analyses_and_reports(reference):
     assert again.returncode == 0, again.stderr
     s2 = json.loads((proj / "reports/nightly.json").read_text())
     assert s2["counts"]["new"] == 0 and s2["dvc"]["stages_run"] == []
+    assert s2["dvc"]["stage_seconds"] == {}
     assert s2["counts"]["runs_total"] == 6
 
 

@@ -33,6 +33,9 @@ class DvcResult:
     seconds: float = 0.0
     lines: list[str] = field(default_factory=list)
     timed_out: bool = False
+    # seconds from each stage's start to the next stage's start (or dvc's end): its command
+    # plus dvc's hashing of its outputs; only stages that ran
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
     def tail(self, n: int = 20) -> str:
         return "\n".join(self.lines[-n:])
@@ -98,18 +101,29 @@ def run_dvc_repro(project: Path, *, args: tuple[str, ...] = (), timeout_s: float
             on_child(proc.pid)
         timer.start()
         assert proc.stdout is not None
+        running: tuple[str, float] | None = None
+
+        def ended(now: float) -> None:
+            if running is not None:
+                result.stage_seconds[running[0]] = round(now - running[1], 3)
         for line in proc.stdout:
             line = line.rstrip("\n")
             lines.append(line)
             if m := _RUNNING.match(line):
+                now = time.monotonic()
+                ended(now)
+                running = (m.group(1), now)
                 result.stages_run.append(m.group(1))
                 if on_stage is not None:
                     on_stage(m.group(1), True)
             elif m := _SKIPPED.match(line):
+                ended(time.monotonic())
+                running = None
                 result.stages_skipped.append(m.group(1))
                 if on_stage is not None:
                     on_stage(m.group(1), False)
         result.returncode = proc.wait()
+        ended(time.monotonic())
     except BaseException:
         stop_group(proc.pid)
         proc.wait()

@@ -346,7 +346,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
                 atomic_write_text(log_path, "\n".join(res.lines) + "\n")
             summary["dvc"] = {"returncode": res.returncode, "stages_run": res.stages_run,
                               "stages_skipped": res.stages_skipped,
-                              "seconds": round(res.seconds, 3), "timed_out": res.timed_out,
+                              "seconds": round(res.seconds, 3),
+                              "stage_seconds": res.stage_seconds, "timed_out": res.timed_out,
                               "log": str(log_path.relative_to(project))}
             if res.returncode != 0:
                 disk = any("No space left" in line for line in res.lines)
