@@ -101,17 +101,21 @@ def check_metadata(meta: dict[str, str], *, max_run_id_chars: int = RUN_ID_MAX_C
     return meta
 
 
-def validate_samples(df: pd.DataFrame, *, where: str = "samples") -> pd.DataFrame:
+def validate_samples(df: pd.DataFrame, *, where: str = "samples",
+                     columns: tuple[str, ...] = SAMPLE_COLUMN_NAMES) -> pd.DataFrame:
     """Check a sample table against `SAMPLE_COLUMNS`; return it unchanged.
 
     Checks column set and order, dtypes, that `t_s` is finite and strictly increasing, that
-    non-nullable columns have no NaN and that `valve` is 0 or 1. Raises SchemaError naming
-    `where`, the column and the problem.
+    non-nullable columns have no NaN and that `valve` is 0 or 1. `columns`: a table read with
+    only these (t_s among them, in schema order) is checked as far as it goes. Raises
+    SchemaError naming `where`, the column and the problem.
     """
     names = tuple(df.columns)
-    if names != SAMPLE_COLUMN_NAMES:
-        raise SchemaError(f"{where}: columns {names}; expected {SAMPLE_COLUMN_NAMES}")
+    if names != columns:
+        raise SchemaError(f"{where}: columns {names}; expected {columns}")
     for col in SAMPLE_COLUMNS:
+        if col.name not in names:
+            continue
         if str(df[col.name].dtype) != col.dtype:
             raise SchemaError(f"{where}: column {col.name} has dtype {df[col.name].dtype}; "
                               f"expected {col.dtype}")
@@ -122,7 +126,7 @@ def validate_samples(df: pd.DataFrame, *, where: str = "samples") -> pd.DataFram
         raise SchemaError(f"{where}: column t_s has non-finite values")
     if t.size > 1 and not np.all(np.diff(t) > 0):
         raise SchemaError(f"{where}: column t_s is not strictly increasing")
-    v = df["valve"].to_numpy()
+    v = df["valve"].to_numpy() if "valve" in names else np.zeros(0)
     if v.size and not np.isin(v, (0, 1)).all():
         raise SchemaError(f"{where}: column valve has values other than 0 and 1")
     return df

@@ -79,3 +79,14 @@ def test_unreadable_files_are_input_errors(tmp_path):
     pq.write_table(pa.table({"t_s": [0.0, 1.0]}), plain)
     with pytest.raises(InputFileError, match="no aircap run metadata"):
         P.read_run_head(plain, 1.0)
+
+
+def test_read_run_with_only_some_columns(long_run):
+    path, s = long_run
+    meta, part = P.read_run(path, columns=("valve", "t_s", "x_m"))      # any order asked
+    assert tuple(part.columns) == ("t_s", "x_m", "valve") and meta == META
+    pd.testing.assert_frame_equal(part, P.read_run(path)[1][["t_s", "x_m", "valve"]])
+    with pytest.raises(ValueError, match="expected t_s"):
+        P.read_run(path, columns=("x_m",))
+    with pytest.raises(ValueError, match="expected t_s"):
+        P.read_run(path, columns=("t_s", "x_mm"))

@@ -70,6 +70,9 @@ def _meta_float(meta: dict[str, str], key: str) -> float:
                             f"number") from None
 
 
+USED_SAMPLE_COLUMNS = ("t_s", "x_m", "p_r_pa", "valve")   # what kinematics_for_run reads
+
+
 def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
                        params: KinematicsParams) -> RunKinematics:
     """Velocity, strokes and stick-slip events of one normalized run.

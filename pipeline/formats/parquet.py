@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_bytes
-from pipeline.schema import first_seconds, validate_samples
+from pipeline.schema import SAMPLE_COLUMN_NAMES, first_seconds, validate_samples
 
 META_KEY = b"aircap.run"
 
@@ -31,21 +31,32 @@ def write_run(path: str | Path, meta: dict[str, str], samples: pd.DataFrame) -> 
     atomic_write_bytes(path, buf.getvalue())
 
 
-def read_run(path: str | Path) -> tuple[dict[str, str], pd.DataFrame]:
+def read_run(path: str | Path, columns: tuple[str, ...] | None = None
+             ) -> tuple[dict[str, str], pd.DataFrame]:
     """Read a run written by `write_run`; return (metadata, validated sample table).
 
+    columns: only these sample columns (in schema order, t_s among them), e.g. what an
+    analysis uses of a long run; the others are neither read nor decompressed.
     Raises InputFileError if the file is not such a Parquet file.
     """
+    if columns is not None:
+        wanted = set(columns)
+        columns = tuple(c for c in SAMPLE_COLUMN_NAMES if c in wanted)
+        if "t_s" not in wanted or len(columns) != len(wanted):
+            raise ValueError(f"read_run columns {sorted(wanted)}: expected t_s and names of "
+                             f"{SAMPLE_COLUMN_NAMES}")
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(path, columns=None if columns is None else list(columns))
     except (OSError, pa.ArrowException) as exc:
         raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
     raw = (table.schema.metadata or {}).get(META_KEY)
     if raw is None:
         raise InputFileError(path, "Parquet file has no aircap run metadata")
     meta = json.loads(raw)
-    samples = table.to_pandas()
-    return meta, validate_samples(samples, where=str(path))
+    # split_blocks: one numpy array per column, not one consolidated copy of all floats
+    samples = table.to_pandas(split_blocks=True)
+    return meta, validate_samples(samples, where=str(path),
+                                  columns=SAMPLE_COLUMN_NAMES if columns is None else columns)
 
 
 def _opened(path: str | Path) -> pq.ParquetFile:
@@ -105,7 +116,7 @@ def read_run_head(path: str | Path, duration_s: float) -> tuple[dict[str, str], 
             table = pf.read()
     except (OSError, pa.ArrowException) as exc:
         raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
-    samples = first_seconds(table.to_pandas(), duration_s)
+    samples = first_seconds(table.to_pandas(split_blocks=True), duration_s)
     return json.loads(raw), validate_samples(samples, where=str(path))
 
 

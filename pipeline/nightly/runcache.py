@@ -81,6 +81,12 @@ class RunCache:
         atomic_write_bytes(path, data)
         return path
 
+    def place(self, key: str, name: str, src: str | Path) -> Path:
+        """Store the file `src` as part `name` (hard link, else copy; atomic)."""
+        path = self._path(key, name)
+        place_file(src, path)
+        return path
+
     def file(self, key: str, name: str) -> Path | None:
         path = self._path(key, name)
         return path if path.is_file() else None

@@ -26,8 +26,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.ingest.inventory import read_inventory_table
-from pipeline.analysis.kinematics import (RUN_COLUMNS, KinematicsParams, RunKinematics,
-                                          kinematics_for_run, kinematics_params)
+from pipeline.analysis.kinematics import (RUN_COLUMNS, USED_SAMPLE_COLUMNS, KinematicsParams,
+                                          RunKinematics, kinematics_for_run, kinematics_params)
 from pipeline.analysis.stickslip import EVENT_COLUMNS
 from pipeline.analysis.strokes import STROKE_COLUMNS
 from pipeline.errors import AircapError, ParamsError
@@ -94,11 +94,13 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
         if all(parts) and cache.link_file(key, "velocity.parquet", velocity_path):
             strokes, events, summary = (pd.read_parquet(p) for p in parts)
             return strokes, events, summary.to_dict("records")[0]
-    meta, samples = read_run(run_path)
+    meta, samples = read_run(run_path, columns=USED_SAMPLE_COLUMNS)   # only what it uses
     rk = kinematics_for_run(meta, samples, params)
     write_velocity(velocity_path, rk)
     if key is not None:
-        cache.put_file(key, "velocity.parquet", velocity_path.read_bytes())
+        # the output file itself goes into the cache (a hard link; a copy across file
+        # systems), not a second write of its bytes: a one-hour run's table is 44 MB
+        cache.place(key, "velocity.parquet", velocity_path)
         cache.put_file(key, "strokes.parquet", _parquet_bytes(rk.strokes))
         cache.put_file(key, "events.parquet", _parquet_bytes(rk.events))
         cache.put_file(key, "summary.parquet", _parquet_bytes(pd.DataFrame([rk.summary])))
