@@ -110,6 +110,41 @@ def test_validate_pairs_are_identical_serial_pool_and_cluster(ingested, cluster)
     assert rows(ex) == serial
 
 
+def test_report_run_figures_are_identical_serial_pool_and_cluster(ingested, cluster, tmp_path):
+    """The report's per-run figures drawn in-process, in the pool and on dask workers (each
+    from its files, by path and sha256): the same SVG bytes; an unreadable velocity file is
+    that run's problem, not a failed report."""
+    from pipeline.report.build import run_sections
+    from pipeline.report.data import load_inputs
+    from pipeline.report.params import report_params
+
+    import shutil
+
+    ing, kin = tmp_path / "ing", tmp_path / "kin"
+    shutil.copytree(ingested, ing)
+    assert main(["kinematics", str(ing), "--out", str(kin), "--params",
+                 str(ROOT / "params.yaml"), "--exit-zero"]) == 0
+    inputs = load_inputs(ing, kin, None, None)
+    # damaged after the report's inputs were listed: found by the worker that reads it
+    (ing / "runs" / "emu-01_20261212T0300_cyclic_atmosphere.parquet").write_bytes(b"damaged")
+    rp = report_params(PARAMS)
+    ex, _ = cluster
+
+    def figures(mapper):
+        return [(s["run_id"], s["figure"], s["problem"])
+                for s in run_sections(inputs, rp, mapper=mapper)]
+
+    serial = figures(map)
+    drawn = [f for f in serial if f[1]]
+    assert [r for r, _, _ in drawn] == ["emu-02_20261212T0402_cyclic_reservoir"]
+    assert drawn[0][1].lstrip().startswith("<svg")
+    bad = next(f for f in serial if f[0] == "emu-01_20261212T0300_cyclic_atmosphere")
+    assert bad[1] is None and "figure not drawn" in bad[2] and "Parquet" in bad[2]
+    with E.open_executor(PP, scheduler=E.PROCESSES) as pool:
+        assert figures(pool) == serial
+    assert figures(ex) == serial
+
+
 def _square(x: int) -> int:
     return x * x
 

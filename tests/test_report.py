@@ -296,7 +296,8 @@ def test_stage_writes_html_and_exit_codes(processed, tmp_path, params):
                               fit=str(processed["fit"]), validation=None, trends=None,
                               reference=str(ROOT / "reference" / "paper-reference.yaml"),
                               html=str(tmp_path / "out" / "r.html"), pdf=None,
-                              params=str(params_path), set=[], exit_zero=False, cache=None)
+                              params=str(params_path), set=[], exit_zero=False, cache=None,
+                              scheduler=None)
     assert stage.run(args) == 1                   # kinematics and validation not given
     html = (tmp_path / "out" / "r.html").read_text()
     assert "report.run_figures" in html           # differs from the default (true)

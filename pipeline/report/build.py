@@ -12,7 +12,9 @@ from pipeline.memo import Memo, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    source_text, status_cls, text)
 from pipeline.report.data import Inputs
-from pipeline.report.figlist import draw_all, fig_run
+import functools
+
+from pipeline.report.figlist import draw_all, draw_run_figure, run_figure_task
 from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_view  # noqa: F401  (the stage imports it from here)
 from pipeline.report.summary import summary
@@ -24,13 +26,16 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
                    "validation", "calibration", "whatif", "trends")
 
 
-def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo) -> list[dict]:
-    """One detail section per inventory row (rejected files included)."""
+def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
+                 mapper=map) -> list[dict]:
+    """One detail section per inventory row (rejected files included). The per-run figures
+    are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
+    dask cluster), each from its files, and cached in `memo`."""
     inv = frame_or(inputs.inventory)
     if inv is None:
         return []
     kr = frame_or(inputs.kin_runs)
-    out = []
+    out, figures = [], []
     for i, rec in enumerate(inv.to_dict("records")):
         rid = text(rec.get("run_id"))
         src = text(rec.get("source"))
@@ -52,7 +57,9 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo) -> 
                "problem": inputs.run_problems.get(rid, ""), "figure": None, "tables": []}
         if rid and rec.get("status") != "rejected":
             if params.run_figures and text(rec.get("experiment")) != "step":
-                sec["figure"] = fig_run(inputs, params, rid, i, memo)
+                task = run_figure_task(inputs, params, rid, i)
+                if task is not None:
+                    figures.append((sec, task))
             if text(rec.get("experiment")) == "step":
                 sec["tables"].append(T.steps_table(inputs, rid))
             else:
@@ -61,6 +68,16 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo) -> 
                 if ev.rows:
                     sec["tables"].append(ev)
         out.append(sec)
+    drawn = mapper(functools.partial(draw_run_figure, memo=memo), [t for _, t in figures])
+    for (sec, task), (svg, problem, hits, misses) in zip(figures, drawn):
+        sec["figure"] = svg
+        if problem:
+            sec["problem"] = "; ".join(p for p in (sec["problem"], problem) if p)
+        for counts, into in ((hits, getattr(memo, "hits", None)),
+                             (misses, getattr(memo, "misses", None))):
+            if into is not None:
+                for k, v in counts.items():
+                    into[k] = into.get(k, 0) + v
     return out
 
 
@@ -77,13 +94,14 @@ def synthetic_note(inputs: Inputs) -> str:
 
 def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
                   reference: dict, memo: Memo = no_memo,
-                  analysis_params: dict | None = None) -> dict:
+                  analysis_params: dict | None = None, mapper=map) -> dict:
     """The template context: title, findings, figures, tables, methods, runs, provenance.
 
     `provenance` is the mapping provenance.collect() returns; `reference` the paper's
     numbers (reference/paper-reference.yaml as a mapping, may be empty); `memo` caches the
-    per-run figures (pipeline.memo; the result is the same without it); `analysis_params`
-    the params.yaml mapping whose kinematics and fit values the methods section quotes.
+    per-run figures (pipeline.memo; the result is the same without it), which are drawn
+    through `mapper` (run_sections); `analysis_params` the params.yaml mapping whose
+    kinematics and fit values the methods section quotes.
     """
     air, air_checks = T.air_balance(inputs, params)
     drawn = draw_all(inputs, params, reference)
@@ -116,7 +134,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
             "tables": tables, "main_tables": list(MAIN_TABLES),
             "appendix_tables": list(APPENDIX_TABLES),
             "methods": methods_params(analysis_params or {}, reference),
-            "runs": run_sections(inputs, params, memo),
+            "runs": run_sections(inputs, params, memo, mapper),
             "provenance": provenance, "medium": "html",
             "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
 

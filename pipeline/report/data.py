@@ -87,6 +87,10 @@ class LazyFrames(Mapping):
     def add(self, key: str, path: Path) -> None:
         self._paths[key] = path
 
+    def path(self, key: str) -> Path:
+        """The file `key` is read from."""
+        return self._paths[key]
+
     def __getitem__(self, key: str) -> pd.DataFrame:
         if key in self._recent:
             self._recent.move_to_end(key)

@@ -537,20 +537,48 @@ def draw_all(inputs: Inputs, params: ReportParams, reference: dict,
 
 # --------------------------------------------------------------------------- per-run figure
 
-def fig_run(inputs: Inputs, params: ReportParams, run_id: str, n: int,
-            memo: Memo = no_memo) -> str | None:
-    """Small position (+ velocity) figure of one run, or None without samples. Through `memo`
-    (pipeline.memo), keyed by everything it draws: known runs are not drawn again."""
+def run_figure_task(inputs: Inputs, params: ReportParams, run_id: str, n: int) -> tuple | None:
+    """What the small position (+ velocity) figure of one run needs, small and picklable (for
+    a worker process or a dask worker): the files and their sha256, not the samples; None
+    for a run without readable samples."""
     if run_id not in inputs.samples:
         return None
-    s = inputs.samples[run_id]
-    src = run_source(inputs, run_id)
-    v = inputs.velocity.get(run_id)
-    ev = events(inputs, run_id)
-    thr = threshold_m_s(inputs)
-    return memo("fig_run", (params, run_id, n, src, s[["t_s", "x_m"]],
-                            None if v is None else v[["t_s", "v_m_s"]], ev, thr),
-                lambda: _draw_run(params, n, s, src, v, ev, thr))
+    digests = {path: sha for path, sha, _ in inputs.files}
+    sp = str(inputs.samples.path(run_id))
+    vp = str(inputs.velocity.path(run_id)) if run_id in inputs.velocity else None
+    return (params, run_id, n, run_source(inputs, run_id), sp, digests.get(sp), vp,
+            digests.get(vp) if vp else None, events(inputs, run_id), threshold_m_s(inputs))
+
+
+def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str, dict, dict]:
+    """(SVG, problem, memo hits, memo misses) of one `run_figure_task`: SVG None and the
+    reason when a file cannot be read. Through `memo` keyed by what it draws (the files by
+    their sha256, or their content where no digest is known): a known run is neither read
+    nor drawn again."""
+    from pipeline.errors import AircapError
+    from pipeline.formats.parquet import read_run
+
+    params, run_id, n, src, sp, s_sha, vp, v_sha, ev, thr = task
+    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+
+    def samples():
+        return read_run(sp, columns=("t_s", "x_m"))[1]
+
+    def velocity():
+        return None if vp is None else pd.read_parquet(vp, columns=["t_s", "v_m_s"])
+    svg, problem = None, ""
+    try:
+        if s_sha is not None and (vp is None or v_sha is not None):
+            key = (params, run_id, n, src, s_sha, v_sha, ev, thr)
+            svg = memo("fig_run", key,
+                       lambda: _draw_run(params, n, samples(), src, velocity(), ev, thr))
+        else:
+            s, v = samples(), velocity()
+            svg = memo("fig_run", (params, run_id, n, src, s, v, ev, thr),
+                       lambda: _draw_run(params, n, s, src, v, ev, thr))
+    except (AircapError, OSError, ValueError) as exc:
+        problem = f"figure not drawn: {exc}"
+    return svg, problem, dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {}))
 
 
 def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr) -> str:

@@ -10,7 +10,8 @@ available: <why>"), reference/paper-reference.yaml and the `report:` block of pa
 Writes the HTML (self-contained, figures inline as SVG, everything) and the PDF
 (WeasyPrint, from the same template; its long tables and run sections are bounded by
 report.pdf_max_table_rows / pdf_max_run_sections, flagged rows and problem runs first, and it
-says so where it cuts) atomically. With --cache DIR the per-run figures are kept by content.
+says so where it cuts) atomically. With --cache DIR the per-run figures are kept by content;
+they are drawn in parallel (parallel: block, --scheduler; pipeline/executor.py).
 Same inputs, same bytes. Exit 0: every input was there; 1: the report
 was written but some inputs were not available (0 with --exit-zero, for dvc repro); 2: could
 not run (bad parameters, unwritable output).
@@ -25,6 +26,7 @@ from pathlib import Path
 
 import yaml
 
+from pipeline import executor
 from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
 from pipeline.params import apply_overrides, load_params, params_sha256
 from pipeline.report import provenance as prov
@@ -59,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "are not drawn again (the nightly job)")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even when some inputs were not available (for dvc repro)")
+    executor.add_arguments(parser)          # where the per-run figures are drawn
 
 
 def report_memo(cache_dir: str | Path):
@@ -97,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
                               params_sha256=params_sha256(args.params), files=inputs.files,
                               inventory=inv, command=command.strip())
     memo = report_memo(args.cache) if args.cache else no_memo
-    context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw)
+    with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
+        context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw,
+                                mapper=mapper)
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:
