@@ -288,8 +288,12 @@ validate:
     high_correlation: 0.95
     ar1_inflation: true              # covariance x (1 + phi) / (1 - phi): residuals correlated in time
     phi_max: 0.999
-    interval_method: block_bootstrap # intervals from strokes resampled (bench/bench_calibration_coverage.py)
-    bootstrap_draws: 1000            # replicates; also the draws propagated to C_re
+    interval_method: auto            # block_bootstrap with >= bootstrap_min_blocks strokes per run
+                                     # and direction, else sandwich (HC0 covariance): 2 strokes
+                                     # per direction undercover (bench_calibration_coverage.py)
+    bootstrap_min_blocks: 10         # a stratum of n blocks keeps (n-1)/n of their spread and has
+                                     # few distinct replicates; 10: the CR1 correction is then 5 %
+    bootstrap_draws: 1000            # replicates / normal draws; the draws propagated to C_re
     bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction
     parameters:                      # bounds; initial = start value (default: model_set's)

@@ -24,8 +24,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.analysis.calibrate import (CalibrationParams, apply_knobs, calibrate,  # noqa: E402
-                                         calibration_run)
+from pipeline.analysis.calibrate import (INTERVAL_METHODS, CalibrationParams,  # noqa: E402
+                                         apply_knobs, calibrate, calibration_run)
 from pipeline.analysis.validate import spec_for_run  # noqa: E402
 from pipeline.model.emulate import SensorParams, measure  # noqa: E402
 from pipeline.model.params import model_params  # noqa: E402
@@ -42,10 +42,18 @@ BOUNDS = {"Cf": {"min": 0.3, "max": 1.0, "initial": 0.65},
           "B_kg_s": {"min": 0.0, "max": 200.0, "initial": 50.0}}
 
 
+def cp_quantile(cp: CalibrationParams) -> float:
+    """The normal quantile of the interval's confidence (a half-width / this = a standard error)."""
+    from scipy import stats
+    return float(stats.norm.ppf(0.5 + cp.confidence / 2))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--trials", type=int, default=20)
-    ap.add_argument("--method", default="block_bootstrap", choices=["block_bootstrap", "covariance"])
+    ap.add_argument("--trials", type=int, default=40)
+    ap.add_argument("--method", default=None, choices=("auto",) + INTERVAL_METHODS,
+                    help="interval method (default: validate.calibration.interval_method)")
+    ap.add_argument("--first-seed", type=int, default=0, help="trial i uses seed first-seed + i")
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--t-end", type=float, default=12.0)
     args = ap.parse_args()
@@ -55,34 +63,52 @@ def main() -> int:
     spec = dataclasses.replace(scenario_specs(params, "cyclic-reservoir")[0], t_end_s=args.t_end,
                                sample_rate_hz=200.0)
     sim = simulate(truth, spec)
-    cp = build(CalibrationParams, {"parameters": BOUNDS, "channels": ["x_m", "p_r_pa"],
-                                   "max_nfev": 200, "interval_method": args.method},
+    # the pipeline's interval settings (validate.calibration); knobs, channels and no static
+    # friction coupling as the truth was made (the truth inside the model family)
+    vc = params["validate"]["calibration"]
+    interval_keys = ("interval_method", "bootstrap_min_blocks", "bootstrap_draws",
+                     "bootstrap_seed", "confidence", "identifiable_rel_halfwidth", "ar1_inflation",
+                     "phi_max", "max_nfev", "tolerance", "diff_step", "jacobian_rel_step",
+                     "x_scale_m", "p_scale_pa")
+    cp = build(CalibrationParams, {**{k: vc[k] for k in interval_keys}, "parameters": BOUNDS,
+                                   "channels": ["x_m", "p_r_pa"],
+                                   "interval_method": args.method or vc["interval_method"]},
                "bench.calibration")
     hits: dict[str, list[bool]] = {k: [] for k in TRUTH}
+    zs: dict[str, list[float]] = {k: [] for k in TRUTH}
+    used: dict[str, int] = {}
     t0 = time.perf_counter()
-    for trial in range(args.trials):
+    for trial in range(args.first_seed, args.first_seed + args.trials):
         samples = pd.DataFrame({"t_s": sim.t_s, **measure(sim, SensorParams(),
                                                           np.random.default_rng(trial))})
         meta = {**sim.meta, "source": "emulated", "run_id": f"trial{trial}"}
         run = calibration_run(meta, samples, spec_for_run(meta, samples), 50.0)
         res = calibrate(start, [run], cp)
+        used[res.interval_method] = used.get(res.interval_method, 0) + 1
         line = []
         for e in res.estimates:
             cover = e["lo"] <= TRUTH[e["name"]] <= e["hi"]
             if e["identifiable"]:
                 hits[e["name"]].append(cover)
+                # standardized error: mean ~0 (no bias), sd ~1 (interval as wide as the spread)
+                zs[e["name"]].append((e["value"] - TRUTH[e["name"]]) / (0.5 * (e["hi"] - e["lo"]))
+                                     * cp_quantile(cp))
             line.append(f"{e['name']} {e['value']:.4g} [{e['lo']:.4g}, {e['hi']:.4g}]"
                         f"{'' if e['identifiable'] else ' (not identifiable)'}"
                         f"{' covers' if cover else ' MISSES'}")
         print(f"trial {trial:2d} ({res.nfev} evaluations, {res.seconds:.1f} s): " + "; ".join(line),
               flush=True)
-    print(f"\n{args.trials} trials, {args.method}, {time.perf_counter() - t0:.0f} s")
+    print(f"\n{args.trials} trials, interval_method {cp.interval_method} (used: "
+          f"{', '.join(f'{k} {v}' for k, v in used.items())}), {time.perf_counter() - t0:.0f} s")
     ok = True
     for name, h in hits.items():
         cov = float(np.mean(h)) if h else float("nan")
         ok &= bool(h) and cov >= args.target
+        z = np.array(zs[name])
         print(f"  {name:18s} identifiable in {len(h):2d}/{args.trials}, coverage "
-              f"{cov:.0%} (target {args.target:.0%})")
+              f"{cov:.0%} (target {args.target:.0%}); (estimate - truth) / (half-width / "
+              f"{cp_quantile(cp):.2f}): mean {z.mean():+.2f}, sd {z.std(ddof=1):.2f}"
+              if len(z) > 1 else f"  {name:18s} identifiable in {len(h):2d}/{args.trials}")
     return 0 if ok else 1
 
 

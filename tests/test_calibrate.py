@@ -9,7 +9,9 @@ import pandas as pd
 import pytest
 
 from pipeline.analysis.calibrate import (CalibrationParams, apply_knobs, calibrate,
-                                         calibration_run, covariance, knob_value)
+                                         calibration_run, choose_interval_method, covariance,
+                                         fewest_strokes_per_stratum, knob_value,
+                                         sandwich_covariance)
 from pipeline.analysis.validate import spec_for_run
 from pipeline.errors import AnalysisError, ParamsError
 from pipeline.model.emulate import SensorParams, measure
@@ -24,11 +26,11 @@ TRUTH_KNOBS = {"Cf": 0.55, "hose_volume_r_m3": 4.0e-4, "dead_volume_m3": 2.0e-5,
                "coulomb_extend_n": 15.0, "B_kg_s": 20.0}
 
 
-def emulated_runs(model, rng, t_end_s=12.0, fs_fit=50.0):
+def emulated_runs(model, rng, t_end_s=12.0, fs_fit=50.0, sensor=SensorParams()):
     spec = dataclasses.replace(scenario_specs(PARAMS, "cyclic-reservoir")[0], t_end_s=t_end_s,
                                sample_rate_hz=200.0)
     sim = simulate(model, spec)
-    samples = pd.DataFrame({"t_s": sim.t_s, **measure(sim, SensorParams(), rng)})
+    samples = pd.DataFrame({"t_s": sim.t_s, **measure(sim, sensor, rng)})
     meta = {**sim.meta, "source": "emulated", "run_id": "emu_cal"}
     return [calibration_run(meta, samples, spec_for_run(meta, samples), fs_fit)]
 
@@ -149,4 +151,74 @@ def test_not_identifiable_knobs_get_their_bounds_as_interval(recovery):
     for e in recovery.estimates:
         if not e["identifiable"]:
             assert (e["lo"], e["hi"]) == (e["min"], e["max"]) and "the bounds" in e["reason"]
-    assert recovery.interval_method == "block_bootstrap" and recovery.draws.shape == (1000, 6)
+    # a 12 s run has 2 strokes per direction: `auto` takes the sandwich, and its draws (for
+    # C_re) are the normal of the reported covariance
+    assert recovery.interval_method == "sandwich" and recovery.fewest_strokes_per_stratum == 2
+    assert recovery.summary()["interval_method_setting"] == "auto"
+    assert recovery.draws.shape == (1000, 6)
+    for j, e in enumerate(recovery.estimates):
+        if e["identifiable"]:
+            d = recovery.draws[:, j]
+            assert abs(d.mean() - e["value"]) < 0.15 * e["stderr"], e["name"]
+            assert d.std() == pytest.approx(e["stderr"], rel=0.1), e["name"]
+            assert e["hi"] - e["lo"] == pytest.approx(2 * 1.96 * e["stderr"], rel=0.01)
+
+
+def test_interval_method_rule_takes_the_bootstrap_only_with_enough_strokes():
+    # block ids as residual_blocks makes them: run x 100000 + stroke; stroke 0 = rest, odd =
+    # extending, even = retracting
+    one_run = np.array([0, 1, 2, 3, 4, 5, 1, 2])                  # 3 extending, 2 retracting
+    assert fewest_strokes_per_stratum(one_run) == 2
+    two_runs = np.concatenate([np.arange(0, 25), 100000 + np.arange(0, 22)])
+    assert fewest_strokes_per_stratum(two_runs) == 10              # run 2: strokes 1..21
+    assert fewest_strokes_per_stratum(np.array([0, 0, 100000])) == 0
+    assert choose_interval_method("auto", 2, 10) == "sandwich"
+    assert choose_interval_method("auto", 9, 10) == "sandwich"
+    assert choose_interval_method("auto", 10, 10) == "block_bootstrap"
+    for m in ("covariance", "block_bootstrap", "sandwich"):
+        assert choose_interval_method(m, 2, 10) == m
+    with pytest.raises(ParamsError, match="interval_method = 'profile'"):
+        build(CalibrationParams, {"interval_method": "profile"}, "validate.calibration")
+
+
+def test_sandwich_covariance_follows_each_channels_noise_where_pooled_s2_does_not():
+    """Two channels with their own noise (position 0.2, pressure 0.06 in scaled units, as the
+    rig's sensors), parameter 1 seen mostly by the noisy channel, parameter 2 by the quiet one: the
+    sandwich matches the exact covariance of the least-squares estimate, s^2 (J'J)^-1 with one
+    pooled s^2 is too narrow for parameter 1 and too wide for parameter 2."""
+    rng = np.random.default_rng(11)
+    n = 3000
+    sd = np.r_[np.full(n, 0.2), np.full(n, 0.06)]
+    jac = np.column_stack([np.r_[rng.normal(size=n), 0.3 * rng.normal(size=n)],
+                           np.r_[np.zeros(n), rng.normal(size=n)]])
+    h = np.linalg.solve(jac.T @ jac, jac.T)
+    exact = np.sqrt(np.diag((h * sd[None, :] ** 2) @ h.T))
+    e = sd * rng.normal(size=2 * n)
+    r = e - jac @ (h @ e)
+    cov, cov_finite = sandwich_covariance(jac, r, np.array([1.0, 5.0]))
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), exact, rtol=0.05)
+    np.testing.assert_allclose(cov, cov_finite)
+    pooled = np.sqrt(np.diag(covariance(jac, float(r @ r), r.size - 2, np.ones(2))))
+    assert pooled[0] < 0.8 * exact[0] and pooled[1] > 1.2 * exact[1]
+    jac[:, 1] = 0.0                                   # no information on parameter 2
+    cov, cov_finite = sandwich_covariance(jac, r, np.ones(2))
+    assert cov[1, 1] == np.inf and np.isnan(cov[0, 1]) and cov_finite[1, 1] == 0.0
+
+
+def test_calibration_interval_widens_with_the_sensor_noise():
+    """The same run, calibrated on two knobs with the rig's noise and with 4 x that noise:
+    every half-width grows about 4-fold (the interval comes from the data's noise)."""
+    truth = apply_knobs(START, {"Cf": 0.55, "coulomb_extend_n": 15.0})
+    cp = build(CalibrationParams, {
+        "parameters": {"Cf": {"min": 0.3, "max": 1.0, "initial": 0.6},
+                       "coulomb_extend_n": {"min": 0.0, "max": 100.0, "initial": 12.0}},
+        "channels": ["x_m", "p_r_pa"], "max_nfev": 40}, "validate.calibration")
+    quiet, loud = SensorParams(), SensorParams(position_noise_m=0.8e-3, pressure_noise_pa=1200.0)
+    half = []
+    for sensor in (quiet, loud):
+        res = calibrate(START, emulated_runs(truth, np.random.default_rng(3), t_end_s=7.0,
+                                             sensor=sensor), cp)
+        assert res.success and res.interval_method == "sandwich"
+        half.append(np.array([e["hi"] - e["lo"] for e in res.estimates]) / 2)
+    ratio = half[1] / half[0]
+    assert np.all((ratio > 2.5) & (ratio < 6.0)), ratio

@@ -18,13 +18,23 @@ With `static_over_coulomb` > 0 the static (breakaway) friction of each direction
 Coulomb friction: static = static_over_coulomb x coulomb.
 
 Residuals: simulated minus measured position (scaled by x_scale_m) and chamber / reservoir
-pressures (scaled by p_scale_pa), on the simulation grid of `sample_rate_hz`. Uncertainty: the
-covariance s^2 (J'J)^-1 from a central-difference Jacobian at the optimum (s^2 = RSS / dof);
-a parameter with a component along a (numerically) singular direction of J'J gets an infinite
+pressures (scaled by p_scale_pa), on the simulation grid of `sample_rate_hz`. Uncertainty, from
+a central-difference Jacobian J at the optimum (`interval_method`; docs/validation.md):
+- sandwich: the heteroscedasticity-consistent covariance (J'J)^-1 (sum r_i^2 J_i J_i') (J'J)^-1:
+  each channel keeps its own noise level (a pooled s^2 made the intervals 20-40 % too narrow
+  in the coverage bench);
+- covariance: s^2 (J'J)^-1, s^2 = RSS / dof (one noise level for every point);
+- block_bootstrap: the linearized bootstrap over strokes (`block_bootstrap`);
+- auto: block_bootstrap when every run and direction has at least `bootstrap_min_blocks`
+  strokes, else sandwich (`choose_interval_method`).
+A parameter with a component along a (numerically) singular direction of J'J gets an infinite
 standard error. Residuals that are correlated in time (model error rather than sensor noise)
-carry less information than their number says: the covariance is multiplied by
-(1 + phi) / (1 - phi), phi the pooled lag-1 autocorrelation of the residuals (ar1_inflation). "identifiable" = finite interval whose half-width is at most
-`identifiable_rel_halfwidth` of the estimate and the estimate is not at a bound.
+carry less information than their number says: the covariances are multiplied by
+(1 + phi) / (1 - phi), phi the pooled lag-1 autocorrelation of the residuals (ar1_inflation).
+Every method returns `draws` (bootstrap replicates, or the normal of the covariance), which
+pipeline.analysis.validate.decision propagates to C_re. "identifiable" = finite interval whose
+half-width is at most `identifiable_rel_halfwidth` of the estimate and the estimate is not at a
+bound; any other knob is reported with its bounds as the interval.
 """
 from __future__ import annotations
 
@@ -45,6 +55,7 @@ from pipeline.model.simulate import simulate
 from pipeline.schema import is_synthetic
 
 DERIVED_KNOBS = ("dead_volume_m3", "exhaust_asymmetry")
+INTERVAL_METHODS = ("sandwich", "block_bootstrap", "covariance")
 FIT_FAILED_RESIDUAL = 100.0   # residual of every point when the simulator fails for a trial set
 _MODEL_FLOATS = {f.name for f in dataclasses.fields(ModelParams) if f.type in (float, "float")}
 
@@ -88,8 +99,10 @@ class CalibrationParams:
     identifiable_rel_halfwidth: float = 0.10
     high_correlation: float = 0.95       # |r| above this is reported as a high correlation
     max_duration_s: float = 0.0          # > 0: fit only the first max_duration_s of each run
-    interval_method: str = "block_bootstrap"   # or "covariance" (s^2 (J'J)^-1, AR(1)-inflated)
-    bootstrap_draws: int = 1000          # block bootstrap replicates (strokes resampled)
+    interval_method: str = "auto"        # "auto": block_bootstrap with enough strokes per
+                                         # stratum, else sandwich; or one of INTERVAL_METHODS
+    bootstrap_min_blocks: int = 10       # auto: fewest strokes per stratum for the bootstrap
+    bootstrap_draws: int = 1000          # bootstrap replicates / normal draws (kept for C_re)
     bootstrap_seed: int = 20261216
     experiments: tuple[str, ...] = ("cyclic",)   # which experiment types enter the fit
     step_p_r0_gauge_pa: tuple[float, ...] = ()   # and which step runs (p_r0 levels), if any
@@ -118,9 +131,13 @@ class CalibrationParams:
         if not 0 < self.high_correlation < 1:
             raise ParamsError(f"{where}.high_correlation = {self.high_correlation} must lie "
                               f"in (0, 1)")
-        if self.interval_method not in ("block_bootstrap", "covariance"):
+        if self.interval_method not in ("auto",) + INTERVAL_METHODS:
             raise ParamsError(f"{where}.interval_method = {self.interval_method!r}: expected "
-                              f"block_bootstrap or covariance")
+                              f"auto, {', '.join(INTERVAL_METHODS)}")
+        if self.bootstrap_min_blocks < 2:
+            raise ParamsError(f"{where}.bootstrap_min_blocks = {self.bootstrap_min_blocks} must "
+                              f"be at least 2")
+
         if self.bootstrap_draws < 200:
             raise ParamsError(f"{where}.bootstrap_draws = {self.bootstrap_draws} must be at "
                               f"least 200")
@@ -244,6 +261,81 @@ def residual_blocks(model: ModelParams, runs: list[CalRun], params: CalibrationP
     return np.concatenate(out) if out else np.zeros(0, int)
 
 
+def block_strata(block_ids: np.ndarray) -> np.ndarray:
+    """The stratum of each block id of `residual_blocks`: the run and the command state of the
+    stroke (0 rest before the first edge, 1 extending, 2 retracting), as run x 10 + state.
+    Blocks are resampled within their stratum, so that every replicate keeps strokes of both
+    directions (each direction has its own friction)."""
+    stroke = block_ids % 100000
+    return (block_ids // 100000) * 10 + np.where(stroke == 0, 0, 1 + (stroke - 1) % 2)
+
+
+def fewest_strokes_per_stratum(blocks: np.ndarray) -> int:
+    """The smallest number of strokes (blocks after a command edge) in one stratum (run and
+    direction) of `residual_blocks`' ids; 0 without strokes. The rest before the first edge
+    is one block per run and not counted: it never varies between replicates."""
+    ub = np.unique(blocks)
+    ub = ub[ub % 100000 > 0]
+    if not ub.size:
+        return 0
+    _, counts = np.unique(block_strata(ub), return_counts=True)
+    return int(counts.min())
+
+
+def choose_interval_method(setting: str, min_strokes_per_stratum: int, min_blocks: int) -> str:
+    """The interval method used: `setting` unless it is "auto"; "auto" takes the block
+    bootstrap when every stratum (run and direction) has at least `min_blocks` strokes, else
+    the sandwich covariance. Why: a stratum of n strokes resampled with replacement has only
+    n-choose-with-repetition distinct replicates and reproduces (n - 1) / n of their spread;
+    measured, 2 strokes per direction (a 12 s run) undercover (bench_calibration_coverage.py),
+    while the sandwich needs no blocks."""
+    if setting != "auto":
+        return setting
+    return "block_bootstrap" if min_strokes_per_stratum >= min_blocks else "sandwich"
+
+
+def _eig_pinv(jtj: np.ndarray, rcond: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pseudo-inverse of a symmetric J'J (eigenvalues below rcond x the largest dropped) and
+    the mask of parameters with a component above 0.05 along a dropped (singular) direction."""
+    w, v = np.linalg.eigh(jtj)
+    wmax = float(w.max()) if w.size else 0.0
+    good = w > rcond * wmax if wmax > 0 else np.zeros_like(w, dtype=bool)
+    inv = (v[:, good] / w[good]) @ v[:, good].T
+    bad = np.zeros(w.size, dtype=bool)
+    for k in np.flatnonzero(~good):
+        bad |= np.abs(v[:, k]) > 0.05
+    return inv, bad
+
+
+def _mark_singular(cov: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    cov = cov.copy()
+    cov[bad, :] = np.nan
+    cov[:, bad] = np.nan
+    cov[bad, bad] = np.inf
+    return cov
+
+
+def sandwich_covariance(jac: np.ndarray, r: np.ndarray, ranges: np.ndarray,
+                        rcond: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """Heteroscedasticity-consistent (HC0) covariance of a least-squares estimate,
+    (J'J)^-1 (sum_i r_i^2 J_i J_i') (J'J)^-1, computed on range-scaled columns.
+
+    Unlike s^2 (J'J)^-1 it does not assume one noise level for all points: the channels have
+    their own sensor noise (position 0.2 mm / x_scale_m, pressure 300 Pa / p_scale_pa) and a
+    sensor clipped at its range (the position at the end stops) is quieter there, where the
+    position carries no information about the knobs; a pooled s^2 then makes the intervals of
+    the knobs that the moving strokes determine too narrow. Returns (cov, cov_finite): cov
+    with infinite variance (NaN covariances) for a parameter along a singular direction of
+    J'J (as `covariance`); cov_finite the same without that marking (no spread along singular
+    directions), for drawing parameter sets.
+    """
+    js = jac * ranges[None, :]
+    inv, bad = _eig_pinv(js.T @ js, rcond)
+    g = js * r[:, None]
+    cov = (inv @ (g.T @ g) @ inv) * ranges[:, None] * ranges[None, :]
+    return _mark_singular(cov, bad), cov
+
+
 def block_bootstrap(jac: np.ndarray, r: np.ndarray, blocks: np.ndarray, ranges: np.ndarray,
                     n_draws: int, rng: np.random.Generator, rcond: float = 1e-10) -> np.ndarray:
     """Linearized block bootstrap of a least-squares estimate: (n_draws, k) parameter shifts.
@@ -258,11 +350,7 @@ def block_bootstrap(jac: np.ndarray, r: np.ndarray, blocks: np.ndarray, ranges: 
     js = jac * ranges[None, :]
     ub, inv = np.unique(blocks, return_inverse=True)
     nb, k = ub.size, js.shape[1]
-    # strata: the run and the command state of the stroke (rest before the first edge,
-    # extending, retracting); blocks are resampled within their stratum, so that every
-    # replicate keeps strokes of both directions (each direction has its own friction)
-    stroke = ub % 100000
-    strata = (ub // 100000) * 10 + np.where(stroke == 0, 0, 1 + (stroke - 1) % 2)
+    strata = block_strata(ub)
     groups = [np.flatnonzero(strata == s) for s in np.unique(strata)]
     a = np.zeros((nb, k, k))
     g = np.zeros((nb, k))
@@ -319,10 +407,13 @@ class CalibrationResult:
     seconds: float
     phi: float = 0.0
     inflation: float = 1.0
-    draws: np.ndarray | None = None      # (n, k) bootstrap parameter draws, knob order
+    draws: np.ndarray | None = None      # (n, k) parameter draws, knob order: bootstrap
+                                         # replicates or the normal of the covariance
     knobs: tuple[str, ...] = ()
-    interval_method: str = "covariance"
+    interval_method: str = "covariance"  # the method used (`auto` resolved)
     n_blocks: int = 0
+    interval_method_setting: str = ""    # validate.calibration.interval_method as set
+    fewest_strokes_per_stratum: int = 0  # what `auto` decided on
 
     def summary(self) -> dict:
         return {"start_model": self.start_model.name, "runs": list(self.runs),
@@ -333,6 +424,8 @@ class CalibrationResult:
                 "correlation": self.correlation, "residual_phi": self.phi,
                 "variance_inflation": self.inflation, "interval_method": self.interval_method,
                 "bootstrap_blocks": self.n_blocks,
+                "interval_method_setting": self.interval_method_setting,
+                "fewest_strokes_per_stratum": self.fewest_strokes_per_stratum,
                 "bootstrap_draws": 0 if self.draws is None else int(len(self.draws))}
 
 
@@ -344,20 +437,9 @@ def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
     with a component above 0.05 along one gets an infinite variance (and NaN covariances).
     """
     js = jac * ranges[None, :]
-    jtj = js.T @ js
     s2 = rss / max(dof, 1)
-    w, v = np.linalg.eigh(jtj)
-    wmax = float(w.max()) if w.size else 0.0
-    good = w > rcond * wmax if wmax > 0 else np.zeros_like(w, dtype=bool)
-    inv = (v[:, good] / w[good]) @ v[:, good].T
-    cov = s2 * inv * ranges[:, None] * ranges[None, :]
-    bad = np.zeros(w.size, dtype=bool)
-    for k in np.flatnonzero(~good):
-        bad |= np.abs(v[:, k]) > 0.05
-    cov[bad, :] = np.nan
-    cov[:, bad] = np.nan
-    cov[bad, bad] = np.inf
-    return cov
+    inv, bad = _eig_pinv(js.T @ js, rcond)
+    return _mark_singular(s2 * inv * ranges[:, None] * ranges[None, :], bad)
 
 
 def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams) -> CalibrationResult:
@@ -400,45 +482,64 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     res = lmfit.minimize(fcn, lp, method="least_squares", max_nfev=params.max_nfev,
                          diff_step=params.diff_step, x_scale="jac",
                          ftol=params.tolerance, xtol=params.tolerance)
-    best = {n: float(res.params[n].value) for n in names}
-    model = model_for(best)
-    r1 = residuals(model, runs, params)
     lo_b = np.array([params.parameters[n].min for n in names])
     hi_b = np.array([params.parameters[n].max for n in names])
     ranges = hi_b - lo_b
-    # central-difference Jacobian at the optimum, steps inside the bounds
-    jac = np.empty((r1.size, len(names)))
-    x = np.array([best[n] for n in names])
-    for j, n in enumerate(names):
-        h = params.jacobian_rel_step * ranges[j]
-        xp, xm = x.copy(), x.copy()
-        xp[j] = min(x[j] + h, hi_b[j])
-        xm[j] = max(x[j] - h, lo_b[j])
-        rp = residuals(model_for(dict(zip(names, xp))), runs, params)
-        rm = residuals(model_for(dict(zip(names, xm))), runs, params)
-        jac[:, j] = (rp - rm) / (xp[j] - xm[j])
+
+    def resid_at(xv: np.ndarray) -> np.ndarray:
+        return residuals(model_for(dict(zip(names, xv))), runs, params)
+
+    def jacobian_at(xv: np.ndarray) -> np.ndarray:
+        # central differences, steps jacobian_rel_step x the bound range, inside the bounds
+        jac = np.empty((r0.size, len(names)))
+        for j in range(len(names)):
+            h = params.jacobian_rel_step * ranges[j]
+            xp, xm = xv.copy(), xv.copy()
+            xp[j] = min(xv[j] + h, hi_b[j])
+            xm[j] = max(xv[j] - h, lo_b[j])
+            jac[:, j] = (resid_at(xp) - resid_at(xm)) / (xp[j] - xm[j])
+        return jac
+
+    x = np.array([float(res.params[n].value) for n in names])
+    r1 = resid_at(x)
+    jac = jacobian_at(x)
+    best = dict(zip(names, map(float, x)))
+    model = model_for(best)
     rss = float(r1 @ r1)
     dof = r1.size - len(names)
     phi = min(max(lag1_phi(residual_pieces(model, runs, params)), 0.0), params.phi_max)
     inflation = (1 + phi) / (1 - phi) if params.ar1_inflation else 1.0
-    cov = covariance(jac, rss, dof, ranges) * inflation
+    blocks = residual_blocks(model, runs, params)
+    n_blocks = int(np.unique(blocks).size)
+    fewest = fewest_strokes_per_stratum(blocks)
+    method = choose_interval_method(params.interval_method, fewest, params.bootstrap_min_blocks)
+    rng = np.random.default_rng(params.bootstrap_seed)
+    if method == "sandwich":
+        cov, cov_finite = sandwich_covariance(jac, r1, ranges)
+        cov, cov_finite = cov * inflation, cov_finite * inflation
+    else:
+        cov = covariance(jac, rss, dof, ranges) * inflation
+        js = jac * ranges[None, :]
+        cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(js.T @ js, 1e-10)[0]
+                      * ranges[:, None] * ranges[None, :])
     tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
     se = np.sqrt(np.diag(cov))
-    draws, n_blocks = None, 0
-    if params.interval_method == "block_bootstrap":
-        blocks = residual_blocks(model, runs, params)
-        n_blocks = int(np.unique(blocks).size)
-        draws = x[None, :] + block_bootstrap(jac, r1, blocks, ranges, params.bootstrap_draws,
-                                             np.random.default_rng(params.bootstrap_seed))
+    if method == "block_bootstrap":
+        draws = x[None, :] + block_bootstrap(jac, r1, blocks, ranges, params.bootstrap_draws, rng)
         q = (0.5 - params.confidence / 2, 0.5 + params.confidence / 2)
         boot_lo, boot_hi = np.quantile(draws, q[0], axis=0), np.quantile(draws, q[1], axis=0)
+    else:
+        # parameter sets for propagation (C_re): the normal of the interval's covariance
+        # (no spread along singular directions; such knobs are reported not identifiable)
+        draws = rng.multivariate_normal(x, 0.5 * (cov_finite + cov_finite.T),
+                                        size=params.bootstrap_draws, method="eigh")
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
     estimates = []
     for j, n in enumerate(names):
         b = params.parameters[n]
         at_bound = bool(min(x[j] - b.min, b.max - x[j]) <= 1e-6 * ranges[j])
-        if draws is not None:
+        if method == "block_bootstrap":
             lo, hi = float(min(boot_lo[j], x[j])), float(max(boot_hi[j], x[j]))
         else:
             lo, hi = float(x[j] - tq * se[j]), float(x[j] + tq * se[j])
@@ -479,4 +580,5 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         message=str(res.message), runs=tuple(r.run_id for r in runs),
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
         phi=phi, inflation=inflation, draws=draws, knobs=tuple(names),
-        interval_method=params.interval_method, n_blocks=n_blocks)
+        interval_method=method, n_blocks=n_blocks, interval_method_setting=params.interval_method,
+        fewest_strokes_per_stratum=fewest)
