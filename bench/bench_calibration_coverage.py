@@ -1,14 +1,27 @@
 """Coverage of the calibration's intervals (issue 15, part 3): over seeded emulations, how
 often each identifiable parameter's 95 % interval holds the truth (target >= 90 %).
 
-    .venv/bin/python bench/bench_calibration_coverage.py [--trials 20] [--method block_bootstrap]
+    nice -n 19 .venv/bin/python bench/bench_calibration_coverage.py [--trials 40]
+        [--first-seed 0] [--method auto|sandwich|block_bootstrap|covariance] [--t-end 12]
 
 Each trial: the paper-figures model with known knobs (TRUTH), a 12 s cyclic capture run at
-200 Hz, measured with the rig's sensor noise (seed = trial), calibrated from paper-figures
-with the knobs' bounds as in tests/test_calibrate.py (x and p_r channels, 50 Hz grid). Prints
-per trial the estimates and whether each interval covers, then per knob the coverage among
-the trials where it was reported identifiable, and exits 1 if any is below --target.
-Not a test (about 8 s per trial here); tests/test_calibrate.py checks the mechanism.
+200 Hz, measured with the rig's sensor noise (seed = first-seed + trial), calibrated from
+paper-figures with the knobs' bounds as in tests/test_calibrate.py (x and p_r channels, 50 Hz
+grid) and the interval settings of params.yaml validate.calibration (method: --method, default
+the shipped one). Prints per trial the estimates and whether each interval covers, then per
+knob the coverage among the trials where it was reported identifiable and the standardized
+error (estimate - truth) / (half-width / 1.96) as mean and sd (right intervals: ~0 and ~1), and
+exits 1 if any knob is below --target. 1-3 s per trial at load 2-5; tests/test_calibrate.py
+checks the mechanism.
+
+Measured (session 5, load 2-5; every knob identifiable in every trial), coverage per knob
+Cf / hose_volume_r_m3 / dead_volume_m3 / coulomb_extend_n / B_kg_s:
+- auto (shipped; 2 strokes per direction -> sandwich), seeds 0-39: 98 / 92 / 90 / 98 / 95 %
+  (exit 0); seeds 40-79 (--first-seed 40): 92 / 92 / 92 / 100 / 98 % (exit 0);
+- --method covariance, seeds 0-39: 95 / 82 / 82 / 78 / 88 % (exit 1);
+- --method block_bootstrap, seeds 0-39: 88 / 82 / 80 / 92 / 80 % (exit 1).
+40 trials at least: with 20, an exact 95 % interval is below 18/20 for one of five knobs with
+probability 0.32. Diagnosis and table: docs/validation.md, Calibration.
 """
 from __future__ import annotations
 

@@ -3,6 +3,7 @@ data generated with them, unidentifiable parameters reported as such, the covari
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pandas as pd
@@ -222,3 +223,37 @@ def test_calibration_interval_widens_with_the_sensor_noise():
         half.append(np.array([e["hi"] - e["lo"] for e in res.estimates]) / 2)
     ratio = half[1] / half[0]
     assert np.all((ratio > 2.5) & (ratio < 6.0)), ratio
+
+
+def test_a_jacobian_step_the_simulator_refuses_falls_back_to_one_side(monkeypatch):
+    """The simulator fails (ModelError, as a chattering piston does) for B more than 1 kg/s
+    above the optimum: the covariance's Jacobian (step 2 kg/s) takes the one-sided difference
+    there instead of raising, and the interval is the same as with both sides (to 10 %)."""
+    import pipeline.analysis.calibrate as cal
+    from pipeline.errors import ModelError
+
+    truth = apply_knobs(START, {"Cf": 0.55, "B_kg_s": 20.0})
+    runs = emulated_runs(truth, np.random.default_rng(4), t_end_s=7.0)
+    cp = build(CalibrationParams, {
+        "parameters": {"Cf": {"min": 0.3, "max": 1.0, "initial": 0.6},
+                       "B_kg_s": {"min": 0.0, "max": 200.0, "initial": 19.0}},
+        "channels": ["x_m", "p_r_pa"], "max_nfev": 40, "jacobian_rel_step": 1.0e-2},
+        "validate.calibration")
+    both = calibrate(START, runs, cp)
+    b_opt = both.estimates[1]["value"]
+    real = cal.simulate
+
+    def fragile(model, spec, **kw):
+        if model.B_kg_s > b_opt + 1.0:
+            raise ModelError("more than 10000 mode changes; the piston chatters")
+        return real(model, spec, **kw)
+
+    monkeypatch.setattr(cal, "simulate", fragile)
+    # started at the optimum, so that only the Jacobian's step reaches the failing region
+    at_opt = dataclasses.replace(cp, parameters={
+        e["name"]: dataclasses.replace(cp.parameters[e["name"]], initial=e["value"])
+        for e in both.estimates})
+    one = calibrate(START, runs, at_opt)
+    assert one.success and one.estimates[1]["value"] == pytest.approx(b_opt, abs=0.05)
+    for e1, e2 in zip(one.estimates, both.estimates):
+        assert e1["identifiable"] and e1["stderr"] == pytest.approx(e2["stderr"], rel=0.1)

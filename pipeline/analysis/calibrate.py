@@ -489,20 +489,34 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     def resid_at(xv: np.ndarray) -> np.ndarray:
         return residuals(model_for(dict(zip(names, xv))), runs, params)
 
-    def jacobian_at(xv: np.ndarray) -> np.ndarray:
-        # central differences, steps jacobian_rel_step x the bound range, inside the bounds
-        jac = np.empty((r0.size, len(names)))
+    def jacobian_at(xv: np.ndarray, rv: np.ndarray) -> np.ndarray:
+        # central differences, steps jacobian_rel_step x the bound range, inside the bounds;
+        # where the simulator fails on one side, the one-sided difference; on both, a zero
+        # column (no information: the knob is reported not identifiable)
+        jac = np.zeros((rv.size, len(names)))
         for j in range(len(names)):
             h = params.jacobian_rel_step * ranges[j]
             xp, xm = xv.copy(), xv.copy()
             xp[j] = min(xv[j] + h, hi_b[j])
             xm[j] = max(xv[j] - h, lo_b[j])
-            jac[:, j] = (resid_at(xp) - resid_at(xm)) / (xp[j] - xm[j])
+            side = []
+            for xs in (xp, xm):
+                try:
+                    side.append(resid_at(xs))
+                except (ModelError, ParamsError):
+                    side.append(None)
+            (rp, rm), (up, um) = side, (xp[j], xm[j])
+            if rp is None:
+                rp, up = rv, xv[j]
+            if rm is None:
+                rm, um = rv, xv[j]
+            if up > um:
+                jac[:, j] = (rp - rm) / (up - um)
         return jac
 
     x = np.array([float(res.params[n].value) for n in names])
     r1 = resid_at(x)
-    jac = jacobian_at(x)
+    jac = jacobian_at(x, r1)
     best = dict(zip(names, map(float, x)))
     model = model_for(best)
     rss = float(r1 @ r1)
