@@ -17,7 +17,8 @@ checks the mechanism.
 Measured (session 5, load 2-5; every knob identifiable in every trial), coverage per knob
 Cf / hose_volume_r_m3 / dead_volume_m3 / coulomb_extend_n / B_kg_s:
 - auto (shipped; 2 strokes per direction -> sandwich), seeds 0-39: 98 / 92 / 90 / 98 / 95 %
-  (exit 0); seeds 40-79 (--first-seed 40): 92 / 92 / 92 / 100 / 98 % (exit 0);
+  (exit 0); seeds 40-79 (--first-seed 40): 92 / 92 / 92 / 100 / 98 % (exit 0); seeds 80-119:
+  95 / 98 / 95 / 92 / 100 % (exit 0); all 120: 95.0 / 94.2 / 92.5 / 96.7 / 97.5 %;
 - --method covariance, seeds 0-39: 95 / 82 / 82 / 78 / 88 % (exit 1);
 - --method block_bootstrap, seeds 0-39: 88 / 82 / 80 / 92 / 80 % (exit 1).
 40 trials at least: with 20, an exact 95 % interval is below 18/20 for one of five knobs with
