@@ -291,8 +291,9 @@ validate:
     interval_method: auto            # block_bootstrap with >= bootstrap_min_blocks strokes per run
                                      # and direction, else sandwich (HC0 covariance): 2 strokes
                                      # per direction undercover (bench_calibration_coverage.py)
-    bootstrap_min_blocks: 10         # a stratum of n blocks keeps (n-1)/n of their spread and has
-                                     # few distinct replicates; 10: the CR1 correction is then 5 %
+    bootstrap_min_blocks: 10         # strokes per run and direction; fewer: the bootstrap
+                                     # undercovers (82-88 % at 2-3 even for white noise), from 10
+                                     # it covers (bench_calibration_coverage.py --linear-analog)
     bootstrap_draws: 1000            # replicates / normal draws; the draws propagated to C_re
     bootstrap_seed: 20261216
     static_over_coulomb: 1.5         # breakaway friction follows Coulomb friction

@@ -23,6 +23,10 @@ Cf / hose_volume_r_m3 / dead_volume_m3 / coulomb_extend_n / B_kg_s:
 - --method block_bootstrap, seeds 0-39: 88 / 82 / 80 / 92 / 80 % (exit 1).
 40 trials at least: with 20, an exact 95 % interval is below 18/20 for one of five knobs with
 probability 0.32. Diagnosis and table: docs/validation.md, Calibration.
+`--linear-analog` (about 1 min): the evidence for auto's threshold (bootstrap_min_blocks = 10),
+on a linear model, 200 repetitions: block bootstrap coverage 82-84 % at 2 strokes per direction,
+92-94 % at 10 with white noise; with an offset shared by each stroke 65-74 % at 2, 86-88 % at
+10, 92-94 % at 20, where the sandwich stays at 55-72 %.
 """
 from __future__ import annotations
 
@@ -56,6 +60,34 @@ BOUNDS = {"Cf": {"min": 0.3, "max": 1.0, "initial": 0.65},
           "B_kg_s": {"min": 0.0, "max": 200.0, "initial": 50.0}}
 
 
+def linear_analog(reps: int = 200, seed: int = 0) -> int:
+    """The interval rule's evidence (`--linear-analog`): a linear model (3 parameters, blocks
+    of 40 points, two strata = directions) with white noise, or with an offset shared by each
+    block (sd 0.5 against noise 1: model error correlated within a stroke); coverage of the
+    95 % block bootstrap (400 replicates) and HC0 sandwich intervals by strokes per direction."""
+    from pipeline.analysis.calibrate import block_bootstrap, sandwich_covariance
+    rng = np.random.default_rng(seed)
+    per, k = 40, 3
+    for nps in (2, 3, 5, 10, 20):
+        for offset_sd in (0.0, 0.5):
+            hits_b, hits_s = np.zeros(k), np.zeros(k)
+            for _ in range(reps):
+                nb = 2 * nps
+                ids = np.repeat(np.arange(1, nb + 1), per)
+                jac = rng.normal(size=(ids.size, k)) + np.repeat(rng.normal(size=(nb, k)), per, axis=0)
+                e = offset_sd * np.repeat(rng.normal(size=nb), per) + rng.normal(size=ids.size)
+                beta = np.linalg.lstsq(jac, e, rcond=None)[0]
+                r = e - jac @ beta
+                d = block_bootstrap(jac, r, ids, np.ones(k), 400, rng)
+                lo, hi = np.quantile(beta + d, [0.025, 0.975], axis=0)
+                hits_b += (lo <= 0) & (0 <= hi)
+                se = np.sqrt(np.diag(sandwich_covariance(jac, r, np.ones(k))[0]))
+                hits_s += np.abs(beta) <= 1.96 * se
+            print(f"strokes per direction {nps:2d}, block offset sd {offset_sd}: block bootstrap "
+                  f"{np.round(hits_b / reps, 2)}, sandwich {np.round(hits_s / reps, 2)}", flush=True)
+    return 0
+
+
 def cp_quantile(cp: CalibrationParams) -> float:
     """The normal quantile of the interval's confidence (a half-width / this = a standard error)."""
     from scipy import stats
@@ -70,7 +102,11 @@ def main() -> int:
     ap.add_argument("--first-seed", type=int, default=0, help="trial i uses seed first-seed + i")
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--t-end", type=float, default=12.0)
+    ap.add_argument("--linear-analog", action="store_true",
+                    help="only the linear-model check of the interval rule (seconds)")
     args = ap.parse_args()
+    if args.linear_analog:
+        return linear_analog()
     params = load_params(ROOT / "params.yaml")
     start = model_params(params, "paper-figures")
     truth = apply_knobs(start, TRUTH)
