@@ -137,7 +137,6 @@ class CalibrationParams:
         if self.bootstrap_min_blocks < 2:
             raise ParamsError(f"{where}.bootstrap_min_blocks = {self.bootstrap_min_blocks} must "
                               f"be at least 2")
-
         if self.bootstrap_draws < 200:
             raise ParamsError(f"{where}.bootstrap_draws = {self.bootstrap_draws} must be at "
                               f"least 200")
@@ -285,10 +284,11 @@ def fewest_strokes_per_stratum(blocks: np.ndarray) -> int:
 def choose_interval_method(setting: str, min_strokes_per_stratum: int, min_blocks: int) -> str:
     """The interval method used: `setting` unless it is "auto"; "auto" takes the block
     bootstrap when every stratum (run and direction) has at least `min_blocks` strokes, else
-    the sandwich covariance. Why: a stratum of n strokes resampled with replacement has only
-    n-choose-with-repetition distinct replicates and reproduces (n - 1) / n of their spread;
-    measured, 2 strokes per direction (a 12 s run) undercover (bench_calibration_coverage.py),
-    while the sandwich needs no blocks."""
+    the sandwich covariance. Why: resampling n strokes with replacement has few distinct
+    replicates and keeps (n - 1) / n of their spread; measured, the bootstrap covers 80-92 %
+    at 2 strokes per direction on the simulator and 82-88 % at 2-3 even on a linear model with
+    white noise, 92-94 % from 10 (bench_calibration_coverage.py, --linear-analog), while the
+    sandwich needs no blocks."""
     if setting != "auto":
         return setting
     return "block_bootstrap" if min_strokes_per_stratum >= min_blocks else "sandwich"
