@@ -337,5 +337,7 @@ validate:
     p_r0_step_gauge_pa: 0.5e+5       # what-if step sweeps: p_r0 = 0, 0.5, ... bar below P_s
     t_end_s: 3.0
     step_sample_rate_hz: 500.0
-    c_re_draws: 200                  # calibration draws propagated to the predicted C_re
+    c_re_draws: 200                  # calibration draws propagated to each C_re (predicted, what-if)
     c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range
+    whatif_jacobian: shared          # one linearization per rig and supply serves the what-if
+                                     # grid (per_point: 7x the sweeps; docs/validation.md)

@@ -568,8 +568,11 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
     from pipeline.report.tables import whatif_table
 
     w = [{"rig_id": "emu-01", "p_s_gauge_pa": 5e5, "reservoir_volume_m3": 0.002,
-          "supply_area_factor": 0.5, "supply_area_m2": 3e-6, "c_re": 0.4737, "c_re_lo": None,
-          "c_re_hi": None, "knee_gauge_pa": 2.37e5, "status": "ok"}]
-    assert [c.text for c in whatif_table(inputs({"whatif": w})).rows[0]] == [
-        "emu-01", "5", "2", "3", "0.5", "0.474", "2.37", "ok"]
+          "supply_area_factor": 0.5, "supply_area_m2": 3e-6, "c_re": 0.4737, "c_re_lo": 0.4612,
+          "c_re_hi": 0.4851, "draws": 198, "draws_failed": 2, "knee_gauge_pa": 2.37e5,
+          "status": "ok", "interval_reason": "tau_c linearized"}]
+    t = whatif_table(inputs({"whatif": w}))
+    assert [c.text for c in t.rows[0]] == [
+        "emu-01", "5", "2", "3", "0.5", "0.474 [0.461, 0.485]", "198 / 2", "2.37", "ok"]
+    assert "emu-01: tau_c linearized" in t.note
     assert whatif_table(inputs({})).absent

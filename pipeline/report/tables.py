@@ -492,34 +492,40 @@ def loso_table(inputs: Inputs) -> Table:
 
 def whatif_table(inputs: Inputs) -> Table:
     """validation.json `whatif`: C_re of the calibrated model over reservoir volume and supply
-    path area, per rig and supply pressure."""
+    path area, per rig and supply pressure, each with its interval from the calibration's
+    parameter draws (draws used / failed)."""
     t = Table("tab-whatif", "What-if: C_re against reservoir volume and supply path area "
-              "(calibrated model)",
+              "(calibrated model, interval from the calibration's uncertainty)",
               ["rig", "P_s (bar)", "reservoir volume (L)", "supply path area (mm²)",
-               "× calibrated area", "C_re [interval]", "knee p_r0 (bar)", "status"],
-              widths=[10, 8, 12, 14, 12, 18, 12, 14])
+               "× calibrated area", "C_re [interval]", "draws used / failed", "knee p_r0 (bar)",
+               "status"],
+              widths=[9, 6, 13, 11, 9, 21, 10, 9, 12])
     v = inputs.validation
     rows = v.get("whatif") if isinstance(v, dict) else None
     if not isinstance(rows, list) or not rows:
         t.absent = (inputs.validation.reason if isinstance(v, Absent)
                     else "validation.json holds no what-if rows")
         return t
+    per_rig: dict[str, str] = {}
     for r in sorted((r for r in rows if isinstance(r, dict)),
                     key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
-                                   num(r.get("supply_area_factor")),
+                                   not r.get("as_calibrated"), num(r.get("supply_area_factor")),
                                    num(r.get("reservoir_volume_m3")))):
         st = text(r.get("status"))
+        vol = fmt(num(r.get("reservoir_volume_m3")) * 1e3, ".2g")
+        per_rig.setdefault(text(r.get("rig_id")) or DASH, text(r.get("interval_reason")))
         t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
-                             fmt(num(r.get("reservoir_volume_m3")) * 1e3, ".2g"),
+                             f"{vol} (as calibrated)" if r.get("as_calibrated") else vol,
                              fmt(num(r.get("supply_area_m2")) * 1e6, ".3g"),
                              fmt(r.get("supply_area_factor"), ".2g"),
-                             fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi"),
-                                          spec=".3f"),
+                             fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi")),
+                             f"{fmt(r.get('draws'), '.0f')} / {fmt(r.get('draws_failed'), '.0f')}",
                              bar(r.get("knee_gauge_pa")), status_text(st) if st else DASH],
-                            cls={7: status_cls(st)}))
+                            cls={8: status_cls(st)}))
     t.note = ("Step sweeps simulated with each rig's calibrated model (noise-free), the knee "
-              "found as for the measured sweeps. No interval where the what-if carries none: "
-              "the calibration's parameter uncertainty is propagated only to the predicted C_re "
-              "at the calibration supply (validation.json calibrations). Synthetic where the "
-              "calibration runs are.")
+              "found as for the measured sweeps. Interval (95 %): the calibration's parameter "
+              "draws propagated to C_re, the knee found for each draw's curve; a draw without "
+              "a knee counts as failed. Per rig: "
+              + "; ".join(f"{rig}: {why or DASH}" for rig, why in per_rig.items())
+              + ". Synthetic where the calibration runs are.")
     return t

@@ -37,7 +37,8 @@ from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, 
                                                 speed_fall)
 from pipeline.analysis.validate.traces import (align_at_edges, compare_traces, deviation,
                                                trace_comparison)
-from pipeline.analysis.validate.decision import (DecisionParams, c_re_sweep, capture_stop_run,
+from pipeline.analysis.validate.decision import (DecisionParams, Variant, c_re_from_draws,
+                                                 c_re_sweep, capture_stop_run, linearize,
                                                  closed_exergy_j, stop_pressure, whatif_table)
 from pipeline.schema import EXPERIMENT_SOURCES, SIM_SOURCE, SYNTHETIC_SOURCES, is_synthetic
 

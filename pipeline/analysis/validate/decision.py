@@ -14,10 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
+from pipeline.analysis.knee import Levels, levels_of, threshold_knee
 from pipeline.analysis.validate.common import Run, finite
 from pipeline.analysis.validate.matching import sim_run
 from pipeline.analysis.validate.pairs import knees, steps_table
@@ -140,6 +144,27 @@ def with_volume(model: ModelParams, volume_m3: float) -> ModelParams:
     return model.replace(Vr_m3=volume_m3, hose_volume_r_m3=0.0)
 
 
+@dataclass(frozen=True)
+class Variant:
+    """A what-if change of a model: the effective reservoir volume (hoses included; None: the
+    model's own) and a factor on its supply path area (1: the model's own)."""
+
+    volume_m3: float | None = None
+    supply_area_factor: float = 1.0
+
+    def apply(self, model: ModelParams) -> ModelParams:
+        m = model if self.volume_m3 is None else with_volume(model, self.volume_m3)
+        if self.supply_area_factor != 1.0:
+            m = m.replace(supply_Av_m2=self.supply_area_factor * model.supply_area_m2)
+        return m
+
+    @property
+    def pinned_knobs(self) -> tuple[str, ...]:
+        """Calibration knobs the variant overrides: a set effective volume leaves the hose
+        volume (which only adds to the reservoir's) without effect."""
+        return ("hose_volume_r_m3",) if self.volume_m3 is not None else ()
+
+
 def sweep_runs(model, supply_gauge_pa: float, dp, tag: str) -> list:
     """A noise-free simulated step sweep at one supply: p_r0 = 0, step, ... below the supply
     (validate.decision.p_r0_step_gauge_pa), as Runs the fit stage's code can analyse."""
@@ -155,13 +180,42 @@ def sweep_runs(model, supply_gauge_pa: float, dp, tag: str) -> list:
     return runs
 
 
-def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
-               tag: str) -> dict:
-    """C_re of `model` at one supply: a noise-free step sweep p_r0 = 0, step, ... below the
-    supply, fitted and knee-fitted as the fit stage does (interval: the knee fit's)."""
+def sweep_curve(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
+                tag: str) -> tuple[pd.DataFrame, Levels]:
+    """The noise-free step sweep of `model` at one supply, step-fitted as the fit stage does
+    (the steps table, source sim), and its tau_c levels as the knee sees them: the runs whose
+    knee_role is measured (tau_c) or censored (its lower bound), se 0 (deterministic)."""
     steps = steps_table(sweep_runs(model, supply_gauge_pa, dp, tag), fit.step)
     steps["source"] = SIM_SOURCE
     steps["rig_id"] = "whatif"
+    if steps.empty:
+        return steps, levels_of([], [], [], [])
+    role = steps["knee_role"].fillna("excluded").astype(str).to_numpy()
+    use = np.isin(role, ("measured", "censored"))
+    cen = role[use] == "censored"
+    tau = np.where(cen, steps["tau_c_lower_bound_s"].to_numpy(float)[use],
+                   steps["tau_c_s"].to_numpy(float)[use])
+    return steps, levels_of(steps["p_r0_gauge_pa"].to_numpy(float)[use], tau,
+                            np.zeros(int(use.sum())), cen)
+
+
+def threshold_c_re(levels: Levels, supply_gauge_pa: float, fit) -> float:
+    """C_re (gauge) of a deterministic tau_c curve by the knee stage's estimator
+    (knee.threshold_knee, as knee_table uses it for source=sim); NaN when it finds no knee."""
+    k = threshold_knee(levels, supply_gauge_pa, fit.knee, np.random.default_rng(fit.knee.seed),
+                       deterministic=True)
+    return k.knee_pa / supply_gauge_pa if k.status == "ok" else math.nan
+
+
+def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
+               tag: str) -> dict:
+    """C_re of `model` at one supply: a noise-free step sweep p_r0 = 0, step, ... below the
+    supply, fitted and knee-fitted as the fit stage does (interval: the knee fit's; none for
+    a deterministic sweep)."""
+    return _sweep_point(sweep_curve(model, supply_gauge_pa, dp, fit, tag)[0], fit)
+
+
+def _sweep_point(steps: pd.DataFrame, fit) -> dict:
     k = knees(steps, fit)
     r = k.iloc[0].to_dict() if len(k) else {"status": "no_data", "reason": "no runs"}
     return {"c_re": r.get("c_re", math.nan), "c_re_lo": r.get("c_re_lo", math.nan),
@@ -169,86 +223,145 @@ def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, f
             "status": r.get("status"), "reason": r.get("reason", ""), "n_levels": int(len(steps))}
 
 
-def whatif_table(model: ModelParams, supply_gauge_pa: float, measured_volume_m3: float,
-                 dp: DecisionParams, fit, rig: str) -> list[dict]:
-    """C_re of the calibrated `model` at one supply for every what-if volume (at the supply
-    path area as calibrated) and every supply-area factor (at the measured volume)."""
-    rows = []
-    grid = [(v, 1.0) for v in dp.whatif_volumes_m3] + \
-        [(measured_volume_m3, f) for f in dp.whatif_supply_area_factors if f != 1.0]
-    for vol, factor in grid:
-        m = with_volume(model, vol)
-        if factor != 1.0:
-            m = m.replace(supply_Av_m2=factor * model.supply_area_m2)
-        tag = f"whatif_{rig}_ps{supply_gauge_pa / PA_PER_BAR:g}_v{vol * 1e3:g}L_a{factor:g}"
-        rows.append({"rig_id": rig, "p_s_gauge_pa": float(supply_gauge_pa),
-                     "reservoir_volume_m3": float(vol), "supply_area_factor": float(factor),
-                     "supply_area_m2": m.supply_area_m2, "model": model.name,
-                     **c_re_sweep(m, supply_gauge_pa, dp, fit, tag)})
-    return rows
+@dataclass(frozen=True)
+class Linearization:
+    """The tau_c levels of a noise-free sweep linearized in a calibration's knobs around its
+    estimate x: level value(knobs) ~ value + jac_s (knobs - x). jac_s is (levels, knobs), 0 at
+    levels that are censored or change role under a step (`frozen`, kept at their value)."""
+
+    knobs: tuple[str, ...]
+    x: np.ndarray
+    p_gauge_pa: np.ndarray
+    jac_s: np.ndarray
+    frozen: np.ndarray
+    variant: Variant
+
+
+def _estimate(cal) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    est = {e["name"]: e for e in cal.estimates}
+    names = list(cal.knobs)
+    return (names, np.array([est[n]["value"] for n in names], float),
+            np.array([est[n]["min"] for n in names], float),
+            np.array([est[n]["max"] for n in names], float))
+
+
+def linearize(model: ModelParams, cal, supply_gauge_pa: float, dp: DecisionParams, fit, *,
+              rel_step: float, static_over_coulomb: float, variant: Variant = Variant(),
+              base: Levels | None = None) -> Linearization:
+    """tau_c of `variant` of `model` (the calibrated model, knobs at the estimate of `cal`) at
+    one supply, linearized in the knobs: one-sided differences of step rel_step x the knob's
+    bound range (downwards where the step would leave the upper bound), one sweep per knob
+    (none for the variant's pinned knobs: their column is 0). base: the variant's own levels
+    when already simulated."""
+    names, x, lo, hi = _estimate(cal)
+    if base is None:
+        base = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, "lin")[1]
+    jac = np.zeros((base.p_pa.size, len(names)))
+    frozen = base.censored.copy()
+    for j, n in enumerate(names):
+        if n in variant.pinned_knobs:
+            continue
+        h = rel_step * (hi[j] - lo[j])
+        h = -h if x[j] + h > hi[j] else h
+        m = variant.apply(apply_knobs(model, {n: x[j] + h}, static_over_coulomb,
+                                      base=cal.start_model))
+        lv = sweep_curve(m, supply_gauge_pa, dp, fit, f"lin{j}")[1]
+        at = {float(p): (float(v), bool(c)) for p, v, c in zip(lv.p_pa, lv.value_s, lv.censored)}
+        for i, p in enumerate(base.p_pa):
+            v, c = at.get(float(p), (math.nan, True))
+            if base.censored[i] or c or not math.isfinite(v):
+                frozen[i] = True
+            else:
+                jac[i, j] = (v - base.value_s[i]) / h
+    jac[frozen] = 0.0
+    return Linearization(tuple(names), x, base.p_pa.copy(), jac, frozen, variant)
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
-                    rel_step: float, static_over_coulomb: float) -> dict:
-    """C_re predicted by a calibration with its interval from `n_draws` of the calibration
-    (the block-bootstrap parameter draws of `cal`).
+                    rel_step: float, static_over_coulomb: float, model: ModelParams | None = None,
+                    variant: Variant = Variant(), lin: Linearization | None = None,
+                    tag: str = "cre") -> dict:
+    """C_re of `variant` of the calibrated model at one supply, with its interval from
+    `n_draws` of the calibration's parameter draws (`cal.draws`, knob order `cal.knobs`).
 
-    tau_c at each p_r0 level of a noise-free step sweep is linearized in the knobs around
-    the estimate (one-sided differences, step rel_step x the knob's bound range); for each
-    draw the knee is fitted to the shifted tau_c curve exactly (pipeline.analysis.knee.fit_knee)
-    and C_re taken. Returns c_re (of the estimate), c_re_lo / c_re_hi (the confidence quantiles
-    of the draws), draws used and failed; NaN with a reason when the calibration has no draws."""
-    from pipeline.analysis.calibrate import apply_knobs
-    from pipeline.analysis.knee import c_re as c_re_of, fit_knee
-
-    base = {"p_s_gauge_pa": float(supply_gauge_pa), "c_re": math.nan, "c_re_lo": math.nan,
-            "c_re_hi": math.nan, "draws": 0, "draws_failed": 0}
+    The point: the variant's noise-free step sweep, knee-fitted as the fit stage does
+    (c_re_sweep). The interval: the sweep's tau_c levels linearized in the knobs at the
+    estimate (`lin`, shared across variants when given: its Jacobian taken at another variant
+    of the same supply, the variant's pinned knobs zeroed; else `linearize` at this variant),
+    each draw's shifted curve knee-fitted by the same estimator (threshold_c_re), the
+    confidence quantiles (fit.knee.confidence) of the draws' C_re. Returns the point columns
+    of c_re_sweep, c_re_lo / c_re_hi, draws (used), draws_failed (no knee), interval_method,
+    interval_reason (NaN interval with the reason when the calibration has no draws or the
+    estimate has no knee). model: the calibrated model to vary (default cal.model)."""
+    model = cal.model if model is None else model
+    steps, lv = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, tag)
+    out = {"p_s_gauge_pa": float(supply_gauge_pa), **_sweep_point(steps, fit),
+           "c_re_lo": math.nan, "c_re_hi": math.nan, "draws": 0, "draws_failed": 0,
+           "interval_method": "none", "interval_reason": ""}
     if cal.draws is None or not len(cal.draws) or not cal.knobs:
-        return {**base, "reason": "the calibration has no parameter draws"}
-    names = list(cal.knobs)
-    x = np.array([next(e["value"] for e in cal.estimates if e["name"] == n) for n in names])
-    ranges = np.array([next(e["max"] - e["min"] for e in cal.estimates if e["name"] == n)
-                       for n in names])
-    p_atm = cal.model.p_atm_pa
-    levels = np.arange(0.0, supply_gauge_pa, dp.p_r0_step_gauge_pa)
-
-    def curve(model) -> tuple[np.ndarray, np.ndarray]:
-        st = steps_table(sweep_runs(model, supply_gauge_pa, dp, "cre"), fit.step)
-        ok = (st["status"] == "ok").to_numpy()
-        tau = np.where(ok, st["tau_c_s"].to_numpy(float), np.nan)
-        se = np.where(ok, st["se_tau_c_s"].to_numpy(float), np.nan)
-        return tau, se
-    start = cal.start_model
-    opts = dict(static_over_coulomb=static_over_coulomb)
-    tau0, se0 = curve(cal.model)
-    jac = np.empty((levels.size, len(names)))
-    for j, n in enumerate(names):
-        xp = x.copy()
-        xp[j] = x[j] + rel_step * ranges[j]
-        vals = dict(zip(names, xp))
-        m = apply_knobs(cal.model, vals, **opts, base=start)
-        tau_j, _ = curve(m)
-        jac[:, j] = (tau_j - tau0) / (xp[j] - x[j])
-    use = np.isfinite(tau0) & np.isfinite(se0) & np.all(np.isfinite(jac), axis=1)
-    kp = dataclasses.replace(fit.knee, null_draws=99)
-    p_abs = levels[use] + p_atm
-    ps_abs = supply_gauge_pa + p_atm
-    k0 = fit_knee(p_abs, tau0[use], se0[use], fit.knee, np.random.default_rng(fit.knee.seed))
-    if not k0.ok:
-        return {**base, "reason": f"knee of the estimate: {k0.status}: {k0.reason}"}
-    point = c_re_of(k0, ps_abs, p_atm, fit.kappa).c_re
-    rng = np.random.default_rng(fit.knee.seed)
-    vals, failed = [], 0
-    for d in cal.draws[:n_draws]:
-        tau = tau0[use] + jac[use] @ (d - x)
-        k = fit_knee(p_abs, tau, se0[use], kp, rng)
-        if k.ok:
-            vals.append(c_re_of(k, ps_abs, p_atm, fit.kappa).c_re)
-        else:
-            failed += 1
+        return {**out, "interval_reason": "the calibration has no parameter draws"}
+    if out["status"] != "ok":
+        return {**out, "interval_reason": f"no knee of the estimate: {out['status']}"}
+    shared = lin is not None
+    if lin is None:
+        lin = linearize(model, cal, supply_gauge_pa, dp, fit, rel_step=rel_step,
+                        static_over_coulomb=static_over_coulomb, variant=variant, base=lv)
+    # the Jacobian on this variant's levels: matched by p_r0, 0 where this curve is censored
+    row = {float(p): i for i, p in enumerate(lin.p_gauge_pa)}
+    jac = np.zeros((lv.p_pa.size, len(lin.knobs)))
+    for i, p in enumerate(lv.p_pa):
+        if not lv.censored[i] and float(p) in row:
+            jac[i] = lin.jac_s[row[float(p)]]
+    jac[:, [j for j, n in enumerate(lin.knobs) if n in variant.pinned_knobs]] = 0.0
+    d = np.asarray(cal.draws, float)[:n_draws]
+    shifts = (d - lin.x[None, :]) @ jac.T
+    vals = np.array([threshold_c_re(Levels(lv.p_pa, lv.value_s + s, lv.se_s, lv.censored, lv.n),
+                                    supply_gauge_pa, fit) for s in shifts])
+    ok = np.isfinite(vals)
     q = (1 - fit.knee.confidence) / 2
-    lo, hi = (float(np.quantile(vals, q)), float(np.quantile(vals, 1 - q))) if vals else (math.nan, math.nan)
-    return {**base, "c_re": point, "c_re_lo": lo, "c_re_hi": hi, "draws": len(vals),
-            "draws_failed": failed,
-            "reason": ("tau_c linearized in the knobs at the estimate; knee fitted per draw; "
-                       "a draw whose knee is not found is counted in draws_failed")}
+    lo, hi = (float(np.quantile(vals[ok], q)), float(np.quantile(vals[ok], 1 - q))) \
+        if ok.any() else (math.nan, math.nan)
+    weak = [e["name"] for e in cal.estimates if not e.get("identifiable", True)]
+    why = (f"tau_c linearized in {len(lin.knobs)} knobs at the estimate "
+           f"({'Jacobian shared across the what-if grid' if shared else 'own Jacobian'}; "
+           f"{int(lin.frozen.sum())} censored level(s) held), knee fitted per draw; a draw "
+           f"without a knee counts in draws_failed")
+    if len(d) < n_draws:
+        why += f"; only {len(d)} draws available (asked {n_draws})"
+    if weak:
+        why += (f"; not identifiable: {', '.join(weak)} (their draws propagate linearly: the "
+                f"interval may be too narrow)")
+    return {**out, "c_re_lo": lo, "c_re_hi": hi, "draws": int(ok.sum()),
+            "draws_failed": int((~ok).sum()),
+            "interval_method": "calibration draws, tau_c linearized in the knobs",
+            "interval_reason": why}
+
+
+def whatif_table(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
+                 rig: str, cal, *, static_over_coulomb: float) -> list[dict]:
+    """C_re of the calibrated `model` at one supply, each with its interval from the
+    calibration's draws (c_re_from_draws, dp.c_re_draws of them): as calibrated, for every
+    what-if volume (supply path as calibrated) and every supply-area factor (volume as
+    calibrated). dp.whatif_jacobian "shared": one linearization (at the model as calibrated)
+    serves every row; "per_point": each row its own (one more sweep per knob and row)."""
+    grid = [Variant()] + [Variant(volume_m3=v) for v in dp.whatif_volumes_m3] + \
+        [Variant(supply_area_factor=f) for f in dp.whatif_supply_area_factors if f != 1.0]
+    opts = dict(n_draws=dp.c_re_draws, rel_step=dp.c_re_rel_step,
+                static_over_coulomb=static_over_coulomb, model=model)
+    lin = None
+    if dp.whatif_jacobian == "shared" and cal.draws is not None and len(cal.draws) and cal.knobs:
+        lin = linearize(model, cal, supply_gauge_pa, dp, fit, rel_step=dp.c_re_rel_step,
+                        static_over_coulomb=static_over_coulomb)
+    rows = []
+    for var in grid:
+        m = var.apply(model)
+        tag = (f"whatif_{rig}_ps{supply_gauge_pa / PA_PER_BAR:g}_v{m.reservoir_volume_m3 * 1e3:g}L"
+               f"_a{var.supply_area_factor:g}")
+        rows.append({"rig_id": rig, "p_s_gauge_pa": float(supply_gauge_pa),
+                     "reservoir_volume_m3": float(m.reservoir_volume_m3),
+                     "supply_area_factor": float(var.supply_area_factor),
+                     "supply_area_m2": m.supply_area_m2, "model": model.name,
+                     "as_calibrated": var == Variant(),
+                     **c_re_from_draws(cal, supply_gauge_pa, dp, fit, **opts, variant=var,
+                                       lin=lin, tag=tag)})
+    return rows

@@ -46,6 +46,7 @@ class DecisionParams:
     step_sample_rate_hz: float = 500.0
     c_re_draws: int = 200                    # calibration draws propagated to C_re
     c_re_rel_step: float = 1e-2              # tau_c linearization step / knob bound range
+    whatif_jacobian: str = "shared"          # or "per_point": the what-if rows' linearization
 
     def check(self, where: str) -> None:
         if self.c_re_draws < 200:
@@ -55,6 +56,9 @@ class DecisionParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ParamsError(f"{where}.{name} = {v!r} must be positive")
+        if self.whatif_jacobian not in ("shared", "per_point"):
+            raise ParamsError(f"{where}.whatif_jacobian = {self.whatif_jacobian!r}: expected "
+                              f"shared or per_point")
         for name in ("whatif_volumes_m3", "whatif_supply_area_factors"):
             for v in getattr(self, name):
                 if not (math.isfinite(v) and v > 0):

@@ -20,8 +20,7 @@ from pipeline.analysis.validate.pairs import OnDemand, compare_variant
 from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
-from pipeline.analysis.validate.decision import (c_re_from_draws, capture_stop_run, stop_pressure,
-                                                 whatif_table)
+from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
 from pipeline.memo import Memo, no_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
@@ -190,11 +189,12 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
 
 
 def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
-    """One (rig, supply) of the decision through `memo`: the capture-stop run, the what-if
-    rows and (at the supply the rig was calibrated at) C_re from the calibration's draws. A
-    top-level function for a process pool's map. Returns {"row", "whatif", "memo"}."""
+    """One (rig, supply) of the decision through `memo`: part "run" the capture-stop run,
+    part "whatif" the what-if rows with their intervals from the calibration's draws (the
+    costlier part, its own task so that the workers share it). A top-level function for a
+    process pool's map. Returns {"row", "whatif", "memo"}."""
     memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
-    row, model, spec, cal, kin, fit, dp, cp, part = task
+    row, model, spec, cal, kin, fit, dp, soc, part = task
     row = dict(row)
     whatif: list = []
     if part == "run" and finite(row["stop_gauge_pa"]):
@@ -202,30 +202,30 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
         row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
                         lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp, iv)))
     ps = row["p_s_gauge_pa"]
-    if part == "run":
-        whatif = memo("whatif", (model, float(ps), model.reservoir_volume_m3, dp, fit, row["rig_id"]),
-                      lambda: whatif_table(model, ps, model.reservoir_volume_m3, dp, fit,
-                                           row["rig_id"]))
-    if part == "draws":
-        pred = memo("c_re_draws", (cal.model, cal.estimates, cal.draws, ps, dp, fit, cp),
-                    lambda: c_re_from_draws(cal, ps, dp, fit, n_draws=dp.c_re_draws,
-                                            rel_step=dp.c_re_rel_step,
-                                            static_over_coulomb=cp.static_over_coulomb))
-        row["c_re_predicted"] = pred
+    if part == "whatif":
+        key = (model, float(ps), dp, fit, row["rig_id"], cal.knobs, cal.estimates, cal.draws,
+               cal.start_model, soc)
+        whatif = memo("whatif", key, lambda: whatif_table(model, ps, dp, fit, row["rig_id"], cal,
+                                                          static_over_coulomb=soc))
     return {"row": row, "whatif": whatif,
             "memo": (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))}
+
+
+PREDICTED_KEYS = ("p_s_gauge_pa", "c_re", "c_re_lo", "c_re_hi", "draws", "draws_failed",
+                  "interval_method", "interval_reason")
 
 
 def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin, fit,
                   table1_specs: dict, memo: Memo, mapper=map) -> tuple[list[dict], list[dict]]:
     """Per rig and supply pressure: where to stop capturing (knee, else the cyclic run's
     speed drop), the stored exergy share and the checks of a run stopped there (calibrated
-    model of the rig), the what-if C_re table, and C_re predicted with its interval from the
-    calibration's draws at the supply of the calibration runs. Returns (rows, what-if rows)."""
+    model of the rig), the what-if C_re table with intervals from the calibration's draws,
+    and (at the supply of the calibration runs) C_re predicted with its interval: the
+    what-if row as calibrated. Returns (rows, what-if rows)."""
     import functools
 
     exp_knee = before["exp_knee"]
-    tasks = []
+    tasks, predict = [], []
     for rig, runs in rigs.items():
         res_runs = [e for e in runs if e.meta.get("exhaust") == "reservoir"]
         if not res_runs:
@@ -258,21 +258,22 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
                    "stop_over_supply": stop["stop_gauge_pa"] / ps,
                    "experiment_c_re": float(knee_rows[ps]["c_re"]) if ps in knee_rows else math.nan,
                    "scenario": f"cyclic {spec.t_end_s:g} s, period {spec.period_s:g} s"}
-            draws_here = bool(cal.runs) and any(abs(ps - c) <= vp.match_pressure_pa
-                                                for c in cal_supplies)
-            # plain dicts: params.build freezes mappings, which cannot be pickled to a worker
-            cp = dataclasses.replace(vp.calibration, parameters=dict(vp.calibration.parameters))
-            tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "run"))
-            if draws_here:      # the costliest part: its own task, so the workers share it
-                tasks.append((row, model, spec, cal, kin, fit, vp.decision, cp, "draws"))
+            soc = vp.calibration.static_over_coulomb
+            for part in ("run", "whatif"):
+                tasks.append((row, model, spec, cal, kin, fit, vp.decision, soc, part))
+            predict.append(bool(cal.runs) and any(abs(ps - c) <= vp.match_pressure_pa
+                                                  for c in cal_supplies))
     out, whatif = [], []
     for task, res in zip(tasks, mapper(functools.partial(decision_work, memo=memo), tasks)):
         add_memo_counts(memo, res["memo"])
         if task[-1] == "run":
             out.append(res["row"])
-        else:
-            out[-1]["c_re_predicted"] = res["row"]["c_re_predicted"]
+            continue
         whatif += res["whatif"]
+        if predict[len(out) - 1]:
+            here = next((r for r in res["whatif"] if r["as_calibrated"]), None)
+            if here is not None:
+                out[-1]["c_re_predicted"] = {k: here.get(k) for k in PREDICTED_KEYS}
     return out, whatif
 
 
@@ -316,7 +317,8 @@ def _metrics(v: dict, before: dict, after: dict, cal) -> dict:
     for r in v["whatif"]:
         key = (f"{r['rig_id']}_ps{r['p_s_gauge_pa'] / PA_PER_BAR:g}bar_v{r['reservoir_volume_m3'] * 1e3:g}L"
                f"_area{r['supply_area_factor']:g}")
-        m.setdefault("whatif_c_re", {})[key] = r["c_re"]
+        m.setdefault("whatif_c_re", {})[key] = {k: r.get(k) for k in ("c_re", "c_re_lo", "c_re_hi",
+                                                                     "draws", "draws_failed")}
     for tag, tab in (("experiment", before["exp_knee"]), ("simulation", before["sim_knee"]),
                      ("calibrated", after["sim_knee"])):
         if tab is not None and len(tab):

@@ -1,0 +1,99 @@
+"""The decision's C_re intervals (issue 15, part 6): C_re predicted from a calibration and every
+what-if row carry an interval propagated from the calibration's parameter draws
+(validate.decision.c_re_from_draws, written once for every model variant)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.calibrate import CalibrationResult
+from pipeline.analysis.validate import ValidateParams
+from pipeline.analysis.validate.decision import (Variant, c_re_from_draws, c_re_sweep,
+                                                 linearize, sweep_curve, threshold_c_re,
+                                                 whatif_table)
+from pipeline.model.params import model_params
+from pipeline.params import build, load_params
+from pipeline.stages.fit import FitParams
+
+PARAMS = load_params("params.yaml")
+VP = build(ValidateParams, PARAMS["validate"], "validate")
+FIT = build(FitParams, PARAMS["fit"], "fit")
+DP = VP.decision
+MODEL = model_params(PARAMS, "emulated")
+PS = 4e5                                   # 8 p_r0 levels: the cheapest sweep of the three
+BOUNDS = {"Cf": (0.3, 1.0), "hose_volume_r_m3": (0.0, 3e-3)}
+
+
+def _cal(sd: dict[str, float], n: int = 200, seed: int = 1) -> CalibrationResult:
+    """A calibration of MODEL whose draws scatter each knob by sd[knob] around its value."""
+    names = tuple(BOUNDS)
+    x = np.array([getattr(MODEL, k) for k in names])
+    draws = x + np.random.default_rng(seed).standard_normal((n, len(names))) * \
+        np.array([sd.get(k, 0.0) for k in names])
+    est = [{"name": k, "value": float(v), "min": BOUNDS[k][0], "max": BOUNDS[k][1],
+            "identifiable": True} for k, v in zip(names, x)]
+    return CalibrationResult(model=MODEL, start_model=MODEL, estimates=est, correlation={},
+                             rms_before=1.0, rms_after=1.0, n_points=100, nfev=1, success=True,
+                             message="", runs=("r",), synthetic=True, seconds=0.0,
+                             draws=draws, knobs=names)
+
+
+OPTS = dict(n_draws=DP.c_re_draws, rel_step=DP.c_re_rel_step,
+            static_over_coulomb=VP.calibration.static_over_coulomb)
+
+
+def test_the_interval_propagates_the_draws_with_the_point_s_estimator():
+    cal = _cal({"Cf": 0.02})
+    lin = linearize(MODEL, cal, PS, DP, FIT, rel_step=DP.c_re_rel_step,
+                    static_over_coulomb=OPTS["static_over_coulomb"])
+    r = c_re_from_draws(cal, PS, DP, FIT, **OPTS, lin=lin)
+    # the point is the what-if's (the knee stage's estimator on the noise-free sweep), and the
+    # draws are knee-fitted by the same estimator: on the unshifted curve it gives the point
+    assert r["c_re"] == c_re_sweep(MODEL, PS, DP, FIT, "t")["c_re"]
+    assert threshold_c_re(sweep_curve(MODEL, PS, DP, FIT, "t")[1], PS, FIT) == \
+        pytest.approx(r["c_re"], abs=1e-12)
+    assert r["draws"] + r["draws_failed"] == 200 and r["draws"] >= 190
+    assert r["c_re_lo"] < r["c_re"] < r["c_re_hi"]
+    # twice the parameter spread, about twice the C_re interval (a linear propagation)
+    wide = c_re_from_draws(_cal({"Cf": 0.04}), PS, DP, FIT, **OPTS, lin=lin)
+    ratio = (wide["c_re_hi"] - wide["c_re_lo"]) / (r["c_re_hi"] - r["c_re_lo"])
+    assert 1.6 < ratio < 2.4, ratio
+    # no spread, no interval; no draws, NaN with the reason
+    still = c_re_from_draws(_cal({}), PS, DP, FIT, **OPTS, lin=lin)
+    assert still["c_re_lo"] == still["c_re_hi"] == pytest.approx(still["c_re"], abs=1e-12)
+    none = c_re_from_draws(dataclasses.replace(cal, draws=None), PS, DP, FIT, **OPTS)
+    assert math.isnan(none["c_re_lo"]) and none["draws"] == 0
+    assert none["interval_reason"] == "the calibration has no parameter draws"
+
+
+def test_a_set_reservoir_volume_leaves_the_hose_volume_without_effect():
+    """The hose volume only adds to the reservoir's: a what-if at a set effective volume does
+    not move with it (its own or the shared Jacobian), the model as calibrated does."""
+    cal = _cal({"hose_volume_r_m3": 2e-4})
+    lin = linearize(MODEL, cal, PS, DP, FIT, rel_step=DP.c_re_rel_step,
+                    static_over_coulomb=OPTS["static_over_coulomb"])
+    own = linearize(MODEL, cal, PS, DP, FIT, rel_step=DP.c_re_rel_step,
+                    static_over_coulomb=OPTS["static_over_coulomb"], variant=Variant(1e-3))
+    assert not own.jac_s[:, 1].any() and lin.jac_s[:, 1].any()
+    here = c_re_from_draws(cal, PS, DP, FIT, **OPTS, lin=lin)
+    assert here["c_re_hi"] - here["c_re_lo"] > 1e-3
+    for shared in (lin, own):
+        at_1l = c_re_from_draws(cal, PS, DP, FIT, **OPTS, lin=shared, variant=Variant(1e-3))
+        assert at_1l["c_re_lo"] == at_1l["c_re_hi"] == pytest.approx(at_1l["c_re"], abs=1e-12)
+
+
+def test_every_what_if_row_carries_an_interval_and_its_draws():
+    dp = dataclasses.replace(DP, whatif_volumes_m3=(3e-3,), whatif_supply_area_factors=(2.0,))
+    rows = whatif_table(MODEL, PS, dp, FIT, "emu-x", _cal({"Cf": 0.02}),
+                        static_over_coulomb=OPTS["static_over_coulomb"])
+    assert [(r["as_calibrated"], round(r["reservoir_volume_m3"], 6), r["supply_area_factor"])
+            for r in rows] == [(True, MODEL.reservoir_volume_m3, 1.0), (False, 3e-3, 1.0),
+                               (False, MODEL.reservoir_volume_m3, 2.0)]
+    for r in rows:
+        assert r["status"] == "ok" and r["draws"] + r["draws_failed"] == 200
+        assert r["c_re_lo"] < r["c_re"] < r["c_re_hi"], r
+        assert "Jacobian shared" in r["interval_reason"]
+    assert rows[2]["supply_area_m2"] == pytest.approx(2 * MODEL.supply_area_m2)
