@@ -97,3 +97,18 @@ def test_every_what_if_row_carries_an_interval_and_its_draws():
         assert r["c_re_lo"] < r["c_re"] < r["c_re_hi"], r
         assert "Jacobian shared" in r["interval_reason"]
     assert rows[2]["supply_area_m2"] == pytest.approx(2 * MODEL.supply_area_m2)
+
+
+def test_the_interval_covers_a_truth_inside_the_draws_and_misses_one_outside():
+    """The mechanism of bench/trials_predicted_cre.py: the truth's C_re (the same estimator
+    on its noise-free sweep) lies in the predicted interval when the draws hold the truth's
+    knob, and outside when they are too narrow for it."""
+    truth = MODEL.replace(Cf=MODEL.Cf + 0.03)
+    true_c = c_re_sweep(truth, PS, DP, FIT, "truth")["c_re"]
+    lin = linearize(MODEL, _cal({"Cf": 0.03}), PS, DP, FIT, rel_step=DP.c_re_rel_step,
+                    static_over_coulomb=OPTS["static_over_coulomb"])
+    wide = c_re_from_draws(_cal({"Cf": 0.03}), PS, DP, FIT, **OPTS, lin=lin)
+    narrow = c_re_from_draws(_cal({"Cf": 0.003}), PS, DP, FIT, **OPTS, lin=lin)
+    assert abs(true_c - wide["c_re"]) > 3e-4          # the truth's C_re differs from the point
+    assert wide["c_re_lo"] <= true_c <= wide["c_re_hi"], (true_c, wide)
+    assert not narrow["c_re_lo"] <= true_c <= narrow["c_re_hi"], (true_c, narrow)

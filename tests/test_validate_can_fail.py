@@ -1,17 +1,20 @@
 """Validation that can fail (issue 15, part 2): a rig whose structure differs from the model
-family that is calibrated fails an out-of-sample comparison, with its reason; the same
-procedure on the `emulated` set (inside the family) passes.
+family that is calibrated fails an out-of-sample comparison, with its reason, and the report
+lists that row with its verdict and reason; the same procedure on the `emulated` set (inside
+the family) passes.
 
 The calibration sees only the cyclic run to atmosphere; the cyclic capture run is predicted
-out of sample. STRUCTURE lists what the emulated rig has and the calibrated family lacks:
-polytropic chambers (n = 1.3, not a calibration knob) and a 0.2 bar cracking pressure of the
-non-return valves (the model's `check_valve_cracking_pa`, also not a knob). When the model
-gains the rod-side annulus area and an energy-balance chamber option, add them here (e.g.
-"rod_diameter_m": 0.012) to test those structures the same way.
+out of sample. The structural rig is params.yaml's `emulated-structural` set: what it has and
+the calibrated family (paper-figures, isothermal, A_b = A, no cracking pressure) lacks is
+STRUCTURE: chambers and reservoir with an energy balance (temperature states, wall heat
+conductances), non-return valves that crack at 0.2 bar, and the rod-side annulus of a 12 mm
+rod; none of them is a calibration knob.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
+import html
 import json
 
 import numpy as np
@@ -32,7 +35,7 @@ from pipeline.stages.fit import FitParams
 PARAMS = load_params("params.yaml")
 VP = build(ValidateParams, PARAMS["validate"], "validate")
 KIN, FIT = KinematicsParams(), FitParams()
-STRUCTURE = {"polytropic_n": 1.3, "check_valve_cracking_pa": 0.2e5}
+STRUCTURE = {"energy_balance": True, "check_valve_cracking_pa": 0.2e5, "rod_diameter_m": 0.012}
 KNOBS = ("Cf", "exhaust_asymmetry", "coulomb_extend_n", "coulomb_retract_n")
 
 
@@ -46,9 +49,12 @@ def _rig_run(model, exhaust: str, seed: int) -> Run:
     return Run(meta, pd.DataFrame({"t_s": truth.t_s, **cols}))
 
 
-def _validate(truth) -> list[dict]:
-    """Calibrate (KNOBS, from paper-figures) on the atmosphere run; compare both runs with the
-    calibrated model; rows as validation.json holds them (comparisons.after)."""
+@functools.lru_cache(maxsize=None)
+def _validate(parameter_set: str) -> tuple[dict, ...]:
+    """Calibrate (KNOBS, from paper-figures) on the atmosphere run of a rig emulated with
+    `parameter_set`; compare both runs with the calibrated model; rows as validation.json
+    holds them (comparisons.after.traces + scalars)."""
+    truth = model_params(PARAMS, parameter_set)
     atm, res = _rig_run(truth, "atmosphere", 1), _rig_run(truth, "reservoir", 2)
     cp = dataclasses.replace(VP.calibration, max_nfev=25, sample_rate_hz=50.0, max_duration_s=12.0,
                              parameters={k: VP.calibration.parameters[k] for k in KNOBS})
@@ -61,22 +67,61 @@ def _validate(truth) -> list[dict]:
     rows = clean(out["traces"] + out["scalars"])
     json.dumps(rows, allow_nan=False)          # what validation.json carries
     assert {r["run_id"] for r in rows if r["in_sample"]} == {"exp_atmosphere"}
-    return rows
+    return tuple(rows)
+
+
+def test_the_structural_set_is_outside_the_calibrated_family():
+    rig, family = model_params(PARAMS, "emulated-structural"), model_params(PARAMS, "paper-figures")
+    for name, value in STRUCTURE.items():
+        assert getattr(rig, name) == value != getattr(family, name)
+        assert name not in VP.calibration.parameters
 
 
 def test_a_rig_outside_the_model_family_fails_out_of_sample_with_its_reason():
-    rows = _validate(model_params(PARAMS, "emulated").replace(**STRUCTURE))
+    rows = _validate("emulated-structural")
     fails = [r for r in rows if not r["in_sample"] and r["verdict"] == "fail"]
-    assert fails, [(r["quantity"], r.get("nrmse"), r["verdict"]) for r in rows]
-    x = next(r for r in fails if r["quantity"] == "x_m")
-    assert x["nrmse"] > VP.tolerances["x_nrmse"].abs
-    assert "normalized RMSE" in x["reason"] and "largest deviation" in x["reason"]
-    # the fit itself looks fine: in sample, everything passes
-    assert all(r["verdict"] == "pass" for r in rows if r["in_sample"])
+    assert fails, [(r["quantity"], r.get("nrmse"), r.get("difference"), r["verdict"]) for r in rows]
+    for r in fails:          # each fail says what, by how much and against which tolerance
+        tol = VP.tolerances[r["tolerance"]]
+        if "nrmse" in r:
+            assert r["nrmse"] > tol.abs and "normalized RMSE" in r["reason"]
+        else:
+            assert abs(r["difference"]) > r["allowed"] and "beyond the allowed" in r["reason"]
+        assert r["reason"].startswith(r["quantity"]) and f"({r['tolerance']})" in r["reason"]
+    # the annulus makes extending and retracting differ beyond what the knobs reach: the
+    # predicted capture run's peak speeds fail
+    assert {"peak_v_extend_m_s", "peak_v_retract_m_s"} <= {r["quantity"] for r in fails}
+
+
+def test_the_report_lists_the_failing_out_of_sample_row_with_its_reason():
+    from pipeline.analysis.validate.insample import split_counts
+    from pipeline.report.build import build_context
+    from pipeline.report.data import Absent, Inputs
+    from pipeline.report.params import ReportParams
+    from pipeline.report.render import environment
+
+    rows = [dict(r) for r in _validate("emulated-structural")]
+    after = {"traces": [r for r in rows if "nrmse" in r],
+             "scalars": [r for r in rows if "nrmse" not in r],
+             "counts": split_counts(rows)["out_of_sample"]}
+    a = Absent("not given")
+    inputs = Inputs(inventory=a, kin_runs=a, strokes=a, stick_slip=a, steps=a, knee=a,
+                    validation={"comparisons": {"after": after}}, metrics=a)
+    tab = build_context(inputs, ReportParams(), {}, {})["tables"]["oos_fails"]
+    fails = [r for r in rows if not r["in_sample"] and r["verdict"] == "fail"]
+    assert len(tab.rows) == len(fails) and tab.number
+    shown = environment().get_template("_table.html.j2").module.table(tab)
+    shown = html.unescape(str(shown).replace("<wbr>", ""))
+    for r in fails:
+        assert r["reason"] in shown
+    assert "exp_reservoir" in shown and ">fail<" in shown and 'class="bad"' in shown
+    # in-sample rows (fit quality) are not listed, though they fail here too
+    assert "exp_atmosphere" not in shown
+    assert f"{len(fails)} of {sum(not r['in_sample'] for r in rows)} out-of-sample" in tab.note
 
 
 def test_the_same_procedure_on_the_emulated_set_passes():
-    rows = _validate(model_params(PARAMS, "emulated"))
+    rows = _validate("emulated")
     out = [r for r in rows if not r["in_sample"]]
     assert out and all(r["verdict"] in ("pass", "n/a") for r in out), \
         [(r["quantity"], r["reason"]) for r in out if r["verdict"] == "fail"]

@@ -21,7 +21,7 @@ from pipeline.report import tables as T
 # body order of the tables: their numbers follow it (main body first, then the appendix)
 MAIN_TABLES = ("knee", "decision", "loso")
 APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "air",
-                   "validation", "calibration", "whatif", "trends")
+                   "validation", "oos_fails", "calibration", "whatif", "trends")
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo) -> list[dict]:
@@ -98,6 +98,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
         "decision": T.decision_table(inputs),
         "loso": T.loso_table(inputs),
         "validation": T.validation_table(inputs),
+        "oos_fails": T.out_of_sample_fails_table(inputs),
         "calibration": T.calibration_table(inputs),
         "whatif": T.whatif_table(inputs),
         "trends": T.trends_table(inputs),

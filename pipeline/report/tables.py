@@ -529,3 +529,40 @@ def whatif_table(inputs: Inputs) -> Table:
               + "; ".join(f"{rig}: {why or DASH}" for rig, why in per_rig.items())
               + ". Synthetic where the calibration runs are.")
     return t
+
+
+def out_of_sample_fails_table(inputs: Inputs) -> Table:
+    """validation.json comparisons.after: every out-of-sample comparison (the calibration never
+    saw its run) that fails, with its reason; in-sample rows are fit quality and not listed."""
+    t = Table("tab-oos-fails", "Validation after calibration: out-of-sample comparisons that "
+              "fail, with the reason",
+              ["rig", "comparison", "run", "value (allowed)", "verdict", "reason"],
+              widths=[8, 22, 20, 12, 7, 31], compact=True)
+    v = inputs.validation
+    after = ((v.get("comparisons") or {}).get("after") if isinstance(v, dict) else None)
+    if not isinstance(after, dict):
+        t.absent = (inputs.validation.reason if isinstance(v, Absent)
+                    else "validation.json holds no comparisons after calibration")
+        return t
+    n_out = 0
+    for group in ("traces", "scalars", "tau_c", "knee"):
+        for r in after.get(group) or []:
+            if not isinstance(r, dict) or r.get("in_sample"):
+                continue
+            n_out += 1
+            if r.get("verdict") != "fail":
+                continue
+            value = r.get("nrmse") if group == "traces" else r.get("difference")
+            t.rows.append(cells([text(r.get("calibration_rig")) or DASH,
+                                 f"{text(r.get('quantity'))} · {text(r.get('scenario'))}",
+                                 short(r.get("run_id"), 60),
+                                 f"{fmt(value, '.3g')} ({fmt(r.get('allowed'), '.3g')})",
+                                 "fail", short(r.get("reason"), 300)],
+                                cls={4: status_cls_verdict("fail")}))
+    t.note = (f"{len(t.rows)} of {n_out} out-of-sample comparisons fail "
+              f"({_verdict_counts(after.get('counts'))}). Value: normalized RMSE for traces, "
+              "model minus experiment otherwise. Experiment values of source=emulated runs are "
+              "SYNTHETIC.")
+    if not t.rows:
+        t.absent = f"no out-of-sample comparison fails ({_verdict_counts(after.get('counts'))})"
+    return t

@@ -254,8 +254,16 @@ def linearize(model: ModelParams, cal, supply_gauge_pa: float, dp: DecisionParam
     (none for the variant's pinned knobs: their column is 0). base: the variant's own levels
     when already simulated."""
     names, x, lo, hi = _estimate(cal)
-    if base is None:
-        base = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, "lin")[1]
+
+    def at_knobs(values: np.ndarray) -> ModelParams:
+        return variant.apply(apply_knobs(model, dict(zip(names, values)), static_over_coulomb,
+                                         base=cal.start_model))
+    # the differences are taken in the calibrated family (knobs expanded as the calibration
+    # does): from the model at the estimate, which is `model` itself unless it lies outside
+    # the family (e.g. static friction not static_over_coulomb x Coulomb)
+    at_x = at_knobs(x)
+    if base is None or at_x != variant.apply(model):
+        base = sweep_curve(at_x, supply_gauge_pa, dp, fit, "lin")[1]
     jac = np.zeros((base.p_pa.size, len(names)))
     frozen = base.censored.copy()
     for j, n in enumerate(names):
@@ -263,9 +271,9 @@ def linearize(model: ModelParams, cal, supply_gauge_pa: float, dp: DecisionParam
             continue
         h = rel_step * (hi[j] - lo[j])
         h = -h if x[j] + h > hi[j] else h
-        m = variant.apply(apply_knobs(model, {n: x[j] + h}, static_over_coulomb,
-                                      base=cal.start_model))
-        lv = sweep_curve(m, supply_gauge_pa, dp, fit, f"lin{j}")[1]
+        xs = x.copy()
+        xs[j] += h
+        lv = sweep_curve(at_knobs(xs), supply_gauge_pa, dp, fit, f"lin{j}")[1]
         at = {float(p): (float(v), bool(c)) for p, v, c in zip(lv.p_pa, lv.value_s, lv.censored)}
         for i, p in enumerate(base.p_pa):
             v, c = at.get(float(p), (math.nan, True))

@@ -1,0 +1,129 @@
+"""Coverage of the predicted C_re's interval (issue 15, part 3): over seeded emulations whose
+truth lies inside the calibrated model family, how often C_re predicted from the calibration
+(with its interval from the calibration's parameter draws) holds the truth's C_re.
+
+    nice -n 19 .venv/bin/python bench/trials_predicted_cre.py [--trials 20] [--target 0.9]
+
+Each trial (seed = trial number):
+- truth: the start model (validate.model_set, paper-figures) with the calibration's knobs
+  (validate.calibration.parameters) set to CENTER x (1 + SPREAD u), u uniform in [-1, 1] per
+  knob, static friction = static_over_coulomb x Coulomb, as the calibration assumes: a model
+  inside the calibrated family with known knob values;
+- data: the two runs the pipeline calibrates on (cyclic to atmosphere and cyclic capture, 5 bar,
+  their first validate.calibration.max_duration_s at 200 Hz), measured with the rig's sensor
+  noise (pipeline.model.emulate.measure, seeded);
+- calibration as the pipeline does it (insample.calibration_task + calibrate, every setting of
+  params.yaml `validate.calibration`; --max-nfev lowers the evaluation bound if asked);
+- prediction as the decision does it: C_re at 5 bar of model_for_run(calibrated model, run) with
+  its interval from validate.decision.c_re_draws (200) of the calibration's draws
+  (validate.decision.c_re_from_draws);
+- truth's C_re: the same knee estimator on the truth model's noise-free sweep (c_re_sweep).
+Prints each trial and the coverage; exit 1 when the coverage is below --target. Not a test
+(tests/test_decision_intervals.py checks the mechanism).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.analysis.calibrate import apply_knobs, calibrate  # noqa: E402
+from pipeline.analysis.validate import Run, ValidateParams, model_for_run  # noqa: E402
+from pipeline.analysis.validate.decision import c_re_from_draws, c_re_sweep  # noqa: E402
+from pipeline.analysis.validate.insample import calibration_task  # noqa: E402
+from pipeline.model.emulate import SensorParams, measure  # noqa: E402
+from pipeline.model.params import model_params  # noqa: E402
+from pipeline.model.scenarios import scenario_specs  # noqa: E402
+from pipeline.model.simulate import simulate  # noqa: E402
+from pipeline.params import build, load_params  # noqa: E402
+from pipeline.stages.fit import FitParams  # noqa: E402
+
+# the truth's knobs: about the emulated rig's values (params.yaml model.sets.emulated), each
+# varied by +-SPREAD per trial
+CENTER = {"Cf": 0.6, "exhaust_asymmetry": 0.88, "hose_volume_r_m3": 3.0e-4,
+          "dead_volume_m3": 2.5e-5, "coulomb_extend_n": 12.0, "coulomb_retract_n": 22.0,
+          "B_kg_s": 20.0}
+SPREAD = 0.15
+SUPPLY_PA = 5e5
+
+
+def truth_model(start, knobs: list[str], rng: np.random.Generator, soc: float):
+    values = {k: CENTER[k] * (1 + SPREAD * rng.uniform(-1, 1)) for k in knobs}
+    return apply_knobs(start, values, soc, base=start), values
+
+
+def emulated_run(truth, params: dict, exhaust: str, t_end_s: float, rng) -> Run:
+    spec = dataclasses.replace(scenario_specs(params, f"cyclic-{exhaust}")[0], t_end_s=t_end_s,
+                               sample_rate_hz=200.0, supply_gauge_pa=SUPPLY_PA)
+    sim = simulate(truth, spec)
+    meta = dict(sim.meta, source="emulated", rig_id="trial",
+                run_id=f"trial_cyclic_{exhaust}")
+    meta.pop("model_parameter_set", None)
+    return Run(meta, pd.DataFrame({"t_s": sim.t_s, **measure(sim, SensorParams(), rng)}))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--target", type=float, default=0.90)
+    ap.add_argument("--max-nfev", type=int, default=0,
+                    help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
+    args = ap.parse_args()
+    params = load_params(ROOT / "params.yaml")
+    vp = build(ValidateParams, params["validate"], "validate")
+    fit = build(FitParams, params["fit"], "fit")
+    cp, dp = vp.calibration, vp.decision
+    if args.max_nfev:
+        cp = dataclasses.replace(cp, max_nfev=args.max_nfev)
+    start = model_params(params, vp.model_set)
+    knobs = list(cp.parameters)
+    t_end = cp.max_duration_s or 18.0
+    print(f"{args.trials} trials: truth = {vp.model_set} with {', '.join(knobs)} at "
+          f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
+          f"5 bar; calibration: params.yaml (max_nfev {cp.max_nfev}, {cp.interval_method}, "
+          f"{cp.bootstrap_draws} draws); C_re from {dp.c_re_draws} draws, whatif "
+          f"linearization step {dp.c_re_rel_step:g}", flush=True)
+    hits, widths, errors = [], [], []
+    t0 = time.perf_counter()
+    for trial in range(args.trials):
+        rng = np.random.default_rng(trial)
+        truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
+        runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
+        cal = calibrate(*calibration_task(start, runs, cp))
+        model = model_for_run(cal.model, runs[1].meta)
+        pred = c_re_from_draws(cal, SUPPLY_PA, dp, fit, n_draws=dp.c_re_draws,
+                               rel_step=dp.c_re_rel_step,
+                               static_over_coulomb=cp.static_over_coulomb, model=model,
+                               tag=f"trial{trial}")
+        true_c = c_re_sweep(truth, SUPPLY_PA, dp, fit, f"truth{trial}")["c_re"]
+        cover = bool(pred["c_re_lo"] <= true_c <= pred["c_re_hi"])
+        hits.append(cover)
+        widths.append(pred["c_re_hi"] - pred["c_re_lo"])
+        errors.append(pred["c_re"] - true_c)
+        par = [f"{e['name']}" for e in cal.estimates
+               if not (e["lo"] <= values[e["name"]] <= e["hi"])]
+        ident = sum(e["identifiable"] for e in cal.estimates)
+        print(f"trial {trial:2d}: truth C_re {true_c:.6f}, predicted {pred['c_re']:.6f} "
+              f"[{pred['c_re_lo']:.6f}, {pred['c_re_hi']:.6f}] ({pred['draws']} draws, "
+              f"{pred['draws_failed']} failed) {'covers' if cover else 'MISSES'}; error "
+              f"{pred['c_re'] - true_c:+.2e}; calibration {cal.nfev} evaluations "
+              f"{cal.seconds:.1f} s, success {cal.success}, {ident}/{len(knobs)} identifiable, "
+              f"parameter intervals missing the truth: {', '.join(par) or 'none'}", flush=True)
+    cov = float(np.mean(hits))
+    print(f"\ncoverage of the predicted C_re's 95 % interval: {sum(hits)}/{len(hits)} = "
+          f"{cov:.0%} (target {args.target:.0%}); median width {np.median(widths):.2e}, median "
+          f"|error| {np.median(np.abs(errors)):.2e}; "
+          f"{time.perf_counter() - t0:.0f} s")
+    return 0 if cov >= args.target else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
