@@ -4,13 +4,15 @@ what-if row carry an interval propagated from the calibration's parameter draws
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import math
 
 import numpy as np
 import pytest
 
 from pipeline.analysis.calibrate import CalibrationResult
-from pipeline.analysis.validate import ValidateParams
+from pipeline.analysis.validate import ValidateParams, clean
 from pipeline.analysis.validate.decision import (Variant, c_re_from_draws, c_re_sweep,
                                                  linearize, sweep_curve, threshold_c_re,
                                                  whatif_table)
@@ -85,18 +87,44 @@ def test_a_set_reservoir_volume_leaves_the_hose_volume_without_effect():
         assert at_1l["c_re_lo"] == at_1l["c_re_hi"] == pytest.approx(at_1l["c_re"], abs=1e-12)
 
 
+@functools.lru_cache(maxsize=None)
+def _whatif() -> tuple[dict, ...]:
+    dp = dataclasses.replace(DP, whatif_volumes_m3=(3e-3, 1e-3), whatif_supply_area_factors=(2.0,))
+    return tuple(whatif_table(MODEL, PS, dp, FIT, "emu-x", _cal({"Cf": 0.02}),
+                              static_over_coulomb=OPTS["static_over_coulomb"]))
+
+
 def test_every_what_if_row_carries_an_interval_and_its_draws():
-    dp = dataclasses.replace(DP, whatif_volumes_m3=(3e-3,), whatif_supply_area_factors=(2.0,))
-    rows = whatif_table(MODEL, PS, dp, FIT, "emu-x", _cal({"Cf": 0.02}),
-                        static_over_coulomb=OPTS["static_over_coulomb"])
+    rows = [dict(r) for r in _whatif()]
     assert [(r["as_calibrated"], round(r["reservoir_volume_m3"], 6), r["supply_area_factor"])
             for r in rows] == [(True, MODEL.reservoir_volume_m3, 1.0), (False, 3e-3, 1.0),
-                               (False, MODEL.reservoir_volume_m3, 2.0)]
+                               (False, 1e-3, 1.0), (False, MODEL.reservoir_volume_m3, 2.0)]
     for r in rows:
         assert r["status"] == "ok" and r["draws"] + r["draws_failed"] == 200
         assert r["c_re_lo"] < r["c_re"] < r["c_re_hi"], r
         assert "Jacobian shared" in r["interval_reason"]
-    assert rows[2]["supply_area_m2"] == pytest.approx(2 * MODEL.supply_area_m2)
+    assert rows[3]["supply_area_m2"] == pytest.approx(2 * MODEL.supply_area_m2)
+    json.dumps(clean(rows), allow_nan=False)           # what validation.json carries
+
+
+def test_the_report_s_what_if_table_shows_each_interval_in_order():
+    from pipeline.report.data import Absent, Inputs
+    from pipeline.report.tables import whatif_table as report_table
+
+    rows = clean([dict(r) for r in _whatif()])
+    a = Absent("not given")
+    t = report_table(Inputs(inventory=a, kin_runs=a, strokes=a, stick_slip=a, steps=a, knee=a,
+                            validation={"whatif": rows[::-1]}, metrics=a))
+    shown = [[c.text for c in row] for row in t.rows]
+    # as calibrated first, then the volumes in order, then the areas
+    assert [r[2] for r in shown] == ["2.2 (as calibrated)", "1", "3", "2.2"]
+    for r, row in zip(sorted(rows, key=lambda r: (not r["as_calibrated"],
+                                                 r["supply_area_factor"] != 1.0,
+                                                 r["reservoir_volume_m3"])), shown):
+        lo, hi = row[5].split("[")[1].rstrip("]").split(", ")
+        assert float(lo) == pytest.approx(r["c_re_lo"], abs=1e-4)
+        assert float(hi) == pytest.approx(r["c_re_hi"], abs=1e-4)
+        assert row[6] == f"{r['draws']} / {r['draws_failed']}"
 
 
 def test_the_interval_covers_a_truth_inside_the_draws_and_misses_one_outside():

@@ -570,9 +570,10 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
     w = [{"rig_id": "emu-01", "p_s_gauge_pa": 5e5, "reservoir_volume_m3": 0.002,
           "supply_area_factor": 0.5, "supply_area_m2": 3e-6, "c_re": 0.4737, "c_re_lo": 0.4612,
           "c_re_hi": 0.4851, "draws": 198, "draws_failed": 2, "knee_gauge_pa": 2.37e5,
-          "status": "ok", "interval_reason": "tau_c linearized"}]
+          "status": "ok", "interval_reason": "tau_c linearized", "jacobian": "shared",
+          "knobs_not_identifiable": "B_kg_s"}]
     t = whatif_table(inputs({"whatif": w}))
     assert [c.text for c in t.rows[0]] == [
         "emu-01", "5", "2", "3", "0.5", "0.474 [0.461, 0.485]", "198 / 2", "2.37", "ok"]
-    assert "emu-01: tau_c linearized" in t.note
+    assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
     assert whatif_table(inputs({})).absent

@@ -493,27 +493,27 @@ def loso_table(inputs: Inputs) -> Table:
 def whatif_table(inputs: Inputs) -> Table:
     """validation.json `whatif`: C_re of the calibrated model over reservoir volume and supply
     path area, per rig and supply pressure, each with its interval from the calibration's
-    parameter draws (draws used / failed)."""
+    parameter draws (draws used / failed). Rows: as calibrated, the volumes, the areas."""
     t = Table("tab-whatif", "What-if: C_re against reservoir volume and supply path area "
               "(calibrated model, interval from the calibration's uncertainty)",
               ["rig", "P_s (bar)", "reservoir volume (L)", "supply path area (mm²)",
                "× calibrated area", "C_re [interval]", "draws used / failed", "knee p_r0 (bar)",
                "status"],
-              widths=[9, 6, 13, 11, 9, 21, 10, 9, 12])
+              widths=[8, 6, 12, 10, 9, 25, 10, 9, 11])
     v = inputs.validation
     rows = v.get("whatif") if isinstance(v, dict) else None
     if not isinstance(rows, list) or not rows:
         t.absent = (inputs.validation.reason if isinstance(v, Absent)
                     else "validation.json holds no what-if rows")
         return t
-    per_rig: dict[str, str] = {}
-    for r in sorted((r for r in rows if isinstance(r, dict)),
-                    key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
-                                   not r.get("as_calibrated"), num(r.get("supply_area_factor")),
-                                   num(r.get("reservoir_volume_m3")))):
+    rows = [r for r in rows if isinstance(r, dict)]
+    for r in sorted(rows, key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
+                                         not r.get("as_calibrated"),
+                                         num(r.get("supply_area_factor")) != 1.0,
+                                         num(r.get("supply_area_factor")),
+                                         num(r.get("reservoir_volume_m3")))):
         st = text(r.get("status"))
         vol = fmt(num(r.get("reservoir_volume_m3")) * 1e3, ".2g")
-        per_rig.setdefault(text(r.get("rig_id")) or DASH, text(r.get("interval_reason")))
         t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
                              f"{vol} (as calibrated)" if r.get("as_calibrated") else vol,
                              fmt(num(r.get("supply_area_m2")) * 1e6, ".3g"),
@@ -522,12 +522,27 @@ def whatif_table(inputs: Inputs) -> Table:
                              f"{fmt(r.get('draws'), '.0f')} / {fmt(r.get('draws_failed'), '.0f')}",
                              bar(r.get("knee_gauge_pa")), status_text(st) if st else DASH],
                             cls={8: status_cls(st)}))
+    rigs: dict[str, list[dict]] = {}
+    for r in rows:
+        rigs.setdefault(text(r.get("rig_id")) or DASH, []).append(r)
+    parts = []
+    for rig, rr in sorted(rigs.items()):
+        if not any(is_num(r.get("c_re_lo")) for r in rr):
+            why = next((text(r.get("interval_reason")) for r in rr if r.get("interval_reason")),
+                       "")
+            parts.append(f"{rig}: no interval ({why or 'not given'})")
+            continue
+        weak = next((text(r.get("knobs_not_identifiable")) for r in rr
+                     if r.get("knobs_not_identifiable")), "")
+        shared = any(r.get("jacobian") == "shared" for r in rr)
+        parts.append(f"{rig}: {'one linearization per supply' if shared else 'one per row'}"
+                     + (f"; not identifiable: {weak.replace('_', ' ')} (propagated linearly: "
+                        "the interval may be too narrow)" if weak else ""))
     t.note = ("Step sweeps simulated with each rig's calibrated model (noise-free), the knee "
               "found as for the measured sweeps. Interval (95 %): the calibration's parameter "
-              "draws propagated to C_re, the knee found for each draw's curve; a draw without "
-              "a knee counts as failed. Per rig: "
-              + "; ".join(f"{rig}: {why or DASH}" for rig, why in per_rig.items())
-              + ". Synthetic where the calibration runs are.")
+              "draws propagated to C_re (τ_c linearized in the fitted parameters, the knee "
+              "found for each draw's curve; a draw without a knee counts as failed). "
+              + "; ".join(parts) + ". Synthetic where the calibration runs are.")
     return t
 
 

@@ -300,12 +300,14 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     confidence quantiles (fit.knee.confidence) of the draws' C_re. Returns the point columns
     of c_re_sweep, c_re_lo / c_re_hi, draws (used), draws_failed (no knee), interval_method,
     interval_reason (NaN interval with the reason when the calibration has no draws or the
-    estimate has no knee). model: the calibrated model to vary (default cal.model)."""
+    estimate has no knee), jacobian (shared / own / none), knobs_not_identifiable (names,
+    comma-separated). model: the calibrated model to vary (default cal.model)."""
     model = cal.model if model is None else model
     steps, lv = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, tag)
     out = {"p_s_gauge_pa": float(supply_gauge_pa), **_sweep_point(steps, fit),
            "c_re_lo": math.nan, "c_re_hi": math.nan, "draws": 0, "draws_failed": 0,
-           "interval_method": "none", "interval_reason": ""}
+           "interval_method": "none", "interval_reason": "", "jacobian": "none",
+           "knobs_not_identifiable": ""}
     if cal.draws is None or not len(cal.draws) or not cal.knobs:
         return {**out, "interval_reason": "the calibration has no parameter draws"}
     if out["status"] != "ok":
@@ -342,7 +344,8 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     return {**out, "c_re_lo": lo, "c_re_hi": hi, "draws": int(ok.sum()),
             "draws_failed": int((~ok).sum()),
             "interval_method": "calibration draws, tau_c linearized in the knobs",
-            "interval_reason": why}
+            "interval_reason": why, "jacobian": "shared" if shared else "own",
+            "knobs_not_identifiable": ", ".join(weak)}
 
 
 def whatif_table(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
