@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.analysis.calibrate import CalibrationResult
+from pipeline.analysis.calibrate import CalibrationResult, knob_value
 from pipeline.analysis.validate import ValidateParams, clean
 from pipeline.analysis.validate.decision import (Variant, c_re_from_draws, c_re_sweep,
                                                  linearize, sweep_curve, threshold_c_re,
@@ -26,13 +26,13 @@ FIT = build(FitParams, PARAMS["fit"], "fit")
 DP = VP.decision
 MODEL = model_params(PARAMS, "emulated")
 PS = 4e5                                   # 8 p_r0 levels: the cheapest sweep of the three
-BOUNDS = {"Cf": (0.3, 1.0), "hose_volume_r_m3": (0.0, 3e-3)}
+BOUNDS = {"Cf": (0.3, 1.0), "hose_volume_r_m3": (0.0, 3e-3), "dead_volume_m3": (2e-6, 1.5e-4)}
 
 
 def _cal(sd: dict[str, float], n: int = 200, seed: int = 1) -> CalibrationResult:
     """A calibration of MODEL whose draws scatter each knob by sd[knob] around its value."""
     names = tuple(BOUNDS)
-    x = np.array([getattr(MODEL, k) for k in names])
+    x = np.array([knob_value(MODEL, k) for k in names])
     draws = x + np.random.default_rng(seed).standard_normal((n, len(names))) * \
         np.array([sd.get(k, 0.0) for k in names])
     est = [{"name": k, "value": float(v), "min": BOUNDS[k][0], "max": BOUNDS[k][1],
@@ -140,3 +140,17 @@ def test_the_interval_covers_a_truth_inside_the_draws_and_misses_one_outside():
     assert abs(true_c - wide["c_re"]) > 3e-4          # the truth's C_re differs from the point
     assert wide["c_re_lo"] <= true_c <= wide["c_re_hi"], (true_c, wide)
     assert not narrow["c_re_lo"] <= true_c <= narrow["c_re_hi"], (true_c, narrow)
+
+
+def test_the_shared_jacobian_follows_the_rise_and_matches_each_row_s_own():
+    """One linearization (at the model as calibrated) serves the what-if grid, carried to each
+    row by where its levels sit on the rise (jacobian_on): its interval is close to the one
+    from the row's own linearization (taken by p_r0 alone it was 0.35x at 1 L, shipped)."""
+    cal = _cal({"Cf": 0.02, "dead_volume_m3": 3e-6})
+    lin = linearize(MODEL, cal, PS, DP, FIT, rel_step=DP.c_re_rel_step,
+                    static_over_coulomb=OPTS["static_over_coulomb"])
+    for var in (Variant(volume_m3=1e-3), Variant(supply_area_factor=0.5)):
+        shared = c_re_from_draws(cal, PS, DP, FIT, **OPTS, lin=lin, variant=var)
+        own = c_re_from_draws(cal, PS, DP, FIT, **OPTS, variant=var)
+        ratio = (shared["c_re_hi"] - shared["c_re_lo"]) / (own["c_re_hi"] - own["c_re_lo"])
+        assert 0.8 < ratio < 1.25, (var, ratio, shared, own)

@@ -232,6 +232,7 @@ class Linearization:
     knobs: tuple[str, ...]
     x: np.ndarray
     p_gauge_pa: np.ndarray
+    value_s: np.ndarray          # the levels' tau_c (censored: lower bound) at the estimate
     jac_s: np.ndarray
     frozen: np.ndarray
     variant: Variant
@@ -282,7 +283,51 @@ def linearize(model: ModelParams, cal, supply_gauge_pa: float, dp: DecisionParam
             else:
                 jac[i, j] = (v - base.value_s[i]) / h
     jac[frozen] = 0.0
-    return Linearization(tuple(names), x, base.p_pa.copy(), jac, frozen, variant)
+    return Linearization(tuple(names), x, base.p_pa.copy(), base.value_s.copy(), jac, frozen,
+                         variant)
+
+
+def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit) -> np.ndarray:
+    """lin's Jacobian carried to `levels`, another variant's sweep at the same supply:
+    (levels, knobs), 0 at censored levels. The same variant: matched by p_r0. Another: by
+    where a level sits on the curve, in relative terms (d ln tau_c / d knob): a flat level
+    (p_r0 <= flat_fraction_of_supply P_s) takes that of lin's level at its p_r0; a rising level
+    that of lin's curve at the same rise tau_c / flat tau_c (interpolated between lin's rising
+    levels, held beyond them). A volume or supply path changes where tau_c rises, and what a
+    knob does to a level follows its place on the rise, not its p_r0 (measured against each
+    variant's own Jacobian: docs/validation.md)."""
+    jac = np.zeros((levels.p_pa.size, len(lin.knobs)))
+    row = {float(p): i for i, p in enumerate(lin.p_gauge_pa)}
+    if levels.p_pa.size == lin.p_gauge_pa.size and np.array_equal(levels.p_pa, lin.p_gauge_pa) \
+            and np.array_equal(levels.value_s, lin.value_s):
+        jac[~levels.censored] = lin.jac_s[~levels.censored]
+        return jac
+    limit = fit.knee.flat_fraction_of_supply * supply_gauge_pa
+    ok = ~lin.frozen & (lin.value_s > 0)
+    flat_b = ok & (lin.p_gauge_pa <= limit)
+    flat_v = ~levels.censored & (levels.p_pa <= limit)
+    if not flat_b.any() or not flat_v.any():
+        return jac
+    rel = lin.jac_s / np.where(lin.value_s > 0, lin.value_s, 1.0)[:, None]
+    # lin's rise: its last flat level and the measured levels above, kept where it rises
+    idx = [int(np.flatnonzero(flat_b)[-1])] + [int(i) for i in np.flatnonzero(ok & ~flat_b)]
+    rise_b = lin.value_s / float(np.mean(lin.value_s[flat_b]))
+    keep = [idx[0]]
+    for i in idx[1:]:
+        if rise_b[i] > rise_b[keep[-1]]:
+            keep.append(i)
+    rise_v = levels.value_s / float(np.mean(levels.value_s[flat_v]))
+    for i, p in enumerate(levels.p_pa):
+        if levels.censored[i]:
+            continue
+        if flat_v[i]:
+            k = row.get(float(p))
+            if k is not None and ok[k]:
+                jac[i] = rel[k] * levels.value_s[i]
+            continue
+        jac[i] = [np.interp(rise_v[i], rise_b[keep], rel[keep, j]) * levels.value_s[i]
+                  for j in range(len(lin.knobs))]
+    return jac
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
@@ -295,7 +340,8 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     The point: the variant's noise-free step sweep, knee-fitted as the fit stage does
     (c_re_sweep). The interval: the sweep's tau_c levels linearized in the knobs at the
     estimate (`lin`, shared across variants when given: its Jacobian taken at another variant
-    of the same supply, the variant's pinned knobs zeroed; else `linearize` at this variant),
+    of the same supply, carried over by jacobian_on, the variant's pinned knobs zeroed; else
+    `linearize` at this variant),
     each draw's shifted curve knee-fitted by the same estimator (threshold_c_re), the
     confidence quantiles (fit.knee.confidence) of the draws' C_re. Returns the point columns
     of c_re_sweep, c_re_lo / c_re_hi, draws (used), draws_failed (no knee), interval_method,
@@ -316,12 +362,7 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     if lin is None:
         lin = linearize(model, cal, supply_gauge_pa, dp, fit, rel_step=rel_step,
                         static_over_coulomb=static_over_coulomb, variant=variant, base=lv)
-    # the Jacobian on this variant's levels: matched by p_r0, 0 where this curve is censored
-    row = {float(p): i for i, p in enumerate(lin.p_gauge_pa)}
-    jac = np.zeros((lv.p_pa.size, len(lin.knobs)))
-    for i, p in enumerate(lv.p_pa):
-        if not lv.censored[i] and float(p) in row:
-            jac[i] = lin.jac_s[row[float(p)]]
+    jac = jacobian_on(lin, lv, supply_gauge_pa, fit)
     jac[:, [j for j, n in enumerate(lin.knobs) if n in variant.pinned_knobs]] = 0.0
     d = np.asarray(cal.draws, float)[:n_draws]
     shifts = (d - lin.x[None, :]) @ jac.T
