@@ -492,34 +492,92 @@ def loso_table(inputs: Inputs) -> Table:
 
 def whatif_table(inputs: Inputs) -> Table:
     """validation.json `whatif`: C_re of the calibrated model over reservoir volume and supply
-    path area, per rig and supply pressure."""
+    path area, per rig and supply pressure, each with its interval from the calibration's
+    parameter draws (draws used / failed). Rows: as calibrated, the volumes, the areas."""
     t = Table("tab-whatif", "What-if: C_re against reservoir volume and supply path area "
-              "(calibrated model)",
+              "(calibrated model, interval from the calibration's uncertainty)",
               ["rig", "P_s (bar)", "reservoir volume (L)", "supply path area (mm²)",
-               "× calibrated area", "C_re [interval]", "knee p_r0 (bar)", "status"],
-              widths=[10, 8, 12, 14, 12, 18, 12, 14])
+               "× calibrated area", "C_re [interval]", "draws used / failed", "knee p_r0 (bar)",
+               "status"],
+              widths=[8, 6, 12, 10, 9, 25, 10, 9, 11])
     v = inputs.validation
     rows = v.get("whatif") if isinstance(v, dict) else None
     if not isinstance(rows, list) or not rows:
         t.absent = (inputs.validation.reason if isinstance(v, Absent)
                     else "validation.json holds no what-if rows")
         return t
-    for r in sorted((r for r in rows if isinstance(r, dict)),
-                    key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
-                                   num(r.get("supply_area_factor")),
-                                   num(r.get("reservoir_volume_m3")))):
+    rows = [r for r in rows if isinstance(r, dict)]
+    for r in sorted(rows, key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
+                                         not r.get("as_calibrated"),
+                                         num(r.get("supply_area_factor")) != 1.0,
+                                         num(r.get("supply_area_factor")),
+                                         num(r.get("reservoir_volume_m3")))):
         st = text(r.get("status"))
+        vol = fmt(num(r.get("reservoir_volume_m3")) * 1e3, ".2g")
         t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
-                             fmt(num(r.get("reservoir_volume_m3")) * 1e3, ".2g"),
+                             f"{vol} (as calibrated)" if r.get("as_calibrated") else vol,
                              fmt(num(r.get("supply_area_m2")) * 1e6, ".3g"),
                              fmt(r.get("supply_area_factor"), ".2g"),
-                             fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi"),
-                                          spec=".3f"),
+                             fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi")),
+                             f"{fmt(r.get('draws'), '.0f')} / {fmt(r.get('draws_failed'), '.0f')}",
                              bar(r.get("knee_gauge_pa")), status_text(st) if st else DASH],
-                            cls={7: status_cls(st)}))
+                            cls={8: status_cls(st)}))
+    rigs: dict[str, list[dict]] = {}
+    for r in rows:
+        rigs.setdefault(text(r.get("rig_id")) or DASH, []).append(r)
+    parts = []
+    for rig, rr in sorted(rigs.items()):
+        if not any(is_num(r.get("c_re_lo")) for r in rr):
+            why = next((text(r.get("interval_reason")) for r in rr if r.get("interval_reason")),
+                       "")
+            parts.append(f"{rig}: no interval ({why or 'not given'})")
+            continue
+        weak = next((text(r.get("knobs_not_identifiable")) for r in rr
+                     if r.get("knobs_not_identifiable")), "")
+        shared = any(r.get("jacobian") == "shared" for r in rr)
+        parts.append(f"{rig}: {'one linearization per supply' if shared else 'one per row'}"
+                     + (f"; not identifiable: {weak.replace('_', ' ')} (propagated linearly: "
+                        "the interval may be too narrow)" if weak else ""))
     t.note = ("Step sweeps simulated with each rig's calibrated model (noise-free), the knee "
-              "found as for the measured sweeps. No interval where the what-if carries none: "
-              "the calibration's parameter uncertainty is propagated only to the predicted C_re "
-              "at the calibration supply (validation.json calibrations). Synthetic where the "
-              "calibration runs are.")
+              "found as for the measured sweeps. Interval (95 %): the calibration's parameter "
+              "draws propagated to C_re (τ_c linearized in the fitted parameters, the knee "
+              "found for each draw's curve; a draw without a knee counts as failed). "
+              + "; ".join(parts) + ". Synthetic where the calibration runs are.")
+    return t
+
+
+def out_of_sample_fails_table(inputs: Inputs) -> Table:
+    """validation.json comparisons.after: every out-of-sample comparison (the calibration never
+    saw its run) that fails, with its reason; in-sample rows are fit quality and not listed."""
+    t = Table("tab-oos-fails", "Validation after calibration: out-of-sample comparisons that "
+              "fail, with the reason",
+              ["rig", "comparison", "run", "value (allowed)", "verdict", "reason"],
+              widths=[8, 22, 20, 12, 7, 31], compact=True)
+    v = inputs.validation
+    after = ((v.get("comparisons") or {}).get("after") if isinstance(v, dict) else None)
+    if not isinstance(after, dict):
+        t.absent = (inputs.validation.reason if isinstance(v, Absent)
+                    else "validation.json holds no comparisons after calibration")
+        return t
+    n_out = 0
+    for group in ("traces", "scalars", "tau_c", "knee"):
+        for r in after.get(group) or []:
+            if not isinstance(r, dict) or r.get("in_sample"):
+                continue
+            n_out += 1
+            if r.get("verdict") != "fail":
+                continue
+            value = r.get("nrmse") if group == "traces" else r.get("difference")
+            t.rows.append(cells([text(r.get("calibration_rig")) or DASH,
+                                 f"{text(r.get('quantity'))} · {text(r.get('scenario'))}",
+                                 short(r.get("run_id"), 60),
+                                 f"{fmt(value, '.3g')} ({fmt(r.get('allowed'), '.3g')})",
+                                 "fail", short(r.get("reason"), 300)],
+                                cls={4: status_cls_verdict("fail")}))
+    t.note = (f"{len(t.rows)} of {n_out} out-of-sample comparisons fail "
+              f"({_verdict_counts(after.get('counts'))}). Value: normalized RMSE for traces, "
+              "model minus experiment otherwise. Experiment values of source=emulated runs are "
+              "SYNTHETIC.")
+    if not t.rows:
+        t.absent = f"no out-of-sample comparison fails ({_verdict_counts(after.get('counts'))})"
     return t
