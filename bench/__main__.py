@@ -31,9 +31,16 @@ QUICK: dict[str, list[str]] = {
     # whole pipelines in scratch clones: 5 min even with one batch here; with --full or --only
     "bench_night_incremental": ["--batches", "1", "--repeat", "1", "--workdir", "{tmp}"],
     "compare_differentiators": ["--quick"],
+    "bench_scaling": ["--files", "1", "--hours", "0.02", "--repeat", "1"],
+    # seeded coverage trials (minutes to tens of minutes): with --full or --only; the quick
+    # form only shows they run (two trials, no target)
+    "bench_calibration_coverage": ["--trials", "2", "--target", "0"],
+    "trials_predicted_cre": ["--trials", "2", "--target", "0"],
+    "trials_fit": ["--step-trials", "5", "--sweeps", "5"],
 }
 
-SLOW = {"bench_night_incremental"}
+SLOW = {"bench_night_incremental", "bench_calibration_coverage", "trials_predicted_cre",
+        "trials_fit"}
 
 
 def main(argv: list[str] | None = None) -> int:
