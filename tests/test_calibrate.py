@@ -3,7 +3,6 @@ data generated with them, unidentifiable parameters reported as such, the covari
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pandas as pd

@@ -3,7 +3,6 @@ first-order model beside it, and the checks of the valve command."""
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd

@@ -19,7 +19,6 @@ import json
 
 import numpy as np
 import pandas as pd
-import pytest
 
 from pipeline.analysis.calibrate import calibrate, calibration_run
 from pipeline.analysis.kinematics import KinematicsParams

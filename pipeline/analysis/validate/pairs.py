@@ -7,7 +7,6 @@ import functools
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
