@@ -34,6 +34,26 @@ def no_memo(name: str, key: tuple, compute: Callable[[], T]) -> T:
     return compute()
 
 
+def worker_memo(memo: Memo) -> Memo:
+    """For one piece of work (maybe in another process): a copy of a counting memo with
+    counts of its own, so that they can travel back with the result (`memo_counts`) and be
+    added up by the caller (`add_memo_counts`); any other memo as it is."""
+    return memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+
+
+def memo_counts(memo: Memo) -> tuple[dict, dict]:
+    """(hits, misses) per result name of a counting memo; ({}, {}) for one that does not count."""
+    return dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {}))
+
+
+def add_memo_counts(memo: Memo, counts: tuple[dict, dict]) -> None:
+    """Add a worker's (hits, misses) to the caller's counting memo (if it counts)."""
+    for c, into in zip(counts, (getattr(memo, "hits", None), getattr(memo, "misses", None))):
+        if into is not None:
+            for k, v in c.items():
+                into[k] = into.get(k, 0) + v
+
+
 def _feed(h, value: Any) -> None:
     """Feed `value` into hash `h` unambiguously (type tag, length, content)."""
     if value is None or isinstance(value, (bool, int, str)):

@@ -509,7 +509,7 @@ def test_a_long_run_is_compared_and_simulated_over_its_first_window_only():
     x = next(r for r in res["traces"] if r["quantity"] == "x_m")
     assert x["n"] == 1201 and x["rmse"] == 0.0
     assert res["exp_scalars"][exp.meta["run_id"]]["strokes"] == 4
-    from pipeline.analysis.validate.pairs import compared_window
-    window = compared_window(samples, 12.0)
+    from pipeline.schema import first_seconds
+    window = first_seconds(samples, 12.0)
     assert spec_for_run(exp.meta, window).t_end_s == pytest.approx(12.0)   # what is simulated
-    assert compared_window(samples, 100.0) is samples
+    assert first_seconds(samples, 100.0) is samples

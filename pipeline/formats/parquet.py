@@ -53,14 +53,19 @@ def read_run(path: str | Path, columns: tuple[str, ...] | None = None
         table = pq.read_table(path, columns=None if columns is None else list(columns))
     except (OSError, pa.ArrowException) as exc:
         raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
-    raw = (table.schema.metadata or {}).get(META_KEY)
-    if raw is None:
-        raise InputFileError(path, "Parquet file has no aircap run metadata")
-    meta = json.loads(raw)
+    meta = _run_meta(table.schema, path)
     # split_blocks: one numpy array per column, not one consolidated copy of all floats
     samples = table.to_pandas(split_blocks=True)
     return meta, validate_samples(samples, where=str(path),
                                   columns=SAMPLE_COLUMN_NAMES if columns is None else columns)
+
+
+def _run_meta(schema: pa.Schema, path: str | Path) -> dict[str, str]:
+    """The run metadata a `write_run` file carries in its schema. Raises InputFileError."""
+    raw = (schema.metadata or {}).get(META_KEY)
+    if raw is None:
+        raise InputFileError(path, "Parquet file has no aircap run metadata")
+    return json.loads(raw)
 
 
 def _opened(path: str | Path) -> pq.ParquetFile:
@@ -107,9 +112,7 @@ def read_run_head(path: str | Path, duration_s: float) -> tuple[dict[str, str], 
     only the row groups that hold it are read and decompressed (footer statistics of t_s).
     A long run's comparison window costs a fraction of the file. Raises InputFileError."""
     pf = _opened(path)
-    raw = (pf.schema_arrow.metadata or {}).get(META_KEY)
-    if raw is None:
-        raise InputFileError(path, "Parquet file has no aircap run metadata")
+    meta = _run_meta(pf.schema_arrow, path)
     stats = _t_stats(pf)
     try:
         if stats:
@@ -121,7 +124,7 @@ def read_run_head(path: str | Path, duration_s: float) -> tuple[dict[str, str], 
     except (OSError, pa.ArrowException) as exc:
         raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
     samples = first_seconds(table.to_pandas(split_blocks=True), duration_s)
-    return json.loads(raw), validate_samples(samples, where=str(path))
+    return meta, validate_samples(samples, where=str(path))
 
 
 def read_run_meta(path: str | Path) -> dict[str, str]:
@@ -131,7 +134,4 @@ def read_run_meta(path: str | Path) -> dict[str, str]:
         schema = pq.read_schema(path)
     except (OSError, pa.ArrowException) as exc:
         raise InputFileError(path, f"not a readable Parquet file ({exc})") from None
-    raw = (schema.metadata or {}).get(META_KEY)
-    if raw is None:
-        raise InputFileError(path, "Parquet file has no aircap run metadata")
-    return json.loads(raw)
+    return _run_meta(schema, path)

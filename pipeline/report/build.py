@@ -8,12 +8,12 @@ masses g where labelled "(g)".
 """
 from __future__ import annotations
 
-from pipeline.memo import Memo, no_memo
+import functools
+
+from pipeline.memo import Memo, add_memo_counts, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    source_text, status_cls, text)
 from pipeline.report.data import Inputs
-import functools
-
 from pipeline.report.figlist import draw_all, draw_run_figure, run_figure_task
 from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_view  # noqa: F401  (the stage imports it from here)
@@ -69,15 +69,11 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                     sec["tables"].append(ev)
         out.append(sec)
     drawn = mapper(functools.partial(draw_run_figure, memo=memo), [t for _, t in figures])
-    for (sec, task), (svg, problem, hits, misses) in zip(figures, drawn):
+    for (sec, task), (svg, problem, counts) in zip(figures, drawn):
         sec["figure"] = svg
         if problem:
             sec["problem"] = "; ".join(p for p in (sec["problem"], problem) if p)
-        for counts, into in ((hits, getattr(memo, "hits", None)),
-                             (misses, getattr(memo, "misses", None))):
-            if into is not None:
-                for k, v in counts.items():
-                    into[k] = into.get(k, 0) + v
+        add_memo_counts(memo, counts)
     return out
 
 

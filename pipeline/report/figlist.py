@@ -16,7 +16,7 @@ import matplotlib
 import numpy as np
 import pandas as pd
 
-from pipeline.memo import Memo, no_memo
+from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
 from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, num
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
@@ -550,8 +550,8 @@ def run_figure_task(inputs: Inputs, params: ReportParams, run_id: str, n: int) -
             digests.get(vp) if vp else None, events(inputs, run_id), threshold_m_s(inputs))
 
 
-def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str, dict, dict]:
-    """(SVG, problem, memo hits, memo misses) of one `run_figure_task`: SVG None and the
+def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str, tuple]:
+    """(SVG, problem, memo (hits, misses)) of one `run_figure_task`: SVG None and the
     reason when a file cannot be read. Through `memo` keyed by what it draws (the files by
     their sha256, or their content where no digest is known): a known run is neither read
     nor drawn again."""
@@ -559,7 +559,7 @@ def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str,
     from pipeline.formats.parquet import read_run
 
     params, run_id, n, src, sp, s_sha, vp, v_sha, ev, thr = task
-    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    memo = worker_memo(memo)
 
     def samples():
         return read_run(sp, columns=("t_s", "x_m"))[1]
@@ -578,7 +578,7 @@ def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str,
                        lambda: _draw_run(params, n, s, src, v, ev, thr))
     except (AircapError, OSError, ValueError) as exc:
         problem = f"figure not drawn: {exc}"
-    return svg, problem, dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {}))
+    return svg, problem, memo_counts(memo)
 
 
 def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr) -> str:

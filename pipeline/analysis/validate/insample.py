@@ -17,7 +17,7 @@ from pipeline.analysis.calibrate import (CalibrationParams, CalibrationResult, c
 from pipeline.analysis.validate.common import Run, verdict_counts
 from pipeline.analysis.validate.matching import longest, model_for_run, scenario_key, spec_for_run
 from pipeline.analysis.validate.params import ValidateParams
-from pipeline.memo import Memo, no_memo
+from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 
 
@@ -78,19 +78,10 @@ def calibration_task(start: ModelParams, sel: list[Run], cp: CalibrationParams) 
 def calibration_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     """calibrate() of one task through `memo` (one entry per task, by content); a top-level
     function for a process pool's map. Returns {"result", "memo": (hits, misses)}."""
-    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    memo = worker_memo(memo)
     start, cal_runs, cp = task
     result = memo("calibrate", (start, cal_runs, cp), lambda: calibrate(start, cal_runs, cp))
-    return {"result": result,
-            "memo": (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))}
-
-
-def add_memo_counts(memo: Memo, counts: tuple[dict, dict]) -> None:
-    """Add a worker's (hits, misses) to the caller's counting memo (if it counts)."""
-    for c, into in zip(counts, (getattr(memo, "hits", None), getattr(memo, "misses", None))):
-        if into is not None:
-            for k, v in c.items():
-                into[k] = into.get(k, 0) + v
+    return {"result": result, "memo": memo_counts(memo)}
 
 
 def calibrate_tasks(tasks: dict, *, memo: Memo, mapper) -> dict[str, CalibrationResult]:

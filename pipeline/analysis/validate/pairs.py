@@ -19,9 +19,9 @@ from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, 
                                                 run_scalars)
 from pipeline.analysis.validate.traces import compare_traces, trace_comparison
 from pipeline.errors import AircapError
-from pipeline.memo import Memo, content_key, no_memo
+from pipeline.memo import Memo, add_memo_counts, content_key, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
-from pipeline.schema import SIM_SOURCE, first_seconds, is_synthetic
+from pipeline.schema import SIM_SOURCE, is_synthetic
 
 
 def steps_table(runs: list[Run], step_params) -> pd.DataFrame:
@@ -65,13 +65,6 @@ def _pair_results(e_meta: dict, e_samples: pd.DataFrame, s_meta: dict, s_samples
     return out
 
 
-def compared_window(samples: pd.DataFrame, max_duration_s: float) -> pd.DataFrame:
-    """The part of a run the comparison uses: its first max_duration_s (a long cyclic run
-    repeats its cycles; the capture and the stop happen early). The whole run if shorter.
-    A run read from the ingest reads only that part (Run.head / StoredRun.head)."""
-    return first_seconds(samples, max_duration_s)
-
-
 def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
               trace_max_points: int, max_duration_s: float, memo: Memo) -> dict:
     """The per-run work of one experiment run and its partner (a run, or OnDemand: simulated
@@ -83,14 +76,15 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
     keyed by the experiment run's content and the partner's: its content, or for OnDemand the
     model and spec it is simulated from, so that a known pair costs no simulation and the
     cache holds no samples (only results: rows, scalars, fits, a decimated table). Both runs
-    are compared over their first max_duration_s only (compared_window): an on-demand partner
+    are compared over their first max_duration_s only (Run.head, schema.first_seconds; a
+    stored run reads only that part): an on-demand partner
     is simulated for that window, not for the whole of a long run. Returns
     {"partner_meta", "rows", "table", "scalars": (exp, sim) or None, "fits": (exp row, sim row)
     or None, "error": None or the AircapError text, "memo": (hits, misses) of this pair}."""
     e, partner = task
     # a memo that counts is copied, so that the counts of this pair come back (also from a
     # worker process) and the caller adds them up
-    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    memo = worker_memo(memo)
     try:
         e_samples = e.head(max_duration_s)   # read once here, only the window
         de = content_key(e.meta, e_samples)
@@ -118,7 +112,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
         out["error"] = None
     except AircapError as exc:
         out = {"error": str(exc)}
-    out["memo"] = (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))
+    out["memo"] = memo_counts(memo)
     return out
 
 
@@ -147,11 +141,7 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     traces, scalars, aligned, es, ss, used, skipped = [], [], {}, {}, {}, [], []
     step_e, step_s, partner_meta = [], [], {}
     for e, res in zip(exps, mapper(work, zip(exps, partners))):
-        for counts, into in zip(res["memo"], (getattr(memo, "hits", None),
-                                              getattr(memo, "misses", None))):
-            if into is not None:
-                for k, v in counts.items():
-                    into[k] = into.get(k, 0) + v
+        add_memo_counts(memo, res["memo"])
         rid = e.meta.get("run_id", "")
         if res["error"] is not None:
             skipped.append({"run_id": rid, "reason": res["error"]})

@@ -10,7 +10,7 @@ import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records
-from pipeline.analysis.validate.insample import (add_memo_counts, by_rig, calibrate_tasks, calibration_selection,
+from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
                                                  calibration_task, fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
                                                  not_calibrated, split_counts, step_supplies)
@@ -21,7 +21,7 @@ from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_tab
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
 from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
-from pipeline.memo import Memo, no_memo
+from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
 
@@ -193,7 +193,7 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     part "whatif" the what-if rows with their intervals from the calibration's draws (the
     costlier part, its own task so that the workers share it). A top-level function for a
     process pool's map. Returns {"row", "whatif", "memo"}."""
-    memo = memo.worker_copy() if hasattr(memo, "worker_copy") else memo
+    memo = worker_memo(memo)
     row, model, spec, cal, kin, fit, dp, soc, part = task
     row = dict(row)
     whatif: list = []
@@ -207,8 +207,7 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
                cal.start_model, soc)
         whatif = memo("whatif", key, lambda: whatif_table(model, ps, dp, fit, row["rig_id"], cal,
                                                           static_over_coulomb=soc))
-    return {"row": row, "whatif": whatif,
-            "memo": (dict(getattr(memo, "hits", {})), dict(getattr(memo, "misses", {})))}
+    return {"row": row, "whatif": whatif, "memo": memo_counts(memo)}
 
 
 PREDICTED_KEYS = ("p_s_gauge_pa", "c_re", "c_re_lo", "c_re_hi", "draws", "draws_failed",
