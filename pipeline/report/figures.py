@@ -190,7 +190,7 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
                     linestyle="none", label=f"{s['label']}: censored (lower bound)")
         if s.get("hinge_tau_s") is not None:
             ax.plot(s["hinge_p_bar"], s["hinge_tau_s"], color=c, linewidth=1.1,
-                    linestyle=st["linestyle"], label=f"{s['label']}: fitted hinge")
+                    linestyle=st["linestyle"], label=f"{s['label']}: line through the knee")
         if np.isfinite(s.get("knee_bar", np.nan)):
             yk = 0.93 - 0.07 * j
             klo, khi = s["knee_lo_bar"], s["knee_hi_bar"]
@@ -230,7 +230,7 @@ def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
           Line2D([], [], color=k, linewidth=1.1),
           Line2D([], [], color=k, linewidth=2.2, marker="|", markersize=9)]
     lab += ["τ_c ± 95 % (in the fit)", "excluded from the fit", "censored (lower bound)",
-            "fitted hinge", "knee ± 95 %"]
+            "line through the knee", "knee ± 95 %"]
     if paper_ratio is not None:
         h.append(Line2D([], [], color=OKABE_ITO["grey"], linestyle=":", linewidth=0.9))
         lab.append(f"paper: knee at {paper_ratio:g} P_s")
