@@ -469,10 +469,8 @@ FIGURES: list[FigureSpec] = [
     FigureSpec("fig-tau", "Time constant τ_c against the initial reservoir pressure p_r0 "
                "(cf. the paper's Fig. 14)",
                "τ_c stays flat while the reservoir is low and rises beyond the knee, where "
-               "capture should stop (bar at the top: the knee's 95 % interval). Lines: the "
-               "flat level up to the knee, then straight to the last level (a guide to the "
-               "eye, not a fitted model). One panel per supply pressure; simulation and "
-               "experiment side by side.", build_tau),
+               "capture should stop (bar at the top: the knee's 95 % interval; lines: a guide "
+               "through the knee, not a fit). One panel per supply pressure.", build_tau),
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
                "(cf. Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "
