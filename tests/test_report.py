@@ -4,6 +4,7 @@ headline numbers in its text; HTML, SVG and PDF are byte-identical across render
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 from html.parser import HTMLParser
@@ -578,3 +579,76 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
         "emu-01", "5", "2", "3", "0.5", "0.474 [0.461, 0.485]", "198 / 2", "2.37", "ok"]
     assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
     assert whatif_table(inputs({})).absent
+
+
+def test_fmt_column_is_fmt_cell_for_cell():
+    """The long tables format whole columns at once; the text must be fmt's, value for value."""
+    from pipeline.report.cells import fmt_column
+
+    floats = np.array([0.0, -0.0, -1e-9, -0.004, 0.005, 1.5, -2.25, 1e300, np.nan, np.inf,
+                       -np.inf, 123456.789, -0.0499])
+    for spec, scale in ((".2f", 1.0), (".0f", 1.0), (".1f", 1e-3), (".3g", 1e5), (".4g", 1.0)):
+        assert fmt_column(floats, spec, scale) == [fmt(v, spec, scale) for v in floats]
+    ints = np.array([0, -3, 7, 2**40])
+    assert fmt_column(ints, ".0f") == [fmt(v, ".0f") for v in ints]
+    mixed = np.array([None, "x", "", 1.5, np.nan, True], dtype=object)
+    assert fmt_column(mixed, ".2f") == [fmt(v, ".2f") for v in mixed]
+
+
+def test_rows_html_is_the_template_loop_it_replaces(rendered):
+    """rows_html writes a table body in Python; it must give the bytes of the jinja2 loop it
+    replaced (escaping, links, classes, <wbr> breaks), on every table of a real report."""
+    import jinja2
+
+    from pipeline.report.cells import Cell
+    from pipeline.report.render import environment, rows_html
+
+    loop = jinja2.Environment(autoescape=True).from_string(
+        "{%- for row in rows %}\n<tr>{% for c in row %}<td{% if c.cls %} class=\"{{ c.cls }}\""
+        "{% endif %}>{% if c.href %}<a href=\"{{ c.href }}\">{{ c.text|breakable }}</a>"
+        "{% else %}{{ c.text|breakable }}{% endif %}</td>{% endfor %}</tr>\n{%- endfor %}")
+    loop.environment.filters["breakable"] = breakable
+    _, ctx, _ = rendered
+    tables = list(ctx["tables"].values()) + [t for s in ctx["runs"] for t in s["tables"]]
+    tables.append(type(tables[0])("t", "t", ["a"], rows=[
+        [Cell(EVIL, "#x\"><b>", "bad"), Cell("emu-01_20261212T0302_cyclic/reservoir;" + "f" * 40)],
+        [Cell(""), Cell("1.5", None, "w\"x")]]))
+    assert sum(len(t.rows) for t in tables) > 50
+    for tab in tables:
+        assert str(rows_html(tab.rows)) == loop.render(rows=tab.rows)
+    assert "rows_html" in environment().filters
+
+
+def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
+    """The stroke rows built column by column equal a row built from each record the way the
+    strokes table was before (fmt per value), and the run sections share them."""
+    from pipeline.report import tables as T
+    from pipeline.report.cells import PA_PER_BAR, cells, num, run_anchor, text
+    from pipeline.report.selection import p_atm
+
+    inputs, ctx, _ = rendered
+    st = inputs.strokes.copy()
+    st.loc[st.index[0], "peak_v_m_s"] = np.nan          # a missing value, and a stalled row
+    st.loc[st.index[1], "stalled"] = True
+    inputs = dataclasses.replace(inputs, strokes=st)
+    want = []
+    for rec in st.to_dict("records"):
+        rid = text(rec["run_id"])
+        pa0 = p_atm(inputs.meta.get(rid, {}))
+        pv, mv = num(rec["peak_v_m_s"]), num(rec["mean_v_m_s"])
+        want.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["direction"]),
+                           fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
+                           fmt(rec["travel_m"], ".1f", 1e-3), bool(rec["full"]),
+                           bool(rec["stalled"]), fmt(abs(pv), ".3f"), fmt(abs(mv), ".3f"),
+                           fmt(rec["t90_s"], ".2f"),
+                           fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
+                           fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
+                           fmt(rec["m_captured_kg"], ".2f", 1e-3),
+                           fmt(rec.get("stick_slip_s"), ".2f")],
+                          hrefs={0: f"#{run_anchor(rid)}"},
+                          cls={7: "warn" if rec["stalled"] else None}))
+    assert len(want) > 10
+    assert T.strokes_table(inputs).rows == want
+    rid = text(st["run_id"].iloc[0])
+    assert T.strokes_table(inputs, rid).rows == [
+        [type(r[0])(r[0].text)] + r[1:] for r, v in zip(want, st["run_id"]) if v == rid]

@@ -27,13 +27,16 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
-                 mapper=map) -> list[dict]:
+                 mapper=map, stroke_rows=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
-    dask cluster), each from its files, and cached in `memo`."""
+    dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
+    when the caller has them."""
     inv = frame_or(inputs.inventory)
     if inv is None:
         return []
+    if stroke_rows is None:
+        stroke_rows = T.stroke_rows(inputs)
     kr = frame_or(inputs.kin_runs)
     out, figures = [], []
     for i, rec in enumerate(inv.to_dict("records")):
@@ -63,7 +66,7 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
             if text(rec.get("experiment")) == "step":
                 sec["tables"].append(T.steps_table(inputs, rid))
             else:
-                sec["tables"].append(T.strokes_table(inputs, rid))
+                sec["tables"].append(T.strokes_table(inputs, rid, rows=stroke_rows))
                 ev = T.stick_slip_table(inputs, rid)
                 if ev.rows:
                     sec["tables"].append(ev)
@@ -101,11 +104,12 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     """
     air, air_checks = T.air_balance(inputs, params)
     drawn = draw_all(inputs, params, reference)
+    stroke_rows = T.stroke_rows(inputs)
     figures = [f for _, f in drawn]
     tables = {
         "inventory": T.inventory_table(inputs),
         "rejected": T.rejected_table(inputs),
-        "strokes": T.strokes_table(inputs),
+        "strokes": T.strokes_table(inputs, rows=stroke_rows),
         "stick_slip": T.stick_slip_table(inputs),
         "steps": T.steps_table(inputs),
         "knee": T.knee_table(inputs),
@@ -131,7 +135,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
             "tables": tables, "main_tables": list(MAIN_TABLES),
             "appendix_tables": list(APPENDIX_TABLES),
             "methods": methods_params(analysis_params or {}, reference),
-            "runs": run_sections(inputs, params, memo, mapper),
+            "runs": run_sections(inputs, params, memo, mapper, stroke_rows),
             "provenance": provenance, "medium": "html",
             "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
 

@@ -98,6 +98,25 @@ def fmt(v: Any, spec: str = ".4g", scale: float = 1.0) -> str:
     return str(v)
 
 
+def fmt_column(values, spec: str = ".4g", scale: float = 1.0) -> list[str]:
+    """[fmt(v, spec, scale) for v in values], for a whole numeric column at once (the long
+    appendix tables): finite numbers formatted here, anything else through fmt itself, so the
+    text is the same cell for cell (tested)."""
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "fiu":
+        return [fmt(v, spec, scale) for v in values]
+    out = []
+    for v in arr.tolist():
+        if v != v or v in (math.inf, -math.inf):
+            out.append(fmt(v, spec, scale))
+            continue
+        s = format(float(v) / scale, spec)
+        if s.startswith("-") and not any(c in "123456789" for c in s.split("e")[0]):
+            s = s[1:]
+        out.append(s)
+    return out
+
+
 def decimals_for(uncertainty: float, digits: int = 2, most: int = 6) -> int:
     """Decimals that show `uncertainty` with `digits` significant digits (0 .. most)."""
     if not (is_num(uncertainty) and uncertainty > 0):

@@ -29,7 +29,8 @@ def _trim_table(tab: Table, max_rows: int) -> Table:
     if tab.absent or len(tab.rows) <= max_rows:
         return tab
     flagged = [i for i, row in enumerate(tab.rows) if any(c.cls in ("bad", "warn") for c in row)]
-    rest = [i for i in range(len(tab.rows)) if i not in set(flagged)]
+    flagged_set = set(flagged)
+    rest = [i for i in range(len(tab.rows)) if i not in flagged_set]
     keep = sorted((flagged + rest)[:max_rows])
     note = (f"PDF: {len(keep)} of {len(tab.rows)} rows ({'flagged rows first, then ' if flagged else ''}"
             f"in order); every row is in the HTML report of the same build.")

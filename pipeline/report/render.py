@@ -3,6 +3,7 @@ resources), and PDF from that same HTML with WeasyPrint. Both deterministic: sam
 same bytes (the PDF has no clock date, its /ID is derived from the HTML)."""
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 
@@ -22,13 +23,36 @@ def breakable(value) -> Markup:
     """Escape `value` and allow line breaks (<wbr>) after / _ ; , and inside long letter/digit
     runs (hashes), so paths, run names and hashes wrap inside narrow table cells; cheap for
     the PDF layout, unlike CSS overflow-wrap: anywhere."""
-    raw = str(value)
+    return _breakable_text(str(value))
+
+
+@functools.lru_cache(maxsize=65536)
+def _breakable_text(raw: str) -> Markup:
+    # cached: a long table repeats its run names, flags and many of its numbers
     if len(raw) < 12:
         return escape(raw)
     pieces = []
     for part in _BREAK_AFTER.split(raw):
         pieces.extend(_split_long(part))
     return Markup("<wbr>").join(escape(p) for p in pieces)
+
+
+def rows_html(rows) -> Markup:
+    """A table's body rows as HTML, one "\n<tr>...</tr>" per row: the cells' text through
+    `breakable`, a cell's link and class escaped. Written here, not as a template loop, because
+    the appendix of a night holds tens of thousands of rows (a loop of jinja2 macro calls per
+    cell took seconds of the report stage); the bytes are the same."""
+    out = []
+    for row in rows:
+        tds = []
+        for c in row:
+            open_td = f'<td class="{escape(c.cls)}">' if c.cls else "<td>"
+            body = _breakable_text(str(c.text))
+            if c.href:
+                body = f'<a href="{escape(c.href)}">{body}</a>'
+            tds.append(f"{open_td}{body}</td>")
+        out.append(f"\n<tr>{''.join(tds)}</tr>")
+    return Markup("".join(out))
 
 
 def _split_long(part: str) -> list[str]:
@@ -48,6 +72,7 @@ def environment() -> jinja2.Environment:
                               autoescape=True, undefined=jinja2.StrictUndefined,
                               trim_blocks=False, lstrip_blocks=False, keep_trailing_newline=True)
     env.filters["breakable"] = breakable
+    env.filters["rows_html"] = rows_html
     return env
 
 

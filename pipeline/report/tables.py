@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pandas as pd
 
 from pipeline.analysis.airbalance import balance_check, cycle_balance
-from pipeline.report.cells import (DASH, PA_PER_BAR, Table, absent_reason, bar, cells, fmt,
+from pipeline.report.cells import (DASH, PA_PER_BAR, Cell, Table, absent_reason, bar, cells, fmt,
+                                   fmt_column,
                                    fmt_interval, frame_or, is_num, num, run_anchor, file_anchor,
                                    short, source_cls, source_text, status_cls,
                                    status_cls_verdict, text)
@@ -82,37 +84,73 @@ def rejected_table(inputs: Inputs) -> Table:
     return t
 
 
-def strokes_table(inputs: Inputs, run_id: str | None = None) -> Table:
+STROKE_COLUMNS = ["run", "#", "direction", "start (s)", "end (s)", "travel (mm)", "full",
+                  "stall", "peak |v| (m/s)", "mean |v| (m/s)", "t90 (s)", "p_r at start (bar)",
+                  "Δp_r (bar)", "air (g)", "slip (s)"]
+
+
+def stroke_rows(inputs: Inputs) -> list[tuple[str, list[Cell]]] | None:
+    """(run_id, cells) of every stroke, in the strokes table's order, the run cell without its
+    link; None when there is no strokes table. Built once per report, column by column (a
+    night holds tens of thousands of strokes), and shared by the appendix table and the run
+    sections (strokes_table(rows=...))."""
+    st = frame_or(inputs.strokes)
+    if st is None:
+        return None
+    if st.empty:
+        return []
+    rids = [text(v) for v in st["run_id"].tolist()]
+    pa0 = [p_atm(inputs.meta.get(r, {})) for r in rids]
+    def numeric(name):
+        return pd.to_numeric(st[name], errors="coerce").replace([math.inf, -math.inf], math.nan)
+    stalled = st["stalled"].tolist()
+    slip = (st["stick_slip_s"].to_numpy() if "stick_slip_s" in st.columns
+            else np.full(len(st), None, dtype=object))
+    cols = [rids,
+            fmt_column(st["stroke"].to_numpy(), ".0f"),
+            [text(v) for v in st["direction"].tolist()],
+            fmt_column(st["t_start_s"].to_numpy(), ".2f"),
+            fmt_column(st["t_end_s"].to_numpy(), ".2f"),
+            fmt_column(st["travel_m"].to_numpy(), ".1f", 1e-3),
+            [fmt(bool(v)) for v in st["full"].tolist()],
+            [fmt(bool(v)) for v in stalled],
+            fmt_column(numeric("peak_v_m_s").abs().to_numpy(), ".3f"),
+            fmt_column(numeric("mean_v_m_s").abs().to_numpy(), ".3f"),
+            fmt_column(st["t90_s"].to_numpy(), ".2f"),
+            fmt_column(numeric("p_r_start_pa").to_numpy() - np.asarray(pa0, dtype=float),
+                       ".2f", PA_PER_BAR),
+            fmt_column(st["p_r_rise_pa"].to_numpy(), ".2f", PA_PER_BAR),
+            fmt_column(st["m_captured_kg"].to_numpy(), ".2f", 1e-3),
+            fmt_column(slip, ".2f")]
+    rows = []
+    for i, values in enumerate(zip(*cols)):
+        row = [Cell(v) for v in values]
+        if stalled[i]:
+            row[7] = Cell(values[7], None, "warn")
+        rows.append((rids[i], row))
+    return rows
+
+
+def strokes_table(inputs: Inputs, run_id: str | None = None,
+                  rows: list[tuple[str, list[Cell]]] | None = None) -> Table:
+    """The per-stroke table: every stroke (run names link to their sections), or those of
+    `run_id`; `rows` from stroke_rows(inputs) when the caller has them already."""
     t = Table("tab-strokes" if run_id is None else f"tab-strokes-{run_id}",
-              "Per-stroke table", ["run", "#", "direction", "start (s)", "end (s)",
-                                   "travel (mm)", "full", "stall", "peak |v| (m/s)",
-                                   "mean |v| (m/s)", "t90 (s)", "p_r at start (bar)",
-                                   "Δp_r (bar)", "air (g)", "slip (s)"],
+              "Per-stroke table", list(STROKE_COLUMNS),
               compact=True, widths=[21, 4, 8, 6, 6, 6, 4, 5, 6, 6, 5, 7, 6, 5, 5],
               note="From aircap kinematics (docs/kinematics.md). #: stroke number; p_r at "
                    "start: reservoir gauge pressure; air: captured, isothermal V_r Δp_r / (R T); "
                    "slip: time in stick-slip.")
-    st = frame_or(inputs.strokes)
-    if st is None:
+    if rows is None:
+        rows = stroke_rows(inputs)
+    if rows is None:
         t.absent = inputs.strokes.reason
         return t
     if run_id is not None:
-        st = st[st["run_id"] == run_id]
-    for rec in st.to_dict("records"):
-        rid = text(rec["run_id"])
-        pa0 = p_atm(inputs.meta.get(rid, {}))
-        pv, mv = num(rec["peak_v_m_s"]), num(rec["mean_v_m_s"])
-        t.rows.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["direction"]),
-                             fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
-                             fmt(rec["travel_m"], ".1f", 1e-3), bool(rec["full"]),
-                             bool(rec["stalled"]), fmt(abs(pv), ".3f"), fmt(abs(mv), ".3f"),
-                             fmt(rec["t90_s"], ".2f"),
-                             fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
-                             fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
-                             fmt(rec["m_captured_kg"], ".2f", 1e-3),
-                             fmt(rec.get("stick_slip_s"), ".2f")],
-                            hrefs={0: f"#{run_anchor(rid)}"} if run_id is None else None,
-                            cls={7: "warn" if rec["stalled"] else None}))
+        t.rows = [row for rid, row in rows if rid == run_id]
+    else:
+        t.rows = [[Cell(row[0].text, f"#{run_anchor(rid)}", row[0].cls)] + row[1:]
+                  for rid, row in rows]
     if not t.rows:
         t.note = "No strokes."
     return t
