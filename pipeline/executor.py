@@ -175,6 +175,9 @@ class Executor:
 
     # -- the mapper
     def __call__(self, fn: Callable, tasks: Iterable) -> Iterator:
+        """fn over tasks, results in task order. On the pool or a cluster the tasks start at
+        this call (the caller may do other work before it reads the results); serially, as
+        they are read."""
         tasks = list(tasks)
         if not tasks:
             return iter(())
@@ -187,8 +190,6 @@ class Executor:
         return self._dask_map(fn, tasks)
 
     def _pool_map(self, fn, tasks) -> Iterator:
-        from concurrent.futures.process import BrokenProcessPool
-
         if self._pool is None:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -196,7 +197,12 @@ class Executor:
             self._pool = self._stack.enter_context(ProcessPoolExecutor(
                 min(self.pp.workers, len(tasks)), mp_context=multiprocessing.get_context("fork"),
                 initializer=pin_blas_threads))
-        results = self._pool.map(fn, tasks)
+        return self._pool_results(self._pool.map(fn, tasks))   # submitted now, read in order
+
+    @staticmethod
+    def _pool_results(results) -> Iterator:
+        from concurrent.futures.process import BrokenProcessPool
+
         try:
             yield from results
         except BrokenProcessPool as exc:
@@ -230,8 +236,6 @@ class Executor:
         return self._client
 
     def _dask_map(self, fn, tasks) -> Iterator:
-        from distributed import KilledWorker
-
         client = self._connect()
         cwd, fingerprint = os.getcwd(), code_fingerprint()
         # a window of tasks in flight (not all at once): the scheduler holds a bounded number
@@ -250,6 +254,11 @@ class Executor:
 
         for _ in range(window):
             submit_next()
+        return self._dask_results(tasks, pending, submit_next)
+
+    def _dask_results(self, tasks, pending, submit_next) -> Iterator:
+        from distributed import KilledWorker
+
         try:
             while pending:
                 i, fut = pending.popleft()

@@ -27,13 +27,16 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
-                 mapper=map, stroke_rows=None) -> list[dict]:
+                 mapper=map, stroke_rows=None, meanwhile=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
     dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
-    when the caller has them."""
+    when the caller has them. `meanwhile()` is called while the workers draw (build_context
+    draws the registry's figures in this process then)."""
     inv = frame_or(inputs.inventory)
     if inv is None:
+        if meanwhile is not None:
+            meanwhile()
         return []
     if stroke_rows is None:
         stroke_rows = T.stroke_rows(inputs)
@@ -72,6 +75,8 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                     sec["tables"].append(ev)
         out.append(sec)
     drawn = mapper(functools.partial(draw_run_figure, memo=memo), [t for _, t in figures])
+    if meanwhile is not None:
+        meanwhile()
     for (sec, task), (svg, problem, counts) in zip(figures, drawn):
         sec["figure"] = svg
         if problem:
@@ -103,8 +108,10 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     kinematics and fit values the methods section quotes.
     """
     air, air_checks = T.air_balance(inputs, params)
-    drawn = draw_all(inputs, params, reference)
     stroke_rows = T.stroke_rows(inputs)
+    drawn = []            # the registry's figures: drawn here while the workers draw the runs'
+    runs = run_sections(inputs, params, memo, mapper, stroke_rows,
+                        meanwhile=lambda: drawn.extend(draw_all(inputs, params, reference)))
     figures = [f for _, f in drawn]
     tables = {
         "inventory": T.inventory_table(inputs),
@@ -135,7 +142,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
             "tables": tables, "main_tables": list(MAIN_TABLES),
             "appendix_tables": list(APPENDIX_TABLES),
             "methods": methods_params(analysis_params or {}, reference),
-            "runs": run_sections(inputs, params, memo, mapper, stroke_rows),
+            "runs": runs,
             "provenance": provenance, "medium": "html",
             "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
 
