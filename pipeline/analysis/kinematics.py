@@ -121,7 +121,9 @@ def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
         "peak_v_extend_m_s": peak("extend"), "peak_v_retract_m_s": peak("retract"),
         "threshold_m_s": params.stick_slip.threshold_m_s,
     }
+    # copy=False: the arrays become the columns as they are (by default pandas copies the
+    # floats into one block: 86 MB for a one-hour 1 kHz run, for nothing)
     velocity = pd.DataFrame({"t_s": t, "x_hat_m": vel.x_hat_m, "v_m_s": vel.v_m_s,
-                             "flags": vel.flags})
+                             "flags": vel.flags}, copy=False)
     return RunKinematics(run_id=run_id, velocity=velocity, strokes=strokes, events=events,
                          summary=summary)

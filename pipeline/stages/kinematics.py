@@ -57,10 +57,12 @@ def write_velocity(path: str | Path, rk: RunKinematics) -> None:
                                          sort_keys=True).encode()})
     buf = io.BytesIO()
     # the filtered floats have as many distinct values as samples: a dictionary only costs
-    # time; byte-stream split lets zstd find their common exponent bytes (a one-hour 1 kHz run:
-    # 44 MB written in 0.19 s, against 62 MB in 0.54 s with the defaults)
+    # time; byte-stream split lets the codec find their common exponent bytes. LZ4, not zstd:
+    # on split floats they compress alike, and this table is written once and read by every
+    # later stage (a one-hour 1 kHz run: 45 MB, written in 0.14 s and read in 0.07 s, against
+    # 44 MB, 0.20 s and 0.12 s with zstd, and 62 MB in 0.54 s with the defaults)
     floats = [n for n, t in zip(table.schema.names, table.schema.types) if pa.types.is_floating(t)]
-    pq.write_table(table, buf, compression="zstd", use_byte_stream_split=floats,
+    pq.write_table(table, buf, compression="lz4", use_byte_stream_split=floats,
                    use_dictionary=[n for n in table.schema.names if n not in floats])
     atomic_write_bytes(path, buf.getvalue())
 
