@@ -513,3 +513,56 @@ def test_a_long_run_is_compared_and_simulated_over_its_first_window_only():
     window = first_seconds(samples, 12.0)
     assert spec_for_run(exp.meta, window).t_end_s == pytest.approx(12.0)   # what is simulated
     assert first_seconds(samples, 100.0) is samples
+
+
+def test_calibration_started_beside_the_comparison_is_the_one_after_it(tmp_path, monkeypatch):
+    """validation_report starts the calibrations with every run, beside the before pairs; the
+    result equals the calibration started after the comparison, and a run the comparison
+    skips is not calibrated on (then the calibration runs again, on the runs used)."""
+    import json
+    from pathlib import Path
+
+    import pipeline.analysis.validate.pairs as pairs
+    import pipeline.analysis.validate.report as report
+    from pipeline.cli import main
+    from pipeline.errors import AnalysisError
+    from pipeline.stages.ingest import ingest
+
+    raw = Path("raw/emulated")
+    cyc = "emu-01_20261212T0302_cyclic_reservoir"
+    ingest([raw / f"{cyc}.mcap", raw / "emu-01_20261212T0340_step_ps6_pr0.mcap"],
+           tmp_path / "ingest", PARAMS)
+
+    def validate(out: str, status: int = 0) -> dict:
+        assert main(["validate", str(tmp_path / "ingest"), "--out", str(tmp_path / out),
+                     "--set", "validate.calibration.max_nfev=3",
+                     "--set", "validate.calibration.max_duration_s=6.0",
+                     "--set", "validate.decision.whatif_volumes_m3=[]",
+                     "--set", "validate.decision.whatif_supply_area_factors=[]",
+                     "--set", "parallel.workers=1"]) == status
+        return json.loads((tmp_path / out / "validation.json").read_text())
+
+    beside = validate("beside")
+    assert beside["calibrations"]["emu-01"]["runs"] == [cyc]
+    real_tasks, calls = report._calibration_tasks, []
+
+    def after_only(*a, **k):                  # the first call (beside the pairs) fails
+        calls.append(1)
+        if len(calls) == 1:
+            raise AnalysisError("not now")
+        return real_tasks(*a, **k)
+    monkeypatch.setattr(report, "_calibration_tasks", after_only)
+    assert validate("after") == beside and len(calls) == 2
+    monkeypatch.setattr(report, "_calibration_tasks", real_tasks)
+
+    real_pair = pairs.pair_work
+
+    def skip_cyclic(item, **kw):
+        if item[0].meta.get("run_id") == cyc:
+            return {"error": "cannot be compared (test)", "memo": ({}, {})}
+        return real_pair(item, **kw)
+    monkeypatch.setattr(pairs, "pair_work", skip_cyclic)
+    skipped = validate("skipped", status=1)             # 1: a run was not compared
+    assert [s["run_id"] for s in skipped["skipped"]] == [cyc]
+    assert skipped["calibration"]["message"].startswith("not calibrated")
+    assert skipped["calibrations"]["emu-01"]["runs"] == []

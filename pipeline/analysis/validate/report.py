@@ -3,6 +3,7 @@ after calibration, the paper table, the what-if table), its metrics and plot tab
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -11,7 +12,8 @@ import pandas as pd
 from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records
 from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
-                                                 calibration_task, fold_record, loso_section,
+                                                 calibration_task, calibration_work,
+                                                 fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
                                                  not_calibrated, split_counts, step_supplies)
 from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
@@ -21,6 +23,7 @@ from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_tab
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
 from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
+from pipeline.errors import AircapError
 from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
@@ -33,6 +36,62 @@ def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
             if rid in scalars:
                 return scalars[rid]
     return {}
+
+
+def _calibration_tasks(rigs: dict[str, list[Run]], start: ModelParams, vp: ValidateParams
+                       ) -> dict:
+    """{("rig", rig): task} of each rig's calibration and {("loso", rig, supply): task} of the
+    leave-one-supply-out folds, for the runs `rigs` (by_rig)."""
+    cp = vp.calibration
+    tasks = {}
+    for rig, rr in rigs.items():
+        sel = calibration_selection(rr, cp, vp.match_pressure_pa)
+        if sel:
+            tasks[("rig", rig)] = calibration_task(start, sel, cp)
+    tasks.update({("loso", *k): t for k, t in loso_tasks(rigs, start, vp).items()})
+    return tasks
+
+
+class _Alongside:
+    """A mapper that puts `extra` tasks of `extra_fn` first into the next map it is given
+    (one map: the workers take the long extra tasks and the short ones side by side); the
+    extra results are kept for extra_results(). Results are those of fn and extra_fn."""
+
+    def __init__(self, mapper, extra_fn, extra: list):
+        self.mapper, self.extra_fn, self.extra = mapper, extra_fn, extra
+        self._results = None
+
+    def __call__(self, fn, tasks):
+        tasks = list(tasks)
+        calls = [(self.extra_fn, t) for t in self.extra] + [(fn, t) for t in tasks]
+        results = self.mapper(_call, calls)
+        self._results = [next(results) for _ in self.extra] if not tasks else None
+        return self._rest(results)
+
+    def _rest(self, results):
+        if self._results is None:
+            self._results = [next(results) for _ in self.extra]
+        yield from results
+
+    def extra_results(self) -> list:
+        """The results of the extra tasks, in their order."""
+        if self._results is None:
+            self._results = [self.extra_fn(t) for t in self.extra]   # no map was given
+        return self._results
+
+
+def _call(call: tuple):
+    fn, arg = call
+    return fn(arg)
+
+
+def _calibration_attempt(task: tuple, *, memo: Memo) -> dict:
+    """calibration_work, with an analysis error returned (raised by the caller if it uses
+    this result: a speculative calibration may be thrown away)."""
+    try:
+        return dict(calibration_work(task, memo=memo), error=None)
+    except AircapError as exc:
+        return {"result": None, "memo": ({}, {}), "error": exc}
 
 
 def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsParams, fit,
@@ -61,9 +120,19 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     plotted = {e.meta.get("run_id", "") for e in
                longest([e for e in exps if e.meta.get("experiment") == "cyclic"])}
     partners = [by_id[m["sim_run_id"]] if m["sim_run_id"] else OnDemand(start) for m in matches]
+    # the calibrations need the runs the "before" comparison could use; that is every run
+    # unless one is skipped, so they start now, in the same map as the before pairs (the long
+    # fits beside the short pairs), and are used if no run was skipped
+    cp = vp.calibration
+    try:
+        guess = _calibration_tasks(by_rig(exps), start, vp)
+    except (AircapError, OSError):
+        guess = None            # a run that cannot be read: the comparison says which
+    alongside = _Alongside(mapper, functools.partial(_calibration_attempt, memo=memo),
+                           list(guess.values()) if guess else [])
     before = compare_variant(exps, partners, params=vp, kin=kin, fit=fit,
                              variant=vp.model_set, memo=memo, keep_aligned=plotted,
-                             mapper=mapper)
+                             mapper=alongside)
     for e, m in zip(exps, matches):
         if m["sim_run_id"]:
             m["on_demand"] = False
@@ -76,16 +145,20 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     for r in before["traces"] + before["scalars"] + before["steps"] + before["knees"]:
         r["in_sample"] = False                   # the uncalibrated model saw no run
 
-    # calibration per rig (its selected runs, one per scenario); the rigs' fits are
-    # independent and go through the mapper like the pairs
-    cp = vp.calibration
+    # calibration per rig (its selected runs, one per scenario) and the leave-one-supply-out
+    # folds: started beside the before pairs (above) with every run; again here with the runs
+    # used when the before comparison skipped one
     rigs = by_rig(used)
     sel = {rig: calibration_selection(rr, cp, vp.match_pressure_pa) for rig, rr in rigs.items()}
-    # the rigs' calibrations and the leave-one-supply-out folds in one map: the long fits
-    # and the short ones share the workers
-    tasks = {("rig", rig): calibration_task(start, s, cp) for rig, s in sel.items() if s}
-    tasks.update({("loso", *k): t for k, t in loso_tasks(rigs, start, vp).items()})
-    fitted = calibrate_tasks(tasks, memo=memo, mapper=mapper)
+    if guess is not None and len(used) == len(exps):
+        fitted = {}
+        for name, res in zip(guess, alongside.extra_results()):
+            add_memo_counts(memo, res["memo"])
+            if res["error"] is not None:
+                raise res["error"]
+            fitted[name] = res["result"]
+    else:
+        fitted = calibrate_tasks(_calibration_tasks(rigs, start, vp), memo=memo, mapper=mapper)
     cals = {k[1]: c for k, c in fitted.items() if k[0] == "rig"}
     lcal = {(k[1], k[2]): c for k, c in fitted.items() if k[0] == "loso"}
     for rig in rigs:
