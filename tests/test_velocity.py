@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import signal
 import pytest
 
 from pipeline.analysis import velocity as V
@@ -253,7 +254,7 @@ def test_pieces_are_filtered_as_if_between_endless_pads():
     lengths = ends - starts
     assert starts.size > 10 and np.unique(np.floor(np.log(lengths) / np.log(1.1))).size > 3
     dt = float(np.median(np.diff(run.t_s)))
-    b, a = V.signal.butter(P.filter_order, P.cutoff_hz, fs=1.0 / dt)
+    b, a = signal.butter(P.filter_order, P.cutoff_hz, fs=1.0 / dt)
     tau = 1.0 / (2 * np.pi * P.cutoff_hz * math.sin(math.pi / 4) * dt)     # samples
     pad = int(60 * tau)
     k = np.arange(1, pad + 1, dtype=float)
@@ -262,8 +263,8 @@ def test_pieces_are_filtered_as_if_between_endless_pads():
     x1, sr = V._edge_tangent(x, ends, lengths, m, left=False)
     for i, (s0, s1) in enumerate(zip(starts, ends)):
         y = np.concatenate([x0[i] - sl[i] * k[::-1], x[s0:s1], x1[i] + sr[i] * k])
-        f = V.signal.lfilter(b, a, y, zi=V._ramp_zi(b, a, y[0], sl[i]))[0]
-        yy = V.signal.lfilter(b, a, f[::-1], zi=V._ramp_zi(b, a, f[-1], -sr[i]))[0][::-1]
+        f = signal.lfilter(b, a, y, zi=V._ramp_zi(b, a, y[0], sl[i]))[0]
+        yy = signal.lfilter(b, a, f[::-1], zi=V._ramp_zi(b, a, f[-1], -sr[i]))[0][::-1]
         np.testing.assert_allclose(r.x_hat_m[s0:s1], yy[pad:pad + s1 - s0], atol=1e-12,
                                    rtol=0)
         v_ref = np.gradient(yy, dt)[pad:pad + s1 - s0]

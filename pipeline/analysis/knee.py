@@ -22,11 +22,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import lmfit
 import numpy as np
-from scipy import stats
 
 from pipeline.errors import AnalysisError, ParamsError
+
+
+
+def _stats():
+    """scipy.stats, imported where it is used (with lmfit: 0.6 s that code importing only the
+    parameter classes, e.g. the report's provenance, need not pay)."""
+    from scipy import stats
+
+    return stats
+
 
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_points"
@@ -249,7 +257,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         x = np.stack([np.ones_like(u), u], axis=1) * sw[:, None]
         cov = rss_line / (n - 2) * np.linalg.inv(x.T @ x)
         t_slope = slope_line / math.sqrt(cov[1, 1]) if cov[1, 1] > 0 else math.inf
-        if t_slope > stats.t.ppf(1 - params.test_alpha, n - 2):
+        if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):
             return KneeFit(STATUS_NO_KNEE, f"tau_c rises, but no better as a hinge than as a "
                                            f"straight line (sup-F = {sup_f:.3g}, p = "
                                            f"{p_value:.3g})",
@@ -263,6 +271,8 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     d = u - k_u
     xk = np.stack([np.ones_like(d), np.minimum(d, 0), np.maximum(d, 0)], axis=1)
     beta0, *_ = np.linalg.lstsq(xk * sw[:, None], y * sw, rcond=None)
+    import lmfit          # here: 0.6 s that importing the parameter classes need not pay
+
     pars = lmfit.Parameters()
     pars.add("knee", value=k_u, min=lo_u, max=hi_u)
     pars.add("c", value=beta0[0])
@@ -282,7 +292,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         c, s1, s2, rss_min = beta0[0], beta0[1], beta0[2], float(rss[i_best])
     se_wald = (out.params["knee"].stderr or math.nan) * p_scale if out.errorbars else math.nan
     # profile-likelihood (F-inverted) interval over the grid
-    f_crit = float(stats.f.ppf(params.confidence, 1, dof))
+    f_crit = float(_stats().f.ppf(params.confidence, 1, dof))
     inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid
     inside[i_best] = True
     lo_k, hi_k = float(grid_u[inside].min()), float(grid_u[inside].max())
@@ -571,7 +581,7 @@ def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
         return ThresholdKnee(STATUS_RISE_FROM_FIRST, f"tau_c exceeds the threshold {thr:.4g} s "
                              f"already at p_r0 = {p[j]:.4g} Pa, inside the flat region: no flat "
                              f"part", **base)
-    z = float(stats.norm.ppf(0.5 + params.confidence / 2))
+    z = float(_stats().norm.ppf(0.5 + params.confidence / 2))
     se_flat = math.sqrt(float(np.sum(se[flat] ** 2))) / int(flat.sum())
     thr_hi = (flat_lvl + z * se_flat) * (1 + params.rise_fraction)
     lower = np.where(cen, v, v - z * se)

@@ -40,10 +40,17 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 from scipy.linalg import solve_discrete_are
 
 from pipeline.errors import AnalysisError, ParamsError
+
+
+def _signal():
+    """scipy.signal, imported where it is first used: it costs 0.8 s, which code that only
+    needs this module's parameter classes (the report's provenance, the fit stage) need not pay."""
+    from scipy import signal
+
+    return signal
 
 # Bits of the `flags` column of a velocity table (uint8).
 FLAG_DROPOUT = 1    # x_m is NaN at this sample (sensor dropout): no estimate
@@ -159,8 +166,8 @@ def savgol_diff(t_s, x_m, window_s: float, polyorder: int = 2) -> tuple[np.ndarr
     n += 1 - n % 2
     if n > x.size:
         raise ParamsError(f"savgol window_s = {window_s:g} s exceeds the {x.size} samples")
-    x_hat = signal.savgol_filter(x, n, polyorder)
-    v_hat = signal.savgol_filter(x, n, polyorder, deriv=1, delta=dt)
+    x_hat = _signal().savgol_filter(x, n, polyorder)
+    v_hat = _signal().savgol_filter(x, n, polyorder, deriv=1, delta=dt)
     return x_hat, v_hat
 
 
@@ -172,8 +179,8 @@ def butter_diff(t_s, x_m, cutoff_hz: float, order: int = 2) -> tuple[np.ndarray,
     t, x, dt = _uniform(t_s, x_m, "butter_diff")
     if not 0 < cutoff_hz < 0.25 / dt:
         raise ParamsError(f"cutoff_hz = {cutoff_hz:g} Hz must be in (0, {0.25 / dt:g}) Hz")
-    sos = signal.butter(order, cutoff_hz, fs=1.0 / dt, output="sos")
-    x_hat = signal.sosfiltfilt(sos, x)
+    sos = _signal().butter(order, cutoff_hz, fs=1.0 / dt, output="sos")
+    x_hat = _signal().sosfiltfilt(sos, x)
     return x_hat, np.gradient(x_hat, t)
 
 
@@ -201,20 +208,20 @@ def rts_diff(t_s, x_m, cutoff_hz: float) -> tuple[np.ndarray, np.ndarray]:
     P_filt = (np.eye(2) - K @ H) @ P_pred
     C = P_filt @ F.T @ np.linalg.inv(P_pred)
     # forward: s_k = A s_{k-1} + K z_k, output s_k
-    num_f, den_f = signal.ss2tf(A, K, A, K)
+    num_f, den_f = _signal().ss2tf(A, K, A, K)
     xf = np.empty((2, x.size))
     for i in range(2):
-        zi = signal.lfilter_zi(num_f[i], den_f) * x[0] if i == 0 else np.zeros(len(den_f) - 1)
-        xf[i] = signal.lfilter(num_f[i], den_f, x, zi=zi)[0]
+        zi = _signal().lfilter_zi(num_f[i], den_f) * x[0] if i == 0 else np.zeros(len(den_f) - 1)
+        xf[i] = _signal().lfilter(num_f[i], den_f, x, zi=zi)[0]
     # backward in reversed time: r_j = C r_{j-1} + (I - C F) u_j, u = reversed xf
     B = np.eye(2) - C @ F
     u = xf[:, ::-1]
     xs = np.zeros((2, x.size))
     for j in range(2):
-        num_b, den_b = signal.ss2tf(C, B, C, B, input=j)
+        num_b, den_b = _signal().ss2tf(C, B, C, B, input=j)
         for i in range(2):
-            zi = signal.lfilter_zi(num_b[i], den_b) * u[j, 0]
-            xs[i] += signal.lfilter(num_b[i], den_b, u[j], zi=zi)[0]
+            zi = _signal().lfilter_zi(num_b[i], den_b) * u[j, 0]
+            xs[i] += _signal().lfilter(num_b[i], den_b, u[j], zi=zi)[0]
     xs = xs[:, ::-1]
     return xs[0], xs[1]
 
@@ -479,7 +486,7 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
     d = float((k[:len(b)] * b).sum() / b.sum() - (k[:len(a)] * a).sum() / a.sum())
     j = np.arange(1, max(len(a), len(b)))
     u_past = u0 - slope * j
-    return signal.lfiltic(b, a, u_past - slope * d, u_past)
+    return _signal().lfiltic(b, a, u_past - slope * d, u_past)
 
 
 GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
@@ -517,8 +524,8 @@ def _tail_map(b: np.ndarray, a: np.ndarray, tau: float) -> np.ndarray:
             x1 = 1.0
         else:
             s = 1.0
-        f = signal.lfilter(b, a, x1 + s * (1.0 + i), zi=zf)[0]
-        G[:, col] = signal.lfilter(b, a, f[::-1], zi=_ramp_zi(b, a, f[-1], -s))[1]
+        f = _signal().lfilter(b, a, x1 + s * (1.0 + i), zi=zf)[0]
+        G[:, col] = _signal().lfilter(b, a, f[::-1], zi=_ramp_zi(b, a, f[-1], -s))[1]
     return G
 
 
@@ -547,10 +554,10 @@ def _filter_rows(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray, x0: np.
     rows[:, W - 1] = x1 + sr
     zv, zs = basis
     zi = rows[:, :1] * zv[None, :] + sl[:, None] * zs[None, :]
-    f, zf = signal.lfilter(b, a, rows, axis=1, zi=zi)
+    f, zf = _signal().lfilter(b, a, rows, axis=1, zi=zi)
     nz = zf.shape[1]
     zb = zf @ G[:, :nz].T + x1[:, None] * G[None, :, nz] + sr[:, None] * G[None, :, nz + 1]
-    out = signal.lfilter(b, a, f[:, ::-1], axis=1, zi=zb)[0][:, ::-1]
+    out = _signal().lfilter(b, a, f[:, ::-1], axis=1, zi=zb)[0][:, ::-1]
     for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
         xs[q:q + n_] = out[r, p:p + n_]
     ar = np.arange(lengths.size)
@@ -698,7 +705,7 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     piece_starts = piece_starts[piece_starts < xv.size]
     piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
 
-    ba = signal.butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
+    ba = _signal().butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
     m = int(round(params.edge_fit_s / dt))
     # every piece is filtered on its own (pieces end at gaps and dropouts too), so nothing
     # crosses a gap, a dropout or a break
