@@ -16,7 +16,7 @@ from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or
 from pipeline.report.data import Inputs
 from pipeline.report.figlist import draw_all, draw_run_figure, run_figure_task
 from pipeline.report.params import ReportParams
-from pipeline.report.pdfview import pdf_view  # noqa: F401  (the stage imports it from here)
+from pipeline.report.pdfview import pdf_run_indices, pdf_view  # noqa: F401  (the stage imports pdf_view from here)
 from pipeline.report.summary import summary
 from pipeline.report import tables as T
 
@@ -27,16 +27,20 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
-                 mapper=map, stroke_rows=None, meanwhile=None) -> list[dict]:
+                 mapper=map, stroke_rows=None, meanwhile=None, early=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
     dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
     when the caller has them. `meanwhile()` is called while the workers draw (build_context
-    draws the registry's figures in this process then)."""
+    draws the registry's figures in this process then). The figures of the sections the PDF
+    holds (pdf_run_indices, as far as known before drawing) are drawn first, and
+    `early(sections)` is called when they are in, while the workers draw the others."""
     inv = frame_or(inputs.inventory)
     if inv is None:
         if meanwhile is not None:
             meanwhile()
+        if early is not None:
+            early([])
         return []
     if stroke_rows is None:
         stroke_rows = T.stroke_rows(inputs)
@@ -74,14 +78,25 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                 if ev.rows:
                     sec["tables"].append(ev)
         out.append(sec)
+    pdf_runs = {out[i]["anchor"] for i in pdf_run_indices(out, params)}
+    figures.sort(key=lambda f: f[0]["anchor"] not in pdf_runs)      # stable: PDF's first
+    n_first = sum(sec["anchor"] in pdf_runs for sec, _ in figures)
     drawn = mapper(functools.partial(draw_run_figure, memo=memo), [t for _, t in figures])
     if meanwhile is not None:
         meanwhile()
-    for (sec, task), (svg, problem, counts) in zip(figures, drawn):
+    if n_first == 0 and early is not None:
+        early(out)
+        early = None
+    for k, ((sec, task), (svg, problem, counts)) in enumerate(zip(figures, drawn), start=1):
         sec["figure"] = svg
         if problem:
             sec["problem"] = "; ".join(p for p in (sec["problem"], problem) if p)
         add_memo_counts(memo, counts)
+        if k == n_first and early is not None:
+            early(out)
+            early = None
+    if early is not None:
+        early(out)
     return out
 
 
@@ -98,21 +113,20 @@ def synthetic_note(inputs: Inputs) -> str:
 
 def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
                   reference: dict, memo: Memo = no_memo,
-                  analysis_params: dict | None = None, mapper=map) -> dict:
+                  analysis_params: dict | None = None, mapper=map, early=None) -> dict:
     """The template context: title, findings, figures, tables, methods, runs, provenance.
 
     `provenance` is the mapping provenance.collect() returns; `reference` the paper's
     numbers (reference/paper-reference.yaml as a mapping, may be empty); `memo` caches the
     per-run figures (pipeline.memo; the result is the same without it), which are drawn
     through `mapper` (run_sections); `analysis_params` the params.yaml mapping whose
-    kinematics and fit values the methods section quotes.
+    kinematics and fit values the methods section quotes. `early(context)`, if given, is
+    called with the context as soon as the run sections the PDF holds have their figures,
+    while the workers draw the others (the stage renders the PDF then): the other sections
+    may still lack their figures and problems.
     """
     air, air_checks = T.air_balance(inputs, params)
     stroke_rows = T.stroke_rows(inputs)
-    drawn = []            # the registry's figures: drawn here while the workers draw the runs'
-    runs = run_sections(inputs, params, memo, mapper, stroke_rows,
-                        meanwhile=lambda: drawn.extend(draw_all(inputs, params, reference)))
-    figures = [f for _, f in drawn]
     tables = {
         "inventory": T.inventory_table(inputs),
         "rejected": T.rejected_table(inputs),
@@ -132,19 +146,28 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     for n, key in enumerate(MAIN_TABLES + APPENDIX_TABLES, start=2):   # Table 1: findings
         tables[key].number = n
     inv = frame_or(inputs.inventory)
-    return {"title": params.title, "page_size": params.page_size,
-            "synthetic_note": synthetic_note(inputs),
-            "summary": summary(inputs, reference, air_checks),
-            "figures": figures,
-            "fig": {f.id: f for f in figures},
-            "main_figures": [f for s, f in drawn if s.section == "main"],
-            "appendix_figures": [f for s, f in drawn if s.section == "appendix"],
-            "tables": tables, "main_tables": list(MAIN_TABLES),
-            "appendix_tables": list(APPENDIX_TABLES),
-            "methods": methods_params(analysis_params or {}, reference),
-            "runs": runs,
-            "provenance": provenance, "medium": "html",
-            "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
+    context = {"title": params.title, "page_size": params.page_size,
+               "synthetic_note": synthetic_note(inputs),
+               "summary": summary(inputs, reference, air_checks),
+               "tables": tables, "main_tables": list(MAIN_TABLES),
+               "appendix_tables": list(APPENDIX_TABLES),
+               "methods": methods_params(analysis_params or {}, reference),
+               "provenance": provenance, "medium": "html",
+               "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
+
+    def registry_figures():      # drawn here while the workers draw the runs' figures
+        drawn = draw_all(inputs, params, reference)
+        figures = [f for _, f in drawn]
+        context.update({"figures": figures, "fig": {f.id: f for f in figures},
+                        "main_figures": [f for s, f in drawn if s.section == "main"],
+                        "appendix_figures": [f for s, f in drawn if s.section == "appendix"]})
+
+    def with_first_runs(runs):
+        if early is not None:
+            early(dict(context, runs=runs))
+    context["runs"] = run_sections(inputs, params, memo, mapper, stroke_rows,
+                                   meanwhile=registry_figures, early=with_first_runs)
+    return context
 
 
 def methods_params(raw: dict, reference: dict) -> dict:

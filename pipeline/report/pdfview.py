@@ -38,6 +38,15 @@ def _trim_table(tab: Table, max_rows: int) -> Table:
                                note=f"{tab.note} {note}".strip())
 
 
+def pdf_run_indices(runs: list[dict], params: ReportParams) -> list[int]:
+    """Indices (in order) of the run sections the PDF holds: all, or the
+    params.pdf_max_run_sections first by priority (see pdf_view)."""
+    if len(runs) <= params.pdf_max_run_sections:
+        return list(range(len(runs)))
+    order = sorted(range(len(runs)), key=lambda i: (_run_priority(runs[i]), -i))
+    return sorted(order[:params.pdf_max_run_sections])
+
+
 def pdf_view(context: dict, params: ReportParams) -> dict:
     """The context of the PDF: the same report with its length bounded, so the PDF stays
     readable (and its rendering cost fixed) however many runs the project holds.
@@ -55,8 +64,7 @@ def pdf_view(context: dict, params: ReportParams) -> dict:
     runs = context["runs"]
     n_max = params.pdf_max_run_sections
     if len(runs) > n_max:
-        order = sorted(range(len(runs)), key=lambda i: (_run_priority(runs[i]), -i))
-        kept = sorted(order[:n_max])
+        kept = pdf_run_indices(runs, params)
         ctx["runs"] = [runs[i] for i in kept]
         ctx["runs_note"] = (
             f"The PDF shows the detail sections of {len(kept)} of {len(runs)} input files: "

@@ -100,13 +100,25 @@ def run(args: argparse.Namespace) -> int:
                               params_sha256=params_sha256(args.params), files=inputs.files,
                               inventory=inv, command=command.strip())
     memo = report_memo(args.cache) if args.cache else no_memo
+    pdf = {}
+
+    def pdf_early(ctx: dict) -> None:
+        # the PDF is rendered (WeasyPrint: seconds in this process) while the workers draw
+        # the figures of the run sections only the HTML holds
+        view = pdf_view(ctx, params)
+        pdf.update(runs=[r["anchor"] for r in view["runs"]], data=render_pdf(render_html(view)))
+
     with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
         context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw,
-                                mapper=mapper)
+                                mapper=mapper, early=pdf_early if args.pdf else None)
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:
-        atomic_write_bytes(args.pdf, render_pdf(render_html(pdf_view(context, params))))
+        view = pdf_view(context, params)
+        if [r["anchor"] for r in view["runs"]] != pdf.get("runs"):
+            # a figure drawn later had a problem that moved its section into the PDF
+            pdf["data"] = render_pdf(render_html(view))
+        atomic_write_bytes(args.pdf, pdf["data"])
     missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items() if isinstance(v, Absent)]
     if ref_problem:
         missing.append(f"reference: {ref_problem}")
