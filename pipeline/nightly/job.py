@@ -120,12 +120,7 @@ def prewarm(paths: list[str], ingest_block: dict, cache_dir: Path, workers: int,
     out: dict[str, tuple[str, str]] = {}
     progress.step("warm-up (ingest" + (" and kinematics" if kinematics else "") + " caches)", len(paths))
     ctx = multiprocessing.get_context("spawn")
-    from pipeline.executor import pin_blas_threads
-
-    # BLAS on one thread per worker, as the stages' workers: two workers with two BLAS
-    # threads each would spin on two cores
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                             initializer=pin_blas_threads) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         futures = [pool.submit(_prewarm_one, p, ingest_block, str(cache_dir), str(work_root),
                                kinematics) for p in paths]
         try:
