@@ -196,7 +196,6 @@ nightly:
   lock_file: .aircap-nightly.lock
   ingest_dir: processed/ingest     # where dvc.yaml's stages write (read after dvc repro)
   ingest_cache: processed/cache/ingest
-  kinematics_cache: processed/cache/kinematics   # the kinematics stage's --cache (dvc.yaml): the warm-up fills it
   cache_root: processed/cache       # the stages' content-hash caches
   cache_max_age_days: 30.0         # after a good night, cache entries unused this long go (0: never)
   fit_dir: processed/fit

@@ -205,42 +205,7 @@ def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
     assert s["counts"]["new"] == 1 and s["files"][0]["run_id"].endswith("step_ps5_pr3"), why
     assert s["files"][0]["fitted"] is True, why
     assert "aircap ingest: 8 file(s): 7 ok, 0 recovered, 1 rejected; 8 from cache" in log, why
-    assert "warm-up (ingest and kinematics caches): 1/1 n1_step_ps5_pr3.csv ok" in done.stderr, why
-
-
-KINEMATICS_STAGE = f"""  kinematics:
-    cmd: {STAGE} kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
-    deps: [processed/ingest]
-    params: [kinematics]
-    outs:
-      - processed/kinematics
-      - processed/cache/kinematics:
-          persist: true
-          cache: false
-"""
-
-
-def test_the_warm_up_analyses_the_new_runs_into_the_kinematics_cache(tmp_path):
-    """With a warm-up, the kinematics stage takes every new run from its cache (the warm-up
-    analysed it beside the ingest), and its tables are the same as without a warm-up."""
-    tables = {}
-    for workers in (0, 1):
-        proj, drop = make_project(tmp_path / f"w{workers}")
-        (proj / "dvc.yaml").write_text(DVC_YAML + KINEMATICS_STAGE)
-        done = nightly(proj, drop, "--set", f"nightly.prewarm_workers={workers}")
-        assert done.returncode == 1, done.stderr          # the bad-unit file is rejected
-        s = json.loads((proj / "reports/nightly.json").read_text())
-        log = (proj / s["dvc"]["log"]).read_text()
-        runs = pd.read_csv(proj / "processed/kinematics/runs.csv")
-        n_ok = int((runs["status"] == "ok").sum())
-        assert n_ok == 6, log
-        assert f"{n_ok} analysed, 1 without kinematics, {n_ok if workers else 0} from cache;" \
-            in log, log
-        tables[workers] = {n: (proj / "processed/kinematics" / n).read_bytes()
-                           for n in ("strokes.csv", "stick_slip.csv", "runs.csv")}
-        tables[workers]["velocity"] = sorted(
-            (f.name, f.read_bytes()) for f in (proj / "processed/kinematics/velocity").iterdir())
-    assert tables[0] == tables[1]
+    assert "warm-up (ingest cache): 1/1 n1_step_ps5_pr3.csv ok" in done.stderr, why
 
 
 def test_a_good_night_prunes_what_the_stages_that_ran_did_not_use(reference, tmp_path):

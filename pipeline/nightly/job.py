@@ -73,11 +73,8 @@ def night_label(now: dt.datetime, rollover_hour: int) -> str:
 
 # --------------------------------------------------------------------------- warm-up
 
-def _prewarm_one(path: str, ingest_block: dict, cache_dir: str, work_root: str,
-                 kinematics: tuple | None = None) -> tuple:
-    """Worker: ingest one file into the content-hash cache, and with `kinematics`
-    (params.yaml's kinematics block, the kinematics stage's cache folder) analyse its run into
-    that cache while the file is fresh. Returns (path, status, reason)."""
+def _prewarm_one(path: str, ingest_block: dict, cache_dir: str, work_root: str) -> tuple:
+    """Worker: ingest one file into the content-hash cache. Returns (path, status, reason)."""
     from pipeline.ingest import IngestParams, ingest_paths
     from pipeline.params import build
 
@@ -85,30 +82,12 @@ def _prewarm_one(path: str, ingest_block: dict, cache_dir: str, work_root: str,
     with tempfile.TemporaryDirectory(prefix=PREWARM_PREFIX, dir=work_root) as out:
         summary = ingest_paths([path], out, params, cache_dir=cache_dir)
         row = summary.inventory.iloc[0]
-        if kinematics is not None and row["status"] != "rejected":
-            _prewarm_kinematics(Path(out), *kinematics)
         return path, str(row["status"]), str(row["reason"])
 
 
-def _prewarm_kinematics(ingest_out: Path, kinematics_block: dict, cache_dir: str) -> None:
-    """The kinematics of the runs of one ingest folder into the kinematics stage's cache,
-    keyed as the stage keys them (the run file's sha256, the parameters and the code), so
-    `aircap kinematics --cache` links them instead of computing them. A run that fails is left
-    to the stage, which reports it."""
-    from pipeline.stages.kinematics import kinematics_ingest_dir, kinematics_params
-
-    try:
-        kinematics_ingest_dir(ingest_out, ingest_out / "kinematics",
-                              kinematics_params({"kinematics": kinematics_block}),
-                              cache_dir=cache_dir)
-    except AircapError:
-        pass
-
-
 def prewarm(paths: list[str], ingest_block: dict, cache_dir: Path, workers: int,
-            progress: Progress, kinematics: tuple | None = None) -> dict[str, tuple[str, str]]:
+            progress: Progress) -> dict[str, tuple[str, str]]:
     """Read `paths` into the ingest cache with `workers` processes; path -> (status, reason).
-    kinematics: (kinematics block, cache folder) to analyse each run into that cache too.
 
     Memory is bounded by `workers` files at a time whatever the number of files.
     """
@@ -118,11 +97,11 @@ def prewarm(paths: list[str], ingest_block: dict, cache_dir: Path, workers: int,
     cache_dir.mkdir(parents=True, exist_ok=True)
     work_root = cache_dir.parent
     out: dict[str, tuple[str, str]] = {}
-    progress.step("warm-up (ingest" + (" and kinematics" if kinematics else "") + " caches)", len(paths))
+    progress.step("warm-up (ingest cache)", len(paths))
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_prewarm_one, p, ingest_block, str(cache_dir), str(work_root),
-                               kinematics) for p in paths]
+        futures = [pool.submit(_prewarm_one, p, ingest_block, str(cache_dir), str(work_root))
+                   for p in paths]
         try:
             for fut in as_completed(futures):
                 path, status, reason = fut.result()
@@ -332,10 +311,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             fresh = [str(p) for p in _unreported_raw(project, np_, ledger)]
             if fresh:
                 try:
-                    kin = ((params["kinematics"], str(project / np_.kinematics_cache))
-                           if isinstance(params.get("kinematics"), dict) else None)
                     prewarm(fresh, params["ingest"], project / np_.ingest_cache,
-                            np_.prewarm_workers, progress, kinematics=kin)
+                            np_.prewarm_workers, progress)
                 except OSError as exc:
                     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
                         return fail(f"disk full while reading new logs into the ingest cache: "

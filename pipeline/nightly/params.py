@@ -37,15 +37,13 @@ class NightlyParams:
     lock_file: str = ".aircap-nightly.lock"
     ingest_dir: str = "processed/ingest"            # where the DVC pipeline puts its tables
     ingest_cache: str = "processed/cache/ingest"
-    kinematics_cache: str = "processed/cache/kinematics"   # the kinematics stage's --cache
     cache_root: str = "processed/cache"             # the stages' content-hash caches
     cache_max_age_days: float = 30.0     # after a good night, cache entries not used for
                                          # this long are removed (0: never)
     fit_dir: str = "processed/fit"
     kinematics_dir: str = "processed/kinematics"
     prewarm_workers: int = 0             # processes reading new files into the ingest cache
-                                         # (and their kinematics into the kinematics cache)
-                                         # before dvc (0: none)
+                                         # before dvc (0: none; no gain measured on 2 cores)
     dvc_timeout_s: float = 21600.0       # a dvc repro running longer than this is stopped
     night_rollover_hour: int = 12        # a job started before this local hour belongs to
                                          # the previous day's night

@@ -87,16 +87,15 @@ def _run_cache(cache_dir, params: KinematicsParams):
 
 
 def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsParams):
-    """(strokes, events, summary, from cache) of one run file, writing its velocity file; from
-    `cache` when the run file, the parameters and the code are unchanged (per-run caching,
-    nightly job)."""
+    """(strokes, events, summary) of one run file, writing its velocity file; from `cache` when
+    the run file, the parameters and the code are unchanged (per-run caching, nightly job)."""
     key = cache.key(run_path) if cache is not None else None
     if key is not None and cache.get_json(key, "done") is not None:
         parts = [cache.file(key, n) for n in ("strokes.parquet", "events.parquet",
                                                "summary.parquet")]
         if all(parts) and cache.link_file(key, "velocity.parquet", velocity_path):
             strokes, events, summary = (pd.read_parquet(p) for p in parts)
-            return strokes, events, summary.to_dict("records")[0], True
+            return strokes, events, summary.to_dict("records")[0]
     meta, samples = read_run(run_path, columns=USED_SAMPLE_COLUMNS)   # only what it uses
     rk = kinematics_for_run(meta, samples, params)
     write_velocity(velocity_path, rk)
@@ -108,23 +107,22 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
         cache.put_file(key, "events.parquet", _parquet_bytes(rk.events))
         cache.put_file(key, "summary.parquet", _parquet_bytes(pd.DataFrame([rk.summary])))
         cache.put_json(key, {"run_id": rk.run_id}, "done")  # last: the entry is complete
-    return rk.strokes, rk.events, rk.summary, False
+    return rk.strokes, rk.events, rk.summary
 
 
 def _run_task(task: tuple) -> tuple:
-    """One run, for a worker process: (strokes, events, summary, from cache) or
-    (None, None, why, False)."""
+    """One run, for a worker process: (strokes, events, summary) or (None, None, why)."""
     cache, run_id, run_path, velocity_path, params = task
     try:
         check_run_id(run_id)
         return _cached_run(cache, run_path, velocity_path, params)
     except (AircapError, OSError) as exc:
-        return None, None, str(exc), False
+        return None, None, str(exc)
 
 
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                           params: KinematicsParams, *, cache_dir: str | Path | None = None,
-                          mapper=map, counts: dict | None = None
+                          mapper=map
                           ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, int]:
     """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
 
@@ -132,8 +130,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
     Executor: processes or a dask cluster; results in inventory order, the same tables).
     Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
     kinematics (rejected at ingest, unreadable, or AnalysisError/ParamsError for that run:
-    their runs.csv row says why). `counts`, if given, gets "from_cache": the runs taken from
-    the cache. Raises InputFileError if the inventory is missing.
+    their runs.csv row says why). Raises InputFileError if the inventory is missing.
     """
     ingest_dir, out_dir = Path(ingest_dir), Path(out_dir)
     inv = _read_inventory(ingest_dir)
@@ -144,7 +141,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
               out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
              for rec in records if rec["status"] != "rejected"]
     results = iter(mapper(_run_task, tasks))
-    strokes, events, runs, n_cached = [], [], [], 0
+    strokes, events, runs = [], [], []
     for rec in records:
         run_id = rec["run_id"]
         base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
@@ -152,8 +149,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
             runs.append({**base, "status": "ingest_rejected",
                          "reason": f"rejected at ingest: {rec.get('reason', '')}"})
             continue
-        st, ev, summary, hit = next(results)
-        n_cached += hit
+        st, ev, summary = next(results)
         if st is None:
             runs.append({**base, "status": "failed", "reason": summary})
             continue
@@ -170,8 +166,6 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
             "stalled_strokes", "stick_slip_events", "stall_events"]
     runs_df = runs_df.astype({c: "Int64" for c in ints})
     n_problems = int((runs_df["status"] != "ok").sum())
-    if counts is not None:
-        counts["from_cache"] = n_cached
     return strokes_df[list(STROKE_CSV_COLUMNS)], events_df[list(EVENT_COLUMNS)], runs_df, \
         n_problems
 
@@ -203,11 +197,9 @@ def run(args: argparse.Namespace) -> int:
         if args.workers < 1:
             raise ParamsError(f"--workers {args.workers}: must be at least 1")
         pp = dataclasses.replace(pp, workers=args.workers)
-    counts = {}
     with executor.open_executor(pp, scheduler=args.scheduler) as mapper:
         strokes, events, runs, n_problems = kinematics_ingest_dir(
-            args.ingest_dir, args.out, params, cache_dir=args.cache, mapper=mapper,
-            counts=counts)
+            args.ingest_dir, args.out, params, cache_dir=args.cache, mapper=mapper)
     out = Path(args.out)
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
@@ -215,9 +207,8 @@ def run(args: argparse.Namespace) -> int:
             table.to_csv(fh, index=False)
     n_ok = len(runs) - n_problems
     print(f"aircap kinematics: {len(runs)} run(s), {n_ok} analysed, {n_problems} without "
-          f"kinematics" + (f", {counts['from_cache']} from cache" if args.cache else "") +
-          f"; {len(strokes)} strokes, {len(events)} stick-slip/stall events -> {out}",
-          file=sys.stderr)
+          f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "
+          f"-> {out}", file=sys.stderr)
     for rec in runs[runs["status"] != "ok"].to_dict("records"):
         print(f"  {rec['run_id'] or rec['file']}: {rec['status']}: {rec['reason']}",
               file=sys.stderr)
