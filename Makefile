@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt scripts/ensure-system-deps.sh
 	@touch $(STAMP)
 
 run: $(STAMP)
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pipeline.memtune $(BIN)/dvc repro
 	@echo "Outputs: processed/ (tables), reports/ (report.html, report.pdf) -- see README"
 
 test: $(STAMP)

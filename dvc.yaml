@@ -6,6 +6,7 @@ stages:
     deps:
       - pipeline/__init__.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/formats/__init__.py
       - pipeline/formats/atomic.py
       - pipeline/formats/mcap_block.py
@@ -28,6 +29,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
       - pipeline/params.py
@@ -50,6 +52,7 @@ stages:
       - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
       - pipeline/memo.py
@@ -76,6 +79,7 @@ stages:
       - pipeline/analysis/stepmeasure.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
@@ -112,6 +116,7 @@ stages:
       - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
       - pipeline/memo.py
@@ -149,6 +154,7 @@ stages:
       - pipeline/analysis/knee.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
@@ -198,6 +204,7 @@ stages:
       - pipeline/analysis/velocity.py
       - pipeline/cachedir.py
       - pipeline/errors.py
+      - pipeline/memtune.py
       - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest

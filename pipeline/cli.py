@@ -54,6 +54,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import os
+
+    from pipeline.memtune import allocator_env
+
+    os.environ.update(allocator_env(os.environ))   # for the processes it starts (memtune.py)
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else "")
