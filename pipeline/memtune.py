@@ -26,13 +26,20 @@ from typing import Mapping
 ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": str(256 << 20),
                  "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
 USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
+# pyarrow (Parquet reads and writes) allocates from its own pool (mimalloc), which hands
+# freed pages back to the kernel as glibc did: "system" makes it use the tuned malloc
+# (kinematics of the 20-log night: system time 3.7 -> 1.9..2.4 s)
+ARROW_ENV = {"ARROW_DEFAULT_MEMORY_POOL": "system"}
 
 
 def allocator_env(env: Mapping[str, str]) -> dict[str, str]:
-    """`env` with ALLOCATOR_ENV added, unless it sets the allocator itself (then unchanged)."""
+    """`env` with ALLOCATOR_ENV (and ARROW_ENV) added, unless it sets the allocator (or
+    Arrow's pool) itself: a user's own settings are kept."""
     out = dict(env)
     if not any(k in env for k in USER_SETTINGS):
         out.update(ALLOCATOR_ENV)
+        for k, v in ARROW_ENV.items():
+            out.setdefault(k, v)
     return out
 
 

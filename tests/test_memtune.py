@@ -65,4 +65,7 @@ def test_aircap_and_the_launcher_set_them_for_the_processes_they_start():
 def test_the_users_own_allocator_settings_are_left_alone():
     mine = {"PATH": "/bin", "GLIBC_TUNABLES": "glibc.malloc.mmap_threshold=1048576"}
     assert allocator_env(mine) == mine
-    assert allocator_env({"PATH": "/bin"}) == {"PATH": "/bin", **ALLOCATOR_ENV}
+    assert allocator_env({"PATH": "/bin"}) == {"PATH": "/bin", **ALLOCATOR_ENV,
+                                               "ARROW_DEFAULT_MEMORY_POOL": "system"}
+    assert allocator_env({"ARROW_DEFAULT_MEMORY_POOL": "jemalloc"})[
+        "ARROW_DEFAULT_MEMORY_POOL"] == "jemalloc"
