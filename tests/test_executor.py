@@ -145,6 +145,35 @@ def test_report_run_figures_are_identical_serial_pool_and_cluster(ingested, clus
     assert figures(ex) == serial
 
 
+def test_report_registry_figures_are_identical_serial_pool_and_cluster(ingested, cluster,
+                                                                       tmp_path):
+    """The registry's figures go to the workers with the inputs (which travel without the
+    tables they have read): the same figures, SVG bytes and captions, in every mapper."""
+    from pipeline.report.build import build_context
+    from pipeline.report.data import load_inputs
+    from pipeline.report.params import report_params
+
+    kin = tmp_path / "kin"
+    assert main(["kinematics", str(ingested), "--out", str(kin), "--params",
+                 str(ROOT / "params.yaml"), "--exit-zero"]) == 0
+    inputs = load_inputs(ingested, kin, None, None)
+    rp = report_params(PARAMS)
+    prov = {"commit": "0" * 40, "dirty": False, "built": "2026-12-13T00:00:00Z",
+            "built_from": "test", "data_span": "test", "command": "pytest", "platform": "t",
+            "params_path": "params.yaml", "params_sha256": "ab" * 32, "params_diffs": [],
+            "params_other_blocks": [], "files": [], "raw_files": [], "packages": []}
+
+    def figures(mapper):
+        ctx = build_context(inputs, rp, prov, {}, mapper=mapper)
+        return [(f.id, f.number, f.caption, f.svg, f.absent) for f in ctx["figures"]]
+
+    serial = figures(map)
+    assert sum(f[3] is not None for f in serial) >= 3          # some are drawn, not absent
+    with E.open_executor(PP, scheduler=E.PROCESSES) as pool:
+        assert figures(pool) == serial
+    assert figures(cluster[0]) == serial
+
+
 def _square(x: int) -> int:
     return x * x
 

@@ -14,7 +14,8 @@ from pipeline.memo import Memo, add_memo_counts, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    source_text, status_cls, text)
 from pipeline.report.data import Inputs
-from pipeline.report.figlist import draw_all, draw_run_figure, run_figure_task
+from pipeline.report.figlist import (FIGURES, draw_figure_task, registry_figure_task,
+                                     run_figure_task)
 from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_run_indices, pdf_view  # noqa: F401  (the stage imports pdf_view from here)
 from pipeline.report.summary import summary
@@ -27,18 +28,21 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
-                 mapper=map, stroke_rows=None, meanwhile=None, early=None) -> list[dict]:
+                 mapper=map, stroke_rows=None, registry=(), on_registry=None,
+                 early=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
     dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
-    when the caller has them. `meanwhile()` is called while the workers draw (build_context
-    draws the registry's figures in this process then). The figures of the sections the PDF
-    holds (pdf_run_indices, as far as known before drawing) are drawn first, and
-    `early(sections)` is called when they are in, while the workers draw the others."""
+    when the caller has them. `registry`: tasks of the registry's figures
+    (figlist.registry_figure_task), drawn first in the same map; `on_registry(figures)` gets
+    them. Then the figures of the sections the PDF holds (pdf_run_indices, as far as known
+    before drawing), and `early(sections)` is called when they are in, while the workers
+    draw the others."""
     inv = frame_or(inputs.inventory)
     if inv is None:
-        if meanwhile is not None:
-            meanwhile()
+        drawn = list(mapper(draw_figure_task, list(registry)))
+        if on_registry is not None:
+            on_registry(drawn)
         if early is not None:
             early([])
         return []
@@ -81,9 +85,12 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     pdf_runs = {out[i]["anchor"] for i in pdf_run_indices(out, params)}
     figures.sort(key=lambda f: f[0]["anchor"] not in pdf_runs)      # stable: PDF's first
     n_first = sum(sec["anchor"] in pdf_runs for sec, _ in figures)
-    drawn = mapper(functools.partial(draw_run_figure, memo=memo), [t for _, t in figures])
-    if meanwhile is not None:
-        meanwhile()
+    registry = list(registry)
+    drawn = iter(mapper(functools.partial(draw_figure_task, memo=memo),
+                        registry + [("run", t) for _, t in figures]))
+    regs = [next(drawn) for _ in registry]
+    if on_registry is not None:
+        on_registry(regs)
     if n_first == 0 and early is not None:
         early(out)
         early = None
@@ -155,18 +162,20 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
                "provenance": provenance, "medium": "html",
                "runs_total": len(inv) if inv is not None else 0, "runs_note": ""}
 
-    def registry_figures():      # drawn here while the workers draw the runs' figures
-        drawn = draw_all(inputs, params, reference)
-        figures = [f for _, f in drawn]
+    def registry_figures(figures):     # drawn by the workers first, with the runs' figures
         context.update({"figures": figures, "fig": {f.id: f for f in figures},
-                        "main_figures": [f for s, f in drawn if s.section == "main"],
-                        "appendix_figures": [f for s, f in drawn if s.section == "appendix"]})
+                        "main_figures": [f for s, f in zip(FIGURES, figures)
+                                         if s.section == "main"],
+                        "appendix_figures": [f for s, f in zip(FIGURES, figures)
+                                             if s.section == "appendix"]})
 
     def with_first_runs(runs):
         if early is not None:
             early(dict(context, runs=runs))
-    context["runs"] = run_sections(inputs, params, memo, mapper, stroke_rows,
-                                   meanwhile=registry_figures, early=with_first_runs)
+    context["runs"] = run_sections(
+        inputs, params, memo, mapper, stroke_rows,
+        registry=[registry_figure_task(i, inputs, params, reference) for i in range(len(FIGURES))],
+        on_registry=registry_figures, early=with_first_runs)
     return context
 
 

@@ -104,11 +104,19 @@ class LazyFrames(Mapping):
     def __contains__(self, key: object) -> bool:
         return key in self._paths
 
+    def __getstate__(self) -> dict:
+        # to a worker process: the paths, not the tables held here (it reads what it uses)
+        return {**self.__dict__, "_recent": OrderedDict()}
+
     def __iter__(self) -> Iterator[str]:
         return iter(self._paths)
 
     def __len__(self) -> int:
         return len(self._paths)
+
+
+def _read_samples(path: Path) -> pd.DataFrame:
+    return read_run(path)[1]
 
 
 class _Reader:
@@ -194,7 +202,7 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
         inputs.trends = r.csv(Path(trends_dir) / "trends.csv", "aircap nightly --trends-only",
                               ("night", "source", "rig_id", "quantity", "condition", "value",
                                "alarm"))
-    samples = LazyFrames(lambda path: read_run(path)[1])
+    samples = LazyFrames(_read_samples)
     velocity = LazyFrames(pd.read_parquet)
     inputs.samples, inputs.velocity = samples, velocity
     if isinstance(inventory, pd.DataFrame):

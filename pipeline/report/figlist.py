@@ -535,6 +535,23 @@ def draw_all(inputs: Inputs, params: ReportParams, reference: dict,
     return out
 
 
+def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference: dict) -> tuple:
+    """What drawing the registry's figure i (0-based) needs, picklable for a worker process or
+    a dask worker: the inputs travel without the tables they have read (LazyFrames)."""
+    return ("registry", i, inputs, params, reference)
+
+
+def draw_figure_task(task: tuple, memo: Memo = no_memo):
+    """A registry_figure_task -> its FigureOut (numbered), or ("run", run_figure_task) ->
+    draw_run_figure's result: one function for the executor's one map of both kinds."""
+    if task[0] == "registry":
+        _, i, inputs, params, reference = task
+        f = draw(FIGURES[i], inputs, params, reference)
+        f.number = i + 1
+        return f
+    return draw_run_figure(task[1], memo)
+
+
 # --------------------------------------------------------------------------- per-run figure
 
 def run_figure_task(inputs: Inputs, params: ReportParams, run_id: str, n: int) -> tuple | None:
