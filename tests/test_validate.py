@@ -566,3 +566,25 @@ def test_calibration_started_beside_the_comparison_is_the_one_after_it(tmp_path,
     assert [s["run_id"] for s in skipped["skipped"]] == [cyc]
     assert skipped["calibration"]["message"].startswith("not calibrated")
     assert skipped["calibrations"]["emu-01"]["runs"] == []
+
+
+def test_runs_of_one_scenario_share_one_on_demand_simulation(monkeypatch):
+    """Specs that differ only in their run name are simulated once per process; each pair
+    gets its own partner name and the same samples as its own simulation."""
+    import pipeline.analysis.validate.pairs as pairs
+
+    model = model_params(PARAMS, "paper-figures")
+    spec = dataclasses.replace(cyclic_spec("atmosphere", 3.0, 200.0), run_id="ondemand_a")
+    other = dataclasses.replace(spec, run_id="ondemand_b")
+    longer = dataclasses.replace(spec, run_id="ondemand_c", t_end_s=4.0)
+    calls = []
+    real = pairs.sim_run
+    monkeypatch.setattr(pairs, "sim_run", lambda m, s: calls.append(s.run_id) or real(m, s))
+    monkeypatch.setattr(pairs, "_ON_DEMAND", type(pairs._ON_DEMAND)())
+    (ma, sa), (mb, sb), (mc, sc) = (pairs.simulated_on_demand(model, s)
+                                    for s in (spec, other, longer))
+    assert calls == ["ondemand_a", "ondemand_c"]          # b shares a's simulation
+    assert (ma["run_id"], mb["run_id"], mc["run_id"]) == ("ondemand_a", "ondemand_b", "ondemand_c")
+    direct_meta, direct = real(model, other)
+    assert mb == direct_meta and sb.equals(direct)
+    assert len(sc) > len(sa)

@@ -3,8 +3,10 @@ run, or simulated on demand), through a memo and a mapper; then the step fits an
 both sides."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import pandas as pd
@@ -65,6 +67,27 @@ def _pair_results(e_meta: dict, e_samples: pd.DataFrame, s_meta: dict, s_samples
     return out
 
 
+_ON_DEMAND: OrderedDict = OrderedDict()      # this process's last on-demand simulations
+ON_DEMAND_KEEP = 4
+
+
+def simulated_on_demand(model: ModelParams, spec) -> tuple[dict, pd.DataFrame]:
+    """sim_run(model, spec), shared by the runs whose specs differ only in their name: a night
+    of one scenario (the same command timing and window) is simulated once per process, not
+    once per run. The metadata names this run's partner; the samples are the same table."""
+    key = content_key("on demand", model, dataclasses.replace(spec, run_id=""))
+    hit = _ON_DEMAND.get(key)
+    if hit is None:
+        hit = sim_run(model, spec)           # a failure names this run, and is not kept
+        _ON_DEMAND[key] = hit
+        while len(_ON_DEMAND) > ON_DEMAND_KEEP:
+            _ON_DEMAND.popitem(last=False)
+    else:
+        _ON_DEMAND.move_to_end(key)
+    meta, samples = hit
+    return {**meta, "run_id": spec.run_id}, samples
+
+
 def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_params,
               trace_max_points: int, max_duration_s: float, memo: Memo) -> dict:
     """The per-run work of one experiment run and its partner (a run, or OnDemand: simulated
@@ -94,7 +117,7 @@ def pair_work(task: tuple, *, drop_fraction: float, kin: KinematicsParams, step_
             ds = content_key("simulated on demand", model, spec)
 
             def partner_data():
-                return sim_run(model, spec)
+                return simulated_on_demand(model, spec)
         else:
             s_samples = partner.head(max_duration_s)
             ds = content_key(partner.meta, s_samples)
