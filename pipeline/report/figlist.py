@@ -1,7 +1,8 @@
 """The report's figures as a registry: one `FigureSpec` per figure (id, title, caption, where
 it goes, builder). A builder draws from `Inputs` and returns the matplotlib Figure (and an
-optional sentence appended to the caption), or raises `NotAvailable(reason)`; `draw_all`
-numbers the figures in registry order and turns them into `FigureOut`s (inline SVG).
+optional sentence appended to the caption), or raises `NotAvailable(reason)`;
+`draw_figure_task` draws one (a worker's task, `registry_figure_task`), numbered in registry
+order, as a `FigureOut` (inline SVG).
 
 Adding a figure: write `def build_x(inputs, params, reference) -> Figure | (Figure, str)` here
 and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/reports.md).
@@ -522,17 +523,6 @@ def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict
         return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc))
     fig, extra = out if isinstance(out, tuple) else (out, "")
     return FigureOut(spec.id, spec.title, spec.caption + extra, svg=F.svg_text(fig, spec.id))
-
-
-def draw_all(inputs: Inputs, params: ReportParams, reference: dict,
-             specs: list[FigureSpec] | None = None) -> list[tuple[FigureSpec, FigureOut]]:
-    """Every figure of the registry, numbered 1, 2, ... in registry (= body) order."""
-    out = []
-    for i, spec in enumerate(specs if specs is not None else FIGURES, start=1):
-        f = draw(spec, inputs, params, reference)
-        f.number = i
-        out.append((spec, f))
-    return out
 
 
 def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference: dict) -> tuple:
