@@ -37,6 +37,9 @@ QUICK: dict[str, list[str]] = {
     "bench_calibration_coverage": ["--trials", "2", "--target", "0"],
     "trials_predicted_cre": ["--trials", "2", "--target", "0"],
     "trials_fit": ["--step-trials", "5", "--sweeps", "5"],
+    # the mutation run: one mutant of one module, to show it runs (full: tens of minutes)
+    "mutate": ["--module", "pipeline/analysis/airbalance.py", "--max-per-module", "1",
+               "--jobs", "1", "--target", "0"],
 }
 
 SLOW = {"bench_night_incremental", "bench_calibration_coverage", "trials_predicted_cre",

@@ -1,0 +1,248 @@
+"""Mutation run: does each core module's test set catch a wrong line?
+
+    .venv/bin/python bench/mutate.py [--module NAME ...] [--max-per-module N] [--seed S]
+                                     [--timeout SECONDS] [--jobs 2] [--list]
+
+For every module in MODULES it enumerates the mutants one AST walk finds (comparison operators
+flipped or loosened, arithmetic operators swapped, numeric constants moved, `and`/`or`
+swapped, `not` dropped, a `return` of a value replaced by `return None`, a boolean constant
+negated), draws at most --max-per-module of them (seeded, so two runs draw the same), and for
+each one runs that module's tests (TESTS) in a scratch copy of the tree with the mutant in
+place. A mutant is *killed* when the tests fail or time out, *survives* when they pass. It
+prints, per module and in all, the kill rate with a Clopper-Pearson 95 % interval and lists
+the survivors (file:line, what changed), so a reader can judge each one (an equivalent
+mutant cannot be killed by any test).
+
+The real tree is never touched: the copy lives under a temporary directory and each mutant is
+written there and restored. Exit status 1 when the kill rate of any module is below --target
+(0.90 by default), 0 otherwise. This is a bench script, not a test: a full run takes tens of
+minutes on 2 cores.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from scipy.stats import beta
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# module (relative path) -> the tests that are meant to hold it
+MODULES: dict[str, list[str]] = {
+    "pipeline/ingest/checks.py": ["tests/test_ingest.py", "tests/test_ingest_hostile.py"],
+    "pipeline/formats/plc_csv.py": ["tests/test_formats_csv.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
+    "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
+    "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
+    "pipeline/analysis/knee.py": ["tests/test_knee.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_model.py", "tests/test_validate.py"],
+    "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],
+    "pipeline/analysis/validate/paper.py": ["tests/test_validate.py", "tests/test_reference.py"],
+}
+
+_CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
+             ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is,
+             ast.In: ast.NotIn, ast.NotIn: ast.In}
+_BIN_SWAP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
+             ast.FloorDiv: ast.Div, ast.Pow: ast.Mult, ast.Mod: ast.FloorDiv}
+
+
+@dataclass(frozen=True)
+class Mutant:
+    path: str
+    index: int          # which node of the walk (stable for one source text)
+    line: int
+    what: str
+
+
+def _is_docstring(node: ast.AST, parents: dict) -> bool:
+    p = parents.get(node)
+    return isinstance(p, ast.Expr) and isinstance(node, ast.Constant) and isinstance(node.value, str)
+
+
+def _mutations(tree: ast.AST):
+    """Yield (node index, line, description, apply) for every mutation site of the tree.
+
+    `apply(node)` changes the node in place; the walk order is deterministic, so the index
+    finds the same node again in a fresh parse of the same text."""
+    parents = {c: p for p in ast.walk(tree) for c in ast.iter_child_nodes(p)}
+    for i, node in enumerate(ast.walk(tree)):
+        line = getattr(node, "lineno", 0)
+        if isinstance(node, ast.Compare):
+            for k, op in enumerate(node.ops):
+                new = _CMP_SWAP.get(type(op))
+                if new is not None:
+                    def apply(n, k=k, new=new):
+                        n.ops[k] = new()
+                    yield i, line, f"{type(op).__name__} -> {new.__name__}", apply
+        elif isinstance(node, ast.BinOp):
+            new = _BIN_SWAP.get(type(node.op))
+            if new is not None:
+                def apply(n, new=new):
+                    n.op = new()
+                yield i, line, f"{type(node.op).__name__} -> {new.__name__}", apply
+        elif isinstance(node, ast.BoolOp):
+            new = ast.Or if isinstance(node.op, ast.And) else ast.And
+            def apply(n, new=new):
+                n.op = new()
+            yield i, line, f"{type(node.op).__name__} -> {new.__name__}", apply
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+            def apply(n):
+                n.op = ast.UAdd()   # `+x` of a bool is its int: truthiness kept, `not` dropped
+            yield i, line, "not dropped", apply
+        elif isinstance(node, ast.Constant) and not _is_docstring(node, parents):
+            v = node.value
+            if isinstance(v, bool):
+                def apply(n):
+                    n.value = not n.value
+                yield i, line, f"{v} -> {not v}", apply
+            elif isinstance(v, int) and not isinstance(p := parents.get(node), ast.Subscript):
+                def apply(n):
+                    n.value = n.value + 1
+                yield i, line, f"{v} -> {v + 1}", apply
+            elif isinstance(v, float):
+                def apply(n):
+                    n.value = n.value * 1.1 if n.value else 1.0
+                yield i, line, f"{v!r} -> {v * 1.1 if v else 1.0!r}", apply
+        elif isinstance(node, ast.Return) and node.value is not None \
+                and not (isinstance(node.value, ast.Constant) and node.value.value is None):
+            def apply(n):
+                n.value = ast.Constant(None)
+            yield i, line, "return value -> None", apply
+
+
+def enumerate_mutants(path: str) -> list[Mutant]:
+    tree = ast.parse((ROOT / path).read_text())
+    return [Mutant(path, i, line, what) for i, line, what, _ in _mutations(tree)]
+
+
+def mutated_source(m: Mutant) -> str:
+    tree = ast.parse((ROOT / m.path).read_text())
+    for i, _line, _what, apply in _mutations(tree):
+        if i == m.index:
+            nodes = list(ast.walk(tree))
+            apply(nodes[i])
+            break
+    return ast.unparse(ast.fix_missing_locations(tree))
+
+
+def _scratch_copy(dst: Path) -> None:
+    def ignore(_d, names):
+        return {n for n in names if n in {".venv", ".git", "processed", "reports", ".dvc",
+                                          "__pycache__", ".pytest_cache", ".hypothesis"}}
+    shutil.copytree(ROOT, dst, ignore=ignore, symlinks=True)
+
+
+def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tuple[str, float]:
+    target = work / m.path
+    original = target.read_text()
+    t0 = time.perf_counter()
+    try:
+        # the unparsed original first: a mutant differs from it in one node, not in layout
+        target.write_text(mutated_source(m))
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+             "-p", "no:randomly", *tests],
+            cwd=work, capture_output=True, timeout=timeout_s,
+            env={**_env(), "PYTHONPATH": str(work), "PYTHONDONTWRITEBYTECODE": "1"})
+        outcome = "survived" if proc.returncode == 0 else "killed"
+    except subprocess.TimeoutExpired:
+        outcome = "killed (timeout)"
+    finally:
+        target.write_text(original)
+    return outcome, time.perf_counter() - t0
+
+
+def _env() -> dict:
+    import os
+    return dict(os.environ)
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    if n == 0:
+        return 0.0, 1.0
+    a = (1 - level) / 2
+    lo = 0.0 if k == 0 else float(beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a, k + 1, n - k))
+    return lo, hi
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--module", action="append", help="a key of MODULES (repeatable)")
+    ap.add_argument("--max-per-module", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant")
+    ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (one copy each)")
+    ap.add_argument("--target", type=float, default=0.90)
+    ap.add_argument("--list", action="store_true", help="list the mutants drawn and stop")
+    args = ap.parse_args(argv)
+    modules = args.module or list(MODULES)
+    unknown = [m for m in modules if m not in MODULES]
+    if unknown:
+        ap.error(f"unknown module {unknown}; known: {list(MODULES)}")
+
+    rng = random.Random(args.seed)
+    drawn: list[Mutant] = []
+    for path in modules:
+        ms = enumerate_mutants(path)
+        pick = sorted(rng.sample(ms, min(args.max_per_module, len(ms))), key=lambda m: m.index)
+        print(f"{path}: {len(ms)} mutation sites, {len(pick)} drawn", flush=True)
+        drawn += pick
+    if args.list:
+        for m in drawn:
+            print(f"  {m.path}:{m.line}  {m.what}")
+        return 0
+
+    results: dict[Mutant, str] = {}
+    with tempfile.TemporaryDirectory(prefix="aircap-mutate-") as tmp:
+        works = []
+        for j in range(max(1, args.jobs)):
+            w = Path(tmp) / f"w{j}"
+            _scratch_copy(w)
+            works.append(w)
+        # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
+        def lane(j: int) -> None:
+            for m in drawn[j::len(works)]:
+                outcome, secs = run_mutant(m, MODULES[m.path], works[j], args.timeout)
+                results[m] = outcome
+                print(f"  {outcome:17s} {secs:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
+        with ThreadPoolExecutor(len(works)) as pool:
+            list(pool.map(lane, range(len(works))))
+
+    print("\nmodule                                        killed / drawn  rate   95 % CI")
+    worst = 1.0
+    total_k = total_n = 0
+    for path in modules:
+        rs = [o for m, o in results.items() if m.path == path]
+        k = sum(o.startswith("killed") for o in rs)
+        n = len(rs)
+        total_k, total_n = total_k + k, total_n + n
+        lo, hi = clopper_pearson(k, n)
+        rate = k / n if n else float("nan")
+        worst = min(worst, rate) if n else worst
+        print(f"{path:45s} {k:6d} / {n:<6d} {rate:5.2f}  [{lo:.2f}, {hi:.2f}]")
+    lo, hi = clopper_pearson(total_k, total_n)
+    print(f"{'all':45s} {total_k:6d} / {total_n:<6d} {total_k / max(total_n, 1):5.2f}  "
+          f"[{lo:.2f}, {hi:.2f}]")
+    survivors = sorted((m for m, o in results.items() if o == "survived"),
+                       key=lambda m: (m.path, m.line))
+    if survivors:
+        print("\nsurvivors:")
+        for m in survivors:
+            print(f"  {m.path}:{m.line}  {m.what}")
+    return 1 if worst < args.target else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
