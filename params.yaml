@@ -2,8 +2,9 @@ model:
   # The paper's model (pipeline/model). Every parameter, its default and its reason: docs/model.md.
   # Pressures in Pa; supply pressures are read as gauge (supply_reference). Sets inherit from `base`.
   parameter_set: paper-figures     # the set `aircap simulate` uses unless told otherwise
-  # Each set may name its `solver`: lsoda (the default; the shipped data are made with it),
-  # dopri5 (compiled with numba, ~5x faster) or dopri5-python (its uncompiled reference); docs/model.md.
+  # Each set may name its `solver`: dopri5 (the default: compiled with numba, the same bytes on
+  # every x86-64 machine), dopri5-python (its uncompiled reference) or lsoda (scipy's; its last
+  # bits follow the BLAS kernel); docs/model.md.
   sets:
     table1: {}                     # Table 1 literally; the open choices at their minimal values
     paper-figures:                 # reproduces the paper's simulation figures (docs/model.md)

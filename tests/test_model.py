@@ -415,25 +415,38 @@ def test_energy_balance_inflow_at_supply_and_outflow_at_chamber_temperature(defa
                                rtol=1e-6)
 
 
-# sha256 (first 16 hex digits) of x, v, p_a, p_b, p_r, m_r at 100 Hz, computed with the model as
-# it was before the rod, energy balance and solver options (main at 286c700, this machine kind:
-# numpy 2.4.6, scipy 1.17.1); with every new option off the results must be those, bit for bit
-FINGERPRINTS_BEFORE_ISSUE_15 = {
-    ("paper-figures", "cyclic-atmosphere"): "6e54f32828e4cdd5",
-    ("paper-figures", "cyclic-reservoir"): "90f7d51b708057c1",
-    ("emulated", "cyclic-atmosphere"): "32a801bdf4245304",
-    ("emulated", "cyclic-reservoir"): "6ff48201d68dc2b3",
+# The model as it was before the rod, energy balance and solver options (main at 286c700), at
+# 100 Hz: x (mm) and p_r (kPa abs) at samples 150, 450, 750, 1050, 1800, 3599, peak speeds (m/s).
+# Recorded from LSODA, whose bytes then matched that model's sha256 fingerprints; held to
+# tolerances far above any machine's last bits (BLAS kernel, solver) and far below a change of
+# the model: 0.05 mm, 50 Pa, 1 mm/s (the two solvers differ by <= 0.016 mm, 5 Pa, 0.53 mm/s).
+BEFORE_ISSUE_15 = {
+    ("emulated", "cyclic-atmosphere"): ([350.0, 0.0, 350.0, 0.0, 0.0, 0.0], None,
+                                        0.3388, -0.29998),
+    ("emulated", "cyclic-reservoir"): ([350.0, 0.0, 350.0, 17.2619, 41.1487, 89.9005],
+                                       [183.554, 261.707, 344.709, 418.352, 569.922, 588.712],
+                                       0.3388, -0.29998),
+    ("paper-figures", "cyclic-atmosphere"): ([350.0, 0.0, 350.0, 0.0, 0.0, 0.0], None,
+                                             0.40333, -0.40333),
+    ("paper-figures", "cyclic-reservoir"): ([350.0, 0.0, 350.0, 0.0, 0.0, 104.8225],
+                                            [183.554, 264.677, 344.709, 423.664, 578.401, 601.325],
+                                            0.40333, -0.40333),
 }
 
 
-@pytest.mark.parametrize("key", sorted(FINGERPRINTS_BEFORE_ISSUE_15))
-def test_with_the_new_options_off_the_results_are_bit_for_bit_the_old_ones(params, key):
-    import hashlib
+@pytest.mark.parametrize("solver", ["dopri5", "lsoda"])
+@pytest.mark.parametrize("key", sorted(BEFORE_ISSUE_15))
+def test_with_the_new_options_off_the_results_are_the_old_ones(params, key, solver):
     set_name, scenario = key
     model = model_params(params, set_name).replace(rod_diameter_m=0.0, energy_balance=False,
-                                                  solver="lsoda")
+                                                  solver=solver)
     run = simulate(model, scenario_specs(params, scenario)[0], sample_rate_hz=100)
-    h = hashlib.sha256()
-    for f in ("x_m", "v_m_s", "p_a_pa", "p_b_pa", "p_r_pa", "m_r_kg"):
-        h.update(np.ascontiguousarray(getattr(run, f)).tobytes())
-    assert h.hexdigest()[:16] == FINGERPRINTS_BEFORE_ISSUE_15[key]
+    x_mm, p_r_kpa, v_max, v_min = BEFORE_ISSUE_15[key]
+    idx = [150, 450, 750, 1050, 1800, 3599]
+    np.testing.assert_allclose(run.x_m[idx] * 1e3, x_mm, rtol=0, atol=0.05)
+    if p_r_kpa is None:
+        assert np.isnan(run.p_r_pa).all()
+    else:
+        np.testing.assert_allclose(run.p_r_pa[idx] / 1e3, p_r_kpa, rtol=0, atol=0.05)
+    assert run.v_m_s.max() == pytest.approx(v_max, abs=1e-3)
+    assert run.v_m_s.min() == pytest.approx(v_min, abs=1e-3)

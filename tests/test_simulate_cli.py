@@ -70,10 +70,12 @@ def test_model_param_override_changes_the_run_and_bad_keys_fail(tmp_path, capsys
 def test_shipped_raw_logs_are_what_aircap_emulate_writes(tmp_path):
     """raw/emulated is the output of the documented command: same files, same metadata, and
     the same samples up to one quantization step where a last-bit change of the integrator
-    moves a value across a step. LSODA's last bits depend on the machine's libm and BLAS: on
-    the machine that wrote raw/ every signal was identical in >= 99 % of the samples, on a
-    later Xeon 98.1 % of the stick-slip run's x_m were (never more than one step off), so the
-    shares are held to 95 % and every difference to one quantization step."""
+    moves a value across a step. raw/ is written by the compiled dopri5 kernel (no BLAS, no
+    fast-math): on this AMD EPYC and under OPENBLAS_CORETYPE=Prescott the files came out
+    byte-identical (bench/check_blas.py). Held to a tolerance all the same, so that a machine
+    whose libm rounds pow/exp differently fails only beyond one quantization step (when raw/
+    was LSODA's, a Xeon kept 98.1 % of the stick-slip run's x_m): shares 95 %, differences
+    one step."""
     from pipeline.formats.sniff import read_log
 
     shipped = sorted((ROOT / "raw" / "emulated").iterdir())
@@ -97,10 +99,10 @@ def test_shipped_raw_logs_are_what_aircap_emulate_writes(tmp_path):
             assert (np.abs(xa - xb)[~same] <= step * 1.01).all(), (a.name, name)
 
 
-def test_solver_switch_runs_the_compiled_path_and_stays_close(tmp_path):
+def test_solver_switch_runs_lsoda_beside_the_compiled_default_and_stays_close(tmp_path):
     args = ["simulate", "--scenario", "cyclic-reservoir", "--params", str(ROOT / "params.yaml")]
     assert main(args + ["--out", str(tmp_path / "a")]) == 0
-    assert main(args + ["--out", str(tmp_path / "b"), "--solver", "dopri5"]) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--solver", "lsoda"]) == 0
     _, a = read_blocks(next((tmp_path / "a").glob("*.mcap")))
     _, b = read_blocks(next((tmp_path / "b").glob("*.mcap")))
     assert not np.array_equal(a["x_m"], b["x_m"])          # another integrator ran

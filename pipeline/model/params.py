@@ -15,8 +15,10 @@ from pipeline.errors import ParamsError
 from pipeline.params import block, build
 
 
-# lsoda: scipy's LSODA with the Python right-hand side (the shipped data's integrator);
-# dopri5: Dormand-Prince 5(4) compiled with numba; dopri5-python: the same code uncompiled
+# dopri5: Dormand-Prince 5(4) compiled with numba, no fast-math, a fixed operation order and no
+# BLAS: the same bytes on every x86-64 machine (the default; docs/model.md "Same bytes");
+# dopri5-python: the same code uncompiled; lsoda: scipy's LSODA with the Python right-hand side
+# (its LINPACK calls go through the BLAS, so its last bits follow the OpenBLAS kernel)
 SOLVERS = ("lsoda", "dopri5", "dopri5-python")
 
 
@@ -61,7 +63,7 @@ class ModelParams:
     reservoir_heat_w_k: float = 0.0       # with energy_balance: the reservoir's wall conductance
     valve_delay_s: float = 0.0            # command edge -> valve switch
     # numerics
-    solver: str = "lsoda"                 # lsoda | dopri5 (numba-compiled) | dopri5-python
+    solver: str = "dopri5"                # dopri5 (numba-compiled) | dopri5-python | lsoda
     orifice_linear_ratio: float = 0.999   # p_d/p_u above which eq. 1 is linearized in p_u - p_d
     rtol: float = 1e-5
     atol_x_m: float = 1e-7

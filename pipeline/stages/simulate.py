@@ -3,7 +3,7 @@
 Writes one MCAP file per run (block layout, source=sim) into --out. The parameter set comes from
 params.yaml (model.parameter_set) unless --parameter-set names another; --model-param KEY=VALUE
 overrides single values of that set (e.g. --model-param B_kg_s=25); --solver picks the integrator
-(docs/model.md: lsoda, the default; dopri5, compiled with numba; dopri5-python, its reference).
+(docs/model.md: dopri5, compiled with numba, the default; dopri5-python, its reference; lsoda).
 """
 from __future__ import annotations
 
@@ -33,8 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the chosen parameter set")
     p.add_argument("--solver", choices=SOLVERS,
-                   help="integrator (default: the parameter set's `solver`, lsoda): dopri5 is the "
-                        "numba-compiled one, dopri5-python the same code uncompiled")
+                   help="integrator (default: the parameter set's `solver`, dopri5): dopri5 is the "
+                        "numba-compiled one, dopri5-python the same code uncompiled, lsoda "
+                        "scipy's (its last bits follow the BLAS kernel)")
     p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override any params.yaml value (dotted path)")
 
