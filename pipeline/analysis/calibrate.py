@@ -1,4 +1,4 @@
-"""Calibration of the model's uncertain parameters on experiment runs (lmfit), with uncertainty,
+"""Calibration of the model's uncertain parameters on experiment runs, with uncertainty,
 correlations and identifiability; what-if predictions of C_re.
 
     from pipeline.analysis.calibrate import CalibrationParams, calibration_run, calibrate
@@ -44,7 +44,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import lmfit
 import numpy as np
 from scipy import stats
 
@@ -86,8 +85,11 @@ class CalibrationParams:
     sample_rate_hz: float = 100.0        # simulation grid of the fit (reduced for speed; the
                                          # caller passes it to calibration_run)
     max_nfev: int = 60                   # bound on least-squares iterations (function evals)
-    diff_step: float = 1e-3              # relative finite-difference step of the optimizer
-    tolerance: float = 1e-6              # ftol = xtol of the optimizer (the simulator's rtol is 1e-5)
+    diff_step: float = 1e-3              # finite-difference step of the optimizer, fraction of
+                                         # each knob's bound range (knobs are fitted scaled to [0, 1])
+    tolerance: float = 1e-6              # ftol = xtol of the optimizer (xtol: of the bound range)
+    solver_rtol: float = 1e-8            # the simulator's rtol inside the fit: its error must lie
+                                         # far below what a diff_step moves (docs/validation.md)
     jacobian_rel_step: float = 1e-3      # central-difference step / bound range, for the covariance
     x_scale_m: float = 1.0e-3            # residual scale of position
     p_scale_pa: float = 5.0e3            # residual scale of pressures
@@ -112,7 +114,8 @@ class CalibrationParams:
             if name not in _MODEL_FLOATS and name not in DERIVED_KNOBS:
                 raise ParamsError(f"{where}.parameters.{name}: not a model parameter (known: "
                                   f"{', '.join(sorted(_MODEL_FLOATS | set(DERIVED_KNOBS)))})")
-        for name in ("sample_rate_hz", "diff_step", "tolerance", "jacobian_rel_step", "x_scale_m",
+        for name in ("sample_rate_hz", "diff_step", "tolerance", "solver_rtol",
+                     "jacobian_rel_step", "x_scale_m",
                      "p_scale_pa", "identifiable_rel_halfwidth"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -442,6 +445,94 @@ def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
     return _mark_singular(s2 * inv * ranges[:, None] * ranges[None, :], bad)
 
 
+@dataclass(frozen=True)
+class LMResult:
+    u: np.ndarray          # the knobs scaled to their bounds, [0, 1]
+    nfev: int
+    success: bool
+    message: str
+
+
+def fsum_dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(a * b), correctly rounded (math.fsum of the IEEE products): the same bits whatever
+    the BLAS kernel or SIMD width (a BLAS dot product sums in the order its kernel chooses)."""
+    return math.fsum((np.asarray(a, float) * np.asarray(b, float)).tolist())
+
+
+def cholesky_solve(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """x with a x = b for a symmetric positive definite a (plain floats, fixed order); None
+    when a is not positive definite."""
+    n = len(b)
+    low = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            d = a[i][j] - math.fsum(low[i][k] * low[j][k] for k in range(j))
+            if i == j:
+                if not d > 0.0:
+                    return None
+                low[i][i] = math.sqrt(d)
+            else:
+                low[i][j] = d / low[j][j]
+    y = [0.0] * n
+    for i in range(n):
+        y[i] = (b[i] - math.fsum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - math.fsum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    return x
+
+
+def fixed_order_lm(fcn, u0: np.ndarray, *, diff_step: float, xtol: float,
+                   max_nfev: int) -> LMResult:
+    """Levenberg-Marquardt on u in [0, 1]^k (bounds by projection), in fixed-order arithmetic.
+
+    Forward-difference Jacobian (step diff_step, away from a bound), normal equations summed
+    by fsum_dot, Marquardt's diagonal damping, Cholesky in plain floats: no BLAS or LAPACK
+    call, so the path is the same on every machine once fcn is (the simulator's dopri5 kernel
+    is). A knob at a bound whose gradient points outward is held there. Converged (success)
+    when a step would move no knob by more than xtol (a fraction of its range); stops
+    unconverged at max_nfev evaluations.
+    """
+    k = u0.size
+    u = np.minimum(np.maximum(np.asarray(u0, float), 0.0), 1.0)
+    r = fcn(u)
+    nfev, cost, lam = 1, fsum_dot(r, r), 1e-3
+    while nfev < max_nfev:
+        jac = np.zeros((r.size, k))
+        for j in range(k):
+            up = u.copy()
+            up[j] = u[j] + diff_step if u[j] + diff_step <= 1.0 else u[j] - diff_step
+            jac[:, j] = (fcn(up) - r) / (up[j] - u[j])
+            nfev += 1
+        g = [fsum_dot(jac[:, j], r) for j in range(k)]           # half the cost's gradient
+        free = [j for j in range(k) if not ((u[j] <= 0.0 and g[j] > 0.0)
+                                            or (u[j] >= 1.0 and g[j] < 0.0))]
+        a = [[fsum_dot(jac[:, i], jac[:, j]) for j in free] for i in free]
+        while True:
+            damped = [[a[p][q] + (lam * (a[p][p] if a[p][p] > 0 else 1.0) if p == q else 0.0)
+                       for q in range(len(free))] for p in range(len(free))]
+            step = cholesky_solve(damped, [-g[j] for j in free]) if free else []
+            if step is None:
+                lam *= 10.0
+                continue
+            u_new = u.copy()
+            for p, j in enumerate(free):
+                u_new[j] = min(max(u[j] + step[p], 0.0), 1.0)
+            if float(np.max(np.abs(u_new - u))) <= xtol:
+                return LMResult(u, nfev, True, f"converged: no knob moves by more than "
+                                               f"{xtol:g} of its range")
+            if nfev >= max_nfev:
+                break
+            r_new = fcn(u_new)
+            nfev += 1
+            cost_new = fsum_dot(r_new, r_new)
+            if cost_new < cost:
+                u, r, cost, lam = u_new, r_new, cost_new, max(lam / 10.0, 1e-12)
+                break
+            lam *= 10.0
+    return LMResult(u, nfev, False, f"not converged: max_nfev = {max_nfev} evaluations reached")
+
+
 def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams) -> CalibrationResult:
     """Fit the knobs of `params.parameters` to `runs`, starting from `start`.
 
@@ -458,13 +549,22 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
             for n, b in params.parameters.items()}
     for n, b in params.parameters.items():
         init[n] = min(max(init[n], b.min), b.max)
-    lp = lmfit.Parameters()
-    for n in names:
-        b = params.parameters[n]
-        lp.add(n, value=init[n], min=b.min, max=b.max)
+    lo_b = np.array([params.parameters[n].min for n in names])
+    hi_b = np.array([params.parameters[n].max for n in names])
+    ranges = hi_b - lo_b
+    # the optimizer works on each knob scaled to its bounds, u = (value - min) / range in
+    # [0, 1]: its finite-difference step (diff_step) and its tolerance are then a fraction of
+    # the range for every knob (scipy's relative steps on raw values gave a knob of 1e-5 m3 a
+    # step of 1e-3: a secant across its whole range)
+    u0 = np.array([(init[n] - lo_b[j]) / ranges[j] for j, n in enumerate(names)])
 
     def model_for(values: dict[str, float]) -> ModelParams:
-        return apply_knobs(start, values, params.static_over_coulomb, base=start)
+        # simulated at solver_rtol: the cost is then smooth at the scale of diff_step
+        return apply_knobs(start, values, params.static_over_coulomb,
+                           base=start).replace(rtol=params.solver_rtol)
+
+    def values_at(u: np.ndarray) -> dict[str, float]:
+        return {n: float(lo_b[j] + u[j] * ranges[j]) for j, n in enumerate(names)}
 
     try:
         r0 = residuals(model_for(init), runs, params)
@@ -473,18 +573,14 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     if r0.size <= len(names):
         raise AnalysisError(f"calibration: {r0.size} residual points for {len(names)} parameters")
 
-    def fcn(p: lmfit.Parameters) -> np.ndarray:
+    def fcn(u: np.ndarray) -> np.ndarray:
         try:
-            return residuals(model_for({n: p[n].value for n in names}), runs, params)
+            return residuals(model_for(values_at(u)), runs, params)
         except (ModelError, ParamsError):
             return np.full(r0.size, FIT_FAILED_RESIDUAL)
 
-    res = lmfit.minimize(fcn, lp, method="least_squares", max_nfev=params.max_nfev,
-                         diff_step=params.diff_step, x_scale="jac",
-                         ftol=params.tolerance, xtol=params.tolerance)
-    lo_b = np.array([params.parameters[n].min for n in names])
-    hi_b = np.array([params.parameters[n].max for n in names])
-    ranges = hi_b - lo_b
+    res = fixed_order_lm(fcn, u0, diff_step=params.diff_step, xtol=params.tolerance,
+                         max_nfev=params.max_nfev)
 
     def resid_at(xv: np.ndarray) -> np.ndarray:
         return residuals(model_for(dict(zip(names, xv))), runs, params)
@@ -514,7 +610,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
                 jac[:, j] = (rp - rm) / (up - um)
         return jac
 
-    x = np.array([float(res.params[n].value) for n in names])
+    x = np.minimum(np.maximum(lo_b + res.u * ranges, lo_b), hi_b)
     r1 = resid_at(x)
     jac = jacobian_at(x, r1)
     best = dict(zip(names, map(float, x)))
@@ -587,7 +683,8 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     correlation = {n: {m: (float(corr[j, k]) if np.isfinite(corr[j, k]) else None)
                        for k, m in enumerate(names)} for j, n in enumerate(names)}
     return CalibrationResult(
-        model=dataclasses.replace(model, name=f"calibrated({start.name})"), start_model=start,
+        model=dataclasses.replace(model, name=f"calibrated({start.name})", rtol=start.rtol),
+        start_model=start,
         estimates=estimates, correlation=correlation,
         rms_before=float(np.sqrt(np.mean(r0 ** 2))), rms_after=float(np.sqrt(np.mean(r1 ** 2))),
         n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),

@@ -35,6 +35,7 @@ from pipeline.model.scenarios import scenario_specs
 from pipeline.params import apply_overrides, block, build, load_params
 from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
+from pipeline.formats.precision import FLOAT_FORMAT, round_json
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 
@@ -60,11 +61,11 @@ def read_reference(path: str | Path) -> dict:
 def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: dict) -> None:
     """Write DIR/validation.json, DIR/metrics.json and DIR/plots/*.csv atomically."""
     out = Path(out_dir)
-    atomic_write_text(out / "validation.json", json.dumps(validation, indent=1, allow_nan=False) + "\n")
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(out / "validation.json", json.dumps(round_json(validation), indent=1, allow_nan=False) + "\n")
+    atomic_write_text(out / "metrics.json", json.dumps(round_json(metrics), indent=1, allow_nan=False) + "\n")
     for name, table in plots.items():
         with atomic_open(out / "plots" / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False)
+            table.to_csv(fh, index=False, float_format=FLOAT_FORMAT)
 
 
 def validation_memo(cache_dir: str | Path):
