@@ -256,3 +256,49 @@ def test_a_jacobian_step_the_simulator_refuses_falls_back_to_one_side(monkeypatc
     assert one.success and one.estimates[1]["value"] == pytest.approx(b_opt, abs=0.05)
     for e1, e2 in zip(one.estimates, both.estimates):
         assert e1["identifiable"] and e1["stderr"] == pytest.approx(e2["stderr"], rel=0.1)
+
+
+# --- issue 23: a calibration whose path is the same on every machine ------------------------
+
+def test_fsum_dot_is_exactly_rounded_whatever_the_order():
+    from pipeline.analysis.calibrate import fsum_dot
+
+    a = np.array([1e16, 1.0, -1e16, 3.0])
+    ones = np.ones(4)
+    assert fsum_dot(a, ones) == 4.0 == fsum_dot(a[::-1], ones)   # a BLAS dot gives 3 (or 0)
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=5000) * 10.0 ** rng.integers(-8, 8, 5000), rng.normal(size=5000)
+    perm = rng.permutation(5000)
+    assert fsum_dot(x, y) == fsum_dot(x[perm], y[perm])
+
+
+def test_fixed_order_lm_finds_the_bounded_least_squares_optimum():
+    from scipy.optimize import lsq_linear
+
+    from pipeline.analysis.calibrate import fixed_order_lm
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(200, 4)) * [1.0, 10.0, 0.1, 3.0]
+    u_true = np.array([0.3, 1.4, 0.6, -0.2])             # two outside [0, 1]
+    b = a @ u_true + rng.normal(scale=1e-3, size=200)
+    res = fixed_order_lm(lambda u: a @ u - b, np.full(4, 0.5), diff_step=1e-6, xtol=1e-10,
+                         max_nfev=400)
+    want = lsq_linear(a, b, bounds=(0.0, 1.0), tol=1e-12).x
+    assert res.success, res.message
+    np.testing.assert_allclose(res.u, want, atol=1e-6)
+    assert res.u[1] == 1.0 and res.u[3] == 0.0            # held at the bounds, not beyond
+
+
+def test_a_knob_of_1e_5_is_fitted_on_the_scale_of_its_bounds():
+    """dead_volume_m3 (2e-5 m3) alone: its finite-difference step is diff_step x its bound
+    range; on raw values (a step of 1e-3 m3, beyond the bounds) the fit cannot find it."""
+    truth = apply_knobs(START, {"dead_volume_m3": 2.0e-5})
+    runs = emulated_runs(truth, np.random.default_rng(11), t_end_s=6.0, sensor=SensorParams(
+        position_noise_m=0.0, pressure_noise_pa=0.0))
+    cp = build(CalibrationParams, {
+        "parameters": {"dead_volume_m3": {"min": 2.0e-6, "max": 1.5e-4, "initial": 6.0e-5}},
+        "channels": ["x_m", "p_r_pa"], "max_nfev": 40}, "validate.calibration")
+    res = calibrate(START, runs, cp)
+    assert res.success, res.message
+    assert res.estimates[0]["value"] == pytest.approx(2.0e-5, rel=0.02)
+    assert res.model.rtol == START.rtol        # solver_rtol is the fit's, not the result's
