@@ -47,3 +47,12 @@ def test_the_fit_and_validate_writers_use_the_rule(tmp_path):
     assert json.loads((tmp_path / "validation.json").read_text()) == {"x": 0.333333333}
     assert json.loads((tmp_path / "metrics.json").read_text()) == {"y": [0.3]}
     assert (tmp_path / "plots" / "p.csv").read_text().splitlines()[2] == "0.333333333"
+
+
+def test_floats_in_object_columns_are_rounded_too(tmp_path):
+    from pipeline.formats.precision import csv_ready
+
+    t = pd.DataFrame({"v": [0.1 + 0.2, None, "text"]})
+    assert t["v"].dtype == object
+    text = csv_ready(t).to_csv(index=False, float_format=FLOAT_FORMAT)
+    assert text.splitlines()[1:] == ["0.3", '""', "text"]   # None: an empty quoted cell

@@ -39,3 +39,15 @@ def round_json(value: Any) -> Any:
     if hasattr(value, "item") and hasattr(value, "dtype"):   # a numpy scalar
         return round_json(value.item())
     return value
+
+
+def csv_ready(frame):
+    """`frame` with the floats held in object columns (a column of floats and None / text)
+    rounded by `round_float`: pandas' float_format reaches float columns only."""
+    obj = [c for c in frame.columns if frame[c].dtype == object]
+    if not obj:
+        return frame
+    out = frame.copy()
+    for c in obj:
+        out[c] = out[c].map(lambda v: round_float(v) if isinstance(v, float) else v)
+    return out

@@ -10,7 +10,7 @@ import pandas as pd
 from pipeline.errors import SchemaError
 from pipeline.formats.atomic import atomic_write_bytes
 from pipeline.schema import RUN_METADATA_KEYS, Column
-from pipeline.formats.precision import FLOAT_FORMAT
+from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 STATUSES = ("ok", "recovered", "rejected")
 
@@ -99,7 +99,7 @@ def write_inventory(path, df: pd.DataFrame) -> None:
     """Write the inventory as CSV (comma-separated, UTF-8) atomically."""
     validate_inventory(df, where=str(path))
     buf = io.StringIO()
-    df.to_csv(buf, index=False, lineterminator="\n", float_format=FLOAT_FORMAT)
+    csv_ready(df).to_csv(buf, index=False, lineterminator="\n", float_format=FLOAT_FORMAT)
     atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
 
 

@@ -43,7 +43,7 @@ from pipeline.nightly.progress import Progress
 from pipeline.nightly.summary import (SCHEMA, read_json, update_ledger, update_nights,
                                       write_json)
 from pipeline.nightly.trends import SYNTHETIC_SOURCES, trend_table
-from pipeline.formats.precision import FLOAT_FORMAT
+from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 PREWARM_PREFIX = ".nightly-prewarm-"
@@ -552,7 +552,7 @@ def compute_trends(tables: dict, params: dict, np_: NightlyParams) -> pd.DataFra
 def write_trends(path: Path, trends: pd.DataFrame) -> None:
     """Write the trend table as CSV atomically."""
     with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
-        trends.to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+        csv_ready(trends).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
 
 
 def _report(project, params, np_, night, summary, paths, items, taken, ledger, ledger_path,

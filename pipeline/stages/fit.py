@@ -27,7 +27,7 @@ from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run
 from pipeline.params import apply_overrides, block, build, load_params
-from pipeline.formats.precision import FLOAT_FORMAT
+from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 STATUS_UNREADABLE = "unreadable"
@@ -158,7 +158,7 @@ def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -
     out_dir = Path(out_dir)
     for name, table in (("steps.csv", steps), ("knee.csv", knee)):
         with atomic_open(out_dir / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

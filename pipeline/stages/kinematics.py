@@ -36,7 +36,7 @@ from pipeline.formats.parquet import read_run
 from pipeline import executor
 from pipeline.params import apply_overrides, load_params
 from pipeline.schema import check_run_id
-from pipeline.formats.precision import FLOAT_FORMAT
+from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 STROKE_CSV_COLUMNS = STROKE_COLUMNS + ("stick_slip_n", "stick_slip_s", "stall_event")
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
         with atomic_open(out / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
     n_ok = len(runs) - n_problems
     print(f"aircap kinematics: {len(runs)} run(s), {n_ok} analysed, {n_problems} without "
           f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "

@@ -35,7 +35,7 @@ from pipeline.model.scenarios import scenario_specs
 from pipeline.params import apply_overrides, block, build, load_params
 from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
-from pipeline.formats.precision import FLOAT_FORMAT, round_json
+from pipeline.formats.precision import FLOAT_FORMAT, csv_ready, round_json
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 
@@ -65,7 +65,7 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
     atomic_write_text(out / "metrics.json", json.dumps(round_json(metrics), indent=1, allow_nan=False) + "\n")
     for name, table in plots.items():
         with atomic_open(out / "plots" / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
 
 
 def validation_memo(cache_dir: str | Path):
