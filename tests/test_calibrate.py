@@ -302,3 +302,20 @@ def test_a_knob_of_1e_5_is_fitted_on_the_scale_of_its_bounds():
     assert res.success, res.message
     assert res.estimates[0]["value"] == pytest.approx(2.0e-5, rel=0.02)
     assert res.model.rtol == START.rtol        # solver_rtol is the fit's, not the result's
+
+
+def test_the_interval_linear_algebra_is_lapack_free_and_agrees_with_numpy():
+    from pipeline.analysis.calibrate import gram, jacobi_eigh, normal_draws, small_matmul
+
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(300, 5)) * [1.0, 30.0, 1e-3, 2.0, 1.0]
+    c = a.T @ a
+    np.testing.assert_allclose(gram(a, a), c, rtol=1e-13)
+    w, v = jacobi_eigh(c)
+    np.testing.assert_allclose(w, np.linalg.eigh(c)[0], rtol=1e-9)
+    np.testing.assert_allclose(small_matmul(v * w, v.T), c, rtol=1e-10, atol=1e-10 * w.max())
+    assert np.all(v[np.argmax(np.abs(v), axis=0), range(5)] > 0)      # a fixed sign
+    d = normal_draws(np.random.default_rng(1), np.ones(5), np.linalg.inv(c), 4000)
+    np.testing.assert_allclose(np.cov(d.T), np.linalg.inv(c), atol=0.1 * np.abs(np.linalg.inv(c)).max())
+    assert np.array_equal(d, normal_draws(np.random.default_rng(1), np.ones(5),
+                                          np.linalg.inv(c), 4000))

@@ -230,9 +230,9 @@ def lag1_phi(pieces: list[np.ndarray]) -> float:
     num = den = 0.0
     for r in pieces:
         if r.size > 1:
-            c = r - r.mean()
-            num += float(c[1:] @ c[:-1])
-            den += float(c @ c)
+            c = r - math.fsum(r.tolist()) / r.size
+            num += fsum_dot(c[1:], c[:-1])
+            den += fsum_dot(c, c)
     return num / den if den > 0 else 0.0
 
 
@@ -297,13 +297,75 @@ def choose_interval_method(setting: str, min_strokes_per_stratum: int, min_block
     return "block_bootstrap" if min_strokes_per_stratum >= min_blocks else "sandwich"
 
 
+def gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a' b by fsum_dot per entry (the same bits on every machine; a BLAS matmul is not)."""
+    return np.array([[fsum_dot(a[:, i], b[:, j]) for j in range(b.shape[1])]
+                     for i in range(a.shape[1])]).reshape(a.shape[1], b.shape[1])
+
+
+def small_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b for small matrices, each entry by math.fsum."""
+    return np.array([[math.fsum(float(a[i, k]) * float(b[k, j]) for k in range(a.shape[1]))
+                      for j in range(b.shape[1])] for i in range(a.shape[0])]
+                    ).reshape(a.shape[0], b.shape[1])
+
+
+def jacobi_eigh(a: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of a small symmetric matrix by cyclic
+    Jacobi rotations in plain floats: no LAPACK, the same bits on every machine. Each vector's
+    largest component is made positive (a fixed sign)."""
+    n = a.shape[0]
+    m = [[float(a[i, j]) for j in range(n)] for i in range(n)]
+    v = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    for _ in range(sweeps):
+        off = math.fsum(m[i][j] * m[i][j] for i in range(n) for j in range(n) if i != j)
+        scale = math.fsum(m[i][i] * m[i][i] for i in range(n))
+        if off <= 1e-32 * scale or off == 0.0:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                if m[p][q] == 0.0:
+                    continue
+                theta = (m[q][q] - m[p][p]) / (2.0 * m[p][q])
+                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(n):          # columns p, q
+                    mkp, mkq = m[k][p], m[k][q]
+                    m[k][p], m[k][q] = c * mkp - sn * mkq, sn * mkp + c * mkq
+                for k in range(n):          # rows p, q
+                    mpk, mqk = m[p][k], m[q][k]
+                    m[p][k], m[q][k] = c * mpk - sn * mqk, sn * mpk + c * mqk
+                for k in range(n):
+                    vkp, vkq = v[k][p], v[k][q]
+                    v[k][p], v[k][q] = c * vkp - sn * vkq, sn * vkp + c * vkq
+    w = np.array([m[i][i] for i in range(n)])
+    vec = np.array(v).reshape(n, n)
+    order = np.argsort(w, kind="stable")
+    w, vec = w[order], vec[:, order]
+    for j in range(n):
+        if vec[int(np.argmax(np.abs(vec[:, j]))), j] < 0:
+            vec[:, j] = -vec[:, j]
+    return w, vec
+
+
+def normal_draws(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray,
+                 n: int) -> np.ndarray:
+    """n draws of the normal (mean, cov) as rng.multivariate_normal(method="eigh") makes them
+    (standard normals times the eigen-factor), the factor and its products in fixed order."""
+    w, v = jacobi_eigh(cov)
+    factor = (np.sqrt(np.maximum(w, 0.0))[:, None] * v.T)        # (k, k): z @ factor
+    z = rng.standard_normal((n, mean.size))
+    return mean[None, :] + small_matmul(z, factor)
+
+
 def _eig_pinv(jtj: np.ndarray, rcond: float) -> tuple[np.ndarray, np.ndarray]:
     """Pseudo-inverse of a symmetric J'J (eigenvalues below rcond x the largest dropped) and
     the mask of parameters with a component above 0.05 along a dropped (singular) direction."""
-    w, v = np.linalg.eigh(jtj)
+    w, v = jacobi_eigh(jtj)
     wmax = float(w.max()) if w.size else 0.0
     good = w > rcond * wmax if wmax > 0 else np.zeros_like(w, dtype=bool)
-    inv = (v[:, good] / w[good]) @ v[:, good].T
+    inv = small_matmul(v[:, good] / w[good], v[:, good].T)
     bad = np.zeros(w.size, dtype=bool)
     for k in np.flatnonzero(~good):
         bad |= np.abs(v[:, k]) > 0.05
@@ -333,9 +395,9 @@ def sandwich_covariance(jac: np.ndarray, r: np.ndarray, ranges: np.ndarray,
     directions), for drawing parameter sets.
     """
     js = jac * ranges[None, :]
-    inv, bad = _eig_pinv(js.T @ js, rcond)
+    inv, bad = _eig_pinv(gram(js, js), rcond)
     g = js * r[:, None]
-    cov = (inv @ (g.T @ g) @ inv) * ranges[:, None] * ranges[None, :]
+    cov = small_matmul(small_matmul(inv, gram(g, g)), inv) * ranges[:, None] * ranges[None, :]
     return _mark_singular(cov, bad), cov
 
 
@@ -441,7 +503,7 @@ def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
     """
     js = jac * ranges[None, :]
     s2 = rss / max(dof, 1)
-    inv, bad = _eig_pinv(js.T @ js, rcond)
+    inv, bad = _eig_pinv(gram(js, js), rcond)
     return _mark_singular(s2 * inv * ranges[:, None] * ranges[None, :], bad)
 
 
@@ -615,7 +677,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     jac = jacobian_at(x, r1)
     best = dict(zip(names, map(float, x)))
     model = model_for(best)
-    rss = float(r1 @ r1)
+    rss = fsum_dot(r1, r1)
     dof = r1.size - len(names)
     phi = min(max(lag1_phi(residual_pieces(model, runs, params)), 0.0), params.phi_max)
     inflation = (1 + phi) / (1 - phi) if params.ar1_inflation else 1.0
@@ -630,7 +692,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     else:
         cov = covariance(jac, rss, dof, ranges) * inflation
         js = jac * ranges[None, :]
-        cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(js.T @ js, 1e-10)[0]
+        cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(gram(js, js), 1e-10)[0]
                       * ranges[:, None] * ranges[None, :])
     tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
     se = np.sqrt(np.diag(cov))
@@ -641,8 +703,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     else:
         # parameter sets for propagation (C_re): the normal of the interval's covariance
         # (no spread along singular directions; such knobs are reported not identifiable)
-        draws = rng.multivariate_normal(x, 0.5 * (cov_finite + cov_finite.T),
-                                        size=params.bootstrap_draws, method="eigh")
+        draws = normal_draws(rng, x, 0.5 * (cov_finite + cov_finite.T), params.bootstrap_draws)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
     estimates = []
@@ -686,7 +747,8 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         model=dataclasses.replace(model, name=f"calibrated({start.name})", rtol=start.rtol),
         start_model=start,
         estimates=estimates, correlation=correlation,
-        rms_before=float(np.sqrt(np.mean(r0 ** 2))), rms_after=float(np.sqrt(np.mean(r1 ** 2))),
+        rms_before=math.sqrt(fsum_dot(r0, r0) / r0.size),
+        rms_after=math.sqrt(fsum_dot(r1, r1) / r1.size),
         n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),
         message=str(res.message), runs=tuple(r.run_id for r in runs),
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
