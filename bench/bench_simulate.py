@@ -3,9 +3,9 @@
 Baseline (same process, same equations, same parameter set): a straightforward
 scipy.integrate.solve_ivp(RK45) per command piece with a fixed small max_step, the
 unregularized orifice of eq. 1 and solve_ivp's own events for the end stops. The project:
-pipeline.model.simulate with each solver: lsoda (LSODA pieces, Python right-hand side, the
-default), dopri5 (the Dormand-Prince kernel compiled with numba) and dopri5-python (the same
-kernel uncompiled, its reference), all in the same run.
+pipeline.model.simulate with each solver: lsoda (LSODA pieces, Python right-hand side),
+dopri5 (the Dormand-Prince kernel compiled with numba, the default since issue 23) and
+dopri5-python (the same kernel uncompiled, its reference), all in the same run.
 
     .venv/bin/python bench/bench_simulate.py [--repeats 7] [--baseline-repeats 3] [--fresh]
 
@@ -112,7 +112,7 @@ def main() -> None:
     ap.add_argument("--fresh", action="store_true", help="also time fresh processes")
     args = ap.parse_args()
     params = load_params(ROOT / "params.yaml")
-    model = model_params(params)
+    model = model_params(params).replace(solver="lsoda")   # the default is dopri5 (issue 23)
     spec = scenario_specs(params, "cyclic-reservoir")[0]
     load0 = os.getloadavg()[0]
     compiled, python = model.replace(solver="dopri5"), model.replace(solver="dopri5-python")
