@@ -2,8 +2,9 @@
 
 State y = [x_m, v_m_s, m_a_kg, m_b_kg, m_r_kg, m_supplied_kg, m_vented_kg] (+ [p_a_pa, p_b_pa]
 when polytropic_n != 1; + [T_a_K, T_b_K, T_r_K] and four energy accumulators, J, with
-energy_balance). `model.solver` picks the integrator: LSODA pieces (integrate.py, the default)
-or the Dormand-Prince kernel (rk_kernel.py, compiled with numba or not; docs/model.md). Chamber pressures follow from the masses, p = m R T / V (eq. 4): for an
+energy_balance). `model.solver` picks the integrator: the Dormand-Prince kernel (rk_kernel.py,
+compiled with numba: the default, the same bytes on every x86-64 machine; or uncompiled) or
+LSODA pieces (integrate.py; its last bits follow the BLAS kernel; docs/model.md). Chamber pressures follow from the masses, p = m R T / V (eq. 4): for an
 isothermal chamber this is eq. 5 integrated exactly, and it makes the air mass balance
 (supplied = chambers + reservoir + vented) hold to round-off, since every flow enters two states
 with opposite signs and Runge-Kutta steps keep linear invariants.
