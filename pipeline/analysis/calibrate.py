@@ -1,4 +1,4 @@
-"""Calibration of the model's uncertain parameters on experiment runs (lmfit), with uncertainty,
+"""Calibration of the model's uncertain parameters on experiment runs, with uncertainty,
 correlations and identifiability; what-if predictions of C_re.
 
     from pipeline.analysis.calibrate import CalibrationParams, calibration_run, calibrate
@@ -44,7 +44,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import lmfit
 import numpy as np
 from scipy import stats
 
@@ -86,8 +85,11 @@ class CalibrationParams:
     sample_rate_hz: float = 100.0        # simulation grid of the fit (reduced for speed; the
                                          # caller passes it to calibration_run)
     max_nfev: int = 60                   # bound on least-squares iterations (function evals)
-    diff_step: float = 1e-3              # relative finite-difference step of the optimizer
-    tolerance: float = 1e-6              # ftol = xtol of the optimizer (the simulator's rtol is 1e-5)
+    diff_step: float = 1e-3              # finite-difference step of the optimizer, fraction of
+                                         # each knob's bound range (knobs are fitted scaled to [0, 1])
+    tolerance: float = 1e-6              # ftol = xtol of the optimizer (xtol: of the bound range)
+    solver_rtol: float = 1e-8            # the simulator's rtol inside the fit: its error must lie
+                                         # far below what a diff_step moves (docs/validation.md)
     jacobian_rel_step: float = 1e-3      # central-difference step / bound range, for the covariance
     x_scale_m: float = 1.0e-3            # residual scale of position
     p_scale_pa: float = 5.0e3            # residual scale of pressures
@@ -112,7 +114,8 @@ class CalibrationParams:
             if name not in _MODEL_FLOATS and name not in DERIVED_KNOBS:
                 raise ParamsError(f"{where}.parameters.{name}: not a model parameter (known: "
                                   f"{', '.join(sorted(_MODEL_FLOATS | set(DERIVED_KNOBS)))})")
-        for name in ("sample_rate_hz", "diff_step", "tolerance", "jacobian_rel_step", "x_scale_m",
+        for name in ("sample_rate_hz", "diff_step", "tolerance", "solver_rtol",
+                     "jacobian_rel_step", "x_scale_m",
                      "p_scale_pa", "identifiable_rel_halfwidth"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -227,9 +230,9 @@ def lag1_phi(pieces: list[np.ndarray]) -> float:
     num = den = 0.0
     for r in pieces:
         if r.size > 1:
-            c = r - r.mean()
-            num += float(c[1:] @ c[:-1])
-            den += float(c @ c)
+            c = r - math.fsum(r.tolist()) / r.size
+            num += fsum_dot(c[1:], c[:-1])
+            den += fsum_dot(c, c)
     return num / den if den > 0 else 0.0
 
 
@@ -294,13 +297,75 @@ def choose_interval_method(setting: str, min_strokes_per_stratum: int, min_block
     return "block_bootstrap" if min_strokes_per_stratum >= min_blocks else "sandwich"
 
 
+def gram(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a' b by fsum_dot per entry (the same bits on every machine; a BLAS matmul is not)."""
+    return np.array([[fsum_dot(a[:, i], b[:, j]) for j in range(b.shape[1])]
+                     for i in range(a.shape[1])]).reshape(a.shape[1], b.shape[1])
+
+
+def small_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b for small matrices, each entry by math.fsum."""
+    return np.array([[math.fsum(float(a[i, k]) * float(b[k, j]) for k in range(a.shape[1]))
+                      for j in range(b.shape[1])] for i in range(a.shape[0])]
+                    ).reshape(a.shape[0], b.shape[1])
+
+
+def jacobi_eigh(a: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and eigenvectors (columns) of a small symmetric matrix by cyclic
+    Jacobi rotations in plain floats: no LAPACK, the same bits on every machine. Each vector's
+    largest component is made positive (a fixed sign)."""
+    n = a.shape[0]
+    m = [[float(a[i, j]) for j in range(n)] for i in range(n)]
+    v = [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    for _ in range(sweeps):
+        off = math.fsum(m[i][j] * m[i][j] for i in range(n) for j in range(n) if i != j)
+        scale = math.fsum(m[i][i] * m[i][i] for i in range(n))
+        if off <= 1e-32 * scale or off == 0.0:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                if m[p][q] == 0.0:
+                    continue
+                theta = (m[q][q] - m[p][p]) / (2.0 * m[p][q])
+                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(n):          # columns p, q
+                    mkp, mkq = m[k][p], m[k][q]
+                    m[k][p], m[k][q] = c * mkp - sn * mkq, sn * mkp + c * mkq
+                for k in range(n):          # rows p, q
+                    mpk, mqk = m[p][k], m[q][k]
+                    m[p][k], m[q][k] = c * mpk - sn * mqk, sn * mpk + c * mqk
+                for k in range(n):
+                    vkp, vkq = v[k][p], v[k][q]
+                    v[k][p], v[k][q] = c * vkp - sn * vkq, sn * vkp + c * vkq
+    w = np.array([m[i][i] for i in range(n)])
+    vec = np.array(v).reshape(n, n)
+    order = np.argsort(w, kind="stable")
+    w, vec = w[order], vec[:, order]
+    for j in range(n):
+        if vec[int(np.argmax(np.abs(vec[:, j]))), j] < 0:
+            vec[:, j] = -vec[:, j]
+    return w, vec
+
+
+def normal_draws(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray,
+                 n: int) -> np.ndarray:
+    """n draws of the normal (mean, cov) as rng.multivariate_normal(method="eigh") makes them
+    (standard normals times the eigen-factor), the factor and its products in fixed order."""
+    w, v = jacobi_eigh(cov)
+    factor = (np.sqrt(np.maximum(w, 0.0))[:, None] * v.T)        # (k, k): z @ factor
+    z = rng.standard_normal((n, mean.size))
+    return mean[None, :] + small_matmul(z, factor)
+
+
 def _eig_pinv(jtj: np.ndarray, rcond: float) -> tuple[np.ndarray, np.ndarray]:
     """Pseudo-inverse of a symmetric J'J (eigenvalues below rcond x the largest dropped) and
     the mask of parameters with a component above 0.05 along a dropped (singular) direction."""
-    w, v = np.linalg.eigh(jtj)
+    w, v = jacobi_eigh(jtj)
     wmax = float(w.max()) if w.size else 0.0
     good = w > rcond * wmax if wmax > 0 else np.zeros_like(w, dtype=bool)
-    inv = (v[:, good] / w[good]) @ v[:, good].T
+    inv = small_matmul(v[:, good] / w[good], v[:, good].T)
     bad = np.zeros(w.size, dtype=bool)
     for k in np.flatnonzero(~good):
         bad |= np.abs(v[:, k]) > 0.05
@@ -330,9 +395,9 @@ def sandwich_covariance(jac: np.ndarray, r: np.ndarray, ranges: np.ndarray,
     directions), for drawing parameter sets.
     """
     js = jac * ranges[None, :]
-    inv, bad = _eig_pinv(js.T @ js, rcond)
+    inv, bad = _eig_pinv(gram(js, js), rcond)
     g = js * r[:, None]
-    cov = (inv @ (g.T @ g) @ inv) * ranges[:, None] * ranges[None, :]
+    cov = small_matmul(small_matmul(inv, gram(g, g)), inv) * ranges[:, None] * ranges[None, :]
     return _mark_singular(cov, bad), cov
 
 
@@ -438,8 +503,96 @@ def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
     """
     js = jac * ranges[None, :]
     s2 = rss / max(dof, 1)
-    inv, bad = _eig_pinv(js.T @ js, rcond)
+    inv, bad = _eig_pinv(gram(js, js), rcond)
     return _mark_singular(s2 * inv * ranges[:, None] * ranges[None, :], bad)
+
+
+@dataclass(frozen=True)
+class LMResult:
+    u: np.ndarray          # the knobs scaled to their bounds, [0, 1]
+    nfev: int
+    success: bool
+    message: str
+
+
+def fsum_dot(a: np.ndarray, b: np.ndarray) -> float:
+    """sum(a * b), correctly rounded (math.fsum of the IEEE products): the same bits whatever
+    the BLAS kernel or SIMD width (a BLAS dot product sums in the order its kernel chooses)."""
+    return math.fsum((np.asarray(a, float) * np.asarray(b, float)).tolist())
+
+
+def cholesky_solve(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """x with a x = b for a symmetric positive definite a (plain floats, fixed order); None
+    when a is not positive definite."""
+    n = len(b)
+    low = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            d = a[i][j] - math.fsum(low[i][k] * low[j][k] for k in range(j))
+            if i == j:
+                if not d > 0.0:
+                    return None
+                low[i][i] = math.sqrt(d)
+            else:
+                low[i][j] = d / low[j][j]
+    y = [0.0] * n
+    for i in range(n):
+        y[i] = (b[i] - math.fsum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - math.fsum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
+    return x
+
+
+def fixed_order_lm(fcn, u0: np.ndarray, *, diff_step: float, xtol: float,
+                   max_nfev: int) -> LMResult:
+    """Levenberg-Marquardt on u in [0, 1]^k (bounds by projection), in fixed-order arithmetic.
+
+    Forward-difference Jacobian (step diff_step, away from a bound), normal equations summed
+    by fsum_dot, Marquardt's diagonal damping, Cholesky in plain floats: no BLAS or LAPACK
+    call, so the path is the same on every machine once fcn is (the simulator's dopri5 kernel
+    is). A knob at a bound whose gradient points outward is held there. Converged (success)
+    when a step would move no knob by more than xtol (a fraction of its range); stops
+    unconverged at max_nfev evaluations.
+    """
+    k = u0.size
+    u = np.minimum(np.maximum(np.asarray(u0, float), 0.0), 1.0)
+    r = fcn(u)
+    nfev, cost, lam = 1, fsum_dot(r, r), 1e-3
+    while nfev < max_nfev:
+        jac = np.zeros((r.size, k))
+        for j in range(k):
+            up = u.copy()
+            up[j] = u[j] + diff_step if u[j] + diff_step <= 1.0 else u[j] - diff_step
+            jac[:, j] = (fcn(up) - r) / (up[j] - u[j])
+            nfev += 1
+        g = [fsum_dot(jac[:, j], r) for j in range(k)]           # half the cost's gradient
+        free = [j for j in range(k) if not ((u[j] <= 0.0 and g[j] > 0.0)
+                                            or (u[j] >= 1.0 and g[j] < 0.0))]
+        a = [[fsum_dot(jac[:, i], jac[:, j]) for j in free] for i in free]
+        while True:
+            damped = [[a[p][q] + (lam * (a[p][p] if a[p][p] > 0 else 1.0) if p == q else 0.0)
+                       for q in range(len(free))] for p in range(len(free))]
+            step = cholesky_solve(damped, [-g[j] for j in free]) if free else []
+            if step is None:
+                lam *= 10.0
+                continue
+            u_new = u.copy()
+            for p, j in enumerate(free):
+                u_new[j] = min(max(u[j] + step[p], 0.0), 1.0)
+            if float(np.max(np.abs(u_new - u))) <= xtol:
+                return LMResult(u, nfev, True, f"converged: no knob moves by more than "
+                                               f"{xtol:g} of its range")
+            if nfev >= max_nfev:
+                break
+            r_new = fcn(u_new)
+            nfev += 1
+            cost_new = fsum_dot(r_new, r_new)
+            if cost_new < cost:
+                u, r, cost, lam = u_new, r_new, cost_new, max(lam / 10.0, 1e-12)
+                break
+            lam *= 10.0
+    return LMResult(u, nfev, False, f"not converged: max_nfev = {max_nfev} evaluations reached")
 
 
 def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams) -> CalibrationResult:
@@ -458,13 +611,22 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
             for n, b in params.parameters.items()}
     for n, b in params.parameters.items():
         init[n] = min(max(init[n], b.min), b.max)
-    lp = lmfit.Parameters()
-    for n in names:
-        b = params.parameters[n]
-        lp.add(n, value=init[n], min=b.min, max=b.max)
+    lo_b = np.array([params.parameters[n].min for n in names])
+    hi_b = np.array([params.parameters[n].max for n in names])
+    ranges = hi_b - lo_b
+    # the optimizer works on each knob scaled to its bounds, u = (value - min) / range in
+    # [0, 1]: its finite-difference step (diff_step) and its tolerance are then a fraction of
+    # the range for every knob (scipy's relative steps on raw values gave a knob of 1e-5 m3 a
+    # step of 1e-3: a secant across its whole range)
+    u0 = np.array([(init[n] - lo_b[j]) / ranges[j] for j, n in enumerate(names)])
 
     def model_for(values: dict[str, float]) -> ModelParams:
-        return apply_knobs(start, values, params.static_over_coulomb, base=start)
+        # simulated at solver_rtol: the cost is then smooth at the scale of diff_step
+        return apply_knobs(start, values, params.static_over_coulomb,
+                           base=start).replace(rtol=params.solver_rtol)
+
+    def values_at(u: np.ndarray) -> dict[str, float]:
+        return {n: float(lo_b[j] + u[j] * ranges[j]) for j, n in enumerate(names)}
 
     try:
         r0 = residuals(model_for(init), runs, params)
@@ -473,18 +635,14 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     if r0.size <= len(names):
         raise AnalysisError(f"calibration: {r0.size} residual points for {len(names)} parameters")
 
-    def fcn(p: lmfit.Parameters) -> np.ndarray:
+    def fcn(u: np.ndarray) -> np.ndarray:
         try:
-            return residuals(model_for({n: p[n].value for n in names}), runs, params)
+            return residuals(model_for(values_at(u)), runs, params)
         except (ModelError, ParamsError):
             return np.full(r0.size, FIT_FAILED_RESIDUAL)
 
-    res = lmfit.minimize(fcn, lp, method="least_squares", max_nfev=params.max_nfev,
-                         diff_step=params.diff_step, x_scale="jac",
-                         ftol=params.tolerance, xtol=params.tolerance)
-    lo_b = np.array([params.parameters[n].min for n in names])
-    hi_b = np.array([params.parameters[n].max for n in names])
-    ranges = hi_b - lo_b
+    res = fixed_order_lm(fcn, u0, diff_step=params.diff_step, xtol=params.tolerance,
+                         max_nfev=params.max_nfev)
 
     def resid_at(xv: np.ndarray) -> np.ndarray:
         return residuals(model_for(dict(zip(names, xv))), runs, params)
@@ -514,12 +672,12 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
                 jac[:, j] = (rp - rm) / (up - um)
         return jac
 
-    x = np.array([float(res.params[n].value) for n in names])
+    x = np.minimum(np.maximum(lo_b + res.u * ranges, lo_b), hi_b)
     r1 = resid_at(x)
     jac = jacobian_at(x, r1)
     best = dict(zip(names, map(float, x)))
     model = model_for(best)
-    rss = float(r1 @ r1)
+    rss = fsum_dot(r1, r1)
     dof = r1.size - len(names)
     phi = min(max(lag1_phi(residual_pieces(model, runs, params)), 0.0), params.phi_max)
     inflation = (1 + phi) / (1 - phi) if params.ar1_inflation else 1.0
@@ -534,7 +692,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     else:
         cov = covariance(jac, rss, dof, ranges) * inflation
         js = jac * ranges[None, :]
-        cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(js.T @ js, 1e-10)[0]
+        cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(gram(js, js), 1e-10)[0]
                       * ranges[:, None] * ranges[None, :])
     tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
     se = np.sqrt(np.diag(cov))
@@ -545,8 +703,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     else:
         # parameter sets for propagation (C_re): the normal of the interval's covariance
         # (no spread along singular directions; such knobs are reported not identifiable)
-        draws = rng.multivariate_normal(x, 0.5 * (cov_finite + cov_finite.T),
-                                        size=params.bootstrap_draws, method="eigh")
+        draws = normal_draws(rng, x, 0.5 * (cov_finite + cov_finite.T), params.bootstrap_draws)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
     estimates = []
@@ -587,9 +744,11 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     correlation = {n: {m: (float(corr[j, k]) if np.isfinite(corr[j, k]) else None)
                        for k, m in enumerate(names)} for j, n in enumerate(names)}
     return CalibrationResult(
-        model=dataclasses.replace(model, name=f"calibrated({start.name})"), start_model=start,
+        model=dataclasses.replace(model, name=f"calibrated({start.name})", rtol=start.rtol),
+        start_model=start,
         estimates=estimates, correlation=correlation,
-        rms_before=float(np.sqrt(np.mean(r0 ** 2))), rms_after=float(np.sqrt(np.mean(r1 ** 2))),
+        rms_before=math.sqrt(fsum_dot(r0, r0) / r0.size),
+        rms_after=math.sqrt(fsum_dot(r1, r1) / r1.size),
         n_points=int(r1.size), nfev=int(res.nfev), success=bool(res.success),
         message=str(res.message), runs=tuple(r.run_id for r in runs),
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
