@@ -1,8 +1,11 @@
 """params.yaml, parsed once into typed, frozen dataclasses.
 
+The defaults are package data (pipeline/defaults/params.yaml); a parameters file (a project's
+params.yaml, or --params FILE) is laid over them, so it may hold only the values it changes.
+
 Each analysis module defines the frozen dataclass of its own block; `build` fills it from a
 mapping, converting numbers and rejecting unknown or missing keys with the key's full path.
-Nothing here reads a file except `load_params`.
+Nothing here reads a file except `load_params` (and `params_sha256`).
 """
 from __future__ import annotations
 
@@ -20,9 +23,29 @@ from pipeline.errors import ParamsError
 T = typing.TypeVar("T")
 
 
-def load_params(path: str | Path = "params.yaml") -> dict[str, Any]:
-    """Read params.yaml into plain Python values. Raises ParamsError if missing or malformed."""
-    path = Path(path)
+DEFAULTS_NAME = "defaults/params.yaml"   # package data: the one home of every default value
+PROJECT_PARAMS = "params.yaml"           # a project's file, used when --params is not given
+
+
+def defaults_path() -> Path:
+    """The packaged default parameters (pipeline/defaults/params.yaml, installed with the
+    package). A project's params.yaml is a copy of it (tests/test_params_defaults.py) or holds
+    only the values it changes."""
+    from importlib.resources import files
+
+    return Path(str(files("pipeline").joinpath(DEFAULTS_NAME)))
+
+
+def params_file(path: str | Path | None = None) -> Path:
+    """The parameters file a command uses: `path` if given (--params FILE), else params.yaml
+    of the current directory if there is one, else the packaged defaults."""
+    if path is not None:
+        return Path(path)
+    here = Path(PROJECT_PARAMS)
+    return here if here.is_file() else defaults_path()
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -31,13 +54,56 @@ def load_params(path: str | Path = "params.yaml") -> dict[str, Any]:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ParamsError(f"{path} is not valid YAML: {exc}") from None
+    if data is None:
+        data = {}          # an empty overrides file: the defaults
     if not isinstance(data, dict):
         raise ParamsError(f"{path}: expected a mapping at the top level")
     return data
 
 
-def params_sha256(path: str | Path = "params.yaml") -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def merge_params(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `over` laid on it: mappings merged key by key, any other value (a number, a
+    list, a string) replaced whole. Neither argument is changed."""
+    import copy
+
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_params(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_params(path: str | Path | None = None) -> dict[str, Any]:
+    """The packaged defaults with the parameters file `path` laid over them (merge_params),
+    as plain Python values. path None: params_file() (params.yaml here, else the defaults
+    alone). Raises ParamsError if a given file is missing or malformed."""
+    defaults = _read_yaml(defaults_path())
+    path = params_file(path)
+    if path.resolve() == defaults_path().resolve():
+        return defaults
+    over = _read_yaml(path)
+    unknown = sorted(set(over) - set(defaults))
+    if unknown:      # a misspelt block would otherwise leave its defaults in force silently
+        raise ParamsError(f"{path}: unknown block(s) {', '.join(map(str, unknown))}; "
+                          f"known: {', '.join(defaults)}")
+    return merge_params(defaults, over)
+
+
+def params_sha256(path: str | Path | None = None) -> str:
+    return hashlib.sha256(params_file(path).read_bytes()).hexdigest()
+
+
+PARAMS_HELP = ("parameters file laid over the packaged defaults (it may hold only the values it "
+               "changes); default: params.yaml of the current directory if there is one, else "
+               "the packaged defaults")
+
+
+def add_params_argument(parser, blocks: str = "") -> None:
+    """The --params FILE option every command has (see params_file, load_params)."""
+    parser.add_argument("--params", default=None, metavar="FILE",
+                        help=PARAMS_HELP + (f"; blocks used: {blocks}" if blocks else ""))
 
 
 def block(params: dict[str, Any], name: str) -> dict[str, Any]:

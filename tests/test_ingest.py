@@ -394,8 +394,8 @@ def test_command_exit_status(tmp_path, capsys):
     params.write_text("ingest:\n  gap_factor: 0.5\n")
     with pytest.raises(ParamsError, match="gap_factor"):  # cli.main turns this into exit 2
         stage.run(_args(raw, "--out", tmp_path / "o5", "--params", params))
-    params.write_text("other: {}\n")
-    with pytest.raises(ParamsError, match="no block 'ingest'"):
+    params.write_text("other: {}\n")   # the defaults fill what a file leaves out, not a typo
+    with pytest.raises(ParamsError, match="unknown block.*other"):
         stage.run(_args(raw, "--out", tmp_path / "o6", "--params", params))
 
 

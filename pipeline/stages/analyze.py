@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pipeline.params import apply_overrides, load_params
+from pipeline.params import add_params_argument, apply_overrides, load_params
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 
@@ -20,21 +20,22 @@ EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("paths", nargs="+", metavar="PATH", help="log files or folders")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
+    add_params_argument(parser, "ingest, kinematics, fit, parallel")
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="ingest's content-hash cache folder (unchanged files are not re-read)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter of any block, e.g. fit.knee.confidence=0.9")
 
 
-def _kinematics(out_dir: Path, params_path: str, overrides: list[str]) -> int:
+def _kinematics(out_dir: Path, params_path: str | None, overrides: list[str]) -> int:
     """Run the kinematics stage on the ingest output in out_dir through its own interface,
     as `aircap kinematics DIR --out DIR --params FILE --set ...` (it writes its own tables)."""
     from pipeline.stages import kinematics
 
     parser = argparse.ArgumentParser(prog="aircap kinematics")
     kinematics.add_arguments(parser)
-    argv = [str(out_dir), "--out", str(out_dir), "--params", params_path]
+    argv = [str(out_dir), "--out", str(out_dir)]
+    argv += ["--params", str(params_path)] if params_path is not None else []
     argv += [x for o in overrides for x in ("--set", o)]
     return int(kinematics.run(parser.parse_args(argv)))
 

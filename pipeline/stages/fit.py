@@ -26,7 +26,7 @@ from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_ste
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run
-from pipeline.params import apply_overrides, block, build, load_params
+from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 STATUS_UNREADABLE = "unreadable"
@@ -163,7 +163,7 @@ def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("ingest_dir", metavar="INGEST_DIR", help="output folder of aircap ingest")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for steps.csv, knee.csv")
-    parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
+    add_params_argument(parser, "fit, parallel")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. fit.knee.confidence=0.9")
     parser.add_argument("--cache", default=None, metavar="DIR",

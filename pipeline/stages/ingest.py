@@ -12,7 +12,7 @@ import os
 import sys
 
 from pipeline.ingest import IngestParams, IngestSummary, ingest_paths, load_runs
-from pipeline.params import block, build, load_params
+from pipeline.params import add_params_argument, block, build, load_params
 
 __all__ = ["add_arguments", "run", "ingest", "ingest_paths", "load_runs", "IngestParams"]
 
@@ -32,8 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("paths", nargs="+", metavar="PATH", help="log files or folders")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder (inventory.csv, runs/)")
-    parser.add_argument("--params", default="params.yaml", metavar="FILE",
-                        help="parameters file; its 'ingest' block is used (default params.yaml)")
+    add_params_argument(parser, "ingest")
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="content-hash cache folder: unchanged files are not read again")
     parser.add_argument("--exit-zero", action="store_true",

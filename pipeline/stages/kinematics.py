@@ -34,7 +34,7 @@ from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
 from pipeline.formats.parquet import read_run
 from pipeline import executor
-from pipeline.params import apply_overrides, load_params
+from pipeline.params import add_params_argument, apply_overrides, load_params
 from pipeline.schema import check_run_id
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
@@ -174,9 +174,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("ingest_dir", metavar="INGEST_DIR", help="output folder of aircap ingest")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="folder for strokes.csv, stick_slip.csv, runs.csv, velocity/")
-    parser.add_argument("--params", default="params.yaml",
-                        help="parameters file; its 'kinematics' block is used "
-                             "(default: %(default)s)")
+    add_params_argument(parser, "kinematics, parallel")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. kinematics.velocity.cutoff_hz=10")
     parser.add_argument("--cache", default=None, metavar="DIR",

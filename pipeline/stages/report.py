@@ -28,7 +28,8 @@ import yaml
 
 from pipeline import executor
 from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
-from pipeline.params import apply_overrides, load_params, params_sha256
+from pipeline.params import (add_params_argument, apply_overrides, load_params, params_file,
+                             params_sha256)
 from pipeline.report import provenance as prov
 from pipeline.memo import no_memo
 from pipeline.report.build import build_context, pdf_view
@@ -52,8 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the paper's reference numbers (default: %(default)s)")
     parser.add_argument("--html", required=True, metavar="FILE", help="HTML report to write")
     parser.add_argument("--pdf", metavar="FILE", help="PDF report to write (from the same HTML)")
-    parser.add_argument("--params", default="params.yaml",
-                        help="parameters file; its 'report' block is used (default: %(default)s)")
+    add_params_argument(parser, "report, parallel")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. report.page_size=letter")
     parser.add_argument("--cache", metavar="DIR",
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     command = "aircap report " + " ".join(
         shlex.quote(a) for a in (sys.argv[2:] if len(sys.argv) > 2 and
                                  sys.argv[1] == "report" else []))
-    provenance = prov.collect(repo_dir=REPO_DIR, params_path=args.params, params=raw,
+    provenance = prov.collect(repo_dir=REPO_DIR, params_path=params_file(args.params), params=raw,
                               params_sha256=params_sha256(args.params), files=inputs.files,
                               inventory=inv, command=command.strip())
     memo = report_memo(args.cache) if args.cache else no_memo

@@ -11,7 +11,8 @@ the what-if table), DIR/metrics.json (headline numbers for `dvc metrics`) and DI
 computed from them says so (synthetic: true).
 
 Exit 0: ran and wrote everything (fails are verdicts, not errors); 1: some experiment run could
-not be compared (listed in validation.json "skipped"); 2: could not run.
+not be compared or some rig not calibrated (each one row in validation.json "skipped", with its
+rig, source and reason; 0 with --exit-zero, for dvc repro); 2: could not run.
 """
 from __future__ import annotations
 
