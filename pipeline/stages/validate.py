@@ -33,7 +33,7 @@ from pipeline.ingest.api import stored_runs
 from pipeline.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
-from pipeline.params import apply_overrides, block, build, load_params
+from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
 from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
 
@@ -85,13 +85,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder for validation.json, metrics.json, plots/")
     parser.add_argument("--reference", default="reference/paper-reference.yaml",
                         help="the paper's numbers (default: %(default)s)")
-    parser.add_argument("--params", default="params.yaml", help="parameters file (default: %(default)s)")
+    add_params_argument(parser, "validate, model, simulate, kinematics, fit, parallel")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter, e.g. validate.calibration.max_nfev=20")
     parser.add_argument("--cache", metavar="DIR",
                         help="keep the per-run work (simulations, comparisons, step fits) and "
                              "the calibration here, keyed by content, parameters and code, so "
                              "known runs are not worked again (the nightly job)")
+    parser.add_argument("--exit-zero", action="store_true",
+                        help="exit 0 even when some runs could not be compared (they are still "
+                             "listed in validation.json \"skipped\"; for dvc repro)")
     executor.add_arguments(parser)
 
 
@@ -125,5 +128,6 @@ def run(args: argparse.Namespace) -> int:
     if args.cache:
         print(f"  cache {args.cache}: {memo.counts()}", file=sys.stderr)
     for s in validation["skipped"]:
-        print(f"  {s['run_id']}: not compared: {s['reason']}", file=sys.stderr)
-    return EXIT_PARTIAL if validation["skipped"] else EXIT_OK
+        print(f"  {s['run_id'] or s['rig_id']}: {s['part']}: skipped: {s['reason']}",
+              file=sys.stderr)
+    return EXIT_PARTIAL if validation["skipped"] and not args.exit_zero else EXIT_OK

@@ -11,7 +11,7 @@ import pandas as pd
 
 from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records
-from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibration_selection,
+from pipeline.analysis.validate.insample import (by_rig, calibration_selection,
                                                  calibration_task, calibration_work,
                                                  fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
@@ -38,18 +38,32 @@ def _five_bar_cyclic(runs: list[Run], scalars: dict, exhaust: str) -> dict:
     return {}
 
 
-def _calibration_tasks(rigs: dict[str, list[Run]], start: ModelParams, vp: ValidateParams
-                       ) -> dict:
+def _calibration_tasks(rigs: dict[str, list[Run]], start: ModelParams, vp: ValidateParams,
+                       failed: dict | None = None) -> dict:
     """{("rig", rig): task} of each rig's calibration and {("loso", rig, supply): task} of the
-    leave-one-supply-out folds, for the runs `rigs` (by_rig)."""
+    leave-one-supply-out folds, for the runs `rigs` (by_rig). A rig whose tasks cannot be
+    built (AircapError: e.g. a run without a command edge) gets none, and with `failed` the
+    reason goes into failed[("rig", rig)]; without `failed` the error is raised."""
     cp = vp.calibration
     tasks = {}
     for rig, rr in rigs.items():
-        sel = calibration_selection(rr, cp, vp.match_pressure_pa)
-        if sel:
-            tasks[("rig", rig)] = calibration_task(start, sel, cp)
-    tasks.update({("loso", *k): t for k, t in loso_tasks(rigs, start, vp).items()})
+        try:
+            sel = calibration_selection(rr, cp, vp.match_pressure_pa)
+            if sel:
+                tasks[("rig", rig)] = calibration_task(start, sel, cp)
+            tasks.update({("loso", *k): t for k, t in loso_tasks({rig: rr}, start, vp).items()})
+        except AircapError as exc:
+            if failed is None:
+                raise
+            failed[("rig", rig)] = str(exc)
     return tasks
+
+
+def _skip_row(part: str, reason: str, *, run_id: str = "", rig_id: str = "",
+              source: str = "") -> dict:
+    """One row of validation.json "skipped": what could not be compared or calibrated, and why."""
+    return {"run_id": run_id, "rig_id": rig_id, "source": source, "part": part,
+            "reason": reason}
 
 
 class _Alongside:
@@ -140,7 +154,15 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
             pm = before["partner_meta"].get(e.meta.get("run_id", ""))
             m["on_demand"] = None if pm is None else True
             m["sim_run_id"] = None if pm is None else pm["run_id"]
-    used, skipped = before["used"], list(before["skipped"])
+    used = before["used"]
+    meta_of = {e.meta.get("run_id", ""): e.meta for e in exps}
+
+    def run_skips(rows: list[dict], part: str) -> list[dict]:
+        return [_skip_row(part, s["reason"], run_id=s["run_id"],
+                          rig_id=str(meta_of.get(s["run_id"], {}).get("rig_id", "")),
+                          source=str(meta_of.get(s["run_id"], {}).get("source", "")))
+                for s in rows]
+    skipped = run_skips(before["skipped"], f"comparison with {vp.model_set}")
 
     for r in before["traces"] + before["scalars"] + before["steps"] + before["knees"]:
         r["in_sample"] = False                   # the uncalibrated model saw no run
@@ -150,23 +172,36 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     # used when the before comparison skipped one
     rigs = by_rig(used)
     sel = {rig: calibration_selection(rr, cp, vp.match_pressure_pa) for rig, rr in rigs.items()}
+    failed: dict = {}       # task name -> why it has no result (a skipped row, not a stop)
     if guess is not None and len(used) == len(exps):
-        fitted = {}
-        for name, res in zip(guess, alongside.extra_results()):
-            add_memo_counts(memo, res["memo"])
-            if res["error"] is not None:
-                raise res["error"]
-            fitted[name] = res["result"]
+        names, results = list(guess), alongside.extra_results()
     else:
-        fitted = calibrate_tasks(_calibration_tasks(rigs, start, vp), memo=memo, mapper=mapper)
+        tasks = _calibration_tasks(rigs, start, vp, failed)
+        names = list(tasks)
+        results = list(mapper(functools.partial(_calibration_attempt, memo=memo),
+                              [tasks[n] for n in names]))
+    fitted = {}
+    for name, res in zip(names, results):
+        add_memo_counts(memo, res["memo"])
+        if res["error"] is not None:
+            failed[name] = str(res["error"])
+        else:
+            fitted[name] = res["result"]
+    for name, why in failed.items():
+        rig = name[1]
+        part = ("calibration" if name[0] == "rig" else
+                f"leave one supply out, {name[2] / PA_PER_BAR:g} bar held out")
+        src = sorted({str(e.meta.get("source", "")) for e in rigs.get(rig, [])})
+        skipped.append(_skip_row(part, why, rig_id=rig, source=",".join(src)))
     cals = {k[1]: c for k, c in fitted.items() if k[0] == "rig"}
     lcal = {(k[1], k[2]): c for k, c in fitted.items() if k[0] == "loso"}
     for rig in rigs:
         if rig not in cals:
             # a night (or folder) without the runs calibration uses: validate against the
             # start model and say so, instead of failing the whole pipeline
-            cals[rig] = not_calibrated(start, cp, "no experiment run of the kinds calibration "
-                                                  f"uses on rig {rig}")
+            cals[rig] = not_calibrated(start, cp, failed[("rig", rig)] if ("rig", rig) in failed
+                                       else "no experiment run of the kinds calibration "
+                                            f"uses on rig {rig}")
     parts = []
     for rig, rr in rigs.items():
         res = compare_variant(rr, [OnDemand(cals[rig].model)] * len(rr), params=vp, kin=kin,
@@ -179,7 +214,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         parts.append(res)
     after = merge_results(parts) if parts else compare_variant(
         [], [], params=vp, kin=kin, fit=fit, variant=start.name, memo=memo, mapper=mapper)
-    skipped += [dict(s, reason=f"calibrated model: {s['reason']}") for s in after["skipped"]]
+    skipped += run_skips(after["skipped"], "comparison with the calibrated model")
     main_rig = max(rigs, key=lambda g: (len(cals[g].runs), len(rigs[g]), g)) if rigs else ""
     cal = cals[main_rig] if rigs else not_calibrated(start, cp, "no experiment run")
 
@@ -221,7 +256,9 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                         table1=table1, tolerances=vp.paper, sim_variant=vp.model_set,
                         exp_synthetic=synthetic)
     summary = paper_summary(paper)
-    decision, whatif = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs, memo, mapper)
+    decision, whatif, dec_skips = decision_rows(rigs, cals, before, vp, kin, fit, table1_specs,
+                                                memo, mapper)
+    skipped += dec_skips
 
     def section(res: dict) -> dict:
         rows = res["traces"] + res["scalars"] + res["steps"] + res["knees"]
@@ -270,17 +307,22 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     row, model, spec, cal, kin, fit, dp, soc, part = task
     row = dict(row)
     whatif: list = []
-    if part == "run" and finite(row["stop_gauge_pa"]):
-        iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
-        row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
-                        lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp, iv)))
-    ps = row["p_s_gauge_pa"]
-    if part == "whatif":
-        key = (model, float(ps), dp, fit, row["rig_id"], cal.knobs, cal.estimates, cal.draws,
-               cal.start_model, soc)
-        whatif = memo("whatif", key, lambda: whatif_table(model, ps, dp, fit, row["rig_id"], cal,
-                                                          static_over_coulomb=soc))
-    return {"row": row, "whatif": whatif, "memo": memo_counts(memo)}
+    error = None
+    try:
+        if part == "run" and finite(row["stop_gauge_pa"]):
+            iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
+            row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
+                            lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp,
+                                                     iv)))
+        ps = row["p_s_gauge_pa"]
+        if part == "whatif":
+            key = (model, float(ps), dp, fit, row["rig_id"], cal.knobs, cal.estimates,
+                   cal.draws, cal.start_model, soc)
+            whatif = memo("whatif", key, lambda: whatif_table(model, ps, dp, fit, row["rig_id"],
+                                                              cal, static_over_coulomb=soc))
+    except AircapError as exc:   # one rig and supply without this part: a skipped row
+        error = str(exc)
+    return {"row": row, "whatif": whatif, "error": error, "memo": memo_counts(memo)}
 
 
 PREDICTED_KEYS = ("p_s_gauge_pa", "c_re", "c_re_lo", "c_re_hi", "draws", "draws_failed",
@@ -288,12 +330,14 @@ PREDICTED_KEYS = ("p_s_gauge_pa", "c_re", "c_re_lo", "c_re_hi", "draws", "draws_
 
 
 def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin, fit,
-                  table1_specs: dict, memo: Memo, mapper=map) -> tuple[list[dict], list[dict]]:
+                  table1_specs: dict, memo: Memo, mapper=map
+                  ) -> tuple[list[dict], list[dict], list[dict]]:
     """Per rig and supply pressure: where to stop capturing (knee, else the cyclic run's
     speed drop), the stored exergy share and the checks of a run stopped there (calibrated
     model of the rig), the what-if C_re table with intervals from the calibration's draws,
     and (at the supply of the calibration runs) C_re predicted with its interval: the
-    what-if row as calibrated. Returns (rows, what-if rows)."""
+    what-if row as calibrated. Returns (rows, what-if rows, skipped rows: the parts that
+    could not be worked, with their reasons)."""
     import functools
 
     exp_knee = before["exp_knee"]
@@ -336,9 +380,14 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
                 tasks.append((row, model, spec, cal, kin, fit, vp.decision, soc, part))
             predict.append(bool(cal.runs) and any(abs(ps - c) <= vp.match_pressure_pa
                                                   for c in cal_supplies))
-    out, whatif = [], []
+    out, whatif, skipped = [], [], []
     for task, res in zip(tasks, mapper(functools.partial(decision_work, memo=memo), tasks)):
         add_memo_counts(memo, res["memo"])
+        if res["error"] is not None:
+            src = sorted({str(e.meta.get("source", "")) for e in rigs.get(task[0]["rig_id"], [])})
+            skipped.append(_skip_row(
+                f"decision {task[-1]}, {task[0]['p_s_gauge_pa'] / PA_PER_BAR:g} bar",
+                res["error"], rig_id=task[0]["rig_id"], source=",".join(src)))
         if task[-1] == "run":
             out.append(res["row"])
             continue
@@ -347,7 +396,7 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
             here = next((r for r in res["whatif"] if r["as_calibrated"]), None)
             if here is not None:
                 out[-1]["c_re_predicted"] = {k: here.get(k) for k in PREDICTED_KEYS}
-    return out, whatif
+    return out, whatif, skipped
 
 
 def cal_summary(cal, rig: str) -> dict:
