@@ -8,6 +8,12 @@ fresh clone shows how ingest recovers and rejects files. Deterministic: the same
 byte-identical files.
 
     aircap emulate --out raw/emulated
+    aircap emulate --out DIR --params lab.yaml --set emulate.rig_id=rig-42 --set emulate.source=rig
+
+Another rig: a parameters file (or --set) with another `emulate` block: its parameter set
+(geometry: A_m2 = bore, stroke_m, Vr_m3), rig_id, started_at (fractions of a second kept),
+source (`emulated`, or `rig` for a test that plays a measuring lab: the notes still say
+SYNTHETIC) and runs (scenario, format, sample rate).
 """
 from __future__ import annotations
 
@@ -27,7 +33,8 @@ from pipeline.model.emulate import SensorParams, measure
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
-from pipeline.params import block, build, load_params
+from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
+from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.simulate import start_time
 
 FORMATS = ("mcap-block", "mcap-sample", "plc-csv")
@@ -60,11 +67,19 @@ class EmulateParams:
     started_at: str
     sensor: SensorParams
     runs: tuple[EmulatedRun, ...]
+    source: str = "emulated"     # the files' `source`: emulated, or rig (a lab's test double)
+
+    def check(self, where: str) -> None:
+        if self.source not in EXPERIMENT_SOURCES:
+            raise ParamsError(f"{where}.source = {self.source!r}; expected one of "
+                              f"{EXPERIMENT_SOURCES}")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for the logs (e.g. raw/emulated)")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"))
+    add_params_argument(p, "emulate, model, simulate")
+    p.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override any parameter, e.g. emulate.rig_id=rig-42")
 
 
 def _run_id(rig_id: str, started_at: str, spec) -> str:
@@ -97,7 +112,7 @@ def emulated_logs(params: dict) -> list[tuple[str, bytes]]:
             run_id = _run_id(rig_id, started_at, spec)
             if entry.damage:
                 run_id += f"_{entry.damage}"
-            meta = {**sim.meta, "rig_id": rig_id, "run_id": run_id, "source": "emulated",
+            meta = {**sim.meta, "rig_id": rig_id, "run_id": run_id, "source": cfg.source,
                     "started_at": started_at, "operator": "aircap emulate",
                     "sample_rate_hz": f"{entry.sample_rate_hz:g}",
                     "notes": f"SYNTHETIC: simulator (parameter set {model.name}) + sensor noise "
@@ -133,7 +148,7 @@ def _encode(entry: EmulatedRun, meta: dict, cols: dict) -> tuple[str, bytes]:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = load_params(args.params)
+    params = apply_overrides(load_params(args.params), args.set)
     for name, data in emulated_logs(params):
         atomic_write_bytes(args.out / name, data)
         print(f"{args.out / name}: {len(data) / 1024:.0f} KiB")

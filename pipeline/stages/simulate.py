@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import io
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 from pipeline.errors import ParamsError
@@ -18,7 +18,7 @@ from pipeline.formats.mcap_block import write_block_mcap
 from pipeline.model.params import SOLVERS, model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
-from pipeline.params import apply_overrides, block, load_params
+from pipeline.params import add_params_argument, apply_overrides, block, load_params
 from pipeline.schema import check_run_id
 
 
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--all", action="store_true", help="simulate every scenario")
     p.add_argument("--list", action="store_true", help="list scenarios and parameter sets")
     p.add_argument("--out", type=Path, help="folder for the MCAP files")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"))
+    add_params_argument(p, "model, simulate")
     p.add_argument("--parameter-set", metavar="NAME", help="model parameter set (model.sets)")
     p.add_argument("--model-param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one value of the chosen parameter set")
@@ -60,7 +60,10 @@ def start_time(text: str, offset_s: float) -> tuple[int, str]:
     if t0.tzinfo is None:
         raise ParamsError(f"started_at {text!r} has no UTC offset")
     t = t0 + timedelta(seconds=offset_s)
-    return int(round(t.timestamp())) * 1_000_000_000, t.isoformat()
+    # integer arithmetic: a start between whole seconds keeps its microseconds exactly
+    d = t - datetime(1970, 1, 1, tzinfo=timezone.utc)
+    ns = ((d.days * 86_400 + d.seconds) * 1_000_000 + d.microseconds) * 1_000
+    return ns, t.isoformat()
 
 
 def run(args: argparse.Namespace) -> int:
