@@ -466,12 +466,11 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         from pipeline.model.compiled import kernel, pack
         rk, P = kernel(solver == "dopri5"), pack(dyn)
     atol = _atol(model, dyn)
-    fs = float(sample_rate_hz or spec.sample_rate_hz)
-    n = int(math.floor(spec.t_end_s * fs + 1e-9)) + 1
-    t_out = np.arange(n) / fs
+    t_out, t_stop = output_grid(spec.t_end_s, float(sample_rate_hz or spec.sample_rate_hz))
+    n = t_out.size
     edges = [(t + model.valve_delay_s, u) for t, u in spec.command_edges()]
     # time boundaries of pieces with a constant valve state
-    bounds = [0.0] + [t for t, _ in edges if t < spec.t_end_s] + [spec.t_end_s]
+    bounds = [0.0] + [t for t, _ in edges if t < spec.t_end_s] + [t_stop]
     states = [0] + [u for t, u in edges if t < spec.t_end_s]
     y = np.array(dyn.initial_state())
     mode = dyn.start_mode(y, 0)
@@ -548,6 +547,28 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         m_a_kg=y_out[:, IMA], m_b_kg=y_out[:, IMB], m_r_kg=y_out[:, IMR],
         m_supplied_kg=y_out[:, ISUP], m_vented_kg=y_out[:, IVENT], stats=stats,
         meta=run_metadata(model, spec, dyn.p_s), **energy)
+
+
+# a sample this close past t_end (in sample intervals) is kept: a log's stamps rounded to the ns
+# put its last sample up to 0.5 ns (2.5e-6 intervals at 5 kHz) before k / fs
+GRID_TOLERANCE_SAMPLES = 1e-3
+
+
+def output_grid(t_end_s: float, fs_hz: float) -> tuple[np.ndarray, float]:
+    """The sample times k / fs_hz, k = 0 .. n-1, of a run of t_end_s, and the time to integrate to.
+
+    n counts the samples up to t_end_s, a sample within GRID_TOLERANCE_SAMPLES of an interval
+    past t_end_s included: a duration read from a log (t_end_s = its last stamp, rounded to the
+    ns) and a rate a few ulps off (as a median interval gives) yield the log's own count. The
+    integration then runs to t_stop = max(t_end_s, last sample time), so every sample of the
+    grid is produced.
+    """
+    if not (math.isfinite(fs_hz) and fs_hz > 0 and math.isfinite(t_end_s) and t_end_s >= 0):
+        raise ModelError(f"output grid: sample rate {fs_hz!r} Hz and duration {t_end_s!r} s "
+                         f"must be positive and finite")
+    n = int(math.floor(t_end_s * fs_hz + GRID_TOLERANCE_SAMPLES)) + 1
+    t_out = np.arange(n) / fs_hz
+    return t_out, max(float(t_end_s), float(t_out[-1]))
 
 
 _MODE_CODES = {FREE_POS: 0, FREE_NEG: 1, STOP_LO: 2, STOP_HI: 3, STUCK: 4}
