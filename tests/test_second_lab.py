@@ -60,7 +60,8 @@ LAB = {
     "validate": {"calibration": {"max_nfev": 4, "bootstrap_draws": 200},
                  "decision": {"c_re_draws": 200, "whatif_volumes_m3": [3.0e-3],
                               "whatif_supply_area_factors": []}},
-    "report": {"run_figures": False},
+    "report": {"run_figures": False, "pdf_max_run_sections": 1, "pdf_max_table_rows": 10,
+               "max_trace_points": 300},
     "parallel": {"workers": 1},
 }
 
