@@ -161,3 +161,21 @@ def test_report_labels_the_rig_measured(lab):
     near = [text[max(0, m.start() - 150): m.end() + 150] for m in re.finditer(RIG, text)]
     # "measured" beside the rig's name, not "not measured" (a decision row without a sweep)
     assert any(re.search(r"(?<!not )\bmeasured\b", w) for w in near)
+
+
+def test_a_start_between_whole_seconds_is_kept_to_the_microsecond():
+    from pipeline.stages.simulate import start_time
+
+    ns, text = start_time(STARTED_AT, 120.0)
+    assert ns == 1_793_707_627_250_000_000 and text == "2026-11-03T14:07:07.250000+02:00"
+    assert start_time("2026-12-01T08:00:00+00:00", 0.0)[0] == 1_796_112_000_000_000_000
+
+
+def test_emulate_source_is_emulated_or_rig():
+    from pipeline.errors import ParamsError
+    from pipeline.params import apply_overrides
+    from pipeline.stages.emulate import emulated_logs
+
+    params = apply_overrides(load_params(ROOT / "params.yaml"), ["emulate.source=measured"])
+    with pytest.raises(ParamsError, match="emulate.source = 'measured'"):
+        emulated_logs(params)

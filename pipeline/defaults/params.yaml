@@ -120,6 +120,7 @@ emulate:
   parameter_set: emulated
   seed: 20261212
   rig_id: emu-01
+  source: emulated                    # the files' source: emulated, or rig (a lab's test double)
   started_at: "2026-12-12T03:00:00+01:00"
   sensor:
     position_noise_m: 0.2e-3          # potentiometer noise, rms (issue 2)
