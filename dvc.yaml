@@ -160,6 +160,7 @@ stages:
       - pipeline/ingest
       - pipeline/nightly/__init__.py
       - pipeline/nightly/dvcrun.py
+      - pipeline/nightly/guard.py
       - pipeline/nightly/intake.py
       - pipeline/nightly/job.py
       - pipeline/nightly/lock.py

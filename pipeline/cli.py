@@ -66,14 +66,40 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_FAILED
+    from pipeline.nightly.progress import printable
+
     try:
         return int(args._run(args))
     except AircapError as exc:
-        print(f"aircap {args.command}: error: {exc}", file=sys.stderr)
+        print(f"aircap {args.command}: error: {printable(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except OSError as exc:
-        print(f"aircap {args.command}: error: {exc}", file=sys.stderr)
+        print(f"aircap {args.command}: error: {printable(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"aircap {args.command}: interrupted", file=sys.stderr)
         return EXIT_FAILED
+    except Exception as exc:  # a bug: never 1 ("some files rejected"); traceback in a file
+        print(f"aircap {args.command}: internal error: {_crash(args.command, exc)}",
+              file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _crash(command: str, exc: Exception) -> str:
+    """One line for an unexpected exception; its traceback goes to a log file it names."""
+    import tempfile
+    import time
+    import traceback
+
+    from pipeline.nightly.job import one_line
+
+    text = "".join(traceback.format_exception(exc))
+    try:
+        fd, path = tempfile.mkstemp(suffix="-crash.log",
+                                    prefix=f"aircap-{command}-{time.strftime('%Y%m%dT%H%M%S')}-")
+        with open(fd, "w", encoding="utf-8", errors="backslashreplace") as fh:
+            fh.write(text)
+    except OSError as err:
+        print(text, file=sys.stderr, end="")
+        path = f"not written ({err}), printed above"
+    return f"{one_line(exc)} (a bug in aircap, not in the input; traceback: {path})"

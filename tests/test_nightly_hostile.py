@@ -224,3 +224,163 @@ def test_a_fifo_put_into_raw_by_hand_fails_the_night_before_dvc_blocks_on_it(tmp
         res = run_night(proj, drop, params, night="2026-12-20", run_dvc=True)
     assert res.exit_status == 2
     assert "dvc would block hashing them" in res.message and "raw/stuck.csv" in res.message
+
+
+# ---------------------------------------------------------------- issue 24: nights that survive
+
+def _deep_tree(top: Path, levels: int) -> Path:
+    """top/d/d/.../d, made one level at a time (Path.mkdir(parents=True) recurses)."""
+    path = str(top)
+    os.makedirs(path, exist_ok=True)
+    for _ in range(levels):
+        path += "/d"
+        os.mkdir(path)
+    return Path(path)
+
+
+def test_a_drop_tree_1100_levels_deep_is_scanned_without_recursion(tmp_path):
+    """Item 2: 1 100 nested folders (a 2 200-character path) raised RecursionError; now the
+    deep log is rejected with its reason and the shallow one taken in."""
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    deep = _deep_tree(drop, 1100)
+    _put(CSV, deep / "deep.csv")
+    _put(CSV, drop / "top.csv", CSV.read_bytes() + b"\n")
+    got = _take(drop, dest)
+    assert got["top.csv"].action == ik.TAKEN_IN
+    deep_rows = [r for r in got.values() if r.action == ik.REJECTED]
+    assert len(deep_rows) == 1 and f"more than {ik.MAX_DEPTH} levels" in deep_rows[0].reason
+    assert (deep / "deep.csv").is_file()          # left where it is
+
+
+def test_a_folder_named_like_a_log_is_searched_and_its_log_taken_in(tmp_path):
+    """Item 3: dir.csv/inner.csv was moved into raw/ and then had no inventory row."""
+    from pipeline.ingest import IngestParams, ingest_paths
+
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    _put(CSV, drop / "dir.csv" / "inner.csv")
+    got = _take(drop, dest)
+    assert got["inner.csv"].action == ik.TAKEN_IN
+    summary = ingest_paths([dest], tmp_path / "out", IngestParams())
+    inv = summary.inventory
+    assert [Path(f).name for f in inv["file"]] == ["inner.csv"]
+    assert inv["status"].tolist() == ["ok"]
+
+
+def test_a_244_byte_utf8_name_is_taken_in(tmp_path):
+    """Item 4: 80 CJK characters + .csv (244 bytes) failed "File name too long" every night:
+    the temporary name was cut to 100 characters (300 bytes), not bytes."""
+    name = "\u6f22" * 80 + ".csv"
+    assert len(name.encode()) == 244
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    _put(CSV, drop / name)
+    got = _take(drop, dest)
+    assert got[name].action == ik.TAKEN_IN, got[name].reason
+    assert (dest / name).read_bytes() == CSV.read_bytes()
+    longest = "\u6f22" * 83 + "xx.csv"          # 255 bytes, the most a name may hold
+    assert len(longest.encode()) == 255
+    _put(CSV, drop / longest, CSV.read_bytes() + b"\n")
+    assert _take(drop, dest)[longest].action == ik.TAKEN_IN
+
+
+def test_a_file_modified_in_the_future_is_rejected_not_waiting_silently(tmp_path):
+    """Item 7: an mtime 30 days ahead waited "modified 0 s ago" and the night said all
+    analysed; now it is rejected (left there) with the reason, so the night exits 1."""
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    p = _put(CSV, drop / "future.csv")
+    os.utime(p, (NOW + 30 * 86400, NOW + 30 * 86400))
+    got = _take(drop, dest)["future.csv"]
+    assert got.action == ik.REJECTED and "30.0 days in the future" in got.reason
+    assert p.is_file() and not (dest / "future.csv").exists()
+    os.utime(p, (NOW + 60, NOW + 60))            # a minute of clock skew just waits
+    assert _take(drop, dest)["future.csv"].action == ik.WAITING
+
+
+@pytest.mark.parametrize("name", ["esc\x1b[2Jx.csv", "two\nlines.csv", b"bad\xff.csv"])
+def test_names_with_control_characters_or_bad_bytes_are_rejected_and_printed_escaped(
+        tmp_path, name):
+    """Item 8: ESC and newlines in names were printed raw (forged log lines); a name that is
+    not UTF-8 could not be written to the inventory. Each is rejected with its reason and
+    every line printed about it is one line without control characters."""
+    import io
+
+    from pipeline.nightly.progress import Progress
+
+    fs_name = os.fsdecode(name) if isinstance(name, bytes) else name
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    _put(CSV, drop / fs_name)
+    got = _take(drop, dest)[fs_name]
+    assert got.action == ik.REJECTED and "rename it" in got.reason
+    out = io.StringIO()
+    progress = Progress(out, bars=False)
+    progress.step("intake", 1)
+    progress.advance(f"{fs_name} {got.action}")
+    progress.log(f"{got.action}: {got.drop_path}: {got.reason}")
+    text = out.getvalue()
+    assert text.count("\n") == 3 and "\x1b" not in text
+    assert all(line.startswith("aircap nightly: ") for line in text.splitlines())
+    json.dumps(got.as_dict())                   # nightly.json can hold it
+
+
+def test_odd_but_legal_names_are_taken_in(tmp_path):
+    """Any other name the file system allows goes in: spaces, quotes, a leading '-' or '='."""
+    drop, dest = tmp_path / "drop", tmp_path / "raw"
+    names = ["-rf x.csv", "=HYPERLINK(1).csv", "it's \"q\".csv", "a;b,c.csv", " lead.csv"]
+    for i, n in enumerate(names):
+        _put(CSV, drop / n, CSV.read_bytes() + b"\n" * (i + 1))
+    got = _take(drop, dest)
+    assert {n: got[n].action for n in names} == {n: ik.TAKEN_IN for n in names}
+
+
+def test_a_crash_in_the_job_exits_2_with_one_line_and_the_traceback_in_a_log(tmp_path,
+                                                                             monkeypatch):
+    """Item 2: any unexpected exception exited 1 ("some files rejected") with a traceback and
+    no nightly.json; now status 2, one line, the traceback in processed/history/logs."""
+    proj, drop, params = _project(tmp_path)
+    _put(CSV, drop / "a.csv")
+    import pipeline.nightly.job as job
+
+    def crash(*a, **k):
+        raise RecursionError("maximum recursion depth exceeded")
+
+    monkeypatch.setattr(job.ik, "take_in", crash)
+    res = run_night(proj, drop, params, night="2026-12-20", run_dvc=False)
+    assert res.exit_status == 2
+    assert "\n" not in res.message and "internal error: RecursionError" in res.message
+    summary = json.loads((proj / "reports" / "nightly.json").read_text())
+    assert summary["status"] == "failed" and summary["exit_status"] == 2
+    log = Path(summary["crash_log"])
+    assert log.parent == proj / "processed" / "history" / "logs"
+    assert "Traceback" in log.read_text() and "in crash" in log.read_text()
+
+
+def test_cli_main_turns_any_exception_into_status_2_never_1(tmp_path, monkeypatch, capsys):
+    from pipeline import cli
+    from pipeline.stages import ingest as ingest_stage
+
+    def crash(args):
+        raise RecursionError("deep\x1b[2J tree")
+
+    monkeypatch.setattr(ingest_stage, "run", crash)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert cli.main(["ingest", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "\x1b" not in err
+    assert err.startswith("aircap ingest: internal error: RecursionError: deep\\x1b[2J tree")
+    logs = list(tmp_path.glob("aircap-ingest-*-crash.log"))
+    assert len(logs) == 1 and "Traceback" in logs[0].read_text()
+
+
+def test_a_cut_ledger_is_kept_aside_and_the_night_runs(tmp_path):
+    """A history file that does not parse (edited by hand, a disk fault) used to fail every
+    night; it is kept aside, the night runs and says so."""
+    proj, drop, params = _project(tmp_path)
+    drop.mkdir()
+    hist = proj / "processed" / "history"
+    hist.mkdir(parents=True)
+    (hist / "ledger.json").write_text('{"ab": {"night": "2026-')
+    res = run_night(proj, drop, params, night="2026-12-20", run_dvc=False)
+    assert "ledger.json" in json.dumps(res.summary["repaired"])
+    assert list(hist.glob("ledger.json.broken-*"))
+    assert "not JSON" not in res.message

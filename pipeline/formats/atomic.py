@@ -36,14 +36,28 @@ def atomic_open(path: str | Path, mode: str = "wb", **kwargs) -> Iterator[IO]:
         raise
 
 
-#: characters of the final name kept in a temporary name: ".<name>.XXXXXXXX.tmp" then stays
-#: under the 255-byte limit of file names for any final name that fits itself
-_TMP_NAME_CHARS = 120
+#: bytes of the final name kept in a temporary name: ".<name>.XXXXXXXX.tmp" then stays
+#: under the 255-byte limit of file names for any final name that fits itself (a limit of
+#: bytes, not characters: 80 CJK characters are 240 bytes in UTF-8)
+_TMP_NAME_BYTES = 120
+
+
+def cut_name(name: str, max_bytes: int) -> str:
+    """The longest start of `name` whose file-system bytes (os.fsencode) fit `max_bytes`,
+    never cutting a character in two (a byte that was not UTF-8 counts as one)."""
+    out, used = [], 0
+    for ch in name:
+        n = len(os.fsencode(ch))
+        if used + n > max_bytes:
+            break
+        out.append(ch)
+        used += n
+    return "".join(out)
 
 
 def _tmp_prefix(name: str) -> str:
     """Prefix of the temporary name beside `name` (hidden, recognizable, never too long)."""
-    return f".{name[:_TMP_NAME_CHARS]}."
+    return f".{cut_name(name, _TMP_NAME_BYTES)}."
 
 
 def _umask() -> int:

@@ -37,6 +37,7 @@ from pipeline.ingest.params import IngestParams
 
 INVENTORY_NAME = "inventory.csv"
 RUNS_DIR = "runs"
+RUN_IDS_NAME = "run-ids.json"   # in the cache folder: which file each run_id was analysed from
 EXIT_OK, EXIT_PARTIAL = 0, 1
 _CODE_DIRS = ("formats", "ingest")
 
@@ -72,12 +73,14 @@ class IngestSummary:
 def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str], dict[str, str]]:
     """Expand files and folders into the list of inputs, in a stable order.
 
-    A file given by name is always an input. A folder is searched, unless its name ends in
-    .mcap or .csv (then it is an input, rejected as a directory). Under a folder, files (and
-    directories) whose name ends in .mcap or .csv (any case) are inputs, sorted by path;
-    hidden entries and other names are returned in the second list as ignored. Symbolic
-    links to folders are followed (a folder reached twice, e.g. by a link loop, is searched
-    once). A path that does not exist is an input (rejected with "cannot be opened").
+    A file given by name is always an input. A folder is searched. Under a folder, files
+    whose name ends in .mcap or .csv (any case) are inputs, sorted by path; hidden entries and
+    other names are returned in the second list as ignored. A folder whose name ends in .mcap
+    or .csv (`dir.csv/`) is searched like any other; if it holds no log at all it is an input
+    too, rejected as a directory (so an empty one is listed, not lost). Symbolic links to
+    folders are followed (a folder reached twice, e.g. by a link loop, is searched once).
+    Any depth: a loop over a stack, not recursion. A path that does not exist is an input
+    (rejected with "cannot be opened").
 
     Nothing is skipped silently: a folder that cannot be listed is an input too, and the
     third value maps it (as str) to the reason, so that it gets a rejected inventory row.
@@ -85,46 +88,58 @@ def find_inputs(paths: list[str | Path]) -> tuple[list[Path], list[str], dict[st
     inputs: list[Path] = []
     ignored: list[str] = []
     problems: dict[str, str] = {}
+    seen: set[tuple[int, int]] = set()
     for given in paths:
         p = Path(given)
-        if not p.is_dir() or p.name.lower().endswith(LOG_SUFFIXES):
-            inputs.append(p)  # a directory named like a log is rejected as such
+        if not p.is_dir():
+            inputs.append(p)
             continue
         found: list[Path] = []
-        _walk(p, found, ignored, problems, set())
+        _walk(p, found, ignored, problems, seen)
+        if not found and p.name.lower().endswith(LOG_SUFFIXES):
+            found.append(p)  # an empty directory named like a log: rejected as such
         inputs.extend(sorted(found, key=lambda q: q.parts))
     return inputs, ignored, problems
 
 
-def _walk(folder: Path, found: list[Path], ignored: list[str], problems: dict[str, str],
+def _walk(top: Path, found: list[Path], ignored: list[str], problems: dict[str, str],
           seen: set[tuple[int, int]]) -> None:
-    try:
-        st = folder.stat()
-        if (st.st_dev, st.st_ino) in seen:
-            ignored.append(f"{folder}/ (a folder already searched: symbolic link loop?)")
-            return
-        seen.add((st.st_dev, st.st_ino))
-        with os.scandir(folder) as it:
-            entries = sorted(it, key=lambda e: e.name)
-    except OSError as exc:
-        found.append(folder)
-        problems[str(folder)] = (f"folder cannot be listed ({exc.strerror or exc}): "
-                                 "the logs in it are not read")
-        return
-    for e in entries:
-        full = Path(e.path)
+    stack = [top]
+    log_named: list[Path] = []   # dir.csv/ folders: inputs themselves only if they hold no log
+    start = len(found)
+    while stack:
+        folder = stack.pop()
         try:
-            is_dir = e.is_dir()  # follows a symbolic link
-        except OSError:
-            is_dir = False
-        if e.name.startswith("."):
-            ignored.append(f"{full}{'/' if is_dir else ''} (hidden)")
-        elif e.name.lower().endswith(LOG_SUFFIXES):
-            found.append(full)  # a file, or a directory named like a log (rejected as such)
-        elif is_dir:
-            _walk(full, found, ignored, problems, seen)
-        else:
-            ignored.append(f"{full} (not .mcap/.csv)")
+            st = folder.stat()
+            if (st.st_dev, st.st_ino) in seen:
+                ignored.append(f"{folder}/ (a folder already searched: symbolic link loop?)")
+                continue
+            seen.add((st.st_dev, st.st_ino))
+            with os.scandir(folder) as it:
+                entries = sorted(it, key=lambda e: e.name)
+        except OSError as exc:
+            found.append(folder)
+            problems[str(folder)] = (f"folder cannot be listed ({exc.strerror or exc}): "
+                                     "the logs in it are not read")
+            continue
+        for e in entries:
+            full = Path(e.path)
+            try:
+                is_dir = e.is_dir()  # follows a symbolic link
+            except OSError:
+                is_dir = False
+            if e.name.startswith("."):
+                ignored.append(f"{full}{'/' if is_dir else ''} (hidden)")
+            elif is_dir:
+                if e.name.lower().endswith(LOG_SUFFIXES):
+                    log_named.append(full)
+                stack.append(full)
+            elif e.name.lower().endswith(LOG_SUFFIXES):
+                found.append(full)
+            else:
+                ignored.append(f"{full} (not .mcap/.csv)")
+    under = {parent for f in found[start:] for parent in f.parents}
+    found.extend(d for d in log_named if d not in under)
 
 
 def code_fingerprint() -> str:
@@ -213,6 +228,52 @@ class _Cache:
         atomic_write_text(path, json.dumps(current))
 
 
+class _RunIds:
+    """cache_dir/run-ids.json: {run_id: {file, path, sha256}} of the file each run_id was
+    first analysed from. Kept beside the cache (outside DVC's outputs, which DVC deletes
+    before the stage runs), so a run already analysed keeps its data: a later file reusing
+    its run_id is rejected whatever the order of the paths (`raw/nightly/<night>/...` sorts
+    by night label and name) as long as that first file is still there with its content."""
+
+    def __init__(self, root: Path | None):
+        self.path = root / RUN_IDS_NAME if root is not None else None
+        self.data: dict[str, dict] = {}
+        if self.path is not None:
+            try:
+                data = json.loads(self.path.read_text(encoding="utf-8"))
+                self.data = data if isinstance(data, dict) else {}
+            except (OSError, ValueError):
+                self.data = {}
+        self.changed = False
+
+    def owner(self, run_id: str, cache: "_Cache") -> dict | None:
+        """The entry of `run_id` if its file still exists with the recorded content."""
+        entry = self.data.get(run_id)
+        if not isinstance(entry, dict):
+            return None
+        path = Path(str(entry.get("path", "")))
+        try:
+            if _regular_file(path) and cache.sha256(path) == entry.get("sha256"):
+                return entry
+        except OSError:
+            pass
+        return None
+
+    def claim(self, run_id: str, shown: str, path: Path, sha: str) -> None:
+        entry = {"file": shown, "path": str(path.resolve()), "sha256": sha}
+        if self.data.get(run_id) != entry:
+            self.data[run_id] = entry
+            self.changed = True
+
+    def save(self) -> None:
+        if self.path is None:
+            return
+        if self.changed or not self.path.exists():
+            atomic_write_text(self.path, json.dumps(self.data, sort_keys=True, indent=0))
+        else:
+            touch(self.path)   # in use: kept by the cache pruning
+
+
 # --------------------------------------------------------------------------- one file
 
 def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
@@ -277,11 +338,16 @@ def _regular_file(path: Path) -> bool:
 
 
 def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestParams, *,
-                 cache_dir: str | Path | None = None) -> IngestSummary:
+                 cache_dir: str | Path | None = None, claim_run_ids: bool = True
+                 ) -> IngestSummary:
     """Ingest files and folders into `out_dir`; return the summary (see module docstring).
 
-    A bad file never stops the others: it gets a rejected row with the reason. A run_id that
-    an earlier file (in input order) already used is rejected. Run files in out_dir/runs that
+    A bad file never stops the others: it gets a rejected row with the reason. With
+    `cache_dir`, a run_id already analysed from another file that is still there with its
+    content (cache_dir/run-ids.json) is rejected ("already analysed from FILE"), whatever the
+    order; otherwise a run_id that an earlier file (in input order) already used is rejected.
+    `claim_run_ids=False` (the nightly warm-up, one file into a scratch folder) reads that
+    record but does not add to it. Run files in out_dir/runs that
     this ingest did not produce are removed, so the folder always matches the inventory.
     Raises OSError only if out_dir or cache_dir cannot be written.
     """
@@ -291,8 +357,10 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
     runs_dir.mkdir(parents=True, exist_ok=True)
     cache = _Cache(Path(cache_dir) if cache_dir is not None else None,
                    f"{params.fingerprint()}{code_fingerprint()}"[:24])
+    run_ids = _RunIds(Path(cache_dir) if cache_dir is not None else None)
     inputs, ignored, problems = find_inputs(paths)
     rows, seen, produced = [], {}, set()
+    claims: dict[str, tuple[str, Path, str]] = {}
     hits = 0
     for path in inputs:
         shown = str(path)
@@ -324,7 +392,12 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
         row["sha256"], row["size_bytes"] = sha, size
         run_id = row.get("run_id", "")
         if row["status"] != REJECTED:
-            if run_id in seen:
+            owner = run_ids.owner(run_id, cache)
+            if owner is not None and owner.get("sha256") != sha:
+                row.update(status=REJECTED, n_samples=0, recovered_fraction=0.0,
+                           reason=f"run_id {run_id!r} already analysed from {owner['file']}; "
+                                  "this file's data is not used (give it its own run_id)")
+            elif run_id in seen:
                 row.update(status=REJECTED, n_samples=0, recovered_fraction=0.0,
                            reason=f"run_id {run_id!r} is already used by {seen[run_id]}")
             else:
@@ -342,6 +415,8 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
                                       f"({exc.strerror or exc})")
                 else:
                     seen[run_id] = shown
+                    if sha:
+                        claims[run_id] = (shown, path, sha)
                     row["run_file"] = f"{RUNS_DIR}/{run_id}.parquet"
                     produced.add(dst.name)
         rows.append(row)
@@ -349,6 +424,10 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
         if stale.name not in produced:
             stale.unlink()
     cache.save()
+    if claim_run_ids:
+        for run_id, (shown, path, sha) in claims.items():
+            run_ids.claim(run_id, shown, path, sha)
+        run_ids.save()
     inventory = inventory_frame(rows)
     write_inventory(out_dir / INVENTORY_NAME, inventory)
     return IngestSummary(out_dir, inventory, ignored, hits, time.perf_counter() - t_start)

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import SchemaError
+from pipeline.formats import csvcells
 from pipeline.formats.atomic import atomic_write_bytes
 from pipeline.schema import RUN_METADATA_KEYS, Column
 
@@ -98,14 +99,14 @@ def write_inventory(path, df: pd.DataFrame) -> None:
     """Write the inventory as CSV (comma-separated, UTF-8) atomically."""
     validate_inventory(df, where=str(path))
     buf = io.StringIO()
-    df.to_csv(buf, index=False, lineterminator="\n")
+    csvcells.write_csv(buf, df, lineterminator="\n")   # spreadsheet-safe text cells
     atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
 
 
 def read_inventory(path) -> pd.DataFrame:
     """Read an inventory written by `write_inventory`, with the schema's dtypes; validate it."""
     dtypes = {c.name: ("string" if c.dtype == "str" else c.dtype) for c in INVENTORY_COLUMNS}
-    df = pd.read_csv(path, dtype=dtypes, keep_default_na=False,
+    df = csvcells.read_csv(path, dtype=dtypes, keep_default_na=False,
                      na_values={c.name: [""] for c in INVENTORY_COLUMNS if c.dtype != "str"})
     for c in INVENTORY_COLUMNS:
         if c.dtype == "str":
@@ -126,7 +127,7 @@ def read_inventory_table(ingest_dir) -> pd.DataFrame:
 
     path = Path(ingest_dir) / "inventory.csv"
     try:
-        inv = pd.read_csv(path, dtype=str, keep_default_na=False)
+        inv = csvcells.read_csv(path, dtype=str, keep_default_na=False)
     except FileNotFoundError:
         raise InputFileError(path, "no inventory (run `aircap ingest` first)") from None
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:

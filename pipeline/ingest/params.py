@@ -61,6 +61,12 @@ class IngestParams:
 
     def check(self, where: str) -> None:
         """Raise ParamsError naming the parameter if a value is out of its range."""
+        import math
+
+        for f in dataclasses.fields(self):   # .inf / .nan pass every comparison below
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ParamsError(f"{where}.{f.name}={value!r} must be a finite number")
         positive = ("position_limit_m", "max_abs_pressure_pa", "gap_factor")
         for name in positive:
             if not getattr(self, name) > 0:

@@ -25,15 +25,17 @@ Nothing here reads params.yaml; the paths and limits are passed in.
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import errno
 import os
+import re
 import shutil
 import stat
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from pipeline.formats.atomic import file_sha256
+from pipeline.formats.atomic import cut_name, file_sha256
 from pipeline.formats.mcap_read import MAGIC
 
 #: MCAP footer record (opcode 0x02, 8-byte length 20, 20 bytes) followed by the closing magic
@@ -98,25 +100,60 @@ def readiness(path: Path, now_s: float, min_age_s: float, footer_grace_s: float)
     return ""
 
 
+#: folder levels below the drop folder that are searched; a log deeper than this is rejected
+#: with its reason and left where it is (Python's recursive walks, dvc's hashing of raw/
+#: included, stop near 1 000 levels; the rigs' loggers write one or two)
+MAX_DEPTH = 32
+#: an mtime further in the future than this is a wrong clock, not a file being written
+CLOCK_SKEW_S = 300.0
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+
+
+def name_problem(name: str) -> str:
+    """'' if a drop entry's name can go into raw/ and every table, else why not.
+
+    Any name the file system allows reaches here (os.scandir): bytes that are not UTF-8
+    (os.fsdecode's surrogates) cannot be written to the UTF-8 inventory, and control
+    characters (newline, ESC, ...) would break log lines and spreadsheet rows, so those two
+    are rejected; every other name (CJK, spaces, quotes, a leading '-' or '=') is taken in.
+    """
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return ("its name is not valid UTF-8 (bytes "
+                f"{os.fsencode(name)!r}); rename it")
+    m = _CONTROL.search(name)
+    if m:
+        return f"its name holds the control character {m.group()!r}; rename it"
+    return ""
+
+
 def scan_drop(drop: Path, suffixes: tuple[str, ...]) -> tuple[list[Path], list[DropFile]]:
     """Candidate logs under `drop` (recursive, sorted) and the entries that are not.
 
     The second list holds the ignored entries (hidden names, other suffixes), the rejected
-    ones (symbolic links, FIFOs, sockets, devices: never opened) and the subfolders that
-    cannot be listed (unreadable; the rest is still scanned). Raises OSError if `drop`
-    itself cannot be listed.
+    ones (symbolic links, FIFOs, sockets, devices: never opened; names that are not UTF-8 or
+    hold control characters; folders deeper than MAX_DEPTH) and the subfolders that cannot be
+    listed (unreadable; the rest is still scanned). A loop over a stack, not recursion, so
+    any depth is fine. Raises OSError if `drop` itself cannot be listed.
     """
     if not drop.is_dir():
         raise FileNotFoundError(errno.ENOENT, "drop folder does not exist", str(drop))
     found: list[Path] = []
     others: list[DropFile] = []
     low = tuple(s.lower() for s in suffixes)
-    _scan(drop, low, suffixes, found, others, top=True)
+    stack: list[tuple[Path, int]] = [(drop, 0)]
+    while stack:
+        folder, depth = stack.pop()
+        subfolders = _scan(folder, depth, low, suffixes, found, others, top=depth == 0)
+        stack.extend(reversed([(d, depth + 1) for d in subfolders]))
+    found.sort(key=lambda q: q.relative_to(drop).parts)
     return found, others
 
 
-def _scan(folder: Path, low: tuple[str, ...], suffixes: tuple[str, ...], found: list[Path],
-          others: list[DropFile], top: bool = False) -> None:
+def _scan(folder: Path, depth: int, low: tuple[str, ...], suffixes: tuple[str, ...],
+          found: list[Path], others: list[DropFile], top: bool = False) -> list[Path]:
+    """One folder: its files into `found` / `others`; returns its subfolders to search."""
     try:
         with os.scandir(folder) as it:
             entries = sorted(it, key=lambda e: e.name)
@@ -125,7 +162,8 @@ def _scan(folder: Path, low: tuple[str, ...], suffixes: tuple[str, ...], found: 
             raise
         others.append(DropFile(str(folder), UNREADABLE,
                                f"folder cannot be listed: {exc.strerror or exc}"))
-        return
+        return []
+    subfolders = []
     for e in entries:
         p = Path(e.path)
         if e.name.startswith("."):
@@ -136,18 +174,33 @@ def _scan(folder: Path, low: tuple[str, ...], suffixes: tuple[str, ...], found: 
         except OSError as exc:
             others.append(DropFile(str(p), UNREADABLE, f"cannot read: {exc.strerror or exc}"))
             continue
+        bad_name = name_problem(e.name)
         if stat.S_ISLNK(st.st_mode):
             others.append(DropFile(str(p), REJECTED, "is a symbolic link: not followed; put "
                                                      "the file itself in the drop folder"))
         elif stat.S_ISDIR(st.st_mode):
-            _scan(p, low, suffixes, found, others)
+            if bad_name:
+                others.append(DropFile(str(p), REJECTED, f"folder left there: {bad_name}"))
+            elif depth + 1 > MAX_DEPTH:
+                others.append(DropFile(str(p), REJECTED,
+                                       f"folder more than {MAX_DEPTH} levels below the drop "
+                                       "folder: not searched, left there; move its logs up"))
+            else:
+                subfolders.append(p)
         elif not e.name.lower().endswith(low):
             others.append(DropFile(str(p), IGNORED, f"not one of {', '.join(suffixes)}"))
         elif not stat.S_ISREG(st.st_mode):
             others.append(DropFile(str(p), REJECTED, f"is not a regular file "
                                                      f"({_kind(st.st_mode)}): left there"))
+        elif bad_name:
+            others.append(DropFile(str(p), REJECTED, f"left there: {bad_name}"))
         else:
             found.append(p)
+    return subfolders
+
+
+def _span(seconds: float) -> str:
+    return f"{seconds / 86400:.1f} days" if seconds >= 86400 else f"{seconds:.0f} s"
 
 
 def _kind(mode: int) -> str:
@@ -194,8 +247,8 @@ def _copy_verified(src: Path, tmp: Path, sha: str) -> None:
 
 
 def _tmp_name(dst: Path) -> Path:
-    # the final name cut short: the temporary name must fit where the final one fits
-    return dst.parent / f"{TMP_PREFIX}{os.getpid()}-{dst.name[:100]}{TMP_SUFFIX}"
+    # the final name cut short, by bytes: the temporary name must fit where the final one fits
+    return dst.parent / f"{TMP_PREFIX}{os.getpid()}-{cut_name(dst.name, 100)}{TMP_SUFFIX}"
 
 
 def move_into(src: Path, dst: Path, sha: str) -> None:
@@ -252,8 +305,16 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
         dst = raw_dest / rel
         item = DropFile(str(src), WAITING)
         try:
+            ahead_s = src.stat().st_mtime - now_s
             why = readiness(src, now_s, min_age_s, footer_grace_s)
-            if why:
+            if ahead_s > CLOCK_SKEW_S:
+                item.action = REJECTED
+                stamp = dt.datetime.fromtimestamp(src.stat().st_mtime, dt.timezone.utc)
+                item.reason = (f"modified {_span(ahead_s)} in the future "
+                               f"({stamp:%Y-%m-%d %H:%M} UTC): the clock of whatever wrote it is wrong, so its "
+                               "age cannot tell whether it is still written; left there "
+                               "(`touch` it once it is complete)")
+            elif why:
                 item.reason = why
             else:
                 before = src.stat()
@@ -288,6 +349,14 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
             if exc.errno in (errno.ENOSPC, errno.EDQUOT):
                 raise DiskFullError(exc.errno, f"no space left moving {src} into {dst.parent}",
                                     str(dst.parent)) from None
+            if exc.errno == errno.ENAMETOOLONG:   # the drop file is fine; raw/ cannot hold it
+                item.action = REJECTED
+                item.reason = (f"its path in raw/ ({len(os.fsencode(str(dst)))} bytes) is too "
+                               "long for the file system; left there: move it up or rename it")
+                results.append(item)
+                if on_file is not None:
+                    on_file(item)
+                continue
             item.action = UNREADABLE
             item.reason = f"cannot read or move: {exc.strerror or exc}"
         results.append(item)

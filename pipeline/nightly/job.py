@@ -34,7 +34,9 @@ import pandas as pd
 
 from pipeline.cachedir import Pruned, prune_cache
 from pipeline.errors import AircapError, ParamsError
+from pipeline.formats import csvcells
 from pipeline.formats.atomic import atomic_open, atomic_write_text
+from pipeline.nightly import guard
 from pipeline.nightly import intake as ik
 from pipeline.nightly.dvcrun import run_dvc_repro, stage_names
 from pipeline.nightly.lock import JobLock, LockHeldError
@@ -80,7 +82,7 @@ def _prewarm_one(path: str, ingest_block: dict, cache_dir: str, work_root: str) 
 
     params = build(IngestParams, ingest_block, "ingest")
     with tempfile.TemporaryDirectory(prefix=PREWARM_PREFIX, dir=work_root) as out:
-        summary = ingest_paths([path], out, params, cache_dir=cache_dir)
+        summary = ingest_paths([path], out, params, cache_dir=cache_dir, claim_run_ids=False)
         row = summary.inventory.iloc[0]
         return path, str(row["status"]), str(row["reason"])
 
@@ -128,7 +130,7 @@ def clean_prewarm(cache_dir: Path) -> None:
 def _read_csv(path: Path) -> pd.DataFrame | None:
     """A table the pipeline wrote, or None if that stage has not produced it."""
     try:
-        return pd.read_csv(path, keep_default_na=True)
+        return csvcells.read_csv(path, keep_default_na=True)
     except FileNotFoundError:
         return None
     except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
@@ -242,7 +244,7 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         "schema": SCHEMA, "night": night, "started_at": now.isoformat(timespec="seconds"),
         "drop": str(drop), "project": str(project), "status": "failed", "exit_status": 2,
         "message": "", "counts": {}, "files": [], "waiting": [], "ignored": [],
-        "intake_problems": [], "dvc": {}, "headline": {}, "alarms": [],
+        "intake_problems": [], "repaired": [], "dvc": {}, "headline": {}, "alarms": [],
         "trends_csv": str(Path(np_.history_dir) / "trends.csv"),
         "synthetic_note": ("runs with source emulated or sim are SYNTHETIC (simulator), "
                            "not measurements"),
@@ -269,6 +271,19 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         _clean_atomic_leftovers(project, np_)
         if clear_stale_dvc_rwlock(project):
             progress.log("removed dvc's lock file left by a killed job's dvc (its processes are gone)")
+        # files a killed job (or its dvc) may have left cut: checked, repaired, said so
+        try:
+            repaired = guard.check_dvc_lock(project, history)
+            for name in ("ledger.json", "nights.json"):
+                repaired += guard.check_json(history / name, project)
+        except OSError as exc:
+            return fail(f"cannot check or repair dvc.lock and the history: {exc}")
+        for r in repaired:
+            progress.log(f"repaired {r['file']}: {r['problem']}: {r['action']}")
+        try:   # this job's repairs and those of killed jobs no finished night reported
+            summary["repaired"] = guard.record_repairs(history, repaired, night)
+        except OSError as exc:
+            return fail(f"cannot record the repairs in {history}: {exc}")
 
         # 3. intake
         try:
@@ -330,6 +345,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
                 return fail(f"{len(special)} entr(y/ies) under raw/ are not regular files or "
                             f"folders, and dvc would block hashing them (a FIFO waits for a "
                             f"writer forever); remove them: {', '.join(special[:5])}")
+            with contextlib.suppress(OSError):   # the copy a cut dvc.lock is restored from
+                guard.save_good_lock(project, history)
             names = stage_names(project)
             progress.step("dvc repro (stages)", len(names) or None)
             try:
@@ -354,6 +371,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
                 why = "disk full" if disk else ("timed out" if res.timed_out else "failed")
                 return fail(f"dvc repro {why} (exit {res.returncode}); last lines:\n"
                             f"{res.tail(8)}\nfull output: {log_path}")
+            with contextlib.suppress(OSError):
+                guard.save_good_lock(project, history)
 
             # The caches of the stages that ran (cache_root/<stage>): a stage that ran has just
             # used every entry the current data needs, so what it has not used for
@@ -393,6 +412,35 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
         with contextlib.suppress(OSError):
             write_json(project / np_.summary_json, summary)
         raise
+    except Exception as exc:  # a bug, not bad input: status 2 and the traceback in a log file
+        log = crash_log(history / "logs", night, exc)
+        summary["crash_log"] = log
+        return fail(f"internal error: {one_line(exc)} (a bug in aircap, not in the input; "
+                    f"traceback: {log})")
+
+
+def one_line(exc: BaseException, limit: int = 300) -> str:
+    """`Type: message` of an exception on one line, control characters escaped, cut."""
+    from pipeline.nightly.progress import printable
+
+    text = printable(f"{type(exc).__name__}: {exc}".replace("\n", " "))
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def crash_log(folder: Path, night: str, exc: BaseException) -> str:
+    """Write the traceback of `exc` to folder/<night>-<HHMMSS>-crash.log (atomically);
+    return its path, or a note that it could not be written (then it goes to stderr)."""
+    import sys
+    import traceback
+
+    text = "".join(traceback.format_exception(exc))
+    path = folder / f"{night}-{time.strftime('%H%M%S')}-{os.getpid()}-crash.log"
+    try:
+        atomic_write_text(path, text)
+        return str(path)
+    except OSError as err:
+        print(text, file=sys.stderr, end="")
+        return f"(not written: {err}; printed on stderr)"
 
 
 def _special_files(root: Path) -> list[str]:
@@ -439,7 +487,7 @@ def _known_content(project: Path, np_: NightlyParams) -> dict[str, str]:
         if f and (project / f).is_file():
             known[sha] = f
     try:
-        inv = pd.read_csv(project / np_.ingest_dir / "inventory.csv", dtype=str,
+        inv = csvcells.read_csv(project / np_.ingest_dir / "inventory.csv", dtype=str,
                           keep_default_na=False, usecols=["file", "sha256", "size_bytes"])
     except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
         return known
@@ -551,7 +599,7 @@ def compute_trends(tables: dict, params: dict, np_: NightlyParams) -> pd.DataFra
 def write_trends(path: Path, trends: pd.DataFrame) -> None:
     """Write the trend table as CSV atomically."""
     with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
-        trends.to_csv(fh, index=False)
+        csvcells.write_csv(fh, trends)
 
 
 def _report(project, params, np_, night, summary, paths, items, taken, ledger, ledger_path,
@@ -604,6 +652,9 @@ def _report(project, params, np_, night, summary, paths, items, taken, ledger, l
                    f"recovered")
     else:
         status, code, message = "ok", EXIT_OK, "all files analysed"
+    if counts["waiting"]:   # said in every case: a file that waits is not analysed yet
+        message += (f"; {counts['waiting']} file(s) waiting for the next night (still being "
+                    "written)")
     summary.update(status=status, exit_status=code, message=message, counts=counts,
                    files=files, alarms=alarms, headline=_headline(knee, trends, runs_k),
                    finished_at=dt.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -616,5 +667,6 @@ def _report(project, params, np_, night, summary, paths, items, taken, ledger, l
                   for f in files]})
     update_ledger(ledger_path, {f["sha256"]: {"night": night, "file": f["file"],
                                               "run_id": f["run_id"]} for f in files})
+    guard.mark_reported(project / np_.history_dir)
     progress.close()
     return NightResult(code, message, summary, paths)

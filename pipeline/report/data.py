@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.errors import AircapError
+from pipeline.formats import csvcells
 from pipeline.formats.parquet import read_run, read_run_meta
 
 
@@ -131,7 +132,7 @@ class _Reader:
         if not path.is_file():
             return Absent(f"{path} does not exist (run `{made_by}` first)")
         try:
-            df = pd.read_csv(path, keep_default_na=True)
+            df = csvcells.read_csv(path, keep_default_na=True)   # formula quotes off
         except pd.errors.EmptyDataError:
             return Absent(f"{path} is empty")
         except (OSError, UnicodeDecodeError, pd.errors.ParserError) as exc:

@@ -20,6 +20,7 @@ from typing import Any
 import pandas as pd
 
 from pipeline import executor
+from pipeline.formats import csvcells
 from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.knee import KneeParams, knee_table
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
@@ -157,7 +158,7 @@ def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -
     out_dir = Path(out_dir)
     for name, table in (("steps.csv", steps), ("knee.csv", knee)):
         with atomic_open(out_dir / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False)
+            csvcells.write_csv(fh, table)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

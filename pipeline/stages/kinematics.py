@@ -25,6 +25,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.formats import csvcells
 from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.kinematics import (RUN_COLUMNS, USED_SAMPLE_COLUMNS, KinematicsParams,
                                           RunKinematics, kinematics_for_run, kinematics_params)
@@ -204,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
         with atomic_open(out / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False)
+            csvcells.write_csv(fh, table)
     n_ok = len(runs) - n_problems
     print(f"aircap kinematics: {len(runs)} run(s), {n_ok} analysed, {n_problems} without "
           f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "

@@ -26,7 +26,7 @@ from pipeline import executor
 from pipeline.nightly.job import (EXIT_FAILED, compute_trends, read_tables, run_night,
                                   write_trends)
 from pipeline.nightly.params import nightly_params
-from pipeline.nightly.progress import Progress
+from pipeline.nightly.progress import Progress, printable
 from pipeline.params import apply_overrides, load_params
 
 __all__ = ["add_arguments", "run", "run_night"]
@@ -96,11 +96,14 @@ def run(args: argparse.Namespace) -> int:
               f"{s.get('seconds', 0):.1f} s -> {result.paths.get('summary', '')}",
               file=sys.stderr)
         for a in s.get("alarms", []):
-            print(f"  ALARM {a['source']}/{a['rig_id']} {a['quantity']} {a['condition']}: "
+            print(f"  ALARM {printable(a['source'])}/{printable(a['rig_id'])} {a['quantity']} "
+                  f"{printable(a['condition'])}: "
                   f"{a['value']:.4g} vs baseline {a['baseline']:.4g} "
                   f"({a['drift_rel']:+.1%}, limit {a['limit_rel']:.0%})", file=sys.stderr)
     stream = sys.stderr
     prefix = "aircap nightly: error: " if result.exit_status == EXIT_FAILED else \
         "aircap nightly: "
-    print(f"{prefix}{result.message}", file=stream)
+    # a message may quote file names and dvc's output: each line printed without controls
+    print(prefix + "\n".join(printable(line) for line in result.message.split("\n")),
+          file=stream)
     return result.exit_status

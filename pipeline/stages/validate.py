@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from pipeline import executor
+from pipeline.formats import csvcells
 from pipeline.analysis.kinematics import kinematics_params
 from pipeline.analysis.validate import ValidateParams, validation_report
 from pipeline.errors import InputFileError
@@ -64,7 +65,7 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1, allow_nan=False) + "\n")
     for name, table in plots.items():
         with atomic_open(out / "plots" / name, "w", encoding="utf-8", newline="") as fh:
-            table.to_csv(fh, index=False)
+            csvcells.write_csv(fh, table)
 
 
 def validation_memo(cache_dir: str | Path):
