@@ -340,3 +340,115 @@ def test_a_nonexistent_input_path_exits_2(tmp_path, capsys):
 
 
 import re  # noqa: E402  (used in the parametrized patterns above)
+
+
+# ------------------------------------------------------------------ issue 24
+
+@pytest.fixture
+def deep_cleanup():
+    """Remove the deep trees a test made, deepest first (pytest's rmtree recurses)."""
+    made: list[Path] = []
+    yield made
+    for top in made:
+        paths = []
+        path = str(top)
+        while os.path.isdir(path):
+            paths.append(path)
+            path += "/d"
+        for path in reversed(paths):
+            for name in os.listdir(path):
+                if not os.path.isdir(os.path.join(path, name)):
+                    os.unlink(os.path.join(path, name))
+            if path != str(top):
+                os.rmdir(path)
+
+
+def _deep(top: Path, levels: int) -> Path:
+    path = str(top)
+    os.makedirs(path, exist_ok=True)
+    for _ in range(levels):       # one level at a time: Path.mkdir(parents=True) recurses
+        path += "/d"
+        os.mkdir(path)
+    return Path(path)
+
+
+def test_a_tree_1100_levels_deep_is_walked_without_recursion(tmp_path, deep_cleanup):
+    """Item 2: `aircap ingest` on a 1 100-level tree raised RecursionError (exit 1, no
+    inventory); the walk is a loop now, and the deep log is read."""
+    raw = tmp_path / "raw"
+    deep_cleanup.append(raw)
+    deep = _deep(raw, 1100)
+    meta, cols = synthetic_run(1000, run_id="deep")
+    (deep / "deep.csv").write_text(_csv_text(meta, cols))
+    summary = ingest_paths([raw], tmp_path / "out", PARAMS)
+    assert summary.inventory["status"].tolist() == ["ok"]
+    assert summary.inventory["file"][0].endswith("/d/deep.csv")
+
+
+def test_a_folder_named_like_a_log_is_searched(tmp_path):
+    """Item 3: raw/dir.csv/inner.csv gave one rejected row for dir.csv ("is a directory")
+    and none for inner.csv; an empty folder named like a log is still one rejected row."""
+    raw = tmp_path / "raw"
+    (raw / "dir.csv" / "deeper.mcap").mkdir(parents=True)
+    meta, cols = synthetic_run(1000, run_id="inner")
+    (raw / "dir.csv" / "deeper.mcap" / "inner.csv").write_text(_csv_text(meta, cols))
+    (raw / "empty.mcap").mkdir()
+    rows = _by_file(ingest_paths([raw], tmp_path / "out", PARAMS))
+    assert set(rows) == {"inner.csv", "empty.mcap"}
+    assert rows["inner.csv"]["status"] == "ok"
+    assert rows["empty.mcap"]["reason"] == "is a directory, not a log file"
+
+
+def _run_file_id(out: Path, run_id: str) -> str:
+    from pipeline.formats.parquet import read_run_meta
+    return read_run_meta(out / "runs" / f"{run_id}.parquet")["operator"]
+
+
+@pytest.mark.parametrize("new_name", ["2026-12-20/a_first.csv", "2026-12-22/z_last.csv"])
+def test_a_run_id_already_analysed_keeps_its_data_whatever_the_order(tmp_path, new_name):
+    """Item 5: a new file reusing the run_id of an analysed one, sorting first, took over its
+    fit and the old run turned rejected. Now the new one is rejected, whatever the order."""
+    raw, out, cache = tmp_path / "raw", tmp_path / "out", tmp_path / "cache"
+    meta, cols = synthetic_run(1000, run_id="shared")
+    old = raw / "2026-12-20" / "m_old.csv"
+    old.parent.mkdir(parents=True)
+    old.write_text(_csv_text({**meta, "operator": "old"}, cols))
+    assert _by_file(ingest_paths([raw], out, PARAMS, cache_dir=cache))["m_old.csv"][
+        "status"] == "ok"
+    new = raw / new_name
+    new.parent.mkdir(parents=True, exist_ok=True)
+    new.write_text(_csv_text({**meta, "operator": "new"}, cols))
+    for _ in range(2):                 # and again: a later night does not flip it back
+        rows = _by_file(ingest_paths([raw], out, PARAMS, cache_dir=cache))
+        assert rows["m_old.csv"]["status"] == "ok"
+        assert rows[new.name]["status"] == "rejected"
+        assert rows[new.name]["reason"].startswith(
+            f"run_id 'shared' already analysed from {old}")
+        assert _run_file_id(out, "shared") == "old"
+    old.unlink()                       # the first file is gone: the other one may take over
+    rows = _by_file(ingest_paths([raw], out, PARAMS, cache_dir=cache))
+    assert rows[new.name]["status"] == "ok" and _run_file_id(out, "shared") == "new"
+
+
+def test_the_nightly_warm_up_does_not_claim_run_ids(tmp_path):
+    raw, cache = tmp_path / "raw", tmp_path / "cache"
+    raw.mkdir()
+    meta, cols = synthetic_run(1000, run_id="shared")
+    (raw / "b_old.csv").write_text(_csv_text({**meta, "operator": "old"}, cols))
+    ingest_paths([raw], tmp_path / "out", PARAMS, cache_dir=cache)
+    (raw / "a_new.csv").write_text(_csv_text({**meta, "operator": "new"}, cols))
+    ingest_paths([raw / "a_new.csv"], tmp_path / "warm", PARAMS, cache_dir=cache,
+                 claim_run_ids=False)
+    rows = _by_file(ingest_paths([raw], tmp_path / "out", PARAMS, cache_dir=cache))
+    assert rows["b_old.csv"]["status"] == "ok" and rows["a_new.csv"]["status"] == "rejected"
+
+
+def test_non_finite_ingest_parameters_exit_2_like_every_other_bad_value():
+    """Item 10: ingest.gap_factor: .inf was accepted."""
+    from pipeline.errors import ParamsError
+    from pipeline.params import build
+
+    for key in ("gap_factor", "position_limit_m", "max_abs_pressure_pa", "min_duration_s"):
+        for value in (float("inf"), float("nan")):
+            with pytest.raises(ParamsError, match=f"ingest.{key}=.* must be"):
+                build(IngestParams, {key: value}, "ingest")
