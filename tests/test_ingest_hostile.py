@@ -431,16 +431,18 @@ def test_a_run_id_already_analysed_keeps_its_data_whatever_the_order(tmp_path, n
 
 
 def test_the_nightly_warm_up_does_not_claim_run_ids(tmp_path):
+    """Two new files with one run_id: the first in input order wins, with or without the
+    warm-up having read the other one alone beforehand (it records no claim)."""
     raw, cache = tmp_path / "raw", tmp_path / "cache"
     raw.mkdir()
     meta, cols = synthetic_run(1000, run_id="shared")
-    (raw / "b_old.csv").write_text(_csv_text({**meta, "operator": "old"}, cols))
-    ingest_paths([raw], tmp_path / "out", PARAMS, cache_dir=cache)
-    (raw / "a_new.csv").write_text(_csv_text({**meta, "operator": "new"}, cols))
-    ingest_paths([raw / "a_new.csv"], tmp_path / "warm", PARAMS, cache_dir=cache,
+    (raw / "a_first.csv").write_text(_csv_text({**meta, "operator": "a"}, cols))
+    (raw / "z_last.csv").write_text(_csv_text({**meta, "operator": "z"}, cols))
+    ingest_paths([raw / "z_last.csv"], tmp_path / "warm", PARAMS, cache_dir=cache,
                  claim_run_ids=False)
     rows = _by_file(ingest_paths([raw], tmp_path / "out", PARAMS, cache_dir=cache))
-    assert rows["b_old.csv"]["status"] == "ok" and rows["a_new.csv"]["status"] == "rejected"
+    assert rows["a_first.csv"]["status"] == "ok" and rows["z_last.csv"]["status"] == "rejected"
+    assert "is already used by" in rows["z_last.csv"]["reason"]
 
 
 def test_non_finite_ingest_parameters_exit_2_like_every_other_bad_value():

@@ -75,6 +75,6 @@ def read_csv(path, **kwargs) -> pd.DataFrame:
     text cells again."""
     df = pd.read_csv(path, **kwargs)
     for col in df.columns:
-        if df[col].dtype == object:
+        if df[col].dtype == object or pd.api.types.is_string_dtype(df[col].dtype):
             df[col] = df[col].map(unquote_cell, na_action="ignore")
     return df
