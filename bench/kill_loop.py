@@ -91,6 +91,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=24)
     ap.add_argument("--max-delay", type=float, default=60.0)
     ap.add_argument("--per-night", type=int, default=2, help="new logs before each night")
+    ap.add_argument("--cut-lock", type=int, default=0, metavar="N",
+                    help="after N of the kills (seeded choice) also cut dvc.lock where DVC "
+                         "cannot load it, as a dvc killed in its in-place write does "
+                         "(issue 24 saw it once in 15 kills): the repair is then exercised")
     ap.add_argument("--dir", default="/tmp/aircap-kill-loop")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
@@ -106,6 +110,7 @@ def main(argv=None) -> int:
     head = subprocess.run(["git", "-C", str(proj), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True, check=True).stdout.strip()
     rng = random.Random(args.seed)
+    cut_after = set(rng.sample(range(args.kills), min(args.cut_lock, args.kills)))
     dropped: dict[str, str] = {}
     kills = []
     n_logs = 0
@@ -130,12 +135,20 @@ def main(argv=None) -> int:
         time.sleep(0.5)   # dvc got SIGTERM from the kernel (pdeathsig): let it die
         lock = proj / "dvc.lock"
         problem = lock_problem(lock.read_bytes()) if lock.exists() else "absent"
+        cut = None
+        if i in cut_after and lock.exists() and not problem:
+            data = lock.read_bytes()
+            cuts = [k for k in range(0, len(data), 13) if lock_problem(data[:k])]
+            cut = rng.choice(cuts)
+            lock.write_bytes(data[:cut])
         kills.append({"i": i, "delay_s": round(delay, 2), "killed": killed,
                       "exit": proc.returncode, "seconds": round(took, 1),
                       "dvc_lock_after": problem or "ok",
-                      "dvc_lock_bytes": lock.stat().st_size if lock.exists() else 0})
+                      "dvc_lock_bytes": lock.stat().st_size if lock.exists() else 0,
+                      "cut_to_bytes": cut})
         print(f"night {i:2d}: {'SIGKILL at' if killed else 'ended before'} {delay:5.1f} s "
-              f"(exit {proc.returncode}); dvc.lock after: {problem or 'loads'}", flush=True)
+              f"(exit {proc.returncode}); dvc.lock after: {problem or 'loads'}"
+              + (f"; then cut to {cut} bytes" if cut is not None else ""), flush=True)
 
     # the clean night
     with open(base / "night-clean.log", "w") as log:
@@ -172,9 +185,19 @@ def main(argv=None) -> int:
                                        and "up to date" in status.stdout)
     partial = [str(p) for top in ("processed", "reports") for p in (proj / top).rglob(".*.tmp")]
     checks["no_temporary_files_left"] = not partial
+    n_broken = sum(k["dvc_lock_after"] != "ok" or k["cut_to_bytes"] is not None for k in kills)
+    rep_path = proj / "processed/history/repairs.json"
+    all_repairs = json.loads(rep_path.read_text()) if rep_path.exists() else []
+    lock_repairs = [r for r in all_repairs if r["file"] == "dvc.lock"]
+    # each broken lock is repaired by the next job that gets as far as the check (a job
+    # killed before it leaves it to the one after), and every repair is in a finished
+    # night's nightly.json (all marked reported once the clean night finished)
+    checks["broken_locks_repaired_and_reported"] = (
+        (len(lock_repairs) >= 1 if n_broken else not lock_repairs)
+        and len(lock_repairs) <= n_broken and all(r.get("reported") for r in all_repairs))
     repairs = json.loads((proj / "processed/history/repairs.json").read_text()) \
         if (proj / "processed/history/repairs.json").exists() else []
-    result = {"head": head, "seed": args.seed, "kills": kills,
+    result = {"head": head, "seed": args.seed, "kills": kills, "n_lock_broken": n_broken,
               "n_killed": sum(k["killed"] for k in kills), "logs": len(dropped),
               "dvc_lock_left_broken": sum(k["dvc_lock_after"] != "ok" for k in kills),
               "repairs": repairs, "clean_night": {"exit": rc, "seconds": round(clean_s, 1),
@@ -186,8 +209,8 @@ def main(argv=None) -> int:
               "load_avg": os.getloadavg()}
     (base / "result.json").write_text(json.dumps(result, indent=1))
     print(f"\n{result['n_killed']} of {args.kills} nights killed; dvc.lock left in a form dvc "
-          f"cannot load after {result['dvc_lock_left_broken']} kill(s); {len(repairs)} "
-          f"repair(s) by the next jobs")
+          f"cannot load after {result['dvc_lock_left_broken']} kill(s), cut on purpose after "
+          f"{len(cut_after)}; {len(repairs)} repair(s) by the next jobs")
     print(f"clean night: exit {rc} in {clean_s:.0f} s, {summary['counts']}")
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'} {name}")
