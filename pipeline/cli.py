@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return EXIT_FAILED
-    from pipeline.nightly.progress import printable
+    from pipeline.formats.safetext import printable
 
     try:
         return int(args._run(args))

@@ -41,7 +41,7 @@ from pipeline.nightly import intake as ik
 from pipeline.nightly.dvcrun import run_dvc_repro, stage_names
 from pipeline.nightly.lock import JobLock, LockHeldError
 from pipeline.nightly.params import NightlyParams, nightly_params
-from pipeline.nightly.progress import Progress
+from pipeline.nightly.progress import Progress, printable
 from pipeline.nightly.summary import (SCHEMA, read_json, update_ledger, update_nights,
                                       write_json)
 from pipeline.nightly.trends import SYNTHETIC_SOURCES, trend_table
@@ -360,7 +360,8 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             stamp = time.strftime("%H%M%S")
             log_path = history / "logs" / f"{night}-{stamp}-dvc.log"
             with contextlib.suppress(OSError):
-                atomic_write_text(log_path, "\n".join(res.lines) + "\n")
+                atomic_write_text(log_path, "\n".join(printable(line) for line in res.lines)
+                                  + "\n")   # control characters of file names escaped
             summary["dvc"] = {"returncode": res.returncode, "stages_run": res.stages_run,
                               "stages_skipped": res.stages_skipped,
                               "seconds": round(res.seconds, 3),
@@ -369,8 +370,9 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
             if res.returncode != 0:
                 disk = any("No space left" in line for line in res.lines)
                 why = "disk full" if disk else ("timed out" if res.timed_out else "failed")
+                tail = "\n".join(printable(line) for line in res.lines[-8:])
                 return fail(f"dvc repro {why} (exit {res.returncode}); last lines:\n"
-                            f"{res.tail(8)}\nfull output: {log_path}")
+                            f"{tail}\nfull output: {log_path}")
             with contextlib.suppress(OSError):
                 guard.save_good_lock(project, history)
 
@@ -421,7 +423,7 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
 
 def one_line(exc: BaseException, limit: int = 300) -> str:
     """`Type: message` of an exception on one line, control characters escaped, cut."""
-    from pipeline.nightly.progress import printable
+    from pipeline.formats.safetext import printable
 
     text = printable(f"{type(exc).__name__}: {exc}".replace("\n", " "))
     return text if len(text) <= limit else text[:limit] + "..."

@@ -4,29 +4,14 @@ Nothing here decides anything; the job calls `step(name, total)` and `advance(te
 """
 from __future__ import annotations
 
-import re
 import shutil
 import sys
 import time
 from typing import TextIO
 
-#: C0 controls (newline, ESC, ...), DEL, C1 controls, and the lone surrogates that stand for
-#: undecodable bytes of a file name (os.fsdecode): never printed raw, so a file name cannot
-#: forge a log line or move the terminal's cursor
-_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\ud800-\udfff\u2028\u2029]")
+from pipeline.formats.safetext import printable
 
-
-def _escape(m: re.Match) -> str:
-    c = m.group()
-    if 0xDC80 <= ord(c) <= 0xDCFF:          # a byte that was not UTF-8 (surrogateescape)
-        return f"\\x{ord(c) - 0xDC00:02x}"
-    return f"\\x{ord(c):02x}" if ord(c) < 0x100 else f"\\u{ord(c):04x}"
-
-
-def printable(text: str) -> str:
-    """`text` with control characters and undecodable bytes written as \\xNN / \\uNNNN
-    (one line, nothing a terminal interprets). Everything else, CJK included, is kept."""
-    return _UNPRINTABLE.sub(_escape, str(text))
+__all__ = ["Progress", "printable"]
 
 
 class Progress:

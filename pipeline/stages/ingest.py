@@ -53,10 +53,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"aircap ingest: error: no .mcap or .csv files under {' '.join(args.paths)}",
               file=sys.stderr)
         return 2
+    from pipeline.formats.safetext import printable   # names may hold ESC, newlines
+
     for row in inv[inv["status"] != "ok"].itertuples():
-        print(f"{row.status}: {row.file}: {row.reason}", file=sys.stderr)
+        print(printable(f"{row.status}: {row.file}: {row.reason}"), file=sys.stderr)
     for item in summary.ignored:
-        print(f"ignored: {item}", file=sys.stderr)
+        print(printable(f"ignored: {item}"), file=sys.stderr)
     c = summary.counts
     print(f"aircap ingest: {len(inv)} file(s): {c['ok']} ok, {c['recovered']} recovered, "
           f"{c['rejected']} rejected; {summary.cache_hits} from cache; "
