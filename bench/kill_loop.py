@@ -138,8 +138,9 @@ def main(argv=None) -> int:
         cut = None
         if i in cut_after and lock.exists() and not problem:
             data = lock.read_bytes()
-            cuts = [k for k in range(0, len(data), 13) if lock_problem(data[:k])]
-            cut = rng.choice(cuts)
+            cut = rng.randrange(len(data))
+            while not lock_problem(data[:cut]):      # a few tries: most cuts are refused
+                cut = rng.randrange(len(data))
             lock.write_bytes(data[:cut])
         kills.append({"i": i, "delay_s": round(delay, 2), "killed": killed,
                       "exit": proc.returncode, "seconds": round(took, 1),

@@ -22,14 +22,18 @@ LOCK = (ROOT / "dvc.lock").read_bytes()
 
 
 def _cuts_dvc_cannot_load(n: int) -> list[int]:
-    """Offsets at which the project's dvc.lock, cut there, is refused (spread over it)."""
-    return [k for k in range(0, len(LOCK), 211) if guard.lock_problem(LOCK[:k])][:: 7][:n]
+    """n offsets, spread over the project's dvc.lock, that cut a `path:` key in two (a list
+    entry without its path: refused)."""
+    step = len(LOCK) // (n + 1)
+    out = [LOCK.index(b"- path:", k) + 4 for k in range(step, step * (n + 1), step)]
+    assert all(guard.lock_problem(LOCK[:k]) for k in out)
+    return out
 
 
 def test_the_shipped_lock_file_loads_and_cut_ones_mostly_do_not():
     assert guard.lock_problem(LOCK) == ""
     assert guard.lock_problem(b"") == "empty"
-    assert guard.lock_problem(LOCK[:16345]) or True   # the issue's cut: depends on the file
+    assert guard.lock_problem(LOCK[:len(LOCK) // 2] + b"\n  bad: [") != ""
     assert len(_cuts_dvc_cannot_load(5)) == 5
 
 

@@ -52,7 +52,7 @@ def lock_problem(text: str | bytes) -> str:
     if not text.strip():
         return "empty"
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         return f"not YAML ({' '.join(str(exc).split())[:200]})"
     if not isinstance(data, dict) or str(data.get("schema")) != "2.0":
