@@ -84,6 +84,7 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_a_cut_dvc_lock_and_seeded_kills_then_a_clean_night_finds_every_log_once(tmp_path):
     """The suite's kill loop: a night, dvc.lock cut where DVC cannot load it (without the
     guard every later night exits 2), two SIGKILLs at seeded random moments of nights with
