@@ -3,7 +3,9 @@
 `run_night(...)` is what `aircap nightly` calls. Order, and why it is safe to kill anywhere:
 
  1. take the lock (a second job stops here, status 2, having touched nothing);
- 2. stop leftovers of a killed job's dvc, remove its temporary copies in raw/;
+ 2. stop leftovers of a killed job's dvc, remove its temporary copies in raw/; check
+    dvc.lock (rewritten in place by dvc, so a kill can cut it) and the history files, and
+    restore what is broken (pipeline.nightly.guard), saying so in nightly.json;
  3. intake: ready drop files are moved (atomically, never overwriting) into
     raw/nightly/<night>/;
  4. warm-up: the new files are read in parallel worker processes into the ingest stage's
@@ -11,6 +13,8 @@
     stage finds them ready; a failure here only costs time;
  5. `dvc repro` (the same pipeline as a manual run; each stage writes atomically);
  6. trends and the summary from processed/, written atomically; the ledger last.
+Any unexpected exception ends the job with status 2, one line and the traceback in
+processed/history/logs (never Python's status 1, which means "some files rejected").
 A job killed before 6 leaves the ledger unchanged, so the next job reports the same runs as
 new and produces what an uninterrupted job would have.
 """
@@ -423,8 +427,6 @@ def _run_locked(project: Path, drop: Path, params: dict, np_: NightlyParams, nig
 
 def one_line(exc: BaseException, limit: int = 300) -> str:
     """`Type: message` of an exception on one line, control characters escaped, cut."""
-    from pipeline.formats.safetext import printable
-
     text = printable(f"{type(exc).__name__}: {exc}".replace("\n", " "))
     return text if len(text) <= limit else text[:limit] + "..."
 
