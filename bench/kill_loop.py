@@ -211,7 +211,8 @@ def main(argv=None) -> int:
     (base / "result.json").write_text(json.dumps(result, indent=1))
     print(f"\n{result['n_killed']} of {args.kills} nights killed; dvc.lock left in a form dvc "
           f"cannot load after {result['dvc_lock_left_broken']} kill(s), cut on purpose after "
-          f"{len(cut_after)}; {len(repairs)} repair(s) by the next jobs")
+          f"{sum(k['cut_to_bytes'] is not None for k in kills)} (a lock already broken is not "
+          f"cut again); {len(repairs)} repair(s) by the next jobs")
     print(f"clean night: exit {rc} in {clean_s:.0f} s, {summary['counts']}")
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'} {name}")
