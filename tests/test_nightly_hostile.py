@@ -16,6 +16,7 @@ import pytest
 from pipeline.nightly import intake as ik
 from pipeline.nightly.job import run_night
 from pipeline.params import load_params
+from test_ingest_hostile import _deep, deep_cleanup  # noqa: F401  (a fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 EMU = ROOT / "raw" / "emulated"
@@ -228,41 +229,12 @@ def test_a_fifo_put_into_raw_by_hand_fails_the_night_before_dvc_blocks_on_it(tmp
 
 # ---------------------------------------------------------------- issue 24: nights that survive
 
-@pytest.fixture
-def deep_cleanup():
-    """Remove the deep trees a test made, deepest first (pytest's rmtree recurses)."""
-    made: list[Path] = []
-    yield made
-    for top in made:
-        paths = []
-        path = str(top)
-        while os.path.isdir(path):
-            paths.append(path)
-            path += "/d"
-        for path in reversed(paths):
-            for name in os.listdir(path):
-                if not os.path.isdir(os.path.join(path, name)):
-                    os.unlink(os.path.join(path, name))
-            if path != str(top):
-                os.rmdir(path)
-
-
-def _deep_tree(top: Path, levels: int) -> Path:
-    """top/d/d/.../d, made one level at a time (Path.mkdir(parents=True) recurses)."""
-    path = str(top)
-    os.makedirs(path, exist_ok=True)
-    for _ in range(levels):
-        path += "/d"
-        os.mkdir(path)
-    return Path(path)
-
-
 def test_a_drop_tree_1100_levels_deep_is_scanned_without_recursion(tmp_path, deep_cleanup):
     """Item 2: 1 100 nested folders (a 2 200-character path) raised RecursionError; now the
     deep log is rejected with its reason and the shallow one taken in."""
     drop, dest = tmp_path / "drop", tmp_path / "raw"
     deep_cleanup.append(drop)
-    deep = _deep_tree(drop, 1100)
+    deep = _deep(drop, 1100)
     _put(CSV, deep / "deep.csv")
     _put(CSV, drop / "top.csv", CSV.read_bytes() + b"\n")
     got = _take(drop, dest)
