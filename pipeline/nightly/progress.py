@@ -9,6 +9,10 @@ import sys
 import time
 from typing import TextIO
 
+from pipeline.formats.safetext import printable
+
+__all__ = ["Progress", "printable"]
+
 
 class Progress:
     """Progress reporter. `bars=None` chooses bars when `stream` is a terminal."""
@@ -25,7 +29,7 @@ class Progress:
 
     def log(self, text: str) -> None:
         """One plain line (on a terminal printed above the bar)."""
-        line = f"aircap nightly: {text}"
+        line = f"aircap nightly: {printable(text)}"
         if self._bar is not None:
             self._bar.write(line, file=self.stream)
         else:
@@ -51,7 +55,7 @@ class Progress:
         self._done += n
         if self._bar is not None:
             if text:
-                self._bar.set_postfix_str(text[-60:], refresh=False)
+                self._bar.set_postfix_str(printable(text)[-60:], refresh=False)
             self._bar.update(n)
         else:
             total = self._total if self._total else "?"

@@ -20,6 +20,7 @@ from typing import Any
 import pandas as pd
 
 from pipeline import executor
+from pipeline.formats import csvcells
 from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.knee import KneeParams, knee_table
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
@@ -27,7 +28,6 @@ from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
-from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 STATUS_UNREADABLE = "unreadable"
@@ -158,7 +158,7 @@ def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -
     out_dir = Path(out_dir)
     for name, table in (("steps.csv", steps), ("knee.csv", knee)):
         with atomic_open(out_dir / name, "w", encoding="utf-8", newline="") as fh:
-            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csvcells.write_csv(fh, table)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

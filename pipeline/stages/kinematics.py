@@ -25,6 +25,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.formats import csvcells
 from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.kinematics import (RUN_COLUMNS, USED_SAMPLE_COLUMNS, KinematicsParams,
                                           RunKinematics, kinematics_for_run, kinematics_params)
@@ -36,7 +37,6 @@ from pipeline.formats.parquet import read_run
 from pipeline import executor
 from pipeline.params import add_params_argument, apply_overrides, load_params
 from pipeline.schema import check_run_id
-from pipeline.formats.precision import FLOAT_FORMAT, csv_ready
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 STROKE_CSV_COLUMNS = STROKE_COLUMNS + ("stick_slip_n", "stick_slip_s", "stall_event")
@@ -203,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
                         ("runs.csv", runs)):
         with atomic_open(out / name, "w", encoding="utf-8", newline="") as fh:
-            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csvcells.write_csv(fh, table)
     n_ok = len(runs) - n_problems
     print(f"aircap kinematics: {len(runs)} run(s), {n_ok} analysed, {n_problems} without "
           f"kinematics; {len(strokes)} strokes, {len(events)} stick-slip/stall events "

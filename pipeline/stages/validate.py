@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 
 from pipeline import executor
+from pipeline.formats import csvcells
 from pipeline.analysis.kinematics import kinematics_params
 from pipeline.analysis.validate import ValidateParams, validation_report
 from pipeline.errors import InputFileError
@@ -36,7 +37,7 @@ from pipeline.model.scenarios import scenario_specs
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
 from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
-from pipeline.formats.precision import FLOAT_FORMAT, csv_ready, round_json
+from pipeline.formats.precision import round_json
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 
@@ -66,7 +67,7 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
     atomic_write_text(out / "metrics.json", json.dumps(round_json(metrics), indent=1, allow_nan=False) + "\n")
     for name, table in plots.items():
         with atomic_open(out / "plots" / name, "w", encoding="utf-8", newline="") as fh:
-            csv_ready(table).to_csv(fh, index=False, float_format=FLOAT_FORMAT)
+            csvcells.write_csv(fh, table)
 
 
 def validation_memo(cache_dir: str | Path):
