@@ -10,8 +10,10 @@ from pipeline.errors import InputFileError
 from pipeline.formats.logrun import LogRun
 from pipeline.formats.mcap_read import MAGIC, McapLimits, read_mcap
 from pipeline.formats.plc_csv import read_plc_csv
+from pipeline.formats.profile import (PROFILE_FILE_NAME, REQUIRED_FIELDS, Profile, ProfileError,
+                                      merge_metadata, run_sidecar, sidecar_path)
 
-LOG_SUFFIXES = (".mcap", ".csv")
+LOG_SUFFIXES = (".mcap", ".csv", ".lvm")
 
 
 #: bytes read to recognize a file: the metadata block of a PLC export is free text (notes)
@@ -46,13 +48,34 @@ def sniff(head: bytes) -> str | None:
 
 
 def read_log(path: str | Path, *, threads: int = 2,
-             mcap_limits: McapLimits | None = None) -> LogRun:
+             mcap_limits: McapLimits | None = None, profile: Profile | None = None) -> LogRun:
     """Open `path` read-only, sniff its format and read it into a `LogRun`.
 
+    With a rig `profile` (pipeline.formats.profile) the file is read through it (a CSV
+    dialect, or MCAP topics and fields) instead. Run metadata from a sidecar
+    ``<log file name>.run.yaml`` beside the file fills what the log lacks (and the profile's
+    ``metadata`` what both lack); a sidecar that contradicts the log is an error.
+
     Raises InputFileError for a directory, a FIFO, socket or device (never opened for
-    reading: a FIFO would block), an unreadable or empty file, an unknown format, or
-    whatever the format's reader rejects.
+    reading: a FIFO would block), an unreadable or empty file, an unknown format (saying what
+    a profile would have to map), a bad sidecar, or whatever the format's reader rejects.
     """
+    run = _read(Path(path), threads, mcap_limits, profile)
+    try:
+        sidecar, _ = run_sidecar(Path(path))
+    except ProfileError as exc:
+        raise InputFileError(str(path), f"sidecar {exc.path}: {exc.key + ': ' if exc.key else ''}"
+                                        f"{exc.problem}") from None
+    if sidecar or profile is not None:
+        run.meta, notes = merge_metadata(str(path), run.meta, sidecar,
+                                         profile.metadata if profile else {},
+                                         sidecar_path(Path(path)).name)
+        run.notes.extend(notes)
+    return run
+
+
+def _read(path: Path, threads: int, mcap_limits: McapLimits | None,
+          profile: Profile | None) -> LogRun:
     path = Path(path)
     shown = str(path)
     if path.is_dir():
@@ -81,12 +104,58 @@ def read_log(path: str | Path, *, threads: int = 2,
         if size == 0:
             raise InputFileError(shown, "is empty (0 bytes)")
         kind = sniff(head)
+        if profile is not None:
+            return _read_profiled(fh, shown, head, kind, profile)
         if kind == "mcap":
             return read_mcap(fh, shown, threads=threads, limits=mcap_limits)
         if kind == "plc-csv":
             return read_plc_csv(fh, shown, threads=threads)
-        raise InputFileError(shown, "is neither MCAP (no MCAP magic) nor a PLC CSV export "
-                                    "(no 'Time [unit]' header row)")
+        raise InputFileError(shown, unknown_format_message(head))
+
+
+def _read_profiled(fh, shown: str, head: bytes, kind: str | None, profile: Profile) -> LogRun:
+    from pipeline.formats.dialects import read_profiled_csv
+    from pipeline.formats.topics import read_topics_mcap
+
+    try:
+        data = fh.read()
+    except OSError as exc:
+        raise InputFileError(shown, f"cannot be read ({exc.strerror})") from None
+    if profile.is_mcap:
+        if kind != "mcap":
+            raise InputFileError(shown, f"is not MCAP (no MCAP magic), but the profile "
+                                        f"{profile.path} has dialect {profile.dialect}")
+        return read_topics_mcap(data, shown, profile)
+    if kind == "mcap":
+        raise InputFileError(shown, f"is MCAP, but the profile {profile.path} has the text "
+                                    f"dialect {profile.dialect} (use dialect: ros2 or mcap)")
+    return read_profiled_csv(data, shown, profile)
+
+
+#: first lines of the exports of other tools -> the shipped dialect that reads them
+_DIALECT_HINTS = (
+    (re.compile(rb"^LabVIEW Measurement"), "labview-lvm"),
+    (re.compile(rb"^Name[;\t,][^\r\n]*\r?\nFile[;\t,]"), "twincat-scope"),
+    (re.compile(rb"^,(t_s|time_s|t_ms)\b|^(t_s|time_s),"), "pandas-csv"),
+)
+
+
+def unknown_format_message(head: bytes) -> str:
+    """Why a file is neither MCAP nor a PLC export, and what a rig profile must say to read
+    it: the first header row as read, the rig fields required, and the profile keys."""
+    text = head[3:] if head.startswith(b"\xef\xbb\xbf") else head
+    lines = text.split(b"\n")
+    first = next((ln for ln in lines if ln.strip() and not ln.startswith(b"#")), b"")
+    shown = first.rstrip(b"\r")[:160].decode("utf-8", "replace")
+    hint = next((name for pattern, name in _DIALECT_HINTS if pattern.search(text)), None)
+    dialect = f"dialect: {hint}" if hint else "dialect: csv (or a shipped dialect)"
+    return ("is neither MCAP (no MCAP magic) nor a PLC CSV export (no 'Time [unit]' header "
+            f"row; the first row as read: {shown!r}). Required: a time column and "
+            f"{', '.join(REQUIRED_FIELDS)} (p_r_pa optional; valve may be derived). To read it, "
+            f"write a rig profile ({PROFILE_FILE_NAME} in its folder, or --profile FILE) with "
+            f"{dialect}; time: {{name: ..., unit: ms}}; columns: {{x_m: {{name: ..., unit: mm}}, "
+            "p_a_pa: {name: ..., unit: bar, reference: gauge}, ..., valve: {name: ...} or "
+            "{derive: motion}} (docs/ingest.md, 'Your own exports')")
 
 
 def _kind(mode: int) -> str:

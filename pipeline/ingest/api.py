@@ -29,6 +29,7 @@ from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_text, file_sha256, place_file
 from pipeline.formats.parquet import (read_run, read_run_head, read_run_meta, read_run_span_s,
                                      write_run)
+from pipeline.formats.profile import Profile, ProfileError, folder_profile, resolve_profile, sidecar_path
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
 from pipeline.ingest.inventory import (inventory_frame, meta_fields, read_inventory,
@@ -215,8 +216,10 @@ class _Cache:
 
 # --------------------------------------------------------------------------- one file
 
-def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
-    """Read and check one file. Returns (row, meta, samples); meta/samples None if rejected.
+def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None,
+                profile: Profile | None = None):
+    """Read and check one file (through `profile` when given). Returns (row, meta, samples);
+    meta/samples None if rejected.
 
     Never raises for a bad file: the problem is in row['status'] and row['reason'].
     """
@@ -224,7 +227,8 @@ def ingest_file(path: Path, params: IngestParams, *, shown: str | None = None):
     row: dict = {"file": shown, "status": REJECTED, "format": "unknown",
                  "recovered_fraction": 0.0, "n_samples": 0}
     try:
-        run = read_log(path, threads=params.threads, mcap_limits=params.mcap_limits())
+        run = read_log(path, threads=params.threads, mcap_limits=params.mcap_limits(),
+                       profile=profile)
     except InputFileError as exc:
         row["reason"] = exc.problem
         return row, None, None
@@ -276,9 +280,54 @@ def _regular_file(path: Path) -> bool:
         return False
 
 
+class _Profiles:
+    """Which rig profile reads a file: the one given (``--profile``) for every file, else the
+    nearest ``aircap-profile.yaml`` in the file's folder or above it up to the folder given
+    as input. A folder profile that is not valid rejects the files under it (with the key)."""
+
+    def __init__(self, given: Profile | None, roots: list[Path]):
+        self.given = given
+        self.roots = [r for r in roots if r.is_dir()]
+        self.loaded: dict[Path, Profile | ProfileError] = {}
+
+    def for_file(self, path: Path) -> Profile | None:
+        if self.given is not None:
+            return self.given
+        root = next((r for r in sorted(self.roots, key=lambda r: -len(r.parts))
+                     if path.parts[:len(r.parts)] == r.parts), None)
+        found = folder_profile(path, root if root is not None else path.parent)
+        if found is None:
+            return None
+        if found not in self.loaded:
+            try:
+                self.loaded[found] = resolve_profile(found)
+            except ProfileError as exc:
+                self.loaded[found] = exc
+        result = self.loaded[found]
+        if isinstance(result, ProfileError):
+            raise result
+        return result
+
+
+def _input_key(sha: str, path: Path, profile: Profile | None) -> str:
+    """The cache key of a file: its sha256, combined with the profile that reads it and its
+    sidecar metadata file when there are any (both change what the file gives)."""
+    side = sidecar_path(path)
+    extra = profile.digest if profile is not None else ""
+    if side.is_file():
+        extra += file_sha256(side)
+    if not extra:
+        return sha
+    return hashlib.sha256(f"{sha}\0{extra}".encode()).hexdigest()
+
+
 def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestParams, *,
-                 cache_dir: str | Path | None = None) -> IngestSummary:
+                 cache_dir: str | Path | None = None,
+                 profile: Profile | None = None) -> IngestSummary:
     """Ingest files and folders into `out_dir`; return the summary (see module docstring).
+
+    `profile`: a rig profile that reads every file; without it, a file under an input folder
+    is read through the nearest ``aircap-profile.yaml`` in its folder or above (if any).
 
     A bad file never stops the others: it gets a rejected row with the reason. A run_id that
     an earlier file (in input order) already used is rejected. Run files in out_dir/runs that
@@ -292,6 +341,7 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
     cache = _Cache(Path(cache_dir) if cache_dir is not None else None,
                    f"{params.fingerprint()}{code_fingerprint()}"[:24])
     inputs, ignored, problems = find_inputs(paths)
+    profiles = _Profiles(profile, [Path(p) for p in paths])
     rows, seen, produced = [], {}, set()
     hits = 0
     for path in inputs:
@@ -303,11 +353,20 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
                          "recovered_fraction": 0.0, "n_samples": 0,
                          "reason": problems[shown], "sha256": "", "size_bytes": 0})
             continue
+        try:
+            file_profile = profiles.for_file(path)
+        except ProfileError as exc:
+            rows.append({"file": shown, "status": REJECTED, "format": "unknown",
+                         "recovered_fraction": 0.0, "n_samples": 0, "sha256": "",
+                         "size_bytes": 0, "reason": f"its folder profile is not valid: {exc}"})
+            continue
+        key = ""
         if _regular_file(path):
             try:
                 size = path.stat().st_size
                 sha = cache.sha256(path)
-                cached = cache.get(sha)
+                key = _input_key(sha, path, file_profile)
+                cached = cache.get(key)
             except OSError:
                 sha = ""  # unreadable: read_log reports it below
         if cached is not None:
@@ -316,11 +375,11 @@ def ingest_paths(paths: list[str | Path], out_dir: str | Path, params: IngestPar
             row["file"] = shown
             meta = samples = None
         else:
-            row, meta, samples = ingest_file(path, params, shown=shown)
+            row, meta, samples = ingest_file(path, params, shown=shown, profile=file_profile)
             src = None
-            if sha:
+            if sha and key:
                 cache_row = {k: v for k, v in row.items() if k != "file"}
-                src = cache.put(sha, cache_row, meta, samples)
+                src = cache.put(key, cache_row, meta, samples)
         row["sha256"], row["size_bytes"] = sha, size
         run_id = row.get("run_id", "")
         if row["status"] != REJECTED:

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ingest's content-hash cache folder (unchanged files are not re-read)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a parameter of any block, e.g. fit.knee.confidence=0.9")
+    from pipeline.stages.ingest import add_profile_argument
+    add_profile_argument(parser)
 
 
 def _kinematics(out_dir: Path, params_path: str, overrides: list[str]) -> int:
@@ -41,7 +43,7 @@ def _kinematics(out_dir: Path, params_path: str, overrides: list[str]) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.stages.fit import fit_ingest_dir, fit_params, write_tables
-    from pipeline.stages.ingest import IngestParams, ingest
+    from pipeline.stages.ingest import IngestParams, ingest, profile_from_args
     from pipeline.stages.kinematics import kinematics_params
     from pipeline.params import block, build
 
@@ -50,8 +52,11 @@ def run(args: argparse.Namespace) -> int:
     build(IngestParams, block(params, "ingest"), "ingest")
     kinematics_params(params)
     fp = fit_params(params)
+    profile, status = profile_from_args(args, "aircap analyze")
+    if status:
+        return EXIT_FAILED
     out = Path(args.out)
-    summary = ingest(args.paths, out, params, cache_dir=args.cache)
+    summary = ingest(args.paths, out, params, cache_dir=args.cache, profile=profile)
     if summary.inventory.empty:
         print(f"aircap analyze: error: no .mcap or .csv files under {' '.join(args.paths)}",
               file=sys.stderr)

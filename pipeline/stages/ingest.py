@@ -12,20 +12,42 @@ import os
 import sys
 
 from pipeline.ingest import IngestParams, IngestSummary, ingest_paths, load_runs
+from pipeline.formats.profile import ProfileError, resolve_profile, shipped_profiles
 from pipeline.params import block, build, load_params
 
 __all__ = ["add_arguments", "run", "ingest", "ingest_paths", "load_runs", "IngestParams"]
 
 
-def ingest(paths, out_dir, params: dict, *, cache_dir=None) -> IngestSummary:
+def ingest(paths, out_dir, params: dict, *, cache_dir=None, profile=None) -> IngestSummary:
     """Library entry for other commands (`aircap analyze`): ingest with params.yaml's block.
 
     params: the whole params.yaml mapping (its `ingest` block is used). Returns the
-    IngestSummary (inventory DataFrame, exit_status, run_paths()). Raises ParamsError for a
-    bad `ingest` block, OSError if out_dir cannot be written; bad input files never raise.
+    IngestSummary (inventory DataFrame, exit_status, run_paths()). `profile`: a rig profile
+    (pipeline.formats.profile.Profile, e.g. from `resolve_profile(NAME or FILE)`) that reads
+    every file. Raises ParamsError for a bad `ingest` block, OSError if out_dir cannot be
+    written; bad input files never raise.
     """
     return ingest_paths(paths, out_dir, build(IngestParams, block(params, "ingest"), "ingest"),
-                        cache_dir=cache_dir)
+                        cache_dir=cache_dir, profile=profile)
+
+
+def add_profile_argument(parser: argparse.ArgumentParser) -> None:
+    """--profile NAME|FILE (shared by `aircap ingest` and `aircap analyze`)."""
+    parser.add_argument("--profile", default=None, metavar="NAME|FILE",
+                        help="rig profile that reads every input: a shipped one ("
+                             + ", ".join(shipped_profiles()) + ") or a YAML file; without "
+                             "it, aircap-profile.yaml in a log's folder (or above) is used")
+
+
+def profile_from_args(args: argparse.Namespace, prog: str):
+    """The Profile named by --profile, or None; (None, 2) after printing why it is not valid."""
+    if getattr(args, "profile", None) is None:
+        return None, 0
+    try:
+        return resolve_profile(args.profile), 0
+    except ProfileError as exc:
+        print(f"{prog}: error: --profile: {exc}", file=sys.stderr)
+        return None, 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if files were rejected or partly recovered "
                              "(they are still listed in the inventory)")
+    add_profile_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,7 +70,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"aircap ingest: error: no such file or folder: {', '.join(missing)}",
               file=sys.stderr)
         return 2
-    summary = ingest(args.paths, args.out, load_params(args.params), cache_dir=args.cache)
+    profile, status = profile_from_args(args, "aircap ingest")
+    if status:
+        return status
+    summary = ingest(args.paths, args.out, load_params(args.params), cache_dir=args.cache,
+                     profile=profile)
     inv = summary.inventory
     if inv.empty:
         print(f"aircap ingest: error: no .mcap or .csv files under {' '.join(args.paths)}",
