@@ -493,6 +493,32 @@ class _SampleSink(_Sink):
                                      unexpected_field_behavior="ignore")
         self.layout = "mcap-sample"
 
+    def _check_fields(self, first: bytes, where: str) -> None:
+        """The first message must hold rig fields: one that holds none of them is another
+        logger's schema on the rig's topic (named, with its fields and the profile keys)."""
+        try:
+            msg = json.loads(first)
+        except ValueError:
+            return  # not JSON: said by the parse below
+        if not isinstance(msg, dict):
+            return
+        known = set(SIGNALS) | {"valve"}
+        found = sorted(msg)
+        unknown = [f for f in found if f not in known]
+        if not set(SIGNALS) & set(found) or ("x_m" not in msg and unknown):
+            raise InputFileError(self.w.path, f"sample message 0 ({where}) on "
+                                              f"{mcap_sample.CHANNEL_TOPIC} holds the fields "
+                                              f"{', '.join(found) or 'none'}: no x_m, and "
+                                              f"required are {', '.join(SIGNALS[:3])}, p_s_pa, "
+                                              "valve (p_r_pa optional). If they are the "
+                                              "rig's signals under other names, map them in a "
+                                              "rig profile: dialect: mcap; columns: {x_m: {topic:"
+                                              f" {mcap_sample.CHANNEL_TOPIC}, field: <name>, unit:"
+                                              " m}, p_a_pa: {..., unit: Pa, reference: absolute}"
+                                              ", ...} (docs/ingest.md, 'Your own exports')")
+        if unknown:
+            self.unknown_fields = unknown
+
     def add(self, records, logs: np.ndarray, starts: np.ndarray, stops: np.ndarray,
             where: str) -> None:
         if not logs.size:
@@ -503,6 +529,8 @@ class _SampleSink(_Sink):
             # JSON has no raw line breaks inside strings: outside them they are whitespace
             blob = b"\n".join(m.replace(b"\n", b" ").replace(b"\r", b" ") for m in batch)
         pa, pj = self.pa, self.pj
+        if self.k == 0:
+            self._check_fields(batch[0], where)
         try:
             table = pj.read_json(pa.py_buffer(blob), parse_options=self.parse,
                                  read_options=pj.ReadOptions(use_threads=False,
@@ -510,9 +538,11 @@ class _SampleSink(_Sink):
             if table.num_rows != len(batch):
                 raise ValueError(f"{table.num_rows} rows for {len(batch)} messages")
         except (pa.ArrowInvalid, ValueError) as exc:
-            raise InputFileError(self.w.path, f"sample message {_first_bad(batch) + self.k} "
-                                              f"({where}) is not a valid RigSample JSON object "
-                                              f"({exc})") from None
+            bad = _first_bad(batch)
+            raise InputFileError(self.w.path, f"sample message {bad + self.k} ({where}) is not "
+                                              "a valid RigSample JSON object ("
+                                              + (_field_problem(batch[bad]) or str(exc))
+                                              + ")") from None
         k = len(batch)
         self._grow(self.count + k)
         sl = slice(self.count, self.count + k)
@@ -535,11 +565,33 @@ class _SampleSink(_Sink):
 def _first_bad(batch: list[bytes]) -> int:
     for i, data in enumerate(batch):
         try:
-            if not isinstance(json.loads(data), dict):
+            if not isinstance(json.loads(data), dict) or _field_problem(data):
                 return i
         except ValueError:
             return i
     return 0
+
+
+def _field_problem(data: bytes) -> str | None:
+    """Which field of a sample message has a value of the wrong type (named, with the value);
+    None if every rig field is as the RigSample schema says (or the message is not an
+    object: that is said by the caller)."""
+    try:
+        msg = json.loads(data)
+    except ValueError:
+        return None
+    if not isinstance(msg, dict):
+        return None
+    for name in SIGNALS:
+        v = msg.get(name)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            return f"field {name!r} holds {v!r}, not a number"
+    v = msg.get("valve")
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
+        return (f"field 'valve' holds {v!r}: RigSample's valve is an integer, 0 or 1 (a valve "
+                "written as a number or boolean can be read through a rig profile: columns."
+                "valve: {topic: /rig/sample, field: valve})")
+    return None
 
 
 # --------------------------------------------------------------------------- the read
@@ -595,8 +647,17 @@ def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAUL
         if not w.channels and w.damage:
             raise InputFileError(path, "no readable channel records (" + "; ".join(w.damage)
                                  + ")")
+        listing = ", ".join(
+            f"{ch.topic} ({ch.message_encoding}, "
+            f"{w.schemas[ch.schema_id].name if ch.schema_id in w.schemas else 'no schema'})"
+            for ch in sorted(w.channels.values(), key=lambda c: c.topic)) or "none"
         raise InputFileError(path, f"no {rigblock.CHANNEL_TOPIC} or {mcap_sample.CHANNEL_TOPIC}"
-                                   f" channel (topics found: {topics or 'none'})")
+                                   f" channel (topics found: {listing}). To read other topics, "
+                                   "write a rig profile (dialect: ros2 for cdr, mcap for json/"
+                                   "protobuf) with columns: {x_m: {topic: ..., field: ..., "
+                                   "unit: m}, p_a_pa: {topic: ..., field: ..., unit: Pa, "
+                                   "reference: absolute}, ..., valve: {topic: ..., field: ...}} "
+                                   "(docs/ingest.md, 'Your own exports')")
     return _logrun(w, sink)
 
 
@@ -614,6 +675,9 @@ def _logrun(w: _Walk, sink: _Sink) -> LogRun:
     other = sorted({ch.topic for c, ch in w.channels.items() if c != sink.cid})
     if other:
         notes.append(f"other channels ignored: {', '.join(other)}")
+    if getattr(sink, "unknown_fields", None):
+        notes.append(f"fields of the first sample message that are not rig fields, ignored: "
+                     f"{', '.join(sink.unknown_fields)}")
     signals = {name: cols[name] for name in SIGNALS}
     if sink.layout == "mcap-sample" and w.channels[sink.cid].metadata.get(
             "pressure_reference") == "gauge":

@@ -199,8 +199,13 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
         names.append(col)
     missing = [HEADER_NAMES[c] for c in REQUIRED if c not in names]
     if missing:
-        raise InputFileError(path, f"header row: missing column(s) {', '.join(missing)} "
-                                   f"(found {header_text.strip()!r})")
+        keys = "; ".join(f"columns.{c}: {{name: ...}}" for c in REQUIRED if c not in names)
+        raise InputFileError(path, f"header row (line {header_line_no + 1}): missing column(s) "
+                                   f"{', '.join(missing)} (required: "
+                                   f"{', '.join(HEADER_NAMES[c] for c in REQUIRED)}; found "
+                                   f"{header_text.strip()!r}). If the columns are there under "
+                                   f"other names, map them in a rig profile: {keys} "
+                                   "(docs/ingest.md, 'Your own exports')")
     body_start = sum(len(line) + 1 for line in lines[:header_line_no + 1]) + (3 if bom else 0)
     decimal = "."
     if sep == ";" and data.find(b",", body_start) >= 0:

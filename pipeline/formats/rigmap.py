@@ -21,6 +21,9 @@ from pipeline.formats.profile import (PRESSURE_FIELDS, PROFILE_POSITION_UNITS,
 #: the valve derived from motion switches when the position has moved this fraction of the
 #: run's position range away from its last extreme (hysteresis against sensor noise)
 DERIVE_HYSTERESIS_FRACTION = 0.1
+#: ... and at the last sample before that within this fraction of the range of the extreme
+#: (where the motion began, not where the extreme's noise peaked)
+DERIVE_ONSET_FRACTION = 0.02
 DERIVED_VALVE_KEY = "valve_source"
 DERIVED_VALVE_VALUE = "derived-from-motion"
 
@@ -90,11 +93,12 @@ def valve_command(spec: ColumnSpec, values: np.ndarray, path: str) -> np.ndarray
 
 
 def derive_valve_from_motion(x_m: np.ndarray) -> np.ndarray:
-    """The command a run must have had, from its position: 1 (extend) from the last minimum
-    before the piston has risen by DERIVE_HYSTERESIS_FRACTION x the position range, 0
-    (retract) from the last maximum before it has fallen by as much. NaN positions keep the
-    state. The command switches at the extreme (where the motion began), not where the
-    hysteresis was crossed. Before the first motion the command is the opposite of it."""
+    """The command a run must have had, from its position: 1 (extend) once the piston has
+    risen by DERIVE_HYSTERESIS_FRACTION x the position range from its minimum, 0 (retract)
+    once it has fallen by as much from its maximum. NaN positions keep the state. The command
+    switches where the motion began, not where the
+    hysteresis was crossed: at the last sample within DERIVE_ONSET_FRACTION of the range of the
+    extreme. Before the first motion the command is the opposite of it."""
     x = np.asarray(x_m, dtype=np.float64)
     n = x.size
     cmd = np.zeros(n, np.int8)
@@ -105,6 +109,7 @@ def derive_valve_from_motion(x_m: np.ndarray) -> np.ndarray:
     if span <= 0:
         return cmd
     h = DERIVE_HYSTERESIS_FRACTION * span
+    band = DERIVE_ONSET_FRACTION * span
     state = None
     lo_i = hi_i = int(finite[0])
     switches: list[tuple[int, int]] = []
@@ -115,10 +120,10 @@ def derive_valve_from_motion(x_m: np.ndarray) -> np.ndarray:
         if xi > x[hi_i]:
             hi_i = i
         if state != 1 and xi - x[lo_i] > h:
-            switches.append((lo_i, 1))
+            switches.append((_onset(x, lo_i, i, x[lo_i] + band, below=True), 1))
             state, hi_i = 1, i
         elif state != 0 and x[hi_i] - xi > h:
-            switches.append((hi_i, 0))
+            switches.append((_onset(x, hi_i, i, x[hi_i] - band, below=False), 0))
             state, lo_i = 0, i
     if not switches:
         return cmd
@@ -126,6 +131,14 @@ def derive_valve_from_motion(x_m: np.ndarray) -> np.ndarray:
     for at, value in switches:
         cmd[at:] = value
     return cmd
+
+
+def _onset(x: np.ndarray, start: int, stop: int, level: float, *, below: bool) -> int:
+    """The last index in [start, stop] where x is still at or beyond `level` on the extreme's
+    side (NaN never is): where the motion away from the extreme began."""
+    seg = x[start:stop + 1]
+    near = np.flatnonzero(seg <= level if below else seg >= level)
+    return start + int(near[-1]) if near.size else start
 
 
 def join_on_time(base_t_ns: np.ndarray, t_ns: np.ndarray, values: np.ndarray,
