@@ -32,6 +32,7 @@ stages:
       - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
+      - pipeline/profiles
       - pipeline/params.py
       - pipeline/schema.py
       - pipeline/stages/__init__.py

@@ -353,6 +353,11 @@ def _index(records: bytes, w: _Walk):
 
 # --------------------------------------------------------------------------- layouts
 
+_FOREIGN = ("; another schema on the rig's topic is read through a rig profile naming its "
+            "fields (dialect: mcap or ros2; columns: {x_m: {topic: ..., field: ..., unit: m}, "
+            "...}; docs/ingest.md, 'Your own exports')")
+
+
 def _layout(w: _Walk, cid: int) -> "_BlockSink | _SampleSink":
     """The sink for the rig channel `cid`; raises InputFileError if its schema or encoding
     does not match."""
@@ -363,7 +368,7 @@ def _layout(w: _Walk, cid: int) -> "_BlockSink | _SampleSink":
         if ch.message_encoding != "protobuf" or name != rigblock.SCHEMA_NAME:
             raise InputFileError(w.path, f"channel {ch.topic} has message encoding "
                                          f"{ch.message_encoding!r} and schema {name!r}; "
-                                         f"expected protobuf {rigblock.SCHEMA_NAME}")
+                                         f"expected protobuf {rigblock.SCHEMA_NAME}{_FOREIGN}")
         try:
             numbers = rigblock.field_numbers(schema.data)
         except ValueError as exc:
@@ -372,7 +377,7 @@ def _layout(w: _Walk, cid: int) -> "_BlockSink | _SampleSink":
     if ch.message_encoding != "json" or name != mcap_sample.SCHEMA_NAME:
         raise InputFileError(w.path, f"channel {ch.topic} has message encoding "
                                      f"{ch.message_encoding!r} and schema {name!r}; expected "
-                                     f"json {mcap_sample.SCHEMA_NAME}")
+                                     f"json {mcap_sample.SCHEMA_NAME}{_FOREIGN}")
     reference = ch.metadata.get("pressure_reference", "")
     if reference not in mcap_sample.PRESSURE_REFERENCES:
         raise InputFileError(w.path, f"channel {ch.topic} has pressure_reference={reference!r};"
