@@ -60,7 +60,7 @@ def test_yaml_syntax_error_names_the_line():
 
 def test_shipped_profiles_load_by_name_and_a_user_profile_overrides_its_dialect():
     for name in shipped_profiles():
-        assert resolve_profile(name).dialect == name
+        assert resolve_profile(name).dialect == (name if name != "evazillen-friction" else "csv")
     prof = parse_profile("dialect: twincat-scope\ncsv: {decimal: ','}\n", "p.yaml")
     assert prof.csv.decimal == "," and prof.csv.time_per_channel   # the rest from the dialect
     ros = parse_profile("dialect: ros2\ncolumns:\n  p_b_pa: null\n  p_r_pa: {topic: /r, field: "

@@ -43,7 +43,7 @@ def ingested(tmp_path_factory):
 
 
 def test_every_shipped_profile_has_a_fixture():
-    assert set(shipped_profiles()) == set(DIALECTS) | {"ros2"}
+    assert set(shipped_profiles()) == set(DIALECTS) | {"ros2", "evazillen-friction"}
     for d in DIALECTS:
         assert (DATA / "dialects" / d / "aircap-profile.yaml").is_file()
 

@@ -67,8 +67,10 @@ def read_profiled_csv(data: bytes, path: str, profile: Profile) -> LogRun:
     header_text = lines[header_i]
     delimiter = d.delimiter or _guess_delimiter(header_text)
     header = [c.strip() for c in _cells(header_text, delimiter, d.quotechar)]
+    if not d.header:  # no header row: the columns are numbered, the data start here
+        header = [f"#{j + 1}" for j in range(len(header))]
     units = None
-    after = header_i + 1
+    after = header_i + (1 if d.header else 0)
     if d.units_row is not None:
         ui = header_i + d.units_row
         if ui >= len(lines):
@@ -90,9 +92,10 @@ def read_profiled_csv(data: bytes, path: str, profile: Profile) -> LogRun:
         index = {}
         for j, name in enumerate(header):
             index.setdefault(name, j)
-    where = f"header row (line {header_i + 1}) {_shown(header_text)}"
-    specs = dict(profile.columns)
-    time_spec = profile.time
+    where = (f"header row (line {header_i + 1}) {_shown(header_text)}" if d.header else
+             f"first data row (line {header_i + 1}; no header row) {_shown(header_text)}")
+    specs = {k: _numbered(v, index, d, path) for k, v in profile.columns.items()}
+    time_spec = _numbered(profile.time, index, d, path) if profile.time is not None else None
     if profile.auto_columns:
         auto_time, auto = auto_map(names)
         for k, v in auto.items():
@@ -103,7 +106,10 @@ def read_profiled_csv(data: bytes, path: str, profile: Profile) -> LogRun:
     message = missing_fields_message(probe, names, f"columns in the {where}")
     if message:
         raise InputFileError(path, message)
-    wanted = [s for s in specs.values() if s.derive is None]
+    wanted = [s for s in specs.values() if s.derive is None and not s.absent]
+    absent = [s.rig_field for s in specs.values() if s.absent]
+    if absent:
+        notes.append(f"no sensor for {', '.join(absent)} (profile: absent)")
     for s in wanted:
         if s.name not in index:
             raise InputFileError(path, f"columns.{s.rig_field}.name {s.name!r} is not in the "
@@ -203,6 +209,18 @@ def read_profiled_csv(data: bytes, path: str, profile: Profile) -> LogRun:
         join_base=profile.join_base)
     return build_logrun(path, run_profile, meta, channels, t_ns, t_absolute=t_absolute,
                         fmt=f"profile-{profile.dialect}", notes=notes)
+
+
+def _numbered(spec: ColumnSpec, index: dict[str, int], d, path: str) -> ColumnSpec:
+    """A spec that names its column by number (column: N) gets the label '#N' in `index`."""
+    if spec.column is None:
+        return spec
+    if d.time_per_channel:
+        raise InputFileError(path, f"columns.{spec.rig_field}.column: a dialect with a time "
+                                   "column per channel names its channels")
+    from dataclasses import replace
+    index[f"#{spec.column}"] = spec.column - 1
+    return replace(spec, name=f"#{spec.column}")
 
 
 def _with_unit(spec: ColumnSpec, unit_of: dict[str, str]) -> ColumnSpec:

@@ -45,10 +45,10 @@ _TOP_KEYS = {"dialect", "description", "csv", "time", "columns", "metadata", "jo
 _CSV_KEYS = {"delimiter", "decimal", "quotechar", "encoding", "comment", "header_row",
              "header_match", "units_row", "time_per_channel",
              "metadata_lines", "true_values", "false_values", "skip_after_header",
-             "end_marker"}
-_TIME_KEYS = {"name", "unit", "origin", "topic", "field"}
-_COLUMN_KEYS = {"name", "unit", "reference", "scale", "offset", "topic", "field",
-                "threshold", "derive", "invert"}
+             "end_marker", "header"}
+_TIME_KEYS = {"name", "column", "unit", "origin", "topic", "field"}
+_COLUMN_KEYS = {"name", "column", "unit", "reference", "scale", "offset", "topic", "field",
+                "threshold", "derive", "invert", "absent"}
 _JOIN_KEYS = {"tolerance_ms", "base"}
 
 
@@ -75,10 +75,14 @@ class ColumnSpec:
     threshold: float | None = None     # valve: analog above threshold = extend
     derive: str | None = None          # valve: "motion"
     invert: bool = False               # valve: 1 = retract in the source
+    column: int | None = None          # CSV: the column's number (1 = first) instead of name
+    absent: bool = False               # a pressure this rig has no sensor for (NaN)
 
     def source(self) -> str:
         if self.topic is not None:
             return f"{self.topic}:{self.field}"
+        if self.name is None and self.column is not None:
+            return f"column {self.column}"
         return str(self.name)
 
 
@@ -89,7 +93,8 @@ class CsvDialect:
     quotechar: str = '"'
     encoding: str = "utf-8"
     comment: str | None = "#"          # metadata 'key=value' lines start with it
-    header_row: int | None = None      # 0-based line of the header row
+    header: bool = True                # False: no header row; columns by number (column: N)
+    header_row: int | None = None      # 0-based line of the header row (of the data: no header)
     header_match: str | None = None    # or: the first line matching this regex
     units_row: int | None = None       # lines after the header row holding the units
     skip_after_header: int = 0         # further lines between the header (units) and data
@@ -253,6 +258,21 @@ def _column(rig_field: str, raw, where: str, key: str, mcap: bool) -> ColumnSpec
     for k in ("name", "topic", "field", "unit", "reference"):
         spec[k] = _str(spec[k], where, f"{key}.{k}")
     derive = _str(raw.get("derive"), where, f"{key}.derive")
+    column = raw.get("column")
+    if column is not None:
+        if mcap:
+            raise ProfileError(where, f"{key}.column", "an MCAP dialect names topic and field")
+        column = _int(column, where, f"{key}.column", lo=1)
+    absent = raw.get("absent", False)
+    if not isinstance(absent, bool):
+        raise ProfileError(where, f"{key}.absent", f"must be true or false, not {absent!r}")
+    if absent:
+        if rig_field not in PRESSURE_FIELDS:
+            raise ProfileError(where, f"{key}.absent", "only a pressure may be absent (no "
+                                                       "sensor); x_m and the valve are needed")
+        if set(raw) - {"absent"}:
+            raise ProfileError(where, key, "an absent field has no other keys")
+        return ColumnSpec(rig_field, absent=True)
     if derive is not None:
         if rig_field != "valve":
             raise ProfileError(where, f"{key}.derive", "only the valve can be derived")
@@ -261,8 +281,11 @@ def _column(rig_field: str, raw, where: str, key: str, mcap: bool) -> ColumnSpec
     elif mcap:
         if rig_field != "t_ns" and (spec["topic"] is None or spec["field"] is None):
             raise ProfileError(where, key, "needs 'topic' and 'field' (an MCAP dialect)")
-    elif spec["name"] is None and rig_field != "t_ns":
-        raise ProfileError(where, f"{key}.name", "missing: the column's header name")
+    elif spec["name"] is None and column is None and rig_field != "t_ns":
+        raise ProfileError(where, f"{key}.name", "missing: the column's header name (or "
+                                                 "column: N, its number)")
+    elif spec["name"] is not None and column is not None:
+        raise ProfileError(where, f"{key}.column", "give name or column, not both")
     table = _unit_table(rig_field)
     if spec["unit"] is not None:
         if table is None:
@@ -290,7 +313,7 @@ def _column(rig_field: str, raw, where: str, key: str, mcap: bool) -> ColumnSpec
     if not isinstance(invert, bool):
         raise ProfileError(where, f"{key}.invert", f"must be true or false, not {invert!r}")
     return ColumnSpec(rig_field, spec["name"], spec["topic"], spec["field"], spec["unit"],
-                      spec["reference"], scale, offset, threshold, derive, invert)
+                      spec["reference"], scale, offset, threshold, derive, invert, column)
 
 
 def _build(raw: dict, where: str, dialect: str, digest: str) -> Profile:
@@ -331,6 +354,10 @@ def _build(raw: dict, where: str, dialect: str, digest: str) -> Profile:
     for k in ("header_row", "units_row", "skip_after_header"):
         if k in csv_raw:
             kw[k] = _int(csv_raw[k], where, f"csv.{k}", lo=1 if k == "units_row" else 0)
+    if "header" in csv_raw:
+        if not isinstance(csv_raw["header"], bool):
+            raise ProfileError(where, "csv.header", "must be true or false")
+        kw["header"] = csv_raw["header"]
     if "time_per_channel" in csv_raw:
         if not isinstance(csv_raw["time_per_channel"], bool):
             raise ProfileError(where, "csv.time_per_channel", "must be true or false")
@@ -349,6 +376,9 @@ def _build(raw: dict, where: str, dialect: str, digest: str) -> Profile:
     if kw.get("delimiter") == kw.get("decimal", ".") == ",":
         raise ProfileError(where, "csv.decimal", "',' is also the delimiter")
     csv = CsvDialect(**kw)
+    if not csv.header and (csv.units_row is not None or csv.time_per_channel):
+        raise ProfileError(where, "csv.header", "without a header row there is no units row "
+                                                "or channel row")
 
     time_raw = raw.get("time")
     time = None
@@ -361,8 +391,9 @@ def _build(raw: dict, where: str, dialect: str, digest: str) -> Profile:
                                                      "the first sample) or as-written")
         time = _column("t_ns", {k: v for k, v in time_map.items() if k != "origin"},
                        where, "time", mcap)
-        if not mcap and not csv.time_per_channel and time.name is None:
-            raise ProfileError(where, "time.name", "missing: the time column's header name")
+        if not mcap and not csv.time_per_channel and time.name is None and time.column is None:
+            raise ProfileError(where, "time.name", "missing: the time column's header name "
+                                                   "(or column: N)")
         if time.unit is None and not mcap and csv.units_row is None and not csv.time_per_channel:
             raise ProfileError(where, "time.unit", "missing: the unit of the time column "
                                                    f"({', '.join(PROFILE_TIME_UNITS)}, iso)")

@@ -68,10 +68,18 @@ def read_log(path: str | Path, *, threads: int = 2,
                                         f"{exc.problem}") from None
     if sidecar or profile is not None:
         run.meta, notes = merge_metadata(str(path), run.meta, sidecar,
-                                         profile.metadata if profile else {},
+                                         _profile_metadata(profile, Path(path)),
                                          sidecar_path(Path(path)).name)
         run.notes.extend(notes)
     return run
+
+
+def _profile_metadata(profile: Profile | None, path: Path) -> dict[str, str]:
+    """The profile's run metadata for one log; ``{stem}`` stands for the log's file name
+    without its suffix (a run_id per file: ``run_id: "lab_{stem}"``)."""
+    if profile is None:
+        return {}
+    return {k: v.replace("{stem}", path.stem) for k, v in profile.metadata.items()}
 
 
 def _read(path: Path, threads: int, mcap_limits: McapLimits | None,

@@ -115,7 +115,7 @@ def read_topics_mcap(data: bytes, path: str, profile: Profile) -> LogRun:
     from mcap.stream_reader import StreamReader
 
     msg = missing_fields_message(profile, [], "topics")
-    specs = [s for s in profile.columns.values() if s.derive is None]
+    specs = [s for s in profile.columns.values() if s.derive is None and not s.absent]
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     meta: dict[str, str] = {}
