@@ -157,3 +157,12 @@ def test_unknown_export_says_what_a_profile_must_map(tmp_path):
         assert "aircap-profile.yaml" in reason
     tia = inv[inv["file"].str.endswith("cyl_trace.csv")]["reason"].iloc[0]
     assert '"DB_Cyl"".rPosition' in tia
+
+
+@pytest.mark.parametrize("dialect, name", [("labview-lvm", "cyl.lvm"),
+                                           ("twincat-scope", "cyl_scope.csv"),
+                                           ("pandas-csv", "cyl_pandas.csv")])
+def test_unknown_export_names_the_dialect_its_first_lines_give_away(tmp_path, dialect, name):
+    shutil.copy(DATA / "dialects" / dialect / name, tmp_path / name)
+    row = ingest_paths([tmp_path], tmp_path / "out", IngestParams()).inventory.iloc[0]
+    assert row["status"] == "rejected" and f"dialect: {dialect};" in row["reason"]

@@ -23,7 +23,7 @@ INVENTORY_COLUMNS: tuple[Column, ...] = (
     Column("experiment", "str", "", "cyclic | step"),
     Column("exhaust", "str", "", "atmosphere | reservoir"),
     Column("n_samples", "int64", "1", "samples in the normalized table (0 if rejected early)"),
-    Column("format", "str", "", "mcap-block | mcap-sample | plc-csv | unknown"),
+    Column("format", "str", "", "mcap-block | mcap-sample | plc-csv | profile-<dialect> | unknown"),
     Column("sha256", "str", "", "sha256 of the input file's bytes"),
     Column("size_bytes", "int64", "B", "input file size"),
     Column("t0_ns", "Int64", "ns", "first sample, ns since the epoch (MCAP; empty for CSV)"),
