@@ -192,3 +192,31 @@ def test_plc_csv_with_a_missing_column_names_the_profile_key(tmp_path):
     row = ingest_paths([path], tmp_path / "o", IngestParams()).inventory.iloc[0]
     assert "missing column(s) pA" in row["reason"]
     assert "columns.p_a_pa: {name: ...}" in row["reason"]
+
+
+@pytest.mark.parametrize("with_profile", [True, False])
+def test_p_atm_from_the_sidecar_converts_gauge_pressures(tmp_path, with_profile):
+    """A gauge export whose ambient pressure is in the sidecar: the pressures are made
+    absolute with it (profile read and a plain PLC export alike)."""
+    if with_profile:
+        log = _tia_copy(tmp_path / "raw")
+    else:
+        log = tmp_path / "raw" / "plc.csv"
+        log.parent.mkdir()
+        log.write_text((ROOT / "raw/emulated/emu-01_20261212T0322_step_ps5_pr0.csv").read_text()
+                       .replace("# p_atm_pa=101325\n", ""))
+    side = log.with_name(log.name + ".run.yaml")
+    base = yaml.safe_load(side.read_text()) if side.is_file() else {}
+    base.pop("p_atm_pa", None)
+    side.write_text(yaml.safe_dump(base))
+    o1 = ingest_paths([tmp_path / "raw"], tmp_path / "o1", IngestParams())
+    side.write_text(yaml.safe_dump({**base, "p_atm_pa": 95000}))
+    o2 = ingest_paths([tmp_path / "raw"], tmp_path / "o2", IngestParams())
+    from pipeline.formats.parquet import read_run
+    r1, r2 = o1.inventory.iloc[0], o2.inventory.iloc[0]
+    assert r1["status"] != "rejected" and r2["status"] != "rejected", (r1["reason"], r2["reason"])
+    _, s1 = read_run(tmp_path / "o1" / r1["run_file"])
+    _, s2 = read_run(tmp_path / "o2" / r2["run_file"])
+    for p in ("p_a_pa", "p_b_pa", "p_s_pa"):
+        assert (s1[p] - s2[p]).abs().max() == pytest.approx(101325.0 - 95000.0, abs=1e-6)
+    assert "made absolute with p_atm_pa=95000" in r2["notes"]

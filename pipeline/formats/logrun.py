@@ -32,6 +32,8 @@ class LogRun:
     damage : one line per damaged or missing part of the file that was skipped.
     samples_lost_estimate : samples estimated to be in the damaged parts (0 if none).
     notes : other remarks from the reader (unknown channels, extra fields, ...).
+    gauge_fields : the signals the file held as gauge, made absolute with `gauge_p_atm_pa`
+        (so that a p_atm_pa from a sidecar or profile can be applied after the read).
     """
 
     format: str
@@ -43,6 +45,8 @@ class LogRun:
     damage: list[str] = field(default_factory=list)
     samples_lost_estimate: int = 0
     notes: list[str] = field(default_factory=list)
+    gauge_fields: tuple[str, ...] = ()
+    gauge_p_atm_pa: float | None = None
 
     @property
     def n_samples(self) -> int:

@@ -690,10 +690,13 @@ def _logrun(w: _Walk, sink: _Sink) -> LogRun:
         for name in mcap_sample.PRESSURE_FIELDS:
             signals[name] = signals[name] + p_atm
         notes.append(f"gauge pressures converted with p_atm_pa={p_atm:g}")
+        gauge = (tuple(mcap_sample.PRESSURE_FIELDS), p_atm)
+    else:
+        gauge = ((), None)
     return LogRun(format=sink.layout, meta=meta, t_ns=cols["t_ns"], t_absolute=True,
                   signals=signals, valve=cols["valve"], damage=w.damage,
                   samples_lost_estimate=_lost_samples(w, n, sink),
-                  notes=notes)
+                  notes=notes, gauge_fields=gauge[0], gauge_p_atm_pa=gauge[1])
 
 
 def _lost_samples(w: _Walk, n: int, sink: _Sink) -> int:

@@ -226,7 +226,9 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
     signals = {col: arrays[col] if col in arrays else np.full(n, np.nan) for col in SIGNALS}
     return LogRun(format="plc-csv", meta=meta, t_ns=arrays["t_ns"], t_absolute=False,
                   signals=signals, valve=arrays["valve"],
-                  notes=notes, damage=damage, samples_lost_estimate=len(damage))
+                  notes=notes, damage=damage, samples_lost_estimate=len(damage),
+                  gauge_fields=tuple(c for c in PRESSURE_COLUMNS if c in arrays),
+                  gauge_p_atm_pa=p_atm)
 
 
 def _contents(stream: BinaryIO):

@@ -259,5 +259,6 @@ def build_logrun(path: str, profile: Profile, meta: dict[str, str], channels: di
     else:
         valve = valve_command(vspec, values["valve"], path)
         meta.setdefault(DERIVED_VALVE_KEY, "measured")
+    gauge = tuple(n for n in SIGNALS if n in channels and channels[n].spec.reference == "gauge")
     return LogRun(fmt, meta, np.asarray(t_ns, dtype=np.int64), t_absolute, signals, valve,
-                  notes=notes)
+                  notes=notes, gauge_fields=gauge, gauge_p_atm_pa=p_atm_pa if gauge else None)

@@ -7,7 +7,7 @@ import stat
 from pathlib import Path
 
 from pipeline.errors import InputFileError
-from pipeline.formats.logrun import LogRun
+from pipeline.formats.logrun import LogRun, p_atm_from_meta
 from pipeline.formats.mcap_read import MAGIC, McapLimits, read_mcap
 from pipeline.formats.plc_csv import read_plc_csv
 from pipeline.formats.profile import (PROFILE_FILE_NAME, REQUIRED_FIELDS, Profile, ProfileError,
@@ -71,6 +71,13 @@ def read_log(path: str | Path, *, threads: int = 2,
                                          _profile_metadata(profile, Path(path)),
                                          sidecar_path(Path(path)).name)
         run.notes.extend(notes)
+        p_atm = p_atm_from_meta(run.meta, str(path))
+        if run.gauge_fields and p_atm != run.gauge_p_atm_pa:  # p_atm_pa from beside the log
+            for name in run.gauge_fields:
+                run.signals[name] = run.signals[name] + (p_atm - run.gauge_p_atm_pa)
+            run.notes.append(f"gauge pressures ({', '.join(run.gauge_fields)}) made absolute "
+                             f"with p_atm_pa={p_atm:g} from the sidecar or profile")
+            run.gauge_p_atm_pa = p_atm
     return run
 
 

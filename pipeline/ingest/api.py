@@ -29,7 +29,8 @@ from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_text, file_sha256, place_file
 from pipeline.formats.parquet import (read_run, read_run_head, read_run_meta, read_run_span_s,
                                      write_run)
-from pipeline.formats.profile import Profile, ProfileError, folder_profile, resolve_profile, sidecar_path
+from pipeline.formats.profile import (PROFILE_FILE_NAME, SIDECAR_SUFFIX, Profile, ProfileError,
+                                      folder_profile, resolve_profile, sidecar_path)
 from pipeline.formats.sniff import LOG_SUFFIXES, read_log
 from pipeline.ingest.checks import OK, RECOVERED, REJECTED, normalize
 from pipeline.ingest.inventory import (inventory_frame, meta_fields, read_inventory,
@@ -124,8 +125,11 @@ def _walk(folder: Path, found: list[Path], ignored: list[str], problems: dict[st
             found.append(full)  # a file, or a directory named like a log (rejected as such)
         elif is_dir:
             _walk(full, found, ignored, problems, seen)
+        elif e.name == PROFILE_FILE_NAME or e.name.endswith(SIDECAR_SUFFIX):
+            ignored.append(f"{full} (read with the logs: "
+                           f"{'rig profile' if e.name == PROFILE_FILE_NAME else 'sidecar metadata'})")
         else:
-            ignored.append(f"{full} (not .mcap/.csv)")
+            ignored.append(f"{full} (not .mcap/.csv/.lvm)")
 
 
 def code_fingerprint() -> str:
