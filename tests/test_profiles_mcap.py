@@ -111,6 +111,10 @@ def test_ros2_join_tolerance_is_applied(tmp_path, source):
     assert any("have no value within join.tolerance_ms=1.0" in n for n in run.notes)
     run = read_log(bag, profile=parse_profile("dialect: ros2\njoin: {tolerance_ms: 3}\n", "p"))
     np.testing.assert_allclose(run.signals["p_a_pa"], sig["p_a_pa"], atol=1e-9)
+    # the messages' own header stamps (equal for all topics here) instead of the log times
+    run = read_log(bag, profile=parse_profile("dialect: ros2\ntime: {field: header.stamp}\n"
+                                              "join: {tolerance_ms: 0}\n", "p"))
+    np.testing.assert_allclose(run.signals["p_a_pa"], sig["p_a_pa"], atol=1e-9)
 
 
 def test_join_on_time_nearest_within_tolerance():

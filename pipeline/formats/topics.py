@@ -6,7 +6,8 @@ Each rig field names a topic and a field path (``position[0]``, ``fluid_pressure
 `mcap_ros2.decoder` (mcap-ros2-support, from the message definitions in the file), protobuf by
 `mcap_protobuf.decoder` (from the file's FileDescriptorSet), JSON by `json`. A field that
 holds a list per message (a block of samples, like aircap.RigBlock on another topic) gives one
-sample per element, with the times from the profile's ``time.field`` on that topic. Signals on
+sample per element, with the times from the profile's ``time.field`` on that topic (a topic
+whose messages lack that field keeps its log times, noted). Signals on
 separate topics are joined on log time (pipeline.formats.rigmap.join_on_time; the valve holds
 its last command).
 
@@ -92,6 +93,14 @@ def _get(obj, parts, shown: str, path: str, topic: str):
     return cur
 
 
+def _has(obj, parts) -> bool:
+    try:
+        _get(obj, parts, "", "", "")
+    except (KeyError, InputFileError):
+        return False
+    return True
+
+
 def _number(value, shown: str, topic: str, k: int, path: str) -> float:
     if isinstance(value, bool):
         return 1.0 if value else 0.0
@@ -171,13 +180,21 @@ def read_topics_mcap(data: bytes, path: str, profile: Profile) -> LogRun:
         decoded[topic] = (logs, objs)
     out: dict[str, Channel] = {}
     time_field = profile.time.field if profile.time is not None else None
+    notes: list[str] = []
     for s in specs:
         logs, objs = decoded[s.topic]
-        out[s.rig_field] = _channel(s, logs, objs, time_field, path)
+        field = time_field
+        if field is not None and not _has(objs[0], _parse_path(field, path, "time.field")):
+            note = (f"topic {s.topic} has no {field!r} (time.field): its log times are used")
+            if note not in notes:
+                notes.append(note)
+            field = None
+        out[s.rig_field] = _channel(s, logs, objs, field, path)
     if "valve" in profile.columns and profile.columns["valve"].derive is not None:
         out["valve"] = Channel(profile.columns["valve"], np.zeros(0))
     other = sorted(set(by_topic) - wanted_topics)
-    notes = [f"topics not mapped by the profile ignored: {', '.join(other)}"] if other else []
+    if other:
+        notes.append(f"topics not mapped by the profile ignored: {', '.join(other)}")
     return build_logrun(path, profile, meta, out, None, t_absolute=True,
                         fmt=f"profile-{profile.dialect}", notes=notes)
 
