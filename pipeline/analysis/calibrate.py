@@ -553,13 +553,14 @@ def fixed_order_lm(fcn, u0: np.ndarray, *, diff_step: float, xtol: float,
     call, so the path is the same on every machine once fcn is (the simulator's dopri5 kernel
     is). A knob at a bound whose gradient points outward is held there. Converged (success)
     when a step would move no knob by more than xtol (a fraction of its range); stops
-    unconverged at max_nfev evaluations.
+    unconverged before an iteration (a Jacobian and a trial step) would pass max_nfev
+    evaluations (every call of fcn counts, the Jacobian's too).
     """
     k = u0.size
     u = np.minimum(np.maximum(np.asarray(u0, float), 0.0), 1.0)
     r = fcn(u)
     nfev, cost, lam = 1, fsum_dot(r, r), 1e-3
-    while nfev < max_nfev:
+    while nfev + k < max_nfev:        # room for a Jacobian and one trial step
         jac = np.zeros((r.size, k))
         for j in range(k):
             up = u.copy()
