@@ -75,6 +75,8 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
       - pipeline/cachedir.py
@@ -109,6 +111,8 @@ stages:
       - pipeline/analysis/calibrate.py
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py
@@ -152,6 +156,8 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/rounding.py
       - pipeline/cachedir.py
       - pipeline/errors.py
       - pipeline/memtune.py
@@ -197,6 +203,8 @@ stages:
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py

@@ -87,6 +87,11 @@ fit:
     test_alpha: 0.05         # knee-existence (sup-F) test level
     null_draws: 999          # Monte Carlo draws of the test's null
     seed: 20261213
+    # C_re(s) at these acceptable slowdowns s (knee_slowdown.csv); rise_fraction above is the
+    # primary s, the C_re of knee.csv and of the report (issue 25, docs/fits.md)
+    slowdowns: [0.02, 0.05, 0.10, 0.20]
+    max_interp_c_re: 0.01    # interpolation part of the C_re interval above +-0.01 (C_re is
+                             #   printed to two decimals): design too coarse, levels to add named
   kappa: 1.4                 # heat capacity ratio for C_r of eq. 2
 
 ingest:

@@ -274,14 +274,19 @@ def test_stage_writes_steps_and_knee(tmp_path):
     assert list(knee["p_s_gauge_pa"]) == [4e5, 6e5]
     assert list(knee["status"]) == ["ok", "ok"]
     for rec in knee.to_dict("records"):
-        # the threshold knee: where the levels' true tau_c, linearly interpolated, first
-        # exceeds 1.05 x the flat 0.25 s
+        # the design knee: where the levels' true tau_c, linearly interpolated, first
+        # exceeds 1.05 x the flat 0.25 s (knee_design_gauge_pa) ...
         lv = np.arange(9) * 0.5e5
         tt = kn.hinge(lv, knees[rec["p_s_gauge_pa"]], 0.25, 0.0, 0.2 / 1e5)
         j = int(np.argmax(tt > 0.2625))
-        true = lv[j - 1] + (0.2625 - tt[j - 1]) / (tt[j] - tt[j - 1]) * 0.5e5
-        assert abs(rec["knee_gauge_pa"] - true) < 0.05e5
-        assert rec["knee_lo_gauge_pa"] - 0.02e5 <= true <= rec["knee_hi_gauge_pa"] + 0.02e5
+        design = lv[j - 1] + (0.2625 - tt[j - 1]) / (tt[j] - tt[j - 1]) * 0.5e5
+        assert abs(rec["knee_design_gauge_pa"] - design) < 0.05e5
+        # ... and the knee of the curve itself (knee_gauge_pa, c_re): the true hinge crosses
+        # 0.2625 s at knee + 0.0125 s / slope; its interval covers that
+        # (a sharp hinge between two levels is the worst case for a smooth curve: 0.1 bar)
+        true = knees[rec["p_s_gauge_pa"]] + 0.0125 / (0.2 / 1e5)
+        assert abs(rec["knee_gauge_pa"] - true) < 0.1e5
+        assert rec["knee_lo_gauge_pa"] <= true <= rec["knee_hi_gauge_pa"]
         assert abs(rec["knee_hinge_gauge_pa"] - knees[rec["p_s_gauge_pa"]]) < 0.3e5
         assert rec["c_re"] == pytest.approx(rec["knee_gauge_pa"] / rec["p_s_gauge_pa"])
         assert rec["c_re_abs"] == pytest.approx((rec["knee_gauge_pa"] + P_ATM)
@@ -387,8 +392,9 @@ def test_knee_table_keeps_sources_apart():
     table = kn.knee_table(pd.DataFrame(rows), FAST, seed=1)
     assert list(table["source"]) == ["rig", "sim"]
     assert list(table["status"]) == ["ok", "ok"]
-    assert table["knee_gauge_pa"].tolist() == [pytest.approx(3.0e5, abs=0.1e5),
-                                               pytest.approx(1.5e5, abs=0.1e5)]
+    # where each hinge crosses 1.05 x 0.3 s: hinge + 0.015 s / 2e-6 s/Pa
+    assert table["knee_gauge_pa"].tolist() == [pytest.approx(3.075e5, abs=0.1e5),
+                                               pytest.approx(1.575e5, abs=0.1e5)]
     assert table.loc[1, "n_runs"] == 10 and table.loc[1, "n_used"] == 9
 
 
@@ -564,3 +570,141 @@ def test_emulated_knee_interval_covers_the_noise_free_truth():
         assert rec["status"] == "ok"
         hits += rec["c_re_lo"] <= truth["c_re"] <= rec["c_re_hi"]
     assert hits >= 18, hits
+
+
+# --- issue 25: the knee of the curve, C_re(s), design advice, rounding -------------------------
+
+def _smooth_curve_steps(step_bar: float, seed: int, noise_s: float = 2e-4):
+    """A smooth convex tau_c(p_r0) (flat 0.3 s, then exponential growth), 5 bar supply,
+    levels every step_bar; noise noise_s per level; measured p_r0 with 30 Pa se."""
+    import pandas as pd
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for p in np.arange(0.0, 4.0e5 + 1.0, step_bar * 1e5):
+        tau = 0.3 * (1.0 + 0.01 * math.exp((p - 2.0e5) / 0.5e5))
+        rows.append({"source": "emulated", "rig_id": "r", "p_s_gauge_pa": 5e5,
+                     "p_r0_gauge_pa": p, "p_atm_pa": P_ATM,
+                     "tau_c_s": tau + rng.normal(0, noise_s), "se_tau_c_s": noise_s,
+                     "status": "ok", "knee_role": "measured",
+                     "p_r0_measured_gauge_pa": p + rng.normal(0, 30.0), "se_p_r0_pa": 30.0})
+    return pd.DataFrame(rows)
+
+
+def _smooth_truth(s: float) -> float:
+    """Knee of the curve above at slowdown s (the flat level: the exact mean of the curve over
+    the 0.5-bar flat levels 0..1.5 bar is 0.3 (1 + 0.01 mean(exp)), tiny; solved numerically)."""
+    flat = np.mean([0.3 * (1.0 + 0.01 * math.exp((p - 2.0e5) / 0.5e5))
+                    for p in np.arange(0.0, 1.5e5 + 1.0, 0.5e5)])
+    thr = flat * (1 + s)
+    return 2.0e5 + 0.5e5 * math.log((thr / 0.3 - 1.0) / 0.01)
+
+
+def test_curve_knee_interval_covers_the_curve_not_the_design():
+    """The C_re interval covers the knee of the smooth curve (between two 0.5-bar levels), where
+    the design knee's noise-only interval (linear interpolation) does not; the design knee is
+    kept beside it (c_re_design)."""
+    truth = _smooth_truth(0.05) / 5e5
+    hits = design_hits = 0
+    one = build(kn.KneeParams, {"null_draws": 99, "slowdowns": [0.05], "interval_draws": 200},
+                "fit.knee")
+    for seed in range(6):
+        knee, slow = kn.knee_tables(_smooth_curve_steps(0.5, seed), one, seed)
+        r = knee.iloc[0]
+        assert r["status"] == "ok"
+        hits += r["c_re_lo"] <= truth <= r["c_re_hi"]
+        # the old interval: noise only around the chord
+        steps = _smooth_curve_steps(0.5, seed)
+        lv = kn.levels_of(steps["p_r0_gauge_pa"], steps["tau_c_s"], steps["se_tau_c_s"],
+                          np.zeros(len(steps), bool))
+        tk = kn.threshold_knee(lv, 5e5, FAST, np.random.default_rng(seed))
+        design_hits += tk.knee_lo_pa / 5e5 <= truth <= tk.knee_hi_pa / 5e5
+        assert r["c_re_design"] == pytest.approx(tk.knee_pa / 5e5, abs=1e-9)
+        assert abs(r["c_re"] - truth) < abs(r["c_re_design"] - truth)
+    assert hits >= 5
+    assert design_hits <= 1
+
+
+def test_c_re_of_slowdown_rises_with_s_and_names_the_primary():
+    knee, slow = kn.knee_tables(_smooth_curve_steps(0.25, 3), FAST, 3)
+    assert list(slow["slowdown"]) == [0.02, 0.05, 0.10, 0.20]
+    assert list(slow["primary"]) == [False, True, False, False]
+    assert (slow["status"] == "ok").all()
+    assert np.all(np.diff(slow["c_re"]) > 0)
+    for rec in slow.to_dict("records"):
+        assert rec["c_re_lo"] <= _smooth_truth(rec["slowdown"]) / 5e5 <= rec["c_re_hi"]
+    prim = slow[slow["primary"]].iloc[0]
+    assert prim["c_re"] == pytest.approx(knee.iloc[0]["c_re"])
+    assert knee.iloc[0]["rise_fraction"] == FAST.rise_fraction
+    # the definitional spread: hinge and Kneedle beside C_re, the spread spans all three
+    r = knee.iloc[0]
+    vals = [r["c_re"], r["c_re_hinge"], r["c_re_kneedle"]]
+    assert r["c_re_spread_lo"] == pytest.approx(min(v for v in vals if np.isfinite(v)))
+    assert r["c_re_spread_hi"] == pytest.approx(max(v for v in vals if np.isfinite(v)))
+
+
+def test_design_advice_names_levels_when_the_design_is_too_coarse():
+    coarse = _smooth_curve_steps(1.0, 1)
+    knee, slow = kn.knee_tables(coarse, FAST, 1)
+    r = knee.iloc[0]
+    assert r["interp_half_width_pa"] / 5e5 > FAST.max_interp_c_re
+    assert "add p_r0 =" in r["design_advice"]
+    prim = slow[slow["primary"]].iloc[0]
+    added = [float(x) for x in prim["add_levels_gauge_pa"].split(";")]
+    k = prim["knee_gauge_pa"]
+    lo_lvl, hi_lvl = math.floor(k / 1e5) * 1e5, math.ceil(k / 1e5) * 1e5
+    assert all(lo_lvl < a < hi_lvl for a in added)
+    fine_knee, _ = kn.knee_tables(_smooth_curve_steps(0.25, 1), FAST, 1)
+    assert not str(fine_knee.iloc[0]["design_advice"]).strip() or \
+        str(fine_knee.iloc[0]["design_advice"]) == "nan"
+
+
+def test_measured_p_r0_is_the_abscissa_with_its_error():
+    """Errors in variables: the levels sit at the measured p_r0; a systematic offset of the
+    measured reservoir pressure moves the knee by it, and its se widens the interval."""
+    base = _smooth_curve_steps(0.5, 2)
+    shifted = base.copy()
+    shifted["p_r0_measured_gauge_pa"] += 2000.0
+    k0 = kn.knee_table(base, FAST, 2).iloc[0]
+    k1 = kn.knee_table(shifted, FAST, 2).iloc[0]
+    assert k1["knee_gauge_pa"] - k0["knee_gauge_pa"] == pytest.approx(2000.0, abs=50.0)
+    wide = base.copy()
+    wide["se_p_r0_pa"] = 5000.0
+    k2 = kn.knee_table(wide, FAST, 2).iloc[0]
+    assert (k2["knee_hi_gauge_pa"] - k2["knee_lo_gauge_pa"]) > \
+        (k0["knee_hi_gauge_pa"] - k0["knee_lo_gauge_pa"]) + 5000.0
+
+
+def test_rounding_to_the_uncertainty():
+    from pipeline.analysis.rounding import decimals_for, format_interval, format_value
+
+    assert format_interval(0.51042, 0.47, 0.55) == "0.51 [0.47, 0.55]"
+    assert format_interval(0.51042, 0.5101, 0.5108) == "0.5104 [0.5101, 0.5108]"
+    assert format_value(0.51042, 0.5, 0.52) == "0.51"
+    assert decimals_for(math.nan, 0.5) == 2
+    assert format_interval(0.5, math.nan, math.nan) == "0.50"
+    assert format_value(math.nan) == "n/a"
+
+
+def test_monotone_curve_pieces_match_scipy():
+    """The knee curve's own PAVA and PCHIP (fast, per Monte Carlo draw) equal scipy's."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.optimize import isotonic_regression
+
+    from pipeline.analysis import kneecurve as kc
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        x = np.unique(rng.uniform(0, 10, 8))
+        y = np.cumsum(rng.uniform(-0.2, 1, x.size))
+        w = rng.uniform(0.5, 2, x.size)
+        np.testing.assert_allclose(kc.isotonic(y, w), isotonic_regression(y, weights=w).x)
+        yi = kc.isotonic(y, w)
+        f = PchipInterpolator(x, yi)
+        d = kc.pchip_slopes(x, yi)
+        np.testing.assert_allclose(f.derivative()(x), d, atol=1e-12)
+        j = int(np.argmax(yi > yi[0])) or 1
+        if yi[j] > yi[j - 1]:
+            thr = 0.5 * (yi[j - 1] + yi[j])
+            r = kc._hermite_root(x[j - 1], x[j], yi[j - 1], yi[j], d[j - 1], d[j], thr)
+            assert float(f(r)) == pytest.approx(thr, abs=1e-9)

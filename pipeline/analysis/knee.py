@@ -20,10 +20,12 @@ Pure computation: no files, no params.yaml.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee
+from pipeline.analysis.rounding import format_interval
 from pipeline.errors import AnalysisError, ParamsError
 
 
@@ -59,6 +61,10 @@ class KneeParams:
     test_alpha: significance level of the knee-existence test.
     null_draws: Monte Carlo draws of the test's null distribution.
     seed: seed of the test's random generator (the stage makes the rng from it).
+    slowdowns: the acceptable slowdowns s at which C_re(s) is reported (knee_slowdown.csv);
+        rise_fraction (the primary one) is always added to them.
+    max_interp_c_re: the interpolation part of the curve knee's interval (in C_re) above which
+        the design is called too coarse and levels to add are named.
     """
 
     flat_fraction_of_supply: float = 0.3
@@ -70,8 +76,15 @@ class KneeParams:
     test_alpha: float = 0.05
     null_draws: int = 999
     seed: int = 20261213
+    slowdowns: tuple[float, ...] = (0.02, 0.05, 0.10, 0.20)
+    max_interp_c_re: float = 0.01
 
     def check(self, where: str) -> None:
+        if not self.slowdowns or any(not 0 < x < 1 for x in self.slowdowns):
+            raise ParamsError(f"{where}.slowdowns = {self.slowdowns} must be fractions in (0, 1)")
+        if not 0 < self.max_interp_c_re < 1:
+            raise ParamsError(f"{where}.max_interp_c_re = {self.max_interp_c_re} must lie in "
+                              f"(0, 1)")
         if not 0 < self.flat_fraction_of_supply < 1:
             raise ParamsError(f"{where}.flat_fraction_of_supply = "
                               f"{self.flat_fraction_of_supply} must lie in (0, 1)")
@@ -365,6 +378,18 @@ KNEE_COLUMNS = (
     "knee_hinge_hi_gauge_pa", "hinge_status", "c_re_hinge", "p_value", "sup_f",
     "knee_candidate_gauge_pa", "knee_se_wald_pa", "knee_kneedle_gauge_pa", "c_re_kneedle",
     "p_atm_pa", "confidence", "excluded",
+    # issue 25: the curve knee (c_re, knee_* above) beside the design's, the spread, advice
+    "rise_fraction", "knee_design_gauge_pa", "c_re_design", "c_re_text", "c_re_hinge_lo",
+    "c_re_hinge_hi", "c_re_spread_lo", "c_re_spread_hi", "interp_half_width_pa",
+    "design_advice",
+)
+SLOWDOWN_COLUMNS = (
+    "source", "rig_id", "p_s_gauge_pa", "slowdown", "primary", "status", "reason",
+    "knee_gauge_pa", "knee_lo_gauge_pa", "knee_hi_gauge_pa", "c_re", "c_re_lo", "c_re_hi",
+    "c_re_text", "c_re_design", "knee_design_gauge_pa", "interp_half_width_pa",
+    "interval_method", "interval_open", "design_advice", "add_levels_gauge_pa", "c_re_hinge",
+    "c_re_hinge_lo", "c_re_hinge_hi", "c_re_kneedle", "c_re_spread_lo", "c_re_spread_hi",
+    "tau_flat_s", "tau_threshold_s", "confidence",
 )
 KNEE_METHOD = "threshold"   # first p_r0 where tau_c exceeds its flat level by rise_fraction
 SE_FLOOR_S = 1e-4   # hinge cross-check weights: deterministic runs (se 0) count equally
@@ -379,7 +404,38 @@ def _roles(steps):
 
 
 def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
-    """One knee row per (source, rig_id, nominal supply pressure) from a steps table.
+    """knee_tables(...)[0]: the knee table alone."""
+    return knee_tables(steps, params, seed, kappa)[0]
+
+
+def _level_abscissae(use, lv: "Levels") -> tuple[np.ndarray, np.ndarray]:
+    """(measured p_r0 per level, its se), gauge Pa: the mean over the level's runs of the
+    reservoir pressure measured before the step (steps.csv p_r0_measured_gauge_pa, se_p_r0_pa)
+    where known, else the nominal p_r0 with se 0."""
+    p_nom = use["p_r0_gauge_pa"].to_numpy(float)
+    meas = (use["p_r0_measured_gauge_pa"].to_numpy(float)
+            if "p_r0_measured_gauge_pa" in use.columns else np.full(p_nom.size, np.nan))
+    se = (use["se_p_r0_pa"].to_numpy(float) if "se_p_r0_pa" in use.columns
+          else np.full(p_nom.size, np.nan))
+    p_out, se_out = [], []
+    for q in lv.p_pa:
+        at = (p_nom == q) & np.isfinite(meas)
+        if at.any():
+            p_out.append(float(np.mean(meas[at])))
+            ss = np.nan_to_num(se[at], nan=0.0)
+            spread = float(np.std(meas[at], ddof=1)) / math.sqrt(at.sum()) if at.sum() > 1 else 0.0
+            se_out.append(max(math.sqrt(float(np.mean(ss ** 2)) / at.sum()), spread))
+        else:
+            p_out.append(float(q))
+            se_out.append(0.0)
+    p_out = np.array(p_out)
+    if np.any(np.diff(p_out) <= 0):      # measured values out of order: keep the nominal
+        return np.asarray(lv.p_pa, float), np.array(se_out)
+    return p_out, np.array(se_out)
+
+
+def knee_tables(steps, params: KneeParams, seed: int, kappa: float = 1.4):
+    """(knee table, slowdown table). One knee row per (source, rig_id, nominal supply pressure) from a steps table.
 
     Rows are as `fit_step_run` returns them; runs of different sources (rig, sim, emulated) or
     rigs are different cylinders and never share a curve (missing source/rig_id columns count
@@ -393,7 +449,8 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
     import pandas as pd
 
     if len(steps) == 0:  # no step runs at all (a night of cyclic runs): an empty table
-        return pd.DataFrame(columns=list(KNEE_COLUMNS))
+        return (pd.DataFrame(columns=list(KNEE_COLUMNS)),
+                pd.DataFrame(columns=list(SLOWDOWN_COLUMNS)))
     need = {"p_s_gauge_pa", "p_r0_gauge_pa", "p_atm_pa", "tau_c_s", "se_tau_c_s", "status"}
     missing = sorted(need - set(steps.columns))
     if missing:
@@ -404,7 +461,7 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
     steps["_role"] = _roles(steps)
     if "tau_c_lower_bound_s" not in steps.columns:
         steps["tau_c_lower_bound_s"] = math.nan
-    rows = []
+    rows, srows = [], []
     for (source, rig_id, p_s_g), grp in steps.groupby(list(GROUP_COLUMNS), sort=True):
         use = grp[grp["_role"].isin(["measured", "censored"])]
         cen = (use["_role"] == "censored").to_numpy()
@@ -449,6 +506,23 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
                            c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
             kd = kneedle(lv.p_pa[~lv.censored] + p_atm, lv.value_s[~lv.censored]) - p_atm
             row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
+        if math.isfinite(row["knee_hinge_lo_gauge_pa"]):
+            row.update(c_re_hinge_lo=row["knee_hinge_lo_gauge_pa"] / float(p_s_g),
+                       c_re_hinge_hi=row["knee_hinge_hi_gauge_pa"] / float(p_s_g))
+        # the curve knee at every slowdown (kneecurve.py); the primary one is THE C_re
+        curves = _curve_knees(lv, use, float(p_s_g), params, tk, deterministic,
+                              np.random.default_rng([seed, int(round(float(p_s_g))), 2]))
+        primary = curves[_primary_index(params)]
+        row.update(rise_fraction=params.rise_fraction, design_advice=primary.design_advice)
+        for ck in curves:
+            srows.append(_slowdown_row(ck, row, float(p_s_g), params, deterministic))
+        if tk.status == STATUS_OK and primary.status == STATUS_OK:
+            row.update(knee_design_gauge_pa=tk.knee_pa, c_re_design=tk.knee_pa / float(p_s_g),
+                       interp_half_width_pa=primary.interp_half_width_pa)
+            tk = replace(tk, knee_pa=primary.knee_pa, knee_lo_pa=primary.knee_lo_pa,
+                         knee_hi_pa=primary.knee_hi_pa,
+                         interval_open=tk.interval_open or primary.interval_open)
+            row.update(interval_open=tk.interval_open)
         if tk.status == STATUS_OK:
             knee_abs = tk.knee_pa + p_atm
             lo_abs = (tk.knee_lo_pa if math.isfinite(tk.knee_lo_pa) else math.nan) + p_atm
@@ -468,9 +542,70 @@ def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
                        c_r_in_interval=(c.c_r_in_interval if not deterministic else
                                         bool(abs(c.c_re_abs - c.c_r) < 1e-12)),
                        tau_at_knee_s=tk.tau_threshold_s, slope_below_s_pa=s1,
-                       slope_above_s_pa=s2)
+                       slope_above_s_pa=s2,
+                       c_re_text=format_interval(c.c_re, c.c_re_lo, c.c_re_hi))
+            spread = [x for x in (c.c_re, row["c_re_hinge"], row["c_re_kneedle"])
+                      if math.isfinite(x)]
+            row.update(c_re_spread_lo=min(spread), c_re_spread_hi=max(spread))
+        if not deterministic and tk.status == STATUS_OK:
+            row["interval_method"] = f"{INTERVAL_METHOD} (se x {tk.se_scale:.3g})"
         rows.append(row)
-    return pd.DataFrame(rows, columns=list(KNEE_COLUMNS))
+    return (pd.DataFrame(rows, columns=list(KNEE_COLUMNS)),
+            pd.DataFrame(srows, columns=list(SLOWDOWN_COLUMNS)))
+
+
+def _primary_index(params: KneeParams) -> int:
+    return list(_slowdowns(params)).index(params.rise_fraction)
+
+
+def _slowdowns(params: KneeParams) -> tuple[float, ...]:
+    """The slowdowns of the slowdown table, the primary rise_fraction always among them."""
+    s = set(params.slowdowns)
+    if not any(math.isclose(x, params.rise_fraction) for x in s):
+        s.add(params.rise_fraction)
+    return tuple(sorted(s, key=float))
+
+
+def _curve_knees(lv: "Levels", use, p_s_g: float, params: KneeParams, tk, deterministic: bool,
+                 rng: np.random.Generator) -> list:
+    """curve_knee per slowdown of one curve (CurveKnee with a status when it has none)."""
+    p_meas, p_se = _level_abscissae(use, lv)
+    flat = (lv.p_pa <= params.flat_fraction_of_supply * p_s_g) & ~lv.censored
+    out = []
+    for s in _slowdowns(params):
+        if lv.p_pa.size < params.min_points:
+            out.append(CurveKnee(s, STATUS_TOO_FEW, f"{lv.p_pa.size} distinct p_r0 levels; "
+                                 f"need at least {params.min_points}"))
+            continue
+        out.append(curve_knee(p_meas, lv.value_s, lv.se_s, lv.censored, p_se, flat, p_s_g, s,
+                              draws=params.interval_draws, confidence=params.confidence,
+                              se_scale=(tk.se_scale if math.isfinite(tk.se_scale) else 1.0),
+                              max_interp_c_re=params.max_interp_c_re, rng=rng,
+                              deterministic=deterministic))
+    return out
+
+
+def _slowdown_row(ck, row: dict, p_s_g: float, params: KneeParams, deterministic: bool) -> dict:
+    c = (ck.knee_pa / p_s_g, ck.knee_lo_pa / p_s_g, ck.knee_hi_pa / p_s_g)
+    spread = [x for x in (c[0], row["c_re_hinge"], row["c_re_kneedle"]) if math.isfinite(x)]
+    return {"source": row["source"], "rig_id": row["rig_id"], "p_s_gauge_pa": p_s_g,
+            "slowdown": ck.slowdown, "primary": math.isclose(ck.slowdown, params.rise_fraction),
+            "status": ck.status, "reason": ck.reason, "knee_gauge_pa": ck.knee_pa,
+            "knee_lo_gauge_pa": ck.knee_lo_pa, "knee_hi_gauge_pa": ck.knee_hi_pa,
+            "c_re": c[0], "c_re_lo": c[1], "c_re_hi": c[2],
+            "c_re_text": format_interval(*c) if ck.status == STATUS_OK else "n/a",
+            "c_re_design": ck.knee_design_pa / p_s_g, "knee_design_gauge_pa": ck.knee_design_pa,
+            "interp_half_width_pa": ck.interp_half_width_pa,
+            "interval_method": ("none: deterministic simulation" if deterministic
+                                else INTERVAL_METHOD),
+            "interval_open": ck.interval_open, "design_advice": ck.design_advice,
+            "add_levels_gauge_pa": ";".join(f"{q:.0f}" for q in ck.add_levels_pa),
+            "c_re_hinge": row["c_re_hinge"], "c_re_hinge_lo": row["c_re_hinge_lo"],
+            "c_re_hinge_hi": row["c_re_hinge_hi"], "c_re_kneedle": row["c_re_kneedle"],
+            "c_re_spread_lo": min(spread) if spread else math.nan,
+            "c_re_spread_hi": max(spread) if spread else math.nan,
+            "tau_flat_s": ck.tau_flat_s, "tau_threshold_s": ck.tau_threshold_s,
+            "confidence": params.confidence}
 
 
 # --- the knee by threshold: where tau_c first exceeds its flat level --------------------------

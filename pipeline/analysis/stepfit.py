@@ -523,6 +523,22 @@ def step_run_conditions(meta: dict) -> dict[str, float]:
             "stroke_m": _meta_float(meta, "stroke_m", math.nan)}
 
 
+def reservoir_before_step(t, samples, t_step: float, rest_s: float, p_atm_pa: float) -> dict:
+    """The reservoir pressure measured at the step: p_r0_measured_gauge_pa, the mean of p_r_pa
+    over the rest_s before the step, minus p_atm; se_p_r0_pa its standard error (sample sd /
+    sqrt(n)). NaN when the run has no reservoir signal there (the knee then uses the nominal
+    p_r0 without error)."""
+    out = {"p_r0_measured_gauge_pa": math.nan, "se_p_r0_pa": math.nan}
+    if "p_r_pa" not in samples.columns:
+        return out
+    pr = samples["p_r_pa"].to_numpy(dtype=float)
+    sel = (t < t_step) & (t >= t_step - rest_s) & np.isfinite(pr)
+    if sel.sum() >= 2:
+        out["p_r0_measured_gauge_pa"] = float(np.mean(pr[sel])) - p_atm_pa
+        out["se_p_r0_pa"] = float(np.std(pr[sel], ddof=1)) / math.sqrt(int(sel.sum()))
+    return out
+
+
 def fit_step_run(meta: dict, samples, params: StepFitParams) -> dict:
     """Measure and fit one normalized step run (metadata + sample table of pipeline.schema).
 
@@ -545,6 +561,7 @@ def fit_step_run(meta: dict, samples, params: StepFitParams) -> dict:
     if problem:
         return {**row, **StepFit(status=STATUS_BAD_COMMAND, reason=problem,
                                  flags=(STATUS_BAD_COMMAND,)).as_row(), "t_step_s": t_step}
+    row.update(reservoir_before_step(t, samples, t_step, params.rest_s, cond["p_atm_pa"]))
     stroke = cond["stroke_m"] if math.isfinite(cond["stroke_m"]) else None
     fit = fit_step(t, samples["x_m"].to_numpy(dtype=float), t_step, params, stroke_m=stroke,
                    deterministic=str(meta.get("source", "")) == "sim")

@@ -27,6 +27,7 @@ class Truth:
     stroke_m: float
     t_step_s: float
     meta: tuple
+    p_r0_gauge_pa: float = math.nan   # the simulated reservoir pressure at the step (gauge)
 
 
 def _params():
@@ -36,8 +37,10 @@ def _params():
 
 @lru_cache(maxsize=256)
 def truth_run(parameter_set: str, supply_gauge_pa: float, p_r0_gauge_pa: float,
-              t_end_s: float = 3.0) -> Truth:
-    """Noise-free step response of the `step-sweep` scenario at one level, at FINE_HZ."""
+              t_end_s: float = 3.0, overrides: tuple = ()) -> Truth:
+    """Noise-free step response of the `step-sweep` scenario at one level, at FINE_HZ.
+    overrides: ((ModelParams field, value), ...) applied to the set (other rig families:
+    valve delay, volumes, friction), e.g. (("valve_delay_s", 0.003),)."""
     from dataclasses import replace
 
     from pipeline.model.params import model_params
@@ -46,6 +49,8 @@ def truth_run(parameter_set: str, supply_gauge_pa: float, p_r0_gauge_pa: float,
 
     params = _params()
     model = model_params(params, parameter_set)
+    if overrides:
+        model = replace(model, **dict(overrides))
     spec = scenario_specs(params, "step-sweep")[0]
     spec = replace(spec, supply_gauge_pa=float(supply_gauge_pa),
                    reservoir_initial_gauge_pa=float(p_r0_gauge_pa), t_end_s=float(t_end_s),
@@ -62,8 +67,13 @@ def truth_run(parameter_set: str, supply_gauge_pa: float, p_r0_gauge_pa: float,
         t63 = float(t[i - 1] + (level - x[i - 1]) / (x[i] - x[i - 1]) * (t[i] - t[i - 1]))
     else:
         t63 = math.nan
+    pr = np.asarray(sim.p_r_pa, float)
+    p_atm = float(sim.meta.get("p_atm_pa", 101325.0))
+    rest = (t < 0) & (t >= -0.2)
+    pr0 = float(np.mean(pr[rest])) - p_atm if rest.any() else math.nan
     return Truth(t_s=t, x_m=x, t63_s=t63, stroke_m=float(model.stroke_m),
-                 t_step_s=float(spec.t_step_s), meta=tuple(sorted(sim.meta.items())))
+                 t_step_s=float(spec.t_step_s), meta=tuple(sorted(sim.meta.items())),
+                 p_r0_gauge_pa=pr0)
 
 
 def noisy_trial(truth: Truth, fs_hz: float, rng: np.random.Generator, noise_m: float = 2e-4,
@@ -81,7 +91,8 @@ def noisy_trial(truth: Truth, fs_hz: float, rng: np.random.Generator, noise_m: f
 
 
 def sweep_steps(parameter_set: str, supply_gauge_pa: float, levels_pa, fs_hz: float,
-                step_params, seed: int | None, p_atm_pa: float = 101325.0, t_end_s: float = 3.0):
+                step_params, seed: int | None, p_atm_pa: float = 101325.0, t_end_s: float = 3.0,
+                overrides: tuple = (), pressure_noise_pa: float = 300.0):
     """A steps table (rows as fit_step_run gives them) of one emulated sweep: seed None is
     noise-free (deterministic, source "sim": the truth of the same definition), else seeded
     rig noise and quantization per level (source "emulated")."""
@@ -91,7 +102,14 @@ def sweep_steps(parameter_set: str, supply_gauge_pa: float, levels_pa, fs_hz: fl
 
     rows = []
     for j, p_r0 in enumerate(levels_pa):
-        truth = truth_run(parameter_set, float(supply_gauge_pa), float(p_r0), t_end_s)
+        truth = truth_run(parameter_set, float(supply_gauge_pa), float(p_r0), t_end_s,
+                          overrides)
+        # the reservoir pressure measured over the 0.2 s before the step (transducer noise)
+        n_rest = max(int(round(0.2 * fs_hz)), 2)
+        pr_true = truth.p_r0_gauge_pa if math.isfinite(truth.p_r0_gauge_pa) else float(p_r0)
+        pr_se = pressure_noise_pa / math.sqrt(n_rest) if seed is not None else 0.0
+        pr_meas = pr_true + (float(np.random.default_rng([seed, j, 11]).normal(0.0, pr_se))
+                             if seed is not None else 0.0)
         if seed is None:
             k = int(round(FINE_HZ / fs_hz))
             t, x = truth.t_s[::k], truth.x_m[::k]
@@ -102,5 +120,50 @@ def sweep_steps(parameter_set: str, supply_gauge_pa: float, levels_pa, fs_hz: fl
                           rng=None if seed is None else np.random.default_rng([seed, j, 7]))
         rows.append({"run_id": f"trial_{p_r0:g}", "source": "sim" if seed is None else
                      "emulated", "rig_id": "trial", "p_s_gauge_pa": float(supply_gauge_pa),
-                     "p_r0_gauge_pa": float(p_r0), "p_atm_pa": p_atm_pa, **fit.as_row()})
+                     "p_r0_gauge_pa": float(p_r0), "p_atm_pa": p_atm_pa,
+                     "p_r0_measured_gauge_pa": pr_meas, "se_p_r0_pa": pr_se, **fit.as_row()})
     return pd.DataFrame(rows)
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) binomial interval of a coverage k / n."""
+    from scipy.stats import beta
+
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def coverage_text(k: int, n: int, confidence: float = 0.95) -> str:
+    """"k/n = 0.950 [0.89, 0.98]" (Clopper-Pearson)."""
+    lo, hi = clopper_pearson(k, n, confidence)
+    return f"{k}/{n} = {k / n:.3f} [{lo:.3f}, {hi:.3f}]" if n else "0/0"
+
+
+# rig families for the trials (docs/fits.md): (name, parameter set, ModelParams overrides);
+# "emulated-structural" and "emulated-3ms-dv50-vr1.6" lie outside the emulator's family
+FAMILIES = (
+    ("emulated", "emulated", ()),
+    ("paper-figures", "paper-figures", ()),
+    ("emulated-structural", "emulated-structural", ()),
+    ("emulated-3ms-dv50-vr1.6", "emulated", (("valve_delay_s", 0.003),
+                                             ("dead_volume_a_m3", 5e-5),
+                                             ("dead_volume_b_m3", 5e-5), ("Vr_m3", 1.6e-3))),
+)
+
+
+def fine_grid_truth(parameter_set: str, supply_gauge_pa: float, knee_params,
+                    step_params, overrides: tuple = (), step_pa: float = 0.05e5,
+                    top_pa: float | None = None):
+    """{slowdown: noise-free C_re} of the curve on a fine p_r0 grid (0.05 bar; the threshold
+    knee, linearly interpolated on that grid), the truth the curve knee's interval must cover."""
+    from pipeline.analysis import knee as kn
+
+    top = 0.8 * supply_gauge_pa if top_pa is None else top_pa
+    levels = np.arange(0.0, top + 1.0, step_pa)
+    steps = sweep_steps(parameter_set, supply_gauge_pa, levels, FINE_HZ / 5, step_params, None,
+                        overrides=overrides)
+    _, sl = kn.knee_tables(steps, knee_params, 1)
+    return {float(r["slowdown"]): float(r["c_re_design"]) if r["status"] == "ok" else math.nan
+            for r in sl.to_dict("records")}

@@ -21,7 +21,7 @@ import pandas as pd
 
 from pipeline import executor
 from pipeline.ingest.inventory import read_inventory_table
-from pipeline.analysis.knee import KneeParams, knee_table
+from pipeline.analysis.knee import KneeParams, knee_tables
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open
@@ -147,15 +147,23 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
     first = [c for c in STEP_COLUMNS_FIRST if c in steps.columns]
     steps = steps[first + [c for c in steps.columns if c not in first]]
     fitted = steps[steps["p_s_gauge_pa"].notna()] if len(steps) else steps
-    knee = knee_table(fitted, params.knee, params.knee.seed, params.kappa)
+    knee, slowdown = knee_tables(fitted, params.knee, params.knee.seed, params.kappa)
     n_problems = int((steps["status"] != STATUS_OK).sum()) if len(steps) else 0
+    knee.attrs["slowdown"] = slowdown      # knee_slowdown.csv (write_tables)
     return steps, knee, n_problems
 
 
-def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame) -> None:
-    """Write DIR/steps.csv and DIR/knee.csv atomically."""
+def write_tables(out_dir: str | Path, steps: pd.DataFrame, knee: pd.DataFrame,
+                 slowdown: pd.DataFrame | None = None) -> None:
+    """Write DIR/steps.csv, DIR/knee.csv and DIR/knee_slowdown.csv (C_re at every slowdown
+    of fit.knee.slowdowns; from knee.attrs["slowdown"] when not given) atomically."""
+    from pipeline.analysis.knee import SLOWDOWN_COLUMNS
+
     out_dir = Path(out_dir)
-    for name, table in (("steps.csv", steps), ("knee.csv", knee)):
+    if slowdown is None:
+        slowdown = knee.attrs.get("slowdown", pd.DataFrame(columns=list(SLOWDOWN_COLUMNS)))
+    for name, table in (("steps.csv", steps), ("knee.csv", knee),
+                        ("knee_slowdown.csv", slowdown)):
         with atomic_open(out_dir / name, "w", encoding="utf-8", newline="") as fh:
             table.to_csv(fh, index=False)
 

@@ -1,0 +1,214 @@
+"""The knee of the tau_c(p_r0) CURVE (not of the sweep design) at an acceptable slowdown s.
+
+C_re(s) = p_r0(knee) / P_s where the smooth monotone curve tau_c(p_r0) first reaches
+tau_flat (1 + s), tau_flat the mean of the flat-region levels (p_r0 <= flat_fraction P_s).
+
+The curve: the weighted isotonic (non-decreasing) regression of the level values (weights
+1 / se^2; a censored level enters with its lower bound), interpolated by the monotone cubic
+(PCHIP) through it, so the curve is smooth between levels and never falls; its crossing of
+the threshold is found by root bracketing inside the pair of levels around it.
+
+The interval propagates, per Monte Carlo draw, the noise of every level's tau_c (se scaled by
+the flat levels' Birge ratio, as the design knee does), the measured p_r0 of every level with
+its error (errors in variables: the abscissae are drawn too) and the interpolation error.
+The interpolation error between two levels is not noise: it is taken as the distance between
+the curve's crossing and the chord's (linear interpolation, the design knee), an estimate of
+the error of the lower-order interpolant used as the error of the higher-order one (so it is
+conservative), drawn uniformly within +-that distance (`interp_half_width_pa`). When that part
+makes the interval wider in C_re than `max_interp_c_re`, the design is too coarse there and
+`design_advice` names the p_r0 levels to add (the midpoints of the levels around the knee).
+
+Pure computation: arrays in, frozen results out (knee.py's knee_table calls it per curve).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+STATUS_OK = "ok"
+STATUS_NO_RISE = "no_rise"
+STATUS_RISE_FROM_FIRST = "rise_from_first_point"
+STATUS_NO_FLAT = "no_flat_region"
+INTERVAL_METHOD = "monotone_curve_mc"
+
+
+@dataclass(frozen=True)
+class CurveKnee:
+    """One slowdown of one curve. Pressures gauge Pa; NaN where unknown."""
+
+    slowdown: float
+    status: str
+    reason: str
+    knee_pa: float = math.nan
+    knee_lo_pa: float = math.nan
+    knee_hi_pa: float = math.nan
+    knee_design_pa: float = math.nan     # chord between the two levels (the design's knee)
+    interp_half_width_pa: float = math.nan
+    tau_flat_s: float = math.nan
+    tau_threshold_s: float = math.nan
+    from_censored: bool = False
+    interval_open: bool = False
+    add_levels_pa: tuple = ()
+    design_advice: str = ""
+
+
+def isotonic(y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted isotonic (non-decreasing) least-squares fit of y: pool adjacent violators."""
+    vals, wts, cnt = [], [], []
+    for yi, wi in zip(np.asarray(y, float), np.asarray(w, float)):
+        vals.append(yi)
+        wts.append(wi)
+        cnt.append(1)
+        while len(vals) > 1 and vals[-2] > vals[-1]:
+            wsum = wts[-2] + wts[-1]
+            vals[-2] = (vals[-2] * wts[-2] + vals[-1] * wts[-1]) / wsum
+            wts[-2] = wsum
+            cnt[-2] += cnt[-1]
+            del vals[-1], wts[-1], cnt[-1]
+    return np.repeat(vals, cnt)
+
+
+def pchip_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Derivatives of the monotone piecewise cubic Hermite interpolant (Fritsch-Carlson /
+    Fritsch-Butland, as scipy.interpolate.PchipInterpolator) at the knots."""
+    h = np.diff(x)
+    m = np.diff(y) / h
+    n = x.size
+    d = np.zeros(n)
+    if n == 2:
+        return np.full(2, m[0])
+    w1 = 2 * h[1:] + h[:-1]
+    w2 = h[1:] + 2 * h[:-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inner = (w1 + w2) / (w1 / m[:-1] + w2 / m[1:])
+    same = (np.sign(m[:-1]) * np.sign(m[1:]) > 0)
+    d[1:-1] = np.where(same, inner, 0.0)
+
+    def edge(h0, h1, m0, m1):
+        e = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
+        if np.sign(e) != np.sign(m0):
+            return 0.0
+        if np.sign(m0) != np.sign(m1) and abs(e) > abs(3 * m0):
+            return 3 * m0
+        return e
+
+    d[0] = edge(h[0], h[1], m[0], m[1])
+    d[-1] = edge(h[-1], h[-2], m[-1], m[-2])
+    return d
+
+
+def monotone_curve(p_pa: np.ndarray, value_s: np.ndarray, se_s: np.ndarray):
+    """(y, slopes): the weighted isotonic fit through the levels (p sorted, distinct; se 0,
+    deterministic, counts as equal weights) and the monotone cubic's slopes at the levels."""
+    se = np.asarray(se_s, float)
+    w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \
+        else np.ones_like(se)
+    y = isotonic(np.asarray(value_s, float), w)
+    return y, pchip_slopes(np.asarray(p_pa, float), y)
+
+
+def _hermite_root(a, b, ya, yb, da, db, thr) -> float:
+    """The p in [a, b] where the cubic Hermite segment (values ya, yb, slopes da, db; monotone
+    non-decreasing) first reaches thr (ya < thr <= yb)."""
+    h = b - a
+    # H(t) = ya h00 + h da h10 + yb h01 + h db h11, t in [0, 1]
+    c3 = 2 * ya + h * da - 2 * yb + h * db
+    c2 = -3 * ya - 2 * h * da + 3 * yb - h * db
+    c1 = h * da
+    c0 = ya - thr
+    roots = np.roots([c3, c2, c1, c0]) if abs(c3) > 1e-15 * max(abs(c2), abs(c1), 1e-30) \
+        else np.roots([c2, c1, c0])
+    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-9 and
+            -1e-9 <= r.real <= 1 + 1e-9]
+    t = min(real) if real else (thr - ya) / (yb - ya)
+    return a + min(max(t, 0.0), 1.0) * h
+
+
+def _crossings(p, v, se, flat, s):
+    """(curve knee, chord knee, j, thr, flat level) for one set of level values and abscissae
+    (p sorted). j: first level above the threshold on the monotone fit (-1: none)."""
+    flat_lvl = float(np.mean(v[flat]))
+    thr = flat_lvl * (1.0 + s)
+    y, d = monotone_curve(p, v, se)
+    above = y > thr
+    if not above.any():
+        return math.nan, math.nan, -1, thr, flat_lvl
+    j = int(np.argmax(above))
+    if j == 0:
+        return float(p[0]), float(p[0]), 0, thr, flat_lvl
+    k_curve = _hermite_root(float(p[j - 1]), float(p[j]), float(y[j - 1]), float(y[j]),
+                            float(d[j - 1]), float(d[j]), thr)
+    # the chord through the raw level values around the first raw crossing (design knee)
+    raw = np.flatnonzero(v > thr)
+    jr = int(raw[0]) if raw.size else j
+    if jr == 0:
+        k_chord = float(p[0])
+    else:
+        frac = (thr - v[jr - 1]) / (v[jr] - v[jr - 1])
+        k_chord = float(p[jr - 1] + frac * (p[jr] - p[jr - 1]))
+    return float(k_curve), k_chord, j, thr, flat_lvl
+
+
+def curve_knee(p_pa, value_s, se_s, censored, p_se_pa, flat, p_s_gauge_pa: float,
+               slowdown: float, *, draws: int, confidence: float, se_scale: float,
+               max_interp_c_re: float, rng: np.random.Generator | None,
+               deterministic: bool = False) -> CurveKnee:
+    """The knee of the monotone curve at tau_flat (1 + slowdown) with its interval (module
+    docstring). p_pa: level abscissae (measured p_r0, gauge Pa, sorted, distinct); p_se_pa their
+    standard errors; flat: mask of the flat-region measured levels (at least two)."""
+    p = np.asarray(p_pa, float)
+    v = np.asarray(value_s, float)
+    se = np.nan_to_num(np.asarray(se_s, float), nan=0.0)
+    cen = np.asarray(censored, bool)
+    pse = np.nan_to_num(np.asarray(p_se_pa, float), nan=0.0)
+    flat = np.asarray(flat, bool)
+    if flat.sum() < 2:
+        return CurveKnee(slowdown, STATUS_NO_FLAT, "fewer than two measured flat levels")
+    k, kc, j, thr, flat_lvl = _crossings(p, v, se, flat, slowdown)
+    base = dict(tau_flat_s=flat_lvl, tau_threshold_s=thr)
+    if j < 0:
+        return CurveKnee(slowdown, STATUS_NO_RISE, f"the monotone curve never exceeds the flat "
+                         f"tau_c {flat_lvl:.4g} s by {slowdown:g} (threshold {thr:.4g} s)", **base)
+    if j == 0 or flat[j]:
+        return CurveKnee(slowdown, STATUS_RISE_FROM_FIRST, f"tau_c exceeds {thr:.4g} s already "
+                         f"at p_r0 = {p[j]:.4g} Pa, inside the flat region", **base)
+    d_interp = abs(k - kc)
+    from_cen = bool(cen[j])
+    lo = hi = math.nan
+    interval_open = from_cen
+    if not deterministic and rng is not None:
+        ks = np.empty(draws)
+        vd = v + rng.standard_normal((draws, v.size)) * se * se_scale
+        vd[:, cen] = v[cen]
+        pd_ = p + rng.standard_normal((draws, p.size)) * pse
+        u = rng.uniform(-1.0, 1.0, draws)
+        top = float(p[-1])
+        for i in range(draws):
+            order = np.argsort(pd_[i], kind="stable")
+            pi, vi = pd_[i][order], vd[i][order]
+            if np.any(np.diff(pi) <= 0):
+                pi, vi = p, vd[i]
+            ki, kci, ji, _, _ = _crossings(pi, vi, se[order], flat[order], slowdown)
+            ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])
+        a = 1.0 - confidence
+        lo, hi = (float(q) for q in np.quantile(ks, [a / 2, 1 - a / 2]))
+        lo, hi = min(lo, k - 0.0), max(hi, k)
+        interval_open = interval_open or bool(np.mean(ks >= top) > a / 2)
+    # design advice: the interpolation part alone spans more than max_interp_c_re of C_re
+    add: tuple = ()
+    advice = ""
+    if d_interp / p_s_gauge_pa > max_interp_c_re:
+        a_, b_ = float(p[j - 1]), float(p[j])
+        mids = [a_ + (b_ - a_) * q for q in (0.25, 0.5, 0.75)] if (b_ - a_) / p_s_gauge_pa > 0.05 \
+            else [0.5 * (a_ + b_)]
+        add = tuple(round(m, -2) for m in mids)
+        advice = (f"design too coarse at slowdown {slowdown:g}: interpolation between p_r0 = "
+                  f"{a_ / 1e5:.3g} and {b_ / 1e5:.3g} bar alone moves C_re by +-"
+                  f"{d_interp / p_s_gauge_pa:.3f} (> {max_interp_c_re:g}); add p_r0 = "
+                  + ", ".join(f"{m / 1e5:.4g}" for m in add) + " bar")
+    return CurveKnee(slowdown, STATUS_OK, "", knee_pa=k, knee_lo_pa=lo, knee_hi_pa=hi,
+                     knee_design_pa=kc, interp_half_width_pa=d_interp, from_censored=from_cen,
+                     interval_open=interval_open, add_levels_pa=add, design_advice=advice,
+                     **base)
