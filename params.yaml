@@ -72,6 +72,10 @@ fit:
                              #   faster at 1 kHz, its tau_c moves < 0.1 ms
     model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
     model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
+    step_phase: on_sample    # valve edge at the first sample reading 1 (the logger records its
+                             #   own command: simulator, shipped emulated logs); "unknown" for
+                             #   a command not locked to the sampling clock (+-dt/2; a run's
+                             #   metadata step_phase overrides it; docs/fits.md)
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
   knee:
     # C_re's knee: the p_r0 where tau_c first exceeds its flat-region level by rise_fraction

@@ -219,3 +219,53 @@ def test_bootstrap_crossing_draws_match_a_direct_refit():
 def test_params_are_validated(key, value, match):
     with pytest.raises(ParamsError, match=match):
         build(sf.StepFitParams, {key: value}, "fit.step")
+
+
+# --- issue 25: real sampling (step phase, coloured noise) --------------------------------------
+
+def _real_coverage(fs_hz, random_phase, ar_phi, step_phase, n_trials=40, p_r0=2e5):
+    truth = st.truth_run("emulated", 5e5, p_r0)
+    hits, err = 0, []
+    for seed in range(n_trials):
+        rng = np.random.default_rng([seed, int(fs_hz), 17])
+        t, x, t_step = st.real_sampling_trial(truth, fs_hz, rng, random_phase=random_phase,
+                                              ar_phi=ar_phi)
+        f = sf.fit_step(t, x, t_step, PARAMS, stroke_m=STROKE_M,
+                        rng=np.random.default_rng([seed, 5]), step_phase=step_phase)
+        hits += f.tau_c_lo_s <= truth.t63_s <= f.tau_c_hi_s
+        err.append(f.tau_c_s - truth.t63_s)
+    return hits / n_trials, float(np.mean(err))
+
+
+def test_step_phase_unknown_covers_a_step_between_samples():
+    """200 Hz, the step at a random sub-sample phase: with step_phase unknown (midpoint of the
+    sample interval, +-dt/2 in the interval) the interval covers the true t63; taking the step
+    at the first sample (on_sample) is biased by -dt/2 and covers rarely."""
+    cov, bias = _real_coverage(200.0, True, 0.0, "unknown")
+    assert cov >= 0.85 and abs(bias) < 1e-3
+    cov_old, bias_old = _real_coverage(200.0, True, 0.0, "on_sample")
+    assert cov_old < 0.5 and bias_old < -1.5e-3
+
+
+def test_ar1_noise_widens_the_interval_to_cover():
+    """500 Hz, AR(1) position noise phi = 0.6: the crossing's coefficients get the AR(1)
+    sandwich covariance and the medians fewer effective samples; coverage >= 0.9 of 60
+    (white-noise interval: 0.83)."""
+    cov, _ = _real_coverage(500.0, False, 0.6, "on_sample", n_trials=60)
+    assert cov >= 0.9
+    assert sm.ar1_phi(np.random.default_rng(1).normal(size=400)) < 0.15
+    e = np.zeros(2000)
+    w = np.random.default_rng(2).normal(size=2000)
+    for i in range(1, 2000):
+        e[i] = 0.6 * e[i - 1] + w[i]
+    assert sm.ar1_phi(e) == pytest.approx(0.6, abs=0.06)
+
+
+def test_step_phase_from_metadata_and_params_checked():
+    with pytest.raises(ParamsError):
+        build(sf.StepFitParams, {"step_phase": "sometimes"}, "fit.step")
+    t = np.arange(0, 2.0, 0.002)
+    x = np.clip((t - 0.5) * 0.4, 0, 0.35)
+    a = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True)
+    b = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True, step_phase="unknown")
+    assert b.tau_c_s - a.tau_c_s == pytest.approx(0.001, abs=1e-9)

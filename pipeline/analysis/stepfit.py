@@ -51,6 +51,12 @@ FLAG_MODEL_T63 = "model_t63_disagrees"
 TAU_C_METHOD = "t63_local_fit"      # measured 63.2 % crossing (stepmeasure.local_crossing)
 TAU_C_METHOD_CENSORED = "censored_t63"  # the level was not reached: tau_c above T
 INTERVAL_BOOTSTRAP = "residual_bootstrap"
+# where the valve command's 0 -> 1 edge lies relative to the samples (fit.step.step_phase, or
+# the run's metadata key step_phase): "on_sample" = at the first sample reading 1 (a logger
+# that records its own command, as the simulator and the shipped emulated logs); "unknown" =
+# anywhere in the sample interval before it (a command not locked to the sampling clock): the
+# step is taken at the interval's midpoint and a uniform +-dt/2 enters the interval
+STEP_PHASES = ("on_sample", "unknown")
 INTERVAL_NONE_SIM = "none: deterministic simulation (source=sim) has no sensor noise to sample"
 
 # knee roles of a run (column knee_role)
@@ -78,8 +84,12 @@ class StepFitParams:
     model_max_samples: int = 600
     model_misfit_ratio_max: float = 2.0
     model_t63_tolerance_rel: float = 0.05
+    step_phase: str = "on_sample"
 
     def check(self, where: str) -> None:
+        if self.step_phase not in STEP_PHASES:
+            raise ParamsError(f"{where}.step_phase = {self.step_phase!r}; expected one of "
+                              f"{', '.join(STEP_PHASES)}")
         for name in ("pre_step_s", "rest_s", "settle_s", "settle_speed_m_s", "model_tail_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -334,7 +344,8 @@ def _fail(status: str, reason: str, **kw) -> StepFit:
 
 
 def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float | None = None,
-             *, deterministic: bool = False, rng: np.random.Generator | None = None) -> StepFit:
+             *, deterministic: bool = False, rng: np.random.Generator | None = None,
+             step_phase: str | None = None) -> StepFit:
     """Measure tau_c of one position step response, fit the model beside it, judge the run.
 
     t_s, x_m: 1-D arrays (s, m) of the whole run (NaN positions dropped); t_step_s: time of the
@@ -351,6 +362,12 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
                             f"and {x.shape}")
     good = np.isfinite(t) & np.isfinite(x)
     t, x = t[good], x[good]
+    phase = params.step_phase if step_phase is None else step_phase
+    if phase not in STEP_PHASES:
+        raise AnalysisError(f"step_phase {phase!r}; expected one of {', '.join(STEP_PHASES)}")
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if phase == "unknown":
+        t_step_s = t_step_s - 0.5 * dt      # the edge lies somewhere in the interval before
     tr_all = t - t_step_s
     keep = tr_all >= -max(params.rest_s, params.pre_step_s)
     tr, x = tr_all[keep], x[keep]
@@ -437,13 +454,19 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
         if rng is None:
             rng = np.random.default_rng([params.bootstrap_seed, int(tr.size)])
         b = params.bootstrap_draws
-        x0_d = sgn * (sm.median_draws(pre, b, rng) - x0) if pre.size >= 3 else np.zeros(b)
+        # coloured noise: the medians of correlated samples vary as those of fewer samples
+        x0_d = (sgn * (sm.median_draws(pre, b, rng, phi=sm.ar1_phi(pre - np.median(pre)))
+                       - x0) if pre.size >= 3 else np.zeros(b))
         if stop_source == "measured":
-            stop_d = sgn * (sm.median_draws(x[tail], b, rng) - x0)
+            xt = x[tail]
+            stop_d = sgn * (sm.median_draws(xt, b, rng, phi=sm.ar1_phi(xt - np.median(xt)))
+                            - x0)
         else:
             stop_d = np.full(b, span) + x0_d
         levels = x0_d + ONE_MINUS_INV_E * (stop_d - x0_d)
         draws = sm.crossing_draws(ta, ya, c63, levels, params.crossing_degree, rng)
+        if phase == "unknown":
+            draws = draws + rng.uniform(-0.5 * dt, 0.5 * dt, draws.size)
         ok = np.isfinite(draws)
         if ok.mean() < 0.9:
             flags.append("bootstrap_unstable")
@@ -453,7 +476,8 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
         # the percentile interval of the draws (it always contains the estimate)
         res.update(tau_c_lo_s=float(min(lo, tau_c)), tau_c_hi_s=float(max(hi, tau_c)),
                    se_tau_c_s=float(np.std(d, ddof=1)) if d.size > 1 else math.nan,
-                   interval_method=INTERVAL_BOOTSTRAP)
+                   interval_method=INTERVAL_BOOTSTRAP + ("; step phase +-dt/2" if
+                                                         phase == "unknown" else ""))
     base.update(res)
     # the first-order model beside it, on a window the response defines
     t_hit = c90.t_s if c90 else tau_c
@@ -564,5 +588,6 @@ def fit_step_run(meta: dict, samples, params: StepFitParams) -> dict:
     row.update(reservoir_before_step(t, samples, t_step, params.rest_s, cond["p_atm_pa"]))
     stroke = cond["stroke_m"] if math.isfinite(cond["stroke_m"]) else None
     fit = fit_step(t, samples["x_m"].to_numpy(dtype=float), t_step, params, stroke_m=stroke,
-                   deterministic=str(meta.get("source", "")) == "sim")
+                   deterministic=str(meta.get("source", "")) == "sim",
+                   step_phase=str(meta.get("step_phase", "") or params.step_phase))
     return {**row, "t_step_s": t_step, **fit.as_row()}

@@ -144,7 +144,8 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
                    degree: int, rng: np.random.Generator) -> np.ndarray:
     """Bootstrap crossing times (s) of `levels` (one per draw, shape (B,)) for the window of
     `cross`: a noise-model bootstrap. The window's fitted polynomial plus white noise of the
-    residuals' variance (leverage-corrected) is refitted for every draw; the fit is linear, so
+    residuals' variance (leverage-corrected) and their AR(1) correlation (`ar1_phi`) is refitted
+    for every draw; the fit is linear, so
     the refitted coefficients are the fitted ones plus N(0, s^2 (V'V)^-1) and are drawn
     directly. Draws without a rising root within the window are NaN."""
     i_lo, i_hi = cross.i_lo, cross.i_hi
@@ -157,8 +158,16 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     s2 = float(resid @ resid) / max(s.size - degree - 1, 1)
     b = levels.size
     gram_inv = np.linalg.inv(vander.T @ vander)
+    # coloured noise: AR(1) with the residuals' lag-1 autocorrelation (white: phi 0); the
+    # coefficients' covariance is then the sandwich G V' R V G, R_ij = phi^|i - j|
+    phi = ar1_phi(resid)
+    cov = s2 * gram_inv
+    if phi > 0:
+        idx = np.arange(s.size)
+        corr = phi ** np.abs(idx[:, None] - idx[None, :])
+        cov = s2 * gram_inv @ (vander.T @ corr @ vander) @ gram_inv
     try:
-        chol = np.linalg.cholesky(s2 * gram_inv)
+        chol = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         chol = np.zeros((degree + 1, degree + 1))
     cstar = coef[:, None] + chol @ rng.standard_normal((degree + 1, b))
@@ -189,13 +198,33 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     return t0 + out
 
 
-def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator) -> np.ndarray:
+def ar1_phi(resid: np.ndarray) -> float:
+    """Lag-1 autocorrelation of residuals, corrected for its small-sample bias (Kendall:
+    E[r1] ~ phi - (1 + 3 phi) / n) and clipped to [0, 0.95]: 0 for white noise (within its
+    sampling error, which then widens intervals slightly), phi for AR(1) noise."""
+    r = np.asarray(resid, float)
+    r = r - r.mean() if r.size else r
+    n = r.size
+    if n < 8:
+        return 0.0
+    den = float(r @ r)
+    if den <= 0:
+        return 0.0
+    r1 = float(r[1:] @ r[:-1]) / den
+    return float(min(max(r1 + (1.0 + 3.0 * r1) / n, 0.0), 0.95))
+
+
+def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator,
+                 phi: float = 0.0) -> np.ndarray:
     """Bootstrap medians of `values`, shape (n_draws,): the median of a resample of n values is
     the empirical quantile at the median of n uniforms, which is Beta(m, m) with m = (n + 1) / 2
-    distributed; so one sort and n_draws Beta draws replace n_draws resamples of n values."""
+    distributed; so one sort and n_draws Beta draws replace n_draws resamples of n values.
+    phi: lag-1 autocorrelation of the noise; the values then count as the
+    n (1 - phi) / (1 + phi) independent ones they are worth (m from that n)."""
     v = np.sort(np.asarray(values, dtype=float))
     if v.size == 0:
         return np.full(n_draws, np.nan)
-    m = (v.size + 1) / 2.0
+    n_eff = max(v.size * (1.0 - phi) / (1.0 + phi), 1.0)
+    m = (n_eff + 1) / 2.0
     u = rng.beta(m, m, size=n_draws)
     return v[np.minimum((u * v.size).astype(int), v.size - 1)]

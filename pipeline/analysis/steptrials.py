@@ -167,3 +167,30 @@ def fine_grid_truth(parameter_set: str, supply_gauge_pa: float, knee_params,
     _, sl = kn.knee_tables(steps, knee_params, 1)
     return {float(r["slowdown"]): float(r["c_re_design"]) if r["status"] == "ok" else math.nan
             for r in sl.to_dict("records")}
+
+
+def real_sampling_trial(truth: Truth, fs_hz: float, rng: np.random.Generator, *,
+                        random_phase: bool, ar_phi: float = 0.0, noise_m: float = 2e-4,
+                        full_scale_m: float = 0.35, counts: int = 6000):
+    """(t_s, x_m, t_step_s) like a rig whose sampling clock is not locked to the step
+    (random_phase: the samples start at a random fine-grid offset, so the true step at t = 0
+    falls anywhere between two samples; t_step_s is the first sample at or after it, where the
+    logged valve reads 1) and whose position noise is AR(1) with lag-1 correlation ar_phi and
+    marginal sd noise_m; quantized like the rig. The true tau_c is truth.t63_s."""
+    from pipeline.model.emulate import quantize
+
+    k = int(round(FINE_HZ / fs_hz))
+    if not math.isclose(FINE_HZ / k, fs_hz):
+        raise ValueError(f"fs_hz {fs_hz} must divide {FINE_HZ}")
+    off = int(rng.integers(0, k)) if random_phase else 0
+    t, x = truth.t_s[off::k], truth.x_m[off::k]
+    w = rng.normal(0.0, noise_m, x.size)
+    if ar_phi:
+        e = np.empty(x.size)
+        e[0] = w[0]
+        c = math.sqrt(1.0 - ar_phi ** 2)
+        for i in range(1, x.size):
+            e[i] = ar_phi * e[i - 1] + c * w[i]
+        w = e
+    t_step = float(t[np.searchsorted(t, -1e-12)])
+    return t, quantize(x + w, full_scale_m / counts, 0.0, full_scale_m), t_step
