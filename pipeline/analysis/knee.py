@@ -554,6 +554,22 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = 1.4):
             pd.DataFrame(srows, columns=list(SLOWDOWN_COLUMNS)))
 
 
+def deterministic_knee(levels: "Levels", p_s_gauge_pa: float, params: KneeParams) -> float:
+    """The knee (gauge Pa) that knee_table gives a deterministic curve (source sim): the
+    monotone curve's crossing at the primary slowdown, where threshold_knee finds a knee; NaN
+    otherwise. For the decision's what-if sweeps and their calibration draws."""
+    tk = threshold_knee(levels, p_s_gauge_pa, params, np.random.default_rng(params.seed),
+                        deterministic=True)
+    if tk.status != STATUS_OK:
+        return math.nan
+    flat = (levels.p_pa <= params.flat_fraction_of_supply * p_s_gauge_pa) & ~levels.censored
+    ck = curve_knee(levels.p_pa, levels.value_s, levels.se_s, levels.censored,
+                    np.zeros(levels.p_pa.size), flat, p_s_gauge_pa, params.rise_fraction,
+                    draws=params.interval_draws, confidence=params.confidence, se_scale=1.0,
+                    max_interp_c_re=params.max_interp_c_re, rng=None, deterministic=True)
+    return ck.knee_pa if ck.status == STATUS_OK else math.nan
+
+
 def _primary_index(params: KneeParams) -> int:
     return list(_slowdowns(params)).index(params.rise_fraction)
 

@@ -21,7 +21,7 @@ import pandas as pd
 
 from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
-from pipeline.analysis.knee import Levels, levels_of, threshold_knee
+from pipeline.analysis.knee import Levels, deterministic_knee, levels_of
 from pipeline.analysis.validate.common import Run, finite
 from pipeline.analysis.validate.matching import sim_run
 from pipeline.analysis.validate.pairs import knees, steps_table
@@ -38,9 +38,35 @@ def closed_exergy_j(p_abs_pa, volume_m3: float, p0_pa: float):
     return p * volume_m3 * (np.log(p / p0_pa) + p0_pa / p - 1.0)
 
 
+def closed_exergy_hot_j(p_abs_pa, volume_m3: float, p0_pa: float, t0_k: float, r_j_kgk: float,
+                        kappa: float, t_k=None):
+    """Exergy (J) of air at p_abs_pa and temperature t_k in volume_m3 relative to the dead
+    state (p0, T0): m [c_v (T - T0) + p0 (v - v0) - T0 (s - s0)], m = p V / (R T). t_k None:
+    the adiabatic (hot tank) case, no heat lost since the compression, T = T0 (p / p0)^((k - 1)
+    / k). At T = T0 it equals closed_exergy_j (the isothermal one)."""
+    p = np.asarray(p_abs_pa, float)
+    t = t0_k * (p / p0_pa) ** ((kappa - 1.0) / kappa) if t_k is None else np.asarray(t_k, float)
+    cv = r_j_kgk / (kappa - 1.0)
+    cp = cv + r_j_kgk
+    m = p * volume_m3 / (r_j_kgk * t)
+    x = (cv * (t - t0_k) + p0_pa * (r_j_kgk * t / p - r_j_kgk * t0_k / p0_pa)
+         - t0_k * (cp * np.log(t / t0_k) - r_j_kgk * np.log(p / p0_pa)))
+    return m * x
+
+
 def flow_exergy_j_kg(p_abs_pa: float, p0_pa: float, r_j_kgk: float, t_k: float) -> float:
     """Specific exergy (J/kg) of air supplied at p_abs_pa and ambient temperature."""
     return r_j_kgk * t_k * math.log(p_abs_pa / p0_pa)
+
+
+# THE decision rule (issue 25), the same words in validation.json, the report and docs:
+DECISION_RULE_KNEE = ("stop capturing at the knee point p_r0 = C_re(s) x P_s, s = {s:g} % "
+                      "slowdown of tau_c (the knee of the monotone tau_c(p_r0) curve); the "
+                      "interval is that knee's 95 % interval")
+DECISION_RULE_SPEED_DROP = ("this rig has no step sweep, so another criterion: stop at the "
+                            "start pressure of the last cyclic stroke that kept its speed; the "
+                            "bracket runs to the start of the first slower stroke (stroke "
+                            "quantisation, not a statistical interval)")
 
 
 def stop_pressure(knee_row: dict | None, cyclic: dict | None) -> dict:
@@ -48,21 +74,24 @@ def stop_pressure(knee_row: dict | None, cyclic: dict | None) -> dict:
     was measured (its interval), else the cyclic run's speed drop (between the start pressures
     of the last stroke that kept its speed and the first that did not)."""
     if knee_row is not None and knee_row.get("status") == "ok":
+        s = float(knee_row.get("rise_fraction", math.nan))
         return {"stop_gauge_pa": float(knee_row["knee_gauge_pa"]),
                 "stop_lo_gauge_pa": float(knee_row.get("knee_lo_gauge_pa", math.nan)),
                 "stop_hi_gauge_pa": float(knee_row.get("knee_hi_gauge_pa", math.nan)),
-                "stop_source": "knee of tau_c(p_r0) (step sweep)"}
+                "stop_source": "knee of tau_c(p_r0) (step sweep)", "criterion": "knee",
+                "decision_rule": DECISION_RULE_KNEE.format(s=s * 100 if finite(s) else 5.0)}
     if cyclic and finite(cyclic.get("speed_fall_p_r_gauge_pa")):
         p, lo = float(cyclic["speed_fall_p_r_gauge_pa"]), cyclic.get("speed_fall_p_r_before_gauge_pa")
         return {"stop_gauge_pa": float(lo) if finite(lo) else p,
                 "stop_lo_gauge_pa": float(lo) if finite(lo) else math.nan,
                 "stop_hi_gauge_pa": p,
                 "stop_source": "speed drop of the cyclic capture run (stop before the first "
-                               "slower stroke)"}
+                               "slower stroke)", "criterion": "speed_drop",
+                "decision_rule": DECISION_RULE_SPEED_DROP}
     why = (f"knee {knee_row.get('status')}: {knee_row.get('reason', '')}" if knee_row else
            "no step sweep") + ("; cyclic run: speed never fell" if cyclic else "; no cyclic run")
     return {"stop_gauge_pa": math.nan, "stop_lo_gauge_pa": math.nan, "stop_hi_gauge_pa": math.nan,
-            "stop_source": f"not measured ({why})"}
+            "stop_source": f"not measured ({why})", "criterion": "none", "decision_rule": ""}
 
 
 def _peaks(strokes) -> list[tuple[str, float, float]]:
@@ -93,6 +122,7 @@ def capture_stop_run(model: ModelParams, spec_reservoir: RunSpec, stop_gauge_pa:
     e_kg = flow_exergy_j_kg(ps_abs, p0, model.R_J_kgK, model.T_K)
     vol = model.reservoir_volume_m3
     x_r = closed_exergy_j(res.p_r_pa, vol, p0)
+    x_hot = closed_exergy_hot_j(res.p_r_pa, vol, p0, model.T_K, model.R_J_kgK, model.k)
 
     def at(p_stop: float) -> tuple[float, float, bool, float]:
         if not finite(p_stop):
@@ -104,6 +134,10 @@ def capture_stop_run(model: ModelParams, spec_reservoir: RunSpec, stop_gauge_pa:
         return float(res.t_s[i]), (stored / (e_kg * sup) if sup > 0 else math.nan), \
             bool(hit.size), stored
     t_stop, share, reached, stored = at(stop_gauge_pa)
+    i_stop = int(np.searchsorted(res.t_s, t_stop)) if finite(t_stop) else -1
+    sup_stop = float(res.m_supplied_kg[i_stop] - res.m_supplied_kg[0]) if i_stop >= 0 else 0.0
+    share_hot = (float(x_hot[i_stop] - x_hot[0]) / (e_kg * sup_stop)
+                 if i_stop >= 0 and sup_stop > 0 else math.nan)
     share_lo, share_hi = at(interval_gauge_pa[0])[1], at(interval_gauge_pa[1])[1]
     meta_r, samples_r = _as_run(res)
     meta_a, samples_a = _as_run(atm)
@@ -119,6 +153,13 @@ def capture_stop_run(model: ModelParams, spec_reservoir: RunSpec, stop_gauge_pa:
     return {"t_stop_s": t_stop, "stop_reached": reached,
             "exergy_stored_share": share, "exergy_stored_share_lo": share_lo,
             "exergy_stored_share_hi": share_hi,
+            "exergy_stored_share_adiabatic": share_hot,
+            "exergy_share_basis": ("model-based point estimate (calibrated simulation of a run "
+                                   "stopped there; not measured): isothermal tank (exergy_"
+                                   "stored_share) and adiabatic hot tank, isentropic "
+                                   "temperature, no heat loss (exergy_stored_share_adiabatic); "
+                                   "_lo/_hi: the share at the stop interval's ends, not a "
+                                   "statistical interval"),
             "exergy_stored_j": stored,
             "supplied_flow_exergy_j_kg": e_kg,
             "strokes_captured": sum(1 for p in peaks if p[1] < t_stop), "strokes": len(peaks),
@@ -199,12 +240,31 @@ def sweep_curve(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, 
                             np.zeros(int(use.sum())), cen)
 
 
+def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
+    """Why a C_re predicted from this calibration must not be published ("" if it may): the
+    calibrated model misfits the runs (scaled rms above predict_max_rms_scaled, or residuals
+    correlated beyond predict_max_phi: a systematic misfit the draws do not describe), or
+    fewer than predict_min_identifiable knobs are identifiable (the draws then say nothing)."""
+    why = []
+    rms = float(getattr(cal, "rms_after", math.nan))
+    if math.isfinite(rms) and rms > dp.predict_max_rms_scaled:
+        why.append(f"calibration residuals {rms:.2g}x the noise (> {dp.predict_max_rms_scaled:g})")
+    phi = float(getattr(cal, "phi", 0.0) or 0.0)
+    if phi > dp.predict_max_phi:
+        why.append(f"residual lag-1 correlation {phi:.3g} (> {dp.predict_max_phi:g}): a "
+                   f"systematic misfit")
+    est = list(getattr(cal, "estimates", []) or [])
+    n_id = sum(bool(e.get("identifiable")) for e in est)
+    if est and n_id < dp.predict_min_identifiable:
+        why.append(f"{n_id} of {len(est)} knobs identifiable")
+    return "; ".join(why)
+
+
 def threshold_c_re(levels: Levels, supply_gauge_pa: float, fit) -> float:
     """C_re (gauge) of a deterministic tau_c curve by the knee stage's estimator
-    (knee.threshold_knee, as knee_table uses it for source=sim); NaN when it finds no knee."""
-    k = threshold_knee(levels, supply_gauge_pa, fit.knee, np.random.default_rng(fit.knee.seed),
-                       deterministic=True)
-    return k.knee_pa / supply_gauge_pa if k.status == "ok" else math.nan
+    (knee.deterministic_knee: the monotone curve at the primary slowdown, as knee_table for
+    source=sim); NaN when it finds no knee."""
+    return deterministic_knee(levels, supply_gauge_pa, fit.knee) / supply_gauge_pa
 
 
 def c_re_sweep(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,

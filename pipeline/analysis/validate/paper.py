@@ -216,8 +216,10 @@ def paper_table(reference: dict, *, sides: dict, knees: dict, steps_levels: dict
         for side in SIDES:
             v = values.get(side)
             r[side] = v
-            r[f"verdict_{side}"] = judge(paper, v, tol, (intervals or {}).get(side)) \
-                if kind == "claim" else kind
+            iv = (intervals or {}).get(side)
+            if iv is not None and all(finite(x) for x in iv):
+                r[f"interval_{side}"] = [float(min(iv)), float(max(iv))]
+            r[f"verdict_{side}"] = judge(paper, v, tol, iv) if kind == "claim" else kind
         r["verdict"] = r[f"verdict_{claim_of}"] if kind == "claim" else kind
         rows.append(r)
         return r
@@ -264,7 +266,15 @@ def paper_table(reference: dict, *, sides: dict, knees: dict, steps_levels: dict
             values = {"experiment": values.get("experiment")}
         elif spec.claim_of == "simulation":
             values.pop("experiment", None)   # a claim about the paper's model, not the rig
-        row(spec.key, spec.kind, spec.claim_of, paper, values, note, spec.duplicate_of)
+        ivs = None
+        if spec.key.endswith("speed_independent_until_ratio"):
+            # a bracket, not a point: between the start of the last stroke that kept its speed
+            # and the first one that did not (issue 25)
+            ivs = {side: (_g(sides.get(side) or {}, "reservoir", "speed_fall_ratio_lo"),
+                          values.get(side)) for side in SIDES if values.get(side) is not None}
+            note = f"{note}; judged as the bracket from the strokes on either side"
+        row(spec.key, spec.kind, spec.claim_of, paper, values, note, spec.duplicate_of,
+            intervals=ivs)
     return rows
 
 
@@ -292,3 +302,29 @@ def levels_of(steps: pd.DataFrame | None) -> tuple[list, list]:
         return ([], [])
     return (sorted({round(v / PA_PER_BAR, 3) for v in steps["p_r0_gauge_pa"]}),
             sorted({round(v / PA_PER_BAR, 3) for v in steps["p_s_gauge_pa"]}))
+
+
+def agreement_by_construction(rise_fraction: float, slowdowns, model_set: str,
+                              synthetic: bool) -> list[dict]:
+    """Where agreement with the paper is built in rather than found (validation.json
+    `agreement_by_construction`; the report prints it beside the paper table): each
+    {"quantity", "claim", "reason"}."""
+    out = [{"quantity": "C_re", "claim": "experiment.step.c_re",
+            "reason": (f"the slowdown s = {rise_fraction:g} that defines the knee "
+                       f"(fit.knee.rise_fraction) was chosen in part because it gives the paper's "
+                       f"C_re ~ 0.5 on the emulated curves (docs/fits.md); C_re depends on s "
+                       f"(knee_slowdown.csv: s = {', '.join(f'{s:g}' for s in slowdowns)}), so "
+                       f"agreement at this s is partly by construction")}]
+    if model_set == "paper-figures" or model_set.startswith("paper"):
+        out.append({"quantity": "simulation claims", "claim": "simulation.*",
+                    "reason": (f"the model set {model_set!r} widens the supply path beyond "
+                               f"Table 1 and adds dead volumes so that the simulation reproduces "
+                               f"the paper's figures (docs/model.md): its agreement with the "
+                               f"paper's simulation claims is by construction")})
+    if synthetic:
+        out.append({"quantity": "experiment claims", "claim": "experiment.*",
+                    "reason": ("the experiment runs are SYNTHETIC (the paper's model with "
+                               "friction, valve delay and sensor noise): simulation-experiment "
+                               "agreement is by construction up to the emulated friction and "
+                               "noise")})
+    return out

@@ -47,6 +47,9 @@ class DecisionParams:
     c_re_draws: int = 200                    # calibration draws propagated to C_re
     c_re_rel_step: float = 1e-2              # tau_c linearization step / knob bound range
     whatif_jacobian: str = "shared"          # or "per_point": the what-if rows' linearization
+    predict_max_rms_scaled: float = 3.0      # predicted C_re withheld above this misfit (x noise)
+    predict_max_phi: float = 0.95            #   or residual lag-1 correlation (systematic misfit)
+    predict_min_identifiable: int = 1        #   or fewer identifiable knobs than this
 
     def check(self, where: str) -> None:
         if self.c_re_draws < 200:

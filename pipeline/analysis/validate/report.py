@@ -19,10 +19,12 @@ from pipeline.analysis.validate.insample import (by_rig, calibrate_tasks, calibr
 from pipeline.analysis.validate.matching import (longest, match_runs, model_for_run,
                                                  scenario_key, sim_run, spec_for_run)
 from pipeline.analysis.validate.pairs import OnDemand, compare_variant
-from pipeline.analysis.validate.paper import levels_of, paper_summary, paper_table
+from pipeline.analysis.validate.paper import (agreement_by_construction, levels_of,
+                                              paper_summary, paper_table)
 from pipeline.analysis.validate.params import ValidateParams
 from pipeline.analysis.validate.scalars import run_scalars
-from pipeline.analysis.validate.decision import capture_stop_run, stop_pressure, whatif_table
+from pipeline.analysis.validate.decision import (capture_stop_run, prediction_withheld_reason,
+                                                 stop_pressure, whatif_table)
 from pipeline.errors import AircapError
 from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
@@ -248,6 +250,8 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
                            f"{main_rig}); inputs, definitions and duplicates listed, not counted; "
                            "the count is paper_summary")},
         "paper_summary": summary,
+        "agreement_by_construction": agreement_by_construction(
+            fit.knee.rise_fraction, fit.knee.slowdowns, vp.model_set, synthetic),
         "calibration": {**cal_summary(cal, main_rig), "static_over_coulomb": cp.static_over_coulomb,
                         "channels": list(cp.channels), "sample_rate_hz": cp.sample_rate_hz},
         "calibrations": {rig: cal_summary(c, rig) for rig, c in cals.items()},
@@ -346,7 +350,12 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
         if predict[len(out) - 1]:
             here = next((r for r in res["whatif"] if r["as_calibrated"]), None)
             if here is not None:
-                out[-1]["c_re_predicted"] = {k: here.get(k) for k in PREDICTED_KEYS}
+                pred = {k: here.get(k) for k in PREDICTED_KEYS}
+                why = prediction_withheld_reason(task[3], task[6])
+                if why:     # issue 25: not published from a calibration that cannot carry it
+                    pred.update(c_re=None, c_re_lo=None, c_re_hi=None)
+                pred.update(withheld=bool(why), withheld_reason=why)
+                out[-1]["c_re_predicted"] = pred
     return out, whatif
 
 

@@ -46,7 +46,7 @@ def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
     direction. Returns p_r gauge (Pa) and its ratio to the supply (gauge/gauge, the paper's
     reading); NaN if it never falls or there is no reservoir."""
     nan = {"speed_fall_p_r_gauge_pa": math.nan, "speed_fall_ratio": math.nan,
-           "speed_fall_p_r_before_gauge_pa": math.nan}
+           "speed_fall_p_r_before_gauge_pa": math.nan, "speed_fall_ratio_lo": math.nan}
     if strokes.empty or strokes["p_r_start_pa"].isna().all():
         return nan
     rec = first_slow_stroke(strokes, drop_fraction)
@@ -56,8 +56,10 @@ def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
     # the stroke before it still kept its speed: the fall lies between the two start pressures
     i = list(strokes["t_start_s"]).index(rec["t_start_s"])
     before = float(strokes["p_r_start_pa"].iloc[i - 1]) - p_atm if i > 0 else math.nan
+    # the limit is a bracket [speed_fall_ratio_lo, speed_fall_ratio]: the strokes on either side
     return {"speed_fall_p_r_gauge_pa": p, "speed_fall_ratio": p / supply_gauge_pa,
-            "speed_fall_p_r_before_gauge_pa": before}
+            "speed_fall_p_r_before_gauge_pa": before,
+            "speed_fall_ratio_lo": before / supply_gauge_pa}
 
 
 def run_scalars(meta: dict, samples: pd.DataFrame, kin: KinematicsParams,
@@ -188,6 +190,48 @@ def compare_steps(exp_steps: pd.DataFrame, sim_steps: pd.DataFrame, params: Vali
     return rows
 
 
+Z_95 = 1.959963984540054     # two-sided 95 % normal quantile (the knee intervals' confidence)
+
+
+def knee_se(rec: dict, q: str, p_s_gauge_pa: float) -> float:
+    """Standard error of a knee row's knee_gauge_pa or c_re: its interval's half-width / z
+    where it has one; else (a deterministic simulation) the interpolation part alone, a
+    uniform +-interp_half_width_pa (sd / sqrt 3); NaN when neither is known."""
+    lo_k, hi_k = ("knee_lo_gauge_pa", "knee_hi_gauge_pa") if q == "knee_gauge_pa" else \
+        ("c_re_lo", "c_re_hi")
+    lo, hi = float(rec.get(lo_k, math.nan)), float(rec.get(hi_k, math.nan))
+    if finite(lo) and finite(hi) and hi > lo:
+        return (hi - lo) / (2 * Z_95)
+    d = float(rec.get("interp_half_width_pa", math.nan))
+    if finite(d):
+        return (d if q == "knee_gauge_pa" else d / p_s_gauge_pa) / math.sqrt(3.0)
+    return math.nan
+
+
+def predictive_check(q: str, exp: dict, sim: dict, row: dict, p_s_gauge_pa: float) -> dict:
+    """The verdict of a knee / C_re comparison at the stated precision: z = (simulation -
+    experiment) / sqrt(se_exp^2 + se_sim^2) from both sides' uncertainties (knee_se); pass when
+    |z| <= 1.96. Where neither side has an uncertainty the tolerance verdict stays
+    (verdict_method "tolerance"); the tolerance verdict is kept as verdict_tolerance."""
+    out = {"verdict_tolerance": row["verdict"], "verdict_method": "tolerance", "z": math.nan,
+           "se_experiment": math.nan, "se_simulation": math.nan}
+    e, m = row["experiment"], row["simulation"]
+    if not (finite(e) and finite(m)):
+        return out
+    se_e, se_s = knee_se(exp, q, p_s_gauge_pa), knee_se(sim, q, p_s_gauge_pa)
+    tot = math.hypot(se_e if finite(se_e) else 0.0, se_s if finite(se_s) else 0.0)
+    if not tot > 0:
+        return out
+    z = (m - e) / tot
+    verdict = "pass" if abs(z) <= Z_95 else "fail"
+    out.update(z=z, se_experiment=se_e, se_simulation=se_s, verdict=verdict,
+               verdict_method="predictive_z",
+               reason=(f"{q}: simulation {m:.4g} vs experiment {e:.4g}: z = {z:+.2f} from both "
+                       f"uncertainties (se {se_e:.3g} / {se_s:.3g}), beyond +-{Z_95:.2f}"
+                       if verdict == "fail" else ""))
+    return out
+
+
 def compare_knees(exp_knee: pd.DataFrame, sim_knee: pd.DataFrame, params: ValidateParams,
                   variant: str) -> list[dict]:
     """Knee (gauge Pa) and C_re per supply pressure, experiment against simulation (rows as
@@ -207,6 +251,7 @@ def compare_knees(exp_knee: pd.DataFrame, sim_knee: pd.DataFrame, params: Valida
             row = compare(q, label, float(rec.get(q, math.nan)), float(s.get(q, math.nan)),
                           params.tolerances[tk], tk, variant=variant, synthetic=synth,
                           unit=unit, note=note)
+            row.update(predictive_check(q, rec, s, row, float(rec["p_s_gauge_pa"])))
             row["rig_id"] = str(rec.get("rig_id", ""))
             row["p_s_gauge_pa"] = float(rec["p_s_gauge_pa"])
             rows.append(row)
