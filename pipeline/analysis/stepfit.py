@@ -454,17 +454,19 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
         if rng is None:
             rng = np.random.default_rng([params.bootstrap_seed, int(tr.size)])
         b = params.bootstrap_draws
-        # coloured noise: the medians of correlated samples vary as those of fewer samples
-        x0_d = (sgn * (sm.median_draws(pre, b, rng, phi=sm.ar1_phi(pre - np.median(pre)))
-                       - x0) if pre.size >= 3 else np.zeros(b))
+        # coloured noise: one AR(1) estimate from the noise-only samples (rest, end stop) and
+        # the crossing window; the medians of correlated samples vary as those of fewer ones
+        segs = (pre,) + ((x[tail],) if stop_source == "measured" else ())
+        phi = sm.ar1_phi(*segs)
+        x0_d = (sgn * (sm.median_draws(pre, b, rng, phi=phi) - x0) if pre.size >= 3
+                else np.zeros(b))
         if stop_source == "measured":
-            xt = x[tail]
-            stop_d = sgn * (sm.median_draws(xt, b, rng, phi=sm.ar1_phi(xt - np.median(xt)))
-                            - x0)
+            stop_d = sgn * (sm.median_draws(x[tail], b, rng, phi=phi) - x0)
         else:
             stop_d = np.full(b, span) + x0_d
         levels = x0_d + ONE_MINUS_INV_E * (stop_d - x0_d)
-        draws = sm.crossing_draws(ta, ya, c63, levels, params.crossing_degree, rng)
+        draws = sm.crossing_draws(ta, ya, c63, levels, params.crossing_degree, rng,
+                                  noise_segments=segs)
         if phase == "unknown":
             draws = draws + rng.uniform(-0.5 * dt, 0.5 * dt, draws.size)
         ok = np.isfinite(draws)

@@ -141,13 +141,15 @@ def _root_near_zero(coef: np.ndarray, level: float, s_lo: float, s_hi: float) ->
 
 
 def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.ndarray,
-                   degree: int, rng: np.random.Generator) -> np.ndarray:
+                   degree: int, rng: np.random.Generator,
+                   noise_segments: tuple = ()) -> np.ndarray:
     """Bootstrap crossing times (s) of `levels` (one per draw, shape (B,)) for the window of
     `cross`: a noise-model bootstrap. The window's fitted polynomial plus white noise of the
     residuals' variance (leverage-corrected) and their AR(1) correlation (`ar1_phi`) is refitted
     for every draw; the fit is linear, so
     the refitted coefficients are the fitted ones plus N(0, s^2 (V'V)^-1) and are drawn
-    directly. Draws without a rising root within the window are NaN."""
+    directly. noise_segments: further noise-only samples (rest, end stop) pooled into the AR(1)
+    estimate. Draws without a rising root within the window are NaN."""
     i_lo, i_hi = cross.i_lo, cross.i_hi
     t0 = cross.t_s
     s = t[i_lo:i_hi] - t0
@@ -160,7 +162,7 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     gram_inv = np.linalg.inv(vander.T @ vander)
     # coloured noise: AR(1) with the residuals' lag-1 autocorrelation (white: phi 0); the
     # coefficients' covariance is then the sandwich G V' R V G, R_ij = phi^|i - j|
-    phi = ar1_phi(resid)
+    phi = ar1_phi(resid, *noise_segments)
     cov = s2 * gram_inv
     if phi > 0:
         idx = np.arange(s.size)
@@ -198,19 +200,26 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     return t0 + out
 
 
-def ar1_phi(resid: np.ndarray) -> float:
-    """Lag-1 autocorrelation of residuals, corrected for its small-sample bias (Kendall:
-    E[r1] ~ phi - (1 + 3 phi) / n) and clipped to [0, 0.95]: 0 for white noise (within its
-    sampling error, which then widens intervals slightly), phi for AR(1) noise."""
-    r = np.asarray(resid, float)
-    r = r - r.mean() if r.size else r
-    n = r.size
-    if n < 8:
+def ar1_phi(*segments: np.ndarray) -> float:
+    """Lag-1 autocorrelation of the noise, pooled over residual segments (each centred; e.g.
+    the rest samples, the settled samples and the crossing window's residuals), corrected for
+    its small-sample bias (Kendall: E[r1] ~ phi - (1 + 3 phi) / n) and clipped to [0, 0.95]:
+    about 0 for white noise (its sampling error then widens intervals slightly), phi for AR(1)
+    noise."""
+    num = den = 0.0
+    n = 0
+    for seg in segments:
+        r = np.asarray(seg, float)
+        r = r[np.isfinite(r)]
+        if r.size < 3:
+            continue
+        r = r - r.mean()
+        num += float(r[1:] @ r[:-1])
+        den += float(r @ r)
+        n += r.size
+    if n < 8 or den <= 0:
         return 0.0
-    den = float(r @ r)
-    if den <= 0:
-        return 0.0
-    r1 = float(r[1:] @ r[:-1]) / den
+    r1 = num / den
     return float(min(max(r1 + (1.0 + 3.0 * r1) / n, 0.0), 0.95))
 
 
