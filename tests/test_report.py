@@ -240,7 +240,9 @@ def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_htm
     text = re.sub(r"\s+", " ", text)
     knee = processed["knee"]
     row = knee[knee["status"] == "ok"].iloc[0]
-    assert f"{row['c_re']:.3f}" in text
+    # C_re as the report prints it: rounded to its interval (issue 25 widened the interval)
+    from pipeline.report.cells import fmt_interval
+    assert fmt_interval(row["c_re"], row["c_re_lo"], row["c_re_hi"]).split(" [")[0] in text
     assert "SYNTHETIC" in text and "page 1 of" in text
     assert "CreationDate" not in reader.metadata if reader.metadata else True
 
