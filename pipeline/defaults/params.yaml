@@ -2,8 +2,9 @@ model:
   # The paper's model (pipeline/model). Every parameter, its default and its reason: docs/model.md.
   # Pressures in Pa; supply pressures are read as gauge (supply_reference). Sets inherit from `base`.
   parameter_set: paper-figures     # the set `aircap simulate` uses unless told otherwise
-  # Each set may name its `solver`: lsoda (the default; the shipped data are made with it),
-  # dopri5 (compiled with numba, ~5x faster) or dopri5-python (its uncompiled reference); docs/model.md.
+  # Each set may name its `solver`: dopri5 (the default: compiled with numba, the same bytes on
+  # every x86-64 machine), dopri5-python (its uncompiled reference) or lsoda (scipy's; its last
+  # bits follow the BLAS kernel); docs/model.md.
   sets:
     table1: {}                     # Table 1 literally; the open choices at their minimal values
     paper-figures:                 # reproduces the paper's simulation figures (docs/model.md)
@@ -72,6 +73,10 @@ fit:
                              #   faster at 1 kHz, its tau_c moves < 0.1 ms
     model_misfit_ratio_max: 2.0    # flag model_misfit: model rms above 2x the sensor noise
     model_t63_tolerance_rel: 0.05  # flag model_t63_disagrees: model tau_c vs measured > 5 %
+    step_phase: on_sample    # valve edge at the first sample reading 1 (the logger records its
+                             #   own command: simulator, shipped emulated logs); "unknown" for
+                             #   a command not locked to the sampling clock (+-dt/2; a run's
+                             #   metadata step_phase overrides it; docs/fits.md)
   # knee of tau_c(p_r0) per supply pressure (pipeline/analysis/knee.py)
   knee:
     # C_re's knee: the p_r0 where tau_c first exceeds its flat-region level by rise_fraction
@@ -87,6 +92,11 @@ fit:
     test_alpha: 0.05         # knee-existence (sup-F) test level
     null_draws: 999          # Monte Carlo draws of the test's null
     seed: 20261213
+    # C_re(s) at these acceptable slowdowns s (knee_slowdown.csv); rise_fraction above is the
+    # primary s, the C_re of knee.csv and of the report (issue 25, docs/fits.md)
+    slowdowns: [0.02, 0.05, 0.10, 0.20]
+    max_interp_c_re: 0.01    # interpolation part of the C_re interval above +-0.01 (C_re is
+                             #   printed to two decimals): design too coarse, levels to add named
   kappa: 1.4                 # heat capacity ratio for C_r of eq. 2
 
 ingest:
@@ -345,5 +355,8 @@ validate:
     step_sample_rate_hz: 500.0
     c_re_draws: 200                  # calibration draws propagated to each C_re (predicted, what-if)
     c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range
+    predict_max_rms_scaled: 3.0      # predicted C_re withheld (with the reason) when the
+    predict_max_phi: 0.95            #   calibration misfits (rms above 3x the noise, residual
+    predict_min_identifiable: 1      #   lag-1 correlation above 0.95) or no knob is identifiable
     whatif_jacobian: shared          # one linearization per rig and supply serves the what-if
                                      # grid (per_point: 7x the sweeps; docs/validation.md)
