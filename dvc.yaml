@@ -27,6 +27,7 @@ stages:
       - raw
       - processed/sim
       - pipeline/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/cachedir.py
       - pipeline/errors.py
       - pipeline/memtune.py
@@ -47,6 +48,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/kinematics.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
@@ -65,6 +67,7 @@ stages:
       - pipeline/stages/kinematics.py
     params:
       - kinematics
+      - ingest.gap_factor
       - parallel
     outs:
       - processed/kinematics

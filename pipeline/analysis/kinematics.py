@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,17 +16,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.analysis.stickslip import StickSlipParams, per_stroke_totals, stick_slip_events
-from pipeline.analysis.strokes import StrokeParams, stroke_table
-from pipeline.analysis.velocity import METHOD_NAME, VelocityParams, segmented_velocity
+from pipeline.analysis.stickslip import (StickSlipParams, per_stroke_totals, rig_threshold,
+                                         stick_slip_events)
+from pipeline.analysis.strokes import StrokeParams, rest_offset, stroke_table
+from pipeline.analysis.velocity import (FLAG_STILL, METHOD_NAME, VelocityParams, noise_floor,
+                                        segmented_velocity)
 from pipeline.errors import AnalysisError
 from pipeline.params import block, build
 
 RUN_COLUMNS = ("run_id", "source", "experiment", "exhaust", "samples", "sample_rate_hz",
-               "duration_s", "gaps", "dropouts", "breaks", "method", "v_noise_floor_m_s",
-               "x_noise_m", "still_s", "strokes", "full_strokes", "stalled_strokes",
-               "stick_slip_events", "stick_slip_s", "stall_events", "peak_v_extend_m_s",
-               "peak_v_retract_m_s", "threshold_m_s")
+               "duration_s", "gaps", "dropouts", "irregular_steps", "breaks", "method",
+               "cutoff_hz", "v_noise_floor_m_s", "x_noise_m", "still_s", "strokes",
+               "full_strokes", "stalled_strokes", "strokes_spanning_gaps", "stick_slip_events",
+               "stick_slip_s", "stall_events", "peak_v_extend_m_s", "peak_v_retract_m_s",
+               "stroke_speed_m_s", "threshold_m_s", "threshold_basis", "x_rest_m", "x_span_m",
+               "position_note")
 
 
 @dataclass(frozen=True)
@@ -38,8 +43,19 @@ class KinematicsParams:
 
 
 def kinematics_params(params: dict[str, Any]) -> KinematicsParams:
-    """Build and check the `kinematics` block of a params.yaml mapping (ParamsError if bad)."""
-    return build(KinematicsParams, block(params, "kinematics"), "kinematics")
+    """Build and check the `kinematics` block of a params.yaml mapping (ParamsError if bad).
+
+    The gap rule's factor is `ingest.gap_factor` (one rule for the inventory's gap count and
+    the kinematics' cuts, pipeline/analysis/sampling.py); kinematics.velocity has no own one.
+    """
+    kin = build(KinematicsParams, block(params, "kinematics"), "kinematics")
+    ingest = params.get("ingest")
+    if isinstance(ingest, dict) and "gap_factor" in ingest:
+        vel = build(VelocityParams, {**block(params, "kinematics").get("velocity", {}),
+                                     "gap_factor": ingest["gap_factor"]},
+                    "kinematics.velocity (gap_factor from ingest.gap_factor)")
+        kin = dataclasses.replace(kin, velocity=vel)
+    return kin
 
 
 @dataclass(frozen=True)
@@ -93,10 +109,30 @@ def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
     p_r = samples["p_r_pa"].to_numpy(dtype=float)
     vel = segmented_velocity(t, x, params.velocity)
     params.stick_slip.check_for(vel.dt_s, float(t[-1] - t[0] + vel.dt_s))
-    strokes = stroke_table(t, vel.x_hat_m, vel.v_m_s, valve, p_r, stroke_m=stroke_m,
-                           reservoir_volume_m3=v_r, params=params.strokes, run_id=run_id)
-    events = stick_slip_events(t, vel.x_hat_m, vel.v_m_s, strokes, stroke_m=stroke_m,
-                               params=params.stick_slip, run_id=run_id)
+    # positions from the rig's own retracted end, so a sensor offset cannot flip a flag
+    x_rest, x_span, position_note = rest_offset(vel.x_hat_m, stroke_m, params.strokes)
+    x_rel = vel.x_hat_m - (x_rest if math.isfinite(x_rest) else 0.0)
+    strokes = stroke_table(t, x_rel, vel.v_m_s, valve, p_r, stroke_m=stroke_m,
+                           reservoir_volume_m3=v_r, params=params.strokes, run_id=run_id,
+                           gap_steps=vel.gap_steps)
+    # the motion threshold scales with the rig (a slow rig's strokes never clear the paper's)
+    full = strokes.loc[strokes["full"] & strokes["reached_end"], "peak_v_m_s"].dropna()
+    stroke_speed = float(full.median()) if full.size else math.nan
+    floor, still_s, x_noise = vel.noise_floor_m_s, vel.still_s, vel.x_noise_m
+    flags = vel.flags
+    rt = rig_threshold(params.stick_slip, stroke_speed)
+    if rt.scale != 1.0:
+        # the still periods of the noise floor scale with the rig too (0.02 m/s is the
+        # cruise speed of a slow rig), then the threshold is held above the floor
+        flags = flags & np.uint8(~FLAG_STILL & 0xFF)
+        floor, still_s, x_noise = noise_floor(
+            t, x, vel.x_hat_m, vel.v_m_s, params.velocity.still_v_m_s * rt.scale,
+            params.velocity.still_min_s, flags, dt_s=vel.dt_s)
+        rt = rig_threshold(params.stick_slip, stroke_speed, floor)
+    ssp = dataclasses.replace(params.stick_slip, threshold_m_s=rt.threshold_m_s,
+                              hysteresis_m_s=rt.hysteresis_m_s)
+    events = stick_slip_events(t, x_rel, vel.v_m_s, strokes, stroke_m=stroke_m,
+                               params=ssp, run_id=run_id)
     totals = per_stroke_totals(events, len(strokes))
     strokes = strokes.merge(totals, on="stroke", how="left")
     ss = events[events["kind"] == "stick-slip"]
@@ -110,20 +146,25 @@ def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
         "experiment": meta.get("experiment", ""), "exhaust": meta.get("exhaust", ""),
         "samples": int(t.size), "sample_rate_hz": 1.0 / vel.dt_s,
         "duration_s": float(t[-1] - t[0]), "gaps": vel.gaps,
-        "dropouts": int(np.isnan(x).sum()), "breaks": int(vel.breaks.size),
+        "dropouts": int(np.isnan(x).sum()), "irregular_steps": vel.irregular_steps,
+        "breaks": int(vel.breaks.size),
         "method": f"{METHOD_NAME} (cutoff {params.velocity.cutoff_hz:g} Hz)",
-        "v_noise_floor_m_s": vel.noise_floor_m_s, "x_noise_m": vel.x_noise_m,
-        "still_s": vel.still_s, "strokes": int(len(strokes)),
+        "cutoff_hz": params.velocity.cutoff_hz,
+        "v_noise_floor_m_s": floor, "x_noise_m": x_noise,
+        "still_s": still_s, "strokes": int(len(strokes)),
         "full_strokes": int(strokes["full"].sum()),
         "stalled_strokes": int(strokes["stalled"].sum()),
+        "strokes_spanning_gaps": int((strokes["gaps"] > 0).sum()),
         "stick_slip_events": int(len(ss)), "stick_slip_s": float(ss["duration_s"].sum()),
         "stall_events": int((events["kind"] == "stall").sum()),
         "peak_v_extend_m_s": peak("extend"), "peak_v_retract_m_s": peak("retract"),
-        "threshold_m_s": params.stick_slip.threshold_m_s,
+        "stroke_speed_m_s": stroke_speed,
+        "threshold_m_s": rt.threshold_m_s, "threshold_basis": rt.basis,
+        "x_rest_m": x_rest, "x_span_m": x_span, "position_note": position_note,
     }
     # copy=False: the arrays become the columns as they are (by default pandas copies the
     # floats into one block: 86 MB for a one-hour 1 kHz run, for nothing)
     velocity = pd.DataFrame({"t_s": t, "x_hat_m": vel.x_hat_m, "v_m_s": vel.v_m_s,
-                             "flags": vel.flags}, copy=False)
+                             "flags": flags}, copy=False)
     return RunKinematics(run_id=run_id, velocity=velocity, strokes=strokes, events=events,
                          summary=summary)

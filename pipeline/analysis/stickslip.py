@@ -43,10 +43,13 @@ class StickSlipParams:
     hysteresis_m_s: float = 0.02       # fast again above threshold + hysteresis
     min_duration_s: float = 0.02       # shortest event
     band: tuple[float, float] = (0.05, 0.95)
+    reference_speed_m_s: float = 0.34  # the paper's rig's stroke speed, for which threshold_m_s
+                                       # is set (paper: cruise 0.34 m/s extend)
+    noise_factor: float = 5.0          # a scaled threshold stays >= this x the noise floor
 
     def check(self, where: str = "kinematics.stick_slip") -> None:
         """Raises ParamsError naming the key if a value is out of range."""
-        for name in ("threshold_m_s", "min_duration_s"):
+        for name in ("threshold_m_s", "min_duration_s", "reference_speed_m_s", "noise_factor"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
@@ -63,6 +66,46 @@ class StickSlipParams:
         if self.min_duration_s > duration_s:
             raise ParamsError(f"{where}.min_duration_s = {self.min_duration_s:g} s is longer "
                               f"than the run ({duration_s:g} s)")
+
+
+@dataclass(frozen=True)
+class RigThreshold:
+    """The motion threshold a run is judged with (`rig_threshold`)."""
+
+    threshold_m_s: float
+    hysteresis_m_s: float
+    scale: float                 # threshold_m_s / the configured one (1: the paper's)
+    basis: str                   # why: "paper ..." or how it was scaled (runs.csv)
+
+
+def rig_threshold(params: StickSlipParams, stroke_speed_m_s: float,
+                  noise_floor_m_s: float = math.nan) -> RigThreshold:
+    """The stick-slip threshold for a run of a rig whose strokes run at `stroke_speed_m_s`.
+
+    The paper's threshold_m_s (0.07 m/s) is for its rig (strokes at reference_speed_m_s,
+    0.34 m/s) and stays the threshold unless the rig is *slow*: its full strokes' typical peak
+    speed (`stroke_speed_m_s`; NaN when the run has no full stroke) does not clear threshold +
+    hysteresis, so the fixed threshold could never even arm. A slow rig's threshold is the
+    paper's ratio to its stroke speed, threshold_m_s x stroke_speed / reference_speed_m_s, and
+    at least noise_factor x its velocity noise floor (NaN: no floor known); the hysteresis
+    scales with it.
+    """
+    high = params.threshold_m_s + params.hysteresis_m_s
+    if not (math.isfinite(stroke_speed_m_s) and 0 < stroke_speed_m_s < high):
+        return RigThreshold(params.threshold_m_s, params.hysteresis_m_s, 1.0,
+                            "paper: kinematics.stick_slip.threshold_m_s")
+    by_speed = params.threshold_m_s * stroke_speed_m_s / params.reference_speed_m_s
+    by_noise = (params.noise_factor * noise_floor_m_s if math.isfinite(noise_floor_m_s)
+                else 0.0)
+    thr = max(by_speed, by_noise)
+    how = (f"{params.noise_factor:g} x noise floor {noise_floor_m_s * 1e3:.3g} mm/s"
+           if by_noise > by_speed else
+           f"{params.threshold_m_s:g} m/s x stroke speed {stroke_speed_m_s * 1e3:.3g} mm/s / "
+           f"{params.reference_speed_m_s:g} m/s")
+    scale = thr / params.threshold_m_s
+    return RigThreshold(thr, params.hysteresis_m_s * scale, scale,
+                        f"slow rig (stroke speed {stroke_speed_m_s * 1e3:.3g} mm/s < "
+                        f"{high:g} m/s): {how}")
 
 
 def schmitt_slow(speed: np.ndarray, low: float, high: float, initial: bool = False) -> np.ndarray:

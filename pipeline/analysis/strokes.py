@@ -20,7 +20,10 @@ logged from the first edge: the rig-log contract). Per stroke:
   end (NaN if never, or if the piston started at that end);
 - p_r_start_pa / p_r_end_pa: median reservoir pressure (absolute) over pressure_window_s before
   the stroke's start edge / before its end; p_r_rise_pa their difference;
-- m_captured_kg: air mass pushed into the reservoir, isothermal: V_r dp_r / (R T).
+- m_captured_kg: air mass pushed into the reservoir, isothermal: V_r dp_r / (R T);
+- gaps, gap_s: sample intervals inside the stroke that are gaps (the shared gap rule) and
+  their total length: a stroke that spans a gap is marked by gaps > 0 (its velocity is not
+  computed across the gap; its travel and flags come from the samples on both sides).
 """
 from __future__ import annotations
 
@@ -35,7 +38,7 @@ from pipeline.errors import AnalysisError, ParamsError
 STROKE_COLUMNS = ("run_id", "stroke", "direction", "t_start_s", "t_end_s", "x_start_m",
                   "x_end_m", "travel_m", "full", "reached_end", "stalled", "peak_v_m_s",
                   "mean_v_m_s", "t90_s", "p_r_start_pa", "p_r_end_pa", "p_r_rise_pa",
-                  "m_captured_kg", "i_start", "i_end")
+                  "m_captured_kg", "gaps", "gap_s", "i_start", "i_end")
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,8 @@ class StrokeParams:
     pressure_window_s: float = 0.02        # p_r start/end: median over this window
     gas_constant_j_kg_k: float = 287.0     # R of air (paper, Table 1)
     temperature_k: float = 293.0           # T (paper, Table 1)
+    max_offset_fraction: float = 0.1       # the retracted end farther than this x stroke_m from
+                                           # the log's zero: an implausible offset (reported)
 
     def check(self, where: str = "kinematics.strokes") -> None:
         """Raises ParamsError naming the key if a value is out of range."""
@@ -57,7 +62,8 @@ class StrokeParams:
             raise ParamsError(f"{where}.end_tolerance_fraction = "
                               f"{self.end_tolerance_fraction!r} must be in [0, 0.5)")
         check_band(self.band, f"{where}.band")
-        for name in ("pressure_window_s", "gas_constant_j_kg_k", "temperature_k"):
+        for name in ("pressure_window_s", "gas_constant_j_kg_k", "temperature_k",
+                     "max_offset_fraction"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
@@ -67,6 +73,40 @@ def check_band(band, where: str) -> None:
     """A band is two fractions 0 <= lo < hi <= 1; raises ParamsError naming `where`."""
     if len(band) != 2 or not 0 <= band[0] < band[1] <= 1:
         raise ParamsError(f"{where} = {list(band)!r} must be [lo, hi] with 0 <= lo < hi <= 1")
+
+
+def rest_offset(x_hat_m: np.ndarray, stroke_m: float, params: StrokeParams
+                ) -> tuple[float, float, str]:
+    """The rig's retracted end in the log's coordinates, and what to say about it.
+
+    Positions are judged from the rig's own retracted end stop, not from the sensor's zero: the
+    end stop is the lowest smoothed position of the run (a run is logged from rest, retracted;
+    the rig-log contract), so a sensor offset cannot move a stroke's end into or out of the end
+    tolerance. Returns (x_rest_m, span_m, note): span_m = highest - lowest smoothed position;
+    note is empty unless the offset exceeds the end tolerance (it would have flipped flags),
+    is implausible (> max_offset_fraction x stroke_m), or the span exceeds the stroke.
+    """
+    xf = np.asarray(x_hat_m, dtype=float)
+    xf = xf[np.isfinite(xf)]
+    if xf.size == 0:
+        return math.nan, math.nan, "no finite position"
+    lo, hi = float(xf.min()), float(xf.max())
+    span = hi - lo
+    notes = []
+    tol = params.end_tolerance_fraction * stroke_m
+    if abs(lo) > params.max_offset_fraction * stroke_m:
+        notes.append(f"implausible offset: the retracted end is at {lo * 1e3:.3g} mm of the "
+                     f"log's zero, more than {params.max_offset_fraction:g} x stroke_m "
+                     f"({params.max_offset_fraction * stroke_m * 1e3:.3g} mm)")
+    elif abs(lo) > tol:
+        notes.append(f"offset: the retracted end is at {lo * 1e3:.3g} mm of the log's zero "
+                     f"(more than the end tolerance {tol * 1e3:.3g} mm)")
+    if span > stroke_m + tol:
+        notes.append(f"the travel {span * 1e3:.4g} mm exceeds stroke_m {stroke_m * 1e3:.4g} mm "
+                     f"+ the end tolerance")
+    if notes:
+        notes.append("positions measured from the retracted end")
+    return lo, span, "; ".join(notes)
 
 
 def stroke_bounds(valve: np.ndarray, x_m: np.ndarray, stroke_m: float,
@@ -110,12 +150,15 @@ def _window_median(p: np.ndarray, t: np.ndarray, t_end: float, window_s: float) 
 
 def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
                  reservoir_volume_m3: float, params: StrokeParams,
-                 run_id: str = "") -> pd.DataFrame:
+                 run_id: str = "", gap_steps: np.ndarray | None = None) -> pd.DataFrame:
     """One row per stroke (columns STROKE_COLUMNS; definitions in the module docstring).
 
     t_s (s), x_m (m, the smoothed position), v_m_s (m/s), valve (0/1), p_r_pa (Pa absolute,
     NaN when no reservoir) are equal-length arrays; reservoir_volume_m3 may be NaN (then
-    m_captured_kg is NaN). Raises AnalysisError if stroke_m is not positive or the arrays
+    m_captured_kg is NaN). gap_steps (bool per sample interval, n - 1; the gap rule of
+    pipeline/analysis/sampling.py) gives each stroke its `gaps` (intervals inside the stroke,
+    up to its end edge, that are gaps) and `gap_s` (their total length, s): a stroke that spans
+    a gap has gaps > 0. Raises AnalysisError if stroke_m is not positive or the arrays
     differ in length.
     """
     t = np.asarray(t_s, dtype=float)
@@ -130,6 +173,12 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
     L = stroke_m
     tol = params.end_tolerance_fraction * L
     rt = params.gas_constant_j_kg_k * params.temperature_k
+    steps = np.diff(t)
+    gs = (np.zeros(steps.size, dtype=bool) if gap_steps is None
+          else np.asarray(gap_steps, dtype=bool))
+    if gs.shape != steps.shape:
+        raise AnalysisError(f"stroke_table: gap_steps has {gs.size} intervals, the run "
+                            f"{steps.size}")
     rows = []
     for k, (a, b) in enumerate(stroke_bounds(valve, x, L, params.end_tolerance_fraction)):
         d = 1.0 if valve[a] == 1 else -1.0
@@ -162,9 +211,12 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
         rise = p1 - p0
         m_cap = (rise * reservoir_volume_m3 / rt
                  if math.isfinite(reservoir_volume_m3) else math.nan)
+        g = gs[a:b]                                  # intervals a..b (b: the end edge)
+        n_gap = int(np.count_nonzero(g))
+        gap_s = float(steps[a:b][g].sum()) if n_gap else 0.0
         rows.append((run_id, k, "extend" if d > 0 else "retract", float(t[a]), t_end, x_start,
                      x_end, travel, bool(travel >= params.full_fraction * L), bool(reached),
-                     not reached, peak, mean_v, t90, p0, p1, rise, m_cap, a, b))
+                     not reached, peak, mean_v, t90, p0, p1, rise, m_cap, n_gap, gap_s, a, b))
     df = pd.DataFrame(rows, columns=list(STROKE_COLUMNS))
-    return df.astype({"stroke": "int64", "i_start": "int64", "i_end": "int64",
+    return df.astype({"stroke": "int64", "i_start": "int64", "i_end": "int64", "gaps": "int64",
                       "full": "bool", "reached_end": "bool", "stalled": "bool"})

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from pipeline.analysis.sampling import GAP_FACTOR, JITTER_FRACTION, gap_steps, median_step
 from pipeline.errors import AnalysisError, ParamsError
 
 
@@ -58,6 +59,9 @@ FLAG_NEAR_GAP = 2   # within gap_margin_s of a gap or dropout: estimate from one
 FLAG_BREAK = 4      # a detected velocity break (end-stop impact, sharp start) is at this sample
 FLAG_STILL = 8      # part of a still period used for the noise floor
 FLAG_SHORT = 16     # segment between gaps too short to differentiate: no estimate
+FLAG_IRREGULAR = 32  # next to a sample interval off the median by > jitter_fraction (not a gap)
+
+UNIFORM_TOLERANCE = 0.01   # steps within 1 % of the median: evenly spaced (filtered as they are)
 
 METHOD_NAME = "segmented zero-phase Butterworth low-pass + central difference"
 
@@ -73,8 +77,11 @@ class VelocityParams:
     filter_order: int = 2           # Butterworth order of one pass (1..4)
     break_window_s: float = 0.04    # one-sided line fits for break detection
     break_jump_m_s: float = 0.12    # slope difference that makes a break
+    break_end_zone_fraction: float = 0.03   # breaks within this x the travel of its ends only
     edge_fit_s: float = 0.05        # line fitted at each piece end for padding
-    gap_factor: float = 1.5         # a time step > gap_factor x median step is a gap
+    gap_factor: float = GAP_FACTOR  # a time step > gap_factor x median step is a gap
+                                    # (params.yaml ingest.gap_factor: one rule, sampling.py)
+    jitter_fraction: float = JITTER_FRACTION   # |step - median| above this x median: irregular
     gap_margin_s: float = 0.05      # samples this close to a gap are flagged
     still_v_m_s: float = 0.02       # |v| below this ...
     still_min_s: float = 0.2        # ... for at least this long is a still period
@@ -87,10 +94,17 @@ class VelocityParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ParamsError(f"{where}.{name} = {value!r} must be a positive number")
+        if not (math.isfinite(self.break_end_zone_fraction)
+                and 0 <= self.break_end_zone_fraction <= 0.5):
+            raise ParamsError(f"{where}.break_end_zone_fraction = "
+                              f"{self.break_end_zone_fraction!r} must be in [0, 0.5]")
         if not 1 <= self.filter_order <= 4:
             raise ParamsError(f"{where}.filter_order = {self.filter_order!r} must be 1..4")
         if not (math.isfinite(self.gap_factor) and self.gap_factor > 1.0):
             raise ParamsError(f"{where}.gap_factor = {self.gap_factor!r} must be > 1")
+        if not (math.isfinite(self.jitter_fraction) and 0 < self.jitter_fraction < 1):
+            raise ParamsError(f"{where}.jitter_fraction = {self.jitter_fraction!r} must be in "
+                              f"(0, 1)")
         if not (math.isfinite(self.gap_margin_s) and self.gap_margin_s >= 0):
             raise ParamsError(f"{where}.gap_margin_s = {self.gap_margin_s!r} must be >= 0")
 
@@ -264,7 +278,9 @@ class VelocityResult:
     """Output of `segmented_velocity`; arrays have the input's length.
 
     x_hat_m (m), v_m_s (m/s; NaN at dropouts and in too-short segments), flags (uint8, FLAG_*),
-    breaks (indices of detected velocity breaks), gaps (number of gaps and dropout runs),
+    breaks (indices of detected velocity breaks), gaps (number of gaps: intervals longer than
+    gap_factor x the median, the rule ingest counts with), gap_steps, irregular_steps,
+    dropout_runs,
     dt_s (median sample step, s), noise_floor_m_s (RMS of v over still periods; NaN if none),
     still_s (total still time used, s), x_noise_m (RMS of x_m - x_hat_m over still periods).
     """
@@ -278,6 +294,9 @@ class VelocityResult:
     noise_floor_m_s: float
     still_s: float
     x_noise_m: float
+    gap_steps: np.ndarray | None = None    # bool per interval (n - 1): the interval is a gap
+    irregular_steps: int = 0               # intervals flagged FLAG_IRREGULAR
+    dropout_runs: int = 0                  # runs of NaN positions (cuts that are not gaps)
 
 
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -663,10 +682,10 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     if n < 3:
         raise AnalysisError(f"segmented_velocity: needs at least 3 samples, got {n}")
     steps = np.diff(t)
-    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and steps.min() > 0):
+    s_min = steps.min()
+    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and s_min > 0):
         raise AnalysisError("segmented_velocity: t_s must be finite and strictly increasing")
-    # median step; from a subsample of at most ~200k steps (gaps are rare, so this is robust)
-    dt = float(np.median(steps[:: max(1, steps.size // 200_000)]))
+    dt = median_step(steps)
     duration = float(t[-1] - t[0] + dt)
     params.check_for(dt, duration)
     workers = int(workers)
@@ -675,41 +694,51 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     flags = np.zeros(n, dtype=np.uint8)
     valid = np.isfinite(x)
     all_valid = bool(valid.all())
+    gap = gap_steps(steps, dt, params.gap_factor)        # the one gap rule (sampling.py)
+    n_gaps = int(np.count_nonzero(gap))
+    s_max = steps.max()
+    # evenly spaced within UNIFORM_TOLERANCE (the filter's assumption), apart from gaps
+    uneven = (s_min < (1 - UNIFORM_TOLERANCE) * dt
+              or (s_max > (1 + UNIFORM_TOLERANCE) * dt
+                  and float(steps[~gap].max(initial=dt)) > (1 + UNIFORM_TOLERANCE) * dt))
+    n_irregular = 0
+    if uneven:
+        jit = ~gap & (np.abs(steps - dt) > params.jitter_fraction * dt)
+        n_irregular = int(np.count_nonzero(jit))
+        if n_irregular:
+            flags[:-1][jit] |= FLAG_IRREGULAR
+            flags[1:][jit] |= FLAG_IRREGULAR
     if all_valid:
         idx = None
         xv = x
-        cut = steps > params.gap_factor * dt
+        tv = t
+        cut = gap
     else:
         if valid.sum() < 3:
             raise AnalysisError(f"segmented_velocity: only {int(valid.sum())} finite positions")
         flags[~valid] |= FLAG_DROPOUT
         idx = np.flatnonzero(valid)                   # compressed -> original index
         xv = x[idx]
+        tv = t[idx]
         # a cut between consecutive valid samples if a gap or a dropout lies between them
-        cut = (np.diff(idx) > 1) | (steps > params.gap_factor * dt)[idx[:-1]]
+        cut = (np.diff(idx) > 1) | gap[idx[:-1]]
     cuts = np.flatnonzero(cut)                        # cut after compressed index c
-    n_gaps = int(cuts.size)
     seg_starts = np.concatenate([[0], cuts + 1])
     seg_ends = np.concatenate([cuts + 1, [xv.size]])
-    if n_gaps:
+    if cuts.size:
         orig = (lambda j: j) if idx is None else (lambda j: idx[j])
         lo = np.searchsorted(t, t[orig(cuts)] - params.gap_margin_s, side="left")
         hi = np.searchsorted(t, t[orig(cuts + 1)] + params.gap_margin_s, side="right")
         for a, b in zip(lo.tolist(), hi.tolist()):
             flags[a:b] |= FLAG_NEAR_GAP
 
-    w = int(round(params.break_window_s / dt))
-    breaks_c = _find_breaks(xv, w, params.break_jump_m_s * dt, cuts)
-    # a break at compressed index i ends a piece after i (the corner belongs to the left piece)
-    piece_starts = np.unique(np.concatenate([seg_starts, breaks_c + 1]))
-    piece_starts = piece_starts[piece_starts < xv.size]
-    piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
-
-    ba = _signal().butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
-    m = int(round(params.edge_fit_s / dt))
-    # every piece is filtered on its own (pieces end at gaps and dropouts too), so nothing
-    # crosses a gap, a dropout or a break
-    xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, m, dt, workers)
+    if uneven:
+        # the filter needs even steps: each segment goes onto its own even grid of step dt
+        # (linear interpolation; it keeps the slope between samples, so an uneven step makes
+        # no velocity spike), is filtered there and read back at the sample times
+        xh, vh, breaks_c = _resampled(tv, xv, seg_starts, seg_ends, dt, params, workers)
+    else:
+        xh, vh, breaks_c = _filter_even(xv, cuts, seg_starts, dt, params, workers)
     seg_len = seg_ends - seg_starts
     if (seg_len < 3).any():
         short = np.repeat(seg_len < 3, seg_len)
@@ -731,7 +760,67 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
                                           params.still_min_s, flags, dt_s=dt,
                                           exclude_flagged=not (all_valid and n_gaps == 0))
     return VelocityResult(x_hat_m=x_hat, v_m_s=v_full, flags=flags, breaks=breaks, gaps=n_gaps,
-                          dt_s=dt, noise_floor_m_s=floor, still_s=still_s, x_noise_m=x_noise)
+                          dt_s=dt, noise_floor_m_s=floor, still_s=still_s, x_noise_m=x_noise,
+                          gap_steps=gap, irregular_steps=n_irregular,
+                          dropout_runs=0 if all_valid else int(_runs(~valid)[0].size))
+
+
+def _filter_even(xv: np.ndarray, cuts: np.ndarray, seg_starts: np.ndarray, dt: float,
+                 params: VelocityParams, workers: int):
+    """Breaks, pieces and the filter on evenly spaced samples xv with cuts after `cuts`.
+    Returns (x_hat, v_hat, break indices)."""
+    w = int(round(params.break_window_s / dt))
+    breaks_c = _find_breaks(xv, w, params.break_jump_m_s * dt, cuts)
+    if breaks_c.size:
+        # only a corner at an end of the travel (an end-stop impact, a start from the stop)
+        # is a true velocity jump; mid-travel (a stick, a slip) the velocity is continuous, and
+        # a cut there would make it jump (issue 27: 0.012 -> 0.210 m/s within 1 ms)
+        # the ends of the travel of each segment between gaps (so nothing after a gap changes
+        # the velocity before it)
+        lo = np.minimum.reduceat(xv, seg_starts)
+        hi = np.maximum.reduceat(xv, seg_starts)
+        seg = np.searchsorted(seg_starts, breaks_c, side="right") - 1
+        zone = params.break_end_zone_fraction * (hi - lo)[seg]
+        xb = xv[breaks_c]
+        breaks_c = breaks_c[(xb <= lo[seg] + zone) | (xb >= hi[seg] - zone)]
+    # a break at index i ends a piece after i (the corner belongs to the left piece)
+    piece_starts = np.unique(np.concatenate([seg_starts, breaks_c + 1]))
+    piece_starts = piece_starts[piece_starts < xv.size]
+    piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
+    ba = _signal().butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
+    m = int(round(params.edge_fit_s / dt))
+    # every piece is filtered on its own (pieces end at gaps and dropouts too), so nothing
+    # crosses a gap, a dropout or a break
+    xh, vh = _segmented_filtfilt(xv, piece_starts, piece_ends, ba, m, dt, workers)
+    return xh, vh, breaks_c
+
+
+def _resampled(tv: np.ndarray, xv: np.ndarray, seg_starts: np.ndarray, seg_ends: np.ndarray,
+               dt: float, params: VelocityParams, workers: int):
+    """`_filter_even` for unevenly spaced samples: every segment [seg_starts[i], seg_ends[i])
+    is interpolated linearly onto the grid t0 + k dt (k = 0 .. its span / dt), the grids are
+    filtered (cut between segments), and x_hat, v are interpolated back at the sample times.
+    A break on the grid is reported at the last sample at or before it."""
+    grids, offs = [], [0]
+    for a, b in zip(seg_starts.tolist(), seg_ends.tolist()):
+        k = int(math.floor((tv[b - 1] - tv[a]) / dt + 1e-9)) + 1
+        g = tv[a] + dt * np.arange(k)
+        grids.append(g)
+        offs.append(offs[-1] + k)
+    tg = np.concatenate(grids)
+    xg = np.concatenate([np.interp(g, tv[a:b], xv[a:b])
+                         for g, a, b in zip(grids, seg_starts.tolist(), seg_ends.tolist())])
+    offs = np.asarray(offs)
+    gcuts = offs[1:-1] - 1
+    xhg, vhg, bg = _filter_even(xg, gcuts, offs[:-1], dt, params, workers)
+    xh = np.empty(xv.size)
+    vh = np.empty(xv.size)
+    for i, (a, b) in enumerate(zip(seg_starts.tolist(), seg_ends.tolist())):
+        ga, gb = int(offs[i]), int(offs[i + 1])
+        xh[a:b] = np.interp(tv[a:b], tg[ga:gb], xhg[ga:gb])
+        vh[a:b] = np.interp(tv[a:b], tg[ga:gb], vhg[ga:gb])
+    breaks = np.unique(np.clip(np.searchsorted(tv, tg[bg], side="right") - 1, 0, xv.size - 1))
+    return xh, vh, breaks.astype(np.int64)
 
 
 def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float,

@@ -16,6 +16,7 @@ from datetime import datetime
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis.sampling import gap_steps, median_step
 from pipeline.errors import SchemaError
 from pipeline.formats.logrun import SIGNALS, LogRun
 from pipeline.ingest.params import IngestParams
@@ -66,8 +67,8 @@ def time_findings(t_ns: np.ndarray, gap_factor: float, *, dt: np.ndarray | None 
         return out
     if dt is None:
         dt = np.diff(t_ns)
-    med = float(np.median(dt))
-    gaps = dt > gap_factor * med
+    med = median_step(dt)
+    gaps = gap_steps(dt, med, gap_factor)     # the one gap rule (pipeline/analysis/sampling.py)
     n_gaps = int(np.count_nonzero(gaps))
     regular = dt[~gaps] if n_gaps else dt  # no copy in the common case without gaps
     out["duration_s"] = (int(t_ns[-1]) - int(t_ns[0])) / 1e9

@@ -6,6 +6,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 
+from pipeline.analysis.sampling import GAP_FACTOR
 from pipeline.errors import ParamsError
 from pipeline.formats.mcap_read import McapLimits
 
@@ -45,7 +46,7 @@ class IngestParams:
     position_limit_m: float = 2.0
     max_abs_pressure_pa: float = 5.0e6
     gauge_check_fraction: float = 0.5
-    gap_factor: float = 3.0
+    gap_factor: float = GAP_FACTOR    # pipeline/analysis/sampling.py: shared with kinematics
     max_dropout_fraction: float = 0.05
     min_samples: int = 50
     min_duration_s: float = 0.5

@@ -162,7 +162,8 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                  else pd.DataFrame(columns=list(EVENT_COLUMNS)))
     first = ["run_id", "file", "status", "reason", "ingest_status"]
     runs_df = pd.DataFrame(runs, columns=first + [c for c in RUN_COLUMNS if c != "run_id"])
-    ints = ["samples", "gaps", "dropouts", "breaks", "strokes", "full_strokes",
+    ints = ["samples", "gaps", "dropouts", "irregular_steps", "breaks", "strokes",
+            "full_strokes", "strokes_spanning_gaps",
             "stalled_strokes", "stick_slip_events", "stall_events"]
     runs_df = runs_df.astype({c: "Int64" for c in ints})
     n_problems = int((runs_df["status"] != "ok").sum())
