@@ -272,3 +272,33 @@ def test_pieces_are_filtered_as_if_between_endless_pads():
                                    rtol=0)
         v_ref = np.gradient(yy, dt)[pad:pad + s1 - s0]
         np.testing.assert_allclose(r.v_m_s[s0:s1], v_ref, atol=1e-9, rtol=0)
+
+
+# ---------------------------------------------------------------- continuity (issue 27)
+
+def test_velocity_continuous_mid_travel_on_the_stick_slip_run():
+    """Issue 27: the split filter made the velocity jump at sticks and breakaways (0.012 ->
+    0.210 m/s within 1 ms on emu-02). A piston's velocity jumps only at an end-stop impact;
+    breaks are cut only within break_end_zone_fraction of the travel's ends."""
+    yaml = pytest.importorskip("yaml")
+    from pathlib import Path
+    from pipeline.model.emulate import SensorParams, measure
+    from pipeline.model.params import model_params
+    from pipeline.model.scenarios import scenario_specs
+    from pipeline.model.simulate import simulate
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    sim = simulate(model_params(params, "emulated-stickslip"),
+                   scenario_specs(params, "cyclic-reservoir")[0], sample_rate_hz=1000.0)
+    x = measure(sim, SensorParams(), np.random.default_rng(31))["x_m"]
+    r = V.segmented_velocity(sim.t_s, x, P)
+    mid = (sim.x_m[:-1] > 0.05 * 0.35) & (sim.x_m[:-1] < 0.95 * 0.35)
+    jump = np.abs(np.diff(r.v_m_s))[mid]
+    truth = np.abs(np.diff(sim.v_m_s))[mid]
+    # measured: 0.0027 m/s per sample at most (truth 0.014: the 8 Hz low-pass is smoother);
+    # with cuts at every break: 0.20 m/s
+    assert truth.max() < 0.02
+    assert jump.max() < 0.02
+    # impacts still are breaks: every break lies at an end of the travel
+    xb = sim.x_m[r.breaks]
+    assert r.breaks.size >= 5
+    assert np.all((xb < 0.05 * 0.35) | (xb > 0.95 * 0.35))
