@@ -143,6 +143,8 @@ emulate:
 kinematics:
   # velocity, strokes, stick-slip (pipeline/analysis/{velocity,strokes,stickslip}.py; definitions
   # and the measured choice of method: docs/kinematics.md). Times s, frequencies Hz, speeds m/s.
+  cutoff_effect_hz: [6.0, 8.0, 10.0, 12.0, 15.0]   # cyclic capture runs' events counted again at
+                           # these velocity cut-offs (processed/kinematics/cutoff_effect.csv)
   velocity:
     cutoff_hz: 8.0           # -3 dB point of the zero-phase Butterworth low-pass
     filter_order: 2          # order of one pass (forward + backward doubles it)

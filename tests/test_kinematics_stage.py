@@ -64,6 +64,16 @@ def test_stage_writes_tables_and_velocity(tmp_path):
     ok = runs[runs["status"] == "ok"]
     assert (ok["v_noise_floor_m_s"] < 0.005).all() and (ok["dropouts"] == 3).all()
     np.testing.assert_allclose(ok["sample_rate_hz"], [100.0, 500.0])
+    # the filter's cut-off and its effect on the event count: every capture run at each cut-off
+    cut = pd.read_csv(out / "cutoff_effect.csv")
+    assert cut.groupby("run_id")["cutoff_hz"].apply(list).to_dict() == {
+        r: [6.0, 8.0, 10.0, 12.0, 15.0] for r in ("syn-100", "syn-500")}
+    conf = cut[cut["configured"]].set_index("run_id")
+    assert conf["cutoff_hz"].tolist() == [8.0, 8.0]
+    assert (conf["stick_slip_events"] == ok.set_index("run_id")["stick_slip_events"]).all()
+    # the other rows really are analyses at their cut-offs: the event durations differ
+    assert cut.groupby("run_id")["stick_slip_s"].nunique().min() >= 2, cut
+    assert (ok["cutoff_hz"] == 8.0).all()
     vel = pq.read_table(out / "velocity" / "syn-100.parquet").to_pandas()
     assert list(vel.columns) == ["t_s", "x_hat_m", "v_m_s", "flags"]
     assert vel["v_m_s"].isna().sum() == 3 and (vel["flags"][50:53] & FLAG_DROPOUT).all()

@@ -21,7 +21,7 @@ from pipeline.analysis.stickslip import (StickSlipParams, per_stroke_totals, rig
 from pipeline.analysis.strokes import StrokeParams, rest_offset, stroke_table
 from pipeline.analysis.velocity import (FLAG_STILL, METHOD_NAME, VelocityParams, noise_floor,
                                         segmented_velocity)
-from pipeline.errors import AnalysisError
+from pipeline.errors import AnalysisError, ParamsError
 from pipeline.params import block, build
 
 RUN_COLUMNS = ("run_id", "source", "experiment", "exhaust", "samples", "sample_rate_hz",
@@ -40,6 +40,15 @@ class KinematicsParams:
     velocity: VelocityParams = field(default_factory=VelocityParams)
     strokes: StrokeParams = field(default_factory=StrokeParams)
     stick_slip: StickSlipParams = field(default_factory=StickSlipParams)
+    # the velocity filter's cut-offs at which the capture runs' events are counted again
+    # (cutoff_effect.csv: the count depends on the cut-off); () for none
+    cutoff_effect_hz: tuple[float, ...] = (6.0, 8.0, 10.0, 12.0, 15.0)
+
+    def check(self, where: str = "kinematics") -> None:
+        for i, f in enumerate(self.cutoff_effect_hz):
+            if not (math.isfinite(f) and f > 0):
+                raise ParamsError(f"{where}.cutoff_effect_hz[{i}] = {f!r} must be a positive "
+                                  f"number (Hz)")
 
 
 def kinematics_params(params: dict[str, Any]) -> KinematicsParams:
@@ -168,3 +177,40 @@ def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
                              "flags": flags}, copy=False)
     return RunKinematics(run_id=run_id, velocity=velocity, strokes=strokes, events=events,
                          summary=summary)
+
+
+CUTOFF_COLUMNS = ("run_id", "cutoff_hz", "configured", "stick_slip_events", "stall_events",
+                  "stick_slip_s", "threshold_m_s", "note")
+
+
+def wants_cutoff_effect(meta: dict[str, str]) -> bool:
+    """The runs whose events are counted at every cut-off: cyclic capture runs (exhaust to the
+    reservoir), where the piston slows, sticks and slips."""
+    return (str(meta.get("experiment", "")) == "cyclic"
+            and str(meta.get("exhaust", "")) == "reservoir")
+
+
+def cutoff_effect(meta: dict[str, str], samples: pd.DataFrame, params: KinematicsParams,
+                  rk: RunKinematics | None = None) -> pd.DataFrame:
+    """Stick-slip and stall event counts of one run at each of params.cutoff_effect_hz.
+
+    The rest of the settings as given; `rk` (the run at the configured cut-off) is reused for
+    that row. A cut-off the run's sample rate cannot take is a row with its reason in `note`.
+    Columns CUTOFF_COLUMNS.
+    """
+    rows = []
+    for f in params.cutoff_effect_hz:
+        configured = f == params.velocity.cutoff_hz
+        try:
+            r = rk if (configured and rk is not None) else kinematics_for_run(
+                meta, samples, dataclasses.replace(
+                    params, velocity=dataclasses.replace(params.velocity, cutoff_hz=f)))
+        except (AnalysisError, ParamsError) as exc:
+            rows.append((str(meta.get("run_id", "")), f, configured, None, None, math.nan,
+                         math.nan, str(exc)))
+            continue
+        sm = r.summary
+        rows.append((sm["run_id"], f, configured, sm["stick_slip_events"], sm["stall_events"],
+                     sm["stick_slip_s"], sm["threshold_m_s"], ""))
+    df = pd.DataFrame(rows, columns=list(CUTOFF_COLUMNS))
+    return df.astype({"stick_slip_events": "Int64", "stall_events": "Int64"})

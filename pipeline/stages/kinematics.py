@@ -7,6 +7,9 @@ INGEST_DIR/runs/<run_id>.parquet, as `aircap ingest` writes them) and the `kinem
   DIR/stick_slip.csv  one row per stick-slip or stall event
   DIR/runs.csv        one row per inventory run: status, sample rate, velocity noise floor,
                       totals, method (status "ok", or why the run has no kinematics)
+  DIR/cutoff_effect.csv  per cyclic capture run and velocity cut-off (kinematics.
+                      cutoff_effect_hz): stick-slip and stall event counts (the count
+                      depends on the filter's cut-off)
   DIR/velocity/<run_id>.parquet   t_s, x_hat_m, v_m_s, flags (for the report's figures)
 Definitions: docs/kinematics.md. Exit 0: every run analysed; 1: some runs were rejected at
 ingest, unreadable or could not be analysed (see runs.csv; 0 with --exit-zero, for dvc repro);
@@ -26,8 +29,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.ingest.inventory import read_inventory_table
-from pipeline.analysis.kinematics import (RUN_COLUMNS, USED_SAMPLE_COLUMNS, KinematicsParams,
-                                          RunKinematics, kinematics_for_run, kinematics_params)
+from pipeline.analysis.kinematics import (CUTOFF_COLUMNS, RUN_COLUMNS, USED_SAMPLE_COLUMNS,
+                                          KinematicsParams, RunKinematics, cutoff_effect,
+                                          kinematics_for_run, kinematics_params,
+                                          wants_cutoff_effect)
 from pipeline.analysis.stickslip import EVENT_COLUMNS
 from pipeline.analysis.strokes import STROKE_COLUMNS
 from pipeline.errors import AircapError, ParamsError
@@ -87,18 +92,21 @@ def _run_cache(cache_dir, params: KinematicsParams):
 
 
 def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsParams):
-    """(strokes, events, summary) of one run file, writing its velocity file; from `cache` when
-    the run file, the parameters and the code are unchanged (per-run caching, nightly job)."""
+    """(strokes, events, summary, cutoff rows) of one run file, writing its velocity file;
+    from `cache` when the run file, the parameters and the code are unchanged (per-run
+    caching, nightly job)."""
+    names = ("strokes.parquet", "events.parquet", "summary.parquet", "cutoff.parquet")
     key = cache.key(run_path) if cache is not None else None
     if key is not None and cache.get_json(key, "done") is not None:
-        parts = [cache.file(key, n) for n in ("strokes.parquet", "events.parquet",
-                                               "summary.parquet")]
+        parts = [cache.file(key, n) for n in names]
         if all(parts) and cache.link_file(key, "velocity.parquet", velocity_path):
-            strokes, events, summary = (pd.read_parquet(p) for p in parts)
-            return strokes, events, summary.to_dict("records")[0]
+            strokes, events, summary, cut = (pd.read_parquet(p) for p in parts)
+            return strokes, events, summary.to_dict("records")[0], cut
     meta, samples = read_run(run_path, columns=USED_SAMPLE_COLUMNS)   # only what it uses
     rk = kinematics_for_run(meta, samples, params)
     write_velocity(velocity_path, rk)
+    cut = (cutoff_effect(meta, samples, params, rk) if wants_cutoff_effect(meta)
+           else pd.DataFrame(columns=list(CUTOFF_COLUMNS)))
     if key is not None:
         # the output file itself goes into the cache (a hard link; a copy across file
         # systems), not a second write of its bytes: a one-hour run's table is 44 MB
@@ -106,29 +114,32 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
         cache.put_file(key, "strokes.parquet", _parquet_bytes(rk.strokes))
         cache.put_file(key, "events.parquet", _parquet_bytes(rk.events))
         cache.put_file(key, "summary.parquet", _parquet_bytes(pd.DataFrame([rk.summary])))
+        cache.put_file(key, "cutoff.parquet", _parquet_bytes(cut))
         cache.put_json(key, {"run_id": rk.run_id}, "done")  # last: the entry is complete
-    return rk.strokes, rk.events, rk.summary
+    return rk.strokes, rk.events, rk.summary, cut
 
 
 def _run_task(task: tuple) -> tuple:
-    """One run, for a worker process: (strokes, events, summary) or (None, None, why)."""
+    """One run, for a worker process: (strokes, events, summary, cutoff rows) or
+    (None, None, why, None)."""
     cache, run_id, run_path, velocity_path, params = task
     try:
         check_run_id(run_id)
         return _cached_run(cache, run_path, velocity_path, params)
     except (AircapError, OSError) as exc:
-        return None, None, str(exc)
+        return None, None, str(exc), None
 
 
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
                           params: KinematicsParams, *, cache_dir: str | Path | None = None,
-                          mapper=map
+                          mapper=map, cutoff_out: list | None = None
                           ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, int]:
     """Analyse every run of an ingest folder; write velocity/<run_id>.parquet as it goes.
 
     The runs are independent: they go through `mapper` (map, or a pipeline.executor
     Executor: processes or a dask cluster; results in inventory order, the same tables).
-    Returns (strokes, events, runs, n_problems): n_problems counts inventory runs without
+    Returns (strokes, events, runs, n_problems) and appends the cut-off table
+    (cutoff_effect.csv) to `cutoff_out` if given: n_problems counts inventory runs without
     kinematics (rejected at ingest, unreadable, or AnalysisError/ParamsError for that run:
     their runs.csv row says why). Raises InputFileError if the inventory is missing.
     """
@@ -141,7 +152,7 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
               out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
              for rec in records if rec["status"] != "rejected"]
     results = iter(mapper(_run_task, tasks))
-    strokes, events, runs = [], [], []
+    strokes, events, runs, cutoffs = [], [], [], []
     for rec in records:
         run_id = rec["run_id"]
         base = {"run_id": run_id, "file": rec.get("file", ""), "ingest_status": rec["status"]}
@@ -149,12 +160,14 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
             runs.append({**base, "status": "ingest_rejected",
                          "reason": f"rejected at ingest: {rec.get('reason', '')}"})
             continue
-        st, ev, summary = next(results)
+        st, ev, summary, cut = next(results)
         if st is None:
             runs.append({**base, "status": "failed", "reason": summary})
             continue
         strokes.append(st)
         events.append(ev)
+        if len(cut):
+            cutoffs.append(cut)
         runs.append({**summary, **base, "status": "ok", "reason": ""})
     strokes_df = (pd.concat(strokes, ignore_index=True) if strokes
                   else pd.DataFrame(columns=list(STROKE_CSV_COLUMNS)))
@@ -167,6 +180,10 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
             "stalled_strokes", "stick_slip_events", "stall_events"]
     runs_df = runs_df.astype({c: "Int64" for c in ints})
     n_problems = int((runs_df["status"] != "ok").sum())
+    if cutoff_out is not None:
+        cut_df = (pd.concat(cutoffs, ignore_index=True) if cutoffs
+                  else pd.DataFrame(columns=list(CUTOFF_COLUMNS)))
+        cutoff_out.append(cut_df[list(CUTOFF_COLUMNS)])
     return strokes_df[list(STROKE_CSV_COLUMNS)], events_df[list(EVENT_COLUMNS)], runs_df, \
         n_problems
 
@@ -199,11 +216,14 @@ def run(args: argparse.Namespace) -> int:
             raise ParamsError(f"--workers {args.workers}: must be at least 1")
         pp = dataclasses.replace(pp, workers=args.workers)
     with executor.open_executor(pp, scheduler=args.scheduler) as mapper:
+        cut_out: list = []
         strokes, events, runs, n_problems = kinematics_ingest_dir(
-            args.ingest_dir, args.out, params, cache_dir=args.cache, mapper=mapper)
+            args.ingest_dir, args.out, params, cache_dir=args.cache, mapper=mapper,
+            cutoff_out=cut_out)
+        cut = cut_out[0]
     out = Path(args.out)
     for name, table in (("strokes.csv", strokes), ("stick_slip.csv", events),
-                        ("runs.csv", runs)):
+                        ("runs.csv", runs), ("cutoff_effect.csv", cut)):
         with atomic_open(out / name, "w", encoding="utf-8", newline="") as fh:
             table.to_csv(fh, index=False)
     n_ok = len(runs) - n_problems
