@@ -694,13 +694,16 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     flags = np.zeros(n, dtype=np.uint8)
     valid = np.isfinite(x)
     all_valid = bool(valid.all())
-    gap = gap_steps(steps, dt, params.gap_factor)        # the one gap rule (sampling.py)
-    n_gaps = int(np.count_nonzero(gap))
-    s_max = steps.max()
-    # evenly spaced within UNIFORM_TOLERANCE (the filter's assumption), apart from gaps
-    uneven = (s_min < (1 - UNIFORM_TOLERANCE) * dt
-              or (s_max > (1 + UNIFORM_TOLERANCE) * dt
-                  and float(steps[~gap].max(initial=dt)) > (1 + UNIFORM_TOLERANCE) * dt))
+    # one pass in the common case: no step above (1 + UNIFORM_TOLERANCE) x the median means
+    # no gap either (gap_factor > 1) and, with s_min, even spacing (the filter's assumption)
+    long_ = steps > (1 + UNIFORM_TOLERANCE) * dt
+    if long_.any():
+        gap = gap_steps(steps, dt, params.gap_factor)    # the one gap rule (sampling.py)
+        n_gaps = int(np.count_nonzero(gap))
+        uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt or bool((long_ & ~gap).any())
+    else:
+        gap, n_gaps = long_, 0
+        uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt
     n_irregular = 0
     if uneven:
         jit = ~gap & (np.abs(steps - dt) > params.jitter_fraction * dt)
@@ -777,8 +780,11 @@ def _filter_even(xv: np.ndarray, cuts: np.ndarray, seg_starts: np.ndarray, dt: f
         # a cut there would make it jump (issue 27: 0.012 -> 0.210 m/s within 1 ms)
         # the ends of the travel of each segment between gaps (so nothing after a gap changes
         # the velocity before it)
-        lo = np.minimum.reduceat(xv, seg_starts)
-        hi = np.maximum.reduceat(xv, seg_starts)
+        if seg_starts.size == 1:
+            lo, hi = np.array([xv.min()]), np.array([xv.max()])
+        else:
+            lo = np.minimum.reduceat(xv, seg_starts)
+            hi = np.maximum.reduceat(xv, seg_starts)
         seg = np.searchsorted(seg_starts, breaks_c, side="right") - 1
         zone = params.break_end_zone_fraction * (hi - lo)[seg]
         xb = xv[breaks_c]
