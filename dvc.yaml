@@ -27,6 +27,7 @@ stages:
       - raw
       - processed/sim
       - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
       - pipeline/analysis/sampling.py
       - pipeline/cachedir.py
       - pipeline/errors.py
@@ -77,6 +78,7 @@ stages:
       - processed/ingest
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
@@ -107,6 +109,7 @@ stages:
       - reference/paper-reference.yaml
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/validate
       - pipeline/schema.py
       - pipeline/analysis/calibrate.py
@@ -154,6 +157,7 @@ stages:
       - processed/kinematics
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/cachedir.py
       - pipeline/errors.py
@@ -197,6 +201,7 @@ stages:
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py

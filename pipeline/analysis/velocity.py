@@ -15,12 +15,17 @@ docs/kinematics.md and bench/compare_differentiators.py) is a zero-phase low-pas
 forward and backward) applied piecewise:
 
 1. the run is cut into segments at gaps (a time step longer than `gap_factor` x the median
-   step) and at dropouts (NaN in x_m); velocity is never computed across a cut;
-2. each segment is cut again at *velocity breaks*: samples where the slope of a straight line
-   fitted over `break_window_s` after the sample differs from the one fitted before it by more
-   than `break_jump_m_s` (end-stop impacts, where velocity drops to zero within a few ms, and
-   the sharpest stroke starts); a smoother that runs across such a corner smears it over its
-   whole window;
+   step: the one gap rule, pipeline/analysis/sampling.py, that ingest counts with) and at
+   dropouts (NaN in x_m); velocity is never computed across a cut. Unevenly spaced segments
+   are interpolated onto an even grid of the median step, filtered there and read back at the
+   sample times (FLAG_IRREGULAR beside a step off the median by > `jitter_fraction`);
+2. each segment is cut again at *velocity breaks* near the ends of its travel (within
+   `break_end_zone_fraction` of its lowest / highest position): samples where the slope of a
+   straight line fitted over `break_window_s` after the sample differs from the one fitted
+   before it by more than `break_jump_m_s` (end-stop impacts, where velocity drops to zero
+   within a few ms, and the sharpest stroke starts); a smoother that runs across such a corner
+   smears it over its whole window. Mid-travel corners (sticks, breakaways) are not cut: a
+   piston's velocity is continuous there, and a cut made it jump (issue 27);
 3. each piece is padded at both ends with the tangent, at its end sample, of the quadratic
    fitted over its first/last `edge_fit_s` (a straight line where that is fewer than 6
    samples), filtered forward and backward, and differentiated by central differences. The
