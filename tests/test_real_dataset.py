@@ -164,7 +164,7 @@ def test_oring_velocity_on_uneven_samples_has_no_spikes(oring):
     assert np.abs(v[sel & irregular] - ref[sel & irregular]).max() < 0.002
 
 
-@pytest.mark.parametrize("name, gaps", [("Kidney_lc_2bar", 0), ("Stadium_lc_2bar", 8),
+@pytest.mark.parametrize("name, gaps", [("Kidney_lc_2bar", 0), ("Stadium_lc_2bar", 7),
                                         ("KDN_7bar", 3)])
 def test_other_files_strokes_and_velocity(name, gaps):
     t, x, frame = _load(name)
@@ -172,7 +172,8 @@ def test_other_files_strokes_and_velocity(name, gaps):
     st, s = rk.strokes, rk.summary
     assert st["direction"].tolist() == ["extend", "retract"] * 10
     assert s["stick_slip_events"] == 0 and s["stall_events"] == 0
-    assert s["gaps"] == gaps
+    ingest = time_findings(np.round(t * 1e9).astype(np.int64), PARAMS["ingest"]["gap_factor"])
+    assert s["gaps"] == ingest["n_gaps"] == gaps
     assert s["threshold_basis"].startswith("slow rig")
     ref = _slope_reference(t, x)
     v = rk.velocity["v_m_s"].to_numpy()
@@ -193,3 +194,14 @@ def test_sixty_hertz_file_needs_windows_that_fit_and_says_which_key():
     rk = kinematics_for_run(_meta("Circle_2bar"), frame, kp)
     assert rk.strokes["direction"].tolist() == ["extend", "retract"] * 10
     assert rk.summary["stick_slip_events"] == 0 and rk.summary["irregular_steps"] > 500
+
+
+def test_one_gap_factor_for_ingest_and_kinematics():
+    # kinematics has no gap factor of its own: ingest.gap_factor sets both counts
+    t, x, frame = _load("O-ring_3bar")
+    params = {**PARAMS, "ingest": {**PARAMS["ingest"], "gap_factor": 1.5}}
+    kp = kinematics_params(params)
+    assert kp.velocity.gap_factor == 1.5
+    rk = kinematics_for_run(_meta("O-ring_3bar"), frame, kp)
+    n = time_findings(np.round(t * 1e9).astype(np.int64), 1.5)["n_gaps"]
+    assert rk.summary["gaps"] == n > 50            # 92 (15 ms steps at 1.5 x 10 ms are not)

@@ -17,6 +17,8 @@ import numpy as np
 GAP_FACTOR = 3.0            # an interval > GAP_FACTOR x the median interval is a gap
 JITTER_FRACTION = 0.25      # |interval - median| > this x median (and not a gap): irregular
 MEDIAN_SUBSAMPLE = 200_000  # intervals the median is taken over (evenly strided)
+GAP_RTOL = 1e-6             # a step equal to gap_factor x median (to 1 ppm) is not a gap: the
+                            # same count from int ns (ingest) and float s (kinematics) times
 
 
 def median_step(steps: np.ndarray) -> float:
@@ -28,5 +30,9 @@ def median_step(steps: np.ndarray) -> float:
 
 
 def gap_steps(steps: np.ndarray, median: float, gap_factor: float = GAP_FACTOR) -> np.ndarray:
-    """Boolean mask of the intervals that are gaps: steps > gap_factor x median."""
-    return np.asarray(steps) > gap_factor * median
+    """Boolean mask of the intervals that are gaps: steps > gap_factor x median (1 + GAP_RTOL).
+
+    Without the tolerance a logger's 15 ms step at a 10 ms median and factor 1.5 would be a gap
+    in float seconds (0.015000000000000001 > 0.015) and none in integer nanoseconds.
+    """
+    return np.asarray(steps) > gap_factor * median * (1.0 + GAP_RTOL)
