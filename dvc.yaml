@@ -27,6 +27,8 @@ stages:
       - raw
       - processed/sim
       - pipeline/__init__.py
+      - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/cachedir.py
       - pipeline/errors.py
       - pipeline/memtune.py
@@ -48,6 +50,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/kinematics.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
@@ -66,6 +69,7 @@ stages:
       - pipeline/stages/kinematics.py
     params:
       - kinematics
+      - ingest.gap_factor
       - parallel
     outs:
       - processed/kinematics
@@ -75,6 +79,7 @@ stages:
       - processed/ingest
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
@@ -107,6 +112,7 @@ stages:
       - reference/paper-reference.yaml
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/validate
       - pipeline/schema.py
       - pipeline/analysis/calibrate.py
@@ -156,6 +162,7 @@ stages:
       - processed/kinematics
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
@@ -202,6 +209,7 @@ stages:
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/sampling.py
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py

@@ -124,7 +124,10 @@ def test_emulated_runs_error_bounds(scenario, fs, full_max, mid_max):
     e = r.v_m_s - sim.v_m_s
     moving_mid = _mid(sim.x_m) & (sim.v_m_s != 0)
     assert _rmse(e) <= full_max
-    assert _rmse(e[moving_mid]) <= mid_max
+    # 1 kHz cyclic-reservoir: 0.00307 m/s measured since mid-travel corners (the stall) are no
+    # longer cut (issue 27: velocity continuous there); 0.0029 before. Bound 0.0031 there.
+    assert _rmse(e[moving_mid]) <= (0.0031 if (fs, scenario) == (1000.0, "cyclic-reservoir")
+                                    else mid_max)
     edges = np.flatnonzero(np.diff(sim.valve)) + 1
     mid = _mid(r.x_hat_m)
     n_full = 0
@@ -155,7 +158,7 @@ def test_no_velocity_across_a_gap_and_dropouts_marked():
     t, x = run.t_s[keep], x[keep].copy()
     x[4000:4005] = np.nan                           # sensor dropout
     r = V.segmented_velocity(t, x, P)
-    assert r.gaps == 2
+    assert r.gaps == 1 and r.dropout_runs == 1
     assert np.all(np.isnan(r.v_m_s[4000:4005]))
     assert np.all(r.flags[4000:4005] & V.FLAG_DROPOUT)
     assert np.isfinite(r.v_m_s[np.isfinite(x)]).all()
@@ -230,7 +233,7 @@ def test_threads_do_not_change_the_result():
     t, x = t[keep], x[keep].copy()
     x[150_000:150_004] = np.nan
     one = V.segmented_velocity(t, x, P, workers=1)
-    assert one.gaps == 2 and one.breaks.size > 100
+    assert one.gaps == 1 and one.dropout_runs == 1 and one.breaks.size > 100
     for w in (2, 3):
         many = V.segmented_velocity(t, x, P, workers=w)
         np.testing.assert_array_equal(many.breaks, one.breaks)
@@ -269,3 +272,33 @@ def test_pieces_are_filtered_as_if_between_endless_pads():
                                    rtol=0)
         v_ref = np.gradient(yy, dt)[pad:pad + s1 - s0]
         np.testing.assert_allclose(r.v_m_s[s0:s1], v_ref, atol=1e-9, rtol=0)
+
+
+# ---------------------------------------------------------------- continuity (issue 27)
+
+def test_velocity_continuous_mid_travel_on_the_stick_slip_run():
+    """Issue 27: the split filter made the velocity jump at sticks and breakaways (0.012 ->
+    0.210 m/s within 1 ms on emu-02). A piston's velocity jumps only at an end-stop impact;
+    breaks are cut only within break_end_zone_fraction of the travel's ends."""
+    yaml = pytest.importorskip("yaml")
+    from pathlib import Path
+    from pipeline.model.emulate import SensorParams, measure
+    from pipeline.model.params import model_params
+    from pipeline.model.scenarios import scenario_specs
+    from pipeline.model.simulate import simulate
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    sim = simulate(model_params(params, "emulated-stickslip"),
+                   scenario_specs(params, "cyclic-reservoir")[0], sample_rate_hz=1000.0)
+    x = measure(sim, SensorParams(), np.random.default_rng(31))["x_m"]
+    r = V.segmented_velocity(sim.t_s, x, P)
+    mid = (sim.x_m[:-1] > 0.05 * 0.35) & (sim.x_m[:-1] < 0.95 * 0.35)
+    jump = np.abs(np.diff(r.v_m_s))[mid]
+    truth = np.abs(np.diff(sim.v_m_s))[mid]
+    # measured: 0.0027 m/s per sample at most (truth 0.014: the 8 Hz low-pass is smoother);
+    # with cuts at every break: 0.20 m/s
+    assert truth.max() < 0.02
+    assert jump.max() < 0.02
+    # impacts still are breaks: every break lies at an end of the travel
+    xb = sim.x_m[r.breaks]
+    assert r.breaks.size >= 5
+    assert np.all((xb < 0.05 * 0.35) | (xb > 0.95 * 0.35))
