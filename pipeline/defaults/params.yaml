@@ -154,13 +154,19 @@ emulate:
 kinematics:
   # velocity, strokes, stick-slip (pipeline/analysis/{velocity,strokes,stickslip}.py; definitions
   # and the measured choice of method: docs/kinematics.md). Times s, frequencies Hz, speeds m/s.
+  cutoff_effect_hz: [6.0, 8.0, 10.0, 12.0, 15.0]   # cyclic capture runs' events counted again at
+                           # these velocity cut-offs (processed/kinematics/cutoff_effect.csv)
   velocity:
     cutoff_hz: 8.0           # -3 dB point of the zero-phase Butterworth low-pass
     filter_order: 2          # order of one pass (forward + backward doubles it)
     break_window_s: 0.04     # line fits either side of a candidate velocity break
     break_jump_m_s: 0.12     # slope change that makes a break (end-stop impacts, sticks)
     edge_fit_s: 0.05         # line fitted at each piece end to pad it
-    gap_factor: 1.5          # a time step > gap_factor x median step is a gap
+    break_end_zone_fraction: 0.03  # a break is cut only within this x the travel of its ends
+                             # (impacts, starts); mid-travel the velocity is continuous
+    jitter_fraction: 0.25    # a step off the median by more than this (not a gap): irregular,
+                             # flagged; uneven segments are resampled onto an even grid
+                             # (gaps: ingest.gap_factor, the one rule for ingest and kinematics)
     gap_margin_s: 0.05       # samples this close to a gap or dropout are flagged
     still_v_m_s: 0.02        # still period: |v| below this ...
     still_min_s: 0.2         # ... for at least this long (velocity noise floor)
@@ -171,11 +177,19 @@ kinematics:
     pressure_window_s: 0.02  # p_r at stroke start/end: median over this window
     gas_constant_j_kg_k: 287.0     # captured mass, isothermal: V_r dp_r / (R T)
     temperature_k: 293.0
+    max_offset_fraction: 0.1 # retracted end > this x stroke_m from the log's zero: implausible
+                             # (reported in runs.csv position_note); positions are always
+                             # measured from the retracted end (the run's lowest position)
   stick_slip:
     threshold_m_s: 0.07      # paper: "stick-slip motion, when the piston velocity is less than 0.07 m/s"
     hysteresis_m_s: 0.02     # slow until |v| > threshold + hysteresis
     min_duration_s: 0.02     # shortest event
     band: [0.05, 0.95]       # judged only between 5 % and 95 % of the stroke
+    reference_speed_m_s: 0.34  # the paper's rig's stroke speed, for which threshold_m_s is set;
+                             # a slow rig (full strokes' median peak speed below threshold +
+                             # hysteresis) gets threshold x its speed / this (and hysteresis,
+                             # still speed alike), at least noise_factor x its noise floor
+    noise_factor: 5.0        # (runs.csv: threshold_m_s, threshold_basis, stroke_speed_m_s)
 
 report:
   # the reviewers' report (pipeline/report, docs/reports.md): layout only, no analysis choices
