@@ -42,6 +42,8 @@ RUNS_DIR = "runs"
 RUN_IDS_NAME = "run-ids.json"   # in the cache folder: which file each run_id was analysed from
 EXIT_OK, EXIT_PARTIAL = 0, 1
 _CODE_DIRS = ("formats", "ingest")
+# modules outside those folders whose rules decide what ingest writes (the gap rule, the schema)
+_CODE_FILES = ("analysis/sampling.py", "schema.py")
 
 
 @dataclass
@@ -148,13 +150,14 @@ def _walk(top: Path, found: list[Path], ignored: list[str], problems: dict[str, 
 
 
 def code_fingerprint() -> str:
-    """Hash of the source of pipeline/formats and pipeline/ingest (cache invalidation)."""
+    """Hash of the source of pipeline/formats, pipeline/ingest and the modules they take their
+    rules from (_CODE_FILES) (cache invalidation)."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for sub in _CODE_DIRS:
-        for f in sorted((root / sub).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
+    files = [f for sub in _CODE_DIRS for f in sorted((root / sub).glob("*.py"))]
+    for f in files + [root / name for name in _CODE_FILES]:
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
