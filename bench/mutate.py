@@ -32,7 +32,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from scipy.stats import beta
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from pipeline.analysis.steptrials import clopper_pearson  # noqa: E402  (the one home)
+
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -166,15 +168,6 @@ def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tup
 def _env() -> dict:
     import os
     return dict(os.environ)
-
-
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    if n == 0:
-        return 0.0, 1.0
-    a = (1 - level) / 2
-    lo = 0.0 if k == 0 else float(beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a, k + 1, n - k))
-    return lo, hi
 
 
 def main(argv: list[str] | None = None) -> int:
