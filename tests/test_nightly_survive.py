@@ -111,7 +111,10 @@ def test_a_cut_dvc_lock_and_seeded_kills_then_a_clean_night_finds_every_log_once
     done = nightly(proj, drop)
     assert done.returncode in (0, 1), done.stdout + done.stderr
     summary = json.loads((proj / "reports/nightly.json").read_text())
-    assert [r["file"] for r in summary["repaired"]] == ["dvc.lock"], summary["repaired"]
+    # the cut is repaired and said so; a kill can land in dvc's own rewrite of dvc.lock too,
+    # so a second repair of it may be listed, but nothing else
+    repaired = [r["file"] for r in summary["repaired"]]
+    assert repaired and set(repaired) == {"dvc.lock"}, summary["repaired"]
     assert guard.lock_problem(lock.read_bytes()) == ""
     inv = pd.read_csv(proj / "processed/ingest/inventory.csv", dtype=str,
                       keep_default_na=False)
