@@ -152,9 +152,20 @@ def samples_frame(t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve) -> pd.DataFra
 # --- units, sources and metadata numbers: one home for every stage ---------------------------
 
 PA_PER_BAR = 1e5                          # 1 bar = 1e5 Pa (bar-to-Pa everywhere)
+# The one rule of what each source is (every stage and the report import it, issue 23.3):
+# `rig` data are measured, `emulated` data are synthetic (the simulator plus sensor noise: an
+# emulated rig, labelled SYNTHETIC wherever shown), `sim` data are the model's.
+SOURCE_KIND = {"rig": "measured", "emulated": "synthetic", "sim": "model"}
 EXPERIMENT_SOURCES = ("rig", "emulated")  # sources compared with the model
-SYNTHETIC_SOURCES = ("emulated",)         # experiment sources that are SYNTHETIC (simulator + noise)
+SYNTHETIC_SOURCES = tuple(s for s, k in SOURCE_KIND.items() if k == "synthetic")
+MODEL_SOURCES = tuple(s for s, k in SOURCE_KIND.items() if k == "model")
+NOT_MEASURED_SOURCES = SYNTHETIC_SOURCES + MODEL_SOURCES   # synthetic or model: not a measurement
 SIM_SOURCE = "sim"
+
+
+def source_kind(source: str) -> str:
+    """"measured", "synthetic" or "model" for a run's `source` ("" when it is unknown)."""
+    return SOURCE_KIND.get(str(source), "")
 
 
 def is_synthetic(meta: dict) -> bool:

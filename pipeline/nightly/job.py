@@ -42,7 +42,8 @@ from pipeline.nightly.params import NightlyParams, nightly_params
 from pipeline.nightly.progress import Progress
 from pipeline.nightly.summary import (SCHEMA, read_json, update_ledger, update_nights,
                                       write_json)
-from pipeline.nightly.trends import SYNTHETIC_SOURCES, trend_table
+from pipeline.nightly.trends import trend_table
+from pipeline.schema import NOT_MEASURED_SOURCES
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 PREWARM_PREFIX = ".nightly-prewarm-"
@@ -576,7 +577,7 @@ def _report(project, params, np_, night, summary, paths, items, taken, ledger, l
     for rec in new.to_dict("records"):
         files.append({"file": rec["file"], "run_id": rec["run_id"], "status": rec["status"],
                       "reason": rec["reason"], "source": rec["source"],
-                      "synthetic": rec["source"] in SYNTHETIC_SOURCES,
+                      "synthetic": rec["source"] in NOT_MEASURED_SOURCES,
                       "experiment": rec["experiment"], "sha256": rec["sha256"],
                       "fitted": rec["run_id"] in fitted, "kinematics": rec["run_id"] in kin_ok})
     n_intake_rejected = sum(it.action in (ik.REJECTED, ik.UNREADABLE) for it in items)

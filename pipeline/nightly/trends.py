@@ -23,6 +23,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from pipeline.schema import NOT_MEASURED_SOURCES
 from pipeline.nightly.params import NightlyParams
 
 TREND_COLUMNS = ("night", "source", "rig_id", "synthetic", "quantity", "unit", "condition",
@@ -30,7 +31,6 @@ TREND_COLUMNS = ("night", "source", "rig_id", "synthetic", "quantity", "unit", "
                  "limit_rel", "alarm", "note")
 UNITS = {"tau_c_p0_s": "s", "knee_gauge_pa": "Pa gauge", "c_re": "1", "peak_v_m_s": "m/s",
          "strokes_to_stall": "strokes"}
-SYNTHETIC_SOURCES = ("emulated", "sim")
 RUN_INFO_COLUMNS = ("run_id", "night", "source", "rig_id", "experiment", "exhaust",
                     "p_s_gauge_pa")
 
@@ -46,7 +46,7 @@ def _bar(p_pa: float) -> str:
 def _row(night, source, rig_id, quantity, condition, p_s, value, n_runs, *, direction="",
          note="") -> dict:
     return {"night": night, "source": source, "rig_id": rig_id,
-            "synthetic": source in SYNTHETIC_SOURCES, "quantity": quantity,
+            "synthetic": source in NOT_MEASURED_SOURCES, "quantity": quantity,
             "unit": UNITS[quantity], "condition": condition, "p_s_gauge_pa": float(p_s),
             "direction": direction, "value": float(value), "n_runs": int(n_runs), "note": note}
 

@@ -4,15 +4,16 @@ No data access and no figures here."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-PA_PER_BAR = 1e5
+from pipeline.schema import PA_PER_BAR, SYNTHETIC_SOURCES, source_kind  # noqa: F401 (re-exported)
+
 DASH = "–"
-SYNTHETIC_SOURCES = ("emulated",)
 
 
 @dataclass(frozen=True)
@@ -161,12 +162,43 @@ def text(v: Any) -> str:
 
 
 def source_text(source: str) -> str:
-    """Source name as shown in tables: emulated data is marked SYNTHETIC."""
-    if source == "sim":
+    """Source as shown in tables, from the one rule (schema.source_kind): the model's runs are
+    "simulation", synthetic ones "<source> (SYNTHETIC)", a rig's "measured"."""
+    kind = source_kind(source)
+    if kind == "model":
         return "simulation"
-    if source in SYNTHETIC_SOURCES:
+    if kind == "synthetic":
         return f"{source} (SYNTHETIC)"
+    if kind == "measured":
+        return "measured"
     return source or DASH
+
+
+def rig_text(source: str, rig_id: str) -> str:
+    """Column label of one rig's data: "simulation", "emu-01 emulated (SYNTHETIC)",
+    "rig-07 measured"."""
+    if source_kind(source) == "model":
+        return "simulation"
+    return f"{rig_id or DASH} {source_text(source)}"
+
+
+def say_rig(source: str, rig_id: str) -> str:
+    """The same in a sentence: "the simulation", "the emulated rig emu-01 (SYNTHETIC)",
+    "the measured rig rig-07"."""
+    kind = source_kind(source)
+    if kind == "model":
+        return "the simulation"
+    if kind == "synthetic":
+        return f"the {source} rig {rig_id or DASH} (SYNTHETIC)"
+    if kind == "measured":
+        return f"the measured rig {rig_id or DASH}"
+    return f"rig {rig_id or DASH} (source {source or 'unknown'})"
+
+
+def natural_key(s) -> tuple:
+    """Sort key that orders numbers inside names by value: pr0 < pr0.5 < pr1 < pr10."""
+    parts = re.split(r"(\d+(?:\.\d+)?)", str(s))
+    return tuple((0, float(p), "") if i % 2 else (1, 0.0, p) for i, p in enumerate(parts))
 
 
 def source_cls(source: str) -> str | None:

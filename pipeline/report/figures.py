@@ -17,7 +17,8 @@ matplotlib.use("Agg", force=False)
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-PA_PER_BAR = 1e5
+from pipeline.schema import PA_PER_BAR, source_kind  # noqa: E402,F401
+
 # colour per origin of the data: simulation, synthetic emulated "experiment", real rig
 # Okabe-Ito colours (distinguishable with the common colour-vision deficiencies), and line
 # styles that tell the origins apart in grey print too
@@ -34,16 +35,31 @@ SUPPLY_COLORS = (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["green"],
 SOURCE_MARKER = {"sim": "s", "emulated": "o"}
 
 
-def source_label(source: str) -> str:
-    """Legend text of a data origin; emulated data is marked SYNTHETIC wherever shown."""
-    if source == "sim":
+def source_label(source: str, rig_id: str = "") -> str:
+    """Legend text of a data origin, from the one rule (schema.source_kind): synthetic data is
+    marked SYNTHETIC wherever shown, a rig's data is "measured"; `rig_id` names the rig."""
+    kind = source_kind(source)
+    rig = f" {rig_id}" if rig_id else ""
+    if kind == "model":
         return "simulation"
-    if source == "emulated":
-        return "emulated experiment (SYNTHETIC)"
-    return f"experiment ({source})" if source else "experiment"
+    if kind == "synthetic":
+        return f"emulated rig{rig} (SYNTHETIC)"
+    if kind == "measured":
+        return f"measured rig{rig}"
+    return f"experiment{rig} ({source})" if source else "experiment"
 
 
-def source_style(source: str) -> dict:
+# the second, third, ... rig of one source: other colours and dash patterns
+RIG_STYLES = ({"color": OKABE_ITO["green"], "linestyle": "-."},
+              {"color": OKABE_ITO["purple"], "linestyle": ":"},
+              {"color": OKABE_ITO["sky"], "linestyle": (0, (5, 1))},
+              {"color": OKABE_ITO["orange"], "linestyle": (0, (3, 1, 1, 1))})
+
+
+def source_style(source: str, rig_index: int = 0) -> dict:
+    """Line style of a data origin; `rig_index` > 0: the n-th rig of the same source."""
+    if rig_index > 0 and source != "sim":
+        return dict(RIG_STYLES[(rig_index - 1) % len(RIG_STYLES)])
     return dict(SOURCE_STYLE.get(source, OTHER_STYLE))
 
 
@@ -138,14 +154,16 @@ def shade_events(ax, events: list[tuple[float, float, str]], *, color: str,
 
 def plot_velocity(ax, traces: list[Trace], threshold_m_s: float,
                   events: dict[str, list[tuple[float, float, str]]], *, font_size_pt: float = 9,
-                  max_points: int = 2000) -> None:
+                  max_points: int = 2000, event_styles: dict | None = None) -> None:
     """Velocity lines, the +-threshold lines and each source's stick-slip/stall events shaded.
 
     events: source -> [(t_start_s, t_end_s, kind)].
     """
     for src, ev in events.items():
         if ev:
-            shade_events(ax, ev, color=source_style(src)["color"], label=source_label(src))
+            color, label = (event_styles or {}).get(src, (source_style(src)["color"],
+                                                          source_label(src)))
+            shade_events(ax, ev, color=color, label=label)
     plot_traces(ax, traces, xlabel="time t (s)", ylabel="piston velocity v (m/s)",
                 font_size_pt=font_size_pt, max_points=max_points, legend=False)
     ax.axhspan(-threshold_m_s, threshold_m_s, color="#999999", alpha=0.18, linewidth=0,
@@ -166,7 +184,7 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
 
     trans = blended_transform_factory(ax.transData, ax.transAxes)
     for j, s in enumerate(series):
-        st = source_style(s["source"])
+        st = s.get("style") or source_style(s["source"])
         c, mk = st["color"], SOURCE_MARKER.get(s["source"], "D")
         x = np.asarray(s["p_r0_bar"], dtype=float)
         y = np.asarray(s["tau_c_s"], dtype=float)
@@ -216,11 +234,12 @@ def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
     from matplotlib.lines import Line2D
 
     h, lab = [], []
-    for src in sources:
-        st = source_style(src)
+    for item in sources:        # a source, or (source, label, style) of one rig
+        src, label, st = item if isinstance(item, tuple) else (item, source_label(item),
+                                                                source_style(item))
         h.append(Line2D([], [], color=st["color"], linestyle=st["linestyle"],
                         marker=SOURCE_MARKER.get(src, "D"), markersize=4))
-        lab.append(source_label(src))
+        lab.append(label)
     k = "#333333"
     h += [Line2D([], [], color=k, marker="o", linestyle="none", markersize=4),
           Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
@@ -245,7 +264,7 @@ def plot_peak_speeds(ax, series: list[dict], *, ratio_paper: float | None,
     series: [{label, source, ratio (array), peak_v_m_s (array), stalled (bool array)}]
     """
     for s in series:
-        st = source_style(s["source"])
+        st = s.get("style") or source_style(s["source"])
         r = np.asarray(s["ratio"], dtype=float)
         v = np.asarray(s["peak_v_m_s"], dtype=float)
         stalled = np.asarray(s["stalled"], dtype=bool)

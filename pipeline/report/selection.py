@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from pipeline.report.cells import frame_or, is_num
+from pipeline.report.cells import frame_or, is_num, natural_key
 from pipeline.report.data import Inputs
 
 
@@ -22,14 +22,17 @@ def run_index(inputs: Inputs) -> pd.DataFrame:
 
 
 def pick_run(inputs: Inputs, *, experiment: str, exhaust: str, sim: bool,
-             supply_gauge_pa: float | None = None) -> str | None:
-    """run_id of the first readable run of that kind (status ok before recovered)."""
+             supply_gauge_pa: float | None = None, rig: tuple[str, str] | None = None) -> str | None:
+    """run_id of the first readable run of that kind (status ok before recovered), of the
+    experiment rig `rig` = (source, rig_id) when given."""
     inv = run_index(inputs)
     if inv.empty:
         return None
     m = (inv["experiment"] == experiment) & (inv["exhaust"] == exhaust) & \
         (inv["status"] != "rejected")
     m &= (inv["source"] == "sim") if sim else (inv["source"] != "sim")
+    if rig is not None:
+        m &= (inv["source"] == rig[0]) & (_rig_ids(inv) == rig[1])
     if supply_gauge_pa is not None and "meta_supply_gauge_pa" in inv.columns:
         m &= np.isclose(pd.to_numeric(inv["meta_supply_gauge_pa"], errors="coerce"),
                         supply_gauge_pa)
@@ -58,11 +61,32 @@ def run_source(inputs: Inputs, run_id: str) -> str:
 
 
 
+def _rig_ids(inv: pd.DataFrame) -> pd.Series:
+    col = inv["meta_rig_id"] if "meta_rig_id" in inv.columns else pd.Series("", index=inv.index)
+    return col.fillna("").astype(str)
+
+
+def rigs(inputs: Inputs) -> list[tuple[str, str]]:
+    """(source, rig_id) of every experiment rig with a readable run, in natural order of the
+    rig name (emu-2 before emu-10)."""
+    inv = run_index(inputs)
+    if inv.empty:
+        return []
+    m = (inv["status"] != "rejected") & (inv["source"].fillna("") != "sim") & \
+        inv["run_id"].isin(list(inputs.samples))
+    found = set(zip(inv.loc[m, "source"].fillna("").astype(str), _rig_ids(inv)[m]))
+    return sorted(found, key=lambda r: (natural_key(r[1]), r[0]))
+
+
 def pair(inputs: Inputs, experiment: str, exhaust: str) -> list[str]:
-    """run_ids of the simulation and the experiment run of one kind (those that exist)."""
+    """run_ids of the simulation's run of one kind and each experiment rig's (those that
+    exist): the simulation first, then the rigs in natural order."""
     out = []
-    for sim in (True, False):
-        rid = pick_run(inputs, experiment=experiment, exhaust=exhaust, sim=sim)
+    rid = pick_run(inputs, experiment=experiment, exhaust=exhaust, sim=True)
+    if rid is not None:
+        out.append(rid)
+    for rig in rigs(inputs):
+        rid = pick_run(inputs, experiment=experiment, exhaust=exhaust, sim=False, rig=rig)
         if rid is not None:
             out.append(rid)
     return out
