@@ -187,7 +187,7 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     assert "of the supplied air" not in html and "Air balance check" in html
     # synthetic data labelled in the summary, tables and legends
     assert "emulated (SYNTHETIC)" in html and 'class="tag-synthetic">SYNTHETIC' in html
-    assert "emulated experiment (SYNTHETIC)" in html        # figure legend text (SVG text)
+    assert "emulated rig emu-01 (SYNTHETIC)" in html        # figure legend text (SVG text)
 
 
 def test_untrusted_metadata_is_escaped(rendered):
@@ -427,16 +427,25 @@ def _narrow_inventory_column(html: str, col: int = 8, width: str = "0.5%") -> st
 
 
 def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
-    """The HTML in headless Chromium at 1400 px: no table cell whose content overflows it,
-    no figure text (legend, label) outside its SVG, no console error, no network request.
+    """The HTML in headless Chromium at 390, 768 and 1400 px: no table cell whose content
+    overflows it, no figure text (legend, label) outside its SVG or too small to read, no
+    block or page wider than the screen (tables and figures scroll in their own box), no
+    console error, no network request.
     The same check on a copy with one narrowed column, an error and an outside image must
     report each of them (the check can fail)."""
     from pipeline.report.layoutcheck import browser_check, problems
 
     _, _, html = rendered
-    for width in (1400, 720):      # a wide screen, and about the PDF's text width (184 mm)
+    for width in (390, 768, 1400):      # a phone, a tablet, a desktop (issue 27.5)
         found = problems(browser_check(html, width_px=width))
         assert found == [], f"{width} px:\n" + "\n".join(found[:20])
+    # without the screen rules (own scroll boxes, content-sized cells, legible figures) the
+    # phone width overflows, and the check says so
+    assert "@media screen and (max-width: 820px)" in html
+    found = problems(browser_check(html.replace("@media screen and (max-width: 820px)",
+                                                "@media not all"), width_px=390))
+    assert any("cell overflows" in f for f in found), found[:5]
+    assert any("figure text too small" in f for f in found), found[:5]
     bad = _narrow_inventory_column(html).replace(
         "</body>", '<img src="http://example.invalid/x.png"><script>console.error("boom")'
                    "</script></body>")

@@ -19,11 +19,11 @@ import pandas as pd
 
 from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
-from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, num
+from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
-                                    p_atm, pair, ref, residual_rows, run_source, step_runs,
+                                    p_atm, pair, ref, residual_rows, rigs, run_source, step_runs,
                                     threshold_m_s)
 
 
@@ -52,12 +52,36 @@ def _bar(samples: pd.DataFrame, col: str, pa0: float) -> np.ndarray:
     return (samples[col].to_numpy(dtype=float) - pa0) / PA_PER_BAR
 
 
-def _knee_of(inputs: Inputs, source: str, supply_pa: float):
+def _origin(inputs: Inputs, run_id: str) -> tuple[str, str]:
+    """(source, rig_id) of a run."""
+    return run_source(inputs, run_id), str(inputs.meta.get(run_id, {}).get("rig_id", "") or "")
+
+
+def _rig_index(inputs: Inputs, source: str, rig: str) -> int:
+    """0 for the first rig of its source, 1 for the second, ... (its line style)."""
+    same = [r for s, r in rigs(inputs) if s == source]
+    return same.index(rig) if rig in same else 0
+
+
+def _lab(inputs: Inputs, run_id: str) -> str:
+    """Legend text of a run's origin, naming its rig."""
+    src, rig = _origin(inputs, run_id)
+    return F.source_label(src, "" if src == "sim" else rig)
+
+
+def _sty(inputs: Inputs, run_id: str) -> dict:
+    src, rig = _origin(inputs, run_id)
+    return F.source_style(src, _rig_index(inputs, src, rig))
+
+
+def _knee_of(inputs: Inputs, source: str, supply_pa: float, rig: str | None = None):
     k = knee_rows(inputs)
     if k is None or not is_num(supply_pa):
         return None
     m = (k["source"].fillna("") == source) & np.isclose(pd.to_numeric(k["p_s_gauge_pa"],
                                                                       errors="coerce"), supply_pa)
+    if rig is not None and source != "sim" and "rig_id" in k.columns:
+        m &= k["rig_id"].fillna("").astype(str) == rig
     m &= k["status"] == "ok"
     return k[m].iloc[0] if m.any() else None
 
@@ -76,20 +100,26 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
     fig, axes = _fig(params, 0.75, 1, len(supplies), sharey=True)
-    sources = sorted(steps["source"].fillna("").unique(), key=lambda s: (s != "sim", s))
+    steps = steps.assign(_rig=steps["rig_id"].fillna("").astype(str).where(
+        steps["source"] != "sim", ""))
+    origins = sorted(set(zip(steps["source"].fillna(""), steps["_rig"])),
+                     key=lambda o: (o[0] != "sim", natural_key(o[1]), o[0]))
+    styles = {o: F.source_style(o[0], _rig_index(inputs, *o)) for o in origins}
+    labels = {o: F.source_label(*o) for o in origins}
     for ax, ps in zip(axes[0], supplies):
         series = []
-        for src in sources:
-            g = steps[(steps["source"].fillna("") == src) & (steps["p_s_gauge_pa"] == ps)]
+        for src, rig in origins:
+            g = steps[(steps["source"].fillna("") == src) & (steps["_rig"] == rig) &
+                      (steps["p_s_gauge_pa"] == ps)]
             if g.empty:
                 continue
             cens = (g["censored"] == True).to_numpy()  # noqa: E712
-            s = {"source": src, "label": F.source_label(src),
+            s = {"source": src, "label": labels[(src, rig)], "style": styles[(src, rig)],
                  "p_r0_bar": g["p_r0_gauge_pa"].to_numpy() / PA_PER_BAR,
                  "tau_c_s": g["tau_c_plot_s"].to_numpy(), "lo_s": g["tau_c_lo_s"].to_numpy(),
                  "hi_s": g["tau_c_hi_s"].to_numpy(), "used": g["in_knee"].to_numpy(dtype=bool),
                  "censored": cens, "hinge_tau_s": None, "knee_bar": math.nan}
-            k = _knee_of(inputs, src, ps)
+            k = _knee_of(inputs, src, ps, rig)
             if k is not None and is_num(num(k.get("knee_gauge_pa"))):
                 p = np.linspace(0, g["p_r0_gauge_pa"].max(), 200)
                 s.update(knee_bar=num(k["knee_gauge_pa"]) / PA_PER_BAR,
@@ -108,7 +138,8 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
             ax.set_xlabel("initial reservoir pressure p_r0 (bar gauge)")
         if ax is not axes[0, 0]:
             ax.set_ylabel("")
-    F.tau_legend(fig, sources, paper_ratio=ratio, font_size_pt=params.font_size_pt)
+    F.tau_legend(fig, [(o[0], labels[o], styles[o]) for o in origins], paper_ratio=ratio,
+                 font_size_pt=params.font_size_pt)
     n_cens = int((steps["censored"] == True).sum())  # noqa: E712
     note = (f" {n_cens} censored point(s): τ_c above the record, drawn at its lower bound."
             if steps["censored"].notna().any() else
@@ -127,26 +158,26 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
         s, src = inputs.samples[r], run_source(inputs, r)
         meta = inputs.meta[r]
         pa0, ps = p_atm(meta), meta_float(meta, "supply_gauge_pa")
-        st = F.source_style(src)
+        st, lab = _sty(inputs, r), _lab(inputs, r)
         t = s["t_s"].to_numpy()
         x, y = F.decimate(t, _bar(s, "p_r_pa", pa0), params.max_trace_points)
-        ax_p.plot(x, y, label=f"reservoir p_r, {F.source_label(src)}", linewidth=1.0, **st)
+        ax_p.plot(x, y, label=f"reservoir p_r, {lab}", linewidth=1.0, **st)
         if r in inputs.velocity:
             v = inputs.velocity[r]
             x, y = F.decimate(v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), params.max_trace_points)
-            ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {F.source_label(src)}", **st)
-        k = _knee_of(inputs, "emulated" if src != "sim" else "sim", ps)
+            ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {lab}", **st)
+        k = _knee_of(inputs, src, ps, _origin(inputs, r)[1])
         if k is not None:
             kb = num(k["knee_gauge_pa"]) / PA_PER_BAR
             ax_p.axhline(kb, color=st["color"], linestyle="-.", linewidth=0.9,
-                         label=f"knee p_r0 from the step fits, {F.source_label(src)}")
+                         label=f"knee p_r0 from the step fits, {lab}")
             y_pr = _bar(s, "p_r_pa", pa0)
             above = np.nonzero(y_pr >= kb)[0]
             if above.size:
                 tk = float(t[above[0]])
                 for ax in (ax_p, ax_v):
                     ax.axvline(tk, color=st["color"], linestyle="-.", linewidth=0.7)
-                notes.append(f"{F.source_label(src)} reaches its knee at t = {tk:.1f} s")
+                notes.append(f"{lab} reaches its knee at t = {tk:.1f} s")
     ps_all = {meta_float(inputs.meta[r], "supply_gauge_pa") for r in runs}
     for ps in sorted(p for p in ps_all if is_num(p)):
         ax_p.axhline(0.5 * ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":",
@@ -169,7 +200,7 @@ def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
     thr = threshold_m_s(inputs)
     fig, axes = _fig(params, 1.6, 2, 1, height_ratios=[1, 1.2])
     ax_all, ax_z = axes[0, 0], axes[1, 0]
-    tr = [F.Trace(f"velocity, {F.source_label(src)}", v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
+    tr = [F.Trace(f"velocity, {_lab(inputs, rid)}", v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
                   src)]
     F.plot_velocity(ax_all, tr, thr, {src: ev}, font_size_pt=params.font_size_pt,
                     max_points=params.max_trace_points)
@@ -215,7 +246,8 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
         ratio = (pd.to_numeric(sub["p_r_start_pa"], errors="coerce") - p_atm(meta)) / \
             meta_float(meta, "supply_gauge_pa")
         src = run_source(inputs, r)
-        series.append({"label": F.source_label(src), "source": src, "ratio": ratio.to_numpy(),
+        series.append({"label": _lab(inputs, r), "source": src, "style": _sty(inputs, r),
+                       "ratio": ratio.to_numpy(),
                        "peak_v_m_s": sub["peak_v_m_s"].abs().to_numpy(),
                        "stalled": sub["stalled"].astype(bool).to_numpy()})
     fig, axes = _fig(params, 1.1)
@@ -234,7 +266,10 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
 
 def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
     ps = params.step_supply_gauge_pa
-    groups = [(sim, step_runs(inputs, sim, ps)) for sim in (True, False)]
+    groups = [(True, step_runs(inputs, True, ps))]
+    exp = step_runs(inputs, False, ps)
+    for rig in rigs(inputs):         # one panel per rig
+        groups.append((False, [(p, r) for p, r in exp if _origin(inputs, r) == rig]))
     groups = [(sim, g) for sim, g in groups if g]
     if not groups:
         raise NotAvailable(f"no readable step run at supply {ps / PA_PER_BAR:g} bar gauge "
@@ -251,8 +286,7 @@ def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
             ax.plot(x, y, color=c, linewidth=1.0, label=f"{pr0 / PA_PER_BAR:g} bar")
         ax.set_xlabel("time t (s)")
         ax.set_ylabel("position x (mm)" if ax is axes[0, 0] else "")
-        src = "sim" if sim else run_source(inputs, g[0][1])
-        ax.set_title(F.source_label(src), fontsize=params.font_size_pt)
+        ax.set_title(_lab(inputs, g[0][1]), fontsize=params.font_size_pt)
         F.style_axes(ax, params.font_size_pt)
     F.legend_below(fig, [axes[0, -1]], font_size_pt=params.font_size_pt, ncol=5,
                    title="initial reservoir pressure p_r0 (gauge)")
@@ -364,7 +398,7 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
             s, src = inputs.samples[r], run_source(inputs, r)
             x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
-            ax.plot(x, y, linewidth=1.0, label=F.source_label(src), **F.source_style(src))
+            ax.plot(x, y, linewidth=1.0, label=_lab(inputs, r), **_sty(inputs, r))
         ax.set_ylabel("position x (mm)")
         ax.set_title(f"exhaust to {ex}", fontsize=params.font_size_pt, loc="left")
         F.style_axes(ax, params.font_size_pt)
@@ -387,7 +421,7 @@ def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
                              ("p_r_pa", "reservoir", F.OKABE_ITO["green"])):
             x, y = F.decimate(t, _bar(s, col, pa0), params.max_trace_points)
             ax.plot(x, y, color=c, linewidth=0.9, label=name)
-        ax.set_title(F.source_label(src), loc="left", fontsize=params.font_size_pt)
+        ax.set_title(_lab(inputs, r), loc="left", fontsize=params.font_size_pt)
         ax.set_ylabel("pressure (bar gauge)")
         F.style_axes(ax, params.font_size_pt)
     axes[-1, 0].set_xlabel("time t (s)")
@@ -404,17 +438,18 @@ def _build_velocity(exhaust: str):
             raise NotAvailable(no_runs(f"cyclic {exhaust}") + " with a velocity table")
         thr = threshold_m_s(inputs)
         fig, axes = _fig(params, 1.1)
-        tr, ev = [], {}
+        tr, ev, ev_style = [], {}, {}
         for r in runs:
             v, src = inputs.velocity[r], run_source(inputs, r)
-            tr.append(F.Trace(F.source_label(src), v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
-                              src))
-            ev[src] = events(inputs, r)
+            st, lab = _sty(inputs, r), _lab(inputs, r)
+            tr.append(F.Trace(lab, v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), src,
+                              color=st["color"], linestyle=st["linestyle"]))
+            ev[lab] = events(inputs, r)
+            ev_style[lab] = (st["color"], lab)
         F.plot_velocity(axes[0, 0], tr, thr, ev, font_size_pt=params.font_size_pt,
-                        max_points=params.max_trace_points)
+                        max_points=params.max_trace_points, event_styles=ev_style)
         F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
-        return fig, " Events: " + ", ".join(f"{F.source_label(s)} {len(e)}"
-                                            for s, e in ev.items()) + "."
+        return fig, " Events: " + ", ".join(f"{k} {len(e)}" for k, e in ev.items()) + "."
     return build
 
 
@@ -473,7 +508,7 @@ FIGURES: list[FigureSpec] = [
                "capture should stop (bar at the top: the knee's 95 % interval; lines: a guide "
                "through the knee, not a fit). One panel per supply pressure.", build_tau),
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
-               "(cf. Figs. 5, 6)",
+               "(cf. the paper's Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "
                "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
                "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
@@ -490,27 +525,27 @@ FIGURES: list[FigureSpec] = [
                "The higher the initial reservoir pressure, the later and slower the piston "
                "moves after the valve step; colour: p_r0.", build_steps),
     FigureSpec("fig-fit", "Fit diagnostic: data, the first-order fit and its residuals",
-               "Two step runs of the experiment (lowest and highest p_r0): the data, the "
+               "Two step runs of the first rig with step runs (lowest and highest p_r0): the data, the "
                "first-order model with dead time, τ_c read from the data (63.2 % crossing), "
                "the model's t63, and the model's residuals (bottom) (docs/fits.md).",
                build_fit),
     FigureSpec("fig-overlay", "Simulation against experiment: piston position in the cyclic "
-               "runs (cf. Figs. 2, 3, 9, 11)",
-               "Simulation dashed, experiment solid. With the exhaust to the atmosphere the "
+               "runs (cf. the paper's Figs. 2, 3, 9, 11)",
+               "Simulation dashed, each rig in its own colour and line style. With the exhaust to the atmosphere the "
                "piston keeps cycling; with capture it stops after a few strokes.",
                build_overlay),
     FigureSpec("fig-validation", "Validation residuals: experiment against the model",
                "Bars: calibrated model against the experiment (green pass, vermillion fail, "
                "grey no verdict); open circles: before calibration. Dotted: ±1 tolerance.",
                build_validation),
-    FigureSpec("fig-chambers", "Chamber and reservoir pressures, cyclic capture run (cf. Fig. 4)",
-               "Gauge pressures of chambers A, B and the reservoir; top: simulation, bottom: "
-               "experiment.", build_chambers, section="appendix"),
-    FigureSpec("fig-v-atm", "Velocity, exhaust to the atmosphere (cf. Fig. 10)",
-               "Piston velocity of simulation and experiment; grey band: the stick-slip "
+    FigureSpec("fig-chambers", "Chamber and reservoir pressures, cyclic capture run (cf. the paper's Fig. 4)",
+               "Gauge pressures of chambers A, B and the reservoir; one panel per origin "
+               "(the simulation, then each rig), named above it.", build_chambers, section="appendix"),
+    FigureSpec("fig-v-atm", "Velocity, exhaust to the atmosphere (cf. the paper's Fig. 10)",
+               "Piston velocity of the simulation and each rig; grey band: the stick-slip "
                "threshold.", _build_velocity("atmosphere"), section="appendix"),
-    FigureSpec("fig-v-res", "Velocity, exhaust to the reservoir (cf. Figs. 6, 12)",
-               "Piston velocity of simulation and experiment, events shaded.",
+    FigureSpec("fig-v-res", "Velocity, exhaust to the reservoir (cf. the paper's Figs. 6, 12)",
+               "Piston velocity of the simulation and each rig, events shaded.",
                _build_velocity("reservoir"), section="appendix"),
 ]
 
