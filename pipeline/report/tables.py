@@ -12,10 +12,12 @@ import pandas as pd
 from pipeline.analysis.airbalance import balance_check, cycle_balance
 from pipeline.report.cells import (DASH, PA_PER_BAR, Cell, Table, absent_reason, bar, cells, fmt,
                                    fmt_column,
-                                   fmt_interval, frame_or, is_num, num, run_anchor, file_anchor,
+                                   fmt_interval, frame_or, is_num, natural_key, num, run_anchor,
+                                   file_anchor,
                                    short, source_cls, source_text, status_cls,
                                    status_cls_verdict, text)
 from pipeline.report.data import Absent, Inputs, step_table
+from pipeline.report.summary import stop_value_text
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (knee_rows, meta_float, p_atm, run_index, run_source,
                                     threshold_m_s, validation_checks, check_name, check_passed,
@@ -188,14 +190,16 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
     t = Table("tab-steps" if run_id is None else f"tab-steps-{run_id}",
               "Step-response fits: τ_c with intervals and flags",
               ["run", "origin", "P_s (bar)", "p_r0 (bar)", "τ_c (s) [interval]", "t63 (s)",
-               "R²", "censored", "status", "flags", "reason"], compact=True,
-              widths=[17, 12, 5, 5, 12, 5, 5, 8, 9, 10, 12])
+               "R²", "censored", "in the knee", "status", "flags", "reason"], compact=True,
+              widths=[17, 12, 5, 5, 12, 5, 5, 7, 6, 9, 10, 11])
     s = step_table(inputs)
     if isinstance(s, Absent):
         t.absent = s.reason
         return t
     conf = num(s["confidence"].dropna().iloc[0]) if "confidence" in s and s["confidence"].notna().any() else math.nan
-    t.note = ("First-order fits of aircap fit (docs/fits.md); only status ok enters the knee. "
+    t.note = ("First-order fits of aircap fit (docs/fits.md). In the knee: the runs whose τ_c "
+              "the knee uses (steps.csv knee_role: a measured τ_c, a censored one as its lower "
+              "bound). "
               f"Intervals: {fmt(conf, '.0%') if is_num(conf) else 'the'} confidence level of "
               "fit.step.confidence. Censored: " + (
                   "the response did not reach 63 % inside the record: τ_c is above the "
@@ -216,10 +220,10 @@ def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
                              bar(rec.get("p_r0_gauge_pa")), tau,
                              fmt(rec.get("t63_s"), ".2f"), fmt(rec.get("r2"), ".3f"),
                              {"True": "yes", "False": "no"}.get(str(cens), DASH),
-                             status_text(st), text(rec.get("flags")).replace(";", ", ").replace("_", " "),
+                             fmt(bool(rec.get("in_knee"))), status_text(st), text(rec.get("flags")).replace(";", ", ").replace("_", " "),
                              text(rec.get("reason"))],
                             hrefs={0: href} if href else None,
-                            cls={8: status_cls(st), 1: source_cls(src)}))
+                            cls={9: status_cls(st), 1: source_cls(src)}))
     return t
 
 
@@ -275,15 +279,23 @@ def validation_table(inputs: Inputs) -> Table:
         t.note = (f"From validation.json (paper.after): simulation model "
                   f"{v.get('model_variant_after', '')}. Experiment values of source=emulated "
                   "runs are SYNTHETIC.")
+        t.note += (" A claim of the paper's simulation counts its simulation verdict, one of "
+                   "its experiment its experiment verdict (validation.json paper_summary); a "
+                   "verdict in parentheses is shown for comparison and not counted.")
         for r in rows:
             if not isinstance(r, dict):
                 continue
+            key = text(r.get("key"))
             vs, ve = text(r.get("verdict_simulation")), text(r.get("verdict_experiment"))
-            t.rows.append(cells([paper_key_text(text(r.get("key"))), short(r.get("paper"), 60),
-                                 short(r.get("simulation"), 60), vs,
-                                 short(r.get("experiment"), 60), ve, short(r.get("allowed")),
-                                 short(r.get("note"))],
-                                cls={3: status_cls_verdict(vs), 5: status_cls_verdict(ve)}))
+            counted = "simulation" if key.startswith("simulation.") else "experiment"
+            shown = {w: (v if w == counted or v not in ("pass", "fail") else f"({v})")
+                     for w, v in (("simulation", vs), ("experiment", ve))}
+            t.rows.append(cells([paper_key_text(key), short(r.get("paper"), 60),
+                                 short(r.get("simulation"), 60), shown["simulation"],
+                                 short(r.get("experiment"), 60), shown["experiment"],
+                                 short(r.get("allowed")), short(r.get("note"))],
+                                cls={3: status_cls_verdict(shown["simulation"]),
+                                     5: status_cls_verdict(shown["experiment"])}))
         return t
     checks = validation_checks(v)
     if not checks:
@@ -469,15 +481,14 @@ def decision_table(inputs: Inputs) -> Table:
                     else "validation.json holds no decision rows")
         return t
     for r in sorted((r for r in rows if isinstance(r, dict)),
-                    key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")))):
+                    key=lambda r: (natural_key(text(r.get("rig_id"))), num(r.get("p_s_gauge_pa")))):
         sc, mc = text(r.get("peak_speed_check")), text(r.get("mass_balance_check"))
         drop = (f"{fmt(100 * num(r.get('peak_speed_worst_drop')), '.1f')} % of the first "
                 f"(≤ {fmt(100 * num(r.get('peak_speed_tolerance')), '.0f')} %): {sc or DASH}")
         mass = (f"{fmt(r.get('mass_balance_error'), '.1e')} (≤ "
                 f"{fmt(r.get('mass_balance_tolerance'), '.0e')}): {mc or DASH}")
         t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
-                             fmt_interval(r.get("stop_gauge_pa"), r.get("stop_lo_gauge_pa"),
-                                          r.get("stop_hi_gauge_pa"), scale=PA_PER_BAR),
+                             stop_value_text(r),
                              text(r.get("stop_source")) or DASH,
                              fmt_interval(r.get("exergy_stored_share"),
                                           r.get("exergy_stored_share_lo"),
