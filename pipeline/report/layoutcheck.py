@@ -5,8 +5,10 @@ docs/reports.md):
   chromium) at 1400 px: a copy of the HTML gets a Content-Security-Policy that allows nothing
   from outside and a checking script; `--dump-dom` prints the page after the script ran. The
   result lists table cells whose content is wider than the cell (scrollWidth > clientWidth),
-  figure text (legends, labels) outside its SVG, blocks wider than the page, console errors
-  and every attempted network request (a CSP violation).
+  figure text (legends, labels) outside its SVG or smaller than MIN_TEXT_PX, blocks wider
+  than the page (a table or figure in its own sideways-scrolling box counts by that box), a
+  page that scrolls sideways, console errors and every attempted network request (a CSP
+  violation). Tests run it at 390, 768 and 1400 px (a phone, a tablet, a desktop).
 - `pdf_margin_ink(pdf)`: the PDF rasterised with pdftoppm: pages with ink in the outer
   bands of the side margins (text or drawing running off the page's text area) or at the
   very top / bottom edge.
@@ -31,7 +33,7 @@ CSP = ("default-src 'none'; style-src 'unsafe-inline'; script-src 'unsafe-inline
 
 CHECK_JS = r"""
 (function () {
-  var R = {console: [], network: [], cells: [], figures: [], blocks: []};
+  var R = {console: [], network: [], cells: [], figures: [], blocks: [], small: [], page: []};
   var oe = console.error;
   console.error = function () { R.console.push(Array.prototype.join.call(arguments, " ")); };
   window.addEventListener("error", function (e) {
@@ -43,6 +45,16 @@ CHECK_JS = r"""
   function where(el) {
     var b = el.closest("[id]");
     return b ? b.id : "?";
+  }
+  function scrolls(el) {
+    var o = getComputedStyle(el).overflowX;
+    return o === "auto" || o === "scroll";
+  }
+  function scrollBox(el) {      // el or its nearest ancestor that scrolls sideways, or null
+    for (var a = el; a && a !== document.body; a = a.parentElement) {
+      if (scrolls(a)) return a;
+    }
+    return null;
   }
   function check() {
     document.querySelectorAll("details").forEach(function (d) { d.open = true; });
@@ -58,6 +70,10 @@ CHECK_JS = r"""
       svg.querySelectorAll("text, g[id$='legend_1']").forEach(function (t) {
         var r = t.getBoundingClientRect();
         if (r.width === 0 && r.height === 0) return;
+        if (t.tagName === "text" && t.textContent.trim() && r.height < %(min_text)s) {
+          R.small.push({where: where(svg), text: t.textContent.slice(0, 60),
+                        height: Math.round(r.height * 10) / 10});
+        }
         if (r.left < box.left - 1 || r.right > box.right + 1 || r.top < box.top - 1 ||
             r.bottom > box.bottom + 1) {
           R.figures.push({where: where(svg), text: t.textContent.slice(0, 60),
@@ -67,20 +83,37 @@ CHECK_JS = r"""
     });
     var page = document.documentElement.clientWidth;
     document.querySelectorAll("table, figure, .svg, pre, p").forEach(function (b) {
-      if (b.id === "%s") return;
+      if (b.id === "%(rid)s") return;
+      // a table or figure inside its own scroll box may be wider: the box must fit the page
+      var box = scrollBox(b);
+      if (box) {
+        if (box.getBoundingClientRect().right > page + 1) {
+          R.blocks.push({where: where(b), tag: box.tagName, scroll: box.scrollWidth,
+                         client: box.clientWidth});
+        }
+        return;
+      }
       if ((b.tagName !== "TABLE" && b.scrollWidth > b.clientWidth + 1) ||
           b.getBoundingClientRect().right > page + 1) {
         R.blocks.push({where: where(b), tag: b.tagName, scroll: b.scrollWidth, client: b.clientWidth});
       }
     });
+    if (document.documentElement.scrollWidth > page + 1) {
+      R.page.push({scroll: document.documentElement.scrollWidth, client: page});
+    }
     var pre = document.createElement("pre");
-    pre.id = "%s";
+    pre.id = "%(rid)s";
     pre.textContent = JSON.stringify(R);
     document.body.appendChild(pre);
   }
   window.addEventListener("load", function () { setTimeout(check, 50); });
 })();
-""" % (RESULT_ID, RESULT_ID)
+"""
+MIN_TEXT_PX = 7.0     # figure text shorter than this (its box, about 1.2 x the font) is illegible
+
+
+def check_js(min_text_px: float = MIN_TEXT_PX) -> str:
+    return CHECK_JS % {"rid": RESULT_ID, "min_text": min_text_px}
 
 
 def find_chromium() -> str:
@@ -96,7 +129,7 @@ def find_chromium() -> str:
 def instrument(html: str) -> str:
     """A copy of the HTML with the CSP meta tag and the checking script first in <head>."""
     head = (f'<meta http-equiv="Content-Security-Policy" content="{CSP}">'
-            f"<script>{CHECK_JS}</script>")
+            f"<script>{check_js()}</script>")
     i = html.index("<head>") + len("<head>")
     return html[:i] + head + html[i:]
 
@@ -137,6 +170,10 @@ def problems(result: dict) -> list[str]:
         lines.append(f"figure text outside its SVG in {f['where']}: {f['text']!r}")
     for b in result.get("blocks", []):
         lines.append(f"block wider than its box in {b['where']}: {b['tag']} ({b['scroll']} > {b['client']} px)")
+    for t in result.get("small", []):
+        lines.append(f"figure text too small to read in {t['where']}: {t['text']!r} ({t['height']} px)")
+    for p in result.get("page", []):
+        lines.append(f"the page scrolls sideways: {p['scroll']} > {p['client']} px")
     lines += [f"console: {m}" for m in result.get("console", [])]
     lines += [f"network request: {m}" for m in result.get("network", [])]
     return lines
