@@ -5,7 +5,8 @@ writing its outputs). Every input may be absent or unreadable: then its field ho
 Layout read (as the stages write it):
   INGEST/inventory.csv, INGEST/runs/<run_id>.parquet          aircap ingest
   KINEMATICS/runs.csv, strokes.csv, stick_slip.csv, velocity/<run_id>.parquet   aircap kinematics
-  FIT/steps.csv, knee.csv                                      aircap fit
+  KINEMATICS/cutoff_effect.csv (optional: event counts at other velocity cut-offs)
+  FIT/steps.csv, knee.csv (knee_slowdown.csv: C_re at other slowdowns, optional) aircap fit
   VALIDATION/validation.json, metrics.json                     validation (issue 6)
 """
 from __future__ import annotations
@@ -57,6 +58,10 @@ class Inputs:
     metrics: dict | Absent
     trends: pd.DataFrame | Absent = field(
         default_factory=lambda: Absent("no trends folder was given to `aircap report`"))
+    cutoff_effect: pd.DataFrame | Absent = field(     # KINEMATICS/cutoff_effect.csv (optional)
+        default_factory=lambda: Absent("kinematics wrote no cutoff_effect.csv"))
+    knee_slowdown: pd.DataFrame | Absent = field(     # FIT/knee_slowdown.csv (optional)
+        default_factory=lambda: Absent("fit wrote no knee_slowdown.csv"))
     samples: Mapping[str, pd.DataFrame] = field(default_factory=dict)   # LazyFrames when read
     velocity: Mapping[str, pd.DataFrame] = field(default_factory=dict)
     meta: dict[str, dict] = field(default_factory=dict)
@@ -198,6 +203,12 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
                if val else not_given("validation"))
     inputs = Inputs(inventory, kin_runs, strokes, stick_slip, steps, knee, validation,
                     metrics)
+    if kin is not None and (kin / "cutoff_effect.csv").is_file():
+        inputs.cutoff_effect = r.csv(kin / "cutoff_effect.csv", "aircap kinematics",
+                                     ("run_id", "cutoff_hz", "stick_slip_events"))
+    if fit is not None and (fit / "knee_slowdown.csv").is_file():
+        inputs.knee_slowdown = r.csv(fit / "knee_slowdown.csv", "aircap fit",
+                                     ("source", "p_s_gauge_pa", "slowdown", "c_re", "status"))
     if trends_dir is not None:
         inputs.trends = r.csv(Path(trends_dir) / "trends.csv", "aircap nightly --trends-only",
                               ("night", "source", "rig_id", "quantity", "condition", "value",

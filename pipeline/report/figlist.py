@@ -10,6 +10,7 @@ and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/r
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable
 
@@ -19,7 +20,7 @@ import pandas as pd
 
 from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
-from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num
+from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num, text
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
@@ -99,7 +100,7 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
 
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
-    fig, axes = _fig(params, 0.75, 1, len(supplies), sharey=True)
+    fig, axes = _fig(params, 0.8, 1, len(supplies))     # each supply its own τ_c range
     steps = steps.assign(_rig=steps["rig_id"].fillna("").astype(str).where(
         steps["source"] != "sim", ""))
     origins = sorted(set(zip(steps["source"].fillna(""), steps["_rig"])),
@@ -138,7 +139,9 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
             ax.set_xlabel("initial reservoir pressure p_r0 (bar gauge)")
         if ax is not axes[0, 0]:
             ax.set_ylabel("")
-    F.tau_legend(fig, [(o[0], labels[o], styles[o]) for o in origins], paper_ratio=ratio,
+    any_excluded = bool((~steps["in_knee"].astype(bool) & ~(steps["censored"] == True)).any())  # noqa: E712
+    F.tau_legend(fig, excluded=any_excluded, censored=bool((steps["censored"] == True).any()),  # noqa: E712
+                 sources=[(o[0], labels[o], styles[o]) for o in origins], paper_ratio=ratio,
                  font_size_pt=params.font_size_pt)
     n_cens = int((steps["censored"] == True).sum())  # noqa: E712
     note = (f" {n_cens} censored point(s): τ_c above the record, drawn at its lower bound."
@@ -191,45 +194,101 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
     return fig, (" " + "; ".join(notes) + "." if notes else "")
 
 
+EVENT_COLORS = {"stick-slip": F.OKABE_ITO["sky"], "stall": F.OKABE_ITO["yellow"]}
+
+
 def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
+    """The paper's Fig. 12: velocity and reservoir pressure of the run with the most stick-slip
+    events, the ±threshold band, the events shaded by kind (stick-slip sky blue, stall yellow
+    hatched) and numbered, the time axis to the end of the last event; a zoom on the
+    stick-slip events below."""
     rid = most_events_run(inputs)
     if rid is None:
         raise NotAvailable("no cyclic run with stick-slip events (stick_slip.csv)")
     v, src = inputs.velocity[rid], run_source(inputs, rid)
+    s = inputs.samples[rid]
     ev = events(inputs, rid)
     thr = threshold_m_s(inputs)
-    fig, axes = _fig(params, 1.6, 2, 1, height_ratios=[1, 1.2])
-    ax_all, ax_z = axes[0, 0], axes[1, 0]
-    tr = [F.Trace(f"velocity, {_lab(inputs, rid)}", v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
-                  src)]
-    F.plot_velocity(ax_all, tr, thr, {src: ev}, font_size_pt=params.font_size_pt,
-                    max_points=params.max_trace_points)
+    fig, axes = _fig(params, 2.0, 3, 1, height_ratios=[1, 0.8, 1])
+    ax_v, ax_p, ax_z = axes[0, 0], axes[1, 0], axes[2, 0]
+    ax_p.sharex(ax_v)
+    t_end = max(t1 for _, t1, _ in ev) + 1.5
+    t_beg = float(v["t_s"].min())
+    st = _sty(inputs, rid)
     ss = [(t0, t1) for t0, t1, k in ev if k != "stall"]
-    lo = min(t0 for t0, _ in ss) - 0.4 if ss else float(v["t_s"].min())
-    hi = max(t1 for _, t1 in ss) + 0.4 if ss else float(v["t_s"].max())
-    vz = v[(v["t_s"] >= lo) & (v["t_s"] <= hi)]
-    F.plot_velocity(ax_z, [F.Trace(tr[0].label, vz["t_s"].to_numpy(), vz["v_m_s"].to_numpy(),
-                                   src)], thr, {src: [e for e in ev if e[1] >= lo and e[0] <= hi]},
-                    font_size_pt=params.font_size_pt, max_points=params.max_trace_points)
-    ax_z.set_xlim(lo, hi)
-    ax_all.axvspan(lo, hi, facecolor="none", edgecolor="#333333", linewidth=0.8,
-                   linestyle="--", label="zoomed below")
-    ax_all.set_xlabel("time t (s)")
+    lo = min(t0 for t0, _ in ss) - 0.3 if ss else t_beg
+    hi = max(t1 for _, t1 in ss) + 0.3 if ss else t_end
+    for ax, (a, b) in ((ax_v, (t_beg, t_end)), (ax_z, (lo, hi))):
+        vv = v[(v["t_s"] >= a) & (v["t_s"] <= b)]
+        F.plot_traces(ax, [F.Trace(f"velocity, {_lab(inputs, rid)}", vv["t_s"].to_numpy(),
+                                   vv["v_m_s"].to_numpy(), src, color=st["color"],
+                                   linestyle="-")],
+                      xlabel="", ylabel="velocity v (m/s)", font_size_pt=params.font_size_pt,
+                      max_points=params.max_trace_points)
+        ax.axhspan(-thr, thr, color="#999999", alpha=0.25, linewidth=0,
+                   label=f"stick-slip band |v| < {thr:g} m/s")
+        F.shade_events(ax, [e for e in ev if e[1] >= a and e[0] <= b], color=None,
+                       label="", kind_colors=EVENT_COLORS)
+        ax.set_xlim(a, b)
+    pa0 = p_atm(inputs.meta[rid])
+    sp = s[(s["t_s"] >= t_beg) & (s["t_s"] <= t_end)]
+    x, y = F.decimate(sp["t_s"].to_numpy(), _bar(sp, "p_r_pa", pa0), params.max_trace_points)
+    ax_p.plot(x, y, color=F.OKABE_ITO["blue"], linewidth=1.0, label="reservoir pressure p_r")
+    ps = meta_float(inputs.meta[rid], "supply_gauge_pa")
+    if is_num(ps):
+        ax_p.axhline(ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":", linewidth=0.9,
+                     label=f"supply P_s = {ps / PA_PER_BAR:g} bar")
+    F.shade_events(ax_p, ev, color=None, label="", kind_colors=EVENT_COLORS, legend=False)
+    ax_p.set_ylabel("p_r (bar gauge)")
+    F.style_axes(ax_p, params.font_size_pt)
+    ax_p.set_xlim(t_beg, t_end)
+    ax_p.set_xlabel("time t (s)")
     ax_z.set_xlabel("time t (s), zoom on the stick-slip events")
+    ax_v.axvspan(lo, hi, facecolor="none", edgecolor="#333333", linewidth=0.8,
+                 linestyle="--", label="zoomed below")
+    vz = v[(v["t_s"] >= lo) & (v["t_s"] <= hi)]
     ymax = float(np.nanmax(np.abs(vz["v_m_s"].to_numpy()))) if len(vz) else thr
     n_ss = 0
     for t0, t1, kind in ev:
-        if kind == "stall" or t1 < lo or t0 > hi:
+        if kind == "stall":
             continue
         n_ss += 1
-        ax_z.text((t0 + t1) / 2, 1.02 * ymax, str(n_ss), ha="center", va="bottom",
-                  fontsize=params.font_size_pt - 2)
-    ax_z.set_ylim(top=1.2 * max(ymax, thr))
-    F.legend_below(fig, [ax_all, ax_z], font_size_pt=params.font_size_pt, ncol=2)
+        for ax, yy in ((ax_z, 1.02 * max(ymax, thr)),):
+            ax.text((t0 + t1) / 2, yy, str(n_ss), ha="center", va="bottom",
+                    fontsize=params.font_size_pt - 2)
+    ax_z.set_ylim(top=1.25 * max(ymax, thr))
+    F.legend_below(fig, [ax_v, ax_p, ax_z], font_size_pt=params.font_size_pt, ncol=3)
     n_stall = sum(k == "stall" for *_, k in ev)
     rig = inputs.meta[rid].get("rig_id", "")
     return fig, (f" Run {rid} (rig {rig}): {n_ss} stick-slip events (numbered) and "
-                 f"{n_stall} stall(s).")
+                 f"{n_stall} stall(s); the time axis ends {t_end - max(t1 for _, t1, _ in ev):.1f} s "
+                 "after the last event." + _cutoff_sentence(inputs, rid))
+
+
+def _cutoff_sentence(inputs: Inputs, rid: str) -> str:
+    """The velocity filter's cut-off and, when kinematics measured it (cutoff_effect.csv), how
+    the event count depends on it."""
+    kr = frame_or(inputs.kin_runs)
+    row = kr[kr["run_id"] == rid] if kr is not None else None
+    if row is None or row.empty:
+        return ""
+    rec = row.iloc[0].to_dict()
+    cut = num(rec.get("cutoff_hz"))
+    if not is_num(cut):
+        m = re.search(r"cutoff ([0-9.]+) Hz", text(rec.get("method")))
+        cut = float(m.group(1)) if m else math.nan
+    if not is_num(cut):
+        return ""
+    out = (f" Velocity: zero-phase low-pass at {cut:g} Hz; the stick-slip oscillation is of "
+           "the same order, so the count of events depends on the cut-off")
+    eff = frame_or(getattr(inputs, "cutoff_effect", None))
+    if eff is not None and {"run_id", "cutoff_hz", "stick_slip_events"} <= set(eff.columns):
+        e = eff[eff["run_id"] == rid].sort_values("cutoff_hz")
+        if len(e):
+            out += (" (" + ", ".join(f"{num(c):g} Hz: {int(n)}" for c, n in
+                                     zip(e["cutoff_hz"], e["stick_slip_events"])) +
+                    " events; kinematics cutoff_effect.csv)")
+    return out + "."
 
 
 def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
@@ -456,19 +515,21 @@ def _build_velocity(exhaust: str):
 QUANTITY_LABELS = {"tau_c_s": "τ_c", "peak_v_extend_m_s": "peak speed, extend",
                    "peak_v_retract_m_s": "peak speed, retract", "knee_gauge_pa": "knee p_r0",
                    "c_re": "C_re", "strokes_before_stop": "full strokes before the stall",
-                   "full_strokes_before_stop": "full strokes before the stall"}
+                   "full_strokes_before_stop": "full strokes before the stall",
+                   "x_m": "position (trace)", "v_m_s": "velocity (trace)",
+                   "p_r_pa": "reservoir pressure (trace)", "p_a_pa": "chamber A pressure (trace)",
+                   "p_b_pa": "chamber B pressure (trace)"}
 
 
 def comparison_label(label: str) -> str:
-    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'."""
-    import re
-
+    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'
+    (and 'pr00.5bar' -> 'p_r0 0.5 bar')."""
     q, _, scen = label.partition(" · ")
     q = QUANTITY_LABELS.get(q, re.sub(r"_(m_s|s|pa|bar)$", "", q).replace("_", " "))
     scen = (scen.replace("cyclic-atmosphere", "cyclic, vented")
             .replace("cyclic-reservoir", "cyclic, capture").replace("step-reservoir", "step"))
-    scen = re.sub(r"\s*ps([0-9.]+)bar", r", P_s \1 bar", scen)
-    scen = re.sub(r"\s*pr([0-9.]+)bar", r", p_r0 \1 bar", scen)
+    scen = re.sub(r"\s*ps([0-9.]+)bar", lambda m: f", P_s {float(m.group(1)):g} bar", scen)
+    scen = re.sub(r"\s*pr([0-9.]+)bar", lambda m: f", p_r0 {float(m.group(1)):g} bar", scen)
     return f"{q} · {scen.strip(', ')}" if scen else q
 
 
@@ -496,7 +557,11 @@ def build_validation(inputs: Inputs, params: ReportParams, reference: dict):
     ax.tick_params(axis="y", labelsize=params.font_size_pt - 3)
     ax.set_xlim(-3.2, 3.2)
     F.legend_below(fig, [ax], font_size_pt=params.font_size_pt)
-    return fig
+    after = ((inputs.validation.get("comparisons") or {}).get("after") or {})
+    traces = [r for r in after.get("traces") or [] if isinstance(r, dict) and not r.get("in_sample")]
+    n_fail = sum(r.get("verdict") == "fail" for r in traces)
+    return fig, (f" Trace comparisons (normalized RMSE / allowed, out of sample): drawn only "
+                 f"where they fail, {n_fail} of {len(traces)}." if traces else "")
 
 
 # --------------------------------------------------------------------------- the registry
@@ -505,14 +570,14 @@ FIGURES: list[FigureSpec] = [
     FigureSpec("fig-tau", "Time constant τ_c against the initial reservoir pressure p_r0 "
                "(cf. the paper's Fig. 14)",
                "τ_c stays flat while the reservoir is low and rises beyond the knee, where "
-               "capture should stop (bar at the top: the knee's 95 % interval; lines: a guide "
+               "capture should stop (shaded band: the knee's 95 % interval on the p_r0 axis; lines: a guide "
                "through the knee, not a fit). One panel per supply pressure.", build_tau),
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
                "(cf. the paper's Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "
                "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
                "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
-    FigureSpec("fig-stickslip", "The stick-slip run: velocity, and a zoom on the events (cf. the paper's "
+    FigureSpec("fig-stickslip", "The stick-slip run: velocity and reservoir pressure, and a zoom on the events (cf. the paper's "
                "Fig. 12)",
                "Grey band: |v| below the stick-slip threshold; shaded spans: stick-slip "
                "events (numbered) and stalls found by aircap kinematics.", build_stickslip),

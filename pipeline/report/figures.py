@@ -139,17 +139,20 @@ def legend_below(fig, axes, *, font_size_pt: float = 9, ncol: int = 3, title: st
                    title=title, title_fontsize=font_size_pt - 1.5)
 
 
-def shade_events(ax, events: list[tuple[float, float, str]], *, color: str,
-                 label: str) -> None:
-    """Shade time intervals [(t_start_s, t_end_s, kind)]; stick-slip light, stalls hatched."""
+def shade_events(ax, events: list[tuple[float, float, str]], *, color: str | None,
+                 label: str, kind_colors: dict | None = None, legend: bool = True) -> None:
+    """Shade time intervals [(t_start_s, t_end_s, kind)]; stick-slip light, stalls hatched;
+    `kind_colors` (kind -> colour) gives each kind its own colour instead of `color`."""
     first = {}
     for t0, t1, kind in events:
         lab = None
-        if kind not in first:
+        if kind not in first and legend:
             first[kind] = True
-            lab = f"{kind.replace('_', '-')} event ({label})"
-        ax.axvspan(t0, t1, color=color, alpha=0.18 if kind != "stall" else 0.10,
-                   hatch=None if kind != "stall" else "///", linewidth=0, label=lab)
+            lab = f"{kind.replace('_', '-')} event" + (f" ({label})" if label else "")
+        c = (kind_colors or {}).get(kind, color or OKABE_ITO["grey"])
+        ax.axvspan(t0, t1, facecolor=c, alpha=0.35 if kind != "stall" else 0.30,
+                   hatch=None if kind != "stall" else "///", edgecolor=c if kind == "stall" else None,
+                   linewidth=0, label=lab)
 
 
 def plot_velocity(ax, traces: list[Trace], threshold_m_s: float,
@@ -182,7 +185,8 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
     """
     from matplotlib.transforms import blended_transform_factory
 
-    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    trans = blended_transform_factory(ax.transData, ax.transAxes)  # noqa: F841
+    tops, bottoms = [], []
     for j, s in enumerate(series):
         st = s.get("style") or source_style(s["source"])
         c, mk = st["color"], SOURCE_MARKER.get(s["source"], "D")
@@ -204,19 +208,30 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
                         markerfacecolor="white", markersize=4, capsize=2, linewidth=0.6,
                         label=f"{s['label']}: excluded from the fit")
         if cens.any():
-            ax.plot(x[cens] + dx, y[cens], "^", color=c, markersize=5, markerfacecolor="white",
+            # a lower bound: an arrow pointing up from it, inside the frame (ylim below)
+            for xc, yc in zip(x[cens] + dx, y[cens]):
+                ax.annotate("", xy=(xc, yc * 1.12), xytext=(xc, yc),
+                            arrowprops={"arrowstyle": "-|>", "color": c, "linewidth": 1.0,
+                                        "mutation_scale": 7})
+            ax.plot(x[cens] + dx, y[cens], "_", color=c, markersize=7, markeredgewidth=1.5,
                     linestyle="none", label=f"{s['label']}: censored (lower bound)")
         if s.get("hinge_tau_s") is not None:
             ax.plot(s["hinge_p_bar"], s["hinge_tau_s"], color=c, linewidth=1.1,
                     linestyle=st["linestyle"], label=f"{s['label']}: line through the knee")
         if np.isfinite(s.get("knee_bar", np.nan)):
-            yk = 0.93 - 0.07 * j
             klo, khi = s["knee_lo_bar"], s["knee_hi_bar"]
-            if np.isfinite(klo) and np.isfinite(khi):
-                ax.plot([klo, khi], [yk, yk], color=c, linewidth=2.2, transform=trans,
-                        solid_capstyle="butt")
-            ax.plot([s["knee_bar"]], [yk], "|", color=c, markersize=9, markeredgewidth=1.8,
-                    transform=trans, label=f"{s['label']}: knee and its interval")
+            if np.isfinite(klo) and np.isfinite(khi) and khi > klo:
+                # the knee's interval is a range of p_r0: a band on the p_r0 axis
+                ax.axvspan(klo, khi, color=c, alpha=0.22, linewidth=0)
+            ax.axvline(s["knee_bar"], color=c, linewidth=1.0, linestyle=(0, (1, 1)),
+                       label=f"{s['label']}: knee and its interval")
+        finite = np.isfinite(y)
+        if finite.any():
+            tops.append(float(np.nanmax(np.where(cens, y * 1.25, np.where(np.isfinite(hi), hi, y)))))
+            bottoms.append(float(np.nanmin(np.where(np.isfinite(lo), lo, y))))
+    if tops:
+        span = max(tops) - min(bottoms)
+        ax.set_ylim(max(0.0, min(bottoms) - 0.08 * span), max(tops) + 0.08 * span)
     if paper_ratio is not None and supply_bar is not None:
         ax.axvline(paper_ratio * supply_bar, color=OKABE_ITO["grey"], linestyle=":",
                    linewidth=0.9, label=f"paper: knee at {paper_ratio:g} P_s")
@@ -227,11 +242,13 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
     style_axes(ax, font_size_pt)
 
 
-def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
-               font_size_pt: float = 9) -> None:
+def tau_legend(fig, sources: list, *, paper_ratio: float | None,
+               font_size_pt: float = 9, excluded: bool = True, censored: bool = True) -> None:
     """The legend of the τ_c facets below them: one colour per origin, then the meaning of
-    marker fill, triangle, line and bar in black (short, whatever the number of origins)."""
+    marker fill, censoring arrow, line and band in black (short, whatever the number of
+    origins); entries for markers that no panel shows are left out."""
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     h, lab = [], []
     for item in sources:        # a source, or (source, label, style) of one rig
@@ -241,19 +258,24 @@ def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
                         marker=SOURCE_MARKER.get(src, "D"), markersize=4))
         lab.append(label)
     k = "#333333"
-    h += [Line2D([], [], color=k, marker="o", linestyle="none", markersize=4),
-          Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
-                 markersize=4),
-          Line2D([], [], color=k, marker="^", markerfacecolor="white", linestyle="none",
-                 markersize=5),
-          Line2D([], [], color=k, linewidth=1.1),
-          Line2D([], [], color=k, linewidth=2.2, marker="|", markersize=9)]
-    lab += ["τ_c ± 95 % (in the fit)", "excluded from the fit", "censored (lower bound)",
-            "line through the knee", "knee ± 95 %"]
+    h.append(Line2D([], [], color=k, marker="o", linestyle="none", markersize=4))
+    lab.append("τ_c ± 95 % (in the knee)")
+    if excluded:
+        h.append(Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
+                        markersize=4))
+        lab.append("excluded from the knee")
+    if censored:
+        h.append(Line2D([], [], color=k, marker=r"$\uparrow$", linestyle="none", markersize=7))
+        lab.append("censored (τ_c above; lower bound)")
+    h += [Line2D([], [], color=k, linewidth=1.1),
+          Patch(facecolor=k, alpha=0.22, linewidth=0)]
+    lab += ["line through the knee", "knee (dotted), 95 % band"]
     if paper_ratio is not None:
         h.append(Line2D([], [], color=OKABE_ITO["grey"], linestyle=":", linewidth=0.9))
         lab.append(f"paper: knee at {paper_ratio:g} P_s")
-    fig.legend(h, lab, loc="outside lower center", ncol=3, fontsize=font_size_pt - 1.5,
+    chars = fig.get_figwidth() * 72 / ((font_size_pt - 1.5) * 0.62)
+    ncol = max(1, min(3, int(chars // (max(len(x) for x in lab) + 6))))
+    fig.legend(h, lab, loc="outside lower center", ncol=ncol, fontsize=font_size_pt - 1.5,
                frameon=False)
 
 

@@ -217,12 +217,18 @@ def residual_rows(validation: dict) -> list[dict]:
     def rows_of(which):
         out = {}
         part = comp.get(which) or {}
-        for group in ("scalars", "knee", "tau_c"):
+        for group in ("scalars", "knee", "tau_c", "traces"):
             for r in part.get(group) or []:
                 if not isinstance(r, dict):
                     continue
                 label = f"{r.get('quantity', '?')} · {r.get('scenario', '')}"
                 d, allowed = r.get("difference"), r.get("allowed")
+                if group == "traces":     # a trace: its normalized RMSE against the allowed one
+                    d = r.get("nrmse")
+                    rig = str(r.get("calibration_rig") or "")
+                    label += f" · {rig}" if rig else ""
+                    if r.get("in_sample") or r.get("verdict") != "fail":
+                        continue          # only the failing out-of-sample traces are drawn
                 z = float(d) / float(allowed) if is_num(d) and is_num(allowed) and allowed else math.nan
                 out[label] = (z, r.get("verdict"))
         return out
