@@ -166,12 +166,11 @@ def test_every_headline_number_is_the_same_wherever_it_is_shown(built):
     knee_t = tables["knee"]
     assert [r[_col(knee_t, "C_re [interval]")].text for r in knee_t.rows] == [c_re]
     v1 = p1[(Q_CRE_STOP, "P_s 6 bar", "emu-01 emulated (SYNTHETIC)")]
-    assert v1.startswith(c_re + "; ")
-    # the stop pressure: page 1 = the decision table (both rigs)
+    # the stop pressure: page 1 = the decision table (both rigs); C_re(s) may follow
     dec = tables["decision"]
     stop_col = _col(dec, "stop capture at p_r (bar gauge) [interval]")
     stops = {r[0].text: r[stop_col].text for r in dec.rows}
-    assert v1.endswith("; " + stops["emu-01"].split(" (")[0])
+    assert v1.startswith(c_re + "; " + stops["emu-01"].split(" (")[0]), (v1, stops)
     v2 = p1[(Q_CRE_STOP, "P_s 5 bar", origin2)]
     assert v2 == f"0.423 [0.384, 0.506] (predicted); {stops[rig2]}"
     assert stops[rig2] == "0.82 [0.82, 1.63] (0.16 P_s)"

@@ -34,6 +34,7 @@ class Finding:
     synthetic: bool = False
     source: str = ""            # the data's source (schema.SOURCE_KIND) and rig
     rig: str = ""
+    extra: str = ""             # shown after the value in the merged C_re row (C_re(s))
 
 
 def verdict(value: float, paper_lo: float, paper_hi: float | None = None, *,
@@ -153,8 +154,10 @@ def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
             continue
         c, clo, chi = num(rec["c_re"]), num(rec.get("c_re_lo")), num(rec.get("c_re_hi"))
         v, cls = verdict(c, c_re_paper, lo=clo, hi=chi)
-        out.append(_finding(Q_CRE, _where(ps), src, rig, fmt_interval(c, clo, chi),
-                            f"≈ {fmt(c_re_paper, '.2f')}", v, cls))
+        f = _finding(Q_CRE, _where(ps), src, rig, fmt_interval(c, clo, chi),
+                     f"≈ {fmt(c_re_paper, '.2f')}", v, cls)
+        f.extra = slowdown_text(inputs, src, rig, ps)
+        out.append(f)
     # a rig without a step sweep: the C_re its calibrated model predicts (validation.json)
     with_knee = {text(r) for r in k.get("rig_id", [])}
     src_of = {r: s_ for s_, r in rigs(inputs)}
@@ -167,6 +170,27 @@ def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
         out.append(_finding(Q_CRE_PRED, _where(num(pred.get("p_s_gauge_pa"))), src_of.get(rig, ""),
                             rig, fmt_interval(c, clo, chi), f"≈ {fmt(c_re_paper, '.2f')}", v, cls))
     return out
+
+
+def slowdown_text(inputs: Inputs, source: str, rig: str, ps_pa: float) -> str:
+    """" · C_re(s) at s = 2/10/20 %: a / b / c" from knee_slowdown.csv (the rows other than
+    the primary one, which is C_re itself); "" when fit wrote none."""
+    ks = frame_or(inputs.knee_slowdown)
+    if ks is None:
+        return ""
+    m = (ks["source"].fillna("") == source) & np.isclose(pd.to_numeric(ks["p_s_gauge_pa"],
+                                                                       errors="coerce"), ps_pa)
+    if source != "sim" and "rig_id" in ks.columns:
+        m &= ks["rig_id"].fillna("").astype(str) == rig
+    if "primary" in ks.columns:
+        m &= ~ks["primary"].astype(str).str.lower().isin(("true", "1"))
+    g = ks[m].sort_values("slowdown")
+    if g.empty:
+        return ""
+    vals = [fmt(num(c), ".2f") if st == "ok" else DASH
+            for c, st in zip(g["c_re"], g["status"].fillna(""))]
+    pct = "/".join(f"{100 * num(x):g}" for x in g["slowdown"])
+    return f" · at {pct} % slowdown: {' / '.join(vals)}"
 
 
 def decision_rows(inputs: Inputs) -> list[dict]:
@@ -367,7 +391,8 @@ def validation_summary(inputs: Inputs) -> dict:
     """state PASS / FAIL / not available, with the counts behind it."""
     v = inputs.validation
     if isinstance(v, Absent):
-        return {"state": "not available", "reason": v.reason, "cls": "warn", "groups": []}
+        return {"state": "not available", "reason": v.reason, "cls": "warn", "groups": [],
+                "failing": []}
     groups = []
     comp = v.get("comparisons")
     failing = []
@@ -457,6 +482,8 @@ def merge_cre_stop(findings: list[Finding]) -> list[Finding]:
             value = f"{c.value} (predicted); {p.value if p else DASH}"
         elif c is not None and p is not None:       # stop = C_re * P_s: its ratio said once
             value = f"{c.value}; {p.value.split(' (')[0]}"
+        if c is not None and c.extra:
+            value += c.extra
         paper = "; ".join(x.paper.split(" (")[0] for x in parts) if len(parts) == 2 else \
             (f"{c.paper}; –" if c else f"–; {p.paper.split(' (')[0]}")
         if len(parts) == 2 and (c.cls == p.cls or c.quantity == Q_CRE):

@@ -37,14 +37,16 @@ def inventory_table(inputs: Inputs) -> Table:
               ["#", "file", "run", "origin", "kind", "exhaust", "format", "status",
                "samples", "rate (Hz)", "length (s)", "sha256, first 8"],
               compact=True, widths=[3, 19, 17, 11, 5, 10, 8, 9, 8, 5, 6, 9],
-              note="Every input file, in ingest order. SYNTHETIC marks emulated data (not a "
+              note="Every input file, in natural order of its name (pr0.5 after pr0, pr10 "
+                   "after pr9); #: its place in ingest order. SYNTHETIC marks emulated data (not a "
                    "measurement), not an error. The run name links to its detail section; "
                    "sha256: the first 8 hex digits (the full hashes are in the provenance).")
     inv = frame_or(inputs.inventory)
     if inv is None:
         t.absent = inputs.inventory.reason
         return t
-    for i, rec in enumerate(inv.to_dict("records")):
+    recs = sorted(enumerate(inv.to_dict("records")), key=lambda ir: natural_key(text(ir[1].get("file"))))
+    for i, rec in recs:
         rid = text(rec.get("run_id"))
         anchor = run_anchor(rid) if rid else file_anchor(i)
         st = text(rec.get("status"))
@@ -388,8 +390,8 @@ def trends_table(inputs: Inputs) -> Table:
             return fmt(float(v) * scale, spec) if is_num(v) else DASH
         alarm = str(rec.get("alarm")).lower() == "true"
         alarms += alarm
-        synthetic = str(rec.get("synthetic")).lower() == "true"
-        rig = f"{text(rec.get('rig_id'))} ({text(rec.get('source'))}{', SYNTHETIC' if synthetic else ''})"
+        synthetic = source_cls(text(rec.get("source"))) == "synthetic"     # the one rule
+        rig = f"{text(rec.get('rig_id'))} ({source_text(text(rec.get('source')))})"
         drift = rec.get("drift_rel")
         t.rows.append(cells([rig, f"{label}" + (f" ({unit})" if unit else ""),
                              text(rec.get("condition")), text(rec.get("night")),
