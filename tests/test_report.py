@@ -504,8 +504,9 @@ def test_findings_table_sets_each_number_beside_the_paper(rendered):
     s = ctx["summary"]
     assert s["finding_origins"][0] == "simulation" or len(s["finding_origins"]) == 1
     quantities = {r.quantity for r in s["finding_rows"]}
-    assert {"C_re; knee p_r0 (bar)", "stop capture at p_r (bar)",
-            "full strokes before the stall", "speed constant up to p_r/P_s"} <= quantities
+    assert {"C_re; stop capture at p_r (bar)", "full strokes before the stall",
+            "speed constant up to p_r/P_s", "stick-slip events (|v| < threshold)",
+            "peak speed, extend / retract (m/s)"} <= quantities
     for r in s["finding_rows"]:
         for c in r.cells:
             if c is not None and c.cls in ("agree", "differ"):
@@ -515,7 +516,7 @@ def test_findings_table_sets_each_number_beside_the_paper(rendered):
     # the 6 bar knee of the fixture, with its interval, beside the paper's 0.50
     row = [r for r in s["finding_rows"] if r.quantity.startswith("C_re") and "6 bar" in r.condition]
     assert row and row[0].paper.startswith("≈ 0.50")
-    assert "in the simulation" in s["abstract"] or "on the emulated" in s["abstract"]
+    assert "The emulated rig emu-01 (SYNTHETIC): C_re = " in s["abstract"]
 
 
 def test_air_balance_is_a_check_not_a_share():
