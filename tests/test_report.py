@@ -479,7 +479,8 @@ def test_pdf_pages_have_no_ink_outside_the_margins(pdf_html):
 
 def test_numbers_are_rounded_to_their_uncertainty():
     assert fmt_interval(0.7123, 0.1461, 1.2787) == "0.71 [0.15, 1.28]"     # ±0.57 s: 2 digits
-    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.454 [0.425, 0.478]"  # ±0.027
+    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.45 [0.42, 0.48]"    # ±0.027: 0.03
+    assert fmt_interval(0.51044, 0.51010, 0.51081) == "0.5104 [0.5101, 0.5108]"  # ±0.0004
     assert fmt_interval(0.403, 0.403, 0.403) == "0.403"                    # no spread: no [a, a]
     assert fmt_interval(181602.0, 170000.0, 191000.0, scale=1e5) == "1.82 [1.70, 1.91]"
     assert fmt(-0.00001, ".4f") == "0.0000" and fmt(-0.5, ".1f") == "-0.5"
@@ -569,7 +570,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
                                    "counts_in_sample": {"pass": 3, "fail": 0, "n/a": 0}}}}
     d = decision_table(inputs(v))
     row = [c.text for c in d.rows[0]]
-    assert row[:3] == ["emu-01", "5", "2.550 [2.500, 2.600]"]
+    assert row[:3] == ["emu-01", "5", "2.55 [2.50, 2.60]"]
     assert "1.7 %" in row[6] and row[6].endswith("pass") and row[7].endswith("fail")
     assert d.rows[0][7].cls == "bad" and "out of sample: 7 pass, 1 fail" in d.note
     assert "in sample (fit quality, not validation): 3 pass" in d.note
@@ -586,7 +587,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
           "knobs_not_identifiable": "B_kg_s"}]
     t = whatif_table(inputs({"whatif": w}))
     assert [c.text for c in t.rows[0]] == [
-        "emu-01", "5", "2", "3", "0.5", "0.474 [0.461, 0.485]", "198 / 2", "2.37", "ok"]
+        "emu-01", "5", "2", "3", "0.5", "0.47 [0.46, 0.49]", "198 / 2", "2.37", "ok"]
     assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
     assert whatif_table(inputs({})).absent
 

@@ -163,6 +163,8 @@ def test_every_headline_number_is_the_same_wherever_it_is_shown(built):
     k = built["knee"]
     k = k[(k["status"] == "ok") & (k["source"] != "sim")].iloc[0]
     c_re = fmt_interval(k["c_re"], k["c_re_lo"], k["c_re_hi"])
+    if "c_re_text" in k:          # the fit stage's own printed form: the same text
+        assert c_re == k["c_re_text"]
     knee_t = tables["knee"]
     assert [r[_col(knee_t, "C_re [interval]")].text for r in knee_t.rows] == [c_re]
     v1 = p1[(Q_CRE_STOP, "P_s 6 bar", "emu-01 emulated (SYNTHETIC)")]
@@ -172,7 +174,7 @@ def test_every_headline_number_is_the_same_wherever_it_is_shown(built):
     stops = {r[0].text: r[stop_col].text for r in dec.rows}
     assert v1.startswith(c_re + "; " + stops["emu-01"].split(" (")[0]), (v1, stops)
     v2 = p1[(Q_CRE_STOP, "P_s 5 bar", origin2)]
-    assert v2 == f"0.423 [0.384, 0.506] (predicted); {stops[rig2]}"
+    assert v2 == f"{fmt_interval(0.4231, 0.3838, 0.5061)} (predicted); {stops[rig2]}"
     assert stops[rig2] == "0.82 [0.82, 1.63] (0.16 P_s)"
     # per rig: strokes before the stall, stick-slip events and peak speeds = the
     # kinematics tables, the appendix tables and the figure captions

@@ -54,15 +54,15 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
         rid = text(rec.get("run_id"))
         src = text(rec.get("source"))
         shown = ("file", "run_id", "status", "source", "run_file", "t0_ns", "sha256")
-        meta_rows = [(k[5:] if k.startswith("meta_") else k, text(v)) for k, v in rec.items()
-                     if k not in shown and text(v) != ""]
-        meta_rows = [(k.replace("_", " "), v) for k, v in meta_rows]
+        meta_rows = detail_rows({(k[5:] if k.startswith("meta_") else k): v
+                                 for k, v in rec.items() if k not in shown})
         kin = []
         if kr is not None and rid:
             row = kr[kr["run_id"] == rid]
             if len(row):
-                kin = [(k.replace("_", " "), fmt(v)) for k, v in row.iloc[0].items()
-                       if k not in ("run_id", "file")]
+                kin = detail_rows({k: v for k, v in row.iloc[0].items()
+                                   if k not in ("run_id", "file", "source", "experiment",
+                                                "exhaust", "status", "ingest_status")})
         sec = {"anchor": run_anchor(rid) if rid else file_anchor(i), "index": i + 1,
                "run_id": rid, "file": text(rec.get("file")), "status": text(rec.get("status")),
                "status_cls": status_cls(text(rec.get("status"))),
@@ -104,6 +104,62 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
             early = None
     if early is not None:
         early(out)
+    return out
+
+
+# unit suffixes of the stage outputs' column names -> (unit shown, scale)
+UNIT_SUFFIXES = (("_gauge_pa", "bar gauge", 1e5), ("_pa", "bar", 1e5), ("_m_s", "m/s", 1.0),
+                 ("_hz", "Hz", 1.0), ("_m3", "L", 1e-3), ("_kg", "g", 1e-3), ("_mm", "mm", 1.0),
+                 ("_m", "mm", 1e-3), ("_s", "s", 1.0), ("_rel", "%", 0.01))
+DETAIL_LABELS = {"n_samples": "samples", "dt_jitter_s": "sampling jitter (s)",
+                 "n_gaps": "gaps", "n_dropouts": "dropouts", "recovered_fraction": "recovered",
+                 "n_duplicates_removed": "duplicates removed", "size_bytes": "size (bytes)",
+                 "v_noise_floor_m_s": "velocity noise floor (m/s)",
+                 "x_noise_m": "position noise (mm)", "still_s": "time at rest (s)",
+                 "p_atm_pa": "atmosphere (bar absolute)", "started_at": "started at",
+                 "rig_id": "rig"}
+
+
+def _label_value(key: str, v) -> tuple[str, str]:
+    """A column of the stage outputs as a reader's label with its unit, and its value."""
+    if key in DETAIL_LABELS and key != "p_atm_pa":
+        label, scale = DETAIL_LABELS[key], (1e-3 if key == "x_noise_m" else 1.0)
+    else:
+        label, scale = key, 1.0
+        for suf, unit, sc in UNIT_SUFFIXES:
+            if key.endswith(suf):
+                label, scale = f"{key[:-len(suf)]} ({unit})", sc
+                break
+        if key == "p_atm_pa":
+            label = DETAIL_LABELS[key]
+    label = label.replace("_", " ")
+    if isinstance(v, str) and v.strip().startswith("{"):
+        import json
+
+        try:
+            d = json.loads(v)
+        except ValueError:
+            d = None
+        if isinstance(d, dict):
+            return label, "; ".join(f"{k.replace('_', ' ')}: {text(x)}" for k, x in d.items())
+    num_v = v
+    if isinstance(v, str):
+        try:
+            num_v = float(v)
+        except ValueError:
+            return label, v
+    if isinstance(num_v, (int, float)) and not isinstance(num_v, bool):
+        return label, fmt(float(num_v) / scale, ".4g")
+    return label, fmt(v)
+
+
+def detail_rows(rec: dict) -> list[tuple[str, str]]:
+    """(label with unit, value) of a run's inventory / kinematics fields that have a value."""
+    out = []
+    for k, v in rec.items():
+        if text(v) == "" or fmt(v) == "–":
+            continue
+        out.append(_label_value(str(k), v))
     return out
 
 

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis import rounding
 from pipeline.schema import PA_PER_BAR, SYNTHETIC_SOURCES, source_kind  # noqa: F401 (re-exported)
 
 DASH = "–"
@@ -127,15 +128,18 @@ def decimals_for(uncertainty: float, digits: int = 2, most: int = 6) -> int:
 
 
 def fmt_interval(v, lo, hi, spec: str | None = None, scale: float = 1.0) -> str:
-    """'v [lo, hi]' rounded to the interval: the half-width gets two significant digits
-    (so 0.712 [0.146, 1.279] s reads "0.71 [0.15, 1.28]"); `spec` forces a format instead.
+    """'v [lo, hi]' rounded to the interval by the project's one rule
+    (pipeline.analysis.rounding.decimals_for: the half-width to one significant digit, at
+    least two decimals; so 0.712 [0.146, 1.279] s reads "0.71 [0.15, 1.28]" and 0.51044
+    [0.51010, 0.51081] reads "0.5104 [0.5101, 0.5108]"); `spec` forces a format instead.
     An interval of zero width is shown as the value alone; missing bounds likewise."""
     if not is_num(v):
         return DASH
     have = is_num(lo) and is_num(hi)
     width = (float(hi) - float(lo)) / 2 / scale if have else math.nan
-    if spec is None:
-        spec = f".{decimals_for(abs(width)) if have and width > 0 else 3}f"
+    if spec is None:        # the one rounding rule (pipeline.analysis.rounding)
+        spec = (f".{rounding.decimals_for(float(lo) / scale, float(hi) / scale)}f"
+                if have and width > 0 else ".3f")
     s = fmt(v, spec, scale)
     if have:
         a, b = fmt(lo, spec, scale), fmt(hi, spec, scale)

@@ -487,8 +487,10 @@ def decision_table(inputs: Inputs) -> Table:
         sc, mc = text(r.get("peak_speed_check")), text(r.get("mass_balance_check"))
         drop = (f"{fmt(100 * num(r.get('peak_speed_worst_drop')), '.1f')} % of the first "
                 f"(≤ {fmt(100 * num(r.get('peak_speed_tolerance')), '.0f')} %): {sc or DASH}")
-        mass = (f"{fmt(r.get('mass_balance_error'), '.1e')} (≤ "
-                f"{fmt(r.get('mass_balance_tolerance'), '.0e')}): {mc or DASH}")
+        # the error is at the floating-point floor: shown as the bound it is below
+        err, tol = num(r.get("mass_balance_error")), num(r.get("mass_balance_tolerance"))
+        mass = (f"{'< 1e-12' if is_num(err) and abs(err) < 1e-12 else fmt(err, '.0e')} (allowed "
+                f"{fmt(tol, 'g')}): {mc or DASH}")
         t.rows.append(cells([text(r.get("rig_id")) or DASH, bar(r.get("p_s_gauge_pa")),
                              stop_value_text(r),
                              text(r.get("stop_source")) or DASH,
