@@ -24,7 +24,7 @@ from pipeline.report import tables as T
 # body order of the tables: their numbers follow it (main body first, then the appendix)
 MAIN_TABLES = ("knee", "decision", "loso")
 APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "air",
-                   "validation", "oos_fails", "calibration", "whatif", "trends")
+                   "validation", "val_skipped", "oos_fails", "calibration", "whatif", "trends")
 
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
@@ -200,6 +200,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
         "decision": T.decision_table(inputs),
         "loso": T.loso_table(inputs),
         "validation": T.validation_table(inputs),
+        "val_skipped": T.validation_skipped_table(inputs),
         "oos_fails": T.out_of_sample_fails_table(inputs),
         "calibration": T.calibration_table(inputs),
         "whatif": T.whatif_table(inputs),

@@ -165,17 +165,17 @@ def text(v: Any) -> str:
     return str(v)
 
 
+def by_kind(source: str, *, model: str, synthetic: str, measured: str, unknown: str) -> str:
+    """The text for a source's kind (schema.source_kind: the one rule) among the four."""
+    return {"model": model, "synthetic": synthetic,
+            "measured": measured}.get(source_kind(source), unknown)
+
+
 def source_text(source: str) -> str:
     """Source as shown in tables, from the one rule (schema.source_kind): the model's runs are
     "simulation", synthetic ones "<source> (SYNTHETIC)", a rig's "measured"."""
-    kind = source_kind(source)
-    if kind == "model":
-        return "simulation"
-    if kind == "synthetic":
-        return f"{source} (SYNTHETIC)"
-    if kind == "measured":
-        return "measured"
-    return source or DASH
+    return by_kind(source, model="simulation", synthetic=f"{source} (SYNTHETIC)",
+                   measured="measured", unknown=source or DASH)
 
 
 def rig_text(source: str, rig_id: str) -> str:
@@ -189,14 +189,10 @@ def rig_text(source: str, rig_id: str) -> str:
 def say_rig(source: str, rig_id: str) -> str:
     """The same in a sentence: "the simulation", "the emulated rig emu-01 (SYNTHETIC)",
     "the measured rig rig-07"."""
-    kind = source_kind(source)
-    if kind == "model":
-        return "the simulation"
-    if kind == "synthetic":
-        return f"the {source} rig {rig_id or DASH} (SYNTHETIC)"
-    if kind == "measured":
-        return f"the measured rig {rig_id or DASH}"
-    return f"rig {rig_id or DASH} (source {source or 'unknown'})"
+    rig = rig_id or DASH
+    return by_kind(source, model="the simulation", synthetic=f"the {source} rig {rig} (SYNTHETIC)",
+                   measured=f"the measured rig {rig}",
+                   unknown=f"rig {rig} (source {source or 'unknown'})")
 
 
 def natural_key(s) -> tuple:

@@ -17,6 +17,7 @@ matplotlib.use("Agg", force=False)
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from pipeline.report.cells import by_kind  # noqa: E402
 from pipeline.schema import PA_PER_BAR, source_kind  # noqa: E402,F401
 
 # colour per origin of the data: simulation, synthetic emulated "experiment", real rig
@@ -38,15 +39,10 @@ SOURCE_MARKER = {"sim": "s", "emulated": "o"}
 def source_label(source: str, rig_id: str = "") -> str:
     """Legend text of a data origin, from the one rule (schema.source_kind): synthetic data is
     marked SYNTHETIC wherever shown, a rig's data is "measured"; `rig_id` names the rig."""
-    kind = source_kind(source)
     rig = f" {rig_id}" if rig_id else ""
-    if kind == "model":
-        return "simulation"
-    if kind == "synthetic":
-        return f"emulated rig{rig} (SYNTHETIC)"
-    if kind == "measured":
-        return f"measured rig{rig}"
-    return f"experiment{rig} ({source})" if source else "experiment"
+    return by_kind(source, model="simulation", synthetic=f"emulated rig{rig} (SYNTHETIC)",
+                   measured=f"measured rig{rig}",
+                   unknown=f"experiment{rig} ({source})" if source else "experiment")
 
 
 # the second, third, ... rig of one source: other colours and dash patterns

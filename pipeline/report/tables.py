@@ -284,9 +284,20 @@ def validation_table(inputs: Inputs) -> Table:
         t.note += (" A claim of the paper's simulation counts its simulation verdict, one of "
                    "its experiment its experiment verdict (validation.json paper_summary); a "
                    "verdict in parentheses is shown for comparison and not counted.")
+        # a note shared by several rows is said once, in the table's note, as [a], [b], ...
+        from collections import Counter
+
+        shared = [n for n, c in Counter(text(r.get("note")) for r in rows
+                                        if isinstance(r, dict)).items() if n and c > 2]
+        marks = {n: f"[{chr(ord('a') + i)}]" for i, n in enumerate(shared)}
+        if marks:
+            t.note += " Notes shared by several rows: " + "; ".join(
+                f"{m} {n}" for n, m in marks.items()) + "."
         for r in rows:
             if not isinstance(r, dict):
                 continue
+            if text(r.get("note")) in marks:
+                r = {**r, "note": marks[text(r.get("note"))]}
             key = text(r.get("key"))
             vs, ve = text(r.get("verdict_simulation")), text(r.get("verdict_experiment"))
             counted = "simulation" if key.startswith("simulation.") else "experiment"
@@ -633,4 +644,29 @@ def out_of_sample_fails_table(inputs: Inputs) -> Table:
               "SYNTHETIC.")
     if not t.rows:
         t.absent = f"no out-of-sample comparison fails ({_verdict_counts(after.get('counts'))})"
+    return t
+
+
+def validation_skipped_table(inputs: Inputs) -> Table:
+    """validation.json `skipped`: what the validation could not compare or calibrate (a run
+    the model cannot simulate, a rig without the runs a calibration needs), and why."""
+    t = Table("tab-val-skipped", "Validation: runs and parts not compared, with reasons",
+              ["run", "rig", "origin", "part", "reason"], widths=[24, 9, 12, 12, 43])
+    v = inputs.validation
+    if isinstance(v, Absent):
+        t.absent = v.reason
+        return t
+    rows = v.get("skipped")
+    rows = [r for r in rows if isinstance(r, dict)] if isinstance(rows, list) else []
+    for r in sorted(rows, key=lambda r: (natural_key(text(r.get("rig_id"))),
+                                         natural_key(text(r.get("run_id"))))):
+        rid = text(r.get("run_id"))
+        t.rows.append(cells([rid or DASH, text(r.get("rig_id")) or DASH,
+                             source_text(text(r.get("source"))) if r.get("source") else DASH,
+                             text(r.get("part")).replace("_", " ") or DASH,
+                             text(r.get("reason")) or DASH],
+                            hrefs={0: f"#{run_anchor(rid)}"} if rid and rid in inputs.meta else None))
+    t.note = ("Every run and part the validation compared is in the tables above; these it "
+              "could not, each with its reason (validation.json skipped)." if t.rows else
+              "The validation compared every run it was given (validation.json skipped is empty).")
     return t
