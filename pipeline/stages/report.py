@@ -40,6 +40,9 @@ EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 REPO_DIR = Path(__file__).resolve().parent.parent.parent
 
 
+OPTIONAL_INPUTS = ("cutoff_effect", "knee_slowdown")   # data.Inputs fields that may be absent
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ingest", metavar="DIR", help="output folder of aircap ingest")
     parser.add_argument("--kinematics", metavar="DIR", help="output folder of aircap kinematics")
@@ -119,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
             # a figure drawn later had a problem that moved its section into the PDF
             pdf["data"] = render_pdf(render_html(view))
         atomic_write_bytes(args.pdf, pdf["data"])
-    missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items() if isinstance(v, Absent)]
+    # optional inputs (written only by some stage versions) are not missing when absent
+    missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items()
+               if isinstance(v, Absent) and name not in OPTIONAL_INPUTS]
     if ref_problem:
         missing.append(f"reference: {ref_problem}")
     print(f"aircap report: {args.html}" + (f", {args.pdf}" if args.pdf else "") +
