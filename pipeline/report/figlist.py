@@ -394,7 +394,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
     from pipeline.analysis import stepfit
 
     picks, kind = _fit_runs(inputs, params)
-    fig, axes = _fig(params, 1.5, 2, len(picks), sharex="col", height_ratios=[2, 1])
+    fig, axes = _fig(params, 1.25, 2, len(picks), sharex="col", height_ratios=[2, 1])
     for j, rec in enumerate(picks):
         s = inputs.samples[rec["run_id"]]
         t, x = s["t_s"].to_numpy(), s["x_m"].to_numpy()

@@ -190,7 +190,7 @@ def slowdown_text(inputs: Inputs, source: str, rig: str, ps_pa: float) -> str:
     vals = [fmt(num(c), ".2f") if st == "ok" else DASH
             for c, st in zip(g["c_re"], g["status"].fillna(""))]
     pct = "/".join(f"{100 * num(x):g}" for x in g["slowdown"])
-    return f" · at {pct} % slowdown: {' / '.join(vals)}"
+    return f" · C_re at {pct} %: {'/'.join(vals)}"
 
 
 def decision_rows(inputs: Inputs) -> list[dict]:
@@ -477,7 +477,7 @@ def merge_cre_stop(findings: list[Finding]) -> list[Finding]:
         done.add(key)
         c, p = cre.get(key), stop.get(key)
         parts = [x for x in (c, p) if x is not None]
-        value = f"{c.value if c else DASH}; {p.value if p else DASH}"
+        value = f"{c.value if c else 'no step sweep'}; {p.value if p else DASH}"
         if c is not None and c.quantity == Q_CRE_PRED:
             value = f"{c.value} (predicted); {p.value if p else DASH}"
         elif c is not None and p is not None:       # stop = C_re * P_s: its ratio said once
