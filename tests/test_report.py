@@ -187,7 +187,7 @@ def test_html_sections_tables_and_figures_carry_the_analysis(processed, rendered
     assert "of the supplied air" not in html and "Air balance check" in html
     # synthetic data labelled in the summary, tables and legends
     assert "emulated (SYNTHETIC)" in html and 'class="tag-synthetic">SYNTHETIC' in html
-    assert "emulated experiment (SYNTHETIC)" in html        # figure legend text (SVG text)
+    assert "emulated rig emu-01 (SYNTHETIC)" in html        # figure legend text (SVG text)
 
 
 def test_untrusted_metadata_is_escaped(rendered):
@@ -429,16 +429,25 @@ def _narrow_inventory_column(html: str, col: int = 8, width: str = "0.5%") -> st
 
 
 def test_browser_layout_has_no_overflow_console_error_or_network(rendered):
-    """The HTML in headless Chromium at 1400 px: no table cell whose content overflows it,
-    no figure text (legend, label) outside its SVG, no console error, no network request.
+    """The HTML in headless Chromium at 390, 768 and 1400 px: no table cell whose content
+    overflows it, no figure text (legend, label) outside its SVG or too small to read, no
+    block or page wider than the screen (tables and figures scroll in their own box), no
+    console error, no network request.
     The same check on a copy with one narrowed column, an error and an outside image must
     report each of them (the check can fail)."""
     from pipeline.report.layoutcheck import browser_check, problems
 
     _, _, html = rendered
-    for width in (1400, 720):      # a wide screen, and about the PDF's text width (184 mm)
+    for width in (390, 768, 1400):      # a phone, a tablet, a desktop (issue 27.5)
         found = problems(browser_check(html, width_px=width))
         assert found == [], f"{width} px:\n" + "\n".join(found[:20])
+    # without the screen rules (own scroll boxes, content-sized cells, legible figures) the
+    # phone width overflows, and the check says so
+    assert "@media screen and (max-width: 820px)" in html
+    found = problems(browser_check(html.replace("@media screen and (max-width: 820px)",
+                                                "@media not all"), width_px=390))
+    assert any("cell overflows" in f for f in found), found[:5]
+    assert any("figure text too small" in f for f in found), found[:5]
     bad = _narrow_inventory_column(html).replace(
         "</body>", '<img src="http://example.invalid/x.png"><script>console.error("boom")'
                    "</script></body>")
@@ -472,7 +481,8 @@ def test_pdf_pages_have_no_ink_outside_the_margins(pdf_html):
 
 def test_numbers_are_rounded_to_their_uncertainty():
     assert fmt_interval(0.7123, 0.1461, 1.2787) == "0.71 [0.15, 1.28]"     # ±0.57 s: 2 digits
-    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.454 [0.425, 0.478]"  # ±0.027
+    assert fmt_interval(0.45400, 0.425, 0.4785) == "0.45 [0.42, 0.48]"    # ±0.027: 0.03
+    assert fmt_interval(0.51044, 0.51010, 0.51081) == "0.5104 [0.5101, 0.5108]"  # ±0.0004
     assert fmt_interval(0.403, 0.403, 0.403) == "0.403"                    # no spread: no [a, a]
     assert fmt_interval(181602.0, 170000.0, 191000.0, scale=1e5) == "1.82 [1.70, 1.91]"
     assert fmt(-0.00001, ".4f") == "0.0000" and fmt(-0.5, ".1f") == "-0.5"
@@ -497,8 +507,9 @@ def test_findings_table_sets_each_number_beside_the_paper(rendered):
     s = ctx["summary"]
     assert s["finding_origins"][0] == "simulation" or len(s["finding_origins"]) == 1
     quantities = {r.quantity for r in s["finding_rows"]}
-    assert {"C_re; knee p_r0 (bar)", "stop capture at p_r (bar)",
-            "full strokes before the stall", "speed constant up to p_r/P_s"} <= quantities
+    assert {"C_re; stop capture at p_r (bar)", "full strokes before the stall",
+            "speed constant up to p_r/P_s", "stick-slip events (|v| < threshold)",
+            "peak speed, extend / retract (m/s)"} <= quantities
     for r in s["finding_rows"]:
         for c in r.cells:
             if c is not None and c.cls in ("agree", "differ"):
@@ -508,7 +519,7 @@ def test_findings_table_sets_each_number_beside_the_paper(rendered):
     # the 6 bar knee of the fixture, with its interval, beside the paper's 0.50
     row = [r for r in s["finding_rows"] if r.quantity.startswith("C_re") and "6 bar" in r.condition]
     assert row and row[0].paper.startswith("≈ 0.50")
-    assert "in the simulation" in s["abstract"] or "on the emulated" in s["abstract"]
+    assert "The emulated rig emu-01 (SYNTHETIC): C_re = " in s["abstract"]
 
 
 def test_air_balance_is_a_check_not_a_share():
@@ -561,7 +572,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
                                    "counts_in_sample": {"pass": 3, "fail": 0, "n/a": 0}}}}
     d = decision_table(inputs(v))
     row = [c.text for c in d.rows[0]]
-    assert row[:3] == ["emu-01", "5", "2.550 [2.500, 2.600]"]
+    assert row[:3] == ["emu-01", "5", "2.55 [2.50, 2.60]"]
     assert "1.7 %" in row[6] and row[6].endswith("pass") and row[7].endswith("fail")
     assert d.rows[0][7].cls == "bad" and "out of sample: 7 pass, 1 fail" in d.note
     assert "in sample (fit quality, not validation): 3 pass" in d.note
@@ -578,7 +589,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
           "knobs_not_identifiable": "B_kg_s"}]
     t = whatif_table(inputs({"whatif": w}))
     assert [c.text for c in t.rows[0]] == [
-        "emu-01", "5", "2", "3", "0.5", "0.474 [0.461, 0.485]", "198 / 2", "2.37", "ok"]
+        "emu-01", "5", "2", "3", "0.5", "0.47 [0.46, 0.49]", "198 / 2", "2.37", "ok"]
     assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
     assert whatif_table(inputs({})).absent
 

@@ -4,15 +4,17 @@ No data access and no figures here."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-PA_PER_BAR = 1e5
+from pipeline.analysis import rounding
+from pipeline.schema import PA_PER_BAR, SYNTHETIC_SOURCES, source_kind  # noqa: F401 (re-exported)
+
 DASH = "–"
-SYNTHETIC_SOURCES = ("emulated",)
 
 
 @dataclass(frozen=True)
@@ -126,15 +128,18 @@ def decimals_for(uncertainty: float, digits: int = 2, most: int = 6) -> int:
 
 
 def fmt_interval(v, lo, hi, spec: str | None = None, scale: float = 1.0) -> str:
-    """'v [lo, hi]' rounded to the interval: the half-width gets two significant digits
-    (so 0.712 [0.146, 1.279] s reads "0.71 [0.15, 1.28]"); `spec` forces a format instead.
+    """'v [lo, hi]' rounded to the interval by the project's one rule
+    (pipeline.analysis.rounding.decimals_for: the half-width to one significant digit, at
+    least two decimals; so 0.712 [0.146, 1.279] s reads "0.71 [0.15, 1.28]" and 0.51044
+    [0.51010, 0.51081] reads "0.5104 [0.5101, 0.5108]"); `spec` forces a format instead.
     An interval of zero width is shown as the value alone; missing bounds likewise."""
     if not is_num(v):
         return DASH
     have = is_num(lo) and is_num(hi)
     width = (float(hi) - float(lo)) / 2 / scale if have else math.nan
-    if spec is None:
-        spec = f".{decimals_for(abs(width)) if have and width > 0 else 3}f"
+    if spec is None:        # the one rounding rule (pipeline.analysis.rounding)
+        spec = (f".{rounding.decimals_for(float(lo) / scale, float(hi) / scale)}f"
+                if have and width > 0 else ".3f")
     s = fmt(v, spec, scale)
     if have:
         a, b = fmt(lo, spec, scale), fmt(hi, spec, scale)
@@ -160,13 +165,40 @@ def text(v: Any) -> str:
     return str(v)
 
 
+def by_kind(source: str, *, model: str, synthetic: str, measured: str, unknown: str) -> str:
+    """The text for a source's kind (schema.source_kind: the one rule) among the four."""
+    return {"model": model, "synthetic": synthetic,
+            "measured": measured}.get(source_kind(source), unknown)
+
+
 def source_text(source: str) -> str:
-    """Source name as shown in tables: emulated data is marked SYNTHETIC."""
-    if source == "sim":
+    """Source as shown in tables, from the one rule (schema.source_kind): the model's runs are
+    "simulation", synthetic ones "<source> (SYNTHETIC)", a rig's "measured"."""
+    return by_kind(source, model="simulation", synthetic=f"{source} (SYNTHETIC)",
+                   measured="measured", unknown=source or DASH)
+
+
+def rig_text(source: str, rig_id: str) -> str:
+    """Column label of one rig's data: "simulation", "emu-01 emulated (SYNTHETIC)",
+    "rig-07 measured"."""
+    if source_kind(source) == "model":
         return "simulation"
-    if source in SYNTHETIC_SOURCES:
-        return f"{source} (SYNTHETIC)"
-    return source or DASH
+    return f"{rig_id or DASH} {source_text(source)}"
+
+
+def say_rig(source: str, rig_id: str) -> str:
+    """The same in a sentence: "the simulation", "the emulated rig emu-01 (SYNTHETIC)",
+    "the measured rig rig-07"."""
+    rig = rig_id or DASH
+    return by_kind(source, model="the simulation", synthetic=f"the {source} rig {rig} (SYNTHETIC)",
+                   measured=f"the measured rig {rig}",
+                   unknown=f"rig {rig} (source {source or 'unknown'})")
+
+
+def natural_key(s) -> tuple:
+    """Sort key that orders numbers inside names by value: pr0 < pr0.5 < pr1 < pr10."""
+    parts = re.split(r"(\d+(?:\.\d+)?)", str(s))
+    return tuple((0, float(p), "") if i % 2 else (1, 0.0, p) for i, p in enumerate(parts))
 
 
 def source_cls(source: str) -> str | None:

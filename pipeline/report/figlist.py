@@ -10,6 +10,7 @@ and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/r
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable
 
@@ -19,11 +20,11 @@ import pandas as pd
 
 from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
-from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, num
+from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num, text
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
-                                    p_atm, pair, ref, residual_rows, run_source, step_runs,
+                                    p_atm, pair, ref, residual_rows, rigs, run_source, step_runs,
                                     threshold_m_s)
 
 
@@ -52,12 +53,36 @@ def _bar(samples: pd.DataFrame, col: str, pa0: float) -> np.ndarray:
     return (samples[col].to_numpy(dtype=float) - pa0) / PA_PER_BAR
 
 
-def _knee_of(inputs: Inputs, source: str, supply_pa: float):
+def _origin(inputs: Inputs, run_id: str) -> tuple[str, str]:
+    """(source, rig_id) of a run."""
+    return run_source(inputs, run_id), str(inputs.meta.get(run_id, {}).get("rig_id", "") or "")
+
+
+def _rig_index(inputs: Inputs, source: str, rig: str) -> int:
+    """0 for the first rig of its source, 1 for the second, ... (its line style)."""
+    same = [r for s, r in rigs(inputs) if s == source]
+    return same.index(rig) if rig in same else 0
+
+
+def _lab(inputs: Inputs, run_id: str) -> str:
+    """Legend text of a run's origin, naming its rig."""
+    src, rig = _origin(inputs, run_id)
+    return F.source_label(src, "" if src == "sim" else rig)
+
+
+def _sty(inputs: Inputs, run_id: str) -> dict:
+    src, rig = _origin(inputs, run_id)
+    return F.source_style(src, _rig_index(inputs, src, rig))
+
+
+def _knee_of(inputs: Inputs, source: str, supply_pa: float, rig: str | None = None):
     k = knee_rows(inputs)
     if k is None or not is_num(supply_pa):
         return None
     m = (k["source"].fillna("") == source) & np.isclose(pd.to_numeric(k["p_s_gauge_pa"],
                                                                       errors="coerce"), supply_pa)
+    if rig is not None and source != "sim" and "rig_id" in k.columns:
+        m &= k["rig_id"].fillna("").astype(str) == rig
     m &= k["status"] == "ok"
     return k[m].iloc[0] if m.any() else None
 
@@ -75,21 +100,27 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
 
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
-    fig, axes = _fig(params, 0.75, 1, len(supplies), sharey=True)
-    sources = sorted(steps["source"].fillna("").unique(), key=lambda s: (s != "sim", s))
+    fig, axes = _fig(params, 0.8, 1, len(supplies))     # each supply its own τ_c range
+    steps = steps.assign(_rig=steps["rig_id"].fillna("").astype(str).where(
+        steps["source"] != "sim", ""))
+    origins = sorted(set(zip(steps["source"].fillna(""), steps["_rig"])),
+                     key=lambda o: (o[0] != "sim", natural_key(o[1]), o[0]))
+    styles = {o: F.source_style(o[0], _rig_index(inputs, *o)) for o in origins}
+    labels = {o: F.source_label(*o) for o in origins}
     for ax, ps in zip(axes[0], supplies):
         series = []
-        for src in sources:
-            g = steps[(steps["source"].fillna("") == src) & (steps["p_s_gauge_pa"] == ps)]
+        for src, rig in origins:
+            g = steps[(steps["source"].fillna("") == src) & (steps["_rig"] == rig) &
+                      (steps["p_s_gauge_pa"] == ps)]
             if g.empty:
                 continue
             cens = (g["censored"] == True).to_numpy()  # noqa: E712
-            s = {"source": src, "label": F.source_label(src),
+            s = {"source": src, "label": labels[(src, rig)], "style": styles[(src, rig)],
                  "p_r0_bar": g["p_r0_gauge_pa"].to_numpy() / PA_PER_BAR,
                  "tau_c_s": g["tau_c_plot_s"].to_numpy(), "lo_s": g["tau_c_lo_s"].to_numpy(),
                  "hi_s": g["tau_c_hi_s"].to_numpy(), "used": g["in_knee"].to_numpy(dtype=bool),
                  "censored": cens, "hinge_tau_s": None, "knee_bar": math.nan}
-            k = _knee_of(inputs, src, ps)
+            k = _knee_of(inputs, src, ps, rig)
             if k is not None and is_num(num(k.get("knee_gauge_pa"))):
                 p = np.linspace(0, g["p_r0_gauge_pa"].max(), 200)
                 s.update(knee_bar=num(k["knee_gauge_pa"]) / PA_PER_BAR,
@@ -108,7 +139,10 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
             ax.set_xlabel("initial reservoir pressure p_r0 (bar gauge)")
         if ax is not axes[0, 0]:
             ax.set_ylabel("")
-    F.tau_legend(fig, sources, paper_ratio=ratio, font_size_pt=params.font_size_pt)
+    any_excluded = bool((~steps["in_knee"].astype(bool) & ~(steps["censored"] == True)).any())  # noqa: E712
+    F.tau_legend(fig, excluded=any_excluded, censored=bool((steps["censored"] == True).any()),  # noqa: E712
+                 sources=[(o[0], labels[o], styles[o]) for o in origins], paper_ratio=ratio,
+                 font_size_pt=params.font_size_pt)
     n_cens = int((steps["censored"] == True).sum())  # noqa: E712
     note = (f" {n_cens} censored point(s): τ_c above the record, drawn at its lower bound."
             if steps["censored"].notna().any() else
@@ -127,26 +161,26 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
         s, src = inputs.samples[r], run_source(inputs, r)
         meta = inputs.meta[r]
         pa0, ps = p_atm(meta), meta_float(meta, "supply_gauge_pa")
-        st = F.source_style(src)
+        st, lab = _sty(inputs, r), _lab(inputs, r)
         t = s["t_s"].to_numpy()
         x, y = F.decimate(t, _bar(s, "p_r_pa", pa0), params.max_trace_points)
-        ax_p.plot(x, y, label=f"reservoir p_r, {F.source_label(src)}", linewidth=1.0, **st)
+        ax_p.plot(x, y, label=f"reservoir p_r, {lab}", linewidth=1.0, **st)
         if r in inputs.velocity:
             v = inputs.velocity[r]
             x, y = F.decimate(v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), params.max_trace_points)
-            ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {F.source_label(src)}", **st)
-        k = _knee_of(inputs, "emulated" if src != "sim" else "sim", ps)
+            ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {lab}", **st)
+        k = _knee_of(inputs, src, ps, _origin(inputs, r)[1])
         if k is not None:
             kb = num(k["knee_gauge_pa"]) / PA_PER_BAR
             ax_p.axhline(kb, color=st["color"], linestyle="-.", linewidth=0.9,
-                         label=f"knee p_r0 from the step fits, {F.source_label(src)}")
+                         label=f"knee p_r0 from the step fits, {lab}")
             y_pr = _bar(s, "p_r_pa", pa0)
             above = np.nonzero(y_pr >= kb)[0]
             if above.size:
                 tk = float(t[above[0]])
                 for ax in (ax_p, ax_v):
                     ax.axvline(tk, color=st["color"], linestyle="-.", linewidth=0.7)
-                notes.append(f"{F.source_label(src)} reaches its knee at t = {tk:.1f} s")
+                notes.append(f"{lab} reaches its knee at t = {tk:.1f} s")
     ps_all = {meta_float(inputs.meta[r], "supply_gauge_pa") for r in runs}
     for ps in sorted(p for p in ps_all if is_num(p)):
         ax_p.axhline(0.5 * ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":",
@@ -160,45 +194,101 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
     return fig, (" " + "; ".join(notes) + "." if notes else "")
 
 
+EVENT_COLORS = {"stick-slip": F.OKABE_ITO["sky"], "stall": F.OKABE_ITO["yellow"]}
+
+
 def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
+    """The paper's Fig. 12: velocity and reservoir pressure of the run with the most stick-slip
+    events, the ±threshold band, the events shaded by kind (stick-slip sky blue, stall yellow
+    hatched) and numbered, the time axis to the end of the last event; a zoom on the
+    stick-slip events below."""
     rid = most_events_run(inputs)
     if rid is None:
         raise NotAvailable("no cyclic run with stick-slip events (stick_slip.csv)")
     v, src = inputs.velocity[rid], run_source(inputs, rid)
+    s = inputs.samples[rid]
     ev = events(inputs, rid)
     thr = threshold_m_s(inputs)
-    fig, axes = _fig(params, 1.6, 2, 1, height_ratios=[1, 1.2])
-    ax_all, ax_z = axes[0, 0], axes[1, 0]
-    tr = [F.Trace(f"velocity, {F.source_label(src)}", v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
-                  src)]
-    F.plot_velocity(ax_all, tr, thr, {src: ev}, font_size_pt=params.font_size_pt,
-                    max_points=params.max_trace_points)
+    fig, axes = _fig(params, 2.0, 3, 1, height_ratios=[1, 0.8, 1])
+    ax_v, ax_p, ax_z = axes[0, 0], axes[1, 0], axes[2, 0]
+    ax_p.sharex(ax_v)
+    t_end = max(t1 for _, t1, _ in ev) + 1.5
+    t_beg = float(v["t_s"].min())
+    st = _sty(inputs, rid)
     ss = [(t0, t1) for t0, t1, k in ev if k != "stall"]
-    lo = min(t0 for t0, _ in ss) - 0.4 if ss else float(v["t_s"].min())
-    hi = max(t1 for _, t1 in ss) + 0.4 if ss else float(v["t_s"].max())
-    vz = v[(v["t_s"] >= lo) & (v["t_s"] <= hi)]
-    F.plot_velocity(ax_z, [F.Trace(tr[0].label, vz["t_s"].to_numpy(), vz["v_m_s"].to_numpy(),
-                                   src)], thr, {src: [e for e in ev if e[1] >= lo and e[0] <= hi]},
-                    font_size_pt=params.font_size_pt, max_points=params.max_trace_points)
-    ax_z.set_xlim(lo, hi)
-    ax_all.axvspan(lo, hi, facecolor="none", edgecolor="#333333", linewidth=0.8,
-                   linestyle="--", label="zoomed below")
-    ax_all.set_xlabel("time t (s)")
+    lo = min(t0 for t0, _ in ss) - 0.3 if ss else t_beg
+    hi = max(t1 for _, t1 in ss) + 0.3 if ss else t_end
+    for ax, (a, b) in ((ax_v, (t_beg, t_end)), (ax_z, (lo, hi))):
+        vv = v[(v["t_s"] >= a) & (v["t_s"] <= b)]
+        F.plot_traces(ax, [F.Trace(f"velocity, {_lab(inputs, rid)}", vv["t_s"].to_numpy(),
+                                   vv["v_m_s"].to_numpy(), src, color=st["color"],
+                                   linestyle="-")],
+                      xlabel="", ylabel="velocity v (m/s)", font_size_pt=params.font_size_pt,
+                      max_points=params.max_trace_points)
+        ax.axhspan(-thr, thr, color="#999999", alpha=0.25, linewidth=0,
+                   label=f"stick-slip band |v| < {thr:g} m/s")
+        F.shade_events(ax, [e for e in ev if e[1] >= a and e[0] <= b], color=None,
+                       label="", kind_colors=EVENT_COLORS)
+        ax.set_xlim(a, b)
+    pa0 = p_atm(inputs.meta[rid])
+    sp = s[(s["t_s"] >= t_beg) & (s["t_s"] <= t_end)]
+    x, y = F.decimate(sp["t_s"].to_numpy(), _bar(sp, "p_r_pa", pa0), params.max_trace_points)
+    ax_p.plot(x, y, color=F.OKABE_ITO["blue"], linewidth=1.0, label="reservoir pressure p_r")
+    ps = meta_float(inputs.meta[rid], "supply_gauge_pa")
+    if is_num(ps):
+        ax_p.axhline(ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":", linewidth=0.9,
+                     label=f"supply P_s = {ps / PA_PER_BAR:g} bar")
+    F.shade_events(ax_p, ev, color=None, label="", kind_colors=EVENT_COLORS, legend=False)
+    ax_p.set_ylabel("p_r (bar gauge)")
+    F.style_axes(ax_p, params.font_size_pt)
+    ax_p.set_xlim(t_beg, t_end)
+    ax_p.set_xlabel("time t (s)")
     ax_z.set_xlabel("time t (s), zoom on the stick-slip events")
+    ax_v.axvspan(lo, hi, facecolor="none", edgecolor="#333333", linewidth=0.8,
+                 linestyle="--", label="zoomed below")
+    vz = v[(v["t_s"] >= lo) & (v["t_s"] <= hi)]
     ymax = float(np.nanmax(np.abs(vz["v_m_s"].to_numpy()))) if len(vz) else thr
     n_ss = 0
     for t0, t1, kind in ev:
-        if kind == "stall" or t1 < lo or t0 > hi:
+        if kind == "stall":
             continue
         n_ss += 1
-        ax_z.text((t0 + t1) / 2, 1.02 * ymax, str(n_ss), ha="center", va="bottom",
-                  fontsize=params.font_size_pt - 2)
-    ax_z.set_ylim(top=1.2 * max(ymax, thr))
-    F.legend_below(fig, [ax_all, ax_z], font_size_pt=params.font_size_pt, ncol=2)
+        for ax, yy in ((ax_z, 1.02 * max(ymax, thr)),):
+            ax.text((t0 + t1) / 2, yy, str(n_ss), ha="center", va="bottom",
+                    fontsize=params.font_size_pt - 2)
+    ax_z.set_ylim(top=1.25 * max(ymax, thr))
+    F.legend_below(fig, [ax_v, ax_p, ax_z], font_size_pt=params.font_size_pt, ncol=3)
     n_stall = sum(k == "stall" for *_, k in ev)
     rig = inputs.meta[rid].get("rig_id", "")
     return fig, (f" Run {rid} (rig {rig}): {n_ss} stick-slip events (numbered) and "
-                 f"{n_stall} stall(s).")
+                 f"{n_stall} stall(s); the time axis ends {t_end - max(t1 for _, t1, _ in ev):.1f} s "
+                 "after the last event." + _cutoff_sentence(inputs, rid))
+
+
+def _cutoff_sentence(inputs: Inputs, rid: str) -> str:
+    """The velocity filter's cut-off and, when kinematics measured it (cutoff_effect.csv), how
+    the event count depends on it."""
+    kr = frame_or(inputs.kin_runs)
+    row = kr[kr["run_id"] == rid] if kr is not None else None
+    if row is None or row.empty:
+        return ""
+    rec = row.iloc[0].to_dict()
+    cut = num(rec.get("cutoff_hz"))
+    if not is_num(cut):
+        m = re.search(r"cutoff ([0-9.]+) Hz", text(rec.get("method")))
+        cut = float(m.group(1)) if m else math.nan
+    if not is_num(cut):
+        return ""
+    out = (f" Velocity: zero-phase low-pass at {cut:g} Hz; the stick-slip oscillation is of "
+           "the same order, so the count of events depends on the cut-off")
+    eff = frame_or(getattr(inputs, "cutoff_effect", None))
+    if eff is not None and {"run_id", "cutoff_hz", "stick_slip_events"} <= set(eff.columns):
+        e = eff[eff["run_id"] == rid].sort_values("cutoff_hz")
+        if len(e):
+            out += (" (" + ", ".join(f"{num(c):g} Hz: {int(n)}" for c, n in
+                                     zip(e["cutoff_hz"], e["stick_slip_events"])) +
+                    " events; kinematics cutoff_effect.csv)")
+    return out + "."
 
 
 def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
@@ -215,7 +305,8 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
         ratio = (pd.to_numeric(sub["p_r_start_pa"], errors="coerce") - p_atm(meta)) / \
             meta_float(meta, "supply_gauge_pa")
         src = run_source(inputs, r)
-        series.append({"label": F.source_label(src), "source": src, "ratio": ratio.to_numpy(),
+        series.append({"label": _lab(inputs, r), "source": src, "style": _sty(inputs, r),
+                       "ratio": ratio.to_numpy(),
                        "peak_v_m_s": sub["peak_v_m_s"].abs().to_numpy(),
                        "stalled": sub["stalled"].astype(bool).to_numpy()})
     fig, axes = _fig(params, 1.1)
@@ -234,7 +325,10 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
 
 def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
     ps = params.step_supply_gauge_pa
-    groups = [(sim, step_runs(inputs, sim, ps)) for sim in (True, False)]
+    groups = [(True, step_runs(inputs, True, ps))]
+    exp = step_runs(inputs, False, ps)
+    for rig in rigs(inputs):         # one panel per rig
+        groups.append((False, [(p, r) for p, r in exp if _origin(inputs, r) == rig]))
     groups = [(sim, g) for sim, g in groups if g]
     if not groups:
         raise NotAvailable(f"no readable step run at supply {ps / PA_PER_BAR:g} bar gauge "
@@ -251,8 +345,7 @@ def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
             ax.plot(x, y, color=c, linewidth=1.0, label=f"{pr0 / PA_PER_BAR:g} bar")
         ax.set_xlabel("time t (s)")
         ax.set_ylabel("position x (mm)" if ax is axes[0, 0] else "")
-        src = "sim" if sim else run_source(inputs, g[0][1])
-        ax.set_title(F.source_label(src), fontsize=params.font_size_pt)
+        ax.set_title(_lab(inputs, g[0][1]), fontsize=params.font_size_pt)
         F.style_axes(ax, params.font_size_pt)
     F.legend_below(fig, [axes[0, -1]], font_size_pt=params.font_size_pt, ncol=5,
                    title="initial reservoir pressure p_r0 (gauge)")
@@ -301,7 +394,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
     from pipeline.analysis import stepfit
 
     picks, kind = _fit_runs(inputs, params)
-    fig, axes = _fig(params, 1.5, 2, len(picks), sharex="col", height_ratios=[2, 1])
+    fig, axes = _fig(params, 1.25, 2, len(picks), sharex="col", height_ratios=[2, 1])
     for j, rec in enumerate(picks):
         s = inputs.samples[rec["run_id"]]
         t, x = s["t_s"].to_numpy(), s["x_m"].to_numpy()
@@ -364,7 +457,7 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
             s, src = inputs.samples[r], run_source(inputs, r)
             x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
-            ax.plot(x, y, linewidth=1.0, label=F.source_label(src), **F.source_style(src))
+            ax.plot(x, y, linewidth=1.0, label=_lab(inputs, r), **_sty(inputs, r))
         ax.set_ylabel("position x (mm)")
         ax.set_title(f"exhaust to {ex}", fontsize=params.font_size_pt, loc="left")
         F.style_axes(ax, params.font_size_pt)
@@ -387,7 +480,7 @@ def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
                              ("p_r_pa", "reservoir", F.OKABE_ITO["green"])):
             x, y = F.decimate(t, _bar(s, col, pa0), params.max_trace_points)
             ax.plot(x, y, color=c, linewidth=0.9, label=name)
-        ax.set_title(F.source_label(src), loc="left", fontsize=params.font_size_pt)
+        ax.set_title(_lab(inputs, r), loc="left", fontsize=params.font_size_pt)
         ax.set_ylabel("pressure (bar gauge)")
         F.style_axes(ax, params.font_size_pt)
     axes[-1, 0].set_xlabel("time t (s)")
@@ -404,36 +497,39 @@ def _build_velocity(exhaust: str):
             raise NotAvailable(no_runs(f"cyclic {exhaust}") + " with a velocity table")
         thr = threshold_m_s(inputs)
         fig, axes = _fig(params, 1.1)
-        tr, ev = [], {}
+        tr, ev, ev_style = [], {}, {}
         for r in runs:
             v, src = inputs.velocity[r], run_source(inputs, r)
-            tr.append(F.Trace(F.source_label(src), v["t_s"].to_numpy(), v["v_m_s"].to_numpy(),
-                              src))
-            ev[src] = events(inputs, r)
+            st, lab = _sty(inputs, r), _lab(inputs, r)
+            tr.append(F.Trace(lab, v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), src,
+                              color=st["color"], linestyle=st["linestyle"]))
+            ev[lab] = events(inputs, r)
+            ev_style[lab] = (st["color"], lab)
         F.plot_velocity(axes[0, 0], tr, thr, ev, font_size_pt=params.font_size_pt,
-                        max_points=params.max_trace_points)
+                        max_points=params.max_trace_points, event_styles=ev_style)
         F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
-        return fig, " Events: " + ", ".join(f"{F.source_label(s)} {len(e)}"
-                                            for s, e in ev.items()) + "."
+        return fig, " Events: " + ", ".join(f"{k} {len(e)}" for k, e in ev.items()) + "."
     return build
 
 
 QUANTITY_LABELS = {"tau_c_s": "τ_c", "peak_v_extend_m_s": "peak speed, extend",
                    "peak_v_retract_m_s": "peak speed, retract", "knee_gauge_pa": "knee p_r0",
                    "c_re": "C_re", "strokes_before_stop": "full strokes before the stall",
-                   "full_strokes_before_stop": "full strokes before the stall"}
+                   "full_strokes_before_stop": "full strokes before the stall",
+                   "x_m": "position (trace)", "v_m_s": "velocity (trace)",
+                   "p_r_pa": "reservoir pressure (trace)", "p_a_pa": "chamber A pressure (trace)",
+                   "p_b_pa": "chamber B pressure (trace)"}
 
 
 def comparison_label(label: str) -> str:
-    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'."""
-    import re
-
+    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'
+    (and 'pr00.5bar' -> 'p_r0 0.5 bar')."""
     q, _, scen = label.partition(" · ")
     q = QUANTITY_LABELS.get(q, re.sub(r"_(m_s|s|pa|bar)$", "", q).replace("_", " "))
     scen = (scen.replace("cyclic-atmosphere", "cyclic, vented")
             .replace("cyclic-reservoir", "cyclic, capture").replace("step-reservoir", "step"))
-    scen = re.sub(r"\s*ps([0-9.]+)bar", r", P_s \1 bar", scen)
-    scen = re.sub(r"\s*pr([0-9.]+)bar", r", p_r0 \1 bar", scen)
+    scen = re.sub(r"\s*ps([0-9.]+)bar", lambda m: f", P_s {float(m.group(1)):g} bar", scen)
+    scen = re.sub(r"\s*pr([0-9.]+)bar", lambda m: f", p_r0 {float(m.group(1)):g} bar", scen)
     return f"{q} · {scen.strip(', ')}" if scen else q
 
 
@@ -461,7 +557,11 @@ def build_validation(inputs: Inputs, params: ReportParams, reference: dict):
     ax.tick_params(axis="y", labelsize=params.font_size_pt - 3)
     ax.set_xlim(-3.2, 3.2)
     F.legend_below(fig, [ax], font_size_pt=params.font_size_pt)
-    return fig
+    after = ((inputs.validation.get("comparisons") or {}).get("after") or {})
+    traces = [r for r in after.get("traces") or [] if isinstance(r, dict) and not r.get("in_sample")]
+    n_fail = sum(r.get("verdict") == "fail" for r in traces)
+    return fig, (f" Trace comparisons (normalized RMSE / allowed, out of sample): drawn only "
+                 f"where they fail, {n_fail} of {len(traces)}." if traces else "")
 
 
 # --------------------------------------------------------------------------- the registry
@@ -470,14 +570,14 @@ FIGURES: list[FigureSpec] = [
     FigureSpec("fig-tau", "Time constant τ_c against the initial reservoir pressure p_r0 "
                "(cf. the paper's Fig. 14)",
                "τ_c stays flat while the reservoir is low and rises beyond the knee, where "
-               "capture should stop (bar at the top: the knee's 95 % interval; lines: a guide "
+               "capture should stop (shaded band: the knee's 95 % interval on the p_r0 axis; lines: a guide "
                "through the knee, not a fit). One panel per supply pressure.", build_tau),
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
-               "(cf. Figs. 5, 6)",
+               "(cf. the paper's Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "
                "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
                "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
-    FigureSpec("fig-stickslip", "The stick-slip run: velocity, and a zoom on the events (cf. the paper's "
+    FigureSpec("fig-stickslip", "The stick-slip run: velocity and reservoir pressure, and a zoom on the events (cf. the paper's "
                "Fig. 12)",
                "Grey band: |v| below the stick-slip threshold; shaded spans: stick-slip "
                "events (numbered) and stalls found by aircap kinematics.", build_stickslip),
@@ -490,27 +590,27 @@ FIGURES: list[FigureSpec] = [
                "The higher the initial reservoir pressure, the later and slower the piston "
                "moves after the valve step; colour: p_r0.", build_steps),
     FigureSpec("fig-fit", "Fit diagnostic: data, the first-order fit and its residuals",
-               "Two step runs of the experiment (lowest and highest p_r0): the data, the "
+               "Two step runs of the first rig with step runs (lowest and highest p_r0): the data, the "
                "first-order model with dead time, τ_c read from the data (63.2 % crossing), "
                "the model's t63, and the model's residuals (bottom) (docs/fits.md).",
                build_fit),
     FigureSpec("fig-overlay", "Simulation against experiment: piston position in the cyclic "
-               "runs (cf. Figs. 2, 3, 9, 11)",
-               "Simulation dashed, experiment solid. With the exhaust to the atmosphere the "
+               "runs (cf. the paper's Figs. 2, 3, 9, 11)",
+               "Simulation dashed, each rig in its own colour and line style. With the exhaust to the atmosphere the "
                "piston keeps cycling; with capture it stops after a few strokes.",
                build_overlay),
     FigureSpec("fig-validation", "Validation residuals: experiment against the model",
                "Bars: calibrated model against the experiment (green pass, vermillion fail, "
                "grey no verdict); open circles: before calibration. Dotted: ±1 tolerance.",
                build_validation),
-    FigureSpec("fig-chambers", "Chamber and reservoir pressures, cyclic capture run (cf. Fig. 4)",
-               "Gauge pressures of chambers A, B and the reservoir; top: simulation, bottom: "
-               "experiment.", build_chambers, section="appendix"),
-    FigureSpec("fig-v-atm", "Velocity, exhaust to the atmosphere (cf. Fig. 10)",
-               "Piston velocity of simulation and experiment; grey band: the stick-slip "
+    FigureSpec("fig-chambers", "Chamber and reservoir pressures, cyclic capture run (cf. the paper's Fig. 4)",
+               "Gauge pressures of chambers A, B and the reservoir; one panel per origin "
+               "(the simulation, then each rig), named above it.", build_chambers, section="appendix"),
+    FigureSpec("fig-v-atm", "Velocity, exhaust to the atmosphere (cf. the paper's Fig. 10)",
+               "Piston velocity of the simulation and each rig; grey band: the stick-slip "
                "threshold.", _build_velocity("atmosphere"), section="appendix"),
-    FigureSpec("fig-v-res", "Velocity, exhaust to the reservoir (cf. Figs. 6, 12)",
-               "Piston velocity of simulation and experiment, events shaded.",
+    FigureSpec("fig-v-res", "Velocity, exhaust to the reservoir (cf. the paper's Figs. 6, 12)",
+               "Piston velocity of the simulation and each rig, events shaded.",
                _build_velocity("reservoir"), section="appendix"),
 ]
 

@@ -17,7 +17,9 @@ matplotlib.use("Agg", force=False)
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-PA_PER_BAR = 1e5
+from pipeline.report.cells import by_kind  # noqa: E402
+from pipeline.schema import PA_PER_BAR, source_kind  # noqa: E402,F401
+
 # colour per origin of the data: simulation, synthetic emulated "experiment", real rig
 # Okabe-Ito colours (distinguishable with the common colour-vision deficiencies), and line
 # styles that tell the origins apart in grey print too
@@ -34,16 +36,26 @@ SUPPLY_COLORS = (OKABE_ITO["orange"], OKABE_ITO["sky"], OKABE_ITO["green"],
 SOURCE_MARKER = {"sim": "s", "emulated": "o"}
 
 
-def source_label(source: str) -> str:
-    """Legend text of a data origin; emulated data is marked SYNTHETIC wherever shown."""
-    if source == "sim":
-        return "simulation"
-    if source == "emulated":
-        return "emulated experiment (SYNTHETIC)"
-    return f"experiment ({source})" if source else "experiment"
+def source_label(source: str, rig_id: str = "") -> str:
+    """Legend text of a data origin, from the one rule (schema.source_kind): synthetic data is
+    marked SYNTHETIC wherever shown, a rig's data is "measured"; `rig_id` names the rig."""
+    rig = f" {rig_id}" if rig_id else ""
+    return by_kind(source, model="simulation", synthetic=f"emulated rig{rig} (SYNTHETIC)",
+                   measured=f"measured rig{rig}",
+                   unknown=f"experiment{rig} ({source})" if source else "experiment")
 
 
-def source_style(source: str) -> dict:
+# the second, third, ... rig of one source: other colours and dash patterns
+RIG_STYLES = ({"color": OKABE_ITO["green"], "linestyle": "-."},
+              {"color": OKABE_ITO["purple"], "linestyle": ":"},
+              {"color": OKABE_ITO["sky"], "linestyle": (0, (5, 1))},
+              {"color": OKABE_ITO["orange"], "linestyle": (0, (3, 1, 1, 1))})
+
+
+def source_style(source: str, rig_index: int = 0) -> dict:
+    """Line style of a data origin; `rig_index` > 0: the n-th rig of the same source."""
+    if rig_index > 0 and source != "sim":
+        return dict(RIG_STYLES[(rig_index - 1) % len(RIG_STYLES)])
     return dict(SOURCE_STYLE.get(source, OTHER_STYLE))
 
 
@@ -123,29 +135,34 @@ def legend_below(fig, axes, *, font_size_pt: float = 9, ncol: int = 3, title: st
                    title=title, title_fontsize=font_size_pt - 1.5)
 
 
-def shade_events(ax, events: list[tuple[float, float, str]], *, color: str,
-                 label: str) -> None:
-    """Shade time intervals [(t_start_s, t_end_s, kind)]; stick-slip light, stalls hatched."""
+def shade_events(ax, events: list[tuple[float, float, str]], *, color: str | None,
+                 label: str, kind_colors: dict | None = None, legend: bool = True) -> None:
+    """Shade time intervals [(t_start_s, t_end_s, kind)]; stick-slip light, stalls hatched;
+    `kind_colors` (kind -> colour) gives each kind its own colour instead of `color`."""
     first = {}
     for t0, t1, kind in events:
         lab = None
-        if kind not in first:
+        if kind not in first and legend:
             first[kind] = True
-            lab = f"{kind.replace('_', '-')} event ({label})"
-        ax.axvspan(t0, t1, color=color, alpha=0.18 if kind != "stall" else 0.10,
-                   hatch=None if kind != "stall" else "///", linewidth=0, label=lab)
+            lab = f"{kind.replace('_', '-')} event" + (f" ({label})" if label else "")
+        c = (kind_colors or {}).get(kind, color or OKABE_ITO["grey"])
+        ax.axvspan(t0, t1, facecolor=c, alpha=0.35 if kind != "stall" else 0.30,
+                   hatch=None if kind != "stall" else "///", edgecolor=c if kind == "stall" else None,
+                   linewidth=0, label=lab)
 
 
 def plot_velocity(ax, traces: list[Trace], threshold_m_s: float,
                   events: dict[str, list[tuple[float, float, str]]], *, font_size_pt: float = 9,
-                  max_points: int = 2000) -> None:
+                  max_points: int = 2000, event_styles: dict | None = None) -> None:
     """Velocity lines, the +-threshold lines and each source's stick-slip/stall events shaded.
 
     events: source -> [(t_start_s, t_end_s, kind)].
     """
     for src, ev in events.items():
         if ev:
-            shade_events(ax, ev, color=source_style(src)["color"], label=source_label(src))
+            color, label = (event_styles or {}).get(src, (source_style(src)["color"],
+                                                          source_label(src)))
+            shade_events(ax, ev, color=color, label=label)
     plot_traces(ax, traces, xlabel="time t (s)", ylabel="piston velocity v (m/s)",
                 font_size_pt=font_size_pt, max_points=max_points, legend=False)
     ax.axhspan(-threshold_m_s, threshold_m_s, color="#999999", alpha=0.18, linewidth=0,
@@ -164,9 +181,10 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
     """
     from matplotlib.transforms import blended_transform_factory
 
-    trans = blended_transform_factory(ax.transData, ax.transAxes)
+    trans = blended_transform_factory(ax.transData, ax.transAxes)  # noqa: F841
+    tops, bottoms = [], []
     for j, s in enumerate(series):
-        st = source_style(s["source"])
+        st = s.get("style") or source_style(s["source"])
         c, mk = st["color"], SOURCE_MARKER.get(s["source"], "D")
         x = np.asarray(s["p_r0_bar"], dtype=float)
         y = np.asarray(s["tau_c_s"], dtype=float)
@@ -186,19 +204,30 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
                         markerfacecolor="white", markersize=4, capsize=2, linewidth=0.6,
                         label=f"{s['label']}: excluded from the fit")
         if cens.any():
-            ax.plot(x[cens] + dx, y[cens], "^", color=c, markersize=5, markerfacecolor="white",
+            # a lower bound: an arrow pointing up from it, inside the frame (ylim below)
+            for xc, yc in zip(x[cens] + dx, y[cens]):
+                ax.annotate("", xy=(xc, yc * 1.12), xytext=(xc, yc),
+                            arrowprops={"arrowstyle": "-|>", "color": c, "linewidth": 1.0,
+                                        "mutation_scale": 7})
+            ax.plot(x[cens] + dx, y[cens], "_", color=c, markersize=7, markeredgewidth=1.5,
                     linestyle="none", label=f"{s['label']}: censored (lower bound)")
         if s.get("hinge_tau_s") is not None:
             ax.plot(s["hinge_p_bar"], s["hinge_tau_s"], color=c, linewidth=1.1,
                     linestyle=st["linestyle"], label=f"{s['label']}: line through the knee")
         if np.isfinite(s.get("knee_bar", np.nan)):
-            yk = 0.93 - 0.07 * j
             klo, khi = s["knee_lo_bar"], s["knee_hi_bar"]
-            if np.isfinite(klo) and np.isfinite(khi):
-                ax.plot([klo, khi], [yk, yk], color=c, linewidth=2.2, transform=trans,
-                        solid_capstyle="butt")
-            ax.plot([s["knee_bar"]], [yk], "|", color=c, markersize=9, markeredgewidth=1.8,
-                    transform=trans, label=f"{s['label']}: knee and its interval")
+            if np.isfinite(klo) and np.isfinite(khi) and khi > klo:
+                # the knee's interval is a range of p_r0: a band on the p_r0 axis
+                ax.axvspan(klo, khi, color=c, alpha=0.22, linewidth=0)
+            ax.axvline(s["knee_bar"], color=c, linewidth=1.0, linestyle=(0, (1, 1)),
+                       label=f"{s['label']}: knee and its interval")
+        finite = np.isfinite(y)
+        if finite.any():
+            tops.append(float(np.nanmax(np.where(cens, y * 1.25, np.where(np.isfinite(hi), hi, y)))))
+            bottoms.append(float(np.nanmin(np.where(np.isfinite(lo), lo, y))))
+    if tops:
+        span = max(tops) - min(bottoms)
+        ax.set_ylim(max(0.0, min(bottoms) - 0.08 * span), max(tops) + 0.08 * span)
     if paper_ratio is not None and supply_bar is not None:
         ax.axvline(paper_ratio * supply_bar, color=OKABE_ITO["grey"], linestyle=":",
                    linewidth=0.9, label=f"paper: knee at {paper_ratio:g} P_s")
@@ -209,32 +238,40 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
     style_axes(ax, font_size_pt)
 
 
-def tau_legend(fig, sources: list[str], *, paper_ratio: float | None,
-               font_size_pt: float = 9) -> None:
+def tau_legend(fig, sources: list, *, paper_ratio: float | None,
+               font_size_pt: float = 9, excluded: bool = True, censored: bool = True) -> None:
     """The legend of the τ_c facets below them: one colour per origin, then the meaning of
-    marker fill, triangle, line and bar in black (short, whatever the number of origins)."""
+    marker fill, censoring arrow, line and band in black (short, whatever the number of
+    origins); entries for markers that no panel shows are left out."""
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     h, lab = [], []
-    for src in sources:
-        st = source_style(src)
+    for item in sources:        # a source, or (source, label, style) of one rig
+        src, label, st = item if isinstance(item, tuple) else (item, source_label(item),
+                                                                source_style(item))
         h.append(Line2D([], [], color=st["color"], linestyle=st["linestyle"],
                         marker=SOURCE_MARKER.get(src, "D"), markersize=4))
-        lab.append(source_label(src))
+        lab.append(label)
     k = "#333333"
-    h += [Line2D([], [], color=k, marker="o", linestyle="none", markersize=4),
-          Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
-                 markersize=4),
-          Line2D([], [], color=k, marker="^", markerfacecolor="white", linestyle="none",
-                 markersize=5),
-          Line2D([], [], color=k, linewidth=1.1),
-          Line2D([], [], color=k, linewidth=2.2, marker="|", markersize=9)]
-    lab += ["τ_c ± 95 % (in the fit)", "excluded from the fit", "censored (lower bound)",
-            "line through the knee", "knee ± 95 %"]
+    h.append(Line2D([], [], color=k, marker="o", linestyle="none", markersize=4))
+    lab.append("τ_c ± 95 % (in the knee)")
+    if excluded:
+        h.append(Line2D([], [], color=k, marker="o", markerfacecolor="white", linestyle="none",
+                        markersize=4))
+        lab.append("excluded from the knee")
+    if censored:
+        h.append(Line2D([], [], color=k, marker=r"$\uparrow$", linestyle="none", markersize=7))
+        lab.append("censored (τ_c above; lower bound)")
+    h += [Line2D([], [], color=k, linewidth=1.1),
+          Patch(facecolor=k, alpha=0.22, linewidth=0)]
+    lab += ["line through the knee", "knee (dotted), 95 % band"]
     if paper_ratio is not None:
         h.append(Line2D([], [], color=OKABE_ITO["grey"], linestyle=":", linewidth=0.9))
         lab.append(f"paper: knee at {paper_ratio:g} P_s")
-    fig.legend(h, lab, loc="outside lower center", ncol=3, fontsize=font_size_pt - 1.5,
+    chars = fig.get_figwidth() * 72 / ((font_size_pt - 1.5) * 0.62)
+    ncol = max(1, min(3, int(chars // (max(len(x) for x in lab) + 6))))
+    fig.legend(h, lab, loc="outside lower center", ncol=ncol, fontsize=font_size_pt - 1.5,
                frameon=False)
 
 
@@ -245,7 +282,7 @@ def plot_peak_speeds(ax, series: list[dict], *, ratio_paper: float | None,
     series: [{label, source, ratio (array), peak_v_m_s (array), stalled (bool array)}]
     """
     for s in series:
-        st = source_style(s["source"])
+        st = s.get("style") or source_style(s["source"])
         r = np.asarray(s["ratio"], dtype=float)
         v = np.asarray(s["peak_v_m_s"], dtype=float)
         stalled = np.asarray(s["stalled"], dtype=bool)
