@@ -154,8 +154,6 @@ def test_report_text_carries_the_rig_and_its_c_re(lab):
     assert (lab / "reports/report.pdf").stat().st_size > 0
 
 
-@pytest.mark.xfail(strict=True, reason="the report's per-rig wording (helper 'report', branch "
-                   "report) labels a source=rig run 'measured'; drop this mark when merged")
 def test_report_labels_the_rig_measured(lab):
     text = _report_text(lab)
     near = [text[max(0, m.start() - 150): m.end() + 150] for m in re.finditer(RIG, text)]
