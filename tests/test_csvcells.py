@@ -117,3 +117,45 @@ def test_the_inventory_quotes_hostile_metadata_and_reads_it_back(tmp_path):
                 read_inventory_table(tmp_path / "out")):
         assert inv["meta_rig_id"][0] == HOSTILE["rig_id"]
         assert inv["meta_operator"][0] == HOSTILE["operator"]
+
+
+def test_a_cut_cell_is_kept_whole_beside_the_csv_and_the_report_shows_it_escaped(tmp_path):
+    """Item 9's other half: the CSV cuts a long cell, inventory_full_text.json beside it keeps
+    it whole, the report's tables hold the whole text (the HTML template escapes it), and only
+    the PDF view bounds it, saying so."""
+    from pipeline.formats.plc_csv import write_plc_csv
+    from pipeline.ingest import IngestParams, ingest_paths
+    from pipeline.ingest.inventory import FULL_TEXT_NAME, write_inventory
+    from pipeline.report.data import load_inputs
+    from pipeline.report.params import ReportParams
+    from pipeline.report.pdfview import PDF_MAX_CELL_CHARS, pdf_view
+    from pipeline.report.tables import rejected_table
+    from test_ingest_support import synthetic_run
+
+    meta, cols = synthetic_run(1000, run_id="long")
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    with open(raw / "l.csv", "w", newline="") as fh:
+        write_plc_csv(fh, meta, cols)
+    out = tmp_path / "out"
+    inv = ingest_paths([raw], out, IngestParams()).inventory.copy()
+    long = "<b>channel</b> " * 8000 + "the end"                 # 120 007 characters
+    inv["status"], inv["reason"] = "rejected", long
+    inv["run_file"] = ""
+    write_inventory(out / "inventory.csv", inv)
+    cut = read_csv(out / "inventory.csv", dtype=str, keep_default_na=False)["reason"][0]
+    assert len(cut) <= MAX_CELL_CHARS and "more characters" in cut
+    side = __import__("json").loads((out / FULL_TEXT_NAME).read_text())
+    assert side["cells"] == [{"file": inv["file"][0], "column": "reason", "text": long}]
+
+    inputs = load_inputs(out, None, None, None)
+    table = rejected_table(inputs)
+    (row,) = table.rows
+    assert row[-1].text == long                                  # whole
+    from pipeline.report.render import rows_html
+    html = str(rows_html(table.rows))
+    assert "&lt;b&gt;channel" in html and "<b>" not in html and "the end" in html   # escaped
+    ctx = pdf_view({"tables": {"rej": table}, "runs": [], "provenance": {}}, ReportParams())
+    pdf_cell = ctx["tables"]["rej"].rows[0][-1].text
+    assert pdf_cell.startswith(long[:PDF_MAX_CELL_CHARS]) and "HTML report holds the whole" in pdf_cell
+    assert len(pdf_cell) < PDF_MAX_CELL_CHARS + 100

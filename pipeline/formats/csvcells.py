@@ -48,6 +48,35 @@ def safe_cell(value):
     return value
 
 
+def long_cells(df: pd.DataFrame, key: str) -> list[dict]:
+    """The text cells of `df` that safe_cell cuts (longer than MAX_CELL_CHARS), in full:
+    [{key: the row's `key` cell, "column": name, "text": the whole text}], for a side file
+    beside the CSV, so that what the CSV cuts is not lost (the report shows it whole)."""
+    out = []
+    for col in df.columns:
+        if not (df[col].dtype == object or pd.api.types.is_string_dtype(df[col].dtype)):
+            continue
+        for k, v in zip(df[key], df[col]):
+            if isinstance(v, str) and len(v) > MAX_CELL_CHARS:
+                out.append({key: k, "column": col, "text": v})
+    return out
+
+
+def restore_long_cells(df: pd.DataFrame, cells: list[dict], key: str) -> pd.DataFrame:
+    """`df` (as read back from its CSV) with the cells of `long_cells` whole again."""
+    if not cells:
+        return df
+    out = df.copy()
+    for c in cells:
+        col = c.get("column")
+        if col not in out.columns:
+            continue
+        rows = out[key] == c.get(key)
+        out[col] = out[col].astype(object)
+        out.loc[rows, col] = c.get("text")
+    return out
+
+
 def unquote_cell(value):
     """The inverse of safe_cell's quote (not of the cut): one leading quote removed."""
     if isinstance(value, str) and value.startswith(QUOTE):

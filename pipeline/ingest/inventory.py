@@ -95,12 +95,23 @@ def validate_inventory(df: pd.DataFrame, *, where: str = "inventory") -> pd.Data
     return df
 
 
+#: beside inventory.csv: the text cells the CSV cuts (csvcells.MAX_CELL_CHARS), whole
+FULL_TEXT_NAME = "inventory_full_text.json"
+
+
 def write_inventory(path, df: pd.DataFrame) -> None:
-    """Write the inventory as CSV (comma-separated, UTF-8) atomically."""
+    """Write the inventory as CSV (comma-separated, UTF-8) atomically, and beside it
+    FULL_TEXT_NAME: the cells the CSV cuts, whole (`{"cells": []}` when none), so nothing
+    is lost."""
+    from pathlib import Path
+
     validate_inventory(df, where=str(path))
     buf = io.StringIO()
     csvcells.write_csv(buf, df, lineterminator="\n")   # spreadsheet-safe text cells
     atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
+    full = csvcells.long_cells(df, "file")
+    atomic_write_bytes(Path(path).with_name(FULL_TEXT_NAME),
+                       (json.dumps({"cells": full}, ensure_ascii=False, indent=1) + "\n").encode("utf-8"))
 
 
 def read_inventory(path) -> pd.DataFrame:

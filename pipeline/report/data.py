@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from pipeline.errors import AircapError
 from pipeline.formats import csvcells
+from pipeline.ingest.inventory import FULL_TEXT_NAME
 from pipeline.formats.parquet import read_run, read_run_meta
 
 
@@ -186,6 +187,11 @@ def load_inputs(ingest_dir: str | Path | None, kinematics_dir: str | Path | None
     inventory = (r.csv(ing / "inventory.csv", "aircap ingest",
                        ("file", "run_id", "status", "reason", "source"))
                  if ing else not_given("ingest"))
+    full_text = ing / FULL_TEXT_NAME if ing else None
+    if isinstance(inventory, pd.DataFrame) and full_text is not None and full_text.is_file():
+        long = r.json(full_text, "aircap ingest")        # the cells the CSV cut, whole
+        if isinstance(long, dict):
+            inventory = csvcells.restore_long_cells(inventory, long.get("cells", []), "file")
     kin_runs = (r.csv(kin / "runs.csv", "aircap kinematics", ("run_id", "status"))
                 if kin else not_given("kinematics"))
     strokes = (r.csv(kin / "strokes.csv", "aircap kinematics",

@@ -23,9 +23,24 @@ def _run_priority(sec: dict) -> int:
     return 4
 
 
+#: longest cell text the PDF prints (the HTML holds every cell whole, escaped)
+PDF_MAX_CELL_CHARS = 2000
+
+
+def _bound_cell(c: Cell) -> Cell:
+    if len(c.text) <= PDF_MAX_CELL_CHARS:
+        return c
+    cut = len(c.text) - PDF_MAX_CELL_CHARS
+    return dataclasses.replace(c, text=c.text[:PDF_MAX_CELL_CHARS]
+                               + f" ... [PDF: {cut} more characters; the HTML report holds the whole text]")
+
+
 def _trim_table(tab: Table, max_rows: int) -> Table:
     """At most `max_rows` rows: the flagged ones (cells of class bad / warn) first, then the
-    others in order; the rows kept stay in their order, and the note says what is left out."""
+    others in order; the rows kept stay in their order, and the note says what is left out.
+    A cell's text is cut at PDF_MAX_CELL_CHARS, saying so."""
+    if not tab.absent and any(len(c.text) > PDF_MAX_CELL_CHARS for row in tab.rows for c in row):
+        tab = dataclasses.replace(tab, rows=[[_bound_cell(c) for c in row] for row in tab.rows])
     if tab.absent or len(tab.rows) <= max_rows:
         return tab
     flagged = [i for i, row in enumerate(tab.rows) if any(c.cls in ("bad", "warn") for c in row)]
