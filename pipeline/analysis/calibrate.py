@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from pipeline.analysis.lm import LMResult, cholesky_solve, fixed_order_lm, fsum_dot  # noqa: F401
 from pipeline.errors import AnalysisError, ModelError, ParamsError
 from pipeline.model.params import ModelParams
 from pipeline.model.scenarios import RunSpec
@@ -505,95 +506,6 @@ def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
     s2 = rss / max(dof, 1)
     inv, bad = _eig_pinv(gram(js, js), rcond)
     return _mark_singular(s2 * inv * ranges[:, None] * ranges[None, :], bad)
-
-
-@dataclass(frozen=True)
-class LMResult:
-    u: np.ndarray          # the knobs scaled to their bounds, [0, 1]
-    nfev: int
-    success: bool
-    message: str
-
-
-def fsum_dot(a: np.ndarray, b: np.ndarray) -> float:
-    """sum(a * b), correctly rounded (math.fsum of the IEEE products): the same bits whatever
-    the BLAS kernel or SIMD width (a BLAS dot product sums in the order its kernel chooses)."""
-    return math.fsum((np.asarray(a, float) * np.asarray(b, float)).tolist())
-
-
-def cholesky_solve(a: list[list[float]], b: list[float]) -> list[float] | None:
-    """x with a x = b for a symmetric positive definite a (plain floats, fixed order); None
-    when a is not positive definite."""
-    n = len(b)
-    low = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            d = a[i][j] - math.fsum(low[i][k] * low[j][k] for k in range(j))
-            if i == j:
-                if not d > 0.0:
-                    return None
-                low[i][i] = math.sqrt(d)
-            else:
-                low[i][j] = d / low[j][j]
-    y = [0.0] * n
-    for i in range(n):
-        y[i] = (b[i] - math.fsum(low[i][k] * y[k] for k in range(i))) / low[i][i]
-    x = [0.0] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - math.fsum(low[k][i] * x[k] for k in range(i + 1, n))) / low[i][i]
-    return x
-
-
-def fixed_order_lm(fcn, u0: np.ndarray, *, diff_step: float, xtol: float,
-                   max_nfev: int) -> LMResult:
-    """Levenberg-Marquardt on u in [0, 1]^k (bounds by projection), in fixed-order arithmetic.
-
-    Forward-difference Jacobian (step diff_step, away from a bound), normal equations summed
-    by fsum_dot, Marquardt's diagonal damping, Cholesky in plain floats: no BLAS or LAPACK
-    call, so the path is the same on every machine once fcn is (the simulator's dopri5 kernel
-    is). A knob at a bound whose gradient points outward is held there. Converged (success)
-    when a step would move no knob by more than xtol (a fraction of its range); stops
-    unconverged before an iteration (a Jacobian and a trial step) would pass max_nfev
-    evaluations (every call of fcn counts, the Jacobian's too).
-    """
-    k = u0.size
-    u = np.minimum(np.maximum(np.asarray(u0, float), 0.0), 1.0)
-    r = fcn(u)
-    nfev, cost, lam = 1, fsum_dot(r, r), 1e-3
-    while nfev + k < max_nfev:        # room for a Jacobian and one trial step
-        jac = np.zeros((r.size, k))
-        for j in range(k):
-            up = u.copy()
-            up[j] = u[j] + diff_step if u[j] + diff_step <= 1.0 else u[j] - diff_step
-            jac[:, j] = (fcn(up) - r) / (up[j] - u[j])
-            nfev += 1
-        g = [fsum_dot(jac[:, j], r) for j in range(k)]           # half the cost's gradient
-        free = [j for j in range(k) if not ((u[j] <= 0.0 and g[j] > 0.0)
-                                            or (u[j] >= 1.0 and g[j] < 0.0))]
-        a = [[fsum_dot(jac[:, i], jac[:, j]) for j in free] for i in free]
-        while True:
-            damped = [[a[p][q] + (lam * (a[p][p] if a[p][p] > 0 else 1.0) if p == q else 0.0)
-                       for q in range(len(free))] for p in range(len(free))]
-            step = cholesky_solve(damped, [-g[j] for j in free]) if free else []
-            if step is None:
-                lam *= 10.0
-                continue
-            u_new = u.copy()
-            for p, j in enumerate(free):
-                u_new[j] = min(max(u[j] + step[p], 0.0), 1.0)
-            if float(np.max(np.abs(u_new - u))) <= xtol:
-                return LMResult(u, nfev, True, f"converged: no knob moves by more than "
-                                               f"{xtol:g} of its range")
-            if nfev >= max_nfev:
-                break
-            r_new = fcn(u_new)
-            nfev += 1
-            cost_new = fsum_dot(r_new, r_new)
-            if cost_new < cost:
-                u, r, cost, lam = u_new, r_new, cost_new, max(lam / 10.0, 1e-12)
-                break
-            lam *= 10.0
-    return LMResult(u, nfev, False, f"not converged: max_nfev = {max_nfev} evaluations reached")
 
 
 def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams) -> CalibrationResult:
