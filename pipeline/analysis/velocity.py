@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.analysis.sampling import GAP_FACTOR, JITTER_FRACTION, gap_steps, median_step
 from pipeline.errors import AnalysisError, ParamsError
 
@@ -446,6 +447,56 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
 EDGE_QUADRATIC = True   # pad with the tangent of a quadratic fit (a line where < 6 samples)
 
 
+def _quadratic_weights(m: int) -> np.ndarray:
+    """(m, 2) weights w with value a = sum_j x_j w[j, 0] and slope b = sum_j x_j w[j, 1] of
+    the least-squares quadratic a + b u + c u^2 over u = 0 .. m-1: rows 0 and 1 of
+    (V'V)^-1 V'. V'V holds integer power sums (exact); its inverse's columns by a Cholesky in
+    plain floats (pipeline/analysis/lm.py): no LAPACK, the same bits on every machine."""
+    sums = [float(sum(u ** p for u in range(m))) for p in range(5)]
+    vtv = [[sums[i + k] for k in range(3)] for i in range(3)]
+    inv = [cholesky_solve(vtv, [1.0 if i == c else 0.0 for i in range(3)]) for c in range(3)]
+    if any(col is None for col in inv):
+        raise AnalysisError(f"edge fit over {m} samples: the quadratic's normal matrix is "
+                            f"singular")
+    w = np.empty((m, 2))
+    for u in range(m):
+        powers = (1.0, float(u), float(u * u))
+        for r in range(2):          # inv is symmetric: inv[c][r] = (V'V)^-1[r][c]
+            w[u, r] = math.fsum(inv[c][r] * powers[c] for c in range(3))
+    return w
+
+
+def _batched_spd_solve(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x with M[i] x[i] = rhs[i] for a stack of small symmetric positive definite matrices
+    (n, k, k): a Cholesky written out in element-wise numpy operations in a fixed order (each
+    entry of the stack computed alone, like plain floats), not LAPACK's batched solve whose
+    last bits follow the BLAS kernel."""
+    n, k = rhs.shape
+    low = np.zeros((n, k, k))
+    for i in range(k):
+        for j in range(i + 1):
+            d = M[:, i, j].copy()
+            for q in range(j):
+                d -= low[:, i, q] * low[:, j, q]
+            if i == j:
+                low[:, i, i] = np.sqrt(d)
+            else:
+                low[:, i, j] = d / low[:, j, j]
+    y = np.empty((n, k))
+    for i in range(k):
+        d = rhs[:, i].copy()
+        for q in range(i):
+            d -= low[:, i, q] * y[:, q]
+        y[:, i] = d / low[:, i, i]
+    xs = np.empty((n, k))
+    for i in reversed(range(k)):
+        d = y[:, i].copy()
+        for q in range(i + 1, k):
+            d -= low[:, q, i] * xs[:, q]
+        xs[:, i] = d / low[:, i, i]
+    return xs
+
+
 def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, left: bool):
     """Value and slope (per sample) at a piece end from a LS quadratic over its min(m, len)
     end samples (a line where fewer than 6). `edge` is the piece start (left) or end (right,
@@ -462,10 +513,14 @@ def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, l
     if m >= 6 and full.all():
         # full windows share one normal matrix: one matrix product
         idx = edge[:, None] + j if left else edge[:, None] - 1 - j
-        u = np.arange(m, dtype=float)
-        V = np.stack([np.ones(m), u, u * u], axis=1)            # (m, 3)
-        coef = x[idx] @ (V @ np.linalg.inv(V.T @ V))             # (n, 3)
-        return coef[:, 0], (coef[:, 1] if left else -coef[:, 1])
+        wts = _quadratic_weights(m)                              # (m, 2): value, slope
+        vals = x[idx]
+        a = np.zeros(edge.size)
+        b = np.zeros(edge.size)
+        for jj in range(m):            # fixed order (a BLAS matmul sums as its kernel likes)
+            a += vals[:, jj] * wts[jj, 0]
+            b += vals[:, jj] * wts[jj, 1]
+        return a, (b if left else -b)
     valid = j < mm[:, None]
     if left:
         idx = edge[:, None] + j                     # j = 0 is the end sample
@@ -493,7 +548,7 @@ def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, l
             rhs = np.stack([t0, t1], -1)[sel]
             one = s0[sel] == 1
             M[one] = np.array([[1.0, 0.0], [0.0, 1.0]])
-        coef = np.linalg.solve(M, rhs[..., None])[..., 0]
+        coef = _batched_spd_solve(M, rhs)
         a[sel], b[sel] = coef[:, 0], coef[:, 1]
     # slope along increasing index: u runs inward at the left end, outward... at the right
     # end u counts backwards, so d/dk = -d/du
@@ -580,7 +635,9 @@ def _filter_rows(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray, x0: np.
     zi = rows[:, :1] * zv[None, :] + sl[:, None] * zs[None, :]
     f, zf = _signal().lfilter(b, a, rows, axis=1, zi=zi)
     nz = zf.shape[1]
-    zb = zf @ G[:, :nz].T + x1[:, None] * G[None, :, nz] + sr[:, None] * G[None, :, nz + 1]
+    zb = x1[:, None] * G[None, :, nz] + sr[:, None] * G[None, :, nz + 1]
+    for c in range(nz):                # zf @ G[:, :nz].T, in a fixed order (no BLAS)
+        zb += zf[:, c:c + 1] * G[None, :, c]
     out = _signal().lfilter(b, a, f[:, ::-1], axis=1, zi=zb)[0][:, ::-1]
     for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
         xs[q:q + n_] = out[r, p:p + n_]
@@ -874,4 +931,4 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     cnt = int(vs.size)
     if flags is not None:
         np.bitwise_or(flags, FLAG_STILL, out=flags, where=mask)
-    return math.sqrt(float(vs @ vs) / cnt), cnt * dt, math.sqrt(float(r @ r) / cnt)
+    return math.sqrt(fsum_dot(vs, vs) / cnt), cnt * dt, math.sqrt(fsum_dot(r, r) / cnt)
