@@ -30,6 +30,7 @@ import numpy as np
 from scipy import optimize
 
 from pipeline.analysis import stepmeasure as sm
+from pipeline.analysis.lm import fixed_order_lm, fsum_dot
 from pipeline.errors import AnalysisError, ParamsError
 
 ONE_MINUS_INV_E = sm.ONE_MINUS_INV_E   # 0.632...
@@ -235,6 +236,10 @@ def model_time_to(level_m: float, theta_s: float, tau_s: float, v_m_s: float,
     return theta_s + w
 
 
+MODEL_XTOL = 1e-9
+MODEL_MAX_NFEV = 1000
+
+
 def fit_lag_stop(tr: np.ndarray, x: np.ndarray, x0: float, x_stop: float,
                  t63_guess: float) -> dict | None:
     """Least-squares fit of `lag_stop` (theta, tau, v, a; x0 and x_stop fixed from the data)
@@ -262,17 +267,18 @@ def fit_lag_stop(tr: np.ndarray, x: np.ndarray, x0: float, x_stop: float,
             held[hit[0]:] = True
         return _lag_jac(w, held, max(tau, 1e-12), v, a)
 
-    try:
-        # MINPACK lmder directly (scipy's least_squares wrapper costs more than the fit here)
-        sol, _, info, _, ier = optimize.leastsq(resid, p0, Dfun=jac, full_output=True,
-                                                maxfev=200)
-    except (ValueError, np.linalg.LinAlgError, TypeError):
+    # Levenberg-Marquardt in fixed-order arithmetic (pipeline/analysis/lm.py: no MINPACK, BLAS
+    # or LAPACK, so the fitted parameters are the same bits whatever the BLAS kernel; issue 23)
+    # to a step of MODEL_XTOL of the parameters' natural scales (times t63, speeds v0)
+    t_scale = max(t63_guess, 1e-3)
+    scale = np.array([t_scale, t_scale, v0, v0 / t_scale])
+    res = fixed_order_lm(resid, p0, jac=jac, diff_step=0.0, xtol=MODEL_XTOL,
+                         max_nfev=MODEL_MAX_NFEV, lower=-math.inf, upper=math.inf, scale=scale)
+    th, tau, v, a = (float(q) for q in res.u)
+    if not (res.success and tau > 0 and v > 0 and all(map(math.isfinite, (th, tau, v, a)))):
         return None
-    th, tau, v, a = sol
-    if not (ier in (1, 2, 3, 4) and tau > 0 and v > 0 and np.all(np.isfinite(sol))):
-        return None
-    return {"theta_s": float(th), "tau_s": float(tau), "v_m_s": float(v),
-            "decel_m_s2": float(a), "resid": info["fvec"], "nfev": int(info["nfev"])}
+    return {"theta_s": th, "tau_s": tau, "v_m_s": v, "decel_m_s2": a, "resid": resid(res.u),
+            "nfev": int(res.nfev)}
 
 
 # --- step command and data checks ---------------------------------------------------------
@@ -490,12 +496,16 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
     # at most model_max_samples, evenly thinned (speed; the model is a description, the
     # primary tau_c uses every sample)
     win = win[::max(1, int(math.ceil(win.size / params.model_max_samples)))]
-    fit = fit_lag_stop(tr[win], y[win], 0.0, span, tau_c)
+    # started from the raw 63.2 % crossing (plain arithmetic; tau_c's local fit goes through
+    # LAPACK, whose last bits would move the start and with it an ill-determined tau)
+    fit = fit_lag_stop(tr[win], y[win], 0.0, span,
+                       crossing_time(ta, ya, ONE_MINUS_INV_E * span))
     if fit is None:
         flags.append(FLAG_MODEL_FAILED)
     else:
         r = fit["resid"]
-        rms = float(math.sqrt(r @ r / r.size))
+        rss = fsum_dot(r, r)
+        rms = math.sqrt(rss / r.size)
         yy = y[win]
         ss_tot = float(np.sum((yy - yy.mean()) ** 2))
         m_tc = model_time_to(ONE_MINUS_INV_E * span, fit["theta_s"], fit["tau_s"], fit["v_m_s"],
@@ -506,7 +516,7 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
                     model_v_m_s=fit["v_m_s"], model_decel_m_s2=fit["decel_m_s2"],
                     model_tau_c_s=m_tc, model_rms_m=rms, model_misfit_ratio=ratio,
                     model_t63_rel_diff=rel, model_window_s=float(w_end + params.pre_step_s),
-                    r2=1.0 - float(r @ r) / ss_tot if ss_tot > 0 else math.nan)
+                    r2=1.0 - rss / ss_tot if ss_tot > 0 else math.nan)
         if not deterministic and ratio > params.model_misfit_ratio_max:
             flags.append(FLAG_MODEL_MISFIT)
         if abs(rel) > params.model_t63_tolerance_rel:
