@@ -302,3 +302,83 @@ def test_velocity_continuous_mid_travel_on_the_stick_slip_run():
     xb = sim.x_m[r.breaks]
     assert r.breaks.size >= 5
     assert np.all((xb < 0.05 * 0.35) | (xb > 0.95 * 0.35))
+
+
+# --- issue 23: the same bits whatever the BLAS kernel ------------------------------------------
+
+def test_noise_floor_is_summed_exactly_not_in_a_blas_kernels_order():
+    """One large still velocity among many tiny ones: summed left to right (or in a BLAS dot's
+    lanes) the tiny squares are lost beside the large one; fsum_dot keeps them, so the floor
+    is the correctly rounded RMS whatever the kernel."""
+    n = 4001
+    t = np.arange(n) * 1e-3
+    v = np.full(n, 2.0 ** -7 * 2.0 ** -27)
+    v[n // 2] = 2.0 ** -7                              # in the kept middle of the still period
+    x = np.zeros(n)
+    floor, still_s, _ = V.noise_floor(t, x, x, v, 0.02, 0.2, dt_s=1e-3)
+    q = n // 4
+    kept = v[q:n - q]                                    # the period minus its quarters
+    assert kept.size > 1000 and still_s == pytest.approx(kept.size * 1e-3)
+    exact = math.sqrt(math.fsum(float(a) * float(a) for a in kept) / kept.size)
+    assert floor == exact
+    assert float(kept @ kept) != math.fsum(float(a) * float(a) for a in kept)   # what BLAS gives
+
+
+def test_edge_tangent_is_a_plain_float_sum_in_a_fixed_order():
+    """The padded ends' tangents: value and slope of the LS quadratic over the end samples,
+    exact on a quadratic, and bit for bit the sequential plain-float sum of the fixed weights
+    (a BLAS matrix product sums in its kernel's order, with or without FMA)."""
+    rng = np.random.default_rng(4)
+    m = 50
+    x = rng.normal(size=2000).cumsum() * 1e-4
+    starts = np.array([0, 300, 900, 1500])
+    lengths = np.array([200, 400, 300, 480])
+    a, b = V._edge_tangent(x, starts, lengths, m, left=True)
+    w = V._quadratic_weights(m)
+    for i, s0 in enumerate(starts.tolist()):
+        ref_a = ref_b = 0.0
+        for j in range(m):
+            ref_a += float(x[s0 + j]) * float(w[j, 0])
+            ref_b += float(x[s0 + j]) * float(w[j, 1])
+        assert a[i] == ref_a and b[i] == ref_b
+    u = np.arange(m, dtype=float)
+    val, slope = w.T @ (0.3 - 0.02 * u + 1e-4 * u * u)
+    assert val == pytest.approx(0.3, abs=1e-13) and slope == pytest.approx(-0.02, abs=1e-14)
+
+
+def test_batched_spd_solve_agrees_with_lapack_and_each_system_alone():
+    rng = np.random.default_rng(8)
+    g = rng.normal(size=(40, 3, 3))
+    M = g @ np.swapaxes(g, 1, 2) + 0.1 * np.eye(3)
+    rhs = rng.normal(size=(40, 3))
+    got = V._batched_spd_solve(M, rhs)
+    np.testing.assert_allclose(got, np.linalg.solve(M, rhs[..., None])[..., 0], rtol=1e-9,
+                               atol=1e-12)
+    for i in (0, 17, 39):                            # a system's bits do not depend on the batch
+        assert np.array_equal(V._batched_spd_solve(M[i:i + 1], rhs[i:i + 1])[0], got[i])
+        assert got[i].tolist() == _plain_cholesky_solve(M[i].tolist(), rhs[i].tolist())
+
+
+def _plain_cholesky_solve(a, b):
+    """Reference: a Cholesky in plain Python floats, every sum left to right."""
+    k = len(b)
+    low = [[0.0] * k for _ in range(k)]
+    for i in range(k):
+        for j in range(i + 1):
+            d = a[i][j]
+            for q in range(j):
+                d -= low[i][q] * low[j][q]
+            low[i][j] = math.sqrt(d) if i == j else d / low[j][j]
+    y = [0.0] * k
+    for i in range(k):
+        d = b[i]
+        for q in range(i):
+            d -= low[i][q] * y[q]
+        y[i] = d / low[i][i]
+    x = [0.0] * k
+    for i in reversed(range(k)):
+        d = y[i]
+        for q in range(i + 1, k):
+            d -= low[q][i] * x[q]
+        x[i] = d / low[i][i]
+    return x
