@@ -319,3 +319,28 @@ def test_the_interval_linear_algebra_is_lapack_free_and_agrees_with_numpy():
     np.testing.assert_allclose(np.cov(d.T), np.linalg.inv(c), atol=0.1 * np.abs(np.linalg.inv(c)).max())
     assert np.array_equal(d, normal_draws(np.random.default_rng(1), np.ones(5),
                                           np.linalg.inv(c), 4000))
+
+
+def test_fixed_order_lm_with_an_analytic_jacobian_and_no_bounds():
+    """lm.fixed_order_lm as the step fits use it: analytic Jacobian (its calls not counted in
+    nfev), no bounds (+-inf), convergence on each parameter's scale."""
+    from pipeline.analysis.lm import fixed_order_lm
+
+    t = np.linspace(0.0, 2.0, 400)
+    y = 3.0 * np.exp(-t / 0.4) - 0.5
+    calls = {"f": 0, "j": 0}
+
+    def f(p):
+        calls["f"] += 1
+        return p[0] * np.exp(-t / p[1]) + p[2] - y
+
+    def jac(p):
+        calls["j"] += 1
+        e = np.exp(-t / p[1])
+        return np.stack([e, p[0] * e * t / p[1] ** 2, np.ones_like(t)], axis=1)
+
+    res = fixed_order_lm(f, np.array([1.0, 1.0, 0.0]), jac=jac, diff_step=0.0, xtol=1e-12,
+                         max_nfev=200, lower=-np.inf, upper=np.inf, scale=[1.0, 0.1, 1.0])
+    assert res.success, res.message
+    np.testing.assert_allclose(res.u, [3.0, 0.4, -0.5], rtol=1e-9)
+    assert calls["j"] > 0 and res.nfev == calls["f"]

@@ -2,6 +2,7 @@
 first-order model beside it, and the checks of the valve command."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -269,3 +270,41 @@ def test_step_phase_from_metadata_and_params_checked():
     a = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True)
     b = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True, step_phase="unknown")
     assert b.tau_c_s - a.tau_c_s == pytest.approx(0.001, abs=1e-9)
+
+
+# --- issue 23: the model fit's bits do not follow the BLAS kernel ---------------------------
+
+def test_model_fit_needs_no_minpack_and_recovers_the_truth(monkeypatch):
+    """fit_lag_stop runs on pipeline.analysis.lm.fixed_order_lm (fixed-order sums, no MINPACK
+    / BLAS / LAPACK): with scipy's leastsq made to fail it still fits, to the truth on a
+    noise-free response, and stops converged."""
+    def no_minpack(*a, **k):
+        raise RuntimeError("MINPACK called")
+    monkeypatch.setattr(sf.optimize, "leastsq", no_minpack)
+    tr = np.arange(-0.05, 1.2, 1e-3)
+    truth = dict(theta_s=0.05, tau_s=0.03, v_m_s=0.34, decel_m_s2=0.02)
+    y = sf.lag_stop(tr, 0.0, STROKE_M, *truth.values())
+    fit = sf.fit_lag_stop(tr, y, 0.0, STROKE_M, t63_guess=0.5)
+    assert fit is not None
+    for k, want in truth.items():
+        assert fit[k] == pytest.approx(want, rel=1e-6), k
+    assert float(np.max(np.abs(fit["resid"]))) < 1e-9
+
+
+def test_model_fit_does_not_start_from_the_lapack_crossing(monkeypatch):
+    """tau_c's local fit goes through LAPACK, whose last bits follow the BLAS kernel; the model
+    fit starts from the raw crossing instead, so moving tau_c by a few ulp moves no bit of the
+    model's parameters (a start that moved them would, in an ill-determined tau)."""
+    truth = st.truth_run("emulated", 5e5, 2.0e5)
+    t, x = st.noisy_trial(truth, 500.0, np.random.default_rng(2))
+    ref = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M)
+    real = sm.local_crossing
+
+    def nudged(*a, **k):
+        c = real(*a, **k)
+        return None if c is None else dataclasses.replace(c, t_s=c.t_s * (1 + 8e-16))
+    monkeypatch.setattr(sm, "local_crossing", nudged)
+    got = sf.fit_step(t, x, 0.0, PARAMS, stroke_m=STROKE_M)
+    assert got.tau_c_s != ref.tau_c_s
+    for k in ("model_theta_s", "model_tau_s", "model_v_m_s", "model_decel_m_s2", "model_rms_m"):
+        assert getattr(got, k) == getattr(ref, k), k
