@@ -708,3 +708,20 @@ def test_monotone_curve_pieces_match_scipy():
             thr = 0.5 * (yi[j - 1] + yi[j])
             r = kc._hermite_root(x[j - 1], x[j], yi[j - 1], yi[j], d[j - 1], d[j], thr)
             assert float(f(r)) == pytest.approx(thr, abs=1e-9)
+
+
+def test_wald_se_is_the_analytic_one_in_fixed_order_not_lmfits():
+    """knee_se_wald_pa = sqrt(rss / (n - 4) (J'J)^-1[knee, knee]) at the reported hinge, J the
+    analytic Jacobian (issue 23: computed by fsum / a plain-float Cholesky, the same bits on
+    every BLAS kernel; lmfit's MINPACK covariance differs from it by ~1e-6 and in its last
+    bits by kernel)."""
+    y, se, _ = curve(np.random.default_rng(21), P_ATM + 2.2e5)
+    f = kn.fit_knee(P_R0_PA, y, se, FAST, np.random.default_rng(21))
+    assert f.ok, f.reason
+    d = P_R0_PA - f.knee_candidate_pa
+    s1, s2 = f.slope_below_s_pa, f.slope_above_s_pa
+    r = kn.hinge(P_R0_PA, f.knee_candidate_pa, f.tau_at_knee_s, s1, s2) - y
+    jac = np.stack([-np.where(d < 0, s1, np.where(d > 0, s2, 0.0)), np.ones(9),
+                    np.minimum(d, 0), np.maximum(d, 0)], axis=1)
+    want = math.sqrt(float(np.sum(r * r)) / (9 - 4) * np.linalg.inv(jac.T @ jac)[0, 0])
+    assert f.knee_se_wald_pa == pytest.approx(want, rel=1e-9)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee
+from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.analysis.rounding import format_interval
 from pipeline.errors import AnalysisError, ParamsError
 
@@ -113,7 +114,7 @@ class KneeFit:
 
     knee_pa and its interval are set only when status is "ok"; knee_candidate_pa is the best
     hinge location whatever the status (for diagnosis, never for C_re). sup_f and p_value are
-    the knee-existence test; knee_se_wald_pa is lmfit's standard error of the knee (comparison
+    the knee-existence test; knee_se_wald_pa is the Wald standard error of the knee (comparison
     only); slope_below/above are s1, s2 of the best hinge.
     """
 
@@ -173,6 +174,25 @@ def hinge(p_pa, knee_pa: float, tau_at_knee_s: float, slope_below_s_pa: float,
     """The hinge model tau(p) in s at pressures `p_pa` (same reference as knee_pa)."""
     d = np.asarray(p_pa, dtype=float) - knee_pa
     return tau_at_knee_s + slope_below_s_pa * np.minimum(d, 0) + slope_above_s_pa * np.maximum(d, 0)
+
+
+def _wald_se_knee(u: np.ndarray, y: np.ndarray, sw: np.ndarray, k: float, c: float,
+                  s1: float, s2: float, dof: int) -> float:
+    """Wald standard error of the hinge's knee (in u's units) at (k, c, s1, s2): rss / dof
+    times (J'J)^-1, J the weighted residuals' analytic Jacobian. J'J summed by fsum_dot and
+    inverted by a Cholesky in plain floats (pipeline/analysis/lm.py), not lmfit's MINPACK
+    covariance, whose last bits follow the BLAS kernel (issue 23). NaN when J'J is singular."""
+    if dof <= 0:
+        return math.nan
+    d = u - k
+    r = (hinge(u, k, c, s1, s2) - y) * sw
+    jac = np.stack([-np.where(d < 0, s1, np.where(d > 0, s2, 0.0)) * sw, sw,
+                    np.minimum(d, 0) * sw, np.maximum(d, 0) * sw], axis=1)
+    jtj = [[fsum_dot(jac[:, i], jac[:, j]) for j in range(4)] for i in range(4)]
+    col = cholesky_solve(jtj, [1.0, 0.0, 0.0, 0.0])
+    if col is None or not col[0] > 0:
+        return math.nan
+    return math.sqrt(fsum_dot(r, r) / dof * col[0])
 
 
 def _profile(u: np.ndarray, sw: np.ndarray, grid_u: np.ndarray, ys: np.ndarray):
@@ -303,7 +323,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         k_u, c, s1, s2, rss_min = v["knee"], v["c"], v["s1"], v["s2"], rss_fit
     else:
         c, s1, s2, rss_min = beta0[0], beta0[1], beta0[2], float(rss[i_best])
-    se_wald = (out.params["knee"].stderr or math.nan) * p_scale if out.errorbars else math.nan
+    se_wald = _wald_se_knee(u, y, sw, k_u, c, s1, s2, dof) * p_scale
     # profile-likelihood (F-inverted) interval over the grid
     f_crit = float(_stats().f.ppf(params.confidence, 1, dof))
     inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid
