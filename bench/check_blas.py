@@ -4,9 +4,12 @@
 
 Runs, each in a child process, (1) the simulation (`aircap simulate --scenario
 cyclic-reservoir`, 36 s at 1 kHz, the MCAP file), (2) one step fit (the shipped step run at
-5 bar, p_r0 = 2 bar: stepfit.fit_step_run, every float at full precision) and (3) the shipped
-calibration (validate.calibration on raw/emulated's two cyclic runs, first 18 s: knobs, nfev,
-intervals at full precision), under these environments:
+5 bar, p_r0 = 2 bar: stepfit.fit_step_run, every float at full precision), its first-order
+model (`model_*`, the FOPDT fit, at full precision: model_fit.json), (3) the kinematics
+velocity of one run (the shipped cyclic-reservoir run: segmented_velocity's x_hat and v at
+full precision, as the velocity Parquet keeps them, with the noise floor: velocity.json) and
+(4) the shipped calibration (validate.calibration on raw/emulated's two cyclic runs, first
+18 s: knobs, nfev, intervals at full precision), under these environments:
 
 - as it is (whatever OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE the calling shell has);
 - OPENBLAS_CORETYPE=Prescott: OpenBLAS's generic x86-64 kernel (set in that child only);
@@ -16,8 +19,8 @@ and compares the bytes of every output with the first environment's: prints "ide
 which files differ (with a text file's first differing line). Two forms of the fit results:
 *_full.json every float's repr (the last bits, for information: LAPACK / curve_fit inside them
 follow the BLAS kernel) and *_written.json at the precision the pipeline writes
-(pipeline/formats/precision.py). Exit 0 when the simulation and every written form are
-identical, 1 otherwise. Nothing here sets those variables in the project's
+(pipeline/formats/precision.py). Exit 0 when the simulation, the model fit, the velocity
+and every written form are identical, 1 otherwise. Nothing here sets those variables in the project's
 code, tests or CI: only in the children's environment.
 """
 from __future__ import annotations
@@ -58,6 +61,7 @@ def child(out: Path) -> None:
     sys.path.insert(0, str(ROOT))
     from pipeline.analysis.calibrate import CalibrationParams, calibrate, calibration_run
     from pipeline.analysis.stepfit import fit_step_run
+    from pipeline.analysis.velocity import VelocityParams, segmented_velocity
     from pipeline.analysis.validate.matching import model_for_run, spec_for_run
     from pipeline.cli import main
     from pipeline.formats.precision import round_json
@@ -76,6 +80,14 @@ def child(out: Path) -> None:
     (out / "stepfit_full.json").write_text(json.dumps(full(step), indent=1, sort_keys=True))
     (out / "stepfit_written.json").write_text(json.dumps(round_json(step), indent=1,
                                                          sort_keys=True, allow_nan=True))
+    model = {k: v for k, v in step.items() if k.startswith("model_")}
+    (out / "model_fit.json").write_text(json.dumps(full(model), indent=1, sort_keys=True))
+    _, meta, samples = ingest_file(ROOT / CYCLIC_RUNS[1], ip)
+    vp = build(VelocityParams, dict(params["kinematics"]["velocity"]), "kinematics.velocity")
+    vel = segmented_velocity(samples.t_s.to_numpy(), samples.x_m.to_numpy(), vp)
+    (out / "velocity.json").write_text(json.dumps(full({
+        "x_hat_m": vel.x_hat_m, "v_m_s": vel.v_m_s, "noise_floor_m_s": vel.noise_floor_m_s,
+        "x_noise_m": vel.x_noise_m, "still_s": vel.still_s})))
     cp = build(CalibrationParams, dict(params["validate"]["calibration"]), "validate.calibration")
     runs = []
     for f in CYCLIC_RUNS:
