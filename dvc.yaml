@@ -50,6 +50,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/kinematics.py
+      - pipeline/analysis/lm.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
@@ -82,6 +83,7 @@ stages:
       - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
@@ -116,6 +118,7 @@ stages:
       - pipeline/analysis/validate
       - pipeline/schema.py
       - pipeline/analysis/calibrate.py
+      - pipeline/analysis/lm.py
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py

@@ -113,7 +113,7 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
         here = Path(__file__).resolve().parents[1]
         cache = RunCache(cache_dir, fingerprint(params.step, [
             here / "analysis" / "stepfit.py", here / "analysis" / "stepmeasure.py",
-            here / "stages" / "fit.py",
+            here / "analysis" / "lm.py", here / "stages" / "fit.py",
             here / "formats" / "parquet.py"]))
     records = [rec for rec in inv.to_dict("records") if rec.get("experiment", "") in ("step", "")]
     tasks = [(cache, ingest_dir / (rec.get("run_file", "") or

@@ -87,7 +87,7 @@ def _run_cache(cache_dir, params: KinematicsParams):
     from pipeline.nightly.runcache import RunCache, fingerprint
 
     here = Path(__file__).resolve().parents[1]
-    code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "strokes",
+    code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "lm", "strokes",
                                                      "stickslip")]
     return RunCache(cache_dir, fingerprint(params, code + [Path(__file__).resolve()]))
 
