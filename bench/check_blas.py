@@ -5,7 +5,7 @@
 Runs, each in a child process, (1) the simulation (`aircap simulate --scenario
 cyclic-reservoir`, 36 s at 1 kHz, the MCAP file), (2) one step fit (the shipped step run at
 5 bar, p_r0 = 2 bar: stepfit.fit_step_run, every float at full precision), its first-order
-model (`model_*`, the FOPDT fit, at full precision: model_fit.json), (3) the kinematics
+model (the FOPDT fit's parameters, its own tau_c and rms at full precision: model_fit.json), (3) the kinematics
 velocity of one run (the shipped cyclic-reservoir run: segmented_velocity's x_hat and v at
 full precision, as the velocity Parquet keeps them, with the noise floor: velocity.json) and
 (4) the shipped calibration (validate.calibration on raw/emulated's two cyclic runs, first
@@ -40,6 +40,8 @@ VARIANTS = {
     "NPY_DISABLE_CPU_FEATURES=X86_V3": {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
 }
 STEP_RUN = "raw/emulated/emu-01_20261212T0330_step_ps5_pr2.csv"
+MODEL_KEYS = ("model_theta_s", "model_tau_s", "model_v_m_s", "model_decel_m_s2", "model_tau_c_s",
+              "model_rms_m")
 CYCLIC_RUNS = ("raw/emulated/emu-01_20261212T0300_cyclic_atmosphere.mcap",
                "raw/emulated/emu-01_20261212T0302_cyclic_reservoir.mcap")
 
@@ -80,7 +82,9 @@ def child(out: Path) -> None:
     (out / "stepfit_full.json").write_text(json.dumps(full(step), indent=1, sort_keys=True))
     (out / "stepfit_written.json").write_text(json.dumps(round_json(step), indent=1,
                                                          sort_keys=True, allow_nan=True))
-    model = {k: v for k, v in step.items() if k.startswith("model_")}
+    # the model's own numbers (model_misfit_ratio, model_t63_rel_diff and model_window_s also
+    # hold tau_c's local fit, LAPACK inside: they are in stepfit_*.json)
+    model = {k: step[k] for k in MODEL_KEYS}
     (out / "model_fit.json").write_text(json.dumps(full(model), indent=1, sort_keys=True))
     _, meta, samples = ingest_file(ROOT / CYCLIC_RUNS[1], ip)
     vp = build(VelocityParams, dict(params["kinematics"]["velocity"]), "kinematics.velocity")
