@@ -168,6 +168,7 @@ stages:
       - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/cachedir.py
       - pipeline/errors.py
@@ -217,6 +218,7 @@ stages:
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
