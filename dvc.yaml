@@ -29,7 +29,7 @@ stages:
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
       - pipeline/analysis/sampling.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/formats
@@ -54,14 +54,11 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
-      - pipeline/memo.py
-      - pipeline/nightly/__init__.py
-      - pipeline/nightly/runcache.py
       - pipeline/executor.py
       - pipeline/params.py
       - pipeline/schema.py
@@ -79,21 +76,19 @@ stages:
       - processed/ingest
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
-      - pipeline/memo.py
-      - pipeline/nightly/__init__.py
-      - pipeline/nightly/runcache.py
       - pipeline/params.py
       - pipeline/schema.py
       - pipeline/stages/__init__.py
@@ -112,6 +107,7 @@ stages:
       - reference/paper-reference.yaml
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/validate
       - pipeline/schema.py
@@ -125,15 +121,12 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/formats
       - pipeline/ingest
-      - pipeline/memo.py
       - pipeline/model
-      - pipeline/nightly/__init__.py
-      - pipeline/nightly/runcache.py
       - pipeline/executor.py
       - pipeline/params.py
       - pipeline/schema.py
@@ -166,7 +159,7 @@ stages:
       - pipeline/analysis/knee.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/executor.py
@@ -209,6 +202,7 @@ stages:
       - params.yaml            # the report shows its hash and the values that differ from defaults
       - pipeline/__init__.py
       - pipeline/analysis/__init__.py
+      - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
@@ -220,15 +214,12 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
-      - pipeline/cachedir.py
+      - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
       - pipeline/executor.py
       - pipeline/formats
       - pipeline/ingest
-      - pipeline/memo.py
-      - pipeline/nightly/__init__.py
-      - pipeline/nightly/runcache.py
       - pipeline/params.py
       - pipeline/report
       - pipeline/schema.py

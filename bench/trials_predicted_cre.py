@@ -44,7 +44,7 @@ from pipeline.model.params import model_params  # noqa: E402
 from pipeline.model.scenarios import scenario_specs  # noqa: E402
 from pipeline.model.simulate import simulate  # noqa: E402
 from pipeline.params import build, load_params  # noqa: E402
-from pipeline.stages.fit import FitParams  # noqa: E402
+from pipeline.analysis.fitparams import FitParams  # noqa: E402
 
 # the truth's knobs: about the emulated rig's values (params.yaml model.sets.emulated), each
 # varied by +-SPREAD per trial

@@ -14,7 +14,10 @@ import pandas as pd
 
 from pipeline.errors import SchemaError
 
-P_ATM_DEFAULT_PA = 101325.0
+# --- physical constants: their one home (tests/test_one_home.py fails on a copy elsewhere) ---
+P_ATM_DEFAULT_PA = 101325.0     # standard atmosphere: ambient when a run's metadata has none
+KAPPA_AIR = 1.4                 # heat capacity ratio of air (paper, eq. 2)
+R_AIR_J_KG_K = 287.0            # specific gas constant of air (paper, Table 1)
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.cachedir import prune_cache
-from pipeline.nightly.runcache import DiskMemo, RunCache
+from pipeline.cache.cachedir import prune_cache
+from pipeline.cache.runcache import DiskMemo, RunCache
 
 DAY = 86400.0
 

@@ -19,7 +19,7 @@ from pipeline.analysis.validate.decision import (Variant, c_re_from_draws, c_re_
                                                  whatif_table)
 from pipeline.model.params import model_params
 from pipeline.params import build, load_params
-from pipeline.stages.fit import FitParams
+from pipeline.analysis.fitparams import FitParams
 
 PARAMS = load_params("params.yaml")
 VP = build(ValidateParams, PARAMS["validate"], "validate")

@@ -1,9 +1,9 @@
-"""The per-run cache proposed for the kinematics and fit stages (pipeline.nightly.runcache)."""
+"""The per-run cache proposed for the kinematics and fit stages (pipeline.cache.runcache)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pipeline.nightly.runcache import RunCache, fingerprint
+from pipeline.cache.runcache import RunCache, fingerprint
 
 
 @dataclass(frozen=True)

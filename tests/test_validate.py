@@ -23,7 +23,7 @@ from pipeline.model.params import model_params
 from pipeline.model.scenarios import RunSpec, scenario_specs
 from pipeline.model.simulate import simulate
 from pipeline.params import build, load_params
-from pipeline.stages.fit import FitParams
+from pipeline.analysis.fitparams import FitParams
 
 PARAMS = load_params("params.yaml")
 KIN = KinematicsParams()
@@ -396,7 +396,7 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
 
 
 def test_content_key_is_exact_and_refuses_what_it_cannot_hash():
-    from pipeline.memo import content_key
+    from pipeline.cache.memo import content_key
     from pipeline.model.scenarios import RunSpec
 
     df = pd.DataFrame({"t_s": [0.0, 0.001], "x_m": [0.0, 1e-5]})

@@ -29,7 +29,7 @@ from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
 from pipeline.params import build, load_params
-from pipeline.stages.fit import FitParams
+from pipeline.analysis.fitparams import FitParams
 
 PARAMS = load_params("params.yaml")
 VP = build(ValidateParams, PARAMS["validate"], "validate")

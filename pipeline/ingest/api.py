@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.cachedir import touch
+from pipeline.cache.cachedir import touch
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_write_text, file_sha256, place_file
 from pipeline.formats.parquet import (read_run, read_run_head, read_run_meta, read_run_span_s,

@@ -36,7 +36,7 @@ from typing import Any
 
 import pandas as pd
 
-from pipeline.cachedir import Pruned, prune_cache
+from pipeline.cache.cachedir import Pruned, prune_cache
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats import csvcells
 from pipeline.formats.atomic import atomic_open, atomic_write_text

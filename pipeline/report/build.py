@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 
-from pipeline.memo import Memo, add_memo_counts, no_memo
+from pipeline.cache.memo import Memo, add_memo_counts, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    source_text, status_cls, text)
 from pipeline.report.data import Inputs
@@ -181,7 +181,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
 
     `provenance` is the mapping provenance.collect() returns; `reference` the paper's
     numbers (reference/paper-reference.yaml as a mapping, may be empty); `memo` caches the
-    per-run figures (pipeline.memo; the result is the same without it), which are drawn
+    per-run figures (pipeline.cache.memo; the result is the same without it), which are drawn
     through `mapper` (run_sections); `analysis_params` the params.yaml mapping whose
     kinematics and fit values the methods section quotes. `early(context)`, if given, is
     called with the context as soon as the run sections the PDF holds have their figures,

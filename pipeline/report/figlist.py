@@ -18,7 +18,7 @@ import matplotlib
 import numpy as np
 import pandas as pd
 
-from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
 from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num, text
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table

@@ -29,7 +29,7 @@ def default_classes() -> dict[str, type]:
     from pipeline.analysis.kinematics import KinematicsParams
     from pipeline.ingest.params import IngestParams
     from pipeline.report.params import ReportParams
-    from pipeline.stages.fit import FitParams
+    from pipeline.analysis.fitparams import FitParams
 
     return {"ingest": IngestParams, "kinematics": KinematicsParams, "fit": FitParams,
             "report": ReportParams}

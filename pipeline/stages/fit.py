@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +21,10 @@ import pandas as pd
 from pipeline import executor
 from pipeline.formats import csvcells
 from pipeline.ingest.inventory import read_inventory_table
-from pipeline.analysis.knee import KneeParams, knee_tables
-from pipeline.analysis.stepfit import STATUS_OK, StepFit, StepFitParams, fit_step_run
-from pipeline.errors import AircapError, ParamsError
+from pipeline.analysis.fitparams import FitParams
+from pipeline.analysis.knee import knee_tables
+from pipeline.analysis.stepfit import STATUS_OK, StepFit, fit_step_run
+from pipeline.errors import AircapError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
@@ -36,20 +36,6 @@ STATUS_INGEST_REJECTED = "ingest_rejected"
 STEP_COLUMNS_FIRST = ("run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "tau_c_lo_s",
                       "tau_c_hi_s", "tau_c_method", "tau_c_censored", "tau_c_lower_bound_s",
                       "knee_role", "status", "reason", "interval_method")
-
-
-@dataclass(frozen=True)
-class FitParams:
-    """The `fit:` block of params.yaml: `step` (StepFitParams), `knee` (KneeParams) and the
-    heat capacity ratio `kappa` used for the critical pressure ratio of eq. 2."""
-
-    step: StepFitParams = field(default_factory=StepFitParams)
-    knee: KneeParams = field(default_factory=KneeParams)
-    kappa: float = 1.4
-
-    def check(self, where: str) -> None:
-        if not (math.isfinite(self.kappa) and self.kappa > 1):
-            raise ParamsError(f"{where}.kappa = {self.kappa} must be above 1")
 
 
 def fit_params(params: dict[str, Any]) -> FitParams:
@@ -108,7 +94,7 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
     inv = _read_inventory(ingest_dir)
     cache = None
     if cache_dir is not None:
-        from pipeline.nightly.runcache import RunCache, fingerprint
+        from pipeline.cache.runcache import RunCache, fingerprint
 
         here = Path(__file__).resolve().parents[1]
         cache = RunCache(cache_dir, fingerprint(params.step, [

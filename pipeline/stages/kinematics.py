@@ -84,7 +84,7 @@ def _parquet_bytes(df: pd.DataFrame) -> bytes:
 def _run_cache(cache_dir, params: KinematicsParams):
     if cache_dir is None:
         return None
-    from pipeline.nightly.runcache import RunCache, fingerprint
+    from pipeline.cache.runcache import RunCache, fingerprint
 
     here = Path(__file__).resolve().parents[1]
     code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "strokes",

@@ -31,7 +31,7 @@ from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
 from pipeline.params import (add_params_argument, apply_overrides, load_params, params_file,
                              params_sha256)
 from pipeline.report import provenance as prov
-from pipeline.memo import no_memo
+from pipeline.cache.memo import no_memo
 from pipeline.report.build import build_context, pdf_view
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import report_params
@@ -69,10 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def report_memo(cache_dir: str | Path):
     """The on-disk memo of the report's per-run figures (fingerprint: the report's code)."""
-    from pipeline.nightly.runcache import DiskMemo, fingerprint
+    from pipeline.cache.runcache import DiskMemo, fingerprint
 
     pkg = Path(__file__).resolve().parents[1]
-    code = sorted([*(pkg / "report").glob("*.py"), pkg / "memo.py"])
+    code = sorted([*(pkg / "report").glob("*.py"), pkg / "cache" / "memo.py"])
     return DiskMemo(cache_dir, fingerprint({"stage": "report"}, code))
 
 

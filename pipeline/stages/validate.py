@@ -31,7 +31,7 @@ from pipeline.analysis.validate import ValidateParams, validation_report
 from pipeline.errors import InputFileError
 from pipeline.formats.atomic import atomic_open, atomic_write_text
 from pipeline.ingest.api import stored_runs
-from pipeline.memo import no_memo
+from pipeline.cache.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
@@ -73,11 +73,11 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
 def validation_memo(cache_dir: str | Path):
     """The on-disk memo of validate: keyed by content, with a fingerprint of the analysis and
     model code (the parameters are part of every key)."""
-    from pipeline.nightly.runcache import DiskMemo, fingerprint
+    from pipeline.cache.runcache import DiskMemo, fingerprint
 
     pkg = Path(__file__).resolve().parents[1]
     code = sorted([*(pkg / "analysis").rglob("*.py"), *(pkg / "model").glob("*.py"),
-                   pkg / "memo.py", pkg / "schema.py"])
+                   pkg / "cache" / "memo.py", pkg / "schema.py"])
     return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code))
 
 

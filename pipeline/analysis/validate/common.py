@@ -1,5 +1,5 @@
 """Small pieces every part of validation uses: finiteness, JSON-safe copies, verdict counts,
-the Run record."""
+the Run record, the Tolerance of a comparison (here, below both params.py and paper.py)."""
 from __future__ import annotations
 
 import math
@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.errors import ParamsError
 from pipeline.schema import first_seconds
 
 
@@ -64,3 +65,27 @@ class Run:
     def head(self, duration_s: float) -> pd.DataFrame:
         """The first duration_s of the samples (schema.first_seconds)."""
         return first_seconds(self.samples, duration_s)
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Pass if |simulation - experiment| <= abs + rel x |experiment| (units of the quantity)."""
+
+    abs: float = 0.0
+    rel: float = 0.0
+    reason: str = ""         # why this tolerance (required for the paper's numbers)
+
+    def check(self, where: str) -> None:
+        for name in ("abs", "rel"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ParamsError(f"{where}.{name} = {v!r} must be zero or positive")
+
+    def allowed(self, reference: float) -> float:
+        return self.abs + self.rel * abs(reference)
+
+    def verdict(self, reference: float, value: float) -> str:
+        """'pass', 'fail' or 'n/a' (either side missing)."""
+        if not (finite(reference) and finite(value)):
+            return "n/a"
+        return "pass" if abs(value - reference) <= self.allowed(reference) * (1 + 1e-12) else "fail"

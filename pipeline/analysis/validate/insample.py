@@ -17,7 +17,7 @@ from pipeline.analysis.calibrate import (CalibrationParams, CalibrationResult, c
 from pipeline.analysis.validate.common import Run, verdict_counts
 from pipeline.analysis.validate.matching import longest, model_for_run, scenario_key, spec_for_run
 from pipeline.analysis.validate.params import ValidateParams
-from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 
 

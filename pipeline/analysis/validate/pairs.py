@@ -21,7 +21,7 @@ from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, 
                                                 run_scalars)
 from pipeline.analysis.validate.traces import compare_traces, trace_comparison
 from pipeline.errors import AircapError
-from pipeline.memo import Memo, add_memo_counts, content_key, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import Memo, add_memo_counts, content_key, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import SIM_SOURCE, is_synthetic
 
@@ -150,8 +150,8 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
     map: the pairs are independent), and each pair is let go after its results are taken, so
     memory holds about one pair per worker: the aligned trace tables, decimated to at most
     params.trace_max_points rows as the plots use them, are kept only for run ids in
-    `keep_aligned` (None: all). fit: FitParams of pipeline.stages.fit (step fits and knee).
-    memo: caches the per-run work (pipeline.memo).
+    `keep_aligned` (None: all). fit: FitParams of pipeline.analysis.fitparams (step fits and knee).
+    memo: caches the per-run work (pipeline.cache.memo).
     Returns {"traces": rows, "scalars": rows, "steps": rows, "knees": rows, "exp_steps":
     DataFrame, "sim_steps": DataFrame, "exp_knee": DataFrame, "sim_knee": DataFrame,
     "aligned": {run_id: DataFrame}, "exp_scalars": {run_id: dict}, "sim_scalars": {run_id:

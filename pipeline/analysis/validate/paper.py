@@ -23,7 +23,7 @@ from typing import Any, Callable
 import pandas as pd
 
 from pipeline.analysis.validate.common import finite
-from pipeline.analysis.validate.params import Tolerance
+from pipeline.analysis.validate.common import Tolerance
 from pipeline.model.params import ModelParams
 from pipeline.schema import PA_PER_BAR
 

@@ -5,32 +5,9 @@ import math
 from dataclasses import dataclass, field
 
 from pipeline.analysis.calibrate import CalibrationParams
-from pipeline.analysis.validate.common import finite
+from pipeline.analysis.validate.common import Tolerance
+from pipeline.analysis.validate.paper import NUMERIC_CLAIM_KEYS
 from pipeline.errors import ParamsError
-
-@dataclass(frozen=True)
-class Tolerance:
-    """Pass if |simulation - experiment| <= abs + rel x |experiment| (units of the quantity)."""
-
-    abs: float = 0.0
-    rel: float = 0.0
-    reason: str = ""         # why this tolerance (required for the paper's numbers)
-
-    def check(self, where: str) -> None:
-        for name in ("abs", "rel"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ParamsError(f"{where}.{name} = {v!r} must be zero or positive")
-
-    def allowed(self, reference: float) -> float:
-        return self.abs + self.rel * abs(reference)
-
-    def verdict(self, reference: float, value: float) -> str:
-        """'pass', 'fail' or 'n/a' (either side missing)."""
-        if not (finite(reference) and finite(value)):
-            return "n/a"
-        return "pass" if abs(value - reference) <= self.allowed(reference) * (1 + 1e-12) else "fail"
-
 
 @dataclass(frozen=True)
 class DecisionParams:
@@ -90,8 +67,6 @@ class ValidateParams:
     decision: DecisionParams = field(default_factory=DecisionParams)
 
     def check(self, where: str) -> None:
-        from pipeline.analysis.validate.paper import NUMERIC_CLAIM_KEYS
-
         for name, keys in (("tolerances", TOLERANCE_KEYS), ("paper", NUMERIC_CLAIM_KEYS)):
             given = getattr(self, name)
             missing = [k for k in keys if k not in given]

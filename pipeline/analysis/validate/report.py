@@ -26,7 +26,7 @@ from pipeline.analysis.validate.scalars import run_scalars
 from pipeline.analysis.validate.decision import (capture_stop_run, prediction_withheld_reason,
                                                  stop_pressure, whatif_table)
 from pipeline.errors import AircapError
-from pipeline.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
 
@@ -119,12 +119,12 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     ("after"), the paper table (with `table1` simulated for `table1_specs` = {"atmosphere":
     RunSpec, "reservoir": RunSpec}), the what-if table.
 
-    fit: FitParams of pipeline.stages.fit. Returns (validation dict, metrics dict, plot tables
+    fit: FitParams of pipeline.analysis.fitparams. Returns (validation dict, metrics dict, plot tables
     {file name: DataFrame}), JSON-safe (NaN -> None). Raises AnalysisError if the calibration
     has nothing to fit; runs that cannot be compared are listed in validation["skipped"].
 
     memo: where the per-run work (simulations, trace comparisons, scalars, step fits) and the
-    calibration are cached by content (pipeline.memo; default: nothing cached). mapper: how
+    calibration are cached by content (pipeline.cache.memo; default: nothing cached). mapper: how
     the independent per-run pairs are worked (map, or a process pool's map, for
     pipeline.stages.validate's `parallel:` block). The result is the same either way.
     """

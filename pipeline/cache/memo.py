@@ -6,7 +6,7 @@ Analysis code stays pure: it never opens a file. Where a result depends only on 
     result = memo("trace", (digest(exp_run), digest(sim_run), kin), lambda: compute(...))
 
 `no_memo` (the default) just computes. A stage that wants the work cached across nights
-passes a memo that stores results under `content_key(name, key)` (pipeline.nightly.runcache
+passes a memo that stores results under `content_key(name, key)` (pipeline.cache.runcache
 .DiskMemo). A result must be a deterministic function of the key's parts, so a cached result
 is the same as a recomputed one.
 """

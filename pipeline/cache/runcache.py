@@ -27,7 +27,7 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
-from pipeline.cachedir import touch
+from pipeline.cache.cachedir import touch
 from pipeline.formats.atomic import (atomic_write_bytes, atomic_write_text, file_sha256,
                                      place_file)
 
@@ -101,7 +101,7 @@ class RunCache:
 
 
 class DiskMemo:
-    """A pipeline.memo.Memo that keeps results on disk, keyed by content.
+    """A pipeline.cache.memo.Memo that keeps results on disk, keyed by content.
 
         memo = DiskMemo(root, fingerprint({}, code_files))
         validation_report(..., memo=memo)
@@ -110,7 +110,7 @@ class DiskMemo:
     A result is stored as a pickle under root/<name>/<key[:2]>/<key>.pkl (written atomically:
     an interrupted write leaves no entry). A damaged or unreadable entry is recomputed and
     rewritten, never trusted. The key covers the fingerprint (parameters and code), the
-    result's name and its key parts (pipeline.memo.content_key). Only this program writes the
+    result's name and its key parts (pipeline.cache.memo.content_key). Only this program writes the
     folder; it is not meant to be shared with untrusted users (pickle).
     """
 
@@ -123,7 +123,7 @@ class DiskMemo:
     def __call__(self, name: str, key: tuple, compute):
         import pickle
 
-        from pipeline.memo import content_key
+        from pipeline.cache.memo import content_key
 
         digest = content_key(self.fingerprint, name, key)
         path = self.root / name / digest[:2] / f"{digest}.pkl"
