@@ -6,18 +6,20 @@ at the edges, under names ending in ``_gauge_pa``.
 """
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import SchemaError
+from pipeline.errors import AircapError, SchemaError
 
 # --- physical constants: their one home (tests/test_one_home.py fails on a copy elsewhere) ---
 P_ATM_DEFAULT_PA = 101325.0     # standard atmosphere: ambient when a run's metadata has none
 KAPPA_AIR = 1.4                 # heat capacity ratio of air (paper, eq. 2)
 R_AIR_J_KG_K = 287.0            # specific gas constant of air (paper, Table 1)
+T_AIR_K = 293.0                 # air temperature (paper, Table 1)
 
 
 @dataclass(frozen=True)
@@ -176,20 +178,41 @@ def is_synthetic(meta: dict) -> bool:
     return str(meta.get("source", "")) in SYNTHETIC_SOURCES
 
 
-def meta_float(meta: dict, key: str, default: float = float("nan")) -> float:
-    """Metadata value `key` as a number (`default` when absent or empty).
+def meta_float(meta: dict, key: str, default: float = float("nan"), *, required: bool = False,
+               finite: bool = False, error: type[AircapError] = SchemaError) -> float:
+    """Metadata value `key` as a number (`default` when absent, None or empty).
 
-    Raises SchemaError naming the run and key when the value is not a number."""
-    raw = str(meta.get(key, "")).strip()
+    The one reader of a number in run metadata (issue 28). Raises `error` naming the run and
+    key when the value is not a number, when it is absent and `required`, or when it is not
+    finite and `finite` is asked for."""
+    run = meta.get("run_id", "?")
+    value = meta.get(key)
+    missing = value is None or (isinstance(value, float) and math.isnan(value))  # pandas' NA
+    raw = "" if missing else str(value).strip()
     if not raw:
+        if required:
+            raise error(f"run {run}: metadata {key} is missing")
         return default
     try:
-        return float(raw)
+        number = float(raw)
     except ValueError:
-        raise SchemaError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
-                          f"number") from None
+        raise error(f"run {run}: metadata {key}={raw!r} is not a number") from None
+    if finite and not math.isfinite(number):
+        raise error(f"run {run}: metadata {key}={raw!r} is not finite")
+    return number
 
 
-def p_atm_pa(meta: dict) -> float:
-    """The run's ambient pressure (Pa; P_ATM_DEFAULT_PA when the metadata has none)."""
-    return meta_float(meta, "p_atm_pa", P_ATM_DEFAULT_PA) or P_ATM_DEFAULT_PA
+P_ATM_RANGE_PA = (50_000.0, 120_000.0)   # an ambient pressure outside this is not one
+
+
+def p_atm_pa(meta: dict, *, error: type[AircapError] = SchemaError) -> float:
+    """The run's ambient pressure in Pa: metadata ``p_atm_pa``, P_ATM_DEFAULT_PA when the
+    metadata has none (absent or empty). The one reader of it (issue 28).
+
+    Raises `error` naming the run when the value is not a number or outside P_ATM_RANGE_PA."""
+    value = meta_float(meta, "p_atm_pa", P_ATM_DEFAULT_PA, error=error)
+    lo, hi = P_ATM_RANGE_PA
+    if not lo <= value <= hi:
+        raise error(f"run {meta.get('run_id', '?')}: metadata p_atm_pa={value!r} Pa is not an "
+                    f"ambient pressure ({lo:g}..{hi:g} Pa)")
+    return value

@@ -23,6 +23,7 @@ from pipeline.analysis.velocity import (FLAG_STILL, METHOD_NAME, VelocityParams,
                                         segmented_velocity)
 from pipeline.errors import AnalysisError, ParamsError
 from pipeline.params import block, build
+from pipeline.schema import meta_float
 
 RUN_COLUMNS = ("run_id", "source", "experiment", "exhaust", "samples", "sample_rate_hz",
                "duration_s", "gaps", "dropouts", "irregular_steps", "breaks", "method",
@@ -84,17 +85,6 @@ class RunKinematics:
     summary: dict
 
 
-def _meta_float(meta: dict[str, str], key: str) -> float:
-    raw = str(meta.get(key, "")).strip()
-    if not raw:
-        return math.nan
-    try:
-        return float(raw)
-    except ValueError:
-        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
-                            f"number") from None
-
-
 USED_SAMPLE_COLUMNS = ("t_s", "x_m", "p_r_pa", "valve")   # what kinematics_for_run reads
 
 
@@ -107,11 +97,11 @@ def kinematics_for_run(meta: dict[str, str], samples: pd.DataFrame,
     fit the run's sample rate or duration).
     """
     run_id = str(meta.get("run_id", ""))
-    stroke_m = _meta_float(meta, "stroke_m")
+    stroke_m = meta_float(meta, "stroke_m", error=AnalysisError)
     if not (math.isfinite(stroke_m) and stroke_m > 0):
         raise AnalysisError(f"run {run_id}: metadata stroke_m is missing or not positive "
                             f"({meta.get('stroke_m')!r}); strokes cannot be judged")
-    v_r = _meta_float(meta, "reservoir_volume_m3")
+    v_r = meta_float(meta, "reservoir_volume_m3", error=AnalysisError)
     t = samples["t_s"].to_numpy(dtype=float)
     x = samples["x_m"].to_numpy(dtype=float)
     valve = samples["valve"].to_numpy()

@@ -27,6 +27,7 @@ import numpy as np
 from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee
 from pipeline.analysis.rounding import format_interval
 from pipeline.errors import AnalysisError, ParamsError
+from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA, PA_PER_BAR
 
 
 
@@ -43,8 +44,6 @@ STATUS_TOO_FEW = "too_few_points"
 STATUS_NO_RISE = "no_rise"
 STATUS_NO_KNEE = "no_knee"
 STATUS_RISE_FROM_FIRST = "rise_from_first_point"
-
-PA_PER_BAR = 1e5
 
 
 @dataclass(frozen=True)
@@ -161,7 +160,7 @@ class CRe:
         return self.c_re_abs - self.c_r
 
 
-def critical_pressure_ratio(kappa: float = 1.4) -> float:
+def critical_pressure_ratio(kappa: float = KAPPA_AIR) -> float:
     """Eq. 2: C_r = (2 / (k + 1))^(k / (k - 1)), 0.5283 for air (k = 1.4)."""
     if not kappa > 1:
         raise AnalysisError(f"heat capacity ratio k = {kappa} must be above 1")
@@ -345,7 +344,7 @@ def kneedle(p_pa, tau_c_s) -> float:
     return float(levels[int(np.argmax(xn - yn))])
 
 
-def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = 1.4) -> CRe:
+def c_re(knee: KneeFit, p_s_pa: float, p_atm_pa: float, kappa: float = KAPPA_AIR) -> CRe:
     """C_re of a knee (absolute Pa) at absolute supply `p_s_pa` and ambient `p_atm_pa`.
 
     Gauge ratio (eq. 10, as the paper): (knee - p_atm) / (P_s - p_atm); absolute ratio
@@ -403,7 +402,7 @@ def _roles(steps):
     return steps["status"].map(lambda st: "measured" if st == STATUS_OK else "excluded")
 
 
-def knee_table(steps, params: KneeParams, seed: int, kappa: float = 1.4):
+def knee_table(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
     """knee_tables(...)[0]: the knee table alone."""
     return knee_tables(steps, params, seed, kappa)[0]
 
@@ -434,7 +433,7 @@ def _level_abscissae(use, lv: "Levels") -> tuple[np.ndarray, np.ndarray]:
     return p_out, np.array(se_out)
 
 
-def knee_tables(steps, params: KneeParams, seed: int, kappa: float = 1.4):
+def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
     """(knee table, slowdown table). One knee row per (source, rig_id, nominal supply pressure) from a steps table.
 
     Rows are as `fit_step_run` returns them; runs of different sources (rig, sim, emulated) or
@@ -466,7 +465,7 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = 1.4):
         use = grp[grp["_role"].isin(["measured", "censored"])]
         cen = (use["_role"] == "censored").to_numpy()
         excl = grp[~grp["_role"].isin(["measured", "censored"])]
-        p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else 101325.0
+        p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else P_ATM_DEFAULT_PA
         deterministic = source == "sim"
         row = {c: math.nan for c in KNEE_COLUMNS}
         row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp),

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.schema import PA_PER_BAR
+
 STATUS_OK = "ok"
 STATUS_NO_RISE = "no_rise"
 STATUS_RISE_FROM_FIRST = "rise_from_first_point"
@@ -205,9 +207,9 @@ def curve_knee(p_pa, value_s, se_s, censored, p_se_pa, flat, p_s_gauge_pa: float
             else [0.5 * (a_ + b_)]
         add = tuple(round(m, -2) for m in mids)
         advice = (f"design too coarse at slowdown {slowdown:g}: interpolation between p_r0 = "
-                  f"{a_ / 1e5:.3g} and {b_ / 1e5:.3g} bar alone moves C_re by +-"
+                  f"{a_ / PA_PER_BAR:.3g} and {b_ / PA_PER_BAR:.3g} bar alone moves C_re by +-"
                   f"{d_interp / p_s_gauge_pa:.3f} (> {max_interp_c_re:g}); add p_r0 = "
-                  + ", ".join(f"{m / 1e5:.4g}" for m in add) + " bar")
+                  + ", ".join(f"{m / PA_PER_BAR:.4g}" for m in add) + " bar")
     return CurveKnee(slowdown, STATUS_OK, "", knee_pa=k, knee_lo_pa=lo, knee_hi_pa=hi,
                      knee_design_pa=kc, interp_half_width_pa=d_interp, from_censored=from_cen,
                      interval_open=interval_open, add_levels_pa=add, design_advice=advice,

@@ -31,6 +31,7 @@ from scipy import optimize
 
 from pipeline.analysis import stepmeasure as sm
 from pipeline.errors import AnalysisError, ParamsError
+from pipeline.schema import meta_float, p_atm_pa
 
 ONE_MINUS_INV_E = sm.ONE_MINUS_INV_E   # 0.632...
 MIN_TRAVEL_M = 1e-6   # below this the piston did not move at all (round-off of a simulator)
@@ -516,37 +517,22 @@ def fit_step(t_s, x_m, t_step_s: float, params: StepFitParams, stroke_m: float |
 
 # --- one normalized run -> one row of steps.csv --------------------------------------------
 
-def _meta_float(meta: dict, key: str, default: float | None = None) -> float:
-    raw = str(meta.get(key, "")).strip()
-    if not raw:
-        if default is None:
-            raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key} is missing")
-        return default
-    try:
-        value = float(raw)
-    except ValueError:
-        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not a "
-                            f"number") from None
-    if not math.isfinite(value):
-        raise AnalysisError(f"run {meta.get('run_id', '?')}: metadata {key}={raw!r} is not finite")
-    return value
-
-
 def step_run_conditions(meta: dict) -> dict[str, float]:
     """Supply, initial reservoir and ambient pressure of a step run from its metadata.
 
     Returns p_s_gauge_pa, p_r0_gauge_pa (0 for exhaust=atmosphere: the reference run),
-    p_atm_pa (default 101325) and stroke_m (NaN if absent). Raises AnalysisError naming the
+    p_atm_pa (schema.p_atm_pa) and stroke_m (NaN if absent). Raises AnalysisError naming the
     run and key for a missing or non-numeric value.
     """
-    p_atm = _meta_float(meta, "p_atm_pa", 101325.0)
-    p_s = _meta_float(meta, "supply_gauge_pa")
+    p_atm = p_atm_pa(meta, error=AnalysisError)
+    p_s = meta_float(meta, "supply_gauge_pa", required=True, finite=True, error=AnalysisError)
     if meta.get("exhaust") == "atmosphere":
         p_r0 = 0.0
     else:
-        p_r0 = _meta_float(meta, "reservoir_initial_gauge_pa")
+        p_r0 = meta_float(meta, "reservoir_initial_gauge_pa", required=True, finite=True,
+                          error=AnalysisError)
     return {"p_s_gauge_pa": p_s, "p_r0_gauge_pa": p_r0, "p_atm_pa": p_atm,
-            "stroke_m": _meta_float(meta, "stroke_m", math.nan)}
+            "stroke_m": meta_float(meta, "stroke_m", finite=True, error=AnalysisError)}
 
 
 def reservoir_before_step(t, samples, t_step: float, rest_s: float, p_atm_pa: float) -> dict:

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.schema import P_ATM_DEFAULT_PA, p_atm_pa
+
 FINE_HZ = 10000.0
 
 
@@ -68,7 +70,7 @@ def truth_run(parameter_set: str, supply_gauge_pa: float, p_r0_gauge_pa: float,
     else:
         t63 = math.nan
     pr = np.asarray(sim.p_r_pa, float)
-    p_atm = float(sim.meta.get("p_atm_pa", 101325.0))
+    p_atm = p_atm_pa(sim.meta)
     rest = (t < 0) & (t >= -0.2)
     pr0 = float(np.mean(pr[rest])) - p_atm if rest.any() else math.nan
     return Truth(t_s=t, x_m=x, t63_s=t63, stroke_m=float(model.stroke_m),
@@ -91,7 +93,7 @@ def noisy_trial(truth: Truth, fs_hz: float, rng: np.random.Generator, noise_m: f
 
 
 def sweep_steps(parameter_set: str, supply_gauge_pa: float, levels_pa, fs_hz: float,
-                step_params, seed: int | None, p_atm_pa: float = 101325.0, t_end_s: float = 3.0,
+                step_params, seed: int | None, p_atm_pa: float = P_ATM_DEFAULT_PA, t_end_s: float = 3.0,
                 overrides: tuple = (), pressure_noise_pa: float = 300.0):
     """A steps table (rows as fit_step_run gives them) of one emulated sweep: seed None is
     noise-free (deterministic, source "sim": the truth of the same definition), else seeded

@@ -31,6 +31,10 @@ import pandas as pd
 from pipeline.analysis.strokes import check_band
 from pipeline.errors import AnalysisError, ParamsError
 
+# The paper's stick-slip threshold (section 4: "stick-slip motion, when the piston velocity is
+# less than 0.07 m/s, is observed"); its one home: the params default and the report's fallback.
+PAPER_THRESHOLD_M_S = 0.07
+
 EVENT_COLUMNS = ("run_id", "stroke", "kind", "t_start_s", "t_end_s", "duration_s", "v_min_m_s",
                  "x_m", "fraction")
 
@@ -39,7 +43,7 @@ EVENT_COLUMNS = ("run_id", "stroke", "kind", "t_start_s", "t_end_s", "duration_s
 class StickSlipParams:
     """params.yaml `kinematics.stick_slip`."""
 
-    threshold_m_s: float = 0.07        # paper, section 4
+    threshold_m_s: float = PAPER_THRESHOLD_M_S
     hysteresis_m_s: float = 0.02       # fast again above threshold + hysteresis
     min_duration_s: float = 0.02       # shortest event
     band: tuple[float, float] = (0.05, 0.95)

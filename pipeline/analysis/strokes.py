@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import AnalysisError, ParamsError
+from pipeline.schema import R_AIR_J_KG_K, T_AIR_K
 
 STROKE_COLUMNS = ("run_id", "stroke", "direction", "t_start_s", "t_end_s", "x_start_m",
                   "x_end_m", "travel_m", "full", "reached_end", "stalled", "peak_v_m_s",
@@ -49,8 +50,8 @@ class StrokeParams:
     end_tolerance_fraction: float = 0.03   # "reached the end": within this x stroke_m of it
     band: tuple[float, float] = (0.05, 0.95)   # mid-stroke band (fractions of the stroke)
     pressure_window_s: float = 0.02        # p_r start/end: median over this window
-    gas_constant_j_kg_k: float = 287.0     # R of air (paper, Table 1)
-    temperature_k: float = 293.0           # T (paper, Table 1)
+    gas_constant_j_kg_k: float = R_AIR_J_KG_K   # R of air (paper, Table 1)
+    temperature_k: float = T_AIR_K              # T (paper, Table 1)
     max_offset_fraction: float = 0.1       # the retracted end farther than this x stroke_m from
                                            # the log's zero: an implausible offset (reported)
 

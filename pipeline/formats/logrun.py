@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.errors import InputFileError
-from pipeline.schema import P_ATM_DEFAULT_PA
+from pipeline.errors import InputFileError, SchemaError
+from pipeline.schema import p_atm_pa
 
 SIGNALS = ("x_m", "p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
 
@@ -62,17 +62,9 @@ class LogRun:
 
 
 def p_atm_from_meta(meta: dict[str, str], path: str) -> float:
-    """Ambient pressure in Pa from run metadata ``p_atm_pa`` (default 101325 Pa).
-
-    Raises InputFileError naming `path` if the value is not a number in 50..120 kPa.
-    """
-    raw = str(meta.get("p_atm_pa", "")).strip()
-    if not raw:
-        return P_ATM_DEFAULT_PA
+    """Ambient pressure in Pa from run metadata (schema.p_atm_pa: ``p_atm_pa``, default
+    P_ATM_DEFAULT_PA). Raises InputFileError naming `path` if it is not an ambient pressure."""
     try:
-        value = float(raw)
-    except ValueError:
-        raise InputFileError(path, f"metadata p_atm_pa={raw!r} is not a number") from None
-    if not 50_000 <= value <= 120_000:
-        raise InputFileError(path, f"metadata p_atm_pa={raw!r} Pa is not an ambient pressure")
-    return value
+        return p_atm_pa(meta)
+    except SchemaError as exc:
+        raise InputFileError(path, str(exc)) from None

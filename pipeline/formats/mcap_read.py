@@ -269,18 +269,23 @@ def _open_chunk(chunk: Chunk) -> tuple[bytes | None, str | None]:
     return out, None
 
 
+class _OverLimits(str):
+    """A chunk's problem that is its size over the limits: its declared size is not trusted,
+    so its loss is counted by its compressed bytes. A type, not a test on the text."""
+
+
 _OVER_LIMITS = "is over the limits: it "
 
 
 def _within_limits(w: _Walk, chunk: Chunk, limits: McapLimits, total: int) -> str | None:
     usize = chunk.uncompressed_size
     if usize > limits.max_chunk_bytes:
-        return (f"{_OVER_LIMITS}declares {usize} bytes uncompressed, more than "
-                f"ingest.mcap_max_chunk_bytes={limits.max_chunk_bytes}")
+        return _OverLimits(f"{_OVER_LIMITS}declares {usize} bytes uncompressed, more than "
+                           f"ingest.mcap_max_chunk_bytes={limits.max_chunk_bytes}")
     if total + usize > limits.max_decompressed_ratio * w.size:
-        return (f"{_OVER_LIMITS}would bring the decompressed total to {total + usize} bytes, more than "
-                f"ingest.mcap_max_decompressed_ratio={limits.max_decompressed_ratio:g} x the "
-                f"file's {w.size} bytes")
+        return _OverLimits(f"{_OVER_LIMITS}would bring the decompressed total to {total + usize} "
+                           f"bytes, more than ingest.mcap_max_decompressed_ratio="
+                           f"{limits.max_decompressed_ratio:g} x the file's {w.size} bytes")
     return None
 
 
@@ -288,7 +293,7 @@ def _opened(w: _Walk, limits: McapLimits, threads: int):
     """Yield (offset, item, records, problem) for every chunk and loose message, in file
     order; with threads > 1, chunks are decompressed ahead in a thread pool (at most
     4 x threads chunks and _AHEAD_BYTES of declared sizes in flight). A chunk over the limits
-    is not decompressed; its problem starts with _OVER_LIMITS."""
+    is not decompressed; its problem is an _OverLimits."""
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     total = ahead = 0
     queue: deque = deque()
@@ -634,7 +639,7 @@ def read_mcap(stream: BinaryIO, path: str = "<stream>", *, threads: int = DEFAUL
                 problem = f"holds malformed records ({exc})"
         if problem is not None:
             w.damage.append(f"{where} {problem}; skipped")
-            if problem.startswith(_OVER_LIMITS):  # a size not trusted: sized by its bytes
+            if isinstance(problem, _OverLimits):  # a size not trusted: sized by its bytes
                 w.lost_bytes += len(item.data)
             else:
                 w.lost_uncompressed += item.uncompressed_size

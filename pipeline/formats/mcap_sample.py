@@ -14,7 +14,7 @@ import numpy as np
 from mcap.writer import Writer
 
 from pipeline.formats.mcap_block import COMPRESSION
-from pipeline.schema import P_ATM_DEFAULT_PA
+from pipeline.schema import p_atm_pa
 
 SCHEMA_NAME = "aircap.RigSample"
 CHANNEL_TOPIC = "/rig/sample"
@@ -63,7 +63,7 @@ def write_sample_mcap(stream: BinaryIO, meta: dict[str, str], columns: dict[str,
         raise ValueError("valve must have the length of t_ns and hold only 0 and 1")
     offset = 0.0
     if pressure_reference == "gauge":
-        offset = float(meta.get("p_atm_pa", P_ATM_DEFAULT_PA) or P_ATM_DEFAULT_PA)
+        offset = p_atm_pa(meta)
     values = {}
     for name in VALUE_FIELDS:
         arr = np.asarray(columns[name], dtype=np.float64)

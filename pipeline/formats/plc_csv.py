@@ -19,7 +19,7 @@ import pandas as pd
 
 from pipeline.errors import InputFileError
 from pipeline.formats.logrun import SIGNALS, LogRun, p_atm_from_meta
-from pipeline.schema import P_ATM_DEFAULT_PA
+from pipeline.schema import PA_PER_BAR, p_atm_pa
 
 # logical column -> header name in the PLC export
 HEADER_NAMES = {"t_ns": "Time", "x_m": "Position", "p_a_pa": "pA", "p_b_pa": "pB",
@@ -29,7 +29,7 @@ PRESSURE_COLUMNS = ("p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
 # unit -> factor from the unit to SI (s, m, Pa)
 TIME_UNITS = {"ms": 1e-3, "s": 1.0}
 POSITION_UNITS = {"mm": 1e-3, "m": 1.0}
-PRESSURE_UNITS = {"bar": 1e5, "kPa": 1e3, "Pa": 1.0, "MPa": 1e6}
+PRESSURE_UNITS = {"bar": PA_PER_BAR, "kPa": 1e3, "Pa": 1.0, "MPa": 1e6}
 SEPARATORS = (";", ",")
 DECIMALS = (".", ",")
 
@@ -64,7 +64,7 @@ def write_plc_csv(text_stream: TextIO, meta: dict[str, str], columns: dict[str, 
             raise ValueError(f"{what} unit {unit!r}; expected one of {tuple(table)}")
     t_ns = np.asarray(columns["t_ns"], dtype=np.int64)
     n = t_ns.size
-    p_atm_pa = float(meta.get("p_atm_pa", P_ATM_DEFAULT_PA) or P_ATM_DEFAULT_PA)
+    p_atm = p_atm_pa(meta)
     present = [c for c in DEFAULT_ORDER
                if not (c == "p_r_pa" and np.all(np.isnan(np.asarray(columns[c], dtype=float))))]
     order = tuple(column_order) if column_order is not None else tuple(DEFAULT_ORDER)
@@ -90,7 +90,7 @@ def write_plc_csv(text_stream: TextIO, meta: dict[str, str], columns: dict[str, 
         elif c == "valve":
             data[c] = arr.astype(np.int64)
         else:
-            data[c] = (arr.astype(np.float64) - p_atm_pa) / PRESSURE_UNITS[pressure_unit]
+            data[c] = (arr.astype(np.float64) - p_atm) / PRESSURE_UNITS[pressure_unit]
     headers = [HEADER_NAMES[c] + (f" [{units[c]}]" if units[c] else "") for c in order]
     frame = pd.DataFrame({h: data[c] for h, c in zip(headers, order)})
 

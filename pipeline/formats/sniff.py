@@ -103,7 +103,8 @@ def _read(path: Path, threads: int, mcap_limits: McapLimits | None,
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise InputFileError(shown, f"is not a regular file ({_kind(st.st_mode)}): not read")
+            raise InputFileError(shown, f"is not a regular file "
+                                        f"({special_file_kind(st.st_mode)}): not read")
         os.set_blocking(fd, True)
         fh = os.fdopen(fd, "rb")
     except BaseException:
@@ -173,7 +174,8 @@ def unknown_format_message(head: bytes) -> str:
             "{derive: motion}} (docs/ingest.md, 'Your own exports')")
 
 
-def _kind(mode: int) -> str:
+def special_file_kind(mode: int) -> str:
+    """What a path that is not a regular file is, for a skip reason ("a FIFO", ...)."""
     for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
                        (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
         if test(mode):

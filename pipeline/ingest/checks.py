@@ -96,6 +96,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
     """
     notes: list[str] = list(run.notes)
     rejected: list[str] = []
+    time_increasing = True     # a flag, not a test on the message text (issue 28)
     recovered: list[str] = []
     meta = dict(run.meta)
     findings: dict = {"n_samples_read": run.n_samples, "n_duplicates_removed": 0,
@@ -159,6 +160,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
             if not np.all(dt > 0):
                 repeated, backward = dt == 0, dt < 0
                 k = _first(dt <= 0)
+                time_increasing = False
                 rejected.append(f"time not increasing: {int(repeated.sum())} repeated and "
                                 f"{int(backward.sum())} backward step(s), first at sample "
                                 f"{k + 1} (t_ns {int(t_ns[k])} -> {int(t_ns[k + 1])})")
@@ -207,8 +209,7 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
         rejected.extend(_physical_checks(signals, meta, params, valve))
 
     # --- length
-    time_ok = not any(r.startswith("time not") for r in rejected)
-    tf = (time_findings(t_ns, params.gap_factor, dt=dt) if time_ok and span_ok
+    tf = (time_findings(t_ns, params.gap_factor, dt=dt) if time_increasing and span_ok
           else time_findings(np.sort(t_ns), params.gap_factor) if span_ok
           else time_findings(t_ns[:1], params.gap_factor))
     findings.update(tf)

@@ -13,6 +13,7 @@ from typing import Any
 
 from pipeline.errors import ParamsError
 from pipeline.params import block, build
+from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA, R_AIR_J_KG_K, T_AIR_K
 
 
 # dopri5: Dormand-Prince 5(4) compiled with numba, no fast-math, a fixed operation order and no
@@ -28,8 +29,8 @@ class ModelParams:
 
     name: str
     # Table 1 of the paper
-    R_J_kgK: float = 287.0
-    T_K: float = 293.0
+    R_J_kgK: float = R_AIR_J_KG_K
+    T_K: float = T_AIR_K
     Cr: float = 0.528
     Av_m2: float = 2.5e-6
     A_m2: float = 8.0e-4
@@ -38,10 +39,10 @@ class ModelParams:
     Vr_m3: float = 2.0e-3
     B_kg_s: float = 20.0
     Cf: float = 0.65
-    k: float = 1.4
+    k: float = KAPPA_AIR
     # what the paper leaves open (docs/model.md)
     supply_reference: str = "gauge"       # how Ps_pa (and scenario supply) is read: gauge|absolute
-    p_atm_pa: float = 101325.0
+    p_atm_pa: float = P_ATM_DEFAULT_PA
     stroke_m: float = 0.35
     dead_volume_a_m3: float = 1.0e-5      # chamber A volume at x = 0 (cushion + port + hose)
     dead_volume_b_m3: float = 1.0e-5      # chamber B volume at x = stroke

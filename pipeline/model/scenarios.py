@@ -12,6 +12,7 @@ from typing import Any
 
 from pipeline.errors import ParamsError
 from pipeline.params import block
+from pipeline.schema import PA_PER_BAR
 
 EXPERIMENTS = ("cyclic", "step")
 EXHAUSTS = ("atmosphere", "reservoir")
@@ -101,9 +102,9 @@ def scenario_specs(params: dict[str, Any], name: str, *,
             ps, pr0 = float(ps), float(pr0)
         except (TypeError, ValueError):
             raise ParamsError(f"simulate.scenarios.{name}: pressures must be numbers") from None
-        run_id = f"sim_{name}_ps{ps / 1e5:g}bar"
+        run_id = f"sim_{name}_ps{ps / PA_PER_BAR:g}bar"
         if entry.get("experiment") == "step" or len(presets) > 1:
-            run_id += f"_pr{pr0 / 1e5:g}bar"
+            run_id += f"_pr{pr0 / PA_PER_BAR:g}bar"
         try:
             specs.append(RunSpec(run_id=run_id, scenario=name, supply_gauge_pa=ps,
                                  reservoir_initial_gauge_pa=pr0,

@@ -37,6 +37,7 @@ from pathlib import Path
 
 from pipeline.formats.atomic import cut_name, file_sha256
 from pipeline.formats.mcap_read import MAGIC
+from pipeline.formats.sniff import special_file_kind
 
 #: MCAP footer record (opcode 0x02, 8-byte length 20, 20 bytes) followed by the closing magic
 FOOTER_LEN = 1 + 8 + 20
@@ -191,7 +192,7 @@ def _scan(folder: Path, depth: int, low: tuple[str, ...], suffixes: tuple[str, .
             others.append(DropFile(str(p), IGNORED, f"not one of {', '.join(suffixes)}"))
         elif not stat.S_ISREG(st.st_mode):
             others.append(DropFile(str(p), REJECTED, f"is not a regular file "
-                                                     f"({_kind(st.st_mode)}): left there"))
+                                                     f"({special_file_kind(st.st_mode)}): left there"))
         elif bad_name:
             others.append(DropFile(str(p), REJECTED, f"left there: {bad_name}"))
         else:
@@ -201,14 +202,6 @@ def _scan(folder: Path, depth: int, low: tuple[str, ...], suffixes: tuple[str, .
 
 def _span(seconds: float) -> str:
     return f"{seconds / 86400:.1f} days" if seconds >= 86400 else f"{seconds:.0f} s"
-
-
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device")):
-        if test(mode):
-            return name
-    return "not a plain file"
 
 
 def _fsync_dir(path: Path) -> None:

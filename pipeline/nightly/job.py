@@ -595,7 +595,10 @@ def compute_trends(tables: dict, params: dict, np_: NightlyParams) -> pd.DataFra
 
     fit_block = params.get("fit") or {}
     knee_params = build(KneeParams, dict(fit_block.get("knee", {})), "fit.knee")
-    kappa = float(fit_block.get("kappa", 1.4))
+    if "kappa" not in fit_block:     # no silent default: C_re depends on it (issue 28)
+        raise ParamsError("params.yaml fit.kappa is missing: the trends' C_re needs the heat "
+                          "capacity ratio of eq. 2")
+    kappa = float(fit_block["kappa"])
     info = run_nights(tables["inventory"], np_.raw_subdir)
     return trend_table(info, tables["steps"], tables["strokes"], np_, knee_params, kappa,
                        knee_params.seed)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import NOT_MEASURED_SOURCES
+from pipeline.schema import NOT_MEASURED_SOURCES, PA_PER_BAR
 from pipeline.nightly.params import NightlyParams
 
 TREND_COLUMNS = ("night", "source", "rig_id", "synthetic", "quantity", "unit", "condition",
@@ -40,7 +40,7 @@ def _truthy(series: pd.Series) -> pd.Series:
 
 
 def _bar(p_pa: float) -> str:
-    return "p_s=?" if not math.isfinite(p_pa) else f"p_s={p_pa / 1e5:g}bar"
+    return "p_s=?" if not math.isfinite(p_pa) else f"p_s={p_pa / PA_PER_BAR:g}bar"
 
 
 def _row(night, source, rig_id, quantity, condition, p_s, value, n_runs, *, direction="",

@@ -20,6 +20,7 @@ from pipeline.report.params import ReportParams
 from pipeline.report.pdfview import pdf_run_indices, pdf_view  # noqa: F401  (the stage imports pdf_view from here)
 from pipeline.report.summary import summary
 from pipeline.report import tables as T
+from pipeline.schema import PA_PER_BAR
 
 # body order of the tables: their numbers follow it (main body first, then the appendix)
 MAIN_TABLES = ("knee", "decision", "loso")
@@ -108,7 +109,7 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
 
 
 # unit suffixes of the stage outputs' column names -> (unit shown, scale)
-UNIT_SUFFIXES = (("_gauge_pa", "bar gauge", 1e5), ("_pa", "bar", 1e5), ("_m_s", "m/s", 1.0),
+UNIT_SUFFIXES = (("_gauge_pa", "bar gauge", PA_PER_BAR), ("_pa", "bar", PA_PER_BAR), ("_m_s", "m/s", 1.0),
                  ("_hz", "Hz", 1.0), ("_m3", "L", 1e-3), ("_kg", "g", 1e-3), ("_mm", "mm", 1.0),
                  ("_m", "mm", 1e-3), ("_s", "s", 1.0), ("_rel", "%", 0.01))
 DETAIL_LABELS = {"n_samples": "samples", "dt_jitter_s": "sampling jitter (s)",

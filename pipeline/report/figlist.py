@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.cache.memo import Memo, memo_counts, no_memo, worker_memo
+from pipeline.analysis.stepmeasure import ONE_MINUS_INV_E
 from pipeline.report import figures as F
 from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num, text
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
@@ -427,7 +428,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
             ax.axvline(t_model, color=F.OKABE_ITO["blue"], linestyle="--", linewidth=0.9,
                        label="t63 of the model")
         if is_num(x0) and is_num(x_end):
-            ax.axhline((x0 + 0.632 * (x_end - x0)) * 1e3, color="#999999", linewidth=0.6,
+            ax.axhline((x0 + ONE_MINUS_INV_E * (x_end - x0)) * 1e3, color="#999999", linewidth=0.6,
                        linestyle=":", label="63.2 % of the travel")
         ax.set_title(f"p_r0 = {num(rec['p_r0_gauge_pa']) / PA_PER_BAR:g} bar, "
                      f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",

@@ -7,6 +7,7 @@ from typing import Any
 
 from pipeline.errors import ParamsError
 from pipeline.params import block, build
+from pipeline.schema import R_AIR_J_KG_K, T_AIR_K
 
 PAGE_SIZES = ("A4", "A3", "letter", "legal")
 
@@ -44,8 +45,8 @@ class ReportParams:
     step_supply_gauge_pa: float = 5.0e5
     run_figures: bool = True
     generated_by: str = "aircap report"
-    gas_constant_j_kg_k: float = 287.0
-    temperature_k: float = 293.0
+    gas_constant_j_kg_k: float = R_AIR_J_KG_K
+    temperature_k: float = T_AIR_K
     air_balance_tolerance_rel: float = 0.15
     pdf_max_table_rows: int = 40
     pdf_max_run_sections: int = 6

@@ -8,8 +8,10 @@ import math
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis.stickslip import PAPER_THRESHOLD_M_S
 from pipeline.report.cells import frame_or, is_num, natural_key
 from pipeline.report.data import Inputs
+from pipeline.schema import meta_float, p_atm_pa as p_atm  # noqa: F401 (figlist, tables)
 
 
 def run_index(inputs: Inputs) -> pd.DataFrame:
@@ -42,18 +44,6 @@ def pick_run(inputs: Inputs, *, experiment: str, exhaust: str, sim: bool,
             if run_id in inputs.samples:
                 return run_id
     return None
-
-
-def meta_float(meta: dict, key: str, default: float = math.nan) -> float:
-    try:
-        return float(meta.get(key, default))
-    except (TypeError, ValueError):
-        return default
-
-
-def p_atm(meta: dict) -> float:
-    v = meta_float(meta, "p_atm_pa", 101325.0)
-    return v if math.isfinite(v) else 101325.0
 
 
 def run_source(inputs: Inputs, run_id: str) -> str:
@@ -125,7 +115,7 @@ def threshold_m_s(inputs: Inputs) -> float:
         v = pd.to_numeric(kr["threshold_m_s"], errors="coerce").dropna()
         if len(v):
             return float(v.iloc[0])
-    return 0.07
+    return PAPER_THRESHOLD_M_S
 
 
 

@@ -395,7 +395,7 @@ def trends_table(inputs: Inputs) -> Table:
     for rec in tr.to_dict("records"):
         label, unit, spec = TREND_QUANTITIES.get(rec.get("quantity"),
                                                  (text(rec.get("quantity")).replace("_", " "), "", ".4g"))
-        scale = 1e-5 if rec.get("quantity") == "knee_gauge_pa" else 1.0
+        scale = 1 / PA_PER_BAR if rec.get("quantity") == "knee_gauge_pa" else 1.0
 
         def numtxt(v):
             return fmt(float(v) * scale, spec) if is_num(v) else DASH

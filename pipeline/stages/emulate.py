@@ -34,7 +34,7 @@ from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
-from pipeline.schema import EXPERIMENT_SOURCES
+from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR
 from pipeline.stages.simulate import start_time
 
 FORMATS = ("mcap-block", "mcap-sample", "plc-csv")
@@ -85,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _run_id(rig_id: str, started_at: str, spec) -> str:
     stamp = started_at[:16].replace("-", "").replace(":", "")
     if spec.experiment == "step":
-        tag = f"step_ps{spec.supply_gauge_pa / 1e5:g}_pr{spec.reservoir_initial_gauge_pa / 1e5:g}"
+        tag = f"step_ps{spec.supply_gauge_pa / PA_PER_BAR:g}_pr{spec.reservoir_initial_gauge_pa / PA_PER_BAR:g}"
     else:
         tag = f"cyclic_{spec.exhaust}"
     return f"{rig_id}_{stamp}_{tag}"
