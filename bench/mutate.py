@@ -47,7 +47,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_knee.py"],
     "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_model.py", "tests/test_validate.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_report.py"],   # the air-balance table
     "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],
     "pipeline/analysis/validate/paper.py": ["tests/test_validate.py", "tests/test_reference.py"],
 }
