@@ -590,7 +590,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
     t = whatif_table(inputs({"whatif": w}))
     assert [c.text for c in t.rows[0]] == [
         "emu-01", "5", "2", "3", "0.5", "0.47 [0.46, 0.49]", "198 / 2", "2.37", "ok"]
-    assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
+    assert "emu-01: one linearization per supply; not identifiable: viscous friction B (kg/s)" in t.note
     assert whatif_table(inputs({})).absent
 
 

@@ -257,3 +257,65 @@ def short(v: Any, limit: int = 160) -> str:
     else:
         t = fmt(v) if not isinstance(v, (dict, list)) else str(v)
     return t if len(t) <= limit else t[:limit - 1] + "…"
+
+
+# human labels of model parameters (pipeline/model/params.py field names) and of the
+# calibration's derived knobs; the unit comes from the name's suffix (UNIT_SUFFIXES)
+PARAM_LABELS = {"R": "gas constant R", "T": "air temperature T", "Cr": "critical pressure ratio",
+                "Av": "valve effective area A_v", "A": "piston area A", "M": "moving mass M",
+                "Ps": "supply pressure P_s", "Vr": "reservoir volume V_r",
+                "B": "viscous friction B", "Cf": "discharge coefficient C_f",
+                "k": "heat capacity ratio κ", "hose_volume_r": "reservoir hose volume",
+                "dead_volume": "dead volume", "dead_volume_a": "dead volume, chamber A",
+                "dead_volume_b": "dead volume, chamber B",
+                "coulomb_extend": "Coulomb friction, extending",
+                "coulomb_retract": "Coulomb friction, retracting",
+                "static_extend": "breakaway friction, extending",
+                "static_retract": "breakaway friction, retracting",
+                "exhaust_asymmetry": "exhaust area asymmetry",
+                "supply_Av": "supply path area", "valve_delay": "valve delay",
+                "check_valve_cracking": "check valve cracking pressure",
+                "rod_diameter": "rod diameter", "stroke": "stroke length",
+                "polytropic": "polytropic exponent", "p_r0": "initial reservoir pressure p_r0",
+                "supply": "supply P_s"}
+UNIT_SUFFIXES = (("_J_kgK", "J/(kg K)"), ("_kg_s", "kg/s"), ("_m_s", "m/s"), ("_m3", "m³"),
+                 ("_m2", "m²"), ("_kg", "kg"), ("_pa", "Pa"), ("_bar", "bar"), ("_K", "K"),
+                 ("_n", "N"), ("_m", "m"), ("_s", "s"))
+UNITS_OF_BARE_NAMES = {"R": "J/(kg K)", "T": "K"}      # the paper's Table 1 names R and T
+
+
+def param_label(name: Any) -> str:
+    """'B_kg_s' -> 'viscous friction B (kg/s)', 'hose_volume_r_m3' -> 'reservoir hose volume
+    (m³)': a model parameter's name as a reader's label with its unit (never the code name)."""
+    raw = text(name)
+    base, unit = raw, ""
+    for suffix, u in UNIT_SUFFIXES:
+        if raw.endswith(suffix) and len(raw) > len(suffix):
+            base, unit = raw[: -len(suffix)], u
+            break
+    if base == "polytropic" and unit == "N":         # polytropic_n: an exponent, not newtons
+        unit = ""
+    unit = unit or UNITS_OF_BARE_NAMES.get(raw, "")
+    label = PARAM_LABELS.get(base, base.replace("_", " "))
+    return f"{label} ({unit})" if unit else label
+
+
+QUANTITY_LABELS = {"tau_c_s": "τ_c", "peak_v_extend_m_s": "peak speed, extend",
+                   "peak_v_retract_m_s": "peak speed, retract", "knee_gauge_pa": "knee p_r0",
+                   "c_re": "C_re", "strokes_before_stop": "full strokes before the stall",
+                   "full_strokes_before_stop": "full strokes before the stall",
+                   "x_m": "position (trace)", "v_m_s": "velocity (trace)",
+                   "p_r_pa": "reservoir pressure (trace)", "p_a_pa": "chamber A pressure (trace)",
+                   "p_b_pa": "chamber B pressure (trace)"}
+
+
+def comparison_label(label: str) -> str:
+    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'
+    (and 'pr00.5bar' -> 'p_r0 0.5 bar')."""
+    q, _, scen = label.partition(" · ")
+    q = QUANTITY_LABELS.get(q, re.sub(r"_(m_s|s|pa|bar)$", "", q).replace("_", " "))
+    scen = (scen.replace("cyclic-atmosphere", "cyclic, vented")
+            .replace("cyclic-reservoir", "cyclic, capture").replace("step-reservoir", "step"))
+    scen = re.sub(r"\s*ps([0-9.]+)bar", lambda m: f", P_s {float(m.group(1)):g} bar", scen)
+    scen = re.sub(r"\s*pr([0-9.]+)bar", lambda m: f", p_r0 {float(m.group(1)):g} bar", scen)
+    return f"{q} · {scen.strip(', ')}" if scen else q

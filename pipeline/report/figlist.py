@@ -20,7 +20,8 @@ import pandas as pd
 
 from pipeline.memo import Memo, memo_counts, no_memo, worker_memo
 from pipeline.report import figures as F
-from pipeline.report.cells import PA_PER_BAR, FigureOut, frame_or, is_num, natural_key, num, text
+from pipeline.report.cells import (PA_PER_BAR, FigureOut, comparison_label, frame_or, is_num,
+                                   natural_key, num, text)
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (events, knee_rows, meta_float, most_events_run, no_runs,
@@ -510,27 +511,6 @@ def _build_velocity(exhaust: str):
         F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
         return fig, " Events: " + ", ".join(f"{k} {len(e)}" for k, e in ev.items()) + "."
     return build
-
-
-QUANTITY_LABELS = {"tau_c_s": "τ_c", "peak_v_extend_m_s": "peak speed, extend",
-                   "peak_v_retract_m_s": "peak speed, retract", "knee_gauge_pa": "knee p_r0",
-                   "c_re": "C_re", "strokes_before_stop": "full strokes before the stall",
-                   "full_strokes_before_stop": "full strokes before the stall",
-                   "x_m": "position (trace)", "v_m_s": "velocity (trace)",
-                   "p_r_pa": "reservoir pressure (trace)", "p_a_pa": "chamber A pressure (trace)",
-                   "p_b_pa": "chamber B pressure (trace)"}
-
-
-def comparison_label(label: str) -> str:
-    """'tau_c_s · step-reservoir ps4bar pr0.5bar' -> 'τ_c · step, P_s 4 bar, p_r0 0.5 bar'
-    (and 'pr00.5bar' -> 'p_r0 0.5 bar')."""
-    q, _, scen = label.partition(" · ")
-    q = QUANTITY_LABELS.get(q, re.sub(r"_(m_s|s|pa|bar)$", "", q).replace("_", " "))
-    scen = (scen.replace("cyclic-atmosphere", "cyclic, vented")
-            .replace("cyclic-reservoir", "cyclic, capture").replace("step-reservoir", "step"))
-    scen = re.sub(r"\s*ps([0-9.]+)bar", lambda m: f", P_s {float(m.group(1)):g} bar", scen)
-    scen = re.sub(r"\s*pr([0-9.]+)bar", lambda m: f", p_r0 {float(m.group(1)):g} bar", scen)
-    return f"{q} · {scen.strip(', ')}" if scen else q
 
 
 def build_validation(inputs: Inputs, params: ReportParams, reference: dict):

@@ -17,6 +17,10 @@ TEMPLATE = "report.html.j2"
 
 
 _BREAK_AFTER = re.compile(r"(?<=[/_;,])(?=\S)")
+# symbols and units that must not be broken at their _ / | (p_r, p_r0, τ_c, P_s, |v|, m/s):
+# kept whole in a no-wrap span (a header "p_r at start" read "p_ r" in the PDF)
+_SYMBOL = re.compile(r"\|[^\s|]{1,4}\||\b[^\W\d_]{1,3}_[^\W_]{1,3}\b|"
+                     r"(?<![\w/])[^\W\d_]{1,3}/[^\W_]{1,3}(?![\w/])")
 
 
 def breakable(value) -> Markup:
@@ -31,6 +35,16 @@ def _breakable_text(raw: str) -> Markup:
     # cached: a long table repeats its run names, flags and many of its numbers
     if len(raw) < 12:
         return escape(raw)
+    out, last = [], 0
+    for m in _SYMBOL.finditer(raw):
+        out.append(_wrappable(raw[last:m.start()]))
+        out.append(Markup('<span class="nw">') + escape(m.group(0)) + Markup("</span>"))
+        last = m.end()
+    out.append(_wrappable(raw[last:]))
+    return Markup("").join(out)
+
+
+def _wrappable(raw: str) -> Markup:
     pieces = []
     for part in _BREAK_AFTER.split(raw):
         pieces.extend(_split_long(part))

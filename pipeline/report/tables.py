@@ -5,12 +5,13 @@ validation paper table, calibration and trends. Rows in numeric order (a sweep r
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pandas as pd
 
 from pipeline.analysis.airbalance import balance_check, cycle_balance
-from pipeline.report.cells import (DASH, PA_PER_BAR, Cell, Table, absent_reason, bar, cells, fmt,
+from pipeline.report.cells import (DASH, PA_PER_BAR, param_label, comparison_label, Cell, Table, absent_reason, bar, cells, fmt,
                                    fmt_column,
                                    fmt_interval, frame_or, is_num, natural_key, num, run_anchor,
                                    file_anchor,
@@ -334,7 +335,10 @@ def paper_key_text(key: str) -> str:
     parts = key.split(".")
     if len(parts) < 2:
         return key.replace("_", " ")
-    return ", ".join(p.replace("_", " ") for p in parts[:-1]) + ": " + parts[-1].replace("_", " ")
+    if parts[-2] == "table1":       # the paper's Table 1: model parameters, with their units
+        return (", ".join(p.replace("_", " ") for p in parts[:-2]) + ", Table 1: "
+                + param_label(parts[-1]))
+    return ", ".join(p.replace("_", " ") for p in parts[:-1]) + ": " + param_label(parts[-1])
 
 
 def calibration_table(inputs: Inputs) -> Table:
@@ -355,7 +359,7 @@ def calibration_table(inputs: Inputs) -> Table:
     for e in cal["estimates"]:
         if not isinstance(e, dict):
             continue
-        t.rows.append(cells([text(e.get("name")).replace("_", " "),
+        t.rows.append(cells([param_label(e.get("name")),
                              fmt_interval(e.get("value"), e.get("lo"), e.get("hi")),
                              fmt(e.get("stderr"), ".2g"), fmt(e.get("initial"), ".4g"),
                              f"[{fmt(e.get('min'), '.3g')}, {fmt(e.get('max'), '.3g')}]",
@@ -550,8 +554,33 @@ def loso_table(inputs: Inputs) -> Table:
                              f"{fmt(c.get('difference'), '+.3f')} (±{fmt(c.get('allowed'), '.2f')})",
                              vd or DASH, _verdict_counts(tc)],
                             cls={6: status_cls_verdict(vd)}))
-    t.note = text(loso.get("note")) if isinstance(loso, dict) else ""
+    t.note = ("Per rig with step sweeps at three or more supplies: the model calibrated on the "
+              "step runs of the other supplies predicts the held-out supply's τ_c of every step "
+              "run and its knee and C_re; every row is out of sample.")
     return t
+
+
+TRACE_UNITS = {"m": ("mm", 1e3, ".3g"), "m/s": ("m/s", 1.0, ".3g"), "Pa": ("bar", 1 / PA_PER_BAR, ".3g")}
+
+
+def _trace_reason(r: dict) -> str:
+    """A failing trace comparison's reason in a reader's words: the normalized RMSE against the
+    allowed value, and the largest deviation with its time and stroke (stroke -1 in
+    validation.json: before the first stroke)."""
+    unit, scale, spec = TRACE_UNITS.get(text(r.get("unit")), (text(r.get("unit")), 1.0, ".3g"))
+    stroke = r.get("stroke_at_max_dev")
+    where = ("before the first stroke" if not is_num(stroke) or num(stroke) < 0
+             else f"stroke {int(num(stroke))}")
+    dev = num(r.get("max_dev_signed"))
+    return (f"normalized RMSE {fmt(r.get('nrmse'), '.3g')} above the allowed "
+            f"{fmt(r.get('allowed'), '.3g')}; largest deviation "
+            f"{fmt(dev * scale if is_num(dev) else dev, '+' + spec)} {unit} at t = "
+            f"{fmt(r.get('t_max_dev_s'), '.2f')} s ({where})")
+
+
+def _param_list(names: str) -> str:
+    """'B_kg_s, hose_volume_r_m3' (comma or semicolon separated) -> human labels."""
+    return ", ".join(param_label(n.strip()) for n in re.split(r"[;,]", names) if n.strip())
 
 
 def whatif_table(inputs: Inputs) -> Table:
@@ -600,7 +629,7 @@ def whatif_table(inputs: Inputs) -> Table:
                      if r.get("knobs_not_identifiable")), "")
         shared = any(r.get("jacobian") == "shared" for r in rr)
         parts.append(f"{rig}: {'one linearization per supply' if shared else 'one per row'}"
-                     + (f"; not identifiable: {weak.replace('_', ' ')} (propagated linearly: "
+                     + (f"; not identifiable: {_param_list(weak)} (propagated linearly: "
                         "the interval may be too narrow)" if weak else ""))
     t.note = ("Step sweeps simulated with each rig's calibrated model (noise-free), the knee "
               "found as for the measured sweeps. Interval (95 %): the calibration's parameter "
@@ -633,10 +662,12 @@ def out_of_sample_fails_table(inputs: Inputs) -> Table:
                 continue
             value = r.get("nrmse") if group == "traces" else r.get("difference")
             t.rows.append(cells([text(r.get("calibration_rig")) or DASH,
-                                 f"{text(r.get('quantity'))} · {text(r.get('scenario'))}",
+                                 comparison_label(f"{text(r.get('quantity'))} · "
+                                                  f"{text(r.get('scenario'))}"),
                                  short(r.get("run_id"), 60),
                                  f"{fmt(value, '.3g')} ({fmt(r.get('allowed'), '.3g')})",
-                                 "fail", short(r.get("reason"), 300)],
+                                 "fail", short(_trace_reason(r) if group == "traces"
+                                               else r.get("reason"), 300)],
                                 cls={4: status_cls_verdict("fail")}))
     t.note = (f"{len(t.rows)} of {n_out} out-of-sample comparisons fail "
               f"({_verdict_counts(after.get('counts'))}). Value: normalized RMSE for traces, "
