@@ -18,7 +18,7 @@ from pipeline.errors import ParamsError
 from pipeline.params import build
 from pipeline.report import figures as F
 from pipeline.report.build import build_context
-from pipeline.report.cells import fmt, fmt_interval
+from pipeline.report.cells import PA_PER_BAR, fmt, fmt_interval, frame_or
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import ReportParams
 from pipeline.report.provenance import param_differences
@@ -665,3 +665,33 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
     rid = text(st["run_id"].iloc[0])
     assert T.strokes_table(inputs, rid).rows == [
         [type(r[0])(r[0].text)] + r[1:] for r, v in zip(want, st["run_id"]) if v == rid]
+
+
+def test_figure_items_in_data(processed, rendered):
+    """Issue 27.2: Figure 4 has one series per run and stroke direction (no extend/retract
+    sawtooth); Figure 7 counts each run's full strokes and draws the valve command; Figure 2
+    names its run and supply."""
+    from pipeline.report.figlist import full_strokes, peak_speed_series
+    from pipeline.report.selection import pair
+
+    inputs, ctx, html = rendered
+    st = pd.read_csv(processed["kinematics"] / "strokes.csv")
+    runs = [r for r in pair(inputs, "cyclic", "reservoir") if (st["run_id"] == r).any()]
+    series = peak_speed_series(inputs, st, runs)
+    assert series
+    for s in series:
+        sub = st[(st["run_id"] == s["run_id"]) & (st["direction"] == s["direction"])]
+        assert len(s["peak_v_m_s"]) == len(sub) and s["label"].endswith(s["direction"])
+    assert {(s["run_id"], s["direction"]) for s in series} == \
+        set(map(tuple, st[st["run_id"].isin(runs)][["run_id", "direction"]].drop_duplicates()
+                .to_numpy()))
+    figs = ctx["fig"]
+    ov = figs["fig-overlay"]
+    for r in runs:
+        n = full_strokes(inputs, r)
+        assert n == int(st[st["run_id"] == r]["full"].astype(bool).sum())
+        assert f": {n} full strokes" in ov.svg
+    assert "valve command" in ov.svg
+    cyc = figs["fig-cycle"]
+    assert all(r in cyc.caption for r in runs) and "P_s = " in cyc.caption
+

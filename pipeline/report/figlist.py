@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 import pandas as pd
 
@@ -172,16 +173,22 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
             ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {lab}", **st)
         k = _knee_of(inputs, src, ps, _origin(inputs, r)[1])
         if k is not None:
+            # the knees of the origins lie a few hundredths of a bar apart: horizontal lines
+            # merge, so each knee is a marker where its own trace reaches it (value in the
+            # legend) and a vertical line at that time in both panels
             kb = num(k["knee_gauge_pa"]) / PA_PER_BAR
-            ax_p.axhline(kb, color=st["color"], linestyle="-.", linewidth=0.9,
-                         label=f"knee p_r0 from the step fits, {lab}")
             y_pr = _bar(s, "p_r_pa", pa0)
             above = np.nonzero(y_pr >= kb)[0]
             if above.size:
                 tk = float(t[above[0]])
+                ax_p.plot([tk], [kb], marker=KNEE_MARKERS[len(notes) % len(KNEE_MARKERS)],
+                          color=st["color"], markersize=7, markerfacecolor="white",
+                          markeredgewidth=1.4, linestyle="none", zorder=5,
+                          label=f"knee {kb:.2f} bar reached at t = {tk:.1f} s, {lab}")
                 for ax in (ax_p, ax_v):
                     ax.axvline(tk, color=st["color"], linestyle="-.", linewidth=0.7)
-                notes.append(f"{lab} reaches its knee at t = {tk:.1f} s")
+                notes.append(f"{lab[0].upper() + lab[1:]} reaches its knee ({kb:.2f} bar) at "
+                             f"t = {tk:.1f} s")
     ps_all = {meta_float(inputs.meta[r], "supply_gauge_pa") for r in runs}
     for ps in sorted(p for p in ps_all if is_num(p)):
         ax_p.axhline(0.5 * ps / PA_PER_BAR, color=F.OKABE_ITO["grey"], linestyle=":",
@@ -192,7 +199,13 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
     for ax in (ax_p, ax_v):
         F.style_axes(ax, params.font_size_pt)
     F.legend_below(fig, [ax_p, ax_v], font_size_pt=params.font_size_pt, ncol=2)
-    return fig, (" " + "; ".join(notes) + "." if notes else "")
+    named = "; ".join(f"{r} ({_lab(inputs, r)}, P_s = "
+                      f"{meta_float(inputs.meta[r], 'supply_gauge_pa') / PA_PER_BAR:g} bar)"
+                      for r in runs)
+    return fig, (f" Runs: {named}." + (" " + "; ".join(notes) + "." if notes else ""))
+
+
+KNEE_MARKERS = ("D", "s", "^", "v", "o")
 
 
 EVENT_COLORS = {"stick-slip": F.OKABE_ITO["sky"], "stall": F.OKABE_ITO["yellow"]}
@@ -299,17 +312,7 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
     runs = [r for r in pair(inputs, "cyclic", "reservoir") if (st["run_id"] == r).any()]
     if not runs:
         raise NotAvailable(no_runs("cyclic reservoir") + " with strokes")
-    series = []
-    for r in runs:
-        sub = st[st["run_id"] == r]
-        meta = inputs.meta[r]
-        ratio = (pd.to_numeric(sub["p_r_start_pa"], errors="coerce") - p_atm(meta)) / \
-            meta_float(meta, "supply_gauge_pa")
-        src = run_source(inputs, r)
-        series.append({"label": _lab(inputs, r), "source": src, "style": _sty(inputs, r),
-                       "ratio": ratio.to_numpy(),
-                       "peak_v_m_s": sub["peak_v_m_s"].abs().to_numpy(),
-                       "stalled": sub["stalled"].astype(bool).to_numpy()})
+    series = peak_speed_series(inputs, st, runs)
     fig, axes = _fig(params, 1.1)
     ax = axes[0, 0]
     F.plot_peak_speeds(ax, series, ratio_paper=ref(reference, "experiment", "reservoir",
@@ -322,6 +325,34 @@ def build_peak_speed(inputs: Inputs, params: ReportParams, reference: dict):
                    label=f"speed starts to fall (experiment): {num(row['experiment']):.2f}")
     F.legend_below(fig, [ax], font_size_pt=params.font_size_pt, ncol=2)
     return fig
+
+
+DIRECTION_MARKERS = {"extend": "o", "retract": "^"}
+
+
+def peak_speed_series(inputs: Inputs, st: pd.DataFrame, runs: list[str]) -> list[dict]:
+    """Figure 4's series: one per run and stroke direction (extend and retract strokes have
+    their own speeds; joined in one line they drew a sawtooth), in stroke order."""
+    series = []
+    for r in runs:
+        meta = inputs.meta[r]
+        for direction in DIRECTION_MARKERS:
+            sub = st[(st["run_id"] == r) & (st["direction"] == direction)]
+            if sub.empty:
+                continue
+            sub = sub.sort_values("stroke", kind="stable")
+            ratio = (pd.to_numeric(sub["p_r_start_pa"], errors="coerce") - p_atm(meta)) / \
+                meta_float(meta, "supply_gauge_pa")
+            style = _sty(inputs, r)
+            if direction == "retract":
+                style["linestyle"] = ":"
+            series.append({"label": f"{_lab(inputs, r)}, {direction}", "run_id": r,
+                           "direction": direction, "source": run_source(inputs, r),
+                           "style": style, "marker": DIRECTION_MARKERS[direction],
+                           "ratio": ratio.to_numpy(),
+                           "peak_v_m_s": sub["peak_v_m_s"].abs().to_numpy(),
+                           "stalled": sub["stalled"].astype(bool).to_numpy()})
+    return series
 
 
 def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
@@ -340,17 +371,30 @@ def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
     for ax, (sim, g) in zip(axes[0], groups):
         for pr0, rid in g:
             s = inputs.samples[rid]
-            c = matplotlib.colors.to_hex(cmap(levels.index(pr0) / max(len(levels) - 1, 1) * 0.9))
+            i = levels.index(pr0)
+            c = matplotlib.colors.to_hex(cmap(i / max(len(levels) - 1, 1) * 0.9))
             x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
-            ax.plot(x, y, color=c, linewidth=1.0, label=f"{pr0 / PA_PER_BAR:g} bar")
+            # the responses below the knee nearly coincide: dash pattern and marker per level
+            # tell them apart where the colours are close
+            ax.plot(x, y, color=c, linewidth=1.0, linestyle=STEP_DASHES[i % len(STEP_DASHES)],
+                    marker=STEP_MARKERS[i % len(STEP_MARKERS)], markevery=(0.05 + 0.04 * i, 0.3),
+                    markersize=3.5, label=f"{pr0 / PA_PER_BAR:g} bar")
         ax.set_xlabel("time t (s)")
         ax.set_ylabel("position x (mm)" if ax is axes[0, 0] else "")
-        ax.set_title(_lab(inputs, g[0][1]), fontsize=params.font_size_pt)
+        ax.set_title(f"{_lab(inputs, g[0][1])}\nP_s = {ps / PA_PER_BAR:g} bar",
+                     fontsize=params.font_size_pt - 1)
         F.style_axes(ax, params.font_size_pt)
     F.legend_below(fig, [axes[0, -1]], font_size_pt=params.font_size_pt, ncol=5,
                    title="initial reservoir pressure p_r0 (gauge)")
-    return fig
+    panels = "; ".join(_lab(inputs, g[0][1]) for _, g in groups)
+    return fig, (f" Supply P_s = {ps / PA_PER_BAR:g} bar gauge; panels: {panels}. Up to the "
+                 "knee the responses nearly coincide (τ_c is flat there): line style and marker "
+                 "tell the levels apart.")
+
+
+STEP_DASHES = ("-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1)))
+STEP_MARKERS = ("o", "s", "^", "v", "D", "x", "+", "*")
 
 
 LAG_STOP = ("x0_m", "x_stop_m", "model_theta_s", "model_tau_s", "model_v_m_s",
@@ -389,6 +433,10 @@ def _fit_runs(inputs: Inputs, params: ReportParams) -> tuple[list[dict], str]:
 
 
 FIT_MARKERS = 250
+FIT_DATA_MARKERS = 70       # open circles spaced so that the model's line shows between them
+MODEL_TEXT = {"lag_stop": "first-order model: dead time, then the velocity lags (first order) "
+                          "toward its final speed",
+              "fopdt": "first-order model with dead time (position)"}
 
 
 def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
@@ -416,20 +464,31 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
             t_model = num(rec["theta_s"]) + num(rec["tau_s"])
         ax, axr = axes[0, j], axes[1, j]
         # markers are costly in the PDF (one SVG <use> each): at most FIT_MARKERS per series
-        a, b = F.decimate(tt, xx * 1e3, FIT_MARKERS)
-        ax.plot(a, b, ".", markersize=1.5, color=F.OKABE_ITO["grey"], label="measured position")
-        ax.plot(tt, model * 1e3, color=F.OKABE_ITO["vermillion"], linewidth=1.2,
-                label="first-order model with dead time")
+        # the model thin and below, the data on top (it hid under the fit)
+        ax.plot(tt, model * 1e3, color=F.OKABE_ITO["vermillion"], linewidth=0.9, zorder=2,
+                label=MODEL_TEXT[kind])
+        a, b = F.decimate(tt, xx * 1e3, FIT_DATA_MARKERS)
+        ax.plot(a, b, "o", markersize=2.4, markerfacecolor="none", markeredgewidth=0.6,
+                color="#222222", zorder=3, label="measured position")
+        x63 = (x0 + 0.632 * (x_end - x0)) * 1e3 if is_num(x0) and is_num(x_end) else math.nan
+        if is_num(x63):
+            ax.axhline(x63, color="#999999", linewidth=0.6, linestyle=":",
+                       label="63.2 % of the travel")
         tc = num(rec.get("tau_c_s"))
         if is_num(tc):
-            ax.axvline(tc, color=F.OKABE_ITO["green"], linestyle=":", linewidth=1.1,
-                       label="τ_c: 63.2 % crossing of the data")
+            # τ_c and t63 often lie within a few ms: τ_c a marker on the data's crossing, t63
+            # a dashed line, each with its value
+            ax.plot([tc], [x63], marker="o", markersize=6, color=F.OKABE_ITO["green"],
+                    linestyle="none", zorder=4,
+                    label="τ_c: 63.2 % crossing of the data")
         if is_num(t_model):
             ax.axvline(t_model, color=F.OKABE_ITO["blue"], linestyle="--", linewidth=0.9,
-                       label="t63 of the model")
-        if is_num(x0) and is_num(x_end):
-            ax.axhline((x0 + 0.632 * (x_end - x0)) * 1e3, color="#999999", linewidth=0.6,
-                       linestyle=":", label="63.2 % of the travel")
+                       zorder=1, label="t63 of the model")
+        ax.text(0.97, 0.06, "\n".join(x for x in (
+            f"τ_c = {tc:.3f} s" if is_num(tc) else "", f"t63 = {t_model:.3f} s"
+            if is_num(t_model) else "") if x), transform=ax.transAxes, ha="right", va="bottom",
+            fontsize=params.font_size_pt - 1.5,
+            bbox={"facecolor": "white", "edgecolor": "#bbbbbb", "linewidth": 0.5})
         ax.set_title(f"p_r0 = {num(rec['p_r0_gauge_pa']) / PA_PER_BAR:g} bar, "
                      f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",
                      fontsize=params.font_size_pt)
@@ -439,12 +498,16 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
         axr.set_xlabel("time after the valve step (s)")
         if j == 0:
             ax.set_ylabel("position x (mm)")
-            axr.set_ylabel("residual (mm)")
+            axr.set_ylabel("residual\n(mm)")
         for a_ in (ax, axr):
             F.style_axes(a_, params.font_size_pt)
+    fig.align_ylabels(list(axes[:, 0]))
     F.legend_below(fig, list(axes[0]), font_size_pt=params.font_size_pt, ncol=3)
     runs = ", ".join(r["run_id"] for r in picks)
-    return fig, f" Runs: {runs}."
+    what = (" The first-order model: after a dead time θ the piston's velocity follows a "
+            "first-order lag (time constant τ) toward a final speed, then decelerates to the "
+            "end stop (a lag in velocity, not in position)." if kind == "lag_stop" else "")
+    return fig, f" Runs: {runs}." + what
 
 
 def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
@@ -452,19 +515,59 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
     rows = [(ex, r) for ex, r in rows if r]
     if not rows:
         raise NotAvailable(no_runs("cyclic"))
-    fig, axes = _fig(params, 0.55 * len(rows) + 0.3, len(rows), 1, sharex=True)
+    fig, axes = _fig(params, 0.7 * len(rows) + 0.3, len(rows), 1, sharex=True)
+    counts = []
     for ax, (ex, runs) in zip(axes[:, 0], rows):
-        for r in runs:
+        axv = ax.twinx()        # the valve command below the positions, on its own scale
+        for j, r in enumerate(runs):
             s, src = inputs.samples[r], run_source(inputs, r)
+            n = full_strokes(inputs, r)
+            lab = (f"{_lab(inputs, r)}, exhaust to {ex}"
+                   + (f": {n} full strokes" if n is not None else ""))
+            counts.append(f"{_lab(inputs, r)}, {ex}: {n if n is not None else 'n/a'}")
+            st = _sty(inputs, r)
             x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
-            ax.plot(x, y, linewidth=1.0, label=_lab(inputs, r), **_sty(inputs, r))
+            ax.plot(x, y, linewidth=1.0, label=lab, **st)
+            if "valve" in s.columns:
+                t_v, u = _edges(s["t_s"].to_numpy(), s["valve"].to_numpy(dtype=float))
+                axv.plot(t_v, u - 0.06 * j, color=st["color"], linewidth=0.7,
+                         linestyle=st["linestyle"], drawstyle="steps-post",
+                         label=f"valve command, {_lab(inputs, r)}")
+        axv.set_ylim(-0.2, 4.0)
+        axv.set_yticks([0, 1], ["retract", "extend"])
+        axv.tick_params(labelsize=params.font_size_pt - 2)
+        axv.set_ylabel("valve command", fontsize=params.font_size_pt - 1)
         ax.set_ylabel("position x (mm)")
         ax.set_title(f"exhaust to {ex}", fontsize=params.font_size_pt, loc="left")
         F.style_axes(ax, params.font_size_pt)
+        lo, hi = ax.get_ylim()
+        ticks = [y for y in matplotlib.ticker.MaxNLocator(4).tick_values(lo, hi)
+                 if lo <= y <= hi]
+        ax.set_ylim(lo - 0.45 * (hi - lo), hi)     # room below for the valve trace
+        ax.set_yticks(ticks)
     axes[-1, 0].set_xlabel("time t (s)")
     F.legend_below(fig, list(axes[:, 0]), font_size_pt=params.font_size_pt)
-    return fig
+    return fig, " Full strokes (kinematics strokes.csv): " + "; ".join(counts) + "."
+
+
+def full_strokes(inputs: Inputs, run_id: str) -> int | None:
+    """The run's full strokes (kinematics strokes.csv, column full); None without strokes."""
+    st = frame_or(inputs.strokes)
+    if st is None or "full" not in st.columns:
+        return None
+    sub = st[st["run_id"] == run_id]
+    return int(sub["full"].astype(bool).sum()) if len(sub) else None
+
+
+def _edges(t: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A step signal reduced to its switching points (and the last sample): drawn with
+    drawstyle steps-post it is the same line with a few points instead of every sample."""
+    if t.size == 0:
+        return t, u
+    keep = np.r_[True, np.diff(u) != 0]
+    keep[-1] = True
+    return t[keep], u[keep]
 
 
 def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
@@ -555,15 +658,16 @@ FIGURES: list[FigureSpec] = [
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
                "(cf. the paper's Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "
-               "(dash-dotted, from the step fits) the strokes keep their speed, beyond it they "
-               "slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
+               "(from the step fits; open markers: where each run reaches it, dash-dotted: that "
+               "time) the strokes keep their speed, beyond it they slow and the piston stalls. Dotted: the paper's limit 0.5 P_s.", build_cycle),
     FigureSpec("fig-stickslip", "The stick-slip run: velocity and reservoir pressure, and a zoom on the events (cf. the paper's "
                "Fig. 12)",
                "Grey band: |v| below the stick-slip threshold; shaded spans: stick-slip "
                "events (numbered) and stalls found by aircap kinematics.", build_stickslip),
     FigureSpec("fig-peak-speed", "Peak speed per stroke against p_r/P_s",
                "Does the cylinder keep its speed while capturing? Each marker is one stroke of "
-               "a cyclic capture run; crosses mark stalled strokes. Dotted: the paper's limit; "
+               "a cyclic capture run, one line per direction (circles extend, triangles "
+               "retract, dotted); crosses mark stalled strokes. Dotted: the paper's limit; "
                "dash-dotted: where our experiment's speed starts to fall (validation).",
                build_peak_speed),
     FigureSpec("fig-steps", "Position step responses against p_r0 (cf. the paper's Fig. 13)",
@@ -576,7 +680,8 @@ FIGURES: list[FigureSpec] = [
                build_fit),
     FigureSpec("fig-overlay", "Simulation against experiment: piston position in the cyclic "
                "runs (cf. the paper's Figs. 2, 3, 9, 11)",
-               "Simulation dashed, each rig in its own colour and line style. With the exhaust to the atmosphere the "
+               "Simulation dashed, each rig in its own colour and line style; below the "
+               "positions the valve command (right axis). With the exhaust to the atmosphere the "
                "piston keeps cycling; with capture it stops after a few strokes.",
                build_overlay),
     FigureSpec("fig-validation", "Validation residuals: experiment against the model",

@@ -286,7 +286,8 @@ def plot_peak_speeds(ax, series: list[dict], *, ratio_paper: float | None,
         r = np.asarray(s["ratio"], dtype=float)
         v = np.asarray(s["peak_v_m_s"], dtype=float)
         stalled = np.asarray(s["stalled"], dtype=bool)
-        ax.plot(r, v, marker="o", markersize=4, linewidth=0.8, label=s["label"], **st)
+        ax.plot(r, v, marker=s.get("marker", "o"), markersize=4, linewidth=0.8,
+                label=s["label"], **st)
         if stalled.any():
             ax.plot(r[stalled], v[stalled], "x", color="black", markersize=6,
                     label="stalled stroke" if s is series[0] or not ax.get_legend() else None)
