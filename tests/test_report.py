@@ -695,3 +695,38 @@ def test_figure_items_in_data(processed, rendered):
     cyc = figs["fig-cycle"]
     assert all(r in cyc.caption for r in runs) and "P_s = " in cyc.caption
 
+
+def test_figure1_line_is_the_curve_the_knee_is_read_from(rendered, monkeypatch):
+    """Issue 27.3: Figure 1's line is the fit's monotone curve (kneecurve.py), so it meets the
+    threshold tau_c exactly at the knee and passes through the levels' isotonic values (the
+    flat-then-straight guide passed above the points at 2.5 and 3 bar)."""
+    from pipeline.report import figlist
+    from pipeline.report import figures as F
+
+    inputs, ctx, html = rendered
+    drawn = []
+    real = F.plot_tau_facet
+    monkeypatch.setattr(F, "plot_tau_facet",
+                        lambda ax, series, **kw: (drawn.extend(series), real(ax, series, **kw)))
+    figlist.build_tau(inputs, RP, _reference())
+    knee = frame_or(inputs.knee)
+    checked = 0
+    for s in drawn:
+        if s.get("hinge_tau_s") is None:
+            continue
+        p_bar, curve = np.asarray(s["hinge_p_bar"]), np.asarray(s["hinge_tau_s"])
+        row = knee[(knee["status"] == "ok") &
+                   np.isclose(knee["knee_gauge_pa"] / PA_PER_BAR, s["knee_bar"])].iloc[0]
+        at_knee = np.interp(s["knee_bar"], p_bar[np.isfinite(curve)], curve[np.isfinite(curve)])
+        assert at_knee == pytest.approx(row["tau_threshold_s"], rel=2e-3)
+        # never falls (monotone) and passes through the levels (the mean τ_c of the measured
+        # runs at each p_r0 where the levels rise: there the isotonic fit is the level)
+        c = curve[np.isfinite(curve)]
+        assert np.all(np.diff(c) >= -1e-12)
+        p_lv = np.unique(s["p_r0_bar"][s["used"] & ~s["censored"]])
+        lv = np.array([np.mean(s["tau_c_s"][(s["p_r0_bar"] == q) & s["used"]]) for q in p_lv])
+        rising = np.r_[np.diff(lv) > 0, True] & np.r_[True, np.diff(lv) > 0]
+        on = np.interp(p_lv, p_bar[np.isfinite(curve)], c)
+        assert np.allclose(on[rising], lv[rising], rtol=0.02), (s["label"], on, lv)
+        checked += 1
+    assert checked >= 1

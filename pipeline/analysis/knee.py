@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee
+from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee, monotone_curve
 from pipeline.analysis.rounding import format_interval
 from pipeline.errors import AnalysisError, ParamsError
 
@@ -552,6 +552,37 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = 1.4):
         rows.append(row)
     return (pd.DataFrame(rows, columns=list(KNEE_COLUMNS)),
             pd.DataFrame(srows, columns=list(SLOWDOWN_COLUMNS)))
+
+
+def knee_curve(group, grid_pa) -> np.ndarray:
+    """tau_c (s) at `grid_pa` (gauge Pa) of the curve the knee is read from: one (source, rig,
+    supply) group of a steps table, its runs that enter the knee (knee_role measured or
+    censored, a censored run at its lower bound) aggregated into levels at their measured
+    p_r0 (as knee_tables does), the weighted isotonic fit through them and the monotone cubic
+    between them (kneecurve.monotone_curve). NaN outside the levels; all NaN with fewer than
+    two levels. For drawing the curve beside the knee it gives."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    g = group.copy()
+    g["_role"] = _roles(g)
+    use = g[g["_role"].isin(["measured", "censored"])]
+    grid = np.asarray(grid_pa, float)
+    out = np.full(grid.shape, math.nan)
+    if len(use) == 0:
+        return out
+    cen = (use["_role"] == "censored").to_numpy()
+    lower = (use["tau_c_lower_bound_s"].to_numpy(float) if "tau_c_lower_bound_s" in use.columns
+             else np.full(len(use), math.nan))
+    tau = np.where(cen, lower, use["tau_c_s"].to_numpy(float))
+    lv = levels_of(use["p_r0_gauge_pa"].to_numpy(float), tau,
+                   use["se_tau_c_s"].to_numpy(float), cen)
+    if lv.p_pa.size < 2:
+        return out
+    p_meas, _ = _level_abscissae(use, lv)
+    y, d = monotone_curve(p_meas, lv.value_s, lv.se_s)
+    inside = (grid >= p_meas[0]) & (grid <= p_meas[-1])
+    out[inside] = CubicHermiteSpline(p_meas, y, d)(grid[inside])
+    return out
 
 
 def deterministic_knee(levels: "Levels", p_s_gauge_pa: float, params: KneeParams) -> float:

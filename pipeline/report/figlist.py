@@ -98,7 +98,7 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
     steps = steps[steps["p_s_gauge_pa"].notna() & steps["tau_c_plot_s"].notna()]
     if steps.empty:
         raise NotAvailable("steps.csv has no fitted step run")
-    from pipeline.analysis.knee import hinge
+    from pipeline.analysis.knee import knee_curve
 
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
@@ -124,13 +124,13 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
                  "censored": cens, "hinge_tau_s": None, "knee_bar": math.nan}
             k = _knee_of(inputs, src, ps, rig)
             if k is not None and is_num(num(k.get("knee_gauge_pa"))):
-                p = np.linspace(0, g["p_r0_gauge_pa"].max(), 200)
+                # the curve the knee is read from (the fit's monotone curve through the
+                # levels), not a flat-then-straight guide
+                p = np.linspace(0, g["p_r0_gauge_pa"].max(), 300)
                 s.update(knee_bar=num(k["knee_gauge_pa"]) / PA_PER_BAR,
                          knee_lo_bar=num(k.get("knee_lo_gauge_pa")) / PA_PER_BAR,
                          knee_hi_bar=num(k.get("knee_hi_gauge_pa")) / PA_PER_BAR,
-                         hinge_p_bar=p / PA_PER_BAR,
-                         hinge_tau_s=hinge(p, num(k["knee_gauge_pa"]), num(k["tau_at_knee_s"]),
-                                           num(k["slope_below_s_pa"]), num(k["slope_above_s_pa"])))
+                         hinge_p_bar=p / PA_PER_BAR, hinge_tau_s=knee_curve(g, p))
             series.append(s)
         F.plot_tau_facet(ax, series, font_size_pt=params.font_size_pt,
                          title=f"supply P_s = {ps / PA_PER_BAR:g} bar", paper_ratio=ratio,
@@ -653,8 +653,9 @@ FIGURES: list[FigureSpec] = [
     FigureSpec("fig-tau", "Time constant τ_c against the initial reservoir pressure p_r0 "
                "(cf. the paper's Fig. 14)",
                "τ_c stays flat while the reservoir is low and rises beyond the knee, where "
-               "capture should stop (shaded band: the knee's 95 % interval on the p_r0 axis; lines: a guide "
-               "through the knee, not a fit). One panel per supply pressure.", build_tau),
+               "capture should stop (shaded band: the knee's 95 % interval on the p_r0 axis; lines: the "
+               "monotone curve through the levels that the knee is read from). "
+               "One panel per supply pressure.", build_tau),
     FigureSpec("fig-cycle", "Reservoir pressure and velocity over the cyclic capture run "
                "(cf. the paper's Figs. 5, 6)",
                "The reservoir rises stroke by stroke; while it stays below the knee "

@@ -213,7 +213,7 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
                     linestyle="none", label=f"{s['label']}: censored (lower bound)")
         if s.get("hinge_tau_s") is not None:
             ax.plot(s["hinge_p_bar"], s["hinge_tau_s"], color=c, linewidth=1.1,
-                    linestyle=st["linestyle"], label=f"{s['label']}: line through the knee")
+                    linestyle=st["linestyle"], label=f"{s['label']}: the curve the knee is read from")
         if np.isfinite(s.get("knee_bar", np.nan)):
             klo, khi = s["knee_lo_bar"], s["knee_hi_bar"]
             if np.isfinite(klo) and np.isfinite(khi) and khi > klo:
@@ -265,7 +265,7 @@ def tau_legend(fig, sources: list, *, paper_ratio: float | None,
         lab.append("censored (τ_c above; lower bound)")
     h += [Line2D([], [], color=k, linewidth=1.1),
           Patch(facecolor=k, alpha=0.22, linewidth=0)]
-    lab += ["line through the knee", "knee (dotted), 95 % band"]
+    lab += ["monotone curve (the knee's)", "knee (dotted), 95 % band"]
     if paper_ratio is not None:
         h.append(Line2D([], [], color=OKABE_ITO["grey"], linestyle=":", linewidth=0.9))
         lab.append(f"paper: knee at {paper_ratio:g} P_s")
