@@ -443,7 +443,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
     from pipeline.analysis import stepfit
 
     picks, kind = _fit_runs(inputs, params)
-    fig, axes = _fig(params, 1.25, 2, len(picks), sharex="col", height_ratios=[2, 1])
+    fig, axes = _fig(params, 1.05, 2, len(picks), sharex="col", height_ratios=[2, 1])
     for j, rec in enumerate(picks):
         s = inputs.samples[rec["run_id"]]
         t, x = s["t_s"].to_numpy(), s["x_m"].to_numpy()
@@ -515,7 +515,7 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
     rows = [(ex, r) for ex, r in rows if r]
     if not rows:
         raise NotAvailable(no_runs("cyclic"))
-    fig, axes = _fig(params, 0.7 * len(rows) + 0.3, len(rows), 1, sharex=True)
+    fig, axes = _fig(params, 0.55 * len(rows) + 0.3, len(rows), 1, sharex=True)
     counts = []
     for ax, (ex, runs) in zip(axes[:, 0], rows):
         axv = ax.twinx()        # the valve command below the positions, on its own scale
