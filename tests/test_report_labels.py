@@ -1,6 +1,6 @@
 """Labels of the report (issue 27.4): human labels with units, symbols kept whole in the PDF."""
 from pipeline.report.cells import param_label
-from pipeline.report.render import breakable
+from pipeline.report.render import breakable, header
 from pipeline.report.tables import _trace_reason, loso_table, paper_key_text
 
 
@@ -12,8 +12,8 @@ def test_parameter_names_become_labels_with_units():
     assert paper_key_text("experiment.reservoir.reservoir_volume_m3").endswith("volume (m³)")
 
 
-def test_symbols_and_units_are_not_broken():
-    html = str(breakable("peak |v| (m/s), p_r at start (bar)"))
+def test_symbols_and_units_in_headers_are_not_broken():
+    html = str(header("peak |v| (m/s), p_r at start (bar)"))
     assert '<span class="nw">|v|</span>' in html
     assert '<span class="nw">m/s</span>' in html
     assert '<span class="nw">p_r</span>' in html
@@ -37,3 +37,15 @@ def test_loso_note_has_no_code_names():
         "folds": [fold], "note": "per rig with step sweeps at >= 3 supplies: (validate.loso)"}})
     note = loso_table(inputs).note
     assert ">=" not in note and "validate." not in note and "three or more" in note
+
+
+def test_stage_notes_and_variants_in_words():
+    from pipeline.report.cells import plain_names
+    from pipeline.report.summary import variant_text
+
+    assert plain_names("peak_v_extend_m_s (the faster direction)") == \
+        "peak speed, extend (the faster direction)"
+    assert variant_text("calibrated(paper-figures)") == \
+        "calibrated, starting from the parameter set paper-figures"
+    assert paper_key_text("experiment.atmosphere.peak_speed_m_s.one_direction") == \
+        "experiment, atmosphere, peak speed (m/s): one direction"

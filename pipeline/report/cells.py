@@ -319,3 +319,13 @@ def comparison_label(label: str) -> str:
     scen = re.sub(r"\s*ps([0-9.]+)bar", lambda m: f", P_s {float(m.group(1)):g} bar", scen)
     scen = re.sub(r"\s*pr([0-9.]+)bar", lambda m: f", p_r0 {float(m.group(1)):g} bar", scen)
     return f"{q} · {scen.strip(', ')}" if scen else q
+
+
+def plain_names(note) -> str:
+    """A stage's note with the quantity code names it quotes (QUANTITY_LABELS, e.g.
+    peak_v_extend_m_s) in words."""
+    out = text(note)
+    for code, label in QUANTITY_LABELS.items():
+        if "_" in code:
+            out = re.sub(rf"\b{re.escape(code)}\b", label, out)
+    return out

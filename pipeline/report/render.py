@@ -30,11 +30,22 @@ def breakable(value) -> Markup:
     return _breakable_text(str(value))
 
 
+def header(value) -> Markup:
+    """`breakable` for a table header, with its symbols and units (p_r, τ_c, |v|, m/s) kept
+    whole in a no-wrap span: narrow header cells broke them ("p_ r", "peak | v| (m/ s)")."""
+    return _header_text(str(value))
+
+
 @functools.lru_cache(maxsize=65536)
 def _breakable_text(raw: str) -> Markup:
     # cached: a long table repeats its run names, flags and many of its numbers
     if len(raw) < 12:
         return escape(raw)
+    return _wrappable(raw)
+
+
+@functools.lru_cache(maxsize=4096)
+def _header_text(raw: str) -> Markup:
     out, last = [], 0
     for m in _SYMBOL.finditer(raw):
         out.append(_wrappable(raw[last:m.start()]))
@@ -86,6 +97,7 @@ def environment() -> jinja2.Environment:
                               autoescape=True, undefined=jinja2.StrictUndefined,
                               trim_blocks=False, lstrip_blocks=False, keep_trailing_newline=True)
     env.filters["breakable"] = breakable
+    env.filters["header"] = header
     env.filters["rows_html"] = rows_html
     return env
 

@@ -9,6 +9,7 @@ nearest value (and in per cent of it).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -398,7 +399,8 @@ def validation_summary(inputs: Inputs) -> dict:
     failing = []
     if isinstance(comp, dict) and isinstance(comp.get("after"), dict):
         c = comp["after"].get("counts") or {}
-        groups.append(("experiment against the model " + text(v.get("model_variant_after")), c))
+        groups.append(("experiment against the model " + variant_text(v.get("model_variant_after")),
+                           c))
         failing = failing_comparisons(comp["after"])
     paper = v.get("paper")
     if isinstance(paper, dict) and isinstance(paper.get("counts_after"), dict):
@@ -533,3 +535,10 @@ def summary(inputs: Inputs, reference: dict, air_checks: list[dict]) -> dict:
             "abstract": abstract(first, inputs), "counts": counts(inputs),
             "paper_summary": paper_summary(inputs),
             "validation": validation_summary(inputs), "air_checks": air_checks}
+
+
+def variant_text(variant) -> str:
+    """validation.json's model variant in words: 'calibrated(paper-figures)' -> 'calibrated,
+    starting from the parameter set paper-figures'."""
+    m = re.fullmatch(r"\s*calibrated\((.+)\)\s*", text(variant))
+    return f"calibrated, starting from the parameter set {m.group(1)}" if m else text(variant)

@@ -11,14 +11,14 @@ import numpy as np
 import pandas as pd
 
 from pipeline.analysis.airbalance import balance_check, cycle_balance
-from pipeline.report.cells import (DASH, PA_PER_BAR, param_label, comparison_label, Cell, Table, absent_reason, bar, cells, fmt,
+from pipeline.report.cells import (DASH, PA_PER_BAR, param_label, plain_names, comparison_label, Cell, Table, absent_reason, bar, cells, fmt,
                                    fmt_column,
                                    fmt_interval, frame_or, is_num, natural_key, num, run_anchor,
                                    file_anchor,
                                    short, source_cls, source_text, status_cls,
                                    status_cls_verdict, text)
 from pipeline.report.data import Absent, Inputs, step_table
-from pipeline.report.summary import stop_value_text
+from pipeline.report.summary import stop_value_text, variant_text
 from pipeline.report.params import ReportParams
 from pipeline.report.selection import (knee_rows, meta_float, p_atm, run_index, run_source,
                                     threshold_m_s, validation_checks, check_name, check_passed,
@@ -280,7 +280,8 @@ def validation_table(inputs: Inputs) -> Table:
     rows = paper.get("rows", paper.get("after")) if paper else None
     if isinstance(rows, list) and rows:
         t.note = (f"From validation.json (paper.after): simulation model "
-                  f"{v.get('model_variant_after', '')}. Experiment values of source=emulated "
+                  f"{variant_text(v.get('model_variant_after', ''))}. Experiment values of "
+                  "source=emulated "
                   "runs are SYNTHETIC.")
         t.note += (" A claim of the paper's simulation counts its simulation verdict, one of "
                    "its experiment its experiment verdict (validation.json paper_summary); a "
@@ -307,7 +308,7 @@ def validation_table(inputs: Inputs) -> Table:
             t.rows.append(cells([paper_key_text(key), short(r.get("paper"), 60),
                                  short(r.get("simulation"), 60), shown["simulation"],
                                  short(r.get("experiment"), 60), shown["experiment"],
-                                 short(r.get("allowed")), short(r.get("note"))],
+                                 short(r.get("allowed")), short(plain_names(r.get("note")))],
                                 cls={3: status_cls_verdict(shown["simulation"]),
                                      5: status_cls_verdict(shown["experiment"])}))
         return t
@@ -338,7 +339,7 @@ def paper_key_text(key: str) -> str:
     if parts[-2] == "table1":       # the paper's Table 1: model parameters, with their units
         return (", ".join(p.replace("_", " ") for p in parts[:-2]) + ", Table 1: "
                 + param_label(parts[-1]))
-    return ", ".join(p.replace("_", " ") for p in parts[:-1]) + ": " + param_label(parts[-1])
+    return ", ".join(param_label(p) for p in parts[:-1]) + ": " + param_label(parts[-1])
 
 
 def calibration_table(inputs: Inputs) -> Table:
