@@ -18,7 +18,7 @@ from pipeline.errors import ParamsError
 from pipeline.params import build
 from pipeline.report import figures as F
 from pipeline.report.build import build_context
-from pipeline.report.cells import fmt, fmt_interval
+from pipeline.report.cells import PA_PER_BAR, fmt, fmt_interval, frame_or
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import ReportParams
 from pipeline.report.provenance import param_differences
@@ -590,7 +590,7 @@ def test_decision_and_leave_one_supply_out_tables_show_validation_json():
     t = whatif_table(inputs({"whatif": w}))
     assert [c.text for c in t.rows[0]] == [
         "emu-01", "5", "2", "3", "0.5", "0.47 [0.46, 0.49]", "198 / 2", "2.37", "ok"]
-    assert "emu-01: one linearization per supply; not identifiable: B kg s" in t.note
+    assert "emu-01: one linearization per supply; not identifiable: viscous friction B (kg/s)" in t.note
     assert whatif_table(inputs({})).absent
 
 
@@ -665,3 +665,68 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
     rid = text(st["run_id"].iloc[0])
     assert T.strokes_table(inputs, rid).rows == [
         [type(r[0])(r[0].text)] + r[1:] for r, v in zip(want, st["run_id"]) if v == rid]
+
+
+def test_figure_items_in_data(processed, rendered):
+    """Issue 27.2: Figure 4 has one series per run and stroke direction (no extend/retract
+    sawtooth); Figure 7 counts each run's full strokes and draws the valve command; Figure 2
+    names its run and supply."""
+    from pipeline.report.figlist import full_strokes, peak_speed_series
+    from pipeline.report.selection import pair
+
+    inputs, ctx, html = rendered
+    st = pd.read_csv(processed["kinematics"] / "strokes.csv")
+    runs = [r for r in pair(inputs, "cyclic", "reservoir") if (st["run_id"] == r).any()]
+    series = peak_speed_series(inputs, st, runs)
+    assert series
+    for s in series:
+        sub = st[(st["run_id"] == s["run_id"]) & (st["direction"] == s["direction"])]
+        assert len(s["peak_v_m_s"]) == len(sub) and s["label"].endswith(s["direction"])
+    assert {(s["run_id"], s["direction"]) for s in series} == \
+        set(map(tuple, st[st["run_id"].isin(runs)][["run_id", "direction"]].drop_duplicates()
+                .to_numpy()))
+    figs = ctx["fig"]
+    ov = figs["fig-overlay"]
+    for r in runs:
+        n = full_strokes(inputs, r)
+        assert n == int(st[st["run_id"] == r]["full"].astype(bool).sum())
+        assert f": {n} full strokes" in ov.svg
+    assert "valve command" in ov.svg
+    cyc = figs["fig-cycle"]
+    assert all(r in cyc.caption for r in runs) and "P_s = " in cyc.caption
+
+
+def test_figure1_line_is_the_curve_the_knee_is_read_from(rendered, monkeypatch):
+    """Issue 27.3: Figure 1's line is the fit's monotone curve (kneecurve.py), so it meets the
+    threshold tau_c exactly at the knee and passes through the levels' isotonic values (the
+    flat-then-straight guide passed above the points at 2.5 and 3 bar)."""
+    from pipeline.report import figlist
+    from pipeline.report import figures as F
+
+    inputs, ctx, html = rendered
+    drawn = []
+    real = F.plot_tau_facet
+    monkeypatch.setattr(F, "plot_tau_facet",
+                        lambda ax, series, **kw: (drawn.extend(series), real(ax, series, **kw)))
+    figlist.build_tau(inputs, RP, _reference())
+    knee = frame_or(inputs.knee)
+    checked = 0
+    for s in drawn:
+        if s.get("hinge_tau_s") is None:
+            continue
+        p_bar, curve = np.asarray(s["hinge_p_bar"]), np.asarray(s["hinge_tau_s"])
+        row = knee[(knee["status"] == "ok") &
+                   np.isclose(knee["knee_gauge_pa"] / PA_PER_BAR, s["knee_bar"])].iloc[0]
+        at_knee = np.interp(s["knee_bar"], p_bar[np.isfinite(curve)], curve[np.isfinite(curve)])
+        assert at_knee == pytest.approx(row["tau_threshold_s"], rel=2e-3)
+        # never falls (monotone) and passes through the levels (the mean τ_c of the measured
+        # runs at each p_r0 where the levels rise: there the isotonic fit is the level)
+        c = curve[np.isfinite(curve)]
+        assert np.all(np.diff(c) >= -1e-12)
+        p_lv = np.unique(s["p_r0_bar"][s["used"] & ~s["censored"]])
+        lv = np.array([np.mean(s["tau_c_s"][(s["p_r0_bar"] == q) & s["used"]]) for q in p_lv])
+        rising = np.r_[np.diff(lv) > 0, True] & np.r_[True, np.diff(lv) > 0]
+        on = np.interp(p_lv, p_bar[np.isfinite(curve)], c)
+        assert np.allclose(on[rising], lv[rising], rtol=0.02), (s["label"], on, lv)
+        checked += 1
+    assert checked >= 1
