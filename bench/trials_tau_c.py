@@ -8,7 +8,7 @@ Per rig family (steptrials.FAMILIES), rate (200 / 500 Hz) and condition:
 levels p_r0 = 0 / 2 / 3 bar at 5 bar supply (flat, knee, above), 0.2 mm rms, 1/6000. Prints
 coverage with its Clopper-Pearson 95 % interval, the mean error and the median half-width.
 
-    nice -n 10 .venv/bin/python bench/trials_tau_c.py [--trials 40]
+    nice -n 10 .venv/bin/python bench/trials_tau_c.py [--trials 40] [--conditions locked-ar0.6]
 """
 from __future__ import annotations
 
@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--families", nargs="+", default=["emulated", "emulated-3ms-dv50-vr1.6",
                                                       "emulated-structural"])
     ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 500.0])
+    ap.add_argument("--conditions", nargs="+", default=[c[0] for c in CONDITIONS],
+                    help="conditions to run (default all)")
     ap.add_argument("--old", action="store_true",
                     help="the old interval: step_phase on_sample for every condition")
     args = ap.parse_args()
@@ -43,7 +45,7 @@ def main() -> int:
     t0 = time.perf_counter()
     for name, pset, over in (f for f in st.FAMILIES if f[0] in args.families):
         for fs in args.rates:
-            for cond, rand, phi, phase in CONDITIONS:
+            for cond, rand, phi, phase in (c for c in CONDITIONS if c[0] in args.conditions):
                 hits = n = 0
                 err, half = [], []
                 for j, p_r0 in enumerate((0.0, 2e5, 3e5)):

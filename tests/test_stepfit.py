@@ -269,3 +269,49 @@ def test_step_phase_from_metadata_and_params_checked():
     a = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True)
     b = sf.fit_step(t, x, 0.5, PARAMS, stroke_m=0.35, deterministic=True, step_phase="unknown")
     assert b.tau_c_s - a.tau_c_s == pytest.approx(0.001, abs=1e-9)
+
+
+def _ar1(rng, n, phi):
+    w = rng.normal(size=n + 100)
+    e = np.empty_like(w)
+    e[0] = w[0]
+    for i in range(1, w.size):
+        e[i] = phi * e[i - 1] + math.sqrt(1.0 - phi ** 2) * w[i]
+    return e[100:]
+
+
+def test_ar1_interval_of_a_cubic_window_is_calibrated():
+    """A 60-sample cubic crossing window (200 Hz) with AR(1) noise phi = 0.6: the cubic absorbs
+    the slow part of the noise, so the residuals' raw lag-1 correlation (~0.45) and variance
+    understate it. phi from the projection-aware moment estimate (~0.58) and the variance from
+    E[RSS] = sigma^2 tr((I - H) R) give draws whose sd matches the crossing's real scatter
+    (checked: the raw phi or the n - p variance make the ratio fail)."""
+    rng = np.random.default_rng(5)
+    n = 60
+    t = np.arange(n) * 0.005
+    u = t - t.mean()
+    x_true = 0.1 + 0.4 * u + 2.0 * u ** 2
+    vander = np.vander(u, 4)
+    phis, err, sds = [], [], []
+    for k in range(150):
+        y = x_true + 2e-4 * _ar1(rng, n, 0.6)
+        coef, *_ = np.linalg.lstsq(vander, y, rcond=None)
+        phis.append(sm.ar1_phi((y - vander @ coef, vander)))
+        cr = sm.local_crossing(t, y, 0.1, 0.05, 3, 8)
+        err.append(cr.t_s - t.mean())
+        d = sm.crossing_draws(t, y, cr, np.full(800, 0.1), 3, np.random.default_rng(k))
+        sds.append(np.nanstd(d))
+    assert np.mean(phis) == pytest.approx(0.6, abs=0.04)
+    assert 0.93 <= np.std(err) / np.median(sds) <= 1.12
+
+
+def test_ar1_phi_leaves_out_a_clipped_segment():
+    """The rest samples of a potentiometer at 0 are clipped (half of them read 0): their lag-1
+    correlation is the clipping's; the estimate uses the other segments, and all segments only
+    when every one is clipped."""
+    rng = np.random.default_rng(3)
+    clipped = np.maximum(rng.normal(size=60), 0.0)
+    noise = _ar1(rng, 300, 0.6)
+    assert sm.ar1_phi(clipped, noise) == pytest.approx(sm.ar1_phi(noise), abs=1e-9)
+    # every segment clipped: they are used after all (phi biased low, but not 0)
+    assert sm.ar1_phi(np.maximum(_ar1(rng, 200, 0.6), 0.0)) > 0.2

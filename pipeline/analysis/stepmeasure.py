@@ -157,17 +157,23 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     vander = np.vander(s, degree + 1)                     # highest power first, like polyfit
     coef, *_ = np.linalg.lstsq(vander, xx, rcond=None)
     resid = xx - vander @ coef
-    s2 = float(resid @ resid) / max(s.size - degree - 1, 1)
+    rss = float(resid @ resid)
+    s2 = rss / max(s.size - degree - 1, 1)
     b = levels.size
     gram_inv = np.linalg.inv(vander.T @ vander)
     # coloured noise: AR(1) with the residuals' lag-1 autocorrelation (white: phi 0); the
     # coefficients' covariance is then the sandwich G V' R V G, R_ij = phi^|i - j|
-    phi = ar1_phi(resid, *noise_segments)
+    phi = ar1_phi((resid, vander), *noise_segments)
     cov = s2 * gram_inv
     if phi > 0:
         idx = np.arange(s.size)
         corr = phi ** np.abs(idx[:, None] - idx[None, :])
-        cov = s2 * gram_inv @ (vander.T @ corr @ vander) @ gram_inv
+        meat = vander.T @ corr @ vander
+        # the polynomial absorbs the slow part of correlated noise, so the residuals
+        # understate its variance: E[RSS] = sigma^2 tr((I - H) R) = sigma^2 (n - tr(G V'RV)),
+        # not sigma^2 (n - p) (issue 25: ~10 % narrow intervals at 200 Hz, phi 0.6)
+        s2 = rss / max(ar1_resid_dof(gram_inv, meat, s.size), 1.0)
+        cov = s2 * gram_inv @ meat @ gram_inv
     try:
         chol = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
@@ -200,27 +206,103 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     return t0 + out
 
 
-def ar1_phi(*segments: np.ndarray) -> float:
-    """Lag-1 autocorrelation of the noise, pooled over residual segments (each centred; e.g.
-    the rest samples, the settled samples and the crossing window's residuals), corrected for
-    its small-sample bias (Kendall: E[r1] ~ phi - (1 + 3 phi) / n) and clipped to [0, 0.95]:
-    about 0 for white noise (its sampling error then widens intervals slightly), phi for AR(1)
-    noise."""
-    num = den = 0.0
-    n = 0
+def ar1_resid_dof(gram_inv: np.ndarray, meat: np.ndarray, n: int) -> float:
+    """Expected residual sum of squares over sigma^2 of a least-squares fit (design V, G =
+    (V'V)^-1, meat = V' R V) under noise of correlation R: tr((I - H) R) = n - tr(G V' R V)
+    (diag R = 1). White noise: n - p."""
+    return float(n - np.trace(gram_inv @ meat))
+
+
+MAX_PHI_SEGMENT = 400      # samples of one segment used for the AR(1) estimate (the last ones)
+SATURATED_SHARE = 0.2      # a segment with this share of samples at its min or max is clipped
+
+
+def _saturated(r: np.ndarray) -> bool:
+    """A sensor at its range end (e.g. a potentiometer at 0 at rest) repeats its extreme value:
+    clipped noise has a lag-1 correlation of its own, not the noise's."""
+    return bool(max(np.mean(r == r.min()), np.mean(r == r.max())) >= SATURATED_SHARE)
+
+
+def _lag_moments(r: np.ndarray, design: np.ndarray | None) -> tuple[float, float, np.ndarray,
+                                                                    np.ndarray]:
+    """(num, den, d_k, c_k) of one segment: num = r_t r_{t-1} summed, den = r'r for the residuals
+    r = M y of a projection M (centring, or the least-squares fit on `design`), and the
+    coefficients of their expectations under AR(1) noise of unit variance:
+    E[num] = sum_k d_k phi^k, E[den] = sum_k c_k phi^k (R_ij = phi^|i-j|)."""
+    n = r.size
+    v = np.ones((n, 1)) if design is None else np.asarray(design, float)
+    q, _ = np.linalg.qr(v)
+    m = np.eye(n) - q @ q.T
+    shift = np.zeros((n, n))
+    idx = np.arange(n - 1)
+    shift[idx, idx + 1] = shift[idx + 1, idx] = 0.5
+    a_den = m                      # M' I M = M (idempotent)
+    a_num = m @ shift @ m
+    lag = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
+    c = np.bincount(lag.ravel(), weights=a_den.ravel(), minlength=n)
+    d = np.bincount(lag.ravel(), weights=a_num.ravel(), minlength=n)
+    return float(r[1:] @ r[:-1]), float(r @ r), d, c
+
+
+def ar1_phi(*segments) -> float:
+    """Lag-1 autocorrelation phi of AR(1) noise, pooled over residual segments (e.g. the rest
+    samples, the settled samples and the crossing window's residuals), clipped to [0, 0.95]:
+    about 0 for white noise (its sampling error then widens intervals slightly), phi for AR(1).
+
+    A segment is an array (noise about its own mean: centred here) or (residuals, design) for
+    the residuals of a least-squares fit on that design. The estimate is the moment one that
+    accounts for the projection: phi solves num / den = E[num](phi) / E[den](phi), where num is
+    the pooled lag-1 sum of the residuals and den their sum of squares; centring and a local
+    polynomial both absorb the slow part of correlated noise, so the raw lag-1 ratio is biased
+    low (issue 25: 0.50 for phi 0.6 in a 62-sample cubic window at 200 Hz). Segments at a
+    sensor's range end (SATURATED_SHARE of their samples at the min or max) are left out
+    unless every segment is (then all are used: clipping biases phi low, as before);
+    a segment longer than MAX_PHI_SEGMENT uses its last samples (and its mean)."""
+    parts = []
     for seg in segments:
-        r = np.asarray(seg, float)
-        r = r[np.isfinite(r)]
-        if r.size < 3:
-            continue
-        r = r - r.mean()
-        num += float(r[1:] @ r[:-1])
-        den += float(r @ r)
-        n += r.size
+        r, design = (seg if isinstance(seg, tuple) else (seg, None))
+        r = np.asarray(r, float)
+        keep = np.isfinite(r)
+        r = r[keep]
+        if design is not None:
+            design = np.asarray(design, float)[keep]
+        if r.size >= 3:
+            parts.append((r, design))
+    clean = [pr for pr in parts if not _saturated(pr[0])]
+    num = den = 0.0
+    d_tot = c_tot = None
+    n = 0
+    for r, design in clean or parts:
+        if r.size > MAX_PHI_SEGMENT:
+            r = r[-MAX_PHI_SEGMENT:]
+            design = None if design is None else design[-MAX_PHI_SEGMENT:]
+        if design is None:
+            r = r - r.mean()
+        a, b, d, c = _lag_moments(r, design)
+        num, den, n = num + a, den + b, n + r.size
+        k = max(d.size, 0 if d_tot is None else d_tot.size)
+        d_tot = np.pad(d, (0, k - d.size)) + (0 if d_tot is None else np.pad(d_tot, (0, k - d_tot.size)))
+        c_tot = np.pad(c, (0, k - c.size)) + (0 if c_tot is None else np.pad(c_tot, (0, k - c_tot.size)))
     if n < 8 or den <= 0:
         return 0.0
-    r1 = num / den
-    return float(min(max(r1 + (1.0 + 3.0 * r1) / n, 0.0), 0.95))
+    target = num / den
+
+    def ratio(phi: float) -> float:
+        w = phi ** np.arange(d_tot.size)
+        return float(d_tot @ w / (c_tot @ w))
+
+    lo, hi = 0.0, 0.95
+    if ratio(lo) >= target:
+        return 0.0
+    if ratio(hi) <= target:
+        return hi
+    for _ in range(40):        # E[num] / E[den] rises with phi
+        mid = 0.5 * (lo + hi)
+        if ratio(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return float(0.5 * (lo + hi))
 
 
 def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator,
