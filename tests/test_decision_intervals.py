@@ -205,6 +205,8 @@ def test_one_decision_rule_and_the_other_criterion_says_so():
     cyc = {"speed_fall_p_r_gauge_pa": 0.82e5, "speed_fall_p_r_before_gauge_pa": 0.7e5}
     c = stop_pressure(None, cyc)
     assert c["criterion"] == "speed_drop" and "another criterion" in c["decision_rule"]
+    c = stop_pressure(None, {**cyc, "strokes_before_slowdown": 5, "strokes_before_slowdown_lo": 4})
+    assert (c["strokes_before_slowdown_lo"], c["strokes_before_slowdown"]) == (4, 5)
 
 
 def test_adiabatic_exergy_beside_the_isothermal_one():
@@ -228,3 +230,8 @@ def test_speed_fall_is_a_bracket_from_the_strokes_on_either_side():
     out = speed_fall(strokes, 5e5, 1e5, 0.05)
     assert out["speed_fall_ratio"] == pytest.approx(3.2e5 / 5e5)
     assert out["speed_fall_ratio_lo"] == pytest.approx(2.5e5 / 5e5)
+    # strokes before the slowdown: the same bracket in strokes (3 full strokes at speed before
+    # the first slower one, the 4th, started; 2 before the last one that kept it started)
+    assert (out["strokes_before_slowdown_lo"], out["strokes_before_slowdown"]) == (2, 3)
+    never = speed_fall(strokes.assign(peak_v_m_s=0.34), 5e5, 1e5, 0.05)
+    assert math.isnan(never["strokes_before_slowdown"])

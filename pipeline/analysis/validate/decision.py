@@ -87,6 +87,10 @@ def stop_pressure(knee_row: dict | None, cyclic: dict | None) -> dict:
                 "stop_hi_gauge_pa": p,
                 "stop_source": "speed drop of the cyclic capture run (stop before the first "
                                "slower stroke)", "criterion": "speed_drop",
+                # strokes before the slowdown, bracketed by the strokes on either side
+                "strokes_before_slowdown": cyclic.get("strokes_before_slowdown", math.nan),
+                "strokes_before_slowdown_lo": cyclic.get("strokes_before_slowdown_lo",
+                                                         math.nan),
                 "decision_rule": DECISION_RULE_SPEED_DROP}
     why = (f"knee {knee_row.get('status')}: {knee_row.get('reason', '')}" if knee_row else
            "no step sweep") + ("; cyclic run: speed never fell" if cyclic else "; no cyclic run")

@@ -46,7 +46,8 @@ def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
     direction. Returns p_r gauge (Pa) and its ratio to the supply (gauge/gauge, the paper's
     reading); NaN if it never falls or there is no reservoir."""
     nan = {"speed_fall_p_r_gauge_pa": math.nan, "speed_fall_ratio": math.nan,
-           "speed_fall_p_r_before_gauge_pa": math.nan, "speed_fall_ratio_lo": math.nan}
+           "speed_fall_p_r_before_gauge_pa": math.nan, "speed_fall_ratio_lo": math.nan,
+           "strokes_before_slowdown": math.nan, "strokes_before_slowdown_lo": math.nan}
     if strokes.empty or strokes["p_r_start_pa"].isna().all():
         return nan
     rec = first_slow_stroke(strokes, drop_fraction)
@@ -56,10 +57,15 @@ def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
     # the stroke before it still kept its speed: the fall lies between the two start pressures
     i = list(strokes["t_start_s"]).index(rec["t_start_s"])
     before = float(strokes["p_r_start_pa"].iloc[i - 1]) - p_atm if i > 0 else math.nan
-    # the limit is a bracket [speed_fall_ratio_lo, speed_fall_ratio]: the strokes on either side
+    # the limit is a bracket [speed_fall_ratio_lo, speed_fall_ratio]: the strokes on either side;
+    # so is the count of strokes before the slowdown: i full strokes had started at the speed
+    # when the first slower one started, i - 1 when the last one that kept it did (the speed
+    # began to fall somewhere in between)
     return {"speed_fall_p_r_gauge_pa": p, "speed_fall_ratio": p / supply_gauge_pa,
             "speed_fall_p_r_before_gauge_pa": before,
-            "speed_fall_ratio_lo": before / supply_gauge_pa}
+            "speed_fall_ratio_lo": before / supply_gauge_pa,
+            "strokes_before_slowdown": i,
+            "strokes_before_slowdown_lo": i - 1 if i > 0 else math.nan}
 
 
 def run_scalars(meta: dict, samples: pd.DataFrame, kin: KinematicsParams,
