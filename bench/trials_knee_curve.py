@@ -33,7 +33,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=40, help="seeded sweeps per cell")
     ap.add_argument("--supplies", type=float, nargs="+", default=[4.0, 5.0], help="bar gauge")
-    ap.add_argument("--families", nargs="+", default=[f[0] for f in st.FAMILIES])
+    ap.add_argument("--families", nargs="+",
+                    default=[f[0] for f in st.FAMILIES if "stickslip" not in f[0]])
     ap.add_argument("--designs", type=float, nargs="+", default=[0.5, 0.25], help="bar step")
     ap.add_argument("--fs", type=float, default=500.0)
     args = ap.parse_args()

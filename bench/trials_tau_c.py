@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--families", nargs="+", default=["emulated", "emulated-3ms-dv50-vr1.6",
                                                       "emulated-structural"])
     ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 500.0])
+    ap.add_argument("--levels", type=float, nargs="+", default=[0.0, 2.0, 3.0],
+                    help="p_r0 levels, bar gauge (5 bar supply)")
     ap.add_argument("--conditions", nargs="+", default=[c[0] for c in CONDITIONS],
                     help="conditions to run (default all)")
     ap.add_argument("--old", action="store_true",
@@ -46,9 +48,9 @@ def main() -> int:
     for name, pset, over in (f for f in st.FAMILIES if f[0] in args.families):
         for fs in args.rates:
             for cond, rand, phi, phase in (c for c in CONDITIONS if c[0] in args.conditions):
-                hits = n = 0
+                hits = n = skipped = 0
                 err, half = [], []
-                for j, p_r0 in enumerate((0.0, 2e5, 3e5)):
+                for j, p_r0 in enumerate(lv * 1e5 for lv in args.levels):
                     truth = st.truth_run(pset, 5e5, p_r0, 3.0, over)
                     for seed in range(args.trials):
                         rng = np.random.default_rng([seed, j, int(fs), 3])
@@ -58,6 +60,7 @@ def main() -> int:
                                         rng=np.random.default_rng([seed, j, 5]),
                                         step_phase="on_sample" if args.old else phase)
                         if not np.isfinite(f.tau_c_s):
+                            skipped += 1        # no tau_c (status in f.status): counted
                             continue
                         n += 1
                         hits += f.tau_c_lo_s <= truth.t63_s <= f.tau_c_hi_s
@@ -65,7 +68,7 @@ def main() -> int:
                         half.append(0.5 * (f.tau_c_hi_s - f.tau_c_lo_s))
                 print(f"{name:24s} {fs:4.0f} Hz {cond:13s}: coverage {st.coverage_text(hits, n)}"
                       f", error mean {np.mean(err) * 1e3:+.3f} ms sd {np.std(err) * 1e3:.3f} ms, "
-                      f"half-width median {np.median(half) * 1e3:.3f} ms", flush=True)
+                      f"half-width median {np.median(half) * 1e3:.3f} ms, no tau_c {skipped}", flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

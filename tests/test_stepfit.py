@@ -315,3 +315,28 @@ def test_ar1_phi_leaves_out_a_clipped_segment():
     assert sm.ar1_phi(clipped, noise) == pytest.approx(sm.ar1_phi(noise), abs=1e-9)
     # every segment clipped: they are used after all (phi biased low, but not 0)
     assert sm.ar1_phi(np.maximum(_ar1(rng, 200, 0.6), 0.0)) > 0.2
+
+
+def _stick_slip(t):
+    """Slips at 0.5 m/s for 40 ms, sticks for 60 ms, again and again (0.02 m per cycle)."""
+    cyc, ph = np.divmod(t, 0.1)
+    return 0.02 * cyc + 0.5 * np.minimum(ph, 0.04)
+
+
+def test_crossing_window_shrinks_across_stick_slip():
+    """A run that sticks and slips across the level: the cubic over the speed-sized window
+    smooths the staircase (error tens of ms; issue 25 saw +11.6 %); the window is halved until
+    the fit follows the data, and the crossing is then the staircase's own (checked: without
+    the shrink the error is 15 ms). A smooth ramp keeps its whole window."""
+    t = np.arange(0.0, 1.5, 0.002)
+    level = 0.105                       # reached 10 ms into the 6th slip: t = 0.51 s
+    rng = np.random.default_rng(4)
+    errs = []
+    for _ in range(20):
+        x = _stick_slip(t) + rng.normal(0.0, 2e-4, t.size)
+        c = sm.local_crossing(t, x, level, 0.05, 3, 8)
+        errs.append(c.t_s - 0.51)
+    assert np.max(np.abs(errs)) < 3e-3          # ~1 sample: the stick corner 10 ms before
+    ramp = 0.2 * t + rng.normal(0.0, 2e-4, t.size)
+    c = sm.local_crossing(t, ramp, level, 0.05, 3, 8)
+    assert c.n >= 250 and c.t_s == pytest.approx(level / 0.2, abs=2e-3)

@@ -63,15 +63,45 @@ def _first_estimate(t: np.ndarray, env, level: float) -> float:
     return float(0.5 * (a + b))
 
 
+MISFIT_RATIO = 6.0          # window residual sd over the sensor noise that marks a misfit
+NOISE_FLOOR_FRACTION = 1e-4  # of the travel: the noise floor of noise-free records
+
+
+def noise_sd_second_diff(x: np.ndarray) -> float:
+    """Sensor noise sd from the second differences (MAD, robust to stick-slip jumps; for white
+    noise var(d2) = 6 sigma^2; slope and smooth curvature drop out)."""
+    d2 = np.diff(np.asarray(x, float), 2)
+    if d2.size < 3:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
 def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
                    degree: int, min_samples: int, env=None) -> Crossing | None:
     """Crossing of `level` by a rising response from a local polynomial fit.
 
     The window: samples within half_width_m / (local speed) of a first estimate, widened to at
     least `min_samples`. env: `envelope(x)` when several levels of one response are measured.
+    A window the polynomial cannot follow (residual sd above MISFIT_RATIO x the sensor noise
+    from the second differences, floored at NOISE_FLOOR_FRACTION of the level: a run that
+    sticks and slips across it, issue 25) is halved until it fits or holds `min_samples`.
     Returns None if the level is never reached or the fit does not rise.
     """
     env = envelope(x) if env is None else env
+    noise = max(noise_sd_second_diff(x), NOISE_FLOOR_FRACTION * abs(level))
+    hw = half_width_m
+    c = _local_crossing(t, x, level, hw, degree, min_samples, env)
+    while c is not None and c.resid_sd_m > MISFIT_RATIO * noise and c.n > min_samples:
+        hw *= 0.5
+        smaller = _local_crossing(t, x, level, hw, degree, min_samples, env)
+        if smaller is None:          # no rising fit in the smaller window: keep the last one
+            return c
+        c = smaller
+    return c
+
+
+def _local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
+                    degree: int, min_samples: int, env) -> Crossing | None:
     t0 = _first_estimate(t, env, level)
     if not math.isfinite(t0):
         return None

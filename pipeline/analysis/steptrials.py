@@ -150,6 +150,11 @@ FAMILIES = (
     ("emulated-3ms-dv50-vr1.6", "emulated", (("valve_delay_s", 0.003),
                                              ("dead_volume_a_m3", 5e-5),
                                              ("dead_volume_b_m3", 5e-5), ("Vr_m3", 1.6e-3))),
+    # sticks and slips before the stop (issue 25): breakaway 80 N over a 20 N Coulomb force
+    # extending; at 5 bar supply and p_r0 <= 3 bar it sticks 10-11 times mid-stroke and still
+    # reaches the stop (3.25 bar: stalls short)
+    ("emulated-stickslip-80n", "emulated-stickslip", (("static_extend_n", 80.0),
+                                                      ("coulomb_extend_n", 20.0))),
 )
 
 
