@@ -3,6 +3,7 @@ truth lies inside the calibrated model family, how often C_re predicted from the
 (with its interval from the calibration's parameter draws) holds the truth's C_re.
 
     nice -n 19 .venv/bin/python bench/trials_predicted_cre.py [--trials 20] [--target 0.9]
+        [--family in|out]
 
 Each trial (seed = trial number):
 - truth: the start model (validate.model_set, paper-figures) with the calibration's knobs
@@ -18,6 +19,10 @@ Each trial (seed = trial number):
   its interval from validate.decision.c_re_draws (200) of the calibration's draws
   (validate.decision.c_re_from_draws);
 - truth's C_re: the same knee estimator on the truth model's noise-free sweep (c_re_sweep).
+--family out (issue 25): the truth is moved outside the calibrated family by out_of_family(), what
+the calibration's knobs cannot express: a 3 ms valve delay, breakaway friction 2.5 x Coulomb
+(the calibration ties it to static_over_coulomb x Coulomb) with a slower Stribeck decay, and
+chamber B's dead volume twice chamber A's (the calibration has one dead volume for both).
 Prints each trial and the coverage; exit 1 when the coverage is below --target. Not a test
 (tests/test_decision_intervals.py checks the mechanism).
 """
@@ -37,7 +42,9 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.analysis.calibrate import apply_knobs, calibrate  # noqa: E402
 from pipeline.analysis.validate import Run, ValidateParams, model_for_run  # noqa: E402
-from pipeline.analysis.validate.decision import c_re_from_draws, c_re_sweep  # noqa: E402
+from pipeline.analysis.validate.decision import (c_re_from_draws, c_re_sweep,  # noqa: E402
+                                                 prediction_withheld_reason)
+from pipeline.analysis.steptrials import clopper_pearson, coverage_text  # noqa: E402
 from pipeline.analysis.validate.insample import calibration_task  # noqa: E402
 from pipeline.model.emulate import SensorParams, measure  # noqa: E402
 from pipeline.model.params import model_params  # noqa: E402
@@ -53,6 +60,20 @@ CENTER = {"Cf": 0.6, "exhaust_asymmetry": 0.88, "hose_volume_r_m3": 3.0e-4,
           "B_kg_s": 20.0}
 SPREAD = 0.15
 SUPPLY_PA = 5e5
+# a mildly different rig (--family out): valve delay, friction law, dead volumes
+OUT_VALVE_DELAY_S = 0.003
+OUT_STATIC_OVER_COULOMB = 2.5
+OUT_STRIBECK_M_S = 0.02
+OUT_DEAD_B_OVER_A = 2.0
+
+
+def out_of_family(truth):
+    """The truth model moved outside the calibrated family (see the module text)."""
+    return dataclasses.replace(
+        truth, valve_delay_s=OUT_VALVE_DELAY_S, stribeck_velocity_m_s=OUT_STRIBECK_M_S,
+        static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
+        static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n,
+        dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
 
 
 def truth_model(start, knobs: list[str], rng: np.random.Generator, soc: float):
@@ -74,6 +95,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--target", type=float, default=0.90)
+    ap.add_argument("--family", choices=("in", "out"), default="in",
+                    help="truth inside the calibrated family, or outside it (out_of_family)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
     args = ap.parse_args()
@@ -86,16 +109,21 @@ def main() -> int:
     start = model_params(params, vp.model_set)
     knobs = list(cp.parameters)
     t_end = cp.max_duration_s or 18.0
-    print(f"{args.trials} trials: truth = {vp.model_set} with {', '.join(knobs)} at "
+    print(f"{args.trials} trials ({args.family} of the family"
+          + (f": valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
+             f" x Coulomb, Stribeck {OUT_STRIBECK_M_S:g} m/s, dead volume B {OUT_DEAD_B_OVER_A:g}"
+             f" x A" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
           f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
           f"5 bar; calibration: params.yaml (max_nfev {cp.max_nfev}, {cp.interval_method}, "
           f"{cp.bootstrap_draws} draws); C_re from {dp.c_re_draws} draws, whatif "
           f"linearization step {dp.c_re_rel_step:g}", flush=True)
-    hits, widths, errors = [], [], []
+    hits, widths, errors, withheld = [], [], [], []
     t0 = time.perf_counter()
     for trial in range(args.trials):
         rng = np.random.default_rng(trial)
         truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
+        if args.family == "out":
+            truth = out_of_family(truth)
         runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
         cal = calibrate(*calibration_task(start, runs, cp))
         model = model_for_run(cal.model, runs[1].meta)
@@ -111,17 +139,26 @@ def main() -> int:
         par = [f"{e['name']}" for e in cal.estimates
                if not (e["lo"] <= values[e["name"]] <= e["hi"])]
         ident = sum(e["identifiable"] for e in cal.estimates)
+        why = prediction_withheld_reason(cal, dp)      # as the report decides
+        withheld.append(bool(why))
         print(f"trial {trial:2d}: truth C_re {true_c:.6f}, predicted {pred['c_re']:.6f} "
               f"[{pred['c_re_lo']:.6f}, {pred['c_re_hi']:.6f}] ({pred['draws']} draws, "
               f"{pred['draws_failed']} failed) {'covers' if cover else 'MISSES'}; error "
               f"{pred['c_re'] - true_c:+.2e}; calibration {cal.nfev} evaluations "
               f"{cal.seconds:.1f} s, success {cal.success}, {ident}/{len(knobs)} identifiable, "
-              f"parameter intervals missing the truth: {', '.join(par) or 'none'}", flush=True)
+              f"parameter intervals missing the truth: {', '.join(par) or 'none'}; "
+              f"{'WITHHELD: ' + why if why else 'published'}", flush=True)
     cov = float(np.mean(hits))
-    print(f"\ncoverage of the predicted C_re's 95 % interval: {sum(hits)}/{len(hits)} = "
-          f"{cov:.0%} (target {args.target:.0%}); median width {np.median(widths):.2e}, median "
+    print(f"\ncoverage of the predicted C_re's 95 % interval: {coverage_text(sum(hits), len(hits))}"
+          f" (target {args.target:.0%}); median width {np.median(widths):.2e}, median "
           f"|error| {np.median(np.abs(errors)):.2e}; "
           f"{time.perf_counter() - t0:.0f} s")
+    pub = [h for h, w in zip(hits, withheld) if not w]
+    print(f"withheld by the report's rule (decision.prediction_withheld_reason): "
+          f"{sum(withheld)}/{len(withheld)}; coverage of the published ones: "
+          f"{sum(pub)}/{len(pub)}" + (f" [{clopper_pearson(sum(pub), len(pub))[0]:.3f}, "
+                                       f"{clopper_pearson(sum(pub), len(pub))[1]:.3f}]"
+                                       if pub else ""))
     return 0 if cov >= args.target else 1
 
 
