@@ -394,6 +394,13 @@ def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit)
     return jac
 
 
+# what the predicted C_re's interval does not cover (issue 25; bench/trials_predicted_cre.py
+# --family out, docs/validation.md): it is the calibration's parameter uncertainty only
+PREDICTION_CAVEAT = ("the interval is the calibration's parameter uncertainty inside the model "
+                     "family; on a rig outside it (valve delay, friction law, unequal dead "
+                     "volumes) it did not cover the truth in seeded trials (docs/validation.md)")
+
+
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
                     rel_step: float, static_over_coulomb: float, model: ModelParams | None = None,
                     variant: Variant = Variant(), lin: Linearization | None = None,
@@ -441,6 +448,7 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
            f"({'Jacobian shared across the what-if grid' if shared else 'own Jacobian'}; "
            f"{int(lin.frozen.sum())} censored level(s) held), knee fitted per draw; a draw "
            f"without a knee counts in draws_failed")
+    why += f"; {PREDICTION_CAVEAT}"
     if len(d) < n_draws:
         why += f"; only {len(d)} draws available (asked {n_draws})"
     if weak:
