@@ -245,6 +245,7 @@ def ar1_resid_dof(gram_inv: np.ndarray, meat: np.ndarray, n: int) -> float:
 
 MAX_PHI_SEGMENT = 400      # samples of one segment used for the AR(1) estimate (the last ones)
 SATURATED_SHARE = 0.2      # a segment with this share of samples at its min or max is clipped
+MIN_PHI_SAMPLES = 30       # unclipped samples below which the clipped segments count too
 
 
 def _saturated(r: np.ndarray) -> bool:
@@ -286,7 +287,8 @@ def ar1_phi(*segments) -> float:
     polynomial both absorb the slow part of correlated noise, so the raw lag-1 ratio is biased
     low (issue 25: 0.50 for phi 0.6 in a 62-sample cubic window at 200 Hz). Segments at a
     sensor's range end (SATURATED_SHARE of their samples at the min or max) are left out
-    unless every segment is (then all are used: clipping biases phi low, as before);
+    unless fewer than MIN_PHI_SAMPLES unclipped samples remain (then all are used: clipping
+    biases phi low, but a short shrunk window alone says nothing);
     a segment longer than MAX_PHI_SEGMENT uses its last samples (and its mean)."""
     parts = []
     for seg in segments:
@@ -299,6 +301,8 @@ def ar1_phi(*segments) -> float:
         if r.size >= 3:
             parts.append((r, design))
     clean = [pr for pr in parts if not _saturated(pr[0])]
+    if sum(pr[0].size for pr in clean) < MIN_PHI_SAMPLES:
+        clean = []             # too few unclipped samples (a shrunk window): use them all
     num = den = 0.0
     d_tot = c_tot = None
     n = 0
