@@ -254,6 +254,17 @@ def _saturated(r: np.ndarray) -> bool:
     return bool(max(np.mean(r == r.min()), np.mean(r == r.max())) >= SATURATED_SHARE)
 
 
+def _lag_sums(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """L_k = sum over |i - j| = k of (A B')_ij, k = 0 .. n-1 (A, B: n x p)."""
+    n = a.shape[0]
+    out = np.zeros(n)
+    for col in range(a.shape[1]):
+        corr = np.correlate(a[:, col], b[:, col], "full")   # [n-1+k] = sum_i a_{i+k} b_i
+        out += corr[n - 1:]
+        out[1:] += corr[n - 2::-1]
+    return out
+
+
 def _lag_moments(r: np.ndarray, design: np.ndarray | None) -> tuple[float, float, np.ndarray,
                                                                     np.ndarray]:
     """(num, den, d_k, c_k) of one segment: num = r_t r_{t-1} summed, den = r'r for the residuals
@@ -263,15 +274,17 @@ def _lag_moments(r: np.ndarray, design: np.ndarray | None) -> tuple[float, float
     n = r.size
     v = np.ones((n, 1)) if design is None else np.asarray(design, float)
     q, _ = np.linalg.qr(v)
-    m = np.eye(n) - q @ q.T
-    shift = np.zeros((n, n))
-    idx = np.arange(n - 1)
-    shift[idx, idx + 1] = shift[idx + 1, idx] = 0.5
-    a_den = m                      # M' I M = M (idempotent)
-    a_num = m @ shift @ m
-    lag = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
-    c = np.bincount(lag.ravel(), weights=a_den.ravel(), minlength=n)
-    d = np.bincount(lag.ravel(), weights=a_num.ravel(), minlength=n)
+    # M = I - Q Q'; with S the symmetric lag-1 half-shift, E[num] = sum_ij (M S M)_ij R_ij and
+    # E[den] = sum_ij M_ij R_ij; R_ij = phi^|i-j|, so only the sums along each lag are needed:
+    # M S M = S - Q (SQ)' - (SQ) Q' + Q (Q'SQ) Q', each a sum of outer products (O(p n^2))
+    sq = np.zeros_like(q)
+    sq[:-1] += 0.5 * q[1:]
+    sq[1:] += 0.5 * q[:-1]
+    c = -_lag_sums(q, q)
+    c[0] += n
+    d = -2.0 * _lag_sums(q, sq) + _lag_sums(q, q @ (q.T @ sq))
+    if n > 1:
+        d[1] += n - 1
     return float(r[1:] @ r[:-1]), float(r @ r), d, c
 
 
