@@ -8,7 +8,7 @@ Per rig family (steptrials.FAMILIES), rate (200 / 500 Hz) and condition:
 levels p_r0 = 0 / 2 / 3 bar at 5 bar supply (flat, knee, above), 0.2 mm rms, 1/6000. Prints
 coverage with its Clopper-Pearson 95 % interval, the mean error and the median half-width.
 
-    nice -n 10 .venv/bin/python bench/trials_tau_c.py [--trials 40]
+    nice -n 10 .venv/bin/python bench/trials_tau_c.py [--trials 40] [--conditions locked-ar0.6]
 """
 from __future__ import annotations
 
@@ -36,6 +36,10 @@ def main() -> int:
     ap.add_argument("--families", nargs="+", default=["emulated", "emulated-3ms-dv50-vr1.6",
                                                       "emulated-structural"])
     ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 500.0])
+    ap.add_argument("--levels", type=float, nargs="+", default=[0.0, 2.0, 3.0],
+                    help="p_r0 levels, bar gauge (5 bar supply)")
+    ap.add_argument("--conditions", nargs="+", default=[c[0] for c in CONDITIONS],
+                    help="conditions to run (default all)")
     ap.add_argument("--old", action="store_true",
                     help="the old interval: step_phase on_sample for every condition")
     args = ap.parse_args()
@@ -43,10 +47,10 @@ def main() -> int:
     t0 = time.perf_counter()
     for name, pset, over in (f for f in st.FAMILIES if f[0] in args.families):
         for fs in args.rates:
-            for cond, rand, phi, phase in CONDITIONS:
-                hits = n = 0
+            for cond, rand, phi, phase in (c for c in CONDITIONS if c[0] in args.conditions):
+                hits = n = skipped = 0
                 err, half = [], []
-                for j, p_r0 in enumerate((0.0, 2e5, 3e5)):
+                for j, p_r0 in enumerate(lv * 1e5 for lv in args.levels):
                     truth = st.truth_run(pset, 5e5, p_r0, 3.0, over)
                     for seed in range(args.trials):
                         rng = np.random.default_rng([seed, j, int(fs), 3])
@@ -56,6 +60,7 @@ def main() -> int:
                                         rng=np.random.default_rng([seed, j, 5]),
                                         step_phase="on_sample" if args.old else phase)
                         if not np.isfinite(f.tau_c_s):
+                            skipped += 1        # no tau_c (status in f.status): counted
                             continue
                         n += 1
                         hits += f.tau_c_lo_s <= truth.t63_s <= f.tau_c_hi_s
@@ -63,7 +68,7 @@ def main() -> int:
                         half.append(0.5 * (f.tau_c_hi_s - f.tau_c_lo_s))
                 print(f"{name:24s} {fs:4.0f} Hz {cond:13s}: coverage {st.coverage_text(hits, n)}"
                       f", error mean {np.mean(err) * 1e3:+.3f} ms sd {np.std(err) * 1e3:.3f} ms, "
-                      f"half-width median {np.median(half) * 1e3:.3f} ms", flush=True)
+                      f"half-width median {np.median(half) * 1e3:.3f} ms, no tau_c {skipped}", flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -308,3 +308,74 @@ def test_model_fit_does_not_start_from_the_lapack_crossing(monkeypatch):
     assert got.tau_c_s != ref.tau_c_s
     for k in ("model_theta_s", "model_tau_s", "model_v_m_s", "model_decel_m_s2", "model_rms_m"):
         assert getattr(got, k) == getattr(ref, k), k
+
+
+def _ar1(rng, n, phi):
+    w = rng.normal(size=n + 100)
+    e = np.empty_like(w)
+    e[0] = w[0]
+    for i in range(1, w.size):
+        e[i] = phi * e[i - 1] + math.sqrt(1.0 - phi ** 2) * w[i]
+    return e[100:]
+
+
+def test_ar1_interval_of_a_cubic_window_is_calibrated():
+    """A 60-sample cubic crossing window (200 Hz) with AR(1) noise phi = 0.6: the cubic absorbs
+    the slow part of the noise, so the residuals' raw lag-1 correlation (~0.45) and variance
+    understate it. phi from the projection-aware moment estimate (~0.58) and the variance from
+    E[RSS] = sigma^2 tr((I - H) R) give draws whose sd matches the crossing's real scatter
+    (checked: the raw phi or the n - p variance make the ratio fail)."""
+    rng = np.random.default_rng(5)
+    n = 60
+    t = np.arange(n) * 0.005
+    u = t - t.mean()
+    x_true = 0.1 + 0.4 * u + 2.0 * u ** 2
+    vander = np.vander(u, 4)
+    phis, err, sds = [], [], []
+    for k in range(150):
+        y = x_true + 2e-4 * _ar1(rng, n, 0.6)
+        coef, *_ = np.linalg.lstsq(vander, y, rcond=None)
+        phis.append(sm.ar1_phi((y - vander @ coef, vander)))
+        cr = sm.local_crossing(t, y, 0.1, 0.05, 3, 8)
+        err.append(cr.t_s - t.mean())
+        d = sm.crossing_draws(t, y, cr, np.full(800, 0.1), 3, np.random.default_rng(k))
+        sds.append(np.nanstd(d))
+    assert np.mean(phis) == pytest.approx(0.6, abs=0.04)
+    assert 0.93 <= np.std(err) / np.median(sds) <= 1.12
+
+
+def test_ar1_phi_leaves_out_a_clipped_segment():
+    """The rest samples of a potentiometer at 0 are clipped (half of them read 0): their lag-1
+    correlation is the clipping's; the estimate uses the other segments, and all segments only
+    when every one is clipped."""
+    rng = np.random.default_rng(3)
+    clipped = np.maximum(rng.normal(size=60), 0.0)
+    noise = _ar1(rng, 300, 0.6)
+    assert sm.ar1_phi(clipped, noise) == pytest.approx(sm.ar1_phi(noise), abs=1e-9)
+    # every segment clipped: they are used after all (phi biased low, but not 0)
+    assert sm.ar1_phi(np.maximum(_ar1(rng, 200, 0.6), 0.0)) > 0.2
+
+
+def _stick_slip(t):
+    """Slips at 0.5 m/s for 40 ms, sticks for 60 ms, again and again (0.02 m per cycle)."""
+    cyc, ph = np.divmod(t, 0.1)
+    return 0.02 * cyc + 0.5 * np.minimum(ph, 0.04)
+
+
+def test_crossing_window_shrinks_across_stick_slip():
+    """A run that sticks and slips across the level: the cubic over the speed-sized window
+    smooths the staircase (error tens of ms; issue 25 saw +11.6 %); the window is halved until
+    the fit follows the data, and the crossing is then the staircase's own (checked: without
+    the shrink the error is 15 ms). A smooth ramp keeps its whole window."""
+    t = np.arange(0.0, 1.5, 0.002)
+    level = 0.105                       # reached 10 ms into the 6th slip: t = 0.51 s
+    rng = np.random.default_rng(4)
+    errs = []
+    for _ in range(20):
+        x = _stick_slip(t) + rng.normal(0.0, 2e-4, t.size)
+        c = sm.local_crossing(t, x, level, 0.05, 3, 8)
+        errs.append(c.t_s - 0.51)
+    assert np.max(np.abs(errs)) < 3e-3          # ~1 sample: the stick corner 10 ms before
+    ramp = 0.2 * t + rng.normal(0.0, 2e-4, t.size)
+    c = sm.local_crossing(t, ramp, level, 0.05, 3, 8)
+    assert c.n >= 250 and c.t_s == pytest.approx(level / 0.2, abs=2e-3)

@@ -63,15 +63,45 @@ def _first_estimate(t: np.ndarray, env, level: float) -> float:
     return float(0.5 * (a + b))
 
 
+MISFIT_RATIO = 6.0          # window residual sd over the sensor noise that marks a misfit
+NOISE_FLOOR_FRACTION = 1e-4  # of the travel: the noise floor of noise-free records
+
+
+def noise_sd_second_diff(x: np.ndarray) -> float:
+    """Sensor noise sd from the second differences (MAD, robust to stick-slip jumps; for white
+    noise var(d2) = 6 sigma^2; slope and smooth curvature drop out)."""
+    d2 = np.diff(np.asarray(x, float), 2)
+    if d2.size < 3:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
 def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
                    degree: int, min_samples: int, env=None) -> Crossing | None:
     """Crossing of `level` by a rising response from a local polynomial fit.
 
     The window: samples within half_width_m / (local speed) of a first estimate, widened to at
     least `min_samples`. env: `envelope(x)` when several levels of one response are measured.
+    A window the polynomial cannot follow (residual sd above MISFIT_RATIO x the sensor noise
+    from the second differences, floored at NOISE_FLOOR_FRACTION of the level: a run that
+    sticks and slips across it, issue 25) is halved until it fits or holds `min_samples`.
     Returns None if the level is never reached or the fit does not rise.
     """
     env = envelope(x) if env is None else env
+    noise = max(noise_sd_second_diff(x), NOISE_FLOOR_FRACTION * abs(level))
+    hw = half_width_m
+    c = _local_crossing(t, x, level, hw, degree, min_samples, env)
+    while c is not None and c.resid_sd_m > MISFIT_RATIO * noise and c.n > min_samples:
+        hw *= 0.5
+        smaller = _local_crossing(t, x, level, hw, degree, min_samples, env)
+        if smaller is None:          # no rising fit in the smaller window: keep the last one
+            return c
+        c = smaller
+    return c
+
+
+def _local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: float,
+                    degree: int, min_samples: int, env) -> Crossing | None:
     t0 = _first_estimate(t, env, level)
     if not math.isfinite(t0):
         return None
@@ -157,17 +187,23 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     vander = np.vander(s, degree + 1)                     # highest power first, like polyfit
     coef, *_ = np.linalg.lstsq(vander, xx, rcond=None)
     resid = xx - vander @ coef
-    s2 = float(resid @ resid) / max(s.size - degree - 1, 1)
+    rss = float(resid @ resid)
+    s2 = rss / max(s.size - degree - 1, 1)
     b = levels.size
     gram_inv = np.linalg.inv(vander.T @ vander)
     # coloured noise: AR(1) with the residuals' lag-1 autocorrelation (white: phi 0); the
     # coefficients' covariance is then the sandwich G V' R V G, R_ij = phi^|i - j|
-    phi = ar1_phi(resid, *noise_segments)
+    phi = ar1_phi((resid, vander), *noise_segments)
     cov = s2 * gram_inv
     if phi > 0:
         idx = np.arange(s.size)
         corr = phi ** np.abs(idx[:, None] - idx[None, :])
-        cov = s2 * gram_inv @ (vander.T @ corr @ vander) @ gram_inv
+        meat = vander.T @ corr @ vander
+        # the polynomial absorbs the slow part of correlated noise, so the residuals
+        # understate its variance: E[RSS] = sigma^2 tr((I - H) R) = sigma^2 (n - tr(G V'RV)),
+        # not sigma^2 (n - p) (issue 25: ~10 % narrow intervals at 200 Hz, phi 0.6)
+        s2 = rss / max(ar1_resid_dof(gram_inv, meat, s.size), 1.0)
+        cov = s2 * gram_inv @ meat @ gram_inv
     try:
         chol = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
@@ -200,27 +236,120 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     return t0 + out
 
 
-def ar1_phi(*segments: np.ndarray) -> float:
-    """Lag-1 autocorrelation of the noise, pooled over residual segments (each centred; e.g.
-    the rest samples, the settled samples and the crossing window's residuals), corrected for
-    its small-sample bias (Kendall: E[r1] ~ phi - (1 + 3 phi) / n) and clipped to [0, 0.95]:
-    about 0 for white noise (its sampling error then widens intervals slightly), phi for AR(1)
-    noise."""
-    num = den = 0.0
-    n = 0
+def ar1_resid_dof(gram_inv: np.ndarray, meat: np.ndarray, n: int) -> float:
+    """Expected residual sum of squares over sigma^2 of a least-squares fit (design V, G =
+    (V'V)^-1, meat = V' R V) under noise of correlation R: tr((I - H) R) = n - tr(G V' R V)
+    (diag R = 1). White noise: n - p."""
+    return float(n - np.trace(gram_inv @ meat))
+
+
+MAX_PHI_SEGMENT = 400      # samples of one segment used for the AR(1) estimate (the last ones)
+SATURATED_SHARE = 0.2      # a segment with this share of samples at its min or max is clipped
+MIN_PHI_SAMPLES = 30       # unclipped samples below which the clipped segments count too
+
+
+def _saturated(r: np.ndarray) -> bool:
+    """A sensor at its range end (e.g. a potentiometer at 0 at rest) repeats its extreme value:
+    clipped noise has a lag-1 correlation of its own, not the noise's."""
+    return bool(max(np.mean(r == r.min()), np.mean(r == r.max())) >= SATURATED_SHARE)
+
+
+def _lag_sums(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """L_k = sum over |i - j| = k of (A B')_ij, k = 0 .. n-1 (A, B: n x p)."""
+    n = a.shape[0]
+    out = np.zeros(n)
+    for col in range(a.shape[1]):
+        corr = np.correlate(a[:, col], b[:, col], "full")   # [n-1+k] = sum_i a_{i+k} b_i
+        out += corr[n - 1:]
+        out[1:] += corr[n - 2::-1]
+    return out
+
+
+def _lag_moments(r: np.ndarray, design: np.ndarray | None) -> tuple[float, float, np.ndarray,
+                                                                    np.ndarray]:
+    """(num, den, d_k, c_k) of one segment: num = r_t r_{t-1} summed, den = r'r for the residuals
+    r = M y of a projection M (centring, or the least-squares fit on `design`), and the
+    coefficients of their expectations under AR(1) noise of unit variance:
+    E[num] = sum_k d_k phi^k, E[den] = sum_k c_k phi^k (R_ij = phi^|i-j|)."""
+    n = r.size
+    v = np.ones((n, 1)) if design is None else np.asarray(design, float)
+    q, _ = np.linalg.qr(v)
+    # M = I - Q Q'; with S the symmetric lag-1 half-shift, E[num] = sum_ij (M S M)_ij R_ij and
+    # E[den] = sum_ij M_ij R_ij; R_ij = phi^|i-j|, so only the sums along each lag are needed:
+    # M S M = S - Q (SQ)' - (SQ) Q' + Q (Q'SQ) Q', each a sum of outer products (O(p n^2))
+    sq = np.zeros_like(q)
+    sq[:-1] += 0.5 * q[1:]
+    sq[1:] += 0.5 * q[:-1]
+    c = -_lag_sums(q, q)
+    c[0] += n
+    d = -2.0 * _lag_sums(q, sq) + _lag_sums(q, q @ (q.T @ sq))
+    if n > 1:
+        d[1] += n - 1
+    return float(r[1:] @ r[:-1]), float(r @ r), d, c
+
+
+def ar1_phi(*segments) -> float:
+    """Lag-1 autocorrelation phi of AR(1) noise, pooled over residual segments (e.g. the rest
+    samples, the settled samples and the crossing window's residuals), clipped to [0, 0.95]:
+    about 0 for white noise (its sampling error then widens intervals slightly), phi for AR(1).
+
+    A segment is an array (noise about its own mean: centred here) or (residuals, design) for
+    the residuals of a least-squares fit on that design. The estimate is the moment one that
+    accounts for the projection: phi solves num / den = E[num](phi) / E[den](phi), where num is
+    the pooled lag-1 sum of the residuals and den their sum of squares; centring and a local
+    polynomial both absorb the slow part of correlated noise, so the raw lag-1 ratio is biased
+    low (issue 25: 0.50 for phi 0.6 in a 62-sample cubic window at 200 Hz). Segments at a
+    sensor's range end (SATURATED_SHARE of their samples at the min or max) are left out
+    unless fewer than MIN_PHI_SAMPLES unclipped samples remain (then all are used: clipping
+    biases phi low, but a short shrunk window alone says nothing);
+    a segment longer than MAX_PHI_SEGMENT uses its last samples (and its mean)."""
+    parts = []
     for seg in segments:
-        r = np.asarray(seg, float)
-        r = r[np.isfinite(r)]
-        if r.size < 3:
-            continue
-        r = r - r.mean()
-        num += float(r[1:] @ r[:-1])
-        den += float(r @ r)
-        n += r.size
+        r, design = (seg if isinstance(seg, tuple) else (seg, None))
+        r = np.asarray(r, float)
+        keep = np.isfinite(r)
+        r = r[keep]
+        if design is not None:
+            design = np.asarray(design, float)[keep]
+        if r.size >= 3:
+            parts.append((r, design))
+    clean = [pr for pr in parts if not _saturated(pr[0])]
+    if sum(pr[0].size for pr in clean) < MIN_PHI_SAMPLES:
+        clean = []             # too few unclipped samples (a shrunk window): use them all
+    num = den = 0.0
+    d_tot = c_tot = None
+    n = 0
+    for r, design in clean or parts:
+        if r.size > MAX_PHI_SEGMENT:
+            r = r[-MAX_PHI_SEGMENT:]
+            design = None if design is None else design[-MAX_PHI_SEGMENT:]
+        if design is None:
+            r = r - r.mean()
+        a, b, d, c = _lag_moments(r, design)
+        num, den, n = num + a, den + b, n + r.size
+        k = max(d.size, 0 if d_tot is None else d_tot.size)
+        d_tot = np.pad(d, (0, k - d.size)) + (0 if d_tot is None else np.pad(d_tot, (0, k - d_tot.size)))
+        c_tot = np.pad(c, (0, k - c.size)) + (0 if c_tot is None else np.pad(c_tot, (0, k - c_tot.size)))
     if n < 8 or den <= 0:
         return 0.0
-    r1 = num / den
-    return float(min(max(r1 + (1.0 + 3.0 * r1) / n, 0.0), 0.95))
+    target = num / den
+
+    def ratio(phi: float) -> float:
+        w = phi ** np.arange(d_tot.size)
+        return float(d_tot @ w / (c_tot @ w))
+
+    lo, hi = 0.0, 0.95
+    if ratio(lo) >= target:
+        return 0.0
+    if ratio(hi) <= target:
+        return hi
+    for _ in range(40):        # E[num] / E[den] rises with phi
+        mid = 0.5 * (lo + hi)
+        if ratio(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return float(0.5 * (lo + hi))
 
 
 def median_draws(values: np.ndarray, n_draws: int, rng: np.random.Generator,
