@@ -236,10 +236,11 @@ def knee_table(inputs: Inputs) -> Table:
                "C_re [interval]", "C_re, absolute pressures [interval]", "critical ratio C_r",
                "runs used / levels", "C_re hinge / Kneedle", "reason"],
               widths=[12, 7, 5, 6, 12, 12, 12, 7, 7, 9, 11],
-              note="Knee: the p_r0 at which the measured τ_c first exceeds its flat-region "
-                   "level by the set fraction, interpolated between levels, censored runs "
-                   "counted; interval by Monte Carlo over the levels' τ_c intervals (none for "
-                   "the deterministic simulation; docs/fits.md). C_re = p_r0(knee) / P_s, both "
+              note="Knee: the p_r0 at which the monotone curve through the levels' τ_c first "
+                   "exceeds its flat-region level by the primary slowdown, censored runs "
+                   "counted; interval by Monte Carlo over the levels' τ_c, the measured p_r0 "
+                   "and the interpolation error (only the last for the deterministic "
+                   "simulation; docs/fits.md). C_re = p_r0(knee) / P_s, both "
                    "gauge (paper eq. 10); the absolute-pressure ratio is compared with the "
                    "critical ratio C_r of eq. 2. Hinge regression and Kneedle are cross-checks.")
     k = knee_rows(inputs)
