@@ -334,6 +334,15 @@ def test_trends_table_shows_drift_alarms_and_synthetic_labels(tmp_path):
     assert table.note.startswith("1 alarm(s)")
     missing = trends_table(load_inputs(None, None, None, None, tmp_path / "nope"))
     assert missing.absent and "trends.csv" in missing.absent
+    # issue 27: a series of one night is no trend; the shipped data had the simulation on the
+    # build's night and emu-01 on the logs' night: two nights in all, every baseline "-"
+    one = dict(rows[0], source="sim", rig_id="sim", night="2026-12-22")
+    pd.DataFrame(rows + [one]).to_csv(tmp_path / "trends" / "trends.csv", index=False)
+    table = trends_table(load_inputs(None, None, None, None, tmp_path / "trends"))
+    assert len(table.rows) == 4 and not any("sim" in r[0].text for r in table.rows)
+    pd.DataFrame([rows[0], one]).to_csv(tmp_path / "trends" / "trends.csv", index=False)
+    single = trends_table(load_inputs(None, None, None, None, tmp_path / "trends"))
+    assert not single.rows and "two nights" in single.absent
 
 
 def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):

@@ -390,9 +390,15 @@ def trends_table(inputs: Inputs) -> Table:
         t.absent = absent_reason(tr)
         return t
     nights = sorted(tr["night"].dropna().astype(str).unique())
-    if len(nights) < 2:
-        t.absent = (f"trends need at least two nights; the data hold {len(nights)} "
-                    f"({', '.join(nights) or 'none'})")
+    # a trend is a series (origin, rig, quantity, condition) over nights: one with a single
+    # night has no baseline and no drift, so it is left out (two rigs logged on two different
+    # nights are two nights in all, but no trend)
+    series = ["source", "rig_id", "quantity", "condition"]
+    per_series = tr.groupby(series, dropna=False)["night"].transform("nunique")
+    tr = tr[per_series >= 2]
+    if tr.empty:
+        t.absent = (f"trends need a series with at least two nights; every rig and quantity "
+                    f"here has one night ({', '.join(nights) or 'none'})")
         return t
     alarms = 0
     order = {q: i for i, q in enumerate(TREND_QUANTITIES)}
@@ -423,7 +429,7 @@ def trends_table(inputs: Inputs) -> Table:
     t.note = (f"{alarms} alarm(s). Baseline: median of a series' first nights; an alarm when a "
               "value drifts beyond its limit (nightly.drift_limits_rel): a leak shows as a "
               "falling knee, C_re and strokes to stall, rising friction as falling peak speeds "
-              "and a rising τ_c at p_r0 = 0. Written by `aircap nightly`.")
+              "and a rising τ_c at p_r0 = 0. Series with a single night are left out. Written by aircap nightly.")
     return t
 
 
