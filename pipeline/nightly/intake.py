@@ -34,6 +34,7 @@ import stat
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any, Mapping
 
 from pipeline.formats.atomic import cut_name, file_sha256
 from pipeline.formats.mcap_read import MAGIC
@@ -294,65 +295,104 @@ def take_in(drop: Path, raw_dest: Path, *, suffixes: tuple[str, ...], min_age_s:
     known = dict(known or {})
     found, results = scan_drop(drop, suffixes)
     for src in found:
-        rel = src.relative_to(drop)
-        dst = raw_dest / rel
-        item = DropFile(str(src), WAITING)
-        try:
-            ahead_s = src.stat().st_mtime - now_s
-            why = readiness(src, now_s, min_age_s, footer_grace_s)
-            if ahead_s > CLOCK_SKEW_S:
-                item.action = REJECTED
-                stamp = dt.datetime.fromtimestamp(src.stat().st_mtime, dt.timezone.utc)
-                item.reason = (f"modified {_span(ahead_s)} in the future "
-                               f"({stamp:%Y-%m-%d %H:%M} UTC): the clock of whatever wrote it is wrong, so its "
-                               "age cannot tell whether it is still written; left there "
-                               "(`touch` it once it is complete)")
-            elif why:
-                item.reason = why
-            else:
-                before = src.stat()
-                item.size_bytes = before.st_size
-                item.sha256 = file_sha256(src)
-                after = src.stat()
-                if (after.st_size, after.st_mtime_ns) != (before.st_size, before.st_mtime_ns):
-                    item.reason = "changed while being read: still being written"
-                elif dst.exists():
-                    if dst.is_file() and file_sha256(dst) == item.sha256:
-                        src.unlink()
-                        item.action, item.raw_path = DUPLICATE, str(dst)
-                        item.reason = f"identical to {dst} already in raw/; drop copy removed"
-                    else:
-                        item.action = REJECTED
-                        item.reason = (f"{dst} already exists with different content; "
-                                       f"rename the file in the drop folder")
-                elif item.sha256 in known:
-                    src.unlink()
-                    item.action, item.raw_path = DUPLICATE, known[item.sha256]
-                    item.reason = (f"same content as {known[item.sha256]}, already ingested; "
-                                   "drop copy removed")
-                else:
-                    move_into(src, dst, item.sha256)
-                    item.action, item.raw_path = TAKEN_IN, str(dst)
-                    known[item.sha256] = str(dst)
-        except DiskFullError:
-            raise
-        except ChangedWhileCopied:
-            item.reason = "changed while being copied: still being written"
-        except OSError as exc:
-            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-                raise DiskFullError(exc.errno, f"no space left moving {src} into {dst.parent}",
-                                    str(dst.parent)) from None
-            if exc.errno == errno.ENAMETOOLONG:   # the drop file is fine; raw/ cannot hold it
-                item.action = REJECTED
-                item.reason = (f"its path in raw/ ({len(os.fsencode(str(dst)))} bytes) is too "
-                               "long for the file system; left there: move it up or rename it")
-                results.append(item)
-                if on_file is not None:
-                    on_file(item)
-                continue
-            item.action = UNREADABLE
-            item.reason = f"cannot read or move: {exc.strerror or exc}"
+        item = _take_one(src, raw_dest / src.relative_to(drop), now_s=now_s,
+                         min_age_s=min_age_s, footer_grace_s=footer_grace_s, known=known)
         results.append(item)
         if on_file is not None:
             on_file(item)
     return results
+
+
+def _take_one(src: Path, dst: Path, *, now_s: float, min_age_s: float,
+              footer_grace_s: float, known: dict[str, str]) -> DropFile:
+    """The DropFile of drop file `src`, moved to `dst` if it is ready and new (take_in).
+    Adds what it takes in to `known`; raises DiskFullError if raw/ is full."""
+    item = DropFile(str(src), WAITING)
+    try:
+        ahead_s = src.stat().st_mtime - now_s
+        why = readiness(src, now_s, min_age_s, footer_grace_s)
+        if ahead_s > CLOCK_SKEW_S:
+            item.action = REJECTED
+            stamp = dt.datetime.fromtimestamp(src.stat().st_mtime, dt.timezone.utc)
+            item.reason = (f"modified {_span(ahead_s)} in the future "
+                           f"({stamp:%Y-%m-%d %H:%M} UTC): the clock of whatever wrote it is wrong, so its "
+                           "age cannot tell whether it is still written; left there "
+                           "(`touch` it once it is complete)")
+        elif why:
+            item.reason = why
+        else:
+            _take_ready(item, src, dst, known)
+    except DiskFullError:
+        raise
+    except ChangedWhileCopied:
+        item.reason = "changed while being copied: still being written"
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise DiskFullError(exc.errno, f"no space left moving {src} into {dst.parent}",
+                                str(dst.parent)) from None
+        if exc.errno == errno.ENAMETOOLONG:   # the drop file is fine; raw/ cannot hold it
+            item.action = REJECTED
+            item.reason = (f"its path in raw/ ({len(os.fsencode(str(dst)))} bytes) is too "
+                           "long for the file system; left there: move it up or rename it")
+        else:
+            item.action = UNREADABLE
+            item.reason = f"cannot read or move: {exc.strerror or exc}"
+    return item
+
+
+def _take_ready(item: DropFile, src: Path, dst: Path, known: dict[str, str]) -> None:
+    """A ready file: hashed; then a duplicate (removed from the drop folder), a name clash
+    (rejected, left) or new (moved into raw/, its hash added to `known`)."""
+    before = src.stat()
+    item.size_bytes = before.st_size
+    item.sha256 = file_sha256(src)
+    after = src.stat()
+    if (after.st_size, after.st_mtime_ns) != (before.st_size, before.st_mtime_ns):
+        item.reason = "changed while being read: still being written"
+    elif dst.exists():
+        if dst.is_file() and file_sha256(dst) == item.sha256:
+            src.unlink()
+            item.action, item.raw_path = DUPLICATE, str(dst)
+            item.reason = f"identical to {dst} already in raw/; drop copy removed"
+        else:
+            item.action = REJECTED
+            item.reason = (f"{dst} already exists with different content; "
+                           f"rename the file in the drop folder")
+    elif item.sha256 in known:
+        src.unlink()
+        item.action, item.raw_path = DUPLICATE, known[item.sha256]
+        item.reason = (f"same content as {known[item.sha256]}, already ingested; "
+                       "drop copy removed")
+    else:
+        move_into(src, dst, item.sha256)
+        item.action, item.raw_path = TAKEN_IN, str(dst)
+        known[item.sha256] = str(dst)
+
+
+def known_content(project: Path, ledger: Mapping[str, Any], inventory: Path
+                  ) -> dict[str, str]:
+    """sha256 -> file (relative to the project) of every log already in raw/, as the last
+    ingest listed it in `inventory` (only files still there with that size), and of the
+    ledger's entries: a drop file with one of these contents is a duplicate, not a new file."""
+    import pandas as pd
+
+    from pipeline.formats import csvcells
+
+    known: dict[str, str] = {}
+    for sha, entry in ledger.items():
+        f = str(entry.get("file", "")) if isinstance(entry, dict) else ""
+        if f and (project / f).is_file():
+            known[sha] = f
+    try:
+        inv = csvcells.read_csv(inventory, dtype=str, keep_default_na=False,
+                                usecols=["file", "sha256", "size_bytes"])
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return known
+    for f, sha, size in zip(inv["file"], inv["sha256"], inv["size_bytes"]):
+        path = project / f
+        try:
+            if sha and path.is_file() and str(path.stat().st_size) == size:
+                known.setdefault(sha, f)
+        except OSError:
+            continue
+    return known
