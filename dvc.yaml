@@ -170,15 +170,20 @@ stages:
       - pipeline/formats
       - pipeline/ingest
       - pipeline/nightly/__init__.py
+      - pipeline/nightly/context.py
       - pipeline/nightly/dvcrun.py
       - pipeline/nightly/guard.py
+      - pipeline/nightly/housekeeping.py
       - pipeline/nightly/intake.py
       - pipeline/nightly/job.py
       - pipeline/nightly/lock.py
+      - pipeline/nightly/outcome.py
       - pipeline/nightly/params.py
       - pipeline/nightly/progress.py
+      - pipeline/nightly/results.py
       - pipeline/nightly/summary.py
       - pipeline/nightly/trends.py
+      - pipeline/nightly/warmup.py
       - pipeline/params.py
       - pipeline/schema.py
       - pipeline/stages/__init__.py
