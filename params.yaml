@@ -369,8 +369,11 @@ validate:
     step_sample_rate_hz: 500.0
     c_re_draws: 200                  # calibration draws propagated to each C_re (predicted, what-if)
     c_re_rel_step: 1.0e-2            # tau_c linearized in the knobs: step / bound range
-    predict_max_rms_scaled: 3.0      # predicted C_re withheld (with the reason) when the
-    predict_max_phi: 0.95            #   calibration misfits (rms above 3x the noise, residual
-    predict_min_identifiable: 1      #   lag-1 correlation above 0.95) or no knob is identifiable
+    predict_max_misfit_over_noise: 3.0  # predicted C_re withheld (with the reason) when a run
+                                     #   channel's residual rms is above 3x its sample-to-sample
+                                     #   noise (out of the family: 3-19 in trials, inside 1.0-2.0),
+    predict_max_rms_scaled: 3.0      #   the residual rms above 3 in the calibration's scales
+    predict_max_phi: 0.95            #   (1 mm / 5 kPa), residual lag-1 correlation above 0.95,
+    predict_min_identifiable: 1      #   or no knob is identifiable
     whatif_jacobian: shared          # one linearization per rig and supply serves the what-if
                                      # grid (per_point: 7x the sweeps; docs/validation.md)

@@ -99,6 +99,8 @@ def main() -> int:
                     help="truth inside the calibrated family, or outside it (out_of_family)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
+    ap.add_argument("--dump", type=Path, default=None,
+                    help="pickle each trial's calibration task, result and prediction here")
     args = ap.parse_args()
     params = load_params(ROOT / "params.yaml")
     vp = build(ValidateParams, params["validate"], "validate")
@@ -125,7 +127,8 @@ def main() -> int:
         if args.family == "out":
             truth = out_of_family(truth)
         runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
-        cal = calibrate(*calibration_task(start, runs, cp))
+        task = calibration_task(start, runs, cp)
+        cal = calibrate(*task)
         model = model_for_run(cal.model, runs[1].meta)
         pred = c_re_from_draws(cal, SUPPLY_PA, dp, fit, n_draws=dp.c_re_draws,
                                rel_step=dp.c_re_rel_step,
@@ -141,6 +144,11 @@ def main() -> int:
         ident = sum(e["identifiable"] for e in cal.estimates)
         why = prediction_withheld_reason(cal, dp)      # as the report decides
         withheld.append(bool(why))
+        if args.dump:
+            import pickle
+            args.dump.mkdir(parents=True, exist_ok=True)
+            (args.dump / f"{args.family}{trial:02d}.pkl").write_bytes(pickle.dumps(
+                dict(task=task, cal=cal, pred=pred, true_c=true_c, values=values)))
         print(f"trial {trial:2d}: truth C_re {true_c:.6f}, predicted {pred['c_re']:.6f} "
               f"[{pred['c_re_lo']:.6f}, {pred['c_re_hi']:.6f}] ({pred['draws']} draws, "
               f"{pred['draws_failed']} failed) {'covers' if cover else 'MISSES'}; error "

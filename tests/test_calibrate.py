@@ -68,6 +68,35 @@ def test_calibration_recovers_identifiable_parameters_within_10_percent(recovery
         START.Vr_m3 + est["hose_volume_r_m3"]["value"])
 
 
+def test_calibration_reports_its_misfit_over_the_noise_per_run_and_channel(recovery):
+    """Inside the family the residuals are the sensor noise: every run channel's rms over its
+    sample-to-sample noise is about 1 (issue 25: the misfit test of a predicted C_re)."""
+    assert set(recovery.misfit_over_noise) == {"emu_cal:x_m", "emu_cal:p_r_pa"}
+    assert all(0.9 < v < 1.3 for v in recovery.misfit_over_noise.values()), recovery.misfit_over_noise
+    s = recovery.summary()
+    assert s["misfit_over_noise_max"] == max(recovery.misfit_over_noise.values())
+    assert s["misfit_over_noise_worst"] in recovery.misfit_over_noise
+
+
+def test_misfit_over_noise_is_one_for_noise_and_large_where_the_model_misses():
+    from pipeline.analysis.calibrate import misfit_over_noise
+
+    rng = np.random.default_rng(5)
+    white = rng.standard_normal(4000)
+    assert misfit_over_noise([white]) == pytest.approx(1.0, abs=0.05)
+    ar = np.empty(4000)                  # AR(1) sensor noise, phi 0.6: 1 / sqrt(1 - phi)
+    ar[0] = white[0]
+    for i in range(1, ar.size):
+        ar[i] = 0.6 * ar[i - 1] + 0.8 * white[i]
+    assert misfit_over_noise([ar]) == pytest.approx(1 / np.sqrt(0.4), rel=0.06)
+    # a misfit smooth at the sampling rate, 4x the noise: the differences do not see it
+    miss = white + 4.0 * np.sin(np.arange(4000) / 40.0)
+    assert misfit_over_noise([miss]) > 3.0
+    assert misfit_over_noise([white[:5], white[5:]]) == pytest.approx(misfit_over_noise(
+        [white[:5], white[5:]]))
+    assert np.isnan(misfit_over_noise([white[:2]]))
+
+
 def test_calibration_reports_unidentifiable_parameters_as_such(recovery):
     est = {e["name"]: e for e in recovery.estimates}
     s = est["stribeck_velocity_m_s"]

@@ -192,7 +192,29 @@ def test_predicted_c_re_withheld_from_a_calibration_that_misfits():
     assert prediction_withheld_reason(good, DP) == ""
     bad = SimpleNamespace(rms_after=7.0, phi=0.989, estimates=[{"identifiable": False}] * 3)
     why = prediction_withheld_reason(bad, DP)
-    assert "7x the noise" in why and "0.989" in why and "0 of 3 knobs" in why
+    assert "rms 7 in its scales" in why and "0.989" in why and "0 of 3 knobs" in why
+
+
+def test_predicted_c_re_withheld_when_the_misfit_test_flags_the_rig_out_of_family():
+    """issue 25: a rig outside the calibrated family (bench/trials_predicted_cre.py --family
+    out: 0/10 covered, none withheld before) misfits its capture run's reservoir pressure 14-19x
+    its noise; inside the family every run channel is 1.0-2.0. Withheld above
+    predict_max_misfit_over_noise (3) with the run, channel and ratio named; published below."""
+    from pipeline.analysis.validate.decision import prediction_withheld_reason
+
+    def cal(misfit):
+        return dataclasses.replace(_cal({}), rms_after=0.1, misfit_over_noise=misfit)
+
+    inside = cal({"a:x_m": 1.11, "r:x_m": 1.07, "r:p_b_pa": 1.99, "r:p_r_pa": 1.0})
+    assert prediction_withheld_reason(inside, DP) == ""
+    out = cal({"a:x_m": 2.81, "r:x_m": 4.26, "r:p_b_pa": 1.7, "r:p_r_pa": 19.47})
+    why = prediction_withheld_reason(out, DP)
+    assert "19.5x" in why and "r:p_r_pa" in why and "2 of 4 run channels" in why
+    assert "outside the calibrated family" in why
+    loose = dataclasses.replace(DP, predict_max_misfit_over_noise=20.0)
+    assert prediction_withheld_reason(out, loose) == ""
+    with pytest.raises(Exception, match="predict_max_misfit_over_noise"):
+        dataclasses.replace(DP, predict_max_misfit_over_noise=0.5).check("validate.decision")
 
 
 def test_one_decision_rule_and_the_other_criterion_says_so():

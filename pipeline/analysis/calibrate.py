@@ -237,6 +237,29 @@ def lag1_phi(pieces: list[np.ndarray]) -> float:
     return num / den if den > 0 else 0.0
 
 
+def misfit_over_noise(pieces: list[np.ndarray]) -> float:
+    """rms of a residual series over its sample-to-sample noise, sqrt(mean r^2) /
+    sqrt(mean (r[t+1] - r[t])^2 / 2), pooled over `pieces` (each a contiguous series of one
+    run and channel, units equal within the pool); NaN with fewer than 3 points.
+
+    The differences keep the sensor noise and drop a misfit that is smooth at the sampling
+    rate, so the ratio is 1 for white noise on a model that fits, 1 / sqrt(1 - phi) for AR(1)
+    sensor noise (1.58 at phi 0.6) and large where the model misses what the data do (a rig
+    outside the calibrated family: issue 25, 3-19 on the trials' channels against 1.0-2.0
+    inside the family, bench/trials_predicted_cre.py). Model-free: it needs no noise level."""
+    num = den = 0.0
+    n = m = 0
+    for r in pieces:
+        r = np.asarray(r, float)
+        if r.size >= 3:
+            num, n = num + fsum_dot(r, r), n + r.size
+            d = np.diff(r)
+            den, m = den + fsum_dot(d, d), m + d.size
+    if n == 0 or not den > 0:
+        return math.nan
+    return math.sqrt((num / n) / (den / m / 2.0))
+
+
 def residual_pieces(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> list[np.ndarray]:
     """The scaled residuals of `residuals`, one array per run and channel."""
     out = []
@@ -480,6 +503,14 @@ class CalibrationResult:
     n_blocks: int = 0
     interval_method_setting: str = ""    # validate.calibration.interval_method as set
     fewest_strokes_per_stratum: int = 0  # what `auto` decided on
+    misfit_over_noise: dict = field(default_factory=dict)  # "run_id:channel" -> ratio
+                                         # (`misfit_over_noise`), the misfit test of a prediction
+
+    @property
+    def worst_misfit(self) -> tuple[str, float]:
+        """(run_id:channel, ratio) of the largest `misfit_over_noise`; ("", NaN) if none."""
+        vals = [(k, v) for k, v in self.misfit_over_noise.items() if math.isfinite(v)]
+        return max(vals, key=lambda kv: kv[1]) if vals else ("", math.nan)
 
     def summary(self) -> dict:
         return {"start_model": self.start_model.name, "runs": list(self.runs),
@@ -492,7 +523,10 @@ class CalibrationResult:
                 "bootstrap_blocks": self.n_blocks,
                 "interval_method_setting": self.interval_method_setting,
                 "fewest_strokes_per_stratum": self.fewest_strokes_per_stratum,
-                "bootstrap_draws": 0 if self.draws is None else int(len(self.draws))}
+                "bootstrap_draws": 0 if self.draws is None else int(len(self.draws)),
+                "misfit_over_noise": dict(self.misfit_over_noise),
+                "misfit_over_noise_max": self.worst_misfit[1],
+                "misfit_over_noise_worst": self.worst_misfit[0]}
 
 
 def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
@@ -592,7 +626,10 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     model = model_for(best)
     rss = fsum_dot(r1, r1)
     dof = r1.size - len(names)
-    phi = min(max(lag1_phi(residual_pieces(model, runs, params)), 0.0), params.phi_max)
+    pieces = residual_pieces(model, runs, params)
+    phi = min(max(lag1_phi(pieces), 0.0), params.phi_max)
+    labels = [f"{run.run_id}:{name}" for run in runs for name in params.channels]
+    misfit = {k: misfit_over_noise([r]) for k, r in zip(labels, pieces) if r.size >= 3}
     inflation = (1 + phi) / (1 - phi) if params.ar1_inflation else 1.0
     blocks = residual_blocks(model, runs, params)
     n_blocks = int(np.unique(blocks).size)
@@ -667,4 +704,4 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
         phi=phi, inflation=inflation, draws=draws, knobs=tuple(names),
         interval_method=method, n_blocks=n_blocks, interval_method_setting=params.interval_method,
-        fewest_strokes_per_stratum=fewest)
+        fewest_strokes_per_stratum=fewest, misfit_over_noise=misfit)

@@ -246,13 +246,27 @@ def sweep_curve(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, 
 
 def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     """Why a C_re predicted from this calibration must not be published ("" if it may): the
-    calibrated model misfits the runs (scaled rms above predict_max_rms_scaled, or residuals
-    correlated beyond predict_max_phi: a systematic misfit the draws do not describe), or
-    fewer than predict_min_identifiable knobs are identifiable (the draws then say nothing)."""
+    calibrated model misfits the runs beyond their noise (a run and channel whose residual rms
+    is above predict_max_misfit_over_noise x its sample-to-sample noise,
+    `calibrate.misfit_over_noise`: the rig is outside the calibrated family, where the
+    interval, the calibration's parameter uncertainty, does not cover: issue 25), its scaled
+    rms is above predict_max_rms_scaled, its residuals are correlated beyond predict_max_phi
+    (a systematic misfit the draws do not describe), or fewer than predict_min_identifiable
+    knobs are identifiable (the draws then say nothing)."""
     why = []
+    where, ratio = getattr(cal, "worst_misfit", ("", math.nan))
+    if math.isfinite(ratio) and ratio > dp.predict_max_misfit_over_noise:
+        n_over = sum(v > dp.predict_max_misfit_over_noise
+                     for v in cal.misfit_over_noise.values() if math.isfinite(v))
+        why.append(f"calibration residuals {ratio:.3g}x their sample-to-sample noise on {where} "
+                   f"(> {dp.predict_max_misfit_over_noise:g}; {n_over} of "
+                   f"{len(cal.misfit_over_noise)} run channels): the model misses what the rig "
+                   f"does, so the rig is outside the calibrated family and the interval (its "
+                   f"parameter uncertainty) would not cover")
     rms = float(getattr(cal, "rms_after", math.nan))
     if math.isfinite(rms) and rms > dp.predict_max_rms_scaled:
-        why.append(f"calibration residuals {rms:.2g}x the noise (> {dp.predict_max_rms_scaled:g})")
+        why.append(f"calibration residual rms {rms:.2g} in its scales (> "
+                   f"{dp.predict_max_rms_scaled:g})")
     phi = float(getattr(cal, "phi", 0.0) or 0.0)
     if phi > dp.predict_max_phi:
         why.append(f"residual lag-1 correlation {phi:.3g} (> {dp.predict_max_phi:g}): a "
@@ -397,8 +411,9 @@ def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit)
 # what the predicted C_re's interval does not cover (issue 25; bench/trials_predicted_cre.py
 # --family out, docs/validation.md): it is the calibration's parameter uncertainty only
 PREDICTION_CAVEAT = ("the interval is the calibration's parameter uncertainty inside the model "
-                     "family; on a rig outside it (valve delay, friction law, unequal dead "
-                     "volumes) it did not cover the truth in seeded trials (docs/validation.md)")
+                     "family; a rig outside it is withheld when its misfit exceeds "
+                     "predict_max_misfit_over_noise x the noise, but a smaller misfit is not "
+                     "detected and not covered (docs/validation.md)")
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,

@@ -24,13 +24,21 @@ class DecisionParams:
     c_re_draws: int = 200                    # calibration draws propagated to C_re
     c_re_rel_step: float = 1e-2              # tau_c linearization step / knob bound range
     whatif_jacobian: str = "shared"          # or "per_point": the what-if rows' linearization
-    predict_max_rms_scaled: float = 3.0      # predicted C_re withheld above this misfit (x noise)
+    predict_max_rms_scaled: float = 3.0      # predicted C_re withheld above this rms (x the
+                                             #   calibration's residual scales, 1 mm / 5 kPa)
+    predict_max_misfit_over_noise: float = 3.0  # or a channel's residual rms above this x its
+                                             #   sample-to-sample noise (out of the family)
     predict_max_phi: float = 0.95            #   or residual lag-1 correlation (systematic misfit)
     predict_min_identifiable: int = 1        #   or fewer identifiable knobs than this
 
     def check(self, where: str) -> None:
         if self.c_re_draws < 200:
             raise ParamsError(f"{where}.c_re_draws = {self.c_re_draws} must be at least 200")
+        if not (math.isfinite(self.predict_max_misfit_over_noise)
+                and self.predict_max_misfit_over_noise >= 1):
+            raise ParamsError(f"{where}.predict_max_misfit_over_noise = "
+                              f"{self.predict_max_misfit_over_noise!r} must be at least 1 (white "
+                              f"noise on a model that fits gives 1)")
         for name in ("sample_rate_hz", "peak_speed_tolerance", "mass_balance_tolerance",
                      "p_r0_step_gauge_pa", "t_end_s", "step_sample_rate_hz", "c_re_rel_step"):
             v = getattr(self, name)
