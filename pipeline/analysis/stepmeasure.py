@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import ndtr, ndtri
 
 ONE_MINUS_INV_E = 1.0 - math.exp(-1.0)
 
@@ -204,11 +205,22 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
         # not sigma^2 (n - p) (issue 25: ~10 % narrow intervals at 200 Hz, phi 0.6)
         s2 = rss / max(ar1_resid_dof(gram_inv, meat, s.size), 1.0)
         cov = s2 * gram_inv @ meat @ gram_inv
+    else:
+        corr = None
     try:
         chol = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         chol = np.zeros((degree + 1, degree + 1))
-    cstar = coef[:, None] + chol @ rng.standard_normal((degree + 1, b))
+    z = chol @ rng.standard_normal((degree + 1, b))
+    # the noise variance is itself estimated from the window's residuals: with few of them
+    # (a window shrunk across stick-slip: 8-11 samples, 4-7 degrees of freedom, fewer still
+    # for correlated noise) its error matters, so each draw takes its own variance from the
+    # estimate's scaled chi-square (Satterthwaite's degrees of freedom of e'Me, M = I - H:
+    # nu = tr(MR)^2 / tr((MR)^2); white: n - p): the draws are Student-t like, not normal
+    nu = variance_dof(vander, gram_inv, corr)
+    if nu < VARIANCE_DOF_EXACT:
+        z = z * np.sqrt(nu / rng.chisquare(nu, b))[None, :]
+    cstar = coef[:, None] + z
     # the rising root nearest the first estimate: Newton from the fitted curve's own root,
     # vectorized over the draws (the polynomial is monotone across a crossing window)
     c = cstar.copy()
@@ -236,6 +248,20 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     return t0 + out
 
 
+VARIANCE_DOF_EXACT = 1e4     # above this the residual variance counts as known
+
+
+def variance_dof(vander: np.ndarray, gram_inv: np.ndarray, corr: np.ndarray | None) -> float:
+    """Satterthwaite's degrees of freedom of the residual sum of squares e'Me of a
+    least-squares fit on `vander` (M = I - V G V') under noise of correlation `corr` (None:
+    white): tr(MR)^2 / tr((MR)^2); n - p for white noise."""
+    n = vander.shape[0]
+    m = np.eye(n) - vander @ gram_inv @ vander.T
+    mr = m if corr is None else m @ corr
+    den = float(np.sum(mr * mr.T))
+    return float(np.trace(mr) ** 2 / den) if den > 0 else math.inf
+
+
 def ar1_resid_dof(gram_inv: np.ndarray, meat: np.ndarray, n: int) -> float:
     """Expected residual sum of squares over sigma^2 of a least-squares fit (design V, G =
     (V'V)^-1, meat = V' R V) under noise of correlation R: tr((I - H) R) = n - tr(G V' R V)
@@ -252,6 +278,56 @@ def _saturated(r: np.ndarray) -> bool:
     """A sensor at its range end (e.g. a potentiometer at 0 at rest) repeats its extreme value:
     clipped noise has a lag-1 correlation of its own, not the noise's."""
     return bool(max(np.mean(r == r.min()), np.mean(r == r.max())) >= SATURATED_SHARE)
+
+
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(64)    # nodes / weights for N(0, 1)
+_GH_W = _GH_W / _GH_W.sum()
+
+
+def _clipped_lag1_corr(rho: float, c: float) -> float:
+    """Lag-1 correlation of U = max(X, c) for standard normal X_t, X_t+1 of correlation rho
+    (a sensor clipped at its range end c, in units of the noise about the true value)."""
+    def emax(mu, sd):          # E[max(Y, c)], Y ~ N(mu, sd^2)
+        z = (c - mu) / sd
+        return c * ndtr(z) + mu * (1.0 - ndtr(z)) + sd * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+
+    x = _GH_X
+    u = np.maximum(x, c)
+    m1 = float(_GH_W @ u)
+    v = float(_GH_W @ (u * u)) - m1 * m1
+    sd = math.sqrt(max(1.0 - rho * rho, 1e-12))
+    cross = float(_GH_W @ (u * emax(rho * x, sd)))
+    return (cross - m1 * m1) / v if v > 0 else math.nan
+
+
+def censored_phi(r: np.ndarray, phi_max: float = 0.95) -> float:
+    """phi of AR(1) noise seen through a sensor clipped at its range end (a segment with
+    SATURATED_SHARE of its samples at its min or max: a potentiometer at 0 at rest, at full
+    scale at the stop): clipping lowers the lag-1 correlation (0.53 for phi 0.6 when half the
+    samples are clipped), so phi is where the correlation of the clipped Gaussian pair,
+    clipped at the share of the segment at its end (`_clipped_lag1_corr`), equals the
+    segment's raw lag-1 correlation. NaN for a segment clipped at both ends or constant."""
+    r = np.asarray(r, float)
+    lo, hi = float(np.mean(r == r.min())), float(np.mean(r == r.max()))
+    if r.size < 8 or min(lo, hi) >= SATURATED_SHARE or max(lo, hi) >= 0.98:
+        return math.nan
+    y = r if lo >= hi else -r                 # clipped below
+    share = max(lo, hi)
+    c = float(ndtri(share))
+    d = y - y.mean()
+    den = float(d @ d)
+    if not den > 0:
+        return math.nan
+    target = float(d[1:] @ d[:-1]) / den
+    if _clipped_lag1_corr(0.0, c) >= target:
+        return 0.0
+    if _clipped_lag1_corr(phi_max, c) <= target:
+        return phi_max
+    a, b = 0.0, phi_max
+    for _ in range(30):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if _clipped_lag1_corr(mid, c) < target else (a, mid)
+    return 0.5 * (a + b)
 
 
 def _lag_sums(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -315,7 +391,13 @@ def ar1_phi(*segments) -> float:
             parts.append((r, design))
     clean = [pr for pr in parts if not _saturated(pr[0])]
     if sum(pr[0].size for pr in clean) < MIN_PHI_SAMPLES:
-        clean = []             # too few unclipped samples (a shrunk window): use them all
+        # too few unclipped samples (a shrunk window): the clipped segments, each corrected
+        # for its clipping (`censored_phi`); else (none clipped) all of them as they are
+        sat = [(pr[0].size, censored_phi(pr[0])) for pr in parts if _saturated(pr[0])]
+        sat = [(n, v) for n, v in sat if math.isfinite(v)]
+        if sat:
+            return float(sum(n * v for n, v in sat) / sum(n for n, _ in sat))
+        clean = []
     num = den = 0.0
     d_tot = c_tot = None
     n = 0
