@@ -23,6 +23,11 @@ Each trial (seed = trial number):
 the calibration's knobs cannot express: a 3 ms valve delay, breakaway friction 2.5 x Coulomb
 (the calibration ties it to static_over_coulomb x Coulomb) with a slower Stribeck decay, and
 chamber B's dead volume twice chamber A's (the calibration has one dead volume for both).
+The report withholds a prediction whose calibration misfits beyond its noise
+(decision.prediction_withheld_reason; calibrate.misfit_over_noise per run channel above
+validate.decision.predict_max_misfit_over_noise): printed per trial, with the coverage among
+the published predictions and the withheld share. --dump DIR pickles each trial's calibration
+task, result and prediction (for studying a detector without recalibrating).
 Prints each trial and the coverage; exit 1 when the coverage is below --target. Not a test
 (tests/test_decision_intervals.py checks the mechanism).
 """
@@ -154,7 +159,8 @@ def main() -> int:
               f"{pred['draws_failed']} failed) {'covers' if cover else 'MISSES'}; error "
               f"{pred['c_re'] - true_c:+.2e}; calibration {cal.nfev} evaluations "
               f"{cal.seconds:.1f} s, success {cal.success}, {ident}/{len(knobs)} identifiable, "
-              f"parameter intervals missing the truth: {', '.join(par) or 'none'}; "
+              f"parameter intervals missing the truth: {', '.join(par) or 'none'}; misfit over "
+              f"noise {cal.worst_misfit[1]:.2f} ({cal.worst_misfit[0]}); "
               f"{'WITHHELD: ' + why if why else 'published'}", flush=True)
     cov = float(np.mean(hits))
     print(f"\ncoverage of the predicted C_re's 95 % interval: {coverage_text(sum(hits), len(hits))}"

@@ -379,3 +379,56 @@ def test_crossing_window_shrinks_across_stick_slip():
     ramp = 0.2 * t + rng.normal(0.0, 2e-4, t.size)
     c = sm.local_crossing(t, ramp, level, 0.05, 3, 8)
     assert c.n >= 250 and c.t_s == pytest.approx(level / 0.2, abs=2e-3)
+
+
+def _short_window_coverage(n_trials: int, seed: int) -> float:
+    """Coverage of the 95 % draws of a 10-sample cubic window (500 Hz) over a ramp, with AR(1)
+    noise phi 0.6 whose phi is known from a long noise-only segment beside it (as the rest)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(10) * 0.002
+    x_true = 0.5 * t
+    level = float(x_true[4] + 0.3 * (x_true[5] - x_true[4]))
+    t_true = level / 0.5
+    hits = 0
+    for k in range(n_trials):
+        y = x_true + 2e-4 * _ar1(rng, t.size, 0.6)
+        rest = 2e-4 * _ar1(rng, 400, 0.6)
+        cr = sm.local_crossing(t, y, level, 1.0, 3, 8)
+        d = sm.crossing_draws(t, y, cr, np.full(400, level), 3, np.random.default_rng([seed, k]),
+                              noise_segments=(rest,))
+        lo, hi = np.nanquantile(d, [0.025, 0.975])
+        hits += lo <= t_true <= hi
+    return hits / n_trials
+
+
+def test_a_short_window_s_draws_carry_the_error_of_its_noise_variance():
+    """issue 25 (stick-slip windows of 8-11 samples at 500 Hz): the noise variance of a short
+    window is estimated from a few residual degrees of freedom (6 for white noise, fewer for
+    AR(1) 0.6), so normal draws with it plugged in cover 0.875 here; each draw taking its
+    variance from the estimate's scaled chi-square (Satterthwaite dof) covers 0.933 (checked:
+    without it this test fails)."""
+    assert _short_window_coverage(600, 11) >= 0.91
+    # a long window: the dof is large and the draws are the normal ones
+    t = np.arange(300) * 1e-3
+    v = np.vander(t - t.mean(), 4)
+    g = np.linalg.inv(v.T @ v)
+    assert sm.variance_dof(v, g, None) == pytest.approx(296.0)
+    idx = np.arange(300)
+    r = 0.6 ** np.abs(idx[:, None] - idx[None, :])
+    assert 50 < sm.variance_dof(v, g, r) < 296
+
+
+def test_phi_of_clipped_segments_is_corrected_for_the_clipping():
+    """issue 25: the trials' potentiometer reads 0 at rest and full scale at the stop, half the
+    samples clipped; their raw lag-1 correlation of AR(1) 0.6 noise is ~0.53. With only a
+    short (shrunk) window beside them, phi comes from the clipped segments corrected for their
+    clipping (checked: without the correction 0.50 -> this test fails)."""
+    rng = np.random.default_rng(8)
+    rest = np.maximum(_ar1(rng, 2000, 0.6), 0.0)
+    stop = np.minimum(_ar1(rng, 2000, 0.6) + 0.2, 0.0)
+    assert sm.censored_phi(rest) == pytest.approx(0.6, abs=0.04)
+    assert sm.censored_phi(stop) == pytest.approx(0.6, abs=0.04)
+    window = rng.normal(size=10)
+    assert sm.ar1_phi(rest, stop, window) == pytest.approx(0.6, abs=0.04)
+    assert sm._clipped_lag1_corr(0.6, 0.0) == pytest.approx(0.5265, abs=2e-3)   # closed form
+    assert sm._clipped_lag1_corr(0.6, -8.0) == pytest.approx(0.6, abs=1e-6)     # no clipping
