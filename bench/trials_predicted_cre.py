@@ -72,13 +72,22 @@ OUT_STRIBECK_M_S = 0.02
 OUT_DEAD_B_OVER_A = 2.0
 
 
-def out_of_family(truth):
-    """The truth model moved outside the calibrated family (see the module text)."""
-    return dataclasses.replace(
-        truth, valve_delay_s=OUT_VALVE_DELAY_S, stribeck_velocity_m_s=OUT_STRIBECK_M_S,
-        static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
-        static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n,
-        dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
+OUT_PARTS = ("valve", "friction", "dead")
+
+
+def out_of_family(truth, parts=OUT_PARTS):
+    """The truth model moved outside the calibrated family (see the module text); parts: which
+    of the three changes (valve delay, friction law, dead volumes) to make."""
+    change = {}
+    if "valve" in parts:
+        change.update(valve_delay_s=OUT_VALVE_DELAY_S)
+    if "friction" in parts:
+        change.update(stribeck_velocity_m_s=OUT_STRIBECK_M_S,
+                      static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
+                      static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n)
+    if "dead" in parts:
+        change.update(dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
+    return dataclasses.replace(truth, **change)
 
 
 def truth_model(start, knobs: list[str], rng: np.random.Generator, soc: float):
@@ -102,6 +111,8 @@ def main() -> int:
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--family", choices=("in", "out"), default="in",
                     help="truth inside the calibrated family, or outside it (out_of_family)")
+    ap.add_argument("--out-parts", nargs="+", choices=OUT_PARTS, default=list(OUT_PARTS),
+                    help="with --family out: which changes to make (default all three)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
     ap.add_argument("--dump", type=Path, default=None,
@@ -117,7 +128,7 @@ def main() -> int:
     knobs = list(cp.parameters)
     t_end = cp.max_duration_s or 18.0
     print(f"{args.trials} trials ({args.family} of the family"
-          + (f": valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
+          + (f": {'+'.join(args.out_parts)} of valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
              f" x Coulomb, Stribeck {OUT_STRIBECK_M_S:g} m/s, dead volume B {OUT_DEAD_B_OVER_A:g}"
              f" x A" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
           f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
@@ -130,7 +141,7 @@ def main() -> int:
         rng = np.random.default_rng(trial)
         truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
         if args.family == "out":
-            truth = out_of_family(truth)
+            truth = out_of_family(truth, args.out_parts)
         runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
         task = calibration_task(start, runs, cp)
         cal = calibrate(*task)

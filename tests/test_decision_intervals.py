@@ -14,9 +14,9 @@ import pytest
 
 from pipeline.analysis.calibrate import CalibrationResult, knob_value
 from pipeline.analysis.validate import ValidateParams, clean
-from pipeline.analysis.validate.decision import (Variant, c_re_from_draws, c_re_sweep,
-                                                 linearize, sweep_curve, threshold_c_re,
-                                                 whatif_table)
+from pipeline.analysis.validate.decision import (PREDICTION_CAVEAT, Variant, c_re_from_draws,
+                                                 c_re_sweep, linearize, sweep_curve,
+                                                 threshold_c_re, whatif_table)
 from pipeline.model.params import model_params
 from pipeline.params import build, load_params
 from pipeline.analysis.fitparams import FitParams
@@ -104,7 +104,7 @@ def test_every_what_if_row_carries_an_interval_and_its_draws():
         assert r["status"] == "ok" and r["draws"] + r["draws_failed"] == 200
         assert r["c_re_lo"] < r["c_re"] < r["c_re_hi"], r
         assert "Jacobian shared" in r["interval_reason"]
-        assert "did not cover" in r["interval_reason"]      # the out-of-family caveat
+        assert PREDICTION_CAVEAT in r["interval_reason"]    # the out-of-family caveat
     assert rows[3]["supply_area_m2"] == pytest.approx(2 * MODEL.supply_area_m2)
     json.dumps(clean(rows), allow_nan=False)           # what validation.json carries
 

@@ -376,8 +376,9 @@ def ar1_phi(*segments) -> float:
     polynomial both absorb the slow part of correlated noise, so the raw lag-1 ratio is biased
     low (issue 25: 0.50 for phi 0.6 in a 62-sample cubic window at 200 Hz). Segments at a
     sensor's range end (SATURATED_SHARE of their samples at the min or max) are left out
-    unless fewer than MIN_PHI_SAMPLES unclipped samples remain (then all are used: clipping
-    biases phi low, but a short shrunk window alone says nothing);
+    unless fewer than MIN_PHI_SAMPLES unclipped samples remain (a short shrunk window alone
+    says nothing): then phi is the size-weighted mean of the clipped segments' estimates, each
+    corrected for its clipping (`censored_phi`; the raw lag-1 of clipped noise is low);
     a segment longer than MAX_PHI_SEGMENT uses its last samples (and its mean)."""
     parts = []
     for seg in segments:

@@ -413,7 +413,8 @@ def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit)
 PREDICTION_CAVEAT = ("the interval is the calibration's parameter uncertainty inside the model "
                      "family; a rig outside it is withheld when its misfit exceeds "
                      "predict_max_misfit_over_noise x the noise, but a smaller misfit is not "
-                     "detected and not covered (docs/validation.md)")
+                     "detected, and the interval did not cover such a rig in seeded trials (a "
+                     "3 ms valve delay alone: misfit 1.5x, 0 of 5; docs/validation.md)")
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
