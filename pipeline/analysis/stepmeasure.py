@@ -179,8 +179,10 @@ def crossing_draws(t: np.ndarray, x: np.ndarray, cross: Crossing, levels: np.nda
     residuals' variance (leverage-corrected) and their AR(1) correlation (`ar1_phi`) is refitted
     for every draw; the fit is linear, so
     the refitted coefficients are the fitted ones plus N(0, s^2 (V'V)^-1) and are drawn
-    directly. noise_segments: further noise-only samples (rest, end stop) pooled into the AR(1)
-    estimate. Draws without a rising root within the window are NaN."""
+    directly; each draw scales them by sqrt(nu / chi^2_nu), the error of the window's own
+    variance estimate (`variance_dof`: matters in short, shrunk windows). noise_segments:
+    further noise-only samples (rest, end stop) pooled into the AR(1) estimate. Draws without a
+    rising root within the window are NaN."""
     i_lo, i_hi = cross.i_lo, cross.i_hi
     t0 = cross.t_s
     s = t[i_lo:i_hi] - t0
