@@ -23,6 +23,11 @@ Each trial (seed = trial number):
 the calibration's knobs cannot express: a 3 ms valve delay, breakaway friction 2.5 x Coulomb
 (the calibration ties it to static_over_coulomb x Coulomb) with a slower Stribeck decay, and
 chamber B's dead volume twice chamber A's (the calibration has one dead volume for both).
+The report withholds a prediction whose calibration misfits beyond its noise
+(decision.prediction_withheld_reason; calibrate.misfit_over_noise per run channel above
+validate.decision.predict_max_misfit_over_noise): printed per trial, with the coverage among
+the published predictions and the withheld share. --dump DIR pickles each trial's calibration
+task, result and prediction (for studying a detector without recalibrating).
 Prints each trial and the coverage; exit 1 when the coverage is below --target. Not a test
 (tests/test_decision_intervals.py checks the mechanism).
 """
@@ -67,13 +72,22 @@ OUT_STRIBECK_M_S = 0.02
 OUT_DEAD_B_OVER_A = 2.0
 
 
-def out_of_family(truth):
-    """The truth model moved outside the calibrated family (see the module text)."""
-    return dataclasses.replace(
-        truth, valve_delay_s=OUT_VALVE_DELAY_S, stribeck_velocity_m_s=OUT_STRIBECK_M_S,
-        static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
-        static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n,
-        dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
+OUT_PARTS = ("valve", "friction", "dead")
+
+
+def out_of_family(truth, parts=OUT_PARTS):
+    """The truth model moved outside the calibrated family (see the module text); parts: which
+    of the three changes (valve delay, friction law, dead volumes) to make."""
+    change = {}
+    if "valve" in parts:
+        change.update(valve_delay_s=OUT_VALVE_DELAY_S)
+    if "friction" in parts:
+        change.update(stribeck_velocity_m_s=OUT_STRIBECK_M_S,
+                      static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
+                      static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n)
+    if "dead" in parts:
+        change.update(dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
+    return dataclasses.replace(truth, **change)
 
 
 def truth_model(start, knobs: list[str], rng: np.random.Generator, soc: float):
@@ -97,8 +111,12 @@ def main() -> int:
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--family", choices=("in", "out"), default="in",
                     help="truth inside the calibrated family, or outside it (out_of_family)")
+    ap.add_argument("--out-parts", nargs="+", choices=OUT_PARTS, default=list(OUT_PARTS),
+                    help="with --family out: which changes to make (default all three)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
+    ap.add_argument("--dump", type=Path, default=None,
+                    help="pickle each trial's calibration task, result and prediction here")
     args = ap.parse_args()
     params = load_params(ROOT / "params.yaml")
     vp = build(ValidateParams, params["validate"], "validate")
@@ -110,7 +128,7 @@ def main() -> int:
     knobs = list(cp.parameters)
     t_end = cp.max_duration_s or 18.0
     print(f"{args.trials} trials ({args.family} of the family"
-          + (f": valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
+          + (f": {'+'.join(args.out_parts)} of valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
              f" x Coulomb, Stribeck {OUT_STRIBECK_M_S:g} m/s, dead volume B {OUT_DEAD_B_OVER_A:g}"
              f" x A" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
           f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
@@ -123,9 +141,10 @@ def main() -> int:
         rng = np.random.default_rng(trial)
         truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
         if args.family == "out":
-            truth = out_of_family(truth)
+            truth = out_of_family(truth, args.out_parts)
         runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
-        cal = calibrate(*calibration_task(start, runs, cp))
+        task = calibration_task(start, runs, cp)
+        cal = calibrate(*task)
         model = model_for_run(cal.model, runs[1].meta)
         pred = c_re_from_draws(cal, SUPPLY_PA, dp, fit, n_draws=dp.c_re_draws,
                                rel_step=dp.c_re_rel_step,
@@ -141,12 +160,18 @@ def main() -> int:
         ident = sum(e["identifiable"] for e in cal.estimates)
         why = prediction_withheld_reason(cal, dp)      # as the report decides
         withheld.append(bool(why))
+        if args.dump:
+            import pickle
+            args.dump.mkdir(parents=True, exist_ok=True)
+            (args.dump / f"{args.family}{trial:02d}.pkl").write_bytes(pickle.dumps(
+                dict(task=task, cal=cal, pred=pred, true_c=true_c, values=values)))
         print(f"trial {trial:2d}: truth C_re {true_c:.6f}, predicted {pred['c_re']:.6f} "
               f"[{pred['c_re_lo']:.6f}, {pred['c_re_hi']:.6f}] ({pred['draws']} draws, "
               f"{pred['draws_failed']} failed) {'covers' if cover else 'MISSES'}; error "
               f"{pred['c_re'] - true_c:+.2e}; calibration {cal.nfev} evaluations "
               f"{cal.seconds:.1f} s, success {cal.success}, {ident}/{len(knobs)} identifiable, "
-              f"parameter intervals missing the truth: {', '.join(par) or 'none'}; "
+              f"parameter intervals missing the truth: {', '.join(par) or 'none'}; misfit over "
+              f"noise {cal.worst_misfit[1]:.2f} ({cal.worst_misfit[0]}); "
               f"{'WITHHELD: ' + why if why else 'published'}", flush=True)
     cov = float(np.mean(hits))
     print(f"\ncoverage of the predicted C_re's 95 % interval: {coverage_text(sum(hits), len(hits))}"
