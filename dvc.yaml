@@ -55,6 +55,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
+      - pipeline/analysis/velocity_kernels.py
       - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
@@ -124,6 +125,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
+      - pipeline/analysis/velocity_kernels.py
       - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py
@@ -219,6 +221,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
+      - pipeline/analysis/velocity_kernels.py
       - pipeline/cache
       - pipeline/errors.py
       - pipeline/memtune.py

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from pipeline.analysis import differentiators as D
 from pipeline.analysis import velocity as V
 from pipeline.analysis.kinematics_synth import measure_position, synthetic_run
 
@@ -84,22 +85,22 @@ def metrics(t, x_true, v_true, valve, v_hat) -> dict[str, float]:
 def methods(quick: bool):
     """(family, setting label, callable(t, x) -> v)."""
     P = V.VelocityParams()
-    rows = [("numpy.gradient", "-", lambda t, x: V.gradient_diff(t, x)[1])]
+    rows = [("numpy.gradient", "-", lambda t, x: D.gradient_diff(t, x)[1])]
     for w in (0.05, 0.1, 0.15, 0.2):
         rows.append(("Savitzky-Golay, order 2", f"{w * 1e3:.0f} ms",
-                     lambda t, x, w=w: V.savgol_diff(t, x, w, 2)[1]))
+                     lambda t, x, w=w: D.savgol_diff(t, x, w, 2)[1]))
     for w in (0.1, 0.2):
         rows.append(("Savitzky-Golay, order 3", f"{w * 1e3:.0f} ms",
-                     lambda t, x, w=w: V.savgol_diff(t, x, w, 3)[1]))
+                     lambda t, x, w=w: D.savgol_diff(t, x, w, 3)[1]))
     for fc in (4.0, 8.0, 12.0):
         rows.append(("Butterworth 2 zero-phase + gradient", f"{fc:g} Hz",
-                     lambda t, x, fc=fc: V.butter_diff(t, x, fc, 2)[1]))
+                     lambda t, x, fc=fc: D.butter_diff(t, x, fc, 2)[1]))
     for fc in (4.0, 8.0, 12.0):
         rows.append(("Kalman/RTS steady-state (vectorized)", f"{fc:g} Hz",
-                     lambda t, x, fc=fc: V.rts_diff(t, x, fc)[1]))
+                     lambda t, x, fc=fc: D.rts_diff(t, x, fc)[1]))
     for wt in ((0.05, 0.2) if not quick else (0.1,)):
         rows.append(("TV-denoised difference (Chambolle)", f"weight {wt:g} m/s",
-                     lambda t, x, wt=wt: V.tv_diff(t, x, wt, 2000)[1]))
+                     lambda t, x, wt=wt: D.tv_diff(t, x, wt, 2000)[1]))
     for fc in (6.0, 8.0, 12.0):
         p = V.VelocityParams(cutoff_hz=fc)
         rows.append(("**segmented (pipeline)**" if fc == P.cutoff_hz else "segmented",

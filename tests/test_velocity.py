@@ -7,6 +7,7 @@ import numpy as np
 from scipy import signal
 import pytest
 
+from pipeline.analysis import differentiators as D
 from pipeline.analysis import velocity as V
 from pipeline.analysis.kinematics_synth import measure_position, synthetic_run
 from pipeline.errors import AnalysisError, ParamsError
@@ -52,16 +53,16 @@ def test_quadratic_interior_velocity_is_exact():
 def test_comparison_family_exact_on_polynomials():
     t = np.arange(0, 2.0, 1e-3)
     x = 0.1 + 0.2 * t
-    for f, kw in ((V.gradient_diff, {}), (V.savgol_diff, {"window_s": 0.05}),
-                  (V.butter_diff, {"cutoff_hz": 10.0}), (V.rts_diff, {"cutoff_hz": 10.0})):
+    for f, kw in ((D.gradient_diff, {}), (D.savgol_diff, {"window_s": 0.05}),
+                  (D.butter_diff, {"cutoff_hz": 10.0}), (D.rts_diff, {"cutoff_hz": 10.0})):
         x_hat, v_hat = f(t, x, **kw)
         assert x_hat.shape == v_hat.shape == x.shape
         inner = slice(500, 1500)
         np.testing.assert_allclose(v_hat[inner], 0.2, atol=1e-6, err_msg=f.__name__)
     xq = 0.1 + 0.2 * t + 0.3 * t ** 2
-    _, v_sg = V.savgol_diff(t, xq, 0.05, polyorder=2)
+    _, v_sg = D.savgol_diff(t, xq, 0.05, polyorder=2)
     np.testing.assert_allclose(v_sg, 0.2 + 0.6 * t, atol=1e-9)
-    _, v_tv = V.tv_diff(t[:200], x[:200], weight_m_s=1e-3, iterations=50)
+    _, v_tv = D.tv_diff(t[:200], x[:200], weight_m_s=1e-3, iterations=50)
     np.testing.assert_allclose(v_tv, 0.2, atol=1e-9)
 
 
@@ -203,7 +204,7 @@ def test_settings_are_validated_against_the_run():
     with pytest.raises(ParamsError, match=r"cutoff_hz = 30 Hz is not below a quarter"):
         V.segmented_velocity(t100, x, V.VelocityParams(cutoff_hz=30.0))
     with pytest.raises(ParamsError, match=r"savgol window_s = 0.02 s is 2 sample"):
-        V.savgol_diff(t100, x, 0.02)
+        D.savgol_diff(t100, x, 0.02)
     with pytest.raises(ParamsError, match=r"kinematics.velocity.cutoff_hz = -1"):
         build(V.VelocityParams, {"cutoff_hz": -1}, "kinematics.velocity")
     with pytest.raises(ParamsError, match=r"filter_order = 7 must be 1..4"):
@@ -211,7 +212,7 @@ def test_settings_are_validated_against_the_run():
     with pytest.raises(AnalysisError, match="strictly increasing"):
         V.segmented_velocity(t100[::-1], x, P)
     with pytest.raises(AnalysisError, match="not equally spaced"):
-        V.gradient_diff(np.r_[t100[:50], t100[60:]], np.r_[x[:50], x[60:]])
+        D.gradient_diff(np.r_[t100[:50], t100[60:]], np.r_[x[:50], x[60:]])
 
 
 # ---------------------------------------------------------------- pieces, rows and threads

@@ -1,17 +1,8 @@
-"""Velocity from sampled position: differentiators, gap handling and the velocity noise floor.
+"""Velocity from sampled position: the pipeline's method, gap handling and the noise floor.
 
-Every differentiator of the comparison has the same signature, after PyNumDiff and
-scipy.signal::
-
-    f(t_s, x_m, <settings in s or Hz>) -> (x_hat_m, v_hat_m_s)
-
-with `t_s` (s) and `x_m` (m) 1-D arrays of equal length, equally spaced and finite, and both
-results the same shape as `x_m`. Settings are given in seconds or hertz, never in samples, so
-the same setting means the same thing at 100 Hz and at 1 kHz; a setting that is shorter than
-the method allows at the data's sample rate, or longer than the data, raises ParamsError.
-
-The method the pipeline uses (`segmented_velocity`, chosen by measurement, see
-docs/kinematics.md and bench/compare_differentiators.py) is a zero-phase low-pass (Butterworth,
+The method the pipeline uses (`segmented_velocity`, chosen by measurement against the
+differentiators of pipeline/analysis/differentiators.py, see docs/kinematics.md and
+bench/compare_differentiators.py) is a zero-phase low-pass (Butterworth,
 forward and backward) applied piecewise:
 
 1. the run is cut into segments at gaps (a time step longer than `gap_factor` x the median
@@ -40,15 +31,17 @@ the RMS of the estimated velocity over still periods (|v| below `still_v_m_s` fo
 """
 from __future__ import annotations
 
+import functools
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
+from pipeline.analysis import velocity_kernels as K
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
-from pipeline.analysis.sampling import GAP_FACTOR, JITTER_FRACTION, gap_steps, median_step
+from pipeline.analysis.sampling import (GAP_FACTOR, JITTER_FRACTION, MEDIAN_SUBSAMPLE, gap_steps,
+                                        median_step)
 from pipeline.errors import AnalysisError, ParamsError
 
 
@@ -146,138 +139,8 @@ def _window_samples(window_s: float, dt_s: float, duration_s: float, where: str,
     return n
 
 
-def _uniform(t_s, x_m, what: str) -> tuple[np.ndarray, np.ndarray, float]:
-    t = np.asarray(t_s, dtype=float)
-    x = np.asarray(x_m, dtype=float)
-    if t.ndim != 1 or t.shape != x.shape:
-        raise AnalysisError(f"{what}: t_s and x_m must be 1-D of equal length, got "
-                            f"{t.shape} and {x.shape}")
-    if t.size < 3:
-        raise AnalysisError(f"{what}: needs at least 3 samples, got {t.size}")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
-        raise AnalysisError(f"{what}: t_s and x_m must be finite (split at gaps and NaN first, "
-                            f"or use segmented_velocity)")
-    d = np.diff(t)
-    dt = float(np.median(d))
-    if not dt > 0 or np.max(np.abs(d - dt)) > 0.01 * dt:
-        raise AnalysisError(f"{what}: t_s is not equally spaced (median step {dt:g} s, "
-                            f"range {d.min():g}..{d.max():g} s)")
-    return t, x, dt
-
-
 # --------------------------------------------------------------------------------------------
-# the comparison family: f(t_s, x_m, ...) -> (x_hat_m, v_hat_m_s)
-
-def gradient_diff(t_s, x_m) -> tuple[np.ndarray, np.ndarray]:
-    """numpy.gradient (second-order central differences); x_hat is x_m itself."""
-    t, x, _ = _uniform(t_s, x_m, "gradient_diff")
-    return x.copy(), np.gradient(x, t)
-
-
-def savgol_diff(t_s, x_m, window_s: float, polyorder: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Savitzky-Golay smoothing and first derivative over `window_s` (s, odd sample count).
-
-    Raises ParamsError if the window is shorter than polyorder + 2 samples or longer than
-    the data.
-    """
-    t, x, dt = _uniform(t_s, x_m, "savgol_diff")
-    n = _window_samples(window_s, dt, t[-1] - t[0] + dt, "savgol window_s",
-                        minimum=polyorder + 2)
-    n += 1 - n % 2
-    if n > x.size:
-        raise ParamsError(f"savgol window_s = {window_s:g} s exceeds the {x.size} samples")
-    x_hat = _signal().savgol_filter(x, n, polyorder)
-    v_hat = _signal().savgol_filter(x, n, polyorder, deriv=1, delta=dt)
-    return x_hat, v_hat
-
-
-def butter_diff(t_s, x_m, cutoff_hz: float, order: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-phase Butterworth low-pass (scipy sosfiltfilt, odd padding) then numpy.gradient.
-
-    Raises ParamsError if `cutoff_hz` is not below a quarter of the sample rate.
-    """
-    t, x, dt = _uniform(t_s, x_m, "butter_diff")
-    if not 0 < cutoff_hz < 0.25 / dt:
-        raise ParamsError(f"cutoff_hz = {cutoff_hz:g} Hz must be in (0, {0.25 / dt:g}) Hz")
-    sos = _signal().butter(order, cutoff_hz, fs=1.0 / dt, output="sos")
-    x_hat = _signal().sosfiltfilt(sos, x)
-    return x_hat, np.gradient(x_hat, t)
-
-
-def rts_diff(t_s, x_m, cutoff_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """Steady-state Kalman filter + Rauch-Tung-Striebel smoother, vectorized.
-
-    Model: constant velocity driven by white acceleration noise of spectral density q, position
-    measured with noise variance r. Only q/r matters for the estimate; it is set from
-    `cutoff_hz` (Hz) as q/r = (2 pi cutoff)^4 dt, which puts the smoother's -3 dB point near
-    `cutoff_hz` at every sample rate. The gains are the steady-state ones (discrete Riccati
-    equation), so both passes are linear time-invariant filters run by scipy.signal.lfilter;
-    the filter starts and ends at rest at the first/last sample (the runs do).
-    """
-    t, x, dt = _uniform(t_s, x_m, "rts_diff")
-    if not 0 < cutoff_hz < 0.25 / dt:
-        raise ParamsError(f"cutoff_hz = {cutoff_hz:g} Hz must be in (0, {0.25 / dt:g}) Hz")
-    F = np.array([[1.0, dt], [0.0, 1.0]])
-    H = np.array([[1.0, 0.0]])
-    q = (2.0 * np.pi * cutoff_hz) ** 4 * dt
-    Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-    R = np.array([[1.0]])
-    P_pred = solve_discrete_are(F.T, H.T, Q, R)
-    K = P_pred @ H.T / (H @ P_pred @ H.T + R)
-    A = (np.eye(2) - K @ H) @ F
-    P_filt = (np.eye(2) - K @ H) @ P_pred
-    C = P_filt @ F.T @ np.linalg.inv(P_pred)
-    # forward: s_k = A s_{k-1} + K z_k, output s_k
-    num_f, den_f = _signal().ss2tf(A, K, A, K)
-    xf = np.empty((2, x.size))
-    for i in range(2):
-        zi = _signal().lfilter_zi(num_f[i], den_f) * x[0] if i == 0 else np.zeros(len(den_f) - 1)
-        xf[i] = _signal().lfilter(num_f[i], den_f, x, zi=zi)[0]
-    # backward in reversed time: r_j = C r_{j-1} + (I - C F) u_j, u = reversed xf
-    B = np.eye(2) - C @ F
-    u = xf[:, ::-1]
-    xs = np.zeros((2, x.size))
-    for j in range(2):
-        num_b, den_b = _signal().ss2tf(C, B, C, B, input=j)
-        for i in range(2):
-            zi = _signal().lfilter_zi(num_b[i], den_b) * u[j, 0]
-            xs[i] += _signal().lfilter(num_b[i], den_b, u[j], zi=zi)[0]
-    xs = xs[:, ::-1]
-    return xs[0], xs[1]
-
-
-def tv_diff(t_s, x_m, weight_m_s: float, iterations: int = 3000) -> tuple[np.ndarray, np.ndarray]:
-    """Total-variation-denoised derivative: argmin_v 1/2 |v - dx/dt|^2 + weight_m_s * TV(v).
-
-    dx/dt is the forward difference (m/s); the problem is solved by Chambolle's projected
-    iteration on the dual (vectorized, `iterations` fixed, so slow: for the comparison only).
-    x_hat is the cumulative integral of v_hat from x_m[0]. Piecewise-constant velocity is its
-    prior: it keeps corners sharp and turns ramps into staircases.
-    """
-    t, x, dt = _uniform(t_s, x_m, "tv_diff")
-    if not weight_m_s > 0:
-        raise ParamsError(f"weight_m_s = {weight_m_s!r} must be positive")
-    g = np.diff(x) / dt
-    p = np.zeros(g.size - 1)
-    tau = 0.25
-    for _ in range(iterations):
-        v = g.copy()
-        v[:-1] += p
-        v[1:] -= p
-        p = np.clip(p + tau * np.diff(v), -weight_m_s, weight_m_s)
-    v = g.copy()
-    v[:-1] += p
-    v[1:] -= p
-    # velocity at samples: average of the adjacent intervals
-    v_hat = np.empty(x.size)
-    v_hat[0], v_hat[-1] = v[0], v[-1]
-    v_hat[1:-1] = 0.5 * (v[:-1] + v[1:])
-    x_hat = x[0] + np.concatenate([[0.0], np.cumsum(v) * dt])
-    return x_hat, v_hat
-
-
-# --------------------------------------------------------------------------------------------
-# the chosen method
+# the result and the method
 
 @dataclass(frozen=True)
 class VelocityResult:
@@ -322,31 +185,14 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     B3 = mean x[i+1:i+1+h], B4 = mean x[i+1+h:i+1+2h]: for a corner at i between lines of
     slopes s1 and s2 (per sample) it is exactly s2 - s1, and it stays so for corners within
     +-h of i, which is why a stride up to h still finds every corner. Returns (i, J_i).
-    The block sums are differences of one prefix sum s0, read at the few residues modulo
-    `stride` that i - 2h, ..., i + 1 + 2h fall on: each residue is copied out once (one sweep
-    over s0 instead of six strided ones; the same values, so the same J to the bit).
+    The block sums are differences of one prefix sum (numpy.cumsum's order), compiled
+    (velocity_kernels.py: the same bits as the numpy version before it).
     """
     n = x.size
     if n < 4 * h + 2:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
-    s0 = np.empty(n + 1)
-    s0[0] = 0.0
-    np.cumsum(x, out=s0[1:])
     i = np.arange(2 * h, n - 2 * h - 1, stride)
-    k = i.size
-    offsets = (-2 * h, -h, 0, 1, 1 + h, 1 + 2 * h)
-    residues = {(2 * h + j) % stride for j in offsets}
-    compact = {r: (s0 if stride == 1 else s0[r::stride].copy()) for r in residues}
-
-    def at(j: int) -> np.ndarray:                 # s0[i + j] for all i
-        q = 2 * h + j
-        return compact[q % stride][q // stride: q // stride + k]
-
-    b1 = at(-h) - at(-2 * h)
-    b2 = at(0) - at(-h)
-    b3 = at(1 + h) - at(1)
-    b4 = at(1 + 2 * h) - at(1 + h)
-    return i, ((b4 - b3) - (b2 - b1)) / (h * h)
+    return i, K.block_jump(np.ascontiguousarray(x, dtype=float), h, stride, 2 * h, i.size)
 
 
 def _masked_lines(x: np.ndarray, a: np.ndarray, length: np.ndarray, m: int):
@@ -405,26 +251,14 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
         ci, cj = ci[firsts], cj[firsts]
     # merge candidates of the same sign closer than 2 w (one corner seen from several
     # samples); corners of opposite sign (a stop and a restart) stay apart if more than 2 h
-    kept_i: list[int] = []
-    kept_j: list[float] = []
-    for c, jc in zip(ci.tolist(), cj.tolist()):
-        if kept_i:
-            gap = c - kept_i[-1]
-            same = (jc > 0) == (kept_j[-1] > 0)
-            if (same and gap < 2 * w) or gap <= 2 * h:
-                if abs(jc) > abs(kept_j[-1]):
-                    kept_i[-1], kept_j[-1] = c, jc
-                continue
-        kept_i.append(c)
-        kept_j.append(jc)
-    c = np.asarray(kept_i, dtype=np.int64)
+    c, jc = K.merge_candidates(np.ascontiguousarray(ci, dtype=np.int64),
+                               np.ascontiguousarray(cj, dtype=float), w, h)
     # J is flat within +-h of a corner: fit lines clear of that zone and intersect them; the
     # lines stop short of the neighbouring corners (a short stick has two corners close by)
     prev = np.concatenate([[-h - 1], c[:-1]])
     nxt = np.concatenate([c[1:], [x.size + h]])
     # where the speed drops (an impact, a stick) both sides are straight: fit over at least
     # 8 samples (w is only 4 at 100 Hz); where it rises (a start) the far side curves: w only
-    jc = np.asarray(kept_j)
     l0 = np.maximum(c - h - w, 0)
     _, s_before, _ = _masked_lines(x, l0, np.maximum(c - h - l0, 1), w)
     wl = np.where(np.abs(s_before + jc) < np.abs(s_before), max(w, 8), w)
@@ -444,9 +278,7 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
     return c
 
 
-EDGE_QUADRATIC = True   # pad with the tangent of a quadratic fit (a line where < 6 samples)
-
-
+@functools.lru_cache(maxsize=16)
 def _quadratic_weights(m: int) -> np.ndarray:
     """(m, 2) weights w with value a = sum_j x_j w[j, 0] and slope b = sum_j x_j w[j, 1] of
     the least-squares quadratic a + b u + c u^2 over u = 0 .. m-1: rows 0 and 1 of
@@ -463,6 +295,7 @@ def _quadratic_weights(m: int) -> np.ndarray:
         powers = (1.0, float(u), float(u * u))
         for r in range(2):          # inv is symmetric: inv[c][r] = (V'V)^-1[r][c]
             w[u, r] = math.fsum(inv[c][r] * powers[c] for c in range(3))
+    w.flags.writeable = False          # cached: one array per m, shared by every call
     return w
 
 
@@ -512,15 +345,10 @@ def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, l
         return a, b
     if m >= 6 and full.all():
         # full windows share one normal matrix: one matrix product
-        idx = edge[:, None] + j if left else edge[:, None] - 1 - j
-        wts = _quadratic_weights(m)                              # (m, 2): value, slope
-        vals = x[idx]
-        a = np.zeros(edge.size)
-        b = np.zeros(edge.size)
-        for jj in range(m):            # fixed order (a BLAS matmul sums as its kernel likes)
-            a += vals[:, jj] * wts[jj, 0]
-            b += vals[:, jj] * wts[jj, 1]
-        return a, (b if left else -b)
+        # fixed order (a BLAS matmul sums as its kernel likes), compiled
+        return K.edge_sums(np.ascontiguousarray(x, dtype=float),
+                           np.ascontiguousarray(edge, dtype=np.int64),
+                           _quadratic_weights(m), left)
     valid = j < mm[:, None]
     if left:
         idx = edge[:, None] + j                     # j = 0 is the end sample
@@ -570,6 +398,7 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
 
 GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
 SPLIT_MIN = 200_000     # samples below which the rows are not shared out to threads
+_PARTIALS = 256         # room for the partials of an exact sum (a double needs at most ~40)
 TAIL_TAU = 60.0         # length of the explicit ramp behind the tail map, time constants
 
 
@@ -608,46 +437,6 @@ def _tail_map(b: np.ndarray, a: np.ndarray, tau: float) -> np.ndarray:
     return G
 
 
-def _filter_rows(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray, x0: np.ndarray,
-                 sl: np.ndarray, x1: np.ndarray, sr: np.ndarray, ba, basis, G: np.ndarray,
-                 xs: np.ndarray, near: np.ndarray) -> None:
-    """Forward-backward filter the pieces [starts, starts + lengths) of x as the rows of one
-    2-D lfilter call each way (rows right-aligned: width W = max length + 2).
-
-    Row k is [left pad ramp x0 - sl (lead - j) for j < lead, the piece, one right pad sample
-    x1 + sr], lead = W - 1 - len >= 1. The forward pass starts in the ramp's steady state
-    (`basis`), which the ramp keeps exactly up to the piece, as if the pad were endless; the
-    backward pass starts in the state an endless right pad gives (`G`, `_tail_map`). Writes
-    the piece's x_hat into xs and y at the piece positions (-1, +1, len - 2, len) into near
-    (a (rows, 4) view); a thread can run this for its rows (lfilter releases the GIL).
-    """
-    b, a = ba
-    W = int(lengths.max()) + 2
-    lead = W - 1 - lengths
-    rows = np.empty((lengths.size, W))
-    ml = int(lead.max())
-    jj = np.arange(ml, dtype=float)
-    rows[:, :ml] = x0[:, None] - sl[:, None] * (lead[:, None] - jj[None, :])
-    for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
-        rows[r, p:p + n_] = x[q:q + n_]
-    rows[:, W - 1] = x1 + sr
-    zv, zs = basis
-    zi = rows[:, :1] * zv[None, :] + sl[:, None] * zs[None, :]
-    f, zf = _signal().lfilter(b, a, rows, axis=1, zi=zi)
-    nz = zf.shape[1]
-    zb = x1[:, None] * G[None, :, nz] + sr[:, None] * G[None, :, nz + 1]
-    for c in range(nz):                # zf @ G[:, :nz].T, in a fixed order (no BLAS)
-        zb += zf[:, c:c + 1] * G[None, :, c]
-    out = _signal().lfilter(b, a, f[:, ::-1], axis=1, zi=zb)[0][:, ::-1]
-    for r, (p, q, n_) in enumerate(zip(lead.tolist(), starts.tolist(), lengths.tolist())):
-        xs[q:q + n_] = out[r, p:p + n_]
-    ar = np.arange(lengths.size)
-    near[:, 0] = out[ar, lead - 1]
-    near[:, 1] = out[ar, lead + 1]
-    near[:, 2] = out[ar, W - 3]
-    near[:, 3] = out[ar, W - 1]
-
-
 def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
                         m: int, dt: float, workers: int = 1,
                         split_min: int = SPLIT_MIN) -> tuple[np.ndarray, np.ndarray]:
@@ -655,64 +444,53 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
 
     Each piece is filtered as if it lay between endless pads of the tangent at its first/last
     sample (of the quadratic fitted over its first/last `m` samples; a line where fewer than
-    6): the passes start in the steady state such a pad leaves (exactly, `_filter_rows`), so
-    no pad is laid out and nothing of one piece reaches another. Pieces of similar length
-    (within GROUP_RATIO) are the rows of one lfilter call each way (`ba`: the (b, a)
-    coefficients of one pass); with `workers` > 1 and at least `split_min` samples, the groups
-    are shared out to threads (the result does not depend on it: each row is computed alone).
+    6): the passes start in the steady state such a pad leaves (`_ramp_basis`, `_tail_map`),
+    so no pad is laid out beyond the row width and nothing of one piece reaches another. The
+    passes are compiled (velocity_kernels.filter_pieces, `ba`: the (b, a) coefficients of one
+    pass); with `workers` > 1 and at least `split_min` samples, the pieces are shared out to
+    threads (the result does not depend on it: each piece is computed alone).
     Returns (x_hat, v_hat) for the samples of x; v_hat by central differences with step dt
     (at a piece end the neighbour is the pad sample, i.e. the fitted tangent).
     """
     lengths = ends - starts
-    if EDGE_QUADRATIC:
-        x0, sl = _edge_tangent(x, starts, lengths, m, left=True)
-        x1, sr = _edge_tangent(x, ends, lengths, m, left=False)
-    else:
-        mean_l, sl, kl = _masked_lines(x, starts, lengths, m)
-        a_r = ends - np.minimum(m, lengths)
-        mean_r, sr, kr = _masked_lines(x, a_r, lengths, m)
-        x0 = mean_l + sl * (starts - kl)
-        x1 = mean_r + sr * (ends - 1 - kr)
+    x0, sl = _edge_tangent(x, starts, lengths, m, left=True)
+    x1, sr = _edge_tangent(x, ends, lengths, m, left=False)
     b, a = ba
     tau = 1.0 / (-math.log(float(np.max(np.abs(np.roots(a))))))    # samples
-    basis = _ramp_basis(b, a)
+    zv, zs = _ramp_basis(b, a)
     G = _tail_map(b, a, tau)
-    # groups of pieces whose lengths differ by less than GROUP_RATIO
+    # pieces whose lengths differ by less than GROUP_RATIO share a row width (the longest + 2);
+    # the pads before a piece fill its row (the rows of one 2-D lfilter call until this
+    # version: the same widths keep the same bits)
     key = np.floor(np.log(lengths) / math.log(GROUP_RATIO)).astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    cut = np.flatnonzero(np.diff(key[order])) + 1
-    groups = np.split(order, cut)
+    k0 = int(key.min())
+    gmax = np.zeros(int(key.max()) - k0 + 1, dtype=np.int64)
+    np.maximum.at(gmax, key - k0, lengths)
+    widths = gmax[key - k0] + 2
+    starts = np.ascontiguousarray(starts, dtype=np.int64)
+    lengths = np.ascontiguousarray(lengths, dtype=np.int64)
+    # lfilter divides the coefficients by a[0] once; so does this
+    bn = np.ascontiguousarray(b / a[0], dtype=float)
+    an = np.ascontiguousarray(a / a[0], dtype=float)
+    xc = np.ascontiguousarray(x, dtype=float)
     xs = np.empty(x.size)
-    near = np.empty((starts.size, 4))                # y at piece positions -1, +1, len-2, len
-
-    def run(group_list) -> None:
-        for g in group_list:
-            nr = np.empty((g.size, 4))
-            _filter_rows(x, starts[g], lengths[g], x0[g], sl[g], x1[g], sr[g], ba, basis, G,
-                         xs, nr)
-            near[g] = nr
-
-    nw = max(1, min(int(workers), len(groups))) if x.size >= split_min else 1
+    vs = np.empty(x.size)
+    c = 0.5 / dt
+    args = (xc, starts, lengths, widths, x0, sl, x1, sr, bn, an, zv, zs, G)
+    nw = max(1, min(int(workers), starts.size)) if x.size >= split_min else 1
     if nw == 1:
-        run(groups)
+        K.filter_pieces(*args, 0, starts.size, c, xs, vs)
     else:
-        # share the groups out, largest first, to the least loaded thread
-        cost = np.array([g.size * (int(lengths[g].max()) + 2) for g in groups])
-        shares: list[list] = [[] for _ in range(nw)]
-        load = np.zeros(nw)
-        for gi in np.argsort(-cost, kind="stable").tolist():
-            w = int(np.argmin(load))
-            shares[w].append(groups[gi])
-            load[w] += cost[gi]
+        # contiguous ranges of pieces of about equal row samples, one per thread; each piece
+        # is computed alone, so the split does not change a bit
+        cum = np.cumsum(widths)
+        cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
+        bounds = [0] + np.minimum(cuts, starts.size).tolist() + [starts.size]
         with ThreadPoolExecutor(max_workers=nw) as pool:
-            for job in [pool.submit(run, s) for s in shares]:
+            jobs = [pool.submit(K.filter_pieces, *args, lo, hi, c, xs, vs)
+                    for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+            for job in jobs:
                 job.result()
-    # central differences inside pieces; at each piece end the neighbour is its pad sample
-    vs = np.empty(xs.size)
-    np.subtract(xs[2:], xs[:-2], out=vs[1:-1])
-    vs[starts] = near[:, 1] - near[:, 0]
-    vs[ends - 1] = near[:, 3] - near[:, 2]
-    vs *= 0.5 / dt
     return xs, vs
 
 
@@ -743,29 +521,30 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     n = t.size
     if n < 3:
         raise AnalysisError(f"segmented_velocity: needs at least 3 samples, got {n}")
-    steps = np.diff(t)
-    s_min = steps.min()
-    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and s_min > 0):
+    # one compiled pass: the smallest step, whether any step is longer than (1 +
+    # UNIFORM_TOLERANCE) x the median (none means no gap either, gap_factor > 1, and with
+    # s_min even spacing: the filter's assumption), whether every position is finite
+    k = max(1, (n - 1) // MEDIAN_SUBSAMPLE)
+    dt = median_step(t[1::k] - t[:-1:k])       # = median_step(np.diff(t)): the same subsample
+    s_min, any_long, all_valid = K.scan_steps(t, x, dt, UNIFORM_TOLERANCE)
+    if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and s_min > 0 and math.isfinite(dt)):
         raise AnalysisError("segmented_velocity: t_s must be finite and strictly increasing")
-    dt = median_step(steps)
     duration = float(t[-1] - t[0] + dt)
     params.check_for(dt, duration)
     workers = int(workers)
     if workers < 1:
         raise ParamsError(f"segmented_velocity: workers = {workers} must be >= 1")
     flags = np.zeros(n, dtype=np.uint8)
-    valid = np.isfinite(x)
-    all_valid = bool(valid.all())
-    # one pass in the common case: no step above (1 + UNIFORM_TOLERANCE) x the median means
-    # no gap either (gap_factor > 1) and, with s_min, even spacing (the filter's assumption)
-    long_ = steps > (1 + UNIFORM_TOLERANCE) * dt
-    if long_.any():
+    valid = None if all_valid else np.isfinite(x)
+    uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt
+    steps = np.diff(t) if (any_long or uneven) else None
+    if any_long:
+        long_ = steps > (1 + UNIFORM_TOLERANCE) * dt
         gap = gap_steps(steps, dt, params.gap_factor)    # the one gap rule (sampling.py)
         n_gaps = int(np.count_nonzero(gap))
-        uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt or bool((long_ & ~gap).any())
+        uneven = uneven or bool((long_ & ~gap).any())
     else:
-        gap, n_gaps = long_, 0
-        uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt
+        gap, n_gaps = np.zeros(n - 1, dtype=bool), 0
     n_irregular = 0
     if uneven:
         jit = ~gap & (np.abs(steps - dt) > params.jitter_fraction * dt)
@@ -823,7 +602,8 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
 
     floor, still_s, x_noise = noise_floor(t, x, x_hat, v_full, params.still_v_m_s,
                                           params.still_min_s, flags, dt_s=dt,
-                                          exclude_flagged=not (all_valid and n_gaps == 0))
+                                          exclude_flagged=not (all_valid and n_gaps == 0),
+                                          workers=workers)
     return VelocityResult(x_hat_m=x_hat, v_m_s=v_full, flags=flags, breaks=breaks, gaps=n_gaps,
                           dt_s=dt, noise_floor_m_s=floor, still_s=still_s, x_noise_m=x_noise,
                           gap_steps=gap, irregular_steps=n_irregular,
@@ -893,7 +673,7 @@ def _resampled(tv: np.ndarray, xv: np.ndarray, seg_starts: np.ndarray, seg_ends:
 
 def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float,
                 flags: np.ndarray | None = None, dt_s: float | None = None,
-                exclude_flagged: bool = True) -> tuple[float, float, float]:
+                exclude_flagged: bool = True, workers: int = 1) -> tuple[float, float, float]:
     """Velocity noise floor from still periods.
 
     A still period is a run of samples with |v| < still_v_m_s (m/s) lasting at least
@@ -901,16 +681,17 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     approach to rest is not counted. Returns (RMS of v over still periods in m/s, total still
     time in s, RMS of x_m - x_hat_m there in m); (NaN, 0.0, NaN) when the run has no still
     period. Sets FLAG_STILL in `flags` (modified in place, if given); with exclude_flagged,
-    samples flagged near a gap or dropout are not still.
+    samples flagged near a gap or dropout are not still. The sums of squares are correctly
+    rounded (the bits of math.fsum, compiled: velocity_kernels.py), so no BLAS kernel's order
+    and no split over `workers` threads can change them.
     """
     t = np.asarray(t_s, dtype=float)
-    v = np.asarray(v_m_s, dtype=float)
-    x = np.asarray(x_m, dtype=float)
-    xh = np.asarray(x_hat_m, dtype=float)
-    slow = (v < still_v_m_s) & (v > -still_v_m_s)        # |v| < still_v_m_s; NaN -> False
-    if flags is not None and exclude_flagged:
-        slow &= (flags & (FLAG_NEAR_GAP | FLAG_DROPOUT)) == 0
-    a, b = _runs(slow)
+    v = np.ascontiguousarray(v_m_s, dtype=float)
+    x = np.ascontiguousarray(x_m, dtype=float)
+    xh = np.ascontiguousarray(x_hat_m, dtype=float)
+    own = flags if flags is not None else np.zeros(v.size, dtype=np.uint8)
+    exclude = (FLAG_NEAR_GAP | FLAG_DROPOUT) if (flags is not None and exclude_flagged) else 0
+    a, b = K.runs_of_slow(v, float(still_v_m_s), own, exclude)
     keep = t[np.maximum(b - 1, 0)] - t[a] >= still_min_s
     a, b = a[keep], b[keep]
     if a.size == 0:
@@ -922,13 +703,44 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     a, b = a[keep], b[keep]
     if a.size == 0:
         return math.nan, 0.0, math.nan
-    # the still samples as one mask: alternating runs of not-still / still samples
-    bounds = np.concatenate([[0], np.stack([a, b], axis=1).ravel(), [t.size]])
-    runs = np.diff(bounds)
-    mask = np.repeat(np.tile(np.array([False, True]), a.size + 1)[:runs.size], runs)
-    vs = v[mask]
-    r = x[mask] - xh[mask]
-    cnt = int(vs.size)
-    if flags is not None:
-        np.bitwise_or(flags, FLAG_STILL, out=flags, where=mask)
-    return math.sqrt(fsum_dot(vs, vs) / cnt), cnt * dt, math.sqrt(fsum_dot(r, r) / cnt)
+    ss_v, ss_r, cnt = _still_sums(v, x, xh, a, b, own, workers)
+    return math.sqrt(ss_v / cnt), cnt * dt, math.sqrt(ss_r / cnt)
+
+
+def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]:
+    """(sum of v^2, sum of (x - xh)^2, count) over the ranges [a_i, b_i), correctly rounded;
+    FLAG_STILL set there. With workers > 1 the ranges are split in two or more parts whose
+    exact partial sums are merged exactly (the same bits as one sum)."""
+    nw = max(1, min(int(workers), a.size)) if int((b - a).sum()) >= SPLIT_MIN else 1
+    cum = np.cumsum(b - a)
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
+    bounds = [0] + np.minimum(cuts, a.size).tolist() + [a.size]
+    parts = [(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+
+    def part(lo_hi):
+        lo, hi = lo_hi
+        p_vv, p_rr = np.empty(_PARTIALS), np.empty(_PARTIALS)
+        cnt, nv, nr, finite = K.still_partials(v, x, xh, a[lo:hi], b[lo:hi], flags,
+                                               FLAG_STILL, p_vv, p_rr)
+        return cnt, p_vv[:nv], p_rr[:nr], finite
+
+    if len(parts) == 1:
+        results = [part(parts[0])]
+    else:
+        with ThreadPoolExecutor(max_workers=len(parts)) as pool:
+            results = list(pool.map(part, parts))
+    cnt = sum(r[0] for r in results)
+    if not all(r[3] for r in results):       # inf or NaN: math.fsum's own rules
+        mask = np.zeros(v.size, dtype=bool)
+        for lo, hi in zip(a.tolist(), b.tolist()):
+            mask[lo:hi] = True
+        r = x[mask] - xh[mask]
+        return fsum_dot(v[mask], v[mask]), fsum_dot(r, r), cnt
+    sums = []
+    for i in (1, 2):                         # merge the parts' partials exactly, then round
+        acc = np.empty(_PARTIALS)
+        n = 0
+        for r in results:
+            n = K.add_partials(acc, n, r[i])
+        sums.append(K.round_partials(acc, n))
+    return sums[0], sums[1], cnt

@@ -87,8 +87,8 @@ def _run_cache(cache_dir, params: KinematicsParams):
     from pipeline.cache.runcache import RunCache, fingerprint
 
     here = Path(__file__).resolve().parents[1]
-    code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "lm", "strokes",
-                                                     "stickslip")]
+    code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "velocity_kernels",
+                                                     "lm", "strokes", "stickslip")]
     return RunCache(cache_dir, fingerprint(params, code + [Path(__file__).resolve()]))
 
 
