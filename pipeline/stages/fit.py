@@ -26,7 +26,7 @@ from pipeline.analysis.knee import knee_tables
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, fit_step_run
 from pipeline.errors import AircapError
 from pipeline.formats.atomic import atomic_open
-from pipeline.formats.parquet import read_run
+from pipeline.formats.parquet import read_run, read_run_meta
 from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
@@ -57,9 +57,11 @@ def _cached_fit(cache, run_path: Path, params: FitParams):
         hit = cache.file(key, "row.parquet")
         if hit is not None:
             return pd.read_parquet(hit).to_dict("records")[0]
-    meta, samples = read_run(run_path)
-    if meta.get("experiment") != "step":
+    # only step runs are fitted: the metadata (the file's footer) says which, so a long cyclic
+    # log's samples are not read for nothing (0.38 s per log-hour, bench/bench_marginal.py)
+    if read_run_meta(run_path).get("experiment") != "step":
         return None
+    meta, samples = read_run(run_path)
     row = fit_step_run(meta, samples, params.step)
     if key is not None:
         buf = io.BytesIO()
