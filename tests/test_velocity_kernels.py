@@ -80,9 +80,10 @@ def test_compiled_filter_is_scipy_lfilter_to_the_bit(order):
     for lo_hi in ([(0, starts.size)], [(0, 7), (7, 40), (40, starts.size)]):  # any split
         xs = np.full(x.size, np.nan)
         vs = np.full(x.size, np.nan)
+        order = np.argsort(widths, kind="stable")
         for lo, hi in lo_hi:
             K.filter_pieces(x, starts, lengths, widths, x0, sl, x1, sr, b / a[0], a / a[0],
-                            zv, zs, G, lo, hi, 0.5 / dt, xs, vs)
+                            zv, zs, G, order, lo, hi, 0.5 / dt, xs, vs)
         np.testing.assert_array_equal(xs, ref_x)
         np.testing.assert_array_equal(vs, ref_v)
 
@@ -122,29 +123,30 @@ def test_block_jump_is_numpy_cumsum_differences_to_the_bit():
         np.testing.assert_array_equal(got, ref)
 
 
-def _fsum_kernel(values):
-    p = np.empty(256)
-    n = K.add_partials(p, 0, np.asarray(values, dtype=float))
-    return K.round_partials(p, n)
+def _exact_sum(values):
+    bins = np.zeros(K.BINS, dtype=np.int64)
+    assert K.sum_bins(np.ascontiguousarray(values, dtype=float), bins)
+    return V.exact_value(bins)
 
 
 def test_exact_sum_is_math_fsum_to_the_bit():
     rng = np.random.default_rng(11)
-    cases = [[1e-16, 1.0, 1e16], [1.0, 1e100, 1.0, -1e100], [0.1] * 10, [],
-             [2.0 ** -1074, 1.0, -1.0], [1e308, -1e308, 5e-324]]
-    cases += [rng.normal(0, 1, 5000) * 10.0 ** rng.integers(-30, 30, 5000) for _ in range(5)]
+    cases = [[1e-16, 1.0, 1e16], [1.0, 1e100, 1.0, -1e100], [0.1] * 10, [], [-0.0],
+             [2.0 ** -1074, 1.0, -1.0], [1e308, -1e308, 5e-324], [5e-324] * 3000,
+             [2.0 ** 53, 1.0, 2.0 ** -60], [2.0 ** 53, 1.0, -(2.0 ** -60)]]
+    cases += [rng.normal(0, 1, 5000) * 10.0 ** rng.integers(-300, 300, 5000) for _ in range(5)]
     cases += [rng.normal(0, 5e-4, 50_000) ** 2, np.full(100_001, 0.1)]
     for c in cases:
-        assert _fsum_kernel(c) == math.fsum(list(map(float, c))), c[:3]
-    # split into parts and merged exactly: the same bits (what the threads do)
+        assert _exact_sum(c) == math.fsum(list(map(float, c))), c[:3]
+    # split into parts whose accumulators are added: the same bits (what the threads do)
     v = rng.normal(0, 1, 30_000) * 10.0 ** rng.integers(-12, 12, 30_000)
-    p = np.empty(256)
-    n = 0
+    total = np.zeros(K.BINS, dtype=np.int64)
     for part in np.array_split(v, 7):
-        q = np.empty(256)
-        m = K.add_partials(q, 0, part)
-        n = K.add_partials(p, n, q[:m])
-    assert K.round_partials(p, n) == math.fsum(v.tolist())
+        bins = np.zeros(K.BINS, dtype=np.int64)
+        assert K.sum_bins(part, bins)
+        total += bins
+    assert V.exact_value(total) == math.fsum(v.tolist())
+    assert not K.sum_bins(np.array([1.0, np.inf]), np.zeros(K.BINS, dtype=np.int64))
 
 
 def test_noise_floor_sums_are_math_fsum_with_any_thread_count(monkeypatch):
@@ -173,3 +175,21 @@ def test_noise_floor_sums_are_math_fsum_with_any_thread_count(monkeypatch):
         for res, flags in got:
             assert res == ref
             np.testing.assert_array_equal(flags, got[0][1])
+
+
+def test_thread_parts_are_merged_exactly_not_rounded_first(monkeypatch):
+    # two ranges, one per thread, whose exact sums round badly if rounded before adding:
+    # A = 2^-20 + 102 x 2^-80 (0.40 ulp above 2^-20), B = 2^-20 + 179 x 2^-80 (0.70 ulp):
+    # round(A) + round(B) ties to 2^-19 while A + B rounds up
+    monkeypatch.setattr(V, "SPLIT_MIN", 100)
+    v = np.zeros(600)
+    v[0] = v[300] = 2.0 ** -10
+    v[1:103] = 2.0 ** -40
+    v[301:480] = 2.0 ** -40
+    x = np.zeros(600)
+    a, b = np.array([0, 300]), np.array([300, 600])
+    exact = math.fsum((v * v).tolist())
+    for workers in (1, 2):
+        ss_v, ss_r, cnt = V._still_sums(v, x, x, a, b, np.zeros(600, np.uint8), workers)
+        assert (ss_v, ss_r, cnt) == (exact, 0.0, 600)
+    assert exact != math.fsum((v[:300] ** 2).tolist()) + math.fsum((v[300:] ** 2).tolist())

@@ -398,7 +398,6 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
 
 GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
 SPLIT_MIN = 200_000     # samples below which the rows are not shared out to threads
-_PARTIALS = 256         # room for the partials of an exact sum (a double needs at most ~40)
 TAIL_TAU = 60.0         # length of the explicit ramp behind the tail map, time constants
 
 
@@ -476,14 +475,15 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
     xs = np.empty(x.size)
     vs = np.empty(x.size)
     c = 0.5 / dt
-    args = (xc, starts, lengths, widths, x0, sl, x1, sr, bn, an, zv, zs, G)
+    order = np.argsort(widths, kind="stable")       # pieces of one width side by side
+    args = (xc, starts, lengths, widths, x0, sl, x1, sr, bn, an, zv, zs, G, order)
     nw = max(1, min(int(workers), starts.size)) if x.size >= split_min else 1
     if nw == 1:
         K.filter_pieces(*args, 0, starts.size, c, xs, vs)
     else:
-        # contiguous ranges of pieces of about equal row samples, one per thread; each piece
-        # is computed alone, so the split does not change a bit
-        cum = np.cumsum(widths)
+        # ranges of the order of about equal row samples, one per thread; each piece is
+        # computed alone, so the split does not change a bit
+        cum = np.cumsum(widths[order])
         cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
         bounds = [0] + np.minimum(cuts, starts.size).tolist() + [starts.size]
         with ThreadPoolExecutor(max_workers=nw) as pool:
@@ -707,10 +707,19 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     return math.sqrt(ss_v / cnt), cnt * dt, math.sqrt(ss_r / cnt)
 
 
+def exact_value(bins: np.ndarray) -> float:
+    """The correctly rounded float of the exact sum held in an accumulator of
+    velocity_kernels (bins[e] x 2^(e - 1075)): Python's integer true division rounds
+    correctly (half to even), as math.fsum does."""
+    nz = np.flatnonzero(bins)
+    big = sum(int(bins[e]) << int(e) for e in nz.tolist())
+    return big / (1 << 1075)
+
+
 def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]:
-    """(sum of v^2, sum of (x - xh)^2, count) over the ranges [a_i, b_i), correctly rounded;
-    FLAG_STILL set there. With workers > 1 the ranges are split in two or more parts whose
-    exact partial sums are merged exactly (the same bits as one sum)."""
+    """(sum of v^2, sum of (x - xh)^2, count) over the ranges [a_i, b_i), correctly rounded
+    (math.fsum's bits); FLAG_STILL set there. With workers > 1 the ranges are split in parts
+    whose exact integer accumulators are added exactly (the same bits as one sum)."""
     nw = max(1, min(int(workers), a.size)) if int((b - a).sum()) >= SPLIT_MIN else 1
     cum = np.cumsum(b - a)
     cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
@@ -719,10 +728,11 @@ def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]
 
     def part(lo_hi):
         lo, hi = lo_hi
-        p_vv, p_rr = np.empty(_PARTIALS), np.empty(_PARTIALS)
-        cnt, nv, nr, finite = K.still_partials(v, x, xh, a[lo:hi], b[lo:hi], flags,
-                                               FLAG_STILL, p_vv, p_rr)
-        return cnt, p_vv[:nv], p_rr[:nr], finite
+        bins_vv = np.zeros(K.BINS, dtype=np.int64)
+        bins_rr = np.zeros(K.BINS, dtype=np.int64)
+        cnt, finite = K.still_bins(v, x, xh, a[lo:hi], b[lo:hi], flags, FLAG_STILL,
+                                   bins_vv, bins_rr)
+        return cnt, bins_vv, bins_rr, finite
 
     if len(parts) == 1:
         results = [part(parts[0])]
@@ -736,11 +746,9 @@ def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]
             mask[lo:hi] = True
         r = x[mask] - xh[mask]
         return fsum_dot(v[mask], v[mask]), fsum_dot(r, r), cnt
-    sums = []
-    for i in (1, 2):                         # merge the parts' partials exactly, then round
-        acc = np.empty(_PARTIALS)
-        n = 0
-        for r in results:
-            n = K.add_partials(acc, n, r[i])
-        sums.append(K.round_partials(acc, n))
-    return sums[0], sums[1], cnt
+    # the parts' accumulators added as Python integers: exact
+    ss_v = exact_value(np.sum([r[1] for r in results], axis=0)) if len(results) > 1 \
+        else exact_value(results[0][1])
+    ss_r = exact_value(np.sum([r[2] for r in results], axis=0)) if len(results) > 1 \
+        else exact_value(results[0][2])
+    return ss_v, ss_r, cnt

@@ -14,9 +14,9 @@ order of the code it replaces:
   over the same padded rows as before (row widths and pad values as `_filter_rows` laid out);
 - `block_jump`: the prefix sum in numpy.cumsum's order (add.accumulate: one running sum,
   left to right), its differences as the numpy code took them;
-- `fsum`: the correctly rounded sum (Shewchuk's partials, as CPython's math.fsum): a correctly
-  rounded result does not depend on the order, so a sum split over threads and merged exactly
-  gives the same bits as one math.fsum.
+- `still_bins`, `sum_bins`: exact sums in an integer accumulator (one bin per binary exponent,
+  velocity.exact_value rounds it once, correctly): the bits of math.fsum, which is correctly
+  rounded too, whatever the order; so a sum split over threads and merged gives the same bits.
 Each piece, and each part of a sum, is computed alone: the result is the same with any number
 of threads (`nogil`: the caller's threads run these in parallel).
 
@@ -92,6 +92,44 @@ def _pass2_pair(b, a, za, fa, zb, fb, n, backward, wa, wb):
 
 
 @_jit
+def _pass2_quad(b, a, z, f, w, n, backward):
+    """Order 2: `_pass` over the first n steps of four rows f[r, :w[r]] side by side (states
+    z[r]); forward: positions 0..n-1; backward: w[r]-1, w[r]-2, ...: four independent chains,
+    each with the same operations as alone."""
+    b0, b1, b2 = b[0], b[1], b[2]
+    a1, a2 = a[1], a[2]
+    z00, z01, z10, z11 = z[0, 0], z[0, 1], z[1, 0], z[1, 1]
+    z20, z21, z30, z31 = z[2, 0], z[2, 1], z[3, 0], z[3, 1]
+    for m in range(n):
+        i0 = w[0] - 1 - m if backward else m
+        i1 = w[1] - 1 - m if backward else m
+        i2 = w[2] - 1 - m if backward else m
+        i3 = w[3] - 1 - m if backward else m
+        x0 = f[0, i0]
+        x1 = f[1, i1]
+        x2 = f[2, i2]
+        x3 = f[3, i3]
+        y0 = z00 + b0 * x0
+        y1 = z10 + b0 * x1
+        y2 = z20 + b0 * x2
+        y3 = z30 + b0 * x3
+        z00 = z01 + x0 * b1 - y0 * a1
+        z10 = z11 + x1 * b1 - y1 * a1
+        z20 = z21 + x2 * b1 - y2 * a1
+        z30 = z31 + x3 * b1 - y3 * a1
+        z01 = x0 * b2 - y0 * a2
+        z11 = x1 * b2 - y1 * a2
+        z21 = x2 * b2 - y2 * a2
+        z31 = x3 * b2 - y3 * a2
+        f[0, i0] = y0
+        f[1, i1] = y1
+        f[2, i2] = y2
+        f[3, i3] = y3
+    z[0, 0], z[0, 1], z[1, 0], z[1, 1] = z00, z01, z10, z11
+    z[2, 0], z[2, 1], z[3, 0], z[3, 1] = z20, z21, z30, z31
+
+
+@_jit
 def _start(row0, slk, zv, zs, z):
     for j in range(z.size):
         z[j] = row0 * zv[j] + slk * zs[j]
@@ -123,9 +161,9 @@ def _write_piece(q, n, w, f, c, xs, vs):
 
 
 @_jit
-def filter_pieces(x, starts, lengths, widths, x0, sl, x1, sr, b, a, zv, zs, G, lo, hi, c,
-                  xs, vs):
-    """Forward-backward filter of the pieces lo..hi-1 (starts, lengths into x), each alone.
+def filter_pieces(x, starts, lengths, widths, x0, sl, x1, sr, b, a, zv, zs, G, order, lo, hi,
+                  c, xs, vs):
+    """Forward-backward filter of the pieces order[lo:hi] (starts, lengths into x), each alone.
 
     Piece k is the row [x0 - sl (lead - j) for j < lead, the piece, x1 + sr] of width
     widths[k] (lead = width - 1 - length >= 1); the forward pass starts in the state
@@ -133,27 +171,51 @@ def filter_pieces(x, starts, lengths, widths, x0, sl, x1, sr, b, a, zv, zs, G, l
     (zf: the forward pass's end state). `b`, `a` are the coefficients already divided by
     a[0] (as lfilter does). Writes x_hat into xs and the central-difference velocity (times
     c = 0.5 / dt) into vs for the piece's samples; at a piece end the neighbour is the pad.
-    With order 2 (the pipeline's) two pieces go through the passes side by side.
+    With order 2 (the pipeline's) four pieces go through the passes side by side (four
+    independent chains of dependent operations keep the CPU's units busy; `order` sorted by
+    width keeps the four of about one width), the last one to three two or one at a time.
     """
     nz = b.size - 1
     wmax = 1
-    for k in range(lo, hi):
-        if widths[k] > wmax:
-            wmax = widths[k]
+    for t in range(lo, hi):
+        if widths[order[t]] > wmax:
+            wmax = widths[order[t]]
     fa = np.empty(wmax)
     fb = np.empty(wmax)
     za = np.empty(nz)
     zb = np.empty(nz)
     tmp = np.empty(nz)
-    k = lo
-    while k < hi:
-        pair = nz == 2 and k + 1 < hi
-        ka = k
-        kb = k + 1
+    fq = np.empty((4, wmax))
+    zq = np.empty((4, nz))
+    wq = np.empty(4, dtype=np.int64)
+    t = lo
+    while t < hi:
+        if nz == 2 and t + 3 < hi:
+            for r in range(4):
+                k = order[t + r]
+                wq[r] = widths[k]
+                _layout(x, starts[k], lengths[k], wq[r], x0[k], sl[k], x1[k], sr[k], fq[r])
+                _start(fq[r, 0], sl[k], zv, zs, zq[r])
+            nmin = min(min(wq[0], wq[1]), min(wq[2], wq[3]))
+            _pass2_quad(b, a, zq, fq, wq, nmin, False)
+            for r in range(4):
+                k = order[t + r]
+                _pass(b, a, zq[r], fq[r], nmin, wq[r], 1)
+                _tail_start(x1[k], sr[k], G, zq[r], tmp)
+            _pass2_quad(b, a, zq, fq, wq, nmin, True)
+            for r in range(4):
+                k = order[t + r]
+                _pass(b, a, zq[r], fq[r], wq[r] - 1 - nmin, -1, -1)
+                _write_piece(starts[k], lengths[k], wq[r], fq[r], c, xs, vs)
+            t += 4
+            continue
+        pair = nz == 2 and t + 1 < hi
+        ka = order[t]
         wa = widths[ka]
         _layout(x, starts[ka], lengths[ka], wa, x0[ka], sl[ka], x1[ka], sr[ka], fa)
         _start(fa[0], sl[ka], zv, zs, za)
         if pair:
+            kb = order[t + 1]
             wb = widths[kb]
             _layout(x, starts[kb], lengths[kb], wb, x0[kb], sl[kb], x1[kb], sr[kb], fb)
             _start(fb[0], sl[kb], zv, zs, zb)
@@ -168,13 +230,13 @@ def filter_pieces(x, starts, lengths, widths, x0, sl, x1, sr, b, a, zv, zs, G, l
             _pass(b, a, zb, fb, wb - 1 - nmin, -1, -1)
             _write_piece(starts[ka], lengths[ka], wa, fa, c, xs, vs)
             _write_piece(starts[kb], lengths[kb], wb, fb, c, xs, vs)
-            k += 2
+            t += 2
         else:
             _pass(b, a, za, fa, 0, wa, 1)
             _tail_start(x1[ka], sr[ka], G, za, tmp)
             _pass(b, a, za, fa, wa - 1, -1, -1)
             _write_piece(starts[ka], lengths[ka], wa, fa, c, xs, vs)
-            k += 1
+            t += 1
 
 
 @_jit
@@ -231,111 +293,82 @@ def merge_candidates(ci, cj, w, h):
     return ki[:n], kj[:n]
 
 
-@_jit
-def _add_partial(p, n, x):
-    """Add x to the partials p[:n] exactly (Shewchuk's grow-expansion, as math.fsum); returns
-    the new count. Knuth's two-sum gives the same hi and lo as math.fsum's swap and fast
-    two-sum (both are the exact rounding error), without its branch."""
-    i = 0
-    for j in range(n):
-        y = p[j]
-        hi = x + y
-        bb = hi - x
-        lo = (x - (hi - bb)) + (y - bb)
-        p[i] = lo
-        i += lo != 0.0
-        x = hi
-    if x != 0.0:
-        p[i] = x
-        i += 1
-    return i
+BINS = 2048 + 64          # one bin per binary exponent, and room for the carries above them
+_BLOCK = 1024             # values added between two carry passes (1024 x 2^53 < 2^63)
 
 
 @_jit
-def round_partials(p, n):
-    """The correctly rounded value of the exact sum held in partials p[:n] (math.fsum's end)."""
-    hi = 0.0
-    if n > 0:
-        n -= 1
-        hi = p[n]
-        lo = 0.0
-        while n > 0:
-            x = hi
-            n -= 1
-            y = p[n]
-            hi = x + y
-            yr = hi - x
-            lo = y - yr
-            if lo != 0.0:
-                break
-        if n > 0 and ((lo < 0.0 and p[n - 1] < 0.0) or (lo > 0.0 and p[n - 1] > 0.0)):
-            y = lo * 2.0
-            x = hi + y
-            yr = x - hi
-            if y == yr:
-                hi = x
-    return hi
+def _add_bins(bins, bits, m):
+    """Add the doubles whose bit patterns are bits[:m] to the exact accumulator `bins`: the
+    value d = (-1)^s M 2^(e - 1075) (M the 53-bit significand, e the exponent field; e = 1 and
+    no hidden bit for subnormals) adds +-M to bins[e]. False if a value is inf or NaN."""
+    for j in range(m):
+        w = bits[j]
+        e = (w >> 52) & 0x7FF
+        if e == 0x7FF:
+            return False
+        frac = w & 0xFFFFFFFFFFFFF
+        if e == 0:
+            e = 1
+        else:
+            frac |= 0x10000000000000
+        if w < 0:
+            bins[e] -= frac
+        else:
+            bins[e] += frac
+    return True
 
 
 @_jit
-def still_partials(v, x, xh, a, b, flags, bit, p_vv, p_rr):
-    """Exact sums of v^2 and (x - xh)^2 over the ranges [a_i, b_i) into partials p_vv, p_rr
-    (empty float arrays of >= 64 entries: a double's exact sum needs at most ~40); sets `bit`
-    in flags there. Returns (samples, entries of p_vv, entries of p_rr, all finite).
-    Even and odd samples go to two partials lists each (four independent chains), merged
-    exactly at the end: the same exact sum."""
-    q_vv = np.empty(p_vv.size)
-    q_rr = np.empty(p_rr.size)
-    nv = 0
-    nr = 0
-    mv = 0
-    mr = 0
+def carry_bins(bins):
+    """Carry every bin's excess up (bins[e] = 2 q + r, r in {0, 1}: q goes to bins[e + 1]):
+    the same exact value, every bin below the top small again."""
+    for e in range(bins.size - 1):
+        q = bins[e] >> 1
+        bins[e] -= q << 1
+        bins[e + 1] += q
+
+
+@_jit
+def sum_bins(values, bins):
+    """Add values (float64, contiguous) exactly into bins; False if one is inf or NaN."""
+    bits = values.view(np.int64)
+    for s in range(0, bits.size, _BLOCK):
+        m = min(_BLOCK, bits.size - s)
+        if not _add_bins(bins, bits[s:s + m], m):
+            return False
+        carry_bins(bins)
+    return True
+
+
+@_jit
+def still_bins(v, x, xh, a, b, flags, bit, bins_vv, bins_rr):
+    """Exact sums of v^2 and (x - xh)^2 over the ranges [a_i, b_i) into the accumulators
+    bins_vv, bins_rr (int64, BINS, zero at first); sets `bit` in flags there. Returns
+    (samples, all finite)."""
+    buf_v = np.empty(_BLOCK)
+    buf_r = np.empty(_BLOCK)
+    iv = buf_v.view(np.int64)
+    ir = buf_r.view(np.int64)
     cnt = 0
     finite = True
     for r in range(a.size):
         i = a[r]
-        end = b[r]
-        while i + 1 < end:
-            vv = v[i] * v[i]
-            d = x[i] - xh[i]
-            rr = d * d
-            ww = v[i + 1] * v[i + 1]
-            e = x[i + 1] - xh[i + 1]
-            ss = e * e
-            if not (math.isfinite(vv) and math.isfinite(rr) and math.isfinite(ww)
-                    and math.isfinite(ss)):
-                finite = False
-            nv = _add_partial(p_vv, nv, vv)
-            mv = _add_partial(q_vv, mv, ww)
-            nr = _add_partial(p_rr, nr, rr)
-            mr = _add_partial(q_rr, mr, ss)
-            flags[i] |= bit
-            flags[i + 1] |= bit
-            i += 2
-        if i < end:
-            vv = v[i] * v[i]
-            d = x[i] - xh[i]
-            rr = d * d
-            if not (math.isfinite(vv) and math.isfinite(rr)):
-                finite = False
-            nv = _add_partial(p_vv, nv, vv)
-            nr = _add_partial(p_rr, nr, rr)
-            flags[i] |= bit
-        cnt += end - a[r]
-    if finite:                    # (non-finite values: the caller sums with math.fsum)
-        for j in range(mv):
-            nv = _add_partial(p_vv, nv, q_vv[j])
-        for j in range(mr):
-            nr = _add_partial(p_rr, nr, q_rr[j])
-    return cnt, nv, nr, finite
-
-
-@_jit
-def add_partials(p, n, values):
-    """Add every entry of `values` to the partials p[:n] exactly; returns the new count."""
-    for j in range(values.size):
-        n = _add_partial(p, n, values[j])
-    return n
+        while i < b[r]:
+            m = min(_BLOCK, b[r] - i)
+            for j in range(m):
+                vv = v[i + j]
+                buf_v[j] = vv * vv
+                d = x[i + j] - xh[i + j]
+                buf_r[j] = d * d
+                flags[i + j] |= bit
+            if finite:
+                finite = _add_bins(bins_vv, iv, m) and _add_bins(bins_rr, ir, m)
+                carry_bins(bins_vv)
+                carry_bins(bins_rr)
+            cnt += m
+            i += m
+    return cnt, finite
 
 
 @_jit
