@@ -72,7 +72,7 @@ METHOD_NAME = "segmented zero-phase Butterworth low-pass + central difference"
 class VelocityParams:
     """Settings of `segmented_velocity` (params.yaml `kinematics.velocity`). Units in names."""
 
-    cutoff_hz: float = 8.0          # -3 dB frequency of the forward-backward low-pass
+    cutoff_hz: float = 8.0          # -3 dB of one pass, -6 dB of the forward-backward low-pass
     filter_order: int = 2           # Butterworth order of one pass (1..4)
     break_window_s: float = 0.04    # one-sided line fits for break detection
     break_jump_m_s: float = 0.12    # slope difference that makes a break
