@@ -38,7 +38,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.analysis import velocity_kernels as K
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.analysis.sampling import (GAP_FACTOR, JITTER_FRACTION, MEDIAN_SUBSAMPLE, gap_steps,
                                         median_step)
@@ -51,6 +50,15 @@ def _signal():
     from scipy import signal
 
     return signal
+
+
+def _kernels():
+    """velocity_kernels (numba), imported where first used, like scipy.signal: importing numba
+    costs ~0.5 s of CPU that code needing only this module's parameter classes need not pay."""
+    from pipeline.analysis import velocity_kernels
+
+    return velocity_kernels
+
 
 # Bits of the `flags` column of a velocity table (uint8).
 FLAG_DROPOUT = 1    # x_m is NaN at this sample (sensor dropout): no estimate
@@ -192,7 +200,7 @@ def _block_jump(x: np.ndarray, h: int, stride: int = 1) -> tuple[np.ndarray, np.
     if n < 4 * h + 2:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     i = np.arange(2 * h, n - 2 * h - 1, stride)
-    return i, K.block_jump(np.ascontiguousarray(x, dtype=float), h, stride, 2 * h, i.size)
+    return i, _kernels().block_jump(np.ascontiguousarray(x, dtype=float), h, stride, 2 * h, i.size)
 
 
 def _masked_lines(x: np.ndarray, a: np.ndarray, length: np.ndarray, m: int):
@@ -251,7 +259,7 @@ def _find_breaks(x: np.ndarray, w: int, jump: float, cuts: np.ndarray) -> np.nda
         ci, cj = ci[firsts], cj[firsts]
     # merge candidates of the same sign closer than 2 w (one corner seen from several
     # samples); corners of opposite sign (a stop and a restart) stay apart if more than 2 h
-    c, jc = K.merge_candidates(np.ascontiguousarray(ci, dtype=np.int64),
+    c, jc = _kernels().merge_candidates(np.ascontiguousarray(ci, dtype=np.int64),
                                np.ascontiguousarray(cj, dtype=float), w, h)
     # J is flat within +-h of a corner: fit lines clear of that zone and intersect them; the
     # lines stop short of the neighbouring corners (a short stick has two corners close by)
@@ -346,7 +354,7 @@ def _edge_tangent(x: np.ndarray, edge: np.ndarray, length: np.ndarray, m: int, l
     if m >= 6 and full.all():
         # full windows share one normal matrix: one matrix product
         # fixed order (a BLAS matmul sums as its kernel likes), compiled
-        return K.edge_sums(np.ascontiguousarray(x, dtype=float),
+        return _kernels().edge_sums(np.ascontiguousarray(x, dtype=float),
                            np.ascontiguousarray(edge, dtype=np.int64),
                            _quadratic_weights(m), left)
     valid = j < mm[:, None]
@@ -479,7 +487,7 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
     args = (xc, starts, lengths, widths, x0, sl, x1, sr, bn, an, zv, zs, G, order)
     nw = max(1, min(int(workers), starts.size)) if x.size >= split_min else 1
     if nw == 1:
-        K.filter_pieces(*args, 0, starts.size, c, xs, vs)
+        _kernels().filter_pieces(*args, 0, starts.size, c, xs, vs)
     else:
         # ranges of the order of about equal row samples, one per thread; each piece is
         # computed alone, so the split does not change a bit
@@ -487,7 +495,7 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
         cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
         bounds = [0] + np.minimum(cuts, starts.size).tolist() + [starts.size]
         with ThreadPoolExecutor(max_workers=nw) as pool:
-            jobs = [pool.submit(K.filter_pieces, *args, lo, hi, c, xs, vs)
+            jobs = [pool.submit(_kernels().filter_pieces, *args, lo, hi, c, xs, vs)
                     for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
             for job in jobs:
                 job.result()
@@ -526,7 +534,7 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     # s_min even spacing: the filter's assumption), whether every position is finite
     k = max(1, (n - 1) // MEDIAN_SUBSAMPLE)
     dt = median_step(t[1::k] - t[:-1:k])       # = median_step(np.diff(t)): the same subsample
-    s_min, any_long, all_valid = K.scan_steps(t, x, dt, UNIFORM_TOLERANCE)
+    s_min, any_long, all_valid = _kernels().scan_steps(t, x, dt, UNIFORM_TOLERANCE)
     if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and s_min > 0 and math.isfinite(dt)):
         raise AnalysisError("segmented_velocity: t_s must be finite and strictly increasing")
     duration = float(t[-1] - t[0] + dt)
@@ -691,7 +699,7 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     xh = np.ascontiguousarray(x_hat_m, dtype=float)
     own = flags if flags is not None else np.zeros(v.size, dtype=np.uint8)
     exclude = (FLAG_NEAR_GAP | FLAG_DROPOUT) if (flags is not None and exclude_flagged) else 0
-    a, b = K.runs_of_slow(v, float(still_v_m_s), own, exclude)
+    a, b = _kernels().runs_of_slow(v, float(still_v_m_s), own, exclude)
     keep = t[np.maximum(b - 1, 0)] - t[a] >= still_min_s
     a, b = a[keep], b[keep]
     if a.size == 0:
@@ -728,9 +736,9 @@ def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]
 
     def part(lo_hi):
         lo, hi = lo_hi
-        bins_vv = np.zeros(K.BINS, dtype=np.int64)
-        bins_rr = np.zeros(K.BINS, dtype=np.int64)
-        cnt, finite = K.still_bins(v, x, xh, a[lo:hi], b[lo:hi], flags, FLAG_STILL,
+        bins_vv = np.zeros(_kernels().BINS, dtype=np.int64)
+        bins_rr = np.zeros(_kernels().BINS, dtype=np.int64)
+        cnt, finite = _kernels().still_bins(v, x, xh, a[lo:hi], b[lo:hi], flags, FLAG_STILL,
                                    bins_vv, bins_rr)
         return cnt, bins_vv, bins_rr, finite
 
