@@ -157,7 +157,7 @@ kinematics:
   cutoff_effect_hz: [6.0, 8.0, 10.0, 12.0, 15.0]   # cyclic capture runs' events counted again at
                            # these velocity cut-offs (processed/kinematics/cutoff_effect.csv)
   velocity:
-    cutoff_hz: 8.0           # -3 dB point of the zero-phase Butterworth low-pass
+    cutoff_hz: 8.0           # -3 dB of one Butterworth pass, -6 dB forward-backward (zero-phase)
     filter_order: 2          # order of one pass (forward + backward doubles it)
     break_window_s: 0.04     # line fits either side of a candidate velocity break
     break_jump_m_s: 0.12     # slope change that makes a break (end-stop impacts, sticks)
