@@ -645,7 +645,7 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
     """The stroke rows built column by column equal a row built from each record the way the
     strokes table was before (fmt per value), and the run sections share them."""
     from pipeline.report import tables as T
-    from pipeline.report.cells import PA_PER_BAR, cells, num, run_anchor, text
+    from pipeline.report.cells import PA_PER_BAR, Cell, num, run_anchor, text
     from pipeline.report.selection import p_atm
 
     inputs, ctx, _ = rendered
@@ -658,17 +658,18 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
         rid = text(rec["run_id"])
         pa0 = p_atm(inputs.meta.get(rid, {}))
         pv, mv = num(rec["peak_v_m_s"]), num(rec["mean_v_m_s"])
-        want.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["direction"]),
-                           fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
-                           fmt(rec["travel_m"], ".1f", 1e-3), bool(rec["full"]),
-                           bool(rec["stalled"]), fmt(abs(pv), ".3f"), fmt(abs(mv), ".3f"),
-                           fmt(rec["t90_s"], ".2f"),
-                           fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
-                           fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
-                           fmt(rec["m_captured_kg"], ".2f", 1e-3),
-                           fmt(rec.get("stick_slip_s"), ".2f")],
-                          hrefs={0: f"#{run_anchor(rid)}"},
-                          cls={7: "warn" if rec["stalled"] else None}))
+        values = {"run": rid, "stroke": fmt(rec["stroke"], ".0f"), "direction": text(rec["direction"]),
+                  "start_s": fmt(rec["t_start_s"], ".2f"), "end_s": fmt(rec["t_end_s"], ".2f"),
+                  "travel_mm": fmt(rec["travel_m"], ".1f", 1e-3), "full": fmt(bool(rec["full"])),
+                  "stall": fmt(bool(rec["stalled"])), "peak_v": fmt(abs(pv), ".3f"),
+                  "mean_v": fmt(abs(mv), ".3f"), "t90_s": fmt(rec["t90_s"], ".2f"),
+                  "p_r_start_bar": fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
+                  "dp_r_bar": fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
+                  "air_g": fmt(rec["m_captured_kg"], ".2f", 1e-3),
+                  "slip_s": fmt(rec.get("stick_slip_s"), ".2f")}
+        want.append([Cell(values[c.name], f"#{run_anchor(rid)}" if c.name == "run" else None,
+                          "warn" if c.name == "stall" and rec["stalled"] else None)
+                     for c in T.STROKE_COLUMNS])
     assert len(want) > 10
     assert T.strokes_table(inputs).rows == want
     rid = text(st["run_id"].iloc[0])

@@ -130,8 +130,8 @@ def _page1(ctx) -> dict[tuple[str, str, str], str]:
     return out
 
 
-def _col(table, name: str) -> int:
-    return table.columns.index(name)
+def _col(table, header: str) -> int:
+    return table.headers.index(header)
 
 
 def test_each_rig_is_named_with_its_own_source(built):

@@ -6,12 +6,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
 
 from pipeline.analysis import rounding
+from pipeline.errors import AircapError
 from pipeline.schema import PA_PER_BAR, SYNTHETIC_SOURCES, source_kind  # noqa: F401 (re-exported)
 
 DASH = "–"
@@ -27,28 +28,110 @@ class Cell:
     cls: str | None = None
 
 
+@dataclass(frozen=True)
+class Column:
+    """One column of a report table, addressed by `name` (never by its position): `header` as
+    the reader sees it, `width` its relative width (fixed layout, cheap in the PDF), `fmt` the
+    text of a value (default: strings kept, numbers through `fmt`), `cls` its CSS class: a
+    class for every cell ("num") or a function of the cell's value (`status_cls`)."""
+
+    name: str
+    header: str
+    width: float | None = None
+    fmt: Callable[[Any], str] | None = None
+    cls: str | Callable[[Any], str | None] | None = None
+
+    def text_of(self, value: Any) -> str:
+        if self.fmt is not None:
+            return self.fmt(value)
+        return value if isinstance(value, str) else fmt(value)
+
+    def cls_of(self, value: Any) -> str | None:
+        return self.cls(value) if callable(self.cls) else self.cls
+
+
+class TableColumnError(AircapError):
+    """A report table was given a cell of a column it does not have, or lacks one."""
+
+    def __init__(self, table_id: str, problem: str):
+        self.table_id, self.problem = table_id, problem
+        super().__init__(f"report table {table_id}: {problem}")
+
+
 @dataclass
 class Table:
-    """A table of the report. `absent` holds "not available" reasons instead of rows.
+    """A table of the report: a list of named `Column`s and rows of `Cell`s in their order,
+    added by column name (`add`). `absent` holds "not available" reasons instead of rows.
     `number` is set by the report (Table 1, 2, ... in body order)."""
 
     id: str
     title: str
-    columns: list[str]
+    columns: list[Column]
     rows: list[list[Cell]] = field(default_factory=list)
     note: str = ""
     absent: str | None = None
     compact: bool = False
-    widths: list[float] | None = None   # relative column widths -> fixed table layout
     number: int | None = None
 
     @property
+    def headers(self) -> list[str]:
+        return [c.header for c in self.columns]
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.columns]
+
+    def index(self, name: str) -> int:
+        """Where column `name` sits in a row (loud when the table has no such column)."""
+        for i, c in enumerate(self.columns):
+            if c.name == name:
+                return i
+        raise TableColumnError(self.id, f"no column {name!r} (columns: {', '.join(self.names)})")
+
+    def column(self, name: str) -> list[Cell]:
+        """The cells of column `name`, one per row."""
+        i = self.index(name)
+        return [row[i] for row in self.rows]
+
+    def row(self, values: dict[str, Any], hrefs: dict[str, str | None] | None = None,
+            cls: dict[str, str | None] | None = None) -> list[Cell]:
+        """A row from `values` by column name, every column given and no other: each through
+        its column's formatter and class; `hrefs` / `cls` (by name) link a cell or set its
+        class where it depends on more than the cell's own value."""
+        hrefs, cls = hrefs or {}, cls or {}
+        unknown = (set(values) | set(hrefs) | set(cls)) - set(self.names)
+        missing = [n for n in self.names if n not in values]
+        if unknown or missing:
+            raise TableColumnError(
+                self.id, "; ".join(p for p in (
+                    f"no column {', '.join(sorted(map(repr, unknown)))}" if unknown else "",
+                    f"no value for {', '.join(map(repr, missing))}" if missing else "") if p))
+        out = []
+        for c in self.columns:
+            v = values[c.name]
+            out.append(Cell(c.text_of(v), hrefs.get(c.name),
+                            cls[c.name] if c.name in cls else c.cls_of(v)))
+        return out
+
+    def add(self, values: dict[str, Any], hrefs: dict[str, str | None] | None = None,
+            cls: dict[str, str | None] | None = None) -> None:
+        """Append `row(values, hrefs, cls)`."""
+        self.rows.append(self.row(values, hrefs, cls))
+
+    @property
     def col_percent(self) -> list[str]:
-        """Column widths in percent (fixed layout, cheap in the PDF), or [] for auto layout."""
-        if not self.widths:
+        """Column widths in percent (fixed layout, cheap in the PDF), or [] for auto layout
+        (when a column has no width)."""
+        widths = [c.width for c in self.columns]
+        if not widths or any(w is None for w in widths):
             return []
-        total = float(sum(self.widths))
-        return [f"{100 * w / total:.1f}%" for w in self.widths]
+        total = float(sum(widths))
+        return [f"{100 * w / total:.1f}%" for w in widths]
+
+
+def columns(*specs) -> list[Column]:
+    """Columns from (name, header, width[, fmt[, cls]]) tuples."""
+    return [Column(*s) for s in specs]
 
 
 @dataclass
@@ -226,14 +309,6 @@ def absent_reason(*items) -> str:
     from pipeline.report.data import Absent
 
     return "; ".join(x.reason for x in items if isinstance(x, Absent))
-
-
-def cells(values: list, hrefs: dict[int, str] | None = None,
-          cls: dict[int, str | None] | None = None) -> list[Cell]:
-    """A table row: strings kept, numbers through fmt, links and classes by column index."""
-    hrefs, cls = hrefs or {}, cls or {}
-    return [Cell(v if isinstance(v, str) else fmt(v), hrefs.get(i), cls.get(i))
-            for i, v in enumerate(values)]
 
 
 def status_cls(status: str) -> str | None:
