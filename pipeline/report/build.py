@@ -69,7 +69,8 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                "status_cls": status_cls(text(rec.get("status"))),
                "source": source_text(src), "synthetic": src in SYNTHETIC_SOURCES,
                "metadata": meta_rows, "kinematics": kin,
-               "problem": inputs.run_problems.get(rid, ""), "figure": None, "tables": []}
+               "problem": inputs.run_problems.get(rid, ""), "figure": None, "figure_png": None,
+               "tables": []}
         if rid and rec.get("status") != "rejected":
             if params.run_figures and text(rec.get("experiment")) != "step":
                 task = run_figure_task(inputs, params, rid, i)
@@ -88,15 +89,17 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     n_first = sum(sec["anchor"] in pdf_runs for sec, _ in figures)
     registry = list(registry)
     drawn = iter(mapper(functools.partial(draw_figure_task, memo=memo),
-                        registry + [("run", t) for _, t in figures]))
+                        registry + [("run", t, sec["anchor"] in pdf_runs)
+                                    for sec, t in figures]))
     regs = [next(drawn) for _ in registry]
     if on_registry is not None:
         on_registry(regs)
     if n_first == 0 and early is not None:
         early(out)
         early = None
-    for k, ((sec, task), (svg, problem, counts)) in enumerate(zip(figures, drawn), start=1):
-        sec["figure"] = svg
+    for k, ((sec, task), (fig, problem, counts)) in enumerate(zip(figures, drawn), start=1):
+        sec["figure"] = fig.svg if fig is not None else None
+        sec["figure_png"] = fig.png if fig is not None else None
         if problem:
             sec["problem"] = "; ".join(p for p in (sec["problem"], problem) if p)
         add_memo_counts(memo, counts)

@@ -136,8 +136,8 @@ def columns(*specs) -> list[Column]:
 
 @dataclass
 class FigureOut:
-    """A drawn figure: its registry id, title, caption, the SVG (or why it is absent) and
-    its number in the report (set in body order)."""
+    """A drawn figure: its registry id, title, caption, the SVG of the HTML and the PNG data
+    URI of the PDF (or why it is absent) and its number in the report (set in body order)."""
 
     id: str
     title: str
@@ -145,6 +145,7 @@ class FigureOut:
     svg: str | None = None
     absent: str | None = None
     number: int | None = None
+    png: str | None = None
 
 
 def is_num(v: Any) -> bool:

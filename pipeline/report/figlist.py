@@ -709,7 +709,8 @@ def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict
     except NotAvailable as exc:
         return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc))
     fig, extra = out if isinstance(out, tuple) else (out, "")
-    return FigureOut(spec.id, spec.title, spec.caption + extra, svg=F.svg_text(fig, spec.id))
+    d = F.drawn(fig, spec.id, params.pdf_figure_dpi)
+    return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png)
 
 
 def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference: dict) -> tuple:
@@ -719,14 +720,14 @@ def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference
 
 
 def draw_figure_task(task: tuple, memo: Memo = no_memo):
-    """A registry_figure_task -> its FigureOut (numbered), or ("run", run_figure_task) ->
+    """A registry_figure_task -> its FigureOut (numbered), or ("run", run_figure_task, png) ->
     draw_run_figure's result: one function for the executor's one map of both kinds."""
     if task[0] == "registry":
         _, i, inputs, params, reference = task
         f = draw(FIGURES[i], inputs, params, reference)
         f.number = i + 1
         return f
-    return draw_run_figure(task[1], memo)
+    return draw_run_figure(task[1], memo, png=task[2])
 
 
 # --------------------------------------------------------------------------- per-run figure
@@ -744,9 +745,10 @@ def run_figure_task(inputs: Inputs, params: ReportParams, run_id: str, n: int) -
             digests.get(vp) if vp else None, events(inputs, run_id), threshold_m_s(inputs))
 
 
-def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str, tuple]:
-    """(SVG, problem, memo (hits, misses)) of one `run_figure_task`: SVG None and the
-    reason when a file cannot be read. Through `memo` keyed by what it draws (the files by
+def draw_run_figure(task: tuple, memo: Memo = no_memo,
+                    png: bool = True) -> tuple[F.Drawn | None, str, tuple]:
+    """(figures.Drawn: SVG, and PNG when `png`: a section the PDF holds, problem, memo (hits,
+    misses)) of one `run_figure_task`: None and the reason when a file cannot be read. Through `memo` keyed by what it draws (the files by
     their sha256, or their content where no digest is known): a known run is neither read
     nor drawn again."""
     from pipeline.errors import AircapError
@@ -760,22 +762,23 @@ def draw_run_figure(task: tuple, memo: Memo = no_memo) -> tuple[str | None, str,
 
     def velocity():
         return None if vp is None else pd.read_parquet(vp, columns=["t_s", "v_m_s"])
-    svg, problem = None, ""
+    drawn, problem = None, ""
     try:
         if s_sha is not None and (vp is None or v_sha is not None):
-            key = (params, run_id, n, src, s_sha, v_sha, ev, thr)
-            svg = memo("fig_run", key,
-                       lambda: _draw_run(params, n, samples(), src, velocity(), ev, thr))
+            key = (params, run_id, n, src, s_sha, v_sha, ev, thr, png)
+            drawn = memo("fig_run_drawn", key,
+                         lambda: _draw_run(params, n, samples(), src, velocity(), ev, thr, png))
         else:
             s, v = samples(), velocity()
-            svg = memo("fig_run", (params, run_id, n, src, s, v, ev, thr),
-                       lambda: _draw_run(params, n, s, src, v, ev, thr))
+            drawn = memo("fig_run_drawn", (params, run_id, n, src, s, v, ev, thr, png),
+                         lambda: _draw_run(params, n, s, src, v, ev, thr, png))
     except (AircapError, OSError, ValueError) as exc:
         problem = f"figure not drawn: {exc}"
-    return svg, problem, memo_counts(memo)
+    return drawn, problem, memo_counts(memo)
 
 
-def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr) -> str:
+def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr,
+              png: bool = True) -> F.Drawn:
     has_v = v is not None
     fig = F.new_figure(params.figure_width_in, params.figure_height_in * 0.7,
                        params.font_size_pt)
@@ -790,4 +793,4 @@ def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, th
                         thr, {src: ev}, font_size_pt=params.font_size_pt,
                         max_points=params.max_trace_points // 4)
     fig.suptitle(F.source_label(src), fontsize=params.font_size_pt)
-    return F.svg_text(fig, f"fig-run{n}")
+    return F.drawn(fig, f"fig-run{n}", params.pdf_figure_dpi, png)

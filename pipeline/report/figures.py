@@ -331,3 +331,40 @@ def svg_text(fig: Figure, prefix: str) -> str:
     text = _ID_RE.sub(lambda m: f"{m.group(1)}{prefix}-{m.group(2)}{m.group(3)}", text)
     text = _REF_RE.sub(lambda m: f"{m.group(1)}{prefix}-{m.group(2)}", text)
     return text
+
+
+def png_data_uri(fig: Figure, dpi: int) -> str:
+    """The figure as a PNG data URI at `dpi` (RGB, no metadata: the same figure gives the same
+    bytes), for the PDF: WeasyPrint embeds a PNG at a fraction of the cost of drawing an SVG
+    of thousands of elements; the HTML keeps the SVG. Drawn by Agg straight into a buffer."""
+    import base64
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    canvas, old_dpi = FigureCanvasAgg(fig), fig.dpi
+    fig.dpi = dpi
+    try:
+        canvas.draw()
+        rgba = canvas.buffer_rgba()
+        img = Image.frombuffer("RGBA", (rgba.shape[1], rgba.shape[0]), rgba, "raw", "RGBA", 0, 1)
+        rgb = img.convert("RGB")                 # no alpha: WeasyPrint needs no soft mask
+    finally:
+        fig.dpi = old_dpi
+    out = io.BytesIO()
+    rgb.save(out, format="PNG", compress_level=6)
+    return "data:image/png;base64," + base64.b64encode(out.getvalue()).decode("ascii")
+
+
+@dataclass(frozen=True)
+class Drawn:
+    """One figure drawn once for both media: `svg` (inline, the HTML) and `png` (a data URI at
+    report.pdf_figure_dpi, the PDF)."""
+
+    svg: str
+    png: str | None
+
+
+def drawn(fig: Figure, prefix: str, dpi: int, png: bool = True) -> Drawn:
+    """`fig` as SVG, and as PNG when `png` (a figure only the HTML shows needs none)."""
+    return Drawn(svg_text(fig, prefix), png_data_uri(fig, dpi) if png else None)

@@ -34,6 +34,8 @@ class ReportParams:
         recent; the HTML has one per input file). Both keep the PDF readable, and its
         rendering time bounded, however many runs the project holds.
     pdf_max_hash_rows : file hashes listed per provenance list in the PDF (HTML: all).
+    pdf_figure_dpi : resolution of the PNG the PDF shows of each figure (the HTML shows the
+        same figure as SVG): WeasyPrint drawing embedded SVG cost most of the PDF's time.
     """
 
     title: str = "aircap: capture of cylinder exhaust air: analysis report"
@@ -51,6 +53,7 @@ class ReportParams:
     pdf_max_table_rows: int = 40
     pdf_max_run_sections: int = 6
     pdf_max_hash_rows: int = 10
+    pdf_figure_dpi: int = 200
 
     def check(self, where: str) -> None:
         """Raises ParamsError naming the key if a value is out of range."""
@@ -73,7 +76,7 @@ class ReportParams:
             if not (math.isfinite(v) and v > 0):
                 raise ParamsError(f"{where}.{name} = {v!r} must be positive")
         for name, lo in (("pdf_max_table_rows", 5), ("pdf_max_run_sections", 0),
-                         ("pdf_max_hash_rows", 0)):
+                         ("pdf_max_hash_rows", 0), ("pdf_figure_dpi", 72)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ParamsError(f"{where}.{name} = {v!r} must be an integer of at least {lo}")

@@ -1,0 +1,119 @@
+"""`aircap report` alone, an old commit against HEAD, alternating in one session (issue 29.3).
+
+    .venv/bin/python bench/bench_report.py [--base COMMIT] [--runs 5] [--processed DIR] [--warm]
+
+Both commits are cloned (``git clone --shared``, nothing of this repository changes) into a
+temporary folder and run with this worktree's .venv as ``python -m pipeline report`` with the
+report stage's arguments from dvc.yaml (the processed tables of DIR, default processed/, so
+both read the same inputs: build them first with ``dvc repro trends`` or the stages by hand);
+each commit's own params.yaml and reference. Every run writes HTML and PDF to a fresh folder
+and, unless --warm, gets an empty --cache (the "without its cache" case); old and new
+alternate, so both see the same load. Prints per run the wall time, the CPU time of the
+process tree (user + sys of the stage and its workers) and the load average, then the medians
+and their ratio. Nothing here is in the test suite: a run takes tens of seconds.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def stage_args(processed: Path, out: Path, cache: Path) -> list[str]:
+    """The report stage's command of dvc.yaml with its paths made absolute (inputs under
+    `processed`, outputs under `out`, the figure cache `cache`)."""
+    cmd = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["report"]["cmd"]
+    argv = shlex.split(cmd)
+    if argv[:2] != ["aircap", "report"]:
+        raise SystemExit(f"dvc.yaml's report cmd does not start with 'aircap report': {cmd}")
+    out_args, it = [], iter(argv[2:])
+    for a in it:
+        if a in ("--ingest", "--kinematics", "--fit", "--validation", "--trends"):
+            out_args += [a, str(processed / Path(next(it)).name)]
+        elif a in ("--html", "--pdf"):
+            out_args += [a, str(out / Path(next(it)).name)]
+        elif a == "--cache":
+            next(it)
+            out_args += [a, str(cache)]
+        else:
+            out_args.append(a)
+    return ["report", *out_args]
+
+
+def checkout(commit: str, where: Path) -> Path:
+    subprocess.run(["git", "clone", "-q", "--shared", "--no-checkout", str(REPO), str(where)],
+                   check=True)
+    subprocess.run(["git", "-C", str(where), "checkout", "-q", "--detach", commit], check=True)
+    return where
+
+
+def one_run(code: Path, processed: Path, tmp: Path, warm_cache: Path | None) -> dict:
+    out = Path(tempfile.mkdtemp(dir=tmp, prefix="out-"))
+    cache = warm_cache or Path(tempfile.mkdtemp(dir=tmp, prefix="cache-"))
+    argv = [sys.executable, "-m", "pipeline", *stage_args(processed, out, cache)]
+    load = os.getloadavg()[0]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, cwd=code, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"{code}: exit {proc.returncode}\n{proc.stderr[-2000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"wall": wall, "cpu": cpu, "load": load, "pdf_bytes": (out / "report.pdf").stat().st_size}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", default="main", help="the old commit (default: %(default)s)")
+    ap.add_argument("--head", default="HEAD", help="the new commit (default: %(default)s)")
+    ap.add_argument("--runs", type=int, default=5, help="runs of each (default: %(default)s)")
+    ap.add_argument("--processed", type=Path, default=REPO / "processed")
+    ap.add_argument("--warm", action="store_true",
+                    help="keep one figure cache per commit across its runs (first run fills it)")
+    args = ap.parse_args()
+    processed = args.processed.resolve()
+    if not (processed / "ingest").is_dir():
+        raise SystemExit(f"{processed}/ingest is missing: build the processed tables first")
+    with tempfile.TemporaryDirectory(prefix="bench-report-") as t:
+        tmp = Path(t)
+        codes = {"old": checkout(args.base, tmp / "old"), "new": checkout(args.head, tmp / "new")}
+        names = {k: subprocess.run(["git", "-C", str(v), "rev-parse", "--short", "HEAD"],
+                                   capture_output=True, text=True, check=True).stdout.strip()
+                 for k, v in codes.items()}
+        warm = {k: (tmp / f"cache-{k}" if args.warm else None) for k in codes}
+        if args.warm:
+            for k in codes:
+                one_run(codes[k], processed, tmp, warm[k])        # fills the cache, not counted
+        res = {"old": [], "new": []}
+        for i in range(args.runs):
+            for k in ("old", "new") if i % 2 == 0 else ("new", "old"):
+                r = one_run(codes[k], processed, tmp, warm[k])
+                res[k].append(r)
+                print(f"run {i + 1} {k:3s} {names[k]}: {r['wall']:6.1f} s wall, {r['cpu']:6.1f} s "
+                      f"CPU, load {r['load']:.1f}, PDF {r['pdf_bytes'] / 1e6:.2f} MB", flush=True)
+    med = {k: {m: statistics.median(r[m] for r in v) for m in ("wall", "cpu", "load")}
+           for k, v in res.items()}
+    print(f"\naircap report ({'warm' if args.warm else 'cold'} figure cache), medians of "
+          f"{args.runs}, load {min(r['load'] for v in res.values() for r in v):.1f}-"
+          f"{max(r['load'] for v in res.values() for r in v):.1f}:")
+    for k in ("old", "new"):
+        print(f"  {k} {names[k]}: {med[k]['wall']:.1f} s wall, {med[k]['cpu']:.1f} s CPU")
+    print(f"  ratio old / new: {med['old']['wall'] / med['new']['wall']:.2f}x wall, "
+          f"{med['old']['cpu'] / med['new']['cpu']:.2f}x CPU")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
