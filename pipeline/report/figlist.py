@@ -586,8 +586,10 @@ def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
             x, y = F.decimate(t, _bar(s, col, pa0), params.max_trace_points)
             ax.plot(x, y, color=c, linewidth=0.9, label=name)
         ax.set_title(_lab(inputs, r), loc="left", fontsize=params.font_size_pt)
-        ax.set_ylabel("pressure (bar gauge)")
         F.style_axes(ax, params.font_size_pt)
+    # one label for the shared axis: a label per panel was taller than its panel and the
+    # labels overlapped
+    fig.supylabel("pressure (bar gauge)", fontsize=params.font_size_pt)
     axes[-1, 0].set_xlabel("time t (s)")
     F.legend_below(fig, [axes[0, 0]], font_size_pt=params.font_size_pt)
     return fig
