@@ -247,6 +247,36 @@ def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_htm
     assert "CreationDate" not in reader.metadata if reader.metadata else True
 
 
+def test_pdf_shows_the_figures_as_png_drawn_with_the_html_svgs(rendered, pdf_html):
+    """Issue 29.2: the PDF's HTML embeds each figure as a PNG (report.pdf_figure_dpi) and no
+    inline SVG (WeasyPrint drawing SVG was most of the PDF's time); the HTML keeps the SVG
+    and holds no PNG; the PNG of one figure is the same bytes when drawn again."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    inputs, ctx, html = rendered
+    pdf_html_text, _ = pdf_html
+    drawn = [f for f in ctx["figures"] if f.svg]
+    assert len(drawn) >= 8 and all(f.png for f in drawn)
+    assert "<svg" not in pdf_html_text and "data:image/png" not in html
+    pngs = re.findall(r'<img src="data:image/png;base64,([^"]+)"', pdf_html_text)
+    run_pngs = [r for r in ctx["runs"] if r["figure"]]
+    assert run_pngs and all(r["figure_png"] for r in run_pngs)
+    assert len(pngs) == len(drawn) + len(run_pngs)
+    img = Image.open(io.BytesIO(base64.b64decode(pngs[0])))
+    assert img.mode == "RGB" and img.width == round(RP.figure_width_in * RP.pdf_figure_dpi)
+    again = []
+    for _ in range(2):
+        fig = F.new_figure(4, 3, 9)
+        F.plot_traces(fig.subplots(), [F.Trace("a", np.arange(5.0), np.arange(5.0) ** 2, "sim")],
+                      xlabel="t (s)", ylabel="x (m)")
+        again.append(F.drawn(fig, "f1", 150))
+    assert again[0] == again[1] and again[0].png.startswith("data:image/png;base64,")
+    assert F.drawn(fig, "f1", 150, png=False).png is None
+
+
 def test_html_and_svg_are_byte_identical_across_builds(processed, rendered):
     p = processed
     inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])

@@ -768,11 +768,11 @@ def draw_run_figure(task: tuple, memo: Memo = no_memo,
     try:
         if s_sha is not None and (vp is None or v_sha is not None):
             key = (params, run_id, n, src, s_sha, v_sha, ev, thr, png)
-            drawn = memo("fig_run_drawn", key,
+            drawn = memo("fig_run", key,
                          lambda: _draw_run(params, n, samples(), src, velocity(), ev, thr, png))
         else:
             s, v = samples(), velocity()
-            drawn = memo("fig_run_drawn", (params, run_id, n, src, s, v, ev, thr, png),
+            drawn = memo("fig_run", (params, run_id, n, src, s, v, ev, thr, png),
                          lambda: _draw_run(params, n, s, src, v, ev, thr, png))
     except (AircapError, OSError, ValueError) as exc:
         problem = f"figure not drawn: {exc}"

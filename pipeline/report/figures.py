@@ -352,7 +352,7 @@ def png_data_uri(fig: Figure, dpi: int) -> str:
     finally:
         fig.dpi = old_dpi
     out = io.BytesIO()
-    rgb.save(out, format="PNG", compress_level=6)
+    rgb.save(out, format="PNG", compress_level=1)     # WeasyPrint re-encodes it anyway
     return "data:image/png;base64," + base64.b64encode(out.getvalue()).decode("ascii")
 
 
@@ -366,5 +366,11 @@ class Drawn:
 
 
 def drawn(fig: Figure, prefix: str, dpi: int, png: bool = True) -> Drawn:
-    """`fig` as SVG, and as PNG when `png` (a figure only the HTML shows needs none)."""
-    return Drawn(svg_text(fig, prefix), png_data_uri(fig, dpi) if png else None)
+    """`fig` as SVG, and as PNG when `png` (a figure only the HTML shows needs none). The
+    layout (constrained) is computed once, for the SVG, and kept for the PNG: a second
+    layout pass cost a third of the PNG's time."""
+    svg = svg_text(fig, prefix)
+    if not png:
+        return Drawn(svg, None)
+    fig.set_layout_engine("none")
+    return Drawn(svg, png_data_uri(fig, dpi))

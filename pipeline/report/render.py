@@ -132,6 +132,13 @@ def pdf_source_date_epoch(html: str) -> int:
     return _EPOCH_2000 + int.from_bytes(digest[:8], "big") % _SPAN_S
 
 
+def pdf_markup(html: str) -> str:
+    """The HTML as WeasyPrint is given it: each <wbr> (a break opportunity `breakable` puts in
+    long cell texts) becomes U+200B ZERO WIDTH SPACE, the same opportunity without an element:
+    every element splits a cell's text into one more box to style, shape and lay out."""
+    return html.replace("<wbr>", "\u200b")
+
+
 def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     """PDF bytes of `html` rendered by WeasyPrint (print media; page size from the CSS).
 
@@ -146,7 +153,7 @@ def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     import weasyprint
 
     ident = hashlib.sha256(html.encode("utf-8")).hexdigest()[:32].encode()
-    doc = weasyprint.HTML(string=html, base_url=base_url or str(TEMPLATE_DIR),
+    doc = weasyprint.HTML(string=pdf_markup(html), base_url=base_url or str(TEMPLATE_DIR),
                           media_type="print")
     before = os.environ.get("SOURCE_DATE_EPOCH")
     os.environ["SOURCE_DATE_EPOCH"] = str(pdf_source_date_epoch(html))
