@@ -101,3 +101,15 @@ def test_validation_verdict_classes_by_name():
     checks = TV.validation_table(_inputs(validation={"checks": [{"name": "x", "passed": False}]}))
     assert checks.names == [c.name for c in TV.CHECK_COLUMNS]
     assert checks.column("passed") == [Cell("FAIL", None, "bad")]
+
+
+def test_pdf_markup_gives_weasyprint_break_opportunities_without_elements():
+    """Issue 29.2: the PDF's HTML has no <wbr> elements (each was one more box to style and
+    lay out); a zero-width space keeps the break opportunity, so a long hash still wraps."""
+    from pipeline.report.render import breakable, pdf_markup
+
+    cell = str(breakable("0123456789abcdef0123456789abcdef/raw/emulated_file_name.mcap"))
+    assert "<wbr>" in cell
+    out = pdf_markup(f"<td>{cell}</td>")
+    assert "<wbr>" not in out and out.count("\u200b") == cell.count("<wbr>")
+    assert out.replace("\u200b", "") == f"<td>{cell.replace('<wbr>', '')}</td>"
