@@ -209,6 +209,7 @@ report:
   pdf_max_table_rows: 40         # the PDF appendix's longest table (flagged rows first; HTML: all)
   pdf_max_run_sections: 6        # run detail sections in the PDF appendix (problems first; HTML: all)
   pdf_max_hash_rows: 10          # file hashes per provenance list in the PDF (HTML: all)
+  pdf_figure_dpi: 200            # the PDF's figures: PNG at this resolution (HTML: the same figure as SVG)
 
 nightly:
   # the scheduled job (pipeline/nightly, docs/nightly.md); times as named, paths in the project
