@@ -247,6 +247,36 @@ def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_htm
     assert "CreationDate" not in reader.metadata if reader.metadata else True
 
 
+def test_pdf_shows_the_figures_as_png_drawn_with_the_html_svgs(rendered, pdf_html):
+    """Issue 29.2: the PDF's HTML embeds each figure as a PNG (report.pdf_figure_dpi) and no
+    inline SVG (WeasyPrint drawing SVG was most of the PDF's time); the HTML keeps the SVG
+    and holds no PNG; the PNG of one figure is the same bytes when drawn again."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    inputs, ctx, html = rendered
+    pdf_html_text, _ = pdf_html
+    drawn = [f for f in ctx["figures"] if f.svg]
+    assert len(drawn) >= 8 and all(f.png for f in drawn)
+    assert "<svg" not in pdf_html_text and "data:image/png" not in html
+    pngs = re.findall(r'<img src="data:image/png;base64,([^"]+)"', pdf_html_text)
+    run_pngs = [r for r in ctx["runs"] if r["figure"]]
+    assert run_pngs and all(r["figure_png"] for r in run_pngs)
+    assert len(pngs) == len(drawn) + len(run_pngs)
+    img = Image.open(io.BytesIO(base64.b64decode(pngs[0])))
+    assert img.mode == "RGB" and img.width == round(RP.figure_width_in * RP.pdf_figure_dpi)
+    again = []
+    for _ in range(2):
+        fig = F.new_figure(4, 3, 9)
+        F.plot_traces(fig.subplots(), [F.Trace("a", np.arange(5.0), np.arange(5.0) ** 2, "sim")],
+                      xlabel="t (s)", ylabel="x (m)")
+        again.append(F.drawn(fig, "f1", 150))
+    assert again[0] == again[1] and again[0].png.startswith("data:image/png;base64,")
+    assert F.drawn(fig, "f1", 150, png=False).png is None
+
+
 def test_html_and_svg_are_byte_identical_across_builds(processed, rendered):
     p = processed
     inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
@@ -645,7 +675,7 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
     """The stroke rows built column by column equal a row built from each record the way the
     strokes table was before (fmt per value), and the run sections share them."""
     from pipeline.report import tables as T
-    from pipeline.report.cells import PA_PER_BAR, cells, num, run_anchor, text
+    from pipeline.report.cells import PA_PER_BAR, Cell, num, run_anchor, text
     from pipeline.report.selection import p_atm
 
     inputs, ctx, _ = rendered
@@ -658,17 +688,18 @@ def test_stroke_rows_are_the_strokes_table_of_each_record(rendered):
         rid = text(rec["run_id"])
         pa0 = p_atm(inputs.meta.get(rid, {}))
         pv, mv = num(rec["peak_v_m_s"]), num(rec["mean_v_m_s"])
-        want.append(cells([rid, fmt(rec["stroke"], ".0f"), text(rec["direction"]),
-                           fmt(rec["t_start_s"], ".2f"), fmt(rec["t_end_s"], ".2f"),
-                           fmt(rec["travel_m"], ".1f", 1e-3), bool(rec["full"]),
-                           bool(rec["stalled"]), fmt(abs(pv), ".3f"), fmt(abs(mv), ".3f"),
-                           fmt(rec["t90_s"], ".2f"),
-                           fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
-                           fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
-                           fmt(rec["m_captured_kg"], ".2f", 1e-3),
-                           fmt(rec.get("stick_slip_s"), ".2f")],
-                          hrefs={0: f"#{run_anchor(rid)}"},
-                          cls={7: "warn" if rec["stalled"] else None}))
+        values = {"run": rid, "stroke": fmt(rec["stroke"], ".0f"), "direction": text(rec["direction"]),
+                  "start_s": fmt(rec["t_start_s"], ".2f"), "end_s": fmt(rec["t_end_s"], ".2f"),
+                  "travel_mm": fmt(rec["travel_m"], ".1f", 1e-3), "full": fmt(bool(rec["full"])),
+                  "stall": fmt(bool(rec["stalled"])), "peak_v": fmt(abs(pv), ".3f"),
+                  "mean_v": fmt(abs(mv), ".3f"), "t90_s": fmt(rec["t90_s"], ".2f"),
+                  "p_r_start_bar": fmt(num(rec["p_r_start_pa"]) - pa0, ".2f", PA_PER_BAR),
+                  "dp_r_bar": fmt(rec["p_r_rise_pa"], ".2f", PA_PER_BAR),
+                  "air_g": fmt(rec["m_captured_kg"], ".2f", 1e-3),
+                  "slip_s": fmt(rec.get("stick_slip_s"), ".2f")}
+        want.append([Cell(values[c.name], f"#{run_anchor(rid)}" if c.name == "run" else None,
+                          "warn" if c.name == "stall" and rec["stalled"] else None)
+                     for c in T.STROKE_COLUMNS])
     assert len(want) > 10
     assert T.strokes_table(inputs).rows == want
     rid = text(st["run_id"].iloc[0])
