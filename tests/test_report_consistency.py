@@ -220,3 +220,28 @@ def test_counts_in_the_text_equal_the_tables_rows(built):
     assert verdicts.count("pass") == ps["pass"] and verdicts.count("fail") == ps["fail"]
     # the failing comparison is named where the count is
     assert f"failing: {RUN2}: position" in html
+
+
+def test_a_withheld_prediction_is_shown_with_its_reason_not_dropped(built):
+    """validation.json withholds a rig's predicted C_re (its calibration misfits): page 1 says
+    so with the reason instead of leaving the rig's C_re out."""
+    import copy
+    import dataclasses
+
+    from pipeline.report.summary import Q_CRE_PRED, knee_findings
+
+    inputs, rig2 = built["inputs"], built["rig2"]
+    val = copy.deepcopy(inputs.validation)
+    reason = "calibration misfits run x: p_b_pa 17.6 x its noise"
+    for rec in val["decision"]:
+        if rec["rig_id"] == rig2:
+            rec["c_re_predicted"] = {"p_s_gauge_pa": 5e5, "c_re": None, "c_re_lo": None,
+                                     "c_re_hi": None, "withheld": True,
+                                     "withheld_reason": reason}
+    import yaml
+
+    reference = yaml.safe_load((ROOT / "reference" / "paper-reference.yaml").read_text())
+    shown = [f for f in knee_findings(dataclasses.replace(inputs, validation=val), reference)
+             if f.quantity == Q_CRE_PRED]
+    assert [(f.rig, f.value, f.cls) for f in shown] == [(rig2, "withheld", "warn")]
+    assert reason in shown[0].verdict

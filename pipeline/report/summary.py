@@ -164,7 +164,15 @@ def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
     src_of = {r: s_ for s_, r in rigs(inputs)}
     for rec in decision_rows(inputs):
         rig, pred = text(rec.get("rig_id")), rec.get("c_re_predicted")
-        if rig in with_knee or not isinstance(pred, dict) or not is_num(num(pred.get("c_re"))):
+        if rig in with_knee or not isinstance(pred, dict):
+            continue
+        if pred.get("withheld"):  # a prediction the calibration cannot carry: shown, not hidden
+            out.append(_finding(Q_CRE_PRED, _where(num(pred.get("p_s_gauge_pa"))),
+                                src_of.get(rig, ""), rig, "withheld",
+                                f"≈ {fmt(c_re_paper, '.2f')}",
+                                text(pred.get("withheld_reason")) or "no verdict", "warn"))
+            continue
+        if not is_num(num(pred.get("c_re"))):
             continue
         c, clo, chi = num(pred["c_re"]), num(pred.get("c_re_lo")), num(pred.get("c_re_hi"))
         v, cls = verdict(c, c_re_paper, lo=clo, hi=chi)
@@ -371,7 +379,10 @@ def abstract(findings: list[Finding], inputs: Inputs) -> str:
             said.append(f"C_re = {vals} at P_s = {conds} bar (paper ≈ "
                         f"{cre[0].paper.split(';')[0].strip('≈ ')}; agrees at {n_ag} of {len(cre)})")
         for f in fs:
-            if f.quantity == Q_CRE_PRED:
+            if f.quantity == Q_CRE_PRED and f.value == "withheld":
+                said.append(f"the C_re its calibrated model predicts at {f.where} is withheld "
+                            "(the calibration does not fit the run: Table 1)")
+            elif f.quantity == Q_CRE_PRED:
                 said.append(f"C_re predicted by its calibrated model {f.value} at {f.where}")
         stop = [f for f in fs if f.quantity == Q_STOP and not cre]
         for f in stop:
