@@ -80,7 +80,12 @@ stages:
       - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/knee_methods.py
+      - pipeline/analysis/knee_params.py
+      - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/model/__init__.py
+      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
@@ -117,6 +122,9 @@ stages:
       - pipeline/analysis/lm.py
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/knee_methods.py
+      - pipeline/analysis/knee_params.py
+      - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
@@ -160,7 +168,12 @@ stages:
       - pipeline/analysis/__init__.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/knee_methods.py
+      - pipeline/analysis/knee_params.py
+      - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/model/__init__.py
+      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/cache
@@ -211,7 +224,12 @@ stages:
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
+      - pipeline/analysis/knee_methods.py
+      - pipeline/analysis/knee_params.py
+      - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/model/__init__.py
+      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py

@@ -1,4 +1,5 @@
-"""Hinge knee of tau_c(p_r0): recovery, profile-interval coverage, the no-knee test, C_re."""
+"""The knee table (knee.py): the threshold knee of the levels, the curve knee C_re is read from,
+C_re and C_r, the fit stage; the hinge and Kneedle cross-checks have tests/test_knee_methods.py."""
 from __future__ import annotations
 
 import math
@@ -7,26 +8,14 @@ import numpy as np
 import pytest
 
 from pipeline.analysis import knee as kn
+from pipeline.analysis import knee_methods as km
+from pipeline.analysis import knee_params as kp
+from pipeline.analysis import knee_threshold as kt
 from pipeline.errors import AnalysisError, ParamsError
 from pipeline.params import build
 
 P_ATM = 101325.0
-P_R0_PA = P_ATM + np.arange(9) * 0.5e5          # the paper's design: 0 .. 4 bar gauge
-PARAMS = kn.KneeParams()
-FAST = build(kn.KneeParams, {"null_draws": 199}, "fit.knee")
-TAU0_S, SLOPE_BELOW, SLOPE_ABOVE = 0.20, 0.005 / 1e5, 0.15 / 1e5   # s, s/Pa
-SD_S = 0.005
-
-
-def curve(rng, knee_pa, sd_s=SD_S, p_pa=P_R0_PA):
-    """(tau_c_s noisy, se_s, true tau_c_s) of a hinge with known knee."""
-    true = kn.hinge(p_pa, knee_pa, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE)
-    return true + rng.normal(0.0, sd_s, p_pa.size), np.full(p_pa.size, sd_s), true
-
-
-def test_hinge_exact():
-    y = kn.hinge(np.array([0.0, 1.0, 2.0, 3.0]), 1.0, 5.0, 0.5, 2.0)
-    np.testing.assert_array_equal(y, [4.5, 5.0, 7.0, 9.0])
+FAST = build(kp.KneeParams, {"null_draws": 199}, "fit.knee")
 
 
 def test_critical_pressure_ratio_eq2():
@@ -35,102 +24,8 @@ def test_critical_pressure_ratio_eq2():
         kn.critical_pressure_ratio(1.0)
 
 
-def test_noiseless_knee_exact_to_grid():
-    knee = P_ATM + 2.2e5
-    y = kn.hinge(P_R0_PA, knee, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE)
-    f = kn.fit_knee(P_R0_PA, y, np.full(9, 1e-3), FAST, np.random.default_rng(0))
-    # noiseless: both segments hold >= 2 points, so they pin the knee exactly
-    assert f.ok, f.reason
-    assert f.knee_pa == pytest.approx(knee, abs=50.0)
-    assert f.slope_above_s_pa == pytest.approx(SLOPE_ABOVE, rel=1e-4)
-    assert f.knee_lo_pa <= knee <= f.knee_hi_pa
-    assert f.knee_hi_pa - f.knee_lo_pa < 2000.0
-
-
-@pytest.mark.parametrize("knee_gauge_pa", [2.2e5, 3.3e5])   # mid-range; near the end
-def test_knee_recovery_and_coverage(knee_gauge_pa):
-    """9 points, known knee: within 0.25 bar in every trial; interval covers >= 93 % of 200."""
-    knee = P_ATM + knee_gauge_pa
-    rng = np.random.default_rng(int(knee_gauge_pa))
-    n, covered, worst = 200, 0, 0.0
-    for _ in range(n):
-        y, se, _ = curve(rng, knee)
-        f = kn.fit_knee(P_R0_PA, y, se, FAST, rng)
-        assert f.ok, f.reason
-        worst = max(worst, abs(f.knee_pa - knee))
-        covered += f.knee_lo_pa <= knee <= f.knee_hi_pa
-    assert worst < 0.25e5
-    assert covered / n >= 0.93
-
-
-def test_straight_line_is_no_knee():
-    rng = np.random.default_rng(11)
-    statuses = []
-    for _ in range(100):
-        y = 0.2 + 0.1 * (P_R0_PA - P_ATM) / 1e5 + rng.normal(0, SD_S, 9)
-        statuses.append(kn.fit_knee(P_R0_PA, y, np.full(9, SD_S), FAST, rng).status)
-    assert statuses.count(kn.STATUS_NO_KNEE) >= 90     # the test's level is 5 %
-    assert statuses.count(kn.STATUS_OK) <= 10
-    exact = kn.fit_knee(P_R0_PA, 0.2 + 0.1 * (P_R0_PA - P_ATM) / 1e5 + 1e-4 * (-1.0) ** np.arange(9),
-                        np.full(9, SD_S), FAST, np.random.default_rng(1))
-    assert exact.status == kn.STATUS_NO_KNEE and math.isnan(exact.knee_pa)
-    assert "straight line" in exact.reason
-
-
-def test_flat_curve_is_no_rise():
-    y = TAU0_S + 1e-3 * np.array([1, -1, 0.5, -0.5, 0, 1, -1, 0.5, -0.5])
-    f = kn.fit_knee(P_R0_PA, y, np.full(9, 1e-3), FAST, np.random.default_rng(2))
-    assert f.status == kn.STATUS_NO_RISE and math.isnan(f.knee_pa)
-
-
-def test_too_few_points():
-    f = kn.fit_knee(P_R0_PA[:4], np.arange(4.0), np.ones(4), FAST, np.random.default_rng(0))
-    assert f.status == kn.STATUS_TOO_FEW and "4 distinct" in f.reason
-    # repeats do not count as levels
-    p = np.repeat(P_R0_PA[:3], 3)
-    f = kn.fit_knee(p, np.arange(9.0), np.ones(9), FAST, np.random.default_rng(0))
-    assert f.status == kn.STATUS_TOO_FEW
-
-
-def test_rise_from_first_point():
-    # the rise starts at 0.2 bar, before the second level: only the first point is "flat"
-    knee = P_ATM + 0.2e5
-    y = kn.hinge(P_R0_PA, knee, TAU0_S, 0.0, SLOPE_ABOVE) + 1e-4 * (-1.0) ** np.arange(9)
-    f = kn.fit_knee(P_R0_PA, y, np.full(9, 1e-3), FAST, np.random.default_rng(3))
-    assert f.status == kn.STATUS_RISE_FROM_FIRST
-    assert math.isnan(f.knee_pa) and f.knee_candidate_pa < P_R0_PA[1]
-
-
-def test_repeated_runs_spread_widens_interval():
-    """Three runs per level: more spread between repeats -> a wider interval."""
-    knee = P_ATM + 2.2e5
-    p = np.repeat(P_R0_PA, 3)
-    true = kn.hinge(p, knee, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE)
-    z = np.random.default_rng(4).standard_normal(p.size)
-    se = np.full(p.size, SD_S)
-    narrow = kn.fit_knee(p, true + 0.003 * z, se, FAST, np.random.default_rng(5))
-    wide = kn.fit_knee(p, true + 0.012 * z, se, FAST, np.random.default_rng(5))
-    assert narrow.ok and wide.ok and narrow.n_points == 27 and narrow.n_levels == 9
-    assert (wide.knee_hi_pa - wide.knee_lo_pa) > 2 * (narrow.knee_hi_pa - narrow.knee_lo_pa)
-    assert narrow.knee_lo_pa <= knee <= narrow.knee_hi_pa
-
-
-def test_weights_follow_standard_errors():
-    """A wild point with a huge standard error barely moves the knee."""
-    knee = P_ATM + 2.2e5
-    y = kn.hinge(P_R0_PA, knee, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE)
-    y = y + 1e-4 * (-1.0) ** np.arange(9)
-    se = np.full(9, 1e-3)
-    y_bad = y.copy()
-    y_bad[2] += 0.2
-    se_bad = se.copy()
-    se_bad[2] = 10.0
-    f = kn.fit_knee(P_R0_PA, y_bad, se_bad, FAST, np.random.default_rng(6))
-    assert f.ok and abs(f.knee_pa - knee) < 0.05e5
-
-
 def test_c_re_gauge_and_absolute():
-    f = kn.KneeFit(kn.STATUS_OK, "", 9, 9, knee_pa=P_ATM + 2.5e5, knee_lo_pa=P_ATM + 2.0e5,
+    f = kn.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=P_ATM + 2.5e5, knee_lo_pa=P_ATM + 2.0e5,
                    knee_hi_pa=P_ATM + 3.0e5)
     c = kn.c_re(f, P_ATM + 5e5, P_ATM)
     assert c.c_re == pytest.approx(0.5)
@@ -139,18 +34,9 @@ def test_c_re_gauge_and_absolute():
     assert c.c_r == pytest.approx(0.528282, abs=1e-6)
     assert c.c_r_in_interval          # 0.5 .. 0.67 absolute
     assert c.c_re_abs_minus_c_r == pytest.approx(c.c_re_abs - c.c_r)
-    bad = kn.KneeFit(kn.STATUS_NO_KNEE, "straight", 9, 9)
+    bad = kn.KneeFit(kp.STATUS_NO_KNEE, "straight", 9, 9)
     with pytest.raises(AnalysisError, match="status 'no_knee'"):
         kn.c_re(bad, P_ATM + 5e5, P_ATM)
-
-
-def test_bad_inputs_raise():
-    with pytest.raises(AnalysisError, match="one length"):
-        kn.fit_knee(P_R0_PA, np.zeros(8), np.ones(9), FAST, np.random.default_rng(0))
-    with pytest.raises(AnalysisError, match="tau_c_s has non-finite"):
-        kn.fit_knee(P_R0_PA, np.full(9, np.nan), np.ones(9), FAST, np.random.default_rng(0))
-    with pytest.raises(AnalysisError, match="se_tau_c_s must be positive"):
-        kn.fit_knee(P_R0_PA, np.zeros(9), np.zeros(9), FAST, np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("key,value,match", [
@@ -159,7 +45,7 @@ def test_bad_inputs_raise():
 ])
 def test_params_are_validated(key, value, match):
     with pytest.raises(ParamsError, match=match):
-        build(kn.KneeParams, {key: value}, "fit.knee")
+        build(kp.KneeParams, {key: value}, "fit.knee")
 
 
 # --- the stage: aircap fit INGEST_DIR --out DIR ----------------------------------------------
@@ -176,7 +62,7 @@ def _write_ingest_dir(root, rng, *, problems: bool):
     knees = {4e5: 1.6e5, 6e5: 2.7e5}
     for p_s, knee_g in knees.items():
         for p_r0 in np.arange(9) * 0.5e5:
-            tau_c = float(kn.hinge(p_r0, knee_g, 0.25, 0.0, 0.2 / 1e5))
+            tau_c = float(km.hinge(p_r0, knee_g, 0.25, 0.0, 0.2 / 1e5))
             theta = 0.04
             run_id = f"syn_ps{p_s / 1e5:g}_pr{p_r0 / 1e5:g}"
             t = np.arange(0.0, 6.0, 2e-3)     # settled at the end stop (14 tau_c)
@@ -268,7 +154,7 @@ def test_stage_writes_steps_and_knee(tmp_path):
     assert "cyc" not in by_id.index
     ok = steps[steps["status"] == "ok"]
     assert len(ok) == 18
-    true_tc = kn.hinge(ok["p_r0_gauge_pa"], ok["p_s_gauge_pa"].map(knees), 0.25, 0.0, 0.2 / 1e5)
+    true_tc = km.hinge(ok["p_r0_gauge_pa"], ok["p_s_gauge_pa"].map(knees), 0.25, 0.0, 0.2 / 1e5)
     np.testing.assert_allclose(ok["tau_c_s"], true_tc, rtol=0.01)
     assert (ok["tau_c_lo_s"] > 0).all()
     assert list(knee["p_s_gauge_pa"]) == [4e5, 6e5]
@@ -277,7 +163,7 @@ def test_stage_writes_steps_and_knee(tmp_path):
         # the design knee: where the levels' true tau_c, linearly interpolated, first
         # exceeds 1.05 x the flat 0.25 s (knee_design_gauge_pa) ...
         lv = np.arange(9) * 0.5e5
-        tt = kn.hinge(lv, knees[rec["p_s_gauge_pa"]], 0.25, 0.0, 0.2 / 1e5)
+        tt = km.hinge(lv, knees[rec["p_s_gauge_pa"]], 0.25, 0.0, 0.2 / 1e5)
         j = int(np.argmax(tt > 0.2625))
         design = lv[j - 1] + (0.2625 - tt[j - 1]) / (tt[j] - tt[j - 1]) * 0.5e5
         assert abs(rec["knee_design_gauge_pa"] - design) < 0.05e5
@@ -368,15 +254,6 @@ def test_simulator_step_sweep_knee_and_c_re():
         assert rec["p_value"] <= fp.knee.test_alpha
 
 
-def test_kneedle_cross_check():
-    p = np.arange(9) * 0.5e5
-    y = kn.hinge(p, 2.0e5, 0.2, 0.0, 1e-6)
-    assert kn.kneedle(p, y) == 2.0e5                    # exact on a noiseless hinge
-    assert kn.kneedle(p[:6], y[:6]) == 2.0e5
-    assert math.isnan(kn.kneedle(p, -y))                # falling: no knee
-    assert math.isnan(kn.kneedle(p[:2], y[:2]))
-
-
 def test_knee_table_keeps_sources_apart():
     """The same supply on two sources (different cylinders) gives two curves, two knees."""
     import pandas as pd
@@ -384,7 +261,7 @@ def test_knee_table_keeps_sources_apart():
     rows = []
     for source, knee_g in (("sim", 1.5e5), ("rig", 3.0e5)):
         for p_r0 in np.arange(9) * 0.5e5:
-            tau = float(kn.hinge(p_r0, knee_g, 0.3, 0.0, 2e-6)) + 1e-4 * (-1) ** int(p_r0 / 0.5e5)
+            tau = float(km.hinge(p_r0, knee_g, 0.3, 0.0, 2e-6)) + 1e-4 * (-1) ** int(p_r0 / 0.5e5)
             rows.append({"source": source, "rig_id": "r1", "p_s_gauge_pa": 5e5,
                          "p_r0_gauge_pa": p_r0, "p_atm_pa": P_ATM, "tau_c_s": tau,
                          "se_tau_c_s": 1e-3, "status": "ok"})
@@ -453,11 +330,11 @@ def _levels(p_pa, tau_s, se_s=None, censored=None):
     p = np.asarray(p_pa, float)
     se = np.zeros(p.size) if se_s is None else np.asarray(se_s, float)
     cen = np.zeros(p.size, bool) if censored is None else np.asarray(censored, bool)
-    return kn.levels_of(p, np.asarray(tau_s, float), se, cen)
+    return kt.levels_of(p, np.asarray(tau_s, float), se, cen)
 
 
 def _tk(lv, p_s=4e5, deterministic=True, params=FAST):
-    return kn.threshold_knee(lv, p_s, params, np.random.default_rng(1),
+    return kt.threshold_knee(lv, p_s, params, np.random.default_rng(1),
                              deterministic=deterministic)
 
 
@@ -467,14 +344,14 @@ def test_params_block_has_every_knee_field():
     from pipeline.params import load_params
 
     block = load_params(Path(__file__).resolve().parents[1] / "params.yaml")["fit"]["knee"]
-    assert set(block) == set(kn.KneeParams.__dataclass_fields__)
+    assert set(block) == set(kp.KneeParams.__dataclass_fields__)
 
 
 def test_threshold_knee_interpolates_between_levels():
     p = np.arange(9) * 0.5e5
     tau = np.array([0.6, 0.6, 0.6, 0.6, 0.61, 0.65, 0.75, 0.9, 1.2])
     tk = _tk(_levels(p, tau))
-    assert tk.status == kn.STATUS_OK
+    assert tk.status == kp.STATUS_OK
     assert tk.tau_flat_s == pytest.approx(0.6) and tk.tau_threshold_s == pytest.approx(0.63)
     # 0.63 s lies between 2.0 bar (0.61) and 2.5 bar (0.65): halfway
     assert tk.knee_pa == pytest.approx(2.25e5)
@@ -485,15 +362,15 @@ def test_straight_line_flat_curve_and_overlapping_points_have_no_knee():
     rng = np.random.default_rng(4)
     line = 0.2 + 0.1 * p / 1e5 + rng.normal(0, 0.005, p.size)
     assert _tk(_levels(p, line, np.full(9, 0.005)), deterministic=False).status \
-        == kn.STATUS_RISE_FROM_FIRST
+        == kp.STATUS_RISE_FROM_FIRST
     flat = 0.2 + rng.normal(0, 0.001, p.size)
     assert _tk(_levels(p, flat, np.full(9, 0.001)), deterministic=False).status \
-        == kn.STATUS_NO_RISE
+        == kp.STATUS_NO_RISE
     # a 6 % rise at the top, but every point's interval (+-5 %) overlaps the flat level:
     # no knee is quoted from points that do not differ
     tau = np.array([0.6] * 8 + [0.64])
     tk = _tk(_levels(p, tau, np.full(9, 0.03)), deterministic=False)
-    assert tk.status == kn.STATUS_WITHIN_NOISE
+    assert tk.status == kp.STATUS_WITHIN_NOISE
 
 
 def test_censored_levels_stay_in_the_curve():
@@ -501,15 +378,15 @@ def test_censored_levels_stay_in_the_curve():
     tau = np.array([0.6, 0.6, 0.6, 0.6, 0.61, 0.62, 0.62, 3.0, 3.0])
     cen = np.array([False] * 7 + [True, True])        # stalled: tau_c above 3 s
     tk = _tk(_levels(p, tau, np.full(9, 1e-3), cen), deterministic=False)
-    assert tk.status == kn.STATUS_OK and tk.from_censored and tk.interval_open
+    assert tk.status == kp.STATUS_OK and tk.from_censored and tk.interval_open
     assert 3.0e5 < tk.knee_pa < 3.5e5 and tk.n_censored_levels == 2
     # without them the curve never passes the threshold
     keep = ~cen
-    assert _tk(_levels(p[keep], tau[keep]), deterministic=True).status == kn.STATUS_NO_RISE
+    assert _tk(_levels(p[keep], tau[keep]), deterministic=True).status == kp.STATUS_NO_RISE
 
 
 def test_repeated_levels_use_the_spread_of_repeats():
-    lv = kn.levels_of(np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.60, 0.62, 0.64, 0.7]),
+    lv = kt.levels_of(np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.60, 0.62, 0.64, 0.7]),
                       np.array([1e-4, 1e-4, 1e-4, 1e-4]), np.zeros(4, bool))
     assert lv.value_s[0] == pytest.approx(0.62) and lv.n[0] == 3
     assert lv.se_s[0] == pytest.approx(0.02 / math.sqrt(3))     # spread, not the runs' 0.1 ms
@@ -527,10 +404,10 @@ def test_emulated_sweep_c_re_is_stable_under_cut_refinement_and_flags():
     from pipeline.params import load_params
 
     fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
-    kp = build(kn.KneeParams, {"null_draws": 199}, "fit.knee")
+    knp = build(kp.KneeParams, {"null_draws": 199}, "fit.knee")
 
     def c_re(steps):
-        rec = kn.knee_table(steps, kp, 1).iloc[0]
+        rec = kn.knee_table(steps, knp, 1).iloc[0]
         assert rec["status"] == "ok", rec["reason"]
         return rec["c_re"]
 
@@ -558,15 +435,15 @@ def test_emulated_knee_interval_covers_the_noise_free_truth():
     from pipeline.stages.fit import fit_params
 
     fp = fit_params(load_params(Path(__file__).resolve().parents[1] / "params.yaml"))
-    kp = build(kn.KneeParams, {"null_draws": 99}, "fit.knee")
+    knp = build(kp.KneeParams, {"null_draws": 99}, "fit.knee")
     levels = np.arange(9) * 0.5e5
-    truth = kn.knee_table(st.sweep_steps("emulated", 5e5, levels, 500.0, fp.step, None), kp,
+    truth = kn.knee_table(st.sweep_steps("emulated", 5e5, levels, 500.0, fp.step, None), knp,
                           1).iloc[0]
     assert truth["status"] == "ok" and math.isnan(truth["c_re_lo"])   # deterministic
     hits = 0
     for seed in range(20):
         rec = kn.knee_table(st.sweep_steps("emulated", 5e5, levels, 500.0, fp.step, 500 + seed),
-                            kp, 1).iloc[0]
+                            knp, 1).iloc[0]
         assert rec["status"] == "ok"
         hits += rec["c_re_lo"] <= truth["c_re"] <= rec["c_re_hi"]
     assert hits >= 18, hits
@@ -606,7 +483,7 @@ def test_curve_knee_interval_covers_the_curve_not_the_design():
     kept beside it (c_re_design)."""
     truth = _smooth_truth(0.05) / 5e5
     hits = design_hits = 0
-    one = build(kn.KneeParams, {"null_draws": 99, "slowdowns": [0.05], "interval_draws": 200},
+    one = build(kp.KneeParams, {"null_draws": 99, "slowdowns": [0.05], "interval_draws": 200},
                 "fit.knee")
     for seed in range(6):
         knee, slow = kn.knee_tables(_smooth_curve_steps(0.5, seed), one, seed)
@@ -615,9 +492,9 @@ def test_curve_knee_interval_covers_the_curve_not_the_design():
         hits += r["c_re_lo"] <= truth <= r["c_re_hi"]
         # the old interval: noise only around the chord
         steps = _smooth_curve_steps(0.5, seed)
-        lv = kn.levels_of(steps["p_r0_gauge_pa"], steps["tau_c_s"], steps["se_tau_c_s"],
+        lv = kt.levels_of(steps["p_r0_gauge_pa"], steps["tau_c_s"], steps["se_tau_c_s"],
                           np.zeros(len(steps), bool))
-        tk = kn.threshold_knee(lv, 5e5, FAST, np.random.default_rng(seed))
+        tk = kt.threshold_knee(lv, 5e5, FAST, np.random.default_rng(seed))
         design_hits += tk.knee_lo_pa / 5e5 <= truth <= tk.knee_hi_pa / 5e5
         assert r["c_re_design"] == pytest.approx(tk.knee_pa / 5e5, abs=1e-9)
         assert abs(r["c_re"] - truth) < abs(r["c_re_design"] - truth)
@@ -709,19 +586,3 @@ def test_monotone_curve_pieces_match_scipy():
             r = kc._hermite_root(x[j - 1], x[j], yi[j - 1], yi[j], d[j - 1], d[j], thr)
             assert float(f(r)) == pytest.approx(thr, abs=1e-9)
 
-
-def test_wald_se_is_the_analytic_one_in_fixed_order_not_lmfits():
-    """knee_se_wald_pa = sqrt(rss / (n - 4) (J'J)^-1[knee, knee]) at the reported hinge, J the
-    analytic Jacobian (issue 23: computed by fsum / a plain-float Cholesky, the same bits on
-    every BLAS kernel; lmfit's MINPACK covariance differs from it by ~1e-6 and in its last
-    bits by kernel)."""
-    y, se, _ = curve(np.random.default_rng(21), P_ATM + 2.2e5)
-    f = kn.fit_knee(P_R0_PA, y, se, FAST, np.random.default_rng(21))
-    assert f.ok, f.reason
-    d = P_R0_PA - f.knee_candidate_pa
-    s1, s2 = f.slope_below_s_pa, f.slope_above_s_pa
-    r = kn.hinge(P_R0_PA, f.knee_candidate_pa, f.tau_at_knee_s, s1, s2) - y
-    jac = np.stack([-np.where(d < 0, s1, np.where(d > 0, s2, 0.0)), np.ones(9),
-                    np.minimum(d, 0), np.maximum(d, 0)], axis=1)
-    want = math.sqrt(float(np.sum(r * r)) / (9 - 4) * np.linalg.inv(jac.T @ jac)[0, 0])
-    assert f.knee_se_wald_pa == pytest.approx(want, rel=1e-9)

@@ -18,7 +18,9 @@ conservative), drawn uniformly within +-that distance (`interp_half_width_pa`). 
 makes the interval wider in C_re than `max_interp_c_re`, the design is too coarse there and
 `design_advice` names the p_r0 levels to add (the midpoints of the levels around the knee).
 
-Pure computation: arrays in, frozen results out (knee.py's knee_table calls it per curve).
+This is the knee C_re is read from (knee.py's knee_tables calls it per curve and slowdown; the
+hinge and Kneedle of knee_methods.py are cross-checks). Pure computation: arrays in, frozen
+results out.
 """
 from __future__ import annotations
 
@@ -27,12 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.analysis.knee_params import (STATUS_NO_FLAT, STATUS_NO_RISE, STATUS_OK,
+                                           STATUS_RISE_FROM_FIRST)
 from pipeline.schema import PA_PER_BAR
 
-STATUS_OK = "ok"
-STATUS_NO_RISE = "no_rise"
-STATUS_RISE_FROM_FIRST = "rise_from_first_point"
-STATUS_NO_FLAT = "no_flat_region"
 INTERVAL_METHOD = "monotone_curve_mc"
 
 
