@@ -13,7 +13,6 @@ compiled in memory, once per process.
 from __future__ import annotations
 
 import importlib.util
-import math
 import sys
 import warnings
 from pathlib import Path
@@ -65,7 +64,7 @@ def pack(dyn) -> np.ndarray:
     P = np.zeros(k.N_P)
     fv, fa, fb = dyn.valve_flow, dyn.exhaust_flow["a"], dyn.exhaust_flow["b"]
     rl = fv.linear_ratio
-    e1, e2 = (m.k - 1.0) / m.k, 1.0 / m.k
+    e1, e2 = fv.exponents
     values = {
         k.P_A: m.A_m2, k.P_AB: dyn.A_b, k.P_BETA: dyn.beta, k.P_M: m.M_kg, k.P_B: m.B_kg_s,
         k.P_L: m.stroke_m, k.P_VDA: m.dead_volume_a_m3, k.P_VDB: m.dead_volume_b_m3,
@@ -77,7 +76,7 @@ def pack(dyn) -> np.ndarray:
         k.P_CEA: fa.choked_coeff, k.P_SEA: fa.subsonic_coeff,
         k.P_CEB: fb.choked_coeff, k.P_SEB: fb.subsonic_coeff,
         k.P_CR: m.Cr, k.P_RL: rl, k.P_E1: e1, k.P_E2: e2,
-        k.P_GLIN: math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0,
+        k.P_GLIN: fv.linear_conductance,
         k.P_FRIC: 1.0 if m.friction else 0.0,
         k.P_FCE: m.coulomb_extend_n, k.P_FCR: m.coulomb_retract_n,
         k.P_FSE: m.static_extend_n, k.P_FSR: m.static_retract_n, k.P_VS: m.stribeck_velocity_m_s,

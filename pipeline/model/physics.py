@@ -46,18 +46,31 @@ class OrificeFlow:
         k, RT = self.k, self.R_J_kgK * self.T_K
         return math.sqrt(2.0 * k / (RT * (k - 1.0))) * self.Cf * self.area_m2
 
-    def flow_exact(self, p_u: float, p_d: float) -> float:
-        """Eq. 1 as printed (no regularization)."""
-        r = p_d / p_u
-        if r <= self.Cr:
-            return self.choked_coeff * p_u
-        e = (self.k - 1.0) / self.k
-        return self.subsonic_coeff * p_u * math.sqrt(max(0.0, 1.0 - r ** e)) * r ** (1.0 / self.k)
+    @property
+    def exponents(self) -> tuple[float, float]:
+        """Eq. 1's exponents (e1, e2) = ((k - 1) / k, 1 / k)."""
+        return (self.k - 1.0) / self.k, 1.0 / self.k
+
+    @property
+    def linear_conductance(self) -> float:
+        """The linear segment's slope factor: above `linear_ratio` the flow is
+        subsonic_coeff * p_u * linear_conductance * (1 - p_d / p_u), which meets eq. 1 at
+        linear_ratio (0 when linear_ratio = 1: no segment)."""
+        rl = self.linear_ratio
+        e1, e2 = self.exponents
+        return math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0
 
     def flow(self, p_u: float, p_d: float) -> float:
-        """Eq. 1 with the linear segment above `linear_ratio`."""
-        r = p_d / p_u
-        rl = self.linear_ratio
-        if r <= rl:
-            return self.flow_exact(p_u, p_d)
-        return self.flow_exact(p_u, rl * p_u) * (1.0 - r) / (1.0 - rl)
+        """Eq. 1 with the linear segment above `linear_ratio`: the kernel's `orifice`
+        (rk_kernel.py, the one home of the equation), for one pair of pressures."""
+        from pipeline.model.compiled import kernel
+
+        e1, e2 = self.exponents
+        return kernel(False).orifice(self.choked_coeff, self.subsonic_coeff, p_u, p_d, self.Cr,
+                                     self.linear_ratio, e1, e2, self.linear_conductance)
+
+    def flow_exact(self, p_u: float, p_d: float) -> float:
+        """Eq. 1 as printed (no regularization): `flow` with linear_ratio = 1."""
+        from dataclasses import replace
+
+        return replace(self, linear_ratio=1.0).flow(p_u, p_d)

@@ -2,6 +2,11 @@
 Dormand-Prince 5(4) integrator with dense output and event location, for one piece of constant
 valve state and piston mode.
 
+This file is the one home of the model's equations (eq. 1 `orifice`, eq. 4 `pressures` and
+`outputs`, the mass and force balances `rhs`, the energy balance `rhs_energy`): every solver
+runs them. dopri5 runs them compiled, dopri5-python and LSODA (simulate.Dynamics.rhs_factory)
+uncompiled, and physics.OrificeFlow.flow calls `orifice`.
+
 Written in the subset of Python that numba compiles. `pipeline.model.compiled` loads this file
 twice: once as it is (pure Python, the reference) and once with every function passed through
 `numba.njit(cache=True)`. Both run the same operations in the same order, so they agree to
@@ -28,7 +33,7 @@ except NameError:
 P_A, P_AB, P_BETA, P_M, P_B, P_L, P_VDA, P_VDB, P_RT, P_VR, P_PS, P_PATM, P_CRACK = range(13)
 P_TO_RES, P_POLY, P_NPOLY, P_CV, P_SV, P_CEA, P_SEA, P_CEB, P_SEB = range(13, 22)
 P_CR, P_RL, P_E1, P_E2, P_GLIN, P_FRIC, P_FCE, P_FCR, P_FSE, P_FSR, P_VS = range(22, 33)
-# energy balance (simulate.Dynamics._energy_rhs_factory has the equations)
+# energy balance (rhs_energy has the equations)
 P_ENERGY, P_R, P_T0, P_CVH, P_CPH, P_HC, P_HR = range(33, 40)
 N_P = 40
 # piston modes (simulate.py names them free+, free-, stop_lo, stop_hi, stuck)
@@ -100,7 +105,18 @@ def orifice_t(c_choked, c_sub, p_u, p_d, T_u, P):
 
 @JIT
 def rhs_energy(y, valve, mode, P, dy):
-    """dy/dt with temperature states: simulate.Dynamics._energy_rhs_factory, in kernel form."""
+    """dy/dt with the chambers' and the reservoir's energy balance (energy_balance: true).
+
+    Each control volume (chamber a, chamber b, reservoir) has mass m and temperature T, ideal
+    gas p = m R T / V, no kinetic energy of the air, a wall at T_K with conductance h (W/K):
+        dm/dt = sum(q_in) - sum(q_out)
+        m c_v dT/dt = sum(q_in (c_p T_in - c_v T)) - sum(q_out) R T - p dV/dt + h (T_K - T)
+    which is dU/dt = sum(q_in c_p T_in) - sum(q_out) c_p T - p dV/dt + Q for U = m c_v T.
+    Inflow arrives at its source's temperature (supply and atmosphere at T_K, the reservoir's
+    inflow at the exhausting chamber's temperature); outflow leaves at the volume's own
+    temperature. Eq. 1's mass flow uses the upstream temperature: its coefficients scale
+    with sqrt(T_K / T_u) (orifice_t). The reservoir keeps its state when not connected.
+    """
     A, Ab, beta, M, B, L = P[P_A], P[P_AB], P[P_BETA], P[P_M], P[P_B], P[P_L]
     R, T0, p_s, p_atm, crack = P[P_R], P[P_T0], P[P_PS], P[P_PATM], P[P_CRACK]
     cv, cp, h_c, h_r = P[P_CVH], P[P_CPH], P[P_HC], P[P_HR]

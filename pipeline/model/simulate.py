@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.errors import ModelError
+from pipeline.model.compiled import kernel, pack
 from pipeline.model.integrate import PieceResult, integrate_piece
 from pipeline.model.params import ModelParams
 from pipeline.model.physics import OrificeFlow
@@ -122,6 +123,7 @@ class Dynamics:
         # p_b A_b = beta p_b A: beta = 1.0 exactly with a through rod, so the force is computed
         # with the same floating-point operations as before the rod existed
         self.beta = self.A_b / model.A_m2
+        self._kernel_params: list[float] | None = None
 
     def initial_state(self) -> list[float]:
         m = self.model
@@ -135,22 +137,23 @@ class Dynamics:
             y += [m.T_K, m.T_K, m.T_K, 0.0, 0.0, 0.0, 0.0]
         return y
 
+    @property
+    def kernel_params(self) -> list[float]:
+        """The kernel's parameter array (compiled.pack) as Python floats, for the Python-side
+        calls of the kernel's equations (LSODA's right-hand side, pressures, forces)."""
+        if self._kernel_params is None:
+            self._kernel_params = pack(self).tolist()
+        return self._kernel_params
+
     def pressures(self, y):
-        """(p_a, p_b, p_r) in Pa abs from a state vector or an (n, states) array of them."""
-        y = np.asarray(y)
-        m = self.model
-        x = y[..., IX]
-        if self.polytropic:
-            p_a, p_b = y[..., IPA], y[..., IPB]
-        elif self.energy:
-            R = m.R_J_kgK
-            p_a = y[..., IMA] * (R * y[..., ITA]) / (m.A_m2 * x + m.dead_volume_a_m3)
-            p_b = y[..., IMB] * (R * y[..., ITB]) / (self.A_b * (m.stroke_m - x) + m.dead_volume_b_m3)
-            return p_a, p_b, y[..., IMR] * (R * y[..., ITR]) / self.Vr
-        else:
-            p_a = y[..., IMA] * self.RT / (m.A_m2 * x + m.dead_volume_a_m3)
-            p_b = y[..., IMB] * self.RT / (self.A_b * (m.stroke_m - x) + m.dead_volume_b_m3)
-        return p_a, p_b, y[..., IMR] * self.RT / self.Vr
+        """(p_a, p_b, p_r) in Pa abs from a state vector or an (n, states) array of them: the
+        kernel's `outputs` (eq. 4, p = m R T / V; the chamber states when polytropic)."""
+        y = np.asarray(y, dtype=float)
+        rows = np.ascontiguousarray(y.reshape(-1, y.shape[-1]))
+        out = [np.empty(rows.shape[0]) for _ in range(3)]
+        kernel(False).outputs(rows, np.asarray(self.kernel_params), *out)
+        shape = y.shape[:-1]
+        return tuple(o.reshape(shape) if shape else float(o[0]) for o in out)
 
     def pressure_force(self, y):
         """p_a A - p_b A_b in N, for a state vector or an array of them."""
@@ -158,214 +161,19 @@ class Dynamics:
         return (p_a - self.beta * p_b) * self.model.A_m2
 
     def rhs_factory(self, valve: int, mode: str):
-        """Return f(t, y) -> dy/dt for valve state `valve` (1: A supplied) and piston `mode`."""
-        if self.energy:
-            return self._energy_rhs_factory(valve, mode)
-        m = self.model
-        Ab, beta = self.A_b, self.beta
-        A, M, B, L = m.A_m2, m.M_kg, m.B_kg_s, m.stroke_m
-        Vda, Vdb = m.dead_volume_a_m3, m.dead_volume_b_m3
-        RT, Vr, p_s, p_atm = self.RT, self.Vr, self.p_s, self.p_atm
-        crack = m.check_valve_cracking_pa
-        to_reservoir = self.spec.exhaust == "reservoir"
-        polytropic, n_poly = self.polytropic, m.polytropic_n
-        fv, fe = self.valve_flow, self.exhaust_flow["b" if valve else "a"]
-        # inline the orifice for speed: choked coefficient, subsonic coefficient, exponents
-        cv, sv = fv.choked_coeff, fv.subsonic_coeff
-        ce, se = fe.choked_coeff, fe.subsonic_coeff
-        Cr, rl = m.Cr, fv.linear_ratio
-        e1, e2 = (m.k - 1.0) / m.k, 1.0 / m.k
-        g_lin = math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0
-        moving = mode in MOVING
-        sliding_pos = mode == FREE_POS
-        fric = m.friction
-        fc_e, fc_r = m.coulomb_extend_n, m.coulomb_retract_n
-        fs_e, fs_r = m.static_extend_n, m.static_retract_n
-        vs = m.stribeck_velocity_m_s
+        """Return f(t, y) -> dy/dt for valve state `valve` (1: A supplied) and piston `mode`.
 
-        def orifice(c_choked, c_sub, p_u, p_d):
-            r = p_d / p_u
-            if r <= Cr:
-                return c_choked * p_u
-            if r <= rl:
-                return c_sub * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
-            return c_sub * p_u * g_lin * (1.0 - r)
+        The kernel's right-hand side (rk_kernel.rhs, with rhs_energy for energy_balance: the
+        one home of the model's equations), run as plain Python on Python floats for LSODA."""
+        rhs_kernel = kernel(False).rhs
+        P = self.kernel_params
+        code = _MODE_CODES[mode]
+        n = self.n_states
 
         def rhs(t, y):
-            if polytropic:
-                x, v, _, _, m_r, _, _, p_a, p_b = y.tolist()
-            else:
-                x, v, m_a, m_b, m_r, _, _ = y.tolist()
-            # beyond an end stop only while an impact event is being located: keep volumes sane
-            xc = 0.0 if x < 0.0 else (L if x > L else x)
-            if not polytropic:
-                p_a = m_a * RT / (A * xc + Vda)
-                p_b = m_b * RT / (Ab * (L - xc) + Vdb)
-            p_r = m_r * RT / Vr
-            # supply side
-            if valve:
-                p_sup_c, p_exh_c = p_a, p_b
-            else:
-                p_sup_c, p_exh_c = p_b, p_a
-            # eq. 1 inlined (see `orifice` above; this is the hot loop of the simulator)
-            if p_s >= p_sup_c:
-                p_u, p_d, sign = p_s, p_sup_c, 1.0
-            else:
-                p_u, p_d, sign = p_sup_c, p_s, -1.0
-            r = p_d / p_u
-            if r <= Cr:
-                q_sup = sign * cv * p_u
-            elif r <= rl:
-                q_sup = sign * sv * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
-            else:
-                q_sup = sign * sv * p_u * g_lin * (1.0 - r)
-            # exhaust side: non-return valves into the reservoir, or the atmosphere
-            q_res = 0.0
-            q_vent = 0.0
-            if to_reservoir:
-                p_u, p_d, sign = p_exh_c, p_r + crack, 1.0
-            elif p_exh_c >= p_atm:
-                p_u, p_d, sign = p_exh_c, p_atm, 1.0
-            else:
-                p_u, p_d, sign = p_atm, p_exh_c, -1.0
-            if p_u > p_d:
-                r = p_d / p_u
-                if r <= Cr:
-                    q = sign * ce * p_u
-                elif r <= rl:
-                    q = sign * se * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
-                else:
-                    q = sign * se * p_u * g_lin * (1.0 - r)
-                if to_reservoir:
-                    q_res = q
-                else:
-                    q_vent = q
-            q_out = q_res + q_vent
-            if valve:
-                dma, dmb = q_sup, -q_out
-            else:
-                dma, dmb = -q_out, q_sup
-            if moving:
-                force = (p_a - beta * p_b) * A - B * v
-                if fric:  # Stribeck: static at v = 0 decaying to Coulomb, per direction
-                    if sliding_pos:
-                        force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
-                    else:
-                        force += fc_r + (fs_r - fc_r) * math.exp(-(v / vs) ** 2)
-                dx, dv = v, force / M
-            else:
-                dx, dv = 0.0, 0.0
-            out = [dx, dv, dma, dmb, q_res, q_sup, q_vent]
-            if polytropic:
-                out.append(n_poly * (RT * dma - p_a * A * dx) / (A * xc + Vda))
-                out.append(n_poly * (RT * dmb + p_b * Ab * dx) / (Ab * (L - xc) + Vdb))
-            return out
-
-        return rhs
-
-    def _energy_rhs_factory(self, valve: int, mode: str):
-        """f(t, y) -> dy/dt with the chambers' and the reservoir's energy balance.
-
-        Each control volume (chamber a, chamber b, reservoir) has mass m and temperature T, ideal
-        gas p = m R T / V, no kinetic energy of the air, a wall at T_K with conductance h (W/K):
-            dm/dt = sum(q_in) - sum(q_out)
-            m c_v dT/dt = sum(q_in (c_p T_in - c_v T)) - sum(q_out) R T - p dV/dt + h (T_K - T)
-        which is dU/dt = sum(q_in c_p T_in) - sum(q_out) c_p T - p dV/dt + Q for U = m c_v T.
-        Inflow arrives at its source's temperature (supply and atmosphere at T_K, the reservoir's
-        inflow at the exhausting chamber's temperature); outflow leaves at the volume's own
-        temperature. Eq. 1's mass flow uses the upstream temperature: its coefficients scale
-        with sqrt(T_K / T_u).
-        """
-        m = self.model
-        A, Ab, beta, M, B, L = m.A_m2, self.A_b, self.beta, m.M_kg, m.B_kg_s, m.stroke_m
-        Vda, Vdb = m.dead_volume_a_m3, m.dead_volume_b_m3
-        R, T0, Vr, p_s, p_atm = m.R_J_kgK, m.T_K, self.Vr, self.p_s, self.p_atm
-        cv, cp = R / (m.k - 1.0), m.k * R / (m.k - 1.0)
-        h_c, h_r = m.chamber_heat_w_k, m.reservoir_heat_w_k
-        crack = m.check_valve_cracking_pa
-        to_reservoir = self.spec.exhaust == "reservoir"
-        fv, fe = self.valve_flow, self.exhaust_flow["b" if valve else "a"]
-        cv_s, sv_s = fv.choked_coeff, fv.subsonic_coeff
-        ce_s, se_s = fe.choked_coeff, fe.subsonic_coeff
-        Cr, rl = m.Cr, fv.linear_ratio
-        e1, e2 = (m.k - 1.0) / m.k, 1.0 / m.k
-        g_lin = math.sqrt(max(0.0, 1.0 - rl ** e1)) * rl ** e2 / (1.0 - rl) if rl < 1 else 0.0
-        moving = mode in MOVING
-        sliding_pos = mode == FREE_POS
-        fric = m.friction
-        fc_e, fc_r = m.coulomb_extend_n, m.coulomb_retract_n
-        fs_e, fs_r = m.static_extend_n, m.static_retract_n
-        vs = m.stribeck_velocity_m_s
-
-        def orifice(c_choked, c_sub, p_u, p_d, T_u):
-            """Eq. 1 (regularized) from p_u at T_u to p_d, kg/s >= 0."""
-            if p_u <= p_d:
-                return 0.0
-            r = p_d / p_u
-            if r <= Cr:
-                q = c_choked * p_u
-            elif r <= rl:
-                q = c_sub * p_u * math.sqrt(1.0 - r ** e1) * r ** e2
-            else:
-                q = c_sub * p_u * g_lin * (1.0 - r)
-            return q * math.sqrt(T0 / T_u)
-
-        def rhs(t, y):
-            x, v, m_a, m_b, m_r, _, _, T_a, T_b, T_r = y.tolist()[:10]
-            xc = 0.0 if x < 0.0 else (L if x > L else x)
-            Va, Vb = A * xc + Vda, Ab * (L - xc) + Vdb
-            p_a, p_b, p_r = m_a * R * T_a / Va, m_b * R * T_b / Vb, m_r * R * T_r / Vr
-            dx = v if moving else 0.0
-            dVa, dVb = A * dx, -Ab * dx
-            if valve:
-                p_sc, T_sc, p_ec, T_ec = p_a, T_a, p_b, T_b
-            else:
-                p_sc, T_sc, p_ec, T_ec = p_b, T_b, p_a, T_a
-            # supply path, either way: into the chamber at T_K, back out at the chamber's T
-            q_in_s = orifice(cv_s, sv_s, p_s, p_sc, T0)
-            q_out_s = orifice(cv_s, sv_s, p_sc, p_s, T_sc)
-            # exhaust path: non-return valve into the reservoir, or the atmosphere either way
-            q_res = q_vent_out = q_vent_in = 0.0
-            if to_reservoir:
-                q_res = orifice(ce_s, se_s, p_ec, p_r + crack, T_ec)
-            else:
-                q_vent_out = orifice(ce_s, se_s, p_ec, p_atm, T_ec)
-                q_vent_in = orifice(ce_s, se_s, p_atm, p_ec, T0)
-            # supplied chamber (s) and exhausting chamber (e): mass and temperature rates
-            Q_s = h_c * (T0 - T_sc)
-            Q_e = h_c * (T0 - T_ec)
-            dV_s, dV_e, m_sc, m_ec = (dVa, dVb, m_a, m_b) if valve else (dVb, dVa, m_b, m_a)
-            dm_s = q_in_s - q_out_s
-            dT_s = (q_in_s * (cp * T0 - cv * T_sc) - q_out_s * R * T_sc - p_sc * dV_s + Q_s) / (m_sc * cv)
-            dm_e = q_vent_in - q_res - q_vent_out
-            dT_e = (q_vent_in * (cp * T0 - cv * T_ec) - (q_res + q_vent_out) * R * T_ec
-                    - p_ec * dV_e + Q_e) / (m_ec * cv)
-            Q_r = h_r * (T0 - T_r)
-            dm_r = q_res
-            dT_r = (q_res * (cp * T_ec - cv * T_r) + Q_r) / (m_r * cv)
-            if valve:
-                dma, dTa, dmb, dTb = dm_s, dT_s, dm_e, dT_e
-            else:
-                dma, dTa, dmb, dTb = dm_e, dT_e, dm_s, dT_s
-            if moving:
-                force = (p_a - beta * p_b) * A - B * v
-                if fric:
-                    if sliding_pos:
-                        force -= fc_e + (fs_e - fc_e) * math.exp(-(v / vs) ** 2)
-                    else:
-                        force += fc_r + (fs_r - fc_r) * math.exp(-(v / vs) ** 2)
-                dv = force / M
-            else:
-                dv = 0.0
-            q_sup = q_in_s - q_out_s
-            q_vent = q_vent_out - q_vent_in
-            h_sup = cp * (q_in_s * T0 - q_out_s * T_sc)
-            h_vent = cp * (q_vent_out * T_ec - q_vent_in * T0)
-            work = p_a * dVa + p_b * dVb
-            heat = Q_s + Q_e + (Q_r if to_reservoir else 0.0)
-            if not to_reservoir:
-                dT_r = 0.0  # the reservoir is not connected: it keeps its state
-            return [dx, dv, dma, dmb, dm_r, q_sup, q_vent, dTa, dTb, dT_r, h_sup, h_vent, work, heat]
+            dy = [0.0] * n
+            rhs_kernel(y.tolist(), valve, code, P, dy)
+            return dy
 
         return rhs
 
@@ -463,9 +271,7 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
     """
     dyn = Dynamics(model, spec, regularized=regularized)
     solver = model.solver
-    if solver != "lsoda":
-        from pipeline.model.compiled import kernel, pack
-        rk, P = kernel(solver == "dopri5"), pack(dyn)
+    rk, P = kernel(solver == "dopri5"), pack(dyn)
     atol = _atol(model, dyn)
     t_out, t_stop = output_grid(spec.t_end_s, float(sample_rate_hz or spec.sample_rate_hz))
     n = t_out.size
@@ -519,26 +325,11 @@ def simulate(model: ModelParams, spec: RunSpec, *, sample_rate_hz: float | None 
         energy = {"T_a_K": y_out[:, ITA], "T_b_K": y_out[:, ITB], "T_r_K": y_out[:, ITR],
                   "energy_J": {"h_supplied": y_out[:, IHSUP], "h_vented": y_out[:, IHVENT],
                                "work_piston": y_out[:, IWORK], "heat_in": y_out[:, IHEAT]}}
-    if solver != "lsoda":  # the kernel's own pressures, in one compiled loop
-        p_a, p_b, p_r = np.empty(n), np.empty(n), np.empty(n)
-        rk.outputs(y_out, P, p_a, p_b, p_r)
-        if spec.exhaust != "reservoir":
-            p_r[:] = np.nan
-    elif dyn.polytropic:
-        p_a, p_b = y_out[:, IPA], y_out[:, IPB]
-    elif dyn.energy:
-        p_a, p_b, p_r_e = dyn.pressures(y_out)
-    else:
-        p_a = y_out[:, IMA] * dyn.RT / (model.A_m2 * x + model.dead_volume_a_m3)
-        p_b = y_out[:, IMB] * dyn.RT / (dyn.A_b * (model.stroke_m - x) + model.dead_volume_b_m3)
-    if solver != "lsoda":
-        pass
-    elif spec.exhaust != "reservoir":
-        p_r = np.full(n, np.nan)
-    elif dyn.energy:
-        p_r = p_r_e
-    else:
-        p_r = y_out[:, IMR] * dyn.RT / dyn.Vr
+    # the kernel's own pressures, in one loop (compiled unless the solver is Python)
+    p_a, p_b, p_r = np.empty(n), np.empty(n), np.empty(n)
+    rk.outputs(y_out, P, p_a, p_b, p_r)
+    if spec.exhaust != "reservoir":
+        p_r[:] = np.nan
     valve_out = np.zeros(n, dtype=np.int8)
     for t_edge, u in spec.command_edges():  # the logged command, not the delayed valve
         valve_out[t_out >= t_edge] = u
