@@ -586,3 +586,58 @@ def test_monotone_curve_pieces_match_scipy():
             r = kc._hermite_root(x[j - 1], x[j], yi[j - 1], yi[j], d[j - 1], d[j], thr)
             assert float(f(r)) == pytest.approx(thr, abs=1e-9)
 
+
+
+# --- issue 28.5: tests that kill the mutants the targeted tests let through ---------------------
+
+def _sim_steps(tau_by_bar: dict, p_s: float = 5e5):
+    """A deterministic (source sim) steps table: one run per level, tau_c given per bar."""
+    import pandas as pd
+
+    return pd.DataFrame([{"source": "sim", "rig_id": "sim", "p_s_gauge_pa": p_s,
+                          "p_r0_gauge_pa": b * 1e5, "p_atm_pa": P_ATM, "tau_c_s": tau,
+                          "se_tau_c_s": 0.0, "status": "ok", "knee_role": "measured"}
+                         for b, tau in tau_by_bar.items()])
+
+
+def test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply():
+    """fit.knee.flat_fraction_of_supply 0.3 of 5 bar: the levels 0 .. 1.5 bar are the flat
+    region (four), not a part of it. Their tau_c differ, so a flat region of any other size
+    gives another flat level, threshold and knee (in the table, the slowdown table and
+    deterministic_knee alike)."""
+    tau = {0.0: 0.60, 0.5: 0.60, 1.0: 0.62, 1.5: 0.62, 2.0: 0.63, 2.5: 0.66, 3.0: 0.75,
+           3.5: 0.90, 4.0: 1.20}
+    flat = np.mean([0.60, 0.60, 0.62, 0.62])                   # 0.61 s; halved region: 0.60
+    thr = flat * (1 + FAST.rise_fraction)                      # 0.6405 s
+    knee, slow = kn.knee_tables(_sim_steps(tau), FAST, 1)
+    r = knee.iloc[0]
+    assert r["status"] == "ok"
+    assert r["tau_flat_s"] == pytest.approx(flat, rel=1e-12)
+    assert r["tau_threshold_s"] == pytest.approx(thr, rel=1e-12)
+    # the design knee: the chord between 2.0 bar (0.63) and 2.5 bar (0.66)
+    assert r["knee_design_gauge_pa"] == pytest.approx(2.0e5 + (thr - 0.63) / 0.03 * 0.5e5,
+                                                      rel=1e-12)
+    assert 2.0e5 < r["knee_gauge_pa"] < 2.5e5
+    for rec in slow.to_dict("records"):
+        assert rec["tau_flat_s"] == pytest.approx(flat, rel=1e-12)
+        assert rec["tau_threshold_s"] == pytest.approx(flat * (1 + rec["slowdown"]), rel=1e-12)
+    lv = kt.levels_of(np.array(list(tau)) * 1e5, np.array(list(tau.values())), np.zeros(9),
+                      np.zeros(9, bool))
+    assert kn.deterministic_knee(lv, 5e5, FAST) == pytest.approx(r["knee_gauge_pa"], rel=1e-12)
+
+
+def test_c_r_in_interval_needs_both_bounds():
+    """c_r_in_interval is lo <= C_r <= hi in absolute ratios: an interval wholly below or
+    wholly above C_r (0.528) does not contain it."""
+    p_s = P_ATM + 5e5
+
+    def knee_at(lo_abs, mid_abs, hi_abs):
+        return kn.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=mid_abs * p_s, knee_lo_pa=lo_abs * p_s,
+                          knee_hi_pa=hi_abs * p_s)
+
+    assert kn.c_re(knee_at(0.50, 0.52, 0.54), p_s, P_ATM).c_r_in_interval
+    assert not kn.c_re(knee_at(0.40, 0.45, 0.50), p_s, P_ATM).c_r_in_interval    # below
+    assert not kn.c_re(knee_at(0.55, 0.60, 0.65), p_s, P_ATM).c_r_in_interval    # above
+    cr = kn.critical_pressure_ratio()
+    assert kn.c_re(knee_at(cr, 0.60, 0.65), p_s, P_ATM).c_r_in_interval          # bounds count
+    assert kn.c_re(knee_at(0.40, 0.45, cr), p_s, P_ATM).c_r_in_interval
