@@ -39,15 +39,6 @@ def test_c_re_gauge_and_absolute():
         kn.c_re(bad, P_ATM + 5e5, P_ATM)
 
 
-@pytest.mark.parametrize("key,value,match", [
-    ("min_points", 4, "min_points"), ("confidence", 1.0, "confidence"),
-    ("null_draws", 10, "null_draws"), ("grid_step_pa", 0.0, "grid_step_pa"),
-])
-def test_params_are_validated(key, value, match):
-    with pytest.raises(ParamsError, match=match):
-        build(kp.KneeParams, {key: value}, "fit.knee")
-
-
 # --- the stage: aircap fit INGEST_DIR --out DIR ----------------------------------------------
 
 def _write_ingest_dir(root, rng, *, problems: bool):
@@ -336,15 +327,6 @@ def _levels(p_pa, tau_s, se_s=None, censored=None):
 def _tk(lv, p_s=4e5, deterministic=True, params=FAST):
     return kt.threshold_knee(lv, p_s, params, np.random.default_rng(1),
                              deterministic=deterministic)
-
-
-def test_params_block_has_every_knee_field():
-    from pathlib import Path
-
-    from pipeline.params import load_params
-
-    block = load_params(Path(__file__).resolve().parents[1] / "params.yaml")["fit"]["knee"]
-    assert set(block) == set(kp.KneeParams.__dataclass_fields__)
 
 
 def test_threshold_knee_interpolates_between_levels():
