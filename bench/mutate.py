@@ -45,7 +45,35 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
-    "pipeline/analysis/knee.py": ["tests/test_knee.py"],
+    "pipeline/analysis/knee.py": [f"tests/test_knee.py::{t}" for t in (
+        "test_critical_pressure_ratio_eq2", "test_c_re_gauge_and_absolute",
+        "test_c_r_in_interval_needs_both_bounds",
+        "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
+        "test_knee_table_keeps_sources_apart", "test_knee_table_of_no_step_runs_is_empty_not_an_error",
+        "test_simulator_step_sweep_knee_and_c_re",
+        "test_curve_knee_interval_covers_the_curve_not_the_design",
+        "test_c_re_of_slowdown_rises_with_s_and_names_the_primary",
+        "test_design_advice_names_levels_when_the_design_is_too_coarse",
+        "test_measured_p_r0_is_the_abscissa_with_its_error", "test_stage_writes_steps_and_knee",
+        "test_stage_clean_exit_and_errors")],
+    # the knee's other modules (knee.py's tables combine them; docs/mutation.md "knee"): their
+    # own tests; test_knee.py's two emulated-sweep trials (60 s) are left out of the runs
+    "pipeline/analysis/knee_params.py": ["tests/test_knee_params.py"],
+    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py"],
+    "pipeline/analysis/knee_threshold.py": [f"tests/test_knee.py::{t}" for t in (
+        "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
+        "test_threshold_knee_interpolates_between_levels",
+        "test_straight_line_flat_curve_and_overlapping_points_have_no_knee",
+        "test_censored_levels_stay_in_the_curve", "test_repeated_levels_use_the_spread_of_repeats",
+        "test_curve_knee_interval_covers_the_curve_not_the_design",
+        "test_knee_table_keeps_sources_apart")],
+    "pipeline/analysis/kneecurve.py": [f"tests/test_knee.py::{t}" for t in (
+        "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
+        "test_monotone_curve_pieces_match_scipy",
+        "test_curve_knee_interval_covers_the_curve_not_the_design",
+        "test_c_re_of_slowdown_rises_with_s_and_names_the_primary",
+        "test_design_advice_names_levels_when_the_design_is_too_coarse",
+        "test_measured_p_r0_is_the_abscissa_with_its_error")],
     "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
     "pipeline/analysis/airbalance.py": ["tests/test_report.py"],   # the air-balance table
     "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],
