@@ -46,10 +46,10 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": [f"tests/test_knee.py::{t}" for t in (
-        "test_critical_pressure_ratio_eq2", "test_c_re_gauge_and_absolute",
-        "test_c_r_in_interval_needs_both_bounds",
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
-        "test_knee_table_keeps_sources_apart", "test_knee_table_of_no_step_runs_is_empty_not_an_error",
+        "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
+        "test_c_re_gauge_and_absolute", "test_c_r_in_interval_needs_both_bounds",
+        "test_knee_table_of_no_step_runs_is_empty_not_an_error",
         "test_simulator_step_sweep_knee_and_c_re",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_c_re_of_slowdown_rises_with_s_and_names_the_primary",
