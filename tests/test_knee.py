@@ -623,3 +623,36 @@ def test_c_r_in_interval_needs_both_bounds():
     cr = kn.critical_pressure_ratio()
     assert kn.c_re(knee_at(cr, 0.60, 0.65), p_s, P_ATM).c_r_in_interval          # bounds count
     assert kn.c_re(knee_at(0.40, 0.45, cr), p_s, P_ATM).c_r_in_interval
+
+
+def test_c_re_refuses_a_supply_not_above_ambient_or_no_ambient():
+    f = kn.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=P_ATM + 2.5e5, knee_lo_pa=P_ATM + 2.0e5,
+                   knee_hi_pa=P_ATM + 3.0e5)
+    for p_s, p_atm in ((P_ATM, P_ATM), (P_ATM - 1.0, P_ATM), (5e5, 0.0), (5e5, -1.0)):
+        with pytest.raises(AnalysisError, match="must exceed ambient"):
+            kn.c_re(f, p_s, p_atm)
+    assert kn.c_re(f, P_ATM + 1.0, P_ATM).c_re == pytest.approx(2.5e5)       # just above: fine
+
+
+def test_cross_check_columns_are_the_hinge_and_kneedle_of_the_levels():
+    """knee_hinge_* / c_re_hinge* / knee_kneedle_gauge_pa / c_re_kneedle are fit_knee and
+    kneedle on the curve's measured levels (absolute Pa in, gauge out), with the table's rng
+    stream [seed, supply, 1] and the se floor; c_re_* of them over the gauge supply."""
+    steps = _smooth_curve_steps(0.25, 4)
+    r = kn.knee_table(steps, FAST, 4).iloc[0]
+    lv = kt.levels_of(steps["p_r0_gauge_pa"], steps["tau_c_s"], steps["se_tau_c_s"],
+                      np.zeros(len(steps), bool))
+    hf = km.fit_knee(lv.p_pa + P_ATM, lv.value_s, np.maximum(lv.se_s, kn.SE_FLOOR_S), FAST,
+                     np.random.default_rng([4, 500000, 1]))
+    assert hf.ok and r["hinge_status"] == "ok"
+    assert r["knee_hinge_gauge_pa"] == pytest.approx(hf.knee_pa - P_ATM, rel=1e-12)
+    assert r["knee_hinge_lo_gauge_pa"] == pytest.approx(hf.knee_lo_pa - P_ATM, rel=1e-12)
+    assert r["knee_hinge_hi_gauge_pa"] == pytest.approx(hf.knee_hi_pa - P_ATM, rel=1e-12)
+    assert r["c_re_hinge"] == pytest.approx((hf.knee_pa - P_ATM) / 5e5, rel=1e-12)
+    assert r["c_re_hinge_lo"] == pytest.approx((hf.knee_lo_pa - P_ATM) / 5e5, rel=1e-12)
+    assert r["c_re_hinge_hi"] == pytest.approx((hf.knee_hi_pa - P_ATM) / 5e5, rel=1e-12)
+    assert r["p_value"] == hf.p_value and r["sup_f"] == hf.sup_f
+    assert r["knee_candidate_gauge_pa"] == pytest.approx(hf.knee_candidate_pa - P_ATM, rel=1e-12)
+    kd = km.kneedle(lv.p_pa, lv.value_s)
+    assert r["knee_kneedle_gauge_pa"] == pytest.approx(kd, rel=1e-9)
+    assert r["c_re_kneedle"] == pytest.approx(kd / 5e5, rel=1e-9)
