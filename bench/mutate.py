@@ -49,6 +49,8 @@ MODULES: dict[str, list[str]] = {
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
         "test_c_re_gauge_and_absolute", "test_c_r_in_interval_needs_both_bounds",
+        "test_c_re_refuses_a_supply_not_above_ambient_or_no_ambient",
+        "test_cross_check_columns_are_the_hinge_and_kneedle_of_the_levels",
         "test_knee_table_of_no_step_runs_is_empty_not_an_error",
         "test_simulator_step_sweep_knee_and_c_re",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
