@@ -656,3 +656,27 @@ def test_cross_check_columns_are_the_hinge_and_kneedle_of_the_levels():
     kd = km.kneedle(lv.p_pa, lv.value_s)
     assert r["knee_kneedle_gauge_pa"] == pytest.approx(kd, rel=1e-9)
     assert r["c_re_kneedle"] == pytest.approx(kd / 5e5, rel=1e-9)
+
+
+def test_level_abscissae_mean_and_se_of_the_measured_p_r0():
+    """Per level: the mean measured p_r0 and its se, the larger of the runs' own se / sqrt(n)
+    and the spread of repeats / sqrt(n); a run without se counts 0; a level without a
+    measurement keeps its nominal p_r0 with se 0; measured values out of order: nominal."""
+    import pandas as pd
+
+    use = pd.DataFrame({
+        "p_r0_gauge_pa": [0.0, 0.0, 0.0, 1e5, 1e5, 2e5, 3e5],
+        "p_r0_measured_gauge_pa": [20.0, 20.5, 21.0, 1e5, 1e5 + 30.0, 2e5 + 5.0, np.nan],
+        "se_p_r0_pa": [6.0, 6.0, 6.0, 1.0, 1.0, np.nan, 4.0]})
+    lv = kt.levels_of(use["p_r0_gauge_pa"], np.ones(7), np.ones(7), np.zeros(7, bool))
+    p, se = kn._level_abscissae(use, lv)
+    np.testing.assert_allclose(p, [20.5, 1e5 + 15.0, 2e5 + 5.0, 3e5], rtol=1e-15)
+    np.testing.assert_allclose(se, [math.sqrt(36.0 / 3), np.std([0.0, 30.0], ddof=1) / math.sqrt(2),
+                                    0.0, 0.0], rtol=1e-12)
+    swapped = use.assign(p_r0_measured_gauge_pa=[1.5e5] * 3 + [1e5, 1e5, 2e5, np.nan])
+    p2, _ = kn._level_abscissae(swapped, lv)
+    np.testing.assert_array_equal(p2, lv.p_pa)
+    bare = use.drop(columns=["p_r0_measured_gauge_pa", "se_p_r0_pa"])
+    p3, se3 = kn._level_abscissae(bare, lv)
+    np.testing.assert_array_equal(p3, lv.p_pa)
+    np.testing.assert_array_equal(se3, np.zeros(4))
