@@ -52,6 +52,7 @@ MODULES: dict[str, list[str]] = {
         "test_c_re_refuses_a_supply_not_above_ambient_or_no_ambient",
         "test_cross_check_columns_are_the_hinge_and_kneedle_of_the_levels",
         "test_level_abscissae_mean_and_se_of_the_measured_p_r0",
+        "test_slowdown_rows_are_curve_knee_per_slowdown_with_unit_se_scale_when_no_design_knee",
         "test_knee_table_of_no_step_runs_is_empty_not_an_error",
         "test_simulator_step_sweep_knee_and_c_re",
         "test_curve_knee_interval_covers_the_curve_not_the_design",

@@ -680,3 +680,36 @@ def test_level_abscissae_mean_and_se_of_the_measured_p_r0():
     p3, se3 = kn._level_abscissae(bare, lv)
     np.testing.assert_array_equal(p3, lv.p_pa)
     np.testing.assert_array_equal(se3, np.zeros(4))
+
+
+def test_slowdown_rows_are_curve_knee_per_slowdown_with_unit_se_scale_when_no_design_knee():
+    """Where the design knee finds none (here: a rise within the intervals) its Birge scale is
+    unknown and the curve knees of the slowdown table run with se_scale 1: each row is
+    kneecurve.curve_knee of the levels at that slowdown, drawn from the table's rng stream
+    [seed, supply, 2] in slowdown order."""
+    import pandas as pd
+
+    from pipeline.analysis import kneecurve as kc
+
+    p = np.arange(9) * 0.5e5
+    tau = np.array([0.6] * 8 + [0.64])
+    steps = pd.DataFrame({"source": "emulated", "rig_id": "r", "p_s_gauge_pa": 4e5,
+                          "p_r0_gauge_pa": p, "p_atm_pa": P_ATM, "tau_c_s": tau,
+                          "se_tau_c_s": 0.03, "status": "ok", "knee_role": "measured"})
+    knee, slow = kn.knee_tables(steps, FAST, 7)
+    assert knee.iloc[0]["status"] == kp.STATUS_WITHIN_NOISE
+    lv = kt.levels_of(p, tau, np.full(9, 0.03), np.zeros(9, bool))
+    flat = lv.p_pa <= FAST.flat_fraction_of_supply * 4e5
+    rng = np.random.default_rng([7, 400000, 2])
+    n_ok = 0
+    for rec in slow.to_dict("records"):
+        ck = kc.curve_knee(lv.p_pa, lv.value_s, lv.se_s, lv.censored, np.zeros(9), flat, 4e5,
+                           rec["slowdown"], draws=FAST.interval_draws,
+                           confidence=FAST.confidence, se_scale=1.0,
+                           max_interp_c_re=FAST.max_interp_c_re, rng=rng)
+        assert rec["status"] == ck.status
+        for col, want in (("knee_gauge_pa", ck.knee_pa), ("knee_lo_gauge_pa", ck.knee_lo_pa),
+                          ("knee_hi_gauge_pa", ck.knee_hi_pa)):
+            assert rec[col] == pytest.approx(want, rel=1e-12, nan_ok=True), col
+        n_ok += ck.status == kp.STATUS_OK and np.isfinite(ck.knee_lo_pa)
+    assert n_ok >= 1
