@@ -157,3 +157,31 @@ def test_wald_se_is_the_analytic_one_in_fixed_order_not_lmfits():
                     np.minimum(d, 0), np.maximum(d, 0)], axis=1)
     want = math.sqrt(float(np.sum(r * r)) / (9 - 4) * np.linalg.inv(jac.T @ jac)[0, 0])
     assert f.knee_se_wald_pa == pytest.approx(want, rel=1e-9)
+
+
+def test_no_rise_reports_the_weighted_line_slopes_t_statistic():
+    """No knee and no significant rise: the reason gives the straight line's slope t: weighted
+    least squares (weights 1 / se^2), t = slope / sqrt(s^2 (X'WX)^-1[1, 1]), s^2 the weighted
+    residual variance on n - 2; with equal weights scipy's linregress t."""
+    import re
+
+    from scipy import stats
+
+    y = TAU0_S + 1e-3 * np.array([1, -1, 0.5, -0.5, 0, 1, -1, 0.5, 0.2])
+
+    def reported_t(se):
+        f = km.fit_knee(P_R0_PA, y, se, FAST, np.random.default_rng(2))
+        assert f.status == kp.STATUS_NO_RISE, f.reason
+        return float(re.search(r"line slope t = ([-0-9.e+]+)", f.reason).group(1))
+
+    lr = stats.linregress(P_R0_PA, y)
+    assert reported_t(np.full(9, 1e-3)) == pytest.approx(lr.slope / lr.stderr, rel=5e-3)
+    se = 1e-3 * np.array([1, 3, 1, 2, 1, 0.5, 1, 2, 1])
+    w = 1 / se ** 2
+    X = np.stack([np.ones(9), (P_R0_PA - P_ATM) / 1e5], axis=1)
+    xtwx = X.T @ (X * w[:, None])
+    beta = np.linalg.solve(xtwx, X.T @ (w * y))
+    s2 = float(np.sum(w * (y - X @ beta) ** 2)) / (9 - 2)
+    t_w = beta[1] / math.sqrt(s2 * np.linalg.inv(xtwx)[1, 1])
+    assert abs(t_w - lr.slope / lr.stderr) > 0.05 * abs(t_w)      # the weights matter here
+    assert reported_t(se) == pytest.approx(t_w, rel=5e-3)
