@@ -185,3 +185,41 @@ def test_no_rise_reports_the_weighted_line_slopes_t_statistic():
     t_w = beta[1] / math.sqrt(s2 * np.linalg.inv(xtwx)[1, 1])
     assert abs(t_w - lr.slope / lr.stderr) > 0.05 * abs(t_w)      # the weights matter here
     assert reported_t(se) == pytest.approx(t_w, rel=5e-3)
+
+
+def test_five_points_are_enough():
+    """min_points 5 and four parameters: five distinct levels leave one degree of freedom."""
+    p = P_R0_PA[::2]
+    y = km.hinge(p, P_ATM + 2.2e5, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE) + 1e-4 * (-1.0) ** np.arange(5)
+    f = km.fit_knee(p, y, np.full(5, 1e-3), FAST, np.random.default_rng(0))
+    assert f.status != kp.STATUS_TOO_FEW and f.n_points == 5
+
+
+def test_a_clear_knee_has_the_smallest_monte_carlo_p_value():
+    """p = (1 + #{null sup-F >= observed}) / (draws + 1): no null draw reaches a noiseless
+    knee's sup-F, so p is 1 / (draws + 1) exactly."""
+    y = km.hinge(P_R0_PA, P_ATM + 2.2e5, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE)
+    f = km.fit_knee(P_R0_PA, y + 1e-5 * (-1.0) ** np.arange(9), np.full(9, 1e-3), FAST,
+                    np.random.default_rng(0))
+    assert f.ok and f.p_value == 1.0 / (FAST.null_draws + 1)
+
+
+def test_refined_knee_minimises_the_weighted_rss():
+    """Unequal standard errors: the knee is the minimiser of sum(((hinge - y) / se)^2) over the
+    continuous knee (here found independently on a 10 Pa grid, the linear coefficients solved
+    at each knee), not a point of the profile's 1 kPa grid or of another weighting."""
+    rng = np.random.default_rng(8)
+    se = rng.uniform(0.5e-3, 4e-3, 9)
+    y = km.hinge(P_R0_PA, P_ATM + 2.23e5, TAU0_S, SLOPE_BELOW, SLOPE_ABOVE) + rng.normal(0, se)
+    f = km.fit_knee(P_R0_PA, y, se, FAST, np.random.default_rng(8))
+    assert f.ok, f.reason
+    w = 1.0 / se
+    ks = np.arange(P_R0_PA[1], P_R0_PA[-2], 10.0)
+    rss = []
+    for k in ks:
+        d = P_R0_PA - k
+        X = np.stack([np.ones(9), np.minimum(d, 0), np.maximum(d, 0)], axis=1) * w[:, None]
+        beta, *_ = np.linalg.lstsq(X, y * w, rcond=None)
+        rss.append(float(np.sum((X @ beta - y * w) ** 2)))
+    k_star = ks[int(np.argmin(rss))]
+    assert abs(f.knee_pa - k_star) <= 20.0
