@@ -713,3 +713,29 @@ def test_slowdown_rows_are_curve_knee_per_slowdown_with_unit_se_scale_when_no_de
             assert rec[col] == pytest.approx(want, rel=1e-12, nan_ok=True), col
         n_ok += ck.status == kp.STATUS_OK and np.isfinite(ck.knee_lo_pa)
     assert n_ok >= 1
+
+
+def test_censored_only_level_has_its_smallest_bound_and_no_se():
+    lv = kt.levels_of(np.array([0.0, 1.0, 1.0]), np.array([0.6, 3.0, 2.5]),
+                      np.array([1e-3, np.nan, np.nan]), np.array([False, True, True]))
+    assert lv.censored.tolist() == [False, True]
+    assert lv.value_s.tolist() == [0.6, 2.5] and lv.se_s.tolist() == [1e-3 / 1.0, 0.0]
+    assert lv.n.tolist() == [1, 2]
+
+
+def test_a_knee_not_found_is_not_an_open_interval():
+    p = np.arange(9) * 0.5e5
+    tk = _tk(_levels(p, np.full(9, 0.6)))
+    assert tk.status == kp.STATUS_NO_RISE and tk.interval_open is False
+    assert tk.from_censored is False and math.isnan(tk.knee_pa)
+
+
+def test_a_censored_first_level_above_the_threshold_is_a_rise_from_the_first_point():
+    """Level 0 stalled (censored, lower bound far above), levels 0.5 and 1.0 bar flat: tau_c
+    is above the threshold from the first level on, whatever the flat region says."""
+    p = np.arange(9) * 0.5e5
+    tau = np.array([3.0, 0.6, 0.6, 0.6, 0.6, 0.7, 0.8, 0.9, 1.0])
+    cen = np.zeros(9, bool)
+    cen[0] = True
+    tk = _tk(_levels(p, tau, np.full(9, 1e-3), cen))
+    assert tk.status == kp.STATUS_RISE_FROM_FIRST
