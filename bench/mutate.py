@@ -72,6 +72,7 @@ MODULES: dict[str, list[str]] = {
         "test_censored_only_level_has_its_smallest_bound_and_no_se",
         "test_a_knee_not_found_is_not_an_open_interval",
         "test_a_censored_first_level_above_the_threshold_is_a_rise_from_the_first_point",
+        "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
     "pipeline/analysis/kneecurve.py": [f"tests/test_knee.py::{t}" for t in (

@@ -739,3 +739,26 @@ def test_a_censored_first_level_above_the_threshold_is_a_rise_from_the_first_poi
     cen[0] = True
     tk = _tk(_levels(p, tau, np.full(9, 1e-3), cen))
     assert tk.status == kp.STATUS_RISE_FROM_FIRST
+
+
+def test_design_knee_interval_is_the_central_quantiles_of_the_level_draws():
+    """The design knee's interval: the (1 - confidence) / 2 and 1 - (1 - confidence) / 2
+    quantiles of the knee over interval_draws draws of the levels from N(value, se) (flat
+    scatter within its se: Birge scale 1), widened to hold the knee itself."""
+    p = np.arange(9) * 0.5e5
+    tau = np.array([0.6, 0.6005, 0.5995, 0.6, 0.61, 0.65, 0.75, 0.9, 1.2])
+    se = np.full(9, 3e-3)
+    lv = _levels(p, tau, se)
+    tk = _tk(lv, deterministic=False)
+    assert tk.status == kp.STATUS_OK and tk.se_scale == 1.0
+    rng = np.random.default_rng(1)
+    draws = rng.standard_normal((FAST.interval_draws, 9)) * se + tau
+    flat = p <= FAST.flat_fraction_of_supply * 4e5
+    ks = np.array([kt._threshold_crossing(p, d, np.zeros(9, bool), flat, FAST.rise_fraction)[0]
+                   for d in draws])
+    ks = np.where(np.isfinite(ks), ks, p[-1])
+    a = 1 - FAST.confidence
+    lo, hi = np.quantile(ks, [a / 2, 1 - a / 2])
+    assert tk.knee_lo_pa == pytest.approx(min(lo, tk.knee_pa), rel=1e-12)
+    assert tk.knee_hi_pa == pytest.approx(max(hi, tk.knee_pa), rel=1e-12)
+    assert tk.interval_open is False
