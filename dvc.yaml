@@ -85,6 +85,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
+      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
@@ -173,6 +174,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
+      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
@@ -229,6 +231,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
+      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
