@@ -112,11 +112,16 @@ class DiskMemo:
     rewritten, never trusted. The key covers the fingerprint (parameters and code), the
     result's name and its key parts (pipeline.cache.memo.content_key). Only this program writes the
     folder; it is not meant to be shared with untrusted users (pickle).
+
+    `code` gives a result name a fingerprint of its own instead of `fingerprint`: that of
+    exactly the code computing it (pipeline.cache.codeprint), so that the result survives a
+    change of any other code (validate's calibration: `code={"calibrate": ...}`).
     """
 
-    def __init__(self, root: str | Path, fingerprint: str):
+    def __init__(self, root: str | Path, fingerprint: str, code: dict[str, str] | None = None):
         self.root = Path(root)
         self.fingerprint = fingerprint
+        self.code = dict(code or {})
         self.hits: dict[str, int] = {}
         self.misses: dict[str, int] = {}
 
@@ -125,7 +130,7 @@ class DiskMemo:
 
         from pipeline.cache.memo import content_key
 
-        digest = content_key(self.fingerprint, name, key)
+        digest = content_key(self.code.get(name, self.fingerprint), name, key)
         path = self.root / name / digest[:2] / f"{digest}.pkl"
         try:
             with open(path, "rb") as fh:
@@ -144,7 +149,7 @@ class DiskMemo:
     def worker_copy(self) -> "DiskMemo":
         """The same cache with counts of its own (for one piece of work, maybe in another
         process; the caller adds the counts up)."""
-        return DiskMemo(self.root, self.fingerprint)
+        return DiskMemo(self.root, self.fingerprint, self.code)
 
     def counts(self) -> str:
         """'N hits, M misses (name hits/total, ...)' for a log line."""

@@ -70,15 +70,27 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
             csvcells.write_csv(fh, table)
 
 
-def validation_memo(cache_dir: str | Path):
+#: the module whose code (with what it imports) computes a cached calibration
+CALIBRATION_MODULE = "pipeline.analysis.calibrate"
+
+
+def validation_memo(cache_dir: str | Path, package_dir: str | Path | None = None):
     """The on-disk memo of validate: keyed by content, with a fingerprint of the analysis and
-    model code (the parameters are part of every key)."""
+    model code (the parameters are part of every key). The calibration has a fingerprint of
+    exactly its own code (calibrate.py and what it imports: the model, lm.py; and the numeric
+    libraries' versions): its key is that, the rig's start model, the resampled runs it fits
+    and the calibration parameters, so a night whose calibration runs did not change skips
+    it whatever else changed. `package_dir`: the code read (default: this package; a copy
+    of it in the tests)."""
+    from pipeline.cache.codeprint import closure_files, code_fingerprint
     from pipeline.cache.runcache import DiskMemo, fingerprint
 
-    pkg = Path(__file__).resolve().parents[1]
+    pkg = Path(package_dir) if package_dir else Path(__file__).resolve().parents[1]
     code = sorted([*(pkg / "analysis").rglob("*.py"), *(pkg / "model").glob("*.py"),
                    pkg / "cache" / "memo.py", pkg / "schema.py"])
-    return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code))
+    return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code),
+                    code={"calibrate": code_fingerprint(closure_files(CALIBRATION_MODULE, pkg),
+                                                        package_dir=pkg)})
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
