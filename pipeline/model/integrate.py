@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import odeint
 
 from pipeline.errors import ModelError
 
@@ -129,6 +128,10 @@ def _rows(grid: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def _odeint(rhs, y0, times, rtol, atol, max_step):
+    # imported here: only solver lsoda needs scipy.integrate (0.2-0.3 s of every simulate,
+    # emulate and validate process otherwise; the default dopri5 never calls this)
+    from scipy.integrate import odeint
+
     Y, info = odeint(rhs, y0, times, tfirst=True, rtol=rtol, atol=atol, hmax=max_step,
                      mxstep=100000, full_output=True)
     if info["message"] != "Integration successful.":

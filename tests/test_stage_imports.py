@@ -1,0 +1,85 @@
+"""Stage start-up (issue 29): a stage process imports only what its stage uses. Each stage
+module is imported in a fresh process and the heavy libraries it pulled in are checked: no
+stage but the report imports matplotlib, WeasyPrint, jinja2, lmfit or pipeline.report, and
+scipy is imported only by the stages that compute with it (the simulator's default solver
+dopri5 needs no scipy.integrate).
+
+One interpreter imports what every stage needs anyway (numpy, pandas, pyarrow, yaml: none of
+them imports a checked library) and forks one child per stage, which imports the stage's
+module and reports its sys.modules: the test pays pandas' import once, not once per stage."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from pipeline.cli import COMMANDS
+
+REPORT_ONLY = ("matplotlib", "weasyprint", "jinja2", "lmfit", "pipeline.report")
+SCIPY = ("scipy", "scipy.integrate", "scipy.optimize", "scipy.stats", "scipy.linalg",
+         "scipy.signal", "scipy.interpolate")
+# stage -> what its module must not import besides REPORT_ONLY
+NOT_IMPORTED = {
+    "simulate": SCIPY,
+    "emulate": SCIPY,
+    "ingest": SCIPY,
+    "nightly": SCIPY,
+    "analyze": SCIPY,
+    "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats"),
+    "fit": ("scipy.integrate", "scipy.stats"),
+    "validate": (),
+}
+PRELOADED = ("numpy", "pandas", "pyarrow", "pyarrow.parquet", "yaml")
+
+PROBE = """
+import importlib, json, os, sys
+for m in {preloaded!r}:
+    importlib.import_module(m)
+checks = {checks!r}
+out = {{"preloaded": sorted(n for names in checks.values() for n in names if n in sys.modules)}}
+for label, (module, names) in checks.items():
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        try:
+            importlib.import_module(module)
+            found = sorted(n for n in names if n in sys.modules)
+        except BaseException as exc:
+            found = ["error: " + repr(exc)]
+        os.write(w, json.dumps(found).encode())
+        os._exit(0)
+    os.close(w)
+    with os.fdopen(r) as fh:
+        out[label] = json.loads(fh.read())
+    os.waitpid(pid, 0)
+print(json.dumps(out))
+"""
+
+
+def imported(checks: dict[str, tuple[str, tuple[str, ...]]]) -> dict[str, list[str]]:
+    """{label: (module, names)} -> {label: the names in sys.modules after importing module
+    in a fresh process}, plus "preloaded": checked names the preloading itself imported."""
+    code = PROBE.format(preloaded=PRELOADED, checks=checks)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    return json.loads(out.splitlines()[-1])
+
+
+def test_every_non_report_stage_is_listed():
+    assert set(NOT_IMPORTED) == set(COMMANDS) - {"report"}
+
+
+def test_stage_modules_import_only_what_they_use():
+    stages = tuple(m for m, _ in COMMANDS.values())
+    checks = {stage: (COMMANDS[stage][0], REPORT_ONLY + names)
+              for stage, names in NOT_IMPORTED.items()}
+    # the command line itself imports no stage (and so none of their libraries) until it
+    # dispatches to one
+    checks["cli"] = ("pipeline.cli", stages + REPORT_ONLY + ("scipy",))
+    # the probe can fail: the report stage does import matplotlib
+    checks["report"] = (COMMANDS["report"][0], ("matplotlib",))
+    found = imported(checks)
+    assert found.pop("preloaded") == []
+    assert found.pop("report") == ["matplotlib"]
+    assert found == {label: [] for label in found}
