@@ -30,6 +30,9 @@ QUICK: dict[str, list[str]] = {
     "bench_nightly": ["--files", "4", "--hours", "0.01", "--repeat", "1", "--no-baseline"],
     # whole pipelines in scratch clones: 5 min even with one batch here; with --full or --only
     "bench_night_incremental": ["--batches", "1", "--repeat", "1", "--workdir", "{tmp}"],
+    # three codes (286c700, the previous main, HEAD) in scratch clones: nights of 1 and 2
+    # tiny logs and a dvc exp run each, about 10 min here; with --full or --only
+    "bench_night_cost": ["--quick"],
     "compare_differentiators": ["--quick"],
     "bench_scaling": ["--files", "1", "--hours", "0.02", "--repeat", "1"],
     # seeded coverage trials (minutes to tens of minutes): with --full or --only; the quick
@@ -43,7 +46,7 @@ QUICK: dict[str, list[str]] = {
 }
 
 SLOW = {"bench_night_incremental", "bench_calibration_coverage", "trials_predicted_cre",
-        "trials_fit"}
+        "trials_fit", "bench_night_cost"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,250 @@
+"""What a night costs, for three versions of the code in one run (issue 29): fixed cost,
+marginal cost per log-hour, a parameter change by `dvc exp run`, and the floor beside them.
+
+    .venv/bin/python bench/bench_night_cost.py [--old 286c700] [--previous COMMIT]
+        [--logs 1,5,10] [--hours 1] [--rate-hz 1000] [--repeat 1] [--dir DIR] [--quick]
+
+Codes: `--old` (286c700, main before issue 18), `--previous` (default: the merge base of HEAD
+and main, the main commit this branch started from) and HEAD (committed code only). Each runs
+in a fresh clone of this repository checked out at its commit (its own dvc.yaml, params.yaml
+and pipeline/, imported through PYTHONPATH; the same virtual environment), the machinery of
+bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
+
+1. **Nights.** SYNTHETIC one-hour (`--hours`) 1 kHz logs (bench_nightly.make_logs: the shipped
+   emulated cyclic run tiled, quantized noise, each its own content) go into the drop folder
+   of a clone without raw/emulated, and `aircap nightly` runs every stage of its dvc.yaml
+   (simulate, ingest, kinematics, fit, validate, trends, report). Nights of each size in
+   `--logs` (1, 5, 10), the three codes in alternating order per size. Fixed cost and marginal
+   cost per log-hour: the least-squares line wall = fixed + marginal x log-hours over the
+   nights (median of `--repeat` per size).
+2. **Parameter change.** A clone with the shipped data (raw/emulated) runs `dvc repro`
+   (untimed), then `dvc exp run -S fit.knee.rise_fraction=0.06` is timed (a commit whose
+   params.yaml has no rise_fraction: `fit.knee.confidence=0.9`, another knee parameter). The
+   stages it ran are timed from dvc's output (each from its "Running stage" line to the
+   next, dvc's own work between stages included; "dvc start" before the first) so the time
+   without the report stage can be read off.
+3. **Floor.** One generated log: its bytes read from disk with O_DIRECT (page cache bypassed
+   where the file system allows it, else a plain read, said so) and every zstd chunk
+   decompressed (bench_ingest.floor_zstd), on one core, scaled to one log-hour: what any
+   reader of the log must pay.
+
+Printed: per code the nights, fixed s, marginal s per log-hour, exp-run s (and without the
+report stage), the ratios old/HEAD and previous/HEAD, and marginal / floor. The machine's
+load is printed at the start, with every run and at the end: a loaded machine inflates every
+figure (compare the codes within one run, not across runs). `--quick`: nights of 1 and 2
+logs of 0.02 h (the figures then show that it runs, not what a night costs).
+"""
+from __future__ import annotations
+
+import argparse
+import mmap
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_ingest import floor_zstd  # noqa: E402
+from bench_nightly import BIN, OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
+
+# the knee parameter the exp run changes: the first one a commit's params.yaml has
+EXP_SETTINGS = (("rise_fraction", "0.06"), ("confidence", "0.9"))
+
+
+def _git(*args: str, cwd: Path = ROOT) -> str:
+    return subprocess.run(["git", "-C", str(cwd), *args], check=True, capture_output=True,
+                          text=True).stdout.strip()
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def line_fit(x: list[float], y: list[float]) -> tuple[float, float]:
+    """(intercept, slope) of the least-squares line y = a + b x. Raises ValueError with fewer
+    than two distinct x."""
+    if len(set(x)) < 2:
+        raise ValueError(f"a line needs two distinct sizes, got {sorted(set(x))}")
+    b, a = np.polyfit(np.asarray(x, float), np.asarray(y, float), 1)
+    return float(a), float(b)
+
+
+def floor_per_log_hour(path: Path, hours: float, repeat: int = 3) -> dict:
+    """Seconds per log-hour to read `path` from disk (O_DIRECT where possible) and to
+    decompress every chunk; best of `repeat`."""
+    size = path.stat().st_size
+    direct = hasattr(os, "O_DIRECT")
+    reads = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        try:
+            fd = os.open(path, os.O_RDONLY | (os.O_DIRECT if direct else 0))
+        except OSError:
+            direct = False
+            fd = os.open(path, os.O_RDONLY)
+        try:
+            buf = mmap.mmap(-1, 1 << 22)          # page-aligned, as O_DIRECT needs
+            while True:
+                try:
+                    n = os.readv(fd, [buf])
+                except OSError:                   # O_DIRECT refused here: a plain read
+                    direct = False
+                    os.close(fd)
+                    fd = os.open(path, os.O_RDONLY)
+                    continue
+                if n <= 0:
+                    break
+        finally:
+            os.close(fd)
+        reads.append(time.perf_counter() - t0)
+    zs = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        floor_zstd(path)
+        zs.append(time.perf_counter() - t0)
+    read_s, zstd_s = min(reads) / hours, min(zs) / hours
+    return {"read_s": read_s, "zstd_s": zstd_s, "total_s": read_s + zstd_s,
+            "mb_per_log_hour": size / 2**20 / hours, "direct": direct}
+
+
+def exp_run(base: Path, commit: str) -> dict:
+    """`dvc repro` (untimed), then the timed `dvc exp run -S fit.knee.<p>=<v>` in a fresh
+    clone at `commit` with the shipped data. Returns wall, the setting, seconds per stage."""
+    if base.exists():
+        shutil.rmtree(base)
+    base.mkdir(parents=True)
+    proj = base / "proj"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(proj)], check=True)
+    subprocess.run(["git", "-C", str(proj), "checkout", "-q", "--detach", commit], check=True)
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+               PYTHONPATH=str(proj))
+    r = subprocess.run([str(BIN / "dvc"), "repro", "-q"], cwd=proj, env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"dvc repro failed at {commit[:9]}:\n{(r.stdout + r.stderr)[-3000:]}")
+    params = (proj / "params.yaml").read_text()
+    knee = params.split("\n  knee:", 1)[1] if "\n  knee:" in params else ""
+    name, value = next(((n, v) for n, v in EXP_SETTINGS
+                        if re.search(rf"^\s+{n}:", knee, re.M)), EXP_SETTINGS[-1])
+    setting = f"fit.knee.{name}={value}"
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([str(BIN / "dvc"), "exp", "run", "-S", setting], cwd=proj, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    marks = [("dvc start", 0.0)]
+    tail = []
+    for ln in proc.stdout:
+        m = re.match(r"Running stage '([^']+)'", ln)
+        if m:
+            marks.append((m.group(1), time.perf_counter() - t0))
+        tail = (tail + [ln])[-40:]
+    proc.wait()
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"dvc exp run failed at {commit[:9]}:\n{''.join(tail)}")
+    stages = {}
+    for (name_, t), (_, t_next) in zip(marks, marks[1:] + [("end", wall)]):
+        stages[name_] = t_next - t
+    shutil.rmtree(base, ignore_errors=True)
+    return {"wall_s": wall, "setting": setting, "stages": stages}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--old", default=OLD_COMMIT)
+    ap.add_argument("--previous", default=None,
+                    help="default: git merge-base HEAD main (the main this branch started from)")
+    ap.add_argument("--logs", default="1,5,10", help="night sizes in logs (default %(default)s)")
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--rate-hz", type=float, default=1000.0)
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-exp", action="store_true", help="leave the dvc exp run out")
+    ap.add_argument("--dir", type=Path, default=None,
+                    help="work folder (default: a temporary folder under /tmp, removed)")
+    ap.add_argument("--quick", action="store_true",
+                    help="nights of 1 and 2 logs of 0.02 h (shows that it runs)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.logs, args.hours = "1,2", 0.02
+    sizes = sorted({int(s) for s in args.logs.split(",")})
+    previous = args.previous or _git("merge-base", "HEAD", "main")
+    codes = [("old", _git("rev-parse", "--verify", f"{args.old}^{{commit}}")),
+             ("previous", _git("rev-parse", "--verify", f"{previous}^{{commit}}")),
+             ("HEAD", _git("rev-parse", "HEAD"))]
+    work = args.dir or Path(tempfile.mkdtemp(prefix="aircap-bench-night-cost-"))
+    print(f"aircap night cost: nights of {sizes} SYNTHETIC logs x {args.hours:g} h at "
+          f"{args.rate_hz:g} Hz, whole pipeline; "
+          + ", ".join(f"{n} {c[:9]}" for n, c in codes)
+          + f"; {os.cpu_count()} cores, load {load()}; work folder {work}", flush=True)
+    if _git("status", "--porcelain", "--untracked-files=no"):
+        print("  note: uncommitted changes in this checkout are not measured (HEAD is cloned)",
+              flush=True)
+    t0 = time.perf_counter()
+    logs = make_logs(work / "generated", max(sizes), args.hours, args.rate_hz)
+    print(f"logs ready in {time.perf_counter() - t0:.0f} s (not part of the timings)", flush=True)
+    floor = floor_per_log_hour(logs[0], args.hours)
+    print(f"floor per log-hour: read {floor['read_s']:.3f} s "
+          f"({'O_DIRECT' if floor['direct'] else 'page cache, O_DIRECT refused'}, "
+          f"{floor['mb_per_log_hour']:.1f} MiB) + zstd {floor['zstd_s']:.3f} s = "
+          f"{floor['total_s']:.3f} s", flush=True)
+
+    walls: dict[str, dict[int, list[float]]] = {n: {s: [] for s in sizes} for n, _ in codes}
+    for i, size in enumerate(sizes):
+        for r in range(args.repeat):
+            order = codes if (i + r) % 2 == 0 else codes[::-1]
+            for name, commit in order:
+                proj, drop = make_project(work / "run", logs[:size], args.workers, False, True,
+                                          commit)
+                res = run_job(proj, drop, args.workers)
+                walls[name][size].append(res["wall_s"])
+                st = res.get("stages") or {}
+                print(f"  night {size:3d} log(s) {name:8s} {commit[:9]}: {res['wall_s']:6.1f} s"
+                      f" (report stage {res['report_s']:.1f} s), load {load()}"
+                      + (" | stages " + ", ".join(f"{k} {v:.1f}" for k, v in st.items())
+                         if st else ""), flush=True)
+    shutil.rmtree(work / "run", ignore_errors=True)
+
+    exps = {}
+    if not args.no_exp:
+        for name, commit in codes:
+            exps[name] = exp_run(work / "exp", commit)
+            e = exps[name]
+            print(f"  exp run {name:8s} {commit[:9]}: {e['wall_s']:.1f} s "
+                  f"(-S {e['setting']}), load {load()} | "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in e["stages"].items()), flush=True)
+
+    print()
+    print(f"{'code':9s} {'commit':9s} " + " ".join(f"{f'{s} log(s)':>10s}" for s in sizes)
+          + f" {'fixed s':>8s} {'s/log-h':>8s} {'x floor':>8s} {'exp s':>7s} {'exp-report':>10s}")
+    fig = {}
+    for name, commit in codes:
+        med = {s: statistics.median(walls[name][s]) for s in sizes}
+        fixed, marginal = line_fit([s * args.hours for s in sizes], [med[s] for s in sizes])
+        e = exps.get(name)
+        exp_s = e["wall_s"] if e else float("nan")
+        exp_nr = exp_s - e["stages"].get("report", 0.0) if e else float("nan")
+        fig[name] = (fixed, marginal, exp_s, exp_nr)
+        print(f"{name:9s} {commit[:9]:9s} " + " ".join(f"{med[s]:10.1f}" for s in sizes)
+              + f" {fixed:8.1f} {marginal:8.2f} {marginal / floor['total_s']:8.1f} "
+                f"{exp_s:7.1f} {exp_nr:10.1f}")
+    print(f"floor     (read + zstd of a log-hour, one core)  {floor['total_s']:.3f} s per log-hour")
+    for base in ("old", "previous"):
+        f, h = fig[base], fig["HEAD"]
+        print(f"{base}/HEAD: fixed {f[0] / h[0]:.2f}x, marginal {f[1] / h[1]:.2f}x, "
+              f"exp run {f[2] / h[2]:.2f}x")
+    print(f"targets (issue 29): fixed <= 20 s, marginal <= 0.8 s per log-hour, exp run <= 15 s; "
+          f"load at the end {load()}")
+    if args.dir is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
