@@ -23,7 +23,7 @@ bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
    stages it ran are timed from dvc's output (each from its "Running stage" line to the
    next, dvc's own work between stages included; "dvc start" before the first) so the time
    without the report stage can be read off.
-3. **Floor.** One generated log: its bytes read from disk with O_DIRECT (page cache bypassed
+3. **Floor.** One generated log of one hour (with --quick the first night log): its bytes read from disk with O_DIRECT (page cache bypassed
    where the file system allows it, else a plain read, said so) and every zstd chunk
    decompressed (bench_ingest.floor_zstd), on one core, scaled to one log-hour: what any
    reader of the log must pay.
@@ -189,7 +189,11 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     logs = make_logs(work / "generated", max(sizes), args.hours, args.rate_hz)
     print(f"logs ready in {time.perf_counter() - t0:.0f} s (not part of the timings)", flush=True)
-    floor = floor_per_log_hour(logs[0], args.hours)
+    # the floor on a whole log-hour (a short log's fixed costs would inflate it), unless quick
+    floor_hours = args.hours if args.quick else 1.0
+    floor_log = logs[0] if floor_hours == args.hours else make_logs(
+        work / "floor", 1, floor_hours, args.rate_hz)[0]
+    floor = floor_per_log_hour(floor_log, floor_hours)
     print(f"floor per log-hour: read {floor['read_s']:.3f} s "
           f"({'O_DIRECT' if floor['direct'] else 'page cache, O_DIRECT refused'}, "
           f"{floor['mb_per_log_hour']:.1f} MiB) + zstd {floor['zstd_s']:.3f} s = "
