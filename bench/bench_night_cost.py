@@ -10,8 +10,8 @@ in a fresh clone of this repository checked out at its commit (its own dvc.yaml,
 and pipeline/, imported through PYTHONPATH; the same virtual environment), the machinery of
 bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
 
-1. **Nights.** SYNTHETIC one-hour (`--hours`) 1 kHz logs (bench_nightly.make_logs: the shipped
-   emulated cyclic run tiled, quantized noise, each its own content) go into the drop folder
+1. **Nights** (after the exp runs). SYNTHETIC one-hour (`--hours`) 1 kHz logs
+   (bench_nightly.make_logs: the shipped emulated cyclic run tiled, quantized noise, each its own content) go into the drop folder
    of a clone without raw/emulated, and `aircap nightly` runs every stage of its dvc.yaml
    (simulate, ingest, kinematics, fit, validate, trends, report). Nights of each size in
    `--logs` (1, 5, 10), the three codes in alternating order per size. Fixed cost and marginal
@@ -199,6 +199,15 @@ def main(argv=None) -> int:
           f"{floor['mb_per_log_hour']:.1f} MiB) + zstd {floor['zstd_s']:.3f} s = "
           f"{floor['total_s']:.3f} s", flush=True)
 
+    exps = {}
+    if not args.no_exp:
+        for name, commit in codes:
+            exps[name] = exp_run(work / "exp", commit)
+            e = exps[name]
+            print(f"  exp run {name:8s} {commit[:9]}: {e['wall_s']:.1f} s "
+                  f"(-S {e['setting']}), load {load()} | "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in e["stages"].items()), flush=True)
+
     walls: dict[str, dict[int, list[float]]] = {n: {s: [] for s in sizes} for n, _ in codes}
     for i, size in enumerate(sizes):
         for r in range(args.repeat):
@@ -214,15 +223,6 @@ def main(argv=None) -> int:
                       + (" | stages " + ", ".join(f"{k} {v:.1f}" for k, v in st.items())
                          if st else ""), flush=True)
     shutil.rmtree(work / "run", ignore_errors=True)
-
-    exps = {}
-    if not args.no_exp:
-        for name, commit in codes:
-            exps[name] = exp_run(work / "exp", commit)
-            e = exps[name]
-            print(f"  exp run {name:8s} {commit[:9]}: {e['wall_s']:.1f} s "
-                  f"(-S {e['setting']}), load {load()} | "
-                  + ", ".join(f"{k} {v:.1f}" for k, v in e["stages"].items()), flush=True)
 
     print()
     print(f"{'code':9s} {'commit':9s} " + " ".join(f"{f'{s} log(s)':>10s}" for s in sizes)
