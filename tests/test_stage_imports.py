@@ -83,3 +83,28 @@ def test_stage_modules_import_only_what_they_use():
     assert found.pop("preloaded") == []
     assert found.pop("report") == ["matplotlib"]
     assert found == {label: [] for label in found}
+
+
+KNEE_FIT = """
+import sys
+import numpy as np
+from pipeline.analysis import knee as kn
+from pipeline.params import build
+p = 101325.0 + np.arange(9) * 0.5e5
+y = kn.hinge(p, 101325.0 + 2.2e5, 0.20, 0.005 / 1e5, 0.15 / 1e5)
+f = kn.fit_knee(p, y, np.full(9, 1e-3), build(kn.KneeParams, {"null_draws": 199}, "fit.knee"),
+                np.random.default_rng(0))
+assert f.ok, f.reason
+used = sorted(m for m in ("lmfit", "matplotlib") if m in sys.modules)
+import matplotlib            # still importable afterwards (a report in the same process)
+print(used, f.knee_pa)
+"""
+
+
+def test_a_knee_fit_uses_lmfit_without_importing_matplotlib():
+    """The fit, validate and trends stages fit knees with lmfit at run time; lmfit imports
+    matplotlib only to offer plots, which aircap never asks of it (knee._lmfit)."""
+    out = subprocess.run([sys.executable, "-c", KNEE_FIT], check=True, capture_output=True,
+                         text=True).stdout.split("]")
+    assert out[0] + "]" == "['lmfit']"
+    assert abs(float(out[1]) - (101325.0 + 2.2e5)) < 50.0

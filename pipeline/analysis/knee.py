@@ -40,6 +40,26 @@ def _stats():
     return stats
 
 
+def _lmfit():
+    """lmfit, imported where it is used, without the matplotlib that lmfit imports only to
+    offer plots (lmfit/model.py: `try: import matplotlib`; about 0.35 s of CPU in every fit,
+    validate and trends process; aircap never plots with lmfit). A process that has imported
+    either already (the report) is left as it is; matplotlib can be imported afterwards."""
+    import sys
+
+    if "lmfit" in sys.modules or "matplotlib" in sys.modules:
+        import lmfit
+
+        return lmfit
+    sys.modules["matplotlib"] = None      # `import matplotlib` inside lmfit: ImportError
+    try:
+        import lmfit
+    finally:
+        if "matplotlib" in sys.modules and sys.modules["matplotlib"] is None:
+            del sys.modules["matplotlib"]
+    return lmfit
+
+
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_points"
 STATUS_NO_RISE = "no_rise"
@@ -303,7 +323,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     d = u - k_u
     xk = np.stack([np.ones_like(d), np.minimum(d, 0), np.maximum(d, 0)], axis=1)
     beta0, *_ = np.linalg.lstsq(xk * sw[:, None], y * sw, rcond=None)
-    import lmfit          # here: 0.6 s that importing the parameter classes need not pay
+    lmfit = _lmfit()      # here: 0.6 s that importing the parameter classes need not pay
 
     pars = lmfit.Parameters()
     pars.add("knee", value=k_u, min=lo_u, max=hi_u)
