@@ -42,7 +42,7 @@ def _stats():
 
 def _lmfit():
     """lmfit, imported where it is used, without the matplotlib that lmfit imports only to
-    offer plots (lmfit/model.py: `try: import matplotlib`; about 0.35 s of CPU in every fit,
+    offer plots (lmfit/model.py: `try: import matplotlib`; about 0.2 s of CPU in every fit,
     validate and trends process; aircap never plots with lmfit). A process that has imported
     either already (the report) is left as it is; matplotlib can be imported afterwards."""
     import sys
