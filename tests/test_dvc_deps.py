@@ -4,63 +4,24 @@ found with ast) must each lie under a listed dep. A stage whose code changed is 
 skipped by `dvc repro`."""
 from __future__ import annotations
 
-import ast
 import shlex
 from pathlib import Path
 
 import pytest
 import yaml
 
+from pipeline.cache.codeprint import closure_files
 from pipeline.cli import COMMANDS
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = "pipeline"
 
 
-def _module_file(name: str) -> Path | None:
-    """The file of module `name` (pipeline.x.y) in this tree, or None if not a module."""
-    base = ROOT.joinpath(*name.split("."))
-    if (base / "__init__.py").is_file():
-        return base / "__init__.py"
-    if base.with_suffix(".py").is_file():
-        return base.with_suffix(".py")
-    return None
-
-
-def _imports(name: str, path: Path) -> set[str]:
-    """Pipeline modules imported anywhere in the file (module level or inside functions)."""
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    is_pkg = path.name == "__init__.py"
-    out: set[str] = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                out.add(alias.name)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = name.split(".")[: len(name.split(".")) - node.level + (1 if is_pkg else 0)]
-                base = ".".join(parts + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
-            out.add(base)
-            for alias in node.names:  # `from pipeline.x import y`: y may be a module
-                out.add(f"{base}.{alias.name}")
-    return {m for m in out if (m == PACKAGE or m.startswith(PACKAGE + ".")) and _module_file(m)}
-
-
 def imported_files(module: str) -> set[Path]:
     """Files (relative to the project) of `module` and every pipeline module it imports,
-    transitively, with the __init__.py of each package on the way (they run on import)."""
-    todo, seen = [module], set()
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        seen.add(name)
-        parts = name.split(".")
-        todo.extend(".".join(parts[:i]) for i in range(1, len(parts)))  # parent packages
-        todo.extend(_imports(name, _module_file(name)) - seen)
-    return {_module_file(n).relative_to(ROOT) for n in seen}
+    transitively, with the __init__.py of each package on the way (they run on import) and
+    the files a module loads by path (pipeline.cache.codeprint, the one import scan)."""
+    return {f.relative_to(ROOT) for f in closure_files(module, ROOT / PACKAGE)}
 
 
 def _covered(path: Path, deps: list[str]) -> bool:
