@@ -239,10 +239,14 @@ def main(argv=None) -> int:
               + f" {fixed:8.1f} {marginal:8.2f} {marginal / floor['total_s']:8.1f} "
                 f"{exp_s:7.1f} {exp_nr:10.1f}")
     print(f"floor     (read + zstd of a log-hour, one core)  {floor['total_s']:.3f} s per log-hour")
+    def ratio(a: float, b: float) -> str:
+        # a line whose slope is not positive says the load changed under the run, not the code
+        return f"{a / b:.2f}x" if a > 0 and b > 0 else "n/a (a figure <= 0: the load changed)"
+
     for base in ("old", "previous"):
         f, h = fig[base], fig["HEAD"]
-        print(f"{base}/HEAD: fixed {f[0] / h[0]:.2f}x, marginal {f[1] / h[1]:.2f}x, "
-              f"exp run {f[2] / h[2]:.2f}x")
+        print(f"{base}/HEAD: fixed {ratio(f[0], h[0])}, marginal {ratio(f[1], h[1])}, "
+              f"exp run {ratio(f[2], h[2])}")
     print(f"targets (issue 29): fixed <= 20 s, marginal <= 0.8 s per log-hour, exp run <= 15 s; "
           f"load at the end {load()}")
     if args.dir is None:
