@@ -87,6 +87,7 @@ stages:
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
+      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
@@ -177,6 +178,7 @@ stages:
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
+      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py
@@ -239,6 +241,7 @@ stages:
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
+      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
       - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
       - pipeline/analysis/lm.py
       - pipeline/analysis/rounding.py

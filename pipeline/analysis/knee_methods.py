@@ -29,6 +29,7 @@ import numpy as np
 
 from pipeline.analysis.knee_params import (STATUS_NO_KNEE, STATUS_NO_RISE, STATUS_OK,
                                            STATUS_RISE_FROM_FIRST, STATUS_TOO_FEW, KneeParams)
+from pipeline.analysis.knee_params import lmfit_module
 from pipeline.analysis.knee_params import scipy_stats as _stats
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.errors import AnalysisError
@@ -202,7 +203,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     d = u - k_u
     xk = np.stack([np.ones_like(d), np.minimum(d, 0), np.maximum(d, 0)], axis=1)
     beta0, *_ = np.linalg.lstsq(xk * sw[:, None], y * sw, rcond=None)
-    import lmfit          # here: 0.6 s that importing the parameter classes need not pay
+    lmfit = lmfit_module()   # here: 0.6 s that importing the parameter classes need not pay
 
     pars = lmfit.Parameters()
     pars.add("knee", value=k_u, min=lo_u, max=hi_u)

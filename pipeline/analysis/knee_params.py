@@ -29,6 +29,26 @@ def scipy_stats():
     return stats
 
 
+def lmfit_module():
+    """lmfit, imported where it is used, without the matplotlib that lmfit imports only to
+    offer plots (lmfit/model.py: `try: import matplotlib`; about 0.2 s of CPU in every fit,
+    validate and trends process; aircap never plots with lmfit). A process that has imported
+    either already (the report) is left as it is; matplotlib can be imported afterwards."""
+    import sys
+
+    if "lmfit" in sys.modules or "matplotlib" in sys.modules:
+        import lmfit
+
+        return lmfit
+    sys.modules["matplotlib"] = None      # `import matplotlib` inside lmfit: ImportError
+    try:
+        import lmfit
+    finally:
+        if "matplotlib" in sys.modules and sys.modules["matplotlib"] is None:
+            del sys.modules["matplotlib"]
+    return lmfit
+
+
 @dataclass(frozen=True)
 class KneeParams:
     """The `fit.knee` block of params.yaml.
