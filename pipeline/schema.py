@@ -157,6 +157,7 @@ def samples_frame(t_s, x_m, p_a_pa, p_b_pa, p_r_pa, p_s_pa, valve) -> pd.DataFra
 # --- units, sources and metadata numbers: one home for every stage ---------------------------
 
 PA_PER_BAR = 1e5                          # 1 bar = 1e5 Pa (bar-to-Pa everywhere)
+NS_PER_S = 1_000_000_000                  # t_ns <-> t_s (integer: exact in int64 arithmetic)
 # The one rule of what each source is (every stage and the report import it, issue 23.3):
 # `rig` data are measured, `emulated` data are synthetic (the simulator plus sensor noise: an
 # emulated rig, labelled SYNTHETIC wherever shown), `sim` data are the model's.

@@ -12,6 +12,7 @@ PACKAGE = ROOT / "pipeline"
 # value -> (its name, the module that is its home). Strings and comments are not looked at.
 HOMES: dict[float, tuple[str, str]] = {
     1e5: ("schema.PA_PER_BAR", "pipeline/schema.py"),
+    1e9: ("schema.NS_PER_S", "pipeline/schema.py"),
     101325.0: ("schema.P_ATM_DEFAULT_PA", "pipeline/schema.py"),
     287.0: ("schema.R_AIR_J_KG_K", "pipeline/schema.py"),
     293.0: ("schema.T_AIR_K", "pipeline/schema.py"),

@@ -19,7 +19,7 @@ import pandas as pd
 
 from pipeline.errors import InputFileError
 from pipeline.formats.logrun import SIGNALS, LogRun, p_atm_from_meta
-from pipeline.schema import PA_PER_BAR, p_atm_pa
+from pipeline.schema import NS_PER_S, PA_PER_BAR, p_atm_pa
 
 # logical column -> header name in the PLC export
 HEADER_NAMES = {"t_ns": "Time", "x_m": "Position", "p_a_pa": "pA", "p_b_pa": "pB",
@@ -84,7 +84,7 @@ def write_plc_csv(text_stream: TextIO, meta: dict[str, str], columns: dict[str, 
             if time_unit == "ms":
                 data[c] = rel_ns / 1e6
             else:
-                data[c] = rel_ns / 1e9
+                data[c] = rel_ns / NS_PER_S
         elif c == "x_m":
             data[c] = arr.astype(np.float64) * (1000.0 if position_unit == "mm" else 1.0)
         elif c == "valve":
@@ -212,7 +212,7 @@ def read_plc_csv(stream: BinaryIO, path: str = "<stream>", *,
         decimal = ","  # anywhere in the data rows: it may first appear late in the file
     p_atm = p_atm_from_meta(meta, path)
     # file units -> SI: (multiply by, divide by, add); time to integer ns
-    units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else 1e9, 1.0, 0.0),
+    units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),
              "x_m": (1.0, 1000.0 if factors["x_m"][0] == "mm" else 1.0, 0.0),
              "valve": (1.0, 1.0, 0.0),
              **{col: (factors[col][1], 1.0, p_atm) for col in PRESSURE_COLUMNS if col in names}}

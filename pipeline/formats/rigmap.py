@@ -17,6 +17,7 @@ from pipeline.formats.logrun import SIGNALS, LogRun, p_atm_from_meta
 from pipeline.formats.profile import (PRESSURE_FIELDS, PROFILE_POSITION_UNITS,
                                       PROFILE_PRESSURE_UNITS, PROFILE_TIME_UNITS,
                                       REQUIRED_FIELDS, ColumnSpec, Profile)
+from pipeline.schema import NS_PER_S
 
 #: the valve derived from motion switches when the position has moved this fraction of the
 #: run's position range away from its last extreme (hysteresis against sensor noise)
@@ -40,7 +41,7 @@ class Channel:
 
 def time_to_ns(values: np.ndarray, unit: str) -> np.ndarray:
     """Times in `unit` (a key of PROFILE_TIME_UNITS) -> int64 ns, rounded."""
-    factor_ns = PROFILE_TIME_UNITS[unit] * 1e9
+    factor_ns = PROFILE_TIME_UNITS[unit] * NS_PER_S
     return np.rint(np.asarray(values, dtype=np.float64) * factor_ns).astype(np.int64)
 
 

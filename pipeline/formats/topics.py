@@ -28,6 +28,7 @@ from pipeline.errors import InputFileError
 from pipeline.formats.logrun import LogRun
 from pipeline.formats.profile import ColumnSpec, Profile
 from pipeline.formats.rigmap import Channel, build_logrun, missing_fields_message
+from pipeline.schema import NS_PER_S
 
 _PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
 _INDEX = re.compile(r"\[(\d+)\]")
@@ -107,7 +108,7 @@ def _number(value, shown: str, topic: str, k: int, path: str) -> float:
     if isinstance(value, (int, float, np.integer, np.floating)):
         return float(value)
     if hasattr(value, "sec") and hasattr(value, "nanosec"):
-        return float(value.sec) * 1e9 + float(value.nanosec)
+        return float(value.sec) * NS_PER_S + float(value.nanosec)
     raise InputFileError(path, f"topic {topic}: message {k}: field {shown!r} holds "
                                f"{type(value).__name__} {str(value)[:40]!r}, not a number")
 

@@ -20,7 +20,7 @@ from pipeline.analysis.sampling import gap_steps, median_step
 from pipeline.errors import SchemaError
 from pipeline.formats.logrun import SIGNALS, LogRun
 from pipeline.ingest.params import IngestParams
-from pipeline.schema import P_ATM_DEFAULT_PA, SAMPLE_COLUMNS, check_metadata, validate_samples
+from pipeline.schema import NS_PER_S, P_ATM_DEFAULT_PA, SAMPLE_COLUMNS, check_metadata, validate_samples
 
 PRESSURES = ("p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
 OK, RECOVERED, REJECTED = "ok", "recovered", "rejected"
@@ -71,11 +71,11 @@ def time_findings(t_ns: np.ndarray, gap_factor: float, *, dt: np.ndarray | None 
     gaps = gap_steps(dt, med, gap_factor)     # the one gap rule (pipeline/analysis/sampling.py)
     n_gaps = int(np.count_nonzero(gaps))
     regular = dt[~gaps] if n_gaps else dt  # no copy in the common case without gaps
-    out["duration_s"] = (int(t_ns[-1]) - int(t_ns[0])) / 1e9
-    out["sample_rate_hz"] = 1e9 / med if med > 0 else float("nan")
-    out["dt_jitter_s"] = float(np.std(regular)) / 1e9 if regular.size else float("nan")
+    out["duration_s"] = (int(t_ns[-1]) - int(t_ns[0])) / NS_PER_S
+    out["sample_rate_hz"] = NS_PER_S / med if med > 0 else float("nan")
+    out["dt_jitter_s"] = float(np.std(regular)) / NS_PER_S if regular.size else float("nan")
     out["n_gaps"] = n_gaps
-    out["longest_gap_s"] = float(dt[gaps].max()) / 1e9 if n_gaps else 0.0
+    out["longest_gap_s"] = float(dt[gaps].max()) / NS_PER_S if n_gaps else 0.0
     return out
 
 
@@ -138,11 +138,11 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
     span_ok = True
     if n > 1:
         lo, hi = int(t_ns.min()), int(t_ns.max())
-        if hi - lo > params.max_duration_s * 1e9:
+        if hi - lo > params.max_duration_s * NS_PER_S:
             span_ok = False
             k = int(np.argmax(t_ns)) if hi - int(t_ns[0]) >= int(t_ns[0]) - lo else \
                 int(np.argmin(t_ns))
-            rejected.append(f"time spans {(hi - lo) / 1e9:.6g} s, more than max_duration_s="
+            rejected.append(f"time spans {(hi - lo) / NS_PER_S:.6g} s, more than max_duration_s="
                             f"{params.max_duration_s:g}: a wrong timestamp (sample {k}, t_ns "
                             f"{int(t_ns[k])})")
     if n > 1 and span_ok:
@@ -226,9 +226,9 @@ def normalize(run: LogRun, params: IngestParams, where: str) -> Normalized:
 
     if rejected:
         return Normalized(REJECTED, rejected + recovered, notes, findings)
-    t_rel = np.empty(n, dtype=np.float64)  # (t_ns - t_ns[0]) / 1e9, exact int64 difference
+    t_rel = np.empty(n, dtype=np.float64)  # (t_ns - t_ns[0]) / NS_PER_S, exact int64 difference
     np.subtract(t_ns, t_ns[0], out=t_rel, casting="unsafe")
-    t_rel /= 1e9
+    t_rel /= NS_PER_S
     cols = {"t_s": t_rel, **signals, "valve": valve}
     samples = pd.DataFrame({c.name: np.asarray(cols[c.name]).astype(c.dtype, copy=False)
                             for c in SAMPLE_COLUMNS}, copy=False)

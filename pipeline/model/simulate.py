@@ -32,6 +32,7 @@ from pipeline.model.integrate import PieceResult, integrate_piece
 from pipeline.model.params import ModelParams
 from pipeline.model.physics import OrificeFlow
 from pipeline.model.scenarios import RunSpec
+from pipeline.schema import NS_PER_S
 
 # piston modes: sliding forward / backward (friction direction fixed within the mode, so the
 # right-hand side stays smooth and v = 0 is an event), resting at an end stop, stuck mid-stroke
@@ -73,7 +74,7 @@ class SimResult:
 
     def log_columns(self, start_ns: int) -> dict[str, np.ndarray]:
         """The rig-log columns (t_ns since the epoch from `start_ns`, SI, absolute)."""
-        return {"t_ns": start_ns + np.round(self.t_s * 1e9).astype(np.int64), "x_m": self.x_m,
+        return {"t_ns": start_ns + np.round(self.t_s * NS_PER_S).astype(np.int64), "x_m": self.x_m,
                 "p_a_pa": self.p_a_pa, "p_b_pa": self.p_b_pa, "p_r_pa": self.p_r_pa,
                 "p_s_pa": self.p_s_pa, "valve": self.valve}
 
