@@ -81,7 +81,9 @@ MODULES: dict[str, list[str]] = {
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_c_re_of_slowdown_rises_with_s_and_names_the_primary",
         "test_design_advice_names_levels_when_the_design_is_too_coarse",
-        "test_measured_p_r0_is_the_abscissa_with_its_error")],
+        "test_measured_p_r0_is_the_abscissa_with_its_error",
+        "test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters",
+        "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
     "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
     "pipeline/analysis/airbalance.py": ["tests/test_report.py"],   # the air-balance table
     "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],

@@ -762,3 +762,41 @@ def test_design_knee_interval_is_the_central_quantiles_of_the_level_draws():
     assert tk.knee_lo_pa == pytest.approx(min(lo, tk.knee_pa), rel=1e-12)
     assert tk.knee_hi_pa == pytest.approx(max(hi, tk.knee_pa), rel=1e-12)
     assert tk.interval_open is False
+
+
+def _direct_curve_knee(p_pa, v_s, *, max_interp_c_re: float, p_s: float = 5e5):
+    from pipeline.analysis.kneecurve import curve_knee
+
+    p, v = np.asarray(p_pa, float), np.asarray(v_s, float)
+    flat = p <= 0.3 * p_s
+    return curve_knee(p, v, np.full(p.size, 1e-3), np.zeros(p.size, bool), np.zeros(p.size),
+                      flat, p_s, 0.05, draws=50, confidence=0.95, se_scale=1.0,
+                      max_interp_c_re=max_interp_c_re, rng=None, deterministic=True)
+
+
+def test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters():
+    """Where the interpolation between the two levels around the crossing is too wide, the
+    advice names the midpoint of a gap of at most 5 % of P_s and the three quarter points of a
+    wider gap (kneecurve.curve_knee)."""
+    fine_p = [0.0, 0.5e5, 1.0e5, 1.5e5, 2.0e5, 2.2e5, 3.0e5]     # gap 2.0-2.2 bar = 4 % of P_s
+    fine = _direct_curve_knee(fine_p, [0.20, 0.20, 0.20, 0.20, 0.20, 0.25, 0.40],
+                              max_interp_c_re=0.0)
+    assert fine.status == kp.STATUS_OK
+    assert fine.add_levels_pa == (2.1e5,)
+    coarse_p = [0.0, 0.5e5, 1.0e5, 1.5e5, 2.0e5, 3.0e5, 4.0e5]   # gap 2-3 bar = 20 % of P_s
+    coarse = _direct_curve_knee(coarse_p, [0.20, 0.20, 0.20, 0.20, 0.20, 0.30, 0.40],
+                                max_interp_c_re=0.0)
+    assert coarse.add_levels_pa == (2.25e5, 2.5e5, 2.75e5)
+    none = _direct_curve_knee(coarse_p, [0.20, 0.20, 0.20, 0.20, 0.20, 0.30, 0.40],
+                              max_interp_c_re=1.0)
+    assert none.add_levels_pa == () and none.design_advice == ""
+
+
+def test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold():
+    """The chord (design) knee follows the raw level values: when the first raw value is above
+    the threshold while the monotone fit pools it below, the design knee is the first level."""
+    p = [0.0, 0.5e5, 1.0e5, 1.5e5, 3.0e5]
+    ck = _direct_curve_knee(p, [0.24, 0.18, 0.20, 0.20, 0.40], max_interp_c_re=1.0)
+    assert ck.status == kp.STATUS_OK
+    assert ck.knee_design_pa == 0.0
+    assert 1.5e5 < ck.knee_pa < 3.0e5
