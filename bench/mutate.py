@@ -14,8 +14,11 @@ the survivors (file:line, what changed), so a reader can judge each one (an equi
 mutant cannot be killed by any test).
 
 The real tree is never touched: the copy lives under a temporary directory and each mutant is
-written there and restored. Exit status 1 when the kill rate of any module is below --target
-(0.90 by default), 0 otherwise. This is a bench script, not a test: a full run takes tens of
+written there and restored. Each module's tests are first run on the unmutated copy: if
+they fail there (or a test file is missing), nothing is counted and the exit status is 2.
+Exit status 1 when the kill rate of any module is below --target (0.90 by default), 0
+otherwise. Each module draws its mutants from its own generator (seed and path), so a module
+run alone draws what it draws in a run of all. This is a bench script, not a test: a full run takes tens of
 minutes on 2 cores.
 """
 from __future__ import annotations
@@ -40,16 +43,22 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # module (relative path) -> the tests that are meant to hold it
 MODULES: dict[str, list[str]] = {
-    "pipeline/ingest/checks.py": ["tests/test_ingest.py", "tests/test_ingest_hostile.py"],
-    "pipeline/formats/plc_csv.py": ["tests/test_formats_csv.py"],
+    "pipeline/ingest/checks.py": ["tests/test_kill_checks.py", "tests/test_ingest.py"],
+    "pipeline/formats/plc_csv.py": ["tests/test_kill_survivors.py", "tests/test_formats_csv.py"],
     "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
+    "pipeline/formats/atomic.py": ["tests/test_kill_survivors.py", "tests/test_kill_atomic.py"],
+    "pipeline/formats/csvcells.py": ["tests/test_csvcells.py"],
+    "pipeline/formats/profile.py": ["tests/test_profiles.py", "tests/test_profiles_dialects.py"],
+    "pipeline/formats/dialects.py": ["tests/test_profiles_dialects.py"],
+    "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_knee.py"],
     "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_report.py"],   # the air-balance table
-    "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],
-    "pipeline/analysis/validate/paper.py": ["tests/test_validate.py", "tests/test_reference.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],   # the air-balance table
+    "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py", "tests/test_validate.py"],
+    "pipeline/analysis/validate/paper.py": ["tests/test_kill_survivors.py", "tests/test_kill_paper.py",
+                                            "tests/test_validate.py"],
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
@@ -145,6 +154,26 @@ def _scratch_copy(dst: Path) -> None:
     shutil.copytree(ROOT, dst, ignore=ignore, symlinks=True)
 
 
+def _pytest(tests: list[str], work: Path, timeout_s: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+         "-p", "no:randomly", *tests],
+        cwd=work, capture_output=True, timeout=timeout_s, text=True,
+        env={**_env(), "PYTHONPATH": str(work), "PYTHONDONTWRITEBYTECODE": "1"})
+
+
+def baseline_failure(tests: list[str], work: Path, timeout_s: float) -> str:
+    """'' if `tests` pass on the unmutated copy `work`, else the end of pytest's output."""
+    missing = [t for t in tests if not (work / t).exists()]
+    if missing:
+        return f"no such test file(s): {missing}"
+    try:
+        proc = _pytest(tests, work, timeout_s)
+    except subprocess.TimeoutExpired:
+        return f"timed out after {timeout_s:.0f} s"
+    return "" if proc.returncode == 0 else (proc.stdout + proc.stderr)[-2000:]
+
+
 def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tuple[str, float]:
     target = work / m.path
     original = target.read_text()
@@ -152,11 +181,7 @@ def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tup
     try:
         # the unparsed original first: a mutant differs from it in one node, not in layout
         target.write_text(mutated_source(m))
-        proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-             "-p", "no:randomly", *tests],
-            cwd=work, capture_output=True, timeout=timeout_s,
-            env={**_env(), "PYTHONPATH": str(work), "PYTHONDONTWRITEBYTECODE": "1"})
+        proc = _pytest(tests, work, timeout_s)
         outcome = "survived" if proc.returncode == 0 else "killed"
     except subprocess.TimeoutExpired:
         outcome = "killed (timeout)"
@@ -185,10 +210,11 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown module {unknown}; known: {list(MODULES)}")
 
-    rng = random.Random(args.seed)
     drawn: list[Mutant] = []
     for path in modules:
         ms = enumerate_mutants(path)
+        # one generator per module: a module draws the same mutants alone or with others
+        rng = random.Random(f"{args.seed}:{path}")
         pick = sorted(rng.sample(ms, min(args.max_per_module, len(ms))), key=lambda m: m.index)
         print(f"{path}: {len(ms)} mutation sites, {len(pick)} drawn", flush=True)
         drawn += pick
@@ -204,6 +230,14 @@ def main(argv: list[str] | None = None) -> int:
             w = Path(tmp) / f"w{j}"
             _scratch_copy(w)
             works.append(w)
+        # the unmutated tree must pass each module's tests, else every mutant would count as
+        # killed (a missing test file, a test that fails anyway)
+        for path in dict.fromkeys(m.path for m in drawn):
+            failed = baseline_failure(MODULES[path], works[0], args.timeout)
+            if failed:
+                print(f"{path}: its tests fail without a mutant, nothing is counted:\n{failed}",
+                      file=sys.stderr)
+                return 2
         # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
         def lane(j: int) -> None:
             for m in drawn[j::len(works)]:
