@@ -27,6 +27,7 @@ import argparse
 import ast
 import random
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -223,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {m.path}:{m.line}  {m.what}")
         return 0
 
+    # a SIGTERM (kill PID) unwinds like Ctrl-C, so the scratch copies are removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     results: dict[Mutant, str] = {}
     with tempfile.TemporaryDirectory(prefix="aircap-mutate-") as tmp:
         works = []
