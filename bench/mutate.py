@@ -31,6 +31,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -43,12 +44,17 @@ from pipeline.analysis.steptrials import clopper_pearson  # noqa: E402  (the one
 ROOT = Path(__file__).resolve().parent.parent
 
 # module (relative path) -> the tests that are meant to hold it
+_KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
-    "pipeline/ingest/checks.py": ["tests/test_kill_checks.py", "tests/test_ingest.py"],
-    "pipeline/formats/plc_csv.py": ["tests/test_kill_survivors.py", "tests/test_formats_csv.py"],
+    "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
+    "pipeline/formats/plc_csv.py": [_KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
+                                    _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
+                                    "tests/test_formats_csv.py"],
     "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
-    "pipeline/formats/atomic.py": ["tests/test_kill_survivors.py", "tests/test_kill_atomic.py"],
+    "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
+                                   _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
+                                   "tests/test_kill_atomic.py"],
     "pipeline/formats/csvcells.py": ["tests/test_csvcells.py"],
     "pipeline/formats/profile.py": ["tests/test_profiles.py", "tests/test_profiles_dialects.py"],
     "pipeline/formats/dialects.py": ["tests/test_profiles_dialects.py"],
@@ -56,10 +62,11 @@ MODULES: dict[str, list[str]] = {
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_knee.py"],
     "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],   # the air-balance table
-    "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py", "tests/test_validate.py"],
-    "pipeline/analysis/validate/paper.py": ["tests/test_kill_survivors.py", "tests/test_kill_paper.py",
-                                            "tests/test_validate.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
+    "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
+    "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
+                                            _KS + "test_paper_verdict_without_interval_is_the_tolerance",
+                                            "tests/test_kill_paper.py"],
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
@@ -224,8 +231,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {m.path}:{m.line}  {m.what}")
         return 0
 
-    # a SIGTERM (kill PID) unwinds like Ctrl-C, so the scratch copies are removed
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    # a SIGTERM (kill PID) stops the lanes after their running mutant and unwinds like Ctrl-C,
+    # so the scratch copies are removed
+    stop = threading.Event()
+
+    def on_term(*_):
+        stop.set()
+        sys.exit(143)
+    signal.signal(signal.SIGTERM, on_term)
     results: dict[Mutant, str] = {}
     with tempfile.TemporaryDirectory(prefix="aircap-mutate-") as tmp:
         works = []
@@ -244,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
         def lane(j: int) -> None:
             for m in drawn[j::len(works)]:
+                if stop.is_set():
+                    return
                 outcome, secs = run_mutant(m, MODULES[m.path], works[j], args.timeout)
                 results[m] = outcome
                 print(f"  {outcome:17s} {secs:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
