@@ -1,7 +1,7 @@
 """Mutation run: does each core module's test set catch a wrong line?
 
     .venv/bin/python bench/mutate.py [--module NAME ...] [--max-per-module N] [--seed S]
-                                     [--timeout SECONDS] [--jobs 2] [--list]
+                                     [--timeout SECONDS] [--jobs 2] [--list] [--only PATH:LINE]
 
 For every module in MODULES it enumerates the mutants one AST walk finds (comparison operators
 flipped or loosened, arithmetic operators swapped, numeric constants moved, `and`/`or`
@@ -172,7 +172,7 @@ def _pytest(tests: list[str], work: Path, timeout_s: float) -> subprocess.Comple
 
 def baseline_failure(tests: list[str], work: Path, timeout_s: float) -> str:
     """'' if `tests` pass on the unmutated copy `work`, else the end of pytest's output."""
-    missing = [t for t in tests if not (work / t).exists()]
+    missing = [t for t in tests if not (work / t.split("::")[0]).exists()]
     if missing:
         return f"no such test file(s): {missing}"
     try:
@@ -212,6 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (one copy each)")
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--list", action="store_true", help="list the mutants drawn and stop")
+    ap.add_argument("--only", action="append", metavar="PATH:LINE",
+                    help="of the mutants drawn, run only those at this line (repeatable): "
+                         "to run a survivor again after a test was added for it")
     args = ap.parse_args(argv)
     modules = args.module or list(MODULES)
     unknown = [m for m in modules if m not in MODULES]
@@ -226,6 +229,10 @@ def main(argv: list[str] | None = None) -> int:
         pick = sorted(rng.sample(ms, min(args.max_per_module, len(ms))), key=lambda m: m.index)
         print(f"{path}: {len(ms)} mutation sites, {len(pick)} drawn", flush=True)
         drawn += pick
+    if args.only:
+        wanted = set(args.only)
+        drawn = [m for m in drawn if f"{m.path}:{m.line}" in wanted]
+        print(f"--only: {len(drawn)} of the drawn mutants", flush=True)
     if args.list:
         for m in drawn:
             print(f"  {m.path}:{m.line}  {m.what}")

@@ -15,6 +15,7 @@ from pipeline.params import defaults_path
 def test_median_step_of_all_intervals_when_few():
     assert median_step(np.array([1, 5, 2, 6, 3])) == 3.0        # every one, not every other
     assert median_step(np.array([4.0, 1.0])) == 2.5
+    assert median_step(np.array([7.0])) == 7.0
     assert math.isnan(median_step(np.array([])))
 
 
