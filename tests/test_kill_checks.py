@@ -364,3 +364,23 @@ def _damaged_and_bad(run: LogRun) -> LogRun:
     run.valve = run.valve.astype(np.int64)
     run.valve[0] = 5
     return run
+
+
+def test_boundaries_that_are_allowed():
+    # the vented chamber at exactly gauge_check_fraction x p_atm is not flagged
+    assert check(good_run(p_b_pa=np.full(N, 0.5 * P_ATM))).status == OK
+    # a span of exactly max_duration_s is allowed (0.999 s)
+    assert check(good_run(), max_duration_s=0.999).status == OK
+
+
+def test_duplicates_removed_beside_a_one_nanosecond_step():
+    """After the duplicates go the times must be strictly increasing, and 1 ns is increasing."""
+    run = good_run()
+    t = run.t_ns.copy()
+    t[501:] -= 999_999                          # samples 500 and 501 are 1 ns apart
+    keep = np.r_[np.arange(11), 10, np.arange(11, N)]
+    run.t_ns, run.valve = t[keep], run.valve[keep]
+    run.signals = {c: v[keep] for c, v in run.signals.items()}
+    r = check(run)
+    assert r.status == RECOVERED, r.reasons
+    assert r.findings["n_duplicates_removed"] == 1

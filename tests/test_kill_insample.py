@@ -70,12 +70,13 @@ def test_not_calibrated_stands_for_the_start_model():
 def test_mark_in_sample_by_run_id_and_knee_supply():
     res = {"traces": [{"run_id": "a"}, {"run_id": "b"}], "scalars": [{"run_id": "a"}, {}],
            "steps": [{"run_id": "s"}],
-           "knees": [{"p_s_gauge_pa": 5e5 + 1999}, {"p_s_gauge_pa": 5e5 + 2001}, {}]}
+           "knees": [{"p_s_gauge_pa": 5e5 + 1999}, {"p_s_gauge_pa": 5e5 + 2001}, {},
+                     {"p_s_gauge_pa": 5e5 - 2000}]}
     ins.mark_in_sample(res, {"a", "s"}, {5e5}, 2000.0, "rig-a")
     assert [r["in_sample"] for r in res["traces"]] == [True, False]
     assert [r["in_sample"] for r in res["scalars"]] == [True, False]
     assert res["steps"][0]["in_sample"] is True
-    assert [r["in_sample"] for r in res["knees"]] == [True, False, False]
+    assert [r["in_sample"] for r in res["knees"]] == [True, False, False, True]
     assert all(r["calibration_rig"] == "rig-a" for p in res.values() for r in p)
     ins.mark_in_sample(res, set(), set(), 2000.0, "rig-b")
     assert not any(r["in_sample"] for p in res.values() for r in p)
@@ -103,9 +104,9 @@ def test_merge_results_lists_dicts_frames_and_scalars():
 
 
 def test_step_supplies_distinct_sorted_reservoir_steps_only():
-    runs = [run(ps=6e5), run(ps=5e5), run(ps=5e5 + 0.5), run(ps=5e5 + 1.5),
+    runs = [run(ps=6e5), run(ps=5e5), run(ps=5e5 + 0.5), run(ps=5e5 + 1.5), run(ps=6e5 + 1.05),
             run(ps=4e5, exhaust="atmosphere"), run(ps=3e5, experiment="cyclic")]
-    assert ins.step_supplies(runs) == [5e5, 5e5 + 1.5, 6e5]
+    assert ins.step_supplies(runs) == [5e5, 5e5 + 1.5, 6e5, 6e5 + 1.05]   # apart by >= 1 Pa
     assert ins.step_supplies([]) == []
 
 

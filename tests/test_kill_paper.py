@@ -170,3 +170,35 @@ def test_agreement_by_construction_lists_what_is_built_in():
     assert "'paper-figures'" in a[1]["reason"] and "SYNTHETIC" in a[2]["reason"]
     assert len(agreement_by_construction(0.1, [0.1], "paper-x", False)) == 2
     assert len(agreement_by_construction(0.1, [0.1], "calibrated", True)) == 2
+
+
+def test_judge_bounds_are_inclusive():
+    from pipeline.analysis.validate.paper import judge
+    # a range from the paper widened by the tolerance: the ends count (to 1e-12)
+    assert judge([7, 8], 8.5, Tolerance(abs=0.5)) == "pass"
+    assert judge([7, 8], 6.5, Tolerance(abs=0.5)) == "pass"
+    assert judge([7, 8], 8.8, Tolerance(rel=0.1)) == "pass"
+    assert judge([7, 8], 8.51, Tolerance(abs=0.5)) == "fail"
+    # the paper's number in our interval widened by the tolerance (binary-exact ends)
+    iv = (0.5, 1.5)
+    assert judge(0.25, 1.0, Tolerance(abs=0.25), iv) == "pass"
+    assert judge(1.75, 1.0, Tolerance(abs=0.25), iv) == "pass"
+    assert judge(0.24, 1.0, Tolerance(abs=0.25), iv) == "fail"
+    assert judge(True, 1, None) == "pass" and judge(False, 0.0, None) == "pass"
+    assert judge(True, "yes", None) == "n/a" and judge(True, math.nan, None) == "n/a"
+    assert judge(0.5, 0.5, None) == "n/a" and judge(math.nan, 0.5, Tolerance(abs=1)) == "n/a"
+
+
+def test_c_re_sides_matched_by_supply_within_one_pascal():
+    exp = pd.DataFrame({"p_s_gauge_pa": [5e5], "status": ["ok"], "c_re": [0.5],
+                        "c_re_lo": [0.45], "c_re_hi": [0.55]})
+    sim = exp.assign(p_s_gauge_pa=[5e5 + 1.0], c_re=[0.7])
+    by, _ = table(knees={"experiment": exp, "simulation": sim})
+    r = by["experiment.step.c_re.ps5bar"]
+    assert "simulation missing" in r["note"] and r["simulation"] is None
+    assert r["experiment"] == 0.5 and r["verdict"] == "pass"
+    r = by["experiment.step.c_re.ps5.00001bar"]
+    assert r["simulation"] == 0.7 and "experiment missing" in r["note"]
+    close = sim.assign(p_s_gauge_pa=[5e5 + 0.9])
+    by, _ = table(knees={"experiment": exp, "simulation": close})
+    assert by["experiment.step.c_re.ps5bar"]["simulation"] == 0.7
