@@ -115,3 +115,11 @@ def test_balance_check_without_usable_cycles_says_so():
     assert chk["n_cycles"] == 0 and chk["passed"] is None and math.isnan(chk["ratio"])
     assert chk["tolerance_rel"] == 0.1 and "captured_kg" not in chk
     assert balance_check([], 0.1)["n_cycles"] == 0
+
+
+def test_cycle_ratio_nan_when_the_supplied_estimate_is_zero():
+    x = np.array([0.1, 0.1, 0.1])                 # no travel, constant pressure: p V unchanged
+    p = np.full(3, 2e5)
+    cyc = cycle_balance(_strokes([[0, "extend", 0, 2, False, 1e-4, 1e5]]),
+                        x, p, p, BORE_M, STROKE_M, R, T)
+    assert cyc[0].supplied_kg == 0.0 and math.isnan(cyc[0].ratio)
