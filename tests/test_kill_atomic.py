@@ -96,3 +96,14 @@ def test_file_sha256_over_several_blocks(tmp_path):
     assert file_sha256(p) == hashlib.sha256(data).hexdigest()
     (tmp_path / "empty").write_bytes(b"")
     assert file_sha256(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()
+
+
+def test_missing_folders_are_made_at_any_depth(tmp_path):
+    atomic_write_text(tmp_path / "a" / "b" / "c.txt", "x")
+    atomic_write_text(tmp_path / "a" / "b" / "d.txt", "y")       # the folder exists now
+    assert (tmp_path / "a" / "b" / "c.txt").read_text() == "x"
+    src = tmp_path / "src"
+    src.write_bytes(b"z")
+    place_file(src, tmp_path / "p" / "q" / "r.bin")
+    place_file(src, tmp_path / "p" / "q" / "s.bin")
+    assert (tmp_path / "p" / "q" / "s.bin").read_bytes() == b"z"
