@@ -22,7 +22,8 @@ def test_median_step_of_all_intervals_when_few():
 def test_median_step_subsamples_evenly_beyond_the_limit():
     """Twice MEDIAN_SUBSAMPLE intervals alternating 1, 10: the strided subsample (every other)
     holds only the 1s, so its median is 1 where the full median is 5.5."""
-    n = 2 * sampling.MEDIAN_SUBSAMPLE
+    assert sampling.MEDIAN_SUBSAMPLE == 200_000
+    n = 400_000                                   # a literal: the test must not follow a change
     steps = np.tile([1, 10], n // 2)
     assert median_step(steps) == 1.0
     assert np.median(steps) == 5.5
@@ -38,6 +39,8 @@ def test_gap_rule_default_factor_and_its_one_ppm_tolerance():
     assert not gap_steps(np.array([0.015]), 0.010, 1.5).any()
     assert not gap_steps(np.array([15_000_000]), 10_000_000, 1.5).any()
     assert gap_steps([0.0151], 0.010, 1.5).tolist() == [True]   # a list works too
+    edge = 3.0 * 1.0 * (1.0 + sampling.GAP_RTOL)     # exactly at the threshold: not a gap
+    assert not gap_steps(np.array([edge]), 1.0).any()
 
 
 def test_the_packaged_defaults_are_the_rules_constants():
