@@ -47,7 +47,8 @@ ROOT = Path(__file__).resolve().parent.parent
 _KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
     "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
-    "pipeline/formats/plc_csv.py": [_KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
+    "pipeline/formats/plc_csv.py": ["tests/test_kill_plc_csv.py",
+                                    _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
     "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
