@@ -83,6 +83,30 @@ class Mutant:
     index: int          # which node of the walk (stable for one source text)
     line: int
     what: str
+    source: str = ""    # the mutated line as written (stripped): how EQUIVALENT finds it
+
+
+#: mutants no test can kill: (module, what changed, the line as written) -> why. They are not
+#: run; the kill rate is killed / (drawn - equivalent). docs/mutation.md explains each.
+EQUIVALENT: dict[tuple[str, str, str], str] = {
+    ("pipeline/formats/plc_csv.py", "0.0 -> 1.0", '"valve": (1.0, 1.0, 0.0),'):
+        "valve is parsed on the integer path, which never applies the unit's offset",
+    ("pipeline/formats/plc_csv.py", "Lt -> LtE", "if cut < hi:"):
+        "at cut == hi the search for a line end returns hi either way",
+    ("pipeline/formats/plc_csv.py", "Mult -> Div",
+     "if (int(np.count_nonzero(seps)) == lines * self.n_seps"):
+        "only chooses the quick row count; the exact count it falls back to gives the same rows",
+    ("pipeline/formats/atomic.py", "0 -> 1", "mask = os.umask(0)"):
+        "the umask is read and put back at once: the value set in between is never used",
+    ("pipeline/formats/atomic.py", "1 -> 2", "while block := fh.read(1 << 20):"):
+        "the read block size does not change the digest",
+    ("pipeline/formats/atomic.py", "20 -> 21", "while block := fh.read(1 << 20):"):
+        "the read block size does not change the digest",
+}
+
+
+def is_equivalent(m: Mutant) -> bool:
+    return (m.path, m.what, m.source) in EQUIVALENT
 
 
 def _is_docstring(node: ast.AST, parents: dict) -> bool:
@@ -142,8 +166,11 @@ def _mutations(tree: ast.AST):
 
 
 def enumerate_mutants(path: str) -> list[Mutant]:
-    tree = ast.parse((ROOT / path).read_text())
-    return [Mutant(path, i, line, what) for i, line, what, _ in _mutations(tree)]
+    text = (ROOT / path).read_text()
+    lines = text.splitlines()
+    tree = ast.parse(text)
+    return [Mutant(path, i, line, what, lines[line - 1].strip() if 0 < line <= len(lines) else "")
+            for i, line, what, _ in _mutations(tree)]
 
 
 def mutated_source(m: Mutant) -> str:
@@ -263,8 +290,14 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr)
                 return 2
         # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
+        equivalent = [m for m in drawn if is_equivalent(m)]
+        for m in equivalent:
+            results[m] = "equivalent"
+            print(f"  {'equivalent':17s} {0.0:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
+        to_run = [m for m in drawn if not is_equivalent(m)]
+
         def lane(j: int) -> None:
-            for m in drawn[j::len(works)]:
+            for m in to_run[j::len(works)]:
                 if stop.is_set():
                     return
                 outcome, secs = run_mutant(m, MODULES[m.path], works[j], args.timeout)
@@ -273,18 +306,19 @@ def main(argv: list[str] | None = None) -> int:
         with ThreadPoolExecutor(len(works)) as pool:
             list(pool.map(lane, range(len(works))))
 
-    print("\nmodule                                        killed / drawn  rate   95 % CI")
+    print("\nmodule                                    killed / run (equivalent)  rate   95 % CI")
     worst = 1.0
     total_k = total_n = 0
     for path in modules:
         rs = [o for m, o in results.items() if m.path == path]
+        n_eq = sum(o == "equivalent" for o in rs)
         k = sum(o.startswith("killed") for o in rs)
-        n = len(rs)
+        n = len(rs) - n_eq
         total_k, total_n = total_k + k, total_n + n
         lo, hi = clopper_pearson(k, n)
         rate = k / n if n else float("nan")
         worst = min(worst, rate) if n else worst
-        print(f"{path:45s} {k:6d} / {n:<6d} {rate:5.2f}  [{lo:.2f}, {hi:.2f}]")
+        print(f"{path:45s} {k:4d} / {n:<4d} ({n_eq:2d})  {rate:5.2f}  [{lo:.2f}, {hi:.2f}]")
     lo, hi = clopper_pearson(total_k, total_n)
     print(f"{'all':45s} {total_k:6d} / {total_n:<6d} {total_k / max(total_n, 1):5.2f}  "
           f"[{lo:.2f}, {hi:.2f}]")
@@ -294,6 +328,12 @@ def main(argv: list[str] | None = None) -> int:
         print("\nsurvivors:")
         for m in survivors:
             print(f"  {m.path}:{m.line}  {m.what}")
+    eq = sorted((m for m, o in results.items() if o == "equivalent"),
+                key=lambda m: (m.path, m.line))
+    if eq:
+        print("\nequivalent (not run):")
+        for m in eq:
+            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[(m.path, m.what, m.source)]}")
     return 1 if worst < args.target else 0
 
 

@@ -1,0 +1,44 @@
+"""bench/mutate.py's own bookkeeping (issue 28 item 5): the equivalent-mutant table names
+mutants that exist, each module's tests exist, and a mutant changes its one node."""
+from __future__ import annotations
+
+import ast
+import importlib.util
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("aircap_bench_mutate", ROOT / "bench" / "mutate.py")
+mutate = importlib.util.module_from_spec(_spec)
+sys.modules["aircap_bench_mutate"] = mutate      # dataclasses look their module up there
+_spec.loader.exec_module(mutate)
+
+
+def test_every_equivalent_entry_names_a_mutant_of_the_current_source():
+    found = {(m.path, m.what, m.source) for path in {k[0] for k in mutate.EQUIVALENT}
+             for m in mutate.enumerate_mutants(path)}
+    stale = [k for k in mutate.EQUIVALENT if k not in found]
+    assert not stale, f"EQUIVALENT entries that match no mutant (the line changed?): {stale}"
+    assert all(reason.strip() for reason in mutate.EQUIVALENT.values())
+
+
+def test_every_module_and_its_tests_exist():
+    for path, tests in mutate.MODULES.items():
+        assert (ROOT / path).is_file(), path
+        for t in tests:
+            assert (ROOT / t.split("::")[0]).is_file(), (path, t)
+
+
+def test_a_mutant_differs_from_the_original_in_its_one_node():
+    path = "pipeline/analysis/sampling.py"
+    ms = mutate.enumerate_mutants(path)
+    assert ms and all(m.source for m in ms)
+    original = ast.unparse(ast.parse((ROOT / path).read_text()))
+    for m in ms:
+        src = mutate.mutated_source(m)
+        assert src != original, m
+        diff = [(a, b) for a, b in zip(original.splitlines(), src.splitlines()) if a != b]
+        assert len(diff) == 1, (m, diff)
+    eq = [m for m in mutate.enumerate_mutants("pipeline/formats/atomic.py")
+          if mutate.is_equivalent(m)]
+    assert len(eq) == 3
