@@ -62,7 +62,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
     "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_knee.py"],
-    "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
     "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
     "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
     "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
