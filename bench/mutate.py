@@ -236,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--module", action="append", help="a key of MODULES (repeatable)")
     ap.add_argument("--max-per-module", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant")
+    ap.add_argument("--timeout", type=float, default=300.0,
+                    help="seconds per mutant at least (3 x the module's unmutated run if longer)")
     ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (one copy each)")
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--list", action="store_true", help="list the mutants drawn and stop")
@@ -282,13 +283,25 @@ def main(argv: list[str] | None = None) -> int:
             _scratch_copy(w)
             works.append(w)
         # the unmutated tree must pass each module's tests, else every mutant would count as
-        # killed (a missing test file, a test that fails anyway)
-        for path in dict.fromkeys(m.path for m in drawn):
-            failed = baseline_failure(MODULES[path], works[0], args.timeout)
-            if failed:
-                print(f"{path}: its tests fail without a mutant, nothing is counted:\n{failed}",
-                      file=sys.stderr)
-                return 2
+        # killed (a missing test file, a test that fails anyway); how long they take sets the
+        # module's timeout (3 x, at least --timeout), so a slow machine is not a kill
+        paths = list(dict.fromkeys(m.path for m in drawn))
+        timeouts: dict[str, float] = {}
+
+        def base(i_path):
+            i, path = i_path
+            t0 = time.perf_counter()
+            failed = baseline_failure(MODULES[path], works[i % len(works)], 3 * args.timeout)
+            return path, failed, time.perf_counter() - t0
+        with ThreadPoolExecutor(len(works)) as pool:
+            for path, failed, secs in pool.map(base, enumerate(paths)):
+                if failed:
+                    print(f"{path}: its tests fail without a mutant, nothing is counted:\n"
+                          f"{failed}", file=sys.stderr)
+                    return 2
+                timeouts[path] = max(args.timeout, 3 * secs)
+                print(f"  baseline {secs:6.1f} s  {path} (timeout {timeouts[path]:.0f} s)",
+                      flush=True)
         # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
         equivalent = [m for m in drawn if is_equivalent(m)]
         for m in equivalent:
@@ -300,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
             for m in to_run[j::len(works)]:
                 if stop.is_set():
                     return
-                outcome, secs = run_mutant(m, MODULES[m.path], works[j], args.timeout)
+                outcome, secs = run_mutant(m, MODULES[m.path], works[j], timeouts[m.path])
                 results[m] = outcome
                 print(f"  {outcome:17s} {secs:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
         with ThreadPoolExecutor(len(works)) as pool:
