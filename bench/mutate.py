@@ -60,7 +60,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/profile.py": ["tests/test_profiles.py", "tests/test_profiles_dialects.py"],
     "pipeline/formats/dialects.py": ["tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
-    "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
+    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_knee.py"],
     "pipeline/analysis/stickslip.py": ["tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
     "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
