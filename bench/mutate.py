@@ -1,7 +1,7 @@
 """Mutation run: does each core module's test set catch a wrong line?
 
     .venv/bin/python bench/mutate.py [--module NAME ...] [--max-per-module N] [--seed S]
-                                     [--timeout SECONDS] [--jobs 2] [--list]
+                                     [--timeout SECONDS] [--jobs 2] [--list] [--only PATH:LINE]
 
 For every module in MODULES it enumerates the mutants one AST walk finds (comparison operators
 flipped or loosened, arithmetic operators swapped, numeric constants moved, `and`/`or`
@@ -14,8 +14,11 @@ the survivors (file:line, what changed), so a reader can judge each one (an equi
 mutant cannot be killed by any test).
 
 The real tree is never touched: the copy lives under a temporary directory and each mutant is
-written there and restored. Exit status 1 when the kill rate of any module is below --target
-(0.90 by default), 0 otherwise. This is a bench script, not a test: a full run takes tens of
+written there and restored. Each module's tests are first run on the unmutated copy: if
+they fail there (or a test file is missing), nothing is counted and the exit status is 2.
+Exit status 1 when the kill rate of any module is below --target (0.90 by default), 0
+otherwise. Each module draws its mutants from its own generator (seed and path), so a module
+run alone draws what it draws in a run of all. This is a bench script, not a test: a full run takes tens of
 minutes on 2 cores.
 """
 from __future__ import annotations
@@ -24,9 +27,11 @@ import argparse
 import ast
 import random
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -39,12 +44,24 @@ from pipeline.analysis.steptrials import clopper_pearson  # noqa: E402  (the one
 ROOT = Path(__file__).resolve().parent.parent
 
 # module (relative path) -> the tests that are meant to hold it
+_KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
-    "pipeline/ingest/checks.py": ["tests/test_ingest.py", "tests/test_ingest_hostile.py"],
-    "pipeline/formats/plc_csv.py": ["tests/test_formats_csv.py"],
+    "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
+    "pipeline/formats/plc_csv.py": ["tests/test_kill_plc_csv.py",
+                                    _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
+                                    _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
+                                    "tests/test_formats_csv.py"],
     "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
-    "pipeline/analysis/stepmeasure.py": ["tests/test_stepfit.py"],
+    "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
+                                   _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
+                                   "tests/test_kill_atomic.py"],
+    "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
+    "pipeline/formats/profile.py": ["tests/test_kill_dialects.py", "tests/test_profiles.py",
+                                    "tests/test_profiles_dialects.py"],
+    "pipeline/formats/dialects.py": ["tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
+    "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
+    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
@@ -84,10 +101,12 @@ MODULES: dict[str, list[str]] = {
         "test_measured_p_r0_is_the_abscissa_with_its_error",
         "test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters",
         "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
-    "pipeline/analysis/stickslip.py": ["tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_report.py"],   # the air-balance table
-    "pipeline/analysis/validate/insample.py": ["tests/test_validate.py"],
-    "pipeline/analysis/validate/paper.py": ["tests/test_validate.py", "tests/test_reference.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
+    "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
+    "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
+                                            _KS + "test_paper_verdict_without_interval_is_the_tolerance",
+                                            "tests/test_kill_paper.py"],
 }
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
@@ -103,6 +122,30 @@ class Mutant:
     index: int          # which node of the walk (stable for one source text)
     line: int
     what: str
+    source: str = ""    # the mutated line as written (stripped): how EQUIVALENT finds it
+
+
+#: mutants no test can kill: (module, what changed, the line as written) -> why. They are not
+#: run; the kill rate is killed / (drawn - equivalent). docs/mutation.md explains each.
+EQUIVALENT: dict[tuple[str, str, str], str] = {
+    ("pipeline/formats/plc_csv.py", "0.0 -> 1.0", '"valve": (1.0, 1.0, 0.0),'):
+        "valve is parsed on the integer path, which never applies the unit's offset",
+    ("pipeline/formats/plc_csv.py", "Lt -> LtE", "if cut < hi:"):
+        "at cut == hi the search for a line end returns hi either way",
+    ("pipeline/formats/plc_csv.py", "Mult -> Div",
+     "if (int(np.count_nonzero(seps)) == lines * self.n_seps"):
+        "only chooses the quick row count; the exact count it falls back to gives the same rows",
+    ("pipeline/formats/atomic.py", "0 -> 1", "mask = os.umask(0)"):
+        "the umask is read and put back at once: the value set in between is never used",
+    ("pipeline/formats/atomic.py", "1 -> 2", "while block := fh.read(1 << 20):"):
+        "the read block size does not change the digest",
+    ("pipeline/formats/atomic.py", "20 -> 21", "while block := fh.read(1 << 20):"):
+        "the read block size does not change the digest",
+}
+
+
+def is_equivalent(m: Mutant) -> bool:
+    return (m.path, m.what, m.source) in EQUIVALENT
 
 
 def _is_docstring(node: ast.AST, parents: dict) -> bool:
@@ -162,8 +205,11 @@ def _mutations(tree: ast.AST):
 
 
 def enumerate_mutants(path: str) -> list[Mutant]:
-    tree = ast.parse((ROOT / path).read_text())
-    return [Mutant(path, i, line, what) for i, line, what, _ in _mutations(tree)]
+    text = (ROOT / path).read_text()
+    lines = text.splitlines()
+    tree = ast.parse(text)
+    return [Mutant(path, i, line, what, lines[line - 1].strip() if 0 < line <= len(lines) else "")
+            for i, line, what, _ in _mutations(tree)]
 
 
 def mutated_source(m: Mutant) -> str:
@@ -183,6 +229,26 @@ def _scratch_copy(dst: Path) -> None:
     shutil.copytree(ROOT, dst, ignore=ignore, symlinks=True)
 
 
+def _pytest(tests: list[str], work: Path, timeout_s: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+         "-p", "no:randomly", *tests],
+        cwd=work, capture_output=True, timeout=timeout_s, text=True,
+        env={**_env(), "PYTHONPATH": str(work), "PYTHONDONTWRITEBYTECODE": "1"})
+
+
+def baseline_failure(tests: list[str], work: Path, timeout_s: float) -> str:
+    """'' if `tests` pass on the unmutated copy `work`, else the end of pytest's output."""
+    missing = [t for t in tests if not (work / t.split("::")[0]).exists()]
+    if missing:
+        return f"no such test file(s): {missing}"
+    try:
+        proc = _pytest(tests, work, timeout_s)
+    except subprocess.TimeoutExpired:
+        return f"timed out after {timeout_s:.0f} s"
+    return "" if proc.returncode == 0 else (proc.stdout + proc.stderr)[-2000:]
+
+
 def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tuple[str, float]:
     target = work / m.path
     original = target.read_text()
@@ -190,11 +256,7 @@ def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tup
     try:
         # the unparsed original first: a mutant differs from it in one node, not in layout
         target.write_text(mutated_source(m))
-        proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-             "-p", "no:randomly", *tests],
-            cwd=work, capture_output=True, timeout=timeout_s,
-            env={**_env(), "PYTHONPATH": str(work), "PYTHONDONTWRITEBYTECODE": "1"})
+        proc = _pytest(tests, work, timeout_s)
         outcome = "survived" if proc.returncode == 0 else "killed"
     except subprocess.TimeoutExpired:
         outcome = "killed (timeout)"
@@ -213,28 +275,45 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--module", action="append", help="a key of MODULES (repeatable)")
     ap.add_argument("--max-per-module", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant")
+    ap.add_argument("--timeout", type=float, default=300.0,
+                    help="seconds per mutant at least (3 x the module's unmutated run if longer)")
     ap.add_argument("--jobs", type=int, default=2, help="mutants run at once (one copy each)")
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--list", action="store_true", help="list the mutants drawn and stop")
+    ap.add_argument("--only", action="append", metavar="PATH:LINE",
+                    help="of the mutants drawn, run only those at this line (repeatable): "
+                         "to run a survivor again after a test was added for it")
     args = ap.parse_args(argv)
     modules = args.module or list(MODULES)
     unknown = [m for m in modules if m not in MODULES]
     if unknown:
         ap.error(f"unknown module {unknown}; known: {list(MODULES)}")
 
-    rng = random.Random(args.seed)
     drawn: list[Mutant] = []
     for path in modules:
         ms = enumerate_mutants(path)
+        # one generator per module: a module draws the same mutants alone or with others
+        rng = random.Random(f"{args.seed}:{path}")
         pick = sorted(rng.sample(ms, min(args.max_per_module, len(ms))), key=lambda m: m.index)
         print(f"{path}: {len(ms)} mutation sites, {len(pick)} drawn", flush=True)
         drawn += pick
+    if args.only:
+        wanted = set(args.only)
+        drawn = [m for m in drawn if f"{m.path}:{m.line}" in wanted]
+        print(f"--only: {len(drawn)} of the drawn mutants", flush=True)
     if args.list:
         for m in drawn:
             print(f"  {m.path}:{m.line}  {m.what}")
         return 0
 
+    # a SIGTERM (kill PID) stops the lanes after their running mutant and unwinds like Ctrl-C,
+    # so the scratch copies are removed
+    stop = threading.Event()
+
+    def on_term(*_):
+        stop.set()
+        sys.exit(143)
+    signal.signal(signal.SIGTERM, on_term)
     results: dict[Mutant, str] = {}
     with tempfile.TemporaryDirectory(prefix="aircap-mutate-") as tmp:
         works = []
@@ -242,27 +321,56 @@ def main(argv: list[str] | None = None) -> int:
             w = Path(tmp) / f"w{j}"
             _scratch_copy(w)
             works.append(w)
+        # the unmutated tree must pass each module's tests, else every mutant would count as
+        # killed (a missing test file, a test that fails anyway); how long they take sets the
+        # module's timeout (3 x, at least --timeout), so a slow machine is not a kill
+        paths = list(dict.fromkeys(m.path for m in drawn))
+        timeouts: dict[str, float] = {}
+
+        def base(i_path):
+            i, path = i_path
+            t0 = time.perf_counter()
+            failed = baseline_failure(MODULES[path], works[i % len(works)], 3 * args.timeout)
+            return path, failed, time.perf_counter() - t0
+        with ThreadPoolExecutor(len(works)) as pool:
+            for path, failed, secs in pool.map(base, enumerate(paths)):
+                if failed:
+                    print(f"{path}: its tests fail without a mutant, nothing is counted:\n"
+                          f"{failed}", file=sys.stderr)
+                    return 2
+                timeouts[path] = max(args.timeout, 3 * secs)
+                print(f"  baseline {secs:6.1f} s  {path} (timeout {timeouts[path]:.0f} s)",
+                      flush=True)
         # each copy takes every jobs-th mutant in turn, so no two mutants share a copy at once
+        equivalent = [m for m in drawn if is_equivalent(m)]
+        for m in equivalent:
+            results[m] = "equivalent"
+            print(f"  {'equivalent':17s} {0.0:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
+        to_run = [m for m in drawn if not is_equivalent(m)]
+
         def lane(j: int) -> None:
-            for m in drawn[j::len(works)]:
-                outcome, secs = run_mutant(m, MODULES[m.path], works[j], args.timeout)
+            for m in to_run[j::len(works)]:
+                if stop.is_set():
+                    return
+                outcome, secs = run_mutant(m, MODULES[m.path], works[j], timeouts[m.path])
                 results[m] = outcome
                 print(f"  {outcome:17s} {secs:6.1f} s  {m.path}:{m.line}  {m.what}", flush=True)
         with ThreadPoolExecutor(len(works)) as pool:
             list(pool.map(lane, range(len(works))))
 
-    print("\nmodule                                        killed / drawn  rate   95 % CI")
+    print("\nmodule                                    killed / run (equivalent)  rate   95 % CI")
     worst = 1.0
     total_k = total_n = 0
     for path in modules:
         rs = [o for m, o in results.items() if m.path == path]
+        n_eq = sum(o == "equivalent" for o in rs)
         k = sum(o.startswith("killed") for o in rs)
-        n = len(rs)
+        n = len(rs) - n_eq
         total_k, total_n = total_k + k, total_n + n
         lo, hi = clopper_pearson(k, n)
         rate = k / n if n else float("nan")
         worst = min(worst, rate) if n else worst
-        print(f"{path:45s} {k:6d} / {n:<6d} {rate:5.2f}  [{lo:.2f}, {hi:.2f}]")
+        print(f"{path:45s} {k:4d} / {n:<4d} ({n_eq:2d})  {rate:5.2f}  [{lo:.2f}, {hi:.2f}]")
     lo, hi = clopper_pearson(total_k, total_n)
     print(f"{'all':45s} {total_k:6d} / {total_n:<6d} {total_k / max(total_n, 1):5.2f}  "
           f"[{lo:.2f}, {hi:.2f}]")
@@ -272,6 +380,12 @@ def main(argv: list[str] | None = None) -> int:
         print("\nsurvivors:")
         for m in survivors:
             print(f"  {m.path}:{m.line}  {m.what}")
+    eq = sorted((m for m, o in results.items() if o == "equivalent"),
+                key=lambda m: (m.path, m.line))
+    if eq:
+        print("\nequivalent (not run):")
+        for m in eq:
+            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[(m.path, m.what, m.source)]}")
     return 1 if worst < args.target else 0
 
 
