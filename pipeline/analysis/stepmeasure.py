@@ -13,11 +13,13 @@ samples in a time window around a first estimate of the crossing (the window spa
 `crossing_window_fraction` of the travel on either side), so the estimate is interpolated
 between samples and averages the sensor noise instead of following it.
 
-The interval comes from the noise that is there: a residual bootstrap. The window's residuals
-(white sensor noise plus quantization for a rig's potentiometer) are resampled onto the fitted
-polynomial, the rest and end-stop samples are resampled for their medians, and the crossing
-is found again for every draw (all draws at once: the fit is linear). Model misfit of any
-first-order model plays no part in it.
+The interval comes from the noise that is there, as a parametric bootstrap: the crossing
+polynomial's coefficients are drawn from a Gaussian with the covariance the window's own
+residuals give (white, or AR(1) with their lag-1 correlation: the sandwich form), each draw
+with its own noise variance from the estimate's scaled chi-square when the window is short;
+the rest and end-stop medians are drawn from their order statistics (Beta draws); and the
+crossing is found again for every draw (all draws at once: the fit is linear). Residuals are
+not resampled. Model misfit of any first-order model plays no part in it.
 
 Pure computation: arrays in, frozen results out.
 """
