@@ -201,8 +201,16 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     # refine in lmfit (continuous knee), starting at the grid optimum
     u_levels = np.sort(np.unique(u))
     d = u - k_u
-    xk = np.stack([np.ones_like(d), np.minimum(d, 0), np.maximum(d, 0)], axis=1)
-    beta0, *_ = np.linalg.lstsq(xk * sw[:, None], y * sw, rcond=None)
+    xk = np.stack([np.ones_like(d), np.minimum(d, 0), np.maximum(d, 0)], axis=1) * sw[:, None]
+    # the start in plain floats, fixed order (normal equations, lm.cholesky_solve): MINPACK
+    # then runs the same steps under any BLAS kernel (a LAPACK lstsq start moved the refined
+    # knee's 9th digit under OPENBLAS_CORETYPE=Prescott, session 8)
+    yw = y * sw
+    gram = [[fsum_dot(xk[:, i], xk[:, j]) for j in range(3)] for i in range(3)]
+    start = cholesky_solve(gram, [fsum_dot(xk[:, i], yw) for i in range(3)])
+    if start is None:
+        start, *_ = np.linalg.lstsq(xk, yw, rcond=None)
+    beta0 = np.asarray(start, float)
     lmfit = lmfit_module()   # here: 0.6 s that importing the parameter classes need not pay
 
     pars = lmfit.Parameters()
