@@ -22,11 +22,11 @@ def _inputs(**kw) -> Inputs:
 INVENTORY = pd.DataFrame([
     {"file": "raw/b.mcap", "run_id": "run-b", "status": "rejected", "source": "emulated",
      "experiment": "cyclic", "exhaust": "reservoir", "format": "mcap", "n_samples": 1200.0,
-     "sample_rate_hz": 1000.0, "duration_s": 1.2, "sha256": "abcdef0123456789",
+     "sample_rate_hz": 1000.0, "duration_s": 1.2, "sha256": "digestA_of_file_one",
      "recovered_fraction": 0.5, "reason": "truncated"},
     {"file": "raw/a.csv", "run_id": "run-a", "status": "ok", "source": "rig",
      "experiment": "step", "exhaust": "atmosphere", "format": "csv", "n_samples": 300.0,
-     "sample_rate_hz": 100.0, "duration_s": 3.0, "sha256": "0011223344556677",
+     "sample_rate_hz": 100.0, "duration_s": 3.0, "sha256": "digestB_of_file_two",
      "recovered_fraction": 1.0, "reason": ""}])
 
 
@@ -74,7 +74,7 @@ def test_inventory_cells_by_name():
     assert a["file"].text == "raw/a.csv" and a["#"] == Cell("2", None, "num")
     assert a["run"] == Cell("run-a", "#run-run-a", None)
     assert b["origin"] == Cell("emulated (SYNTHETIC)", None, "synthetic")
-    assert b["status"] == Cell("rejected", None, "bad") and b["sha256, first 8"].text == "abcdef01"
+    assert b["status"] == Cell("rejected", None, "bad") and b["sha256, first 8"].text == "digestA_"
     assert b["samples"] == Cell("1200", None, "num") and b["length (s)"].text == "1.2"
 
 
@@ -105,10 +105,10 @@ def test_validation_verdict_classes_by_name():
 
 def test_pdf_markup_gives_weasyprint_break_opportunities_without_elements():
     """Issue 29.2: the PDF's HTML has no <wbr> elements (each was one more box to style and
-    lay out); a zero-width space keeps the break opportunity, so a long hash still wraps."""
+    lay out); a zero-width space keeps the break opportunity, so a long name still wraps."""
     from pipeline.report.render import breakable, pdf_markup
 
-    cell = str(breakable("0123456789abcdef0123456789abcdef/raw/emulated_file_name.mcap"))
+    cell = str(breakable("a_very_long_folder_name_without_any_spaces/raw/emulated_file_name.mcap"))
     assert "<wbr>" in cell
     out = pdf_markup(f"<td>{cell}</td>")
     assert "<wbr>" not in out and out.count("\u200b") == cell.count("<wbr>")
