@@ -23,16 +23,24 @@ DECISION_COLUMNS = [
     Column("mass_balance", "mass balance error (check)", 14)]
 
 
+
+def _validation_rows(inputs: Inputs, key: str, t: Table, what: str) -> list | None:
+    """validation.json's list `key`, or None with `t.absent` saying why there is none."""
+    v = inputs.validation
+    rows = v.get(key) if isinstance(v, dict) else None
+    if not isinstance(rows, list) or not rows:
+        t.absent = (v.reason if isinstance(v, Absent)
+                    else f"validation.json holds no {what} rows")
+        return None
+    return rows
+
 def decision_table(inputs: Inputs) -> Table:
     """validation.json `decision`: per rig and supply where to stop capturing, the stored
     share of the supplied air's exergy there, and the checks of a run stopped there."""
     t = Table("tab-decision", "Decision: where to stop capturing, per rig and supply pressure",
               DECISION_COLUMNS)
-    v = inputs.validation
-    rows = v.get("decision") if isinstance(v, dict) else None
-    if not isinstance(rows, list) or not rows:
-        t.absent = (inputs.validation.reason if isinstance(v, Absent)
-                    else "validation.json holds no decision rows")
+    rows = _validation_rows(inputs, "decision", t, "decision")
+    if rows is None:
         return t
     for r in sorted((r for r in rows if isinstance(r, dict)),
                     key=lambda r: (natural_key(text(r.get("rig_id"))), num(r.get("p_s_gauge_pa")))):
@@ -51,7 +59,7 @@ def decision_table(inputs: Inputs) -> Table:
                "strokes": f"{fmt(r.get('strokes_captured'), '.0f')} / {fmt(r.get('strokes'), '.0f')}",
                "peak_speed": drop, "mass_balance": mass},
               cls={"peak_speed": status_cls_verdict(sc), "mass_balance": status_cls_verdict(mc)})
-    after = (v.get("comparisons") or {}).get("after") or {}
+    after = (inputs.validation.get("comparisons") or {}).get("after") or {}
     t.note = ("Simulated with each rig's calibrated model: a cyclic run that captures until the "
               "stop pressure, then vents. Exergy relative to the atmosphere, as a share of the "
               "supplied air's flow exergy. Validation verdicts after calibration, out of sample: "
@@ -123,11 +131,8 @@ def whatif_table(inputs: Inputs) -> Table:
     parameter draws (draws used / failed). Rows: as calibrated, the volumes, the areas."""
     t = Table("tab-whatif", "What-if: C_re against reservoir volume and supply path area "
               "(calibrated model, interval from the calibration's uncertainty)", WHATIF_COLUMNS)
-    v = inputs.validation
-    rows = v.get("whatif") if isinstance(v, dict) else None
-    if not isinstance(rows, list) or not rows:
-        t.absent = (inputs.validation.reason if isinstance(v, Absent)
-                    else "validation.json holds no what-if rows")
+    rows = _validation_rows(inputs, "whatif", t, "what-if")
+    if rows is None:
         return t
     rows = [r for r in rows if isinstance(r, dict)]
     for r in sorted(rows, key=lambda r: (text(r.get("rig_id")), num(r.get("p_s_gauge_pa")),
