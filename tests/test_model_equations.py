@@ -92,3 +92,36 @@ def test_lsoda_rhs_equals_the_compiled_kernel_on_random_states(params, valve):
                 f"{float(np.max(err / np.maximum(np.abs(comp), 1e-300))):.3g} relative")
             checked += len(ys)
     assert checked >= (5 * 2 * 2 + 2) * len(MODES) * (N_STATES // len(MODES))
+
+
+# rk_kernel's event ids -> the names simulate.Dynamics.events gives them
+EVENT_NAMES = {0: "hit_lo", 1: "hit_hi", 2: "v_zero", 3: "leave", 4: "break_e", 5: "break_r"}
+
+
+def test_lsoda_events_equal_the_compiled_kernel_events_on_random_states(params):
+    """The event functions exist twice: vectorized over state rows for LSODA
+    (Dynamics.events) and scalar in the compiled kernel (rk_kernel.events). Same names, same
+    directions and the same values (1e-12 relative) on random states of every set and mode, so
+    an edit to one (a breakaway threshold, a stop position, a direction) that is not made in the
+    other fails here."""
+    rk = kernel(True)
+    rng = np.random.default_rng(2804)
+    checked = 0
+    for set_name, spec_name, regularized, dyn in _cases(params):
+        P = pack(dyn)
+        for mode, code in MODES.items():
+            ys = np.array([_random_state(dyn, rng) for _ in range(8)])
+            lsoda = dyn.events(mode)
+            g = np.empty(4)
+            ids = np.empty(4, dtype=np.int64)
+            dirs = np.empty(4, dtype=np.int64)
+            where = f"{set_name} {spec_name} regularized={regularized} mode={mode}"
+            for y in ys:
+                n = rk.events(y, code, P, g, ids, dirs)
+                assert [EVENT_NAMES[int(i)] for i in ids[:n]] == [e[0] for e in lsoda], where
+                assert [int(d) for d in dirs[:n]] == [e[2] for e in lsoda], where
+                py = np.array([float(np.asarray(e[1](y[None, :])).ravel()[0]) for e in lsoda])
+                scale = max(1.0, float(np.max(np.abs(g[:n]))))
+                assert np.allclose(py, g[:n], rtol=REL, atol=REL * scale), (where, py, g[:n])
+                checked += 1
+    assert checked >= (5 * 2 * 2 + 2) * len(MODES) * 8
