@@ -217,3 +217,31 @@ def p_atm_pa(meta: dict, *, error: type[AircapError] = SchemaError) -> float:
         raise error(f"run {meta.get('run_id', '?')}: metadata p_atm_pa={value!r} Pa is not an "
                     f"ambient pressure ({lo:g}..{hi:g} Pa)")
     return value
+
+
+def stall_position(strokes: pd.DataFrame) -> int | None:
+    """Position (0-based, in stroke order) of a run's stall, None when it never stalls.
+
+    The one rule for where a run stops (issue 28). Strokes are taken in order (column `stroke`
+    when present). The stall is the first stroke flagged `stalled` (kinematics: it never
+    reached its end before the next edge); a table without that column (the simulator's truth
+    strokes) stalls at its first stroke that is not full."""
+    if "stroke" in strokes.columns:
+        strokes = strokes.sort_values("stroke", kind="stable")
+    stop = (strokes["stalled"].astype(bool).to_numpy() if "stalled" in strokes.columns
+            else ~strokes["full"].astype(bool).to_numpy())
+    first = np.flatnonzero(stop)
+    return int(first[0]) if first.size else None
+
+
+def strokes_before_stall(strokes: pd.DataFrame) -> tuple[int, bool]:
+    """(full strokes before the stall, stalled at all) of one run's strokes.
+
+    The full strokes before `stall_position`: a short stroke that still reached its end (a
+    first stroke from mid-travel) is not counted and does not end the count. A run that never
+    stalls returns (its full strokes, False)."""
+    if "stroke" in strokes.columns:
+        strokes = strokes.sort_values("stroke", kind="stable")
+    at = stall_position(strokes)
+    full = strokes["full"].astype(bool).to_numpy()
+    return int(full[:at].sum()), at is not None

@@ -9,7 +9,8 @@ from pipeline.model.params import model_params
 from pipeline.model.physics import OrificeFlow, critical_ratio
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
-from pipeline.model.truth import full_strokes_before_stop, truth_strokes
+from pipeline.model.truth import truth_strokes
+from pipeline.schema import strokes_before_stall
 
 P_ATM = 101325.0
 
@@ -92,7 +93,7 @@ def test_with_capture_speed_holds_below_half_supply_then_falls(res_run, atm_run)
 
 
 def test_with_capture_full_strokes_end_after_8_plus_minus_2(res_run):
-    n = full_strokes_before_stop(truth_strokes(res_run))
+    n = strokes_before_stall(truth_strokes(res_run))[0]
     assert 6 <= n <= 10
 
 
@@ -112,7 +113,7 @@ def test_literal_table1_set_gives_the_numbers_docs_model_md_states(params):
     literal = model_params(params, "table1")
     run = simulate(literal, scenario_specs(params, "cyclic-reservoir")[0])
     strokes = truth_strokes(run)
-    assert full_strokes_before_stop(strokes) == 5
+    assert strokes_before_stall(strokes)[0] == 5
     k = np.searchsorted(run.t_s, 8.0)
     assert (run.p_r_pa[k] - P_ATM) / 1e5 == pytest.approx(2.57, abs=0.02)
     assert strokes["peak_v_m_s"].max() == pytest.approx(0.403, abs=0.002)
@@ -188,7 +189,7 @@ def test_regularization_effect_is_negligible(params, default):
     a, b = truth_strokes(fine), truth_strokes(ours)
     np.testing.assert_allclose(b["peak_v_m_s"], a["peak_v_m_s"], atol=2e-3)
     np.testing.assert_allclose(b["p_r_end_pa"], a["p_r_end_pa"], rtol=2e-3)
-    assert full_strokes_before_stop(a) == full_strokes_before_stop(b)
+    assert strokes_before_stall(a) == strokes_before_stall(b)
 
 
 def test_simulation_is_deterministic(params, default):

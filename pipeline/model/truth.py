@@ -39,12 +39,3 @@ def truth_strokes(sim, *, full_fraction: float = 0.9) -> pd.DataFrame:
         })
     return pd.DataFrame(rows)
 
-
-def full_strokes_before_stop(strokes: pd.DataFrame) -> int:
-    """Number of full strokes before the first stroke that is not full."""
-    n = 0
-    for full in strokes["full"]:
-        if not full:
-            break
-        n += 1
-    return n

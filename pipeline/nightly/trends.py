@@ -23,7 +23,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from pipeline.schema import NOT_MEASURED_SOURCES, PA_PER_BAR
+from pipeline.schema import NOT_MEASURED_SOURCES, PA_PER_BAR, strokes_before_stall
 from pipeline.nightly.params import NightlyParams
 
 TREND_COLUMNS = ("night", "source", "rig_id", "synthetic", "quantity", "unit", "condition",
@@ -112,10 +112,9 @@ def stroke_trends(strokes: pd.DataFrame, runs_info: pd.DataFrame) -> list[dict]:
             continue
         counts = []
         for _, run in grp.sort_values("stroke").groupby("run_id", sort=True):
-            stalled = np.flatnonzero(run["stalled"].to_numpy())
-            if stalled.size:
-                before = run.iloc[:stalled[0]]
-                counts.append(int((before["full"] & ~before["stalled"]).sum()))
+            n, stalled = strokes_before_stall(run)
+            if stalled:
+                counts.append(n)
         if counts:
             rows.append(_row(night, source, rig_id, "strokes_to_stall", cond, p_s,
                              float(np.median(counts)), len(counts)))

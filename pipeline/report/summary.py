@@ -19,6 +19,7 @@ from pipeline.report.cells import (DASH, PA_PER_BAR, SYNTHETIC_SOURCES, fmt, fmt
                                    frame_or, is_num, natural_key, num, rig_text, say_rig,
                                    source_text, text)
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
+from pipeline.schema import strokes_before_stall
 from pipeline.report.selection import (check_passed, knee_rows, pair, ref, rigs, run_source,
                                     validation_checks)
 
@@ -97,14 +98,8 @@ def pivot(findings: list[Finding], order: list[str] | None = None) -> tuple[list
 
 
 def strokes_to_stall(strokes: pd.DataFrame, run_id: str) -> tuple[int, bool]:
-    """(full strokes before the first stalled one, stalled at all) of one run."""
-    sub = strokes[strokes["run_id"] == run_id].sort_values("stroke")
-    n = 0
-    for full, stalled in zip(sub["full"].astype(bool), sub["stalled"].astype(bool)):
-        if stalled:
-            return n, True
-        n += int(full)
-    return n, False
+    """(full strokes before the stall, stalled at all) of one run: schema's one rule."""
+    return strokes_before_stall(strokes[strokes["run_id"] == run_id])
 
 
 def _rig(inputs: Inputs, run_id: str) -> str:

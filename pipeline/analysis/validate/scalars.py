@@ -11,7 +11,8 @@ from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
 from pipeline.analysis.validate.common import finite
 from pipeline.analysis.validate.matching import scenario_key, scenario_label
 from pipeline.analysis.validate.params import Tolerance, ValidateParams
-from pipeline.schema import PA_PER_BAR, SYNTHETIC_SOURCES, is_synthetic, meta_float, p_atm_pa
+from pipeline.schema import (PA_PER_BAR, SYNTHETIC_SOURCES, is_synthetic, meta_float, p_atm_pa,
+                             stall_position, strokes_before_stall)
 
 
 def first_slow_stroke(strokes: pd.DataFrame, drop_fraction: float) -> dict | None:
@@ -27,16 +28,6 @@ def first_slow_stroke(strokes: pd.DataFrame, drop_fraction: float) -> dict | Non
         elif rec["peak_v_m_s"] < (1 - drop_fraction) * first[d]:
             return rec
     return None
-
-
-def leading_full(strokes: pd.DataFrame) -> int:
-    """How many strokes are full before the first one that is not."""
-    n = 0
-    for full in strokes["full"]:
-        if not full:
-            break
-        n += 1
-    return n
 
 
 def speed_fall(strokes: pd.DataFrame, supply_gauge_pa: float, p_atm: float,
@@ -84,14 +75,16 @@ def run_scalars(meta: dict, samples: pd.DataFrame, kin: KinematicsParams,
     for d in ("extend", "retract"):
         sel = st[st["direction"] == d].head(2)
         out[f"peak_v_{d}_m_s"] = float(sel["peak_v_m_s"].max()) if len(sel) else math.nan
-    n_full = leading_full(st)
-    out["full_strokes_before_stop"] = n_full
+    st = st.sort_values("stroke", kind="stable").reset_index(drop=True) \
+        if "stroke" in st.columns else st
+    at = stall_position(st)             # schema's one rule for the stop
+    out["full_strokes_before_stop"] = strokes_before_stall(st)[0]
     out["all_strokes_full"] = bool(len(st) and st["full"].all())
     full = st[st["full"]]
     out["rise_per_stroke_pa"] = float(full["p_r_rise_pa"].median()) \
         if len(full) and full["p_r_rise_pa"].notna().any() else math.nan
     out.update(speed_fall(full, key["supply_gauge_pa"], p_atm, drop_fraction))
-    after = st.iloc[n_full:]
+    after = st.iloc[at:] if at is not None else st.iloc[:0]
     stroke_m = meta_float(meta, "stroke_m")     # present: kinematics_for_run requires it
     out["moving_strokes_after_stop"] = int((after["travel_m"].abs() > 0.01 * stroke_m).sum())
     out["stick_slip_events"] = int(rk.summary["stick_slip_events"])
@@ -101,8 +94,8 @@ def run_scalars(meta: dict, samples: pd.DataFrame, kin: KinematicsParams,
     t = samples["t_s"].to_numpy(float)
     out["p_r_at_8s_gauge_pa"] = float(np.interp(8.0, t, p_r)) - p_atm \
         if np.isfinite(p_r).any() and t[-1] >= 8.0 else math.nan
-    # time of the first stroke that is not full (the stop)
-    out["stop_time_s"] = float(st["t_start_s"].iloc[n_full]) if n_full < len(st) else math.nan
+    # start of the stalled stroke (the stop)
+    out["stop_time_s"] = float(st["t_start_s"].iloc[at]) if at is not None else math.nan
     # mass balance of the captured air (a check, not a result): captured per full stroke
     out["m_captured_kg"] = float(full["m_captured_kg"].sum()) \
         if "m_captured_kg" in full and full["m_captured_kg"].notna().any() else math.nan
@@ -115,8 +108,8 @@ def cyclic_extras(scalars: dict, strokes: pd.DataFrame, drop_fraction: float,
     direction's mean over all full strokes) to a run_scalars dict; returns a new dict.
 
     speed_fall_time_s: start of the first full stroke slower than drop_fraction below the
-    first of its direction; if none is and the run has a reservoir and strokes that are not
-    full, the end of the last full stroke before the first one that is not (the speed was
+    first of its direction; if none is and the run has a reservoir and stalls after a full
+    stroke, the end of the stroke before the stall (schema.stall_position: the speed was
     constant up to the stop)."""
     out = dict(scalars)
     out["threshold_m_s"] = threshold_m_s
@@ -129,9 +122,10 @@ def cyclic_extras(scalars: dict, strokes: pd.DataFrame, drop_fraction: float,
     out["speed_constant"] = bool(len(full)) and const
     rec = first_slow_stroke(full, drop_fraction)
     t_fall = float(rec["t_start_s"]) if rec is not None else math.nan
-    n_lead = leading_full(strokes)
-    if rec is None and out.get("exhaust") == "reservoir" and 0 < n_lead < len(strokes):
-        t_fall = float(strokes["t_end_s"].iloc[n_lead - 1])
+    at = stall_position(strokes)
+    if rec is None and out.get("exhaust") == "reservoir" and at and strokes_before_stall(strokes)[0]:
+        ordered = strokes.sort_values("stroke", kind="stable") if "stroke" in strokes else strokes
+        t_fall = float(ordered["t_end_s"].iloc[at - 1])
     out["speed_fall_time_s"] = t_fall
     return out
 
