@@ -535,7 +535,11 @@ def test_verdict_against_the_paper():
     assert verdict(5.0, 7.0, 8.0, spec=".0f", unit=" strokes") == \
         ("differs: -2 strokes (-29%)", "differ")
     assert verdict(7.5, 7.0, 8.0) == ("agrees", "agree")                     # inside the range
-    assert verdict(0.3401, 0.34) == ("agrees (to the digits shown)", "agree")
+    # no leniency of the digits shown beyond the allowed difference: the paper table's rule
+    assert verdict(0.3401, 0.34) == ("differs: +0.0001 (+0.03%)", "differ")
+    assert verdict(0.3401, 0.34, allowed=0.005) == ("agrees (±0.005)", "agree")
+    assert verdict(0.52, 0.5, lo=0.51, hi=0.53, allowed=0.005)[1] == "differ"
+    assert verdict(0.52, 0.5, lo=0.504, hi=0.53, allowed=0.005) == ("agrees (±0.005)", "agree")
     assert verdict(0.645, 0.5, allowed=0.1)[1] == "differ"
     assert verdict(0.341, 0.34, allowed=0.02) == ("agrees (±0.02)", "agree")
     assert verdict(float("nan"), 0.5) == ("no verdict", "warn")
@@ -554,7 +558,7 @@ def test_findings_table_sets_each_number_beside_the_paper(rendered):
             if c is not None and c.cls in ("agree", "differ"):
                 assert c.paper not in ("", "–") and ("agrees" in c.verdict or
                                                      "differs: " in c.verdict)
-                assert "differs: +0.00" not in c.verdict and "differs: -0.00" not in c.verdict
+                assert not re.search(r"differs: [+-]0\.0*(?![0-9])", c.verdict), c.verdict
     # the 6 bar knee of the fixture, with its interval, beside the paper's 0.50
     row = [r for r in s["finding_rows"] if r.quantity.startswith("C_re") and "6 bar" in r.condition]
     assert row and row[0].paper.startswith("≈ 0.50")

@@ -1,10 +1,11 @@
 """Page 1 of the report: the findings table (per rig and supply pressure, each of our numbers
 beside the paper's with a verdict), the abstract, the counts and the validation state.
 
-Verdict rule (`verdict`): a number with an interval agrees when the interval meets the
-paper's value (or range); a number without one agrees when it lies within the validation's
-allowed difference of it; otherwise it "differs by" the signed distance to the paper's
-nearest value (and in per cent of it).
+Verdict rule (`verdict`): validate.paper.agrees_with_paper, the one rule the paper table
+judges by: a number with an interval agrees when the interval meets the paper's value (or
+range) widened by the allowed difference of its quoted digits (validate.paper.tolerances); a
+number without one agrees when it lies in that; otherwise it "differs by" the signed distance
+to the paper's nearest value (and in per cent of it).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from pipeline.report.cells import (DASH, PA_PER_BAR, SYNTHETIC_SOURCES, fmt, fmt
                                    frame_or, is_num, natural_key, num, rig_text, say_rig,
                                    source_text, text)
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
+from pipeline.analysis.validate.paper import agrees_with_paper
 from pipeline.schema import strokes_before_stall
 from pipeline.report.selection import (check_passed, knee_rows, pair, ref, rigs, run_source,
                                     validation_checks)
@@ -42,22 +44,29 @@ class Finding:
 def verdict(value: float, paper_lo: float, paper_hi: float | None = None, *,
             lo: float | None = None, hi: float | None = None, allowed: float | None = None,
             spec: str = ".2f", unit: str = "") -> tuple[str, str]:
-    """(text, css class) of our value against the paper's value or range [paper_lo, paper_hi]."""
+    """(text, css class) of our value against the paper's value or range [paper_lo, paper_hi].
+
+    Agreement is validate.paper.agrees_with_paper, the rule the paper table judges by (our
+    interval [lo, hi] when there is one, the paper's value widened by `allowed`, the tolerance
+    of its quoted digits); this only words it."""
     paper_hi = paper_lo if paper_hi is None else paper_hi
-    if not (is_num(value) and is_num(paper_lo)):
+    allowed = allowed if is_num(allowed) else 0.0
+    interval = (lo, hi) if is_num(lo) and is_num(hi) else None
+    ok = agrees_with_paper(value, paper_lo, paper_hi, interval=interval, allowed_lo=allowed)
+    if ok is None or not is_num(value):
         return "no verdict", "warn"
-    if is_num(lo) and is_num(hi) and lo <= paper_hi and hi >= paper_lo:
+    if agrees_with_paper(value, paper_lo, paper_hi, interval=interval):
         return "agrees", "agree"
+    if ok:
+        return f"agrees (±{fmt(allowed, '.3g')})", "agree"
     nearest = min(max(value, paper_lo), paper_hi)
     d = value - nearest
-    if d == 0:
-        return "agrees", "agree"
-    if is_num(allowed) and abs(d) <= allowed:
-        return f"agrees (±{fmt(allowed, '.3g')})", "agree"
-    if float(format(d, spec)) == 0:
-        return "agrees (to the digits shown)", "agree"
-    rel = f" ({d / nearest:+.0%})" if nearest else ""
-    return f"differs: {format(d, '+' + spec)}{unit}{rel}", "differ"
+    shown = format(d, "+" + spec)
+    if float(shown) == 0:               # closer than the digits shown: one more significant one
+        shown = format(d, "+.2g")
+    pct = 100 * d / nearest if nearest else math.nan
+    rel = f" ({pct:+.0f}%)" if abs(pct) >= 1 else (f" ({pct:+.1g}%)" if is_num(pct) else "")
+    return f"differs: {shown}{unit}{rel}", "differ"
 
 
 @dataclass
@@ -129,11 +138,21 @@ Q_EVENTS = "stick-slip events (|v| < threshold)"
 Q_PEAK = "peak speed, extend / retract (m/s)"
 
 
+def paper_allowed(inputs: Inputs, key: str) -> float:
+    """The allowed difference validation.json's paper table judges claim `key` with (its
+    per-supply rows `key.ps<p>bar` share one tolerance); NaN when the table has no such row."""
+    for k, r in paper_rows(inputs).items():
+        if k == key or k.startswith(key + ".ps"):
+            return num(r.get("allowed"))
+    return math.nan
+
+
 def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
     """C_re and the knee per rig and supply (knee.csv)."""
     out = []
     k = knee_rows(inputs)
     c_re_paper = num(ref(reference, "experiment", "step", "c_re"))
+    c_re_allowed = paper_allowed(inputs, "experiment.step.c_re")
     if k is None:
         return [Finding("C_re and knee", DASH, DASH, "not available", DASH, inputs.knee.reason,
                         "warn")]
@@ -149,7 +168,7 @@ def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
                                 "warn"))
             continue
         c, clo, chi = num(rec["c_re"]), num(rec.get("c_re_lo")), num(rec.get("c_re_hi"))
-        v, cls = verdict(c, c_re_paper, lo=clo, hi=chi)
+        v, cls = verdict(c, c_re_paper, lo=clo, hi=chi, allowed=c_re_allowed)
         f = _finding(Q_CRE, _where(ps), src, rig, fmt_interval(c, clo, chi),
                      f"≈ {fmt(c_re_paper, '.2f')}", v, cls)
         f.extra = slowdown_text(inputs, src, rig, ps)
@@ -170,7 +189,7 @@ def knee_findings(inputs: Inputs, reference: dict) -> list[Finding]:
         if not is_num(num(pred.get("c_re"))):
             continue
         c, clo, chi = num(pred["c_re"]), num(pred.get("c_re_lo")), num(pred.get("c_re_hi"))
-        v, cls = verdict(c, c_re_paper, lo=clo, hi=chi)
+        v, cls = verdict(c, c_re_paper, lo=clo, hi=chi, allowed=c_re_allowed)
         out.append(_finding(Q_CRE_PRED, _where(num(pred.get("p_s_gauge_pa"))), src_of.get(rig, ""),
                             rig, fmt_interval(c, clo, chi), f"≈ {fmt(c_re_paper, '.2f')}", v, cls))
     return out
@@ -291,13 +310,15 @@ def stroke_findings(inputs: Inputs, reference: dict) -> list[Finding]:
     for rid in pair(inputs, "cyclic", "reservoir"):
         src, rig = run_source(inputs, rid), _rig(inputs, rid)
         n, stalled = strokes_to_stall(st, rid)
+        side = "simulation" if src == "sim" else "experiment"
         if src == "sim":
             p = num(ref(reference, "simulation", "reservoir", "strokes_before_stop"))
             plo, phi = p, p
         else:
             rng = ref(reference, "experiment", "reservoir", "strokes_before_stop") or [math.nan]
             plo, phi = num(min(rng)), num(max(rng))
-        v, cls = verdict(float(n), plo, phi, spec=".0f", unit=" strokes")
+        v, cls = verdict(float(n), plo, phi, spec=".0f", unit=" strokes",
+                         allowed=paper_allowed(inputs, f"{side}.reservoir.strokes_before_stop"))
         out.append(_finding(Q_STROKES, "cyclic, capture", src, rig,
                             str(n) if stalled else f"{n} (no stall)",
                             f"{fmt(plo, '.0f')}–{fmt(phi, '.0f')}" if plo != phi else fmt(plo, ".0f"),

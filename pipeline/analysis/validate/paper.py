@@ -166,6 +166,30 @@ def reference_value(reference: dict, key: str) -> Any:
     return node
 
 
+SLACK = 1e-12      # float round-off at the edge of an allowed range, in the value's units
+
+
+def agrees_with_paper(value: float, paper_lo: float, paper_hi: float | None = None, *,
+                      interval: tuple | None = None, allowed_lo: float = 0.0,
+                      allowed_hi: float | None = None) -> bool | None:
+    """THE rule for "agrees with the paper" (issue 28: validation's paper table and the
+    report's page 1 decided it two ways). The paper's value, or its range [paper_lo, paper_hi],
+    is widened by the allowed difference below and above (the tolerance of the quoted digits,
+    validate.paper.tolerances); ours agrees when our interval meets that, or, without an
+    interval, when our value lies in it. None: no verdict (a value or the paper's is missing)."""
+    paper_hi = paper_lo if paper_hi is None else paper_hi
+    allowed_hi = allowed_lo if allowed_hi is None else allowed_hi
+    if not (finite(paper_lo) and finite(paper_hi)):
+        return None
+    lo_p = min(paper_lo, paper_hi) - allowed_lo - SLACK
+    hi_p = max(paper_lo, paper_hi) + allowed_hi + SLACK
+    if interval is not None and all(finite(x) for x in interval):
+        return min(interval) <= hi_p and max(interval) >= lo_p
+    if not finite(value):
+        return None
+    return lo_p <= float(value) <= hi_p
+
+
 def judge(paper: Any, value: Any, tol: Tolerance | None, interval: tuple | None = None) -> str:
     """pass / fail / n/a of one value against the paper: yes/no exactly; a range [lo, hi]
     widened by the tolerance; a number within the tolerance, or (with our interval) the
@@ -176,17 +200,16 @@ def judge(paper: Any, value: Any, tol: Tolerance | None, interval: tuple | None 
         return "n/a"
     if not finite(value) or tol is None:
         return "n/a"
-    v = float(value)
     if isinstance(paper, (list, tuple)) and len(paper) == 2:
-        lo, hi = min(paper), max(paper)
-        return "pass" if lo - tol.allowed(lo) <= v <= hi + tol.allowed(hi) + 1e-12 else "fail"
-    if not finite(paper):
+        lo, hi = float(min(paper)), float(max(paper))
+        ok = agrees_with_paper(float(value), lo, hi, allowed_lo=tol.allowed(lo),
+                               allowed_hi=tol.allowed(hi))
+    elif not finite(paper):
         return "n/a"
-    p = float(paper)
-    if interval is not None and all(finite(x) for x in interval):
-        lo, hi = min(interval), max(interval)
-        return "pass" if lo - tol.allowed(p) <= p <= hi + tol.allowed(p) else "fail"
-    return tol.verdict(p, v)
+    else:
+        p = float(paper)
+        ok = agrees_with_paper(float(value), p, interval=interval, allowed_lo=tol.allowed(p))
+    return "n/a" if ok is None else ("pass" if ok else "fail")
 
 
 def paper_table(reference: dict, *, sides: dict, knees: dict, steps_levels: dict,
