@@ -457,35 +457,24 @@ class _BlockSink(_Sink):
             where: str) -> None:
         """The rig channel's messages of one chunk (or a loose one): records[start:stop],
         in file order, with their log times."""
-        view, counts = memoryview(records), np.empty(logs.size, np.int64)
-        for i, (start, stop) in enumerate(zip(starts.tolist(), stops.tolist())):
-            try:
-                block = rigblock.decode_block(view[start:stop], self.numbers,
-                                              self.descriptor_set)
-            except ValueError as exc:
-                raise InputFileError(self.w.path, f"block message {self.k} ({where}): "
-                                                  f"{exc}") from None
-            n = block["t_ns"].size
-            self._grow(self.count + n)
-            sl = slice(self.count, self.count + n)
-            for name in rigblock.FIELD_NAMES:
-                if name == "valve":
-                    self._put_valve(sl, block[name])
-                else:
-                    self.out[name][sl] = block[name]
-            self.count += n
-            self.k += 1
-            counts[i] = n
+        try:
+            _, counts = rigblock.decode_blocks(records, starts, stops, self.numbers,
+                                               self.descriptor_set, into=self._rows)
+        except rigblock.BlockDecodeError as exc:
+            raise InputFileError(self.w.path, f"block message {self.k + exc.index} ({where}): "
+                                              f"{exc}") from None
+        self.count += int(counts.sum())
+        self.k += logs.size
         self.log_times.append(logs)
         self.counts.append(counts)
 
-    def _put_valve(self, sl: slice, values: np.ndarray) -> None:
-        """The column stays uint8 until a value does not fit (then int64: as found)."""
-        col = self.out["valve"]
-        if col.dtype == np.uint8 and values.dtype != np.uint8 and values.size and (
-                values.min() < 0 or values.max() > 255):
-            self.out["valve"] = col = col.astype(np.int64)
-        col[sl] = values
+    def _rows(self, n: int, wide: bool) -> dict[str, np.ndarray]:
+        """The next n rows of the output columns, to be filled by decode_blocks; the valve
+        column stays uint8 until a block's values need more (then int64: as found)."""
+        self._grow(self.count + n)
+        if wide and self.out["valve"].dtype == np.uint8:
+            self.out["valve"] = self.out["valve"].astype(np.int64)
+        return {name: col[self.count:self.count + n] for name, col in self.out.items()}
 
 
 class _SampleSink(_Sink):

@@ -8,6 +8,7 @@ suite checks that the protobuf library decodes it to the same values.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 from google.protobuf import descriptor_pb2
@@ -218,3 +219,136 @@ def _check_lengths(out: dict[str, np.ndarray]) -> None:
     bad = [f"{k}={v.size}" for k, v in out.items() if v.size != n]
     if bad:
         raise ValueError(f"RigBlock fields differ in length: t_ns={n}, {', '.join(bad)}")
+
+
+# --------------------------------------------------------------------------- many blocks at once
+
+class BlockDecodeError(ValueError):
+    """A message of a batch (decode_blocks) does not decode; `index` is its place in the batch."""
+
+    def __init__(self, index: int, problem: str):
+        super().__init__(problem)
+        self.index = index
+
+
+@dataclass(frozen=True)
+class _Packed:
+    """Where the fields lie in a message of the plain packed form (every field of FIELD_NAMES
+    once, length-delimited, `n` values each, valve one byte a value, no other field); messages
+    of the same length whose bytes outside the payloads (tags and lengths) are the same parse
+    the same way."""
+
+    length: int
+    n: int
+    dtype: np.dtype            # a structured view of one message: a field an (n,) sub-array
+    valve_at: int
+    head_at: np.ndarray        # offsets of the bytes outside the payloads
+    head: np.ndarray           # their values
+
+
+def _packed(msg: memoryview, numbers: dict[int, str]) -> _Packed | None:
+    """The plain packed layout of `msg`, or None if it is written otherwise."""
+    end, pos, found = len(msg), 0, {}
+    try:
+        while pos < end:
+            tag, pos = _read_varint(msg, pos, end)
+            name = numbers.get(tag >> 3)
+            if tag & 7 != 2 or name is None or name in found:
+                return None
+            size, pos = _read_varint(msg, pos, end)
+            if pos + size > end:
+                return None
+            found[name], pos = (pos, size), pos + size
+    except ValueError:
+        return None
+    if len(found) != len(FIELD_NAMES):
+        return None
+    n = found["valve"][1]
+    if n == 0 or any(found[k][1] != 8 * n for k in _WIDTH_DTYPES):
+        return None
+    inside = np.zeros(end, bool)
+    for at, size in found.values():
+        inside[at:at + size] = True
+    head_at = np.flatnonzero(~inside)
+    names = list(_WIDTH_DTYPES)
+    dtype = np.dtype({"names": names, "formats": [(_WIDTH_DTYPES[k], (n,)) for k in names],
+                      "offsets": [found[k][0] for k in names], "itemsize": end})
+    return _Packed(end, n, dtype, found["valve"][0], head_at,
+                   np.frombuffer(msg, np.uint8)[head_at])
+
+
+def decode_blocks(data, starts, stops, numbers: dict[int, str] = CANONICAL_NUMBERS,
+                  descriptor_set: bytes | None = None, into=None
+                  ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Decode the RigBlocks data[starts[i]:stops[i]] (e.g. one chunk's messages) into columns
+    keyed by FIELD_NAMES, the blocks one after the other; also each block's sample count.
+    `into(n, wide)`, if given, returns the columns to fill (n rows each; valve int64 if `wide`,
+    else uint8 or int64), e.g. views of a reader's output: no copy of the batch in between.
+    `wide`: a value of valve does not fit uint8.
+
+    The same values as concatenating decode_block of each message (valve uint8 unless a value
+    does not fit a byte, then int64). Messages laid out like the first one in the plain
+    packed form (what encode_block and the rig write) are copied per run of equally spaced
+    messages through one structured view, with no per-message Python work; any other message
+    goes through decode_block. Raises BlockDecodeError (its `index` in the batch) where a
+    message does not decode.
+    """
+    starts = np.asarray(starts, np.int64)
+    stops = np.asarray(stops, np.int64)
+    m = starts.size
+    view, raw = memoryview(data), np.frombuffer(data, np.uint8)
+    lay = _packed(view[starts[0]:stops[0]], numbers) if m else None
+    fast = np.zeros(m, bool)
+    valves = None
+    if lay is not None:
+        cand = np.flatnonzero(stops - starts == lay.length)
+        heads = raw[starts[cand, None] + lay.head_at]
+        valves = raw[starts[cand, None] + (lay.valve_at + np.arange(lay.n))]
+        good = (heads == lay.head).all(axis=1) & (valves < 0x80).all(axis=1)
+        fast[cand[good]] = True
+        valves = valves[good]
+    blocks = {}
+    for i in np.flatnonzero(~fast).tolist():
+        try:
+            blocks[i] = decode_block(view[starts[i]:stops[i]], numbers, descriptor_set)
+        except ValueError as exc:
+            raise BlockDecodeError(i, str(exc)) from None
+    counts = np.full(m, lay.n if lay is not None else 0, np.int64)
+    for i, b in blocks.items():
+        counts[i] = b["t_ns"].size
+    first = np.cumsum(counts) - counts
+    wide = any(v.dtype != np.uint8 and v.size and (v.min() < 0 or v.max() > 255)
+               for v in (b["valve"] for b in blocks.values()))
+    total = int(counts.sum())
+    out = into(total, wide) if into is not None else {
+        name: np.empty(total, _WIDTH_DTYPES.get(name, np.int64 if wide else np.uint8))
+        for name in FIELD_NAMES}
+    for i, b in blocks.items():
+        for name in FIELD_NAMES:
+            out[name][first[i]:first[i] + counts[i]] = b[name]
+    if valves is not None and valves.size:
+        rows = first[fast]
+        out["valve"][(rows[:, None] + np.arange(lay.n)).ravel()] = valves.ravel()
+        _copy_runs(out, data, np.flatnonzero(fast), starts, first, lay)
+    return out, counts
+
+
+def _copy_runs(out: dict[str, np.ndarray], data, fast: np.ndarray, starts: np.ndarray,
+               first: np.ndarray, lay: _Packed) -> None:
+    """The width fields of the fast messages, one structured view per run of messages that
+    follow each other at one spacing."""
+    k, total = 0, fast.size
+    while k < total:
+        j = k + 1
+        step = int(starts[fast[j]] - starts[fast[k]]) if j < total and fast[j] == fast[k] + 1 \
+            else lay.length
+        while (j < total and fast[j] == fast[j - 1] + 1
+               and starts[fast[j]] - starts[fast[j - 1]] == step):
+            j += 1
+        count = j - k
+        msgs = np.ndarray((count,), lay.dtype, buffer=data, offset=int(starts[fast[k]]),
+                          strides=(step,))
+        row = int(first[fast[k]])
+        for name in _WIDTH_DTYPES:
+            out[name][row:row + count * lay.n].reshape(count, lay.n)[:] = msgs[name]
+        k = j
