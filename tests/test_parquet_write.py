@@ -24,7 +24,7 @@ def test_the_table_written_is_from_pandas_table_and_reads_back_the_same(tmp_path
     for n in (0, 1, 2_000):
         df = _samples(n, rng) if n else _samples(10, rng).iloc[:0]
         want = pa.Table.from_pandas(df, preserve_index=False)
-        got = parquet._arrow_table(df)
+        got = parquet.arrow_table(df)
         assert got.schema.equals(want.schema, check_metadata=True)
         assert got.equals(want)
         assert [got[c].null_count for c in got.column_names] == \

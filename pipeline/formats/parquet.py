@@ -22,7 +22,7 @@ META_KEY = b"aircap.run"
 def write_run(path: str | Path, meta: dict[str, str], samples: pd.DataFrame) -> None:
     """Write one normalized run (schema-validated sample table + metadata) to `path` atomically."""
     validate_samples(samples, where=str(path))
-    table = _arrow_table(samples)
+    table = arrow_table(samples)
     existing = table.schema.metadata or {}
     table = table.replace_schema_metadata(
         {**existing, META_KEY: json.dumps({str(k): str(v) for k, v in meta.items()},
@@ -36,7 +36,7 @@ def write_run(path: str | Path, meta: dict[str, str], samples: pd.DataFrame) -> 
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _arrow_column(values: np.ndarray) -> pa.Array:
+def arrow_column(values: np.ndarray) -> pa.Array:
     """The column as pa.Table.from_pandas makes it (NaN of a float column as null), without
     its per-value conversion: the values' buffer as is, nulls as a bitmap from isnan."""
     values = np.ascontiguousarray(values)
@@ -51,12 +51,13 @@ def _arrow_column(values: np.ndarray) -> pa.Array:
                                  null_count=nulls)
 
 
-def _arrow_table(samples: pd.DataFrame) -> pa.Table:
-    """pa.Table.from_pandas(samples, preserve_index=False): the same schema (with its pandas
-    metadata) and values, column by column from the arrays (0.03 s instead of 0.08 s for a
-    one-hour 1 kHz run)."""
+def arrow_table(samples: pd.DataFrame) -> pa.Table:
+    """pa.Table.from_pandas(samples, preserve_index=False) for a table of numeric columns: the
+    same schema (with its pandas metadata), values and nulls, column by column from the
+    arrays (a one-hour 1 kHz run: 0.03 s instead of 0.08 s). Written tables go through it
+    (write_run, the kinematics stage's velocity tables)."""
     schema = pa.Schema.from_pandas(samples, preserve_index=False)
-    return pa.Table.from_arrays([_arrow_column(samples[name].to_numpy())
+    return pa.Table.from_arrays([arrow_column(samples[name].to_numpy())
                                  for name in schema.names], schema=schema)
 
 

@@ -38,7 +38,7 @@ from pipeline.analysis.stickslip import EVENT_COLUMNS
 from pipeline.analysis.strokes import STROKE_COLUMNS
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_open, atomic_write_bytes
-from pipeline.formats.parquet import read_run
+from pipeline.formats.parquet import arrow_table, read_run
 from pipeline import executor
 from pipeline.params import add_params_argument, apply_overrides, load_params
 from pipeline.schema import check_run_id
@@ -56,7 +56,7 @@ def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
 
 def write_velocity(path: str | Path, rk: RunKinematics) -> None:
     """Write a run's velocity table (t_s, x_hat_m, v_m_s, flags) as Parquet, atomically."""
-    table = pa.Table.from_pandas(rk.velocity, preserve_index=False)
+    table = arrow_table(rk.velocity)        # = pa.Table.from_pandas, without its conversion
     table = table.replace_schema_metadata({
         **(table.schema.metadata or {}),
         b"aircap.kinematics": json.dumps({k: str(v) for k, v in rk.summary.items()},
