@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -406,6 +407,61 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
 
 GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
 SPLIT_MIN = 200_000     # samples below which the rows are not shared out to threads
+
+
+@functools.lru_cache(maxsize=4)
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """One pool of `workers` threads for the whole process (the compiled kernels release the
+    GIL): a pool started per call costs more than a part of a short run gains."""
+    return ThreadPoolExecutor(max_workers=workers, thread_name_prefix="aircap-velocity")
+
+
+os.register_at_fork(after_in_child=_pool.cache_clear)  # a forked child has none of its threads
+
+
+def _in_parts(fn, bounds: list[int], workers: int) -> list:
+    """[fn(lo, hi) for the consecutive parts of `bounds`], the parts run by `workers` threads
+    (fn(lo, hi) in this thread when there is one part)."""
+    parts = [(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+    if len(parts) <= 1 or workers <= 1:
+        return [fn(lo, hi) for lo, hi in parts]
+    return [job.result() for job in [_pool(workers).submit(fn, lo, hi) for lo, hi in parts]]
+
+
+def _even_bounds(n: int, workers: int) -> list[int]:
+    """0 = b_0 < ... < b_k = n: k = workers parts of about equal length (one below SPLIT_MIN)."""
+    k = max(1, min(int(workers), n // (SPLIT_MIN // 2))) if n >= SPLIT_MIN else 1
+    return [n * i // k for i in range(k + 1)]
+
+
+def _scan_steps(t: np.ndarray, x: np.ndarray, dt: float, workers: int):
+    """velocity_kernels.scan_steps over parts of the run (one sample of overlap for the steps
+    between parts): the smallest step is the smallest of the parts' (NaN if any is NaN), a
+    long step or a non-finite position in any part is one in the run: the same values."""
+    bounds = _even_bounds(t.size, workers)
+    res = _in_parts(lambda lo, hi: _kernels().scan_steps(t[lo:min(hi + 1, t.size)], x[lo:hi],
+                                                         dt, UNIFORM_TOLERANCE),
+                    bounds, workers)
+    mins = [r[0] for r in res]
+    s_min = math.nan if any(m != m for m in mins) else min(mins)
+    return s_min, any(r[1] for r in res), all(r[2] for r in res)
+
+
+def _runs_of_slow(v: np.ndarray, still: float, flags: np.ndarray, exclude: int, workers: int):
+    """velocity_kernels.runs_of_slow over parts of the run; a run that reaches the end of one
+    part and the start of the next is joined (also over several parts): the same runs as one
+    pass."""
+    bounds = _even_bounds(v.size, workers)
+    res = _in_parts(lambda lo, hi: _kernels().runs_of_slow(v[lo:hi], still, flags[lo:hi],
+                                                           exclude), bounds, workers)
+    if len(res) == 1:
+        return res[0]
+    a = np.concatenate([r[0] + lo for lo, r in zip(bounds, res)])
+    b = np.concatenate([r[1] + lo for lo, r in zip(bounds, res)])
+    # within a part a non-slow sample lies between two runs: a run ending where the next
+    # starts was cut by a part bound
+    join = b[:-1] == a[1:]
+    return a[np.r_[True, ~join]], b[np.r_[~join, True]]
 TAIL_TAU = 60.0         # length of the explicit ramp behind the tail map, time constants
 
 
@@ -494,11 +550,7 @@ def _segmented_filtfilt(x: np.ndarray, starts: np.ndarray, ends: np.ndarray, ba,
         cum = np.cumsum(widths[order])
         cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nw) / nw) + 1
         bounds = [0] + np.minimum(cuts, starts.size).tolist() + [starts.size]
-        with ThreadPoolExecutor(max_workers=nw) as pool:
-            jobs = [pool.submit(_kernels().filter_pieces, *args, lo, hi, c, xs, vs)
-                    for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
-            for job in jobs:
-                job.result()
+        _in_parts(lambda lo, hi: _kernels().filter_pieces(*args, lo, hi, c, xs, vs), bounds, nw)
     return xs, vs
 
 
@@ -534,14 +586,14 @@ def segmented_velocity(t_s, x_m, params: VelocityParams,
     # s_min even spacing: the filter's assumption), whether every position is finite
     k = max(1, (n - 1) // MEDIAN_SUBSAMPLE)
     dt = median_step(t[1::k] - t[:-1:k])       # = median_step(np.diff(t)): the same subsample
-    s_min, any_long, all_valid = _kernels().scan_steps(t, x, dt, UNIFORM_TOLERANCE)
+    workers = int(workers)
+    if workers < 1:
+        raise ParamsError(f"segmented_velocity: workers = {workers} must be >= 1")
+    s_min, any_long, all_valid = _scan_steps(t, x, dt, workers)
     if not (np.isfinite(t[0]) and np.isfinite(t[-1]) and s_min > 0 and math.isfinite(dt)):
         raise AnalysisError("segmented_velocity: t_s must be finite and strictly increasing")
     duration = float(t[-1] - t[0] + dt)
     params.check_for(dt, duration)
-    workers = int(workers)
-    if workers < 1:
-        raise ParamsError(f"segmented_velocity: workers = {workers} must be >= 1")
     flags = np.zeros(n, dtype=np.uint8)
     valid = None if all_valid else np.isfinite(x)
     uneven = s_min < (1 - UNIFORM_TOLERANCE) * dt
@@ -699,7 +751,7 @@ def noise_floor(t_s, x_m, x_hat_m, v_m_s, still_v_m_s: float, still_min_s: float
     xh = np.ascontiguousarray(x_hat_m, dtype=float)
     own = flags if flags is not None else np.zeros(v.size, dtype=np.uint8)
     exclude = (FLAG_NEAR_GAP | FLAG_DROPOUT) if (flags is not None and exclude_flagged) else 0
-    a, b = _kernels().runs_of_slow(v, float(still_v_m_s), own, exclude)
+    a, b = _runs_of_slow(v, float(still_v_m_s), own, exclude, workers)
     keep = t[np.maximum(b - 1, 0)] - t[a] >= still_min_s
     a, b = a[keep], b[keep]
     if a.size == 0:
@@ -742,11 +794,7 @@ def _still_sums(v, x, xh, a, b, flags, workers: int) -> tuple[float, float, int]
                                    bins_vv, bins_rr)
         return cnt, bins_vv, bins_rr, finite
 
-    if len(parts) == 1:
-        results = [part(parts[0])]
-    else:
-        with ThreadPoolExecutor(max_workers=len(parts)) as pool:
-            results = list(pool.map(part, parts))
+    results = _in_parts(lambda lo, hi: part((lo, hi)), bounds, len(parts))
     cnt = sum(r[0] for r in results)
     if not all(r[3] for r in results):       # inf or NaN: math.fsum's own rules
         mask = np.zeros(v.size, dtype=bool)
