@@ -21,14 +21,22 @@ log-hour. The per-run parts measured (what a night pays for each more log):
               compared with a partner of the same length (trace_comparison)
 
 `--profile STAGE` prints the cProfile (CPU time) of one call of that stage instead.
+
+`--against COMMIT [--rounds N]`: that commit's `pipeline/` (git archive into DIR) and this
+tree's, each in a child process of this script (`--json`), alternating N rounds (the older
+first in odd rounds, second in even ones); printed: every stage's median over the rounds of
+the children's medians, for both, and the ratio, with the load average before and after each
+child.
 """
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
 import os
 import pstats
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -83,7 +91,12 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()) / "aircap-marginal")
     ap.add_argument("--profile", choices=("ingest", "kinematics", "fit", "validate"))
+    ap.add_argument("--json", action="store_true", help="print the medians as one JSON line")
+    ap.add_argument("--against", metavar="COMMIT", help="compare with that commit's pipeline/")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
+    if args.against:
+        return against(args)
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     ip = build(IngestParams, block(params, "ingest"), "ingest")
     kp = kinematics_params(params)
@@ -158,6 +171,14 @@ def main() -> int:
         fl_dec.append(d)
     floor = statistics.median(fl_read) + statistics.median(fl_dec)
     per_h = 1.0 / hours
+    if args.json:
+        print(json.dumps({"load_before": load0, "load_after": " ".join(
+            f"{v:.2f}" for v in os.getloadavg()), "floor": floor * per_h,
+            "cpu": {k: statistics.median(v) * per_h for k, v in cpu.items()},
+            "wall": {k: statistics.median(v) * per_h for k, v in wall.items()},
+            "stages": list(stages),
+            "pipeline": str(Path(sys.modules["pipeline"].__file__).resolve().parent)}))
+        return 0
     print(f"SYNTHETIC log {log.name}: {hours:.3f} h at 1 kHz, {log.stat().st_size / 1e6:.1f} MB; "
           f"repeats {args.repeats}; load average before {load0}, after "
           + " ".join(f"{v:.2f}" for v in os.getloadavg()))
@@ -175,6 +196,47 @@ def main() -> int:
     print(f"{'total (ingest + kinematics + fit + validate)':50s} {total:12.3f} {'':13s} "
           f"{total / (floor * per_h):8.2f}")
     print(f"target <= {TARGET_S} s per log-hour (CPU): {'met' if total <= TARGET_S else 'NOT met'}")
+    return 0
+
+
+def against(args) -> int:
+    """Alternate child runs of this script with COMMIT's pipeline/ and with this tree's."""
+    old_tree = args.dir / f"tree-{args.against}"
+    if not (old_tree / "pipeline").is_dir():
+        old_tree.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.against, "pipeline"],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(old_tree)], input=archive, check=True)
+    runs: dict[str, list[dict]] = {args.against: [], "HEAD": []}
+    for r in range(args.rounds):
+        order = [args.against, "HEAD"] if r % 2 == 0 else ["HEAD", args.against]
+        for label in order:
+            env = dict(os.environ)
+            if label != "HEAD":
+                env["PYTHONPATH"] = str(old_tree) + os.pathsep + env.get("PYTHONPATH", "")
+            out = subprocess.run([sys.executable, __file__, "--repeats", str(args.repeats),
+                                  "--dir", str(args.dir), "--json"], env=env, check=True,
+                                 capture_output=True, text=True, cwd=args.dir).stdout
+            res = json.loads(out.strip().splitlines()[-1])
+            if (label == "HEAD") != (Path(res["pipeline"]).resolve() == ROOT / "pipeline"):
+                raise SystemExit(f"{label}: the child imported {res['pipeline']}")
+            runs[label].append(res)
+            print(f"round {r + 1} {label:>10s}: total "
+                  f"{sum(res['cpu'][k] for k in res['stages']):.3f} s CPU/log-h, load "
+                  f"{res['load_before']} -> {res['load_after']}", flush=True)
+    names = list(runs["HEAD"][0]["cpu"])
+    print(f"medians over {args.rounds} rounds (each a child's median of {args.repeats}), CPU "
+          f"seconds per log-hour; floor {statistics.median(r['floor'] for r in runs['HEAD']):.3f}")
+    print(f"{'stage (per run)':50s} {args.against:>10s} {'HEAD':>10s} {'ratio':>7s}")
+    total = {k: [] for k in runs}
+    for k, rs in runs.items():
+        total[k] = [sum(r["cpu"][s] for s in r["stages"]) for r in rs]
+    for name in names + ["total"]:
+        o = (statistics.median(total[args.against]) if name == "total" else
+             statistics.median(r["cpu"][name] for r in runs[args.against]))
+        n = (statistics.median(total["HEAD"]) if name == "total" else
+             statistics.median(r["cpu"][name] for r in runs["HEAD"]))
+        print(f"{name:50s} {o:10.3f} {n:10.3f} {o / n if n else float('nan'):6.2f}x")
     return 0
 
 

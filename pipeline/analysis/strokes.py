@@ -131,13 +131,23 @@ def stroke_bounds(valve: np.ndarray, x_m: np.ndarray, stroke_m: float,
 
 
 def _first_finite(a: np.ndarray) -> float:
+    if a.size and math.isfinite(a[0]):        # the usual case, without a pass over the stroke
+        return float(a[0])
     i = np.flatnonzero(np.isfinite(a))
     return float(a[i[0]]) if i.size else math.nan
 
 
 def _last_finite(a: np.ndarray) -> float:
+    if a.size and math.isfinite(a[-1]):
+        return float(a[-1])
     i = np.flatnonzero(np.isfinite(a))
     return float(a[i[-1]]) if i.size else math.nan
+
+
+def _first_true(mask: np.ndarray) -> int | None:
+    """Index of the first True of a boolean array, None if there is none."""
+    i = int(mask.argmax()) if mask.size else 0
+    return i if mask.size and mask[i] else None
 
 
 def _window_median(p: np.ndarray, t: np.ndarray, t_end: float, window_s: float) -> float:
@@ -187,9 +197,9 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
         xs, vs, ts = x[a:b], v[a:b], t[a:b]
         x_start, x_end = _first_finite(xs), _last_finite(xs)
         travel = (x_end - x_start) * d
-        near = np.flatnonzero(d * (xs - target) >= -tol)          # NaN -> False
-        reached = near.size > 0
-        i_reach = int(near[0]) if reached else b - a
+        near = _first_true(d * (xs - target) >= -tol)             # NaN -> False
+        reached = near is not None
+        i_reach = near if reached else b - a
         dv = d * vs
         frac = xs / L if d > 0 else 1.0 - xs / L
         inb = (frac >= params.band[0]) & (frac <= params.band[1])
@@ -203,9 +213,9 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
         way = d * (target - x_start)
         t90 = math.nan
         if way > tol:
-            hit = np.flatnonzero(d * (xs - x_start) >= 0.9 * way)
-            if hit.size:
-                t90 = float(ts[hit[0]] - t[a])
+            hit = _first_true(d * (xs - x_start) >= 0.9 * way)
+            if hit is not None:
+                t90 = float(ts[hit] - t[a])
         t_end = float(t[b]) if b < t.size else float(t[-1])
         p0 = _window_median(p, t, float(t[a]), params.pressure_window_s)
         p1 = _window_median(p, t, float(t[b - 1]), params.pressure_window_s)
