@@ -115,6 +115,9 @@ def main() -> int:
                     help="with --family out: which changes to make (default all three)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seed of the first trial (trial i uses seed first_seed + i); seeds "
+                         "0-19 were seen while developing the withholding tests")
     ap.add_argument("--dump", type=Path, default=None,
                     help="pickle each trial's calibration task, result and prediction here")
     args = ap.parse_args()
@@ -135,9 +138,9 @@ def main() -> int:
           f"5 bar; calibration: params.yaml (max_nfev {cp.max_nfev}, {cp.interval_method}, "
           f"{cp.bootstrap_draws} draws); C_re from {dp.c_re_draws} draws, whatif "
           f"linearization step {dp.c_re_rel_step:g}", flush=True)
-    hits, widths, errors, withheld = [], [], [], []
+    hits, widths, errors, withheld, whys = [], [], [], [], []
     t0 = time.perf_counter()
-    for trial in range(args.trials):
+    for trial in range(args.first_seed, args.first_seed + args.trials):
         rng = np.random.default_rng(trial)
         truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
         if args.family == "out":
@@ -160,6 +163,7 @@ def main() -> int:
         ident = sum(e["identifiable"] for e in cal.estimates)
         why = prediction_withheld_reason(cal, dp)      # as the report decides
         withheld.append(bool(why))
+        whys.append(why)
         if args.dump:
             import pickle
             args.dump.mkdir(parents=True, exist_ok=True)
@@ -171,7 +175,9 @@ def main() -> int:
               f"{pred['c_re'] - true_c:+.2e}; calibration {cal.nfev} evaluations "
               f"{cal.seconds:.1f} s, success {cal.success}, {ident}/{len(knobs)} identifiable, "
               f"parameter intervals missing the truth: {', '.join(par) or 'none'}; misfit over "
-              f"noise {cal.worst_misfit[1]:.2f} ({cal.worst_misfit[0]}); "
+              f"noise {cal.worst_misfit[1]:.2f} ({cal.worst_misfit[0]}); omitted-direction z "
+              + ", ".join(f"{k} {t.get('z', float('nan')):+.1f} ({t.get('theta', float('nan')):+.2g})"
+                          for k, t in cal.omitted.items()) + "; "
               f"{'WITHHELD: ' + why if why else 'published'}", flush=True)
     cov = float(np.mean(hits))
     print(f"\ncoverage of the predicted C_re's 95 % interval: {coverage_text(sum(hits), len(hits))}"
@@ -179,6 +185,10 @@ def main() -> int:
           f"|error| {np.median(np.abs(errors)):.2e}; "
           f"{time.perf_counter() - t0:.0f} s")
     pub = [h for h, w in zip(hits, withheld) if not w]
+    by = {"misfit test": sum("sample-to-sample noise" in w for w in whys),
+          "omitted-direction test": sum("score test" in w for w in whys)}
+    print("withheld by " + ", ".join(f"{k}: {v}" for k, v in by.items()) + " (a trial may "
+          "count in both)")
     print(f"withheld by the report's rule (decision.prediction_withheld_reason): "
           f"{sum(withheld)}/{len(withheld)}; coverage of the published ones: "
           f"{sum(pub)}/{len(pub)}" + (f" [{clopper_pearson(sum(pub), len(pub))[0]:.3f}, "

@@ -272,6 +272,89 @@ def residual_pieces(model: ModelParams, runs: list[CalRun], params: CalibrationP
     return out
 
 
+# Directions the calibrated family cannot express (issue 25 item 4): model changes no knob
+# reaches, each tested on the calibration's residuals by `omitted_direction_test`. name ->
+# (what it is, its unit, the finite-difference step in that unit).
+OMITTED_DIRECTIONS = {
+    "valve_delay_s": ("valve delay (command edge to valve switch)", "s", 1.0e-3),
+    "static_over_coulomb": ("breakaway friction over Coulomb friction", "x Coulomb", 0.1),
+    "dead_volume_split": ("dead volume of chamber B against A, (V_B - V_A) / mean", "", 0.1),
+}
+
+
+def omitted_direction(model: ModelParams, name: str, step: float) -> ModelParams | None:
+    """`model` moved by `step` along the omitted direction `name` (OMITTED_DIRECTIONS); None
+    where the direction does not apply (no friction for the breakaway ratio)."""
+    if name == "valve_delay_s":
+        return model.replace(valve_delay_s=model.valve_delay_s + step)
+    if name == "static_over_coulomb":
+        if not (model.coulomb_extend_n or model.coulomb_retract_n):
+            return None
+        return model.replace(
+            static_extend_n=max(model.static_extend_n, model.coulomb_extend_n)
+            + step * model.coulomb_extend_n,
+            static_retract_n=max(model.static_retract_n, model.coulomb_retract_n)
+            + step * model.coulomb_retract_n)
+    if name == "dead_volume_split":
+        mean = 0.5 * (model.dead_volume_a_m3 + model.dead_volume_b_m3)
+        return model.replace(dead_volume_a_m3=model.dead_volume_a_m3 - 0.5 * step * mean,
+                             dead_volume_b_m3=model.dead_volume_b_m3 + 0.5 * step * mean)
+    raise AnalysisError(f"omitted direction {name!r}: not one of {', '.join(OMITTED_DIRECTIONS)}")
+
+
+def omitted_directions_for(knobs) -> list[str]:
+    """The OMITTED_DIRECTIONS that the knobs do not already fit."""
+    fitted = set(knobs)
+    covers = {"valve_delay_s": {"valve_delay_s"},
+              "static_over_coulomb": {"static_extend_n", "static_retract_n"},
+              "dead_volume_split": {"dead_volume_a_m3", "dead_volume_b_m3"}}
+    return [n for n in OMITTED_DIRECTIONS if not covers[n] & fitted]
+
+
+def omitted_direction_test(jac: np.ndarray, r: np.ndarray, g: np.ndarray, blocks: np.ndarray,
+                           rcond: float = 1e-10) -> dict:
+    """Score test of one direction the knobs cannot express, on a converged least-squares fit
+    (residuals r, Jacobian jac in the knobs, both at the estimate; g = d r / d theta, theta
+    the omitted coordinate, 0 at the model as calibrated).
+
+    The part of g that the knobs can mimic is removed (g~ = g minus its projection on the
+    column space of jac: the calibration has already moved the knobs along it); what is left
+    cannot be absorbed. theta = -(g~' r) / (g~' g~), the one Gauss-Newton step along g~ (the
+    change of theta that the residuals ask for, in the direction's unit); its standard error
+    by the stroke-block sandwich, sqrt(sum_b (sum_{i in b} g~_i e_i)^2) / (g~' g~), e = r + g~
+    theta, with the small-sample correction blocks / (blocks - strata) and dof = blocks -
+    strata (the residuals' model error is correlated within a stroke; white-noise errors were
+    3-8x too small inside the family). z = theta / se. Inside the family z is a t with dof
+    degrees of freedom; a rig with this change has |z| far beyond it. Returns theta, se, z,
+    dof, mimicked (the share of g's norm^2 the knobs mimic); NaN z when dof < 1 or g~ = 0."""
+    out = {"theta": math.nan, "se": math.nan, "z": math.nan, "dof": 0, "mimicked": math.nan}
+    if g.shape != r.shape or r.size == 0 or not np.all(np.isfinite(g)):
+        return out
+    norms = np.linalg.norm(jac, axis=0)
+    cols = jac[:, norms > 0] / norms[norms > 0]
+    if cols.size:
+        u, s, _ = np.linalg.svd(cols, full_matrices=False)
+        u = u[:, s > rcond * s[0]] if s.size and s[0] > 0 else u[:, :0]
+        gt = g - u @ (u.T @ g)
+    else:
+        gt = g.copy()
+    gg, g0 = fsum_dot(gt, gt), fsum_dot(g, g)
+    if not gg > 0:
+        return out
+    theta = -fsum_dot(gt, r) / gg
+    e = r + gt * theta
+    ub, inv = np.unique(blocks, return_inverse=True)
+    n_strata = int(np.unique(block_strata(ub)).size)
+    dof = int(ub.size - n_strata)
+    score = np.zeros(ub.size)
+    np.add.at(score, inv, gt * e)
+    out.update(theta=float(theta), dof=dof, mimicked=float(1.0 - gg / g0))
+    if dof >= 1:
+        se = math.sqrt(fsum_dot(score, score) * ub.size / dof) / gg
+        out.update(se=float(se), z=float(theta / se) if se > 0 else math.nan)
+    return out
+
+
 def residual_blocks(model: ModelParams, runs: list[CalRun], params: CalibrationParams) -> np.ndarray:
     """The block (run, stroke) of every point of `residuals`, in its order: a stroke runs
     from one command edge to the next (before the first edge: block 0 of the run). All
@@ -505,6 +588,8 @@ class CalibrationResult:
     fewest_strokes_per_stratum: int = 0  # what `auto` decided on
     misfit_over_noise: dict = field(default_factory=dict)  # "run_id:channel" -> ratio
                                          # (`misfit_over_noise`), the misfit test of a prediction
+    omitted: dict = field(default_factory=dict)  # OMITTED_DIRECTIONS name -> the score test of
+                                         # `omitted_direction_test` (+ what, unit), issue 25
 
     @property
     def worst_misfit(self) -> tuple[str, float]:
@@ -526,7 +611,8 @@ class CalibrationResult:
                 "bootstrap_draws": 0 if self.draws is None else int(len(self.draws)),
                 "misfit_over_noise": dict(self.misfit_over_noise),
                 "misfit_over_noise_max": self.worst_misfit[1],
-                "misfit_over_noise_worst": self.worst_misfit[0]}
+                "misfit_over_noise_worst": self.worst_misfit[0],
+                "omitted_directions": {k: dict(v) for k, v in self.omitted.items()}}
 
 
 def covariance(jac: np.ndarray, rss: float, dof: int, ranges: np.ndarray,
@@ -634,6 +720,19 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     blocks = residual_blocks(model, runs, params)
     n_blocks = int(np.unique(blocks).size)
     fewest = fewest_strokes_per_stratum(blocks)
+    omitted = {}
+    for name in omitted_directions_for(names):
+        what, unit, step = OMITTED_DIRECTIONS[name]
+        moved = omitted_direction(model, name, step)
+        if moved is None:
+            continue
+        try:
+            g = (residuals(moved, runs, params) - r1) / step
+        except (ModelError, ParamsError) as exc:
+            omitted[name] = {"what": what, "unit": unit, "z": math.nan, "reason": str(exc)}
+            continue
+        omitted[name] = {"what": what, "unit": unit, "step": step,
+                         **omitted_direction_test(jac, r1, g, blocks)}
     method = choose_interval_method(params.interval_method, fewest, params.bootstrap_min_blocks)
     rng = np.random.default_rng(params.bootstrap_seed)
     if method == "sandwich":
@@ -704,4 +803,5 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         synthetic=any(r.synthetic for r in runs), seconds=time.perf_counter() - t0,
         phi=phi, inflation=inflation, draws=draws, knobs=tuple(names),
         interval_method=method, n_blocks=n_blocks, interval_method_setting=params.interval_method,
-        fewest_strokes_per_stratum=fewest, misfit_over_noise=misfit)
+        fewest_strokes_per_stratum=fewest, misfit_over_noise=misfit,
+        omitted=omitted)

@@ -375,6 +375,9 @@ validate:
                                      #   noise (out of the family: 3-19 in trials, inside 1.0-2.0),
     predict_max_rms_scaled: 3.0      #   the residual rms above 3 in the calibration's scales
     predict_max_phi: 0.95            #   (1 mm / 5 kPa), residual lag-1 correlation above 0.95,
-    predict_min_identifiable: 1      #   or no knob is identifiable
+    predict_min_identifiable: 1      #   or no knob is identifiable,
+    predict_omitted_alpha: 0.01      #   or the residuals carry a change no knob expresses (valve
+                                     #   delay, breakaway ratio, dead-volume split): score test,
+                                     #   family-wise level 0.01 (docs/validation.md)
     whatif_jacobian: shared          # one linearization per rig and supply serves the what-if
                                      # grid (per_point: 7x the sweeps; docs/validation.md)

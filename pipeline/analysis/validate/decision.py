@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
@@ -251,8 +252,10 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     `calibrate.misfit_over_noise`: the rig is outside the calibrated family, where the
     interval, the calibration's parameter uncertainty, does not cover: issue 25), its scaled
     rms is above predict_max_rms_scaled, its residuals are correlated beyond predict_max_phi
-    (a systematic misfit the draws do not describe), or fewer than predict_min_identifiable
-    knobs are identifiable (the draws then say nothing)."""
+    (a systematic misfit the draws do not describe), fewer than predict_min_identifiable
+    knobs are identifiable (the draws then say nothing), or the residuals carry a change that
+    no knob expresses (`omitted_rejections`: the score test of calibrate.OMITTED_DIRECTIONS,
+    e.g. a 3 ms valve delay, whose misfit stays below the misfit test's 3x)."""
     why = []
     where, ratio = getattr(cal, "worst_misfit", ("", math.nan))
     if math.isfinite(ratio) and ratio > dp.predict_max_misfit_over_noise:
@@ -275,7 +278,28 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     n_id = sum(bool(e.get("identifiable")) for e in est)
     if est and n_id < dp.predict_min_identifiable:
         why.append(f"{n_id} of {len(est)} knobs identifiable")
+    why += [f"the residuals ask for a {t['what']} the calibrated family lacks: {t['theta']:+.3g}"
+            f"{' ' + t['unit'] if t['unit'] else ''} (score test z = {t['z']:+.1f}, beyond "
+            f"+-{crit:.2f}, a t with {t['dof']} dof at family-wise level "
+            f"{dp.predict_omitted_alpha:g} over {n} directions): the rig is outside the family "
+            f"and the interval (its parameter uncertainty) would not cover"
+            for name, t, crit, n in omitted_rejections(cal, dp)]
     return "; ".join(why)
+
+
+def omitted_rejections(cal, dp: DecisionParams) -> list[tuple[str, dict, float, int]]:
+    """The omitted directions (calibrate.OMITTED_DIRECTIONS) whose score test rejects:
+    (name, test, critical |z|, directions tested). Each tested direction's |z| is compared
+    with the t quantile of its dof at 1 - alpha / (2 n) (two-sided, Bonferroni over the n
+    directions tested: the family-wise level dp.predict_omitted_alpha inside the family)."""
+    tests = {k: t for k, t in (getattr(cal, "omitted", None) or {}).items()
+             if math.isfinite(t.get("z", math.nan)) and t.get("dof", 0) >= 1}
+    out = []
+    for name, t in tests.items():
+        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        if abs(t["z"]) > crit:
+            out.append((name, t, crit, len(tests)))
+    return out
 
 
 def threshold_c_re(levels: Levels, supply_gauge_pa: float, fit) -> float:
@@ -412,9 +436,10 @@ def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit)
 # --family out, docs/validation.md): it is the calibration's parameter uncertainty only
 PREDICTION_CAVEAT = ("the interval is the calibration's parameter uncertainty inside the model "
                      "family; a rig outside it is withheld when its misfit exceeds "
-                     "predict_max_misfit_over_noise x the noise, but a smaller misfit is not "
-                     "detected, and the interval did not cover such a rig in seeded trials (a "
-                     "3 ms valve delay alone: misfit 1.5x, 0 of 5; docs/validation.md)")
+                     "predict_max_misfit_over_noise x the noise or when the residuals carry a "
+                     "valve delay, a breakaway ratio or a dead-volume split that no knob "
+                     "expresses (score test); another departure from the family that stays "
+                     "below both is not detected (docs/validation.md)")
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,

@@ -30,6 +30,8 @@ class DecisionParams:
                                              #   sample-to-sample noise (out of the family)
     predict_max_phi: float = 0.95            #   or residual lag-1 correlation (systematic misfit)
     predict_min_identifiable: int = 1        #   or fewer identifiable knobs than this
+    predict_omitted_alpha: float = 0.01      #   or a direction the knobs cannot express is in
+                                             #   the residuals (score test, family-wise level)
 
     def check(self, where: str) -> None:
         if self.c_re_draws < 200:
@@ -39,6 +41,9 @@ class DecisionParams:
             raise ParamsError(f"{where}.predict_max_misfit_over_noise = "
                               f"{self.predict_max_misfit_over_noise!r} must be at least 1 (white "
                               f"noise on a model that fits gives 1)")
+        if not (math.isfinite(self.predict_omitted_alpha) and 0 < self.predict_omitted_alpha < 1):
+            raise ParamsError(f"{where}.predict_omitted_alpha = {self.predict_omitted_alpha!r} "
+                              f"must lie in (0, 1) (a test level)")
         for name in ("sample_rate_hz", "peak_speed_tolerance", "mass_balance_tolerance",
                      "p_r0_step_gauge_pa", "t_end_s", "step_sample_rate_hz", "c_re_rel_step"):
             v = getattr(self, name)

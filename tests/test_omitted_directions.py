@@ -1,0 +1,125 @@
+"""The omitted-direction score test of a calibration (issue 25 item 4): a rig outside the
+calibrated family whose misfit stays below the misfit test (a 3 ms valve delay alone: 1.5x
+the noise, its predicted C_re 0/5 covered) is detected from the structure of its residuals
+(calibrate.omitted_direction_test, OMITTED_DIRECTIONS) and its predicted C_re withheld
+(decision.omitted_rejections, prediction_withheld_reason)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.analysis.calibrate import (OMITTED_DIRECTIONS, CalibrationParams, calibrate,
+                                         omitted_direction_test, omitted_directions_for)
+from pipeline.analysis.validate import ValidateParams
+from pipeline.analysis.validate.decision import omitted_rejections, prediction_withheld_reason
+from pipeline.params import build, load_params
+
+PARAMS = load_params("params.yaml")
+DP = build(ValidateParams, PARAMS["validate"], "validate").decision
+
+
+def _linear_problem(rng, delta, n_blocks=14, per_block=60, block_sd=0.5):
+    """A linear least-squares fit without the direction g: measured = J b + g delta + noise
+    (white plus one offset per block, the within-stroke correlation of model error); the
+    residuals simulated - measured at the fitted b. g lies 70 % (of its norm^2) in J's span."""
+    n = n_blocks * per_block
+    jac = rng.standard_normal((n, 3))
+    q = np.linalg.qr(jac)[0]
+    out = rng.standard_normal(n)
+    out -= q @ (q.T @ out)
+    g = math.sqrt(0.7) * q[:, 0] * math.sqrt(n) + math.sqrt(0.3) * out / np.linalg.norm(out) * math.sqrt(n)
+    blocks = np.repeat(np.arange(n_blocks) + 1, per_block)         # strokes 1.. of run 0
+    noise = rng.standard_normal(n) + block_sd * np.repeat(rng.standard_normal(n_blocks), per_block)
+    meas = g * delta + noise
+    r = -(meas - q @ (q.T @ meas))                                 # sim - meas at the fit
+    return jac, r, g, blocks
+
+
+def test_the_score_test_recovers_the_omitted_change_beyond_what_the_knobs_mimic():
+    """theta is the change the residuals ask for (the part of g the knobs cannot mimic):
+    without removing g's projection on J it would come out at 0.3 x delta."""
+    t = omitted_direction_test(*_linear_problem(np.random.default_rng(3), delta=0.5))
+    assert t["mimicked"] == pytest.approx(0.7, abs=0.01)
+    assert t["theta"] == pytest.approx(0.5, abs=3 * t["se"]) and abs(t["theta"] - 0.5) < 0.1
+    assert t["dof"] == 14 - 2                                      # blocks - strata (extend, retract)
+    assert abs(t["z"]) > 5
+
+
+def test_the_score_test_s_z_is_a_t_inside_the_family_with_correlated_model_error():
+    """delta = 0 with within-block correlated residuals: z by the block sandwich has the spread
+    of a t (sd ~ 1.1 at 12 dof); a white-noise standard error would give sd ~ 3 here."""
+    rng = np.random.default_rng(11)
+    z = np.array([omitted_direction_test(*_linear_problem(rng, 0.0, block_sd=2.0))["z"]
+                  for _ in range(300)])
+    assert 0.85 < np.std(z) < 1.4, np.std(z)
+    assert np.mean(np.abs(z) > 4.0) < 0.02
+
+
+def test_a_knob_that_already_fits_a_direction_takes_it_off_the_list():
+    assert omitted_directions_for(["Cf", "dead_volume_m3"]) == list(OMITTED_DIRECTIONS)
+    assert "valve_delay_s" not in omitted_directions_for(["Cf", "valve_delay_s"])
+    assert "dead_volume_split" not in omitted_directions_for(["dead_volume_b_m3"])
+
+
+def _with_omitted(z, dof=8, theta=0.003):
+    from types import SimpleNamespace
+    return SimpleNamespace(rms_after=0.3, phi=0.3, estimates=[{"identifiable": True}],
+                           omitted={"valve_delay_s": {"what": "valve delay", "unit": "s",
+                                                      "theta": theta, "z": z, "dof": dof},
+                                    "dead_volume_split": {"what": "split", "unit": "",
+                                                          "theta": 0.0, "z": 0.3, "dof": dof}})
+
+
+def test_predicted_c_re_withheld_when_the_residuals_ask_for_an_omitted_change():
+    """Bonferroni over the two directions tested: t_8 at 1 - 0.01 / 4 is 3.83; z 27.7 (a 3 ms valve
+    delay in the trials) is withheld with its name, estimate and z; 2.3 (the largest inside
+    the family in 20 trials) is not."""
+    crit = omitted_rejections(_with_omitted(27.7), DP)[0][2]
+    assert crit == pytest.approx(3.83, abs=0.01)
+    why = prediction_withheld_reason(_with_omitted(27.7), DP)
+    assert "valve delay" in why and "+0.003 s" in why and "z = +27.7" in why and "8 dof" in why
+    assert prediction_withheld_reason(_with_omitted(2.3), DP) == ""
+    assert prediction_withheld_reason(_with_omitted(-5.0), DP) != ""      # two-sided
+    assert prediction_withheld_reason(_with_omitted(5.0, dof=0), DP) == ""  # untestable
+    with pytest.raises(Exception, match="predict_omitted_alpha"):
+        dataclasses.replace(DP, predict_omitted_alpha=0.0).check("validate.decision")
+
+
+@pytest.fixture(scope="module")
+def calibrations():
+    """Two real calibrations (the trial bench's runs, 9 s, knobs of params.yaml): truth inside
+    the family, and the same truth with a 3 ms valve delay."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from trials_predicted_cre import emulated_run, out_of_family, truth_model
+
+    from pipeline.analysis.validate.insample import calibration_task
+    from pipeline.model.params import model_params
+
+    vp = build(ValidateParams, PARAMS["validate"], "validate")
+    cp = dataclasses.replace(vp.calibration, max_duration_s=9.0)
+    start = model_params(PARAMS, vp.model_set)
+    out = {}
+    for tag in ("in", "valve"):
+        rng = np.random.default_rng(12345)
+        truth, _ = truth_model(start, list(cp.parameters), rng, cp.static_over_coulomb)
+        if tag == "valve":
+            truth = out_of_family(truth, ("valve",))
+        runs = [emulated_run(truth, PARAMS, ex, 9.0, rng) for ex in ("atmosphere", "reservoir")]
+        out[tag] = calibrate(*calibration_task(start, runs, cp))
+    return out
+
+
+def test_a_valve_delay_below_the_misfit_test_is_caught_and_the_family_passes(calibrations):
+    inside, valve = calibrations["in"], calibrations["valve"]
+    assert set(inside.omitted) == set(OMITTED_DIRECTIONS)
+    assert inside.summary()["omitted_directions"]["valve_delay_s"]["z"] == inside.omitted["valve_delay_s"]["z"]
+    assert prediction_withheld_reason(inside, DP) == ""
+    assert valve.worst_misfit[1] < DP.predict_max_misfit_over_noise   # the misfit test misses it
+    t = valve.omitted["valve_delay_s"]
+    assert t["theta"] == pytest.approx(0.003, abs=0.0005)            # the delay, estimated
+    assert "valve delay" in prediction_withheld_reason(valve, DP)
