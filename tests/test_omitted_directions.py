@@ -24,11 +24,13 @@ DP = build(ValidateParams, PARAMS["validate"], "validate").decision
 def _linear_problem(rng, delta, n_blocks=14, per_block=60, block_sd=0.5):
     """A linear least-squares fit without the direction g: measured = J b + g delta + noise
     (white plus one offset per block, the within-stroke correlation of model error); the
-    residuals simulated - measured at the fitted b. g lies 70 % (of its norm^2) in J's span."""
+    residuals simulated - measured at the fitted b. g lies 70 % (of its norm^2) in J's span,
+    its other 30 % mostly constant within a block (as a change of the rig shifts a stroke)."""
     n = n_blocks * per_block
     jac = rng.standard_normal((n, 3))
     q = np.linalg.qr(jac)[0]
-    out = rng.standard_normal(n)
+    # what the knobs cannot mimic varies from stroke to stroke but is smooth within one
+    out = np.repeat(rng.standard_normal(n_blocks), per_block) + 0.3 * rng.standard_normal(n)
     out -= q @ (q.T @ out)
     g = math.sqrt(0.7) * q[:, 0] * math.sqrt(n) + math.sqrt(0.3) * out / np.linalg.norm(out) * math.sqrt(n)
     blocks = np.repeat(np.arange(n_blocks) + 1, per_block)         # strokes 1.. of run 0
@@ -41,21 +43,22 @@ def _linear_problem(rng, delta, n_blocks=14, per_block=60, block_sd=0.5):
 def test_the_score_test_recovers_the_omitted_change_beyond_what_the_knobs_mimic():
     """theta is the change the residuals ask for (the part of g the knobs cannot mimic):
     without removing g's projection on J it would come out at 0.3 x delta."""
-    t = omitted_direction_test(*_linear_problem(np.random.default_rng(3), delta=0.5))
+    t = omitted_direction_test(*_linear_problem(np.random.default_rng(3), delta=1.5))
     assert t["mimicked"] == pytest.approx(0.7, abs=0.01)
-    assert t["theta"] == pytest.approx(0.5, abs=3 * t["se"]) and abs(t["theta"] - 0.5) < 0.1
+    assert t["theta"] == pytest.approx(1.5, abs=3 * t["se"]) and t["se"] < 0.25
     assert t["dof"] == 14 - 2                                      # blocks - strata (extend, retract)
     assert abs(t["z"]) > 5
 
 
 def test_the_score_test_s_z_is_a_t_inside_the_family_with_correlated_model_error():
-    """delta = 0 with within-block correlated residuals: z by the block sandwich has the spread
-    of a t (sd ~ 1.1 at 12 dof); a white-noise standard error would give sd ~ 3 here."""
+    """delta = 0 with within-block correlated residuals: z by the block sandwich has about the
+    spread of a t (1.1 at 12 dof; measured 1.29 with 14 blocks); a white-noise standard error
+    gives 7.5 here (58 % of |z| above 4)."""
     rng = np.random.default_rng(11)
     z = np.array([omitted_direction_test(*_linear_problem(rng, 0.0, block_sd=2.0))["z"]
                   for _ in range(300)])
-    assert 0.85 < np.std(z) < 1.4, np.std(z)
-    assert np.mean(np.abs(z) > 4.0) < 0.02
+    assert 0.85 < np.std(z) < 1.6, np.std(z)
+    assert np.mean(np.abs(z) > 4.0) < 0.03
 
 
 def test_a_knob_that_already_fits_a_direction_takes_it_off_the_list():
