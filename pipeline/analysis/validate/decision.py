@@ -278,13 +278,19 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     n_id = sum(bool(e.get("identifiable")) for e in est)
     if est and n_id < dp.predict_min_identifiable:
         why.append(f"{n_id} of {len(est)} knobs identifiable")
-    why += [f"the residuals ask for a {t['what']} the calibrated family lacks: {t['theta']:+.3g}"
-            f"{' ' + t['unit'] if t['unit'] else ''} (score test z = {t['z']:+.1f}, beyond "
-            f"+-{crit:.2f}, a t with {t['dof']} dof at family-wise level "
-            f"{dp.predict_omitted_alpha:g} over {n} directions): the rig is outside the family "
-            f"and the interval (its parameter uncertainty) would not cover"
+    why += [f"the residuals ask for a change no knob can make, of the {t['what']} by "
+            f"{_amount(t['theta'], t['unit'])} (score test z = {t['z']:+.1f}, beyond +-{crit:.2f}, "
+            f"a t with {t['dof']} dof at family-wise level {dp.predict_omitted_alpha:g} over {n} "
+            f"directions): the rig is outside the calibrated family and the interval (its "
+            f"parameter uncertainty) would not cover"
             for name, t, crit, n in omitted_rejections(cal, dp)]
     return "; ".join(why)
+
+
+def _amount(value: float, unit: str) -> str:
+    if unit == "s":
+        return f"{value * 1e3:+.3g} ms"
+    return f"{value:+.3g}" + (f" {unit}" if unit else "")
 
 
 def omitted_rejections(cal, dp: DecisionParams) -> list[tuple[str, dict, float, int]]:
