@@ -2,8 +2,9 @@
 truth lies inside the calibrated model family, how often C_re predicted from the calibration
 (with its interval from the calibration's parameter draws) holds the truth's C_re.
 
-    nice -n 19 .venv/bin/python bench/trials_predicted_cre.py [--trials 20] [--target 0.9]
-        [--family in|out]
+    nice -n 10 .venv/bin/python bench/trials_predicted_cre.py [--trials 20] [--target 0.9]
+        [--family in|out] [--out-parts valve friction dead] [--valve-delay-ms 3]
+        [--first-seed 0]
 
 Each trial (seed = trial number):
 - truth: the start model (validate.model_set, paper-figures) with the calibration's knobs
@@ -25,8 +26,12 @@ the calibration's knobs cannot express: a 3 ms valve delay, breakaway friction 2
 chamber B's dead volume twice chamber A's (the calibration has one dead volume for both).
 The report withholds a prediction whose calibration misfits beyond its noise
 (decision.prediction_withheld_reason; calibrate.misfit_over_noise per run channel above
-validate.decision.predict_max_misfit_over_noise): printed per trial, with the coverage among
-the published predictions and the withheld share. --dump DIR pickles each trial's calibration
+validate.decision.predict_max_misfit_over_noise) or whose residuals ask for a change no knob
+expresses (the score test of calibrate.OMITTED_DIRECTIONS, validate.decision.
+predict_omitted_alpha): printed per trial (each direction's z and estimate), with the coverage
+among the published predictions, the withheld share and which test withheld. Trial i uses
+seed first_seed + i; seeds 0-19 were seen while the tests were developed (session 8: the misfit
+threshold; session 9: the score test), so final numbers use --first-seed 100. --dump DIR pickles each trial's calibration
 task, result and prediction (for studying a detector without recalibrating).
 Prints each trial and the coverage; exit 1 when the coverage is below --target. Not a test
 (tests/test_decision_intervals.py checks the mechanism).
@@ -75,12 +80,12 @@ OUT_DEAD_B_OVER_A = 2.0
 OUT_PARTS = ("valve", "friction", "dead")
 
 
-def out_of_family(truth, parts=OUT_PARTS):
+def out_of_family(truth, parts=OUT_PARTS, valve_delay_s=OUT_VALVE_DELAY_S):
     """The truth model moved outside the calibrated family (see the module text); parts: which
     of the three changes (valve delay, friction law, dead volumes) to make."""
     change = {}
     if "valve" in parts:
-        change.update(valve_delay_s=OUT_VALVE_DELAY_S)
+        change.update(valve_delay_s=valve_delay_s)
     if "friction" in parts:
         change.update(stribeck_velocity_m_s=OUT_STRIBECK_M_S,
                       static_extend_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_extend_n,
@@ -115,6 +120,8 @@ def main() -> int:
                     help="with --family out: which changes to make (default all three)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
+    ap.add_argument("--valve-delay-ms", type=float, default=OUT_VALVE_DELAY_S * 1e3,
+                    help="with --out-parts valve: the truth's valve delay (default 3 ms)")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="seed of the first trial (trial i uses seed first_seed + i); seeds "
                          "0-19 were seen while developing the withholding tests")
@@ -131,7 +138,7 @@ def main() -> int:
     knobs = list(cp.parameters)
     t_end = cp.max_duration_s or 18.0
     print(f"{args.trials} trials ({args.family} of the family"
-          + (f": {'+'.join(args.out_parts)} of valve delay {OUT_VALVE_DELAY_S * 1e3:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
+          + (f": {'+'.join(args.out_parts)} of valve delay {args.valve_delay_ms:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
              f" x Coulomb, Stribeck {OUT_STRIBECK_M_S:g} m/s, dead volume B {OUT_DEAD_B_OVER_A:g}"
              f" x A" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
           f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
@@ -144,7 +151,7 @@ def main() -> int:
         rng = np.random.default_rng(trial)
         truth, values = truth_model(start, knobs, rng, cp.static_over_coulomb)
         if args.family == "out":
-            truth = out_of_family(truth, args.out_parts)
+            truth = out_of_family(truth, args.out_parts, args.valve_delay_ms * 1e-3)
         runs = [emulated_run(truth, params, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
         task = calibration_task(start, runs, cp)
         cal = calibrate(*task)

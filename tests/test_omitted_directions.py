@@ -83,7 +83,7 @@ def test_predicted_c_re_withheld_when_the_residuals_ask_for_an_omitted_change():
     crit = omitted_rejections(_with_omitted(27.7), DP)[0][2]
     assert crit == pytest.approx(3.83, abs=0.01)
     why = prediction_withheld_reason(_with_omitted(27.7), DP)
-    assert "valve delay by +3 ms" in why and "z = +27.7" in why and "8 dof" in why
+    assert "valve delay by +3 ms (z = +27.7)" in why and "8 dof" in why and "split" not in why
     assert prediction_withheld_reason(_with_omitted(2.3), DP) == ""
     assert prediction_withheld_reason(_with_omitted(-5.0), DP) != ""      # two-sided
     assert prediction_withheld_reason(_with_omitted(5.0, dof=0), DP) == ""  # untestable

@@ -35,6 +35,12 @@ Every method returns `draws` (bootstrap replicates, or the normal of the covaria
 pipeline.analysis.validate.decision propagates to C_re. "identifiable" = finite interval whose
 half-width is at most `identifiable_rel_halfwidth` of the estimate and the estimate is not at a
 bound; any other knob is reported with its bounds as the interval.
+
+Out of the family (issue 25 item 4): `misfit_over_noise` per run channel, and the score test of
+each OMITTED_DIRECTIONS change no knob expresses (valve delay, breakaway over Coulomb friction,
+chamber B's dead volume against A's; `omitted_direction_test`: the residuals' component along
+what the knobs cannot mimic, with its stroke-block standard error), in `omitted`; the decision
+withholds a predicted C_re on either (decision.prediction_withheld_reason).
 """
 from __future__ import annotations
 

@@ -278,12 +278,15 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     n_id = sum(bool(e.get("identifiable")) for e in est)
     if est and n_id < dp.predict_min_identifiable:
         why.append(f"{n_id} of {len(est)} knobs identifiable")
-    why += [f"the residuals ask for a change no knob can make, of the {t['what']} by "
-            f"{_amount(t['theta'], t['unit'])} (score test z = {t['z']:+.1f}, beyond +-{crit:.2f}, "
-            f"a t with {t['dof']} dof at family-wise level {dp.predict_omitted_alpha:g} over {n} "
-            f"directions): the rig is outside the calibrated family and the interval (its "
-            f"parameter uncertainty) would not cover"
-            for name, t, crit, n in omitted_rejections(cal, dp)]
+    rej = omitted_rejections(cal, dp)
+    if rej:
+        _, t0, crit, n = rej[0]
+        why.append("the residuals ask for a change no knob can make: " + ", ".join(
+            f"{t['what']} by {_amount(t['theta'], t['unit'])} (z = {t['z']:+.1f})"
+            for _, t, _, _ in rej) + f" (score test of calibrate.OMITTED_DIRECTIONS, beyond "
+            f"+-{crit:.2f}: a t with {t0['dof']} dof at family-wise level "
+            f"{dp.predict_omitted_alpha:g} over {n} directions); the rig is outside the "
+            f"calibrated family and the interval (its parameter uncertainty) would not cover")
     return "; ".join(why)
 
 
