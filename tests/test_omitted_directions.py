@@ -126,3 +126,39 @@ def test_a_valve_delay_below_the_misfit_test_is_caught_and_the_family_passes(cal
     t = valve.omitted["valve_delay_s"]
     assert t["theta"] == pytest.approx(0.003, abs=0.0005)            # the delay, estimated
     assert "valve delay" in prediction_withheld_reason(valve, DP)
+
+
+def test_the_as_calibrated_interval_holds_the_omitted_changes_the_test_cannot_reject():
+    """decision.omitted_allowance: a calibration whose valve-delay test is theta 0 +- se (not
+    rejected) publishes a C_re interval that holds the C_re of the model with the delay at
+    either end of the range not rejected (theta +- crit x se); its draws alone (no spread here)
+    give a point. The knobs' mimicking drift enters: mimic the Cf drift per second of delay."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_decision_intervals import FIT, MODEL, OPTS, PS, _cal
+
+    from pipeline.analysis.validate.decision import c_re_from_draws, c_re_sweep, linearize
+
+    se, dof = 3e-4, 8
+    cal = dataclasses.replace(_cal({}), omitted={"valve_delay_s": {
+        "what": "valve delay", "unit": "s", "step": 1e-3, "theta": 0.0, "se": se, "z": 0.0,
+        "dof": dof, "mimic": [0.0, 0.0, 0.0]}})
+    lin = linearize(MODEL, cal, PS, DP, FIT, rel_step=OPTS["rel_step"],
+                    static_over_coulomb=OPTS["static_over_coulomb"])
+    pred = c_re_from_draws(cal, PS, DP, FIT, **OPTS, lin=lin)
+    crit = omitted_rejections(dataclasses.replace(cal, omitted={"v": {**cal.omitted[
+        "valve_delay_s"], "z": 1e9}}), DP)[0][2]
+    point = pred["c_re"]
+    end = c_re_sweep(MODEL.replace(valve_delay_s=MODEL.valve_delay_s + crit * se), PS, DP, FIT,
+                     "om")["c_re"]
+    assert abs(end - point) > 1e-4                      # the delay moves C_re
+    assert pred["c_re_lo"] - 2e-5 <= end <= pred["c_re_hi"] + 2e-5, (pred, end)
+    assert pred["c_re_hi"] - pred["c_re_lo"] > 1.5 * abs(end - point)    # both ends
+    assert pred["omitted_allowance_lo"] < 0 < pred["omitted_allowance_hi"]
+    assert "omitted changes the score test cannot reject" in pred["interval_reason"]
+    # the knobs' drift: a Cf that mimics the delay moves the truth's C_re the other way too
+    drift = dataclasses.replace(cal, omitted={"valve_delay_s": {
+        **cal.omitted["valve_delay_s"], "mimic": [-50.0, 0.0, 0.0]}})
+    assert c_re_from_draws(drift, PS, DP, FIT, **OPTS, lin=lin)["omitted_allowance_hi"] != \
+        pytest.approx(pred["omitted_allowance_hi"], rel=0.05)

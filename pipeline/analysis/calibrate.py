@@ -332,7 +332,9 @@ def omitted_direction_test(jac: np.ndarray, r: np.ndarray, g: np.ndarray, blocks
     strata (the residuals' model error is correlated within a stroke; white-noise errors were
     3-8x too small inside the family). z = theta / se. Inside the family z is a t with dof
     degrees of freedom; a rig with this change has |z| far beyond it. Returns theta, se, z,
-    dof, mimicked (the share of g's norm^2 the knobs mimic); NaN z when dof < 1 or g~ = 0."""
+    dof, mimicked (the share of g's norm^2 the knobs mimic), mimic (per knob: the drift of the
+    estimate per unit of the direction, (J'J)^+ J' g: a rig with the change delta calibrates
+    to x_true + mimic x delta); NaN z when dof < 1 or g~ = 0."""
     out = {"theta": math.nan, "se": math.nan, "z": math.nan, "dof": 0, "mimicked": math.nan}
     if g.shape != r.shape or r.size == 0 or not np.all(np.isfinite(g)):
         return out
@@ -354,7 +356,11 @@ def omitted_direction_test(jac: np.ndarray, r: np.ndarray, g: np.ndarray, blocks
     dof = int(ub.size - n_strata)
     score = np.zeros(ub.size)
     np.add.at(score, inv, gt * e)
-    out.update(theta=float(theta), dof=dof, mimicked=float(1.0 - gg / g0))
+    # the knobs' drift that mimics a unit of the direction: a rig with the change delta is
+    # calibrated to knobs x_true + mimic delta (least squares of g on jac)
+    mimic = np.linalg.lstsq(jac, g, rcond=None)[0] if jac.size else np.zeros(0)
+    out.update(theta=float(theta), dof=dof, mimicked=float(1.0 - gg / g0),
+               mimic=[float(v) for v in mimic])
     if dof >= 1:
         se = math.sqrt(fsum_dot(score, score) * ub.size / dof) / gg
         out.update(se=float(se), z=float(theta / se) if se > 0 else math.nan)

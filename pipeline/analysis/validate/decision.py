@@ -473,6 +473,7 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     steps, lv = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, tag)
     out = {"p_s_gauge_pa": float(supply_gauge_pa), **_sweep_point(steps, fit),
            "c_re_lo": math.nan, "c_re_hi": math.nan, "draws": 0, "draws_failed": 0,
+           "omitted_allowance_lo": math.nan, "omitted_allowance_hi": math.nan,
            "interval_method": "none", "interval_reason": "", "jacobian": "none",
            "knobs_not_identifiable": ""}
     if cal.draws is None or not len(cal.draws) or not cal.knobs:
@@ -493,11 +494,17 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     q = (1 - fit.knee.confidence) / 2
     lo, hi = (float(np.quantile(vals[ok], q)), float(np.quantile(vals[ok], 1 - q))) \
         if ok.any() else (math.nan, math.nan)
+    allow = {}
+    if variant == Variant() and lo == lo:
+        allow = omitted_allowance(cal, model, lv, jac, supply_gauge_pa, dp, fit, tag)
+        lo, hi = lo + allow["lo"], hi + allow["hi"]
     weak = [e["name"] for e in cal.estimates if not e.get("identifiable", True)]
     why = (f"tau_c linearized in {len(lin.knobs)} knobs at the estimate "
            f"({'Jacobian shared across the what-if grid' if shared else 'own Jacobian'}; "
            f"{int(lin.frozen.sum())} censored level(s) held), knee fitted per draw; a draw "
            f"without a knee counts in draws_failed")
+    if allow:
+        why += f"; {allow['reason']}"
     why += f"; {PREDICTION_CAVEAT}"
     if len(d) < n_draws:
         why += f"; only {len(d)} draws available (asked {n_draws})"
@@ -505,10 +512,62 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
         why += (f"; not identifiable: {', '.join(weak)} (their draws propagate linearly: the "
                 f"interval may be too narrow)")
     return {**out, "c_re_lo": lo, "c_re_hi": hi, "draws": int(ok.sum()),
+            "omitted_allowance_lo": allow.get("lo", math.nan),
+            "omitted_allowance_hi": allow.get("hi", math.nan),
             "draws_failed": int((~ok).sum()),
             "interval_method": "calibration draws, tau_c linearized in the knobs",
             "interval_reason": why, "jacobian": "shared" if shared else "own",
             "knobs_not_identifiable": ", ".join(weak)}
+
+
+def omitted_allowance(cal, model: ModelParams, lv: Levels, jac: np.ndarray,
+                      supply_gauge_pa: float, dp: DecisionParams, fit, tag: str) -> dict:
+    """The C_re shifts of the omitted changes the score test cannot reject (issue 25 item 4),
+    added to the as-calibrated interval: for each tested direction of cal.omitted, every delta
+    in theta +- crit x se (the test inverted: the changes consistent with the residuals at the
+    level of omitted_rejections) gives the truth's C_re ~ C(levels + (d levels / d direction -
+    jac mimic) delta), the rig's own change less the knobs' drift that mimicked it
+    (calibrate.omitted_direction_test); one sweep per direction. Returns lo (<= 0) and hi
+    (>= 0), the sums over the directions of the shifts at the range's ends below / above the
+    point, the per-direction shifts and the reason. Directions without a finite test add
+    nothing (named in the reason)."""
+    from pipeline.analysis.calibrate import omitted_direction
+    tests = {k: t for k, t in (getattr(cal, "omitted", None) or {}).items()
+             if math.isfinite(t.get("z", math.nan)) and t.get("dof", 0) >= 1
+             and len(t.get("mimic", ())) == jac.shape[1]}
+    base = threshold_c_re(lv, supply_gauge_pa, fit)
+    out = {"lo": 0.0, "hi": 0.0, "shifts": {}, "reason": ""}
+    if not tests or not math.isfinite(base):
+        return out
+    at = {float(p): i for i, p in enumerate(lv.p_pa)}
+    for name, t in tests.items():
+        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        moved = omitted_direction(model, name, t["step"])
+        if moved is None:
+            continue
+        dl = sweep_curve(moved, supply_gauge_pa, dp, fit, f"{tag}_om_{name}")[1]
+        d_own = np.zeros(lv.p_pa.size)
+        for p, v, c in zip(dl.p_pa, dl.value_s, dl.censored):
+            i = at.get(float(p))
+            if i is not None and not c and not lv.censored[i] and math.isfinite(v):
+                d_own[i] = (v - lv.value_s[i]) / t["step"]
+        slope = d_own - jac @ np.asarray(t["mimic"], float)
+        slope[lv.censored] = 0.0
+        ends = []
+        for delta in (t["theta"] - crit * t["se"], t["theta"] + crit * t["se"]):
+            c = threshold_c_re(Levels(lv.p_pa, lv.value_s + slope * delta, lv.se_s, lv.censored,
+                                      lv.n), supply_gauge_pa, fit)
+            ends.append(c - base if math.isfinite(c) else math.nan)
+        ends = [e for e in ends if math.isfinite(e)]
+        if not ends:
+            continue
+        out["shifts"][name] = (min(ends), max(ends))
+        out["lo"] += min(0.0, *ends)
+        out["hi"] += max(0.0, *ends)
+    out["reason"] = ("interval widened by the omitted changes the score test cannot reject ("
+                     + ", ".join(f"{k}: {a:+.2g} .. {b:+.2g}" for k, (a, b) in out["shifts"].items())
+                     + " in C_re; decision.omitted_allowance)")
+    return out
 
 
 def whatif_table(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
