@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
@@ -251,8 +252,10 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     `calibrate.misfit_over_noise`: the rig is outside the calibrated family, where the
     interval, the calibration's parameter uncertainty, does not cover: issue 25), its scaled
     rms is above predict_max_rms_scaled, its residuals are correlated beyond predict_max_phi
-    (a systematic misfit the draws do not describe), or fewer than predict_min_identifiable
-    knobs are identifiable (the draws then say nothing)."""
+    (a systematic misfit the draws do not describe), fewer than predict_min_identifiable
+    knobs are identifiable (the draws then say nothing), or the residuals carry a change that
+    no knob expresses (`omitted_rejections`: the score test of calibrate.OMITTED_DIRECTIONS,
+    e.g. a 3 ms valve delay, whose misfit stays below the misfit test's 3x)."""
     why = []
     where, ratio = getattr(cal, "worst_misfit", ("", math.nan))
     if math.isfinite(ratio) and ratio > dp.predict_max_misfit_over_noise:
@@ -275,7 +278,37 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     n_id = sum(bool(e.get("identifiable")) for e in est)
     if est and n_id < dp.predict_min_identifiable:
         why.append(f"{n_id} of {len(est)} knobs identifiable")
+    rej = omitted_rejections(cal, dp)
+    if rej:
+        _, t0, crit, n = rej[0]
+        why.append("the residuals ask for a change no knob can make: " + ", ".join(
+            f"{t['what']} by {_amount(t['theta'], t['unit'])} (z = {t['z']:+.1f})"
+            for _, t, _, _ in rej) + f" (score test of calibrate.OMITTED_DIRECTIONS, beyond "
+            f"+-{crit:.2f}: a t with {t0['dof']} dof at family-wise level "
+            f"{dp.predict_omitted_alpha:g} over {n} directions); the rig is outside the "
+            f"calibrated family and the interval (its parameter uncertainty) would not cover")
     return "; ".join(why)
+
+
+def _amount(value: float, unit: str) -> str:
+    if unit == "s":
+        return f"{value * 1e3:+.3g} ms"
+    return f"{value:+.3g}" + (f" {unit}" if unit else "")
+
+
+def omitted_rejections(cal, dp: DecisionParams) -> list[tuple[str, dict, float, int]]:
+    """The omitted directions (calibrate.OMITTED_DIRECTIONS) whose score test rejects:
+    (name, test, critical |z|, directions tested). Each tested direction's |z| is compared
+    with the t quantile of its dof at 1 - alpha / (2 n) (two-sided, Bonferroni over the n
+    directions tested: the family-wise level dp.predict_omitted_alpha inside the family)."""
+    tests = {k: t for k, t in (getattr(cal, "omitted", None) or {}).items()
+             if math.isfinite(t.get("z", math.nan)) and t.get("dof", 0) >= 1}
+    out = []
+    for name, t in tests.items():
+        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        if abs(t["z"]) > crit:
+            out.append((name, t, crit, len(tests)))
+    return out
 
 
 def threshold_c_re(levels: Levels, supply_gauge_pa: float, fit) -> float:
@@ -412,9 +445,10 @@ def jacobian_on(lin: Linearization, levels: Levels, supply_gauge_pa: float, fit)
 # --family out, docs/validation.md): it is the calibration's parameter uncertainty only
 PREDICTION_CAVEAT = ("the interval is the calibration's parameter uncertainty inside the model "
                      "family; a rig outside it is withheld when its misfit exceeds "
-                     "predict_max_misfit_over_noise x the noise, but a smaller misfit is not "
-                     "detected, and the interval did not cover such a rig in seeded trials (a "
-                     "3 ms valve delay alone: misfit 1.5x, 0 of 5; docs/validation.md)")
+                     "predict_max_misfit_over_noise x the noise or when the residuals carry a "
+                     "valve delay, a breakaway ratio or a dead-volume split that no knob "
+                     "expresses (score test); another departure from the family that stays "
+                     "below both is not detected (docs/validation.md)")
 
 
 def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_draws: int,
@@ -439,6 +473,7 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     steps, lv = sweep_curve(variant.apply(model), supply_gauge_pa, dp, fit, tag)
     out = {"p_s_gauge_pa": float(supply_gauge_pa), **_sweep_point(steps, fit),
            "c_re_lo": math.nan, "c_re_hi": math.nan, "draws": 0, "draws_failed": 0,
+           "omitted_allowance_lo": math.nan, "omitted_allowance_hi": math.nan,
            "interval_method": "none", "interval_reason": "", "jacobian": "none",
            "knobs_not_identifiable": ""}
     if cal.draws is None or not len(cal.draws) or not cal.knobs:
@@ -459,11 +494,17 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     q = (1 - fit.knee.confidence) / 2
     lo, hi = (float(np.quantile(vals[ok], q)), float(np.quantile(vals[ok], 1 - q))) \
         if ok.any() else (math.nan, math.nan)
+    allow = {}
+    if variant == Variant() and lo == lo:
+        allow = omitted_allowance(cal, model, lv, jac, supply_gauge_pa, dp, fit, tag)
+        lo, hi = lo + allow["lo"], hi + allow["hi"]
     weak = [e["name"] for e in cal.estimates if not e.get("identifiable", True)]
     why = (f"tau_c linearized in {len(lin.knobs)} knobs at the estimate "
            f"({'Jacobian shared across the what-if grid' if shared else 'own Jacobian'}; "
            f"{int(lin.frozen.sum())} censored level(s) held), knee fitted per draw; a draw "
            f"without a knee counts in draws_failed")
+    if allow:
+        why += f"; {allow['reason']}"
     why += f"; {PREDICTION_CAVEAT}"
     if len(d) < n_draws:
         why += f"; only {len(d)} draws available (asked {n_draws})"
@@ -471,10 +512,62 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
         why += (f"; not identifiable: {', '.join(weak)} (their draws propagate linearly: the "
                 f"interval may be too narrow)")
     return {**out, "c_re_lo": lo, "c_re_hi": hi, "draws": int(ok.sum()),
+            "omitted_allowance_lo": allow.get("lo", math.nan),
+            "omitted_allowance_hi": allow.get("hi", math.nan),
             "draws_failed": int((~ok).sum()),
             "interval_method": "calibration draws, tau_c linearized in the knobs",
             "interval_reason": why, "jacobian": "shared" if shared else "own",
             "knobs_not_identifiable": ", ".join(weak)}
+
+
+def omitted_allowance(cal, model: ModelParams, lv: Levels, jac: np.ndarray,
+                      supply_gauge_pa: float, dp: DecisionParams, fit, tag: str) -> dict:
+    """The C_re shifts of the omitted changes the score test cannot reject (issue 25 item 4),
+    added to the as-calibrated interval: for each tested direction of cal.omitted, every delta
+    in theta +- crit x se (the test inverted: the changes consistent with the residuals at the
+    level of omitted_rejections) gives the truth's C_re ~ C(levels + (d levels / d direction -
+    jac mimic) delta), the rig's own change less the knobs' drift that mimicked it
+    (calibrate.omitted_direction_test); one sweep per direction. Returns lo (<= 0) and hi
+    (>= 0), the sums over the directions of the shifts at the range's ends below / above the
+    point, the per-direction shifts and the reason. Directions without a finite test add
+    nothing (named in the reason)."""
+    from pipeline.analysis.calibrate import omitted_direction
+    tests = {k: t for k, t in (getattr(cal, "omitted", None) or {}).items()
+             if math.isfinite(t.get("z", math.nan)) and t.get("dof", 0) >= 1
+             and len(t.get("mimic", ())) == jac.shape[1]}
+    base = threshold_c_re(lv, supply_gauge_pa, fit)
+    out = {"lo": 0.0, "hi": 0.0, "shifts": {}, "reason": ""}
+    if not tests or not math.isfinite(base):
+        return out
+    at = {float(p): i for i, p in enumerate(lv.p_pa)}
+    for name, t in tests.items():
+        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        moved = omitted_direction(model, name, t["step"])
+        if moved is None:
+            continue
+        dl = sweep_curve(moved, supply_gauge_pa, dp, fit, f"{tag}_om_{name}")[1]
+        d_own = np.zeros(lv.p_pa.size)
+        for p, v, c in zip(dl.p_pa, dl.value_s, dl.censored):
+            i = at.get(float(p))
+            if i is not None and not c and not lv.censored[i] and math.isfinite(v):
+                d_own[i] = (v - lv.value_s[i]) / t["step"]
+        slope = d_own - jac @ np.asarray(t["mimic"], float)
+        slope[lv.censored] = 0.0
+        ends = []
+        for delta in (t["theta"] - crit * t["se"], t["theta"] + crit * t["se"]):
+            c = threshold_c_re(Levels(lv.p_pa, lv.value_s + slope * delta, lv.se_s, lv.censored,
+                                      lv.n), supply_gauge_pa, fit)
+            ends.append(c - base if math.isfinite(c) else math.nan)
+        ends = [e for e in ends if math.isfinite(e)]
+        if not ends:
+            continue
+        out["shifts"][name] = (min(ends), max(ends))
+        out["lo"] += min(0.0, *ends)
+        out["hi"] += max(0.0, *ends)
+    out["reason"] = ("interval widened by the omitted changes the score test cannot reject ("
+                     + ", ".join(f"{k}: {a:+.2g} .. {b:+.2g}" for k, (a, b) in out["shifts"].items())
+                     + " in C_re; decision.omitted_allowance)")
+    return out
 
 
 def whatif_table(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
