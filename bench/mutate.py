@@ -51,7 +51,7 @@ MODULES: dict[str, list[str]] = {
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
@@ -123,10 +123,14 @@ class Mutant:
     line: int
     what: str
     source: str = ""    # the mutated line as written (stripped): how EQUIVALENT finds it
+    occurrence: int = 0  # how many earlier lines of the file read the same (stripped)
 
 
-#: mutants no test can kill: (module, what changed, the line as written) -> why. They are not
-#: run; the kill rate is killed / (drawn - equivalent). docs/mutation.md explains each.
+#: mutants no test can kill: (module, what changed, the line as written) -> why, or, where the
+#: same text stands on several lines of the module, (module, what, line, occurrence) with
+#: occurrence 0 for the first such line (a 3-key of such a line is refused by
+#: tests/test_kill_mutate.py). They are not run; the kill rate is killed / (drawn -
+#: equivalent). docs/mutation.md explains each.
 EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/formats/plc_csv.py", "0.0 -> 1.0", '"valve": (1.0, 1.0, 0.0),'):
         "valve is parsed on the integer path, which never applies the unit's offset",
@@ -141,11 +145,44 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "the read block size does not change the digest",
     ("pipeline/formats/atomic.py", "20 -> 21", "while block := fh.read(1 << 20):"):
         "the read block size does not change the digest",
+    # the seed-1 draw (docs/mutation.md "A fresh draw ... session 8", judged in session 9)
+    ("pipeline/analysis/validate/insample.py", "return value -> None", "return False", 0):
+        "wanted()'s result is only tested by `if wanted(e)` in the comprehension: None is falsy",
+    ("pipeline/formats/csvcells.py", "Eq -> NotEq",
+     "if df[col].dtype == object or pd.api.types.is_string_dtype(df[col].dtype):"):
+        "is_string_dtype(object) is True, so object columns still map; other columns now map "
+        "unquote_cell too, which returns a non-str unchanged (dtype kept: int, float, bool, "
+        "datetime, nullable, category checked)",
+    ("pipeline/formats/mcap_read.py", "Mult -> Div",
+     "_AHEAD_BYTES = 64 * 2**20  # decompressed chunks in flight at most (threads > 1)"):
+        "a read-ahead bound: chunks still leave the queue in file order, fewer are decompressed "
+        "ahead (slower with threads > 1, the same run)",
+    ("pipeline/formats/mcap_read.py", "64 -> 65",
+     "_AHEAD_BYTES = 64 * 2**20  # decompressed chunks in flight at most (threads > 1)"):
+        "a read-ahead bound: chunks still leave the queue in file order (the same run)",
+    ("pipeline/formats/mcap_read.py", "Gt -> GtE", "if pos + 9 + length > end and op in _NAMES:"):
+        "_damaged is called only for stop > end or an opcode not in _NAMES: stop == end with "
+        "op in _NAMES never reaches it",
+    ("pipeline/formats/plc_csv.py", "Sub -> Add", 'nl = data.find(b"\\n", cut - 1, hi)'):
+        "the line-end search starts 2 bytes later: each piece still ends after a line end (or "
+        "at hi), only where the body is cut moves; rows do not depend on it (200 random files, "
+        "pieces of 1-60 bytes, the same run and notes)",
+    ("pipeline/ingest/checks.py", "0 -> 1", "if not np.all(dt > 0):", 0):
+        "the block entered with dt > 1 fails: all times differ, so no sample repeats one "
+        "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
 }
 
 
+def equivalent_key(m: Mutant) -> tuple | None:
+    """The EQUIVALENT key that names `m`, or None."""
+    for key in ((m.path, m.what, m.source), (m.path, m.what, m.source, m.occurrence)):
+        if key in EQUIVALENT:
+            return key
+    return None
+
+
 def is_equivalent(m: Mutant) -> bool:
-    return (m.path, m.what, m.source) in EQUIVALENT
+    return equivalent_key(m) is not None
 
 
 def _is_docstring(node: ast.AST, parents: dict) -> bool:
@@ -208,7 +245,14 @@ def enumerate_mutants(path: str) -> list[Mutant]:
     text = (ROOT / path).read_text()
     lines = text.splitlines()
     tree = ast.parse(text)
-    return [Mutant(path, i, line, what, lines[line - 1].strip() if 0 < line <= len(lines) else "")
+    stripped = [ln.strip() for ln in lines]
+    seen: dict[str, int] = {}
+    occurrence = []
+    for ln in stripped:
+        occurrence.append(seen.get(ln, 0))
+        seen[ln] = occurrence[-1] + 1
+    return [Mutant(path, i, line, what, stripped[line - 1] if 0 < line <= len(lines) else "",
+                   occurrence[line - 1] if 0 < line <= len(lines) else 0)
             for i, line, what, _ in _mutations(tree)]
 
 
@@ -385,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
     if eq:
         print("\nequivalent (not run):")
         for m in eq:
-            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[(m.path, m.what, m.source)]}")
+            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[equivalent_key(m)]}")
     return 1 if worst < args.target else 0
 
 

@@ -384,3 +384,24 @@ def test_duplicates_removed_beside_a_one_nanosecond_step():
     r = check(run)
     assert r.status == RECOVERED, r.reasons
     assert r.findings["n_duplicates_removed"] == 1
+
+
+def test_a_wrong_timestamp_in_a_run_of_two_samples_is_named():
+    """Two samples, the second at the int64 limit (a logger's stuck clock word): the span is
+    checked with exact integers first, so the reason is the wrong timestamp (np.diff would
+    overflow), beside the run being too short (seed-1 survivor checks.py:139, n > 1 -> n > 2)."""
+    run = good_run(n=2)
+    run.t_ns = np.array([T0_NS, np.iinfo(np.int64).max], dtype=np.int64)
+    r = check(run)
+    assert r.status == REJECTED
+    assert r.reasons[0].startswith("time spans ") and "a wrong timestamp (sample 1, t_ns " \
+        f"{np.iinfo(np.int64).max})" in r.reasons[0]
+    assert not any(x.startswith("time not increasing") for x in r.reasons)
+
+
+def test_a_single_valve_value_of_two_is_rejected():
+    run = good_run()
+    run.valve = run.valve.astype(np.int64)
+    run.valve[300] = 2                                   # the largest value: 2
+    assert check(run).reasons == ["column valve: 1 value(s) other than 0/1, first at sample "
+                                  "300 (value 2)"]

@@ -56,3 +56,51 @@ def test_column_spec_source_names_what_it_reads():
     assert ColumnSpec("x_m", column=3).source() == "column 3"
     assert ColumnSpec("x_m", name="Pos").source() == "Pos"
     assert ColumnSpec("x_m", topic="/j", field="position[0]").source() == "/j:position[0]"
+
+
+# --- the seed-1 draw's survivors (docs/mutation.md), on text written by hand
+
+
+def test_lines_after_the_end_marker_are_counted_in_the_note():
+    prof = PROFILE.replace('decimal: "."', 'decimal: ".", end_marker: EOF')
+    run = _read(CSV + "EOF\nx\n\ny\n", prof)               # two non-blank lines after it
+    assert run.n_samples == 2
+    assert "2 line(s) after the end marker 'EOF' (line 4) ignored" in run.notes
+
+
+def test_a_units_row_shorter_than_the_header_leaves_the_last_columns_without_a_unit():
+    """A lab's units row often stops before the valve column (it has no unit): the valve is
+    read as a number, the columns before it take their units from the row."""
+    prof = (PROFILE.replace('decimal: "."', 'decimal: ".", units_row: 1')
+            .replace("time: {name: t, unit: s}", "time: {name: t}")
+            .replace("x_m: {name: x, unit: mm}", "x_m: {name: x}"))
+    run = _read("t,x,pa,pb,ps,v\ns,mm,bar,bar,bar\n0,1,1,5,5,0\n0.01,2,1,5,5,1\n", prof)
+    assert run.t_ns.tolist() == [0, 10_000_000]
+    assert run.signals["x_m"].tolist() == pytest.approx([0.001, 0.002])
+    assert run.valve.tolist() == [0, 1]
+
+
+def test_time_per_channel_without_a_time_section_is_in_milliseconds():
+    """A scope export (a time column before each channel) and a profile without `time:`:
+    the times are ms, as in TwinCAT's Scope View."""
+    prof = """
+csv: {delimiter: ";", time_per_channel: true, comment: null}
+columns:
+  x_m: {name: pos, unit: mm}
+  p_a_pa: {name: pa, unit: bar, reference: gauge}
+  p_b_pa: {name: pb, unit: bar, reference: gauge}
+  p_s_pa: {name: ps, unit: bar, reference: gauge}
+  valve: {name: v}
+metadata: {run_id: r1, experiment: cyclic, exhaust: atmosphere, supply_gauge_pa: "500000"}
+"""
+    text = ("Name;pos;Name;pa;Name;pb;Name;ps;Name;v\nUnit;mm;Unit;bar;Unit;bar;Unit;bar;Unit;\n"
+            "\n0;1;0;1;0;5;0;5;0;0\n10;2;10;1;10;5;10;5;10;1\n")
+    run = _read(text, prof)
+    assert run.t_ns.tolist() == [0, 10_000_000]
+    assert run.valve.tolist() == [0, 1]
+
+
+def test_a_metadata_value_may_hold_an_equals_sign():
+    run = _read("# operator = a=b\n# run_id = r2\n" + CSV,
+                PROFILE.replace("header_row: 0", "header_row: 2"))
+    assert run.meta["operator"] == "a=b"

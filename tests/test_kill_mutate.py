@@ -14,12 +14,29 @@ sys.modules["aircap_bench_mutate"] = mutate      # dataclasses look their module
 _spec.loader.exec_module(mutate)
 
 
-def test_every_equivalent_entry_names_a_mutant_of_the_current_source():
-    found = {(m.path, m.what, m.source) for path in {k[0] for k in mutate.EQUIVALENT}
-             for m in mutate.enumerate_mutants(path)}
-    stale = [k for k in mutate.EQUIVALENT if k not in found]
+def test_every_equivalent_entry_names_the_mutants_of_one_line_of_the_current_source():
+    lines: dict[tuple, set] = {k: set() for k in mutate.EQUIVALENT}
+    for path in {k[0] for k in mutate.EQUIVALENT}:
+        for m in mutate.enumerate_mutants(path):
+            key = mutate.equivalent_key(m)
+            if key is not None:
+                lines[key].add(m.line)
+    stale = [k for k, at in lines.items() if not at]
     assert not stale, f"EQUIVALENT entries that match no mutant (the line changed?): {stale}"
+    # a line's text standing twice in a module needs its occurrence in the key, else one
+    # entry would excuse a mutant of the other line too
+    ambiguous = {k: sorted(at) for k, at in lines.items() if len(at) > 1}
+    assert not ambiguous, f"EQUIVALENT entries that match several lines: {ambiguous}"
     assert all(reason.strip() for reason in mutate.EQUIVALENT.values())
+
+
+def test_the_same_line_twice_is_told_apart_by_its_occurrence():
+    """checks.py holds `if not np.all(dt > 0):` twice: before the duplicates are removed
+    (equivalent at dt > 1) and after (killed by a 1 ns step): only the first is excused."""
+    ms = [m for m in mutate.enumerate_mutants("pipeline/ingest/checks.py")
+          if m.source == "if not np.all(dt > 0):" and m.what == "0 -> 1"]
+    assert [m.occurrence for m in ms] == [0, 1]
+    assert [mutate.is_equivalent(m) for m in ms] == [True, False]
 
 
 def test_every_module_and_its_tests_exist():

@@ -202,3 +202,15 @@ def test_c_re_sides_matched_by_supply_within_one_pascal():
     close = sim.assign(p_s_gauge_pa=[5e5 + 0.9])
     by, _ = table(knees={"experiment": exp, "simulation": close})
     assert by["experiment.step.c_re.ps5bar"]["simulation"] == 0.7
+
+
+def test_allowed_of_a_range_or_a_non_number_is_the_absolute_part_of_the_tolerance():
+    """The `allowed` column: the tolerance at the paper's number; a paper range [7, 8] has no
+    one number to scale the relative part with, so it shows the absolute part alone (seed-1
+    survivor paper.py:215, the stand-in 0.0 -> 1.0)."""
+    tol = {k: Tolerance(abs=0.02, rel=0.1, reason="t") for k in NUMERIC_CLAIM_KEYS}
+    by, _ = table(tolerances=tol)
+    r = by["experiment.reservoir.strokes_before_stop"]
+    assert r["paper"] == [7, 8] and r["allowed"] == pytest.approx(0.02)
+    r = by["experiment.reservoir.tank_rise_per_stroke_bar"]          # 0.5: 0.02 + 0.1 x 0.5
+    assert r["paper"] == 0.5 and r["allowed"] == pytest.approx(0.07)

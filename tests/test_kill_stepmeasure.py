@@ -61,3 +61,35 @@ def test_ar1_phi_leaves_out_a_clipped_segment_when_enough_clean_samples_remain()
     clipped = np.r_[np.zeros(60), 0.001 + np.cumsum(np.abs(rng.normal(size=40)))]  # at 0 at rest
     assert ar1_phi(clean, clipped) == pytest.approx(ar1_phi(clean), abs=1e-12)
     assert abs(ar1_phi(clean, clipped[60:]) - ar1_phi(clean)) > 1e-3     # unclipped: it counts
+
+
+def test_misfit_floor_is_1e_4_of_the_level_on_a_noise_free_record():
+    """docs/fits.md: the misfit test's noise is floored at 1e-4 of the level (a noise-free
+    record has no noise from the second differences). A noise-free ramp with a kink at the
+    crossing: the first window's residual sd is 6 x 1.05e-4 of the level (above MISFIT_RATIO x
+    the floor: the window is halved); with a kink of 0.9 of that it stays whole (seed-1
+    survivor stepmeasure.py:70, the floor x 1.1)."""
+    from pipeline.analysis.stepmeasure import MISFIT_RATIO, _local_crossing, envelope, local_crossing
+    t = np.arange(0.0, 1.0, 1e-3)
+    level = 0.05
+    for kink, halved in ((2.2e-3, True), (1.9e-3, False)):
+        x = 0.1 * t + kink * np.maximum(t - 0.5, 0.0)
+        assert noise_sd_second_diff(x) < 1e-15                          # noise-free
+        whole = _local_crossing(t, x, level, 0.01, 1, 20, envelope(x))
+        ratio = whole.resid_sd_m / (MISFIT_RATIO * level)
+        assert (1.0e-4 < ratio < 1.1e-4) if halved else (0.9e-4 < ratio < 1.0e-4)
+        c = local_crossing(t, x, level, 0.01, 1, 20)
+        assert (c.n < whole.n) is halved
+
+
+def test_root_near_zero_takes_the_rising_crossing_nearest_zero():
+    """Two rising crossings in the window (a cubic with roots -0.6, -0.2, 0.1, slopes below
+    1): the one nearest 0 is 0.1, not the first one a bisection of the bracket would find
+    (seed-1 survivor stepmeasure.py:156, Newton given up at slopes <= 1)."""
+    from pipeline.analysis.stepmeasure import _root_near_zero
+    coef = 0.5 * np.poly([-0.6, -0.2, 0.1])
+    assert _root_near_zero(coef, 0.0, -1.0, 0.3) == pytest.approx(0.1, abs=1e-12)
+    # a level: the same cubic raised by 0.01 crosses 0.01 where the original crosses 0
+    coef_up = coef.copy()
+    coef_up[-1] += 0.01
+    assert _root_near_zero(coef_up, 0.01, -1.0, 0.3) == pytest.approx(0.1, abs=1e-12)
