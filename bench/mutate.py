@@ -256,13 +256,22 @@ def enumerate_mutants(path: str) -> list[Mutant]:
             for i, line, what, _ in _mutations(tree)]
 
 
-def mutated_source(m: Mutant) -> str:
-    tree = ast.parse((ROOT / m.path).read_text())
-    for i, _line, _what, apply in _mutations(tree):
+def mutated_source(m: Mutant, text: str | None = None) -> str:
+    """The module's source `text` (default: the real tree's file) with mutant `m` applied.
+
+    Raises RuntimeError when `text` no longer holds `m` at its index (the file was edited
+    after the draw): a mutant applied to another node would be counted under a wrong name."""
+    tree = ast.parse((ROOT / m.path).read_text() if text is None else text)
+    for i, line, what, apply in _mutations(tree):
         if i == m.index:
+            if (line, what) != (m.line, m.what):
+                raise RuntimeError(f"{m.path} changed since the draw: node {i} is now "
+                                   f"{line} {what}, not {m.line} {m.what}")
             nodes = list(ast.walk(tree))
             apply(nodes[i])
             break
+    else:
+        raise RuntimeError(f"{m.path} changed since the draw: no mutation site {m.index}")
     return ast.unparse(ast.fix_missing_locations(tree))
 
 
@@ -298,8 +307,9 @@ def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tup
     original = target.read_text()
     t0 = time.perf_counter()
     try:
-        # the unparsed original first: a mutant differs from it in one node, not in layout
-        target.write_text(mutated_source(m))
+        # the unparsed original first: a mutant differs from it in one node, not in layout;
+        # made from the scratch copy's text (the source the draw was made from), not the tree
+        target.write_text(mutated_source(m, original))
         proc = _pytest(tests, work, timeout_s)
         outcome = "survived" if proc.returncode == 0 else "killed"
     except subprocess.TimeoutExpired:

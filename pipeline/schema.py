@@ -179,26 +179,33 @@ def is_synthetic(meta: dict) -> bool:
     return str(meta.get("source", "")) in SYNTHETIC_SOURCES
 
 
-def meta_float(meta: dict, key: str, default: float = float("nan"), *, required: bool = False,
-               finite: bool = False, error: type[AircapError] = SchemaError) -> float:
+def meta_float(meta: dict, key: str, default: float | None = float("nan"), *,
+               required: bool = False, finite: bool = False, lenient: bool = False,
+               error: type[AircapError] = SchemaError) -> float | None:
     """Metadata value `key` as a number (`default` when absent, None or empty).
 
     The one reader of a number in run metadata (issue 28). Raises `error` naming the run and
     key when the value is not a number, when it is absent and `required`, or when it is not
-    finite and `finite` is asked for."""
+    finite and `finite` is asked for. `lenient`: those values give `default` instead of an
+    error (ingest's checks, which report a bad value once, through check_metadata, and go on
+    checking the samples without it)."""
     run = meta.get("run_id", "?")
     value = meta.get(key)
     missing = value is None or (isinstance(value, float) and math.isnan(value))  # pandas' NA
     raw = "" if missing else str(value).strip()
     if not raw:
-        if required:
+        if required and not lenient:
             raise error(f"run {run}: metadata {key} is missing")
         return default
     try:
         number = float(raw)
     except ValueError:
+        if lenient:
+            return default
         raise error(f"run {run}: metadata {key}={raw!r} is not a number") from None
     if finite and not math.isfinite(number):
+        if lenient:
+            return default
         raise error(f"run {run}: metadata {key}={raw!r} is not finite")
     return number
 

@@ -405,3 +405,23 @@ def test_a_single_valve_value_of_two_is_rejected():
     run.valve[300] = 2                                   # the largest value: 2
     assert check(run).reasons == ["column valve: 1 value(s) other than 0/1, first at sample "
                                   "300 (value 2)"]
+
+
+def test_lenient_metadata_numbers_give_the_default_instead_of_an_error():
+    """schema.meta_float(lenient=True), ingest's one reader of metadata numbers: a value that
+    is not a number (or not finite) is None for the checks, reported once by check_metadata."""
+    from pipeline.errors import SchemaError
+    from pipeline.schema import meta_float
+    meta = {"run_id": "r1", "a": " 5e5 ", "b": "5 bar", "c": "inf", "d": "", "e": None}
+    assert meta_float(meta, "a", None, finite=True, lenient=True) == 5e5
+    for key in "bcdef":
+        assert meta_float(meta, key, None, finite=True, lenient=True) is None, key
+    assert meta_float(meta, "c", None, lenient=True) == math.inf       # finite not asked
+    with pytest.raises(SchemaError, match=r"run r1: metadata b='5 bar' is not a number"):
+        meta_float(meta, "b", None, lenient=False)
+    r = check(good_run(good_meta(supply_gauge_pa="5 bar", stroke_m="inf")))
+    assert r.status == REJECTED
+    assert r.reasons[0] == "metadata: supply_gauge_pa='5 bar' is not a number"
+    # the samples are still checked, with no stroke: the position against position_limit_m
+    run = good_run(good_meta(stroke_m="0.2 m"), x_m=np.full(N, 3.0))
+    assert any("outside +-position_limit_m=" in x for x in check(run).reasons)

@@ -59,3 +59,17 @@ def test_a_mutant_differs_from_the_original_in_its_one_node():
     eq = [m for m in mutate.enumerate_mutants("pipeline/formats/atomic.py")
           if mutate.is_equivalent(m)]
     assert len(eq) == 3
+
+
+def test_a_mutant_is_made_from_the_scratch_text_and_refused_when_that_text_moved_on():
+    """Mutants are applied to the copy's text (the source drawn from): an edit of the real
+    tree during a run must not shift them onto other nodes unnoticed."""
+    import pytest
+    path = "pipeline/analysis/sampling.py"
+    text = (ROOT / path).read_text()
+    m = mutate.enumerate_mutants(path)[0]
+    assert mutate.mutated_source(m, text) == mutate.mutated_source(m)
+    for moved in ("# a line above\n" + text,        # the same nodes, one line lower
+                  "x = 1\n" + text):                 # other nodes at the same indices
+        with pytest.raises(RuntimeError, match="changed since the draw"):
+            mutate.mutated_source(m, moved)

@@ -127,3 +127,74 @@ def test_walk_catches_each_kind_of_stray(tmp_path):
     found = all_strays(pkg)
     assert [s.split(": ", 1)[1].split(" ")[0] for s in found] == \
         ["1.4", "100000.0", "1e-05", "1e-05", "101325.0", "1.4", "0.07", "0.632"], found
+
+
+# --------------------------------------------------------------------------- metadata numbers
+# schema.meta_float is the one reader of a number in run metadata (issue 28.1: meta_float was
+# written twice, and ingest's checks had a lenient copy): outside schema.py no function turns a
+# value read from a `*meta` mapping into a number with float(), directly or through a name.
+META_HOME = "pipeline/schema.py"
+
+
+def _is_meta(node: ast.AST) -> bool:
+    name = node.id if isinstance(node, ast.Name) else node.attr if isinstance(
+        node, ast.Attribute) else ""
+    return name.endswith("meta")
+
+
+def _reads_meta(expr: ast.AST) -> bool:
+    """`meta[...]`, `meta.get(...)`, `run.meta.get(...)`, ... anywhere in `expr`."""
+    return any((isinstance(n, ast.Subscript) and _is_meta(n.value))
+               or (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
+                   and n.func.attr in ("get", "pop") and _is_meta(n.func.value))
+               for n in ast.walk(expr))
+
+
+def metadata_readers(path: Path, rel: str) -> list[str]:
+    """'file:line: function' for every float() of a metadata value in the file."""
+    out = []
+    for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        names = {t.id for n in ast.walk(fn) if isinstance(n, ast.Assign) and _reads_meta(n.value)
+                 for t in n.targets if isinstance(t, ast.Name)}
+        for n in ast.walk(fn):
+            if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "float" \
+                    and n.args and (_reads_meta(n.args[0]) or any(
+                        isinstance(a, ast.Name) and a.id in names for a in ast.walk(n.args[0]))):
+                out.append(f"{rel}:{n.lineno}: {fn.name} (use schema.meta_float)")
+    return sorted(set(out))
+
+
+def all_metadata_readers(package: Path = PACKAGE) -> list[str]:
+    out = []
+    for path in sorted(package.rglob("*.py")):
+        rel = path.relative_to(package.parent).as_posix()
+        if rel != META_HOME:
+            out += metadata_readers(path, rel)
+    return out
+
+
+def test_no_second_reader_of_metadata_numbers():
+    assert all_metadata_readers() == []
+
+
+def test_metadata_reader_walk_catches_each_kind(tmp_path):
+    pkg = tmp_path / "pipeline"
+    pkg.mkdir()
+    (pkg / "schema.py").write_text("def meta_float(meta, key):\n    return float(meta[key])\n")
+    (pkg / "stray.py").write_text(
+        "def _float_meta(meta, key):\n"          # ingest's old lenient copy
+        "    raw = str(meta.get(key, '')).strip()\n"
+        "    try:\n"
+        "        value = float(raw)\n"
+        "    except ValueError:\n"
+        "        return None\n"
+        "    return value\n"
+        "def direct(run):\n"
+        "    return float(run.meta['stroke_m'])\n"
+        "def fine(meta, x):\n"
+        "    n = len(meta)\n"
+        "    return float(x) + n\n")
+    assert [s.split(": ", 1)[1] for s in all_metadata_readers(pkg)] == \
+        ["_float_meta (use schema.meta_float)", "direct (use schema.meta_float)"]

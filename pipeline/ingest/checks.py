@@ -20,7 +20,8 @@ from pipeline.analysis.sampling import gap_steps, median_step
 from pipeline.errors import SchemaError
 from pipeline.formats.logrun import SIGNALS, LogRun
 from pipeline.ingest.params import IngestParams
-from pipeline.schema import NS_PER_S, P_ATM_DEFAULT_PA, SAMPLE_COLUMNS, check_metadata, validate_samples
+from pipeline.schema import (NS_PER_S, P_ATM_DEFAULT_PA, SAMPLE_COLUMNS, check_metadata, meta_float,
+                            validate_samples)
 
 PRESSURES = ("p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")
 OK, RECOVERED, REJECTED = "ok", "recovered", "rejected"
@@ -43,14 +44,8 @@ def _first(mask: np.ndarray) -> int:
 
 
 def _float_meta(meta: dict[str, str], key: str) -> float | None:
-    raw = str(meta.get(key, "")).strip()
-    if not raw:
-        return None
-    try:
-        value = float(raw)
-    except ValueError:
-        return None
-    return value if np.isfinite(value) else None
+    """A finite number of the metadata, else None (check_metadata reports a bad one)."""
+    return meta_float(meta, key, None, finite=True, lenient=True)
 
 
 def time_findings(t_ns: np.ndarray, gap_factor: float, *, dt: np.ndarray | None = None) -> dict:
