@@ -104,3 +104,17 @@ def test_a_metadata_value_may_hold_an_equals_sign():
     run = _read("# operator = a=b\n# run_id = r2\n" + CSV,
                 PROFILE.replace("header_row: 0", "header_row: 2"))
     assert run.meta["operator"] == "a=b"
+
+
+def test_a_profile_maps_only_its_columns_unless_it_asks_for_auto_columns():
+    """Without `auto_columns` (and a dialect that sets it) a column the profile does not map
+    is ignored, even one named like a rig field (seed-1 survivor profile.py:423, the default
+    False -> True)."""
+    prof = PROFILE.replace("dialect: pandas-csv\n", "")
+    assert parse_profile(prof, "hand.yaml").auto_columns is False
+    text = "t,x,pa,pb,ps,v,p_r_pa\n0,1,1,5,5,0,200000\n0.01,2,1,5,5,1,200000\n"
+    run = _read(text, prof)
+    assert all(v != v for v in run.signals["p_r_pa"])           # not read: NaN
+    assert "1 column(s) not mapped by the profile ignored: p_r_pa" in run.notes
+    auto = _read(text, prof + "auto_columns: true\n")
+    assert auto.signals["p_r_pa"].tolist() == [200000.0, 200000.0]
