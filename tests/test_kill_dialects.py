@@ -83,17 +83,10 @@ def test_a_units_row_shorter_than_the_header_leaves_the_last_columns_without_a_u
 def test_time_per_channel_without_a_time_section_is_in_milliseconds():
     """A scope export (a time column before each channel) and a profile without `time:`:
     the times are ms, as in TwinCAT's Scope View."""
-    prof = """
-csv: {delimiter: ";", time_per_channel: true, comment: null}
-columns:
-  x_m: {name: pos, unit: mm}
-  p_a_pa: {name: pa, unit: bar, reference: gauge}
-  p_b_pa: {name: pb, unit: bar, reference: gauge}
-  p_s_pa: {name: ps, unit: bar, reference: gauge}
-  valve: {name: v}
-metadata: {run_id: r1, experiment: cyclic, exhaust: atmosphere, supply_gauge_pa: "500000"}
-"""
-    text = ("Name;pos;Name;pa;Name;pb;Name;ps;Name;v\nUnit;mm;Unit;bar;Unit;bar;Unit;bar;Unit;\n"
+    prof = (PROFILE.replace("dialect: pandas-csv\n", "").replace("time: {name: t, unit: s}\n", "")
+            .replace('csv: {header_row: 0, delimiter: ",", decimal: "."}',
+                     'csv: {delimiter: ";", time_per_channel: true, comment: null}'))
+    text = ("Name;x;Name;pa;Name;pb;Name;ps;Name;v\nUnit;mm;Unit;bar;Unit;bar;Unit;bar;Unit;\n"
             "\n0;1;0;1;0;5;0;5;0;0\n10;2;10;1;10;5;10;5;10;1\n")
     run = _read(text, prof)
     assert run.t_ns.tolist() == [0, 10_000_000]
