@@ -170,6 +170,15 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/ingest/checks.py", "0 -> 1", "if not np.all(dt > 0):", 0):
         "the block entered with dt > 1 fails: all times differ, so no sample repeats one "
         "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
+    # the seed-2 draw (session 9), judged after the run
+    ("pipeline/formats/plc_csv.py", "0.0 -> 1.0",
+     '"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
+        "t_ns is parsed on the integer path (np.rint of the scaled value), which never applies "
+        "the unit's offset",
+    ("pipeline/ingest/checks.py", "Gt -> GtE",
+     "if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):"):
+        "a pressure equal to max_abs_pressure_pa enters the block, whose masks (col < 0, "
+        "col > max) are strict: nothing is appended",
 }
 
 

@@ -425,3 +425,25 @@ def test_lenient_metadata_numbers_give_the_default_instead_of_an_error():
     # the samples are still checked, with no stroke: the position against position_limit_m
     run = good_run(good_meta(stroke_m="0.2 m"), x_m=np.full(N, 3.0))
     assert any("outside +-position_limit_m=" in x for x in check(run).reasons)
+
+
+# --- the seed-2 draw's survivors (docs/mutation.md)
+
+
+def test_time_going_back_in_a_run_of_two_samples_is_named():
+    run = good_run(n=2)
+    run.t_ns = np.array([T0_NS, T0_NS - 1_000_000], dtype=np.int64)
+    reasons = check(run).reasons
+    assert "time not increasing: 0 repeated and 1 backward step(s), first at sample 1 (t_ns " \
+        f"{T0_NS} -> {T0_NS - 1_000_000})" in reasons
+
+
+def test_a_position_exactly_at_the_stroke_plus_its_tolerance_is_allowed():
+    """x_m reaching stroke_m + position_tolerance_m (and -tol, or +-position_limit_m without a
+    stroke) is inside: no finding, and no crash on an empty mask of outside samples."""
+    params = IngestParams()
+    x = np.linspace(-params.position_tolerance_m, 0.2 + params.position_tolerance_m, N)
+    assert check(good_run(x_m=x)).status == OK
+    meta = good_meta(stroke_m=None)
+    x = np.linspace(-params.position_limit_m, params.position_limit_m, N)
+    assert check(good_run(meta, x_m=x)).status == OK

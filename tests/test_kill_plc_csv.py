@@ -55,3 +55,23 @@ def test_slice_reader_read_of_zero_bytes_reads_nothing_as_a_file_does():
     r = _SliceReader(memoryview(b"abc\ndef\n"))
     assert r.read(0) == b"" and r.read(2) == b"ab" and r.read(0) == b""
     assert r.read() == b"c\ndef\n" and r.read() == b"" and r.read(5) == b""
+
+
+# --- the seed-2 draw's survivors (docs/mutation.md)
+
+
+def test_the_last_line_cut_short_is_named_by_its_file_line():
+    """A file cut while being written: its last line (line 8: 4 comments, the header, two
+    rows) has 3 of 6 fields and no line end; it is dropped and named."""
+    run = read_plc_csv(io.BytesIO((HEAD + ROWS + "4;0.14;1.5").encode()), "hand.csv")
+    assert run.n_samples == 2
+    assert run.damage == ["last line 8 is cut short (3 of 6 fields, no line end): dropped"]
+
+
+def test_the_writer_returns_the_number_of_sample_rows():
+    import numpy as np
+    from pipeline.formats.plc_csv import write_plc_csv
+    cols = {"t_ns": np.arange(3, dtype=np.int64) * 1_000_000, "x_m": np.zeros(3),
+            **{k: np.full(3, 2e5) for k in ("p_a_pa", "p_b_pa", "p_r_pa", "p_s_pa")},
+            "valve": np.zeros(3, dtype=np.int8)}
+    assert write_plc_csv(io.StringIO(), {"run_id": "r1"}, cols) == 3
