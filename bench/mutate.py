@@ -172,7 +172,7 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
     # the seed-2 draw (session 9), judged after the run
     ("pipeline/formats/plc_csv.py", "0.0 -> 1.0",
-     '"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
+     'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
         "t_ns is parsed on the integer path (np.rint of the scaled value), which never applies "
         "the unit's offset",
     ("pipeline/ingest/checks.py", "Gt -> GtE",
