@@ -39,3 +39,13 @@ def test_long_cells_lists_only_long_text_cells():
     assert long_cells(df, "run_id") == [{"run_id": "b", "column": "notes", "text": long}]
     ok = pd.DataFrame({"run_id": ["a"], "notes": ["x" * MAX_CELL_CHARS]})
     assert long_cells(ok, "run_id") == []
+
+
+def test_the_documented_cell_limit_is_32000_characters():
+    """docs/ingest.md: text cells longer than 32 000 characters (under Excel's 32 767) are cut
+    to 32 000 with the marker '... [cut: N more characters; cells hold at most 32000]'
+    (seed-2 survivor csvcells.py:29, 32000 -> 32001)."""
+    assert safe_cell("x" * 32_000) == "x" * 32_000
+    cut = safe_cell("x" * 32_001)
+    assert len(cut) <= 32_000 and cut.endswith("more characters; cells hold at most 32000]")
+    assert safe_cell("y" * 40_000).startswith("y" * 31_000)

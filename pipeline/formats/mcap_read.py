@@ -601,6 +601,8 @@ def _field_problem(data: bytes) -> str | None:
         return (f"field 'valve' holds {v!r}: RigSample's valve is an integer, 0 or 1 (a valve "
                 "written as a number or boolean can be read through a rig profile: columns."
                 "valve: {topic: /rig/sample, field: valve})")
+    if v is not None and not np.iinfo(np.int64).min <= v <= np.iinfo(np.int64).max:
+        return f"field 'valve' holds {v!r}, beyond a 64-bit integer"
     return None
 
 
