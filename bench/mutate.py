@@ -175,6 +175,8 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
         "t_ns is parsed on the integer path (np.rint of the scaled value), which never applies "
         "the unit's offset",
+    ("pipeline/formats/csvcells.py", "0 -> 1", "marker = cut_marker(0)"):
+        "only the marker's length is used (to size the kept text): 0 and 1 are one digit each",
     ("pipeline/ingest/checks.py", "Gt -> GtE",
      "if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):"):
         "a pressure equal to max_abs_pressure_pa enters the block, whose masks (col < 0, "

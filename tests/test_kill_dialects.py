@@ -6,7 +6,7 @@ import pytest
 
 from pipeline.errors import InputFileError
 from pipeline.formats.dialects import read_profiled_csv
-from pipeline.formats.profile import ColumnSpec, parse_profile
+from pipeline.formats.profile import ColumnSpec, Profile, ProfileError, parse_profile
 
 PROFILE = """
 dialect: pandas-csv
@@ -111,3 +111,34 @@ def test_a_profile_maps_only_its_columns_unless_it_asks_for_auto_columns():
     assert "1 column(s) not mapped by the profile ignored: p_r_pa" in run.notes
     auto = _read(text, prof + "auto_columns: true\n")
     assert auto.signals["p_r_pa"].tolist() == [200000.0, 200000.0]
+
+
+# --- the seed-2 draw's survivors (docs/mutation.md)
+
+
+def test_an_end_marker_on_the_last_line_leaves_no_note():
+    prof = PROFILE.replace('decimal: "."', 'decimal: ".", end_marker: EOF')
+    run = _read(CSV + "EOF\n\n", prof)
+    assert run.n_samples == 2 and not any("end marker" in n for n in run.notes)
+
+
+def test_true_and_false_values_are_lists_of_strings():
+    prof = PROFILE.replace('decimal: "."',
+                           'decimal: ".", true_values: ["on"], false_values: ["off"]')
+    run = _read("t,x,pa,pb,ps,v\n0,1,1,5,5,off\n0.01,2,1,5,5,on\n", prof)
+    assert run.valve.tolist() == [0, 1]
+    for bad in ('true_values: "on"', 'true_values: [1]'):
+        with pytest.raises(ProfileError, match=r"csv.true_values.*must be a list of strings"):
+            parse_profile(PROFILE.replace('decimal: "."', 'decimal: ".", ' + bad), "hand.yaml")
+
+
+def test_a_profile_built_in_code_maps_only_its_columns():
+    """Profile(...) made directly (not parsed) has auto_columns False by default: the column
+    named like a rig field is ignored (seed-2 survivor profile.py:120)."""
+    parsed = parse_profile(PROFILE.replace("dialect: pandas-csv\n", ""), "hand.yaml")
+    built = Profile(parsed.path, parsed.dialect, csv=parsed.csv, time=parsed.time,
+                    columns=parsed.columns, metadata=parsed.metadata)
+    assert built.auto_columns is False
+    text = "t,x,pa,pb,ps,v,p_r_pa\n0,1,1,5,5,0,200000\n0.01,2,1,5,5,1,200000\n"
+    run = read_profiled_csv(text.encode(), "hand.csv", built)
+    assert all(v != v for v in run.signals["p_r_pa"])
