@@ -142,3 +142,26 @@ def test_a_profile_built_in_code_maps_only_its_columns():
     text = "t,x,pa,pb,ps,v,p_r_pa\n0,1,1,5,5,0,200000\n0.01,2,1,5,5,1,200000\n"
     run = read_profiled_csv(text.encode(), "hand.csv", built)
     assert all(v != v for v in run.signals["p_r_pa"])
+
+
+def test_text_that_is_not_utf8_names_its_line():
+    data = (CSV + "0.02,3,1,5,5,\xff\n").encode("latin-1")          # line 4 holds a 0xff byte
+    with pytest.raises(InputFileError, match=r"line 4 is not utf-8 text \(the profile's "
+                                             r"csv.encoding\)"):
+        read_profiled_csv(data, "hand.csv", parse_profile(
+            PROFILE.replace('decimal: "."', 'decimal: ".", encoding: utf-8'), "hand.yaml"))
+
+
+def test_a_units_row_beyond_the_file_names_the_header_line():
+    prof = PROFILE.replace("header_row: 0", "header_row: 1, units_row: 3")
+    with pytest.raises(InputFileError, match=r"no units row 3 line\(s\) below the header row "
+                                             r"\(line 2; profile csv.units_row\)"):
+        _read("# run_id = r1\n" + CSV, prof)
+
+
+def test_times_start_at_zero_unless_the_profile_keeps_them_as_written():
+    text = "t,x,pa,pb,ps,v\n5,1,1,5,5,0\n5.01,2,1,5,5,1\n"
+    assert _read(text).t_ns.tolist() == [0, 10_000_000]
+    kept = _read(text, PROFILE.replace("time: {name: t, unit: s}",
+                                       "time: {name: t, unit: s, origin: as-written}"))
+    assert kept.t_ns.tolist() == [5_000_000_000, 5_010_000_000]
