@@ -93,3 +93,27 @@ def test_root_near_zero_takes_the_rising_crossing_nearest_zero():
     coef_up = coef.copy()
     coef_up[-1] += 0.01
     assert _root_near_zero(coef_up, 0.01, -1.0, 0.3) == pytest.approx(0.1, abs=1e-12)
+
+
+# --- the seed-2 draw's survivors (docs/mutation.md)
+
+
+def test_median_draws_of_no_values_are_nan():
+    from pipeline.analysis.stepmeasure import median_draws
+    out = median_draws(np.array([]), 4, np.random.default_rng(0))
+    assert out.shape == (4,) and np.isnan(out).all()
+    v = np.arange(9.0)
+    assert set(median_draws(v, 50, np.random.default_rng(1))) <= set(v)
+
+
+def test_censored_phi_is_nan_not_none_where_it_has_no_estimate():
+    """No estimate: clipped at both ends, too short, or a segment holding NaN (its variance is
+    NaN: the `den > 0` guard; seed-2 survivor stepmeasure.py:324 returned None there)."""
+    from pipeline.analysis.stepmeasure import censored_phi
+    seg = np.r_[np.zeros(30), np.linspace(0.1, 1.0, 30)]
+    assert math.isfinite(censored_phi(seg))
+    with_nan = seg.copy()
+    with_nan[40] = np.nan
+    for r in (with_nan, np.r_[np.zeros(20), np.ones(20)], seg[:5]):
+        v = censored_phi(r)
+        assert isinstance(v, float) and math.isnan(v)
