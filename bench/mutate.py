@@ -171,6 +171,19 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "the block entered with dt > 1 fails: all times differ, so no sample repeats one "
         "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
     # the seed-2 draw (session 9), judged after the run
+    ("pipeline/analysis/stickslip.py", "Gt -> GtE",
+     "frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m"):
+        "direction is +1 or -1; at 0 nothing is armed (direction * v > high >= threshold > 0), "
+        "so the travel fraction is never used",
+    ("pipeline/analysis/stickslip.py", "0 -> 1", "bounds = np.concatenate([[0], change, [cand.size]])"):
+        "cand[0] is never slow (the armed sample is faster than high), so a first bound of 1 "
+        "only adds an empty interval [1, 1) when cand[1], dropped by min_duration_s > 0 "
+        "(StickSlipParams.check)",
+    ("pipeline/analysis/stepmeasure.py", "1e-13 -> 1.1000000000000001e-13",
+     "if abs(step) < 1e-13 * max(1.0, abs(s_hi - s_lo)):"):
+        "the stop is tested after the step is applied: a Newton step below 1.1e-13 of the "
+        "window leaves the root within an ulp of where one more step puts it (8201 random "
+        "rising roots of degree 1-3: 9 differ, by < 1e-16 of the window)",
     ("pipeline/formats/plc_csv.py", "0.0 -> 1.0",
      'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
         "t_ns is parsed on the integer path (np.rint of the scaled value), which never applies "

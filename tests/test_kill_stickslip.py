@@ -131,3 +131,12 @@ def test_events_of_a_run_by_stroke_table():
     for bad in (0.0, -0.2, math.nan):
         with pytest.raises(AnalysisError, match="stroke_m = .* must be positive"):
             stick_slip_events(t2, x2, v2, strokes, stroke_m=bad, params=P)
+
+
+def test_a_stroke_without_its_number_is_stroke_0_with_no_run_id():
+    """stroke_events' defaults, as a caller outside the pipeline meets them (seed-2 survivor
+    stickslip.py:132, the default stroke 0 -> 1)."""
+    v = np.r_[np.full(100, 0.3), np.full(30, 0.01), np.full(100, 0.3)]
+    t, x, vv = _stroke(v)
+    rows = stroke_events(t, x, vv, 0, v.size, 1, stroke_m=0.2, params=P)
+    assert [r[:3] for r in rows] == [("", 0, "stick-slip")]
