@@ -62,7 +62,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/dialects.py": ["tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
     "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
-    "pipeline/analysis/knee.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/knee.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
         "test_c_re_gauge_and_absolute", "test_c_r_in_interval_needs_both_bounds",

@@ -140,3 +140,11 @@ def test_a_stroke_without_its_number_is_stroke_0_with_no_run_id():
     t, x, vv = _stroke(v)
     rows = stroke_events(t, x, vv, 0, v.size, 1, stroke_m=0.2, params=P)
     assert [r[:3] for r in rows] == [("", 0, "stick-slip")]
+
+
+def test_a_slow_rigs_threshold_says_how_it_was_scaled_in_mm_per_s():
+    """RigThreshold.basis (runs.csv): the stroke speed in mm/s (seed-2 survivor
+    stickslip.py:107, the mm/s factor 1e3 -> 1.1e3)."""
+    slow = rig_threshold(P, 0.045, noise_floor_m_s=0.0)
+    assert slow.basis == ("slow rig (stroke speed 45 mm/s < 0.09 m/s): 0.07 m/s x stroke speed "
+                          f"45 mm/s / {P.reference_speed_m_s:g} m/s")
