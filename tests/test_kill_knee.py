@@ -3,9 +3,16 @@ draw, docs/mutation.md)."""
 from __future__ import annotations
 
 import dataclasses
+import math
+
+import numpy as np
+import pandas as pd
 
 from pipeline.analysis import knee
+from pipeline.analysis import knee_threshold as kt
 from pipeline.analysis.knee_params import KneeParams
+from pipeline.params import build
+from pipeline.schema import P_ATM_DEFAULT_PA
 
 
 def test_the_primary_rise_fraction_is_always_among_the_slowdowns():
@@ -16,3 +23,38 @@ def test_the_primary_rise_fraction_is_always_among_the_slowdowns():
     assert knee._primary_index(p) == 1
     q = dataclasses.replace(KneeParams(), rise_fraction=0.05, slowdowns=(0.05, 0.02))
     assert knee._slowdowns(q) == (0.02, 0.05)
+
+
+def _sim_steps(tau_by_bar: dict, p_s: float = 5e5):
+    """A deterministic (source sim) steps table, one run per level (as tests/test_knee.py)."""
+    return pd.DataFrame([{"source": "sim", "rig_id": "sim", "p_s_gauge_pa": p_s,
+                          "p_r0_gauge_pa": b * 1e5, "p_atm_pa": P_ATM_DEFAULT_PA, "tau_c_s": tau,
+                          "se_tau_c_s": 0.0, "status": "ok", "knee_role": "measured"}
+                         for b, tau in tau_by_bar.items()])
+
+
+FAST = build(KneeParams, {"null_draws": 199}, "fit.knee")
+RISING = {0.0: 0.60, 0.5: 0.60, 1.0: 0.62, 1.5: 0.62, 2.0: 0.63, 2.5: 0.66, 3.0: 0.75,
+          3.5: 0.90, 4.0: 1.20}
+
+
+def test_slowdown_rows_give_the_design_knee_as_a_ratio_of_the_supply():
+    """c_re_design = knee_design_gauge_pa / supply (seed-2 survivor knee.py:357, / -> x)."""
+    _, slow = knee.knee_tables(_sim_steps(RISING), FAST, 1)
+    assert len(slow) and np.isfinite(slow["knee_design_gauge_pa"]).all()
+    np.testing.assert_allclose(slow["c_re_design"], slow["knee_design_gauge_pa"] / 5e5,
+                               rtol=1e-12)
+    assert ((slow["c_re_design"] > 0.3) & (slow["c_re_design"] < 0.9)).all()
+
+
+def test_deterministic_knee_of_a_flat_curve_is_nan():
+    """No knee (a flat curve): NaN, a number the what-if sweeps can test (seed-2 survivor
+    knee.py:308 returned None there)."""
+    flat = {b: 0.6 for b in RISING}
+    lv = kt.levels_of(np.array(list(flat)) * 1e5, np.array(list(flat.values())), np.zeros(9),
+                      np.zeros(9, bool))
+    v = knee.deterministic_knee(lv, 5e5, FAST)
+    assert isinstance(v, float) and math.isnan(v)
+    lv = kt.levels_of(np.array(list(RISING)) * 1e5, np.array(list(RISING.values())),
+                      np.zeros(9), np.zeros(9, bool))
+    assert 2.0e5 < knee.deterministic_knee(lv, 5e5, FAST) < 2.5e5
