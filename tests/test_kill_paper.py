@@ -214,3 +214,11 @@ def test_allowed_of_a_range_or_a_non_number_is_the_absolute_part_of_the_toleranc
     assert r["paper"] == [7, 8] and r["allowed"] == pytest.approx(0.02)
     r = by["experiment.reservoir.tank_rise_per_stroke_bar"]          # 0.5: 0.02 + 0.1 x 0.5
     assert r["paper"] == 0.5 and r["allowed"] == pytest.approx(0.07)
+
+
+def test_levels_of_step_table_are_rounded_to_the_millibar():
+    """Levels and supplies in bar to 3 decimals (a millibar): a supply read 40 Pa off is the
+    same supply (seed-2 survivor paper.py:304, 3 -> 4 decimals)."""
+    steps = pd.DataFrame({"p_r0_gauge_pa": [1.5e5 + 40, 1.5e5, 2e5 + 60],
+                          "p_s_gauge_pa": [5e5 + 40, 5e5, 5e5 + 60]})
+    assert levels_of(steps) == ([1.5, 2.001], [5.0, 5.001])
