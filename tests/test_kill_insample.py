@@ -177,3 +177,13 @@ def test_calibrate_tasks_maps_each_task_and_adds_the_memo_counts(monkeypatch):
     assert out == {"a": "result of runs-a", "b": "result of runs-b"}
     assert calls == ["runs-a", "runs-b"] and memo.misses == {"calibrate": 2}
     assert ins.calibration_work(("s", "r", "cp"))["result"] == "result of r"
+
+
+def test_calibration_selection_bounds_are_inclusive():
+    """match_pressure_pa is a closed bound (as for supplies and the knee's supply): a step
+    run exactly 2 kPa off the preset is taken (seed-2 survivor insample.py:49, <= -> <)."""
+    cp = CalibrationParams(experiments=(), step_p_r0_gauge_pa=(2e5,))
+    at = run(pr0=2e5 + 2000.0, run_id="edge")
+    below = run(pr0=2e5 - 2000.0, ps=6e5, run_id="edge-")
+    sel = ins.calibration_selection([at, below], cp, 2000.0)
+    assert sorted(r.meta["run_id"] for r in sel) == ["edge", "edge-"]

@@ -222,3 +222,15 @@ def test_levels_of_step_table_are_rounded_to_the_millibar():
     steps = pd.DataFrame({"p_r0_gauge_pa": [1.5e5 + 40, 1.5e5, 2e5 + 60],
                           "p_s_gauge_pa": [5e5 + 40, 5e5, 5e5 + 60]})
     assert levels_of(steps) == ([1.5, 2.001], [5.0, 5.001])
+
+
+def test_stop_ratio_is_nan_without_a_supply_or_a_final_pressure():
+    """p_r final / supply, NaN when either is missing or the supply is 0 (seed-2 survivor
+    paper.py:50, `and` -> `or`: divided by zero or by a missing value)."""
+    from pipeline.analysis.validate.paper import _stop_ratio
+    side = {"reservoir": {"p_r_final_gauge_pa": 4.9e5, "supply_gauge_pa": 5e5}}
+    assert _stop_ratio(side) == pytest.approx(0.98)
+    for res in ({"p_r_final_gauge_pa": 4.9e5, "supply_gauge_pa": 0.0},
+                {"p_r_final_gauge_pa": 4.9e5}, {"supply_gauge_pa": 5e5},
+                {"p_r_final_gauge_pa": None, "supply_gauge_pa": 5e5}):
+        assert math.isnan(_stop_ratio({"reservoir": res})), res
