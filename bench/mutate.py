@@ -79,8 +79,10 @@ MODULES: dict[str, list[str]] = {
         "test_stage_clean_exit_and_errors")],
     # the knee's other modules (knee.py's tables combine them; docs/mutation.md "knee"): their
     # own tests; test_knee.py's two emulated-sweep trials (60 s) are left out of the runs
-    "pipeline/analysis/knee_params.py": ["tests/test_knee_params.py"],
-    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py"],
+    "pipeline/analysis/knee_params.py": [
+        "tests/test_knee_params.py",
+        "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
+    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py", "tests/test_kill_knee.py"],
     "pipeline/analysis/knee_threshold.py": [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
@@ -171,6 +173,12 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "the block entered with dt > 1 fails: all times differ, so no sample repeats one "
         "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
     # the seed-2 draw (session 9), judged after the run
+    ("pipeline/analysis/knee.py", "False -> True", "knee_from_censored=False,"):
+        "the row's first value; every row is then updated with tk.from_censored (knee_table)",
+    ("pipeline/analysis/knee_methods.py", "1e-300 -> 1.1000000000000002e-300",
+     "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
+        "a floor for rss_min == 0 (a perfect fit): with either floor only cells of rss 0 (or "
+        "below 1e-299) are inside; no grid rss lies between the two thresholds",
     ("pipeline/analysis/stickslip.py", "Gt -> GtE",
      "frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m"):
         "direction is +1 or -1; at 0 nothing is armed (direction * v > high >= threshold > 0), "

@@ -58,3 +58,13 @@ def test_deterministic_knee_of_a_flat_curve_is_nan():
     lv = kt.levels_of(np.array(list(RISING)) * 1e5, np.array(list(RISING.values())),
                       np.zeros(9), np.zeros(9, bool))
     assert 2.0e5 < knee.deterministic_knee(lv, 5e5, FAST) < 2.5e5
+
+
+def test_a_hinge_fit_that_fails_has_no_open_interval():
+    """KneeFit's interval_open is False unless an OK fit's interval reaches the grid's end
+    (seed-2 survivor knee_methods.py:64, the default False -> True)."""
+    from pipeline.analysis import knee_methods as km
+    p = 101325.0 + np.arange(3) * 0.5e5                         # 3 levels: too few
+    f = km.fit_knee(p, np.array([0.6, 0.6, 0.7]), np.full(3, 1e-3), FAST,
+                    np.random.default_rng(0))
+    assert not f.ok and f.interval_open is False
