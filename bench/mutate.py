@@ -83,7 +83,7 @@ MODULES: dict[str, list[str]] = {
         "tests/test_knee_params.py",
         "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
     "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py", "tests/test_kill_knee.py"],
-    "pipeline/analysis/knee_threshold.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/knee_threshold.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
         "test_straight_line_flat_curve_and_overlapping_points_have_no_knee",
@@ -94,7 +94,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
-    "pipeline/analysis/kneecurve.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/kneecurve.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_monotone_curve_pieces_match_scipy",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
@@ -179,6 +179,10 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
         "a floor for rss_min == 0 (a perfect fit): with either floor only cells of rss 0 (or "
         "below 1e-299) are inside; no grid rss lies between the two thresholds",
+    ("pipeline/analysis/knee_methods.py", "Gt -> GtE",
+     "if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):"):
+        "a tie of the line slope's t statistic with the t quantile (continuous; an infinite t "
+        "is above it either way)",
     ("pipeline/analysis/stickslip.py", "Gt -> GtE",
      "frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m"):
         "direction is +1 or -1; at 0 nothing is armed (direction * v > high >= threshold > 0), "

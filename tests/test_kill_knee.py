@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 import pandas as pd
 
 from pipeline.analysis import knee
@@ -68,3 +69,43 @@ def test_a_hinge_fit_that_fails_has_no_open_interval():
     f = km.fit_knee(p, np.array([0.6, 0.6, 0.7]), np.full(3, 1e-3), FAST,
                     np.random.default_rng(0))
     assert not f.ok and f.interval_open is False
+
+
+def test_the_flat_levels_birge_ratio_scales_their_se():
+    """Flat levels 0.60, 0.64, 0.60, 0.64 s with se 0.01: chi2 = 16 over 3 degrees of freedom,
+    the se scale sqrt(16 / 3)."""
+    v = np.array([0.60, 0.64, 0.60, 0.64, 0.66, 0.75, 0.90, 1.2, 1.5])
+    lv = kt.levels_of(np.arange(9) * 0.5e5, v, np.full(9, 0.01), np.zeros(9, bool))
+    tk = kt.threshold_knee(lv, 5e5, FAST, np.random.default_rng(0))
+    assert tk.se_scale == pytest.approx(math.sqrt(16.0 / 3.0), rel=1e-9)
+    # two flat levels (0 and 1 bar of 5; flat up to 1.5 bar) are enough: chi2 8 over 1
+    # (seed-2 survivor knee_threshold.py:140, at least 2 -> 3 flat levels)
+    lv = kt.levels_of(np.arange(9) * 1e5, v, np.full(9, 0.01), np.zeros(9, bool))
+    tk = kt.threshold_knee(lv, 5e5, FAST, np.random.default_rng(0))
+    assert tk.se_scale == pytest.approx(math.sqrt(8.0), rel=1e-9)
+
+
+def test_hermite_crossing_agrees_with_scipy():
+    """kneecurve's crossing of one cubic Hermite segment against scipy's CubicHermiteSpline
+    (written reading the seed-2 draw; it does not kill kneecurve.py:123, docs/mutation.md)."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from pipeline.analysis import kneecurve as kc
+    a, b, ya, yb, da, db = 1.0e5, 1.5e5, 0.62, 0.70, 0.3e-6, 2.5e-6
+    for thr in (0.63, 0.66, 0.69):
+        want = [r for r in CubicHermiteSpline([a, b], [ya, yb], [da, db]).solve(thr)
+                if a <= r <= b][0]
+        assert kc._hermite_root(a, b, ya, yb, da, db, thr) == pytest.approx(want, rel=1e-9)
+
+
+def test_a_knee_between_the_first_and_second_level_is_interpolated():
+    """The second level is the first above the threshold: the curve knee lies between the
+    first two levels, not at the first."""
+    from pipeline.analysis import kneecurve as kc
+    p = np.arange(4) * 1e5
+    v = np.array([0.60, 0.70, 0.80, 0.90])
+    flat = np.array([True, False, False, False])
+    k_curve, k_chord, j, thr, flat_lvl = kc._crossings(p, v, np.full(4, 0.01), flat, 0.05)
+    assert j == 1 and thr == pytest.approx(0.63)
+    assert 0.0 < k_curve < 1e5 and 0.0 < k_chord < 1e5
+    assert k_chord == pytest.approx(0.3e5)                      # the chord: 0.03 of 0.10
