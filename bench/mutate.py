@@ -183,6 +183,9 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):"):
         "a tie of the line slope's t statistic with the t quantile (continuous; an infinite t "
         "is above it either way)",
+    ("pipeline/analysis/kneecurve.py", "Gt -> GtE", "while len(vals) > 1 and vals[-2] > vals[-1]:"):
+        "pooling equal neighbours: the isotonic fit is unique, so only the rounding changes "
+        "(20000 random fits with ties: 234 differ, by < 4e-16 relative)",
     ("pipeline/analysis/stickslip.py", "Gt -> GtE",
      "frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m"):
         "direction is +1 or -1; at 0 nothing is armed (direction * v > high >= threshold > 0), "
