@@ -10,6 +10,7 @@ import pytest
 import pandas as pd
 
 from pipeline.analysis import knee
+from pipeline.analysis import knee_params as kp
 from pipeline.analysis import knee_threshold as kt
 from pipeline.analysis.knee_params import KneeParams
 from pipeline.params import build
@@ -109,3 +110,19 @@ def test_a_knee_between_the_first_and_second_level_is_interpolated():
     assert j == 1 and thr == pytest.approx(0.63)
     assert 0.0 < k_curve < 1e5 and 0.0 < k_chord < 1e5
     assert k_chord == pytest.approx(0.3e5)                      # the chord: 0.03 of 0.10
+
+
+def test_a_curve_already_above_at_its_first_level_names_that_level():
+    """A censored first level (a lower bound, 0.9 s) above the flat levels' threshold: the
+    monotone fit exceeds it from the first level on, and the reason names p_r0 = 0 Pa (seed-2
+    survivor kneecurve.py:142, the j returned 0 -> 1 named the second level)."""
+    from pipeline.analysis import kneecurve as kc
+    p = np.arange(5) * 1e5
+    v = np.array([0.9, 0.6, 0.6, 0.7, 0.8])
+    cen = np.array([True, False, False, False, False])
+    flat = np.array([False, True, True, False, False])
+    ck = kc.curve_knee(p, v, np.full(5, 0.01), cen, np.zeros(5), flat, 5e5, 0.05,
+                       draws=FAST.interval_draws, confidence=FAST.confidence, se_scale=1.0,
+                       max_interp_c_re=FAST.max_interp_c_re, rng=None, deterministic=True)
+    assert ck.status == kp.STATUS_RISE_FROM_FIRST
+    assert ck.reason == "tau_c exceeds 0.63 s already at p_r0 = 0 Pa, inside the flat region"
