@@ -51,7 +51,7 @@ MODULES: dict[str, list[str]] = {
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
@@ -62,7 +62,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/dialects.py": ["tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
     "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
-    "pipeline/analysis/knee.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/knee.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
         "test_c_re_gauge_and_absolute", "test_c_r_in_interval_needs_both_bounds",
@@ -79,9 +79,11 @@ MODULES: dict[str, list[str]] = {
         "test_stage_clean_exit_and_errors")],
     # the knee's other modules (knee.py's tables combine them; docs/mutation.md "knee"): their
     # own tests; test_knee.py's two emulated-sweep trials (60 s) are left out of the runs
-    "pipeline/analysis/knee_params.py": ["tests/test_knee_params.py"],
-    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py"],
-    "pipeline/analysis/knee_threshold.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/knee_params.py": [
+        "tests/test_knee_params.py",
+        "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
+    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py", "tests/test_kill_knee.py"],
+    "pipeline/analysis/knee_threshold.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
         "test_straight_line_flat_curve_and_overlapping_points_have_no_knee",
@@ -92,7 +94,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
-    "pipeline/analysis/kneecurve.py": [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/kneecurve.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_monotone_curve_pieces_match_scipy",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
@@ -123,10 +125,14 @@ class Mutant:
     line: int
     what: str
     source: str = ""    # the mutated line as written (stripped): how EQUIVALENT finds it
+    occurrence: int = 0  # how many earlier lines of the file read the same (stripped)
 
 
-#: mutants no test can kill: (module, what changed, the line as written) -> why. They are not
-#: run; the kill rate is killed / (drawn - equivalent). docs/mutation.md explains each.
+#: mutants no test can kill: (module, what changed, the line as written) -> why, or, where the
+#: same text stands on several lines of the module, (module, what, line, occurrence) with
+#: occurrence 0 for the first such line (a 3-key of such a line is refused by
+#: tests/test_kill_mutate.py). They are not run; the kill rate is killed / (drawn -
+#: equivalent). docs/mutation.md explains each.
 EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/formats/plc_csv.py", "0.0 -> 1.0", '"valve": (1.0, 1.0, 0.0),'):
         "valve is parsed on the integer path, which never applies the unit's offset",
@@ -141,11 +147,81 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "the read block size does not change the digest",
     ("pipeline/formats/atomic.py", "20 -> 21", "while block := fh.read(1 << 20):"):
         "the read block size does not change the digest",
+    # the seed-1 draw (docs/mutation.md "A fresh draw ... session 8", judged in session 9)
+    ("pipeline/analysis/validate/insample.py", "return value -> None", "return False", 0):
+        "wanted()'s result is only tested by `if wanted(e)` in the comprehension: None is falsy",
+    ("pipeline/formats/csvcells.py", "Eq -> NotEq",
+     "if df[col].dtype == object or pd.api.types.is_string_dtype(df[col].dtype):"):
+        "is_string_dtype(object) is True, so object columns still map; other columns now map "
+        "unquote_cell too, which returns a non-str unchanged (dtype kept: int, float, bool, "
+        "datetime, nullable, category checked)",
+    ("pipeline/formats/mcap_read.py", "Mult -> Div",
+     "_AHEAD_BYTES = 64 * 2**20  # decompressed chunks in flight at most (threads > 1)"):
+        "a read-ahead bound: chunks still leave the queue in file order, fewer are decompressed "
+        "ahead (slower with threads > 1, the same run)",
+    ("pipeline/formats/mcap_read.py", "64 -> 65",
+     "_AHEAD_BYTES = 64 * 2**20  # decompressed chunks in flight at most (threads > 1)"):
+        "a read-ahead bound: chunks still leave the queue in file order (the same run)",
+    ("pipeline/formats/mcap_read.py", "Gt -> GtE", "if pos + 9 + length > end and op in _NAMES:"):
+        "_damaged is called only for stop > end or an opcode not in _NAMES: stop == end with "
+        "op in _NAMES never reaches it",
+    ("pipeline/formats/plc_csv.py", "Sub -> Add", 'nl = data.find(b"\\n", cut - 1, hi)'):
+        "the line-end search starts 2 bytes later: each piece still ends after a line end (or "
+        "at hi), only where the body is cut moves; rows do not depend on it (200 random files, "
+        "pieces of 1-60 bytes, the same run and notes)",
+    ("pipeline/ingest/checks.py", "0 -> 1", "if not np.all(dt > 0):", 0):
+        "the block entered with dt > 1 fails: all times differ, so no sample repeats one "
+        "(_duplicates needs the same time) and the second check, dt > 0, passes; nothing changes",
+    # the seed-2 draw (session 9), judged after the run
+    ("pipeline/analysis/knee.py", "False -> True", "knee_from_censored=False,"):
+        "the row's first value; every row is then updated with tk.from_censored (knee_table)",
+    ("pipeline/analysis/knee_methods.py", "1e-300 -> 1.1000000000000002e-300",
+     "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
+        "a floor for rss_min == 0 (a perfect fit): with either floor only cells of rss 0 (or "
+        "below 1e-299) are inside; no grid rss lies between the two thresholds",
+    ("pipeline/analysis/knee_methods.py", "Gt -> GtE",
+     "if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):"):
+        "a tie of the line slope's t statistic with the t quantile (continuous; an infinite t "
+        "is above it either way)",
+    ("pipeline/analysis/kneecurve.py", "Gt -> GtE", "while len(vals) > 1 and vals[-2] > vals[-1]:"):
+        "pooling equal neighbours: the isotonic fit is unique, so only the rounding changes "
+        "(20000 random fits with ties: 234 differ, by < 4e-16 relative)",
+    ("pipeline/analysis/stickslip.py", "Gt -> GtE",
+     "frac = x / stroke_m if direction > 0 else 1.0 - x / stroke_m"):
+        "direction is +1 or -1; at 0 nothing is armed (direction * v > high >= threshold > 0), "
+        "so the travel fraction is never used",
+    ("pipeline/analysis/stickslip.py", "0 -> 1", "bounds = np.concatenate([[0], change, [cand.size]])"):
+        "cand[0] is never slow (the armed sample is faster than high), so a first bound of 1 "
+        "only adds an empty interval [1, 1) when cand[1], dropped by min_duration_s > 0 "
+        "(StickSlipParams.check)",
+    ("pipeline/analysis/stepmeasure.py", "1e-13 -> 1.1000000000000001e-13",
+     "if abs(step) < 1e-13 * max(1.0, abs(s_hi - s_lo)):"):
+        "the stop is tested after the step is applied: a Newton step below 1.1e-13 of the "
+        "window leaves the root within an ulp of where one more step puts it (8201 random "
+        "rising roots of degree 1-3: 9 differ, by < 1e-16 of the window)",
+    ("pipeline/formats/plc_csv.py", "0.0 -> 1.0",
+     'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
+        "t_ns is parsed on the integer path (np.rint of the scaled value), which never applies "
+        "the unit's offset",
+    ("pipeline/formats/csvcells.py", "0 -> 1", "marker = cut_marker(0)"):
+        "only the marker's length is used (to size the kept text): 0 and 1 are one digit each",
+    ("pipeline/ingest/checks.py", "Gt -> GtE",
+     "if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):"):
+        "a pressure equal to max_abs_pressure_pa enters the block, whose masks (col < 0, "
+        "col > max) are strict: nothing is appended",
 }
 
 
+def equivalent_key(m: Mutant) -> tuple | None:
+    """The EQUIVALENT key that names `m`, or None."""
+    for key in ((m.path, m.what, m.source), (m.path, m.what, m.source, m.occurrence)):
+        if key in EQUIVALENT:
+            return key
+    return None
+
+
 def is_equivalent(m: Mutant) -> bool:
-    return (m.path, m.what, m.source) in EQUIVALENT
+    return equivalent_key(m) is not None
 
 
 def _is_docstring(node: ast.AST, parents: dict) -> bool:
@@ -208,17 +284,33 @@ def enumerate_mutants(path: str) -> list[Mutant]:
     text = (ROOT / path).read_text()
     lines = text.splitlines()
     tree = ast.parse(text)
-    return [Mutant(path, i, line, what, lines[line - 1].strip() if 0 < line <= len(lines) else "")
+    stripped = [ln.strip() for ln in lines]
+    seen: dict[str, int] = {}
+    occurrence = []
+    for ln in stripped:
+        occurrence.append(seen.get(ln, 0))
+        seen[ln] = occurrence[-1] + 1
+    return [Mutant(path, i, line, what, stripped[line - 1] if 0 < line <= len(lines) else "",
+                   occurrence[line - 1] if 0 < line <= len(lines) else 0)
             for i, line, what, _ in _mutations(tree)]
 
 
-def mutated_source(m: Mutant) -> str:
-    tree = ast.parse((ROOT / m.path).read_text())
-    for i, _line, _what, apply in _mutations(tree):
+def mutated_source(m: Mutant, text: str | None = None) -> str:
+    """The module's source `text` (default: the real tree's file) with mutant `m` applied.
+
+    Raises RuntimeError when `text` no longer holds `m` at its index (the file was edited
+    after the draw): a mutant applied to another node would be counted under a wrong name."""
+    tree = ast.parse((ROOT / m.path).read_text() if text is None else text)
+    for i, line, what, apply in _mutations(tree):
         if i == m.index:
+            if (line, what) != (m.line, m.what):
+                raise RuntimeError(f"{m.path} changed since the draw: node {i} is now "
+                                   f"{line} {what}, not {m.line} {m.what}")
             nodes = list(ast.walk(tree))
             apply(nodes[i])
             break
+    else:
+        raise RuntimeError(f"{m.path} changed since the draw: no mutation site {m.index}")
     return ast.unparse(ast.fix_missing_locations(tree))
 
 
@@ -254,8 +346,9 @@ def run_mutant(m: Mutant, tests: list[str], work: Path, timeout_s: float) -> tup
     original = target.read_text()
     t0 = time.perf_counter()
     try:
-        # the unparsed original first: a mutant differs from it in one node, not in layout
-        target.write_text(mutated_source(m))
+        # the unparsed original first: a mutant differs from it in one node, not in layout;
+        # made from the scratch copy's text (the source the draw was made from), not the tree
+        target.write_text(mutated_source(m, original))
         proc = _pytest(tests, work, timeout_s)
         outcome = "survived" if proc.returncode == 0 else "killed"
     except subprocess.TimeoutExpired:
@@ -385,7 +478,7 @@ def main(argv: list[str] | None = None) -> int:
     if eq:
         print("\nequivalent (not run):")
         for m in eq:
-            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[(m.path, m.what, m.source)]}")
+            print(f"  {m.path}:{m.line}  {m.what}: {EQUIVALENT[equivalent_key(m)]}")
     return 1 if worst < args.target else 0
 
 

@@ -384,3 +384,66 @@ def test_duplicates_removed_beside_a_one_nanosecond_step():
     r = check(run)
     assert r.status == RECOVERED, r.reasons
     assert r.findings["n_duplicates_removed"] == 1
+
+
+def test_a_wrong_timestamp_in_a_run_of_two_samples_is_named():
+    """Two samples, the second at the int64 limit (a logger's stuck clock word): the span is
+    checked with exact integers first, so the reason is the wrong timestamp (np.diff would
+    overflow), beside the run being too short (seed-1 survivor checks.py:139, n > 1 -> n > 2)."""
+    run = good_run(n=2)
+    run.t_ns = np.array([T0_NS, np.iinfo(np.int64).max], dtype=np.int64)
+    r = check(run)
+    assert r.status == REJECTED
+    assert r.reasons[0].startswith("time spans ") and "a wrong timestamp (sample 1, t_ns " \
+        f"{np.iinfo(np.int64).max})" in r.reasons[0]
+    assert not any(x.startswith("time not increasing") for x in r.reasons)
+
+
+def test_a_single_valve_value_of_two_is_rejected():
+    run = good_run()
+    run.valve = run.valve.astype(np.int64)
+    run.valve[300] = 2                                   # the largest value: 2
+    assert check(run).reasons == ["column valve: 1 value(s) other than 0/1, first at sample "
+                                  "300 (value 2)"]
+
+
+def test_lenient_metadata_numbers_give_the_default_instead_of_an_error():
+    """schema.meta_float(lenient=True), ingest's one reader of metadata numbers: a value that
+    is not a number (or not finite) is None for the checks, reported once by check_metadata."""
+    from pipeline.errors import SchemaError
+    from pipeline.schema import meta_float
+    meta = {"run_id": "r1", "a": " 5e5 ", "b": "5 bar", "c": "inf", "d": "", "e": None}
+    assert meta_float(meta, "a", None, finite=True, lenient=True) == 5e5
+    for key in "bcdef":
+        assert meta_float(meta, key, None, finite=True, lenient=True) is None, key
+    assert meta_float(meta, "c", None, lenient=True) == math.inf       # finite not asked
+    with pytest.raises(SchemaError, match=r"run r1: metadata b='5 bar' is not a number"):
+        meta_float(meta, "b", None, lenient=False)
+    r = check(good_run(good_meta(supply_gauge_pa="5 bar", stroke_m="inf")))
+    assert r.status == REJECTED
+    assert r.reasons[0] == "metadata: supply_gauge_pa='5 bar' is not a number"
+    # the samples are still checked, with no stroke: the position against position_limit_m
+    run = good_run(good_meta(stroke_m="0.2 m"), x_m=np.full(N, 3.0))
+    assert any("outside +-position_limit_m=" in x for x in check(run).reasons)
+
+
+# --- the seed-2 draw's survivors (docs/mutation.md)
+
+
+def test_time_going_back_in_a_run_of_two_samples_is_named():
+    run = good_run(n=2)
+    run.t_ns = np.array([T0_NS, T0_NS - 1_000_000], dtype=np.int64)
+    reasons = check(run).reasons
+    assert "time not increasing: 0 repeated and 1 backward step(s), first at sample 1 (t_ns " \
+        f"{T0_NS} -> {T0_NS - 1_000_000})" in reasons
+
+
+def test_a_position_exactly_at_the_stroke_plus_its_tolerance_is_allowed():
+    """x_m reaching stroke_m + position_tolerance_m (and -tol, or +-position_limit_m without a
+    stroke) is inside: no finding, and no crash on an empty mask of outside samples."""
+    params = IngestParams()
+    x = np.linspace(-params.position_tolerance_m, 0.2 + params.position_tolerance_m, N)
+    assert check(good_run(x_m=x)).status == OK
+    meta = good_meta(stroke_m=None)
+    x = np.linspace(-params.position_limit_m, params.position_limit_m, N)
+    assert check(good_run(meta, x_m=x)).status == OK

@@ -202,3 +202,35 @@ def test_c_re_sides_matched_by_supply_within_one_pascal():
     close = sim.assign(p_s_gauge_pa=[5e5 + 0.9])
     by, _ = table(knees={"experiment": exp, "simulation": close})
     assert by["experiment.step.c_re.ps5bar"]["simulation"] == 0.7
+
+
+def test_allowed_of_a_range_or_a_non_number_is_the_absolute_part_of_the_tolerance():
+    """The `allowed` column: the tolerance at the paper's number; a paper range [7, 8] has no
+    one number to scale the relative part with, so it shows the absolute part alone (seed-1
+    survivor paper.py:215, the stand-in 0.0 -> 1.0)."""
+    tol = {k: Tolerance(abs=0.02, rel=0.1, reason="t") for k in NUMERIC_CLAIM_KEYS}
+    by, _ = table(tolerances=tol)
+    r = by["experiment.reservoir.strokes_before_stop"]
+    assert r["paper"] == [7, 8] and r["allowed"] == pytest.approx(0.02)
+    r = by["experiment.reservoir.tank_rise_per_stroke_bar"]          # 0.5: 0.02 + 0.1 x 0.5
+    assert r["paper"] == 0.5 and r["allowed"] == pytest.approx(0.07)
+
+
+def test_levels_of_step_table_are_rounded_to_the_millibar():
+    """Levels and supplies in bar to 3 decimals (a millibar): a supply read 40 Pa off is the
+    same supply (seed-2 survivor paper.py:304, 3 -> 4 decimals)."""
+    steps = pd.DataFrame({"p_r0_gauge_pa": [1.5e5 + 40, 1.5e5, 2e5 + 60],
+                          "p_s_gauge_pa": [5e5 + 40, 5e5, 5e5 + 60]})
+    assert levels_of(steps) == ([1.5, 2.001], [5.0, 5.001])
+
+
+def test_stop_ratio_is_nan_without_a_supply_or_a_final_pressure():
+    """p_r final / supply, NaN when either is missing or the supply is 0 (seed-2 survivor
+    paper.py:50, `and` -> `or`: divided by zero or by a missing value)."""
+    from pipeline.analysis.validate.paper import _stop_ratio
+    side = {"reservoir": {"p_r_final_gauge_pa": 4.9e5, "supply_gauge_pa": 5e5}}
+    assert _stop_ratio(side) == pytest.approx(0.98)
+    for res in ({"p_r_final_gauge_pa": 4.9e5, "supply_gauge_pa": 0.0},
+                {"p_r_final_gauge_pa": 4.9e5}, {"supply_gauge_pa": 5e5},
+                {"p_r_final_gauge_pa": None, "supply_gauge_pa": 5e5}):
+        assert math.isnan(_stop_ratio({"reservoir": res})), res
