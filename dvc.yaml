@@ -73,7 +73,9 @@ stages:
     outs:
       - processed/kinematics
   fit:
-    cmd: aircap fit processed/ingest --out processed/fit --cache processed/cache/fit --exit-zero
+    cmd: >-
+      aircap fit processed/ingest --out processed/fit --cache processed/cache/fit
+      --knee-cache processed/cache/knee --exit-zero
     deps:
       - processed/ingest
       - pipeline/__init__.py
@@ -111,7 +113,8 @@ stages:
   validate:
     cmd: >-
       aircap validate processed/ingest --out processed/validation
-      --reference reference/paper-reference.yaml --cache processed/cache/validate --exit-zero
+      --reference reference/paper-reference.yaml --cache processed/cache/validate
+      --knee-cache processed/cache/knee --exit-zero
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
@@ -163,7 +166,7 @@ stages:
       - processed/validation/metrics.json:
           cache: false
   trends:
-    cmd: aircap nightly --trends-only --out processed/trends
+    cmd: aircap nightly --trends-only --out processed/trends --knee-cache processed/cache/knee
     deps:
       - processed/ingest
       - processed/fit

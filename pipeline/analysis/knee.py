@@ -24,6 +24,7 @@ from pipeline.analysis.knee_params import STATUS_OK, STATUS_TOO_FEW, KneeParams
 from pipeline.analysis.knee_threshold import Levels, levels_of, threshold_knee
 from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee, monotone_curve
 from pipeline.analysis.rounding import format_interval
+from pipeline.cache.memo import Memo, no_memo
 from pipeline.errors import AnalysisError
 from pipeline.model.physics import critical_ratio
 from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA
@@ -116,9 +117,10 @@ def _roles(steps):
     return steps["status"].map(lambda st: "measured" if st == STATUS_OK else "excluded")
 
 
-def knee_table(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
+def knee_table(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR,
+               memo: Memo = no_memo):
     """knee_tables(...)[0]: the knee table alone."""
-    return knee_tables(steps, params, seed, kappa)[0]
+    return knee_tables(steps, params, seed, kappa, memo=memo)[0]
 
 
 def _level_abscissae(use, lv: "Levels") -> tuple[np.ndarray, np.ndarray]:
@@ -147,7 +149,8 @@ def _level_abscissae(use, lv: "Levels") -> tuple[np.ndarray, np.ndarray]:
     return p_out, np.array(se_out)
 
 
-def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
+def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR,
+                memo: Memo = no_memo):
     """(knee table, slowdown table). One knee row per (source, rig_id, nominal supply pressure) from a steps table.
 
     Rows are as `fit_step_run` returns them; runs of different sources (rig, sim, emulated) or
@@ -158,6 +161,11 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
     and Kneedle are cross-checks. Runs with source=sim are deterministic: no interval.
     Columns: KNEE_COLUMNS; pressures gauge Pa. Each group gets its own rng,
     numpy.random.default_rng([seed, supply in Pa]).
+
+    memo: where each curve's rows are cached ("knee_curve", pipeline.cache.memo), keyed by
+    exactly what the curve reads: its group key, the CURVE_FLOAT_COLUMNS and
+    CURVE_TEXT_COLUMNS of its rows (curve_inputs; the computation sees only those), params,
+    seed and kappa. The same rows with or without it.
     """
     import pandas as pd
 
@@ -176,95 +184,127 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR):
         steps["tau_c_lower_bound_s"] = math.nan
     rows, srows = [], []
     for (source, rig_id, p_s_g), grp in steps.groupby(list(GROUP_COLUMNS), sort=True):
-        use = grp[grp["_role"].isin(["measured", "censored"])]
-        cen = (use["_role"] == "censored").to_numpy()
-        excl = grp[~grp["_role"].isin(["measured", "censored"])]
-        p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else P_ATM_DEFAULT_PA
-        deterministic = source == "sim"
-        row = {c: math.nan for c in KNEE_COLUMNS}
-        row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp),
-                   n_used=len(use), n_censored=int(cen.sum()), p_atm_pa=p_atm,
-                   confidence=params.confidence, c_r=critical_pressure_ratio(kappa),
-                   c_r_in_interval=False, interval_open=False, knee_method=KNEE_METHOD,
-                   knee_from_censored=False,
-                   interval_method=("none: deterministic simulation" if deterministic else
-                                    "monte_carlo_levels"),
-                   excluded="; ".join(f"{r.get('run_id', '')}: {r['status']}" for r in
-                                      excl.to_dict("records")))
-        rng = np.random.default_rng([seed, int(round(float(p_s_g)))])
-        p_g = use["p_r0_gauge_pa"].to_numpy(float)
-        tau = np.where(cen, use["tau_c_lower_bound_s"].to_numpy(float),
-                       use["tau_c_s"].to_numpy(float))
-        se = use["se_tau_c_s"].to_numpy(float)
-        lv = levels_of(p_g, tau, se, cen)
-        tk = threshold_knee(lv, float(p_s_g), params, rng, deterministic=deterministic)
-        row.update(status=tk.status, reason=tk.reason, n_levels=int(lv.p_pa.size),
-                   tau_flat_s=tk.tau_flat_s, tau_threshold_s=tk.tau_threshold_s,
-                   knee_from_censored=tk.from_censored, interval_open=tk.interval_open,
-                   se_scale_flat=tk.se_scale)
-        # the hinge cross-check (its own rng stream) on the measured levels (a hinge has no
-        # place for a lower bound)
-        meas = ~lv.censored
-        if meas.sum() >= 2:
-            se_h = np.maximum(lv.se_s[meas], SE_FLOOR_S)
-            hf = fit_knee(lv.p_pa[meas] + p_atm, lv.value_s[meas], se_h, params,
-                          np.random.default_rng([seed, int(round(float(p_s_g))), 1]))
-            row.update(hinge_status=hf.status, p_value=hf.p_value, sup_f=hf.sup_f,
-                       knee_candidate_gauge_pa=hf.knee_candidate_pa - p_atm,
-                       knee_se_wald_pa=hf.knee_se_wald_pa)
-            if hf.ok:
-                row.update(knee_hinge_gauge_pa=hf.knee_pa - p_atm,
-                           knee_hinge_lo_gauge_pa=hf.knee_lo_pa - p_atm,
-                           knee_hinge_hi_gauge_pa=hf.knee_hi_pa - p_atm,
-                           c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
-            kd = kneedle(lv.p_pa[~lv.censored] + p_atm, lv.value_s[~lv.censored]) - p_atm
-            row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
-        if math.isfinite(row["knee_hinge_lo_gauge_pa"]):
-            row.update(c_re_hinge_lo=row["knee_hinge_lo_gauge_pa"] / float(p_s_g),
-                       c_re_hinge_hi=row["knee_hinge_hi_gauge_pa"] / float(p_s_g))
-        # the curve knee at every slowdown (kneecurve.py); the primary one is THE C_re
-        curves = _curve_knees(lv, use, float(p_s_g), params, tk, deterministic,
-                              np.random.default_rng([seed, int(round(float(p_s_g))), 2]))
-        primary = curves[_primary_index(params)]
-        row.update(rise_fraction=params.rise_fraction, design_advice=primary.design_advice)
-        for ck in curves:
-            srows.append(_slowdown_row(ck, row, float(p_s_g), params, deterministic))
-        if tk.status == STATUS_OK and primary.status == STATUS_OK:
-            row.update(knee_design_gauge_pa=tk.knee_pa, c_re_design=tk.knee_pa / float(p_s_g),
-                       interp_half_width_pa=primary.interp_half_width_pa)
-            tk = replace(tk, knee_pa=primary.knee_pa, knee_lo_pa=primary.knee_lo_pa,
-                         knee_hi_pa=primary.knee_hi_pa,
-                         interval_open=tk.interval_open or primary.interval_open)
-            row.update(interval_open=tk.interval_open)
-        if tk.status == STATUS_OK:
-            knee_abs = tk.knee_pa + p_atm
-            lo_abs = (tk.knee_lo_pa if math.isfinite(tk.knee_lo_pa) else math.nan) + p_atm
-            hi_abs = (tk.knee_hi_pa if math.isfinite(tk.knee_hi_pa) else math.nan) + p_atm
-            fit = KneeFit(STATUS_OK, "", n_points=len(use), n_levels=int(lv.p_pa.size),
-                          knee_pa=knee_abs, knee_lo_pa=lo_abs, knee_hi_pa=hi_abs)
-            c = c_re(fit, float(p_s_g) + p_atm, p_atm, kappa)
-            # a curve to draw: flat level to the knee, then to the last level
-            top = int(np.argmax(lv.p_pa))
-            s1 = (tk.tau_threshold_s - tk.tau_flat_s) / max(tk.knee_pa - float(lv.p_pa[0]), 1.0)
-            s2 = ((lv.value_s[top] - tk.tau_threshold_s) / max(float(lv.p_pa[top]) - tk.knee_pa,
-                                                                1.0))
-            row.update(knee_gauge_pa=tk.knee_pa, knee_lo_gauge_pa=tk.knee_lo_pa,
-                       knee_hi_gauge_pa=tk.knee_hi_pa, c_re=c.c_re, c_re_lo=c.c_re_lo,
-                       c_re_hi=c.c_re_hi, c_re_abs=c.c_re_abs, c_re_abs_lo=c.c_re_abs_lo,
-                       c_re_abs_hi=c.c_re_abs_hi, c_re_abs_minus_c_r=c.c_re_abs_minus_c_r,
-                       c_r_in_interval=(c.c_r_in_interval if not deterministic else
-                                        bool(abs(c.c_re_abs - c.c_r) < 1e-12)),
-                       tau_at_knee_s=tk.tau_threshold_s, slope_below_s_pa=s1,
-                       slope_above_s_pa=s2,
-                       c_re_text=format_interval(c.c_re, c.c_re_lo, c.c_re_hi))
-            spread = [x for x in (c.c_re, row["c_re_hinge"], row["c_re_kneedle"])
-                      if math.isfinite(x)]
-            row.update(c_re_spread_lo=min(spread), c_re_spread_hi=max(spread))
-        if not deterministic and tk.status == STATUS_OK:
-            row["interval_method"] = f"{INTERVAL_METHOD} (se x {tk.se_scale:.3g})"
+        g = curve_inputs(grp)
+        key = (str(source), str(rig_id), float(p_s_g), g, params, int(seed), float(kappa))
+        row, srs = memo("knee_curve", key,
+                        lambda: _curve_rows(str(source), str(rig_id), float(p_s_g), g, params,
+                                            seed, kappa))
         rows.append(row)
+        srows += srs
     return (pd.DataFrame(rows, columns=list(KNEE_COLUMNS)),
             pd.DataFrame(srows, columns=list(SLOWDOWN_COLUMNS)))
+
+
+#: the columns of a steps table that one curve's rows depend on (absent ones read as NaN / ""):
+#: curve_inputs passes only these to _curve_rows, so a cache key over them is complete
+CURVE_FLOAT_COLUMNS = ("p_r0_gauge_pa", "p_atm_pa", "tau_c_s", "tau_c_lower_bound_s",
+                       "se_tau_c_s", "p_r0_measured_gauge_pa", "se_p_r0_pa")
+CURVE_TEXT_COLUMNS = ("run_id", "status", "_role")
+
+
+def curve_inputs(grp):
+    """The rows of one curve as _curve_rows reads them: CURVE_FLOAT_COLUMNS as float (absent:
+    NaN), CURVE_TEXT_COLUMNS as text (absent run_id: ""), in the table's order."""
+    import pandas as pd
+
+    n = len(grp)
+    out = {c: (grp[c].to_numpy(float) if c in grp.columns else np.full(n, math.nan))
+           for c in CURVE_FLOAT_COLUMNS}
+    for c in CURVE_TEXT_COLUMNS:
+        out[c] = [f"{v}" for v in grp[c].tolist()] if c in grp.columns else [""] * n
+    return pd.DataFrame(out)
+
+
+def _curve_rows(source: str, rig_id: str, p_s_g: float, grp, params: KneeParams, seed: int,
+                kappa: float) -> tuple[dict, list[dict]]:
+    """The knee row and the slowdown rows of one (source, rig, supply) curve from its rows
+    (curve_inputs)."""
+    use = grp[grp["_role"].isin(["measured", "censored"])]
+    cen = (use["_role"] == "censored").to_numpy()
+    excl = grp[~grp["_role"].isin(["measured", "censored"])]
+    p_atm = float(np.median(grp["p_atm_pa"])) if len(grp) else P_ATM_DEFAULT_PA
+    deterministic = source == "sim"
+    row = {c: math.nan for c in KNEE_COLUMNS}
+    row.update(source=source, rig_id=rig_id, p_s_gauge_pa=float(p_s_g), n_runs=len(grp),
+               n_used=len(use), n_censored=int(cen.sum()), p_atm_pa=p_atm,
+               confidence=params.confidence, c_r=critical_pressure_ratio(kappa),
+               c_r_in_interval=False, interval_open=False, knee_method=KNEE_METHOD,
+               knee_from_censored=False,
+               interval_method=("none: deterministic simulation" if deterministic else
+                                "monte_carlo_levels"),
+               excluded="; ".join(f"{r.get('run_id', '')}: {r['status']}" for r in
+                                  excl.to_dict("records")))
+    rng = np.random.default_rng([seed, int(round(float(p_s_g)))])
+    p_g = use["p_r0_gauge_pa"].to_numpy(float)
+    tau = np.where(cen, use["tau_c_lower_bound_s"].to_numpy(float),
+                   use["tau_c_s"].to_numpy(float))
+    se = use["se_tau_c_s"].to_numpy(float)
+    lv = levels_of(p_g, tau, se, cen)
+    tk = threshold_knee(lv, float(p_s_g), params, rng, deterministic=deterministic)
+    row.update(status=tk.status, reason=tk.reason, n_levels=int(lv.p_pa.size),
+               tau_flat_s=tk.tau_flat_s, tau_threshold_s=tk.tau_threshold_s,
+               knee_from_censored=tk.from_censored, interval_open=tk.interval_open,
+               se_scale_flat=tk.se_scale)
+    # the hinge cross-check (its own rng stream) on the measured levels (a hinge has no
+    # place for a lower bound)
+    meas = ~lv.censored
+    if meas.sum() >= 2:
+        se_h = np.maximum(lv.se_s[meas], SE_FLOOR_S)
+        hf = fit_knee(lv.p_pa[meas] + p_atm, lv.value_s[meas], se_h, params,
+                      np.random.default_rng([seed, int(round(float(p_s_g))), 1]))
+        row.update(hinge_status=hf.status, p_value=hf.p_value, sup_f=hf.sup_f,
+                   knee_candidate_gauge_pa=hf.knee_candidate_pa - p_atm,
+                   knee_se_wald_pa=hf.knee_se_wald_pa)
+        if hf.ok:
+            row.update(knee_hinge_gauge_pa=hf.knee_pa - p_atm,
+                       knee_hinge_lo_gauge_pa=hf.knee_lo_pa - p_atm,
+                       knee_hinge_hi_gauge_pa=hf.knee_hi_pa - p_atm,
+                       c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
+        kd = kneedle(lv.p_pa[~lv.censored] + p_atm, lv.value_s[~lv.censored]) - p_atm
+        row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
+    if math.isfinite(row["knee_hinge_lo_gauge_pa"]):
+        row.update(c_re_hinge_lo=row["knee_hinge_lo_gauge_pa"] / float(p_s_g),
+                   c_re_hinge_hi=row["knee_hinge_hi_gauge_pa"] / float(p_s_g))
+    # the curve knee at every slowdown (kneecurve.py); the primary one is THE C_re
+    curves = _curve_knees(lv, use, float(p_s_g), params, tk, deterministic,
+                          np.random.default_rng([seed, int(round(float(p_s_g))), 2]))
+    primary = curves[_primary_index(params)]
+    row.update(rise_fraction=params.rise_fraction, design_advice=primary.design_advice)
+    srows = [_slowdown_row(ck, row, float(p_s_g), params, deterministic) for ck in curves]
+    if tk.status == STATUS_OK and primary.status == STATUS_OK:
+        row.update(knee_design_gauge_pa=tk.knee_pa, c_re_design=tk.knee_pa / float(p_s_g),
+                   interp_half_width_pa=primary.interp_half_width_pa)
+        tk = replace(tk, knee_pa=primary.knee_pa, knee_lo_pa=primary.knee_lo_pa,
+                     knee_hi_pa=primary.knee_hi_pa,
+                     interval_open=tk.interval_open or primary.interval_open)
+        row.update(interval_open=tk.interval_open)
+    if tk.status == STATUS_OK:
+        knee_abs = tk.knee_pa + p_atm
+        lo_abs = (tk.knee_lo_pa if math.isfinite(tk.knee_lo_pa) else math.nan) + p_atm
+        hi_abs = (tk.knee_hi_pa if math.isfinite(tk.knee_hi_pa) else math.nan) + p_atm
+        fit = KneeFit(STATUS_OK, "", n_points=len(use), n_levels=int(lv.p_pa.size),
+                      knee_pa=knee_abs, knee_lo_pa=lo_abs, knee_hi_pa=hi_abs)
+        c = c_re(fit, float(p_s_g) + p_atm, p_atm, kappa)
+        # a curve to draw: flat level to the knee, then to the last level
+        top = int(np.argmax(lv.p_pa))
+        s1 = (tk.tau_threshold_s - tk.tau_flat_s) / max(tk.knee_pa - float(lv.p_pa[0]), 1.0)
+        s2 = ((lv.value_s[top] - tk.tau_threshold_s) / max(float(lv.p_pa[top]) - tk.knee_pa,
+                                                            1.0))
+        row.update(knee_gauge_pa=tk.knee_pa, knee_lo_gauge_pa=tk.knee_lo_pa,
+                   knee_hi_gauge_pa=tk.knee_hi_pa, c_re=c.c_re, c_re_lo=c.c_re_lo,
+                   c_re_hi=c.c_re_hi, c_re_abs=c.c_re_abs, c_re_abs_lo=c.c_re_abs_lo,
+                   c_re_abs_hi=c.c_re_abs_hi, c_re_abs_minus_c_r=c.c_re_abs_minus_c_r,
+                   c_r_in_interval=(c.c_r_in_interval if not deterministic else
+                                    bool(abs(c.c_re_abs - c.c_r) < 1e-12)),
+                   tau_at_knee_s=tk.tau_threshold_s, slope_below_s_pa=s1,
+                   slope_above_s_pa=s2,
+                   c_re_text=format_interval(c.c_re, c.c_re_lo, c.c_re_hi))
+        spread = [x for x in (c.c_re, row["c_re_hinge"], row["c_re_kneedle"])
+                  if math.isfinite(x)]
+        row.update(c_re_spread_lo=min(spread), c_re_spread_hi=max(spread))
+    if not deterministic and tk.status == STATUS_OK:
+        row["interval_method"] = f"{INTERVAL_METHOD} (se x {tk.se_scale:.3g})"
+    return row, srows
 
 
 def knee_curve(group, grid_pa) -> np.ndarray:

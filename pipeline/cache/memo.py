@@ -12,11 +12,13 @@ is the same as a recomputed one.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, Callable, Protocol, TypeVar
 
 import numpy as np
@@ -32,6 +34,26 @@ class Memo(Protocol):
 def no_memo(name: str, key: tuple, compute: Callable[[], T]) -> T:
     """The memo that caches nothing."""
     return compute()
+
+
+_ACTIVE: contextvars.ContextVar = contextvars.ContextVar("aircap_active_memo", default=no_memo)
+
+
+@contextlib.contextmanager
+def memo_scope(memo: Memo) -> Iterator[Memo]:
+    """Make `memo` the `active_memo()` inside the block (in this process and thread): for
+    analysis reached through functions that take no memo (validate's what-if sweeps, whose
+    step fits ask active_memo), so the caller that has one lends it for one piece of work."""
+    token = _ACTIVE.set(memo)
+    try:
+        yield memo
+    finally:
+        _ACTIVE.reset(token)
+
+
+def active_memo() -> Memo:
+    """The memo of the innermost memo_scope, else no_memo."""
+    return _ACTIVE.get()
 
 
 def worker_memo(memo: Memo) -> Memo:

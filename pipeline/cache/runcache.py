@@ -115,13 +115,17 @@ class DiskMemo:
 
     `code` gives a result name a fingerprint of its own instead of `fingerprint`: that of
     exactly the code computing it (pipeline.cache.codeprint), so that the result survives a
-    change of any other code (validate's calibration: `code={"calibrate": ...}`).
+    change of any other code (validate's calibration: `code={"calibrate": ...}`). `roots`
+    gives a result name a folder of its own instead of `root`: one that several stages share
+    (the knee curves of fit, validate and trends: pipeline.cache.curves).
     """
 
-    def __init__(self, root: str | Path, fingerprint: str, code: dict[str, str] | None = None):
+    def __init__(self, root: str | Path, fingerprint: str, code: dict[str, str] | None = None,
+                 roots: dict[str, str | Path] | None = None):
         self.root = Path(root)
         self.fingerprint = fingerprint
         self.code = dict(code or {})
+        self.roots = {k: Path(v) for k, v in (roots or {}).items()}
         self.hits: dict[str, int] = {}
         self.misses: dict[str, int] = {}
 
@@ -131,7 +135,7 @@ class DiskMemo:
         from pipeline.cache.memo import content_key
 
         digest = content_key(self.code.get(name, self.fingerprint), name, key)
-        path = self.root / name / digest[:2] / f"{digest}.pkl"
+        path = self.roots.get(name, self.root) / name / digest[:2] / f"{digest}.pkl"
         try:
             with open(path, "rb") as fh:
                 value = pickle.load(fh)
@@ -149,7 +153,7 @@ class DiskMemo:
     def worker_copy(self) -> "DiskMemo":
         """The same cache with counts of its own (for one piece of work, maybe in another
         process; the caller adds the counts up)."""
-        return DiskMemo(self.root, self.fingerprint, self.code)
+        return DiskMemo(self.root, self.fingerprint, self.code, self.roots)
 
     def counts(self) -> str:
         """'N hits, M misses (name hits/total, ...)' for a log line."""

@@ -86,19 +86,21 @@ def run_nights(inventory: pd.DataFrame, raw_subdir: str) -> pd.DataFrame:
         "p_s_gauge_pa": p_s.astype(float)})
 
 
-def night_trends(tables: dict, settings: TrendSettings, np_: NightlyParams) -> pd.DataFrame:
-    """The trend table from `read_tables` output, with fit.knee and fit.kappa."""
+def night_trends(tables: dict, settings: TrendSettings, np_: NightlyParams,
+                 memo=None) -> pd.DataFrame:
+    """The trend table from `read_tables` output, with fit.knee and fit.kappa; memo: the
+    knee curves' memo (pipeline.cache.curves; default none)."""
     info = run_nights(tables["inventory"], np_.raw_subdir)
     return trend_table(info, tables["steps"], tables["strokes"], np_, settings.knee,
-                       settings.kappa, settings.knee.seed)
+                       settings.kappa, settings.knee.seed, memo)
 
 
-def compute_trends(tables: dict, params: Mapping[str, Any], np_: NightlyParams
-                   ) -> pd.DataFrame:
+def compute_trends(tables: dict, params: Mapping[str, Any], np_: NightlyParams,
+                   memo=None) -> pd.DataFrame:
     """night_trends with fit.knee and fit.kappa parsed from the whole params.yaml mapping
     (for `--trends-only`). Raises ParamsError naming a missing key (fit.kappa has no
     default)."""
-    return night_trends(tables, trend_settings(params), np_)
+    return night_trends(tables, trend_settings(params), np_, memo)
 
 
 def write_trends(path: Path, trends: pd.DataFrame) -> None:

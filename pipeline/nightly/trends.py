@@ -59,9 +59,10 @@ def _with_info(table: pd.DataFrame, runs_info: pd.DataFrame, keep: list[str]) ->
 
 
 def step_trends(steps: pd.DataFrame, runs_info: pd.DataFrame, params: NightlyParams,
-                knee_params, kappa: float, seed: int) -> list[dict]:
+                knee_params, kappa: float, seed: int, memo=None) -> list[dict]:
     """tau_c at p_r0 = 0 and knee / C_re per (source, rig, night, supply) from a steps table
-    (as `aircap fit` writes it). knee_params: pipeline.analysis.knee.KneeParams."""
+    (as `aircap fit` writes it). knee_params: pipeline.analysis.knee.KneeParams. memo: the
+    knee curves' memo (pipeline.cache.curves; default none)."""
     from pipeline.analysis.knee import knee_table
 
     need = {"run_id", "p_s_gauge_pa", "p_r0_gauge_pa", "tau_c_s", "status"}
@@ -79,7 +80,7 @@ def step_trends(steps: pd.DataFrame, runs_info: pd.DataFrame, params: NightlyPar
                              float(np.median(g["tau_c_s"])), len(g)))
         if {"se_tau_c_s", "p_atm_pa"} <= set(grp.columns):
             knee = knee_table(grp.assign(source=source, rig_id=rig_id), knee_params, seed,
-                              kappa)
+                              kappa, **({} if memo is None else {"memo": memo}))
             for rec in knee.to_dict("records"):
                 ok_knee = rec["status"] == "ok"
                 note = "" if ok_knee else f"{rec['status']}: {rec['reason']}"
@@ -149,18 +150,19 @@ def add_drift(table: pd.DataFrame, params: NightlyParams) -> pd.DataFrame:
 
 def trend_table(runs_info: pd.DataFrame, steps: pd.DataFrame | None,
                 strokes: pd.DataFrame | None, params: NightlyParams, knee_params,
-                kappa: float, seed: int) -> pd.DataFrame:
+                kappa: float, seed: int, memo=None) -> pd.DataFrame:
     """The whole trend table (TREND_COLUMNS), sorted by source, rig, quantity, condition, night.
 
     runs_info: one row per run with RUN_INFO_COLUMNS. steps / strokes may be None (that
-    stage has not run): their quantities are then absent.
+    stage has not run): their quantities are then absent. memo: the knee curves' memo
+    (step_trends).
     """
     missing = sorted(set(RUN_INFO_COLUMNS) - set(runs_info.columns))
     if missing:
         from pipeline.errors import AnalysisError
 
         raise AnalysisError(f"runs_info lacks column(s) {', '.join(missing)}")
-    rows = step_trends(steps, runs_info, params, knee_params, kappa, seed)
+    rows = step_trends(steps, runs_info, params, knee_params, kappa, seed, memo)
     rows += stroke_trends(strokes, runs_info)
     table = pd.DataFrame(rows, columns=[c for c in TREND_COLUMNS
                                         if c not in ("baseline", "drift_rel", "limit_rel",

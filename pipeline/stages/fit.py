@@ -24,6 +24,7 @@ from pipeline.ingest.inventory import read_inventory_table
 from pipeline.analysis.fitparams import FitParams
 from pipeline.analysis.knee import knee_tables
 from pipeline.analysis.stepfit import STATUS_OK, StepFit, fit_step_run
+from pipeline.cache.memo import no_memo
 from pipeline.errors import AircapError
 from pipeline.formats.atomic import atomic_open
 from pipeline.formats.parquet import read_run, read_run_meta
@@ -81,7 +82,7 @@ def _fit_task(task: tuple) -> tuple:
 
 
 def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
-                   cache_dir: str | Path | None = None,
+                   cache_dir: str | Path | None = None, knee_cache: str | Path | None = None,
                    mapper=map) -> tuple[pd.DataFrame, pd.DataFrame, int]:
     """Fit every step run of an ingest output folder; return (steps, knee, n_problems).
 
@@ -91,6 +92,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
     still enter the knee, with knee_role "measured" or "censored"). Raises InputFileError if the inventory
     is missing or unreadable. For `aircap analyze`, which chains ingest -> kinematics -> fits.
     The runs go through `mapper` (map, or a pipeline.executor Executor; the same rows).
+    knee_cache: the knee curves' folder shared with validate and trends (pipeline.cache.curves;
+    the same tables without it).
     """
     ingest_dir = Path(ingest_dir)
     inv = _read_inventory(ingest_dir)
@@ -136,7 +139,11 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
     first = [c for c in STEP_COLUMNS_FIRST if c in steps.columns]
     steps = steps[first + [c for c in steps.columns if c not in first]]
     fitted = steps[steps["p_s_gauge_pa"].notna()] if len(steps) else steps
-    knee, slowdown = knee_tables(fitted, params.knee, params.knee.seed, params.kappa)
+    memo = no_memo
+    if knee_cache is not None:
+        from pipeline.cache.curves import knee_memo
+        memo = knee_memo(knee_cache)
+    knee, slowdown = knee_tables(fitted, params.knee, params.knee.seed, params.kappa, memo=memo)
     n_problems = int((steps["status"] != STATUS_OK).sum()) if len(steps) else 0
     knee.attrs["slowdown"] = slowdown      # knee_slowdown.csv (write_tables)
     return steps, knee, n_problems
@@ -166,6 +173,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, metavar="DIR",
                         help="per-run result cache: a run whose file, parameters and code are "
                              "unchanged is not fitted again")
+    parser.add_argument("--knee-cache", default=None, metavar="DIR",
+                        help="knee curves kept here by their inputs, shared with validate and "
+                             "trends (a curve fitted once is read by the others)")
     executor.add_arguments(parser)
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even if some step runs were excluded (they are still "
@@ -177,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     params = fit_params(raw)
     with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
         steps, knee, n_problems = fit_ingest_dir(args.ingest_dir, params, cache_dir=args.cache,
-                                                 mapper=mapper)
+                                                 knee_cache=args.knee_cache, mapper=mapper)
     write_tables(args.out, steps, knee)
     n_ok = len(steps) - n_problems
     roles = steps["knee_role"] if "knee_role" in steps.columns else steps["status"]

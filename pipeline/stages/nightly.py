@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trends-only", action="store_true",
                         help="only write OUT/trends.csv from processed/ (for a DVC stage)")
     parser.add_argument("--out", metavar="DIR", help="with --trends-only: output folder")
+    parser.add_argument("--knee-cache", metavar="DIR",
+                        help="with --trends-only: knee curves kept here by their inputs, "
+                             "shared with fit and validate (pipeline.cache.curves)")
     parser.add_argument("--project", default=".", metavar="DIR",
                         help="project folder holding dvc.yaml and params.yaml (default: .)")
     parser.add_argument("--params", default=None, metavar="FILE",
@@ -57,12 +60,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: parallel.scheduler of params.yaml; docs/nightly.md)")
 
 
-def _trends_only(project: Path, params: dict, out: str | None) -> int:
+def _trends_only(project: Path, params: dict, out: str | None,
+                 knee_cache: str | None = None) -> int:
     if not out:
         print("aircap nightly: error: --trends-only needs --out DIR", file=sys.stderr)
         return EXIT_FAILED
     np_ = nightly_params(params)
-    trends = compute_trends(read_tables(project, np_), params, np_)
+    memo = None
+    if knee_cache:
+        from pipeline.cache.curves import knee_memo
+        memo = knee_memo(knee_cache)
+    trends = compute_trends(read_tables(project, np_), params, np_, memo)
     write_trends(Path(out) / "trends.csv", trends)
     print(f"aircap nightly: {len(trends)} trend row(s), {int(trends['alarm'].sum())} alarm(s) "
           f"-> {Path(out) / 'trends.csv'}", file=sys.stderr)
@@ -74,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     params_path = Path(args.params) if args.params else project / "params.yaml"
     params = apply_overrides(load_params(params_path), args.set)
     if args.trends_only:
-        return _trends_only(project, params, args.out)
+        return _trends_only(project, params, args.out, args.knee_cache)
     if not args.drop:
         print("aircap nightly: error: --drop DIR is required", file=sys.stderr)
         return EXIT_FAILED

@@ -74,23 +74,29 @@ def write_outputs(out_dir: str | Path, validation: dict, metrics: dict, plots: d
 CALIBRATION_MODULE = "pipeline.analysis.calibrate"
 
 
-def validation_memo(cache_dir: str | Path, package_dir: str | Path | None = None):
+def validation_memo(cache_dir: str | Path, package_dir: str | Path | None = None,
+                    knee_cache: str | Path | None = None):
     """The on-disk memo of validate: keyed by content, with a fingerprint of the analysis and
     model code (the parameters are part of every key). The calibration has a fingerprint of
     exactly its own code (calibrate.py and what it imports: the model, lm.py; and the numeric
     libraries' versions): its key is that, the rig's start model, the resampled runs it fits
     and the calibration parameters, so a night whose calibration runs did not change skips
-    it whatever else changed. `package_dir`: the code read (default: this package; a copy
-    of it in the tests)."""
+    it whatever else changed. The knee curves have the fingerprint of exactly the knee's code
+    and live in `knee_cache` when given (the folder fit and trends share,
+    pipeline.cache.curves). `package_dir`: the code read (default: this package; a copy of
+    it in the tests)."""
     from pipeline.cache.codeprint import closure_files, code_fingerprint
+    from pipeline.cache.curves import knee_parts
     from pipeline.cache.runcache import DiskMemo, fingerprint
 
     pkg = Path(package_dir) if package_dir else Path(__file__).resolve().parents[1]
     code = sorted([*(pkg / "analysis").rglob("*.py"), *(pkg / "model").glob("*.py"),
                    pkg / "cache" / "memo.py", pkg / "schema.py"])
+    knee_code, knee_roots = knee_parts(knee_cache, pkg)
     return DiskMemo(cache_dir, fingerprint({"stage": "validate"}, code),
                     code={"calibrate": code_fingerprint(closure_files(CALIBRATION_MODULE, pkg),
-                                                        package_dir=pkg)})
+                                                        package_dir=pkg), **knee_code},
+                    roots=knee_roots)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -106,6 +112,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep the per-run work (simulations, comparisons, step fits) and "
                              "the calibration here, keyed by content, parameters and code, so "
                              "known runs are not worked again (the nightly job)")
+    parser.add_argument("--knee-cache", metavar="DIR",
+                        help="knee curves kept here by their inputs, shared with fit and trends")
     parser.add_argument("--exit-zero", action="store_true",
                         help="exit 0 even when some runs could not be compared (they are still "
                              "listed in validation.json \"skipped\"; for dvc repro)")
@@ -121,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
     if not any(r.meta.get("source") in EXPERIMENT_SOURCES for r in runs):
         raise InputFileError(Path(args.ingest_dir) / "inventory.csv",
                              "no experiment run (source rig or emulated) to validate")
-    memo = validation_memo(args.cache) if args.cache else no_memo
+    if args.cache:
+        memo = validation_memo(args.cache, knee_cache=args.knee_cache)
+    elif args.knee_cache:
+        from pipeline.cache.curves import knee_memo
+        memo = knee_memo(args.knee_cache)
+    else:
+        memo = no_memo
     with executor.open_executor(executor.parallel_params(params),
                                 scheduler=args.scheduler) as mapper:
         validation, metrics, plots = validation_report(
@@ -139,8 +153,8 @@ def run(args: argparse.Namespace) -> int:
           f"{a['n/a']} n/a; calibration {cal['nfev']} evaluations"
           f"{' (from the cache)' if args.cache and memo.hits.get('calibrate') else ''} "
           f"-> {args.out}", file=sys.stderr)
-    if args.cache:
-        print(f"  cache {args.cache}: {memo.counts()}", file=sys.stderr)
+    if args.cache or args.knee_cache:
+        print(f"  cache {args.cache or args.knee_cache}: {memo.counts()}", file=sys.stderr)
     for s in validation["skipped"]:
         print(f"  {s['run_id'] or s['rig_id']}: {s['part']}: skipped: {s['reason']}",
               file=sys.stderr)

@@ -21,21 +21,29 @@ from pipeline.analysis.validate.scalars import (compare_knees, compare_scalars, 
                                                 run_scalars)
 from pipeline.analysis.validate.traces import compare_traces, trace_comparison
 from pipeline.errors import AircapError
-from pipeline.cache.memo import Memo, add_memo_counts, content_key, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import (Memo, active_memo, add_memo_counts, content_key, memo_counts,
+                                 no_memo, worker_memo)
 from pipeline.model.params import ModelParams
 from pipeline.schema import SIM_SOURCE, is_synthetic
 
 
 def steps_table(runs: list[Run], step_params) -> pd.DataFrame:
-    """fit_step_run of every run, one row each."""
-    return pd.DataFrame([fit_step_run(r.meta, r.samples, step_params) for r in runs])
+    """fit_step_run of every run, one row each; each through the active memo ("step_fit",
+    keyed by the run's metadata, samples and the step parameters: a knee parameter does not
+    refit the what-if sweeps; pipeline.cache.memo.memo_scope)."""
+    memo = active_memo()
+    return pd.DataFrame([memo("step_fit", (r.meta, r.samples, step_params),
+                              lambda r=r: fit_step_run(r.meta, r.samples, step_params))
+                         for r in runs])
 
 
-def knees(steps: pd.DataFrame, fit) -> pd.DataFrame:
-    """knee_table of a step-fit table (an empty table with the key columns when empty)."""
+def knees(steps: pd.DataFrame, fit, memo: Memo | None = None) -> pd.DataFrame:
+    """knee_table of a step-fit table (an empty table with the key columns when empty), its
+    curves through `memo` (default: the active memo)."""
     if steps.empty:
         return pd.DataFrame(columns=["p_s_gauge_pa", "status", "c_re", "knee_gauge_pa"])
-    return knee_table(steps, fit.knee, fit.knee.seed, fit.kappa)
+    return knee_table(steps, fit.knee, fit.knee.seed, fit.kappa,
+                      memo=active_memo() if memo is None else memo)
 
 
 @dataclass(frozen=True)
@@ -195,7 +203,7 @@ def compare_variant(exps: list, partners, *, params: ValidateParams,
         # the partner of each experiment run stands for that run's rig
         sim_steps["rig_id"] = exp_steps["rig_id"].to_numpy() if "rig_id" in exp_steps else variant
     steps = compare_steps(exp_steps, sim_steps, params, variant) if len(exp_steps) else []
-    exp_knee, sim_knee = knees(exp_steps, fit), knees(sim_steps, fit)
+    exp_knee, sim_knee = knees(exp_steps, fit, memo), knees(sim_steps, fit, memo)
     knee_rows = compare_knees(exp_knee, sim_knee, params, variant) if len(exp_knee) else []
     return {"traces": traces, "scalars": scalars, "steps": steps, "knees": knee_rows,
             "exp_steps": exp_steps, "sim_steps": sim_steps, "exp_knee": exp_knee,

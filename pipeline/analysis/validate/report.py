@@ -26,7 +26,8 @@ from pipeline.analysis.validate.scalars import run_scalars
 from pipeline.analysis.validate.decision import (capture_stop_run, prediction_withheld_reason,
                                                  stop_pressure, whatif_table)
 from pipeline.errors import AircapError
-from pipeline.cache.memo import Memo, add_memo_counts, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import (Memo, add_memo_counts, memo_counts, memo_scope, no_memo,
+                                 worker_memo)
 from pipeline.model.params import ModelParams
 from pipeline.schema import EXPERIMENT_SOURCES, PA_PER_BAR, SIM_SOURCE, is_synthetic, p_atm_pa
 
@@ -313,17 +314,20 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     whatif: list = []
     error = None
     try:
-        if part == "run" and finite(row["stop_gauge_pa"]):
-            iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
-            row.update(memo("capture_stop", (model, spec, row["stop_gauge_pa"], iv, kin, dp),
-                            lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin, dp,
-                                                     iv)))
-        ps = row["p_s_gauge_pa"]
-        if part == "whatif":
-            key = (model, float(ps), dp, fit, row["rig_id"], cal.knobs, cal.estimates,
-                   cal.draws, cal.start_model, soc)
-            whatif = memo("whatif", key, lambda: whatif_table(model, ps, dp, fit, row["rig_id"],
-                                                              cal, static_over_coulomb=soc))
+        with memo_scope(memo):   # the what-if sweeps' step fits and knees (pairs.py)
+            if part == "run" and finite(row["stop_gauge_pa"]):
+                iv = (row["stop_lo_gauge_pa"], row["stop_hi_gauge_pa"])
+                row.update(memo("capture_stop",
+                                (model, spec, row["stop_gauge_pa"], iv, kin, dp),
+                                lambda: capture_stop_run(model, spec, row["stop_gauge_pa"], kin,
+                                                         dp, iv)))
+            ps = row["p_s_gauge_pa"]
+            if part == "whatif":
+                key = (model, float(ps), dp, fit, row["rig_id"], cal.knobs, cal.estimates,
+                       cal.draws, cal.start_model, soc)
+                whatif = memo("whatif", key,
+                              lambda: whatif_table(model, ps, dp, fit, row["rig_id"], cal,
+                                                   static_over_coulomb=soc))
     except AircapError as exc:   # one rig and supply without this part: a skipped row
         error = str(exc)
     return {"row": row, "whatif": whatif, "error": error, "memo": memo_counts(memo)}
