@@ -427,9 +427,58 @@ def test_run_figures_from_the_cache_are_identical(processed, rendered, tmp_path)
     inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
     memo = report_memo(tmp_path / "cache")
     first = render_html(build_context(inputs, RP, PROVENANCE, _reference(), memo))
-    assert memo.misses == {"fig_run": 1} and not memo.hits      # one cyclic run in FILES
+    assert memo.misses["fig_run"] == 1 and not memo.hits      # one cyclic run in FILES
     again = render_html(build_context(inputs, RP, PROVENANCE, _reference(), memo))
-    assert memo.hits == {"fig_run": 1} and first == again == rendered[2]
+    assert memo.hits["fig_run"] == 1 and first == again == rendered[2]
+
+
+def test_registry_figures_are_drawn_again_only_when_their_data_change(processed, tmp_path):
+    """The registry's figures through the report's memo (issue 29.3): drawn from the cache they
+    are the figures drawn without it; a second report draws none; a changed knee table draws
+    again exactly the figures that read it, as drawn without a cache (a key without the
+    fields a figure reads would keep the old figure)."""
+    import dataclasses
+
+    from pipeline.report import figlist
+    from pipeline.stages.report import report_memo
+
+    p = processed
+    inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
+    ref = _reference()
+
+    def all_figures(inp, memo=None):
+        out = [figlist.draw(spec, inp, RP, ref, *([memo] if memo else []))
+               for spec in figlist.FIGURES]
+        return [(f.svg, f.png, f.absent) for f in out]
+    memo = report_memo(tmp_path / "cache")
+    fresh = all_figures(inputs, memo)                      # drawn: F.drawn of each
+    drawn = sum(f[2] is None for f in fresh)
+    assert drawn >= 5 and memo.misses == {"fig_registry": drawn} and not memo.hits
+    memo = report_memo(tmp_path / "cache")                 # another process: from disk
+    assert all_figures(inputs, memo) == fresh
+    assert memo.hits == {"fig_registry": drawn} and not memo.misses
+    knee = inputs.knee.copy()
+    knee["c_re"] = knee["c_re"] + 0.03
+    knee["knee_gauge_pa"] = knee["knee_gauge_pa"] + 0.03 * knee["p_s_gauge_pa"]
+    changed = dataclasses.replace(inputs, knee=knee)
+    reads = []                 # the figures whose builder reads the knee table
+    for i, spec in enumerate(figlist.FIGURES):
+        rec = figlist._Recorded(changed)
+        try:
+            spec.build(rec, RP, ref)
+        except figlist.NotAvailable:
+            continue
+        if "knee" in rec.used:
+            reads.append(i)
+    memo = report_memo(tmp_path / "cache")
+    cached = all_figures(changed, memo)
+    moved = [i for i, (a, b) in enumerate(zip(cached, fresh)) if a != b]
+    assert moved and set(moved) <= set(reads)
+    assert memo.misses == {"fig_registry": len(reads)}
+    assert memo.hits == {"fig_registry": drawn - len(reads)}
+    for i in reads:
+        f = figlist.draw(figlist.FIGURES[i], changed, RP, ref)
+        assert cached[i] == (f.svg, f.png, f.absent)
 
 
 def test_lazy_frames_read_on_use_and_keep_only_a_few(tmp_path):

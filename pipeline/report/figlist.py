@@ -704,14 +704,59 @@ FIGURES: list[FigureSpec] = [
 ]
 
 
-def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict) -> FigureOut:
-    """One registry entry drawn: SVG and caption, or "not available" with the reason."""
+class _Recorded:
+    """The Inputs a builder reads, recording which of their fields it uses: a figure is a
+    function of those fields (with the parameters, the reference and the code), so their
+    content keys its drawing."""
+
+    def __init__(self, inputs: Inputs):
+        object.__setattr__(self, "_inputs", inputs)
+        object.__setattr__(self, "used", set())
+
+    def __getattr__(self, name: str):
+        self.used.add(name)
+        return getattr(self._inputs, name)
+
+    def key(self) -> tuple | None:
+        """(field, content) of every field read, in name order; run tables read lazily from
+        files (samples, velocity) by their files' sha256. None when one has no digest."""
+        from pipeline.report.data import LazyFrames
+
+        inputs, out = self._inputs, []
+        digests = {path: sha for path, sha, _ in inputs.files}
+        for name in sorted(self.used):
+            value = getattr(inputs, name)
+            if isinstance(value, LazyFrames):
+                value = tuple((k, digests.get(str(value.path(k)))) for k in value)
+                if any(d is None for _, d in value):
+                    return None
+            out.append((name, value))
+        return tuple(out)
+
+
+def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
+         memo: Memo = no_memo) -> FigureOut:
+    """One registry entry drawn: SVG and caption, or "not available" with the reason. The
+    drawing (SVG and PNG: most of a figure's time) through `memo` ("fig_registry"), keyed by
+    the content of exactly the Inputs fields the builder read, the parameters, the reference
+    and matplotlib's version: a changed parameter that leaves a figure's data as it was
+    does not draw it again."""
+    rec = _Recorded(inputs)
     try:
-        out = spec.build(inputs, params, reference)
+        out = spec.build(rec, params, reference)
     except NotAvailable as exc:
         return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc))
     fig, extra = out if isinstance(out, tuple) else (out, "")
-    d = F.drawn(fig, spec.id, params.pdf_figure_dpi)
+    parts = rec.key()
+    d = None
+    if parts is not None and memo is not no_memo:
+        try:
+            d = memo("fig_registry", (spec.id, params, reference, matplotlib.__version__, parts),
+                     lambda: F.drawn(fig, spec.id, params.pdf_figure_dpi))
+        except TypeError:       # an input content_key cannot hash: drawn, not cached
+            d = None
+    if d is None:
+        d = F.drawn(fig, spec.id, params.pdf_figure_dpi)
     return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png)
 
 
@@ -726,7 +771,7 @@ def draw_figure_task(task: tuple, memo: Memo = no_memo):
     draw_run_figure's result: one function for the executor's one map of both kinds."""
     if task[0] == "registry":
         _, i, inputs, params, reference = task
-        f = draw(FIGURES[i], inputs, params, reference)
+        f = draw(FIGURES[i], inputs, params, reference, memo)
         f.number = i + 1
         return f
     return draw_run_figure(task[1], memo, png=task[2])
