@@ -174,3 +174,27 @@ def test_whatif_step_fits_go_through_the_active_memo(tmp_path):
     pd.testing.assert_frame_equal(other, steps_table(changed, step))
     assert steps_table(runs, step).equals(fresh)          # outside the scope: no memo
     assert memo.hits == {"step_fit": 1}
+
+
+def test_the_nightly_job_prunes_the_knee_folder_only_after_all_its_users_ran(tmp_path):
+    import os
+    import time
+    from datetime import datetime, timezone
+    from types import SimpleNamespace
+
+    from pipeline.cache.curves import KNEE_FOLDER
+    from pipeline.nightly import job
+
+    old = tmp_path / KNEE_FOLDER / "knee_curve" / "ab" / "ab-old.pkl"
+    old.parent.mkdir(parents=True)
+    old.write_bytes(b"x")
+    long_ago = time.time() - 60 * 86400
+    os.utime(old, (long_ago, long_ago))
+    ctx = SimpleNamespace(nightly=SimpleNamespace(cache_max_age_days=30.0),
+                          paths=SimpleNamespace(cache_root=tmp_path),
+                          started=datetime.now(timezone.utc))
+    log = SimpleNamespace(log=lambda msg: None)
+    job._prune_caches(ctx, SimpleNamespace(stages_run=["ingest", "fit", "validate"]), log, {})
+    assert old.exists()                      # trends did not run: it may still need it
+    job._prune_caches(ctx, SimpleNamespace(stages_run=["fit", "validate", "trends"]), log, {})
+    assert not old.exists()

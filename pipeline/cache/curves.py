@@ -19,6 +19,10 @@ from pathlib import Path
 KNEE_MODULE = "pipeline.analysis.knee"
 #: the memo's name of one curve's result (knee.knee_tables)
 KNEE_CURVE = "knee_curve"
+#: the folder under nightly.cache_root that dvc.yaml's stages pass as --knee-cache, and the
+#: stages that use it (the nightly job prunes it after a night in which all of them ran)
+KNEE_FOLDER = "knee"
+KNEE_USERS = ("fit", "validate", "trends")
 
 
 def knee_code(package_dir: str | Path | None = None) -> str:

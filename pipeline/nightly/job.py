@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from pipeline.cache.cachedir import Pruned, prune_cache
+from pipeline.cache.curves import KNEE_FOLDER, KNEE_USERS
 from pipeline.errors import AircapError, ParamsError
 from pipeline.formats.atomic import atomic_write_text
 from pipeline.nightly import guard, outcome
@@ -300,13 +301,17 @@ def _prune_caches(ctx: NightContext, res: DvcResult, progress: Progress, summary
     """After a good `dvc repro`: the caches of the stages that ran (cache_root/<stage>) lose
     the entries unused for cache_max_age_days. A stage that ran has just used every entry
     the current data needs, so the rest only serves older data or parameters; a skipped
-    stage read nothing, and its cache is left as it is, however old."""
+    stage read nothing, and its cache is left as it is, however old. The knee curves'
+    folder (cache_root/knee, pipeline.cache.curves) is pruned when every stage using it ran."""
     np_ = ctx.nightly
     if not (np_.cache_max_age_days > 0 and res.stages_run):
         return
     pruned = Pruned()
     try:
-        for stage in res.stages_run:
+        folders = list(res.stages_run)
+        if set(KNEE_USERS) <= set(res.stages_run):     # the knee curves' shared folder
+            folders.append(KNEE_FOLDER)
+        for stage in folders:
             pruned.add(prune_cache(ctx.paths.cache_root / stage,
                                    np_.cache_max_age_days * 86400.0, ctx.started.timestamp()))
     except OSError as exc:
