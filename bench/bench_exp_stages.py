@@ -41,6 +41,10 @@ LINKED = ("ingest", "kinematics", "sim")
 
 
 def checkout(commit: str, where: Path) -> Path:
+    # a name (main, HEAD) is resolved here: the clone has no branch of that name
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify",
+                             f"{commit}^{{commit}}"], capture_output=True, text=True,
+                            check=True).stdout.strip()
     subprocess.run(["git", "clone", "-q", "--shared", "--no-checkout", str(REPO), str(where)],
                    check=True)
     subprocess.run(["git", "-C", str(where), "checkout", "-q", "--detach", commit], check=True)
