@@ -10,6 +10,7 @@ to scale the levels' errors; the knee value C_re is read from is the monotone cu
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -79,6 +80,13 @@ def _threshold_crossing(p, v, cen, flat, rise_fraction):
     return float(p[j - 1] + frac * (p[j] - p[j - 1])), j, thr, flat_lvl
 
 
+@functools.lru_cache(maxsize=16)
+def _z(confidence: float) -> float:
+    """The two-sided normal quantile of `confidence` (the same float each call: computed once
+    per process, not once per curve: the what-if table knee-fits thousands of draws)."""
+    return float(_stats().norm.ppf(0.5 + confidence / 2))
+
+
 @dataclass(frozen=True)
 class ThresholdKnee:
     status: str
@@ -123,7 +131,7 @@ def threshold_knee(levels: Levels, p_s_gauge_pa: float, params: KneeParams,
         return ThresholdKnee(STATUS_RISE_FROM_FIRST, f"tau_c exceeds the threshold {thr:.4g} s "
                              f"already at p_r0 = {p[j]:.4g} Pa, inside the flat region: no flat "
                              f"part", **base)
-    z = float(_stats().norm.ppf(0.5 + params.confidence / 2))
+    z = _z(params.confidence)
     se_flat = math.sqrt(float(np.sum(se[flat] ** 2))) / int(flat.sum())
     thr_hi = (flat_lvl + z * se_flat) * (1 + params.rise_fraction)
     lower = np.where(cen, v, v - z * se)
