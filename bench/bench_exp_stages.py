@@ -35,20 +35,12 @@ from pathlib import Path
 
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_report import checkout  # noqa: E402  (one home of the commit checkout)
+
 REPO = Path(__file__).resolve().parent.parent
 STAGES = ("fit", "validate", "trends", "report")
 LINKED = ("ingest", "kinematics", "sim")
-
-
-def checkout(commit: str, where: Path) -> Path:
-    # a name (main, HEAD) is resolved here: the clone has no branch of that name
-    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify",
-                             f"{commit}^{{commit}}"], capture_output=True, text=True,
-                            check=True).stdout.strip()
-    subprocess.run(["git", "clone", "-q", "--shared", "--no-checkout", str(REPO), str(where)],
-                   check=True)
-    subprocess.run(["git", "-C", str(where), "checkout", "-q", "--detach", commit], check=True)
-    return where
 
 
 def repro(code: Path) -> Path:
