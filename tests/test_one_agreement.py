@@ -34,3 +34,24 @@ def test_page_one_and_the_paper_table_agree_on_random_cases():
         j = judge([rlo, rhi], n, Tolerance(abs=0.0), None)
         assert (j == "pass") == (verdict(n, rlo, rhi, allowed=0.0)[1] == "agree"), (rlo, rhi, n)
     assert min(seen.values()) > 300        # both answers were exercised
+
+
+def test_page_one_judges_a_bracket_as_the_paper_table_does():
+    """The speed-constancy limit is a bracket (the strokes on either side, issue 25): the
+    paper table judges the bracket; page 1 must give that verdict and show the bracket, not
+    judge the bracket's upper end alone."""
+    from pipeline.report.data import Absent, Inputs
+    from pipeline.report.summary import validation_findings
+
+    rows = [{"key": "experiment.reservoir.speed_independent_until_ratio", "paper": 0.5,
+             "allowed": 0.005, "simulation": 0.6447, "interval_simulation": [0.4868, 0.6447],
+             "verdict_simulation": "pass"},
+            {"key": "experiment.reservoir.tank_rise_per_stroke_bar", "paper": 0.5,
+             "allowed": 0.05, "simulation": 0.7949, "verdict_simulation": "fail"}]
+    a = Absent("not needed here")
+    inputs = Inputs(inventory=a, kin_runs=a, strokes=a, stick_slip=a, steps=a, knee=a,
+                    validation={"paper": {"rows": rows, "rig_id": ""}}, metrics=a)
+    got = {f.quantity: f for f in validation_findings(inputs)}
+    speed = got["speed constant up to p_r/P_s"]
+    assert speed.cls == "agree" and "0.49 to 0.64" in speed.value, (speed.value, speed.verdict)
+    assert got["reservoir rise per stroke (bar)"].cls == "differ"

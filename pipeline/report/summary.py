@@ -370,8 +370,15 @@ def validation_findings(inputs: Inputs) -> list[Finding]:
             val = num(r.get(who))
             if not is_num(val) or origin is None:
                 continue
-            v, cls = verdict(val, paper, allowed=allowed, spec=spec, unit=unit)
-            out.append(_finding(label, "cyclic, capture", origin[0], origin[1], fmt(val, spec),
+            # a bracket the paper table judges (the speed limit lies between the strokes on
+            # either side, issue 25): judged and shown as that bracket, as the table does
+            iv = r.get(f"interval_{who}")
+            lo, hi = (num(iv[0]), num(iv[1])) if isinstance(iv, list) and len(iv) == 2 \
+                else (math.nan, math.nan)
+            v, cls = verdict(val, paper, lo=lo, hi=hi, allowed=allowed, spec=spec, unit=unit)
+            shown = (f"{fmt(lo, spec)} to {fmt(hi, spec)} (strokes either side)"
+                     if is_num(lo) and is_num(hi) and lo != hi else fmt(val, spec))
+            out.append(_finding(label, "cyclic, capture", origin[0], origin[1], shown,
                                 fmt(paper, spec), v, cls))
     return out
 
