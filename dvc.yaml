@@ -123,6 +123,7 @@ stages:
       - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/validate
+      - pipeline/analysis/agreement.py
       - pipeline/schema.py
       - pipeline/analysis/calibrate.py
       - pipeline/analysis/lm.py
@@ -236,6 +237,7 @@ stages:
       - pipeline/analysis/fitparams.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/airbalance.py   # the air-balance check the report shows
+      - pipeline/analysis/agreement.py    # page 1's verdicts: the paper table's rule
       - pipeline/analysis/kinematics.py
       - pipeline/analysis/knee.py
       - pipeline/analysis/knee_methods.py

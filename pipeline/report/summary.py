@@ -1,7 +1,7 @@
 """Page 1 of the report: the findings table (per rig and supply pressure, each of our numbers
 beside the paper's with a verdict), the abstract, the counts and the validation state.
 
-Verdict rule (`verdict`): validate.paper.agrees_with_paper, the one rule the paper table
+Verdict rule (`verdict`): analysis.agreement.agrees_with_paper, the one rule the paper table
 judges by: a number with an interval agrees when the interval meets the paper's value (or
 range) widened by the allowed difference of its quoted digits (validate.paper.tolerances); a
 number without one agrees when it lies in that; otherwise it "differs by" the signed distance
@@ -20,7 +20,7 @@ from pipeline.report.cells import (DASH, PA_PER_BAR, SYNTHETIC_SOURCES, fmt, fmt
                                    frame_or, is_num, natural_key, num, rig_text, say_rig,
                                    source_text, text)
 from pipeline.report.data import Absent, Inputs, paper_rows, step_table
-from pipeline.analysis.validate.paper import agrees_with_paper
+from pipeline.analysis.agreement import agrees_with_paper
 from pipeline.schema import strokes_before_stall
 from pipeline.report.selection import (check_passed, knee_rows, pair, ref, rigs, run_source,
                                     validation_checks)
@@ -46,7 +46,7 @@ def verdict(value: float, paper_lo: float, paper_hi: float | None = None, *,
             spec: str = ".2f", unit: str = "") -> tuple[str, str]:
     """(text, css class) of our value against the paper's value or range [paper_lo, paper_hi].
 
-    Agreement is validate.paper.agrees_with_paper, the rule the paper table judges by (our
+    Agreement is analysis.agreement.agrees_with_paper, the rule the paper table judges by (our
     interval [lo, hi] when there is one, the paper's value widened by `allowed`, the tolerance
     of its quoted digits); this only words it."""
     paper_hi = paper_lo if paper_hi is None else paper_hi

@@ -9,16 +9,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis.agreement import finite  # noqa: F401  (its home; validate imports it from here)
 from pipeline.errors import ParamsError
 from pipeline.schema import first_seconds
-
-
-def finite(v: Any) -> bool:
-    """Whether `v` is (or reads as, e.g. YAML's "5.0e5") a finite number."""
-    try:
-        return v is not None and math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
 
 
 def clean(value: Any) -> Any:

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import pandas as pd
 
-from pipeline.analysis.validate.common import finite
+from pipeline.analysis.agreement import agrees_with_paper, finite
 from pipeline.analysis.validate.common import Tolerance
 from pipeline.model.params import ModelParams
 from pipeline.schema import PA_PER_BAR
@@ -164,30 +164,6 @@ def reference_value(reference: dict, key: str) -> Any:
             return None
         node = node[p]
     return node
-
-
-SLACK = 1e-12      # float round-off at the edge of an allowed range, in the value's units
-
-
-def agrees_with_paper(value: float, paper_lo: float, paper_hi: float | None = None, *,
-                      interval: tuple | None = None, allowed_lo: float = 0.0,
-                      allowed_hi: float | None = None) -> bool | None:
-    """THE rule for "agrees with the paper" (issue 28: validation's paper table and the
-    report's page 1 decided it two ways). The paper's value, or its range [paper_lo, paper_hi],
-    is widened by the allowed difference below and above (the tolerance of the quoted digits,
-    validate.paper.tolerances); ours agrees when our interval meets that, or, without an
-    interval, when our value lies in it. None: no verdict (a value or the paper's is missing)."""
-    paper_hi = paper_lo if paper_hi is None else paper_hi
-    allowed_hi = allowed_lo if allowed_hi is None else allowed_hi
-    if not (finite(paper_lo) and finite(paper_hi)):
-        return None
-    lo_p = min(paper_lo, paper_hi) - allowed_lo - SLACK
-    hi_p = max(paper_lo, paper_hi) + allowed_hi + SLACK
-    if interval is not None and all(finite(x) for x in interval):
-        return min(interval) <= hi_p and max(interval) >= lo_p
-    if not finite(value):
-        return None
-    return lo_p <= float(value) <= hi_p
 
 
 def judge(paper: Any, value: Any, tol: Tolerance | None, interval: tuple | None = None) -> str:
