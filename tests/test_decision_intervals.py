@@ -258,3 +258,24 @@ def test_speed_fall_is_a_bracket_from_the_strokes_on_either_side():
     assert (out["strokes_before_slowdown_lo"], out["strokes_before_slowdown"]) == (2, 3)
     never = speed_fall(strokes.assign(peak_v_m_s=0.34), 5e5, 1e5, 0.05)
     assert math.isnan(never["strokes_before_slowdown"])
+
+
+def test_what_if_rows_of_a_calibration_that_cannot_carry_a_prediction_are_withheld():
+    """The what-if table's as-calibrated row is the predicted C_re: when validation withholds
+    the prediction (issue 25), the what-if rows of that rig and supply carry no C_re either,
+    and the report says 'withheld' with the same reason."""
+    from pipeline.analysis.validate.report import withhold
+    from pipeline.report.data import Absent, Inputs
+    from pipeline.report.tables import whatif_table as report_table
+
+    rows = clean([dict(r) for r in _whatif()])
+    assert all(not r["withheld"] and r["c_re"] is not None for r in withhold(rows, ""))
+    reason = "calibration residuals 9x their noise"
+    held = withhold(rows, reason)
+    assert all(r["c_re"] is None and r["c_re_lo"] is None and r["c_re_hi"] is None
+               and r["knee_gauge_pa"] is None and r["withheld_reason"] == reason for r in held)
+    a = Absent("not given")
+    t = report_table(Inputs(inventory=a, kin_runs=a, strokes=a, stick_slip=a, steps=a, knee=a,
+                            validation={"whatif": held}, metrics=a))
+    assert {row[5].text for row in t.rows} == {"withheld"}
+    assert reason in t.note

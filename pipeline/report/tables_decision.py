@@ -144,7 +144,8 @@ def whatif_table(inputs: Inputs) -> Table:
         t.add({"rig": r.get("rig_id"), "p_s_bar": r.get("p_s_gauge_pa"),
                "volume_l": f"{vol} (as calibrated)" if r.get("as_calibrated") else vol,
                "area_mm2": r.get("supply_area_m2"), "area_factor": r.get("supply_area_factor"),
-               "c_re": fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi")),
+               "c_re": ("withheld" if r.get("withheld") else
+                        fmt_interval(r.get("c_re"), r.get("c_re_lo"), r.get("c_re_hi"))),
                "draws": f"{fmt(r.get('draws'), '.0f')} / {fmt(r.get('draws_failed'), '.0f')}",
                "knee_bar": r.get("knee_gauge_pa"), "status": text(r.get("status"))})
     rigs: dict[str, list[dict]] = {}
@@ -152,6 +153,10 @@ def whatif_table(inputs: Inputs) -> Table:
         rigs.setdefault(text(r.get("rig_id")) or DASH, []).append(r)
     parts = []
     for rig, rr in sorted(rigs.items()):
+        held = next((text(r.get("withheld_reason")) for r in rr if r.get("withheld")), "")
+        if held:        # the calibration cannot carry a prediction: as c_re_predicted
+            parts.append(f"{rig}: withheld, as its predicted C_re ({held})")
+            continue
         if not any(is_num(r.get("c_re_lo")) for r in rr):
             why = next((text(r.get("interval_reason")) for r in rr if r.get("interval_reason")),
                        "")

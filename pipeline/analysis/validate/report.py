@@ -333,6 +333,14 @@ def decision_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     return {"row": row, "whatif": whatif, "error": error, "memo": memo_counts(memo)}
 
 
+def withhold(whatif: list[dict], why: str) -> list[dict]:
+    """What-if rows stamped `withheld` / `withheld_reason`; when `why` is not empty (the
+    calibration cannot carry a prediction, decision.prediction_withheld_reason) they lose their
+    C_re, its interval and the knee, as c_re_predicted does (issue 25: one rule)."""
+    gone = {"c_re": None, "c_re_lo": None, "c_re_hi": None, "knee_gauge_pa": None} if why else {}
+    return [dict(r, withheld=bool(why), withheld_reason=why, **gone) for r in whatif]
+
+
 PREDICTED_KEYS = ("p_s_gauge_pa", "c_re", "c_re_lo", "c_re_hi", "draws", "draws_failed",
                   "interval_method", "interval_reason")
 
@@ -399,12 +407,14 @@ def decision_rows(rigs: dict, cals: dict, before: dict, vp: ValidateParams, kin,
         if task[-1] == "run":
             out.append(res["row"])
             continue
-        whatif += res["whatif"]
+        # issue 25: what a calibration cannot carry is not published, in the what-if table
+        # as in c_re_predicted (its as-calibrated row): one rule, one reason
+        why = prediction_withheld_reason(task[3], task[6])
+        whatif += withhold(res["whatif"], why)
         if predict[len(out) - 1]:
             here = next((r for r in res["whatif"] if r["as_calibrated"]), None)
             if here is not None:
                 pred = {k: here.get(k) for k in PREDICTED_KEYS}
-                why = prediction_withheld_reason(task[3], task[6])
                 if why:     # issue 25: not published from a calibration that cannot carry it
                     pred.update(c_re=None, c_re_lo=None, c_re_hi=None)
                 pred.update(withheld=bool(why), withheld_reason=why)
