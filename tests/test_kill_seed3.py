@@ -1,0 +1,110 @@
+"""The seed-3 mutation draw's survivors (session 9, helper "mut11"; docs/mutation.md, "A fresh
+draw after the seed-2 tests (seed 3)"): files written by the official mcap writer and PLC
+exports as a lab's PC writes them (hand-written bytes)."""
+from __future__ import annotations
+
+import io
+import struct
+
+import numpy as np
+import pytest
+from mcap.writer import CompressionType, Writer
+
+from pipeline.errors import InputFileError
+from pipeline.formats import rigblock
+from pipeline.formats.mcap_read import read_mcap
+from test_ingest_support import synthetic_run
+from test_kill_mcap import GOOD, _sample_file
+
+
+def _block_file(compression, n: int = 2000, per: int = 100, chunk_size: int = 2000,
+                cols=None) -> tuple[bytes, dict]:
+    """A block-layout file of the official writer, several chunks."""
+    meta, c = synthetic_run(n, rng=np.random.default_rng(3))
+    cols = c if cols is None else cols
+    buf = io.BytesIO()
+    w = Writer(buf, compression=compression, chunk_size=chunk_size)
+    w.start()
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    for a in range(0, n, per):
+        b = {k: cols[k][a:a + per] for k in rigblock.FIELD_NAMES}
+        w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]),
+                      publish_time=int(b["t_ns"][0]), data=rigblock.encode_block(b))
+    w.finish()
+    return buf.getvalue(), cols
+
+
+def _chunk_offsets(data: bytes) -> list[int]:
+    """Offsets of the Chunk records (opcode 0x06), walking the records from the magic."""
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op = data[pos]
+        length = struct.unpack_from("<Q", data, pos + 1)[0]
+        if op == 0x06:
+            out.append(pos)
+        if op == 0x0F:  # footer
+            break
+        pos += 9 + length
+    return out
+
+
+# --- mcap_read.py
+
+
+def test_the_first_sample_messages_other_fields_are_noted():
+    """A field the rig does not know, in the first (and only) batch, is noted by name
+    (seed-3 survivor mcap_read.py:531, `self.k == 0` -> `!= 0`, checked no batch here)."""
+    extra = GOOD.replace(b'"valve": 1', b'"valve": 1, "temp_c": 21.5')
+    run = read_mcap(io.BytesIO(_sample_file([extra] * 5)), "s.mcap")
+    assert run.n_samples == 5
+    assert any("not rig fields, ignored: temp_c" in n for n in run.notes)
+
+
+def test_a_foreign_schema_on_the_sample_topic_is_named_by_its_fields():
+    """The same survivor: another logger's fields (no x_m) on the topic are named, with the
+    profile keys to map them, not a null-valve or parse error."""
+    foreign = b'{"position": 0.1, "pA": 2e5, "pB": 2e5, "pS": 6e5, "valve": 1}'
+    with pytest.raises(InputFileError, match="holds the fields pA, pB, pS, position, valve: "
+                                             "no x_m"):
+        read_mcap(io.BytesIO(_sample_file([foreign] * 3)), "s.mcap")
+
+
+def test_reading_resumes_at_the_next_zstd_chunk_after_a_broken_record():
+    """A chunk whose record length is broken (runs past the end of the file) is skipped, and
+    reading resumes at the next zstd chunk: its compression name is 4 bytes long, which the
+    resync's plausibility test accepts (seed-3 survivor mcap_read.py:120, `n > 4` ->
+    `n >= 4`, refused every zstd chunk: all after the damage was lost)."""
+    data, cols = _block_file(CompressionType.ZSTD)
+    chunks = _chunk_offsets(data)
+    assert len(chunks) >= 4
+    bad = bytearray(data)
+    struct.pack_into("<Q", bad, chunks[1] + 1, len(data) * 10)
+    run = read_mcap(io.BytesIO(bytes(bad)), "z.mcap")
+    assert run.damage
+    assert 0 < run.n_samples < 2000
+    # every chunk after the broken one is read: the samples lost are those of chunk 1 only
+    whole = read_mcap(io.BytesIO(data), "z.mcap")
+    assert whole.n_samples == 2000
+    kept = set(run.t_ns.tolist())
+    assert set(cols["t_ns"][-100:].tolist()) <= kept      # the last block, after the damage
+    assert 2000 - run.n_samples <= 2000 // (len(chunks) - 1)
+
+
+def test_an_lz4_chunk_larger_than_declared_is_decompressed_one_byte_past_it():
+    """The declared size bounds what is decompressed: one byte past it, enough to see the
+    chunk is larger, never more (seed-3 survivor mcap_read.py:258, max_length usize + 1 ->
+    usize + 2, said a byte more)."""
+    data, _ = _block_file(CompressionType.LZ4)
+    chunks = _chunk_offsets(data)
+    bad = bytearray(data)
+    at = chunks[1] + 9 + 16
+    usize = struct.unpack_from("<Q", bad, at)[0]
+    struct.pack_into("<Q", bad, at, usize - 100)
+    run = read_mcap(io.BytesIO(bytes(bad)), "l.mcap")
+    said = [d for d in run.damage if "decompresses to" in d]
+    assert said, run.damage
+    assert f"decompresses to {usize - 99} bytes; the chunk header says {usize - 100}" in said[0]
