@@ -108,3 +108,30 @@ def test_an_lz4_chunk_larger_than_declared_is_decompressed_one_byte_past_it():
     said = [d for d in run.damage if "decompresses to" in d]
     assert said, run.damage
     assert f"decompresses to {usize - 99} bytes; the chunk header says {usize - 100}" in said[0]
+
+
+# --- plc_csv.py: text as a lab's PC writes it (hand-written)
+
+from pipeline.formats.plc_csv import read_plc_csv  # noqa: E402
+from test_kill_plc_csv import HEAD, ROWS  # noqa: E402
+
+
+def test_a_metadata_line_without_a_space_after_the_hash_keeps_its_whole_key():
+    """`#run_id=r1` (no space after '#') is the key run_id, not un_id (seed-3 survivor
+    plc_csv.py:152, `line[1:]` -> `line[2:]`, cut the key's first letter)."""
+    text = "#run_id=r1\n" + HEAD.replace("# run_id=r1\n", "") + ROWS
+    run = read_plc_csv(io.BytesIO(text.encode()), "hand.csv")
+    assert run.meta["run_id"] == "r1" and "un_id" not in run.meta
+
+
+def test_a_blank_line_of_a_crlf_file_is_blank_and_a_one_character_line_is_not():
+    """Windows line ends: an empty row between data rows is `\\r` alone, blank, skipped; a
+    row of one character is a row, refused for its field count (seed-3 survivor
+    plc_csv.py:505, a `> 0` -> `> 1`: either the CR-only line became a row or the
+    one-character row was dropped as blank)."""
+    text = (HEAD + "0;0.12;1.5;5.01;5.02;0\n\n2;0.13;1.5;5.01;5.02;0\n").replace("\n", "\r\n")
+    run = read_plc_csv(io.BytesIO(text.encode()), "hand.csv")
+    assert run.t_ns.tolist() == [0, 2_000_000]
+    text = HEAD + "0;0.12;1.5;5.01;5.02;0\n5\n2;0.13;1.5;5.01;5.02;0\n"
+    with pytest.raises(InputFileError, match=r"line 7 has 1 field\(s\); the header row has 6"):
+        read_plc_csv(io.BytesIO(text.encode()), "hand.csv")
