@@ -3,6 +3,7 @@ draw after the seed-2 tests (seed 3)"): files written by the official mcap write
 exports as a lab's PC writes them (hand-written bytes)."""
 from __future__ import annotations
 
+import dataclasses
 import io
 import struct
 
@@ -135,3 +136,38 @@ def test_a_blank_line_of_a_crlf_file_is_blank_and_a_one_character_line_is_not():
     text = HEAD + "0;0.12;1.5;5.01;5.02;0\n5\n2;0.13;1.5;5.01;5.02;0\n"
     with pytest.raises(InputFileError, match=r"line 7 has 1 field\(s\); the header row has 6"):
         read_plc_csv(io.BytesIO(text.encode()), "hand.csv")
+
+
+# --- stickslip.py
+
+from pipeline.analysis.stickslip import StickSlipParams, rig_threshold, schmitt_slow  # noqa: E402
+
+
+def test_a_speed_exactly_at_the_upper_band_edge_is_not_above_it():
+    """'True from a sample below `low` until one *above* `high`': a speed equal to high (or
+    to low) is not decisive and keeps the state (seed-3 survivor stickslip.py:123, `s > high`
+    -> `>=`, released the stick at the edge)."""
+    s = np.array([0.05, 0.09, 0.09, 0.07, 0.1, 0.07])
+    assert schmitt_slow(s, 0.07, 0.09).tolist() == [True, True, True, True, False, False]
+
+
+def test_a_tie_of_the_noise_floor_and_the_speed_ratio_is_said_as_the_speed_ratio():
+    """Noise raises the slow rig's threshold only when it is above the paper's ratio: on a
+    tie the basis names the ratio (seed-3 survivor stickslip.py:106, `by_noise > by_speed`
+    -> `>=`, named the noise floor). noise_factor 4 and a floor of by_speed / 4 tie exactly
+    (a power of two)."""
+    p = dataclasses.replace(StickSlipParams(), noise_factor=4.0)
+    by_speed = p.threshold_m_s * 0.085 / p.reference_speed_m_s
+    tie = rig_threshold(p, 0.085, noise_floor_m_s=by_speed / 4)
+    assert tie.threshold_m_s == by_speed
+    assert "x stroke speed 85 mm/s" in tie.basis and "noise floor" not in tie.basis
+
+
+def test_a_rig_threshold_cannot_be_changed_once_judged():
+    """The threshold a run is judged with is a value (frozen, hashable): a later stage cannot
+    move it under the events already counted (seed-3 survivor stickslip.py:75,
+    `frozen=True` -> `False`)."""
+    thr = rig_threshold(StickSlipParams(), 0.34)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        thr.threshold_m_s = 0.01
+    assert hash(thr) == hash(rig_threshold(StickSlipParams(), 0.34))
