@@ -171,3 +171,41 @@ def test_a_rig_threshold_cannot_be_changed_once_judged():
     with pytest.raises(dataclasses.FrozenInstanceError):
         thr.threshold_m_s = 0.01
     assert hash(thr) == hash(rig_threshold(StickSlipParams(), 0.34))
+
+
+def test_a_chunk_with_a_trusted_header_is_sized_by_its_declared_size_alone():
+    """A chunk that fails its CRC check has a plausible header: its loss is its declared
+    uncompressed size at the bytes per sample of the chunks read, with no other damaged bytes
+    (seed-3 survivor mcap_read.py:101, `lost_bytes` starting at 1, not 0, added a sample
+    here: constant signals compress well, so one unsized byte, scaled by the compression
+    ratio, moves the rounding)."""
+    _, c = synthetic_run(2000, rng=np.random.default_rng(3))
+    cols = {k: (v if k == "t_ns" else np.full_like(v, v[0])) for k, v in c.items()}
+    data, _ = _block_file(CompressionType.ZSTD, cols=cols, chunk_size=20000)
+    chunks = _chunk_offsets(data)
+    usize = [struct.unpack_from("<Q", data, at + 9 + 16)[0] for at in chunks]
+    bad = bytearray(data)
+    bad[chunks[1] + 9 + 24] ^= 0xFF                       # its uncompressed CRC
+    run = read_mcap(io.BytesIO(bytes(bad)), "c.mcap")
+    assert run.damage == [f"chunk at byte {chunks[1]} fails its CRC check; skipped"]
+    n = run.n_samples
+    good = sum(usize) - usize[1]
+    assert run.samples_lost_estimate == round(usize[1] / (good / n))
+
+
+# --- stepmeasure.py
+
+from pipeline.analysis.stepmeasure import local_crossing  # noqa: E402
+
+
+def test_a_crossing_before_a_logging_gap_is_found_with_the_window_grown_to_sample_0():
+    """A ramp logged at t = 0, 1, 2 s, then (a gap) 10, 11, 12 s: the first estimate of the
+    2.5 crossing is mid-gap (6 s), the window is grown to 3+ samples, down to sample 0, and
+    the root lies before the window's second-last sample (seed-3 survivors stepmeasure.py:133,
+    the bracket's end `s[-1]` -> `s[-2]`, found no crossing; stepmeasure.py:123, the grown
+    window's floor 0 -> 1, left sample 0 out)."""
+    t = np.array([0.0, 1, 2, 10, 11, 12])
+    c = local_crossing(t, t.copy(), 2.5, 1.5, 1, 3)
+    assert c is not None
+    assert c.t_s == pytest.approx(2.5, abs=1e-9) and c.speed_m_s == pytest.approx(1.0)
+    assert (c.i_lo, c.i_hi, c.n) == (0, 4, 4)
