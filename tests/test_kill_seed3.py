@@ -209,3 +209,27 @@ def test_a_crossing_before_a_logging_gap_is_found_with_the_window_grown_to_sampl
     assert c is not None
     assert c.t_s == pytest.approx(2.5, abs=1e-9) and c.speed_m_s == pytest.approx(1.0)
     assert (c.i_lo, c.i_hi, c.n) == (0, 4, 4)
+
+
+# --- airbalance.py
+
+from pipeline.analysis.airbalance import cycle_balance  # noqa: E402
+from test_kill_airbalance import BORE_M, R, STROKE_M, T, _strokes  # noqa: E402
+
+
+def test_cycles_come_out_in_cycle_order_from_a_stroke_table_out_of_order():
+    """A stroke table whose second cycle comes first (two parts joined): the cycles still
+    come out 1, 2 (seed-3 survivor airbalance.py:55, groupby `sort=True` -> `False`, gave
+    them in the order found)."""
+    x = np.array([0.0, 0.1, 0.2, 0.1, 0.0])
+    p = np.array([1e5, 2e5, 4e5, 2e5, 1e5])
+    strokes = _strokes([
+        [2, "extend", 0, 2, False, 1e-4, 1.4e5],
+        [3, "retract", 2, 4, False, 1e-4, 1.5e5],
+        [0, "extend", 0, 2, False, 1e-4, 1.2e5],
+        [1, "retract", 2, 4, False, 1e-4, 1.3e5],
+    ])
+    cyc = cycle_balance(strokes, x, p, p, BORE_M, STROKE_M, R, T)
+    assert [c.cycle for c in cyc] == [1, 2]
+    assert [c.strokes for c in cyc] == [(0, 1), (2, 3)]
+    assert [c.p_r_end_pa for c in cyc] == [1.3e5, 1.5e5]
