@@ -209,6 +209,19 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):"):
         "a pressure equal to max_abs_pressure_pa enters the block, whose masks (col < 0, "
         "col > max) are strict: nothing is appended",
+    # the seed-3 draw (session 9, helper "mut11"), judged after the run
+    ("pipeline/formats/plc_csv.py", "1.0 -> 1.1", "if div != 1.0:"):
+        "div is 1000.0 (mm) or 1.0 (the units table in read_plc_csv): dividing by 1.0 is exact, "
+        "and no unit divides by 1.1",
+    ("pipeline/formats/plc_csv.py", "Lt -> LtE", "cut = hi if nl < 0 else nl + 1"):
+        "nl is -1 or >= cut - 1 >= lo >= the body's start, after the header line (> 0): never 0",
+    ("pipeline/analysis/stickslip.py", "1 -> 2",
+     "last = np.where(decisive, np.arange(s.size), -1)"):
+        "-1 and -2 both mean 'no decisive sample yet': the running max keeps any later index "
+        "(>= 0), and it is read only through `last >= 0` and `np.maximum(last, 0)`",
+    ("pipeline/analysis/stepmeasure.py", "Lt -> LtE", "if ratio(mid) < target:"):
+        "a tie ratio(mid) == target makes mid the root (the ratio rises with phi): either half "
+        "keeps it, so the answer moves within the last bracket, 0.95 / 2**40 < 1e-12",
 }
 
 
