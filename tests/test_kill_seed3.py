@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import math
 import struct
 
 import numpy as np
@@ -233,3 +234,19 @@ def test_cycles_come_out_in_cycle_order_from_a_stroke_table_out_of_order():
     assert [c.cycle for c in cyc] == [1, 2]
     assert [c.strokes for c in cyc] == [(0, 1), (2, 3)]
     assert [c.p_r_end_pa for c in cyc] == [1.3e5, 1.5e5]
+
+
+# --- validate/paper.py:187, now pipeline/analysis/agreement.py (the one agreement rule)
+
+from pipeline.analysis.agreement import SLACK, agrees_with_paper  # noqa: E402
+
+
+def test_an_interval_touching_either_edge_of_the_widened_range_agrees():
+    """Our interval meets the paper's widened range when it touches it at either edge (seed-3
+    survivor validate/paper.py:187, `max(interval) >= lo_p` -> `>`, made the lower edge
+    open while the upper one stays closed). The edges are computed as the rule does."""
+    lo_p = min(0.4, 0.5) - 0.05 - SLACK
+    hi_p = max(0.4, 0.5) + 0.05 + SLACK
+    assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(0.1, lo_p), allowed_lo=0.05) is True
+    assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(hi_p, 0.9), allowed_lo=0.05) is True
+    assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(0.1, 0.3), allowed_lo=0.05) is False
