@@ -250,3 +250,14 @@ def test_an_interval_touching_either_edge_of_the_widened_range_agrees():
     assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(0.1, lo_p), allowed_lo=0.05) is True
     assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(hi_p, 0.9), allowed_lo=0.05) is True
     assert agrees_with_paper(math.nan, 0.4, 0.5, interval=(0.1, 0.3), allowed_lo=0.05) is False
+
+
+def test_the_slack_takes_round_off_at_an_edge_and_no_more():
+    """0.1 + 0.2 is 0.30000000000000004: at the paper's 0.3 (no tolerance) it agrees, by the
+    float slack; 2e-12 past the edge does not (seed-3 survivor validate/paper.py:169, the
+    slack 1e-12 -> 1.1e-12, now agreement.SLACK: no test failed with SLACK = 0 either)."""
+    assert 0.1 + 0.2 != 0.3
+    assert agrees_with_paper(0.1 + 0.2, 0.3) is True
+    assert agrees_with_paper(0.3 - (0.2 + 0.1 - 0.3), 0.3) is True
+    assert agrees_with_paper(0.3 + 2e-12, 0.3) is False
+    assert agrees_with_paper(0.3 - 2e-12, 0.3) is False
