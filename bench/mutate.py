@@ -222,6 +222,9 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/analysis/stepmeasure.py", "Lt -> LtE", "if ratio(mid) < target:"):
         "a tie ratio(mid) == target makes mid the root (the ratio rises with phi): either half "
         "keeps it, so the answer moves within the last bracket, 0.95 / 2**40 < 1e-12",
+    ("pipeline/analysis/knee_threshold.py", "0 -> 1", "n_censored_levels: int = 0"):
+        "every ThresholdKnee(...) (all in threshold_knee; no other module makes one) passes "
+        "n_censored_levels (n_cen or **base): the default is never used",
 }
 
 
