@@ -261,3 +261,17 @@ def test_the_slack_takes_round_off_at_an_edge_and_no_more():
     assert agrees_with_paper(0.3 - (0.2 + 0.1 - 0.3), 0.3) is True
     assert agrees_with_paper(0.3 + 2e-12, 0.3) is False
     assert agrees_with_paper(0.3 - 2e-12, 0.3) is False
+
+
+# --- dialects.py
+
+from test_kill_dialects import _read as _read_profiled  # noqa: E402
+
+
+@pytest.mark.parametrize("blank", ["", "   "])
+def test_a_blank_line_among_a_profiled_files_rows_is_skipped(blank):
+    """An empty (or spaces-only) line between data rows, as a lab's export leaves where a
+    logger paused, is no row (seed-3 survivor dialects.py:140, `skip_blank_lines=True` ->
+    `False`, read it as a row of empty cells and refused the file)."""
+    run = _read_profiled(f"t,x,pa,pb,ps,v\n0,1,1,5,5,0\n{blank}\n0.01,2,1,5,5,1\n")
+    assert run.valve.tolist() == [0, 1] and run.t_ns.tolist() == [0, 10_000_000]
