@@ -275,3 +275,41 @@ def test_a_blank_line_among_a_profiled_files_rows_is_skipped(blank):
     `False`, read it as a row of empty cells and refused the file)."""
     run = _read_profiled(f"t,x,pa,pb,ps,v\n0,1,1,5,5,0\n{blank}\n0.01,2,1,5,5,1\n")
     assert run.valve.tolist() == [0, 1] and run.t_ns.tolist() == [0, 10_000_000]
+
+
+# --- kneecurve.py, against scipy's PCHIP
+
+from pipeline.analysis.kneecurve import curve_knee  # noqa: E402
+
+
+def _knee(v, se=0.01, **kw):
+    p = np.array([1e5, 2e5, 3e5, 4e5, 5e5])
+    n = p.size
+    args = dict(draws=200, confidence=0.95, se_scale=1.0, max_interp_c_re=1.0)
+    args.update(kw)
+    return p, curve_knee(p, np.asarray(v, float), np.full(n, se), np.zeros(n, bool),
+                         np.zeros(n), np.array([True, True, False, False, False]), 5e5, 0.2,
+                         **args)
+
+
+def test_the_curve_knee_is_where_scipys_pchip_reaches_the_threshold():
+    """Levels already monotone (the isotonic fit is the data) that rise before the crossing:
+    the knee is the root of scipy's PchipInterpolator through them at tau_flat x 1.2 (seed-3
+    survivor kneecurve.py:144, the start slope `d[j - 1]` -> `d[j - 2]`, took it from the
+    level before)."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.optimize import brentq
+    v = [1.0, 1.0, 1.1, 1.5, 2.0]
+    p, ck = _knee(v, rng=None, deterministic=True)
+    f = PchipInterpolator(p, v)
+    want = brentq(lambda q: f(q) - 1.2, 3e5, 4e5, xtol=1e-6)
+    assert ck.knee_pa == pytest.approx(want, abs=1e-3)
+
+
+def test_levels_without_uncertainty_and_a_knee_at_a_level_give_the_point_as_interval():
+    """se 0, p_se 0, and tau at level 4 equal to the threshold (1.0 x 1.2): curve and chord
+    knee are both that level, every draw gives it, and the interval is the point itself
+    (seed-3 survivor kneecurve.py:199, `min(lo, k - 0.0)` -> `k - 1.0`, put lo 1 Pa below)."""
+    p, ck = _knee([1.0, 1.0, 1.1, 1.2, 2.0], se=0.0, rng=np.random.default_rng(5))
+    assert ck.knee_pa == p[3] and ck.knee_design_pa == p[3]
+    assert (ck.knee_lo_pa, ck.knee_hi_pa) == (p[3], p[3])
