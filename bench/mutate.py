@@ -225,6 +225,10 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/analysis/knee_threshold.py", "0 -> 1", "n_censored_levels: int = 0"):
         "every ThresholdKnee(...) (all in threshold_knee; no other module makes one) passes "
         "n_censored_levels (n_cen or **base): the default is never used",
+    ("pipeline/analysis/kneecurve.py", "Add -> Sub",
+     "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
+        "u is uniform on [-1, 1] (symmetric): ki - u w has the law of ki + u w, so the interval "
+        "is a Monte Carlo quantile of the same distribution (as another rng seed gives)",
 }
 
 
