@@ -47,11 +47,11 @@ ROOT = Path(__file__).resolve().parent.parent
 _KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
     "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
-    "pipeline/formats/plc_csv.py": ["tests/test_kill_plc_csv.py",
+    "pipeline/formats/plc_csv.py": ["tests/test_kill_seed3.py", "tests/test_kill_plc_csv.py",
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
@@ -59,9 +59,9 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
     "pipeline/formats/profile.py": ["tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
                                     "tests/test_profiles_dialects.py"],
-    "pipeline/formats/dialects.py": ["tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
+    "pipeline/formats/dialects.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
-    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
+    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_seed3.py", "tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
@@ -94,7 +94,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
-    "pipeline/analysis/kneecurve.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/kneecurve.py": ["tests/test_kill_seed3.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_monotone_curve_pieces_match_scipy",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
@@ -103,8 +103,8 @@ MODULES: dict[str, list[str]] = {
         "test_measured_p_r0_is_the_abscissa_with_its_error",
         "test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters",
         "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
-    "pipeline/analysis/stickslip.py": ["tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_kill_seed3.py", "tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_seed3.py", "tests/test_kill_airbalance.py"],
     "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
     "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
                                             _KS + "test_paper_verdict_without_interval_is_the_tolerance",
