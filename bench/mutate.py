@@ -57,7 +57,7 @@ MODULES: dict[str, list[str]] = {
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
                                    "tests/test_kill_atomic.py"],
     "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
-    "pipeline/formats/profile.py": ["tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
+    "pipeline/formats/profile.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
                                     "tests/test_profiles_dialects.py"],
     "pipeline/formats/dialects.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home

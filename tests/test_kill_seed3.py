@@ -313,3 +313,17 @@ def test_levels_without_uncertainty_and_a_knee_at_a_level_give_the_point_as_inte
     p, ck = _knee([1.0, 1.0, 1.1, 1.2, 2.0], se=0.0, rng=np.random.default_rng(5))
     assert ck.knee_pa == p[3] and ck.knee_design_pa == p[3]
     assert (ck.knee_lo_pa, ck.knee_hi_pa) == (p[3], p[3])
+
+
+# --- profile.py
+
+from pipeline.formats.profile import ProfileError, parse_profile  # noqa: E402
+from test_kill_dialects import PROFILE  # noqa: E402
+
+
+def test_a_csv_profiles_time_without_its_column_is_refused_by_the_key():
+    """A CSV profile whose time section gives a unit but no header name or column number is
+    refused naming time.name (seed-3 survivor profile.py:394, a `not` dropped from `not mcap`
+    or `not csv.time_per_channel`, let it through)."""
+    with pytest.raises(ProfileError, match="time.name: missing: the time column's header name"):
+        parse_profile(PROFILE.replace("time: {name: t, unit: s}", "time: {unit: s}"), "hand.yaml")
