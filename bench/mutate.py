@@ -82,7 +82,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/analysis/knee_params.py": [
         "tests/test_knee_params.py",
         "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
-    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py", "tests/test_kill_knee.py"],
+    "pipeline/analysis/knee_methods.py": ["tests/test_kill_seed3.py", "tests/test_knee_methods.py", "tests/test_kill_knee.py"],
     "pipeline/analysis/knee_threshold.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
@@ -229,6 +229,8 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
         "u is uniform on [-1, 1] (symmetric): ki - u w has the law of ki + u w, so the interval "
         "is a Monte Carlo quantile of the same distribution (as another rng seed gives)",
+    ("pipeline/analysis/knee_methods.py", "LtE -> Lt", "if dof <= 0:"):
+        "the one caller, fit_knee, returns early when n - 4 < 1, so dof = n - 4 is never 0",
 }
 
 

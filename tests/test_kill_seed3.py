@@ -327,3 +327,31 @@ def test_a_csv_profiles_time_without_its_column_is_refused_by_the_key():
     or `not csv.time_per_channel`, let it through)."""
     with pytest.raises(ProfileError, match="time.name: missing: the time column's header name"):
         parse_profile(PROFILE.replace("time: {name: t, unit: s}", "time: {unit: s}"), "hand.yaml")
+
+
+# --- knee_methods.py
+
+def test_the_wald_se_of_a_weighted_hinge_fit_matches_a_numerical_jacobian():
+    """Unequal weights (se 1-3 x 4 ms): the knee's Wald se is rss / dof x (J'J)^-1[0, 0] with
+    J the weighted residuals' Jacobian, here by central differences at the fitted hinge, in
+    Pa (seed-3 survivor knee_methods.py:89, a slope column `* sw` -> `/ sw`: no test
+    compared the Wald se with a computation of its own)."""
+    from pipeline.analysis import knee_methods as km
+    from pipeline.analysis.knee_params import KneeParams
+    p = np.linspace(1e5, 5e5, 9)
+    y = km.hinge(p, 3e5, 0.6, 1e-7, 2e-6) + 0.004 * np.array([1, -1, 0.5, -0.3, 0.8, -0.9,
+                                                                0.2, 0.6, -0.4])
+    se = np.array([1, 2, 1, 3, 1, 2, 1, 2, 1]) * 4e-3
+    f = km.fit_knee(p, y, se, KneeParams(), np.random.default_rng(1))
+    assert f.ok
+    theta = np.array([f.knee_candidate_pa, f.tau_at_knee_s, f.slope_below_s_pa,
+                      f.slope_above_s_pa])
+
+    def r(t):
+        return (km.hinge(p, *t) - y) / se
+
+    step = np.abs(theta) * 1e-6
+    jac = np.stack([(r(theta + np.eye(4)[i] * step[i]) - r(theta - np.eye(4)[i] * step[i]))
+                    / (2 * step[i]) for i in range(4)], axis=1)
+    cov = np.linalg.inv(jac.T @ jac) * float(r(theta) @ r(theta)) / (p.size - 4)
+    assert f.knee_se_wald_pa == pytest.approx(math.sqrt(cov[0, 0]), rel=1e-4)
