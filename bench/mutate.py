@@ -47,21 +47,21 @@ ROOT = Path(__file__).resolve().parent.parent
 _KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
     "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
-    "pipeline/formats/plc_csv.py": ["tests/test_kill_plc_csv.py",
+    "pipeline/formats/plc_csv.py": ["tests/test_kill_seed3.py", "tests/test_kill_plc_csv.py",
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
                                    "tests/test_kill_atomic.py"],
     "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
-    "pipeline/formats/profile.py": ["tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
+    "pipeline/formats/profile.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
                                     "tests/test_profiles_dialects.py"],
-    "pipeline/formats/dialects.py": ["tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
+    "pipeline/formats/dialects.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
-    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
+    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_seed3.py", "tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
@@ -82,7 +82,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/analysis/knee_params.py": [
         "tests/test_knee_params.py",
         "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
-    "pipeline/analysis/knee_methods.py": ["tests/test_knee_methods.py", "tests/test_kill_knee.py"],
+    "pipeline/analysis/knee_methods.py": ["tests/test_kill_seed3.py", "tests/test_knee_methods.py", "tests/test_kill_knee.py"],
     "pipeline/analysis/knee_threshold.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
@@ -94,7 +94,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
-    "pipeline/analysis/kneecurve.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/kneecurve.py": ["tests/test_kill_seed3.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_monotone_curve_pieces_match_scipy",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
@@ -103,8 +103,8 @@ MODULES: dict[str, list[str]] = {
         "test_measured_p_r0_is_the_abscissa_with_its_error",
         "test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters",
         "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
-    "pipeline/analysis/stickslip.py": ["tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_kill_airbalance.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_kill_seed3.py", "tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_seed3.py", "tests/test_kill_airbalance.py"],
     "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
     "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
                                             _KS + "test_paper_verdict_without_interval_is_the_tolerance",
@@ -209,6 +209,28 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "if not (np.fmin.reduce(col) < 0 or np.fmax.reduce(col) > params.max_abs_pressure_pa):"):
         "a pressure equal to max_abs_pressure_pa enters the block, whose masks (col < 0, "
         "col > max) are strict: nothing is appended",
+    # the seed-3 draw (session 9, helper "mut11"), judged after the run
+    ("pipeline/formats/plc_csv.py", "1.0 -> 1.1", "if div != 1.0:"):
+        "div is 1000.0 (mm) or 1.0 (the units table in read_plc_csv): dividing by 1.0 is exact, "
+        "and no unit divides by 1.1",
+    ("pipeline/formats/plc_csv.py", "Lt -> LtE", "cut = hi if nl < 0 else nl + 1"):
+        "nl is -1 or >= cut - 1 >= lo >= the body's start, after the header line (> 0): never 0",
+    ("pipeline/analysis/stickslip.py", "1 -> 2",
+     "last = np.where(decisive, np.arange(s.size), -1)"):
+        "-1 and -2 both mean 'no decisive sample yet': the running max keeps any later index "
+        "(>= 0), and it is read only through `last >= 0` and `np.maximum(last, 0)`",
+    ("pipeline/analysis/stepmeasure.py", "Lt -> LtE", "if ratio(mid) < target:"):
+        "a tie ratio(mid) == target makes mid the root (the ratio rises with phi): either half "
+        "keeps it, so the answer moves within the last bracket, 0.95 / 2**40 < 1e-12",
+    ("pipeline/analysis/knee_threshold.py", "0 -> 1", "n_censored_levels: int = 0"):
+        "every ThresholdKnee(...) (all in threshold_knee; no other module makes one) passes "
+        "n_censored_levels (n_cen or **base): the default is never used",
+    ("pipeline/analysis/kneecurve.py", "Add -> Sub",
+     "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
+        "u is uniform on [-1, 1] (symmetric): ki - u w has the law of ki + u w, so the interval "
+        "is a Monte Carlo quantile of the same distribution (as another rng seed gives)",
+    ("pipeline/analysis/knee_methods.py", "LtE -> Lt", "if dof <= 0:"):
+        "the one caller, fit_knee, returns early when n - 4 < 1, so dof = n - 4 is never 0",
 }
 
 
