@@ -40,3 +40,18 @@ def test_a_commit_of_dvc_lock_or_docs_does_not_change_the_commit_shown(tmp_path,
     (tmp_path / "pipeline" / "code.py").write_text("x = 2\n")
     _git(tmp_path, "commit", "-q", "-am", "more code")
     assert collect(**kw)["commit"] == _head(tmp_path)
+
+
+def test_the_platform_shown_does_not_depend_on_the_kernel_release(tmp_path, monkeypatch):
+    """Two machines with other kernels build the same report bytes (else a fresh clone's
+    `make run` on another machine changes dvc.lock): the kernel release is not shown."""
+    import platform
+
+    kw = dict(repo_dir=tmp_path, params_path="params.yaml", params={}, params_sha256="0",
+              files=[], inventory=None, command="aircap report")
+    monkeypatch.setattr(platform, "release", lambda: "6.18.44-one-machine")
+    first = collect(**kw)["platform"]
+    monkeypatch.setattr(platform, "release", lambda: "6.1.0-another-machine")
+    second = collect(**kw)["platform"]
+    assert first == second
+    assert "machine" not in first and platform.machine() in first

@@ -151,6 +151,8 @@ def collect(*, repo_dir: str | Path, params_path: str | Path, params: dict[str, 
         "params_diffs": diffs, "params_other_blocks": others,
         "files": files, "raw_files": raw_files,
         "packages": package_versions(),
-        "platform": f"{platform.system()} {platform.release()} {platform.machine()}, "
+        # no kernel release (platform.release()): it differs from machine to machine, and a
+        # report whose bytes depend on the machine that built it changes dvc.lock there
+        "platform": f"{platform.system()} {platform.machine()}, "
                     f"Python {sys.version.split()[0]} ({platform.python_implementation()})",
     }
