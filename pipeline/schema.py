@@ -127,12 +127,18 @@ def validate_samples(df: pd.DataFrame, *, where: str = "samples",
         if not col.nullable and df[col.name].isna().any():
             raise SchemaError(f"{where}: column {col.name} has missing values")
     t = df["t_s"].to_numpy()
-    if not np.all(np.isfinite(t)):
+    # one comparison pass: times that increase strictly between finite ends are all finite
+    # (a NaN fails every comparison, and every value lies between the ends); otherwise the
+    # full checks below say which rule is broken
+    fast = (t.size > 1 and math.isfinite(t[0]) and math.isfinite(t[-1])
+            and bool(np.greater(t[1:], t[:-1]).all()))
+    if not fast and not np.all(np.isfinite(t)):
         raise SchemaError(f"{where}: column t_s has non-finite values")
-    if t.size > 1 and not np.all(np.diff(t) > 0):
+    if not fast and t.size > 1 and not np.all(np.diff(t) > 0):
         raise SchemaError(f"{where}: column t_s is not strictly increasing")
-    v = df["valve"].to_numpy() if "valve" in names else np.zeros(0)
-    if v.size and not np.isin(v, (0, 1)).all():
+    v = df["valve"].to_numpy() if "valve" in names else np.zeros(0, np.int8)
+    # valve is an integer column here (its dtype is checked above): 0/1 is its range
+    if v.size and not (int(v.min()) >= 0 and int(v.max()) <= 1):
         raise SchemaError(f"{where}: column valve has values other than 0 and 1")
     return df
 
