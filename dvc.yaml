@@ -53,6 +53,7 @@ stages:
       - pipeline/analysis/lm.py
       - pipeline/analysis/sampling.py
       - pipeline/analysis/stickslip.py
+      - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py
@@ -137,6 +138,7 @@ stages:
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py
+      - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py
@@ -253,6 +255,7 @@ stages:
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
       - pipeline/analysis/stickslip.py
+      - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py

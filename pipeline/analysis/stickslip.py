@@ -175,14 +175,70 @@ def stick_slip_events(t_s, x_m, v_m_s, strokes: pd.DataFrame, *, stroke_m: float
     """
     if not (math.isfinite(stroke_m) and stroke_m > 0):
         raise AnalysisError(f"stick_slip_events: stroke_m = {stroke_m!r} must be positive")
+    rows = _all_stroke_events(t_s, x_m, v_m_s, strokes, stroke_m, params, run_id)
+    if rows is None:             # strokes not as stroke_table makes them: one at a time
+        rows = _each_stroke_events(t_s, x_m, v_m_s, strokes, stroke_m, params, run_id)
+    df = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
+    return df.astype({"stroke": "int64"})
+
+
+def _all_stroke_events(t_s, x_m, v_m_s, strokes: pd.DataFrame, stroke_m: float,
+                       params: StickSlipParams, run_id: str) -> list[tuple] | None:
+    """The rows of `_each_stroke_events` from one compiled pass over the strokes
+    (stickslip_kernels.stroke_runs: each stroke on its own, in table order, like the loop),
+    or None where the arrays differ in length or a stroke starts at a negative index (a
+    slice from the end: only the per-stroke loop takes that)."""
+    t = np.ascontiguousarray(t_s, dtype=float)
+    x = np.ascontiguousarray(x_m, dtype=float)
+    v = np.ascontiguousarray(v_m_s, dtype=float)
+    a = strokes["i_start"].to_numpy(np.int64)
+    n = t.size
+    if x.shape != t.shape or v.shape != t.shape or t.ndim != 1 or (a < 0).any():
+        return None
+    b = np.minimum(strokes["i_end"].to_numpy(np.int64), n)   # a slice ends at the run's end
+    keep = b - a >= 2                          # stroke_events: no events under 2 samples
+    d = np.where(strokes["direction"].to_numpy() == "extend", 1, -1).astype(np.int64)
+    from pipeline.analysis.stickslip_kernels import stroke_runs   # numba: imported when used
+
+    args = (x, v, np.ascontiguousarray(a[keep]), np.ascontiguousarray(b[keep]),
+            np.ascontiguousarray(d[keep]), float(stroke_m), float(params.band[0]),
+            float(params.band[1]), float(params.threshold_m_s),
+            float(params.threshold_m_s + params.hysteresis_m_s))
+    room = 4 * int(keep.sum()) + 64
+    while True:
+        r, s, e = (np.empty(room, np.int64) for _ in range(3))
+        vmin = np.empty(room)
+        found = stroke_runs(*args, r, s, e, vmin)
+        if found <= room:
+            break
+        room = found                       # a run with more intervals: once more, with room
+    r, s, e, vmin = r[:found], s[:found], e[:found], vmin[:found]
+    end = b[keep][r]
+    stall = e >= end
+    t0 = t[s]
+    t1 = np.where(stall, t[end - 1], t[np.minimum(e, n - 1)])
+    ok = ~(t1 - t0 < params.min_duration_s)
+    label = strokes["stroke"].to_numpy()[keep][r]
+    xs = x[s]
+    frac = np.where(d[keep][r] > 0, xs / stroke_m, 1.0 - xs / stroke_m)
+    return [(run_id, int(k), "stall" if st else "stick-slip", float(u0), float(u1),
+             float(u1 - u0), float(vm), float(xx), float(fr))
+            for k, st, u0, u1, vm, xx, fr in zip(label[ok].tolist(), stall[ok].tolist(),
+                                                  t0[ok].tolist(), t1[ok].tolist(),
+                                                  vmin[ok].tolist(), xs[ok].tolist(),
+                                                  frac[ok].tolist())]
+
+
+def _each_stroke_events(t_s, x_m, v_m_s, strokes: pd.DataFrame, stroke_m: float,
+                        params: StickSlipParams, run_id: str) -> list[tuple]:
+    """The rows of stroke_events for every stroke of the table, one stroke at a time."""
     rows = []
     for r in strokes.itertuples(index=False):
         d = 1 if r.direction == "extend" else -1
         rows += stroke_events(t_s, x_m, v_m_s, int(r.i_start), int(r.i_end), d,
                               stroke_m=stroke_m, params=params, stroke=int(r.stroke),
                               run_id=run_id)
-    df = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
-    return df.astype({"stroke": "int64"})
+    return rows
 
 
 def per_stroke_totals(events: pd.DataFrame, n_strokes: int) -> pd.DataFrame:
