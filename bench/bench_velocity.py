@@ -172,7 +172,8 @@ def scaling(t: np.ndarray, x: np.ndarray, params: VelocityParams, repeats: int) 
 
     def processes(fn) -> float:
         """Two forked children released together; the longer of their own times of fn (the
-        fork and the exit are not counted)."""
+        fork, the exit and a first call, which pays the copy-on-write of the parent's heap,
+        are not counted)."""
         go_r, go_w = os.pipe()
         out_r, out_w = os.pipe()
         pids = []
@@ -180,6 +181,7 @@ def scaling(t: np.ndarray, x: np.ndarray, params: VelocityParams, repeats: int) 
             pid = os.fork()
             if pid == 0:
                 try:
+                    fn()
                     os.read(go_r, 1)
                     t0 = time.perf_counter()
                     fn()
