@@ -13,7 +13,7 @@ import functools
 from pipeline.cache.memo import Memo, add_memo_counts, no_memo
 from pipeline.report.cells import (SYNTHETIC_SOURCES, file_anchor, fmt, frame_or, run_anchor,
                                    source_text, status_cls, text)
-from pipeline.report.data import Inputs
+from pipeline.report.data import Inputs, step_table
 from pipeline.report.figlist import (FIGURES, draw_figure_task, registry_figure_task,
                                      run_figure_task)
 from pipeline.report.params import ReportParams
@@ -30,18 +30,22 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                  mapper=map, stroke_rows=None, registry=(), on_registry=None,
-                 early=None) -> list[dict]:
+                 early=None, idle=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
     dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
-    when the caller has them. `registry`: tasks of the registry's figures
-    (figlist.registry_figure_task), drawn first in the same map; `on_registry(figures)` gets
-    them. Then the figures of the sections the PDF holds (pdf_run_indices, as far as known
-    before drawing), and `early(sections)` is called when they are in, while the workers
-    draw the others."""
+    when the caller has them. `registry`: the results of the registry's figures, being drawn
+    (`draw_registry`: started before the tables, so the workers draw while this process
+    builds them); `on_registry(figures)` gets them. The figures of the sections the PDF
+    holds (pdf_run_indices, as far as known before drawing) go first; `idle()` is called
+    once every figure is submitted, before the first result is read (the caller's own work
+    while the workers draw), and `early(sections)` when the PDF's figures are in, while the
+    workers draw the others."""
     inv = frame_or(inputs.inventory)
     if inv is None:
-        drawn = list(mapper(draw_figure_task, list(registry)))
+        if idle is not None:
+            idle()
+        drawn = list(registry)
         if on_registry is not None:
             on_registry(drawn)
         if early is not None:
@@ -50,6 +54,7 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     if stroke_rows is None:
         stroke_rows = T.stroke_rows(inputs)
     kr = frame_or(inputs.kin_runs)
+    steps = None                 # data.step_table, once for all step runs
     out, figures = [], []
     for i, rec in enumerate(inv.to_dict("records")):
         rid = text(rec.get("run_id"))
@@ -77,7 +82,9 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                 if task is not None:
                     figures.append((sec, task))
             if text(rec.get("experiment")) == "step":
-                sec["tables"].append(T.steps_table(inputs, rid))
+                if steps is None:
+                    steps = step_table(inputs)
+                sec["tables"].append(T.steps_table(inputs, rid, steps=steps))
             else:
                 sec["tables"].append(T.strokes_table(inputs, rid, rows=stroke_rows))
                 ev = T.stick_slip_table(inputs, rid)
@@ -87,11 +94,11 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     pdf_runs = {out[i]["anchor"] for i in pdf_run_indices(out, params)}
     figures.sort(key=lambda f: f[0]["anchor"] not in pdf_runs)      # stable: PDF's first
     n_first = sum(sec["anchor"] in pdf_runs for sec, _ in figures)
-    registry = list(registry)
     drawn = iter(mapper(functools.partial(draw_figure_task, memo=memo),
-                        registry + [("run", t, sec["anchor"] in pdf_runs)
-                                    for sec, t in figures]))
-    regs = [next(drawn) for _ in registry]
+                        [("run", t, sec["anchor"] in pdf_runs) for sec, t in figures]))
+    if idle is not None:
+        idle()
+    regs = list(registry)
     if on_registry is not None:
         on_registry(regs)
     if n_first == 0 and early is not None:
@@ -109,6 +116,15 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     if early is not None:
         early(out)
     return out
+
+
+def draw_registry(inputs: Inputs, params: ReportParams, reference: dict, memo: Memo = no_memo,
+                  mapper=map):
+    """The registry's figures (figlist.FIGURES) submitted to `mapper`: an iterator of their
+    FigureOut in registry order. On a pool or a cluster they are drawn from this call on."""
+    return mapper(functools.partial(draw_figure_task, memo=memo),
+                  [registry_figure_task(i, inputs, params, reference)
+                   for i in range(len(FIGURES))])
 
 
 # unit suffixes of the stage outputs' column names -> (unit shown, scale)
@@ -180,7 +196,8 @@ def synthetic_note(inputs: Inputs) -> str:
 
 def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
                   reference: dict, memo: Memo = no_memo,
-                  analysis_params: dict | None = None, mapper=map, early=None) -> dict:
+                  analysis_params: dict | None = None, mapper=map, early=None,
+                  idle=None, registry=None) -> dict:
     """The template context: title, findings, figures, tables, methods, runs, provenance.
 
     `provenance` is the mapping provenance.collect() returns; `reference` the paper's
@@ -190,8 +207,13 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     kinematics and fit values the methods section quotes. `early(context)`, if given, is
     called with the context as soon as the run sections the PDF holds have their figures,
     while the workers draw the others (the stage renders the PDF then): the other sections
-    may still lack their figures and problems.
+    may still lack their figures and problems. The registry's figures are submitted first,
+    so the workers draw them while this process builds the tables; `idle()`, if given, is
+    called when every figure is submitted and the tables are built (the stage imports the
+    PDF renderer then). `registry`: draw_registry(...) when the caller started it already.
     """
+    if registry is None:
+        registry = draw_registry(inputs, params, reference, memo, mapper)
     air, air_checks = T.air_balance(inputs, params)
     stroke_rows = T.stroke_rows(inputs)
     tables = {
@@ -233,10 +255,9 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
     def with_first_runs(runs):
         if early is not None:
             early(dict(context, runs=runs))
-    context["runs"] = run_sections(
-        inputs, params, memo, mapper, stroke_rows,
-        registry=[registry_figure_task(i, inputs, params, reference) for i in range(len(FIGURES))],
-        on_registry=registry_figures, early=with_first_runs)
+    context["runs"] = run_sections(inputs, params, memo, mapper, stroke_rows, registry=registry,
+                                   on_registry=registry_figures, early=with_first_runs,
+                                   idle=idle)
     return context
 
 

@@ -139,6 +139,12 @@ def pdf_markup(html: str) -> str:
     return html.replace("<wbr>", "\u200b")
 
 
+def prepare_pdf() -> None:
+    """Import WeasyPrint (about 0.4 s of CPU) ahead of `render_pdf`: the stage calls it while
+    the workers draw the figures, so the PDF's rendering starts without it."""
+    import weasyprint  # noqa: F401
+
+
 def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     """PDF bytes of `html` rendered by WeasyPrint (print media; page size from the CSS).
 

@@ -219,12 +219,14 @@ STEP_COLUMNS = [
     Column("reason", "reason", 11, text)]
 
 
-def steps_table(inputs: Inputs, run_id: str | None = None) -> Table:
+def steps_table(inputs: Inputs, run_id: str | None = None, steps=None) -> Table:
     """Step fits of the runs that were read (a file rejected at ingest is in the rejected
-    table, not here), in numeric order of origin, supply and p_r0."""
+    table, not here), in numeric order of origin, supply and p_r0. `steps`: data.step_table
+    (inputs) when the caller has it (the run sections build one table per step run: the
+    view computed once, not once per run)."""
     t = Table("tab-steps" if run_id is None else f"tab-steps-{run_id}",
               "Step-response fits: τ_c with intervals and flags", STEP_COLUMNS, compact=True)
-    s = step_table(inputs)
+    s = step_table(inputs) if steps is None else steps
     if isinstance(s, Absent):
         t.absent = s.reason
         return t

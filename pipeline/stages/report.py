@@ -32,10 +32,10 @@ from pipeline.params import (add_params_argument, apply_overrides, load_params, 
                              params_sha256)
 from pipeline.report import provenance as prov
 from pipeline.cache.memo import no_memo
-from pipeline.report.build import build_context, pdf_view
+from pipeline.report.build import build_context, draw_registry, pdf_view
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import report_params
-from pipeline.report.render import render_html, render_pdf
+from pipeline.report.render import prepare_pdf, render_html, render_pdf
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 REPO_DIR = Path(__file__).resolve().parent.parent.parent
@@ -99,9 +99,6 @@ def run(args: argparse.Namespace) -> int:
     command = "aircap report " + " ".join(
         shlex.quote(a) for a in (sys.argv[2:] if len(sys.argv) > 2 and
                                  sys.argv[1] == "report" else []))
-    provenance = prov.collect(repo_dir=REPO_DIR, params_path=params_file(args.params), params=raw,
-                              params_sha256=params_sha256(args.params), files=inputs.files,
-                              inventory=inv, command=command.strip())
     memo = report_memo(args.cache) if args.cache else no_memo
     pdf = {}
 
@@ -112,8 +109,15 @@ def run(args: argparse.Namespace) -> int:
         pdf.update(runs=[r["anchor"] for r in view["runs"]], data=render_pdf(render_html(view)))
 
     with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
+        # the workers draw the registry's figures from here on, while this process collects
+        # the provenance (git) and builds the tables
+        registry = draw_registry(inputs, params, reference, memo, mapper)
+        provenance = prov.collect(repo_dir=REPO_DIR, params_path=params_file(args.params),
+                                  params=raw, params_sha256=params_sha256(args.params),
+                                  files=inputs.files, inventory=inv, command=command.strip())
         context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw,
-                                mapper=mapper, early=pdf_early if args.pdf else None)
+                                mapper=mapper, early=pdf_early if args.pdf else None,
+                                idle=prepare_pdf if args.pdf else None, registry=registry)
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:
