@@ -20,7 +20,6 @@ import numpy as np
 import pandas as pd
 
 from pipeline.cache.memo import Memo, memo_counts, no_memo, worker_memo
-from pipeline.analysis.stepmeasure import ONE_MINUS_INV_E
 from pipeline.report import figures as F
 from pipeline.report.cells import (PA_PER_BAR, FigureOut, comparison_label, frame_or, is_num,
                                    natural_key, num, text)
@@ -166,11 +165,11 @@ def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
         pa0, ps = p_atm(meta), meta_float(meta, "supply_gauge_pa")
         st, lab = _sty(inputs, r), _lab(inputs, r)
         t = s["t_s"].to_numpy()
-        x, y = F.decimate(t, _bar(s, "p_r_pa", pa0), params.max_trace_points)
+        x, y = F.envelope(t, _bar(s, "p_r_pa", pa0), params.max_trace_points)
         ax_p.plot(x, y, label=f"reservoir p_r, {lab}", linewidth=1.0, **st)
         if r in inputs.velocity:
             v = inputs.velocity[r]
-            x, y = F.decimate(v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), params.max_trace_points)
+            x, y = F.envelope(v["t_s"].to_numpy(), v["v_m_s"].to_numpy(), params.max_trace_points)
             ax_v.plot(x, y, linewidth=0.9, label=f"velocity, {lab}", **st)
         k = _knee_of(inputs, src, ps, _origin(inputs, r)[1])
         if k is not None:
@@ -247,7 +246,7 @@ def build_stickslip(inputs: Inputs, params: ReportParams, reference: dict):
         ax.set_xlim(a, b)
     pa0 = p_atm(inputs.meta[rid])
     sp = s[(s["t_s"] >= t_beg) & (s["t_s"] <= t_end)]
-    x, y = F.decimate(sp["t_s"].to_numpy(), _bar(sp, "p_r_pa", pa0), params.max_trace_points)
+    x, y = F.envelope(sp["t_s"].to_numpy(), _bar(sp, "p_r_pa", pa0), params.max_trace_points)
     ax_p.plot(x, y, color=F.OKABE_ITO["blue"], linewidth=1.0, label="reservoir pressure p_r")
     ps = meta_float(inputs.meta[rid], "supply_gauge_pa")
     if is_num(ps):
@@ -374,7 +373,7 @@ def build_steps(inputs: Inputs, params: ReportParams, reference: dict):
             s = inputs.samples[rid]
             i = levels.index(pr0)
             c = matplotlib.colors.to_hex(cmap(i / max(len(levels) - 1, 1) * 0.9))
-            x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
+            x, y = F.envelope(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
             # the responses below the knee nearly coincide: dash pattern and marker per level
             # tell them apart where the colours are close
@@ -441,7 +440,10 @@ MODEL_TEXT = {"lag_stop": "first-order model: dead time, then the velocity lags 
 
 
 def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
+    # imported here, in the worker that draws this figure: the stage process itself does not
+    # need scipy (stepmeasure imports scipy.special: 0.3 s of its start-up)
     from pipeline.analysis import stepfit
+    from pipeline.analysis.stepmeasure import ONE_MINUS_INV_E
 
     picks, kind = _fit_runs(inputs, params)
     fig, axes = _fig(params, 1.05, 2, len(picks), sharex="col", height_ratios=[2, 1])
@@ -493,7 +495,7 @@ def build_fit(inputs: Inputs, params: ReportParams, reference: dict):
         ax.set_title(f"p_r0 = {num(rec['p_r0_gauge_pa']) / PA_PER_BAR:g} bar, "
                      f"P_s = {num(rec['p_s_gauge_pa']) / PA_PER_BAR:g} bar",
                      fontsize=params.font_size_pt)
-        a, b = F.decimate(tt, (xx - model) * 1e3, params.max_trace_points)
+        a, b = F.envelope(tt, (xx - model) * 1e3, params.max_trace_points)
         axr.plot(a, b, color=F.OKABE_ITO["grey"], linewidth=0.8)
         axr.axhline(0, color="black", linewidth=0.6)
         axr.set_xlabel("time after the valve step (s)")
@@ -527,7 +529,7 @@ def build_overlay(inputs: Inputs, params: ReportParams, reference: dict):
                    + (f": {n} full strokes" if n is not None else ""))
             counts.append(f"{_lab(inputs, r)}, {ex}: {n if n is not None else 'n/a'}")
             st = _sty(inputs, r)
-            x, y = F.decimate(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
+            x, y = F.envelope(s["t_s"].to_numpy(), s["x_m"].to_numpy() * 1e3,
                               params.max_trace_points)
             ax.plot(x, y, linewidth=1.0, label=lab, **st)
             if "valve" in s.columns:
@@ -583,7 +585,7 @@ def build_chambers(inputs: Inputs, params: ReportParams, reference: dict):
         for col, name, c in (("p_a_pa", "chamber A", F.OKABE_ITO["blue"]),
                              ("p_b_pa", "chamber B", F.OKABE_ITO["orange"]),
                              ("p_r_pa", "reservoir", F.OKABE_ITO["green"])):
-            x, y = F.decimate(t, _bar(s, col, pa0), params.max_trace_points)
+            x, y = F.envelope(t, _bar(s, col, pa0), params.max_trace_points)
             ax.plot(x, y, color=c, linewidth=0.9, label=name)
         ax.set_title(_lab(inputs, r), loc="left", fontsize=params.font_size_pt)
         F.style_axes(ax, params.font_size_pt)

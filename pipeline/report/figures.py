@@ -71,8 +71,50 @@ class Trace:
     linestyle: str | None = None
 
 
+def envelope(x, y, max_points: int):
+    """At most about `max_points` of the samples (x, y) that draw the same line as all of
+    them at the figure's resolution (a trace's lines; markers: `decimate`): the x range cut
+    into max_points // 2 columns of equal width (about one pixel column each of the PNG at
+    report.pdf_figure_dpi), each keeping its smallest and its largest y in their order, and
+    the first and last sample. Every extreme is kept (a spike of one sample too, which
+    keeping every k-th sample loses); a column with a missing value (NaN) keeps one, so a
+    gap stays a gap. x in ascending order (time); otherwise the columns are of equal counts
+    of samples."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n = x.size
+    if n <= max_points:
+        return x, y
+    cols = max(1, max_points // 2)
+    if np.isfinite(x[0]) and np.isfinite(x[-1]) and x[-1] > x[0]:
+        # column edges found by bisection (x ascending): no pass over the samples
+        edges = np.searchsorted(x, np.linspace(x[0], x[-1], cols + 1)[1:-1], side="left")
+    else:
+        edges = np.arange(1, cols) * n // cols
+    bounds = np.unique(np.r_[0, np.maximum.accumulate(edges), n])
+    nan = np.isnan(y)
+    if nan.any():
+        hi, lo = np.where(nan, -np.inf, y), np.where(nan, np.inf, y)
+        nans = np.flatnonzero(nan)
+        firsts = np.searchsorted(nans, bounds[:-1])      # each column's first NaN, if any
+        ok = firsts < nans.size
+        gaps = nans[firsts[ok]]
+        gaps = gaps[gaps < bounds[1:][ok]]
+    else:
+        hi = lo = y
+        gaps = np.zeros(0, dtype=np.int64)
+    keep = [np.array([0, n - 1]), gaps]
+    ext = np.empty(2 * (bounds.size - 1), dtype=np.int64)
+    for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
+        ext[2 * k] = a + int(np.argmax(hi[a:b]))          # all NaN: its first sample, a NaN
+        ext[2 * k + 1] = a + int(np.argmin(lo[a:b]))
+    keep.append(ext)
+    idx = np.unique(np.concatenate(keep))
+    return x[idx], y[idx]
+
+
 def decimate(x, y, max_points: int):
-    """Every k-th point so that at most about max_points remain (keeps the first and last)."""
+    """Every k-th point so that at most about max_points remain (keeps the first and last):
+    for markers (each one drawn); a line is reduced by `envelope`."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if x.size <= max_points:
         return x, y
@@ -106,7 +148,7 @@ def plot_traces(ax, traces: list[Trace], *, xlabel: str, ylabel: str, font_size_
             st["color"] = tr.color
         if tr.linestyle:
             st["linestyle"] = tr.linestyle
-        x, y = decimate(tr.x, tr.y, max_points)
+        x, y = envelope(tr.x, tr.y, max_points)
         ax.plot(x, y, label=tr.label, linewidth=1.0, drawstyle=drawstyle, **st)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)

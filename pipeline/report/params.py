@@ -20,7 +20,9 @@ class ReportParams:
     page_size : CSS page size of the PDF (one of PAGE_SIZES), portrait.
     figure_width_in, figure_height_in : size of a figure (inches; 6.5 fits A4 with margins).
     font_size_pt : base font size of figure text (ticks one point smaller).
-    max_trace_points : traces are decimated to at most this many points per line (SVG size).
+    max_trace_points : a trace is drawn from at most about this many of its samples: half as
+        many columns of its x range, each keeping its smallest and largest value
+        (figures.envelope: every extreme kept; SVG size).
     step_supply_gauge_pa : supply pressure (gauge, Pa) of the step-response figure.
     run_figures : draw a small position/velocity figure in the detail section of each cyclic
         run (step runs are all drawn in the step-response figure).
