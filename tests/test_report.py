@@ -823,3 +823,44 @@ def test_figure1_line_is_the_curve_the_knee_is_read_from(rendered, monkeypatch):
         assert np.allclose(on[rising], lv[rising], rtol=0.02), (s["label"], on, lv)
         checked += 1
     assert checked >= 1
+
+
+def test_figures_are_drawn_while_the_tables_are_built_and_in_parallel_give_the_same_bytes(
+        processed, rendered, monkeypatch):
+    """Issue 29.2: the registry's figures are submitted before the tables are built and
+    `idle` (the stage imports WeasyPrint there) is called once every figure is submitted,
+    before any result is read; on two worker processes the HTML, and the PDF's HTML rendered
+    early, are the bytes of the serial build."""
+    from pipeline import executor
+    from pipeline.report import build as B
+    from pipeline.report.build import pdf_view
+
+    p = processed
+    inputs = load_inputs(p["ingest"], p["kinematics"], p["fit"], p["validation"])
+    log = []
+
+    def recording(fn, tasks):
+        tasks = list(tasks)
+        kind = tasks[0][0] if tasks else None
+        log.append(("submit", kind))
+
+        def results():
+            for i, r in enumerate(map(fn, tasks)):
+                if i == 0:
+                    log.append(("read", kind))
+                yield r
+        return results()
+    air = B.T.air_balance
+    monkeypatch.setattr(B.T, "air_balance", lambda *a: (log.append(("tables",)), air(*a))[1])
+    ctx = build_context(inputs, RP, PROVENANCE, _reference(), mapper=recording,
+                        idle=lambda: log.append(("idle",)))
+    assert log[:3] == [("submit", "registry"), ("tables",), ("submit", "run")]
+    assert log[3:] == [("idle",), ("read", "registry"), ("read", "run")]
+    assert render_html(ctx) == rendered[2]
+    monkeypatch.setattr(B.T, "air_balance", air)
+    early = []
+    with executor.open_executor(executor.ParallelParams(workers=2)) as mapper:
+        ctx = build_context(inputs, RP, PROVENANCE, _reference(), mapper=mapper,
+                            early=lambda c: early.append(render_html(pdf_view(c, RP))))
+    assert render_html(ctx) == rendered[2]
+    assert early == [render_html(pdf_view(rendered[1], RP))]

@@ -63,3 +63,21 @@ def test_a_gap_stays_a_gap_and_short_traces_are_left_whole():
     xs, ys = x[:1500], y[:1500]
     xe, ye = F.envelope(xs, ys, 2000)
     assert np.array_equal(xe, xs) and np.array_equal(ye, ys, equal_nan=True)
+
+
+def test_the_tau_legend_draws_its_censored_arrow_without_mathtext():
+    """The censored marker of Figure 1's legend is a path (figures.UP_ARROW): a mathtext
+    marker ("$\\uparrow$") started matplotlib's mathtext parser in the worker, 0.4 s of CPU
+    for one glyph."""
+    from matplotlib import mathtext
+
+    def parses():
+        info = mathtext.MathTextParser._parse_cached.cache_info()
+        return info.hits + info.misses
+    before = parses()
+    fig = F.new_figure(6.5, 3.0, 9)
+    fig.subplots()
+    F.tau_legend(fig, ["sim", "emulated"], paper_ratio=0.5, censored=True)
+    out = F.drawn(fig, "tau", 100)
+    assert parses() == before and out.svg.startswith("<svg") and out.png
+    assert "censored (τ_c above; lower bound)" in [t.get_text() for t in fig.legends[0].texts]

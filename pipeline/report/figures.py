@@ -280,6 +280,13 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
     style_axes(ax, font_size_pt)
 
 
+# the censored points' legend marker: an upward arrow as a filled outline (shaft and head),
+# like the arrows drawn in the panels; the mathtext "$\uparrow$" it replaces built matplotlib's
+# mathtext parser in the worker (0.4 s of CPU, once per process) for one glyph
+UP_ARROW = [(-0.07, -1.0), (0.07, -1.0), (0.07, 0.25), (0.38, 0.25), (0.0, 1.0),
+            (-0.38, 0.25), (-0.07, 0.25)]
+
+
 def tau_legend(fig, sources: list, *, paper_ratio: float | None,
                font_size_pt: float = 9, excluded: bool = True, censored: bool = True) -> None:
     """The legend of the τ_c facets below them: one colour per origin, then the meaning of
@@ -303,7 +310,7 @@ def tau_legend(fig, sources: list, *, paper_ratio: float | None,
                         markersize=4))
         lab.append("excluded from the knee")
     if censored:
-        h.append(Line2D([], [], color=k, marker=r"$\uparrow$", linestyle="none", markersize=7))
+        h.append(Line2D([], [], color=k, marker=UP_ARROW, linestyle="none", markersize=7))
         lab.append("censored (τ_c above; lower bound)")
     h += [Line2D([], [], color=k, linewidth=1.1),
           Patch(facecolor=k, alpha=0.22, linewidth=0)]
