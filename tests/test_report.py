@@ -864,3 +864,27 @@ def test_figures_are_drawn_while_the_tables_are_built_and_in_parallel_give_the_s
                             early=lambda c: early.append(render_html(pdf_view(c, RP))))
     assert render_html(ctx) == rendered[2]
     assert early == [render_html(pdf_view(rendered[1], RP))]
+
+
+def test_pdf_figures_reach_weasyprint_by_name_not_as_base64(pdf_html):
+    """The PNG figures go to WeasyPrint as aircap-figure:N served from memory, not as 2.5 MB
+    of data URIs in its markup (it tokenized and decoded them in Python); the PDF holds each
+    figure's pixels."""
+    import base64
+    import io
+
+    import pypdf
+    from PIL import Image
+
+    from pipeline.report.render import pdf_figures, pdf_markup
+
+    html, pdf = pdf_html
+    uris = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
+    markup, pngs = pdf_figures(pdf_markup(html))
+    assert uris and "data:image" not in markup and len(pngs) == len(uris)
+    assert list(pngs.values()) == [base64.b64decode(u) for u in uris]
+    assert all(markup.count(f'src="{u}"') == 1 for u in pngs)
+    reader = pypdf.PdfReader(io.BytesIO(pdf))
+    got = {im.image.convert("RGB").tobytes() for page in reader.pages for im in page.images}
+    want = {Image.open(io.BytesIO(b)).convert("RGB").tobytes() for b in pngs.values()}
+    assert want and want <= got

@@ -139,6 +139,26 @@ def pdf_markup(html: str) -> str:
     return html.replace("<wbr>", "\u200b")
 
 
+_PNG_URI = re.compile(r'src="data:image/png;base64,([A-Za-z0-9+/=]*)"')
+FIGURE_URL = "aircap-figure:"      # an embedded figure as WeasyPrint fetches it (render_pdf)
+
+
+def pdf_figures(markup: str) -> tuple[str, dict[str, bytes]]:
+    """The PDF's markup with each embedded PNG (a data URI, `figures.png_data_uri`) replaced
+    by a short name, aircap-figure:N, and N's bytes: WeasyPrint tokenized the 2.5 MB of
+    base64 text and decoded each data URI in Python (about 1 s of the PDF's CPU here); the
+    image and so the PDF's pixels are the same."""
+    import base64
+
+    pngs: dict[str, bytes] = {}
+
+    def named(m: re.Match) -> str:
+        url = f"{FIGURE_URL}{len(pngs)}"
+        pngs[url] = base64.b64decode(m.group(1))
+        return f'src="{url}"'
+    return _PNG_URI.sub(named, markup), pngs
+
+
 def prepare_pdf() -> None:
     """Import WeasyPrint (about 0.4 s of CPU) ahead of `render_pdf`: the stage calls it while
     the workers draw the figures, so the PDF's rendering starts without it."""
@@ -158,9 +178,21 @@ def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
 
     import weasyprint
 
+    from weasyprint.urls import URLFetcherResponse
+
     ident = hashlib.sha256(html.encode("utf-8")).hexdigest()[:32].encode()
-    doc = weasyprint.HTML(string=pdf_markup(html), base_url=base_url or str(TEMPLATE_DIR),
-                          media_type="print")
+    markup, pngs = pdf_figures(pdf_markup(html))
+
+    class FigureFetcher(weasyprint.URLFetcher):
+        """The figures from memory; anything else as WeasyPrint fetches it."""
+
+        def fetch(self, url, headers=None):
+            if url in pngs:
+                return URLFetcherResponse(url, body=pngs[url],
+                                          headers={"Content-Type": "image/png"})
+            return super().fetch(url, headers)
+    doc = weasyprint.HTML(string=markup, base_url=base_url or str(TEMPLATE_DIR),
+                          media_type="print", url_fetcher=FigureFetcher())
     before = os.environ.get("SOURCE_DATE_EPOCH")
     os.environ["SOURCE_DATE_EPOCH"] = str(pdf_source_date_epoch(html))
     try:
