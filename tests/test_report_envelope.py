@@ -67,7 +67,7 @@ def test_a_gap_stays_a_gap_and_short_traces_are_left_whole():
 
 def test_the_tau_legend_draws_its_censored_arrow_without_mathtext():
     """The censored marker of Figure 1's legend is a path (figures.UP_ARROW): a mathtext
-    marker ("$\\uparrow$") started matplotlib's mathtext parser in the worker, 0.4 s of CPU
+    marker ("$\\uparrow$") started matplotlib's mathtext parser in the worker, about 0.1 s of CPU
     for one glyph."""
     from matplotlib import mathtext
 

@@ -282,9 +282,9 @@ def plot_tau_facet(ax, series: list[dict], *, font_size_pt: float = 9, title: st
 
 # the censored points' legend marker: an upward arrow as a filled outline (shaft and head),
 # like the arrows drawn in the panels; the mathtext "$\uparrow$" it replaces built matplotlib's
-# mathtext parser in the worker (0.4 s of CPU, once per process) for one glyph
-UP_ARROW = [(-0.07, -1.0), (0.07, -1.0), (0.07, 0.25), (0.38, 0.25), (0.0, 1.0),
-            (-0.38, 0.25), (-0.07, 0.25)]
+# mathtext parser in the worker (about 0.1 s of CPU, once per process) for one glyph
+UP_ARROW = [(-0.08, -1.0), (0.08, -1.0), (0.08, 0.25), (0.38, 0.25), (0.0, 1.0),
+            (-0.38, 0.25), (-0.08, 0.25)]
 
 
 def tau_legend(fig, sources: list, *, paper_ratio: float | None,
