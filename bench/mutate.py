@@ -231,6 +231,11 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "is a Monte Carlo quantile of the same distribution (as another rng seed gives)",
     ("pipeline/analysis/knee_methods.py", "LtE -> Lt", "if dof <= 0:"):
         "the one caller, fit_knee, returns early when n - 4 < 1, so dof = n - 4 is never 0",
+    # the seed-2 and seed-3 survivors left unjudged in session 9 (session 10, helper "mut12")
+    ("pipeline/analysis/knee.py", "True -> False", "deterministic=True)"):
+        "deterministic_knee reads only tk.status of this threshold_knee call, and threshold_knee "
+        "returns every status but ok before its `if not deterministic` draws (status ok after "
+        "them either way): False only adds the interval draws (slower, the same knee)",
 }
 
 
