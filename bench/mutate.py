@@ -51,18 +51,18 @@ MODULES: dict[str, list[str]] = {
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",
                                    "tests/test_kill_atomic.py"],
     "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
-    "pipeline/formats/profile.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
+    "pipeline/formats/profile.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
                                     "tests/test_profiles_dialects.py"],
     "pipeline/formats/dialects.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
-    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_seed3.py", "tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
-    "pipeline/analysis/knee.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/stepmeasure.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
+    "pipeline/analysis/knee.py": ["tests/test_kill_seed4.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_knee_table_keeps_sources_apart", "test_critical_pressure_ratio_eq2",
         "test_c_re_gauge_and_absolute", "test_c_r_in_interval_needs_both_bounds",
@@ -80,10 +80,10 @@ MODULES: dict[str, list[str]] = {
     # the knee's other modules (knee.py's tables combine them; docs/mutation.md "knee"): their
     # own tests; test_knee.py's two emulated-sweep trials (60 s) are left out of the runs
     "pipeline/analysis/knee_params.py": [
-        "tests/test_knee_params.py",
+        "tests/test_knee_params.py", "tests/test_kill_seed4.py",
         "tests/test_stage_imports.py::test_a_knee_fit_uses_lmfit_without_importing_matplotlib"],
-    "pipeline/analysis/knee_methods.py": ["tests/test_kill_seed3.py", "tests/test_knee_methods.py", "tests/test_kill_knee.py"],
-    "pipeline/analysis/knee_threshold.py": ["tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/knee_methods.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_knee_methods.py", "tests/test_kill_knee.py"],
+    "pipeline/analysis/knee_threshold.py": ["tests/test_kill_seed4.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_threshold_knee_interpolates_between_levels",
         "test_straight_line_flat_curve_and_overlapping_points_have_no_knee",
@@ -94,7 +94,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_interval_is_the_central_quantiles_of_the_level_draws",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
         "test_knee_table_keeps_sources_apart")],
-    "pipeline/analysis/kneecurve.py": ["tests/test_kill_seed3.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
+    "pipeline/analysis/kneecurve.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
         "test_the_flat_region_is_every_level_up_to_its_fraction_of_the_supply",
         "test_monotone_curve_pieces_match_scipy",
         "test_curve_knee_interval_covers_the_curve_not_the_design",
@@ -103,10 +103,10 @@ MODULES: dict[str, list[str]] = {
         "test_measured_p_r0_is_the_abscissa_with_its_error",
         "test_design_advice_for_a_fine_design_is_the_one_midpoint_for_a_coarse_one_the_quarters",
         "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
-    "pipeline/analysis/stickslip.py": ["tests/test_kill_seed3.py", "tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
-    "pipeline/analysis/airbalance.py": ["tests/test_kill_seed3.py", "tests/test_kill_airbalance.py"],
+    "pipeline/analysis/stickslip.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
+    "pipeline/analysis/airbalance.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_airbalance.py"],
     "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
-    "pipeline/analysis/validate/paper.py": [_KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
+    "pipeline/analysis/validate/paper.py": ["tests/test_kill_seed4.py", _KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
                                             _KS + "test_paper_verdict_without_interval_is_the_tolerance",
                                             "tests/test_kill_paper.py"],
 }
@@ -236,6 +236,30 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "deterministic_knee reads only tk.status of this threshold_knee call, and threshold_knee "
         "returns every status but ok before its `if not deterministic` draws (status ok after "
         "them either way): False only adds the interval draws (slower, the same knee)",
+    # the seed-4 draw (session 10, helper "mut12"), judged after its rate was recorded
+    ("pipeline/analysis/knee.py", "1.0 -> 1.1",
+     "draws=params.interval_draws, confidence=params.confidence, se_scale=1.0,"):
+        "deterministic_knee's curve_knee call passes rng=None and deterministic=True: curve_knee "
+        "reads se_scale only inside `if not deterministic and rng is not None` (the draws)",
+    ("pipeline/analysis/knee_methods.py", "LtE -> Lt",
+     "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
+        "a tie of a grid cell's profile F statistic with the F quantile (continuous); the best "
+        "cell, whose statistic is 0, is set inside on the next line either way",
+    ("pipeline/analysis/kneecurve.py", "LtE -> Lt",
+     "-1e-9 <= r.real <= 1 + 1e-9]"):
+        "a tie of a root with the slack's float -1e-9 (or 1 + 1e-9): a root of the segment's "
+        "cubic is exactly there only by chance, and t is clamped to [0, 1] after",
+    ("pipeline/analysis/kneecurve.py", "Gt -> GtE",
+     "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
+        "at ji == 0 _crossings returns ki = kci = pi[0] (its `if j == 0` line), so "
+        "ki + u * abs(ki - kci) is pi[0] + 0.0, the value of the other branch",
+    ("pipeline/formats/mcap_read.py", "4 -> 5",
+     "while queue and (pool is None or ahead > _AHEAD_BYTES or len(queue) > 4 * threads):"):
+        "a read-ahead bound (as _AHEAD_BYTES): chunks still leave the queue in file order, one "
+        "more per thread waits decompressed (memory, not the run)",
+    ("pipeline/analysis/stickslip.py", "False -> True", "for r in strokes.itertuples(index=False):"):
+        "the loop reads the stroke rows by name only (direction, i_start, i_end, stroke): "
+        "index=True adds an Index field first, which nothing reads",
 }
 
 

@@ -1,0 +1,141 @@
+"""Tests for the survivors of the fresh seed-4 mutation draw (issue 28 item 5, docs/mutation.md
+"A fresh draw after the seed-3 tests (seed 4)"), written after its rate was recorded. Each
+names the survivor it kills; each was seen failing with that mutant applied by hand."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.analysis import knee
+from pipeline.analysis import knee_params as kp
+from pipeline.analysis import knee_threshold as kt
+from pipeline.analysis import kneecurve as kc
+from pipeline.analysis.knee_params import KneeParams
+
+P_ATM = 101325.0
+
+
+# --- the frozen result and parameter classes of the item-5 modules
+
+def _frozen_classes():
+    from pipeline.analysis import airbalance, knee_methods, stepmeasure, stickslip
+    from pipeline.analysis.validate import paper
+    from pipeline.formats import mcap_read, profile
+    return [mcap_read.McapLimits, profile.ColumnSpec, profile.CsvDialect, profile.Profile,
+            stepmeasure.Crossing, stickslip.StickSlipParams, stickslip.RigThreshold,
+            airbalance.CycleBalance, knee.CRe, kp.KneeParams, knee_methods.KneeFit, kt.Levels,
+            kt.ThresholdKnee, kc.CurveKnee, paper.PaperSpec]
+
+
+@pytest.mark.parametrize("cls", _frozen_classes(), ids=lambda c: c.__name__)
+def test_results_and_parameters_cannot_be_changed_once_made(cls):
+    """Every dataclass these modules return or take as parameters is frozen: a field cannot
+    be set on an instance (params are parts of memo keys and lru_cache keys, results are
+    shared between tables; seed-4 survivors knee_methods.py:39, knee_params.py:52 and
+    airbalance.py:39, `frozen=True` -> False)."""
+    obj = object.__new__(cls)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(obj, dataclasses.fields(cls)[0].name, None)
+
+
+def test_knee_params_are_hashable_as_a_memo_key_part():
+    p = KneeParams()
+    assert hash(p) == hash(dataclasses.replace(p))
+
+
+# --- knee.py's curve for the figure (knee_curve)
+
+def _group(tau_by_pa: dict, censored_at: dict | None = None):
+    rows = [{"p_r0_gauge_pa": q, "tau_c_s": tau, "se_tau_c_s": 0.01, "status": "ok",
+             "knee_role": "measured", "tau_c_lower_bound_s": math.nan}
+            for q, tau in tau_by_pa.items()]
+    rows += [{"p_r0_gauge_pa": q, "tau_c_s": math.nan, "se_tau_c_s": math.nan,
+              "status": "censored", "knee_role": "censored", "tau_c_lower_bound_s": lb}
+             for q, lb in (censored_at or {}).items()]
+    return pd.DataFrame(rows)
+
+
+def test_the_figures_knee_curve_is_scipys_pchip_through_the_levels_and_nan_outside():
+    """Levels already monotone with equal se (the isotonic fit is the data), a censored top
+    level at its lower bound: knee_curve is scipy's PchipInterpolator through them on
+    [first level, last level], ends included, and NaN outside (seed-4 survivors knee.py:327,
+    the lower bound column read only when absent; :336, the first level itself left out;
+    :338, None returned)."""
+    from scipy.interpolate import PchipInterpolator
+    p = np.arange(5) * 1e5
+    v = [0.60, 0.60, 0.62, 0.70, 0.90]
+    g = _group(dict(zip(p, v)), censored_at={5e5: 1.2})
+    grid = np.array([-1.0, 0.0, 0.3e5, 2.5e5, 4.9e5, 5e5, 5.1e5])
+    out = knee.knee_curve(g, grid)
+    want = PchipInterpolator(np.append(p, 5e5), v + [1.2])(grid[1:-1])
+    assert np.isnan(out[0]) and np.isnan(out[-1])
+    np.testing.assert_allclose(out[1:-1], want, rtol=1e-12)
+
+
+def test_the_knee_curve_of_two_levels_is_the_straight_line():
+    """Two levels: the monotone cubic is the chord (seed-4 survivor kneecurve.py:83, the slopes
+    of two points returned None)."""
+    out = knee.knee_curve(_group({1e5: 0.6, 3e5: 0.8}), np.array([1e5, 2e5, 2.5e5, 3e5]))
+    np.testing.assert_allclose(out, [0.6, 0.7, 0.75, 0.8], rtol=1e-12)
+    np.testing.assert_allclose(kc.pchip_slopes(np.array([1e5, 3e5]), np.array([0.6, 0.8])),
+                               [1e-6, 1e-6], rtol=1e-12)
+
+
+def test_the_monotone_fit_pools_violators_by_inverse_variance():
+    """Levels 0.70 (se 0.01) then 0.64 (se 0.03) violate the order: they pool to their mean
+    weighted by 1 / se^2, not the plain mean (seed-4 survivor kneecurve.py:108, `se > 0` ->
+    `se > 1`, weighted only errors above a second)."""
+    y, _ = kc.monotone_curve(np.array([1e5, 2e5, 3e5]), np.array([0.60, 0.70, 0.64]),
+                             np.array([0.01, 0.01, 0.03]))
+    pooled = (0.70 / 0.01 ** 2 + 0.64 / 0.03 ** 2) / (1 / 0.01 ** 2 + 1 / 0.03 ** 2)
+    np.testing.assert_allclose(y, [0.60, pooled, pooled], rtol=1e-12)
+
+
+# --- knee_threshold.py
+
+def _levels(top: float, top_se: float):
+    p = np.arange(9) * 0.5e5
+    v = np.array([0.60, 0.60, 0.60, 0.60, 0.60, 0.61, 0.62, 0.625, top])
+    se = np.array([0.01] * 3 + [0.005] * 5 + [top_se])
+    return kt.Levels(p, v, se, np.zeros(9, bool), np.ones(9, int))
+
+
+def test_a_rise_within_the_flat_means_interval_is_within_noise():
+    """Three flat levels 0.60 s, se 0.01 each: the flat mean's se is sqrt(3 x 0.01^2) / 3 and
+    thr_hi = (0.60 + z se) x 1.05 = 0.6419 s; the top level's lower end (value - z x 0.001)
+    must clear it: 0.640 s does not (within noise), 0.646 s does (seed-4 survivor
+    knee_threshold.py:135, `se ** 2` -> `se ** 3`, shrank the flat interval)."""
+    z = 1.959963984540054
+    thr_hi = (0.60 + z * math.sqrt(3 * 0.01 ** 2) / 3) * 1.05
+    assert 0.640 - z * 0.001 < thr_hi < 0.646 - z * 0.001
+    tk = kt.threshold_knee(_levels(0.640, 0.001), 4e5, KneeParams(), np.random.default_rng(0))
+    assert tk.status == kp.STATUS_WITHIN_NOISE
+    tk = kt.threshold_knee(_levels(0.646, 0.001), 4e5, KneeParams(), np.random.default_rng(0))
+    assert tk.status == kp.STATUS_OK
+
+
+def test_a_deterministic_design_knee_has_no_open_interval():
+    """deterministic: no draws, no interval, so nothing open (seed-4 survivor
+    knee_threshold.py:142, `interval_open = False` -> True)."""
+    tk = kt.threshold_knee(_levels(0.70, 0.0), 4e5, KneeParams(), np.random.default_rng(0),
+                           deterministic=True)
+    assert tk.status == kp.STATUS_OK and tk.interval_open is False
+    assert math.isnan(tk.knee_lo_pa) and math.isnan(tk.knee_hi_pa)
+
+
+# --- knee_methods.py
+
+def test_kneedle_moves_with_the_pressure_reference():
+    """Kneedle scales both axes to [0, 1]: the same curve in gauge and absolute pressure gives
+    the same level, offset by p_atm (seed-4 survivor knee_methods.py:270, the x range
+    `levels[-1] - levels[0]` -> `+`, depended on the reference)."""
+    from pipeline.analysis import knee_methods as km
+    p = np.arange(9) * 0.5e5
+    y = 0.6 + 0.05 * np.exp(p / 1e5)
+    k_gauge = km.kneedle(p, y)
+    assert 0.0 < k_gauge < 4e5
+    assert km.kneedle(p + P_ATM, y) == k_gauge + P_ATM
