@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # module (relative path) -> the tests that are meant to hold it
 _KS = "tests/test_kill_survivors.py::"
 MODULES: dict[str, list[str]] = {
-    "pipeline/ingest/checks.py": ["tests/test_kill_checks.py"],
+    "pipeline/ingest/checks.py": ["tests/test_kill_seed4.py", "tests/test_kill_checks.py"],
     "pipeline/formats/plc_csv.py": ["tests/test_kill_seed3.py", "tests/test_kill_plc_csv.py",
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
@@ -59,7 +59,7 @@ MODULES: dict[str, list[str]] = {
     "pipeline/formats/csvcells.py": ["tests/test_kill_csvcells.py", "tests/test_csvcells.py"],
     "pipeline/formats/profile.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profile_units.py", "tests/test_profiles.py",
                                     "tests/test_profiles_dialects.py"],
-    "pipeline/formats/dialects.py": ["tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
+    "pipeline/formats/dialects.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_dialects.py", "tests/test_profiles_dialects.py"],
     "pipeline/analysis/sampling.py": ["tests/test_kill_sampling.py"],   # the gap rule's home
     "pipeline/analysis/stepmeasure.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_stepmeasure.py", "tests/test_stepfit.py"],
     "pipeline/analysis/knee.py": ["tests/test_kill_seed4.py", "tests/test_kill_knee.py"] + [f"tests/test_knee.py::{t}" for t in (
@@ -257,6 +257,11 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "while queue and (pool is None or ahead > _AHEAD_BYTES or len(queue) > 4 * threads):"):
         "a read-ahead bound (as _AHEAD_BYTES): chunks still leave the queue in file order, one "
         "more per thread waits decompressed (memory, not the run)",
+    ("pipeline/formats/dialects.py", "0 -> 1",
+     'channels["valve"] = Channel(specs["valve"], np.zeros(0))'):
+        "a placeholder: with columns.valve.derive (motion) build_logrun (rigmap.py) derives the "
+        "valve from x_m and never reads this channel's values (a channel without its own times "
+        "passes the per-channel join unread)",
     ("pipeline/analysis/stickslip.py", "False -> True", "for r in strokes.itertuples(index=False):"):
         "the loop reads the stroke rows by name only (direction, i_start, i_end, stroke): "
         "index=True adds an Index field first, which nothing reads",

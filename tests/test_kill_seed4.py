@@ -139,3 +139,115 @@ def test_kneedle_moves_with_the_pressure_reference():
     k_gauge = km.kneedle(p, y)
     assert 0.0 < k_gauge < 4e5
     assert km.kneedle(p + P_ATM, y) == k_gauge + P_ATM
+
+
+# --- stickslip.py: a run's strokes by their table
+
+def test_a_run_reads_each_strokes_direction_as_plus_or_minus_one():
+    """A stroke table of an extending stroke at 0.06 m/s (never above threshold + hysteresis
+    = 0.09: never armed) and a retracting one at 0.3 m/s, each with a 30 ms dip to 0.01 m/s:
+    stick_slip_events gives what stroke_events gives with direction +1 and -1, the
+    retracting stroke's stick-slip alone (seed-4 survivor stickslip.py:180, `d = 1` -> 2 for
+    extend, armed the slow stroke at half the speed)."""
+    from pipeline.analysis.stickslip import StickSlipParams, stick_slip_events, stroke_events
+    P = StickSlipParams()
+    dt = 0.001
+
+    def leg(speed):
+        v = np.r_[np.full(100, speed), np.full(30, 0.01), np.full(100, speed)]
+        return v, np.concatenate([[0.0], np.cumsum(v[:-1]) * dt])
+    v_out, dx_out = leg(0.06)
+    v_back, dx_back = leg(0.3)
+    n = v_out.size
+    x = np.r_[0.02 + dx_out, 0.18 - dx_back]
+    vel = np.r_[v_out, -v_back]
+    t = np.arange(2 * n) * dt
+    strokes = pd.DataFrame({"stroke": [0, 1], "direction": ["extend", "retract"],
+                            "i_start": [0, n], "i_end": [n, 2 * n]})
+    ev = stick_slip_events(t, x, vel, strokes, stroke_m=0.2, params=P, run_id="r")
+    want = (stroke_events(t, x, vel, 0, n, 1, stroke_m=0.2, params=P, stroke=0, run_id="r")
+            + stroke_events(t, x, vel, n, 2 * n, -1, stroke_m=0.2, params=P, stroke=1,
+                            run_id="r"))
+    assert [(r[1], r[2]) for r in want] == [(1, "stick-slip")]
+    assert [tuple(r) for r in ev.itertuples(index=False)] == [tuple(r) for r in want]
+
+
+# --- knee_params.py: lmfit without matplotlib, and a process that has matplotlib
+
+def test_lmfit_in_a_process_with_matplotlib_leaves_that_matplotlib_in_place():
+    """A process that imported matplotlib (the report) and then fits a knee: lmfit_module
+    imports lmfit as it is, and sys.modules keeps the same matplotlib module (seed-4 survivor
+    knee_params.py:39, `or` -> `and`, hid matplotlib while importing lmfit and then removed
+    the real one from sys.modules)."""
+    import subprocess
+    import sys
+    code = ("import sys, matplotlib\n"
+            "m = sys.modules['matplotlib']\n"
+            "from pipeline.analysis.knee_params import lmfit_module\n"
+            "lmfit_module()\n"
+            "assert sys.modules.get('matplotlib') is m, 'matplotlib module replaced or removed'\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+# --- ingest checks: the supply's gauge / absolute confusion at a tie
+
+def test_a_supply_median_halfway_to_twice_p_atm_is_not_called_absolute_labelled_gauge():
+    """The supply sensor's median exactly halfway between the expected absolute value and
+    that + p_atm: it is no nearer the second, so no 'absolute values labelled gauge' (seed-4
+    survivor checks.py:331, `<` -> `<=`, said it on a tie)."""
+    from test_kill_checks import P_ATM as P_ATM_CHECKS, N, check, good_run
+    half = 5e5 + P_ATM_CHECKS + P_ATM_CHECKS / 2
+    r = check(good_run(p_s_pa=np.full(N, half)))
+    assert not any("absolute values labelled gauge" in m for m in r.reasons + r.notes)
+    r = check(good_run(p_s_pa=np.full(N, half + 1.0)))
+    assert any("absolute values labelled gauge" in m for m in r.reasons + r.notes)
+
+
+# --- profile.py and dialects.py: what a reader is told
+
+from pipeline.formats.profile import ProfileError, parse_profile  # noqa: E402
+from test_kill_dialects import PROFILE, _read  # noqa: E402
+
+
+def test_profile_metadata_numbers_are_text_as_written_whole_floats_without_point():
+    """metadata given as YAML numbers and booleans is text: 500000.0 -> '500000', 2.5 ->
+    '2.5', true -> 'true' (seed-4 survivor profile.py:434, a whole float's text -> None)."""
+    prof = parse_profile(PROFILE.replace('supply_gauge_pa: "500000"',
+                                         "supply_gauge_pa: 500000.0, stroke_m: 2.5, x: true"),
+                         "hand.yaml")
+    assert prof.metadata["supply_gauge_pa"] == "500000"
+    assert prof.metadata["stroke_m"] == "2.5" and prof.metadata["x"] == "true"
+
+
+def test_an_unknown_unit_names_the_choices_iso_only_for_time():
+    """An unknown time unit lists the units and iso (date-time text); an unknown pressure unit
+    lists the pressure units without iso (seed-4 survivor profile.py:294, `==` -> `!=`)."""
+    with pytest.raises(ProfileError, match=r"time.unit: unknown unit 'fortnight'; expected one "
+                                           r"of .*, iso \(date-time text\)$"):
+        parse_profile(PROFILE.replace("time: {name: t, unit: s}",
+                                      "time: {name: t, unit: fortnight}"), "hand.yaml")
+    with pytest.raises(ProfileError, match=r"p_a_pa.unit: unknown unit 'furlong'") as e:
+        parse_profile(PROFILE.replace("{name: pa, unit: bar", "{name: pa, unit: furlong"),
+                      "hand.yaml")
+    assert "iso" not in str(e.value)
+
+
+def test_unmapped_columns_are_named_twelve_at_most():
+    """Fourteen columns the profile does not map: the note counts 14 and names the first 12,
+    then '...' (seed-4 survivor dialects.py:206, `[:12]` -> `[:13]`)."""
+    extra = [f"c{i}" for i in range(1, 15)]
+    head = "t,x,pa,pb,ps,v," + ",".join(extra)
+    rows = "".join(f"{t},1,1,5,5,{v}," + ",".join("0" * 14) + "\n"
+                   for t, v in (("0", 0), ("0.01", 1)))
+    run = _read(head + "\n" + rows)
+    want = ("14 column(s) not mapped by the profile ignored: " + ", ".join(extra[:12]) + " ...")
+    assert want in run.notes
+
+
+def test_a_repeated_metadata_key_is_named_by_its_file_line():
+    """'# run_id=r2' on line 2 after '# run_id=r1' on line 1: the note names line 2 (seed-4
+    survivor dialects.py:276, `i + 1` -> `i + 2`)."""
+    run = _read("# run_id=r1\n# run_id=r2\nt,x,pa,pb,ps,v\n0,1,1,5,5,0\n0.01,2,1,5,5,1\n",
+                PROFILE.replace("header_row: 0", "header_row: 2"))
+    assert "metadata key 'run_id' repeated on line 2; the first is used" in run.notes
