@@ -105,7 +105,7 @@ MODULES: dict[str, list[str]] = {
         "test_design_knee_is_the_first_level_when_its_raw_value_is_already_above_the_threshold")],
     "pipeline/analysis/stickslip.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_stickslip.py", "tests/test_stickslip.py"],
     "pipeline/analysis/airbalance.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_kill_airbalance.py"],
-    "pipeline/analysis/validate/insample.py": ["tests/test_kill_insample.py"],
+    "pipeline/analysis/validate/insample.py": ["tests/test_kill_seed4.py", "tests/test_kill_insample.py"],
     "pipeline/analysis/validate/paper.py": ["tests/test_kill_seed4.py", _KS + "test_paper_verdict_uses_both_bounds_of_our_interval",
                                             _KS + "test_paper_verdict_without_interval_is_the_tolerance",
                                             "tests/test_kill_paper.py"],

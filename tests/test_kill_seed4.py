@@ -251,3 +251,46 @@ def test_a_repeated_metadata_key_is_named_by_its_file_line():
     run = _read("# run_id=r1\n# run_id=r2\nt,x,pa,pb,ps,v\n0,1,1,5,5,0\n0.01,2,1,5,5,1\n",
                 PROFILE.replace("header_row: 0", "header_row: 2"))
     assert "metadata key 'run_id' repeated on line 2; the first is used" in run.notes
+
+
+# --- stepmeasure.py
+
+from pipeline.analysis import stepmeasure as sm  # noqa: E402
+
+
+def test_the_envelope_is_the_running_max_and_the_running_min_from_the_end():
+    """By hand (seed-4 survivor stepmeasure.py:52, `x[::-1]` -> `x[::-2]`)."""
+    hi, lo = sm.envelope(np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0]))
+    np.testing.assert_array_equal(hi, [3, 3, 4, 4, 5, 9, 9, 9])
+    np.testing.assert_array_equal(lo, [1, 1, 1, 1, 2, 2, 2, 6])
+
+
+def test_the_first_estimate_brackets_a_noisy_crossing_by_the_samples_around_it():
+    """x at or above 0.5 first at sample 2, last below it at sample 4: the midpoint of t[1]
+    (the sample before the first) and t[5] (the sample after the last) (seed-4 survivor
+    stepmeasure.py:65, `i_last + 1` -> `i_last + 2`)."""
+    t = np.arange(10) * 0.1
+    x = np.array([0.0, 0.2, 0.6, 0.4, 0.45, 0.7, 0.8, 0.9, 1.0, 1.0])
+    assert sm._first_estimate(t, sm.envelope(x), 0.5) == pytest.approx(0.5 * (0.1 + 0.5))
+
+
+def test_median_draws_of_correlated_noise_spread_as_the_effective_count_says():
+    """99 values, phi 0.5: they are worth n (1 - phi) / (1 + phi) = 33 independent ones, so the
+    bootstrap median is the quantile at Beta(17, 17), sd 1 / sqrt(4 x 35) of the range (seed-4
+    survivor stepmeasure.py:452, `n * (1 - phi)` -> `n / (1 - phi)`, drew as from 132)."""
+    v = np.arange(99.0)
+    d = sm.median_draws(v, 20000, np.random.default_rng(0), phi=0.5) / 99.0
+    assert float(np.std(d)) == pytest.approx(1.0 / math.sqrt(4 * 35), rel=0.05)
+    d0 = sm.median_draws(v, 20000, np.random.default_rng(0)) / 99.0
+    assert float(np.std(d0)) == pytest.approx(1.0 / math.sqrt(4 * 101), rel=0.05)
+
+
+# --- validate/insample.py
+
+def test_supplies_one_pascal_apart_are_two():
+    """step_supplies keeps supplies apart by >= 1 Pa (tests/test_kill_insample.py): exactly
+    1 Pa apart are two, 0.99 Pa one (seed-4 survivor insample.py:143, `< 1.0` -> `<= 1.0`)."""
+    from pipeline.analysis.validate import insample as ins
+    from test_kill_insample import run
+    assert ins.step_supplies([run(ps=5e5), run(ps=5e5 + 1.0)]) == [5e5, 5e5 + 1.0]
+    assert ins.step_supplies([run(ps=5e5), run(ps=5e5 + 0.99)]) == [5e5]
