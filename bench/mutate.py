@@ -51,7 +51,11 @@ MODULES: dict[str, list[str]] = {
                                     _KS + "test_plc_csv_kpa_columns_become_absolute_pascal",
                                     _KS + "test_plc_csv_the_same_run_in_bar_mpa_and_pa_reads_alike",
                                     "tests/test_formats_csv.py"],
-    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py"],
+    "pipeline/formats/mcap_read.py": ["tests/test_kill_seed4.py", "tests/test_kill_seed3.py", "tests/test_formats_mcap.py", "tests/test_kill_mcap.py",
+                                      # integration tests that read MCAP files (session 10): the official
+                                      # writer, fuzzed files, profiled topics, rig-block batches
+                                      "tests/test_fuzz_mcap.py", "tests/test_profiles_mcap.py",
+                                      "tests/test_rigblock_batch.py"],
     "pipeline/formats/rigblock.py": ["tests/test_formats_mcap.py"],
     "pipeline/formats/atomic.py": [_KS + "test_atomic_open_leaves_the_old_file_and_no_temporary_on_error",
                                    _KS + "test_atomic_open_creates_nothing_on_error_when_there_was_no_file",

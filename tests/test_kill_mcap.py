@@ -118,3 +118,27 @@ def test_block_valves_above_a_byte_come_through_as_found():
         w.finish()
         run = read_mcap(io.BytesIO(buf.getvalue()), "v.mcap")
         assert run.valve.tolist() == valves and run.valve.dtype == dtype
+
+
+def test_a_clean_official_file_reads_without_notes_and_a_second_run_record_is_one_note():
+    """Notes are findings: a file of the official writer with one 'run' metadata record and
+    good samples has none; a second 'run' record adds exactly the one that says so (session
+    10, item 3: the seed-101 population survivor mcap_read.py:672, `> 1` -> `>= 1`, noted
+    one record as repeated)."""
+    run = read_mcap(io.BytesIO(_sample_file([GOOD] * 5)), "s.mcap")
+    assert run.notes == [] and run.meta["run_id"] == "syn-01"
+    meta, _ = synthetic_run(10)
+    buf = io.BytesIO()
+    w = Writer(buf, compression=CompressionType.NONE)
+    w.start()
+    w.add_metadata("run", meta)
+    w.add_metadata("run", dict(meta, run_id="other"))
+    sid = w.register_schema(name="aircap.RigSample", encoding="jsonschema", data=b"{}")
+    cid = w.register_channel(topic="/rig/sample", message_encoding="json", schema_id=sid,
+                             metadata={"pressure_reference": "absolute"})
+    for i in range(5):
+        w.add_message(channel_id=cid, log_time=i, publish_time=i, data=GOOD)
+    w.finish()
+    run = read_mcap(io.BytesIO(buf.getvalue()), "s.mcap")
+    assert run.notes == ["2 'run' metadata records; the first is used"]
+    assert run.meta["run_id"] == "syn-01"
