@@ -294,3 +294,29 @@ def test_supplies_one_pascal_apart_are_two():
     from test_kill_insample import run
     assert ins.step_supplies([run(ps=5e5), run(ps=5e5 + 1.0)]) == [5e5, 5e5 + 1.0]
     assert ins.step_supplies([run(ps=5e5), run(ps=5e5 + 0.99)]) == [5e5]
+
+
+# --- mcap_read.py: the resync after damage
+
+def test_reading_resumes_at_an_empty_chunk_of_the_smallest_size_after_damage():
+    """A Chunk record of 40 bytes (no compression name, no records: the smallest the spec
+    allows) right after a chunk whose length is broken: the resync resumes at it, and the
+    damage names the bytes up to it (seed-4 survivor mcap_read.py:116, `length < 40` ->
+    `<= 40`, refused it and resumed one record later)."""
+    import io
+    import struct
+
+    from mcap.writer import CompressionType
+
+    from pipeline.formats.mcap_read import read_mcap
+    from test_kill_seed3 import _block_file, _chunk_offsets
+    data, _ = _block_file(CompressionType.NONE)
+    chunks = _chunk_offsets(data)
+    empty = b"\x06" + struct.pack("<Q", 40) + struct.pack("<QQQI", 0, 0, 0, 0) + \
+        struct.pack("<I", 0) + struct.pack("<Q", 0)
+    assert len(empty) == 49
+    bad = bytearray(data[:chunks[2]] + empty + data[chunks[2]:])
+    struct.pack_into("<Q", bad, chunks[1] + 1, len(bad) * 10)
+    run = read_mcap(io.BytesIO(bytes(bad)), "e.mcap")
+    assert (f"unreadable data at bytes {chunks[1]}..{chunks[2]} (Chunk); resumed at the next "
+            "chunk") in run.damage
