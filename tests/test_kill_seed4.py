@@ -148,7 +148,8 @@ def test_a_run_reads_each_strokes_direction_as_plus_or_minus_one():
     = 0.09: never armed) and a retracting one at 0.3 m/s, each with a 30 ms dip to 0.01 m/s:
     stick_slip_events gives what stroke_events gives with direction +1 and -1, the
     retracting stroke's stick-slip alone (seed-4 survivor stickslip.py:180, `d = 1` -> 2 for
-    extend, armed the slow stroke at half the speed)."""
+    extend, armed the slow stroke at half the speed; after main's compiled pass, both its
+    `np.where(... == "extend", 1, -1)` and the per-stroke loop's line)."""
     from pipeline.analysis.stickslip import StickSlipParams, stick_slip_events, stroke_events
     P = StickSlipParams()
     dt = 0.001
@@ -169,6 +170,10 @@ def test_a_run_reads_each_strokes_direction_as_plus_or_minus_one():
             + stroke_events(t, x, vel, n, 2 * n, -1, stroke_m=0.2, params=P, stroke=1,
                             run_id="r"))
     assert [(r[1], r[2]) for r in want] == [(1, "stick-slip")]
+    assert [tuple(r) for r in ev.itertuples(index=False)] == [tuple(r) for r in want]
+    # starts counted from the end (a slice): the per-stroke loop, not the compiled pass
+    from_end = strokes.assign(i_start=[-2 * n, -n])
+    ev = stick_slip_events(t, x, vel, from_end, stroke_m=0.2, params=P, run_id="r")
     assert [tuple(r) for r in ev.itertuples(index=False)] == [tuple(r) for r in want]
 
 
