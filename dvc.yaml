@@ -86,6 +86,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
@@ -132,6 +133,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
@@ -179,6 +181,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
@@ -243,6 +246,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel

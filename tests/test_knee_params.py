@@ -59,8 +59,3 @@ def test_status_words_are_distinct_and_stable():
                      "STATUS_NO_FLAT": "no_flat_region",
                      "STATUS_WITHIN_NOISE": "rise_within_intervals"}
 
-
-def test_scipy_stats_is_scipys():
-    from scipy import stats
-
-    assert kp.scipy_stats() is stats

@@ -27,7 +27,7 @@ NOT_IMPORTED = {
     "analyze": SCIPY,
     "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats"),
     "fit": ("scipy.integrate", "scipy.stats"),
-    "validate": (),
+    "validate": ("scipy.stats",),   # the quantiles from scipy.special (analysis/quantiles.py)
 }
 PRELOADED = ("numpy", "pandas", "pyarrow", "pyarrow.parquet", "yaml")
 

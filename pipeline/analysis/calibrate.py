@@ -51,8 +51,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
+from pipeline.analysis.quantiles import t_ppf
 from pipeline.analysis.lm import LMResult, cholesky_solve, fixed_order_lm, fsum_dot  # noqa: F401
 from pipeline.errors import AnalysisError, ModelError, ParamsError
 from pipeline.model.params import ModelParams
@@ -755,7 +755,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
         js = jac * ranges[None, :]
         cov_finite = (rss / max(dof, 1) * inflation * _eig_pinv(gram(js, js), 1e-10)[0]
                       * ranges[:, None] * ranges[None, :])
-    tq = float(stats.t.ppf(0.5 + params.confidence / 2, max(dof, 1)))
+    tq = t_ppf(0.5 + params.confidence / 2, max(dof, 1))
     se = np.sqrt(np.diag(cov))
     if method == "block_bootstrap":
         draws = x[None, :] + block_bootstrap(jac, r1, blocks, ranges, params.bootstrap_draws, rng)

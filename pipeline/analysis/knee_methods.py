@@ -30,7 +30,7 @@ import numpy as np
 from pipeline.analysis.knee_params import (STATUS_NO_KNEE, STATUS_NO_RISE, STATUS_OK,
                                            STATUS_RISE_FROM_FIRST, STATUS_TOO_FEW, KneeParams)
 from pipeline.analysis.knee_params import lmfit_module
-from pipeline.analysis.knee_params import scipy_stats as _stats
+from pipeline.analysis.quantiles import f_ppf, t_ppf
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.errors import AnalysisError
 from pipeline.schema import PA_PER_BAR
@@ -189,7 +189,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         x = np.stack([np.ones_like(u), u], axis=1) * sw[:, None]
         cov = rss_line / (n - 2) * np.linalg.inv(x.T @ x)
         t_slope = slope_line / math.sqrt(cov[1, 1]) if cov[1, 1] > 0 else math.inf
-        if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):
+        if t_slope > t_ppf(1 - params.test_alpha, n - 2):
             return KneeFit(STATUS_NO_KNEE, f"tau_c rises, but no better as a hinge than as a "
                                            f"straight line (sup-F = {sup_f:.3g}, p = "
                                            f"{p_value:.3g})",
@@ -232,7 +232,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         c, s1, s2, rss_min = beta0[0], beta0[1], beta0[2], float(rss[i_best])
     se_wald = _wald_se_knee(u, y, sw, k_u, c, s1, s2, dof) * p_scale
     # profile-likelihood (F-inverted) interval over the grid
-    f_crit = float(_stats().f.ppf(params.confidence, 1, dof))
+    f_crit = f_ppf(params.confidence, 1, dof)
     inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid
     inside[i_best] = True
     lo_k, hi_k = float(grid_u[inside].min()), float(grid_u[inside].max())

@@ -21,14 +21,6 @@ STATUS_NO_FLAT = "no_flat_region"
 STATUS_WITHIN_NOISE = "rise_within_intervals"
 
 
-def scipy_stats():
-    """scipy.stats, imported where it is used (with lmfit: 0.6 s that code importing only the
-    parameter classes, e.g. the report's provenance, need not pay)."""
-    from scipy import stats
-
-    return stats
-
-
 def lmfit_module():
     """lmfit, imported where it is used, without the matplotlib that lmfit imports only to
     offer plots (lmfit/model.py: `try: import matplotlib`; about 0.2 s of CPU in every fit,

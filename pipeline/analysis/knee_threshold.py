@@ -19,7 +19,7 @@ import numpy as np
 from pipeline.analysis.knee_params import (STATUS_NO_FLAT, STATUS_NO_RISE, STATUS_OK,
                                            STATUS_RISE_FROM_FIRST, STATUS_TOO_FEW,
                                            STATUS_WITHIN_NOISE, KneeParams)
-from pipeline.analysis.knee_params import scipy_stats as _stats
+from pipeline.analysis.quantiles import norm_ppf
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ def _threshold_crossing(p, v, cen, flat, rise_fraction):
 def _z(confidence: float) -> float:
     """The two-sided normal quantile of `confidence` (the same float each call: computed once
     per process, not once per curve: the what-if table knee-fits thousands of draws)."""
-    return float(_stats().norm.ppf(0.5 + confidence / 2))
+    return norm_ppf(0.5 + confidence / 2)
 
 
 @dataclass(frozen=True)

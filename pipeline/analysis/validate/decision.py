@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
+from pipeline.analysis.quantiles import t_ppf
 from pipeline.analysis.knee import Levels, deterministic_knee, levels_of
 from pipeline.analysis.validate.common import Run, finite
 from pipeline.analysis.validate.matching import sim_run
@@ -305,7 +305,7 @@ def omitted_rejections(cal, dp: DecisionParams) -> list[tuple[str, dict, float, 
              if math.isfinite(t.get("z", math.nan)) and t.get("dof", 0) >= 1}
     out = []
     for name, t in tests.items():
-        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        crit = t_ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"])
         if abs(t["z"]) > crit:
             out.append((name, t, crit, len(tests)))
     return out
@@ -541,7 +541,7 @@ def omitted_allowance(cal, model: ModelParams, lv: Levels, jac: np.ndarray,
         return out
     at = {float(p): i for i, p in enumerate(lv.p_pa)}
     for name, t in tests.items():
-        crit = float(stats.t.ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"]))
+        crit = t_ppf(1 - dp.predict_omitted_alpha / (2 * len(tests)), t["dof"])
         moved = omitted_direction(model, name, t["step"])
         if moved is None:
             continue
