@@ -63,7 +63,7 @@ def test_a_hit_gives_the_same_tables_and_computes_nothing(tmp_path, monkeypatch)
     fresh = _tables(steps)
     memo = DiskMemo(tmp_path, "fp")
     first = _tables(steps, memo)
-    assert memo.misses == {"knee_curve": 3} and memo.hits == {}
+    assert memo.misses == {"knee_curve": 3, "knee_hinge": 2} and memo.hits == {}
     _same(first, fresh)
 
     def boom(*a, **k):
@@ -143,7 +143,7 @@ def test_knee_code_fingerprint_follows_exactly_the_knee_code(tmp_path):
         fh.write("\n# changed\n")
     assert curves.knee_code(pkg) != fp
     memo = curves.knee_memo(tmp_path / "k", pkg)
-    assert memo.code == {"knee_curve": curves.knee_code(pkg)}
+    assert memo.code == {"knee_curve": curves.knee_code(pkg), "knee_hinge": curves.knee_code(pkg)}
 
 
 def test_whatif_step_fits_go_through_the_active_memo(tmp_path):
@@ -198,3 +198,87 @@ def test_the_nightly_job_prunes_the_knee_folder_only_after_all_its_users_ran(tmp
     assert old.exists()                      # trends did not run: it may still need it
     job._prune_caches(ctx, SimpleNamespace(stages_run=["fit", "validate", "trends"]), log, {})
     assert not old.exists()
+
+
+#: knee parameters the hinge cross-check does not read (knee_methods.HingeParams)
+NOT_HINGE = [{"rise_fraction": 0.06}, {"flat_fraction_of_supply": 0.35},
+             {"interval_draws": 101}, {"slowdowns": (0.02, 0.1)}, {"max_interp_c_re": 0.001}]
+
+
+@pytest.mark.parametrize("change", NOT_HINGE)
+def test_a_knee_parameter_the_hinge_does_not_read_finds_its_hinge(tmp_path, monkeypatch, change):
+    """A rise_fraction change (dvc exp run) misses every curve but no hinge: the same tables
+    as computed afresh, fit_knee and kneedle never called."""
+    steps = _steps()
+    _tables(steps, DiskMemo(tmp_path, "fp"))
+    params = dataclasses.replace(QUICK, **change)
+    fresh = _tables(steps, params=params)
+
+    def boom(*a, **k):
+        raise AssertionError("a cached hinge was fitted again")
+    monkeypatch.setattr(kn, "fit_knee", boom)
+    monkeypatch.setattr(kn, "kneedle", boom)
+    memo = DiskMemo(tmp_path, "fp")
+    _same(_tables(steps, memo, params=params), fresh)
+    assert memo.hits == {"knee_hinge": 2} and memo.misses == {"knee_curve": 3}
+
+
+@pytest.mark.parametrize("change", [
+    {"min_points": 10}, {"grid_step_pa": 5000.0}, {"confidence": 0.9}, {"test_alpha": 0.001},
+    {"null_draws": 101}, {"seed": 4}])
+def test_each_parameter_the_hinge_reads_and_its_seed_miss(tmp_path, change):
+    """A hinge parameter or the seed changed: the hinges are fitted again (a key without it
+    would give the stale hinge: tables unlike the recomputed ones)."""
+    steps = _steps()
+    memo = DiskMemo(tmp_path, "fp")
+    base = _tables(steps, memo)
+    seed = change.pop("seed", 3)
+    params = dataclasses.replace(QUICK, **change)
+    fresh = _tables(steps, params=params, seed=seed)
+    assert not all(x.equals(y) for x, y in zip(base, fresh))
+    memo = DiskMemo(tmp_path, "fp")
+    _same(_tables(steps, memo, params=params, seed=seed), fresh)
+    assert memo.misses["knee_hinge"] == 2 and "knee_hinge" not in memo.hits
+
+
+def test_the_hinge_reads_no_other_knee_parameter():
+    """fit_knee given HingeParams (as knee.py gives it) reads only those fields: a field it
+    read besides them would raise AttributeError, not hide behind a stale cache key."""
+    from pipeline.analysis.knee_methods import HingeParams
+
+    names = {f.name for f in dataclasses.fields(HingeParams)}
+    assert names == {"min_points", "grid_step_pa", "confidence", "test_alpha", "null_draws"}
+    hp = HingeParams.of(QUICK)
+    assert all(getattr(hp, n) == getattr(QUICK, n) for n in names)
+    with pytest.raises(AttributeError):
+        hp.rise_fraction  # noqa: B018
+
+
+def test_a_warm_hinge_cache_imports_neither_lmfit_nor_scipy_stats(tmp_path):
+    """The start-up saving itself: in a fresh process, knee tables at a new rise_fraction from
+    a warm knee folder import neither lmfit nor scipy.stats (~2 s of CPU in each of fit,
+    validate and trends); a cold folder does (the hinge is fitted). Two hinges: the third curve has one run."""
+    import json
+    import subprocess
+    import sys
+
+    from pipeline.cache.curves import knee_memo
+
+    steps = _steps()
+    steps.to_pickle(tmp_path / "steps.pkl")
+    kn.knee_tables(steps, QUICK, 3, 1.4, memo=knee_memo(tmp_path / "warm"))
+    probe = (
+        "import dataclasses, json, sys, pandas as pd\n"
+        "from pipeline.analysis import knee as kn\n"
+        "from pipeline.cache.curves import knee_memo\n"
+        "from tests.test_knee_cache import QUICK\n"
+        f"s = pd.read_pickle({str(tmp_path / 'steps.pkl')!r})\n"
+        "kn.knee_tables(s, dataclasses.replace(QUICK, rise_fraction=0.06), 3, 1.4,\n"
+        "               memo=knee_memo(sys.argv[1]))\n"
+        "print(json.dumps(sorted(m for m in ('lmfit', 'scipy.stats') if m in sys.modules)))\n")
+    seen = {}
+    for name in ("warm", "cold"):
+        out = subprocess.run([sys.executable, "-c", probe, str(tmp_path / name)],
+                             capture_output=True, text=True, check=True).stdout
+        seen[name] = json.loads(out.strip().splitlines()[-1])
+    assert seen == {"warm": [], "cold": ["lmfit", "scipy.stats"]}

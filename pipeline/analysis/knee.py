@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pipeline.analysis.knee_methods import KneeFit, fit_knee, kneedle
+from pipeline.analysis.knee_methods import HingeParams, KneeFit, fit_knee, kneedle
 from pipeline.analysis.knee_params import STATUS_OK, STATUS_TOO_FEW, KneeParams
 from pipeline.analysis.knee_threshold import Levels, levels_of, threshold_knee
 from pipeline.analysis.kneecurve import INTERVAL_METHOD, CurveKnee, curve_knee, monotone_curve
@@ -188,7 +188,7 @@ def knee_tables(steps, params: KneeParams, seed: int, kappa: float = KAPPA_AIR,
         key = (str(source), str(rig_id), float(p_s_g), g, params, int(seed), float(kappa))
         row, srs = memo("knee_curve", key,
                         lambda: _curve_rows(str(source), str(rig_id), float(p_s_g), g, params,
-                                            seed, kappa))
+                                            seed, kappa, memo))
         rows.append(row)
         srows += srs
     return (pd.DataFrame(rows, columns=list(KNEE_COLUMNS)),
@@ -216,9 +216,12 @@ def curve_inputs(grp):
 
 
 def _curve_rows(source: str, rig_id: str, p_s_g: float, grp, params: KneeParams, seed: int,
-                kappa: float) -> tuple[dict, list[dict]]:
+                kappa: float, memo: Memo = no_memo) -> tuple[dict, list[dict]]:
     """The knee row and the slowdown rows of one (source, rig, supply) curve from its rows
-    (curve_inputs)."""
+    (curve_inputs). The hinge cross-check and Kneedle come through `memo` ("knee_hinge"),
+    keyed by exactly what they read (the measured levels, HingeParams, the hinge's seed): a
+    change of a knee parameter the hinge does not read (rise_fraction) refits neither and
+    imports no lmfit."""
     use = grp[grp["_role"].isin(["measured", "censored"])]
     cen = (use["_role"] == "censored").to_numpy()
     excl = grp[~grp["_role"].isin(["measured", "censored"])]
@@ -250,8 +253,11 @@ def _curve_rows(source: str, rig_id: str, p_s_g: float, grp, params: KneeParams,
     meas = ~lv.censored
     if meas.sum() >= 2:
         se_h = np.maximum(lv.se_s[meas], SE_FLOOR_S)
-        hf = fit_knee(lv.p_pa[meas] + p_atm, lv.value_s[meas], se_h, params,
-                      np.random.default_rng([seed, int(round(float(p_s_g))), 1]))
+        x_h, y_h, hp = lv.p_pa[meas] + p_atm, lv.value_s[meas], HingeParams.of(params)
+        h_seed = [int(seed), int(round(float(p_s_g))), 1]
+        hf, kd_abs = memo("knee_hinge", (x_h, y_h, se_h, hp, h_seed),
+                          lambda: (fit_knee(x_h, y_h, se_h, hp, np.random.default_rng(h_seed)),
+                                   kneedle(x_h, y_h)))
         row.update(hinge_status=hf.status, p_value=hf.p_value, sup_f=hf.sup_f,
                    knee_candidate_gauge_pa=hf.knee_candidate_pa - p_atm,
                    knee_se_wald_pa=hf.knee_se_wald_pa)
@@ -260,7 +266,7 @@ def _curve_rows(source: str, rig_id: str, p_s_g: float, grp, params: KneeParams,
                        knee_hinge_lo_gauge_pa=hf.knee_lo_pa - p_atm,
                        knee_hinge_hi_gauge_pa=hf.knee_hi_pa - p_atm,
                        c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
-        kd = kneedle(lv.p_pa[~lv.censored] + p_atm, lv.value_s[~lv.censored]) - p_atm
+        kd = kd_abs - p_atm
         row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
     if math.isfinite(row["knee_hinge_lo_gauge_pa"]):
         row.update(c_re_hinge_lo=row["knee_hinge_lo_gauge_pa"] / float(p_s_g),

@@ -23,7 +23,7 @@ out would work too). Pure computation: no files, no params.yaml.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -34,6 +34,24 @@ from pipeline.analysis.quantiles import f_ppf, t_ppf
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.errors import AnalysisError
 from pipeline.schema import PA_PER_BAR
+
+
+@dataclass(frozen=True)
+class HingeParams:
+    """The fields of KneeParams that `fit_knee` reads, and only those (issue 29.3): the key
+    of a cached hinge fit (knee.py, memo "knee_hinge"), so that a change of another knee
+    parameter (rise_fraction, slowdowns, interval_draws, ...) finds the hinge it had, and
+    fit_knee given one cannot read any other field (AttributeError, not a stale key)."""
+
+    min_points: int
+    grid_step_pa: float
+    confidence: float
+    test_alpha: float
+    null_draws: int
+
+    @classmethod
+    def of(cls, params: KneeParams) -> "HingeParams":
+        return cls(**{f.name: getattr(params, f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -117,7 +135,7 @@ def _line_rss(u: np.ndarray, sw: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray
     return np.sum(res ** 2, axis=0), beta[1]
 
 
-def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
+def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams | HingeParams,
              rng: np.random.Generator) -> KneeFit:
     """Locate the knee of tau_c(p_r0) for one supply pressure.
 
@@ -126,7 +144,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     p_r0_pa : initial reservoir pressures (Pa, any reference), shape (n,); repeats allowed.
     tau_c_s : time constants (s), shape (n,).
     se_tau_c_s : their standard errors (s), shape (n,), positive; weights are 1 / se^2.
-    params : KneeParams.
+    params : KneeParams, or HingeParams (the fields read here).
     rng : numpy Generator for the knee-existence test's Monte Carlo null.
 
     Returns a KneeFit whose status is "ok", "too_few_points", "no_rise", "no_knee" or

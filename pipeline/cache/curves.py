@@ -4,7 +4,9 @@
 tau_c(p_r0) curves (the experiment's step runs: the fit stage's knee table, validate's
 experiment knees before and after calibration and per left-out supply, the trend of the
 night); `pipeline.analysis.knee.knee_tables` asks its memo for each curve ("knee_curve"),
-keyed by exactly what the curve reads (knee.curve_inputs, the knee parameters, seed, kappa).
+keyed by exactly what the curve reads (knee.curve_inputs, the knee parameters, seed, kappa),
+and inside a curve for its hinge cross-check and Kneedle ("knee_hinge"), keyed by the
+measured levels and only the knee parameters the hinge reads.
 With `--knee-cache DIR` (dvc.yaml: processed/cache/knee) the stages keep those results in one
 folder, so a curve fitted once is read by the others, and a knee parameter changed by
 `dvc exp run` fits each distinct curve once. The code part of the key is the fingerprint of
@@ -19,6 +21,12 @@ from pathlib import Path
 KNEE_MODULE = "pipeline.analysis.knee"
 #: the memo's name of one curve's result (knee.knee_tables)
 KNEE_CURVE = "knee_curve"
+#: the memo's name of one curve's hinge cross-check and Kneedle (knee._curve_rows): keyed by
+#: the knee parameters the hinge reads only (knee_methods.HingeParams), so a change of
+#: rise_fraction, which misses every curve, still finds them (and imports no lmfit)
+KNEE_HINGE = "knee_hinge"
+#: the knee folder's result names: the same code fingerprint, the same folder
+KNEE_NAMES = (KNEE_CURVE, KNEE_HINGE)
 #: the folder under nightly.cache_root that dvc.yaml's stages pass as --knee-cache, and the
 #: stages that use it (the nightly job prunes it after a night in which all of them ran)
 KNEE_FOLDER = "knee"
@@ -39,12 +47,13 @@ def knee_memo(cache_dir: str | Path, package_dir: str | Path | None = None):
     from pipeline.cache.runcache import DiskMemo
 
     code = knee_code(package_dir)
-    return DiskMemo(cache_dir, code, code={KNEE_CURVE: code}, roots={KNEE_CURVE: cache_dir})
+    return DiskMemo(cache_dir, code, code=dict.fromkeys(KNEE_NAMES, code),
+                    roots=dict.fromkeys(KNEE_NAMES, cache_dir))
 
 
 def knee_parts(cache_dir: str | Path | None, package_dir: str | Path | None = None
                ) -> tuple[dict, dict]:
-    """(code, roots) to add to a stage's own DiskMemo: the knee curves under the knee's code
-    fingerprint, in `cache_dir` when given (else in the stage's folder)."""
-    code = {KNEE_CURVE: knee_code(package_dir)}
-    return code, ({KNEE_CURVE: cache_dir} if cache_dir else {})
+    """(code, roots) to add to a stage's own DiskMemo: the knee curves and their hinges under
+    the knee's code fingerprint, in `cache_dir` when given (else in the stage's folder)."""
+    code = dict.fromkeys(KNEE_NAMES, knee_code(package_dir))
+    return code, (dict.fromkeys(KNEE_NAMES, cache_dir) if cache_dir else {})
