@@ -39,3 +39,40 @@ def test_cached_fit_gives_the_same_tables_without_fitting_again(ingested, tmp_pa
     calls.clear()
     assert main(args + ["--out", str(tmp_path / "d"), "--set", "fit.step.model_misfit_ratio_max=1.9"]) == 0
     assert len(calls) == len(pd.read_csv(tmp_path / "a" / "steps.csv"))
+
+
+def test_runs_the_cache_holds_start_no_workers(ingested, tmp_path, monkeypatch):
+    """A second fit with every run in the cache (a knee parameter changed: dvc exp run) gives
+    its runs to no worker: the mapper gets no task, so no process pool starts (~1 s); a run
+    not in the cache still goes to the mapper; and the tables are those of a fit without
+    any cache, at the new knee parameter too."""
+    import pipeline.executor as executor
+
+    mapped = []
+    real = executor.Executor.__call__
+
+    def counting(self, fn, tasks):
+        tasks = list(tasks)
+        mapped.append(len(tasks))
+        return real(self, fn, tasks)
+
+    monkeypatch.setattr(executor.Executor, "__call__", counting)
+    cache = str(tmp_path / "cache")
+    base = ["fit", str(ingested), "--params", str(ROOT / "params.yaml")]
+    assert main(base + ["--cache", cache, "--out", str(tmp_path / "a")]) == 0
+    n_runs = len(pd.read_csv(tmp_path / "a" / "steps.csv"))
+    assert mapped == [n_runs]
+    mapped.clear()
+    knee = ["--set", "fit.knee.rise_fraction=0.06"]
+    assert main(base + ["--cache", cache, "--out", str(tmp_path / "b")] + knee) == 0
+    assert mapped == [0]
+    assert main(base + ["--out", str(tmp_path / "c")] + knee) == 0     # no cache at all
+    for name in ("steps.csv", "knee.csv", "knee_slowdown.csv"):
+        assert (tmp_path / "b" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
+    # one entry gone: only that run is fitted through the mapper
+    entry = next(p for p in Path(cache).rglob("*.done.json"))
+    entry.unlink()
+    mapped.clear()
+    assert main(base + ["--cache", cache, "--out", str(tmp_path / "d")] + knee) == 0
+    assert mapped == [1]
+    assert (tmp_path / "d" / "steps.csv").read_bytes() == (tmp_path / "c" / "steps.csv").read_bytes()

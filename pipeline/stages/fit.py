@@ -48,9 +48,14 @@ def _read_inventory(ingest_dir: Path) -> pd.DataFrame:
     return read_inventory_table(ingest_dir)
 
 
-def _cached_fit(cache, run_path: Path, params: FitParams):
+#: _cached_fit(compute=False) for a step run the cache does not hold: it must be fitted
+NOT_CACHED = "not cached"
+
+
+def _cached_fit(cache, run_path: Path, params: FitParams, *, compute: bool = True):
     """fit_step_run for the run file at `run_path`, from `cache` when its content was fitted
-    before with the same parameters and code (per-run caching for the nightly job)."""
+    before with the same parameters and code (per-run caching for the nightly job); None for
+    a run that is not a step run; with compute=False NOT_CACHED instead of fitting."""
     import io
 
     key = cache.key(run_path) if cache is not None else None
@@ -62,6 +67,8 @@ def _cached_fit(cache, run_path: Path, params: FitParams):
     # log's samples are not read for nothing (0.38 s per log-hour, bench/bench_marginal.py)
     if read_run_meta(run_path).get("experiment") != "step":
         return None
+    if not compute:
+        return NOT_CACHED
     meta, samples = read_run(run_path)
     row = fit_step_run(meta, samples, params.step)
     if key is not None:
@@ -72,13 +79,24 @@ def _cached_fit(cache, run_path: Path, params: FitParams):
     return row
 
 
-def _fit_task(task: tuple) -> tuple:
-    """One run, for a worker: (row or None when not a step run, None) or (None, why)."""
+def _fit_task(task: tuple, compute: bool = True) -> tuple:
+    """One run, for a worker: (row or None when not a step run, None) or (None, why); with
+    compute=False (NOT_CACHED, None) for a step run the cache does not hold."""
     cache, run_path, params = task
     try:
-        return _cached_fit(cache, run_path, params), None
+        return _cached_fit(cache, run_path, params, compute=compute), None
     except (AircapError, OSError) as exc:
         return None, str(exc)
+
+
+def _map_uncached(mapper, tasks: list) -> list:
+    """_fit_task over `tasks`: the runs the cache holds (and the ones that are not step runs)
+    answered here, only the others through `mapper`, so that a stage whose runs are all known
+    (a knee parameter changed: `dvc exp run`) starts no worker processes (~1 s)."""
+    known = [_fit_task(t, compute=False) for t in tasks]
+    todo = [t for t, (row, _) in zip(tasks, known) if row is NOT_CACHED]
+    fitted = iter(mapper(_fit_task, todo))
+    return [next(fitted) if row is NOT_CACHED else (row, why) for row, why in known]
 
 
 def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
@@ -110,7 +128,8 @@ def fit_ingest_dir(ingest_dir: str | Path, params: FitParams, *,
     tasks = [(cache, ingest_dir / (rec.get("run_file", "") or
                                    f"runs/{rec['run_id'] or rec.get('file', '')}.parquet"), params)
              for rec in records if rec["status"] != "rejected"]
-    results = iter(mapper(_fit_task, tasks))
+    results = iter(_map_uncached(mapper, tasks) if cache is not None
+                   else mapper(_fit_task, tasks))
     rows: list[dict] = []
     for rec in records:
         run_id = rec["run_id"] or rec.get("file", "")
