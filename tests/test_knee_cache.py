@@ -176,6 +176,56 @@ def test_whatif_step_fits_go_through_the_active_memo(tmp_path):
     assert memo.hits == {"step_fit": 1}
 
 
+
+def _sweep(memo=None, change=None):
+    """A small what-if sweep (supply 5 bar, p_r0 0 and 2.5 bar, 200 Hz) through `memo`."""
+    from pipeline.analysis.fitparams import FitParams
+    from pipeline.analysis.validate import decision
+    from pipeline.analysis.validate.params import DecisionParams
+    from pipeline.model.params import ModelParams
+
+    c = dict(change or {})
+    model = dataclasses.replace(ModelParams("test"), **c.pop("model", {}))
+    dp = dataclasses.replace(DecisionParams(p_r0_step_gauge_pa=2.5e5, t_end_s=1.5,
+                                            step_sample_rate_hz=200.0), **c.pop("dp", {}))
+    fit = FitParams()
+    fit = dataclasses.replace(fit, step=dataclasses.replace(fit.step, **c.pop("step", {})))
+    args = (model, 5e5, dp, fit, c.pop("tag", "t"))
+    if memo is None:
+        return decision.sweep_curve(*args)
+    with memo_scope(memo):
+        return decision.sweep_curve(*args)
+
+
+@pytest.mark.parametrize("change", [{"model": {"B_kg_s": 40.0}},
+                                    {"dp": {"p_r0_step_gauge_pa": 2.0e5}},
+                                    {"step": {"crossing_window_fraction": 0.3}}, {"tag": "u"}])
+def test_whatif_sweeps_are_kept_by_what_they_are_simulated_from(tmp_path, monkeypatch, change):
+    """A what-if sweep's step-fit table through the active memo ("sweep_steps"): read back
+    without simulating (a knee parameter change), the same table and levels; a change of the
+    model, the decision parameters, fit.step or the run-id tag simulates again and gives
+    what a sweep without any cache gives."""
+    from pipeline.analysis.validate import decision
+
+    fresh = _sweep()
+    _same([_sweep(DiskMemo(tmp_path, "fp"))[0]], [fresh[0]])
+    changed = _sweep(change=change)
+    assert not changed[0].equals(fresh[0])
+    real = decision.sim_run
+
+    def boom(*a, **k):
+        raise AssertionError("a cached sweep was simulated again")
+    monkeypatch.setattr(decision, "sim_run", boom)
+    memo = DiskMemo(tmp_path, "fp")
+    again = _sweep(memo)
+    _same([again[0]], [fresh[0]])
+    assert np.array_equal(again[1].value_s, fresh[1].value_s)
+    assert memo.hits == {"sweep_steps": 1} and memo.misses == {}
+    monkeypatch.setattr(decision, "sim_run", real)
+    memo = DiskMemo(tmp_path, "fp")
+    _same([_sweep(memo, change)[0]], [changed[0]])
+    assert memo.misses["sweep_steps"] == 1 and "sweep_steps" not in memo.hits
+
 def test_the_nightly_job_prunes_the_knee_folder_only_after_all_its_users_ran(tmp_path):
     import os
     import time

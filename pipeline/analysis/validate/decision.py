@@ -27,6 +27,7 @@ from pipeline.analysis.validate.common import Run, finite
 from pipeline.analysis.validate.matching import sim_run
 from pipeline.analysis.validate.pairs import knees, steps_table
 from pipeline.analysis.validate.params import DecisionParams
+from pipeline.cache.memo import active_memo
 from pipeline.model.params import ModelParams
 from pipeline.model.scenarios import RunSpec
 from pipeline.model.simulate import simulate
@@ -226,12 +227,25 @@ def sweep_runs(model, supply_gauge_pa: float, dp, tag: str) -> list:
     return runs
 
 
+def sweep_steps(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, step_params,
+                tag: str) -> pd.DataFrame:
+    """The step-fit table of the noise-free sweep (sweep_runs, then steps_table) through the
+    active memo ("sweep_steps"), keyed by what it is computed from: the model, the supply,
+    the decision parameters, fit.step and the tag its run ids carry. A knee parameter change
+    then neither simulates the sweeps again nor hashes their samples for the step fits' keys
+    (issue 29.3: 720 runs of the what-if table and its linearizations)."""
+    return active_memo()("sweep_steps", (model, float(supply_gauge_pa), dp, step_params, tag),
+                         lambda: steps_table(sweep_runs(model, supply_gauge_pa, dp, tag),
+                                             step_params))
+
+
 def sweep_curve(model: ModelParams, supply_gauge_pa: float, dp: DecisionParams, fit,
                 tag: str) -> tuple[pd.DataFrame, Levels]:
     """The noise-free step sweep of `model` at one supply, step-fitted as the fit stage does
-    (the steps table, source sim), and its tau_c levels as the knee sees them: the runs whose
-    knee_role is measured (tau_c) or censored (its lower bound), se 0 (deterministic)."""
-    steps = steps_table(sweep_runs(model, supply_gauge_pa, dp, tag), fit.step)
+    (the steps table, source sim; sweep_steps), and its tau_c levels as the knee sees them:
+    the runs whose knee_role is measured (tau_c) or censored (its lower bound), se 0
+    (deterministic)."""
+    steps = sweep_steps(model, supply_gauge_pa, dp, fit.step, tag)
     steps["source"] = SIM_SOURCE
     steps["rig_id"] = "whatif"
     if steps.empty:
