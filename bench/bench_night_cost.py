@@ -3,6 +3,7 @@ marginal cost per log-hour, a parameter change by `dvc exp run`, and the floor b
 
     .venv/bin/python bench/bench_night_cost.py [--old 286c700] [--previous COMMIT]
         [--logs 1,5,10] [--hours 1] [--rate-hz 1000] [--repeat 1] [--dir DIR] [--quick]
+        [--exp-only] [--only old,previous,HEAD] [--seed PROJECT]
 
 Codes: `--old` (286c700, main before issue 18), `--previous` (default: the merge base of HEAD
 and main, the main commit this branch started from) and HEAD (committed code only). Each runs
@@ -18,7 +19,9 @@ bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
    cost per log-hour: the least-squares line wall = fixed + marginal x log-hours over the
    nights (median of `--repeat` per size).
 2. **Parameter change.** A clone with the shipped data (raw/emulated) runs `dvc repro`
-   (untimed), then `dvc exp run -S fit.knee.rise_fraction=0.06` is timed (a commit whose
+   (untimed; with `--seed PROJECT` instead the processed/ of that project, e.g. the lead's
+   checkout after `make run`, and the code's own caches filled at the shipped parameters:
+   bench_exp_stages.prepare, minutes faster), then `dvc exp run -S fit.knee.rise_fraction=0.06` is timed (a commit whose
    params.yaml has no rise_fraction: `fit.knee.confidence=0.9`, another knee parameter). The
    stages it ran are timed from dvc's output (each from its "Running stage" line to the
    next, dvc's own work between stages included; "dvc start" before the first) so the time
@@ -51,8 +54,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_exp_stages import prepare, run_dvc  # noqa: E402  (one home of the exp-run timing)
 from bench_ingest import floor_zstd  # noqa: E402
-from bench_nightly import BIN, OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
+from bench_nightly import OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
 
 # the knee parameter the exp run changes: the first one a commit's params.yaml has
 EXP_SETTINGS = (("rise_fraction", "0.06"), ("confidence", "0.9"))
@@ -114,45 +118,27 @@ def floor_per_log_hour(path: Path, hours: float, repeat: int = 3) -> dict:
             "mb_per_log_hour": size / 2**20 / hours, "direct": direct}
 
 
-def exp_run(base: Path, commit: str) -> dict:
-    """`dvc repro` (untimed), then the timed `dvc exp run -S fit.knee.<p>=<v>` in a fresh
-    clone at `commit` with the shipped data. Returns wall, the setting, seconds per stage."""
+def exp_run(base: Path, commit: str, seed: Path | None = None) -> dict:
+    """The state `dvc repro` leaves (untimed: a `dvc repro`, or with `seed` the processed/ of
+    that project and this commit's own caches, bench_exp_stages.prepare), then the timed
+    `dvc exp run -S fit.knee.<p>=<v>` (bench_exp_stages.run_dvc) in a fresh clone at
+    `commit` with the shipped data. Returns wall, the setting, seconds per stage."""
     if base.exists():
         shutil.rmtree(base)
     base.mkdir(parents=True)
     proj = base / "proj"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(proj)], check=True)
     subprocess.run(["git", "-C", str(proj), "checkout", "-q", "--detach", commit], check=True)
-    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
-               PYTHONPATH=str(proj))
-    r = subprocess.run([str(BIN / "dvc"), "repro", "-q"], cwd=proj, env=env,
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        raise SystemExit(f"dvc repro failed at {commit[:9]}:\n{(r.stdout + r.stderr)[-3000:]}")
+    prepare(proj, seed)
     params = (proj / "params.yaml").read_text()
     knee = params.split("\n  knee:", 1)[1] if "\n  knee:" in params else ""
     name, value = next(((n, v) for n, v in EXP_SETTINGS
                         if re.search(rf"^\s+{n}:", knee, re.M)), EXP_SETTINGS[-1])
     setting = f"fit.knee.{name}={value}"
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([str(BIN / "dvc"), "exp", "run", "-S", setting], cwd=proj, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    marks = [("dvc start", 0.0)]
-    tail = []
-    for ln in proc.stdout:
-        m = re.match(r"Running stage '([^']+)'", ln)
-        if m:
-            marks.append((m.group(1), time.perf_counter() - t0))
-        tail = (tail + [ln])[-40:]
-    proc.wait()
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise SystemExit(f"dvc exp run failed at {commit[:9]}:\n{''.join(tail)}")
-    stages = {}
-    for (name_, t), (_, t_next) in zip(marks, marks[1:] + [("end", wall)]):
-        stages[name_] = t_next - t
+    r = run_dvc(proj, setting)
     shutil.rmtree(base, ignore_errors=True)
-    return {"wall_s": wall, "setting": setting, "stages": stages}
+    return {"wall_s": r["wall"], "setting": setting,
+            "stages": {k: w for k, (w, _) in r["times"].items()}}
 
 
 def main(argv=None) -> int:
@@ -166,6 +152,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-exp", action="store_true", help="leave the dvc exp run out")
+    ap.add_argument("--exp-only", action="store_true",
+                    help="only the dvc exp runs (part 2): no nights, no floor")
+    ap.add_argument("--only", default="old,previous,HEAD",
+                    help="the codes to run, of old, previous, HEAD (default: %(default)s)")
+    ap.add_argument("--seed", type=Path, default=None,
+                    help="exp runs start from this project's processed/ (a dvc repro of the "
+                         "shipped data, e.g. the lead's checkout) and each code's own caches "
+                         "instead of a dvc repro per code (codes whose ingest and kinematics "
+                         "outputs are the seed's)")
     ap.add_argument("--dir", type=Path, default=None,
                     help="work folder (default: a temporary folder under /tmp, removed)")
     ap.add_argument("--quick", action="store_true",
@@ -178,6 +173,10 @@ def main(argv=None) -> int:
     codes = [("old", _git("rev-parse", "--verify", f"{args.old}^{{commit}}")),
              ("previous", _git("rev-parse", "--verify", f"{previous}^{{commit}}")),
              ("HEAD", _git("rev-parse", "HEAD"))]
+    wanted = set(args.only.split(","))
+    if not wanted <= {"old", "previous", "HEAD"}:
+        raise SystemExit(f"--only: codes are old, previous, HEAD (got {args.only})")
+    codes = [c for c in codes if c[0] in wanted]
     work = args.dir or Path(tempfile.mkdtemp(prefix="aircap-bench-night-cost-"))
     print(f"aircap night cost: nights of {sizes} SYNTHETIC logs x {args.hours:g} h at "
           f"{args.rate_hz:g} Hz, whole pipeline; "
@@ -186,6 +185,15 @@ def main(argv=None) -> int:
     if _git("status", "--porcelain", "--untracked-files=no"):
         print("  note: uncommitted changes in this checkout are not measured (HEAD is cloned)",
               flush=True)
+    if args.exp_only:
+        for name, commit in codes:
+            e = exp_run(work / "exp", commit, args.seed)
+            print(f"  exp run {name:8s} {commit[:9]}: {e['wall_s']:.1f} s "
+                  f"(-S {e['setting']}), load {load()} | "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in e["stages"].items()), flush=True)
+        if args.dir is None:
+            shutil.rmtree(work, ignore_errors=True)
+        return 0
     t0 = time.perf_counter()
     logs = make_logs(work / "generated", max(sizes), args.hours, args.rate_hz)
     print(f"logs ready in {time.perf_counter() - t0:.0f} s (not part of the timings)", flush=True)
@@ -202,7 +210,7 @@ def main(argv=None) -> int:
     exps = {}
     if not args.no_exp:
         for name, commit in codes:
-            exps[name] = exp_run(work / "exp", commit)
+            exps[name] = exp_run(work / "exp", commit, args.seed)
             e = exps[name]
             print(f"  exp run {name:8s} {commit[:9]}: {e['wall_s']:.1f} s "
                   f"(-S {e['setting']}), load {load()} | "
@@ -243,7 +251,7 @@ def main(argv=None) -> int:
         # a line whose slope is not positive says the load changed under the run, not the code
         return f"{a / b:.2f}x" if a > 0 and b > 0 else "n/a (a figure <= 0: the load changed)"
 
-    for base in ("old", "previous"):
+    for base in [b for b in ("old", "previous") if b in fig and "HEAD" in fig]:
         f, h = fig[base], fig["HEAD"]
         print(f"{base}/HEAD: fixed {ratio(f[0], h[0])}, marginal {ratio(f[1], h[1])}, "
               f"exp run {ratio(f[2], h[2])}")
