@@ -180,7 +180,7 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "a floor for rss_min == 0 (a perfect fit): with either floor only cells of rss 0 (or "
         "below 1e-299) are inside; no grid rss lies between the two thresholds",
     ("pipeline/analysis/knee_methods.py", "Gt -> GtE",
-     "if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):"):
+     "if t_slope > t_ppf(1 - params.test_alpha, n - 2):"):
         "a tie of the line slope's t statistic with the t quantile (continuous; an infinite t "
         "is above it either way)",
     ("pipeline/analysis/kneecurve.py", "Gt -> GtE", "while len(vals) > 1 and vals[-2] > vals[-1]:"):
