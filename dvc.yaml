@@ -87,6 +87,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
@@ -133,6 +134,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
@@ -181,6 +183,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
@@ -245,6 +248,7 @@ stages:
       - pipeline/analysis/knee_methods.py
       - pipeline/analysis/knee_params.py
       - pipeline/analysis/knee_threshold.py
+      - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel

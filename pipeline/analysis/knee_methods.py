@@ -23,17 +23,35 @@ out would work too). Pure computation: no files, no params.yaml.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from pipeline.analysis.knee_params import (STATUS_NO_KNEE, STATUS_NO_RISE, STATUS_OK,
                                            STATUS_RISE_FROM_FIRST, STATUS_TOO_FEW, KneeParams)
 from pipeline.analysis.knee_params import lmfit_module
-from pipeline.analysis.knee_params import scipy_stats as _stats
+from pipeline.analysis.quantiles import f_ppf, t_ppf
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.errors import AnalysisError
 from pipeline.schema import PA_PER_BAR
+
+
+@dataclass(frozen=True)
+class HingeParams:
+    """The fields of KneeParams that `fit_knee` reads, and only those (issue 29.3): the key
+    of a cached hinge fit (knee.py, memo "knee_hinge"), so that a change of another knee
+    parameter (rise_fraction, slowdowns, interval_draws, ...) finds the hinge it had, and
+    fit_knee given one cannot read any other field (AttributeError, not a stale key)."""
+
+    min_points: int
+    grid_step_pa: float
+    confidence: float
+    test_alpha: float
+    null_draws: int
+
+    @classmethod
+    def of(cls, params: KneeParams) -> "HingeParams":
+        return cls(**{f.name: getattr(params, f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -117,7 +135,7 @@ def _line_rss(u: np.ndarray, sw: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray
     return np.sum(res ** 2, axis=0), beta[1]
 
 
-def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
+def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams | HingeParams,
              rng: np.random.Generator) -> KneeFit:
     """Locate the knee of tau_c(p_r0) for one supply pressure.
 
@@ -126,7 +144,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
     p_r0_pa : initial reservoir pressures (Pa, any reference), shape (n,); repeats allowed.
     tau_c_s : time constants (s), shape (n,).
     se_tau_c_s : their standard errors (s), shape (n,), positive; weights are 1 / se^2.
-    params : KneeParams.
+    params : KneeParams, or HingeParams (the fields read here).
     rng : numpy Generator for the knee-existence test's Monte Carlo null.
 
     Returns a KneeFit whose status is "ok", "too_few_points", "no_rise", "no_knee" or
@@ -189,7 +207,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         x = np.stack([np.ones_like(u), u], axis=1) * sw[:, None]
         cov = rss_line / (n - 2) * np.linalg.inv(x.T @ x)
         t_slope = slope_line / math.sqrt(cov[1, 1]) if cov[1, 1] > 0 else math.inf
-        if t_slope > _stats().t.ppf(1 - params.test_alpha, n - 2):
+        if t_slope > t_ppf(1 - params.test_alpha, n - 2):
             return KneeFit(STATUS_NO_KNEE, f"tau_c rises, but no better as a hinge than as a "
                                            f"straight line (sup-F = {sup_f:.3g}, p = "
                                            f"{p_value:.3g})",
@@ -232,7 +250,7 @@ def fit_knee(p_r0_pa, tau_c_s, se_tau_c_s, params: KneeParams,
         c, s1, s2, rss_min = beta0[0], beta0[1], beta0[2], float(rss[i_best])
     se_wald = _wald_se_knee(u, y, sw, k_u, c, s1, s2, dof) * p_scale
     # profile-likelihood (F-inverted) interval over the grid
-    f_crit = float(_stats().f.ppf(params.confidence, 1, dof))
+    f_crit = f_ppf(params.confidence, 1, dof)
     inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid
     inside[i_best] = True
     lo_k, hi_k = float(grid_u[inside].min()), float(grid_u[inside].max())
