@@ -42,6 +42,24 @@ def synthetic_run(n: int = 4000, *, rate_hz: float = 1000.0, stroke_m: float = 0
     return meta, columns
 
 
+def official_block_writer(buf, meta, *, start: dict | None = None, **writer_kw):
+    """mcap's own Writer (not the project's) on `buf`, started, the run metadata written and the
+    rig-block schema and channel registered: (writer, channel id). The caller adds the messages
+    and calls finish()."""
+    from mcap.writer import Writer
+
+    from pipeline.formats import rigblock
+
+    w = Writer(buf, **writer_kw)
+    w.start(**(start or {}))
+    w.add_metadata("run", meta)
+    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
+                            data=rigblock.file_descriptor_set())
+    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
+                             schema_id=sid)
+    return w, cid
+
+
 def block_bytes(meta, columns, **kw) -> bytes:
     buf = io.BytesIO()
     write_block_mcap(buf, meta, columns, **kw)

@@ -13,19 +13,14 @@ from pipeline.errors import InputFileError
 from pipeline.formats import rigblock
 from pipeline.formats.mcap_read import read_mcap
 from test_formats_mcap import _rigblock_class
-from test_ingest_support import synthetic_run
+from test_ingest_support import official_block_writer, synthetic_run
 
 
 def _unchunked(meta, cols, per: int = 250) -> bytes:
     """The official writer without chunks: every block a loose message record."""
     buf = io.BytesIO()
-    w = Writer(buf, use_chunking=False)
-    w.start(profile="", library="a lab's logger")
-    w.add_metadata("run", meta)
-    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
-                            data=rigblock.file_descriptor_set())
-    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
-                             schema_id=sid)
+    w, cid = official_block_writer(buf, meta, use_chunking=False,
+                                   start=dict(profile="", library="a lab's logger"))
     n = cols["t_ns"].size
     for a in range(0, n, per):
         b = {k: cols[k][a:a + per] for k in rigblock.FIELD_NAMES}
@@ -105,13 +100,7 @@ def test_block_valves_above_a_byte_come_through_as_found():
     for valves, dtype in (([0, 1, 255, 1, 0, 1], np.uint8), ([0, 1, 256, 1, 0, 255], np.int64)):
         c = dict(cols, valve=np.array(valves, dtype=np.int64))
         buf = io.BytesIO()
-        w = Writer(buf)
-        w.start()
-        w.add_metadata("run", meta)
-        sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
-                                data=rigblock.file_descriptor_set())
-        cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
-                                 schema_id=sid)
+        w, cid = official_block_writer(buf, meta)
         msg = _rigblock_class()(**{k: c[k].tolist() for k in rigblock.FIELD_NAMES})
         w.add_message(channel_id=cid, log_time=int(c["t_ns"][0]), publish_time=int(c["t_ns"][0]),
                       data=msg.SerializeToString())    # the protobuf library's encoding

@@ -10,12 +10,12 @@ import struct
 
 import numpy as np
 import pytest
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from pipeline.errors import InputFileError
 from pipeline.formats import rigblock
 from pipeline.formats.mcap_read import read_mcap
-from test_ingest_support import synthetic_run
+from test_ingest_support import official_block_writer, synthetic_run
 from test_kill_mcap import GOOD, _sample_file
 
 
@@ -25,13 +25,7 @@ def _block_file(compression, n: int = 2000, per: int = 100, chunk_size: int = 20
     meta, c = synthetic_run(n, rng=np.random.default_rng(3))
     cols = c if cols is None else cols
     buf = io.BytesIO()
-    w = Writer(buf, compression=compression, chunk_size=chunk_size)
-    w.start()
-    w.add_metadata("run", meta)
-    sid = w.register_schema(name=rigblock.SCHEMA_NAME, encoding="protobuf",
-                            data=rigblock.file_descriptor_set())
-    cid = w.register_channel(topic=rigblock.CHANNEL_TOPIC, message_encoding="protobuf",
-                             schema_id=sid)
+    w, cid = official_block_writer(buf, meta, compression=compression, chunk_size=chunk_size)
     for a in range(0, n, per):
         b = {k: cols[k][a:a + per] for k in rigblock.FIELD_NAMES}
         w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]),
