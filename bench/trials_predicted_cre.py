@@ -3,7 +3,7 @@ truth lies inside the calibrated model family, how often C_re predicted from the
 (with its interval from the calibration's parameter draws) holds the truth's C_re.
 
     nice -n 10 .venv/bin/python bench/trials_predicted_cre.py [--trials 20] [--target 0.9]
-        [--family in|out] [--out-parts valve friction dead] [--valve-delay-ms 3]
+        [--family in|out] [--out-parts valve friction dead supply] [--valve-delay-ms 3]
         [--first-seed 0]
 
 Each trial (seed = trial number):
@@ -75,14 +75,17 @@ OUT_VALVE_DELAY_S = 0.003
 OUT_STATIC_OVER_COULOMB = 2.5
 OUT_STRIBECK_M_S = 0.02
 OUT_DEAD_B_OVER_A = 2.0
+OUT_SUPPLY_FACTOR = 1.2        # the supply path 1.2 x against the exhaust paths (Cf ties them)
 
 
 OUT_PARTS = ("valve", "friction", "dead")
+OUT_CHOICES = OUT_PARTS + ("supply",)    # "supply": only when asked for (not in the default)
 
 
 def out_of_family(truth, parts=OUT_PARTS, valve_delay_s=OUT_VALVE_DELAY_S):
     """The truth model moved outside the calibrated family (see the module text); parts: which
-    of the three changes (valve delay, friction law, dead volumes) to make."""
+    of the changes (valve delay, friction law, dead volumes; "supply": the supply path
+    OUT_SUPPLY_FACTOR x against the exhaust paths) to make."""
     change = {}
     if "valve" in parts:
         change.update(valve_delay_s=valve_delay_s)
@@ -92,6 +95,9 @@ def out_of_family(truth, parts=OUT_PARTS, valve_delay_s=OUT_VALVE_DELAY_S):
                       static_retract_n=OUT_STATIC_OVER_COULOMB * truth.coulomb_retract_n)
     if "dead" in parts:
         change.update(dead_volume_b_m3=OUT_DEAD_B_OVER_A * truth.dead_volume_a_m3)
+    if "supply" in parts:
+        supply = truth.supply_Av_m2 if truth.supply_Av_m2 > 0 else truth.Av_m2
+        change.update(supply_Av_m2=OUT_SUPPLY_FACTOR * supply)
     return dataclasses.replace(truth, **change)
 
 
@@ -116,7 +122,7 @@ def main() -> int:
     ap.add_argument("--target", type=float, default=0.90)
     ap.add_argument("--family", choices=("in", "out"), default="in",
                     help="truth inside the calibrated family, or outside it (out_of_family)")
-    ap.add_argument("--out-parts", nargs="+", choices=OUT_PARTS, default=list(OUT_PARTS),
+    ap.add_argument("--out-parts", nargs="+", choices=OUT_CHOICES, default=list(OUT_PARTS),
                     help="with --family out: which changes to make (default all three)")
     ap.add_argument("--max-nfev", type=int, default=0,
                     help="lower validate.calibration.max_nfev to this (0: as params.yaml)")
@@ -140,7 +146,7 @@ def main() -> int:
     print(f"{args.trials} trials ({args.family} of the family"
           + (f": {'+'.join(args.out_parts)} of valve delay {args.valve_delay_ms:g} ms, static {OUT_STATIC_OVER_COULOMB:g}"
              f" x Coulomb, Stribeck {OUT_STRIBECK_M_S:g} m/s, dead volume B {OUT_DEAD_B_OVER_A:g}"
-             f" x A" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
+             f" x A, supply path {OUT_SUPPLY_FACTOR:g} x" if args.family == "out" else "") + f"): truth = {vp.model_set} with {', '.join(knobs)} at "
           f"CENTER x (1 +- {SPREAD:g}); cyclic atmosphere + capture runs, {t_end:g} s at 200 Hz, "
           f"5 bar; calibration: params.yaml (max_nfev {cp.max_nfev}, {cp.interval_method}, "
           f"{cp.bootstrap_draws} draws); C_re from {dp.c_re_draws} draws, whatif "

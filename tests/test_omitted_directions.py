@@ -83,7 +83,7 @@ def test_predicted_c_re_withheld_when_the_residuals_ask_for_an_omitted_change():
     crit = omitted_rejections(_with_omitted(27.7), DP)[0][2]
     assert crit == pytest.approx(3.83, abs=0.01)
     why = prediction_withheld_reason(_with_omitted(27.7), DP)
-    assert "valve delay by +3 ms (z = +27.7)" in why and "8 dof" in why and "split" not in why
+    assert "valve delay by +3 ms if alone (z = +27.7)" in why and "8 dof" in why and "split" not in why
     assert prediction_withheld_reason(_with_omitted(2.3), DP) == ""
     assert prediction_withheld_reason(_with_omitted(-5.0), DP) != ""      # two-sided
     assert prediction_withheld_reason(_with_omitted(5.0, dof=0), DP) == ""  # untestable
@@ -93,8 +93,9 @@ def test_predicted_c_re_withheld_when_the_residuals_ask_for_an_omitted_change():
 
 @pytest.fixture(scope="module")
 def calibrations():
-    """Two real calibrations (the trial bench's runs, 9 s, knobs of params.yaml): truth inside
-    the family, and the same truth with a 3 ms valve delay."""
+    """Real calibrations (the trial bench's runs, knobs of params.yaml): truth inside the
+    family and the same truth with a 2 ms valve delay (9 s runs), and with the delay and a
+    supply path 1.2 x against the exhaust paths (18 s runs)."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
@@ -107,13 +108,17 @@ def calibrations():
     cp = dataclasses.replace(vp.calibration, max_duration_s=9.0)
     start = model_params(PARAMS, vp.model_set)
     out = {}
-    for tag in ("in", "valve"):
+    for tag in ("in", "valve", "valve+supply"):
         rng = np.random.default_rng(12345)
         truth, _ = truth_model(start, list(cp.parameters), rng, cp.static_over_coulomb)
-        if tag == "valve":
-            truth = out_of_family(truth, ("valve",))
-        runs = [emulated_run(truth, PARAMS, ex, 9.0, rng) for ex in ("atmosphere", "reservoir")]
-        out[tag] = calibrate(*calibration_task(start, runs, cp))
+        if tag != "in":
+            truth = out_of_family(truth, tag.split("+"), valve_delay_s=0.002)
+        # the two-change rig over the shipped calibration's 18 s (8 dof, as raw/'s rigs): at 9 s
+        # (2 dof) no score test can reject a change that size
+        t_end = 9.0 if tag != "valve+supply" else vp.calibration.max_duration_s
+        runs = [emulated_run(truth, PARAMS, ex, t_end, rng) for ex in ("atmosphere", "reservoir")]
+        out[tag] = calibrate(*calibration_task(
+            start, runs, cp if tag != "valve+supply" else vp.calibration))
     return out
 
 
@@ -124,7 +129,7 @@ def test_a_valve_delay_below_the_misfit_test_is_caught_and_the_family_passes(cal
     assert prediction_withheld_reason(inside, DP) == ""
     assert valve.worst_misfit[1] < DP.predict_max_misfit_over_noise   # the misfit test misses it
     t = valve.omitted["valve_delay_s"]
-    assert t["theta"] == pytest.approx(0.003, abs=0.0005)            # the delay, estimated
+    assert t["theta"] == pytest.approx(0.002, abs=0.0004)            # the delay, estimated
     assert "valve delay" in prediction_withheld_reason(valve, DP)
 
 
@@ -162,3 +167,59 @@ def test_the_as_calibrated_interval_holds_the_omitted_changes_the_test_cannot_re
         **cal.omitted["valve_delay_s"], "mimic": [-50.0, 0.0, 0.0]}})
     assert c_re_from_draws(drift, PS, DP, FIT, **OPTS, lin=lin)["omitted_allowance_hi"] != \
         pytest.approx(pred["omitted_allowance_hi"], rel=0.05)
+
+
+def _two_directions(rng, d1, d2, n_blocks=16, per_block=50):
+    """A linear fit (3 knobs) without two directions g1, g2 that overlap each other outside
+    the knobs' span (as a valve delay and a supply path that is too wide both move the stroke
+    starts): measured = g1 d1 + g2 d2 + noise, residuals simulated - measured at the fit."""
+    n = n_blocks * per_block
+    q = np.linalg.qr(rng.standard_normal((n, 3)))[0]
+    a, b = (np.repeat(rng.standard_normal(n_blocks), per_block) + 0.3 * rng.standard_normal(n)
+            for _ in range(2))
+    g1 = a + 0.5 * q[:, 0] * math.sqrt(n)
+    g2 = 0.8 * a + 0.6 * b + 0.4 * q[:, 1] * math.sqrt(n)
+    blocks = np.repeat(np.arange(n_blocks) + 1, per_block)
+    meas = g1 * d1 + g2 * d2 + 0.5 * rng.standard_normal(n)
+    r = -(meas - q @ (q.T @ meas))
+    return q * 3.0, r, np.column_stack([g1, g2]), blocks
+
+
+def test_two_omitted_changes_estimated_together_are_told_apart():
+    """Each direction alone takes on the other's effect (g1 tested alone reads d1 + 0.8 d2 of
+    their shared part); together both come out: calibrate.omitted_joint_estimate. With one
+    column it is the one-direction test (theta and se to round-off)."""
+    from pipeline.analysis.calibrate import omitted_joint_estimate
+    jac, r, gs, blocks = _two_directions(np.random.default_rng(5), 1.0, -2.0)
+    alone = omitted_direction_test(jac, r, gs[:, 0], blocks)
+    assert alone["theta"] < 0                                   # the wrong sign: d1 is +1
+    joint = omitted_joint_estimate(jac, r, gs, blocks)
+    for est, se, truth in zip(joint["theta"], joint["se"], (1.0, -2.0)):
+        assert abs(est - truth) < max(4 * se, 0.05) and se < 0.2, joint
+    assert joint["dof"] == alone["dof"] == 16 - 2
+    one = omitted_joint_estimate(jac, r, gs[:, :1], blocks)
+    assert one["theta"][0] == pytest.approx(alone["theta"], rel=1e-9)
+    assert one["se"][0] == pytest.approx(alone["se"], rel=1e-9)
+    # collinear columns are not told apart: no estimate rather than an arbitrary split
+    same = omitted_joint_estimate(jac, r, np.column_stack([gs[:, 0], 2 * gs[:, 0]]), blocks)
+    assert all(math.isnan(v) for v in same["theta"])
+
+
+def test_a_valve_delay_with_a_wider_supply_path_is_named_with_its_sign(calibrations):
+    """raw/'s emulated rig in small: a 2 ms valve delay and a supply path 1.2 x against the
+    exhaust paths (Cf scales all paths alike). The valve-delay test alone reads the delay with
+    the wrong sign (-1.26 ms: the supply path's effect on the stroke starts taken for a
+    delay); the supply direction (OMITTED_DIRECTIONS "supply_area_ratio") rejects, and the
+    joint estimate has the delay's sign and is 4x closer (+1.34 ms: linearized at a
+    calibration that misfits 4x); the reason says both."""
+    both = calibrations["valve+supply"]
+    t = both.omitted["valve_delay_s"]
+    assert t["theta"] < 0                                        # alone: the wrong sign
+    assert t["theta_joint"] == pytest.approx(0.002, abs=0.00075)
+    assert both.omitted["supply_area_ratio"]["theta_joint"] > 0.05
+    assert "supply_area_ratio" in {n for n, *_ in omitted_rejections(both, DP)}
+    why = prediction_withheld_reason(both, DP)
+    assert "estimated together" in why and "supply path" in why
+    inside = calibrations["in"]
+    for name, t in inside.omitted.items():                     # inside the family: near 0
+        assert abs(t["theta_joint"]) < 5 * t["se_joint"] + 1e-12, (name, t)

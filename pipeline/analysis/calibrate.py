@@ -285,6 +285,11 @@ OMITTED_DIRECTIONS = {
     "valve_delay_s": ("valve delay (command edge to valve switch)", "s", 1.0e-3),
     "static_over_coulomb": ("breakaway friction over Coulomb friction", "x Coulomb", 0.1),
     "dead_volume_split": ("dead volume of chamber B against A, (V_B - V_A) / mean", "", 0.1),
+    # Cf scales every flow path alike: a rig whose supply path is wider or narrower against its
+    # exhaust paths than the start model's (raw/'s emulated set: the exhaust narrowed, the
+    # supply kept) is outside the family; alone it looks like a valve delay of -3.3 ms there
+    "supply_area_ratio": ("supply path area against the exhaust paths', relative change", "",
+                          0.05),
 }
 
 
@@ -301,6 +306,9 @@ def omitted_direction(model: ModelParams, name: str, step: float) -> ModelParams
             + step * model.coulomb_extend_n,
             static_retract_n=max(model.static_retract_n, model.coulomb_retract_n)
             + step * model.coulomb_retract_n)
+    if name == "supply_area_ratio":
+        supply = model.supply_Av_m2 if model.supply_Av_m2 > 0 else model.Av_m2
+        return model.replace(supply_Av_m2=supply * (1.0 + step))
     if name == "dead_volume_split":
         mean = 0.5 * (model.dead_volume_a_m3 + model.dead_volume_b_m3)
         return model.replace(dead_volume_a_m3=model.dead_volume_a_m3 - 0.5 * step * mean,
@@ -313,7 +321,8 @@ def omitted_directions_for(knobs) -> list[str]:
     fitted = set(knobs)
     covers = {"valve_delay_s": {"valve_delay_s"},
               "static_over_coulomb": {"static_extend_n", "static_retract_n"},
-              "dead_volume_split": {"dead_volume_a_m3", "dead_volume_b_m3"}}
+              "dead_volume_split": {"dead_volume_a_m3", "dead_volume_b_m3"},
+              "supply_area_ratio": {"supply_Av_m2", "exhaust_Av_a_m2", "exhaust_Av_b_m2"}}
     return [n for n in OMITTED_DIRECTIONS if not covers[n] & fitted]
 
 
@@ -338,14 +347,8 @@ def omitted_direction_test(jac: np.ndarray, r: np.ndarray, g: np.ndarray, blocks
     out = {"theta": math.nan, "se": math.nan, "z": math.nan, "dof": 0, "mimicked": math.nan}
     if g.shape != r.shape or r.size == 0 or not np.all(np.isfinite(g)):
         return out
-    norms = np.linalg.norm(jac, axis=0)
-    cols = jac[:, norms > 0] / norms[norms > 0]
-    if cols.size:
-        u, s, _ = np.linalg.svd(cols, full_matrices=False)
-        u = u[:, s > rcond * s[0]] if s.size and s[0] > 0 else u[:, :0]
-        gt = g - u @ (u.T @ g)
-    else:
-        gt = g.copy()
+    u = _knob_basis(jac, rcond)
+    gt = g - u @ (u.T @ g) if u.shape[1] else g.copy()
     gg, g0 = fsum_dot(gt, gt), fsum_dot(g, g)
     if not gg > 0:
         return out
@@ -364,6 +367,58 @@ def omitted_direction_test(jac: np.ndarray, r: np.ndarray, g: np.ndarray, blocks
     if dof >= 1:
         se = math.sqrt(fsum_dot(score, score) * ub.size / dof) / gg
         out.update(se=float(se), z=float(theta / se) if se > 0 else math.nan)
+    return out
+
+
+def _knob_basis(jac: np.ndarray, rcond: float) -> np.ndarray:
+    """An orthonormal basis (columns) of the span of jac's non-zero columns: what the knobs
+    can mimic (columns below rcond x the largest singular value left out)."""
+    norms = np.linalg.norm(jac, axis=0)
+    cols = jac[:, norms > 0] / norms[norms > 0]
+    if not cols.size:
+        return np.zeros((jac.shape[0], 0))
+    u, s, _ = np.linalg.svd(cols, full_matrices=False)
+    return u[:, s > rcond * s[0]] if s.size and s[0] > 0 else u[:, :0]
+
+
+def omitted_joint_estimate(jac: np.ndarray, r: np.ndarray, gs: np.ndarray, blocks: np.ndarray,
+                           rcond: float = 1e-10) -> dict:
+    """The omitted directions' changes estimated together: gs holds one column d r / d theta_k
+    per direction (as `omitted_direction_test`'s g). Each direction tested alone takes on
+    whatever of the others' effect it correlates with (on raw/'s emulated rig, a supply path
+    narrower against the exhaust than the family allows reads as a valve delay of -3.3 ms):
+    jointly, theta = -(G~'G~)^-1 G~' r with G~ the columns less what the knobs mimic, its
+    covariance by the same stroke-block sandwich as the one-direction test,
+    A^-1 (sum_b s_b s_b') A^-1 x blocks / dof, A = G~'G~, s_b = sum_{i in b} G~_i e_i,
+    e = r + G~ theta. Returns theta and se (lists, the columns' order), their correlation
+    matrix and dof; NaN where the columns left over are (nearly) collinear (A's condition
+    number above 1 / rcond) or dof < 1."""
+    k = gs.shape[1] if gs.ndim == 2 else 0
+    nan = [math.nan] * k
+    out = {"theta": nan, "se": nan, "correlation": [nan] * k, "dof": 0}
+    if k == 0 or gs.shape[0] != r.size or r.size == 0 or not np.all(np.isfinite(gs)):
+        return out
+    u = _knob_basis(jac, rcond)
+    gt = gs - u @ (u.T @ gs) if u.shape[1] else gs.copy()
+    a = gt.T @ gt
+    w = np.linalg.eigvalsh(a)
+    if not (w[0] > 0 and w[-1] / w[0] < 1.0 / rcond):
+        return out
+    a_inv = np.linalg.inv(a)
+    theta = -a_inv @ (gt.T @ r)
+    e = r + gt @ theta
+    ub, inv = np.unique(blocks, return_inverse=True)
+    dof = int(ub.size - np.unique(block_strata(ub)).size)
+    out.update(theta=[float(v) for v in theta], dof=dof)
+    if dof < 1:
+        return out
+    score = np.zeros((ub.size, k))
+    np.add.at(score, inv, gt * e[:, None])
+    cov = a_inv @ (score.T @ score) @ a_inv * (ub.size / dof)
+    se = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    out.update(se=[float(v) for v in se], correlation=[[float(v) for v in row] for row in corr])
     return out
 
 
@@ -732,7 +787,7 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
     blocks = residual_blocks(model, runs, params)
     n_blocks = int(np.unique(blocks).size)
     fewest = fewest_strokes_per_stratum(blocks)
-    omitted = {}
+    omitted, columns = {}, {}
     for name in omitted_directions_for(names):
         what, unit, step = OMITTED_DIRECTIONS[name]
         moved = omitted_direction(model, name, step)
@@ -745,6 +800,12 @@ def calibrate(start: ModelParams, runs: list[CalRun], params: CalibrationParams)
             continue
         omitted[name] = {"what": what, "unit": unit, "step": step,
                          **omitted_direction_test(jac, r1, g, blocks)}
+        columns[name] = g
+    if len(columns) > 1:
+        joint = omitted_joint_estimate(jac, r1, np.column_stack(list(columns.values())), blocks)
+        for j, name in enumerate(columns):
+            omitted[name].update(theta_joint=joint["theta"][j], se_joint=joint["se"][j],
+                                 joint_with=[n for n in columns if n != name])
     method = choose_interval_method(params.interval_method, fewest, params.bootstrap_min_blocks)
     rng = np.random.default_rng(params.bootstrap_seed)
     if method == "sandwich":

@@ -296,12 +296,26 @@ def prediction_withheld_reason(cal, dp: DecisionParams) -> str:
     if rej:
         _, t0, crit, n = rej[0]
         why.append("the residuals ask for a change no knob can make: " + ", ".join(
-            f"{t['what']} by {_amount(t['theta'], t['unit'])} (z = {t['z']:+.1f})"
+            f"{t['what']} by {_amount(t['theta'], t['unit'])} if alone (z = {t['z']:+.1f})"
             for _, t, _, _ in rej) + f" (score test of calibrate.OMITTED_DIRECTIONS, beyond "
             f"+-{crit:.2f}: a t with {t0['dof']} dof at family-wise level "
-            f"{dp.predict_omitted_alpha:g} over {n} directions); the rig is outside the "
-            f"calibrated family and the interval (its parameter uncertainty) would not cover")
+            f"{dp.predict_omitted_alpha:g} over {n} directions)" + _joint_text(cal) +
+            "; the rig is outside the calibrated family and the interval (its parameter "
+            "uncertainty) would not cover")
     return "; ".join(why)
+
+
+def _joint_text(cal) -> str:
+    """The omitted directions' changes estimated together (calibrate.omitted_joint_estimate),
+    as a clause; "" when there are none. A direction tested alone takes on the others' effect
+    (raw/'s emulated rig: valve delay -1.25 ms alone, +1.9 ms together with the supply path):
+    these say what differs, linearized at the calibrated model."""
+    tests = [t for t in (getattr(cal, "omitted", None) or {}).values()
+             if math.isfinite(t.get("theta_joint", math.nan))]
+    if len(tests) < 2:
+        return ""
+    return ("; estimated together (linearized at the calibrated model): " + ", ".join(
+        f"{t['what']} {_amount(t['theta_joint'], t['unit'])}" for t in tests))
 
 
 def _amount(value: float, unit: str) -> str:
