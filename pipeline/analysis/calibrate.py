@@ -38,9 +38,11 @@ bound; any other knob is reported with its bounds as the interval.
 
 Out of the family (issue 25 item 4): `misfit_over_noise` per run channel, and the score test of
 each OMITTED_DIRECTIONS change no knob expresses (valve delay, breakaway over Coulomb friction,
-chamber B's dead volume against A's; `omitted_direction_test`: the residuals' component along
-what the knobs cannot mimic, with its stroke-block standard error), in `omitted`; the decision
-withholds a predicted C_re on either (decision.prediction_withheld_reason).
+chamber B's dead volume against A's, the supply path against the exhaust paths;
+`omitted_direction_test`: the residuals' component along what the knobs cannot mimic, with its
+stroke-block standard error), in `omitted`; the decision withholds a predicted C_re on either
+(decision.prediction_withheld_reason). A direction tested alone takes on what it shares with
+the others; `omitted_joint_estimate` estimates them together (what the reason says differs).
 """
 from __future__ import annotations
 
