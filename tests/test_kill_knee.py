@@ -154,6 +154,10 @@ def test_a_curve_of_two_measured_levels_says_its_hinge_had_too_few_points():
     assert row["hinge_status"] == kp.STATUS_TOO_FEW
     row = knee.knee_table(_sim_steps({0.0: 0.6, 0.5: 0.6, 1.0: 0.7}), FAST, 1).iloc[0]
     assert row["hinge_status"] == kp.STATUS_TOO_FEW
+    # one level: no hinge cross-check is tried, and the row says so the same way (it was
+    # empty, unlike two levels)
+    row = knee.knee_table(_sim_steps({0.0: 0.6}), FAST, 1).iloc[0]
+    assert row["hinge_status"] == kp.STATUS_TOO_FEW
 
 
 @pytest.mark.parametrize("seed", range(4))

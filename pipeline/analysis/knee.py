@@ -268,6 +268,8 @@ def _curve_rows(source: str, rig_id: str, p_s_g: float, grp, params: KneeParams,
                        c_re_hinge=(hf.knee_pa - p_atm) / float(p_s_g))
         kd = kd_abs - p_atm
         row.update(knee_kneedle_gauge_pa=kd, c_re_kneedle=kd / float(p_s_g))
+    else:                       # one measured level or none: no hinge, and the row says why
+        row.update(hinge_status=STATUS_TOO_FEW)
     if math.isfinite(row["knee_hinge_lo_gauge_pa"]):
         row.update(c_re_hinge_lo=row["knee_hinge_lo_gauge_pa"] / float(p_s_g),
                    c_re_hinge_hi=row["knee_hinge_hi_gauge_pa"] / float(p_s_g))
