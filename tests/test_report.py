@@ -293,6 +293,33 @@ def test_html_and_svg_are_byte_identical_across_builds(processed, rendered):
     assert "<dc:date>" not in svgs[0] and 'id="f1-' in svgs[0]
 
 
+def test_png_first_and_svg_from_a_pickled_copy_give_the_bytes_of_svg_first():
+    """figures.fix_layout computes the constrained layout as saving the SVG does and keeps it:
+    the stage draws a figure's PNG first (the PDF's) and its SVG later from a pickled copy in
+    another worker (figlist.PendingSVG), with the bytes of the SVG drawn first and the PNG
+    after it (the order before)."""
+    import pickle
+
+    def fig():
+        f = F.new_figure(4, 3, 9)
+        axes = f.subplots(2, 1)
+        for i, ax in enumerate(axes):
+            F.plot_traces(ax, [F.Trace("a", np.arange(5.0), np.arange(5.0) ** (i + 2), "sim")],
+                          xlabel="time t (s)", ylabel=f"a long label {i} (m)")
+        F.legend_below(f, list(axes))
+        return f
+    f = fig()
+    svg_first = F.svg_text(f, "f1")
+    f.set_layout_engine("none")
+    png_after = F.png_data_uri(f, 120)
+    f = fig()
+    F.fix_layout(f)
+    png_first = F.png_data_uri(f, 120)
+    copy = pickle.loads(pickle.dumps(f))
+    assert F.svg_text(copy, "f1") == svg_first and png_first == png_after
+    assert F.drawn(fig(), "f1", 120) == F.Drawn(svg_first, png_after)
+
+
 def test_decimate_keeps_ends_and_bound():
     x = np.arange(10001.0)
     xd, yd = F.decimate(x, x * 2, 1000)
@@ -829,8 +856,9 @@ def test_figures_are_drawn_while_the_tables_are_built_and_in_parallel_give_the_s
         processed, rendered, monkeypatch):
     """Issue 29.2: the registry's figures are submitted before the tables are built and
     `idle` (the stage imports WeasyPrint there) is called once every figure is submitted,
-    before any result is read; on two worker processes the HTML, and the PDF's HTML rendered
-    early, are the bytes of the serial build."""
+    before any result is read; their SVGs (the HTML's) are drawn after their PNGs (the PDF's)
+    and read after the PDF's early rendering; on two worker processes the HTML, and the PDF's
+    HTML rendered early, are the bytes of the serial build."""
     from pipeline import executor
     from pipeline.report import build as B
     from pipeline.report.build import pdf_view
@@ -853,9 +881,13 @@ def test_figures_are_drawn_while_the_tables_are_built_and_in_parallel_give_the_s
     air = B.T.air_balance
     monkeypatch.setattr(B.T, "air_balance", lambda *a: (log.append(("tables",)), air(*a))[1])
     ctx = build_context(inputs, RP, PROVENANCE, _reference(), mapper=recording,
-                        idle=lambda: log.append(("idle",)))
+                        idle=lambda: log.append(("idle",)),
+                        early=lambda c: log.append(("early",)))
     assert log[:3] == [("submit", "registry"), ("tables",), ("submit", "run")]
-    assert log[3:] == [("idle",), ("read", "registry"), ("read", "run")]
+    # the registry's results carry caption and PNG (all the PDF needs); their SVGs are
+    # submitted then and read only after the PDF's early rendering (`early`)
+    assert log[3:] == [("idle",), ("read", "registry"), ("submit", "svg"), ("read", "run"),
+                       ("early",), ("read", "svg")]
     assert render_html(ctx) == rendered[2]
     monkeypatch.setattr(B.T, "air_balance", air)
     early = []

@@ -45,11 +45,12 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     if inv is None:
         if idle is not None:
             idle()
-        drawn = list(registry)
+        drawn, finish = registry_started(registry, memo, mapper)
         if on_registry is not None:
             on_registry(drawn)
         if early is not None:
             early([])
+        finish()
         return []
     if stroke_rows is None:
         stroke_rows = T.stroke_rows(inputs)
@@ -98,7 +99,7 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                         [("run", t, sec["anchor"] in pdf_runs) for sec, t in figures]))
     if idle is not None:
         idle()
-    regs = list(registry)
+    regs, finish = registry_started(registry, memo, mapper)
     if on_registry is not None:
         on_registry(regs)
     if n_first == 0 and early is not None:
@@ -115,13 +116,33 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
             early = None
     if early is not None:
         early(out)
+    finish()
     return out
+
+
+def registry_started(registry, memo: Memo = no_memo, mapper=map):
+    """The registry's figures from `draw_registry`'s results: (their FigureOut with caption
+    and PNG, all the PDF needs; `finish()`, which fills in their SVGs). The SVGs still to
+    draw are submitted to `mapper` here, so the workers draw them while this process renders
+    the PDF; `finish()` waits for them."""
+    regs = list(registry)
+    figures = [f for f, _ in regs]
+    todo = [(f, pending) for f, pending in regs if pending is not None]
+    svgs = mapper(functools.partial(draw_figure_task, memo=memo),
+                  [("svg", pending) for _, pending in todo])
+
+    def finish() -> None:
+        for (f, _), svg in zip(todo, svgs, strict=True):
+            f.svg = svg
+    return figures, finish
 
 
 def draw_registry(inputs: Inputs, params: ReportParams, reference: dict, memo: Memo = no_memo,
                   mapper=map):
     """The registry's figures (figlist.FIGURES) submitted to `mapper`: an iterator of their
-    FigureOut in registry order. On a pool or a cluster they are drawn from this call on."""
+    figlist.draw_first results (FigureOut with the PNG, the SVG still to draw) in registry
+    order (registry_started turns them into figures). On a pool or a cluster they are drawn
+    from this call on."""
     return mapper(functools.partial(draw_figure_task, memo=memo),
                   [registry_figure_task(i, inputs, params, reference)
                    for i in range(len(FIGURES))])

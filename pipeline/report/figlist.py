@@ -10,6 +10,7 @@ and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/r
 from __future__ import annotations
 
 import math
+import pickle
 import re
 from dataclasses import dataclass
 from typing import Callable
@@ -736,30 +737,76 @@ class _Recorded:
         return tuple(out)
 
 
-def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
-         memo: Memo = no_memo) -> FigureOut:
-    """One registry entry drawn: SVG and caption, or "not available" with the reason. The
-    drawing (SVG and PNG: most of a figure's time) through `memo` ("fig_registry"), keyed by
-    the content of exactly the Inputs fields the builder read, the parameters, the reference
-    and matplotlib's version: a changed parameter that leaves a figure's data as it was
-    does not draw it again."""
+@dataclass(frozen=True)
+class PendingSVG:
+    """A registry figure whose PNG (the PDF's) is drawn and whose SVG (the HTML's) is not yet:
+    the laid-out Figure pickled (figures.fix_layout: its SVG is the same in any process), so
+    that any worker draws the SVG while the stage renders the PDF; `key`: its memo key (None:
+    not cached)."""
+
+    figure: bytes
+    prefix: str
+    png: str
+    key: tuple | None
+
+
+class _NotCached(Exception):
+    """draw_first's memo look-up found nothing (the memo stores nothing then)."""
+
+
+def _not_cached():
+    raise _NotCached
+
+
+def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
+               memo: Memo = no_memo) -> tuple[FigureOut, PendingSVG | None]:
+    """One registry entry as far as the PDF needs it: caption and PNG, or "not available"
+    with the reason; and the SVG still to draw (`finish_svg`), or None when the memo had the
+    whole drawing (SVG and PNG: most of a figure's time; "fig_registry"), keyed by the content
+    of exactly the Inputs fields the builder read, the parameters, the reference and
+    matplotlib's version: a changed parameter that leaves a figure's data as it was does not
+    draw it again."""
     rec = _Recorded(inputs)
     try:
         out = spec.build(rec, params, reference)
     except NotAvailable as exc:
-        return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc))
+        return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc)), None
     fig, extra = out if isinstance(out, tuple) else (out, "")
     parts = rec.key()
-    d = None
+    key = None
     if parts is not None and memo is not no_memo:
+        key = (spec.id, params, reference, matplotlib.__version__, parts)
         try:
-            d = memo("fig_registry", (spec.id, params, reference, matplotlib.__version__, parts),
-                     lambda: F.drawn(fig, spec.id, params.pdf_figure_dpi))
+            d = memo("fig_registry", key, _not_cached)
+        except _NotCached:
+            pass
         except TypeError:       # an input content_key cannot hash: drawn, not cached
-            d = None
-    if d is None:
-        d = F.drawn(fig, spec.id, params.pdf_figure_dpi)
-    return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png)
+            key = None
+        else:
+            return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png), None
+    F.fix_layout(fig)
+    png = F.png_data_uri(fig, params.pdf_figure_dpi)
+    return (FigureOut(spec.id, spec.title, spec.caption + extra, png=png),
+            PendingSVG(pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL), spec.id, png, key))
+
+
+def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
+    """The SVG of a `draw_first` figure; the whole drawing (SVG and PNG) goes into the memo."""
+    def drawing() -> F.Drawn:
+        return F.Drawn(F.svg_text(pickle.loads(pending.figure), pending.prefix), pending.png)
+    if pending.key is None:
+        return drawing().svg
+    return memo("fig_registry", pending.key, drawing).svg
+
+
+def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
+         memo: Memo = no_memo) -> FigureOut:
+    """One registry entry drawn whole: SVG, PNG and caption, or "not available" with the
+    reason (draw_first, then finish_svg here)."""
+    f, pending = draw_first(spec, inputs, params, reference, memo)
+    if pending is not None:
+        f.svg = finish_svg(pending, memo)
+    return f
 
 
 def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference: dict) -> tuple:
@@ -769,13 +816,16 @@ def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference
 
 
 def draw_figure_task(task: tuple, memo: Memo = no_memo):
-    """A registry_figure_task -> its FigureOut (numbered), or ("run", run_figure_task, png) ->
-    draw_run_figure's result: one function for the executor's one map of both kinds."""
+    """A registry_figure_task -> draw_first's (FigureOut (numbered), PendingSVG or None);
+    ("svg", PendingSVG) -> finish_svg's SVG; ("run", run_figure_task, png) -> draw_run_figure's
+    result: one function for the executor's maps of every kind."""
     if task[0] == "registry":
         _, i, inputs, params, reference = task
-        f = draw(FIGURES[i], inputs, params, reference, memo)
+        f, pending = draw_first(FIGURES[i], inputs, params, reference, memo)
         f.number = i + 1
-        return f
+        return f, pending
+    if task[0] == "svg":
+        return finish_svg(task[1], memo)
     return draw_run_figure(task[1], memo, png=task[2])
 
 

@@ -367,13 +367,16 @@ _ID_RE = re.compile(r'(\bid=")([^"]+)(")')
 _REF_RE = re.compile(r'(url\(#|xlink:href="#|href="#)([^)"]+)')
 
 
+SVG_RC = {"svg.hashsalt": "aircap-report", "svg.fonttype": "none", "svg.image_inline": True}
+SVG_METADATA = {"Date": None, "Creator": None}
+
+
 def svg_text(fig: Figure, prefix: str) -> str:
     """The figure as an inline <svg> element: deterministic (fixed hash salt, no date), text
     kept as text, element ids prefixed with `prefix` so that many SVGs share one page."""
     buf = io.StringIO()
-    with matplotlib.rc_context({"svg.hashsalt": "aircap-report", "svg.fonttype": "none",
-                                "svg.image_inline": True}):
-        fig.savefig(buf, format="svg", metadata={"Date": None, "Creator": None})
+    with matplotlib.rc_context(SVG_RC):
+        fig.savefig(buf, format="svg", metadata=SVG_METADATA)
     text = buf.getvalue()
     start = text.index("<svg")
     text = re.sub(r"<metadata>.*?</metadata>\s*", "", text[start:], flags=re.S)
@@ -414,12 +417,39 @@ class Drawn:
     png: str | None
 
 
+class _LaidOut(Exception):
+    """fix_layout's way out of the SVG drawing once the layout is computed."""
+
+
+def fix_layout(fig: Figure) -> None:
+    """Compute the figure's layout (constrained) exactly as saving its SVG does (matplotlib's
+    SVG renderer at 72 dpi measures the text), without drawing anything, and keep it (layout
+    engine "none"): then the PNG and the SVG may be drawn in either order, and the SVG from a
+    pickled copy in another process, with the same bytes as the SVG drawn first (tested). The
+    PDF needs only the PNG: the stage draws it first and the SVG while the PDF renders."""
+    from matplotlib import cbook
+
+    engine = fig.get_layout_engine()
+    if fig.axes and engine is not None:
+        def layout_only(renderer):
+            engine.execute(fig)
+            raise _LaidOut
+        with matplotlib.rc_context(SVG_RC), cbook._setattr_cm(fig, draw=layout_only):
+            try:
+                fig.savefig(io.StringIO(), format="svg", metadata=SVG_METADATA)
+            except _LaidOut:
+                pass
+            else:
+                raise RuntimeError("fix_layout: matplotlib saved the SVG without drawing the "
+                                   "figure; the layout was not computed")
+    fig.set_layout_engine("none")
+
+
 def drawn(fig: Figure, prefix: str, dpi: int, png: bool = True) -> Drawn:
     """`fig` as SVG, and as PNG when `png` (a figure only the HTML shows needs none). The
-    layout (constrained) is computed once, for the SVG, and kept for the PNG: a second
-    layout pass cost a third of the PNG's time."""
-    svg = svg_text(fig, prefix)
+    layout (constrained) is computed once (fix_layout) for both: a second layout pass cost a
+    third of the PNG's time."""
     if not png:
-        return Drawn(svg, None)
-    fig.set_layout_engine("none")
-    return Drawn(svg, png_data_uri(fig, dpi))
+        return Drawn(svg_text(fig, prefix), None)
+    fix_layout(fig)
+    return Drawn(svg_text(fig, prefix), png_data_uri(fig, dpi))
