@@ -404,7 +404,9 @@ def png_data_uri(fig: Figure, dpi: int) -> str:
     finally:
         fig.dpi = old_dpi
     out = io.BytesIO()
-    rgb.save(out, format="PNG", compress_level=1)     # WeasyPrint re-encodes it anyway
+    # Pillow's default settings: the PDF takes this PNG's IDAT data as it is
+    # (render.figure_images), the bytes WeasyPrint's own re-encoding would give
+    rgb.save(out, format="PNG")
     return "data:image/png;base64," + base64.b64encode(out.getvalue()).decode("ascii")
 
 

@@ -159,6 +159,68 @@ def pdf_figures(markup: str) -> tuple[str, dict[str, bytes]]:
     return _PNG_URI.sub(named, markup), pngs
 
 
+def png_idat(png: bytes) -> tuple[tuple[int, int], bytes] | None:
+    """((width, height), the IDAT chunks joined) of an 8-bit RGB, non-interlaced PNG, else
+    None. That data is what a PDF image XObject holds for it (FlateDecode, PNG predictors,
+    3 colours, the width as columns): WeasyPrint makes it by decoding the PNG and encoding it
+    again with Pillow; a figure's PNG (figures.png_data_uri: Pillow, default settings) holds
+    those very bytes already."""
+    import struct
+
+    if png[:8] != b"\x89PNG\r\n\x1a\n":
+        return None
+    pos, idat, size = 8, [], None
+    while pos + 8 <= len(png):
+        length, kind = struct.unpack(">I4s", png[pos:pos + 8])
+        body = png[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            width, height, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", body)
+            if (depth, colour, interlace) != (8, 2, 0):          # 8-bit truecolour, no Adam7
+                return None
+            size = (width, height)
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"IEND":
+            break
+        pos += 12 + length
+    if size is None or not idat:
+        return None
+    return size, b"".join(idat)
+
+
+def figure_images(pngs: dict[str, bytes], cache: dict) -> dict:
+    """WeasyPrint's image for each figure URL (aircap-figure:N), put in `cache` (the image
+    cache `HTML.render(cache=...)` takes: WeasyPrint looks an URL up there before fetching
+    it): RasterImage as WeasyPrint itself makes it, except that it hands the PDF the PNG's own
+    IDAT data (`png_idat`) instead of decoding and re-encoding the pixels (0.6 s of CPU for
+    the report's figures). The same PDF bytes (tested); any image that is not an 8-bit RGB
+    PNG of its stated size goes WeasyPrint's own way."""
+    import io
+    from hashlib import md5
+
+    from PIL import Image
+    from weasyprint import DEFAULT_OPTIONS
+    from weasyprint.images import RasterImage
+
+    class FigureImage(RasterImage):
+        def __init__(self, png: bytes, url: str):
+            self._idat = png_idat(png)
+            # the arguments of weasyprint.images.get_image_from_uri
+            super().__init__(Image.open(io.BytesIO(png)),
+                             md5(url.encode(), usedforsecurity=False).hexdigest(), png, None,
+                             cache, "from-image", DEFAULT_OPTIONS)
+
+        def _get_png_data(self, pillow_image):
+            if (self._idat is not None and pillow_image.format == "PNG"
+                    and pillow_image.mode == "RGB" and pillow_image.size == self._idat[0]):
+                return self._idat[1]
+            return RasterImage._get_png_data(pillow_image)
+
+    for url, png in pngs.items():
+        cache[url] = FigureImage(png, url)
+    return cache
+
+
 def prepare_pdf() -> None:
     """Import WeasyPrint (about 0.4 s of CPU) ahead of `render_pdf`: the stage calls it while
     the workers draw the figures, so the PDF's rendering starts without it."""
@@ -196,7 +258,8 @@ def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     before = os.environ.get("SOURCE_DATE_EPOCH")
     os.environ["SOURCE_DATE_EPOCH"] = str(pdf_source_date_epoch(html))
     try:
-        return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False)
+        return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False,
+                             cache=figure_images(pngs, {}))
     finally:
         if before is None:
             del os.environ["SOURCE_DATE_EPOCH"]
