@@ -884,10 +884,11 @@ def test_figures_are_drawn_while_the_tables_are_built_and_in_parallel_give_the_s
                         idle=lambda: log.append(("idle",)),
                         early=lambda c: log.append(("early",)))
     assert log[:3] == [("submit", "registry"), ("tables",), ("submit", "run")]
-    # the registry's results carry caption and PNG (all the PDF needs); their SVGs are
-    # submitted then and read only after the PDF's early rendering (`early`)
+    # the registry's results, and those of the runs the PDF holds (first), carry caption and
+    # PNG (all the PDF needs); their SVGs are submitted then and read only after the PDF's
+    # early rendering (`early`)
     assert log[3:] == [("idle",), ("read", "registry"), ("submit", "svg"), ("read", "run"),
-                       ("early",), ("read", "svg")]
+                       ("submit", "svg"), ("early",), ("read", "svg"), ("read", "svg")]
     assert render_html(ctx) == rendered[2]
     monkeypatch.setattr(B.T, "air_balance", air)
     early = []

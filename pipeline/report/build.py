@@ -105,17 +105,27 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     if n_first == 0 and early is not None:
         early(out)
         early = None
-    for k, ((sec, task), (fig, problem, counts)) in enumerate(zip(figures, drawn), start=1):
+    later, svgs = [], iter(())         # the PDF's sections: their SVGs drawn after the PNGs
+    for k, ((sec, task), (fig, problem, counts, pending)) in enumerate(zip(figures, drawn),
+                                                                        start=1):
         sec["figure"] = fig.svg if fig is not None else None
         sec["figure_png"] = fig.png if fig is not None else None
+        if pending is not None:
+            later.append((sec, pending))
         if problem:
             sec["problem"] = "; ".join(p for p in (sec["problem"], problem) if p)
         add_memo_counts(memo, counts)
-        if k == n_first and early is not None:
-            early(out)
-            early = None
+        if k == n_first:
+            svgs = mapper(functools.partial(draw_figure_task, memo=memo),
+                          [("svg", pending) for _, pending in later])
+            if early is not None:
+                early(out)
+                early = None
     if early is not None:
         early(out)
+    for (sec, _), (svg, counts) in zip(later, svgs, strict=True):
+        sec["figure"] = svg
+        add_memo_counts(memo, counts)
     finish()
     return out
 
@@ -126,14 +136,17 @@ def registry_started(registry, memo: Memo = no_memo, mapper=map):
     draw are submitted to `mapper` here, so the workers draw them while this process renders
     the PDF; `finish()` waits for them."""
     regs = list(registry)
-    figures = [f for f, _ in regs]
-    todo = [(f, pending) for f, pending in regs if pending is not None]
+    for _, _, counts in regs:
+        add_memo_counts(memo, counts)
+    figures = [f for f, _, _ in regs]
+    todo = [(f, pending) for f, pending, _ in regs if pending is not None]
     svgs = mapper(functools.partial(draw_figure_task, memo=memo),
                   [("svg", pending) for _, pending in todo])
 
     def finish() -> None:
-        for (f, _), svg in zip(todo, svgs, strict=True):
+        for (f, _), (svg, counts) in zip(todo, svgs, strict=True):
             f.svg = svg
+            add_memo_counts(memo, counts)
     return figures, finish
 
 

@@ -739,7 +739,7 @@ class _Recorded:
 
 @dataclass(frozen=True)
 class PendingSVG:
-    """A registry figure whose PNG (the PDF's) is drawn and whose SVG (the HTML's) is not yet:
+    """A figure whose PNG (the PDF's) is drawn and whose SVG (the HTML's) is not yet:
     the laid-out Figure pickled (figures.fix_layout: its SVG is the same in any process), so
     that any worker draws the SVG while the stage renders the PDF; `key`: its memo key (None:
     not cached)."""
@@ -748,6 +748,7 @@ class PendingSVG:
     prefix: str
     png: str
     key: tuple | None
+    memo_name: str = "fig_registry"
 
 
 class _NotCached(Exception):
@@ -784,10 +785,8 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
             key = None
         else:
             return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png), None
-    F.fix_layout(fig)
-    png = F.png_data_uri(fig, params.pdf_figure_dpi)
-    return (FigureOut(spec.id, spec.title, spec.caption + extra, png=png),
-            PendingSVG(pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL), spec.id, png, key))
+    png, pending = _png_first(fig, spec.id, params.pdf_figure_dpi, key, "fig_registry")
+    return FigureOut(spec.id, spec.title, spec.caption + extra, png=png), pending
 
 
 def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
@@ -796,7 +795,16 @@ def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
         return F.Drawn(F.svg_text(pickle.loads(pending.figure), pending.prefix), pending.png)
     if pending.key is None:
         return drawing().svg
-    return memo("fig_registry", pending.key, drawing).svg
+    return memo(pending.memo_name, pending.key, drawing).svg
+
+
+def _png_first(fig, prefix: str, dpi: int, key: tuple | None,
+               memo_name: str) -> tuple[str, PendingSVG]:
+    """`fig`'s PNG, and its SVG still to draw (fix_layout first: the SVG's layout)."""
+    F.fix_layout(fig)
+    png = F.png_data_uri(fig, dpi)
+    return png, PendingSVG(pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL), prefix, png,
+                           key, memo_name)
 
 
 def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
@@ -816,17 +824,20 @@ def registry_figure_task(i: int, inputs: Inputs, params: ReportParams, reference
 
 
 def draw_figure_task(task: tuple, memo: Memo = no_memo):
-    """A registry_figure_task -> draw_first's (FigureOut (numbered), PendingSVG or None);
-    ("svg", PendingSVG) -> finish_svg's SVG; ("run", run_figure_task, png) -> draw_run_figure's
-    result: one function for the executor's maps of every kind."""
+    """A registry_figure_task -> draw_first's (FigureOut (numbered), PendingSVG or None) and
+    the memo counts; ("svg", PendingSVG) -> (finish_svg's SVG, memo counts); ("run",
+    run_figure_task, png) -> draw_run_figure's result with svg_later (PNG first): one
+    function for the executor's maps of every kind."""
     if task[0] == "registry":
         _, i, inputs, params, reference = task
+        memo = worker_memo(memo)
         f, pending = draw_first(FIGURES[i], inputs, params, reference, memo)
         f.number = i + 1
-        return f, pending
+        return f, pending, memo_counts(memo)
     if task[0] == "svg":
-        return finish_svg(task[1], memo)
-    return draw_run_figure(task[1], memo, png=task[2])
+        memo = worker_memo(memo)
+        return finish_svg(task[1], memo), memo_counts(memo)
+    return draw_run_figure(task[1], memo, png=task[2], svg_later=True)
 
 
 # --------------------------------------------------------------------------- per-run figure
@@ -844,40 +855,56 @@ def run_figure_task(inputs: Inputs, params: ReportParams, run_id: str, n: int) -
             digests.get(vp) if vp else None, events(inputs, run_id), threshold_m_s(inputs))
 
 
-def draw_run_figure(task: tuple, memo: Memo = no_memo,
-                    png: bool = True) -> tuple[F.Drawn | None, str, tuple]:
+def draw_run_figure(task: tuple, memo: Memo = no_memo, png: bool = True,
+                    svg_later: bool = False) -> tuple:
     """(figures.Drawn: SVG, and PNG when `png`: a section the PDF holds, problem, memo (hits,
-    misses)) of one `run_figure_task`: None and the reason when a file cannot be read. Through `memo` keyed by what it draws (the files by
-    their sha256, or their content where no digest is known): a known run is neither read
-    nor drawn again."""
+    misses)) of one `run_figure_task`: None and the reason when a file cannot be read. Through
+    `memo` keyed by what it draws (the files by their sha256, or their content where no digest
+    is known): a known run is neither read nor drawn again. With `svg_later` (and `png`): a
+    fourth item, the SVG still to draw (PendingSVG, finish_svg; None when the memo had it),
+    and the Drawn's SVG is None until then: the PDF needs only the PNG."""
     from pipeline.errors import AircapError
     from pipeline.formats.parquet import read_run
 
     params, run_id, n, src, sp, s_sha, vp, v_sha, ev, thr = task
     memo = worker_memo(memo)
+    later = svg_later and png
 
     def samples():
         return read_run(sp, columns=("t_s", "x_m"))[1]
 
     def velocity():
         return None if vp is None else pd.read_parquet(vp, columns=["t_s", "v_m_s"])
-    drawn, problem = None, ""
+    drawn, problem, pending = None, "", None
     try:
         if s_sha is not None and (vp is None or v_sha is not None):
             key = (params, run_id, n, src, s_sha, v_sha, ev, thr, png)
-            drawn = memo("fig_run", key,
-                         lambda: _draw_run(params, n, samples(), src, velocity(), ev, thr, png))
+            s = v = None
         else:
             s, v = samples(), velocity()
-            drawn = memo("fig_run", (params, run_id, n, src, s, v, ev, thr, png),
-                         lambda: _draw_run(params, n, s, src, v, ev, thr, png))
+            key = (params, run_id, n, src, s, v, ev, thr, png)
+
+        def figure():
+            return _run_fig(params, n, samples() if s is None else s, src,
+                            velocity() if s is None else v, ev, thr)
+        if not later:
+            drawn = memo("fig_run", key,
+                         lambda: F.drawn(figure(), f"fig-run{n}", params.pdf_figure_dpi, png))
+        else:
+            try:
+                drawn = memo("fig_run", key, _not_cached)
+            except _NotCached:
+                png_uri, pending = _png_first(figure(), f"fig-run{n}", params.pdf_figure_dpi,
+                                              None if memo is no_memo else key, "fig_run")
+                drawn = F.Drawn(None, png_uri)
     except (AircapError, OSError, ValueError) as exc:
         problem = f"figure not drawn: {exc}"
+    if svg_later:
+        return drawn, problem, memo_counts(memo), pending
     return drawn, problem, memo_counts(memo)
 
 
-def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr,
-              png: bool = True) -> F.Drawn:
+def _run_fig(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, thr):
     has_v = v is not None
     fig = F.new_figure(params.figure_width_in, params.figure_height_in * 0.7,
                        params.font_size_pt)
@@ -892,4 +919,4 @@ def _draw_run(params: ReportParams, n: int, s: pd.DataFrame, src: str, v, ev, th
                         thr, {src: ev}, font_size_pt=params.font_size_pt,
                         max_points=params.max_trace_points // 4)
     fig.suptitle(F.source_label(src), fontsize=params.font_size_pt)
-    return F.drawn(fig, f"fig-run{n}", params.pdf_figure_dpi, png)
+    return fig
