@@ -9,6 +9,8 @@ and append `FigureSpec("fig-x", "title", "caption", build_x)` to FIGURES (docs/r
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import pickle
 import re
@@ -759,6 +761,20 @@ def _not_cached():
     raise _NotCached
 
 
+@contextlib.contextmanager
+def _gc_paused():
+    """The garbage collector off while a Figure is pickled or unpickled: the tens of
+    thousands of objects it makes set off full collections (0.9 s of CPU for the eleven
+    registry figures, 0.3 s without)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
                memo: Memo = no_memo) -> tuple[FigureOut, PendingSVG | None]:
     """One registry entry as far as the PDF needs it: caption and PNG, or "not available"
@@ -792,7 +808,9 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
 def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
     """The SVG of a `draw_first` figure; the whole drawing (SVG and PNG) goes into the memo."""
     def drawing() -> F.Drawn:
-        return F.Drawn(F.svg_text(pickle.loads(pending.figure), pending.prefix), pending.png)
+        with _gc_paused():
+            fig = pickle.loads(pending.figure)
+        return F.Drawn(F.svg_text(fig, pending.prefix), pending.png)
     if pending.key is None:
         return drawing().svg
     return memo(pending.memo_name, pending.key, drawing).svg
@@ -803,8 +821,9 @@ def _png_first(fig, prefix: str, dpi: int, key: tuple | None,
     """`fig`'s PNG, and its SVG still to draw (fix_layout first: the SVG's layout)."""
     F.fix_layout(fig)
     png = F.png_data_uri(fig, dpi)
-    return png, PendingSVG(pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL), prefix, png,
-                           key, memo_name)
+    with _gc_paused():
+        data = pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL)
+    return png, PendingSVG(data, prefix, png, key, memo_name)
 
 
 def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,
