@@ -195,6 +195,32 @@ def _reference_plus_one_new_log(reference, tmp_path) -> tuple[Path, Path]:
     return proj, drop
 
 
+def test_the_nights_trends_read_the_knee_curves_the_stages_fitted(reference, tmp_path):
+    """The job's own trend table (processed/history/trends.csv) asks the stages' knee folder
+    (cache_root/knee) for its curves: once the trends stage has fitted them there, the job
+    fits none again (it imports neither lmfit nor scipy.stats, ~2-4 s of a night outside
+    dvc) and writes the same bytes as without the folder."""
+    proj = tmp_path / "proj"
+    shutil.copytree(reference[0], proj, symlinks=True)
+    without = (proj / "processed/history/trends.csv").read_bytes()   # no knee folder: fitted
+    assert not (proj / "processed/cache/knee").exists()
+    only = nightly(proj, reference[1], "--trends-only", "--out", str(tmp_path / "t"),
+                   "--knee-cache", str(proj / "processed/cache/knee"))
+    assert only.returncode == 0, only.stderr
+    assert any((proj / "processed/cache/knee").rglob("*.pkl"))
+    probe = ("import json, sys\n"
+             "from pipeline.nightly.job import run_night\n"
+             "from pipeline.params import load_params\n"
+             "res = run_night(sys.argv[1], sys.argv[2], load_params(sys.argv[1] + '/params.yaml'),"
+             " night=sys.argv[3], run_dvc=False)\n"
+             "print(json.dumps([res.exit_status, sorted(m for m in ('lmfit', 'scipy.stats')"
+             " if m in sys.modules)]))\n")
+    out = subprocess.run([sys.executable, "-c", probe, str(proj), str(reference[1]), NIGHT],
+                         capture_output=True, text=True, check=True, cwd=proj).stdout
+    assert json.loads(out.strip().splitlines()[-1]) == [0, []]
+    assert (proj / "processed/history/trends.csv").read_bytes() == without
+
+
 def test_one_new_file_is_read_once_in_the_warm_up(reference, tmp_path):
     proj, drop = _reference_plus_one_new_log(reference, tmp_path)
     done = nightly(proj, drop, "--set", "nightly.prewarm_workers=1")

@@ -330,7 +330,7 @@ def _report(ctx: NightContext, history: History, items: list[ik.DropFile],
     progress.step("trends and summary", 3)
     tables = read_tables(p.project, ctx.nightly)
     progress.advance("tables read")
-    trends = night_trends(tables, ctx.params.trends, ctx.nightly)
+    trends = night_trends(tables, ctx.params.trends, ctx.nightly, _knee_memo(ctx))
     write_trends(p.trends_csv, trends)
     progress.advance("trends.csv")
     files = outcome.night_files(tables, outcome.taken_relative(items, p.project),
@@ -354,6 +354,18 @@ def _report(ctx: NightContext, history: History, items: list[ik.DropFile],
     guard.mark_reported(p.history)
     progress.close()
     return NightResult(code, message, summary, p.result_paths())
+
+
+def _knee_memo(ctx: NightContext):
+    """The knee curves' memo of the stages (cache_root/knee, pipeline.cache.curves) when a
+    stage has made that folder, else None: the trends stage has just fitted the night's knee
+    curves there, so the night's own trend table reads them instead of fitting them again
+    (and importing lmfit); a job whose stages never ran leaves no folder behind."""
+    folder = ctx.paths.cache_root / KNEE_FOLDER
+    if not folder.is_dir():
+        return None
+    from pipeline.cache.curves import knee_memo
+    return knee_memo(folder)
 
 
 # --------------------------------------------------------------------------- a crash
