@@ -102,6 +102,19 @@ def _call(call: tuple):
     return fn(arg)
 
 
+def table1_scalars(table1: ModelParams, spec, kin: KinematicsParams, drop_fraction: float,
+                   memo: Memo = no_memo) -> dict:
+    """run_scalars of the paper table's table1 cyclic run of `spec` through `memo`
+    ("t1_scalars"), keyed by exactly what they read: the model, the scenario (they fix the
+    simulated run, itself memo "sim_run"), the kinematics parameters and the speed-drop
+    fraction. None of these is a night's data, so every later night (and a knee parameter's
+    `dvc exp run`) reads the scalars instead of loading the run and differentiating it."""
+    def compute() -> dict:
+        meta, samples = memo("sim_run", (table1, spec), lambda: sim_run(table1, spec))
+        return run_scalars(meta, samples, kin, drop_fraction)
+    return memo("t1_scalars", (table1, spec, kin, drop_fraction), compute)
+
+
 def _calibration_attempt(task: tuple, *, memo: Memo) -> dict:
     """calibration_work, with an analysis error returned (raised by the caller if it uses
     this result: a speculative calibration may be thrown away)."""
@@ -234,11 +247,8 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
     loso = loso_section(folds)
 
     # the paper table: 5 bar cyclic runs of the start model, of table1 (on demand) and experiment
-    t1 = {}
-    for ex in ("atmosphere", "reservoir"):
-        meta, samples = memo("sim_run", (table1, table1_specs[ex]),
-                             lambda ex=ex: sim_run(table1, table1_specs[ex]))
-        t1[ex] = run_scalars(meta, samples, kin, vp.speed_drop_fraction)
+    t1 = {ex: table1_scalars(table1, table1_specs[ex], kin, vp.speed_drop_fraction, memo)
+          for ex in ("atmosphere", "reservoir")}
     # the paper's experiment is one rig: the paper table uses the main rig's runs
     exp_long = longest([e for e in rigs.get(main_rig, []) if e.meta.get("experiment") == "cyclic"])
     sides = {"simulation": before["sim_scalars"], "calibrated": after["sim_scalars"],
