@@ -3,7 +3,7 @@ marginal cost per log-hour, a parameter change by `dvc exp run`, and the floor b
 
     .venv/bin/python bench/bench_night_cost.py [--old 286c700] [--previous COMMIT]
         [--logs 1,5,10] [--hours 1] [--rate-hz 1000] [--repeat 1] [--dir DIR] [--quick]
-        [--exp-only] [--only old,previous,HEAD] [--seed PROJECT]
+        [--exp-only] [--only old,previous,HEAD] [--seed PROJECT] [--nights cold,warm]
 
 Codes: `--old` (286c700, main before issue 18), `--previous` (default: the merge base of HEAD
 and main, the main commit this branch started from) and HEAD (committed code only). Each runs
@@ -18,6 +18,19 @@ bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
    `--logs` (1, 5, 10), the three codes in alternating order per size. Fixed cost and marginal
    cost per log-hour: the least-squares line wall = fixed + marginal x log-hours over the
    nights (median of `--repeat` per size).
+   **Warm nights** (`--nights warm`; default both kinds, cold first): the steady state of a
+   lab's nightly job, which runs night after night in the same project. Per code one
+   project runs a night before, untimed (a fresh clone without raw/emulated, one more
+   generated log and the shipped step run, labelled 2026-12-13); it keeps what such a project
+   keeps from night to night: raw/nightly/<that night>/, dvc.lock, DVC's cache and run cache
+   (.dvc/cache), processed/ (the simulator's outputs processed/sim, every stage's outputs,
+   the code's caches processed/cache/* and the history) and numba's compiled kernels. Each
+   warm night is a copy of it (cp -a; `dvc status` run once in the copy, untimed, so that
+   DVC's hash state knows the copy's files as it knew the template's: warm_project) with the
+   night's N new logs in the drop folder; `aircap nightly` is timed. Printed per night: the
+   stages dvc ran with their seconds (from each "Running stage" line to the next, dvc's own
+   work after the command included), the stages it skipped, dvc's whole time and the job's
+   time outside dvc.
 2. **Parameter change.** A clone with the shipped data (raw/emulated) runs `dvc repro`
    (untimed; with `--seed PROJECT` instead the processed/ of that project, e.g. the lead's
    checkout after `make run`, and the code's own caches filled at the shipped parameters:
@@ -31,7 +44,7 @@ bench/bench_nightly.py (make_logs, make_project, run_job: imported from it).
    decompressed (bench_ingest.floor_zstd), on one core, scaled to one log-hour: what any
    reader of the log must pay.
 
-Printed: per code the nights, fixed s, marginal s per log-hour, exp-run s (and without the
+Printed: per kind of night and code the nights, fixed s, marginal s per log-hour, exp-run s (and without the
 report stage), the ratios old/HEAD and previous/HEAD, and marginal / floor. The machine's
 load is printed at the start, with every run and at the end: a loaded machine inflates every
 figure (compare the codes within one run, not across runs). `--quick`: nights of 1 and 2
@@ -56,10 +69,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_exp_stages import prepare, run_dvc  # noqa: E402  (one home of the exp-run timing)
 from bench_ingest import floor_zstd  # noqa: E402
-from bench_nightly import OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
+from bench_nightly import BIN, OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
 
 # the knee parameter the exp run changes: the first one a commit's params.yaml has
 EXP_SETTINGS = (("rise_fraction", "0.06"), ("confidence", "0.9"))
+EARLIER_NIGHT = "2026-12-13"   # the warm template's night; the timed nights are bench_nightly.NIGHT
 
 
 def _git(*args: str, cwd: Path = ROOT) -> str:
@@ -141,6 +155,127 @@ def exp_run(base: Path, commit: str, seed: Path | None = None) -> dict:
             "stages": {k: w for k, (w, _) in r["times"].items()}}
 
 
+def ratio(a: float, b: float) -> str:
+    # a line whose slope is not positive says the load changed under the run, not the code
+    return f"{a / b:.2f}x" if a > 0 and b > 0 else "n/a (a figure <= 0: the load changed)"
+
+
+def night_line(kind: str, size: int, name: str, commit: str, res: dict) -> str:
+    """One night: wall, the report stage, dvc's whole time and the job's time outside it,
+    which stages ran (seconds each: from its "Running stage" line to the next) and which dvc
+    skipped."""
+    st = res.get("stages") or {}
+    out = (f"  {kind} night {size:3d} log(s) {name:8s} {commit[:9]}: {res['wall_s']:6.1f} s"
+           f" (report stage {res['report_s']:.1f} s, dvc {res['dvc_s']:.1f} s, outside dvc "
+           f"{res['wall_s'] - res['dvc_s']:.1f} s), load {load()}")
+    if st:
+        out += " | ran " + ", ".join(f"{k} {st[k]:.1f}" for k in res.get("stages_run", st) if k in st)
+    if res.get("stages_skipped"):
+        out += " | skipped " + ", ".join(res["stages_skipped"])
+    return out
+
+
+def nights_cold(codes, sizes, logs, args, walls) -> None:
+    """Cold nights: a fresh clone per night, every cache empty, so every stage runs
+    (simulate included) and every calibration is computed."""
+    for i, size in enumerate(sizes):
+        for r in range(args.repeat):
+            order = codes if (i + r) % 2 == 0 else codes[::-1]
+            for name, commit in order:
+                proj, drop = make_project(work_run(args), logs[:size], args.workers, False,
+                                          True, commit)
+                res = run_job(proj, drop, args.workers)
+                walls[name][size].append(res["wall_s"])
+                print(night_line("cold", size, name, commit, res), flush=True)
+
+
+def work_run(args) -> Path:
+    return args.work / "run"
+
+
+def warm_template(base: Path, commit: str, earlier: list[Path], workers: int) -> dict:
+    """The project as the night before left it (untimed): a fresh clone at `commit` whose
+    first night (EARLIER_NIGHT) took in `earlier` and the shipped step run. It keeps
+    everything a lab's project keeps from night to night: raw/nightly/<that night>/, dvc.lock,
+    DVC's cache and run cache (.dvc/cache), processed/ (the simulator's outputs under
+    processed/sim, every stage's outputs, the code's caches processed/cache/*, the history),
+    reports/, and numba's compiled kernels (__pycache__ in the clone's pipeline/)."""
+    proj, drop = make_project(base, earlier, workers, False, True, commit)
+    return run_job(proj, drop, workers, night=EARLIER_NIGHT)
+
+
+def warm_project(template: Path, run: Path, logs: list[Path]) -> tuple[Path, Path]:
+    """A copy of the warm template (cp -a: hard links inside it kept, reflinks where the file
+    system has them) with `logs` in a fresh drop folder; returns (project, drop).
+
+    DVC keeps the hashes it computed in a state database keyed by absolute path, inode,
+    mtime and size (site_cache_dir, /var/tmp/dvc/repo/<hash of the project path>): a copy has
+    other paths and inodes, so its first `dvc repro` would hash every dependency and output
+    again, which a lab's project that stays where it is never does. So `dvc status` runs in
+    the copy first (untimed): it hashes them once into the state, as the night before left
+    it for the template."""
+    if run.exists():
+        shutil.rmtree(run)
+    run.mkdir(parents=True)
+    subprocess.run(["cp", "-a", "--reflink=auto", str(template / "proj"), str(run)],
+                   check=True)
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+               PYTHONPATH=str(run / "proj"))
+    subprocess.run([str(BIN / "dvc"), "status", "-q"], cwd=run / "proj", env=env,
+                   capture_output=True, check=False)
+    drop = run / "drop"
+    drop.mkdir()
+    old = time.time() - 7200
+    for p in logs:
+        os.link(p, drop / p.name)
+        os.utime(drop / p.name, (old, old))
+    return run / "proj", drop
+
+
+def nights_warm(codes, sizes, logs, earlier, args, work, walls) -> None:
+    """Warm nights (the steady state of a lab's nightly job): per code one template that has
+    run the night before (warm_template, untimed), copied for each night; the night's new
+    logs dropped in, `aircap nightly` timed."""
+    templates = {}
+    for name, commit in codes:
+        t0 = time.perf_counter()
+        res = warm_template(work / f"warm-{name}", commit, earlier, args.workers)
+        templates[name] = work / f"warm-{name}"
+        print(f"  warm template {name:8s} {commit[:9]}: the night before ({len(earlier)} log(s)"
+              f" + the step run) in {time.perf_counter() - t0:.1f} s (untimed), load {load()}",
+              flush=True)
+    for i, size in enumerate(sizes):
+        for r in range(args.repeat):
+            order = codes if (i + r) % 2 == 0 else codes[::-1]
+            for name, commit in order:
+                proj, drop = warm_project(templates[name], work_run(args), logs[:size])
+                res = run_job(proj, drop, args.workers)
+                walls[name][size].append(res["wall_s"])
+                print(night_line("warm", size, name, commit, res), flush=True)
+    for name in templates:
+        shutil.rmtree(templates[name], ignore_errors=True)
+
+
+def figures(kind, codes, sizes, walls, hours, floor, exps) -> dict:
+    """Print the table of one kind of night; returns {code: (fixed, marginal, exp, exp-report)}."""
+    print()
+    print(f"{kind} nights")
+    print(f"{'code':9s} {'commit':9s} " + " ".join(f"{f'{s} log(s)':>10s}" for s in sizes)
+          + f" {'fixed s':>8s} {'s/log-h':>8s} {'x floor':>8s} {'exp s':>7s} {'exp-report':>10s}")
+    fig = {}
+    for name, commit in codes:
+        med = {s: statistics.median(walls[name][s]) for s in sizes}
+        fixed, marginal = line_fit([s * hours for s in sizes], [med[s] for s in sizes])
+        e = exps.get(name)
+        exp_s = e["wall_s"] if e else float("nan")
+        exp_nr = exp_s - e["stages"].get("report", 0.0) if e else float("nan")
+        fig[name] = (fixed, marginal, exp_s, exp_nr)
+        print(f"{name:9s} {commit[:9]:9s} " + " ".join(f"{med[s]:10.1f}" for s in sizes)
+              + f" {fixed:8.1f} {marginal:8.2f} {marginal / floor['total_s']:8.1f} "
+                f"{exp_s:7.1f} {exp_nr:10.1f}")
+    return fig
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--old", default=OLD_COMMIT)
@@ -163,12 +298,18 @@ def main(argv=None) -> int:
                          "outputs are the seed's)")
     ap.add_argument("--dir", type=Path, default=None,
                     help="work folder (default: a temporary folder under /tmp, removed)")
+    ap.add_argument("--nights", default="cold,warm",
+                    help="kinds of night, of cold (a fresh clone per night) and warm (a copy "
+                         "of a project that ran the night before): default %(default)s")
     ap.add_argument("--quick", action="store_true",
                     help="nights of 1 and 2 logs of 0.02 h (shows that it runs)")
     args = ap.parse_args(argv)
     if args.quick:
         args.logs, args.hours = "1,2", 0.02
     sizes = sorted({int(s) for s in args.logs.split(",")})
+    kinds = [k for k in ("cold", "warm") if k in args.nights.split(",")]
+    if not kinds or set(args.nights.split(",")) - {"cold", "warm"}:
+        raise SystemExit(f"--nights: kinds are cold, warm (got {args.nights})")
     previous = args.previous or _git("merge-base", "HEAD", "main")
     codes = [("old", _git("rev-parse", "--verify", f"{args.old}^{{commit}}")),
              ("previous", _git("rev-parse", "--verify", f"{previous}^{{commit}}")),
@@ -178,6 +319,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--only: codes are old, previous, HEAD (got {args.only})")
     codes = [c for c in codes if c[0] in wanted]
     work = args.dir or Path(tempfile.mkdtemp(prefix="aircap-bench-night-cost-"))
+    args.work = work
     print(f"aircap night cost: nights of {sizes} SYNTHETIC logs x {args.hours:g} h at "
           f"{args.rate_hz:g} Hz, whole pipeline; "
           + ", ".join(f"{n} {c[:9]}" for n, c in codes)
@@ -195,7 +337,9 @@ def main(argv=None) -> int:
             shutil.rmtree(work, ignore_errors=True)
         return 0
     t0 = time.perf_counter()
-    logs = make_logs(work / "generated", max(sizes), args.hours, args.rate_hz)
+    # the warm template's night before takes the last log; the timed nights the first ones
+    logs = make_logs(work / "generated", max(sizes) + 1, args.hours, args.rate_hz)
+    logs, earlier = logs[:max(sizes)], logs[max(sizes):]
     print(f"logs ready in {time.perf_counter() - t0:.0f} s (not part of the timings)", flush=True)
     # the floor on a whole log-hour (a short log's fixed costs would inflate it), unless quick
     floor_hours = args.hours if args.quick else 1.0
@@ -216,45 +360,22 @@ def main(argv=None) -> int:
                   f"(-S {e['setting']}), load {load()} | "
                   + ", ".join(f"{k} {v:.1f}" for k, v in e["stages"].items()), flush=True)
 
-    walls: dict[str, dict[int, list[float]]] = {n: {s: [] for s in sizes} for n, _ in codes}
-    for i, size in enumerate(sizes):
-        for r in range(args.repeat):
-            order = codes if (i + r) % 2 == 0 else codes[::-1]
-            for name, commit in order:
-                proj, drop = make_project(work / "run", logs[:size], args.workers, False, True,
-                                          commit)
-                res = run_job(proj, drop, args.workers)
-                walls[name][size].append(res["wall_s"])
-                st = res.get("stages") or {}
-                print(f"  night {size:3d} log(s) {name:8s} {commit[:9]}: {res['wall_s']:6.1f} s"
-                      f" (report stage {res['report_s']:.1f} s), load {load()}"
-                      + (" | stages " + ", ".join(f"{k} {v:.1f}" for k, v in st.items())
-                         if st else ""), flush=True)
+    walls: dict[str, dict[str, dict[int, list[float]]]] = {
+        kind: {n: {s: [] for s in sizes} for n, _ in codes} for kind in kinds}
+    if "cold" in kinds:
+        nights_cold(codes, sizes, logs, args, walls["cold"])
+    if "warm" in kinds:
+        nights_warm(codes, sizes, logs, earlier, args, work, walls["warm"])
     shutil.rmtree(work / "run", ignore_errors=True)
 
-    print()
-    print(f"{'code':9s} {'commit':9s} " + " ".join(f"{f'{s} log(s)':>10s}" for s in sizes)
-          + f" {'fixed s':>8s} {'s/log-h':>8s} {'x floor':>8s} {'exp s':>7s} {'exp-report':>10s}")
-    fig = {}
-    for name, commit in codes:
-        med = {s: statistics.median(walls[name][s]) for s in sizes}
-        fixed, marginal = line_fit([s * args.hours for s in sizes], [med[s] for s in sizes])
-        e = exps.get(name)
-        exp_s = e["wall_s"] if e else float("nan")
-        exp_nr = exp_s - e["stages"].get("report", 0.0) if e else float("nan")
-        fig[name] = (fixed, marginal, exp_s, exp_nr)
-        print(f"{name:9s} {commit[:9]:9s} " + " ".join(f"{med[s]:10.1f}" for s in sizes)
-              + f" {fixed:8.1f} {marginal:8.2f} {marginal / floor['total_s']:8.1f} "
-                f"{exp_s:7.1f} {exp_nr:10.1f}")
+    fig = {kind: figures(kind, codes, sizes, walls[kind], args.hours, floor, exps)
+           for kind in kinds}
     print(f"floor     (read + zstd of a log-hour, one core)  {floor['total_s']:.3f} s per log-hour")
-    def ratio(a: float, b: float) -> str:
-        # a line whose slope is not positive says the load changed under the run, not the code
-        return f"{a / b:.2f}x" if a > 0 and b > 0 else "n/a (a figure <= 0: the load changed)"
-
-    for base in [b for b in ("old", "previous") if b in fig and "HEAD" in fig]:
-        f, h = fig[base], fig["HEAD"]
-        print(f"{base}/HEAD: fixed {ratio(f[0], h[0])}, marginal {ratio(f[1], h[1])}, "
-              f"exp run {ratio(f[2], h[2])}")
+    for kind in kinds:
+        for base in [b for b in ("old", "previous") if b in fig[kind] and "HEAD" in fig[kind]]:
+            f, h = fig[kind][base], fig[kind]["HEAD"]
+            print(f"{kind} {base}/HEAD: fixed {ratio(f[0], h[0])}, marginal "
+                  f"{ratio(f[1], h[1])}, exp run {ratio(f[2], h[2])}")
     print(f"targets (issue 29): fixed <= 20 s, marginal <= 0.8 s per log-hour, exp run <= 15 s; "
           f"load at the end {load()}")
     if args.dir is None:

@@ -175,15 +175,16 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
-def run_job(proj: Path, drop: Path, workers: int) -> dict:
-    """Run aircap nightly once; wall time, peak RSS (largest process, and tree sum)."""
+def run_job(proj: Path, drop: Path, workers: int, night: str = NIGHT) -> dict:
+    """Run aircap nightly once (labelled `night`); wall time, peak RSS (largest process, and
+    tree sum), the stages dvc ran and skipped, seconds per stage and of dvc as a whole."""
     env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
                PYTHONPATH=str(proj))
     code = ("import resource, subprocess, sys; "
             "r = subprocess.run(sys.argv[1:]).returncode; "
             "print('MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, r)")
     cmd = [sys.executable, "-c", code, str(BIN / "aircap"), "nightly", "--drop", str(drop),
-           "--project", str(proj), "--night", NIGHT, "--progress", "lines",
+           "--project", str(proj), "--night", night, "--progress", "lines",
            "--set", f"nightly.prewarm_workers={workers}"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=proj, env=env, stdout=subprocess.PIPE,
@@ -212,16 +213,17 @@ def run_job(proj: Path, drop: Path, workers: int) -> dict:
             m = re.match(r"aircap report: .* in ([0-9.]+) s;", ln)
             if m:
                 report_s = float(m.group(1))
-    stages = {}
-    try:      # seconds per stage (nightly.json dvc.stage_seconds; not written by older code)
+    dvc = {}
+    try:      # nightly.json's dvc entry (stage_seconds: not written by older code)
         import json
-        stages = json.loads((proj / "reports" / "nightly.json").read_text())["dvc"].get(
-            "stage_seconds", {})
+        dvc = json.loads((proj / "reports" / "nightly.json").read_text())["dvc"]
     except (OSError, ValueError, KeyError):
         pass
     return {"wall_s": wall, "max_process_mb": int(line[1]) / 1024, "tree_peak_mb": peak[0] / 2**20,
             "status": code_rc, "last": err.strip().splitlines()[-2], "report_s": report_s,
-            "stages": stages}
+            "stages": dvc.get("stage_seconds", {}), "stages_run": dvc.get("stages_run", []),
+            "stages_skipped": dvc.get("stages_skipped", []),
+            "dvc_s": dvc.get("seconds", math.nan)}
 
 
 def stage_text(res: dict) -> str:
