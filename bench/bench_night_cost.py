@@ -67,7 +67,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_exp_stages import prepare, run_dvc  # noqa: E402  (one home of the exp-run timing)
+from bench_exp_stages import md5s, prepare, run_dvc  # noqa: E402  (one home of the exp-run timing)
 from bench_ingest import floor_zstd  # noqa: E402
 from bench_nightly import BIN, OLD_COMMIT, ROOT, make_logs, make_project, run_job  # noqa: E402
 
@@ -155,6 +155,26 @@ def exp_run(base: Path, commit: str, seed: Path | None = None) -> dict:
             "stages": {k: w for k, (w, _) in r["times"].items()}}
 
 
+#: md5 of every file under processed/fit, processed/validation, processed/trends after each
+#: night, per (kind, size) and code (bench_exp_stages.md5s; the report quotes the commit)
+OUTPUTS: dict[tuple[str, int], dict[str, dict[str, str]]] = {}
+
+
+def same_outputs() -> None:
+    """Print, per night, whether every code wrote the same bytes as HEAD."""
+    for (kind, size), per in sorted(OUTPUTS.items()):
+        if "HEAD" not in per or len(per) < 2:
+            continue
+        for name, m in per.items():
+            if name == "HEAD":
+                continue
+            h = per["HEAD"]
+            diff = sorted(k for k in set(m) | set(h) if m.get(k) != h.get(k))
+            print(f"outputs {kind} {size} log(s) {name} vs HEAD: {len(h) - len(diff)} of "
+                  f"{len(set(m) | set(h))} files byte-identical"
+                  + (": differ " + ", ".join(diff) if diff else ""))
+
+
 def ratio(a: float, b: float) -> str:
     # a line whose slope is not positive says the load changed under the run, not the code
     return f"{a / b:.2f}x" if a > 0 and b > 0 else "n/a (a figure <= 0: the load changed)"
@@ -186,6 +206,7 @@ def nights_cold(codes, sizes, logs, args, walls) -> None:
                                           True, commit)
                 res = run_job(proj, drop, args.workers)
                 walls[name][size].append(res["wall_s"])
+                OUTPUTS.setdefault(("cold", size), {})[name] = md5s(proj)
                 print(night_line("cold", size, name, commit, res), flush=True)
 
 
@@ -251,6 +272,7 @@ def nights_warm(codes, sizes, logs, earlier, args, work, walls) -> None:
                 proj, drop = warm_project(templates[name], work_run(args), logs[:size])
                 res = run_job(proj, drop, args.workers)
                 walls[name][size].append(res["wall_s"])
+                OUTPUTS.setdefault(("warm", size), {})[name] = md5s(proj)
                 print(night_line("warm", size, name, commit, res), flush=True)
     for name in templates:
         shutil.rmtree(templates[name], ignore_errors=True)
@@ -376,6 +398,7 @@ def main(argv=None) -> int:
             f, h = fig[kind][base], fig[kind]["HEAD"]
             print(f"{kind} {base}/HEAD: fixed {ratio(f[0], h[0])}, marginal "
                   f"{ratio(f[1], h[1])}, exp run {ratio(f[2], h[2])}")
+    same_outputs()
     print(f"targets (issue 29): fixed <= 20 s, marginal <= 0.8 s per log-hour, exp run <= 15 s; "
           f"load at the end {load()}")
     if args.dir is None:
