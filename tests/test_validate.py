@@ -373,24 +373,25 @@ def test_validate_cache_same_result_and_only_new_runs_worked(tmp_path, capsys):
     first, log1 = validate(2, "v1")
     # one entry per (experiment run, partner) pair; within one validation the calibrated model
     # is the start model here (nothing to calibrate), so the second variant's pairs are hits;
-    # sim_run: the two table1 runs of the paper table; knee_curve: the knee of each curve
+    # sim_run: the two table1 runs of the paper table, t1_scalars: their scalars;
+    # knee_curve: the knee of each curve
     # (each distinct one fitted once), knee_hinge: its hinge cross-check (a curve of one
     # level has none); sweep_steps: each what-if sweep, step_fit: its step runs
-    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "whatif": (0, 1),
-                            "knee_curve": (2, 11), "knee_hinge": (0, 9), "sweep_steps": (0, 7),
-                            "step_fit": (0, 84)}
+    assert counts(log1) == {"pair": (2, 4), "sim_run": (0, 2), "t1_scalars": (0, 2),
+                            "whatif": (0, 1), "knee_curve": (2, 11), "knee_hinge": (0, 9),
+                            "sweep_steps": (0, 7), "step_fit": (0, 84)}
     again, log2 = validate(2, "v2")
     assert again == first and all(h == n for h, n in counts(log2).values())
     plain, _ = validate(2, "v3", use_cache=False)
     assert plain == first
     grown, log3 = validate(3, "v4")
     # the new run only: its pair (simulated on demand once); the what-if table (same supply
-    # and volume) and the table1 runs are reused
+    # and volume) and the table1 runs' scalars are reused (the runs themselves not even read)
     c3 = counts(log3)
     assert {n: c - h for n, (h, c) in c3.items()
             if n not in ("knee_curve", "knee_hinge", "step_fit")} == {
-        "pair": 1, "sim_run": 0, "whatif": 0}
-    assert "step_fit" not in c3 and "sweep_steps" not in c3
+        "pair": 1, "t1_scalars": 0, "whatif": 0}
+    assert "step_fit" not in c3 and "sweep_steps" not in c3 and "sim_run" not in c3
     assert c3["knee_curve"][0] < c3["knee_curve"][1]
     assert json.loads(grown)["matches"][2]["run_id"] == names[2][:-5]
     for entry in (cache / "pair").rglob("*.pkl"):
