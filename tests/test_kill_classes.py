@@ -1,0 +1,441 @@
+"""Class tests for the mutation run (issue 28 item 5, session 11, helper "mut13").
+
+Each test pins a whole function against an independent computation (scipy's isotonic
+regression, PCHIP and root finder; numpy least squares on every grid cell by a plain loop;
+scipy's F quantile), over many random inputs, so that any wrong line of the function (a
+comparison, an operator, a constant, a branch) shows, not only the line a drawn mutant hit.
+docs/mutation.md, "Session 11: class tests", says which lines each test is for.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.interpolate import PchipInterpolator
+from scipy.optimize import brentq, isotonic_regression
+from scipy.stats import f as f_dist
+from scipy.stats import t as t_dist
+
+from pipeline.analysis import knee_methods as km
+from pipeline.analysis import knee_params as kp
+from pipeline.analysis import kneecurve as kc
+from pipeline.params import build
+
+
+# --- kneecurve.py: the curve knee against scipy ------------------------------------------------
+
+def _pchip_data(rng, n):
+    """Random knots (uneven spacing) and values of every sign pattern: rising, falling, flat
+    runs, sign changes, a zero slope beside a non-zero one."""
+    x = np.cumsum(rng.uniform(0.2, 3.0, n)) * 1e5
+    kind = rng.integers(0, 4)
+    if kind == 0:
+        y = np.cumsum(rng.uniform(0.0, 1.0, n))              # non-decreasing
+    elif kind == 1:
+        y = rng.normal(0.0, 1.0, n)                           # anything
+    elif kind == 2:
+        y = np.round(rng.normal(0.0, 1.0, n), 0)              # many equal neighbours
+    else:
+        y = -np.cumsum(rng.uniform(0.0, 1.0, n))              # non-increasing
+    return x, y
+
+
+def test_pchip_slopes_are_scipys_for_every_sign_pattern_and_two_to_seven_knots():
+    """pchip_slopes (the derivative of the monotone cubic at the knots) equals scipy's
+    PchipInterpolator's, for curves that fall, rise, stay flat or change direction (the inner
+    harmonic mean, its zero where the slopes differ in sign or one is zero, and both end rules:
+    the sign reset and the 3 x m0 limit)."""
+    rng = np.random.default_rng(11)
+    seen_edge_limit = seen_edge_zero = 0
+    for _ in range(600):
+        n = int(rng.integers(2, 8))
+        x, y = _pchip_data(rng, n)
+        want = PchipInterpolator(x, y).derivative()(x)
+        got = kc.pchip_slopes(x, y)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-18)
+        if n > 2:
+            m = np.diff(y) / np.diff(x)
+            seen_edge_zero += bool(m[0] != 0 and got[0] == 0)
+            seen_edge_limit += bool(np.isclose(abs(got[0]), 3 * abs(m[0])) and m[0] != 0)
+    assert seen_edge_zero > 10 and seen_edge_limit > 10       # both end rules were taken
+
+
+def test_isotonic_fit_is_scipys_for_falling_rising_and_tied_values_with_any_weights():
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        n = int(rng.integers(1, 9))
+        _, y = _pchip_data(rng, n)
+        w = rng.uniform(0.01, 10.0, n)
+        np.testing.assert_allclose(kc.isotonic(y, w), isotonic_regression(y, weights=w).x,
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_monotone_curve_weights_are_inverse_variances_floored_at_a_thousandth_of_the_largest_se():
+    """monotone_curve's isotonic weights: 1 / se^2, with se floored at max(se) x 1e-3 and at
+    1e-9 s; all-zero se (a deterministic curve) is equal weights."""
+    rng = np.random.default_rng(13)
+    x = np.arange(6) * 1e5
+    cases = [np.array([0.01, 0.02, 1e-7, 0.03, 0.001, 0.02]),   # 1e-7 floored to 3e-5
+             np.array([2e-12, 1.05e-9, 3e-10, 1.04e-9, 1e-12, 1.09e-9]),   # the 1e-9 floor
+             np.zeros(6),
+             np.array([0.0, 0.01, 0.0, 0.02, 0.01, 0.0])]
+    for se in cases:
+        floor = max(se.max() * 1e-3, 1e-9)
+        w = 1.0 / np.maximum(se, floor) ** 2 if se.max() > 0 else np.ones(6)
+        for _ in range(30):
+            y = rng.normal(0.0, 1.0, 6)
+            want = isotonic_regression(y, weights=w).x
+            got_y, got_d = kc.monotone_curve(x, y, se)
+            np.testing.assert_allclose(got_y, want, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(got_d, PchipInterpolator(x, want).derivative()(x),
+                                       rtol=1e-12, atol=1e-20)
+
+
+def test_hermite_root_is_the_first_crossing_of_scipys_spline_on_random_monotone_segments():
+    """_hermite_root against scipy's PCHIP segment and brentq: random monotone segments (steep
+    at either end, almost straight, almost quadratic) and thresholds anywhere in (ya, yb]."""
+    rng = np.random.default_rng(14)
+    from scipy.interpolate import CubicHermiteSpline
+    n_quadratic = 0
+    for _ in range(800):
+        a = rng.uniform(0, 4e5)
+        h = rng.uniform(1e3, 2e5)
+        b = a + h
+        ya = rng.uniform(0.1, 1.0)
+        yb = ya + rng.uniform(1e-3, 1.0)
+        m = (yb - ya) / h
+        kind = rng.integers(0, 3)
+        if kind == 0:
+            da, db = rng.uniform(0, 3 * m, 2)
+        elif kind == 1:                                       # c3 = 0: a quadratic segment
+            da = rng.uniform(0, 2 * m)
+            db = 2 * m - da
+            n_quadratic += 1
+        else:
+            da, db = m, m                                     # a straight segment
+        thr = ya + rng.uniform(1e-6, 1.0) * (yb - ya)
+        spl = CubicHermiteSpline([a, b], [ya, yb], [da, db])
+        want = brentq(lambda q: spl(q) - thr, a, b, xtol=1e-9, rtol=1e-15)
+        got = kc._hermite_root(a, b, ya, yb, da, db, thr)
+        assert got == pytest.approx(want, abs=1e-6), (a, b, ya, yb, da, db, thr)
+    assert n_quadratic > 100
+
+
+def _ref_crossings(p, v, se, flat, s):
+    """kneecurve._crossings by scipy: isotonic_regression, PchipInterpolator and brentq."""
+    flat_lvl = float(np.mean(v[flat]))
+    thr = flat_lvl * (1.0 + s)
+    w = (1.0 / np.maximum(se, max(se.max() * 1e-3, 1e-9)) ** 2) if se.max() > 0 \
+        else np.ones(se.size)
+    y = isotonic_regression(v, weights=w).x
+    above = np.flatnonzero(y > thr)
+    if above.size == 0:
+        return math.nan, math.nan, -1, thr, flat_lvl
+    j = int(above[0])
+    if j == 0:
+        return float(p[0]), float(p[0]), 0, thr, flat_lvl
+    f = PchipInterpolator(p, y)
+    k = brentq(lambda q: float(f(q)) - thr, p[j - 1], p[j], xtol=1e-7, rtol=1e-15)
+    raw = np.flatnonzero(v > thr)
+    jr = int(raw[0]) if raw.size else j
+    if jr == 0:
+        kc_ = float(p[0])
+    else:
+        kc_ = float(p[jr - 1] + (thr - v[jr - 1]) / (v[jr] - v[jr - 1]) * (p[jr] - p[jr - 1]))
+    return k, kc_, j, thr, flat_lvl
+
+
+def _random_curve(rng, n=7):
+    """Levels 0..(n-1) x 0.5 bar gauge; a flat part of 2-3 levels, then a rise (noisy, so the
+    isotonic fit pools some), sometimes censored levels at the top."""
+    p = np.arange(n) * 0.5e5
+    n_flat = int(rng.integers(2, 4))
+    rise = np.concatenate([np.zeros(n_flat), np.cumsum(rng.uniform(0.0, 0.3, n - n_flat))])
+    se = rng.uniform(0.002, 0.05, n)
+    v = 0.5 + rise + rng.normal(0.0, 1.0, n) * se
+    cen = np.zeros(n, bool)
+    if rng.uniform() < 0.3:
+        cen[-1] = True
+        se[-1] = 0.0
+    pse = rng.uniform(0.0, 3e3, n) * (rng.uniform() < 0.7)
+    flat = np.arange(n) < n_flat
+    return p, v, se, cen, pse, flat
+
+
+def _ref_curve_knee(p, v, se, cen, pse, flat, p_s, s, draws, confidence, se_scale,
+                    max_interp, seed):
+    """curve_knee, written again from the module docstring with scipy's pieces (the same rng
+    calls in the same order, so the Monte Carlo draws are the same numbers)."""
+    k, kc_, j, thr, flat_lvl = _ref_crossings(p, v, se, flat, s)
+    if j < 0:
+        return dict(status=kp.STATUS_NO_RISE, tau_flat_s=flat_lvl, tau_threshold_s=thr)
+    if j == 0 or flat[j]:
+        return dict(status=kp.STATUS_RISE_FROM_FIRST, tau_flat_s=flat_lvl, tau_threshold_s=thr)
+    half = abs(k - kc_)
+    out = dict(status=kp.STATUS_OK, knee_pa=k, knee_design_pa=kc_, interp_half_width_pa=half,
+               tau_flat_s=flat_lvl, tau_threshold_s=thr, from_censored=bool(cen[j]))
+    if seed is not None:
+        rng = np.random.default_rng(seed)
+        vd = v + rng.standard_normal((draws, v.size)) * se * se_scale
+        vd[:, cen] = v[cen]
+        pd_ = p + rng.standard_normal((draws, p.size)) * pse
+        u = rng.uniform(-1.0, 1.0, draws)
+        ks = np.empty(draws)
+        for i in range(draws):
+            order = np.argsort(pd_[i], kind="stable")
+            pi, vi = pd_[i][order], vd[i][order]
+            if not np.all(np.diff(pi) > 0):
+                pi, vi = p, vd[i]
+            ki, kci, ji, _, _ = _ref_crossings(pi, vi, se[order], flat[order], s)
+            if ji < 0:
+                ks[i] = p[-1]
+            elif ji == 0:
+                ks[i] = pi[0]
+            else:
+                ks[i] = ki + u[i] * abs(ki - kci)
+        lo, hi = np.quantile(ks, [(1 - confidence) / 2, (1 + confidence) / 2])
+        out.update(knee_lo_pa=min(lo, k), knee_hi_pa=max(hi, k),
+                   interval_open=bool(cen[j]) or bool(np.mean(ks >= p[-1]) > (1 - confidence) / 2))
+    else:
+        out.update(knee_lo_pa=math.nan, knee_hi_pa=math.nan, interval_open=bool(cen[j]))
+    if half / p_s > max_interp:
+        a_, b_ = p[j - 1], p[j]
+        qs = (0.25, 0.5, 0.75) if (b_ - a_) / p_s > 0.05 else (0.5,)
+        out["add_levels_pa"] = tuple(round(a_ + (b_ - a_) * q, -2) for q in qs)
+    else:
+        out["add_levels_pa"] = ()
+    return out
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_curve_knee_is_the_scipy_curve_knee_with_the_same_monte_carlo_draws(deterministic):
+    """curve_knee on 60 random curves (noise, pooled violators, censored tops, measured
+    abscissae with errors, se scales 0.5-3, slowdowns 2-30 %, confidence 0.8-0.99) equals the
+    reference built from scipy (above): status, knee, chord knee, interpolation half width,
+    the flat level and threshold, from_censored, the interval (the same draws), its
+    openness and the levels the design advice adds."""
+    rng = np.random.default_rng(15)
+    n_ok = n_open = n_advice = 0
+    for trial in range(60):
+        p, v, se, cen, pse, flat = _random_curve(rng)
+        s = float(rng.choice([0.02, 0.05, 0.1, 0.3]))
+        conf = float(rng.choice([0.8, 0.95, 0.99]))
+        scale = float(rng.choice([0.5, 1.0, 3.0]))
+        max_interp = float(rng.choice([0.001, 0.01, 0.2]))
+        p_s = float(rng.choice([3.5e5, 2e6]))
+        seed = None if deterministic else 1000 + trial
+        ck = kc.curve_knee(p, v, se, cen, pse, flat, p_s, s, draws=120, confidence=conf,
+                           se_scale=scale, max_interp_c_re=max_interp,
+                           rng=None if seed is None else np.random.default_rng(seed),
+                           deterministic=deterministic)
+        want = _ref_curve_knee(p, v, se, cen, pse, flat, p_s, s, 120, conf, scale, max_interp,
+                               seed)
+        assert ck.slowdown == s
+        assert ck.status == want["status"], trial
+        assert ck.tau_flat_s == pytest.approx(want["tau_flat_s"], rel=1e-12)
+        assert ck.tau_threshold_s == pytest.approx(want["tau_threshold_s"], rel=1e-12)
+        if ck.status != kp.STATUS_OK:
+            assert math.isnan(ck.knee_pa) and ck.reason
+            continue
+        n_ok += 1
+        assert ck.reason == ""
+        assert ck.knee_pa == pytest.approx(want["knee_pa"], abs=1e-3)
+        assert ck.knee_design_pa == pytest.approx(want["knee_design_pa"], abs=1e-6)
+        assert ck.interp_half_width_pa == pytest.approx(want["interp_half_width_pa"], abs=1e-3)
+        assert ck.from_censored == want["from_censored"]
+        assert ck.interval_open == want["interval_open"], trial
+        n_open += ck.interval_open
+        if deterministic:
+            assert math.isnan(ck.knee_lo_pa) and math.isnan(ck.knee_hi_pa)
+        else:
+            assert ck.knee_lo_pa == pytest.approx(want["knee_lo_pa"], abs=1e-3), trial
+            assert ck.knee_hi_pa == pytest.approx(want["knee_hi_pa"], abs=1e-3), trial
+        assert ck.add_levels_pa == pytest.approx(want["add_levels_pa"], abs=1e-9)
+        n_advice += bool(ck.add_levels_pa)
+        assert bool(ck.design_advice) == bool(ck.add_levels_pa)
+    assert n_ok >= 30 and n_advice >= 5 and (deterministic or n_open >= 3)
+
+
+# --- knee_methods.py: the hinge fit against a loop of least-squares fits ------------------------
+
+def _hinge_rss(u, y, sw, k):
+    """(rss, c, s1, s2) of the weighted hinge at knee k: numpy's lstsq of one cell."""
+    d = u - k
+    x = np.stack([np.ones_like(u), np.minimum(d, 0), np.maximum(d, 0)], axis=1) * sw[:, None]
+    beta, *_ = np.linalg.lstsq(x, y * sw, rcond=None)
+    r = y * sw - x @ beta
+    return float(r @ r), *(float(b) for b in beta)
+
+
+def _line(u, y, sw):
+    x = np.stack([np.ones_like(u), u], axis=1) * sw[:, None]
+    beta, *_ = np.linalg.lstsq(x, y * sw, rcond=None)
+    r = y * sw - x @ beta
+    return float(r @ r), float(beta[1]), x
+
+
+def _sup_f(u, y, sw, grid, dof):
+    rl = _line(u, y, sw)[0]
+    best = 0.0
+    for g in grid:
+        r, _, s1, s2 = _hinge_rss(u, y, sw, g)
+        if s2 - s1 > 0:
+            best = max(best, (rl - r) / max(r, 1e-300) * dof)
+    return best
+
+
+def _ref_fit_knee(p, y, se, par, seed):
+    """fit_knee written again from its docstring: every grid cell fitted alone, the null by
+    the same rng's draws, the refined knee by scipy's bounded minimiser of the profile."""
+    from scipy.optimize import minimize_scalar
+    levels = np.unique(p)
+    n, n_lev = p.size, levels.size
+    if n_lev < par.min_points or n < 5:
+        return dict(status=kp.STATUS_TOO_FEW)
+    u = (p - levels[0]) / 1e5
+    w = 1.0 / se ** 2
+    sw = np.sqrt(w / w.mean())
+    lo, hi = u.min(), u.max()
+    n_grid = max(math.ceil((hi - lo) / (par.grid_step_pa / 1e5)), 8)
+    cell = (hi - lo) / n_grid
+    grid = lo + (np.arange(n_grid) + 0.5) * cell
+    dof = n - 4
+    fits = [_hinge_rss(u, y, sw, g) for g in grid]
+    rss = np.array([f[0] for f in fits])
+    valid = np.array([f[3] - f[2] > 0 for f in fits])
+    sup_f = _sup_f(u, y, sw, grid, dof)
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((n, par.null_draws)) / sw[:, None]
+    g_null = grid[::max(1, n_grid // 100)]
+    sup_null = np.array([_sup_f(u, z[:, i], sw, g_null, dof) for i in range(par.null_draws)])
+    p_value = (1 + np.sum(sup_null >= sup_f)) / (par.null_draws + 1)
+    i_best = int(np.argmin(np.where(valid, rss, np.inf))) if valid.any() else int(np.argmin(rss))
+    out = dict(n_points=n, n_levels=n_lev, sup_f=sup_f, p_value=p_value, uyw=(u, y, sw),
+               grid=grid)
+    out.update(rss=rss, valid=valid, i_best=i_best, cell=cell, lo=lo, hi=hi, dof=dof,
+               rss_best=float(rss[i_best]), grid_best=float(grid[i_best]))
+    if p_value > par.test_alpha:
+        rl, slope, x = _line(u, y, sw)
+        var = rl / (n - 2) * np.linalg.inv(x.T @ x)[1, 1]
+        t = slope / math.sqrt(var) if var > 0 else math.inf
+        out["status"] = kp.STATUS_NO_KNEE if t > t_dist.ppf(1 - par.test_alpha, n - 2) \
+            else kp.STATUS_NO_RISE
+        out["knee_candidate_pa"] = levels[0] + grid[i_best] * 1e5
+        return out
+    res = minimize_scalar(lambda k: _hinge_rss(u, y, sw, k)[0], method="bounded",
+                          bounds=(max(grid[i_best] - cell, lo), min(grid[i_best] + cell, hi)),
+                          options=dict(xatol=1e-12))
+    k = float(res.x)
+    r_k, c, s1, s2 = _hinge_rss(u, y, sw, k)
+    if not (r_k <= rss[i_best] * (1 + 1e-12) and s2 > s1):
+        k = grid[i_best]
+    out["knee_candidate_pa"] = levels[0] + k * 1e5
+    out["status"] = kp.STATUS_RISE_FROM_FIRST if k < np.unique(u)[1] else kp.STATUS_OK
+    return out
+
+
+def _random_hinge(rng):
+    """A design of 5-10 levels (0-4 bar gauge, absolute Pa), 1-3 runs a level, a hinge, a
+    line, a flat curve or a rise from the first level, with unequal se."""
+    n_lev = int(rng.integers(5, 11))
+    levels = 101325.0 + np.sort(rng.choice(np.arange(0, 41) * 1e4, n_lev, replace=False))
+    p = np.repeat(levels, rng.integers(1, 4, n_lev))
+    kind = int(rng.integers(0, 4))
+    lo_l, hi_l = levels[0], levels[-1]
+    if kind == 0:
+        k = rng.uniform(lo_l + 0.3 * (hi_l - lo_l), lo_l + 0.8 * (hi_l - lo_l))
+        s1, s2 = rng.uniform(0, 0.01) / 1e5, rng.uniform(0.05, 0.3) / 1e5
+    elif kind == 1:
+        k, s1, s2 = lo_l, 0.1 / 1e5, 0.1 / 1e5
+    elif kind == 2:
+        k, s1, s2 = lo_l, 0.0, 0.0
+    else:
+        k = lo_l + rng.uniform(0, 0.1) * (hi_l - lo_l)
+        s1, s2 = 0.0, rng.uniform(0.05, 0.3) / 1e5
+    se = rng.uniform(0.002, 0.01, p.size)
+    y = km.hinge(p, k, 0.3, s1, s2) + rng.normal(0, 1, p.size) * se * rng.uniform(0.3, 2)
+    return p, y, se
+
+
+def test_fit_knee_is_the_hinge_fit_written_again_by_a_loop_of_lstsq_fits():
+    """fit_knee on 30 random designs and curves (hinges, lines, flat curves, rises from the
+    first level; repeats; coarse and fine grids down to the 8-cell minimum; confidence 0.8-0.99,
+    test_alpha 0.01-0.2) against the reference above: status, counts, sup-F, the Monte Carlo
+    p value (the same draws), the candidate and refined knee, the hinge's tau and slopes, the
+    profile interval and its openness."""
+    rng = np.random.default_rng(16)
+    seen = set()
+    for trial in range(30):
+        p, y, se = _random_hinge(rng)
+        par = build(kp.KneeParams, {
+            "null_draws": 99, "grid_step_pa": float(rng.choice([1e4, 4e4, 1e5])),
+            "confidence": float(rng.choice([0.8, 0.95, 0.99])),
+            "test_alpha": float(rng.choice([0.01, 0.05, 0.2]))}, "fit.knee")
+        got = km.fit_knee(p, y, se, par, np.random.default_rng(trial))
+        want = _ref_fit_knee(p, y, se, par, trial)
+        seen.add(got.status)
+        refined = (kp.STATUS_OK, kp.STATUS_RISE_FROM_FIRST)     # which: where lmfit ends
+        assert got.status == want["status"] or {got.status, want["status"]} <= set(refined), trial
+        assert got.confidence == par.confidence
+        if got.status == kp.STATUS_TOO_FEW:
+            continue
+        assert (got.n_points, got.n_levels) == (want["n_points"], want["n_levels"])
+        assert got.sup_f == pytest.approx(want["sup_f"], rel=1e-7, abs=1e-9), trial
+        assert got.p_value == want["p_value"], trial
+        u_lv = (np.unique(p) - p.min()) / 1e5
+        k_got, k_want = ((x - p.min()) / 1e5 for x in (got.knee_candidate_pa,
+                                                          want["knee_candidate_pa"]))
+        uyw = want["uyw"]
+        if got.status in (kp.STATUS_NO_KNEE, kp.STATUS_NO_RISE):
+            # a best valid grid cell: its centre, its rss the least (before the second level
+            # and after the last but one the profile is flat, so the place may differ there)
+            assert np.min(np.abs(want["grid"] - k_got)) < 1e-12, trial
+            assert _hinge_rss(*uyw, k_got)[0] == pytest.approx(want["rss_best"], rel=1e-9)
+            if u_lv[1] < k_want < u_lv[-2]:
+                assert k_got == pytest.approx(k_want, abs=1e-9), trial
+            assert math.isnan(got.knee_pa) and math.isnan(got.slope_above_s_pa)
+            continue
+        # refined from the best cell: no worse than it, and on a fine grid the reference's
+        # local minimum (on a coarse one lmfit may stop in another local minimum of the
+        # profile, whose kinks are at the data)
+        r_got = _hinge_rss(*uyw, k_got)[0]
+        assert r_got <= want["rss_best"] * (1 + 1e-9), trial
+        if par.grid_step_pa == 1e4 and u_lv[1] < k_want < u_lv[-2]:
+            assert k_got == pytest.approx(k_want, abs=0.5e-5), trial
+        # the hinge's coefficients are the weighted least squares at the knee it reports
+        _, c, s1, s2 = _hinge_rss(*uyw, k_got)
+        assert got.tau_at_knee_s == pytest.approx(c, rel=1e-4)   # lmfit stops short
+        assert got.slope_below_s_pa == pytest.approx(s1 / 1e5, rel=1e-2, abs=1e-9)
+        assert got.slope_above_s_pa == pytest.approx(s2 / 1e5, rel=1e-2)
+        if got.status == kp.STATUS_RISE_FROM_FIRST:
+            assert k_got < u_lv[1]
+            assert math.isnan(got.knee_pa) and not got.interval_open
+            continue
+        assert k_got >= u_lv[1]
+        assert got.knee_pa == got.knee_candidate_pa
+        # the profile interval: grid cells whose F against the knee's rss is within the
+        # quantile (and valid), the best cell always, widened by half a cell, clipped to the
+        # data and made to hold the knee
+        inside = ((want["rss"] - r_got) / r_got * want["dof"]
+                  <= f_dist.ppf(par.confidence, 1, want["dof"])) & want["valid"]
+        inside[want["i_best"]] = True
+        g, half = want["grid"], want["cell"] / 2
+        lo_k = max(min(g[inside].min() - half, k_got), want["lo"])
+        hi_k = min(max(g[inside].max() + half, k_got), want["hi"])
+        assert got.knee_lo_pa == pytest.approx(p.min() + lo_k * 1e5, abs=0.5), trial
+        assert got.knee_hi_pa == pytest.approx(p.min() + hi_k * 1e5, abs=0.5), trial
+        assert got.interval_open == bool(inside[0] or inside[-1]), trial
+    assert {kp.STATUS_OK, kp.STATUS_NO_KNEE, kp.STATUS_NO_RISE} <= seen
+
+
+def test_kneedle_of_three_levels_and_of_a_curve_that_ends_where_it_began():
+    """kneedle needs 3 levels, not 4 (it returns the farthest level below the chord, by hand:
+    means 0, 0.1, 1 at 0, 1, 2 bar: the middle one); a curve whose last mean equals its
+    first (span > 0) does not rise: NaN; one that ends a hair higher does."""
+    assert km.kneedle([0.0, 1e5, 2e5], [0.0, 0.1, 1.0]) == 1e5
+    assert km.kneedle([0.0, 0.0, 1e5, 2e5], [0.0, 0.0, 0.1, 1.0]) == 1e5
+    assert math.isnan(km.kneedle([0.0, 1e5], [0.0, 1.0]))
+    assert math.isnan(km.kneedle([0.0, 1e5, 2e5, 3e5], [1.0, 0.0, 0.5, 1.0]))
+    assert km.kneedle([0.0, 1e5, 2e5, 3e5], [1.0, 0.0, 0.5, 1.0 + 1e-9]) == 1e5
+    assert math.isnan(km.kneedle([0.0, 1e5, 2e5], [1.0, 1.0, 1.0]))
