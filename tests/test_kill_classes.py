@@ -439,3 +439,250 @@ def test_kneedle_of_three_levels_and_of_a_curve_that_ends_where_it_began():
     assert math.isnan(km.kneedle([0.0, 1e5, 2e5, 3e5], [1.0, 0.0, 0.5, 1.0]))
     assert km.kneedle([0.0, 1e5, 2e5, 3e5], [1.0, 0.0, 0.5, 1.0 + 1e-9]) == 1e5
     assert math.isnan(km.kneedle([0.0, 1e5, 2e5], [1.0, 1.0, 1.0]))
+
+
+# --- parameter classes: defaults and every bound of check() -----------------------------------
+
+def _packaged(section: str) -> dict:
+    from pipeline.params import defaults_path, load_params
+    d = load_params(defaults_path())
+    for key in section.split("."):
+        d = d[key]
+    return d
+
+
+@pytest.mark.parametrize("cls_path, section", [
+    ("pipeline.analysis.knee_params:KneeParams", "fit.knee"),
+    ("pipeline.analysis.stickslip:StickSlipParams", "kinematics.stick_slip")])
+def test_a_params_class_built_without_values_is_the_packaged_defaults(cls_path, section):
+    """pipeline/defaults/params.yaml is the one home of every default (test_params_defaults):
+    the dataclass's own defaults, which a caller that builds it in code gets, must be those
+    values, field by field (a moved constant in the class would give such a caller another
+    knee or another stick-slip rule than the pipeline's)."""
+    import importlib
+
+    from pipeline.params import build
+    mod, name = cls_path.split(":")
+    cls = getattr(importlib.import_module(mod), name)
+    want = build(cls, _packaged(section), section)
+    assert cls() == want
+    assert set(_packaged(section)) == {f.name for f in __import__("dataclasses").fields(cls)}
+
+
+_KNEE_BOUNDS = {   # field: (allowed values at or near each edge, refused values past it)
+    "slowdowns": ([(1e-9,), (1 - 1e-9,), (0.02, 0.5)], [(), (0.0,), (1.0,), (0.1, 1.5)]),
+    "max_interp_c_re": ([1e-9, 1 - 1e-9], [0.0, 1.0]),
+    "flat_fraction_of_supply": ([1e-9, 1 - 1e-9], [0.0, 1.0]),
+    "rise_fraction": ([1e-9, 1 - 1e-9], [0.0, 1.0]),
+    "interval_draws": ([100], [99]),
+    "min_points": ([5], [4]),
+    "grid_step_pa": ([1e-9, 1e12], [0.0, -1.0, math.inf, math.nan]),
+    "confidence": ([0.5 + 1e-9, 1 - 1e-9], [0.5, 1.0]),
+    "test_alpha": ([1e-9, 0.5 - 1e-9], [0.0, 0.5]),
+    "null_draws": ([99], [98]),
+    "seed": ([0], [-1]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_KNEE_BOUNDS))
+def test_knee_params_check_takes_each_edge_and_refuses_just_past_it_naming_the_key(name):
+    import dataclasses
+
+    from pipeline.errors import ParamsError
+    ok, bad = _KNEE_BOUNDS[name]
+    base = kp.KneeParams()
+    base.check("fit.knee")
+    for value in ok:
+        dataclasses.replace(base, **{name: value}).check("fit.knee")
+    for value in bad:
+        with pytest.raises(ParamsError, match=rf"^fit\.knee\.{name} = "):
+            dataclasses.replace(base, **{name: value}).check("fit.knee")
+
+
+def test_stick_slip_params_check_takes_each_edge_and_refuses_just_past_it_naming_the_key():
+    import dataclasses
+
+    from pipeline.analysis.stickslip import StickSlipParams
+    from pipeline.errors import ParamsError
+    base = StickSlipParams()
+    base.check()
+    for name in ("threshold_m_s", "min_duration_s", "reference_speed_m_s", "noise_factor"):
+        dataclasses.replace(base, **{name: 1e-12}).check("k.s")
+        for value in (0.0, -1.0, math.inf, math.nan):
+            with pytest.raises(ParamsError, match=rf"^k\.s\.{name} = .* must be a positive"):
+                dataclasses.replace(base, **{name: value}).check("k.s")
+    dataclasses.replace(base, hysteresis_m_s=0.0).check("k.s")
+    for value in (-1e-12, math.inf, math.nan):
+        with pytest.raises(ParamsError, match=r"^k\.s\.hysteresis_m_s = .* must be >= 0"):
+            dataclasses.replace(base, hysteresis_m_s=value).check("k.s")
+    dataclasses.replace(base, band=(0.0, 1.0)).check("k.s")
+    with pytest.raises(ParamsError, match=r"^k\.s\.band = "):
+        dataclasses.replace(base, band=(0.5, 0.5)).check("k.s")
+    # min_duration_s against the sampling: two samples (less a rounding of 1e-6) up to the run
+    p = dataclasses.replace(base, min_duration_s=0.02)
+    p.check_for(0.01, 0.02)
+    p.check_for(0.01 * (1 + 0.9e-6), 5.0)
+    with pytest.raises(ParamsError, match=r"shorter than 2 samples at 90.9091 Hz"):
+        p.check_for(0.011, 5.0)
+    with pytest.raises(ParamsError, match=r"longer than the run \(0.0199 s\)"):
+        p.check_for(0.001, 0.0199)
+    # the default where is the params key
+    with pytest.raises(ParamsError, match=r"^kinematics\.stick_slip\.noise_factor = "):
+        dataclasses.replace(base, noise_factor=0.0).check()
+    with pytest.raises(ParamsError, match=r"^kinematics\.stick_slip\.min_duration_s = "):
+        p.check_for(0.02, 5.0)
+
+
+# --- knee_threshold.py: the design knee written again -----------------------------------------
+
+from pipeline.analysis import knee_threshold as kt  # noqa: E402
+
+
+def _ref_levels(p, y, se, cen):
+    """levels_of by a plain loop over the distinct levels, with the statistics module."""
+    import statistics
+    out = []
+    for q in sorted(set(p.tolist())):
+        idx = [i for i in range(p.size) if p[i] == q]
+        meas = [i for i in idx if not cen[i] and math.isfinite(y[i])]
+        if meas:
+            ys = [y[i] for i in meas]
+            ss = [0.0 if math.isnan(se[i]) else se[i] for i in meas]
+            own = math.sqrt(sum(s * s for s in ss) / len(ss) / len(ss))
+            spread = statistics.stdev(ys) / math.sqrt(len(ys)) if len(ys) > 1 else 0.0
+            out.append((q, statistics.fmean(ys), max(own, spread), False, len(idx)))
+        else:
+            out.append((q, min(y[i] for i in idx), 0.0, True, len(idx)))
+    return out
+
+
+def test_levels_of_is_a_loop_over_the_levels_with_the_statistics_module():
+    rng = np.random.default_rng(17)
+    for _ in range(200):
+        n = int(rng.integers(1, 12))
+        p = rng.choice([0.0, 1e5, 2e5, 3e5], n)
+        y = rng.uniform(0.1, 1.0, n)
+        se = rng.uniform(0.0, 0.05, n)
+        se[rng.uniform(size=n) < 0.1] = np.nan
+        cen = rng.uniform(size=n) < 0.3
+        lv = kt.levels_of(p, y, se, cen)
+        want = _ref_levels(p, y, se, cen)
+        assert lv.p_pa.tolist() == [w[0] for w in want]
+        np.testing.assert_allclose(lv.value_s, [w[1] for w in want], rtol=1e-12)
+        np.testing.assert_allclose(lv.se_s, [w[2] for w in want], rtol=1e-12, atol=1e-15)
+        assert lv.censored.tolist() == [w[3] for w in want]
+        assert lv.n.tolist() == [w[4] for w in want]
+
+
+def _ref_threshold_knee(lv, p_s, par, seed, deterministic):
+    from scipy.stats import norm
+    p, v, se, cen = lv.p_pa, lv.value_s, lv.se_s, lv.censored
+    n_cen = int(cen.sum())
+    if p.size < par.min_points:
+        return dict(status=kp.STATUS_TOO_FEW, n_censored_levels=n_cen)
+    flat = (p <= par.flat_fraction_of_supply * p_s) & ~cen
+    if flat.sum() < 2:
+        return dict(status=kp.STATUS_NO_FLAT, n_censored_levels=n_cen)
+
+    def crossing(vals):
+        f = float(np.mean(vals[flat]))
+        t = f * (1 + par.rise_fraction)
+        js = [i for i in range(p.size) if vals[i] > t]
+        if not js:
+            return math.nan, -1, t, f
+        j = js[0]
+        if j == 0:
+            return float(p[0]), 0, t, f
+        return float(np.interp(t, [vals[j - 1], vals[j]], [p[j - 1], p[j]])), j, t, f
+    knee, j, thr, flat_lvl = crossing(v)
+    out = dict(n_censored_levels=n_cen, tau_flat_s=flat_lvl, tau_threshold_s=thr)
+    if j < 0:
+        return dict(out, status=kp.STATUS_NO_RISE)
+    if j == 0 or flat[j]:
+        return dict(out, status=kp.STATUS_RISE_FROM_FIRST)
+    z = norm.ppf(0.5 + par.confidence / 2)
+    se_flat = math.sqrt(sum(se[flat] ** 2)) / flat.sum()
+    thr_hi = (flat_lvl + z * se_flat) * (1 + par.rise_fraction)
+    lower = [v[i] if cen[i] else v[i] - z * se[i] for i in range(p.size)]
+    if not any(x > thr_hi for x in lower[j:]):
+        return dict(out, status=kp.STATUS_WITHIN_NOISE)
+    out.update(status=kp.STATUS_OK, knee_pa=knee, from_censored=bool(cen[j]))
+    if deterministic:
+        return dict(out, knee_lo_pa=math.nan, knee_hi_pa=math.nan, interval_open=False,
+                    se_scale=1.0)
+    fv, fs = v[flat], se[flat]
+    scale = 1.0
+    if np.all(fs > 0):
+        scale = max(1.0, math.sqrt(sum(((fv - fv.mean()) / fs) ** 2) / (fv.size - 1)))
+    rng = np.random.default_rng(seed)
+    draws = rng.standard_normal((par.interval_draws, p.size)) * se * scale + v
+    draws[:, cen] = v[cen]
+    ks = np.array([crossing(d)[0] for d in draws])
+    n_missing = int(np.sum(np.isnan(ks)))
+    ks[np.isnan(ks)] = p[-1]
+    a = 1 - par.confidence
+    lo, hi = np.quantile(ks, [a / 2, 1 - a / 2])
+    return dict(out, knee_lo_pa=min(lo, knee), knee_hi_pa=max(hi, knee), se_scale=scale,
+                interval_open=n_missing / ks.size > a / 2 or bool(cen[j]))
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_threshold_knee_is_the_design_knee_written_again(deterministic):
+    """threshold_knee on 150 random curves (4-8 levels of 0-4 bar, repeats, censored levels,
+    flat levels with and without se, rises large and within noise, supplies 3-6 bar, rise
+    fractions 2-30 %, confidence 0.8-0.99) against the reference above: every status, the
+    flat level and threshold, the knee, from_censored, the Birge scale, the interval of the
+    same draws and its openness, the count of censored levels."""
+    rng = np.random.default_rng(18)
+    seen = set()
+    n_open = 0
+    for trial in range(150):
+        n_lev = int(rng.integers(4, 9))
+        p = np.repeat(np.arange(n_lev) * 0.5e5, rng.integers(1, 3, n_lev))
+        rise = np.maximum(p - rng.uniform(0.5e5, 3e5), 0) * rng.uniform(0.0, 1.0) / 1e5
+        y = 0.5 + rise + rng.normal(0, 0.01, p.size)
+        se = np.full(p.size, 0.01) * rng.choice([0.0, 0.2, 1.0, 3.0])
+        rf = float(rng.choice([0.02, 0.05, 0.3]))
+        if rng.uniform() < 0.3:       # only the top level rises, to about the threshold
+            y = 0.5 + rng.normal(0, 0.01, p.size)
+            y[p == p.max()] += 0.5 * rf * rng.uniform(1.5, 3.0)
+            se = np.full(p.size, 0.002)                       # the flat scatter is 5 x that
+        cen = (rng.uniform(size=p.size) < 0.15) & (p > 1e5)
+        if rng.uniform() < 0.1:
+            cen[:] = False
+            cen[p == 0] = True                                # a censored flat level
+        lv = kt.levels_of(p, y, se, cen)
+        par = build(kp.KneeParams, {
+            "rise_fraction": rf,
+            "confidence": float(rng.choice([0.8, 0.95, 0.99])), "interval_draws": 100,
+            "min_points": int(rng.choice([5, 6]))}, "fit.knee")
+        p_s = float(rng.choice([3e5, 5e5, 6e5]))
+        got = kt.threshold_knee(lv, p_s, par, np.random.default_rng(trial),
+                                **(dict(deterministic=True) if deterministic else {}))
+        want = _ref_threshold_knee(lv, p_s, par, trial, deterministic)
+        seen.add(got.status)
+        assert got.status == want["status"], trial
+        assert got.n_censored_levels == want["n_censored_levels"]
+        assert bool(got.reason) == (got.status != kp.STATUS_OK)
+        if got.status in (kp.STATUS_TOO_FEW, kp.STATUS_NO_FLAT):
+            assert math.isnan(got.tau_flat_s) and math.isnan(got.knee_pa)
+            continue
+        assert got.tau_flat_s == pytest.approx(want["tau_flat_s"], rel=1e-12)
+        assert got.tau_threshold_s == pytest.approx(want["tau_threshold_s"], rel=1e-12)
+        if got.status != kp.STATUS_OK:
+            assert math.isnan(got.knee_pa) and not got.interval_open and not got.from_censored
+            assert math.isnan(got.se_scale)
+            continue
+        assert got.knee_pa == pytest.approx(want["knee_pa"], rel=1e-12)
+        assert got.from_censored == want["from_censored"]
+        assert got.se_scale == pytest.approx(want["se_scale"], rel=1e-12)
+        assert got.interval_open == want["interval_open"], trial
+        n_open += got.interval_open and not got.from_censored
+        for key in ("knee_lo_pa", "knee_hi_pa"):
+            if deterministic:
+                assert math.isnan(getattr(got, key))
+            else:
+                assert getattr(got, key) == pytest.approx(want[key], rel=1e-12), (trial, key)
+    assert seen == {kp.STATUS_OK, kp.STATUS_TOO_FEW, kp.STATUS_NO_FLAT, kp.STATUS_NO_RISE,
+                    kp.STATUS_RISE_FROM_FIRST, kp.STATUS_WITHIN_NOISE}, seen
+    assert deterministic or n_open >= 3, n_open
