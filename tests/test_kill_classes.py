@@ -686,3 +686,177 @@ def test_threshold_knee_is_the_design_knee_written_again(deterministic):
     assert seen == {kp.STATUS_OK, kp.STATUS_TOO_FEW, kp.STATUS_NO_FLAT, kp.STATUS_NO_RISE,
                     kp.STATUS_RISE_FROM_FIRST, kp.STATUS_WITHIN_NOISE}, seen
     assert deterministic or n_open >= 3, n_open
+
+
+# --- stepmeasure.py: the small pieces by brute force -------------------------------------------
+
+from pipeline.analysis import stepmeasure as sm  # noqa: E402
+
+
+def test_envelope_and_first_estimate_are_a_loop_over_the_samples():
+    """envelope: the running max from the start and the running min from the end, by a loop;
+    _first_estimate: the midpoint of the sample before the first at or above the level (the
+    first sample if that is sample 0) and the sample after the last one below it (the last
+    sample at most), NaN when never reached; random noisy rises, levels at samples exactly."""
+    rng = np.random.default_rng(19)
+    for _ in range(400):
+        n = int(rng.integers(1, 30))
+        t = np.cumsum(rng.uniform(0.1, 1.0, n))
+        x = np.round(np.cumsum(rng.normal(0.3, 1.0, n)), 1)
+        run_max = [max(x[: i + 1]) for i in range(n)]
+        rev_min = [min(x[i:]) for i in range(n)]
+        env = sm.envelope(x)
+        assert env[0].tolist() == run_max and env[1].tolist() == rev_min
+        for level in list(rng.choice(x, 3)) + [float(x.max()) + 0.05, float(x.min()) - 1.0]:
+            at_or_above = [i for i in range(n) if x[i] >= level]
+            got = sm._first_estimate(t, env, level)
+            if not at_or_above:
+                assert math.isnan(got)
+                continue
+            i_first = at_or_above[0]
+            below = [i for i in range(n) if x[i] < level]
+            i_last = max(below[-1] if below else -1, i_first - 1)
+            a = t[i_first - 1] if i_first > 0 else t[0]
+            b = t[min(i_last + 1, n - 1)]
+            assert got == 0.5 * (a + b), (x, level)
+
+
+def test_noise_sd_is_scipys_normal_scaled_mad_of_the_second_differences_over_root_six():
+    from scipy.stats import median_abs_deviation
+    rng = np.random.default_rng(20)
+    for n in range(0, 40):
+        x = np.cumsum(rng.normal(0.0, 1.0, n)) + rng.standard_t(3, n)
+        got = sm.noise_sd_second_diff(x)
+        if n < 5:                                    # fewer than 3 second differences
+            assert got == 0.0
+            continue
+        want = median_abs_deviation(np.diff(x, 2), scale="normal") / math.sqrt(6.0)
+        assert got == pytest.approx(want, rel=2e-5)   # 1.4826 against 1 / Phi^-1(3/4)
+    # white noise of sd 0.01: the estimate is near 0.01 (var(d2) = 6 sigma^2)
+    assert sm.noise_sd_second_diff(rng.normal(0, 0.01, 20000)) == pytest.approx(0.01, rel=0.03)
+
+
+# --- stickslip.py: the threshold, the Schmitt trigger and a stroke's events by a loop ----------
+
+from pipeline.analysis import stickslip as ss  # noqa: E402
+
+
+def test_schmitt_slow_is_a_sample_by_sample_state_machine():
+    rng = np.random.default_rng(21)
+    for _ in range(300):
+        n = int(rng.integers(0, 25))
+        s = np.round(rng.uniform(0.0, 0.2, n), 2)
+        s[rng.uniform(size=n) < 0.15] = np.nan
+        low, high = 0.07, float(rng.choice([0.07, 0.09]))
+        initial = bool(rng.integers(0, 2))
+        state, want = initial, []
+        for x in s:
+            if x < low:
+                state = True
+            elif x > high:
+                state = False
+            want.append(state)                     # NaN, or between low and high: kept
+        assert ss.schmitt_slow(s, low, high, initial).tolist() == want
+        if not initial:
+            assert ss.schmitt_slow(s, low, high).tolist() == want      # the default: fast
+
+
+def test_rig_threshold_is_the_paper_one_unless_the_rig_cannot_arm_it_then_the_larger_scaling():
+    """By hand over random rigs: a stroke speed at or above threshold + hysteresis (or NaN,
+    zero, negative) keeps the paper's threshold; below it the threshold is the larger of the
+    speed ratio's and noise_factor x the noise floor, the hysteresis scaled alike, and the
+    basis says which."""
+    p = ss.StickSlipParams()
+    high = p.threshold_m_s + p.hysteresis_m_s
+    for speed in (high, high * 1.5, math.nan, 0.0, -0.05, math.inf):
+        r = ss.rig_threshold(p, speed, 0.001)
+        assert (r.threshold_m_s, r.hysteresis_m_s, r.scale) == (p.threshold_m_s,
+                                                                  p.hysteresis_m_s, 1.0)
+        assert r.basis == "paper: kinematics.stick_slip.threshold_m_s"
+    rng = np.random.default_rng(22)
+    for _ in range(200):
+        speed = rng.uniform(1e-3, high * (1 - 1e-9))
+        floor = float(rng.choice([math.nan, rng.uniform(0, 0.01)]))
+        r = ss.rig_threshold(p, speed, floor)
+        by_speed = 0.07 * speed / 0.34
+        by_noise = 5.0 * floor if math.isfinite(floor) else 0.0
+        thr = max(by_speed, by_noise)
+        assert r.threshold_m_s == pytest.approx(thr, rel=1e-12)
+        assert r.scale == pytest.approx(thr / 0.07, rel=1e-12)
+        assert r.hysteresis_m_s == pytest.approx(0.02 * thr / 0.07, rel=1e-12)
+        how = (f"5 x noise floor {floor * 1e3:.3g} mm/s" if by_noise > by_speed else
+               f"0.07 m/s x stroke speed {speed * 1e3:.3g} mm/s / 0.34 m/s")
+        assert r.basis == f"slow rig (stroke speed {speed * 1e3:.3g} mm/s < 0.09 m/s): {how}"
+    assert ss.rig_threshold(p, high * (1 - 1e-12)).scale < 1.0      # just below: scaled
+
+
+def _ref_stroke_events(t, x, v, direction, stroke_m, par, stroke, run_id):
+    n = t.size
+    if n < 2:
+        return []
+    high = par.threshold_m_s + par.hysteresis_m_s
+    frac = [x[i] / stroke_m if direction > 0 else 1.0 - x[i] / stroke_m for i in range(n)]
+    band = [par.band[0] <= f <= par.band[1] for f in frac]            # NaN: False
+    armed = [i for i in range(n) if band[i] and direction * v[i] > high]
+    if not armed:
+        return []
+    state, cand = False, []
+    for i in range(armed[0], n):
+        a = abs(v[i])
+        if a < par.threshold_m_s:
+            state = True
+        elif a > high:
+            state = False
+        cand.append((i, state and band[i]))
+    rows, i = [], 0
+    while i < len(cand):
+        if not cand[i][1]:
+            i += 1
+            continue
+        j = i
+        while j < len(cand) and cand[j][1]:
+            j += 1
+        s = cand[i][0]
+        e = cand[j][0] if j < len(cand) else n
+        t0, t1 = t[s], (t[e] if e < n else t[-1])
+        if t1 - t0 >= par.min_duration_s:
+            seg = [abs(v[k]) for k in range(s, e) if not math.isnan(v[k])]
+            rows.append((run_id, stroke, "stall" if e >= n else "stick-slip", t0, t1, t1 - t0,
+                         min(seg) if seg else math.nan, x[s], frac[s]))
+        i = j
+    return rows
+
+
+def test_stroke_events_are_the_loop_over_the_strokes_samples():
+    """stroke_events on 300 random strokes (both directions, speeds that dip below the
+    threshold and stay between the edges, NaN speeds and positions, stalls at the end, events
+    shorter and longer than min_duration_s, bands of 5-95 % and 0-100 %, slices of a longer
+    record) against a plain loop: each event's kind, times, duration, slowest speed, position
+    and travel fraction."""
+    rng = np.random.default_rng(23)
+    n_rows = n_stall = 0
+    for _ in range(300):
+        n = int(rng.integers(1, 60))
+        t = np.cumsum(rng.uniform(0.004, 0.012, n + 10))
+        direction = int(rng.choice([1, -1]))
+        stroke_m = 0.2
+        x = np.linspace(0.0, stroke_m, n + 10)[:: direction] + rng.normal(0, 0.002, n + 10)
+        v = direction * np.abs(rng.choice([0.3, 0.08, 0.05, 0.0, 0.2], n + 10)
+                               + rng.normal(0, 0.01, n + 10))
+        v[rng.uniform(size=n + 10) < 0.05] = np.nan
+        x[rng.uniform(size=n + 10) < 0.03] = np.nan
+        par = ss.StickSlipParams(min_duration_s=float(rng.choice([0.005, 0.02])),
+                                 band=tuple(rng.choice([(0.05, 0.95), (0.0, 1.0)])))
+        i0 = int(rng.integers(0, 6))
+        got = ss.stroke_events(t, x, v, i0, i0 + n, direction, stroke_m=stroke_m, params=par,
+                               stroke=7, run_id="r")
+        want = _ref_stroke_events(t[i0:i0 + n], x[i0:i0 + n], v[i0:i0 + n], direction,
+                                  stroke_m, par, 7, "r")
+        assert len(got) == len(want), (t, x, v)
+        for g, w in zip(got, want):
+            assert g[:3] == w[:3]
+            np.testing.assert_allclose(np.array(g[3:], float), np.array(w[3:], float),
+                                       rtol=1e-12, atol=1e-15)
+        n_rows += len(got)
+        n_stall += sum(g[2] == "stall" for g in got)
+    assert n_rows > 100 and n_stall > 10
