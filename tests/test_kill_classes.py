@@ -157,9 +157,15 @@ def _random_curve(rng, n=7):
     cen = np.zeros(n, bool)
     if rng.uniform() < 0.3:
         cen[-1] = True
-        se[-1] = 0.0
+        se[-1] = rng.choice([0.0, np.nan])                    # a censored level has no se
     pse = rng.uniform(0.0, 3e3, n) * (rng.uniform() < 0.7)
-    flat = np.arange(n) < n_flat
+    if rng.uniform() < 0.3:
+        pse[rng.integers(0, n)] = np.nan                      # a level without its p_r0's se
+    if rng.uniform() < 0.2:                                   # a noisy rise at the top only
+        v = 0.5 + rng.normal(0.0, 1.0, n) * 0.01
+        v[-1] += rng.uniform(0.0, 0.1)
+        se = np.full(n, 0.03)
+    flat = np.arange(n) < (n_flat if rng.uniform() < 0.95 else 1)
     return p, v, se, cen, pse, flat
 
 
@@ -167,6 +173,9 @@ def _ref_curve_knee(p, v, se, cen, pse, flat, p_s, s, draws, confidence, se_scal
                     max_interp, seed):
     """curve_knee, written again from the module docstring with scipy's pieces (the same rng
     calls in the same order, so the Monte Carlo draws are the same numbers)."""
+    se, pse = np.nan_to_num(se, nan=0.0), np.nan_to_num(pse, nan=0.0)
+    if flat.sum() < 2:
+        return dict(status=kp.STATUS_NO_FLAT)
     k, kc_, j, thr, flat_lvl = _ref_crossings(p, v, se, flat, s)
     if j < 0:
         return dict(status=kp.STATUS_NO_RISE, tau_flat_s=flat_lvl, tau_threshold_s=thr)
@@ -202,59 +211,78 @@ def _ref_curve_knee(p, v, se, cen, pse, flat, p_s, s, draws, confidence, se_scal
     if half / p_s > max_interp:
         a_, b_ = p[j - 1], p[j]
         qs = (0.25, 0.5, 0.75) if (b_ - a_) / p_s > 0.05 else (0.5,)
-        out["add_levels_pa"] = tuple(round(a_ + (b_ - a_) * q, -2) for q in qs)
+        add = tuple(round(a_ + (b_ - a_) * q, -2) for q in qs)
+        out["add_levels_pa"] = add
+        out["advice"] = (f"design too coarse at slowdown {s:g}: interpolation between p_r0 = "
+                         f"{a_ * 1e-5:.3g} and {b_ * 1e-5:.3g} bar alone moves C_re by +-"
+                         f"{half / p_s:.3f} (> {max_interp:g}); add p_r0 = "
+                         + ", ".join(f"{m * 1e-5:.4g}" for m in add) + " bar")
     else:
+        out["advice"] = ""
         out["add_levels_pa"] = ()
     return out
 
 
 @pytest.mark.parametrize("deterministic", [False, True])
 def test_curve_knee_is_the_scipy_curve_knee_with_the_same_monte_carlo_draws(deterministic):
-    """curve_knee on 60 random curves (noise, pooled violators, censored tops, measured
-    abscissae with errors, se scales 0.5-3, slowdowns 2-30 %, confidence 0.8-0.99) equals the
-    reference built from scipy (above): status, knee, chord knee, interpolation half width,
-    the flat level and threshold, from_censored, the interval (the same draws), its
-    openness and the levels the design advice adds."""
+    """curve_knee on 80 random curves (noise, pooled violators, censored tops with se 0 or
+    NaN, measured abscissae with errors or NaN errors, rises at the top level only, one flat
+    level, se scales 0.5-3, slowdowns 2-30 %, confidence 0.8-0.99, supplies that put a level
+    step above, at and below 5 % of P_s) equals the reference built from scipy (above):
+    status, knee, chord knee, interpolation half width, the flat level and threshold,
+    from_censored, the interval (the same draws), its openness, the levels the design advice
+    adds and its text. deterministic=True is given an rng too (it must not draw); False is
+    the default, so it is left out."""
     rng = np.random.default_rng(15)
-    n_ok = n_open = n_advice = 0
-    for trial in range(60):
+    seen = {}
+    n_open = n_advice = n_quarters = 0
+    for trial in range(80):
         p, v, se, cen, pse, flat = _random_curve(rng)
         s = float(rng.choice([0.02, 0.05, 0.1, 0.3]))
         conf = float(rng.choice([0.8, 0.95, 0.99]))
         scale = float(rng.choice([0.5, 1.0, 3.0]))
         max_interp = float(rng.choice([0.001, 0.01, 0.2]))
-        p_s = float(rng.choice([3.5e5, 2e6]))
-        seed = None if deterministic else 1000 + trial
+        p_s = float(rng.choice([3.5e5, 0.95e6, 1e6, 2e6]))      # steps of 0.14, 0.053, 0.05
+        seed = 1000 + trial
+        kw = dict(deterministic=True) if deterministic else {}
         ck = kc.curve_knee(p, v, se, cen, pse, flat, p_s, s, draws=120, confidence=conf,
                            se_scale=scale, max_interp_c_re=max_interp,
-                           rng=None if seed is None else np.random.default_rng(seed),
-                           deterministic=deterministic)
+                           rng=np.random.default_rng(seed), **kw)
         want = _ref_curve_knee(p, v, se, cen, pse, flat, p_s, s, 120, conf, scale, max_interp,
-                               seed)
+                               None if deterministic else seed)
         assert ck.slowdown == s
         assert ck.status == want["status"], trial
+        seen[ck.status] = seen.get(ck.status, 0) + 1
+        if ck.status != kp.STATUS_OK:
+            # a curve without a knee: the reason, and every other field its default
+            assert ck.reason and math.isnan(ck.knee_pa) and math.isnan(ck.knee_lo_pa)
+            assert not ck.from_censored and not ck.interval_open
+            assert ck.add_levels_pa == () and ck.design_advice == ""
+            if ck.status != kp.STATUS_NO_FLAT:
+                assert ck.tau_flat_s == pytest.approx(want["tau_flat_s"], rel=1e-12)
+                assert ck.tau_threshold_s == pytest.approx(want["tau_threshold_s"], rel=1e-12)
+            continue
         assert ck.tau_flat_s == pytest.approx(want["tau_flat_s"], rel=1e-12)
         assert ck.tau_threshold_s == pytest.approx(want["tau_threshold_s"], rel=1e-12)
-        if ck.status != kp.STATUS_OK:
-            assert math.isnan(ck.knee_pa) and ck.reason
-            continue
-        n_ok += 1
         assert ck.reason == ""
         assert ck.knee_pa == pytest.approx(want["knee_pa"], abs=1e-3)
         assert ck.knee_design_pa == pytest.approx(want["knee_design_pa"], abs=1e-6)
         assert ck.interp_half_width_pa == pytest.approx(want["interp_half_width_pa"], abs=1e-3)
         assert ck.from_censored == want["from_censored"]
         assert ck.interval_open == want["interval_open"], trial
-        n_open += ck.interval_open
+        n_open += ck.interval_open and not ck.from_censored
         if deterministic:
             assert math.isnan(ck.knee_lo_pa) and math.isnan(ck.knee_hi_pa)
         else:
             assert ck.knee_lo_pa == pytest.approx(want["knee_lo_pa"], abs=1e-3), trial
             assert ck.knee_hi_pa == pytest.approx(want["knee_hi_pa"], abs=1e-3), trial
         assert ck.add_levels_pa == pytest.approx(want["add_levels_pa"], abs=1e-9)
+        assert ck.design_advice == want["advice"], trial
         n_advice += bool(ck.add_levels_pa)
-        assert bool(ck.design_advice) == bool(ck.add_levels_pa)
-    assert n_ok >= 30 and n_advice >= 5 and (deterministic or n_open >= 3)
+        n_quarters += len(ck.add_levels_pa) == 3
+    assert seen.get(kp.STATUS_OK, 0) >= 30 and n_advice >= 5 and 0 < n_quarters < n_advice
+    assert {kp.STATUS_NO_RISE, kp.STATUS_NO_FLAT, kp.STATUS_RISE_FROM_FIRST} <= set(seen)
+    assert deterministic or n_open >= 3, n_open
 
 
 # --- knee_methods.py: the hinge fit against a loop of least-squares fits ------------------------
