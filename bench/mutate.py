@@ -115,6 +115,41 @@ MODULES: dict[str, list[str]] = {
                                             "tests/test_kill_paper.py"],
 }
 
+
+# session 11 (helper "mut13"): the class tests of tests/test_kill_classes.py, each against an
+# independent computation over many random inputs (docs/mutation.md, "Session 11")
+_KC = "tests/test_kill_classes.py::"
+MODULES['pipeline/analysis/kneecurve.py'] += [_KC + t for t in (
+    'test_pchip_slopes_are_scipys_for_every_sign_pattern_and_two_to_seven_knots',
+    'test_isotonic_fit_is_scipys_for_falling_rising_and_tied_values_with_any_weights',
+    'test_monotone_curve_weights_are_inverse_variances_floored_at_a_thousandth_of_the_largest_se',
+    'test_hermite_root_is_the_first_crossing_of_scipys_spline_on_random_monotone_segments',
+    'test_curve_knee_is_the_scipy_curve_knee_with_the_same_monte_carlo_draws',
+)]
+MODULES['pipeline/analysis/knee_methods.py'] += [_KC + t for t in (
+    'test_fit_knee_is_the_hinge_fit_written_again_by_a_loop_of_lstsq_fits',
+    'test_kneedle_of_three_levels_and_of_a_curve_that_ends_where_it_began',
+)]
+MODULES['pipeline/analysis/knee_threshold.py'] += [_KC + t for t in (
+    'test_levels_of_is_a_loop_over_the_levels_with_the_statistics_module',
+    'test_threshold_knee_is_the_design_knee_written_again',
+)]
+MODULES['pipeline/analysis/knee_params.py'] += [_KC + t for t in (
+    'test_a_params_class_built_without_values_is_the_packaged_defaults',
+    'test_knee_params_check_takes_each_edge_and_refuses_just_past_it_naming_the_key',
+)]
+MODULES['pipeline/analysis/stickslip.py'] += [_KC + t for t in (
+    'test_a_params_class_built_without_values_is_the_packaged_defaults',
+    'test_stick_slip_params_check_takes_each_edge_and_refuses_just_past_it_naming_the_key',
+    'test_schmitt_slow_is_a_sample_by_sample_state_machine',
+    'test_rig_threshold_is_the_paper_one_unless_the_rig_cannot_arm_it_then_the_larger_scaling',
+    'test_stroke_events_are_the_loop_over_the_strokes_samples',
+)]
+MODULES['pipeline/analysis/stepmeasure.py'] += [_KC + t for t in (
+    'test_envelope_and_first_estimate_are_a_loop_over_the_samples',
+    'test_noise_sd_is_scipys_normal_scaled_mad_of_the_second_differences_over_root_six',
+)]
+
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
              ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is,
              ast.In: ast.NotIn, ast.NotIn: ast.In}
@@ -269,6 +304,21 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/analysis/stickslip.py", "False -> True", "for r in strokes.itertuples(index=False):"):
         "the loop reads the stroke rows by name only (direction, i_start, i_end, stroke): "
         "index=True adds an Index field first, which nothing reads",
+    # session 11 (helper "mut13"): kneecurve mutants of the class tests' population, judged
+    ('pipeline/analysis/kneecurve.py', 'Mult -> Div', 'same = (np.sign(m[:-1]) * np.sign(m[1:]) > 0)'):
+        "sign(a) / sign(b) differs from sign(a) * sign(b) only where sign(b) is 0 (one slope 0): +-inf or nan, and where the mutant then takes the harmonic mean it is (w1 + w2) / (w1 / m0 + w2 / 0) = 0, the original's 0",
+    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'raw = np.flatnonzero(v > thr)'):
+        'a raw level exactly at the threshold: the chord knee is that level either way (frac 0 from it, or frac 1 onto it); with no raw level above, no isotonic value is above either (they are weighted means of the raw values) and _crossings returned before',
+    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'if np.sign(m0) != np.sign(m1) and abs(e) > abs(3 * m0):'):
+        "at |e| == |3 m0| (e has m0's sign, else 0 was returned above) the mutant returns 3 * m0, which equals e",
+    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \\'):
+        "np.any(se >= 0) is also true when every se is 0; the weights are then 1 / (1e-9)^2 for every level, equal weights as the original's np.ones (only the rounding changes)",
+    ('pipeline/analysis/kneecurve.py', '1.0 -> 1.1', 'w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \\'):
+        'every weight times 1.1: the isotonic fit (weighted means of pooled blocks) does not change with a common factor of the weights (only its rounding)',
+    ('pipeline/analysis/kneecurve.py', '1 -> 2', 'return math.nan, math.nan, -1, thr, flat_lvl'):
+        'j -1 -> -2 when the curve never crosses: every caller tests j < 0 (curve_knee) or ji > 0 / ji < 0 (the draws), never the value',
+    ('pipeline/analysis/kneecurve.py', 'Sub -> Add', 'lo, hi = min(lo, k - 0.0), max(hi, k)'):
+        'k - 0.0 and k + 0.0 are the same float',
 }
 
 
