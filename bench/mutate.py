@@ -319,6 +319,12 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         'j -1 -> -2 when the curve never crosses: every caller tests j < 0 (curve_knee) or ji > 0 / ji < 0 (the draws), never the value',
     ('pipeline/analysis/kneecurve.py', 'Sub -> Add', 'lo, hi = min(lo, k - 0.0), max(hi, k)'):
         'k - 0.0 and k + 0.0 are the same float',
+    ('pipeline/analysis/knee_threshold.py', '16 -> 17', '@functools.lru_cache(maxsize=16)'):
+        "the size of _z's cache (one entry per confidence): a larger cache gives the same quantiles",
+    ('pipeline/analysis/knee_threshold.py', 'Gt -> GtE', 'spread = float(np.std(yy, ddof=1)) / math.sqrt(k) if k > 1 else 0.0'):
+        "k == 1: np.std(ddof=1) of one value is NaN, and max(own, NaN) is own, the original's max(own, 0.0) (own >= 0)",
+    ('pipeline/analysis/knee_threshold.py', '1 -> 2', 'return math.nan, -1, thr, flat_lvl'):
+        'j -1 -> -2 when no level crosses: threshold_knee tests j < 0, the draws read only the knee (NaN)',
 }
 
 

@@ -610,7 +610,7 @@ def _ref_threshold_knee(lv, p_s, par, seed, deterministic):
         return dict(status=kp.STATUS_TOO_FEW, n_censored_levels=n_cen)
     flat = (p <= par.flat_fraction_of_supply * p_s) & ~cen
     if flat.sum() < 2:
-        return dict(status=kp.STATUS_NO_FLAT, n_censored_levels=n_cen)
+        return dict(status=kp.STATUS_NO_FLAT, n_censored_levels=n_cen, n_flat=int(flat.sum()))
 
     def crossing(vals):
         f = float(np.mean(vals[flat]))
@@ -627,7 +627,7 @@ def _ref_threshold_knee(lv, p_s, par, seed, deterministic):
     if j < 0:
         return dict(out, status=kp.STATUS_NO_RISE)
     if j == 0 or flat[j]:
-        return dict(out, status=kp.STATUS_RISE_FROM_FIRST)
+        return dict(out, status=kp.STATUS_RISE_FROM_FIRST, p_j=p[j])
     z = norm.ppf(0.5 + par.confidence / 2)
     se_flat = math.sqrt(sum(se[flat] ** 2)) / flat.sum()
     thr_hi = (flat_lvl + z * se_flat) * (1 + par.rise_fraction)
@@ -692,6 +692,14 @@ def test_threshold_knee_is_the_design_knee_written_again(deterministic):
         assert got.status == want["status"], trial
         assert got.n_censored_levels == want["n_censored_levels"]
         assert bool(got.reason) == (got.status != kp.STATUS_OK)
+        if got.status == kp.STATUS_TOO_FEW:
+            assert got.reason == (f"{lv.p_pa.size} distinct p_r0 levels; need at least "
+                                  f"{par.min_points}")
+        elif got.status == kp.STATUS_RISE_FROM_FIRST:
+            assert got.reason.endswith(f"already at p_r0 = {want['p_j']:.4g} Pa, inside the "
+                                       f"flat region: no flat part"), trial
+        elif got.status == kp.STATUS_NO_FLAT:
+            assert got.reason.startswith(f"{want['n_flat']} measured level(s) at p_r0 <= ")
         if got.status in (kp.STATUS_TOO_FEW, kp.STATUS_NO_FLAT):
             assert math.isnan(got.tau_flat_s) and math.isnan(got.knee_pa)
             continue
