@@ -149,6 +149,10 @@ MODULES['pipeline/analysis/stepmeasure.py'] += [_KC + t for t in (
     'test_envelope_and_first_estimate_are_a_loop_over_the_samples',
     'test_noise_sd_is_scipys_normal_scaled_mad_of_the_second_differences_over_root_six',
 )]
+MODULES['pipeline/analysis/knee.py'] += [_KC + t for t in (
+    'test_c_re_of_random_knees_is_eq_10_gauge_and_absolute_with_eq_2_and_its_interval_check',
+    'test_level_abscissae_are_the_mean_measured_p_r0_per_level_with_its_se_by_a_loop',
+)]
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
              ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is,

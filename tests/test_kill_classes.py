@@ -896,3 +896,101 @@ def test_stroke_events_are_the_loop_over_the_strokes_samples():
         n_rows += len(got)
         n_stall += sum(g[2] == "stall" for g in got)
     assert n_rows > 100 and n_stall > 10
+
+
+# --- knee.py: C_re of a knee and the level abscissae by hand ------------------------------------
+
+from pipeline.analysis import knee as kn  # noqa: E402
+from pipeline.errors import AnalysisError  # noqa: E402
+
+
+def test_c_re_of_random_knees_is_eq_10_gauge_and_absolute_with_eq_2_and_its_interval_check():
+    """c_re on 300 random knees, supplies and ambients against eq. 10 by hand (gauge:
+    (k - p_atm) / (P_s - p_atm); absolute: k / P_s; each end of the interval alike), eq. 2 for
+    C_r at kappa 1.1-1.67, and C_r in the absolute interval with both ends inclusive."""
+    rng = np.random.default_rng(24)
+    n_in = 0
+    for _ in range(300):
+        p_atm = rng.uniform(0.8e5, 1.1e5)
+        p_s = p_atm + rng.uniform(1e5, 8e5)
+        k, lo, hi = np.sort(rng.uniform(p_atm, p_s, 3))[[1, 0, 2]]
+        kappa = float(rng.choice([1.1, 1.4, 5 / 3]))
+        fit = km.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=k, knee_lo_pa=lo, knee_hi_pa=hi)
+        r = kn.c_re(fit, p_s, p_atm, kappa)
+        g = p_s - p_atm
+        cr = (2 / (kappa + 1)) ** (kappa / (kappa - 1))
+        assert (r.c_re, r.c_re_lo, r.c_re_hi) == pytest.approx(
+            ((k - p_atm) / g, (lo - p_atm) / g, (hi - p_atm) / g), rel=1e-12)
+        assert (r.c_re_abs, r.c_re_abs_lo, r.c_re_abs_hi) == pytest.approx(
+            (k / p_s, lo / p_s, hi / p_s), rel=1e-12)
+        assert r.c_r == pytest.approx(cr, rel=1e-12)
+        assert kn.critical_pressure_ratio(kappa) == pytest.approx(cr, rel=1e-12)
+        assert r.c_re_abs_minus_c_r == pytest.approx(k / p_s - cr, rel=1e-9, abs=1e-15)
+        assert r.c_r_in_interval == (lo / p_s <= cr <= hi / p_s)
+        n_in += r.c_r_in_interval
+    assert 0 < n_in < 300
+    # both ends inclusive: an interval that ends exactly at C_r holds it
+    cr = kn.critical_pressure_ratio()
+    for lo, hi in ((cr * 5e5, 4e5), (2e5, cr * 5e5)):
+        fit = km.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=3e5, knee_lo_pa=lo, knee_hi_pa=hi)
+        assert kn.c_re(fit, 5e5, 1e5).c_r_in_interval
+    # refusals: a knee not ok, a supply not above ambient, no ambient, kappa not above 1
+    fit = km.KneeFit(kp.STATUS_OK, "", 9, 9, knee_pa=3e5, knee_lo_pa=2e5, knee_hi_pa=4e5)
+    with pytest.raises(AnalysisError, match="no C_re for a knee with status 'no_knee': why"):
+        kn.c_re(km.KneeFit(kp.STATUS_NO_KNEE, "why", 9, 9), 5e5, 1e5)
+    for p_s, p_atm in ((1e5, 1e5), (0.9e5, 1e5), (5e5, 0.0), (5e5, -1.0)):
+        with pytest.raises(AnalysisError, match=r"must exceed ambient"):
+            kn.c_re(fit, p_s, p_atm)
+    kn.c_re(fit, 1e5 + 1e-6, 1e5)
+    for kappa in (1.0, 0.5):
+        with pytest.raises(AnalysisError, match=f"heat capacity ratio k = {kappa} must be above 1"):
+            kn.critical_pressure_ratio(kappa)
+    assert kn.critical_pressure_ratio(1.0 + 1e-9) > 0
+
+
+def test_level_abscissae_are_the_mean_measured_p_r0_per_level_with_its_se_by_a_loop():
+    """_level_abscissae on 300 random step tables (repeats, missing measurements and se, no
+    measurement columns): per nominal level the mean measured p_r0 and the larger of the
+    runs' rms se / sqrt(n) and the spread's sd / sqrt(n); the nominal with se 0 where nothing
+    was measured; the nominal levels when the means are not strictly increasing."""
+    import statistics
+
+    import pandas as pd
+    rng = np.random.default_rng(25)
+    n_fallback = 0
+    for _ in range(300):
+        n = int(rng.integers(1, 12))
+        nom = rng.choice([0.0, 0.5e5, 1e5, 1.5e5], n)
+        meas = nom + rng.normal(0, 1e3, n) * rng.choice([1.0, 40.0])
+        meas[rng.uniform(size=n) < 0.2] = np.nan
+        se = rng.uniform(10, 500, n)
+        se[rng.uniform(size=n) < 0.2] = np.nan
+        cols = dict(p_r0_gauge_pa=nom)
+        if rng.uniform() < 0.9:
+            cols["p_r0_measured_gauge_pa"] = meas
+            if rng.uniform() < 0.9:
+                cols["se_p_r0_pa"] = se
+        use = pd.DataFrame(cols)
+        lv = kt.levels_of(nom, np.ones(n), np.zeros(n), np.zeros(n, bool))
+        got_p, got_se = kn._level_abscissae(use, lv)
+        want_p, want_se = [], []
+        for q in lv.p_pa:
+            at = [i for i in range(n) if nom[i] == q and "p_r0_measured_gauge_pa" in cols
+                  and math.isfinite(meas[i])]
+            if at:
+                ms = [meas[i] for i in at]
+                ss = [0.0 if "se_p_r0_pa" not in cols or math.isnan(se[i]) else se[i]
+                      for i in at]
+                want_p.append(statistics.fmean(ms))
+                own = math.sqrt(sum(s * s for s in ss) / len(at) / len(at))
+                spread = statistics.stdev(ms) / math.sqrt(len(at)) if len(at) > 1 else 0.0
+                want_se.append(max(own, spread))
+            else:
+                want_p.append(q)
+                want_se.append(0.0)
+        if any(b <= a for a, b in zip(want_p, want_p[1:])):
+            want_p = list(lv.p_pa)
+            n_fallback += 1
+        np.testing.assert_allclose(got_p, want_p, rtol=1e-12)
+        np.testing.assert_allclose(got_se, want_se, rtol=1e-12, atol=1e-12)
+    assert 10 < n_fallback < 290
