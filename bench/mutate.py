@@ -153,6 +153,10 @@ MODULES['pipeline/analysis/knee.py'] += [_KC + t for t in (
     'test_c_re_of_random_knees_is_eq_10_gauge_and_absolute_with_eq_2_and_its_interval_check',
     'test_level_abscissae_are_the_mean_measured_p_r0_per_level_with_its_se_by_a_loop',
 )]
+# the seed-5 survivors' tests (session 11, after the rate was recorded)
+for _m in ("pipeline/analysis/knee.py", "pipeline/ingest/checks.py", "pipeline/formats/dialects.py",
+           "pipeline/analysis/stepmeasure.py"):
+    MODULES[_m] = MODULES[_m] + ["tests/test_kill_seed5.py"]
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
              ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is,
@@ -329,6 +333,9 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "k == 1: np.std(ddof=1) of one value is NaN, and max(own, NaN) is own, the original's max(own, 0.0) (own >= 0)",
     ('pipeline/analysis/knee_threshold.py', '1 -> 2', 'return math.nan, -1, thr, flat_lvl'):
         'j -1 -> -2 when no level crosses: threshold_knee tests j < 0, the draws read only the knee (NaN)',
+    # the seed-5 draw (session 11, helper "mut13"), judged after its rate was recorded
+    ('pipeline/formats/plc_csv.py', '1.0 -> 1.1', 'np.multiply(values, mul, out=dst) if mul != 1.0 else np.copyto(dst, values)'):
+        'with mul == 1.0 the mutant multiplies by 1.0, which gives the same floats as the copy; no unit factor is 1.1 (TIME_UNITS, POSITION_UNITS, PRESSURE_UNITS: 1e-3, 1, 1e3, 1e5, 1e6), so the copy is never taken instead of a product',
 }
 
 
