@@ -155,7 +155,7 @@ MODULES['pipeline/analysis/knee.py'] += [_KC + t for t in (
 )]
 # the seed-5 survivors' tests (session 11, after the rate was recorded)
 for _m in ("pipeline/analysis/knee.py", "pipeline/ingest/checks.py", "pipeline/formats/dialects.py",
-           "pipeline/analysis/stepmeasure.py"):
+           "pipeline/analysis/stepmeasure.py", "pipeline/analysis/knee_methods.py"):
     MODULES[_m] = MODULES[_m] + ["tests/test_kill_seed5.py"]
 
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
@@ -288,6 +288,11 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "draws=params.interval_draws, confidence=params.confidence, se_scale=1.0,"):
         "deterministic_knee's curve_knee call passes rng=None and deterministic=True: curve_knee "
         "reads se_scale only inside `if not deterministic and rng is not None` (the draws)",
+    ("pipeline/analysis/knee_methods.py", "LtE -> Lt",
+     'if out.success and rss_fit <= rss[i_best] and v["s2"] > v["s1"]:'):
+        "a tie of lmfit's rss with the grid cell's: both are least-squares hinges of the same "
+        "rss, and which one is kept is a convention (the seed-5 survivor, session 11, lead; "
+        "its `and` -> `or` is killed by tests/test_kill_seed5.py)",
     ("pipeline/analysis/knee_methods.py", "LtE -> Lt",
      "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
         "a tie of a grid cell's profile F statistic with the F quantile (continuous); the best "

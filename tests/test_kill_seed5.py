@@ -5,9 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from pipeline.analysis import knee
+from pipeline.analysis import knee_methods as km
+from pipeline.analysis import knee_params as kp
 from pipeline.ingest import checks
+from pipeline.params import build
 from test_kill_seed4 import _group
 
 
@@ -52,3 +56,38 @@ def test_censored_phi_needs_eight_samples_and_takes_eight():
     for n in (8, 9):
         phi = censored_phi(r[:n])
         assert math.isfinite(phi) and -1.0 < phi < 1.0
+
+
+def test_the_hinge_takes_lmfits_refinement_only_when_it_succeeded_and_fits_no_worse(monkeypatch):
+    """fit_knee refines the grid's best hinge with lmfit and keeps the refinement only if
+    lmfit succeeded, its rss is no larger than the grid's and the hinge still rises (seed-4
+    survivor knee_methods.py:229 and seed-5 :247, `and` -> `or`: a failed or worse refinement
+    taken). lmfit's result is replaced by one with the knee moved, success and rss chosen: a
+    failed or a worse one leaves the grid's knee; a successful better one moves it."""
+    from types import SimpleNamespace
+
+    import pipeline.analysis.knee_methods as kmod
+    real = kp.lmfit_module()
+    p = np.repeat(np.linspace(0.0, 4e5, 9), 2)
+    se = np.full(p.size, 0.004)
+    y = km.hinge(p, 2.6e5, 0.3, 0.0, 0.4 / 1e5) + np.random.default_rng(3).normal(0, 0.004, p.size)
+    par = build(kp.KneeParams, {"null_draws": 99}, "fit.knee")
+
+    def with_refinement(success: bool, rss_factor: float, shift: float):
+        def minimize(resid, pars, method):
+            out = real.minimize(resid, pars, method=method)
+            v = dict(out.params.valuesdict())
+            v["knee"] += shift
+            fake = SimpleNamespace(valuesdict=lambda: v)
+            return SimpleNamespace(success=success, params=fake,
+                                   residual=out.residual * math.sqrt(rss_factor))
+        monkeypatch.setattr(kmod, "lmfit_module",
+                            lambda: SimpleNamespace(Parameters=real.Parameters, minimize=minimize))
+        return km.fit_knee(p, y, se, par, np.random.default_rng(1))
+
+    grid = with_refinement(False, 4.0, 0.3)            # rejected by any reading of the rule
+    assert grid.status == kp.STATUS_OK
+    moved = with_refinement(True, 0.25, 0.3)           # taken: the knee moves by 0.3 x 1e5 Pa
+    assert moved.knee_pa != pytest.approx(grid.knee_pa, abs=1e3)
+    assert with_refinement(True, 4.0, 0.3).knee_pa == grid.knee_pa      # worse rss: not taken
+    assert with_refinement(False, 0.25, 0.3).knee_pa == grid.knee_pa    # failed: not taken
