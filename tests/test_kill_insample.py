@@ -187,3 +187,46 @@ def test_calibration_selection_bounds_are_inclusive():
     below = run(pr0=2e5 - 2000.0, ps=6e5, run_id="edge-")
     sel = ins.calibration_selection([at, below], cp, 2000.0)
     assert sorted(r.meta["run_id"] for r in sel) == ["edge", "edge-"]
+
+
+def test_calibration_selection_supply_bound_is_inclusive_too():
+    """A run whose supply is exactly match_pressure_pa from a selected supply is taken, one
+    just beyond it is not (seed-5 survivor insample.py:43, <= -> < on the supply)."""
+    cp = CalibrationParams(experiments=("cyclic",), step_p_r0_gauge_pa=())
+    at = run(experiment="cyclic", pr0=0.0, ps=5e5 + 2000.0, run_id="at")
+    beyond = run(experiment="cyclic", exhaust="atmosphere", pr0=0.0, ps=5e5 - 2000.5,
+                 run_id="beyond")
+    sel = ins.calibration_selection([at, beyond], cp, 2000.0, supplies=(5e5,))
+    assert [r.meta["run_id"] for r in sel] == ["at"]
+
+
+def test_calibration_task_is_the_rigs_start_model_its_resampled_runs_and_plain_params():
+    """calibration_task: the start model with the first run's reservoir volume and stroke
+    (model_for_run), each run resampled onto the calibration grid (calibration_run), and the
+    params with their bounds as a plain dict, so a worker can unpickle it (seed-5 survivor
+    insample.py:75, the return -> None)."""
+    import pickle
+
+    import numpy as np
+
+    from pipeline.analysis.validate.matching import model_for_run
+    from pipeline.params import build, load_params
+    vp = build(ValidateParams, load_params("params.yaml")["validate"], "validate")
+    cp = dataclasses.replace(vp.calibration, max_duration_s=2.0, sample_rate_hz=50.0)
+    t = np.arange(0.0, 3.0, 0.005)
+    samples = pd.DataFrame({"t_s": t, "x_m": 0.1 * t, "p_a_pa": 2e5 + 0 * t,
+                            "p_b_pa": 1e5 + 0 * t, "p_r_pa": 1.5e5 + 0 * t,
+                            "p_s_pa": 6e5 + 0 * t, "valve": (t >= 0.2).astype(int)})
+    meta = {"rig_id": "rig-a", "run_id": "c1", "experiment": "cyclic", "exhaust": "reservoir",
+            "supply_gauge_pa": "5e5", "reservoir_initial_gauge_pa": "0",
+            "reservoir_volume_m3": "0.003", "stroke_m": "0.3", "period_s": "6",
+            "sample_rate_hz": "200"}
+    start = ModelParams(name="start")
+    model, cal_runs, plain = ins.calibration_task(start, [Run(meta, samples)], cp)
+    assert model == model_for_run(start, meta) and model != start
+    assert model.stroke_m == 0.3
+    assert len(cal_runs) == 1 and cal_runs[0].run_id == "c1"
+    assert cal_runs[0].sample_rate_hz == 50.0 and cal_runs[0].t_s[-1] == pytest.approx(2.0)
+    assert cal_runs[0].channels["x_m"][10] == pytest.approx(0.1 * 0.2)
+    assert type(plain.parameters) is dict and plain.parameters == dict(cp.parameters)
+    assert pickle.loads(pickle.dumps(plain)) == plain
