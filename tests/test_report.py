@@ -223,17 +223,20 @@ def pdf_html(rendered):
     """The PDF's HTML (pdf_view, as the stage renders it) and the PDF, rendered once."""
     from pipeline.report.pdfview import pdf_view
 
-    html = render_html(pdf_view(rendered[1], RP))
-    return html, render_pdf(html)
+    view = pdf_view(rendered[1], RP)
+    html = render_html(view)
+    return html, render_pdf(html, attachments=view["attachments"])
 
 
-def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, pdf_html):
+def test_pdf_opens_with_headline_numbers_and_is_deterministic(processed, rendered, pdf_html):
     import io
 
     import pypdf
 
+    from pipeline.report.pdfview import pdf_view
+
     html, pdf = pdf_html
-    assert pdf == render_pdf(html)
+    assert pdf == render_pdf(html, attachments=pdf_view(rendered[1], RP)["attachments"])
     reader = pypdf.PdfReader(io.BytesIO(pdf))
     assert 8 <= len(reader.pages) <= 40
     text = " ".join(p.extract_text() for p in reader.pages)
@@ -417,30 +420,43 @@ def test_pdf_view_bounds_tables_and_run_sections_and_says_so(rendered):
     view = pdf_view(ctx, p)
     assert ctx["tables"]["steps"] == before and view["medium"] == "pdf"
     assert len(ctx["tables"]["steps"].rows) == 9   # 9 step runs (the rejected file: no row)
-    assert "PDF: 8 of 9 rows (in order)" in view["tables"]["steps"].note
+    # the PDF attaches the long per-row tables and shows summaries of them (attach.py,
+    # test_pdf_attaches_...); any table of the PDF longer than pdf_max_table_rows (the
+    # summaries and the others) is bounded: flagged rows first, kept in their order, said
+    from pipeline.report.pdfview import _trim_table
+
     strokes = ctx["tables"]["strokes"].rows        # 21 strokes (12 + step runs), stalls flagged
     assert len(strokes) == 21
-    cut = view["tables"]["strokes"]
+    cut = _trim_table(ctx["tables"]["strokes"], 8)
     assert len(cut.rows) == 8 and "PDF: 8 of 21 rows (flagged rows first" in cut.note
-    texts = [[c.text for c in r] for r in strokes]     # (links may be dropped: see below)
+    texts = [[c.text for c in r] for r in strokes]
     kept_rows = [texts.index([c.text for c in r]) for r in cut.rows]
     flagged = [i for i, r in enumerate(strokes) if any(c.cls in ("bad", "warn") for c in r)]
     assert 0 < len(flagged) < 8 and set(flagged) <= set(kept_rows)
     assert kept_rows == sorted(kept_rows)
+    assert "PDF: 8 of 9 rows (in order)" in _trim_table(ctx["tables"]["steps"], 8).note
     # run sections: 11 files, 2 kept; the rejected CSV is one of them, in inventory order
     assert len(ctx["runs"]) == len(FILES) and len(view["runs"]) == 2
     assert "rejected" in [r["status"] for r in view["runs"]]
     assert "2 of 11 input files" in view["runs_note"]
     kept = {f"#{r['anchor']}" for r in view["runs"]}
-    links = {c.href for row in view["tables"]["inventory"].rows for c in row if c.href}
+    links = {c.href for tab in view["tables"].values() for row in tab.rows for c in row
+             if c.href and c.href.startswith(("#run-", "#file-"))}
     assert links and links <= kept
+    assert any(c.href for row in ctx["tables"]["strokes"].rows for c in row
+               if c.href and c.href not in kept)     # (the HTML links them all)
     pdf_html = render_html(view)
     assert "2 of 11 input files" in pdf_html and "2 of 11 input files" not in html
     assert pdf_html.count('<section class="run"') == 2 and html.count('<section class="run"') == 11
     # bounds that cut nothing change nothing but the medium
     same = pdf_view(ctx, ReportParams(step_supply_gauge_pa=6.0e5, pdf_max_run_sections=20,
                                       pdf_max_table_rows=60))
-    assert same["tables"] == ctx["tables"] and same["runs"] == ctx["runs"]
+    from pipeline.report.attach import ATTACHED_KEYS
+
+    def unattached(tables):
+        return {k: t for k, t in tables.items() if k not in ATTACHED_KEYS}
+    assert unattached(same["tables"]) == unattached(ctx["tables"])
+    assert [r["anchor"] for r in same["runs"]] == [r["anchor"] for r in ctx["runs"]]
     with pytest.raises(ParamsError, match="pdf_max_table_rows"):
         build(ReportParams, {"pdf_max_table_rows": 3}, "report")
     with pytest.raises(ParamsError, match="pdf_max_run_sections"):
@@ -592,6 +608,52 @@ def test_pdf_pages_have_no_ink_outside_the_margins(pdf_html):
                       '<body><p style="white-space: nowrap">' + "overflowing " * 60 +
                       "</p></body></html>")
     assert pdf_margin_ink(wide) == ["page 1: ink in the right margin"]
+
+
+def test_pdf_attaches_the_long_tables_whole_and_shows_their_summaries(rendered, pdf_html):
+    """Issue 29.2: the long per-row tables (attach.ATTACHED) are in the PDF's EmbeddedFiles
+    as CSV with every row the HTML shows (cell texts, and the flagged cells named); the PDF's
+    pages show a summary per run that names each flagged row and the attachment; the HTML
+    still shows every row."""
+    import csv
+    import io
+
+    import pypdf
+
+    from pipeline.report.attach import ATTACHED_KEYS, attachment_name
+    from pipeline.report.pdfview import pdf_view
+
+    _, ctx, html = rendered
+    _, pdf = pdf_html
+    reader = pypdf.PdfReader(io.BytesIO(pdf))
+    files = {name: data[0] for name, data in reader.attachments.items()}
+    expected = {attachment_name(ctx["tables"][k]) for k in ATTACHED_KEYS
+                if ctx["tables"][k].rows}
+    assert set(files) == expected and "table-08-strokes.csv" in files, sorted(files)
+    for key in ATTACHED_KEYS:
+        tab = ctx["tables"][key]
+        if not tab.rows:
+            continue
+        rows = list(csv.reader(io.StringIO(files[attachment_name(tab)].decode("utf-8"))))
+        assert rows[0] == tab.headers + ["flagged"]
+        assert [r[:-1] for r in rows[1:]] == [[c.text for c in row] for row in tab.rows]
+        flagged = [" ".join(col.name for col, c in zip(tab.columns, row) if c.cls in ("bad", "warn"))
+                   for row in tab.rows]
+        assert [r[-1] for r in rows[1:]] == flagged
+    strokes = ctx["tables"]["strokes"]
+    stalled = [row for row in strokes.rows if row[strokes.index("stall")].cls == "warn"]
+    assert stalled and len(strokes.rows) == 21
+    text = re.sub(r"\s+", " ", " ".join(p.extract_text() for p in reader.pages))
+    assert "Per-stroke table: summary per run" in text and "table-08-strokes.csv" in text
+    assert "All 21 rows are attached to this PDF as table-08-strokes.csv" in text
+    # the summary names every stalled stroke of its run; the page no longer lists each stroke
+    summary = pdf_view(ctx, RP)["tables"]["strokes"]
+    named = " ".join(c.text for row in summary.rows for c in row)
+    for row in stalled:
+        assert row[strokes.index("stroke")].text in named
+    assert len(summary.rows) < len(strokes.rows)
+    # the HTML shows every row of every attached table
+    assert html.count("<tr>") >= sum(len(ctx["tables"][k].rows) for k in ATTACHED_KEYS)
 
 
 def test_numbers_are_rounded_to_their_uncertainty():

@@ -54,3 +54,26 @@ def test_source_date_epoch_comes_from_the_provenance_in_the_html():
     assert t == pdf_source_date_epoch(no_date)                # fixed, derived from the HTML
     assert 946684800 <= t < 946684800 + 20 * 365 * 86400      # 2000..2020: never the clock
     assert pdf_source_date_epoch(no_date + " ") != t
+
+
+def test_attachments_are_dated_by_the_report_not_the_clock(monkeypatch):
+    """The PDF's attached files (attach.py: the long tables as CSV) carry the report's build
+    time (the HTML's dcterms.created) as their creation and modification dates, so the same
+    report gives the same PDF bytes at any time; the /ID covers the attachments' bytes."""
+    import io
+
+    import pypdf
+
+    monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
+    files = [("table-08-strokes.csv", "Table 8. Per-stroke table: all 2 rows",
+              b"run,stroke\nr1,0\nr1,1\n")]
+    first = render_pdf(HTML, attachments=files)
+    time.sleep(1.1)                                       # the dates' resolution: 1 s
+    assert render_pdf(HTML, attachments=files) == first
+    reader = pypdf.PdfReader(io.BytesIO(first))
+    assert reader.attachments == {"table-08-strokes.csv": [b"run,stroke\nr1,0\nr1,1\n"]}
+    names = reader.trailer["/Root"]["/Names"]["/EmbeddedFiles"]["/Names"]
+    params = names[1].get_object()["/EF"]["/F"].get_object()["/Params"]
+    assert params["/CreationDate"] == params["/ModDate"] == "D:20261212100000Z"
+    other = render_pdf(HTML, attachments=[(files[0][0], files[0][1], b"run,stroke\nr1,0\n")])
+    assert reader.trailer["/ID"][0] != pypdf.PdfReader(io.BytesIO(other)).trailer["/ID"][0]

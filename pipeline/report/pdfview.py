@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from pipeline.report.attach import ATTACHED, attachment_name, pdf_attachments
 from pipeline.report.cells import Cell, Table
 from pipeline.report.params import ReportParams
 
@@ -75,8 +76,10 @@ def pdf_view(context: dict, params: ReportParams) -> dict:
     k = params.pdf_max_table_rows
     ctx = dict(context)
     ctx["medium"] = "pdf"
-    ctx["tables"] = {name: _trim_table(tab, k) for name, tab in context["tables"].items()}
+    tables, ctx["attachments"] = pdf_attachments(context["tables"])
+    ctx["tables"] = {name: _trim_table(tab, k) for name, tab in tables.items()}
     runs = context["runs"]
+    ctx["runs"] = runs
     n_max = params.pdf_max_run_sections
     if len(runs) > n_max:
         kept = pdf_run_indices(runs, params)
@@ -88,6 +91,7 @@ def pdf_view(context: dict, params: ReportParams) -> dict:
             "its section in the HTML report of the same build.")
         anchors = {r["anchor"] for r in ctx["runs"]}
         ctx["tables"] = {name: _unlink(tab, anchors) for name, tab in ctx["tables"].items()}
+    ctx["runs"] = _without_attached(ctx["runs"], context["tables"], ctx["attachments"])
     prov = dict(context["provenance"])
     n_hash = params.pdf_max_hash_rows
     for key in ("files", "raw_files"):
@@ -98,6 +102,40 @@ def pdf_view(context: dict, params: ReportParams) -> dict:
                                    "and its sha256 is in the HTML report of the same build.")
     ctx["provenance"] = prov
     return ctx
+
+
+def _without_attached(runs: list[dict], tables: dict[str, Table],
+                      attachments: list[tuple[str, str, bytes]]) -> list[dict]:
+    """The run sections with their per-run tables of a table the PDF attaches and summarises
+    per run (per-stroke rows, events: tab-strokes-RUN holds rows of tab-strokes) left out,
+    and a note that says where those rows are (attach.py). A step run keeps its one row
+    (the PDF shows the flagged step fits themselves)."""
+    attached = {name for name, _, _ in attachments}
+    full = {}
+    for d in ATTACHED:
+        t = tables.get(d.key)
+        if (not d.flagged_rows and t is not None and t.number is not None
+                and attachment_name(t) in attached):
+            full[t.id] = (t, attachment_name(t))
+    out = []
+    for sec in runs:
+        keep, moved = [], []
+        for tab in sec["tables"]:
+            whole = next((full[i] for i in full if tab.id.startswith(i + "-")), None)
+            if whole is None:
+                keep.append(tab)
+            else:
+                moved.append((tab, *whole))
+        if not moved:
+            out.append(sec)
+            continue
+        said = "; ".join(f"{len(tab.rows)} row(s) of Table {whole.number} ({whole.title}) "
+                         f"are in {name}" for tab, whole, name in moved)
+        out.append(dict(sec, tables=keep,
+                        attached_note=f"In the PDF, this run's {said}, attached to this PDF "
+                                      "whole; the table's summary has a row for this run. The "
+                                      "HTML report shows these rows here."))
+    return out
 
 
 def _unlink(tab: Table, anchors: set[str]) -> Table:

@@ -227,7 +227,8 @@ def prepare_pdf() -> None:
     import weasyprint  # noqa: F401
 
 
-def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
+def render_pdf(html: str, *, base_url: str | None = None,
+               attachments: list[tuple[str, str, bytes]] = ()) -> bytes:
     """PDF bytes of `html` rendered by WeasyPrint (print media; page size from the CSS).
 
     No network access is needed: the HTML references nothing external. The document's
@@ -235,14 +236,23 @@ def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
     subset by fontTools (when the HarfBuzz subset library is missing) carry a time in their
     `head` table: SOURCE_DATE_EPOCH is set to `pdf_source_date_epoch(html)` while rendering
     (and restored after), so that time is the report's, not the clock's.
+
+    `attachments`: (file name, description, bytes) embedded in the PDF (its EmbeddedFiles;
+    attach.py: the long tables as CSV), dated like the fonts, never by the clock; the
+    document's identifier then covers their bytes too.
     """
+    import datetime
     import os
 
     import weasyprint
 
     from weasyprint.urls import URLFetcherResponse
 
-    ident = hashlib.sha256(html.encode("utf-8")).hexdigest()[:32].encode()
+    digest = hashlib.sha256(html.encode("utf-8"))
+    for name, desc, data in attachments:
+        for part in (name.encode(), desc.encode(), data):
+            digest.update(len(part).to_bytes(8, "big") + part)
+    ident = digest.hexdigest()[:32].encode()
     markup, pngs = pdf_figures(pdf_markup(html))
 
     class FigureFetcher(weasyprint.URLFetcher):
@@ -255,11 +265,15 @@ def render_pdf(html: str, *, base_url: str | None = None) -> bytes:
             return super().fetch(url, headers)
     doc = weasyprint.HTML(string=markup, base_url=base_url or str(TEMPLATE_DIR),
                           media_type="print", url_fetcher=FigureFetcher())
+    epoch = pdf_source_date_epoch(html)
+    stamp = datetime.datetime.fromtimestamp(epoch, datetime.timezone.utc).replace(tzinfo=None)
+    files = [weasyprint.Attachment(string=data, name=name, description=desc, created=stamp,
+                                   modified=stamp) for name, desc, data in attachments]
     before = os.environ.get("SOURCE_DATE_EPOCH")
-    os.environ["SOURCE_DATE_EPOCH"] = str(pdf_source_date_epoch(html))
+    os.environ["SOURCE_DATE_EPOCH"] = str(epoch)
     try:
         return doc.write_pdf(pdf_identifier=ident, uncompressed_pdf=False,
-                             cache=figure_images(pngs, {}))
+                             cache=figure_images(pngs, {}), attachments=files)
     finally:
         if before is None:
             del os.environ["SOURCE_DATE_EPOCH"]

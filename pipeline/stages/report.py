@@ -106,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
         # the PDF is rendered (WeasyPrint: seconds in this process) while the workers draw
         # the figures of the run sections only the HTML holds
         view = pdf_view(ctx, params)
-        pdf.update(runs=[r["anchor"] for r in view["runs"]], data=render_pdf(render_html(view)))
+        pdf.update(runs=[r["anchor"] for r in view["runs"]],
+                   data=render_pdf(render_html(view), attachments=view["attachments"]))
 
     with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
         # the workers draw the registry's figures from here on, while this process collects
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         view = pdf_view(context, params)
         if [r["anchor"] for r in view["runs"]] != pdf.get("runs"):
             # a figure drawn later had a problem that moved its section into the PDF
-            pdf["data"] = render_pdf(render_html(view))
+            pdf["data"] = render_pdf(render_html(view), attachments=view["attachments"])
         atomic_write_bytes(args.pdf, pdf["data"])
     # optional inputs (written only by some stage versions) are not missing when absent
     missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items()
