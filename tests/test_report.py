@@ -496,10 +496,27 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     memo = report_memo(tmp_path / "cache")
     fresh = all_figures(inputs, memo)                      # drawn: F.drawn of each
     drawn = sum(f[2] is None for f in fresh)
-    assert drawn >= 5 and memo.misses == {"fig_registry": drawn} and not memo.hits
+    # fig_fields: the names of the fields each builder read (the next report's key)
+    assert drawn >= 5 and memo.misses == {"fig_registry": drawn, "fig_fields": drawn}
+    assert not memo.hits
+    captions = [figlist.draw(spec, inputs, RP, ref).caption for spec in figlist.FIGURES]
     memo = report_memo(tmp_path / "cache")                 # another process: from disk
-    assert all_figures(inputs, memo) == fresh
-    assert memo.hits == {"fig_registry": drawn} and not memo.misses
+    # ... finds every drawing (and its caption) without running a builder that drew one
+    real = list(figlist.FIGURES)
+
+    def not_built(spec):
+        def build(*a):
+            raise AssertionError(f"{spec.id} was built although its drawing is cached")
+        return dataclasses.replace(spec, build=build)
+    figlist.FIGURES[:] = [not_built(s) if f[2] is None else s for s, f in zip(real, fresh)]
+    try:
+        assert all_figures(inputs, memo) == fresh
+        assert [figlist.draw(spec, inputs, RP, ref, memo).caption
+                for spec in figlist.FIGURES] == captions
+    finally:
+        figlist.FIGURES[:] = real
+    assert memo.hits == {"fig_registry": 2 * drawn, "fig_fields": 2 * drawn}
+    assert not memo.misses
     knee = inputs.knee.copy()
     knee["c_re"] = knee["c_re"] + 0.03
     knee["knee_gauge_pa"] = knee["knee_gauge_pa"] + 0.03 * knee["p_s_gauge_pa"]
@@ -518,7 +535,8 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     moved = [i for i, (a, b) in enumerate(zip(cached, fresh)) if a != b]
     assert moved and set(moved) <= set(reads)
     assert memo.misses == {"fig_registry": len(reads)}
-    assert memo.hits == {"fig_registry": drawn - len(reads)}
+    # fig_fields: looked up for every figure, kept again by each one built
+    assert memo.hits == {"fig_registry": drawn - len(reads), "fig_fields": drawn + len(reads)}
     for i in reads:
         f = figlist.draw(figlist.FIGURES[i], changed, RP, ref)
         assert cached[i] == (f.svg, f.png, f.absent)

@@ -725,18 +725,23 @@ class _Recorded:
     def key(self) -> tuple | None:
         """(field, content) of every field read, in name order; run tables read lazily from
         files (samples, velocity) by their files' sha256. None when one has no digest."""
-        from pipeline.report.data import LazyFrames
+        return fields_key(self._inputs, self.used)
 
-        inputs, out = self._inputs, []
-        digests = {path: sha for path, sha, _ in inputs.files}
-        for name in sorted(self.used):
-            value = getattr(inputs, name)
-            if isinstance(value, LazyFrames):
-                value = tuple((k, digests.get(str(value.path(k)))) for k in value)
-                if any(d is None for _, d in value):
-                    return None
-            out.append((name, value))
-        return tuple(out)
+
+def fields_key(inputs: Inputs, used) -> tuple | None:
+    """(field, content) of the Inputs fields `used`, in name order (`_Recorded.key`)."""
+    from pipeline.report.data import LazyFrames
+
+    out = []
+    digests = {path: sha for path, sha, _ in inputs.files}
+    for name in sorted(used):
+        value = getattr(inputs, name)
+        if isinstance(value, LazyFrames):
+            value = tuple((k, digests.get(str(value.path(k)))) for k in value)
+            if any(d is None for _, d in value):
+                return None
+        out.append((name, value))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -751,6 +756,7 @@ class PendingSVG:
     png: str
     key: tuple | None
     memo_name: str = "fig_registry"
+    extra: str = ""                    # the caption's sentence from the builder (F.Drawn.extra)
 
 
 class _NotCached(Exception):
@@ -783,6 +789,12 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
     of exactly the Inputs fields the builder read, the parameters, the reference and
     matplotlib's version: a changed parameter that leaves a figure's data as it was does not
     draw it again."""
+    base = (spec.id, params, reference, matplotlib.__version__)
+    if memo is not no_memo:
+        d = _cached_without_building(base, inputs, memo)
+        if d is not None:
+            return FigureOut(spec.id, spec.title, spec.caption + d.extra, svg=d.svg,
+                             png=d.png), None
     rec = _Recorded(inputs)
     try:
         out = spec.build(rec, params, reference)
@@ -792,7 +804,7 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
     parts = rec.key()
     key = None
     if parts is not None and memo is not no_memo:
-        key = (spec.id, params, reference, matplotlib.__version__, parts)
+        key = (*base, parts)
         try:
             d = memo("fig_registry", key, _not_cached)
         except _NotCached:
@@ -800,9 +812,38 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
         except TypeError:       # an input content_key cannot hash: drawn, not cached
             key = None
         else:
+            _remember_fields(base, rec.used, memo)
             return FigureOut(spec.id, spec.title, spec.caption + extra, svg=d.svg, png=d.png), None
-    png, pending = _png_first(fig, spec.id, params.pdf_figure_dpi, key, "fig_registry")
+        if key is not None:
+            _remember_fields(base, rec.used, memo)
+    png, pending = _png_first(fig, spec.id, params.pdf_figure_dpi, key, "fig_registry",
+                              extra)
     return FigureOut(spec.id, spec.title, spec.caption + extra, png=png), pending
+
+
+def _remember_fields(base: tuple, used, memo: Memo) -> None:
+    """Keep the names of the Inputs fields a registry figure's builder read ("fig_fields",
+    keyed by figure, parameters, reference and matplotlib: not by data), so that the next
+    report finds its drawing without building it (`_cached_without_building`). The first
+    names kept stay: a builder that reads other fields for other data only finds less."""
+    memo("fig_fields", base, lambda: tuple(sorted(used)))
+
+
+def _cached_without_building(base: tuple, inputs: Inputs, memo: Memo):
+    """The cached drawing (F.Drawn) of a registry figure, found without running its builder
+    (issue 29: the eleven builders cost ~2.4 s of CPU on every report): the fields it read
+    last time ("fig_fields") give the content key of its drawing; if a drawing is stored
+    under that key, it is the figure of these inputs (the key holds the names and content of
+    every field the builder read to draw it, and a builder reads the same fields when what
+    it has read so far is the same). None when anything is missing: then it is built."""
+    try:
+        used = memo("fig_fields", base, _not_cached)
+        parts = fields_key(inputs, used)
+        if parts is None:
+            return None
+        return memo("fig_registry", (*base, parts), _not_cached)
+    except (_NotCached, TypeError):
+        return None
 
 
 def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
@@ -810,20 +851,20 @@ def finish_svg(pending: PendingSVG, memo: Memo = no_memo) -> str:
     def drawing() -> F.Drawn:
         with _gc_paused():
             fig = pickle.loads(pending.figure)
-        return F.Drawn(F.svg_text(fig, pending.prefix), pending.png)
+        return F.Drawn(F.svg_text(fig, pending.prefix), pending.png, pending.extra)
     if pending.key is None:
         return drawing().svg
     return memo(pending.memo_name, pending.key, drawing).svg
 
 
 def _png_first(fig, prefix: str, dpi: int, key: tuple | None,
-               memo_name: str) -> tuple[str, PendingSVG]:
+               memo_name: str, extra: str = "") -> tuple[str, PendingSVG]:
     """`fig`'s PNG, and its SVG still to draw (fix_layout first: the SVG's layout)."""
     F.fix_layout(fig)
     png = F.png_data_uri(fig, dpi)
     with _gc_paused():
         data = pickle.dumps(fig, protocol=pickle.HIGHEST_PROTOCOL)
-    return png, PendingSVG(data, prefix, png, key, memo_name)
+    return png, PendingSVG(data, prefix, png, key, memo_name, extra)
 
 
 def draw(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference: dict,

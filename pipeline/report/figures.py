@@ -413,10 +413,12 @@ def png_data_uri(fig: Figure, dpi: int) -> str:
 @dataclass(frozen=True)
 class Drawn:
     """One figure drawn once for both media: `svg` (inline, the HTML) and `png` (a data URI at
-    report.pdf_figure_dpi, the PDF)."""
+    report.pdf_figure_dpi, the PDF); `extra`: the sentence its builder appends to the
+    caption (a registry figure's, kept with the drawing so that a cached one needs no build)."""
 
     svg: str
     png: str | None
+    extra: str = ""
 
 
 class _LaidOut(Exception):
