@@ -674,6 +674,19 @@ def test_pdf_attaches_the_long_tables_whole_and_shows_their_summaries(rendered, 
     assert html.count("<tr>") >= sum(len(ctx["tables"][k].rows) for k in ATTACHED_KEYS)
 
 
+def test_a_step_runs_table_is_its_rows_of_the_whole_step_table(rendered):
+    """The run sections' step tables come from the appendix's whole table (run_steps_table,
+    built once): each is the table steps_table(inputs, run_id) makes for that run alone."""
+    from pipeline.report import tables as T
+
+    inputs, ctx, _ = rendered
+    made = [(sec["run_id"], tab) for sec in ctx["runs"] for tab in sec["tables"]
+            if tab.id.startswith("tab-steps-")]
+    assert len(made) == 9
+    for rid, tab in made:
+        assert tab == T.steps_table(inputs, rid) and len(tab.rows) == 1
+
+
 def test_numbers_are_rounded_to_their_uncertainty():
     assert fmt_interval(0.7123, 0.1461, 1.2787) == "0.71 [0.15, 1.28]"     # ±0.57 s: 2 digits
     assert fmt_interval(0.45400, 0.425, 0.4785) == "0.45 [0.42, 0.48]"    # ±0.027: 0.03

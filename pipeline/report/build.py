@@ -30,7 +30,7 @@ APPENDIX_TABLES = ("inventory", "rejected", "steps", "strokes", "stick_slip", "a
 
 def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                  mapper=map, stroke_rows=None, registry=(), on_registry=None,
-                 early=None, idle=None) -> list[dict]:
+                 early=None, idle=None, steps_full=None) -> list[dict]:
     """One detail section per inventory row (rejected files included). The per-run figures
     are drawn through `mapper` (map, or a pipeline.executor Executor: worker processes or a
     dask cluster), each from its files, and cached in `memo`; `stroke_rows`: T.stroke_rows
@@ -40,7 +40,8 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
     holds (pdf_run_indices, as far as known before drawing) go first; `idle()` is called
     once every figure is submitted, before the first result is read (the caller's own work
     while the workers draw), and `early(sections)` when the PDF's figures are in, while the
-    workers draw the others."""
+    workers draw the others. `steps_full`: T.steps_table(inputs) when the caller has it (each
+    step run's table is its rows)."""
     inv = frame_or(inputs.inventory)
     if inv is None:
         if idle is not None:
@@ -83,9 +84,12 @@ def run_sections(inputs: Inputs, params: ReportParams, memo: Memo = no_memo,
                 if task is not None:
                     figures.append((sec, task))
             if text(rec.get("experiment")) == "step":
-                if steps is None:
-                    steps = step_table(inputs)
-                sec["tables"].append(T.steps_table(inputs, rid, steps=steps))
+                if steps_full is None:
+                    if steps is None:
+                        steps = step_table(inputs)
+                    sec["tables"].append(T.steps_table(inputs, rid, steps=steps))
+                else:
+                    sec["tables"].append(T.run_steps_table(steps_full, rid))
             else:
                 sec["tables"].append(T.strokes_table(inputs, rid, rows=stroke_rows))
                 ev = T.stick_slip_table(inputs, rid)
@@ -291,7 +295,7 @@ def build_context(inputs: Inputs, params: ReportParams, provenance: dict,
             early(dict(context, runs=runs))
     context["runs"] = run_sections(inputs, params, memo, mapper, stroke_rows, registry=registry,
                                    on_registry=registry_figures, early=with_first_runs,
-                                   idle=idle)
+                                   idle=idle, steps_full=tables["steps"])
     return context
 
 

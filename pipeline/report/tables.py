@@ -257,6 +257,17 @@ def steps_table(inputs: Inputs, run_id: str | None = None, steps=None) -> Table:
     return t
 
 
+def run_steps_table(full: Table, run_id: str) -> Table:
+    """steps_table(inputs, run_id) from the whole table `full` (steps_table(inputs)): its
+    rows of `run_id`, the run unlinked, the same note. The run sections need one per step
+    run: filtering and formatting steps.csv once per run cost ~0.4 s of the stage's CPU."""
+    i = full.index("run")
+    rows = [row[:i] + [Cell(row[i].text, None, row[i].cls)] + row[i + 1:]
+            for row in full.rows if row[i].text == run_id]
+    return Table(f"tab-steps-{run_id}", full.title, full.columns, rows=rows, note=full.note,
+                 absent=full.absent, compact=full.compact)
+
+
 KNEE_COLUMNS = [
     Column("origin", "origin", 12, **ORIGIN),
     Column("rig", "rig", 7, lambda r: text(r) or DASH), Column("p_s_bar", "P_s (bar)", 5, bar),
