@@ -19,6 +19,7 @@ not run (bad parameters, unwritable output).
 from __future__ import annotations
 
 import argparse
+import functools
 import shlex
 import sys
 import time
@@ -89,6 +90,45 @@ def read_reference(path: str | Path) -> tuple[dict, str | None]:
     return data, None
 
 
+def provenance_later(**kw):
+    """prov.collect(**kw) started in a forked child process (started before any thread or
+    pool: the fork copies a single-threaded process), and a function that returns its result.
+    collect imports the parameter classes (scipy through the fit's: ~0.5 s of CPU) and runs
+    git: the child does that while this process builds the tables. The child is this very
+    process forked (same code, environment and working directory), so it finds what collect
+    here would find. An error in the child is raised here, with its message."""
+    import multiprocessing
+    import pickle
+
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child() -> None:
+        try:
+            out = ("ok", prov.collect(**kw))
+        except BaseException as exc:      # noqa: BLE001 (sent to the parent, raised there)
+            out = ("error", f"{type(exc).__name__}: {exc}")
+        send.send_bytes(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        send.close()
+
+    proc = ctx.Process(target=child, name="aircap-report-provenance", daemon=True)
+    proc.start()
+    send.close()
+
+    def result() -> dict:
+        try:
+            status, value = pickle.loads(recv.recv_bytes())
+        except EOFError:
+            proc.join()
+            raise RuntimeError(f"the report's provenance process ended without a result "
+                               f"(exit code {proc.exitcode})") from None
+        proc.join()
+        if status != "ok":
+            raise RuntimeError(f"collecting the report's provenance failed: {value}")
+        return value
+    return functools.cache(result)
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     raw = apply_overrides(load_params(args.params), args.set)
@@ -101,24 +141,26 @@ def run(args: argparse.Namespace) -> int:
                                  sys.argv[1] == "report" else []))
     memo = report_memo(args.cache) if args.cache else no_memo
     pdf = {}
+    provenance = provenance_later(repo_dir=REPO_DIR, params_path=params_file(args.params),
+                                  params=raw, params_sha256=params_sha256(args.params),
+                                  files=inputs.files, inventory=inv, command=command.strip())
 
     def pdf_early(ctx: dict) -> None:
         # the PDF is rendered (WeasyPrint: seconds in this process) while the workers draw
         # the figures of the run sections only the HTML holds
-        view = pdf_view(ctx, params)
+        view = pdf_view(dict(ctx, provenance=provenance()), params)
         pdf.update(runs=[r["anchor"] for r in view["runs"]],
                    data=render_pdf(render_html(view), attachments=view["attachments"]))
 
     with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
-        # the workers draw the registry's figures from here on, while this process collects
-        # the provenance (git) and builds the tables
+        # the workers draw the registry's figures from here on, while this process builds
+        # the tables
         registry = draw_registry(inputs, params, reference, memo, mapper)
-        provenance = prov.collect(repo_dir=REPO_DIR, params_path=params_file(args.params),
-                                  params=raw, params_sha256=params_sha256(args.params),
-                                  files=inputs.files, inventory=inv, command=command.strip())
-        context = build_context(inputs, params, provenance, reference, memo, analysis_params=raw,
+        # (the provenance is filled in when the PDF or the HTML is rendered: provenance_later)
+        context = build_context(inputs, params, {}, reference, memo, analysis_params=raw,
                                 mapper=mapper, early=pdf_early if args.pdf else None,
                                 idle=prepare_pdf if args.pdf else None, registry=registry)
+    context["provenance"] = provenance()
     html = render_html(context)
     atomic_write_text(args.html, html)
     if args.pdf:
