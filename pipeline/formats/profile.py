@@ -22,6 +22,7 @@ import yaml
 
 from pipeline.errors import AircapError
 from pipeline.formats.plc_csv import POSITION_UNITS, PRESSURE_UNITS, TIME_UNITS
+from pipeline.params import load_yaml
 from pipeline.schema import SIGNAL_COLUMN_NAMES
 
 PROFILE_FILE_NAME = "aircap-profile.yaml"
@@ -175,7 +176,7 @@ def parse_profile(text: str, where: str) -> Profile:
 
 def _yaml_mapping(text: str, where: str) -> dict:
     try:
-        raw = yaml.safe_load(text)
+        raw = load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" (line {mark.line + 1})" if mark is not None else ""

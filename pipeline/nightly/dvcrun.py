@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline.nightly.lock import stop_group
+from pipeline.params import load_yaml
 
 _RUNNING = re.compile(r"^Running stage '([^']+)'")
 _SKIPPED = re.compile(r"^Stage '([^']+)' didn't change, skipping")
@@ -68,7 +69,7 @@ def stage_names(project: Path) -> list[str]:
     import yaml
 
     try:
-        data = yaml.safe_load((project / "dvc.yaml").read_text(encoding="utf-8")) or {}
+        data = load_yaml((project / "dvc.yaml").read_text(encoding="utf-8")) or {}
     except (OSError, yaml.YAMLError):
         return []
     stages = data.get("stages") or {}

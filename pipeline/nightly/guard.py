@@ -31,6 +31,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.formats.atomic import atomic_write_bytes
+from pipeline.params import load_yaml
 
 LOCK_NAME = "dvc.lock"
 GOOD_NAME = "dvc.lock.good"
@@ -52,7 +53,7 @@ def lock_problem(text: str | bytes) -> str:
     if not text.strip():
         return "empty"
     try:
-        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         return f"not YAML ({' '.join(str(exc).split())[:200]})"
     if not isinstance(data, dict) or str(data.get("schema")) != "2.0":

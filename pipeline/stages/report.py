@@ -28,8 +28,8 @@ import yaml
 
 from pipeline import executor
 from pipeline.formats.atomic import atomic_write_bytes, atomic_write_text
-from pipeline.params import (add_params_argument, apply_overrides, load_params, params_file,
-                             params_sha256)
+from pipeline.params import (add_params_argument, apply_overrides, load_params, load_yaml,
+                             params_file, params_sha256)
 from pipeline.report import provenance as prov
 from pipeline.cache.memo import no_memo
 from pipeline.report.build import build_context, draw_registry, pdf_view
@@ -79,7 +79,7 @@ def report_memo(cache_dir: str | Path):
 def read_reference(path: str | Path) -> tuple[dict, str | None]:
     """The paper's numbers as a mapping, or ({}, why not)."""
     try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        data = load_yaml(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         return {}, f"cannot read {path}: {exc.strerror}"
     except yaml.YAMLError as exc:

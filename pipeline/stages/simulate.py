@@ -18,7 +18,7 @@ from pipeline.formats.mcap_block import write_block_mcap
 from pipeline.model.params import SOLVERS, model_params
 from pipeline.model.scenarios import scenario_specs
 from pipeline.model.simulate import simulate
-from pipeline.params import add_params_argument, apply_overrides, block, load_params
+from pipeline.params import add_params_argument, apply_overrides, block, load_params, load_yaml
 from pipeline.schema import check_run_id
 
 
@@ -41,14 +41,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_model_overrides(items: list[str]) -> dict[str, object]:
-    import yaml
-
     out = {}
     for item in items:
         if "=" not in item:
             raise ParamsError(f"--model-param {item!r} is not KEY=VALUE")
         key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
+        out[key.strip()] = load_yaml(value)
     return out
 
 

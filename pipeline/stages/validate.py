@@ -34,7 +34,8 @@ from pipeline.ingest.api import stored_runs
 from pipeline.cache.memo import no_memo
 from pipeline.model.params import model_params
 from pipeline.model.scenarios import scenario_specs
-from pipeline.params import add_params_argument, apply_overrides, block, build, load_params
+from pipeline.params import (add_params_argument, apply_overrides, block, build, load_params,
+                             load_yaml)
 from pipeline.schema import EXPERIMENT_SOURCES
 from pipeline.stages.fit import fit_params
 from pipeline.formats.precision import round_json
@@ -50,7 +51,7 @@ def validate_params(params: dict[str, Any]) -> ValidateParams:
 def read_reference(path: str | Path) -> dict:
     """The paper's numbers (reference/paper-reference.yaml). Raises InputFileError."""
     try:
-        ref = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        ref = load_yaml(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputFileError(path, "no such reference file") from None
     except yaml.YAMLError as exc:
