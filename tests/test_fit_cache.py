@@ -76,3 +76,45 @@ def test_runs_the_cache_holds_start_no_workers(ingested, tmp_path, monkeypatch):
     assert main(base + ["--cache", cache, "--out", str(tmp_path / "d")] + knee) == 0
     assert mapped == [1]
     assert (tmp_path / "d" / "steps.csv").read_bytes() == (tmp_path / "c" / "steps.csv").read_bytes()
+
+
+def test_a_cache_hit_reads_no_parquet_and_returns_the_row_a_miss_returned(ingested, tmp_path,
+                                                                          monkeypatch):
+    """A hit is one small JSON file (issue 29: 54 step runs read back every night), not a
+    Parquet read and a one-row DataFrame's to_dict (~10 ms each); the row it returns has the
+    miss's columns in the miss's order and the same values (NaN where the miss had NaN, ints
+    as ints, strings as strings)."""
+    import math
+
+    from pipeline.cache.runcache import RunCache
+    from pipeline.params import load_params
+
+    params = fit_stage.fit_params(load_params(ROOT / "params.yaml"))
+    cache = RunCache(tmp_path / "cache", "test")
+    run = sorted((ingested / "runs").glob("*.parquet"))[0]
+    missed = fit_stage._cached_fit(cache, run, params)
+    assert isinstance(missed, dict) and missed
+    monkeypatch.setattr(pd, "read_parquet", lambda *a, **k: pytest.fail("a hit read Parquet"))
+    monkeypatch.setattr(fit_stage, "fit_step_run", lambda *a, **k: pytest.fail("a hit fitted"))
+    hit = fit_stage._cached_fit(cache, run, params)
+    assert list(hit) == list(missed)
+    for col, value in missed.items():
+        got = hit[col]
+        if isinstance(value, float) and math.isnan(value):
+            assert isinstance(got, float) and math.isnan(got), col
+        else:
+            assert got == value and type(got) is type(pd.DataFrame([missed])[col].tolist()[0]), col
+
+
+def test_a_damaged_row_in_the_cache_is_fitted_again(ingested, tmp_path):
+    from pipeline.cache.runcache import RunCache
+    from pipeline.params import load_params
+
+    params = fit_stage.fit_params(load_params(ROOT / "params.yaml"))
+    cache = RunCache(tmp_path / "cache", "test")
+    run = sorted((ingested / "runs").glob("*.parquet"))[0]
+    missed = fit_stage._cached_fit(cache, run, params)
+    part = cache.file(cache.key(run), fit_stage.ROW_PART)
+    part.write_bytes(b"[[\"run_id\", ")          # cut short
+    again = fit_stage._cached_fit(cache, run, params)
+    assert list(again) == list(missed)

@@ -56,13 +56,11 @@ def _cached_fit(cache, run_path: Path, params: FitParams, *, compute: bool = Tru
     """fit_step_run for the run file at `run_path`, from `cache` when its content was fitted
     before with the same parameters and code (per-run caching for the nightly job); None for
     a run that is not a step run; with compute=False NOT_CACHED instead of fitting."""
-    import io
-
     key = cache.key(run_path) if cache is not None else None
     if key is not None and cache.get_json(key, "done") is not None:
-        hit = cache.file(key, "row.parquet")
+        hit = _cached_row(cache, key)
         if hit is not None:
-            return pd.read_parquet(hit).to_dict("records")[0]
+            return hit
     # only step runs are fitted: the metadata (the file's footer) says which, so a long cyclic
     # log's samples are not read for nothing (0.38 s per log-hour, bench/bench_marginal.py)
     if read_run_meta(run_path).get("experiment") != "step":
@@ -72,11 +70,39 @@ def _cached_fit(cache, run_path: Path, params: FitParams, *, compute: bool = Tru
     meta, samples = read_run(run_path)
     row = fit_step_run(meta, samples, params.step)
     if key is not None:
-        buf = io.BytesIO()
-        pd.DataFrame([row]).to_parquet(buf, index=False)
-        cache.put_file(key, "row.parquet", buf.getvalue())
+        cache.put_file(key, ROW_PART, _row_bytes(row))
         cache.put_json(key, {"run_id": row.get("run_id", "")}, "done")  # last: entry complete
     return row
+
+
+#: a fitted row in the run cache: JSON of its (column, value) pairs in the row's order
+ROW_PART = "row.json"
+
+
+def _row_bytes(row: dict) -> bytes:
+    """The cache's bytes of a fitted row: its values as a one-row table gives them (Python
+    int, float, bool, str or None: the types a hit returned when the row was a Parquet file),
+    as JSON pairs in the row's column order; floats exact (repr), NaN and infinities as
+    JSON's NaN / Infinity. A hit then costs a JSON parse (~0.1 ms), not a Parquet read and a
+    one-row DataFrame's to_dict (~10 ms; 54 step runs in the shipped data, every night)."""
+    import json
+
+    native = pd.DataFrame([row]).to_dict("records")[0]
+    return json.dumps([[k, native[k]] for k in row]).encode("utf-8")
+
+
+def _cached_row(cache, key: str) -> dict | None:
+    """The fitted row of cache entry `key`, or None if its part is missing or damaged."""
+    import json
+
+    path = cache.file(key, ROW_PART)
+    if path is None:
+        return None
+    try:
+        pairs = json.loads(path.read_bytes())
+        return {str(k): v for k, v in pairs}
+    except (OSError, ValueError, TypeError):
+        return None
 
 
 def _fit_task(task: tuple, compute: bool = True) -> tuple:
