@@ -287,7 +287,10 @@ def figures(kind, codes, sizes, walls, hours, floor, exps) -> dict:
     fig = {}
     for name, commit in codes:
         med = {s: statistics.median(walls[name][s]) for s in sizes}
-        fixed, marginal = line_fit([s * hours for s in sizes], [med[s] for s in sizes])
+        if len(sizes) > 1:
+            fixed, marginal = line_fit([s * hours for s in sizes], [med[s] for s in sizes])
+        else:    # one night size: its wall time, no line to split it into fixed and marginal
+            fixed, marginal = float("nan"), float("nan")
         e = exps.get(name)
         exp_s = e["wall_s"] if e else float("nan")
         exp_nr = exp_s - e["stages"].get("report", 0.0) if e else float("nan")
