@@ -89,6 +89,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/kneecurve_kernels.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
@@ -136,6 +137,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/kneecurve_kernels.py
       - pipeline/analysis/rounding.py
       - pipeline/analysis/stepfit.py
       - pipeline/analysis/stepmeasure.py
@@ -185,6 +187,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/kneecurve_kernels.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
@@ -250,6 +253,7 @@ stages:
       - pipeline/analysis/knee_threshold.py
       - pipeline/analysis/quantiles.py
       - pipeline/analysis/kneecurve.py
+      - pipeline/analysis/kneecurve_kernels.py
       - pipeline/model/__init__.py
       - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
       - pipeline/model/rk_kernel.py  # loaded by compiled.py by path

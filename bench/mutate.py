@@ -126,6 +126,10 @@ MODULES['pipeline/analysis/kneecurve.py'] += [_KC + t for t in (
     'test_hermite_root_is_the_first_crossing_of_scipys_spline_on_random_monotone_segments',
     'test_curve_knee_is_the_scipy_curve_knee_with_the_same_monte_carlo_draws',
 )]
+# session 12 (lead): the curve knee's arithmetic moved into kneecurve_kernels.py (compiled with
+# numba); kneecurve.py keeps curve_knee and thin wrappers: both are held by kneecurve's tests
+MODULES["pipeline/analysis/kneecurve_kernels.py"] = list(MODULES["pipeline/analysis/kneecurve.py"]) + [
+    "tests/test_kneecurve_kernels.py"]
 MODULES['pipeline/analysis/knee_methods.py'] += [_KC + t for t in (
     'test_fit_knee_is_the_hinge_fit_written_again_by_a_loop_of_lstsq_fits',
     'test_kneedle_of_three_levels_and_of_a_curve_that_ends_where_it_began',
@@ -230,7 +234,7 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "if t_slope > t_ppf(1 - params.test_alpha, n - 2):"):
         "a tie of the line slope's t statistic with the t quantile (continuous; an infinite t "
         "is above it either way)",
-    ("pipeline/analysis/kneecurve.py", "Gt -> GtE", "while len(vals) > 1 and vals[-2] > vals[-1]:"):
+    ("pipeline/analysis/kneecurve_kernels.py", "Gt -> GtE", "while top > 0 and vals[top - 1] > vals[top]:"):
         "pooling equal neighbours: the isotonic fit is unique, so only the rounding changes "
         "(20000 random fits with ties: 234 differ, by < 4e-16 relative)",
     ("pipeline/analysis/stickslip.py", "Gt -> GtE",
@@ -272,8 +276,7 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     ("pipeline/analysis/knee_threshold.py", "0 -> 1", "n_censored_levels: int = 0"):
         "every ThresholdKnee(...) (all in threshold_knee; no other module makes one) passes "
         "n_censored_levels (n_cen or **base): the default is never used",
-    ("pipeline/analysis/kneecurve.py", "Add -> Sub",
-     "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
+    ("pipeline/analysis/kneecurve_kernels.py", "Add -> Sub", "ks[i] = ki + u[i] * abs(ki - kci)"):
         "u is uniform on [-1, 1] (symmetric): ki - u w has the law of ki + u w, so the interval "
         "is a Monte Carlo quantile of the same distribution (as another rng seed gives)",
     ("pipeline/analysis/knee_methods.py", "LtE -> Lt", "if dof <= 0:"):
@@ -297,13 +300,8 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      "inside = ((rss - rss_min) / max(rss_min, 1e-300) * dof <= f_crit) & valid"):
         "a tie of a grid cell's profile F statistic with the F quantile (continuous); the best "
         "cell, whose statistic is 0, is set inside on the next line either way",
-    ("pipeline/analysis/kneecurve.py", "LtE -> Lt",
-     "-1e-9 <= r.real <= 1 + 1e-9]"):
-        "a tie of a root with the slack's float -1e-9 (or 1 + 1e-9): a root of the segment's "
-        "cubic is exactly there only by chance, and t is clamped to [0, 1] after",
-    ("pipeline/analysis/kneecurve.py", "Gt -> GtE",
-     "ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])"):
-        "at ji == 0 _crossings returns ki = kci = pi[0] (its `if j == 0` line), so "
+    ("pipeline/analysis/kneecurve_kernels.py", "Gt -> GtE", "if ji > 0:"):
+        "at ji == 0 crossings returns ki = kci = pi[0] (its `if j == 0` line), so "
         "ki + u * abs(ki - kci) is pi[0] + 0.0, the value of the other branch",
     ("pipeline/formats/mcap_read.py", "4 -> 5",
      "while queue and (pool is None or ahead > _AHEAD_BYTES or len(queue) > 4 * threads):"):
@@ -318,18 +316,18 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
         "the loop reads the stroke rows by name only (direction, i_start, i_end, stroke): "
         "index=True adds an Index field first, which nothing reads",
     # session 11 (helper "mut13"): kneecurve mutants of the class tests' population, judged
-    ('pipeline/analysis/kneecurve.py', 'Mult -> Div', 'same = (np.sign(m[:-1]) * np.sign(m[1:]) > 0)'):
+    ('pipeline/analysis/kneecurve_kernels.py', 'Mult -> Div', 'if _sign(m[i]) * _sign(m[i + 1]) > 0:'):
         "sign(a) / sign(b) differs from sign(a) * sign(b) only where sign(b) is 0 (one slope 0): +-inf or nan, and where the mutant then takes the harmonic mean it is (w1 + w2) / (w1 / m0 + w2 / 0) = 0, the original's 0",
-    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'raw = np.flatnonzero(v > thr)'):
+    ('pipeline/analysis/kneecurve_kernels.py', 'Gt -> GtE', 'if v[i] > thr:'):
         'a raw level exactly at the threshold: the chord knee is that level either way (frac 0 from it, or frac 1 onto it); with no raw level above, no isotonic value is above either (they are weighted means of the raw values) and _crossings returned before',
-    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'if np.sign(m0) != np.sign(m1) and abs(e) > abs(3 * m0):'):
+    ('pipeline/analysis/kneecurve_kernels.py', 'Gt -> GtE', 'if _sign(m0) != _sign(m1) and abs(e) > abs(3 * m0):'):
         "at |e| == |3 m0| (e has m0's sign, else 0 was returned above) the mutant returns 3 * m0, which equals e",
-    ('pipeline/analysis/kneecurve.py', 'Gt -> GtE', 'w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \\'):
-        "np.any(se >= 0) is also true when every se is 0; the weights are then 1 / (1e-9)^2 for every level, equal weights as the original's np.ones (only the rounding changes)",
-    ('pipeline/analysis/kneecurve.py', '1.0 -> 1.1', 'w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \\'):
+    ('pipeline/analysis/kneecurve_kernels.py', 'Gt -> GtE', 'if se[i] > 0:'):
+        "se >= 0 is also true when every se is 0; the weights are then 1 / (1e-9)^2 for every level, equal weights as the original's np.ones (only the rounding changes)",
+    ('pipeline/analysis/kneecurve_kernels.py', '1.0 -> 1.1', 'w[i] = 1.0 / (s * s)'):
         'every weight times 1.1: the isotonic fit (weighted means of pooled blocks) does not change with a common factor of the weights (only its rounding)',
-    ('pipeline/analysis/kneecurve.py', '1 -> 2', 'return math.nan, math.nan, -1, thr, flat_lvl'):
-        'j -1 -> -2 when the curve never crosses: every caller tests j < 0 (curve_knee) or ji > 0 / ji < 0 (the draws), never the value',
+    ('pipeline/analysis/kneecurve_kernels.py', '1 -> 2', 'return math.nan, math.nan, -1, thr, flat_lvl'):
+        'j -1 -> -2 when the curve never crosses: every caller tests j < 0 (curve_knee) or ji > 0 / ji < 0 (draw_knees), never the value',
     ('pipeline/analysis/kneecurve.py', 'Sub -> Add', 'lo, hi = min(lo, k - 0.0), max(hi, k)'):
         'k - 0.0 and k + 0.0 are the same float',
     ('pipeline/analysis/knee_threshold.py', '16 -> 17', '@functools.lru_cache(maxsize=16)'):

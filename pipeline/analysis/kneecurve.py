@@ -56,101 +56,47 @@ class CurveKnee:
     design_advice: str = ""
 
 
+def _kernels():
+    """The compiled arithmetic (kneecurve_kernels.py), imported on the first knee computed: a
+    stage that takes its knees from the cache does not import numba."""
+    from pipeline.analysis import kneecurve_kernels
+    return kneecurve_kernels
+
+
+def _f64(x) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
 def isotonic(y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted isotonic (non-decreasing) least-squares fit of y: pool adjacent violators."""
-    vals, wts, cnt = [], [], []
-    for yi, wi in zip(np.asarray(y, float), np.asarray(w, float)):
-        vals.append(yi)
-        wts.append(wi)
-        cnt.append(1)
-        while len(vals) > 1 and vals[-2] > vals[-1]:
-            wsum = wts[-2] + wts[-1]
-            vals[-2] = (vals[-2] * wts[-2] + vals[-1] * wts[-1]) / wsum
-            wts[-2] = wsum
-            cnt[-2] += cnt[-1]
-            del vals[-1], wts[-1], cnt[-1]
-    return np.repeat(vals, cnt)
+    return _kernels().isotonic(_f64(y), _f64(w))
 
 
 def pchip_slopes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Derivatives of the monotone piecewise cubic Hermite interpolant (Fritsch-Carlson /
     Fritsch-Butland, as scipy.interpolate.PchipInterpolator) at the knots."""
-    h = np.diff(x)
-    m = np.diff(y) / h
-    n = x.size
-    d = np.zeros(n)
-    if n == 2:
-        return np.full(2, m[0])
-    w1 = 2 * h[1:] + h[:-1]
-    w2 = h[1:] + 2 * h[:-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inner = (w1 + w2) / (w1 / m[:-1] + w2 / m[1:])
-    same = (np.sign(m[:-1]) * np.sign(m[1:]) > 0)
-    d[1:-1] = np.where(same, inner, 0.0)
-
-    def edge(h0, h1, m0, m1):
-        e = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
-        if np.sign(e) != np.sign(m0):
-            return 0.0
-        if np.sign(m0) != np.sign(m1) and abs(e) > abs(3 * m0):
-            return 3 * m0
-        return e
-
-    d[0] = edge(h[0], h[1], m[0], m[1])
-    d[-1] = edge(h[-1], h[-2], m[-1], m[-2])
-    return d
+    return _kernels().pchip_slopes(_f64(x), _f64(y))
 
 
 def monotone_curve(p_pa: np.ndarray, value_s: np.ndarray, se_s: np.ndarray):
     """(y, slopes): the weighted isotonic fit through the levels (p sorted, distinct; se 0,
     deterministic, counts as equal weights) and the monotone cubic's slopes at the levels."""
-    se = np.asarray(se_s, float)
-    w = 1.0 / np.maximum(se, max(float(np.max(se)) * 1e-3, 1e-9)) ** 2 if np.any(se > 0) \
-        else np.ones_like(se)
-    y = isotonic(np.asarray(value_s, float), w)
-    return y, pchip_slopes(np.asarray(p_pa, float), y)
+    return _kernels().monotone_curve(_f64(p_pa), _f64(value_s), _f64(se_s))
 
 
 def _hermite_root(a, b, ya, yb, da, db, thr) -> float:
     """The p in [a, b] where the cubic Hermite segment (values ya, yb, slopes da, db; monotone
     non-decreasing) first reaches thr (ya < thr <= yb)."""
-    h = b - a
-    # H(t) = ya h00 + h da h10 + yb h01 + h db h11, t in [0, 1]
-    c3 = 2 * ya + h * da - 2 * yb + h * db
-    c2 = -3 * ya - 2 * h * da + 3 * yb - h * db
-    c1 = h * da
-    c0 = ya - thr
-    roots = np.roots([c3, c2, c1, c0]) if abs(c3) > 1e-15 * max(abs(c2), abs(c1), 1e-30) \
-        else np.roots([c2, c1, c0])
-    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-9 and
-            -1e-9 <= r.real <= 1 + 1e-9]
-    t = min(real) if real else (thr - ya) / (yb - ya)
-    return a + min(max(t, 0.0), 1.0) * h
+    return float(_kernels().hermite_root(float(a), float(b), float(ya), float(yb), float(da),
+                                         float(db), float(thr)))
 
 
 def _crossings(p, v, se, flat, s):
     """(curve knee, chord knee, j, thr, flat level) for one set of level values and abscissae
     (p sorted). j: first level above the threshold on the monotone fit (-1: none)."""
-    flat_lvl = float(np.mean(v[flat]))
-    thr = flat_lvl * (1.0 + s)
-    y, d = monotone_curve(p, v, se)
-    above = y > thr
-    if not above.any():
-        return math.nan, math.nan, -1, thr, flat_lvl
-    j = int(np.argmax(above))
-    if j == 0:
-        return float(p[0]), float(p[0]), 0, thr, flat_lvl
-    k_curve = _hermite_root(float(p[j - 1]), float(p[j]), float(y[j - 1]), float(y[j]),
-                            float(d[j - 1]), float(d[j]), thr)
-    # the chord through the raw level values around the first raw crossing (design knee)
-    raw = np.flatnonzero(v > thr)
-    jr = int(raw[0]) if raw.size else j
-    if jr == 0:
-        k_chord = float(p[0])
-    else:
-        frac = (thr - v[jr - 1]) / (v[jr] - v[jr - 1])
-        k_chord = float(p[jr - 1] + frac * (p[jr] - p[jr - 1]))
-    return float(k_curve), k_chord, j, thr, flat_lvl
+    k, kc, j, thr, flat_lvl = _kernels().crossings(
+        _f64(p), _f64(v), _f64(se), np.ascontiguousarray(flat, dtype=np.bool_), float(s))
+    return float(k), float(kc), int(j), float(thr), float(flat_lvl)
 
 
 def curve_knee(p_pa, value_s, se_s, censored, p_se_pa, flat, p_s_gauge_pa: float,
@@ -181,19 +127,16 @@ def curve_knee(p_pa, value_s, se_s, censored, p_se_pa, flat, p_s_gauge_pa: float
     lo = hi = math.nan
     interval_open = from_cen
     if not deterministic and rng is not None:
-        ks = np.empty(draws)
         vd = v + rng.standard_normal((draws, v.size)) * se * se_scale
         vd[:, cen] = v[cen]
         pd_ = p + rng.standard_normal((draws, p.size)) * pse
         u = rng.uniform(-1.0, 1.0, draws)
         top = float(p[-1])
-        for i in range(draws):
-            order = np.argsort(pd_[i], kind="stable")
-            pi, vi = pd_[i][order], vd[i][order]
-            if np.any(np.diff(pi) <= 0):
-                pi, vi = p, vd[i]
-            ki, kci, ji, _, _ = _crossings(pi, vi, se[order], flat[order], slowdown)
-            ks[i] = (ki + u[i] * abs(ki - kci)) if ji > 0 else (top if ji < 0 else pi[0])
+        # per draw (compiled): its abscissae sorted with its values (the levels' own p where
+        # two drawn ones tie), its crossing, plus u times the curve-chord distance
+        ks = _kernels().draw_knees(_f64(p), _f64(pd_), _f64(vd), _f64(se),
+                                   np.ascontiguousarray(flat, dtype=np.bool_), float(slowdown),
+                                   _f64(u), top)
         a = 1.0 - confidence
         lo, hi = (float(q) for q in np.quantile(ks, [a / 2, 1 - a / 2]))
         lo, hi = min(lo, k - 0.0), max(hi, k)
