@@ -97,7 +97,7 @@ def test_masked_mean_is_numpys_mean_to_the_bit_for_every_length():
     """numpy sums pairwise (8 accumulators from 8 elements on, halves above 128): a plain
     running sum differs in the last bits for 8 or more values; the kernel's must not."""
     rng = np.random.default_rng(11)
-    for n in list(range(0, 40)) + [64, 127, 128, 129, 130, 255, 256, 300, 1000]:
+    for n in list(range(0, 40)) + [64, 127, 128, 129, 130, 136, 255, 256, 257, 300, 1000, 4099]:
         for _ in range(20):
             v = rng.standard_normal(n) * rng.choice([1e-3, 1.0, 1e6]) + rng.choice([0.0, 0.7, 1e3])
             mask = rng.random(n) < rng.uniform(0.3, 1.0)

@@ -42,37 +42,72 @@ def _jit(f):
 
 
 @_jit
-def _np_sum(a):
-    """numpy's add.reduce of a contiguous float64 array (its pairwise summation)."""
-    n = a.size
+def _block_sum(a, lo, n):
+    """numpy's pairwise_sum of a[lo:lo + n] for n <= 128: a running sum below 8 values, else
+    8 accumulators, then the rest one by one."""
     if n < 8:
         res = 0.0
         for i in range(n):
-            res += a[i]
+            res += a[lo + i]
         return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    stop = n - (n % 8)
+    while i < stop:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@_jit
+def _np_sum(a):
+    """numpy's add.reduce of a contiguous float64 array: pairwise_sum, whose halves above 128
+    values (the first rounded down to a multiple of 8) are summed here with an explicit stack
+    instead of recursion (numba cannot load a cached recursive function reliably)."""
+    n = a.size
     if n <= 128:
-        r0, r1, r2, r3 = a[0], a[1], a[2], a[3]
-        r4, r5, r6, r7 = a[4], a[5], a[6], a[7]
-        i = 8
-        stop = n - (n % 8)
-        while i < stop:
-            r0 += a[i]
-            r1 += a[i + 1]
-            r2 += a[i + 2]
-            r3 += a[i + 3]
-            r4 += a[i + 4]
-            r5 += a[i + 5]
-            r6 += a[i + 6]
-            r7 += a[i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _np_sum(a[:n2]) + _np_sum(a[n2:])
+        return _block_sum(a, 0, n)
+    depth = 64
+    f_lo = np.empty(depth, np.int64)
+    f_n = np.empty(depth, np.int64)
+    f_state = np.empty(depth, np.int64)
+    vals = np.empty(depth)
+    top, nv = 0, 0
+    f_lo[0], f_n[0], f_state[0] = 0, n, 0
+    while top >= 0:
+        lo, m = f_lo[top], f_n[top]
+        if m <= 128:
+            vals[nv] = _block_sum(a, lo, m)
+            nv += 1
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if f_state[top] == 0:
+            f_state[top] = 1
+            top += 1
+            f_lo[top], f_n[top], f_state[top] = lo, n2, 0
+        elif f_state[top] == 1:
+            f_state[top] = 2
+            top += 1
+            f_lo[top], f_n[top], f_state[top] = lo + n2, m - n2, 0
+        else:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            top -= 1
+    return vals[0]
 
 
 @_jit
