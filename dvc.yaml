@@ -1,21 +1,18 @@
 # aircap pipeline. Paths live here and are passed to the stages; parameters live in params.yaml.
-# Each stage lists its own code as a dependency and reads only its own params block.
+# Each stage depends on the listing of the code its command runs (processed/code/<command>.txt,
+# written by the stage `code` from an import scan: pipeline/stages/code.py) and reads only its
+# own params block.
 stages:
+  code:
+    cmd: aircap code --out processed/code
+    deps:
+      - pipeline
+    outs:
+      - processed/code
   simulate:
     cmd: aircap simulate --all --out processed/sim
     deps:
-      - pipeline/__init__.py
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/formats/__init__.py
-      - pipeline/formats/atomic.py
-      - pipeline/formats/mcap_block.py
-      - pipeline/formats/rigblock.py
-      - pipeline/model
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/simulate.py
+      - processed/code/simulate.txt   # the code its command runs (stage code)
     params:
       - model
       - simulate
@@ -26,19 +23,7 @@ stages:
     deps:
       - raw
       - processed/sim
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/sampling.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/profiles
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/ingest.py
+      - processed/code/ingest.txt   # the code its command runs (stage code)
     params:
       - ingest
     outs:
@@ -47,26 +32,7 @@ stages:
     cmd: aircap kinematics processed/ingest --out processed/kinematics --cache processed/cache/kinematics --exit-zero
     deps:
       - processed/ingest
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/kinematics.py
-      - pipeline/analysis/lm.py
-      - pipeline/analysis/sampling.py
-      - pipeline/analysis/stickslip.py
-      - pipeline/analysis/stickslip_kernels.py
-      - pipeline/analysis/strokes.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/velocity_kernels.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/executor.py
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/kinematics.py
+      - processed/code/kinematics.txt   # the code its command runs (stage code)
     params:
       - kinematics
       - ingest.gap_factor
@@ -79,35 +45,7 @@ stages:
       --knee-cache processed/cache/knee --exit-zero
     deps:
       - processed/ingest
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/fitparams.py
-      - pipeline/analysis/sampling.py
-      - pipeline/analysis/knee.py
-      - pipeline/analysis/knee_methods.py
-      - pipeline/analysis/knee_params.py
-      - pipeline/analysis/knee_threshold.py
-      - pipeline/analysis/quantiles.py
-      - pipeline/analysis/kneecurve.py
-      - pipeline/analysis/kneecurve_kernels.py
-      - pipeline/model/__init__.py
-      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
-      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
-      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
-      - pipeline/analysis/lm.py
-      - pipeline/analysis/rounding.py
-      - pipeline/analysis/stepfit.py
-      - pipeline/analysis/stepmeasure.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/executor.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/fit.py
+      - processed/code/fit.txt   # the code its command runs (stage code)
     params:
       - fit
       - parallel
@@ -121,43 +59,7 @@ stages:
     deps:
       - processed/ingest
       - reference/paper-reference.yaml
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/fitparams.py
-      - pipeline/analysis/sampling.py
-      - pipeline/analysis/validate
-      - pipeline/analysis/agreement.py
-      - pipeline/schema.py
-      - pipeline/analysis/calibrate.py
-      - pipeline/analysis/lm.py
-      - pipeline/analysis/kinematics.py
-      - pipeline/analysis/knee.py
-      - pipeline/analysis/knee_methods.py
-      - pipeline/analysis/knee_params.py
-      - pipeline/analysis/knee_threshold.py
-      - pipeline/analysis/quantiles.py
-      - pipeline/analysis/kneecurve.py
-      - pipeline/analysis/kneecurve_kernels.py
-      - pipeline/analysis/rounding.py
-      - pipeline/analysis/stepfit.py
-      - pipeline/analysis/stepmeasure.py
-      - pipeline/analysis/stickslip.py
-      - pipeline/analysis/stickslip_kernels.py
-      - pipeline/analysis/strokes.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/velocity_kernels.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/model
-      - pipeline/executor.py
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/fit.py
-      - pipeline/stages/validate.py
+      - processed/code/validate.txt   # the code its command runs (stage code)
     params:
       - validate
       - model
@@ -178,47 +80,7 @@ stages:
       - processed/ingest
       - processed/fit
       - processed/kinematics
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/sampling.py
-      - pipeline/analysis/knee.py
-      - pipeline/analysis/knee_methods.py
-      - pipeline/analysis/knee_params.py
-      - pipeline/analysis/knee_threshold.py
-      - pipeline/analysis/quantiles.py
-      - pipeline/analysis/kneecurve.py
-      - pipeline/analysis/kneecurve_kernels.py
-      - pipeline/model/__init__.py
-      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
-      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
-      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
-      - pipeline/analysis/lm.py
-      - pipeline/analysis/rounding.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/executor.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/nightly/__init__.py
-      - pipeline/nightly/context.py
-      - pipeline/nightly/dvcrun.py
-      - pipeline/nightly/guard.py
-      - pipeline/nightly/housekeeping.py
-      - pipeline/nightly/intake.py
-      - pipeline/nightly/job.py
-      - pipeline/nightly/lock.py
-      - pipeline/nightly/outcome.py
-      - pipeline/nightly/params.py
-      - pipeline/nightly/progress.py
-      - pipeline/nightly/results.py
-      - pipeline/nightly/summary.py
-      - pipeline/nightly/trends.py
-      - pipeline/nightly/warmup.py
-      - pipeline/params.py
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/nightly.py
+      - processed/code/nightly.txt   # the code its command runs (stage code)
     params:
       - nightly
       - fit.knee
@@ -240,45 +102,7 @@ stages:
       - processed/trends
       - reference/paper-reference.yaml
       - params.yaml            # the report shows its hash and the values that differ from defaults
-      - pipeline/__init__.py
-      - pipeline/analysis/__init__.py
-      - pipeline/analysis/fitparams.py
-      - pipeline/analysis/sampling.py
-      - pipeline/analysis/airbalance.py   # the air-balance check the report shows
-      - pipeline/analysis/agreement.py    # page 1's verdicts: the paper table's rule
-      - pipeline/analysis/kinematics.py
-      - pipeline/analysis/knee.py
-      - pipeline/analysis/knee_methods.py
-      - pipeline/analysis/knee_params.py
-      - pipeline/analysis/knee_threshold.py
-      - pipeline/analysis/quantiles.py
-      - pipeline/analysis/kneecurve.py
-      - pipeline/analysis/kneecurve_kernels.py
-      - pipeline/model/__init__.py
-      - pipeline/model/compiled.py  # physics.OrificeFlow.flow runs the kernel
-      - pipeline/model/rk_kernel.py  # loaded by compiled.py by path
-      - pipeline/model/physics.py   # eq. 2 (C_r) of the knee table
-      - pipeline/analysis/lm.py
-      - pipeline/analysis/rounding.py
-      - pipeline/analysis/stepfit.py
-      - pipeline/analysis/stepmeasure.py
-      - pipeline/analysis/stickslip.py
-      - pipeline/analysis/stickslip_kernels.py
-      - pipeline/analysis/strokes.py
-      - pipeline/analysis/velocity.py
-      - pipeline/analysis/velocity_kernels.py
-      - pipeline/cache
-      - pipeline/errors.py
-      - pipeline/memtune.py
-      - pipeline/executor.py
-      - pipeline/formats
-      - pipeline/ingest
-      - pipeline/params.py
-      - pipeline/report
-      - pipeline/schema.py
-      - pipeline/stages/__init__.py
-      - pipeline/stages/fit.py
-      - pipeline/stages/report.py
+      - processed/code/report.txt   # the code its command runs (stage code)
     params:
       - report
     outs:

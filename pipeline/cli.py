@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "validate": ("pipeline.stages.validate", "simulation vs experiment vs the paper; model calibration"),
     "report": ("pipeline.stages.report", "HTML and PDF report for reviewers, from one template"),
     "nightly": ("pipeline.stages.nightly", "scheduled job: drop folder -> raw/, dvc repro, trends, summary"),
+    "code": ("pipeline.stages.code", "the code each command runs, one listing per command (DVC stage code)"),
 }
 
 

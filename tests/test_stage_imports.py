@@ -28,6 +28,7 @@ NOT_IMPORTED = {
     "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats"),
     "fit": ("scipy.integrate", "scipy.stats"),
     "validate": ("scipy.stats",),   # the quantiles from scipy.special (analysis/quantiles.py)
+    "code": SCIPY + ("numba",),   # an import scan (and tests/test_dvc_deps.py: no numpy or pandas)
 }
 PRELOADED = ("numpy", "pandas", "pyarrow", "pyarrow.parquet", "yaml")
 

@@ -11,6 +11,7 @@ compute numbers (numpy, scipy, numba) are part of the fingerprint too.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 from importlib import metadata
 from pathlib import Path
@@ -62,6 +63,13 @@ def _imports(name: str, path: Path, package_dir: Path) -> tuple[set[str], set[Pa
     return {m for m in out if _module_file(m, package_dir) is not None}, named
 
 
+@functools.lru_cache(maxsize=4096)
+def _imports_of(name: str, path: Path, package_dir: Path, stamp: tuple) -> tuple:
+    """_imports, kept per (module, file, its mtime and size) for the process: the `code` stage
+    scans ten commands' closures, which share most of their files."""
+    return _imports(name, path, package_dir)
+
+
 def closure_files(module: str, package_dir: Path = PACKAGE_DIR) -> list[Path]:
     """Sorted source files of `module` and of every pipeline module it imports, transitively,
     with the __init__.py of each package on the way (they run on import) and the source files
@@ -82,7 +90,8 @@ def closure_files(module: str, package_dir: Path = PACKAGE_DIR) -> list[Path]:
         if path is None:
             continue
         files.add(path)
-        modules, named = _imports(name, path, package_dir)
+        st = path.stat()
+        modules, named = _imports_of(name, path, package_dir, (st.st_mtime_ns, st.st_size))
         files.update(named)
         todo.extend(modules - seen)
     return sorted(files)
@@ -106,3 +115,46 @@ def code_fingerprint(files: Iterable[Path], libraries: Iterable[str] = NUMERIC_L
             version = "-"
         h.update(f"{lib}={version};".encode())
     return h.hexdigest()[:16]
+
+
+#: data files a module reads from a folder of the package (not a Python import): they are part
+#: of the code of every command whose closure holds that module (tests/test_code_stage.py fails
+#: on a file of the package that no entry claims)
+DATA_FOLDERS: dict[str, tuple[str, ...]] = {
+    "pipeline/params.py": ("defaults",),              # the packaged default params.yaml
+    "pipeline/formats/profile.py": ("profiles",),     # the shipped rig profiles
+    "pipeline/report/render.py": ("report/templates",),   # the report's Jinja templates and CSS
+}
+#: what a package folder holds that is not code: byte code and numba's compile caches
+NOT_CODE = ("__pycache__",)
+NOT_CODE_SUFFIXES = (".pyc", ".nbi", ".nbc")
+
+
+def command_files(module: str, package_dir: Path = PACKAGE_DIR) -> list[Path]:
+    """closure_files(module) and the data files its modules read (DATA_FOLDERS), sorted."""
+    package_dir = Path(package_dir)
+    files = set(closure_files(module, package_dir))
+    root = package_dir.parent
+    for owner, folders in DATA_FOLDERS.items():
+        if root / owner in files:
+            for folder in folders:
+                files.update(p for p in (package_dir / folder).rglob("*")
+                             if p.is_file() and not set(p.parts) & set(NOT_CODE)
+                             and not p.name.endswith(NOT_CODE_SUFFIXES))
+    return sorted(files)
+
+
+def code_listing(module: str, package_dir: Path = PACKAGE_DIR) -> str:
+    """The text of processed/code/<command>.txt: one line per file of `command_files(module)`,
+    `sha256  bytes  path` (path below the package's parent folder, POSIX), after a header.
+    Its bytes change exactly when a file the command runs or reads changes, is added or goes,
+    so a DVC stage that depends on it reruns then, and only then (the `code` stage)."""
+    package_dir = Path(package_dir)
+    root = package_dir.parent
+    lines = [f"# code of {module}: every module it imports (transitively, statically) and the "
+             f"data files they read; sha256, bytes, path"]
+    for f in command_files(module, package_dir):
+        data = f.read_bytes()
+        lines.append(f"{hashlib.sha256(data).hexdigest()}  {len(data)}  "
+                     f"{f.relative_to(root).as_posix()}")
+    return "\n".join(lines) + "\n"
