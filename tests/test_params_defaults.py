@@ -57,7 +57,20 @@ def test_without_params_the_current_folder_s_file_else_the_defaults(tmp_path, mo
     assert load_params()["ingest"]["min_samples"] == 7
 
 
-@pytest.mark.parametrize("command", sorted(COMMANDS))
+#: commands that read no parameters: `code` lists source files (the DVC stage code)
+NO_PARAMS = {"code"}
+
+
+def test_a_command_without_parameters_has_no_params_option():
+    import importlib
+
+    for command in NO_PARAMS:
+        parser = argparse.ArgumentParser()
+        importlib.import_module(COMMANDS[command][0]).add_arguments(parser)
+        assert not any("--params" in a.option_strings for a in parser._actions)
+
+
+@pytest.mark.parametrize("command", sorted(set(COMMANDS) - NO_PARAMS))
 def test_every_command_takes_params_file(command):
     import importlib
 
