@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.analysis.velocity_kernels import _jit
 from pipeline.errors import AnalysisError, ParamsError
 from pipeline.schema import R_AIR_J_KG_K, T_AIR_K
 
@@ -40,6 +41,8 @@ STROKE_COLUMNS = ("run_id", "stroke", "direction", "t_start_s", "t_end_s", "x_st
                   "x_end_m", "travel_m", "full", "reached_end", "stalled", "peak_v_m_s",
                   "mean_v_m_s", "t90_s", "p_r_start_pa", "p_r_end_pa", "p_r_rise_pa",
                   "m_captured_kg", "gaps", "gap_s", "i_start", "i_end")
+_STROKE_DTYPES = {"stroke": "int64", "i_start": "int64", "i_end": "int64", "gaps": "int64",
+                  "full": "bool", "reached_end": "bool", "stalled": "bool"}
 
 
 @dataclass(frozen=True)
@@ -137,26 +140,181 @@ def _first_finite(a: np.ndarray) -> float:
     return float(a[i[0]]) if i.size else math.nan
 
 
-def _last_finite(a: np.ndarray) -> float:
-    if a.size and math.isfinite(a[-1]):
-        return float(a[-1])
-    i = np.flatnonzero(np.isfinite(a))
-    return float(a[i[-1]]) if i.size else math.nan
+@_jit
+def _block_sum(a, lo, n):
+    """numpy's pairwise_sum of a[lo:lo + n] for n <= 128: one by one below 8, else 8
+    accumulators and the rest one by one."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    m = n - n % 8
+    i = 8
+    while i < m:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
 
 
-def _first_true(mask: np.ndarray) -> int | None:
-    """Index of the first True of a boolean array, None if there is none."""
-    i = int(mask.argmax()) if mask.size else 0
-    return i if mask.size and mask[i] else None
+@_jit
+def _pairwise_sum(a, lo, n):
+    """numpy's pairwise summation of a[lo:lo + n] (add.reduce of a contiguous float64 array:
+    blocks of at most 128 summed by _block_sum; above, the halves (the first a multiple of 8)
+    summed apart and added), so a mean is numpy's to the bit. Without recursion: numba's
+    cache of a recursive function crashed the process that loaded it."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    f_lo = np.empty(64, dtype=np.int64)       # the pending halves, depth-first
+    f_n = np.empty(64, dtype=np.int64)
+    f_state = np.empty(64, dtype=np.int64)    # 0: left half next, 1: right half, 2: add
+    sums = np.empty(64)
+    sp, vp = 1, 0
+    f_lo[0], f_n[0], f_state[0] = lo, n, 0
+    while sp:
+        top = sp - 1
+        flo, fn = f_lo[top], f_n[top]
+        if fn <= 128:
+            sums[vp] = _block_sum(a, flo, fn)
+            vp += 1
+            sp -= 1
+            continue
+        n2 = fn // 2
+        n2 -= n2 % 8
+        if f_state[top] == 0:
+            f_state[top] = 1
+            f_lo[sp], f_n[sp], f_state[sp] = flo, n2, 0
+            sp += 1
+        elif f_state[top] == 1:
+            f_state[top] = 2
+            f_lo[sp], f_n[sp], f_state[sp] = flo + n2, fn - n2, 0
+            sp += 1
+        else:
+            sums[vp - 2] = sums[vp - 2] + sums[vp - 1]
+            vp -= 1
+            sp -= 1
+    return sums[0]
 
 
-def _window_median(p: np.ndarray, t: np.ndarray, t_end: float, window_s: float) -> float:
-    """Median of the finite p with t in (t_end - window_s, t_end]; NaN if there is none."""
-    lo = int(np.searchsorted(t, t_end - window_s, side="right"))
-    hi = int(np.searchsorted(t, t_end, side="right"))
-    seg = p[lo:max(hi, lo + 1)]
-    seg = seg[np.isfinite(seg)]
-    return float(np.median(seg)) if seg.size else math.nan
+@_jit
+def _sum(a, n):
+    """np.add.reduce(a[:n]) (its initial 0.0, then the pairwise sum)."""
+    return 0.0 + _pairwise_sum(a, 0, n)
+
+
+@_jit
+def _bisect_right(t, value):
+    """np.searchsorted(t, value, side="right") of an increasing t."""
+    lo, hi = 0, t.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if value < t[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@_jit
+def _window_median(p, t, t_end, window_s, buf):
+    """Median of the finite p with t in (t_end - window_s, t_end] (at least the sample at
+    the window's start index); NaN if there is none. np.median's values: the middle one, or
+    the mean of the two middle ones."""
+    lo = _bisect_right(t, t_end - window_s)
+    hi = max(_bisect_right(t, t_end), lo + 1)
+    n = 0
+    for i in range(lo, min(hi, p.size)):
+        if np.isfinite(p[i]):
+            buf[n] = p[i]
+            n += 1
+    if n == 0:
+        return np.nan
+    s = np.sort(buf[:n])
+    m = n // 2
+    if n % 2:                       # np.median: the mean of the middle one or two
+        return _sum(s[m:], 1) / 1.0
+    return _sum(s[m - 1:], 2) / 2.0
+
+
+@_jit
+def _stroke_rows(t, x, v, p, steps, gs, starts, ends, dirs, stroke_m, tol, band_lo, band_hi,
+                 window_s, x_start, x_end, reached, peak, mean_v, t90, p0, p1, n_gap, gap_s):
+    """stroke_table's per-stroke values of the strokes [starts[k], ends[k]) in direction
+    dirs[k] (+1 extend, -1 retract), into the output arrays: the same floating-point
+    operations as numpy's (IEEE, no fast-math; means by numpy's pairwise sum)."""
+    longest = 1
+    for k in range(starts.size):
+        longest = max(longest, ends[k] - starts[k])
+    buf = np.empty(p.size)          # np.empty: pages are touched only as far as used
+    big = np.empty(longest)
+    for k in range(starts.size):
+        a, b, d = starts[k], ends[k], dirs[k]
+        target = stroke_m if d > 0 else 0.0
+        xs0 = np.nan
+        for i in range(a, b):
+            if np.isfinite(x[i]):
+                xs0 = x[i]
+                break
+        xs1 = np.nan
+        for i in range(b - 1, a - 1, -1):
+            if np.isfinite(x[i]):
+                xs1 = x[i]
+                break
+        x_start[k], x_end[k] = xs0, xs1
+        i_reach = b - a
+        for i in range(a, b):
+            if d * (x[i] - target) >= -tol:
+                i_reach = i - a
+                break
+        reached[k] = i_reach < b - a
+        pk_band, pk_all = -np.inf, -np.inf
+        n_band, n_all, n_mean = 0, 0, 0
+        for i in range(a, b):
+            dv = d * v[i]
+            if not np.isfinite(dv):
+                continue
+            n_all += 1
+            if dv > pk_all:
+                pk_all = dv
+            f = x[i] / stroke_m if d > 0 else 1.0 - x[i] / stroke_m
+            if f >= band_lo and f <= band_hi:
+                n_band += 1
+                if dv > pk_band:
+                    pk_band = dv
+                if i - a < i_reach:
+                    big[n_mean] = dv
+                    n_mean += 1
+        peak[k] = pk_band if n_band else (pk_all if n_all else np.nan)
+        mean_v[k] = _sum(big, n_mean) / n_mean if n_mean else np.nan
+        way = d * (target - xs0)
+        t90[k] = np.nan
+        if way > tol:
+            for i in range(a, b):
+                if d * (x[i] - xs0) >= 0.9 * way:
+                    t90[k] = t[i] - t[a]
+                    break
+        p0[k] = _window_median(p, t, t[a], window_s, buf)
+        p1[k] = _window_median(p, t, t[b - 1], window_s, buf)
+        ng = 0
+        for i in range(a, min(b, gs.size)):
+            if gs[i]:
+                big[ng] = steps[i]
+                ng += 1
+        n_gap[k] = ng
+        gap_s[k] = _sum(big, ng)             # 0.0 when there is none
 
 
 def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
@@ -190,44 +348,33 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
     if gs.shape != steps.shape:
         raise AnalysisError(f"stroke_table: gap_steps has {gs.size} intervals, the run "
                             f"{steps.size}")
-    rows = []
-    for k, (a, b) in enumerate(stroke_bounds(valve, x, L, params.end_tolerance_fraction)):
-        d = 1.0 if valve[a] == 1 else -1.0
-        target = L if d > 0 else 0.0
-        xs, vs, ts = x[a:b], v[a:b], t[a:b]
-        x_start, x_end = _first_finite(xs), _last_finite(xs)
-        travel = (x_end - x_start) * d
-        near = _first_true(d * (xs - target) >= -tol)             # NaN -> False
-        reached = near is not None
-        i_reach = near if reached else b - a
-        dv = d * vs
-        frac = xs / L if d > 0 else 1.0 - xs / L
-        inb = (frac >= params.band[0]) & (frac <= params.band[1])
-        pk = dv[inb & np.isfinite(dv)]
-        if pk.size == 0:
-            pk = dv[np.isfinite(dv)]
-        peak = float(pk.max()) if pk.size else math.nan
-        inb[i_reach:] = False
-        inb &= np.isfinite(dv)
-        mean_v = float(np.mean(dv[inb])) if inb.any() else math.nan
-        way = d * (target - x_start)
-        t90 = math.nan
-        if way > tol:
-            hit = _first_true(d * (xs - x_start) >= 0.9 * way)
-            if hit is not None:
-                t90 = float(ts[hit] - t[a])
-        t_end = float(t[b]) if b < t.size else float(t[-1])
-        p0 = _window_median(p, t, float(t[a]), params.pressure_window_s)
-        p1 = _window_median(p, t, float(t[b - 1]), params.pressure_window_s)
-        rise = p1 - p0
-        m_cap = (rise * reservoir_volume_m3 / rt
-                 if math.isfinite(reservoir_volume_m3) else math.nan)
-        g = gs[a:b]                                  # intervals a..b (b: the end edge)
-        n_gap = int(np.count_nonzero(g))
-        gap_s = float(steps[a:b][g].sum()) if n_gap else 0.0
-        rows.append((run_id, k, "extend" if d > 0 else "retract", float(t[a]), t_end, x_start,
-                     x_end, travel, bool(travel >= params.full_fraction * L), bool(reached),
-                     not reached, peak, mean_v, t90, p0, p1, rise, m_cap, n_gap, gap_s, a, b))
-    df = pd.DataFrame(rows, columns=list(STROKE_COLUMNS))
-    return df.astype({"stroke": "int64", "i_start": "int64", "i_end": "int64", "gaps": "int64",
-                      "full": "bool", "reached_end": "bool", "stalled": "bool"})
+    bounds = stroke_bounds(valve, x, L, params.end_tolerance_fraction)
+    if not bounds:
+        return pd.DataFrame([], columns=list(STROKE_COLUMNS)).astype(_STROKE_DTYPES)
+    starts = np.array([a for a, _ in bounds], dtype=np.int64)
+    ends = np.array([b for _, b in bounds], dtype=np.int64)
+    dirs = np.where(valve[starts] == 1, 1.0, -1.0)
+    n = starts.size
+    x_start, x_end, peak, mean_v, t90, p0, p1, gap_s = (np.empty(n) for _ in range(8))
+    reached = np.empty(n, dtype=np.bool_)
+    n_gap = np.empty(n, dtype=np.int64)
+    # one compiled pass over all strokes (a one-hour 1 kHz run has ~1200: the per-stroke numpy
+    # version cost 0.1 s in ~25 small array passes per stroke), the same operations
+    _stroke_rows(t, x, v, p, steps, gs, starts, ends, dirs, L, tol, float(params.band[0]),
+                 float(params.band[1]), float(params.pressure_window_s), x_start, x_end,
+                 reached, peak, mean_v, t90, p0, p1, n_gap, gap_s)
+    travel = (x_end - x_start) * dirs
+    rise = p1 - p0
+    m_cap = (rise * reservoir_volume_m3 / rt if math.isfinite(reservoir_volume_m3)
+             else np.full(n, math.nan))
+    t_end = np.append(t[ends[:-1]], t[-1])        # the last stroke ends with the run
+    df = pd.DataFrame({
+        "run_id": np.full(n, run_id, dtype=object), "stroke": np.arange(n, dtype=np.int64),
+        "direction": np.where(dirs > 0, "extend", "retract").astype(object),
+        "t_start_s": t[starts], "t_end_s": t_end, "x_start_m": x_start, "x_end_m": x_end,
+        "travel_m": travel, "full": travel >= params.full_fraction * L,
+        "reached_end": reached, "stalled": ~reached, "peak_v_m_s": peak, "mean_v_m_s": mean_v,
+        "t90_s": t90, "p_r_start_pa": p0, "p_r_end_pa": p1, "p_r_rise_pa": rise,
+        "m_captured_kg": m_cap, "gaps": n_gap, "gap_s": gap_s, "i_start": starts,
+        "i_end": ends})
+    return df.astype(_STROKE_DTYPES)
