@@ -18,6 +18,19 @@ from pipeline.schema import SAMPLE_COLUMN_NAMES, first_seconds, validate_samples
 
 META_KEY = b"aircap.run"
 
+# How a run file's columns are written (a one-hour 1 kHz run, CPU, docs/ingest.md "Performance"):
+# t_s has as many values as samples: no dictionary (it only costs time), byte-stream split and
+# zstd (0.24 MB); the ADC-quantized channels are dictionary-encoded, their pages not compressed
+# (the indices are bit-packed already: 19 MB written in 0.28 s and its used columns read in
+# 0.061 s, against 15 MB, 0.32 s and 0.074 s with zstd on them too); statistics only for t_s,
+# the one column whose statistics are read (read_run_head, read_run_span_s)
+RUN_PARQUET_OPTIONS = {
+    "compression": {name: ("zstd" if name == "t_s" else "none") for name in SAMPLE_COLUMN_NAMES},
+    "use_byte_stream_split": ["t_s"],
+    "use_dictionary": [name for name in SAMPLE_COLUMN_NAMES if name != "t_s"],
+    "write_statistics": ["t_s"],
+}
+
 
 def write_run(path: str | Path, meta: dict[str, str], samples: pd.DataFrame) -> None:
     """Write one normalized run (schema-validated sample table + metadata) to `path` atomically."""
@@ -28,11 +41,7 @@ def write_run(path: str | Path, meta: dict[str, str], samples: pd.DataFrame) -> 
         {**existing, META_KEY: json.dumps({str(k): str(v) for k, v in meta.items()},
                                           sort_keys=True).encode()})
     buf = io.BytesIO()
-    # t_s has as many values as samples: no dictionary (it only costs time), byte-stream split
-    # instead; the ADC-quantized channels keep theirs (a one-hour 1 kHz run: 15 MB written in
-    # 0.52 s and read in 0.28 s, against 21 MB, 0.92 s and 0.54 s with the defaults)
-    pq.write_table(table, buf, compression="zstd", use_byte_stream_split=["t_s"],
-                   use_dictionary=[n for n in table.schema.names if n != "t_s"])
+    pq.write_table(table, buf, **RUN_PARQUET_OPTIONS)
     atomic_write_bytes(path, buf.getvalue())
 
 
