@@ -66,10 +66,13 @@ def write_velocity(path: str | Path, rk: RunKinematics) -> None:
     # time; byte-stream split lets the codec find their common exponent bytes. LZ4, not zstd:
     # on split floats they compress alike, and this table is written once and read by every
     # later stage (a one-hour 1 kHz run: 45 MB, written in 0.14 s and read in 0.07 s, against
-    # 44 MB, 0.20 s and 0.12 s with zstd, and 62 MB in 0.54 s with the defaults)
+    # 44 MB, 0.20 s and 0.12 s with zstd, and 62 MB in 0.54 s with the defaults). The flags
+    # (a few distinct bytes, mostly 0) plain and zstd: 43 kB, cheaper than a dictionary. No
+    # statistics: nothing reads them (session 12: 0.18 -> 0.16 s written, the same 45 MB)
     floats = [n for n, t in zip(table.schema.names, table.schema.types) if pa.types.is_floating(t)]
-    pq.write_table(table, buf, compression="lz4", use_byte_stream_split=floats,
-                   use_dictionary=[n for n in table.schema.names if n not in floats])
+    pq.write_table(table, buf, use_byte_stream_split=floats, use_dictionary=False,
+                   compression={n: "lz4" if n in floats else "zstd" for n in table.schema.names},
+                   write_statistics=False)
     atomic_write_bytes(path, buf.getvalue())
 
 
