@@ -17,3 +17,21 @@ def test_first_finite_skips_dropouts_at_the_start():
     assert strokes._first_finite(b) == 0.1
     for empty in (np.array([]), np.array([np.nan, np.nan])):
         assert math.isnan(strokes._first_finite(empty))
+
+
+def test_rest_offset_takes_the_extremes_of_the_finite_positions():
+    """The one-pass fmin/fmax (NaN skipped) and the filtered copy where an infinity or no
+    finite value is there: the same extremes as min/max of the finite values."""
+    params = strokes.StrokeParams()
+    rng = np.random.default_rng(8)
+    base = rng.uniform(-0.002, 0.3, 500)
+    cases = [base, np.where(rng.random(500) < 0.1, np.nan, base),
+             np.concatenate([base, [np.inf]]), np.concatenate([[-np.inf, np.nan], base]),
+             np.concatenate([[np.inf, -np.inf], base])]
+    for x in cases:
+        f = x[np.isfinite(x)]
+        lo, span, _ = strokes.rest_offset(x, 0.3, params)
+        assert lo == f.min() and span == f.max() - f.min()
+    for x in (np.array([]), np.array([np.nan, np.nan]), np.array([np.inf, np.nan])):
+        lo, span, note = strokes.rest_offset(x, 0.3, params)
+        assert math.isnan(lo) and math.isnan(span) and note == "no finite position"

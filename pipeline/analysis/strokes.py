@@ -91,10 +91,14 @@ def rest_offset(x_hat_m: np.ndarray, stroke_m: float, params: StrokeParams
     is implausible (> max_offset_fraction x stroke_m), or the span exceeds the stroke.
     """
     xf = np.asarray(x_hat_m, dtype=float)
-    xf = xf[np.isfinite(xf)]
-    if xf.size == 0:
-        return math.nan, math.nan, "no finite position"
-    lo, hi = float(xf.min()), float(xf.max())
+    # fmin/fmax skip NaN in one pass each, without a copy; finite results mean no infinity
+    # either, so they are the extremes of the finite values (else those are taken apart)
+    lo, hi = (float(np.fmin.reduce(xf)), float(np.fmax.reduce(xf))) if xf.size else (0.0, 0.0)
+    if not (xf.size and math.isfinite(lo) and math.isfinite(hi)):
+        xf = xf[np.isfinite(xf)]
+        if xf.size == 0:
+            return math.nan, math.nan, "no finite position"
+        lo, hi = float(xf.min()), float(xf.max())
     span = hi - lo
     notes = []
     tol = params.end_tolerance_fraction * stroke_m
