@@ -55,6 +55,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
+      - pipeline/analysis/strokes_kernels.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py
       - pipeline/cache
@@ -142,6 +143,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
+      - pipeline/analysis/strokes_kernels.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py
       - pipeline/cache
@@ -261,6 +263,7 @@ stages:
       - pipeline/analysis/stickslip.py
       - pipeline/analysis/stickslip_kernels.py
       - pipeline/analysis/strokes.py
+      - pipeline/analysis/strokes_kernels.py
       - pipeline/analysis/velocity.py
       - pipeline/analysis/velocity_kernels.py
       - pipeline/cache

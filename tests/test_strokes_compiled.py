@@ -1,5 +1,5 @@
-"""stroke_table's compiled pass over all strokes (strokes._stroke_rows) gives the table of the
-per-stroke numpy loop it replaced, to the bit: that loop is kept here as the reference, on
+"""stroke_table's compiled pass over all strokes (strokes_kernels.stroke_rows) gives the table
+of the per-stroke numpy loop it replaced, to the bit: that loop is kept here as the reference, on
 quantized data whose values land on band edges, end tolerances and pressure-window edges, with
 dropouts, infinities, gaps and windows of odd and even sample counts."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.analysis import strokes
+from pipeline.analysis import strokes_kernels
 from pipeline.analysis.strokes import STROKE_COLUMNS, StrokeParams, stroke_bounds, stroke_table
 
 L = 0.5          # stroke (m): positions on a 1/256 m grid put fractions on the band's edges
@@ -150,9 +150,9 @@ def test_the_compiled_pass_gives_the_table_of_the_per_stroke_loop(seed, params, 
 def test_the_pairwise_sum_is_numpys(n):
     rng = np.random.default_rng(n)
     a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
-    assert strokes._sum(a, n) == np.add.reduce(a)
-    assert strokes._sum(a, n) / n == np.mean(a)
-    assert strokes._sum(a, 0) == np.add.reduce(a[:0])
+    assert strokes_kernels._sum(a, n) == np.add.reduce(a)
+    assert strokes_kernels._sum(a, n) / n == np.mean(a)
+    assert strokes_kernels._sum(a, 0) == np.add.reduce(a[:0])
 
 
 def test_no_strokes_is_the_empty_table():
@@ -195,11 +195,11 @@ def test_the_cached_pairwise_sum_loads_in_a_new_process(tmp_path):
     import subprocess
     import sys
 
-    code = ("import numpy as np; from pipeline.analysis import strokes; "
+    code = ("import numpy as np; from pipeline.analysis import strokes_kernels; "
             "a = np.random.default_rng(3).standard_normal(5000); "
-            "assert strokes._sum(a, a.size) == np.add.reduce(a); print('ok')")
+            "assert strokes_kernels._sum(a, a.size) == np.add.reduce(a); print('ok')")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    for _ in range(2):                    # the first compiles and writes the cache, the second loads it
+    for _ in range(2):          # the first compiles and writes the cache, the second loads it
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                              text=True, timeout=300)
         assert out.returncode == 0 and out.stdout.strip() == "ok", (out.returncode, out.stderr)

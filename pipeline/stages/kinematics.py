@@ -91,8 +91,8 @@ def _run_cache(cache_dir, params: KinematicsParams):
 
     here = Path(__file__).resolve().parents[1]
     code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "velocity_kernels",
-                                                     "lm", "strokes", "stickslip",
-                                                     "stickslip_kernels")]
+                                                     "lm", "strokes", "strokes_kernels",
+                                                     "stickslip", "stickslip_kernels")]
     return RunCache(cache_dir, fingerprint(params, code + [Path(__file__).resolve()]))
 
 
