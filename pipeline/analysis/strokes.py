@@ -40,6 +40,8 @@ STROKE_COLUMNS = ("run_id", "stroke", "direction", "t_start_s", "t_end_s", "x_st
                   "x_end_m", "travel_m", "full", "reached_end", "stalled", "peak_v_m_s",
                   "mean_v_m_s", "t90_s", "p_r_start_pa", "p_r_end_pa", "p_r_rise_pa",
                   "m_captured_kg", "gaps", "gap_s", "i_start", "i_end")
+_STROKE_DTYPES = {"stroke": "int64", "i_start": "int64", "i_end": "int64", "gaps": "int64",
+                  "full": "bool", "reached_end": "bool", "stalled": "bool"}
 
 
 @dataclass(frozen=True)
@@ -88,10 +90,14 @@ def rest_offset(x_hat_m: np.ndarray, stroke_m: float, params: StrokeParams
     is implausible (> max_offset_fraction x stroke_m), or the span exceeds the stroke.
     """
     xf = np.asarray(x_hat_m, dtype=float)
-    xf = xf[np.isfinite(xf)]
-    if xf.size == 0:
-        return math.nan, math.nan, "no finite position"
-    lo, hi = float(xf.min()), float(xf.max())
+    # fmin/fmax skip NaN in one pass each, without a copy; finite results mean no infinity
+    # either, so they are the extremes of the finite values (else those are taken apart)
+    lo, hi = (float(np.fmin.reduce(xf)), float(np.fmax.reduce(xf))) if xf.size else (0.0, 0.0)
+    if not (xf.size and math.isfinite(lo) and math.isfinite(hi)):
+        xf = xf[np.isfinite(xf)]
+        if xf.size == 0:
+            return math.nan, math.nan, "no finite position"
+        lo, hi = float(xf.min()), float(xf.max())
     span = hi - lo
     notes = []
     tol = params.end_tolerance_fraction * stroke_m
@@ -137,28 +143,6 @@ def _first_finite(a: np.ndarray) -> float:
     return float(a[i[0]]) if i.size else math.nan
 
 
-def _last_finite(a: np.ndarray) -> float:
-    if a.size and math.isfinite(a[-1]):
-        return float(a[-1])
-    i = np.flatnonzero(np.isfinite(a))
-    return float(a[i[-1]]) if i.size else math.nan
-
-
-def _first_true(mask: np.ndarray) -> int | None:
-    """Index of the first True of a boolean array, None if there is none."""
-    i = int(mask.argmax()) if mask.size else 0
-    return i if mask.size and mask[i] else None
-
-
-def _window_median(p: np.ndarray, t: np.ndarray, t_end: float, window_s: float) -> float:
-    """Median of the finite p with t in (t_end - window_s, t_end]; NaN if there is none."""
-    lo = int(np.searchsorted(t, t_end - window_s, side="right"))
-    hi = int(np.searchsorted(t, t_end, side="right"))
-    seg = p[lo:max(hi, lo + 1)]
-    seg = seg[np.isfinite(seg)]
-    return float(np.median(seg)) if seg.size else math.nan
-
-
 def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
                  reservoir_volume_m3: float, params: StrokeParams,
                  run_id: str = "", gap_steps: np.ndarray | None = None) -> pd.DataFrame:
@@ -190,44 +174,34 @@ def stroke_table(t_s, x_m, v_m_s, valve, p_r_pa, *, stroke_m: float,
     if gs.shape != steps.shape:
         raise AnalysisError(f"stroke_table: gap_steps has {gs.size} intervals, the run "
                             f"{steps.size}")
-    rows = []
-    for k, (a, b) in enumerate(stroke_bounds(valve, x, L, params.end_tolerance_fraction)):
-        d = 1.0 if valve[a] == 1 else -1.0
-        target = L if d > 0 else 0.0
-        xs, vs, ts = x[a:b], v[a:b], t[a:b]
-        x_start, x_end = _first_finite(xs), _last_finite(xs)
-        travel = (x_end - x_start) * d
-        near = _first_true(d * (xs - target) >= -tol)             # NaN -> False
-        reached = near is not None
-        i_reach = near if reached else b - a
-        dv = d * vs
-        frac = xs / L if d > 0 else 1.0 - xs / L
-        inb = (frac >= params.band[0]) & (frac <= params.band[1])
-        pk = dv[inb & np.isfinite(dv)]
-        if pk.size == 0:
-            pk = dv[np.isfinite(dv)]
-        peak = float(pk.max()) if pk.size else math.nan
-        inb[i_reach:] = False
-        inb &= np.isfinite(dv)
-        mean_v = float(np.mean(dv[inb])) if inb.any() else math.nan
-        way = d * (target - x_start)
-        t90 = math.nan
-        if way > tol:
-            hit = _first_true(d * (xs - x_start) >= 0.9 * way)
-            if hit is not None:
-                t90 = float(ts[hit] - t[a])
-        t_end = float(t[b]) if b < t.size else float(t[-1])
-        p0 = _window_median(p, t, float(t[a]), params.pressure_window_s)
-        p1 = _window_median(p, t, float(t[b - 1]), params.pressure_window_s)
-        rise = p1 - p0
-        m_cap = (rise * reservoir_volume_m3 / rt
-                 if math.isfinite(reservoir_volume_m3) else math.nan)
-        g = gs[a:b]                                  # intervals a..b (b: the end edge)
-        n_gap = int(np.count_nonzero(g))
-        gap_s = float(steps[a:b][g].sum()) if n_gap else 0.0
-        rows.append((run_id, k, "extend" if d > 0 else "retract", float(t[a]), t_end, x_start,
-                     x_end, travel, bool(travel >= params.full_fraction * L), bool(reached),
-                     not reached, peak, mean_v, t90, p0, p1, rise, m_cap, n_gap, gap_s, a, b))
-    df = pd.DataFrame(rows, columns=list(STROKE_COLUMNS))
-    return df.astype({"stroke": "int64", "i_start": "int64", "i_end": "int64", "gaps": "int64",
-                      "full": "bool", "reached_end": "bool", "stalled": "bool"})
+    bounds = stroke_bounds(valve, x, L, params.end_tolerance_fraction)
+    if not bounds:
+        return pd.DataFrame([], columns=list(STROKE_COLUMNS)).astype(_STROKE_DTYPES)
+    starts = np.array([a for a, _ in bounds], dtype=np.int64)
+    ends = np.array([b for _, b in bounds], dtype=np.int64)
+    dirs = np.where(valve[starts] == 1, 1.0, -1.0)
+    n = starts.size
+    x_start, x_end, peak, mean_v, t90, p0, p1, gap_s = (np.empty(n) for _ in range(8))
+    reached = np.empty(n, dtype=np.bool_)
+    n_gap = np.empty(n, dtype=np.int64)
+    # one compiled pass over all strokes (a one-hour 1 kHz run has ~1200: the per-stroke numpy
+    # version cost 0.1 s in ~25 small array passes per stroke), the same operations
+    from pipeline.analysis.strokes_kernels import stroke_rows   # numba: imported when used
+    stroke_rows(t, x, v, p, steps, gs, starts, ends, dirs, L, tol, float(params.band[0]),
+                 float(params.band[1]), float(params.pressure_window_s), x_start, x_end,
+                 reached, peak, mean_v, t90, p0, p1, n_gap, gap_s)
+    travel = (x_end - x_start) * dirs
+    rise = p1 - p0
+    m_cap = (rise * reservoir_volume_m3 / rt if math.isfinite(reservoir_volume_m3)
+             else np.full(n, math.nan))
+    t_end = np.append(t[ends[:-1]], t[-1])        # the last stroke ends with the run
+    df = pd.DataFrame({
+        "run_id": np.full(n, run_id, dtype=object), "stroke": np.arange(n, dtype=np.int64),
+        "direction": np.where(dirs > 0, "extend", "retract").astype(object),
+        "t_start_s": t[starts], "t_end_s": t_end, "x_start_m": x_start, "x_end_m": x_end,
+        "travel_m": travel, "full": travel >= params.full_fraction * L,
+        "reached_end": reached, "stalled": ~reached, "peak_v_m_s": peak, "mean_v_m_s": mean_v,
+        "t90_s": t90, "p_r_start_pa": p0, "p_r_end_pa": p1, "p_r_rise_pa": rise,
+        "m_captured_kg": m_cap, "gaps": n_gap, "gap_s": gap_s, "i_start": starts,
+        "i_end": ends})
+    return df.astype(_STROKE_DTYPES)
