@@ -39,3 +39,43 @@ def test_cached_kinematics_gives_the_same_outputs_without_recomputing(ingested, 
         assert a == (tmp_path / "b" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
     for f in (tmp_path / "a" / "velocity").iterdir():
         assert f.read_bytes() == (tmp_path / "b" / "velocity" / f.name).read_bytes()
+
+
+def test_a_cache_hit_reads_no_parquet_and_returns_the_miss_frames(ingested, tmp_path,
+                                                                  monkeypatch):
+    """A hit reads three Arrow IPC files and one JSON summary (issue 29: every run of the
+    project is read back every night), not four Parquet files and a one-row to_dict; what it
+    returns equals what the miss returned, dtypes and column order included."""
+    import pandas as pd
+
+    from pipeline.cache.runcache import RunCache
+    from pipeline.params import load_params
+
+    params = kin_stage.kinematics_params(load_params(ROOT / "params.yaml"))
+    cache = RunCache(tmp_path / "cache", "test")
+    run = sorted((ingested / "runs").glob("*.parquet"))[0]
+    missed = kin_stage._cached_run(cache, run, tmp_path / "v1.parquet", params)
+    monkeypatch.setattr(pd, "read_parquet", lambda *a, **k: pytest.fail("a hit read Parquet"))
+    monkeypatch.setattr(kin_stage, "kinematics_for_run",
+                        lambda *a, **k: pytest.fail("a hit recomputed"))
+    hit = kin_stage._cached_run(cache, run, tmp_path / "v2.parquet", params)
+    for got, want in ((hit[0], missed[0]), (hit[1], missed[1]), (hit[3], missed[3])):
+        pd.testing.assert_frame_equal(got, want, check_exact=True)
+        assert list(got.dtypes) == list(want.dtypes)
+    assert list(hit[2]) == list(missed[2])
+    assert hit[2] == pytest.approx(pd.DataFrame([missed[2]]).to_dict("records")[0], nan_ok=True)
+    assert (tmp_path / "v2.parquet").read_bytes() == (tmp_path / "v1.parquet").read_bytes()
+
+
+def test_a_damaged_part_is_analysed_again(ingested, tmp_path):
+    from pipeline.cache.runcache import RunCache
+    from pipeline.params import load_params
+
+    params = kin_stage.kinematics_params(load_params(ROOT / "params.yaml"))
+    cache = RunCache(tmp_path / "cache", "test")
+    run = sorted((ingested / "runs").glob("*.parquet"))[0]
+    missed = kin_stage._cached_run(cache, run, tmp_path / "v1.parquet", params)
+    part = cache.file(cache.key(run), "strokes" + kin_stage.FRAME_SUFFIX)
+    part.write_bytes(part.read_bytes()[:40])
+    again = kin_stage._cached_run(cache, run, tmp_path / "v2.parquet", params)
+    assert again[0].equals(missed[0])

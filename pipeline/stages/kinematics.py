@@ -76,14 +76,6 @@ def write_velocity(path: str | Path, rk: RunKinematics) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _parquet_bytes(df: pd.DataFrame) -> bytes:
-    import io
-
-    buf = io.BytesIO()
-    df.to_parquet(buf, index=False)
-    return buf.getvalue()
-
-
 def _run_cache(cache_dir, params: KinematicsParams):
     if cache_dir is None:
         return None
@@ -100,13 +92,11 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
     """(strokes, events, summary, cutoff rows) of one run file, writing its velocity file;
     from `cache` when the run file, the parameters and the code are unchanged (per-run
     caching, nightly job)."""
-    names = ("strokes.parquet", "events.parquet", "summary.parquet", "cutoff.parquet")
     key = cache.key(run_path) if cache is not None else None
     if key is not None and cache.get_json(key, "done") is not None:
-        parts = [cache.file(key, n) for n in names]
-        if all(parts) and cache.link_file(key, "velocity.parquet", velocity_path):
-            strokes, events, summary, cut = (pd.read_parquet(p) for p in parts)
-            return strokes, events, summary.to_dict("records")[0], cut
+        hit = _cached_parts(cache, key)
+        if hit is not None and cache.link_file(key, "velocity.parquet", velocity_path):
+            return hit
     meta, samples = read_run(run_path, columns=USED_SAMPLE_COLUMNS)   # only what it uses
     rk = kinematics_for_run(meta, samples, params)
     write_velocity(velocity_path, rk)
@@ -116,12 +106,63 @@ def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsPa
         # the output file itself goes into the cache (a hard link; a copy across file
         # systems), not a second write of its bytes: a one-hour run's table is 44 MB
         cache.place(key, "velocity.parquet", velocity_path)
-        cache.put_file(key, "strokes.parquet", _parquet_bytes(rk.strokes))
-        cache.put_file(key, "events.parquet", _parquet_bytes(rk.events))
-        cache.put_file(key, "summary.parquet", _parquet_bytes(pd.DataFrame([rk.summary])))
-        cache.put_file(key, "cutoff.parquet", _parquet_bytes(cut))
+        for name, frame in (("strokes", rk.strokes), ("events", rk.events), ("cutoff", cut)):
+            cache.put_file(key, f"{name}{FRAME_SUFFIX}", _frame_bytes(frame))
+        cache.put_file(key, SUMMARY_PART, _summary_bytes(rk.summary))
         cache.put_json(key, {"run_id": rk.run_id}, "done")  # last: the entry is complete
     return rk.strokes, rk.events, rk.summary, cut
+
+
+#: a cached run's tables: Arrow IPC files (the table as pandas.to_parquet converts it, read
+#: back by pyarrow as read_parquet does: the same frame, ~1.9 ms instead of ~4.9 ms a table);
+#: its summary: JSON of the (column, value) pairs a one-row table gives (0.1 ms instead of a
+#: Parquet read and to_dict, ~13 ms). 60 runs are read back from the cache every night.
+FRAME_SUFFIX = ".arrow"
+SUMMARY_PART = "summary.json"
+
+
+def _frame_bytes(df: pd.DataFrame) -> bytes:
+    import pyarrow as pa
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def _summary_bytes(summary: dict) -> bytes:
+    import json
+
+    native = pd.DataFrame([summary]).to_dict("records")[0]
+    return json.dumps([[k, native[k]] for k in summary]).encode("utf-8")
+
+
+def _cached_parts(cache, key: str):
+    """(strokes, events, summary, cutoff rows) of cache entry `key`, or None if a part is
+    missing or damaged (the run is then analysed again)."""
+    import json
+
+    import pyarrow as pa
+
+    try:
+        frames = []
+        for name in ("strokes", "events", "cutoff"):
+            path = cache.file(key, f"{name}{FRAME_SUFFIX}")
+            if path is None:
+                return None
+            # the file's bytes in memory (not a memory map: a zero-copy column would point
+            # into a mapping that is closed after this)
+            frames.append(pa.ipc.open_file(pa.BufferReader(path.read_bytes()))
+                          .read_all().to_pandas())
+        path = cache.file(key, SUMMARY_PART)
+        if path is None:
+            return None
+        summary = {str(k): v for k, v in json.loads(path.read_bytes())}
+    except (OSError, ValueError, TypeError, pa.ArrowException):
+        return None
+    strokes, events, cut = frames
+    return strokes, events, summary, cut
 
 
 def _run_task(task: tuple) -> tuple:
