@@ -87,7 +87,8 @@ def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: flo
     least `min_samples`. env: `envelope(x)` when several levels of one response are measured.
     A window the polynomial cannot follow (residual sd above MISFIT_RATIO x the sensor noise
     from the second differences, floored at NOISE_FLOOR_FRACTION of the level: a run that
-    sticks and slips across it, issue 25) is halved until it fits or holds `min_samples`.
+    sticks and slips across it, issue 25) is halved until it fits or holds `min_samples` (or
+    is halved to nothing: a noise-free staircase whose window stays above `min_samples`).
     Returns None if the level is never reached or the fit does not rise.
     """
     env = envelope(x) if env is None else env
@@ -96,6 +97,8 @@ def local_crossing(t: np.ndarray, x: np.ndarray, level: float, half_width_m: flo
     c = _local_crossing(t, x, level, hw, degree, min_samples, env)
     while c is not None and c.resid_sd_m > MISFIT_RATIO * noise and c.n > min_samples:
         hw *= 0.5
+        if hw == 0.0:                # halved to nothing: the window cannot shrink any more
+            return c                 # (a noise-free staircase over min_samples + 1 samples)
         smaller = _local_crossing(t, x, level, hw, degree, min_samples, env)
         if smaller is None:          # no rising fit in the smaller window: keep the last one
             return c
