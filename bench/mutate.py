@@ -158,6 +158,13 @@ for _m in ("pipeline/analysis/knee.py", "pipeline/ingest/checks.py", "pipeline/f
            "pipeline/analysis/stepmeasure.py", "pipeline/analysis/knee_methods.py"):
     MODULES[_m] = MODULES[_m] + ["tests/test_kill_seed5.py"]
 
+# session 12 (helper "mut14"): tests/test_kill_classes2.py, class tests of the weak modules of
+# the seed-5 draw (docs/mutation.md "Session 12"); the whole file is fast (about 10 s)
+for _m in ("pipeline/formats/plc_csv.py", "pipeline/formats/mcap_read.py",
+           "pipeline/formats/profile.py", "pipeline/analysis/stepmeasure.py",
+           "pipeline/analysis/stickslip.py"):
+    MODULES[_m] = MODULES[_m] + ["tests/test_kill_classes2.py"]
+
 _CMP_SWAP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt,
              ast.Eq: ast.NotEq, ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is,
              ast.In: ast.NotIn, ast.NotIn: ast.In}
@@ -341,6 +348,11 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
     # the seed-5 draw (session 11, helper "mut13"), judged after its rate was recorded
     ('pipeline/formats/plc_csv.py', '1.0 -> 1.1', 'np.multiply(values, mul, out=dst) if mul != 1.0 else np.copyto(dst, values)'):
         'with mul == 1.0 the mutant multiplies by 1.0, which gives the same floats as the copy; no unit factor is 1.1 (TIME_UNITS, POSITION_UNITS, PRESSURE_UNITS: 1e-3, 1, 1e3, 1e5, 1e6), so the copy is never taken instead of a product',
+    # session 12 (helper "mut14"): a seed-5 survivor left unjudged in session 11
+    ("pipeline/formats/plc_csv.py", "1.0 -> 1.1",
+     'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
+        "the time's divisor: t_ns is parsed on the integer path of _parse_into (np.rint(values "
+        "* mul)), which unpacks div but never reads it (as the offset 0.0 of this line)",
 }
 
 
