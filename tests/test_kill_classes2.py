@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 import mmap
+import re
 import struct
 
 import numpy as np
@@ -366,3 +367,96 @@ def test_the_compiled_pass_is_the_per_stroke_loop_and_refuses_only_what_it_says(
     back = strokes.assign(i_start=strokes["i_start"] - t.size)
     assert ss._all_stroke_events(t, x, v, back, 0.2, par, "r") is None
     assert ss._all_stroke_events(t, x, v, strokes, 0.2, par, "r") is not None
+
+
+# --------------------------------------------------------------------------- mcap_read: a class
+
+def _chunked_file(chunk_size: int, compression, n: int = 3000, per: int = 100, seed: int = 9):
+    from pipeline.formats import rigblock
+    meta, cols = synthetic_run(n, rng=np.random.default_rng(seed))
+    buf = io.BytesIO()
+    w, cid = official_block_writer(buf, meta, chunk_size=chunk_size, compression=compression)
+    for a in range(0, n, per):
+        b = {k: cols[k][a:a + per] for k in rigblock.FIELD_NAMES}
+        w.add_message(channel_id=cid, log_time=int(b["t_ns"][0]), publish_time=int(b["t_ns"][0]),
+                      data=rigblock.encode_block(b))
+    w.finish()
+    return buf.getvalue(), cols
+
+
+def _ref_truncation(buf: bytes, end: int):
+    """A loop over the top-level records of buf[:end] as the spec lays them out: (damage note,
+    lost bytes, lost declared uncompressed bytes, declared uncompressed and compressed sizes of
+    the complete chunks)."""
+    pos, good_u, good_c = 8, 0, 0
+    while pos < end:
+        if pos + 9 > end:
+            return f"truncated at byte {end}: {end - pos} byte(s) of a record header", end - pos, 0, good_u, good_c
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        if pos + 9 + length > end:
+            name = {0x06: "Chunk", 0x01: "Header", 0x03: "Schema", 0x04: "Channel", 0x05: "Message",
+                    0x07: "MessageIndex", 0x08: "ChunkIndex", 0x09: "Attachment",
+                    0x0A: "AttachmentIndex", 0x0B: "Statistics", 0x0C: "Metadata",
+                    0x0D: "MetadataIndex", 0x0E: "SummaryOffset", 0x0F: "DataEnd",
+                    0x02: "Footer"}[op]
+            note = (f"truncated at byte {end} inside a {name} record that starts at byte {pos} "
+                    f"and needs {length} bytes")
+            if op != 0x06:
+                return note, 0, 0, good_u, good_c
+            body = pos + 9
+            n = struct.unpack_from("<I", buf, body + 28)[0] if body + 32 <= end else None
+            if n is None or body + 40 + n > end:
+                return note, end - pos, 0, good_u, good_c
+            return note, 0, struct.unpack_from("<Q", buf, body + 16)[0], good_u, good_c
+        if op == 0x06:
+            body = pos + 9
+            n = struct.unpack_from("<I", buf, body + 28)[0]
+            good_u += struct.unpack_from("<Q", buf, body + 16)[0]
+            good_c += struct.unpack_from("<Q", buf, body + 32 + n)[0]
+        pos += 9 + length
+    return None, 0, 0, good_u, good_c
+
+
+@pytest.mark.parametrize("compression", ["NONE", "ZSTD", "LZ4"])
+def test_official_files_of_any_chunk_size_read_whole_and_cut_anywhere_lose_what_a_byte_loop_counts(compression):
+    """Files of the official mcap writer, chunks of 2-64 KiB, no compression, zstd, lz4: read
+    whole, every sample and no damage or notes; cut at 12 random offsets (inside a chunk's
+    header, its data, a summary record, a record header), the samples read are those of the
+    complete chunks (a prefix), the damage note is the one a loop over the records names, and
+    samples_lost_estimate is that loop's lost bytes (the chunk's declared size, or the bytes
+    of a cut header at the chunks' compression ratio) over the bytes per sample read."""
+    from mcap.writer import CompressionType
+    rng = np.random.default_rng({"NONE": 1, "ZSTD": 2, "LZ4": 3}[compression])
+    for chunk_size in (2048, 9000, 65536):
+        data, cols = _chunked_file(chunk_size, getattr(CompressionType, compression))
+        whole = mr.read_mcap(io.BytesIO(data), "w.mcap")
+        assert whole.n_samples == 3000 and whole.damage == [] and whole.notes == []
+        assert whole.samples_lost_estimate == 0
+        assert np.array_equal(whole.t_ns, cols["t_ns"]) and np.array_equal(whole.valve, cols["valve"])
+        chunks, pos = [], 8        # chunk offsets, by a loop over the records
+        while pos + 9 <= len(data) - 8:
+            op, length = struct.unpack_from("<BQ", data, pos)
+            chunks += [pos] if op == 0x06 else []
+            pos += 9 + length
+        assert len(chunks) >= 3
+        # and cuts inside the second and last chunk's record header and chunk header
+        heads = [c + d for c in (chunks[1], chunks[-1]) for d in (3, 14, 39, 41, 45, 52)]
+        for end in sorted(rng.integers(100, len(data) - 9, 12).tolist()) + heads:
+            cut = data[:end]
+            note, lost_b, lost_u, good_u, good_c = _ref_truncation(data, end)
+            if not good_u:   # cut inside the first chunk, which holds the channel record
+                with pytest.raises(InputFileError, match=re.escape(f"no readable channel records ({note})")):
+                    mr.read_mcap(io.BytesIO(cut), "c.mcap")
+                continue
+            run = mr.read_mcap(io.BytesIO(cut), "c.mcap")
+            assert np.array_equal(run.t_ns, cols["t_ns"][:run.n_samples])
+            if note is None:
+                assert run.damage == []
+                continue
+            assert run.damage == [note]
+            if not run.n_samples or not good_u:
+                assert run.samples_lost_estimate == 1
+                continue
+            per_sample = good_u / run.n_samples
+            want = round((lost_u + lost_b * good_u / good_c) / per_sample)
+            assert run.samples_lost_estimate == want, (end, note)
