@@ -353,6 +353,11 @@ EQUIVALENT: dict[tuple[str, str, str], str] = {
      'units = {"t_ns": (1e6 if factors["t_ns"][0] == "ms" else NS_PER_S, 1.0, 0.0),'):
         "the time's divisor: t_ns is parsed on the integer path of _parse_into (np.rint(values "
         "* mul)), which unpacks div but never reads it (as the offset 0.0 of this line)",
+    # the seed-6 draw (session 12, helper "mut14"), judged after its rate was recorded
+    ("pipeline/formats/plc_csv.py", "2 -> 3", "DEFAULT_THREADS = 2"):
+        "the default thread count of read_plc_csv: _pmap returns the slices' results in order and "
+        "each slice is parsed into its own preallocated rows, so 3 threads give the same LogRun "
+        "(columns, damage notes in file order, errors of the first bad slice)",
 }
 
 

@@ -460,3 +460,29 @@ def test_official_files_of_any_chunk_size_read_whole_and_cut_anywhere_lose_what_
             per_sample = good_u / run.n_samples
             want = round((lost_u + lost_b * good_u / good_c) / per_sample)
             assert run.samples_lost_estimate == want, (end, note)
+
+
+# --------------------------------------------------------------------------- after the seed-6 rate
+# (written after the seed-6 rate was recorded: docs/mutation.md, "Its survivors judged")
+
+def test_a_valve_value_is_range_checked_itself_up_to_two_to_the_62_inclusive():
+    """The valve is read on the integer path with its own factor 1.0: the range check is on the
+    value itself, |v| <= 2**62 accepted, above refused (seed-6 survivor plc_csv.py:217, the
+    valve's factor 1.0 -> 1.1, refused values above 2**62 / 1.1)."""
+    header = "Time [ms];Position [mm];pA [bar];pB [bar];pS [bar];Valve"
+    for v in ("4611686018427387904", "4.5e18", "-4.6e18"):     # 2**62 and below
+        run = pc.read_plc_csv(io.BytesIO(_hand_csv([["0", "1", "1", "5", "5", v]], header)), "v.csv")
+        assert run.valve.tolist() == [int(float(v))]
+    for v in ("4.62e18", "-4.62e18"):
+        with pytest.raises(InputFileError, match=re.escape(f"column Valve: value {float(v)!r} on "
+                                                           "data row 1 is out of range")):
+            pc.read_plc_csv(io.BytesIO(_hand_csv([["0", "1", "1", "5", "5", v]], header)), "v.csv")
+
+
+def test_a_profile_without_a_join_section_has_the_documented_one_millisecond_tolerance():
+    """docs/ingest.md: the join tolerance defaults to 1 ms, as Profile's own default (seed-6
+    survivor profile.py:417, the parser's default 1.0 -> 1.1)."""
+    from pipeline.formats.profile import Profile
+    prof = parse_profile("columns: {x_m: {name: a, unit: mm}}\n", "lab.yaml")
+    assert prof.join_tolerance_ms == 1.0 == Profile.__dataclass_fields__["join_tolerance_ms"].default
+    assert parse_profile("join: {tolerance_ms: 2.5}\n", "lab.yaml").join_tolerance_ms == 2.5
