@@ -11,8 +11,8 @@ with ``--seed DIR`` (a project whose processed/ is a `dvc repro` of the shipped 
 lead's checkout) processed/ is copied from there and then every stage an exp run reruns (fit,
 validate, trends, report) is run once at the shipped parameters by the clone's own code, so
 its caches are its own (a commit that changed a cache key fills it here), and `simulate` and
-`kinematics` are run into scratch folders so that numba's compiled kernels are on disk, as
-after a `dvc repro`; then `dvc commit -f` and a commit of dvc.lock in the clone. Without
+`kinematics` are run into scratch folders, and `fit` with an empty knee cache, so that
+numba's compiled kernels (the knee's too) are on disk, as after a `dvc repro`; then `dvc commit -f` and a commit of dvc.lock in the clone. Without
 ``--seed`` the clone runs `dvc repro` itself (minutes under load).
 
 Each timed run starts from a copy of that state (``cp -a --reflink=auto``, DVC cache and git
@@ -86,6 +86,11 @@ def prepare(code: Path, seed: Path | None) -> Path:
               str(scratch / "sim")], code, "simulate (numba kernels)")
         _run([sys.executable, "-m", "pipeline", "kinematics", "processed/ingest", "--out",
               str(scratch / "kin"), "--exit-zero"], code, "kinematics (numba kernels)")
+        # the knees computed once (an empty knee cache): a commit whose knee arithmetic is
+        # compiled (kneecurve_kernels.py) has it on disk, as after any earlier knee change
+        _run([sys.executable, "-m", "pipeline", "fit", "processed/ingest", "--out",
+              str(scratch / "fit"), "--knee-cache", str(scratch / "knee"), "--exit-zero"],
+             code, "fit (knee kernels)")
         shutil.rmtree(scratch, ignore_errors=True)
         for name in STAGES:
             _run(stage_argv(code, name, None), code, f"stage {name}")
