@@ -27,20 +27,16 @@ so a stage that takes its knees from the cache does not import numba (~0.25 s).
 from __future__ import annotations
 
 import math
-import warnings
 
-import numba
 import numpy as np
 
-
-def _jit(f):
-    try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(f)
-    except RuntimeError as exc:  # pragma: no cover - no writable cache folder anywhere
-        warnings.warn(f"numba cannot cache {f.__name__} ({exc}); compiling in memory")
-        return numba.njit(cache=False, nogil=True, error_model="numpy")(f)
+from pipeline.analysis.velocity_kernels import _jit     # the project's one numba decorator
 
 
+# numpy's pairwise sum is compiled here and in strokes_kernels.py (_block_sum, _pairwise_sum),
+# not imported from there: numba's on-disk cache of a function is checked against its own
+# file only, so a kernel calling a compiled function of another file would keep the old
+# machine code after that file changed. Both copies are held to numpy's bits by their tests.
 @_jit
 def _block_sum(a, lo, n):
     """numpy's pairwise_sum of a[lo:lo + n] for n <= 128: a running sum below 8 values, else
