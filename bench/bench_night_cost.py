@@ -310,7 +310,10 @@ def main(argv=None) -> int:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--rate-hz", type=float, default=1000.0)
     ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=0,
+                    help="nightly.prewarm_workers of the timed jobs (default %(default)s, the "
+                         "shipped params.yaml's: the DVC ingest stage reads the new logs itself; "
+                         "sessions 1-12 timed 2, which adds a worker pool's start to every night)")
     ap.add_argument("--no-exp", action="store_true", help="leave the dvc exp run out")
     ap.add_argument("--exp-only", action="store_true",
                     help="only the dvc exp runs (part 2): no nights, no floor")
