@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.analysis import velocity_design
 from pipeline.analysis.lm import cholesky_solve, fsum_dot
 from pipeline.analysis.sampling import (GAP_FACTOR, JITTER_FRACTION, MEDIAN_SUBSAMPLE, gap_steps,
                                         median_step)
@@ -46,8 +47,9 @@ from pipeline.errors import AnalysisError, ParamsError
 
 
 def _signal():
-    """scipy.signal, imported where it is first used: it costs 0.8 s, which code that only
-    needs this module's parameter classes (the report's provenance, the fit stage) need not pay."""
+    """scipy.signal, for the other differentiators (differentiators.py); the velocity path
+    itself does not import it (velocity_design.py: its design and short filters in numpy,
+    the same bits): it costs ~0.9 s of CPU per process."""
     from scipy import signal
 
     return signal
@@ -402,7 +404,7 @@ def _ramp_zi(b: np.ndarray, a: np.ndarray, u0: float, slope: float) -> np.ndarra
     d = float((k[:len(b)] * b).sum() / b.sum() - (k[:len(a)] * a).sum() / a.sum())
     j = np.arange(1, max(len(a), len(b)))
     u_past = u0 - slope * j
-    return _signal().lfiltic(b, a, u_past - slope * d, u_past)
+    return velocity_design.lfiltic(b, a, u_past - slope * d, u_past)
 
 
 GROUP_RATIO = 1.1       # rows filtered by one lfilter call differ in length by at most 10 %
@@ -495,8 +497,8 @@ def _tail_map(b: np.ndarray, a: np.ndarray, tau: float) -> np.ndarray:
             x1 = 1.0
         else:
             s = 1.0
-        f = _signal().lfilter(b, a, x1 + s * (1.0 + i), zi=zf)[0]
-        G[:, col] = _signal().lfilter(b, a, f[::-1], zi=_ramp_zi(b, a, f[-1], -s))[1]
+        f = velocity_design.lfilter(b, a, x1 + s * (1.0 + i), zf)[0]
+        G[:, col] = velocity_design.lfilter(b, a, f[::-1], _ramp_zi(b, a, f[-1], -s))[1]
     return G
 
 
@@ -695,7 +697,7 @@ def _filter_even(xv: np.ndarray, cuts: np.ndarray, seg_starts: np.ndarray, dt: f
     piece_starts = np.unique(np.concatenate([seg_starts, breaks_c + 1]))
     piece_starts = piece_starts[piece_starts < xv.size]
     piece_ends = np.concatenate([piece_starts[1:], [xv.size]])
-    ba = _signal().butter(params.filter_order, params.cutoff_hz, fs=1.0 / dt)
+    ba = velocity_design.butter_lowpass(params.filter_order, params.cutoff_hz, 1.0 / dt)
     m = int(round(params.edge_fit_s / dt))
     # every piece is filtered on its own (pieces end at gaps and dropouts too), so nothing
     # crosses a gap, a dropout or a break
