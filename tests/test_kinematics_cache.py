@@ -79,3 +79,35 @@ def test_a_damaged_part_is_analysed_again(ingested, tmp_path):
     part.write_bytes(part.read_bytes()[:40])
     again = kin_stage._cached_run(cache, run, tmp_path / "v2.parquet", params)
     assert again[0].equals(missed[0])
+
+
+def test_only_the_runs_to_analyse_go_to_the_mapper(ingested, tmp_path):
+    """The cache hits are read in the stage process; the mapper (a pool or a cluster) gets
+    only the runs without a complete entry: one new run among analysed ones is one task,
+    which the executor runs in this process instead of starting workers for it."""
+    from pipeline.params import load_params
+
+    params = kin_stage.kinematics_params(load_params(ROOT / "params.yaml"))
+    given = []
+
+    def mapper(fn, tasks):
+        tasks = list(tasks)
+        given.append([t[1] for t in tasks])
+        return map(fn, tasks)
+
+    cache = tmp_path / "cache"
+    first = kin_stage.kinematics_ingest_dir(ingested, tmp_path / "a", params, cache_dir=cache,
+                                            mapper=mapper)
+    run_ids = [p.stem for p in sorted((ingested / "runs").glob("*.parquet"))]
+    assert sorted(given[0]) == run_ids
+    # one run's entry not complete: the next stage has one run to analyse
+    dones = sorted(cache.rglob("*.done.json"))
+    assert len(dones) == len(run_ids)
+    dones[0].unlink()
+    again = kin_stage.kinematics_ingest_dir(ingested, tmp_path / "b", params, cache_dir=cache,
+                                            mapper=mapper)
+    assert len(given) == 2 and len(given[1]) == 1
+    for got, want in zip(again[:3], first[:3]):
+        assert got.equals(want)
+    for f in (tmp_path / "a" / "velocity").iterdir():
+        assert f.read_bytes() == (tmp_path / "b" / "velocity" / f.name).read_bytes()

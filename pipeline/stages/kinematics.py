@@ -22,6 +22,7 @@ import dataclasses
 import io
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pandas as pd
@@ -83,20 +84,33 @@ def _run_cache(cache_dir, params: KinematicsParams):
 
     here = Path(__file__).resolve().parents[1]
     code = [here / "analysis" / f"{m}.py" for m in ("kinematics", "velocity", "velocity_kernels",
+                                                     "velocity_design",
                                                      "lm", "strokes", "strokes_kernels",
                                                      "stickslip", "stickslip_kernels")]
     return RunCache(cache_dir, fingerprint(params, code + [Path(__file__).resolve()]))
 
 
-def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsParams):
+def _cache_hit(cache, key: str | None, velocity_path: Path):
+    """(strokes, events, summary, cutoff rows) of cache entry `key`, its velocity file placed
+    at `velocity_path`; None if there is no complete entry (the run is analysed)."""
+    if key is None or cache.get_json(key, "done") is None:
+        return None
+    hit = _cached_parts(cache, key)
+    if hit is not None and cache.link_file(key, "velocity.parquet", velocity_path):
+        return hit
+    return None
+
+
+def _cached_run(cache, run_path: Path, velocity_path: Path, params: KinematicsParams,
+                key: str | None = None):
     """(strokes, events, summary, cutoff rows) of one run file, writing its velocity file;
     from `cache` when the run file, the parameters and the code are unchanged (per-run
-    caching, nightly job)."""
-    key = cache.key(run_path) if cache is not None else None
-    if key is not None and cache.get_json(key, "done") is not None:
-        hit = _cached_parts(cache, key)
-        if hit is not None and cache.link_file(key, "velocity.parquet", velocity_path):
-            return hit
+    caching, nightly job). `key`: the run's cache key, if the caller has it."""
+    if key is None and cache is not None:
+        key = cache.key(run_path)
+    hit = _cache_hit(cache, key, velocity_path)
+    if hit is not None:
+        return hit
     meta, samples = read_run(run_path, columns=USED_SAMPLE_COLUMNS)   # only what it uses
     rk = kinematics_for_run(meta, samples, params)
     write_velocity(velocity_path, rk)
@@ -168,12 +182,37 @@ def _cached_parts(cache, key: str):
 def _run_task(task: tuple) -> tuple:
     """One run, for a worker process: (strokes, events, summary, cutoff rows) or
     (None, None, why, None)."""
-    cache, run_id, run_path, velocity_path, params = task
+    cache, run_id, run_path, velocity_path, params, key = task
     try:
         check_run_id(run_id)
-        return _cached_run(cache, run_path, velocity_path, params)
+        return _cached_run(cache, run_path, velocity_path, params, key)
     except (AircapError, OSError) as exc:
         return None, None, str(exc), None
+
+
+def _run_results(tasks: list[tuple], cache, mapper) -> Iterator[tuple]:
+    """`_run_task` of every task, in task order: the cache hits read here, only the runs to
+    analyse given to `mapper`. A night with one new log among 60 analysed runs so gives the
+    mapper one task, which it runs in this process (no worker processes started, none paying
+    the imports and numba's start; the hits' tables not pickled back from workers)."""
+    keys: list[str | None] = []
+    for _, run_id, run_path, _, _, _ in tasks:
+        try:
+            check_run_id(run_id)
+            keys.append(cache.key(run_path) if cache is not None else None)
+        except (AircapError, OSError):
+            keys.append(None)             # _run_task says why
+    todo = [i for i, key in enumerate(keys)
+            if key is None or cache.get_json(key, "done") is None]
+    computed = iter(mapper(_run_task, [tasks[i][:5] + (keys[i],) for i in todo]))
+    todo_set = set(todo)
+    for i, task in enumerate(tasks):
+        if i in todo_set:
+            yield next(computed)
+            continue
+        hit = _cache_hit(cache, keys[i], task[3])
+        # a part missing or damaged since it was looked up: analysed here
+        yield hit if hit is not None else _run_task(task[:5] + (keys[i],))
 
 
 def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
@@ -195,9 +234,9 @@ def kinematics_ingest_dir(ingest_dir: str | Path, out_dir: str | Path,
     records = inv.to_dict("records")
     tasks = [(cache, rec["run_id"], ingest_dir / (rec.get("run_file") or
                                                   f"runs/{rec['run_id']}.parquet"),
-              out_dir / "velocity" / f"{rec['run_id']}.parquet", params)
+              out_dir / "velocity" / f"{rec['run_id']}.parquet", params, None)
              for rec in records if rec["status"] != "rejected"]
-    results = iter(mapper(_run_task, tasks))
+    results = _run_results(tasks, cache, mapper)
     strokes, events, runs, cutoffs = [], [], [], []
     for rec in records:
         run_id = rec["run_id"]
