@@ -25,8 +25,10 @@ NOT_IMPORTED = {
     "ingest": SCIPY,
     "nightly": SCIPY,
     "analyze": SCIPY,
-    "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats"),
-    "fit": ("scipy.integrate", "scipy.stats"),
+    # the stages that read an ingest folder do not import its log readers (ingest/__init__.py)
+    "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats", "scipy.signal",
+                   "pipeline.ingest.api"),
+    "fit": ("scipy.integrate", "scipy.stats", "scipy.optimize", "pipeline.ingest.api"),
     "validate": ("scipy.stats",),   # the quantiles from scipy.special (analysis/quantiles.py)
     "code": SCIPY + ("numba",),   # an import scan (and tests/test_dvc_deps.py: no numpy or pandas)
 }

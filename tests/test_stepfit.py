@@ -280,7 +280,9 @@ def test_model_fit_needs_no_minpack_and_recovers_the_truth(monkeypatch):
     noise-free response, and stops converged."""
     def no_minpack(*a, **k):
         raise RuntimeError("MINPACK called")
-    monkeypatch.setattr(sf.optimize, "leastsq", no_minpack)
+    from scipy import optimize
+
+    monkeypatch.setattr(optimize, "leastsq", no_minpack)
     tr = np.arange(-0.05, 1.2, 1e-3)
     truth = dict(theta_s=0.05, tau_s=0.03, v_m_s=0.34, decel_m_s2=0.02)
     y = sf.lag_stop(tr, 0.0, STROKE_M, *truth.values())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from pipeline.analysis.knee import KneeParams
+from pipeline.analysis.knee_params import KneeParams
 from pipeline.analysis.stepfit import StepFitParams
 from pipeline.errors import ParamsError
 from pipeline.schema import KAPPA_AIR

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import optimize
 
 from pipeline.analysis import stepmeasure as sm
 from pipeline.analysis.lm import fixed_order_lm, fsum_dot
@@ -220,6 +219,8 @@ def model_time_to(level_m: float, theta_s: float, tau_s: float, v_m_s: float,
     never does (it peaks below). Bisection on the rising part."""
     def y(w):
         return v_m_s * (w + tau_s * math.expm1(-w / tau_s)) - 0.5 * decel_m_s2 * w * w
+    from scipy import optimize    # here: the fit stage's parameter classes need no scipy
+
     # the rising part ends where the speed v (1 - e^-w/tau) - a w falls to zero
     hi = 1.0
     while y(hi) < level_m:

@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
 ONE_MINUS_INV_E = 1.0 - math.exp(-1.0)
 
@@ -294,6 +293,8 @@ _GH_W = _GH_W / _GH_W.sum()
 def _clipped_lag1_corr(rho: float, c: float) -> float:
     """Lag-1 correlation of U = max(X, c) for standard normal X_t, X_t+1 of correlation rho
     (a sensor clipped at its range end c, in units of the noise about the true value)."""
+    from scipy.special import ndtr      # here: a stage that only reads fits needs no scipy
+
     def emax(mu, sd):          # E[max(Y, c)], Y ~ N(mu, sd^2)
         z = (c - mu) / sd
         return c * ndtr(z) + mu * (1.0 - ndtr(z)) + sd * np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
@@ -320,6 +321,8 @@ def censored_phi(r: np.ndarray, phi_max: float = 0.95) -> float:
         return math.nan
     y = r if lo >= hi else -r                 # clipped below
     share = max(lo, hi)
+    from scipy.special import ndtri     # here: see _clipped_lag1_corr
+
     c = float(ndtri(share))
     d = y - y.mean()
     den = float(d @ d)
