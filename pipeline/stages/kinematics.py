@@ -205,6 +205,8 @@ def _run_results(tasks: list[tuple], cache, mapper) -> Iterator[tuple]:
     todo = [i for i, key in enumerate(keys)
             if key is None or cache.get_json(key, "done") is None]
     computed = iter(mapper(_run_task, [tasks[i][:5] + (keys[i],) for i in todo]))
+    # (measured: the single run in a forked worker beside the hits' reading here cost 2x the
+    # CPU and more wall time than running it here after them, at load 2-3)
     todo_set = set(todo)
     for i, task in enumerate(tasks):
         if i in todo_set:
