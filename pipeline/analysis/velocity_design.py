@@ -9,9 +9,9 @@ log; a night's kinematics stage that analyses one new log paid it for these few 
 
 Why the same bits: each function is scipy 1.17's code for the arguments velocity.py passes
 (`_filter_design.iirfilter` -> `buttap`, `lp2lp_zpk`, `bilinear_zpk`, `zpk2tf` and
-`_polyutils.poly`; `_signaltools.lfiltic`; `lfilter`'s direct form II transposed loop, the
-loop of scipy's `_linear_filter` and of velocity_kernels' `_pass`), the same numpy operations
-in the same order (plain Python floats are IEEE doubles, as the C loop's). The results are
+`_polyutils.poly`; `_signaltools.lfiltic`), the same numpy operations in the same order;
+`lfilter` is velocity_kernels' `_pass`, scipy's `_linear_filter` loop compiled without
+fast-math (the loop the velocity's own passes run, velocity_kernels.py). The results are
 compared bit for bit with scipy.signal over orders, cut-offs and sample rates by
 tests/test_velocity_design.py; a scipy that designs otherwise fails that test, not a night.
 """
@@ -96,24 +96,20 @@ def lfiltic(b: np.ndarray, a: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.nd
 def lfilter(b: np.ndarray, a: np.ndarray, x: np.ndarray,
             zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """scipy.signal.lfilter(b, a, x, zi=zi) for a float 1-D x with len(b) == len(a) > 1:
-    (y, final state). The direct form II transposed loop, coefficients divided by a[0] once:
+    (y, final state). The direct form II transposed loop (velocity_kernels._pass, compiled:
+    a tail map's pad is ~1700 samples, ~20 ms a call in Python), the coefficients divided by
+    a[0] once, as scipy's _linear_filter does:
     y = z0 + b0 x; z_j = z_{j+1} + x b_{j+1} - y a_{j+1}; z_last = x b_n - y a_n."""
+    from pipeline.analysis.velocity_kernels import _pass
+
+    b, a = np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
     if not (b.ndim == a.ndim == 1 and b.shape[0] == a.shape[0] > 1):
         raise ValueError(f"lfilter: b and a must be 1-D of one length > 1 (b {b.shape}, "
                          f"a {a.shape})")
-    a0 = float(a[0])
-    bn = [float(v) / a0 for v in b]
-    an = [float(v) / a0 for v in a]
-    z = [float(v) for v in zi]
-    nz = len(z)
-    if nz != len(bn) - 1:
-        raise ValueError(f"lfilter: state of {nz} values for a filter of order {len(bn) - 1}")
-    b0, last = bn[0], nz - 1
-    out = np.empty(len(x))
-    for i, xi in enumerate(np.asarray(x, dtype=np.float64).tolist()):
-        yi = z[0] + b0 * xi
-        for j in range(last):
-            z[j] = z[j + 1] + xi * bn[j + 1] - yi * an[j + 1]
-        z[last] = xi * bn[last + 1] - yi * an[last + 1]
-        out[i] = yi
-    return out, np.asarray(z)
+    z = np.array(zi, dtype=np.float64)          # a copy: _pass leaves the final state in it
+    if z.shape != (b.shape[0] - 1,):
+        raise ValueError(f"lfilter: state of shape {z.shape} for a filter of order "
+                         f"{b.shape[0] - 1}")
+    f = np.array(x, dtype=np.float64)           # filtered in place
+    _pass(b / a[0], a / a[0], z, f, 0, f.shape[0], 1)
+    return f, z
