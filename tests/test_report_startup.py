@@ -1,6 +1,6 @@
 """The report stage's start-up (issue 29.2): importing it does not import scipy (the stage
 process computes nothing with it; the fit diagnostic's worker imports stepfit when it draws)
-nor WeasyPrint (imported while the workers draw the figures, render.prepare_pdf)."""
+nor WeasyPrint (the PDF is rendered in a child that imports it: report/pdfproc.py)."""
 from __future__ import annotations
 
 import json

@@ -36,7 +36,8 @@ from pipeline.cache.memo import no_memo
 from pipeline.report.build import build_context, draw_registry, pdf_view
 from pipeline.report.data import Absent, load_inputs
 from pipeline.report.params import report_params
-from pipeline.report.render import prepare_pdf, render_html, render_pdf
+from pipeline.report.pdfproc import PdfProcess, pdf_job
+from pipeline.report.render import render_html
 
 EXIT_OK, EXIT_PARTIAL, EXIT_FAILED = 0, 1, 2
 REPO_DIR = Path(__file__).resolve().parent.parent.parent
@@ -144,31 +145,42 @@ def run(args: argparse.Namespace) -> int:
     provenance = provenance_later(repo_dir=REPO_DIR, params_path=params_file(args.params),
                                   params=raw, params_sha256=params_sha256(args.params),
                                   files=inputs.files, inventory=inv, command=command.strip())
+    # WeasyPrint in a child forked now (before the pool's threads): it imports WeasyPrint
+    # while this process builds the tables and renders the PDF while this one finishes the
+    # HTML (pdfproc.py); a PDF whose HTML is unchanged comes from the cache
+    pdfs = PdfProcess() if args.pdf else None
 
     def pdf_early(ctx: dict) -> None:
-        # the PDF is rendered (WeasyPrint: seconds in this process) while the workers draw
-        # the figures of the run sections only the HTML holds
+        # the PDF's HTML as soon as the figures it shows are in, while the workers draw the
+        # figures of the run sections only the HTML holds
         view = pdf_view(dict(ctx, provenance=provenance()), params)
         pdf.update(runs=[r["anchor"] for r in view["runs"]],
-                   data=render_pdf(render_html(view), attachments=view["attachments"]))
+                   job=pdf_job(render_html(view), view["attachments"], memo, pdfs))
 
-    with executor.open_executor(executor.parallel_params(raw), scheduler=args.scheduler) as mapper:
-        # the workers draw the registry's figures from here on, while this process builds
-        # the tables
-        registry = draw_registry(inputs, params, reference, memo, mapper)
-        # (the provenance is filled in when the PDF or the HTML is rendered: provenance_later)
-        context = build_context(inputs, params, {}, reference, memo, analysis_params=raw,
-                                mapper=mapper, early=pdf_early if args.pdf else None,
-                                idle=prepare_pdf if args.pdf else None, registry=registry)
-    context["provenance"] = provenance()
-    html = render_html(context)
-    atomic_write_text(args.html, html)
-    if args.pdf:
-        view = pdf_view(context, params)
-        if [r["anchor"] for r in view["runs"]] != pdf.get("runs"):
-            # a figure drawn later had a problem that moved its section into the PDF
-            pdf["data"] = render_pdf(render_html(view), attachments=view["attachments"])
-        atomic_write_bytes(args.pdf, pdf["data"])
+    try:
+        with executor.open_executor(executor.parallel_params(raw),
+                                    scheduler=args.scheduler) as mapper:
+            # the workers draw the registry's figures from here on, while this process
+            # builds the tables
+            registry = draw_registry(inputs, params, reference, memo, mapper)
+            # (the provenance is filled in when the PDF or the HTML is rendered:
+            # provenance_later)
+            context = build_context(inputs, params, {}, reference, memo, analysis_params=raw,
+                                    mapper=mapper, early=pdf_early if args.pdf else None,
+                                    registry=registry)
+        context["provenance"] = provenance()
+        html = render_html(context)
+        atomic_write_text(args.html, html)
+        if args.pdf:
+            view = pdf_view(context, params)
+            if [r["anchor"] for r in view["runs"]] != pdf.get("runs"):
+                # a figure drawn later had a problem that moved its section into the PDF:
+                # rendered here (the child's PDF is not read; close ends it)
+                pdf["job"] = pdf_job(render_html(view), view["attachments"], memo)
+            atomic_write_bytes(args.pdf, pdf["job"]())
+    finally:
+        if pdfs is not None:
+            pdfs.close()
     # optional inputs (written only by some stage versions) are not missing when absent
     missing = [f"{name}: {v.reason}" for name, v in vars(inputs).items()
                if isinstance(v, Absent) and name not in OPTIONAL_INPUTS]
