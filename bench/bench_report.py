@@ -1,6 +1,7 @@
 """`aircap report` alone, an old commit against HEAD, alternating in one session (issue 29.3).
 
     .venv/bin/python bench/bench_report.py [--base COMMIT] [--runs 5] [--processed DIR] [--warm]
+    .venv/bin/python bench/bench_report.py --exp DIR6 [--processed DIR] ...   (the exp-run case)
 
 Both commits are cloned (``git clone --shared``, nothing of this repository changes) into a
 temporary folder and run with this worktree's .venv as ``python -m pipeline report`` with the
@@ -8,7 +9,12 @@ report stage's arguments from dvc.yaml (the processed tables of DIR, default pro
 both read the same inputs: build them first with ``dvc repro trends`` or the stages by hand);
 each commit's own params.yaml and reference. Every run writes HTML and PDF to a fresh folder
 and, unless --warm, gets an empty --cache (the "without its cache" case); old and new
-alternate, so both see the same load. Prints per run the wall time, the CPU time of the
+alternate, so both see the same load. --warm: nothing changed since the run that filled the
+cache. --exp DIR6: the "exp run" case (`dvc exp run -S fit.knee.rise_fraction=0.06`): DIR6
+is a processed/ whose fit, validation and trends were made again with the changed parameter
+(the stages dvc reruns before the report); each commit's cache is filled once by a run on
+--processed (untimed, the report before the change) and every timed run starts from a copy
+of it and reports DIR6. Prints per run the wall time, the CPU time of the
 process tree (user + sys of the stage and its workers) and the load average, then the medians
 and their ratio. Nothing here is in the test suite: a run takes tens of seconds.
 """
@@ -18,6 +24,7 @@ import argparse
 import os
 import resource
 import shlex
+import shutil
 import statistics
 import subprocess
 import sys
@@ -62,9 +69,13 @@ def checkout(commit: str, where: Path) -> Path:
     return where
 
 
-def one_run(code: Path, processed: Path, tmp: Path, warm_cache: Path | None) -> dict:
+def one_run(code: Path, processed: Path, tmp: Path, warm_cache: Path | None,
+            seed: Path | None = None) -> dict:
     out = Path(tempfile.mkdtemp(dir=tmp, prefix="out-"))
     cache = warm_cache or Path(tempfile.mkdtemp(dir=tmp, prefix="cache-"))
+    if seed is not None:                     # the exp-run case: the cache before the change
+        shutil.rmtree(cache)
+        shutil.copytree(seed, cache)
     argv = [sys.executable, "-m", "pipeline", *stage_args(processed, out, cache)]
     load = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -86,8 +97,12 @@ def main() -> int:
     ap.add_argument("--processed", type=Path, default=REPO / "processed")
     ap.add_argument("--warm", action="store_true",
                     help="keep one figure cache per commit across its runs (first run fills it)")
+    ap.add_argument("--exp", type=Path, metavar="DIR6",
+                    help="the exp-run case: a processed/ with fit, validation and trends "
+                         "made again with the changed parameter")
     args = ap.parse_args()
     processed = args.processed.resolve()
+    exp = args.exp.resolve() if args.exp else None
     if not (processed / "ingest").is_dir():
         raise SystemExit(f"{processed}/ingest is missing: build the processed tables first")
     with tempfile.TemporaryDirectory(prefix="bench-report-") as t:
@@ -96,20 +111,25 @@ def main() -> int:
         names = {k: subprocess.run(["git", "-C", str(v), "rev-parse", "--short", "HEAD"],
                                    capture_output=True, text=True, check=True).stdout.strip()
                  for k, v in codes.items()}
-        warm = {k: (tmp / f"cache-{k}" if args.warm else None) for k in codes}
-        if args.warm:
+        warm = {k: (tmp / f"cache-{k}" if args.warm or exp else None) for k in codes}
+        if args.warm or exp:
             for k in codes:
                 one_run(codes[k], processed, tmp, warm[k])        # fills the cache, not counted
+        seeds = {k: (warm[k] if exp else None) for k in codes}
+        if exp:
+            warm = {k: None for k in codes}        # each timed run: a copy of the seed
         res = {"old": [], "new": []}
         for i in range(args.runs):
             for k in ("old", "new") if i % 2 == 0 else ("new", "old"):
-                r = one_run(codes[k], processed, tmp, warm[k])
+                r = one_run(codes[k], exp or processed, tmp, warm[k], seeds[k])
                 res[k].append(r)
                 print(f"run {i + 1} {k:3s} {names[k]}: {r['wall']:6.1f} s wall, {r['cpu']:6.1f} s "
                       f"CPU, load {r['load']:.1f}, PDF {r['pdf_bytes'] / 1e6:.2f} MB", flush=True)
     med = {k: {m: statistics.median(r[m] for r in v) for m in ("wall", "cpu", "load")}
            for k, v in res.items()}
-    print(f"\naircap report ({'warm' if args.warm else 'cold'} figure cache), medians of "
+    case = ("exp run (cache of the report before the change)" if exp else
+            "warm cache, nothing changed" if args.warm else "cold: empty cache")
+    print(f"\naircap report ({case}), medians of "
           f"{args.runs}, load {min(r['load'] for v in res.values() for r in v):.1f}-"
           f"{max(r['load'] for v in res.values() for r in v):.1f}:")
     for k in ("old", "new"):
