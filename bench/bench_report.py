@@ -71,11 +71,18 @@ def checkout(commit: str, where: Path) -> Path:
 
 def one_run(code: Path, processed: Path, tmp: Path, warm_cache: Path | None,
             seed: Path | None = None) -> dict:
-    out = Path(tempfile.mkdtemp(dir=tmp, prefix="out-"))
-    cache = warm_cache or Path(tempfile.mkdtemp(dir=tmp, prefix="cache-"))
-    if seed is not None:                     # the exp-run case: the cache before the change
-        shutil.rmtree(cache)
-        shutil.copytree(seed, cache)
+    """One `aircap report` of `code`: its outputs and cache at the same paths every run (as
+    dvc's stage has them: the paths are in the report's provenance, so in its bytes), the
+    outputs removed first; the cache emptied (cold), kept (`warm_cache`) or a copy of
+    `seed` (the exp-run case)."""
+    out = tmp / f"out-{code.name}"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
+    cache = warm_cache or tmp / f"cache-run-{code.name}"
+    if warm_cache is None:
+        shutil.rmtree(cache, ignore_errors=True)
+        if seed is not None:                 # the exp-run case: the cache before the change
+            shutil.copytree(seed, cache)
     argv = [sys.executable, "-m", "pipeline", *stage_args(processed, out, cache)]
     load = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -115,7 +122,10 @@ def main() -> int:
         if args.warm or exp:
             for k in codes:
                 one_run(codes[k], processed, tmp, warm[k])        # fills the cache, not counted
-        seeds = {k: (warm[k] if exp else None) for k in codes}
+        seeds = {k: (tmp / f"seed-{k}" if exp else None) for k in codes}
+        if exp:
+            for k in codes:
+                warm[k].rename(seeds[k])
         if exp:
             warm = {k: None for k in codes}        # each timed run: a copy of the seed
         res = {"old": [], "new": []}
