@@ -1014,3 +1014,36 @@ def test_pdf_figures_reach_weasyprint_by_name_not_as_base64(pdf_html):
     got = {im.image.convert("RGB").tobytes() for page in reader.pages for im in page.images}
     want = {Image.open(io.BytesIO(b)).convert("RGB").tobytes() for b in pngs.values()}
     assert want and want <= got
+
+
+def test_figure1_curves_come_from_the_cache_when_only_its_knees_change(rendered, tmp_path,
+                                                                      monkeypatch):
+    """Issue 29 (the exp-run case): Figure 1 is drawn again when a knee moves, but its
+    curves (knee.knee_curve: the steps table alone gives them) come from the report's cache
+    ("fig_knee_curve", keyed by their content and the knee code's fingerprint): the second
+    drawing computes no curve and is the first's PNG; without a memo they are computed."""
+    import dataclasses
+
+    import pipeline.analysis.knee as K
+    from pipeline.cache.runcache import DiskMemo
+    from pipeline.report import figlist
+
+    inputs = rendered[0]
+    spec = next(s for s in figlist.FIGURES if s.id == "fig-tau")
+    memo = DiskMemo(tmp_path, "fp")
+    first, _ = figlist.draw_first(spec, inputs, RP, _reference(), memo)
+    n_curves = memo.misses[figlist.FIG_KNEE_CURVE]
+    assert n_curves >= 1 and figlist.FIG_KNEE_CURVE not in memo.hits
+    # a knee moved (rise_fraction): knee.csv differs, steps.csv does not
+    knee = frame_or(inputs.knee).copy()
+    knee["knee_gauge_pa"] = knee["knee_gauge_pa"] * 1.01
+    moved = dataclasses.replace(inputs, knee=knee)
+    calls = []
+    real = K.knee_curve
+    monkeypatch.setattr(K, "knee_curve", lambda *a: (calls.append(1), real(*a))[1])
+    again, pending = figlist.draw_first(spec, moved, RP, _reference(), memo)
+    assert pending is not None                          # drawn again: the knees moved
+    assert calls == [] and memo.hits[figlist.FIG_KNEE_CURVE] == n_curves
+    assert again.png != first.png                       # the knee markers moved
+    figlist.draw_first(spec, moved, RP, _reference())   # no memo: computed
+    assert len(calls) == n_curves

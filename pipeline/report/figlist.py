@@ -22,7 +22,8 @@ import matplotlib.ticker
 import numpy as np
 import pandas as pd
 
-from pipeline.cache.memo import Memo, memo_counts, no_memo, worker_memo
+from pipeline.cache.memo import (Memo, active_memo, memo_counts, memo_scope, no_memo,
+                                 worker_memo)
 from pipeline.report import figures as F
 from pipeline.report.cells import (PA_PER_BAR, FigureOut, comparison_label, frame_or, is_num,
                                    natural_key, num, text)
@@ -101,8 +102,6 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
     steps = steps[steps["p_s_gauge_pa"].notna() & steps["tau_c_plot_s"].notna()]
     if steps.empty:
         raise NotAvailable("steps.csv has no fitted step run")
-    from pipeline.analysis.knee import knee_curve
-
     supplies = sorted(steps["p_s_gauge_pa"].unique())
     ratio = ref(reference, "experiment", "step", "tau_c_flat_until_ratio")
     fig, axes = _fig(params, 0.8, 1, len(supplies))     # each supply its own τ_c range
@@ -133,7 +132,7 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
                 s.update(knee_bar=num(k["knee_gauge_pa"]) / PA_PER_BAR,
                          knee_lo_bar=num(k.get("knee_lo_gauge_pa")) / PA_PER_BAR,
                          knee_hi_bar=num(k.get("knee_hi_gauge_pa")) / PA_PER_BAR,
-                         hinge_p_bar=p / PA_PER_BAR, hinge_tau_s=knee_curve(g, p))
+                         hinge_p_bar=p / PA_PER_BAR, hinge_tau_s=knee_curve_of(g, p))
             series.append(s)
         F.plot_tau_facet(ax, series, font_size_pt=params.font_size_pt,
                          title=f"supply P_s = {ps / PA_PER_BAR:g} bar", paper_ratio=ratio,
@@ -153,6 +152,31 @@ def build_tau(inputs: Inputs, params: ReportParams, reference: dict):
             if steps["censored"].notna().any() else
             " Censored points: not available yet (steps.csv has no tau_c_censored column).")
     return fig, note
+
+
+#: the memo's name of a knee curve drawn in Figure 1 (build_tau)
+FIG_KNEE_CURVE = "fig_knee_curve"
+
+
+def knee_curve_of(group: pd.DataFrame, grid_pa: np.ndarray) -> np.ndarray:
+    """knee.knee_curve(group, grid_pa) through the memo of the figure being drawn
+    (`active_memo`: draw_first lends it), keyed by the group's and grid's content and the
+    knee code's fingerprint (pipeline.cache.curves.knee_code): when a knee parameter changes
+    (`dvc exp run -S fit.knee.rise_fraction=...`) Figure 1 is drawn again (its knees moved)
+    but its curves, which the steps table alone gives, come from the cache, and the worker
+    imports neither scipy nor the compiled knee kernels (~0.8 s of CPU before the PDF can
+    start)."""
+    memo = active_memo()
+
+    def compute() -> np.ndarray:
+        from pipeline.analysis.knee import knee_curve
+
+        return knee_curve(group, grid_pa)
+    if memo is no_memo:
+        return compute()
+    from pipeline.cache.curves import knee_code
+
+    return memo(FIG_KNEE_CURVE, (knee_code(), group, np.asarray(grid_pa, float)), compute)
 
 
 def build_cycle(inputs: Inputs, params: ReportParams, reference: dict):
@@ -797,7 +821,8 @@ def draw_first(spec: FigureSpec, inputs: Inputs, params: ReportParams, reference
                              png=d.png), None
     rec = _Recorded(inputs)
     try:
-        out = spec.build(rec, params, reference)
+        with memo_scope(memo):          # the builder's own cached parts (knee_curve_of)
+            out = spec.build(rec, params, reference)
     except NotAvailable as exc:
         return FigureOut(spec.id, spec.title, spec.caption, absent=str(exc)), None
     fig, extra = out if isinstance(out, tuple) else (out, "")
