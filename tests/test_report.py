@@ -496,8 +496,11 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     memo = report_memo(tmp_path / "cache")
     fresh = all_figures(inputs, memo)                      # drawn: F.drawn of each
     drawn = sum(f[2] is None for f in fresh)
-    # fig_fields: the names of the fields each builder read (the next report's key)
-    assert drawn >= 5 and memo.misses == {"fig_registry": drawn, "fig_fields": drawn}
+    # fig_fields: the names of the fields each builder read (the next report's key);
+    # fig_knee_curve: Figure 1's curves (figlist.knee_curve_of)
+    curves = memo.misses.pop(figlist.FIG_KNEE_CURVE)
+    assert drawn >= 5 and curves >= 1
+    assert memo.misses == {"fig_registry": drawn, "fig_fields": drawn}
     assert not memo.hits
     captions = [figlist.draw(spec, inputs, RP, ref).caption for spec in figlist.FIGURES]
     memo = report_memo(tmp_path / "cache")                 # another process: from disk
@@ -535,8 +538,10 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     moved = [i for i, (a, b) in enumerate(zip(cached, fresh)) if a != b]
     assert moved and set(moved) <= set(reads)
     assert memo.misses == {"fig_registry": len(reads)}
-    # fig_fields: looked up for every figure, kept again by each one built
-    assert memo.hits == {"fig_registry": drawn - len(reads), "fig_fields": drawn + len(reads)}
+    # fig_fields: looked up for every figure, kept again by each one built; Figure 1's
+    # curves from the cache (its knees moved, its steps did not)
+    assert memo.hits == {"fig_registry": drawn - len(reads), "fig_fields": drawn + len(reads),
+                         figlist.FIG_KNEE_CURVE: curves}
     for i in reads:
         f = figlist.draw(figlist.FIGURES[i], changed, RP, ref)
         assert cached[i] == (f.svg, f.png, f.absent)
