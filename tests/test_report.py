@@ -496,8 +496,11 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     memo = report_memo(tmp_path / "cache")
     fresh = all_figures(inputs, memo)                      # drawn: F.drawn of each
     drawn = sum(f[2] is None for f in fresh)
-    # fig_fields: the names of the fields each builder read (the next report's key)
-    assert drawn >= 5 and memo.misses == {"fig_registry": drawn, "fig_fields": drawn}
+    # fig_fields: the names of the fields each builder read (the next report's key);
+    # fig_knee_curve: Figure 1's curves (figlist.knee_curve_of)
+    curves = memo.misses.pop(figlist.FIG_KNEE_CURVE)
+    assert drawn >= 5 and curves >= 1
+    assert memo.misses == {"fig_registry": drawn, "fig_fields": drawn}
     assert not memo.hits
     captions = [figlist.draw(spec, inputs, RP, ref).caption for spec in figlist.FIGURES]
     memo = report_memo(tmp_path / "cache")                 # another process: from disk
@@ -535,8 +538,10 @@ def test_registry_figures_are_drawn_again_only_when_their_data_change(processed,
     moved = [i for i, (a, b) in enumerate(zip(cached, fresh)) if a != b]
     assert moved and set(moved) <= set(reads)
     assert memo.misses == {"fig_registry": len(reads)}
-    # fig_fields: looked up for every figure, kept again by each one built
-    assert memo.hits == {"fig_registry": drawn - len(reads), "fig_fields": drawn + len(reads)}
+    # fig_fields: looked up for every figure, kept again by each one built; Figure 1's
+    # curves from the cache (its knees moved, its steps did not)
+    assert memo.hits == {"fig_registry": drawn - len(reads), "fig_fields": drawn + len(reads),
+                         figlist.FIG_KNEE_CURVE: curves}
     for i in reads:
         f = figlist.draw(figlist.FIGURES[i], changed, RP, ref)
         assert cached[i] == (f.svg, f.png, f.absent)
@@ -1014,3 +1019,36 @@ def test_pdf_figures_reach_weasyprint_by_name_not_as_base64(pdf_html):
     got = {im.image.convert("RGB").tobytes() for page in reader.pages for im in page.images}
     want = {Image.open(io.BytesIO(b)).convert("RGB").tobytes() for b in pngs.values()}
     assert want and want <= got
+
+
+def test_figure1_curves_come_from_the_cache_when_only_its_knees_change(rendered, tmp_path,
+                                                                      monkeypatch):
+    """Issue 29 (the exp-run case): Figure 1 is drawn again when a knee moves, but its
+    curves (knee.knee_curve: the steps table alone gives them) come from the report's cache
+    ("fig_knee_curve", keyed by their content and the knee code's fingerprint): the second
+    drawing computes no curve and is the first's PNG; without a memo they are computed."""
+    import dataclasses
+
+    import pipeline.analysis.knee as K
+    from pipeline.cache.runcache import DiskMemo
+    from pipeline.report import figlist
+
+    inputs = rendered[0]
+    spec = next(s for s in figlist.FIGURES if s.id == "fig-tau")
+    memo = DiskMemo(tmp_path, "fp")
+    first, _ = figlist.draw_first(spec, inputs, RP, _reference(), memo)
+    n_curves = memo.misses[figlist.FIG_KNEE_CURVE]
+    assert n_curves >= 1 and figlist.FIG_KNEE_CURVE not in memo.hits
+    # a knee moved (rise_fraction): knee.csv differs, steps.csv does not
+    knee = frame_or(inputs.knee).copy()
+    knee["knee_gauge_pa"] = knee["knee_gauge_pa"] * 1.01
+    moved = dataclasses.replace(inputs, knee=knee)
+    calls = []
+    real = K.knee_curve
+    monkeypatch.setattr(K, "knee_curve", lambda *a: (calls.append(1), real(*a))[1])
+    again, pending = figlist.draw_first(spec, moved, RP, _reference(), memo)
+    assert pending is not None                          # drawn again: the knees moved
+    assert calls == [] and memo.hits[figlist.FIG_KNEE_CURVE] == n_curves
+    assert again.png != first.png                       # the knee markers moved
+    figlist.draw_first(spec, moved, RP, _reference())   # no memo: computed
+    assert len(calls) == n_curves
