@@ -26,10 +26,12 @@ NOT_IMPORTED = {
     "nightly": SCIPY,
     "analyze": SCIPY,
     # the stages that read an ingest folder do not import its log readers (ingest/__init__.py)
-    "kinematics": ("scipy.integrate", "scipy.optimize", "scipy.stats", "scipy.signal",
-                   "pipeline.ingest.api"),
-    "fit": ("scipy.integrate", "scipy.stats", "scipy.optimize", "pipeline.ingest.api"),
-    "validate": ("scipy.stats",),   # the quantiles from scipy.special (analysis/quantiles.py)
+    # and no stage imports scipy before it computes with it: the velocity filter's design in
+    # numpy (velocity_design.py), the step fit's and the hinge's scipy.optimize and the
+    # quantiles' scipy.special (analysis/quantiles.py) at their first use
+    "kinematics": SCIPY + ("scipy.special", "pipeline.ingest.api"),
+    "fit": SCIPY + ("scipy.special", "pipeline.ingest.api"),
+    "validate": SCIPY + ("scipy.special",),
     "code": SCIPY + ("numba",),   # an import scan (and tests/test_dvc_deps.py: no numpy or pandas)
 }
 PRELOADED = ("numpy", "pandas", "pyarrow", "pyarrow.parquet", "yaml")

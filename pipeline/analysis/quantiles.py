@@ -8,12 +8,21 @@ each (issue 29: the fit, validate and trends processes of a `dvc exp run`). scip
 support (scipy/stats/_continuous_distns.py: norm `ndtri`, t `stdtrit`, f `fdtri`), so the
 same bits; the ends q = 0 and q = 1 and invalid arguments are answered as scipy.stats answers
 them (tests/test_quantiles.py compares the two on a grid). Pure: no files.
+
+scipy.special itself is imported at the first quantile (~0.27 s of CPU): the stages import
+the knee, the hinge test and the calibration with this module, and most of their runs (a
+knee or a calibration found in its cache) compute no quantile at all.
 """
 from __future__ import annotations
 
 import math
 
-from scipy import special
+
+def _special():
+    """scipy.special, imported where a quantile is first computed."""
+    from scipy import special
+
+    return special
 
 
 def _ppf(q: float, ok: bool, lower: float, value) -> float:
@@ -31,15 +40,15 @@ def _ppf(q: float, ok: bool, lower: float, value) -> float:
 
 def norm_ppf(q: float) -> float:
     """scipy.stats.norm.ppf(q)."""
-    return _ppf(q, True, -math.inf, special.ndtri)
+    return _ppf(q, True, -math.inf, _special().ndtri)
 
 
 def t_ppf(q: float, df: float) -> float:
     """scipy.stats.t.ppf(q, df)."""
-    return _ppf(q, float(df) > 0, -math.inf, lambda x: special.stdtrit(float(df), x))
+    return _ppf(q, float(df) > 0, -math.inf, lambda x: _special().stdtrit(float(df), x))
 
 
 def f_ppf(q: float, dfn: float, dfd: float) -> float:
     """scipy.stats.f.ppf(q, dfn, dfd)."""
     return _ppf(q, float(dfn) > 0 and float(dfd) > 0, 0.0,
-                lambda x: special.fdtri(float(dfn), float(dfd), x))
+                lambda x: _special().fdtri(float(dfn), float(dfd), x))
