@@ -362,6 +362,33 @@ def deterministic_knee(levels: "Levels", p_s_gauge_pa: float, params: KneeParams
     return ck.knee_pa if ck.status == STATUS_OK else math.nan
 
 
+def deterministic_knees(levels: "Levels", values_s, p_s_gauge_pa: float,
+                        params: KneeParams) -> np.ndarray:
+    """deterministic_knee of `levels` with its values replaced by each row of `values_s`
+    (draws x levels; the abscissae, se and censored levels shared), the same bits, in one
+    compiled loop (kneecurve_kernels.deterministic_knees): the what-if table knee-fits each
+    calibration draw's shifted curve, some 5 600 curves in a knee parameter's `dvc exp run`,
+    ~0.15 ms each through deterministic_knee's Python (issue 29). NaN where it has none."""
+    from pipeline.analysis.knee_threshold import _z
+    from pipeline.analysis.kneecurve import _kernels
+
+    vals = np.ascontiguousarray(values_s, dtype=np.float64)
+    if vals.ndim != 2 or vals.shape[1] != levels.p_pa.size:
+        raise AnalysisError(f"deterministic_knees: values of shape {vals.shape} for a curve of "
+                            f"{levels.p_pa.size} levels (expected draws x levels)")
+    p = np.ascontiguousarray(levels.p_pa, dtype=np.float64)
+    cen = np.ascontiguousarray(levels.censored, dtype=np.bool_)
+    se = np.asarray(levels.se_s, float)
+    flat = np.ascontiguousarray((p <= params.flat_fraction_of_supply * p_s_gauge_pa) & ~cen)
+    if p.size < params.min_points or flat.sum() < 2 or vals.shape[0] == 0:
+        return np.full(vals.shape[0], math.nan)     # threshold_knee: too few levels, no flat
+    z = _z(params.confidence)
+    zse_flat = z * (math.sqrt(float(np.sum(se[flat] ** 2))) / int(flat.sum()))
+    return _kernels().deterministic_knees(
+        p, vals, np.ascontiguousarray(np.nan_to_num(se, nan=0.0)), cen, flat, float(zse_flat),
+        np.ascontiguousarray(z * se, dtype=np.float64), float(params.rise_fraction))
+
+
 def _primary_index(params: KneeParams) -> int:
     return list(_slowdowns(params)).index(params.rise_fraction)
 

@@ -313,3 +313,45 @@ def draw_knees(p, pd_, vd, se, flat, s, u, top):
         else:
             ks[i] = pi[0]
     return ks
+
+
+@_jit
+def deterministic_knees(p, values, se, cen, flat, zse_flat, zse, s):
+    """knee.deterministic_knee of one curve for each row of `values` (level values; the
+    abscissae p, se, the censored and flat masks shared by every row): NaN where the
+    threshold knee has no knee (no level above flat (1 + s), the first one at the first
+    level or inside the flat region, or none above the threshold by more than the intervals:
+    zse_flat = z x the flat level's se, zse = z x se) or where the monotone curve's crossing
+    has none; else the curve's crossing (`crossings`). Here, not in a file of its own:
+    numba's on-disk cache of a function is checked against its own file only, and this one
+    calls `crossings` and `masked_mean`."""
+    draws, n = values.shape
+    out = np.empty(draws)
+    for i in range(draws):
+        out[i] = math.nan
+        v = values[i]
+        # threshold_knee (deterministic): its _threshold_crossing and status tests
+        flat_lvl = masked_mean(v, flat)
+        thr = flat_lvl * (1.0 + s)
+        j = -1
+        for k in range(n):
+            if v[k] > thr:
+                j = k
+                break
+        if j <= 0 or flat[j]:
+            continue
+        thr_hi = (flat_lvl + zse_flat) * (1 + s)
+        beyond = False
+        for k in range(j, n):
+            lower = v[k] if cen[k] else v[k] - zse[k]
+            if lower > thr_hi:
+                beyond = True
+                break
+        if not beyond:
+            continue
+        # curve_knee (deterministic): the monotone curve's crossing
+        kc, _, jc, _, _ = crossings(p, v, se, flat, s)
+        if jc <= 0 or flat[jc]:
+            continue
+        out[i] = kc
+    return out

@@ -22,7 +22,7 @@ import pandas as pd
 from pipeline.analysis.calibrate import apply_knobs
 from pipeline.analysis.kinematics import KinematicsParams, kinematics_for_run
 from pipeline.analysis.quantiles import t_ppf
-from pipeline.analysis.knee import Levels, deterministic_knee, levels_of
+from pipeline.analysis.knee import Levels, deterministic_knee, deterministic_knees, levels_of
 from pipeline.analysis.validate.common import Run, finite
 from pipeline.analysis.validate.matching import sim_run
 from pipeline.analysis.validate.pairs import knees, steps_table
@@ -516,8 +516,9 @@ def c_re_from_draws(cal, supply_gauge_pa: float, dp: DecisionParams, fit, *, n_d
     jac[:, [j for j, n in enumerate(lin.knobs) if n in variant.pinned_knobs]] = 0.0
     d = np.asarray(cal.draws, float)[:n_draws]
     shifts = (d - lin.x[None, :]) @ jac.T
-    vals = np.array([threshold_c_re(Levels(lv.p_pa, lv.value_s + s, lv.se_s, lv.censored, lv.n),
-                                    supply_gauge_pa, fit) for s in shifts])
+    # threshold_c_re of each draw's shifted curve, all draws in one compiled loop
+    vals = deterministic_knees(lv, lv.value_s[None, :] + shifts, supply_gauge_pa,
+                               fit.knee) / supply_gauge_pa
     ok = np.isfinite(vals)
     q = (1 - fit.knee.confidence) / 2
     lo, hi = (float(np.quantile(vals[ok], q)), float(np.quantile(vals[ok], 1 - q))) \
