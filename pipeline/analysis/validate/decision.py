@@ -105,6 +105,31 @@ def _peaks(strokes) -> list[tuple[str, float, float]]:
             for r in strokes.to_dict("records")]
 
 
+def capture_sims(model: ModelParams, spec_reservoir: RunSpec, kin: KinematicsParams,
+                 dp: DecisionParams) -> dict:
+    """What capture_stop_run reads of its two simulations, whatever the stop pressure: the
+    capture run (exhaust to the reservoir) and the same command sequence venting to
+    atmosphere, at dp.sample_rate_hz, and their strokes' peak speeds (kinematics `kin`).
+    Through the active memo ("capture_sims"), keyed by exactly these inputs: a knee parameter
+    moves the stop pressure, not the runs (issue 29: a `dvc exp run` of fit.knee simulated
+    and differentiated them again, and imported scipy.signal for it). Returns {"t_s",
+    "p_r_pa", "m_supplied_kg": the capture run's arrays, "peaks_reservoir",
+    "peaks_atmosphere": [(direction, t_start_s, peak_v_m_s)], "mass_balance_error"}."""
+    def compute() -> dict:
+        res = simulate(model, spec_reservoir, sample_rate_hz=dp.sample_rate_hz)
+        atm = simulate(model, dataclasses.replace(spec_reservoir, exhaust="atmosphere",
+                                                  reservoir_initial_gauge_pa=0.0),
+                       sample_rate_hz=dp.sample_rate_hz)
+        meta_r, samples_r = _as_run(res)
+        meta_a, samples_a = _as_run(atm)
+        return {"t_s": res.t_s, "p_r_pa": res.p_r_pa, "m_supplied_kg": res.m_supplied_kg,
+                "peaks_reservoir": _peaks(kinematics_for_run(meta_r, samples_r, kin).strokes),
+                "peaks_atmosphere": _peaks(kinematics_for_run(meta_a, samples_a, kin).strokes),
+                "mass_balance_error": res.mass_balance_error()}
+    return active_memo()("capture_sims", (model, spec_reservoir, kin, float(dp.sample_rate_hz)),
+                         compute)
+
+
 def capture_stop_run(model: ModelParams, spec_reservoir: RunSpec, stop_gauge_pa: float,
                      kin: KinematicsParams, dp: DecisionParams,
                      interval_gauge_pa: tuple[float, float] = (math.nan, math.nan)) -> dict:
@@ -117,45 +142,40 @@ def capture_stop_run(model: ModelParams, spec_reservoir: RunSpec, stop_gauge_pa:
     the composed run is, if anything, slower than the real one). Returns the stop time, the
     stored exergy share (point and at the interval's ends), the mass-balance check and the
     peak-speed check: every stroke's peak within peak_speed_tolerance of the first stroke of
-    its direction."""
-    res = simulate(model, spec_reservoir, sample_rate_hz=dp.sample_rate_hz)
-    atm = simulate(model, dataclasses.replace(spec_reservoir, exhaust="atmosphere",
-                                              reservoir_initial_gauge_pa=0.0),
-                   sample_rate_hz=dp.sample_rate_hz)
+    its direction. The two simulations and their strokes: capture_sims (cached)."""
+    sims = capture_sims(model, spec_reservoir, kin, dp)
+    t_s, p_r_pa, m_sup = sims["t_s"], sims["p_r_pa"], sims["m_supplied_kg"]
     p0 = model.p_atm_pa
-    p_r_g = res.p_r_pa - p0
+    p_r_g = p_r_pa - p0
     ps_abs = model.supply_abs_pa(spec_reservoir.supply_gauge_pa)
     e_kg = flow_exergy_j_kg(ps_abs, p0, model.R_J_kgK, model.T_K)
     vol = model.reservoir_volume_m3
-    x_r = closed_exergy_j(res.p_r_pa, vol, p0)
-    x_hot = closed_exergy_hot_j(res.p_r_pa, vol, p0, model.T_K, model.R_J_kgK, model.k)
+    x_r = closed_exergy_j(p_r_pa, vol, p0)
+    x_hot = closed_exergy_hot_j(p_r_pa, vol, p0, model.T_K, model.R_J_kgK, model.k)
 
     def at(p_stop: float) -> tuple[float, float, bool, float]:
         if not finite(p_stop):
             return math.nan, math.nan, False, math.nan
         hit = np.flatnonzero(p_r_g >= p_stop)
-        i = int(hit[0]) if hit.size else res.t_s.size - 1
-        sup = float(res.m_supplied_kg[i] - res.m_supplied_kg[0])
+        i = int(hit[0]) if hit.size else t_s.size - 1
+        sup = float(m_sup[i] - m_sup[0])
         stored = float(x_r[i] - x_r[0])
-        return float(res.t_s[i]), (stored / (e_kg * sup) if sup > 0 else math.nan), \
+        return float(t_s[i]), (stored / (e_kg * sup) if sup > 0 else math.nan), \
             bool(hit.size), stored
     t_stop, share, reached, stored = at(stop_gauge_pa)
-    i_stop = int(np.searchsorted(res.t_s, t_stop)) if finite(t_stop) else -1
-    sup_stop = float(res.m_supplied_kg[i_stop] - res.m_supplied_kg[0]) if i_stop >= 0 else 0.0
+    i_stop = int(np.searchsorted(t_s, t_stop)) if finite(t_stop) else -1
+    sup_stop = float(m_sup[i_stop] - m_sup[0]) if i_stop >= 0 else 0.0
     share_hot = (float(x_hot[i_stop] - x_hot[0]) / (e_kg * sup_stop)
                  if i_stop >= 0 and sup_stop > 0 else math.nan)
     share_lo, share_hi = at(interval_gauge_pa[0])[1], at(interval_gauge_pa[1])[1]
-    meta_r, samples_r = _as_run(res)
-    meta_a, samples_a = _as_run(atm)
-    st_r = kinematics_for_run(meta_r, samples_r, kin).strokes
-    st_a = kinematics_for_run(meta_a, samples_a, kin).strokes
-    peaks = [p for p in _peaks(st_r) if p[1] < t_stop] + [p for p in _peaks(st_a) if p[1] >= t_stop]
+    peaks = [p for p in sims["peaks_reservoir"] if p[1] < t_stop] + \
+        [p for p in sims["peaks_atmosphere"] if p[1] >= t_stop]
     first: dict = {}
     worst = 0.0
     for d, _, v in peaks:
         first.setdefault(d, v)
         worst = max(worst, (first[d] - v) / first[d]) if first[d] > 0 else worst
-    mb = res.mass_balance_error()
+    mb = sims["mass_balance_error"]
     return {"t_stop_s": t_stop, "stop_reached": reached,
             "exergy_stored_share": share, "exergy_stored_share_lo": share_lo,
             "exergy_stored_share_hi": share_hi,
