@@ -80,3 +80,35 @@ def test_the_batch_refuses_values_of_another_shape():
     lv = Levels(np.arange(6.0) * 1e5, np.full(6, 0.6), np.zeros(6), np.zeros(6, bool), np.ones(6))
     with pytest.raises(AnalysisError, match="draws x levels"):
         knee.deterministic_knees(lv, np.zeros((3, 5)), PS, KneeParams())
+
+
+def test_load_knee_kernels_loads_the_signatures_the_knee_calls():
+    """knee.load_knee_kernels (validate, before it forks its pool) loads the compiled code of
+    exactly the signatures a knee table and the what-if draws call: computing them afterwards
+    adds no overload (a fresh process)."""
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np
+from pipeline.analysis import knee, kneecurve_kernels as kk
+from pipeline.analysis.knee_params import KneeParams
+from pipeline.analysis.knee_threshold import Levels
+names = ("crossings", "draw_knees", "deterministic_knees")
+assert all(not getattr(kk, n).overloads for n in names)
+knee.load_knee_kernels()
+before = {n: len(getattr(kk, n).overloads) for n in names}
+assert all(before.values()), before
+p = np.arange(8.0) * 0.5e5
+v = 0.6 + np.where(p > 2e5, (p - 2e5) / 1e5 * 0.3, 0.0)
+lv = Levels(p, v, np.full(8, 0.004), np.zeros(8, bool), np.ones(8, int))
+knee.deterministic_knees(lv, v[None, :] + np.zeros((3, 8)), 4e5, KneeParams())
+knee.deterministic_knee(lv, 4e5, KneeParams())
+from pipeline.analysis.kneecurve import curve_knee
+curve_knee(p, v, lv.se_s, lv.censored, np.full(8, 30.0), p <= 1.2e5, 4e5, 0.05, draws=100,
+           confidence=0.95, se_scale=1.0, max_interp_c_re=0.01, rng=np.random.default_rng(1))
+after = {n: len(getattr(kk, n).overloads) for n in names}
+assert after == before, (before, after)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]

@@ -389,6 +389,25 @@ def deterministic_knees(levels: "Levels", values_s, p_s_gauge_pa: float,
         np.ascontiguousarray(z * se, dtype=np.float64), float(params.rise_fraction))
 
 
+def load_knee_kernels() -> None:
+    """Load the knee's compiled kernels into this process now (numba's import and the cached
+    machine code of the signatures the knee calls: ~0.45 s of CPU, paid by the first knee of
+    a process otherwise). A stage that then forks worker processes hands them the loaded
+    code, instead of each worker loading it again for its first knee (validate's pool)."""
+    from pipeline.analysis.kneecurve import _kernels
+
+    k = _kernels()
+    p = np.arange(6.0) * 1e5
+    v = np.array([0.6, 0.6, 0.6, 0.7, 0.9, 1.2])
+    se = np.full(6, 0.01)
+    flat = np.array([True, True, False, False, False, False])
+    draws = np.ascontiguousarray(np.tile(v, (2, 1)))
+    k.crossings(p, v, se, flat, 0.05)
+    k.draw_knees(p, np.ascontiguousarray(np.tile(p, (2, 1))), draws, se, flat, 0.05,
+                 np.zeros(2), float(p[-1]))
+    k.deterministic_knees(p, draws, se, np.zeros(6, np.bool_), flat, 0.0, se, 0.05)
+
+
 def _primary_index(params: KneeParams) -> int:
     return list(_slowdowns(params)).index(params.rise_fraction)
 

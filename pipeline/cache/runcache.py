@@ -129,13 +129,21 @@ class DiskMemo:
         self.hits: dict[str, int] = {}
         self.misses: dict[str, int] = {}
 
-    def __call__(self, name: str, key: tuple, compute):
-        import pickle
-
+    def _entry(self, name: str, key: tuple) -> Path:
         from pipeline.cache.memo import content_key
 
         digest = content_key(self.code.get(name, self.fingerprint), name, key)
-        path = self.roots.get(name, self.root) / name / digest[:2] / f"{digest}.pkl"
+        return self.roots.get(name, self.root) / name / digest[:2] / f"{digest}.pkl"
+
+    def has(self, name: str, key: tuple) -> bool:
+        """Whether the result `name` of `key` is kept (its entry exists; it is not read, and
+        nothing is counted): for a caller deciding how to schedule work before doing it."""
+        return self._entry(name, key).is_file()
+
+    def __call__(self, name: str, key: tuple, compute):
+        import pickle
+
+        path = self._entry(name, key)
         try:
             with open(path, "rb") as fh:
                 value = pickle.load(fh)

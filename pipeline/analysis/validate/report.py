@@ -13,6 +13,7 @@ from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records
 from pipeline.analysis.validate.insample import (by_rig, calibration_selection,
                                                  calibration_task, calibration_work,
+                                                 calibrations_cached,
                                                  fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
                                                  not_calibrated, split_counts, step_supplies)
@@ -158,6 +159,17 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         guess = _calibration_tasks(by_rig(exps), start, vp)
     except (AircapError, OSError):
         guess = None            # a run that cannot be read: the comparison says which
+    if guess and calibrations_cached(memo, guess.values()):
+        # an incremental run (every calibration kept: a night's new runs, a knee parameter's
+        # `dvc exp run`): its work is light, mostly cache reads and knees, and a pool's
+        # workers would each load numba (~0.45 s of CPU) and pickle back what they read
+        # (issue 29, the exp-run case at load 5: 4.3 s of CPU serially, 7.0 s with 2 workers)
+        mapper = map
+    elif mapper is not map:
+        # work for the workers: the knee's compiled code loaded before they are forked, not
+        # once per worker for its first knee
+        from pipeline.analysis.knee import load_knee_kernels
+        load_knee_kernels()
     alongside = _Alongside(mapper, functools.partial(_calibration_attempt, memo=memo),
                            list(guess.values()) if guess else [])
     before = compare_variant(exps, partners, params=vp, kin=kin, fit=fit,
