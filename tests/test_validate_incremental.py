@@ -36,3 +36,31 @@ def test_calibrations_cached_probes_the_entry_calibration_work_reads(tmp_path, m
     assert not insample.calibrations_cached(memo, [task, other])
     assert not insample.calibrations_cached(memo, [])
     assert not insample.calibrations_cached(no_memo, [task])
+
+
+def test_incremental_needs_the_calibrations_and_the_table1_scalars_kept(tmp_path, monkeypatch):
+    """report.incremental: every calibration and both table1 scalars kept (the entries
+    calibration_work and table1_scalars read); a run after a change of the analysis code
+    (another fingerprint: the scalars are not found) is not incremental."""
+    from pipeline.analysis.kinematics import KinematicsParams
+    from pipeline.analysis.validate import report
+    from pipeline.model.params import ModelParams
+
+    t1, kin, specs = ModelParams("table1"), KinematicsParams(), {"atmosphere": "sa",
+                                                                  "reservoir": "sr"}
+    task = ("start", ("runs",), "cp")
+    memo = DiskMemo(tmp_path, "fp")
+    memo("calibrate", insample.calibration_key(task), lambda: "kept")
+    assert not report.incremental(memo, [task], t1, specs, kin, 0.1)
+    memo("t1_scalars", report._t1_key(t1, "sa", kin, 0.1), lambda: {"s": 1})
+    assert not report.incremental(memo, [task], t1, specs, kin, 0.1)
+    memo("t1_scalars", report._t1_key(t1, "sr", kin, 0.1), lambda: {"s": 2})
+
+    def boom(*a):
+        raise AssertionError("kept table1 scalars were computed again")
+    monkeypatch.setattr(report, "sim_run", boom)
+    assert report.table1_scalars(t1, "sr", kin, 0.1, memo) == {"s": 2}
+    assert report.incremental(memo, [task], t1, specs, kin, 0.1)
+    assert not report.incremental(memo, [task], t1, specs, kin, 0.2)
+    assert not report.incremental(DiskMemo(tmp_path, "other code"), [task], t1, specs, kin, 0.1)
+    assert not report.incremental(no_memo, [task], t1, specs, kin, 0.1)

@@ -27,7 +27,7 @@ from pipeline.analysis.rounding import format_interval
 from pipeline.cache.memo import Memo, no_memo
 from pipeline.errors import AnalysisError
 from pipeline.model.physics import critical_ratio
-from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA
+from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA, PA_PER_BAR
 
 
 @dataclass(frozen=True)
@@ -397,7 +397,7 @@ def load_knee_kernels() -> None:
     from pipeline.analysis.kneecurve import _kernels
 
     k = _kernels()
-    p = np.arange(6.0) * 1e5
+    p = np.arange(6.0) * PA_PER_BAR
     v = np.array([0.6, 0.6, 0.6, 0.7, 0.9, 1.2])
     se = np.full(6, 0.01)
     flat = np.array([True, True, False, False, False, False])
