@@ -171,10 +171,15 @@ def compare_steps(exp_steps: pd.DataFrame, sim_steps: pd.DataFrame, params: Vali
     compared as n/a with the status in the note."""
     rows = []
     tol = params.tolerances["tau_c_s"]
+    # the simulated rows as records and their pressures as arrays, once (not a table filter
+    # per experiment row: issue 29); the first simulated row within match_pressure_pa
+    sim_recs = sim_steps.to_dict("records")
+    sim_ps = sim_steps["p_s_gauge_pa"].to_numpy(float)
+    sim_pr0 = sim_steps["p_r0_gauge_pa"].to_numpy(float)
     for rec in exp_steps.to_dict("records"):
-        m = sim_steps[(abs(sim_steps["p_s_gauge_pa"] - rec["p_s_gauge_pa"]) <= params.match_pressure_pa)
-                      & (abs(sim_steps["p_r0_gauge_pa"] - rec["p_r0_gauge_pa"]) <= params.match_pressure_pa)]
-        s = m.iloc[0].to_dict() if len(m) else {}
+        at = np.flatnonzero((np.abs(sim_ps - rec["p_s_gauge_pa"]) <= params.match_pressure_pa)
+                            & (np.abs(sim_pr0 - rec["p_r0_gauge_pa"]) <= params.match_pressure_pa))
+        s = sim_recs[at[0]] if at.size else {}
         e_tau = rec["tau_c_s"] if rec.get("status") == "ok" else math.nan
         s_tau = s.get("tau_c_s", math.nan) if s.get("status") == "ok" else math.nan
         note = "" if (rec.get("status") == "ok" and s.get("status") == "ok") else \
