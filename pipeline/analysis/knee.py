@@ -27,7 +27,7 @@ from pipeline.analysis.rounding import format_interval
 from pipeline.cache.memo import Memo, no_memo
 from pipeline.errors import AnalysisError
 from pipeline.model.physics import critical_ratio
-from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA
+from pipeline.schema import KAPPA_AIR, P_ATM_DEFAULT_PA, PA_PER_BAR
 
 
 @dataclass(frozen=True)
@@ -360,6 +360,52 @@ def deterministic_knee(levels: "Levels", p_s_gauge_pa: float, params: KneeParams
                     draws=params.interval_draws, confidence=params.confidence, se_scale=1.0,
                     max_interp_c_re=params.max_interp_c_re, rng=None, deterministic=True)
     return ck.knee_pa if ck.status == STATUS_OK else math.nan
+
+
+def deterministic_knees(levels: "Levels", values_s, p_s_gauge_pa: float,
+                        params: KneeParams) -> np.ndarray:
+    """deterministic_knee of `levels` with its values replaced by each row of `values_s`
+    (draws x levels; the abscissae, se and censored levels shared), the same bits, in one
+    compiled loop (kneecurve_kernels.deterministic_knees): the what-if table knee-fits each
+    calibration draw's shifted curve, some 5 600 curves in a knee parameter's `dvc exp run`,
+    ~0.15 ms each through deterministic_knee's Python (issue 29). NaN where it has none."""
+    from pipeline.analysis.knee_threshold import _z
+    from pipeline.analysis.kneecurve import _kernels
+
+    vals = np.ascontiguousarray(values_s, dtype=np.float64)
+    if vals.ndim != 2 or vals.shape[1] != levels.p_pa.size:
+        raise AnalysisError(f"deterministic_knees: values of shape {vals.shape} for a curve of "
+                            f"{levels.p_pa.size} levels (expected draws x levels)")
+    p = np.ascontiguousarray(levels.p_pa, dtype=np.float64)
+    cen = np.ascontiguousarray(levels.censored, dtype=np.bool_)
+    se = np.asarray(levels.se_s, float)
+    flat = np.ascontiguousarray((p <= params.flat_fraction_of_supply * p_s_gauge_pa) & ~cen)
+    if p.size < params.min_points or flat.sum() < 2 or vals.shape[0] == 0:
+        return np.full(vals.shape[0], math.nan)     # threshold_knee: too few levels, no flat
+    z = _z(params.confidence)
+    zse_flat = z * (math.sqrt(float(np.sum(se[flat] ** 2))) / int(flat.sum()))
+    return _kernels().deterministic_knees(
+        p, vals, np.ascontiguousarray(np.nan_to_num(se, nan=0.0)), cen, flat, float(zse_flat),
+        np.ascontiguousarray(z * se, dtype=np.float64), float(params.rise_fraction))
+
+
+def load_knee_kernels() -> None:
+    """Load the knee's compiled kernels into this process now (numba's import and the cached
+    machine code of the signatures the knee calls: ~0.45 s of CPU, paid by the first knee of
+    a process otherwise). A stage that then forks worker processes hands them the loaded
+    code, instead of each worker loading it again for its first knee (validate's pool)."""
+    from pipeline.analysis.kneecurve import _kernels
+
+    k = _kernels()
+    p = np.arange(6.0) * PA_PER_BAR
+    v = np.array([0.6, 0.6, 0.6, 0.7, 0.9, 1.2])
+    se = np.full(6, 0.01)
+    flat = np.array([True, True, False, False, False, False])
+    draws = np.ascontiguousarray(np.tile(v, (2, 1)))
+    k.crossings(p, v, se, flat, 0.05)
+    k.draw_knees(p, np.ascontiguousarray(np.tile(p, (2, 1))), draws, se, flat, 0.05,
+                 np.zeros(2), float(p[-1]))
+    k.deterministic_knees(p, draws, se, np.zeros(6, np.bool_), flat, 0.0, se, 0.05)
 
 
 def _primary_index(params: KneeParams) -> int:
