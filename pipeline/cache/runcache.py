@@ -135,11 +135,6 @@ class DiskMemo:
         digest = content_key(self.code.get(name, self.fingerprint), name, key)
         return self.roots.get(name, self.root) / name / digest[:2] / f"{digest}.pkl"
 
-    def has(self, name: str, key: tuple) -> bool:
-        """Whether the result `name` of `key` is kept (its entry exists; it is not read, and
-        nothing is counted): for a caller deciding how to schedule work before doing it."""
-        return self._entry(name, key).is_file()
-
     def __call__(self, name: str, key: tuple, compute):
         import pickle
 

@@ -80,24 +80,8 @@ def calibration_work(task: tuple, *, memo: Memo = no_memo) -> dict:
     function for a process pool's map. Returns {"result", "memo": (hits, misses)}."""
     memo = worker_memo(memo)
     start, cal_runs, cp = task
-    result = memo("calibrate", calibration_key(task), lambda: calibrate(start, cal_runs, cp))
+    result = memo("calibrate", (start, cal_runs, cp), lambda: calibrate(start, cal_runs, cp))
     return {"result": result, "memo": memo_counts(memo)}
-
-
-def calibration_key(task: tuple) -> tuple:
-    """The memo key of a calibration task (calibration_work's "calibrate" entry): its start
-    model, resampled runs and calibration parameters."""
-    start, cal_runs, cp = task
-    return (start, cal_runs, cp)
-
-
-def calibrations_cached(memo, tasks) -> bool:
-    """Whether every calibration task of `tasks` is kept in `memo` (a memo that can tell:
-    DiskMemo.has; any other memo: False). None of them (an empty list): False."""
-    has = getattr(memo, "has", None)
-    tasks = list(tasks)
-    return bool(tasks) and has is not None and all(has("calibrate", calibration_key(t))
-                                                   for t in tasks)
 
 
 def calibrate_tasks(tasks: dict, *, memo: Memo, mapper) -> dict[str, CalibrationResult]:

@@ -13,7 +13,6 @@ from pipeline.analysis.kinematics import KinematicsParams
 from pipeline.analysis.validate.common import Run, clean, finite, records
 from pipeline.analysis.validate.insample import (by_rig, calibration_selection,
                                                  calibration_task, calibration_work,
-                                                 calibrations_cached,
                                                  fold_record, loso_section,
                                                  loso_tasks, mark_in_sample, merge_results,
                                                  not_calibrated, split_counts, step_supplies)
@@ -113,25 +112,7 @@ def table1_scalars(table1: ModelParams, spec, kin: KinematicsParams, drop_fracti
     def compute() -> dict:
         meta, samples = memo("sim_run", (table1, spec), lambda: sim_run(table1, spec))
         return run_scalars(meta, samples, kin, drop_fraction)
-    return memo("t1_scalars", _t1_key(table1, spec, kin, drop_fraction), compute)
-
-
-def _t1_key(table1: ModelParams, spec, kin: KinematicsParams, drop_fraction: float) -> tuple:
-    return (table1, spec, kin, drop_fraction)
-
-
-def incremental(memo: Memo, calibrations: list, table1: ModelParams, table1_specs: dict,
-                kin: KinematicsParams, drop_fraction: float) -> bool:
-    """Whether this validation is an incremental one: every calibration task kept in `memo`
-    (insample.calibrations_cached) and the paper table's table1 scalars too, which are kept
-    under the validate code's fingerprint and the kinematics parameters, so that the per-run
-    work of the runs seen before is kept as well (a night's new runs, a knee parameter's `dvc
-    exp run`; not after a change of the analysis code or of kinematics, which redo every
-    pair). A memo that cannot tell (no DiskMemo.has): False."""
-    has = getattr(memo, "has", None)
-    return has is not None and calibrations_cached(memo, calibrations) and all(
-        has("t1_scalars", _t1_key(table1, table1_specs[ex], kin, drop_fraction))
-        for ex in ("atmosphere", "reservoir"))
+    return memo("t1_scalars", (table1, spec, kin, drop_fraction), compute)
 
 
 def _calibration_attempt(task: tuple, *, memo: Memo) -> dict:
@@ -177,14 +158,7 @@ def validation_report(runs: list[Run], *, vp: ValidateParams, kin: KinematicsPar
         guess = _calibration_tasks(by_rig(exps), start, vp)
     except (AircapError, OSError):
         guess = None            # a run that cannot be read: the comparison says which
-    if guess and incremental(memo, list(guess.values()), table1, table1_specs, kin,
-                             vp.speed_drop_fraction):
-        # an incremental run (a night's new runs, a knee parameter's `dvc exp run`): its
-        # work is light, mostly cache reads and knees, and a pool's
-        # workers would each load numba (~0.45 s of CPU) and pickle back what they read
-        # (issue 29, the exp-run case at load 5: 4.3 s of CPU serially, 7.0 s with 2 workers)
-        mapper = map
-    elif mapper is not map:
+    if mapper is not map:
         # work for the workers: the knee's compiled code loaded before they are forked, not
         # once per worker for its first knee
         from pipeline.analysis.knee import load_knee_kernels
