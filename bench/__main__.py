@@ -26,6 +26,8 @@ QUICK: dict[str, list[str]] = {
     "bench_simulate": ["--repeats", "1", "--baseline-repeats", "1"],
     "bench_velocity": ["--repeats", "5", "--samples", "100000"],
     "bench_fit": ["--runs", "20", "--repeats", "1"],
+    "bench_knee": ["--base", "HEAD", "--rounds", "1", "--calls", "2"],
+    "bench_knee_batch": ["--rounds", "1", "--curves", "4", "--draws", "20"],
     "bench_ingest": ["--minutes", "1", "--repeat", "1"],
     "bench_nightly": ["--files", "4", "--hours", "0.01", "--repeat", "1", "--no-baseline"],
     # whole pipelines in scratch clones: 5 min even with one batch here; with --full or --only
@@ -45,6 +47,11 @@ QUICK: dict[str, list[str]] = {
                "--jobs", "1", "--target", "0"],
 }
 
+# not here: the benchmarks that need a project's processed/ or a second commit's clone made by
+# hand (bench_exp_stages, bench_report, bench_marginal, bench_stage_night), the BLAS check
+# (check_blas: child processes under other BLAS kernels), the kill loop (kill_loop), the
+# velocity's bit comparison (velocity_bits: --save/--compare files) and the long seeded trials
+# (trials_knee_curve, trials_tau_c): each script's docstring says how to run it
 SLOW = {"bench_night_incremental", "bench_calibration_coverage", "trials_predicted_cre",
         "trials_fit", "bench_night_cost"}
 
